@@ -1,0 +1,270 @@
+"""Benchmark 3: round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against
+the pass-through ``relay`` node, measured in the same run over DDS.
+
+Each node runs alone as a subprocess with ``config/qsat.yaml`` (first ``relay``, then
+``ipss_driver``; they use the same topics). This process is the client: it publishes
+``sensor_msgs/BatteryState`` frames (realistic ones: the core cell model at random sun
+directions, per-cell temperatures −25…60 °C, 5 mV noise, seeded) and takes the latency of
+each reply as receive time − publish time on one monotonic clock, matched by stamp.
+
+1. 100 Hz for ``--duration-s`` (10 s): median, p90, p99 and max latency, delivered fraction;
+   ratio driver/relay (target: median ≤ 1.2 ×).
+2. Rate steps (``--rates``, ``--step-s`` each): the highest rate with ≥ 99 % of the frames
+   answered.
+The driver's own callback cost (mean/max over each diagnostics period, from /diagnostics)
+is reported too.
+
+DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its
+own (``--domain-id``, default derived from the PID). Usage::
+
+    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rates 100,200,500,1000,2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import BatteryState  # noqa: E402
+import yaml  # noqa: E402
+
+from ipss_ros.core.cell_model import photocurrent_a, voltage_from_current_v  # noqa: E402
+from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME, build_config  # noqa: E402
+
+CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
+
+
+def _set_dds_env(domain_id: int) -> None:
+    # read by rclpy.init() here and inherited by the node subprocesses
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One paced run at a fixed rate."""
+
+    rate_hz: float
+    sent: int
+    received: int
+    latency_ms: list[float]
+
+    @property
+    def delivered(self) -> float:
+        return self.received / self.sent if self.sent else 0.0
+
+    def pct(self, q: float) -> float:
+        return float(np.percentile(self.latency_ms, q)) if self.latency_ms else float('nan')
+
+
+class Client:
+    """The test-side rclpy node: paced publisher of frames, receiver of replies."""
+
+    def __init__(self, n_frames: int = 500, seed: int = 3) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node('bench_driver_latency_client')
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.pub = self.node.create_publisher(BatteryState, 'ipss/raw', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.sub = self.node.create_subscription(Vector3Stamped, 'ipss/sun_vector', self._on_reply, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.diag_sub = self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.sent_ns: dict[int, int] = {}
+        self.latency_ns: dict[int, int] = {}
+        self.callback_us: list[tuple[float, float]] = []
+
+        params = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))['ipss_driver']['ros__parameters']
+        values = {k: (None if v == [] else v) for k, v in params.items()}
+        cells = build_config(values).estimator.cells
+        rng = np.random.default_rng(seed)
+        sun_b = rng.normal(size=(n_frames, 3))
+        sun_b /= np.linalg.norm(sun_b, axis=1, keepdims=True)
+        temp_c = rng.uniform(-25.0, 60.0, size=(n_frames, cells.n_cells))
+        voltage_v = voltage_from_current_v(cells, photocurrent_a(cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c))
+        voltage_v += params['voltage_noise_v'] * rng.normal(size=voltage_v.shape)
+        self.frames = []
+        for v, t in zip(voltage_v, temp_c):
+            msg = BatteryState()
+            msg.cell_voltage = v.astype(np.float32).tolist()
+            msg.cell_temperature = t.astype(np.float32).tolist()
+            self.frames.append(msg)
+        self._k = 0
+        self._wall0_ns = time.time_ns()
+        self._mono0_ns = time.perf_counter_ns()
+
+    def _on_reply(self, msg: Vector3Stamped) -> None:
+        now = time.perf_counter_ns()
+        stamp = msg.header.stamp
+        key = stamp.sec * 1_000_000_000 + stamp.nanosec
+        sent = self.sent_ns.get(key)
+        if sent is not None and key not in self.latency_ns:
+            self.latency_ns[key] = now - sent
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == DIAGNOSTIC_NAME:
+                d = {kv.key: kv.value for kv in status.values}
+                if d.get('callback_mean_us', 'nan') != 'nan':
+                    self.callback_us.append((float(d['callback_mean_us']), float(d['callback_max_us'])))
+
+    def spin_until(self, cond: Callable[[], object], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not cond() and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(cond())
+
+    def publish_one(self) -> int:
+        msg = self.frames[self._k % len(self.frames)]
+        self._k += 1
+        t = time.perf_counter_ns()
+        stamp_ns = self._wall0_ns + (t - self._mono0_ns)  # strictly increasing, close to UTC
+        msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        self.sent_ns[stamp_ns] = time.perf_counter_ns()
+        self.pub.publish(msg)
+        return stamp_ns
+
+    def prime(self, timeout: float = 20.0) -> None:
+        """Wait for matching, then send frames every 50 ms until one is answered."""
+        if not self.spin_until(lambda: self.pub.get_subscription_count() > 0 and self.sub.get_publisher_count() > 0, timeout):
+            raise RuntimeError('the node under test did not come up (no matching within %.0f s)' % timeout)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            stamp = self.publish_one()
+            if self.spin_until(lambda: stamp in self.latency_ns, 0.05):
+                return
+        raise RuntimeError('the node under test never answered')
+
+    def run(self, rate_hz: float, duration_s: float, drain_s: float = 1.0) -> RunResult:
+        """Publish at ``rate_hz`` on an absolute schedule for ``duration_s``, then collect late replies."""
+        period_ns = int(1e9 / rate_hz)
+        n = max(1, int(round(rate_hz * duration_s)))
+        stamps = []
+        t_next = time.perf_counter_ns()
+        for _ in range(n):
+            while True:
+                wait_ns = t_next - time.perf_counter_ns()
+                if wait_ns <= 0:
+                    break
+                self.executor.spin_once(timeout_sec=wait_ns / 1e9)
+            stamps.append(self.publish_one())
+            t_next += period_ns
+        self.spin_until(lambda: all(s in self.latency_ns for s in stamps[-50:]), drain_s)
+        lat = [self.latency_ns[s] / 1e6 for s in stamps if s in self.latency_ns]
+        return RunResult(rate_hz=rate_hz, sent=n, received=len(lat), latency_ms=lat)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def start(module: str, log_dir: Path, params: Sequence[str] = ()) -> tuple[subprocess.Popen[bytes], Path]:
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO_ROOT), *filter(None, [env.get('PYTHONPATH')])])
+    log = log_dir / (module.rsplit('.', 1)[-1] + '.log')
+    f = open(log, 'wb')
+    node = module.rsplit('.', 1)[-1]
+    # node-qualified: a plain -p is a wildcard, which the node's own block in qsat.yaml overrides
+    overrides = [a for p in params for a in ('-p', f'{node}:{p}')]
+    proc = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(CONFIG), *overrides],
+                            env=env, cwd=str(REPO_ROOT), stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT)
+    f.close()
+    return proc, log
+
+
+def stop(proc: subprocess.Popen[bytes]) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def measure(client: Client, module: str, log_dir: Path, duration_s: float, rates: list[float], step_s: float,
+            params: Sequence[str] = ()) -> tuple[RunResult, list[RunResult], int]:
+    proc, log = start(module, log_dir, params)
+    try:
+        client.prime()
+        client.run(100.0, 1.0)  # warm-up, not reported
+        base = client.run(100.0, duration_s)
+        steps = [client.run(rate, step_s) for rate in rates]
+    finally:
+        code = stop(proc)
+    if code != 0:
+        print(f'{module} exited with {code}; log:\n{log.read_text(errors="replace")}', file=sys.stderr)
+    return base, steps, code
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--duration-s', type=float, default=10.0, help='length of the 100 Hz run [s]')
+    ap.add_argument('--rates', default='100,200,500,1000,2000', help='rate steps [Hz], comma separated')
+    ap.add_argument('--step-s', type=float, default=3.0, help='length of each rate step [s]')
+    ap.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90, help='ROS_DOMAIN_ID (0-101)')
+    ap.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='extra -p override for ipss_driver (repeatable), e.g. method:=eq10')
+    args = ap.parse_args()
+    rates = [float(r) for r in args.rates.split(',')]
+    _set_dds_env(args.domain_id)
+
+    client = Client()
+    cb: list[tuple[float, float]] = []
+    results: dict[str, tuple[RunResult, list[RunResult], int]] = {}
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, module in (('relay', 'ipss_ros.nodes.relay'), ('ipss_driver', 'ipss_ros.nodes.ipss_driver')):
+                n_cb = len(client.callback_us)
+                params = args.driver_param if name == 'ipss_driver' else []
+                results[name] = measure(client, module, Path(tmp), args.duration_s, rates, args.step_s, params)
+                if name == 'ipss_driver':
+                    cb = client.callback_us[n_cb:]
+    finally:
+        client.close()
+
+    print(f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; 100 Hz for {args.duration_s:g} s; '
+          f'rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
+          + (f'; driver overrides {args.driver_param}' if args.driver_param else ''))
+    print()
+    print(f'{"node":<12} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}')
+    for name, (base, steps, _) in results.items():
+        for r in [base, *steps]:
+            print(f'{name:<12} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
+                  f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}')
+    relay, driver = results['relay'][0], results['ipss_driver'][0]
+    print()
+    print(f'ratio driver/relay at 100 Hz: median {driver.pct(50) / relay.pct(50):.2f} x (target <= 1.2), '
+          f'p99 {driver.pct(99) / relay.pct(99):.2f} x')
+    for name, (_, steps, _) in results.items():
+        ok = [r.rate_hz for r in steps if r.delivered >= 0.99]
+        print(f'highest rate with >= 99 % delivered, {name}: ' + (f'{max(ok):.0f} Hz' if ok else f'none of {rates}'))
+    if cb:
+        means = [m for m, _ in cb]
+        print(f'ipss_driver callback (from /diagnostics, {len(cb)} periods): mean {sum(means) / len(means):.0f} us, '
+              f'max {max(x for _, x in cb):.0f} us')
+    print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, (_, _, c) in results.items()))
+    return 0 if all(c == 0 for _, _, c in results.values()) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

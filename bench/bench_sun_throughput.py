@@ -1,0 +1,125 @@
+"""Benchmark 2: batch throughput of the sun-vector estimator (eq. 10 and ML).
+
+For N = 1e4, 1e5, 1e6 samples (16 voltages + 16 temperatures each, 5 mV noise, the
+shipped ``config/qsat.yaml``) it times one ``estimate_batch`` call per method, best of
+``--repeats`` runs, and compares it with a baseline measured in the same run on the
+same batch: the plain matrix product ``V @ A`` of the N×16 voltages with a 16×3 matrix
+(the cheapest thing any linear sun estimator must do; no solve, no validity logic).
+It also times the per-sample path ``estimate`` (µs per call). Targets (issue 2, on this
+2-core machine): eq. 10 ≥ 1 M samples/s, ML ≥ 250 k samples/s, judged at the largest N.
+
+Other processes may run on the machine at the same time: every figure is the best of
+the repeats, and the load average before and after is printed.
+
+Run: ``.venv/bin/python bench/bench_sun_throughput.py [--sizes 1e4 1e5 1e6] [--repeats 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+import os
+from pathlib import Path
+import shlex
+import sys
+import time
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'test'))
+sys.path.insert(0, str(REPO))
+
+import truth  # noqa: E402  (test/truth.py: shared truth generator)
+from ipss_ros.core.sun_estimator import EstimatorConfig, estimate, estimate_batch  # noqa: E402
+
+#: Issue 2 targets [samples/s].
+TARGETS = {'eq10': 1_000_000.0, 'ml': 250_000.0}
+
+
+def command_line() -> str:
+    """This run's command line, the interpreter relative to the working directory when below it."""
+    exe = Path(sys.executable)
+    try:
+        exe = exe.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return shlex.join([str(exe), *sys.argv])
+
+
+def best_time_s(fn: Callable[[], object], repeats: int) -> float:
+    """Best wall time [s] of ``repeats`` calls of ``fn`` (perf_counter)."""
+    best = float('inf')
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--sizes', type=float, nargs='+', default=[1e4, 1e5, 1e6], help='batch sizes N')
+    ap.add_argument('--repeats', type=int, default=3, help='runs per figure; the best is reported')
+    ap.add_argument('--per-sample', type=int, default=2000, help='samples for the per-sample path timing')
+    ap.add_argument('--seed', type=int, default=7)
+    ap.add_argument('--config', type=Path, default=truth.CONFIG_PATH, help='params file (ipss_driver block)')
+    args = ap.parse_args(argv)
+
+    params = truth.driver_parameters(args.config)
+    cells = truth.cell_params(params)
+    configs = {
+        'eq10': truth.estimator_config(params, cells=cells, method='eq10', weighting='binary'),
+        'ml': truth.estimator_config(params, cells=cells, method='ml'),
+    }
+    sizes = [int(s) for s in args.sizes]
+    print('# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix product')
+    print(f'# command: {command_line()}')
+    print(f'# numpy {np.__version__}, {os.cpu_count()} CPUs; load average before: '
+          + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
+    print('# other processes run on this machine meanwhile: every figure is the best of '
+          f'{args.repeats} runs (wall clock, time.perf_counter)')
+    print(f'# data: 5 mV noise, random directions, temperatures -25..60 degC, seed {args.seed}; '
+          f'ML: {configs["ml"].iterations} Gauss-Newton iterations, estimate_irradiance={configs["ml"].estimate_irradiance}')
+    print()
+    header = (f'{"N":>9}  {"method":<8} {"best s":>9} {"samples/s":>12} {"baseline s":>11} '
+              f'{"baseline/s":>12} {"time ratio":>11}  target')
+    print(header)
+    print('-' * len(header))
+    rng = np.random.default_rng(args.seed)
+    a_mat = rng.normal(size=(cells.n_cells, 3))
+    verdict: dict[str, tuple[float, bool]] = {}
+    for n in sizes:
+        tr = truth.make_truth(cells, n=n, seed=args.seed, noise_v=0.005)
+        v, t = tr.voltage_v, tr.temp_c
+        base_s = best_time_s(lambda: v @ a_mat, args.repeats)
+        for name, config in configs.items():
+            run_s = best_time_s(lambda: estimate_batch(config, voltage_v=v, temp_c=t), args.repeats)
+            rate = n / run_s
+            passed = rate >= TARGETS[name]
+            if n == max(sizes):
+                verdict[name] = (rate, passed)
+            print(f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {base_s:11.5f} {n / base_s:12.0f} '
+                  f'{run_s / base_s:11.1f}  >= {TARGETS[name]:.0f}/s: {"PASS" if passed else "FAIL"}')
+        del tr, v, t
+    print()
+    print('# per-sample path: estimate() on one (16,) frame at a time')
+    tr = truth.make_truth(cells, n=args.per_sample, seed=args.seed + 1, noise_v=0.005)
+    print(f'{"method":<8} {"us/sample":>10} {"samples/s":>10}  {"batch us/sample (N=" + str(max(sizes)) + ")":>28}')
+    for name, config in configs.items():
+        def loop(config: EstimatorConfig = config) -> None:
+            for i in range(args.per_sample):
+                estimate(config, voltage_v=tr.voltage_v[i], temp_c=tr.temp_c[i])
+        per_s = best_time_s(loop, args.repeats) / args.per_sample
+        batch_us = 1e6 / verdict[name][0] if name in verdict else float('nan')
+        print(f'{name:<8} {1e6 * per_s:10.1f} {1 / per_s:10.0f}  {batch_us:28.3f}')
+    print()
+    print('# time ratio = estimate_batch time / baseline (V @ A) time on the same batch')
+    print('# load average after: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
+    for name, (rate, passed) in verdict.items():
+        print(f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> {"PASS" if passed else "FAIL"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,143 @@
+# Q-SAT IPSS stack parameters. One block per node; every key is a declared parameter
+# (a test checks that the keys here equal the node's declared parameters).
+# Sources: Zhang & Zhang, "Design and Verification of an Integrated Panoramic Sun Sensor
+# atop a Small Spherical Satellite", Sensors 2022, 22, 8130 (eq. N / Table N below).
+# Units are SI (REP-103): volt, ampere, ohm, radian where named *_rad; degrees only where
+# the key says *_deg; temperatures in degrees Celsius.
+
+/**:
+  ros__parameters:
+    # ---- IPSS cell model, shared by ipss_driver (nominal model) and truth_sim (the nominal
+    # ---- model its simulated hardware perturbs) ----
+    # Cell normals n_i in the body frame qsat_body, 16 x (x, y, z), cell order = ADC channel
+    # order. The paper says "evenly distributed"; we use the 16-point Thomson (minimum
+    # Coulomb energy) configuration, cell 0 on +Z_b, cell 1 in the +X_b/Z_b half-plane
+    # (regenerate: python -m ipss_ros.tools.make_layout). Coverage: see README.
+    cell_normals: [
+         0.000000000, -0.000000000,  1.000000000,   # cell  0
+         0.881306893, -0.000000000,  0.472544347,   # cell  1
+        -0.976294119,  0.216439657,  0.001915121,   # cell  2
+         0.624683665, -0.763234996, -0.165053504,   # cell  3
+        -0.559516002,  0.292776253, -0.775386297,   # cell  4
+        -0.275551860,  0.942020653, -0.191489587,   # cell  5
+         0.330286839,  0.721859982,  0.608135487,   # cell  6
+        -0.543352423,  0.578739974,  0.608135007,   # cell  7
+        -0.218306963, -0.975878270,  0.001916491,   # cell  8
+         0.255375816,  0.397138810, -0.881512313,   # cell  9
+         0.624684988,  0.763234017, -0.165053028,   # cell 10
+        -0.688385609, -0.437623736,  0.578455460,   # cell 11
+        -0.736665348, -0.509215713, -0.444998340,   # cell 12
+         0.304141149, -0.689914725,  0.656898648,   # cell 13
+         0.082630705, -0.504395722, -0.859509815,   # cell 14
+         0.894961987, -0.031945953, -0.444997189    # cell 15
+    ]
+    # Sense (payload) resistor R_p [ohm]; V = I * R_p (Fig. 3, Fig. 5: a 2-ohm precise resistor).
+    sense_resistance_ohm: 2.0
+    # I_max,T0: photocurrent at normal incidence and T0 [A]; median of 167..171 mA (Fig. 4).
+    i_max_t0_a: 0.169
+    # K of eq. 5 [A/degC]: I_max = I_max,T0 - K (T - T0); 0.53 mA/degC (Section 3.1).
+    temp_coeff_a_per_c: 0.00053
+    # T0 of eqs. 4-5, the calibration temperature [degC] (25 degC).
+    t0_c: 25.0
+    # Kelly slope a of eq. 4 [A/rad]. The paper gives no value; 0.014 A/rad is the
+    # least-squares fit of eq. 4 (theta_th = 55 deg) to the standard Kelly-cosine table
+    # of silicon cells (relative response 0.98 at 60, 0.94 at 70, 0.80 at 80, 0.50 at 85 deg);
+    # the current then reaches zero at about 87.3 deg (at T0).
+    kelly_a_a_per_rad: 0.014
+    # theta_th of eq. 4 [deg]: above it the response falls below the cosine law (55 deg).
+    kelly_threshold_deg: 55.0
+
+ipss_driver:
+  ros__parameters:
+    # Estimator: "ml" (constrained maximum likelihood on the full eq.-6 model, default),
+    # "eq8" (Kelly-inverted weighted least squares) or "eq10" (normalised-current WLS).
+    method: ml
+    # Weights for eq8/eq10: "binary" (eq. 9) or "sin2" (squared slope sin^2(theta)).
+    weighting: binary
+    # theta_d of eq. 9 [deg]: eq8/eq10 drop cells whose estimated incidence exceeds it (75 deg).
+    max_incidence_deg: 75.0
+    # Minimum current [A] for a cell to be used, and the eclipse test (no cell above it).
+    # The paper's albedo threshold: raise it to cull albedo-lit cells (e.g. 0.045 A = 26 %
+    # of I_max, the paper's 75-deg cut). 0.0125 A = 5 sigma of the 2.5 mA current noise keeps
+    # the informative large-incidence cells for the ML estimator.
+    min_current_a: 0.0125
+    # Cells excluded from every estimate (failed or shadowed), 0-based channel numbers.
+    disabled_cells: []
+    # Moving average over this many consecutive frames (1 = off). The ADC already averages
+    # 5 consecutive samples on board (Section 3.1), so the driver default is 1.
+    averaging_window: 1
+    # 1-sigma voltage error of one frame [V] (5 mV, Table 2): ML noise model and uncertainty.
+    voltage_noise_v: 0.005
+    # Estimate a common irradiance scale (season +-3.4 %, I_max calibration) jointly (ML).
+    estimate_irradiance: true
+    # ML fault detection: the post-fit residuals are chi-square tested (false-alarm 1e-6)
+    # with the per-cell variance sigma_I^2 + model_error_a^2; model_error_a [A] = 0.003 is the
+    # root-sum-square of Table 2's calibration errors (I_max 2 mA, K 10 %, R_p 0.5 %). A failing
+    # fit drops its worst cell, at most max_excluded_cells times, then reports "inconsistent".
+    model_error_a: 0.003
+    max_excluded_cells: 2
+    # Smallest accepted lambda_min/lambda_max of the used normals' scatter matrix: rejects
+    # coplanar or clustered cell sets.
+    min_conditioning: 0.02
+    # Input screening: voltages below min_voltage_v [V] are not noise around 0 V; above
+    # max_voltage_v [V] the cell has left its constant-current region (Fig. 4, 0.45 V), so the
+    # reading is a saturated or corrupt ADC word. Thermistor readings outside
+    # [min_temp_c, max_temp_c] [degC] are impossible on orbit.
+    min_voltage_v: -0.02
+    max_voltage_v: 0.5
+    min_temp_c: -80.0
+    max_temp_c: 125.0
+    # frame_id of the published sun vector (the body frame).
+    frame_id: qsat_body
+    # Period of /diagnostics [s].
+    diagnostics_period_s: 1.0
+
+truth_sim:
+  ros__parameters:
+    # Scenario name in scenarios_file (config/scenarios.yaml): equinox_ltdn18, equinox_ltdn12,
+    # solstice_ltdn18, solstice_ltdn12 (Table 4) or changsha_pass_20210325 (Figs. 18-19).
+    scenario: changsha_pass_20210325
+    # Scenarios YAML file; empty = config/scenarios.yaml of this package.
+    scenarios_file: ""
+    # Random seed of the hardware errors, noise, cloud field and initial attitude.
+    seed: 1
+    # Simulated seconds per wall-clock second: 1 = real time, 0 = as fast as possible. With
+    # a factor above 1 the downstream nodes must run with use_sim_time:=true (/clock).
+    real_time_factor: 1.0
+    # Simulated duration [s]; 0 = the scenario's own duration.
+    duration_s: 0.0
+    # Attitude of the truth: empty = the scenario's; controlled (rigid body, wheel, gravity
+    # gradient, magnetorquer control), lvlh (ideal Earth pointing), inertial or tumble.
+    attitude_mode: ""
+    # Earth albedo on the cells (Bhanderi / Basilisk method over a reflectivity grid).
+    albedo: true
+    # TOMS mean reflectivity map (.dat, 288 x 180, percent) and its standard-deviation map;
+    # empty albedo_map_file = the built-in zonal (latitude-band) model of the TOMS mean.
+    albedo_map_file: ""
+    albedo_std_file: ""
+    # Day-to-day cloud variability: a seeded, spatially correlated field scaled by the std map.
+    cloud_variability: false
+    # Table 2 manufacturing and calibration errors on the simulated cells (I_max spread
+    # 167-171 mA, 0.5 deg installation, 0.5 % R_p, 10 % K); false = perfect hardware.
+    hardware_errors: true
+    # Per-cell fault modes, 16 entries (nominal, off, stuck_current, stuck_max, stuck_random,
+    # random); [] = no faults.
+    cell_faults: []
+    # ADC: 1-sigma error of an averaged frame [V] (5 mV, Table 2), reference voltage [V],
+    # resolution [bit] (two 12-bit converters) and conversions averaged per frame (5).
+    adc_frame_noise_v: 0.005
+    adc_reference_voltage_v: 2.5
+    adc_bits: 12
+    adc_samples_per_frame: 5
+    # 1-sigma thermistor error [degC] (Table 2 bounds the temperature error by 3 degC).
+    thermistor_noise_c: 1.0
+    # 1-sigma magnetometer noise per axis [T] (250 nT, Table 3).
+    magnetometer_noise_t: 2.5e-7
+    # 1-sigma GNSS noise per axis: position [m] and velocity [m/s].
+    gnss_position_noise_m: 5.0
+    gnss_velocity_noise_m_s: 0.05
+    # Frame ids: the body frame and the inertial frame (Earth-centred, GCRS axes).
+    body_frame_id: qsat_body
+    inertial_frame_id: eci
+    # Shut the node down (exit 0) after the last epoch of the scenario.
+    exit_when_done: true

@@ -1,0 +1,165 @@
+"""Screening of raw IPSS ADC frames before estimation (numpy only).
+
+A frame is one sample of the 16 sense voltages [V] and 16 thermistor temperatures
+[°C]. Problems are split in two kinds:
+
+* **frame errors** make the whole frame unusable (wrong array lengths, a missing
+  temperature array, a zero, duplicate or out-of-order stamp): :class:`InputError`
+  with a reason from :data:`FRAME_REASONS`;
+* **cell errors** make one channel unusable (NaN/Inf, a voltage more negative than
+  noise allows, a voltage no cell can produce — saturated or corrupt ADC words —,
+  a NaN or impossible temperature): the channel is masked out, counted under a
+  reason from :data:`CELL_REASONS`, and the estimate goes on with the other cells.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ConfigError, InputError
+
+FloatArray = NDArray[np.float64]
+
+FRAME_REASONS = (
+    "bad_voltage_length",
+    "bad_temperature_length",
+    "zero_stamp",
+    "duplicate_stamp",
+    "out_of_order_stamp",
+)
+CELL_OK = 0
+CELL_REASONS = (
+    "ok",
+    "nonfinite_voltage",
+    "negative_voltage",
+    "voltage_out_of_range",
+    "nonfinite_temperature",
+    "temperature_out_of_range",
+)
+
+
+@dataclass(frozen=True)
+class FrameLimits:
+    """Physical limits of a raw reading.
+
+    :param n_cells: number of channels.
+    :param min_voltage_v: most negative voltage still taken as noise around 0 V.
+    :param max_voltage_v: highest voltage a cell can produce across R_p; above the
+        constant-current region (Fig. 4: ≈ 0.45 V) a reading is not a photocurrent.
+    :param min_temp_c: lowest plausible thermistor reading [°C].
+    :param max_temp_c: highest plausible thermistor reading [°C].
+    """
+
+    n_cells: int = 16
+    min_voltage_v: float = -0.02
+    max_voltage_v: float = 0.5
+    min_temp_c: float = -80.0
+    max_temp_c: float = 125.0
+
+    def __post_init__(self) -> None:
+        if self.n_cells < 3:
+            raise ConfigError("n_cells", "must be >= 3")
+        if not self.min_voltage_v <= 0.0 < self.max_voltage_v:
+            raise ConfigError("max_voltage_v", f"need min_voltage_v <= 0 < max_voltage_v, got {self.min_voltage_v}, {self.max_voltage_v}")
+        if not self.min_temp_c < self.max_temp_c:
+            raise ConfigError("max_temp_c", "must be above min_temp_c")
+
+
+def check_lengths(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths."""
+    v = np.asarray(voltage_v, dtype=float).reshape(-1)
+    t = np.asarray(temp_c, dtype=float).reshape(-1)
+    if v.shape[0] != limits.n_cells:
+        raise InputError("bad_voltage_length", f"expected {limits.n_cells} cell voltages, got {v.shape[0]}")
+    if t.shape[0] != limits.n_cells:
+        raise InputError("bad_temperature_length", f"expected {limits.n_cells} cell temperatures, got {t.shape[0]}")
+    return v, t
+
+
+def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> NDArray[np.int8]:
+    """Per-channel codes into :data:`CELL_REASONS` (0 = usable), for one frame or ``(N, n)`` frames."""
+    v = np.asarray(voltage_v, dtype=float)
+    t = np.asarray(temp_c, dtype=float)
+    code = np.zeros(v.shape, dtype=np.int8)
+    with np.errstate(invalid="ignore"):
+        code[~((t >= limits.min_temp_c) & (t <= limits.max_temp_c))] = 5
+        code[~np.isfinite(t)] = 4
+        code[v > limits.max_voltage_v] = 3
+        code[v < limits.min_voltage_v] = 2
+        code[~np.isfinite(v)] = 1
+    return code
+
+
+class StampGate:
+    """Accepts strictly increasing, non-zero stamps [ns]; raises :class:`InputError` otherwise."""
+
+    def __init__(self) -> None:
+        self.last_ns: int | None = None
+
+    def check(self, stamp_ns: int) -> None:
+        """Raise if ``stamp_ns`` may not follow the last accepted stamp (does not accept it)."""
+        if stamp_ns <= 0:
+            raise InputError("zero_stamp", "header.stamp is zero or negative")
+        if self.last_ns is not None:
+            if stamp_ns == self.last_ns:
+                raise InputError("duplicate_stamp", f"stamp {stamp_ns} ns repeats the previous sample")
+            if stamp_ns < self.last_ns:
+                raise InputError("out_of_order_stamp", f"stamp {stamp_ns} ns is {(self.last_ns - stamp_ns) / 1e9:.6f} s older than the previous sample")
+
+    def accept(self, stamp_ns: int) -> None:
+        """Record ``stamp_ns`` as the last accepted stamp."""
+        self.last_ns = stamp_ns
+
+
+class FrameAverager:
+    """Moving average of the last ``window`` accepted frames (the paper averages 5 samples).
+
+    A channel is usable in the average only if it was usable in every frame of the
+    window (unusable entries are excluded from the mean, not zero-filled). The result
+    belongs to the newest frame's stamp; the window lags by ``(window − 1) / 2`` samples.
+    """
+
+    def __init__(self, window: int) -> None:
+        if window < 1:
+            raise ConfigError("averaging_window", f"must be >= 1, got {window}")
+        self.window = window
+        self._frames: deque[tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = deque(maxlen=window)
+
+    def push(self, voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Add a frame (copied); return the averaged (voltage, temperature, usable)."""
+        self._frames.append((np.array(voltage_v, dtype=float), np.array(temp_c, dtype=float), np.array(usable, dtype=bool)))
+        if self.window == 1:
+            return voltage_v, temp_c, usable
+        v = np.stack([f[0] for f in self._frames])
+        t = np.stack([f[1] for f in self._frames])
+        u = np.stack([f[2] for f in self._frames])
+        return average_frames(v, t, u)
+
+    def reset(self) -> None:
+        """Forget the window (e.g. after a gap or a time jump)."""
+        self._frames.clear()
+
+
+def average_frames(voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Mean over axis 0 of a window of frames; a channel is usable only if usable in all of them."""
+    ok = np.all(usable, axis=0)
+    v = np.where(usable, voltage_v, 0.0).sum(axis=0) / voltage_v.shape[0]
+    t = np.where(usable, temp_c, 0.0).sum(axis=0) / temp_c.shape[0]
+    return np.where(ok, v, np.nan), np.where(ok, t, np.nan), ok
+
+
+def moving_average_batch(voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_], window: int) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Trailing moving average over ``(N, n)`` frames, identical to feeding :class:`FrameAverager` one by one."""
+    if window == 1:
+        return voltage_v, temp_c, usable
+    out_v = np.empty_like(voltage_v)
+    out_t = np.empty_like(temp_c)
+    out_u = np.empty_like(usable)
+    for i in range(voltage_v.shape[0]):
+        lo = max(0, i - window + 1)
+        out_v[i], out_t[i], out_u[i] = average_frames(voltage_v[lo : i + 1], temp_c[lo : i + 1], usable[lo : i + 1])
+    return out_v, out_t, out_u

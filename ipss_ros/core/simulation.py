@@ -1,0 +1,399 @@
+"""The simulated Q-SAT: orbit, sun, albedo, field, attitude, thermal and ADC in one loop (numpy only).
+
+Truth and measurements are kept apart: every :class:`SimStep` carries the true
+state (``*_true`` / ``truth``-side fields) and, separately, what the sensors report
+(``voltage_v``, ``temp_meas_c``, ``mag_meas_b_t``, ``gnss_*``). The IPSS hardware uses
+the *true* (perturbed) cells of :func:`ipss_sensor.realise_cells`; estimators get only
+the nominal parameters from their own configuration.
+
+Time-dependent geometry (orbit, Sun, Earth orientation, eclipse, IGRF) is computed
+in vectorised blocks of :data:`BLOCK_STEPS` epochs ahead of the loop, since the
+libraries are fast per batch and slow per call.
+
+Attitude modes: ``controlled`` (rigid body with wheel, gravity gradient, a residual
+dipole and the magnetorquer controller of :mod:`control`, which — a simplification —
+is fed the true attitude and field, so the truth attitude behaves like Fig. 19),
+``lvlh`` (ideal Earth pointing), ``inertial`` (fixed in the inertial frame) and
+``tumble`` (torque-free with the wheel).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from . import ephemeris
+from .albedo import AlbedoModel, ReflectivityMap, fallback_map, load_toms_map, with_cloud_variability
+from .cell_model import CellParams, relative_response
+from .control import MagneticControlConfig, magnetic_control, qsat_controller_config
+from .dynamics import AttitudeState, SpacecraftInertia, environment_torque_fn, ideal_lvlh_attitude, propagate, qsat_inertia
+from .errors import ConfigError, InputError
+from .frames import normalize, quat_multiply, quat_to_dcm, rotvec_to_quat
+from .ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
+from .magfield import MagnetometerModel, field_i_t
+from .orbit import QSAT_SEMI_MAJOR_AXIS_M, Orbit, OrbitElements, sun_synchronous_elements
+
+FloatArray = NDArray[np.float64]
+
+BLOCK_STEPS = 600
+ATTITUDE_MODES = ("controlled", "lvlh", "inertial", "tumble")
+#: Solar illuminance at 1 AU [lx] (for the ``sensor_msgs/Illuminance`` truth topic).
+SOLAR_ILLUMINANCE_LX = 128_000.0
+
+
+_UNIX_EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
+
+
+def utc_to_ns(text: str) -> int:
+    """``'2021-03-25T03:04:45Z'`` → UNIX-epoch nanoseconds (UTC), exact to the microsecond."""
+    try:
+        t = dt.datetime.fromisoformat(str(text).replace("Z", "+00:00"))
+    except ValueError as exc:
+        raise ConfigError("epoch_utc", f"not an ISO-8601 UTC time: {text!r} ({exc})") from None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=dt.timezone.utc)
+    d = t - _UNIX_EPOCH
+    return ((d.days * 86_400 + d.seconds) * 1_000_000 + d.microseconds) * 1000
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One named simulation case (an entry of ``config/scenarios.yaml``).
+
+    :param pass_latitude_deg: if given, the orbit phase is chosen so that the satellite
+        crosses this geodetic latitude (descending) at ``pass_utc``.
+    :param semi_major_axis_m: orbit size (Table 1: 6871 km).
+    :param inclination_deg: None = the J2 sun-synchronous inclination for that size.
+    """
+
+    name: str
+    epoch_utc: str
+    duration_s: float
+    ltdn_hours: float
+    attitude_mode: str = "controlled"
+    step_s: float = 1.0
+    initial_error_deg: float = 3.0
+    tumble_rate_deg_s: float = 2.0
+    pass_utc: str | None = None
+    pass_latitude_deg: float | None = None
+    semi_major_axis_m: float = QSAT_SEMI_MAJOR_AXIS_M
+    inclination_deg: float | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.attitude_mode not in ATTITUDE_MODES:
+            raise ConfigError("attitude_mode", f"scenario {self.name!r}: must be one of {ATTITUDE_MODES}, got {self.attitude_mode!r}")
+        if not self.duration_s > 0.0:
+            raise ConfigError("duration_s", f"scenario {self.name!r}: must be > 0")
+        if not 0.0 < self.step_s <= 60.0:
+            raise ConfigError("step_s", f"scenario {self.name!r}: must be in (0, 60] s")
+        utc_to_ns(self.epoch_utc)
+
+    @property
+    def epoch_ns(self) -> int:
+        """Start of the simulation [ns, UTC]."""
+        return utc_to_ns(self.epoch_utc)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of epochs (both ends included)."""
+        return int(round(self.duration_s / self.step_s)) + 1
+
+
+def load_scenarios(path: str | Path) -> dict[str, Scenario]:
+    """Read a scenarios YAML file (mapping of name → fields)."""
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError("scenarios_file", f"cannot read {p}: {exc}") from None
+    if not isinstance(data, dict) or not data:
+        raise ConfigError("scenarios_file", f"{p}: expected a mapping of scenario names")
+    out = {}
+    for name, fields in data.items():
+        if not isinstance(fields, dict):
+            raise ConfigError("scenarios_file", f"{p}: scenario {name!r} must be a mapping")
+        try:
+            out[str(name)] = Scenario(name=str(name), **fields)
+        except TypeError as exc:
+            raise ConfigError("scenarios_file", f"{p}: scenario {name!r}: {exc}") from None
+    return out
+
+
+def default_scenarios_path() -> Path:
+    """``config/scenarios.yaml`` next to the package (source tree) or in its share directory."""
+    parents = Path(__file__).resolve().parents
+    candidates = [parents[2] / "config" / "scenarios.yaml"]  # source tree / editable install
+    if len(parents) > 5:  # <prefix>/lib/pythonX.Y/site-packages/ipss_ros/core: colcon or pip install
+        candidates.append(parents[5] / "share" / "ipss_ros" / "config" / "scenarios.yaml")
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ConfigError("scenarios_file", "config/scenarios.yaml not found next to the package; set scenarios_file")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulation run (scenario + models + seed)."""
+
+    scenario: Scenario
+    cells: CellParams
+    seed: int = 1
+    hardware_errors: HardwareErrors = field(default_factory=HardwareErrors)
+    adc: AdcModel = field(default_factory=AdcModel)
+    thermal: ThermalModel = field(default_factory=ThermalModel)
+    magnetometer: MagnetometerModel = field(default_factory=MagnetometerModel)
+    albedo: bool = True
+    albedo_map_file: str = ""
+    albedo_std_file: str = ""
+    cloud_variability: bool = False
+    cell_faults: tuple[str, ...] = ()
+    inertia: SpacecraftInertia = field(default_factory=qsat_inertia)
+    controller: MagneticControlConfig = field(default_factory=qsat_controller_config)
+    residual_dipole_am2: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    gnss_position_noise_m: float = 5.0
+    gnss_velocity_noise_m_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.seed < 2**63:
+            raise ConfigError("seed", f"must be a non-negative integer, got {self.seed}")
+        if self.cell_faults and len(self.cell_faults) != self.cells.n_cells:
+            raise ConfigError("cell_faults", f"expected {self.cells.n_cells} modes, got {len(self.cell_faults)}")
+        for key in ("gnss_position_noise_m", "gnss_velocity_noise_m_s"):
+            if not getattr(self, key) >= 0.0:
+                raise ConfigError(key, "must be >= 0")
+        for key in ("albedo_map_file", "albedo_std_file"):
+            path = getattr(self, key)
+            if path and not Path(path).is_file():
+                raise ConfigError(key, f"map file not found: {path}")
+
+
+@dataclass(frozen=True)
+class SimStep:
+    """One epoch of the simulation: truth, then measurements."""
+
+    stamp_ns: int
+    # truth
+    q_ib: FloatArray
+    omega_b_rad_s: FloatArray
+    r_i_m: FloatArray
+    v_i_m_s: FloatArray
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    sun_i: FloatArray
+    sun_b: FloatArray
+    sun_visible_fraction: float
+    irradiance_ratio: float
+    mag_i_t: FloatArray
+    mag_b_t: FloatArray
+    albedo_cell_ratio: FloatArray
+    albedo_total_ratio: float
+    current_true_a: FloatArray
+    albedo_current_a: FloatArray
+    temp_true_c: FloatArray
+    dipole_b_am2: FloatArray
+    # measurements
+    voltage_v: FloatArray
+    temp_meas_c: FloatArray
+    mag_meas_b_t: FloatArray
+    gnss_r_i_m: FloatArray
+    gnss_v_i_m_s: FloatArray
+
+
+def _phase_to_latitude(elements: OrbitElements, *, pass_ns: int, lat_rad: float) -> OrbitElements:
+    """Shift the mean anomaly so that the satellite crosses ``lat_rad`` descending at ``pass_ns``."""
+    orbit = Orbit(elements)
+    period = orbit.period_s
+    t = pass_ns + np.arange(-period, period, 5.0) * 1e9
+    st = orbit.propagate(t.astype(np.int64))
+    lat = st.lat_rad
+    cross = np.flatnonzero((lat[:-1] >= lat_rad) & (lat[1:] < lat_rad))
+    if cross.size == 0:
+        raise ConfigError("pass_latitude_deg", f"the orbit never descends through {np.degrees(lat_rad):.2f} deg")
+    k = cross[np.argmin(np.abs(t[cross] - pass_ns))]
+    frac = (lat[k] - lat_rad) / (lat[k] - lat[k + 1])
+    t_cross = t[k] + frac * (t[k + 1] - t[k])
+    shift = (t_cross - pass_ns) / 1e9 * orbit.orbit_rate_rad_s
+    return OrbitElements(
+        epoch_ns=elements.epoch_ns,
+        semi_major_axis_m=elements.semi_major_axis_m,
+        eccentricity=elements.eccentricity,
+        inclination_rad=elements.inclination_rad,
+        raan_rad=elements.raan_rad,
+        arg_perigee_rad=elements.arg_perigee_rad,
+        mean_anomaly_rad=(elements.mean_anomaly_rad + shift) % (2 * np.pi),
+    )
+
+
+class Simulator:
+    """Iterates the simulation of one :class:`SimConfig`; reproducible for a given seed."""
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        sc = cfg.scenario
+        self.rng = np.random.default_rng(cfg.seed)
+        self.true_cells = realise_cells(cfg.cells, cfg.hardware_errors, self.rng)
+        self.faults = CellFaults(list(cfg.cell_faults)) if cfg.cell_faults else CellFaults.nominal(cfg.cells.n_cells)
+        elements = sun_synchronous_elements(
+            epoch_ns=sc.epoch_ns,
+            ltdn_hours=sc.ltdn_hours,
+            semi_major_axis_m=sc.semi_major_axis_m,
+            inclination_rad=None if sc.inclination_deg is None else float(np.radians(sc.inclination_deg)),
+        )
+        if sc.pass_latitude_deg is not None:
+            elements = _phase_to_latitude(elements, pass_ns=utc_to_ns(sc.pass_utc or sc.epoch_utc), lat_rad=float(np.radians(sc.pass_latitude_deg)))
+        self.orbit = Orbit(elements)
+        self.albedo_model: AlbedoModel | None = None
+        if cfg.albedo:
+            refl: ReflectivityMap = load_toms_map(cfg.albedo_map_file, cfg.albedo_std_file or None) if cfg.albedo_map_file else fallback_map()
+            if cfg.cloud_variability:
+                if refl.std is None:
+                    raise ConfigError("cloud_variability", "needs albedo_std_file (the TOMS standard-deviation map)")
+                refl = with_cloud_variability(refl, self.rng)
+            self.albedo_model = AlbedoModel(refl)
+        self.stamps_ns = sc.epoch_ns + np.round(np.arange(sc.n_steps) * sc.step_s * 1e9).astype(np.int64)
+        self._block: dict[str, FloatArray] = {}
+        self._block_start = -1
+        self._residual_dipole = np.asarray(cfg.residual_dipole_am2, dtype=float)
+        self._state: AttitudeState | None = None
+        self._temp_c: FloatArray | None = None
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.size)
+
+    # -- geometry, vectorised per block ----------------------------------------------------
+
+    def _geometry(self, k: int) -> dict[str, FloatArray]:
+        start = (k // BLOCK_STEPS) * BLOCK_STEPS
+        if start != self._block_start:
+            st = self.stamps_ns[start : start + BLOCK_STEPS]
+            orb = self.orbit.propagate(st)
+            table = ephemeris.ephemeris_table(st)
+            sun_i = ephemeris.sun_direction_from_sat_i(st, orb.r_i_m, sun_i_m=table.sun_i_m)
+            self._block = {
+                "r_i_m": orb.r_i_m,
+                "v_i_m_s": orb.v_i_m_s,
+                "r_e_m": orb.r_e_m,
+                "lat_rad": orb.lat_rad,
+                "lon_rad": orb.lon_rad,
+                "alt_m": orb.alt_m,
+                "dcm_ei": orb.dcm_ei,
+                "sun_i": sun_i,
+                "sun_earth_e": np.einsum("nij,nj->ni", orb.dcm_ei, normalize(table.sun_i_m)),
+                "visible": ephemeris.eclipse_fraction(st, orb.r_i_m, sun_i_m=table.sun_i_m, dcm_ei=orb.dcm_ei),
+                "irradiance": ephemeris.solar_irradiance_ratio(st, r_i_m=orb.r_i_m, sun_i_m=table.sun_i_m),
+                "mag_i_t": field_i_t(orb.r_i_m, st, dcm_ei=orb.dcm_ei),
+            }
+            self._block_start = start
+        return {key: value[k - start] for key, value in self._block.items()}
+
+    # -- attitude ----------------------------------------------------------------------------
+
+    def _initial_state(self, g: dict[str, FloatArray]) -> AttitudeState:
+        sc = self.cfg.scenario
+        q_lvlh, w_lvlh = ideal_lvlh_attitude(g["r_i_m"], g["v_i_m_s"])
+        tilt = normalize(self.rng.normal(size=3)) * np.radians(sc.initial_error_deg)
+        q0 = quat_multiply(q_lvlh, rotvec_to_quat(tilt))
+        if sc.attitude_mode == "tumble":
+            return AttitudeState(q_ib=q0, omega_b_rad_s=normalize(self.rng.normal(size=3)) * np.radians(sc.tumble_rate_deg_s))
+        if sc.attitude_mode == "inertial":
+            return AttitudeState(q_ib=q0, omega_b_rad_s=np.zeros(3))
+        return AttitudeState(q_ib=q0, omega_b_rad_s=w_lvlh)
+
+    def _advance_attitude(self, g: dict[str, FloatArray], dt_s: float) -> FloatArray:
+        """Move ``self._state`` from the previous epoch to this one; returns the dipole used."""
+        mode = self.cfg.scenario.attitude_mode
+        assert self._state is not None
+        if mode == "lvlh":
+            q, w = ideal_lvlh_attitude(g["r_i_m"], g["v_i_m_s"])
+            self._state = AttitudeState(q_ib=q, omega_b_rad_s=w)
+            return np.zeros(3)
+        if mode == "inertial":
+            return np.zeros(3)
+        inertia = self.cfg.inertia
+        dipole = np.zeros(3)
+        if mode == "controlled":
+            mag_b = quat_to_dcm(self._state.q_ib).T @ g["mag_i_t"]
+            try:
+                dipole = magnetic_control(
+                    q_ib=self._state.q_ib, omega_b_rad_s=self._state.omega_b_rad_s, r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"], mag_b_t=mag_b, config=self.cfg.controller
+                ).dipole_b_am2
+            except InputError:
+                dipole = np.zeros(3)  # weak field: no command this period
+            torque = environment_torque_fn(inertia=inertia, r_i_m=g["r_i_m"], mag_i_t=g["mag_i_t"], dipole_b_am2=dipole + self._residual_dipole)
+        else:
+            torque = np.zeros(3)
+        self._state = propagate(self._state, torque, dt_s=dt_s, inertia=inertia, substeps=max(1, int(np.ceil(dt_s / 0.5))))
+        return dipole
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def step(self, k: int) -> SimStep:
+        """Epoch ``k`` (call with k = 0, 1, 2, … in order)."""
+        g = self._geometry(k)
+        if k == 0 or self._state is None:
+            self._state = self._initial_state(g)
+            dipole = np.zeros(3)
+        else:
+            dipole = self._advance_attitude(g, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
+        state = self._state
+        dcm_bi = quat_to_dcm(state.q_ib).T
+        sun_b = dcm_bi @ g["sun_i"]
+        mag_b = dcm_bi @ g["mag_i_t"]
+        cells = self.true_cells
+        irr = float(g["irradiance"])
+        direct = irr * float(g["visible"])
+        first = self._temp_c is None
+        temp = self.cfg.thermal.initial_c(cells.n_cells) if self._temp_c is None else self._temp_c
+        if self.albedo_model is not None:
+            normals_e = (g["dcm_ei"] @ dcm_bi.T @ cells.normals_b.T).T
+            alb = self.albedo_model.irradiance(
+                r_sat_e_m=g["r_e_m"], sun_dir_e=g["sun_earth_e"], normals_e=normals_e, response=lambda c: relative_response(cells, c.T, temp).T, sun_distance_ratio_sq=irr
+            )
+            albedo_ratio, albedo_total = alb.cell_ratio[0], float(alb.total_ratio[0])
+        else:
+            albedo_ratio, albedo_total = np.zeros(cells.n_cells), 0.0
+        absorbed = direct * np.maximum(cells.normals_b @ sun_b, 0.0) + albedo_ratio
+        if not first:
+            temp = self.cfg.thermal.step(temp, absorbed, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
+        self._temp_c = temp
+        current, albedo_current = cell_currents_a(cells, sun_b=sun_b, temp_c=temp, irradiance_ratio=direct, albedo_cell_ratio=albedo_ratio)
+        voltage, temp_meas, _ = sense(cells, self.cfg.adc, self.faults, current_a=current, temp_c=temp, rng=self.rng)
+        return SimStep(
+            stamp_ns=int(self.stamps_ns[k]),
+            q_ib=state.q_ib,
+            omega_b_rad_s=state.omega_b_rad_s,
+            r_i_m=g["r_i_m"],
+            v_i_m_s=g["v_i_m_s"],
+            lat_rad=float(g["lat_rad"]),
+            lon_rad=float(g["lon_rad"]),
+            alt_m=float(g["alt_m"]),
+            sun_i=g["sun_i"],
+            sun_b=sun_b,
+            sun_visible_fraction=float(g["visible"]),
+            irradiance_ratio=direct,
+            mag_i_t=g["mag_i_t"],
+            mag_b_t=mag_b,
+            albedo_cell_ratio=albedo_ratio,
+            albedo_total_ratio=albedo_total,
+            current_true_a=current,
+            albedo_current_a=albedo_current,
+            temp_true_c=temp,
+            dipole_b_am2=dipole,
+            voltage_v=voltage,
+            temp_meas_c=temp_meas,
+            mag_meas_b_t=self.cfg.magnetometer.measure(mag_b, self.rng),
+            gnss_r_i_m=g["r_i_m"] + self.rng.normal(scale=self.cfg.gnss_position_noise_m, size=3),
+            gnss_v_i_m_s=g["v_i_m_s"] + self.rng.normal(scale=self.cfg.gnss_velocity_noise_m_s, size=3),
+        )
+
+    def __iter__(self) -> Iterator[SimStep]:
+        for k in range(len(self)):
+            yield self.step(k)

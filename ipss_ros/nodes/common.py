@@ -1,0 +1,207 @@
+"""rclpy utilities shared by every ``ipss_ros`` node.
+
+* stamps: :func:`stamp_to_ns` / :func:`ns_to_stamp` (``builtin_interfaces/Time`` ↔ integer ns);
+* parameters: :class:`ParamSpec` rows and :func:`declare_parameter_table`, so each node keeps
+  ONE table of (name, default or type, description with unit, range, read_only) and rclpy
+  enforces the ranges itself;
+* QoS: :func:`sensor_input_qos` (a best-effort subscription matches reliable *and*
+  best-effort publishers) and :data:`OUTPUT_QOS_DEPTH`;
+* diagnostics: :func:`diagnostic_status` builds a ``diagnostic_msgs/DiagnosticStatus``;
+* :func:`run`: the Jazzy ``main()`` (spin; ``KeyboardInterrupt`` / ``ExternalShutdownException``
+  → exit 0; ``destroy_node`` + ``try_shutdown``), so SIGINT and SIGTERM exit 0 and a bad
+  configuration exits with :data:`EXIT_CONFIG_ERROR` after one fatal log line naming the key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+import math
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ipss_ros.core.errors import ConfigError
+
+NS_PER_S = 1_000_000_000
+
+#: Exit code of a node that refused to start because of its configuration.
+EXIT_CONFIG_ERROR = 2
+
+#: Queue depth of the nodes' output publishers (reliable, KEEP_LAST).
+OUTPUT_QOS_DEPTH = 10
+
+
+# --- stamps ----------------------------------------------------------------------------------
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` → integer nanoseconds since the epoch."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    """Integer nanoseconds since the epoch → ``builtin_interfaces/Time`` (floor division, so
+    negative stamps keep ``0 <= nanosec < 1e9``)."""
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One row of a node's parameter table.
+
+    :param name: parameter name.
+    :param default: default value, or a :class:`rclpy.parameter.Parameter.Type` for a
+        parameter without default (it stays NOT_SET unless the YAML / ``-p`` sets it; a YAML
+        ``[]`` also leaves an array parameter NOT_SET).
+    :param description: meaning and unit, e.g. ``'sense resistor R_p [ohm]'``.
+    :param value_range: ``(from, to)`` inclusive bounds for a DOUBLE or INTEGER parameter
+        (rclpy rejects values outside them before any callback runs), or ``None``.
+    :param read_only: ``True`` for structural parameters (rclpy rejects runtime changes).
+    :param constraints: free text for ``additional_constraints`` (e.g. allowed strings).
+    """
+
+    name: str
+    default: Any
+    description: str
+    value_range: tuple[float, float] | None = None
+    read_only: bool = False
+    constraints: str = ''
+
+    @property
+    def type(self) -> Parameter.Type:
+        """The parameter's static type (from ``default``)."""
+        if isinstance(self.default, Parameter.Type):
+            return self.default
+        return Parameter.Type.from_parameter_value(self.default)
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ``ParameterDescriptor`` rclpy enforces (range for DOUBLE / INTEGER only)."""
+        desc = ParameterDescriptor(
+            name=self.name,
+            type=self.type.value,
+            description=self.description,
+            additional_constraints=self.constraints,
+            read_only=self.read_only,
+        )
+        if self.value_range is not None:
+            lo, hi = self.value_range
+            if self.type is Parameter.Type.DOUBLE:
+                desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+            elif self.type is Parameter.Type.INTEGER:
+                desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+            else:
+                raise TypeError(f'{self.name}: a range needs a DOUBLE or INTEGER parameter, not {self.type.name}')
+        return desc
+
+
+def declare_parameter_table(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
+    """Declare every row of ``table`` on ``node`` and return ``{name: value}``.
+
+    Values come from the parameter overrides (``--params-file``, ``-p``) or the row's
+    default. A parameter declared by type and left unset has the value ``None``.
+
+    :raises rclpy.exceptions.ParameterException: a value has the wrong type or is out of
+        its range (rclpy's own check); :func:`run` turns it into a fatal log line.
+    """
+    values: dict[str, Any] = {}
+    for spec in table:
+        node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        try:
+            values[spec.name] = node.get_parameter(spec.name).value
+        except ParameterUninitializedException:
+            values[spec.name] = None
+    return values
+
+
+# --- QoS -------------------------------------------------------------------------------------
+
+
+def sensor_input_qos(depth: int = 50) -> QoSProfile:
+    """Subscription QoS for sensor input: BEST_EFFORT, KEEP_LAST ``depth``, VOLATILE.
+
+    A best-effort reader matches both reliable and best-effort writers (a reliable
+    reader would not match a best-effort writer). The queue absorbs scheduler stalls.
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+# --- diagnostics -----------------------------------------------------------------------------
+
+
+def _format_value(value: object) -> str:
+    """KeyValue text: ``true``/``false`` for bools, ``%.6g`` for floats (``nan`` if unknown)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return 'nan' if math.isnan(value) else f'{value:.6g}'
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_format_value(v) for v in value) + ']'
+    return str(value)
+
+
+def diagnostic_status(
+    *, name: str, hardware_id: str, level: bytes, message: str, values: Mapping[str, object]
+) -> DiagnosticStatus:
+    """A ``DiagnosticStatus`` with ``values`` as KeyValue pairs, in the mapping's order.
+
+    :param level: ``DiagnosticStatus.OK``, ``WARN``, ``ERROR`` or ``STALE``.
+    """
+    return DiagnosticStatus(
+        level=level,
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=k, value=_format_value(v)) for k, v in values.items()],
+    )
+
+
+# --- main ------------------------------------------------------------------------------------
+
+
+def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | None = None) -> int:
+    """Initialise rclpy, build the node, spin until shut down; return the exit code.
+
+    The Jazzy pattern: ``KeyboardInterrupt`` (SIGINT before rclpy's handler is active) and
+    ``ExternalShutdownException`` (rclpy's SIGINT/SIGTERM handler shut the context down)
+    both end the spin normally, so the process exits 0. A :class:`ConfigError` or an
+    rclpy parameter error raised while the node is built is logged once as FATAL on the
+    logger ``name`` (no traceback) and gives :data:`EXIT_CONFIG_ERROR`.
+
+    Use as ``sys.exit(run(MyNode, name='my_node'))``.
+    """
+    rclpy.init(args=None if args is None else list(args))
+    node: Node | None = None
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as err:
+        rclpy.logging.get_logger(name).fatal(f'invalid configuration: parameter {err.key!r}: {err.why}')
+        return EXIT_CONFIG_ERROR
+    except ParameterException as err:
+        rclpy.logging.get_logger(name).fatal(f'invalid configuration: {err}')
+        return EXIT_CONFIG_ERROR
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

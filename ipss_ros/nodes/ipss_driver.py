@@ -1,0 +1,433 @@
+"""``ipss_driver``: the IPSS sun-vector estimator as a ROS 2 node (paper §2.3, eqs. 3–10).
+
+A thin node: each ADC frame goes message → numpy → :func:`ipss_ros.core.sun_estimator.estimate`
+→ message. All physics and screening live in :mod:`ipss_ros.core`.
+
+Topics
+    ``ipss/raw`` (subscribed, ``sensor_msgs/msg/BatteryState``): one ADC frame.
+    ``header.stamp`` = sample time (UTC epoch), ``cell_voltage`` = the 16 sense-resistor
+    voltages [V] in cell order, ``cell_temperature`` = the 16 thermistor readings [°C].
+    Best-effort, KEEP_LAST 50: matches reliable and best-effort publishers.
+
+    ``ipss/sun_vector`` (``geometry_msgs/msg/Vector3Stamped``): unit sun vector in the body
+    frame, ``header.stamp`` copied from the frame, ``header.frame_id`` = ``frame_id``.
+    Published only for a valid estimate.
+
+    ``ipss/sun_quality`` (``geometry_msgs/msg/Vector3Stamped``, same stamp and frame_id,
+    published with every sun vector): ``vector.x`` = number of cells used, ``vector.y`` =
+    RMS post-fit current residual [A], ``vector.z`` = 1σ angular uncertainty [rad] from the
+    estimator's information matrix.
+
+    ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, every ``diagnostics_period_s``):
+    one status ``ipss_driver: sun vector`` (hardware_id ``ipss``) with the counters below.
+
+Per frame: stamp check (zero / duplicate / out of order) → array lengths → stamp accepted →
+per-cell screening (NaN/Inf, negative beyond noise, saturated, bad temperature: the cell is
+masked and counted) → optional moving average → estimate. A frame error drops the frame
+(counter ``drop.<reason>`` and a throttled warning); an invalid estimate (``eclipse``,
+``too_few_cells``, ``degenerate_geometry``, ``not_converged``) publishes nothing and is counted
+the same way. A non-finite or non-unit vector is never published (``drop.nonfinite_output``).
+
+Diagnostics level: WARN while waiting for the first frame, when no frame came for
+:data:`NO_INPUT_WARN_S`, in eclipse, after a drop or a masked cell in the last
+:data:`RECENT_PROBLEM_S`, or with disabled cells; ERROR when frames arrive but neither a
+valid vector nor an eclipse was seen for :data:`NO_OUTPUT_ERROR_S`; OK otherwise.
+
+Parameters: the table :data:`PARAMETERS` (mirrored key by key in ``config/qsat.yaml``).
+Every parameter is read-only: the cell model and estimator are validated and built once
+at start-up; a bad value stops the node with one fatal log line naming the key (exit 2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+import math
+import sys
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+import numpy as np
+from numpy.typing import NDArray
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import BatteryState
+
+from ipss_ros.core.adc_frame import (
+    CELL_OK,
+    CELL_REASONS,
+    FRAME_REASONS,
+    FrameAverager,
+    FrameLimits,
+    StampGate,
+    check_lengths,
+    screen_cells,
+)
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.layout import check_layout_covers, coverage
+from ipss_ros.core.sun_estimator import REASONS, EstimatorConfig, estimate
+from ipss_ros.nodes.cell_config import CELL_PARAMETERS, N_CELLS, cells_from_values
+from ipss_ros.nodes.common import (
+    OUTPUT_QOS_DEPTH,
+    ParamSpec,
+    declare_parameter_table,
+    diagnostic_status,
+    run,
+    sensor_input_qos,
+    stamp_to_ns,
+)
+
+NODE_NAME = 'ipss_driver'
+DIAGNOSTIC_NAME = 'ipss_driver: sun vector'
+HARDWARE_ID = 'ipss'
+RAW_TOPIC = 'ipss/raw'
+SUN_TOPIC = 'ipss/sun_vector'
+QUALITY_TOPIC = 'ipss/sun_quality'
+
+#: Frames arriving but no valid vector and no eclipse for this long [s] → diagnostics ERROR.
+NO_OUTPUT_ERROR_S = 5.0
+#: A drop or a masked cell keeps the diagnostics at WARN for this long [s].
+RECENT_PROBLEM_S = 5.0
+#: No frame for this long [s] (after the first one) → diagnostics WARN.
+NO_INPUT_WARN_S = 5.0
+#: Largest accepted deviation of the published vector's norm from 1.
+UNIT_NORM_TOL = 1e-9
+#: Warnings about bad frames are throttled to one per this many seconds per call site.
+WARN_THROTTLE_S = 5.0
+
+#: Estimate reasons that publish nothing (every entry of REASONS except 'ok').
+ESTIMATE_REASONS = tuple(r for r in REASONS if r != 'ok')
+#: Every reason a frame can end without output, in diagnostics order.
+DROP_REASONS = FRAME_REASONS + ESTIMATE_REASONS + ('nonfinite_output',)
+#: Cell screening reasons (every entry of CELL_REASONS except 'ok').
+MASK_REASONS = tuple(r for r in CELL_REASONS if r != 'ok')
+
+_RO = True  # every parameter is read-only after start-up (see the module docstring)
+
+#: The node's parameters: name, default (or type for "no default"), description with unit,
+#: inclusive range, read_only. ``config/qsat.yaml`` has one commented entry per row.
+PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
+    ParamSpec('method', 'ml', 'estimator: ml (constrained maximum likelihood, eq. 6 model), '
+              'eq8 (Kelly-inverted WLS) or eq10 (normalised-current WLS) [-]', read_only=_RO,
+              constraints='one of: ml, eq8, eq10'),
+    ParamSpec('weighting', 'binary', 'weights of eq8/eq10: binary (eq. 9) or sin2 [-]', read_only=_RO,
+              constraints='one of: binary, sin2'),
+    ParamSpec('max_incidence_deg', 75.0, 'theta_d of eq. 9 (eq8/eq10 cut-off) and the layout-coverage '
+              'angle checked at start-up [deg]', (1.0, 90.0), _RO),
+    ParamSpec('min_current_a', 0.0125, 'smallest current of a used cell; no cell above it = eclipse '
+              '(the paper\'s albedo threshold) [A]', (0.0, 1.0), _RO),
+    ParamSpec('disabled_cells', Parameter.Type.INTEGER_ARRAY,
+              'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
+              read_only=_RO, constraints='each in 0..15, no repeats'),
+    ParamSpec('averaging_window', 1, 'moving average over this many consecutive frames, 1 = off [frames]',
+              (1, 1000), _RO),
+    ParamSpec('voltage_noise_v', 0.005, '1-sigma voltage error of one frame (Table 2), ML noise model '
+              'and reported uncertainty [V]', (1e-6, 1.0), _RO),
+    ParamSpec('estimate_irradiance', True, 'ML: estimate a common irradiance scale jointly [-]',
+              read_only=_RO),
+    ParamSpec('model_error_a', 0.003, 'ML residual test: 1-sigma per-cell model error besides noise '
+              '(Table 2 calibration errors) [A]', (0.0, 1.0), _RO),
+    ParamSpec('max_excluded_cells', 2, 'ML: cells the residual test may exclude before the frame is '
+              'reported inconsistent [cells]', (0, 13), _RO),
+    ParamSpec('min_conditioning', 0.02, 'smallest lambda_min/lambda_max of the used normals\' scatter '
+              'matrix; rejects coplanar or clustered cell sets [-]', (0.0, 0.99), _RO),
+    ParamSpec('min_voltage_v', -0.02, 'readings below this are not noise around 0 V: cell masked [V]',
+              (-10.0, 0.0), _RO),
+    ParamSpec('max_voltage_v', 0.5, 'readings above this are saturated or corrupt ADC words: cell '
+              'masked (constant-current region ends at 0.45 V, Fig. 4) [V]', (1e-3, 100.0), _RO),
+    ParamSpec('min_temp_c', -80.0, 'thermistor readings below this are impossible: cell masked [degC]',
+              (-273.15, 500.0), _RO),
+    ParamSpec('max_temp_c', 125.0, 'thermistor readings above this are impossible: cell masked [degC]',
+              (-273.15, 500.0), _RO),
+    ParamSpec('frame_id', 'qsat_body', 'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
+              read_only=_RO, constraints='non-empty'),
+    ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
+)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Everything the driver needs, built and validated once from the parameters."""
+
+    estimator: EstimatorConfig
+    limits: FrameLimits
+    disabled_cells: tuple[int, ...]
+    averaging_window: int
+    frame_id: str
+    diagnostics_period_s: float
+    enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
+
+
+def build_config(values: Mapping[str, Any]) -> DriverConfig:
+    """Build the cell model, estimator settings and frame limits from parameter values.
+
+    Cross-field checks: 48 normals (16 cells x 3), unit normals (:class:`CellParams`), every
+    direction within ``max_incidence_deg`` of at least 3 cells (Fig. 14 coverage),
+    disabled cells in 0..15 without repeats, ``averaging_window >= 1``, non-empty ``frame_id``.
+    ``voltage_noise_v`` is the noise of one frame; the estimator is given that of the mean
+    of ``averaging_window`` frames, ``voltage_noise_v / √averaging_window``.
+
+    :param values: ``{name: value}`` for every row of :data:`PARAMETERS` (``None`` = not set).
+    :raises ConfigError: naming the offending key.
+    """
+    cells = cells_from_values(values)
+    max_incidence_deg = float(values['max_incidence_deg'])
+    check_layout_covers(cells.normals_b, max_incidence_deg=max_incidence_deg)
+
+    disabled = tuple(int(i) for i in (values['disabled_cells'] or ()))
+    bad = [i for i in disabled if not 0 <= i < N_CELLS]
+    if bad:
+        raise ConfigError('disabled_cells', f'cell numbers must be in 0..{N_CELLS - 1}, got {bad}')
+    if len(set(disabled)) != len(disabled):
+        raise ConfigError('disabled_cells', f'repeated cell numbers in {list(disabled)}')
+    enabled = np.ones(N_CELLS, dtype=bool)
+    enabled[list(disabled)] = False
+
+    window = int(values['averaging_window'])
+    if window < 1:
+        raise ConfigError('averaging_window', f'must be >= 1, got {window}')
+    frame_id = str(values['frame_id'])
+    if not frame_id:
+        raise ConfigError('frame_id', 'must not be empty')
+
+    estimator = EstimatorConfig(
+        cells=cells,
+        method=str(values['method']),
+        weighting=str(values['weighting']),
+        max_incidence_rad=math.radians(max_incidence_deg),
+        min_current_a=float(values['min_current_a']),
+        enabled=enabled,
+        # the estimator sees the mean of `window` frames: its noise is σ_V / √window
+        voltage_noise_v=float(values['voltage_noise_v']) / math.sqrt(window),
+        min_conditioning=float(values['min_conditioning']),
+        estimate_irradiance=bool(values['estimate_irradiance']),
+        model_error_a=float(values['model_error_a']),
+        max_excluded_cells=int(values['max_excluded_cells']),
+    )
+    limits = FrameLimits(
+        n_cells=N_CELLS,
+        min_voltage_v=float(values['min_voltage_v']),
+        max_voltage_v=float(values['max_voltage_v']),
+        min_temp_c=float(values['min_temp_c']),
+        max_temp_c=float(values['max_temp_c']),
+    )
+    enabled_min_cells = coverage(cells.normals_b[enabled], max_incidence_deg, n_directions=20_000).min_cells
+    return DriverConfig(
+        estimator=estimator,
+        limits=limits,
+        disabled_cells=disabled,
+        averaging_window=window,
+        frame_id=frame_id,
+        diagnostics_period_s=float(values['diagnostics_period_s']),
+        enabled_min_cells=enabled_min_cells,
+    )
+
+
+class IpssDriver(Node):
+    """ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._cfg = build_config(declare_parameter_table(self, PARAMETERS))
+        cfg = self._cfg
+        self._gate = StampGate()
+        self._averager = FrameAverager(cfg.averaging_window) if cfg.averaging_window > 1 else None
+
+        self._samples_in = 0
+        self._published = 0
+        self._drops = dict.fromkeys(DROP_REASONS, 0)
+        self._masked: NDArray[np.int64] = np.zeros(len(CELL_REASONS), dtype=np.int64)
+        self._last_problem_s: dict[str, float] = {}  # reason -> monotonic time of the last occurrence
+        self._eclipse = False
+        self._last_cells_used = 0
+        self._last_residual_a = math.nan
+        self._last_sigma_rad = math.nan
+        self._first_frame_s: float | None = None
+        self._last_frame_s = 0.0
+        self._last_ok_s = 0.0  # last valid vector or eclipse
+        self._last_invalid_reason = ''
+        self._period_frames = 0
+        self._period_cb_ns = 0
+        self._period_cb_max_ns = 0
+        self._last_diag_s = time.monotonic()
+
+        self._sun_pub = self.create_publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
+        self._quality_pub = self.create_publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
+        self.create_subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
+        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
+
+        est = cfg.estimator
+        if cfg.disabled_cells:
+            msg = f'cells {list(cfg.disabled_cells)} disabled'
+            if cfg.enabled_min_cells < 3:
+                self.get_logger().warning(
+                    f'{msg}: some directions now see only {cfg.enabled_min_cells} enabled cell(s) within '
+                    f'max_incidence_deg={math.degrees(est.max_incidence_rad):g}; no estimate there')
+            else:
+                self.get_logger().info(msg)
+        self.get_logger().info(
+            f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
+            f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id}; waiting for {RAW_TOPIC}')
+
+    # --- per frame -------------------------------------------------------------------------
+
+    def _on_raw(self, msg: BatteryState) -> None:
+        t0 = time.perf_counter_ns()
+        self._process(msg)
+        dt = time.perf_counter_ns() - t0
+        self._period_frames += 1
+        self._period_cb_ns += dt
+        if dt > self._period_cb_max_ns:
+            self._period_cb_max_ns = dt
+
+    def _process(self, msg: BatteryState) -> None:
+        now = time.monotonic()
+        self._samples_in += 1
+        self._last_frame_s = now
+        if self._first_frame_s is None:
+            self._first_frame_s = now
+            self._last_ok_s = now
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            self._gate.check(stamp_ns)
+            voltage_v, temp_c = check_lengths(self._cfg.limits, msg.cell_voltage, msg.cell_temperature)
+        except InputError as err:
+            self._drop(err.reason, now)
+            self.get_logger().warning(f'frame at stamp {stamp_ns} ns dropped: {err}', throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._gate.accept(stamp_ns)
+
+        code = screen_cells(self._cfg.limits, voltage_v, temp_c)
+        usable = code == CELL_OK
+        if not usable.all():
+            self._masked += np.bincount(code, minlength=len(CELL_REASONS))
+            bad = np.flatnonzero(~usable)
+            for c in set(code[bad].tolist()):
+                self._last_problem_s[CELL_REASONS[c]] = now
+            self.get_logger().warning(
+                'masked cells ' + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad.tolist())
+                + f' (frame at stamp {stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
+        if self._averager is not None:
+            voltage_v, temp_c, usable = self._averager.push(voltage_v, temp_c, usable)
+
+        result = estimate(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
+        if not result.valid:
+            reason = result.reason
+            self._last_invalid_reason = reason
+            if reason == 'eclipse':
+                self._drops['eclipse'] += 1
+                if not self._eclipse:
+                    self.get_logger().info('eclipse: no cell above min_current_a')
+                self._eclipse = True
+                self._last_ok_s = now
+            else:
+                self._drop(reason, now)
+                self.get_logger().warning(f'no sun vector for stamp {stamp_ns} ns: {reason}', throttle_duration_sec=WARN_THROTTLE_S)
+            return
+
+        x, y, z = result.sun_b.tolist()  # type: ignore[union-attr]  # valid ⇒ sun_b is set
+        norm = math.sqrt(x * x + y * y + z * z)
+        if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
+            self._drop('nonfinite_output', now)
+            self.get_logger().error(f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if self._eclipse:
+            self.get_logger().info('out of eclipse')
+        self._eclipse = False
+        self._last_ok_s = now
+
+        sun = Vector3Stamped()
+        sun.header.stamp = msg.header.stamp
+        sun.header.frame_id = self._cfg.frame_id
+        sun.vector.x = x
+        sun.vector.y = y
+        sun.vector.z = z
+        quality = Vector3Stamped()
+        quality.header = sun.header
+        quality.vector.x = float(result.cells_used)
+        quality.vector.y = result.residual_a
+        quality.vector.z = result.sigma_rad
+        self._sun_pub.publish(sun)
+        self._quality_pub.publish(quality)
+        self._published += 1
+        self._last_cells_used = result.cells_used
+        self._last_residual_a = result.residual_a
+        self._last_sigma_rad = result.sigma_rad
+
+    def _drop(self, reason: str, now: float) -> None:
+        self._drops[reason] = self._drops.get(reason, 0) + 1  # a reason the core adds later shows up too
+        self._last_problem_s[reason] = now
+
+    # --- diagnostics -----------------------------------------------------------------------
+
+    def _level_and_message(self, now: float) -> tuple[bytes, str]:
+        if self._first_frame_s is None:
+            return DiagnosticStatus.WARN, f'waiting for {RAW_TOPIC}'
+        parts: list[str] = []
+        level = DiagnosticStatus.OK
+        if now - self._last_frame_s > NO_INPUT_WARN_S:
+            level = DiagnosticStatus.WARN
+            parts.append(f'no frame on {RAW_TOPIC} for {now - self._last_frame_s:.1f} s')
+        elif now - self._last_ok_s > NO_OUTPUT_ERROR_S:
+            level = DiagnosticStatus.ERROR
+            parts.append(f'no valid sun vector for {now - self._last_ok_s:.1f} s (last reason: {self._last_invalid_reason})')
+        if self._eclipse:
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append('eclipse')
+        recent = [r for r, t in self._last_problem_s.items() if now - t <= RECENT_PROBLEM_S and r != 'eclipse']
+        if recent:
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append(f'in the last {RECENT_PROBLEM_S:g} s: ' + ', '.join(sorted(recent)))
+        if self._cfg.disabled_cells:
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append(f'disabled cells {list(self._cfg.disabled_cells)}')
+        if not parts:
+            parts.append('sun vector valid')
+        return level, '; '.join(parts)
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        level, message = self._level_and_message(now)
+        elapsed = max(now - self._last_diag_s, 1e-9)
+        frames = self._period_frames
+        values: dict[str, object] = {
+            'samples_in': self._samples_in,
+            'published': self._published,
+            'input_rate_hz': frames / elapsed,
+        }
+        values.update({f'drop.{r}': n for r, n in self._drops.items()})
+        values.update({f'masked.{r}': int(self._masked[CELL_REASONS.index(r)]) for r in MASK_REASONS})
+        values.update({
+            'cells_used': self._last_cells_used,
+            'residual_a': self._last_residual_a,
+            'sigma_deg': math.degrees(self._last_sigma_rad),
+            'eclipse': self._eclipse,
+            'disabled_cells': list(self._cfg.disabled_cells),
+            'method': self._cfg.estimator.method,
+            'averaging_window': self._cfg.averaging_window,
+            'frame_id': self._cfg.frame_id,
+            'callback_mean_us': self._period_cb_ns / frames / 1e3 if frames else math.nan,
+            'callback_max_us': self._period_cb_max_ns / 1e3 if frames else math.nan,
+        })
+        self._period_frames = 0
+        self._period_cb_ns = 0
+        self._period_cb_max_ns = 0
+        self._last_diag_s = now
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [diagnostic_status(name=DIAGNOSTIC_NAME, hardware_id=HARDWARE_ID, level=level,
+                                          message=message, values=values)]
+        self._diag_pub.publish(array)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``ipss_driver``: run the node until SIGINT/SIGTERM (exit 0)."""
+    return run(IpssDriver, name=NODE_NAME, args=args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,267 @@
+"""``truth_sim``: a simulated Q-SAT in orbit, publishing sensor telemetry, truth and ``/clock``.
+
+A thin node around :class:`ipss_ros.core.simulation.Simulator`: each simulated epoch is
+turned into messages. The simulator's stamps are UTC epoch times of the scenario, and
+``/clock`` carries the same time, so downstream nodes run with ``use_sim_time:=true``.
+
+Measurements (what a real Q-SAT would send)
+    ``ipss/raw`` (``sensor_msgs/BatteryState``): the IPSS ADC frame of ``ipss_driver``
+    (``cell_voltage`` [V], ``cell_temperature`` [°C], 16 each; other fields NaN).
+    ``magnetometer`` (``sensor_msgs/MagneticField``): field in the body frame [T], covariance σ².
+    ``gnss/odom`` (``nav_msgs/Odometry``): ``frame_id`` = the inertial frame, position [m] and
+    velocity [m/s] of the satellite, both in the inertial frame (a GNSS fix carries no
+    attitude: orientation is identity with covariance 1e9, and — unlike the REP convention
+    for Odometry twists — ``twist.linear`` is the inertial velocity in inertial axes).
+Truth
+    ``truth/sun_vector`` (``geometry_msgs/Vector3Stamped``): unit satellite→Sun direction, body frame.
+    ``truth/attitude`` (``nav_msgs/Odometry``): ``frame_id`` inertial, ``child_frame_id`` body;
+    orientation q_ib (body w.r.t. inertial), ``twist.angular`` the body rate w.r.t. inertial in
+    body axes [rad/s], position in the inertial frame, ``twist.linear`` velocity in body axes.
+    ``truth/magnetic_field`` (``sensor_msgs/MagneticField``): true field, body frame [T].
+    ``truth/illuminance`` (``sensor_msgs/Illuminance``): direct solar illuminance at the
+    satellite [lx] (128 klx × (1 AU/r)² × visible fraction of the disc; 0 in umbra).
+    ``truth/cell_voltage`` (``sensor_msgs/BatteryState``): noise-free sense voltages from the
+    true currents [V] and the true cell temperatures [°C].
+    ``truth/albedo_voltage`` (``sensor_msgs/BatteryState``): the Earth-albedo part of those voltages [V].
+``/clock`` (``rosgraph_msgs/Clock``) for every epoch.
+
+Pacing: ``real_time_factor`` = 1 follows the wall clock, N > 1 runs N times faster, 0 as
+fast as possible. Outputs are RELIABLE with a deep KEEP_LAST queue.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import BatteryState, Illuminance, MagneticField
+
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.ipss_sensor import FAULT_MODES, AdcModel, HardwareErrors, ThermalModel
+from ipss_ros.core.magfield import MagnetometerModel
+from ipss_ros.core.simulation import ATTITUDE_MODES, SOLAR_ILLUMINANCE_LX, Scenario, SimConfig, Simulator, SimStep, default_scenarios_path, load_scenarios
+from ipss_ros.nodes.cell_config import CELL_PARAMETERS, cells_from_values
+from ipss_ros.nodes.common import ParamSpec, declare_parameter_table, ns_to_stamp, run
+
+NODE_NAME = "truth_sim"
+#: Output queue depth: deep enough that a fast simulation does not overwrite unread samples.
+QOS_DEPTH = 200
+#: At the end, wait this long per topic for subscribers to acknowledge the last samples [s].
+FINAL_ACK_TIMEOUT_S = 5.0
+_RO = True
+
+PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
+    ParamSpec("scenario", "changsha_pass_20210325", "scenario name in scenarios_file [-]", read_only=_RO),
+    ParamSpec("scenarios_file", "", "scenarios YAML; empty = config/scenarios.yaml of the package [-]", read_only=_RO),
+    ParamSpec("seed", 1, "random seed of hardware errors, noise, clouds and initial attitude [-]", (0, 2**62), _RO),
+    ParamSpec("real_time_factor", 1.0, "simulated seconds per wall-clock second; 0 = as fast as possible [-]", (0.0, 100000.0)),
+    ParamSpec("duration_s", 0.0, "simulated duration; 0 = the scenario's [s]", (0.0, 366 * 86400.0), _RO),
+    ParamSpec("attitude_mode", "", "override of the scenario's attitude mode; empty = scenario's [-]", read_only=_RO,
+              constraints="empty or one of: " + ", ".join(ATTITUDE_MODES)),
+    ParamSpec("albedo", True, "simulate Earth albedo on the cells [-]", read_only=_RO),
+    ParamSpec("albedo_map_file", "", "TOMS mean reflectivity map (.dat, percent); empty = built-in zonal model [-]", read_only=_RO),
+    ParamSpec("albedo_std_file", "", "TOMS standard-deviation map, for cloud_variability [-]", read_only=_RO),
+    ParamSpec("cloud_variability", False, "perturb the map with a seeded cloud field drawn from the std map [-]", read_only=_RO),
+    ParamSpec("hardware_errors", True, "apply Table 2 manufacturing/calibration errors to the true cells [-]", read_only=_RO),
+    ParamSpec("cell_faults", Parameter.Type.STRING_ARRAY, "per-cell fault modes (16 entries); [] = none [-]", read_only=_RO,
+              constraints="each one of: " + ", ".join(FAULT_MODES)),
+    ParamSpec("adc_frame_noise_v", 0.005, "1-sigma error of an averaged ADC frame (Table 2) [V]", (0.0, 1.0), _RO),
+    ParamSpec("adc_reference_voltage_v", 2.5, "ADC full-scale reference [V]", (0.01, 100.0), _RO),
+    ParamSpec("adc_bits", 12, "ADC resolution [bit]", (4, 24), _RO),
+    ParamSpec("adc_samples_per_frame", 5, "conversions averaged per frame (Section 3.1) [-]", (1, 1000), _RO),
+    ParamSpec("thermistor_noise_c", 1.0, "1-sigma thermistor error [degC]", (0.0, 50.0), _RO),
+    ParamSpec("magnetometer_noise_t", 250e-9, "1-sigma magnetometer noise per axis (Table 3) [T]", (0.0, 1e-3), _RO),
+    ParamSpec("gnss_position_noise_m", 5.0, "1-sigma GNSS position noise per axis [m]", (0.0, 1e5), _RO),
+    ParamSpec("gnss_velocity_noise_m_s", 0.05, "1-sigma GNSS velocity noise per axis [m/s]", (0.0, 1e3), _RO),
+    ParamSpec("body_frame_id", "qsat_body", "body frame id [-]", read_only=_RO),
+    ParamSpec("inertial_frame_id", "eci", "inertial frame id (GCRS axes, Earth-centred) [-]", read_only=_RO),
+    ParamSpec("exit_when_done", True, "shut the node down after the last epoch [-]", read_only=_RO),
+)
+
+
+def build_sim_config(values: Mapping[str, Any]) -> SimConfig:
+    """:class:`SimConfig` from the parameter values; :class:`ConfigError` names the key."""
+    path = values["scenarios_file"] or default_scenarios_path()
+    scenarios = load_scenarios(path)
+    name = values["scenario"]
+    if name not in scenarios:
+        raise ConfigError("scenario", f"unknown scenario {name!r}; {path} defines: {', '.join(sorted(scenarios))}")
+    sc = scenarios[name]
+    mode = values["attitude_mode"] or sc.attitude_mode
+    duration = values["duration_s"] or sc.duration_s
+    sc = Scenario(**{**sc.__dict__, "attitude_mode": mode, "duration_s": duration})
+    faults = tuple(values["cell_faults"] or ())
+    return SimConfig(
+        scenario=sc,
+        cells=cells_from_values(values),
+        seed=int(values["seed"]),
+        hardware_errors=HardwareErrors() if values["hardware_errors"] else HardwareErrors.none(),
+        adc=AdcModel(
+            bits=int(values["adc_bits"]),
+            reference_voltage_v=values["adc_reference_voltage_v"],
+            frame_noise_v=values["adc_frame_noise_v"],
+            samples_per_frame=int(values["adc_samples_per_frame"]),
+            thermistor_noise_c=values["thermistor_noise_c"],
+        ),
+        thermal=ThermalModel(),
+        magnetometer=MagnetometerModel(noise_t=values["magnetometer_noise_t"]),
+        albedo=bool(values["albedo"]),
+        albedo_map_file=values["albedo_map_file"],
+        albedo_std_file=values["albedo_std_file"],
+        cloud_variability=bool(values["cloud_variability"]),
+        cell_faults=faults,
+        gnss_position_noise_m=values["gnss_position_noise_m"],
+        gnss_velocity_noise_m_s=values["gnss_velocity_noise_m_s"],
+    )
+
+
+def _battery_state(stamp: Any, frame_id: str, voltage_v: np.ndarray, temp_c: np.ndarray) -> BatteryState:
+    msg = BatteryState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    nan = math.nan
+    msg.voltage = msg.temperature = msg.current = msg.charge = msg.capacity = msg.design_capacity = msg.percentage = nan
+    msg.present = True
+    msg.cell_voltage = [float(v) for v in voltage_v]
+    msg.cell_temperature = [float(t) for t in temp_c]
+    return msg
+
+
+def _vector(stamp: Any, frame_id: str, v: np.ndarray) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(x) for x in v)
+    return msg
+
+
+def _magnetic(stamp: Any, frame_id: str, b_t: np.ndarray, sigma_t: float) -> MagneticField:
+    msg = MagneticField()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (float(x) for x in b_t)
+    msg.magnetic_field_covariance = [sigma_t**2 if i in (0, 4, 8) else 0.0 for i in range(9)]
+    return msg
+
+
+class TruthSim(Node):
+    """Publishes one simulated epoch per tick (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.values = declare_parameter_table(self, PARAMETERS)
+        self.cfg = build_sim_config(self.values)
+        self.sim = Simulator(self.cfg)
+        self.body = self.values["body_frame_id"]
+        self.inertial = self.values["inertial_frame_id"]
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = {
+            "raw": self.create_publisher(BatteryState, "ipss/raw", qos),
+            "mag": self.create_publisher(MagneticField, "magnetometer", qos),
+            "gnss": self.create_publisher(Odometry, "gnss/odom", qos),
+            "sun": self.create_publisher(Vector3Stamped, "truth/sun_vector", qos),
+            "att": self.create_publisher(Odometry, "truth/attitude", qos),
+            "field": self.create_publisher(MagneticField, "truth/magnetic_field", qos),
+            "lux": self.create_publisher(Illuminance, "truth/illuminance", qos),
+            "cellv": self.create_publisher(BatteryState, "truth/cell_voltage", qos),
+            "albv": self.create_publisher(BatteryState, "truth/albedo_voltage", qos),
+        }
+        self.clock_pub = self.create_publisher(Clock, "/clock", qos)
+        self.k = 0
+        self.wall0 = time.monotonic()
+        sc = self.cfg.scenario
+        self.get_logger().info(
+            f"scenario {sc.name!r}: {sc.epoch_utc} + {sc.duration_s:g} s, {len(self.sim)} epochs at {1 / sc.step_s:g} Hz, "
+            f"LTDN {sc.ltdn_hours:g} h, attitude {sc.attitude_mode}, albedo {'on' if self.cfg.albedo else 'off'}, seed {self.cfg.seed}"
+        )
+        self.timer = self.create_timer(0.001, self._tick)
+
+    def _due(self) -> int:
+        """Epochs that should have been published by now (all of them when as fast as possible)."""
+        rtf = self.get_parameter("real_time_factor").value
+        if rtf <= 0.0:
+            return min(len(self.sim), self.k + 20)
+        sim_s = (time.monotonic() - self.wall0) * rtf
+        return min(len(self.sim), int(sim_s / self.cfg.scenario.step_s) + 1)
+
+    def _tick(self) -> None:
+        due = self._due()
+        while self.k < due:
+            self._publish(self.sim.step(self.k))
+            self.k += 1
+        if self.k >= len(self.sim) and self.values["exit_when_done"]:
+            self.timer.cancel()
+            # reliable delivery of the last samples before the process goes away
+            acked = all(p.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S)) for p in (*self.pub.values(), self.clock_pub))
+            self.get_logger().info(f"scenario complete: {self.k} epochs published{'' if acked else ' (not all acknowledged)'}")
+            self.context.try_shutdown()
+
+    def _publish(self, s: SimStep) -> None:
+        stamp = ns_to_stamp(s.stamp_ns)
+        self.clock_pub.publish(Clock(clock=stamp))
+        self.pub["raw"].publish(_battery_state(stamp, self.body, s.voltage_v, s.temp_meas_c))
+        self.pub["mag"].publish(_magnetic(stamp, self.body, s.mag_meas_b_t, self.cfg.magnetometer.noise_t))
+        gnss = Odometry()
+        gnss.header.stamp = stamp
+        gnss.header.frame_id = self.inertial
+        gnss.child_frame_id = self.body
+        p = gnss.pose.pose.position
+        p.x, p.y, p.z = (float(x) for x in s.gnss_r_i_m)
+        gnss.pose.pose.orientation.w = 1.0
+        gnss.pose.covariance = _diag6(self.cfg.gnss_position_noise_m**2, 1e9)
+        v = gnss.twist.twist.linear
+        v.x, v.y, v.z = (float(x) for x in s.gnss_v_i_m_s)
+        gnss.twist.covariance = _diag6(self.cfg.gnss_velocity_noise_m_s**2, 1e9)
+        self.pub["gnss"].publish(gnss)
+        self.pub["sun"].publish(_vector(stamp, self.body, s.sun_b))
+        att = Odometry()
+        att.header.stamp = stamp
+        att.header.frame_id = self.inertial
+        att.child_frame_id = self.body
+        p = att.pose.pose.position
+        p.x, p.y, p.z = (float(x) for x in s.r_i_m)
+        o = att.pose.pose.orientation
+        o.x, o.y, o.z, o.w = (float(x) for x in s.q_ib)
+        w = att.twist.twist.angular
+        w.x, w.y, w.z = (float(x) for x in s.omega_b_rad_s)
+        vb = att.twist.twist.linear
+        vb.x, vb.y, vb.z = (float(x) for x in _to_body(s.q_ib, s.v_i_m_s))
+        self.pub["att"].publish(att)
+        self.pub["field"].publish(_magnetic(stamp, self.body, s.mag_b_t, 0.0))
+        lux = Illuminance()
+        lux.header.stamp = stamp
+        lux.header.frame_id = self.body
+        lux.illuminance = SOLAR_ILLUMINANCE_LX * s.irradiance_ratio
+        self.pub["lux"].publish(lux)
+        r_p = self.sim.true_cells.sense_resistance_ohm
+        self.pub["cellv"].publish(_battery_state(stamp, self.body, s.current_true_a * r_p, s.temp_true_c))
+        self.pub["albv"].publish(_battery_state(stamp, self.body, s.albedo_current_a * r_p, s.temp_true_c))
+
+
+def _diag6(position_var: float, rotation_var: float) -> list[float]:
+    return [(position_var if i < 3 else rotation_var) if i % 7 == 0 else 0.0 for i in range(36)]
+
+
+def _to_body(q_ib: np.ndarray, v_i: np.ndarray) -> np.ndarray:
+    return quat_to_dcm(q_ib).T @ v_i
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console-script entry point (``ros2 run ipss_ros truth_sim``)."""
+    sys.exit(run(TruthSim, name=NODE_NAME, args=args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""ament_python packaging of ipss_ros (also used by ``pip install -e .`` for the venv)."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'ipss_ros'
+
+# One line per executable: ``<name> = <module>:<function>``. colcon installs each one as
+# lib/ipss_ros/<name> (``ros2 run ipss_ros <name>``); pip puts it in the venv's bin/.
+CONSOLE_SCRIPTS = [
+    'ipss_driver = ipss_ros.nodes.ipss_driver:main',
+    'relay = ipss_ros.nodes.relay:main',
+    'truth_sim = ipss_ros.nodes.truth_sim:main',
+]
+
+
+def _tree(root: str, dest_root: str) -> list[tuple[str, list[str]]]:
+    """Every file under ``root`` as ``data_files`` entries that keep the sub-directories."""
+    entries: dict[str, list[str]] = {}
+    for path in sorted(glob(os.path.join(root, '**', '*'), recursive=True)):
+        if os.path.isfile(path) and '__pycache__' not in path.split(os.sep):
+            rel_dir = os.path.relpath(os.path.dirname(path), root)
+            dest = dest_root if rel_dir == '.' else os.path.join(dest_root, rel_dir)
+            entries.setdefault(dest, []).append(path)
+    return sorted(entries.items())
+
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml', 'README.md']),
+]
+config_files = sorted(glob('config/*.yaml'))
+if config_files:
+    data_files.append(('share/' + package_name + '/config', config_files))
+data_files += _tree('bags', 'share/' + package_name + '/bags')
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench', 'bench.*']),
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ipss_ros maintainers',
+    maintainer_email='ipss-ros@example.com',
+    description=(
+        'Integrated Panoramic Sun Sensor (IPSS) of the Q-SAT satellite for ROS 2 Jazzy: '
+        'cell model, sun-vector estimators and the ipss_driver node.'
+    ),
+    license='Apache-2.0',
+    extras_require={'test': ['pytest']},
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)
