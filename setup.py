@@ -14,6 +14,10 @@ CONSOLE_SCRIPTS = [
     'ipss_driver = ipss_ros.nodes.ipss_driver:main',
     'relay = ipss_ros.nodes.relay:main',
     'truth_sim = ipss_ros.nodes.truth_sim:main',
+    'sun_mag_attitude = ipss_ros.nodes.sun_mag_attitude:main',
+    'bag_recorder = ipss_ros.nodes.bag_recorder:main',
+    'bag_player = ipss_ros.nodes.bag_player:main',
+    'bag_recover = ipss_ros.tools.bag_recover:main',
 ]
 
 

@@ -57,10 +57,20 @@ ipss_driver:
     # theta_d of eq. 9 [deg]: eq8/eq10 drop cells whose estimated incidence exceeds it (75 deg).
     max_incidence_deg: 75.0
     # Minimum current [A] for a cell to be used, and the eclipse test (no cell above it).
-    # The paper's albedo threshold: raise it to cull albedo-lit cells (e.g. 0.045 A = 26 %
-    # of I_max, the paper's 75-deg cut). 0.0125 A = 5 sigma of the 2.5 mA current noise keeps
-    # the informative large-incidence cells for the ML estimator.
+    # 0.0125 A = 5 sigma of the 2.5 mA current noise: the large-incidence cells carry most of
+    # the information for the ML estimator. The paper's albedo threshold would be 0.045 A
+    # (26 % of I_max, its 75-deg cut, Fig. 14b); here Earth albedo is culled by geometry instead
+    # (albedo_cull_angle_deg below), which keeps more cells and is more accurate.
     min_current_a: 0.0125
+    # Albedo culling with the attitude known (the paper's "yellow region", Section 3.1.4): Q-SAT
+    # is Earth pointing, so nadir is nadir_b = +Z_b in the body frame. Cells facing within
+    # albedo_cull_angle_deg [deg] of nadir see mostly the Earth; when the satellite is sunlit
+    # the sun is always more than 68 deg from nadir at 500 km (the Earth's disc), so these cells
+    # add albedo, not sun. 70 deg culls cells 0, 1, 6, 7, 11, 13 (measured with bench/bench_table4.py:
+    # 70 deg gives the lowest sun-vector error at >= 90 % availability in all four Table 4 orbits).
+    # 0 = off (e.g. a tumbling satellite).
+    nadir_b: [0.0, 0.0, 1.0]
+    albedo_cull_angle_deg: 70.0
     # Cells excluded from every estimate (failed or shadowed), 0-based channel numbers.
     disabled_cells: []
     # Moving average over this many consecutive frames (1 = off). The ADC already averages
@@ -72,8 +82,10 @@ ipss_driver:
     estimate_irradiance: true
     # ML fault detection: the post-fit residuals are chi-square tested (false-alarm 1e-6)
     # with the per-cell variance sigma_I^2 + model_error_a^2; model_error_a [A] = 0.003 is the
-    # root-sum-square of Table 2's calibration errors (I_max 2 mA, K 10 %, R_p 0.5 %). A failing
-    # fit drops its worst cell, at most max_excluded_cells times, then reports "inconsistent".
+    # root-sum-square of Table 2's calibration errors (I_max 2 mA, K 10 %, R_p 0.5 %,
+    # installation 0.5 deg). A failing fit drops its worst cell, at most max_excluded_cells
+    # times, then reports "inconsistent"; a corrupt channel (tens of mA off) is removed this
+    # way. With min_current_a at the albedo threshold the albedo left on the used cells passes.
     model_error_a: 0.003
     max_excluded_cells: 2
     # Smallest accepted lambda_min/lambda_max of the used normals' scatter matrix: rejects
@@ -141,3 +153,55 @@ truth_sim:
     inertial_frame_id: eci
     # Shut the node down (exit 0) after the last epoch of the scenario.
     exit_when_done: true
+
+sun_mag_attitude:
+  ros__parameters:
+    # Estimator: "mekf" (gyro-free multiplicative EKF propagating Euler's equations,
+    # initialised from QUEST; estimates attitude and body rate) or "quest" (single frame).
+    estimator: mekf
+    # Filter inertia [kg*m^2], body frame, row-major 3x3: Table 3 (products of inertia taken as
+    # matrix entries). The paper's simulations run the filter with a 10 % inertia error.
+    inertia_b_kg_m2: [0.6349, 0.0023, -0.0086, 0.0023, 0.7960, 0.0019, -0.0086, 0.0019, 0.6238]
+    # Bias momentum wheel (Table 3): rotor inertia [kg*m^2], speed [rad/s] (2000 rpm) about
+    # wheel_axis_b (unit, body frame). -Y_b puts the wheel momentum along the orbit normal,
+    # the spin direction that gives the Earth-pointing attitude roll/yaw stiffness.
+    wheel_inertia_kg_m2: 1.067e-4
+    wheel_speed_rad_s: 209.43951
+    wheel_axis_b: [0.0, -1.0, 0.0]
+    # 1-sigma magnetometer noise per axis [T] (250 nT, Table 3); the angular sigma of a field
+    # reading is this over |B|.
+    magnetometer_noise_t: 2.5e-7
+    # Sun vector 1-sigma [rad]: sun_sigma_rad when no ipss/sun_quality message matches the
+    # stamp; sun_model_error_rad is added in quadrature to the driver's a-posteriori sigma for
+    # the systematic part the residuals cannot show (albedo on the used cells moves the fit
+    # without a large residual): 3 deg, tuned with bench/bench_table4.py.
+    sun_sigma_rad: 0.052
+    sun_model_error_rad: 0.052
+    # Process noise: white torque noise density [N*m/sqrt(Hz)] (unmodelled torques, the
+    # inertia error, the magnetorquer commands the filter does not know), and whether to
+    # estimate a random-walk disturbance torque with density disturbance_noise_nm_rt_s [N*m/sqrt(s)].
+    torque_noise_nm_rt_hz: 5.0e-6
+    estimate_disturbance_torque: true
+    disturbance_noise_nm_rt_s: 3.0e-8
+    # Innovation gate on the normalised innovation squared of a 2-DOF vector update
+    # (chi-square 99.9 % = 13.82); rejected updates are counted in /diagnostics.
+    gate_nis: 13.82
+    # Re-initialise from QUEST after this long without an accepted update [s].
+    max_outage_s: 3600.0
+    # QUEST initialisation: largest stamp difference of the sun/field pair [s], and the
+    # 1-sigma of the body-rate prior (the orbit-frame rate) [rad/s].
+    pair_window_s: 0.5
+    initial_rate_sigma_rad_s: 0.002
+    # Two-body extrapolation of the orbit beyond the last GNSS fix is trusted this long [s].
+    orbit_max_extrapolation_s: 30.0
+    # Measurements stamped more than max_future_s [s] ahead of the node clock are dropped; a
+    # stamp whose epoch has not been closed by a newer one is processed max_wait_s [s] (wall
+    # time) after its first message.
+    max_future_s: 5.0
+    max_wait_s: 0.2
+    # Frame ids: inertial (frame_id of attitude), body (child_frame_id), orbit (Euler angles).
+    inertial_frame_id: eci
+    body_frame_id: qsat_body
+    orbit_frame_id: orbit
+    # Period of /diagnostics [s].
+    diagnostics_period_s: 1.0

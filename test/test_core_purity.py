@@ -48,6 +48,8 @@ IMPORT_TO_ROSDEP = {
     'rosbags': 'python3-rosbags-pip',
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'lz4': 'python3-lz4',
+    'zstandard': 'python3-zstandard',
 }
 ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 

@@ -170,6 +170,12 @@ def vec(msg: Vector3Stamped) -> np.ndarray:
     return np.array([msg.vector.x, msg.vector.y, msg.vector.z])
 
 
+#: The rig's driver runs with albedo culling off (-p ipss_driver:albedo_cull_angle_deg:=0.0):
+#: its truth frames come from sun directions all over the sphere, including near nadir, where
+#: an Earth-pointing satellite is never sunlit. Culling itself is tested separately below.
+NO_CULL = 'albedo_cull_angle_deg:=0.0'
+
+
 def crlb_rad(sun_b: np.ndarray, temp_c: np.ndarray, enabled: np.ndarray | None = None) -> float:
     cov = crlb_direction_cov_rad2(CELLS, sun_b=sun_b[None, :], temp_c=temp_c[None, :], noise_v=NOISE_V,
                                   min_current_a=MIN_CURRENT_A, estimate_irradiance=PARAMS['estimate_irradiance'],
@@ -201,14 +207,17 @@ def check_output(ep: Endpoint, stamp_ns: int, sun_b: np.ndarray, temp_c: np.ndar
     # RMS post-fit residual of n cells and 3 parameters: E = σ_I √((n−3)/n) < σ_I; 2.5 σ_I is
     # beyond any χ² tail of ≤ 13 degrees of freedom that matters here.
     assert 0.0 < residual_a < 2.5 * SIGMA_I_A
-    assert 0.7 * bound <= sigma_rad <= 1.4 * bound, f'reported sigma {sigma_rad} vs CRLB {bound}'
+    # the reported σ is a-posteriori: the information-matrix σ times √max(1, χ²/dof) of the
+    # residuals; with 1–4 degrees of freedom that factor stays below 3 (√ of χ²₁'s 99.7 % point)
+    assert 0.7 * bound <= sigma_rad <= 3.0 * bound, f'reported sigma {sigma_rad} vs CRLB {bound}'
     return err, sigma_rad, bound
 
 
 @pytest.fixture(scope='module')
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     log = tmp_path_factory.mktemp('driver') / 'ipss_driver.log'
-    proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(CONFIG)],
+    proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(CONFIG),
+                        '-p', 'ipss_driver:' + NO_CULL],
                        env=node_env(), cwd=REPO_ROOT, log_path=log)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -422,7 +431,7 @@ def test_disabled_cell_override_error_level_and_sigterm(rig: Rig, tmp_path: Path
     doc = yaml.safe_load(CONFIG.read_text())
     params.write_text(yaml.safe_dump({'/**': doc['/**'], 'ipss_driver_dis': doc['ipss_driver']}))
     proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(params),
-                        '-r', '__node:=ipss_driver_dis', '-p', f'ipss_driver_dis:disabled_cells:=[{brightest}]',
+                        '-r', '__node:=ipss_driver_dis', '-p', f'ipss_driver_dis:disabled_cells:=[{brightest}]', '-p', 'ipss_driver_dis:' + NO_CULL,
                         '-r', 'ipss/raw:=dis/ipss/raw', '-r', 'ipss/sun_vector:=dis/ipss/sun_vector',
                         '-r', 'ipss/sun_quality:=dis/ipss/sun_quality', '-r', '/diagnostics:=/dis/diagnostics'],
                        env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / 'dis.log')

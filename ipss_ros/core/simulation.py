@@ -198,7 +198,7 @@ class SimStep:
     current_true_a: FloatArray
     albedo_current_a: FloatArray
     temp_true_c: FloatArray
-    dipole_b_am2: FloatArray
+    dipole_b_am2: FloatArray  # magnetorquer command from this epoch until the next (A·m², body)
     # measurements
     voltage_v: FloatArray
     temp_meas_c: FloatArray
@@ -263,6 +263,7 @@ class Simulator:
         self._block_start = -1
         self._residual_dipole = np.asarray(cfg.residual_dipole_am2, dtype=float)
         self._state: AttitudeState | None = None
+        self._dipole = np.zeros(3)
         self._temp_c: FloatArray | None = None
 
     def __len__(self) -> int:
@@ -307,31 +308,35 @@ class Simulator:
             return AttitudeState(q_ib=q0, omega_b_rad_s=np.zeros(3))
         return AttitudeState(q_ib=q0, omega_b_rad_s=w_lvlh)
 
-    def _advance_attitude(self, g: dict[str, FloatArray], dt_s: float) -> FloatArray:
-        """Move ``self._state`` from the previous epoch to this one; returns the dipole used."""
+    def _advance_attitude(self, g: dict[str, FloatArray], dt_s: float) -> None:
+        """Move ``self._state`` from the previous epoch to this one under the held dipole."""
         mode = self.cfg.scenario.attitude_mode
         assert self._state is not None
         if mode == "lvlh":
             q, w = ideal_lvlh_attitude(g["r_i_m"], g["v_i_m_s"])
             self._state = AttitudeState(q_ib=q, omega_b_rad_s=w)
-            return np.zeros(3)
+            return
         if mode == "inertial":
-            return np.zeros(3)
+            return
         inertia = self.cfg.inertia
-        dipole = np.zeros(3)
         if mode == "controlled":
-            mag_b = quat_to_dcm(self._state.q_ib).T @ g["mag_i_t"]
-            try:
-                dipole = magnetic_control(
-                    q_ib=self._state.q_ib, omega_b_rad_s=self._state.omega_b_rad_s, r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"], mag_b_t=mag_b, config=self.cfg.controller
-                ).dipole_b_am2
-            except InputError:
-                dipole = np.zeros(3)  # weak field: no command this period
-            torque = environment_torque_fn(inertia=inertia, r_i_m=g["r_i_m"], mag_i_t=g["mag_i_t"], dipole_b_am2=dipole + self._residual_dipole)
+            torque = environment_torque_fn(inertia=inertia, r_i_m=g["r_i_m"], mag_i_t=g["mag_i_t"], dipole_b_am2=self._dipole + self._residual_dipole)
         else:
             torque = np.zeros(3)
         self._state = propagate(self._state, torque, dt_s=dt_s, inertia=inertia, substeps=max(1, int(np.ceil(dt_s / 0.5))))
-        return dipole
+
+    def _command(self, g: dict[str, FloatArray]) -> FloatArray:
+        """Magnetorquer dipole commanded at this epoch and held until the next (controlled mode)."""
+        if self.cfg.scenario.attitude_mode != "controlled":
+            return np.zeros(3)
+        assert self._state is not None
+        mag_b = quat_to_dcm(self._state.q_ib).T @ g["mag_i_t"]
+        try:
+            return magnetic_control(
+                q_ib=self._state.q_ib, omega_b_rad_s=self._state.omega_b_rad_s, r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"], mag_b_t=mag_b, config=self.cfg.controller
+            ).dipole_b_am2
+        except InputError:
+            return np.zeros(3)  # weak field: no command this period
 
     # -- the loop ----------------------------------------------------------------------------
 
@@ -340,9 +345,9 @@ class Simulator:
         g = self._geometry(k)
         if k == 0 or self._state is None:
             self._state = self._initial_state(g)
-            dipole = np.zeros(3)
         else:
-            dipole = self._advance_attitude(g, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
+            self._advance_attitude(g, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
+        self._dipole = self._command(g)
         state = self._state
         dcm_bi = quat_to_dcm(state.q_ib).T
         sun_b = dcm_bi @ g["sun_i"]
@@ -386,7 +391,7 @@ class Simulator:
             current_true_a=current,
             albedo_current_a=albedo_current,
             temp_true_c=temp,
-            dipole_b_am2=dipole,
+            dipole_b_am2=self._dipole,
             voltage_v=voltage,
             temp_meas_c=temp_meas,
             mag_meas_b_t=self.cfg.magnetometer.measure(mag_b, self.rng),

@@ -170,6 +170,7 @@ class SunEstimate:
     cells_used: int
     residual_a: float
     sigma_rad: float
+    sigma_post_rad: float
     irradiance_scale: float
 
 
@@ -184,7 +185,10 @@ class SunEstimateBatch:
     :ivar cells_used: ``(N,)`` number of used cells.
     :ivar residual_a: ``(N,)`` RMS post-fit residual of the method's own model [A].
     :ivar sigma_rad: ``(N,)`` 1σ angular uncertainty (√ of the trace of the tangent-plane
-        covariance) from the estimator's information matrix [rad].
+        covariance) from the estimator's information matrix [rad]: the noise-only bound.
+    :ivar sigma_post_rad: ``(N,)`` the a-posteriori 1σ: ``sigma_rad`` scaled by
+        ``√max(1, χ²/dof)`` of the post-fit residuals, so that a fit whose residuals exceed the
+        noise (Earth albedo, calibration errors) reports a proportionally larger uncertainty.
     :ivar irradiance_scale: ``(N,)`` estimated irradiance scale (1 unless estimated).
     """
 
@@ -195,6 +199,7 @@ class SunEstimateBatch:
     cells_used: NDArray[np.int64]
     residual_a: FloatArray
     sigma_rad: FloatArray
+    sigma_post_rad: FloatArray
     irradiance_scale: FloatArray
 
     def __len__(self) -> int:
@@ -209,6 +214,7 @@ class SunEstimateBatch:
             cells_used=int(self.cells_used[i]),
             residual_a=float(self.residual_a[i]),
             sigma_rad=float(self.sigma_rad[i]),
+            sigma_post_rad=float(self.sigma_post_rad[i]),
             irradiance_scale=float(self.irradiance_scale[i]),
         )
 
@@ -385,7 +391,11 @@ def _estimate_block(cfg: EstimatorConfig, v: FloatArray, t: FloatArray, ok: Bool
             sub_reason[n_used[fail] < 3] = TOO_FEW_CELLS
             reason[fail] = sub_reason
             s[fail], scale[fail], residual[fail], sigma[fail], step[fail], r[fail] = _ml(cfg, current[fail], imax[fail], used[fail], x[fail])
-        reason[(reason == OK) & ~(step <= cfg.convergence_sigma * sigma)] = NOT_CONVERGED
+        # converged: the last step is small against the a-posteriori uncertainty (σ scaled
+        # by the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
+        # converges only linearly)
+        sigma_post = _posterior_sigma(cfg, sigma, residual, n_used, n_par)
+        reason[(reason == OK) & ~(step <= cfg.convergence_sigma * sigma_post)] = NOT_CONVERGED
         dof = np.maximum(n_used - n_par, 0)
         reason[(reason == OK) & (dof > 0) & _inconsistent(cfg, r, scale, limit[dof])] = INCONSISTENT
     else:
@@ -416,9 +426,10 @@ def _estimate_block(cfg: EstimatorConfig, v: FloatArray, t: FloatArray, ok: Bool
             tangent_var = np.trace(cov, axis1=1, axis2=2) - np.einsum("ni,nij,nj->n", s, cov, s)
             sigma = np.sqrt(np.maximum(tangent_var, 0.0)) / norm
         reason[(reason == OK) & ~((det > 0.0) & (norm > 0.0))] = DEGENERATE_GEOMETRY
+        sigma_post = _posterior_sigma(cfg, sigma, residual, n_used, 3)
 
     valid = reason == OK
-    finite = np.all(np.isfinite(s), axis=1) & np.isfinite(sigma)
+    finite = np.all(np.isfinite(s), axis=1) & np.isfinite(sigma) & np.isfinite(sigma_post)
     reason[valid & ~finite] = NOT_CONVERGED
     valid &= finite
     nan = np.full(n, np.nan)
@@ -430,8 +441,16 @@ def _estimate_block(cfg: EstimatorConfig, v: FloatArray, t: FloatArray, ok: Bool
         cells_used=np.where(valid, n_used, 0),
         residual_a=np.where(valid, residual, nan),
         sigma_rad=np.where(valid, sigma, nan),
+        sigma_post_rad=np.where(valid, sigma_post, nan),
         irradiance_scale=np.where(valid, scale, nan),
     )
+
+
+def _posterior_sigma(cfg: EstimatorConfig, sigma: FloatArray, residual_a: FloatArray, n_used: NDArray[np.int64], n_params: int) -> FloatArray:
+    """``σ · √max(1, χ²/dof)`` with ``χ² = n_used · residual² / σ_I²`` (see :class:`SunEstimateBatch`)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        chi2_red = n_used * residual_a**2 / (np.maximum(n_used - n_params, 1) * cfg._noise2)
+        return sigma * np.sqrt(np.maximum(1.0, chi2_red))
 
 
 def _inconsistent(cfg: EstimatorConfig, r: FloatArray, scale: FloatArray, chi2_limit: FloatArray) -> BoolArray:
@@ -545,7 +564,8 @@ def _ml_one(cfg: EstimatorConfig, v: list[float], t: list[float], ok: list[bool]
             imx.append(i0[i] - kt[i] * (t[i] - t0))
 
     def invalid(code: int) -> SunEstimate:
-        return SunEstimate(valid=False, reason=REASONS[code], sun_b=None, cells_used=0, residual_a=math.nan, sigma_rad=math.nan, irradiance_scale=math.nan)
+        return SunEstimate(valid=False, reason=REASONS[code], sun_b=None, cells_used=0, residual_a=math.nan, sigma_rad=math.nan,
+                           sigma_post_rad=math.nan, irradiance_scale=math.nan)
 
     if n_ok == 0:
         return invalid(NO_USABLE_CELLS)
@@ -581,14 +601,16 @@ def _ml_one(cfg: EstimatorConfig, v: list[float], t: list[float], ok: list[bool]
     det = a_ * (d_ * f_ - e_ * e_) + b_ * (c_ * e_ - b_ * f_) + c_ * (b_ * e_ - c_ * d_)
     var = ((d_ * f_ - e_ * e_) + (a_ * f_ - c_ * c_)) / det * cfg._noise2 if det != 0.0 else math.nan
     sigma = math.sqrt(max(var, 0.0)) if math.isfinite(var) else math.nan
-    if not step <= cfg.convergence_sigma * sigma:
+    sigma_post = sigma * math.sqrt(max(1.0, rr / (max(dof, 1) * cfg._noise2))) if math.isfinite(sigma) else math.nan
+    if not step <= cfg.convergence_sigma * sigma_post:
         return invalid(NOT_CONVERGED)
     if bad:
         return invalid(INCONSISTENT)
     sun = np.array(s)
     if not (np.all(np.isfinite(sun)) and math.isfinite(sigma)):
         return invalid(NOT_CONVERGED)
-    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=sun, cells_used=len(idx), residual_a=residual, sigma_rad=sigma, irradiance_scale=math.exp(log_k))
+    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=sun, cells_used=len(idx), residual_a=residual, sigma_rad=sigma,
+                       sigma_post_rad=sigma_post, irradiance_scale=math.exp(log_k))
 
 
 def _ml_fit_one(

@@ -176,7 +176,9 @@ def diagnostic_status(
 # --- main ------------------------------------------------------------------------------------
 
 
-def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | None = None) -> int:
+def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | None = None,
+        spin: Callable[[Node], None] | None = None,
+        fatal_errors: tuple[type[Exception], ...] = ()) -> int:
     """Initialise rclpy, build the node, spin until shut down; return the exit code.
 
     The Jazzy pattern: ``KeyboardInterrupt`` (SIGINT before rclpy's handler is active) and
@@ -185,13 +187,22 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     rclpy parameter error raised while the node is built is logged once as FATAL on the
     logger ``name`` (no traceback) and gives :data:`EXIT_CONFIG_ERROR`.
 
+    ``node.destroy_node()`` runs in the ``finally`` of every path, so a node that owns a
+    resource (e.g. an open bag) releases it by overriding ``destroy_node``.
+
+    :param spin: runs the node until it is done (returning = exit 0); default
+        ``rclpy.spin``. A node with its own pacing loop (e.g. a bag player) passes one.
+    :param fatal_errors: further exception types (e.g. bad input data) that, raised while the
+        node is built or spun, end it like a :class:`ConfigError`: one FATAL line ``str(err)``
+        and :data:`EXIT_CONFIG_ERROR`.
+
     Use as ``sys.exit(run(MyNode, name='my_node'))``.
     """
     rclpy.init(args=None if args is None else list(args))
     node: Node | None = None
     try:
         node = node_factory()
-        rclpy.spin(node)
+        (spin or rclpy.spin)(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as err:
@@ -199,6 +210,9 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
         return EXIT_CONFIG_ERROR
     except ParameterException as err:
         rclpy.logging.get_logger(name).fatal(f'invalid configuration: {err}')
+        return EXIT_CONFIG_ERROR
+    except fatal_errors as err:
+        rclpy.logging.get_logger(name).fatal(str(err))
         return EXIT_CONFIG_ERROR
     finally:
         if node is not None:

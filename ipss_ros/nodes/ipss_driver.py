@@ -16,7 +16,8 @@ Topics
     ``ipss/sun_quality`` (``geometry_msgs/msg/Vector3Stamped``, same stamp and frame_id,
     published with every sun vector): ``vector.x`` = number of cells used, ``vector.y`` =
     RMS post-fit current residual [A], ``vector.z`` = 1σ angular uncertainty [rad] from the
-    estimator's information matrix.
+    estimator's information matrix, a-posteriori: scaled by √max(1, χ²/dof) of the residuals,
+    so a fit that misfits (albedo, calibration) reports a larger uncertainty.
 
     ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, every ``diagnostics_period_s``):
     one status ``ipss_driver: sun vector`` (hardware_id ``ipss``) with the counters below.
@@ -118,6 +119,10 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               'angle checked at start-up [deg]', (1.0, 90.0), _RO),
     ParamSpec('min_current_a', 0.0125, 'smallest current of a used cell; no cell above it = eclipse '
               '(the paper\'s albedo threshold) [A]', (0.0, 1.0), _RO),
+    ParamSpec('nadir_b', [0.0, 0.0, 1.0], 'nadir direction in the body frame for albedo culling: Z_b in the '
+              'Earth-pointing attitude (unit) [-]', read_only=_RO),
+    ParamSpec('albedo_cull_angle_deg', 70.0, 'cells whose normal is within this angle of nadir_b are not used '
+              '(they see mostly the Earth); 0 = off [deg]', (0.0, 180.0), _RO),
     ParamSpec('disabled_cells', Parameter.Type.INTEGER_ARRAY,
               'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
               read_only=_RO, constraints='each in 0..15, no repeats'),
@@ -154,6 +159,7 @@ class DriverConfig:
     estimator: EstimatorConfig
     limits: FrameLimits
     disabled_cells: tuple[int, ...]
+    culled_cells: tuple[int, ...]  # albedo culling around nadir_b
     averaging_window: int
     frame_id: str
     diagnostics_period_s: float
@@ -184,6 +190,13 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         raise ConfigError('disabled_cells', f'repeated cell numbers in {list(disabled)}')
     enabled = np.ones(N_CELLS, dtype=bool)
     enabled[list(disabled)] = False
+    nadir = np.asarray(values['nadir_b'], dtype=float)
+    if nadir.shape != (3,) or not math.isclose(float(np.linalg.norm(nadir)), 1.0, abs_tol=1e-6):
+        raise ConfigError('nadir_b', f'expected a unit 3-vector, got {nadir.tolist()}')
+    cull_deg = float(values['albedo_cull_angle_deg'])
+    culled = cells.normals_b @ nadir > math.cos(math.radians(cull_deg)) if cull_deg > 0.0 else np.zeros(N_CELLS, dtype=bool)
+    if N_CELLS - int(np.sum(culled | ~enabled)) < 3:
+        raise ConfigError('albedo_cull_angle_deg', f'{cull_deg:g} deg around nadir_b leaves fewer than 3 usable cells')
 
     window = int(values['averaging_window'])
     if window < 1:
@@ -198,7 +211,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         weighting=str(values['weighting']),
         max_incidence_rad=math.radians(max_incidence_deg),
         min_current_a=float(values['min_current_a']),
-        enabled=enabled,
+        enabled=enabled & ~culled,
         # the estimator sees the mean of `window` frames: its noise is σ_V / √window
         voltage_noise_v=float(values['voltage_noise_v']) / math.sqrt(window),
         min_conditioning=float(values['min_conditioning']),
@@ -213,6 +226,8 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         min_temp_c=float(values['min_temp_c']),
         max_temp_c=float(values['max_temp_c']),
     )
+    # coverage of the cells that are not failed (culling removes only Earth-facing cells, which
+    # the sun never reaches while the satellite is sunlit)
     enabled_min_cells = coverage(cells.normals_b[enabled], max_incidence_deg, n_directions=20_000).min_cells
     return DriverConfig(
         estimator=estimator,
@@ -222,6 +237,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         frame_id=frame_id,
         diagnostics_period_s=float(values['diagnostics_period_s']),
         enabled_min_cells=enabled_min_cells,
+        culled_cells=tuple(int(i) for i in np.flatnonzero(culled)),
     )
 
 
@@ -260,6 +276,9 @@ class IpssDriver(Node):
         self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
 
         est = cfg.estimator
+        if cfg.culled_cells:
+            self.get_logger().info(f'albedo culling: cells {list(cfg.culled_cells)} face within '
+                                   f'{self.get_parameter("albedo_cull_angle_deg").value:g} deg of nadir_b and are not used')
         if cfg.disabled_cells:
             msg = f'cells {list(cfg.disabled_cells)} disabled'
             if cfg.enabled_min_cells < 3:
@@ -350,13 +369,13 @@ class IpssDriver(Node):
         quality.header = sun.header
         quality.vector.x = float(result.cells_used)
         quality.vector.y = result.residual_a
-        quality.vector.z = result.sigma_rad
+        quality.vector.z = result.sigma_post_rad
         self._sun_pub.publish(sun)
         self._quality_pub.publish(quality)
         self._published += 1
         self._last_cells_used = result.cells_used
         self._last_residual_a = result.residual_a
-        self._last_sigma_rad = result.sigma_rad
+        self._last_sigma_rad = result.sigma_post_rad
 
     def _drop(self, reason: str, now: float) -> None:
         self._drops[reason] = self._drops.get(reason, 0) + 1  # a reason the core adds later shows up too
@@ -407,6 +426,7 @@ class IpssDriver(Node):
             'sigma_deg': math.degrees(self._last_sigma_rad),
             'eclipse': self._eclipse,
             'disabled_cells': list(self._cfg.disabled_cells),
+            'albedo_culled_cells': list(self._cfg.culled_cells),
             'method': self._cfg.estimator.method,
             'averaging_window': self._cfg.averaging_window,
             'frame_id': self._cfg.frame_id,

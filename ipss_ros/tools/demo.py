@@ -1,12 +1,12 @@
 """The main job: the simulated Q-SAT stack end to end, on embedded defaults.
 
 Starts ``truth_sim`` (a scenario of ``config/scenarios.yaml``, faster than real time,
-driving ``/clock``) and ``ipss_driver`` (``use_sim_time``) as processes, watches their
-topics from an in-process rclpy node, and writes
+driving ``/clock``), ``ipss_driver`` and ``sun_mag_attitude`` (``use_sim_time``) as
+processes, watches their topics from an in-process rclpy node, and writes
 
-* ``<out>/sun_errors.csv``: per epoch the true and estimated sun vectors, the angular
-  error and the driver's 1σ;
-* ``<out>/sun_error.png``: the error over time (Fig.-17 style);
+* ``<out>/errors.csv``: per epoch the true and estimated sun vectors, the sun-vector
+  error and the driver's 1σ, the attitude error and the body-rate error;
+* ``<out>/errors.png``: the errors over time (Fig.-17 style);
 * ``<out>/summary.md``: the figures printed at the end;
 * ``<out>/logs/``: every node's log.
 
@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -32,13 +33,15 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Illuminance
 from tqdm import tqdm
 
-from ipss_ros.core.frames import angle_between_rad
+from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
 from ipss_ros.core.simulation import default_scenarios_path, load_scenarios
 from ipss_ros.nodes.common import stamp_to_ns
 from ipss_ros.tools.stack import Stack
 
 #: Wait this long for the nodes to come up and match [s].
 START_TIMEOUT_S = 30.0
+#: Attitude statistics exclude the filter's first seconds of convergence [s of simulated time].
+SETTLE_S = 60.0
 
 
 class Monitor:
@@ -51,10 +54,19 @@ class Monitor:
         self.est: dict[int, np.ndarray] = {}
         self.sigma: dict[int, float] = {}
         self.lux: dict[int, float] = {}
+        self.att_truth: dict[int, np.ndarray] = {}
+        self.att_est: dict[int, np.ndarray] = {}
         self.node.create_subscription(Vector3Stamped, "truth/sun_vector", lambda m: self._vec(self.truth, m), qos)
         self.node.create_subscription(Vector3Stamped, "ipss/sun_vector", lambda m: self._vec(self.est, m), qos)
         self.node.create_subscription(Vector3Stamped, "ipss/sun_quality", lambda m: self.sigma.__setitem__(stamp_to_ns(m.header.stamp), m.vector.z), qos)
         self.node.create_subscription(Illuminance, "truth/illuminance", lambda m: self.lux.__setitem__(stamp_to_ns(m.header.stamp), m.illuminance), qos)
+        self.node.create_subscription(Odometry, "truth/attitude", lambda m: self._att(self.att_truth, m), qos)
+        self.node.create_subscription(Odometry, "attitude", lambda m: self._att(self.att_est, m), qos)
+
+    @staticmethod
+    def _att(store: dict[int, np.ndarray], msg: Odometry) -> None:
+        o, w = msg.pose.pose.orientation, msg.twist.twist.angular
+        store[stamp_to_ns(msg.header.stamp)] = np.array([o.x, o.y, o.z, o.w, w.x, w.y, w.z])
 
     @staticmethod
     def _vec(store: dict[int, np.ndarray], msg: Vector3Stamped) -> None:
@@ -77,9 +89,10 @@ def run_demo(scenario: str, rtf: float, duration_s: float, out: Path) -> int:
     stack = Stack(out / "logs")
     try:
         stack.start("ipss_driver", use_sim_time=True)
+        stack.start("sun_mag_attitude", use_sim_time=True)
         # the estimator side must be listening before the simulation starts publishing
         deadline = time.monotonic() + START_TIMEOUT_S
-        while monitor.node.count_publishers("ipss/sun_vector") == 0 and time.monotonic() < deadline:
+        while (monitor.node.count_publishers("ipss/sun_vector") == 0 or monitor.node.count_publishers("attitude") == 0) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         sim = stack.start("truth_sim", f"scenario:={scenario}", f"real_time_factor:={rtf}", f"duration_s:={duration}")
         with tqdm(total=n_epochs, unit="epoch", desc="simulated epochs", mininterval=1.0) as bar:
@@ -116,20 +129,32 @@ def report(monitor: Monitor, n_epochs: int, out: Path) -> int:
         print("no truth received: the simulation did not reach this process", file=sys.stderr)
         return 1
     t0 = stamps[0]
+    nan3 = [math.nan] * 3
     rows = []
     for s in stamps:
         est = monitor.est.get(s)
         err = float(np.degrees(angle_between_rad(est, monitor.truth[s]))) if est is not None else math.nan
-        rows.append((s, (s - t0) / 1e9, monitor.lux.get(s, math.nan), *monitor.truth[s], *(est if est is not None else [math.nan] * 3), err, math.degrees(monitor.sigma.get(s, math.nan))))
-    with open(out / "sun_errors.csv", "w", newline="", encoding="utf-8") as f:
+        att_t, att_e = monitor.att_truth.get(s), monitor.att_est.get(s)
+        if att_t is not None and att_e is not None:
+            att_err = float(np.degrees(quat_angle_rad(att_e[:4], att_t[:4])))
+            rate_err = float(np.degrees(np.linalg.norm(att_e[4:] - att_t[4:])))
+        else:
+            att_err = rate_err = math.nan
+        rows.append((s, (s - t0) / 1e9, monitor.lux.get(s, math.nan), *monitor.truth[s], *(est if est is not None else nan3), err,
+                     math.degrees(monitor.sigma.get(s, math.nan)), att_err, rate_err))
+    with open(out / "errors.csv", "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(["stamp_ns", "t_s", "illuminance_lx", "truth_x", "truth_y", "truth_z", "est_x", "est_y", "est_z", "error_deg", "sigma_deg"])
+        w.writerow(["stamp_ns", "t_s", "illuminance_lx", "truth_x", "truth_y", "truth_z", "est_x", "est_y", "est_z", "sun_error_deg", "sun_sigma_deg",
+                    "attitude_error_deg", "rate_error_deg_s"])
         w.writerows(rows)
     data = np.array([r[1:] for r in rows], dtype=float)
     sunlit = data[:, 1] > 0.0
     err = data[:, 8]
     have = np.isfinite(err)
     lit_err = err[sunlit & have]
+    att, rate = data[:, 10], data[:, 11]
+    settled = data[:, 0] >= SETTLE_S
+    att_ok = np.isfinite(att) & settled
     lines = [
         "| figure | value |",
         "|---|---|",
@@ -145,12 +170,18 @@ def report(monitor: Monitor, n_epochs: int, out: Path) -> int:
             f"| sun-vector error, p95 / max | {np.percentile(lit_err, 95):.3f} / {lit_err.max():.3f} deg |",
             f"| driver's 1-sigma, RMS | {math.sqrt(np.nanmean(data[sunlit & have, 9] ** 2)):.3f} deg |",
         ]
+    lines.append(f"| attitude outputs | {int(np.isfinite(att).sum())} |")
+    if att_ok.any():
+        lines += [
+            f"| attitude error after {SETTLE_S:.0f} s, mean / p95 | {att[att_ok].mean():.3f} / {np.percentile(att[att_ok], 95):.3f} deg |",
+            f"| body-rate error after {SETTLE_S:.0f} s, mean | {rate[att_ok].mean():.4f} deg/s |",
+        ]
     summary = "\n".join(lines)
     (out / "summary.md").write_text(summary + "\n", encoding="utf-8")
-    _plot(data, out / "sun_error.png")
+    _plot(data, out / "errors.png")
     print(summary)
-    print(f"\nwritten: {out / 'sun_errors.csv'}, {out / 'sun_error.png'}, {out / 'summary.md'}; node logs in {out / 'logs'}")
-    return 0 if lit_err.size else 1
+    print(f"\nwritten: {out / 'errors.csv'}, {out / 'errors.png'}, {out / 'summary.md'}; node logs in {out / 'logs'}")
+    return 0 if lit_err.size and att_ok.any() else 1
 
 
 def _plot(data: np.ndarray, path: Path) -> None:
@@ -159,14 +190,19 @@ def _plot(data: np.ndarray, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    ax.plot(data[:, 0], data[:, 8], ".", ms=2, label="sun-vector error")
-    ax.plot(data[:, 0], data[:, 9], "-", lw=0.8, label="driver 1-sigma")
-    ax.set_xlabel("time since start [s]")
-    ax.set_ylabel("[deg]")
-    ax.set_title("IPSS sun-vector error vs truth (truth_sim + ipss_driver)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    axes[0].plot(data[:, 0], data[:, 8], ".", ms=2, label="sun-vector error")
+    axes[0].plot(data[:, 0], data[:, 9], "-", lw=0.8, label="driver 1-sigma (noise)")
+    axes[0].set_ylabel("[deg]")
+    axes[0].set_title("truth_sim + ipss_driver + sun_mag_attitude vs truth")
+    axes[1].plot(data[:, 0], data[:, 10], "-", lw=0.8, label="attitude error")
+    axes[1].set_ylabel("[deg]")
+    axes[2].plot(data[:, 0], data[:, 11], "-", lw=0.8, label="body-rate error")
+    axes[2].set_ylabel("[deg/s]")
+    axes[2].set_xlabel("time since start [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,189 @@
+"""Reference vectors for attitude determination: the orbit at any stamp, and the Sun and field there.
+
+The attitude estimator receives GNSS fixes (position and velocity in the inertial frame)
+at their own rate and stamps; the sun and magnetometer measurements come at other stamps.
+:class:`OrbitBuffer` keeps recent fixes and returns the state at a measurement's stamp:
+
+* between two fixes: cubic Hermite interpolation of position with the velocities as
+  end slopes (exact for the ~1e-3 rad of orbit arc between 1 Hz fixes to millimetres);
+* after the newest fix (or before the oldest), up to ``max_extrapolation_s``: two-body
+  propagation (RK4, 1 s steps) from the nearest fix;
+* otherwise :class:`InputError` ``missing_orbit``.
+
+:func:`reference_vectors_i` gives the unit Sun direction (skyfield + DE421, the same
+:mod:`ephemeris` module ``truth_sim`` uses) and the IGRF field at that position.
+:class:`ReferenceCache` does the same for a stream of stamps: ppigrf costs ~15 ms per call
+whatever the number of points (it interpolates its coefficient table each time), so the
+field is evaluated in one call along the next ``horizon_s`` of two-body-predicted orbit
+and interpolated from there while the actual position stays close to the prediction.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import ephemeris, magfield
+from .errors import ConfigError, InputError
+
+FloatArray = NDArray[np.float64]
+MU_EARTH_M3_S2 = 3.986004418e14
+
+
+@dataclass(frozen=True)
+class OrbitFix:
+    """One GNSS fix: stamp [ns], position [m] and velocity [m/s] in the inertial frame."""
+
+    stamp_ns: int
+    r_i_m: FloatArray
+    v_i_m_s: FloatArray
+
+
+def _two_body(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """RK4 two-body propagation over ``dt_s`` (either sign) in steps of at most 1 s."""
+    n = max(1, int(np.ceil(abs(dt_s))))
+    h = dt_s / n
+
+    def acc(x: FloatArray) -> FloatArray:
+        return -MU_EARTH_M3_S2 * x / np.linalg.norm(x) ** 3
+
+    for _ in range(n):
+        k1r, k1v = v, acc(r)
+        k2r, k2v = v + 0.5 * h * k1v, acc(r + 0.5 * h * k1r)
+        k3r, k3v = v + 0.5 * h * k2v, acc(r + 0.5 * h * k2r)
+        k4r, k4v = v + h * k3v, acc(r + h * k3r)
+        r = r + h / 6.0 * (k1r + 2 * k2r + 2 * k3r + k4r)
+        v = v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return r, v
+
+
+class OrbitBuffer:
+    """Recent GNSS fixes and the orbit state at any stamp between or shortly after them.
+
+    :param max_fixes: fixes kept (oldest dropped).
+    :param max_gap_s: two fixes further apart than this are not interpolated between.
+    :param max_extrapolation_s: how far beyond the fixes two-body propagation is trusted.
+    """
+
+    def __init__(self, *, max_fixes: int = 120, max_gap_s: float = 30.0, max_extrapolation_s: float = 30.0) -> None:
+        if max_fixes < 2:
+            raise ConfigError("orbit_buffer_size", "must be >= 2")
+        if not max_gap_s > 0.0:
+            raise ConfigError("orbit_max_gap_s", "must be > 0")
+        if not max_extrapolation_s >= 0.0:
+            raise ConfigError("orbit_max_extrapolation_s", "must be >= 0")
+        self.max_gap_ns = int(max_gap_s * 1e9)
+        self.max_extrapolation_ns = int(max_extrapolation_s * 1e9)
+        self._fixes: deque[OrbitFix] = deque(maxlen=max_fixes)
+
+    def __len__(self) -> int:
+        return len(self._fixes)
+
+    def add(self, *, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> None:
+        """Add a fix; raises :class:`InputError` for a non-physical or out-of-order one."""
+        r = np.asarray(r_i_m, dtype=float).reshape(3)
+        v = np.asarray(v_i_m_s, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
+            raise InputError("nonfinite_orbit", "GNSS position or velocity is NaN/Inf")
+        radius = float(np.linalg.norm(r))
+        if not 6.3e6 < radius < 5e7:
+            raise InputError("implausible_orbit", f"|r| = {radius / 1e3:.1f} km is not an Earth orbit")
+        if self._fixes and stamp_ns <= self._fixes[-1].stamp_ns:
+            raise InputError("out_of_order_orbit", f"GNSS stamp {stamp_ns} ns is not after the last fix")
+        self._fixes.append(OrbitFix(stamp_ns, r, v))
+
+    def state_at(self, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
+        """``(r_i_m, v_i_m_s)`` at ``stamp_ns``; :class:`InputError` ``missing_orbit`` if unknown."""
+        fixes = self._fixes
+        if not fixes:
+            raise InputError("missing_orbit", "no GNSS fix received yet")
+        stamps = [f.stamp_ns for f in fixes]
+        k = bisect_left(stamps, stamp_ns)
+        if k < len(stamps) and stamps[k] == stamp_ns:
+            f = fixes[k]
+            return f.r_i_m.copy(), f.v_i_m_s.copy()
+        if 0 < k < len(stamps) and stamps[k] - stamps[k - 1] <= self.max_gap_ns:
+            return _hermite(fixes[k - 1], fixes[k], stamp_ns)
+        nearest = fixes[-1] if k >= len(stamps) else fixes[0] if k == 0 else min((fixes[k - 1], fixes[k]), key=lambda f: abs(f.stamp_ns - stamp_ns))
+        dt_ns = stamp_ns - nearest.stamp_ns
+        if abs(dt_ns) > self.max_extrapolation_ns:
+            raise InputError("missing_orbit", f"no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest {dt_ns / 1e9:+.1f} s)")
+        return _two_body(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
+
+
+def _hermite(a: OrbitFix, b: OrbitFix, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
+    """Cubic Hermite position and its derivative between two fixes."""
+    h = (b.stamp_ns - a.stamp_ns) / 1e9
+    u = (stamp_ns - a.stamp_ns) / (b.stamp_ns - a.stamp_ns)
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    r = h00 * a.r_i_m + h10 * h * a.v_i_m_s + h01 * b.r_i_m + h11 * h * b.v_i_m_s
+    d00, d10, d01, d11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
+    v = (d00 * a.r_i_m + d01 * b.r_i_m) / h + d10 * a.v_i_m_s + d11 * b.v_i_m_s
+    return r, v
+
+
+class ReferenceCache:
+    """Sun direction and IGRF field along the orbit, with the field evaluated in batches.
+
+    :param horizon_s: length of each predicted segment [s].
+    :param step_s: spacing of the field samples in a segment [s] (linear interpolation
+        between them: the field changes by ~3e-4 of itself per second of orbit, so the
+        interpolation error at 10 s spacing is ~1e-6 relative, ~0.05 nT).
+    :param max_position_error_m: a stamp whose actual position is further than this from
+        the segment's prediction starts a new segment (the field gradient is ~0.02 nT/m).
+    """
+
+    def __init__(self, *, horizon_s: float = 300.0, step_s: float = 10.0, max_position_error_m: float = 100.0) -> None:
+        self.horizon_ns = int(horizon_s * 1e9)
+        self.step_s = step_s
+        self.max_position_error_m = max_position_error_m
+        self._t: NDArray[np.int64] | None = None
+        self._r: FloatArray | None = None
+        self._v: FloatArray | None = None
+        self._b: FloatArray | None = None
+        self.evaluations = 0
+
+    def vectors_i(self, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(unit satellite→Sun direction, IGRF field [T]), inertial frame, at ``stamp_ns``."""
+        r = np.asarray(r_i_m, dtype=float).reshape(3)
+        sun = ephemeris.sun_direction_from_sat_i(np.array([stamp_ns], dtype=np.int64), r[None])[0]
+        if not self._covers(stamp_ns, r):
+            self._predict(stamp_ns, r, np.asarray(v_i_m_s, dtype=float).reshape(3))
+        assert self._t is not None and self._b is not None
+        k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
+        u = (stamp_ns - self._t[k]) / (self._t[k + 1] - self._t[k])
+        return sun, (1.0 - u) * self._b[k] + u * self._b[k + 1]
+
+    def _covers(self, stamp_ns: int, r: FloatArray) -> bool:
+        if self._t is None or self._r is None or not self._t[0] <= stamp_ns <= self._t[-1]:
+            return False
+        assert self._v is not None
+        k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
+        a = OrbitFix(int(self._t[k]), self._r[k], self._v[k])
+        b = OrbitFix(int(self._t[k + 1]), self._r[k + 1], self._v[k + 1])
+        predicted, _ = _hermite(a, b, stamp_ns)  # a chord would sag |r| (n Δt)² / 8 ≈ 100 m at 10 s
+        return float(np.linalg.norm(predicted - r)) < self.max_position_error_m
+
+    def _predict(self, stamp_ns: int, r: FloatArray, v: FloatArray) -> None:
+        n = int(self.horizon_ns / (self.step_s * 1e9)) + 1
+        t = stamp_ns + np.round(np.arange(n) * self.step_s * 1e9).astype(np.int64)
+        rs = np.empty((n, 3))
+        vs = np.empty((n, 3))
+        rs[0], vs[0] = r, v
+        for j in range(1, n):
+            rs[j], vs[j] = _two_body(rs[j - 1], vs[j - 1], self.step_s)
+        self._t, self._r, self._v, self._b = t, rs, vs, magfield.field_i_t(rs, t)
+        self.evaluations += 1
+
+
+def reference_vectors_i(stamp_ns: int, r_i_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """(unit satellite→Sun direction, IGRF field [T]) in the inertial frame at ``stamp_ns``."""
+    r = np.asarray(r_i_m, dtype=float).reshape(1, 3)
+    st = np.array([stamp_ns], dtype=np.int64)
+    sun = ephemeris.sun_direction_from_sat_i(st, r)[0]
+    field = magfield.field_i_t(r, st)[0]
+    return sun, field

@@ -1,0 +1,332 @@
+"""``sun_mag_attitude``: three-axis attitude from the IPSS sun vector and a magnetometer.
+
+A thin node around :class:`ipss_ros.core.attitude_pipeline.AttitudePipeline` (gyro-free
+MEKF initialised from QUEST; its module docstring states the synchronisation policy).
+
+Topics
+    ``ipss/sun_vector`` (``geometry_msgs/Vector3Stamped``, unit, body frame) and, when present,
+    ``ipss/sun_quality`` (``Vector3Stamped``: ``vector.z`` = the driver's 1σ [rad]) — matched by
+    stamp; ``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame);
+    ``gnss/odom`` (``nav_msgs/Odometry``: position and velocity of the satellite in the
+    inertial frame). All subscriptions are best effort, so reliable and best-effort
+    publishers both match.
+
+    ``attitude`` (``nav_msgs/Odometry``): ``frame_id`` = inertial frame, ``child_frame_id`` =
+    body frame; ``pose.pose.orientation`` = q_ib (body w.r.t. inertial), its covariance in the
+    rotation block of ``pose.covariance`` (rotation about the inertial axes, rad²),
+    ``pose.pose.position`` = the orbit position used [m]; ``twist.twist.angular`` = body rate
+    w.r.t. inertial in body axes [rad/s] with its covariance, ``twist.twist.linear`` = the
+    orbital velocity in body axes [m/s]. One message per processed stamp.
+
+    ``attitude/euler_orbit`` (``geometry_msgs/Vector3Stamped``, ``frame_id`` = orbit frame):
+    ``vector.x/y/z`` = roll, pitch, yaw [rad], the 3-2-1 Euler angles of the body w.r.t. the
+    orbit frame (Fig. 19).
+
+    ``/diagnostics``: filter state, innovations (last NIS per sensor), accepted/rejected
+    updates, drops by reason, (re-)initialisations, eclipse, time since the last sun/field.
+
+A stamp is processed as soon as both its sun vector and its field reading are in, or
+``max_wait_s`` (wall time, also with use_sim_time) after its first message — e.g. in eclipse
+— and stamps are processed in order. Once ``ipss/sun_quality`` has been seen, a sun vector
+waits (at most ``max_wait_s``) for the quality of its stamp, which the driver publishes
+right after it.
+
+Stamps more than ``max_future_s`` ahead of the node clock (``/clock`` with use_sim_time)
+are dropped as ``future_stamp``; older than the filter time as ``stale_measurement``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import MagneticField
+
+from ipss_ros.core.attitude_pipeline import ESTIMATORS, AttitudeOutput, AttitudePipeline, PipelineConfig
+from ipss_ros.core.dynamics import SpacecraftInertia
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.mekf import MekfConfig
+from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
+
+NODE_NAME = "sun_mag_attitude"
+DIAGNOSTIC_NAME = "sun_mag_attitude: attitude"
+#: No sun vector for this long while the field flows → reported as eclipse [s of stamp time].
+ECLIPSE_AFTER_S = 5.0
+#: Sun-quality messages kept for matching by stamp.
+QUALITY_MEMORY = 64
+WARN_THROTTLE_S = 5.0
+_RO = True
+
+#: Table 3 inertia, row-major [kg·m²]; products of inertia as matrix entries (see core.dynamics).
+TABLE3_INERTIA = [0.6349, 0.0023, -0.0086, 0.0023, 0.7960, 0.0019, -0.0086, 0.0019, 0.6238]
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("estimator", "mekf", "mekf (gyro-free MEKF, rates estimated) or quest (single frame) [-]", read_only=_RO,
+              constraints="one of: " + ", ".join(ESTIMATORS)),
+    ParamSpec("inertia_b_kg_m2", TABLE3_INERTIA, "filter inertia, body frame, row-major 3x3 (Table 3) [kg*m^2]", read_only=_RO),
+    ParamSpec("wheel_inertia_kg_m2", 1.067e-4, "bias wheel rotor inertia (Table 3) [kg*m^2]", (0.0, 1.0), _RO),
+    ParamSpec("wheel_speed_rad_s", 209.43951, "bias wheel speed about wheel_axis_b, 2000 rpm (Table 3) [rad/s]", (-2000.0, 2000.0), _RO),
+    ParamSpec("wheel_axis_b", [0.0, -1.0, 0.0], "wheel spin axis, body frame (unit) [-]", read_only=_RO),
+    ParamSpec("magnetometer_noise_t", 250e-9, "1-sigma magnetometer noise per axis (Table 3) [T]", (1e-12, 1e-3), _RO),
+    ParamSpec("sun_sigma_rad", 0.052, "sun 1-sigma when no ipss/sun_quality matches [rad]", (1e-6, 1.0), _RO),
+    ParamSpec("sun_model_error_rad", 0.052, "added in quadrature to the driver's a-posteriori 1-sigma (systematic albedo) [rad]",
+              (0.0, 1.0), _RO),
+    ParamSpec("torque_noise_nm_rt_hz", 5e-6, "white torque noise density driving the rate (unmodelled torques) [N*m/sqrt(Hz)]",
+              (1e-12, 1.0), _RO),
+    ParamSpec("estimate_disturbance_torque", True, "estimate a random-walk body disturbance torque [-]", read_only=_RO),
+    ParamSpec("disturbance_noise_nm_rt_s", 3e-8, "random-walk density of the disturbance torque [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
+    ParamSpec("gate_nis", 13.82, "innovation gate on the 2-DOF NIS (chi-square 99.9 %) [-]", (1.0, 1e6), _RO),
+    ParamSpec("max_outage_s", 3600.0, "re-initialise from QUEST after this long without an accepted update [s]", (1.0, 1e6), _RO),
+    ParamSpec("pair_window_s", 0.5, "largest stamp difference of the sun/field pair for QUEST [s]", (0.0, 60.0), _RO),
+    ParamSpec("initial_rate_sigma_rad_s", 0.002, "1-sigma of the rate prior (orbit-frame rate) at initialisation [rad/s]",
+              (1e-9, 1.0), _RO),
+    ParamSpec("orbit_max_extrapolation_s", 30.0, "two-body extrapolation limit beyond the GNSS fixes [s]", (0.0, 3600.0), _RO),
+    ParamSpec("max_future_s", 5.0, "measurements stamped further ahead of the node clock are dropped [s]", (0.0, 1e6), _RO),
+    ParamSpec("max_wait_s", 0.2, "a stamp is processed at the latest this long (wall time) after its first message [s]",
+              (0.0, 10.0), _RO),
+    ParamSpec("inertial_frame_id", "eci", "frame_id of attitude (Earth-centred inertial, GCRS axes) [-]", read_only=_RO),
+    ParamSpec("body_frame_id", "qsat_body", "child_frame_id of attitude [-]", read_only=_RO),
+    ParamSpec("orbit_frame_id", "orbit", "frame_id of attitude/euler_orbit [-]", read_only=_RO),
+    ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", (0.05, 60.0), _RO),
+)
+
+
+def build_config(values: Mapping[str, Any]) -> PipelineConfig:
+    """:class:`PipelineConfig` from the parameter values; :class:`ConfigError` names the key."""
+    inertia = values["inertia_b_kg_m2"]
+    if inertia is None or len(inertia) != 9:
+        raise ConfigError("inertia_b_kg_m2", f"expected 9 doubles (row-major 3x3), got {0 if inertia is None else len(inertia)}")
+    axis = np.asarray(values["wheel_axis_b"], dtype=float)
+    if axis.shape != (3,) or not math.isclose(float(np.linalg.norm(axis)), 1.0, abs_tol=1e-6):
+        raise ConfigError("wheel_axis_b", f"expected a unit 3-vector, got {axis.tolist()}")
+    mekf = MekfConfig(
+        inertia=SpacecraftInertia(
+            inertia_b_kg_m2=np.reshape(np.asarray(inertia, dtype=float), (3, 3)),
+            wheel_inertia_kg_m2=values["wheel_inertia_kg_m2"],
+            wheel_speed_rad_s=values["wheel_speed_rad_s"],
+            wheel_axis_b=axis,
+        ),
+        torque_noise_nm_rt_hz=values["torque_noise_nm_rt_hz"],
+        estimate_disturbance_torque=bool(values["estimate_disturbance_torque"]),
+        disturbance_noise_nm_rt_s=values["disturbance_noise_nm_rt_s"],
+        gate_nis=values["gate_nis"],
+        max_outage_s=values["max_outage_s"],
+    )
+    return PipelineConfig(
+        mekf=mekf,
+        estimator=str(values["estimator"]),
+        magnetometer_noise_t=values["magnetometer_noise_t"],
+        sun_sigma_rad=values["sun_sigma_rad"],
+        sun_model_error_rad=values["sun_model_error_rad"],
+        pair_window_s=max(values["pair_window_s"], 1e-9),
+        initial_rate_sigma_rad_s=values["initial_rate_sigma_rad_s"],
+        orbit_max_extrapolation_s=values["orbit_max_extrapolation_s"],
+    )
+
+
+def _cov6(rot: np.ndarray, trans_var: float) -> list[float]:
+    c = np.zeros((6, 6))
+    c[:3, :3] = np.eye(3) * trans_var
+    c[3:, 3:] = rot
+    return [float(x) for x in c.ravel()]
+
+
+class SunMagAttitude(Node):
+    """See the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.values = declare_parameter_table(self, PARAMETERS)
+        self.cfg = build_config(self.values)
+        self.pipe = AttitudePipeline(self.cfg)
+        self.max_future_ns = int(self.values["max_future_s"] * 1e9)
+        self.max_wait_s = self.values["max_wait_s"]
+        self._quality: dict[int, float] = {}
+        self._first_seen: dict[int, float] = {}  # stamp -> wall time of its first message
+        self._kinds: dict[int, set[str]] = {}  # stamp -> the kinds queued for it
+        self._parked_sun: dict[int, np.ndarray] = {}  # sun vectors waiting for their ipss/sun_quality
+        self._quality_seen = False
+        self._published = 0
+        self._last_output: AttitudeOutput | None = None
+        self._gnss_var_m2 = 25.0
+        qos = sensor_input_qos()
+        self.create_subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
+        self.create_subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
+        self.create_subscription(MagneticField, "magnetometer", self._on_mag, qos)
+        self.create_subscription(Odometry, "gnss/odom", self._on_gnss, qos)
+        self.att_pub = self.create_publisher(Odometry, "attitude", OUTPUT_QOS_DEPTH)
+        self.euler_pub = self.create_publisher(Vector3Stamped, "attitude/euler_orbit", OUTPUT_QOS_DEPTH)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS_DEPTH)
+        # max_wait_s is wall time: with use_sim_time a ROS-time timer would stall while /clock
+        # pauses (e.g. after the last epoch of a simulation) and hold the newest stamp back
+        self.create_timer(0.05, self._flush_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(self.values["diagnostics_period_s"], self._publish_diagnostics)
+
+    # --- input ------------------------------------------------------------------------------
+
+    def _on_quality(self, msg: Vector3Stamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._quality[stamp] = float(msg.vector.z)
+        self._quality_seen = True
+        while len(self._quality) > QUALITY_MEMORY:
+            self._quality.pop(next(iter(self._quality)))
+        parked = self._parked_sun.pop(stamp, None)
+        if parked is not None:
+            self._measure("sun", stamp, parked, self._quality[stamp])
+
+    def _on_gnss(self, msg: Odometry) -> None:
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        try:
+            self.pipe.add_orbit_fix(stamp_ns=stamp_to_ns(msg.header.stamp), r_i_m=np.array([p.x, p.y, p.z]), v_i_m_s=np.array([v.x, v.y, v.z]))
+        except InputError as err:
+            self._drop(err)
+            return
+        var = float(msg.pose.covariance[0])
+        if math.isfinite(var) and var > 0.0:
+            self._gnss_var_m2 = var
+
+    def _on_sun(self, msg: Vector3Stamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        vector = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        if self._quality_seen and stamp not in self._quality:
+            # the driver publishes the quality right after the vector: hold the vector for it
+            # (at most max_wait_s, then it goes in with sun_sigma_rad)
+            self._parked_sun[stamp] = vector
+            self._first_seen.setdefault(stamp, time.monotonic())
+            return
+        self._measure("sun", stamp, vector, self._quality.get(stamp))
+
+    def _on_mag(self, msg: MagneticField) -> None:
+        f = msg.magnetic_field
+        self._measure("mag", stamp_to_ns(msg.header.stamp), np.array([f.x, f.y, f.z]), None)
+
+    def _measure(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> None:
+        if self._submit(kind, stamp, vector, sigma):
+            self._flush_ready()
+
+    def _submit(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> bool:
+        now_ns = self.get_clock().now().nanoseconds
+        try:
+            if now_ns > 0 and stamp > now_ns + self.max_future_ns:
+                raise InputError("future_stamp", f"{kind}: stamp {(stamp - now_ns) / 1e9:.1f} s ahead of the clock")
+            self.pipe.submit(kind, stamp_ns=stamp, vector_b=vector, sigma_rad=sigma)
+        except InputError as err:
+            self._drop(err)
+            return False
+        self._first_seen.setdefault(stamp, time.monotonic())
+        self._kinds.setdefault(stamp, set()).add(kind)
+        return True
+
+    def _flush_ready(self) -> None:
+        """Process the oldest waiting stamps, in order, while each is complete (sun and field) or
+        has waited max_wait_s. A newer stamp does not close an older one: the sun vector comes
+        through the driver and may arrive after the next epoch's field."""
+        now = time.monotonic()
+        for s in [s for s in self._parked_sun if now - self._first_seen.get(s, 0.0) >= self.max_wait_s]:
+            self._submit("sun", s, self._parked_sun.pop(s), None)  # its quality did not come
+        ready = None
+        for s in self.pipe.pending_stamps():
+            if not (self._kinds.get(s, set()) >= {"sun", "mag"} or now - self._first_seen.get(s, 0.0) >= self.max_wait_s):
+                break
+            ready = s
+        if ready is not None:
+            self._emit(self.pipe.flush(ready))
+
+    def _drop(self, err: InputError) -> None:
+        self.pipe.stats.drops[err.reason] += 1
+        self.get_logger().warning(f"dropped: {err}", throttle_duration_sec=WARN_THROTTLE_S)
+
+    # --- output -----------------------------------------------------------------------------
+
+    def _emit(self, outputs: list[AttitudeOutput]) -> None:
+        for o in outputs:
+            if not (np.all(np.isfinite(o.q_ib)) and abs(float(np.linalg.norm(o.q_ib)) - 1.0) < 1e-9 and np.all(np.isfinite(o.omega_b_rad_s))):
+                self.pipe.stats.drops["nonfinite_output"] += 1
+                continue
+            self._publish(o)
+        pending = set(self.pipe.pending_stamps()) | set(self._parked_sun)
+        self._first_seen = {s: t for s, t in self._first_seen.items() if s in pending}
+        self._kinds = {s: k for s, k in self._kinds.items() if s in pending}
+
+    def _publish(self, o: AttitudeOutput) -> None:
+        msg = Odometry()
+        msg.header.stamp = ns_to_stamp(o.stamp_ns)
+        msg.header.frame_id = self.values["inertial_frame_id"]
+        msg.child_frame_id = self.values["body_frame_id"]
+        pp = msg.pose.pose
+        pp.position.x, pp.position.y, pp.position.z = (float(x) for x in o.r_i_m)
+        pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w = (float(x) for x in o.q_ib)
+        msg.pose.covariance = _cov6(o.cov_att_i_rad2, self._gnss_var_m2)
+        tw = msg.twist.twist
+        tw.angular.x, tw.angular.y, tw.angular.z = (float(x) for x in o.omega_b_rad_s)
+        tw.linear.x, tw.linear.y, tw.linear.z = (float(x) for x in quat_to_dcm(o.q_ib).T @ o.v_i_m_s)
+        msg.twist.covariance = _cov6(o.cov_rate_rad2_s2, 1.0)
+        self.att_pub.publish(msg)
+        e = Vector3Stamped()
+        e.header.stamp = msg.header.stamp
+        e.header.frame_id = self.values["orbit_frame_id"]
+        e.vector.x, e.vector.y, e.vector.z = (float(x) for x in o.euler_orbit_rad)
+        self.euler_pub.publish(e)
+        self._published += 1
+        self._last_output = o
+
+    def _publish_diagnostics(self) -> None:
+        st = self.pipe.stats
+        f = self.pipe.filter
+        last = st.last_stamp_ns
+        now = max(last.values(), default=0)
+        since = {k: (now - last[k]) / 1e9 if k in last else math.inf for k in ("sun", "mag")}
+        eclipse = "mag" in last and since["sun"] > ECLIPSE_AFTER_S
+        initialised = f.initialised or self.cfg.estimator == "quest"
+        values: dict[str, object] = {
+            "estimator": self.cfg.estimator,
+            "initialised": initialised,
+            "published": self._published,
+            "initialisations": st.initialisations,
+            "divergences": st.divergences,
+            "eclipse": eclipse,
+            "time_since_sun_s": since["sun"],
+            "time_since_mag_s": since["mag"],
+        }
+        for label in ("sun", "mag"):
+            values[f"accepted.{label}"] = st.accepted[label]
+            values[f"rejected.{label}"] = st.rejected[label]
+            values[f"last_nis.{label}"] = st.last_nis.get(label, math.nan)
+        for reason, n in sorted(st.drops.items()):
+            values[f"drop.{reason}"] = n
+        if f.initialised:
+            cov = f.state.attitude_cov_rad2()
+            values["attitude_sigma_deg"] = math.degrees(math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0)))
+        if not last:
+            level, message = DiagnosticStatus.WARN, "waiting for ipss/sun_vector and magnetometer"
+        elif not initialised:
+            level, message = DiagnosticStatus.WARN, "waiting for a sun vector and a field reading to initialise"
+        elif since["mag"] > ECLIPSE_AFTER_S:
+            level, message = DiagnosticStatus.ERROR, f"no magnetometer for {since['mag']:.1f} s"
+        elif eclipse:
+            level, message = DiagnosticStatus.WARN, "eclipse: magnetometer-only updates"
+        else:
+            level, message = DiagnosticStatus.OK, "tracking"
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [diagnostic_status(name=DIAGNOSTIC_NAME, hardware_id="sun_mag_attitude", level=level, message=message, values=values)]
+        self.diag_pub.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console-script entry point (``ros2 run ipss_ros sun_mag_attitude``)."""
+    sys.exit(run(SunMagAttitude, name=NODE_NAME, args=args))
+
+
+if __name__ == "__main__":
+    main()
