@@ -91,7 +91,8 @@ class Client:
         self.latency_ns: dict[int, int] = {}
         self.callback_us: list[tuple[float, float]] = []
 
-        params = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))['ipss_driver']['ros__parameters']
+        doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
+        params = {**doc['/**']['ros__parameters'], **doc['ipss_driver']['ros__parameters']}
         values = {k: (None if v == [] else v) for k, v in params.items()}
         cells = build_config(values).estimator.cells
         rng = np.random.default_rng(seed)
@@ -225,6 +226,9 @@ def main() -> int:
     ap.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
                     help='extra -p override for ipss_driver (repeatable), e.g. method:=eq10')
     args = ap.parse_args()
+    # the frames come from sun directions all over the sphere, also near nadir, where an
+    # Earth-pointing satellite is never sunlit: albedo culling off, so every frame has an answer
+    args.driver_param = ['albedo_cull_angle_deg:=0.0', *args.driver_param]
     rates = [float(r) for r in args.rates.split(',')]
     _set_dds_env(args.domain_id)
 

@@ -132,7 +132,7 @@ truth_sim:
     # Table 2 manufacturing and calibration errors on the simulated cells (I_max spread
     # 167-171 mA, 0.5 deg installation, 0.5 % R_p, 10 % K); false = perfect hardware.
     hardware_errors: true
-    # Per-cell fault modes, 16 entries (nominal, off, stuck_current, stuck_max, stuck_random,
+    # Per-cell fault modes, 16 entries (nominal, dead, stuck_current, stuck_max, stuck_random,
     # random); [] = no faults.
     cell_faults: []
     # ADC: 1-sigma error of an averaged frame [V] (5 mV, Table 2), reference voltage [V],
@@ -153,6 +153,9 @@ truth_sim:
     inertial_frame_id: eci
     # Shut the node down (exit 0) after the last epoch of the scenario.
     exit_when_done: true
+    # Start publishing only once ipss/raw, magnetometer and gnss/odom each have a subscriber
+    # (discovery takes seconds; a fast simulation would otherwise lose its first epochs).
+    wait_for_subscribers: false
 
 sun_mag_attitude:
   ros__parameters:
@@ -194,9 +197,9 @@ sun_mag_attitude:
     initial_rate_sigma_rad_s: 0.002
     # Two-body extrapolation of the orbit beyond the last GNSS fix is trusted this long [s].
     orbit_max_extrapolation_s: 30.0
-    # Measurements stamped more than max_future_s [s] ahead of the node clock are dropped; a
-    # stamp whose epoch has not been closed by a newer one is processed max_wait_s [s] (wall
-    # time) after its first message.
+    # Measurements stamped more than max_future_s [s] ahead of the node clock are dropped. A
+    # stamp is processed as soon as its sun vector and field reading are both in, or
+    # max_wait_s [s] (wall time) after its first message (eclipse, a lost message).
     max_future_s: 5.0
     max_wait_s: 0.2
     # Frame ids: inertial (frame_id of attitude), body (child_frame_id), orbit (Euler angles).

@@ -32,8 +32,13 @@ Errors
     :class:`BagError` and its subclasses :class:`BagNotFound`, :class:`BagCorrupt`,
     :class:`UnknownMessageType` and :class:`EmptyBag`; ``str(err)`` is ``'<file>: <what is
     wrong>'``. The libraries' own exceptions for damaged input (the tuple
-    :data:`LIBRARY_READ_ERRORS`) are caught at the calls into them and re-raised as
+    :data:`LIBRARY_READ_ERRORS`, plus the KeyError / TypeError rosbags raises while opening a
+    file with a damaged summary) are caught at the calls into them and re-raised as
     :class:`BagCorrupt`; nothing else is caught.
+
+Recovery (:func:`recover`, command ``python -m ipss_ros.tools.bag_recover IN OUT``)
+    Reads an unclosed ``.mcap`` front to back with mcap's stream reader and writes every
+    complete, intact chunk's messages into a new bag.
 """
 
 from __future__ import annotations

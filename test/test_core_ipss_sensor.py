@@ -77,7 +77,7 @@ def test_thermal_model_steps_exactly_and_reaches_equilibrium() -> None:
 
 def test_fault_modes() -> None:
     rng = np.random.default_rng(2)
-    faults = CellFaults(["nominal", "off", "stuck_current", "stuck_max", "stuck_random", "random"] + ["nominal"] * 10)
+    faults = CellFaults(["nominal", "dead", "stuck_current", "stuck_max", "stuck_random", "random"] + ["nominal"] * 10)
     imax = np.full(16, 0.17)
     first = faults.apply(np.full(16, 0.1), imax, rng)
     second = faults.apply(np.full(16, 0.05), imax, rng)

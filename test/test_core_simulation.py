@@ -144,7 +144,7 @@ def test_bad_sim_config_names_the_key(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="seed"):
         SimConfig(scenario=sc, cells=CELLS, seed=-3)
     with pytest.raises(ConfigError, match="cell_faults"):
-        SimConfig(scenario=sc, cells=CELLS, cell_faults=("off",) * 3)
+        SimConfig(scenario=sc, cells=CELLS, cell_faults=("dead",) * 3)
     bad = tmp_path / "scen.yaml"
     bad.write_text("x: [1, 2]\n")
     with pytest.raises(ConfigError, match="scenarios_file"):

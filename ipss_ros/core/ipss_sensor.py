@@ -31,7 +31,7 @@ from .frames import normalize
 
 FloatArray = NDArray[np.float64]
 
-FAULT_MODES = ("nominal", "off", "stuck_current", "stuck_max", "stuck_random", "random")
+FAULT_MODES = ("nominal", "dead", "stuck_current", "stuck_max", "stuck_random", "random")
 
 
 @dataclass(frozen=True)
@@ -187,7 +187,7 @@ class AdcModel:
 class CellFaults:
     """Per-cell fault injection with Basilisk's coarse-sun-sensor modes.
 
-    ``off``: no current; ``stuck_current``: frozen at the current when the fault is
+    ``dead`` (Basilisk's OFF; renamed because YAML reads a bare ``off`` as false): no current; ``stuck_current``: frozen at the current when the fault is
     first applied; ``stuck_max``: the cell's I_max; ``stuck_random``: one random value
     in [0, I_max] kept from then on; ``random``: a new random value every sample.
     """
@@ -211,7 +211,7 @@ class CellFaults:
         if self._stuck_a is None:
             self._stuck_a = np.where(modes == "stuck_random", rng.uniform(0.0, 1.0, len(modes)) * i_max_now_a, current_a)
         out = current_a.copy()
-        out[modes == "off"] = 0.0
+        out[modes == "dead"] = 0.0
         out[modes == "stuck_current"] = self._stuck_a[modes == "stuck_current"]
         out[modes == "stuck_max"] = i_max_now_a[modes == "stuck_max"]
         out[modes == "stuck_random"] = self._stuck_a[modes == "stuck_random"]

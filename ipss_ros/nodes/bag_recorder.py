@@ -19,7 +19,9 @@ QoS
     The publishers' QoS profiles (``get_publishers_info_by_topic``) are recorded as the
     topic's ``offered_qos_profiles``. The subscription is RELIABLE if every publisher is
     reliable, else BEST_EFFORT (which matches both); TRANSIENT_LOCAL if every publisher is,
-    else VOLATILE; KEEP_LAST ``qos_depth``.
+    else VOLATILE; KEEP_LAST ``qos_depth``. Both are fixed when the topic is first seen: a
+    publisher that joins later with a weaker QoS (best effort on a reliable subscription)
+    does not match, and rclpy logs the incompatibility.
 
 Crash safety
     MCAP chunks are written as they fill (``chunk_size_bytes``) and at least every
@@ -432,21 +434,28 @@ class BagRecorder(Node):
     # --- shutdown --------------------------------------------------------------------------
 
     def destroy_node(self) -> None:
-        """Close the bag (last chunk, summary, metadata.yaml), then destroy the node."""
+        """Destroy the node, then close the bag (last chunk, summary, metadata.yaml)."""
         writer, self._writer = self._writer, None
-        if writer is not None:
-            # after SIGINT/SIGTERM the context is shut down: log without the /rosout publisher
-            log = rclpy.logging.get_logger(NODE_NAME)
-            if self._pending or self._dropped_before_clock:
-                log.warning(f'{len(self._pending) + self._dropped_before_clock} message(s) received '
-                                          'before the first /clock were not recorded (no log time)')
-            try:
-                writer.close()
-                log.info(f'closed {writer.path}: {writer.message_count} messages on '
-                                       f'{len(writer.topic_counts)} topic(s), {writer.data_bytes} bytes')
-            except BagError as err:
-                log.error(f'cannot close the bag: {err}')
-        super().destroy_node()
+        try:
+            super().destroy_node()
+        finally:
+            if writer is not None:
+                self._close(writer)
+
+    def _close(self, writer: BagWriter) -> None:
+        # logged after destroy_node: after SIGINT/SIGTERM the context is gone, and a node
+        # logger would still try its /rosout publisher
+        log = rclpy.logging.get_logger(NODE_NAME)
+        if self._pending or self._dropped_before_clock:
+            log.warning(f'{len(self._pending) + self._dropped_before_clock} message(s) received before the first '
+                        '/clock were not recorded (no log time)')
+        try:
+            writer.close()
+        except BagError as err:
+            log.error(f'cannot close the bag: {err}')
+            return
+        log.info(f'closed {writer.path}: {writer.message_count} messages on {len(writer.topic_counts)} topic(s), '
+                 f'{writer.data_bytes} bytes')
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -25,6 +25,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -187,6 +188,10 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     rclpy parameter error raised while the node is built is logged once as FATAL on the
     logger ``name`` (no traceback) and gives :data:`EXIT_CONFIG_ERROR`.
 
+    A signal can also land while a callback is inside an rcl call (publish, graph query),
+    which then raises ``RCLError`` because the context is gone; that too exits 0 (an
+    ``RCLError`` while the context is still valid propagates).
+
     ``node.destroy_node()`` runs in the ``finally`` of every path, so a node that owns a
     resource (e.g. an open bag) releases it by overriding ``destroy_node``.
 
@@ -198,7 +203,11 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
 
     Use as ``sys.exit(run(MyNode, name='my_node'))``.
     """
-    rclpy.init(args=None if args is None else list(args))
+    try:
+        rclpy.init(args=None if args is None else list(args))
+    except _rclpy.RCLError as err:  # e.g. a params file rcl cannot parse
+        rclpy.logging.get_logger(name).fatal(f'invalid configuration: {err}')
+        return EXIT_CONFIG_ERROR
     node: Node | None = None
     try:
         node = node_factory()
@@ -214,6 +223,11 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     except fatal_errors as err:
         rclpy.logging.get_logger(name).fatal(str(err))
         return EXIT_CONFIG_ERROR
+    except _rclpy.RCLError:
+        # rclpy's signal handler shuts the context down from another thread; an rcl call that
+        # was in progress (a publish, a graph query) then fails: still a normal shutdown.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -160,10 +160,12 @@ class SunMagAttitude(Node):
         self._last_output: AttitudeOutput | None = None
         self._gnss_var_m2 = 25.0
         qos = sensor_input_qos()
-        self.create_subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
-        self.create_subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
-        self.create_subscription(MagneticField, "magnetometer", self._on_mag, qos)
+        # creation order = the executor's order for messages that are ready together: the orbit
+        # fix and the sun quality of a stamp are in before its measurements complete it
         self.create_subscription(Odometry, "gnss/odom", self._on_gnss, qos)
+        self.create_subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
+        self.create_subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
+        self.create_subscription(MagneticField, "magnetometer", self._on_mag, qos)
         self.att_pub = self.create_publisher(Odometry, "attitude", OUTPUT_QOS_DEPTH)
         self.euler_pub = self.create_publisher(Vector3Stamped, "attitude/euler_orbit", OUTPUT_QOS_DEPTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS_DEPTH)

@@ -26,7 +26,9 @@ Truth
 ``/clock`` (``rosgraph_msgs/Clock``) for every epoch.
 
 Pacing: ``real_time_factor`` = 1 follows the wall clock, N > 1 runs N times faster, 0 as
-fast as possible. Outputs are RELIABLE with a deep KEEP_LAST queue.
+fast as possible. Outputs are RELIABLE with a deep KEEP_LAST queue. Discovery takes a few
+seconds: with ``wait_for_subscribers`` the first epoch waits until the measurement topics
+are matched, so consumers started beforehand receive every epoch.
 """
 
 from __future__ import annotations
@@ -88,6 +90,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec("body_frame_id", "qsat_body", "body frame id [-]", read_only=_RO),
     ParamSpec("inertial_frame_id", "eci", "inertial frame id (GCRS axes, Earth-centred) [-]", read_only=_RO),
     ParamSpec("exit_when_done", True, "shut the node down after the last epoch [-]", read_only=_RO),
+    ParamSpec("wait_for_subscribers", False, "start publishing only once ipss/raw, magnetometer and gnss/odom each have a "
+              "subscriber, so a fast simulation loses no epoch to discovery [-]", read_only=_RO),
 )
 
 
@@ -188,6 +192,18 @@ class TruthSim(Node):
         )
         self.timer = self.create_timer(0.001, self._tick)
 
+    def _waiting(self) -> bool:
+        """True while ``wait_for_subscribers`` holds the start (logged every few seconds)."""
+        if self.k > 0 or not self.values["wait_for_subscribers"]:
+            return False
+        missing = [t for t in ("raw", "mag", "gnss") if self.pub[t].get_subscription_count() == 0]
+        if missing:
+            self.get_logger().info(f"waiting for subscribers on {', '.join(self.pub[t].topic_name for t in missing)}",
+                                   throttle_duration_sec=5.0)
+            self.wall0 = time.monotonic()
+            return True
+        return False
+
     def _due(self) -> int:
         """Epochs that should have been published by now (all of them when as fast as possible)."""
         rtf = self.get_parameter("real_time_factor").value
@@ -197,6 +213,8 @@ class TruthSim(Node):
         return min(len(self.sim), int(sim_s / self.cfg.scenario.step_s) + 1)
 
     def _tick(self) -> None:
+        if self._waiting():
+            return
         due = self._due()
         while self.k < due:
             self._publish(self.sim.step(self.k))

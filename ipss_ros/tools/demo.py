@@ -10,7 +10,11 @@ processes, watches their topics from an in-process rclpy node, and writes
 * ``<out>/summary.md``: the figures printed at the end;
 * ``<out>/logs/``: every node's log.
 
-Usage: ``python -m ipss_ros.tools.demo [--scenario NAME] [--rtf N] [--duration-s S] [--out DIR]``
+Usage: ``python -m ipss_ros.tools.demo [--scenario NAME] [--rtf N] [--duration-s S] [--out DIR]``;
+the default is one orbit of the spring-equinox dawn-dusk scenario at 50x real time (about
+two minutes). ``--scenario changsha_pass_20210325 --duration-s 0`` runs the on-orbit pass of
+Figs. 18-19, where the sun and the field are within ~15 deg of anti-parallel for minutes and
+the attitude about their common line is weakly observed (the paper's remark in Section 4.2).
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ from ipss_ros.tools.stack import Stack
 
 #: Wait this long for the nodes to come up and match [s].
 START_TIMEOUT_S = 30.0
-#: Attitude statistics exclude the filter's first seconds of convergence [s of simulated time].
+#: Attitude statistics exclude the filter's first seconds of convergence [s of simulated
+#: time from the first epoch], at most half the run.
 SETTLE_S = 60.0
 
 
@@ -94,7 +99,7 @@ def run_demo(scenario: str, rtf: float, duration_s: float, out: Path) -> int:
         deadline = time.monotonic() + START_TIMEOUT_S
         while (monitor.node.count_publishers("ipss/sun_vector") == 0 or monitor.node.count_publishers("attitude") == 0) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
-        sim = stack.start("truth_sim", f"scenario:={scenario}", f"real_time_factor:={rtf}", f"duration_s:={duration}")
+        sim = stack.start("truth_sim", f"scenario:={scenario}", f"real_time_factor:={rtf}", f"duration_s:={float(duration)}", "wait_for_subscribers:=true")
         with tqdm(total=n_epochs, unit="epoch", desc="simulated epochs", mininterval=1.0) as bar:
             while sim.proc.poll() is None:
                 executor.spin_once(timeout_sec=0.05)
@@ -153,7 +158,8 @@ def report(monitor: Monitor, n_epochs: int, out: Path) -> int:
     have = np.isfinite(err)
     lit_err = err[sunlit & have]
     att, rate = data[:, 10], data[:, 11]
-    settled = data[:, 0] >= SETTLE_S
+    settle_s = min(SETTLE_S, 0.5 * float(data[-1, 0]))
+    settled = data[:, 0] >= settle_s
     att_ok = np.isfinite(att) & settled
     lines = [
         "| figure | value |",
@@ -173,8 +179,8 @@ def report(monitor: Monitor, n_epochs: int, out: Path) -> int:
     lines.append(f"| attitude outputs | {int(np.isfinite(att).sum())} |")
     if att_ok.any():
         lines += [
-            f"| attitude error after {SETTLE_S:.0f} s, mean / p95 | {att[att_ok].mean():.3f} / {np.percentile(att[att_ok], 95):.3f} deg |",
-            f"| body-rate error after {SETTLE_S:.0f} s, mean | {rate[att_ok].mean():.4f} deg/s |",
+            f"| attitude error after {settle_s:.0f} s, mean / p95 | {att[att_ok].mean():.3f} / {np.percentile(att[att_ok], 95):.3f} deg |",
+            f"| body-rate error after {settle_s:.0f} s, mean | {rate[att_ok].mean():.4f} deg/s |",
         ]
     summary = "\n".join(lines)
     (out / "summary.md").write_text(summary + "\n", encoding="utf-8")
@@ -192,7 +198,7 @@ def _plot(data: np.ndarray, path: Path) -> None:
 
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     axes[0].plot(data[:, 0], data[:, 8], ".", ms=2, label="sun-vector error")
-    axes[0].plot(data[:, 0], data[:, 9], "-", lw=0.8, label="driver 1-sigma (noise)")
+    axes[0].plot(data[:, 0], data[:, 9], ".", ms=1, alpha=0.5, label="driver 1-sigma (a-posteriori)")
     axes[0].set_ylabel("[deg]")
     axes[0].set_title("truth_sim + ipss_driver + sun_mag_attitude vs truth")
     axes[1].plot(data[:, 0], data[:, 10], "-", lw=0.8, label="attitude error")
@@ -211,9 +217,9 @@ def _plot(data: np.ndarray, path: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry point."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="changsha_pass_20210325", help="scenario in config/scenarios.yaml")
-    p.add_argument("--rtf", type=float, default=20.0, help="real-time factor of the simulation (0 = as fast as possible)")
-    p.add_argument("--duration-s", type=float, default=0.0, help="simulated duration [s]; 0 = the scenario's")
+    p.add_argument("--scenario", default="equinox_ltdn18", help="scenario in config/scenarios.yaml")
+    p.add_argument("--rtf", type=float, default=50.0, help="real-time factor of the simulation (0 = as fast as possible)")
+    p.add_argument("--duration-s", type=float, default=5700.0, help="simulated duration [s] (default: one orbit); 0 = the scenario's")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     a = p.parse_args(argv)
     sys.exit(run_demo(a.scenario, a.rtf, a.duration_s, a.out))
