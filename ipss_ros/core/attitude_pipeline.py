@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .attitude import mag_sigma_rad, quest
+from .attitude import AttitudeSolution, mag_sigma_rad, quest
 from .errors import ConfigError, InputError
 from .frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_to_dcm
 from .mekf import FilterDiverged, Mekf, MekfConfig
@@ -235,14 +235,21 @@ class AttitudePipeline:
             return None
         return np.stack([bs, bm]), np.stack([rs, rm]), np.array([1.0 / ss**2, 1.0 / sm**2])
 
-    def _initialise(self, stamp: int, r: FloatArray, v: FloatArray) -> bool:
+    def _quest(self, stamp: int) -> AttitudeSolution | None:
+        """QUEST on the latest sun/field pair, or None (the reason counted as a drop)."""
         pair = self._pair(stamp)
         if pair is None:
             self.stats.drops["waiting_for_sun_and_field"] += 1
-            return False
+            return None
         sol = quest(obs_b=pair[0], ref_i=pair[1], weights=pair[2])
         if not sol.ok:
             self.stats.drops[sol.reason] += 1
+            return None
+        return sol
+
+    def _initialise(self, stamp: int, r: FloatArray, v: FloatArray) -> bool:
+        sol = self._quest(stamp)
+        if sol is None:
             return False
         assert sol.q_ib is not None and sol.cov_rad2 is not None
         self.filter = Mekf(self.cfg.mekf)
@@ -257,13 +264,8 @@ class AttitudePipeline:
         return True
 
     def _quest_output(self, stamp: int, r: FloatArray, v: FloatArray) -> AttitudeOutput | None:
-        pair = self._pair(stamp)
-        if pair is None:
-            self.stats.drops["waiting_for_sun_and_field"] += 1
-            return None
-        sol = quest(obs_b=pair[0], ref_i=pair[1], weights=pair[2])
-        if not sol.ok:
-            self.stats.drops[sol.reason] += 1
+        sol = self._quest(stamp)
+        if sol is None:
             return None
         assert sol.q_ib is not None and sol.cov_rad2 is not None
         rot = quat_to_dcm(sol.q_ib)

@@ -222,16 +222,17 @@ class SunEstimateBatch:
 # --- small vectorised linear algebra on (N, 6) packed symmetric 3x3 matrices -------------
 
 
+def _cofactors(m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Packed adjugate ``(c00, c01, c02, c11, c12, c22)`` and determinant of packed symmetric 3x3 matrices."""
+    a, bb, c, d, e, f = m.T
+    adj = np.stack([d * f - e * e, c * e - bb * f, bb * e - c * d, a * f - c * c, bb * c - a * e, a * d - bb * bb], axis=1)
+    return adj, a * adj[:, 0] + bb * adj[:, 1] + c * adj[:, 2]
+
+
 def _sym_solve(m: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Solve packed symmetric 3x3 systems by the adjugate; returns (x, det)."""
-    a, bb, c, d, e, f = m.T
-    c00 = d * f - e * e
-    c01 = c * e - bb * f
-    c02 = bb * e - c * d
-    c11 = a * f - c * c
-    c12 = bb * c - a * e
-    c22 = a * d - bb * bb
-    det = a * c00 + bb * c01 + c * c02
+    adj, det = _cofactors(m)
+    c00, c01, c02, c11, c12, c22 = adj.T
     safe = np.where(det != 0.0, det, 1.0)
     x0 = (c00 * b[:, 0] + c01 * b[:, 1] + c02 * b[:, 2]) / safe
     x1 = (c01 * b[:, 0] + c11 * b[:, 1] + c12 * b[:, 2]) / safe
@@ -241,16 +242,9 @@ def _sym_solve(m: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _sym_inverse(m: FloatArray) -> FloatArray:
     """Packed inverse of packed symmetric 3x3 matrices (singular rows give inf/nan)."""
-    a, bb, c, d, e, f = m.T
-    c00 = d * f - e * e
-    c01 = c * e - bb * f
-    c02 = bb * e - c * d
-    c11 = a * f - c * c
-    c12 = bb * c - a * e
-    c22 = a * d - bb * bb
-    det = a * c00 + bb * c01 + c * c02
+    adj, det = _cofactors(m)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.stack([c00, c01, c02, c11, c12, c22], axis=1) / det[:, None]
+        return adj / det[:, None]
 
 
 def _unpack(m: FloatArray) -> FloatArray:
