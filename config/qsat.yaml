@@ -153,9 +153,10 @@ truth_sim:
     inertial_frame_id: eci
     # Shut the node down (exit 0) after the last epoch of the scenario.
     exit_when_done: true
-    # Start publishing only once ipss/raw, magnetometer and gnss/odom each have a subscriber
-    # (discovery takes seconds; a fast simulation would otherwise lose its first epochs).
-    wait_for_subscribers: false
+    # Start publishing only once ipss/raw, magnetometer and gnss/odom each have this many
+    # subscribers; 0 = at once (discovery takes seconds: a fast simulation would otherwise lose
+    # its first epochs to consumers that are still matching).
+    wait_for_subscribers: 0
 
 sun_mag_attitude:
   ros__parameters:

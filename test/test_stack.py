@@ -149,7 +149,7 @@ def test_stack_attitude_vs_truth(monitor: tuple[Monitor, Any], tmp_path: Path) -
         # wait_for_subscribers: truth_sim holds its first epoch until the estimator inputs are
         # subscribed (rcl ignores the override for a truth_sim that does not declare it)
         sim = stack.start('truth_sim', f'scenario:={SCENARIO}', f'real_time_factor:={REAL_TIME_FACTOR}', f'duration_s:={DURATION_S}',
-                          'wait_for_subscribers:=true')
+                          'wait_for_subscribers:=1')
         wall_limit = time.monotonic() + DURATION_S / REAL_TIME_FACTOR + START_TIMEOUT_S
         while sim.proc.poll() is None and time.monotonic() < wall_limit and not stack.failed():
             executor.spin_once(timeout_sec=0.05)

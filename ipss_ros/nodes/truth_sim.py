@@ -27,8 +27,8 @@ Truth
 
 Pacing: ``real_time_factor`` = 1 follows the wall clock, N > 1 runs N times faster, 0 as
 fast as possible. Outputs are RELIABLE with a deep KEEP_LAST queue. Discovery takes a few
-seconds: with ``wait_for_subscribers`` the first epoch waits until the measurement topics
-are matched, so consumers started beforehand receive every epoch.
+seconds: with ``wait_for_subscribers`` = N the first epoch waits until each measurement
+topic has N subscribers, so consumers started beforehand receive every epoch.
 """
 
 from __future__ import annotations
@@ -90,8 +90,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec("body_frame_id", "qsat_body", "body frame id [-]", read_only=_RO),
     ParamSpec("inertial_frame_id", "eci", "inertial frame id (GCRS axes, Earth-centred) [-]", read_only=_RO),
     ParamSpec("exit_when_done", True, "shut the node down after the last epoch [-]", read_only=_RO),
-    ParamSpec("wait_for_subscribers", False, "start publishing only once ipss/raw, magnetometer and gnss/odom each have a "
-              "subscriber, so a fast simulation loses no epoch to discovery [-]", read_only=_RO),
+    ParamSpec("wait_for_subscribers", 0, "start publishing only once ipss/raw, magnetometer and gnss/odom each have this "
+              "many subscribers (0 = start at once), so a fast simulation loses no epoch to discovery [-]", (0, 100), _RO),
 )
 
 
@@ -194,9 +194,10 @@ class TruthSim(Node):
 
     def _waiting(self) -> bool:
         """True while ``wait_for_subscribers`` holds the start (logged every few seconds)."""
-        if self.k > 0 or not self.values["wait_for_subscribers"]:
+        need = self.values["wait_for_subscribers"]
+        if self.k > 0 or need == 0:
             return False
-        missing = [t for t in ("raw", "mag", "gnss") if self.pub[t].get_subscription_count() == 0]
+        missing = [t for t in ("raw", "mag", "gnss") if self.pub[t].get_subscription_count() < need]
         if missing:
             self.get_logger().info(f"waiting for subscribers on {', '.join(self.pub[t].topic_name for t in missing)}",
                                    throttle_duration_sec=5.0)

@@ -1,0 +1,134 @@
+"""Benchmark: offline processing of a mission-length bag (issue 5: a 24 h bag at 1 Hz in ≤ 10 s).
+
+Input (synthesised once into a temporary directory, not timed): 86 400 ``/ipss/raw`` frames at
+1 Hz (``sensor_msgs/BatteryState``, the driver's input convention) plus one
+``/magnetometer`` reading per frame, MCAP with zstd chunks, written through
+``ipss_ros.bag_io.BagWriter``. The frames come from the truth generator of the unit tests
+(``test/truth.py``): sun directions uniform on the sphere (so the run mixes every cell
+geometry, including directions the albedo culling leaves with too few cells), per-cell
+temperatures uniform in −25…60 °C, eq.-6 currents through the core cell model with the
+shipped ``config/qsat.yaml`` cells, 5 mV voltage noise. Field readings are a fixed 30 µT
+vector plus 250 nT noise (they are only copied).
+
+Timed, best of ``--repeats``
+    * ``bag_process``: :func:`ipss_ros.tools.bag_process.process_bag` (read + decode every
+      frame, stamp gate, screening, one vectorised ``estimate_batch``, write every input
+      message plus ``ipss/sun_vector`` and ``ipss/sun_quality``; no attitude filter);
+    * baseline in the same run: a plain copy of the same bag (read every message, write its
+      bytes into a new bag with the same compression) — the I/O floor of any bag-to-bag tool.
+
+Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
+average is printed.
+
+Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from pathlib import Path
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'test'))
+sys.path.insert(0, str(REPO))
+
+import truth  # noqa: E402  (test/truth.py: shared truth generator)
+from ipss_ros.bag_io import BagReader, BagWriter  # noqa: E402
+from ipss_ros.tools.bag_process import DEFAULT_PARAMS, MessageFactory, node_values, process_bag  # noqa: E402
+
+TARGET_S = 10.0
+EPOCH_NS = 1_616_641_485_000_000_000  # 2021-03-25T03:04:45Z
+
+
+def synthesise(path: Path, n: int, seed: int) -> None:
+    """Write the benchmark input bag (module docstring)."""
+    from ipss_ros.nodes.ipss_driver import build_config
+
+    cells = build_config(node_values(DEFAULT_PARAMS, 'ipss_driver')).estimator.cells
+    tr = truth.make_truth(cells, n=n, seed=seed, noise_v=0.005)
+    rng = np.random.default_rng(seed + 1)
+    mag = np.array([2e-5, -1e-5, 2e-5]) + rng.normal(scale=250e-9, size=(n, 3))
+    with BagWriter(path, compression='zstd') as w:
+        reg = w.registry
+        make = MessageFactory(reg)
+        BatteryState = reg.message_class('sensor_msgs/msg/BatteryState')
+        MagneticField = reg.message_class('sensor_msgs/msg/MagneticField')
+        w.add_topic('/ipss/raw', 'sensor_msgs/msg/BatteryState')
+        w.add_topic('/magnetometer', 'sensor_msgs/msg/MagneticField')
+        nan = math.nan
+        cov = np.diag(np.full(3, 250e-9**2)).reshape(9)
+        v32 = tr.voltage_v.astype(np.float32)
+        t32 = tr.temp_c.astype(np.float32)
+        for k in range(n):
+            t = EPOCH_NS + k * 1_000_000_000
+            w.write_message('/ipss/raw', t, BatteryState(
+                header=make.header(t, 'qsat_body'), voltage=nan, temperature=nan, current=nan, charge=nan, capacity=nan,
+                design_capacity=nan, percentage=nan, power_supply_status=0, power_supply_health=0, power_supply_technology=0,
+                present=True, cell_voltage=v32[k], cell_temperature=t32[k], location='', serial_number=''))
+            w.write_message('/magnetometer', t, MagneticField(header=make.header(t, 'qsat_body'), magnetic_field=make.vector3(mag[k]),
+                                                              magnetic_field_covariance=cov.copy()))
+
+
+def plain_copy(src: Path, dst: Path) -> int:
+    """Read every message and write its bytes into a new bag (same topics, QoS, zstd)."""
+    n = 0
+    with BagReader(src) as r, BagWriter(dst, compression='zstd') as w:
+        for name, info in r.topics.items():
+            w.add_topic(name, info.msgtype, offered_qos=info.offered_qos)
+        for m in r.messages():
+            w.write(m.topic, m.log_time_ns, m.data)
+            n += 1
+    return n
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--hours', type=float, default=24.0, help='bag length at 1 Hz [h] (issue 5: 24)')
+    p.add_argument('--repeats', type=int, default=2, help='timed runs of each case (best is reported)')
+    p.add_argument('--seed', type=int, default=1)
+    a = p.parse_args()
+    n = int(round(a.hours * 3600))
+    print('command:', shlex.join([Path(sys.executable).name, *sys.argv]))
+    print(f'load average at start: {os.getloadavg()[0]:.2f}; {os.cpu_count()} CPUs')
+    with tempfile.TemporaryDirectory(prefix='bench_bag_process_') as tmp:
+        src = Path(tmp) / 'in'
+        t0 = time.perf_counter()
+        synthesise(src, n, a.seed)
+        size = sum(f.stat().st_size for f in src.iterdir())
+        print(f'input: {n} frames ({a.hours:g} h at 1 Hz) + {n} field readings, {size / 1e6:.1f} MB, synthesised in '
+              f'{time.perf_counter() - t0:.1f} s (not timed)\n')
+        best_proc = best_copy = math.inf
+        report = None
+        for i in range(a.repeats):
+            out = Path(tmp) / f'copy{i}'
+            t0 = time.perf_counter()
+            copied = plain_copy(src, out)
+            best_copy = min(best_copy, time.perf_counter() - t0)
+            shutil.rmtree(out)
+            out = Path(tmp) / f'proc{i}'
+            t0 = time.perf_counter()
+            report = process_bag(src, out, progress=False)
+            best_proc = min(best_proc, time.perf_counter() - t0)
+            shutil.rmtree(out)
+        assert report is not None
+        print(f"{'case':34s} {'best [s]':>9s} {'frames/s':>10s} {'ratio':>6s}")
+        print(f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}")
+        print(f"{'bag_process (driver batch)':34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}")
+        print(f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
+              f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})')
+        verdict = 'PASS' if best_proc <= TARGET_S * a.hours / 24.0 else 'FAIL'
+        print(f'target: {TARGET_S:g} s for 24 h (scaled to {TARGET_S * a.hours / 24.0:g} s for {a.hours:g} h): {verdict}')
+    print(f'load average at end: {os.getloadavg()[0]:.2f}')
+
+
+if __name__ == '__main__':
+    main()

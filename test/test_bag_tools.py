@@ -1,0 +1,279 @@
+"""The offline bag tools: the shipped sample bag, ``bag_process``, ``evaluate``, ``make_sample_bags``.
+
+The sample bag ``bags/changsha_pass_20210325`` (SYNTHETIC, see ``bags/README.md``) is the
+regression input: the outputs of ``bag_process --attitude`` are checked against its truth
+topics with stated bounds, and the evaluation report against errors recomputed here from
+the decoded messages.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ipss_ros.bag_io import BagReader, BagWriter
+from ipss_ros.core.sun_estimator import estimate
+from ipss_ros.tools import bag_process, make_sample_bags
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
+N_EPOCHS = 518  # 03:04:45 … 03:13:22 UTC at 1 Hz, both ends included
+TOPICS = set(make_sample_bags.TOPICS)
+_NS = 1_000_000_000
+
+
+def _decode_all(path: Path) -> dict[str, list[tuple[int, Any]]]:
+    out: dict[str, list[tuple[int, Any]]] = {}
+    with BagReader(path) as r:
+        for m in r.messages():
+            out.setdefault(m.topic, []).append((m.log_time_ns, r.deserialize(m)))
+    return out
+
+
+def _stamp(msg: Any) -> int:
+    return msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+
+
+def _mcap_decode(path: Path) -> dict[str, list[Any]]:
+    """Decode with the independent reader: mcap + mcap_ros2's decoder (no rosbags)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[str, list[Any]] = {}
+    files = sorted(path.glob('*.mcap'))
+    assert len(files) == 1
+    with files[0].open('rb') as f:
+        for _schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, decoded))
+    return out
+
+
+@pytest.fixture(scope='module')
+def processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``bag_process --attitude`` over the sample bag (run once: the command line itself)."""
+    out = tmp_path_factory.mktemp('proc') / 'out'
+    res = subprocess.run([sys.executable, '-m', 'ipss_ros.tools.bag_process', str(SAMPLE), str(out), '--attitude'],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+# --- the sample bag ------------------------------------------------------------------------------
+
+
+def test_sample_bag_is_shipped_small_and_complete() -> None:
+    assert (SAMPLE / 'metadata.yaml').is_file()
+    size = sum(p.stat().st_size for p in SAMPLE.iterdir())
+    assert size < 2_000_000  # issue 5: sample bags together well under 5 MB
+    with BagReader(SAMPLE) as r:
+        assert set(r.topics) == TOPICS
+        assert all(info.message_count == N_EPOCHS for info in r.topics.values())
+        assert (r.end_ns - r.start_ns) == (N_EPOCHS - 1) * _NS
+
+
+def test_sample_bag_decodes_identically_with_an_independent_reader() -> None:
+    ours = _decode_all(SAMPLE)
+    theirs = _mcap_decode(SAMPLE)
+    assert set(theirs) == TOPICS
+    for topic in TOPICS:
+        assert [t for t, _ in theirs[topic]] == [t for t, _ in ours[topic]]
+    for (_, a), (_, b) in zip(ours['/ipss/raw'], theirs['/ipss/raw']):
+        assert _stamp(a) == b.header.stamp.sec * _NS + b.header.stamp.nanosec
+        assert a.header.frame_id == b.header.frame_id == 'qsat_body'
+        np.testing.assert_array_equal(a.cell_voltage, np.asarray(b.cell_voltage, dtype=np.float32))
+        np.testing.assert_array_equal(a.cell_temperature, np.asarray(b.cell_temperature, dtype=np.float32))
+    for (_, a), (_, b) in zip(ours['/truth/attitude'], theirs['/truth/attitude']):
+        qa, qb = a.pose.pose.orientation, b.pose.pose.orientation
+        assert (qa.x, qa.y, qa.z, qa.w) == (qb.x, qb.y, qb.z, qb.w)
+        assert (a.header.frame_id, a.child_frame_id) == (b.header.frame_id, b.child_frame_id) == ('eci', 'qsat_body')
+    for (lt, a), (_, b) in zip(ours['/gnss/odom'], theirs['/gnss/odom']):
+        assert lt == _stamp(a)  # log time = header stamp = the epoch
+        assert list(a.pose.covariance) == list(b.pose.covariance)
+        assert a.pose.covariance[0] == pytest.approx(25.0)  # truth_sim: (5 m)^2, rotation 1e9
+        assert a.pose.covariance[35] == 1e9
+
+
+def test_regenerating_the_sample_bag_gives_the_same_messages(tmp_path: Path) -> None:
+    rep = make_sample_bags.make_pass_bag(tmp_path, seed=1)
+    assert rep.size_bytes < 2_000_000
+    new, shipped = _decode_all(rep.bag), _decode_all(SAMPLE)
+    assert set(new) == set(shipped)
+    for topic in shipped:
+        # same messages: compare the serialised form of the decoded objects (field by field)
+        assert len(new[topic]) == len(shipped[topic])
+        for (ta, a), (tb, b) in zip(new[topic], shipped[topic]):
+            assert ta == tb
+            assert repr(a) == repr(b), topic
+
+
+# --- bag_process -------------------------------------------------------------------------------
+
+
+def test_bag_process_sun_vectors_against_truth(processed: Path) -> None:
+    out = _decode_all(processed)
+    truth = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/truth/sun_vector']}
+    raw_stamps = {_stamp(m) for _, m in out['/ipss/raw']}
+    sun = out['/ipss/sun_vector']
+    quality = out['/ipss/sun_quality']
+    assert len(sun) == len(quality) >= 0.95 * N_EPOCHS  # sunlit pass: almost every frame gives a vector
+    errs = []
+    for (lt, s), (_, q) in zip(sun, quality):
+        st = _stamp(s)
+        assert st in raw_stamps and lt == st  # stamp copied from the frame; log time = the frame's
+        assert _stamp(q) == st and s.header.frame_id == q.header.frame_id == 'qsat_body'
+        v = np.array([s.vector.x, s.vector.y, s.vector.z])
+        assert abs(np.linalg.norm(v) - 1.0) < 1e-9
+        assert 3 <= q.vector.x <= 16 and q.vector.z > 0.0
+        errs.append(math.degrees(math.atan2(np.linalg.norm(np.cross(v, truth[st])), float(v @ truth[st]))))
+    # the live stack gets ~1.3 deg mean on this pass (albedo culling, Table-2 errors); 2.5 deg
+    # leaves room for another seed's noise but fails on a broken screening or configuration
+    assert np.mean(errs) < 2.5
+    assert max(errs) < 8.0  # no outlier beyond the driver's residual test
+    # every input topic was copied unchanged
+    assert {t for t in out} == TOPICS | {'/ipss/sun_vector', '/ipss/sun_quality', '/attitude', '/attitude/euler_orbit'}
+    assert all(len(out[t]) == N_EPOCHS for t in TOPICS)
+
+
+def test_bag_process_attitude_against_truth(processed: Path) -> None:
+    out = _decode_all(processed)
+    truth = {_stamp(m): m for _, m in out['/truth/attitude']}
+    att = out['/attitude']
+    euler = out['/attitude/euler_orbit']
+    assert len(att) == len(euler) >= 0.9 * N_EPOCHS
+    t0 = min(truth)
+    errs = []
+    for (_, a), (_, e) in zip(att, euler):
+        st = _stamp(a)
+        assert _stamp(e) == st and e.header.frame_id == 'orbit'
+        assert (a.header.frame_id, a.child_frame_id) == ('eci', 'qsat_body')
+        q = a.pose.pose.orientation
+        qe = np.array([q.x, q.y, q.z, q.w])
+        assert abs(np.linalg.norm(qe) - 1.0) < 1e-9
+        qt = truth[st].pose.pose.orientation
+        d = abs(float(qe @ np.array([qt.x, qt.y, qt.z, qt.w])))
+        if st - t0 >= 60 * _NS:  # after the filter's convergence (evaluate's default settle time)
+            errs.append(math.degrees(2.0 * math.acos(min(d, 1.0))))
+    # the sun and the field are within ~15 deg of anti-parallel in this pass, so the rotation
+    # about their common line is weakly observed: live runs give ~2-3 deg mean; 6 deg bounds it
+    assert np.mean(errs) < 6.0
+
+
+def test_batch_sun_vectors_equal_the_per_sample_path(processed: Path) -> None:
+    from ipss_ros.nodes.ipss_driver import build_config
+
+    driver = build_config(bag_process.node_values(bag_process.DEFAULT_PARAMS, 'ipss_driver'))
+    out = _decode_all(processed)
+    by_stamp = {_stamp(m): m for _, m in out['/ipss/sun_vector']}
+    from ipss_ros.core.adc_frame import screen_cells
+    raws = out['/ipss/raw'][::17]  # a subset of ~30 frames
+    for _, raw in raws:
+        v = np.asarray(raw.cell_voltage, dtype=float)
+        t = np.asarray(raw.cell_temperature, dtype=float)
+        one = estimate(driver.estimator, voltage_v=v, temp_c=t, usable=screen_cells(driver.limits, v, t) == 0)
+        got = by_stamp.get(_stamp(raw))
+        assert one.valid == (got is not None)
+        if one.valid:
+            # the scalar path is a transcription of the batch algorithm: equal to rounding
+            np.testing.assert_allclose([got.vector.x, got.vector.y, got.vector.z], one.sun_b, rtol=0, atol=1e-12)
+
+
+# --- evaluate ----------------------------------------------------------------------------------
+
+
+def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, '-m', 'ipss_ros.tools.evaluate', str(processed), '--out', str(tmp_path / 'ev')],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    ev = tmp_path / 'ev'
+    for name in ('errors.csv', 'summary.md', 'summary.csv', 'errors.png'):
+        assert (ev / name).is_file() and str(ev / name) in res.stdout
+    assert (ev / 'errors.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    # recompute from the decoded messages, independently of evaluate's code
+    out = _decode_all(processed)
+    truth = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/truth/sun_vector']}
+    lux = {_stamp(m): m.illuminance for _, m in out['/truth/illuminance']}
+    est = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/ipss/sun_vector']}
+    tatt = {_stamp(m): m for _, m in out['/truth/attitude']}
+    eatt = {_stamp(m): m for _, m in out['/attitude']}
+    t0 = min(truth)
+    sun_err = [math.degrees(math.acos(np.clip(est[s] @ truth[s] / np.linalg.norm(est[s]), -1, 1)))
+               for s in truth if s in est and lux[s] > 0]
+    att_err, rate_err = [], []
+    for s, e in eatt.items():
+        if s - t0 < 60 * _NS:
+            continue
+        qa, qb = e.pose.pose.orientation, tatt[s].pose.pose.orientation
+        d = abs(qa.x * qb.x + qa.y * qb.y + qa.z * qb.z + qa.w * qb.w)
+        att_err.append(math.degrees(2 * math.acos(min(d, 1.0))))
+        wa, wb = e.twist.twist.angular, tatt[s].twist.twist.angular
+        rate_err.append(math.degrees(math.dist((wa.x, wa.y, wa.z), (wb.x, wb.y, wb.z))))
+    with (ev / 'summary.csv').open(encoding='utf-8') as f:
+        summary = {row['figure']: float(row['value']) for row in csv.DictReader(f)}
+    # acos vs atan2 forms differ by ~1e-8 deg at these angles
+    assert summary['sun_error_mean_deg'] == pytest.approx(np.mean(sun_err), abs=1e-6)
+    assert summary['sun_availability'] == pytest.approx(len(sun_err) / sum(1 for s in truth if lux[s] > 0))
+    assert summary['attitude_error_mean_deg'] == pytest.approx(np.mean(att_err), abs=1e-5)
+    assert summary['attitude_error_p95_deg'] == pytest.approx(np.percentile(att_err, 95), abs=1e-5)
+    assert summary['rate_error_mean_deg_s'] == pytest.approx(np.mean(rate_err), rel=1e-9)
+    md = (ev / 'summary.md').read_text(encoding='utf-8')
+    assert f"{summary['sun_error_mean_deg']:.4f}" in md
+    with (ev / 'errors.csv').open(encoding='utf-8') as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == N_EPOCHS
+    assert [int(r['stamp_ns']) for r in rows] == sorted(truth)
+
+
+# --- malformed input ---------------------------------------------------------------------------
+
+
+def _run(module: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, '-m', module, *args], cwd=REPO, capture_output=True, text=True, timeout=60)
+
+
+def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / 'nope'
+    empty = tmp_path / 'empty'
+    with BagWriter(empty) as w:
+        w.add_topic('/ipss/raw', 'sensor_msgs/msg/BatteryState')
+    noraw = tmp_path / 'noraw'
+    with BagWriter(noraw) as w:
+        w.add_topic('/truth/sun_vector', 'geometry_msgs/msg/Vector3Stamped')
+        w.write_message('/truth/sun_vector', 1, bag_process.MessageFactory(w.registry).vector3_stamped(1, 'b', (1, 0, 0)))
+    for bag in (missing, empty, noraw):
+        res = _run('ipss_ros.tools.bag_process', str(bag), str(tmp_path / f'out_{bag.name}'))
+        assert res.returncode == 2, res.stderr
+        assert str(bag) in res.stderr and 'Traceback' not in res.stderr
+        assert not (tmp_path / f'out_{bag.name}').exists()
+    assert 'no ipss/raw' in _run('ipss_ros.tools.bag_process', str(noraw), str(tmp_path / 'x')).stderr
+    for bag in (missing, empty):
+        res = _run('ipss_ros.tools.evaluate', str(bag), '--out', str(tmp_path / 'ev'))
+        assert res.returncode == 2 and str(bag) in res.stderr and 'Traceback' not in res.stderr
+
+
+def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
+    """bag_process reads frames and writes vectors with struct/numpy: same bytes / values as rosbags."""
+    with BagReader(SAMPLE) as r:
+        raws = [m for m in r.messages(['/ipss/raw'])][:50]
+        for m in raws:
+            msg = r.deserialize(m)
+            fast = bag_process.decode_raw_frame(m.data)
+            assert fast is not None
+            assert fast[0] == _stamp(msg)
+            np.testing.assert_array_equal(fast[1], msg.cell_voltage)
+            np.testing.assert_array_equal(fast[2], msg.cell_temperature)
+        reg = r.registry
+    assert bag_process.decode_raw_frame(b'\x00\x00\x00\x00' + bytes(40)) is None  # big-endian: full deserializer
+    make = bag_process.MessageFactory(reg)
+    rng = np.random.default_rng(5)
+    for frame_id in ('', 'b', 'qsat_body', 'abcdefg', 'orbit_frame'):  # every padding length
+        v = rng.normal(size=3).tolist()
+        stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))  # int32 seconds of Time
+        assert bag_process.encode_vector3_stamped(stamp, frame_id, v) == reg.serialize(
+            make.vector3_stamped(stamp, frame_id, v), 'geometry_msgs/msg/Vector3Stamped')
