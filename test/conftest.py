@@ -194,3 +194,18 @@ def start_node(tmp_path: Path) -> Iterator[StartNode]:
     finally:
         for node in reversed(started):
             node.close()
+
+
+def assert_exit_2_naming_the_key(procs: Sequence[tuple[str, str, NodeProcess]], timeout_s: float = 60.0) -> None:
+    """Each ``(override, key, process)`` must stop with exit code 2 and one FATAL line naming ``key``
+    (a bad configuration), without a traceback; the processes are closed afterwards."""
+    try:
+        deadline = time.monotonic() + timeout_s
+        for override, key, proc in procs:
+            code = proc.proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
+            text = proc.log_text()
+            assert code == 2, (override[:40], code, text)
+            assert 'FATAL' in text and key in text and 'Traceback' not in text, text
+    finally:
+        for _, _, proc in procs:
+            proc.close()

@@ -46,7 +46,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import BatteryState
 import yaml
 
-from conftest import REPO_ROOT, NodeProcess, node_env, spin_until
+from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
 from ipss_ros.core.cell_model import photocurrent_a
 from truth import angular_error_rad, cell_params, crlb_direction_cov_rad2, crlb_rms_rad, driver_parameters, make_truth
 
@@ -493,16 +493,7 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
                                           '-p', 'ipss_driver:' + override],
                                          env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / f'bad{i}.log'))
              for i, (override, key) in enumerate(cases.items())]
-    try:
-        deadline = time.monotonic() + 60.0
-        for override, key, proc in procs:
-            code = proc.proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
-            text = proc.log_text()
-            assert code == 2, (override[:40], code, text)
-            assert 'FATAL' in text and key in text and 'Traceback' not in text, text
-    finally:
-        for _, _, proc in procs:
-            proc.close()
+    assert_exit_2_naming_the_key(procs)
 
 
 def test_sigint_exits_zero(rig: Rig) -> None:

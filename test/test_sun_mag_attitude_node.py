@@ -49,7 +49,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import MagneticField
 import yaml
 
-from conftest import REPO_ROOT, NodeProcess, node_env, spin_until
+from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
 from truth import node_parameters
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_to_dcm
 from ipss_ros.core.simulation import SimStep, Simulator
@@ -584,16 +584,7 @@ def test_bad_configuration_exits_2(tmp_path: Path) -> None:
         'gate_nis:=0.0': 'gate_nis',  # rclpy's own range check
     }
     procs = [(o, key, start_node(tmp_path / f'bad{i}.log', o)) for i, (o, key) in enumerate(cases.items())]
-    try:
-        deadline = time.monotonic() + 60.0
-        for override, key, proc in procs:
-            code = proc.proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
-            text = proc.log_text()
-            assert code == 2, (override, code, text)
-            assert 'FATAL' in text and key in text and 'Traceback' not in text, text
-    finally:
-        for _, _, proc in procs:
-            proc.close()
+    assert_exit_2_naming_the_key(procs)
 
 
 def test_sigint_exits_zero(rig: Rig) -> None:
