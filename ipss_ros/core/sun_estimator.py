@@ -629,40 +629,47 @@ def _ml_fit_one(
     est_k = cfg.estimate_irradiance
     cells_n = [normals[i] for i in idx]
     res = [0.0] * len(idx)
+    kas = [ka[i] for i in idx]
     for it in range(cfg.iterations + 1):
         k = math.exp(log_k)
-        h3 = [0.0] * 6
-        g3 = [0.0, 0.0, 0.0]
-        cr = [0.0, 0.0, 0.0]
+        sx, sy, sz = s
+        # local accumulators (list element updates cost more than the arithmetic in CPython)
+        h0 = h1 = h2 = h4 = h5 = h6 = 0.0
+        g0 = g1 = g2 = 0.0
+        c0 = c1 = c2 = 0.0
         h33 = g_k = 0.0
         for j, (nx, ny, nz) in enumerate(cells_n):
-            c = min(max(s[0] * nx + s[1] * ny + s[2] * nz, -1.0), 1.0)
+            c = sx * nx + sy * ny + sz * nz
+            c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
             kel = c < cos_th
-            base = imx[j] * c - (ka[idx[j]] * (math.acos(c) - th) if kel else 0.0)
+            base = imx[j] * c - (kas[j] * (math.acos(c) - th) if kel else 0.0)
             if base > 0.0:
                 model = base * k
-                slope = (imx[j] + (ka[idx[j]] / math.sqrt(max(1.0 - c * c, 1e-18)) if kel else 0.0)) * k
+                slope = (imx[j] + (kas[j] / math.sqrt(max(1.0 - c * c, 1e-18)) if kel else 0.0)) * k
             else:
                 model = slope = 0.0
             r = cur[j] - model
             res[j] = r
             s2 = slope * slope
-            h3[0] += s2 * nx * nx
-            h3[1] += s2 * nx * ny
-            h3[2] += s2 * nx * nz
-            h3[3] += s2 * ny * ny
-            h3[4] += s2 * ny * nz
-            h3[5] += s2 * nz * nz
+            h0 += s2 * nx * nx
+            h1 += s2 * nx * ny
+            h2 += s2 * nx * nz
+            h4 += s2 * ny * ny
+            h5 += s2 * ny * nz
+            h6 += s2 * nz * nz
             sr = slope * r
-            g3[0] += sr * nx
-            g3[1] += sr * ny
-            g3[2] += sr * nz
+            g0 += sr * nx
+            g1 += sr * ny
+            g2 += sr * nz
             sm = slope * model
-            cr[0] += sm * nx
-            cr[1] += sm * ny
-            cr[2] += sm * nz
+            c0 += sm * nx
+            c1 += sm * ny
+            c2 += sm * nz
             h33 += model * model
             g_k += model * r
+        h3 = [h0, h1, h2, h4, h5, h6]
+        g3 = [g0, g1, g2]
+        cr = [c0, c1, c2]
         e1, e2 = _tangent_basis1(s)
         h3e1 = _sym_mul1(h3, e1)
         h3e2 = _sym_mul1(h3, e2)
@@ -727,12 +734,15 @@ def _sym_solve1(m: list[float], b: list[float]) -> tuple[list[float], float]:
 
 
 def _tangent_basis1(s: list[float]) -> tuple[list[float], list[float]]:
-    """Scalar :func:`_tangent_basis`."""
-    absd = [abs(s[0]), abs(s[1]), abs(s[2])]
-    axis = absd.index(min(absd))
-    h = [0.0, 0.0, 0.0]
-    h[axis] = 1.0
-    e1 = [s[1] * h[2] - s[2] * h[1], s[2] * h[0] - s[0] * h[2], s[0] * h[1] - s[1] * h[0]]
-    ne = math.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
-    e1 = [c / ne for c in e1]
-    return e1, [s[1] * e1[2] - s[2] * e1[1], s[2] * e1[0] - s[0] * e1[2], s[0] * e1[1] - s[1] * e1[0]]
+    """Scalar :func:`_tangent_basis` (same helper axis: the first of the smallest |components|)."""
+    sx, sy, sz = s
+    ax, ay, az = abs(sx), abs(sy), abs(sz)
+    if ax <= ay and ax <= az:
+        e1x, e1y, e1z = 0.0, sz, -sy  # s × x̂
+    elif ay <= az:
+        e1x, e1y, e1z = -sz, 0.0, sx  # s × ŷ
+    else:
+        e1x, e1y, e1z = sy, -sx, 0.0  # s × ẑ
+    ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
+    return [e1x, e1y, e1z], [sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x]
