@@ -299,7 +299,7 @@ def _weighted_ls(cfg: EstimatorConfig, cos_est: FloatArray, w: FloatArray) -> tu
 
 #: Rows per block: large batches are cut into blocks that fit the CPU caches and are
 #: spread over the cores (numpy releases the GIL inside its loops).
-BLOCK_ROWS = 2048
+BLOCK_ROWS = 8192
 
 
 def estimate_batch(
