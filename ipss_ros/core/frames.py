@@ -180,3 +180,13 @@ def skew(v: ArrayLike) -> FloatArray:
     x, y, z = np.moveaxis(np.asarray(v, dtype=float), -1, 0)
     o = np.zeros_like(x)
     return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
+
+
+def covariance_6x6(linear_var: float, angular: ArrayLike) -> list[float]:
+    """Row-major 6×6 covariance of a ROS pose/twist: ``linear_var``·I₃ for the linear block and
+    ``angular`` (a 3×3 matrix, or a scalar variance for ``angular``·I₃) for the angular block."""
+    c = np.zeros((6, 6))
+    c[:3, :3] = np.eye(3) * linear_var
+    a = np.asarray(angular, dtype=float)
+    c[3:, 3:] = a if a.ndim == 2 else np.eye(3) * a
+    return [float(x) for x in c.ravel()]

@@ -54,7 +54,7 @@ from sensor_msgs.msg import MagneticField
 from ipss_ros.core.attitude_pipeline import ESTIMATORS, AttitudeOutput, AttitudePipeline, PipelineConfig
 from ipss_ros.core.dynamics import SpacecraftInertia
 from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.core.mekf import MekfConfig
 from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
 
@@ -132,13 +132,6 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         initial_rate_sigma_rad_s=values["initial_rate_sigma_rad_s"],
         orbit_max_extrapolation_s=values["orbit_max_extrapolation_s"],
     )
-
-
-def _cov6(rot: np.ndarray, trans_var: float) -> list[float]:
-    c = np.zeros((6, 6))
-    c[:3, :3] = np.eye(3) * trans_var
-    c[3:, 3:] = rot
-    return [float(x) for x in c.ravel()]
 
 
 class SunMagAttitude(Node):
@@ -268,11 +261,11 @@ class SunMagAttitude(Node):
         pp = msg.pose.pose
         pp.position.x, pp.position.y, pp.position.z = (float(x) for x in o.r_i_m)
         pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w = (float(x) for x in o.q_ib)
-        msg.pose.covariance = _cov6(o.cov_att_i_rad2, self._gnss_var_m2)
+        msg.pose.covariance = covariance_6x6(self._gnss_var_m2, o.cov_att_i_rad2)
         tw = msg.twist.twist
         tw.angular.x, tw.angular.y, tw.angular.z = (float(x) for x in o.omega_b_rad_s)
         tw.linear.x, tw.linear.y, tw.linear.z = (float(x) for x in quat_to_dcm(o.q_ib).T @ o.v_i_m_s)
-        msg.twist.covariance = _cov6(o.cov_rate_rad2_s2, 1.0)
+        msg.twist.covariance = covariance_6x6(1.0, o.cov_rate_rad2_s2)
         self.att_pub.publish(msg)
         e = Vector3Stamped()
         e.header.stamp = msg.header.stamp

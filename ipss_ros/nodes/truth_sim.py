@@ -50,7 +50,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, Illuminance, MagneticField
 
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.core.ipss_sensor import FAULT_MODES, AdcModel, HardwareErrors, ThermalModel
 from ipss_ros.core.magfield import MagnetometerModel
 from ipss_ros.core.simulation import ATTITUDE_MODES, SOLAR_ILLUMINANCE_LX, Scenario, SimConfig, Simulator, SimStep, default_scenarios_path, load_scenarios
@@ -239,10 +239,10 @@ class TruthSim(Node):
         p = gnss.pose.pose.position
         p.x, p.y, p.z = (float(x) for x in s.gnss_r_i_m)
         gnss.pose.pose.orientation.w = 1.0
-        gnss.pose.covariance = _diag6(self.cfg.gnss_position_noise_m**2, 1e9)
+        gnss.pose.covariance = covariance_6x6(self.cfg.gnss_position_noise_m**2, 1e9)
         v = gnss.twist.twist.linear
         v.x, v.y, v.z = (float(x) for x in s.gnss_v_i_m_s)
-        gnss.twist.covariance = _diag6(self.cfg.gnss_velocity_noise_m_s**2, 1e9)
+        gnss.twist.covariance = covariance_6x6(self.cfg.gnss_velocity_noise_m_s**2, 1e9)
         self.pub["gnss"].publish(gnss)
         self.pub["sun"].publish(_vector(stamp, self.body, s.sun_b))
         att = Odometry()
@@ -267,10 +267,6 @@ class TruthSim(Node):
         r_p = self.sim.true_cells.sense_resistance_ohm
         self.pub["cellv"].publish(_battery_state(stamp, self.body, s.current_true_a * r_p, s.temp_true_c))
         self.pub["albv"].publish(_battery_state(stamp, self.body, s.albedo_current_a * r_p, s.temp_true_c))
-
-
-def _diag6(position_var: float, rotation_var: float) -> list[float]:
-    return [(position_var if i < 3 else rotation_var) if i % 7 == 0 else 0.0 for i in range(36)]
 
 
 def _to_body(q_ib: np.ndarray, v_i: np.ndarray) -> np.ndarray:

@@ -60,6 +60,7 @@ import yaml
 from ipss_ros.bag_io import COMPRESSIONS, BagError, BagReader, BagWriter, TypeRegistry
 from ipss_ros.core.adc_frame import CELL_OK, moving_average_batch, screen_cells
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
+from ipss_ros.core.frames import covariance_6x6
 from ipss_ros.core.sun_estimator import SunEstimateBatch, estimate_batch
 
 #: Exit code for malformed input, an unusable output path or a bad params file.
@@ -159,15 +160,6 @@ class MessageFactory:
         twist = self._twist_cov(twist=self._twist(linear=self.vector3(linear), angular=self.vector3(angular)),
                                 covariance=np.asarray(list(twist_cov), dtype=np.float64).reshape(36))
         return self._odom(header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id, pose=pose, twist=twist)
-
-
-def cov6(rot: FloatArray, trans_var: float) -> list[float]:
-    """Row-major 6×6 covariance: ``trans_var``·I₃ for the linear block, ``rot`` for the angular one
-    (as ``sun_mag_attitude`` fills ``pose.covariance`` / ``twist.covariance``)."""
-    c = np.zeros((6, 6))
-    c[:3, :3] = np.eye(3) * trans_var
-    c[3:, 3:] = rot
-    return [float(x) for x in c.ravel()]
 
 
 # --- processing ------------------------------------------------------------------------------
@@ -460,9 +452,9 @@ def _run_attitude(reader: BagReader, pipe_cfg: Any, frames: RawFrames, res: SunE
             if not (np.all(np.isfinite(o.q_ib)) and abs(float(np.linalg.norm(o.q_ib)) - 1.0) < 1e-9 and np.all(np.isfinite(o.omega_b_rad_s))):
                 pipe.stats.drops['nonfinite_output'] += 1
                 continue
-            odom = make.odometry(o.stamp_ns, inertial, body, position=o.r_i_m, q_xyzw=o.q_ib, pose_cov=cov6(o.cov_att_i_rad2, gnss_var),
+            odom = make.odometry(o.stamp_ns, inertial, body, position=o.r_i_m, q_xyzw=o.q_ib, pose_cov=covariance_6x6(gnss_var, o.cov_att_i_rad2),
                                  linear=quat_to_dcm(o.q_ib).T @ o.v_i_m_s, angular=o.omega_b_rad_s,
-                                 twist_cov=cov6(o.cov_rate_rad2_s2, 1.0))
+                                 twist_cov=covariance_6x6(1.0, o.cov_rate_rad2_s2))
             euler = make.vector3_stamped(o.stamp_ns, orbit, o.euler_orbit_rad)
             out.append((latest_log.get(o.stamp_ns, lt), (odom, euler)))
     return out

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from ipss_ros.bag_io import BagError, BagWriter
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.tools.bag_process import DEFAULT_PARAMS, ODOMETRY, VECTOR3_STAMPED, MessageFactory, node_values, split_ns
 
 SCENARIO = 'changsha_pass_20210325'
@@ -51,11 +51,6 @@ TOPICS: dict[str, str] = {
     '/truth/illuminance': 'sensor_msgs/msg/Illuminance',
 }
 EXIT_ERROR = 2
-
-
-def _diag6(position_var: float, rotation_var: float) -> list[float]:
-    """``truth_sim``'s 6×6 covariance: position (or velocity) variance, then rotation variance."""
-    return [(position_var if i < 3 else rotation_var) if i % 7 == 0 else 0.0 for i in range(36)]
 
 
 @dataclass(frozen=True)
@@ -86,8 +81,8 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
     sim = Simulator(cfg)
     body, inertial = str(values['body_frame_id']), str(values['inertial_frame_id'])
     mag_var = cfg.magnetometer.noise_t**2
-    gnss_cov = _diag6(cfg.gnss_position_noise_m**2, 1e9)
-    gnss_twist_cov = _diag6(cfg.gnss_velocity_noise_m_s**2, 1e9)
+    gnss_cov = covariance_6x6(cfg.gnss_position_noise_m**2, 1e9)
+    gnss_twist_cov = covariance_6x6(cfg.gnss_velocity_noise_m_s**2, 1e9)
     bag = Path(out_dir) / scenario
     if bag.exists():
         shutil.rmtree(bag)
