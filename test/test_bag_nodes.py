@@ -361,6 +361,9 @@ def test_player_loop_until_sigint(ros: RosHandle, start_node: StartNode, tmp_pat
                                             '-p', 'wait_for_subscribers_s:=15.0',
                                             '-p', 'delay_s:=0.0', '-p', 'publish_clock:=false'])
     assert ros.spin_until(lambda: len(got) > 200, MSG_TIMEOUT_S), player.log_text()
-    assert got.count(1_000) >= 3  # the first message came again: it loops
+    # at 1000x the test-side subscriber drops some messages, so count wrap-arounds (a stamp going back), not copies
+    # of one message: 200 received out of a 30-message bag cannot be one pass
+    wraps = sum(b < a for a, b in zip(got, got[1:]))
+    assert wraps >= 2, got
     assert player.stop(signal.SIGINT) == 0, player.log_text()
     assert 'Traceback' not in player.log_text()
