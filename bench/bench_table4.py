@@ -5,7 +5,11 @@ For each scenario (spring equinox / summer solstice × LTDN 18:00 / 12:00) the s
 magnetometer, controlled Earth-pointing attitude) feeds the same core code the nodes run —
 ``sun_estimator.estimate`` (the ``ipss_driver`` configuration of ``config/qsat.yaml``) and
 ``attitude_pipeline.AttitudePipeline`` (the ``sun_mag_attitude`` MEKF, with the filter's
-inertia 10 % off as in Section 4.2) — without DDS. Printed per scenario, beside the paper:
+inertia 10 % off as in Section 4.2; told the magnetorquer dipole the simulated controller
+commands, as ``truth_sim`` publishes it on ``magnetorquer/dipole``, but not the satellite's
+residual dipole, which it estimates) — without DDS. ``--no-commands`` runs the filter
+without the commands (the control torque is then followed as a disturbance). Printed per
+scenario, beside the paper:
 
 * mean sun-vector error over sunlit epochs with a published vector [deg];
 * mean attitude error (angle of the rotation between estimate and truth) [deg], after the
@@ -56,7 +60,7 @@ def _params(node: str) -> dict:
     return {**doc["/**"]["ros__parameters"], **doc[node]["ros__parameters"]}
 
 
-def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed: int) -> dict:
+def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed: int, commands: bool = True) -> dict:
     """Simulate one scenario and return its figures."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     drv = _params("ipss_driver")
@@ -91,6 +95,8 @@ def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed
                 published += 1
                 sun_err.append(math.degrees(float(angle_between_rad(e.sun_b, s.sun_b))))
         pipe.submit("mag", stamp_ns=s.stamp_ns, vector_b=s.mag_meas_b_t)
+        if commands:  # the command of this epoch acts until the next one
+            pipe.submit_dipole(stamp_ns=s.stamp_ns, dipole_b_am2=s.dipole_b_am2)
         for o in pipe.flush(s.stamp_ns):
             if o.stamp_ns - simulator.stamps_ns[0] < settle_ns:
                 continue
@@ -126,24 +132,27 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--albedo-map", default=str(TOMS) if TOMS.is_file() else "", help="TOMS mean map; empty = built-in zonal model")
     p.add_argument("--scenarios", nargs="*", default=list(PAPER))
+    p.add_argument("--no-commands", action="store_true", help="do not give the filter the magnetorquer commands")
     a = p.parse_args()
     print("command:", " ".join(sys.argv))
     print(f"load average at start: {os.getloadavg()[0]:.2f}; albedo map: {a.albedo_map or 'built-in zonal model'}")
-    print(f"{a.hours:g} h per scenario, 1 Hz, attitude statistics after {a.settle_s:g} s, filter inertia +10 %, seed {a.seed}\n")
+    print(f"{a.hours:g} h per scenario, 1 Hz, attitude statistics after {a.settle_s:g} s, filter inertia +10 %, seed {a.seed}, "
+          f"magnetorquer commands {'NOT given' if a.no_commands else 'given'} to the filter\n")
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         results = list(pool.map(run_scenario, a.scenarios, [a.hours] * len(a.scenarios), [a.settle_s] * len(a.scenarios),
-                                [a.albedo_map] * len(a.scenarios), [a.seed] * len(a.scenarios)))
+                                [a.albedo_map] * len(a.scenarios), [a.seed] * len(a.scenarios),
+                                [not a.no_commands] * len(a.scenarios)))
     head = (f"{'scenario':17s} {'sun deg':>8s} {'paper':>6s} {'avail':>6s} {'eclipse':>7s} {'att deg':>8s} {'paper':>6s} {'att p95':>7s} "
             f"{'roll/pitch/yaw mean deg':>24s} {'rate deg/s':>10s} {'paper':>7s} {'better':>7s}")
     print(head)
     for r in results:
         ps, pa, pr = PAPER[r["name"]]
-        better = "yes" if r["att_mean"] < pa else "NO"
+        better = ("yes" if r["att_mean"] < pa else "NO") + "/" + ("yes" if r["rate_mean"] < pr else "NO")
         axes = "/".join(f"{x:.2f}" for x in r["axis_mean"])
         print(f"{r['name']:17s} {r['sun_mean']:8.2f} {ps:6.2f} {100 * r['availability']:5.1f}% {100 * r['eclipse']:6.1f}% {r['att_mean']:8.3f} {pa:6.2f} "
               f"{r['att_p95']:7.2f} {axes:>24s} {r['rate_mean']:10.4f} {pr:7.4f} {better:>7s}")
-    print("\n'better' compares our mean attitude error (total rotation angle) with the paper's; the per-axis means are the")
-    print("gentler measure. Wall time per scenario: " + ", ".join(f"{r['name']} {r['wall_s']:.0f} s" for r in results))
+    print("\n'better' compares our mean attitude error (total rotation angle) / mean rate error with the paper's; the")
+    print("per-axis means are the gentler attitude measure. Wall time per scenario: " + ", ".join(f"{r['name']} {r['wall_s']:.0f} s" for r in results))
     print("QUEST initialisations: " + ", ".join(f"{r['name']} {r['inits']}" for r in results))
 
 

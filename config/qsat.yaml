@@ -176,17 +176,33 @@ sun_mag_attitude:
     # reading is this over |B|.
     magnetometer_noise_t: 2.5e-7
     # Sun vector 1-sigma [rad]: sun_sigma_rad when no ipss/sun_quality message matches the
-    # stamp; sun_model_error_rad is added in quadrature to the driver's a-posteriori sigma for
-    # the systematic part the residuals cannot show (albedo on the used cells moves the fit
-    # without a large residual): 3 deg, tuned with bench/bench_table4.py.
+    # stamp; sun_model_error_rad is added in quadrature to the driver's a-posteriori sigma
+    # (white: 0.3 deg). The slowly varying part of the sun-vector error (albedo on the used
+    # cells, the uncalibrated cell spread of Table 2: ~0.5-1 deg, changing as the Sun moves
+    # across the body) is a filter state instead: a first-order Gauss-Markov bias of
+    # steady-state 1-sigma sun_bias_sigma_rad (1 deg) and correlation time
+    # sun_bias_time_constant_s (1800 s); 0 disables it. Tuned with bench/bench_table4.py.
     sun_sigma_rad: 0.052
-    sun_model_error_rad: 0.052
+    sun_model_error_rad: 0.0052
+    sun_bias_sigma_rad: 0.0175
+    sun_bias_time_constant_s: 1800.0
     # Process noise: white torque noise density [N*m/sqrt(Hz)] (unmodelled torques, the
-    # inertia error, the magnetorquer commands the filter does not know), and whether to
-    # estimate a random-walk disturbance torque with density disturbance_noise_nm_rt_s [N*m/sqrt(s)].
-    torque_noise_nm_rt_hz: 5.0e-6
+    # inertia error), and whether to estimate a random-walk disturbance torque with density
+    # disturbance_noise_nm_rt_s [N*m/sqrt(s)] while the magnetorquer command is known
+    # (magnetorquer/dipole), uncommanded_disturbance_noise_nm_rt_s without it (the control
+    # torque, ~2e-6 N*m changing by ~2e-9 N*m per second, is then a disturbance).
+    torque_noise_nm_rt_hz: 1.0e-7
     estimate_disturbance_torque: true
-    disturbance_noise_nm_rt_s: 3.0e-8
+    disturbance_noise_nm_rt_s: 3.0e-10
+    uncommanded_disturbance_noise_nm_rt_s: 3.0e-8
+    # Residual magnetic dipole of the spacecraft [A*m^2], body frame, estimated as a slow
+    # random walk (density [A*m^2/sqrt(s)], initial 1-sigma); its torque (m_cmd + m_r) x B
+    # is modelled with the IGRF field. A magnetorquer command is held for at most
+    # dipole_command_timeout_s [s] (the controller commands at 1 Hz, Table 3).
+    estimate_residual_dipole: true
+    residual_dipole_noise_am2_rt_s: 1.0e-5
+    initial_residual_dipole_sigma_am2: 0.1
+    dipole_command_timeout_s: 5.0
     # Innovation gate on the normalised innovation squared of a 2-DOF vector update
     # (chi-square 99.9 % = 13.82); rejected updates are counted in /diagnostics.
     gate_nis: 13.82

@@ -42,5 +42,7 @@ def test_sample_bag_replays_through_the_live_stack(tmp_path: Path) -> None:
     # live stack and offline processing give ~1.3 deg mean on this pass (albedo culling on)
     assert s["sun_error_mean_deg"] < 2.5, s
     assert s["attitude_availability"] >= 0.90, s
-    # weak geometry (sun and field near anti-parallel): ~2-3 deg mean in runs; 6 deg bound
-    assert s["attitude_error_mean_deg"] < 6.0, s
+    # weak geometry (sun and field near anti-parallel), observed through the dynamics with the
+    # replayed magnetorquer commands: 0.6 deg offline; the live replay may hold a command a
+    # step late when it arrives after the next epoch's measurements, so 2 deg bounds it
+    assert s["attitude_error_mean_deg"] < 2.0, s

@@ -161,8 +161,10 @@ def test_bag_process_attitude_against_truth(processed: Path) -> None:
         if st - t0 >= 60 * _NS:  # after the filter's convergence (evaluate's default settle time)
             errs.append(math.degrees(2.0 * math.acos(min(d, 1.0))))
     # the sun and the field are within ~15 deg of anti-parallel in this pass, so the rotation
-    # about their common line is weakly observed: live runs give ~2-3 deg mean; 6 deg bounds it
-    assert np.mean(errs) < 6.0
+    # about their common line is observed mainly through the dynamics (the bag carries the
+    # magnetorquer commands): 0.6 deg mean offline with the shipped config; 1.5 deg bounds it
+    # (the filter is 60 s out of QUEST, still converging, so the mean moves with the seed)
+    assert np.mean(errs) < 1.5
 
 
 def test_batch_sun_vectors_equal_the_per_sample_path(processed: Path) -> None:

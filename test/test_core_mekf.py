@@ -64,6 +64,7 @@ def dipole_field_i(r_i_m: np.ndarray, t_s: float) -> np.ndarray:
 
 
 SUN_I = normalize([0.3, -0.85, 0.35])
+NS_PER_S = 1_000_000_000
 
 
 @dataclass
@@ -167,8 +168,10 @@ def run_filter(
     w0: np.ndarray,
     p_omega: np.ndarray,
     sun_available=lambda t: True,
+    with_field: bool = False,
 ) -> RunLog:
-    """Filter at 1 Hz: predict to each stamp (gravity gradient with the known orbit), sun then mag."""
+    """Filter at 1 Hz: predict to each stamp (gravity gradient with the known orbit; with
+    ``with_field`` also the dipole field for a magnetic torque model), sun then mag."""
     f = mekf.Mekf(cfg)
     f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=p_theta, omega_b_rad_s=w0, p_omega_rad2_s2=p_omega)
     n = truth.t_s.size
@@ -176,7 +179,11 @@ def run_filter(
     for k in range(n):
         t_ns = int(round(truth.t_s[k] * 1e9))
         if k > 0:
-            f.predict(t_ns, r_i_m=lambda tn: orbit_rv(tn * 1e-9)[0])
+            field = None
+            if with_field:  # held over the step, at its middle (as the truth's propagation)
+                t_mid = truth.t_s[k] - 0.5
+                field = dipole_field_i(orbit_rv(t_mid)[0], t_mid)
+            f.predict(t_ns, r_i_m=lambda tn: orbit_rv(tn * 1e-9)[0], mag_i_t=field)
         if sun_available(truth.t_s[k]):
             res = f.update_vector(b_meas_b=truth.sun_b[k], r_ref_i=SUN_I, sigma_rad=SUN_SIGMA_RAD, label="sun")
             log.results.append(res)
@@ -763,3 +770,112 @@ def test_config_validation() -> None:
     # the disturbance densities are only needed when the state is estimated
     mekf.MekfConfig(inertia=FILTER_INERTIA, estimate_disturbance_torque=False, disturbance_noise_nm_rt_s=0.0)
     assert mekf.DEFAULT_GATE_NIS == pytest.approx(chi2.ppf(0.999, 2), rel=1e-12)
+
+
+def test_sun_bias_state_estimates_a_constant_sensor_bias() -> None:
+    """A sun sensor whose vector is off by a constant 1.5° body-frame bias β (besides its 1°
+    white noise): with the Gauss–Markov bias state (σ_β 2°, τ_β 10⁵ s ≈ a constant) the
+    filter separates β from the attitude — the magnetometer (white, unbiased) and the dynamics
+    fix the attitude over the orbit while β stays put — and the attitude error after 2000 s
+    is less than half of the white-noise filter's, which follows the bias. The estimated β
+    matches the true one normal to the current sun direction to 0.3° (its 1σ there is
+    ~0.1° by then; the component along the sun is not observable and not compared)."""
+    truth = simulate(3000, seed=61)
+    beta_true = np.radians([1.0, -0.8, 0.7])  # |β| = 1.5°
+    biased = Truth(**{**truth.__dict__, "sun_b": normalize(truth.sun_b + beta_true)})
+    q0, w0 = initial_error(truth, seed=62, angle_rad=math.radians(2.0), rate_rad_s=3e-4)
+    start = dict(q0=q0, p_theta=np.eye(3) * math.radians(2.0) ** 2, w0=w0, p_omega=np.eye(3) * (3e-4) ** 2)
+    plain = mekf.MekfConfig(inertia=FILTER_INERTIA)
+    with_bias = mekf.MekfConfig(inertia=FILTER_INERTIA, observation_bias_sigma_rad=math.radians(2.0),
+                                observation_bias_time_constant_s=1e5)
+    assert with_bias.n_error == 12 and with_bias.bias_slice == slice(9, 12)
+    err_plain = np.linalg.norm(run_filter(biased, plain, **start).err_theta[2000:], axis=1).mean()
+    f = mekf.Mekf(with_bias)
+    f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=start["p_theta"], omega_b_rad_s=w0, p_omega_rad2_s2=start["p_omega"])
+    errs = []
+    for k in range(truth.t_s.size):
+        t_ns = int(round(truth.t_s[k] * 1e9))
+        if k > 0:
+            f.predict(t_ns, r_i_m=lambda tn: orbit_rv(tn * 1e-9)[0])
+        f.update_vector(b_meas_b=biased.sun_b[k], r_ref_i=SUN_I, sigma_rad=SUN_SIGMA_RAD, label="sun")
+        f.update_vector(b_meas_b=truth.mag_b[k], r_ref_i=truth.mag_ref_i[k], sigma_rad=truth.mag_sigma[k], label="mag")
+        errs.append(np.linalg.norm(attitude_error_b(f.state.q_ib, truth.q_ib[k])))
+    err_bias = float(np.mean(errs[2000:]))
+    assert err_bias < 0.5 * err_plain, (math.degrees(err_bias), math.degrees(err_plain))
+    st = f.state
+    assert st.observation_bias_b is not None
+    sun_b = quat_to_dcm(truth.q_ib[-1]).T @ SUN_I
+    normal = np.eye(3) - np.outer(sun_b, sun_b)
+    assert np.linalg.norm(normal @ (st.observation_bias_b - beta_true)) < math.radians(0.3)
+    # the magnetometer (another label) is not biased
+    assert mekf.MekfConfig(inertia=FILTER_INERTIA).estimate_observation_bias is False
+
+
+def test_observation_bias_config_validation() -> None:
+    for bad in (-0.01, float("nan"), 0.6):
+        with pytest.raises(ConfigError) as info:
+            mekf.MekfConfig(inertia=FILTER_INERTIA, observation_bias_sigma_rad=bad)
+        assert info.value.key == "observation_bias_sigma_rad"
+    with pytest.raises(ConfigError) as info:
+        mekf.MekfConfig(inertia=FILTER_INERTIA, observation_bias_sigma_rad=0.01, observation_bias_time_constant_s=0.0)
+    assert info.value.key == "observation_bias_time_constant_s"
+
+
+def test_residual_dipole_is_estimated() -> None:
+    """A residual dipole of 0.087 A·m² (0.05 per axis; a torque m × B of ~2e-6 N·m, 20× the
+    gravity gradient) acting on the truth. The filter told the field (``mag_i_t``) and
+    estimating ``m_r`` recovers it — the component along B is unobservable at any instant but
+    the field turns over the orbit — to within 0.01 A·m² per axis (its own 3σ is below
+    that by 2500 s) and tracks the rate to within half the error of the same filter
+    without the dipole state (tiny disturbance random walk, so the torque is mismodelled)."""
+    m_true = np.array([0.05, 0.05, 0.05])
+    truth = simulate(3000, seed=71, residual_dipole_am2=tuple(m_true))
+    q0, w0 = initial_error(truth, seed=72, angle_rad=math.radians(2.0), rate_rad_s=3e-4)
+    start = dict(q0=q0, p_theta=np.eye(3) * math.radians(2.0) ** 2, w0=w0, p_omega=np.eye(3) * (3e-4) ** 2)
+    base = dict(inertia=TRUE_INERTIA, torque_noise_nm_rt_hz=1e-7, disturbance_noise_nm_rt_s=1e-9)
+    cfg = mekf.MekfConfig(**base, estimate_residual_dipole=True)
+    assert cfg.n_error == 12 and cfg.dipole_slice == slice(9, 12)
+    log = run_filter(truth, cfg, **start, with_field=True)
+    plain = run_filter(truth, mekf.MekfConfig(**base), **start)
+    rate_with = np.linalg.norm(log.err_omega[2000:], axis=1).mean()
+    rate_plain = np.linalg.norm(plain.err_omega[2000:], axis=1).mean()
+    assert rate_with < 0.5 * rate_plain, (rate_with, rate_plain)
+    f = mekf.Mekf(cfg)
+    f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=start["p_theta"], omega_b_rad_s=w0, p_omega_rad2_s2=start["p_omega"])
+    for k in range(1, truth.t_s.size):
+        t_mid = truth.t_s[k] - 0.5
+        f.predict(int(truth.t_s[k] * 1e9), r_i_m=lambda tn: orbit_rv(tn * 1e-9)[0],
+                  mag_i_t=dipole_field_i(orbit_rv(t_mid)[0], t_mid))
+        f.update_vector(b_meas_b=truth.sun_b[k], r_ref_i=SUN_I, sigma_rad=SUN_SIGMA_RAD, label="sun")
+        f.update_vector(b_meas_b=truth.mag_b[k], r_ref_i=truth.mag_ref_i[k], sigma_rad=truth.mag_sigma[k], label="mag")
+    st = f.state
+    assert st.residual_dipole_b_am2 is not None
+    sigma = np.sqrt(np.diag(st.cov[cfg.dipole_slice, cfg.dipole_slice]))
+    assert np.all(3.0 * sigma < 0.01), sigma
+    np.testing.assert_allclose(st.residual_dipole_b_am2, m_true, atol=0.01)
+    # the model needs the field: predicting without it is an input error, the state unchanged
+    with pytest.raises(InputError) as info:
+        f.predict(int(truth.t_s[-1] * 1e9) + NS_PER_S, r_i_m=truth.r_i[-1])
+    assert info.value.reason == "invalid_field"
+    assert f.state.t_ns == st.t_ns
+
+
+def test_disturbance_noise_override_widens_the_rate_covariance() -> None:
+    """``predict(..., disturbance_noise_nm_rt_s=q)`` uses q for that interval only: the
+    disturbance-torque variance grows by q² t (random walk) instead of the configured
+    density's, and the filter's configured process noise is not changed by it."""
+    cfg = mekf.MekfConfig(inertia=TRUE_INERTIA, disturbance_noise_nm_rt_s=1e-9)
+    dist = cfg.disturbance_slice
+    for q in (None, 3e-8):
+        f = mekf.Mekf(cfg)
+        f.initialise(t_ns=0, q_ib=[0.0, 0.0, 0.0, 1.0], p_theta_rad2=np.eye(3) * 1e-6, omega_b_rad_s=[0.0, -1e-3, 0.0],
+                     p_omega_rad2_s2=np.eye(3) * 1e-12, p_disturbance_nm2=np.eye(3) * 1e-24)
+        qc = f.process_noise_density
+        f.predict(60 * NS_PER_S, disturbance_noise_nm_rt_s=q)
+        density = cfg.disturbance_noise_nm_rt_s if q is None else q
+        # the block is a pure random walk (no dynamics on τ_d): exactly q² t per axis, to round-off
+        np.testing.assert_allclose(np.diag(f.state.cov[dist, dist]), 1e-24 + density**2 * 60.0, rtol=1e-9)
+        np.testing.assert_array_equal(f.process_noise_density, qc)
+    with pytest.raises(InputError) as info:
+        f.predict(61 * NS_PER_S, disturbance_noise_nm_rt_s=-1.0)
+    assert info.value.reason == "invalid_noise"

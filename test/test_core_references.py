@@ -76,7 +76,8 @@ def test_reference_cache_matches_direct_evaluation() -> None:
     # cached field equals a direct IGRF evaluation to 5 nT — the prediction may drift up to
     # the 100 m tolerance before a new segment starts, times the field gradient at 500 km
     # (~0.03 nT/m) = 3 nT, plus ~0.05 nT of interpolation; 5 nT is 2 % of the 250 nT
-    # magnetometer noise. And few ppigrf calls are needed.
+    # magnetometer noise. And few ppigrf calls are needed. The Sun is interpolated from the same
+    # table: the chord error is ~7e-13 rad (references.py docstring), inside 1e-12.
     cache = ReferenceCache()
     t = EPOCH + np.arange(0, 900) * 1_000_000_000
     st = ORBIT.propagate(t)

@@ -136,6 +136,7 @@ class Rig:
         self.mag_pub = n.create_publisher(MagneticField, 'magnetometer', RELIABLE)
         self.sun_pub = n.create_publisher(Vector3Stamped, 'ipss/sun_vector', RELIABLE)
         self.quality_pub = n.create_publisher(Vector3Stamped, 'ipss/sun_quality', RELIABLE)
+        self.dipole_pub = n.create_publisher(Vector3Stamped, 'magnetorquer/dipole', RELIABLE)
         self.clock_pub = n.create_publisher(Clock, '/clock', RELIABLE)
         self.subs = [
             n.create_subscription(Odometry, 'attitude', lambda m: self.att[stamp_to_ns(m.header.stamp)].append(m), RELIABLE),
@@ -157,11 +158,11 @@ class Rig:
         """Remove this rig's endpoints from the probe node."""
         for sub in self.subs:
             self.node.destroy_subscription(sub)
-        for pub in (self.gnss_pub, self.mag_pub, self.sun_pub, self.quality_pub, self.clock_pub):
+        for pub in (self.gnss_pub, self.mag_pub, self.sun_pub, self.quality_pub, self.dipole_pub, self.clock_pub):
             self.node.destroy_publisher(pub)
 
     def matched(self) -> bool:
-        pubs = (self.gnss_pub, self.mag_pub, self.sun_pub, self.quality_pub)
+        pubs = (self.gnss_pub, self.mag_pub, self.sun_pub, self.quality_pub, self.dipole_pub)
         return all(p.get_subscription_count() > 0 for p in pubs) and all(s.get_publisher_count() > 0 for s in self.subs)
 
     def spin_until(self, cond: Callable[[], object], timeout: float = MSG_TIMEOUT_S) -> bool:
@@ -529,6 +530,27 @@ def test_bad_inputs_are_counted_and_survived(rig: Rig) -> None:
     assert rig.proc.proc.poll() is None, 'node died'
     log = rig.proc.log_text()
     assert 'dropped' in log and 'Traceback' not in log
+
+
+def test_dipole_commands_are_used_and_bad_ones_dropped(rig: Rig) -> None:
+    # the rig sends no commands elsewhere (the filter follows the control torque as a
+    # disturbance); here a valid command, then a NaN, an impossible (200 A*m^2) and an
+    # out-of-order one: the valid one is counted, the others dropped by reason, outputs sane
+    before = rig.wait_diag(lambda d: True)
+    s = TRUTH[rig.k]
+    rig.dipole_pub.publish(vector_msg(ns_to_stamp(s.stamp_ns), s.dipole_b_am2))
+    rig.dipole_pub.publish(vector_msg(ns_to_stamp(s.stamp_ns + NS // 2), np.array([math.nan, 0.0, 0.0])))
+    rig.dipole_pub.publish(vector_msg(ns_to_stamp(s.stamp_ns + NS // 2), np.array([200.0, 0.0, 0.0])))
+    rig.dipole_pub.publish(vector_msg(ns_to_stamp(s.stamp_ns - NS // 2), s.dipole_b_am2))
+    for stamp in rig.feed(3):
+        check_sane(rig.att[stamp][0])
+        assert att_error_rad(rig.att[stamp][0]) < ATT_MAX_RAD
+    d = rig.wait_diag(lambda d: int(d['dipole_commands']) > int(before['dipole_commands']))
+    assert int(d['dipole_commands']) - int(before['dipole_commands']) == 1, d
+    d = rig.wait_diag(lambda d: float(d.get('drop.out_of_order_dipole', 0)) >= 1)
+    assert float(d['drop.invalid_dipole']) - float(before.get('drop.invalid_dipole', 0)) == 2, d
+    assert float(d['drop.out_of_order_dipole']) - float(before.get('drop.out_of_order_dipole', 0)) == 1, d
+    assert 'residual_dipole_am2' in d and rig.proc.proc.poll() is None
 
 
 def test_eclipse_field_only(rig: Rig) -> None:

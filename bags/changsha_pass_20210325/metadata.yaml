@@ -10,11 +10,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 517000000000
-    message_count: 3626
+    message_count: 4144
     path: changsha_pass_20210325.mcap
     starting_time:
       nanoseconds_since_epoch: 1616641485000000000
-  message_count: 3626
+  message_count: 4144
   relative_file_paths:
   - changsha_pass_20210325.mcap
   ros_distro: rosbags
@@ -54,6 +54,14 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
+  - message_count: 518
+    topic_metadata:
+      name: /magnetorquer/dipole
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: geometry_msgs/msg/Vector3Stamped
+      type_description_hash: 
+        RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
   - message_count: 518
     topic_metadata:
       name: /truth/sun_vector

@@ -15,6 +15,18 @@ Synchronisation policy
     two-body-extrapolated for a short while); the reference vectors are the DE421 sun and
     IGRF at that position (:class:`~ipss_ros.core.references.ReferenceCache`).
 
+Magnetorquer commands
+    The ADCS knows what it commands: :meth:`submit_dipole` gives the magnetorquer dipole
+    commanded from a stamp on (zero-order hold until the next command). The filter's
+    prediction then models the magnetic torque ``(m_cmd + m_r) × B_b`` (IGRF field at the
+    orbit position, the residual dipole ``m_r`` estimated when
+    ``MekfConfig.estimate_residual_dipole``), split at every command stamp inside the
+    interval. A command older than ``dipole_command_timeout_s`` at the start of a piece is
+    no longer trusted (counted as ``stale_dipole_command``). Without a known command — none
+    received, or stale — a piece is propagated with the residual dipole only and the
+    disturbance torque's random walk raised to ``uncommanded_disturbance_noise_nm_rt_s``:
+    the control torque is then part of the disturbance the filter follows.
+
 Initialisation and re-initialisation
     The MEKF starts from QUEST (sun + field, Shuster covariance) as soon as a sun vector
     and a magnetometer reading no further apart than ``pair_window_s`` are available, with
@@ -25,8 +37,11 @@ Initialisation and re-initialisation
 
 Sensor noise
     Magnetometer: ``σ = σ_B / |B|`` per tangent axis (Table 3: 250 nT). Sun: the driver's
-    a-posteriori 1σ (``ipss/sun_quality``) combined with ``sun_model_error_rad`` for the
-    systematic part that the residuals do not reveal (albedo): ``σ² = σ_driver² + σ_model²``.
+    a-posteriori 1σ (``ipss/sun_quality``) combined with ``sun_model_error_rad``:
+    ``σ² = σ_driver² + σ_model²`` for the white part. The slowly varying part (albedo on the
+    used cells, the uncalibrated cell spread) is not white and is not inflated into σ: with
+    ``MekfConfig.observation_bias_sigma_rad > 0`` the filter estimates it as a Gauss–Markov
+    bias of the ``sun`` observations (:mod:`ipss_ros.core.mekf`, "Observation bias").
 """
 
 from __future__ import annotations
@@ -61,6 +76,10 @@ class PipelineConfig:
     :param initial_rate_sigma_rad_s: 1σ of the rate prior at (re-)initialisation [rad/s].
     :param orbit_max_gap_s: GNSS fixes further apart are not interpolated between [s].
     :param orbit_max_extrapolation_s: two-body extrapolation limit beyond the fixes [s].
+    :param dipole_command_timeout_s: a magnetorquer command is held at most this long [s].
+    :param uncommanded_disturbance_noise_nm_rt_s: random-walk density of the disturbance
+        torque while no fresh magnetorquer command is known [N·m/√s]: the control torque
+        (~2e-6 N·m, changing by ~2e-9 N·m/s) is then part of the disturbance.
     """
 
     mekf: MekfConfig
@@ -72,11 +91,14 @@ class PipelineConfig:
     initial_rate_sigma_rad_s: float = 0.002
     orbit_max_gap_s: float = 30.0
     orbit_max_extrapolation_s: float = 30.0
+    dipole_command_timeout_s: float = 5.0
+    uncommanded_disturbance_noise_nm_rt_s: float = 3e-8
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
             raise ConfigError("estimator", f"must be one of {ESTIMATORS}, got {self.estimator!r}")
-        for key in ("magnetometer_noise_t", "sun_sigma_rad", "pair_window_s", "initial_rate_sigma_rad_s"):
+        for key in ("magnetometer_noise_t", "sun_sigma_rad", "pair_window_s", "initial_rate_sigma_rad_s", "dipole_command_timeout_s",
+                    "uncommanded_disturbance_noise_nm_rt_s"):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0.0):
                 raise ConfigError(key, "must be finite and > 0")
         if not (math.isfinite(self.sun_model_error_rad) and self.sun_model_error_rad >= 0.0):
@@ -127,6 +149,7 @@ class PipelineStats:
     divergences: int = 0
     last_nis: dict[str, float] = field(default_factory=dict)
     last_stamp_ns: dict[str, int] = field(default_factory=dict)
+    dipole_commands: int = 0
 
 
 class AttitudePipeline:
@@ -140,6 +163,7 @@ class AttitudePipeline:
         self.stats = PipelineStats()
         self._pending: dict[int, list[_Measurement]] = {}
         self._last: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # kind -> (stamp, b, ref, sigma)
+        self._commands: list[tuple[int, FloatArray]] = []  # (stamp, dipole [A·m²]) in stamp order
 
     # --- input ------------------------------------------------------------------------------
 
@@ -166,6 +190,60 @@ class AttitudePipeline:
         if t is not None and stamp_ns < t:
             raise InputError("stale_measurement", f"{kind}: stamp {(t - stamp_ns) / 1e9:.3f} s before the filter time")
         self._pending.setdefault(stamp_ns, []).append(_Measurement(kind, v, sigma_rad))
+
+    def submit_dipole(self, *, stamp_ns: int, dipole_b_am2: FloatArray) -> None:
+        """The magnetorquer dipole [A·m², body] commanded from ``stamp_ns`` until the next command.
+
+        :raises InputError: ``zero_stamp``, ``invalid_dipole`` (not finite, or beyond 100 A·m²),
+            ``out_of_order_dipole`` (not after the previous command).
+        """
+        if stamp_ns <= 0:
+            raise InputError("zero_stamp", "dipole command: header.stamp is zero")
+        m = np.asarray(dipole_b_am2, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(m)) and float(np.max(np.abs(m))) <= 100.0):
+            raise InputError("invalid_dipole", f"dipole command {m.tolist()} A*m^2 is not finite or beyond 100 A*m^2")
+        if self._commands and stamp_ns <= self._commands[-1][0]:
+            raise InputError("out_of_order_dipole", f"dipole command stamp {stamp_ns} ns is not after the previous one")
+        self._commands.append((stamp_ns, m))
+        t = self.filter.t_ns
+        # keep the command in force at the filter time and everything after it
+        keep = 0
+        while t is not None and keep + 1 < len(self._commands) and self._commands[keep + 1][0] <= t:
+            keep += 1
+        del self._commands[:keep]
+        self.stats.dipole_commands += 1
+
+    def _command_at(self, t_ns: int) -> FloatArray | None:
+        """The command in force at ``t_ns``; None when none is known (none yet, or stale)."""
+        m = None
+        for stamp, dipole in self._commands:
+            if stamp > t_ns:
+                break
+            m = (stamp, dipole)
+        if m is None:
+            return None
+        if (t_ns - m[0]) * 1e-9 > self.cfg.dipole_command_timeout_s:
+            self.stats.drops["stale_dipole_command"] += 1
+            return None
+        return m[1]
+
+    def _predict(self, stamp: int) -> None:
+        """Propagate the filter to ``stamp``, in pieces split at the command stamps."""
+        t0 = self.filter.t_ns
+        assert t0 is not None
+        cuts = [c for c, _ in self._commands if t0 < c < stamp] + [stamp]
+        start = t0
+        for end in cuts:
+            dipole = self._command_at(start)
+            field_i = None
+            if dipole is not None or self.cfg.mekf.estimate_residual_dipole:
+                r, v = self.orbit.state_at(end)
+                _, field_i = self.references.vectors_i(end, r, v)
+            # an unknown command is part of the disturbance torque: its larger random walk
+            noise = None if dipole is not None else self.cfg.uncommanded_disturbance_noise_nm_rt_s
+            self.filter.predict(end, r_i_m=lambda t: self.orbit.state_at(t)[0], dipole_b_am2=dipole, mag_i_t=field_i,
+                                disturbance_noise_nm_rt_s=noise)
+            start = end
 
     def pending_stamps(self) -> list[int]:
         """Stamps waiting in the queue, oldest first."""
@@ -207,7 +285,7 @@ class AttitudePipeline:
             return self._filter_output(stamp, r, v, ("init",)) if self._initialise(stamp, r, v) else None
         updated: list[str] = []
         try:
-            self.filter.predict(stamp, r_i_m=lambda t: self.orbit.state_at(t)[0])
+            self._predict(stamp)
             for label in ("mag", "sun"):
                 if label in obs:
                     b, ref, sigma = obs[label]

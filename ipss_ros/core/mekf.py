@@ -63,6 +63,24 @@ linearised NIS is not χ²-distributed. The covariance update is the Joseph form
 ``q̂ ⊗ δq(δθ_j)``), so a 30° initial error converges without the first updates leaving a
 linearisation residual that the following ones would gate out.
 
+Observation bias (optional, ``observation_bias_sigma_rad > 0``)
+---------------------------------------------------------------
+The IPSS sun vector's error is not white: albedo on the used cells and the uncalibrated
+cell spread of Table 2 (I_max 167–171 mA, 0.5° installation, R_p, K) move it by ~0.5° in a
+way that changes only as the Sun moves across the body, over minutes; the white part (the
+ADC noise, the driver's a-posteriori σ) is ~1°. A white-noise filter either trusts the
+correlated part (and follows it) or inflates σ until it discards the white information too.
+Instead the sensor labelled ``observation_bias_label`` gets a body-frame bias ``β`` in the
+state, a first-order Gauss–Markov process (Gelb, *Applied Optimal Estimation*, §4.5 —
+colored measurement noise by state augmentation)::
+
+    b = normalise(dcm_bi r + β) + v,    β̇ = −β / τ_β + w_β,   E[w_β w_βᵀ] = 2 σ_β² / τ_β I
+
+so ``H = Eᵀ [[ĥ×], 0, (0), I]`` and ``z = Eᵀ (b − ĥ − β̂)``. Only the part of ``β`` normal to
+the observed direction is seen; the part along it stays at its prior, as it should. ``β`` is
+separable from the attitude because the other sensor (the magnetometer, white and
+unbiased) and the dynamics fix the attitude over the orbit while the bias stays put.
+
 Reset: ``q̂ ← q̂ ⊗ δq(δθ̂)`` with the exact quaternion of the rotation vector ``δθ̂``, and the
 attitude block of ``P`` transformed by the reset Jacobian ``I − ½[δθ̂×]`` (the first-order
 correction discussed by Markley 2003; it differs from ``I`` by ``½|δθ̂|``, so it matters only for
@@ -150,6 +168,11 @@ class MekfConfig:
     :param disturbance_noise_nm_rt_s: ``q_d``, random-walk density of ``τ_d`` [N·m/√s]
         (``τ_d`` changes by ``q_d √t`` in ``t`` s).
     :param initial_disturbance_sigma_nm: 1σ of ``τ_d`` at initialisation [N·m].
+    :param estimate_residual_dipole: add the spacecraft's residual magnetic dipole ``m_r``
+        (body frame) to the state: the torque ``(m_cmd + m_r) × B_b`` with the commanded
+        magnetorquer dipole ``m_cmd`` given to :meth:`Mekf.predict` (module docstring).
+    :param residual_dipole_noise_am2_rt_s: random-walk density of ``m_r`` [A·m²/√s].
+    :param initial_residual_dipole_sigma_am2: 1σ of ``m_r`` at initialisation [A·m²].
     :param gate_nis: largest accepted normalised innovation squared of a 2-DOF vector
         update (default χ²₂ 99.9 %).
     :param gate_max_sigma_rad: the gate applies only while the largest prior attitude 1σ is at
@@ -159,6 +182,12 @@ class MekfConfig:
         EKF): the first updates after a coarse initialisation.
     :param max_consecutive_rejections: :meth:`Mekf.needs_reinit` after this many gated updates
         in a row (a filter that rejects everything has lost the attitude).
+    :param observation_bias_label: the vector sensor (update label) whose slowly varying error
+        is estimated as a state, default the IPSS sun vector (module docstring, "Observation bias").
+    :param observation_bias_sigma_rad: steady-state 1σ of that bias per axis [rad]; 0 (default)
+        leaves it out of the state.
+    :param observation_bias_time_constant_s: correlation time of the bias (first-order
+        Gauss–Markov) [s].
     :param max_step_s: longest RK4 / covariance substep [s].
     :param max_outage_s: :meth:`Mekf.needs_reinit` after this long without an accepted update [s].
     :param max_attitude_sigma_rad: :meth:`Mekf.needs_reinit` when the largest attitude 1σ
@@ -172,10 +201,16 @@ class MekfConfig:
     estimate_disturbance_torque: bool = True
     disturbance_noise_nm_rt_s: float = 3.0e-8
     initial_disturbance_sigma_nm: float = 5.0e-6
+    estimate_residual_dipole: bool = False
+    residual_dipole_noise_am2_rt_s: float = 1.0e-5
+    initial_residual_dipole_sigma_am2: float = 0.1
     gate_nis: float = DEFAULT_GATE_NIS
     gate_max_sigma_rad: float = math.radians(5.0)
     relinearise_above_rad: float = math.radians(1.0)
     max_consecutive_rejections: int = 30
+    observation_bias_label: str = "sun"
+    observation_bias_sigma_rad: float = 0.0
+    observation_bias_time_constant_s: float = 600.0
     max_step_s: float = 1.0
     max_outage_s: float = 3600.0
     max_attitude_sigma_rad: float = math.radians(20.0)
@@ -197,6 +232,16 @@ class MekfConfig:
         if self.estimate_disturbance_torque:
             positive["disturbance_noise_nm_rt_s"] = self.disturbance_noise_nm_rt_s
             positive["initial_disturbance_sigma_nm"] = self.initial_disturbance_sigma_nm
+        object.__setattr__(self, "estimate_residual_dipole", bool(self.estimate_residual_dipole))
+        if self.estimate_residual_dipole:
+            positive["residual_dipole_noise_am2_rt_s"] = self.residual_dipole_noise_am2_rt_s
+            positive["initial_residual_dipole_sigma_am2"] = self.initial_residual_dipole_sigma_am2
+        bias_sigma = float(self.observation_bias_sigma_rad)
+        if not (math.isfinite(bias_sigma) and 0.0 <= bias_sigma < 0.5):
+            raise ConfigError("observation_bias_sigma_rad", f"must be finite, >= 0 and < 0.5 rad, got {self.observation_bias_sigma_rad!r}")
+        object.__setattr__(self, "observation_bias_sigma_rad", bias_sigma)
+        if bias_sigma > 0.0:
+            positive["observation_bias_time_constant_s"] = self.observation_bias_time_constant_s
         for key, value in positive.items():
             v = float(value)
             if not (math.isfinite(v) and v > 0.0):
@@ -209,9 +254,32 @@ class MekfConfig:
         object.__setattr__(self, "max_consecutive_rejections", int(self.max_consecutive_rejections))
 
     @property
+    def estimate_observation_bias(self) -> bool:
+        """Whether the observation bias of ``observation_bias_label`` is a state."""
+        return self.observation_bias_sigma_rad > 0.0
+
+    @property
     def n_error(self) -> int:
-        """Dimension of the error state (6, or 9 with the disturbance torque)."""
-        return 9 if self.estimate_disturbance_torque else 6
+        """Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
+        residual dipole and the observation bias that are estimated."""
+        return self.bias_slice.stop
+
+    @property
+    def disturbance_slice(self) -> slice:
+        """Position of ``δτ_d`` in the error state (empty when not estimated)."""
+        return slice(6, 6 + 3 * self.estimate_disturbance_torque)
+
+    @property
+    def dipole_slice(self) -> slice:
+        """Position of ``δm_r`` in the error state (empty when not estimated)."""
+        start = self.disturbance_slice.stop
+        return slice(start, start + 3 * self.estimate_residual_dipole)
+
+    @property
+    def bias_slice(self) -> slice:
+        """Position of the observation bias ``δβ`` in the error state (empty when not estimated)."""
+        start = self.dipole_slice.stop
+        return slice(start, start + 3 * self.estimate_observation_bias)
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,8 +289,12 @@ class FilterState:
     :param t_ns: stamp [ns].
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``.
     :param omega_b_rad_s: body rate w.r.t. the inertial frame, body axes [rad/s].
-    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m])]``.
+    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ [rad])]``.
     :param disturbance_b_nm: estimated body disturbance torque [N·m]; ``None`` when not estimated.
+    :param observation_bias_b: estimated bias of the biased vector sensor (body frame, the
+        additive error of its unit vector [rad]); ``None`` when not estimated.
+    :param residual_dipole_b_am2: estimated residual magnetic dipole [A·m²] (body frame);
+        ``None`` when not estimated.
     """
 
     t_ns: int
@@ -230,6 +302,8 @@ class FilterState:
     omega_b_rad_s: FloatArray
     cov: FloatArray
     disturbance_b_nm: FloatArray | None
+    observation_bias_b: FloatArray | None = None
+    residual_dipole_b_am2: FloatArray | None = None
 
     def attitude_cov_rad2(self) -> FloatArray:
         """3×3 covariance of the body-frame attitude error ``δθ_b`` [rad²] (the QUEST convention)."""
@@ -387,8 +461,10 @@ def error_state_jacobian(
     dipole_b_am2: ArrayLike | None = None,
     mag_i_t: ArrayLike | None = None,
     mu_m3_s2: float = MU_EARTH_M3_S2,
+    estimate_residual_dipole: bool = False,
+    observation_bias_time_constant_s: float | None = None,
 ) -> FloatArray:
-    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ)]`` (module docstring).
+    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (β)]`` (module docstring).
 
     The ``[δθ, δω]`` block is :func:`~ipss_ros.core.dynamics.attitude_error_jacobian`; this adds
     the attitude dependence of the external torque, ``I⁻¹ ∂τ/∂δθ`` with
@@ -403,11 +479,16 @@ def error_state_jacobian(
     :param r_i_m: position [m] (inertial) for the gravity-gradient term, or ``None``.
     :param dipole_b_am2: magnetorquer dipole [A·m²] (body), with ``mag_i_t`` [T] (inertial).
     :param mu_m3_s2: gravitational parameter [m³/s²].
-    :returns: ``F`` (6×6 or 9×9).
+    :param estimate_residual_dipole: with the residual dipole in the state: its columns
+        ``I⁻¹ ∂(m × B_b)/∂m = −I⁻¹ [B_b×]`` (needs ``mag_i_t``; ``dipole_b_am2`` is then the
+        total dipole, command plus the estimated residual).
+    :param observation_bias_time_constant_s: with the observation bias in the state, its
+        Gauss–Markov time constant [s] (block ``−I/τ_β``); ``None`` without it.
+    :returns: ``F`` (6, 9 or 12 square).
     """
     q = np.asarray(q_ib, dtype=float)
     w = np.asarray(omega_b_rad_s, dtype=float)
-    n = 9 if estimate_disturbance_torque else 6
+    n = 6 + 3 * (bool(estimate_disturbance_torque) + bool(estimate_residual_dipole) + (observation_bias_time_constant_s is not None))
     f = np.zeros((n, n))
     f[:6, :6] = attitude_error_jacobian(w, inertia=inertia)
     dtau_dtheta = np.zeros((3, 3))
@@ -418,11 +499,20 @@ def error_state_jacobian(
         i_mat = inertia.inertia_b_kg_m2
         su = _skew(u)
         dtau_dtheta += 3.0 * mu_m3_s2 / radius**3 * (su @ i_mat - _skew(i_mat @ u)) @ su
-    if dipole_b_am2 is not None and mag_i_t is not None:
-        dtau_dtheta += _skew(np.asarray(dipole_b_am2, dtype=float)) @ _skew(rotate_to_body(q, np.asarray(mag_i_t, dtype=float)))
+    field_b = None if mag_i_t is None else rotate_to_body(q, np.asarray(mag_i_t, dtype=float))
+    if dipole_b_am2 is not None and field_b is not None:
+        dtau_dtheta += _skew(np.asarray(dipole_b_am2, dtype=float)) @ _skew(field_b)
     f[3:6, :3] = inertia.inverse_b @ dtau_dtheta
+    col = 6
     if estimate_disturbance_torque:
         f[3:6, 6:9] = inertia.inverse_b
+        col = 9
+    if estimate_residual_dipole:
+        if field_b is None:
+            raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
+        f[3:6, col:col + 3] = -inertia.inverse_b @ _skew(field_b)
+    if observation_bias_time_constant_s is not None:
+        f[n - 3:, n - 3:] = -np.eye(3) / float(observation_bias_time_constant_s)
     return f
 
 
@@ -517,6 +607,11 @@ class Mekf:
         self._q = np.array([0.0, 0.0, 0.0, 1.0])
         self._w = np.zeros(3)
         self._tau = np.zeros(3)
+        self._beta = np.zeros(3)
+        self._m = np.zeros(3)
+        self._dist = config.disturbance_slice
+        self._dip = config.dipole_slice
+        self._bias = config.bias_slice
         self._p = np.eye(self._n)
         self._accepted: dict[str, int] = {}
         self._rejected: dict[str, int] = {}
@@ -528,7 +623,11 @@ class Mekf:
         qc = np.zeros((self._n, self._n))
         qc[3:6, 3:6] = config.torque_noise_nm_rt_hz**2 * (i_inv @ i_inv.T)
         if config.estimate_disturbance_torque:
-            qc[6:9, 6:9] = config.disturbance_noise_nm_rt_s**2 * np.eye(3)
+            qc[self._dist, self._dist] = config.disturbance_noise_nm_rt_s**2 * np.eye(3)
+        if config.estimate_residual_dipole:
+            qc[self._dip, self._dip] = config.residual_dipole_noise_am2_rt_s**2 * np.eye(3)
+        if config.estimate_observation_bias:
+            qc[self._bias, self._bias] = 2.0 * config.observation_bias_sigma_rad**2 / config.observation_bias_time_constant_s * np.eye(3)
         self._qc = qc
 
     # ------------------------------------------------------------------ state access
@@ -556,9 +655,13 @@ class Mekf:
         w = self._w.copy()
         p = self._p.copy()
         tau = self._tau.copy() if self._cfg.estimate_disturbance_torque else None
-        for a in (q, w, p) + ((tau,) if tau is not None else ()):
-            a.setflags(write=False)
-        return FilterState(t_ns=t, q_ib=q, omega_b_rad_s=w, cov=p, disturbance_b_nm=tau)
+        beta = self._beta.copy() if self._cfg.estimate_observation_bias else None
+        m_r = self._m.copy() if self._cfg.estimate_residual_dipole else None
+        for a in (q, w, p, tau, beta, m_r):
+            if a is not None:
+                a.setflags(write=False)
+        return FilterState(t_ns=t, q_ib=q, omega_b_rad_s=w, cov=p, disturbance_b_nm=tau, observation_bias_b=beta,
+                           residual_dipole_b_am2=m_r)
 
     @property
     def stats(self) -> FilterStats:
@@ -611,6 +714,10 @@ class Mekf:
         :param disturbance_b_nm: initial disturbance torque [N·m] (default zero; ignored when not estimated).
         :param p_disturbance_nm2: its 3×3 covariance [N²·m²] (default
             ``initial_disturbance_sigma_nm² I``).
+
+        The observation bias (when estimated) starts at zero with its steady-state covariance
+        ``observation_bias_sigma_rad² I``, the residual dipole at zero with
+        ``initial_residual_dipole_sigma_am2² I``.
         :returns: the initial :class:`FilterState`.
         :raises InputError: ``invalid_stamp``, ``invalid_quaternion``, ``invalid_rate``,
             ``invalid_torque`` or ``invalid_covariance``; the previous state is kept.
@@ -631,7 +738,13 @@ class Mekf:
                 p[6:9, 6:9] = self._cfg.initial_disturbance_sigma_nm**2 * np.eye(3)
             else:
                 p[6:9, 6:9] = _spd("p_disturbance_nm2", p_disturbance_nm2, 3)
+        if self._cfg.estimate_residual_dipole:
+            p[self._dip, self._dip] = self._cfg.initial_residual_dipole_sigma_am2**2 * np.eye(3)
+        if self._cfg.estimate_observation_bias:
+            p[self._bias, self._bias] = self._cfg.observation_bias_sigma_rad**2 * np.eye(3)
         self._t_ns = t
+        self._beta = np.zeros(3)
+        self._m = np.zeros(3)
         self._q = quat_normalize(q)
         self._w = w.copy()
         self._tau = tau
@@ -675,6 +788,7 @@ class Mekf:
         control_torque_b_nm: ArrayLike | None = None,
         dipole_b_am2: ArrayLike | None = None,
         mag_i_t: ArrayLike | None = None,
+        disturbance_noise_nm_rt_s: float | None = None,
     ) -> FilterState:
         """Propagate the state and covariance forward to ``t_ns`` (module docstring).
 
@@ -683,9 +797,14 @@ class Mekf:
             torque: a vector held over the interval, or a callable ``r_i_m(t_ns)`` evaluated
             at the middle of each substep. ``None``: no gravity-gradient torque.
         :param control_torque_b_nm: known control torque [N·m], constant in body axes over the interval.
-        :param dipole_b_am2: magnetorquer dipole [A·m²] held in body axes over the interval
-            (zero-order hold of the 1 Hz command, Table 3); needs ``mag_i_t``.
-        :param mag_i_t: geomagnetic field in the inertial frame [T], held over the interval.
+        :param dipole_b_am2: commanded magnetorquer dipole [A·m²] held in body axes over the
+            interval (zero-order hold of the 1 Hz command, Table 3); needs ``mag_i_t``. The
+            estimated residual dipole (when in the state) is added to it.
+        :param mag_i_t: geomagnetic field in the inertial frame [T], held over the interval;
+            required when the residual dipole is estimated.
+        :param disturbance_noise_nm_rt_s: random-walk density of the disturbance torque for
+            this interval instead of the configured one [N·m/√s] (e.g. larger while the
+            magnetorquer command is not known).
         :returns: the predicted :class:`FilterState`.
         :raises InputError: ``not_initialised``, ``invalid_stamp``, ``stale_measurement``
             (``t_ns`` before the filter time), ``invalid_orbit``, ``invalid_torque``,
@@ -698,11 +817,20 @@ class Mekf:
         if t1 < t0:
             raise InputError("stale_measurement", f"stamp {t1} ns is {(t0 - t1) * 1e-9:.3f} s before the filter time {t0} ns")
         tau_c = np.zeros(3) if control_torque_b_nm is None else _finite3("control_torque_b_nm", "invalid_torque", control_torque_b_nm)
-        if (dipole_b_am2 is None) != (mag_i_t is None):
-            raise InputError("invalid_torque", "dipole_b_am2 and mag_i_t go together")
-        dipole = None if dipole_b_am2 is None else _finite3("dipole_b_am2", "invalid_torque", dipole_b_am2)
+        if dipole_b_am2 is not None and mag_i_t is None:
+            raise InputError("invalid_torque", "dipole_b_am2 needs mag_i_t")
+        if self._cfg.estimate_residual_dipole and mag_i_t is None:
+            raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
         field_i = None if mag_i_t is None else _finite3("mag_i_t", "invalid_field", mag_i_t)
+        dipole = None if field_i is None else np.zeros(3) if dipole_b_am2 is None else _finite3("dipole_b_am2", "invalid_torque", dipole_b_am2)
         position_fn = self._position_fn(r_i_m)
+        qc = self._qc
+        if disturbance_noise_nm_rt_s is not None and self._cfg.estimate_disturbance_torque:
+            dn = float(disturbance_noise_nm_rt_s)
+            if not (math.isfinite(dn) and dn > 0.0):
+                raise InputError("invalid_noise", f"disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}")
+            qc = qc.copy()
+            qc[self._dist, self._dist] = dn**2 * np.eye(3)
         if t1 == t0:
             return self.state
         span_ns = t1 - t0
@@ -714,9 +842,10 @@ class Mekf:
                 t_next = t0 + (span_ns * k) // n_sub
                 dt = (t_next - t_prev) * 1e-9
                 r_mid = None if position_fn is None else position_fn(t_prev + (t_next - t_prev) // 2)
-                q, w, p = self._substep(q, w, p, dt, r_mid, tau_c, dipole, field_i)
+                q, w, p = self._substep(q, w, p, dt, r_mid, tau_c, dipole, field_i, qc)
                 t_prev = t_next
-        self._commit(q, w, self._tau, p, where="predict")
+        beta = self._beta * math.exp(-span_ns * 1e-9 / self._cfg.observation_bias_time_constant_s)
+        self._commit(q, w, self._tau, self._m, beta, p, where="predict")
         self._t_ns = t1
         self._predictions += 1
         return self.state
@@ -749,6 +878,7 @@ class Mekf:
         tau_c: FloatArray,
         dipole: FloatArray | None,
         field_i: FloatArray | None,
+        qc: FloatArray,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """One RK4 step of the reference state and one Van Loan step of the covariance."""
         cfg = self._cfg
@@ -756,11 +886,15 @@ class Mekf:
         extra = tau_c + self._tau
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and np.all(np.isfinite(extra))):
             raise FilterDiverged("predict", f"non-finite state in propagation: q {q.tolist()}, ω {w.tolist()}")
+        if cfg.estimate_residual_dipole and dipole is not None:
+            dipole = dipole + self._m
         f = error_state_jacobian(
             q, w, inertia=inertia, estimate_disturbance_torque=cfg.estimate_disturbance_torque,
             r_i_m=r_i, dipole_b_am2=dipole, mag_i_t=field_i, mu_m3_s2=cfg.mu_m3_s2,
+            estimate_residual_dipole=cfg.estimate_residual_dipole,
+            observation_bias_time_constant_s=cfg.observation_bias_time_constant_s if cfg.estimate_observation_bias else None,
         )
-        phi, qd = discretise(f, self._qc, dt_s=dt)
+        phi, qd = discretise(f, qc, dt_s=dt)
         torque: TorqueInput
         if r_i is not None:
             torque = environment_torque_fn(
@@ -814,9 +948,10 @@ class Mekf:
             raise InputError("invalid_weight", f"sigma_rad must be finite and > 0, got {sigma_rad!r}")
         n = self._n
         cfg = self._cfg
+        biased = cfg.estimate_observation_bias and label == cfg.observation_bias_label
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             r_cov = sigma**2 * np.eye(2)
-            z, hm, h = self._linearise(b, r, np.zeros(3))
+            z, hm, h = self._linearise(b, r, np.zeros(n), biased)
             innovation = b - h
             ph = self._p @ hm.T
             s = hm @ ph + r_cov
@@ -844,7 +979,7 @@ class Mekf:
             # q̄ ⊗ δq(δθ_j) until the correction settles; small corrections keep the one-step EKF
             if float(np.linalg.norm(dx[:3])) > cfg.relinearise_above_rad:
                 for _ in range(_MAX_ITERATIONS - 1):
-                    z_j, hm, _h = self._linearise(b, r, dx[:3])
+                    z_j, hm, _h = self._linearise(b, r, dx, biased)
                     ph = self._p @ hm.T
                     s = hm @ ph + r_cov
                     gain = np.linalg.solve(s, ph.T).T
@@ -864,8 +999,10 @@ class Mekf:
             p = 0.5 * (p + p.T)
             q = quat_multiply(self._q, rotvec_to_quat(dtheta))
             w = self._w + dx[3:6]
-            tau = self._tau + dx[6:9] if cfg.estimate_disturbance_torque else self._tau
-        self._commit(q, w, tau, p, where="update_vector")
+            tau = self._tau + dx[self._dist] if cfg.estimate_disturbance_torque else self._tau
+            m_r = self._m + dx[self._dip] if cfg.estimate_residual_dipole else self._m
+            beta = self._beta + dx[self._bias] if cfg.estimate_observation_bias else self._beta
+        self._commit(q, w, tau, m_r, beta, p, where="update_vector")
         self._accepted[label] = self._accepted.get(label, 0) + 1
         self._consecutive_rejections = 0
         self._last_update_ns = t
@@ -874,24 +1011,30 @@ class Mekf:
             nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=float(np.linalg.norm(dtheta)), iterations=iterations,
         )
 
-    def _linearise(self, b: FloatArray, r: FloatArray, dtheta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Tangent-plane residual and 2×n sensitivity at ``q̄ ⊗ δq(δθ)`` w.r.t. the error about ``q̄``.
+    def _linearise(self, b: FloatArray, r: FloatArray, dx: FloatArray, biased: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Tangent-plane residual and 2×n sensitivity at the state ``x̄ ⊞ δx`` w.r.t. the error about ``x̄``.
 
         ``q̄ ⊗ δq(δθ + ε) = q̄ ⊗ δq(δθ) ⊗ δq(J_r(δθ) ε)`` (right Jacobian of SO(3)), so the
-        sensitivity is ``Eᵀ [h×] J_r(δθ)``; ``J_r = I`` at ``δθ = 0``.
+        attitude sensitivity is ``Eᵀ [h×] J_r(δθ)``; ``J_r = I`` at ``δθ = 0``. A biased
+        observation adds ``Eᵀ`` on the bias columns and ``β̄ + δβ`` to the prediction.
         """
+        dtheta = dx[:3]
         q = self._q if not np.any(dtheta) else quat_multiply(self._q, rotvec_to_quat(dtheta))
         h, h_theta = vector_measurement_jacobian(q, r)
         e = _tangent_basis(h)
         hm = np.zeros((2, self._n))
         hm[:, :3] = e.T @ h_theta if not np.any(dtheta) else e.T @ h_theta @ _right_jacobian(dtheta)
-        return e.T @ (b - h), hm, h
+        if not biased:
+            return e.T @ (b - h), hm, h
+        hm[:, self._bias] = e.T
+        return e.T @ (b - h - self._beta - dx[self._bias]), hm, h
 
     # ------------------------------------------------------------------ checks
 
-    def _commit(self, q: FloatArray, w: FloatArray, tau: FloatArray, p: FloatArray, *, where: str) -> None:
+    def _commit(self, q: FloatArray, w: FloatArray, tau: FloatArray, m_r: FloatArray, beta: FloatArray, p: FloatArray, *,
+                where: str) -> None:
         """Validate a candidate state and make it current (or raise FilterDiverged, state unchanged)."""
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and np.all(np.isfinite(tau))):
+        if not all(np.all(np.isfinite(a)) for a in (q, w, tau, m_r, beta)):
             raise FilterDiverged(where, "non-finite state")
         norm = float(np.sqrt(q @ q))
         if abs(norm - 1.0) > _QUAT_NORM_TOL:
@@ -901,4 +1044,6 @@ class Mekf:
         self._q = quat_normalize(q / norm)
         self._w = np.array(w, dtype=float)
         self._tau = np.array(tau, dtype=float)
+        self._beta = np.array(beta, dtype=float)
+        self._m = np.array(m_r, dtype=float)
         self._p = np.array(p, dtype=float)

@@ -15,7 +15,11 @@ at their own rate and stamps; the sun and magnetometer measurements come at othe
 :class:`ReferenceCache` does the same for a stream of stamps: ppigrf costs ~15 ms per call
 whatever the number of points (it interpolates its coefficient table each time), so the
 field is evaluated in one call along the next ``horizon_s`` of two-body-predicted orbit
-and interpolated from there while the actual position stays close to the prediction.
+and interpolated from there while the actual position stays close to the prediction. The
+geocentric Sun position (skyfield costs ~0.8 ms per call) is tabulated at the same sample
+times and interpolated linearly: over a 10 s interval the Sun moves 2e-6 rad as seen from
+the Earth, so the chord departs from the arc by ``d θ² / 8`` ≈ 0.1 m of 1.5e11 m (7e-13 rad);
+the parallax ``sun_i − r_i`` is then taken with the actual position.
 """
 
 from __future__ import annotations
@@ -145,18 +149,19 @@ class ReferenceCache:
         self._r: FloatArray | None = None
         self._v: FloatArray | None = None
         self._b: FloatArray | None = None
+        self._sun_m: FloatArray | None = None
         self.evaluations = 0
 
     def vectors_i(self, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(unit satellite→Sun direction, IGRF field [T]), inertial frame, at ``stamp_ns``."""
         r = np.asarray(r_i_m, dtype=float).reshape(3)
-        sun = ephemeris.sun_direction_from_sat_i(np.array([stamp_ns], dtype=np.int64), r[None])[0]
         if not self._covers(stamp_ns, r):
             self._predict(stamp_ns, r, np.asarray(v_i_m_s, dtype=float).reshape(3))
-        assert self._t is not None and self._b is not None
+        assert self._t is not None and self._b is not None and self._sun_m is not None
         k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
         u = (stamp_ns - self._t[k]) / (self._t[k + 1] - self._t[k])
-        return sun, (1.0 - u) * self._b[k] + u * self._b[k + 1]
+        sun = (1.0 - u) * self._sun_m[k] + u * self._sun_m[k + 1] - r
+        return sun / np.sqrt(sun @ sun), (1.0 - u) * self._b[k] + u * self._b[k + 1]
 
     def _covers(self, stamp_ns: int, r: FloatArray) -> bool:
         if self._t is None or self._r is None or not self._t[0] <= stamp_ns <= self._t[-1]:
@@ -177,6 +182,7 @@ class ReferenceCache:
         for j in range(1, n):
             rs[j], vs[j] = _two_body(rs[j - 1], vs[j - 1], self.step_s)
         self._t, self._r, self._v, self._b = t, rs, vs, magfield.field_i_t(rs, t)
+        self._sun_m = ephemeris.sun_position_i_m(t)
         self.evaluations += 1
 
 

@@ -8,8 +8,11 @@ Topics
     ``ipss/sun_quality`` (``Vector3Stamped``: ``vector.z`` = the driver's 1σ [rad]) — matched by
     stamp; ``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame);
     ``gnss/odom`` (``nav_msgs/Odometry``: position and velocity of the satellite in the
-    inertial frame). All subscriptions are best effort, so reliable and best-effort
-    publishers both match.
+    inertial frame); ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``, A·m², body
+    frame: the dipole the controller commands from the stamp until the next), which lets the
+    filter model the control torque (the pipeline's "Magnetorquer commands"; without it the
+    control torque is followed as a disturbance, with a larger random walk). All
+    subscriptions are best effort, so reliable and best-effort publishers both match.
 
     ``attitude`` (``nav_msgs/Odometry``): ``frame_id`` = inertial frame, ``child_frame_id`` =
     body frame; ``pose.pose.orientation`` = q_ib (body w.r.t. inertial), its covariance in the
@@ -79,12 +82,22 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("wheel_axis_b", [0.0, -1.0, 0.0], "wheel spin axis, body frame (unit) [-]", read_only=_RO),
     ParamSpec("magnetometer_noise_t", 250e-9, "1-sigma magnetometer noise per axis (Table 3) [T]", (1e-12, 1e-3), _RO),
     ParamSpec("sun_sigma_rad", 0.052, "sun 1-sigma when no ipss/sun_quality matches [rad]", (1e-6, 1.0), _RO),
-    ParamSpec("sun_model_error_rad", 0.052, "added in quadrature to the driver's a-posteriori 1-sigma (systematic albedo) [rad]",
+    ParamSpec("sun_model_error_rad", 0.0052, "added in quadrature to the driver's a-posteriori 1-sigma [rad]",
               (0.0, 1.0), _RO),
-    ParamSpec("torque_noise_nm_rt_hz", 5e-6, "white torque noise density driving the rate (unmodelled torques) [N*m/sqrt(Hz)]",
+    ParamSpec("sun_bias_sigma_rad", 0.0175, "steady-state 1-sigma of the estimated sun-vector bias (Gauss-Markov state), "
+              "0 = not estimated [rad]", (0.0, 0.5), _RO),
+    ParamSpec("sun_bias_time_constant_s", 1800.0, "correlation time of the sun-vector bias [s]", (1.0, 1e6), _RO),
+    ParamSpec("torque_noise_nm_rt_hz", 1e-7, "white torque noise density driving the rate (unmodelled torques) [N*m/sqrt(Hz)]",
               (1e-12, 1.0), _RO),
     ParamSpec("estimate_disturbance_torque", True, "estimate a random-walk body disturbance torque [-]", read_only=_RO),
-    ParamSpec("disturbance_noise_nm_rt_s", 3e-8, "random-walk density of the disturbance torque [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
+    ParamSpec("disturbance_noise_nm_rt_s", 3e-10, "random-walk density of the disturbance torque while the magnetorquer "
+              "command is known [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
+    ParamSpec("uncommanded_disturbance_noise_nm_rt_s", 3e-8, "the same without a fresh magnetorquer command (the control "
+              "torque is then a disturbance) [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
+    ParamSpec("estimate_residual_dipole", True, "estimate the spacecraft's residual magnetic dipole (body frame) [-]", read_only=_RO),
+    ParamSpec("residual_dipole_noise_am2_rt_s", 1e-5, "random-walk density of the residual dipole [A*m^2/sqrt(s)]", (1e-15, 1.0), _RO),
+    ParamSpec("initial_residual_dipole_sigma_am2", 0.1, "1-sigma of the residual dipole at initialisation [A*m^2]", (1e-9, 100.0), _RO),
+    ParamSpec("dipole_command_timeout_s", 5.0, "a magnetorquer command is held at most this long [s]", (1e-3, 3600.0), _RO),
     ParamSpec("gate_nis", 13.82, "innovation gate on the 2-DOF NIS (chi-square 99.9 %) [-]", (1.0, 1e6), _RO),
     ParamSpec("max_outage_s", 3600.0, "re-initialise from QUEST after this long without an accepted update [s]", (1.0, 1e6), _RO),
     ParamSpec("pair_window_s", 0.5, "largest stamp difference of the sun/field pair for QUEST [s]", (0.0, 60.0), _RO),
@@ -119,8 +132,14 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         torque_noise_nm_rt_hz=values["torque_noise_nm_rt_hz"],
         estimate_disturbance_torque=bool(values["estimate_disturbance_torque"]),
         disturbance_noise_nm_rt_s=values["disturbance_noise_nm_rt_s"],
+        estimate_residual_dipole=bool(values["estimate_residual_dipole"]),
+        residual_dipole_noise_am2_rt_s=values["residual_dipole_noise_am2_rt_s"],
+        initial_residual_dipole_sigma_am2=values["initial_residual_dipole_sigma_am2"],
         gate_nis=values["gate_nis"],
         max_outage_s=values["max_outage_s"],
+        observation_bias_label="sun",
+        observation_bias_sigma_rad=values["sun_bias_sigma_rad"],
+        observation_bias_time_constant_s=values["sun_bias_time_constant_s"],
     )
     return PipelineConfig(
         mekf=mekf,
@@ -131,6 +150,8 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         pair_window_s=max(values["pair_window_s"], 1e-9),
         initial_rate_sigma_rad_s=values["initial_rate_sigma_rad_s"],
         orbit_max_extrapolation_s=values["orbit_max_extrapolation_s"],
+        dipole_command_timeout_s=values["dipole_command_timeout_s"],
+        uncommanded_disturbance_noise_nm_rt_s=values["uncommanded_disturbance_noise_nm_rt_s"],
     )
 
 
@@ -153,8 +174,10 @@ class SunMagAttitude(Node):
         self._last_output: AttitudeOutput | None = None
         self._gnss_var_m2 = 25.0
         qos = sensor_input_qos()
-        # creation order = the executor's order for messages that are ready together: the orbit
-        # fix and the sun quality of a stamp are in before its measurements complete it
+        # creation order = the executor's order for messages that are ready together: the
+        # command, the orbit fix and the sun quality of a stamp are in before its measurements
+        # complete it
+        self.create_subscription(Vector3Stamped, "magnetorquer/dipole", self._on_dipole, qos)
         self.create_subscription(Odometry, "gnss/odom", self._on_gnss, qos)
         self.create_subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
         self.create_subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
@@ -178,6 +201,13 @@ class SunMagAttitude(Node):
         parked = self._parked_sun.pop(stamp, None)
         if parked is not None:
             self._measure("sun", stamp, parked, self._quality[stamp])
+
+    def _on_dipole(self, msg: Vector3Stamped) -> None:
+        d = msg.vector
+        try:
+            self.pipe.submit_dipole(stamp_ns=stamp_to_ns(msg.header.stamp), dipole_b_am2=np.array([d.x, d.y, d.z]))
+        except InputError as err:
+            self._drop(err)
 
     def _on_gnss(self, msg: Odometry) -> None:
         p, v = msg.pose.pose.position, msg.twist.twist.linear
@@ -292,6 +322,7 @@ class SunMagAttitude(Node):
             "eclipse": eclipse,
             "time_since_sun_s": since["sun"],
             "time_since_mag_s": since["mag"],
+            "dipole_commands": st.dipole_commands,
         }
         for label in ("sun", "mag"):
             values[f"accepted.{label}"] = st.accepted[label]
@@ -302,6 +333,9 @@ class SunMagAttitude(Node):
         if f.initialised:
             cov = f.state.attitude_cov_rad2()
             values["attitude_sigma_deg"] = math.degrees(math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0)))
+            m_r = f.state.residual_dipole_b_am2
+            if m_r is not None:
+                values["residual_dipole_am2"] = f"{m_r[0]:.4f} {m_r[1]:.4f} {m_r[2]:.4f}"
         if not last:
             level, message = DiagnosticStatus.WARN, "waiting for ipss/sun_vector and magnetometer"
         elif not initialised:

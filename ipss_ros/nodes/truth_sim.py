@@ -12,6 +12,10 @@ Measurements (what a real Q-SAT would send)
     velocity [m/s] of the satellite, both in the inertial frame (a GNSS fix carries no
     attitude: orientation is identity with covariance 1e9, and — unlike the REP convention
     for Odometry twists — ``twist.linear`` is the inertial velocity in inertial axes).
+    ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``): the magnetorquer dipole the
+    on-board controller commands from this stamp until the next [A·m²], body frame — what
+    the ADCS computer knows of its own actuation (the satellite's residual dipole, which
+    also acts, is not in it).
 Truth
     ``truth/sun_vector`` (``geometry_msgs/Vector3Stamped``): unit satellite→Sun direction, body frame.
     ``truth/attitude`` (``nav_msgs/Odometry``): ``frame_id`` inertial, ``child_frame_id`` body;
@@ -175,6 +179,7 @@ class TruthSim(Node):
             "raw": self.create_publisher(BatteryState, "ipss/raw", qos),
             "mag": self.create_publisher(MagneticField, "magnetometer", qos),
             "gnss": self.create_publisher(Odometry, "gnss/odom", qos),
+            "dipole": self.create_publisher(Vector3Stamped, "magnetorquer/dipole", qos),
             "sun": self.create_publisher(Vector3Stamped, "truth/sun_vector", qos),
             "att": self.create_publisher(Odometry, "truth/attitude", qos),
             "field": self.create_publisher(MagneticField, "truth/magnetic_field", qos),
@@ -244,6 +249,7 @@ class TruthSim(Node):
         v.x, v.y, v.z = (float(x) for x in s.gnss_v_i_m_s)
         gnss.twist.covariance = covariance_6x6(self.cfg.gnss_velocity_noise_m_s**2, 1e9)
         self.pub["gnss"].publish(gnss)
+        self.pub["dipole"].publish(_vector(stamp, self.body, s.dipole_b_am2))
         self.pub["sun"].publish(_vector(stamp, self.body, s.sun_b))
         att = Odometry()
         att.header.stamp = stamp

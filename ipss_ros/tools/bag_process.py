@@ -16,8 +16,9 @@ What it does
        (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …).
     3. With ``--attitude``: runs :class:`ipss_ros.core.attitude_pipeline.AttitudePipeline`
        (the ``sun_mag_attitude`` configuration of the params file) over ``gnss/odom``,
-       the new sun vectors (with their a-posteriori 1σ) and ``magnetometer``, in stamp order;
-       per stamp the orbit fix goes in first, then the sun vector and the field, then the
+       the new sun vectors (with their a-posteriori 1σ), ``magnetometer`` and, when the bag
+       has it, ``magnetorquer/dipole`` (the commanded dipole), in stamp order; per stamp the
+       orbit fix and the command go in first, then the sun vector and the field, then the
        stamp is flushed (the node's synchronisation with every measurement on time).
     4. Writes ``OUT_BAG`` (:class:`ipss_ros.bag_io.BagWriter`, MCAP): every input topic
        copied byte for byte (QoS and definitions kept), plus
@@ -68,6 +69,7 @@ EXIT_INPUT_ERROR = 2
 RAW_TOPIC = 'ipss/raw'
 MAG_TOPIC = 'magnetometer'
 GNSS_TOPIC = 'gnss/odom'
+DIPOLE_TOPIC = 'magnetorquer/dipole'
 SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'
 ATTITUDE_TOPIC = 'attitude'
@@ -415,9 +417,13 @@ def _run_attitude(reader: BagReader, pipe_cfg: Any, frames: RawFrames, res: SunE
     inertial, body, orbit = frame_ids
     gnss_topic = _resolve(reader.topics, GNSS_TOPIC)
     mag_topic = _resolve(reader.topics, MAG_TOPIC)
-    reader.check_types([t for t in (gnss_topic, mag_topic) if t is not None])
-    # events: (stamp, kind order, log time, payload); per stamp: orbit fix, sun, field
+    dipole_topic = _resolve(reader.topics, DIPOLE_TOPIC)
+    reader.check_types([t for t in (gnss_topic, mag_topic, dipole_topic) if t is not None])
+    # events: (stamp, kind order, log time, payload); per stamp: orbit fix, command, sun, field
     events: list[tuple[int, int, int, Any]] = []
+    for lt, m in _deserialize_all(reader, dipole_topic, show, 'read magnetorquer/dipole'):
+        d = m.vector
+        events.append((stamp_ns_of(m), -1, lt, np.array([d.x, d.y, d.z])))
     for lt, m in _deserialize_all(reader, gnss_topic, show, 'read gnss/odom'):
         p, v = m.pose.pose.position, m.twist.twist.linear
         events.append((stamp_ns_of(m), 0, lt, (np.array([p.x, p.y, p.z]), np.array([v.x, v.y, v.z]), float(m.pose.covariance[0]))))
@@ -435,7 +441,9 @@ def _run_attitude(reader: BagReader, pipe_cfg: Any, frames: RawFrames, res: SunE
         stamp, kind, lt, payload = events[k]
         latest_log[stamp] = max(latest_log.get(stamp, 0), lt)
         try:
-            if kind == 0:
+            if kind == -1:
+                pipe.submit_dipole(stamp_ns=stamp, dipole_b_am2=payload)
+            elif kind == 0:
                 r, v, var = payload
                 pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=r, v_i_m_s=v)
                 if math.isfinite(var) and var > 0.0:

@@ -13,7 +13,7 @@ outside the package is needed) and the given seed.
 
 Per epoch, at log time = header stamp = the epoch's UTC time, messages built with the
 rosbags type store exactly as ``truth_sim`` publishes them (fields, frame ids, covariances):
-``/clock``, ``/ipss/raw``, ``/magnetometer``, ``/gnss/odom``, ``/truth/sun_vector``,
+``/clock``, ``/ipss/raw``, ``/magnetometer``, ``/gnss/odom``, ``/magnetorquer/dipole``, ``/truth/sun_vector``,
 ``/truth/attitude``, ``/truth/illuminance``. MCAP storage, zstd chunk compression, written
 through :class:`ipss_ros.bag_io.BagWriter`. An existing bag directory is replaced.
 
@@ -46,6 +46,7 @@ TOPICS: dict[str, str] = {
     '/ipss/raw': 'sensor_msgs/msg/BatteryState',
     '/magnetometer': 'sensor_msgs/msg/MagneticField',
     '/gnss/odom': ODOMETRY,
+    '/magnetorquer/dipole': VECTOR3_STAMPED,
     '/truth/sun_vector': VECTOR3_STAMPED,
     '/truth/attitude': ODOMETRY,
     '/truth/illuminance': 'sensor_msgs/msg/Illuminance',
@@ -114,6 +115,7 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
             w.write_message('/gnss/odom', t, make.odometry(t, inertial, body, position=s.gnss_r_i_m, q_xyzw=(0.0, 0.0, 0.0, 1.0),
                                                            pose_cov=gnss_cov, linear=s.gnss_v_i_m_s, angular=(0.0, 0.0, 0.0),
                                                            twist_cov=gnss_twist_cov))
+            w.write_message('/magnetorquer/dipole', t, make.vector3_stamped(t, body, s.dipole_b_am2))
             w.write_message('/truth/sun_vector', t, make.vector3_stamped(t, body, s.sun_b))
             w.write_message('/truth/attitude', t, make.odometry(t, inertial, body, position=s.r_i_m, q_xyzw=s.q_ib, pose_cov=[0.0] * 36,
                                                                 linear=quat_to_dcm(s.q_ib).T @ s.v_i_m_s, angular=s.omega_b_rad_s,
