@@ -16,7 +16,8 @@ scenario, beside the paper:
   first ``--settle-s`` seconds; also the mean of the per-axis roll/pitch/yaw errors w.r.t. the
   orbit frame, since the paper does not say which measure its "angle" is;
 * mean body-rate error (norm) [deg/s];
-* availability of the sun vector and the share of epochs in eclipse.
+* availability of the sun vector and the share of epochs in eclipse;
+* the mean attitude NEES (3 DOF: 3 for a consistent covariance, below for a conservative one).
 
 Usage: ``python bench/bench_table4.py [--hours 24] [--jobs 2] [--albedo-map PATH]``
 (the TOMS map in ``../shared/data/albedo`` is used when present, else the built-in zonal
@@ -42,7 +43,9 @@ sys.path.insert(0, str(REPO))
 
 from ipss_ros.core import simulation as sim  # noqa: E402
 from ipss_ros.core.attitude_pipeline import AttitudePipeline, PipelineConfig  # noqa: E402
-from ipss_ros.core.frames import angle_between_rad, euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_to_dcm  # noqa: E402
+from ipss_ros.core.frames import (  # noqa: E402
+    angle_between_rad, euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec,
+)
 from ipss_ros.core.mekf import MekfConfig  # noqa: E402
 from ipss_ros.core.sun_estimator import estimate  # noqa: E402
 
@@ -78,7 +81,7 @@ def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed
     sc = sim.load_scenarios(sim.default_scenarios_path())[name]
     sc = replace(sc, duration_s=hours * 3600.0)
     simulator = sim.Simulator(sim.SimConfig(scenario=sc, cells=cells, seed=seed, albedo_map_file=albedo_map))
-    sun_err, att_err, axis_err, rate_err = [], [], [], []
+    sun_err, att_err, axis_err, rate_err, nees = [], [], [], [], []
     sunlit = published = eclipse = 0
     t0 = time.perf_counter()
     settle_ns = int(settle_s * 1e9)
@@ -106,6 +109,8 @@ def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed
             e_true = euler321_from_dcm(quat_to_dcm(s.q_ib).T @ dcm_oi.T)
             axis_err.append(np.degrees(np.abs((e_est - e_true + np.pi) % (2 * np.pi) - np.pi)))
             rate_err.append(math.degrees(float(np.linalg.norm(o.omega_b_rad_s - s.omega_b_rad_s))))
+            e_i = quat_to_rotvec(quat_multiply(s.q_ib, quat_conjugate(o.q_ib)))  # left error, inertial axes
+            nees.append(float(e_i @ np.linalg.solve(o.cov_att_i_rad2, e_i)))
     wall = time.perf_counter() - t0
     axes = np.array(axis_err) if axis_err else np.full((1, 3), math.nan)
     return {
@@ -119,6 +124,7 @@ def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed
         "att_p95": float(np.percentile(att_err, 95)) if att_err else math.nan,
         "axis_mean": axes.mean(axis=0).tolist(),
         "rate_mean": float(np.mean(rate_err)) if rate_err else math.nan,
+        "nees_mean": float(np.mean(nees)) if nees else math.nan,
         "inits": pipe.stats.initialisations,
         "rejected": dict(pipe.stats.rejected),
     }
@@ -154,6 +160,7 @@ def main() -> None:
     print("\n'better' compares our mean attitude error (total rotation angle) / mean rate error with the paper's; the")
     print("per-axis means are the gentler attitude measure. Wall time per scenario: " + ", ".join(f"{r['name']} {r['wall_s']:.0f} s" for r in results))
     print("QUEST initialisations: " + ", ".join(f"{r['name']} {r['inits']}" for r in results))
+    print("mean attitude NEES (3 DOF): " + ", ".join(f"{r['name']} {r['nees_mean']:.2f}" for r in results))
 
 
 if __name__ == "__main__":

@@ -212,7 +212,7 @@ sun_mag_attitude:
     # 1-sigma of the body-rate prior (the orbit-frame rate) [rad/s].
     pair_window_s: 0.5
     initial_rate_sigma_rad_s: 0.002
-    # Two-body extrapolation of the orbit beyond the last GNSS fix is trusted this long [s].
+    # J2 extrapolation of the orbit beyond the last GNSS fix is trusted this long [s].
     orbit_max_extrapolation_s: 30.0
     # Measurements stamped more than max_future_s [s] ahead of the node clock are dropped. A
     # stamp is processed as soon as its sun vector and field reading are both in, or

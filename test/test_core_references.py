@@ -36,14 +36,15 @@ def test_interpolation_between_fixes_matches_the_propagator() -> None:
         assert np.linalg.norm(v - STATES.v_i_m_s[k]) < 1e-3 * 50  # velocity from the cubic's slope: 5 cm/s
 
 
-def test_extrapolation_is_two_body_and_bounded() -> None:
+def test_extrapolation_is_j2_and_bounded() -> None:
     buf = filled(step=1)
     last = len(T) - 1
     truth = ORBIT.propagate(np.array([T[last] + 20_000_000_000]))
     r, _ = buf.state_at(int(T[last] + 20_000_000_000))
-    # 20 s of two-body vs SGP4 (J2 and drag-free): J2 acceleration ~1.5e-2 m/s^2 over 20 s
-    # gives ~3 m; allow 10 m
-    assert np.linalg.norm(r - truth.r_i_m[0]) < 10.0
+    # 20 s of central field + J2 vs SGP4 (J2-J4, drag): without J2 its ~1.5e-2 m/s^2 would
+    # give ~3 m; with it the rest (J3/J4 ~1e-5 m/s^2, drag, the pole taken as inertial z)
+    # stays below 1 m (0.5 m measured); allow 2 m
+    assert np.linalg.norm(r - truth.r_i_m[0]) < 2.0
     with pytest.raises(InputError) as err:
         buf.state_at(int(T[last] + 31_000_000_000))
     assert err.value.reason == "missing_orbit"
@@ -72,11 +73,12 @@ def test_reference_vectors_are_the_shared_ephemeris_and_igrf() -> None:
 
 
 def test_reference_cache_matches_direct_evaluation() -> None:
-    # positions along the SGP4 orbit (with J2, unlike the cache's two-body prediction): the
+    # positions along the SGP4 orbit (J2-J4 and drag; the cache predicts with J2 only): the
     # cached field equals a direct IGRF evaluation to 5 nT — the prediction may drift up to
     # the 100 m tolerance before a new segment starts, times the field gradient at 500 km
     # (~0.03 nT/m) = 3 nT, plus ~0.05 nT of interpolation; 5 nT is 2 % of the 250 nT
-    # magnetometer noise. And few ppigrf calls are needed. The Sun is interpolated from the same
+    # magnetometer noise. And few ppigrf calls are needed: with J2 the prediction stays
+    # within the tolerance over the whole 300 s horizon, one call per 300 s. The Sun is interpolated from the same
     # table: the chord error is ~7e-13 rad (references.py docstring), inside 1e-12.
     cache = ReferenceCache()
     t = EPOCH + np.arange(0, 900) * 1_000_000_000
@@ -88,4 +90,4 @@ def test_reference_cache_matches_direct_evaluation() -> None:
         assert angle_between_rad(sun, sun_d) < 1e-12
         worst = max(worst, float(np.linalg.norm(b - b_d)))
     assert worst < 5e-9
-    assert cache.evaluations <= 900 // 60
+    assert cache.evaluations <= 900 // 300 + 1

@@ -12,7 +12,7 @@ Synchronisation policy
     the magnetometer and the sun; one output is produced per group. A measurement older
     than the filter time is dropped as ``stale_measurement``. The orbit at a stamp comes
     from :class:`~ipss_ros.core.references.OrbitBuffer` (interpolated between GNSS fixes,
-    two-body-extrapolated for a short while); the reference vectors are the DE421 sun and
+    J2-extrapolated for a short while); the reference vectors are the DE421 sun and
     IGRF at that position (:class:`~ipss_ros.core.references.ReferenceCache`).
 
 Magnetorquer commands
@@ -75,7 +75,7 @@ class PipelineConfig:
     :param pair_window_s: largest stamp difference of the sun/field pair used by QUEST [s].
     :param initial_rate_sigma_rad_s: 1σ of the rate prior at (re-)initialisation [rad/s].
     :param orbit_max_gap_s: GNSS fixes further apart are not interpolated between [s].
-    :param orbit_max_extrapolation_s: two-body extrapolation limit beyond the fixes [s].
+    :param orbit_max_extrapolation_s: J2 extrapolation limit beyond the fixes [s].
     :param dipole_command_timeout_s: a magnetorquer command is held at most this long [s].
     :param uncommanded_disturbance_noise_nm_rt_s: random-walk density of the disturbance
         torque while no fresh magnetorquer command is known [N·m/√s]: the control torque

@@ -6,15 +6,15 @@ at their own rate and stamps; the sun and magnetometer measurements come at othe
 
 * between two fixes: cubic Hermite interpolation of position with the velocities as
   end slopes (exact for the ~1e-3 rad of orbit arc between 1 Hz fixes to millimetres);
-* after the newest fix (or before the oldest), up to ``max_extrapolation_s``: two-body
-  propagation (RK4, 1 s steps) from the nearest fix;
+* after the newest fix (or before the oldest), up to ``max_extrapolation_s``: propagation
+  with the central field plus J2 (RK4, 1 s steps) from the nearest fix;
 * otherwise :class:`InputError` ``missing_orbit``.
 
 :func:`reference_vectors_i` gives the unit Sun direction (skyfield + DE421, the same
 :mod:`ephemeris` module ``truth_sim`` uses) and the IGRF field at that position.
 :class:`ReferenceCache` does the same for a stream of stamps: ppigrf costs ~15 ms per call
 whatever the number of points (it interpolates its coefficient table each time), so the
-field is evaluated in one call along the next ``horizon_s`` of two-body-predicted orbit
+field is evaluated in one call along the next ``horizon_s`` of J2-predicted orbit
 and interpolated from there while the actual position stays close to the prediction. The
 geocentric Sun position (skyfield costs ~0.8 ms per call) is tabulated at the same sample
 times and interpolated linearly: over a 10 s interval the Sun moves 2e-6 rad as seen from
@@ -36,6 +36,10 @@ from .errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 MU_EARTH_M3_S2 = 3.986004418e14
+#: EGM96 / WGS-84 J2 and equatorial radius [m] (the oblateness term; the pole is taken as the
+#: inertial z axis, ~0.3° from the true pole of date: a 0.5 % error on a 1e-2 m/s² term).
+J2_EARTH = 1.08262668e-3
+R_EARTH_M = 6378137.0
 
 
 @dataclass(frozen=True)
@@ -47,13 +51,22 @@ class OrbitFix:
     v_i_m_s: FloatArray
 
 
-def _two_body(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """RK4 two-body propagation over ``dt_s`` (either sign) in steps of at most 1 s."""
+def _propagate_j2(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """RK4 propagation (central field + J2) over ``dt_s`` (either sign) in steps of at most 1 s.
+
+    J2 moves a 500 km orbit by ~1 km from the two-body path in 300 s; with it the SGP4 orbit
+    (J2–J4, drag) is followed to metres over the reference cache's 300 s segments.
+    """
     n = max(1, int(np.ceil(abs(dt_s))))
     h = dt_s / n
+    k_j2 = 1.5 * J2_EARTH * MU_EARTH_M3_S2 * R_EARTH_M**2
 
     def acc(x: FloatArray) -> FloatArray:
-        return -MU_EARTH_M3_S2 * x / np.linalg.norm(x) ** 3
+        r2 = float(x @ x)
+        rn = np.sqrt(r2)
+        z2 = x[2] * x[2] / r2
+        f = k_j2 / (r2 * r2 * rn)
+        return -MU_EARTH_M3_S2 * x / (r2 * rn) - f * x * np.array([1.0 - 5.0 * z2, 1.0 - 5.0 * z2, 3.0 - 5.0 * z2])
 
     for _ in range(n):
         k1r, k1v = v, acc(r)
@@ -70,7 +83,7 @@ class OrbitBuffer:
 
     :param max_fixes: fixes kept (oldest dropped).
     :param max_gap_s: two fixes further apart than this are not interpolated between.
-    :param max_extrapolation_s: how far beyond the fixes two-body propagation is trusted.
+    :param max_extrapolation_s: how far beyond the fixes the J2 propagation is trusted.
     """
 
     def __init__(self, *, max_fixes: int = 120, max_gap_s: float = 30.0, max_extrapolation_s: float = 30.0) -> None:
@@ -116,7 +129,7 @@ class OrbitBuffer:
         dt_ns = stamp_ns - nearest.stamp_ns
         if abs(dt_ns) > self.max_extrapolation_ns:
             raise InputError("missing_orbit", f"no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest {dt_ns / 1e9:+.1f} s)")
-        return _two_body(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
+        return _propagate_j2(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
 
 
 def _hermite(a: OrbitFix, b: OrbitFix, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
@@ -180,7 +193,7 @@ class ReferenceCache:
         vs = np.empty((n, 3))
         rs[0], vs[0] = r, v
         for j in range(1, n):
-            rs[j], vs[j] = _two_body(rs[j - 1], vs[j - 1], self.step_s)
+            rs[j], vs[j] = _propagate_j2(rs[j - 1], vs[j - 1], self.step_s)
         self._t, self._r, self._v, self._b = t, rs, vs, magfield.field_i_t(rs, t)
         self._sun_m = ephemeris.sun_position_i_m(t)
         self.evaluations += 1

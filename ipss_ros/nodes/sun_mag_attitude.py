@@ -103,7 +103,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("pair_window_s", 0.5, "largest stamp difference of the sun/field pair for QUEST [s]", (0.0, 60.0), _RO),
     ParamSpec("initial_rate_sigma_rad_s", 0.002, "1-sigma of the rate prior (orbit-frame rate) at initialisation [rad/s]",
               (1e-9, 1.0), _RO),
-    ParamSpec("orbit_max_extrapolation_s", 30.0, "two-body extrapolation limit beyond the GNSS fixes [s]", (0.0, 3600.0), _RO),
+    ParamSpec("orbit_max_extrapolation_s", 30.0, "J2 extrapolation limit beyond the GNSS fixes [s]", (0.0, 3600.0), _RO),
     ParamSpec("max_future_s", 5.0, "measurements stamped further ahead of the node clock are dropped [s]", (0.0, 1e6), _RO),
     ParamSpec("max_wait_s", 0.2, "a stamp is processed at the latest this long (wall time) after its first message [s]",
               (0.0, 10.0), _RO),
