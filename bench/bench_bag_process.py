@@ -17,10 +17,16 @@ Timed, best of ``--repeats``
     * baseline in the same run: a plain copy of the same bag (read every message, write its
       bytes into a new bag with the same compression) — the I/O floor of any bag-to-bag tool.
 
+With ``--attitude`` the input is instead a simulated telemetry bag
+(:func:`ipss_ros.tools.make_sample_bags.make_pass_bag`: scenario ``equinox_ltdn18``, the
+``truth_sim`` configuration with the built-in zonal albedo; ``ipss/raw``, ``magnetometer``,
+``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
+``attitude=True`` (the MEKF pipeline over every epoch as well).
+
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.
 
-Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2]``
+Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude]``
 """
 
 from __future__ import annotations
@@ -95,6 +101,7 @@ def main() -> None:
     p.add_argument('--hours', type=float, default=24.0, help='bag length at 1 Hz [h] (issue 5: 24)')
     p.add_argument('--repeats', type=int, default=2, help='timed runs of each case (best is reported)')
     p.add_argument('--seed', type=int, default=1)
+    p.add_argument('--attitude', action='store_true', help='simulated telemetry bag, and the attitude filter too')
     a = p.parse_args()
     n = int(round(a.hours * 3600))
     print('command:', shlex.join([Path(sys.executable).name, *sys.argv]))
@@ -102,9 +109,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix='bench_bag_process_') as tmp:
         src = Path(tmp) / 'in'
         t0 = time.perf_counter()
-        synthesise(src, n, a.seed)
+        if a.attitude:
+            from ipss_ros.tools.make_sample_bags import make_pass_bag
+
+            src = make_pass_bag(tmp, seed=a.seed, scenario='equinox_ltdn18', duration_s=a.hours * 3600.0).bag
+            n = int(round(a.hours * 3600)) + 1
+        else:
+            synthesise(src, n, a.seed)
         size = sum(f.stat().st_size for f in src.iterdir())
-        print(f'input: {n} frames ({a.hours:g} h at 1 Hz) + {n} field readings, {size / 1e6:.1f} MB, synthesised in '
+        what = 'simulated telemetry (raw, field, GNSS, commands, truth)' if a.attitude else f'{n} field readings'
+        print(f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, synthesised in '
               f'{time.perf_counter() - t0:.1f} s (not timed)\n')
         best_proc = best_copy = math.inf
         report = None
@@ -116,13 +130,14 @@ def main() -> None:
             shutil.rmtree(out)
             out = Path(tmp) / f'proc{i}'
             t0 = time.perf_counter()
-            report = process_bag(src, out, progress=False)
+            report = process_bag(src, out, attitude=a.attitude, progress=False)
             best_proc = min(best_proc, time.perf_counter() - t0)
             shutil.rmtree(out)
         assert report is not None
         print(f"{'case':34s} {'best [s]':>9s} {'frames/s':>10s} {'ratio':>6s}")
         print(f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}")
-        print(f"{'bag_process (driver batch)':34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}")
+        label = 'bag_process (driver batch + MEKF)' if a.attitude else 'bag_process (driver batch)'
+        print(f"{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}")
         print(f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
               f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})')
         verdict = 'PASS' if best_proc <= TARGET_S * a.hours / 24.0 else 'FAIL'

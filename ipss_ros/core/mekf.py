@@ -13,8 +13,9 @@ State and error state
 Reference state: ``q_ib`` (body w.r.t. inertial, scalar last, ``v_i = R(q_ib) v_b``, see
 :mod:`ipss_ros.core.frames`), the body rate ``ω_b`` [rad/s] w.r.t. the inertial frame in body
 axes and, with ``estimate_disturbance_torque``, a constant-plus-random-walk body disturbance
-torque ``τ_d`` [N·m]. Error state ``δx = [δθ_b, δω, (δτ)]`` (6 or 9) with the body-frame
-multiplicative attitude error of :mod:`ipss_ros.core.attitude`::
+torque ``τ_d`` [N·m]. Error state ``δx = [δθ_b, δω, (δτ), (δm_r), (δβ)]`` (6 to 15; the
+optional parts below) with the body-frame multiplicative attitude error of
+:mod:`ipss_ros.core.attitude`::
 
     q_ib,true = q̂_ib ⊗ δq(δθ_b),   dcm_bi,true ≈ (I − [δθ×]) dcm_bi,est
 
@@ -62,6 +63,17 @@ linearised NIS is not χ²-distributed. The covariance update is the Joseph form
 ``δx_{j+1} = K_j (z_j + H_j δx_j)`` with ``h`` and ``H_j = Eᵀ[h×] J_r(δθ_j)`` re-evaluated at
 ``q̂ ⊗ δq(δθ_j)``), so a 30° initial error converges without the first updates leaving a
 linearisation residual that the following ones would gate out.
+
+Residual magnetic dipole (optional, ``estimate_residual_dipole``)
+-----------------------------------------------------------------
+A LEO satellite's largest unmodelled torque is its own residual dipole ``m_r`` (Q-SAT's
+simulation: ~0.09 A·m², a torque of ~2e-6 N·m, 20× the gravity gradient) acting with the
+commanded magnetorquer dipole ``m_cmd`` that the ADCS knows. With ``m_r`` in the state (a
+slow random walk) and ``m_cmd`` and ``B_i`` given to :meth:`Mekf.predict`, the torque
+``(m_cmd + m̂_r) × B_b`` is modelled; its error columns are ``I⁻¹ ∂(m × B_b)/∂m = −I⁻¹ [B_b×]``
+(Psiaki, Martel & Pal, *J. Guid. Control Dyn.* 13(3), 1990, for magnetometer-based
+estimation with dynamics). The component of ``m_r`` along ``B`` is unobservable at an instant;
+the field turns twice per orbit, so the whole of ``m_r`` is observed over one.
 
 Observation bias (optional, ``observation_bias_sigma_rad > 0``)
 ---------------------------------------------------------------
@@ -464,7 +476,7 @@ def error_state_jacobian(
     estimate_residual_dipole: bool = False,
     observation_bias_time_constant_s: float | None = None,
 ) -> FloatArray:
-    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (β)]`` (module docstring).
+    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module docstring).
 
     The ``[δθ, δω]`` block is :func:`~ipss_ros.core.dynamics.attitude_error_jacobian`; this adds
     the attitude dependence of the external torque, ``I⁻¹ ∂τ/∂δθ`` with
@@ -484,7 +496,7 @@ def error_state_jacobian(
         total dipole, command plus the estimated residual).
     :param observation_bias_time_constant_s: with the observation bias in the state, its
         Gauss–Markov time constant [s] (block ``−I/τ_β``); ``None`` without it.
-    :returns: ``F`` (6, 9 or 12 square).
+    :returns: ``F`` (n × n, n = 6 … 15).
     """
     q = np.asarray(q_ib, dtype=float)
     w = np.asarray(omega_b_rad_s, dtype=float)
