@@ -74,7 +74,17 @@ def quat_conjugate(q: ArrayLike) -> FloatArray:
 
 def quat_to_dcm(q: ArrayLike) -> FloatArray:
     """Rotation matrix ``R(q)`` with ``v_a = R(q_ab) @ v_b`` (shape ``(..., 3, 3)``)."""
-    x, y, z, w = np.moveaxis(normalize(q), -1, 0)
+    u = normalize(q)
+    if u.ndim == 1:
+        # one quaternion (the filters' per-step path): the same formulas on Python floats,
+        # without the stacking overhead of the broadcasting form below
+        x, y, z, w = u.tolist()
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])
+    x, y, z, w = np.moveaxis(u, -1, 0)
     return np.stack(
         [
             np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
@@ -177,7 +187,11 @@ def dcm_from_euler321(rpy: ArrayLike) -> FloatArray:
 
 def skew(v: ArrayLike) -> FloatArray:
     """Cross-product matrix: ``skew(a) @ b == cross(a, b)``."""
-    x, y, z = np.moveaxis(np.asarray(v, dtype=float), -1, 0)
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 1:
+        x, y, z = a.tolist()
+        return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    x, y, z = np.moveaxis(a, -1, 0)
     o = np.zeros_like(x)
     return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
 

@@ -781,8 +781,11 @@ class Mekf:
             return True
         if self._consecutive_rejections >= self._cfg.max_consecutive_rejections:
             return True
-        sigma_max = math.sqrt(max(float(np.linalg.eigvalsh(self._p[:3, :3])[-1]), 0.0))
-        return sigma_max > self._cfg.max_attitude_sigma_rad
+        return self._attitude_sigma_max() > self._cfg.max_attitude_sigma_rad
+
+    def _attitude_sigma_max(self) -> float:
+        """The largest attitude 1σ [rad] (square root of the top eigenvalue of ``P_θθ``)."""
+        return math.sqrt(max(float(np.linalg.eigvalsh(self._p[:3, :3])[-1]), 0.0))
 
     @staticmethod
     def _check_stamp(t_ns: int) -> int:
@@ -976,8 +979,7 @@ class Mekf:
             if not math.isfinite(nis):
                 raise FilterDiverged("update_vector", f"non-finite NIS {nis}")
             innovation.setflags(write=False)
-            sigma_prior = math.sqrt(max(float(np.linalg.eigvalsh(self._p[:3, :3])[-1]), 0.0))
-            if nis > cfg.gate_nis and sigma_prior <= cfg.gate_max_sigma_rad:
+            if nis > cfg.gate_nis and self._attitude_sigma_max() <= cfg.gate_max_sigma_rad:
                 self._rejected[label] = self._rejected.get(label, 0) + 1
                 self._consecutive_rejections += 1
                 return UpdateResult(
