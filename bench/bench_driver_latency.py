@@ -11,8 +11,9 @@ each reply as receive time − publish time on one monotonic clock, matched by s
    ratio driver/relay (target: median ≤ 1.2 ×).
 2. Rate steps (``--rates``, ``--step-s`` each): the highest rate with ≥ 99 % of the frames
    answered.
-The driver's own callback cost (mean/max over each diagnostics period, from /diagnostics)
-is reported too.
+The driver's own callback cost (mean/max over each diagnostics period, from /diagnostics:
+screening, estimate and both publishes) is reported too, for the 100 Hz
+run and over all runs (100 Hz and the rate steps).
 
 DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its
 own (``--domain-id``, default derived from the PID). Usage::
@@ -90,6 +91,7 @@ class Client:
         self.sent_ns: dict[int, int] = {}
         self.latency_ns: dict[int, int] = {}
         self.callback_us: list[tuple[float, float]] = []
+        self.callback_us_100hz: list[tuple[float, float]] = []  # the periods of the last 100 Hz run
 
         doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
         params = {**doc['/**']['ros__parameters'], **doc['ipss_driver']['ros__parameters']}
@@ -208,7 +210,9 @@ def measure(client: Client, module: str, log_dir: Path, duration_s: float, rates
     try:
         client.prime()
         client.run(100.0, 1.0)  # warm-up, not reported
+        n_cb = len(client.callback_us)
         base = client.run(100.0, duration_s)
+        client.callback_us_100hz = client.callback_us[n_cb:]
         steps = [client.run(rate, step_s) for rate in rates]
     finally:
         code = stop(proc)
@@ -234,6 +238,7 @@ def main() -> int:
 
     client = Client()
     cb: list[tuple[float, float]] = []
+    cb_100hz: list[tuple[float, float]] = []
     results: dict[str, tuple[RunResult, list[RunResult], int]] = {}
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -243,6 +248,7 @@ def main() -> int:
                 results[name] = measure(client, module, Path(tmp), args.duration_s, rates, args.step_s, params)
                 if name == 'ipss_driver':
                     cb = client.callback_us[n_cb:]
+                    cb_100hz = client.callback_us_100hz
     finally:
         client.close()
 
@@ -262,10 +268,12 @@ def main() -> int:
     for name, (_, steps, _) in results.items():
         ok = [r.rate_hz for r in steps if r.delivered >= 0.99]
         print(f'highest rate with >= 99 % delivered, {name}: ' + (f'{max(ok):.0f} Hz' if ok else f'none of {rates}'))
-    if cb:
-        means = [m for m, _ in cb]
-        print(f'ipss_driver callback (from /diagnostics, {len(cb)} periods): mean {sum(means) / len(means):.0f} us, '
-              f'max {max(x for _, x in cb):.0f} us')
+    for label, periods in (('100 Hz run', cb_100hz), ('all runs', cb)):
+        if periods:
+            means = sorted(m for m, _ in periods)
+            print(f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
+                  f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
+                  f'max {max(x for _, x in periods):.0f} us')
     print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, (_, _, c) in results.items()))
     return 0 if all(c == 0 for _, _, c in results.values()) else 1
 

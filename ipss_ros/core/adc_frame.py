@@ -14,8 +14,11 @@ A frame is one sample of the 16 sense voltages [V] and 16 thermistor temperature
 
 from __future__ import annotations
 
+import array
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -70,20 +73,49 @@ class FrameLimits:
 
 
 def check_lengths(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths."""
-    v = np.asarray(voltage_v, dtype=float).reshape(-1)
-    t = np.asarray(temp_c, dtype=float).reshape(-1)
-    if v.shape[0] != limits.n_cells:
-        raise InputError("bad_voltage_length", f"expected {limits.n_cells} cell voltages, got {v.shape[0]}")
-    if t.shape[0] != limits.n_cells:
-        raise InputError("bad_temperature_length", f"expected {limits.n_cells} cell temperatures, got {t.shape[0]}")
+    """Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths (see :func:`check_lengths_one`)."""
+    v, t = check_lengths_one(limits, voltage_v, temp_c)
+    return np.array(v, dtype=float), np.array(t, dtype=float)
+
+
+def check_lengths_one(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> tuple[list[float], list[float]]:
+    """Arrays of one frame as lists of Python floats, or :class:`InputError` for wrong lengths.
+
+    The per-sample path of the driver node (numpy's per-call overhead is far larger than
+    the work on 16 values). The values are the doubles ``np.asarray(x, dtype=float)`` gives;
+    an ``array.array`` of floats (what rclpy uses for ``float32[]`` / ``float64[]`` message
+    fields) converts exactly without numpy.
+
+    :param voltage_v: the sense voltages [V], any array-like (flattened).
+    :param temp_c: the thermistor temperatures [°C], any array-like (flattened).
+    :raises InputError: ``bad_voltage_length`` (checked first) or ``bad_temperature_length``.
+    """
+    v = _float_list(voltage_v)
+    t = _float_list(temp_c)
+    if len(v) != limits.n_cells:
+        raise InputError("bad_voltage_length", f"expected {limits.n_cells} cell voltages, got {len(v)}")
+    if len(t) != limits.n_cells:
+        raise InputError("bad_temperature_length", f"expected {limits.n_cells} cell temperatures, got {len(t)}")
     return v, t
 
 
+def _float_list(x: ArrayLike) -> list[float]:
+    if isinstance(x, array.array) and x.typecode in "fd":
+        return x.tolist()
+    return np.asarray(x, dtype=float).reshape(-1).tolist()
+
+
 def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> NDArray[np.int8]:
-    """Per-channel codes into :data:`CELL_REASONS` (0 = usable), for one frame or ``(N, n)`` frames."""
+    """Per-channel codes into :data:`CELL_REASONS` (0 = usable), for one frame or ``(N, n)`` frames.
+
+    Precedence when a channel has several problems: non-finite voltage, negative voltage,
+    voltage out of range, non-finite temperature, temperature out of range. One frame is
+    screened by :func:`screen_cells_one`.
+    """
     v = np.asarray(voltage_v, dtype=float)
     t = np.asarray(temp_c, dtype=float)
+    if v.ndim == 1 and t.shape == v.shape:
+        return np.array(screen_cells_one(limits, v.tolist(), t.tolist()), dtype=np.int8)
     code = np.zeros(v.shape, dtype=np.int8)
     with np.errstate(invalid="ignore"):
         code[~((t >= limits.min_temp_c) & (t <= limits.max_temp_c))] = 5
@@ -91,6 +123,33 @@ def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -
         code[v > limits.max_voltage_v] = 3
         code[v < limits.min_voltage_v] = 2
         code[~np.isfinite(v)] = 1
+    return code
+
+
+def screen_cells_one(limits: FrameLimits, voltage_v: Sequence[float], temp_c: Sequence[float]) -> list[int]:
+    """:func:`screen_cells` for one frame of Python floats (the driver node's per-sample path).
+
+    :param voltage_v: the sense voltages [V] (e.g. from :func:`check_lengths_one`).
+    :param temp_c: the thermistor temperatures [°C], as many as ``voltage_v``.
+    :returns: one code into :data:`CELL_REASONS` per channel, the same as :func:`screen_cells`.
+    """
+    isfinite = math.isfinite
+    min_v, max_v = limits.min_voltage_v, limits.max_voltage_v
+    min_t, max_t = limits.min_temp_c, limits.max_temp_c
+    code = []
+    for v, t in zip(voltage_v, temp_c, strict=True):
+        if not isfinite(v):
+            code.append(1)
+        elif v < min_v:
+            code.append(2)
+        elif v > max_v:
+            code.append(3)
+        elif not isfinite(t):
+            code.append(4)
+        elif not min_t <= t <= max_t:
+            code.append(5)
+        else:
+            code.append(CELL_OK)
     return code
 
 

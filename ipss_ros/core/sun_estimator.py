@@ -39,8 +39,11 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from itertools import repeat
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -105,6 +108,7 @@ class EstimatorConfig:
     convergence_sigma: float = 0.1
     _products: FloatArray = field(init=False, repr=False)
     _lists: tuple[list[list[float]], list[float], list[float], list[float], list[float]] = field(init=False, repr=False)
+    _cell_rows: tuple[tuple[Any, ...], ...] = field(init=False, repr=False)
     _noise2: float = field(init=False, repr=False)
     _noise_eff2: float = field(init=False, repr=False)
     _chi2_limit: tuple[float, ...] = field(init=False, repr=False)
@@ -149,6 +153,11 @@ class EstimatorConfig:
         # plain-Python copies for the scalar per-sample path
         lists = (c.normals_b.tolist(), c.sense_resistance_ohm.tolist(), c.i_max_t0_a.tolist(), c.temp_coeff_a_per_c.tolist(), c.kelly_a_a_per_rad.tolist())
         object.__setattr__(self, "_lists", lists)
+        # one row per cell for the scalar path: nx, ny, nz, R_p, I_max(T0), K, Kelly a, enabled,
+        # and n nᵀ packed as in _products (the same IEEE products)
+        rows = tuple((*nrm, rp, i0, kt, ka, en, tuple(pr))
+                     for nrm, rp, i0, kt, ka, en, pr in zip(*lists, enabled.tolist(), prod.tolist()))
+        object.__setattr__(self, "_cell_rows", rows)
         object.__setattr__(self, "_noise2", float(self.current_noise_a.mean()) ** 2)
         object.__setattr__(self, "_noise_eff2", self._noise2 + self.model_error_a**2)
         limits = (math.inf,) + tuple(float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1))
@@ -167,6 +176,20 @@ class SunEstimate:
     valid: bool
     reason: str
     sun_b: FloatArray | None
+    cells_used: int
+    residual_a: float
+    sigma_rad: float
+    sigma_post_rad: float
+    irradiance_scale: float
+
+
+class SunValues(NamedTuple):
+    """One sample's result as plain Python values: what :class:`SunEstimate` holds, built
+    without a numpy array and a dataclass per sample (the driver node's per-frame path,
+    :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the floats are NaN."""
+
+    reason: int  # code into REASONS; OK (0) = valid
+    sun_b: tuple[float, float, float] | None  # unit sun vector, body frame
     cells_used: int
     residual_a: float
     sigma_rad: float
@@ -520,175 +543,244 @@ def estimate(
     temp_c: ArrayLike,
     usable: ArrayLike | None = None,
 ) -> SunEstimate:
-    """Estimate one sun vector from ``(n_cells,)`` voltages and temperatures.
+    """Estimate one sun vector from ``(n_cells,)`` voltages [V] and temperatures [°C].
 
-    The per-sample path of the driver node. For ``ml`` it is a scalar (plain Python)
-    transcription of the batch algorithm — numpy's per-call overhead dominates on 16
-    values — and agrees with :func:`estimate_batch` to rounding (≤ 1e-12); the other
-    methods run the batch code on one row.
+    Runs :func:`estimate_values`, the per-sample path of the driver node, on the arrays'
+    values; it agrees with :func:`estimate_batch` to rounding (≤ 1e-12).
+
+    :param usable: optional ``(n_cells,)`` screening mask (see :func:`estimate_batch`).
     """
     v = np.asarray(voltage_v, dtype=float).reshape(-1)
     t = np.asarray(temp_c, dtype=float).reshape(-1)
     n = cfg.cells.n_cells
     if v.shape != (n,) or t.shape != (n,):
         raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be ({n},)")
-    ok = np.isfinite(v) & np.isfinite(t) & cfg.enabled
-    if usable is not None:
-        ok &= np.asarray(usable, dtype=bool).reshape(-1)
+    u = None if usable is None else np.asarray(usable, dtype=bool).reshape(-1).tolist()
+    r = estimate_values(cfg, voltage_v=v.tolist(), temp_c=t.tolist(), usable=u)
+    if r.sun_b is None:
+        return _INVALID_ESTIMATE[r.reason]
+    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=np.array(r.sun_b), cells_used=r.cells_used, residual_a=r.residual_a,
+                       sigma_rad=r.sigma_rad, sigma_post_rad=r.sigma_post_rad, irradiance_scale=r.irradiance_scale)
+
+
+def estimate_values(
+    cfg: EstimatorConfig,
+    *,
+    voltage_v: Sequence[float],
+    temp_c: Sequence[float],
+    usable: Sequence[bool] | None = None,
+) -> SunValues:
+    """Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
+
+    The per-sample path of the driver node (paper eqs. 6 and 10). For ``ml`` it is a
+    scalar (plain Python) transcription of the batch algorithm — on 16 values numpy's
+    per-call overhead is far larger than the arithmetic — with the same steps, so it
+    agrees with :func:`estimate_batch` to rounding (≤ 1e-12); the other methods run the
+    batch code on one row. :func:`estimate` is the same on arrays, with a :class:`SunEstimate`.
+
+    :param voltage_v: sense voltages [V], cell order (e.g. from
+        :func:`ipss_ros.core.adc_frame.check_lengths_one`).
+    :param temp_c: cell temperatures [°C], cell order.
+    :param usable: optional per-cell screening result; NaN/Inf readings and disabled cells
+        are unusable anyway.
+    :raises ValueError: a sequence does not hold ``n_cells`` values.
+    """
+    n = cfg.cells.n_cells
+    if len(voltage_v) != n or len(temp_c) != n or (usable is not None and len(usable) != n):
+        raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}) and usable must all hold {n} values")
     if cfg.method == "ml":
-        return _ml_one(cfg, v.tolist(), t.tolist(), ok.tolist())
-    return _estimate_block(cfg, v[None, :], t[None, :], ok[None, :])[0]
+        return _ml_one(cfg, voltage_v, temp_c, usable)
+    isfinite = math.isfinite
+    ok = [bool(u) and row[7] and isfinite(a) and isfinite(b)
+          for a, b, u, row in zip(voltage_v, temp_c, repeat(True) if usable is None else usable, cfg._cell_rows)]
+    b = _estimate_block(cfg, np.array([voltage_v], dtype=float), np.array([temp_c], dtype=float), np.array([ok], dtype=bool))
+    code = int(b.reason[0])
+    if not b.valid[0]:
+        return _INVALID_VALUES[code]
+    x, y, z = b.sun_b[0].tolist()
+    return SunValues(code, (x, y, z), int(b.cells_used[0]), float(b.residual_a[0]), float(b.sigma_rad[0]),
+                     float(b.sigma_post_rad[0]), float(b.irradiance_scale[0]))
 
 
-def _ml_one(cfg: EstimatorConfig, v: list[float], t: list[float], ok: list[bool]) -> SunEstimate:
+#: The invalid results by reason code (immutable, shared).
+_INVALID_VALUES = tuple(SunValues(code, None, 0, math.nan, math.nan, math.nan, math.nan) for code in range(len(REASONS)))
+_INVALID_ESTIMATE = tuple(
+    SunEstimate(valid=False, reason=REASONS[code], sun_b=None, cells_used=0, residual_a=math.nan, sigma_rad=math.nan,
+                sigma_post_rad=math.nan, irradiance_scale=math.nan)
+    for code in range(len(REASONS)))
+
+
+def _ml_one(cfg: EstimatorConfig, v: Sequence[float], t: Sequence[float], usable: Sequence[bool] | None) -> SunValues:
     """:func:`_estimate_block` + :func:`_ml` for one sample, in scalar arithmetic (same steps)."""
-    cells = cfg.cells
-    normals, r_p, i0, kt, _ = cfg._lists
-    t0 = cells.t0_c
-    idx, cur, imx = [], [], []
+    t0 = cfg.cells.t0_c
+    min_current = cfg.min_current_a
+    isfinite = math.isfinite
+    # one pass over the cells: usable readings, lit cells (nx, ny, nz, I_max(T) [A], Kelly a
+    # [A/rad], current [A]) with their n nᵀ, and Σ n nᵀ of the lit cells
+    lit: list[tuple[float, ...]] = []
+    prods: list[tuple[float, ...]] = []
     n_ok = 0
-    for i in range(cells.n_cells):
-        if not ok[i]:
+    m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+    for vi, ti, ui, row in zip(v, t, repeat(True) if usable is None else usable, cfg._cell_rows):
+        if not (ui and row[7] and isfinite(vi) and isfinite(ti)):
             continue
         n_ok += 1
-        current = v[i] / r_p[i]
-        if current >= cfg.min_current_a and current > 0.0:
-            idx.append(i)
-            cur.append(current)
-            imx.append(i0[i] - kt[i] * (t[i] - t0))
-
-    def invalid(code: int) -> SunEstimate:
-        return SunEstimate(valid=False, reason=REASONS[code], sun_b=None, cells_used=0, residual_a=math.nan, sigma_rad=math.nan,
-                           sigma_post_rad=math.nan, irradiance_scale=math.nan)
+        current = vi / row[3]
+        if current >= min_current and current > 0.0:
+            lit.append((row[0], row[1], row[2], row[4] - row[5] * (ti - t0), row[6], current))
+            p = row[8]
+            prods.append(p)
+            m0 += p[0]
+            m1 += p[1]
+            m2 += p[2]
+            m3 += p[3]
+            m4 += p[4]
+            m5 += p[5]
 
     if n_ok == 0:
-        return invalid(NO_USABLE_CELLS)
-    if not idx:
-        return invalid(ECLIPSE)
+        return _INVALID_VALUES[NO_USABLE_CELLS]
+    if not lit:
+        return _INVALID_VALUES[ECLIPSE]
     n_par = 3 if cfg.estimate_irradiance else 2
+    lo, hi = cfg.irradiance_scale_range
     for excluded in range(cfg.max_excluded_cells + 1):
-        if len(idx) < 3:
-            return invalid(TOO_FEW_CELLS)
-        m = [0.0] * 6
-        for i in idx:
-            nx, ny, nz = normals[i]
-            m[0] += nx * nx
-            m[1] += nx * ny
-            m[2] += nx * nz
-            m[3] += ny * ny
-            m[4] += ny * nz
-            m[5] += nz * nz
+        if len(lit) < 3:
+            return _INVALID_VALUES[TOO_FEW_CELLS]
+        if excluded:  # Σ n nᵀ again over the remaining cells, in the same order
+            m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+            for p in prods:
+                m0 += p[0]
+                m1 += p[1]
+                m2 += p[2]
+                m3 += p[3]
+                m4 += p[4]
+                m5 += p[5]
+        m = [m0, m1, m2, m3, m4, m5]
         if _eigen_ratio1(m) < cfg.min_conditioning:
-            return invalid(DEGENERATE_GEOMETRY)
-        s, log_k, res, h, step = _ml_fit_one(cfg, m, idx, cur, imx)
-        rr = sum(r * r for r in res)
-        dof = len(idx) - n_par
-        lo, hi = cfg.irradiance_scale_range
+            return _INVALID_VALUES[DEGENERATE_GEOMETRY]
+        s, log_k, res, h, step = _ml_fit_one(cfg, m, lit)
+        rr = 0.0
+        for r in res:
+            rr += r * r
+        dof = len(lit) - n_par
         k = math.exp(log_k)
         bad = dof > 0 and (rr > cfg._chi2_limit[dof] * cfg._noise_eff2 or not lo <= k <= hi)
         if not bad or excluded == cfg.max_excluded_cells:
             break
-        worst = max(range(len(idx)), key=lambda j: abs(res[j]))  # first of equal maxima, as numpy's argmax
-        del idx[worst], cur[worst], imx[worst]
-    residual = math.sqrt(rr / len(idx))
+        worst = max(range(len(lit)), key=lambda j: abs(res[j]))  # first of equal maxima, as numpy's argmax
+        del lit[worst], prods[worst]
+    residual = math.sqrt(rr / len(lit))
     a_, b_, c_, d_, e_, f_ = h
     det = a_ * (d_ * f_ - e_ * e_) + b_ * (c_ * e_ - b_ * f_) + c_ * (b_ * e_ - c_ * d_)
     var = ((d_ * f_ - e_ * e_) + (a_ * f_ - c_ * c_)) / det * cfg._noise2 if det != 0.0 else math.nan
     sigma = math.sqrt(max(var, 0.0)) if math.isfinite(var) else math.nan
     sigma_post = sigma * math.sqrt(max(1.0, rr / (max(dof, 1) * cfg._noise2))) if math.isfinite(sigma) else math.nan
     if not step <= cfg.convergence_sigma * sigma_post:
-        return invalid(NOT_CONVERGED)
+        return _INVALID_VALUES[NOT_CONVERGED]
     if bad:
-        return invalid(INCONSISTENT)
-    sun = np.array(s)
-    if not (np.all(np.isfinite(sun)) and math.isfinite(sigma)):
-        return invalid(NOT_CONVERGED)
-    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=sun, cells_used=len(idx), residual_a=residual, sigma_rad=sigma,
-                       sigma_post_rad=sigma_post, irradiance_scale=math.exp(log_k))
+        return _INVALID_VALUES[INCONSISTENT]
+    sx, sy, sz = s
+    if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)):
+        return _INVALID_VALUES[NOT_CONVERGED]
+    return SunValues(OK, (sx, sy, sz), len(lit), residual, sigma, sigma_post, k)
 
 
-def _ml_fit_one(
-    cfg: EstimatorConfig, m: list[float], idx: list[int], cur: list[float], imx: list[float]
-) -> tuple[list[float], float, list[float], list[float], float]:
-    """Scalar :func:`_ml` on the cells ``idx``: (s, log k, residuals [A], packed H, last step)."""
-    normals, _, _, _, ka = cfg._lists
+def _ml_fit_one(cfg: EstimatorConfig, m: list[float], lit: list[tuple[float, ...]]) -> tuple[list[float], float, list[float], list[float], float]:
+    """Scalar :func:`_ml` on the ``lit`` cells of :func:`_ml_one`: (s, log k, residuals [A], packed H, last step).
+
+    Same floating-point operations in the same order as the batch code's per-row arithmetic,
+    written for CPython: local accumulators, one pass over the cells per iteration, products
+    shared between the entries of H (``s² nx ny`` is ``(s² nx) ny`` either way).
+    """
     th = cfg.cells.kelly_threshold_rad
     cos_th = math.cos(th)
-    b = [0.0, 0.0, 0.0]
-    for j, i in enumerate(idx):
-        nx, ny, nz = normals[i]
-        x = min(max(cur[j] / imx[j], 0.0), 1.0)
-        b[0] += x * nx
-        b[1] += x * ny
-        b[2] += x * nz
-    s0, _ = _sym_solve1(m, b)
-    norm0 = math.sqrt(s0[0] ** 2 + s0[1] ** 2 + s0[2] ** 2)
+    acos, sqrt, exp = math.acos, math.sqrt, math.exp
+    b0 = b1 = b2 = 0.0
+    for nx, ny, nz, im, _, cj in lit:
+        x = cj / im
+        x = 0.0 if 0.0 > x else x  # min(max(x, 0), 1) with the same NaN behaviour
+        x = 1.0 if 1.0 < x else x
+        b0 += x * nx
+        b1 += x * ny
+        b2 += x * nz
+    s0, _ = _sym_solve1(m, [b0, b1, b2])
+    norm0 = sqrt(s0[0] ** 2 + s0[1] ** 2 + s0[2] ** 2)
     s = [c / norm0 for c in s0] if norm0 > 0.0 else [1.0, 0.0, 0.0]
     log_k = 0.0
     step = math.inf
     est_k = cfg.estimate_irradiance
-    cells_n = [normals[i] for i in idx]
-    res = [0.0] * len(idx)
-    kas = [ka[i] for i in idx]
-    for it in range(cfg.iterations + 1):
-        k = math.exp(log_k)
+    iterations = cfg.iterations
+    res: list[float] = []
+    h: list[float] = []
+    for it in range(iterations + 1):
+        k = exp(log_k)
         sx, sy, sz = s
-        # local accumulators (list element updates cost more than the arithmetic in CPython)
         h0 = h1 = h2 = h4 = h5 = h6 = 0.0
         g0 = g1 = g2 = 0.0
         c0 = c1 = c2 = 0.0
         h33 = g_k = 0.0
-        for j, (nx, ny, nz) in enumerate(cells_n):
+        res = []
+        for nx, ny, nz, im, ka, cj in lit:
             c = sx * nx + sy * ny + sz * nz
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-            kel = c < cos_th
-            base = imx[j] * c - (kas[j] * (math.acos(c) - th) if kel else 0.0)
-            if base > 0.0:
-                model = base * k
-                slope = (imx[j] + (kas[j] / math.sqrt(max(1.0 - c * c, 1e-18)) if kel else 0.0)) * k
+            if c < cos_th:  # Kelly branch (eq. 4)
+                base = im * c - ka * (acos(c) - th)
+                if not base > 0.0:
+                    # model and slope are 0: r = current, and every product below is ±0, which
+                    # leaves the (never −0) accumulators unchanged
+                    res.append(cj)
+                    continue
+                q = 1.0 - c * c
+                slope = (im + ka / sqrt(1e-18 if 1e-18 > q else q)) * k
             else:
-                model = slope = 0.0
-            r = cur[j] - model
-            res[j] = r
+                base = im * c
+                if not base > 0.0:
+                    res.append(cj)
+                    continue
+                slope = im * k
+            model = base * k
+            r = cj - model
+            res.append(r)
             s2 = slope * slope
-            h0 += s2 * nx * nx
-            h1 += s2 * nx * ny
-            h2 += s2 * nx * nz
-            h4 += s2 * ny * ny
-            h5 += s2 * ny * nz
+            p = s2 * nx
+            h0 += p * nx
+            h1 += p * ny
+            h2 += p * nz
+            p = s2 * ny
+            h4 += p * ny
+            h5 += p * nz
             h6 += s2 * nz * nz
-            sr = slope * r
-            g0 += sr * nx
-            g1 += sr * ny
-            g2 += sr * nz
-            sm = slope * model
-            c0 += sm * nx
-            c1 += sm * ny
-            c2 += sm * nz
+            p = slope * r
+            g0 += p * nx
+            g1 += p * ny
+            g2 += p * nz
+            p = slope * model
+            c0 += p * nx
+            c1 += p * ny
+            c2 += p * nz
             h33 += model * model
             g_k += model * r
-        h3 = [h0, h1, h2, h4, h5, h6]
-        g3 = [g0, g1, g2]
-        cr = [c0, c1, c2]
-        e1, e2 = _tangent_basis1(s)
-        h3e1 = _sym_mul1(h3, e1)
-        h3e2 = _sym_mul1(h3, e2)
+        (e1x, e1y, e1z), (e2x, e2y, e2z) = _tangent_basis1(s)
+        # H3 e1, H3 e2 (packed symmetric H3 = h0 h1 h2 / h4 h5 / h6) and the tangent-plane H
+        a0, a1, a2 = h0 * e1x + h1 * e1y + h2 * e1z, h1 * e1x + h4 * e1y + h5 * e1z, h2 * e1x + h5 * e1y + h6 * e1z
+        d0, d1, d2 = h0 * e2x + h1 * e2y + h2 * e2z, h1 * e2x + h4 * e2y + h5 * e2z, h2 * e2x + h5 * e2y + h6 * e2z
         if est_k:
-            h13, h23 = _dot1(cr, e1), _dot1(cr, e2)
+            h13 = c0 * e1x + c1 * e1y + c2 * e1z
+            h23 = c0 * e2x + c1 * e2y + c2 * e2z
         else:
             h13 = h23 = g_k = 0.0
             h33 = 1.0
-        h = [_dot1(h3e1, e1), _dot1(h3e1, e2), h13, _dot1(h3e2, e2), h23, h33]
-        if it == cfg.iterations:
+        h = [a0 * e1x + a1 * e1y + a2 * e1z, a0 * e2x + a1 * e2y + a2 * e2z, h13, d0 * e2x + d1 * e2y + d2 * e2z, h23, h33]
+        if it == iterations:
             break
-        delta, _ = _sym_solve1(h, [_dot1(g3, e1), _dot1(g3, e2), g_k])
-        dn = math.sqrt(delta[0] ** 2 + delta[1] ** 2)
+        delta, _ = _sym_solve1(h, [g0 * e1x + g1 * e1y + g2 * e1z, g0 * e2x + g1 * e2y + g2 * e2z, g_k])
+        dn = sqrt(delta[0] ** 2 + delta[1] ** 2)
         limit = min(1.0, 0.3 / max(dn, 1e-300))
-        d1, d2 = delta[0] * limit, delta[1] * limit
+        dt1, dt2 = delta[0] * limit, delta[1] * limit
         step = dn * limit
-        s = [s[q] + d1 * e1[q] + d2 * e2[q] for q in range(3)]
-        ns = math.sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
-        s = [c / ns for c in s]
+        s = [sx + dt1 * e1x + dt2 * e2x, sy + dt1 * e1y + dt2 * e2y, sz + dt1 * e1z + dt2 * e2z]
+        ns = sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
+        s = [s[0] / ns, s[1] / ns, s[2] / ns]
         log_k += min(max(delta[2], -0.5), 0.5)
     return s, log_k, res, h, step
 
@@ -708,15 +800,6 @@ def _eigen_ratio1(m: list[float]) -> float:
     lam_min = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
     ratio = max(lam_min, 0.0) / lam_max
     return ratio if math.isfinite(ratio) else 0.0
-
-
-def _dot1(a: list[float], b: list[float]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _sym_mul1(m: list[float], x: list[float]) -> list[float]:
-    """Packed symmetric 3x3 times a vector."""
-    return [m[0] * x[0] + m[1] * x[1] + m[2] * x[2], m[1] * x[0] + m[3] * x[1] + m[4] * x[2], m[2] * x[0] + m[4] * x[1] + m[5] * x[2]]
 
 
 def _sym_solve1(m: list[float], b: list[float]) -> tuple[list[float], float]:

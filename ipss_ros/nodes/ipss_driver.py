@@ -1,7 +1,10 @@
 """``ipss_driver``: the IPSS sun-vector estimator as a ROS 2 node (paper §2.3, eqs. 3–10).
 
-A thin node: each ADC frame goes message → numpy → :func:`ipss_ros.core.sun_estimator.estimate`
-→ message. All physics and screening live in :mod:`ipss_ros.core`.
+A thin node: each ADC frame goes message → Python floats → the core's per-sample path
+(:func:`ipss_ros.core.adc_frame.check_lengths_one`, :func:`~ipss_ros.core.adc_frame.screen_cells_one`,
+:func:`ipss_ros.core.sun_estimator.estimate_values`) → message. All physics and screening live
+in :mod:`ipss_ros.core`. The sun vector is published before the quality message and the
+diagnostics bookkeeping, which the timer turns into ``/diagnostics``.
 
 Topics
     ``ipss/raw`` (subscribed, ``sensor_msgs/msg/BatteryState``): one ADC frame.
@@ -51,7 +54,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 import numpy as np
-from numpy.typing import NDArray
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import BatteryState
@@ -63,21 +65,21 @@ from ipss_ros.core.adc_frame import (
     FrameAverager,
     FrameLimits,
     StampGate,
-    check_lengths,
-    screen_cells,
+    check_lengths_one,
+    screen_cells_one,
 )
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.layout import check_layout_covers, coverage
-from ipss_ros.core.sun_estimator import REASONS, EstimatorConfig, estimate
+from ipss_ros.core.sun_estimator import OK, REASONS, EstimatorConfig, estimate_values
 from ipss_ros.nodes.cell_config import CELL_PARAMETERS, N_CELLS, cells_from_values
 from ipss_ros.nodes.common import (
+    NS_PER_S,
     OUTPUT_QOS_DEPTH,
     ParamSpec,
     declare_parameter_table,
     diagnostic_status,
     run,
     sensor_input_qos,
-    stamp_to_ns,
 )
 
 NODE_NAME = 'ipss_driver'
@@ -254,7 +256,7 @@ class IpssDriver(Node):
         self._samples_in = 0
         self._published = 0
         self._drops = dict.fromkeys(DROP_REASONS, 0)
-        self._masked: NDArray[np.int64] = np.zeros(len(CELL_REASONS), dtype=np.int64)
+        self._masked = [0] * len(CELL_REASONS)  # masked cells summed over all frames, by reason code
         self._last_problem_s: dict[str, float] = {}  # reason -> monotonic time of the last occurrence
         self._eclipse = False
         self._last_cells_used = 0
@@ -268,6 +270,12 @@ class IpssDriver(Node):
         self._period_cb_ns = 0
         self._period_cb_max_ns = 0
         self._last_diag_s = time.monotonic()
+        # output messages, reused: publish() serialises synchronously, so each frame only
+        # sets the fields that change (stamp and values); frame_id is set once
+        self._sun_msg = Vector3Stamped()
+        self._sun_msg.header.frame_id = cfg.frame_id
+        self._quality_msg = Vector3Stamped()
+        self._quality_msg.header.frame_id = cfg.frame_id
 
         self._sun_pub = self.create_publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self.create_publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
@@ -295,46 +303,47 @@ class IpssDriver(Node):
 
     def _on_raw(self, msg: BatteryState) -> None:
         t0 = time.perf_counter_ns()
-        self._process(msg)
+        stamp = msg.header.stamp
+        self._process(stamp.sec, stamp.nanosec, msg.cell_voltage, msg.cell_temperature)
         dt = time.perf_counter_ns() - t0
         self._period_frames += 1
         self._period_cb_ns += dt
         if dt > self._period_cb_max_ns:
             self._period_cb_max_ns = dt
 
-    def _process(self, msg: BatteryState) -> None:
+    def _process(self, sec: int, nanosec: int, cell_voltage: Sequence[float], cell_temperature: Sequence[float]) -> None:
+        # The per-sample path works on plain Python floats (numpy's per-call overhead is far
+        # larger than the work on 16 values) and publishes the sun vector before the quality
+        # message and the bookkeeping of the diagnostics.
         now = time.monotonic()
         self._samples_in += 1
         self._last_frame_s = now
         if self._first_frame_s is None:
             self._first_frame_s = now
             self._last_ok_s = now
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+        stamp_ns = sec * NS_PER_S + nanosec
+        limits = self._cfg.limits
         try:
             self._gate.check(stamp_ns)
-            voltage_v, temp_c = check_lengths(self._cfg.limits, msg.cell_voltage, msg.cell_temperature)
+            voltage_v, temp_c = check_lengths_one(limits, cell_voltage, cell_temperature)
         except InputError as err:
             self._drop(err.reason, now)
             self.get_logger().warning(f'frame at stamp {stamp_ns} ns dropped: {err}', throttle_duration_sec=WARN_THROTTLE_S)
             return
         self._gate.accept(stamp_ns)
 
-        code = screen_cells(self._cfg.limits, voltage_v, temp_c)
-        usable = code == CELL_OK
-        if not usable.all():
-            self._masked += np.bincount(code, minlength=len(CELL_REASONS))
-            bad = np.flatnonzero(~usable)
-            for c in set(code[bad].tolist()):
-                self._last_problem_s[CELL_REASONS[c]] = now
-            self.get_logger().warning(
-                'masked cells ' + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad.tolist())
-                + f' (frame at stamp {stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
+        code = screen_cells_one(limits, voltage_v, temp_c)
+        usable: list[bool] | None = None  # None: every cell passed screening
+        if any(code):
+            usable = [c == CELL_OK for c in code]
+            self._count_masked(code, stamp_ns, now)
         if self._averager is not None:
-            voltage_v, temp_c, usable = self._averager.push(voltage_v, temp_c, usable)
-
-        result = estimate(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
-        if not result.valid:
-            reason = result.reason
+            v_avg, t_avg, u_avg = self._averager.push(np.array(voltage_v), np.array(temp_c),
+                                                      np.array(usable if usable is not None else [True] * len(code)))
+            voltage_v, temp_c, usable = v_avg.tolist(), t_avg.tolist(), u_avg.tolist()
+        result = estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
+        if result.reason != OK:
+            reason = REASONS[result.reason]
             self._last_invalid_reason = reason
             if reason == 'eclipse':
                 self._drops['eclipse'] += 1
@@ -347,35 +356,50 @@ class IpssDriver(Node):
                 self.get_logger().warning(f'no sun vector for stamp {stamp_ns} ns: {reason}', throttle_duration_sec=WARN_THROTTLE_S)
             return
 
-        x, y, z = result.sun_b.tolist()  # type: ignore[union-attr]  # valid ⇒ sun_b is set
+        x, y, z = result.sun_b  # type: ignore[misc]  # valid ⇒ sun_b is set
         norm = math.sqrt(x * x + y * y + z * z)
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
             self._drop('nonfinite_output', now)
             self.get_logger().error(f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
                                     throttle_duration_sec=WARN_THROTTLE_S)
             return
+        sun = self._sun_msg
+        stamp = sun.header.stamp
+        stamp.sec = sec
+        stamp.nanosec = nanosec
+        vec = sun.vector
+        vec.x = x
+        vec.y = y
+        vec.z = z
+        self._sun_pub.publish(sun)
+
+        quality = self._quality_msg
+        stamp = quality.header.stamp
+        stamp.sec = sec
+        stamp.nanosec = nanosec
+        vec = quality.vector
+        vec.x = float(result.cells_used)
+        vec.y = result.residual_a
+        vec.z = result.sigma_post_rad
+        self._quality_pub.publish(quality)
         if self._eclipse:
             self.get_logger().info('out of eclipse')
         self._eclipse = False
         self._last_ok_s = now
-
-        sun = Vector3Stamped()
-        sun.header.stamp = msg.header.stamp
-        sun.header.frame_id = self._cfg.frame_id
-        sun.vector.x = x
-        sun.vector.y = y
-        sun.vector.z = z
-        quality = Vector3Stamped()
-        quality.header = sun.header
-        quality.vector.x = float(result.cells_used)
-        quality.vector.y = result.residual_a
-        quality.vector.z = result.sigma_post_rad
-        self._sun_pub.publish(sun)
-        self._quality_pub.publish(quality)
         self._published += 1
         self._last_cells_used = result.cells_used
         self._last_residual_a = result.residual_a
         self._last_sigma_rad = result.sigma_post_rad
+
+    def _count_masked(self, code: list[int], stamp_ns: int, now: float) -> None:
+        """Count and (throttled) report the cells screening masked in one frame."""
+        bad = [i for i, c in enumerate(code) if c != CELL_OK]
+        for i in bad:
+            self._masked[code[i]] += 1
+            self._last_problem_s[CELL_REASONS[code[i]]] = now
+        self.get_logger().warning(
+            'masked cells ' + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
+            + f' (frame at stamp {stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
 
     def _drop(self, reason: str, now: float) -> None:
         self._drops[reason] = self._drops.get(reason, 0) + 1  # a reason the core adds later shows up too
@@ -419,7 +443,7 @@ class IpssDriver(Node):
             'input_rate_hz': frames / elapsed,
         }
         values.update({f'drop.{r}': n for r, n in self._drops.items()})
-        values.update({f'masked.{r}': int(self._masked[CELL_REASONS.index(r)]) for r in MASK_REASONS})
+        values.update({f'masked.{r}': self._masked[CELL_REASONS.index(r)] for r in MASK_REASONS})
         values.update({
             'cells_used': self._last_cells_used,
             'residual_a': self._last_residual_a,
