@@ -445,9 +445,13 @@ def test_eclipse_magnetometer_only_stays_consistent_and_recovers() -> None:
     assert sum(not r.accepted for r in log.results) <= 0.005 * len(log.results)
 
 
-def test_consistency_nees_and_nis_over_3000_s() -> None:
+@pytest.mark.parametrize("variant", ["plain", "residual_dipole", "sun_bias"])
+def test_consistency_nees_and_nis_over_3000_s(variant: str) -> None:
     """Matched model (filter inertia = truth, truth driven by the filter's own torque noise and
-    disturbance random walk): the definitional check of the covariance.
+    disturbance random walk; ``residual_dipole``: also a 0.087 A·m² residual dipole that the
+    filter estimates, told the field; ``sun_bias``: the sun vector also carries a first-order
+    Gauss–Markov bias, 1°/600 s, drawn exactly as the filter models it): the definitional check
+    of the covariance.
 
     NEES of [δθ, δω] (6 DOF) sampled every 100 s after a 200 s burn-in — the whitened errors'
     autocorrelation is ≈ 0.1 at 60 s and ≈ 0 at 100 s, so the 29 samples are independent — has
@@ -458,11 +462,25 @@ def test_consistency_nees_and_nis_over_3000_s() -> None:
     95 % band ±1.96 √(3.81/N) ≈ ±0.05. The gate rejects 0.1 % of a consistent filter's updates:
     at most 15 of 6000 (the binomial's 99.9 % quantile).
     """
-    cfg = mekf.MekfConfig(inertia=TRUE_INERTIA)
+    residual_dipole = variant == "residual_dipole"
+    bias_sigma, bias_tau = (math.radians(1.0), 600.0) if variant == "sun_bias" else (0.0, 600.0)
+    cfg = mekf.MekfConfig(inertia=TRUE_INERTIA, estimate_residual_dipole=residual_dipole,
+                          observation_bias_sigma_rad=bias_sigma, observation_bias_time_constant_s=bias_tau)
     truth = simulate(3000, seed=51, torque_noise_nm_rt_hz=cfg.torque_noise_nm_rt_hz,
-                     disturbance_rw_nm_rt_s=cfg.disturbance_noise_nm_rt_s)
+                     disturbance_rw_nm_rt_s=cfg.disturbance_noise_nm_rt_s,
+                     residual_dipole_am2=(0.05, 0.05, 0.05) if residual_dipole else (0.0, 0.0, 0.0))
+    if bias_sigma > 0.0:
+        rng = np.random.default_rng(53)
+        a = math.exp(-1.0 / bias_tau)
+        beta = rng.normal(scale=bias_sigma, size=3)  # stationary start, as the filter's prior
+        sun = np.empty_like(truth.sun_b)
+        for k in range(sun.shape[0]):
+            sun[k] = normalize(truth.sun_b[k] + beta)
+            beta = a * beta + rng.normal(scale=bias_sigma * math.sqrt(1.0 - a * a), size=3)
+        truth = Truth(**{**truth.__dict__, "sun_b": sun})
     q0, w0 = initial_error(truth, seed=52, angle_rad=math.radians(2.0), rate_rad_s=3e-4)
-    log = run_filter(truth, cfg, q0=q0, p_theta=np.eye(3) * math.radians(2.0) ** 2, w0=w0, p_omega=np.eye(3) * (3e-4) ** 2)
+    log = run_filter(truth, cfg, q0=q0, p_theta=np.eye(3) * math.radians(2.0) ** 2, w0=w0, p_omega=np.eye(3) * (3e-4) ** 2,
+                     with_field=residual_dipole)
     n6 = nees(log)
     samples = n6[200::100]
     k = samples.size
