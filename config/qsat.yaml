@@ -143,8 +143,12 @@ truth_sim:
     adc_samples_per_frame: 5
     # 1-sigma thermistor error [degC] (Table 2 bounds the temperature error by 3 degC).
     thermistor_noise_c: 1.0
-    # 1-sigma magnetometer noise per axis [T] (250 nT, Table 3).
+    # 1-sigma magnetometer noise per axis [T] (250 nT, Table 3); optional constant bias [T]
+    # (sensor axes) and misalignment of the sensor axes (rotation vector w.r.t. the body
+    # axes [rad]). The paper's error budget has neither: zero.
     magnetometer_noise_t: 2.5e-7
+    magnetometer_bias_t: [0.0, 0.0, 0.0]
+    magnetometer_misalignment_rad: [0.0, 0.0, 0.0]
     # 1-sigma GNSS noise per axis: position [m] and velocity [m/s].
     gnss_position_noise_m: 5.0
     gnss_velocity_noise_m_s: 0.05

@@ -516,6 +516,8 @@ def test_bad_configuration_stops_at_start_up(tmp_path: Path) -> None:
         ('seed:=-1',): 'seed',  # rclpy's own range check
         ('cell_faults:=[stuck_max, stuck_max, stuck_max]',): 'cell_faults',  # 3 of 16
         ('cell_faults:=[' + ', '.join(faults) + ']',): 'cell_faults',  # unknown mode
+        ('magnetometer_bias_t:=[1.0e-6, 0.0]',): 'magnetometer_bias_t',  # 2 values
+        ('magnetometer_misalignment_rad:=[4.0, 0.0, 0.0]',): 'magnetometer_misalignment_rad',  # |rotation| >= pi
     }
     procs = [(overrides, key, start_sim(tmp_path / f'bad{i}.log', *overrides, 'real_time_factor:=0.0', 'duration_s:=5.0'))
              for i, (overrides, key) in enumerate(cases.items())]
@@ -533,3 +535,15 @@ def test_bad_configuration_stops_at_start_up(tmp_path: Path) -> None:
     finally:
         for _, _, proc in procs:
             proc.close()
+
+
+def test_magnetometer_bias_and_misalignment_reach_the_model() -> None:
+    # the parameter → model mapping (the model itself is tested in test_core_magfield.py)
+    from truth import node_parameters
+
+    values = {k: (None if v == [] else v) for k, v in node_parameters('truth_sim', CONFIG).items()}
+    assert values['magnetometer_bias_t'] == [0.0, 0.0, 0.0] and values['magnetometer_misalignment_rad'] == [0.0, 0.0, 0.0]
+    values.update(magnetometer_bias_t=[1e-6, -2e-6, 3e-7], magnetometer_misalignment_rad=[0.01, 0.0, -0.02])
+    mag = truth_sim.build_sim_config(values).magnetometer
+    assert mag.bias_t == (1e-6, -2e-6, 3e-7) and mag.misalignment_rad == (0.01, 0.0, -0.02)
+    assert mag.noise_t == values['magnetometer_noise_t']

@@ -89,6 +89,9 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec("adc_samples_per_frame", 5, "conversions averaged per frame (Section 3.1) [-]", (1, 1000), _RO),
     ParamSpec("thermistor_noise_c", 1.0, "1-sigma thermistor error [degC]", (0.0, 50.0), _RO),
     ParamSpec("magnetometer_noise_t", 250e-9, "1-sigma magnetometer noise per axis (Table 3) [T]", (0.0, 1e-3), _RO),
+    ParamSpec("magnetometer_bias_t", [0.0, 0.0, 0.0], "constant magnetometer bias, sensor axes (3 doubles) [T]", read_only=_RO),
+    ParamSpec("magnetometer_misalignment_rad", [0.0, 0.0, 0.0], "rotation vector of the magnetometer axes w.r.t. the body "
+              "axes (3 doubles) [rad]", read_only=_RO),
     ParamSpec("gnss_position_noise_m", 5.0, "1-sigma GNSS position noise per axis [m]", (0.0, 1e5), _RO),
     ParamSpec("gnss_velocity_noise_m_s", 0.05, "1-sigma GNSS velocity noise per axis [m/s]", (0.0, 1e3), _RO),
     ParamSpec("body_frame_id", "qsat_body", "body frame id [-]", read_only=_RO),
@@ -111,6 +114,11 @@ def build_sim_config(values: Mapping[str, Any]) -> SimConfig:
     duration = values["duration_s"] or sc.duration_s
     sc = Scenario(**{**sc.__dict__, "attitude_mode": mode, "duration_s": duration})
     faults = tuple(values["cell_faults"] or ())
+    magnetometer_keys = {"noise_t": "magnetometer_noise_t", "bias_t": "magnetometer_bias_t", "misalignment_rad": "magnetometer_misalignment_rad"}
+    try:
+        magnetometer = MagnetometerModel(**{k: values[key] for k, key in magnetometer_keys.items()})
+    except ConfigError as err:  # name the node's parameter, not the model's field
+        raise ConfigError(magnetometer_keys.get(err.key, err.key), err.why) from None
     return SimConfig(
         scenario=sc,
         cells=cells_from_values(values),
@@ -124,7 +132,7 @@ def build_sim_config(values: Mapping[str, Any]) -> SimConfig:
             thermistor_noise_c=values["thermistor_noise_c"],
         ),
         thermal=ThermalModel(),
-        magnetometer=MagnetometerModel(noise_t=values["magnetometer_noise_t"]),
+        magnetometer=magnetometer,
         albedo=bool(values["albedo"]),
         albedo_map_file=values["albedo_map_file"],
         albedo_std_file=values["albedo_std_file"],
