@@ -100,17 +100,39 @@ def test_sample_bag_decodes_identically_with_an_independent_reader() -> None:
         assert a.pose.covariance[35] == 1e9
 
 
+def _assert_same_message(a: Any, b: Any, where: str) -> None:
+    """Field by field: strings, integers and stamps exactly, floats to 1e-9 relative.
+
+    The simulation's floating-point path (BLAS, libm) differs in the last bits between
+    CPUs, so a regenerated float64 field may move by a few ulp; anything a seed or a
+    model change would alter moves by far more than 1e-9.
+    """
+    if hasattr(a, '__dataclass_fields__'):
+        assert type(a).__name__ == type(b).__name__, where
+        for name in a.__dataclass_fields__:
+            _assert_same_message(getattr(a, name), getattr(b, name), f'{where}.{name}')
+    elif isinstance(a, np.ndarray) and a.dtype.kind == 'f':
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=0, err_msg=where)  # NaN == NaN here
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=0, nan_ok=True), where
+    elif isinstance(a, (list, tuple, np.ndarray)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same_message(x, y, f'{where}[{i}]')
+    else:
+        assert a == b, where
+
+
 def test_regenerating_the_sample_bag_gives_the_same_messages(tmp_path: Path) -> None:
     rep = make_sample_bags.make_pass_bag(tmp_path, seed=1)
     assert rep.size_bytes < 2_000_000
     new, shipped = _decode_all(rep.bag), _decode_all(SAMPLE)
     assert set(new) == set(shipped)
     for topic in shipped:
-        # same messages: compare the serialised form of the decoded objects (field by field)
         assert len(new[topic]) == len(shipped[topic])
         for (ta, a), (tb, b) in zip(new[topic], shipped[topic]):
             assert ta == tb
-            assert repr(a) == repr(b), topic
+            _assert_same_message(a, b, topic)
 
 
 # --- bag_process -------------------------------------------------------------------------------

@@ -33,7 +33,8 @@ def test_realised_cells_follow_table2_magnitudes() -> None:
     again = realise_cells(NOMINAL, err, np.random.default_rng(3))
     np.testing.assert_array_equal(again.normals_b, true.normals_b)  # seeded: reproducible
     perfect = realise_cells(NOMINAL, HardwareErrors.none(), np.random.default_rng(0))
-    np.testing.assert_array_equal(perfect.normals_b, NOMINAL.normals_b)
+    # no installation error: the nominal normals, up to the rounding of an identity rotation
+    np.testing.assert_allclose(perfect.normals_b, NOMINAL.normals_b, rtol=0, atol=1e-15)
 
 
 def test_adc_quantises_to_the_lsb_grid_and_clips() -> None:

@@ -3,7 +3,10 @@
 The paper only says the 16 cells are "evenly distributed". We take the standard
 meaning: the minimum-energy (Thomson) configuration of 16 unit charges on the sphere,
 put in a canonical orientation (cell 0 on +Z_b, cell 1 in the X_b–Z_b half-plane with
-x > 0). ``tools/make_layout.py`` regenerates the normals in ``config/qsat.yaml``.
+x > 0). ``tools/make_layout.py`` regenerates the normals in ``config/qsat.yaml``; on
+another CPU/BLAS the optimiser's rounding may pick another labelling of the same
+configuration (equal up to a rotation and a permutation of the cells), so the shipped
+block, not the generator, is the layout of record.
 """
 
 from __future__ import annotations
