@@ -48,6 +48,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
+from threadpoolctl import threadpool_limits
 
 from .cell_model import CellParams, i_max_a, incidence_from_current_rad
 from .errors import ConfigError
@@ -356,7 +357,10 @@ def estimate_batch(
     if n <= BLOCK_ROWS:
         return _estimate_block(cfg, v, t, ok)
     starts = range(0, n, BLOCK_ROWS)
-    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+    # the blocks are the parallelism: BLAS's own threads inside each block's small products
+    # would oversubscribe the cores (OpenBLAS spins while waiting) and make two workers
+    # slower than one
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         parts = list(pool.map(lambda i: _estimate_block(cfg, v[i : i + BLOCK_ROWS], t[i : i + BLOCK_ROWS], ok[i : i + BLOCK_ROWS]), starts))
     return SunEstimateBatch(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in SunEstimateBatch.__dataclass_fields__})
 
