@@ -1,16 +1,19 @@
 """Benchmark 3: round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against
 the pass-through ``relay`` node, measured in the same run over DDS.
 
-Each node runs alone as a subprocess with ``config/qsat.yaml`` (first ``relay``, then
-``ipss_driver``; they use the same topics). This process is the client: it publishes
+Each node runs alone as a subprocess with ``config/qsat.yaml`` (they use the same topics),
+in ``--rounds`` alternating rounds (relay, driver; then driver, relay; ...): a single pair of
+back-to-back runs differs by ±15 % from one pair to the next on a shared 2-core machine, so the
+100 Hz latencies of all rounds are pooled per node. This process is the client: it publishes
 ``sensor_msgs/BatteryState`` frames (realistic ones: the core cell model at random sun
 directions, per-cell temperatures −25…60 °C, 5 mV noise, seeded) and takes the latency of
 each reply as receive time − publish time on one monotonic clock, matched by stamp.
 
-1. 100 Hz for ``--duration-s`` (10 s): median, p90, p99 and max latency, delivered fraction;
-   ratio driver/relay (target: median ≤ 1.2 ×).
-2. Rate steps (``--rates``, ``--step-s`` each): the highest rate with ≥ 99 % of the frames
-   answered.
+1. 100 Hz for ``--duration-s`` (10 s) per round: median, p90, p99 and max latency,
+   delivered fraction, per round and pooled; ratio driver/relay of the pooled medians
+   (target: ≤ 1.2 ×), and of each round's pair.
+2. Rate steps (``--rates``, ``--step-s`` each, first round only): the highest rate with
+   ≥ 99 % of the frames answered.
 The driver's own callback cost (mean/max over each diagnostics period, from /diagnostics:
 screening, estimate and both publishes) is reported too, for the 100 Hz
 run and over all runs (100 Hz and the rate steps).
@@ -18,7 +21,7 @@ run and over all runs (100 Hz and the rate steps).
 DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its
 own (``--domain-id``, default derived from the PID). Usage::
 
-    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rates 100,200,500,1000,2000]
+    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rounds 4] [--rates 100,200,500,1000,2000]
 """
 
 from __future__ import annotations
@@ -221,10 +224,20 @@ def measure(client: Client, module: str, log_dir: Path, duration_s: float, rates
     return base, steps, code
 
 
+NODES = (('relay', 'ipss_ros.nodes.relay'), ('ipss_driver', 'ipss_ros.nodes.ipss_driver'))
+
+
+def pooled(runs: Sequence[RunResult]) -> RunResult:
+    """The runs at one rate as one sample."""
+    return RunResult(rate_hz=runs[0].rate_hz, sent=sum(r.sent for r in runs), received=sum(r.received for r in runs),
+                     latency_ms=[x for r in runs for x in r.latency_ms])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--duration-s', type=float, default=10.0, help='length of the 100 Hz run [s]')
-    ap.add_argument('--rates', default='100,200,500,1000,2000', help='rate steps [Hz], comma separated')
+    ap.add_argument('--duration-s', type=float, default=10.0, help='length of the 100 Hz run of each round [s]')
+    ap.add_argument('--rounds', type=int, default=4, help='alternating relay/driver rounds (order swapped each round)')
+    ap.add_argument('--rates', default='100,200,500,1000,2000', help='rate steps [Hz], comma separated (first round)')
     ap.add_argument('--step-s', type=float, default=3.0, help='length of each rate step [s]')
     ap.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90, help='ROS_DOMAIN_ID (0-101)')
     ap.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
@@ -239,43 +252,53 @@ def main() -> int:
     client = Client()
     cb: list[tuple[float, float]] = []
     cb_100hz: list[tuple[float, float]] = []
-    results: dict[str, tuple[RunResult, list[RunResult], int]] = {}
+    base: dict[str, list[RunResult]] = {name: [] for name, _ in NODES}
+    steps: dict[str, list[RunResult]] = {}
+    codes: dict[str, list[int]] = {name: [] for name, _ in NODES}
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            for name, module in (('relay', 'ipss_ros.nodes.relay'), ('ipss_driver', 'ipss_ros.nodes.ipss_driver')):
-                n_cb = len(client.callback_us)
-                params = args.driver_param if name == 'ipss_driver' else []
-                results[name] = measure(client, module, Path(tmp), args.duration_s, rates, args.step_s, params)
-                if name == 'ipss_driver':
-                    cb = client.callback_us[n_cb:]
-                    cb_100hz = client.callback_us_100hz
+            for rnd in range(args.rounds):
+                for name, module in (NODES if rnd % 2 == 0 else NODES[::-1]):
+                    n_cb = len(client.callback_us)
+                    params = args.driver_param if name == 'ipss_driver' else []
+                    b, st, code = measure(client, module, Path(tmp), args.duration_s, rates if rnd == 0 else [], args.step_s, params)
+                    base[name].append(b)
+                    codes[name].append(code)
+                    if rnd == 0:
+                        steps[name] = st
+                    if name == 'ipss_driver':
+                        cb += client.callback_us[n_cb:]
+                        cb_100hz += client.callback_us_100hz
     finally:
         client.close()
 
-    print(f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; 100 Hz for {args.duration_s:g} s; '
-          f'rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
+    print(f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; {args.rounds} rounds of 100 Hz for {args.duration_s:g} s '
+          f'per node; rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
           + (f'; driver overrides {args.driver_param}' if args.driver_param else ''))
     print()
-    print(f'{"node":<12} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}')
-    for name, (base, steps, _) in results.items():
-        for r in [base, *steps]:
-            print(f'{name:<12} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
+    print(f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}')
+    for name, _ in NODES:
+        rows = [(f'round {i}', r) for i, r in enumerate(base[name])] + [('pooled', pooled(base[name]))]
+        rows += [('step', r) for r in steps[name]]
+        for label, r in rows:
+            print(f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
                   f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}')
-    relay, driver = results['relay'][0], results['ipss_driver'][0]
+    relay, driver = pooled(base['relay']), pooled(base['ipss_driver'])
     print()
-    print(f'ratio driver/relay at 100 Hz: median {driver.pct(50) / relay.pct(50):.2f} x (target <= 1.2), '
-          f'p99 {driver.pct(99) / relay.pct(99):.2f} x')
-    for name, (_, steps, _) in results.items():
-        ok = [r.rate_hz for r in steps if r.delivered >= 0.99]
+    per_round = ', '.join(f'{d.pct(50) / r.pct(50):.2f}' for r, d in zip(base['relay'], base['ipss_driver']))
+    print(f'ratio driver/relay at 100 Hz, pooled over {args.rounds} rounds: median {driver.pct(50) / relay.pct(50):.2f} x '
+          f'(target <= 1.2), p99 {driver.pct(99) / relay.pct(99):.2f} x; median ratio per round: {per_round}')
+    for name, st in steps.items():
+        ok = [r.rate_hz for r in st if r.delivered >= 0.99]
         print(f'highest rate with >= 99 % delivered, {name}: ' + (f'{max(ok):.0f} Hz' if ok else f'none of {rates}'))
-    for label, periods in (('100 Hz run', cb_100hz), ('all runs', cb)):
+    for label, periods in (('100 Hz runs', cb_100hz), ('all runs', cb)):
         if periods:
             means = sorted(m for m, _ in periods)
             print(f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
                   f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
                   f'max {max(x for _, x in periods):.0f} us')
-    print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, (_, _, c) in results.items()))
-    return 0 if all(c == 0 for _, _, c in results.values()) else 1
+    print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, c in codes.items()))
+    return 0 if all(c == 0 for cs in codes.values() for c in cs) else 1
 
 
 if __name__ == '__main__':

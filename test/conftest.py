@@ -58,6 +58,14 @@ def spin_until(executor: Any, cond: Callable[[], object], timeout: float) -> boo
     return bool(cond())
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # Compile the driver's ML kernel once (numba caches it beside its module): every
+    # ipss_driver process the tests start then loads it in ~0.2 s instead of compiling it.
+    import truth
+    from ipss_ros.core.sun_estimator import warm_up
+    warm_up(truth.estimator_config())
+
+
 @pytest.fixture(name='spin_until')
 def _spin_until_fixture() -> Callable[[Any, Callable[[], object], float], bool]:
     """:func:`spin_until` as a fixture, for test modules that prefer not to import conftest."""

@@ -52,6 +52,17 @@ from threadpoolctl import threadpool_limits
 
 from .cell_model import CellParams, i_max_a, incidence_from_current_rad
 from .errors import ConfigError
+from .sun_kernel import (
+    DEGENERATE_GEOMETRY,
+    ECLIPSE,
+    INCONSISTENT,
+    NO_USABLE_CELLS,
+    NOT_CONVERGED,
+    OK,
+    TOO_FEW_CELLS,
+    kernel_rows,
+    ml_one,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -59,7 +70,6 @@ BoolArray = NDArray[np.bool_]
 METHODS = ("ml", "eq8", "eq10")
 WEIGHTINGS = ("binary", "sin2")
 
-OK, ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY, NOT_CONVERGED, NO_USABLE_CELLS, INCONSISTENT = range(7)
 #: Reason names by code; ``reason == OK`` means a valid estimate.
 REASONS = ("ok", "eclipse", "too_few_cells", "degenerate_geometry", "not_converged", "no_usable_cells", "inconsistent")
 #: False-alarm probability of the ML residual (chi-square) test on a clean frame.
@@ -108,11 +118,13 @@ class EstimatorConfig:
     iterations: int = 3
     convergence_sigma: float = 0.1
     _products: FloatArray = field(init=False, repr=False)
-    _lists: tuple[list[list[float]], list[float], list[float], list[float], list[float]] = field(init=False, repr=False)
     _cell_rows: tuple[tuple[Any, ...], ...] = field(init=False, repr=False)
+    _kernel_rows: FloatArray = field(init=False, repr=False)
+    _all_usable: BoolArray = field(init=False, repr=False)
     _noise2: float = field(init=False, repr=False)
     _noise_eff2: float = field(init=False, repr=False)
     _chi2_limit: tuple[float, ...] = field(init=False, repr=False)
+    _chi2_array: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.cells.n_cells
@@ -151,18 +163,18 @@ class EstimatorConfig:
         prod.setflags(write=False)
         object.__setattr__(self, "_products", prod)
         c = self.cells
-        # plain-Python copies for the scalar per-sample path
-        lists = (c.normals_b.tolist(), c.sense_resistance_ohm.tolist(), c.i_max_t0_a.tolist(), c.temp_coeff_a_per_c.tolist(), c.kelly_a_a_per_rad.tolist())
-        object.__setattr__(self, "_lists", lists)
-        # one row per cell for the scalar path: nx, ny, nz, R_p, I_max(T0), K, Kelly a, enabled,
-        # and n nᵀ packed as in _products (the same IEEE products)
-        rows = tuple((*nrm, rp, i0, kt, ka, en, tuple(pr))
-                     for nrm, rp, i0, kt, ka, en, pr in zip(*lists, enabled.tolist(), prod.tolist()))
-        object.__setattr__(self, "_cell_rows", rows)
+        # the per-sample paths: one row per cell (nx, ny, nz, R_p, I_max(T0), K, Kelly a, enabled,
+        # n nᵀ packed as in _products, the same IEEE products) for the compiled ML kernel, and
+        # as Python tuples for the screening of the eq. 8/10 path
+        krows = kernel_rows(c.normals_b, c.sense_resistance_ohm, c.i_max_t0_a, c.temp_coeff_a_per_c, c.kelly_a_a_per_rad, enabled, prod)
+        object.__setattr__(self, "_kernel_rows", krows)
+        object.__setattr__(self, "_cell_rows", tuple(tuple(r) for r in krows.tolist()))
+        object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))  # writable: see kernel_rows
         object.__setattr__(self, "_noise2", float(self.current_noise_a.mean()) ** 2)
         object.__setattr__(self, "_noise_eff2", self._noise2 + self.model_error_a**2)
         limits = (math.inf,) + tuple(float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1))
         object.__setattr__(self, "_chi2_limit", limits)
+        object.__setattr__(self, "_chi2_array", np.array(limits))  # writable: see kernel_rows
 
     @property
     def current_noise_a(self) -> FloatArray:
@@ -577,8 +589,8 @@ def estimate_values(
     """Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
 
     The per-sample path of the driver node (paper eqs. 6 and 10). For ``ml`` it is a
-    scalar (plain Python) transcription of the batch algorithm — on 16 values numpy's
-    per-call overhead is far larger than the arithmetic — with the same steps, so it
+    compiled scalar transcription of the batch algorithm (:mod:`.sun_kernel`; on 16 values
+    numpy's per-call overhead is far larger than the arithmetic) with the same steps, so it
     agrees with :func:`estimate_batch` to rounding (≤ 1e-12); the other methods run the
     batch code on one row. :func:`estimate` is the same on arrays, with a :class:`SunEstimate`.
 
@@ -614,222 +626,20 @@ _INVALID_ESTIMATE = tuple(
     for code in range(len(REASONS)))
 
 
+def warm_up(cfg: EstimatorConfig) -> None:
+    """Run the per-sample path once on a dark frame, so that the compiled kernel is loaded
+    (or, the first time on a machine, compiled: a few seconds) before real frames arrive."""
+    n = cfg.cells.n_cells
+    estimate_values(cfg, voltage_v=[0.0] * n, temp_c=[cfg.cells.t0_c] * n)
+
+
 def _ml_one(cfg: EstimatorConfig, v: Sequence[float], t: Sequence[float], usable: Sequence[bool] | None) -> SunValues:
-    """:func:`_estimate_block` + :func:`_ml` for one sample, in scalar arithmetic (same steps)."""
-    t0 = cfg.cells.t0_c
-    min_current = cfg.min_current_a
-    isfinite = math.isfinite
-    # one pass over the cells: usable readings, lit cells (nx, ny, nz, I_max(T) [A], Kelly a
-    # [A/rad], current [A]) with their n nᵀ, and Σ n nᵀ of the lit cells
-    lit: list[tuple[float, ...]] = []
-    prods: list[tuple[float, ...]] = []
-    n_ok = 0
-    m0 = m1 = m2 = m3 = m4 = m5 = 0.0
-    for vi, ti, ui, row in zip(v, t, repeat(True) if usable is None else usable, cfg._cell_rows):
-        if not (ui and row[7] and isfinite(vi) and isfinite(ti)):
-            continue
-        n_ok += 1
-        current = vi / row[3]
-        if current >= min_current and current > 0.0:
-            lit.append((row[0], row[1], row[2], row[4] - row[5] * (ti - t0), row[6], current))
-            p = row[8]
-            prods.append(p)
-            m0 += p[0]
-            m1 += p[1]
-            m2 += p[2]
-            m3 += p[3]
-            m4 += p[4]
-            m5 += p[5]
-
-    if n_ok == 0:
-        return _INVALID_VALUES[NO_USABLE_CELLS]
-    if not lit:
-        return _INVALID_VALUES[ECLIPSE]
-    n_par = 3 if cfg.estimate_irradiance else 2
-    lo, hi = cfg.irradiance_scale_range
-    for excluded in range(cfg.max_excluded_cells + 1):
-        if len(lit) < 3:
-            return _INVALID_VALUES[TOO_FEW_CELLS]
-        if excluded:  # Σ n nᵀ again over the remaining cells, in the same order
-            m0 = m1 = m2 = m3 = m4 = m5 = 0.0
-            for p in prods:
-                m0 += p[0]
-                m1 += p[1]
-                m2 += p[2]
-                m3 += p[3]
-                m4 += p[4]
-                m5 += p[5]
-        m = [m0, m1, m2, m3, m4, m5]
-        if _eigen_ratio1(m) < cfg.min_conditioning:
-            return _INVALID_VALUES[DEGENERATE_GEOMETRY]
-        s, log_k, res, h, step = _ml_fit_one(cfg, m, lit)
-        rr = 0.0
-        for r in res:
-            rr += r * r
-        dof = len(lit) - n_par
-        k = math.exp(log_k)
-        bad = dof > 0 and (rr > cfg._chi2_limit[dof] * cfg._noise_eff2 or not lo <= k <= hi)
-        if not bad or excluded == cfg.max_excluded_cells:
-            break
-        worst = max(range(len(lit)), key=lambda j: abs(res[j]))  # first of equal maxima, as numpy's argmax
-        del lit[worst], prods[worst]
-    residual = math.sqrt(rr / len(lit))
-    a_, b_, c_, d_, e_, f_ = h
-    det = a_ * (d_ * f_ - e_ * e_) + b_ * (c_ * e_ - b_ * f_) + c_ * (b_ * e_ - c_ * d_)
-    var = ((d_ * f_ - e_ * e_) + (a_ * f_ - c_ * c_)) / det * cfg._noise2 if det != 0.0 else math.nan
-    sigma = math.sqrt(max(var, 0.0)) if math.isfinite(var) else math.nan
-    sigma_post = sigma * math.sqrt(max(1.0, rr / (max(dof, 1) * cfg._noise2))) if math.isfinite(sigma) else math.nan
-    if not step <= cfg.convergence_sigma * sigma_post:
-        return _INVALID_VALUES[NOT_CONVERGED]
-    if bad:
-        return _INVALID_VALUES[INCONSISTENT]
-    sx, sy, sz = s
-    if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)):
-        return _INVALID_VALUES[NOT_CONVERGED]
-    return SunValues(OK, (sx, sy, sz), len(lit), residual, sigma, sigma_post, k)
-
-
-def _ml_fit_one(cfg: EstimatorConfig, m: list[float], lit: list[tuple[float, ...]]) -> tuple[list[float], float, list[float], list[float], float]:
-    """Scalar :func:`_ml` on the ``lit`` cells of :func:`_ml_one`: (s, log k, residuals [A], packed H, last step).
-
-    Same floating-point operations in the same order as the batch code's per-row arithmetic,
-    written for CPython: local accumulators, one pass over the cells per iteration, products
-    shared between the entries of H (``s² nx ny`` is ``(s² nx) ny`` either way).
-    """
-    th = cfg.cells.kelly_threshold_rad
-    cos_th = math.cos(th)
-    acos, sqrt, exp = math.acos, math.sqrt, math.exp
-    b0 = b1 = b2 = 0.0
-    for nx, ny, nz, im, _, cj in lit:
-        x = cj / im
-        x = 0.0 if 0.0 > x else x  # min(max(x, 0), 1) with the same NaN behaviour
-        x = 1.0 if 1.0 < x else x
-        b0 += x * nx
-        b1 += x * ny
-        b2 += x * nz
-    s0, _ = _sym_solve1(m, [b0, b1, b2])
-    norm0 = sqrt(s0[0] ** 2 + s0[1] ** 2 + s0[2] ** 2)
-    s = [c / norm0 for c in s0] if norm0 > 0.0 else [1.0, 0.0, 0.0]
-    log_k = 0.0
-    step = math.inf
-    est_k = cfg.estimate_irradiance
-    iterations = cfg.iterations
-    res: list[float] = []
-    h: list[float] = []
-    for it in range(iterations + 1):
-        k = exp(log_k)
-        sx, sy, sz = s
-        h0 = h1 = h2 = h4 = h5 = h6 = 0.0
-        g0 = g1 = g2 = 0.0
-        c0 = c1 = c2 = 0.0
-        h33 = g_k = 0.0
-        res = []
-        for nx, ny, nz, im, ka, cj in lit:
-            c = sx * nx + sy * ny + sz * nz
-            c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-            if c < cos_th:  # Kelly branch (eq. 4)
-                base = im * c - ka * (acos(c) - th)
-                if not base > 0.0:
-                    # model and slope are 0: r = current, and every product below is ±0, which
-                    # leaves the (never −0) accumulators unchanged
-                    res.append(cj)
-                    continue
-                q = 1.0 - c * c
-                slope = (im + ka / sqrt(1e-18 if 1e-18 > q else q)) * k
-            else:
-                base = im * c
-                if not base > 0.0:
-                    res.append(cj)
-                    continue
-                slope = im * k
-            model = base * k
-            r = cj - model
-            res.append(r)
-            s2 = slope * slope
-            p = s2 * nx
-            h0 += p * nx
-            h1 += p * ny
-            h2 += p * nz
-            p = s2 * ny
-            h4 += p * ny
-            h5 += p * nz
-            h6 += s2 * nz * nz
-            p = slope * r
-            g0 += p * nx
-            g1 += p * ny
-            g2 += p * nz
-            p = slope * model
-            c0 += p * nx
-            c1 += p * ny
-            c2 += p * nz
-            h33 += model * model
-            g_k += model * r
-        (e1x, e1y, e1z), (e2x, e2y, e2z) = _tangent_basis1(s)
-        # H3 e1, H3 e2 (packed symmetric H3 = h0 h1 h2 / h4 h5 / h6) and the tangent-plane H
-        a0, a1, a2 = h0 * e1x + h1 * e1y + h2 * e1z, h1 * e1x + h4 * e1y + h5 * e1z, h2 * e1x + h5 * e1y + h6 * e1z
-        d0, d1, d2 = h0 * e2x + h1 * e2y + h2 * e2z, h1 * e2x + h4 * e2y + h5 * e2z, h2 * e2x + h5 * e2y + h6 * e2z
-        if est_k:
-            h13 = c0 * e1x + c1 * e1y + c2 * e1z
-            h23 = c0 * e2x + c1 * e2y + c2 * e2z
-        else:
-            h13 = h23 = g_k = 0.0
-            h33 = 1.0
-        h = [a0 * e1x + a1 * e1y + a2 * e1z, a0 * e2x + a1 * e2y + a2 * e2z, h13, d0 * e2x + d1 * e2y + d2 * e2z, h23, h33]
-        if it == iterations:
-            break
-        delta, _ = _sym_solve1(h, [g0 * e1x + g1 * e1y + g2 * e1z, g0 * e2x + g1 * e2y + g2 * e2z, g_k])
-        dn = sqrt(delta[0] ** 2 + delta[1] ** 2)
-        limit = min(1.0, 0.3 / max(dn, 1e-300))
-        dt1, dt2 = delta[0] * limit, delta[1] * limit
-        step = dn * limit
-        s = [sx + dt1 * e1x + dt2 * e2x, sy + dt1 * e1y + dt2 * e2y, sz + dt1 * e1z + dt2 * e2z]
-        ns = sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
-        s = [s[0] / ns, s[1] / ns, s[2] / ns]
-        log_k += min(max(delta[2], -0.5), 0.5)
-    return s, log_k, res, h, step
-
-
-def _eigen_ratio1(m: list[float]) -> float:
-    """Scalar :func:`_eigen_ratio`."""
-    a, b, c, d, e, f = m
-    q = (a + d + f) / 3.0
-    p1 = b * b + c * c + e * e
-    p = math.sqrt(((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1) / 6.0)
-    if p == 0.0:
-        return 1.0 if q > 0.0 else 0.0
-    ba, bd, bf, bb, bc, be = (a - q) / p, (d - q) / p, (f - q) / p, b / p, c / p, e / p
-    det_b = ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc)
-    phi = math.acos(min(max(det_b / 2.0, -1.0), 1.0)) / 3.0
-    lam_max = q + 2.0 * p * math.cos(phi)
-    lam_min = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    ratio = max(lam_min, 0.0) / lam_max
-    return ratio if math.isfinite(ratio) else 0.0
-
-
-def _sym_solve1(m: list[float], b: list[float]) -> tuple[list[float], float]:
-    """Scalar :func:`_sym_solve`."""
-    a, bb, c, d, e, f = m
-    c00 = d * f - e * e
-    c01 = c * e - bb * f
-    c02 = bb * e - c * d
-    c11 = a * f - c * c
-    c12 = bb * c - a * e
-    c22 = a * d - bb * bb
-    det = a * c00 + bb * c01 + c * c02
-    safe = det if det != 0.0 else 1.0
-    return [(c00 * b[0] + c01 * b[1] + c02 * b[2]) / safe, (c01 * b[0] + c11 * b[1] + c12 * b[2]) / safe, (c02 * b[0] + c12 * b[1] + c22 * b[2]) / safe], det
-
-
-def _tangent_basis1(s: list[float]) -> tuple[list[float], list[float]]:
-    """Scalar :func:`_tangent_basis` (same helper axis: the first of the smallest |components|)."""
-    sx, sy, sz = s
-    ax, ay, az = abs(sx), abs(sy), abs(sz)
-    if ax <= ay and ax <= az:
-        e1x, e1y, e1z = 0.0, sz, -sy  # s × x̂
-    elif ay <= az:
-        e1x, e1y, e1z = -sz, 0.0, sx  # s × ŷ
-    else:
-        e1x, e1y, e1z = sy, -sx, 0.0  # s × ẑ
-    ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
-    e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
-    return [e1x, e1y, e1z], [sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x]
+    """:func:`_estimate_block` + :func:`_ml` for one sample, through the compiled kernel (:mod:`.sun_kernel`)."""
+    code, sx, sy, sz, n_used, residual, sigma, sigma_post, k = ml_one(
+        np.array(v, dtype=float), np.array(t, dtype=float), cfg._all_usable if usable is None else np.array(usable, dtype=bool),
+        cfg._kernel_rows, cfg.cells.t0_c, cfg.min_current_a, cfg.cells.kelly_threshold_rad, cfg.estimate_irradiance,
+        cfg.iterations, cfg.max_excluded_cells, cfg.min_conditioning, *cfg.irradiance_scale_range, cfg._chi2_array,
+        cfg._noise_eff2, cfg._noise2, cfg.convergence_sigma)
+    if code != OK:
+        return _INVALID_VALUES[code]
+    return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)

@@ -70,7 +70,7 @@ from ipss_ros.core.adc_frame import (
 )
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.layout import check_layout_covers, coverage
-from ipss_ros.core.sun_estimator import OK, REASONS, EstimatorConfig, estimate_values
+from ipss_ros.core.sun_estimator import OK, REASONS, EstimatorConfig, estimate_values, warm_up
 from ipss_ros.nodes.cell_config import CELL_PARAMETERS, N_CELLS, cells_from_values
 from ipss_ros.nodes.common import (
     NS_PER_S,
@@ -277,6 +277,8 @@ class IpssDriver(Node):
         self._quality_msg = Vector3Stamped()
         self._quality_msg.header.frame_id = cfg.frame_id
 
+        # load (or, first on a machine, compile) the ML kernel before the first frame arrives
+        warm_up(cfg.estimator)
         self._sun_pub = self.create_publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self.create_publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
