@@ -593,13 +593,14 @@ def test_eq8_vs_eq10_in_the_kelly_region(ideal: truth.Truth) -> None:
 
 
 def _mixed_batch() -> tuple[np.ndarray, np.ndarray]:
-    """Noisy samples with eclipse, too-few-cell and non-finite rows mixed in."""
+    """Noisy samples with eclipse, too-few-cell, non-finite and corrupt-channel rows mixed in."""
     tr = truth.make_truth(CELLS, n=300, seed=61, noise_v=SIGMA_V)
     v, t = tr.voltage_v.copy(), tr.temp_c.copy()
     v[::17] = 0.0005 * np.random.default_rng(62).normal(size=v[::17].shape)  # eclipse
     v[5::23, :] = np.where(np.arange(N_CELLS) < 2, 0.2, 0.0)                 # two cells lit
     v[7::29, 3] = np.nan
     t[11::31] = np.nan
+    v[13::19, 9] = 0.45  # a channel above anything a cell produces: ML's residual test excludes it
     return v, t
 
 
