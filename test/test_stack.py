@@ -41,7 +41,7 @@ from conftest import REPO_ROOT, node_env
 from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
 from ipss_ros.core.simulation import default_scenarios_path, load_scenarios
 from ipss_ros.nodes.common import stamp_to_ns
-from ipss_ros.tools.stack import Stack
+from ipss_ros.tools.stack import NodeHandle, Stack
 
 NS = 1_000_000_000
 SCENARIO = 'equinox_ltdn18'
@@ -208,3 +208,30 @@ def test_demo_short_run(tmp_path: Path) -> None:
     assert 'attitude' in (out / 'summary.md').read_text(encoding='utf-8')
     assert not any('Traceback' in text for text in logs.values()), logs
     assert os.environ.get('ROS_DOMAIN_ID')  # the demo's nodes stayed in this test's domain
+
+
+def test_stop_aborts_a_node_that_ignores_sigint_with_its_traceback_in_the_log(tmp_path: Path) -> None:
+    # A stand-in for a hung node: ignores SIGINT, sleeps in a named function. Stack.stop must
+    # not wait for ever: SIGABRT after the timeout, and faulthandler's traceback (the function
+    # where it hangs) in the log.
+    stack = Stack(tmp_path / 'logs')
+    stack.log_dir.mkdir(parents=True)
+    log = stack.log_dir / 'stuck.log'
+    code = ('import signal, sys, time\n'
+            'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+            'def stuck_in_shutdown():\n'
+            '    print("ready", flush=True)\n'
+            '    time.sleep(60)\n'
+            'stuck_in_shutdown()\n')
+    with open(log, 'wb') as f:
+        proc = subprocess.Popen([sys.executable, '-c', code], env=stack.env, stdout=f, stderr=subprocess.STDOUT)
+    stack.nodes.append(NodeHandle('stuck', proc, log))
+    deadline = time.monotonic() + 30.0
+    while 'ready' not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    codes = stack.stop(timeout_s=1.0)
+    assert codes == {'stuck': -6}  # SIGABRT
+    assert time.monotonic() - t0 < 10.0
+    text = log.read_text()
+    assert 'Fatal Python error: Aborted' in text and 'stuck_in_shutdown' in text, text

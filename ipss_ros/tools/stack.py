@@ -3,7 +3,9 @@
 There is no ``launch`` package on these machines, so the demo, the integration tests and
 the benchmarks start nodes through :class:`Stack`: each node is ``python -m
 ipss_ros.nodes.<name> --ros-args --params-file <qsat.yaml> ...`` with its output in a log
-file, and :meth:`Stack.stop` sends SIGINT (then SIGKILL after a timeout) to every node.
+file, and :meth:`Stack.stop` sends SIGINT to every node. A node still running after the
+timeout gets SIGABRT: the nodes run with ``PYTHONFAULTHANDLER=1``, so the Python traceback of
+each of its threads (where it hangs) lands in its log; SIGKILL follows if even that does not end it.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def local_dds_env(base: dict[str, str] | None = None) -> dict[str, str]:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
     env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONFAULTHANDLER"] = "1"  # fatal signals (SIGABRT from Stack.stop) print the Python tracebacks
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
     return env
@@ -76,7 +79,8 @@ class Stack:
         return [n for n in self.nodes if n.proc.poll() not in (None, 0)]
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGINT every running node, wait, SIGKILL stragglers; returns exit codes by node."""
+        """SIGINT every running node, wait; SIGABRT (traceback to the log), then SIGKILL, for
+        stragglers; returns exit codes by node."""
         for n in self.nodes:
             if n.proc.poll() is None:
                 n.proc.send_signal(signal.SIGINT)
@@ -85,8 +89,12 @@ class Stack:
             try:
                 codes[n.name] = n.proc.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
-                n.proc.kill()
-                codes[n.name] = n.proc.wait()
+                n.proc.send_signal(signal.SIGABRT)
+                try:
+                    codes[n.name] = n.proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    n.proc.kill()
+                    codes[n.name] = n.proc.wait()
         return codes
 
     def __enter__(self) -> "Stack":
