@@ -42,8 +42,7 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from itertools import repeat
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,13 +117,11 @@ class EstimatorConfig:
     iterations: int = 3
     convergence_sigma: float = 0.1
     _products: FloatArray = field(init=False, repr=False)
-    _cell_rows: tuple[tuple[Any, ...], ...] = field(init=False, repr=False)
     _kernel_rows: FloatArray = field(init=False, repr=False)
     _all_usable: BoolArray = field(init=False, repr=False)
     _noise2: float = field(init=False, repr=False)
     _noise_eff2: float = field(init=False, repr=False)
-    _chi2_limit: tuple[float, ...] = field(init=False, repr=False)
-    _chi2_array: FloatArray = field(init=False, repr=False)
+    _chi2_limit: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.cells.n_cells
@@ -163,18 +160,16 @@ class EstimatorConfig:
         prod.setflags(write=False)
         object.__setattr__(self, "_products", prod)
         c = self.cells
-        # the per-sample paths: one row per cell (nx, ny, nz, R_p, I_max(T0), K, Kelly a, enabled,
-        # n nᵀ packed as in _products, the same IEEE products) for the compiled ML kernel, and
-        # as Python tuples for the screening of the eq. 8/10 path
+        # the compiled per-sample ML kernel's cell table: nx, ny, nz, R_p, I_max(T0), K, Kelly a,
+        # enabled, n nᵀ packed as in _products (the same IEEE products)
         krows = kernel_rows(c.normals_b, c.sense_resistance_ohm, c.i_max_t0_a, c.temp_coeff_a_per_c, c.kelly_a_a_per_rad, enabled, prod)
         object.__setattr__(self, "_kernel_rows", krows)
-        object.__setattr__(self, "_cell_rows", tuple(tuple(r) for r in krows.tolist()))
         object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))  # writable: see kernel_rows
         object.__setattr__(self, "_noise2", float(self.current_noise_a.mean()) ** 2)
         object.__setattr__(self, "_noise_eff2", self._noise2 + self.model_error_a**2)
-        limits = (math.inf,) + tuple(float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1))
+        # by degrees of freedom (none: no test); writable: see kernel_rows
+        limits = np.array([math.inf] + [float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1)])
         object.__setattr__(self, "_chi2_limit", limits)
-        object.__setattr__(self, "_chi2_array", np.array(limits))  # writable: see kernel_rows
 
     @property
     def current_noise_a(self) -> FloatArray:
@@ -409,7 +404,7 @@ def _estimate_block(cfg: EstimatorConfig, v: FloatArray, t: FloatArray, ok: Bool
     sigma_i = cfg.current_noise_a
     if cfg.method == "ml":
         s, scale, residual, sigma, step, r = _ml(cfg, current, imax, used, x)
-        limit = np.asarray(cfg._chi2_limit)
+        limit = cfg._chi2_limit
         n_par = 3 if cfg.estimate_irradiance else 2
         for _ in range(cfg.max_excluded_cells):
             dof = np.maximum(n_used - n_par, 0)
@@ -606,10 +601,7 @@ def estimate_values(
         raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}) and usable must all hold {n} values")
     if cfg.method == "ml":
         return _ml_one(cfg, voltage_v, temp_c, usable)
-    isfinite = math.isfinite
-    ok = [bool(u) and row[7] and isfinite(a) and isfinite(b)
-          for a, b, u, row in zip(voltage_v, temp_c, repeat(True) if usable is None else usable, cfg._cell_rows)]
-    b = _estimate_block(cfg, np.array([voltage_v], dtype=float), np.array([temp_c], dtype=float), np.array([ok], dtype=bool))
+    b = estimate_batch(cfg, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable])
     code = int(b.reason[0])
     if not b.valid[0]:
         return _INVALID_VALUES[code]
@@ -638,7 +630,7 @@ def _ml_one(cfg: EstimatorConfig, v: Sequence[float], t: Sequence[float], usable
     code, sx, sy, sz, n_used, residual, sigma, sigma_post, k = ml_one(
         np.array(v, dtype=float), np.array(t, dtype=float), cfg._all_usable if usable is None else np.array(usable, dtype=bool),
         cfg._kernel_rows, cfg.cells.t0_c, cfg.min_current_a, cfg.cells.kelly_threshold_rad, cfg.estimate_irradiance,
-        cfg.iterations, cfg.max_excluded_cells, cfg.min_conditioning, *cfg.irradiance_scale_range, cfg._chi2_array,
+        cfg.iterations, cfg.max_excluded_cells, cfg.min_conditioning, *cfg.irradiance_scale_range, cfg._chi2_limit,
         cfg._noise_eff2, cfg._noise2, cfg.convergence_sigma)
     if code != OK:
         return _INVALID_VALUES[code]
