@@ -21,7 +21,7 @@ With ``--attitude`` the input is instead a simulated telemetry bag
 (:func:`ipss_ros.tools.make_sample_bags.make_pass_bag`: scenario ``equinox_ltdn18``, the
 ``truth_sim`` configuration with the built-in zonal albedo; ``ipss/raw``, ``magnetometer``,
 ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
-``attitude=True`` (the MEKF pipeline over every epoch as well).
+``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude_batch`, compiled MEKF steps).
 
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.

@@ -301,3 +301,33 @@ def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
         stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))  # int32 seconds of Time
         assert bag_process.encode_vector3_stamped(stamp, frame_id, v) == reg.serialize(
             make.vector3_stamped(stamp, frame_id, v), 'geometry_msgs/msg/Vector3Stamped')
+
+
+def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
+    """The attitude step reads fixes / fields / commands and writes Odometry with struct/numpy: as rosbags."""
+    with BagReader(SAMPLE) as r:
+        reg = r.registry
+        for topic, count, strings in (('/gnss/odom', 85, 1), ('/magnetometer', 3, 0), ('/magnetorquer/dipole', 3, 0)):
+            for m in list(r.messages([topic]))[:20]:
+                msg = r.deserialize(m)
+                stamp, values = bag_process.decode_stamped_doubles(m.data, count, strings_after_header=strings)
+                assert stamp == _stamp(msg)
+                if topic == '/gnss/odom':
+                    expected = bag_process._odometry_doubles(msg)
+                elif topic == '/magnetometer':
+                    f = msg.magnetic_field
+                    expected = [f.x, f.y, f.z]
+                else:
+                    expected = [msg.vector.x, msg.vector.y, msg.vector.z]
+                np.testing.assert_array_equal(values, expected)
+    assert bag_process.decode_stamped_doubles(b'\x00\x00\x00\x00' + bytes(40), 3) is None  # big-endian
+    assert bag_process.decode_stamped_doubles(bag_process._CDR_LE + bytes(20), 85) is None  # truncated
+    make = bag_process.MessageFactory(reg)
+    rng = np.random.default_rng(8)
+    for frame_id, child in (('', 'b'), ('eci', 'qsat_body'), ('abcdefg', ''), ('orbit_frame', 'xy')):  # every padding
+        stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))
+        pose, twist = rng.normal(size=43), rng.normal(size=42)
+        msg = make.odometry(stamp, frame_id, child, position=pose[:3], q_xyzw=pose[3:7], pose_cov=pose[7:], linear=twist[:3],
+                            angular=twist[3:6], twist_cov=twist[6:])
+        assert bag_process.encode_odometry(stamp, frame_id, child, pose.tolist(), twist.tolist()) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
+

@@ -13,7 +13,10 @@ Synchronisation policy
     than the filter time is dropped as ``stale_measurement``. The orbit at a stamp comes
     from :class:`~ipss_ros.core.references.OrbitBuffer` (interpolated between GNSS fixes,
     J2-extrapolated for a short while); the reference vectors are the DE421 sun and
-    IGRF at that position (:class:`~ipss_ros.core.references.ReferenceCache`).
+    IGRF at that position (:class:`~ipss_ros.core.references.ReferenceCache`). A stamp
+    without an orbit is dropped (``missing_orbit``); the prediction across a GNSS gap runs
+    without the gravity-gradient torque where the orbit is unknown, so the filter resumes at
+    the first stamp after the gap instead of waiting for its outage re-initialisation.
 
 Magnetorquer commands
     The ADCS knows what it commands: :meth:`submit_dipole` gives the magnetorquer dipole
@@ -57,7 +60,7 @@ from .attitude import AttitudeSolution, mag_sigma_rad, quest
 from .errors import ConfigError, InputError
 from .frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_to_dcm
 from .mekf import FilterDiverged, Mekf, MekfConfig
-from .references import OrbitBuffer, ReferenceCache
+from .references import OrbitBuffer, OrbitFix, ReferenceCache
 
 FloatArray = NDArray[np.float64]
 ESTIMATORS = ("mekf", "quest")
@@ -227,6 +230,19 @@ class AttitudePipeline:
             return None
         return m[1]
 
+    def _orbit_or_none(self, t_ns: int) -> tuple[FloatArray, FloatArray] | None:
+        try:
+            return self.orbit.state_at(t_ns)
+        except InputError:
+            return None
+
+    def _position_or_none(self, t_ns: int) -> FloatArray | None:
+        """The position for the gravity-gradient torque; None inside a GNSS gap (that substep is
+        propagated without it: ~1e-7 N·m, against the filter's torque noise) so that a gap
+        does not stop the filter until its outage re-initialisation."""
+        state = self._orbit_or_none(t_ns)
+        return None if state is None else state[0]
+
     def _predict(self, stamp: int) -> None:
         """Propagate the filter to ``stamp``, in pieces split at the command stamps."""
         t0 = self.filter.t_ns
@@ -237,13 +253,30 @@ class AttitudePipeline:
             dipole = self._command_at(start)
             field_i = None
             if dipole is not None or self.cfg.mekf.estimate_residual_dipole:
-                r, v = self.orbit.state_at(end)
+                # at a command stamp inside a GNSS gap: the field where the orbit is next known
+                r, v = self._orbit_or_none(end) or self.orbit.state_at(stamp)
                 _, field_i = self.references.vectors_i(end, r, v)
             # an unknown command is part of the disturbance torque: its larger random walk
             noise = None if dipole is not None else self.cfg.uncommanded_disturbance_noise_nm_rt_s
-            self.filter.predict(end, r_i_m=lambda t: self.orbit.state_at(t)[0], dipole_b_am2=dipole, mag_i_t=field_i,
+            self.filter.predict(end, r_i_m=self._position_or_none, dipole_b_am2=dipole, mag_i_t=field_i,
                                 disturbance_noise_nm_rt_s=noise)
             start = end
+
+    def resume(self, *, filter_: Mekf, fixes: list[OrbitFix], commands: list[tuple[int, FloatArray]],
+               last: dict[str, tuple[int, FloatArray, FloatArray, float]]) -> None:
+        """Continue from a state advanced elsewhere (the offline batch, :mod:`.attitude_batch`):
+        the filter, the orbit fixes received so far, the commands in force from the filter time on
+        and the latest measurement of each kind ``(stamp, b, ref, σ)``; the queue is emptied."""
+        self.filter = filter_
+        self.orbit.replace(fixes)
+        self._commands = list(commands)
+        self._last = dict(last)
+        self._pending.clear()
+
+    @property
+    def last_measurements(self) -> dict[str, tuple[int, FloatArray, FloatArray, float]]:
+        """The latest processed measurement of each kind: ``(stamp, b, ref, σ)`` (QUEST's pair)."""
+        return dict(self._last)
 
     def pending_stamps(self) -> list[int]:
         """Stamps waiting in the queue, oldest first."""

@@ -138,7 +138,7 @@ FloatArray = NDArray[np.float64]
 
 #: Satellite position [m] in the inertial frame: one vector held over a prediction, or a
 #: callable ``r_i_m(t_ns) -> (3,)`` evaluated at the middle of each RK4 substep.
-PositionInput = Union[ArrayLike, Callable[[int], ArrayLike]]
+PositionInput = Union[ArrayLike, Callable[[int], Union[ArrayLike, None]]]
 
 #: 99.9 % quantile of χ²(2), ``−2 ln(1 − 0.999)`` (closed form for 2 DOF): the default gate
 #: of the normalised innovation of a vector update.
@@ -696,6 +696,25 @@ class Mekf:
         self._require_init()
         return self._p[:3, :3].copy(), self._p[3:6, 3:6].copy()
 
+    def to_arrays(self) -> tuple[FloatArray, FloatArray]:
+        """The state as the compiled steps of :mod:`ipss_ros.core.mekf_kernel` hold it: ``x`` (16:
+        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and a copy of ``P``."""
+        self._require_init()
+        return np.concatenate([self._q, self._w, self._tau, self._m, self._beta]), self._p.copy()
+
+    def load_arrays(self, x: FloatArray, p: FloatArray, *, t_ns: int, last_update_ns: int | None, consecutive_rejections: int,
+                    predictions: int) -> None:
+        """Take over a state advanced by :mod:`ipss_ros.core.mekf_kernel` (the inverse of :meth:`to_arrays`).
+
+        The kernel commits only finite, unit, positive-definite states, so nothing is re-checked here.
+        """
+        self._t_ns = int(t_ns)
+        self._q, self._w, self._tau, self._m, self._beta = (np.array(x[a:b], dtype=float) for a, b in ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16)))
+        self._p = np.array(p, dtype=float)
+        self._last_update_ns = last_update_ns
+        self._consecutive_rejections = int(consecutive_rejections)
+        self._predictions = int(predictions)
+
     def _require_init(self) -> int:
         if self._t_ns is None:
             raise InputError("not_initialised", "call Mekf.initialise first")
@@ -810,7 +829,9 @@ class Mekf:
         :param t_ns: target stamp [ns], not before the filter time (equal: no change).
         :param r_i_m: satellite position in the inertial frame [m] for the gravity-gradient
             torque: a vector held over the interval, or a callable ``r_i_m(t_ns)`` evaluated
-            at the middle of each substep. ``None``: no gravity-gradient torque.
+            at the middle of each substep; it may return ``None`` where the position is not
+            known (that substep then has no gravity-gradient torque). ``None``: no
+            gravity-gradient torque.
         :param control_torque_b_nm: known control torque [N·m], constant in body axes over the interval.
         :param dipole_b_am2: commanded magnetorquer dipole [A·m²] held in body axes over the
             interval (zero-order hold of the 1 Hz command, Table 3); needs ``mag_i_t``. The
@@ -865,14 +886,17 @@ class Mekf:
         self._predictions += 1
         return self.state
 
-    def _position_fn(self, r_i_m: PositionInput | None) -> Callable[[int], FloatArray] | None:
+    def _position_fn(self, r_i_m: PositionInput | None) -> Callable[[int], FloatArray | None] | None:
         if r_i_m is None:
             return None
         if callable(r_i_m):
             fn = r_i_m
 
-            def checked(t: int) -> FloatArray:
-                r = np.asarray(fn(t), dtype=float)
+            def checked(t: int) -> FloatArray | None:
+                value = fn(t)
+                if value is None:  # position unknown there: no gravity-gradient torque in that substep
+                    return None
+                r = np.asarray(value, dtype=float)
                 if r.shape != (3,) or not np.all(np.isfinite(r)) or not float(r @ r) > 0.0:
                     raise InputError("invalid_orbit", f"r_i_m({t}) must be a finite non-zero 3-vector, got {r.tolist()}")
                 return r

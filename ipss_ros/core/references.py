@@ -113,6 +113,11 @@ class OrbitBuffer:
             raise InputError("out_of_order_orbit", f"GNSS stamp {stamp_ns} ns is not after the last fix")
         self._fixes.append(OrbitFix(stamp_ns, r, v))
 
+    def replace(self, fixes: list[OrbitFix]) -> None:
+        """Hold exactly ``fixes`` (already checked, in stamp order; the last ``max_fixes`` are kept)."""
+        self._fixes.clear()
+        self._fixes.extend(fixes)
+
     def state_at(self, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
         """``(r_i_m, v_i_m_s)`` at ``stamp_ns``; :class:`InputError` ``missing_orbit`` if unknown."""
         fixes = self._fixes

@@ -252,16 +252,6 @@ def _resolve(topics: Iterable[str], name: str) -> str | None:
     return None
 
 
-def _deserialize_all(reader: BagReader, topic: str | None, progress: bool, desc: str) -> list[tuple[int, Any]]:
-    if topic is None:
-        return []
-    n = reader.topics[topic].message_count
-    out = []
-    for m in tqdm(reader.messages([topic]), total=n, desc=desc, unit='msg', disable=not progress, leave=False):
-        out.append((m.log_time_ns, reader.deserialize(m)))
-    return out
-
-
 _CDR_LE = b'\x00\x01\x00\x00'
 
 
@@ -288,6 +278,44 @@ def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.
     except (struct.error, ValueError):
         return None
     return sec * _NS_PER_S + nanosec, voltage, temp
+
+
+def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int = 0) -> tuple[int, NDArray[np.float64]] | None:
+    """Fast path: ``(stamp_ns, the first count float64 after the header)`` of a little-endian CDR
+    message that starts with a ``std_msgs/Header``, skipping ``strings_after_header`` strings
+    first (``nav_msgs/Odometry``: its ``child_frame_id``). The readers of ``_run_attitude`` use it
+    for ``magnetometer`` (vector: 3 doubles), ``magnetorquer/dipole`` (3) and ``gnss/odom``
+    (pose 7 + covariance 36 + twist 6).
+
+    :return: None if the bytes are not plain little-endian CDR of that shape (the caller falls
+        back to the full deserializer, which also reports corrupt data).
+    """
+    if len(data) < 16 or data[:4] != _CDR_LE:
+        return None
+    try:
+        sec, nanosec, n_id = struct.unpack_from('<iII', data, 4)
+        off = 16 + n_id
+        for _ in range(strings_after_header):
+            off += -(off - 4) % 4
+            (n_s,) = struct.unpack_from('<I', data, off)
+            off += 4 + n_s
+        off += -(off - 4) % 8  # float64 alignment (offsets count from the end of the encapsulation header)
+        values = np.frombuffer(data, dtype='<f8', count=count, offset=off)
+    except (struct.error, ValueError):
+        return None
+    return sec * _NS_PER_S + nanosec, values
+
+
+def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, pose: Sequence[float], twist: Sequence[float]) -> bytes:
+    """Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
+    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (the rosbags serializer's
+    bytes; :func:`encode_vector3_stamped`'s counterpart)."""
+    sec, nanosec = split_ns(stamp_ns)
+    out = _CDR_LE + struct.pack('<iII', sec, nanosec, len(frame_id) + 1) + frame_id.encode() + b'\x00'
+    out += b'\x00' * (-(len(out) - 4) % 4)
+    out += struct.pack('<I', len(child_frame_id) + 1) + child_frame_id.encode() + b'\x00'
+    out += b'\x00' * (-(len(out) - 4) % 8)
+    return out + struct.pack('<43d', *pose) + struct.pack('<42d', *twist)
 
 
 def encode_vector3_stamped(stamp_ns: int, frame_id: str, v: Sequence[float]) -> bytes:
@@ -345,7 +373,11 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
         logs: list[int] = []
         volts: list[Any] = []
         temps: list[Any] = []
+        # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the whole bag)
+        attitude_topics = {t: [] for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC)) if t} if attitude else {}
         for m in tqdm(reader.messages(), total=reader.message_count, desc='read', unit='msg', disable=not show, leave=False):
+            if m.topic in attitude_topics:
+                attitude_topics[m.topic].append(m)
             if m.topic == raw_topic:
                 fast = decode_raw_frame(m.data)
                 if fast is None:
@@ -362,9 +394,7 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
         res, publish = estimate_frames(driver, frames)
 
         with BagWriter(bag_out, compression=compression) as writer:
-            make = MessageFactory(writer.registry)
             outputs: list[tuple[int, int, str, bytes]] = []  # (log time, sequence, topic, cdr)
-            serialize = writer.registry.serialize
             seq = 0
             rows = np.flatnonzero(publish)
             sun_topic, quality_topic = out_topics[SUN_TOPIC], out_topics[QUALITY_TOPIC]
@@ -376,10 +406,10 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
                 seq += 2
             n_att = 0
             if pipe_cfg is not None:
-                att_msgs = _run_attitude(reader, pipe_cfg, frames, res, rows, make, frames_att, show)
-                for lt, (odom, euler) in att_msgs:
-                    outputs.append((lt, seq, out_topics[ATTITUDE_TOPIC], serialize(odom, ODOMETRY)))
-                    outputs.append((lt, seq + 1, out_topics[EULER_TOPIC], serialize(euler, VECTOR3_STAMPED)))
+                att_msgs = _run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)
+                for lt, odom, euler in att_msgs:
+                    outputs.append((lt, seq, out_topics[ATTITUDE_TOPIC], odom))
+                    outputs.append((lt, seq + 1, out_topics[EULER_TOPIC], euler))
                     seq += 2
                 n_att = len(att_msgs)
             outputs.sort()
@@ -408,10 +438,35 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
                          attitude_outputs=n_att, copied_messages=copied, topic_counts=counts)
 
 
-def _run_attitude(reader: BagReader, pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch, rows: NDArray[np.int64],
-                  make: MessageFactory, frame_ids: tuple[str, str, str], show: bool) -> list[tuple[int, tuple[Any, Any]]]:
-    """The attitude pipeline over the bag's fixes, fields and the new sun vectors, in stamp order."""
-    from ipss_ros.core.attitude_pipeline import AttitudePipeline
+def _read_stamped(reader: BagReader, records: list[Any], count: int, strings: int, fields: Any) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+    """``(stamps, log times, values)`` of a topic's messages: :func:`decode_stamped_doubles`, or the
+    full deserializer (``fields(msg)`` → the same doubles) for bytes that are not plain little-endian CDR."""
+    stamps: list[int] = []
+    logs: list[int] = []
+    values: list[Any] = []
+    for m in records:
+        fast = decode_stamped_doubles(m.data, count, strings_after_header=strings)
+        if fast is None:
+            msg = reader.deserialize(m)
+            fast = (stamp_ns_of(msg), np.asarray(fields(msg), dtype=np.float64))
+        stamps.append(fast[0])
+        logs.append(m.log_time_ns)
+        values.append(fast[1])
+    return (np.asarray(stamps, dtype=np.int64), np.asarray(logs, dtype=np.int64),
+            np.asarray(values, dtype=np.float64).reshape(len(values), count))
+
+
+def _odometry_doubles(m: Any) -> list[float]:
+    p, q, t = m.pose.pose, m.pose.covariance, m.twist.twist
+    return [p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w,
+            *q, t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z, *m.twist.covariance]
+
+
+def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch,
+                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> list[tuple[int, bytes, bytes]]:
+    """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
+    stamp order (:func:`ipss_ros.core.attitude_batch.run_batch`): ``(log time, attitude, euler)`` CDR."""
+    from ipss_ros.core.attitude_batch import BatchInputs, run_batch
     from ipss_ros.core.frames import quat_to_dcm
 
     inertial, body, orbit = frame_ids
@@ -419,52 +474,41 @@ def _run_attitude(reader: BagReader, pipe_cfg: Any, frames: RawFrames, res: SunE
     mag_topic = _resolve(reader.topics, MAG_TOPIC)
     dipole_topic = _resolve(reader.topics, DIPOLE_TOPIC)
     reader.check_types([t for t in (gnss_topic, mag_topic, dipole_topic) if t is not None])
-    # events: (stamp, kind order, log time, payload); per stamp: orbit fix, command, sun, field
-    events: list[tuple[int, int, int, Any]] = []
-    for lt, m in _deserialize_all(reader, dipole_topic, show, 'read magnetorquer/dipole'):
-        d = m.vector
-        events.append((stamp_ns_of(m), -1, lt, np.array([d.x, d.y, d.z])))
-    for lt, m in _deserialize_all(reader, gnss_topic, show, 'read gnss/odom'):
-        p, v = m.pose.pose.position, m.twist.twist.linear
-        events.append((stamp_ns_of(m), 0, lt, (np.array([p.x, p.y, p.z]), np.array([v.x, v.y, v.z]), float(m.pose.covariance[0]))))
-    for i in rows.tolist():
-        events.append((int(frames.stamp_ns[i]), 1, int(frames.log_ns[i]), (res.sun_b[i].copy(), float(res.sigma_post_rad[i]))))
-    for lt, m in _deserialize_all(reader, mag_topic, show, 'read magnetometer'):
-        f = m.magnetic_field
-        events.append((stamp_ns_of(m), 2, lt, np.array([f.x, f.y, f.z])))
-    events.sort(key=lambda e: (e[0], e[1], e[2]))
-    pipe = AttitudePipeline(pipe_cfg)
-    gnss_var = 25.0
-    latest_log: dict[int, int] = {}
-    out: list[tuple[int, tuple[Any, Any]]] = []
-    for k in tqdm(range(len(events)), desc='attitude', unit='msg', disable=not show, leave=False):
-        stamp, kind, lt, payload = events[k]
-        latest_log[stamp] = max(latest_log.get(stamp, 0), lt)
-        try:
-            if kind == -1:
-                pipe.submit_dipole(stamp_ns=stamp, dipole_b_am2=payload)
-            elif kind == 0:
-                r, v, var = payload
-                pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=r, v_i_m_s=v)
-                if math.isfinite(var) and var > 0.0:
-                    gnss_var = var
-            elif kind == 1:
-                pipe.submit('sun', stamp_ns=stamp, vector_b=payload[0], sigma_rad=payload[1])
-            else:
-                pipe.submit('mag', stamp_ns=stamp, vector_b=payload)
-        except InputError as err:
-            pipe.stats.drops[err.reason] += 1
-        if k + 1 < len(events) and events[k + 1][0] == stamp:
-            continue  # the stamp is complete once all its events are in
-        for o in pipe.flush(stamp):
-            if not (np.all(np.isfinite(o.q_ib)) and abs(float(np.linalg.norm(o.q_ib)) - 1.0) < 1e-9 and np.all(np.isfinite(o.omega_b_rad_s))):
-                pipe.stats.drops['nonfinite_output'] += 1
-                continue
-            odom = make.odometry(o.stamp_ns, inertial, body, position=o.r_i_m, q_xyzw=o.q_ib, pose_cov=covariance_6x6(gnss_var, o.cov_att_i_rad2),
-                                 linear=quat_to_dcm(o.q_ib).T @ o.v_i_m_s, angular=o.omega_b_rad_s,
-                                 twist_cov=covariance_6x6(1.0, o.cov_rate_rad2_s2))
-            euler = make.vector3_stamped(o.stamp_ns, orbit, o.euler_orbit_rad)
-            out.append((latest_log.get(o.stamp_ns, lt), (odom, euler)))
+    ct, cl, cmd = _read_stamped(reader, records.get(dipole_topic, []), 3, 0, lambda m: [m.vector.x, m.vector.y, m.vector.z])
+    gt, gl, odo = _read_stamped(reader, records.get(gnss_topic, []), 85, 1, _odometry_doubles)
+    mt, ml, mag = _read_stamped(reader, records.get(mag_topic, []), 3, 0,
+                                lambda m: [m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z])
+    st, sl = frames.stamp_ns[rows], frames.log_ns[rows]
+    # the events of a stamp go in together (as bag_process always did): sort each kind by stamp, ties by log time
+    def by_stamp(t: NDArray[np.int64], lt: NDArray[np.int64]) -> NDArray[np.int64]:
+        return np.lexsort((lt, t))
+    oc, og, om, os_ = by_stamp(ct, cl), by_stamp(gt, gl), by_stamp(mt, ml), by_stamp(st, sl)
+    batch = run_batch(pipe_cfg, BatchInputs(
+        fix_stamp_ns=gt[og], fix_r_i_m=odo[og, 0:3], fix_v_i_m_s=odo[og, 43:46], cmd_stamp_ns=ct[oc], cmd_dipole_b_am2=cmd[oc],
+        sun_stamp_ns=st[os_], sun_b=res.sun_b[rows][os_], sun_sigma_rad=res.sigma_post_rad[rows][os_], mag_stamp_ns=mt[om], mag_b_t=mag[om]))
+    # the log time of an output: the latest input of its stamp; the GNSS variance: the latest usable one
+    all_t = np.concatenate([ct, gt, mt, st])
+    all_l = np.concatenate([cl, gl, ml, sl])
+    order = np.lexsort((all_l, all_t))
+    all_t, all_l = all_t[order], all_l[order]
+    last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
+    gnss_var = odo[og, 7]
+    fix_radius = np.linalg.norm(odo[og, 0:3], axis=1)
+    usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & np.all(np.isfinite(odo[og, 43:46]), axis=1)
+                                & (fix_radius > 6.3e6) & (fix_radius < 5e7))  # the variance of an accepted fix
+    k_var = np.searchsorted(gt[og][usable_var], batch.stamp_ns, side='right') - 1
+    var = np.where(k_var >= 0, gnss_var[usable_var][np.maximum(k_var, 0)] if usable_var.size else 25.0, 25.0)
+    good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
+            & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
+    batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
+    linear = np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s) if len(good) else np.zeros((0, 3))
+    out: list[tuple[int, bytes, bytes]] = []
+    for i in np.flatnonzero(good).tolist():
+        s = int(batch.stamp_ns[i])
+        pose = np.concatenate([batch.r_i_m[i], batch.q_ib[i], covariance_6x6(float(var[i]), batch.cov_att_i_rad2[i])])
+        twist = np.concatenate([linear[i], batch.omega_b_rad_s[i], covariance_6x6(1.0, batch.cov_rate_rad2_s2[i])])
+        out.append((int(all_l[last_of_stamp[i]]), encode_odometry(s, inertial, body, pose.tolist(), twist.tolist()),
+                    encode_vector3_stamped(s, orbit, batch.euler_orbit_rad[i].tolist())))
     return out
 
 

@@ -1,0 +1,428 @@
+"""Offline attitude over a whole recording: :class:`AttitudePipeline`'s result at compiled speed.
+
+``bag_process --attitude`` feeds a day of 1 Hz telemetry through the same synchronisation
+and filter as the ``sun_mag_attitude`` node. Interpreted, the filter costs ~2.4 ms per epoch
+(3.5 min for a day); :func:`run_batch` gets the same outputs in seconds by
+
+* doing everything that does not depend on the filter state once, vectorised: the checks of
+  ``add_orbit_fix`` / ``submit`` / ``submit_dipole``, the orbit at every stamp and mid-substep
+  (the :class:`~ipss_ros.core.references.OrbitBuffer` rules: the fixes received up to the
+  stamp being processed, the last ``max_fixes`` of them, exact fix or cubic Hermite), the
+  Sun (DE421) and the IGRF field, the prediction pieces split at the magnetorquer command
+  stamps with their zero-order-hold command and its timeout;
+* running the filter steps compiled (:mod:`ipss_ros.core.mekf_kernel`).
+
+Any epoch outside the regular case goes through the pipeline object itself, so its rules
+stay in one place: the (re-)initialisation from QUEST (:meth:`Mekf.needs_reinit`), an epoch
+whose filter time is not the previous epoch (after a dropped one), an orbit that needs the
+J2 extrapolation or is missing. The pipeline is handed the filter state, the orbit fixes,
+the commands and the latest measurements, processes the epoch, and hands the state back.
+
+Reference field: the pipeline's :class:`~ipss_ros.core.references.ReferenceCache`
+interpolates IGRF along a J2-predicted path at 10 s spacing; here IGRF is evaluated at every
+10th epoch's actual position (and at every epoch next to a gap) and interpolated linearly in
+time between them: the same scheme, ≤ 4 nT from IGRF at the point on a 500 km orbit (1.6 % of
+the 250 nT magnetometer noise), while ppigrf at every point would cost ~2 s for a day. The
+outputs agree with the pipeline's to the effect of that difference on the filter (the test
+bounds it at 1e-4 rad); with the same references they agree to rounding (1e-9 rad, tested).
+
+Only the ``mekf`` estimator has a batch form; ``quest`` runs every epoch through the pipeline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import ephemeris, magfield
+from . import mekf_kernel as kern
+from .attitude import mag_sigma_rad
+from .attitude_pipeline import AttitudeOutput, AttitudePipeline, PipelineConfig, PipelineStats
+from .frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
+from .mekf import Mekf
+from .references import OrbitFix
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: IGRF is evaluated at every this-many-th epoch and interpolated in time between (module docstring).
+FIELD_STRIDE = 10
+#: ... unless the two samples are further apart than this [ns] (a gap): then at the epoch itself.
+FIELD_MAX_SPAN_NS = 20_000_000_000
+#: Fixes the pipeline's orbit buffer keeps (``OrbitBuffer`` default).
+ORBIT_BUFFER_FIXES = 120
+
+
+@dataclass(frozen=True)
+class BatchInputs:
+    """Stamped inputs, each kind in stamp order (as a bag gives them).
+
+    :ivar fix_stamp_ns, fix_r_i_m, fix_v_i_m_s: GNSS fixes [ns, m, m/s] (inertial frame).
+    :ivar cmd_stamp_ns, cmd_dipole_b_am2: magnetorquer commands [ns, A·m²] (body frame).
+    :ivar sun_stamp_ns, sun_b, sun_sigma_rad: IPSS sun vectors (unit, body) and the driver's 1σ (NaN: unknown).
+    :ivar mag_stamp_ns, mag_b_t: magnetometer readings [T] (body frame).
+    """
+
+    fix_stamp_ns: IntArray
+    fix_r_i_m: FloatArray
+    fix_v_i_m_s: FloatArray
+    cmd_stamp_ns: IntArray
+    cmd_dipole_b_am2: FloatArray
+    sun_stamp_ns: IntArray
+    sun_b: FloatArray
+    sun_sigma_rad: FloatArray
+    mag_stamp_ns: IntArray
+    mag_b_t: FloatArray
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """One row per output (the pipeline's :class:`AttitudeOutput` fields as arrays) and the counters."""
+
+    stamp_ns: IntArray
+    q_ib: FloatArray
+    cov_att_i_rad2: FloatArray
+    omega_b_rad_s: FloatArray
+    cov_rate_rad2_s2: FloatArray
+    euler_orbit_rad: FloatArray
+    r_i_m: FloatArray
+    v_i_m_s: FloatArray
+    updated: list[tuple[str, ...]]
+    stats: PipelineStats
+    handed_over: int  #: epochs processed by the pipeline itself (module docstring)
+
+
+def _count(stats: PipelineStats, reason: str, mask: NDArray[np.bool_]) -> None:
+    n = int(np.count_nonzero(mask))
+    if n:
+        stats.drops[reason] += n
+
+
+def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
+    """Unique stamps and the index of the last row of each (a later reading of a stamp replaces an earlier one)."""
+    rev = stamps[::-1]
+    uniq, first_in_rev = np.unique(rev, return_index=True)
+    return uniq, stamps.size - 1 - first_in_rev
+
+
+class _Orbit:
+    """The accepted fixes and the ``OrbitBuffer.state_at`` rules, vectorised."""
+
+    def __init__(self, t: IntArray, r: FloatArray, v: FloatArray, max_gap_ns: int) -> None:
+        self.t, self.r, self.v, self.max_gap_ns = t, r, v, max_gap_ns
+
+    def at(self, query_ns: IntArray, processing_ns: IntArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Position, velocity and whether the buffer of ``processing_ns`` gives them without extrapolation."""
+        t = self.t
+        n = query_ns.size
+        r_out = np.zeros((n, 3))
+        v_out = np.zeros((n, 3))
+        if t.size == 0:
+            return r_out, v_out, np.zeros(n, dtype=bool)
+        j = np.searchsorted(t, processing_ns, side="right") - 1  # newest fix received
+        lo = np.maximum(j - (ORBIT_BUFFER_FIXES - 1), 0)
+        k = np.clip(np.searchsorted(t, query_ns, side="left"), lo, j + 1)
+        kc = np.minimum(k, t.size - 1)
+        exact = (j >= 0) & (k <= j) & (t[kc] == query_ns)
+        km = np.maximum(kc - 1, 0)
+        herm = ~exact & (j >= 0) & (k > lo) & (k <= j) & (t[kc] - t[km] <= self.max_gap_ns)
+        r_out[exact], v_out[exact] = self.r[kc[exact]], self.v[kc[exact]]
+        if np.any(herm):
+            a, b = km[herm], kc[herm]
+            h = (t[b] - t[a]) / 1e9
+            u = ((query_ns[herm] - t[a]) / (t[b] - t[a]))[:, None]
+            hh = h[:, None]
+            ra, rb, va, vb = self.r[a], self.r[b], self.v[a], self.v[b]
+            # references._hermite, row-wise
+            r_out[herm] = ((2 * u**3 - 3 * u**2 + 1) * ra + (u**3 - 2 * u**2 + u) * hh * va + (-2 * u**3 + 3 * u**2) * rb
+                           + (u**3 - u**2) * hh * vb)
+            v_out[herm] = (((6 * u**2 - 6 * u) * ra + (-6 * u**2 + 6 * u) * rb) / hh + (3 * u**2 - 4 * u + 1) * va
+                           + (3 * u**2 - 2 * u) * vb)
+        return r_out, v_out, exact | herm
+
+    def buffer(self, processing_ns: int) -> list[OrbitFix]:
+        """The fixes the pipeline's buffer holds while ``processing_ns`` is processed."""
+        j = int(np.searchsorted(self.t, processing_ns, side="right"))
+        return [OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy()) for i in range(max(0, j - ORBIT_BUFFER_FIXES), j)]
+
+
+def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: int) -> FloatArray:
+    """IGRF [T] at the ``ok`` rows (time-sorted): every ``stride``-th evaluated, the rest interpolated."""
+    out = np.zeros((stamps.size, 3))
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    samples = np.union1d(idx[::stride], idx[-1:])
+    pos = np.searchsorted(samples, idx, side="right") - 1
+    nxt = np.minimum(pos + 1, samples.size - 1)
+    a, b = samples[pos], samples[nxt]
+    span = stamps[b] - stamps[a]
+    direct = (a != idx) & ((span > FIELD_MAX_SPAN_NS) | (b == a))
+    evaluate = np.union1d(samples, idx[direct])
+    out[evaluate] = magfield.field_i_t(r[evaluate], stamps[evaluate])
+    interp = (a != idx) & ~direct
+    if np.any(interp):
+        w = ((stamps[idx[interp]] - stamps[a[interp]]) / span[interp])[:, None]
+        out[idx[interp]] = (1.0 - w) * out[a[interp]] + w * out[b[interp]]
+    return out
+
+
+def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE) -> BatchResult:
+    """The outputs of :class:`AttitudePipeline` fed ``inputs`` in stamp order, one flush per stamp
+    (orbit fix and command first, then sun and field, as ``bag_process`` does); module docstring.
+
+    :param field_stride: IGRF at every this-many-th epoch, interpolated between (1: at every one).
+    """
+    pipe = AttitudePipeline(cfg)
+    stats = pipe.stats
+    mc = cfg.mekf
+
+    # --- the input checks of add_orbit_fix / submit_dipole / submit ---------------------------------
+    ft, fr, fv = inputs.fix_stamp_ns, inputs.fix_r_i_m, inputs.fix_v_i_m_s
+    finite = np.all(np.isfinite(fr), axis=1) & np.all(np.isfinite(fv), axis=1)
+    _count(stats, "nonfinite_orbit", ~finite)
+    radius = np.where(finite, np.linalg.norm(np.where(finite[:, None], fr, 0.0), axis=1), 0.0)
+    plausible = finite & (radius > 6.3e6) & (radius < 5e7)
+    _count(stats, "implausible_orbit", finite & ~plausible)
+    ft, fr, fv = ft[plausible], fr[plausible], fv[plausible]
+    fresh = np.r_[True, np.diff(ft) > 0] if ft.size else np.zeros(0, dtype=bool)
+    _count(stats, "out_of_order_orbit", ~fresh)
+    orbit = _Orbit(ft[fresh], fr[fresh], fv[fresh], pipe.orbit.max_gap_ns)
+
+    ct, cm = inputs.cmd_stamp_ns, inputs.cmd_dipole_b_am2
+    positive = ct > 0
+    _count(stats, "zero_stamp", ~positive)
+    valid = positive & np.all(np.isfinite(cm), axis=1) & (np.max(np.abs(np.nan_to_num(cm, nan=np.inf)), axis=1) <= 100.0)
+    _count(stats, "invalid_dipole", positive & ~valid)
+    ct, cm = ct[valid], cm[valid]
+    fresh = np.r_[True, np.diff(ct) > 0] if ct.size else np.zeros(0, dtype=bool)
+    _count(stats, "out_of_order_dipole", ~fresh)
+    ct, cm = ct[fresh], cm[fresh]
+    stats.dipole_commands += int(ct.size)
+
+    def measurements(kind: str, t: IntArray, v: FloatArray) -> tuple[IntArray, IntArray]:
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.linalg.norm(v, axis=1)
+        positive = t > 0
+        _count(stats, "zero_stamp", ~positive)
+        usable = positive & np.isfinite(norm) & (norm > (1e-9 if kind == "mag" else 0.5))
+        if kind == "sun":
+            usable &= np.abs(norm - 1.0) <= 1e-3
+        _count(stats, "invalid_vector", positive & ~usable)
+        rows = np.flatnonzero(usable)
+        stamps, last = _last_per_stamp(t[rows])
+        return stamps, rows[last]
+
+    sun_t, sun_rows = measurements("sun", inputs.sun_stamp_ns, inputs.sun_b)
+    mag_t, mag_rows = measurements("mag", inputs.mag_stamp_ns, inputs.mag_b_t)
+    stamps = np.union1d(sun_t, mag_t)
+    n_ep = stamps.size
+    has_sun = np.isin(stamps, sun_t)
+    has_mag = np.isin(stamps, mag_t)
+    sun_b = np.zeros((n_ep, 3))
+    sun_b[has_sun] = inputs.sun_b[sun_rows]
+    raw_sigma = inputs.sun_sigma_rad[sun_rows]
+    base = np.where(np.isfinite(raw_sigma) & (raw_sigma > 0.0), raw_sigma, cfg.sun_sigma_rad)
+    sun_sigma = np.zeros(n_ep)
+    sun_sigma[has_sun] = np.hypot(base, cfg.sun_model_error_rad)
+    mag_raw = np.zeros((n_ep, 3))
+    mag_raw[has_mag] = inputs.mag_b_t[mag_rows]
+    mag_norm = np.linalg.norm(mag_raw, axis=1)
+    mag_b = np.zeros((n_ep, 3))
+    mag_b[has_mag] = mag_raw[has_mag] / mag_norm[has_mag, None]
+    mag_sigma = np.zeros(n_ep)
+    if np.any(has_mag):
+        mag_sigma[has_mag] = mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=mag_norm[has_mag])
+
+    # --- orbit and references at the epochs --------------------------------------------------------
+    r_ep, v_ep, ok_ep = orbit.at(stamps, stamps)
+    sun_ref = np.zeros((n_ep, 3))
+    if np.any(ok_ep):
+        sun_ref[ok_ep] = ephemeris.sun_direction_from_sat_i(stamps[ok_ep], r_ep[ok_ep])
+
+    # --- prediction pieces (filter time = the previous epoch), split at the command stamps ------------
+    cuts = ct[(ct > stamps[0]) & (ct < stamps[-1])] if n_ep else ct[:0]
+    nodes = np.union1d(stamps, cuts)
+    p_start, p_end = nodes[:-1], nodes[1:]
+    p_epoch = np.searchsorted(stamps, p_end, side="left")
+    ci = np.searchsorted(ct, p_start, side="right") - 1
+    has_cmd = ci >= 0
+    stale = has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s)
+    known = has_cmd & ~stale
+    p_dipole = np.where(known[:, None], cm[np.maximum(ci, 0)] if ct.size else 0.0, 0.0)
+    need_field = known | mc.estimate_residual_dipole
+    r_end, _, ok_end = orbit.at(p_end, stamps[p_epoch])
+    ok_end |= ~need_field
+    # the field at every epoch and piece end, interpolated along the time-sorted union
+    at_t = np.concatenate([stamps, p_end])
+    at_r = np.concatenate([r_ep, r_end])
+    at_ok = np.concatenate([ok_ep, ok_end & need_field])
+    order = np.argsort(at_t, kind="stable")
+    field_sorted = _field_i_t(at_t[order], at_r[order], at_ok[order], field_stride)
+    field_all = np.empty_like(field_sorted)
+    field_all[order] = field_sorted
+    mag_i = field_all[:n_ep]
+    p_field = field_all[n_ep:]
+    mag_ref = np.zeros((n_ep, 3))
+    mag_ref[ok_ep] = mag_i[ok_ep] / np.linalg.norm(mag_i[ok_ep], axis=1, keepdims=True)
+    # RK4 substeps of each piece (Mekf.predict: at most max_step_s, integer-ns split, mid-step position)
+    span = p_end - p_start
+    n_sub = np.maximum(1, np.ceil(span * 1e-9 / mc.max_step_s - 1e-9)).astype(np.int64)
+    sub_piece = np.repeat(np.arange(p_start.size), n_sub)
+    sub_first = np.cumsum(n_sub) - n_sub
+    kk = np.arange(sub_piece.size) - sub_first[sub_piece] + 1
+    t_next = p_start[sub_piece] + (span[sub_piece] * kk) // n_sub[sub_piece]
+    t_prev = p_start[sub_piece] + (span[sub_piece] * (kk - 1)) // n_sub[sub_piece]
+    sub_dt = (t_next - t_prev) * 1e-9
+    sub_r, _, ok_sub = orbit.at(t_prev + (t_next - t_prev) // 2, stamps[p_epoch[sub_piece]])
+    ok_piece = ok_end & (np.bincount(sub_piece, weights=~ok_sub, minlength=p_start.size) == 0)
+    ep_first_piece = np.searchsorted(p_epoch, np.arange(n_ep), side="left")
+    ep_stop_piece = np.searchsorted(p_epoch, np.arange(n_ep), side="right")
+    ep_regular = ok_ep & (np.bincount(p_epoch, weights=~ok_piece, minlength=n_ep) == 0)
+
+    # --- the filter, epoch by epoch ------------------------------------------------------------------
+    cols = np.array([mc.disturbance_slice.start if mc.estimate_disturbance_torque else -1,
+                     mc.dipole_slice.start if mc.estimate_residual_dipole else -1,
+                     mc.bias_slice.start if mc.estimate_observation_bias else -1], dtype=np.int64)
+    qc_known = Mekf(mc).process_noise_density
+    qc_unknown = qc_known.copy()
+    if mc.estimate_disturbance_torque:
+        qc_unknown[mc.disturbance_slice, mc.disturbance_slice] = cfg.uncommanded_disturbance_noise_nm_rt_s**2 * np.eye(3)
+    inertia = np.array(mc.inertia.inertia_b_kg_m2)
+    inv = np.array(mc.inertia.inverse_b)
+    hw = np.array(mc.inertia.wheel_momentum_b_nms)
+    zero3 = np.zeros(3)
+    biased_sun = mc.estimate_observation_bias and mc.observation_bias_label == "sun"
+    biased_mag = mc.estimate_observation_bias and mc.observation_bias_label == "mag"
+    upd_out = np.zeros(3)
+
+    q_out = np.zeros((n_ep, 4))
+    w_out = np.zeros((n_ep, 3))
+    patt_out = np.zeros((n_ep, 3, 3))
+    prate_out = np.zeros((n_ep, 3, 3))
+    emitted = np.zeros(n_ep, dtype=bool)
+    updated: list[tuple[str, ...]] = [()] * n_ep
+    handed: dict[int, AttitudeOutput] = {}
+    last_epoch: dict[str, int] = {}  # kind -> the batch epoch of its latest measurement
+    last_handed: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # the pipeline's, after a hand-over
+    hand_overs = 0
+
+    x = np.zeros(kern.STATE_SIZE)
+    p = np.eye(mc.n_error)
+    live = False  # the kernel holds an initialised filter
+    t0 = last_update = 0
+    consecutive = predictions = 0
+    mekf_batch = cfg.estimator == "mekf"
+
+    def hand_over(k: int) -> None:
+        nonlocal x, p, live, t0, last_update, consecutive, predictions, hand_overs
+        hand_overs += 1
+        stamp = int(stamps[k])
+        f = Mekf(mc)
+        if live:
+            f.load_arrays(x, p, t_ns=t0, last_update_ns=last_update, consecutive_rejections=consecutive, predictions=predictions)
+        i0 = max(0, int(np.searchsorted(ct, t0 if live else stamp, side="right")) - 1)
+        i1 = int(np.searchsorted(ct, stamp, side="right"))
+        last = dict(last_handed)
+        for kind, i in last_epoch.items():  # a batch epoch newer than the pipeline's own record
+            if kind not in last or last[kind][0] < stamps[i]:
+                last[kind] = (int(stamps[i]), *obs(kind, i))
+        pipe.resume(filter_=f, fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)], last=last)
+        if has_sun[k]:
+            row = sun_rows[np.searchsorted(sun_t, stamp)]
+            pipe.submit("sun", stamp_ns=stamp, vector_b=inputs.sun_b[row], sigma_rad=float(inputs.sun_sigma_rad[row]))
+        if has_mag[k]:
+            pipe.submit("mag", stamp_ns=stamp, vector_b=mag_raw[k])
+        for o in pipe.flush(stamp):
+            handed[k] = o
+            q_out[k] = o.q_ib  # the rest of its row is taken from it below
+            emitted[k] = True
+        last_handed.update(pipe.last_measurements)
+        live = pipe.filter.initialised
+        if live:
+            x, p = pipe.filter.to_arrays()
+            fs = pipe.filter.stats
+            t0, last_update, consecutive, predictions = int(pipe.filter.t_ns), int(fs.last_update_ns), fs.consecutive_rejections, fs.predictions
+
+    def obs(kind: str, i: int) -> tuple[FloatArray, FloatArray, float]:
+        if kind == "sun":
+            return sun_b[i], sun_ref[i], float(sun_sigma[i])
+        return mag_b[i], mag_ref[i], float(mag_sigma[i])
+
+    for k in range(n_ep):
+        stamp = int(stamps[k])
+        regular = (mekf_batch and live and k > 0 and ep_regular[k] and t0 == int(stamps[k - 1])
+                   and not ((stamp - last_update) * 1e-9 > mc.max_outage_s or consecutive >= mc.max_consecutive_rejections
+                            or kern.attitude_sigma_max(p) > mc.max_attitude_sigma_rad))
+        if not regular:
+            hand_over(k)
+            continue
+        if has_sun[k]:
+            last_epoch["sun"] = k
+            stats.last_stamp_ns["sun"] = stamp
+        if has_mag[k]:
+            last_epoch["mag"] = k
+            stats.last_stamp_ns["mag"] = stamp
+        status = kern.ST_OK
+        for j in range(int(ep_first_piece[k]), int(ep_stop_piece[k])):
+            if stale[j]:
+                stats.drops["stale_dipole_command"] += 1
+            s0 = int(sub_first[j])
+            status = kern.predict_piece(x, p, float(span[j]) * 1e-9, sub_dt[s0:s0 + int(n_sub[j])], sub_r[s0:s0 + int(n_sub[j])], True,
+                                        zero3, p_dipole[j], bool(need_field[j]), p_field[j], qc_known if known[j] else qc_unknown,
+                                        inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s)
+            if status != kern.ST_OK:
+                break
+            predictions += 1
+        labels: list[str] = []
+        if status == kern.ST_OK:
+            t0 = stamp
+            for label, present, b, ref, sigma, biased in (("mag", has_mag[k], mag_b[k], mag_ref[k], mag_sigma[k], biased_mag),
+                                                          ("sun", has_sun[k], None, sun_ref[k], sun_sigma[k], biased_sun)):
+                if not present:
+                    continue
+                if b is None:
+                    b = sun_b[k] / math.sqrt(float(sun_b[k] @ sun_b[k]))
+                status = kern.update_vector(x, p, b, ref, float(sigma), biased, cols, mc.gate_nis, mc.gate_max_sigma_rad,
+                                            mc.relinearise_above_rad, upd_out)
+                if status == kern.ST_DIVERGED:
+                    break
+                stats.last_nis[label] = float(upd_out[0])
+                if status == kern.ST_OK:
+                    stats.accepted[label] += 1
+                    consecutive = 0
+                    last_update = stamp
+                    labels.append(label)
+                else:
+                    stats.rejected[label] += 1
+                    consecutive += 1
+        if status == kern.ST_DIVERGED:
+            stats.divergences += 1
+            live = False
+            continue
+        q_out[k], w_out[k] = x[kern.Q:kern.Q + 4], x[kern.W:kern.W + 3]
+        patt_out[k], prate_out[k] = p[:3, :3], p[3:6, 3:6]
+        updated[k] = tuple(labels)
+        emitted[k] = True
+
+    # --- outputs: the pipeline's _filter_output for the batch rows, its own for the handed-over ones ----
+    rows = np.flatnonzero(emitted)
+    rot = quat_to_dcm(q_out[rows]) if rows.size else np.zeros((0, 3, 3))
+    cov_i = rot @ patt_out[rows] @ np.swapaxes(rot, 1, 2)
+    res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=q_out[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=w_out[rows],
+               cov_rate_rad2_s2=prate_out[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
+    for pos, k in enumerate(rows.tolist()):
+        o = handed.get(k)
+        if o is not None:
+            for key in ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s"):
+                res[key][pos] = getattr(o, key)
+            updated[k] = o.updated
+    if rows.size:
+        dcm_bo = np.swapaxes(quat_to_dcm(res["q_ib"]), 1, 2) @ np.swapaxes(orbit_frame_dcm(res["r_i_m"], res["v_i_m_s"]), 1, 2)
+        euler = euler321_from_dcm(dcm_bo)
+    else:
+        euler = np.zeros((0, 3))
+    return BatchResult(euler_orbit_rad=euler, updated=[updated[k] for k in rows.tolist()], stats=stats, handed_over=hand_overs, **res)

@@ -1,0 +1,629 @@
+"""Compiled MEKF steps (numba) for the offline attitude pass over mission-length bags.
+
+:func:`predict_piece` and :func:`update_vector` are the steps of :class:`~ipss_ros.core.mekf.Mekf`
+(``predict`` and ``update_vector``, see the equations in :mod:`ipss_ros.core.mekf`) written out
+on plain float64 arrays: the same Jacobian, RK4 step, gating, iterated update, Joseph form,
+reset and commit checks, so the compiled filter follows the numpy one to rounding (the tests
+compare both step by step and over the sample bag). The numpy class stays the reference and
+the live node's filter; this module is what lets ``bag_process --attitude`` run a day of 1 Hz
+telemetry in seconds (~2.4 ms per epoch interpreted, a few tens of µs compiled).
+
+One difference in method, not in result: ``Φ`` and ``Q_d`` of a substep come from their
+Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and ``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with
+``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's exponential, which :func:`~ipss_ros.core.mekf.discretise`
+forms whole), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
+nilpotent (attitude ← rate ← torque/dipole, with small rate terms), so a handful of terms
+suffices; the products skip the rows of ``F`` that are zero. The test holds both to 1e-12.
+
+State layout (``x``, 16 floats): ``q_ib`` (4, scalar last), ``ω_b`` (3), ``τ_d`` (3), ``m_r`` (3),
+``β`` (3). Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then ``δτ``, ``δm_r``, ``δβ`` where
+estimated (``cols`` gives their first column or −1). Counters (``cnt``, int64): accepted mag,
+accepted sun, rejected mag, rejected sun, consecutive rejections, predictions.
+
+Every function returns a status instead of raising (numba cannot raise the package's
+exceptions): :data:`ST_OK`, :data:`ST_GATED`, :data:`ST_DIVERGED`; a diverged step leaves the
+state as it was, as the numpy class does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+ST_OK, ST_GATED, ST_DIVERGED = 0, 1, 2
+#: Indices into the state vector ``x``.
+Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
+STATE_SIZE = 16
+#: Indices into the counter vector ``cnt``.
+ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS = range(6)
+COUNTERS = 6
+#: Taylor terms are summed until they fall below this fraction of the sum (as ``mekf._expm``).
+_TERM_TOL = 1e-17
+_MAX_TERMS = 60
+_QUAT_NORM_TOL = 1e-6
+_MAX_ITERATIONS = 10
+_ITERATION_TOL_RAD = 1e-9
+
+_jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+
+@_jit
+def _cross(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> tuple[float, float, float]:
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@_jit
+def _to_body(q: NDArray[np.float64], vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+    """``R(q)ᵀ v`` (``dynamics.rotate_to_body``: normalises ``q`` first)."""
+    nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    ux, uy, uz, s = q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq
+    tx, ty, tz = _cross(vx, vy, vz, ux, uy, uz)
+    tx, ty, tz = 2.0 * tx, 2.0 * ty, 2.0 * tz
+    cx, cy, cz = _cross(tx, ty, tz, ux, uy, uz)
+    return vx + s * tx + cx, vy + s * ty + cy, vz + s * tz + cz
+
+
+@_jit
+def _skew(out: NDArray[np.float64], x: float, y: float, z: float) -> None:
+    out[0, 0], out[0, 1], out[0, 2] = 0.0, -z, y
+    out[1, 0], out[1, 1], out[1, 2] = z, 0.0, -x
+    out[2, 0], out[2, 1], out[2, 2] = -y, x, 0.0
+
+
+@_jit
+def _matmul(a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    n, k = a.shape
+    m = b.shape[1]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for c in range(k):
+                acc += a[i, c] * b[c, j]
+            out[i, j] = acc
+
+
+@_jit
+def _sandwich(a: NDArray[np.float64], p: NDArray[np.float64], tmp: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """``out = A P Aᵀ`` (``out`` may be ``p``: ``A P`` is formed in ``tmp`` first)."""
+    _matmul(a, p, tmp)
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += tmp[i, c] * a[j, c]
+            out[i, j] = acc
+
+
+@_jit
+def _torque(q: NDArray[np.float64], inertia: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool,
+            dip: NDArray[np.float64], field_i: NDArray[np.float64], has_dip: bool, extra: NDArray[np.float64],
+            out: NDArray[np.float64]) -> None:
+    """Gravity gradient + held dipole × field + constant (``dynamics.environment_torque_fn``)."""
+    out[0], out[1], out[2] = extra[0], extra[1], extra[2]
+    if has_r:
+        ux, uy, uz = _to_body(q, rh[0], rh[1], rh[2])
+        ix = inertia[0, 0] * ux + inertia[0, 1] * uy + inertia[0, 2] * uz
+        iy = inertia[1, 0] * ux + inertia[1, 1] * uy + inertia[1, 2] * uz
+        iz = inertia[2, 0] * ux + inertia[2, 1] * uy + inertia[2, 2] * uz
+        cx, cy, cz = _cross(ux, uy, uz, ix, iy, iz)
+        out[0], out[1], out[2] = gg_gain * cx + extra[0], gg_gain * cy + extra[1], gg_gain * cz + extra[2]
+    if has_dip:
+        bx, by, bz = _to_body(q, field_i[0], field_i[1], field_i[2])
+        cx, cy, cz = _cross(dip[0], dip[1], dip[2], bx, by, bz)
+        out[0] += cx
+        out[1] += cy
+        out[2] += cz
+
+
+@_jit
+def _derivative(q: NDArray[np.float64], w: NDArray[np.float64], tau: NDArray[np.float64], inertia: NDArray[np.float64],
+                inv: NDArray[np.float64], hw: NDArray[np.float64], dq: NDArray[np.float64], dw: NDArray[np.float64]) -> None:
+    """Kinematics (2) and Euler's equations (1) (``dynamics._derivative``)."""
+    x, y, z, s = q[0], q[1], q[2], q[3]
+    p, r, t = w[0], w[1], w[2]
+    dq[0] = 0.5 * (s * p + y * t - z * r)
+    dq[1] = 0.5 * (s * r - x * t + z * p)
+    dq[2] = 0.5 * (s * t + x * r - y * p)
+    dq[3] = 0.5 * (-x * p - y * r - z * t)
+    hx = inertia[0, 0] * p + inertia[0, 1] * r + inertia[0, 2] * t + hw[0]
+    hy = inertia[1, 0] * p + inertia[1, 1] * r + inertia[1, 2] * t + hw[1]
+    hz = inertia[2, 0] * p + inertia[2, 1] * r + inertia[2, 2] * t + hw[2]
+    cx, cy, cz = _cross(p, r, t, hx, hy, hz)
+    ax, ay, az = tau[0] - cx, tau[1] - cy, tau[2] - cz
+    for i in range(3):
+        dw[i] = inv[i, 0] * ax + inv[i, 1] * ay + inv[i, 2] * az
+
+
+@_jit
+def _rk4(q: NDArray[np.float64], w: NDArray[np.float64], h: float, inertia: NDArray[np.float64], inv: NDArray[np.float64],
+         hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
+         field_i: NDArray[np.float64], has_dip: bool, extra: NDArray[np.float64]) -> None:
+    """One classical RK4 step of (1)–(2) in place, quaternion renormalised (``dynamics.propagate``)."""
+    dq = np.empty((4, 4))
+    dw = np.empty((4, 3))
+    qs = np.empty(4)
+    ws = np.empty(3)
+    tau = np.empty(3)
+    for j in range(4):
+        qs[j] = q[j]
+    for j in range(3):
+        ws[j] = w[j]
+    for stage in range(4):
+        if stage > 0:
+            f = 0.5 * h if stage < 3 else h
+            for j in range(4):
+                qs[j] = q[j] + f * dq[stage - 1, j]
+            for j in range(3):
+                ws[j] = w[j] + f * dw[stage - 1, j]
+        _torque(qs, inertia, gg_gain, rh, has_r, dip, field_i, has_dip, extra, tau)
+        _derivative(qs, ws, tau, inertia, inv, hw, dq[stage], dw[stage])
+    for j in range(4):
+        q[j] = q[j] + (h / 6.0) * (dq[0, j] + 2.0 * dq[1, j] + 2.0 * dq[2, j] + dq[3, j])
+    for j in range(3):
+        w[j] = w[j] + (h / 6.0) * (dw[0, j] + 2.0 * dw[1, j] + 2.0 * dw[2, j] + dw[3, j])
+    nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for j in range(4):
+        q[j] /= nq
+
+
+@_jit
+def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np.float64], inv: NDArray[np.float64],
+             hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
+             field_i: NDArray[np.float64], has_field: bool, has_dip: bool, cols: NDArray[np.int64], inv_tau_beta: float,
+             f: NDArray[np.float64]) -> None:
+    """``F`` of ``mekf.error_state_jacobian`` into ``f`` (n × n)."""
+    f[:, :] = 0.0
+    s = np.empty((3, 3))
+    t = np.empty((3, 3))
+    _skew(s, w[0], w[1], w[2])
+    for i in range(3):
+        for j in range(3):
+            f[i, j] = -s[i, j]
+        f[i, 3 + i] = 1.0
+    # euler_jacobian: I⁻¹ ([I ω + h_w]× − [ω]× I)
+    iw = np.empty(3)
+    for i in range(3):
+        iw[i] = inertia[i, 0] * w[0] + inertia[i, 1] * w[1] + inertia[i, 2] * w[2] + hw[i]
+    _skew(t, iw[0], iw[1], iw[2])
+    a = np.empty((3, 3))
+    _matmul(s, inertia, a)
+    for i in range(3):
+        for j in range(3):
+            a[i, j] = t[i, j] - a[i, j]
+    je = np.empty((3, 3))
+    _matmul(inv, a, je)
+    dtau = np.zeros((3, 3))
+    if has_r:
+        ux, uy, uz = _to_body(q, rh[0], rh[1], rh[2])
+        su = np.empty((3, 3))
+        _skew(su, ux, uy, uz)
+        _skew(t, inertia[0, 0] * ux + inertia[0, 1] * uy + inertia[0, 2] * uz,
+              inertia[1, 0] * ux + inertia[1, 1] * uy + inertia[1, 2] * uz,
+              inertia[2, 0] * ux + inertia[2, 1] * uy + inertia[2, 2] * uz)
+        _matmul(su, inertia, a)
+        for i in range(3):
+            for j in range(3):
+                a[i, j] -= t[i, j]
+        _matmul(a, su, t)
+        for i in range(3):
+            for j in range(3):
+                dtau[i, j] += gg_gain * t[i, j]
+    sb = np.empty((3, 3))
+    if has_field:
+        bx, by, bz = _to_body(q, field_i[0], field_i[1], field_i[2])
+        _skew(sb, bx, by, bz)
+        if has_dip:
+            _skew(s, dip[0], dip[1], dip[2])
+            _matmul(s, sb, t)
+            for i in range(3):
+                for j in range(3):
+                    dtau[i, j] += t[i, j]
+    _matmul(inv, dtau, a)
+    for i in range(3):
+        for j in range(3):
+            f[3 + i, j] = a[i, j]
+            f[3 + i, 3 + j] = je[i, j]
+    if cols[0] >= 0:
+        for i in range(3):
+            for j in range(3):
+                f[3 + i, cols[0] + j] = inv[i, j]
+    if cols[1] >= 0:
+        _matmul(inv, sb, a)
+        for i in range(3):
+            for j in range(3):
+                f[3 + i, cols[1] + j] = -a[i, j]
+    if cols[2] >= 0:
+        for i in range(3):
+            f[cols[2] + i, cols[2] + i] = -inv_tau_beta
+
+
+@_jit
+def _f_times(f: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64], dense_cols: int, bias_col: int) -> None:
+    """``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
+    ``dense_cols`` columns, the torque and dipole rows are zero, the bias rows diagonal."""
+    n = x.shape[0]
+    m = x.shape[1]
+    for i in range(n):
+        for j in range(m):
+            out[i, j] = 0.0
+    for i in range(6):
+        for c in range(dense_cols):
+            fic = f[i, c]
+            if fic != 0.0:
+                for j in range(m):
+                    out[i, j] += fic * x[c, j]
+    if bias_col >= 0:
+        for i in range(bias_col, bias_col + 3):
+            fii = f[i, i]
+            for j in range(m):
+                out[i, j] = fii * x[i, j]
+
+
+@_jit
+def discretise(f: NDArray[np.float64], qc: NDArray[np.float64], dt: float, dense_cols: int, bias_col: int,
+               phi: NDArray[np.float64], qd: NDArray[np.float64]) -> bool:
+    """``Φ = exp(F dt)`` and ``Q_d = ∫ Φ Q_c Φᵀ`` by their Taylor series (module docstring);
+    False when a series does not settle (a non-finite or unphysical ``F``)."""
+    n = f.shape[0]
+    term = np.eye(n)
+    tmp = np.empty((n, n))
+    sk = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            phi[i, j] = term[i, j]
+            sk[i, j] = dt * qc[i, j]
+            qd[i, j] = sk[i, j]
+    phi_done = False
+    qd_done = False
+    for k in range(1, _MAX_TERMS):
+        if not phi_done:
+            _f_times(f, term, tmp, dense_cols, bias_col)
+            big_t = 0.0
+            big_s = 0.0
+            for i in range(n):
+                for j in range(n):
+                    term[i, j] = tmp[i, j] * (dt / k)
+                    phi[i, j] += term[i, j]
+                    big_t = max(big_t, abs(term[i, j]))
+                    big_s = max(big_s, abs(phi[i, j]))
+            phi_done = big_t <= _TERM_TOL * big_s
+        if not qd_done:
+            _f_times(f, sk, tmp, dense_cols, bias_col)
+            big_t = 0.0
+            big_s = 0.0
+            c = dt / (k + 1)
+            for i in range(n):
+                for j in range(i + 1):
+                    v = c * (tmp[i, j] + tmp[j, i])
+                    sk[i, j] = v
+                    sk[j, i] = v
+                    qd[i, j] += v
+                    if i != j:
+                        qd[j, i] += v
+                    big_t = max(big_t, abs(v))
+                    big_s = max(big_s, abs(qd[i, j]))
+            qd_done = big_t <= _TERM_TOL * big_s
+        if phi_done and qd_done:
+            for i in range(n):
+                for j in range(n):
+                    if not (math.isfinite(phi[i, j]) and math.isfinite(qd[i, j])):
+                        return False
+            return True
+    return False
+
+
+@_jit
+def _is_spd(p: NDArray[np.float64]) -> bool:
+    """Cholesky succeeds on a finite matrix (``mekf._is_spd``)."""
+    n = p.shape[0]
+    lo = np.zeros((n, n))
+    for j in range(n):
+        d = p[j, j]
+        for c in range(j):
+            d -= lo[j, c] * lo[j, c]
+        if not (d > 0.0) or not math.isfinite(d):
+            return False
+        lo[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = p[i, j]
+            if not math.isfinite(v):
+                return False
+            for c in range(j):
+                v -= lo[i, c] * lo[j, c]
+            lo[i, j] = v / lo[j, j]
+    return True
+
+
+@_jit
+def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[np.float64], p: NDArray[np.float64]) -> bool:
+    """``Mekf._commit``: accept a finite, unit-quaternion, SPD candidate (canonical sign)."""
+    for i in range(STATE_SIZE):
+        if not math.isfinite(x_new[i]):
+            return False
+    nq = math.sqrt(x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3])
+    if abs(nq - 1.0) > _QUAT_NORM_TOL:
+        return False
+    if not _is_spd(p_new):
+        return False
+    for i in range(4):
+        x_new[i] /= nq
+    # quat_normalize: normalise once more, then w >= 0
+    nq = math.sqrt(x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3])
+    sign = -1.0 if x_new[3] / nq < 0.0 else 1.0
+    for i in range(4):
+        x_new[i] = sign * x_new[i] / nq
+    x[:] = x_new
+    p[:, :] = p_new
+    return True
+
+
+@_jit
+def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float, sub_dt: NDArray[np.float64],
+                  sub_r: NDArray[np.float64], has_r: bool, tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
+                  has_field: bool, field_i: NDArray[np.float64], qc: NDArray[np.float64], inertia: NDArray[np.float64],
+                  inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64],
+                  tau_beta: float) -> int:
+    """``Mekf.predict`` over one piece: the substeps ``sub_dt`` [s] with the mid-substep
+    positions ``sub_r`` [m], then the bias decay over ``span_s``; ``dipole`` is the commanded
+    dipole (used with ``has_field``; the residual dipole is added when estimated)."""
+    n = p.shape[0]
+    xt = x.copy()
+    pt = p.copy()
+    f = np.empty((n, n))
+    phi = np.empty((n, n))
+    qd = np.empty((n, n))
+    tmp = np.empty((n, n))
+    dip = np.empty(3)
+    extra = np.empty(3)
+    rh = np.zeros(3)
+    est_bias = cols[2] >= 0
+    dense = cols[2] if est_bias else n
+    inv_tau = 1.0 / tau_beta if est_bias else 0.0
+    for k in range(sub_dt.shape[0]):
+        for i in range(3):
+            extra[i] = tau_c[i] + xt[TAU + i]
+            dip[i] = dipole[i] + (xt[M + i] if cols[1] >= 0 else 0.0)
+        for i in range(7):
+            if not math.isfinite(xt[i]):
+                return ST_DIVERGED
+        for i in range(3):
+            if not math.isfinite(extra[i]):
+                return ST_DIVERGED
+        gg = 0.0
+        if has_r:
+            radius = math.sqrt(sub_r[k, 0] ** 2 + sub_r[k, 1] ** 2 + sub_r[k, 2] ** 2)
+            for i in range(3):
+                rh[i] = sub_r[k, i] / radius
+            gg = 3.0 * mu / radius**3
+        jacobian(xt[Q:Q + 4], xt[W:W + 3], inertia, inv, hw, gg, rh, has_r, dip, field_i, has_field, has_field, cols, inv_tau, f)
+        if not discretise(f, qc, sub_dt[k], dense, cols[2], phi, qd):
+            return ST_DIVERGED
+        _rk4(xt[Q:Q + 4], xt[W:W + 3], sub_dt[k], inertia, inv, hw, gg, rh, has_r, dip, field_i, has_field, extra)
+        # P ← Φ P Φᵀ + Q_d, symmetrised
+        _sandwich(phi, pt, tmp, pt)
+        for i in range(n):
+            for j in range(i + 1):
+                v = 0.5 * ((pt[i, j] + qd[i, j]) + (pt[j, i] + qd[j, i]))
+                pt[i, j] = v
+                pt[j, i] = v
+    decay = math.exp(-span_s / tau_beta)
+    for i in range(3):
+        xt[BETA + i] *= decay
+    if not _commit(xt, pt, x, p):
+        return ST_DIVERGED
+    return ST_OK
+
+
+@_jit
+def attitude_sigma_max(p: NDArray[np.float64]) -> float:
+    """Largest attitude 1σ [rad]: ``sqrt(max eig P_θθ)`` (``Mekf._attitude_sigma_max``)."""
+    ev = np.linalg.eigvalsh(np.ascontiguousarray(p[:3, :3]))
+    return math.sqrt(max(ev[2], 0.0))
+
+
+@_jit
+def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64], dx: NDArray[np.float64],
+               biased: bool, bias_col: int, z: NDArray[np.float64], hm: NDArray[np.float64], h: NDArray[np.float64]) -> None:
+    """``Mekf._linearise``: tangent-plane residual ``z``, 2×n sensitivity ``hm``, prediction ``h``."""
+    nd = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
+    q = x[Q:Q + 4].copy()
+    if moved:
+        dq = np.empty(4)
+        _rotvec_quat(dx[0], dx[1], dx[2], dq)
+        q = _qmul(x[Q:Q + 4], dq)
+    hx, hy, hz = _to_body(q, r[0], r[1], r[2])
+    nh = math.sqrt(hx * hx + hy * hy + hz * hz)
+    h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
+    # tangent basis: e1 = h × a (a: the axis of the smallest |h_i|, first on ties), e2 = h × e1
+    k = 0
+    for i in range(1, 3):
+        if abs(h[i]) < abs(h[k]):
+            k = i
+    a = np.zeros(3)
+    a[k] = 1.0
+    e1x, e1y, e1z = _cross(h[0], h[1], h[2], a[0], a[1], a[2])
+    ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
+    e2x, e2y, e2z = _cross(h[0], h[1], h[2], e1x, e1y, e1z)
+    et = np.array([[e1x, e1y, e1z], [e2x, e2y, e2z]])
+    sh = np.empty((3, 3))
+    _skew(sh, h[0], h[1], h[2])
+    eh = np.empty((2, 3))
+    _matmul(et, sh, eh)
+    hm[:, :] = 0.0
+    if moved:
+        jr = np.empty((3, 3))
+        _right_jacobian(dx[0], dx[1], dx[2], nd, jr)
+        t = np.empty((2, 3))
+        _matmul(eh, jr, t)
+        hm[:, :3] = t
+    else:
+        hm[:, :3] = eh
+    res = np.empty(3)
+    for i in range(3):
+        res[i] = b[i] - h[i]
+        if biased:
+            res[i] = res[i] - x[BETA + i] - dx[bias_col + i]
+    if biased:
+        for i in range(2):
+            for j in range(3):
+                hm[i, bias_col + j] = et[i, j]
+    for i in range(2):
+        z[i] = et[i, 0] * res[0] + et[i, 1] * res[1] + et[i, 2] * res[2]
+
+
+@_jit
+def _rotvec_quat(px: float, py: float, pz: float, out: NDArray[np.float64]) -> None:
+    """``frames.rotvec_to_quat``."""
+    angle = math.sqrt(px * px + py * py + pz * pz)
+    half = 0.5 * angle
+    k = math.sin(half) / angle if angle > 1e-8 else 0.5 - angle**2 / 48.0
+    out[0], out[1], out[2], out[3] = px * k, py * k, pz * k, math.cos(half)
+
+
+@_jit
+def _qmul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``frames.quat_multiply`` (Hamilton, scalar last)."""
+    x1, y1, z1, w1 = a[0], a[1], a[2], a[3]
+    x2, y2, z2, w2 = b[0], b[1], b[2], b[3]
+    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+@_jit
+def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.float64]) -> None:
+    """``mekf._right_jacobian``."""
+    k = np.empty((3, 3))
+    _skew(k, px, py, pz)
+    kk = np.empty((3, 3))
+    _matmul(k, k, kk)
+    if th < 1e-6:
+        a, c = 0.5, 1.0 / 6.0
+    else:
+        a, c = (1.0 - math.cos(th)) / th**2, (th - math.sin(th)) / th**3
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = (1.0 if i == j else 0.0) - a * k[i, j] + c * kk[i, j]
+
+
+@_jit
+def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArray[np.float64], gain: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``); returns S (s00, s01, s10, s11)."""
+    n = p.shape[0]
+    for i in range(n):
+        for r in range(2):
+            acc = 0.0
+            for c in range(n):
+                acc += p[i, c] * hm[r, c]
+            ph[i, r] = acc
+    s00 = var
+    s01 = 0.0
+    s10 = 0.0
+    s11 = var
+    for c in range(n):
+        s00 += hm[0, c] * ph[c, 0]
+        s01 += hm[0, c] * ph[c, 1]
+        s10 += hm[1, c] * ph[c, 0]
+        s11 += hm[1, c] * ph[c, 1]
+    det = s00 * s11 - s01 * s10
+    for i in range(n):
+        gain[i, 0] = (ph[i, 0] * s11 - ph[i, 1] * s01) / det
+        gain[i, 1] = (ph[i, 1] * s00 - ph[i, 0] * s10) / det
+    return s00, s01, s10, s11
+
+
+@_jit
+def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64],
+                  sigma: float, biased: bool, cols: NDArray[np.int64], gate_nis: float, gate_max_sigma: float,
+                  relinearise_above: float, out: NDArray[np.float64]) -> int:
+    """``Mekf.update_vector`` with unit ``b`` (body) and ``r`` (inertial) at the filter time.
+
+    ``out`` gets (NIS, correction [rad], iterations). Returns :data:`ST_OK`, :data:`ST_GATED`
+    (state unchanged) or :data:`ST_DIVERGED` (state unchanged); the caller keeps the counters.
+    """
+    n = p.shape[0]
+    bias_col = cols[2]
+    z = np.empty(2)
+    hm = np.empty((2, n))
+    h = np.empty(3)
+    dx = np.zeros(n)
+    var = sigma * sigma
+    _linearise(x, b, r, dx, biased, bias_col, z, hm, h)
+    ph = np.empty((n, 2))
+    gain = np.empty((n, 2))
+    s00, s01, s10, s11 = _gain(p, hm, var, ph, gain)
+    det = s00 * s11 - s01 * s10
+    nis = (z[0] * (s11 * z[0] - s01 * z[1]) + z[1] * (s00 * z[1] - s10 * z[0])) / det
+    out[0] = nis
+    out[1] = 0.0
+    out[2] = 0.0
+    if not math.isfinite(nis):
+        return ST_DIVERGED
+    if nis > gate_nis and attitude_sigma_max(p) <= gate_max_sigma:
+        return ST_GATED
+    for i in range(n):
+        dx[i] = gain[i, 0] * z[0] + gain[i, 1] * z[1]
+    iterations = 1
+    if math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]) > relinearise_above:
+        zj = np.empty(2)
+        for _ in range(_MAX_ITERATIONS - 1):
+            _linearise(x, b, r, dx, biased, bias_col, zj, hm, h)
+            _gain(p, hm, var, ph, gain)
+            for rr in range(2):
+                acc = zj[rr]
+                for c in range(n):
+                    acc += hm[rr, c] * dx[c]
+                zj[rr] = acc
+            step = 0.0
+            for i in range(n):
+                v = gain[i, 0] * zj[0] + gain[i, 1] * zj[1]
+                if i < 3:
+                    step = max(step, abs(v - dx[i]))
+                dx[i] = v
+            iterations += 1
+            if step < _ITERATION_TOL_RAD:
+                break
+    # Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ
+    a = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            a[i, j] -= gain[i, 0] * hm[0, j] + gain[i, 1] * hm[1, j]
+    tmp = np.empty((n, n))
+    pn = np.empty((n, n))
+    _sandwich(a, p, tmp, pn)
+    for i in range(n):
+        for j in range(n):
+            pn[i, j] += var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1])
+    # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner
+    g = np.eye(n)
+    g[0, 1], g[0, 2] = 0.5 * dx[2], -0.5 * dx[1]
+    g[1, 0], g[1, 2] = -0.5 * dx[2], 0.5 * dx[0]
+    g[2, 0], g[2, 1] = 0.5 * dx[1], -0.5 * dx[0]
+    _sandwich(g, pn, tmp, pn)
+    for i in range(n):
+        for j in range(i + 1):
+            v = 0.5 * (pn[i, j] + pn[j, i])
+            pn[i, j] = v
+            pn[j, i] = v
+    xn = x.copy()
+    dq = np.empty(4)
+    _rotvec_quat(dx[0], dx[1], dx[2], dq)
+    xn[Q:Q + 4] = _qmul(x[Q:Q + 4], dq)
+    for i in range(3):
+        xn[W + i] += dx[3 + i]
+        if cols[0] >= 0:
+            xn[TAU + i] += dx[cols[0] + i]
+        if cols[1] >= 0:
+            xn[M + i] += dx[cols[1] + i]
+        if cols[2] >= 0:
+            xn[BETA + i] += dx[cols[2] + i]
+    out[1] = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    out[2] = iterations
+    if not _commit(xn, pn, x, p):
+        return ST_DIVERGED
+    return ST_OK

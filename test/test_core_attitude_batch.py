@@ -1,0 +1,273 @@
+"""The offline attitude batch (ipss_ros.core.attitude_batch) and its compiled filter steps (mekf_kernel).
+
+Expectations are independent of the code under test:
+* the compiled steps against the numpy :class:`Mekf` (the filter the node runs), step by step
+  on the MEKF tests' truth scenario, with every optional state, gated outliers and the
+  iterated update after a 20° initialisation;
+* :func:`run_batch` against :class:`AttitudePipeline` fed the same inputs one stamp at a time
+  (as ``bag_process`` fed it before the batch existed), on the sample bag and on a version of
+  it with GNSS gaps, off-grid and missing magnetorquer commands, a sun outage, bad readings
+  and an outlier, so the hand-over paths run too.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ipss_ros.bag_io import BagReader
+from ipss_ros.core import attitude_batch, magfield, mekf
+from ipss_ros.core import mekf_kernel as kern
+from ipss_ros.core.attitude_pipeline import AttitudePipeline
+from ipss_ros.core.errors import InputError
+from ipss_ros.core.frames import quat_to_dcm, rotvec_to_quat
+from ipss_ros.core.references import ReferenceCache, reference_vectors_i
+from ipss_ros.tools import bag_process
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import test_core_mekf as tm  # noqa: E402  (the MEKF tests' truth scenario)
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
+_NS = 1_000_000_000
+
+
+def _kernel_args(cfg: mekf.MekfConfig) -> dict[str, Any]:
+    return dict(cols=np.array([cfg.disturbance_slice.start if cfg.estimate_disturbance_torque else -1,
+                               cfg.dipole_slice.start if cfg.estimate_residual_dipole else -1,
+                               cfg.bias_slice.start if cfg.estimate_observation_bias else -1], dtype=np.int64),
+                inertia=np.array(cfg.inertia.inertia_b_kg_m2), inv=np.array(cfg.inertia.inverse_b),
+                hw=np.array(cfg.inertia.wheel_momentum_b_nms))
+
+
+CONFIGS = {
+    'attitude_rate': dict(estimate_disturbance_torque=False),
+    'disturbance': dict(),
+    'all_states': dict(estimate_residual_dipole=True, observation_bias_sigma_rad=0.0175, observation_bias_time_constant_s=1800.0),
+}
+
+
+@pytest.mark.parametrize('variant', sorted(CONFIGS))
+def test_kernel_steps_follow_the_numpy_filter(variant: str) -> None:
+    cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS[variant])
+    truth = tm.simulate(240, seed=11)
+    f = mekf.Mekf(cfg)
+    # 20° off: the first updates run the iterated (relinearised) update
+    q0 = tm.quat_multiply(truth.q_ib[0], rotvec_to_quat(np.radians([12.0, -10.0, 11.0])))
+    f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=np.eye(3) * math.radians(20.0) ** 2, omega_b_rad_s=truth.omega_b[0],
+                 p_omega_rad2_s2=np.eye(3) * 1e-6)
+    x, p = f.to_arrays()
+    a = _kernel_args(cfg)
+    qc = f.process_noise_density
+    out = np.zeros(3)
+    iterated = gated = 0
+    for k in range(1, truth.t_s.size):
+        r = truth.r_i[k]
+        field = tm.dipole_field_i(r, float(k))
+        dipole = np.array([0.1, -0.2, 0.05]) * math.sin(0.05 * k)
+        f.predict(k * _NS, r_i_m=r, dipole_b_am2=dipole, mag_i_t=field)
+        assert kern.predict_piece(x, p, 1.0, np.array([1.0]), r[None, :].copy(), True, np.zeros(3), dipole, True, field, qc,
+                                  a['inertia'], a['inv'], a['hw'], cfg.mu_m3_s2, a['cols'], cfg.observation_bias_time_constant_s) == kern.ST_OK
+        sun = truth.sun_b[k]
+        if k % 50 == 0:  # a 30° outlier: gated by both
+            sun = quat_to_dcm(rotvec_to_quat(np.radians([0.0, 30.0, 0.0]))) @ sun
+        for label, b, ref, sigma in (('mag', truth.mag_b[k], truth.mag_ref_i[k], truth.mag_sigma[k]), ('sun', sun, tm.SUN_I, tm.SUN_SIGMA_RAD)):
+            res = f.update_vector(b_meas_b=b, r_ref_i=ref, sigma_rad=sigma, label=label)
+            status = kern.update_vector(x, p, np.asarray(b) / np.linalg.norm(b), np.asarray(ref) / np.linalg.norm(ref), float(sigma),
+                                        cfg.estimate_observation_bias and label == 'sun', a['cols'], cfg.gate_nis, cfg.gate_max_sigma_rad,
+                                        cfg.relinearise_above_rad, out)
+            assert status == (kern.ST_OK if res.accepted else kern.ST_GATED)
+            assert out[0] == pytest.approx(res.nis, rel=1e-8)
+            iterated += res.iterations > 1
+            gated += not res.accepted
+        xr, pr = f.to_arrays()
+        # rounding only: the two compute the same expressions in a different order (1e-9 covers the
+        # growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12)
+        np.testing.assert_allclose(x, xr, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(p, pr, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(pr))))
+    assert iterated >= 1 and gated >= 3
+
+
+def test_kernel_discretisation_equals_van_loan() -> None:
+    """Taylor series of Φ and Q_d against mekf.discretise (Van Loan's exponential, itself tested against scipy)."""
+    cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS['all_states'])
+    a = _kernel_args(cfg)
+    qc = mekf.Mekf(cfg).process_noise_density
+    rng = np.random.default_rng(3)
+    n = cfg.n_error
+    for _ in range(20):
+        q = rotvec_to_quat(rng.normal(size=3))
+        w = rng.normal(scale=0.02, size=3)
+        r = rng.normal(size=3) * 7e6
+        field = rng.normal(size=3) * 3e-5
+        dip = rng.normal(size=3)
+        f_np = mekf.error_state_jacobian(q, w, inertia=cfg.inertia, estimate_disturbance_torque=True, r_i_m=r, dipole_b_am2=dip,
+                                         mag_i_t=field, estimate_residual_dipole=True, observation_bias_time_constant_s=1800.0)
+        f_k = np.empty((n, n))
+        radius = float(np.linalg.norm(r))
+        kern.jacobian(q, w, a['inertia'], a['inv'], a['hw'], 3.0 * cfg.mu_m3_s2 / radius**3, r / radius, True, dip, field, True, True,
+                      a['cols'], 1.0 / 1800.0, f_k)
+        np.testing.assert_allclose(f_k, f_np, rtol=1e-12, atol=1e-15)
+        dt = float(rng.uniform(0.1, 1.0))
+        phi_np, qd_np = mekf.discretise(f_np, qc, dt_s=dt)
+        phi, qd = np.empty((n, n)), np.empty((n, n))
+        assert kern.discretise(f_k, qc, dt, a['cols'][2], a['cols'][2], phi, qd)
+        np.testing.assert_allclose(phi, phi_np, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(qd, qd_np, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(qd_np))))
+    # a non-finite Jacobian is a failed step, not NaN in the covariance
+    f_k[3, 0] = np.nan
+    assert not kern.discretise(f_k, qc, 1.0, a['cols'][2], a['cols'][2], phi, qd)
+
+
+# --- run_batch against the pipeline ---------------------------------------------------------------
+
+
+@pytest.fixture(scope='module')
+def sample_inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[attitude_batch.BatchInputs, Any]:
+    """The sample bag's fixes, commands and fields (decoded by rosbags) and its sun vectors
+    (bag_process without the attitude step), as BatchInputs."""
+    out = tmp_path_factory.mktemp('sun') / 'out'
+    bag_process.process_bag(SAMPLE, out, attitude=False, progress=False)
+    topics: dict[str, list[Any]] = {}
+    with BagReader(out) as r:
+        for m in r.messages():
+            if m.topic in ('/gnss/odom', '/magnetorquer/dipole', '/magnetometer', '/ipss/sun_vector', '/ipss/sun_quality'):
+                topics.setdefault(m.topic, []).append(r.deserialize(m))
+    st = bag_process.stamp_ns_of
+
+    def vec(v: Any) -> list[float]:
+        return [v.x, v.y, v.z]
+
+    g, c, mg, s, sq = (topics[t] for t in ('/gnss/odom', '/magnetorquer/dipole', '/magnetometer', '/ipss/sun_vector', '/ipss/sun_quality'))
+    inputs = attitude_batch.BatchInputs(
+        fix_stamp_ns=np.array([st(m) for m in g]), fix_r_i_m=np.array([vec(m.pose.pose.position) for m in g]),
+        fix_v_i_m_s=np.array([vec(m.twist.twist.linear) for m in g]),
+        cmd_stamp_ns=np.array([st(m) for m in c]), cmd_dipole_b_am2=np.array([vec(m.vector) for m in c]),
+        sun_stamp_ns=np.array([st(m) for m in s]), sun_b=np.array([vec(m.vector) for m in s]),
+        sun_sigma_rad=np.array([m.vector.z for m in sq]),
+        mag_stamp_ns=np.array([st(m) for m in mg]), mag_b_t=np.array([vec(m.magnetic_field) for m in mg]))
+    from ipss_ros.nodes.sun_mag_attitude import build_config
+    return inputs, build_config(bag_process.node_values(bag_process.DEFAULT_PARAMS, 'sun_mag_attitude'))
+
+
+def feed_pipeline(cfg: Any, inp: attitude_batch.BatchInputs) -> tuple[list[Any], Any]:
+    """The pipeline fed one stamp at a time: per stamp the commands, the fixes, the sun, the field, then a flush."""
+    events = ([(int(t), -1, i) for i, t in enumerate(inp.cmd_stamp_ns)] + [(int(t), 0, i) for i, t in enumerate(inp.fix_stamp_ns)]
+              + [(int(t), 1, i) for i, t in enumerate(inp.sun_stamp_ns)] + [(int(t), 2, i) for i, t in enumerate(inp.mag_stamp_ns)])
+    events.sort(key=lambda e: (e[0], e[1]))
+    pipe = AttitudePipeline(cfg)
+    outs = []
+    for k, (stamp, kind, i) in enumerate(events):
+        try:
+            if kind == -1:
+                pipe.submit_dipole(stamp_ns=stamp, dipole_b_am2=inp.cmd_dipole_b_am2[i])
+            elif kind == 0:
+                pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=inp.fix_r_i_m[i], v_i_m_s=inp.fix_v_i_m_s[i])
+            elif kind == 1:
+                pipe.submit('sun', stamp_ns=stamp, vector_b=inp.sun_b[i], sigma_rad=float(inp.sun_sigma_rad[i]))
+            else:
+                pipe.submit('mag', stamp_ns=stamp, vector_b=inp.mag_b_t[i])
+        except InputError as err:
+            pipe.stats.drops[err.reason] += 1
+        if k + 1 < len(events) and events[k + 1][0] == stamp:
+            continue
+        outs.extend(pipe.flush(stamp))
+    return outs, pipe.stats
+
+
+def _direct_references(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both sides evaluate the Sun and IGRF at each point (no cache, no interpolation)."""
+    monkeypatch.setattr(ReferenceCache, 'vectors_i', lambda self, stamp, r, v: reference_vectors_i(stamp, r))
+
+
+def _angle_rad(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Rotation angle between unit quaternions, ``2 |qa ∓ qb|`` to first order (``arccos`` of the dot
+    product cannot resolve below ~4e-8 rad)."""
+    return 2.0 * np.minimum(np.linalg.norm(qa - qb, axis=-1), np.linalg.norm(qa + qb, axis=-1))
+
+
+def _compare(batch: attitude_batch.BatchResult, outs: list[Any], stats: Any, atol_rad: float) -> None:
+    assert batch.stamp_ns.tolist() == [o.stamp_ns for o in outs]
+    assert batch.updated == [o.updated for o in outs]
+    q_ref = np.array([o.q_ib for o in outs])
+    assert float(np.max(_angle_rad(batch.q_ib, q_ref))) < atol_rad
+    np.testing.assert_allclose(batch.omega_b_rad_s, [o.omega_b_rad_s for o in outs], rtol=0, atol=atol_rad * 1e-2)
+    cov = np.array([o.cov_att_i_rad2 for o in outs])
+    np.testing.assert_allclose(batch.cov_att_i_rad2, cov, rtol=1e-6, atol=1e-6 * float(np.max(np.abs(cov))))
+    np.testing.assert_allclose(batch.euler_orbit_rad, [o.euler_orbit_rad for o in outs], rtol=0, atol=2 * atol_rad)
+    for key in ('drops', 'accepted', 'rejected'):
+        assert dict(getattr(batch.stats, key)) == dict(getattr(stats, key)), key
+    assert (batch.stats.initialisations, batch.stats.divergences) == (stats.initialisations, stats.divergences)
+
+
+def test_batch_equals_the_pipeline_on_the_sample_bag(sample_inputs: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    inputs, cfg = sample_inputs
+    _direct_references(monkeypatch)
+    batch = attitude_batch.run_batch(cfg, inputs, field_stride=1)
+    outs, stats = feed_pipeline(cfg, inputs)
+    assert len(outs) == 518 and batch.handed_over == 1  # the QUEST initialisation only
+    # same references, same steps: rounding, amplified along the weakly observed axis of this
+    # pass (sun and field ~15° from anti-parallel) -- 1e-9 rad is 2e-7 deg
+    _compare(batch, outs, stats, atol_rad=1e-9)
+
+
+def _irregular(inp: attitude_batch.BatchInputs) -> attitude_batch.BatchInputs:
+    """The sample inputs with the irregular cases the batch hands over to the pipeline, and bad readings."""
+    t0 = int(inp.sun_stamp_ns[0])
+    sec = lambda t: (np.asarray(t) - t0) // _NS  # noqa: E731
+    fix = ~((sec(inp.fix_stamp_ns) >= 200) & (sec(inp.fix_stamp_ns) <= 260))  # 61 s without GNSS
+    fix_t, fix_r, fix_v = inp.fix_stamp_ns[fix], inp.fix_r_i_m[fix].copy(), inp.fix_v_i_m_s[fix].copy()
+    fix_r[5] = np.nan  # a non-finite fix
+    fix_t = np.insert(fix_t, 20, fix_t[20])  # a repeated one
+    fix_r, fix_v = np.insert(fix_r, 20, fix_r[20], axis=0), np.insert(fix_v, 20, fix_v[20], axis=0)
+    cs = sec(inp.cmd_stamp_ns)
+    cmd_t = inp.cmd_stamp_ns + np.where((cs >= 100) & (cs < 150), 300_000_000, 0)  # off-grid: split predictions
+    keep = ~((cs >= 300) & (cs < 330))  # 30 s without commands: stale after 5 s
+    cmd_t, cmd_m = cmd_t[keep], inp.cmd_dipole_b_am2[keep].copy()
+    cmd_m[3] = 500.0  # beyond 100 A·m²
+    ss = sec(inp.sun_stamp_ns)
+    sun = ~((ss >= 400) & (ss < 450))  # a sun outage (eclipse-like)
+    sun_t, sun_b, sun_s = inp.sun_stamp_ns[sun], inp.sun_b[sun].copy(), inp.sun_sigma_rad[sun].copy()
+    sun_b[60] *= 1.1  # not unit
+    sun_s[70] = np.nan  # unknown quality: the configured sigma
+    k = int(np.searchsorted(sun_t, t0 + 470 * _NS))
+    sun_b[k] = quat_to_dcm(rotvec_to_quat(np.radians([25.0, 0.0, 0.0]))) @ sun_b[k]  # an outlier: gated
+    mag = inp.mag_b_t.copy()
+    mag[50] = np.nan
+    return attitude_batch.BatchInputs(fix_t, fix_r, fix_v, cmd_t, cmd_m, sun_t, sun_b, sun_s, inp.mag_stamp_ns, mag)
+
+
+def test_batch_equals_the_pipeline_with_gaps_and_bad_inputs(sample_inputs: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    inputs, cfg = sample_inputs
+    _direct_references(monkeypatch)
+    irregular = _irregular(inputs)
+    batch = attitude_batch.run_batch(cfg, irregular, field_stride=1)
+    outs, stats = feed_pipeline(cfg, irregular)
+    drops = dict(stats.drops)
+    # every irregular case happened (so the comparison below covers it)
+    assert drops.get('missing_orbit', 0) > 0 and drops.get('stale_dipole_command', 0) > 0
+    assert drops.get('nonfinite_orbit') == 1 and drops.get('out_of_order_orbit') == 1 and drops.get('invalid_dipole') == 1
+    assert drops.get('invalid_vector') == 2 and stats.rejected['sun'] >= 1
+    assert 30 < batch.handed_over < 100  # the extrapolated stretch and the epoch after the missing orbit, not the rest
+    _compare(batch, outs, stats, atol_rad=1e-9)
+
+
+def test_interpolated_field_and_its_effect_are_bounded(sample_inputs: Any) -> None:
+    """The shipped path interpolates IGRF linearly between every 10th epoch: the field to 5 nT (2 %
+    of the 250 nT magnetometer noise; the chord of 10 s of orbit, measured 3.8 nT here, the same
+    scheme as the node's ReferenceCache) and the attitude to 1e-4 rad (0.006°, a tenth of the
+    filter's error against truth; the pass's weak axis amplifies reference differences)."""
+    inputs, cfg = sample_inputs
+    t, r = inputs.fix_stamp_ns, inputs.fix_r_i_m
+    ok = np.ones(t.size, dtype=bool)
+    direct = magfield.field_i_t(r, t)
+    interp = attitude_batch._field_i_t(t, r, ok, attitude_batch.FIELD_STRIDE)
+    assert float(np.max(np.linalg.norm(interp - direct, axis=1))) < 5e-9
+    exact = attitude_batch.run_batch(cfg, inputs, field_stride=1)
+    shipped = attitude_batch.run_batch(cfg, inputs)
+    assert float(np.max(_angle_rad(exact.q_ib, shipped.q_ib))) < 1e-4
