@@ -38,10 +38,7 @@ _NS = 1_000_000_000
 
 
 def _kernel_args(cfg: mekf.MekfConfig) -> dict[str, Any]:
-    return dict(cols=np.array([cfg.disturbance_slice.start if cfg.estimate_disturbance_torque else -1,
-                               cfg.dipole_slice.start if cfg.estimate_residual_dipole else -1,
-                               cfg.bias_slice.start if cfg.estimate_observation_bias else -1], dtype=np.int64),
-                inertia=np.array(cfg.inertia.inertia_b_kg_m2), inv=np.array(cfg.inertia.inverse_b),
+    return dict(cols=cfg.state_columns, inertia=np.array(cfg.inertia.inertia_b_kg_m2), inv=np.array(cfg.inertia.inverse_b),
                 hw=np.array(cfg.inertia.wheel_momentum_b_nms))
 
 

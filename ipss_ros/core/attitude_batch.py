@@ -40,10 +40,11 @@ from numpy.typing import NDArray
 from . import ephemeris, magfield
 from . import mekf_kernel as kern
 from .attitude import mag_sigma_rad
-from .attitude_pipeline import AttitudeOutput, AttitudePipeline, PipelineConfig, PipelineStats
+from .attitude_pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput, AttitudePipeline,
+                                PipelineConfig, PipelineStats)
 from .frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
 from .mekf import Mekf
-from .references import OrbitFix
+from .references import MAX_ORBIT_RADIUS_M, MIN_ORBIT_RADIUS_M, OrbitFix, hermite
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -52,8 +53,6 @@ IntArray = NDArray[np.int64]
 FIELD_STRIDE = 10
 #: ... unless the two samples are further apart than this [ns] (a gap): then at the epoch itself.
 FIELD_MAX_SPAN_NS = 20_000_000_000
-#: Fixes the pipeline's orbit buffer keeps (``OrbitBuffer`` default).
-ORBIT_BUFFER_FIXES = 120
 
 
 @dataclass(frozen=True)
@@ -108,11 +107,22 @@ def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
     return uniq, stamps.size - 1 - first_in_rev
 
 
+def fix_checks(t: IntArray, r: FloatArray, v: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """``OrbitBuffer.add`` over stamp-ordered fixes: (finite, plausible radius, accepted), each per fix."""
+    finite = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(v), axis=1)
+    radius = np.linalg.norm(np.where(finite[:, None], r, 0.0), axis=1)
+    plausible = finite & (radius > MIN_ORBIT_RADIUS_M) & (radius < MAX_ORBIT_RADIUS_M)
+    accepted = plausible.copy()
+    rows = np.flatnonzero(plausible)
+    accepted[rows[1:]] = np.diff(t[rows]) > 0  # a repeated stamp is not after the last fix
+    return finite, plausible, accepted
+
+
 class _Orbit:
     """The accepted fixes and the ``OrbitBuffer.state_at`` rules, vectorised."""
 
-    def __init__(self, t: IntArray, r: FloatArray, v: FloatArray, max_gap_ns: int) -> None:
-        self.t, self.r, self.v, self.max_gap_ns = t, r, v, max_gap_ns
+    def __init__(self, t: IntArray, r: FloatArray, v: FloatArray, max_gap_ns: int, max_fixes: int) -> None:
+        self.t, self.r, self.v, self.max_gap_ns, self.max_fixes = t, r, v, max_gap_ns, max_fixes
 
     def at(self, query_ns: IntArray, processing_ns: IntArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
         """Position, velocity and whether the buffer of ``processing_ns`` gives them without extrapolation."""
@@ -123,7 +133,7 @@ class _Orbit:
         if t.size == 0:
             return r_out, v_out, np.zeros(n, dtype=bool)
         j = np.searchsorted(t, processing_ns, side="right") - 1  # newest fix received
-        lo = np.maximum(j - (ORBIT_BUFFER_FIXES - 1), 0)
+        lo = np.maximum(j - (self.max_fixes - 1), 0)
         k = np.clip(np.searchsorted(t, query_ns, side="left"), lo, j + 1)
         kc = np.minimum(k, t.size - 1)
         exact = (j >= 0) & (k <= j) & (t[kc] == query_ns)
@@ -132,21 +142,13 @@ class _Orbit:
         r_out[exact], v_out[exact] = self.r[kc[exact]], self.v[kc[exact]]
         if np.any(herm):
             a, b = km[herm], kc[herm]
-            h = (t[b] - t[a]) / 1e9
-            u = ((query_ns[herm] - t[a]) / (t[b] - t[a]))[:, None]
-            hh = h[:, None]
-            ra, rb, va, vb = self.r[a], self.r[b], self.v[a], self.v[b]
-            # references._hermite, row-wise
-            r_out[herm] = ((2 * u**3 - 3 * u**2 + 1) * ra + (u**3 - 2 * u**2 + u) * hh * va + (-2 * u**3 + 3 * u**2) * rb
-                           + (u**3 - u**2) * hh * vb)
-            v_out[herm] = (((6 * u**2 - 6 * u) * ra + (-6 * u**2 + 6 * u) * rb) / hh + (3 * u**2 - 4 * u + 1) * va
-                           + (3 * u**2 - 2 * u) * vb)
+            r_out[herm], v_out[herm] = hermite(t[a], self.r[a], self.v[a], t[b], self.r[b], self.v[b], query_ns[herm])
         return r_out, v_out, exact | herm
 
     def buffer(self, processing_ns: int) -> list[OrbitFix]:
         """The fixes the pipeline's buffer holds while ``processing_ns`` is processed."""
         j = int(np.searchsorted(self.t, processing_ns, side="right"))
-        return [OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy()) for i in range(max(0, j - ORBIT_BUFFER_FIXES), j)]
+        return [OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy()) for i in range(max(0, j - self.max_fixes), j)]
 
 
 def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: int) -> FloatArray:
@@ -182,20 +184,16 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
 
     # --- the input checks of add_orbit_fix / submit_dipole / submit ---------------------------------
     ft, fr, fv = inputs.fix_stamp_ns, inputs.fix_r_i_m, inputs.fix_v_i_m_s
-    finite = np.all(np.isfinite(fr), axis=1) & np.all(np.isfinite(fv), axis=1)
+    finite, plausible, accepted = fix_checks(ft, fr, fv)
     _count(stats, "nonfinite_orbit", ~finite)
-    radius = np.where(finite, np.linalg.norm(np.where(finite[:, None], fr, 0.0), axis=1), 0.0)
-    plausible = finite & (radius > 6.3e6) & (radius < 5e7)
     _count(stats, "implausible_orbit", finite & ~plausible)
-    ft, fr, fv = ft[plausible], fr[plausible], fv[plausible]
-    fresh = np.r_[True, np.diff(ft) > 0] if ft.size else np.zeros(0, dtype=bool)
-    _count(stats, "out_of_order_orbit", ~fresh)
-    orbit = _Orbit(ft[fresh], fr[fresh], fv[fresh], pipe.orbit.max_gap_ns)
+    _count(stats, "out_of_order_orbit", plausible & ~accepted)
+    orbit = _Orbit(ft[accepted], fr[accepted], fv[accepted], pipe.orbit.max_gap_ns, pipe.orbit.max_fixes)
 
     ct, cm = inputs.cmd_stamp_ns, inputs.cmd_dipole_b_am2
     positive = ct > 0
     _count(stats, "zero_stamp", ~positive)
-    valid = positive & np.all(np.isfinite(cm), axis=1) & (np.max(np.abs(np.nan_to_num(cm, nan=np.inf)), axis=1) <= 100.0)
+    valid = positive & np.all(np.isfinite(cm), axis=1) & (np.max(np.abs(np.nan_to_num(cm, nan=np.inf)), axis=1) <= MAX_DIPOLE_AM2)
     _count(stats, "invalid_dipole", positive & ~valid)
     ct, cm = ct[valid], cm[valid]
     fresh = np.r_[True, np.diff(ct) > 0] if ct.size else np.zeros(0, dtype=bool)
@@ -208,9 +206,9 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
             norm = np.linalg.norm(v, axis=1)
         positive = t > 0
         _count(stats, "zero_stamp", ~positive)
-        usable = positive & np.isfinite(norm) & (norm > (1e-9 if kind == "mag" else 0.5))
+        usable = positive & np.isfinite(norm) & (norm > (MIN_FIELD_NORM_T if kind == "mag" else MIN_SUN_NORM))
         if kind == "sun":
-            usable &= np.abs(norm - 1.0) <= 1e-3
+            usable &= np.abs(norm - 1.0) <= SUN_NORM_TOLERANCE
         _count(stats, "invalid_vector", positive & ~usable)
         rows = np.flatnonzero(usable)
         stamps, last = _last_per_stamp(t[rows])
@@ -284,9 +282,7 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
     ep_regular = ok_ep & (np.bincount(p_epoch, weights=~ok_piece, minlength=n_ep) == 0)
 
     # --- the filter, epoch by epoch ------------------------------------------------------------------
-    cols = np.array([mc.disturbance_slice.start if mc.estimate_disturbance_torque else -1,
-                     mc.dipole_slice.start if mc.estimate_residual_dipole else -1,
-                     mc.bias_slice.start if mc.estimate_observation_bias else -1], dtype=np.int64)
+    cols = mc.state_columns
     qc_known = Mekf(mc).process_noise_density
     qc_unknown = qc_known.copy()
     if mc.estimate_disturbance_torque:

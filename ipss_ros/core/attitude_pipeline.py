@@ -64,6 +64,13 @@ from .references import OrbitBuffer, OrbitFix, ReferenceCache
 
 FloatArray = NDArray[np.float64]
 ESTIMATORS = ("mekf", "quest")
+#: The input checks of :meth:`AttitudePipeline.submit` / ``submit_dipole``: a sun vector's norm
+#: must be within SUN_NORM_TOLERANCE of 1 (and above MIN_SUN_NORM), a field reading above
+#: MIN_FIELD_NORM_T [T], a commanded dipole at most MAX_DIPOLE_AM2 [A·m²] per axis.
+MIN_SUN_NORM = 0.5
+SUN_NORM_TOLERANCE = 1e-3
+MIN_FIELD_NORM_T = 1e-9
+MAX_DIPOLE_AM2 = 100.0
 
 
 @dataclass(frozen=True)
@@ -183,9 +190,9 @@ class AttitudePipeline:
             raise InputError("zero_stamp", f"{kind}: header.stamp is zero")
         v = np.asarray(vector_b, dtype=float).reshape(3)
         norm = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else math.nan
-        if not (math.isfinite(norm) and norm > (1e-9 if kind == "mag" else 0.5)):
+        if not (math.isfinite(norm) and norm > (MIN_FIELD_NORM_T if kind == "mag" else MIN_SUN_NORM)):
             raise InputError("invalid_vector", f"{kind}: {v.tolist()} is not a usable direction")
-        if kind == "sun" and abs(norm - 1.0) > 1e-3:
+        if kind == "sun" and abs(norm - 1.0) > SUN_NORM_TOLERANCE:
             raise InputError("invalid_vector", f"sun: norm {norm:.6f} is not 1")
         if sigma_rad is not None and not (math.isfinite(sigma_rad) and sigma_rad > 0.0):
             sigma_rad = None
@@ -203,7 +210,7 @@ class AttitudePipeline:
         if stamp_ns <= 0:
             raise InputError("zero_stamp", "dipole command: header.stamp is zero")
         m = np.asarray(dipole_b_am2, dtype=float).reshape(3)
-        if not (np.all(np.isfinite(m)) and float(np.max(np.abs(m))) <= 100.0):
+        if not (np.all(np.isfinite(m)) and float(np.max(np.abs(m))) <= MAX_DIPOLE_AM2):
             raise InputError("invalid_dipole", f"dipole command {m.tolist()} A*m^2 is not finite or beyond 100 A*m^2")
         if self._commands and stamp_ns <= self._commands[-1][0]:
             raise InputError("out_of_order_dipole", f"dipole command stamp {stamp_ns} ns is not after the previous one")

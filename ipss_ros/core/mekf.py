@@ -277,6 +277,13 @@ class MekfConfig:
         return self.bias_slice.stop
 
     @property
+    def state_columns(self) -> NDArray[np.int64]:
+        """First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated):
+        the layout argument of :mod:`ipss_ros.core.mekf_kernel`."""
+        return np.array([s.start if s.stop > s.start else -1 for s in (self.disturbance_slice, self.dipole_slice, self.bias_slice)],
+                        dtype=np.int64)
+
+    @property
     def disturbance_slice(self) -> slice:
         """Position of ``δτ_d`` in the error state (empty when not estimated)."""
         return slice(6, 6 + 3 * self.estimate_disturbance_torque)

@@ -40,6 +40,9 @@ MU_EARTH_M3_S2 = 3.986004418e14
 #: inertial z axis, ~0.3° from the true pole of date: a 0.5 % error on a 1e-2 m/s² term).
 J2_EARTH = 1.08262668e-3
 R_EARTH_M = 6378137.0
+#: A GNSS position outside this range of radii [m] is not an Earth orbit (``implausible_orbit``).
+MIN_ORBIT_RADIUS_M = 6.3e6
+MAX_ORBIT_RADIUS_M = 5e7
 
 
 @dataclass(frozen=True)
@@ -107,11 +110,16 @@ class OrbitBuffer:
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
             raise InputError("nonfinite_orbit", "GNSS position or velocity is NaN/Inf")
         radius = float(np.linalg.norm(r))
-        if not 6.3e6 < radius < 5e7:
+        if not MIN_ORBIT_RADIUS_M < radius < MAX_ORBIT_RADIUS_M:
             raise InputError("implausible_orbit", f"|r| = {radius / 1e3:.1f} km is not an Earth orbit")
         if self._fixes and stamp_ns <= self._fixes[-1].stamp_ns:
             raise InputError("out_of_order_orbit", f"GNSS stamp {stamp_ns} ns is not after the last fix")
         self._fixes.append(OrbitFix(stamp_ns, r, v))
+
+    @property
+    def max_fixes(self) -> int:
+        """How many fixes are kept (the oldest is dropped first)."""
+        return int(self._fixes.maxlen or 0)
 
     def replace(self, fixes: list[OrbitFix]) -> None:
         """Hold exactly ``fixes`` (already checked, in stamp order; the last ``max_fixes`` are kept)."""
@@ -129,7 +137,8 @@ class OrbitBuffer:
             f = fixes[k]
             return f.r_i_m.copy(), f.v_i_m_s.copy()
         if 0 < k < len(stamps) and stamps[k] - stamps[k - 1] <= self.max_gap_ns:
-            return _hermite(fixes[k - 1], fixes[k], stamp_ns)
+            a, b = fixes[k - 1], fixes[k]
+            return hermite(a.stamp_ns, a.r_i_m, a.v_i_m_s, b.stamp_ns, b.r_i_m, b.v_i_m_s, stamp_ns)
         nearest = fixes[-1] if k >= len(stamps) else fixes[0] if k == 0 else min((fixes[k - 1], fixes[k]), key=lambda f: abs(f.stamp_ns - stamp_ns))
         dt_ns = stamp_ns - nearest.stamp_ns
         if abs(dt_ns) > self.max_extrapolation_ns:
@@ -137,14 +146,18 @@ class OrbitBuffer:
         return _propagate_j2(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
 
 
-def _hermite(a: OrbitFix, b: OrbitFix, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
-    """Cubic Hermite position and its derivative between two fixes."""
-    h = (b.stamp_ns - a.stamp_ns) / 1e9
-    u = (stamp_ns - a.stamp_ns) / (b.stamp_ns - a.stamp_ns)
+def hermite(t_a_ns: ArrayLike, r_a: ArrayLike, v_a: ArrayLike, t_b_ns: ArrayLike, r_b: ArrayLike, v_b: ArrayLike,
+            t_ns: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Cubic Hermite position [m] and its derivative [m/s] at ``t_ns`` between the states at
+    ``t_a_ns`` and ``t_b_ns`` (stamps scalar or ``(N,)``, vectors ``(3,)`` or ``(N, 3)``)."""
+    t_a = np.asarray(t_a_ns)
+    span = np.asarray(t_b_ns) - t_a
+    h = (span / 1e9)[..., None]
+    u = ((np.asarray(t_ns) - t_a) / span)[..., None]
     h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
-    r = h00 * a.r_i_m + h10 * h * a.v_i_m_s + h01 * b.r_i_m + h11 * h * b.v_i_m_s
+    r = h00 * r_a + h10 * h * v_a + h01 * r_b + h11 * h * v_b
     d00, d10, d01, d11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
-    v = (d00 * a.r_i_m + d01 * b.r_i_m) / h + d10 * a.v_i_m_s + d11 * b.v_i_m_s
+    v = (d00 * r_a + d01 * r_b) / h + d10 * v_a + d11 * v_b
     return r, v
 
 
@@ -186,9 +199,7 @@ class ReferenceCache:
             return False
         assert self._v is not None
         k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
-        a = OrbitFix(int(self._t[k]), self._r[k], self._v[k])
-        b = OrbitFix(int(self._t[k + 1]), self._r[k + 1], self._v[k + 1])
-        predicted, _ = _hermite(a, b, stamp_ns)  # a chord would sag |r| (n Δt)² / 8 ≈ 100 m at 10 s
+        predicted, _ = hermite(self._t[k], self._r[k], self._v[k], self._t[k + 1], self._r[k + 1], self._v[k + 1], stamp_ns)  # a chord would sag |r| (n Δt)² / 8 ≈ 100 m at 10 s
         return float(np.linalg.norm(predicted - r)) < self.max_position_error_m
 
     def _predict(self, stamp_ns: int, r: FloatArray, v: FloatArray) -> None:

@@ -47,7 +47,6 @@ import argparse
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 import heapq
-import math
 from pathlib import Path
 import struct
 import sys
@@ -60,7 +59,7 @@ import yaml
 
 from ipss_ros.bag_io import COMPRESSIONS, BagError, BagReader, BagWriter, TypeRegistry
 from ipss_ros.core.adc_frame import CELL_OK, moving_average_batch, screen_cells
-from ipss_ros.core.errors import ConfigError, InputError, IpssError
+from ipss_ros.core.errors import ConfigError, IpssError
 from ipss_ros.core.frames import covariance_6x6
 from ipss_ros.core.sun_estimator import SunEstimateBatch, estimate_batch
 
@@ -466,7 +465,7 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
                   rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> list[tuple[int, bytes, bytes]]:
     """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
     stamp order (:func:`ipss_ros.core.attitude_batch.run_batch`): ``(log time, attitude, euler)`` CDR."""
-    from ipss_ros.core.attitude_batch import BatchInputs, run_batch
+    from ipss_ros.core.attitude_batch import BatchInputs, fix_checks, run_batch
     from ipss_ros.core.frames import quat_to_dcm
 
     inertial, body, orbit = frame_ids
@@ -493,9 +492,8 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
     all_t, all_l = all_t[order], all_l[order]
     last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
     gnss_var = odo[og, 7]
-    fix_radius = np.linalg.norm(odo[og, 0:3], axis=1)
-    usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & np.all(np.isfinite(odo[og, 43:46]), axis=1)
-                                & (fix_radius > 6.3e6) & (fix_radius < 5e7))  # the variance of an accepted fix
+    accepted = fix_checks(gt[og], odo[og, 0:3], odo[og, 43:46])[2]
+    usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted)  # the variance of an accepted fix
     k_var = np.searchsorted(gt[og][usable_var], batch.stamp_ns, side='right') - 1
     var = np.where(k_var >= 0, gnss_var[usable_var][np.maximum(k_var, 0)] if usable_var.size else 25.0, 25.0)
     good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
