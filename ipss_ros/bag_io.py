@@ -45,6 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from io import BytesIO
 import os
 from pathlib import Path
 import shutil
@@ -67,7 +68,8 @@ from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import McapReader, McapWriter, write_channel, write_schema, write_string, write_uint16
+from rosbags.rosbag2.storage_mcap import write_uint32, write_uint64
 from rosbags.rosbag2.storage_mcap import zstd as _rosbags_zstd
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
@@ -419,6 +421,25 @@ class _McapChunkStorage(McapWriter):
         return True
 
 
+def _chunk_index(chunk: Any, shift: int) -> BytesIO:
+    """The body of the MCAP chunk index record (rosbags' in-memory form, as its ``close_chunk``
+    builds it) of an input chunk copied ``shift`` bytes further into the output file."""
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk.chunk_start_offset + shift)
+    write_uint64(rec, chunk.chunk_length)
+    write_uint32(rec, len(chunk.message_index_offsets) * 10)
+    for cid, offset in chunk.message_index_offsets.items():
+        write_uint16(rec, cid)
+        write_uint64(rec, offset + shift)
+    write_uint64(rec, chunk.message_index_length)
+    write_string(rec, chunk.compression)
+    write_uint64(rec, chunk.compressed_size)
+    write_uint64(rec, chunk.uncompressed_size)
+    return rec
+
+
 class BagWriter:
     """Writes one rosbag2 bag directory (see the module docstring).
 
@@ -511,6 +532,94 @@ class BagWriter:
             raise UnknownMessageType(self.path, f'topic {topic}: type {msgtype}: {err}') from None
         self._connections[topic] = conn
         self._counts[topic] = 0
+
+    def add_topics_from(self, reader: BagReader, *, exclude: Iterable[str] = (), pass_through: bool = False) -> bool:
+        """Declare every topic of ``reader`` except ``exclude``: its type, its recorded definition
+        when it is not a Jazzy standard type, its offered QoS.
+
+        With ``pass_through``, also copy all of ``reader``'s messages the fast way, if the input
+        allows it: every MCAP chunk of the input is written into this bag unchanged (its
+        compressed bytes and message index records) and indexed in this bag's summary; no
+        message is decoded or re-encoded. That needs an indexed single-file MCAP input with one
+        channel per topic and none excluded, and this bag (MCAP) still without messages. The topics are then declared in the input's channel order, so channel
+        and schema ids coincide, and this bag's schema and channel records are the input's own
+        (MCAP: records that share an id must be identical, and the copied chunks may carry them).
+        Chunks may then overlap in time with the ones written later; readers order messages
+        by the index (rosbags, mcap, rosbag2 all do).
+
+        :return: True if the messages were copied (write none of them again); False if not
+            asked for or not possible, and then nothing but the topics was written.
+        :raises BagError: as :meth:`add_topic`, or a failed read or write while copying.
+        """
+        excluded = set(exclude)
+        src = reader._single_mcap() if pass_through and self._mcap is not None and not self.message_count else None
+        order = list(reader.topics)
+        if src is not None:
+            by_topic: dict[str, list[int]] = {}
+            for cid, ch in src.channels.items():
+                by_topic.setdefault(ch.topic, []).append(cid)
+            if all(len(ids) == 1 for ids in by_topic.values()) and set(by_topic) == set(order):
+                order.sort(key=lambda t: by_topic[t][0])
+            else:
+                src = None
+        for name in order:
+            if name in excluded:
+                continue
+            info = reader.topics[name]
+            known = self.registry.knows(info.msgtype)
+            self.add_topic(name, info.msgtype, msgdef=None if known else info.msgdef,
+                           msgdef_encoding=info.msgdef_encoding or 'ros2msg', offered_qos=info.offered_qos)
+        if src is None or not self._same_ids(src):
+            return False
+        self._copy_chunks(reader.path, src)
+        return True
+
+    def _same_ids(self, src: McapReader) -> bool:
+        """True if this bag's channels and schemas so far are the input's: the same ids, topics
+        and type names (so an excluded topic, even without messages, rules the copy out)."""
+        assert self._mcap is not None
+        return (bool(src.chunks)
+                and {ch.id: (ch.topic, ch.schema) for ch in self._mcap.channels} == {i: (ch.topic, ch.schema) for i, ch in src.channels.items()}
+                and {sc.id: sc.name for sc in self._mcap.schemas} == {i: sc.name for i, sc in src.schemas.items()})
+
+    def _copy_chunks(self, path: Path, src: McapReader) -> None:
+        """The pass-through of :meth:`add_topics_from` (its checks done)."""
+        mc = self._mcap
+        assert mc is not None
+        # this bag's schema and channel records become the input's own, written before the copied chunks
+        mc.schemas = [src.schemas[sc.id] for sc in mc.schemas]
+        mc.channels = [src.channels[ch.id] for ch in mc.channels]
+        records = BytesIO()
+        for sc in mc.schemas:
+            write_schema(records, sc)
+        for ch in mc.channels:
+            write_channel(records, ch, mc.schemas)
+        topic_of = {ch.id: ch.topic for ch in src.channels.values()}
+        try:
+            mc.bio.write(records.getvalue())
+            mc.chunk.bio = BytesIO()
+            with open(src.path, 'rb') as f:
+                for chunk in src.chunks:
+                    f.seek(chunk.chunk_start_offset)
+                    size = chunk.chunk_length + chunk.message_index_length
+                    data = f.read(size)
+                    if len(data) != size:
+                        raise BagError(path, f'a chunk at byte {chunk.chunk_start_offset} ends beyond the end of the file')
+                    start = mc.bio.tell()
+                    mc.bio.write(data)
+                    mc.chunks.append(_chunk_index(chunk, start - chunk.chunk_start_offset))
+                    for cid, n in chunk.channel_count.items():
+                        mc.channel_stats[cid] += n
+                        self._writer.counts[cid] += n
+                        self._counts[topic_of[cid]] += n
+                    mc.message_start_time = min(mc.message_start_time, chunk.message_start_time)
+                    mc.message_end_time = max(mc.message_end_time, chunk.message_end_time)
+                    self._writer.min_timestamp = min(self._writer.min_timestamp, chunk.message_start_time)
+                    self._writer.max_timestamp = max(self._writer.max_timestamp, chunk.message_end_time)
+                    self._data_bytes += chunk.uncompressed_size
+            mc.bio.flush()
+        except OSError as err:
+            raise BagError(self.path, f'cannot copy the chunks of {path}: {err}') from None
 
     def has_topic(self, topic: str) -> bool:
         """True once :meth:`add_topic` declared ``topic``."""
@@ -759,6 +868,14 @@ class BagReader:
                                                have.offered_qos + qos, have.msgdef or conn.msgdef.data,
                                                have.msgdef_encoding or _MSGDEF_ENCODING.get(conn.msgdef.format, ''))
         return topics
+
+    def _single_mcap(self) -> McapReader | None:
+        """rosbags' storage reader when the bag is one indexed MCAP file (for :meth:`BagWriter.add_topics_from`)."""
+        storage = self._reader.storage  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
+        storages = getattr(storage, 'storages', [storage])
+        if len(storages) == 1 and isinstance(storages[0], McapReader) and storages[0].chunks:
+            return storages[0]
+        return None
 
     # --- summary ---------------------------------------------------------------------------
 

@@ -26,6 +26,10 @@ import time
 from typing import Any
 
 from mcap.reader import make_reader
+from mcap.records import Channel as McapChannel
+from mcap.records import Chunk as McapChunk
+from mcap.records import Schema as McapSchema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as McapRos2Writer
 import numpy as np
@@ -285,6 +289,106 @@ def test_bare_mcap_files(tmp_path: Path) -> None:
         got = [r.deserialize(m) for m in r.messages()]
     assert [(g.header.stamp.sec, g.header.stamp.nanosec, g.vector.x) for g in got] == [
         (100 + i, 7, 1.0 * i) for i in range(5)]
+
+
+def _records_by_id(path: Path) -> dict[tuple[str, int], list[Any]]:
+    """Every Schema and Channel record of an MCAP file (chunk contents included), by (kind, id)."""
+    found: dict[tuple[str, int], list[Any]] = {}
+    with open(path, 'rb') as f:
+        for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+            for r in (breakup_chunk(rec, validate_crc=True) if isinstance(rec, McapChunk) else [rec]):
+                if isinstance(r, (McapSchema, McapChannel)):
+                    found.setdefault((type(r).__name__, r.id), []).append(r)
+    return found
+
+
+@pytest.mark.parametrize('source', ['our_bag', 'mcap_ros2_file'])
+def test_pass_through_copies_the_chunks_unchanged(tmp_path: Path, source: str) -> None:
+    # the input: one of our bags (zstd chunks, schema/channel records in the first chunk), or a
+    # bare .mcap from an independent writer (mcap_ros2)
+    if source == 'our_bag':
+        write_sample_bag(tmp_path / 'in', n=40, compression='zstd')
+        src = tmp_path / 'in'
+        src_file = mcap_file(src)
+    else:
+        src = src_file = tmp_path / 'in.mcap'
+        msgdef, _ = bag_io.jazzy_typestore().generate_msgdef(VECTOR, ros_version=2)
+        with open(src, 'wb') as f:
+            mw = McapRos2Writer(f, chunk_size=2048)
+            schema = mw.register_msgdef(VECTOR, msgdef)
+            for i in range(200):
+                mw.write_message('/sun', schema, {'header': {'stamp': {'sec': 100 + i, 'nanosec': 7}, 'frame_id': 'b'},
+                                                  'vector': {'x': 1.0 * i, 'y': 2.0, 'z': -3.0}}, log_time=T0_NS + i * 10**9)
+            mw.finish()
+    expected = independent_read(src_file)
+    rng = np.random.default_rng(3)
+    extra = [(T0_NS + i * 10**9 + 500, vector(rng, T0_NS + i * 10**9)) for i in range(0, 40, 3)]  # interleaved in time
+    out = tmp_path / 'out'
+    with BagReader(src) as r, BagWriter(out, compression='lz4', chunk_size_bytes=1024) as w:
+        assert w.add_topics_from(r, pass_through=True)
+        w.add_topic('/extra', VECTOR)
+        for lt, msg in extra:
+            w.write_message('/extra', lt, msg)
+        copied = sum(n for t, n in w.topic_counts.items() if t != '/extra')
+    assert copied == len(expected)
+
+    # the same messages, decoded by mcap + mcap_ros2 (CRCs checked), in log-time order
+    got = independent_read(mcap_file(out))
+    want = sorted([(t, lt, d) for t, _, lt, d in expected] + [('/extra', lt, m) for lt, m in extra], key=lambda x: (x[1], x[0]))
+    assert sorted([(t, lt) for t, _, lt, _ in got]) == sorted([(t, lt) for t, lt, _ in want])
+    assert [lt for _, _, lt, _ in got] == sorted(lt for _, lt, _ in want)
+    by_key = {(t, lt): d for t, _, lt, d in got}
+    for t, lt, d in want:
+        assert_same(d, by_key[(t, lt)], t) if t == '/extra' else assert_same_decoded(d, by_key[(t, lt)], t)
+    # the input's chunks are in the output byte for byte (compressed, as they were)
+    data_in, data_out = src_file.read_bytes(), mcap_file(out).read_bytes()
+    with open(src_file, 'rb') as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) > 3 and all(data_in[c.chunk_start_offset:c.chunk_start_offset + c.chunk_length] in data_out for c in chunks)
+    # MCAP: records that share an id are identical (the copied chunks carry the input's)
+    records = _records_by_id(mcap_file(out))
+    assert all(all(r == rs[0] for r in rs) for rs in records.values()), records
+    meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert counts == {**{t: sum(1 for x in expected if x[0] == t) for t, *_ in expected}, '/extra': len(extra)}
+    assert meta['message_count'] == len(want) and meta['starting_time']['nanoseconds_since_epoch'] == want[0][1]
+    with BagReader(out) as r:  # rosbags, through the index: every message, in log-time order
+        assert [(m.topic, m.log_time_ns) for m in r.messages()] == [(t, lt) for t, _, lt, _ in got]
+
+
+def assert_same_decoded(expected: Any, decoded: Any, where: str) -> None:
+    """Two mcap_ros2-decoded messages with the same fields and values."""
+    names = [n for n in dir(expected) if not n.startswith('_')]
+    for n in names:
+        a, b = getattr(expected, n), getattr(decoded, n)
+        if hasattr(a, '__slots__') and not isinstance(a, (str, bytes)):
+            assert_same_decoded(a, b, f'{where}.{n}')
+        elif isinstance(a, float) and math.isnan(a):
+            assert math.isnan(b), f'{where}.{n}'
+        else:
+            assert np.array_equal(np.asarray(a), np.asarray(b)), f'{where}.{n}: {a!r} != {b!r}'
+
+
+def test_pass_through_declines_when_it_cannot_copy_unchanged(tmp_path: Path) -> None:
+    write_sample_bag(tmp_path / 'in', n=10, compression='zstd')
+    # a topic left out: its messages are in every chunk, so no chunk is copied (the caller writes one by one)
+    with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'a') as w:
+        assert not w.add_topics_from(r, exclude=['/magnetometer'], pass_through=True)
+        assert w.message_count == 0 and w.has_topic('/ipss/raw') and not w.has_topic('/magnetometer')
+    # this bag already holds a message
+    with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'b') as w:
+        w.add_topic('/first', VECTOR)
+        w.write_message('/first', T0_NS, vector(np.random.default_rng(1), T0_NS))
+        assert not w.add_topics_from(r, pass_through=True)
+        assert w.message_count == 1
+    # sqlite3 on either side
+    with BagWriter(tmp_path / 'sq', storage='sqlite3') as w:
+        w.add_topic('/v', VECTOR)
+        w.write_message('/v', T0_NS, vector(np.random.default_rng(2), T0_NS))
+    with BagReader(tmp_path / 'sq') as r, BagWriter(tmp_path / 'c') as w:
+        assert not w.add_topics_from(r, pass_through=True) and w.has_topic('/v') and w.message_count == 0
+    with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'd', storage='sqlite3') as w:
+        assert not w.add_topics_from(r, pass_through=True) and w.message_count == 0
 
 
 def test_custom_type_from_definition_text(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 import math
 import os
+import signal
 from pathlib import Path
 import subprocess
 import sys
@@ -159,7 +160,10 @@ def test_stack_attitude_vs_truth(monitor: tuple[Monitor, Any], tmp_path: Path) -
     finally:
         codes = stack.stop()
     logs = {n.name: n.log_text() for n in stack.nodes}
-    assert codes == {'ipss_driver': 0, 'sun_mag_attitude': 0, 'truth_sim': 0}, (codes, {k: v[-2000:] for k, v in logs.items()})
+    if codes != {'ipss_driver': 0, 'sun_mag_attitude': 0, 'truth_sim': 0}:
+        for name, text in logs.items():  # printed whole: pytest shortens an assertion message
+            print(f'--- {name} (exit {codes.get(name)}) ---\n{text[-6000:]}')
+    assert codes == {'ipss_driver': 0, 'sun_mag_attitude': 0, 'truth_sim': 0}, codes
     assert not any('Traceback' in text for text in logs.values()), logs
 
     stamps = sorted(mon.truth_att)
@@ -235,3 +239,36 @@ def test_stop_aborts_a_node_that_ignores_sigint_with_its_traceback_in_the_log(tm
     assert time.monotonic() - t0 < 10.0
     text = log.read_text()
     assert 'Fatal Python error: Aborted' in text and 'stuck_in_shutdown' in text, text
+
+
+def test_run_exits_on_sigint_even_when_the_executor_is_not_woken(tmp_path: Path) -> None:
+    # rmw_fastrtps 8.4.3 can lose the guard-condition trigger that rclpy's SIGINT handler sends
+    # (common.spin_waking). Stand-in for that loss: a node that uninstalls rclpy's handler, so a
+    # SIGINT only sets Python's pending KeyboardInterrupt and nothing wakes rcl_wait (an idle node
+    # on a sim-time timer). rclpy.spin would wait for ever; run() must exit 0 within a few wake-ups.
+    code = ('import sys\n'
+            'import rclpy, rclpy.signals\n'
+            'from rclpy.node import Node\n'
+            'from ipss_ros.nodes.common import run\n'
+            'def make():\n'
+            '    rclpy.signals.uninstall_signal_handlers()\n'
+            '    node = Node("idle", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])\n'
+            '    node.create_timer(1.0, lambda: None)\n'
+            '    print("ready", flush=True)\n'
+            '    return node\n'
+            'sys.exit(run(make, name="idle"))\n')
+    log = tmp_path / 'idle.log'
+    with open(log, 'wb') as f:
+        proc = subprocess.Popen([sys.executable, '-c', code], env=node_env(), cwd=REPO_ROOT, stdout=f, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while 'ready' not in log.read_text() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert 'ready' in log.read_text(), log.read_text()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10.0) == 0, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

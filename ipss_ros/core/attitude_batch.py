@@ -32,7 +32,6 @@ Only the ``mekf`` estimator has a batch form; ``quest`` runs every epoch through
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -290,36 +289,38 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
     inertia = np.array(mc.inertia.inertia_b_kg_m2)
     inv = np.array(mc.inertia.inverse_b)
     hw = np.array(mc.inertia.wheel_momentum_b_nms)
-    zero3 = np.zeros(3)
+    mekf_batch = cfg.estimator == "mekf"
     biased_sun = mc.estimate_observation_bias and mc.observation_bias_label == "sun"
     biased_mag = mc.estimate_observation_bias and mc.observation_bias_label == "mag"
-    upd_out = np.zeros(3)
 
     q_out = np.zeros((n_ep, 4))
     w_out = np.zeros((n_ep, 3))
     patt_out = np.zeros((n_ep, 3, 3))
     prate_out = np.zeros((n_ep, 3, 3))
     emitted = np.zeros(n_ep, dtype=bool)
-    updated: list[tuple[str, ...]] = [()] * n_ep
+    used = np.zeros(n_ep, dtype=np.int64)  # kern.UPDATED_* bits of a batch epoch
     handed: dict[int, AttitudeOutput] = {}
     last_epoch: dict[str, int] = {}  # kind -> the batch epoch of its latest measurement
     last_handed: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # the pipeline's, after a hand-over
     hand_overs = 0
 
+    # the kernel's filter: state, covariance, kern.T0 ... and the counters (mekf_kernel docstring)
     x = np.zeros(kern.STATE_SIZE)
     p = np.eye(mc.n_error)
-    live = False  # the kernel holds an initialised filter
-    t0 = last_update = 0
-    consecutive = predictions = 0
-    mekf_batch = cfg.estimator == "mekf"
+    ist = np.zeros(kern.INT_STATE, dtype=np.int64)
+    ist[[kern.LAST_MAG, kern.LAST_SUN]] = -1
+    cnt = np.zeros(kern.COUNTERS, dtype=np.int64)
+    last_nis = np.full(2, np.nan)
 
     def hand_over(k: int) -> None:
-        nonlocal x, p, live, t0, last_update, consecutive, predictions, hand_overs
+        nonlocal x, p, hand_overs
         hand_overs += 1
         stamp = int(stamps[k])
+        live, t0 = bool(ist[kern.LIVE]), int(ist[kern.T0])
         f = Mekf(mc)
         if live:
-            f.load_arrays(x, p, t_ns=t0, last_update_ns=last_update, consecutive_rejections=consecutive, predictions=predictions)
+            f.load_arrays(x, p, t_ns=t0, last_update_ns=int(ist[kern.LAST_UPDATE]), consecutive_rejections=int(cnt[kern.CONSECUTIVE]),
+                          predictions=int(cnt[kern.PREDICTIONS]))
         i0 = max(0, int(np.searchsorted(ct, t0 if live else stamp, side="right")) - 1)
         i1 = int(np.searchsorted(ct, stamp, side="right"))
         last = dict(last_handed)
@@ -337,72 +338,48 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
             q_out[k] = o.q_ib  # the rest of its row is taken from it below
             emitted[k] = True
         last_handed.update(pipe.last_measurements)
-        live = pipe.filter.initialised
-        if live:
+        ist[kern.LIVE] = pipe.filter.initialised
+        if pipe.filter.initialised:
             x, p = pipe.filter.to_arrays()
             fs = pipe.filter.stats
-            t0, last_update, consecutive, predictions = int(pipe.filter.t_ns), int(fs.last_update_ns), fs.consecutive_rejections, fs.predictions
+            ist[kern.T0], ist[kern.LAST_UPDATE] = int(pipe.filter.t_ns), int(fs.last_update_ns)
+            cnt[kern.CONSECUTIVE], cnt[kern.PREDICTIONS] = fs.consecutive_rejections, fs.predictions
 
     def obs(kind: str, i: int) -> tuple[FloatArray, FloatArray, float]:
         if kind == "sun":
             return sun_b[i], sun_ref[i], float(sun_sigma[i])
         return mag_b[i], mag_ref[i], float(mag_sigma[i])
 
-    for k in range(n_ep):
-        stamp = int(stamps[k])
-        regular = (mekf_batch and live and k > 0 and ep_regular[k] and t0 == int(stamps[k - 1])
-                   and not ((stamp - last_update) * 1e-9 > mc.max_outage_s or consecutive >= mc.max_consecutive_rejections
-                            or kern.attitude_sigma_max(p) > mc.max_attitude_sigma_rad))
-        if not regular:
-            hand_over(k)
-            continue
-        if has_sun[k]:
-            last_epoch["sun"] = k
-            stats.last_stamp_ns["sun"] = stamp
-        if has_mag[k]:
-            last_epoch["mag"] = k
-            stats.last_stamp_ns["mag"] = stamp
-        status = kern.ST_OK
-        for j in range(int(ep_first_piece[k]), int(ep_stop_piece[k])):
-            if stale[j]:
-                stats.drops["stale_dipole_command"] += 1
-            s0 = int(sub_first[j])
-            status = kern.predict_piece(x, p, float(span[j]) * 1e-9, sub_dt[s0:s0 + int(n_sub[j])], sub_r[s0:s0 + int(n_sub[j])], True,
-                                        zero3, p_dipole[j], bool(need_field[j]), p_field[j], qc_known if known[j] else qc_unknown,
-                                        inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s)
-            if status != kern.ST_OK:
+    span_ns = span.astype(np.int64)
+    k = 0
+    while k < n_ep:
+        if mekf_batch and ist[kern.LIVE]:
+            last_nis[:] = np.nan
+            k = kern.run_epochs(k, x, p, ist, cnt, last_nis, stamps, ep_regular, has_mag, mag_b, mag_ref, mag_sigma,
+                                has_sun, sun_b, sun_ref, sun_sigma, ep_first_piece, ep_stop_piece, stale, known, span_ns,
+                                sub_first, n_sub, sub_dt, sub_r, p_dipole, need_field, p_field, qc_known, qc_unknown,
+                                inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s,
+                                biased_mag, biased_sun, mc.gate_nis, mc.gate_max_sigma_rad, mc.relinearise_above_rad,
+                                mc.max_outage_s, mc.max_consecutive_rejections, mc.max_attitude_sigma_rad,
+                                q_out, w_out, patt_out, prate_out, used, emitted)
+            # the pipeline's records of the latest measurements, as if it had seen these epochs
+            for kind, i, m in (("mag", kern.LAST_MAG, 0), ("sun", kern.LAST_SUN, 1)):
+                if ist[i] >= 0 and last_epoch.get(kind, -1) != ist[i]:
+                    last_epoch[kind] = int(ist[i])
+                    stats.last_stamp_ns[kind] = int(stamps[ist[i]])
+                if np.isfinite(last_nis[m]):
+                    stats.last_nis[kind] = float(last_nis[m])
+            if k >= n_ep:
                 break
-            predictions += 1
-        labels: list[str] = []
-        if status == kern.ST_OK:
-            t0 = stamp
-            for label, present, b, ref, sigma, biased in (("mag", has_mag[k], mag_b[k], mag_ref[k], mag_sigma[k], biased_mag),
-                                                          ("sun", has_sun[k], None, sun_ref[k], sun_sigma[k], biased_sun)):
-                if not present:
-                    continue
-                if b is None:
-                    b = sun_b[k] / math.sqrt(float(sun_b[k] @ sun_b[k]))
-                status = kern.update_vector(x, p, b, ref, float(sigma), biased, cols, mc.gate_nis, mc.gate_max_sigma_rad,
-                                            mc.relinearise_above_rad, upd_out)
-                if status == kern.ST_DIVERGED:
-                    break
-                stats.last_nis[label] = float(upd_out[0])
-                if status == kern.ST_OK:
-                    stats.accepted[label] += 1
-                    consecutive = 0
-                    last_update = stamp
-                    labels.append(label)
-                else:
-                    stats.rejected[label] += 1
-                    consecutive += 1
-        if status == kern.ST_DIVERGED:
-            stats.divergences += 1
-            live = False
-            continue
-        q_out[k], w_out[k] = x[kern.Q:kern.Q + 4], x[kern.W:kern.W + 3]
-        patt_out[k], prate_out[k] = p[:3, :3], p[3:6, 3:6]
-        updated[k] = tuple(labels)
-        emitted[k] = True
+        hand_over(k)
+        k += 1
+    for counter, key, i in ((stats.accepted, "mag", kern.ACC_MAG), (stats.accepted, "sun", kern.ACC_SUN), (stats.rejected, "mag", kern.REJ_MAG),
+                            (stats.rejected, "sun", kern.REJ_SUN), (stats.drops, "stale_dipole_command", kern.STALE)):
+        if cnt[i]:  # a counter lists only what happened
+            counter[key] += int(cnt[i])
+    stats.divergences += int(cnt[kern.DIVERGENCES])
+    updated: list[tuple[str, ...]] = [tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if u & bit)
+                                      for u in used.tolist()]
 
     # --- outputs: the pipeline's _filter_output for the batch rows, its own for the handed-over ones ----
     rows = np.flatnonzero(emitted)

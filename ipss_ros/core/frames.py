@@ -199,8 +199,14 @@ def skew(v: ArrayLike) -> FloatArray:
 def covariance_6x6(linear_var: float, angular: ArrayLike) -> list[float]:
     """Row-major 6×6 covariance of a ROS pose/twist: ``linear_var``·I₃ for the linear block and
     ``angular`` (a 3×3 matrix, or a scalar variance for ``angular``·I₃) for the angular block."""
-    c = np.zeros((6, 6))
-    c[:3, :3] = np.eye(3) * linear_var
     a = np.asarray(angular, dtype=float)
-    c[3:, 3:] = a if a.ndim == 2 else np.eye(3) * a
-    return [float(x) for x in c.ravel()]
+    return covariance_6x6_rows([linear_var], (a if a.ndim == 2 else np.eye(3) * a)[None])[0].tolist()
+
+
+def covariance_6x6_rows(linear_var: ArrayLike, angular: ArrayLike) -> NDArray[np.float64]:
+    """:func:`covariance_6x6` for n rows: ``linear_var`` (n,), ``angular`` (n, 3, 3) → (n, 36)."""
+    lin = np.asarray(linear_var, dtype=float).reshape(-1)
+    c = np.zeros((lin.size, 6, 6))
+    c[:, [0, 1, 2], [0, 1, 2]] = lin[:, None]
+    c[:, 3:, 3:] = angular
+    return c.reshape(lin.size, 36)

@@ -17,8 +17,15 @@ suffices; the products skip the rows of ``F`` that are zero. The test holds both
 
 State layout (``x``, 16 floats): ``q_ib`` (4, scalar last), ``ω_b`` (3), ``τ_d`` (3), ``m_r`` (3),
 ``β`` (3). Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then ``δτ``, ``δm_r``, ``δβ`` where
-estimated (``cols`` gives their first column or −1). Counters (``cnt``, int64): accepted mag,
-accepted sun, rejected mag, rejected sun, consecutive rejections, predictions.
+estimated (``cols`` gives their first column or −1).
+
+:func:`run_epochs` is the batch's loop over the regular epochs (``attitude_batch``): it predicts
+and updates epoch after epoch and returns at the first epoch that the pipeline must process
+itself. Its bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`, :data:`LAST_UPDATE`,
+:data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the last accepted update
+[ns], whether the filter is initialised, the latest epochs with a field and a sun vector) and
+``cnt`` (:data:`ACC_MAG` … :data:`DIVERGENCES`: counts, plus the filter's consecutive rejections
+and predictions, which the pipeline also reads and writes).
 
 Every function returns a status instead of raising (numba cannot raise the package's
 exceptions): :data:`ST_OK`, :data:`ST_GATED`, :data:`ST_DIVERGED`; a diverged step leaves the
@@ -37,9 +44,14 @@ ST_OK, ST_GATED, ST_DIVERGED = 0, 1, 2
 #: Indices into the state vector ``x``.
 Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
 STATE_SIZE = 16
-#: Indices into the counter vector ``cnt``.
-ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS = range(6)
-COUNTERS = 6
+#: Indices into the integer state ``ist`` of :func:`run_epochs`.
+T0, LAST_UPDATE, LIVE, LAST_MAG, LAST_SUN = range(5)
+INT_STATE = 5
+#: Indices into the counter vector ``cnt`` of :func:`run_epochs`.
+ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS, STALE, DIVERGENCES = range(8)
+COUNTERS = 8
+#: Bits of :func:`run_epochs`' ``updated`` output: the measurements an epoch's output used.
+UPDATED_MAG, UPDATED_SUN = 1, 2
 #: Taylor terms are summed until they fall below this fraction of the sum (as ``mekf._expm``).
 _TERM_TOL = 1e-17
 _MAX_TERMS = 60
@@ -627,3 +639,92 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
     if not _commit(xn, pn, x, p):
         return ST_DIVERGED
     return ST_OK
+
+
+@_jit
+def run_epochs(k: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
+               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], regular: NDArray[np.bool_],
+               has_mag: NDArray[np.bool_], mag_b: NDArray[np.float64], mag_ref: NDArray[np.float64], mag_sigma: NDArray[np.float64],
+               has_sun: NDArray[np.bool_], sun_b: NDArray[np.float64], sun_ref: NDArray[np.float64], sun_sigma: NDArray[np.float64],
+               first_piece: NDArray[np.int64], stop_piece: NDArray[np.int64], stale: NDArray[np.bool_], known: NDArray[np.bool_],
+               span_ns: NDArray[np.int64], sub_first: NDArray[np.int64], n_sub: NDArray[np.int64], sub_dt: NDArray[np.float64],
+               sub_r: NDArray[np.float64], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_], p_field: NDArray[np.float64],
+               qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
+               inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64], tau_beta: float,
+               biased_mag: bool, biased_sun: bool, gate_nis: float, gate_max_sigma: float, relinearise_above: float,
+               max_outage_s: float, max_rejections: int, max_sigma: float,
+               q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
+               prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
+    """The regular epochs from ``k`` on, as ``attitude_batch`` defines them: a live filter whose
+    time is the previous epoch, no re-initialisation due (outage, rejections, attitude σ) and an
+    orbit at every point. Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``),
+    then the field and the sun vector updates, then the output row. Returns the first epoch not
+    processed (``len(stamps)`` at the end); after a divergence, the next one with ``ist[LIVE]`` 0.
+    ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
+    """
+    zero3 = np.zeros(3)
+    upd = np.zeros(3)
+    bn = np.empty(3)
+    n_ep = stamps.shape[0]
+    while k < n_ep:
+        stamp = stamps[k]
+        if not (ist[LIVE] != 0 and k > 0 and regular[k] and ist[T0] == stamps[k - 1]):
+            return k
+        if ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
+                or attitude_sigma_max(p) > max_sigma):
+            return k
+        if has_sun[k]:
+            ist[LAST_SUN] = k
+        if has_mag[k]:
+            ist[LAST_MAG] = k
+        status = ST_OK
+        for j in range(first_piece[k], stop_piece[k]):
+            if stale[j]:
+                cnt[STALE] += 1
+            s0 = sub_first[j]
+            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s0 + n_sub[j]], sub_r[s0:s0 + n_sub[j]], True, zero3,
+                                   p_dipole[j], need_field[j], p_field[j], qc_known if known[j] else qc_unknown,
+                                   inertia, inv, hw, mu, cols, tau_beta)
+            if status != ST_OK:
+                break
+            cnt[PREDICTIONS] += 1
+        used = 0
+        if status == ST_OK:
+            ist[T0] = stamp
+            for m in range(2):  # the field first, then the sun vector (as the pipeline's flush)
+                if m == 0:
+                    if not has_mag[k]:
+                        continue
+                    status = update_vector(x, p, mag_b[k], mag_ref[k], mag_sigma[k], biased_mag, cols, gate_nis,
+                                           gate_max_sigma, relinearise_above, upd)
+                else:
+                    if not has_sun[k]:
+                        continue
+                    norm = math.sqrt(sun_b[k, 0] * sun_b[k, 0] + sun_b[k, 1] * sun_b[k, 1] + sun_b[k, 2] * sun_b[k, 2])
+                    for i in range(3):
+                        bn[i] = sun_b[k, i] / norm
+                    status = update_vector(x, p, bn, sun_ref[k], sun_sigma[k], biased_sun, cols, gate_nis,
+                                           gate_max_sigma, relinearise_above, upd)
+                if status == ST_DIVERGED:
+                    break
+                last_nis[m] = upd[0]
+                if status == ST_OK:
+                    cnt[ACC_MAG + m] += 1
+                    cnt[CONSECUTIVE] = 0
+                    ist[LAST_UPDATE] = stamp
+                    used |= UPDATED_MAG if m == 0 else UPDATED_SUN
+                else:
+                    cnt[REJ_MAG + m] += 1
+                    cnt[CONSECUTIVE] += 1
+        if status == ST_DIVERGED:
+            cnt[DIVERGENCES] += 1
+            ist[LIVE] = 0
+            return k + 1
+        q_out[k] = x[Q:Q + 4]
+        w_out[k] = x[W:W + 3]
+        patt_out[k] = p[:3, :3]
+        prate_out[k] = p[3:6, 3:6]
+        updated[k] = used
+        emitted[k] = True
+        k += 1
+    return k

@@ -9,7 +9,8 @@
 * diagnostics: :func:`diagnostic_status` builds a ``diagnostic_msgs/DiagnosticStatus``;
 * :func:`run`: the Jazzy ``main()`` (spin; ``KeyboardInterrupt`` / ``ExternalShutdownException``
   → exit 0; ``destroy_node`` + ``try_shutdown``), so SIGINT and SIGTERM exit 0 and a bad
-  configuration exits with :data:`EXIT_CONFIG_ERROR` after one fatal log line naming the key.
+  configuration exits with :data:`EXIT_CONFIG_ERROR` after one fatal log line naming the key;
+  :func:`spin_waking` is its default spin.
 """
 
 from __future__ import annotations
@@ -176,6 +177,28 @@ def diagnostic_status(
 
 # --- main ------------------------------------------------------------------------------------
 
+#: :func:`spin_waking` returns to Python at least this often [s, wall time].
+SPIN_WAKE_S = 0.5
+
+
+def spin_waking(node: Node) -> None:
+    """``rclpy.spin(node)``, but the wait returns at least every :data:`SPIN_WAKE_S`.
+
+    On SIGINT rclpy's handler triggers a guard condition to wake the executor's ``rcl_wait``,
+    and the ``KeyboardInterrupt`` is raised once Python runs again. rmw_fastrtps 8.4.3 (the
+    newest Jazzy wheel) can lose a guard-condition trigger inside ``rmw_wait``
+    (ros2/rmw_fastrtps#895, fixed upstream later); an idle node then waits for ever with the
+    interrupt pending (seen here: a driver that did not exit after SIGINT, about one stop in
+    ten in the stack test). The periodic wake-up bounds that to :data:`SPIN_WAKE_S`.
+    """
+    executor = rclpy.get_global_executor()
+    try:
+        executor.add_node(node)
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SPIN_WAKE_S)
+    finally:
+        executor.remove_node(node)
+
 
 def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | None = None,
         spin: Callable[[Node], None] | None = None,
@@ -195,8 +218,8 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     ``node.destroy_node()`` runs in the ``finally`` of every path, so a node that owns a
     resource (e.g. an open bag) releases it by overriding ``destroy_node``.
 
-    :param spin: runs the node until it is done (returning = exit 0); default
-        ``rclpy.spin``. A node with its own pacing loop (e.g. a bag player) passes one.
+    :param spin: runs the node until it is done (returning = exit 0); default :func:`spin_waking`.
+        A node with its own pacing loop (e.g. a bag player) passes one.
     :param fatal_errors: further exception types (e.g. bad input data) that, raised while the
         node is built or spun, end it like a :class:`ConfigError`: one FATAL line ``str(err)``
         and :data:`EXIT_CONFIG_ERROR`.
@@ -211,7 +234,7 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     node: Node | None = None
     try:
         node = node_factory()
-        (spin or rclpy.spin)(node)
+        (spin or spin_waking)(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as err:

@@ -46,21 +46,21 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-import heapq
 from pathlib import Path
+import shutil
 import struct
 import sys
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 import yaml
 
 from ipss_ros.bag_io import COMPRESSIONS, BagError, BagReader, BagWriter, TypeRegistry
 from ipss_ros.core.adc_frame import CELL_OK, moving_average_batch, screen_cells
 from ipss_ros.core.errors import ConfigError, IpssError
-from ipss_ros.core.frames import covariance_6x6
+from ipss_ros.core.frames import covariance_6x6_rows
 from ipss_ros.core.sun_estimator import SunEstimateBatch, estimate_batch
 
 #: Exit code for malformed input, an unusable output path or a bad params file.
@@ -305,26 +305,50 @@ def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int
     return sec * _NS_PER_S + nanosec, values
 
 
+def _cdr_strings(*strings: str) -> bytes:
+    """The CDR bytes between a header's stamp and the first float64 of a message whose header
+    ``frame_id`` is followed by ``strings[1:]``: each string 4-aligned (length + text + NUL),
+    then padding to the float64 alignment (offsets count from the end of the encapsulation)."""
+    out = b''
+    for text in strings:
+        out += b'\x00' * (-(12 + len(out) - 4) % 4)
+        name = text.encode() + b'\x00'
+        out += struct.pack('<I', len(name)) + name
+    return out + b'\x00' * (-(12 + len(out) - 4) % 8)
+
+
+def encode_stamped_rows(stamp_ns: ArrayLike, strings: Sequence[str], values: ArrayLike) -> list[bytes]:
+    """Little-endian CDR of messages that are a ``std_msgs/Header``, further strings, then float64s
+    only, one per row of ``values`` (n × m) with the stamps ``stamp_ns`` [ns]: the rosbags
+    serializer's bytes, built with numpy for a whole output topic at once
+    (``geometry_msgs/Vector3Stamped``: ``strings`` = frame id, 3 values; ``nav_msgs/Odometry``:
+    frame id and child frame id, pose 43 and twist 42 values)."""
+    stamps = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+    vals = np.asarray(values, dtype='<f8').reshape(stamps.size, -1)
+    const = np.frombuffer(_cdr_strings(*strings), dtype=np.uint8)
+    n, head = stamps.size, 12 + const.size
+    size = head + 8 * vals.shape[1]
+    buf = np.empty((n, size), dtype=np.uint8)
+    buf[:, :4] = np.frombuffer(_CDR_LE, dtype=np.uint8)
+    sec, nanosec = np.divmod(stamps, _NS_PER_S)  # floor division, as split_ns
+    buf[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+    buf[:, 8:12] = nanosec.astype('<u4').view(np.uint8).reshape(n, 4)
+    buf[:, 12:head] = const
+    buf[:, head:] = np.ascontiguousarray(vals).view(np.uint8).reshape(n, size - head)
+    raw = buf.tobytes()
+    return [raw[i:i + size] for i in range(0, n * size, size)]
+
+
 def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, pose: Sequence[float], twist: Sequence[float]) -> bytes:
     """Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
-    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (the rosbags serializer's
-    bytes; :func:`encode_vector3_stamped`'s counterpart)."""
-    sec, nanosec = split_ns(stamp_ns)
-    out = _CDR_LE + struct.pack('<iII', sec, nanosec, len(frame_id) + 1) + frame_id.encode() + b'\x00'
-    out += b'\x00' * (-(len(out) - 4) % 4)
-    out += struct.pack('<I', len(child_frame_id) + 1) + child_frame_id.encode() + b'\x00'
-    out += b'\x00' * (-(len(out) - 4) % 8)
-    return out + struct.pack('<43d', *pose) + struct.pack('<42d', *twist)
+    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (:func:`encode_stamped_rows`)."""
+    return encode_stamped_rows([stamp_ns], (frame_id, child_frame_id), [[*pose, *twist]])[0]
 
 
 def encode_vector3_stamped(stamp_ns: int, frame_id: str, v: Sequence[float]) -> bytes:
-    """Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (the rosbags serializer's
-    bytes, written with :mod:`struct`: the output side's counterpart of :func:`decode_raw_frame`)."""
-    sec, nanosec = split_ns(stamp_ns)
-    name = frame_id.encode() + b'\x00'
-    head = _CDR_LE + struct.pack('<iII', sec, nanosec, len(name)) + name
-    head += b'\x00' * (-(len(head) - 4) % 8)  # float64 alignment
-    return head + struct.pack('<3d', *v)
+    """Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (:func:`encode_stamped_rows`;
+    the output side's counterpart of :func:`decode_raw_frame`)."""
+    return encode_stamped_rows([stamp_ns], (frame_id,), [v])[0]
 
 
 def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = False, params_file: Path | str = DEFAULT_PARAMS,
@@ -366,75 +390,89 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
         replaced = {t for t in reader.topics if t.lstrip('/') in out_names}
         reader.check_types([raw_topic])
 
-        # one pass over the input: every message kept (bytes) for the copy, the frames decoded
-        inputs: list[tuple[int, int, str, bytes]] = []
-        stamps: list[int] = []
-        logs: list[int] = []
-        volts: list[Any] = []
-        temps: list[Any] = []
-        # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the whole bag)
-        attitude_topics = {t: [] for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC)) if t} if attitude else {}
-        for m in tqdm(reader.messages(), total=reader.message_count, desc='read', unit='msg', disable=not show, leave=False):
-            if m.topic in attitude_topics:
-                attitude_topics[m.topic].append(m)
-            if m.topic == raw_topic:
-                fast = decode_raw_frame(m.data)
-                if fast is None:
-                    msg = reader.deserialize(m)
-                    fast = (stamp_ns_of(msg), msg.cell_voltage, msg.cell_temperature)
-                stamps.append(fast[0])
-                logs.append(m.log_time_ns)
-                volts.append(fast[1])
-                temps.append(fast[2])
-            if m.topic not in replaced:
-                inputs.append((m.log_time_ns, -1, m.topic, m.data))
-        frames = gate_frames(stamps, logs, volts, temps, n_cells=driver.estimator.cells.n_cells)
-        del volts, temps
-        res, publish = estimate_frames(driver, frames)
+        try:
+            with BagWriter(bag_out, compression=compression) as writer:
+                # the input's messages: their chunks copied unchanged when the input allows it, else one by one below
+                passed = writer.add_topics_from(reader, exclude=replaced, pass_through=True)
+                report = _process(reader, writer, driver, pipe_cfg, frames_att, raw_topic, out_topics,
+                                  keep=None if passed else set(reader.topics) - replaced, show=show)
+        except BaseException:
+            shutil.rmtree(bag_out, ignore_errors=True)  # a failed run leaves no partial bag
+            raise
+    return report
 
-        with BagWriter(bag_out, compression=compression) as writer:
-            outputs: list[tuple[int, int, str, bytes]] = []  # (log time, sequence, topic, cdr)
-            seq = 0
-            rows = np.flatnonzero(publish)
-            sun_topic, quality_topic = out_topics[SUN_TOPIC], out_topics[QUALITY_TOPIC]
-            quality = np.stack([res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1)
-            for i in rows.tolist():
-                s, lt = int(frames.stamp_ns[i]), int(frames.log_ns[i])
-                outputs.append((lt, seq, sun_topic, encode_vector3_stamped(s, driver.frame_id, res.sun_b[i].tolist())))
-                outputs.append((lt, seq + 1, quality_topic, encode_vector3_stamped(s, driver.frame_id, quality[i].tolist())))
-                seq += 2
-            n_att = 0
-            if pipe_cfg is not None:
-                att_msgs = _run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)
-                for lt, odom, euler in att_msgs:
-                    outputs.append((lt, seq, out_topics[ATTITUDE_TOPIC], odom))
-                    outputs.append((lt, seq + 1, out_topics[EULER_TOPIC], euler))
-                    seq += 2
-                n_att = len(att_msgs)
-            outputs.sort()
 
-            for name, info in reader.topics.items():
-                if name in replaced:
-                    continue
-                known = writer.registry.knows(info.msgtype)
-                writer.add_topic(name, info.msgtype, msgdef=None if known else info.msgdef,
-                                 msgdef_encoding=info.msgdef_encoding or 'ros2msg', offered_qos=info.offered_qos)
-            for name in out_names:
-                writer.add_topic(out_topics[name], ODOMETRY if name == ATTITUDE_TOPIC else VECTOR3_STAMPED)
-            copied = 0
-            total = len(inputs) + len(outputs)
-            # inputs first at equal log times (sequence -1), then the outputs in creation order
-            for lt, sq, topic, data in tqdm(heapq.merge(inputs, outputs), total=total, desc='write', unit='msg',
-                                            disable=not show, leave=False):
-                writer.write(topic, lt, data)
-                copied += sq < 0
-            counts = writer.topic_counts
+def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, frames_att: tuple[str, str, str], raw_topic: str,
+             out_topics: dict[str, str], *, keep: set[str] | None, show: bool) -> ProcessReport:
+    """The body of :func:`process_bag`: one pass over the input, the estimators, the output topics.
+    ``keep``: the input topics to copy message by message (None: their chunks were copied)."""
+    # one pass over the input: the messages to copy kept (bytes), the frames decoded
+    in_log: list[int] = []
+    in_topic: list[str] = []
+    in_data: list[bytes] = []
+    stamps: list[int] = []
+    logs: list[int] = []
+    volts: list[Any] = []
+    temps: list[Any] = []
+    # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the whole bag)
+    attitude_topics: dict[str, list[Any]] = {}
+    if pipe_cfg is not None:
+        attitude_topics = {t: [] for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC)) if t}
+    read = None if keep is not None else {raw_topic, *attitude_topics}
+    total = reader.message_count if read is None else sum(reader.topics[t].message_count for t in read)
+    for m in tqdm(reader.messages(read), total=total, desc='read', unit='msg', disable=not show, leave=False):
+        if m.topic in attitude_topics:
+            attitude_topics[m.topic].append(m)
+        if m.topic == raw_topic:
+            fast = decode_raw_frame(m.data)
+            if fast is None:
+                msg = reader.deserialize(m)
+                fast = (stamp_ns_of(msg), msg.cell_voltage, msg.cell_temperature)
+            stamps.append(fast[0])
+            logs.append(m.log_time_ns)
+            volts.append(fast[1])
+            temps.append(fast[2])
+        if keep is not None and m.topic in keep:
+            in_log.append(m.log_time_ns)
+            in_topic.append(m.topic)
+            in_data.append(m.data)
+    frames = gate_frames(stamps, logs, volts, temps, n_cells=driver.estimator.cells.n_cells)
+    del volts, temps
+    res, publish = estimate_frames(driver, frames)
+
+    # the outputs in pairs of topics with the same log times: (log times, (topic, CDR), (topic, CDR))
+    rows = np.flatnonzero(publish)
+    sun_stamps, sun_logs = frames.stamp_ns[rows], frames.log_ns[rows]
+    quality = np.stack([res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1)
+    outputs = [(sun_logs, (out_topics[SUN_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), res.sun_b[rows])),
+                (out_topics[QUALITY_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), quality[rows])))]
+    n_att = 0
+    if pipe_cfg is not None:
+        att_logs, odom, euler = _run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)
+        outputs.append((att_logs, (out_topics[ATTITUDE_TOPIC], odom), (out_topics[EULER_TOPIC], euler)))
+        n_att = len(odom)
+    for name, topic in out_topics.items():
+        writer.add_topic(topic, ODOMETRY if name == ATTITUDE_TOPIC else VECTOR3_STAMPED)
+    # write order: by log time; at equal log times the inputs first (in bag order), then the
+    # outputs: a frame's sun vector and quality, frame after frame, then the attitude and Euler angles
+    copied = len(in_log) if keep is not None else sum(writer.topic_counts.values())
+    log, rank, topic, data = [np.asarray(in_log, dtype=np.int64)], [np.arange(len(in_log))], in_topic, in_data
+    for lt, *pair in outputs:
+        base = len(topic)
+        for half, (name, cdr) in enumerate(pair):
+            log.append(lt)
+            rank.append(base + 2 * np.arange(lt.size) + half)
+            topic += [name] * lt.size
+            data += cdr
+    log_ns = np.concatenate(log).tolist()
+    for i in tqdm(np.lexsort((np.concatenate(rank), log_ns)).tolist(), desc='write', unit='msg', disable=not show, leave=False):
+        writer.write(topic[i], log_ns[i], data[i])
     reasons: dict[str, int] = {}
     from ipss_ros.core.sun_estimator import REASONS
     for code, n in zip(*np.unique(res.reason, return_counts=True)):
         reasons[REASONS[int(code)]] = int(n)
-    return ProcessReport(out=bag_out, frames=len(frames.stamp_ns), drops=frames.drops, sun_vectors=int(publish.sum()), reasons=reasons,
-                         attitude_outputs=n_att, copied_messages=copied, topic_counts=counts)
+    return ProcessReport(out=writer.path, frames=len(frames.stamp_ns), drops=frames.drops, sun_vectors=int(publish.sum()), reasons=reasons,
+                         attitude_outputs=n_att, copied_messages=copied, topic_counts=writer.topic_counts)
 
 
 def _read_stamped(reader: BagReader, records: list[Any], count: int, strings: int, fields: Any) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
@@ -462,9 +500,10 @@ def _odometry_doubles(m: Any) -> list[float]:
 
 
 def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch,
-                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> list[tuple[int, bytes, bytes]]:
+                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> tuple[NDArray[np.int64], list[bytes], list[bytes]]:
     """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
-    stamp order (:func:`ipss_ros.core.attitude_batch.run_batch`): ``(log time, attitude, euler)`` CDR."""
+    stamp order (:func:`ipss_ros.core.attitude_batch.run_batch`): the outputs' log times, and
+    their ``attitude`` and ``attitude/euler_orbit`` CDR."""
     from ipss_ros.core.attitude_batch import BatchInputs, fix_checks, run_batch
     from ipss_ros.core.frames import quat_to_dcm
 
@@ -500,14 +539,12 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
             & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
     batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
     linear = np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s) if len(good) else np.zeros((0, 3))
-    out: list[tuple[int, bytes, bytes]] = []
-    for i in np.flatnonzero(good).tolist():
-        s = int(batch.stamp_ns[i])
-        pose = np.concatenate([batch.r_i_m[i], batch.q_ib[i], covariance_6x6(float(var[i]), batch.cov_att_i_rad2[i])])
-        twist = np.concatenate([linear[i], batch.omega_b_rad_s[i], covariance_6x6(1.0, batch.cov_rate_rad2_s2[i])])
-        out.append((int(all_l[last_of_stamp[i]]), encode_odometry(s, inertial, body, pose.tolist(), twist.tolist()),
-                    encode_vector3_stamped(s, orbit, batch.euler_orbit_rad[i].tolist())))
-    return out
+    ok = np.flatnonzero(good)
+    pose = np.concatenate([batch.r_i_m[ok], batch.q_ib[ok], covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok])], axis=1)
+    twist = np.concatenate([linear[ok], batch.omega_b_rad_s[ok], covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok])], axis=1)
+    stamps = batch.stamp_ns[ok]
+    return (all_l[last_of_stamp[ok]], encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
+            encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
