@@ -695,7 +695,8 @@ class BagWriter:
 
     @property
     def data_bytes(self) -> int:
-        """Bytes of message data written so far (CDR payloads, before compression)."""
+        """Bytes of message data written so far (CDR payloads, before compression; a chunk
+        copied by :meth:`add_topics_from` counts with its uncompressed size)."""
         return self._data_bytes
 
     @property

@@ -331,3 +331,35 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
                             angular=twist[3:6], twist_cov=twist[6:])
         assert bag_process.encode_odometry(stamp, frame_id, child, pose.tolist(), twist.tolist()) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
 
+
+
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with BagReader(path) as r:
+        return [(m.topic, m.log_time_ns, m.data) for m in r.messages()]
+
+
+def test_chunk_copy_and_message_copy_give_the_same_bag(processed: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the shipped path copies the input's chunks (BagWriter.add_topics_from); force the
+    # message-by-message copy (the path of a sqlite3 input, or of a bag whose output topics are
+    # replaced) and compare: the same messages, log times and bytes, in the same order
+    with BagReader(SAMPLE) as r, BagWriter(tmp_path / 'probe') as w:
+        assert w.add_topics_from(r, pass_through=True)  # the sample bag does allow the chunk copy
+    original = BagWriter.add_topics_from
+    monkeypatch.setattr(BagWriter, 'add_topics_from', lambda self, reader, **kw: original(self, reader, **{**kw, 'pass_through': False}))
+    report = bag_process.process_bag(SAMPLE, tmp_path / 'one_by_one', attitude=True, progress=False)
+    assert report.copied_messages == 8 * N_EPOCHS
+    assert _messages(tmp_path / 'one_by_one') == _messages(processed)
+
+
+def test_a_failure_in_the_attitude_thread_is_reported_and_leaves_no_bag(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from ipss_ros.core import attitude_batch
+    real = attitude_batch.iter_batch
+
+    def failing(*args: Any, **kwargs: Any) -> Any:
+        yield next(real(*args, **kwargs))  # a block written, then the filter fails
+        raise RuntimeError('filter failed in block 2')
+
+    monkeypatch.setattr(attitude_batch, 'iter_batch', failing)
+    with pytest.raises(RuntimeError, match='block 2'):
+        bag_process.process_bag(SAMPLE, tmp_path / 'out', attitude=True, progress=False)
+    assert not (tmp_path / 'out').exists()

@@ -268,3 +268,26 @@ def test_interpolated_field_and_its_effect_are_bounded(sample_inputs: Any) -> No
     exact = attitude_batch.run_batch(cfg, inputs, field_stride=1)
     shipped = attitude_batch.run_batch(cfg, inputs)
     assert float(np.max(_angle_rad(exact.q_ib, shipped.q_ib))) < 1e-4
+
+
+@pytest.mark.parametrize('block', [1, 37])
+def test_blocks_concatenate_to_the_whole_run(sample_inputs: Any, block: int) -> None:
+    # iter_batch re-enters the compiled loop at every block boundary: the same steps, so the same
+    # numbers exactly; each block's counters are the running totals. The irregular inputs put
+    # hand-overs (initialisation, GNSS gap, J2 stretch) inside and at the edges of blocks.
+    inputs, cfg = sample_inputs
+    irregular = _irregular(inputs)
+    whole = attitude_batch.run_batch(cfg, irregular)
+    handed, rows = [], 0
+    parts = []
+    for part in attitude_batch.iter_batch(cfg, irregular, block_epochs=block):
+        parts.append(part)
+        rows += part.stamp_ns.size
+        handed.append(part.handed_over)
+    assert len(parts) > 10 and rows == whole.stamp_ns.size and handed == sorted(handed) and handed[-1] == whole.handed_over
+    for f in ('stamp_ns', 'q_ib', 'cov_att_i_rad2', 'omega_b_rad_s', 'cov_rate_rad2_s2', 'euler_orbit_rad', 'r_i_m', 'v_i_m_s'):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, f) for p in parts]), getattr(whole, f), err_msg=f)
+    assert [u for p in parts for u in p.updated] == whole.updated
+    last = parts[-1].stats
+    for key in ('drops', 'accepted', 'rejected', 'last_nis', 'last_stamp_ns'):
+        assert dict(getattr(last, key)) == dict(getattr(whole.stats, key)), key

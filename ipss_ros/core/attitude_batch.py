@@ -31,6 +31,7 @@ Only the ``mekf`` estimator has a batch form; ``quest`` runs every epoch through
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,6 +92,10 @@ class BatchResult:
     updated: list[tuple[str, ...]]
     stats: PipelineStats
     handed_over: int  #: epochs processed by the pipeline itself (module docstring)
+
+
+#: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a handed-over epoch.
+_OUTPUT_FIELDS = ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s")
 
 
 def _count(stats: PipelineStats, reason: str, mask: NDArray[np.bool_]) -> None:
@@ -177,6 +182,17 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
 
     :param field_stride: IGRF at every this-many-th epoch, interpolated between (1: at every one).
     """
+    blocks = list(iter_batch(cfg, inputs, field_stride=field_stride))
+    arrays = {f: np.concatenate([getattr(b, f) for b in blocks]) for f in (*_OUTPUT_FIELDS, "stamp_ns", "euler_orbit_rad")}
+    return BatchResult(updated=[u for b in blocks for u in b.updated], stats=blocks[-1].stats, handed_over=blocks[-1].handed_over, **arrays)
+
+
+def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE,
+               block_epochs: int | None = None) -> Iterator[BatchResult]:
+    """:func:`run_batch` in blocks of ``block_epochs`` epochs (None: one block), each yielded as
+    soon as it is filtered, so a caller can write one block while the next is computed (the
+    compiled loop releases the GIL). At least one block is yielded; ``stats`` and ``handed_over``
+    of a block count everything up to its end (the last block's are the totals)."""
     pipe = AttitudePipeline(cfg)
     stats = pipe.stats
     mc = cfg.mekf
@@ -351,51 +367,59 @@ def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = F
         return mag_b[i], mag_ref[i], float(mag_sigma[i])
 
     span_ns = span.astype(np.int64)
+    reported = np.zeros_like(cnt)
+    block = n_ep if block_epochs is None else max(1, int(block_epochs))
     k = 0
-    while k < n_ep:
-        if mekf_batch and ist[kern.LIVE]:
-            last_nis[:] = np.nan
-            k = kern.run_epochs(k, x, p, ist, cnt, last_nis, stamps, ep_regular, has_mag, mag_b, mag_ref, mag_sigma,
-                                has_sun, sun_b, sun_ref, sun_sigma, ep_first_piece, ep_stop_piece, stale, known, span_ns,
-                                sub_first, n_sub, sub_dt, sub_r, p_dipole, need_field, p_field, qc_known, qc_unknown,
-                                inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s,
-                                biased_mag, biased_sun, mc.gate_nis, mc.gate_max_sigma_rad, mc.relinearise_above_rad,
-                                mc.max_outage_s, mc.max_consecutive_rejections, mc.max_attitude_sigma_rad,
-                                q_out, w_out, patt_out, prate_out, used, emitted)
-            # the pipeline's records of the latest measurements, as if it had seen these epochs
-            for kind, i, m in (("mag", kern.LAST_MAG, 0), ("sun", kern.LAST_SUN, 1)):
-                if ist[i] >= 0 and last_epoch.get(kind, -1) != ist[i]:
-                    last_epoch[kind] = int(ist[i])
-                    stats.last_stamp_ns[kind] = int(stamps[ist[i]])
-                if np.isfinite(last_nis[m]):
-                    stats.last_nis[kind] = float(last_nis[m])
-            if k >= n_ep:
-                break
-        hand_over(k)
-        k += 1
-    for counter, key, i in ((stats.accepted, "mag", kern.ACC_MAG), (stats.accepted, "sun", kern.ACC_SUN), (stats.rejected, "mag", kern.REJ_MAG),
-                            (stats.rejected, "sun", kern.REJ_SUN), (stats.drops, "stale_dipole_command", kern.STALE)):
-        if cnt[i]:  # a counter lists only what happened
-            counter[key] += int(cnt[i])
-    stats.divergences += int(cnt[kern.DIVERGENCES])
-    updated: list[tuple[str, ...]] = [tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if u & bit)
-                                      for u in used.tolist()]
+    for k0 in range(0, max(n_ep, 1), max(block, 1)):
+        k1 = min(n_ep, k0 + block)
+        while k < k1:
+            if mekf_batch and ist[kern.LIVE]:
+                last_nis[:] = np.nan
+                k = kern.run_epochs(k, k1, x, p, ist, cnt, last_nis, stamps, ep_regular, has_mag, mag_b, mag_ref, mag_sigma,
+                                    has_sun, sun_b, sun_ref, sun_sigma, ep_first_piece, ep_stop_piece, stale, known, span_ns,
+                                    sub_first, n_sub, sub_dt, sub_r, p_dipole, need_field, p_field, qc_known, qc_unknown,
+                                    inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s,
+                                    biased_mag, biased_sun, mc.gate_nis, mc.gate_max_sigma_rad, mc.relinearise_above_rad,
+                                    mc.max_outage_s, mc.max_consecutive_rejections, mc.max_attitude_sigma_rad,
+                                    q_out, w_out, patt_out, prate_out, used, emitted)
+                # the pipeline's records of the latest measurements, as if it had seen these epochs
+                for kind, i, m in (("mag", kern.LAST_MAG, 0), ("sun", kern.LAST_SUN, 1)):
+                    if ist[i] >= 0 and last_epoch.get(kind, -1) != ist[i]:
+                        last_epoch[kind] = int(ist[i])
+                        stats.last_stamp_ns[kind] = int(stamps[ist[i]])
+                    if np.isfinite(last_nis[m]):
+                        stats.last_nis[kind] = float(last_nis[m])
+                if k >= k1:
+                    break
+            hand_over(k)
+            k += 1
+        new_counts = cnt - reported
+        reported = cnt.copy()
+        for counter, key, i in ((stats.accepted, "mag", kern.ACC_MAG), (stats.accepted, "sun", kern.ACC_SUN),
+                                (stats.rejected, "mag", kern.REJ_MAG), (stats.rejected, "sun", kern.REJ_SUN),
+                                (stats.drops, "stale_dipole_command", kern.STALE)):
+            if new_counts[i]:  # a counter lists only what happened
+                counter[key] += int(new_counts[i])
+        stats.divergences += int(new_counts[kern.DIVERGENCES])
 
-    # --- outputs: the pipeline's _filter_output for the batch rows, its own for the handed-over ones ----
-    rows = np.flatnonzero(emitted)
-    rot = quat_to_dcm(q_out[rows]) if rows.size else np.zeros((0, 3, 3))
-    cov_i = rot @ patt_out[rows] @ np.swapaxes(rot, 1, 2)
-    res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=q_out[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=w_out[rows],
-               cov_rate_rad2_s2=prate_out[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
-    for pos, k in enumerate(rows.tolist()):
-        o = handed.get(k)
-        if o is not None:
-            for key in ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s"):
-                res[key][pos] = getattr(o, key)
-            updated[k] = o.updated
-    if rows.size:
-        dcm_bo = np.swapaxes(quat_to_dcm(res["q_ib"]), 1, 2) @ np.swapaxes(orbit_frame_dcm(res["r_i_m"], res["v_i_m_s"]), 1, 2)
-        euler = euler321_from_dcm(dcm_bo)
-    else:
-        euler = np.zeros((0, 3))
-    return BatchResult(euler_orbit_rad=euler, updated=[updated[k] for k in rows.tolist()], stats=stats, handed_over=hand_overs, **res)
+        # --- outputs: the pipeline's _filter_output for the batch rows, its own for the handed-over ones ----
+        rows = k0 + np.flatnonzero(emitted[k0:k1])
+        rot = quat_to_dcm(q_out[rows]) if rows.size else np.zeros((0, 3, 3))
+        cov_i = rot @ patt_out[rows] @ np.swapaxes(rot, 1, 2)
+        res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=q_out[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=w_out[rows],
+                   cov_rate_rad2_s2=prate_out[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
+        labels: list[tuple[str, ...]] = []
+        for pos, kr in enumerate(rows.tolist()):
+            o = handed.pop(kr, None)
+            if o is not None:
+                for key in _OUTPUT_FIELDS:
+                    res[key][pos] = getattr(o, key)
+                labels.append(o.updated)
+            else:
+                labels.append(tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if used[kr] & bit))
+        if rows.size:
+            dcm_bo = np.swapaxes(quat_to_dcm(res["q_ib"]), 1, 2) @ np.swapaxes(orbit_frame_dcm(res["r_i_m"], res["v_i_m_s"]), 1, 2)
+            euler = euler321_from_dcm(dcm_bo)
+        else:
+            euler = np.zeros((0, 3))
+        yield BatchResult(euler_orbit_rad=euler, updated=labels, stats=stats, handed_over=hand_overs, **res)

@@ -524,15 +524,21 @@ def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.
 
 
 @_jit
+def _times_ht(a: NDArray[np.float64], hm: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """``out = A Hᵀ`` for the 2-row measurement Jacobian ``hm``."""
+    for i in range(a.shape[0]):
+        for r in range(2):
+            acc = 0.0
+            for c in range(a.shape[1]):
+                acc += a[i, c] * hm[r, c]
+            out[i, r] = acc
+
+
+@_jit
 def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArray[np.float64], gain: NDArray[np.float64]) -> tuple[float, float, float, float]:
     """``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``); returns S (s00, s01, s10, s11)."""
     n = p.shape[0]
-    for i in range(n):
-        for r in range(2):
-            acc = 0.0
-            for c in range(n):
-                acc += p[i, c] * hm[r, c]
-            ph[i, r] = acc
+    _times_ht(p, hm, ph)
     s00 = var
     s01 = 0.0
     s10 = 0.0
@@ -600,23 +606,36 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
             iterations += 1
             if step < _ITERATION_TOL_RAD:
                 break
-    # Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ
-    a = np.eye(n)
+    # Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, with I − K H applied as a rank-2 correction:
+    # T = P − K (H P) (H P = phᵀ, P symmetric), then T (I − K H)ᵀ = T − (T Hᵀ) Kᵀ
+    t = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            a[i, j] -= gain[i, 0] * hm[0, j] + gain[i, 1] * hm[1, j]
-    tmp = np.empty((n, n))
+            t[i, j] = p[i, j] - (gain[i, 0] * ph[j, 0] + gain[i, 1] * ph[j, 1])
+    th = np.empty((n, 2))
+    _times_ht(t, hm, th)
     pn = np.empty((n, n))
-    _sandwich(a, p, tmp, pn)
     for i in range(n):
         for j in range(n):
-            pn[i, j] += var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1])
-    # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner
-    g = np.eye(n)
+            pn[i, j] = (t[i, j] - (th[i, 0] * gain[j, 0] + th[i, 1] * gain[j, 1])
+                        + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1]))
+    # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner (rows and
+    # columns 0–2 change, the rest of P is unchanged)
+    g = np.eye(3)
     g[0, 1], g[0, 2] = 0.5 * dx[2], -0.5 * dx[1]
     g[1, 0], g[1, 2] = -0.5 * dx[2], 0.5 * dx[0]
     g[2, 0], g[2, 1] = 0.5 * dx[1], -0.5 * dx[0]
-    _sandwich(g, pn, tmp, pn)
+    rows = np.empty((3, n))
+    for i in range(3):
+        for j in range(n):
+            rows[i, j] = g[i, 0] * pn[0, j] + g[i, 1] * pn[1, j] + g[i, 2] * pn[2, j]
+    for i in range(3):
+        for j in range(n):
+            pn[i, j] = rows[i, j]
+    for i in range(n):
+        c0, c1, c2 = pn[i, 0], pn[i, 1], pn[i, 2]
+        for j in range(3):
+            pn[i, j] = c0 * g[j, 0] + c1 * g[j, 1] + c2 * g[j, 2]
     for i in range(n):
         for j in range(i + 1):
             v = 0.5 * (pn[i, j] + pn[j, i])
@@ -642,7 +661,7 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
 
 
 @_jit
-def run_epochs(k: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
+def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
                last_nis: NDArray[np.float64], stamps: NDArray[np.int64], regular: NDArray[np.bool_],
                has_mag: NDArray[np.bool_], mag_b: NDArray[np.float64], mag_ref: NDArray[np.float64], mag_sigma: NDArray[np.float64],
                has_sun: NDArray[np.bool_], sun_b: NDArray[np.float64], sun_ref: NDArray[np.float64], sun_sigma: NDArray[np.float64],
@@ -655,18 +674,17 @@ def run_epochs(k: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDAr
                max_outage_s: float, max_rejections: int, max_sigma: float,
                q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
                prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
-    """The regular epochs from ``k`` on, as ``attitude_batch`` defines them: a live filter whose
+    """The regular epochs from ``k`` on (up to ``k_stop``, exclusive), as ``attitude_batch`` defines them: a live filter whose
     time is the previous epoch, no re-initialisation due (outage, rejections, attitude σ) and an
     orbit at every point. Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``),
     then the field and the sun vector updates, then the output row. Returns the first epoch not
-    processed (``len(stamps)`` at the end); after a divergence, the next one with ``ist[LIVE]`` 0.
+    processed (``k_stop`` at the end); after a divergence, the next one with ``ist[LIVE]`` 0.
     ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
     """
     zero3 = np.zeros(3)
     upd = np.zeros(3)
     bn = np.empty(3)
-    n_ep = stamps.shape[0]
-    while k < n_ep:
+    while k < k_stop:
         stamp = stamps[k]
         if not (ist[LIVE] != 0 and k > 0 and regular[k] and ist[T0] == stamps[k - 1]):
             return k

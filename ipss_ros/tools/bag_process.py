@@ -21,7 +21,9 @@ What it does
        orbit fix and the command go in first, then the sun vector and the field, then the
        stamp is flushed (the node's synchronisation with every measurement on time).
     4. Writes ``OUT_BAG`` (:class:`ipss_ros.bag_io.BagWriter`, MCAP): every input topic
-       copied byte for byte (QoS and definitions kept), plus
+       copied byte for byte (QoS and definitions kept; from an indexed MCAP input the
+       compressed chunks themselves, :meth:`~ipss_ros.bag_io.BagWriter.add_topics_from`, and
+       then only the estimators' inputs are decoded), plus
 
        * ``ipss/sun_vector`` and ``ipss/sun_quality`` (``geometry_msgs/msg/Vector3Stamped``),
          exactly as ``ipss_driver`` publishes them: ``header.stamp`` copied from the frame,
@@ -32,7 +34,11 @@ What it does
 
        An output message gets the log time of the input that produced it (the frame; for the
        attitude, the latest input of its stamp). Input topics with the name of an output
-       topic (a bag recorded from the live stack) are replaced, not copied.
+       topic (a bag recorded from the live stack) are replaced, not copied. The copied
+       inputs, the sun vectors and the attitude are written one group after the other, so
+       their chunks overlap in time; readers order the messages by the MCAP index. The
+       attitude filter runs in a thread while the sun vectors are written (its compiled loop
+       releases the GIL); a failed run removes the partial output.
 
 Topic names are matched with or without the leading ``/``; the outputs follow the input's
 style (``/ipss/raw`` → ``/ipss/sun_vector``).
@@ -44,12 +50,14 @@ path or a bad params file print one line naming the file and exit 2.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+import queue
 import shutil
 import struct
 import sys
+import threading
 from typing import Any
 
 import numpy as np
@@ -81,6 +89,8 @@ UNIT_NORM_TOL = 1e-9
 DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / 'config' / 'qsat.yaml'
 #: Show progress bars from this many messages on.
 PROGRESS_MIN_MESSAGES = 20_000
+#: The attitude filter hands its outputs over in blocks of this many epochs (written while it computes the next).
+ATTITUDE_BLOCK_EPOCHS = 10_000
 
 _NS_PER_S = 1_000_000_000
 FloatArray = NDArray[np.float64]
@@ -440,39 +450,50 @@ def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, f
     del volts, temps
     res, publish = estimate_frames(driver, frames)
 
-    # the outputs in pairs of topics with the same log times: (log times, (topic, CDR), (topic, CDR))
-    rows = np.flatnonzero(publish)
-    sun_stamps, sun_logs = frames.stamp_ns[rows], frames.log_ns[rows]
-    quality = np.stack([res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1)
-    outputs = [(sun_logs, (out_topics[SUN_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), res.sun_b[rows])),
-                (out_topics[QUALITY_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), quality[rows])))]
-    n_att = 0
-    if pipe_cfg is not None:
-        att_logs, odom, euler = _run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)
-        outputs.append((att_logs, (out_topics[ATTITUDE_TOPIC], odom), (out_topics[EULER_TOPIC], euler)))
-        n_att = len(odom)
+    # written one group after the other, each in log-time order (MCAP chunks may overlap in time;
+    # readers order by the index): the inputs copied one by one, the sun vectors and their quality,
+    # the attitude and its Euler angles. The attitude filter runs in a thread meanwhile, block by
+    # block: its compiled loop (mekf_kernel.run_epochs) releases the GIL while the sun vectors and
+    # the previous attitude block are written.
     for name, topic in out_topics.items():
         writer.add_topic(topic, ODOMETRY if name == ATTITUDE_TOPIC else VECTOR3_STAMPED)
-    # write order: by log time; at equal log times the inputs first (in bag order), then the
-    # outputs: a frame's sun vector and quality, frame after frame, then the attitude and Euler angles
     copied = len(in_log) if keep is not None else sum(writer.topic_counts.values())
-    log, rank, topic, data = [np.asarray(in_log, dtype=np.int64)], [np.arange(len(in_log))], in_topic, in_data
-    for lt, *pair in outputs:
-        base = len(topic)
-        for half, (name, cdr) in enumerate(pair):
-            log.append(lt)
-            rank.append(base + 2 * np.arange(lt.size) + half)
-            topic += [name] * lt.size
-            data += cdr
-    log_ns = np.concatenate(log).tolist()
-    for i in tqdm(np.lexsort((np.concatenate(rank), log_ns)).tolist(), desc='write', unit='msg', disable=not show, leave=False):
-        writer.write(topic[i], log_ns[i], data[i])
+    _write_in_order(writer, np.asarray(in_log, dtype=np.int64), in_topic, in_data, show)
+    del in_topic, in_data
+    rows = np.flatnonzero(publish)
+    attitude = _Ahead(_run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)) if pipe_cfg is not None else None
+    n_att = 0
+    try:
+        sun_stamps = frames.stamp_ns[rows]
+        quality = np.stack([res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1)
+        _write_pairs(writer, frames.log_ns[rows], (out_topics[SUN_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), res.sun_b[rows])),
+                     (out_topics[QUALITY_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), quality[rows])), show)
+        for att_logs, odom, euler in attitude or ():
+            _write_pairs(writer, att_logs, (out_topics[ATTITUDE_TOPIC], odom), (out_topics[EULER_TOPIC], euler), show)
+            n_att += len(odom)
+    finally:
+        if attitude is not None:
+            attitude.close()
     reasons: dict[str, int] = {}
     from ipss_ros.core.sun_estimator import REASONS
     for code, n in zip(*np.unique(res.reason, return_counts=True)):
         reasons[REASONS[int(code)]] = int(n)
     return ProcessReport(out=writer.path, frames=len(frames.stamp_ns), drops=frames.drops, sun_vectors=int(publish.sum()), reasons=reasons,
                          attitude_outputs=n_att, copied_messages=copied, topic_counts=writer.topic_counts)
+
+
+def _write_in_order(writer: BagWriter, log_ns: NDArray[np.int64], topics: Sequence[str], data: Sequence[bytes], show: bool) -> None:
+    """Write messages in log-time order (ties: in the given order)."""
+    for i in tqdm(np.argsort(log_ns, kind='stable').tolist(), desc='write', unit='msg', disable=not show or not len(topics), leave=False):
+        writer.write(topics[i], int(log_ns[i]), data[i])
+
+
+def _write_pairs(writer: BagWriter, log_ns: NDArray[np.int64], first: tuple[str, list[bytes]], second: tuple[str, list[bytes]],
+                 show: bool) -> None:
+    """Two output topics with the same log times, in log-time order, the first's message before the second's."""
+    data: list[bytes] = [b''] * (2 * len(first[1]))
+    data[0::2], data[1::2] = first[1], second[1]
+    _write_in_order(writer, np.repeat(log_ns, 2), [first[0], second[0]] * len(first[1]), data, show)
 
 
 def _read_stamped(reader: BagReader, records: list[Any], count: int, strings: int, fields: Any) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
@@ -500,11 +521,12 @@ def _odometry_doubles(m: Any) -> list[float]:
 
 
 def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch,
-                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> tuple[NDArray[np.int64], list[bytes], list[bytes]]:
+                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
     """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
-    stamp order (:func:`ipss_ros.core.attitude_batch.run_batch`): the outputs' log times, and
-    their ``attitude`` and ``attitude/euler_orbit`` CDR."""
-    from ipss_ros.core.attitude_batch import BatchInputs, fix_checks, run_batch
+    stamp order (:func:`ipss_ros.core.attitude_batch.iter_batch`), in blocks of
+    :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their
+    ``attitude`` and ``attitude/euler_orbit`` CDR."""
+    from ipss_ros.core.attitude_batch import BatchInputs, fix_checks, iter_batch
     from ipss_ros.core.frames import quat_to_dcm
 
     inertial, body, orbit = frame_ids
@@ -521,30 +543,79 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
     def by_stamp(t: NDArray[np.int64], lt: NDArray[np.int64]) -> NDArray[np.int64]:
         return np.lexsort((lt, t))
     oc, og, om, os_ = by_stamp(ct, cl), by_stamp(gt, gl), by_stamp(mt, ml), by_stamp(st, sl)
-    batch = run_batch(pipe_cfg, BatchInputs(
-        fix_stamp_ns=gt[og], fix_r_i_m=odo[og, 0:3], fix_v_i_m_s=odo[og, 43:46], cmd_stamp_ns=ct[oc], cmd_dipole_b_am2=cmd[oc],
-        sun_stamp_ns=st[os_], sun_b=res.sun_b[rows][os_], sun_sigma_rad=res.sigma_post_rad[rows][os_], mag_stamp_ns=mt[om], mag_b_t=mag[om]))
+    inputs = BatchInputs(fix_stamp_ns=gt[og], fix_r_i_m=odo[og, 0:3], fix_v_i_m_s=odo[og, 43:46], cmd_stamp_ns=ct[oc], cmd_dipole_b_am2=cmd[oc],
+                         sun_stamp_ns=st[os_], sun_b=res.sun_b[rows][os_], sun_sigma_rad=res.sigma_post_rad[rows][os_],
+                         mag_stamp_ns=mt[om], mag_b_t=mag[om])
     # the log time of an output: the latest input of its stamp; the GNSS variance: the latest usable one
     all_t = np.concatenate([ct, gt, mt, st])
     all_l = np.concatenate([cl, gl, ml, sl])
     order = np.lexsort((all_l, all_t))
     all_t, all_l = all_t[order], all_l[order]
-    last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
     gnss_var = odo[og, 7]
     accepted = fix_checks(gt[og], odo[og, 0:3], odo[og, 43:46])[2]
     usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted)  # the variance of an accepted fix
-    k_var = np.searchsorted(gt[og][usable_var], batch.stamp_ns, side='right') - 1
-    var = np.where(k_var >= 0, gnss_var[usable_var][np.maximum(k_var, 0)] if usable_var.size else 25.0, 25.0)
-    good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
-            & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
-    batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
-    linear = np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s) if len(good) else np.zeros((0, 3))
-    ok = np.flatnonzero(good)
-    pose = np.concatenate([batch.r_i_m[ok], batch.q_ib[ok], covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok])], axis=1)
-    twist = np.concatenate([linear[ok], batch.omega_b_rad_s[ok], covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok])], axis=1)
-    stamps = batch.stamp_ns[ok]
-    return (all_l[last_of_stamp[ok]], encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
-            encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]))
+    for batch in iter_batch(pipe_cfg, inputs, block_epochs=ATTITUDE_BLOCK_EPOCHS):
+        last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
+        k_var = np.searchsorted(gt[og][usable_var], batch.stamp_ns, side='right') - 1
+        var = np.where(k_var >= 0, gnss_var[usable_var][np.maximum(k_var, 0)] if usable_var.size else 25.0, 25.0)
+        good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
+                & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
+        batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
+        linear = np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s) if len(good) else np.zeros((0, 3))
+        ok = np.flatnonzero(good)
+        pose = np.concatenate([batch.r_i_m[ok], batch.q_ib[ok], covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok])], axis=1)
+        twist = np.concatenate([linear[ok], batch.omega_b_rad_s[ok], covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok])],
+                               axis=1)
+        stamps = batch.stamp_ns[ok]
+        yield (all_l[last_of_stamp[ok]], encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
+               encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]))
+
+
+class _Ahead:
+    """An iterator run in a thread from construction on, up to two items ahead of the caller:
+    the caller handles an item while the next ones are computed. Iterate it once; an exception
+    of the iterator is re-raised to the caller; :meth:`close` (also at the end of the iteration)
+    lets the thread end without its items being taken."""
+
+    def __init__(self, items: Iterator[Any]) -> None:
+        self._queue: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._work, args=(items,), name='bag_process attitude', daemon=True)
+        self._thread.start()
+
+    def _put(self, entry: tuple[bool, Any]) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(entry, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _work(self, items: Iterator[Any]) -> None:
+        try:
+            for item in items:
+                if not self._put((True, item)):
+                    return
+            self._put((False, None))
+        except BaseException as err:  # handed to the caller
+            self._put((False, err))
+
+    def __iter__(self) -> Iterator[Any]:
+        try:
+            while True:
+                more, item = self._queue.get()
+                if not more:
+                    if item is not None:
+                        raise item
+                    return
+                yield item
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop taking items; the thread ends after the item it is computing."""
+        self._stop.set()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
