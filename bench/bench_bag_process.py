@@ -12,16 +12,19 @@ vector plus 250 nT noise (they are only copied).
 
 Timed, best of ``--repeats``
     * ``bag_process``: :func:`ipss_ros.tools.bag_process.process_bag` (read + decode every
-      frame, stamp gate, screening, one vectorised ``estimate_batch``, write every input
-      message plus ``ipss/sun_vector`` and ``ipss/sun_quality``; no attitude filter);
-    * baseline in the same run: a plain copy of the same bag (read every message, write its
-      bytes into a new bag with the same compression) — the I/O floor of any bag-to-bag tool.
+      frame, stamp gate, screening, one vectorised ``estimate_batch``, copy every input
+      message — as the input's compressed chunks, unchanged — plus ``ipss/sun_vector`` and
+      ``ipss/sun_quality``; no attitude filter);
+    * baseline in the same run: a plain message-by-message copy of the same bag (read every
+      message, write its bytes into a new bag with the same compression) — the I/O floor of a
+      tool that handles every message (bag_process, copying chunks, can beat it).
 
 With ``--attitude`` the input is instead a simulated telemetry bag
 (:func:`ipss_ros.tools.make_sample_bags.make_pass_bag`: scenario ``equinox_ltdn18``, the
 ``truth_sim`` configuration with the built-in zonal albedo; ``ipss/raw``, ``magnetometer``,
 ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
-``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude_batch`, compiled MEKF steps).
+``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude_batch`, compiled MEKF
+steps, in a thread while the outputs are written).
 
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.
