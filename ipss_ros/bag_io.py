@@ -15,7 +15,9 @@ Written (:class:`BagWriter`)
     :meth:`BagWriter.flush`; optionally ``fsync``-ed). A writer killed with SIGKILL or by a
     power loss therefore leaves every closed chunk on disk; only metadata.yaml and the MCAP
     summary, written by :meth:`BagWriter.close`, are missing, and :func:`recover` rebuilds a
-    valid bag from what is there.
+    valid bag from what is there. :meth:`BagWriter.add_topics_from` copies another bag's topics,
+    and, from an indexed MCAP file, its compressed chunks unchanged (a day of telemetry in a
+    fraction of a second, without decoding a message).
 
 Read (:class:`BagReader`)
     rosbag2 bag directories with ``mcap`` or ``sqlite3`` storage (metadata.yaml required),
@@ -541,11 +543,12 @@ class BagWriter:
         allows it: every MCAP chunk of the input is written into this bag unchanged (its
         compressed bytes and message index records) and indexed in this bag's summary; no
         message is decoded or re-encoded. That needs an indexed single-file MCAP input with one
-        channel per topic and none excluded, and this bag (MCAP) still without messages. The topics are then declared in the input's channel order, so channel
-        and schema ids coincide, and this bag's schema and channel records are the input's own
-        (MCAP: records that share an id must be identical, and the copied chunks may carry them).
-        Chunks may then overlap in time with the ones written later; readers order messages
-        by the index (rosbags, mcap, rosbag2 all do).
+        channel per topic and none excluded, and this bag (MCAP) still without messages. The
+        topics are then declared in the input's channel order, so channel and schema ids
+        coincide, and this bag's schema and channel records are the input's own (MCAP: records
+        that share an id must be identical, and the copied chunks may carry them). Chunks may
+        then overlap in time with the ones written later; readers order messages by the index
+        (rosbags, mcap, rosbag2 all do). A failed copy leaves a partial bag (close it, or remove it).
 
         :return: True if the messages were copied (write none of them again); False if not
             asked for or not possible, and then nothing but the topics was written.
