@@ -94,6 +94,9 @@ class BatchResult:
     handed_over: int  #: epochs processed by the pipeline itself (module docstring)
 
 
+#: The kernel's record (``ist`` index) of the latest epoch with each kind of measurement, in the
+#: order of its ``last_nis`` output.
+LATEST_EPOCH = {"mag": kern.LAST_MAG, "sun": kern.LAST_SUN}
 #: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a handed-over epoch.
 _OUTPUT_FIELDS = ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s")
 
@@ -316,7 +319,6 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     emitted = np.zeros(n_ep, dtype=bool)
     used = np.zeros(n_ep, dtype=np.int64)  # kern.UPDATED_* bits of a batch epoch
     handed: dict[int, AttitudeOutput] = {}
-    last_epoch: dict[str, int] = {}  # kind -> the batch epoch of its latest measurement
     last_handed: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # the pipeline's, after a hand-over
     hand_overs = 0
 
@@ -340,9 +342,10 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
         i0 = max(0, int(np.searchsorted(ct, t0 if live else stamp, side="right")) - 1)
         i1 = int(np.searchsorted(ct, stamp, side="right"))
         last = dict(last_handed)
-        for kind, i in last_epoch.items():  # a batch epoch newer than the pipeline's own record
-            if kind not in last or last[kind][0] < stamps[i]:
-                last[kind] = (int(stamps[i]), *obs(kind, i))
+        for kind, i in LATEST_EPOCH.items():  # a batch epoch newer than the pipeline's own record
+            k_last = int(ist[i])
+            if k_last >= 0 and (kind not in last or last[kind][0] < stamps[k_last]):
+                last[kind] = (int(stamps[k_last]), *obs(kind, k_last))
         pipe.resume(filter_=f, fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)], last=last)
         if has_sun[k]:
             row = sun_rows[np.searchsorted(sun_t, stamp)]
@@ -375,6 +378,7 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
         while k < k1:
             if mekf_batch and ist[kern.LIVE]:
                 last_nis[:] = np.nan
+                before = ist.copy()
                 k = kern.run_epochs(k, k1, x, p, ist, cnt, last_nis, stamps, ep_regular, has_mag, mag_b, mag_ref, mag_sigma,
                                     has_sun, sun_b, sun_ref, sun_sigma, ep_first_piece, ep_stop_piece, stale, known, span_ns,
                                     sub_first, n_sub, sub_dt, sub_r, p_dipole, need_field, p_field, qc_known, qc_unknown,
@@ -383,9 +387,8 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
                                     mc.max_outage_s, mc.max_consecutive_rejections, mc.max_attitude_sigma_rad,
                                     q_out, w_out, patt_out, prate_out, used, emitted)
                 # the pipeline's records of the latest measurements, as if it had seen these epochs
-                for kind, i, m in (("mag", kern.LAST_MAG, 0), ("sun", kern.LAST_SUN, 1)):
-                    if ist[i] >= 0 and last_epoch.get(kind, -1) != ist[i]:
-                        last_epoch[kind] = int(ist[i])
+                for m, (kind, i) in enumerate(LATEST_EPOCH.items()):
+                    if ist[i] != before[i]:
                         stats.last_stamp_ns[kind] = int(stamps[ist[i]])
                     if np.isfinite(last_nis[m]):
                         stats.last_nis[kind] = float(last_nis[m])

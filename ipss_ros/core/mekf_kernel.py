@@ -98,16 +98,21 @@ def _matmul(a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.floa
 
 
 @_jit
+def _matmul_t(a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """``out = A Bᵀ``."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            acc = 0.0
+            for c in range(a.shape[1]):
+                acc += a[i, c] * b[j, c]
+            out[i, j] = acc
+
+
+@_jit
 def _sandwich(a: NDArray[np.float64], p: NDArray[np.float64], tmp: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """``out = A P Aᵀ`` (``out`` may be ``p``: ``A P`` is formed in ``tmp`` first)."""
     _matmul(a, p, tmp)
-    n = a.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for c in range(n):
-                acc += tmp[i, c] * a[j, c]
-            out[i, j] = acc
+    _matmul_t(tmp, a, out)
 
 
 @_jit
@@ -524,21 +529,10 @@ def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.
 
 
 @_jit
-def _times_ht(a: NDArray[np.float64], hm: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-    """``out = A Hᵀ`` for the 2-row measurement Jacobian ``hm``."""
-    for i in range(a.shape[0]):
-        for r in range(2):
-            acc = 0.0
-            for c in range(a.shape[1]):
-                acc += a[i, c] * hm[r, c]
-            out[i, r] = acc
-
-
-@_jit
 def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArray[np.float64], gain: NDArray[np.float64]) -> tuple[float, float, float, float]:
     """``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``); returns S (s00, s01, s10, s11)."""
     n = p.shape[0]
-    _times_ht(p, hm, ph)
+    _matmul_t(p, hm, ph)
     s00 = var
     s01 = 0.0
     s10 = 0.0
@@ -613,7 +607,7 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
         for j in range(n):
             t[i, j] = p[i, j] - (gain[i, 0] * ph[j, 0] + gain[i, 1] * ph[j, 1])
     th = np.empty((n, 2))
-    _times_ht(t, hm, th)
+    _matmul_t(t, hm, th)
     pn = np.empty((n, n))
     for i in range(n):
         for j in range(n):

@@ -554,10 +554,11 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
     gnss_var = odo[og, 7]
     accepted = fix_checks(gt[og], odo[og, 0:3], odo[og, 43:46])[2]
     usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted)  # the variance of an accepted fix
+    var_t, var_m2 = gt[og][usable_var], gnss_var[usable_var]
     for batch in iter_batch(pipe_cfg, inputs, block_epochs=ATTITUDE_BLOCK_EPOCHS):
         last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
-        k_var = np.searchsorted(gt[og][usable_var], batch.stamp_ns, side='right') - 1
-        var = np.where(k_var >= 0, gnss_var[usable_var][np.maximum(k_var, 0)] if usable_var.size else 25.0, 25.0)
+        k_var = np.searchsorted(var_t, batch.stamp_ns, side='right') - 1
+        var = np.where(k_var >= 0, var_m2[np.maximum(k_var, 0)] if var_m2.size else 25.0, 25.0)
         good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
                 & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
         batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
