@@ -1,4 +1,4 @@
-"""Benchmark of the Earth albedo integration (``ipss_ros.core.albedo``), a program, not a test.
+"""Benchmark of the Earth albedo integration (``ipss_ros.core.world.albedo``), a program, not a test.
 
 Prints, for one Q-SAT-like orbit (circular 500 km, i = 97.5°, equinox Sun, 16 cell normals) sampled
 every 10 s, the cost of one albedo step (one satellite position) at the full 1.25° × 1° TOMS grid
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ipss_ros.core.albedo import (
+from ipss_ros.core.world.albedo import (
     EARTH_RADIUS_M,
     AlbedoModel,
     ReflectivityMap,

@@ -3,7 +3,7 @@
 Input (synthesised once into a temporary directory, not timed): 86 400 ``/ipss/raw`` frames at
 1 Hz (``sensor_msgs/BatteryState``, the driver's input convention) plus one
 ``/magnetometer`` reading per frame, MCAP with zstd chunks, written through
-``ipss_ros.bag_io.BagWriter``. The frames come from the truth generator of the unit tests
+``ipss_ros.bag.BagWriter``. The frames come from the truth generator of the unit tests
 (``test/truth.py``): sun directions uniform on the sphere (so the run mixes every cell
 geometry, including directions the albedo culling leaves with too few cells), per-cell
 temperatures uniform in −25…60 °C, eq.-6 currents through the core cell model with the
@@ -23,7 +23,7 @@ With ``--attitude`` the input is instead a simulated telemetry bag
 (:func:`ipss_ros.tools.make_sample_bags.make_pass_bag`: scenario ``equinox_ltdn18``, the
 ``truth_sim`` configuration with the built-in zonal albedo; ``ipss/raw``, ``magnetometer``,
 ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
-``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude_batch`, compiled MEKF
+``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude.batch`, compiled MEKF
 steps, in a thread while the outputs are written).
 
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
@@ -51,8 +51,10 @@ sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator)
-from ipss_ros.bag_io import BagReader, BagWriter  # noqa: E402
-from ipss_ros.tools.bag_process import DEFAULT_PARAMS, MessageFactory, node_values, process_bag  # noqa: E402
+from ipss_ros.bag import BagReader, BagWriter  # noqa: E402
+from ipss_ros.bag import MessageFactory  # noqa: E402
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values  # noqa: E402
+from ipss_ros.tools.bag_process import process_bag  # noqa: E402
 
 TARGET_S = 10.0
 EPOCH_NS = 1_616_641_485_000_000_000  # 2021-03-25T03:04:45Z
@@ -60,7 +62,7 @@ EPOCH_NS = 1_616_641_485_000_000_000  # 2021-03-25T03:04:45Z
 
 def synthesise(path: Path, n: int, seed: int) -> None:
     """Write the benchmark input bag (module docstring)."""
-    from ipss_ros.nodes.ipss_driver import build_config
+    from ipss_ros.params.driver import build_config
 
     cells = build_config(node_values(DEFAULT_PARAMS, 'ipss_driver')).estimator.cells
     tr = truth.make_truth(cells, n=n, seed=seed, noise_v=0.005)

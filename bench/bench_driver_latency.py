@@ -51,8 +51,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 import yaml  # noqa: E402
 
-from ipss_ros.core.cell_model import photocurrent_a, voltage_from_current_v  # noqa: E402
-from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME, build_config  # noqa: E402
+from ipss_ros.core.sun.cell_model import photocurrent_a, voltage_from_current_v  # noqa: E402
+from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME  # noqa: E402
+from ipss_ros.params.driver import build_config  # noqa: E402
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 

@@ -32,7 +32,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 
-from ipss_ros.bag_io import BagReader  # noqa: E402
+from ipss_ros.bag import BagReader  # noqa: E402
 from ipss_ros.tools.stack import Stack  # noqa: E402
 
 STACK_RATE_MSG_S = 11 * 50  # truth_sim's topics at the demo's 50x real time

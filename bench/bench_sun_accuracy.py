@@ -28,7 +28,7 @@ sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator and CRLB)
-from ipss_ros.core.sun_estimator import REASONS, estimate_batch  # noqa: E402
+from ipss_ros.core.sun.estimator import REASONS, estimate_batch  # noqa: E402
 
 #: Paper, Fig. 6 / Table 2: eq. 10 mean error at 5 mV voltage noise [deg].
 PAPER_EQ10_5MV_DEG = 1.04

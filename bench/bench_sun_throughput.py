@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator)
-from ipss_ros.core.sun_estimator import EstimatorConfig, estimate, estimate_batch  # noqa: E402
+from ipss_ros.core.sun.estimator import EstimatorConfig, estimate, estimate_batch  # noqa: E402
 
 #: Issue 2 targets [samples/s].
 TARGETS = {'eq10': 1_000_000.0, 'ml': 250_000.0}

@@ -1,10 +1,10 @@
 """Table 4 of the paper, reproduced: sun-vector, attitude and rate errors in four orbits.
 
 For each scenario (spring equinox / summer solstice × LTDN 18:00 / 12:00) the simulator
-(``ipss_ros.core.simulation``: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
+(``ipss_ros.core.sim.simulator``: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
 magnetometer, controlled Earth-pointing attitude) feeds the same core code the nodes run —
-``sun_estimator.estimate`` (the ``ipss_driver`` configuration of ``config/qsat.yaml``) and
-``attitude_pipeline.AttitudePipeline`` (the ``sun_mag_attitude`` MEKF, with the filter's
+``core.sun.estimator.estimate`` (the ``ipss_driver`` configuration of ``config/qsat.yaml``) and
+``core.attitude.pipeline.AttitudePipeline`` (the ``sun_mag_attitude`` MEKF, with the filter's
 inertia 10 % off as in Section 4.2; told the magnetorquer dipole the simulated controller
 commands, as ``truth_sim`` publishes it on ``magnetorquer/dipole``, but not the satellite's
 residual dipole, which it estimates) — without DDS. ``--no-commands`` runs the filter
@@ -42,12 +42,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from ipss_ros.core import simulation as sim  # noqa: E402
-from ipss_ros.core.attitude_pipeline import AttitudePipeline, PipelineConfig  # noqa: E402
+from ipss_ros.core.attitude.pipeline import AttitudePipeline, PipelineConfig  # noqa: E402
 from ipss_ros.core.frames import (  # noqa: E402
     angle_between_rad, euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec,
 )
-from ipss_ros.core.mekf import MekfConfig  # noqa: E402
-from ipss_ros.core.sun_estimator import estimate  # noqa: E402
+from ipss_ros.core.attitude.mekf import MekfConfig  # noqa: E402
+from ipss_ros.core.sun.estimator import estimate  # noqa: E402
 
 PAPER = {  # Table 4: sun [deg], attitude [deg], rate [deg/s]
     "equinox_ltdn18": (1.62, 0.32, 0.0014),
@@ -69,8 +69,8 @@ def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed
     drv = _params("ipss_driver")
     att = _params("sun_mag_attitude")
     # the nodes' own parameter → configuration mappings (albedo culling included)
-    from ipss_ros.nodes.ipss_driver import build_config as driver_config
-    from ipss_ros.nodes.sun_mag_attitude import build_config as attitude_config
+    from ipss_ros.params.driver import build_config as driver_config
+    from ipss_ros.params.attitude import build_config as attitude_config
 
     est_cfg = driver_config({**drv, "disabled_cells": drv["disabled_cells"] or None}).estimator
     cells = est_cfg.cells

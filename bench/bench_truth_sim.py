@@ -1,8 +1,8 @@
-"""Benchmark of the truth simulator (``ipss_ros.core.simulation`` and the ``truth_sim`` node), a program, not a test.
+"""Benchmark of the truth simulator (``ipss_ros.core.sim.simulator`` and the ``truth_sim`` node), a program, not a test.
 
 Prints three tables:
 
-(a) core only: :class:`~ipss_ros.core.simulation.Simulator` at 1 Hz with the full albedo
+(a) core only: :class:`~ipss_ros.core.sim.simulator.Simulator` at 1 Hz with the full albedo
     integration, for one orbit of each scenario, with the time split into the geometry
     block precompute (orbit, Sun ephemeris + eclipse, IGRF; vectorised per
     ``BLOCK_STEPS`` epochs) and the per-step parts (albedo, attitude dynamics + control,
@@ -11,7 +11,7 @@ Prints three tables:
     (the paper's "84.5 min" is a misprint), so the target is one orbit in ≤ 56.7 s; the
     period printed is the propagator's own.
 (b) albedo cost per step vs grid resolution: the albedo calls of (a) are recorded and
-    replayed on the map coarsened × 2 and × 4 (:func:`ipss_ros.core.albedo.coarsen`),
+    replayed on the map coarsened × 2 and × 4 (:func:`ipss_ros.core.world.albedo.coarsen`),
     every ``--stride``-th step; the total-albedo difference is against the full grid.
 (c) node level: ``truth_sim`` with ``real_time_factor`` 0 (as fast as possible) for the
     Changsha pass and for one orbit; a subscriber on every topic counts the epochs that
@@ -60,11 +60,11 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
 
 from ipss_ros.core import ephemeris, simulation  # noqa: E402
-from ipss_ros.core.albedo import AlbedoModel, coarsen, fallback_map, load_toms_map  # noqa: E402
-from ipss_ros.core.cell_model import relative_response  # noqa: E402
-from ipss_ros.core.ipss_sensor import ThermalModel  # noqa: E402
-from ipss_ros.core.magfield import MagnetometerModel  # noqa: E402
-from ipss_ros.core.simulation import SimConfig, Simulator  # noqa: E402
+from ipss_ros.core.world.albedo import AlbedoModel, coarsen, fallback_map, load_toms_map  # noqa: E402
+from ipss_ros.core.sun.cell_model import relative_response  # noqa: E402
+from ipss_ros.core.sim.ipss_sensor import ThermalModel  # noqa: E402
+from ipss_ros.core.world.magfield import MagnetometerModel  # noqa: E402
+from ipss_ros.core.sim.simulator import SimConfig, Simulator  # noqa: E402
 
 DATA_DIR = REPO / ".." / "shared" / "data" / "albedo"
 MEAN_FILE = DATA_DIR / "toms_reflectivity_mean_1p25x1.dat"
@@ -94,7 +94,7 @@ def node_values(**overrides: Any) -> dict[str, Any]:
 
 def sim_config(scenario: str, *, duration_s: float, albedo: bool, map_file: str) -> SimConfig:
     """The node's own configuration (``truth_sim.build_sim_config``) for one scenario."""
-    from ipss_ros.nodes.truth_sim import build_sim_config
+    from ipss_ros.params.truth_sim import build_sim_config
 
     return build_sim_config(node_values(scenario=scenario, duration_s=duration_s, albedo=albedo, albedo_map_file=map_file))
 

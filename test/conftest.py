@@ -62,7 +62,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # Compile the driver's ML kernel once (numba caches it beside its module): every
     # ipss_driver process the tests start then loads it in ~0.2 s instead of compiling it.
     import truth
-    from ipss_ros.core.sun_estimator import warm_up
+    from ipss_ros.core.sun.estimator import warm_up
     warm_up(truth.estimator_config())
 
 

@@ -1,4 +1,4 @@
-"""Tests of :mod:`ipss_ros.bag_io` (and the CSV import and recovery commands built on it).
+"""Tests of :mod:`ipss_ros.bag` (and the CSV import and recovery commands built on it).
 
 Every bag written by the adapter is read back with an INDEPENDENT reader, the ``mcap``
 library plus the ``mcap_ros2`` decoder (CRC validation on), and the decoded field values are
@@ -39,8 +39,8 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 import yaml
 
-from ipss_ros import bag_io
-from ipss_ros.bag_io import (
+from ipss_ros import bag as bag_layer
+from ipss_ros.bag import (
     BagCorrupt,
     BagError,
     BagNotFound,
@@ -221,7 +221,7 @@ def test_rclpy_serialized_bytes_roundtrip(tmp_path: Path) -> None:
 
 def test_reads_bag_written_by_rosbags_writer(tmp_path: Path) -> None:
     rng = np.random.default_rng(3)
-    ts = bag_io.jazzy_typestore()
+    ts = bag_layer.jazzy_typestore()
     msgs = [battery(rng, T0_NS + i) for i in range(15)]
     with RosbagsWriter(tmp_path / 'rb', version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c = w.add_connection('/ipss/raw', BATTERY, typestore=ts)
@@ -240,7 +240,7 @@ def test_sqlite3_storage(tmp_path: Path, via: str) -> None:
     msgs = [vector(rng, T0_NS + i) for i in range(12)]
     bag = tmp_path / 'sq'
     if via == 'rosbags_writer':
-        ts = bag_io.jazzy_typestore()
+        ts = bag_layer.jazzy_typestore()
         with RosbagsWriter(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
             c = w.add_connection('/v', VECTOR, typestore=ts)
             for i, m in enumerate(msgs):
@@ -257,7 +257,7 @@ def test_sqlite3_storage(tmp_path: Path, via: str) -> None:
             for i, m in enumerate(msgs):
                 w.write_message('/v', T0_NS + i, m)
         assert (bag / 'sq.db3').is_file()
-        ts = bag_io.jazzy_typestore()
+        ts = bag_layer.jazzy_typestore()
         with RosbagsReader(bag) as r:  # rosbags' reader, not the adapter
             got = [ts.deserialize_cdr(raw, conn.msgtype) for conn, _, raw in r.messages()]
         for m, g in zip(msgs, got, strict=True):
@@ -276,7 +276,7 @@ def test_bare_mcap_files(tmp_path: Path) -> None:
             assert_same(msg, r.deserialize(m))
     # (2) a file from an independent writer (mcap_ros2), messages given as dicts
     other = tmp_path / 'other.mcap'
-    msgdef, _ = bag_io.jazzy_typestore().generate_msgdef(VECTOR, ros_version=2)
+    msgdef, _ = bag_layer.jazzy_typestore().generate_msgdef(VECTOR, ros_version=2)
     with open(other, 'wb') as f:
         w = McapRos2Writer(f)
         schema = w.register_msgdef(VECTOR, msgdef)
@@ -312,7 +312,7 @@ def test_pass_through_copies_the_chunks_unchanged(tmp_path: Path, source: str) -
         src_file = mcap_file(src)
     else:
         src = src_file = tmp_path / 'in.mcap'
-        msgdef, _ = bag_io.jazzy_typestore().generate_msgdef(VECTOR, ros_version=2)
+        msgdef, _ = bag_layer.jazzy_typestore().generate_msgdef(VECTOR, ros_version=2)
         with open(src, 'wb') as f:
             mw = McapRos2Writer(f, chunk_size=2048)
             schema = mw.register_msgdef(VECTOR, msgdef)
@@ -438,11 +438,11 @@ def test_offered_qos_conversion() -> None:
 
     q = OfferedQos(history='keep_all', depth=5, reliability='best_effort', durability='transient_local',
                    deadline_ns=1_500_000_000, lifespan_ns=0, liveliness='manual_by_topic',
-                   liveliness_lease_duration_ns=bag_io.INFINITE_NS, avoid_ros_namespace_conventions=True)
+                   liveliness_lease_duration_ns=bag_layer.INFINITE_NS, avoid_ros_namespace_conventions=True)
     assert OfferedQos.from_rosbags(q.to_rosbags()) == q
     assert q.to_rosbags().deadline == QosTime(1, 500_000_000)
     legacy = q.to_rosbags()._replace(lifespan=QosTime(0x7FFFFFFF, 0xFFFFFFFF))  # pre-Galactic "infinite"
-    assert OfferedQos.from_rosbags(legacy).lifespan_ns == bag_io.INFINITE_NS
+    assert OfferedQos.from_rosbags(legacy).lifespan_ns == bag_layer.INFINITE_NS
     with pytest.raises(ValueError, match='reliability'):
         OfferedQos(reliability='sometimes')
 
@@ -497,7 +497,7 @@ def test_empty_bags(tmp_path: Path) -> None:
 
 
 def test_unknown_type_without_definition(tmp_path: Path) -> None:
-    ts = bag_io.jazzy_typestore()
+    ts = bag_layer.jazzy_typestore()
     with RosbagsWriter(tmp_path / 'u', version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c = w.add_connection('/odd', 'my_pkg/msg/Odd', msgdef='', rihs01='RIHS01_' + '0' * 64)
         w.write(c, T0_NS, bytes(ts.serialize_cdr(vector(np.random.default_rng(0), T0_NS), VECTOR)))
@@ -752,4 +752,4 @@ def test_parse_utc_ns() -> None:
 
 def test_read_messages_helper(tmp_path: Path) -> None:
     write_sample_bag(tmp_path / 'b', n=3)
-    assert [m.topic for m in bag_io.read_messages(tmp_path / 'b', ['/magnetometer'])] == ['/magnetometer'] * 3
+    assert [m.topic for m in bag_layer.read_messages(tmp_path / 'b', ['/magnetometer'])] == ['/magnetometer'] * 3

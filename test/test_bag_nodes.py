@@ -42,7 +42,7 @@ from sensor_msgs.msg import BatteryState
 import yaml
 
 from conftest import REPO_ROOT, NodeProcess, RosHandle, StartNode, node_env
-from ipss_ros.bag_io import BagCorrupt, BagReader, BagWriter, TypeRegistry
+from ipss_ros.bag import BagCorrupt, BagReader, BagWriter, TypeRegistry
 
 RECORDER = 'ipss_ros.nodes.bag_recorder'
 PLAYER = 'ipss_ros.nodes.bag_player'

@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ipss_ros.bag_io import BagReader, BagWriter
-from ipss_ros.core.sun_estimator import estimate
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values
+from ipss_ros.bag import BagReader, BagWriter
+from ipss_ros.bag import messages as bag_messages
+from ipss_ros.core.sun.estimator import estimate
 from ipss_ros.tools import bag_process, make_sample_bags
 
 REPO = Path(__file__).resolve().parents[1]
@@ -190,12 +192,12 @@ def test_bag_process_attitude_against_truth(processed: Path) -> None:
 
 
 def test_batch_sun_vectors_equal_the_per_sample_path(processed: Path) -> None:
-    from ipss_ros.nodes.ipss_driver import build_config
+    from ipss_ros.params.driver import build_config
 
-    driver = build_config(bag_process.node_values(bag_process.DEFAULT_PARAMS, 'ipss_driver'))
+    driver = build_config(node_values(DEFAULT_PARAMS, 'ipss_driver'))
     out = _decode_all(processed)
     by_stamp = {_stamp(m): m for _, m in out['/ipss/sun_vector']}
-    from ipss_ros.core.adc_frame import screen_cells
+    from ipss_ros.core.sun.adc_frame import screen_cells
     raws = out['/ipss/raw'][::17]  # a subset of ~30 frames
     for _, raw in raws:
         v = np.asarray(raw.cell_voltage, dtype=float)
@@ -269,7 +271,7 @@ def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
     noraw = tmp_path / 'noraw'
     with BagWriter(noraw) as w:
         w.add_topic('/truth/sun_vector', 'geometry_msgs/msg/Vector3Stamped')
-        w.write_message('/truth/sun_vector', 1, bag_process.MessageFactory(w.registry).vector3_stamped(1, 'b', (1, 0, 0)))
+        w.write_message('/truth/sun_vector', 1, bag_messages.MessageFactory(w.registry).vector3_stamped(1, 'b', (1, 0, 0)))
     for bag in (missing, empty, noraw):
         res = _run('ipss_ros.tools.bag_process', str(bag), str(tmp_path / f'out_{bag.name}'))
         assert res.returncode == 2, res.stderr
@@ -287,19 +289,19 @@ def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
         raws = [m for m in r.messages(['/ipss/raw'])][:50]
         for m in raws:
             msg = r.deserialize(m)
-            fast = bag_process.decode_raw_frame(m.data)
+            fast = bag_messages.decode_raw_frame(m.data)
             assert fast is not None
             assert fast[0] == _stamp(msg)
             np.testing.assert_array_equal(fast[1], msg.cell_voltage)
             np.testing.assert_array_equal(fast[2], msg.cell_temperature)
         reg = r.registry
-    assert bag_process.decode_raw_frame(b'\x00\x00\x00\x00' + bytes(40)) is None  # big-endian: full deserializer
-    make = bag_process.MessageFactory(reg)
+    assert bag_messages.decode_raw_frame(b'\x00\x00\x00\x00' + bytes(40)) is None  # big-endian: full deserializer
+    make = bag_messages.MessageFactory(reg)
     rng = np.random.default_rng(5)
     for frame_id in ('', 'b', 'qsat_body', 'abcdefg', 'orbit_frame'):  # every padding length
         v = rng.normal(size=3).tolist()
         stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))  # int32 seconds of Time
-        assert bag_process.encode_vector3_stamped(stamp, frame_id, v) == reg.serialize(
+        assert bag_messages.encode_vector3_stamped(stamp, frame_id, v) == reg.serialize(
             make.vector3_stamped(stamp, frame_id, v), 'geometry_msgs/msg/Vector3Stamped')
 
 
@@ -310,7 +312,7 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
         for topic, count, strings in (('/gnss/odom', 85, 1), ('/magnetometer', 3, 0), ('/magnetorquer/dipole', 3, 0)):
             for m in list(r.messages([topic]))[:20]:
                 msg = r.deserialize(m)
-                stamp, values = bag_process.decode_stamped_doubles(m.data, count, strings_after_header=strings)
+                stamp, values = bag_messages.decode_stamped_doubles(m.data, count, strings_after_header=strings)
                 assert stamp == _stamp(msg)
                 if topic == '/gnss/odom':
                     expected = bag_process._odometry_doubles(msg)
@@ -320,16 +322,16 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
                 else:
                     expected = [msg.vector.x, msg.vector.y, msg.vector.z]
                 np.testing.assert_array_equal(values, expected)
-    assert bag_process.decode_stamped_doubles(b'\x00\x00\x00\x00' + bytes(40), 3) is None  # big-endian
-    assert bag_process.decode_stamped_doubles(bag_process._CDR_LE + bytes(20), 85) is None  # truncated
-    make = bag_process.MessageFactory(reg)
+    assert bag_messages.decode_stamped_doubles(b'\x00\x00\x00\x00' + bytes(40), 3) is None  # big-endian
+    assert bag_messages.decode_stamped_doubles(bag_messages._CDR_LE + bytes(20), 85) is None  # truncated
+    make = bag_messages.MessageFactory(reg)
     rng = np.random.default_rng(8)
     for frame_id, child in (('', 'b'), ('eci', 'qsat_body'), ('abcdefg', ''), ('orbit_frame', 'xy')):  # every padding
         stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))
         pose, twist = rng.normal(size=43), rng.normal(size=42)
         msg = make.odometry(stamp, frame_id, child, position=pose[:3], q_xyzw=pose[3:7], pose_cov=pose[7:], linear=twist[:3],
                             angular=twist[3:6], twist_cov=twist[6:])
-        assert bag_process.encode_odometry(stamp, frame_id, child, pose.tolist(), twist.tolist()) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
+        assert bag_messages.encode_odometry(stamp, frame_id, child, pose.tolist(), twist.tolist()) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
 
 
 
@@ -352,7 +354,7 @@ def test_chunk_copy_and_message_copy_give_the_same_bag(processed: Path, tmp_path
 
 
 def test_a_failure_in_the_attitude_thread_is_reported_and_leaves_no_bag(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from ipss_ros.core import attitude_batch
+    from ipss_ros.core.attitude import batch as attitude_batch
     real = attitude_batch.iter_batch
 
     def failing(*args: Any, **kwargs: Any) -> Any:

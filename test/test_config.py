@@ -34,8 +34,9 @@ import yaml
 from conftest import REPO_ROOT
 from truth import node_parameters
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.nodes.common import ParamSpec
-from ipss_ros.nodes.ipss_driver import N_CELLS, PARAMETERS, build_config
+from ipss_ros.params.spec import ParamSpec
+from ipss_ros.params.cells import N_CELLS
+from ipss_ros.params.driver import PARAMETERS, build_config
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 SPECS = {spec.name: spec for spec in PARAMETERS}
@@ -217,7 +218,7 @@ def test_build_config_accepts_qsat_yaml() -> None:
 
 
 def test_truth_sim_build_config_accepts_qsat_yaml() -> None:
-    from ipss_ros.nodes.truth_sim import build_sim_config
+    from ipss_ros.params.truth_sim import build_sim_config
 
     p = given('truth_sim')
     cfg = build_sim_config(as_declared(p))
@@ -233,7 +234,7 @@ def _attitude_values(**override: Any) -> dict[str, Any]:
 
 
 def test_sun_mag_attitude_build_config_accepts_qsat_yaml() -> None:
-    from ipss_ros.nodes.sun_mag_attitude import build_config as attitude_config
+    from ipss_ros.params.attitude import build_config as attitude_config
 
     p = given('sun_mag_attitude')
     cfg = attitude_config(_attitude_values())
@@ -254,7 +255,7 @@ def test_sun_mag_attitude_build_config_accepts_qsat_yaml() -> None:
     ({'wheel_axis_b': [0.0, 1.0]}, 'wheel_axis_b'),
 ])
 def test_sun_mag_attitude_build_config_rejects(override: dict[str, Any], key: str) -> None:
-    from ipss_ros.nodes.sun_mag_attitude import build_config as attitude_config
+    from ipss_ros.params.attitude import build_config as attitude_config
 
     with pytest.raises(ConfigError) as err:
         attitude_config(_attitude_values(**override))
@@ -331,7 +332,7 @@ def test_albedo_culling_leaves_out_the_earth_facing_cells() -> None:
     # direction still sees >= 3 of the remaining cells within 85 deg; the few that do not lie
     # just above the horizon (measured 99.98 %; the Table-4 runs see ~93 % availability in the
     # noon orbits, where the sun crosses the horizon twice an orbit)
-    from ipss_ros.core.layout import fibonacci_sphere
+    from ipss_ros.core.sun.layout import fibonacci_sphere
     dirs = fibonacci_sphere(20000)
     dirs = dirs[np.degrees(np.arccos(dirs @ np.asarray(values['nadir_b']))) > 68.0]
     lit = (dirs @ normals[cfg.estimator.enabled].T) > math.cos(math.radians(85.0))

@@ -1,4 +1,4 @@
-"""Screening of raw ADC frames (ipss_ros.core.adc_frame): reasons, stamps, averaging.
+"""Screening of raw ADC frames (ipss_ros.core.sun.adc_frame): reasons, stamps, averaging.
 
 Limits come from the shipped ``config/qsat.yaml`` (min/max voltage and temperature).
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ipss_ros.core.adc_frame import (
+from ipss_ros.core.sun.adc_frame import (
     CELL_OK,
     CELL_REASONS,
     FRAME_REASONS,

@@ -1,4 +1,4 @@
-"""Tests of ``ipss_ros.core.albedo``: Earth albedo per cell (paper Sect. 3.1 part 4, Figs. 9–11).
+"""Tests of ``ipss_ros.core.world.albedo``: Earth albedo per cell (paper Sect. 3.1 part 4, Figs. 9–11).
 
 Independent expectations: a closed-form view-factor integral (checked itself against scipy
 quadrature), a brute-force full-grid sum written here, physical features of the TOMS map, and the
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from ipss_ros.core import albedo
-from ipss_ros.core.albedo import (
+from ipss_ros.core.world import albedo
+from ipss_ros.core.world.albedo import (
     EARTH_RADIUS_M,
     AlbedoModel,
     ReflectivityMap,

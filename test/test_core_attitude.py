@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from ipss_ros.core import attitude as att
+from ipss_ros.core.attitude import quest as att
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec
 

@@ -1,4 +1,4 @@
-"""The offline attitude batch (ipss_ros.core.attitude_batch) and its compiled filter steps (mekf_kernel).
+"""The offline attitude batch (ipss_ros.core.attitude.batch) and its compiled filter steps (mekf_kernel).
 
 Expectations are independent of the code under test:
 * the compiled steps against the numpy :class:`Mekf` (the filter the node runs), step by step
@@ -20,13 +20,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ipss_ros.bag_io import BagReader
-from ipss_ros.core import attitude_batch, magfield, mekf
-from ipss_ros.core import mekf_kernel as kern
-from ipss_ros.core.attitude_pipeline import AttitudePipeline
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values
+from ipss_ros.bag import BagReader, stamp_ns_of
+from ipss_ros.core.attitude import batch as attitude_batch
+from ipss_ros.core.world import magfield
+from ipss_ros.core.attitude import mekf
+from ipss_ros.core.attitude import mekf_kernel as kern
+from ipss_ros.core.attitude.pipeline import AttitudePipeline
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import quat_to_dcm, rotvec_to_quat
-from ipss_ros.core.references import ReferenceCache, reference_vectors_i
+from ipss_ros.core.attitude.references import ReferenceCache, reference_vectors_i
 from ipss_ros.tools import bag_process
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -135,7 +138,7 @@ def sample_inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[attitude_ba
         for m in r.messages():
             if m.topic in ('/gnss/odom', '/magnetorquer/dipole', '/magnetometer', '/ipss/sun_vector', '/ipss/sun_quality'):
                 topics.setdefault(m.topic, []).append(r.deserialize(m))
-    st = bag_process.stamp_ns_of
+    st = stamp_ns_of
 
     def vec(v: Any) -> list[float]:
         return [v.x, v.y, v.z]
@@ -148,8 +151,8 @@ def sample_inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[attitude_ba
         sun_stamp_ns=np.array([st(m) for m in s]), sun_b=np.array([vec(m.vector) for m in s]),
         sun_sigma_rad=np.array([m.vector.z for m in sq]),
         mag_stamp_ns=np.array([st(m) for m in mg]), mag_b_t=np.array([vec(m.magnetic_field) for m in mg]))
-    from ipss_ros.nodes.sun_mag_attitude import build_config
-    return inputs, build_config(bag_process.node_values(bag_process.DEFAULT_PARAMS, 'sun_mag_attitude'))
+    from ipss_ros.params.attitude import build_config
+    return inputs, build_config(node_values(DEFAULT_PARAMS, 'sun_mag_attitude'))
 
 
 def feed_pipeline(cfg: Any, inp: attitude_batch.BatchInputs) -> tuple[list[Any], Any]:

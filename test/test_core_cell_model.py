@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from ipss_ros.core.cell_model import (
+from ipss_ros.core.sun.cell_model import (
     current_from_voltage_a,
     i_max_a,
     incidence_from_current_rad,

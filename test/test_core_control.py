@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from ipss_ros.core import control as ctl
-from ipss_ros.core import dynamics as dyn
+from ipss_ros.core.sim import control as ctl
+from ipss_ros.core.world import dynamics as dyn
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_multiply, quat_to_dcm, rotvec_to_quat
 

@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from ipss_ros.core import dynamics as dyn
+from ipss_ros.core.world import dynamics as dyn
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import normalize, orbit_frame_dcm, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec, rotvec_to_quat
 

@@ -1,4 +1,4 @@
-"""Sun ephemeris, Earth orientation, geodesy and eclipse geometry (``ipss_ros.core.ephemeris``).
+"""Sun ephemeris, Earth orientation, geodesy and eclipse geometry (``ipss_ros.core.world.ephemeris``).
 
 Expectations come from outside skyfield: published equinox/solstice instants and
 perihelion/aphelion distances, the Astronomical Almanac's low-precision solar formula,
@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 import pytest
 
-from ipss_ros.core import ephemeris as eph
+from ipss_ros.core.world import ephemeris as eph
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import angle_between_rad, dcm_to_quat, quat_to_rotvec
 

@@ -1,15 +1,15 @@
-"""Truth → sensed IPSS hardware model (ipss_ros.core.ipss_sensor)."""
+"""Truth → sensed IPSS hardware model (ipss_ros.core.sim.ipss_sensor)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ipss_ros.core import cell_model as cm
+from ipss_ros.core.sun import cell_model as cm
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import angle_between_rad
-from ipss_ros.core.ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
-from ipss_ros.core.layout import thomson_normals
+from ipss_ros.core.sim.ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
+from ipss_ros.core.sun.layout import thomson_normals
 
 NOMINAL = cm.CellParams.create(
     normals_b=thomson_normals(16),

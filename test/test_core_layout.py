@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import minimize
 
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.layout import (
+from ipss_ros.core.sun.layout import (
     THOMSON_ENERGY_16,
     check_layout_covers,
     coulomb_energy,

@@ -1,4 +1,4 @@
-"""Geomagnetic field and magnetometer model (``ipss_ros.core.magfield``).
+"""Geomagnetic field and magnetometer model (``ipss_ros.core.world.magfield``).
 
 Frame rotations are checked against ppigrf's *other* entry point (geodetic east/north/up,
 rotated here independently) and against a tilted dipole built here from the degree-1
@@ -18,8 +18,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from ipss_ros.core import ephemeris as eph
-from ipss_ros.core import magfield as mag
+from ipss_ros.core.world import ephemeris as eph
+from ipss_ros.core.world import magfield as mag
 from ipss_ros.core.errors import ConfigError, InputError
 
 S = 1_000_000_000

@@ -1,4 +1,4 @@
-"""Gyro-free MEKF (ipss_ros.core.mekf): Jacobians, convergence, eclipse, consistency, geometry, gating."""
+"""Gyro-free MEKF (ipss_ros.core.attitude.mekf): Jacobians, convergence, eclipse, consistency, geometry, gating."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ipss_ros.core import dynamics as dyn
-from ipss_ros.core import mekf
-from ipss_ros.core.attitude import mag_sigma_rad, quest, weights_from_sigma
+from ipss_ros.core.world import dynamics as dyn
+from ipss_ros.core.attitude import mekf
+from ipss_ros.core.attitude.quest import mag_sigma_rad, quest, weights_from_sigma
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import normalize, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec, rotvec_to_quat
 

@@ -1,4 +1,4 @@
-"""Q-SAT orbit (``ipss_ros.core.orbit``): Table 1 geometry, sun-synchronism and local time of the node.
+"""Q-SAT orbit (``ipss_ros.core.world.orbit``): Table 1 geometry, sun-synchronism and local time of the node.
 
 Periods, altitudes, node drift and local times are measured on propagated states (node
 crossings, radii), not read back from the elements, and compared with closed-form
@@ -15,8 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 import pytest
 
-from ipss_ros.core import ephemeris as eph
-from ipss_ros.core import orbit as orb
+from ipss_ros.core.world import ephemeris as eph
+from ipss_ros.core.world import orbit as orb
 from ipss_ros.core.errors import ConfigError, InputError
 
 S = 1_000_000_000

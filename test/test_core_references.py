@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ipss_ros.core import ephemeris, magfield
+from ipss_ros.core.world import ephemeris
+
+from ipss_ros.core.world import magfield
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import angle_between_rad
-from ipss_ros.core.orbit import Orbit, sun_synchronous_elements
-from ipss_ros.core.references import OrbitBuffer, ReferenceCache, reference_vectors_i
-from ipss_ros.core.simulation import utc_to_ns
+from ipss_ros.core.world.orbit import Orbit, sun_synchronous_elements
+from ipss_ros.core.attitude.references import OrbitBuffer, ReferenceCache, reference_vectors_i
+from ipss_ros.core.sim.simulator import utc_to_ns
 
 EPOCH = utc_to_ns("2021-03-20T09:37:00Z")
 ORBIT = Orbit(sun_synchronous_elements(epoch_ns=EPOCH, ltdn_hours=18.0))

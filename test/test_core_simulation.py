@@ -1,4 +1,4 @@
-"""The simulated Q-SAT (ipss_ros.core.simulation): truth vs measurements, modes, seeds, bad configuration."""
+"""The simulated Q-SAT (ipss_ros.core.sim.simulator): truth vs measurements, modes, seeds, bad configuration."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ipss_ros.core.cell_model import i_max_a
-from ipss_ros.core.dynamics import ideal_lvlh_attitude
+from ipss_ros.core.sun.cell_model import i_max_a
+from ipss_ros.core.world.dynamics import ideal_lvlh_attitude
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import angle_between_rad, quat_angle_rad, quat_to_dcm
-from ipss_ros.core.ipss_sensor import AdcModel, HardwareErrors
-from ipss_ros.core.simulation import SimConfig, Simulator, default_scenarios_path, load_scenarios, utc_to_ns
+from ipss_ros.core.sim.ipss_sensor import AdcModel, HardwareErrors
+from ipss_ros.core.sim.simulator import SimConfig, Simulator, default_scenarios_path, load_scenarios, utc_to_ns
 
 from truth import cell_params
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.sun_estimator import (
+from ipss_ros.core.sun.estimator import (
     BLOCK_ROWS,
     METHODS,
     REASONS,
@@ -513,7 +513,7 @@ def test_impossible_single_reading_never_gives_a_wrong_valid_vector() -> None:
     # 5 mV data no frame of any method misses that (test_no_clean_frame_is_5_sigma_off).
     # The ML estimator's residual test with cell exclusion is what catches the corrupt
     # channel; eq. 8 / eq. 10 are the paper's reference inversions and have no fault detection.
-    from ipss_ros.core.adc_frame import FrameLimits, screen_cells
+    from ipss_ros.core.sun.adc_frame import FrameLimits, screen_cells
     limits = FrameLimits(n_cells=N_CELLS, min_voltage_v=P['min_voltage_v'], max_voltage_v=P['max_voltage_v'],
                          min_temp_c=P['min_temp_c'], max_temp_c=P['max_temp_c'])
     tr = truth.make_truth(CELLS, n=500, seed=71, noise_v=SIGMA_V)

@@ -47,7 +47,7 @@ from sensor_msgs.msg import BatteryState
 import yaml
 
 from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
-from ipss_ros.core.cell_model import photocurrent_a
+from ipss_ros.core.sun.cell_model import photocurrent_a
 from truth import angular_error_rad, cell_params, crlb_direction_cov_rad2, crlb_rms_rad, driver_parameters, make_truth
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'

@@ -40,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from conftest import REPO_ROOT, node_env
 from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
-from ipss_ros.core.simulation import default_scenarios_path, load_scenarios
+from ipss_ros.core.sim.simulator import default_scenarios_path, load_scenarios
 from ipss_ros.nodes.common import stamp_to_ns
 from ipss_ros.tools.stack import NodeHandle, Stack
 

@@ -3,7 +3,7 @@
 The node runs as a subprocess with ``config/qsat.yaml`` (started once for the module, on the
 wall clock: no ``use_sim_time``). A test-side rclpy node on a private ``Context`` publishes
 synthetic but physically consistent inputs, taken from one seeded run of the core
-:class:`~ipss_ros.core.simulation.Simulator` (scenario ``equinox_ltdn18``, albedo off,
+:class:`~ipss_ros.core.sim.simulator.Simulator` (scenario ``equinox_ltdn18``, albedo off,
 computed at import): ``gnss/odom`` (the simulator's noisy GNSS fix), ``magnetometer`` (its
 250 nT measurement), ``ipss/sun_vector`` (the TRUE body sun vector plus seeded
 :data:`SUN_NOISE_RAD` noise) and ``ipss/sun_quality`` (``vector.z`` = that 1σ), all with the
@@ -52,9 +52,9 @@ import yaml
 from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
 from truth import node_parameters
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_to_dcm
-from ipss_ros.core.simulation import SimStep, Simulator
+from ipss_ros.core.sim.simulator import SimStep, Simulator
 from ipss_ros.nodes.common import ns_to_stamp, stamp_to_ns
-from ipss_ros.nodes.truth_sim import build_sim_config
+from ipss_ros.params.truth_sim import build_sim_config
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 PARAMS = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))['sun_mag_attitude']['ros__parameters']

@@ -7,7 +7,7 @@ block of ``config/qsat.yaml`` with PyYAML.
 Truth (paper eqs. 4–6 through the core cell model, then ``V = I · R_p``)
     random unit sun vectors (uniform on the sphere), per-cell temperatures uniform in
     −25…60 °C (independent per cell and sample: the hardest case for the eq.-5
-    correction), currents from :func:`ipss_ros.core.cell_model.photocurrent_a`, voltages
+    correction), currents from :func:`ipss_ros.core.sun.cell_model.photocurrent_a`, voltages
     with additive white Gaussian noise σ_V on every channel (Table 2: 5 mV).
 
 Cramér–Rao bound
@@ -31,9 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 import yaml
 
-from ipss_ros.core.cell_model import CellParams, photocurrent_a
+from ipss_ros.core.sun.cell_model import CellParams, photocurrent_a
 from ipss_ros.core.frames import angle_between_rad
-from ipss_ros.core.sun_estimator import EstimatorConfig
+from ipss_ros.core.sun.estimator import EstimatorConfig
 
 FloatArray = NDArray[np.float64]
 

@@ -1,7 +1,7 @@
 """``bag_player``: replays a bag with its recorded timing and publishes ``/clock`` (no rosbag2 needed).
 
 Reads a rosbag2 bag directory (MCAP or sqlite3 storage) or a bare ``.mcap`` / ``.db3``
-through :class:`ipss_ros.bag_io.BagReader` and publishes every selected topic's messages
+through :class:`ipss_ros.bag.BagReader` and publishes every selected topic's messages
 as the recorded CDR bytes, so header stamps and every other field are exactly as
 recorded. A message with log time ``t`` is published at wall time
 ``start + (t - t_first - start_offset_s) / rate``.
@@ -46,7 +46,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from ipss_ros.bag_io import BagError, BagReader, UnknownMessageType
+from ipss_ros.bag import BagError, BagReader, UnknownMessageType
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.nodes.bag_recorder import matching_qos, message_class
 from ipss_ros.nodes.common import ParamSpec, declare_parameter_table, ns_to_stamp, run

@@ -1,6 +1,6 @@
 """``bag_recorder``: records topics into a rosbag2 bag as serialized CDR (no rosbag2 needed).
 
-A thin node over :class:`ipss_ros.bag_io.BagWriter`: every recorded topic gets a
+A thin node over :class:`ipss_ros.bag.BagWriter`: every recorded topic gets a
 ``raw=True`` subscription, and each message's bytes go to the bag untouched (header
 stamps included) with log time = receive time on the node clock (so with
 ``use_sim_time:=true`` the log times follow ``/clock``). Messages that arrive before the
@@ -65,7 +65,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ipss_ros.bag_io import (
+from ipss_ros.bag import (
     COMPRESSIONS,
     STORAGES,
     BagError,

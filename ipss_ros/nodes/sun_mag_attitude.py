@@ -1,6 +1,6 @@
 """``sun_mag_attitude``: three-axis attitude from the IPSS sun vector and a magnetometer.
 
-A thin node around :class:`ipss_ros.core.attitude_pipeline.AttitudePipeline` (gyro-free
+A thin node around :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline` (gyro-free
 MEKF initialised from QUEST; its module docstring states the synchronisation policy).
 
 Topics
@@ -43,8 +43,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Mapping
-from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -54,12 +52,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
-from ipss_ros.core.attitude_pipeline import ESTIMATORS, AttitudeOutput, AttitudePipeline, PipelineConfig
-from ipss_ros.core.dynamics import SpacecraftInertia
-from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
+from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.core.mekf import MekfConfig
-from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
+from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
+from ipss_ros.params.attitude import PARAMETERS, build_config
 
 NODE_NAME = "sun_mag_attitude"
 DIAGNOSTIC_NAME = "sun_mag_attitude: attitude"
@@ -68,91 +65,6 @@ ECLIPSE_AFTER_S = 5.0
 #: Sun-quality messages kept for matching by stamp.
 QUALITY_MEMORY = 64
 WARN_THROTTLE_S = 5.0
-_RO = True
-
-#: Table 3 inertia, row-major [kg·m²]; products of inertia as matrix entries (see core.dynamics).
-TABLE3_INERTIA = [0.6349, 0.0023, -0.0086, 0.0023, 0.7960, 0.0019, -0.0086, 0.0019, 0.6238]
-
-PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("estimator", "mekf", "mekf (gyro-free MEKF, rates estimated) or quest (single frame) [-]", read_only=_RO,
-              constraints="one of: " + ", ".join(ESTIMATORS)),
-    ParamSpec("inertia_b_kg_m2", TABLE3_INERTIA, "filter inertia, body frame, row-major 3x3 (Table 3) [kg*m^2]", read_only=_RO),
-    ParamSpec("wheel_inertia_kg_m2", 1.067e-4, "bias wheel rotor inertia (Table 3) [kg*m^2]", (0.0, 1.0), _RO),
-    ParamSpec("wheel_speed_rad_s", 209.43951, "bias wheel speed about wheel_axis_b, 2000 rpm (Table 3) [rad/s]", (-2000.0, 2000.0), _RO),
-    ParamSpec("wheel_axis_b", [0.0, -1.0, 0.0], "wheel spin axis, body frame (unit) [-]", read_only=_RO),
-    ParamSpec("magnetometer_noise_t", 250e-9, "1-sigma magnetometer noise per axis (Table 3) [T]", (1e-12, 1e-3), _RO),
-    ParamSpec("sun_sigma_rad", 0.052, "sun 1-sigma when no ipss/sun_quality matches [rad]", (1e-6, 1.0), _RO),
-    ParamSpec("sun_model_error_rad", 0.0052, "added in quadrature to the driver's a-posteriori 1-sigma [rad]",
-              (0.0, 1.0), _RO),
-    ParamSpec("sun_bias_sigma_rad", 0.0175, "steady-state 1-sigma of the estimated sun-vector bias (Gauss-Markov state), "
-              "0 = not estimated [rad]", (0.0, 0.5), _RO),
-    ParamSpec("sun_bias_time_constant_s", 1800.0, "correlation time of the sun-vector bias [s]", (1.0, 1e6), _RO),
-    ParamSpec("torque_noise_nm_rt_hz", 1e-7, "white torque noise density driving the rate (unmodelled torques) [N*m/sqrt(Hz)]",
-              (1e-12, 1.0), _RO),
-    ParamSpec("estimate_disturbance_torque", True, "estimate a random-walk body disturbance torque [-]", read_only=_RO),
-    ParamSpec("disturbance_noise_nm_rt_s", 3e-10, "random-walk density of the disturbance torque while the magnetorquer "
-              "command is known [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
-    ParamSpec("uncommanded_disturbance_noise_nm_rt_s", 3e-8, "the same without a fresh magnetorquer command (the control "
-              "torque is then a disturbance) [N*m/sqrt(s)]", (1e-15, 1.0), _RO),
-    ParamSpec("estimate_residual_dipole", True, "estimate the spacecraft's residual magnetic dipole (body frame) [-]", read_only=_RO),
-    ParamSpec("residual_dipole_noise_am2_rt_s", 1e-5, "random-walk density of the residual dipole [A*m^2/sqrt(s)]", (1e-15, 1.0), _RO),
-    ParamSpec("initial_residual_dipole_sigma_am2", 0.1, "1-sigma of the residual dipole at initialisation [A*m^2]", (1e-9, 100.0), _RO),
-    ParamSpec("dipole_command_timeout_s", 5.0, "a magnetorquer command is held at most this long [s]", (1e-3, 3600.0), _RO),
-    ParamSpec("gate_nis", 13.82, "innovation gate on the 2-DOF NIS (chi-square 99.9 %) [-]", (1.0, 1e6), _RO),
-    ParamSpec("max_outage_s", 3600.0, "re-initialise from QUEST after this long without an accepted update [s]", (1.0, 1e6), _RO),
-    ParamSpec("pair_window_s", 0.5, "largest stamp difference of the sun/field pair for QUEST [s]", (0.0, 60.0), _RO),
-    ParamSpec("initial_rate_sigma_rad_s", 0.002, "1-sigma of the rate prior (orbit-frame rate) at initialisation [rad/s]",
-              (1e-9, 1.0), _RO),
-    ParamSpec("orbit_max_extrapolation_s", 30.0, "J2 extrapolation limit beyond the GNSS fixes [s]", (0.0, 3600.0), _RO),
-    ParamSpec("max_future_s", 5.0, "measurements stamped further ahead of the node clock are dropped [s]", (0.0, 1e6), _RO),
-    ParamSpec("max_wait_s", 0.2, "a stamp is processed at the latest this long (wall time) after its first message [s]",
-              (0.0, 10.0), _RO),
-    ParamSpec("inertial_frame_id", "eci", "frame_id of attitude (Earth-centred inertial, GCRS axes) [-]", read_only=_RO),
-    ParamSpec("body_frame_id", "qsat_body", "child_frame_id of attitude [-]", read_only=_RO),
-    ParamSpec("orbit_frame_id", "orbit", "frame_id of attitude/euler_orbit [-]", read_only=_RO),
-    ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", (0.05, 60.0), _RO),
-)
-
-
-def build_config(values: Mapping[str, Any]) -> PipelineConfig:
-    """:class:`PipelineConfig` from the parameter values; :class:`ConfigError` names the key."""
-    inertia = values["inertia_b_kg_m2"]
-    if inertia is None or len(inertia) != 9:
-        raise ConfigError("inertia_b_kg_m2", f"expected 9 doubles (row-major 3x3), got {0 if inertia is None else len(inertia)}")
-    axis = np.asarray(values["wheel_axis_b"], dtype=float)
-    if axis.shape != (3,) or not math.isclose(float(np.linalg.norm(axis)), 1.0, abs_tol=1e-6):
-        raise ConfigError("wheel_axis_b", f"expected a unit 3-vector, got {axis.tolist()}")
-    mekf = MekfConfig(
-        inertia=SpacecraftInertia(
-            inertia_b_kg_m2=np.reshape(np.asarray(inertia, dtype=float), (3, 3)),
-            wheel_inertia_kg_m2=values["wheel_inertia_kg_m2"],
-            wheel_speed_rad_s=values["wheel_speed_rad_s"],
-            wheel_axis_b=axis,
-        ),
-        torque_noise_nm_rt_hz=values["torque_noise_nm_rt_hz"],
-        estimate_disturbance_torque=bool(values["estimate_disturbance_torque"]),
-        disturbance_noise_nm_rt_s=values["disturbance_noise_nm_rt_s"],
-        estimate_residual_dipole=bool(values["estimate_residual_dipole"]),
-        residual_dipole_noise_am2_rt_s=values["residual_dipole_noise_am2_rt_s"],
-        initial_residual_dipole_sigma_am2=values["initial_residual_dipole_sigma_am2"],
-        gate_nis=values["gate_nis"],
-        max_outage_s=values["max_outage_s"],
-        observation_bias_label="sun",
-        observation_bias_sigma_rad=values["sun_bias_sigma_rad"],
-        observation_bias_time_constant_s=values["sun_bias_time_constant_s"],
-    )
-    return PipelineConfig(
-        mekf=mekf,
-        estimator=str(values["estimator"]),
-        magnetometer_noise_t=values["magnetometer_noise_t"],
-        sun_sigma_rad=values["sun_sigma_rad"],
-        sun_model_error_rad=values["sun_model_error_rad"],
-        pair_window_s=max(values["pair_window_s"], 1e-9),
-        initial_rate_sigma_rad_s=values["initial_rate_sigma_rad_s"],
-        orbit_max_extrapolation_s=values["orbit_max_extrapolation_s"],
-        dipole_command_timeout_s=values["dipole_command_timeout_s"],
-        uncommanded_disturbance_noise_nm_rt_s=values["uncommanded_disturbance_noise_nm_rt_s"],
-    )
 
 
 class SunMagAttitude(Node):

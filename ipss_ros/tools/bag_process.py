@@ -7,22 +7,22 @@ Usage::
 
 What it does
     1. Reads every ``ipss/raw`` frame (``sensor_msgs/msg/BatteryState``, the ``ipss_driver``
-       input convention) of ``IN_BAG`` through :class:`ipss_ros.bag_io.BagReader`.
+       input convention) of ``IN_BAG`` through :class:`ipss_ros.bag.BagReader`.
     2. Applies the driver's per-frame rules to all frames at once: the stamp gate (zero,
        duplicate and out-of-order stamps dropped, in log-time order), array lengths,
-       per-cell screening (:func:`ipss_ros.core.adc_frame.screen_cells`), the optional
-       moving average, then one vectorised :func:`ipss_ros.core.sun_estimator.estimate_batch`
+       per-cell screening (:func:`ipss_ros.core.sun.adc_frame.screen_cells`), the optional
+       moving average, then one vectorised :func:`ipss_ros.core.sun.estimator.estimate_batch`
        (paper eqs. 3–10) with the ``ipss_driver`` configuration of the params file
        (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …).
-    3. With ``--attitude``: runs :class:`ipss_ros.core.attitude_pipeline.AttitudePipeline`
+    3. With ``--attitude``: runs :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline`
        (the ``sun_mag_attitude`` configuration of the params file) over ``gnss/odom``,
        the new sun vectors (with their a-posteriori 1σ), ``magnetometer`` and, when the bag
        has it, ``magnetorquer/dipole`` (the commanded dipole), in stamp order; per stamp the
        orbit fix and the command go in first, then the sun vector and the field, then the
        stamp is flushed (the node's synchronisation with every measurement on time).
-    4. Writes ``OUT_BAG`` (:class:`ipss_ros.bag_io.BagWriter`, MCAP): every input topic
+    4. Writes ``OUT_BAG`` (:class:`ipss_ros.bag.BagWriter`, MCAP): every input topic
        copied byte for byte (QoS and definitions kept; from an indexed MCAP input the
-       compressed chunks themselves, :meth:`~ipss_ros.bag_io.BagWriter.add_topics_from`, and
+       compressed chunks themselves, :meth:`~ipss_ros.bag.BagWriter.add_topics_from`, and
        then only the estimators' inputs are decoded), plus
 
        * ``ipss/sun_vector`` and ``ipss/sun_quality`` (``geometry_msgs/msg/Vector3Stamped``),
@@ -55,21 +55,21 @@ from dataclasses import dataclass
 from pathlib import Path
 import queue
 import shutil
-import struct
 import sys
 import threading
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 from tqdm import tqdm
-import yaml
 
-from ipss_ros.bag_io import COMPRESSIONS, BagError, BagReader, BagWriter, TypeRegistry
-from ipss_ros.core.adc_frame import CELL_OK, moving_average_batch, screen_cells
+from ipss_ros.bag import COMPRESSIONS, ODOMETRY, VECTOR3_STAMPED, BagError, BagReader, BagWriter, stamp_ns_of
+from ipss_ros.bag.messages import decode_raw_frame, decode_stamped_doubles, encode_stamped_rows
+from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_cells
 from ipss_ros.core.errors import ConfigError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
-from ipss_ros.core.sun_estimator import SunEstimateBatch, estimate_batch
+from ipss_ros.core.sun.estimator import SunEstimateBatch, estimate_batch
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 
 #: Exit code for malformed input, an unusable output path or a bad params file.
 EXIT_INPUT_ERROR = 2
@@ -81,12 +81,8 @@ SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'
 ATTITUDE_TOPIC = 'attitude'
 EULER_TOPIC = 'attitude/euler_orbit'
-VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
-ODOMETRY = 'nav_msgs/msg/Odometry'
 #: Largest accepted deviation of an output vector's norm from 1 (as ``ipss_driver``).
 UNIT_NORM_TOL = 1e-9
-#: The params file shipped with the package (repo-relative).
-DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / 'config' / 'qsat.yaml'
 #: Show progress bars from this many messages on.
 PROGRESS_MIN_MESSAGES = 20_000
 #: The attitude filter hands its outputs over in blocks of this many epochs (written while it computes the next).
@@ -97,80 +93,6 @@ FloatArray = NDArray[np.float64]
 
 
 # --- parameters ------------------------------------------------------------------------------
-
-
-def node_values(params_file: Path | str, node: str) -> dict[str, Any]:
-    """What a ROS params file gives ``node``: ``/**`` overlaid by the node's block; ``[]`` → None.
-
-    :raises ConfigError: the file cannot be read or has no block for ``node``.
-    """
-    path = Path(params_file)
-    try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError('params_file', f'{path}: cannot read: {err}') from None
-    if not isinstance(doc, dict) or not isinstance(doc.get(node), dict) or 'ros__parameters' not in doc[node]:
-        raise ConfigError('params_file', f'{path}: no {node}: ros__parameters block')
-    common = (doc.get('/**') or {}).get('ros__parameters') or {}
-    values = {**common, **doc[node]['ros__parameters']}
-    return {k: (None if v == [] else v) for k, v in values.items()}
-
-
-# --- messages (rosbags type store, no rclpy) -------------------------------------------------
-
-
-def split_ns(stamp_ns: int) -> tuple[int, int]:
-    """Integer ns since the epoch → (sec, nanosec) of ``builtin_interfaces/Time`` (floor division)."""
-    return divmod(int(stamp_ns), _NS_PER_S)
-
-
-def stamp_ns_of(msg: Any) -> int:
-    """``header.stamp`` of a rosbags message → integer ns since the epoch."""
-    return int(msg.header.stamp.sec) * _NS_PER_S + int(msg.header.stamp.nanosec)
-
-
-class MessageFactory:
-    """Builds rosbags message objects of the types the tools write (field-complete)."""
-
-    def __init__(self, registry: TypeRegistry) -> None:
-        self.registry = registry
-        self._time = registry.message_class('builtin_interfaces/msg/Time')
-        self._header = registry.message_class('std_msgs/msg/Header')
-        self._vector3 = registry.message_class('geometry_msgs/msg/Vector3')
-        self._v3s = registry.message_class(VECTOR3_STAMPED)
-        self._point = registry.message_class('geometry_msgs/msg/Point')
-        self._quat = registry.message_class('geometry_msgs/msg/Quaternion')
-        self._pose = registry.message_class('geometry_msgs/msg/Pose')
-        self._pose_cov = registry.message_class('geometry_msgs/msg/PoseWithCovariance')
-        self._twist = registry.message_class('geometry_msgs/msg/Twist')
-        self._twist_cov = registry.message_class('geometry_msgs/msg/TwistWithCovariance')
-        self._odom = registry.message_class(ODOMETRY)
-
-    def header(self, stamp_ns: int, frame_id: str) -> Any:
-        """``std_msgs/Header`` with the stamp [ns since the epoch]."""
-        sec, nanosec = split_ns(stamp_ns)
-        return self._header(stamp=self._time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-
-    def vector3(self, v: Iterable[float]) -> Any:
-        """``geometry_msgs/Vector3``."""
-        x, y, z = (float(c) for c in v)
-        return self._vector3(x=x, y=y, z=z)
-
-    def vector3_stamped(self, stamp_ns: int, frame_id: str, v: Iterable[float]) -> Any:
-        """``geometry_msgs/Vector3Stamped``."""
-        return self._v3s(header=self.header(stamp_ns, frame_id), vector=self.vector3(v))
-
-    def odometry(self, stamp_ns: int, frame_id: str, child_frame_id: str, *, position: Iterable[float],
-                 q_xyzw: Iterable[float], pose_cov: Iterable[float], linear: Iterable[float],
-                 angular: Iterable[float], twist_cov: Iterable[float]) -> Any:
-        """``nav_msgs/Odometry`` (quaternion scalar-last, covariances row-major 6×6)."""
-        px, py, pz = (float(c) for c in position)
-        qx, qy, qz, qw = (float(c) for c in q_xyzw)
-        pose = self._pose_cov(pose=self._pose(position=self._point(x=px, y=py, z=pz), orientation=self._quat(x=qx, y=qy, z=qz, w=qw)),
-                              covariance=np.asarray(list(pose_cov), dtype=np.float64).reshape(36))
-        twist = self._twist_cov(twist=self._twist(linear=self.vector3(linear), angular=self.vector3(angular)),
-                                covariance=np.asarray(list(twist_cov), dtype=np.float64).reshape(36))
-        return self._odom(header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id, pose=pose, twist=twist)
 
 
 # --- processing ------------------------------------------------------------------------------
@@ -194,7 +116,7 @@ class RawFrames:
 
 def gate_frames(stamps_ns: Sequence[int], log_ns: Sequence[int], voltages: Sequence[Sequence[float]],
                 temps: Sequence[Sequence[float]], *, n_cells: int) -> RawFrames:
-    """The driver's frame checks over all frames: stamp gate (:class:`~ipss_ros.core.adc_frame.StampGate`
+    """The driver's frame checks over all frames: stamp gate (:class:`~ipss_ros.core.sun.adc_frame.StampGate`
     rules: zero, duplicate, out of order) and array lengths, in the given (log-time) order."""
     drops: dict[str, int] = {}
     keep: list[int] = []
@@ -261,106 +183,6 @@ def _resolve(topics: Iterable[str], name: str) -> str | None:
     return None
 
 
-_CDR_LE = b'\x00\x01\x00\x00'
-
-
-def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.float32]] | None:
-    """Fast path: ``(stamp_ns, cell_voltage, cell_temperature)`` of a little-endian CDR
-    ``sensor_msgs/msg/BatteryState``, read in place with numpy (the rosbags deserializer
-    builds every field and costs ~30 µs a frame; at 86 400 frames that is most of the budget).
-
-    :return: None if the bytes are not plain little-endian CDR (the caller falls back to the
-        full deserializer, which also reports corrupt data).
-    """
-    if len(data) < 16 or data[:4] != _CDR_LE:
-        return None
-    try:
-        sec, nanosec, n_id = struct.unpack_from('<iII', data, 4)
-        off = 16 + n_id  # header.frame_id: uint32 length (with the NUL) + bytes
-        off += -(off - 4) % 4  # align 4 (offsets count from the end of the encapsulation header)
-        off += 7 * 4 + 4  # voltage … percentage (float32), status, health, technology (uint8), present (bool)
-        (n_v,) = struct.unpack_from('<I', data, off)
-        voltage = np.frombuffer(data, dtype='<f4', count=n_v, offset=off + 4)
-        off += 4 + 4 * n_v
-        (n_t,) = struct.unpack_from('<I', data, off)
-        temp = np.frombuffer(data, dtype='<f4', count=n_t, offset=off + 4)
-    except (struct.error, ValueError):
-        return None
-    return sec * _NS_PER_S + nanosec, voltage, temp
-
-
-def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int = 0) -> tuple[int, NDArray[np.float64]] | None:
-    """Fast path: ``(stamp_ns, the first count float64 after the header)`` of a little-endian CDR
-    message that starts with a ``std_msgs/Header``, skipping ``strings_after_header`` strings
-    first (``nav_msgs/Odometry``: its ``child_frame_id``). The readers of ``_run_attitude`` use it
-    for ``magnetometer`` (vector: 3 doubles), ``magnetorquer/dipole`` (3) and ``gnss/odom``
-    (pose 7 + covariance 36 + twist 6).
-
-    :return: None if the bytes are not plain little-endian CDR of that shape (the caller falls
-        back to the full deserializer, which also reports corrupt data).
-    """
-    if len(data) < 16 or data[:4] != _CDR_LE:
-        return None
-    try:
-        sec, nanosec, n_id = struct.unpack_from('<iII', data, 4)
-        off = 16 + n_id
-        for _ in range(strings_after_header):
-            off += -(off - 4) % 4
-            (n_s,) = struct.unpack_from('<I', data, off)
-            off += 4 + n_s
-        off += -(off - 4) % 8  # float64 alignment (offsets count from the end of the encapsulation header)
-        values = np.frombuffer(data, dtype='<f8', count=count, offset=off)
-    except (struct.error, ValueError):
-        return None
-    return sec * _NS_PER_S + nanosec, values
-
-
-def _cdr_strings(*strings: str) -> bytes:
-    """The CDR bytes between a header's stamp and the first float64 of a message whose header
-    ``frame_id`` is followed by ``strings[1:]``: each string 4-aligned (length + text + NUL),
-    then padding to the float64 alignment (offsets count from the end of the encapsulation)."""
-    out = b''
-    for text in strings:
-        out += b'\x00' * (-(12 + len(out) - 4) % 4)
-        name = text.encode() + b'\x00'
-        out += struct.pack('<I', len(name)) + name
-    return out + b'\x00' * (-(12 + len(out) - 4) % 8)
-
-
-def encode_stamped_rows(stamp_ns: ArrayLike, strings: Sequence[str], values: ArrayLike) -> list[bytes]:
-    """Little-endian CDR of messages that are a ``std_msgs/Header``, further strings, then float64s
-    only, one per row of ``values`` (n × m) with the stamps ``stamp_ns`` [ns]: the rosbags
-    serializer's bytes, built with numpy for a whole output topic at once
-    (``geometry_msgs/Vector3Stamped``: ``strings`` = frame id, 3 values; ``nav_msgs/Odometry``:
-    frame id and child frame id, pose 43 and twist 42 values)."""
-    stamps = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
-    vals = np.asarray(values, dtype='<f8').reshape(stamps.size, -1)
-    const = np.frombuffer(_cdr_strings(*strings), dtype=np.uint8)
-    n, head = stamps.size, 12 + const.size
-    size = head + 8 * vals.shape[1]
-    buf = np.empty((n, size), dtype=np.uint8)
-    buf[:, :4] = np.frombuffer(_CDR_LE, dtype=np.uint8)
-    sec, nanosec = np.divmod(stamps, _NS_PER_S)  # floor division, as split_ns
-    buf[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
-    buf[:, 8:12] = nanosec.astype('<u4').view(np.uint8).reshape(n, 4)
-    buf[:, 12:head] = const
-    buf[:, head:] = np.ascontiguousarray(vals).view(np.uint8).reshape(n, size - head)
-    raw = buf.tobytes()
-    return [raw[i:i + size] for i in range(0, n * size, size)]
-
-
-def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, pose: Sequence[float], twist: Sequence[float]) -> bytes:
-    """Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
-    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (:func:`encode_stamped_rows`)."""
-    return encode_stamped_rows([stamp_ns], (frame_id, child_frame_id), [[*pose, *twist]])[0]
-
-
-def encode_vector3_stamped(stamp_ns: int, frame_id: str, v: Sequence[float]) -> bytes:
-    """Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (:func:`encode_stamped_rows`;
-    the output side's counterpart of :func:`decode_raw_frame`)."""
-    return encode_stamped_rows([stamp_ns], (frame_id,), [v])[0]
-
-
 def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = False, params_file: Path | str = DEFAULT_PARAMS,
                 compression: str = 'zstd', progress: bool | None = None) -> ProcessReport:
     """Run the driver's batch estimator (and with ``attitude`` the attitude pipeline) over
@@ -373,13 +195,13 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
     """
     # the nodes' own parameter → configuration mappings (imported here: they import rclpy's
     # parameter types, but nothing here starts ROS or DDS)
-    from ipss_ros.nodes.ipss_driver import build_config as driver_config
+    from ipss_ros.params.driver import build_config as driver_config
 
     driver = driver_config(node_values(params_file, 'ipss_driver'))
     pipe_cfg = None
     frames_att: tuple[str, str, str] = ('eci', 'qsat_body', 'orbit')
     if attitude:
-        from ipss_ros.nodes.sun_mag_attitude import build_config as attitude_config
+        from ipss_ros.params.attitude import build_config as attitude_config
         att_values = node_values(params_file, 'sun_mag_attitude')
         pipe_cfg = attitude_config(att_values)
         frames_att = (str(att_values['inertial_frame_id']), str(att_values['body_frame_id']), str(att_values['orbit_frame_id']))
@@ -475,7 +297,7 @@ def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, f
         if attitude is not None:
             attitude.close()
     reasons: dict[str, int] = {}
-    from ipss_ros.core.sun_estimator import REASONS
+    from ipss_ros.core.sun.estimator import REASONS
     for code, n in zip(*np.unique(res.reason, return_counts=True)):
         reasons[REASONS[int(code)]] = int(n)
     return ProcessReport(out=writer.path, frames=len(frames.stamp_ns), drops=frames.drops, sun_vectors=int(publish.sum()), reasons=reasons,
@@ -523,10 +345,10 @@ def _odometry_doubles(m: Any) -> list[float]:
 def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch,
                   rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
     """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
-    stamp order (:func:`ipss_ros.core.attitude_batch.iter_batch`), in blocks of
+    stamp order (:func:`ipss_ros.core.attitude.batch.iter_batch`), in blocks of
     :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their
     ``attitude`` and ``attitude/euler_orbit`` CDR."""
-    from ipss_ros.core.attitude_batch import BatchInputs, fix_checks, iter_batch
+    from ipss_ros.core.attitude.batch import BatchInputs, fix_checks, iter_batch
     from ipss_ros.core.frames import quat_to_dcm
 
     inertial, body, orbit = frame_ids

@@ -8,7 +8,7 @@ Usage::
 itself; ``OUT`` is the bag directory to create. Every complete, intact MCAP chunk (and
 every complete message outside chunks) is read front to back with mcap's stream reader,
 up to the first truncated record, and written into ``OUT`` with its topics, types,
-definitions, offered QoS and log times (:func:`ipss_ros.bag_io.recover`). The command
+definitions, offered QoS and log times (:func:`ipss_ros.bag.recover`). The command
 prints what it recovered and exits 0, or prints one error line naming the file and exits 2
 (nothing recoverable, not an MCAP file, ``OUT`` exists).
 """
@@ -19,7 +19,7 @@ import argparse
 from collections.abc import Sequence
 import sys
 
-from ipss_ros.bag_io import COMPRESSIONS, BagError, recover
+from ipss_ros.bag import COMPRESSIONS, BagError, recover
 
 #: Exit code when nothing could be recovered or the arguments are unusable.
 EXIT_ERROR = 2

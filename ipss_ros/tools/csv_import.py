@@ -25,7 +25,7 @@ CSV format (comma-separated, UTF-8)
     * Numbers are decimal (``1.5e-3`` allowed); ``nan`` marks a missing reading (the driver
       masks that cell); empty fields, infinities and other text are errors.
 
-Output (:class:`ipss_ros.bag_io.BagWriter`, MCAP)
+Output (:class:`ipss_ros.bag.BagWriter`, MCAP)
     Per row, at log time = the row's time: ``/ipss/raw`` (``sensor_msgs/msg/BatteryState``,
     the input convention of ``ipss_driver`` and ``truth_sim``: ``header.stamp`` = the UTC
     sample time, ``header.frame_id`` = ``--frame-id``, ``cell_voltage`` [V] and
@@ -58,7 +58,7 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
-from ipss_ros.bag_io import COMPRESSIONS, BagError, BagWriter
+from ipss_ros.bag import COMPRESSIONS, BagError, BagWriter
 from ipss_ros.core.errors import IpssError
 
 N_CELLS = 16

@@ -35,8 +35,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from tqdm import tqdm
 
-from ipss_ros.bag_io import BagError
-from ipss_ros.core.simulation import default_scenarios_path, load_scenarios
+from ipss_ros.bag import BagError
+from ipss_ros.core.sim.simulator import default_scenarios_path, load_scenarios
 from ipss_ros.tools.evaluate import SETTLE_S, evaluate, read_topics, write_outputs
 from ipss_ros.tools.stack import Stack
 

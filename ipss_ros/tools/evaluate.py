@@ -45,9 +45,10 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from ipss_ros.bag_io import BagError, BagReader
+from ipss_ros.bag import BagError, BagReader
 from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
-from ipss_ros.tools.bag_process import PROGRESS_MIN_MESSAGES, _resolve, stamp_ns_of
+from ipss_ros.bag import stamp_ns_of
+from ipss_ros.tools.bag_process import PROGRESS_MIN_MESSAGES, _resolve
 
 EXIT_INPUT_ERROR = 2
 #: Default: attitude statistics start this long after the first truth stamp [s] (as the demo).

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ipss_ros.core.layout import THOMSON_ENERGY_16, coulomb_energy, coverage, thomson_normals
+from ipss_ros.core.sun.layout import THOMSON_ENERGY_16, coulomb_energy, coverage, thomson_normals
 
 
 def main() -> None:

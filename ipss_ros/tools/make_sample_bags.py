@@ -6,7 +6,7 @@ Usage::
 
 Writes ``<out-dir>/changsha_pass_20210325/``: the 25 March 2021 03:04:45–03:13:22 UTC pass
 (Figs. 18–19) of scenario ``changsha_pass_20210325`` of ``config/scenarios.yaml``, 518 epochs at
-1 Hz, simulated by :class:`ipss_ros.core.simulation.Simulator` with the ``truth_sim``
+1 Hz, simulated by :class:`ipss_ros.core.sim.simulator.Simulator` with the ``truth_sim``
 configuration of the params file (:func:`ipss_ros.nodes.truth_sim.build_sim_config`: Table-2
 hardware errors, 5 mV ADC, 250 nT magnetometer, the built-in zonal albedo model, so nothing
 outside the package is needed) and the given seed.
@@ -15,7 +15,7 @@ Per epoch, at log time = header stamp = the epoch's UTC time, messages built wit
 rosbags type store exactly as ``truth_sim`` publishes them (fields, frame ids, covariances):
 ``/clock``, ``/ipss/raw``, ``/magnetometer``, ``/gnss/odom``, ``/magnetorquer/dipole``, ``/truth/sun_vector``,
 ``/truth/attitude``, ``/truth/illuminance``. MCAP storage, zstd chunk compression, written
-through :class:`ipss_ros.bag_io.BagWriter`. An existing bag directory is replaced.
+through :class:`ipss_ros.bag.BagWriter`. An existing bag directory is replaced.
 
 The output is deterministic: the same seed gives the same decoded messages.
 """
@@ -33,10 +33,11 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
-from ipss_ros.bag_io import BagError, BagWriter
+from ipss_ros.bag import BagError, BagWriter
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.tools.bag_process import DEFAULT_PARAMS, ODOMETRY, VECTOR3_STAMPED, MessageFactory, node_values, split_ns
+from ipss_ros.bag import ODOMETRY, VECTOR3_STAMPED, MessageFactory, split_ns
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 
 SCENARIO = 'changsha_pass_20210325'
 DEFAULT_OUT_DIR = Path(__file__).resolve().parents[2] / 'bags'
@@ -72,8 +73,8 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
     :raises ConfigError: bad params file or scenario.
     :raises BagError: the bag cannot be written.
     """
-    from ipss_ros.core.simulation import SOLAR_ILLUMINANCE_LX, Simulator
-    from ipss_ros.nodes.truth_sim import build_sim_config
+    from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, Simulator
+    from ipss_ros.params.truth_sim import build_sim_config
 
     values = node_values(params_file, 'truth_sim')
     values.update(scenario=scenario, seed=int(seed), duration_s=float(duration_s), albedo_map_file='', albedo_std_file='',

@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
+from ipss_ros.params.files import DEFAULT_PARAMS
+
 #: The source tree's ``config/qsat.yaml``.
-DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / "config" / "qsat.yaml"
 
 
 def local_dds_env(base: dict[str, str] | None = None) -> dict[str, str]:

@@ -3,7 +3,7 @@
 Q-SAT holds Z_b to nadir and X_b forward with three orthogonal magnetorquers (3.4 A·m²,
 Table 3) and a constant-speed bias wheel on body Y (Section 2), at a 1 Hz control rate
 (Table 3). The wheel gives the roll/yaw axes their gyroscopic stiffness ``n h`` (see
-:mod:`ipss_ros.core.dynamics`); the magnetorquers add attitude stiffness, mainly in pitch, and
+:mod:`ipss_ros.core.world.dynamics`); the magnetorquers add attitude stiffness, mainly in pitch, and
 damp the nutation and precession.
 
 Control law (the projected PD "cross-product" law of magnetic attitude control: Wiśniewski,
@@ -42,7 +42,7 @@ A 10° error asks ~7e-5 N·m, inside the 0.8–1.6e-4 N·m authority of 3.4 A·m
 "about 1.5e-4 N·m" that Section 4.3 quotes is this authority at high latitude). The 1 Hz
 zero-order hold is harmless: the fastest mode (nutation) has a 3-minute period.
 
-The law relies on the wheel momentum pointing along −Y_b (see :mod:`ipss_ros.core.dynamics`):
+The law relies on the wheel momentum pointing along −Y_b (see :mod:`ipss_ros.core.world.dynamics`):
 with the wheel spun the other way the roll/yaw stiffness ``n h`` turns negative and the same
 gains lose Earth pointing within an orbit.
 """
@@ -54,9 +54,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .dynamics import cross3, orbit_frame_rate_o, rotate_to_body
-from .errors import ConfigError, InputError
-from .frames import dcm_to_quat, orbit_frame_dcm, quat_multiply
+from ipss_ros.core.world.dynamics import cross3, orbit_frame_rate_o, rotate_to_body
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import dcm_to_quat, orbit_frame_dcm, quat_multiply
 
 FloatArray = NDArray[np.float64]
 

@@ -15,7 +15,7 @@ Reference state: ``q_ib`` (body w.r.t. inertial, scalar last, ``v_i = R(q_ib) v_
 axes and, with ``estimate_disturbance_torque``, a constant-plus-random-walk body disturbance
 torque ``τ_d`` [N·m]. Error state ``δx = [δθ_b, δω, (δτ), (δm_r), (δβ)]`` (6 to 15; the
 optional parts below) with the body-frame multiplicative attitude error of
-:mod:`ipss_ros.core.attitude`::
+:mod:`ipss_ros.core.attitude.quest`::
 
     q_ib,true = q̂_ib ⊗ δq(δθ_b),   dcm_bi,true ≈ (I − [δθ×]) dcm_bi,est
 
@@ -23,7 +23,7 @@ so a QUEST covariance initialises ``P_θθ`` directly.
 
 Propagation (:meth:`Mekf.predict`)
 ----------------------------------
-Euler's equations of :mod:`ipss_ros.core.dynamics` with the *filter's* inertia (Table 3: it may
+Euler's equations of :mod:`ipss_ros.core.world.dynamics` with the *filter's* inertia (Table 3: it may
 be 10 % off), the bias wheel's momentum, the gravity-gradient torque at the satellite's
 position, an optional known control torque (constant in body axes, or the magnetorquer dipole
 ``m_b`` acting on the inertial field ``B_i``) and ``τ̂_d``, integrated by RK4 with substeps of
@@ -33,7 +33,7 @@ at most ``max_step_s``. The covariance follows the linearised error dynamics::
     δω̇ = I⁻¹ ∂τ/∂δθ δθ + J_E(ω̂) δω + I⁻¹ δτ + I⁻¹ w_τ
     δτ̇ = w_d
 
-with ``J_E`` the Euler Jacobian (:func:`~ipss_ros.core.dynamics.euler_jacobian`),
+with ``J_E`` the Euler Jacobian (:func:`~ipss_ros.core.world.dynamics.euler_jacobian`),
 ``∂τ/∂δθ = 3μ/r³ ([u×] I − [(I u)×]) [u×] + [m×][B_b×]`` (gravity gradient with the body
 position direction ``u``, and the dipole torque) and white torque noise ``w_τ`` of power
 spectral density ``q_τ²`` [N²·m²/Hz] that covers unmodelled torques and the inertia error,
@@ -120,7 +120,7 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .dynamics import (
+from ipss_ros.core.world.dynamics import (
     MU_EARTH_M3_S2,
     AttitudeState,
     SpacecraftInertia,
@@ -131,8 +131,8 @@ from .dynamics import (
     propagate,
     rotate_to_body,
 )
-from .errors import ConfigError, InputError, IpssError
-from .frames import quat_multiply, quat_normalize, quat_to_dcm, rotvec_to_quat
+from ipss_ros.core.errors import ConfigError, InputError, IpssError
+from ipss_ros.core.frames import quat_multiply, quat_normalize, quat_to_dcm, rotvec_to_quat
 
 FloatArray = NDArray[np.float64]
 
@@ -279,7 +279,7 @@ class MekfConfig:
     @property
     def state_columns(self) -> NDArray[np.int64]:
         """First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated):
-        the layout argument of :mod:`ipss_ros.core.mekf_kernel`."""
+        the layout argument of :mod:`ipss_ros.core.attitude.mekf_kernel`."""
         return np.array([s.start if s.stop > s.start else -1 for s in (self.disturbance_slice, self.dipole_slice, self.bias_slice)],
                         dtype=np.int64)
 
@@ -485,10 +485,10 @@ def error_state_jacobian(
 ) -> FloatArray:
     """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module docstring).
 
-    The ``[δθ, δω]`` block is :func:`~ipss_ros.core.dynamics.attitude_error_jacobian`; this adds
+    The ``[δθ, δω]`` block is :func:`~ipss_ros.core.world.dynamics.attitude_error_jacobian`; this adds
     the attitude dependence of the external torque, ``I⁻¹ ∂τ/∂δθ`` with
     ``∂τ_gg/∂δθ = 3μ/r³ ([u×] I − [(I u)×]) [u×]`` (``u = dcm_bi r̂``; the derivative of
-    :func:`~ipss_ros.core.dynamics.gravity_gradient_torque_b` with ``∂u/∂δθ = [u×]``) and
+    :func:`~ipss_ros.core.world.dynamics.gravity_gradient_torque_b` with ``∂u/∂δθ = [u×]``) and
     ``∂(m × B_b)/∂δθ = [m×][B_b×]``, and the disturbance column ``I⁻¹``.
 
     :param q_ib: attitude estimate.
@@ -608,10 +608,10 @@ def _is_spd(p: FloatArray) -> bool:
 class Mekf:
     """Gyro-free MEKF: attitude and body rate (and a disturbance torque) from vector observations.
 
-    Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest`), then for each
+    Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest.quest`), then for each
     measurement stamp :meth:`predict` to the stamp and one :meth:`update_vector` per vector
     (the IPSS sun vector with the driver's 1σ, the magnetometer direction with
-    ``σ_B / |B|`` from :func:`~ipss_ros.core.attitude.mag_sigma_rad`). :attr:`state` is the
+    ``σ_B / |B|`` from :func:`~ipss_ros.core.attitude.quest.mag_sigma_rad`). :attr:`state` is the
     output. See the module docstring for the equations.
 
     :param config: the filter's tuning and inertia.
@@ -704,14 +704,14 @@ class Mekf:
         return self._p[:3, :3].copy(), self._p[3:6, 3:6].copy()
 
     def to_arrays(self) -> tuple[FloatArray, FloatArray]:
-        """The state as the compiled steps of :mod:`ipss_ros.core.mekf_kernel` hold it: ``x`` (16:
+        """The state as the compiled steps of :mod:`ipss_ros.core.attitude.mekf_kernel` hold it: ``x`` (16:
         ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and a copy of ``P``."""
         self._require_init()
         return np.concatenate([self._q, self._w, self._tau, self._m, self._beta]), self._p.copy()
 
     def load_arrays(self, x: FloatArray, p: FloatArray, *, t_ns: int, last_update_ns: int | None, consecutive_rejections: int,
                     predictions: int) -> None:
-        """Take over a state advanced by :mod:`ipss_ros.core.mekf_kernel` (the inverse of :meth:`to_arrays`).
+        """Take over a state advanced by :mod:`ipss_ros.core.attitude.mekf_kernel` (the inverse of :meth:`to_arrays`).
 
         The kernel commits only finite, unit, positive-definite states, so nothing is re-checked here.
         """
@@ -745,7 +745,7 @@ class Mekf:
         :param t_ns: stamp of the initial state [ns].
         :param q_ib: initial attitude (normalised here).
         :param p_theta_rad2: 3×3 covariance of the body-frame attitude error [rad²]
-            (:attr:`~ipss_ros.core.attitude.AttitudeSolution.cov_rad2`).
+            (:attr:`~ipss_ros.core.attitude.quest.AttitudeSolution.cov_rad2`).
         :param omega_b_rad_s: initial body rate [rad/s] (e.g. the orbit rate ``(0, −n, 0)`` of the
             Earth-pointing attitude, or zero).
         :param p_omega_rad2_s2: 3×3 covariance of the rate [rad²/s²].

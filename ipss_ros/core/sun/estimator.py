@@ -49,9 +49,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 from threadpoolctl import threadpool_limits
 
-from .cell_model import CellParams, i_max_a, incidence_from_current_rad
-from .errors import ConfigError
-from .sun_kernel import (
+from ipss_ros.core.sun.cell_model import CellParams, i_max_a, incidence_from_current_rad
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.sun.kernel import (
     DEGENERATE_GEOMETRY,
     ECLIPSE,
     INCONSISTENT,
@@ -347,7 +347,7 @@ def estimate_batch(
     ``workers`` threads (default: the number of CPUs).
 
     :param usable: optional ``(N, n_cells)`` mask of readings that passed input screening
-        (see :mod:`ipss_ros.core.adc_frame`); NaN readings are treated as unusable anyway.
+        (see :mod:`ipss_ros.core.sun.adc_frame`); NaN readings are treated as unusable anyway.
     """
     v = np.atleast_2d(np.asarray(voltage_v, dtype=float))
     t = np.atleast_2d(np.asarray(temp_c, dtype=float))
@@ -590,7 +590,7 @@ def estimate_values(
     batch code on one row. :func:`estimate` is the same on arrays, with a :class:`SunEstimate`.
 
     :param voltage_v: sense voltages [V], cell order (e.g. from
-        :func:`ipss_ros.core.adc_frame.check_lengths_one`).
+        :func:`ipss_ros.core.sun.adc_frame.check_lengths_one`).
     :param temp_c: cell temperatures [°C], cell order.
     :param usable: optional per-cell screening result; NaN/Inf readings and disabled cells
         are unusable anyway.

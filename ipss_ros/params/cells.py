@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 from rclpy.parameter import Parameter
 
-from ipss_ros.core.cell_model import CellParams
+from ipss_ros.core.sun.cell_model import CellParams
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.nodes.common import ParamSpec
+from ipss_ros.params.spec import ParamSpec
 
 #: Number of IPSS cells (ADC channels).
 N_CELLS = 16

@@ -31,8 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import ephemeris, magfield
-from .errors import ConfigError, InputError
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.world import magfield
+from ipss_ros.core.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 MU_EARTH_M3_S2 = 3.986004418e14

@@ -36,9 +36,9 @@ from numpy.typing import ArrayLike, NDArray
 import ppigrf
 from ppigrf import ppigrf as _ppigrf_module
 
-from . import ephemeris
-from .errors import ConfigError, InputError
-from .frames import quat_to_dcm, rotvec_to_quat
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import quat_to_dcm, rotvec_to_quat
 
 FloatArray = NDArray[np.float64]
 
@@ -109,7 +109,7 @@ def field_ecef_t(r_e_m: ArrayLike, stamp_ns: ArrayLike, *, max_degree: int = 13)
 def field_i_t(r_i_m: ArrayLike, stamp_ns: ArrayLike, *, dcm_ei: ArrayLike | None = None, max_degree: int = 13) -> FloatArray:
     """``(N, 3)`` IGRF field [T] in the inertial frame at inertial positions ``r_i_m`` [m].
 
-    ``B_i = dcm_eiᵀ B_e(dcm_ei r_i)`` with the Earth orientation of :mod:`ipss_ros.core.ephemeris`.
+    ``B_i = dcm_eiᵀ B_e(dcm_ei r_i)`` with the Earth orientation of :mod:`ipss_ros.core.world.ephemeris`.
 
     :param dcm_ei: precomputed ``(N, 3, 3)`` rotation for the same stamps (e.g. ``OrbitState.dcm_ei``).
     :param max_degree: as for :func:`field_ecef_t`.

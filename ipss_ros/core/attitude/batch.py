@@ -6,11 +6,11 @@ and filter as the ``sun_mag_attitude`` node. Interpreted, the filter costs ~2.4 
 
 * doing everything that does not depend on the filter state once, vectorised: the checks of
   ``add_orbit_fix`` / ``submit`` / ``submit_dipole``, the orbit at every stamp and mid-substep
-  (the :class:`~ipss_ros.core.references.OrbitBuffer` rules: the fixes received up to the
+  (the :class:`~ipss_ros.core.attitude.references.OrbitBuffer` rules: the fixes received up to the
   stamp being processed, the last ``max_fixes`` of them, exact fix or cubic Hermite), the
   Sun (DE421) and the IGRF field, the prediction pieces split at the magnetorquer command
   stamps with their zero-order-hold command and its timeout;
-* running the filter steps compiled (:mod:`ipss_ros.core.mekf_kernel`).
+* running the filter steps compiled (:mod:`ipss_ros.core.attitude.mekf_kernel`).
 
 Any epoch outside the regular case goes through the pipeline object itself, so its rules
 stay in one place: the (re-)initialisation from QUEST (:meth:`Mekf.needs_reinit`), an epoch
@@ -18,7 +18,7 @@ whose filter time is not the previous epoch (after a dropped one), an orbit that
 J2 extrapolation or is missing. The pipeline is handed the filter state, the orbit fixes,
 the commands and the latest measurements, processes the epoch, and hands the state back.
 
-Reference field: the pipeline's :class:`~ipss_ros.core.references.ReferenceCache`
+Reference field: the pipeline's :class:`~ipss_ros.core.attitude.references.ReferenceCache`
 interpolates IGRF along a J2-predicted path at 10 s spacing; here IGRF is evaluated at every
 10th epoch's actual position (and at every epoch next to a gap) and interpolated linearly in
 time between them: the same scheme, ≤ 4 nT from IGRF at the point on a 500 km orbit (1.6 % of
@@ -37,14 +37,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import ephemeris, magfield
-from . import mekf_kernel as kern
-from .attitude import mag_sigma_rad
-from .attitude_pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput, AttitudePipeline,
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.world import magfield
+from ipss_ros.core.attitude import mekf_kernel as kern
+from ipss_ros.core.attitude.quest import mag_sigma_rad
+from ipss_ros.core.attitude.pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput, AttitudePipeline,
                                 PipelineConfig, PipelineStats)
-from .frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
-from .mekf import Mekf
-from .references import MAX_ORBIT_RADIUS_M, MIN_ORBIT_RADIUS_M, OrbitFix, hermite
+from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
+from ipss_ros.core.attitude.mekf import Mekf
+from ipss_ros.core.attitude.references import MAX_ORBIT_RADIUS_M, MIN_ORBIT_RADIUS_M, OrbitFix, hermite
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
-from .errors import ConfigError
+from ipss_ros.core.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigError, InputError
+from ipss_ros.core.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 

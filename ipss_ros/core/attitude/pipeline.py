@@ -11,9 +11,9 @@ Synchronisation policy
     The filter is propagated (Euler's equations) to each group's stamp, then updated with
     the magnetometer and the sun; one output is produced per group. A measurement older
     than the filter time is dropped as ``stale_measurement``. The orbit at a stamp comes
-    from :class:`~ipss_ros.core.references.OrbitBuffer` (interpolated between GNSS fixes,
+    from :class:`~ipss_ros.core.attitude.references.OrbitBuffer` (interpolated between GNSS fixes,
     J2-extrapolated for a short while); the reference vectors are the DE421 sun and
-    IGRF at that position (:class:`~ipss_ros.core.references.ReferenceCache`). A stamp
+    IGRF at that position (:class:`~ipss_ros.core.attitude.references.ReferenceCache`). A stamp
     without an orbit is dropped (``missing_orbit``); the prediction across a GNSS gap runs
     without the gravity-gradient torque where the orbit is unknown, so the filter resumes at
     the first stamp after the gap instead of waiting for its outage re-initialisation.
@@ -44,7 +44,7 @@ Sensor noise
     ``σ² = σ_driver² + σ_model²`` for the white part. The slowly varying part (albedo on the
     used cells, the uncalibrated cell spread) is not white and is not inflated into σ: with
     ``MekfConfig.observation_bias_sigma_rad > 0`` the filter estimates it as a Gauss–Markov
-    bias of the ``sun`` observations (:mod:`ipss_ros.core.mekf`, "Observation bias").
+    bias of the ``sun`` observations (:mod:`ipss_ros.core.attitude.mekf`, "Observation bias").
 """
 
 from __future__ import annotations
@@ -56,11 +56,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .attitude import AttitudeSolution, mag_sigma_rad, quest
-from .errors import ConfigError, InputError
-from .frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_to_dcm
-from .mekf import FilterDiverged, Mekf, MekfConfig
-from .references import OrbitBuffer, OrbitFix, ReferenceCache
+from ipss_ros.core.attitude.quest import AttitudeSolution, mag_sigma_rad, quest
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_to_dcm
+from ipss_ros.core.attitude.mekf import FilterDiverged, Mekf, MekfConfig
+from ipss_ros.core.attitude.references import OrbitBuffer, OrbitFix, ReferenceCache
 
 FloatArray = NDArray[np.float64]
 ESTIMATORS = ("mekf", "quest")
@@ -271,7 +271,7 @@ class AttitudePipeline:
 
     def resume(self, *, filter_: Mekf, fixes: list[OrbitFix], commands: list[tuple[int, FloatArray]],
                last: dict[str, tuple[int, FloatArray, FloatArray, float]]) -> None:
-        """Continue from a state advanced elsewhere (the offline batch, :mod:`.attitude_batch`):
+        """Continue from a state advanced elsewhere (the offline batch, :mod:`.batch`):
         the filter, the orbit fixes received so far, the commands in force from the filter time on
         and the latest measurement of each kind ``(stamp, b, ref, σ)``; the queue is emptied."""
         self.filter = filter_

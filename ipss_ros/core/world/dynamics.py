@@ -56,8 +56,8 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigError
-from .frames import dcm_to_quat, normalize, orbit_frame_dcm, quat_multiply, quat_normalize, quat_to_dcm, skew
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.frames import dcm_to_quat, normalize, orbit_frame_dcm, quat_multiply, quat_normalize, quat_to_dcm, skew
 
 FloatArray = NDArray[np.float64]
 

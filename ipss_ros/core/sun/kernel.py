@@ -1,13 +1,13 @@
 """Compiled per-sample maximum-likelihood sun-vector fit (numba), the driver node's hot path.
 
-:func:`ml_one` is the scalar form of ``sun_estimator._estimate_block`` + ``_ml`` for one
+:func:`ml_one` is the scalar form of ``estimator._estimate_block`` + ``_ml`` for one
 frame: the same screening, the same eq.-10 start, the same Gauss–Newton steps on the sphere
 (trust region, irradiance scale), the same residual test with cell exclusion and the same
 validity rules, so it agrees with the vectorised batch code to rounding (the tests hold it to
 1e-12). Compiled, one frame costs a few microseconds instead of ~100 µs of interpreted
 arithmetic, which is what keeps the node's latency at the pass-through relay's.
 
-The functions take and return plain numbers and float64 arrays only; ``sun_estimator``
+The functions take and return plain numbers and float64 arrays only; ``estimator``
 packs its configuration into them (:func:`kernel_rows`). ``cache=True`` keeps the machine
 code beside this file (or in numba's user cache when that is not writable), so only the first
 process on a machine pays the compilation (a few seconds).
@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-# Reason codes, as in sun_estimator (which imports them from here).
+# Reason codes, as in estimator (which imports them from here).
 OK, ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY, NOT_CONVERGED, NO_USABLE_CELLS, INCONSISTENT = range(7)
 
 #: Columns of a kernel row (one per cell): normal (3), R_p [Ω], I_max(T0) [A], K [A/°C],

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .cell_model import CellParams, i_max_a, photocurrent_a
-from .errors import ConfigError
-from .frames import normalize
+from ipss_ros.core.sun.cell_model import CellParams, i_max_a, photocurrent_a
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.frames import normalize
 
 FloatArray = NDArray[np.float64]
 

@@ -32,7 +32,7 @@ Sun-synchronous design (:func:`sun_synchronous_elements`)
 
 Outputs are in the inertial frame ``i`` (GCRS axes): SGP4's TEME → GCRS with skyfield's
 TEME frame (AIAA 2006-6753 App. C), and Earth-fixed states and WGS-84 geodetic
-coordinates through :mod:`ipss_ros.core.ephemeris`.
+coordinates through :mod:`ipss_ros.core.world.ephemeris`.
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ from numpy.typing import ArrayLike, NDArray
 from sgp4.api import SGP4_ERRORS, WGS72, Satrec
 from sgp4.earth_gravity import wgs72
 
-from . import ephemeris
-from .errors import ConfigError, InputError
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

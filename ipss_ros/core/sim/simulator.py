@@ -28,16 +28,16 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from . import ephemeris
-from .albedo import AlbedoModel, ReflectivityMap, fallback_map, load_toms_map, with_cloud_variability
-from .cell_model import CellParams, relative_response
-from .control import MagneticControlConfig, magnetic_control, qsat_controller_config
-from .dynamics import AttitudeState, SpacecraftInertia, environment_torque_fn, ideal_lvlh_attitude, propagate, qsat_inertia
-from .errors import ConfigError, InputError
-from .frames import normalize, quat_multiply, quat_to_dcm, rotvec_to_quat
-from .ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
-from .magfield import MagnetometerModel, field_i_t
-from .orbit import QSAT_SEMI_MAJOR_AXIS_M, Orbit, OrbitElements, sun_synchronous_elements
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.world.albedo import AlbedoModel, ReflectivityMap, fallback_map, load_toms_map, with_cloud_variability
+from ipss_ros.core.sun.cell_model import CellParams, relative_response
+from ipss_ros.core.sim.control import MagneticControlConfig, magnetic_control, qsat_controller_config
+from ipss_ros.core.world.dynamics import AttitudeState, SpacecraftInertia, environment_torque_fn, ideal_lvlh_attitude, propagate, qsat_inertia
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import normalize, quat_multiply, quat_to_dcm, rotvec_to_quat
+from ipss_ros.core.sim.ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
+from ipss_ros.core.world.magfield import MagnetometerModel, field_i_t
+from ipss_ros.core.world.orbit import QSAT_SEMI_MAJOR_AXIS_M, Orbit, OrbitElements, sun_synchronous_elements
 
 FloatArray = NDArray[np.float64]
 
@@ -129,9 +129,9 @@ def load_scenarios(path: str | Path) -> dict[str, Scenario]:
 def default_scenarios_path() -> Path:
     """``config/scenarios.yaml`` next to the package (source tree) or in its share directory."""
     parents = Path(__file__).resolve().parents
-    candidates = [parents[2] / "config" / "scenarios.yaml"]  # source tree / editable install
-    if len(parents) > 5:  # <prefix>/lib/pythonX.Y/site-packages/ipss_ros/core: colcon or pip install
-        candidates.append(parents[5] / "share" / "ipss_ros" / "config" / "scenarios.yaml")
+    candidates = [parents[3] / "config" / "scenarios.yaml"]  # source tree / editable install
+    if len(parents) > 6:  # <prefix>/lib/pythonX.Y/site-packages/ipss_ros/core/sim: colcon or pip install
+        candidates.append(parents[6] / "share" / "ipss_ros" / "config" / "scenarios.yaml")
     for candidate in candidates:
         if candidate.is_file():
             return candidate

@@ -77,8 +77,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigError, InputError
-from .frames import dcm_to_quat, quat_multiply, quat_normalize, quat_to_dcm
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import dcm_to_quat, quat_multiply, quat_normalize, quat_to_dcm
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -1,7 +1,7 @@
 """Compiled MEKF steps (numba) for the offline attitude pass over mission-length bags.
 
-:func:`predict_piece` and :func:`update_vector` are the steps of :class:`~ipss_ros.core.mekf.Mekf`
-(``predict`` and ``update_vector``, see the equations in :mod:`ipss_ros.core.mekf`) written out
+:func:`predict_piece` and :func:`update_vector` are the steps of :class:`~ipss_ros.core.attitude.mekf.Mekf`
+(``predict`` and ``update_vector``, see the equations in :mod:`ipss_ros.core.attitude.mekf`) written out
 on plain float64 arrays: the same Jacobian, RK4 step, gating, iterated update, Joseph form,
 reset and commit checks, so the compiled filter follows the numpy one to rounding (the tests
 compare both step by step and over the sample bag). The numpy class stays the reference and
@@ -10,7 +10,7 @@ telemetry in seconds (~2.4 ms per epoch interpreted, a few tens of µs compiled)
 
 One difference in method, not in result: ``Φ`` and ``Q_d`` of a substep come from their
 Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and ``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with
-``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's exponential, which :func:`~ipss_ros.core.mekf.discretise`
+``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's exponential, which :func:`~ipss_ros.core.attitude.mekf.discretise`
 forms whole), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
 nilpotent (attitude ← rate ← torque/dipole, with small rate terms), so a handful of terms
 suffices; the products skip the rows of ``F`` that are zero. The test holds both to 1e-12.
@@ -19,7 +19,7 @@ State layout (``x``, 16 floats): ``q_ib`` (4, scalar last), ``ω_b`` (3), ``τ_d
 ``β`` (3). Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then ``δτ``, ``δm_r``, ``δβ`` where
 estimated (``cols`` gives their first column or −1).
 
-:func:`run_epochs` is the batch's loop over the regular epochs (``attitude_batch``): it predicts
+:func:`run_epochs` is the batch's loop over the regular epochs (``core.attitude.batch``): it predicts
 and updates epoch after epoch and returns at the first epoch that the pipeline must process
 itself. Its bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`, :data:`LAST_UPDATE`,
 :data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the last accepted update
@@ -668,7 +668,7 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
                max_outage_s: float, max_rejections: int, max_sigma: float,
                q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
                prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
-    """The regular epochs from ``k`` on (up to ``k_stop``, exclusive), as ``attitude_batch`` defines them: a live filter whose
+    """The regular epochs from ``k`` on (up to ``k_stop``, exclusive), as ``core.attitude.batch`` defines them: a live filter whose
     time is the previous epoch, no re-initialisation due (outage, rejections, attitude σ) and an
     orbit at every point. Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``),
     then the field and the sun vector updates, then the output row. Returns the first epoch not

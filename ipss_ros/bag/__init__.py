@@ -1,0 +1,48 @@
+"""The bag layer of ``ipss_ros``: the one package that reads and writes rosbag2 bags and MCAP files.
+
+Every node and tool goes through it for bags. It imports no rclpy, so the offline tools run
+without DDS: ``rosbags`` provides the rosbag2 reader and writer and the ROS 2 type store,
+``mcap`` the stream reader of :func:`recover`, ``zstandard`` / ``lz4`` the chunk
+(de)compressors.
+
+========================  ==========================================================================
+module                    what it holds
+========================  ==========================================================================
+:mod:`.errors`            :class:`BagError` → :class:`BagNotFound`, :class:`BagCorrupt`,
+                          :class:`UnknownMessageType`, :class:`EmptyBag` (``str(err)`` is
+                          ``'<file>: <what is wrong>'``); :data:`LIBRARY_READ_ERRORS`, the library
+                          exceptions that mean damaged input, caught at the calls into them
+:mod:`.types`             :class:`TypeRegistry` (the Jazzy standard types plus any definition found in
+                          a bag or passed as ``.msg`` text; no ``rosidl_runtime_py``), :class:`OfferedQos`
+:mod:`.chunks`            MCAP chunk storage: small chunks with CRCs, optionally compressed (zstd,
+                          lz4), handed to the OS as soon as closed, so a writer killed by SIGKILL or a
+                          power loss leaves every closed chunk on disk
+:mod:`.writer`            :class:`BagWriter`: a rosbag2 bag directory, version 9 (``metadata.yaml`` +
+                          ``.mcap`` with profile ``ros2``, schema encoding ``ros2msg``, message
+                          encoding ``cdr``; or ``.db3``); :meth:`BagWriter.add_topics_from` copies an
+                          indexed MCAP file's compressed chunks unchanged
+:mod:`.reader`            :class:`BagReader`: rosbag2 directories (``mcap`` or ``sqlite3``), bare
+                          ``.mcap`` and ``.db3`` files; :class:`BagMessage` ``(topic, msgtype,
+                          log_time_ns, data)`` in log-time order
+:mod:`.recover`           :func:`recover`: a valid bag from an unclosed ``.mcap`` (every complete,
+                          intact chunk), command ``python -m ipss_ros.tools.bag_recover IN OUT``
+:mod:`.messages`          :class:`MessageFactory` (rosbags message objects) and the numpy CDR fast
+                          paths of the offline estimators
+========================  ==========================================================================
+"""
+
+from ipss_ros.bag.errors import LIBRARY_READ_ERRORS, BagCorrupt, BagError, BagNotFound, EmptyBag, UnknownMessageType
+from ipss_ros.bag.messages import ODOMETRY, VECTOR3_STAMPED, MessageFactory, split_ns, stamp_ns_of
+from ipss_ros.bag.reader import BagMessage, BagReader, TopicInfo, read_messages
+from ipss_ros.bag.recover import RecoveryReport, recover
+from ipss_ros.bag.types import INFINITE_NS, OfferedQos, TypeRegistry, definition_from_share, jazzy_typestore
+from ipss_ros.bag.writer import (COMPRESSIONS, DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, ROSBAG2_VERSION, STORAGES,
+                                 BagWriter)
+
+__all__ = [
+    'BagCorrupt', 'BagError', 'BagMessage', 'BagNotFound', 'BagReader', 'BagWriter', 'COMPRESSIONS',
+    'DEFAULT_CHUNK_SIZE_BYTES', 'EmptyBag', 'INFINITE_NS', 'LIBRARY_READ_ERRORS', 'MAX_CHUNK_SIZE_BYTES',
+    'MessageFactory', 'ODOMETRY', 'OfferedQos', 'ROSBAG2_VERSION', 'RecoveryReport', 'STORAGES', 'TopicInfo',
+    'TypeRegistry', 'UnknownMessageType', 'VECTOR3_STAMPED', 'definition_from_share', 'jazzy_typestore',
+    'read_messages', 'recover', 'split_ns', 'stamp_ns_of',
+]

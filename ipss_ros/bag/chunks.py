@@ -1,0 +1,89 @@
+"""MCAP chunk storage: rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs,
+every closed chunk handed to the operating system, and the chunk-index records of a copied chunk."""
+
+from __future__ import annotations
+
+from io import BytesIO
+import os
+from pathlib import Path
+import struct
+from typing import Any
+import zlib
+
+import lz4.frame
+from rosbags.interfaces import Connection
+from rosbags.rosbag2.enums import CompressionMode
+from rosbags.rosbag2.storage_mcap import McapWriter, write_string, write_uint16
+from rosbags.rosbag2.storage_mcap import write_uint32, write_uint64
+import zstandard
+
+
+
+
+
+class McapChunkStorage(McapWriter):
+    """rosbags' MCAP storage with a chosen chunk size and compression, chunk CRCs, and every
+    closed chunk pushed to the operating system (and optionally to the disk)."""
+
+    def __init__(self, path: Path, *, chunk_size_bytes: int, compression: str, fsync: bool) -> None:
+        super().__init__(path, CompressionMode.NONE)
+        if compression == 'zstd':
+            self.compression = 'zstd'
+            self.compressor = zstandard.ZstdCompressor(level=3).compress
+        elif compression == 'lz4':
+            self.compression = 'lz4'
+            self.compressor = lz4.frame.compress
+        self._chunk_size_bytes = chunk_size_bytes
+        self._fsync = fsync
+        self.chunks_written = 0
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        super().write(connection, timestamp, data)
+        if self.chunk.bio.tell() >= self._chunk_size_bytes:
+            self.close_chunk()
+
+    def close_chunk(self) -> None:
+        # rosbags leaves the chunk CRC at 0 ("not computed"); patch it into the record after
+        # it is written: opcode (1) + record length (8) + start/end time and size (24).
+        crc = zlib.crc32(self.chunk.bio.getvalue())
+        start = self.bio.tell()
+        super().close_chunk()
+        end = self.bio.tell()
+        self.bio.seek(start + 1 + 8 + 24)
+        self.bio.write(struct.pack('<I', crc))
+        self.bio.seek(end)
+        self.bio.flush()
+        if self._fsync:
+            os.fsync(self.bio.fileno())
+        self.chunks_written += 1
+
+    @property
+    def pending_messages(self) -> int:
+        """Messages in the chunk not yet written to the file."""
+        return sum(len(v) for v in self.chunk.msgs.values())
+
+    def flush_chunk(self) -> bool:
+        """Close the pending chunk if it holds a message; True if one was written."""
+        if not self.chunk.msgs:
+            return False
+        self.close_chunk()
+        return True
+
+
+def chunk_index(chunk: Any, shift: int) -> BytesIO:
+    """The body of the MCAP chunk index record (rosbags' in-memory form, as its ``close_chunk``
+    builds it) of an input chunk copied ``shift`` bytes further into the output file."""
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk.chunk_start_offset + shift)
+    write_uint64(rec, chunk.chunk_length)
+    write_uint32(rec, len(chunk.message_index_offsets) * 10)
+    for cid, offset in chunk.message_index_offsets.items():
+        write_uint16(rec, cid)
+        write_uint64(rec, offset + shift)
+    write_uint64(rec, chunk.message_index_length)
+    write_string(rec, chunk.compression)
+    write_uint64(rec, chunk.compressed_size)
+    write_uint64(rec, chunk.uncompressed_size)
+    return rec

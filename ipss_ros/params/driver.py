@@ -1,0 +1,155 @@
+"""Parameters of ``ipss_driver``: the table :data:`PARAMETERS` and :func:`build_config`, which validates the values and builds the driver's configuration (used by the node and by the offline tools)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+import math
+from typing import Any
+import numpy as np
+from rclpy.parameter import Parameter
+from ipss_ros.core.sun.adc_frame import (
+    FrameLimits,
+)
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.sun.layout import check_layout_covers, coverage
+from ipss_ros.core.sun.estimator import EstimatorConfig
+from ipss_ros.params.cells import CELL_PARAMETERS, N_CELLS, cells_from_values
+from ipss_ros.params.spec import ParamSpec
+
+
+_RO = True  # every parameter is read-only after start-up (see the module docstring)
+
+
+#: The node's parameters: name, default (or type for "no default"), description with unit,
+#: inclusive range, read_only. ``config/qsat.yaml`` has one commented entry per row.
+PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
+    ParamSpec('method', 'ml', 'estimator: ml (constrained maximum likelihood, eq. 6 model), '
+              'eq8 (Kelly-inverted WLS) or eq10 (normalised-current WLS) [-]', read_only=_RO,
+              constraints='one of: ml, eq8, eq10'),
+    ParamSpec('weighting', 'binary', 'weights of eq8/eq10: binary (eq. 9) or sin2 [-]', read_only=_RO,
+              constraints='one of: binary, sin2'),
+    ParamSpec('max_incidence_deg', 75.0, 'theta_d of eq. 9 (eq8/eq10 cut-off) and the layout-coverage '
+              'angle checked at start-up [deg]', (1.0, 90.0), _RO),
+    ParamSpec('min_current_a', 0.0125, 'smallest current of a used cell; no cell above it = eclipse '
+              '(the paper\'s albedo threshold) [A]', (0.0, 1.0), _RO),
+    ParamSpec('nadir_b', [0.0, 0.0, 1.0], 'nadir direction in the body frame for albedo culling: Z_b in the '
+              'Earth-pointing attitude (unit) [-]', read_only=_RO),
+    ParamSpec('albedo_cull_angle_deg', 70.0, 'cells whose normal is within this angle of nadir_b are not used '
+              '(they see mostly the Earth); 0 = off [deg]', (0.0, 180.0), _RO),
+    ParamSpec('disabled_cells', Parameter.Type.INTEGER_ARRAY,
+              'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
+              read_only=_RO, constraints='each in 0..15, no repeats'),
+    ParamSpec('averaging_window', 1, 'moving average over this many consecutive frames, 1 = off [frames]',
+              (1, 1000), _RO),
+    ParamSpec('voltage_noise_v', 0.005, '1-sigma voltage error of one frame (Table 2), ML noise model '
+              'and reported uncertainty [V]', (1e-6, 1.0), _RO),
+    ParamSpec('estimate_irradiance', True, 'ML: estimate a common irradiance scale jointly [-]',
+              read_only=_RO),
+    ParamSpec('model_error_a', 0.003, 'ML residual test: 1-sigma per-cell model error besides noise '
+              '(Table 2 calibration errors) [A]', (0.0, 1.0), _RO),
+    ParamSpec('max_excluded_cells', 2, 'ML: cells the residual test may exclude before the frame is '
+              'reported inconsistent [cells]', (0, 13), _RO),
+    ParamSpec('min_conditioning', 0.02, 'smallest lambda_min/lambda_max of the used normals\' scatter '
+              'matrix; rejects coplanar or clustered cell sets [-]', (0.0, 0.99), _RO),
+    ParamSpec('min_voltage_v', -0.02, 'readings below this are not noise around 0 V: cell masked [V]',
+              (-10.0, 0.0), _RO),
+    ParamSpec('max_voltage_v', 0.5, 'readings above this are saturated or corrupt ADC words: cell '
+              'masked (constant-current region ends at 0.45 V, Fig. 4) [V]', (1e-3, 100.0), _RO),
+    ParamSpec('min_temp_c', -80.0, 'thermistor readings below this are impossible: cell masked [degC]',
+              (-273.15, 500.0), _RO),
+    ParamSpec('max_temp_c', 125.0, 'thermistor readings above this are impossible: cell masked [degC]',
+              (-273.15, 500.0), _RO),
+    ParamSpec('frame_id', 'qsat_body', 'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
+              read_only=_RO, constraints='non-empty'),
+    ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
+)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Everything the driver needs, built and validated once from the parameters."""
+
+    estimator: EstimatorConfig
+    limits: FrameLimits
+    disabled_cells: tuple[int, ...]
+    culled_cells: tuple[int, ...]  # albedo culling around nadir_b
+    averaging_window: int
+    frame_id: str
+    diagnostics_period_s: float
+    enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
+
+
+def build_config(values: Mapping[str, Any]) -> DriverConfig:
+    """Build the cell model, estimator settings and frame limits from parameter values.
+
+    Cross-field checks: 48 normals (16 cells x 3), unit normals (:class:`CellParams`), every
+    direction within ``max_incidence_deg`` of at least 3 cells (Fig. 14 coverage),
+    disabled cells in 0..15 without repeats, ``averaging_window >= 1``, non-empty ``frame_id``.
+    ``voltage_noise_v`` is the noise of one frame; the estimator is given that of the mean
+    of ``averaging_window`` frames, ``voltage_noise_v / √averaging_window``.
+
+    :param values: ``{name: value}`` for every row of :data:`PARAMETERS` (``None`` = not set).
+    :raises ConfigError: naming the offending key.
+    """
+    cells = cells_from_values(values)
+    max_incidence_deg = float(values['max_incidence_deg'])
+    check_layout_covers(cells.normals_b, max_incidence_deg=max_incidence_deg)
+
+    disabled = tuple(int(i) for i in (values['disabled_cells'] or ()))
+    bad = [i for i in disabled if not 0 <= i < N_CELLS]
+    if bad:
+        raise ConfigError('disabled_cells', f'cell numbers must be in 0..{N_CELLS - 1}, got {bad}')
+    if len(set(disabled)) != len(disabled):
+        raise ConfigError('disabled_cells', f'repeated cell numbers in {list(disabled)}')
+    enabled = np.ones(N_CELLS, dtype=bool)
+    enabled[list(disabled)] = False
+    nadir = np.asarray(values['nadir_b'], dtype=float)
+    if nadir.shape != (3,) or not math.isclose(float(np.linalg.norm(nadir)), 1.0, abs_tol=1e-6):
+        raise ConfigError('nadir_b', f'expected a unit 3-vector, got {nadir.tolist()}')
+    cull_deg = float(values['albedo_cull_angle_deg'])
+    culled = cells.normals_b @ nadir > math.cos(math.radians(cull_deg)) if cull_deg > 0.0 else np.zeros(N_CELLS, dtype=bool)
+    if N_CELLS - int(np.sum(culled | ~enabled)) < 3:
+        raise ConfigError('albedo_cull_angle_deg', f'{cull_deg:g} deg around nadir_b leaves fewer than 3 usable cells')
+
+    window = int(values['averaging_window'])
+    if window < 1:
+        raise ConfigError('averaging_window', f'must be >= 1, got {window}')
+    frame_id = str(values['frame_id'])
+    if not frame_id:
+        raise ConfigError('frame_id', 'must not be empty')
+
+    estimator = EstimatorConfig(
+        cells=cells,
+        method=str(values['method']),
+        weighting=str(values['weighting']),
+        max_incidence_rad=math.radians(max_incidence_deg),
+        min_current_a=float(values['min_current_a']),
+        enabled=enabled & ~culled,
+        # the estimator sees the mean of `window` frames: its noise is σ_V / √window
+        voltage_noise_v=float(values['voltage_noise_v']) / math.sqrt(window),
+        min_conditioning=float(values['min_conditioning']),
+        estimate_irradiance=bool(values['estimate_irradiance']),
+        model_error_a=float(values['model_error_a']),
+        max_excluded_cells=int(values['max_excluded_cells']),
+    )
+    limits = FrameLimits(
+        n_cells=N_CELLS,
+        min_voltage_v=float(values['min_voltage_v']),
+        max_voltage_v=float(values['max_voltage_v']),
+        min_temp_c=float(values['min_temp_c']),
+        max_temp_c=float(values['max_temp_c']),
+    )
+    # coverage of the cells that are not failed (culling removes only Earth-facing cells, which
+    # the sun never reaches while the satellite is sunlit)
+    enabled_min_cells = coverage(cells.normals_b[enabled], max_incidence_deg, n_directions=20_000).min_cells
+    return DriverConfig(
+        estimator=estimator,
+        limits=limits,
+        disabled_cells=disabled,
+        averaging_window=window,
+        frame_id=frame_id,
+        diagnostics_period_s=float(values['diagnostics_period_s']),
+        enabled_min_cells=enabled_min_cells,
+        culled_cells=tuple(int(i) for i in np.flatnonzero(culled)),
+    )
