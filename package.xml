@@ -11,11 +11,11 @@
   <maintainer email="ipss-ros@example.com">ipss_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- ROS packages (import name == package name). -->
+  <!-- ROS packages (import name == package name), released in Jazzy. -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -23,28 +23,25 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
 
-  <!-- Python libraries with a system rosdep key. -->
+  <!-- Python libraries with a rosdep key (ros/rosdistro rosdep/python.yaml; checked by
+       test/test_rosdep.py against test/data/rosdep_extract.yaml). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-lz4</exec_depend>
-  <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-
-  <!-- Python libraries without a system rosdep key: pip keys (python3-<pypi name>-pip). -->
-  <exec_depend>python3-skyfield-pip</exec_depend>
-  <exec_depend>python3-skyfield-data-pip</exec_depend>
-  <exec_depend>python3-sgp4-pip</exec_depend>
-  <exec_depend>python3-ppigrf-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+
+  <!-- pip only: these Python libraries have no rosdep key (neither a system package nor a
+       "-pip" key in rosdep/python.yaml), so they are not declared here; `pip install -r
+       requirements.txt` installs them (exact pins there). README "rosdep" lists them:
+       threadpoolctl, lz4, zstandard, skyfield, skyfield-data, sgp4, ppigrf, mcap. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>ament_index_python</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

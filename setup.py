@@ -12,12 +12,17 @@ package_name = 'ipss_ros'
 # lib/ipss_ros/<name> (``ros2 run ipss_ros <name>``); pip puts it in the venv's bin/.
 CONSOLE_SCRIPTS = [
     'ipss_driver = ipss_ros.nodes.ipss_driver:main',
+    'ipss_driver_managed = ipss_ros.nodes.ipss_driver:main_managed',
     'relay = ipss_ros.nodes.relay:main',
     'truth_sim = ipss_ros.nodes.truth_sim:main',
     'sun_mag_attitude = ipss_ros.nodes.sun_mag_attitude:main',
+    'sun_mag_attitude_managed = ipss_ros.nodes.sun_mag_attitude:main_managed',
     'bag_recorder = ipss_ros.nodes.bag_recorder:main',
     'bag_player = ipss_ros.nodes.bag_player:main',
     'bag_recover = ipss_ros.tools.bag_recover:main',
+    'bag_process = ipss_ros.tools.bag_process:main',
+    'evaluate = ipss_ros.tools.evaluate:main',
+    'csv_import = ipss_ros.tools.csv_import:main',
 ]
 
 
@@ -34,7 +39,7 @@ def _tree(root: str, dest_root: str) -> list[tuple[str, list[str]]]:
 
 data_files = [
     ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-    ('share/' + package_name, ['package.xml', 'README.md']),
+    ('share/' + package_name, ['package.xml', 'README.md', 'LICENSE']),
 ]
 config_files = sorted(glob('config/*.yaml'))
 if config_files:

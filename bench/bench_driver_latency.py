@@ -98,7 +98,7 @@ class Client:
         self.callback_us_100hz: list[tuple[float, float]] = []  # the periods of the last 100 Hz run
 
         doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
-        params = {**doc['/**']['ros__parameters'], **doc['ipss_driver']['ros__parameters']}
+        params = {**doc['/**']['ros__parameters'], **doc['/**/ipss_driver']['ros__parameters']}
         values = {k: (None if v == [] else v) for k, v in params.items()}
         cells = build_config(values).estimator.cells
         rng = np.random.default_rng(seed)

@@ -60,7 +60,7 @@ TOMS = REPO / ".." / "shared" / "data" / "albedo" / "toms_reflectivity_mean_1p25
 
 def _params(node: str) -> dict:
     doc = yaml.safe_load((REPO / "config" / "qsat.yaml").read_text(encoding="utf-8"))
-    return {**doc["/**"]["ros__parameters"], **doc[node]["ros__parameters"]}
+    return {**doc["/**"]["ros__parameters"], **doc["/**/" + node]["ros__parameters"]}
 
 
 def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed: int, commands: bool = True) -> dict:

@@ -89,7 +89,7 @@ def header() -> None:
 def node_values(**overrides: Any) -> dict[str, Any]:
     """The ``truth_sim`` parameter values of config/qsat.yaml (shared block + node block)."""
     doc = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))
-    return {**doc["/**"]["ros__parameters"], **doc["truth_sim"]["ros__parameters"], **overrides}
+    return {**doc["/**"]["ros__parameters"], **doc["/**/truth_sim"]["ros__parameters"], **overrides}
 
 
 def sim_config(scenario: str, *, duration_s: float, albedo: bool, map_file: str) -> SimConfig:

@@ -4,50 +4,15 @@
 # atop a Small Spherical Satellite", Sensors 2022, 22, 8130 (eq. N / Table N below).
 # Units are SI (REP-103): volt, ampere, ohm, radian where named *_rad; degrees only where
 # the key says *_deg; temperatures in degrees Celsius.
+#
+# Block keys: rcl matches them against the node's fully qualified name. "/**/ipss_driver"
+# matches a node named ipss_driver in any namespace (/ipss_driver, /sat1/ipss_driver); a
+# node renamed with -r __node:=NAME needs its own "/**/NAME" (or "/ns/NAME") block. Every
+# matching block applies, in the order of the file, a later one overriding an earlier one.
+# The "/**" block (every node) comes last: a plain "-p key:=value" on the command line joins
+# it, and so overrides the node blocks in any namespace.
 
-/**:
-  ros__parameters:
-    # ---- IPSS cell model, shared by ipss_driver (nominal model) and truth_sim (the nominal
-    # ---- model its simulated hardware perturbs) ----
-    # Cell normals n_i in the body frame qsat_body, 16 x (x, y, z), cell order = ADC channel
-    # order. The paper says "evenly distributed"; we use the 16-point Thomson (minimum
-    # Coulomb energy) configuration, cell 0 on +Z_b, cell 1 in the +X_b/Z_b half-plane
-    # (regenerate: python -m ipss_ros.tools.make_layout). Coverage: see README.
-    cell_normals: [
-         0.000000000, -0.000000000,  1.000000000,   # cell  0
-         0.881306893, -0.000000000,  0.472544347,   # cell  1
-        -0.976294119,  0.216439657,  0.001915121,   # cell  2
-         0.624683665, -0.763234996, -0.165053504,   # cell  3
-        -0.559516002,  0.292776253, -0.775386297,   # cell  4
-        -0.275551860,  0.942020653, -0.191489587,   # cell  5
-         0.330286839,  0.721859982,  0.608135487,   # cell  6
-        -0.543352423,  0.578739974,  0.608135007,   # cell  7
-        -0.218306963, -0.975878270,  0.001916491,   # cell  8
-         0.255375816,  0.397138810, -0.881512313,   # cell  9
-         0.624684988,  0.763234017, -0.165053028,   # cell 10
-        -0.688385609, -0.437623736,  0.578455460,   # cell 11
-        -0.736665348, -0.509215713, -0.444998340,   # cell 12
-         0.304141149, -0.689914725,  0.656898648,   # cell 13
-         0.082630705, -0.504395722, -0.859509815,   # cell 14
-         0.894961987, -0.031945953, -0.444997189    # cell 15
-    ]
-    # Sense (payload) resistor R_p [ohm]; V = I * R_p (Fig. 3, Fig. 5: a 2-ohm precise resistor).
-    sense_resistance_ohm: 2.0
-    # I_max,T0: photocurrent at normal incidence and T0 [A]; median of 167..171 mA (Fig. 4).
-    i_max_t0_a: 0.169
-    # K of eq. 5 [A/degC]: I_max = I_max,T0 - K (T - T0); 0.53 mA/degC (Section 3.1).
-    temp_coeff_a_per_c: 0.00053
-    # T0 of eqs. 4-5, the calibration temperature [degC] (25 degC).
-    t0_c: 25.0
-    # Kelly slope a of eq. 4 [A/rad]. The paper gives no value; 0.014 A/rad is the
-    # least-squares fit of eq. 4 (theta_th = 55 deg) to the standard Kelly-cosine table
-    # of silicon cells (relative response 0.98 at 60, 0.94 at 70, 0.80 at 80, 0.50 at 85 deg);
-    # the current then reaches zero at about 87.3 deg (at T0).
-    kelly_a_a_per_rad: 0.014
-    # theta_th of eq. 4 [deg]: above it the response falls below the cosine law (55 deg).
-    kelly_threshold_deg: 55.0
-
-ipss_driver:
+/**/ipss_driver:
   ros__parameters:
     # Estimator: "ml" (constrained maximum likelihood on the full eq.-6 model, default),
     # "eq8" (Kelly-inverted weighted least squares) or "eq10" (normalised-current WLS).
@@ -101,10 +66,13 @@ ipss_driver:
     max_temp_c: 125.0
     # frame_id of the published sun vector (the body frame).
     frame_id: qsat_body
+    # hardware_id of the /diagnostics status: which IPSS unit this driver reads (two
+    # satellites, or two sensors, need two ids).
+    hardware_id: ipss
     # Period of /diagnostics [s].
     diagnostics_period_s: 1.0
 
-truth_sim:
+/**/truth_sim:
   ros__parameters:
     # Scenario name in scenarios_file (config/scenarios.yaml): equinox_ltdn18, equinox_ltdn12,
     # solstice_ltdn18, solstice_ltdn12 (Table 4) or changsha_pass_20210325 (Figs. 18-19).
@@ -152,9 +120,13 @@ truth_sim:
     # 1-sigma GNSS noise per axis: position [m] and velocity [m/s].
     gnss_position_noise_m: 5.0
     gnss_velocity_noise_m_s: 0.05
-    # Frame ids: the body frame and the inertial frame (Earth-centred, GCRS axes).
+    # Frame ids: the body frame and the inertial frame (Earth-centred, GCRS axes), and the
+    # child_frame_id of gnss/odom: the GNSS fix frame, at the satellite with axes parallel to
+    # the inertial frame (an Odometry twist is expressed in its child frame, so twist.linear is
+    # then truly the inertial velocity in inertial axes).
     body_frame_id: qsat_body
     inertial_frame_id: eci
+    gnss_frame_id: qsat_gnss
     # Shut the node down (exit 0) after the last epoch of the scenario.
     exit_when_done: true
     # Start publishing only once ipss/raw, magnetometer and gnss/odom each have this many
@@ -162,7 +134,7 @@ truth_sim:
     # its first epochs to consumers that are still matching).
     wait_for_subscribers: 0
 
-sun_mag_attitude:
+/**/sun_mag_attitude:
   ros__parameters:
     # Estimator: "mekf" (gyro-free multiplicative EKF propagating Euler's equations,
     # initialised from QUEST; estimates attitude and body rate) or "quest" (single frame).
@@ -227,5 +199,62 @@ sun_mag_attitude:
     inertial_frame_id: eci
     body_frame_id: qsat_body
     orbit_frame_id: orbit
+    # Input frames (every other header.frame_id is dropped, counted as drop.wrong_frame).
+    # gnss/odom: frame_id the inertial frame or ecef_frame_id (ITRS, what a GNSS receiver
+    # reports; converted with the simulator's Earth-rotation model, skyfield's ITRS rotation,
+    # velocity included: v_i = R_ei^T (v_e + w_E x r_e); empty = not accepted); child_frame_id
+    # gnss_frame_id, the fix frame at the satellite with axes parallel to frame_id (an Odometry
+    # twist is expressed in its child frame). magnetometer: the body frame or
+    # magnetometer_frame_id (empty = body only), whose orientation in the body frame is
+    # magnetometer_q_bm (x, y, z, w; v_b = R(q_bm) v_m, as a static transform body -> sensor).
+    ecef_frame_id: ecef
+    gnss_frame_id: qsat_gnss
+    magnetometer_frame_id: qsat_magnetometer
+    magnetometer_q_bm: [0.0, 0.0, 0.0, 1.0]
+    # hardware_id of the /diagnostics status (the attitude-determination function of this
+    # satellite's ADCS).
+    hardware_id: sun_mag_attitude
     # Period of /diagnostics [s].
     diagnostics_period_s: 1.0
+
+/**:
+  ros__parameters:
+    # ---- IPSS cell model, shared by ipss_driver (nominal model) and truth_sim (the nominal
+    # ---- model its simulated hardware perturbs) ----
+    # Cell normals n_i in the body frame qsat_body, 16 x (x, y, z), cell order = ADC channel
+    # order. The paper says "evenly distributed"; we use the 16-point Thomson (minimum
+    # Coulomb energy) configuration, cell 0 on +Z_b, cell 1 in the +X_b/Z_b half-plane
+    # (regenerate: python -m ipss_ros.tools.make_layout). Coverage: see README.
+    cell_normals: [
+         0.000000000, -0.000000000,  1.000000000,   # cell  0
+         0.881306893, -0.000000000,  0.472544347,   # cell  1
+        -0.976294119,  0.216439657,  0.001915121,   # cell  2
+         0.624683665, -0.763234996, -0.165053504,   # cell  3
+        -0.559516002,  0.292776253, -0.775386297,   # cell  4
+        -0.275551860,  0.942020653, -0.191489587,   # cell  5
+         0.330286839,  0.721859982,  0.608135487,   # cell  6
+        -0.543352423,  0.578739974,  0.608135007,   # cell  7
+        -0.218306963, -0.975878270,  0.001916491,   # cell  8
+         0.255375816,  0.397138810, -0.881512313,   # cell  9
+         0.624684988,  0.763234017, -0.165053028,   # cell 10
+        -0.688385609, -0.437623736,  0.578455460,   # cell 11
+        -0.736665348, -0.509215713, -0.444998340,   # cell 12
+         0.304141149, -0.689914725,  0.656898648,   # cell 13
+         0.082630705, -0.504395722, -0.859509815,   # cell 14
+         0.894961987, -0.031945953, -0.444997189    # cell 15
+    ]
+    # Sense (payload) resistor R_p [ohm]; V = I * R_p (Fig. 3, Fig. 5: a 2-ohm precise resistor).
+    sense_resistance_ohm: 2.0
+    # I_max,T0: photocurrent at normal incidence and T0 [A]; median of 167..171 mA (Fig. 4).
+    i_max_t0_a: 0.169
+    # K of eq. 5 [A/degC]: I_max = I_max,T0 - K (T - T0); 0.53 mA/degC (Section 3.1).
+    temp_coeff_a_per_c: 0.00053
+    # T0 of eqs. 4-5, the calibration temperature [degC] (25 degC).
+    t0_c: 25.0
+    # Kelly slope a of eq. 4 [A/rad]. The paper gives no value; 0.014 A/rad is the
+    # least-squares fit of eq. 4 (theta_th = 55 deg) to the standard Kelly-cosine table
+    # of silicon cells (relative response 0.98 at 60, 0.94 at 70, 0.80 at 80, 0.50 at 85 deg);
+    # the current then reaches zero at about 87.3 deg (at T0).
+    kelly_a_a_per_rad: 0.014
+    # theta_th of eq. 4 [deg]: above it the response falls below the cosine law (55 deg).
+    kelly_threshold_deg: 55.0

@@ -60,8 +60,13 @@ def yaml_doc() -> dict[str, Any]:
     return yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
 
 
+def block_key(name: str) -> str:
+    """The file's key of a node's block (``/**/<node>``: any namespace), or ``/**`` itself."""
+    return name if name == '/**' else '/**/' + name
+
+
 def block(name: str) -> dict[str, Any]:
-    return yaml_doc()[name]['ros__parameters']
+    return yaml_doc()[block_key(name)]['ros__parameters']
 
 
 def given(node: str) -> dict[str, Any]:
@@ -107,7 +112,7 @@ def test_shared_block_is_declared_by_exactly_the_cell_model_nodes() -> None:
 def documented_keys(block_name: str) -> dict[str, tuple[str, int]]:
     """Keys of one top-level block of qsat.yaml → (the comment block above, position in its run)."""
     lines = CONFIG.read_text(encoding='utf-8').splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith(block_name + ':'))
+    start = next(i for i, line in enumerate(lines) if line.startswith(block_key(block_name) + ':'))
     key_re = re.compile(r'^(\s+)([a-z_][a-z0-9_]*):')
     keys = [m for m in map(key_re.match, lines[start + 1:]) if m and m.group(2) != 'ros__parameters']
     indent = len(keys[0].group(1))  # the parameters' indentation

@@ -9,7 +9,8 @@ Checks, all from the source tree (no node is started):
 * importing every ``ipss_ros.core`` module in a fresh interpreter leaves no ROS module
   in ``sys.modules`` (catches indirect imports through a third-party module);
 * every non-stdlib module imported anywhere under ``ipss_ros/`` maps, through the
-  explicit table below, to an ``<exec_depend>`` of package.xml.
+  explicit tables below, to an ``<exec_depend>`` of package.xml, or (a library without a
+  rosdep key) to a name in package.xml's pip-only comment.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import ast
 from collections.abc import Iterator
 import json
 from pathlib import Path
+import re
 import subprocess
 import sys
 import textwrap
@@ -34,25 +36,30 @@ CORE_DIR = PKG_DIR / 'core'
 CORE_ALLOWED = frozenset({'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf',
                           'yaml', 'threadpoolctl', 'numba'})
 
-#: Import name -> package.xml key for the non-ROS libraries. ROS packages (``rclpy``,
-#: ``*_msgs``, ``*_interfaces``, ``ament_index_python``) use their own name as key.
+#: Import name -> package.xml key for the non-ROS libraries with a rosdep key (test_rosdep checks
+#: that each resolves). ROS packages (``rclpy``, ``*_msgs``, ``*_interfaces``,
+#: ``ament_index_python``) use their own name as key.
 IMPORT_TO_ROSDEP = {
     'numpy': 'python3-numpy',
     'scipy': 'python3-scipy',
-    'threadpoolctl': 'python3-threadpoolctl',
     'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'tqdm': 'python3-tqdm',
-    'skyfield': 'python3-skyfield-pip',
-    'skyfield_data': 'python3-skyfield-data-pip',
-    'sgp4': 'python3-sgp4-pip',
-    'ppigrf': 'python3-ppigrf-pip',
     'rosbags': 'python3-rosbags-pip',
-    'mcap': 'python3-mcap-pip',
-    'mcap_ros2': 'python3-mcap-ros2-support-pip',
-    'lz4': 'python3-lz4',
-    'zstandard': 'python3-zstandard',
+    'mcap_ros2': 'mcap-ros2-support',
+}
+#: Import name -> PyPI name of the libraries without a rosdep key: not in package.xml, pinned in
+#: requirements.txt and named in package.xml's pip-only comment (test_rosdep).
+PIP_ONLY_IMPORTS = {
+    'threadpoolctl': 'threadpoolctl',
+    'skyfield': 'skyfield',
+    'skyfield_data': 'skyfield-data',
+    'sgp4': 'sgp4',
+    'ppigrf': 'ppigrf',
+    'mcap': 'mcap',
+    'lz4': 'lz4',
+    'zstandard': 'zstandard',
 }
 ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 
@@ -167,8 +174,16 @@ def exec_depends() -> set[str]:
     return keys
 
 
+def pip_only_comment() -> set[str]:
+    """The words of package.xml's pip-only comment (the libraries rosdep has no key for)."""
+    text = (REPO_ROOT / 'package.xml').read_text(encoding='utf-8')
+    comments = [c for c in re.findall(r'<!--(.*?)-->', text, re.S) if 'pip only' in c]
+    return set(re.findall(r'[A-Za-z0-9_-]+', ' '.join(comments)))
+
+
 def test_package_xml_declares_every_import() -> None:
     declared = exec_depends()
+    pip_only = pip_only_comment()
     missing, unknown = [], []
     for p in python_files(PKG_DIR):
         for name, line in imports_of(p):
@@ -176,6 +191,10 @@ def test_package_xml_declares_every_import() -> None:
             if top in sys.stdlib_module_names or top == 'ipss_ros':
                 continue
             where = f'{p.relative_to(REPO_ROOT)}:{line}: {name}'
+            if top in PIP_ONLY_IMPORTS:
+                if PIP_ONLY_IMPORTS[top] not in pip_only:
+                    missing.append(f'{where}: {PIP_ONLY_IMPORTS[top]} is not named in package.xml\'s pip-only comment')
+                continue
             if top in IMPORT_TO_ROSDEP:
                 key = IMPORT_TO_ROSDEP[top]
             elif top in ROS_SELF_NAMED or top.endswith(('_msgs', '_interfaces')):

@@ -77,6 +77,7 @@ class Endpoint:
 
     node: Any
     prefix: str = ''
+    diag_name: str = DIAG_NAME  # the driver names its status after itself: '<node name>: sun vector'
     sun: dict[int, list[Vector3Stamped]] = field(default_factory=lambda: defaultdict(list))
     quality: dict[int, list[Vector3Stamped]] = field(default_factory=lambda: defaultdict(list))
     diags: list[dict[str, str]] = field(default_factory=list)
@@ -93,7 +94,7 @@ class Endpoint:
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if status.name == DIAG_NAME:
+            if status.name == self.diag_name:
                 d = {kv.key: kv.value for kv in status.values}
                 d['_level'] = str(status.level[0])
                 d['_message'] = status.message
@@ -429,14 +430,14 @@ def test_disabled_cell_override_error_level_and_sigterm(rig: Rig, tmp_path: Path
     assert brightest == 6
     params = tmp_path / 'params.yaml'
     doc = yaml.safe_load(CONFIG.read_text())
-    params.write_text(yaml.safe_dump({'/**': doc['/**'], 'ipss_driver_dis': doc['ipss_driver']}))
+    params.write_text(yaml.safe_dump({'/**': doc['/**'], 'ipss_driver_dis': doc['/**/ipss_driver']}))
     proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(params),
                         '-r', '__node:=ipss_driver_dis', '-p', f'ipss_driver_dis:disabled_cells:=[{brightest}]', '-p', 'ipss_driver_dis:' + NO_CULL,
                         '-r', 'ipss/raw:=dis/ipss/raw', '-r', 'ipss/sun_vector:=dis/ipss/sun_vector',
                         '-r', 'ipss/sun_quality:=dis/ipss/sun_quality', '-r', '/diagnostics:=/dis/diagnostics'],
                        env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / 'dis.log')
     try:
-        ep = Endpoint(rig.node, 'dis/')
+        ep = Endpoint(rig.node, 'dis/', 'ipss_driver_dis: sun vector')
         assert rig.spin_until(ep.matched, MATCH_TIMEOUT_S), proc.log_text()
         rig.prime(ep)
         truth = make_truth(CELLS, n=1, seed=5, noise_v=NOISE_V, sun_b=sun_b[None, :])

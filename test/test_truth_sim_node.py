@@ -54,7 +54,7 @@ CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 SCENARIOS = REPO_ROOT / 'config' / 'scenarios.yaml'
 TOMS_MEAN = REPO_ROOT / '..' / 'shared' / 'data' / 'albedo' / 'toms_reflectivity_mean_1p25x1.dat'
 PARAMS = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
-SIM_PARAMS = PARAMS['truth_sim']['ros__parameters']
+SIM_PARAMS = PARAMS['/**/truth_sim']['ros__parameters']
 
 #: 2021-03-25T03:04:45Z, the start of the Changsha pass (`date -u -d 2021-03-25T03:04:45Z +%s`).
 EPOCH_NS = 1_616_641_485 * 1_000_000_000

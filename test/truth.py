@@ -45,10 +45,11 @@ TEMP_RANGE_C = (-25.0, 60.0)
 
 
 def node_parameters(node: str, path: Path = CONFIG_PATH) -> dict[str, Any]:
-    """What a params file gives node ``node``: its ``/**`` block overlaid by its own block."""
+    """What a params file gives node ``node``: the ``/**`` block and its own ``/**/<node>`` block
+    (the two never share a key; test_config checks it)."""
     with open(path, encoding='utf-8') as f:
         doc = yaml.safe_load(f)
-    return {**doc.get('/**', {}).get('ros__parameters', {}), **doc[node]['ros__parameters']}
+    return {**doc.get('/**', {}).get('ros__parameters', {}), **doc['/**/' + node]['ros__parameters']}
 
 
 def driver_parameters(path: Path = CONFIG_PATH) -> dict[str, Any]:

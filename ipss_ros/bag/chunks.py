@@ -1,5 +1,6 @@
 """MCAP chunk storage: rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs,
-every closed chunk handed to the operating system, and the chunk-index records of a copied chunk."""
+every closed chunk handed to the operating system, channels with rosbag2's ``topic_type_hash``,
+``ros_distro: jazzy``, and the chunk-index records of a copied chunk."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ from typing import Any
 import zlib
 
 import lz4.frame
-from rosbags.interfaces import Connection
+from rosbags.interfaces import Connection, ConnectionExtRosbag2
 from rosbags.rosbag2.enums import CompressionMode
-from rosbags.rosbag2.storage_mcap import McapWriter, write_string, write_uint16
+from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string, write_uint16
 from rosbags.rosbag2.storage_mcap import write_uint32, write_uint64
+import yaml
 import zstandard
 
-
-
+#: ``ros_distro`` written into a bag's metadata (rosbag2 writes its ``ROS_DISTRO``).
+ROS_DISTRO = 'jazzy'
 
 
 class McapChunkStorage(McapWriter):
@@ -36,6 +38,27 @@ class McapChunkStorage(McapWriter):
         self._chunk_size_bytes = chunk_size_bytes
         self._fsync = fsync
         self.chunks_written = 0
+
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        """The channel of a topic, with the metadata rosbag2 (Jazzy) writes: ``offered_qos_profiles``
+        and ``topic_type_hash`` (the type's RIHS01 hash, as in metadata.yaml's ``type_description_hash``)."""
+        metadata = BytesIO()
+        write_string(metadata, 'offered_qos_profiles')
+        write_string(metadata, offered_qos_profiles)
+        write_string(metadata, 'topic_type_hash')
+        write_string(metadata, connection.digest)
+        ext = connection.ext
+        assert isinstance(ext, ConnectionExtRosbag2)
+        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic, ext.serialization_format,
+                                     metadata.getvalue()))
+        self.channel_stats[connection.id] = 0
+        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+    def close(self, version: int, metadata: str) -> None:
+        """rosbags' close, with ``ros_distro`` of the embedded metadata set to :data:`ROS_DISTRO`."""
+        doc = yaml.safe_load(metadata)
+        doc['ros_distro'] = ROS_DISTRO
+        super().close(version, yaml.safe_dump(doc, default_flow_style=False, sort_keys=True).strip())
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
         super().write(connection, timestamp, data)

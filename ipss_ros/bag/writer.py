@@ -13,8 +13,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.storage_mcap import McapReader, write_channel, write_schema
 from rosbags.typesys import TypesysError
+import yaml
 
-from ipss_ros.bag.chunks import McapChunkStorage, chunk_index
+from ipss_ros.bag.chunks import ROS_DISTRO, McapChunkStorage, chunk_index
 from ipss_ros.bag.errors import BagError, UnknownMessageType
 from ipss_ros.bag.reader import BagReader
 from ipss_ros.bag.types import OfferedQos, TypeRegistry
@@ -270,7 +271,8 @@ class BagWriter:
         self._closed = True
         try:
             self._writer.close()
-        except (WriterError, OSError) as err:
+            _set_ros_distro(self.path / 'metadata.yaml')
+        except (WriterError, OSError, yaml.YAMLError) as err:
             raise BagError(self.path, f'cannot close the bag: {err}') from None
 
     # --- state -----------------------------------------------------------------------------
@@ -317,3 +319,12 @@ class BagWriter:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+def _set_ros_distro(metadata_path: Path) -> None:
+    """``ros_distro:`` :data:`ROS_DISTRO` in a metadata.yaml rosbags wrote (it writes ``rosbags``), as rosbag2 does."""
+    doc = yaml.safe_load(metadata_path.read_text(encoding='utf-8'))
+    doc['rosbag2_bagfile_information']['ros_distro'] = ROS_DISTRO
+    tmp = metadata_path.with_suffix('.yaml.tmp')
+    tmp.write_text(yaml.safe_dump(doc, default_flow_style=False, sort_keys=True), encoding='utf-8')
+    tmp.replace(metadata_path)

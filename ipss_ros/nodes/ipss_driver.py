@@ -23,7 +23,9 @@ Topics
     so a fit that misfits (albedo, calibration) reports a larger uncertainty.
 
     ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, every ``diagnostics_period_s``):
-    one status ``ipss_driver: sun vector`` (hardware_id ``ipss``) with the counters below.
+    one status ``<node>: sun vector`` with the counters below, ``<node>`` = the node's fully
+    qualified name without the leading ``/`` (``ipss_driver``, ``sat1/ipss_driver``), hardware_id
+    = the ``hardware_id`` parameter (``ipss``).
 
 Per frame: stamp check (zero / duplicate / out of order) → array lengths → stamp accepted →
 per-cell screening (NaN/Inf, negative beyond noise, saturated, bad temperature: the cell is
@@ -36,6 +38,10 @@ Diagnostics level: WARN while waiting for the first frame, when no frame came fo
 :data:`NO_INPUT_WARN_S`, in eclipse, after a drop or a masked cell in the last
 :data:`RECENT_PROBLEM_S`, or with disabled cells; ERROR when frames arrive but neither a
 valid vector nor an eclipse was seen for :data:`NO_OUTPUT_ERROR_S`; OK otherwise.
+
+Forms: :class:`IpssDriver` (``ipss_driver``, active from the start) and :class:`IpssDriverManaged`
+(``ipss_driver_managed``, a lifecycle node, :mod:`ipss_ros.nodes.lifecycle`), one logic
+(:class:`IpssDriverLogic`).
 
 Parameters: the table :data:`PARAMETERS` (mirrored key by key in ``config/qsat.yaml``).
 Every parameter is read-only: the cell model and estimator are validated and built once
@@ -74,11 +80,12 @@ from ipss_ros.nodes.common import (
     run,
     sensor_input_qos,
 )
+from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
 from ipss_ros.params.driver import PARAMETERS, build_config
 
 NODE_NAME = 'ipss_driver'
-DIAGNOSTIC_NAME = 'ipss_driver: sun vector'
-HARDWARE_ID = 'ipss'
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: sun vector``.
+DIAGNOSTIC_TASK = 'sun vector'
 RAW_TOPIC = 'ipss/raw'
 SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'
@@ -102,13 +109,18 @@ DROP_REASONS = FRAME_REASONS + ESTIMATE_REASONS + ('nonfinite_output',)
 MASK_REASONS = tuple(r for r in CELL_REASONS if r != 'ok')
 
 
-class IpssDriver(Node):
-    """ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring)."""
+class IpssDriverLogic(NodeLogic):
+    """ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring);
+    the logic of both node forms, :class:`IpssDriver` and :class:`IpssDriverManaged`."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
-        self._cfg = build_config(declare_parameter_table(self, PARAMETERS))
+    def _declare(self) -> None:
+        self._values = declare_parameter_table(self, PARAMETERS)  # type: ignore[arg-type]
+
+    def _configure(self) -> None:
+        self._cfg = build_config(self._values)
         cfg = self._cfg
+        # the status name carries the node's real name: two drivers (namespaces, renamed) do not collide
+        self._diag_name = f'{self.get_fully_qualified_name().lstrip("/")}: {DIAGNOSTIC_TASK}'
         self._gate = StampGate()
         self._averager = FrameAverager(cfg.averaging_window) if cfg.averaging_window > 1 else None
 
@@ -138,16 +150,14 @@ class IpssDriver(Node):
 
         # load (or, first on a machine, compile) the ML kernel before the first frame arrives
         warm_up(cfg.estimator)
-        self._sun_pub = self.create_publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
-        self._quality_pub = self.create_publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
-        self.create_subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
-        self.create_timer(cfg.diagnostics_period_s, self._publish_diagnostics)
+        self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
+        self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
+        self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
 
         est = cfg.estimator
         if cfg.culled_cells:
             self.get_logger().info(f'albedo culling: cells {list(cfg.culled_cells)} face within '
-                                   f'{self.get_parameter("albedo_cull_angle_deg").value:g} deg of nadir_b and are not used')
+                                   f'{self._values["albedo_cull_angle_deg"]:g} deg of nadir_b and are not used')
         if cfg.disabled_cells:
             msg = f'cells {list(cfg.disabled_cells)} disabled'
             if cfg.enabled_min_cells < 3:
@@ -158,11 +168,18 @@ class IpssDriver(Node):
                 self.get_logger().info(msg)
         self.get_logger().info(
             f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
-            f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id}; waiting for {RAW_TOPIC}')
+            f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} hardware_id={cfg.hardware_id}; '
+            f'waiting for {self.resolve_topic_name(RAW_TOPIC)}')
+
+    def _start(self) -> None:
+        self._subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
+        self._timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
 
     # --- per frame -------------------------------------------------------------------------
 
     def _on_raw(self, msg: BatteryState) -> None:
+        if not self.active:
+            return
         t0 = time.perf_counter_ns()
         stamp = msg.header.stamp
         self._process(stamp.sec, stamp.nanosec, msg.cell_voltage, msg.cell_temperature)
@@ -294,6 +311,8 @@ class IpssDriver(Node):
         return level, '; '.join(parts)
 
     def _publish_diagnostics(self) -> None:
+        if not self.active:
+            return
         now = time.monotonic()
         level, message = self._level_and_message(now)
         elapsed = max(now - self._last_diag_s, 1e-9)
@@ -324,14 +343,34 @@ class IpssDriver(Node):
         self._last_diag_s = now
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(name=DIAGNOSTIC_NAME, hardware_id=HARDWARE_ID, level=level,
+        array.status = [diagnostic_status(name=self._diag_name, hardware_id=self._cfg.hardware_id, level=level,
                                           message=message, values=values)]
         self._diag_pub.publish(array)
+
+
+class IpssDriver(IpssDriverLogic, Node):
+    """The driver as a plain node: configured and active from the start."""
+
+    def __init__(self) -> None:
+        Node.__init__(self, NODE_NAME)
+        self._bring_up()
+
+
+class IpssDriverManaged(IpssDriverLogic, ManagedNode):
+    """The driver as a managed (lifecycle) node: see :mod:`ipss_ros.nodes.lifecycle`."""
+
+    def __init__(self) -> None:
+        ManagedNode.__init__(self, NODE_NAME)
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Console script ``ipss_driver``: run the node until SIGINT/SIGTERM (exit 0)."""
     return run(IpssDriver, name=NODE_NAME, args=args)
+
+
+def main_managed(args: Sequence[str] | None = None) -> int:
+    """Console script ``ipss_driver_managed``: the lifecycle node, starting *unconfigured*."""
+    return run(IpssDriverManaged, name=NODE_NAME, args=args)
 
 
 if __name__ == '__main__':

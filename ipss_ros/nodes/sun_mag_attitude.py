@@ -6,9 +6,11 @@ MEKF initialised from QUEST; its module docstring states the synchronisation pol
 Topics
     ``ipss/sun_vector`` (``geometry_msgs/Vector3Stamped``, unit, body frame) and, when present,
     ``ipss/sun_quality`` (``Vector3Stamped``: ``vector.z`` = the driver's 1σ [rad]) — matched by
-    stamp; ``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame);
+    stamp; ``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame or the
+    magnetometer's frame ``magnetometer_frame_id``, rotated by ``magnetometer_q_bm``);
     ``gnss/odom`` (``nav_msgs/Odometry``: position and velocity of the satellite in the
-    inertial frame); ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``, A·m², body
+    inertial frame or in ECEF ``ecef_frame_id``, converted; ``child_frame_id`` =
+    ``gnss_frame_id``, axes parallel to ``frame_id``); ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``, A·m², body
     frame: the dipole the controller commands from the stamp until the next), which lets the
     filter model the control torque (the pipeline's "Magnetorquer commands"; without it the
     control torque is followed as a disturbance, with a larger random walk). All
@@ -27,6 +29,13 @@ Topics
 
     ``/diagnostics``: filter state, innovations (last NIS per sensor), accepted/rejected
     updates, drops by reason, (re-)initialisations, eclipse, time since the last sun/field.
+
+Every input's ``header.frame_id`` is checked (:mod:`ipss_ros.core.attitude.input_frames`); an
+input in another frame is dropped and counted as ``drop.wrong_frame``.
+
+Forms: :class:`SunMagAttitude` (``sun_mag_attitude``, active from the start) and
+:class:`SunMagAttitudeManaged` (``sun_mag_attitude_managed``, a lifecycle node,
+:mod:`ipss_ros.nodes.lifecycle`), one logic (:class:`SunMagAttitudeLogic`).
 
 A stamp is processed as soon as both its sun vector and its field reading are in, or
 ``max_wait_s`` (wall time, also with use_sim_time) after its first message — e.g. in eclipse
@@ -56,10 +65,12 @@ from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
-from ipss_ros.params.attitude import PARAMETERS, build_config
+from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
+from ipss_ros.params.attitude import PARAMETERS, build_config, build_input_frames
 
 NODE_NAME = "sun_mag_attitude"
-DIAGNOSTIC_NAME = "sun_mag_attitude: attitude"
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: attitude``.
+DIAGNOSTIC_TASK = "attitude"
 #: No sun vector for this long while the field flows → reported as eclipse [s of stamp time].
 ECLIPSE_AFTER_S = 5.0
 #: Sun-quality messages kept for matching by stamp.
@@ -67,16 +78,21 @@ QUALITY_MEMORY = 64
 WARN_THROTTLE_S = 5.0
 
 
-class SunMagAttitude(Node):
-    """See the module docstring."""
+class SunMagAttitudeLogic(NodeLogic):
+    """See the module docstring; the logic of both node forms, :class:`SunMagAttitude` and
+    :class:`SunMagAttitudeManaged`."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
-        self.values = declare_parameter_table(self, PARAMETERS)
+    def _declare(self) -> None:
+        self.values = declare_parameter_table(self, PARAMETERS)  # type: ignore[arg-type]
+
+    def _configure(self) -> None:
         self.cfg = build_config(self.values)
+        self.frames = build_input_frames(self.values)
         self.pipe = AttitudePipeline(self.cfg)
         self.max_future_ns = int(self.values["max_future_s"] * 1e9)
         self.max_wait_s = self.values["max_wait_s"]
+        # the status name carries the node's real name: two instances (namespaces, renamed) do not collide
+        self._diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: {DIAGNOSTIC_TASK}"
         self._quality: dict[int, float] = {}
         self._first_seen: dict[int, float] = {}  # stamp -> wall time of its first message
         self._kinds: dict[int, set[str]] = {}  # stamp -> the kinds queued for it
@@ -85,26 +101,35 @@ class SunMagAttitude(Node):
         self._published = 0
         self._last_output: AttitudeOutput | None = None
         self._gnss_var_m2 = 25.0
+        self.att_pub = self._publisher(Odometry, "attitude", OUTPUT_QOS_DEPTH)
+        self.euler_pub = self._publisher(Vector3Stamped, "attitude/euler_orbit", OUTPUT_QOS_DEPTH)
+        self.diag_pub = self._publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS_DEPTH)
+
+    def _start(self) -> None:
         qos = sensor_input_qos()
         # creation order = the executor's order for messages that are ready together: the
         # command, the orbit fix and the sun quality of a stamp are in before its measurements
         # complete it
-        self.create_subscription(Vector3Stamped, "magnetorquer/dipole", self._on_dipole, qos)
-        self.create_subscription(Odometry, "gnss/odom", self._on_gnss, qos)
-        self.create_subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
-        self.create_subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
-        self.create_subscription(MagneticField, "magnetometer", self._on_mag, qos)
-        self.att_pub = self.create_publisher(Odometry, "attitude", OUTPUT_QOS_DEPTH)
-        self.euler_pub = self.create_publisher(Vector3Stamped, "attitude/euler_orbit", OUTPUT_QOS_DEPTH)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS_DEPTH)
+        self._subscription(Vector3Stamped, "magnetorquer/dipole", self._on_dipole, qos)
+        self._subscription(Odometry, "gnss/odom", self._on_gnss, qos)
+        self._subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
+        self._subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
+        self._subscription(MagneticField, "magnetometer", self._on_mag, qos)
         # max_wait_s is wall time: with use_sim_time a ROS-time timer would stall while /clock
         # pauses (e.g. after the last epoch of a simulation) and hold the newest stamp back
-        self.create_timer(0.05, self._flush_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.create_timer(self.values["diagnostics_period_s"], self._publish_diagnostics)
+        self._timer(0.05, self._flush_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._timer(self.values["diagnostics_period_s"], self._publish_diagnostics)
 
     # --- input ------------------------------------------------------------------------------
 
     def _on_quality(self, msg: Vector3Stamped) -> None:
+        if not self.active:
+            return
+        try:
+            self.frames.check_body("ipss/sun_quality", msg.header.frame_id)
+        except InputError as err:
+            self._drop(err)
+            return
         stamp = stamp_to_ns(msg.header.stamp)
         self._quality[stamp] = float(msg.vector.z)
         self._quality_seen = True
@@ -115,16 +140,24 @@ class SunMagAttitude(Node):
             self._measure("sun", stamp, parked, self._quality[stamp])
 
     def _on_dipole(self, msg: Vector3Stamped) -> None:
+        if not self.active:
+            return
         d = msg.vector
         try:
+            self.frames.check_body("magnetorquer/dipole", msg.header.frame_id)
             self.pipe.submit_dipole(stamp_ns=stamp_to_ns(msg.header.stamp), dipole_b_am2=np.array([d.x, d.y, d.z]))
         except InputError as err:
             self._drop(err)
 
     def _on_gnss(self, msg: Odometry) -> None:
+        if not self.active:
+            return
         p, v = msg.pose.pose.position, msg.twist.twist.linear
+        stamp = stamp_to_ns(msg.header.stamp)
         try:
-            self.pipe.add_orbit_fix(stamp_ns=stamp_to_ns(msg.header.stamp), r_i_m=np.array([p.x, p.y, p.z]), v_i_m_s=np.array([v.x, v.y, v.z]))
+            r_i, v_i = self.frames.orbit_fix_to_inertial(stamp_ns=stamp, frame_id=msg.header.frame_id, child_frame_id=msg.child_frame_id,
+                                                         r_m=[p.x, p.y, p.z], v_m_s=[v.x, v.y, v.z])
+            self.pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=r_i, v_i_m_s=v_i)
         except InputError as err:
             self._drop(err)
             return
@@ -133,6 +166,13 @@ class SunMagAttitude(Node):
             self._gnss_var_m2 = var
 
     def _on_sun(self, msg: Vector3Stamped) -> None:
+        if not self.active:
+            return
+        try:
+            self.frames.check_body("ipss/sun_vector", msg.header.frame_id)
+        except InputError as err:
+            self._drop(err)
+            return
         stamp = stamp_to_ns(msg.header.stamp)
         vector = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         if self._quality_seen and stamp not in self._quality:
@@ -144,8 +184,15 @@ class SunMagAttitude(Node):
         self._measure("sun", stamp, vector, self._quality.get(stamp))
 
     def _on_mag(self, msg: MagneticField) -> None:
+        if not self.active:
+            return
         f = msg.magnetic_field
-        self._measure("mag", stamp_to_ns(msg.header.stamp), np.array([f.x, f.y, f.z]), None)
+        try:
+            b_b = self.frames.field_to_body(msg.header.frame_id, [f.x, f.y, f.z])
+        except InputError as err:
+            self._drop(err)
+            return
+        self._measure("mag", stamp_to_ns(msg.header.stamp), b_b, None)
 
     def _measure(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> None:
         if self._submit(kind, stamp, vector, sigma):
@@ -168,6 +215,8 @@ class SunMagAttitude(Node):
         """Process the oldest waiting stamps, in order, while each is complete (sun and field) or
         has waited max_wait_s. A newer stamp does not close an older one: the sun vector comes
         through the driver and may arrive after the next epoch's field."""
+        if not self.active:
+            return
         now = time.monotonic()
         for s in [s for s in self._parked_sun if now - self._first_seen.get(s, 0.0) >= self.max_wait_s]:
             self._submit("sun", s, self._parked_sun.pop(s), None)  # its quality did not come
@@ -218,6 +267,8 @@ class SunMagAttitude(Node):
         self._last_output = o
 
     def _publish_diagnostics(self) -> None:
+        if not self.active:
+            return
         st = self.pipe.stats
         f = self.pipe.filter
         last = st.last_stamp_ns
@@ -260,13 +311,33 @@ class SunMagAttitude(Node):
             level, message = DiagnosticStatus.OK, "tracking"
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [diagnostic_status(name=DIAGNOSTIC_NAME, hardware_id="sun_mag_attitude", level=level, message=message, values=values)]
+        arr.status = [diagnostic_status(name=self._diag_name, hardware_id=self.values["hardware_id"], level=level, message=message, values=values)]
         self.diag_pub.publish(arr)
+
+
+class SunMagAttitude(SunMagAttitudeLogic, Node):
+    """The attitude node as a plain node: configured and active from the start."""
+
+    def __init__(self) -> None:
+        Node.__init__(self, NODE_NAME)
+        self._bring_up()
+
+
+class SunMagAttitudeManaged(SunMagAttitudeLogic, ManagedNode):
+    """The attitude node as a managed (lifecycle) node: see :mod:`ipss_ros.nodes.lifecycle`."""
+
+    def __init__(self) -> None:
+        ManagedNode.__init__(self, NODE_NAME)
 
 
 def main(args: list[str] | None = None) -> None:
     """Console-script entry point (``ros2 run ipss_ros sun_mag_attitude``)."""
     sys.exit(run(SunMagAttitude, name=NODE_NAME, args=args))
+
+
+def main_managed(args: list[str] | None = None) -> None:
+    """Console-script entry point (``ros2 run ipss_ros sun_mag_attitude_managed``): the lifecycle node."""
+    sys.exit(run(SunMagAttitudeManaged, name=NODE_NAME, args=args))
 
 
 if __name__ == "__main__":

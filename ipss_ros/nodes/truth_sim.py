@@ -8,10 +8,12 @@ Measurements (what a real Q-SAT would send)
     ``ipss/raw`` (``sensor_msgs/BatteryState``): the IPSS ADC frame of ``ipss_driver``
     (``cell_voltage`` [V], ``cell_temperature`` [°C], 16 each; other fields NaN).
     ``magnetometer`` (``sensor_msgs/MagneticField``): field in the body frame [T], covariance σ².
-    ``gnss/odom`` (``nav_msgs/Odometry``): ``frame_id`` = the inertial frame, position [m] and
-    velocity [m/s] of the satellite, both in the inertial frame (a GNSS fix carries no
-    attitude: orientation is identity with covariance 1e9, and — unlike the REP convention
-    for Odometry twists — ``twist.linear`` is the inertial velocity in inertial axes).
+    ``gnss/odom`` (``nav_msgs/Odometry``): ``frame_id`` = the inertial frame, ``child_frame_id``
+    = ``gnss_frame_id``, the GNSS fix frame: at the satellite, axes parallel to the inertial
+    frame. Position [m] and velocity [m/s] of the satellite in the inertial frame; the
+    Odometry twist is expressed in the child frame, whose axes are the inertial ones, so
+    ``twist.linear`` is the inertial velocity in inertial axes (a GNSS fix carries no
+    attitude: orientation identity — the child frame's axes — with covariance 1e9).
     ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``): the magnetorquer dipole the
     on-board controller commands from this stamp until the next [A·m²], body frame — what
     the ADCS computer knows of its own actuation (the satellite's residual dipole, which
@@ -102,6 +104,7 @@ class TruthSim(Node):
         self.sim = Simulator(self.cfg)
         self.body = self.values["body_frame_id"]
         self.inertial = self.values["inertial_frame_id"]
+        self.gnss_frame = self.values["gnss_frame_id"]
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = {
             "raw": self.create_publisher(BatteryState, "ipss/raw", qos),
@@ -168,7 +171,7 @@ class TruthSim(Node):
         gnss = Odometry()
         gnss.header.stamp = stamp
         gnss.header.frame_id = self.inertial
-        gnss.child_frame_id = self.body
+        gnss.child_frame_id = self.gnss_frame
         p = gnss.pose.pose.position
         p.x, p.y, p.z = (float(x) for x in s.gnss_r_i_m)
         gnss.pose.pose.orientation.w = 1.0

@@ -1,4 +1,4 @@
-"""Parameters of ``sun_mag_attitude``: the table :data:`PARAMETERS` and :func:`build_config` (the attitude pipeline's configuration, used by the node and by the offline tools)."""
+"""Parameters of ``sun_mag_attitude``: the table :data:`PARAMETERS`, :func:`build_config` (the attitude pipeline's configuration, used by the node and by the offline tools) and :func:`build_input_frames` (the frames its inputs may be in)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 import numpy as np
+from ipss_ros.core.attitude.input_frames import InputFrames
 from ipss_ros.core.attitude.pipeline import ESTIMATORS, PipelineConfig
 from ipss_ros.core.world.dynamics import SpacecraftInertia
 from ipss_ros.core.errors import ConfigError
@@ -57,12 +58,39 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("inertial_frame_id", "eci", "frame_id of attitude (Earth-centred inertial, GCRS axes) [-]", read_only=_RO),
     ParamSpec("body_frame_id", "qsat_body", "child_frame_id of attitude [-]", read_only=_RO),
     ParamSpec("orbit_frame_id", "orbit", "frame_id of attitude/euler_orbit [-]", read_only=_RO),
+    ParamSpec("ecef_frame_id", "ecef", "Earth-fixed frame (ITRS) gnss/odom may be in, converted to the inertial "
+              "frame; empty = not accepted [-]", read_only=_RO),
+    ParamSpec("gnss_frame_id", "qsat_gnss", "child_frame_id of gnss/odom: the fix frame at the satellite, axes parallel "
+              "to its frame_id (the twist is expressed in it) [-]", read_only=_RO, constraints="non-empty"),
+    ParamSpec("magnetometer_frame_id", "qsat_magnetometer", "the magnetometer's own frame, accepted besides the body "
+              "frame and rotated by magnetometer_q_bm; empty = body frame only [-]", read_only=_RO),
+    ParamSpec("magnetometer_q_bm", [0.0, 0.0, 0.0, 1.0], "orientation of the magnetometer frame in the body frame, "
+              "x, y, z, w (v_b = R(q_bm) v_m) [-]", read_only=_RO, constraints="unit quaternion"),
+    ParamSpec("hardware_id", "sun_mag_attitude", "hardware_id of the /diagnostics status [-]", read_only=_RO,
+              constraints="non-empty"),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", (0.05, 60.0), _RO),
 )
 
 
+def build_input_frames(values: Mapping[str, Any]) -> InputFrames:
+    """:class:`InputFrames` (the accepted input frames) from the parameter values; :class:`ConfigError` names the key."""
+    q = values["magnetometer_q_bm"]
+    if q is None or len(q) != 4:
+        raise ConfigError("magnetometer_q_bm", f"expected 4 doubles (x, y, z, w), got {0 if q is None else len(q)}")
+    return InputFrames(
+        body_frame_id=str(values["body_frame_id"]),
+        inertial_frame_id=str(values["inertial_frame_id"]),
+        ecef_frame_id=str(values["ecef_frame_id"]),
+        gnss_frame_id=str(values["gnss_frame_id"]),
+        magnetometer_frame_id=str(values["magnetometer_frame_id"]),
+        magnetometer_q_bm=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+    )
+
+
 def build_config(values: Mapping[str, Any]) -> PipelineConfig:
     """:class:`PipelineConfig` from the parameter values; :class:`ConfigError` names the key."""
+    if not values["hardware_id"]:
+        raise ConfigError("hardware_id", "must not be empty")
     inertia = values["inertia_b_kg_m2"]
     if inertia is None or len(inertia) != 9:
         raise ConfigError("inertia_b_kg_m2", f"expected 9 doubles (row-major 3x3), got {0 if inertia is None else len(inertia)}")

@@ -62,6 +62,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               (-273.15, 500.0), _RO),
     ParamSpec('frame_id', 'qsat_body', 'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
               read_only=_RO, constraints='non-empty'),
+    ParamSpec('hardware_id', 'ipss', 'hardware_id of the /diagnostics status: the IPSS unit read [-]',
+              read_only=_RO, constraints='non-empty'),
     ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
 )
 
@@ -76,6 +78,7 @@ class DriverConfig:
     culled_cells: tuple[int, ...]  # albedo culling around nadir_b
     averaging_window: int
     frame_id: str
+    hardware_id: str
     diagnostics_period_s: float
     enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
 
@@ -85,7 +88,8 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
 
     Cross-field checks: 48 normals (16 cells x 3), unit normals (:class:`CellParams`), every
     direction within ``max_incidence_deg`` of at least 3 cells (Fig. 14 coverage),
-    disabled cells in 0..15 without repeats, ``averaging_window >= 1``, non-empty ``frame_id``.
+    disabled cells in 0..15 without repeats, ``averaging_window >= 1``, non-empty ``frame_id`` and
+    ``hardware_id``.
     ``voltage_noise_v`` is the noise of one frame; the estimator is given that of the mean
     of ``averaging_window`` frames, ``voltage_noise_v / √averaging_window``.
 
@@ -118,6 +122,9 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     frame_id = str(values['frame_id'])
     if not frame_id:
         raise ConfigError('frame_id', 'must not be empty')
+    hardware_id = str(values['hardware_id'])
+    if not hardware_id:
+        raise ConfigError('hardware_id', 'must not be empty')
 
     estimator = EstimatorConfig(
         cells=cells,
@@ -149,6 +156,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         disabled_cells=disabled,
         averaging_window=window,
         frame_id=frame_id,
+        hardware_id=hardware_id,
         diagnostics_period_s=float(values['diagnostics_period_s']),
         enabled_min_cells=enabled_min_cells,
         culled_cells=tuple(int(i) for i in np.flatnonzero(culled)),

@@ -44,6 +44,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec("gnss_velocity_noise_m_s", 0.05, "1-sigma GNSS velocity noise per axis [m/s]", (0.0, 1e3), _RO),
     ParamSpec("body_frame_id", "qsat_body", "body frame id [-]", read_only=_RO),
     ParamSpec("inertial_frame_id", "eci", "inertial frame id (GCRS axes, Earth-centred) [-]", read_only=_RO),
+    ParamSpec("gnss_frame_id", "qsat_gnss", "child_frame_id of gnss/odom: the fix frame at the satellite, axes parallel "
+              "to the inertial frame, in which its twist is expressed [-]", read_only=_RO),
     ParamSpec("exit_when_done", True, "shut the node down after the last epoch [-]", read_only=_RO),
     ParamSpec("wait_for_subscribers", 0, "start publishing only once ipss/raw, magnetometer and gnss/odom each have this "
               "many subscribers (0 = start at once), so a fast simulation loses no epoch to discovery [-]", (0, 100), _RO),

@@ -81,7 +81,7 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
                   cloud_variability=False, attitude_mode='', scenarios_file=values.get('scenarios_file') or '')
     cfg = build_sim_config(values)
     sim = Simulator(cfg)
-    body, inertial = str(values['body_frame_id']), str(values['inertial_frame_id'])
+    body, inertial, gnss_frame = str(values['body_frame_id']), str(values['inertial_frame_id']), str(values['gnss_frame_id'])
     mag_var = cfg.magnetometer.noise_t**2
     gnss_cov = covariance_6x6(cfg.gnss_position_noise_m**2, 1e9)
     gnss_twist_cov = covariance_6x6(cfg.gnss_velocity_noise_m_s**2, 1e9)
@@ -113,7 +113,7 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
                 cell_temperature=np.asarray(s.temp_meas_c, dtype=np.float32), location='', serial_number=''))
             w.write_message('/magnetometer', t, MagneticField(header=make.header(t, body), magnetic_field=make.vector3(s.mag_meas_b_t),
                                                               magnetic_field_covariance=mag_cov.copy()))
-            w.write_message('/gnss/odom', t, make.odometry(t, inertial, body, position=s.gnss_r_i_m, q_xyzw=(0.0, 0.0, 0.0, 1.0),
+            w.write_message('/gnss/odom', t, make.odometry(t, inertial, gnss_frame, position=s.gnss_r_i_m, q_xyzw=(0.0, 0.0, 0.0, 1.0),
                                                            pose_cov=gnss_cov, linear=s.gnss_v_i_m_s, angular=(0.0, 0.0, 0.0),
                                                            twist_cov=gnss_twist_cov))
             w.write_message('/magnetorquer/dipole', t, make.vector3_stamped(t, body, s.dipole_b_am2))
