@@ -57,7 +57,7 @@ from ipss_ros.nodes.common import ns_to_stamp, stamp_to_ns
 from ipss_ros.params.truth_sim import build_sim_config
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
-PARAMS = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))['sun_mag_attitude']['ros__parameters']
+PARAMS = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))['/**/sun_mag_attitude']['ros__parameters']
 NODE = 'ipss_ros.nodes.sun_mag_attitude'
 DIAG_NAME = 'sun_mag_attitude: attitude'
 NS = 1_000_000_000
@@ -266,7 +266,7 @@ def numeric(d: dict[str, str]) -> dict[str, float]:
 
 def gnss_msg(stamp: Any, r_i_m: np.ndarray, v_i_m_s: np.ndarray) -> Odometry:
     m = Odometry()
-    m.header.stamp, m.header.frame_id, m.child_frame_id = stamp, 'eci', 'qsat_body'
+    m.header.stamp, m.header.frame_id, m.child_frame_id = stamp, 'eci', 'qsat_gnss'  # twist in the child frame: eci axes
     p, v = m.pose.pose.position, m.twist.twist.linear
     p.x, p.y, p.z = (float(x) for x in r_i_m)
     v.x, v.y, v.z = (float(x) for x in v_i_m_s)

@@ -361,6 +361,10 @@ def test_truth_attitude_sun_vector_and_gnss_are_consistent(main_run: MainRun) ->
                                  main_run.series('gnss/odom')):
         assert (att.header.frame_id, att.child_frame_id) == (inertial, body)
         assert (gnss.header.frame_id, sun.header.frame_id) == (inertial, body)
+        # Odometry: the twist is expressed in child_frame_id, so gnss/odom's child is the fix frame
+        # whose axes are the inertial ones (orientation identity), not the body frame
+        assert gnss.child_frame_id == SIM_PARAMS['gnss_frame_id'] != body
+        assert quat(gnss.pose.pose.orientation).tolist() == [0.0, 0.0, 0.0, 1.0]
         q = quat(att.pose.pose.orientation)
         assert abs(np.linalg.norm(q) - 1.0) < 1e-9
         s_b = vec3(sun.vector)
