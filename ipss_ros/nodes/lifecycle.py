@@ -34,6 +34,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from lifecycle_msgs.srv import ChangeState
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -125,6 +126,21 @@ class ManagedNode(LifecycleNode):
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        # rclpy (7.1.6) raises from the change_state service on a transition the current state does
+        # not have, which ends the node's spin; answer such a request with success = False instead
+        change_state = self._service_change_state
+        handle = change_state.callback
+
+        def guarded(request: ChangeState.Request, response: ChangeState.Response) -> ChangeState.Response:
+            available = {t[0] for t in self._state_machine.available_transitions}
+            if not request.transition.label and request.transition.id not in available:
+                self.get_logger().warning(f'transition {request.transition.id} refused: the state '
+                                          f'{self._state_machine.current_state[1]!r} has only {sorted(available)}')
+                response.success = False
+                return response
+            return handle(request, response)  # type: ignore[no-any-return]
+
+        change_state.callback = guarded
         logic: Any = self
         logic._declare()
 
