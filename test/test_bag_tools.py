@@ -97,6 +97,8 @@ def test_sample_bag_decodes_identically_with_an_independent_reader() -> None:
         assert (a.header.frame_id, a.child_frame_id) == (b.header.frame_id, b.child_frame_id) == ('eci', 'qsat_body')
     for (lt, a), (_, b) in zip(ours['/gnss/odom'], theirs['/gnss/odom']):
         assert lt == _stamp(a)  # log time = header stamp = the epoch
+        # the twist is expressed in the child frame: the fix frame with eci axes, not the body
+        assert (a.header.frame_id, a.child_frame_id) == (b.header.frame_id, b.child_frame_id) == ('eci', 'qsat_gnss')
         assert list(a.pose.covariance) == list(b.pose.covariance)
         assert a.pose.covariance[0] == pytest.approx(25.0)  # truth_sim: (5 m)^2, rotation 1e9
         assert a.pose.covariance[35] == 1e9

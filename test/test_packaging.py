@@ -164,3 +164,20 @@ def test_venv_has_console_scripts() -> None:
     bin_dir = Path(sys.prefix) / 'bin'
     missing = [exe for exe in console_scripts() if not os.access(bin_dir / exe, os.X_OK)]
     assert not missing, f'{missing} not in .venv/bin: run `make venv`'
+
+
+#: The executables ``ros2 run ipss_ros <name>`` must find besides the nodes: the offline tools and
+#: the managed (lifecycle) forms of the driver and the attitude node.
+REQUIRED_EXECUTABLES = ('bag_process', 'evaluate', 'csv_import', 'bag_recover', 'ipss_driver_managed',
+                        'sun_mag_attitude_managed')
+
+
+def test_tools_and_managed_nodes_are_console_scripts() -> None:
+    scripts = console_scripts()
+    assert set(REQUIRED_EXECUTABLES) <= set(scripts), set(REQUIRED_EXECUTABLES) - set(scripts)
+    bin_dir = Path(sys.prefix) / 'bin'
+    if Path(sys.prefix).resolve() != (REPO_ROOT / '.venv').resolve():
+        pytest.skip('not running in the project venv (.venv)')
+    for exe in ('bag_process', 'evaluate', 'csv_import', 'bag_recover'):
+        out = subprocess.run([str(bin_dir / exe), '--help'], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0 and 'usage' in out.stdout, (exe, out.stderr[-2000:])
