@@ -24,7 +24,7 @@ import pytest
 from conftest import REPO_ROOT, RosHandle, StartNode, node_env
 
 #: What a source checkout of the package consists of (copied into the workspace).
-PACKAGE_ENTRIES = ('package.xml', 'setup.py', 'setup.cfg', 'README.md', 'resource',
+PACKAGE_ENTRIES = ('package.xml', 'setup.py', 'setup.cfg', 'README.md', 'LICENSE', 'resource',
                    'ipss_ros', 'config', 'bags')
 #: Upper bound for ``colcon build`` of this one package (about 2 s on a quiet 2-core box).
 COLCON_TIMEOUT_S = 180.0
@@ -105,6 +105,7 @@ def test_colcon_layout(colcon_install: Path) -> None:
         assert os.access(path, os.X_OK), f'{path} is not executable'
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'ipss_ros').is_file()
     assert (prefix / 'share' / 'ipss_ros' / 'package.xml').is_file()
+    assert (prefix / 'share' / 'ipss_ros' / 'LICENSE').is_file()
     assert (prefix / 'share' / 'ipss_ros' / 'config' / 'qsat.yaml').is_file()
     repo_configs = {p.name for p in (REPO_ROOT / 'config').glob('*.yaml')}
     assert {p.name for p in (prefix / 'share' / 'ipss_ros' / 'config').glob('*.yaml')} == repo_configs
