@@ -32,7 +32,7 @@ Crash safety
     ``finally``; the process exits 0.
 
 ``/diagnostics`` (every ``diagnostics_period_s``)
-    One status ``bag_recorder: recording`` (hardware_id ``bag_recorder``): bag, totals
+    One status ``<node>: recording`` (``<node>`` = the fully qualified node name without the leading ``/``, e.g. ``bag_recorder``; hardware_id ``bag_recorder``): bag, totals
     (``messages``, ``data_bytes``, ``chunks_written``, ``unflushed_messages`` — not yet on
     disk —, ``write_rate_hz``), per topic
     ``msgs.<topic>`` and ``drops.<topic>``. Drops are counted where they can be detected:
@@ -78,7 +78,10 @@ from ipss_ros.core.errors import ConfigError
 from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, diagnostic_status, run
 
 NODE_NAME = 'bag_recorder'
-DIAGNOSTIC_NAME = 'bag_recorder: recording'
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: recording``
+#: (:data:`DIAGNOSTIC_NAME` for the node ``/bag_recorder``): two recorders do not collide.
+DIAGNOSTIC_TASK = 'recording'
+DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 #: A drop in the last this many seconds keeps the diagnostics at WARN [s].
 RECENT_PROBLEM_S = 5.0
 #: Warnings are throttled to one per this many seconds per call site [s].
@@ -427,7 +430,8 @@ class BagRecorder(Node):
             values[f'drops.{topic}'] = rec.drops
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(name=DIAGNOSTIC_NAME, hardware_id=NODE_NAME, level=level,
+        array.status = [diagnostic_status(name=f'{self.get_fully_qualified_name().lstrip("/")}: {DIAGNOSTIC_TASK}',
+                                          hardware_id=NODE_NAME, level=level,
                                           message='; '.join(parts), values=values)]
         self._diag_pub.publish(array)
 

@@ -84,8 +84,10 @@ from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
 from ipss_ros.params.driver import PARAMETERS, build_config
 
 NODE_NAME = 'ipss_driver'
-#: The /diagnostics status is named ``<fully qualified node name without the leading />: sun vector``.
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: sun vector``
+#: (:data:`DIAGNOSTIC_NAME` for the node ``/ipss_driver``).
 DIAGNOSTIC_TASK = 'sun vector'
+DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 RAW_TOPIC = 'ipss/raw'
 SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'

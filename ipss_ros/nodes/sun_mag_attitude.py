@@ -69,8 +69,10 @@ from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
 from ipss_ros.params.attitude import PARAMETERS, build_config, build_input_frames
 
 NODE_NAME = "sun_mag_attitude"
-#: The /diagnostics status is named ``<fully qualified node name without the leading />: attitude``.
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: attitude``
+#: (:data:`DIAGNOSTIC_NAME` for the node ``/sun_mag_attitude``).
 DIAGNOSTIC_TASK = "attitude"
+DIAGNOSTIC_NAME = f"{NODE_NAME}: {DIAGNOSTIC_TASK}"
 #: No sun vector for this long while the field flows → reported as eclipse [s of stamp time].
 ECLIPSE_AFTER_S = 5.0
 #: Sun-quality messages kept for matching by stamp.
