@@ -479,8 +479,8 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
     non_unit = normals.copy()
     non_unit[3] *= 1.1
     ring = np.array([[math.cos(a), math.sin(a), 0.0] for a in np.linspace(0.0, 2 * math.pi, N_CELLS, endpoint=False)])
-    # node-qualified overrides (-p ipss_driver:key:=value): rcl gives a node's own block in a params
-    # file precedence over a plain -p, which is a wildcard
+    # node-qualified overrides (-p ipss_driver:key:=value): they match /ipss_driver and come after the
+    # params file's blocks, so they win (as a plain -p would: it joins qsat.yaml's /** block, the last)
     cases = {  # override -> text the log must contain (the key)
         _normals_arg(normals[:15]): 'cell_normals',              # 45 values
         _normals_arg(non_unit): 'cell_normals',                  # cell 3 not unit length

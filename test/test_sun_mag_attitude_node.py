@@ -317,7 +317,7 @@ def check_sane(msg: Odometry) -> None:
 def start_node(log_path: Path, *overrides: str) -> NodeProcess:
     args = [sys.executable, '-m', NODE, '--ros-args', '--params-file', str(CONFIG)]
     for o in overrides:
-        args += ['-p', f'sun_mag_attitude:{o}']  # node-qualified: a plain -p is overridden by the file's block
+        args += ['-p', f'sun_mag_attitude:{o}']  # node-qualified: matches /sun_mag_attitude, after the file's blocks
     return NodeProcess(args, env=node_env(), cwd=REPO_ROOT, log_path=log_path)
 
 

@@ -1,8 +1,8 @@
 """Integration tests of the ``truth_sim`` node (the launch_testing pattern without launch_testing).
 
 The node runs as a subprocess with ``config/qsat.yaml`` and node-qualified overrides
-(``-p truth_sim:key:=value``; a plain ``-p`` is a wildcard that the node's own block in the
-file overrides). A test-side rclpy node on a private ``Context`` subscribes to every topic the
+(``-p truth_sim:key:=value``, which match the node ``/truth_sim`` only; the namespaced runs get
+their overrides in their own params file). A test-side rclpy node on a private ``Context`` subscribes to every topic the
 node's module docstring lists (the list is parsed from the docstring, and must equal what
 the running node advertises) *before* the node starts, waits for matching, and asserts on
 what arrives after it: the node publishes from its first timer tick, so the first epochs may
@@ -13,7 +13,7 @@ Runs (each finishes inside its fixture, so no two groups share the graph):
 * ``main_run``: the Changsha pass, 150 s at ``real_time_factor`` 20 with every topic
   watched; it must end by itself (``exit_when_done``) with exit code 0.
 * ``group_run``: five runs in parallel, each in its own namespace with its own params file
-  (a namespaced node does not match the file's ``truth_sim:`` block): seeds 1, 1 and 2 at
+  (a block ``/<ns>/truth_sim``): seeds 1, 1 and 2 at
   factor 10 (determinism, then SIGINT mid-run), seed 1 with the TOMS map if it is in
   ``../shared/data/albedo`` and, unobserved, 600 s as fast as possible (factor 0).
 * bad configurations, started in parallel: exit code 2 and the key in the log.

@@ -66,7 +66,8 @@ class Stack:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{node}.log"
         args = [sys.executable, "-m", f"ipss_ros.nodes.{node}", "--ros-args", "--params-file", str(self.params_file)]
-        # node-qualified: a plain -p is a wildcard, which a node's own block in the file overrides
+        # node-qualified (the stack runs in the root namespace); a plain -p would do as well: it joins
+        # the /** block, which config/qsat.yaml puts after the node blocks
         for o in (*overrides, f"use_sim_time:={'true' if use_sim_time else 'false'}"):
             args += ["-p", f"{node}:{o}"]
         with open(log_path, "wb") as log:
