@@ -93,11 +93,12 @@ class NodeLogic:
         return timer
 
     def _entities(self) -> list[tuple[str, Any]]:
-        try:
-            return self.__dict__['_logic_entities']  # type: ignore[no-any-return]
-        except KeyError:
-            self.__dict__['_logic_entities'] = entities = []
-            return entities
+        """The entities made through this class so far (created on first use, per node)."""
+        entities: list[tuple[str, Any]] | None = getattr(self, '_logic_entities', None)
+        if entities is None:
+            entities = []
+            self._logic_entities = entities
+        return entities
 
     def _release(self) -> None:
         """Stop processing and destroy every publisher, subscription and timer made through this class."""
