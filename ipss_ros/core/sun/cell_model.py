@@ -167,19 +167,12 @@ def incidence_from_current_rad(params: CellParams, *, current_a: ArrayLike, temp
     converges in a few steps (the function is concave and decreasing there). Currents
     above ``I_max(T)`` give θ = 0, currents ≤ 0 give the zero-current angle.
     """
-    i = np.asarray(current_a, dtype=float)
-    imax = i_max_a(params, temp_c)
-    a = params.kelly_a_a_per_rad
-    th = params.kelly_threshold_rad
-    x = np.clip(i / imax, -1.0, 1.0)
-    theta = np.arccos(np.clip(x, 0.0, 1.0))
-    kelly = x < np.cos(th)
-    if np.any(kelly):
-        t = np.where(kelly, theta, th)
-        target = np.maximum(i, 0.0)
-        for _ in range(iterations):
-            g = imax * np.cos(t) - a * (t - th) - target
-            dg = -imax * np.sin(t) - a
-            t = np.clip(t - g / dg, th, np.pi / 2)
-        theta = np.where(kelly, t, theta)
-    return theta
+    # the one implementation is the estimator kernel's (eq. 8 runs it per cell); imported
+    # here, not at the top, so that the simulator's users of this module do not load numba
+    from ipss_ros.core.sun.kernel import incidence_many
+
+    i, imax, a = np.broadcast_arrays(np.asarray(current_a, dtype=float), i_max_a(params, temp_c), params.kelly_a_a_per_rad)
+    out = np.empty(i.shape)
+    incidence_many(*(np.array(x, dtype=np.float64, order="C").reshape(-1) for x in (i, imax, a)),
+                   float(params.kelly_threshold_rad), int(iterations), out.reshape(-1))
+    return out

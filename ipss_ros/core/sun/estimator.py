@@ -33,25 +33,30 @@ per-cell variance ``σ_I² + model_error_a²`` (noise plus the Table-2 calibrati
 A failing fit drops its worst cell and is solved again, up to ``max_excluded_cells``
 times — a corrupt channel or a strongly albedo-lit cell is removed this way; a fit that
 still fails is ``inconsistent`` (never a silently wrong vector).
+
+Implementation: every method is compiled once, per frame, in :mod:`ipss_ros.core.sun.kernel`;
+this module holds the configuration, the result types and the entry points.
+:func:`estimate_values` / :func:`estimate` run that per-frame kernel on one frame (the
+driver node), :func:`estimate_batch` runs it on N frames in a parallel loop (``bag_process``,
+the benches), so both paths give the same numbers bit for bit.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
-from threadpoolctl import threadpool_limits
 
-from ipss_ros.core.sun.cell_model import CellParams, i_max_a, incidence_from_current_rad
 from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.sun.cell_model import CellParams
 from ipss_ros.core.sun.kernel import (
+    BLOCK_ROWS,
     DEGENERATE_GEOMETRY,
     ECLIPSE,
     INCONSISTENT,
@@ -59,8 +64,10 @@ from ipss_ros.core.sun.kernel import (
     NOT_CONVERGED,
     OK,
     TOO_FEW_CELLS,
+    estimate_many,
+    estimate_one,
+    kernel_params,
     kernel_rows,
-    ml_one,
 )
 
 FloatArray = NDArray[np.float64]
@@ -116,12 +123,10 @@ class EstimatorConfig:
     irradiance_scale_range: tuple[float, float] = (0.7, 1.4)
     iterations: int = 3
     convergence_sigma: float = 0.1
-    _products: FloatArray = field(init=False, repr=False)
     _kernel_rows: FloatArray = field(init=False, repr=False)
+    _kernel_params: FloatArray = field(init=False, repr=False)
     _all_usable: BoolArray = field(init=False, repr=False)
-    _noise2: float = field(init=False, repr=False)
-    _noise_eff2: float = field(init=False, repr=False)
-    _chi2_limit: FloatArray = field(init=False, repr=False)
+    _all_usable_row: BoolArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.cells.n_cells
@@ -157,19 +162,25 @@ class EstimatorConfig:
         a = self.cells.normals_b
         # products n_j n_k for the 6 unique entries of a symmetric 3x3 (xx, xy, xz, yy, yz, zz)
         prod = np.stack([a[:, 0] * a[:, 0], a[:, 0] * a[:, 1], a[:, 0] * a[:, 2], a[:, 1] * a[:, 1], a[:, 1] * a[:, 2], a[:, 2] * a[:, 2]], axis=1)
-        prod.setflags(write=False)
-        object.__setattr__(self, "_products", prod)
         c = self.cells
-        # the compiled per-sample ML kernel's cell table: nx, ny, nz, R_p, I_max(T0), K, Kelly a,
-        # enabled, n nᵀ packed as in _products (the same IEEE products)
-        krows = kernel_rows(c.normals_b, c.sense_resistance_ohm, c.i_max_t0_a, c.temp_coeff_a_per_c, c.kelly_a_a_per_rad, enabled, prod)
+        # the kernel's cell table and parameter vector (writable: see kernel.kernel_rows)
+        krows = kernel_rows(c.normals_b, c.sense_resistance_ohm, c.i_max_t0_a, c.temp_coeff_a_per_c, c.kelly_a_a_per_rad, enabled, prod,
+                            self.current_noise_a)
         object.__setattr__(self, "_kernel_rows", krows)
-        object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))  # writable: see kernel_rows
-        object.__setattr__(self, "_noise2", float(self.current_noise_a.mean()) ** 2)
-        object.__setattr__(self, "_noise_eff2", self._noise2 + self.model_error_a**2)
-        # by degrees of freedom (none: no test); writable: see kernel_rows
+        noise2 = float(self.current_noise_a.mean()) ** 2
+        # χ² limits by degrees of freedom (none: no test)
         limits = np.array([math.inf] + [float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1)])
-        object.__setattr__(self, "_chi2_limit", limits)
+        lo, hi = self.irradiance_scale_range
+        par = kernel_params(method=METHODS.index(self.method), sin2=self.weighting == "sin2", t0_c=c.t0_c,
+                            min_current_a=self.min_current_a, kelly_threshold_rad=c.kelly_threshold_rad,
+                            cos_max_incidence=float(np.cos(self.max_incidence_rad)), estimate_irradiance=self.estimate_irradiance,
+                            iterations=self.iterations, max_excluded=self.max_excluded_cells,
+                            min_conditioning=self.min_conditioning, scale_lo=lo, scale_hi=hi,
+                            noise_eff2=noise2 + self.model_error_a**2, noise2=noise2,
+                            convergence_sigma=self.convergence_sigma, chi2_limit=limits)
+        object.__setattr__(self, "_kernel_params", par)
+        object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))
+        object.__setattr__(self, "_all_usable_row", np.ones((1, n), dtype=bool))
 
     @property
     def current_noise_a(self) -> FloatArray:
@@ -250,87 +261,10 @@ class SunEstimateBatch:
         )
 
 
-# --- small vectorised linear algebra on (N, 6) packed symmetric 3x3 matrices -------------
-
-
-def _cofactors(m: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Packed adjugate ``(c00, c01, c02, c11, c12, c22)`` and determinant of packed symmetric 3x3 matrices."""
-    a, bb, c, d, e, f = m.T
-    adj = np.stack([d * f - e * e, c * e - bb * f, bb * e - c * d, a * f - c * c, bb * c - a * e, a * d - bb * bb], axis=1)
-    return adj, a * adj[:, 0] + bb * adj[:, 1] + c * adj[:, 2]
-
-
-def _sym_solve(m: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Solve packed symmetric 3x3 systems by the adjugate; returns (x, det)."""
-    adj, det = _cofactors(m)
-    c00, c01, c02, c11, c12, c22 = adj.T
-    safe = np.where(det != 0.0, det, 1.0)
-    x0 = (c00 * b[:, 0] + c01 * b[:, 1] + c02 * b[:, 2]) / safe
-    x1 = (c01 * b[:, 0] + c11 * b[:, 1] + c12 * b[:, 2]) / safe
-    x2 = (c02 * b[:, 0] + c12 * b[:, 1] + c22 * b[:, 2]) / safe
-    return np.stack([x0, x1, x2], axis=1), det
-
-
-def _sym_inverse(m: FloatArray) -> FloatArray:
-    """Packed inverse of packed symmetric 3x3 matrices (singular rows give inf/nan)."""
-    adj, det = _cofactors(m)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return adj / det[:, None]
-
-
-def _unpack(m: FloatArray) -> FloatArray:
-    a, b, c, d, e, f = m.T
-    return np.stack([np.stack([a, b, c], -1), np.stack([b, d, e], -1), np.stack([c, e, f], -1)], -2)
-
-
-def _eigen_ratio(m: FloatArray) -> FloatArray:
-    """``λ_min/λ_max`` of packed symmetric positive semi-definite 3x3 matrices (closed form)."""
-    a, b, c, d, e, f = m.T
-    q = (a + d + f) / 3.0
-    p1 = b * b + c * c + e * e
-    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
-    p = np.sqrt(p2 / 6.0)
-    ps = np.where(p > 0.0, p, 1.0)
-    ba, bd, bf = (a - q) / ps, (d - q) / ps, (f - q) / ps
-    bb, bc, be = b / ps, c / ps, e / ps
-    det_b = ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc)
-    phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
-    lam_max = q + 2.0 * p * np.cos(phi)
-    lam_min = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(p > 0.0, np.maximum(lam_min, 0.0) / lam_max, np.where(q > 0.0, 1.0, 0.0))
-    return np.nan_to_num(ratio, nan=0.0)
-
-
-def _rowdot(x: FloatArray, y: FloatArray) -> FloatArray:
-    """Row-wise dot products of two ``(N, m)`` arrays."""
-    return np.einsum("ni,ni->n", x, y)
-
-
-def _tangent_basis(s: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Two orthonormal vectors spanning the tangent plane of each unit vector in ``s``."""
-    helper = np.zeros_like(s)
-    axis = np.argmin(np.abs(s), axis=1)
-    helper[np.arange(s.shape[0]), axis] = 1.0
-    e1 = np.cross(s, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(s, e1)
-
-
-# --- estimators ---------------------------------------------------------------------------
-
-
-def _weighted_ls(cfg: EstimatorConfig, cos_est: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Weighted LS ``(AᵀWA)⁻¹AᵀW c``; returns (s_raw, packed AᵀWA, det)."""
-    m = w @ cfg._products
-    b = (w * cos_est) @ cfg.cells.normals_b
-    s_raw, det = _sym_solve(m, b)
-    return s_raw, m, det
-
-
-#: Rows per block: large batches are cut into blocks that fit the CPU caches and are
-#: spread over the cores (numpy releases the GIL inside its loops).
-BLOCK_ROWS = 8192
+def _float_rows(x: ArrayLike) -> FloatArray:
+    """``x`` as a C-contiguous, writable 2-D float64 array (one compiled kernel version)."""
+    a = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+    return a if a.flags.writeable else a.copy()
 
 
 def estimate_batch(
@@ -343,208 +277,48 @@ def estimate_batch(
 ) -> SunEstimateBatch:
     """Estimate N sun vectors from ``(N, n_cells)`` sense voltages [V] and temperatures [°C].
 
-    Rows are independent; a batch is processed in blocks of :data:`BLOCK_ROWS` rows on
-    ``workers`` threads (default: the number of CPUs).
+    Rows are independent: the compiled per-frame estimator (:mod:`.kernel`, the same code
+    as :func:`estimate_values`) runs over blocks of :data:`BLOCK_ROWS` rows on numba's
+    threads, ``workers`` of them (default: numba's thread count, the number of CPUs).
 
     :param usable: optional ``(N, n_cells)`` mask of readings that passed input screening
         (see :mod:`ipss_ros.core.sun.adc_frame`); NaN readings are treated as unusable anyway.
+    :raises ValueError: the arrays do not have the shapes above, or ``workers`` < 0.
     """
-    v = np.atleast_2d(np.asarray(voltage_v, dtype=float))
-    t = np.atleast_2d(np.asarray(temp_c, dtype=float))
+    v = _float_rows(voltage_v)
+    t = _float_rows(temp_c)
     n_cells = cfg.cells.n_cells
     if v.shape != t.shape or v.shape[1] != n_cells:
         raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})")
-    ok = np.isfinite(v) & np.isfinite(t) & cfg.enabled
-    if usable is not None:
-        u = np.atleast_2d(np.asarray(usable, dtype=bool))
+    if usable is None:
+        u = cfg._all_usable_row
+    else:
+        u = np.ascontiguousarray(np.atleast_2d(np.asarray(usable, dtype=bool)))
         if u.shape != v.shape:
             raise ValueError(f"usable mask {u.shape} must be {v.shape}")
-        ok &= u
+        if not u.flags.writeable:
+            u = u.copy()
+    if workers is not None and workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers}")
     n = v.shape[0]
-    if n <= BLOCK_ROWS:
-        return _estimate_block(cfg, v, t, ok)
-    starts = range(0, n, BLOCK_ROWS)
-    # the blocks are the parallelism: BLAS's own threads inside each block's small products
-    # would oversubscribe the cores (OpenBLAS spins while waiting) and make two workers
-    # slower than one
-    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        parts = list(pool.map(lambda i: _estimate_block(cfg, v[i : i + BLOCK_ROWS], t[i : i + BLOCK_ROWS], ok[i : i + BLOCK_ROWS]), starts))
-    return SunEstimateBatch(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in SunEstimateBatch.__dataclass_fields__})
-
-
-def _estimate_block(cfg: EstimatorConfig, v: FloatArray, t: FloatArray, ok: BoolArray) -> SunEstimateBatch:
-    """:func:`estimate_batch` on one block of rows (``ok``: usable readings)."""
-    cells = cfg.cells
-    n = v.shape[0]
-    current = np.where(ok, v, 0.0) / cells.sense_resistance_ohm
-    imax = i_max_a(cells, np.where(ok, t, cells.t0_c))
-    lit = ok & (current >= cfg.min_current_a) & (current > 0.0)
-    x = current / imax
-
-    if cfg.method == "eq8":
-        theta = incidence_from_current_rad(cells, current_a=current, temp_c=np.where(ok, t, cells.t0_c))
-        cos_est = np.cos(theta)
-    else:
-        # eq. 10 takes I / I_max(T) as it is (a bright season may exceed 1; clipping would
-        # break its insensitivity to the irradiance scale)
-        cos_est = np.maximum(x, 0.0)
-    if cfg.method == "ml":
-        used = lit
-    else:
-        used = lit & (cos_est >= np.cos(cfg.max_incidence_rad))
-    n_used = used.sum(axis=1)
-    conditioning = _eigen_ratio(used.astype(float) @ cfg._products)
-
-    reason = np.full(n, OK, dtype=np.int8)
-    reason[conditioning < cfg.min_conditioning] = DEGENERATE_GEOMETRY
-    reason[n_used < 3] = TOO_FEW_CELLS
-    reason[lit.sum(axis=1) == 0] = ECLIPSE
-    reason[ok.sum(axis=1) == 0] = NO_USABLE_CELLS
-
-    sigma_i = cfg.current_noise_a
-    if cfg.method == "ml":
-        s, scale, residual, sigma, step, r = _ml(cfg, current, imax, used, x)
-        limit = cfg._chi2_limit
-        n_par = 3 if cfg.estimate_irradiance else 2
-        for _ in range(cfg.max_excluded_cells):
-            dof = np.maximum(n_used - n_par, 0)
-            fail = np.flatnonzero((reason == OK) & (dof > 0) & _inconsistent(cfg, r, scale, limit[dof]))
-            if fail.size == 0:
-                break
-            worst = np.argmax(np.where(used[fail], np.abs(r[fail]), -1.0), axis=1)
-            used[fail, worst] = False
-            n_used[fail] -= 1
-            sub_reason = np.full(fail.size, OK, dtype=np.int8)
-            sub_reason[_eigen_ratio(used[fail].astype(float) @ cfg._products) < cfg.min_conditioning] = DEGENERATE_GEOMETRY
-            sub_reason[n_used[fail] < 3] = TOO_FEW_CELLS
-            reason[fail] = sub_reason
-            s[fail], scale[fail], residual[fail], sigma[fail], step[fail], r[fail] = _ml(cfg, current[fail], imax[fail], used[fail], x[fail])
-        # converged: the last step is small against the a-posteriori uncertainty (σ scaled
-        # by the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
-        # converges only linearly)
-        sigma_post = _posterior_sigma(cfg, sigma, residual, n_used, n_par)
-        reason[(reason == OK) & ~(step <= cfg.convergence_sigma * sigma_post)] = NOT_CONVERGED
-        dof = np.maximum(n_used - n_par, 0)
-        reason[(reason == OK) & (dof > 0) & _inconsistent(cfg, r, scale, limit[dof])] = INCONSISTENT
-    else:
-        if cfg.weighting == "sin2":
-            w = used * np.maximum(1.0 - cos_est**2, 0.0)
-        else:
-            w = used.astype(float)
-        s_raw, m, det = _weighted_ls(cfg, cos_est, w)
-        norm = np.linalg.norm(s_raw, axis=1)
-        s = s_raw / np.where(norm > 0.0, norm, 1.0)[:, None]
-        scale = np.ones(n)
-        fit = s_raw @ cells.normals_b.T
-        with np.errstate(invalid="ignore", divide="ignore"):
-            residual = np.sqrt(np.sum(used * ((cos_est - fit) * imax) ** 2, axis=1) / n_used)
-            # linear error propagation: cov(s_raw) = M⁻¹ (Aᵀ W Σ W A) M⁻¹, Σ = var(cos_est)
-            if cfg.method == "eq8":
-                # d cosθ / dI = sinθ / (I_max sinθ + a·u(θ − θ_th)) on the Kelly branch, 1/I_max below it
-                theta_est = np.arccos(cos_est)
-                sin_t = np.sin(theta_est)
-                kel = cells.kelly_a_a_per_rad * (theta_est > cells.kelly_threshold_rad)
-                var_c = (sigma_i * sin_t / np.maximum(imax * sin_t + kel, 1e-12)) ** 2
-                var_c = np.where(kel > 0.0, var_c, (sigma_i / imax) ** 2)
-            else:
-                var_c = (sigma_i / imax) ** 2
-            minv = _unpack(_sym_inverse(m))
-            inner = _unpack((w * w * var_c) @ cfg._products)
-            cov = minv @ inner @ minv
-            tangent_var = np.trace(cov, axis1=1, axis2=2) - np.einsum("ni,nij,nj->n", s, cov, s)
-            sigma = np.sqrt(np.maximum(tangent_var, 0.0)) / norm
-        reason[(reason == OK) & ~((det > 0.0) & (norm > 0.0))] = DEGENERATE_GEOMETRY
-        sigma_post = _posterior_sigma(cfg, sigma, residual, n_used, 3)
-
-    valid = reason == OK
-    finite = np.all(np.isfinite(s), axis=1) & np.isfinite(sigma) & np.isfinite(sigma_post)
-    reason[valid & ~finite] = NOT_CONVERGED
-    valid &= finite
-    nan = np.full(n, np.nan)
-    return SunEstimateBatch(
-        valid=valid,
-        reason=reason,
-        sun_b=np.where(valid[:, None], s, np.nan),
-        used=used & valid[:, None],
-        cells_used=np.where(valid, n_used, 0),
-        residual_a=np.where(valid, residual, nan),
-        sigma_rad=np.where(valid, sigma, nan),
-        sigma_post_rad=np.where(valid, sigma_post, nan),
-        irradiance_scale=np.where(valid, scale, nan),
-    )
-
-
-def _posterior_sigma(cfg: EstimatorConfig, sigma: FloatArray, residual_a: FloatArray, n_used: NDArray[np.int64], n_params: int) -> FloatArray:
-    """``σ · √max(1, χ²/dof)`` with ``χ² = n_used · residual² / σ_I²`` (see :class:`SunEstimateBatch`)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        chi2_red = n_used * residual_a**2 / (np.maximum(n_used - n_params, 1) * cfg._noise2)
-        return sigma * np.sqrt(np.maximum(1.0, chi2_red))
-
-
-def _inconsistent(cfg: EstimatorConfig, r: FloatArray, scale: FloatArray, chi2_limit: FloatArray) -> BoolArray:
-    """Rows whose fit fails the residual χ² test or has an implausible irradiance scale."""
-    lo, hi = cfg.irradiance_scale_range
-    return (np.sum(r * r, axis=1) > chi2_limit * cfg._noise_eff2) | (scale < lo) | (scale > hi)
-
-
-def _ml(
-    cfg: EstimatorConfig, current: FloatArray, imax: FloatArray, used: BoolArray, x: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Gauss–Newton on the sphere; returns (s, scale, residual_a, sigma_rad, last_step_rad, residuals (N, n) [A])."""
-    cells = cfg.cells
-    normals = cells.normals_b
-    a = cells.kelly_a_a_per_rad
-    th = cells.kelly_threshold_rad
-    # eq. 10 with every used cell as the starting point (x clipped to a cosine)
-    s0, _, _ = _weighted_ls(cfg, np.clip(x, 0.0, 1.0), used.astype(float))
-    norm0 = np.linalg.norm(s0, axis=1, keepdims=True)
-    s = np.where(norm0 > 0.0, s0 / np.where(norm0 > 0.0, norm0, 1.0), np.array([1.0, 0.0, 0.0]))
-    log_k = np.zeros(s.shape[0])
-    step = np.full(s.shape[0], np.inf)
-    products = cfg._products
-    usedf = used.astype(float)
-    cos_th = np.cos(th)
-    for it in range(cfg.iterations + 1):
-        k = np.exp(log_k)[:, None]
-        c = np.clip(s @ normals.T, -1.0, 1.0)
-        kelly = (c < cos_th).astype(float)
-        base = imax * c - a * kelly * (np.arccos(c) - th)  # eq. 6 before clipping at zero
-        posf = (base > 0.0) * usedf
-        model = base * posf * k
-        # ∂I/∂(n·s) = I_max + a / sin θ on the Kelly branch; the Jacobian w.r.t. s is (∂I/∂c) n
-        slope = (imax + (a * kelly) / np.sqrt(np.maximum(1.0 - c * c, 1e-18))) * posf * k
-        r = (current - model) * usedf
-        # Normal equations in 3D (one BLAS product each), then projected on the tangent plane
-        h3 = _unpack((slope * slope) @ products)
-        g3 = (slope * r) @ normals
-        e1, e2 = _tangent_basis(s)
-        h3e1 = np.einsum("nij,nj->ni", h3, e1)
-        h3e2 = np.einsum("nij,nj->ni", h3, e2)
-        if cfg.estimate_irradiance:
-            cross = (slope * model) @ normals
-            h13, h23 = _rowdot(cross, e1), _rowdot(cross, e2)
-            h33, g_k = _rowdot(model, model), _rowdot(model, r)
-        else:
-            h13 = h23 = g_k = np.zeros(s.shape[0])
-            h33 = np.ones(s.shape[0])
-        h = np.stack([_rowdot(h3e1, e1), _rowdot(h3e1, e2), h13, _rowdot(h3e2, e2), h23, h33], axis=1)
-        if it == cfg.iterations:
-            break
-        g = np.stack([_rowdot(g3, e1), _rowdot(g3, e2), g_k], axis=1)
-        delta, _ = _sym_solve(h, g)
-        dt = delta[:, :2]
-        dn = np.linalg.norm(dt, axis=1)
-        limit = np.minimum(1.0, 0.3 / np.maximum(dn, 1e-300))  # trust region: ≤ 0.3 rad per step
-        dt = dt * limit[:, None]
-        step = dn * limit
-        s = s + dt[:, 0:1] * e1 + dt[:, 1:2] * e2
-        s /= np.linalg.norm(s, axis=1, keepdims=True)
-        log_k = log_k + np.clip(delta[:, 2], -0.5, 0.5)
-    n_used = np.maximum(used.sum(axis=1), 1)
-    residual = np.sqrt(_rowdot(r, r) / n_used)
-    cov = _sym_inverse(h) * cfg.current_noise_a.mean() ** 2  # same R_p-scaled noise on every cell
-    sigma = np.sqrt(np.maximum(cov[:, 0] + cov[:, 3], 0.0))
-    return s, np.exp(log_k), residual, sigma, step, r
+    reason = np.empty(n, dtype=np.int8)
+    sun_b = np.empty((n, 3))
+    used = np.empty((n, n_cells), dtype=bool)
+    cells_used = np.empty(n, dtype=np.int64)
+    residual_a = np.empty(n)
+    sigma_rad = np.empty(n)
+    sigma_post_rad = np.empty(n)
+    scale = np.empty(n)
+    threads = numba.get_num_threads()
+    if workers:
+        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+    try:
+        estimate_many(v, t, u, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used, residual_a,
+                      sigma_rad, sigma_post_rad, scale)
+    finally:
+        numba.set_num_threads(threads)
+    return SunEstimateBatch(valid=reason == OK, reason=reason, sun_b=sun_b, used=used, cells_used=cells_used, residual_a=residual_a,
+                            sigma_rad=sigma_rad, sigma_post_rad=sigma_post_rad, irradiance_scale=scale)
 
 
 def estimate(
@@ -556,22 +330,28 @@ def estimate(
 ) -> SunEstimate:
     """Estimate one sun vector from ``(n_cells,)`` voltages [V] and temperatures [°C].
 
-    Runs :func:`estimate_values`, the per-sample path of the driver node, on the arrays'
-    values; it agrees with :func:`estimate_batch` to rounding (≤ 1e-12).
+    The per-frame path (the kernel :func:`estimate_values` runs) on arrays, with a
+    :class:`SunEstimate`; the same numbers as the row of :func:`estimate_batch`.
 
     :param usable: optional ``(n_cells,)`` screening mask (see :func:`estimate_batch`).
+    :raises ValueError: an array does not hold ``n_cells`` values.
     """
-    v = np.asarray(voltage_v, dtype=float).reshape(-1)
-    t = np.asarray(temp_c, dtype=float).reshape(-1)
+    v = np.array(voltage_v, dtype=np.float64).reshape(-1)
+    t = np.array(temp_c, dtype=np.float64).reshape(-1)
     n = cfg.cells.n_cells
     if v.shape != (n,) or t.shape != (n,):
         raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be ({n},)")
-    u = None if usable is None else np.asarray(usable, dtype=bool).reshape(-1).tolist()
-    r = estimate_values(cfg, voltage_v=v.tolist(), temp_c=t.tolist(), usable=u)
-    if r.sun_b is None:
-        return _INVALID_ESTIMATE[r.reason]
-    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=np.array(r.sun_b), cells_used=r.cells_used, residual_a=r.residual_a,
-                       sigma_rad=r.sigma_rad, sigma_post_rad=r.sigma_post_rad, irradiance_scale=r.irradiance_scale)
+    if usable is None:
+        u = cfg._all_usable
+    else:
+        u = np.array(usable, dtype=bool).reshape(-1)
+        if u.shape != (n,):
+            raise ValueError(f"usable mask {u.shape} must be ({n},)")
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(v, t, u, cfg._kernel_rows, cfg._kernel_params)
+    if code != OK:
+        return _INVALID_ESTIMATE[code]
+    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=np.array((sx, sy, sz)), cells_used=n_used, residual_a=residual,
+                       sigma_rad=sigma, sigma_post_rad=sigma_post, irradiance_scale=k)
 
 
 def estimate_values(
@@ -583,11 +363,10 @@ def estimate_values(
 ) -> SunValues:
     """Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
 
-    The per-sample path of the driver node (paper eqs. 6 and 10). For ``ml`` it is a
-    compiled scalar transcription of the batch algorithm (:mod:`.sun_kernel`; on 16 values
-    numpy's per-call overhead is far larger than the arithmetic) with the same steps, so it
-    agrees with :func:`estimate_batch` to rounding (≤ 1e-12); the other methods run the
-    batch code on one row. :func:`estimate` is the same on arrays, with a :class:`SunEstimate`.
+    The per-frame path of the driver node (paper eqs. 6–10): the compiled per-frame
+    estimator of :mod:`.kernel` (on 16 values numpy's per-call overhead would be far
+    larger than the arithmetic), the same code :func:`estimate_batch` runs on every row.
+    :func:`estimate` is the same on arrays, with a :class:`SunEstimate`.
 
     :param voltage_v: sense voltages [V], cell order (e.g. from
         :func:`ipss_ros.core.sun.adc_frame.check_lengths_one`).
@@ -599,15 +378,12 @@ def estimate_values(
     n = cfg.cells.n_cells
     if len(voltage_v) != n or len(temp_c) != n or (usable is not None and len(usable) != n):
         raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}) and usable must all hold {n} values")
-    if cfg.method == "ml":
-        return _ml_one(cfg, voltage_v, temp_c, usable)
-    b = estimate_batch(cfg, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable])
-    code = int(b.reason[0])
-    if not b.valid[0]:
+    u = cfg._all_usable if usable is None else np.array(usable, dtype=bool)
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
+        np.array(voltage_v, dtype=np.float64), np.array(temp_c, dtype=np.float64), u, cfg._kernel_rows, cfg._kernel_params)
+    if code != OK:
         return _INVALID_VALUES[code]
-    x, y, z = b.sun_b[0].tolist()
-    return SunValues(code, (x, y, z), int(b.cells_used[0]), float(b.residual_a[0]), float(b.sigma_rad[0]),
-                     float(b.sigma_post_rad[0]), float(b.irradiance_scale[0]))
+    return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)
 
 
 #: The invalid results by reason code (immutable, shared).
@@ -618,20 +394,14 @@ _INVALID_ESTIMATE = tuple(
     for code in range(len(REASONS)))
 
 
-def warm_up(cfg: EstimatorConfig) -> None:
-    """Run the per-sample path once on a dark frame, so that the compiled kernel is loaded
-    (or, the first time on a machine, compiled: a few seconds) before real frames arrive."""
+def warm_up(cfg: EstimatorConfig, *, batch: bool = False) -> None:
+    """Run the per-frame kernel once on a dark frame, so that it is loaded (or, the first
+    time on a machine, compiled: a few seconds) before real frames arrive.
+
+    :param batch: also the parallel batch kernel of :func:`estimate_batch` (not needed by
+        the driver node; loading it starts numba's thread pool).
+    """
     n = cfg.cells.n_cells
     estimate_values(cfg, voltage_v=[0.0] * n, temp_c=[cfg.cells.t0_c] * n)
-
-
-def _ml_one(cfg: EstimatorConfig, v: Sequence[float], t: Sequence[float], usable: Sequence[bool] | None) -> SunValues:
-    """:func:`_estimate_block` + :func:`_ml` for one sample, through the compiled kernel (:mod:`.sun_kernel`)."""
-    code, sx, sy, sz, n_used, residual, sigma, sigma_post, k = ml_one(
-        np.array(v, dtype=float), np.array(t, dtype=float), cfg._all_usable if usable is None else np.array(usable, dtype=bool),
-        cfg._kernel_rows, cfg.cells.t0_c, cfg.min_current_a, cfg.cells.kelly_threshold_rad, cfg.estimate_irradiance,
-        cfg.iterations, cfg.max_excluded_cells, cfg.min_conditioning, *cfg.irradiance_scale_range, cfg._chi2_limit,
-        cfg._noise_eff2, cfg._noise2, cfg.convergence_sigma)
-    if code != OK:
-        return _INVALID_VALUES[code]
-    return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)
+    if batch:
+        estimate_batch(cfg, voltage_v=np.zeros((1, n)), temp_c=np.full((1, n), cfg.cells.t0_c))

@@ -1,20 +1,32 @@
-"""Compiled per-sample maximum-likelihood sun-vector fit (numba), the driver node's hot path.
+"""The sun-vector estimators, compiled (numba): one frame at a time, and a parallel batch loop.
 
-:func:`ml_one` is the scalar form of ``estimator._estimate_block`` + ``_ml`` for one
-frame: the same screening, the same eq.-10 start, the same Gauss–Newton steps on the sphere
-(trust region, irradiance scale), the same residual test with cell exclusion and the same
-validity rules, so it agrees with the vectorised batch code to rounding (the tests hold it to
-1e-12). Compiled, one frame costs a few microseconds instead of ~100 µs of interpreted
-arithmetic, which is what keeps the node's latency at the pass-through relay's.
+Every method (``ml``, ``eq8``, ``eq10``; see :mod:`ipss_ros.core.sun.estimator` for the
+mathematics) exists once, as :func:`_frame`: screening of one frame's 16 readings, the
+fit, the validity rules, the reported σ. Two entry points call it:
 
-The functions take and return plain numbers and float64 arrays only; ``estimator``
-packs its configuration into them (:func:`kernel_rows`). ``cache=True`` keeps the machine
-code beside this file (or in numba's user cache when that is not writable), so only the first
-process on a machine pays the compilation (a few seconds).
+* :func:`estimate_one` — one frame (the driver node's per-frame path, ``estimate`` and
+  ``estimate_values``);
+* :func:`estimate_many` — N frames, ``prange`` over blocks of :data:`BLOCK_ROWS` rows on
+  numba's threads (``bag_process``, ``estimate_batch``, the benches). A block reuses its
+  scratch arrays for all its rows, so the per-frame cost is the arithmetic alone.
 
-NaN semantics follow the interpreted code: ``_pmax``/``_pmin`` are Python's ``max``/``min``
-(the first argument wins unless the second compares greater/smaller), and the ``numpy`` error
-model makes a division by zero give inf/NaN, which the validity rules then reject.
+So the batch and the per-frame path give the same numbers bit for bit, and a change to
+an estimator is made here, once.
+
+The functions take and return plain numbers and float64/bool arrays only; ``estimator``
+packs its configuration into two arrays (:func:`kernel_rows`, :func:`kernel_params`).
+``cache=True`` keeps the machine code beside this file (or in numba's user cache when that
+is not writable), so only the first process on a machine pays the compilation.
+
+Extension points (albedo, fault detection across frames) belong in :func:`_screen` and in
+the model evaluation of :func:`_fit`: a per-cell input enters the per-cell table there
+once and every method and both entry points see it.
+
+NaN semantics follow the numpy formulation the estimators were first written in:
+``_pmax``/``_pmin`` are Python's ``max``/``min`` (the first argument wins unless the
+second compares greater/smaller), ``_nmax`` is ``numpy.maximum`` (NaN wins), and the
+``numpy`` error model makes a division by zero give inf/NaN, which the validity rules
+then reject.
 """
 
 from __future__ import annotations
@@ -27,24 +39,55 @@ from numpy.typing import NDArray
 
 # Reason codes, as in estimator (which imports them from here).
 OK, ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY, NOT_CONVERGED, NO_USABLE_CELLS, INCONSISTENT = range(7)
+#: Method codes (``par[P_METHOD]``), in the order of ``estimator.METHODS``.
+ML, EQ8, EQ10 = range(3)
 
 #: Columns of a kernel row (one per cell): normal (3), R_p [Ω], I_max(T0) [A], K [A/°C],
-#: Kelly a [A/rad], enabled (1/0), n nᵀ packed (xx, xy, xz, yy, yz, zz).
-ROW_COLUMNS = 14
+#: Kelly a [A/rad], enabled (1/0), n nᵀ packed (xx, xy, xz, yy, yz, zz), σ_I [A].
+ROW_COLUMNS = 15
+
+#: Positions in the parameter vector (:func:`kernel_params`); the χ² limits by degrees
+#: of freedom (0..n_cells) follow from :data:`P_CHI2`.
+(P_METHOD, P_SIN2, P_T0, P_MIN_CURRENT, P_KELLY_TH, P_COS_TD, P_EST_K, P_ITERATIONS, P_MAX_EXCLUDED,
+ P_MIN_CONDITIONING, P_SCALE_LO, P_SCALE_HI, P_NOISE_EFF2, P_NOISE2, P_CONVERGENCE, P_CHI2) = range(16)
+
+#: Columns of the per-frame work table (one row per lit cell, in cell order): normal (3),
+#: I_max(T) [A], Kelly a [A/rad], current [A], cos θ estimate (eqs. 8/10), σ_I [A],
+#: n nᵀ packed (6), cell index.
+(W_NX, W_NY, W_NZ, W_IMAX, W_KELLY, W_CURRENT, W_COS, W_SIGMA, W_PROD, W_INDEX) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 14)
+WORK_COLUMNS = 15
+
+#: Rows per block of :func:`estimate_many` (one set of scratch arrays per block; blocks
+#: are spread over the threads).
+BLOCK_ROWS = 1024
+
+#: Newton steps of the Kelly inversion (eq. 8).
+INVERSION_ITERATIONS = 6
 
 _jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 
 
 def kernel_rows(normals_b: NDArray[np.float64], sense_resistance_ohm: NDArray[np.float64], i_max_t0_a: NDArray[np.float64],
                 temp_coeff_a_per_c: NDArray[np.float64], kelly_a_a_per_rad: NDArray[np.float64], enabled: NDArray[np.bool_],
-                products: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The ``(n_cells, ROW_COLUMNS)`` table :func:`ml_one` reads.
+                products: NDArray[np.float64], current_noise_a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The ``(n_cells, ROW_COLUMNS)`` cell table the kernels read.
 
     Left writable on purpose: numba types a read-only array apart from a writable one, and
-    every array argument of :func:`ml_one` must have one type for one compiled version.
+    every array argument must have one type for one compiled version.
     """
     return np.ascontiguousarray(np.column_stack([normals_b, sense_resistance_ohm, i_max_t0_a, temp_coeff_a_per_c,
-                                                 kelly_a_a_per_rad, enabled.astype(float), products]), dtype=np.float64)
+                                                 kelly_a_a_per_rad, enabled.astype(float), products, current_noise_a]),
+                                dtype=np.float64)
+
+
+def kernel_params(*, method: int, sin2: bool, t0_c: float, min_current_a: float, kelly_threshold_rad: float,
+                  cos_max_incidence: float, estimate_irradiance: bool, iterations: int, max_excluded: int,
+                  min_conditioning: float, scale_lo: float, scale_hi: float, noise_eff2: float, noise2: float,
+                  convergence_sigma: float, chi2_limit: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The parameter vector the kernels read (positions ``P_*``; writable, see :func:`kernel_rows`)."""
+    head = [method, float(sin2), t0_c, min_current_a, kelly_threshold_rad, cos_max_incidence, float(estimate_irradiance),
+            iterations, max_excluded, min_conditioning, scale_lo, scale_hi, noise_eff2, noise2, convergence_sigma]
+    return np.concatenate([np.array(head, dtype=np.float64), np.asarray(chi2_limit, dtype=np.float64)])
 
 
 @_jit
@@ -55,6 +98,20 @@ def _pmax(a: float, b: float) -> float:
 @_jit
 def _pmin(a: float, b: float) -> float:
     return b if b < a else a
+
+
+@_jit
+def _nmax(a: float, b: float) -> float:
+    """``numpy.maximum``: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return a if a > b else b
+
+
+@_jit
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``numpy.clip`` (NaN stays NaN)."""
+    return lo if x < lo else (hi if x > hi else x)
 
 
 @_jit
@@ -91,21 +148,114 @@ def sym_solve(a: float, bb: float, c: float, d: float, e: float, f: float,
 
 
 @_jit
-def _fit(lit: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: float, th: float, est_k: bool,
-         iterations: int, res: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
-    """Gauss–Newton on the first ``n_lit`` rows of ``lit`` (nx, ny, nz, I_max(T), a, I).
+def incidence_rad(current_a: float, imax_a: float, kelly_a: float, th: float, iterations: int) -> float:
+    """Kelly-inverted incidence angle θ [rad] of one cell (eq. 4 solved for θ; used by eq. 8).
 
-    Fills ``res`` (residuals [A]) and ``h`` (packed tangent-plane information); returns
-    (sx, sy, sz, log k, last step [rad]).
+    Above ``I_max cos θ_th`` the plain arccos is exact; below it Newton's method on the
+    monotone Kelly branch (concave, decreasing), clipped to ``[θ_th, π/2]``. Currents above
+    ``I_max`` give 0, currents ≤ 0 the zero-current angle.
+    """
+    x = _clip(current_a / imax_a, -1.0, 1.0)
+    theta = math.acos(_clip(x, 0.0, 1.0))
+    if x < math.cos(th):
+        t = theta
+        target = _nmax(current_a, 0.0)
+        for _ in range(iterations):
+            g = imax_a * math.cos(t) - kelly_a * (t - th) - target
+            dg = -imax_a * math.sin(t) - kelly_a
+            t = _clip(t - g / dg, th, math.pi / 2)
+        theta = t
+    return theta
+
+
+@_jit
+def incidence_many(current_a: NDArray[np.float64], imax_a: NDArray[np.float64], kelly_a: NDArray[np.float64], th: float,
+                   iterations: int, out: NDArray[np.float64]) -> None:
+    """:func:`incidence_rad` element by element over equally shaped flat arrays."""
+    for i in range(current_a.shape[0]):
+        out[i] = incidence_rad(current_a[i], imax_a[i], kelly_a[i], th, iterations)
+
+
+@_jit
+def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+            par: NDArray[np.float64], work: NDArray[np.float64]) -> tuple[int, int, int]:
+    """Fill ``work`` with the frame's used cells; returns (usable readings, lit cells, used cells).
+
+    A reading is usable when its cell is enabled, ``usable`` and both values are finite; a
+    usable cell is lit at ``I ≥ min_current_a`` and ``I > 0``. ML uses every lit cell;
+    eqs. 8/10 the lit cells with ``cos θ_est ≥ cos θ_d`` (eq. 9), ``cos θ_est`` being the
+    Kelly inversion (eq. 8) or ``max(I / I_max(T), 0)`` as it is (eq. 10: a bright season
+    may exceed 1; clipping would break its insensitivity to the irradiance scale).
+    """
+    method = int(par[P_METHOD])
+    t0 = par[P_T0]
+    min_current = par[P_MIN_CURRENT]
+    th = par[P_KELLY_TH]
+    cos_td = par[P_COS_TD]
+    n_ok = 0
+    n_lit = 0
+    n_used = 0
+    for j in range(rows.shape[0]):
+        vi, ti = v[j], t[j]
+        if not (usable[j] and rows[j, 7] != 0.0 and math.isfinite(vi) and math.isfinite(ti)):
+            continue
+        n_ok += 1
+        current = vi / rows[j, 3]
+        if not (current >= min_current and current > 0.0):
+            continue
+        n_lit += 1
+        imax = rows[j, 4] - rows[j, 5] * (ti - t0)  # eq. 5
+        if method == ML:
+            cos_est = 0.0
+        else:
+            if method == EQ8:
+                cos_est = math.cos(incidence_rad(current, imax, rows[j, 6], th, INVERSION_ITERATIONS))
+            else:
+                x = current / imax
+                cos_est = 0.0 if x < 0.0 else x
+            if not cos_est >= cos_td:
+                continue
+        w = work[n_used]
+        w[W_NX], w[W_NY], w[W_NZ] = rows[j, 0], rows[j, 1], rows[j, 2]
+        w[W_IMAX] = imax
+        w[W_KELLY] = rows[j, 6]
+        w[W_CURRENT] = current
+        w[W_COS] = cos_est
+        w[W_SIGMA] = rows[j, 14]
+        for i in range(6):
+            w[W_PROD + i] = rows[j, 8 + i]
+        w[W_INDEX] = j
+        n_used += 1
+    return n_ok, n_lit, n_used
+
+
+@_jit
+def _scatter(work: NDArray[np.float64], n_used: int, m: NDArray[np.float64]) -> None:
+    """``m`` = packed ``Σ n nᵀ`` over the first ``n_used`` work rows, in order."""
+    for i in range(6):
+        m[i] = 0.0
+    for j in range(n_used):
+        for i in range(6):
+            m[i] += work[j, W_PROD + i]
+
+
+@_jit
+def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: float, th: float, est_k: bool,
+         iterations: int, res: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
+    """ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model).
+
+    Starts from eq. 10 with every used cell (``I / I_max`` clipped to a cosine, ``m`` their
+    ``Σ n nᵀ``); the step is limited to 0.3 rad (trust region); with ``est_k`` the log of
+    a common irradiance scale ``k`` is fitted too (step limited to ±0.5). Fills ``res``
+    (residuals [A]) and ``h`` (the packed tangent-plane information at the last iterate);
+    returns (sx, sy, sz, log k, last step [rad]).
     """
     b0 = b1 = b2 = 0.0
     for j in range(n_lit):
-        x = lit[j, 5] / lit[j, 3]
-        x = 0.0 if 0.0 > x else x  # min(max(x, 0), 1) with NaN kept
-        x = 1.0 if 1.0 < x else x
-        b0 += x * lit[j, 0]
-        b1 += x * lit[j, 1]
-        b2 += x * lit[j, 2]
+        x = _clip(work[j, W_CURRENT] / work[j, W_IMAX], 0.0, 1.0)
+        b0 += x * work[j, W_NX]
+        b1 += x * work[j, W_NY]
+        b2 += x * work[j, W_NZ]
     s0x, s0y, s0z, _ = sym_solve(m[0], m[1], m[2], m[3], m[4], m[5], b0, b1, b2)
     norm0 = math.sqrt(s0x ** 2 + s0y ** 2 + s0z ** 2)
     if norm0 > 0.0:
@@ -121,7 +271,8 @@ def _fit(lit: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: f
         c0 = c1 = c2 = 0.0
         h33 = g_k = 0.0
         for j in range(n_lit):
-            nx, ny, nz, im, ka, cj = lit[j, 0], lit[j, 1], lit[j, 2], lit[j, 3], lit[j, 4], lit[j, 5]
+            nx, ny, nz = work[j, W_NX], work[j, W_NY], work[j, W_NZ]
+            im, ka, cj = work[j, W_IMAX], work[j, W_KELLY], work[j, W_CURRENT]
             c = sx * nx + sy * ny + sz * nz
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
             if c < cos_th:  # Kelly branch (eq. 4)
@@ -130,6 +281,7 @@ def _fit(lit: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: f
                     res[j] = cj  # model and slope are 0
                     continue
                 q = 1.0 - c * c
+                # ∂I/∂(n·s) = I_max + a / sin θ on the Kelly branch
                 slope = (im + ka / math.sqrt(1e-18 if 1e-18 > q else q)) * k
             else:
                 base = im * c
@@ -200,88 +352,242 @@ def _fit(lit: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: f
 
 
 @_jit
-def ml_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
-           t0_c: float, min_current_a: float, kelly_threshold_rad: float, est_k: bool, iterations: int,
-           max_excluded: int, min_conditioning: float, scale_lo: float, scale_hi: float,
-           chi2_limit: NDArray[np.float64], noise_eff2: float, noise2: float,
-           convergence_sigma: float) -> tuple[int, float, float, float, int, float, float, float, float]:
-    """One frame: (reason, sx, sy, sz, cells used, residual [A], σ [rad], σ_post [rad], irradiance scale).
+def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
+        m: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """ML with fault detection and exclusion (the residual χ² test, then the worst cell out,
+    at most ``max_excluded`` times) and the validity rules.
 
-    ``v`` [V], ``t`` [°C], ``usable`` per cell in cell order; the floats after the reason are
-    NaN unless it is ``OK``.
+    Returns (reason, cells used, sx, sy, sz, residual [A], σ, σ_post [rad], scale); the used
+    cells are the first ``cells used`` work rows afterwards.
     """
-    n = rows.shape[0]
-    lit = np.empty((n, 6))
-    prods = np.empty((n, 6))
-    res = np.empty(n)
-    h = np.empty(6)
-    m = np.zeros(6)
     nan = math.nan
-    n_ok = 0
-    n_lit = 0
-    for j in range(n):
-        vi, ti = v[j], t[j]
-        if not (usable[j] and rows[j, 7] != 0.0 and math.isfinite(vi) and math.isfinite(ti)):
-            continue
-        n_ok += 1
-        current = vi / rows[j, 3]
-        if current >= min_current_a and current > 0.0:
-            lit[n_lit, 0], lit[n_lit, 1], lit[n_lit, 2] = rows[j, 0], rows[j, 1], rows[j, 2]
-            lit[n_lit, 3] = rows[j, 4] - rows[j, 5] * (ti - t0_c)
-            lit[n_lit, 4] = rows[j, 6]
-            lit[n_lit, 5] = current
-            for i in range(6):
-                prods[n_lit, i] = rows[j, 8 + i]
-                m[i] += rows[j, 8 + i]
-            n_lit += 1
-    if n_ok == 0:
-        return NO_USABLE_CELLS, nan, nan, nan, 0, nan, nan, nan, nan
-    if n_lit == 0:
-        return ECLIPSE, nan, nan, nan, 0, nan, nan, nan, nan
+    est_k = par[P_EST_K] != 0.0
+    iterations = int(par[P_ITERATIONS])
+    max_excluded = int(par[P_MAX_EXCLUDED])
+    noise2 = par[P_NOISE2]
     n_par = 3 if est_k else 2
-    cos_th = math.cos(kelly_threshold_rad)
+    th = par[P_KELLY_TH]
+    cos_th = math.cos(th)
     sx = sy = sz = log_k = step = rr = 0.0
     bad = False
     for excluded in range(max_excluded + 1):
         if n_lit < 3:
-            return TOO_FEW_CELLS, nan, nan, nan, 0, nan, nan, nan, nan
-        if excluded:  # Σ n nᵀ again over the remaining cells, in the same order
-            for i in range(6):
-                m[i] = 0.0
-            for j in range(n_lit):
-                for i in range(6):
-                    m[i] += prods[j, i]
-        if eigen_ratio(m[0], m[1], m[2], m[3], m[4], m[5]) < min_conditioning:
-            return DEGENERATE_GEOMETRY, nan, nan, nan, 0, nan, nan, nan, nan
-        sx, sy, sz, log_k, step = _fit(lit, n_lit, m, cos_th, kelly_threshold_rad, est_k, iterations, res, h)
+            return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+        _scatter(work, n_lit, m)
+        if eigen_ratio(m[0], m[1], m[2], m[3], m[4], m[5]) < par[P_MIN_CONDITIONING]:
+            return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
+        sx, sy, sz, log_k, step = _fit(work, n_lit, m, cos_th, th, est_k, iterations, res, h)
         rr = 0.0
         for j in range(n_lit):
             rr += res[j] * res[j]
         dof = n_lit - n_par
         k = math.exp(log_k)
-        bad = dof > 0 and (rr > chi2_limit[dof] * noise_eff2 or not (scale_lo <= k <= scale_hi))
+        bad = dof > 0 and (rr > par[P_CHI2 + dof] * par[P_NOISE_EFF2] or not (par[P_SCALE_LO] <= k <= par[P_SCALE_HI]))
         if not bad or excluded == max_excluded:
             break
-        worst = 0  # first of equal maxima, as numpy's argmax
+        worst = 0  # first of equal maxima
         for j in range(1, n_lit):
             if abs(res[j]) > abs(res[worst]):
                 worst = j
         for j in range(worst, n_lit - 1):
-            lit[j] = lit[j + 1]
-            prods[j] = prods[j + 1]
+            work[j] = work[j + 1]
         n_lit -= 1
     residual = math.sqrt(rr / n_lit)
     a_, b_, c_, d_, e_, f_ = h[0], h[1], h[2], h[3], h[4], h[5]
     det = a_ * (d_ * f_ - e_ * e_) + b_ * (c_ * e_ - b_ * f_) + c_ * (b_ * e_ - c_ * d_)
+    # σ² = trace of the tangent-plane block of H⁻¹ times σ_I² (same R_p-scaled noise on every cell)
     var = ((d_ * f_ - e_ * e_) + (a_ * f_ - c_ * c_)) / det * noise2 if det != 0.0 else nan
     sigma = math.sqrt(_pmax(var, 0.0)) if math.isfinite(var) else nan
     dof1 = n_lit - n_par
     dof1 = 1 if 1 > dof1 else dof1
     sigma_post = sigma * math.sqrt(_pmax(1.0, rr / (dof1 * noise2))) if math.isfinite(sigma) else nan
-    if not step <= convergence_sigma * sigma_post:
-        return NOT_CONVERGED, nan, nan, nan, 0, nan, nan, nan, nan
+    # converged: the last step is small against the a-posteriori uncertainty (σ scaled by
+    # the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
+    # converges only linearly)
+    if not step <= par[P_CONVERGENCE] * sigma_post:
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
     if bad:
-        return INCONSISTENT, nan, nan, nan, 0, nan, nan, nan, nan
+        return INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan
     if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)):
-        return NOT_CONVERGED, nan, nan, nan, 0, nan, nan, nan, nan
-    return OK, sx, sy, sz, n_lit, residual, sigma, sigma_post, math.exp(log_k)
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
+    return OK, n_lit, sx, sy, sz, residual, sigma, sigma_post, math.exp(log_k)
+
+
+@_jit
+def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
+            m: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """Eqs. 8/10: weighted least squares ``s = (AᵀWA)⁻¹ AᵀW c`` on the used cells' ``cos θ``
+    estimates, normalised, with its linearly propagated covariance.
+
+    Weights: binary (eq. 9) or ``sin²θ``. σ: ``cov(s_raw) = M⁻¹ (Aᵀ W Σ W A) M⁻¹`` with
+    ``Σ = var(cos θ_est)`` from the current noise (eq. 10: ``σ_I / I_max``; eq. 8: through
+    the Kelly inversion, ``dcosθ/dI = sinθ / (I_max sinθ + a)`` beyond θ_th), projected on
+    the tangent plane and divided by ``|s_raw|``. Returns as :func:`_ml`.
+    """
+    nan = math.nan
+    eq8 = int(par[P_METHOD]) == EQ8
+    sin2 = par[P_SIN2] != 0.0
+    th = par[P_KELLY_TH]
+    if n_used < 3:
+        return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+    _scatter(work, n_used, m)
+    if eigen_ratio(m[0], m[1], m[2], m[3], m[4], m[5]) < par[P_MIN_CONDITIONING]:
+        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
+    # M = Aᵀ W A, b = Aᵀ W c, and the inner matrix Aᵀ W Σ W A (packed)
+    m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+    q0 = q1 = q2 = q3 = q4 = q5 = 0.0
+    b0 = b1 = b2 = 0.0
+    for j in range(n_used):
+        c = work[j, W_COS]
+        w = _nmax(1.0 - c * c, 0.0) if sin2 else 1.0
+        im = work[j, W_IMAX]
+        sig = work[j, W_SIGMA]
+        if eq8:
+            theta = math.acos(c)
+            sin_t = math.sin(theta)
+            kel = work[j, W_KELLY] if theta > th else 0.0
+            if kel > 0.0:
+                var_c = (sig * sin_t / _nmax(im * sin_t + kel, 1e-12)) ** 2
+            else:
+                var_c = (sig / im) ** 2
+        else:
+            var_c = (sig / im) ** 2
+        wv = w * w * var_c
+        p = work[j, W_PROD:W_PROD + 6]
+        m0 += w * p[0]
+        m1 += w * p[1]
+        m2 += w * p[2]
+        m3 += w * p[3]
+        m4 += w * p[4]
+        m5 += w * p[5]
+        q0 += wv * p[0]
+        q1 += wv * p[1]
+        q2 += wv * p[2]
+        q3 += wv * p[3]
+        q4 += wv * p[4]
+        q5 += wv * p[5]
+        wc = w * c
+        b0 += wc * work[j, W_NX]
+        b1 += wc * work[j, W_NY]
+        b2 += wc * work[j, W_NZ]
+    rx, ry, rz, det = sym_solve(m0, m1, m2, m3, m4, m5, b0, b1, b2)
+    norm = math.sqrt(rx * rx + ry * ry + rz * rz)
+    safe = norm if norm > 0.0 else 1.0
+    sx, sy, sz = rx / safe, ry / safe, rz / safe
+    rr = 0.0
+    for j in range(n_used):
+        d = (work[j, W_COS] - (rx * work[j, W_NX] + ry * work[j, W_NY] + rz * work[j, W_NZ])) * work[j, W_IMAX]
+        rr += d * d
+    residual = math.sqrt(rr / n_used)
+    # M⁻¹ by cofactors (singular: inf/NaN, rejected below)
+    i0 = (m3 * m5 - m4 * m4) / det
+    i1 = (m2 * m4 - m1 * m5) / det
+    i2 = (m1 * m4 - m2 * m3) / det
+    i3 = (m0 * m5 - m2 * m2) / det
+    i4 = (m1 * m2 - m0 * m4) / det
+    i5 = (m0 * m3 - m1 * m1) / det
+    # T = M⁻¹ Q, cov = T M⁻¹ (full 3x3, symmetric up to rounding)
+    t00 = i0 * q0 + i1 * q1 + i2 * q2
+    t01 = i0 * q1 + i1 * q3 + i2 * q4
+    t02 = i0 * q2 + i1 * q4 + i2 * q5
+    t10 = i1 * q0 + i3 * q1 + i4 * q2
+    t11 = i1 * q1 + i3 * q3 + i4 * q4
+    t12 = i1 * q2 + i3 * q4 + i4 * q5
+    t20 = i2 * q0 + i4 * q1 + i5 * q2
+    t21 = i2 * q1 + i4 * q3 + i5 * q4
+    t22 = i2 * q2 + i4 * q4 + i5 * q5
+    c00 = t00 * i0 + t01 * i1 + t02 * i2
+    c01 = t00 * i1 + t01 * i3 + t02 * i4
+    c02 = t00 * i2 + t01 * i4 + t02 * i5
+    c10 = t10 * i0 + t11 * i1 + t12 * i2
+    c11 = t10 * i1 + t11 * i3 + t12 * i4
+    c12 = t10 * i2 + t11 * i4 + t12 * i5
+    c20 = t20 * i0 + t21 * i1 + t22 * i2
+    c21 = t20 * i1 + t21 * i3 + t22 * i4
+    c22 = t20 * i2 + t21 * i4 + t22 * i5
+    s_cov_s = (sx * (c00 * sx + c01 * sy + c02 * sz) + sy * (c10 * sx + c11 * sy + c12 * sz)
+               + sz * (c20 * sx + c21 * sy + c22 * sz))
+    tangent_var = c00 + c11 + c22 - s_cov_s
+    sigma = math.sqrt(_nmax(tangent_var, 0.0)) / norm
+    if not (det > 0.0 and norm > 0.0):
+        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
+    chi2_red = n_used * residual * residual / (_pmax(n_used - 3, 1) * par[P_NOISE2])
+    sigma_post = sigma * math.sqrt(_nmax(1.0, chi2_red))
+    if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)
+            and math.isfinite(sigma_post)):
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
+    return OK, n_used, sx, sy, sz, residual, sigma, sigma_post, 1.0
+
+
+@_jit
+def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+           par: NDArray[np.float64], work: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
+           m: NDArray[np.float64], used: NDArray[np.bool_]) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """One frame, any method: (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
+
+    ``v`` [V], ``t`` [°C], ``usable`` per cell in cell order; ``work``, ``res``, ``h``, ``m``
+    are scratch; ``used`` (per cell) is set to the cells of a valid fit, else cleared. The
+    floats are NaN unless the reason is ``OK``. Validity, in this order: no usable reading
+    → ``no_usable_cells``; no lit cell → ``eclipse``; < 3 used → ``too_few_cells``;
+    ``λ_min/λ_max`` of the used normals' scatter below ``min_conditioning`` →
+    ``degenerate_geometry``; then the method's own rules.
+    """
+    for j in range(used.shape[0]):
+        used[j] = False
+    n_ok, n_lit, n_used = _screen(v, t, usable, rows, par, work)
+    nan = math.nan
+    if n_ok == 0:
+        return NO_USABLE_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+    if n_lit == 0:
+        return ECLIPSE, 0, nan, nan, nan, nan, nan, nan, nan
+    if int(par[P_METHOD]) == ML:
+        out = _ml(work, n_used, par, res, h, m)
+    else:
+        out = _linear(work, n_used, par, m)
+    for j in range(out[1]):
+        used[int(work[j, W_INDEX])] = True
+    return out
+
+
+@_jit
+def estimate_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+                 par: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """:func:`_frame` on one frame with its own scratch arrays (the per-frame path)."""
+    n = rows.shape[0]
+    return _frame(v, t, usable, rows, par, np.empty((n, WORK_COLUMNS)), np.empty(n), np.empty(6), np.empty(6),
+                  np.empty(n, dtype=np.bool_))
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True, parallel=True)
+def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+                  par: NDArray[np.float64], block_rows: int, reason: NDArray[np.int8], sun_b: NDArray[np.float64],
+                  used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
+                  sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64],
+                  irradiance_scale: NDArray[np.float64]) -> None:
+    """:func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
+
+    ``usable`` is ``(N, n_cells)`` or ``(1, n_cells)`` (one mask for every row). Rows are
+    processed in blocks of ``block_rows`` spread over numba's threads
+    (``numba.set_num_threads``); a block allocates its scratch arrays once.
+    """
+    n = v.shape[0]
+    n_cells = rows.shape[0]
+    per_row_mask = usable.shape[0] == n
+    n_blocks = (n + block_rows - 1) // block_rows
+    for b in numba.prange(n_blocks):
+        work = np.empty((n_cells, WORK_COLUMNS))
+        res = np.empty(n_cells)
+        h = np.empty(6)
+        m = np.empty(6)
+        for i in range(b * block_rows, min(n, (b + 1) * block_rows)):
+            u = usable[i] if per_row_mask else usable[0]
+            code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, rows, par, work, res, h, m, used[i])
+            reason[i] = code
+            cells_used[i] = k
+            sun_b[i, 0] = sx
+            sun_b[i, 1] = sy
+            sun_b[i, 2] = sz
+            residual_a[i] = r
+            sigma_rad[i] = s
+            sigma_post_rad[i] = sp
+            irradiance_scale[i] = scale
