@@ -132,6 +132,23 @@ def eigen_ratio(a: float, b: float, c: float, d: float, e: float, f: float) -> f
 
 
 @_jit
+def ill_conditioned(m: NDArray[np.float64], min_conditioning: float) -> bool:
+    """``eigen_ratio(m) < min_conditioning`` for the packed ``Σ n nᵀ`` in ``m``.
+
+    Most frames pass on a cheap sufficient bound: ``λ_min ≥ 4 det / tr²`` and
+    ``λ_max ≤ tr`` give ``λ_min/λ_max ≥ 4 det / tr³``. The bound is used only with a
+    relative margin of 1e-9 (the rounding of det and of the closed form are ~1e-14
+    relative), so the decision is the closed form's; otherwise the closed form decides.
+    """
+    a, b, c, d, e, f = m[0], m[1], m[2], m[3], m[4], m[5]
+    tr = a + d + f
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    if tr > 0.0 and 4.0 * det >= min_conditioning * (1.0 + 1e-9) * tr * tr * tr:
+        return False
+    return eigen_ratio(a, b, c, d, e, f) < min_conditioning
+
+
+@_jit
 def sym_solve(a: float, bb: float, c: float, d: float, e: float, f: float,
               b0: float, b1: float, b2: float) -> tuple[float, float, float, float]:
     """``M⁻¹ b`` by cofactors for a packed symmetric 3x3 ``M``; returns (x0, x1, x2, det)."""
@@ -163,7 +180,10 @@ def incidence_rad(current_a: float, imax_a: float, kelly_a: float, th: float, it
         for _ in range(iterations):
             g = imax_a * math.cos(t) - kelly_a * (t - th) - target
             dg = -imax_a * math.sin(t) - kelly_a
-            t = _clip(t - g / dg, th, math.pi / 2)
+            t_next = _clip(t - g / dg, th, math.pi / 2)
+            if t_next == t:  # a fixed point: the remaining steps would not change t
+                break
+            t = t_next
         theta = t
     return theta
 
@@ -215,16 +235,18 @@ def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.b
                 cos_est = 0.0 if x < 0.0 else x
             if not cos_est >= cos_td:
                 continue
-        w = work[n_used]
-        w[W_NX], w[W_NY], w[W_NZ] = rows[j, 0], rows[j, 1], rows[j, 2]
-        w[W_IMAX] = imax
-        w[W_KELLY] = rows[j, 6]
-        w[W_CURRENT] = current
-        w[W_COS] = cos_est
-        w[W_SIGMA] = rows[j, 14]
+        k = n_used
+        work[k, W_NX] = rows[j, 0]
+        work[k, W_NY] = rows[j, 1]
+        work[k, W_NZ] = rows[j, 2]
+        work[k, W_IMAX] = imax
+        work[k, W_KELLY] = rows[j, 6]
+        work[k, W_CURRENT] = current
+        work[k, W_COS] = cos_est
+        work[k, W_SIGMA] = rows[j, 14]
         for i in range(6):
-            w[W_PROD + i] = rows[j, 8 + i]
-        w[W_INDEX] = j
+            work[k, W_PROD + i] = rows[j, 8 + i]
+        work[k, W_INDEX] = j
         n_used += 1
     return n_ok, n_lit, n_used
 
@@ -374,7 +396,7 @@ def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: ND
         if n_lit < 3:
             return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
         _scatter(work, n_lit, m)
-        if eigen_ratio(m[0], m[1], m[2], m[3], m[4], m[5]) < par[P_MIN_CONDITIONING]:
+        if ill_conditioned(m, par[P_MIN_CONDITIONING]):
             return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
         sx, sy, sz, log_k, step = _fit(work, n_lit, m, cos_th, th, est_k, iterations, res, h)
         rr = 0.0
@@ -431,7 +453,7 @@ def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
     if n_used < 3:
         return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
     _scatter(work, n_used, m)
-    if eigen_ratio(m[0], m[1], m[2], m[3], m[4], m[5]) < par[P_MIN_CONDITIONING]:
+    if ill_conditioned(m, par[P_MIN_CONDITIONING]):
         return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
     # M = Aᵀ W A, b = Aᵀ W c, and the inner matrix Aᵀ W Σ W A (packed)
     m0 = m1 = m2 = m3 = m4 = m5 = 0.0
@@ -453,19 +475,20 @@ def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
         else:
             var_c = (sig / im) ** 2
         wv = w * w * var_c
-        p = work[j, W_PROD:W_PROD + 6]
-        m0 += w * p[0]
-        m1 += w * p[1]
-        m2 += w * p[2]
-        m3 += w * p[3]
-        m4 += w * p[4]
-        m5 += w * p[5]
-        q0 += wv * p[0]
-        q1 += wv * p[1]
-        q2 += wv * p[2]
-        q3 += wv * p[3]
-        q4 += wv * p[4]
-        q5 += wv * p[5]
+        p0, p1, p2 = work[j, W_PROD], work[j, W_PROD + 1], work[j, W_PROD + 2]
+        p3, p4, p5 = work[j, W_PROD + 3], work[j, W_PROD + 4], work[j, W_PROD + 5]
+        m0 += w * p0
+        m1 += w * p1
+        m2 += w * p2
+        m3 += w * p3
+        m4 += w * p4
+        m5 += w * p5
+        q0 += wv * p0
+        q1 += wv * p1
+        q2 += wv * p2
+        q3 += wv * p3
+        q4 += wv * p4
+        q5 += wv * p5
         wc = w * c
         b0 += wc * work[j, W_NX]
         b1 += wc * work[j, W_NY]
