@@ -1,12 +1,14 @@
-"""Benchmark 2: batch throughput of the sun-vector estimator (eq. 10 and ML).
+"""Benchmark 2: throughput of the sun-vector estimator (eq. 10, eq. 8 and ML), batch and per frame.
 
 For N = 1e4, 1e5, 1e6 samples (16 voltages + 16 temperatures each, 5 mV noise, the
 shipped ``config/qsat.yaml``) it times one ``estimate_batch`` call per method, best of
 ``--repeats`` runs, and compares it with a baseline measured in the same run on the
 same batch: the plain matrix product ``V @ A`` of the N×16 voltages with a 16×3 matrix
 (the cheapest thing any linear sun estimator must do; no solve, no validity logic).
-It also times the per-sample path ``estimate`` (µs per call). Targets (issue 2, on this
-2-core machine): eq. 10 ≥ 1 M samples/s, ML ≥ 250 k samples/s, judged at the largest N.
+It also times the per-frame paths, ``estimate`` (arrays in, a ``SunEstimate`` out) and
+``estimate_values`` (Python floats in and out, what ``ipss_driver`` calls), in µs per
+call. Targets (issue 9, on this 2-core machine): batch eq. 10 ≥ 4 M samples/s, ML ≥ 1 M
+samples/s, judged at the largest N; per frame ≤ 10 µs for every method.
 
 Other processes may run on the machine at the same time: every figure is the best of
 the repeats, and the load average before and after is printed.
@@ -24,6 +26,7 @@ import shlex
 import sys
 import time
 
+import numba
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,10 +34,11 @@ sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator)
-from ipss_ros.core.sun.estimator import EstimatorConfig, estimate, estimate_batch  # noqa: E402
+from ipss_ros.core.sun.estimator import EstimatorConfig, estimate, estimate_batch, estimate_values, warm_up  # noqa: E402
 
-#: Issue 2 targets [samples/s].
-TARGETS = {'eq10': 1_000_000.0, 'ml': 250_000.0}
+#: Issue 9 targets: batch [samples/s] (eq. 8 has none), per frame [µs].
+TARGETS = {'eq10': 4_000_000.0, 'ml': 1_000_000.0}
+PER_FRAME_TARGET_US = 10.0
 
 
 def command_line() -> str:
@@ -70,13 +74,16 @@ def main(argv: list[str] | None = None) -> int:
     cells = truth.cell_params(params)
     configs = {
         'eq10': truth.estimator_config(params, cells=cells, method='eq10', weighting='binary'),
+        'eq8': truth.estimator_config(params, cells=cells, method='eq8', weighting='binary'),
         'ml': truth.estimator_config(params, cells=cells, method='ml'),
     }
     sizes = [int(s) for s in args.sizes]
+    for config in configs.values():  # load (or compile) the kernels outside the timings
+        warm_up(config, batch=True)
     print('# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix product')
     print(f'# command: {command_line()}')
-    print(f'# numpy {np.__version__}, {os.cpu_count()} CPUs; load average before: '
-          + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
+    print(f'# numpy {np.__version__}, numba {numba.__version__} ({numba.get_num_threads()} threads), '
+          f'{os.cpu_count()} CPUs; load average before: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
     print('# other processes run on this machine meanwhile: every figure is the best of '
           f'{args.repeats} runs (wall clock, time.perf_counter)')
     print(f'# data: 5 mV noise, random directions, temperatures -25..60 degC, seed {args.seed}; '
@@ -89,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     a_mat = rng.normal(size=(cells.n_cells, 3))
     verdict: dict[str, tuple[float, bool]] = {}
+    batch_rate: dict[str, float] = {}
     for n in sizes:
         tr = truth.make_truth(cells, n=n, seed=args.seed, noise_v=0.005)
         v, t = tr.voltage_v, tr.temp_c
@@ -96,28 +104,44 @@ def main(argv: list[str] | None = None) -> int:
         for name, config in configs.items():
             run_s = best_time_s(lambda: estimate_batch(config, voltage_v=v, temp_c=t), args.repeats)
             rate = n / run_s
-            passed = rate >= TARGETS[name]
             if n == max(sizes):
-                verdict[name] = (rate, passed)
+                batch_rate[name] = rate
+            target = TARGETS.get(name)
+            if target is not None and n == max(sizes):
+                verdict[name] = (rate, rate >= target)
+            judged = '-' if target is None else f'>= {target:.0f}/s: {"PASS" if rate >= target else "FAIL"}'
             print(f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {base_s:11.5f} {n / base_s:12.0f} '
-                  f'{run_s / base_s:11.1f}  >= {TARGETS[name]:.0f}/s: {"PASS" if passed else "FAIL"}')
+                  f'{run_s / base_s:11.1f}  {judged}')
         del tr, v, t
     print()
-    print('# per-sample path: estimate() on one (16,) frame at a time')
+    print('# per-frame paths, one (16,) frame at a time: estimate() on arrays, estimate_values() on Python floats (the driver)')
     tr = truth.make_truth(cells, n=args.per_sample, seed=args.seed + 1, noise_v=0.005)
-    print(f'{"method":<8} {"us/sample":>10} {"samples/s":>10}  {"batch us/sample (N=" + str(max(sizes)) + ")":>28}')
+    v_rows = [tr.voltage_v[i] for i in range(args.per_sample)]
+    t_rows = [tr.temp_c[i] for i in range(args.per_sample)]
+    v_lists = [r.tolist() for r in v_rows]
+    t_lists = [r.tolist() for r in t_rows]
+    print(f'{"method":<8} {"estimate us":>12} {"values us":>10} {"batch us (N=" + str(max(sizes)) + ")":>20}  target')
+    per_frame_ok: dict[str, bool] = {}
     for name, config in configs.items():
-        def loop(config: EstimatorConfig = config) -> None:
-            for i in range(args.per_sample):
-                estimate(config, voltage_v=tr.voltage_v[i], temp_c=tr.temp_c[i])
-        per_s = best_time_s(loop, args.repeats) / args.per_sample
-        batch_us = 1e6 / verdict[name][0] if name in verdict else float('nan')
-        print(f'{name:<8} {1e6 * per_s:10.1f} {1 / per_s:10.0f}  {batch_us:28.3f}')
+        def loop_arrays(config: EstimatorConfig = config) -> None:
+            for vi, ti in zip(v_rows, t_rows):
+                estimate(config, voltage_v=vi, temp_c=ti)
+
+        def loop_values(config: EstimatorConfig = config) -> None:
+            for vi, ti in zip(v_lists, t_lists):
+                estimate_values(config, voltage_v=vi, temp_c=ti)
+        arrays_us = 1e6 * best_time_s(loop_arrays, args.repeats) / args.per_sample
+        values_us = 1e6 * best_time_s(loop_values, args.repeats) / args.per_sample
+        per_frame_ok[name] = max(arrays_us, values_us) <= PER_FRAME_TARGET_US
+        print(f'{name:<8} {arrays_us:12.2f} {values_us:10.2f} {1e6 / batch_rate[name]:20.3f}  '
+              f'<= {PER_FRAME_TARGET_US:.0f} us: {"PASS" if per_frame_ok[name] else "FAIL"}')
     print()
     print('# time ratio = estimate_batch time / baseline (V @ A) time on the same batch')
     print('# load average after: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
     for name, (rate, passed) in verdict.items():
         print(f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> {"PASS" if passed else "FAIL"}')
+    for name, passed in per_frame_ok.items():
+        print(f'{name} per frame: target <= {PER_FRAME_TARGET_US:.0f} us -> {"PASS" if passed else "FAIL"}')
     return 0
 
 

@@ -59,11 +59,11 @@ def spin_until(executor: Any, cond: Callable[[], object], timeout: float) -> boo
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    # Compile the driver's ML kernel once (numba caches it beside its module): every
-    # ipss_driver process the tests start then loads it in ~0.2 s instead of compiling it.
+    # Compile the sun estimator's kernels once (numba caches them beside their module): every
+    # ipss_driver and bag_process process the tests start then loads them instead of compiling.
     import truth
     from ipss_ros.core.sun.estimator import warm_up
-    warm_up(truth.estimator_config())
+    warm_up(truth.estimator_config(), batch=True)
 
 
 @pytest.fixture(name='spin_until')

@@ -29,17 +29,16 @@ CORE_DIR = PKG_DIR / 'core'
 
 #: Third-party top-level modules ``ipss_ros.core`` may import: numpy, scipy and the
 #: well-kept science libraries (``skyfield_data`` ships the ephemeris offline), plus
-#: PyYAML for reading plain scenario/config files, threadpoolctl (BLAS threads inside the
-#: batch estimator's worker threads) and numba (the driver's compiled per-sample ML kernel).
+#: PyYAML for reading plain scenario/config files and numba (the compiled sun estimator and
+#: MEKF kernels).
 CORE_ALLOWED = frozenset({'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf',
-                          'yaml', 'threadpoolctl', 'numba'})
+                          'yaml', 'numba'})
 
 #: Import name -> package.xml key for the non-ROS libraries. ROS packages (``rclpy``,
 #: ``*_msgs``, ``*_interfaces``, ``ament_index_python``) use their own name as key.
 IMPORT_TO_ROSDEP = {
     'numpy': 'python3-numpy',
     'scipy': 'python3-scipy',
-    'threadpoolctl': 'python3-threadpoolctl',
     'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',

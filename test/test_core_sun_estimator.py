@@ -245,6 +245,43 @@ def test_no_clean_frame_is_5_sigma_off(noisy: truth.Truth, method: str) -> None:
     assert not np.any(e > 5.0 * res.sigma_rad + (2.0 * DEG if method == 'eq10' else 0.0))
 
 
+@pytest.mark.parametrize('method', ['eq10', 'eq8'])
+def test_linear_sigma_equals_a_finite_difference_propagation(method: str) -> None:
+    # σ of eqs. 8/10 is the first-order propagation of the current noise σ_I through
+    # s = normalise((AᵀWA)⁻¹AᵀW c(I)). Independent of the estimator's algebra: the
+    # Jacobian ∂s/∂V_i by central differences of the returned unit vector itself (the
+    # same used cells on both sides), σ² = Σ_i σ_V² |∂s/∂V_i|² (s is unit, so ∂s/∂V is
+    # tangent). Binary weights only: sin² weights depend on c, which the propagation (as
+    # the paper's weighted least squares) treats as fixed. Eq. 8: frames with a cell at
+    # I ≥ I_max(T) are skipped, where the inversion clips θ to 0 and is locally flat (the
+    # propagation keeps 1/I_max there). h = 1e-7 V: truncation ~h² ≈ 1e-14, rounding
+    # ~ε/h ≈ 1e-9 relative; 1e-5 leaves margin.
+    config = cfg(method=method, weighting='binary')
+    tr = truth.make_truth(CELLS, n=150, seed=107, noise_v=SIGMA_V)
+    imax = CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (tr.temp_c - CELLS.t0_c)
+    saturated = tr.voltage_v / CELLS.sense_resistance_ohm >= imax
+    h = 1e-7
+    checked = 0
+    for i in range(len(tr.sun_b)):
+        v, t = tr.voltage_v[i], tr.temp_c[i]
+        base = estimate_batch(config, voltage_v=v[None], temp_c=t[None])
+        if not base.valid[0] or (method == 'eq8' and np.any(saturated[i] & base.used[0])):
+            continue
+        rows_p, rows_m = np.tile(v, (N_CELLS, 1)), np.tile(v, (N_CELLS, 1))
+        rows_p[np.arange(N_CELLS), np.arange(N_CELLS)] += h
+        rows_m[np.arange(N_CELLS), np.arange(N_CELLS)] -= h
+        tt = np.tile(t, (N_CELLS, 1))
+        plus = estimate_batch(config, voltage_v=rows_p, temp_c=tt)
+        minus = estimate_batch(config, voltage_v=rows_m, temp_c=tt)
+        if not (plus.valid.all() and minus.valid.all() and np.all(plus.used == base.used) and np.all(minus.used == base.used)):
+            continue  # a cell at a threshold: the used set changes under the perturbation
+        jac = (plus.sun_b - minus.sun_b) / (2.0 * h)  # (cell, xyz)
+        sigma = SIGMA_V * math.sqrt(float(np.sum(jac * jac)))
+        assert base.sigma_rad[0] == pytest.approx(sigma, rel=1e-5), i
+        checked += 1
+    assert checked >= 100
+
+
 def test_ml_residual_matches_noise_level(noisy: truth.Truth) -> None:
     # The post-fit RMS residual over n used cells with p = 3 fitted parameters has
     # E[n · r²] = (n − p) σ_I² (σ_I = 5 mV / 2 Ω = 2.5 mA). Mean over 4000 samples: the
@@ -607,10 +644,10 @@ def _mixed_batch() -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize(('method', 'weighting'), [
     ('ml', 'binary'), ('eq8', 'binary'), ('eq8', 'sin2'), ('eq10', 'binary'), ('eq10', 'sin2')])
 def test_batch_equals_per_sample(method: str, weighting: str) -> None:
-    # Validity, reason and cell counts are identical. The floating-point fields are not
-    # bit-identical (observed differences ≤ 1e-15): numpy hands the (1, 16) and (N, 16)
-    # matrix products to different BLAS kernels, which round differently. 1e-12 is three
-    # orders above that and far below any physical resolution.
+    # Validity, reason and cell counts are identical. Both paths run the same compiled
+    # per-frame code (core/sun/kernel.py), so the floating-point fields are bit-identical
+    # too (asserted last); the 1e-12 bounds are those of the time when the batch was a
+    # separate numpy implementation, kept as the physically meaningful statement.
     config = cfg(method=method, weighting=weighting)
     v, t = _mixed_batch()
     res = estimate_batch(config, voltage_v=v, temp_c=t)
@@ -625,6 +662,8 @@ def test_batch_equals_per_sample(method: str, weighting: str) -> None:
             assert r.sigma_rad == pytest.approx(b.sigma_rad, rel=1e-12)
             assert r.residual_a == pytest.approx(b.residual_a, rel=1e-9, abs=1e-15)
             assert r.irradiance_scale == pytest.approx(b.irradiance_scale, rel=1e-12)
+            assert (r.sun_b.tolist(), r.sigma_rad, r.sigma_post_rad, r.residual_a, r.irradiance_scale) == (
+                b.sun_b.tolist(), b.sigma_rad, b.sigma_post_rad, b.residual_a, b.irradiance_scale)
         else:
             assert r.sun_b is None and b.sun_b is None
 

@@ -44,6 +44,7 @@ the benches), so both paths give the same numbers bit for bit.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -66,6 +67,7 @@ from ipss_ros.core.sun.kernel import (
     TOO_FEW_CELLS,
     estimate_many,
     estimate_one,
+    estimate_serial,
     kernel_params,
     kernel_rows,
 )
@@ -261,6 +263,9 @@ class SunEstimateBatch:
         )
 
 
+_BATCH_LOCK = threading.Lock()
+
+
 def _float_rows(x: ArrayLike) -> FloatArray:
     """``x`` as a C-contiguous, writable 2-D float64 array (one compiled kernel version)."""
     a = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
@@ -279,7 +284,8 @@ def estimate_batch(
 
     Rows are independent: the compiled per-frame estimator (:mod:`.kernel`, the same code
     as :func:`estimate_values`) runs over blocks of :data:`BLOCK_ROWS` rows on numba's
-    threads, ``workers`` of them (default: numba's thread count, the number of CPUs).
+    threads, ``workers`` of them (default: numba's thread count, the number of CPUs); a
+    batch of one block, or ``workers=1``, runs on the calling thread.
 
     :param usable: optional ``(N, n_cells)`` mask of readings that passed input screening
         (see :mod:`ipss_ros.core.sun.adc_frame`); NaN readings are treated as unusable anyway.
@@ -309,14 +315,26 @@ def estimate_batch(
     sigma_rad = np.empty(n)
     sigma_post_rad = np.empty(n)
     scale = np.empty(n)
-    threads = numba.get_num_threads()
-    if workers:
-        numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
-    try:
-        estimate_many(v, t, u, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used, residual_a,
-                      sigma_rad, sigma_post_rad, scale)
-    finally:
-        numba.set_num_threads(threads)
+    if n <= BLOCK_ROWS or workers == 1:
+        estimate_serial(v, t, u, cfg._kernel_rows, cfg._kernel_params, reason, sun_b, used, cells_used, residual_a,
+                        sigma_rad, sigma_post_rad, scale)
+        return _batch_result(reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale)
+    # one batch at a time: numba's fallback thread pool (workqueue, where neither TBB nor
+    # OpenMP is installed) must not be entered from two threads at once
+    with _BATCH_LOCK:
+        threads = numba.get_num_threads()
+        if workers:
+            numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
+        try:
+            estimate_many(v, t, u, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used,
+                          residual_a, sigma_rad, sigma_post_rad, scale)
+        finally:
+            numba.set_num_threads(threads)
+    return _batch_result(reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale)
+
+
+def _batch_result(reason: NDArray[np.int8], sun_b: FloatArray, used: BoolArray, cells_used: NDArray[np.int64],
+                  residual_a: FloatArray, sigma_rad: FloatArray, sigma_post_rad: FloatArray, scale: FloatArray) -> SunEstimateBatch:
     return SunEstimateBatch(valid=reason == OK, reason=reason, sun_b=sun_b, used=used, cells_used=cells_used, residual_a=residual_a,
                             sigma_rad=sigma_rad, sigma_post_rad=sigma_post_rad, irradiance_scale=scale)
 
@@ -398,10 +416,11 @@ def warm_up(cfg: EstimatorConfig, *, batch: bool = False) -> None:
     """Run the per-frame kernel once on a dark frame, so that it is loaded (or, the first
     time on a machine, compiled: a few seconds) before real frames arrive.
 
-    :param batch: also the parallel batch kernel of :func:`estimate_batch` (not needed by
-        the driver node; loading it starts numba's thread pool).
+    :param batch: also the batch kernels of :func:`estimate_batch`, serial and parallel (not
+        needed by the driver node; loading the parallel one starts numba's thread pool).
     """
     n = cfg.cells.n_cells
     estimate_values(cfg, voltage_v=[0.0] * n, temp_c=[cfg.cells.t0_c] * n)
     if batch:
-        estimate_batch(cfg, voltage_v=np.zeros((1, n)), temp_c=np.full((1, n), cfg.cells.t0_c))
+        for rows in (1, BLOCK_ROWS + 1):
+            estimate_batch(cfg, voltage_v=np.zeros((rows, n)), temp_c=np.full((rows, n), cfg.cells.t0_c))

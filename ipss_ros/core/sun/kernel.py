@@ -8,7 +8,9 @@ fit, the validity rules, the reported σ. Two entry points call it:
   ``estimate_values``);
 * :func:`estimate_many` — N frames, ``prange`` over blocks of :data:`BLOCK_ROWS` rows on
   numba's threads (``bag_process``, ``estimate_batch``, the benches). A block reuses its
-  scratch arrays for all its rows, so the per-frame cost is the arithmetic alone.
+  scratch arrays for all its rows, so the per-frame cost is the arithmetic alone;
+  :func:`estimate_serial` is the same loop on the calling thread, for batches of one block
+  (waking a thread pool costs more than they do, the more so on a loaded machine).
 
 So the batch and the per-frame path give the same numbers bit for bit, and a change to
 an estimator is made here, once.
@@ -581,6 +583,45 @@ def estimate_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray
                   np.empty(n, dtype=np.bool_))
 
 
+@_jit
+def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_],
+          rows: NDArray[np.float64], par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64],
+          used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
+          sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
+    """:func:`_frame` on rows ``lo..hi-1`` into the output arrays, with one set of scratch arrays.
+
+    ``usable`` is ``(N, n_cells)`` or ``(1, n_cells)`` (one mask for every row).
+    """
+    n_cells = rows.shape[0]
+    work = np.empty((n_cells, WORK_COLUMNS))
+    res = np.empty(n_cells)
+    h = np.empty(6)
+    m = np.empty(6)
+    per_row_mask = usable.shape[0] == v.shape[0]
+    for i in range(lo, hi):
+        u = usable[i] if per_row_mask else usable[0]
+        code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, rows, par, work, res, h, m, used[i])
+        reason[i] = code
+        cells_used[i] = k
+        sun_b[i, 0] = sx
+        sun_b[i, 1] = sy
+        sun_b[i, 2] = sz
+        residual_a[i] = r
+        sigma_rad[i] = s
+        sigma_post_rad[i] = sp
+        irradiance_scale[i] = scale
+
+
+@_jit
+def estimate_serial(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+                    par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64], used: NDArray[np.bool_],
+                    cells_used: NDArray[np.int64], residual_a: NDArray[np.float64], sigma_rad: NDArray[np.float64],
+                    sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
+    """:func:`estimate_many` on the calling thread alone (small batches: no thread pool wake-up)."""
+    _rows(0, v.shape[0], v, t, usable, rows, par, reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad,
+          irradiance_scale)
+
+
 @numba.njit(cache=True, error_model="numpy", nogil=True, parallel=True)
 def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
                   par: NDArray[np.float64], block_rows: int, reason: NDArray[np.int8], sun_b: NDArray[np.float64],
@@ -594,23 +635,7 @@ def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArra
     (``numba.set_num_threads``); a block allocates its scratch arrays once.
     """
     n = v.shape[0]
-    n_cells = rows.shape[0]
-    per_row_mask = usable.shape[0] == n
     n_blocks = (n + block_rows - 1) // block_rows
     for b in numba.prange(n_blocks):
-        work = np.empty((n_cells, WORK_COLUMNS))
-        res = np.empty(n_cells)
-        h = np.empty(6)
-        m = np.empty(6)
-        for i in range(b * block_rows, min(n, (b + 1) * block_rows)):
-            u = usable[i] if per_row_mask else usable[0]
-            code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, rows, par, work, res, h, m, used[i])
-            reason[i] = code
-            cells_used[i] = k
-            sun_b[i, 0] = sx
-            sun_b[i, 1] = sy
-            sun_b[i, 2] = sz
-            residual_a[i] = r
-            sigma_rad[i] = s
-            sigma_post_rad[i] = sp
-            irradiance_scale[i] = scale
+        _rows(b * block_rows, min(n, (b + 1) * block_rows), v, t, usable, rows, par, reason, sun_b, used, cells_used,
+              residual_a, sigma_rad, sigma_post_rad, irradiance_scale)
