@@ -11,7 +11,7 @@ What it does
     2. Applies the driver's per-frame rules to all frames at once: the stamp gate (zero,
        duplicate and out-of-order stamps dropped, in log-time order), array lengths,
        per-cell screening (:func:`ipss_ros.core.sun.adc_frame.screen_cells`), the optional
-       moving average, then one vectorised :func:`ipss_ros.core.sun.estimator.estimate_batch`
+       moving average, then one batch :func:`ipss_ros.core.sun.estimator.estimate_batch`
        (paper eqs. 3–10) with the ``ipss_driver`` configuration of the params file
        (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …).
     3. With ``--attitude``: runs :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline`

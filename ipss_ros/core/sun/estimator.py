@@ -1,6 +1,6 @@
 """Sun-vector estimation from the 16 IPSS cell currents (paper §2.3, eqs. 7–10).
 
-Three methods, all vectorised over a batch of N samples (``(N, n_cells)`` arrays):
+Three methods, each for one frame or a batch of N frames (``(N, n_cells)`` arrays):
 
 ``eq10``
     Normalised currents ``x_i = I_i / I_max(T_i)`` taken as ``cos θ_i`` (plain cosine
@@ -74,6 +74,12 @@ from ipss_ros.core.sun.kernel import (
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+__all__ = [
+    "BLOCK_ROWS", "DEGENERATE_GEOMETRY", "ECLIPSE", "INCONSISTENT", "METHODS", "NOT_CONVERGED", "NO_USABLE_CELLS", "OK",
+    "REASONS", "RESIDUAL_TEST_P", "TOO_FEW_CELLS", "WEIGHTINGS", "EstimatorConfig", "SunEstimate", "SunEstimateBatch",
+    "SunValues", "estimate", "estimate_batch", "estimate_values", "warm_up",
+]
 
 METHODS = ("ml", "eq8", "eq10")
 WEIGHTINGS = ("binary", "sin2")
