@@ -20,9 +20,14 @@ packs its configuration into two arrays (:func:`kernel_rows`, :func:`kernel_para
 ``cache=True`` keeps the machine code beside this file (or in numba's user cache when that
 is not writable), so only the first process on a machine pays the compilation.
 
-Extension points (albedo, fault detection across frames) belong in :func:`_screen` and in
-the model evaluation of :func:`_fit`: a per-cell input enters the per-cell table there
-once and every method and both entry points see it.
+Extension points. Per-frame, per-cell inputs travel like ``usable``: one ``(n_cells,)`` array
+for :func:`estimate_one`, ``(N, n_cells)`` or ``(1, n_cells)`` for the batch loops, handed
+by :func:`_rows` to :func:`_frame` and :func:`_screen`, so every method and both entry
+points see them with no second implementation. A known albedo current per cell would be
+one more work-table column written in :func:`_screen` (eqs. 8/10 invert ``I − I_albedo``
+there; ML's model in :func:`_fit` becomes ``k·I_direct + I_albedo``, with ``k·I_direct``
+in the ∂/∂log k terms); a per-cell exclusion mask (fault detection across frames) is one
+more condition where :func:`_screen` reads ``usable``.
 
 NaN semantics follow the numpy formulation the estimators were first written in:
 ``_pmax``/``_pmin`` are Python's ``max``/``min`` (the first argument wins unless the
