@@ -99,6 +99,9 @@ ipss_driver:
     max_voltage_v: 0.5
     min_temp_c: -80.0
     max_temp_c: 125.0
+    # Frames stamped more than this ahead of the node clock (wall time, or /clock with
+    # use_sim_time) are dropped as future_stamp and never become the stamp gate's reference [s].
+    max_future_s: 5.0
     # frame_id of the published sun vector (the body frame).
     frame_id: qsat_body
     # Period of /diagnostics [s].

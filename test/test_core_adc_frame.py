@@ -110,10 +110,12 @@ def test_lengths_ok_returns_float_vectors() -> None:
 
 def test_stamp_gate() -> None:
     gate = StampGate()
-    for bad in (0, -5):
+    # a negative stamp is its own reason (before 1970, or a time after 2038 wrapped in the int32
+    # seconds), no longer reported as a zero stamp
+    for bad, reason in ((0, 'zero_stamp'), (-5, 'negative_stamp')):
         with pytest.raises(InputError) as e:
             gate.check(bad)
-        assert e.value.reason == 'zero_stamp'
+        assert e.value.reason == reason
     gate.check(1_000)
     assert gate.last_ns is None  # check() alone does not accept
     gate.accept(1_000)

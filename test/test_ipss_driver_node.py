@@ -496,6 +496,69 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
     assert_exit_2_naming_the_key(procs)
 
 
+def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
+    """Issue 14.1: one otherwise valid frame stamped sec = 2**31 - 1 (2038), then frames with
+    normal increasing stamps: every one of them is answered; the future frame is dropped as
+    future_stamp (judged against the node clock, wall time here) and never becomes the gate's
+    reference. A year-2100 stamp wrapped into the int32 seconds is a negative_stamp."""
+    truth = make_truth(CELLS, n=22, seed=5150, noise_v=NOISE_V)
+    before = counters(rig.wait_diag(rig.main, lambda d: True))
+    future = (2**31 - 1) * 1_000_000_000
+    publish(rig, rig.main, truth.voltage_v[0], truth.temp_c[0], future)
+    wrapped = (4_102_444_800 - 2**32) * 1_000_000_000  # 2100-01-01 as an int32 sec
+    publish(rig, rig.main, truth.voltage_v[1], truth.temp_c[1], wrapped)
+    stamps = []
+    for i in range(2, 22):
+        stamps.append(rig.next_stamp())
+        publish(rig, rig.main, truth.voltage_v[i], truth.temp_c[i], stamps[-1])
+    assert rig.spin_until(lambda: all(rig.main.sun[s] for s in stamps)), \
+        f'{sum(1 for s in stamps if rig.main.sun[s])} of 20 frames after the future stamp answered'
+    assert not rig.main.sun[future] and not rig.main.sun[wrapped]
+    d = rig.wait_diag(rig.main, lambda d: int(d['samples_in']) >= before['samples_in'] + 22)
+    assert int(d['drop.future_stamp']) == before['drop.future_stamp'] + 1, d
+    assert int(d['drop.negative_stamp']) == before['drop.negative_stamp'] + 1, d
+    assert int(d['drop.zero_stamp']) == before['drop.zero_stamp'], d
+
+
+def test_stuck_cell_exclusions_in_diagnostics(rig: Rig) -> None:
+    """Issue 14.6: a dark cell stuck at an in-range value (0.2 V, 0.45 V) is excluded by the
+    residual test; /diagnostics counts it per cell and names it as a suspect. Frames with at
+    least 5 healthy lit cells are used (the test can then single out one bad cell); the
+    expectation is the cell the test broke, and the published vector stays within the
+    accuracy bound of the healthy cells."""
+    truth = make_truth(CELLS, n=60, seed=616, noise_v=NOISE_V)
+    threshold_v = MIN_CURRENT_A * PARAMS['sense_resistance_ohm']
+    culled = np.zeros(N_CELLS, dtype=bool)  # the rig's driver runs without albedo culling (NO_CULL)
+    before = rig.wait_diag(rig.main, lambda d: True)
+    excluded_before = [int(x) for x in before['excluded_by_cell'].strip('[]').split(',')]
+    expected = list(excluded_before)
+    sent = 0
+    for i in range(60):
+        v, t = truth.voltage_v[i].copy(), truth.temp_c[i]
+        healthy_lit = np.flatnonzero(~culled & (v >= threshold_v))
+        dark = np.flatnonzero(~culled & (v < 0.01))
+        if healthy_lit.size < 5 or dark.size == 0:
+            continue
+        cell = int(dark[sent % dark.size])
+        v[cell] = (0.2, 0.45)[sent % 2]
+        stamp = rig.next_stamp()
+        publish(rig, rig.main, v, t, stamp)
+        assert rig.spin_until(lambda: rig.main.sun[stamp] and rig.main.quality[stamp]), f'frame {i}: no answer'
+        enabled = np.ones(N_CELLS, dtype=bool)
+        enabled[cell] = False
+        check_output(rig.main, stamp, truth.sun_b[i], t, enabled=enabled)
+        expected[cell] += 1
+        sent += 1
+        if sent == 6:
+            break
+    assert sent == 6
+    d = rig.wait_diag(rig.main, lambda d: [int(x) for x in d['excluded_by_cell'].strip('[]').split(',')] == expected)
+    assert int(d['excluded_total']) == sum(expected), d
+    suspects = {int(x) for x in d['suspect_cells'].strip('[]').split(',') if x.strip()}
+    assert suspects and suspects <= {i for i in range(N_CELLS) if expected[i] > excluded_before[i]}, d
+    assert 'suspect cells' in d['_message'] and d['_level'] == str(DiagnosticStatus.WARN[0]), d
+
+
 def test_sigint_exits_zero(rig: Rig) -> None:
     assert rig.proc.proc.poll() is None
     assert rig.proc.stop(signal.SIGINT, timeout=EXIT_TIMEOUT_S) == 0, rig.proc.log_text()

@@ -65,7 +65,8 @@ from ipss_ros.core.sun.adc_frame import (
     screen_cells_one,
 )
 from ipss_ros.core.errors import InputError
-from ipss_ros.core.sun.estimator import OK, REASONS, estimate_values, warm_up
+from ipss_ros.core.stamps import checked_stamp_ns
+from ipss_ros.core.sun.estimator import OK, REASONS, estimate_batch, estimate_values, warm_up
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -109,7 +110,14 @@ class IpssDriver(Node):
         super().__init__(NODE_NAME)
         self._cfg = build_config(declare_parameter_table(self, PARAMETERS))
         cfg = self._cfg
-        self._gate = StampGate()
+        self._gate = StampGate(max_future_ns=cfg.max_future_ns, what='frame stamp')
+        est = cfg.estimator
+        # the ML fit's candidate cells: enabled (not disabled, not culled), screened usable and
+        # above min_current_a (the estimator's `lit`); the residual test excludes from these
+        self._ml_enabled = [bool(e) for e in est.enabled] if est.method == 'ml' else None
+        self._r_p_ohm = np.broadcast_to(est.cells.sense_resistance_ohm, (cfg.limits.n_cells,)).tolist()
+        self._excluded = [0] * cfg.limits.n_cells  # χ² exclusions per cell, over all frames
+        self._last_excluded_s = [-math.inf] * cfg.limits.n_cells  # monotonic time of each cell's last exclusion
         self._averager = FrameAverager(cfg.averaging_window) if cfg.averaging_window > 1 else None
 
         self._samples_in = 0
@@ -184,14 +192,22 @@ class IpssDriver(Node):
             self._last_ok_s = now
         stamp_ns = sec * NS_PER_S + nanosec
         limits = self._cfg.limits
+        gate = self._gate
         try:
-            self._gate.check(stamp_ns)
+            checked_stamp_ns(sec, nanosec)
+            gate.check(stamp_ns, self.get_clock().now().nanoseconds)
             voltage_v, temp_c = check_lengths_one(limits, cell_voltage, cell_temperature)
         except InputError as err:
             self._drop(err.reason, now)
             self.get_logger().warning(f'frame at stamp {stamp_ns} ns dropped: {err}', throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self._gate.accept(stamp_ns)
+        if gate.reanchoring:
+            self.get_logger().warning(
+                f'frame stamps went back: {gate.reanchor_after} increasing frames before the last accepted stamp '
+                f'{gate.last_ns} ns; that stamp is taken as the outlier and the gate follows the new stamps')
+            if self._averager is not None:
+                self._averager.reset()
+        gate.accept(stamp_ns)
 
         code = screen_cells_one(limits, voltage_v, temp_c)
         usable: list[bool] | None = None  # None: every cell passed screening
@@ -217,6 +233,8 @@ class IpssDriver(Node):
                 self.get_logger().warning(f'no sun vector for stamp {stamp_ns} ns: {reason}', throttle_duration_sec=WARN_THROTTLE_S)
             return
 
+        if self._ml_enabled is not None:
+            self._count_excluded(voltage_v, temp_c, usable, result.cells_used, stamp_ns, now)
         x, y, z = result.sun_b  # type: ignore[misc]  # valid ⇒ sun_b is set
         norm = math.sqrt(x * x + y * y + z * z)
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
@@ -262,6 +280,35 @@ class IpssDriver(Node):
             'masked cells ' + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
             + f' (frame at stamp {stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
 
+    def _count_excluded(self, voltage_v: list[float], temp_c: list[float], usable: list[bool] | None,
+                        cells_used: int, stamp_ns: int, now: float) -> None:
+        """Count the cells the ML residual (χ²) test excluded from a valid fit.
+
+        The fit starts from every candidate cell (enabled, usable, finite, current ≥
+        ``min_current_a``); fewer used means the test excluded some. Only then (a fault, rare)
+        is the frame run through :func:`estimate_batch`, whose result names the cells used.
+        """
+        enabled = self._ml_enabled
+        assert enabled is not None
+        est = self._cfg.estimator
+        r_p, i_min, isfinite = self._r_p_ohm, est.min_current_a, math.isfinite
+        candidates = [i for i, (v, t) in enumerate(zip(voltage_v, temp_c)) if enabled[i] and (usable is None or usable[i])
+                      and isfinite(v) and isfinite(t) and v / r_p[i] >= i_min and v > 0.0]
+        if cells_used >= len(candidates):
+            return
+        used = estimate_batch(est, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable]).used[0]
+        excluded = [i for i in candidates if not used[i]]
+        for i in excluded:
+            self._excluded[i] += 1
+            self._last_excluded_s[i] = now
+        if excluded:
+            self.get_logger().warning(f'cells {excluded} excluded by the residual test (inconsistent with the others) '
+                                      f'at stamp {stamp_ns} ns', throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _suspect_cells(self, now: float) -> list[int]:
+        """Cells the residual test excluded in the last :data:`RECENT_PROBLEM_S`."""
+        return [i for i, t in enumerate(self._last_excluded_s) if now - t <= RECENT_PROBLEM_S]
+
     def _drop(self, reason: str, now: float) -> None:
         self._drops[reason] = self._drops.get(reason, 0) + 1  # a reason the core adds later shows up too
         self._last_problem_s[reason] = now
@@ -283,6 +330,10 @@ class IpssDriver(Node):
             level = max(level, DiagnosticStatus.WARN)
             parts.append('eclipse')
         recent = [r for r, t in self._last_problem_s.items() if now - t <= RECENT_PROBLEM_S and r != 'eclipse']
+        suspects = self._suspect_cells(now)
+        if suspects:
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append(f'suspect cells {suspects} (excluded by the residual test)')
         if recent:
             level = max(level, DiagnosticStatus.WARN)
             parts.append(f'in the last {RECENT_PROBLEM_S:g} s: ' + ', '.join(sorted(recent)))
@@ -311,6 +362,9 @@ class IpssDriver(Node):
             'sigma_deg': math.degrees(self._last_sigma_rad),
             'eclipse': self._eclipse,
             'disabled_cells': list(self._cfg.disabled_cells),
+            'excluded_total': sum(self._excluded),
+            'excluded_by_cell': list(self._excluded),
+            'suspect_cells': self._suspect_cells(now),
             'albedo_culled_cells': list(self._cfg.culled_cells),
             'method': self._cfg.estimator.method,
             'averaging_window': self._cfg.averaging_window,

@@ -34,8 +34,20 @@ A stamp is processed as soon as both its sun vector and its field reading are in
 waits (at most ``max_wait_s``) for the quality of its stamp, which the driver publishes
 right after it.
 
-Stamps more than ``max_future_s`` ahead of the node clock (``/clock`` with use_sim_time)
-are dropped as ``future_stamp``; older than the filter time as ``stale_measurement``.
+Every input's stamp goes through the gate of :mod:`ipss_ros.core.stamps` before it is
+used: ``invalid_stamp`` (nanosec ≥ 1e9), ``zero_stamp``, ``negative_stamp`` (a time after
+2038 wrapped into int32), ``future_stamp`` — more than ``max_future_s`` ahead of the node
+clock (wall time, ``/clock`` with use_sim_time; not judged before the first ``/clock``) —,
+for every topic including ``gnss/odom`` and ``magnetorquer/dipole``, so a rejected stamp never
+becomes the reference later data is compared with. Measurements older than the filter time
+are dropped as ``stale_measurement``; the orbit buffer's own gate replaces a fix stamped ahead
+of a run of later fixes (:class:`~ipss_ros.core.attitude.references.OrbitBuffer`). Impossible
+values are dropped with a reason: a GNSS state outside an Earth orbit or faster than the
+escape speed (``implausible_orbit``), a field stronger than the geomagnetic one
+(``implausible_field``).
+
+Diagnostics report what the node publishes: ERROR when inputs arrive but no attitude was
+published for :data:`NO_OUTPUT_ERROR_S` (wall time), naming the most frequent recent drop.
 """
 
 from __future__ import annotations
@@ -53,9 +65,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
 from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
+from ipss_ros.core.attitude.references import check_field_b_t
 from ipss_ros.core.errors import InputError
+from ipss_ros.core.stamps import check_stamp_value, checked_stamp_ns
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
+from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos
 from ipss_ros.params.attitude import PARAMETERS, build_config
 
 NODE_NAME = "sun_mag_attitude"
@@ -65,6 +79,8 @@ ECLIPSE_AFTER_S = 5.0
 #: Sun-quality messages kept for matching by stamp.
 QUALITY_MEMORY = 64
 WARN_THROTTLE_S = 5.0
+#: Inputs arrive but no attitude was published for this long [s, wall time] → diagnostics ERROR.
+NO_OUTPUT_ERROR_S = 5.0
 
 
 class SunMagAttitude(Node):
@@ -85,6 +101,10 @@ class SunMagAttitude(Node):
         self._published = 0
         self._last_output: AttitudeOutput | None = None
         self._gnss_var_m2 = 25.0
+        self._last_input_s: float | None = None  # wall (monotonic) time of the last input message
+        self._first_input_s: float | None = None
+        self._last_publish_s: float | None = None  # ... of the last published attitude
+        self._drops_at_publish: dict[str, int] = {}  # drop counters when the last attitude was published
         qos = sensor_input_qos()
         # creation order = the executor's order for messages that are ready together: the
         # command, the orbit fix and the sun quality of a stamp are in before its measurements
@@ -104,8 +124,21 @@ class SunMagAttitude(Node):
 
     # --- input ------------------------------------------------------------------------------
 
+    def _stamp(self, msg_stamp: object, what: str) -> int:
+        """The checked stamp [ns] of an input (:mod:`ipss_ros.core.stamps`), or :class:`InputError`."""
+        self._last_input_s = time.monotonic()
+        if self._first_input_s is None:
+            self._first_input_s = self._last_input_s
+        stamp = checked_stamp_ns(msg_stamp.sec, msg_stamp.nanosec)  # type: ignore[attr-defined]
+        check_stamp_value(stamp, now_ns=self.get_clock().now().nanoseconds, max_future_ns=self.max_future_ns, what=what)
+        return stamp
+
     def _on_quality(self, msg: Vector3Stamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            stamp = self._stamp(msg.header.stamp, "ipss/sun_quality stamp")
+        except InputError as err:
+            self._drop(err)
+            return
         self._quality[stamp] = float(msg.vector.z)
         self._quality_seen = True
         while len(self._quality) > QUALITY_MEMORY:
@@ -117,14 +150,16 @@ class SunMagAttitude(Node):
     def _on_dipole(self, msg: Vector3Stamped) -> None:
         d = msg.vector
         try:
-            self.pipe.submit_dipole(stamp_ns=stamp_to_ns(msg.header.stamp), dipole_b_am2=np.array([d.x, d.y, d.z]))
+            stamp = self._stamp(msg.header.stamp, "magnetorquer/dipole stamp")
+            self.pipe.submit_dipole(stamp_ns=stamp, dipole_b_am2=np.array([d.x, d.y, d.z]))
         except InputError as err:
             self._drop(err)
 
     def _on_gnss(self, msg: Odometry) -> None:
         p, v = msg.pose.pose.position, msg.twist.twist.linear
         try:
-            self.pipe.add_orbit_fix(stamp_ns=stamp_to_ns(msg.header.stamp), r_i_m=np.array([p.x, p.y, p.z]), v_i_m_s=np.array([v.x, v.y, v.z]))
+            stamp = self._stamp(msg.header.stamp, "gnss/odom stamp")
+            self.pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=np.array([p.x, p.y, p.z]), v_i_m_s=np.array([v.x, v.y, v.z]))
         except InputError as err:
             self._drop(err)
             return
@@ -133,7 +168,11 @@ class SunMagAttitude(Node):
             self._gnss_var_m2 = var
 
     def _on_sun(self, msg: Vector3Stamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            stamp = self._stamp(msg.header.stamp, "ipss/sun_vector stamp")
+        except InputError as err:
+            self._drop(err)
+            return
         vector = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         if self._quality_seen and stamp not in self._quality:
             # the driver publishes the quality right after the vector: hold the vector for it
@@ -145,17 +184,22 @@ class SunMagAttitude(Node):
 
     def _on_mag(self, msg: MagneticField) -> None:
         f = msg.magnetic_field
-        self._measure("mag", stamp_to_ns(msg.header.stamp), np.array([f.x, f.y, f.z]), None)
+        field_b_t = np.array([f.x, f.y, f.z])
+        try:
+            stamp = self._stamp(msg.header.stamp, "magnetometer stamp")
+            check_field_b_t(field_b_t)
+        except InputError as err:
+            self._drop(err)
+            return
+        self._measure("mag", stamp, field_b_t, None)
 
     def _measure(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> None:
         if self._submit(kind, stamp, vector, sigma):
             self._flush_ready()
 
     def _submit(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> bool:
-        now_ns = self.get_clock().now().nanoseconds
         try:
-            if now_ns > 0 and stamp > now_ns + self.max_future_ns:
-                raise InputError("future_stamp", f"{kind}: stamp {(stamp - now_ns) / 1e9:.1f} s ahead of the clock")
+            # a parked sun vector was checked on arrival: the clock has only advanced since
             self.pipe.submit(kind, stamp_ns=stamp, vector_b=vector, sigma_rad=sigma)
         except InputError as err:
             self._drop(err)
@@ -216,6 +260,14 @@ class SunMagAttitude(Node):
         self.euler_pub.publish(e)
         self._published += 1
         self._last_output = o
+        self._last_publish_s = time.monotonic()
+        self._drops_at_publish = dict(self.pipe.stats.drops)
+
+    def _first_input_age(self, wall: float) -> float:
+        """Wall time since the first input message [s] (0 before it)."""
+        if self._first_input_s is None:
+            return 0.0
+        return wall - self._first_input_s
 
     def _publish_diagnostics(self) -> None:
         st = self.pipe.stats
@@ -248,7 +300,18 @@ class SunMagAttitude(Node):
             m_r = f.state.residual_dipole_b_am2
             if m_r is not None:
                 values["residual_dipole_am2"] = f"{m_r[0]:.4f} {m_r[1]:.4f} {m_r[2]:.4f}"
-        if not last:
+        wall = time.monotonic()
+        values["time_since_output_s"] = math.inf if self._last_publish_s is None else wall - self._last_publish_s
+        # what the node outputs, first: inputs flow (the last NO_OUTPUT_ERROR_S) but no attitude is published
+        silent = (self._last_input_s is not None and wall - self._last_input_s <= NO_OUTPUT_ERROR_S
+                  and (self._last_publish_s is None or wall - self._last_publish_s > NO_OUTPUT_ERROR_S)
+                  and (self._last_publish_s is not None or self._first_input_age(wall) > NO_OUTPUT_ERROR_S))
+        if silent:
+            recent = {r: n - self._drops_at_publish.get(r, 0) for r, n in st.drops.items()}
+            recent = {r: n for r, n in recent.items() if n > 0}
+            why = f" (dropped since: {', '.join(f'{r} {n}' for r, n in sorted(recent.items(), key=lambda x: -x[1]))})" if recent else ""
+            level, message = DiagnosticStatus.ERROR, f"inputs arrive but no attitude published for {values['time_since_output_s']:.1f} s{why}"
+        elif not last:
             level, message = DiagnosticStatus.WARN, "waiting for ipss/sun_vector and magnetometer"
         elif not initialised:
             level, message = DiagnosticStatus.WARN, "waiting for a sun vector and a field reading to initialise"

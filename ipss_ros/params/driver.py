@@ -60,6 +60,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               (-273.15, 500.0), _RO),
     ParamSpec('max_temp_c', 125.0, 'thermistor readings above this are impossible: cell masked [degC]',
               (-273.15, 500.0), _RO),
+    ParamSpec('max_future_s', 5.0, 'frames stamped further ahead of the node clock (wall time, or /clock with '
+              'use_sim_time) are dropped as future_stamp [s]', (0.0, 1e6), _RO),
     ParamSpec('frame_id', 'qsat_body', 'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
               read_only=_RO, constraints='non-empty'),
     ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
@@ -75,6 +77,7 @@ class DriverConfig:
     disabled_cells: tuple[int, ...]
     culled_cells: tuple[int, ...]  # albedo culling around nadir_b
     averaging_window: int
+    max_future_ns: int  # frames stamped further ahead of the node clock are dropped
     frame_id: str
     diagnostics_period_s: float
     enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
@@ -116,7 +119,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     if window < 1:
         raise ConfigError('averaging_window', f'must be >= 1, got {window}')
     frame_id = str(values['frame_id'])
-    if not frame_id:
+    if not frame_id.strip():
         raise ConfigError('frame_id', 'must not be empty')
 
     estimator = EstimatorConfig(
@@ -148,6 +151,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         limits=limits,
         disabled_cells=disabled,
         averaging_window=window,
+        max_future_ns=int(float(values['max_future_s']) * 1e9),
         frame_id=frame_id,
         diagnostics_period_s=float(values['diagnostics_period_s']),
         enabled_min_cells=enabled_min_cells,

@@ -66,8 +66,9 @@ from tqdm import tqdm
 from ipss_ros.bag import COMPRESSIONS, ODOMETRY, VECTOR3_STAMPED, BagError, BagReader, BagWriter, stamp_ns_of
 from ipss_ros.bag.messages import decode_raw_frame, decode_stamped_doubles, encode_stamped_rows
 from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_cells
-from ipss_ros.core.errors import ConfigError, IpssError
+from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
+from ipss_ros.core.stamps import StampGate
 from ipss_ros.core.sun.estimator import SunEstimateBatch, estimate_batch
 from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 
@@ -116,27 +117,22 @@ class RawFrames:
 
 def gate_frames(stamps_ns: Sequence[int], log_ns: Sequence[int], voltages: Sequence[Sequence[float]],
                 temps: Sequence[Sequence[float]], *, n_cells: int) -> RawFrames:
-    """The driver's frame checks over all frames: stamp gate (:class:`~ipss_ros.core.sun.adc_frame.StampGate`
-    rules: zero, duplicate, out of order) and array lengths, in the given (log-time) order."""
+    """The driver's frame checks over all frames: its stamp gate (:class:`~ipss_ros.core.stamps.StampGate`:
+    zero, negative, duplicate, out of order) and array lengths, in the given (log-time) order."""
     drops: dict[str, int] = {}
     keep: list[int] = []
-    last: int | None = None
+    gate = StampGate()  # offline there is no node clock: no future check, the re-anchoring rule applies
     for i, s in enumerate(stamps_ns):
-        reason = None
-        if s <= 0:
-            reason = 'zero_stamp'
-        elif last is not None and s == last:
-            reason = 'duplicate_stamp'
-        elif last is not None and s < last:
-            reason = 'out_of_order_stamp'
-        elif len(voltages[i]) != n_cells:
-            reason = 'bad_voltage_length'
-        elif len(temps[i]) != n_cells:
-            reason = 'bad_temperature_length'
-        if reason is not None:
-            drops[reason] = drops.get(reason, 0) + 1
+        try:
+            gate.check(int(s))
+            if len(voltages[i]) != n_cells:
+                raise InputError('bad_voltage_length', f'expected {n_cells} cell voltages')
+            if len(temps[i]) != n_cells:
+                raise InputError('bad_temperature_length', f'expected {n_cells} cell temperatures')
+        except InputError as err:
+            drops[err.reason] = drops.get(err.reason, 0) + 1
             continue
-        last = s  # the gate accepts the stamp once the lengths are fine (as the node)
+        gate.accept(int(s))  # the gate accepts the stamp once the lengths are fine (as the node)
         keep.append(i)
     v = np.array([voltages[i] for i in keep], dtype=np.float64).reshape(len(keep), n_cells)
     t = np.array([temps[i] for i in keep], dtype=np.float64).reshape(len(keep), n_cells)

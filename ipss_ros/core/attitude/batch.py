@@ -45,7 +45,7 @@ from ipss_ros.core.attitude.pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, M
                                 PipelineConfig, PipelineStats)
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
 from ipss_ros.core.attitude.mekf import Mekf
-from ipss_ros.core.attitude.references import MAX_ORBIT_RADIUS_M, MIN_ORBIT_RADIUS_M, OrbitFix, hermite
+from ipss_ros.core.attitude.references import OrbitFix, hermite, plausible_orbit_states
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -116,10 +116,9 @@ def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
 
 
 def fix_checks(t: IntArray, r: FloatArray, v: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
-    """``OrbitBuffer.add`` over stamp-ordered fixes: (finite, plausible radius, accepted), each per fix."""
+    """``OrbitBuffer.add`` over stamp-ordered fixes: (finite, plausible radius and speed, accepted), each per fix."""
     finite = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(v), axis=1)
-    radius = np.linalg.norm(np.where(finite[:, None], r, 0.0), axis=1)
-    plausible = finite & (radius > MIN_ORBIT_RADIUS_M) & (radius < MAX_ORBIT_RADIUS_M)
+    plausible = finite & plausible_orbit_states(np.where(finite[:, None], r, 0.0), np.where(finite[:, None], v, 0.0))
     accepted = plausible.copy()
     rows = np.flatnonzero(plausible)
     accepted[rows[1:]] = np.diff(t[rows]) > 0  # a repeated stamp is not after the last fix

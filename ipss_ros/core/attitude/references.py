@@ -10,6 +10,11 @@ at their own rate and stamps; the sun and magnetometer measurements come at othe
   with the central field plus J2 (RK4, 1 s steps) from the nearest fix;
 * otherwise :class:`InputError` ``missing_orbit``.
 
+A fix must be physically possible (:func:`check_orbit_state`: finite, a radius of an Earth
+orbit, a speed below the escape speed there) and stamped after the last one; the stamps go
+through a :class:`~ipss_ros.core.stamps.StampGate`, so one fix stamped far ahead cannot hold
+every later fix back (a run of increasing older fixes replaces it, see the gate).
+
 :func:`reference_vectors_i` gives the unit Sun direction (skyfield + DE421, the same
 :mod:`ephemeris` module ``truth_sim`` uses) and the IGRF field at that position.
 :class:`ReferenceCache` does the same for a stream of stamps: ppigrf costs ~15 ms per call
@@ -34,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from ipss_ros.core.world import ephemeris
 from ipss_ros.core.world import magfield
 from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.stamps import StampGate
 
 FloatArray = NDArray[np.float64]
 MU_EARTH_M3_S2 = 3.986004418e14
@@ -44,6 +50,50 @@ R_EARTH_M = 6378137.0
 #: A GNSS position outside this range of radii [m] is not an Earth orbit (``implausible_orbit``).
 MIN_ORBIT_RADIUS_M = 6.3e6
 MAX_ORBIT_RADIUS_M = 5e7
+#: A GNSS speed above this multiple of the escape speed sqrt(2 mu / r) at the fix's radius is
+#: not a bound orbit (``implausible_orbit``); the 1 % covers a GNSS velocity error of ~100 m/s.
+MAX_SPEED_OVER_ESCAPE = 1.01
+#: A magnetometer reading above this norm [T] is not the geomagnetic field (``implausible_field``):
+#: IGRF peaks at ~6.6e-5 T on the ground, ~5e-5 T in low orbit.
+MAX_FIELD_NORM_T = 1e-4
+
+
+def check_orbit_state(r_i_m: FloatArray, v_i_m_s: FloatArray) -> None:
+    """Raise unless ``(r, v)`` [m, m/s] can be a satellite's state in a bound Earth orbit.
+
+    :raises InputError: ``nonfinite_orbit`` (NaN/Inf) or ``implausible_orbit`` (radius outside
+        ``MIN_ORBIT_RADIUS_M``..``MAX_ORBIT_RADIUS_M``, or faster than the escape speed there).
+    """
+    if not (np.all(np.isfinite(r_i_m)) and np.all(np.isfinite(v_i_m_s))):
+        raise InputError("nonfinite_orbit", "GNSS position or velocity is NaN/Inf")
+    radius = float(np.linalg.norm(r_i_m))
+    if not MIN_ORBIT_RADIUS_M < radius < MAX_ORBIT_RADIUS_M:
+        raise InputError("implausible_orbit", f"|r| = {radius / 1e3:.1f} km is not an Earth orbit")
+    speed = float(np.linalg.norm(v_i_m_s))
+    v_escape = float(np.sqrt(2.0 * MU_EARTH_M3_S2 / radius))
+    if speed > MAX_SPEED_OVER_ESCAPE * v_escape:
+        raise InputError("implausible_orbit", f"|v| = {speed:.6g} m/s exceeds the escape speed {v_escape:.0f} m/s "
+                                              f"at |r| = {radius / 1e3:.1f} km")
+
+
+def plausible_orbit_states(r_i_m: FloatArray, v_i_m_s: FloatArray) -> NDArray[np.bool_]:
+    """:func:`check_orbit_state` over ``(N, 3)`` finite states: True where it would pass."""
+    radius = np.linalg.norm(r_i_m, axis=1)
+    speed = np.linalg.norm(v_i_m_s, axis=1)
+    ok = (radius > MIN_ORBIT_RADIUS_M) & (radius < MAX_ORBIT_RADIUS_M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok &= speed <= MAX_SPEED_OVER_ESCAPE * np.sqrt(2.0 * MU_EARTH_M3_S2 / np.where(ok, radius, 1.0))
+    return ok
+
+
+def check_field_b_t(mag_b_t: FloatArray) -> None:
+    """Raise if a magnetometer reading [T] is stronger than any geomagnetic field.
+
+    :raises InputError: ``implausible_field`` (norm above :data:`MAX_FIELD_NORM_T`).
+    """
+    norm = float(np.linalg.norm(mag_b_t))
+    if norm > MAX_FIELD_NORM_T:
+        raise InputError("implausible_field", f"|B| = {norm:.3g} T is above {MAX_FIELD_NORM_T:g} T: not the Earth's field")
 
 
 @dataclass(frozen=True)
@@ -100,21 +150,28 @@ class OrbitBuffer:
         self.max_gap_ns = int(max_gap_s * 1e9)
         self.max_extrapolation_ns = int(max_extrapolation_s * 1e9)
         self._fixes: deque[OrbitFix] = deque(maxlen=max_fixes)
+        self._gate = StampGate(out_of_order_reason="out_of_order_orbit", duplicate_reason="out_of_order_orbit", what="GNSS stamp")
+
+    @property
+    def reanchors(self) -> int:
+        """How often a run of older fixes replaced fixes stamped ahead of them (the stamp gate's count)."""
+        return self._gate.reanchors
 
     def __len__(self) -> int:
         return len(self._fixes)
 
     def add(self, *, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> None:
-        """Add a fix; raises :class:`InputError` for a non-physical or out-of-order one."""
+        """Add a fix; raises :class:`InputError` for a non-physical or out-of-order one
+        (:func:`check_orbit_state`, then the stamp gate: ``zero_stamp``, ``negative_stamp``,
+        ``out_of_order_orbit``). A fix that re-anchors the gate drops the fixes stamped after it."""
         r = np.asarray(r_i_m, dtype=float).reshape(3)
         v = np.asarray(v_i_m_s, dtype=float).reshape(3)
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
-            raise InputError("nonfinite_orbit", "GNSS position or velocity is NaN/Inf")
-        radius = float(np.linalg.norm(r))
-        if not MIN_ORBIT_RADIUS_M < radius < MAX_ORBIT_RADIUS_M:
-            raise InputError("implausible_orbit", f"|r| = {radius / 1e3:.1f} km is not an Earth orbit")
-        if self._fixes and stamp_ns <= self._fixes[-1].stamp_ns:
-            raise InputError("out_of_order_orbit", f"GNSS stamp {stamp_ns} ns is not after the last fix")
+        check_orbit_state(r, v)
+        self._gate.check(stamp_ns)
+        if self._gate.reanchoring:
+            while self._fixes and self._fixes[-1].stamp_ns >= stamp_ns:
+                self._fixes.pop()
+        self._gate.accept(stamp_ns)
         self._fixes.append(OrbitFix(stamp_ns, r, v))
 
     @property
@@ -126,6 +183,9 @@ class OrbitBuffer:
         """Hold exactly ``fixes`` (already checked, in stamp order; the last ``max_fixes`` are kept)."""
         self._fixes.clear()
         self._fixes.extend(fixes)
+        self._gate = StampGate(out_of_order_reason="out_of_order_orbit", duplicate_reason="out_of_order_orbit", what="GNSS stamp")
+        if self._fixes:
+            self._gate.accept(self._fixes[-1].stamp_ns)
 
     def state_at(self, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
         """``(r_i_m, v_i_m_s)`` at ``stamp_ns``; :class:`InputError` ``missing_orbit`` if unknown."""

@@ -4,7 +4,8 @@ A frame is one sample of the 16 sense voltages [V] and 16 thermistor temperature
 [°C]. Problems are split in two kinds:
 
 * **frame errors** make the whole frame unusable (wrong array lengths, a missing
-  temperature array, a zero, duplicate or out-of-order stamp): :class:`InputError`
+  temperature array, a stamp the :class:`~ipss_ros.core.stamps.StampGate` refuses: zero,
+  negative, too far ahead of the clock, duplicate or out of order): :class:`InputError`
   with a reason from :data:`FRAME_REASONS`;
 * **cell errors** make one channel unusable (NaN/Inf, a voltage more negative than
   noise allows, a voltage no cell can produce — saturated or corrupt ADC words —,
@@ -24,16 +25,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.stamps import STAMP_REASONS, StampGate  # noqa: F401  (StampGate: the frames' gate, re-exported)
 
 FloatArray = NDArray[np.float64]
 
-FRAME_REASONS = (
-    "bad_voltage_length",
-    "bad_temperature_length",
-    "zero_stamp",
-    "duplicate_stamp",
-    "out_of_order_stamp",
-)
+FRAME_REASONS = ("bad_voltage_length", "bad_temperature_length") + STAMP_REASONS
 CELL_OK = 0
 CELL_REASONS = (
     "ok",
@@ -151,27 +147,6 @@ def screen_cells_one(limits: FrameLimits, voltage_v: Sequence[float], temp_c: Se
         else:
             code.append(CELL_OK)
     return code
-
-
-class StampGate:
-    """Accepts strictly increasing, non-zero stamps [ns]; raises :class:`InputError` otherwise."""
-
-    def __init__(self) -> None:
-        self.last_ns: int | None = None
-
-    def check(self, stamp_ns: int) -> None:
-        """Raise if ``stamp_ns`` may not follow the last accepted stamp (does not accept it)."""
-        if stamp_ns <= 0:
-            raise InputError("zero_stamp", "header.stamp is zero or negative")
-        if self.last_ns is not None:
-            if stamp_ns == self.last_ns:
-                raise InputError("duplicate_stamp", f"stamp {stamp_ns} ns repeats the previous sample")
-            if stamp_ns < self.last_ns:
-                raise InputError("out_of_order_stamp", f"stamp {stamp_ns} ns is {(self.last_ns - stamp_ns) / 1e9:.6f} s older than the previous sample")
-
-    def accept(self, stamp_ns: int) -> None:
-        """Record ``stamp_ns`` as the last accepted stamp."""
-        self.last_ns = stamp_ns
 
 
 class FrameAverager:
