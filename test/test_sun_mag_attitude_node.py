@@ -53,7 +53,9 @@ from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_
 from truth import node_parameters
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_to_dcm
 from ipss_ros.core.sim.simulator import SimStep, Simulator
+from ipss_ros.core.stamps import REANCHOR_AFTER
 from ipss_ros.nodes.common import ns_to_stamp, stamp_to_ns
+from ipss_ros.nodes.sun_mag_attitude import NO_OUTPUT_ERROR_S
 from ipss_ros.params.truth_sim import build_sim_config
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
@@ -62,7 +64,7 @@ NODE = 'ipss_ros.nodes.sun_mag_attitude'
 DIAG_NAME = 'sun_mag_attitude: attitude'
 NS = 1_000_000_000
 SCENARIO = 'equinox_ltdn18'
-N_EPOCHS = 420
+N_EPOCHS = 560  # 420 for the tracking and bad-input tests, the rest for the outlier and silence tests
 #: 1σ of the noise added to the true sun vector per tangent axis [rad] (0.2°: the IPSS
 #: driver's noise-only 1σ at a well-lit attitude).
 SUN_NOISE_RAD = math.radians(0.2)
@@ -261,7 +263,7 @@ class Rig:
 
 
 def numeric(d: dict[str, str]) -> dict[str, float]:
-    return {k: float(v) for k, v in d.items() if k.startswith(('drop.', 'accepted.', 'rejected.')) or k in ('published', 'initialisations', 'divergences')}
+    return {k: float(v) for k, v in d.items() if k.startswith(('drop.', 'accepted.', 'rejected.')) or k in ('published', 'initialisations', 'divergences', 'orbit_reanchors', 'filter_restarts')}
 
 
 def gnss_msg(stamp: Any, r_i_m: np.ndarray, v_i_m_s: np.ndarray) -> Odometry:
@@ -596,6 +598,65 @@ def test_missing_orbit(rig: Rig) -> None:
     assert att_error_rad(rig.att[resumed][0]) < ATT_MAX_RAD
     d = rig.wait_diag(lambda d: int(d['published']) == rig.n_outputs())
     assert numeric(d)['drop.missing_orbit'] - before.get('drop.missing_orbit', 0) == 2 * len(missing)  # sun + field
+
+
+def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
+    """Issue 14.1: one ``gnss/odom`` stamped +3600 s while good data flows, later one whole
+    epoch (fix, field, sun) stamped +2 h. The node's wall clock (2026) cannot judge stamps of
+    2021 data, so the outliers are taken; the next REANCHOR_AFTER epochs show they were the
+    outliers (their fixes re-anchor the orbit buffer's gate, their stale measurements restart
+    the filter) and every epoch after them is answered again — also beyond
+    orbit_max_extrapolation_s of the last good fix, where a blocked orbit buffer dropped
+    everything as missing_orbit. (+2 h for the whole epoch: beyond max_outage_s the filter
+    re-initialises there instead of predicting through the gap, which costs seconds.)"""
+    n_after = int(PARAMS['orbit_max_extrapolation_s']) + 10
+    before = rig.counters()
+    st = ns_to_stamp(rig.last_good + 3600 * NS)
+    rig.gnss_pub.publish(gnss_msg(st, TRUTH[rig.k].gnss_r_i_m, TRUTH[rig.k].gnss_v_i_m_s))
+    answered = rig.feed(n_after)  # the first two fixes after it are refused, the extrapolation bridges them
+    check_sane(rig.att[answered[-1]][0])
+    assert att_error_rad(rig.att[answered[-1]][0]) < ATT_MAX_RAD
+    d = rig.wait_diag(lambda d: int(d['published']) == rig.n_outputs())
+    after = numeric(d)
+    assert after['drop.out_of_order_orbit'] - before.get('drop.out_of_order_orbit', 0) == REANCHOR_AFTER - 1, d
+    assert after.get('drop.missing_orbit', 0) == before.get('drop.missing_orbit', 0), d
+    assert after['orbit_reanchors'] - before['orbit_reanchors'] == 1, d
+
+    before = after
+    rig.send(rig.k, stamp=rig.last_good + 7200 * NS)
+    rig.k += 1
+    lost = rig.feed(REANCHOR_AFTER, expect_output=False)
+    answered = rig.feed(n_after)
+    assert not any(rig.att.get(s) for s in lost[:-1])
+    check_sane(rig.att[answered[-1]][0])
+    assert att_error_rad(rig.att[answered[-1]][0]) < ATT_MAX_RAD
+    d = rig.wait_diag(lambda d: int(d['published']) == rig.n_outputs())
+    after = numeric(d)
+    assert after['drop.out_of_order_orbit'] - before['drop.out_of_order_orbit'] == REANCHOR_AFTER - 1, d
+    assert after.get('drop.missing_orbit', 0) == before.get('drop.missing_orbit', 0), d
+    assert after['orbit_reanchors'] - before['orbit_reanchors'] == 1 and after['filter_restarts'] - before['filter_restarts'] == 1, d
+
+
+def test_diagnostics_say_error_while_nothing_is_published(rig: Rig) -> None:
+    """Issue 14.1: inputs flow but every stamp is dropped (no orbit: GNSS stops and the stamps
+    jump beyond the extrapolation limit) for longer than NO_OUTPUT_ERROR_S of wall time: the
+    diagnostics say ERROR naming the drop, not "tracking"; once GNSS is back, attitude resumes."""
+    before = rig.counters()
+    published = int(before['published'])
+    rig.k += int(PARAMS['orbit_max_extrapolation_s']) + 5
+    t_end = time.monotonic() + NO_OUTPUT_ERROR_S + 2.0
+    sent = []
+    while time.monotonic() < t_end:
+        sent.append(rig.send(rig.k, gnss=False))
+        rig.k += 1
+        rig.spin_until(lambda: False, 0.2)
+    d = rig.wait_diag(lambda d: d['_level'] == LEVEL['ERROR'])
+    assert 'no attitude published' in d['_message'] and 'missing_orbit' in d['_message'], d
+    assert int(d['published']) == published and not any(rig.att.get(s) for s in sent), d
+    rig.prime()
+    rig.feed(3)
+    d = rig.wait_diag(lambda d: d['_level'] == LEVEL['OK'])
+    assert d['_message'] == 'tracking', d
 
 
 def test_bad_configuration_exits_2(tmp_path: Path) -> None:

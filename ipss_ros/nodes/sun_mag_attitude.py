@@ -64,10 +64,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
+from ipss_ros.core.attitude.mekf import Mekf
 from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
 from ipss_ros.core.attitude.references import check_field_b_t
 from ipss_ros.core.errors import InputError
-from ipss_ros.core.stamps import check_stamp_value, checked_stamp_ns
+from ipss_ros.core.stamps import REANCHOR_AFTER, check_stamp_value, checked_stamp_ns
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos
 from ipss_ros.params.attitude import PARAMETERS, build_config
@@ -103,6 +104,8 @@ class SunMagAttitude(Node):
         self._gnss_var_m2 = 25.0
         self._last_input_s: float | None = None  # wall (monotonic) time of the last input message
         self._first_input_s: float | None = None
+        self._stale_run: list[int] = []  # distinct, increasing stamps of consecutive stale_measurement drops
+        self._filter_restarts = 0
         self._last_publish_s: float | None = None  # ... of the last published attitude
         self._drops_at_publish: dict[str, int] = {}  # drop counters when the last attitude was published
         qos = sensor_input_qos()
@@ -134,11 +137,9 @@ class SunMagAttitude(Node):
         return stamp
 
     def _on_quality(self, msg: Vector3Stamped) -> None:
-        try:
-            stamp = self._stamp(msg.header.stamp, "ipss/sun_quality stamp")
-        except InputError as err:
-            self._drop(err)
-            return
+        # only a key to match a sun vector by: a bad stamp matches nothing (the vector's own
+        # stamp is checked) and a non-finite or non-positive 1σ is replaced by sun_sigma_rad
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self._quality[stamp] = float(msg.vector.z)
         self._quality_seen = True
         while len(self._quality) > QUALITY_MEMORY:
@@ -203,10 +204,34 @@ class SunMagAttitude(Node):
             self.pipe.submit(kind, stamp_ns=stamp, vector_b=vector, sigma_rad=sigma)
         except InputError as err:
             self._drop(err)
+            if err.reason == "stale_measurement":
+                self._note_stale(stamp)
             return False
+        self._stale_run.clear()
         self._first_seen.setdefault(stamp, time.monotonic())
         self._kinds.setdefault(stamp, set()).add(kind)
         return True
+
+    def _note_stale(self, stamp: int) -> None:
+        """REANCHOR_AFTER consecutive stale stamps, increasing among themselves, mean the filter
+        time was set by an outlier (a stamp ahead that no clock could judge, e.g. replayed data
+        on the wall clock) or the source's time went back: the filter restarts and
+        re-initialises from QUEST at the next stamp, instead of refusing everything after."""
+        run = self._stale_run
+        if run and stamp < run[-1]:
+            run.clear()
+        if not run or stamp > run[-1]:
+            run.append(stamp)
+        if len(run) < REANCHOR_AFTER:
+            return
+        t_ns = self.pipe.filter.t_ns
+        self.get_logger().warning(
+            f"{len(run)} consecutive measurements older than the filter time {t_ns} ns (the newest "
+            f"{(t_ns - run[-1]) / 1e9 if t_ns is not None else math.nan:.3f} s before it): the filter time came from an "
+            "outlier stamp or the input's time went back; the filter restarts from QUEST")
+        self.pipe.filter = Mekf(self.cfg.mekf)  # as the pipeline does after a divergence
+        self._filter_restarts += 1
+        run.clear()
 
     def _flush_ready(self) -> None:
         """Process the oldest waiting stamps, in order, while each is complete (sun and field) or
@@ -287,6 +312,8 @@ class SunMagAttitude(Node):
             "time_since_sun_s": since["sun"],
             "time_since_mag_s": since["mag"],
             "dipole_commands": st.dipole_commands,
+            "filter_restarts": self._filter_restarts,
+            "orbit_reanchors": self.pipe.orbit.reanchors,
         }
         for label in ("sun", "mag"):
             values[f"accepted.{label}"] = st.accepted[label]

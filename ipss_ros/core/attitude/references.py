@@ -87,12 +87,12 @@ def plausible_orbit_states(r_i_m: FloatArray, v_i_m_s: FloatArray) -> NDArray[np
 
 
 def check_field_b_t(mag_b_t: FloatArray) -> None:
-    """Raise if a magnetometer reading [T] is stronger than any geomagnetic field.
+    """Raise if a finite magnetometer reading [T] is stronger than any geomagnetic field.
 
     :raises InputError: ``implausible_field`` (norm above :data:`MAX_FIELD_NORM_T`).
     """
     norm = float(np.linalg.norm(mag_b_t))
-    if norm > MAX_FIELD_NORM_T:
+    if np.isfinite(norm) and norm > MAX_FIELD_NORM_T:  # NaN/Inf: the pipeline's invalid_vector
         raise InputError("implausible_field", f"|B| = {norm:.3g} T is above {MAX_FIELD_NORM_T:g} T: not the Earth's field")
 
 
