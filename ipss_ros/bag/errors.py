@@ -34,6 +34,18 @@ LIBRARY_READ_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
+def why(err: BaseException) -> str:
+    """``str(err)``, or what a library exception without a message means (never empty)."""
+    text = str(err)
+    if isinstance(err, MemoryError):
+        return f'a damaged length asks for an impossible read (MemoryError{": " + text if text else ""})'
+    if isinstance(err, OverflowError):
+        return f'a damaged size or offset is out of range (OverflowError: {text})'
+    if isinstance(err, KeyError):
+        return f'a record refers to an id the file does not declare ({err!r})'
+    return text or type(err).__name__
+
+
 # --- errors ----------------------------------------------------------------------------------
 
 

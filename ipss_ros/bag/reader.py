@@ -14,7 +14,8 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.serde import SerdeError
 
-from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, LIBRARY_READ_ERRORS, UnknownMessageType
+from ipss_ros.bag.check import summary_problem
+from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, LIBRARY_READ_ERRORS, UnknownMessageType, why
 from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
 #: The command that :func:`recover` backs, quoted in error messages.
@@ -126,9 +127,13 @@ class BagReader:
             raise BagError(self.path, f'cannot read: {err}') from None
         except (*LIBRARY_READ_ERRORS, KeyError, TypeError) as err:
             # KeyError / TypeError: rosbags indexing a damaged schema encoding or QoS YAML
-            raise BagCorrupt(self.path, f'cannot open: {err!r}' if isinstance(err, KeyError) else
-                             f'cannot open: {err}') from None
+            raise BagCorrupt(self.path, f'cannot open (damaged file?): {why(err)}; {_recover_hint(self.path)}') from None
+        #: what was wrong but worked around (e.g. a summary read past by a linear scan), for the caller to report
+        self.warnings: list[str] = []
+        self._scan_counts: dict[str, int] | None = None  # per topic, when the MCAP files are read by a linear scan
+        self._scan_times: tuple[int, int] = (0, 0)
         try:
+            self._check_summaries()
             self.topics = self._topics()
         except BagError:
             self._reader.close()
@@ -138,6 +143,49 @@ class BagReader:
         if self.message_count == 0 and not allow_empty:
             self._reader.close()
             raise EmptyBag(self.path, f'the bag holds no message ({len(self.topics)} topic(s) declared)')
+
+    def _mcap_storages(self) -> list[McapReader]:
+        storage = self._reader.storage  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
+        return [st for st in getattr(storage, 'storages', [storage]) if isinstance(st, McapReader)]
+
+    def _check_summaries(self) -> None:
+        """Compare every MCAP file's summary with its data (:func:`summary_problem`); if one
+        disagrees, read all of them by a linear scan (one pass now for the counts), with a warning."""
+        storages = self._mcap_storages()
+        if storages and len(storages) == len(getattr(self._reader.storage, 'storages', ())):  # a bag directory, all MCAP
+            have = {(c.topic, c.msgtype) for st in storages for c in st.connections}
+            for conn in self._reader.connections:
+                if conn.msgcount and (conn.topic, conn.msgtype) not in have:
+                    raise BagCorrupt(self.path, f'metadata.yaml declares {conn.msgcount} messages on {conn.topic} '
+                                                f'({conn.msgtype}) but no channel of the MCAP files is that topic and type '
+                                                f'(a damaged channel or schema record?); {_recover_hint(self.path)}')
+        problems = [(st, why) for st in storages if (why := summary_problem(st)) is not None]
+        if not problems:
+            return
+        for st, problem in problems:
+            self.warnings.append(f'{st.path}: the MCAP summary disagrees with the data ({problem}); '
+                                 'reading the file by a linear scan instead of its index')
+        counts: dict[str, int] = {}
+        first, last = None, None
+        for conn, stamp, _ in self._scan():
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            first = stamp if first is None else min(first, stamp)
+            last = stamp if last is None else max(last, stamp)
+        self._scan_counts = counts
+        self._scan_times = (first or 0, last or 0)
+
+    def _scan(self, topics: set[str] | None = None, start: int | None = None,
+              stop: int | None = None) -> Iterator[tuple[Any, int, bytes]]:
+        """``(connection, log time, data)`` of every MCAP file by a linear scan (file order)."""
+        for st in self._mcap_storages():
+            conns = [c for c in st.connections if topics is None or c.topic in topics]
+            if not conns:
+                continue
+            try:
+                yield from st.messages_scan(conns, start, stop)
+            except LIBRARY_READ_ERRORS as err:
+                raise BagCorrupt(self.path, f'{st.path}: damaged data in the linear scan: {why(err)}; '
+                                            f'{_recover_hint(self.path)}') from None
 
     def _topics(self) -> dict[str, TopicInfo]:
         topics: dict[str, TopicInfo] = {}
@@ -150,20 +198,30 @@ class BagReader:
             except (TypeError, ValueError) as err:  # e.g. a damaged number in the QoS YAML
                 raise BagCorrupt(self.path, f'topic {conn.topic}: unreadable offered QoS profiles ({err})') from None
             have = topics.get(conn.topic)
+            count = conn.msgcount if self._scan_counts is None else 0
             if have is None:
-                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, conn.msgcount, qos, conn.msgdef.data,
+                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, count, qos, conn.msgdef.data,
                                                _MSGDEF_ENCODING.get(conn.msgdef.format, ''))
             elif have.msgtype != conn.msgtype:
                 raise BagCorrupt(self.path, f'topic {conn.topic} is recorded with two types, {have.msgtype} and '
                                             f'{conn.msgtype}; not supported')
             else:
-                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, have.message_count + conn.msgcount,
+                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, have.message_count + count,
                                                have.offered_qos + qos, have.msgdef or conn.msgdef.data,
                                                have.msgdef_encoding or _MSGDEF_ENCODING.get(conn.msgdef.format, ''))
+        if self._scan_counts is not None:
+            unknown = set(self._scan_counts) - set(topics)
+            if unknown:
+                raise BagCorrupt(self.path, f'the data holds messages of channels the bag does not declare '
+                                            f'({", ".join(sorted(unknown))})')
+            topics = {t: TopicInfo(i.topic, i.msgtype, self._scan_counts.get(t, 0), i.offered_qos, i.msgdef, i.msgdef_encoding)
+                      for t, i in topics.items()}
         return topics
 
     def _single_mcap(self) -> McapReader | None:
         """rosbags' storage reader when the bag is one indexed MCAP file (for :meth:`BagWriter.add_topics_from`)."""
+        if self._scan_counts is not None:  # the index is not to be trusted
+            return None
         storage = self._reader.storage  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
         storages = getattr(storage, 'storages', [storage])
         if len(storages) == 1 and isinstance(storages[0], McapReader) and storages[0].chunks:
@@ -175,16 +233,22 @@ class BagReader:
     @property
     def message_count(self) -> int:
         """Number of messages in the bag."""
+        if self._scan_counts is not None:
+            return sum(self._scan_counts.values())
         return int(self._reader.message_count)
 
     @property
     def start_ns(self) -> int:
         """Log time of the first message [ns] (0 for an empty bag)."""
+        if self._scan_counts is not None:
+            return self._scan_times[0]
         return int(self._reader.start_time) if self.message_count else 0
 
     @property
     def end_ns(self) -> int:
         """Log time of the last message [ns] (inclusive; 0 for an empty bag)."""
+        if self._scan_counts is not None:
+            return self._scan_times[1]
         return int(self._reader.end_time) - 1 if self.message_count else 0
 
     @property
@@ -201,21 +265,34 @@ class BagReader:
         :param topics: only these topics (names not in the bag select nothing); None = all.
         :param start_ns: only log times >= this [ns].
         :param end_ns: only log times < this [ns].
-        :raises BagCorrupt: damaged data met while reading (the messages before it were yielded).
+        :raises BagCorrupt: damaged data met while reading (the messages before it were yielded),
+            or, reading everything of the selected topics, fewer or more messages than the bag
+            announces (the partial read is never a success).
         """
         wanted = None if topics is None else set(topics)
         conns = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
         if not conns:  # rosbags reads every connection when given none
             return
-        it = self._reader.messages(connections=conns, start=start_ns, stop=end_ns)
+        if self._scan_counts is not None:
+            it: Iterator[tuple[Any, int, Any]] = iter(sorted(self._scan(wanted, start_ns, end_ns), key=lambda m: m[1]))
+        else:
+            it = self._reader.messages(connections=conns, start=start_ns, stop=end_ns)
+        expected = (sum(self.topics[t].message_count for t in {c.topic for c in conns})
+                    if (start_ns is None or start_ns <= self.start_ns) and end_ns is None else None)
+        n = 0
         while True:
             try:
                 conn, stamp, data = next(it)
             except StopIteration:
-                return
+                break
             except LIBRARY_READ_ERRORS as err:
-                raise BagCorrupt(self.path, f'damaged data while reading messages: {err}') from None
+                raise BagCorrupt(self.path, f'damaged data while reading messages (after {n} of them): {why(err)}; '
+                                            f'{_recover_hint(self.path)}') from None
+            n += 1
             yield BagMessage(conn.topic, conn.msgtype, int(stamp), data if isinstance(data, bytes) else bytes(data))
+        if expected is not None and n != expected:
+            raise BagCorrupt(self.path, f'read {n} messages of the {expected} the bag announces: its index or '
+                                        f'metadata.yaml disagrees with the data; {_recover_hint(self.path)}')
 
     # --- types -----------------------------------------------------------------------------
 

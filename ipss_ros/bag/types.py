@@ -146,7 +146,10 @@ class TypeRegistry:
             # differs from the Jazzy definition: a private store with the Jazzy types as
             # fallback for dependencies the text does not carry
             store = get_typestore(Stores.EMPTY)
-            store.register({**self._base.fielddefs, **typs})
+            try:
+                store.register({**self._base.fielddefs, **typs})
+            except TypesysError as err:  # e.g. a damaged copy of a dependency's definition
+                raise ValueError(f'the definition conflicts with itself or its dependencies: {err}') from None
             self._own[msgtype] = store
         try:
             store.generate_msgdef(msgtype, ros_version=2)

@@ -15,7 +15,7 @@ from rosbags.rosbag2.storage_mcap import McapReader, write_channel, write_schema
 from rosbags.typesys import TypesysError
 
 from ipss_ros.bag.chunks import McapChunkStorage, chunk_index
-from ipss_ros.bag.errors import BagError, UnknownMessageType
+from ipss_ros.bag.errors import why, BagError, UnknownMessageType
 from ipss_ros.bag.reader import BagReader
 from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
@@ -210,8 +210,8 @@ class BagWriter:
                     self._writer.max_timestamp = max(self._writer.max_timestamp, chunk.message_end_time)
                     self._data_bytes += chunk.uncompressed_size
             mc.bio.flush()
-        except OSError as err:
-            raise BagError(self.path, f'cannot copy the chunks of {path}: {err}') from None
+        except (OSError, KeyError, OverflowError, MemoryError) as err:  # the summary was checked (bag.check); still
+            raise BagError(self.path, f'cannot copy the chunks of {path}: {why(err)}') from None
 
     def has_topic(self, topic: str) -> bool:
         """True once :meth:`add_topic` declared ``topic``."""

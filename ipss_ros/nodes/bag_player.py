@@ -146,6 +146,8 @@ class BagPlayer(Node):
         cfg = self._cfg
         self._reader: BagReader | None = BagReader(cfg.bag)
         reader = self._reader
+        for warning in reader.warnings:
+            self.get_logger().warning(warning)
         missing = [t for t in cfg.topics if t not in reader.topics]
         if missing:
             self.get_logger().warning(f'not in {cfg.bag}: {", ".join(missing)}')

@@ -206,6 +206,8 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
     if bag_out.exists():
         raise BagError(bag_out, 'exists already; a bag is never overwritten')
     with BagReader(bag_in) as reader:
+        for warning in reader.warnings:
+            print(f'bag_process: warning: {warning}', file=sys.stderr)
         show = (reader.message_count >= PROGRESS_MIN_MESSAGES) if progress is None else progress
         raw_topic = _resolve(reader.topics, RAW_TOPIC)
         if raw_topic is None:

@@ -34,6 +34,10 @@ Output (:class:`ipss_ros.bag.BagWriter`, MCAP)
     (``sensor_msgs/msg/MagneticField``, same stamp and frame, ``magnetic_field`` [T],
     covariance diag(σ²) from ``--mag-sigma-t``, all zero = unknown when σ is 0).
 
+Encoding
+    UTF-8 (with or without a byte-order mark), or UTF-16 / UTF-32 with a byte-order mark.
+    Anything else stops the import with ``file:line: not UTF-8 …`` naming the line and byte.
+
 Errors
     A malformed row is reported as ``file:line: column: problem`` (bad number, missing or
     empty field, a time that does not increase, ...). By default the import stops at the
@@ -46,10 +50,12 @@ Errors
 from __future__ import annotations
 
 import argparse
+import codecs
 from collections.abc import Sequence
 import csv
 from dataclasses import dataclass
 from datetime import datetime, timezone
+import io
 import math
 from pathlib import Path
 import re
@@ -203,6 +209,34 @@ def _row(path: Path, line: int, header: _Header, fields: Sequence[str]) -> Telem
     return TelemetryRow(line, stamp_ns, voltage, temp, mag)
 
 
+#: Byte-order marks and the encoding they announce (UTF-32 first: its LE mark starts like UTF-16's).
+_BOMS = ((codecs.BOM_UTF32_LE, 'utf-32'), (codecs.BOM_UTF32_BE, 'utf-32'), (codecs.BOM_UTF8, 'utf-8-sig'),
+         (codecs.BOM_UTF16_LE, 'utf-16'), (codecs.BOM_UTF16_BE, 'utf-16'))
+
+
+def decode_text(path: Path, data: bytes) -> str:
+    """The text of a CSV file: UTF-8, or the UTF-8/16/32 its byte-order mark announces.
+
+    :raises CsvError: ``file:line: not UTF-8 …`` naming the line and the byte (e.g. a cp1252
+        ``°`` in a comment), or a file its byte-order mark does not describe.
+    """
+    for bom, encoding in _BOMS:
+        if data.startswith(bom):
+            try:
+                return data.decode(encoding)
+            except UnicodeDecodeError as err:
+                line = data[:err.start].decode(encoding, errors='replace').count('\n') + 1
+                raise CsvError(path, line, '', f'not valid {encoding.upper()} although the file starts with its '
+                                               f'byte-order mark ({err.reason} at byte {err.start})') from None
+    try:
+        return data.decode('utf-8')
+    except UnicodeDecodeError as err:
+        line = data.count(b'\n', 0, err.start) + 1
+        column = err.start - (data.rfind(b'\n', 0, err.start) + 1) + 1
+        raise CsvError(path, line, '', f'not UTF-8 (byte 0x{data[err.start]:02x} at column {column}; a cp1252 or '
+                                       'Latin-1 file? save it as UTF-8, e.g. iconv -f cp1252 -t utf-8)') from None
+
+
 def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tuple[list[TelemetryRow], list[CsvError]]:
     """Parse a telemetry CSV (format in the module docstring).
 
@@ -216,8 +250,8 @@ def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tupl
     errors: list[CsvError] = []
     header: _Header | None = None
     last_ns: int | None = None
-    with path.open(newline='', encoding='utf-8') as f:
-        reader = csv.reader(f)
+    reader = csv.reader(io.StringIO(decode_text(path, path.read_bytes()), newline=''))
+    try:
         for fields in reader:
             line = reader.line_num
             if not fields or not any(x.strip() for x in fields) or fields[0].lstrip().startswith('#'):
@@ -237,6 +271,8 @@ def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tupl
                 continue
             rows.append(row)
             last_ns = row.stamp_ns
+    except csv.Error as err:  # e.g. a NUL byte: UTF-16 without a byte-order mark
+        raise CsvError(path, reader.line_num + 1, '', f'not a text CSV ({err}); save it as UTF-8') from None
     if header is None:
         raise CsvError(path, 0, '', 'no header line (and no data)')
     if not rows:
