@@ -4,8 +4,10 @@ pass-through copy of another MCAP file's chunks (:meth:`BagWriter.add_topics_fro
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+import contextlib
 from io import BytesIO
 from pathlib import Path
+import shutil
 from types import TracebackType
 
 from rosbags.interfaces import Connection
@@ -82,6 +84,15 @@ class BagWriter:
             self._writer.open()
         except (WriterError, OSError) as err:
             raise BagError(self.path, f'cannot create the bag: {err}') from None
+        except BaseException:
+            # interrupted (a signal) while creating it: leave a closed, empty bag if the storage
+            # file got that far, else nothing (the directory is new: it did not exist above)
+            if getattr(self._writer, 'storage', None) is not None:
+                with contextlib.suppress(WriterError, OSError):
+                    self._writer.close()
+                    raise
+            shutil.rmtree(self.path, ignore_errors=True)
+            raise
         self._connections: dict[str, Connection] = {}
         self._counts: dict[str, int] = {}
         self._data_bytes = 0

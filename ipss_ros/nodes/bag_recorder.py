@@ -61,6 +61,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -238,13 +239,32 @@ class BagRecorder(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self._writer: BagWriter | None = None
-        self._cfg = build_config(declare_parameter_table(self, PARAMETERS), self.resolve_topic_name)
-        cfg = self._cfg
         try:
-            self._writer = BagWriter(cfg.output, storage=cfg.storage, compression=cfg.compression,
-                                     chunk_size_bytes=cfg.chunk_size_bytes, fsync=cfg.fsync)
-        except BagError as err:
-            raise ConfigError('output', str(err)) from None
+            self._cfg = build_config(declare_parameter_table(self, PARAMETERS), self.resolve_topic_name)
+            cfg = self._cfg
+            try:
+                self._writer = BagWriter(cfg.output, storage=cfg.storage, compression=cfg.compression,
+                                         chunk_size_bytes=cfg.chunk_size_bytes, fsync=cfg.fsync)
+            except BagError as err:
+                raise ConfigError('output', str(err)) from None
+            self._start(cfg)
+        except BaseException as err:
+            # stopped (SIGINT/SIGTERM) or failed while starting: run() gets no node to destroy, so
+            # the bag is closed here (readable, possibly empty) or the log says that none was opened
+            writer, self._writer = self._writer, None
+            try:
+                Node.destroy_node(self)  # its rosout publisher first, as in destroy_node
+            finally:
+                log = rclpy.logging.get_logger(NODE_NAME)
+                if writer is not None:
+                    log.warning('stopped during start-up; closing the bag')
+                    self._close(writer)
+                elif not isinstance(err, (ConfigError, ParameterException)):
+                    log.warning('stopped during start-up, before the bag was opened: nothing recorded')
+            raise
+
+    def _start(self, cfg: RecorderConfig) -> None:
+        """Everything of the start-up after the bag is open."""
         self._share_dirs = share_dirs()
         self._recorded: dict[str, _Recorded] = {}
         self._skipped: dict[str, str] = {}

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 import math
+import signal
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -30,6 +31,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ipss_ros.core.errors import ConfigError
+from ipss_ros.nodes import die_by_signal, restore_default_signals
 from ipss_ros.params.spec import ParamSpec
 
 NS_PER_S = 1_000_000_000
@@ -173,8 +175,13 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
 
     Use as ``sys.exit(run(MyNode, name='my_node'))``.
     """
+    # from here rclpy handles SIGINT/SIGTERM (until now the quiet exit of ipss_ros.nodes)
+    restore_default_signals()
     try:
         rclpy.init(args=None if args is None else list(args))
+    except KeyboardInterrupt:  # a SIGINT before rclpy's handler is in place: quiet, with the signal's status
+        die_by_signal(signal.SIGINT)
+        return 128 + signal.SIGINT  # not reached
     except _rclpy.RCLError as err:  # e.g. a params file rcl cannot parse
         rclpy.logging.get_logger(name).fatal(f'invalid configuration: {err}')
         return EXIT_CONFIG_ERROR
