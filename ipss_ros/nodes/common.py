@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 import math
 import signal
+import sys
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -32,6 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.nodes import die_by_signal, restore_default_signals
+from ipss_ros.params.requests import requested_values
 from ipss_ros.params.spec import ParamSpec
 
 NS_PER_S = 1_000_000_000
@@ -61,14 +63,22 @@ def ns_to_stamp(stamp_ns: int) -> Time:
 # --- parameters ------------------------------------------------------------------------------
 
 
+#: The arguments :func:`run` gave ``rclpy.init`` (None: ``sys.argv``, as rclpy takes them).
+_init_args: list[str] | None = None
+
+
 def declare_parameter_table(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
     """Declare every row of ``table`` on ``node`` and return ``{name: value}``.
 
     Values come from the parameter overrides (``--params-file``, ``-p``) or the row's
     default. A parameter declared by type and left unset has the value ``None``.
 
+    Then what the user asked for is checked against what the node got
+    (:func:`check_requests`), and every ``*frame_id`` must be a non-empty string.
+
     :raises rclpy.exceptions.ParameterException: a value has the wrong type or is out of
         its range (rclpy's own check); :func:`run` turns it into a fatal log line.
+    :raises ConfigError: a requested value that is not applied, or an empty frame id.
     """
     values: dict[str, Any] = {}
     for spec in table:
@@ -77,7 +87,55 @@ def declare_parameter_table(node: Node, table: Sequence[ParamSpec]) -> dict[str,
             values[spec.name] = node.get_parameter(spec.name).value
         except ParameterUninitializedException:
             values[spec.name] = None
+    check_requests(node, table, values, sys.argv if _init_args is None else _init_args)
+    for name, value in values.items():
+        if name.endswith('frame_id') and not (isinstance(value, str) and value.strip()):
+            raise ConfigError(name, f'must be a non-empty frame name, got {value!r}')
     return values
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Parameter values equal, type-aware (True is not 1; [] and NOT_SET (None) are the same)."""
+    if a in ([], None) and b in ([], None):
+        return True
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return isinstance(a, bool) and isinstance(b, bool) and a == b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and type(a) is type(b):
+        return a == b
+    return type(a) is type(b) and a == b
+
+
+def check_requests(node: Node, table: Sequence[ParamSpec], values: Mapping[str, Any], args: Sequence[str]) -> None:
+    """Every ``-p`` / ``--params-file`` value the user gave ``node`` for a row of ``table`` is
+    the value it runs with, or the node does not start.
+
+    The requests are read from ``args`` (:mod:`ipss_ros.params.requests`, rcl's precedence:
+    the node's own name over wildcards, then the later) and compared with ``values``, the
+    parameters as declared from rcl's overrides. rcl drops a later value whose type differs
+    from an earlier one's (``-p ipss_driver:min_current_a:=abc`` after a file giving 0.0125,
+    ``seed: abc`` in a second file): that is a :class:`ConfigError` naming the key and both
+    values. A later request that loses to a more specific one (a plain ``-p method:=eq8``
+    under the file's ``ipss_driver`` block) is a warning naming both values.
+
+    :raises ConfigError: a requested value is not the one the node runs with.
+    """
+    requests = requested_values(args, node.get_fully_qualified_name())
+    for spec in table:
+        if spec.name not in requests:
+            continue
+        winner, all_requests = requests[spec.name]
+        actual = values.get(spec.name)
+        if not _same(winner.value, actual):
+            raise ConfigError(spec.name, f'{winner.source} asks for {winner.value!r}, but the node would run with '
+                                         f'{actual!r} (rcl keeps an earlier value when a later one has another type; '
+                                         f'expected {spec.type.name.lower()})')
+        for r in all_requests:
+            if r.order > winner.order and not _same(r.value, actual):
+                hint = f'; to override it, qualify the name: -p {node.get_name()}:{spec.name}:=...' if r.wildcard else ''
+                node.get_logger().warning(f'parameter {spec.name!r}: {r.source} asks for {r.value!r}, but '
+                                          f'{winner.source} takes precedence: running with {actual!r}{hint}')
 
 
 # --- QoS -------------------------------------------------------------------------------------
@@ -177,6 +235,8 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     """
     # from here rclpy handles SIGINT/SIGTERM (until now the quiet exit of ipss_ros.nodes)
     restore_default_signals()
+    global _init_args
+    _init_args = None if args is None else list(args)
     try:
         rclpy.init(args=None if args is None else list(args))
     except KeyboardInterrupt:  # a SIGINT before rclpy's handler is in place: quiet, with the signal's status
