@@ -25,12 +25,18 @@ Topics
     ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, every ``diagnostics_period_s``):
     one status ``ipss_driver: sun vector`` (hardware_id ``ipss``) with the counters below.
 
-Per frame: stamp check (zero / duplicate / out of order) → array lengths → stamp accepted →
+Per frame: stamp check (:class:`~ipss_ros.core.stamps.StampGate`: invalid, zero, negative,
+more than ``max_future_s`` ahead of the node clock, duplicate, out of order; a run of
+increasing older stamps re-anchors the gate, so one bad stamp cannot blind the driver) →
+array lengths → stamp accepted →
 per-cell screening (NaN/Inf, negative beyond noise, saturated, bad temperature: the cell is
 masked and counted) → optional moving average → estimate. A frame error drops the frame
 (counter ``drop.<reason>`` and a throttled warning); an invalid estimate (``eclipse``,
 ``too_few_cells``, ``degenerate_geometry``, ``not_converged``) publishes nothing and is counted
 the same way. A non-finite or non-unit vector is never published (``drop.nonfinite_output``).
+Cells the ML residual test excludes from a valid fit are counted per cell
+(``excluded_by_cell``, ``excluded_total``); those excluded in the last
+:data:`RECENT_PROBLEM_S` are the ``suspect_cells`` (diagnostics WARN).
 
 Diagnostics level: WARN while waiting for the first frame, when no frame came for
 :data:`NO_INPUT_WARN_S`, in eclipse, after a drop or a masked cell in the last
