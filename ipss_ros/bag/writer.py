@@ -17,7 +17,7 @@ from rosbags.rosbag2.storage_mcap import McapReader, write_channel, write_schema
 from rosbags.typesys import TypesysError
 
 from ipss_ros.bag.chunks import McapChunkStorage, chunk_index
-from ipss_ros.bag.errors import why, BagError, UnknownMessageType
+from ipss_ros.bag.errors import BagError, UnknownMessageType, why
 from ipss_ros.bag.reader import BagReader
 from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
