@@ -36,12 +36,13 @@
   <!-- pip only: these Python libraries have no rosdep key (neither a system package nor a
        "-pip" key in rosdep/python.yaml), so they are not declared here; `pip install -r
        requirements.txt` installs them (exact pins there). README "rosdep" lists them:
-       threadpoolctl, lz4, zstandard, skyfield, skyfield-data, sgp4, ppigrf, mcap. -->
+       lz4, zstandard, skyfield, skyfield-data, sgp4, ppigrf, mcap. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>ament_index_python</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -52,7 +52,6 @@ IMPORT_TO_ROSDEP = {
 #: Import name -> PyPI name of the libraries without a rosdep key: not in package.xml, pinned in
 #: requirements.txt and named in package.xml's pip-only comment (test_rosdep).
 PIP_ONLY_IMPORTS = {
-    'threadpoolctl': 'threadpoolctl',
     'skyfield': 'skyfield',
     'skyfield_data': 'skyfield-data',
     'sgp4': 'sgp4',

@@ -4,8 +4,10 @@ pass-through copy of another MCAP file's chunks (:meth:`BagWriter.add_topics_fro
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+import contextlib
 from io import BytesIO
 from pathlib import Path
+import shutil
 from types import TracebackType
 
 from rosbags.interfaces import Connection
@@ -16,7 +18,7 @@ from rosbags.typesys import TypesysError
 import yaml
 
 from ipss_ros.bag.chunks import ROS_DISTRO, McapChunkStorage, chunk_index
-from ipss_ros.bag.errors import BagError, UnknownMessageType
+from ipss_ros.bag.errors import BagError, UnknownMessageType, why
 from ipss_ros.bag.reader import BagReader
 from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
@@ -83,6 +85,15 @@ class BagWriter:
             self._writer.open()
         except (WriterError, OSError) as err:
             raise BagError(self.path, f'cannot create the bag: {err}') from None
+        except BaseException:
+            # interrupted (a signal) while creating it: leave a closed, empty bag if the storage
+            # file got that far, else nothing (the directory is new: it did not exist above)
+            if getattr(self._writer, 'storage', None) is not None:
+                with contextlib.suppress(WriterError, OSError):
+                    self._writer.close()
+                    raise
+            shutil.rmtree(self.path, ignore_errors=True)
+            raise
         self._connections: dict[str, Connection] = {}
         self._counts: dict[str, int] = {}
         self._data_bytes = 0
@@ -211,8 +222,8 @@ class BagWriter:
                     self._writer.max_timestamp = max(self._writer.max_timestamp, chunk.message_end_time)
                     self._data_bytes += chunk.uncompressed_size
             mc.bio.flush()
-        except OSError as err:
-            raise BagError(self.path, f'cannot copy the chunks of {path}: {err}') from None
+        except (OSError, KeyError, OverflowError, MemoryError) as err:  # the summary was checked (bag.check); still
+            raise BagError(self.path, f'cannot copy the chunks of {path}: {why(err)}') from None
 
     def has_topic(self, topic: str) -> bool:
         """True once :meth:`add_topic` declared ``topic``."""

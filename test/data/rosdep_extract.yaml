@@ -24,6 +24,11 @@ mcap-ros2-support:
   ubuntu:
     pip:
       packages: [mcap-ros2-support]
+python3-hypothesis:
+  debian: [python3-hypothesis]
+  fedora: [python3-hypothesis]
+  gentoo: [dev-python/hypothesis]
+  ubuntu: [python3-hypothesis]
 python3-matplotlib:
   alpine: [py3-matplotlib]
   arch: [python-matplotlib]
