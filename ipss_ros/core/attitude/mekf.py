@@ -120,19 +120,10 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ipss_ros.core.world.dynamics import (
-    MU_EARTH_M3_S2,
-    AttitudeState,
-    SpacecraftInertia,
-    TorqueInput,
-    attitude_error_jacobian,
-    cross3,
-    environment_torque_fn,
-    propagate,
-    rotate_to_body,
-)
+from ipss_ros.core.attitude import mekf_kernel as kern
+from ipss_ros.core.world.dynamics import MU_EARTH_M3_S2, SpacecraftInertia, cross3
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
-from ipss_ros.core.frames import quat_multiply, quat_normalize, quat_to_dcm, rotvec_to_quat
+from ipss_ros.core.frames import quat_normalize, quat_to_dcm
 
 FloatArray = NDArray[np.float64]
 
@@ -143,13 +134,6 @@ PositionInput = Union[ArrayLike, Callable[[int], Union[ArrayLike, None]]]
 #: 99.9 % quantile of χ²(2), ``−2 ln(1 − 0.999)`` (closed form for 2 DOF): the default gate
 #: of the normalised innovation of a vector update.
 DEFAULT_GATE_NIS = -2.0 * math.log(1.0 - 0.999)
-
-#: Largest accepted deviation of the quaternion norm from 1 before renormalisation.
-_QUAT_NORM_TOL = 1e-6
-
-#: Iterated update: at most this many linearisations, stopped when the correction moves less than this [rad].
-_MAX_ITERATIONS = 10
-_ITERATION_TOL_RAD = 1e-9
 
 #: Reason names of :class:`UpdateResult`.
 ACCEPTED = "accepted"
@@ -274,31 +258,33 @@ class MekfConfig:
     def n_error(self) -> int:
         """Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
         residual dipole and the observation bias that are estimated."""
-        return self.bias_slice.stop
+        return 6 + 3 * (self.estimate_disturbance_torque + self.estimate_residual_dipole + self.estimate_observation_bias)
 
     @property
     def state_columns(self) -> NDArray[np.int64]:
-        """First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated):
-        the layout argument of :mod:`ipss_ros.core.attitude.mekf_kernel`."""
-        return np.array([s.start if s.stop > s.start else -1 for s in (self.disturbance_slice, self.dipole_slice, self.bias_slice)],
-                        dtype=np.int64)
+        """First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated): the
+        layout argument of the compiled steps (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`,
+        where the layout is defined)."""
+        return kern.error_columns(self.estimate_disturbance_torque, self.estimate_residual_dipole, self.estimate_observation_bias)
+
+    def _block(self, i: int) -> slice:
+        start = int(self.state_columns[i])
+        return slice(start, start + 3) if start >= 0 else slice(0, 0)
 
     @property
     def disturbance_slice(self) -> slice:
         """Position of ``δτ_d`` in the error state (empty when not estimated)."""
-        return slice(6, 6 + 3 * self.estimate_disturbance_torque)
+        return self._block(0) if self.estimate_disturbance_torque else slice(6, 6)
 
     @property
     def dipole_slice(self) -> slice:
         """Position of ``δm_r`` in the error state (empty when not estimated)."""
-        start = self.disturbance_slice.stop
-        return slice(start, start + 3 * self.estimate_residual_dipole)
+        return self._block(1) if self.estimate_residual_dipole else slice(self.disturbance_slice.stop, self.disturbance_slice.stop)
 
     @property
     def bias_slice(self) -> slice:
         """Position of the observation bias ``δβ`` in the error state (empty when not estimated)."""
-        start = self.dipole_slice.stop
-        return slice(start, start + 3 * self.estimate_observation_bias)
+        return self._block(2) if self.estimate_observation_bias else slice(self.dipole_slice.stop, self.dipole_slice.stop)
 
 
 @dataclass(frozen=True, eq=False)
@@ -419,55 +405,75 @@ def _spd(name: str, m: ArrayLike, size: int) -> FloatArray:
     return a
 
 
-def _skew(v: FloatArray) -> FloatArray:
-    """Cross-product matrix of one 3-vector (``frames.skew`` without its broadcasting overhead)."""
-    x, y, z = (float(c) for c in v)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+@dataclass(frozen=True, eq=False)
+class EpochTable:
+    """The inputs of :meth:`Mekf.run_epochs` for a run of epochs, as the compiled loop takes them
+    (contiguous arrays; built by :func:`ipss_ros.core.attitude.pipeline.epoch_table`).
 
-
-def _tangent_basis(h: FloatArray) -> FloatArray:
-    """3×2 orthonormal basis of the plane normal to the unit vector ``h``."""
-    a = np.zeros(3)
-    a[int(np.argmin(np.abs(h)))] = 1.0
-    e1 = cross3(h, a)
-    e1 /= np.sqrt(e1 @ e1)
-    e2 = cross3(h, e1)
-    return np.column_stack([e1, e2])
-
-
-#: Taylor series of :func:`_expm` on ``A / 2^s`` with ``‖A / 2^s‖₁`` at most this.
-_TAYLOR_MAX_NORM = 0.5
-#: More squarings than this means ``‖F dt‖`` beyond any physical state: the filter diverged.
-_MAX_SQUARINGS = 40
-
-
-def _expm(a: FloatArray) -> FloatArray:
-    """``exp(A)`` by scaling and squaring with a Taylor series summed to round-off.
-
-    For the Van Loan matrix of one ≤ 1 s substep (18×18 at most) this is a few dozen small
-    products, several times cheaper than ``scipy.linalg.expm`` (Padé with norm estimation)
-    at the same accuracy (the test compares both). With ``‖A/2^s‖₁ ≤ 0.5`` the series is
-    stopped when a term falls below ``1e-17`` of the sum.
-
-    :raises FilterDiverged: for a non-finite matrix or a norm above ``0.5 · 2^40``.
+    Per epoch (``n``): ``stamp_ns``; ``start_ns``, the filter time it follows on (the start of its
+    first prediction piece); ``regular`` (False: the caller handles the epoch itself);
+    ``has_mag``, ``mag_b`` (unit, body), ``mag_ref_i`` (unit, IGRF), ``mag_sigma_rad``;
+    ``has_sun``, ``sun_b`` (unit, body), ``sun_ref_i``, ``sun_sigma_rad``; ``first_piece``,
+    ``stop_piece``: its prediction pieces.
+    Per piece: ``span_ns``, ``stale`` (the command had timed out), ``known`` (a command is known:
+    ``dipole_b_am2``), ``need_field`` and ``field_i_t`` [T] (the field held over the piece),
+    ``sub_first``, ``n_sub``: its RK4 substeps.
+    Per substep: ``sub_dt_s``, ``sub_r_i_m`` (mid-substep position) and ``sub_has_r``.
     """
-    norm = float(np.max(np.sum(np.abs(a), axis=0)))
-    if not math.isfinite(norm):
-        raise FilterDiverged("predict", "non-finite error-state dynamics")
-    squarings = max(0, math.ceil(math.log2(norm / _TAYLOR_MAX_NORM))) if norm > _TAYLOR_MAX_NORM else 0
-    if squarings > _MAX_SQUARINGS:
-        raise FilterDiverged("predict", f"error-state dynamics norm {norm:.3g} is not physical")
-    x = a / float(2**squarings)
-    out = np.eye(a.shape[0]) + x
-    term = x
-    for k in range(2, 30):
-        term = term @ x / k
-        out += term
-        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(out))):
-            break
-    for _ in range(squarings):
-        out = out @ out
-    return out
+
+    stamp_ns: NDArray[np.int64]
+    start_ns: NDArray[np.int64]
+    regular: NDArray[np.bool_]
+    has_mag: NDArray[np.bool_]
+    mag_b: FloatArray
+    mag_ref_i: FloatArray
+    mag_sigma_rad: FloatArray
+    has_sun: NDArray[np.bool_]
+    sun_b: FloatArray
+    sun_ref_i: FloatArray
+    sun_sigma_rad: FloatArray
+    first_piece: NDArray[np.int64]
+    stop_piece: NDArray[np.int64]
+    span_ns: NDArray[np.int64]
+    stale: NDArray[np.bool_]
+    known: NDArray[np.bool_]
+    dipole_b_am2: FloatArray
+    need_field: NDArray[np.bool_]
+    field_i_t: FloatArray
+    sub_first: NDArray[np.int64]
+    n_sub: NDArray[np.int64]
+    sub_dt_s: FloatArray
+    sub_r_i_m: FloatArray
+    sub_has_r: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class EpochOutputs:
+    """The output rows :meth:`Mekf.run_epochs` fills (one per table epoch; ``emitted``: filled).
+
+    ``q_ib`` (n, 4), ``omega_b_rad_s`` (n, 3), ``cov_att_b_rad2`` (n, 3, 3: ``P_θθ``, body axes),
+    ``cov_rate_rad2_s2`` (n, 3, 3), ``updated`` (n: bits ``mekf_kernel.UPDATED_MAG | UPDATED_SUN``).
+    """
+
+    q_ib: FloatArray
+    omega_b_rad_s: FloatArray
+    cov_att_b_rad2: FloatArray
+    cov_rate_rad2_s2: FloatArray
+    updated: NDArray[np.int64]
+    emitted: NDArray[np.bool_]
+
+    @classmethod
+    def empty(cls, n: int) -> EpochOutputs:
+        """Rows for ``n`` epochs, none emitted."""
+        return cls(np.zeros((n, 4)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros(n, dtype=np.int64),
+                   np.zeros(n, dtype=bool))
+
+
+def _layout_args(cfg: MekfConfig) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
+    """The inertia, its inverse, the wheel momentum and the error-state columns, as the kernel takes them."""
+    inertia = cfg.inertia
+    return (np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float), np.ascontiguousarray(inertia.inverse_b, dtype=float),
+            np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float), cfg.state_columns)
 
 
 def error_state_jacobian(
@@ -483,18 +489,18 @@ def error_state_jacobian(
     estimate_residual_dipole: bool = False,
     observation_bias_time_constant_s: float | None = None,
 ) -> FloatArray:
-    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module docstring).
+    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module
+    docstring), as the prediction uses it (:func:`~ipss_ros.core.attitude.mekf_kernel.jacobian`).
 
-    The ``[δθ, δω]`` block is :func:`~ipss_ros.core.world.dynamics.attitude_error_jacobian`; this adds
-    the attitude dependence of the external torque, ``I⁻¹ ∂τ/∂δθ`` with
-    ``∂τ_gg/∂δθ = 3μ/r³ ([u×] I − [(I u)×]) [u×]`` (``u = dcm_bi r̂``; the derivative of
-    :func:`~ipss_ros.core.world.dynamics.gravity_gradient_torque_b` with ``∂u/∂δθ = [u×]``) and
-    ``∂(m × B_b)/∂δθ = [m×][B_b×]``, and the disturbance column ``I⁻¹``.
+    The ``[δθ, δω]`` block is the linearised Euler and kinematic equations
+    (:func:`~ipss_ros.core.world.dynamics.attitude_error_jacobian`); ``I⁻¹ ∂τ/∂δθ`` adds the
+    attitude dependence of the external torque, ``∂τ_gg/∂δθ = 3μ/r³ ([u×] I − [(I u)×]) [u×]``
+    (``u = dcm_bi r̂``) and ``∂(m × B_b)/∂δθ = [m×][B_b×]``; the disturbance column is ``I⁻¹``.
 
     :param q_ib: attitude estimate.
     :param omega_b_rad_s: rate estimate [rad/s].
     :param inertia: the filter's mass properties.
-    :param estimate_disturbance_torque: 9×9 with the disturbance state, else 6×6.
+    :param estimate_disturbance_torque: with the disturbance state (9×9 …), else without (6×6 …).
     :param r_i_m: position [m] (inertial) for the gravity-gradient term, or ``None``.
     :param dipole_b_am2: magnetorquer dipole [A·m²] (body), with ``mag_i_t`` [T] (inertial).
     :param mu_m3_s2: gravitational parameter [m³/s²].
@@ -504,115 +510,116 @@ def error_state_jacobian(
     :param observation_bias_time_constant_s: with the observation bias in the state, its
         Gauss–Markov time constant [s] (block ``−I/τ_β``); ``None`` without it.
     :returns: ``F`` (n × n, n = 6 … 15).
+    :raises InputError: ``invalid_field`` for the residual dipole without ``mag_i_t``.
     """
-    q = np.asarray(q_ib, dtype=float)
-    w = np.asarray(omega_b_rad_s, dtype=float)
-    n = 6 + 3 * (bool(estimate_disturbance_torque) + bool(estimate_residual_dipole) + (observation_bias_time_constant_s is not None))
-    f = np.zeros((n, n))
-    f[:6, :6] = attitude_error_jacobian(w, inertia=inertia)
-    dtau_dtheta = np.zeros((3, 3))
+    if estimate_residual_dipole and mag_i_t is None:
+        raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
+    biased = observation_bias_time_constant_s is not None
+    n = 6 + 3 * (bool(estimate_disturbance_torque) + bool(estimate_residual_dipole) + biased)
+    cols = kern.error_columns(bool(estimate_disturbance_torque), bool(estimate_residual_dipole), biased)
+    q = np.ascontiguousarray(q_ib, dtype=float)
+    w = np.ascontiguousarray(omega_b_rad_s, dtype=float)
+    rh = np.zeros(3)
+    gg = 0.0
     if r_i_m is not None:
         r = np.asarray(r_i_m, dtype=float)
         radius = float(np.sqrt(r @ r))
-        u = rotate_to_body(q, r / radius)
-        i_mat = inertia.inertia_b_kg_m2
-        su = _skew(u)
-        dtau_dtheta += 3.0 * mu_m3_s2 / radius**3 * (su @ i_mat - _skew(i_mat @ u)) @ su
-    field_b = None if mag_i_t is None else rotate_to_body(q, np.asarray(mag_i_t, dtype=float))
-    if dipole_b_am2 is not None and field_b is not None:
-        dtau_dtheta += _skew(np.asarray(dipole_b_am2, dtype=float)) @ _skew(field_b)
-    f[3:6, :3] = inertia.inverse_b @ dtau_dtheta
-    col = 6
-    if estimate_disturbance_torque:
-        f[3:6, 6:9] = inertia.inverse_b
-        col = 9
-    if estimate_residual_dipole:
-        if field_b is None:
-            raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
-        f[3:6, col:col + 3] = -inertia.inverse_b @ _skew(field_b)
-    if observation_bias_time_constant_s is not None:
-        f[n - 3:, n - 3:] = -np.eye(3) / float(observation_bias_time_constant_s)
+        rh = r / radius
+        gg = 3.0 * mu_m3_s2 / radius**3
+    field = np.zeros(3) if mag_i_t is None else np.ascontiguousarray(mag_i_t, dtype=float)
+    dip = np.zeros(3) if dipole_b_am2 is None else np.ascontiguousarray(dipole_b_am2, dtype=float)
+    f = np.empty((n, n))
+    kern.jacobian(q, w, np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float), np.ascontiguousarray(inertia.inverse_b, dtype=float),
+                  np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float), gg, rh, r_i_m is not None, dip, field,
+                  mag_i_t is not None, dipole_b_am2 is not None and mag_i_t is not None, cols,
+                  1.0 / float(observation_bias_time_constant_s) if biased else 0.0, f)
     return f
 
 
-def discretise(f: ArrayLike, qc: ArrayLike, *, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``.
+def discretise(f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1) -> tuple[FloatArray, FloatArray]:
+    """Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``, as the
+    prediction forms them (:func:`~ipss_ros.core.attitude.mekf_kernel.discretise`).
 
-    Van Loan (*IEEE TAC* 23(3):395–404, 1978): ``exp([[−F, Q_c], [0, Fᵀ]] dt) =
-    [[·, Φ⁻¹ Q_d], [0, Φᵀ]]``, so ``Φ = exp(F dt)`` and ``Q_d = ∫₀^dt Φ(s) Q_c Φ(s)ᵀ ds``
-    exactly for a frozen ``F``.
+    ``Φ = exp(F dt)`` and ``Q_d = ∫₀^dt Φ(s) Q_c Φ(s)ᵀ ds`` exactly for a frozen ``F`` (the blocks of
+    Van Loan's exponential, *IEEE TAC* 23(3):395–404, 1978), summed as Taylor series.
 
-    :param f: ``n × n`` continuous-time Jacobian.
+    :param f: ``n × n`` error-state Jacobian of this filter's structure (:func:`error_state_jacobian`:
+        rows 6… zero but for the observation-bias diagonal, which starts at ``bias_col``).
     :param qc: ``n × n`` continuous process-noise density.
     :param dt_s: interval [s] (> 0).
+    :param bias_col: first column of the observation bias, −1 without it.
     :returns: ``(Φ, Q_d)``.
-    :raises FilterDiverged: for a non-finite or absurdly large ``F dt``.
+    :raises FilterDiverged: when a series does not settle (a non-finite or unphysical ``F dt``).
     """
-    fm = np.asarray(f, dtype=float)
+    fm = np.ascontiguousarray(f, dtype=float)
     n = fm.shape[0]
-    vl = np.zeros((2 * n, 2 * n))
-    vl[:n, :n] = -fm
-    vl[:n, n:] = np.asarray(qc, dtype=float)
-    vl[n:, n:] = fm.T
-    e = _expm(vl * float(dt_s))
-    phi = e[n:, n:].T.copy()
-    qd = phi @ e[:n, n:]
-    return phi, 0.5 * (qd + qd.T)
+    dense = n if bias_col < 0 else int(bias_col)
+    rest = fm[6:].copy()
+    if bias_col >= 0:
+        rest[dense - 6:, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
+    if np.any(rest != 0.0):
+        raise ValueError("F has entries outside the structure of the filter's error-state Jacobian")
+    phi, qd = np.empty((n, n)), np.empty((n, n))
+    if not kern.discretise(fm, np.ascontiguousarray(qc, dtype=float), float(dt_s), dense, int(bias_col), phi, qd):
+        raise FilterDiverged("predict", "the transition series does not settle (non-finite or unphysical F dt)")
+    return phi, qd
 
 
 def vector_measurement_jacobian(q_ib: ArrayLike, r_ref_i: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Predicted observation and its attitude sensitivity for a unit reference vector.
-
-    ``h = dcm_bi(q̂) r``; with ``q_true = q̂ ⊗ δq(δθ)``, ``dcm_bi,true = (I − [δθ×]) dcm_bi`` and
-    ``h_true = h − δθ × h = h + [h×] δθ``, so ``∂h/∂δθ = [h×]`` (the rate and disturbance
-    columns are zero).
+    """Predicted observation ``h = dcm_bi(q̂) r`` and its attitude sensitivity ``∂h/∂δθ = [h×]``
+    (:func:`~ipss_ros.core.attitude.mekf_kernel.measurement_prediction`).
 
     :param q_ib: attitude estimate.
     :param r_ref_i: unit reference direction, inertial frame.
     :returns: ``(h_b (3,), H_θ (3×3))``.
     """
-    r = np.asarray(r_ref_i, dtype=float)
-    h = rotate_to_body(np.asarray(q_ib, dtype=float), r)
-    h = h / np.sqrt(h @ h)
-    return h, _skew(h)
+    h, h_theta = np.empty(3), np.empty((3, 3))
+    kern.measurement_prediction(np.ascontiguousarray(q_ib, dtype=float), np.ascontiguousarray(r_ref_i, dtype=float), h, h_theta)
+    return h, h_theta
 
 
 def reset_jacobian(dtheta_rad: ArrayLike) -> FloatArray:
-    """``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003).
+    """``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003;
+    :func:`~ipss_ros.core.attitude.mekf_kernel.reset_jacobian`).
 
     After the reset the error is ``δq(δθ⁺) = δq(δθ̂)⁻¹ ⊗ δq(δθ)``; by the Baker–Campbell–Hausdorff
     formula ``δθ⁺ ≈ δθ − δθ̂ − ½ δθ̂ × δθ``, whose derivative at ``δθ = δθ̂`` is this matrix.
     """
-    return np.eye(3) - 0.5 * _skew(np.asarray(dtheta_rad, dtype=float))
+    g = np.empty((3, 3))
+    kern.reset_jacobian(np.ascontiguousarray(dtheta_rad, dtype=float), g)
+    return g
 
 
-def _right_jacobian(phi: FloatArray) -> FloatArray:
-    """Right Jacobian of SO(3): ``exp(φ + ε) ≈ exp(φ) exp(J_r(φ) ε)``."""
-    th = float(np.sqrt(phi @ phi))
-    k = _skew(phi)
-    if th < 1e-6:
-        return np.eye(3) - 0.5 * k + k @ k / 6.0
-    return np.eye(3) - (1.0 - math.cos(th)) / th**2 * k + (th - math.sin(th)) / th**3 * (k @ k)
+def substep_bounds(t0_ns: int | NDArray[np.int64], t1_ns: int | NDArray[np.int64], max_step_s: float
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The substeps of predictions ``t0 → t1`` (one or many): at most ``max_step_s`` each, the span
+    split in integer nanoseconds (``t0 + span·k // n``).
 
-
-def _is_spd(p: FloatArray) -> bool:
-    if not np.all(np.isfinite(p)):
-        return False
-    try:
-        np.linalg.cholesky(p)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    :returns: ``(n_sub per prediction, index of each substep's prediction, substep start, substep end)`` [ns].
+    """
+    a = np.atleast_1d(np.asarray(t0_ns, dtype=np.int64))
+    b = np.atleast_1d(np.asarray(t1_ns, dtype=np.int64))
+    span = b - a
+    n_sub = np.maximum(1, np.ceil(span * 1e-9 / max_step_s - 1e-9)).astype(np.int64)
+    piece = np.repeat(np.arange(a.size), n_sub)
+    first = np.cumsum(n_sub) - n_sub
+    kk = np.arange(piece.size) - first[piece] + 1
+    t_next = a[piece] + (span[piece] * kk) // n_sub[piece]
+    t_prev = a[piece] + (span[piece] * (kk - 1)) // n_sub[piece]
+    return n_sub, piece, t_prev, t_next
 
 
 class Mekf:
-    """Gyro-free MEKF: attitude and body rate (and a disturbance torque) from vector observations.
+    """Gyro-free MEKF: attitude and body rate (and the optional states) from vector observations.
 
     Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest.quest`), then for each
     measurement stamp :meth:`predict` to the stamp and one :meth:`update_vector` per vector
     (the IPSS sun vector with the driver's 1σ, the magnetometer direction with
-    ``σ_B / |B|`` from :func:`~ipss_ros.core.attitude.quest.mag_sigma_rad`). :attr:`state` is the
-    output. See the module docstring for the equations.
+    ``σ_B / |B|`` from :func:`~ipss_ros.core.attitude.quest.mag_sigma_rad`); or :meth:`run_epochs`
+    over a table of epochs (the pipeline's step). :attr:`state` is the output. The steps are
+    compiled (:mod:`~ipss_ros.core.attitude.mekf_kernel`); this class checks the inputs, holds the
+    state in the kernel's arrays and turns the kernel's status codes into exceptions. See the
+    module docstring for the equations.
 
     :param config: the filter's tuning and inertia.
     """
@@ -622,32 +629,28 @@ class Mekf:
             raise ConfigError("config", f"expected a MekfConfig, got {type(config).__name__}")
         self._cfg = config
         self._n = config.n_error
-        self._t_ns: int | None = None
-        self._q = np.array([0.0, 0.0, 0.0, 1.0])
-        self._w = np.zeros(3)
-        self._tau = np.zeros(3)
-        self._beta = np.zeros(3)
-        self._m = np.zeros(3)
-        self._dist = config.disturbance_slice
-        self._dip = config.dipole_slice
-        self._bias = config.bias_slice
+        self._x = np.zeros(kern.STATE_SIZE)
+        self._x[kern.Q + 3] = 1.0
         self._p = np.eye(self._n)
+        self._ist = np.zeros(kern.INT_STATE, dtype=np.int64)
+        self._ist[[kern.LAST_MAG, kern.LAST_SUN]] = -1
+        self._cnt = np.zeros(kern.COUNTERS, dtype=np.int64)
         self._accepted: dict[str, int] = {}
         self._rejected: dict[str, int] = {}
-        self._predictions = 0
-        self._consecutive_rejections = 0
-        self._last_update_ns: int | None = None
+        self._inertia, self._inv, self._hw, self._cols = _layout_args(config)
+        # continuous process noise Q_c = G diag(q_τ² I, q_d² I, …) Gᵀ in error-state coordinates
         i_inv = config.inertia.inverse_b
-        # continuous process noise Q_c = G diag(q_τ² I, q_d² I) Gᵀ in error-state coordinates
         qc = np.zeros((self._n, self._n))
         qc[3:6, 3:6] = config.torque_noise_nm_rt_hz**2 * (i_inv @ i_inv.T)
         if config.estimate_disturbance_torque:
-            qc[self._dist, self._dist] = config.disturbance_noise_nm_rt_s**2 * np.eye(3)
+            qc[config.disturbance_slice, config.disturbance_slice] = config.disturbance_noise_nm_rt_s**2 * np.eye(3)
         if config.estimate_residual_dipole:
-            qc[self._dip, self._dip] = config.residual_dipole_noise_am2_rt_s**2 * np.eye(3)
+            qc[config.dipole_slice, config.dipole_slice] = config.residual_dipole_noise_am2_rt_s**2 * np.eye(3)
         if config.estimate_observation_bias:
-            qc[self._bias, self._bias] = 2.0 * config.observation_bias_sigma_rad**2 / config.observation_bias_time_constant_s * np.eye(3)
+            qc[config.bias_slice, config.bias_slice] = (2.0 * config.observation_bias_sigma_rad**2 / config.observation_bias_time_constant_s
+                                                        * np.eye(3))
         self._qc = qc
+        self._qc_override: dict[float, FloatArray] = {}
 
     # ------------------------------------------------------------------ state access
 
@@ -658,24 +661,26 @@ class Mekf:
 
     @property
     def initialised(self) -> bool:
-        """Whether :meth:`initialise` has been called."""
-        return self._t_ns is not None
+        """Whether :meth:`initialise` has been called (and no step has diverged since)."""
+        return bool(self._ist[kern.LIVE])
 
     @property
     def t_ns(self) -> int | None:
         """Current filter time [ns] (``None`` before initialisation)."""
-        return self._t_ns
+        return int(self._ist[kern.T0]) if self._ist[kern.LIVE] else None
 
     @property
     def state(self) -> FilterState:
         """The current estimate (copies; raises ``InputError('not_initialised')`` before :meth:`initialise`)."""
         t = self._require_init()
-        q = quat_normalize(self._q)
-        w = self._w.copy()
+        x = self._x
+        cfg = self._cfg
+        q = quat_normalize(x[kern.Q:kern.Q + 4])
+        w = x[kern.W:kern.W + 3].copy()
         p = self._p.copy()
-        tau = self._tau.copy() if self._cfg.estimate_disturbance_torque else None
-        beta = self._beta.copy() if self._cfg.estimate_observation_bias else None
-        m_r = self._m.copy() if self._cfg.estimate_residual_dipole else None
+        tau = x[kern.TAU:kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
+        beta = x[kern.BETA:kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
+        m_r = x[kern.M:kern.M + 3].copy() if cfg.estimate_residual_dipole else None
         for a in (q, w, p, tau, beta, m_r):
             if a is not None:
                 a.setflags(write=False)
@@ -688,15 +693,30 @@ class Mekf:
         return FilterStats(
             accepted=MappingProxyType(dict(self._accepted)),
             rejected=MappingProxyType(dict(self._rejected)),
-            predictions=self._predictions,
-            last_update_ns=self._last_update_ns,
-            consecutive_rejections=self._consecutive_rejections,
+            predictions=int(self._cnt[kern.PREDICTIONS]),
+            last_update_ns=int(self._ist[kern.LAST_UPDATE]) if self._ist[kern.LIVE] else None,
+            consecutive_rejections=int(self._cnt[kern.CONSECUTIVE]),
         )
 
     @property
     def process_noise_density(self) -> FloatArray:
-        """``Q_c`` (n×n): ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block."""
+        """``Q_c`` (n×n): ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block, …"""
         return self._qc.copy()
+
+    def _process_noise(self, disturbance_noise_nm_rt_s: float | None) -> FloatArray:
+        """``Q_c`` with the disturbance random walk ``disturbance_noise_nm_rt_s`` instead of the configured one."""
+        if disturbance_noise_nm_rt_s is None or not self._cfg.estimate_disturbance_torque:
+            return self._qc
+        dn = float(disturbance_noise_nm_rt_s)
+        qc = self._qc_override.get(dn)
+        if qc is None:
+            if not (math.isfinite(dn) and dn > 0.0):
+                raise InputError("invalid_noise", f"disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}")
+            qc = self._qc.copy()
+            s = self._cfg.disturbance_slice
+            qc[s, s] = dn**2 * np.eye(3)
+            self._qc_override[dn] = qc
+        return qc
 
     def covariances(self) -> tuple[FloatArray, FloatArray]:
         """``(P_θθ [rad²] body frame, P_ωω [rad²/s²] body axes)``, the 3×3 blocks of the covariance."""
@@ -704,28 +724,15 @@ class Mekf:
         return self._p[:3, :3].copy(), self._p[3:6, 3:6].copy()
 
     def to_arrays(self) -> tuple[FloatArray, FloatArray]:
-        """The state as the compiled steps of :mod:`ipss_ros.core.attitude.mekf_kernel` hold it: ``x`` (16:
-        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and a copy of ``P``."""
+        """Copies of the state as the kernel holds it: ``x`` (:data:`~ipss_ros.core.attitude.mekf_kernel.STATE_SIZE`:
+        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and ``P``."""
         self._require_init()
-        return np.concatenate([self._q, self._w, self._tau, self._m, self._beta]), self._p.copy()
-
-    def load_arrays(self, x: FloatArray, p: FloatArray, *, t_ns: int, last_update_ns: int | None, consecutive_rejections: int,
-                    predictions: int) -> None:
-        """Take over a state advanced by :mod:`ipss_ros.core.attitude.mekf_kernel` (the inverse of :meth:`to_arrays`).
-
-        The kernel commits only finite, unit, positive-definite states, so nothing is re-checked here.
-        """
-        self._t_ns = int(t_ns)
-        self._q, self._w, self._tau, self._m, self._beta = (np.array(x[a:b], dtype=float) for a, b in ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16)))
-        self._p = np.array(p, dtype=float)
-        self._last_update_ns = last_update_ns
-        self._consecutive_rejections = int(consecutive_rejections)
-        self._predictions = int(predictions)
+        return self._x.copy(), self._p.copy()
 
     def _require_init(self) -> int:
-        if self._t_ns is None:
+        if not self._ist[kern.LIVE]:
             raise InputError("not_initialised", "call Mekf.initialise first")
-        return self._t_ns
+        return int(self._ist[kern.T0])
 
     # ------------------------------------------------------------------ initialisation
 
@@ -765,53 +772,46 @@ class Mekf:
         if q.shape != (4,) or not np.all(np.isfinite(q)) or not float(np.sqrt(q @ q)) > 1e-9:
             raise InputError("invalid_quaternion", f"q_ib: expected a finite non-zero 4-vector, got {np.asarray(q_ib).tolist()}")
         w = _finite3("omega_b_rad_s", "invalid_rate", omega_b_rad_s)
+        cfg = self._cfg
         p = np.zeros((self._n, self._n))
         p[:3, :3] = _spd("p_theta_rad2", p_theta_rad2, 3)
         p[3:6, 3:6] = _spd("p_omega_rad2_s2", p_omega_rad2_s2, 3)
         tau = np.zeros(3)
-        if self._cfg.estimate_disturbance_torque:
+        if cfg.estimate_disturbance_torque:
+            d = cfg.disturbance_slice
             if disturbance_b_nm is not None:
                 tau = _finite3("disturbance_b_nm", "invalid_torque", disturbance_b_nm)
             if p_disturbance_nm2 is None:
-                p[6:9, 6:9] = self._cfg.initial_disturbance_sigma_nm**2 * np.eye(3)
+                p[d, d] = cfg.initial_disturbance_sigma_nm**2 * np.eye(3)
             else:
-                p[6:9, 6:9] = _spd("p_disturbance_nm2", p_disturbance_nm2, 3)
-        if self._cfg.estimate_residual_dipole:
-            p[self._dip, self._dip] = self._cfg.initial_residual_dipole_sigma_am2**2 * np.eye(3)
-        if self._cfg.estimate_observation_bias:
-            p[self._bias, self._bias] = self._cfg.observation_bias_sigma_rad**2 * np.eye(3)
-        self._t_ns = t
-        self._beta = np.zeros(3)
-        self._m = np.zeros(3)
-        self._q = quat_normalize(q)
-        self._w = w.copy()
-        self._tau = tau
+                p[d, d] = _spd("p_disturbance_nm2", p_disturbance_nm2, 3)
+        if cfg.estimate_residual_dipole:
+            p[cfg.dipole_slice, cfg.dipole_slice] = cfg.initial_residual_dipole_sigma_am2**2 * np.eye(3)
+        if cfg.estimate_observation_bias:
+            p[cfg.bias_slice, cfg.bias_slice] = cfg.observation_bias_sigma_rad**2 * np.eye(3)
+        x = np.zeros(kern.STATE_SIZE)
+        x[kern.Q:kern.Q + 4] = quat_normalize(q)
+        x[kern.W:kern.W + 3] = w
+        x[kern.TAU:kern.TAU + 3] = tau
+        self._x = x
         self._p = p
+        self._ist[:] = (t, t, 1, -1, -1)
+        self._cnt[:] = 0
         self._accepted = {}
         self._rejected = {}
-        self._predictions = 0
-        self._consecutive_rejections = 0
-        self._last_update_ns = t
         return self.state
 
     def needs_reinit(self, t_ns: int) -> bool:
-        """Re-initialisation policy: true before :meth:`initialise`, after more than
-        ``max_outage_s`` without an accepted update, after ``max_consecutive_rejections`` gated
-        updates in a row, or when the largest attitude 1σ exceeds ``max_attitude_sigma_rad``.
+        """Re-initialisation policy (:func:`~ipss_ros.core.attitude.mekf_kernel.reinit_due`): true
+        before :meth:`initialise`, after more than ``max_outage_s`` without an accepted update,
+        after ``max_consecutive_rejections`` gated updates in a row, or when the largest attitude
+        1σ exceeds ``max_attitude_sigma_rad``.
 
         :param t_ns: the current time [ns] (e.g. the stamp of a new measurement).
         """
-        if self._t_ns is None or self._last_update_ns is None:
-            return True
-        if (int(t_ns) - self._last_update_ns) * 1e-9 > self._cfg.max_outage_s:
-            return True
-        if self._consecutive_rejections >= self._cfg.max_consecutive_rejections:
-            return True
-        return self._attitude_sigma_max() > self._cfg.max_attitude_sigma_rad
-
-    def _attitude_sigma_max(self) -> float:
-        """The largest attitude 1σ [rad] (square root of the top eigenvalue of ``P_θθ``)."""
-        return math.sqrt(max(float(np.linalg.eigvalsh(self._p[:3, :3])[-1]), 0.0))
+        cfg = self._cfg
+        return bool(kern.reinit_due(int(t_ns), self._ist, self._cnt, self._p, cfg.max_outage_s, cfg.max_consecutive_rejections,
+                                    cfg.max_attitude_sigma_rad))
 
     @staticmethod
     def _check_stamp(t_ns: int) -> int:
@@ -851,7 +851,7 @@ class Mekf:
         :returns: the predicted :class:`FilterState`.
         :raises InputError: ``not_initialised``, ``invalid_stamp``, ``stale_measurement``
             (``t_ns`` before the filter time), ``invalid_orbit``, ``invalid_torque``,
-            ``invalid_field``; the state is unchanged.
+            ``invalid_field``, ``invalid_noise``; the state is unchanged.
         :raises FilterDiverged: the propagated state is not finite / unit / positive definite;
             the state is unchanged.
         """
@@ -864,102 +864,28 @@ class Mekf:
             raise InputError("invalid_torque", "dipole_b_am2 needs mag_i_t")
         if self._cfg.estimate_residual_dipole and mag_i_t is None:
             raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
-        field_i = None if mag_i_t is None else _finite3("mag_i_t", "invalid_field", mag_i_t)
-        dipole = None if field_i is None else np.zeros(3) if dipole_b_am2 is None else _finite3("dipole_b_am2", "invalid_torque", dipole_b_am2)
-        position_fn = self._position_fn(r_i_m)
-        qc = self._qc
-        if disturbance_noise_nm_rt_s is not None and self._cfg.estimate_disturbance_torque:
-            dn = float(disturbance_noise_nm_rt_s)
-            if not (math.isfinite(dn) and dn > 0.0):
-                raise InputError("invalid_noise", f"disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}")
-            qc = qc.copy()
-            qc[self._dist, self._dist] = dn**2 * np.eye(3)
+        field_i = np.zeros(3) if mag_i_t is None else _finite3("mag_i_t", "invalid_field", mag_i_t)
+        dipole = np.zeros(3) if dipole_b_am2 is None else _finite3("dipole_b_am2", "invalid_torque", dipole_b_am2)
+        position = None if r_i_m is None else _position_fn(r_i_m)
+        qc = self._process_noise(disturbance_noise_nm_rt_s)
         if t1 == t0:
             return self.state
-        span_ns = t1 - t0
-        n_sub = max(1, math.ceil(span_ns * 1e-9 / self._cfg.max_step_s - 1e-9))
-        q, w, p = self._q.copy(), self._w.copy(), self._p.copy()
-        t_prev = t0
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            for k in range(1, n_sub + 1):
-                t_next = t0 + (span_ns * k) // n_sub
-                dt = (t_next - t_prev) * 1e-9
-                r_mid = None if position_fn is None else position_fn(t_prev + (t_next - t_prev) // 2)
-                q, w, p = self._substep(q, w, p, dt, r_mid, tau_c, dipole, field_i, qc)
-                t_prev = t_next
-        beta = self._beta * math.exp(-span_ns * 1e-9 / self._cfg.observation_bias_time_constant_s)
-        self._commit(q, w, self._tau, self._m, beta, p, where="predict")
-        self._t_ns = t1
-        self._predictions += 1
+        _, _, t_prev, t_next = substep_bounds(t0, t1, self._cfg.max_step_s)
+        sub_r = np.zeros((t_prev.size, 3))
+        sub_has_r = np.zeros(t_prev.size, dtype=bool)
+        if position is not None:
+            for k in range(t_prev.size):
+                r = position(int(t_prev[k] + (t_next[k] - t_prev[k]) // 2))
+                if r is not None:
+                    sub_r[k], sub_has_r[k] = r, True
+        status = kern.predict_piece(self._x, self._p, (t1 - t0) * 1e-9, (t_next - t_prev) * 1e-9, sub_r, sub_has_r, tau_c, dipole,
+                                    mag_i_t is not None, field_i, qc, self._inertia, self._inv, self._hw, self._cfg.mu_m3_s2,
+                                    self._cols, self._cfg.observation_bias_time_constant_s)
+        if status != kern.ST_OK:
+            raise FilterDiverged("predict", "the propagated state is not finite, unit and positive definite")
+        self._ist[kern.T0] = t1
+        self._cnt[kern.PREDICTIONS] += 1
         return self.state
-
-    def _position_fn(self, r_i_m: PositionInput | None) -> Callable[[int], FloatArray | None] | None:
-        if r_i_m is None:
-            return None
-        if callable(r_i_m):
-            fn = r_i_m
-
-            def checked(t: int) -> FloatArray | None:
-                value = fn(t)
-                if value is None:  # position unknown there: no gravity-gradient torque in that substep
-                    return None
-                r = np.asarray(value, dtype=float)
-                if r.shape != (3,) or not np.all(np.isfinite(r)) or not float(r @ r) > 0.0:
-                    raise InputError("invalid_orbit", f"r_i_m({t}) must be a finite non-zero 3-vector, got {r.tolist()}")
-                return r
-
-            return checked
-        r0 = np.asarray(r_i_m, dtype=float)
-        if r0.shape != (3,) or not np.all(np.isfinite(r0)) or not float(r0 @ r0) > 0.0:
-            raise InputError("invalid_orbit", f"r_i_m must be a finite non-zero 3-vector, got {r0.tolist()}")
-        return lambda t: r0
-
-    def _substep(
-        self,
-        q: FloatArray,
-        w: FloatArray,
-        p: FloatArray,
-        dt: float,
-        r_i: FloatArray | None,
-        tau_c: FloatArray,
-        dipole: FloatArray | None,
-        field_i: FloatArray | None,
-        qc: FloatArray,
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """One RK4 step of the reference state and one Van Loan step of the covariance."""
-        cfg = self._cfg
-        inertia = cfg.inertia
-        extra = tau_c + self._tau
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and np.all(np.isfinite(extra))):
-            raise FilterDiverged("predict", f"non-finite state in propagation: q {q.tolist()}, ω {w.tolist()}")
-        if cfg.estimate_residual_dipole and dipole is not None:
-            dipole = dipole + self._m
-        f = error_state_jacobian(
-            q, w, inertia=inertia, estimate_disturbance_torque=cfg.estimate_disturbance_torque,
-            r_i_m=r_i, dipole_b_am2=dipole, mag_i_t=field_i, mu_m3_s2=cfg.mu_m3_s2,
-            estimate_residual_dipole=cfg.estimate_residual_dipole,
-            observation_bias_time_constant_s=cfg.observation_bias_time_constant_s if cfg.estimate_observation_bias else None,
-        )
-        phi, qd = discretise(f, qc, dt_s=dt)
-        torque: TorqueInput
-        if r_i is not None:
-            torque = environment_torque_fn(
-                inertia=inertia, r_i_m=r_i, mag_i_t=field_i, dipole_b_am2=dipole, extra_torque_b_nm=extra, mu_m3_s2=cfg.mu_m3_s2,
-            )
-        elif dipole is not None and field_i is not None:
-            m_b, b_i = dipole, field_i
-
-            def torque(t_s: float, q_ib: FloatArray, omega_b: FloatArray) -> FloatArray:
-                return extra + cross3(m_b, rotate_to_body(q_ib, b_i))
-        else:
-            torque = extra
-        try:
-            state = propagate(AttitudeState(q_ib=q, omega_b_rad_s=w), torque, dt_s=dt, inertia=inertia, substeps=1)
-        except ConfigError as err:
-            # the inputs were checked above: only a non-finite RK4 result gets here
-            raise FilterDiverged("predict", f"propagation failed: {err}") from None
-        p_new = phi @ p @ phi.T + qd
-        return np.array(state.q_ib), np.array(state.omega_b_rad_s), 0.5 * (p_new + p_new.T)
 
     # ------------------------------------------------------------------ update
 
@@ -992,103 +918,83 @@ class Mekf:
         sigma = float(sigma_rad)
         if not (math.isfinite(sigma) and sigma > 0.0):
             raise InputError("invalid_weight", f"sigma_rad must be finite and > 0, got {sigma_rad!r}")
-        n = self._n
         cfg = self._cfg
         biased = cfg.estimate_observation_bias and label == cfg.observation_bias_label
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            r_cov = sigma**2 * np.eye(2)
-            z, hm, h = self._linearise(b, r, np.zeros(n), biased)
-            innovation = b - h
-            ph = self._p @ hm.T
-            s = hm @ ph + r_cov
-            try:
-                s_inv_z = np.linalg.solve(s, z)
-            except np.linalg.LinAlgError:
-                raise FilterDiverged("update_vector", "singular innovation covariance") from None
-            nis = float(z @ s_inv_z)
-            angle = float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h))
-            if not math.isfinite(nis):
-                raise FilterDiverged("update_vector", f"non-finite NIS {nis}")
-            innovation.setflags(write=False)
-            if nis > cfg.gate_nis and self._attitude_sigma_max() <= cfg.gate_max_sigma_rad:
-                self._rejected[label] = self._rejected.get(label, 0) + 1
-                self._consecutive_rejections += 1
-                return UpdateResult(
-                    accepted=False, reason=GATED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
-                    nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=0.0, iterations=0,
-                )
-            gain = np.linalg.solve(s, ph.T).T
-            dx = gain @ z
-            iterations = 1
-            # iterated EKF (Gauss–Newton on the MAP cost) for large corrections: relinearise h at
-            # q̄ ⊗ δq(δθ_j) until the correction settles; small corrections keep the one-step EKF
-            if float(np.linalg.norm(dx[:3])) > cfg.relinearise_above_rad:
-                for _ in range(_MAX_ITERATIONS - 1):
-                    z_j, hm, _h = self._linearise(b, r, dx, biased)
-                    ph = self._p @ hm.T
-                    s = hm @ ph + r_cov
-                    gain = np.linalg.solve(s, ph.T).T
-                    dx_new = gain @ (z_j + hm @ dx)
-                    iterations += 1
-                    step = float(np.max(np.abs(dx_new[:3] - dx[:3])))
-                    dx = dx_new
-                    if step < _ITERATION_TOL_RAD:
-                        break
-            a = np.eye(n) - gain @ hm
-            p = a @ self._p @ a.T + gain @ r_cov @ gain.T
-            dtheta = dx[:3]
-            # reset: q ← q ⊗ δq(δθ̂), attitude block through the reset Jacobian I − ½[δθ̂×]
-            g = np.eye(n)
-            g[:3, :3] = reset_jacobian(dtheta)
-            p = g @ p @ g.T
-            p = 0.5 * (p + p.T)
-            q = quat_multiply(self._q, rotvec_to_quat(dtheta))
-            w = self._w + dx[3:6]
-            tau = self._tau + dx[self._dist] if cfg.estimate_disturbance_torque else self._tau
-            m_r = self._m + dx[self._dip] if cfg.estimate_residual_dipole else self._m
-            beta = self._beta + dx[self._bias] if cfg.estimate_observation_bias else self._beta
-        self._commit(q, w, tau, m_r, beta, p, where="update_vector")
+        out = np.zeros(6)
+        status = kern.update_vector(self._x, self._p, b, r, sigma, biased, self._cols, cfg.gate_nis, cfg.gate_max_sigma_rad,
+                                    cfg.relinearise_above_rad, out)
+        if status == kern.ST_DIVERGED:
+            raise FilterDiverged("update_vector", f"non-finite NIS or updated state (NIS {out[0]})")
+        h = out[3:6]
+        innovation = b - h
+        innovation.setflags(write=False)
+        angle = float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h))
+        nis = float(out[0])
+        if status == kern.ST_GATED:
+            self._rejected[label] = self._rejected.get(label, 0) + 1
+            self._cnt[kern.CONSECUTIVE] += 1
+            return UpdateResult(accepted=False, reason=GATED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
+                                nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=0.0, iterations=0)
         self._accepted[label] = self._accepted.get(label, 0) + 1
-        self._consecutive_rejections = 0
-        self._last_update_ns = t
-        return UpdateResult(
-            accepted=True, reason=ACCEPTED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
-            nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=float(np.linalg.norm(dtheta)), iterations=iterations,
-        )
+        self._cnt[kern.CONSECUTIVE] = 0
+        self._ist[kern.LAST_UPDATE] = t
+        return UpdateResult(accepted=True, reason=ACCEPTED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
+                            nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=float(out[1]), iterations=int(out[2]))
 
-    def _linearise(self, b: FloatArray, r: FloatArray, dx: FloatArray, biased: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Tangent-plane residual and 2×n sensitivity at the state ``x̄ ⊞ δx`` w.r.t. the error about ``x̄``.
+    # ------------------------------------------------------------------ the pipeline's step
 
-        ``q̄ ⊗ δq(δθ + ε) = q̄ ⊗ δq(δθ) ⊗ δq(J_r(δθ) ε)`` (right Jacobian of SO(3)), so the
-        attitude sensitivity is ``Eᵀ [h×] J_r(δθ)``; ``J_r = I`` at ``δθ = 0``. A biased
-        observation adds ``Eᵀ`` on the bias columns and ``β̄ + δβ`` to the prediction.
+    def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs, *, uncommanded_noise_nm_rt_s: float
+                   ) -> tuple[int, NDArray[np.int64], FloatArray]:
+        """The compiled filter step (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over
+        the epochs ``k`` … ``k_stop − 1`` of ``table``: per epoch the prediction pieces, the field
+        and the sun vector updates and the output row in ``out``; it stops at the first epoch the
+        caller must handle itself (not regular, filter time not at the epoch's start,
+        re-initialisation due).
+
+        :param uncommanded_noise_nm_rt_s: the disturbance random walk of the pieces without a known
+            magnetorquer command [N·m/√s].
+        :returns: ``(first epoch not run, the counter increments (kernel ``cnt`` layout), the NIS
+            of the latest mag / sun update (NaN: none))``. A diverged step leaves the filter not
+            initialised (``initialised`` False).
         """
-        dtheta = dx[:3]
-        q = self._q if not np.any(dtheta) else quat_multiply(self._q, rotvec_to_quat(dtheta))
-        h, h_theta = vector_measurement_jacobian(q, r)
-        e = _tangent_basis(h)
-        hm = np.zeros((2, self._n))
-        hm[:, :3] = e.T @ h_theta if not np.any(dtheta) else e.T @ h_theta @ _right_jacobian(dtheta)
-        if not biased:
-            return e.T @ (b - h), hm, h
-        hm[:, self._bias] = e.T
-        return e.T @ (b - h - self._beta - dx[self._bias]), hm, h
+        cfg = self._cfg
+        before = self._cnt.copy()
+        last_nis = np.full(2, np.nan)
+        self._ist[[kern.LAST_MAG, kern.LAST_SUN]] = -1
+        k_next = kern.run_epochs(
+            k, k_stop, self._x, self._p, self._ist, self._cnt, last_nis, table.stamp_ns, table.start_ns, table.regular,
+            table.has_mag, table.mag_b, table.mag_ref_i, table.mag_sigma_rad, table.has_sun, table.sun_b, table.sun_ref_i,
+            table.sun_sigma_rad, table.first_piece, table.stop_piece, table.stale, table.known, table.span_ns, table.sub_first,
+            table.n_sub, table.sub_dt_s, table.sub_r_i_m, table.sub_has_r, table.dipole_b_am2, table.need_field, table.field_i_t,
+            self._qc, self._process_noise(uncommanded_noise_nm_rt_s), self._inertia, self._inv, self._hw, cfg.mu_m3_s2, self._cols,
+            cfg.observation_bias_time_constant_s, cfg.estimate_observation_bias and cfg.observation_bias_label == "mag",
+            cfg.estimate_observation_bias and cfg.observation_bias_label == "sun", cfg.gate_nis, cfg.gate_max_sigma_rad,
+            cfg.relinearise_above_rad, cfg.max_outage_s, cfg.max_consecutive_rejections, cfg.max_attitude_sigma_rad,
+            out.q_ib, out.omega_b_rad_s, out.cov_att_b_rad2, out.cov_rate_rad2_s2, out.updated, out.emitted)
+        delta = self._cnt - before
+        for counter, label, i in ((self._accepted, "mag", kern.ACC_MAG), (self._accepted, "sun", kern.ACC_SUN),
+                                  (self._rejected, "mag", kern.REJ_MAG), (self._rejected, "sun", kern.REJ_SUN)):
+            if delta[i]:
+                counter[label] = counter.get(label, 0) + int(delta[i])
+        return int(k_next), delta, last_nis
 
-    # ------------------------------------------------------------------ checks
 
-    def _commit(self, q: FloatArray, w: FloatArray, tau: FloatArray, m_r: FloatArray, beta: FloatArray, p: FloatArray, *,
-                where: str) -> None:
-        """Validate a candidate state and make it current (or raise FilterDiverged, state unchanged)."""
-        if not all(np.all(np.isfinite(a)) for a in (q, w, tau, m_r, beta)):
-            raise FilterDiverged(where, "non-finite state")
-        norm = float(np.sqrt(q @ q))
-        if abs(norm - 1.0) > _QUAT_NORM_TOL:
-            raise FilterDiverged(where, f"quaternion norm {norm} is not 1")
-        if not _is_spd(p):
-            raise FilterDiverged(where, "covariance is not finite and positive definite")
-        self._q = quat_normalize(q / norm)
-        self._w = np.array(w, dtype=float)
-        self._tau = np.array(tau, dtype=float)
-        self._beta = np.array(beta, dtype=float)
-        self._m = np.array(m_r, dtype=float)
-        self._p = np.array(p, dtype=float)
+def _position_fn(r_i_m: PositionInput) -> Callable[[int], FloatArray | None]:
+    """The position at a stamp, checked: a held vector, or a callable that may return ``None``."""
+    if callable(r_i_m):
+        fn = r_i_m
+
+        def checked(t: int) -> FloatArray | None:
+            value = fn(t)
+            if value is None:  # position unknown there: no gravity-gradient torque in that substep
+                return None
+            r = np.asarray(value, dtype=float)
+            if r.shape != (3,) or not np.all(np.isfinite(r)) or not float(r @ r) > 0.0:
+                raise InputError("invalid_orbit", f"r_i_m({t}) must be a finite non-zero 3-vector, got {r.tolist()}")
+            return r
+
+        return checked
+    r0 = np.asarray(r_i_m, dtype=float)
+    if r0.shape != (3,) or not np.all(np.isfinite(r0)) or not float(r0 @ r0) > 0.0:
+        raise InputError("invalid_orbit", f"r_i_m must be a finite non-zero 3-vector, got {r0.tolist()}")
+    return lambda t: r0

@@ -41,9 +41,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 ST_OK, ST_GATED, ST_DIVERGED = 0, 1, 2
-#: Indices into the state vector ``x``.
+#: The state layout, defined here only. ``x`` (the reference state): ``q_ib`` at ``Q`` (4, scalar
+#: last), ``ω_b`` at ``W`` (3), then the optional blocks of :data:`OPTIONAL_BLOCKS` (3 each, zero
+#: while not estimated). The error state: ``δθ`` (columns 0–2), ``δω`` (3–5), then the optional
+#: blocks that are estimated, in the same order (:func:`error_columns`).
 Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
 STATE_SIZE = 16
+#: The optional state blocks in their order (and their index in ``x``): the disturbance torque
+#: ``τ_d``, the residual dipole ``m_r``, the observation bias ``β``.
+OPTIONAL_BLOCKS = (("disturbance_torque", TAU), ("residual_dipole", M), ("observation_bias", BETA))
 #: Indices into the integer state ``ist`` of :func:`run_epochs`.
 T0, LAST_UPDATE, LIVE, LAST_MAG, LAST_SUN = range(5)
 INT_STATE = 5
@@ -60,6 +66,23 @@ _MAX_ITERATIONS = 10
 _ITERATION_TOL_RAD = 1e-9
 
 _jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+
+def error_columns(*estimated: bool) -> NDArray[np.int64]:
+    """First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated):
+    the ``cols`` argument of the steps below.
+
+    :param estimated: whether each optional block is in the state, in :data:`OPTIONAL_BLOCKS` order.
+    """
+    if len(estimated) != len(OPTIONAL_BLOCKS):
+        raise ValueError(f"expected {len(OPTIONAL_BLOCKS)} flags, got {len(estimated)}")
+    cols = np.full(len(OPTIONAL_BLOCKS), -1, dtype=np.int64)
+    col = 6
+    for i, on in enumerate(estimated):
+        if on:
+            cols[i] = col
+            col += 3
+    return cols
 
 
 @_jit
@@ -380,13 +403,15 @@ def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[n
 
 @_jit
 def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float, sub_dt: NDArray[np.float64],
-                  sub_r: NDArray[np.float64], has_r: bool, tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
+                  sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
                   has_field: bool, field_i: NDArray[np.float64], qc: NDArray[np.float64], inertia: NDArray[np.float64],
                   inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64],
                   tau_beta: float) -> int:
-    """``Mekf.predict`` over one piece: the substeps ``sub_dt`` [s] with the mid-substep
-    positions ``sub_r`` [m], then the bias decay over ``span_s``; ``dipole`` is the commanded
-    dipole (used with ``has_field``; the residual dipole is added when estimated)."""
+    """The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
+    ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
+    False has no gravity-gradient torque: the position is not known there), then the bias decay
+    over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``; the residual
+    dipole is added when estimated). The state is changed only on :data:`ST_OK`."""
     n = p.shape[0]
     xt = x.copy()
     pt = p.copy()
@@ -411,6 +436,7 @@ def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float,
             if not math.isfinite(extra[i]):
                 return ST_DIVERGED
         gg = 0.0
+        has_r = sub_has_r[k]
         if has_r:
             radius = math.sqrt(sub_r[k, 0] ** 2 + sub_r[k, 1] ** 2 + sub_r[k, 2] ** 2)
             for i in range(3):
@@ -443,6 +469,25 @@ def attitude_sigma_max(p: NDArray[np.float64]) -> float:
 
 
 @_jit
+def measurement_prediction(q: NDArray[np.float64], r: NDArray[np.float64], h: NDArray[np.float64], h_theta: NDArray[np.float64]) -> None:
+    """Predicted observation ``h = dcm_bi(q̂) r`` (normalised) and its attitude sensitivity
+    ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``, ``h_true = h − δθ × h``; :mod:`.mekf`)."""
+    hx, hy, hz = _to_body(q, r[0], r[1], r[2])
+    nh = math.sqrt(hx * hx + hy * hy + hz * hz)
+    h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
+    _skew(h_theta, h[0], h[1], h[2])
+
+
+@_jit
+def reset_jacobian(dx: NDArray[np.float64], g: NDArray[np.float64]) -> None:
+    """``G = ∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003; :mod:`.mekf`)."""
+    _skew(g, dx[0], dx[1], dx[2])
+    for i in range(3):
+        for j in range(3):
+            g[i, j] = (1.0 if i == j else 0.0) - 0.5 * g[i, j]
+
+
+@_jit
 def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64], dx: NDArray[np.float64],
                biased: bool, bias_col: int, z: NDArray[np.float64], hm: NDArray[np.float64], h: NDArray[np.float64]) -> None:
     """``Mekf._linearise``: tangent-plane residual ``z``, 2×n sensitivity ``hm``, prediction ``h``."""
@@ -453,9 +498,8 @@ def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.flo
         dq = np.empty(4)
         _rotvec_quat(dx[0], dx[1], dx[2], dq)
         q = _qmul(x[Q:Q + 4], dq)
-    hx, hy, hz = _to_body(q, r[0], r[1], r[2])
-    nh = math.sqrt(hx * hx + hy * hy + hz * hz)
-    h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
+    sh = np.empty((3, 3))
+    measurement_prediction(q, r, h, sh)
     # tangent basis: e1 = h × a (a: the axis of the smallest |h_i|, first on ties), e2 = h × e1
     k = 0
     for i in range(1, 3):
@@ -468,8 +512,6 @@ def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.flo
     e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
     e2x, e2y, e2z = _cross(h[0], h[1], h[2], e1x, e1y, e1z)
     et = np.array([[e1x, e1y, e1z], [e2x, e2y, e2z]])
-    sh = np.empty((3, 3))
-    _skew(sh, h[0], h[1], h[2])
     eh = np.empty((2, 3))
     _matmul(et, sh, eh)
     hm[:, :] = 0.0
@@ -555,8 +597,9 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
                   relinearise_above: float, out: NDArray[np.float64]) -> int:
     """``Mekf.update_vector`` with unit ``b`` (body) and ``r`` (inertial) at the filter time.
 
-    ``out`` gets (NIS, correction [rad], iterations). Returns :data:`ST_OK`, :data:`ST_GATED`
-    (state unchanged) or :data:`ST_DIVERGED` (state unchanged); the caller keeps the counters.
+    ``out`` (6) gets (NIS, correction [rad], iterations, the predicted direction ``h`` (3) before
+    the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or :data:`ST_DIVERGED`
+    (state unchanged); the caller keeps the counters.
     """
     n = p.shape[0]
     bias_col = cols[2]
@@ -574,6 +617,7 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
     out[0] = nis
     out[1] = 0.0
     out[2] = 0.0
+    out[3], out[4], out[5] = h[0], h[1], h[2]
     if not math.isfinite(nis):
         return ST_DIVERGED
     if nis > gate_nis and attitude_sigma_max(p) <= gate_max_sigma:
@@ -615,10 +659,8 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
                         + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1]))
     # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner (rows and
     # columns 0–2 change, the rest of P is unchanged)
-    g = np.eye(3)
-    g[0, 1], g[0, 2] = 0.5 * dx[2], -0.5 * dx[1]
-    g[1, 0], g[1, 2] = -0.5 * dx[2], 0.5 * dx[0]
-    g[2, 0], g[2, 1] = 0.5 * dx[1], -0.5 * dx[0]
+    g = np.empty((3, 3))
+    reset_jacobian(dx, g)
     rows = np.empty((3, n))
     for i in range(3):
         for j in range(n):
@@ -655,35 +697,50 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
 
 
 @_jit
+def reinit_due(stamp: int, ist: NDArray[np.int64], cnt: NDArray[np.int64], p: NDArray[np.float64], max_outage_s: float,
+               max_rejections: int, max_sigma: float) -> bool:
+    """The re-initialisation policy (``Mekf.needs_reinit``): not initialised, more than
+    ``max_outage_s`` since the last accepted update, ``max_rejections`` gated updates in a row,
+    or the largest attitude 1σ above ``max_sigma`` [rad]."""
+    if ist[LIVE] == 0:
+        return True
+    return ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
+            or attitude_sigma_max(p) > max_sigma)
+
+
+@_jit
 def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
-               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], regular: NDArray[np.bool_],
+               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], ep_start: NDArray[np.int64], regular: NDArray[np.bool_],
                has_mag: NDArray[np.bool_], mag_b: NDArray[np.float64], mag_ref: NDArray[np.float64], mag_sigma: NDArray[np.float64],
                has_sun: NDArray[np.bool_], sun_b: NDArray[np.float64], sun_ref: NDArray[np.float64], sun_sigma: NDArray[np.float64],
                first_piece: NDArray[np.int64], stop_piece: NDArray[np.int64], stale: NDArray[np.bool_], known: NDArray[np.bool_],
                span_ns: NDArray[np.int64], sub_first: NDArray[np.int64], n_sub: NDArray[np.int64], sub_dt: NDArray[np.float64],
-               sub_r: NDArray[np.float64], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_], p_field: NDArray[np.float64],
-               qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
+               sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_],
+               p_field: NDArray[np.float64], qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
                inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64], tau_beta: float,
                biased_mag: bool, biased_sun: bool, gate_nis: float, gate_max_sigma: float, relinearise_above: float,
                max_outage_s: float, max_rejections: int, max_sigma: float,
                q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
                prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
-    """The regular epochs from ``k`` on (up to ``k_stop``, exclusive), as ``core.attitude.batch`` defines them: a live filter whose
-    time is the previous epoch, no re-initialisation due (outage, rejections, attitude σ) and an
-    orbit at every point. Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``),
-    then the field and the sun vector updates, then the output row. Returns the first epoch not
-    processed (``k_stop`` at the end); after a divergence, the next one with ``ist[LIVE]`` 0.
+    """The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
+    ``k`` … ``k_stop − 1`` of an epoch table (``pipeline.EpochTable``; the pipeline runs it for one
+    epoch, the offline batch for a day of them). An epoch is run when the filter is live, its time
+    is the epoch's ``ep_start`` (the start of its first prediction piece), the epoch is
+    ``regular`` (the caller knows everything it needs) and no re-initialisation is due
+    (:func:`reinit_due`). Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``;
+    ``known``: with the magnetorquer command, else with the uncommanded ``qc_unknown``; ``stale``
+    counted), then the field and the sun vector updates, then the output row. Returns the first
+    epoch not run (``k_stop`` at the end); after a divergence the next one, with ``ist[LIVE]`` 0.
     ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
     """
     zero3 = np.zeros(3)
-    upd = np.zeros(3)
+    upd = np.zeros(6)
     bn = np.empty(3)
     while k < k_stop:
         stamp = stamps[k]
-        if not (ist[LIVE] != 0 and k > 0 and regular[k] and ist[T0] == stamps[k - 1]):
+        if not (ist[LIVE] != 0 and regular[k] and ist[T0] == ep_start[k]):
             return k
-        if ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
-                or attitude_sigma_max(p) > max_sigma):
+        if reinit_due(stamp, ist, cnt, p, max_outage_s, max_rejections, max_sigma):
             return k
         if has_sun[k]:
             ist[LAST_SUN] = k
@@ -694,7 +751,8 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
             if stale[j]:
                 cnt[STALE] += 1
             s0 = sub_first[j]
-            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s0 + n_sub[j]], sub_r[s0:s0 + n_sub[j]], True, zero3,
+            s1 = s0 + n_sub[j]
+            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s1], sub_r[s0:s1], sub_has_r[s0:s1], zero3,
                                    p_dipole[j], need_field[j], p_field[j], qc_known if known[j] else qc_unknown,
                                    inertia, inv, hw, mu, cols, tau_beta)
             if status != ST_OK:
@@ -703,7 +761,7 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
         used = 0
         if status == ST_OK:
             ist[T0] = stamp
-            for m in range(2):  # the field first, then the sun vector (as the pipeline's flush)
+            for m in range(2):  # the field first, then the sun vector
                 if m == 0:
                     if not has_mag[k]:
                         continue
