@@ -40,11 +40,11 @@ from numpy.typing import NDArray
 from ipss_ros.core.world import ephemeris
 from ipss_ros.core.world import magfield
 from ipss_ros.core.attitude import mekf_kernel as kern
-from ipss_ros.core.attitude.quest import mag_sigma_rad
-from ipss_ros.core.attitude.pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput, AttitudePipeline,
-                                PipelineConfig, PipelineStats)
+from ipss_ros.core.attitude.mekf import EpochOutputs
+from ipss_ros.core.attitude.pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput,
+                                             AttitudePipeline, PipelineConfig, PipelineStats, epoch_table, mag_observation,
+                                             prediction_pieces, sun_sigma_rad)
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
-from ipss_ros.core.attitude.mekf import Mekf
 from ipss_ros.core.attitude.references import MAX_ORBIT_RADIUS_M, MIN_ORBIT_RADIUS_M, OrbitFix, hermite
 
 FloatArray = NDArray[np.float64]
@@ -95,9 +95,6 @@ class BatchResult:
     handed_over: int  #: epochs processed by the pipeline itself (module docstring)
 
 
-#: The kernel's record (``ist`` index) of the latest epoch with each kind of measurement, in the
-#: order of its ``last_nis`` output.
-LATEST_EPOCH = {"mag": kern.LAST_MAG, "sun": kern.LAST_SUN}
 #: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a handed-over epoch.
 _OUTPUT_FIELDS = ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s")
 
@@ -199,7 +196,6 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     of a block count everything up to its end (the last block's are the totals)."""
     pipe = AttitudePipeline(cfg)
     stats = pipe.stats
-    mc = cfg.mekf
 
     # --- the input checks of add_orbit_fix / submit_dipole / submit ---------------------------------
     ft, fr, fv = inputs.fix_stamp_ns, inputs.fix_r_i_m, inputs.fix_v_i_m_s
@@ -241,18 +237,14 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     has_mag = np.isin(stamps, mag_t)
     sun_b = np.zeros((n_ep, 3))
     sun_b[has_sun] = inputs.sun_b[sun_rows]
-    raw_sigma = inputs.sun_sigma_rad[sun_rows]
-    base = np.where(np.isfinite(raw_sigma) & (raw_sigma > 0.0), raw_sigma, cfg.sun_sigma_rad)
     sun_sigma = np.zeros(n_ep)
-    sun_sigma[has_sun] = np.hypot(base, cfg.sun_model_error_rad)
+    sun_sigma[has_sun] = sun_sigma_rad(cfg, inputs.sun_sigma_rad[sun_rows])
     mag_raw = np.zeros((n_ep, 3))
     mag_raw[has_mag] = inputs.mag_b_t[mag_rows]
-    mag_norm = np.linalg.norm(mag_raw, axis=1)
     mag_b = np.zeros((n_ep, 3))
-    mag_b[has_mag] = mag_raw[has_mag] / mag_norm[has_mag, None]
     mag_sigma = np.zeros(n_ep)
     if np.any(has_mag):
-        mag_sigma[has_mag] = mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=mag_norm[has_mag])
+        mag_b[has_mag], mag_sigma[has_mag] = mag_observation(cfg, mag_raw[has_mag])
 
     # --- orbit and references at the epochs --------------------------------------------------------
     r_ep, v_ep, ok_ep = orbit.at(stamps, stamps)
@@ -260,17 +252,9 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     if np.any(ok_ep):
         sun_ref[ok_ep] = ephemeris.sun_direction_from_sat_i(stamps[ok_ep], r_ep[ok_ep])
 
-    # --- prediction pieces (filter time = the previous epoch), split at the command stamps ------------
-    cuts = ct[(ct > stamps[0]) & (ct < stamps[-1])] if n_ep else ct[:0]
-    nodes = np.union1d(stamps, cuts)
-    p_start, p_end = nodes[:-1], nodes[1:]
-    p_epoch = np.searchsorted(stamps, p_end, side="left")
-    ci = np.searchsorted(ct, p_start, side="right") - 1
-    has_cmd = ci >= 0
-    stale = has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s)
-    known = has_cmd & ~stale
-    p_dipole = np.where(known[:, None], cm[np.maximum(ci, 0)] if ct.size else 0.0, 0.0)
-    need_field = known | mc.estimate_residual_dipole
+    # --- the pipeline's prediction pieces (filter time = the previous epoch), their fields and positions
+    pieces = prediction_pieces(cfg, t_start_ns=int(stamps[0]) if n_ep else 0, stamp_ns=stamps, cmd_stamp_ns=ct, cmd_dipole_b_am2=cm)
+    p_end, p_epoch, need_field = pieces.end_ns, pieces.epoch, pieces.need_field
     r_end, _, ok_end = orbit.at(p_end, stamps[p_epoch])
     ok_end |= ~need_field
     # the field at every epoch and piece end, interpolated along the time-sorted union
@@ -282,72 +266,33 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     field_all = np.empty_like(field_sorted)
     field_all[order] = field_sorted
     mag_i = field_all[:n_ep]
-    p_field = field_all[n_ep:]
     mag_ref = np.zeros((n_ep, 3))
     mag_ref[ok_ep] = mag_i[ok_ep] / np.linalg.norm(mag_i[ok_ep], axis=1, keepdims=True)
-    # RK4 substeps of each piece (Mekf.predict: at most max_step_s, integer-ns split, mid-step position)
-    span = p_end - p_start
-    n_sub = np.maximum(1, np.ceil(span * 1e-9 / mc.max_step_s - 1e-9)).astype(np.int64)
-    sub_piece = np.repeat(np.arange(p_start.size), n_sub)
-    sub_first = np.cumsum(n_sub) - n_sub
-    kk = np.arange(sub_piece.size) - sub_first[sub_piece] + 1
-    t_next = p_start[sub_piece] + (span[sub_piece] * kk) // n_sub[sub_piece]
-    t_prev = p_start[sub_piece] + (span[sub_piece] * (kk - 1)) // n_sub[sub_piece]
-    sub_dt = (t_next - t_prev) * 1e-9
-    sub_r, _, ok_sub = orbit.at(t_prev + (t_next - t_prev) // 2, stamps[p_epoch[sub_piece]])
-    ok_piece = ok_end & (np.bincount(sub_piece, weights=~ok_sub, minlength=p_start.size) == 0)
-    ep_first_piece = np.searchsorted(p_epoch, np.arange(n_ep), side="left")
-    ep_stop_piece = np.searchsorted(p_epoch, np.arange(n_ep), side="right")
-    ep_regular = ok_ep & (np.bincount(p_epoch, weights=~ok_piece, minlength=n_ep) == 0)
+    # positions at the RK4 substeps' middles (the OrbitBuffer of the epoch being processed)
+    sub_r, _, ok_sub = orbit.at(pieces.sub_mid_ns, stamps[p_epoch[pieces.sub_piece]])
+    ok_piece = ok_end & (np.bincount(pieces.sub_piece, weights=~ok_sub, minlength=p_end.size) == 0)
+    # an epoch the table cannot give as the pipeline would see it (an orbit that needs the J2
+    # extrapolation, or none) is handed to the pipeline itself
+    regular = ok_ep & (np.bincount(p_epoch, weights=~ok_piece, minlength=n_ep) == 0)
+    table = epoch_table(pieces, stamp_ns=stamps, regular=regular, has_mag=has_mag, mag_b=mag_b, mag_ref_i=mag_ref,
+                        mag_sigma_rad=mag_sigma, has_sun=has_sun, sun_b=sun_b, sun_ref_i=sun_ref, sun_sigma_rad=sun_sigma,
+                        field_i_t=field_all[n_ep:], sub_r_i_m=sub_r, sub_has_r=ok_sub)
 
-    # --- the filter, epoch by epoch ------------------------------------------------------------------
-    cols = mc.state_columns
-    qc_known = Mekf(mc).process_noise_density
-    qc_unknown = qc_known.copy()
-    if mc.estimate_disturbance_torque:
-        qc_unknown[mc.disturbance_slice, mc.disturbance_slice] = cfg.uncommanded_disturbance_noise_nm_rt_s**2 * np.eye(3)
-    inertia = np.array(mc.inertia.inertia_b_kg_m2)
-    inv = np.array(mc.inertia.inverse_b)
-    hw = np.array(mc.inertia.wheel_momentum_b_nms)
+    # --- the pipeline, epoch by epoch: its compiled step over the table's runs of regular epochs,
+    # its flush for the others ------------------------------------------------------------------------
     mekf_batch = cfg.estimator == "mekf"
-    biased_sun = mc.estimate_observation_bias and mc.observation_bias_label == "sun"
-    biased_mag = mc.estimate_observation_bias and mc.observation_bias_label == "mag"
-
-    q_out = np.zeros((n_ep, 4))
-    w_out = np.zeros((n_ep, 3))
-    patt_out = np.zeros((n_ep, 3, 3))
-    prate_out = np.zeros((n_ep, 3, 3))
-    emitted = np.zeros(n_ep, dtype=bool)
-    used = np.zeros(n_ep, dtype=np.int64)  # kern.UPDATED_* bits of a batch epoch
+    out = EpochOutputs.empty(n_ep)
     handed: dict[int, AttitudeOutput] = {}
-    last_handed: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # the pipeline's, after a hand-over
     hand_overs = 0
 
-    # the kernel's filter: state, covariance, kern.T0 ... and the counters (mekf_kernel docstring)
-    x = np.zeros(kern.STATE_SIZE)
-    p = np.eye(mc.n_error)
-    ist = np.zeros(kern.INT_STATE, dtype=np.int64)
-    ist[[kern.LAST_MAG, kern.LAST_SUN]] = -1
-    cnt = np.zeros(kern.COUNTERS, dtype=np.int64)
-    last_nis = np.full(2, np.nan)
-
     def hand_over(k: int) -> None:
-        nonlocal x, p, hand_overs
+        nonlocal hand_overs
         hand_overs += 1
         stamp = int(stamps[k])
-        live, t0 = bool(ist[kern.LIVE]), int(ist[kern.T0])
-        f = Mekf(mc)
-        if live:
-            f.load_arrays(x, p, t_ns=t0, last_update_ns=int(ist[kern.LAST_UPDATE]), consecutive_rejections=int(cnt[kern.CONSECUTIVE]),
-                          predictions=int(cnt[kern.PREDICTIONS]))
-        i0 = max(0, int(np.searchsorted(ct, t0 if live else stamp, side="right")) - 1)
+        t0 = pipe.filter.t_ns
+        i0 = max(0, int(np.searchsorted(ct, stamp if t0 is None else t0, side="right")) - 1)
         i1 = int(np.searchsorted(ct, stamp, side="right"))
-        last = dict(last_handed)
-        for kind, i in LATEST_EPOCH.items():  # a batch epoch newer than the pipeline's own record
-            k_last = int(ist[i])
-            if k_last >= 0 and (kind not in last or last[kind][0] < stamps[k_last]):
-                last[kind] = (int(stamps[k_last]), *obs(kind, k_last))
-        pipe.resume(filter_=f, fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)], last=last)
+        pipe.load_inputs(fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)])
         if has_sun[k]:
             row = sun_rows[np.searchsorted(sun_t, stamp)]
             pipe.submit("sun", stamp_ns=stamp, vector_b=inputs.sun_b[row], sigma_rad=float(inputs.sun_sigma_rad[row]))
@@ -355,63 +300,27 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
             pipe.submit("mag", stamp_ns=stamp, vector_b=mag_raw[k])
         for o in pipe.flush(stamp):
             handed[k] = o
-            q_out[k] = o.q_ib  # the rest of its row is taken from it below
-            emitted[k] = True
-        last_handed.update(pipe.last_measurements)
-        ist[kern.LIVE] = pipe.filter.initialised
-        if pipe.filter.initialised:
-            x, p = pipe.filter.to_arrays()
-            fs = pipe.filter.stats
-            ist[kern.T0], ist[kern.LAST_UPDATE] = int(pipe.filter.t_ns), int(fs.last_update_ns)
-            cnt[kern.CONSECUTIVE], cnt[kern.PREDICTIONS] = fs.consecutive_rejections, fs.predictions
+            out.q_ib[k] = o.q_ib  # the rest of its row is taken from it below
+            out.emitted[k] = True
 
-    def obs(kind: str, i: int) -> tuple[FloatArray, FloatArray, float]:
-        if kind == "sun":
-            return sun_b[i], sun_ref[i], float(sun_sigma[i])
-        return mag_b[i], mag_ref[i], float(mag_sigma[i])
-
-    span_ns = span.astype(np.int64)
-    reported = np.zeros_like(cnt)
     block = n_ep if block_epochs is None else max(1, int(block_epochs))
     k = 0
     for k0 in range(0, max(n_ep, 1), max(block, 1)):
         k1 = min(n_ep, k0 + block)
         while k < k1:
-            if mekf_batch and ist[kern.LIVE]:
-                last_nis[:] = np.nan
-                before = ist.copy()
-                k = kern.run_epochs(k, k1, x, p, ist, cnt, last_nis, stamps, ep_regular, has_mag, mag_b, mag_ref, mag_sigma,
-                                    has_sun, sun_b, sun_ref, sun_sigma, ep_first_piece, ep_stop_piece, stale, known, span_ns,
-                                    sub_first, n_sub, sub_dt, sub_r, p_dipole, need_field, p_field, qc_known, qc_unknown,
-                                    inertia, inv, hw, mc.mu_m3_s2, cols, mc.observation_bias_time_constant_s,
-                                    biased_mag, biased_sun, mc.gate_nis, mc.gate_max_sigma_rad, mc.relinearise_above_rad,
-                                    mc.max_outage_s, mc.max_consecutive_rejections, mc.max_attitude_sigma_rad,
-                                    q_out, w_out, patt_out, prate_out, used, emitted)
-                # the pipeline's records of the latest measurements, as if it had seen these epochs
-                for m, (kind, i) in enumerate(LATEST_EPOCH.items()):
-                    if ist[i] != before[i]:
-                        stats.last_stamp_ns[kind] = int(stamps[ist[i]])
-                    if np.isfinite(last_nis[m]):
-                        stats.last_nis[kind] = float(last_nis[m])
+            if mekf_batch and pipe.filter.initialised:
+                k = pipe.run_epochs(table, k, k1, out)
                 if k >= k1:
                     break
             hand_over(k)
             k += 1
-        new_counts = cnt - reported
-        reported = cnt.copy()
-        for counter, key, i in ((stats.accepted, "mag", kern.ACC_MAG), (stats.accepted, "sun", kern.ACC_SUN),
-                                (stats.rejected, "mag", kern.REJ_MAG), (stats.rejected, "sun", kern.REJ_SUN),
-                                (stats.drops, "stale_dipole_command", kern.STALE)):
-            if new_counts[i]:  # a counter lists only what happened
-                counter[key] += int(new_counts[i])
-        stats.divergences += int(new_counts[kern.DIVERGENCES])
 
-        # --- outputs: the pipeline's _filter_output for the batch rows, its own for the handed-over ones ----
-        rows = k0 + np.flatnonzero(emitted[k0:k1])
-        rot = quat_to_dcm(q_out[rows]) if rows.size else np.zeros((0, 3, 3))
-        cov_i = rot @ patt_out[rows] @ np.swapaxes(rot, 1, 2)
-        res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=q_out[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=w_out[rows],
-                   cov_rate_rad2_s2=prate_out[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
+        # --- outputs: the pipeline's output rows for the table's epochs, its own for the handed-over ones ----
+        rows = k0 + np.flatnonzero(out.emitted[k0:k1])
+        rot = quat_to_dcm(out.q_ib[rows]) if rows.size else np.zeros((0, 3, 3))
+        cov_i = rot @ out.cov_att_b_rad2[rows] @ np.swapaxes(rot, 1, 2)
+        res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=out.q_ib[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=out.omega_b_rad_s[rows],
+                   cov_rate_rad2_s2=out.cov_rate_rad2_s2[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
         labels: list[tuple[str, ...]] = []
         for pos, kr in enumerate(rows.tolist()):
             o = handed.pop(kr, None)
@@ -420,7 +329,7 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
                     res[key][pos] = getattr(o, key)
                 labels.append(o.updated)
             else:
-                labels.append(tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if used[kr] & bit))
+                labels.append(tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if out.updated[kr] & bit))
         if rows.size:
             dcm_bo = np.swapaxes(quat_to_dcm(res["q_ib"]), 1, 2) @ np.swapaxes(orbit_frame_dcm(res["r_i_m"], res["v_i_m_s"]), 1, 2)
             euler = euler321_from_dcm(dcm_bo)

@@ -944,7 +944,7 @@ class Mekf:
     # ------------------------------------------------------------------ the pipeline's step
 
     def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs, *, uncommanded_noise_nm_rt_s: float
-                   ) -> tuple[int, NDArray[np.int64], FloatArray]:
+                   ) -> tuple[int, NDArray[np.int64], FloatArray, NDArray[np.int64]]:
         """The compiled filter step (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over
         the epochs ``k`` … ``k_stop − 1`` of ``table``: per epoch the prediction pieces, the field
         and the sun vector updates and the output row in ``out``; it stops at the first epoch the
@@ -954,8 +954,8 @@ class Mekf:
         :param uncommanded_noise_nm_rt_s: the disturbance random walk of the pieces without a known
             magnetorquer command [N·m/√s].
         :returns: ``(first epoch not run, the counter increments (kernel ``cnt`` layout), the NIS
-            of the latest mag / sun update (NaN: none))``. A diverged step leaves the filter not
-            initialised (``initialised`` False).
+            of the latest mag / sun update (NaN: none), the latest epoch run with a field / a sun
+            vector (−1: none))``. A diverged step leaves the filter not initialised.
         """
         cfg = self._cfg
         before = self._cnt.copy()
@@ -976,7 +976,7 @@ class Mekf:
                                   (self._rejected, "mag", kern.REJ_MAG), (self._rejected, "sun", kern.REJ_SUN)):
             if delta[i]:
                 counter[label] = counter.get(label, 0) + int(delta[i])
-        return int(k_next), delta, last_nis
+        return int(k_next), delta, last_nis, self._ist[[kern.LAST_MAG, kern.LAST_SUN]].copy()
 
 
 def _position_fn(r_i_m: PositionInput) -> Callable[[int], FloatArray | None]:

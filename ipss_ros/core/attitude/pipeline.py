@@ -1,7 +1,12 @@
-"""Sun + magnetometer attitude determination as one ROS-free pipeline (numpy only).
+"""Sun + magnetometer attitude determination as one ROS-free pipeline.
 
-Shared by the ``sun_mag_attitude`` node and the offline benchmark, so both run the same
-code. Inputs are stamped: GNSS fixes (orbit), IPSS sun vectors (with the driver's 1σ) and
+Shared by the ``sun_mag_attitude`` node, the offline batch (:mod:`.batch`, ``bag_process
+--attitude``) and the benchmarks, so all run the same code. Its step per epoch is an
+:class:`~ipss_ros.core.attitude.mekf.EpochTable` of one epoch — the observations with their
+σ (:func:`observation_sigmas`), the prediction pieces split at the magnetorquer commands
+(:func:`prediction_pieces`) with their fields and substep positions — run through the filter's
+compiled loop (:meth:`Mekf.run_epochs`); the batch builds the same table for a whole recording
+and runs the same loop, handing the epochs it cannot tabulate back to :meth:`AttitudePipeline.flush`. Inputs are stamped: GNSS fixes (orbit), IPSS sun vectors (with the driver's 1σ) and
 magnetometer readings. Outputs are :class:`AttitudeOutput` records.
 
 Synchronisation policy
@@ -56,10 +61,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ipss_ros.core.attitude import mekf_kernel as kern
 from ipss_ros.core.attitude.quest import AttitudeSolution, mag_sigma_rad, quest
 from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_to_dcm
-from ipss_ros.core.attitude.mekf import FilterDiverged, Mekf, MekfConfig
+from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
+from ipss_ros.core.attitude.mekf import EpochOutputs, EpochTable, Mekf, MekfConfig, substep_bounds
 from ipss_ros.core.attitude.references import OrbitBuffer, OrbitFix, ReferenceCache
 
 FloatArray = NDArray[np.float64]
@@ -162,6 +168,103 @@ class PipelineStats:
     dipole_commands: int = 0
 
 
+def sun_sigma_rad(cfg: PipelineConfig, driver_sigma_rad: NDArray[np.float64] | float) -> FloatArray:
+    """1σ of sun updates [rad]: the driver's a-posteriori 1σ (``sun_sigma_rad`` where it is not
+    known: not finite or not > 0) and ``sun_model_error_rad`` in quadrature (module docstring)."""
+    raw = np.asarray(driver_sigma_rad, dtype=float)
+    with np.errstate(invalid="ignore"):
+        base = np.where(np.isfinite(raw) & (raw > 0.0), raw, cfg.sun_sigma_rad)
+    return np.hypot(base, cfg.sun_model_error_rad)
+
+
+def mag_observation(cfg: PipelineConfig, mag_b_t: NDArray[np.float64]) -> tuple[FloatArray, FloatArray]:
+    """Unit field directions (body) and their 1σ ``σ_B / |B|`` [rad] of magnetometer readings (n, 3) [T]."""
+    m = np.asarray(mag_b_t, dtype=float).reshape(-1, 3)
+    norm = np.linalg.norm(m, axis=1)
+    return m / norm[:, None], np.asarray(mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=norm), dtype=float).reshape(-1)
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionPieces:
+    """The predictions between epochs, split at the magnetorquer command stamps (module docstring):
+    per piece ``start_ns``, ``end_ns``, the ``epoch`` it leads to, ``stale`` (the command in force
+    at its start is older than ``dipole_command_timeout_s``), ``known`` and ``dipole_b_am2`` (the
+    command, zero-order hold), ``need_field``; per epoch ``first_piece``, ``stop_piece`` and
+    ``start_ns`` (the filter time its first piece starts from); per RK4 substep (at most
+    ``MekfConfig.max_step_s``) ``sub_piece``, ``sub_mid_ns``, ``sub_dt_s``; per piece
+    ``sub_first``, ``n_sub``."""
+
+    start_ns: NDArray[np.int64]
+    end_ns: NDArray[np.int64]
+    epoch: NDArray[np.int64]
+    stale: NDArray[np.bool_]
+    known: NDArray[np.bool_]
+    dipole_b_am2: FloatArray
+    need_field: NDArray[np.bool_]
+    first_piece: NDArray[np.int64]
+    stop_piece: NDArray[np.int64]
+    ep_start_ns: NDArray[np.int64]
+    n_sub: NDArray[np.int64]
+    sub_first: NDArray[np.int64]
+    sub_piece: NDArray[np.int64]
+    sub_mid_ns: NDArray[np.int64]
+    sub_dt_s: FloatArray
+
+
+def prediction_pieces(cfg: PipelineConfig, *, t_start_ns: int, stamp_ns: NDArray[np.int64], cmd_stamp_ns: NDArray[np.int64],
+                      cmd_dipole_b_am2: FloatArray) -> PredictionPieces:
+    """The predictions from ``t_start_ns`` through the epochs ``stamp_ns`` (sorted, unique, not
+    before ``t_start_ns``), each interval split at the command stamps inside it.
+
+    :param cmd_stamp_ns: the accepted commands' stamps (increasing), with ``cmd_dipole_b_am2`` (n, 3) [A·m²].
+    """
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    ct = np.asarray(cmd_stamp_ns, dtype=np.int64)
+    cm = np.asarray(cmd_dipole_b_am2, dtype=float).reshape(-1, 3)
+    n_ep = stamps.size
+    last = stamps[-1] if n_ep else t_start_ns
+    nodes = np.union1d(np.r_[np.int64(t_start_ns), stamps], ct[(ct > t_start_ns) & (ct < last)])
+    p_start, p_end = nodes[:-1], nodes[1:]
+    p_epoch = np.searchsorted(stamps, p_end, side="left").astype(np.int64)
+    ci = np.searchsorted(ct, p_start, side="right") - 1
+    has_cmd = ci >= 0
+    stale = has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s) if ct.size else has_cmd
+    known = has_cmd & ~stale
+    dipole = np.where(known[:, None], cm[np.maximum(ci, 0)] if ct.size else 0.0, 0.0)
+    need_field = known | cfg.mekf.estimate_residual_dipole
+    first = np.searchsorted(p_epoch, np.arange(n_ep), side="left").astype(np.int64)
+    stop = np.searchsorted(p_epoch, np.arange(n_ep), side="right").astype(np.int64)
+    ep_start = np.where(stop > first, p_start[np.minimum(first, max(p_start.size - 1, 0))] if p_start.size else stamps, stamps)
+    n_sub, sub_piece, t_prev, t_next = substep_bounds(p_start, p_end, cfg.mekf.max_step_s)
+    if p_start.size == 0:
+        n_sub, sub_piece, t_prev, t_next = (np.zeros(0, dtype=np.int64),) * 4
+    return PredictionPieces(
+        start_ns=p_start, end_ns=p_end, epoch=p_epoch, stale=np.ascontiguousarray(stale, dtype=bool),
+        known=np.ascontiguousarray(known, dtype=bool), dipole_b_am2=np.ascontiguousarray(dipole, dtype=float).reshape(-1, 3),
+        need_field=np.ascontiguousarray(need_field, dtype=bool), first_piece=first, stop_piece=stop,
+        ep_start_ns=np.ascontiguousarray(ep_start, dtype=np.int64), n_sub=n_sub.astype(np.int64),
+        sub_first=(np.cumsum(n_sub) - n_sub).astype(np.int64), sub_piece=sub_piece.astype(np.int64),
+        sub_mid_ns=(t_prev + (t_next - t_prev) // 2).astype(np.int64), sub_dt_s=((t_next - t_prev) * 1e-9).astype(float))
+
+
+def epoch_table(pieces: PredictionPieces, *, stamp_ns: NDArray[np.int64], regular: NDArray[np.bool_], has_mag: NDArray[np.bool_],
+                mag_b: FloatArray, mag_ref_i: FloatArray, mag_sigma_rad: FloatArray, has_sun: NDArray[np.bool_], sun_b: FloatArray,
+                sun_ref_i: FloatArray, sun_sigma_rad: FloatArray, field_i_t: FloatArray, sub_r_i_m: FloatArray,
+                sub_has_r: NDArray[np.bool_]) -> EpochTable:
+    """The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
+    (per piece the field ``field_i_t`` [T] where needed, per substep the position or not)."""
+    c = np.ascontiguousarray
+    return EpochTable(
+        stamp_ns=c(stamp_ns, dtype=np.int64), start_ns=pieces.ep_start_ns, regular=c(regular, dtype=bool), has_mag=c(has_mag, dtype=bool),
+        mag_b=c(mag_b, dtype=float), mag_ref_i=c(mag_ref_i, dtype=float), mag_sigma_rad=c(mag_sigma_rad, dtype=float),
+        has_sun=c(has_sun, dtype=bool), sun_b=c(sun_b, dtype=float), sun_ref_i=c(sun_ref_i, dtype=float),
+        sun_sigma_rad=c(sun_sigma_rad, dtype=float), first_piece=pieces.first_piece, stop_piece=pieces.stop_piece,
+        span_ns=c(pieces.end_ns - pieces.start_ns, dtype=np.int64), stale=pieces.stale, known=pieces.known,
+        dipole_b_am2=pieces.dipole_b_am2, need_field=pieces.need_field, field_i_t=c(field_i_t, dtype=float).reshape(-1, 3),
+        sub_first=pieces.sub_first, n_sub=pieces.n_sub, sub_dt_s=pieces.sub_dt_s, sub_r_i_m=c(sub_r_i_m, dtype=float).reshape(-1, 3),
+        sub_has_r=c(sub_has_r, dtype=bool))
+
+
 class AttitudePipeline:
     """Queue, synchronise and fuse sun / magnetometer measurements (module docstring)."""
 
@@ -223,20 +326,6 @@ class AttitudePipeline:
         del self._commands[:keep]
         self.stats.dipole_commands += 1
 
-    def _command_at(self, t_ns: int) -> FloatArray | None:
-        """The command in force at ``t_ns``; None when none is known (none yet, or stale)."""
-        m = None
-        for stamp, dipole in self._commands:
-            if stamp > t_ns:
-                break
-            m = (stamp, dipole)
-        if m is None:
-            return None
-        if (t_ns - m[0]) * 1e-9 > self.cfg.dipole_command_timeout_s:
-            self.stats.drops["stale_dipole_command"] += 1
-            return None
-        return m[1]
-
     def _orbit_or_none(self, t_ns: int) -> tuple[FloatArray, FloatArray] | None:
         try:
             return self.orbit.state_at(t_ns)
@@ -250,34 +339,77 @@ class AttitudePipeline:
         state = self._orbit_or_none(t_ns)
         return None if state is None else state[0]
 
-    def _predict(self, stamp: int) -> None:
-        """Propagate the filter to ``stamp``, in pieces split at the command stamps."""
+    def _epoch_table(self, stamp: int, obs: dict[str, tuple[FloatArray, FloatArray, float]]) -> EpochTable:
+        """The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
+        command stamps, with this pipeline's orbit and references, and the observations."""
         t0 = self.filter.t_ns
         assert t0 is not None
-        cuts = [c for c, _ in self._commands if t0 < c < stamp] + [stamp]
-        start = t0
-        for end in cuts:
-            dipole = self._command_at(start)
-            field_i = None
-            if dipole is not None or self.cfg.mekf.estimate_residual_dipole:
-                # at a command stamp inside a GNSS gap: the field where the orbit is next known
-                r, v = self._orbit_or_none(end) or self.orbit.state_at(stamp)
-                _, field_i = self.references.vectors_i(end, r, v)
-            # an unknown command is part of the disturbance torque: its larger random walk
-            noise = None if dipole is not None else self.cfg.uncommanded_disturbance_noise_nm_rt_s
-            self.filter.predict(end, r_i_m=self._position_or_none, dipole_b_am2=dipole, mag_i_t=field_i,
-                                disturbance_noise_nm_rt_s=noise)
-            start = end
+        ct = np.array([c for c, _ in self._commands], dtype=np.int64)
+        cm = np.array([m for _, m in self._commands], dtype=float).reshape(-1, 3)
+        stamps = np.array([stamp], dtype=np.int64)
+        pieces = prediction_pieces(self.cfg, t_start_ns=t0, stamp_ns=stamps, cmd_stamp_ns=ct, cmd_dipole_b_am2=cm)
+        field = np.zeros((pieces.end_ns.size, 3))
+        for j in np.flatnonzero(pieces.need_field).tolist():
+            end = int(pieces.end_ns[j])
+            # at a command stamp inside a GNSS gap: the field where the orbit is next known
+            r, v = self._orbit_or_none(end) or self.orbit.state_at(stamp)
+            field[j] = self.references.vectors_i(end, r, v)[1]
+        sub_r = np.zeros((pieces.sub_mid_ns.size, 3))
+        sub_has_r = np.zeros(pieces.sub_mid_ns.size, dtype=bool)
+        for i, t_mid in enumerate(pieces.sub_mid_ns.tolist()):
+            r_mid = self._position_or_none(t_mid)
+            if r_mid is not None:
+                sub_r[i], sub_has_r[i] = r_mid, True
+        zero = np.zeros((1, 3))
+        mag = obs.get("mag")
+        sun = obs.get("sun")
+        return epoch_table(
+            pieces, stamp_ns=stamps, regular=np.ones(1, dtype=bool), has_mag=np.array([mag is not None]),
+            mag_b=zero if mag is None else mag[0][None, :], mag_ref_i=zero if mag is None else mag[1][None, :],
+            mag_sigma_rad=np.array([0.0 if mag is None else mag[2]]), has_sun=np.array([sun is not None]),
+            sun_b=zero if sun is None else sun[0][None, :], sun_ref_i=zero if sun is None else sun[1][None, :],
+            sun_sigma_rad=np.array([0.0 if sun is None else sun[2]]), field_i_t=field, sub_r_i_m=sub_r, sub_has_r=sub_has_r)
 
-    def resume(self, *, filter_: Mekf, fixes: list[OrbitFix], commands: list[tuple[int, FloatArray]],
-               last: dict[str, tuple[int, FloatArray, FloatArray, float]]) -> None:
-        """Continue from a state advanced elsewhere (the offline batch, :mod:`.batch`):
-        the filter, the orbit fixes received so far, the commands in force from the filter time on
-        and the latest measurement of each kind ``(stamp, b, ref, σ)``; the queue is emptied."""
-        self.filter = filter_
+    def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs) -> int:
+        """The filter step over the epochs ``k`` … ``k_stop − 1`` of ``table`` (:meth:`Mekf.run_epochs`,
+        compiled), its outcome counted in :attr:`stats` as :meth:`flush` counts it: accepted and
+        gated updates, stale commands, divergences (the filter is then re-initialised at the next
+        epoch), the latest NIS, and the latest measurement of each kind (QUEST's pair).
+
+        :returns: the first epoch not run (:meth:`Mekf.run_epochs`).
+        """
+        k_next, delta, last_nis, latest = self.filter.run_epochs(
+            table, k, k_stop, out, uncommanded_noise_nm_rt_s=self.cfg.uncommanded_disturbance_noise_nm_rt_s)
+        st = self.stats
+        for counter, key, i in ((st.accepted, "mag", kern.ACC_MAG), (st.accepted, "sun", kern.ACC_SUN),
+                                (st.rejected, "mag", kern.REJ_MAG), (st.rejected, "sun", kern.REJ_SUN),
+                                (st.drops, "stale_dipole_command", kern.STALE)):
+            if delta[i]:  # a counter lists only what happened
+                counter[key] += int(delta[i])
+        st.divergences += int(delta[kern.DIVERGENCES])
+        for m, kind in enumerate(("mag", "sun")):
+            if math.isfinite(last_nis[m]):
+                st.last_nis[kind] = float(last_nis[m])
+            i = int(latest[m])
+            if i >= 0:
+                stamp = int(table.stamp_ns[i])
+                st.last_stamp_ns[kind] = stamp
+                self._last[kind] = ((stamp, table.mag_b[i], table.mag_ref_i[i], float(table.mag_sigma_rad[i])) if kind == "mag"
+                                    else (stamp, table.sun_b[i], table.sun_ref_i[i], float(table.sun_sigma_rad[i])))
+        if not self.filter.initialised:  # diverged: a fresh filter, initialised from QUEST at the next epoch
+            self.filter = Mekf(self.cfg.mekf)
+        return k_next
+
+    def load_inputs(self, *, fixes: list[OrbitFix], commands: list[tuple[int, FloatArray]],
+                    last: dict[str, tuple[int, FloatArray, FloatArray, float]] | None = None) -> None:
+        """Take the inputs received elsewhere up to now (the offline batch, :mod:`.batch`, before it
+        hands an epoch to :meth:`flush`): the orbit fixes, the commands in force from the filter
+        time on and (optionally) the latest measurement of each kind ``(stamp, b, ref, σ)``; the
+        queue is emptied. The filter is kept."""
         self.orbit.replace(fixes)
         self._commands = list(commands)
-        self._last = dict(last)
+        if last is not None:
+            self._last.update(last)
         self._pending.clear()
 
     @property
@@ -311,11 +443,10 @@ class AttitudePipeline:
         obs: dict[str, tuple[FloatArray, FloatArray, float]] = {}
         for m in group:
             if m.kind == "mag":
-                sigma = float(mag_sigma_rad(noise_t=self.cfg.magnetometer_noise_t, field_norm_t=np.linalg.norm(m.vector_b)))
-                obs["mag"] = (normalize(m.vector_b), normalize(mag_i), sigma)
+                unit, sigma = mag_observation(self.cfg, m.vector_b)
+                obs["mag"] = (unit[0], mag_i / float(np.linalg.norm(mag_i)), float(sigma[0]))
             else:
-                base = self.cfg.sun_sigma_rad if m.sigma_rad is None else m.sigma_rad
-                obs["sun"] = (m.vector_b, sun_i, math.hypot(base, self.cfg.sun_model_error_rad))
+                obs["sun"] = (m.vector_b, sun_i, float(sun_sigma_rad(self.cfg, math.nan if m.sigma_rad is None else m.sigma_rad)))
             self._last[m.kind] = (stamp, *obs[m.kind])
             self.stats.last_stamp_ns[m.kind] = stamp
         if self.cfg.estimator == "quest":
@@ -323,25 +454,14 @@ class AttitudePipeline:
         if self.filter.needs_reinit(stamp):
             # the measurements of this stamp went into QUEST; the filter starts here
             return self._filter_output(stamp, r, v, ("init",)) if self._initialise(stamp, r, v) else None
-        updated: list[str] = []
-        try:
-            self._predict(stamp)
-            for label in ("mag", "sun"):
-                if label in obs:
-                    b, ref, sigma = obs[label]
-                    res = self.filter.update_vector(b_meas_b=b, r_ref_i=ref, sigma_rad=sigma, label=label)
-                    self.stats.last_nis[label] = res.nis
-                    (self.stats.accepted if res.accepted else self.stats.rejected)[label] += 1
-                    if res.accepted:
-                        updated.append(label)
-        except FilterDiverged:
-            self.stats.divergences += 1
-            self.filter = Mekf(self.cfg.mekf)
+        out = EpochOutputs.empty(1)
+        self.run_epochs(self._epoch_table(stamp, obs), 0, 1, out)
+        if not out.emitted[0]:  # diverged (counted)
             return None
-        except InputError as err:
-            self.stats.drops[err.reason] += 1
-            return None
-        return self._filter_output(stamp, r, v, tuple(updated))
+        rot = quat_to_dcm(out.q_ib[0])
+        updated = tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if out.updated[0] & bit)
+        return self._output(stamp, out.q_ib[0], rot @ out.cov_att_b_rad2[0] @ rot.T, out.omega_b_rad_s[0], out.cov_rate_rad2_s2[0],
+                            True, r, v, updated)
 
     def _pair(self, stamp: int) -> tuple[FloatArray, FloatArray, FloatArray] | None:
         """(obs_b, ref_i, weights) of the latest sun and field no further apart than the window."""
