@@ -41,7 +41,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from ipss_ros.core import simulation as sim  # noqa: E402
+from ipss_ros.core.sim import simulator as sim  # noqa: E402
 from ipss_ros.core.attitude.pipeline import AttitudePipeline, PipelineConfig  # noqa: E402
 from ipss_ros.core.frames import (  # noqa: E402
     angle_between_rad, euler321_from_dcm, orbit_frame_dcm, quat_angle_rad, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec,

@@ -52,7 +52,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
-from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
+from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline, warm_up
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
 from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos, stamp_to_ns
@@ -75,6 +75,8 @@ class SunMagAttitude(Node):
         self.values = declare_parameter_table(self, PARAMETERS)
         self.cfg = build_config(self.values)
         self.pipe = AttitudePipeline(self.cfg)
+        # load (or, first on a machine, compile) the filter's compiled steps before the first message
+        warm_up(self.cfg)
         self.max_future_ns = int(self.values["max_future_s"] * 1e9)
         self.max_wait_s = self.values["max_wait_s"]
         self._quality: dict[int, float] = {}

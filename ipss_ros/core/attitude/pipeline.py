@@ -528,3 +528,23 @@ class AttitudePipeline:
             v_i_m_s=v,
             updated=updated,
         )
+
+
+def warm_up(cfg: PipelineConfig) -> None:
+    """Run the filter's step once on a synthetic epoch, so that its compiled code is loaded (or,
+    the first time on a machine, compiled: it is cached beside :mod:`.mekf_kernel`) before real
+    measurements arrive."""
+    f = Mekf(cfg.mekf)
+    f.initialise(t_ns=1, q_ib=[0.0, 0.0, 0.0, 1.0], p_theta_rad2=np.eye(3) * 1e-4, omega_b_rad_s=[0.0, -1e-3, 0.0],
+                 p_omega_rad2_s2=np.eye(3) * 1e-8)
+    stamps = np.array([1_000_000_001], dtype=np.int64)
+    pieces = prediction_pieces(cfg, t_start_ns=1, stamp_ns=stamps, cmd_stamp_ns=np.array([1], dtype=np.int64),
+                               cmd_dipole_b_am2=np.zeros((1, 3)))
+    one = np.ones(1, dtype=bool)
+    table = epoch_table(pieces, stamp_ns=stamps, regular=one, has_mag=one, mag_b=np.array([[0.0, 0.0, 1.0]]),
+                        mag_ref_i=np.array([[0.0, 0.0, 1.0]]), mag_sigma_rad=np.array([0.01]), has_sun=one,
+                        sun_b=np.array([[1.0, 0.0, 0.0]]), sun_ref_i=np.array([[1.0, 0.0, 0.0]]), sun_sigma_rad=np.array([0.02]),
+                        field_i_t=np.tile([0.0, 0.0, 3e-5], (pieces.end_ns.size, 1)),
+                        sub_r_i_m=np.tile([7e6, 0.0, 0.0], (pieces.sub_mid_ns.size, 1)), sub_has_r=np.ones(pieces.sub_mid_ns.size, dtype=bool))
+    f.run_epochs(table, 0, 1, EpochOutputs.empty(1), uncommanded_noise_nm_rt_s=cfg.uncommanded_disturbance_noise_nm_rt_s)
+    f.needs_reinit(int(stamps[0]))
