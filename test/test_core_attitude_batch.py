@@ -1,13 +1,16 @@
-"""The offline attitude batch (ipss_ros.core.attitude.batch) and its compiled filter steps (mekf_kernel).
+"""The offline attitude batch (ipss_ros.core.attitude.batch) and the filter's compiled steps (mekf_kernel).
 
 Expectations are independent of the code under test:
-* the compiled steps against the numpy :class:`Mekf` (the filter the node runs), step by step
+* the filter's steps (:class:`Mekf`, compiled) against a small numpy oracle
+  (``test/mekf_oracle.py``: scipy's Van Loan exponential, the simulator's RK4), step by step
   on the MEKF tests' truth scenario, with every optional state, gated outliers and the
   iterated update after a 20° initialisation;
 * :func:`run_batch` against :class:`AttitudePipeline` fed the same inputs one stamp at a time
-  (as ``bag_process`` fed it before the batch existed), on the sample bag and on a version of
-  it with GNSS gaps, off-grid and missing magnetorquer commands, a sun outage, bad readings
-  and an outlier, so the hand-over paths run too.
+  (as the node and ``bag_process`` feed it): the batch tabulates a whole recording (orbit,
+  pieces, references vectorised) where the pipeline tabulates one epoch from its buffers, and
+  runs the same step; on the sample bag and on a version of it with GNSS gaps, off-grid and
+  missing magnetorquer commands, a sun outage, bad readings and an outlier, so the hand-over
+  paths run too.
 """
 
 from __future__ import annotations
@@ -33,16 +36,12 @@ from ipss_ros.core.attitude.references import ReferenceCache, reference_vectors_
 from ipss_ros.tools import bag_process
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import mekf_oracle as oracle  # noqa: E402  (the numpy oracle of the compiled filter)
 import test_core_mekf as tm  # noqa: E402  (the MEKF tests' truth scenario)
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
 _NS = 1_000_000_000
-
-
-def _kernel_args(cfg: mekf.MekfConfig) -> dict[str, Any]:
-    return dict(cols=cfg.state_columns, inertia=np.array(cfg.inertia.inertia_b_kg_m2), inv=np.array(cfg.inertia.inverse_b),
-                hw=np.array(cfg.inertia.wheel_momentum_b_nms))
 
 
 CONFIGS = {
@@ -53,7 +52,11 @@ CONFIGS = {
 
 
 @pytest.mark.parametrize('variant', sorted(CONFIGS))
-def test_kernel_steps_follow_the_numpy_filter(variant: str) -> None:
+def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
+    """The filter (Mekf, i.e. the compiled steps) against the small numpy oracle of
+    ``test/mekf_oracle.py`` (scipy's Van Loan exponential, the simulator's RK4, numpy solves),
+    step by step on the MEKF tests' truth scenario, with every optional state, gated outliers and
+    the iterated update after a 20° initialisation."""
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS[variant])
     truth = tm.simulate(240, seed=11)
     f = mekf.Mekf(cfg)
@@ -62,66 +65,66 @@ def test_kernel_steps_follow_the_numpy_filter(variant: str) -> None:
     f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=np.eye(3) * math.radians(20.0) ** 2, omega_b_rad_s=truth.omega_b[0],
                  p_omega_rad2_s2=np.eye(3) * 1e-6)
     x, p = f.to_arrays()
-    a = _kernel_args(cfg)
     qc = f.process_noise_density
-    out = np.zeros(3)
     iterated = gated = 0
     for k in range(1, truth.t_s.size):
         r = truth.r_i[k]
         field = tm.dipole_field_i(r, float(k))
         dipole = np.array([0.1, -0.2, 0.05]) * math.sin(0.05 * k)
         f.predict(k * _NS, r_i_m=r, dipole_b_am2=dipole, mag_i_t=field)
-        assert kern.predict_piece(x, p, 1.0, np.array([1.0]), r[None, :].copy(), True, np.zeros(3), dipole, True, field, qc,
-                                  a['inertia'], a['inv'], a['hw'], cfg.mu_m3_s2, a['cols'], cfg.observation_bias_time_constant_s) == kern.ST_OK
+        x, p = oracle.predict(cfg, x, p, qc, 1.0, r_i=r, dipole_cmd=dipole, field_i=field)
         sun = truth.sun_b[k]
         if k % 50 == 0:  # a 30° outlier: gated by both
             sun = quat_to_dcm(rotvec_to_quat(np.radians([0.0, 30.0, 0.0]))) @ sun
         for label, b, ref, sigma in (('mag', truth.mag_b[k], truth.mag_ref_i[k], truth.mag_sigma[k]), ('sun', sun, tm.SUN_I, tm.SUN_SIGMA_RAD)):
             res = f.update_vector(b_meas_b=b, r_ref_i=ref, sigma_rad=sigma, label=label)
-            status = kern.update_vector(x, p, np.asarray(b) / np.linalg.norm(b), np.asarray(ref) / np.linalg.norm(ref), float(sigma),
-                                        cfg.estimate_observation_bias and label == 'sun', a['cols'], cfg.gate_nis, cfg.gate_max_sigma_rad,
-                                        cfg.relinearise_above_rad, out)
-            assert status == (kern.ST_OK if res.accepted else kern.ST_GATED)
-            assert out[0] == pytest.approx(res.nis, rel=1e-8)
+            x, p, nis, accepted = oracle.update(cfg, x, p, np.asarray(b) / np.linalg.norm(b), np.asarray(ref) / np.linalg.norm(ref),
+                                                float(sigma), cfg.estimate_observation_bias and label == 'sun')
+            assert accepted == res.accepted
+            assert nis == pytest.approx(res.nis, rel=1e-8)
             iterated += res.iterations > 1
             gated += not res.accepted
         xr, pr = f.to_arrays()
-        # rounding only: the two compute the same expressions in a different order (1e-9 covers the
-        # growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12)
-        np.testing.assert_allclose(x, xr, rtol=1e-9, atol=1e-15)
-        np.testing.assert_allclose(p, pr, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(pr))))
+        # rounding only: the two compute the same expressions by different code (Taylor series vs
+        # Padé exponential, agreeing to ~1e-15; a different operation order elsewhere); 1e-9 covers the
+        # growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12
+        np.testing.assert_allclose(xr, x, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(pr, p, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(p))))
     assert iterated >= 1 and gated >= 3
 
 
-def test_kernel_discretisation_equals_van_loan() -> None:
-    """Taylor series of Φ and Q_d against mekf.discretise (Van Loan's exponential, itself tested against scipy)."""
+def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
+    """``F`` against the oracle's dense numpy blocks, and the Taylor series of Φ and Q_d against
+    Van Loan's exponential by scipy (Padé), over random states with every optional state."""
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS['all_states'])
-    a = _kernel_args(cfg)
     qc = mekf.Mekf(cfg).process_noise_density
     rng = np.random.default_rng(3)
     n = cfg.n_error
+    bias_col = int(cfg.state_columns[2])
     for _ in range(20):
         q = rotvec_to_quat(rng.normal(size=3))
         w = rng.normal(scale=0.02, size=3)
         r = rng.normal(size=3) * 7e6
         field = rng.normal(size=3) * 3e-5
         dip = rng.normal(size=3)
-        f_np = mekf.error_state_jacobian(q, w, inertia=cfg.inertia, estimate_disturbance_torque=True, r_i_m=r, dipole_b_am2=dip,
-                                         mag_i_t=field, estimate_residual_dipole=True, observation_bias_time_constant_s=1800.0)
-        f_k = np.empty((n, n))
-        radius = float(np.linalg.norm(r))
-        kern.jacobian(q, w, a['inertia'], a['inv'], a['hw'], 3.0 * cfg.mu_m3_s2 / radius**3, r / radius, True, dip, field, True, True,
-                      a['cols'], 1.0 / 1800.0, f_k)
+        x = np.zeros(kern.STATE_SIZE)
+        x[kern.Q:kern.Q + 4], x[kern.W:kern.W + 3] = q, w
+        f_np = oracle.jacobian(cfg, x, r, dip, field)
+        f_k = mekf.error_state_jacobian(q, w, inertia=cfg.inertia, estimate_disturbance_torque=True, r_i_m=r, dipole_b_am2=dip,
+                                        mag_i_t=field, estimate_residual_dipole=True, observation_bias_time_constant_s=1800.0)
         np.testing.assert_allclose(f_k, f_np, rtol=1e-12, atol=1e-15)
         dt = float(rng.uniform(0.1, 1.0))
-        phi_np, qd_np = mekf.discretise(f_np, qc, dt_s=dt)
-        phi, qd = np.empty((n, n)), np.empty((n, n))
-        assert kern.discretise(f_k, qc, dt, a['cols'][2], a['cols'][2], phi, qd)
+        phi_np, qd_np = oracle.van_loan(f_np, qc, dt)
+        phi, qd = mekf.discretise(f_k, qc, dt_s=dt, bias_col=bias_col)
+        # a Taylor series and a Padé approximant of the same exponential: round-off apart
         np.testing.assert_allclose(phi, phi_np, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(qd, qd_np, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(qd_np))))
     # a non-finite Jacobian is a failed step, not NaN in the covariance
     f_k[3, 0] = np.nan
-    assert not kern.discretise(f_k, qc, 1.0, a['cols'][2], a['cols'][2], phi, qd)
+    phi, qd = np.empty((n, n)), np.empty((n, n))
+    assert not kern.discretise(f_k, qc, 1.0, bias_col, bias_col, phi, qd)
+    with pytest.raises(mekf.FilterDiverged):
+        mekf.discretise(f_k, qc, dt_s=1.0, bias_col=bias_col)
 
 
 # --- run_batch against the pipeline ---------------------------------------------------------------
