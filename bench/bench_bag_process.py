@@ -29,7 +29,11 @@ steps, in a thread while the outputs are written).
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.
 
-Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude]``
+With ``--baseline TREE`` (another checkout of the package, e.g. a ``git worktree add`` of an
+earlier commit) the same input is also processed by that tree's ``process_bag`` in a
+subprocess, alternating with this tree's runs, and the ratio of the best times is printed.
+
+Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude] [--baseline TREE]``
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ import os
 from pathlib import Path
 import shlex
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -101,12 +106,25 @@ def plain_copy(src: Path, dst: Path) -> int:
     return n
 
 
+def _time_tree(tree: Path, src: Path, out: Path, attitude: bool) -> float:
+    """``process_bag`` of another checkout on ``src``, timed in a subprocess [s] (its import not timed)."""
+    code = ('import sys, time, shutil; from pathlib import Path; import ipss_ros; '
+            f'assert Path(ipss_ros.__file__).resolve().is_relative_to(Path({str(tree.resolve())!r})); '
+            'from ipss_ros.tools.bag_process import process_bag; t0 = time.perf_counter(); '
+            f'process_bag(Path({str(src)!r}), Path({str(out)!r}), attitude={attitude}, progress=False); '
+            f'print(time.perf_counter() - t0); shutil.rmtree({str(out)!r})')
+    env = {**os.environ, 'PYTHONPATH': str(tree.resolve())}
+    done = subprocess.run([sys.executable, '-c', code], check=True, env=env, cwd=tree, capture_output=True, text=True)
+    return float(done.stdout.split()[-1])
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--hours', type=float, default=24.0, help='bag length at 1 Hz [h] (issue 5: 24)')
     p.add_argument('--repeats', type=int, default=2, help='timed runs of each case (best is reported)')
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--attitude', action='store_true', help='simulated telemetry bag, and the attitude filter too')
+    p.add_argument('--baseline', type=Path, default=None, help='another checkout of the package, timed on the same input')
     a = p.parse_args()
     n = int(round(a.hours * 3600))
     print('command:', shlex.join([Path(sys.executable).name, *sys.argv]))
@@ -125,9 +143,11 @@ def main() -> None:
         what = 'simulated telemetry (raw, field, GNSS, commands, truth)' if a.attitude else f'{n} field readings'
         print(f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, synthesised in '
               f'{time.perf_counter() - t0:.1f} s (not timed)\n')
-        best_proc = best_copy = math.inf
+        best_proc = best_copy = best_base = math.inf
         report = None
         for i in range(a.repeats):
+            if a.baseline is not None:
+                best_base = min(best_base, _time_tree(a.baseline, src, Path(tmp) / f'base{i}', a.attitude))
             out = Path(tmp) / f'copy{i}'
             t0 = time.perf_counter()
             copied = plain_copy(src, out)
@@ -143,6 +163,9 @@ def main() -> None:
         print(f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}")
         label = 'bag_process (driver batch + MEKF)' if a.attitude else 'bag_process (driver batch)'
         print(f"{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}")
+        if a.baseline is not None:
+            print(f"{'the same, by ' + a.baseline.name:34s} {best_base:9.2f} {n / best_base:10.0f} {best_base / best_copy:6.2f}")
+            print(f'this tree / {a.baseline}: {best_proc / best_base:.3f}')
         print(f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
               f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})')
         verdict = 'PASS' if best_proc <= TARGET_S * a.hours / 24.0 else 'FAIL'

@@ -1,22 +1,27 @@
-"""Offline attitude over a whole recording: :class:`AttitudePipeline`'s result at compiled speed.
+"""Offline attitude over a whole recording: :class:`AttitudePipeline` run over many epochs at once.
 
 ``bag_process --attitude`` feeds a day of 1 Hz telemetry through the same synchronisation
-and filter as the ``sun_mag_attitude`` node. Interpreted, the filter costs ~2.4 ms per epoch
-(3.5 min for a day); :func:`run_batch` gets the same outputs in seconds by
+and filter as the ``sun_mag_attitude`` node, and through the same code: the pipeline's step
+per epoch is its filter's compiled loop (:meth:`Mekf.run_epochs
+<ipss_ros.core.attitude.mekf.Mekf.run_epochs>`) over an
+:class:`~ipss_ros.core.attitude.mekf.EpochTable` of one epoch; :func:`run_batch` builds that
+table for every epoch of the recording with the pipeline's own functions
+(:func:`~ipss_ros.core.attitude.pipeline.prediction_pieces`, ``sun_sigma_rad``,
+``mag_observation``, ``epoch_table``) and runs the pipeline's own
+:meth:`~ipss_ros.core.attitude.pipeline.AttitudePipeline.run_epochs` over it. What is done
+here, once and vectorised, is what the node does per message from its buffers: the checks of
+``add_orbit_fix`` / ``submit`` / ``submit_dipole``, the orbit at every stamp and mid-substep
+(the :class:`~ipss_ros.core.attitude.references.OrbitBuffer` rules: the fixes received up to the
+stamp being processed, the last ``max_fixes`` of them, exact fix or cubic Hermite), the Sun
+(DE421) and the IGRF field.
 
-* doing everything that does not depend on the filter state once, vectorised: the checks of
-  ``add_orbit_fix`` / ``submit`` / ``submit_dipole``, the orbit at every stamp and mid-substep
-  (the :class:`~ipss_ros.core.attitude.references.OrbitBuffer` rules: the fixes received up to the
-  stamp being processed, the last ``max_fixes`` of them, exact fix or cubic Hermite), the
-  Sun (DE421) and the IGRF field, the prediction pieces split at the magnetorquer command
-  stamps with their zero-order-hold command and its timeout;
-* running the filter steps compiled (:mod:`ipss_ros.core.attitude.mekf_kernel`).
-
-Any epoch outside the regular case goes through the pipeline object itself, so its rules
-stay in one place: the (re-)initialisation from QUEST (:meth:`Mekf.needs_reinit`), an epoch
-whose filter time is not the previous epoch (after a dropped one), an orbit that needs the
-J2 extrapolation or is missing. The pipeline is handed the filter state, the orbit fixes,
-the commands and the latest measurements, processes the epoch, and hands the state back.
+An epoch the table cannot give as the node would see it goes through the pipeline's
+:meth:`~ipss_ros.core.attitude.pipeline.AttitudePipeline.flush` itself, so its rules stay in one
+place: the (re-)initialisation from QUEST (:meth:`Mekf.needs_reinit`), an epoch whose filter
+time is not the previous epoch (after a dropped one), an orbit that needs the J2
+extrapolation or is missing. The pipeline is given the orbit fixes and the commands received
+so far (the filter and the latest measurements it already has), processes the epoch, and the
+table's loop goes on from its filter.
 
 Reference field: the pipeline's :class:`~ipss_ros.core.attitude.references.ReferenceCache`
 interpolates IGRF along a J2-predicted path at 10 s spacing; here IGRF is evaluated at every

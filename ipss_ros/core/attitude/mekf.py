@@ -1,4 +1,4 @@
-"""Gyro-free multiplicative extended Kalman filter (MEKF) for Q-SAT's attitude (numpy only).
+"""Gyro-free multiplicative extended Kalman filter (MEKF) for Q-SAT's attitude.
 
 The paper (Section 4.2, Tables 3–4, ref. [19]) determines Q-SAT's attitude from the IPSS sun
 vector and a 250 nT magnetometer with "a gyro-free MEKF" run with a 10 % inertia error, and
@@ -7,6 +7,12 @@ Lefferts, Markley & Shuster, *J. Guidance* 5(5):417–429 (1982); Markley, "Atti
 representations for Kalman filtering", *J. Guid. Control Dyn.* 26(2):311–317 (2003);
 Markley & Crassidis, *Fundamentals of Spacecraft Attitude Determination and Control*
 (2014), Ch. 6 (the MEKF; here with the gyro replaced by Euler's equations).
+
+One implementation: the steps are compiled in :mod:`ipss_ros.core.attitude.mekf_kernel`, which
+every caller runs — :class:`Mekf` (this module: configuration, input checks, state access,
+exceptions; its :meth:`Mekf.run_epochs` is the pipeline's step), the ``sun_mag_attitude``
+node through :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`, and the offline batch.
+``test/mekf_oracle.py`` is the small numpy oracle the tests hold the compiled steps to.
 
 State and error state
 ---------------------
@@ -39,8 +45,8 @@ position direction ``u``, and the dipole torque) and white torque noise ``w_τ``
 spectral density ``q_τ²`` [N²·m²/Hz] that covers unmodelled torques and the inertia error,
 plus the random-walk density ``q_d²`` [N²·m²/s] of the disturbance. Per substep, ``Φ`` and the
 discrete process noise ``Q_d = ∫ Φ G Q_c Gᵀ Φᵀ`` are computed exactly for the frozen ``F``
-with Van Loan's matrix exponential (Van Loan, *IEEE TAC* 23(3), 1978), and
-``P ← Φ P Φᵀ + Q_d``.
+as the blocks of Van Loan's matrix exponential (Van Loan, *IEEE TAC* 23(3), 1978; summed as
+Taylor series, :func:`discretise`), and ``P ← Φ P Φᵀ + Q_d``.
 
 Vector update (:meth:`Mekf.update_vector`)
 ------------------------------------------
@@ -102,6 +108,18 @@ Degenerate geometry: when the sun and the field are nearly parallel the rotation
 common line is not observed; the filter needs no special case — ``P`` grows along that axis by
 the propagation and the updates correct only the observed directions, so the estimate has no
 jump (the test shows it), unlike the single-frame solutions.
+
+Adding a state
+--------------
+The layout is defined once, in :mod:`~ipss_ros.core.attitude.mekf_kernel` (``x`` indices,
+``OPTIONAL_BLOCKS``, ``error_columns``). A new 3-vector state (a magnetometer bias, a
+Gauss–Markov residual dipole, a field-model error): its ``x`` index and an entry in
+``OPTIONAL_BLOCKS`` (``STATE_SIZE`` grows), a ``MekfConfig`` switch and tuning passed to
+``error_columns`` (``state_columns``, the slices and ``n_error`` follow), its ``F`` block in
+``mekf_kernel.jacobian`` (and, if not a pure random walk, the row pattern ``_f_times``
+skips), its ``Q_c`` block in :class:`Mekf` and its prior in :meth:`Mekf.initialise`, its
+measurement columns in ``mekf_kernel._linearise`` and its correction in
+``mekf_kernel.update_vector``; the oracle (``test/mekf_oracle.py``) gets the same lines.
 
 Robustness: every step computes into temporaries and commits only a finite, unit-quaternion,
 symmetric positive-definite result; otherwise :class:`FilterDiverged` is raised and the state

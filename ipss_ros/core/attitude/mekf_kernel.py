@@ -1,35 +1,38 @@
-"""Compiled MEKF steps (numba) for the offline attitude pass over mission-length bags.
+"""The MEKF's steps, compiled (numba): the one implementation the live node and the offline batch run.
 
-:func:`predict_piece` and :func:`update_vector` are the steps of :class:`~ipss_ros.core.attitude.mekf.Mekf`
-(``predict`` and ``update_vector``, see the equations in :mod:`ipss_ros.core.attitude.mekf`) written out
-on plain float64 arrays: the same Jacobian, RK4 step, gating, iterated update, Joseph form,
-reset and commit checks, so the compiled filter follows the numpy one to rounding (the tests
-compare both step by step and over the sample bag). The numpy class stays the reference and
-the live node's filter; this module is what lets ``bag_process --attitude`` run a day of 1 Hz
-telemetry in seconds (~2.4 ms per epoch interpreted, a few tens of µs compiled).
+The equations are in :mod:`ipss_ros.core.attitude.mekf`, whose :class:`~ipss_ros.core.attitude.mekf.Mekf`
+checks the inputs, holds the state in the arrays below and turns the status codes into
+exceptions. Here, on plain float64 arrays: :func:`predict_piece` (the Jacobian :func:`jacobian`,
+:func:`discretise`, one RK4 step per substep, the covariance step, the commit checks) and
+:func:`update_vector` (tangent-plane linearisation, gating, iterated update, Joseph form, reset),
+and :func:`run_epochs`, the pipeline's step over a table of epochs
+(:class:`~ipss_ros.core.attitude.mekf.EpochTable`): :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`
+runs it for each epoch of the ``sun_mag_attitude`` node, the offline batch
+(:mod:`ipss_ros.core.attitude.batch`) for a day of epochs at once (a few tens of µs per epoch;
+interpreted numpy took ~2.4 ms). numba caches the machine code beside this module; the node
+loads it at start-up (``pipeline.warm_up``). ``test/mekf_oracle.py`` is a small numpy
+implementation the tests hold these steps to.
 
-One difference in method, not in result: ``Φ`` and ``Q_d`` of a substep come from their
-Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and ``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with
-``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's exponential, which :func:`~ipss_ros.core.attitude.mekf.discretise`
-forms whole), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
+``Φ`` and ``Q_d`` of a substep come from their Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and
+``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with ``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's
+exponential), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
 nilpotent (attitude ← rate ← torque/dipole, with small rate terms), so a handful of terms
-suffices; the products skip the rows of ``F`` that are zero. The test holds both to 1e-12.
+suffices; the products skip the rows of ``F`` that are zero. The tests hold both to scipy's
+Padé exponential at 1e-12.
 
-State layout (``x``, 16 floats): ``q_ib`` (4, scalar last), ``ω_b`` (3), ``τ_d`` (3), ``m_r`` (3),
-``β`` (3). Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then ``δτ``, ``δm_r``, ``δβ`` where
-estimated (``cols`` gives their first column or −1).
+State layout: defined once, below (:data:`Q` … :data:`OPTIONAL_BLOCKS`, :func:`error_columns`);
+``MekfConfig`` derives its slices from it. Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then
+``δτ``, ``δm_r``, ``δβ`` where estimated (``cols`` gives their first column or −1).
 
-:func:`run_epochs` is the batch's loop over the regular epochs (``core.attitude.batch``): it predicts
-and updates epoch after epoch and returns at the first epoch that the pipeline must process
-itself. Its bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`, :data:`LAST_UPDATE`,
-:data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the last accepted update
-[ns], whether the filter is initialised, the latest epochs with a field and a sun vector) and
-``cnt`` (:data:`ACC_MAG` … :data:`DIVERGENCES`: counts, plus the filter's consecutive rejections
-and predictions, which the pipeline also reads and writes).
+:func:`run_epochs`' bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`,
+:data:`LAST_UPDATE`, :data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the
+last accepted update [ns], whether the filter is initialised, the latest table epochs with a
+field and a sun vector) and ``cnt`` (:data:`ACC_MAG` … :data:`DIVERGENCES`: counts, plus the
+filter's consecutive rejections and predictions); ``Mekf`` holds both.
 
 Every function returns a status instead of raising (numba cannot raise the package's
 exceptions): :data:`ST_OK`, :data:`ST_GATED`, :data:`ST_DIVERGED`; a diverged step leaves the
-state as it was, as the numpy class does.
+state as it was.
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS, STALE, DIVERGENCES
 COUNTERS = 8
 #: Bits of :func:`run_epochs`' ``updated`` output: the measurements an epoch's output used.
 UPDATED_MAG, UPDATED_SUN = 1, 2
-#: Taylor terms are summed until they fall below this fraction of the sum (as ``mekf._expm``).
+#: Taylor terms are summed until they fall below this fraction of the sum.
 _TERM_TOL = 1e-17
 _MAX_TERMS = 60
 _QUAT_NORM_TOL = 1e-6
@@ -215,7 +218,7 @@ def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np
              hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
              field_i: NDArray[np.float64], has_field: bool, has_dip: bool, cols: NDArray[np.int64], inv_tau_beta: float,
              f: NDArray[np.float64]) -> None:
-    """``F`` of ``mekf.error_state_jacobian`` into ``f`` (n × n)."""
+    """The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n)."""
     f[:, :] = 0.0
     s = np.empty((3, 3))
     t = np.empty((3, 3))
@@ -358,7 +361,7 @@ def discretise(f: NDArray[np.float64], qc: NDArray[np.float64], dt: float, dense
 
 @_jit
 def _is_spd(p: NDArray[np.float64]) -> bool:
-    """Cholesky succeeds on a finite matrix (``mekf._is_spd``)."""
+    """Cholesky succeeds on a finite matrix."""
     n = p.shape[0]
     lo = np.zeros((n, n))
     for j in range(n):
@@ -380,7 +383,7 @@ def _is_spd(p: NDArray[np.float64]) -> bool:
 
 @_jit
 def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[np.float64], p: NDArray[np.float64]) -> bool:
-    """``Mekf._commit``: accept a finite, unit-quaternion, SPD candidate (canonical sign)."""
+    """Accept a finite, unit-quaternion, SPD candidate (canonical sign ``w ≥ 0``) into ``x``, ``p``."""
     for i in range(STATE_SIZE):
         if not math.isfinite(x_new[i]):
             return False
@@ -463,7 +466,7 @@ def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float,
 
 @_jit
 def attitude_sigma_max(p: NDArray[np.float64]) -> float:
-    """Largest attitude 1σ [rad]: ``sqrt(max eig P_θθ)`` (``Mekf._attitude_sigma_max``)."""
+    """Largest attitude 1σ [rad]: ``sqrt(max eig P_θθ)``."""
     ev = np.linalg.eigvalsh(np.ascontiguousarray(p[:3, :3]))
     return math.sqrt(max(ev[2], 0.0))
 
@@ -490,7 +493,8 @@ def reset_jacobian(dx: NDArray[np.float64], g: NDArray[np.float64]) -> None:
 @_jit
 def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64], dx: NDArray[np.float64],
                biased: bool, bias_col: int, z: NDArray[np.float64], hm: NDArray[np.float64], h: NDArray[np.float64]) -> None:
-    """``Mekf._linearise``: tangent-plane residual ``z``, 2×n sensitivity ``hm``, prediction ``h``."""
+    """Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``
+    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased observation)."""
     nd = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
     moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
     q = x[Q:Q + 4].copy()
@@ -556,7 +560,7 @@ def _qmul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]
 
 @_jit
 def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.float64]) -> None:
-    """``mekf._right_jacobian``."""
+    """Right Jacobian of SO(3): ``exp(φ + ε) ≈ exp(φ) exp(J_r(φ) ε)``."""
     k = np.empty((3, 3))
     _skew(k, px, py, pz)
     kk = np.empty((3, 3))
@@ -595,7 +599,7 @@ def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArr
 def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64],
                   sigma: float, biased: bool, cols: NDArray[np.int64], gate_nis: float, gate_max_sigma: float,
                   relinearise_above: float, out: NDArray[np.float64]) -> int:
-    """``Mekf.update_vector`` with unit ``b`` (body) and ``r`` (inertial) at the filter time.
+    """One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r`` (inertial) at the filter time.
 
     ``out`` (6) gets (NIS, correction [rad], iterations, the predicted direction ``h`` (3) before
     the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or :data:`ST_DIVERGED`
