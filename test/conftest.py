@@ -64,6 +64,11 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     import truth
     from ipss_ros.core.sun.estimator import warm_up
     warm_up(truth.estimator_config())
+    # the same for the attitude filter's compiled steps (sun_mag_attitude loads them at start-up)
+    from ipss_ros.core.attitude.pipeline import warm_up as warm_up_attitude
+    from ipss_ros.params.attitude import build_config
+    from ipss_ros.params.files import DEFAULT_PARAMS, node_values
+    warm_up_attitude(build_config(node_values(DEFAULT_PARAMS, 'sun_mag_attitude')))
 
 
 @pytest.fixture(name='spin_until')

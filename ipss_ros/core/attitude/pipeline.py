@@ -230,7 +230,7 @@ def prediction_pieces(cfg: PipelineConfig, *, t_start_ns: int, stamp_ns: NDArray
     has_cmd = ci >= 0
     stale = has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s) if ct.size else has_cmd
     known = has_cmd & ~stale
-    dipole = np.where(known[:, None], cm[np.maximum(ci, 0)] if ct.size else 0.0, 0.0)
+    dipole = np.where(known[:, None], cm[np.maximum(ci, 0)], 0.0) if ct.size else np.zeros((p_start.size, 3))
     need_field = known | cfg.mekf.estimate_residual_dipole
     first = np.searchsorted(p_epoch, np.arange(n_ep), side="left").astype(np.int64)
     stop = np.searchsorted(p_epoch, np.arange(n_ep), side="right").astype(np.int64)
