@@ -260,6 +260,19 @@ def test_batch_equals_the_pipeline_with_gaps_and_bad_inputs(sample_inputs: Any, 
     _compare(batch, outs, stats, atol_rad=1e-9)
 
 
+def test_batch_equals_the_pipeline_without_commands(sample_inputs: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    # telemetry without the command stream: every prediction piece has no known dipole and the
+    # disturbance random walk of uncommanded_disturbance_noise_nm_rt_s
+    inputs, cfg = sample_inputs
+    _direct_references(monkeypatch)
+    bare = attitude_batch.BatchInputs(**{**inputs.__dict__, 'cmd_stamp_ns': inputs.cmd_stamp_ns[:0],
+                                          'cmd_dipole_b_am2': inputs.cmd_dipole_b_am2[:0]})
+    batch = attitude_batch.run_batch(cfg, bare, field_stride=1)
+    outs, stats = feed_pipeline(cfg, bare)
+    assert len(outs) == 518 and batch.handed_over == 1 and stats.dipole_commands == 0
+    _compare(batch, outs, stats, atol_rad=1e-9)
+
+
 def test_interpolated_field_and_its_effect_are_bounded(sample_inputs: Any) -> None:
     """The shipped path interpolates IGRF linearly between every 10th epoch: the field to 5 nT (2 %
     of the 250 nT magnetometer noise; the chord of 10 s of orbit, measured 3.8 nT here, the same
