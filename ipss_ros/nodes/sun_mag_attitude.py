@@ -74,7 +74,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
 from ipss_ros.core.attitude.mekf import Mekf
-from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline
+from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline, warm_up
 from ipss_ros.core.attitude.references import check_field_b_t
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.stamps import REANCHOR_AFTER, check_stamp_value, checked_stamp_ns
@@ -108,6 +108,8 @@ class SunMagAttitudeLogic(NodeLogic):
         self.cfg = build_config(self.values)
         self.frames = build_input_frames(self.values)
         self.pipe = AttitudePipeline(self.cfg)
+        # load (or, first on a machine, compile) the filter's compiled steps before the first message
+        warm_up(self.cfg)
         self.max_future_ns = int(self.values["max_future_s"] * 1e9)
         self.max_wait_s = self.values["max_wait_s"]
         # the status name carries the node's real name: two instances (namespaces, renamed) do not collide

@@ -1,35 +1,38 @@
-"""Compiled MEKF steps (numba) for the offline attitude pass over mission-length bags.
+"""The MEKF's steps, compiled (numba): the one implementation the live node and the offline batch run.
 
-:func:`predict_piece` and :func:`update_vector` are the steps of :class:`~ipss_ros.core.attitude.mekf.Mekf`
-(``predict`` and ``update_vector``, see the equations in :mod:`ipss_ros.core.attitude.mekf`) written out
-on plain float64 arrays: the same Jacobian, RK4 step, gating, iterated update, Joseph form,
-reset and commit checks, so the compiled filter follows the numpy one to rounding (the tests
-compare both step by step and over the sample bag). The numpy class stays the reference and
-the live node's filter; this module is what lets ``bag_process --attitude`` run a day of 1 Hz
-telemetry in seconds (~2.4 ms per epoch interpreted, a few tens of µs compiled).
+The equations are in :mod:`ipss_ros.core.attitude.mekf`, whose :class:`~ipss_ros.core.attitude.mekf.Mekf`
+checks the inputs, holds the state in the arrays below and turns the status codes into
+exceptions. Here, on plain float64 arrays: :func:`predict_piece` (the Jacobian :func:`jacobian`,
+:func:`discretise`, one RK4 step per substep, the covariance step, the commit checks) and
+:func:`update_vector` (tangent-plane linearisation, gating, iterated update, Joseph form, reset),
+and :func:`run_epochs`, the pipeline's step over a table of epochs
+(:class:`~ipss_ros.core.attitude.mekf.EpochTable`): :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`
+runs it for each epoch of the ``sun_mag_attitude`` node, the offline batch
+(:mod:`ipss_ros.core.attitude.batch`) for a day of epochs at once (a few tens of µs per epoch;
+interpreted numpy took ~2.4 ms). numba caches the machine code beside this module; the node
+loads it at start-up (``pipeline.warm_up``). ``test/mekf_oracle.py`` is a small numpy
+implementation the tests hold these steps to.
 
-One difference in method, not in result: ``Φ`` and ``Q_d`` of a substep come from their
-Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and ``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with
-``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's exponential, which :func:`~ipss_ros.core.attitude.mekf.discretise`
-forms whole), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
+``Φ`` and ``Q_d`` of a substep come from their Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and
+``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with ``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's
+exponential), summed until a term falls below 1e-17 of the sum. ``F`` of this filter is nearly
 nilpotent (attitude ← rate ← torque/dipole, with small rate terms), so a handful of terms
-suffices; the products skip the rows of ``F`` that are zero. The test holds both to 1e-12.
+suffices; the products skip the rows of ``F`` that are zero. The tests hold both to scipy's
+Padé exponential at 1e-12.
 
-State layout (``x``, 16 floats): ``q_ib`` (4, scalar last), ``ω_b`` (3), ``τ_d`` (3), ``m_r`` (3),
-``β`` (3). Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then ``δτ``, ``δm_r``, ``δβ`` where
-estimated (``cols`` gives their first column or −1).
+State layout: defined once, below (:data:`Q` … :data:`OPTIONAL_BLOCKS`, :func:`error_columns`);
+``MekfConfig`` derives its slices from it. Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then
+``δτ``, ``δm_r``, ``δβ`` where estimated (``cols`` gives their first column or −1).
 
-:func:`run_epochs` is the batch's loop over the regular epochs (``core.attitude.batch``): it predicts
-and updates epoch after epoch and returns at the first epoch that the pipeline must process
-itself. Its bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`, :data:`LAST_UPDATE`,
-:data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the last accepted update
-[ns], whether the filter is initialised, the latest epochs with a field and a sun vector) and
-``cnt`` (:data:`ACC_MAG` … :data:`DIVERGENCES`: counts, plus the filter's consecutive rejections
-and predictions, which the pipeline also reads and writes).
+:func:`run_epochs`' bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`,
+:data:`LAST_UPDATE`, :data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the
+last accepted update [ns], whether the filter is initialised, the latest table epochs with a
+field and a sun vector) and ``cnt`` (:data:`ACC_MAG` … :data:`DIVERGENCES`: counts, plus the
+filter's consecutive rejections and predictions); ``Mekf`` holds both.
 
 Every function returns a status instead of raising (numba cannot raise the package's
 exceptions): :data:`ST_OK`, :data:`ST_GATED`, :data:`ST_DIVERGED`; a diverged step leaves the
-state as it was, as the numpy class does.
+state as it was.
 """
 
 from __future__ import annotations
@@ -41,9 +44,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 ST_OK, ST_GATED, ST_DIVERGED = 0, 1, 2
-#: Indices into the state vector ``x``.
+#: The state layout, defined here only. ``x`` (the reference state): ``q_ib`` at ``Q`` (4, scalar
+#: last), ``ω_b`` at ``W`` (3), then the optional blocks of :data:`OPTIONAL_BLOCKS` (3 each, zero
+#: while not estimated). The error state: ``δθ`` (columns 0–2), ``δω`` (3–5), then the optional
+#: blocks that are estimated, in the same order (:func:`error_columns`).
 Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
 STATE_SIZE = 16
+#: The optional state blocks in their order (and their index in ``x``): the disturbance torque
+#: ``τ_d``, the residual dipole ``m_r``, the observation bias ``β``.
+OPTIONAL_BLOCKS = (("disturbance_torque", TAU), ("residual_dipole", M), ("observation_bias", BETA))
 #: Indices into the integer state ``ist`` of :func:`run_epochs`.
 T0, LAST_UPDATE, LIVE, LAST_MAG, LAST_SUN = range(5)
 INT_STATE = 5
@@ -52,7 +61,7 @@ ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS, STALE, DIVERGENCES
 COUNTERS = 8
 #: Bits of :func:`run_epochs`' ``updated`` output: the measurements an epoch's output used.
 UPDATED_MAG, UPDATED_SUN = 1, 2
-#: Taylor terms are summed until they fall below this fraction of the sum (as ``mekf._expm``).
+#: Taylor terms are summed until they fall below this fraction of the sum.
 _TERM_TOL = 1e-17
 _MAX_TERMS = 60
 _QUAT_NORM_TOL = 1e-6
@@ -60,6 +69,23 @@ _MAX_ITERATIONS = 10
 _ITERATION_TOL_RAD = 1e-9
 
 _jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+
+def error_columns(*estimated: bool) -> NDArray[np.int64]:
+    """First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated):
+    the ``cols`` argument of the steps below.
+
+    :param estimated: whether each optional block is in the state, in :data:`OPTIONAL_BLOCKS` order.
+    """
+    if len(estimated) != len(OPTIONAL_BLOCKS):
+        raise ValueError(f"expected {len(OPTIONAL_BLOCKS)} flags, got {len(estimated)}")
+    cols = np.full(len(OPTIONAL_BLOCKS), -1, dtype=np.int64)
+    col = 6
+    for i, on in enumerate(estimated):
+        if on:
+            cols[i] = col
+            col += 3
+    return cols
 
 
 @_jit
@@ -192,7 +218,7 @@ def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np
              hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
              field_i: NDArray[np.float64], has_field: bool, has_dip: bool, cols: NDArray[np.int64], inv_tau_beta: float,
              f: NDArray[np.float64]) -> None:
-    """``F`` of ``mekf.error_state_jacobian`` into ``f`` (n × n)."""
+    """The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n)."""
     f[:, :] = 0.0
     s = np.empty((3, 3))
     t = np.empty((3, 3))
@@ -335,7 +361,7 @@ def discretise(f: NDArray[np.float64], qc: NDArray[np.float64], dt: float, dense
 
 @_jit
 def _is_spd(p: NDArray[np.float64]) -> bool:
-    """Cholesky succeeds on a finite matrix (``mekf._is_spd``)."""
+    """Cholesky succeeds on a finite matrix."""
     n = p.shape[0]
     lo = np.zeros((n, n))
     for j in range(n):
@@ -357,7 +383,7 @@ def _is_spd(p: NDArray[np.float64]) -> bool:
 
 @_jit
 def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[np.float64], p: NDArray[np.float64]) -> bool:
-    """``Mekf._commit``: accept a finite, unit-quaternion, SPD candidate (canonical sign)."""
+    """Accept a finite, unit-quaternion, SPD candidate (canonical sign ``w ≥ 0``) into ``x``, ``p``."""
     for i in range(STATE_SIZE):
         if not math.isfinite(x_new[i]):
             return False
@@ -380,13 +406,15 @@ def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[n
 
 @_jit
 def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float, sub_dt: NDArray[np.float64],
-                  sub_r: NDArray[np.float64], has_r: bool, tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
+                  sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
                   has_field: bool, field_i: NDArray[np.float64], qc: NDArray[np.float64], inertia: NDArray[np.float64],
                   inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64],
                   tau_beta: float) -> int:
-    """``Mekf.predict`` over one piece: the substeps ``sub_dt`` [s] with the mid-substep
-    positions ``sub_r`` [m], then the bias decay over ``span_s``; ``dipole`` is the commanded
-    dipole (used with ``has_field``; the residual dipole is added when estimated)."""
+    """The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
+    ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
+    False has no gravity-gradient torque: the position is not known there), then the bias decay
+    over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``; the residual
+    dipole is added when estimated). The state is changed only on :data:`ST_OK`."""
     n = p.shape[0]
     xt = x.copy()
     pt = p.copy()
@@ -411,6 +439,7 @@ def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float,
             if not math.isfinite(extra[i]):
                 return ST_DIVERGED
         gg = 0.0
+        has_r = sub_has_r[k]
         if has_r:
             radius = math.sqrt(sub_r[k, 0] ** 2 + sub_r[k, 1] ** 2 + sub_r[k, 2] ** 2)
             for i in range(3):
@@ -437,15 +466,35 @@ def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float,
 
 @_jit
 def attitude_sigma_max(p: NDArray[np.float64]) -> float:
-    """Largest attitude 1σ [rad]: ``sqrt(max eig P_θθ)`` (``Mekf._attitude_sigma_max``)."""
+    """Largest attitude 1σ [rad]: ``sqrt(max eig P_θθ)``."""
     ev = np.linalg.eigvalsh(np.ascontiguousarray(p[:3, :3]))
     return math.sqrt(max(ev[2], 0.0))
 
 
 @_jit
+def measurement_prediction(q: NDArray[np.float64], r: NDArray[np.float64], h: NDArray[np.float64], h_theta: NDArray[np.float64]) -> None:
+    """Predicted observation ``h = dcm_bi(q̂) r`` (normalised) and its attitude sensitivity
+    ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``, ``h_true = h − δθ × h``; :mod:`.mekf`)."""
+    hx, hy, hz = _to_body(q, r[0], r[1], r[2])
+    nh = math.sqrt(hx * hx + hy * hy + hz * hz)
+    h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
+    _skew(h_theta, h[0], h[1], h[2])
+
+
+@_jit
+def reset_jacobian(dx: NDArray[np.float64], g: NDArray[np.float64]) -> None:
+    """``G = ∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003; :mod:`.mekf`)."""
+    _skew(g, dx[0], dx[1], dx[2])
+    for i in range(3):
+        for j in range(3):
+            g[i, j] = (1.0 if i == j else 0.0) - 0.5 * g[i, j]
+
+
+@_jit
 def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64], dx: NDArray[np.float64],
                biased: bool, bias_col: int, z: NDArray[np.float64], hm: NDArray[np.float64], h: NDArray[np.float64]) -> None:
-    """``Mekf._linearise``: tangent-plane residual ``z``, 2×n sensitivity ``hm``, prediction ``h``."""
+    """Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``
+    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased observation)."""
     nd = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
     moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
     q = x[Q:Q + 4].copy()
@@ -453,9 +502,8 @@ def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.flo
         dq = np.empty(4)
         _rotvec_quat(dx[0], dx[1], dx[2], dq)
         q = _qmul(x[Q:Q + 4], dq)
-    hx, hy, hz = _to_body(q, r[0], r[1], r[2])
-    nh = math.sqrt(hx * hx + hy * hy + hz * hz)
-    h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
+    sh = np.empty((3, 3))
+    measurement_prediction(q, r, h, sh)
     # tangent basis: e1 = h × a (a: the axis of the smallest |h_i|, first on ties), e2 = h × e1
     k = 0
     for i in range(1, 3):
@@ -468,8 +516,6 @@ def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.flo
     e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
     e2x, e2y, e2z = _cross(h[0], h[1], h[2], e1x, e1y, e1z)
     et = np.array([[e1x, e1y, e1z], [e2x, e2y, e2z]])
-    sh = np.empty((3, 3))
-    _skew(sh, h[0], h[1], h[2])
     eh = np.empty((2, 3))
     _matmul(et, sh, eh)
     hm[:, :] = 0.0
@@ -514,7 +560,7 @@ def _qmul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]
 
 @_jit
 def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.float64]) -> None:
-    """``mekf._right_jacobian``."""
+    """Right Jacobian of SO(3): ``exp(φ + ε) ≈ exp(φ) exp(J_r(φ) ε)``."""
     k = np.empty((3, 3))
     _skew(k, px, py, pz)
     kk = np.empty((3, 3))
@@ -553,10 +599,11 @@ def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArr
 def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64],
                   sigma: float, biased: bool, cols: NDArray[np.int64], gate_nis: float, gate_max_sigma: float,
                   relinearise_above: float, out: NDArray[np.float64]) -> int:
-    """``Mekf.update_vector`` with unit ``b`` (body) and ``r`` (inertial) at the filter time.
+    """One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r`` (inertial) at the filter time.
 
-    ``out`` gets (NIS, correction [rad], iterations). Returns :data:`ST_OK`, :data:`ST_GATED`
-    (state unchanged) or :data:`ST_DIVERGED` (state unchanged); the caller keeps the counters.
+    ``out`` (6) gets (NIS, correction [rad], iterations, the predicted direction ``h`` (3) before
+    the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or :data:`ST_DIVERGED`
+    (state unchanged); the caller keeps the counters.
     """
     n = p.shape[0]
     bias_col = cols[2]
@@ -574,6 +621,7 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
     out[0] = nis
     out[1] = 0.0
     out[2] = 0.0
+    out[3], out[4], out[5] = h[0], h[1], h[2]
     if not math.isfinite(nis):
         return ST_DIVERGED
     if nis > gate_nis and attitude_sigma_max(p) <= gate_max_sigma:
@@ -615,10 +663,8 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
                         + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1]))
     # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner (rows and
     # columns 0–2 change, the rest of P is unchanged)
-    g = np.eye(3)
-    g[0, 1], g[0, 2] = 0.5 * dx[2], -0.5 * dx[1]
-    g[1, 0], g[1, 2] = -0.5 * dx[2], 0.5 * dx[0]
-    g[2, 0], g[2, 1] = 0.5 * dx[1], -0.5 * dx[0]
+    g = np.empty((3, 3))
+    reset_jacobian(dx, g)
     rows = np.empty((3, n))
     for i in range(3):
         for j in range(n):
@@ -655,35 +701,50 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
 
 
 @_jit
+def reinit_due(stamp: int, ist: NDArray[np.int64], cnt: NDArray[np.int64], p: NDArray[np.float64], max_outage_s: float,
+               max_rejections: int, max_sigma: float) -> bool:
+    """The re-initialisation policy (``Mekf.needs_reinit``): not initialised, more than
+    ``max_outage_s`` since the last accepted update, ``max_rejections`` gated updates in a row,
+    or the largest attitude 1σ above ``max_sigma`` [rad]."""
+    if ist[LIVE] == 0:
+        return True
+    return ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
+            or attitude_sigma_max(p) > max_sigma)
+
+
+@_jit
 def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
-               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], regular: NDArray[np.bool_],
+               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], ep_start: NDArray[np.int64], regular: NDArray[np.bool_],
                has_mag: NDArray[np.bool_], mag_b: NDArray[np.float64], mag_ref: NDArray[np.float64], mag_sigma: NDArray[np.float64],
                has_sun: NDArray[np.bool_], sun_b: NDArray[np.float64], sun_ref: NDArray[np.float64], sun_sigma: NDArray[np.float64],
                first_piece: NDArray[np.int64], stop_piece: NDArray[np.int64], stale: NDArray[np.bool_], known: NDArray[np.bool_],
                span_ns: NDArray[np.int64], sub_first: NDArray[np.int64], n_sub: NDArray[np.int64], sub_dt: NDArray[np.float64],
-               sub_r: NDArray[np.float64], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_], p_field: NDArray[np.float64],
-               qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
+               sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_],
+               p_field: NDArray[np.float64], qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
                inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64], tau_beta: float,
                biased_mag: bool, biased_sun: bool, gate_nis: float, gate_max_sigma: float, relinearise_above: float,
                max_outage_s: float, max_rejections: int, max_sigma: float,
                q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
                prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
-    """The regular epochs from ``k`` on (up to ``k_stop``, exclusive), as ``core.attitude.batch`` defines them: a live filter whose
-    time is the previous epoch, no re-initialisation due (outage, rejections, attitude σ) and an
-    orbit at every point. Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``),
-    then the field and the sun vector updates, then the output row. Returns the first epoch not
-    processed (``k_stop`` at the end); after a divergence, the next one with ``ist[LIVE]`` 0.
+    """The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
+    ``k`` … ``k_stop − 1`` of an epoch table (``pipeline.EpochTable``; the pipeline runs it for one
+    epoch, the offline batch for a day of them). An epoch is run when the filter is live, its time
+    is the epoch's ``ep_start`` (the start of its first prediction piece), the epoch is
+    ``regular`` (the caller knows everything it needs) and no re-initialisation is due
+    (:func:`reinit_due`). Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``;
+    ``known``: with the magnetorquer command, else with the uncommanded ``qc_unknown``; ``stale``
+    counted), then the field and the sun vector updates, then the output row. Returns the first
+    epoch not run (``k_stop`` at the end); after a divergence the next one, with ``ist[LIVE]`` 0.
     ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
     """
     zero3 = np.zeros(3)
-    upd = np.zeros(3)
+    upd = np.zeros(6)
     bn = np.empty(3)
     while k < k_stop:
         stamp = stamps[k]
-        if not (ist[LIVE] != 0 and k > 0 and regular[k] and ist[T0] == stamps[k - 1]):
+        if not (ist[LIVE] != 0 and regular[k] and ist[T0] == ep_start[k]):
             return k
-        if ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
-                or attitude_sigma_max(p) > max_sigma):
+        if reinit_due(stamp, ist, cnt, p, max_outage_s, max_rejections, max_sigma):
             return k
         if has_sun[k]:
             ist[LAST_SUN] = k
@@ -694,7 +755,8 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
             if stale[j]:
                 cnt[STALE] += 1
             s0 = sub_first[j]
-            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s0 + n_sub[j]], sub_r[s0:s0 + n_sub[j]], True, zero3,
+            s1 = s0 + n_sub[j]
+            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s1], sub_r[s0:s1], sub_has_r[s0:s1], zero3,
                                    p_dipole[j], need_field[j], p_field[j], qc_known if known[j] else qc_unknown,
                                    inertia, inv, hw, mu, cols, tau_beta)
             if status != ST_OK:
@@ -703,7 +765,7 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
         used = 0
         if status == ST_OK:
             ist[T0] = stamp
-            for m in range(2):  # the field first, then the sun vector (as the pipeline's flush)
+            for m in range(2):  # the field first, then the sun vector
                 if m == 0:
                     if not has_mag[k]:
                         continue
