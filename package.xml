@@ -39,6 +39,7 @@
   <exec_depend>python3-skyfield-data-pip</exec_depend>
   <exec_depend>python3-sgp4-pip</exec_depend>
   <exec_depend>python3-ppigrf-pip</exec_depend>
+  <exec_depend>python3-pymsis-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>

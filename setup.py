@@ -45,6 +45,9 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'bench', 'bench.*']),
+    # the TOMS reflectivity maps (ipss_ros/data/albedo/README.md), installed beside the modules
+    # (site-packages/ipss_ros/data/albedo) in a pip or colcon install
+    package_data={package_name: ['data/albedo/*.npz', 'data/albedo/README.md']},
     data_files=data_files,
     install_requires=['setuptools'],
     zip_safe=True,

@@ -123,11 +123,14 @@ truth_sim:
     attitude_mode: ""
     # Earth albedo on the cells (Bhanderi / Basilisk method over a reflectivity grid).
     albedo: true
-    # TOMS mean reflectivity map (.dat, 288 x 180, percent) and its standard-deviation map;
-    # empty albedo_map_file = the built-in zonal (latitude-band) model of the TOMS mean.
+    # Reflectivity map: empty = the TOMS-EP mean and std maps shipped with the package
+    # (ipss_ros/data/albedo, Fig. 9); "zonal" = the built-in zonal (latitude-band) fallback;
+    # else a TOMS mean map file (.dat, 288 x 180, percent) and its standard-deviation map
+    # (albedo_std_file, needed for cloud_variability with a file; empty = the shipped std map).
     albedo_map_file: ""
     albedo_std_file: ""
-    # Day-to-day cloud variability: a seeded, spatially correlated field scaled by the std map.
+    # Truth albedo that is not the mean map: the day's cloud field, a seeded spatially
+    # correlated anomaly (500 km) scaled by the TOMS std map (realistic scenarios: true).
     cloud_variability: false
     # Table 2 manufacturing and calibration errors on the simulated cells (I_max spread
     # 167-171 mA, 0.5 deg installation, 0.5 % R_p, 10 % K); false = perfect hardware.
@@ -149,6 +152,60 @@ truth_sim:
     magnetometer_noise_t: 2.5e-7
     magnetometer_bias_t: [0.0, 0.0, 0.0]
     magnetometer_misalignment_rad: [0.0, 0.0, 0.0]
+    # --- Truth-only perturbations (ipss_ros/core/sim/perturbations.py has the sources). All
+    # neutral here; the *_realistic scenarios of scenarios.yaml set them (a value set here
+    # other than the default overrides the scenario's).
+    # Magnetometer scale-factor error per axis [-] (realistic: 1-2 %, with a bias of hundreds
+    # of nT and a misalignment of 0.5-1 deg in the two keys above).
+    magnetometer_scale_error: [0.0, 0.0, 0.0]
+    # Constant per-cell thermistor offset, uniform in +-bound [degC] (Table 2: up to 3 degC).
+    thermistor_bias_max_c: 0.0
+    # Geomagnetic model error, the crustal + external field IGRF does not have (the filter's
+    # reference field is IGRF): RMS magnitude [T] (realistic 100-300 nT; 0 = off), share of the
+    # variance in the static Earth-fixed part, its correlation length [m], the correlation time
+    # of the time-varying part [s] and that part's gain at the magnetic pole over the equator.
+    field_error_rms_t: 0.0
+    field_error_static_fraction: 0.5
+    field_error_correlation_length_m: 1.0e+6
+    field_error_time_constant_s: 1800.0
+    field_error_high_latitude_gain: 3.0
+    # Magnetorquer: realised / commanded dipole - 1 per axis [-] (realistic 5-10 %) and the
+    # misalignment of the coils (rotation vector [rad], ~1 deg). The filter is told the command.
+    magnetorquer_scale_error: [0.0, 0.0, 0.0]
+    magnetorquer_misalignment_rad: [0.0, 0.0, 0.0]
+    # Residual magnetic dipole of the satellite [A*m^2] (body axes; 0.09 A*m^2 in magnitude):
+    # constant part, its orbit-periodic variation and its illumination/temperature variation
+    # (fractions of the constant part per axis; realistic +-20-50 %) and the thermal lag [s].
+    residual_dipole_am2: [0.05, 0.05, 0.05]
+    residual_dipole_orbit_variation: 0.0
+    residual_dipole_illumination_variation: 0.0
+    residual_dipole_thermal_time_constant_s: 1200.0
+    # Surface-force torques the filter does not model, through the centre-of-pressure offset
+    # (the sphere's centre w.r.t. the centre of mass, body axes [m]; a few mm): drag with the
+    # NRLMSIS 2.1 density (pymsis) for F10.7 [sfu] and Ap, and solar radiation pressure.
+    # Sphere cross-section [m^2] (510 mm, Table 1), C_D, C_R.
+    aerodynamic_torque: false
+    solar_pressure_torque: false
+    centre_of_pressure_offset_b_m: [0.0, 0.0, 0.0]
+    cross_section_area_m2: 0.2043
+    drag_coefficient: 2.2
+    radiation_pressure_coefficient: 1.3
+    atmosphere_f107_sfu: 80.0
+    atmosphere_ap: 10.0
+    # Truth inertia = Table 3 with per-element errors: 1-sigma relative error of each moment
+    # [-] and 1-sigma error of each product [kg*m^2] (the filter keeps its own inertia).
+    inertia_error_diagonal: 0.0
+    inertia_error_products_kg_m2: 0.0
+    # Bias-wheel speed jitter: 1-sigma relative speed error [-] and its correlation time [s].
+    wheel_speed_jitter: 0.0
+    wheel_speed_jitter_time_constant_s: 30.0
+    # What the magnetic controller steers with: truth (true attitude and field, the old
+    # simplification) or modelled (truth + Gauss-Markov attitude [rad] and rate [rad/s] errors
+    # of this 1-sigma per axis and correlation time [s], and the measured field).
+    control_attitude_source: truth
+    control_estimate_error_rad: 0.0
+    control_rate_error_rad_s: 0.0
+    control_estimate_time_constant_s: 600.0
     # 1-sigma GNSS noise per axis: position [m] and velocity [m/s].
     gnss_position_noise_m: 5.0
     gnss_velocity_noise_m_s: 0.05

@@ -30,9 +30,10 @@ CORE_DIR = PKG_DIR / 'core'
 #: Third-party top-level modules ``ipss_ros.core`` may import: numpy, scipy and the
 #: well-kept science libraries (``skyfield_data`` ships the ephemeris offline), plus
 #: PyYAML for reading plain scenario/config files, threadpoolctl (BLAS threads inside the
-#: batch estimator's worker threads) and numba (the driver's compiled per-sample ML kernel).
+#: batch estimator's worker threads), numba (the driver's compiled per-sample ML kernel) and
+#: pymsis (NRLMSIS atmosphere density of the simulator's drag torque).
 CORE_ALLOWED = frozenset({'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf',
-                          'yaml', 'threadpoolctl', 'numba'})
+                          'yaml', 'threadpoolctl', 'numba', 'pymsis'})
 
 #: Import name -> package.xml key for the non-ROS libraries. ROS packages (``rclpy``,
 #: ``*_msgs``, ``*_interfaces``, ``ament_index_python``) use their own name as key.
@@ -48,6 +49,7 @@ IMPORT_TO_ROSDEP = {
     'skyfield_data': 'python3-skyfield-data-pip',
     'sgp4': 'python3-sgp4-pip',
     'ppigrf': 'python3-ppigrf-pip',
+    'pymsis': 'python3-pymsis-pip',
     'rosbags': 'python3-rosbags-pip',
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',

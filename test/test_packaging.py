@@ -113,6 +113,9 @@ def test_colcon_layout(colcon_install: Path) -> None:
     share_bags = prefix / 'share' / 'ipss_ros' / 'bags'
     assert {p.relative_to(share_bags) for p in share_bags.rglob('*') if p.is_file()} == repo_bags
     assert (installed_site_packages(colcon_install) / 'ipss_ros' / 'core' / '__init__.py').is_file()
+    # the shipped albedo maps sit beside the modules, where albedo.PACKAGED_TOMS_FILE looks
+    data = installed_site_packages(colcon_install) / 'ipss_ros' / 'data' / 'albedo'
+    assert (data / 'toms_reflectivity_1p25x1.npz').is_file() and (data / 'README.md').is_file()
 
 
 def test_installed_package_is_the_one_imported(colcon_install: Path) -> None:

@@ -73,11 +73,11 @@ def make_pass_bag(out_dir: Path | str, *, seed: int = 1, scenario: str = SCENARI
     :raises ConfigError: bad params file or scenario.
     :raises BagError: the bag cannot be written.
     """
-    from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, Simulator
+    from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, ZONAL_MAP, Simulator
     from ipss_ros.params.truth_sim import build_sim_config
 
     values = node_values(params_file, 'truth_sim')
-    values.update(scenario=scenario, seed=int(seed), duration_s=float(duration_s), albedo_map_file='', albedo_std_file='',
+    values.update(scenario=scenario, seed=int(seed), duration_s=float(duration_s), albedo_map_file=ZONAL_MAP, albedo_std_file='',
                   cloud_variability=False, attitude_mode='', scenarios_file=values.get('scenarios_file') or '')
     cfg = build_sim_config(values)
     sim = Simulator(cfg)

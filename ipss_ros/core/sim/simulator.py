@@ -11,10 +11,21 @@ in vectorised blocks of :data:`BLOCK_STEPS` epochs ahead of the loop, since the
 libraries are fast per batch and slow per call.
 
 Attitude modes: ``controlled`` (rigid body with wheel, gravity gradient, a residual
-dipole and the magnetorquer controller of :mod:`control`, which — a simplification —
-is fed the true attitude and field, so the truth attitude behaves like Fig. 19),
+dipole and the magnetorquer controller of :mod:`control`, by default — a simplification —
+fed the true attitude and field, so the truth attitude behaves like Fig. 19),
 ``lvlh`` (ideal Earth pointing), ``inertial`` (fixed in the inertial frame) and
 ``tumble`` (torque-free with the wheel).
+
+Truth-only perturbations (:mod:`ipss_ros.core.sim.perturbations`, ``SimConfig.perturbations``,
+all off by default): a geomagnetic model error added to the IGRF truth field, thermistor
+offsets, magnetorquer scale and misalignment, an orbit- and illumination-varying residual
+dipole, drag and radiation-pressure torques, a per-element inertia error, wheel speed jitter
+and a controller that steers with an estimate. Each draws from its own random stream, so the
+unperturbed simulation is unchanged bit for bit.
+
+Albedo: ``albedo_map_file`` empty = the TOMS-EP maps shipped with the package
+(:data:`ipss_ros.core.world.albedo.PACKAGED_TOMS_FILE`), :data:`ZONAL_MAP` = the built-in
+zonal model (a fallback), otherwise a TOMS ``.dat`` file.
 """
 
 from __future__ import annotations
@@ -22,17 +33,21 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from collections.abc import Mapping
+from typing import Any, Iterator
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
 from ipss_ros.core.world import ephemeris
-from ipss_ros.core.world.albedo import AlbedoModel, ReflectivityMap, fallback_map, load_toms_map, with_cloud_variability
+from ipss_ros.core.world.albedo import AlbedoModel, ReflectivityMap, fallback_map, load_packaged_toms_map, load_toms_map, with_cloud_variability
 from ipss_ros.core.sun.cell_model import CellParams, relative_response
 from ipss_ros.core.sim.control import MagneticControlConfig, magnetic_control, qsat_controller_config
 from ipss_ros.core.world.dynamics import AttitudeState, SpacecraftInertia, environment_torque_fn, ideal_lvlh_attitude, propagate, qsat_inertia
+from ipss_ros.core.world.disturbances import atmosphere_density_kg_m3, drag_force_i_n, solar_pressure_force_i_n
+from ipss_ros.core.world.field_error import FieldModelError
+from ipss_ros.core.sim.perturbations import STREAMS, GaussMarkov, TruthPerturbations, magnetorquer_dcm, perturbed_inertia
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import normalize, quat_multiply, quat_to_dcm, rotvec_to_quat
 from ipss_ros.core.sim.ipss_sensor import AdcModel, CellFaults, HardwareErrors, ThermalModel, cell_currents_a, realise_cells, sense
@@ -42,6 +57,8 @@ from ipss_ros.core.world.orbit import QSAT_SEMI_MAJOR_AXIS_M, Orbit, OrbitElemen
 FloatArray = NDArray[np.float64]
 
 BLOCK_STEPS = 600
+#: ``albedo_map_file`` value selecting the built-in zonal reflectivity model (the fallback).
+ZONAL_MAP = "zonal"
 ATTITUDE_MODES = ("controlled", "lvlh", "inertial", "tumble")
 #: Solar illuminance at 1 AU [lx] (for the ``sensor_msgs/Illuminance`` truth topic).
 SOLAR_ILLUMINANCE_LX = 128_000.0
@@ -70,6 +87,9 @@ class Scenario:
         crosses this geodetic latitude (descending) at ``pass_utc``.
     :param semi_major_axis_m: orbit size (Table 1: 6871 km).
     :param inclination_deg: None = the J2 sun-synchronous inclination for that size.
+    :param perturbations: truth-only perturbations of this case, as ``truth_sim`` parameter
+        values (key → value); :func:`ipss_ros.params.truth_sim.build_sim_config` applies them
+        (the simulator reads only :attr:`SimConfig.perturbations`).
     """
 
     name: str
@@ -85,6 +105,7 @@ class Scenario:
     semi_major_axis_m: float = QSAT_SEMI_MAJOR_AXIS_M
     inclination_deg: float | None = None
     description: str = ""
+    perturbations: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.attitude_mode not in ATTITUDE_MODES:
@@ -93,6 +114,8 @@ class Scenario:
             raise ConfigError("duration_s", f"scenario {self.name!r}: must be > 0")
         if not 0.0 < self.step_s <= 60.0:
             raise ConfigError("step_s", f"scenario {self.name!r}: must be in (0, 60] s")
+        if not isinstance(self.perturbations, Mapping):
+            raise ConfigError("perturbations", f"scenario {self.name!r}: must be a mapping of parameter names to values")
         utc_to_ns(self.epoch_utc)
 
     @property
@@ -159,6 +182,7 @@ class SimConfig:
     residual_dipole_am2: tuple[float, float, float] = (0.05, 0.05, 0.05)
     gnss_position_noise_m: float = 5.0
     gnss_velocity_noise_m_s: float = 0.05
+    perturbations: TruthPerturbations = field(default_factory=TruthPerturbations)
 
     def __post_init__(self) -> None:
         if not 0 <= self.seed < 2**63:
@@ -170,8 +194,12 @@ class SimConfig:
                 raise ConfigError(key, "must be >= 0")
         for key in ("albedo_map_file", "albedo_std_file"):
             path = getattr(self, key)
-            if path and not Path(path).is_file():
+            if path and path != ZONAL_MAP and not Path(path).is_file():
                 raise ConfigError(key, f"map file not found: {path}")
+        if self.albedo_std_file == ZONAL_MAP:
+            raise ConfigError("albedo_std_file", f"{ZONAL_MAP!r} is a value of albedo_map_file only")
+        if self.cloud_variability and self.albedo and self.albedo_map_file and not self.albedo_std_file:
+            raise ConfigError("cloud_variability", "needs albedo_std_file (the TOMS standard-deviation map) with a map file or the zonal model")
 
 
 @dataclass(frozen=True)
@@ -205,6 +233,19 @@ class SimStep:
     mag_meas_b_t: FloatArray
     gnss_r_i_m: FloatArray
     gnss_v_i_m_s: FloatArray
+
+
+def _reflectivity_map(cfg: SimConfig) -> ReflectivityMap:
+    """The albedo map of a configuration: shipped TOMS (default), the zonal fallback, or TOMS files."""
+    if cfg.albedo_map_file == ZONAL_MAP:
+        return fallback_map()
+    if not cfg.albedo_map_file:
+        shipped = load_packaged_toms_map()
+        if cfg.albedo_std_file:
+            return ReflectivityMap(lat_rad=shipped.lat_rad, lon_rad=shipped.lon_rad, reflectivity=shipped.reflectivity,
+                                   std=load_toms_map(cfg.albedo_std_file, None).reflectivity)
+        return shipped
+    return load_toms_map(cfg.albedo_map_file, cfg.albedo_std_file or None)
 
 
 def _phase_to_latitude(elements: OrbitElements, *, pass_ns: int, lat_rad: float) -> OrbitElements:
@@ -252,7 +293,7 @@ class Simulator:
         self.orbit = Orbit(elements)
         self.albedo_model: AlbedoModel | None = None
         if cfg.albedo:
-            refl: ReflectivityMap = load_toms_map(cfg.albedo_map_file, cfg.albedo_std_file or None) if cfg.albedo_map_file else fallback_map()
+            refl: ReflectivityMap = _reflectivity_map(cfg)
             if cfg.cloud_variability:
                 if refl.std is None:
                     raise ConfigError("cloud_variability", "needs albedo_std_file (the TOMS standard-deviation map)")
@@ -265,6 +306,53 @@ class Simulator:
         self._state: AttitudeState | None = None
         self._dipole = np.zeros(3)
         self._temp_c: FloatArray | None = None
+        self._init_perturbations()
+
+    def _init_perturbations(self) -> None:
+        """Set up the truth-only perturbations, each from its own stream ``default_rng([seed, i])``."""
+        p = self.cfg.perturbations
+        seed = self.cfg.seed
+
+        def stream(name: str) -> np.random.Generator:
+            return np.random.default_rng([seed, STREAMS[name]])
+
+        self._field_error = FieldModelError(p.field_error, stream("field_error")) if p.field_error.enabled else None
+        n_cells = self.cfg.cells.n_cells
+        self._thermistor_bias_c = (stream("thermistor").uniform(-1.0, 1.0, n_cells) * p.thermistor_bias_max_c
+                                   if p.thermistor_bias_max_c > 0.0 else None)
+        self._mtq_dcm = magnetorquer_dcm(p) if any(p.magnetorquer_scale_error) or any(p.magnetorquer_misalignment_rad) else None
+        self._dipole_varies = p.residual_dipole_orbit_variation > 0.0 or p.residual_dipole_illumination_variation > 0.0
+        self._dipole_phase = stream("residual_dipole").uniform(0.0, 2.0 * np.pi, 3)
+        self._sunlit_lp: float | None = None
+        self.inertia: SpacecraftInertia = self.cfg.inertia
+        if p.inertia_error_diagonal > 0.0 or p.inertia_error_products_kg_m2 > 0.0:
+            self.inertia = perturbed_inertia(self.cfg.inertia, diagonal_sigma=p.inertia_error_diagonal,
+                                             products_sigma_kg_m2=p.inertia_error_products_kg_m2, rng=stream("inertia"))
+        self._wheel = (GaussMarkov(sigma=p.wheel_speed_jitter, tau_s=p.wheel_speed_jitter_time_constant_s, size=1, rng=stream("wheel"))
+                       if p.wheel_speed_jitter > 0.0 else None)
+        self._wheel_h_b = self.inertia.wheel_momentum_b_nms
+        if self._wheel is not None:  # the wheel starts at its jittered speed
+            self._wheel_h_b = self._wheel_h_b * (1.0 + float(self._wheel.x[0]))
+        self._surface = p.surface_forces if p.surface_forces.enabled else None
+        self._control_source = p.control_attitude_source
+        rng_c = stream("control")
+        self._control_att = GaussMarkov(sigma=p.control_estimate_error_rad, tau_s=p.control_estimate_time_constant_s, size=3, rng=rng_c)
+        self._control_rate = GaussMarkov(sigma=p.control_rate_error_rad_s, tau_s=p.control_estimate_time_constant_s, size=3, rng=rng_c)
+        self._estimate: tuple[int, FloatArray, FloatArray] | None = None
+
+    def supply_estimate(self, *, stamp_ns: int, q_ib: FloatArray, omega_b_rad_s: FloatArray) -> None:
+        """The attitude estimate the controller steers with (``control_attitude_source = external``).
+
+        The next commands use it, propagated to their epoch with its own rate (a stale estimate
+        is used as it is: the caller decides how often to supply one).
+
+        :raises InputError: a non-finite estimate.
+        """
+        q = np.asarray(q_ib, dtype=float)
+        w = np.asarray(omega_b_rad_s, dtype=float)
+        if q.shape != (4,) or w.shape != (3,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
+            raise InputError("estimate", "q_ib (4) and omega_b_rad_s (3) must be finite")
+        self._estimate = (int(stamp_ns), q / np.linalg.norm(q), w)
 
     def __len__(self) -> int:
         return int(self.stamps_ns.size)
@@ -292,6 +380,12 @@ class Simulator:
                 "irradiance": ephemeris.solar_irradiance_ratio(st, r_i_m=orb.r_i_m, sun_i_m=table.sun_i_m),
                 "mag_i_t": field_i_t(orb.r_i_m, st, dcm_ei=orb.dcm_ei),
             }
+            if self._field_error is not None:  # the real field: IGRF + what IGRF does not have
+                err_e = self._field_error.sample_e(st, orb.r_e_m)
+                self._block["mag_i_t"] = self._block["mag_i_t"] + np.einsum("nji,nj->ni", orb.dcm_ei, err_e)
+            if self._surface is not None and self._surface.aerodynamic:
+                self._block["density"] = atmosphere_density_kg_m3(st, lat_rad=orb.lat_rad, lon_rad=orb.lon_rad, alt_m=orb.alt_m,
+                                                                  f107_sfu=self._surface.f107_sfu, ap=self._surface.ap)
             self._block_start = start
         return {key: value[k - start] for key, value in self._block.items()}
 
@@ -318,22 +412,81 @@ class Simulator:
             return
         if mode == "inertial":
             return
-        inertia = self.cfg.inertia
+        inertia = self.inertia
+        extra = None
+        if self._wheel is not None:  # the wheel's speed loop: new momentum, its change reacts on the body
+            speed = self.inertia.wheel_speed_rad_s * (1.0 + float(self._wheel.step(dt_s)[0]))
+            inertia = SpacecraftInertia(inertia_b_kg_m2=self.inertia.inertia_b_kg_m2, wheel_inertia_kg_m2=self.inertia.wheel_inertia_kg_m2,
+                                        wheel_speed_rad_s=speed, wheel_axis_b=self.inertia.wheel_axis_b)
+            extra = -(inertia.wheel_momentum_b_nms - self._wheel_h_b) / dt_s
+            self._wheel_h_b = inertia.wheel_momentum_b_nms
         if mode == "controlled":
-            torque = environment_torque_fn(inertia=inertia, r_i_m=g["r_i_m"], mag_i_t=g["mag_i_t"], dipole_b_am2=self._dipole + self._residual_dipole)
+            if self._surface is not None:
+                surface = self._surface_torque_b(g)
+                extra = surface if extra is None else extra + surface
+            dipole = self._dipole if self._mtq_dcm is None else self._mtq_dcm @ self._dipole
+            torque = environment_torque_fn(inertia=inertia, r_i_m=g["r_i_m"], mag_i_t=g["mag_i_t"],
+                                           dipole_b_am2=dipole + self._residual_dipole_at(g, dt_s), extra_torque_b_nm=extra)
         else:
-            torque = np.zeros(3)
+            torque = np.zeros(3) if extra is None else extra
         self._state = propagate(self._state, torque, dt_s=dt_s, inertia=inertia, substeps=max(1, int(np.ceil(dt_s / 0.5))))
 
-    def _command(self, g: dict[str, FloatArray]) -> FloatArray:
-        """Magnetorquer dipole commanded at this epoch and held until the next (controlled mode)."""
+    def _residual_dipole_at(self, g: dict[str, FloatArray], dt_s: float) -> FloatArray:
+        """The residual dipole over the step ending at this epoch (constant unless it varies)."""
+        if not self._dipole_varies:
+            return self._residual_dipole
+        p = self.cfg.perturbations
+        visible = float(g["visible"])
+        if self._sunlit_lp is None:
+            self._sunlit_lp = visible
+        else:
+            self._sunlit_lp += (1.0 - np.exp(-dt_s / p.residual_dipole_thermal_time_constant_s)) * (visible - self._sunlit_lp)
+        t_s = (self._stamp_ns - int(self.stamps_ns[0])) / 1e9
+        factor = (1.0 + p.residual_dipole_orbit_variation * np.sin(self.orbit.orbit_rate_rad_s * t_s + self._dipole_phase)
+                  + p.residual_dipole_illumination_variation * (2.0 * self._sunlit_lp - 1.0))
+        return self._residual_dipole * factor
+
+    def _surface_torque_b(self, g: dict[str, FloatArray]) -> FloatArray:
+        """Drag + radiation-pressure torque at the start of the step, held over it [N·m, body]."""
+        sf = self._surface
+        assert sf is not None and self._state is not None
+        force_i = np.zeros(3)
+        if sf.aerodynamic:
+            force_i += drag_force_i_n(density_kg_m3=float(g["density"]), r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"],
+                                      area_m2=sf.area_m2, drag_coefficient=sf.drag_coefficient)
+        if sf.solar_pressure:
+            force_i += solar_pressure_force_i_n(sun_i=g["sun_i"], irradiance_ratio=float(g["irradiance"]) * float(g["visible"]),
+                                                area_m2=sf.area_m2, radiation_coefficient=sf.radiation_coefficient)
+        force_b = quat_to_dcm(self._state.q_ib).T @ force_i
+        return np.cross(np.asarray(sf.cp_offset_b_m), force_b)
+
+    def _command(self, g: dict[str, FloatArray], mag_meas_b_t: FloatArray | None = None) -> FloatArray:
+        """Magnetorquer dipole commanded at this epoch and held until the next (controlled mode).
+
+        :param mag_meas_b_t: the magnetometer reading of this epoch, which the controller uses
+            when it steers with an estimate (``control_attitude_source`` not ``truth``).
+        """
         if self.cfg.scenario.attitude_mode != "controlled":
             return np.zeros(3)
         assert self._state is not None
-        mag_b = quat_to_dcm(self._state.q_ib).T @ g["mag_i_t"]
+        q_ib, omega = self._state.q_ib, self._state.omega_b_rad_s
+        if self._control_source == "truth":
+            mag_b = quat_to_dcm(self._state.q_ib).T @ g["mag_i_t"]
+        else:
+            assert mag_meas_b_t is not None
+            mag_b = mag_meas_b_t
+            if self._control_source == "modelled":
+                q_ib = quat_multiply(q_ib, rotvec_to_quat(self._control_att.x))
+                omega = omega + self._control_rate.x
+            else:  # external
+                if self._estimate is None:
+                    return np.zeros(3)  # nothing to steer with yet
+                t_est, q_est, w_est = self._estimate
+                q_ib = quat_multiply(q_est, rotvec_to_quat(w_est * ((self._stamp_ns - t_est) / 1e9)))
+                omega = w_est
         try:
             return magnetic_control(
-                q_ib=self._state.q_ib, omega_b_rad_s=self._state.omega_b_rad_s, r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"], mag_b_t=mag_b, config=self.cfg.controller
+                q_ib=q_ib, omega_b_rad_s=omega, r_i_m=g["r_i_m"], v_i_m_s=g["v_i_m_s"], mag_b_t=mag_b, config=self.cfg.controller
             ).dipole_b_am2
         except InputError:
             return np.zeros(3)  # weak field: no command this period
@@ -343,15 +496,23 @@ class Simulator:
     def step(self, k: int) -> SimStep:
         """Epoch ``k`` (call with k = 0, 1, 2, … in order)."""
         g = self._geometry(k)
+        self._stamp_ns = int(self.stamps_ns[k])
         if k == 0 or self._state is None:
             self._state = self._initial_state(g)
         else:
-            self._advance_attitude(g, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
-        self._dipole = self._command(g)
+            dt_s = (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9
+            self._advance_attitude(g, dt_s)
+            if self._control_source == "modelled":
+                self._control_att.step(dt_s)
+                self._control_rate.step(dt_s)
         state = self._state
         dcm_bi = quat_to_dcm(state.q_ib).T
         sun_b = dcm_bi @ g["sun_i"]
         mag_b = dcm_bi @ g["mag_i_t"]
+        mag_meas = None
+        if self._control_source != "truth":  # the controller needs this epoch's reading first
+            mag_meas = self.cfg.magnetometer.measure(mag_b, self.rng)
+        self._dipole = self._command(g, mag_meas)
         cells = self.true_cells
         irr = float(g["irradiance"])
         direct = irr * float(g["visible"])
@@ -371,6 +532,8 @@ class Simulator:
         self._temp_c = temp
         current, albedo_current = cell_currents_a(cells, sun_b=sun_b, temp_c=temp, irradiance_ratio=direct, albedo_cell_ratio=albedo_ratio)
         voltage, temp_meas, _ = sense(cells, self.cfg.adc, self.faults, current_a=current, temp_c=temp, rng=self.rng)
+        if self._thermistor_bias_c is not None:
+            temp_meas = temp_meas + self._thermistor_bias_c
         return SimStep(
             stamp_ns=int(self.stamps_ns[k]),
             q_ib=state.q_ib,
@@ -394,7 +557,7 @@ class Simulator:
             dipole_b_am2=self._dipole,
             voltage_v=voltage,
             temp_meas_c=temp_meas,
-            mag_meas_b_t=self.cfg.magnetometer.measure(mag_b, self.rng),
+            mag_meas_b_t=self.cfg.magnetometer.measure(mag_b, self.rng) if mag_meas is None else mag_meas,
             gnss_r_i_m=g["r_i_m"] + self.rng.normal(scale=self.cfg.gnss_position_noise_m, size=3),
             gnss_v_i_m_s=g["v_i_m_s"] + self.rng.normal(scale=self.cfg.gnss_velocity_noise_m_s, size=3),
         )

@@ -226,6 +226,55 @@ def load_toms_map(mean_path: str | Path, std_path: str | Path | None = None) -> 
     return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
 
 
+#: The TOMS-EP maps shipped as package data (``ipss_ros/data/albedo/``; its README gives source, grid, orientation).
+PACKAGED_TOMS_FILE = Path(__file__).resolve().parents[2] / "data" / "albedo" / "toms_reflectivity_1p25x1.npz"
+#: Quantisation of the shipped maps: reflectivity fraction = code / 65535 (uint16), so the
+#: rounding error is at most 0.5 / 65535 = 7.6e-6 (0.00076 percentage points of reflectivity).
+TOMS_QUANTUM = 1.0 / 65535.0
+
+
+def pack_toms_map(refl_map: ReflectivityMap, path: str | Path) -> None:
+    """Write a map (with its ``std`` layer) in the shipped compact form (:func:`load_packaged_toms_map`).
+
+    ``mean_u16`` / ``std_u16``: ``(n_lat, n_lon)`` uint16 codes, fraction = code · :data:`TOMS_QUANTUM`,
+    ascending latitude (row 0 = −89.5°), longitude from −179.375° (east positive), the layout of
+    :class:`ReflectivityMap`; ``lat_deg`` / ``lon_deg``: the cell centres; zlib-compressed npz.
+
+    :raises ConfigError: the map has no ``std`` layer.
+    """
+    if refl_map.std is None:
+        raise ConfigError("std", "the packed file holds both layers: load the map with its std map")
+    np.savez_compressed(
+        Path(path),
+        mean_u16=np.round(refl_map.reflectivity / TOMS_QUANTUM).astype(np.uint16),
+        std_u16=np.round(refl_map.std / TOMS_QUANTUM).astype(np.uint16),
+        lat_deg=np.rad2deg(refl_map.lat_rad),
+        lon_deg=np.rad2deg(refl_map.lon_rad),
+    )
+
+
+def load_packaged_toms_map(path: str | Path | None = None, *, with_std: bool = True) -> ReflectivityMap:
+    """The TOMS-EP mean (and standard-deviation) reflectivity map shipped with the package (Fig. 9).
+
+    The same data as :func:`load_toms_map` of the Earth Albedo Toolbox files, stored as uint16
+    codes (:func:`pack_toms_map`; ≤ 7.6e-6 rounding, tested against the original files).
+
+    :param path: a packed file; ``None`` = :data:`PACKAGED_TOMS_FILE`.
+    :param with_std: also load the day-to-day standard-deviation layer.
+    :raises ConfigError: the file is missing or not a packed map.
+    """
+    p = PACKAGED_TOMS_FILE if path is None else Path(path)
+    try:
+        with np.load(p) as data:
+            mean = data["mean_u16"].astype(float) * TOMS_QUANTUM
+            std = data["std_u16"].astype(float) * TOMS_QUANTUM if with_std else None
+            lat = np.deg2rad(data["lat_deg"])
+            lon = np.deg2rad(data["lon_deg"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError("albedo_map_file", f"cannot read the packed TOMS map {p}: {exc}") from None
+    return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
+
+
 def fallback_map(n_lat: int = 180, n_lon: int = 288) -> ReflectivityMap:
     """Built-in zonal reflectivity model used when no map file is configured.
 

@@ -131,21 +131,25 @@ def _vec3(key: str, value: ArrayLike) -> tuple[float, float, float]:
 
 @dataclass(frozen=True)
 class MagnetometerModel:
-    """Three-axis magnetometer: misalignment, bias and white noise (Table 3: 250 nT).
+    """Three-axis magnetometer: misalignment, scale, bias and white noise (Table 3: 250 nT).
 
-    ``m = R(δ)ᵀ B_b + b + n``, ``n ~ N(0, σ² I)``: the sensor axes are the body axes turned
-    by the small rotation vector δ (``misalignment_rad``, body frame), and the reading is
-    reported on the nominal (body) axes.
+    ``m = (I + diag s) R(δ)ᵀ B_b + b + n``, ``n ~ N(0, σ² I)``: the sensor axes are the body
+    axes turned by the small rotation vector δ (``misalignment_rad``, body frame), each axis has
+    a scale-factor error ``s`` (``scale_error``, fraction), and the reading is reported on the
+    nominal (body) axes.
 
     :param noise_t: σ per axis [T] (the paper's "magnetometer measurement error", read as 1σ per axis).
     :param bias_t: constant bias, sensor axes [T].
     :param misalignment_rad: rotation vector of the sensor axes w.r.t. the body axes [rad].
-    :raises ConfigError: negative/non-finite noise, malformed bias or misalignment (|δ| ≥ π).
+    :param scale_error: scale-factor error per sensor axis [-] (0.01 = +1 %).
+    :raises ConfigError: negative/non-finite noise, malformed bias or misalignment (|δ| ≥ π),
+        a scale error outside ±0.5.
     """
 
     noise_t: float = 250e-9
     bias_t: tuple[float, float, float] = (0.0, 0.0, 0.0)
     misalignment_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not isinstance(self.noise_t, (int, float, np.integer, np.floating)) or not math.isfinite(self.noise_t) or self.noise_t < 0.0:
@@ -156,11 +160,20 @@ class MagnetometerModel:
         if math.hypot(*mis) >= math.pi:
             raise ConfigError("misalignment_rad", f"rotation angle must be < π rad, got {math.hypot(*mis)}")
         object.__setattr__(self, "misalignment_rad", mis)
+        scale = _vec3("scale_error", self.scale_error)
+        if max(abs(x) for x in scale) > 0.5:
+            raise ConfigError("scale_error", f"each axis must be within ±0.5, got {list(scale)}")
+        object.__setattr__(self, "scale_error", scale)
 
     @property
     def dcm_sb(self) -> FloatArray:
         """Body → sensor axes rotation ``R(δ)ᵀ``."""
         return quat_to_dcm(rotvec_to_quat(np.asarray(self.misalignment_rad))).T
+
+    @property
+    def gain_sb(self) -> FloatArray:
+        """Body field → reading (without bias and noise): ``(I + diag s) R(δ)ᵀ``."""
+        return np.diag(1.0 + np.asarray(self.scale_error)) @ self.dcm_sb
 
     def measure(self, mag_b_t: ArrayLike, rng: np.random.Generator) -> FloatArray:
         """A reading [T] of the true body-frame field ``mag_b_t`` (``(3,)`` or ``(N, 3)``; same shape out).
@@ -173,7 +186,8 @@ class MagnetometerModel:
             raise InputError("mag_b_t", f"expected shape (3,) or (N, 3), got {b.shape}")
         if not np.all(np.isfinite(b)):
             raise InputError("mag_b_t", "contains NaN or Inf")
-        out = b @ self.dcm_sb.T + np.asarray(self.bias_t)
+        gain = self.dcm_sb if not any(self.scale_error) else self.gain_sb
+        out = b @ gain.T + np.asarray(self.bias_t)
         if self.noise_t > 0.0:
             out = out + rng.normal(0.0, self.noise_t, size=out.shape)
         return out
