@@ -24,6 +24,10 @@ from ipss_ros.core.world.albedo import (
     correlated_unit_field,
     fallback_map,
     load_toms_map,
+    load_packaged_toms_map,
+    pack_toms_map,
+    PACKAGED_TOMS_FILE,
+    TOMS_QUANTUM,
     regrid,
     with_cloud_variability,
 )
@@ -33,8 +37,10 @@ R_M = 6371.01e3  # the sphere of the model (Earth Albedo Toolbox mean radius), r
 DATA_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "albedo"
 MEAN_FILE = DATA_DIR / "toms_reflectivity_mean_1p25x1.dat"
 STD_FILE = DATA_DIR / "toms_reflectivity_std_1p25x1.dat"
-needs_toms = pytest.mark.skipif(
-    not (MEAN_FILE.is_file() and STD_FILE.is_file()), reason=f"TOMS reflectivity maps not found in {DATA_DIR}"
+#: Only the comparison of the shipped maps with the original files needs ../shared; every other
+#: TOMS test runs on the maps shipped with the package (ipss_ros/data/albedo).
+needs_original_files = pytest.mark.skipif(
+    not (MEAN_FILE.is_file() and STD_FILE.is_file()), reason=f"original TOMS files not found in {DATA_DIR}"
 )
 
 
@@ -123,9 +129,8 @@ def nadir_plate_quadrature(rho: float, h_m: float, projected: bool = True) -> fl
 
 @pytest.fixture(scope="module")
 def toms() -> ReflectivityMap:
-    if not (MEAN_FILE.is_file() and STD_FILE.is_file()):
-        pytest.skip(f"TOMS reflectivity maps not found in {DATA_DIR}")
-    return load_toms_map(MEAN_FILE, STD_FILE)
+    """The TOMS-EP mean and std maps shipped with the package."""
+    return load_packaged_toms_map()
 
 
 # --------------------------------------------------------------------------- analytic checks
@@ -353,16 +358,52 @@ def _orientation_checks(refl: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarr
     }
 
 
-@needs_toms
+@needs_original_files
+def test_shipped_maps_are_the_original_files_to_the_quantum() -> None:
+    """The package data equals the Earth Albedo Toolbox files, orientation included, to the uint16
+    rounding (half a quantum, 7.6e-6 in reflectivity)."""
+    raw = np.loadtxt(MEAN_FILE)
+    assert raw.shape == (288, 180)
+    shipped = load_packaged_toms_map()
+    # load_toms_map stores ascending latitude: reflectivity[i, j] = raw[j, 179 − i] / 100
+    original = load_toms_map(MEAN_FILE, STD_FILE)
+    np.testing.assert_array_equal(original.reflectivity, raw.T[::-1] / 100.0)
+    assert original.std is not None and shipped.std is not None
+    assert np.max(np.abs(shipped.reflectivity - original.reflectivity)) <= 0.5 * TOMS_QUANTUM * (1 + 1e-9)
+    assert np.max(np.abs(shipped.std - original.std)) <= 0.5 * TOMS_QUANTUM * (1 + 1e-9)
+    np.testing.assert_array_equal(shipped.lat_rad, original.lat_rad)
+    np.testing.assert_array_equal(shipped.lon_rad, original.lon_rad)
+
+
+def test_packed_map_roundtrip_is_within_half_a_quantum(tmp_path: Path) -> None:
+    # any map in [0, 1] survives pack → load within the documented rounding, layout unchanged
+    lat, lon = grid()
+    rng = np.random.default_rng(7)
+    src = ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=rng.uniform(0, 1, (180, 288)), std=rng.uniform(0, 0.4, (180, 288)))
+    pack_toms_map(src, tmp_path / "m.npz")
+    back = load_packaged_toms_map(tmp_path / "m.npz")
+    assert back.std is not None
+    assert np.max(np.abs(back.reflectivity - src.reflectivity)) <= 0.5 * TOMS_QUANTUM * (1 + 1e-9)
+    assert np.max(np.abs(back.std - src.std)) <= 0.5 * TOMS_QUANTUM * (1 + 1e-9)
+    assert load_packaged_toms_map(tmp_path / "m.npz", with_std=False).std is None
+    with pytest.raises(ConfigError, match="albedo_map_file"):
+        load_packaged_toms_map(tmp_path / "missing.npz")
+    with pytest.raises(ConfigError, match="std"):
+        pack_toms_map(fallback_map(), tmp_path / "no_std.npz")
+
+
+def test_shipped_file_is_small() -> None:
+    # compact package data: two 288 × 180 layers in well under the 1.7 MB of the text files
+    assert PACKAGED_TOMS_FILE.stat().st_size < 300_000
+
+
 def test_toms_orientation(toms: ReflectivityMap) -> None:
     """Finding: file row = longitude −179.375° + 1.25°·row (east positive); file column = latitude
     +89.5° − 1°·column (north first). The data README's guess (columns from −89.5°) has the latitude
     reversed: read that way, Greenland's ice sheet lands in the Weddell Sea and the Sahara in the
-    South Atlantic. Every alternative reading fails at least one of the physical checks below."""
-    raw = np.loadtxt(MEAN_FILE)
-    assert raw.shape == (288, 180)
-    # load_toms_map stores ascending latitude: reflectivity[i, j] = raw[j, 179 − i] / 100
-    np.testing.assert_array_equal(toms.reflectivity, raw.T[::-1] / 100.0)
+    South Atlantic. Every alternative reading fails at least one of the physical checks below
+    (checked on the shipped maps; ``test_shipped_maps_are_the_original_files_to_the_quantum``
+    ties them to the original files)."""
     np.testing.assert_allclose(np.rad2deg(toms.lat_rad), -89.5 + np.arange(180), atol=1e-12)
     np.testing.assert_allclose(np.rad2deg(toms.lon_rad), -179.375 + 1.25 * np.arange(288), atol=1e-12)
     lat, lon = np.rad2deg(toms.lat_rad), np.rad2deg(toms.lon_rad)
@@ -378,7 +419,6 @@ def test_toms_orientation(toms: ReflectivityMap) -> None:
     assert 0.0 < toms.std.min() and toms.std.max() < 0.5  # std layer: percent → fraction, same layout
 
 
-@needs_toms
 def test_fallback_profile_follows_the_toms_zonal_mean(toms: ReflectivityMap) -> None:
     fb = fallback_map()
     assert fb.reflectivity.shape == toms.reflectivity.shape and fb.std is None
@@ -416,7 +456,6 @@ def _peak_nadir_ratio(model: AlbedoModel, dec_deg: float, subsolar_lon_deg: floa
     return float(res.cell_ratio[:, 0].max())
 
 
-@needs_toms
 @pytest.mark.parametrize("subsolar_lon_deg", [0.0, 90.0, 180.0, -90.0])
 def test_fig10_peak_albedo_at_500_km(toms: ReflectivityMap, subsolar_lon_deg: float) -> None:
     # Paper Fig. 10a/d: zenith-direction albedo at 500 km peaks at ≈ 25 % of the solar constant at
@@ -429,7 +468,6 @@ def test_fig10_peak_albedo_at_500_km(toms: ReflectivityMap, subsolar_lon_deg: fl
     assert 0.30 <= _peak_nadir_ratio(model, 23.44, subsolar_lon_deg, 500e3) <= 0.48
 
 
-@needs_toms
 def test_fig11_albedo_falls_with_altitude(toms: ReflectivityMap) -> None:
     model = AlbedoModel(toms)
     for dec in (0.0, 23.44):
@@ -514,7 +552,6 @@ def test_coarsen_is_area_conservative() -> None:
         coarsen(fine, 0)
 
 
-@needs_toms
 def test_coarsened_albedo_stays_close(toms: ReflectivityMap) -> None:
     r_sat, sun = (R_M + 500e3) * unit(45.0, 10.0), unit(15.0, 0.0)
     nadir = -unit(45.0, 10.0)[None]
@@ -548,7 +585,6 @@ def test_unit_field_statistics_and_correlation() -> None:
     assert float(np.mean(eq * np.roll(eq, 3, axis=2))) == pytest.approx(math.exp(-d * d / (2 * length**2)), abs=0.08)
 
 
-@needs_toms
 def test_cloud_variability_reproducible_bounded_and_censored_normal(toms: ReflectivityMap) -> None:
     a = with_cloud_variability(toms, np.random.default_rng(42))
     b = with_cloud_variability(toms, np.random.default_rng(42))

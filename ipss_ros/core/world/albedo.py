@@ -268,10 +268,15 @@ def load_packaged_toms_map(path: str | Path | None = None, *, with_std: bool = T
         with np.load(p) as data:
             mean = data["mean_u16"].astype(float) * TOMS_QUANTUM
             std = data["std_u16"].astype(float) * TOMS_QUANTUM if with_std else None
-            lat = np.deg2rad(data["lat_deg"])
-            lon = np.deg2rad(data["lon_deg"])
+            lat_deg, lon_deg = data["lat_deg"], data["lon_deg"]
     except (OSError, KeyError, ValueError) as exc:
         raise ConfigError("albedo_map_file", f"cannot read the packed TOMS map {p}: {exc}") from None
+    # the centres exactly as load_toms_map computes them, checked against the stored ones
+    n_lat, n_lon = lat_deg.size, lon_deg.size
+    lat = -0.5 * np.pi + (np.arange(n_lat) + 0.5) * (np.pi / n_lat)
+    lon = -np.pi + (np.arange(n_lon) + 0.5) * (2.0 * np.pi / n_lon)
+    if not (np.allclose(np.rad2deg(lat), lat_deg, rtol=0.0, atol=1e-9) and np.allclose(np.rad2deg(lon), lon_deg, rtol=0.0, atol=1e-9)):
+        raise ConfigError("albedo_map_file", f"{p}: the stored cell centres are not a global grid from the south pole and −180°")
     return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
 
 

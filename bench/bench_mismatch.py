@@ -1,0 +1,162 @@
+"""The mismatch matrix: the stack on truth that disagrees with the filter, one perturbation at a time and all together.
+
+Issue 10 item 2. For each case and each of the four Table-4 orbits (equinox / solstice × LTDN
+18:00 / 12:00) the simulator runs with the truth-only perturbations of the case
+(:mod:`ipss_ros.core.sim.perturbations`, magnitudes from the ``perturbations`` block of the
+``*_realistic`` scenarios in ``config/scenarios.yaml``) and feeds the driver's estimator and
+the attitude pipeline in-process (:func:`ipss_ros.tools.inprocess.run_case`, the code
+``bench/bench_table4.py`` uses: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
+magnetometer, filter inertia +10 %, the filter told the commanded dipole). Cases:
+
+* ``baseline``: no perturbation (Table 4's setting);
+* one row per perturbation group of :data:`ipss_ros.params.truth_sim.PERTURBATION_GROUPS`
+  alone (``closed_loop``: the controller steers with the stack's own output, not the truth);
+* ``all_no_field``: every group except the geomagnetic model error; ``all``: every group
+  (150 nT RMS field error); ``all_field300``: every group with a 300 nT RMS field error.
+
+Printed per case and orbit: attitude error mean / p95 / max after ``--settle-s`` and per-axis
+roll / pitch / yaw means [deg], rate error [deg/s], time to < 1° and until it stays < 1° and
+< 0.5° [s], the mean NEES (3 DOF) and NIS (2 DOF, sun and field) with the 99 % band of each
+mean (the effective number of independent samples accounts for their correlation) — then a
+Markdown summary over the orbits (range) for the README. Results are appended as JSON lines
+to ``--out`` as they finish, so a long run can be stopped and its finished cases kept.
+
+Usage: ``python bench/bench_mismatch.py [--hours 24] [--jobs 2] [--cases all baseline ...]
+[--scenarios equinox_ltdn18 ...] [--modelled-control] [--out out/bench_mismatch.jsonl]``.
+The issue asks for 24 h per case; on a 2-core machine the pipeline (the numpy MEKF, ~10 ms per
+epoch) makes that about an hour of CPU per case and orbit, so shorter runs say so in the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from ipss_ros.core.sim.simulator import default_scenarios_path  # noqa: E402
+from ipss_ros.params.truth_sim import PERTURBATION_GROUPS  # noqa: E402
+from ipss_ros.tools.inprocess import CaseResult, CaseSpec, run_case  # noqa: E402
+
+ORBITS = ("equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12")
+#: The scenario whose ``perturbations`` block holds the realistic magnitudes (the four share it).
+PRESET_SCENARIO = "equinox_ltdn18_realistic"
+ALL_CASES = ("all", "all_no_field", "all_field300", "baseline") + tuple(PERTURBATION_GROUPS)
+
+
+def realistic_preset() -> dict[str, Any]:
+    """The realistic perturbation values (``perturbations`` of :data:`PRESET_SCENARIO`)."""
+    doc = yaml.safe_load(default_scenarios_path().read_text(encoding="utf-8"))
+    return dict(doc[PRESET_SCENARIO]["perturbations"])
+
+
+def case_overrides(case: str, preset: dict[str, Any], *, external_control: bool) -> dict[str, Any]:
+    """``truth_sim`` parameter values of one matrix case."""
+    if case == "baseline":
+        groups: tuple[str, ...] = ()
+    elif case in ("all", "all_field300"):
+        groups = tuple(PERTURBATION_GROUPS)
+    elif case == "all_no_field":
+        groups = tuple(g for g in PERTURBATION_GROUPS if g != "field_error")
+    elif case in PERTURBATION_GROUPS:
+        groups = (case,)
+    else:
+        raise SystemExit(f"unknown case {case!r}; known: {', '.join(ALL_CASES)}")
+    out = {k: preset[k] for g in groups for k in PERTURBATION_GROUPS[g] if k in preset}
+    if case == "all_field300":
+        out["field_error_rms_t"] = 3.0e-7
+    if "control_attitude_source" in out and external_control:
+        out["control_attitude_source"] = "external"
+    return out
+
+
+def _row(r: CaseResult) -> str:
+    ax = "/".join(f"{x:.2f}" for x in r.axis_mean_deg)
+    nis = " ".join(f"{k} {v.mean:.2f} [{v.band[0]:.2f},{v.band[1]:.2f}]" for k, v in r.nis.items())
+    return (f"{r.label:16s} {r.scenario:16s} {r.att_mean_deg:7.3f} {r.att_p95_deg:7.3f} {r.att_max_deg:7.2f} {ax:>16s} "
+            f"{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.time_stay_below_1deg_s:6.0f} {r.time_stay_below_05deg_s:6.0f} "
+            f"{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  ({r.wall_s:.0f} s)")
+
+
+def _span(values: list[float], fmt: str) -> str:
+    vals = [v for v in values if not math.isnan(v)]
+    if len(vals) < len(values):
+        return "never" if not vals else f"{format(min(vals), fmt)}–{format(max(vals), fmt)}, {len(values) - len(vals)}× never"
+    lo, hi = min(vals), max(vals)
+    return format(lo, fmt) if format(lo, fmt) == format(hi, fmt) else f"{format(lo, fmt)}–{format(hi, fmt)}"
+
+
+def markdown(results: list[CaseResult], cases: list[str]) -> str:
+    """One row per case: the range over the orbits of each figure."""
+    lines = [
+        "| case | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after "
+        "| NEES (3) | NEES in its 99 % band | NIS sun / field (2) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for case in cases:
+        rs = [r for r in results if r.label == case]
+        if not rs:
+            continue
+        axes = "/".join(_span([r.axis_mean_deg[i] for r in rs], ".2f") for i in range(3))
+        inside = sum(r.nees.consistent for r in rs)
+        lines.append(
+            f"| {case} | {_span([r.att_mean_deg for r in rs], '.3f')}° | {_span([r.att_p95_deg for r in rs], '.2f')}° "
+            f"| {_span([r.att_max_deg for r in rs], '.2f')}° | {axes}° | {_span([r.rate_mean_deg_s for r in rs], '.4f')} °/s "
+            f"| {_span([r.time_below_1deg_s for r in rs], '.0f')} s | {_span([r.time_stay_below_1deg_s for r in rs], '.0f')} s "
+            f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f')} s | {_span([r.nees.mean for r in rs], '.1f')} "
+            f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / {_span([r.nis['mag'].mean for r in rs], '.2f')} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--hours", type=float, default=24.0, help="simulated hours per case and orbit (the issue: 24)")
+    p.add_argument("--settle-s", type=float, default=600.0, help="attitude statistics start after this [s]")
+    p.add_argument("--jobs", type=int, default=2, help="cases simulated in parallel")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--cases", nargs="*", default=list(ALL_CASES), help=f"cases to run (default all: {', '.join(ALL_CASES)})")
+    p.add_argument("--scenarios", nargs="*", default=list(ORBITS))
+    p.add_argument("--modelled-control", action="store_true",
+                   help="closed_loop: steer with the preset's modelled estimate instead of the stack's own output")
+    p.add_argument("--out", default=str(REPO / "out" / "bench_mismatch.jsonl"), help="JSON lines of the finished cases")
+    a = p.parse_args()
+    preset = realistic_preset()
+    print("command:", " ".join(sys.argv))
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores); {a.hours:g} h per case and orbit at 1 Hz"
+          f"{'' if a.hours >= 24 else ' (the issue asks for 24 h: a shorter run)'}, statistics after {a.settle_s:g} s, seed {a.seed}")
+    print(f"realistic magnitudes from {PRESET_SCENARIO} in {default_scenarios_path().name}; closed loop on "
+          f"{'a modelled estimate' if a.modelled_control else 'the stack output'}\n")
+    specs = [CaseSpec(scenario=sc, hours=a.hours, label=case, settle_s=a.settle_s, seed=a.seed,
+                      overrides=tuple(sorted(case_overrides(case, preset, external_control=not a.modelled_control).items())))
+             for case in a.cases for sc in a.scenarios]
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(f"{'case':16s} {'orbit':16s} {'att':>7s} {'p95':>7s} {'max':>7s} {'r/p/y':>16s} {'rate':>8s} {'<1°':>6s} {'st<1°':>6s} "
+          f"{'st<.5°':>6s} {'NEES [99 % band]':>20s}  NIS sun / mag [99 % band]")
+    results: list[CaseResult] = []
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool, out.open("a", encoding="utf-8") as log:
+        futures = {pool.submit(run_case, s): s for s in specs}
+        for fut in as_completed(futures):
+            r = fut.result()
+            results.append(r)
+            print(_row(r), flush=True)
+            log.write(json.dumps({"hours": a.hours, "seed": a.seed, **asdict(r)}) + "\n")
+            log.flush()
+    print(f"\n{len(results)} runs in {time.perf_counter() - t0:.0f} s wall; 'never' = the error ends above the threshold\n")
+    print(markdown(results, a.cases))
+
+
+if __name__ == "__main__":
+    main()
