@@ -14,8 +14,9 @@ Runs (each finishes inside its fixture, so no two groups share the graph):
   watched; it must end by itself (``exit_when_done``) with exit code 0.
 * ``group_run``: five runs in parallel, each in its own namespace with its own params file
   (a namespaced node does not match the file's ``truth_sim:`` block): seeds 1, 1 and 2 at
-  factor 10 (determinism, then SIGINT mid-run), seed 1 with the TOMS map if it is in
-  ``../shared/data/albedo`` and, unobserved, 600 s as fast as possible (factor 0).
+  factor 10 (determinism, then SIGINT mid-run; the default albedo is the TOMS map shipped with
+  the package), seed 1 with the built-in zonal model (``albedo_map_file: zonal``) and,
+  unobserved, 600 s as fast as possible (factor 0).
 * bad configurations, started in parallel: exit code 2 and the key in the log.
 
 Independent expectations: the Sun's direction and distance from the Astronomical Almanac's
@@ -52,7 +53,6 @@ from ipss_ros.nodes import truth_sim
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 SCENARIOS = REPO_ROOT / 'config' / 'scenarios.yaml'
-TOMS_MEAN = REPO_ROOT / '..' / 'shared' / 'data' / 'albedo' / 'toms_reflectivity_mean_1p25x1.dat'
 PARAMS = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
 SIM_PARAMS = PARAMS['truth_sim']['ros__parameters']
 
@@ -421,8 +421,7 @@ DET_RUNS = {'det_a': {'seed': 1}, 'det_b': {'seed': 1}, 'det_c': {'seed': 2}}
 def group_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GroupRun]:
     tmp = tmp_path_factory.mktemp('group')
     runs = dict(DET_RUNS)
-    if TOMS_MEAN.is_file():
-        runs['det_toms'] = {'seed': 1, 'albedo_map_file': str(TOMS_MEAN.resolve())}
+    runs['det_zonal'] = {'seed': 1, 'albedo_map_file': 'zonal'}
     probe = Probe('test_truth_sim_group_probe')
     for ns in runs:
         probe.watch(f'/{ns}/ipss/raw', TOPICS['ipss/raw'])
@@ -487,13 +486,11 @@ def test_as_fast_as_possible_beats_factor_20_and_exits_zero(group_run: GroupRun)
     assert span < FAST_DURATION_S / MAIN_RTF, span
 
 
-def test_toms_map_run(group_run: GroupRun) -> None:
-    if 'det_toms' not in group_run.raw:
-        pytest.skip(f'TOMS map not available at {TOMS_MEAN} (shared data is not in the repository)')
-    assert group_run.sigint_codes['det_toms'] == 0, group_run.logs['det_toms']
-    common = sorted(set(group_run.albedo['det_a']) & set(group_run.albedo['det_toms']))
+def test_default_albedo_is_the_shipped_toms_map(group_run: GroupRun) -> None:
+    assert group_run.sigint_codes['det_zonal'] == 0, group_run.logs['det_zonal']
+    common = sorted(set(group_run.albedo['det_a']) & set(group_run.albedo['det_zonal']))
     assert len(common) >= 20
-    zonal, toms = _volts(group_run.albedo['det_a'], common), _volts(group_run.albedo['det_toms'], common)
+    toms, zonal = _volts(group_run.albedo['det_a'], common), _volts(group_run.albedo['det_zonal'], common)
     # a measured map is not the zonal fallback: the albedo differs ...
     assert not np.allclose(zonal, toms, rtol=1e-3, atol=1e-6)
     # ... but the fallback is the zonal mean of that very map, so over a few hundred km of

@@ -52,7 +52,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, Illuminance, MagneticField
 
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, Simulator, SimStep
+from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, ZONAL_MAP, SimConfig, Simulator, SimStep
 from ipss_ros.nodes.common import declare_parameter_table, ns_to_stamp, run
 from ipss_ros.params.truth_sim import PARAMETERS, build_sim_config
 
@@ -121,7 +121,8 @@ class TruthSim(Node):
         sc = self.cfg.scenario
         self.get_logger().info(
             f"scenario {sc.name!r}: {sc.epoch_utc} + {sc.duration_s:g} s, {len(self.sim)} epochs at {1 / sc.step_s:g} Hz, "
-            f"LTDN {sc.ltdn_hours:g} h, attitude {sc.attitude_mode}, albedo {'on' if self.cfg.albedo else 'off'}, seed {self.cfg.seed}"
+            f"LTDN {sc.ltdn_hours:g} h, attitude {sc.attitude_mode}, albedo {_albedo_source(self.cfg)}, seed {self.cfg.seed}; "
+            f"truth-only perturbations: {', '.join(self.cfg.perturbations.changed()) or 'none'}"
         )
         self.timer = self.create_timer(0.001, self._tick)
 
@@ -201,6 +202,13 @@ class TruthSim(Node):
         r_p = self.sim.true_cells.sense_resistance_ohm
         self.pub["cellv"].publish(_battery_state(stamp, self.body, s.current_true_a * r_p, s.temp_true_c))
         self.pub["albv"].publish(_battery_state(stamp, self.body, s.albedo_current_a * r_p, s.temp_true_c))
+
+
+def _albedo_source(cfg: SimConfig) -> str:
+    if not cfg.albedo:
+        return "off"
+    source = {"": "TOMS map (shipped)", ZONAL_MAP: "zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)
+    return source + (" + cloud field" if cfg.cloud_variability else "")
 
 
 def _to_body(q_ib: np.ndarray, v_i: np.ndarray) -> np.ndarray:

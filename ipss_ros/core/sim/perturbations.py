@@ -160,6 +160,11 @@ class TruthPerturbations:
             raise ConfigError(_flat_name(FLAT_SURFACE, err.key), err.why) from None
         return cls(field_error=field_error, surface_forces=surface, **top)
 
+    def changed(self) -> list[str]:
+        """The flat keys that differ from the neutral defaults (for a start-up log line)."""
+        neutral = TruthPerturbations().to_flat()
+        return [k for k, v in self.to_flat().items() if v != neutral[k]]
+
     def to_flat(self) -> dict[str, Any]:
         """The inverse of :meth:`from_flat`."""
         out: dict[str, Any] = {k: getattr(self, k) for k in _TOP_FIELDS}
