@@ -14,8 +14,7 @@ OpenBLAS may spread the small matrix products over threads; on a loaded two-core
 inflates the tail of the step cost several-fold, so the header prints ``OPENBLAS_NUM_THREADS``
 (``OPENBLAS_NUM_THREADS=1`` gives the steady single-thread figures).
 
-The TOMS maps are read from ``../shared/data/albedo`` (relative to the repository root); without
-them the built-in zonal fallback map is used, and the program says so.
+The map is the TOMS-EP mean map shipped with the package (``ipss_ros/data/albedo``).
 """
 
 from __future__ import annotations
@@ -24,7 +23,6 @@ import math
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -34,12 +32,8 @@ from ipss_ros.core.world.albedo import (
     ReflectivityMap,
     cell_areas_m2,
     coarsen,
-    fallback_map,
-    load_toms_map,
+    load_packaged_toms_map,
 )
-
-DATA_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "albedo"
-MEAN_FILE = DATA_DIR / "toms_reflectivity_mean_1p25x1.dat"
 
 ALTITUDE_M = 500e3
 INCLINATION_RAD = math.radians(97.5)
@@ -110,12 +104,8 @@ def per_step_us(fn, r_e: np.ndarray, sun_e: np.ndarray, normals: np.ndarray) -> 
 
 
 def main() -> None:
-    if MEAN_FILE.is_file():
-        refl_map = load_toms_map(MEAN_FILE)
-        source = f"TOMS-EP mean map {MEAN_FILE.name}"
-    else:
-        refl_map = fallback_map()
-        source = f"built-in zonal fallback map (no TOMS file in {DATA_DIR})"
+    refl_map = load_packaged_toms_map(with_std=False)
+    source = "TOMS-EP mean map (shipped with the package)"
     rng = np.random.default_rng(0)
     normals = rng.normal(size=(16, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)

@@ -23,9 +23,8 @@ Prints three tables:
 
 The timers wrap calls with ``time.perf_counter`` (a subclass of ``Simulator`` plus
 attribute patches made in this process only); their own overhead (~1 µs per call) is
-part of the figures. The TOMS maps are read from ``../shared/data/albedo`` relative to
-the repository root; without them the built-in zonal fallback map is used, and the
-program says so.
+part of the figures. The albedo map is the TOMS map shipped with the package
+(``--builtin-map``: the built-in zonal fallback).
 
 Run from the repository root::
 
@@ -59,15 +58,14 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
 
-from ipss_ros.core import ephemeris, simulation  # noqa: E402
-from ipss_ros.core.world.albedo import AlbedoModel, coarsen, fallback_map, load_toms_map  # noqa: E402
+from ipss_ros.core.world import ephemeris  # noqa: E402
+from ipss_ros.core.sim import simulator as simulation  # noqa: E402
+from ipss_ros.core.world.albedo import AlbedoModel, coarsen, fallback_map, load_packaged_toms_map  # noqa: E402
 from ipss_ros.core.sun.cell_model import relative_response  # noqa: E402
 from ipss_ros.core.sim.ipss_sensor import ThermalModel  # noqa: E402
 from ipss_ros.core.world.magfield import MagnetometerModel  # noqa: E402
 from ipss_ros.core.sim.simulator import SimConfig, Simulator  # noqa: E402
 
-DATA_DIR = REPO / ".." / "shared" / "data" / "albedo"
-MEAN_FILE = DATA_DIR / "toms_reflectivity_mean_1p25x1.dat"
 CONFIG = REPO / "config" / "qsat.yaml"
 TARGET_RTF = 100.0
 PAPER_PERIOD_S = 84.5 * 60.0
@@ -445,15 +443,14 @@ def main() -> int:
     ap.add_argument("--epochs", type=int, default=0, help="epochs per core run; 0 = one orbit (default)")
     ap.add_argument("--stride", type=int, default=5, help="replay every N-th albedo call in part (b)")
     ap.add_argument("--skip-node", action="store_true", help="skip part (c)")
-    ap.add_argument("--builtin-map", action="store_true", help="use the built-in zonal map even if the TOMS map exists")
+    ap.add_argument("--builtin-map", action="store_true", help="use the built-in zonal map instead of the shipped TOMS map")
     args = ap.parse_args()
     header()
-    if MEAN_FILE.is_file() and not args.builtin_map:
-        map_file, map_label = str(MEAN_FILE.resolve()), f"TOMS-EP mean {MEAN_FILE.name} (../shared/data/albedo)"
-        refl_map = load_toms_map(map_file)
+    if not args.builtin_map:
+        map_file, map_label = "", "TOMS-EP mean map shipped with the package"
+        refl_map = load_packaged_toms_map()
     else:
-        map_file, map_label = "", ("built-in zonal fallback (--builtin-map)" if args.builtin_map
-                                   else f"built-in zonal fallback (no TOMS file in {DATA_DIR})")
+        map_file, map_label = simulation.ZONAL_MAP, "built-in zonal fallback (--builtin-map)"
         refl_map = fallback_map()
     epochs = args.epochs
     if epochs <= 0:
