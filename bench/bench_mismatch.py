@@ -22,7 +22,8 @@ Markdown summary over the orbits (range) for the README. Results are appended as
 to ``--out`` as they finish, so a long run can be stopped and its finished cases kept.
 
 Usage: ``python bench/bench_mismatch.py [--hours 24] [--jobs 2] [--cases all baseline ...]
-[--scenarios equinox_ltdn18 ...] [--modelled-control] [--out out/bench_mismatch.jsonl]``.
+[--scenarios equinox_ltdn18 ...] [--modelled-control] [--out out/bench_mismatch.jsonl]``;
+``--from-out`` prints the tables of the results already in ``--out`` without running anything.
 The issue asks for 24 h per case; on a 2-core machine the pipeline (the numpy MEKF, ~10 ms per
 epoch) makes that about an hour of CPU per case and orbit, so shorter runs say so in the output.
 """
@@ -47,7 +48,7 @@ sys.path.insert(0, str(REPO))
 
 from ipss_ros.core.sim.simulator import default_scenarios_path  # noqa: E402
 from ipss_ros.params.truth_sim import PERTURBATION_GROUPS  # noqa: E402
-from ipss_ros.tools.inprocess import CaseResult, CaseSpec, run_case  # noqa: E402
+from ipss_ros.tools.inprocess import CaseResult, CaseSpec, Consistency, run_case  # noqa: E402
 
 ORBITS = ("equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12")
 #: The scenario whose ``perturbations`` block holds the realistic magnitudes (the four share it).
@@ -89,12 +90,14 @@ def _row(r: CaseResult) -> str:
             f"{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  ({r.wall_s:.0f} s)")
 
 
-def _span(values: list[float], fmt: str) -> str:
+def _span(values: list[float], fmt: str, unit: str = "") -> str:
+    """``lo–hi`` over the orbits (NaN = the error never gets / ends below the threshold: "never")."""
     vals = [v for v in values if not math.isnan(v)]
-    if len(vals) < len(values):
-        return "never" if not vals else f"{format(min(vals), fmt)}–{format(max(vals), fmt)}, {len(values) - len(vals)}× never"
-    lo, hi = min(vals), max(vals)
-    return format(lo, fmt) if format(lo, fmt) == format(hi, fmt) else f"{format(lo, fmt)}–{format(hi, fmt)}"
+    if not vals:
+        return "never"
+    lo, hi = format(min(vals), fmt), format(max(vals), fmt)
+    text = (lo if lo == hi else f"{lo}–{hi}") + unit
+    return text if len(vals) == len(values) else f"{text} ({len(values) - len(vals)}× never)"
 
 
 def markdown(results: list[CaseResult], cases: list[str]) -> str:
@@ -108,15 +111,29 @@ def markdown(results: list[CaseResult], cases: list[str]) -> str:
         rs = [r for r in results if r.label == case]
         if not rs:
             continue
-        axes = "/".join(_span([r.axis_mean_deg[i] for r in rs], ".2f") for i in range(3))
+        axes = " / ".join(_span([r.axis_mean_deg[i] for r in rs], ".2f") for i in range(3))
         inside = sum(r.nees.consistent for r in rs)
         lines.append(
-            f"| {case} | {_span([r.att_mean_deg for r in rs], '.3f')}° | {_span([r.att_p95_deg for r in rs], '.2f')}° "
-            f"| {_span([r.att_max_deg for r in rs], '.2f')}° | {axes}° | {_span([r.rate_mean_deg_s for r in rs], '.4f')} °/s "
-            f"| {_span([r.time_below_1deg_s for r in rs], '.0f')} s | {_span([r.time_stay_below_1deg_s for r in rs], '.0f')} s "
-            f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f')} s | {_span([r.nees.mean for r in rs], '.1f')} "
+            f"| {case} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | {_span([r.att_p95_deg for r in rs], '.2f', '°')} "
+            f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | {_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
+            f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | {_span([r.time_stay_below_1deg_s for r in rs], '.0f', ' s')} "
+            f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | {_span([r.nees.mean for r in rs], '.1f')} "
             f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / {_span([r.nis['mag'].mean for r in rs], '.2f')} |")
     return "\n".join(lines)
+
+
+def load_results(path: Path) -> list[CaseResult]:
+    """The results of a ``--out`` file (the last line of each case and orbit wins)."""
+    latest: dict[tuple[str, str], CaseResult] = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        d = json.loads(line)
+        d.pop("hours"), d.pop("seed")
+        d["nees"] = Consistency(**{**d["nees"], "band": tuple(d["nees"]["band"])})
+        d["nis"] = {k: Consistency(**{**v, "band": tuple(v["band"])}) for k, v in d["nis"].items()}
+        d["axis_mean_deg"] = tuple(d["axis_mean_deg"])
+        r = CaseResult(**d)
+        latest[(r.label, r.scenario)] = r
+    return list(latest.values())
 
 
 def main() -> None:
@@ -130,7 +147,15 @@ def main() -> None:
     p.add_argument("--modelled-control", action="store_true",
                    help="closed_loop: steer with the preset's modelled estimate instead of the stack's own output")
     p.add_argument("--out", default=str(REPO / "out" / "bench_mismatch.jsonl"), help="JSON lines of the finished cases")
+    p.add_argument("--from-out", action="store_true", help="print the tables of the results already in --out, run nothing")
     a = p.parse_args()
+    if a.from_out:
+        results = load_results(Path(a.out))
+        for r in sorted(results, key=lambda r: (ALL_CASES.index(r.label) if r.label in ALL_CASES else 99, r.scenario)):
+            print(_row(r))
+        print()
+        print(markdown(results, [c for c in ALL_CASES if any(r.label == c for r in results)]))
+        return
     preset = realistic_preset()
     print("command:", " ".join(sys.argv))
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores); {a.hours:g} h per case and orbit at 1 Hz"

@@ -1,0 +1,57 @@
+"""The in-process stack runner of the benchmarks (ipss_ros.tools.inprocess): its statistics and one short case."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ipss_ros.tools.inprocess import CaseSpec, consistency, effective_samples, run_case, time_below, time_stay_below
+
+
+def test_effective_samples_of_white_and_ar1_noise() -> None:
+    rng = np.random.default_rng(1)
+    white = rng.standard_normal(20_000)
+    # white noise: every sample independent (the truncated ACF sum scatters by ~1/√N per lag)
+    assert effective_samples(white) == pytest.approx(20_000, rel=0.1)
+    phi = 0.9
+    ar = np.empty(20_000)
+    ar[0] = 0.0
+    for k in range(1, ar.size):
+        ar[k] = phi * ar[k - 1] + rng.standard_normal()
+    # AR(1): N (1 − φ) / (1 + φ) = N / 19; truncating the ACF sum at ρ < 0.05 drops ~5 % of it
+    assert effective_samples(ar) == pytest.approx(20_000 / 19, rel=0.25)
+
+
+def test_consistency_band_holds_a_consistent_chi2_mean() -> None:
+    rng = np.random.default_rng(2)
+    inside = [consistency(list(rng.chisquare(3, 500)), 3).consistent for _ in range(300)]
+    # 99 % band: 300 trials, expect ~3 outside; 12 or more would have probability < 1e-4
+    assert sum(not x for x in inside) < 12
+    c = consistency(list(rng.chisquare(3, 2000)), 3)
+    assert c.inside == pytest.approx(0.99, abs=0.01)  # per-sample 99 % interval
+    over = consistency(list(10.0 * rng.chisquare(3, 2000)), 3)  # an overconfident filter (covariance 10× too small)
+    assert not over.consistent and over.mean > over.band[1]
+    assert math.isnan(consistency([], 2).mean)
+
+
+def test_convergence_times() -> None:
+    t = np.arange(10.0)
+    err = np.array([3.0, 2.0, 0.9, 1.2, 0.8, 0.6, 0.4, 0.3, 0.45, 0.2])
+    assert time_below(t, err, 1.0) == 2.0
+    assert time_stay_below(t, err, 1.0) == 4.0  # after the 1.2 at t = 3
+    assert time_stay_below(t, err, 0.5) == 6.0
+    assert math.isnan(time_stay_below(t, np.append(err, 0.7), 0.5))
+    assert math.isnan(time_below(t, err + 5.0, 1.0))
+
+
+def test_short_case_runs_the_stack() -> None:
+    # 2 minutes of the dawn-dusk orbit (sunlit from the start): the driver answers, the filter
+    # initialises from QUEST and tracks within a few degrees (the paper's 0.3-0.6° after a day;
+    # a loose bound for a filter that has just started)
+    r = run_case(CaseSpec(scenario="equinox_ltdn18", hours=120.0 / 3600.0, settle_s=30.0))
+    assert r.epochs == 121 and r.sun_availability > 0.95
+    assert r.sun_mean_deg < 3.0
+    assert r.initialisations >= 1 and r.att_mean_deg < 3.0 and r.rate_mean_deg_s < 0.05
+    assert r.nees.samples > 60 and r.nis["mag"].samples > 60
