@@ -163,7 +163,12 @@ def default_scenarios_path() -> Path:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything that defines a simulation run (scenario + models + seed)."""
+    """Everything that defines a simulation run (scenario + models + seed).
+
+    ``albedo_map_file``: empty = the shipped TOMS maps, :data:`ZONAL_MAP` = the zonal fallback,
+    else a TOMS ``.dat`` file (``albedo_std_file`` its std map). ``perturbations``: the
+    truth-only perturbations (:mod:`ipss_ros.core.sim.perturbations`; none by default).
+    """
 
     scenario: Scenario
     cells: CellParams
@@ -306,6 +311,7 @@ class Simulator:
         self._state: AttitudeState | None = None
         self._dipole = np.zeros(3)
         self._temp_c: FloatArray | None = None
+        self._stamp_ns = int(self.stamps_ns[0])  # the epoch being stepped
         self._init_perturbations()
 
     def _init_perturbations(self) -> None:
