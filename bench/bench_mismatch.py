@@ -103,9 +103,9 @@ def _span(values: list[float], fmt: str, unit: str = "") -> str:
 def markdown(results: list[CaseResult], cases: list[str]) -> str:
     """One row per case: the range over the orbits of each figure."""
     lines = [
-        "| case | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after "
+        "| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after "
         "| NEES (3) | NEES in its 99 % band | NIS sun / field (2) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for case in cases:
         rs = [r for r in results if r.label == case]
@@ -114,7 +114,7 @@ def markdown(results: list[CaseResult], cases: list[str]) -> str:
         axes = " / ".join(_span([r.axis_mean_deg[i] for r in rs], ".2f") for i in range(3))
         inside = sum(r.nees.consistent for r in rs)
         lines.append(
-            f"| {case} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | {_span([r.att_p95_deg for r in rs], '.2f', '°')} "
+            f"| {case} | {len(rs)} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | {_span([r.att_p95_deg for r in rs], '.2f', '°')} "
             f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | {_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
             f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | {_span([r.time_stay_below_1deg_s for r in rs], '.0f', ' s')} "
             f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | {_span([r.nees.mean for r in rs], '.1f')} "
