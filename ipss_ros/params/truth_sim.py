@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sim.ipss_sensor import FAULT_MODES, AdcModel, HardwareErrors, ThermalModel
 from ipss_ros.core.world.magfield import MagnetometerModel
-from ipss_ros.core.sim.perturbations import FLAT_FIELD_ERROR, FLAT_SURFACE, TruthPerturbations
+from ipss_ros.core.sim.perturbations import FLAT_FIELD_ERROR, TruthPerturbations
 from ipss_ros.core.sim.simulator import ATTITUDE_MODES, ZONAL_MAP, Scenario, SimConfig, default_scenarios_path, load_scenarios
 from ipss_ros.params.cells import CELL_PARAMETERS, cells_from_values
 from ipss_ros.params.spec import ParamSpec
@@ -107,8 +107,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
 )
 
 
-#: The perturbation keys a scenario's ``perturbations`` mapping may set (the parameters of the
-#: truth-only perturbations, the magnetometer errors and the cloud field).
+#: The perturbation parameters by group (the rows of the mismatch matrix, ``bench/bench_mismatch.py``).
 PERTURBATION_GROUPS: dict[str, tuple[str, ...]] = {
     "field_error": tuple(FLAT_FIELD_ERROR),
     "magnetometer": ("magnetometer_bias_t", "magnetometer_scale_error", "magnetometer_misalignment_rad"),
@@ -126,6 +125,7 @@ PERTURBATION_GROUPS: dict[str, tuple[str, ...]] = {
                     "control_estimate_time_constant_s"),
     "cloud_albedo": ("cloud_variability",),
 }
+#: The keys a scenario's ``perturbations`` mapping may set: every group's, and the constant residual dipole.
 PERTURBATION_KEYS: frozenset[str] = frozenset(k for keys in PERTURBATION_GROUPS.values() for k in keys) | {"residual_dipole_am2"}
 _DEFAULTS = {spec.name: spec.default for spec in PARAMETERS}
 _MAGNETOMETER_KEYS = {"noise_t": "magnetometer_noise_t", "bias_t": "magnetometer_bias_t",
