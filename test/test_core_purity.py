@@ -32,9 +32,9 @@ CORE_DIR = PKG_DIR / 'core'
 #: Third-party top-level modules ``ipss_ros.core`` may import: numpy, scipy and the
 #: well-kept science libraries (``skyfield_data`` ships the ephemeris offline), plus
 #: PyYAML for reading plain scenario/config files and numba (the compiled sun estimator and
-#: MEKF kernels).
+#: MEKF kernels) and pymsis (NRLMSIS atmosphere density of the simulator's drag torque).
 CORE_ALLOWED = frozenset({'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf',
-                          'yaml', 'numba'})
+                          'yaml', 'numba', 'pymsis'})
 
 #: Import name -> package.xml key for the non-ROS libraries with a rosdep key (test_rosdep checks
 #: that each resolves). ROS packages (``rclpy``, ``*_msgs``, ``*_interfaces``,
@@ -59,6 +59,7 @@ PIP_ONLY_IMPORTS = {
     'mcap': 'mcap',
     'lz4': 'lz4',
     'zstandard': 'zstandard',
+    'pymsis': 'pymsis',
 }
 ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 
