@@ -34,6 +34,15 @@ A failing fit drops its worst cell and is solved again, up to ``max_excluded_cel
 times — a corrupt channel or a strongly albedo-lit cell is removed this way; a fit that
 still fails is ``inconsistent`` (never a silently wrong vector).
 
+Earth albedo (paper §3.1.4): every entry point takes an optional per-cell ``albedo_ratio``,
+the predicted albedo irradiance on each cell as a fraction of the solar irradiance at normal
+incidence, projected with the cell's angular response (what
+:class:`ipss_ros.core.world.albedo.AlbedoModel` gives; see
+:mod:`ipss_ros.core.sun.albedo_aid`). It is a known current ``ratio · I_max(T)``: eqs. 8/10
+invert the direct part ``I − I_albedo``; ML fits ``k·I_direct + I_albedo``, so a cell that sees
+both the Sun and the sunlit Earth still contributes. ``None`` (or zeros) is the model without
+albedo, bit for bit.
+
 Implementation: every method is compiled once, per frame, in :mod:`ipss_ros.core.sun.kernel`;
 this module holds the configuration, the result types and the entry points.
 :func:`estimate_values` / :func:`estimate` run that per-frame kernel on one frame (the
@@ -135,6 +144,8 @@ class EstimatorConfig:
     _kernel_params: FloatArray = field(init=False, repr=False)
     _all_usable: BoolArray = field(init=False, repr=False)
     _all_usable_row: BoolArray = field(init=False, repr=False)
+    _no_albedo: FloatArray = field(init=False, repr=False)
+    _no_albedo_row: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.cells.n_cells
@@ -189,6 +200,8 @@ class EstimatorConfig:
         object.__setattr__(self, "_kernel_params", par)
         object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))
         object.__setattr__(self, "_all_usable_row", np.ones((1, n), dtype=bool))
+        object.__setattr__(self, "_no_albedo", np.zeros(n))
+        object.__setattr__(self, "_no_albedo_row", np.zeros((1, n)))
 
     @property
     def current_noise_a(self) -> FloatArray:
@@ -284,6 +297,7 @@ def estimate_batch(
     voltage_v: ArrayLike,
     temp_c: ArrayLike,
     usable: ArrayLike | None = None,
+    albedo_ratio: ArrayLike | None = None,
     workers: int | None = None,
 ) -> SunEstimateBatch:
     """Estimate N sun vectors from ``(N, n_cells)`` sense voltages [V] and temperatures [°C].
@@ -295,6 +309,8 @@ def estimate_batch(
 
     :param usable: optional ``(N, n_cells)`` mask of readings that passed input screening
         (see :mod:`ipss_ros.core.sun.adc_frame`); NaN readings are treated as unusable anyway.
+    :param albedo_ratio: optional ``(N, n_cells)`` or ``(n_cells,)`` (every row) predicted albedo
+        irradiance ratio per cell (see the module docstring); ``None`` = no albedo term.
     :raises ValueError: the arrays do not have the shapes above, or ``workers`` < 0.
     """
     v = _float_rows(voltage_v)
@@ -310,6 +326,12 @@ def estimate_batch(
             raise ValueError(f"usable mask {u.shape} must be {v.shape}")
         if not u.flags.writeable:
             u = u.copy()
+    if albedo_ratio is None:
+        alb = cfg._no_albedo_row
+    else:
+        alb = _float_rows(albedo_ratio)
+        if alb.shape not in (v.shape, (1, n_cells)):
+            raise ValueError(f"albedo_ratio {alb.shape} must be {v.shape} or (1, {n_cells})")
     if workers is not None and workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
     n = v.shape[0]
@@ -322,7 +344,7 @@ def estimate_batch(
     sigma_post_rad = np.empty(n)
     scale = np.empty(n)
     if n <= BLOCK_ROWS or workers == 1:
-        estimate_serial(v, t, u, cfg._kernel_rows, cfg._kernel_params, reason, sun_b, used, cells_used, residual_a,
+        estimate_serial(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params, reason, sun_b, used, cells_used, residual_a,
                         sigma_rad, sigma_post_rad, scale)
         return _batch_result(reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale)
     # one batch at a time: numba's fallback thread pool (workqueue, where neither TBB nor
@@ -332,7 +354,7 @@ def estimate_batch(
         if workers:
             numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
         try:
-            estimate_many(v, t, u, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used,
+            estimate_many(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used,
                           residual_a, sigma_rad, sigma_post_rad, scale)
         finally:
             numba.set_num_threads(threads)
@@ -351,6 +373,7 @@ def estimate(
     voltage_v: ArrayLike,
     temp_c: ArrayLike,
     usable: ArrayLike | None = None,
+    albedo_ratio: ArrayLike | None = None,
 ) -> SunEstimate:
     """Estimate one sun vector from ``(n_cells,)`` voltages [V] and temperatures [°C].
 
@@ -358,6 +381,7 @@ def estimate(
     :class:`SunEstimate`; the same numbers as the row of :func:`estimate_batch`.
 
     :param usable: optional ``(n_cells,)`` screening mask (see :func:`estimate_batch`).
+    :param albedo_ratio: optional ``(n_cells,)`` predicted albedo irradiance ratio per cell.
     :raises ValueError: an array does not hold ``n_cells`` values.
     """
     v = np.array(voltage_v, dtype=np.float64).reshape(-1)
@@ -371,7 +395,13 @@ def estimate(
         u = np.array(usable, dtype=bool).reshape(-1)
         if u.shape != (n,):
             raise ValueError(f"usable mask {u.shape} must be ({n},)")
-    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(v, t, u, cfg._kernel_rows, cfg._kernel_params)
+    if albedo_ratio is None:
+        alb = cfg._no_albedo
+    else:
+        alb = np.array(albedo_ratio, dtype=np.float64).reshape(-1)
+        if alb.shape != (n,):
+            raise ValueError(f"albedo_ratio {alb.shape} must be ({n},)")
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params)
     if code != OK:
         return _INVALID_ESTIMATE[code]
     return SunEstimate(valid=True, reason=REASONS[OK], sun_b=np.array((sx, sy, sz)), cells_used=n_used, residual_a=residual,
@@ -384,6 +414,7 @@ def estimate_values(
     voltage_v: Sequence[float],
     temp_c: Sequence[float],
     usable: Sequence[bool] | None = None,
+    albedo_ratio: Sequence[float] | None = None,
 ) -> SunValues:
     """Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
 
@@ -397,14 +428,19 @@ def estimate_values(
     :param temp_c: cell temperatures [°C], cell order.
     :param usable: optional per-cell screening result; NaN/Inf readings and disabled cells
         are unusable anyway.
+    :param albedo_ratio: optional predicted albedo irradiance ratio per cell (module docstring).
     :raises ValueError: a sequence does not hold ``n_cells`` values.
     """
     n = cfg.cells.n_cells
-    if len(voltage_v) != n or len(temp_c) != n or (usable is not None and len(usable) != n):
-        raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}) and usable must all hold {n} values")
+    if (len(voltage_v) != n or len(temp_c) != n or (usable is not None and len(usable) != n)
+            or (albedo_ratio is not None and len(albedo_ratio) != n)):
+        raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}), usable and albedo_ratio must all "
+                         f"hold {n} values")
     u = cfg._all_usable if usable is None else np.array(usable, dtype=bool)
+    alb = cfg._no_albedo if albedo_ratio is None else np.array(albedo_ratio, dtype=np.float64)
     code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
-        np.array(voltage_v, dtype=np.float64), np.array(temp_c, dtype=np.float64), u, cfg._kernel_rows, cfg._kernel_params)
+        np.array(voltage_v, dtype=np.float64), np.array(temp_c, dtype=np.float64), u, alb, cfg._kernel_rows,
+        cfg._kernel_params)
     if code != OK:
         return _INVALID_VALUES[code]
     return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)

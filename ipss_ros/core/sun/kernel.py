@@ -23,11 +23,15 @@ is not writable), so only the first process on a machine pays the compilation.
 Extension points. Per-frame, per-cell inputs travel like ``usable``: one ``(n_cells,)`` array
 for :func:`estimate_one`, ``(N, n_cells)`` or ``(1, n_cells)`` for the batch loops, handed
 by :func:`_rows` to :func:`_frame` and :func:`_screen`, so every method and both entry
-points see them with no second implementation. A known albedo current per cell would be
-one more work-table column written in :func:`_screen` (eqs. 8/10 invert ``I − I_albedo``
-there; ML's model in :func:`_fit` becomes ``k·I_direct + I_albedo``, with ``k·I_direct``
-in the ∂/∂log k terms); a per-cell exclusion mask (fault detection across frames) is one
-more condition where :func:`_screen` reads ``usable``.
+points see them with no second implementation. The known Earth-albedo term is one:
+``albedo`` holds each cell's predicted albedo irradiance ratio (to the solar irradiance at
+normal incidence, already projected with the cell's angular response, as
+:mod:`ipss_ros.core.world.albedo` computes it); :func:`_screen` turns it into a current,
+``I_albedo = ratio · I_max(T)`` (how the simulator adds it), in the work-table column
+``W_ALBEDO``; eqs. 8/10 invert ``I − I_albedo`` there; ML's model in :func:`_fit` is
+``k·I_direct + I_albedo``, with ``k·I_direct`` in the ∂/∂log k terms. All-zero ``albedo``
+gives the numbers of the model without it bit for bit. A per-cell exclusion mask (fault
+detection across frames) is one more condition where :func:`_screen` reads ``usable``.
 
 NaN semantics follow the numpy formulation the estimators were first written in:
 ``_pmax``/``_pmin`` are Python's ``max``/``min`` (the first argument wins unless the
@@ -60,9 +64,10 @@ ROW_COLUMNS = 15
 
 #: Columns of the per-frame work table (one row per lit cell, in cell order): normal (3),
 #: I_max(T) [A], Kelly a [A/rad], current [A], cos θ estimate (eqs. 8/10), σ_I [A],
-#: n nᵀ packed (6), cell index.
-(W_NX, W_NY, W_NZ, W_IMAX, W_KELLY, W_CURRENT, W_COS, W_SIGMA, W_PROD, W_INDEX) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 14)
-WORK_COLUMNS = 15
+#: n nᵀ packed (6), cell index, known albedo current [A].
+(W_NX, W_NY, W_NZ, W_IMAX, W_KELLY, W_CURRENT, W_COS, W_SIGMA, W_PROD, W_INDEX, W_ALBEDO) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 14, 15)
+WORK_COLUMNS = 16
 
 #: Rows per block of :func:`estimate_many` (one set of scratch arrays per block; blocks
 #: are spread over the threads).
@@ -204,15 +209,17 @@ def incidence_many(current_a: NDArray[np.float64], imax_a: NDArray[np.float64], 
 
 
 @_jit
-def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
-            par: NDArray[np.float64], work: NDArray[np.float64]) -> tuple[int, int, int]:
+def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
+            rows: NDArray[np.float64], par: NDArray[np.float64], work: NDArray[np.float64]) -> tuple[int, int, int]:
     """Fill ``work`` with the frame's used cells; returns (usable readings, lit cells, used cells).
 
     A reading is usable when its cell is enabled, ``usable`` and both values are finite; a
     usable cell is lit at ``I ≥ min_current_a`` and ``I > 0``. ML uses every lit cell;
     eqs. 8/10 the lit cells with ``cos θ_est ≥ cos θ_d`` (eq. 9), ``cos θ_est`` being the
     Kelly inversion (eq. 8) or ``max(I / I_max(T), 0)`` as it is (eq. 10: a bright season
-    may exceed 1; clipping would break its insensitivity to the irradiance scale).
+    may exceed 1; clipping would break its insensitivity to the irradiance scale), both of
+    the direct part ``I − I_albedo`` (``I_albedo = albedo · I_max(T)``). Lit is decided on
+    the measured current: the cells see light, direct or reflected.
     """
     method = int(par[P_METHOD])
     t0 = par[P_T0]
@@ -232,13 +239,14 @@ def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.b
             continue
         n_lit += 1
         imax = rows[j, 4] - rows[j, 5] * (ti - t0)  # eq. 5
+        alb = albedo[j] * imax
         if method == ML:
             cos_est = 0.0
         else:
             if method == EQ8:
-                cos_est = math.cos(incidence_rad(current, imax, rows[j, 6], th, INVERSION_ITERATIONS))
+                cos_est = math.cos(incidence_rad(current - alb, imax, rows[j, 6], th, INVERSION_ITERATIONS))
             else:
-                x = current / imax
+                x = (current - alb) / imax
                 cos_est = 0.0 if x < 0.0 else x
             if not cos_est >= cos_td:
                 continue
@@ -254,6 +262,7 @@ def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.b
         for i in range(6):
             work[k, W_PROD + i] = rows[j, 8 + i]
         work[k, W_INDEX] = j
+        work[k, W_ALBEDO] = alb
         n_used += 1
     return n_ok, n_lit, n_used
 
@@ -271,9 +280,10 @@ def _scatter(work: NDArray[np.float64], n_used: int, m: NDArray[np.float64]) -> 
 @_jit
 def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: float, th: float, est_k: bool,
          iterations: int, res: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
-    """ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model).
+    """ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model plus
+    the known albedo current, ``k·I_direct + I_albedo``).
 
-    Starts from eq. 10 with every used cell (``I / I_max`` clipped to a cosine, ``m`` their
+    Starts from eq. 10 with every used cell (``(I − I_albedo) / I_max`` clipped to a cosine, ``m`` their
     ``Σ n nᵀ``); the step is limited to 0.3 rad (trust region); with ``est_k`` the log of
     a common irradiance scale ``k`` is fitted too (step limited to ±0.5). Fills ``res``
     (residuals [A]) and ``h`` (the packed tangent-plane information at the last iterate);
@@ -281,7 +291,7 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
     """
     b0 = b1 = b2 = 0.0
     for j in range(n_lit):
-        x = _clip(work[j, W_CURRENT] / work[j, W_IMAX], 0.0, 1.0)
+        x = _clip((work[j, W_CURRENT] - work[j, W_ALBEDO]) / work[j, W_IMAX], 0.0, 1.0)
         b0 += x * work[j, W_NX]
         b1 += x * work[j, W_NY]
         b2 += x * work[j, W_NZ]
@@ -301,13 +311,13 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
         h33 = g_k = 0.0
         for j in range(n_lit):
             nx, ny, nz = work[j, W_NX], work[j, W_NY], work[j, W_NZ]
-            im, ka, cj = work[j, W_IMAX], work[j, W_KELLY], work[j, W_CURRENT]
+            im, ka, cj, alb = work[j, W_IMAX], work[j, W_KELLY], work[j, W_CURRENT], work[j, W_ALBEDO]
             c = sx * nx + sy * ny + sz * nz
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
             if c < cos_th:  # Kelly branch (eq. 4)
                 base = im * c - ka * (math.acos(c) - th)
                 if not base > 0.0:
-                    res[j] = cj  # model and slope are 0
+                    res[j] = cj - alb  # direct model and slope are 0
                     continue
                 q = 1.0 - c * c
                 # ∂I/∂(n·s) = I_max + a / sin θ on the Kelly branch
@@ -315,11 +325,11 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
             else:
                 base = im * c
                 if not base > 0.0:
-                    res[j] = cj
+                    res[j] = cj - alb
                     continue
                 slope = im * k
-            model = base * k
-            r = cj - model
+            direct = base * k
+            r = cj - (direct + alb)
             res[j] = r
             s2 = slope * slope
             p = s2 * nx
@@ -334,12 +344,12 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
             g0 += p * nx
             g1 += p * ny
             g2 += p * nz
-            p = slope * model
+            p = slope * direct
             c0 += p * nx
             c1 += p * ny
             c2 += p * nz
-            h33 += model * model
-            g_k += model * r
+            h33 += direct * direct
+            g_k += direct * r
         # tangent basis: e1 = s × (the first axis of smallest |component|), e2 = s × e1
         ax, ay, az = abs(sx), abs(sy), abs(sz)
         if ax <= ay and ax <= az:
@@ -550,12 +560,13 @@ def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
 
 
 @_jit
-def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
-           par: NDArray[np.float64], work: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
+def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
+           rows: NDArray[np.float64], par: NDArray[np.float64], work: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
            m: NDArray[np.float64], used: NDArray[np.bool_]) -> tuple[int, int, float, float, float, float, float, float, float]:
     """One frame, any method: (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
 
-    ``v`` [V], ``t`` [°C], ``usable`` per cell in cell order; ``work``, ``res``, ``h``, ``m``
+    ``v`` [V], ``t`` [°C], ``usable``, ``albedo`` (known albedo irradiance ratio, 0 = none)
+    per cell in cell order; ``work``, ``res``, ``h``, ``m``
     are scratch; ``used`` (per cell) is set to the cells of a valid fit, else cleared. The
     floats are NaN unless the reason is ``OK``. Validity, in this order: no usable reading
     → ``no_usable_cells``; no lit cell → ``eclipse``; < 3 used → ``too_few_cells``;
@@ -564,7 +575,7 @@ def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bo
     """
     for j in range(used.shape[0]):
         used[j] = False
-    n_ok, n_lit, n_used = _screen(v, t, usable, rows, par, work)
+    n_ok, n_lit, n_used = _screen(v, t, usable, albedo, rows, par, work)
     nan = math.nan
     if n_ok == 0:
         return NO_USABLE_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
@@ -580,22 +591,23 @@ def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bo
 
 
 @_jit
-def estimate_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+def estimate_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
+                 rows: NDArray[np.float64],
                  par: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
     """:func:`_frame` on one frame with its own scratch arrays (the per-frame path)."""
     n = rows.shape[0]
-    return _frame(v, t, usable, rows, par, np.empty((n, WORK_COLUMNS)), np.empty(n), np.empty(6), np.empty(6),
+    return _frame(v, t, usable, albedo, rows, par, np.empty((n, WORK_COLUMNS)), np.empty(n), np.empty(6), np.empty(6),
                   np.empty(n, dtype=np.bool_))
 
 
 @_jit
 def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_],
-          rows: NDArray[np.float64], par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64],
+          albedo: NDArray[np.float64], rows: NDArray[np.float64], par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64],
           used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
           sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
     """:func:`_frame` on rows ``lo..hi-1`` into the output arrays, with one set of scratch arrays.
 
-    ``usable`` is ``(N, n_cells)`` or ``(1, n_cells)`` (one mask for every row).
+    ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row).
     """
     n_cells = rows.shape[0]
     work = np.empty((n_cells, WORK_COLUMNS))
@@ -603,9 +615,11 @@ def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usab
     h = np.empty(6)
     m = np.empty(6)
     per_row_mask = usable.shape[0] == v.shape[0]
+    per_row_albedo = albedo.shape[0] == v.shape[0]
     for i in range(lo, hi):
         u = usable[i] if per_row_mask else usable[0]
-        code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, rows, par, work, res, h, m, used[i])
+        a = albedo[i] if per_row_albedo else albedo[0]
+        code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, a, rows, par, work, res, h, m, used[i])
         reason[i] = code
         cells_used[i] = k
         sun_b[i, 0] = sx
@@ -618,29 +632,31 @@ def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usab
 
 
 @_jit
-def estimate_serial(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+def estimate_serial(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
+                    rows: NDArray[np.float64],
                     par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64], used: NDArray[np.bool_],
                     cells_used: NDArray[np.int64], residual_a: NDArray[np.float64], sigma_rad: NDArray[np.float64],
                     sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
     """:func:`estimate_many` on the calling thread alone (small batches: no thread pool wake-up)."""
-    _rows(0, v.shape[0], v, t, usable, rows, par, reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad,
+    _rows(0, v.shape[0], v, t, usable, albedo, rows, par, reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad,
           irradiance_scale)
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True, parallel=True)
-def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], rows: NDArray[np.float64],
+def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
+                  rows: NDArray[np.float64],
                   par: NDArray[np.float64], block_rows: int, reason: NDArray[np.int8], sun_b: NDArray[np.float64],
                   used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
                   sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64],
                   irradiance_scale: NDArray[np.float64]) -> None:
     """:func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
 
-    ``usable`` is ``(N, n_cells)`` or ``(1, n_cells)`` (one mask for every row). Rows are
+    ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row). Rows are
     processed in blocks of ``block_rows`` spread over numba's threads
     (``numba.set_num_threads``); a block allocates its scratch arrays once.
     """
     n = v.shape[0]
     n_blocks = (n + block_rows - 1) // block_rows
     for b in numba.prange(n_blocks):
-        _rows(b * block_rows, min(n, (b + 1) * block_rows), v, t, usable, rows, par, reason, sun_b, used, cells_used,
+        _rows(b * block_rows, min(n, (b + 1) * block_rows), v, t, usable, albedo, rows, par, reason, sun_b, used, cells_used,
               residual_a, sigma_rad, sigma_post_rad, irradiance_scale)

@@ -1,0 +1,171 @@
+"""Fig. 13 of the paper as a benchmark: the sun-vector error under Earth albedo, by albedo handling.
+
+For the four Table-4 orbits (spring equinox / summer solstice × LTDN 18:00 / 12:00) and two
+attitude cases — Earth-pointing (the controlled attitude of Table 4) and random attitudes (the
+``tumble`` mode, 2 °/s about a random axis) — the simulator (``core.sim.simulator``, Table-2
+hardware errors, 5 mV ADC) makes the cell readings, and the ``ipss_driver`` estimator
+(``config/qsat.yaml``) answers with each albedo handling:
+
+``none``
+    every cell with a positive current, no albedo term (``min_current_a`` = 0);
+``threshold``
+    the paper's current-threshold culling (``min_current_a`` = 12.5 mA) with the robust ML fit;
+    the driver's mode without attitude;
+``nadir``
+    the former default: threshold plus the six cells within 70° of a fixed ``nadir_b`` = +Z_b
+    (right only while Earth-pointing);
+``culled``
+    attitude-aided culling: threshold plus the cells the predicted albedo says see the sunlit
+    Earth (:class:`ipss_ros.core.sun.albedo_aid.AlbedoPredictor`, ``albedo_cull_ratio``);
+``modelled``
+    the predicted albedo current of every cell fitted inside the ML model (threshold kept).
+
+Truth and estimator do not share the albedo: the truth reflectivity is the day-specific field
+of :func:`ipss_ros.core.world.albedo.with_cloud_variability` (TOMS mean + the TOMS standard
+deviation times a 500 km-correlated Gaussian field, one draw per scenario), the estimator
+predicts with the TOMS mean map. The attitude given to the prediction is the true one turned
+by 0.1° about a random axis per epoch (twice the MEKF's Table-4 error) and the position is the
+simulated GNSS fix (5 m). Printed per case: mean and RMS sun error over the sunlit epochs
+(visible solar fraction ≥ 0.999) with a valid estimate, the availability (valid / sunlit) and
+the eclipse flag's agreement with the geometry (umbra ↔ ``eclipse``; penumbra excepted), and the
+paper's Fig. 13 figures beside them (4.84° → 1.84° spring, 7.41° → 2.16° summer, Earth-pointing,
+without and with culling).
+
+Usage (from the repository root)::
+
+    .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 10] [--seed 3]
+
+The TOMS maps are read from ``../shared/data/albedo`` (``--albedo-dir``); the program stops if
+they are absent (the comparison needs the standard-deviation map).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from ipss_ros.core.frames import angle_between_rad, quat_multiply, rotvec_to_quat  # noqa: E402
+from ipss_ros.core.sim import simulator as sim  # noqa: E402
+from ipss_ros.core.sun.albedo_aid import AlbedoPredictor  # noqa: E402
+from ipss_ros.core.sun.estimator import ECLIPSE, estimate_batch  # noqa: E402
+from ipss_ros.core.world.albedo import load_toms_map  # noqa: E402
+from ipss_ros.params.driver import build_config  # noqa: E402
+
+SCENARIOS = ("equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12")
+MODES = ("none", "threshold", "nadir", "culled", "modelled")
+PAPER = {"equinox": (4.84, 1.84), "solstice": (7.41, 2.16)}  # Fig. 13: mean error without / with culling [deg]
+ATTITUDE_ERROR_RAD = math.radians(0.1)
+
+
+def _driver_values() -> dict:
+    doc = yaml.safe_load((REPO / "config" / "qsat.yaml").read_text(encoding="utf-8"))
+    values = {**doc["/**"]["ros__parameters"], **doc["/**/ipss_driver"]["ros__parameters"]}
+    values["disabled_cells"] = values.get("disabled_cells") or None
+    return values
+
+
+def run_case(name: str, attitude_mode: str, *, orbits: float, step_s: float, seed: int, albedo_dir: Path) -> dict:
+    """Simulate one orbit case and estimate with every albedo handling."""
+    values = _driver_values()
+    base = build_config({**values, "albedo_cull_angle_deg": 0.0}).estimator
+    cells = base.cells
+    configs = {
+        "none": replace(base, min_current_a=0.0),
+        "threshold": replace(base, min_current_a=0.0125),
+        "nadir": build_config({**values, "albedo_cull_angle_deg": 70.0, "nadir_b": [0.0, 0.0, 1.0],
+                               "min_current_a": 0.0125}).estimator,
+        "culled": replace(base, min_current_a=0.0125),
+        "modelled": replace(base, min_current_a=0.0125),
+    }
+    mean_file = albedo_dir / "toms_reflectivity_mean_1p25x1.dat"
+    std_file = albedo_dir / "toms_reflectivity_std_1p25x1.dat"
+    sc = sim.load_scenarios(sim.default_scenarios_path())[name]
+    period_s = 2.0 * math.pi * math.sqrt(sc.semi_major_axis_m**3 / 3.986004418e14)
+    sc = replace(sc, duration_s=orbits * period_s, step_s=step_s, attitude_mode=attitude_mode)
+    simulator = sim.Simulator(sim.SimConfig(scenario=sc, cells=cells, seed=seed, albedo_map_file=str(mean_file),
+                                            albedo_std_file=str(std_file), cloud_variability=True))
+    rng = np.random.default_rng(seed + 1000)
+    steps = [simulator.step(k) for k in range(len(simulator))]
+    v = np.array([s.voltage_v for s in steps])
+    t = np.array([s.temp_meas_c for s in steps])
+    sun_true = np.array([s.sun_b for s in steps])
+    visible = np.array([s.sun_visible_fraction for s in steps])
+    q_est = np.array([quat_multiply(s.q_ib, rotvec_to_quat(_random_unit(rng) * ATTITUDE_ERROR_RAD)) for s in steps])
+    predictor = AlbedoPredictor(cells, load_toms_map(mean_file))
+    t0 = time.perf_counter()
+    views = predictor.views(stamp_ns=[s.stamp_ns for s in steps], r_i_m=np.array([s.gnss_r_i_m for s in steps]),
+                            q_ib=q_est)
+    predict_us = (time.perf_counter() - t0) / len(steps) * 1e6
+    ratio = np.array([w.albedo_ratio for w in views])
+    culled = np.array([w.sees_sunlit_earth for w in views])
+    lit = visible >= 0.999
+    umbra = visible <= 0.0
+    out = {"name": name, "attitude": attitude_mode, "epochs": len(steps), "predict_us": predict_us}
+    for mode in MODES:
+        kwargs: dict = {}
+        if mode == "culled":
+            kwargs["usable"] = ~culled
+        if mode == "modelled":
+            kwargs["albedo_ratio"] = ratio
+        b = estimate_batch(configs[mode], voltage_v=v, temp_c=t, **kwargs)
+        ok = b.valid & lit
+        err = np.degrees(angle_between_rad(b.sun_b[ok], sun_true[ok])) if ok.any() else np.array([math.nan])
+        flag_ecl = b.reason == ECLIPSE
+        judged = lit | umbra
+        out[mode] = {
+            "mean": float(np.mean(err)),
+            "rms": float(np.sqrt(np.mean(err**2))),
+            "avail": float(ok.sum() / max(lit.sum(), 1)),
+            "eclipse_right": float(np.mean(flag_ecl[judged] == umbra[judged])),
+        }
+    return out
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    x = rng.normal(size=3)
+    return x / np.linalg.norm(x)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--orbits", type=float, default=1.0, help="orbits simulated per case")
+    ap.add_argument("--step-s", type=float, default=10.0, help="epoch spacing [s]")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--albedo-dir", type=Path, default=REPO / ".." / "shared" / "data" / "albedo")
+    args = ap.parse_args()
+    if not (args.albedo_dir / "toms_reflectivity_std_1p25x1.dat").is_file():
+        sys.exit(f"TOMS maps not found in {args.albedo_dir} (needs the mean and the std map)")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} orbit(s) per case, "
+          f"step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, "
+          f"estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg")
+    header = "| orbit | attitude | " + " | ".join(MODES) + " | paper (none → culled) |"
+    print(header)
+    print("|" + "---|" * (header.count("|") - 1))
+    for attitude in ("controlled", "tumble"):
+        for name in SCENARIOS:
+            r = run_case(name, attitude, orbits=args.orbits, step_s=args.step_s, seed=args.seed, albedo_dir=args.albedo_dir)
+            cells = [f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl {100 * r[m]['eclipse_right']:.1f} %)"
+                     for m in MODES]
+            paper = PAPER[name.split("_")[0]]
+            ref = f"{paper[0]}° → {paper[1]}°" if attitude == "controlled" else "—"
+            print(f"| {name} | {'Earth-pointing' if attitude == 'controlled' else 'random'} | " + " | ".join(cells)
+                  + f" | {ref} |", flush=True)
+            print(f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per epoch)", flush=True)
+    print("cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = valid / sunlit, "
+          "ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted)")
+
+
+if __name__ == "__main__":
+    main()
