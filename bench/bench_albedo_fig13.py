@@ -16,7 +16,8 @@ hardware errors, 5 mV ADC) makes the cell readings, and the ``ipss_driver`` esti
     (right only while Earth-pointing);
 ``culled``
     attitude-aided culling: threshold plus the cells the predicted albedo says see the sunlit
-    Earth (:class:`ipss_ros.core.sun.albedo_aid.AlbedoPredictor`, ``albedo_cull_ratio``);
+    Earth (:class:`ipss_ros.core.sun.albedo_aid.AlbedoPredictor`, ``albedo_cull_ratio``); where
+    that leaves too few or degenerate cells, the threshold mode answers (as the driver does);
 ``modelled``
     the predicted albedo current of every cell fitted inside the ML model (threshold kept).
 
@@ -59,7 +60,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from ipss_ros.core.frames import angle_between_rad, quat_multiply, rotvec_to_quat  # noqa: E402
 from ipss_ros.core.sim import simulator as sim  # noqa: E402
 from ipss_ros.core.sun.albedo_aid import AlbedoPredictor  # noqa: E402
-from ipss_ros.core.sun.estimator import ECLIPSE, estimate_batch  # noqa: E402
+from ipss_ros.core.sun.estimator import DEGENERATE_GEOMETRY, ECLIPSE, OK, TOO_FEW_CELLS, estimate_batch  # noqa: E402
 from ipss_ros.core.world.albedo import load_toms_map  # noqa: E402
 from ipss_ros.params.driver import build_config  # noqa: E402
 
@@ -79,15 +80,15 @@ def _driver_values() -> dict:
 def run_case(name: str, attitude_mode: str, *, orbits: float, step_s: float, seed: int, albedo_dir: Path) -> dict:
     """Simulate one orbit case and estimate with every albedo handling."""
     values = _driver_values()
-    base = build_config({**values, "albedo_cull_angle_deg": 0.0}).estimator
+    driver = build_config({**values, "albedo_cull_angle_deg": 0.0})
+    base = driver.estimator  # the driver's configuration: threshold min_current_a, robust ML fit
     cells = base.cells
     configs = {
         "none": replace(base, min_current_a=0.0),
-        "threshold": replace(base, min_current_a=0.0125),
-        "nadir": build_config({**values, "albedo_cull_angle_deg": 70.0, "nadir_b": [0.0, 0.0, 1.0],
-                               "min_current_a": 0.0125}).estimator,
-        "culled": replace(base, min_current_a=0.0125),
-        "modelled": replace(base, min_current_a=0.0125),
+        "threshold": base,
+        "nadir": build_config({**values, "albedo_cull_angle_deg": 70.0, "nadir_b": [0.0, 0.0, 1.0]}).estimator,
+        "culled": base,
+        "modelled": base,
     }
     mean_file = albedo_dir / "toms_reflectivity_mean_1p25x1.dat"
     std_file = albedo_dir / "toms_reflectivity_std_1p25x1.dat"
@@ -103,7 +104,7 @@ def run_case(name: str, attitude_mode: str, *, orbits: float, step_s: float, see
     sun_true = np.array([s.sun_b for s in steps])
     visible = np.array([s.sun_visible_fraction for s in steps])
     q_est = np.array([quat_multiply(s.q_ib, rotvec_to_quat(_random_unit(rng) * ATTITUDE_ERROR_RAD)) for s in steps])
-    predictor = AlbedoPredictor(cells, load_toms_map(mean_file))
+    predictor = AlbedoPredictor(cells, load_toms_map(mean_file), cull_ratio=driver.albedo_cull_ratio)
     t0 = time.perf_counter()
     views = predictor.views(stamp_ns=[s.stamp_ns for s in steps], r_i_m=np.array([s.gnss_r_i_m for s in steps]),
                             q_ib=q_est)
@@ -120,6 +121,12 @@ def run_case(name: str, attitude_mode: str, *, orbits: float, step_s: float, see
         if mode == "modelled":
             kwargs["albedo_ratio"] = ratio
         b = estimate_batch(configs[mode], voltage_v=v, temp_c=t, **kwargs)
+        if mode == "culled":  # as the driver: where culling leaves too few cells, the threshold mode answers
+            fallback = np.isin(b.reason, (TOO_FEW_CELLS, DEGENERATE_GEOMETRY))
+            thr = estimate_batch(base, voltage_v=v[fallback], temp_c=t[fallback])
+            reason, sun_b = b.reason.copy(), b.sun_b.copy()
+            reason[fallback], sun_b[fallback] = thr.reason, thr.sun_b
+            b = replace(b, reason=reason, sun_b=sun_b, valid=reason == OK)
         ok = b.valid & lit
         err = np.degrees(angle_between_rad(b.sun_b[ok], sun_true[ok])) if ok.any() else np.array([math.nan])
         flag_ecl = b.reason == ECLIPSE
@@ -138,12 +145,20 @@ def _random_unit(rng: np.random.Generator) -> np.ndarray:
     return x / np.linalg.norm(x)
 
 
+def _default_albedo_dir() -> Path:
+    """``shared/data/albedo`` beside the repository or one level further up (a worktree)."""
+    for up in (REPO.parent, REPO.parent.parent):
+        if (up / "shared" / "data" / "albedo").is_dir():
+            return up / "shared" / "data" / "albedo"
+    return REPO.parent / "shared" / "data" / "albedo"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--orbits", type=float, default=1.0, help="orbits simulated per case")
     ap.add_argument("--step-s", type=float, default=10.0, help="epoch spacing [s]")
     ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--albedo-dir", type=Path, default=REPO / ".." / "shared" / "data" / "albedo")
+    ap.add_argument("--albedo-dir", type=Path, default=_default_albedo_dir())
     args = ap.parse_args()
     if not (args.albedo_dir / "toms_reflectivity_std_1p25x1.dat").is_file():
         sys.exit(f"TOMS maps not found in {args.albedo_dir} (needs the mean and the std map)")

@@ -21,21 +21,46 @@
     weighting: binary
     # theta_d of eq. 9 [deg]: eq8/eq10 drop cells whose estimated incidence exceeds it (75 deg).
     max_incidence_deg: 75.0
-    # Minimum current [A] for a cell to be used, and the eclipse test (no cell above it).
-    # 0.0125 A = 5 sigma of the 2.5 mA current noise: the large-incidence cells carry most of
-    # the information for the ML estimator. The paper's albedo threshold would be 0.045 A
-    # (26 % of I_max, its 75-deg cut, Fig. 14b); here Earth albedo is culled by geometry instead
-    # (albedo_cull_angle_deg below), which keeps more cells and is more accurate.
+    # Minimum current [A] for a cell to be used, and the eclipse test (no cell above it): the
+    # paper's current-threshold culling (Figs. 12-13), valid in any attitude. 0.0125 A = 5 sigma
+    # of the 2.5 mA current noise: the large-incidence cells carry most of the information for
+    # the ML estimator (the paper's own threshold would be 0.045 A, 26 % of I_max, Fig. 14b).
     min_current_a: 0.0125
-    # Albedo culling with the attitude known (the paper's "yellow region", Section 3.1.4): Q-SAT
-    # is Earth pointing, so nadir is nadir_b = +Z_b in the body frame. Cells facing within
-    # albedo_cull_angle_deg [deg] of nadir see mostly the Earth; when the satellite is sunlit
-    # the sun is always more than 68 deg from nadir at 500 km (the Earth's disc), so these cells
-    # add albedo, not sun. 70 deg culls cells 0, 1, 6, 7, 11, 13 (measured with bench/bench_table4.py:
-    # 70 deg gives the lowest sun-vector error at >= 90 % availability in all four Table 4 orbits).
-    # 0 = off (e.g. a tumbling satellite).
+    # Opt-in fixed culling: cells whose normal is within albedo_cull_angle_deg [deg] of a fixed
+    # nadir_b (unit, body frame) are never used. Right only while Earth-pointing (nadir = +Z_b);
+    # in any other attitude it removes lit cells, so it is off (0) by default: the attitude-aware
+    # handling below replaces it.
     nadir_b: [0.0, 0.0, 1.0]
-    albedo_cull_angle_deg: 70.0
+    albedo_cull_angle_deg: 0.0
+    # Attitude-aware albedo handling (Section 3.1.4). With a fresh attitude (nav_msgs/Odometry on
+    # "attitude", the sun_mag_attitude output: pose.orientation = q_ib) and position (gnss/odom),
+    # the driver knows the Earth disc and its sunlit part in the body frame and predicts each
+    # cell's albedo current by integrating the reflectivity map (the simulator's integration):
+    #   model     - the predicted albedo current is a known term of the ML model (default);
+    #   cull      - the cells whose predicted albedo exceeds albedo_cull_ratio of the solar
+    #               irradiance are not used (the paper's yellow region from the real geometry);
+    #   threshold - no aiding: attitude and gnss/odom are not subscribed.
+    # Stale or missing inputs: the min_current_a threshold alone (mode "threshold", or "none"
+    # with min_current_a = 0), in any attitude. The mode in use is published on
+    # ipss/albedo_mode and in /diagnostics.
+    albedo_mode: model
+    # Mean reflectivity map for the prediction (TOMS 288 x 180, percent); empty = the built-in
+    # zonal model (latitude bands of the TOMS mean).
+    albedo_map_file: ""
+    # cull mode threshold [-]: fraction of the normal-incidence solar irradiance (0.03 = 5 mA).
+    albedo_cull_ratio: 0.03
+    # The prediction is recomputed when a newer attitude arrives, at most once per period [s].
+    albedo_update_period_s: 1.0
+    # Staleness limits [s], frame stamp minus input stamp: attitude_timeout_s for attitude,
+    # position_timeout_s for gnss/odom (a fix is extrapolated linearly, r + v dt, to the frame stamp).
+    attitude_timeout_s: 2.0
+    position_timeout_s: 30.0
+    # Input frames: attitude has frame_id inertial_frame_id and child_frame_id frame_id;
+    # gnss/odom has frame_id inertial_frame_id or ecef_frame_id (converted; "" = not
+    # accepted) and child_frame_id gnss_frame_id, as for sun_mag_attitude.
+    inertial_frame_id: eci
+    ecef_frame_id: ecef
+    gnss_frame_id: qsat_gnss
     # Cells excluded from every estimate (failed or shadowed), 0-based channel numbers.
     disabled_cells: []
     # Moving average over this many consecutive frames (1 = off). The ADC already averages
@@ -50,9 +75,12 @@
     # root-sum-square of Table 2's calibration errors (I_max 2 mA, K 10 %, R_p 0.5 %,
     # installation 0.5 deg). A failing fit drops its worst cell, at most max_excluded_cells
     # times, then reports "inconsistent"; a corrupt channel (tens of mA off) is removed this
-    # way. With min_current_a at the albedo threshold the albedo left on the used cells passes.
+    # way, and so are the cells lit mostly by the Earth when the albedo is not modelled (up to
+    # max_excluded_cells = 6: the Earth disc covers about six cells). ml_iterations: Gauss-Newton
+    # iterations (6: the albedo-modelled fit converges in 4-6, bench/bench_albedo_fig13.py).
     model_error_a: 0.003
-    max_excluded_cells: 2
+    ml_iterations: 6
+    max_excluded_cells: 6
     # Smallest accepted lambda_min/lambda_max of the used normals' scatter matrix: rejects
     # coplanar or clustered cell sets.
     min_conditioning: 0.02

@@ -325,7 +325,9 @@ def test_disabled_cells_reduce_coverage_but_start() -> None:
 def test_albedo_culling_leaves_out_the_earth_facing_cells() -> None:
     # Independent expectation: the cells whose normal is within albedo_cull_angle_deg of
     # nadir_b, by the angle itself (arccos of the dot product), not the code's cosine test.
-    values = as_declared(yaml_params())
+    # The fixed culling is opt-in (default 0, the attitude-aware handling replaced it): 70 deg
+    # is the angle it shipped with.
+    values = {**as_declared(yaml_params()), 'albedo_cull_angle_deg': 70.0}
     normals = _normals()
     angle = np.degrees(np.arccos(np.clip(normals @ np.asarray(values['nadir_b']), -1.0, 1.0)))
     expected = tuple(int(i) for i in np.flatnonzero(angle < values['albedo_cull_angle_deg']))

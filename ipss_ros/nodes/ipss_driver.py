@@ -22,6 +22,26 @@ Topics
     estimator's information matrix, a-posteriori: scaled by √max(1, χ²/dof) of the residuals,
     so a fit that misfits (albedo, calibration) reports a larger uncertainty.
 
+    ``ipss/albedo_mode`` (``std_msgs/msg/String``, transient local, published when it changes):
+    the albedo handling of the last estimate — ``modelled`` (the predicted albedo current of
+    each cell fitted in the ML model), ``culled`` (the cells seeing the sunlit Earth not used),
+    ``threshold`` (``min_current_a`` alone: no fresh attitude or position), ``none``
+    (``min_current_a`` = 0 and no aiding).
+
+    ``attitude`` (subscribed, optional, ``nav_msgs/msg/Odometry``, the ``sun_mag_attitude``
+    output): ``pose.pose.orientation`` = ``q_ib`` (body w.r.t. ``inertial_frame_id``),
+    ``header.frame_id`` = ``inertial_frame_id``, ``child_frame_id`` = ``frame_id``.
+    ``gnss/odom`` (subscribed, optional, ``nav_msgs/msg/Odometry``): position [m] and velocity
+    [m/s] in ``inertial_frame_id`` or ``ecef_frame_id`` (converted), ``child_frame_id`` =
+    ``gnss_frame_id`` (the frame rules of :mod:`ipss_ros.core.attitude.input_frames`). Neither is
+    subscribed with ``albedo_mode: threshold``. Either older than its timeout
+    (``attitude_timeout_s``, ``position_timeout_s``, against the frame stamp): threshold mode.
+    A wrong frame or an impossible value (non-unit quaternion, position inside the Earth) is
+    dropped and counted (``aid_drop.<input>.<reason>``).
+
+    Eclipse is reported when no cell is lit (currents), or, with a fresh position, when the
+    orbit geometry puts the satellite in the umbra — never because culled cells were the lit ones.
+
     ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, every ``diagnostics_period_s``):
     one status ``<node>: sun vector`` with the counters below, ``<node>`` = the node's fully
     qualified name without the leading ``/`` (``ipss_driver``, ``sat1/ipss_driver``), hardware_id
@@ -57,9 +77,12 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState
+from std_msgs.msg import String
 
 from ipss_ros.core.sun.adc_frame import (
     CELL_OK,
@@ -71,7 +94,18 @@ from ipss_ros.core.sun.adc_frame import (
     screen_cells_one,
 )
 from ipss_ros.core.errors import InputError
-from ipss_ros.core.sun.estimator import OK, REASONS, estimate_values, warm_up
+from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, EarthView, sun_visible_fraction
+from ipss_ros.core.sun.estimator import (
+    DEGENERATE_GEOMETRY,
+    ECLIPSE,
+    OK,
+    REASONS,
+    TOO_FEW_CELLS,
+    SunValues,
+    estimate_values,
+    warm_up,
+)
+from ipss_ros.core.world.albedo import fallback_map, load_toms_map
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -91,6 +125,13 @@ DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 RAW_TOPIC = 'ipss/raw'
 SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'
+ALBEDO_MODE_TOPIC = 'ipss/albedo_mode'
+ATTITUDE_TOPIC = 'attitude'
+GNSS_TOPIC = 'gnss/odom'
+#: Albedo handling of an estimate (``ipss/albedo_mode``, diagnostics ``albedo_mode``).
+ALBEDO_MODES_IN_USE = ('modelled', 'culled', 'threshold', 'none')
+#: Largest accepted deviation of an attitude quaternion's norm from 1.
+QUAT_NORM_TOL = 1e-3
 
 #: Frames arriving but no valid vector and no eclipse for this long [s] → diagnostics ERROR.
 NO_OUTPUT_ERROR_S = 5.0
@@ -152,9 +193,31 @@ class IpssDriverLogic(NodeLogic):
 
         # load (or, first on a machine, compile) the ML kernel before the first frame arrives
         warm_up(cfg.estimator)
+        # attitude-aware albedo handling: the map is read and the integration built once here
+        self._aided = cfg.albedo_mode != 'threshold'
+        self._predictor: AlbedoPredictor | None = None
+        if self._aided:
+            refl = load_toms_map(cfg.albedo_map_file) if cfg.albedo_map_file else fallback_map()
+            self._predictor = AlbedoPredictor(est.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
+        self._attitude: tuple[int, tuple[float, float, float, float]] | None = None  # (stamp_ns, q_ib)
+        self._fix: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp_ns, r_i_m, v_i_m_s)
+        self._view: EarthView | None = None
+        self._view_key: tuple[int, int] = (-1, -1)  # (attitude stamp, fix stamp) of the view
+        self._view_stamp_ns = 0
+        self._view_ratio: list[float] = []
+        self._view_usable: list[bool] = []
+        self._geometry_stamp_ns = -1
+        self._geometry_fix_ns = -1
+        self._sun_fraction = math.nan
+        self._mode_counts = dict.fromkeys(ALBEDO_MODES_IN_USE, 0)
+        self._mode = ''
+        self._aid_drops: dict[str, int] = {}
         self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
         self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._mode_pub = self._publisher(String, ALBEDO_MODE_TOPIC, latched)
+        self._mode_msg = String()
 
         est = cfg.estimator
         if cfg.culled_cells:
@@ -168,6 +231,11 @@ class IpssDriverLogic(NodeLogic):
                     f'max_incidence_deg={math.degrees(est.max_incidence_rad):g}; no estimate there')
             else:
                 self.get_logger().info(msg)
+        if self._aided:
+            self.get_logger().info(
+                f'albedo_mode={cfg.albedo_mode} with {self.resolve_topic_name(ATTITUDE_TOPIC)} (<= {cfg.attitude_timeout_s:g} s) '
+                f'and {self.resolve_topic_name(GNSS_TOPIC)} (<= {cfg.position_timeout_s:g} s), map '
+                f'{cfg.albedo_map_file or "built-in zonal model"}; else the min_current_a threshold')
         self.get_logger().info(
             f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
             f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} hardware_id={cfg.hardware_id}; '
@@ -175,7 +243,126 @@ class IpssDriverLogic(NodeLogic):
 
     def _start(self) -> None:
         self._subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
+        if self._aided:
+            self._subscription(Odometry, ATTITUDE_TOPIC, self._on_attitude, sensor_input_qos(10))
+            self._subscription(Odometry, GNSS_TOPIC, self._on_gnss, sensor_input_qos(10))
         self._timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
+
+    # --- aiding inputs ----------------------------------------------------------------------
+
+    def _aid_drop(self, topic: str, reason: str, detail: str) -> None:
+        key = f'{topic}.{reason}'
+        self._aid_drops[key] = self._aid_drops.get(key, 0) + 1
+        self._last_problem_s[f'aid_drop.{key}'] = time.monotonic()
+        self.get_logger().warning(f'{topic} dropped: {detail}', throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _on_attitude(self, msg: Odometry) -> None:
+        if not self.active:
+            return
+        frames = self._cfg.frames
+        if msg.header.frame_id != frames.inertial_frame_id or msg.child_frame_id != frames.body_frame_id:
+            self._aid_drop(ATTITUDE_TOPIC, 'wrong_frame', f'frame_id {msg.header.frame_id!r} / child_frame_id '
+                           f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / {frames.body_frame_id!r}')
+            return
+        o = msg.pose.pose.orientation
+        q = (o.x, o.y, o.z, o.w)
+        norm = math.sqrt(sum(c * c for c in q))
+        if not (math.isfinite(norm) and abs(norm - 1.0) < QUAT_NORM_TOL):
+            self._aid_drop(ATTITUDE_TOPIC, 'bad_value', f'orientation {list(q)} is not a unit quaternion')
+            return
+        stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+        if stamp_ns <= 0:
+            self._aid_drop(ATTITUDE_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
+            return
+        self._attitude = (stamp_ns, (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
+
+    def _on_gnss(self, msg: Odometry) -> None:
+        if not self.active:
+            return
+        stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        r_m, v_m_s = [p.x, p.y, p.z], [v.x, v.y, v.z]
+        if stamp_ns <= 0:
+            self._aid_drop(GNSS_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
+            return
+        if not all(math.isfinite(x) for x in r_m + v_m_s) or math.sqrt(sum(x * x for x in r_m)) <= 6.3e6:
+            self._aid_drop(GNSS_TOPIC, 'bad_value', f'position {r_m} m / velocity {v_m_s} m/s is not an orbit')
+            return
+        try:
+            r_i, v_i = self._cfg.frames.orbit_fix_to_inertial(stamp_ns=stamp_ns, frame_id=msg.header.frame_id,
+                                                             child_frame_id=msg.child_frame_id, r_m=r_m, v_m_s=v_m_s)
+        except InputError as err:
+            self._aid_drop(GNSS_TOPIC, err.reason, str(err))
+            return
+        self._fix = (stamp_ns, r_i, v_i)
+
+    def _fresh_fix(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
+        """The fix extrapolated to ``stamp_ns`` (``(fix stamp, r_i_m)``), or ``None`` when stale."""
+        fix = self._fix
+        if fix is None or abs(stamp_ns - fix[0]) > self._cfg.position_timeout_s * NS_PER_S:
+            return None
+        return fix[0], fix[1] + fix[2] * ((stamp_ns - fix[0]) / NS_PER_S)
+
+    def _aiding(self, stamp_ns: int) -> EarthView | None:
+        """The cells' view of the Earth for this frame, or ``None`` (attitude or position stale).
+
+        Also refreshes the orbit-geometry eclipse (:attr:`_sun_fraction`) from a fresh position.
+        """
+        if not self._aided:
+            return None
+        cfg = self._cfg
+        fix = self._fresh_fix(stamp_ns)
+        period_ns = cfg.albedo_update_period_s * NS_PER_S
+        if fix is None:
+            self._sun_fraction = math.nan
+        elif fix[0] != self._geometry_fix_ns or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns:
+            try:
+                self._sun_fraction = sun_visible_fraction(stamp_ns=stamp_ns, r_i_m=fix[1])
+            except InputError as err:
+                self._aid_drop(GNSS_TOPIC, err.reason, str(err))
+                self._fix = None
+                return None
+            self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
+        att = self._attitude
+        if fix is None or att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
+            return None
+        key = (att[0], fix[0])
+        if self._view is None or (key != self._view_key and abs(stamp_ns - self._view_stamp_ns) >= period_ns) \
+                or abs(stamp_ns - self._view_stamp_ns) > cfg.attitude_timeout_s * NS_PER_S:
+            assert self._predictor is not None
+            try:
+                view = self._predictor.view(stamp_ns=stamp_ns, r_i_m=fix[1], q_ib=att[1])
+            except InputError as err:
+                self._aid_drop(ATTITUDE_TOPIC, err.reason, str(err))
+                return None
+            self._view, self._view_key, self._view_stamp_ns = view, key, stamp_ns
+            self._view_ratio = view.albedo_ratio.tolist()
+            self._view_usable = (~view.sees_sunlit_earth).tolist()
+        return self._view
+
+    def _estimate(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float],
+                  usable: list[bool] | None) -> tuple[SunValues, str]:
+        """The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``)."""
+        est = self._cfg.estimator
+        view = self._aiding(stamp_ns)
+        plain = 'threshold' if est.min_current_a > 0.0 else 'none'
+        if view is not None and self._cfg.albedo_mode == 'model':
+            return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=usable,
+                                   albedo_ratio=self._view_ratio), 'modelled'
+        if view is not None:  # cull
+            keep = self._view_usable if usable is None else [a and b for a, b in zip(usable, self._view_usable)]
+            result = estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=keep)
+            # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
+            if result.reason not in (ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY):
+                return result, 'culled'
+        return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=usable), plain
+
+    def _set_mode(self, mode: str) -> None:
+        self._mode_counts[mode] += 1
+        if mode != self._mode:
+            self._mode = mode
+            self._mode_msg.data = mode
+            self._mode_pub.publish(self._mode_msg)
 
     # --- per frame -------------------------------------------------------------------------
 
@@ -221,14 +408,17 @@ class IpssDriverLogic(NodeLogic):
             v_avg, t_avg, u_avg = self._averager.push(np.array(voltage_v), np.array(temp_c),
                                                       np.array(usable if usable is not None else [True] * len(code)))
             voltage_v, temp_c, usable = v_avg.tolist(), t_avg.tolist(), u_avg.tolist()
-        result = estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
+        result, mode = self._estimate(stamp_ns, voltage_v, temp_c, usable)
+        if self._sun_fraction == 0.0:  # fresh position: the orbit geometry puts the satellite in the umbra
+            result = _ECLIPSE_VALUES
         if result.reason != OK:
             reason = REASONS[result.reason]
             self._last_invalid_reason = reason
             if reason == 'eclipse':
                 self._drops['eclipse'] += 1
                 if not self._eclipse:
-                    self.get_logger().info('eclipse: no cell above min_current_a')
+                    self.get_logger().info('eclipse: umbra by the orbit geometry' if self._sun_fraction == 0.0
+                                           else 'eclipse: no cell above min_current_a')
                 self._eclipse = True
                 self._last_ok_s = now
             else:
@@ -262,6 +452,7 @@ class IpssDriverLogic(NodeLogic):
         vec.y = result.residual_a
         vec.z = result.sigma_post_rad
         self._quality_pub.publish(quality)
+        self._set_mode(mode)
         if self._eclipse:
             self.get_logger().info('out of eclipse')
         self._eclipse = False
@@ -312,6 +503,13 @@ class IpssDriverLogic(NodeLogic):
             parts.append('sun vector valid')
         return level, '; '.join(parts)
 
+    def _age_s(self, sample: tuple | None) -> float:
+        """Age [s] of an aiding input against the last accepted frame stamp (NaN: none yet)."""
+        last = self._gate.last_ns
+        if sample is None or last is None:
+            return math.nan
+        return (last - sample[0]) / NS_PER_S
+
     def _publish_diagnostics(self) -> None:
         if not self.active:
             return
@@ -333,6 +531,13 @@ class IpssDriverLogic(NodeLogic):
             'eclipse': self._eclipse,
             'disabled_cells': list(self._cfg.disabled_cells),
             'albedo_culled_cells': list(self._cfg.culled_cells),
+            'albedo_mode': self._mode,
+            'albedo_mode_setting': self._cfg.albedo_mode,
+            **{f'albedo_mode.{m}': n for m, n in self._mode_counts.items()},
+            'attitude_age_s': self._age_s(self._attitude),
+            'position_age_s': self._age_s(self._fix),
+            'sun_visible_fraction': self._sun_fraction,
+            **{f'aid_drop.{k}': n for k, n in sorted(self._aid_drops.items())},
             'method': self._cfg.estimator.method,
             'averaging_window': self._cfg.averaging_window,
             'frame_id': self._cfg.frame_id,
@@ -348,6 +553,10 @@ class IpssDriverLogic(NodeLogic):
         array.status = [diagnostic_status(name=self._diag_name, hardware_id=self._cfg.hardware_id, level=level,
                                           message=message, values=values)]
         self._diag_pub.publish(array)
+
+
+#: The result reported when the orbit geometry says umbra.
+_ECLIPSE_VALUES = SunValues(ECLIPSE, None, 0, math.nan, math.nan, math.nan, math.nan)
 
 
 class IpssDriver(IpssDriverLogic, Node):

@@ -5,18 +5,23 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 import math
+from pathlib import Path
 from typing import Any
 import numpy as np
 from rclpy.parameter import Parameter
 from ipss_ros.core.sun.adc_frame import (
     FrameLimits,
 )
+from ipss_ros.core.attitude.input_frames import InputFrames
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.layout import check_layout_covers, coverage
 from ipss_ros.core.sun.estimator import EstimatorConfig
 from ipss_ros.params.cells import CELL_PARAMETERS, N_CELLS, cells_from_values
 from ipss_ros.params.spec import ParamSpec
 
+
+#: Values of ``albedo_mode``.
+ALBEDO_MODES = ('model', 'cull', 'threshold')
 
 _RO = True  # every parameter is read-only after start-up (see the module docstring)
 
@@ -33,10 +38,30 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               'angle checked at start-up [deg]', (1.0, 90.0), _RO),
     ParamSpec('min_current_a', 0.0125, 'smallest current of a used cell; no cell above it = eclipse '
               '(the paper\'s albedo threshold) [A]', (0.0, 1.0), _RO),
-    ParamSpec('nadir_b', [0.0, 0.0, 1.0], 'nadir direction in the body frame for albedo culling: Z_b in the '
-              'Earth-pointing attitude (unit) [-]', read_only=_RO),
-    ParamSpec('albedo_cull_angle_deg', 70.0, 'cells whose normal is within this angle of nadir_b are not used '
-              '(they see mostly the Earth); 0 = off [deg]', (0.0, 180.0), _RO),
+    ParamSpec('nadir_b', [0.0, 0.0, 1.0], 'fixed nadir direction in the body frame for the opt-in fixed '
+              'culling albedo_cull_angle_deg (right only while Earth-pointing) (unit) [-]', read_only=_RO),
+    ParamSpec('albedo_cull_angle_deg', 0.0, 'opt-in fixed culling: cells whose normal is within this angle of '
+              'nadir_b are never used, whatever the attitude; 0 = off [deg]', (0.0, 180.0), _RO),
+    ParamSpec('albedo_mode', 'model', 'albedo handling while attitude and position are fresh: model (predicted '
+              'albedo current per cell fitted in the ML model), cull (cells seeing the sunlit Earth not used) or '
+              'threshold (no aiding: attitude and gnss/odom not subscribed) [-]', read_only=_RO,
+              constraints='one of: model, cull, threshold'),
+    ParamSpec('albedo_map_file', '', 'TOMS-format mean reflectivity map (288 x 180, percent) the albedo '
+              'prediction integrates; empty = the built-in zonal model [-]', read_only=_RO),
+    ParamSpec('albedo_cull_ratio', 0.03, 'albedo_mode cull: a cell whose predicted albedo irradiance exceeds '
+              'this fraction of the normal-incidence solar irradiance sees the sunlit Earth [-]', (0.0, 1.0), _RO),
+    ParamSpec('albedo_update_period_s', 1.0, 'the albedo prediction is recomputed when a newer attitude '
+              'arrives, at most once per this period of frame stamps [s]', (0.0, 60.0), _RO),
+    ParamSpec('attitude_timeout_s', 2.0, 'attitude older than this (frame stamp minus attitude stamp) is stale: '
+              'threshold mode [s]', (0.0, 3600.0), _RO),
+    ParamSpec('position_timeout_s', 30.0, 'gnss/odom fix older than this is stale (a fresher one is '
+              'extrapolated linearly to the frame stamp) [s]', (0.0, 3600.0), _RO),
+    ParamSpec('inertial_frame_id', 'eci', 'header.frame_id of attitude, and an accepted frame of gnss/odom '
+              '(inertial, GCRS axes) [-]', read_only=_RO, constraints='non-empty'),
+    ParamSpec('ecef_frame_id', 'ecef', 'the other accepted frame of gnss/odom (ITRS), converted; empty = '
+              'not accepted [-]', read_only=_RO),
+    ParamSpec('gnss_frame_id', 'qsat_gnss', 'child_frame_id of gnss/odom [-]', read_only=_RO,
+              constraints='non-empty'),
     ParamSpec('disabled_cells', Parameter.Type.INTEGER_ARRAY,
               'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
               read_only=_RO, constraints='each in 0..15, no repeats'),
@@ -48,7 +73,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               read_only=_RO),
     ParamSpec('model_error_a', 0.003, 'ML residual test: 1-sigma per-cell model error besides noise '
               '(Table 2 calibration errors) [A]', (0.0, 1.0), _RO),
-    ParamSpec('max_excluded_cells', 2, 'ML: cells the residual test may exclude before the frame is '
+    ParamSpec('ml_iterations', 6, 'ML: Gauss-Newton iterations [-]', (1, 50), _RO),
+    ParamSpec('max_excluded_cells', 6, 'ML: cells the residual test may exclude before the frame is '
               'reported inconsistent [cells]', (0, 13), _RO),
     ParamSpec('min_conditioning', 0.02, 'smallest lambda_min/lambda_max of the used normals\' scatter '
               'matrix; rejects coplanar or clustered cell sets [-]', (0.0, 0.99), _RO),
@@ -81,6 +107,13 @@ class DriverConfig:
     hardware_id: str
     diagnostics_period_s: float
     enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
+    albedo_mode: str  # 'model', 'cull' or 'threshold' (with fresh attitude and position)
+    albedo_map_file: str
+    albedo_cull_ratio: float
+    albedo_update_period_s: float
+    attitude_timeout_s: float
+    position_timeout_s: float
+    frames: InputFrames  # frames of the attitude and gnss/odom inputs
 
 
 def build_config(values: Mapping[str, Any]) -> DriverConfig:
@@ -125,6 +158,18 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     hardware_id = str(values['hardware_id'])
     if not hardware_id:
         raise ConfigError('hardware_id', 'must not be empty')
+    albedo_mode = str(values['albedo_mode'])
+    if albedo_mode not in ALBEDO_MODES:
+        raise ConfigError('albedo_mode', f'must be one of {ALBEDO_MODES}, got {albedo_mode!r}')
+    albedo_map_file = str(values['albedo_map_file'] or '')
+    if albedo_map_file and not Path(albedo_map_file).is_file():
+        raise ConfigError('albedo_map_file', f'{albedo_map_file!r} is not a file')
+    try:
+        frames = InputFrames(body_frame_id=frame_id, inertial_frame_id=str(values['inertial_frame_id']),
+                             ecef_frame_id=str(values['ecef_frame_id'] or ''), gnss_frame_id=str(values['gnss_frame_id']),
+                             magnetometer_frame_id='')
+    except ConfigError as err:  # InputFrames names the body frame body_frame_id; here it is frame_id
+        raise ConfigError('frame_id' if err.key == 'body_frame_id' else err.key, err.why) from None
 
     estimator = EstimatorConfig(
         cells=cells,
@@ -139,6 +184,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         estimate_irradiance=bool(values['estimate_irradiance']),
         model_error_a=float(values['model_error_a']),
         max_excluded_cells=int(values['max_excluded_cells']),
+        iterations=int(values['ml_iterations']),
     )
     limits = FrameLimits(
         n_cells=N_CELLS,
@@ -160,4 +206,11 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         diagnostics_period_s=float(values['diagnostics_period_s']),
         enabled_min_cells=enabled_min_cells,
         culled_cells=tuple(int(i) for i in np.flatnonzero(culled)),
+        albedo_mode=albedo_mode,
+        albedo_map_file=albedo_map_file,
+        albedo_cull_ratio=float(values['albedo_cull_ratio']),
+        albedo_update_period_s=float(values['albedo_update_period_s']),
+        attitude_timeout_s=float(values['attitude_timeout_s']),
+        position_timeout_s=float(values['position_timeout_s']),
+        frames=frames,
     )

@@ -123,3 +123,13 @@ class AlbedoPredictor:
         """:meth:`views` for one epoch."""
         return self.views(stamp_ns=np.array([stamp_ns], dtype=np.int64), r_i_m=np.reshape(r_i_m, (1, 3)),
                           q_ib=np.reshape(q_ib, (1, 4)))[0]
+
+
+def sun_visible_fraction(*, stamp_ns: int, r_i_m: ArrayLike) -> float:
+    """Visible fraction of the solar disc from the orbit geometry alone (0 umbra, 1 full sun).
+
+    :param stamp_ns: stamp [ns, UTC].
+    :param r_i_m: ``(3,)`` satellite position, inertial [m].
+    :raises InputError: a position inside the Earth.
+    """
+    return float(ephemeris.eclipse_fraction(np.array([stamp_ns], dtype=np.int64), np.reshape(r_i_m, (1, 3)))[0])
