@@ -1,0 +1,164 @@
+"""The known Earth-albedo term of the sun estimator, and the cells' predicted view of the Earth.
+
+Truth: currents from the core cell model (eq. 6, :mod:`truth`) plus an albedo current
+``ratio · I_max(T)`` (how the simulator adds it), with a per-cell ratio from a simple
+independent model — the Earth as a diffuse source in a direction ``e_b`` at least 70° from
+the Sun (the Earth's disc at 500 km), ``ratio_j = 0.25 · response(n_j · e_b)`` (25 % of the
+solar irradiance, the paper's equinox figure, Fig. 10).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ipss_ros.core.errors import InputError
+from ipss_ros.core.frames import quat_to_dcm
+from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, sun_visible_fraction
+from ipss_ros.core.sun.cell_model import i_max_a, relative_response
+from ipss_ros.core.sun.estimator import METHODS, OK, estimate, estimate_batch, estimate_values
+from ipss_ros.core.world import ephemeris
+from ipss_ros.core.world.albedo import EARTH_RADIUS_M, fallback_map
+
+import truth
+
+P = truth.driver_parameters()
+CELLS = truth.cell_params(P)
+N = 2000
+ALBEDO = 0.25
+
+
+def _earth_dirs(rng: np.random.Generator, sun_b: np.ndarray) -> np.ndarray:
+    """One Earth direction per sun vector, at least 70° away from it."""
+    out = np.empty_like(sun_b)
+    for i, s in enumerate(sun_b):
+        while True:
+            e = truth.random_unit_vectors(rng, 1)[0]
+            if e @ s < math.cos(math.radians(70.0)):
+                out[i] = e
+                break
+    return out
+
+
+def _albedo_truth(seed: int, noise_v: float) -> tuple[truth.Truth, np.ndarray, np.ndarray]:
+    """(truth without albedo, albedo ratios (N, n), voltages with the albedo current added)."""
+    tr = truth.make_truth(CELLS, n=N, seed=seed, noise_v=noise_v)
+    rng = np.random.default_rng(seed + 1)
+    earth_b = _earth_dirs(rng, tr.sun_b)
+    ratio = ALBEDO * relative_response(CELLS, earth_b @ CELLS.normals_b.T, tr.temp_c)
+    v_alb = tr.voltage_v + ratio * i_max_a(CELLS, tr.temp_c) * CELLS.sense_resistance_ohm
+    return tr, ratio, v_alb
+
+
+def _err_deg(sun_b: np.ndarray, true_b: np.ndarray) -> np.ndarray:
+    return np.degrees(truth.angular_error_rad(sun_b, true_b))
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_zero_albedo_is_the_model_without_it_bit_for_bit(method: str) -> None:
+    tr = truth.make_truth(CELLS, n=300, seed=5, noise_v=0.005)
+    cfg = truth.estimator_config(P, cells=CELLS, method=method)
+    plain = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c)
+    zero = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=np.zeros_like(tr.voltage_v))
+    assert np.array_equal(plain.reason, zero.reason)
+    assert np.array_equal(plain.sun_b, zero.sun_b, equal_nan=True)
+    assert np.array_equal(plain.sigma_post_rad, zero.sigma_post_rad, equal_nan=True)
+    one = estimate_values(cfg, voltage_v=tr.voltage_v[0].tolist(), temp_c=tr.temp_c[0].tolist(), albedo_ratio=[0.0] * 16)
+    assert one.sun_b == tuple(plain.sun_b[0]) or plain.reason[0] != OK
+
+
+@pytest.mark.parametrize('method', ('eq8', 'eq10'))
+def test_linear_methods_invert_the_direct_part(method: str) -> None:
+    # Independent expectation: on noise-free data, I − I_albedo is the direct current, so the
+    # result equals the same method on the data without albedo, to rounding (1e-9 rad).
+    tr, ratio, v_alb = _albedo_truth(seed=11, noise_v=0.0)
+    cfg = truth.estimator_config(P, cells=CELLS, method=method, min_current_a=0.0)
+    ref = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c)
+    got = estimate_batch(cfg, voltage_v=v_alb, temp_c=tr.temp_c, albedo_ratio=ratio)
+    both = ref.valid & got.valid
+    assert both.mean() > 0.95
+    assert np.max(truth.angular_error_rad(got.sun_b[both], ref.sun_b[both])) < 1e-9
+
+
+def test_ml_with_the_known_albedo_is_as_good_as_without_albedo() -> None:
+    # A known additive term does not change the Fisher information: the RMS error with the
+    # albedo modelled must match the RMS on the same directions and noise without albedo.
+    # Same noise draws in both, so the two RMS are strongly correlated; ±10 % is far outside
+    # their sampling spread (≈ 1/(2√N) ≈ 1.1 % each). Without the term, the error grows > 3×
+    # (a 25 % albedo biases the fit by degrees, Fig. 13).
+    tr, ratio, v_alb = _albedo_truth(seed=12, noise_v=0.005)
+    cfg = truth.estimator_config(P, cells=CELLS, iterations=6, max_excluded_cells=6)
+    ref = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c)
+    got = estimate_batch(cfg, voltage_v=v_alb, temp_c=tr.temp_c, albedo_ratio=ratio)
+    blind = estimate_batch(cfg, voltage_v=v_alb, temp_c=tr.temp_c)
+    assert got.valid.mean() >= 0.99 * ref.valid.mean()
+    both = ref.valid & got.valid
+    rms_ref = float(np.sqrt(np.mean(_err_deg(ref.sun_b[both], tr.sun_b[both]) ** 2)))
+    rms_got = float(np.sqrt(np.mean(_err_deg(got.sun_b[both], tr.sun_b[both]) ** 2)))
+    assert 0.9 < rms_got / rms_ref < 1.1, (rms_got, rms_ref)
+    ok = blind.valid
+    rms_blind = float(np.sqrt(np.mean(_err_deg(blind.sun_b[ok], tr.sun_b[ok]) ** 2)))
+    assert rms_blind > 3.0 * rms_ref, (rms_blind, rms_ref)
+
+
+def test_batch_and_per_frame_agree_with_albedo() -> None:
+    tr, ratio, v_alb = _albedo_truth(seed=13, noise_v=0.005)
+    cfg = truth.estimator_config(P, cells=CELLS, iterations=6)
+    batch = estimate_batch(cfg, voltage_v=v_alb[:200], temp_c=tr.temp_c[:200], albedo_ratio=ratio[:200])
+    for i in range(200):
+        one = estimate(cfg, voltage_v=v_alb[i], temp_c=tr.temp_c[i], albedo_ratio=ratio[i])
+        assert one.valid == bool(batch.valid[i])
+        if one.valid:
+            assert np.array_equal(one.sun_b, batch.sun_b[i])
+    with pytest.raises(ValueError):
+        estimate(cfg, voltage_v=v_alb[0], temp_c=tr.temp_c[0], albedo_ratio=ratio[0][:5])
+
+
+# --- the predicted view of the Earth ---------------------------------------------------------
+
+STAMP_NS = 1_616_641_485_000_000_000  # 2021-03-25 03:04:45 UTC
+
+
+def _state(sunlit: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A 500 km position under the Sun (or opposite it) and a fixed attitude."""
+    sun_i = ephemeris.sun_direction_i(np.array([STAMP_NS]))[0]
+    r_i = (EARTH_RADIUS_M + 500e3) * (sun_i if sunlit else -sun_i)
+    q_ib = np.array([0.2, -0.1, 0.3, 0.9])
+    return r_i, q_ib / np.linalg.norm(q_ib)
+
+
+def test_view_geometry_in_the_body_frame() -> None:
+    predictor = AlbedoPredictor(CELLS, fallback_map())
+    r_i, q_ib = _state(sunlit=True)
+    view = predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i, q_ib=q_ib)
+    dcm_bi = quat_to_dcm(q_ib).T
+    # independent expectations: nadir is −r̂ rotated into the body; the disc half-angle asin(R/r)
+    assert np.allclose(view.nadir_b, dcm_bi @ (-r_i / np.linalg.norm(r_i)), atol=1e-12)
+    assert math.isclose(view.disc_half_angle_rad, math.asin(EARTH_RADIUS_M / np.linalg.norm(r_i)), rel_tol=1e-12)
+    assert view.sun_visible_fraction == 1.0
+    # the Sun is at the zenith: opposite nadir to within its parallax (r / 1 au ≈ 5e-5 rad)
+    assert float(view.sun_b @ view.nadir_b) < -1.0 + 1e-6
+    cos_nadir = CELLS.normals_b @ view.nadir_b
+    # a cell sees no Earth when its field of view (the hemisphere about its normal) misses the
+    # disc: normal more than 90° + half-angle from nadir
+    blind = cos_nadir < -math.sin(view.disc_half_angle_rad)
+    assert blind.any() and np.all(view.albedo_ratio[blind] == 0.0)
+    # the cell facing nadir sees the most; a sunlit Earth at the subsolar point gives it a
+    # ratio of the order of the global albedo (0.1…0.5)
+    best = int(np.argmax(cos_nadir))
+    assert int(np.argmax(view.albedo_ratio)) == best and 0.1 < view.albedo_ratio[best] < 0.5
+    assert np.array_equal(view.sees_sunlit_earth, view.albedo_ratio > predictor.cull_ratio)
+
+
+def test_view_on_the_night_side_and_bad_inputs() -> None:
+    predictor = AlbedoPredictor(CELLS, fallback_map())
+    r_i, q_ib = _state(sunlit=False)
+    view = predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i, q_ib=q_ib)
+    assert view.sun_visible_fraction == 0.0 and sun_visible_fraction(stamp_ns=STAMP_NS, r_i_m=r_i) == 0.0
+    assert np.all(view.albedo_ratio == 0.0) and not view.sees_sunlit_earth.any()
+    with pytest.raises(InputError):
+        predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i * 0.5, q_ib=q_ib)
+    with pytest.raises(InputError):
+        predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i, q_ib=2.0 * q_ib)
