@@ -41,9 +41,11 @@ from rcl_interfaces.srv import ListParameters, SetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from nav_msgs.msg import Odometry
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import BatteryState
+from std_msgs.msg import String
 import yaml
 
 from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
@@ -495,6 +497,94 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
                                          env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / f'bad{i}.log'))
              for i, (override, key) in enumerate(cases.items())]
     assert_exit_2_naming_the_key(procs)
+
+
+def _odometry(stamp_ns: int, frame_id: str, child_frame_id: str) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    msg.header.frame_id, msg.child_frame_id = frame_id, child_frame_id
+    return msg
+
+
+def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
+    # Attitude and position in: the driver predicts each cell's albedo (the built-in zonal map of
+    # qsat.yaml, albedo_map_file "") and fits it ("modelled"). The frames are made from the same
+    # geometry: the Sun as the attitude puts it in the body frame, plus the albedo current the
+    # predictor gives for that state (this checks the plumbing, not the map); the accuracy bound
+    # is the module's 5 x CRLB. A position opposite the Sun is the umbra: eclipse from the orbit
+    # geometry although cells carry current. A wrong frame is dropped and counted.
+    from ipss_ros.core.frames import quat_to_dcm
+    from ipss_ros.core.sun.albedo_aid import AlbedoPredictor
+    from ipss_ros.core.sun.cell_model import i_max_a
+    from ipss_ros.core.world import ephemeris
+    from ipss_ros.core.world.albedo import fallback_map
+
+    node = rig.node
+    att_pub = node.create_publisher(Odometry, 'attitude', 10)
+    gnss_pub = node.create_publisher(Odometry, 'gnss/odom', 10)
+    modes: list[str] = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(String, 'ipss/albedo_mode', lambda m: modes.append(m.data), latched)
+    assert rig.spin_until(lambda: att_pub.get_subscription_count() > 0 and gnss_pub.get_subscription_count() > 0,
+                          MATCH_TIMEOUT_S)
+    assert rig.spin_until(lambda: modes, MSG_TIMEOUT_S) and modes[-1] == 'threshold'  # latched, from earlier frames
+    q_ib = np.array([0.3, -0.2, 0.1, 0.9])
+    q_ib /= np.linalg.norm(q_ib)
+    stamp = rig.next_stamp()
+    sun_i = ephemeris.sun_direction_i(np.array([stamp]))[0]
+    # over the terminator side: 60 deg from the subsolar point, so the disc is partly sunlit
+    axis = np.cross(sun_i, [0.0, 0.0, 1.0])
+    axis /= np.linalg.norm(axis)
+    r_hat = math.cos(math.radians(60.0)) * sun_i + math.sin(math.radians(60.0)) * np.cross(axis, sun_i)
+    r_i = 6_871e3 * r_hat
+    predictor = AlbedoPredictor(CELLS, fallback_map())
+
+    def send_aid(stamp_ns: int, r_m: np.ndarray, att_frame: str = 'eci') -> None:
+        g = _odometry(stamp_ns, 'eci', 'qsat_gnss')
+        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (float(x) for x in r_m)
+        gnss_pub.publish(g)
+        a = _odometry(stamp_ns, att_frame, 'qsat_body')
+        o = a.pose.pose.orientation
+        o.x, o.y, o.z, o.w = (float(x) for x in q_ib)
+        att_pub.publish(a)
+        rig.executor.spin_once(timeout_sec=0.05)
+
+    before = rig.wait_diag(rig.main, lambda d: True)
+    send_aid(stamp, r_i)
+    view = predictor.view(stamp_ns=stamp, r_i_m=r_i, q_ib=q_ib)
+    assert view.albedo_ratio.max() > 0.02  # the Earth is in view and partly sunlit
+    sun_b = view.sun_b
+    rng = np.random.default_rng(33)
+    temp_c = rng.uniform(-25.0, 60.0, N_CELLS)
+    direct = photocurrent_a(CELLS, cos_incidence=CELLS.normals_b @ sun_b, temp_c=temp_c)
+    current = direct + view.albedo_ratio * i_max_a(CELLS, temp_c)
+    stamps = []
+    for _ in range(5):
+        time.sleep(0.2)  # the aiding messages must arrive before the frames
+        s = rig.next_stamp()
+        stamps.append(s)
+        v = current * CELLS.sense_resistance_ohm + NOISE_V * rng.normal(size=N_CELLS)
+        publish(rig, rig.main, v, temp_c, s)
+    assert rig.spin_until(lambda: all(rig.main.sun[s] for s in stamps[1:]))
+    assert rig.spin_until(lambda: modes and modes[-1] == 'modelled'), modes
+    err = float(angular_error_rad(vec(rig.main.sun[stamps[-1]][0]), sun_b))
+    assert err <= 5.0 * crlb_rad(sun_b, temp_c), math.degrees(err)
+    d = rig.wait_diag(rig.main, lambda d: int(d['albedo_mode.modelled']) >= 4)
+    assert d['albedo_mode'] == 'modelled' and float(d['sun_visible_fraction']) == 1.0
+
+    # umbra: the same frames, the position opposite the Sun
+    night = rig.next_stamp()
+    send_aid(night, -6_871e3 * sun_i)
+    time.sleep(0.2)
+    dark = rig.next_stamp()
+    publish(rig, rig.main, current * CELLS.sense_resistance_ohm, temp_c, dark)
+    d = rig.wait_diag(rig.main, lambda d: int(d['drop.eclipse']) > int(before['drop.eclipse']))
+    assert d['eclipse'] == 'true' and float(d['sun_visible_fraction']) == 0.0 and not rig.main.sun[dark]
+
+    # an attitude in the wrong frame is dropped and counted
+    send_aid(rig.next_stamp(), r_i, att_frame='qsat_body')
+    d = rig.wait_diag(rig.main, lambda d: int(d.get('aid_drop.attitude.wrong_frame', 0)) >= 1)
+    assert d['_level'] == str(DiagnosticStatus.WARN[0])
 
 
 def test_sigint_exits_zero(rig: Rig) -> None:

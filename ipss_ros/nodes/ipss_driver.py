@@ -93,7 +93,7 @@ from ipss_ros.core.sun.adc_frame import (
     check_lengths_one,
     screen_cells_one,
 )
-from ipss_ros.core.errors import InputError
+from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, EarthView, sun_visible_fraction
 from ipss_ros.core.sun.estimator import (
     DEGENERATE_GEOMETRY,
@@ -197,8 +197,11 @@ class IpssDriverLogic(NodeLogic):
         self._aided = cfg.albedo_mode != 'threshold'
         self._predictor: AlbedoPredictor | None = None
         if self._aided:
-            refl = load_toms_map(cfg.albedo_map_file) if cfg.albedo_map_file else fallback_map()
-            self._predictor = AlbedoPredictor(est.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
+            try:
+                refl = load_toms_map(cfg.albedo_map_file) if cfg.albedo_map_file else fallback_map()
+            except ConfigError as err:  # the loader names the file; the parameter is albedo_map_file
+                raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
+            self._predictor = AlbedoPredictor(cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
         self._attitude: tuple[int, tuple[float, float, float, float]] | None = None  # (stamp_ns, q_ib)
         self._fix: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp_ns, r_i_m, v_i_m_s)
         self._view: EarthView | None = None
