@@ -34,7 +34,11 @@ without and with culling).
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 10] [--seed 3]
+    .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 20] [--seed 3] [--skip-orbits]
+
+Before the orbit table: random sun directions without albedo (the threshold mode the driver
+falls back to without attitude: availability and RMS / Cramér–Rao bound), and the per-frame
+and batch cost of the estimator with and without the albedo term, measured in the same run.
 
 The TOMS maps are read from ``../shared/data/albedo`` (``--albedo-dir``); the program stops if
 they are absent (the comparison needs the standard-deviation map).
@@ -145,6 +149,61 @@ def _random_unit(rng: np.random.Generator) -> np.ndarray:
     return x / np.linalg.norm(x)
 
 
+def no_albedo_random(n: int, seed: int) -> None:
+    """Random sun directions, no albedo: availability and RMS / CRLB of the driver's configuration.
+
+    The threshold mode (no attitude input) must answer in any attitude; the CRLB is that of
+    ``test/truth.py`` (cells with true current ≥ ``min_current_a``, irradiance scale a nuisance).
+    """
+    sys.path.insert(0, str(REPO / "test"))
+    import truth
+
+    est = build_config(_driver_values()).estimator
+    tr = truth.make_truth(est.cells, n=n, seed=seed, noise_v=est.voltage_noise_v)
+    b = estimate_batch(est, voltage_v=tr.voltage_v, temp_c=tr.temp_c)
+    lit = (tr.current_a >= est.min_current_a).any(axis=1)
+    ok = b.valid & lit
+    err = truth.angular_error_rad(b.sun_b[ok], tr.sun_b[ok])
+    cov = truth.crlb_direction_cov_rad2(est.cells, sun_b=tr.sun_b[ok], temp_c=tr.temp_c[ok], noise_v=est.voltage_noise_v,
+                                        min_current_a=est.min_current_a, estimate_irradiance=est.estimate_irradiance)
+    crlb = math.sqrt(float(np.mean(np.trace(cov, axis1=1, axis2=2))))
+    rms = math.sqrt(float(np.mean(err**2)))
+    print(f"no albedo, {n} random directions (threshold mode, the driver's configuration): answered "
+          f"{100 * ok.sum() / lit.sum():.2f} % of the lit frames, eclipse flagged on {int((b.reason[lit] == ECLIPSE).sum())}; "
+          f"RMS {math.degrees(rms):.3f}° = {rms / crlb:.3f} × CRLB ({math.degrees(crlb):.3f}°)")
+
+
+def speed(seed: int) -> None:
+    """Per-frame and batch cost with and without the albedo term, measured in this run."""
+    sys.path.insert(0, str(REPO / "test"))
+    import truth
+
+    from ipss_ros.core.sun.estimator import estimate_values
+
+    est = build_config(_driver_values()).estimator
+    tr = truth.make_truth(est.cells, n=200_000, seed=seed, noise_v=est.voltage_noise_v)
+    ratio = 0.1 * np.clip(-tr.sun_b @ est.cells.normals_b.T, 0.0, None)  # an Earth opposite the Sun
+    v_list, t_list, r_list = tr.voltage_v[:2000].tolist(), tr.temp_c[:2000].tolist(), ratio[:2000].tolist()
+    estimate_values(est, voltage_v=v_list[0], temp_c=t_list[0], albedo_ratio=r_list[0])
+    per_frame = {}
+    for label, use in (("without", False), ("with", True), ("without (again)", False)):
+        t0 = time.perf_counter()
+        for i in range(2000):
+            estimate_values(est, voltage_v=v_list[i], temp_c=t_list[i], albedo_ratio=r_list[i] if use else None)
+        per_frame[label] = (time.perf_counter() - t0) / 2000 * 1e6
+    estimate_batch(est, voltage_v=tr.voltage_v[:5000], temp_c=tr.temp_c[:5000], albedo_ratio=ratio[:5000])
+    rate = {}
+    for label, use in (("without", False), ("with", True)):
+        t0 = time.perf_counter()
+        estimate_batch(est, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=ratio if use else None)
+        rate[label] = tr.voltage_v.shape[0] / (time.perf_counter() - t0)
+    base_us = 0.5 * (per_frame["without"] + per_frame["without (again)"])
+    print(f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, {base_us:.1f} µs without "
+          f"(ratio {per_frame['with'] / base_us:.2f}); batch of {tr.voltage_v.shape[0]}: "
+          f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s without "
+          f"(ratio {rate['with'] / rate['without']:.2f})")
+
+
 def _default_albedo_dir() -> Path:
     """``shared/data/albedo`` beside the repository or one level further up (a worktree)."""
     for up in (REPO.parent, REPO.parent.parent):
@@ -156,8 +215,10 @@ def _default_albedo_dir() -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--orbits", type=float, default=1.0, help="orbits simulated per case")
-    ap.add_argument("--step-s", type=float, default=10.0, help="epoch spacing [s]")
+    ap.add_argument("--step-s", type=float, default=20.0, help="epoch spacing [s]")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--random-n", type=int, default=20_000, help="random directions of the no-albedo check")
+    ap.add_argument("--skip-orbits", action="store_true", help="only the no-albedo check and the speed figures")
     ap.add_argument("--albedo-dir", type=Path, default=_default_albedo_dir())
     args = ap.parse_args()
     if not (args.albedo_dir / "toms_reflectivity_std_1p25x1.dat").is_file():
@@ -166,6 +227,10 @@ def main() -> None:
           f"step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, "
           f"estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg")
     header = "| orbit | attitude | " + " | ".join(MODES) + " | paper (none → culled) |"
+    no_albedo_random(args.random_n, args.seed)
+    speed(args.seed)
+    if args.skip_orbits:
+        return
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     for attitude in ("controlled", "tumble"):
