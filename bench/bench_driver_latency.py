@@ -18,10 +18,16 @@ The driver's own callback cost (mean/max over each diagnostics period, from /dia
 screening, estimate and both publishes) is reported too, for the 100 Hz
 run and over all runs (100 Hz and the rate steps).
 
+``--aided``: the client also publishes ``attitude`` and ``gnss/odom`` at 1 Hz (a fixed attitude,
+a 500 km position 60° from the subsolar point, so the sunlit Earth is in view), and the frames
+are made for that geometry (the Sun where the attitude puts it, plus the albedo current the
+driver's predictor gives), so the driver runs with the albedo model on (``modelled``; the
+count of modelled frames from ``/diagnostics`` is printed). The relay is unaffected.
+
 DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its
 own (``--domain-id``, default derived from the PID). Usage::
 
-    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rounds 4] [--rates 100,200,500,1000,2000]
+    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rounds 4] [--rates 100,200,500,1000,2000] [--aided]
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ if str(REPO_ROOT) not in sys.path:
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -51,7 +58,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 import yaml  # noqa: E402
 
-from ipss_ros.core.sun.cell_model import photocurrent_a, voltage_from_current_v  # noqa: E402
+from ipss_ros.core.sun.cell_model import i_max_a, photocurrent_a, voltage_from_current_v  # noqa: E402
 from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME  # noqa: E402
 from ipss_ros.params.driver import build_config  # noqa: E402
 
@@ -84,7 +91,7 @@ class RunResult:
 class Client:
     """The test-side rclpy node: paced publisher of frames, receiver of replies."""
 
-    def __init__(self, n_frames: int = 500, seed: int = 3) -> None:
+    def __init__(self, n_frames: int = 500, seed: int = 3, aided: bool = False) -> None:
         rclpy.init()
         self.node = rclpy.create_node('bench_driver_latency_client')
         self.executor = SingleThreadedExecutor()
@@ -96,6 +103,9 @@ class Client:
         self.latency_ns: dict[int, int] = {}
         self.callback_us: list[tuple[float, float]] = []
         self.callback_us_100hz: list[tuple[float, float]] = []  # the periods of the last 100 Hz run
+        self.modelled = 0  # frames the driver answered with the albedo model (last diagnostics)
+        self.aided = aided
+        self._last_aid_ns = 0
 
         doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
         params = {**doc['/**']['ros__parameters'], **doc['/**/ipss_driver']['ros__parameters']}
@@ -105,7 +115,13 @@ class Client:
         sun_b = rng.normal(size=(n_frames, 3))
         sun_b /= np.linalg.norm(sun_b, axis=1, keepdims=True)
         temp_c = rng.uniform(-25.0, 60.0, size=(n_frames, cells.n_cells))
-        voltage_v = voltage_from_current_v(cells, photocurrent_a(cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c))
+        if aided:
+            sun_b, albedo = self._aid_geometry(cells)
+            sun_b = np.broadcast_to(sun_b, (n_frames, 3))
+        else:
+            albedo = np.zeros(cells.n_cells)
+        current = photocurrent_a(cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c) + albedo * i_max_a(cells, temp_c)
+        voltage_v = voltage_from_current_v(cells, current)
         voltage_v += params['voltage_noise_v'] * rng.normal(size=voltage_v.shape)
         self.frames = []
         for v, t in zip(voltage_v, temp_c):
@@ -116,6 +132,37 @@ class Client:
         self._k = 0
         self._wall0_ns = time.time_ns()
         self._mono0_ns = time.perf_counter_ns()
+
+    def _aid_geometry(self, cells: object) -> tuple[np.ndarray, np.ndarray]:
+        """Publishers of the aiding inputs, and the sun vector and albedo ratios they imply."""
+        from ipss_ros.core.sun.albedo_aid import AlbedoPredictor
+        from ipss_ros.core.world import ephemeris
+        from ipss_ros.core.world.albedo import fallback_map
+
+        self.att_pub = self.node.create_publisher(Odometry, 'attitude', 10)
+        self.gnss_pub = self.node.create_publisher(Odometry, 'gnss/odom', 10)
+        now_ns = time.time_ns()
+        sun_i = ephemeris.sun_direction_i(np.array([now_ns]))[0]
+        axis = np.cross(sun_i, [0.0, 0.0, 1.0])
+        axis /= np.linalg.norm(axis)
+        tilt = np.radians(60.0)
+        self.r_i_m = 6_871e3 * (np.cos(tilt) * sun_i + np.sin(tilt) * np.cross(axis, sun_i))
+        self.q_ib = np.array([0.0, 0.0, 0.0, 1.0])
+        view = AlbedoPredictor(cells, fallback_map()).view(stamp_ns=now_ns, r_i_m=self.r_i_m, q_ib=self.q_ib)  # type: ignore[arg-type]
+        return view.sun_b, view.albedo_ratio
+
+    def publish_aid(self, stamp_ns: int) -> None:
+        """``attitude`` and ``gnss/odom`` for ``stamp_ns`` (with ``--aided``, once a second)."""
+        stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        g = Odometry()
+        g.header.stamp, g.header.frame_id, g.child_frame_id = stamp, 'eci', 'qsat_gnss'
+        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (float(x) for x in self.r_i_m)
+        self.gnss_pub.publish(g)
+        a = Odometry()
+        a.header.stamp, a.header.frame_id, a.child_frame_id = stamp, 'eci', 'qsat_body'
+        a.pose.pose.orientation.w = 1.0
+        self.att_pub.publish(a)
+        self._last_aid_ns = stamp_ns
 
     def _on_reply(self, msg: Vector3Stamped) -> None:
         now = time.perf_counter_ns()
@@ -129,6 +176,7 @@ class Client:
         for status in msg.status:
             if status.name == DIAGNOSTIC_NAME:
                 d = {kv.key: kv.value for kv in status.values}
+                self.modelled = int(d.get('albedo_mode.modelled', self.modelled))
                 if d.get('callback_mean_us', 'nan') != 'nan':
                     self.callback_us.append((float(d['callback_mean_us']), float(d['callback_max_us'])))
 
@@ -143,6 +191,8 @@ class Client:
         self._k += 1
         t = time.perf_counter_ns()
         stamp_ns = self._wall0_ns + (t - self._mono0_ns)  # strictly increasing, close to UTC
+        if self.aided and stamp_ns - self._last_aid_ns >= 1_000_000_000:
+            self.publish_aid(stamp_ns - 1)  # an attitude as the filter gives it: just before the frame
         msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
         self.sent_ns[stamp_ns] = time.perf_counter_ns()
         self.pub.publish(msg)
@@ -243,6 +293,7 @@ def main() -> int:
     ap.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90, help='ROS_DOMAIN_ID (0-101)')
     ap.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
                     help='extra -p override for ipss_driver (repeatable), e.g. method:=eq10')
+    ap.add_argument('--aided', action='store_true', help='publish attitude and gnss/odom: the albedo model on')
     args = ap.parse_args()
     # the frames come from sun directions all over the sphere, also near nadir, where an
     # Earth-pointing satellite is never sunlit: albedo culling off, so every frame has an answer
@@ -250,7 +301,7 @@ def main() -> int:
     rates = [float(r) for r in args.rates.split(',')]
     _set_dds_env(args.domain_id)
 
-    client = Client()
+    client = Client(aided=args.aided)
     cb: list[tuple[float, float]] = []
     cb_100hz: list[tuple[float, float]] = []
     base: dict[str, list[RunResult]] = {name: [] for name, _ in NODES}
@@ -298,6 +349,8 @@ def main() -> int:
             print(f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
                   f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
                   f'max {max(x for _, x in periods):.0f} us')
+    if args.aided:
+        print(f'frames answered with the albedo model (last driver run, /diagnostics albedo_mode.modelled): {client.modelled}')
     print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, c in codes.items()))
     return 0 if all(c == 0 for cs in codes.values() for c in cs) else 1
 
