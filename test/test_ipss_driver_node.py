@@ -527,7 +527,8 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
     node.create_subscription(String, 'ipss/albedo_mode', lambda m: modes.append(m.data), latched)
     assert rig.spin_until(lambda: att_pub.get_subscription_count() > 0 and gnss_pub.get_subscription_count() > 0,
                           MATCH_TIMEOUT_S)
-    assert rig.spin_until(lambda: modes, MSG_TIMEOUT_S) and modes[-1] == 'threshold'  # latched, from earlier frames
+    rig.prime(rig.main)  # a frame without aiding: the threshold mode (latched, also from earlier tests)
+    assert rig.spin_until(lambda: modes, MSG_TIMEOUT_S) and modes[-1] == 'threshold', modes
     q_ib = np.array([0.3, -0.2, 0.1, 0.9])
     q_ib /= np.linalg.norm(q_ib)
     stamp = rig.next_stamp()
@@ -572,7 +573,9 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
     d = rig.wait_diag(rig.main, lambda d: int(d['albedo_mode.modelled']) >= 4)
     assert d['albedo_mode'] == 'modelled' and float(d['sun_visible_fraction']) == 1.0
 
-    # umbra: the same frames, the position opposite the Sun
+    # umbra: the same frames, the position opposite the Sun, more than albedo_update_period_s
+    # (1 s) later, so the driver recomputes its view
+    rig.last_stamp_ns += 1_100_000_000
     night = rig.next_stamp()
     send_aid(night, -6_871e3 * sun_i)
     time.sleep(0.2)

@@ -315,19 +315,22 @@ class IpssDriverLogic(NodeLogic):
             return None
         cfg = self._cfg
         fix = self._fresh_fix(stamp_ns)
-        period_ns = cfg.albedo_update_period_s * NS_PER_S
         if fix is None:
             self._sun_fraction = math.nan
-        elif fix[0] != self._geometry_fix_ns or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns:
-            try:
-                self._sun_fraction = sun_visible_fraction(stamp_ns=stamp_ns, r_i_m=fix[1])
-            except InputError as err:
-                self._aid_drop(GNSS_TOPIC, err.reason, str(err))
-                self._fix = None
-                return None
-            self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
+            return None
+        period_ns = cfg.albedo_update_period_s * NS_PER_S
         att = self._attitude
-        if fix is None or att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
+        if att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
+            # position only: the orbit-geometry eclipse, refreshed with each fix and once per period
+            if fix[0] != self._geometry_fix_ns or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns:
+                try:
+                    self._sun_fraction = sun_visible_fraction(stamp_ns=stamp_ns, r_i_m=fix[1])
+                except InputError as err:
+                    self._aid_drop(GNSS_TOPIC, err.reason, str(err))
+                    self._fix = None
+                    self._sun_fraction = math.nan
+                    return None
+                self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
             return None
         key = (att[0], fix[0])
         if self._view is None or (key != self._view_key and abs(stamp_ns - self._view_stamp_ns) >= period_ns) \
@@ -336,11 +339,16 @@ class IpssDriverLogic(NodeLogic):
             try:
                 view = self._predictor.view(stamp_ns=stamp_ns, r_i_m=fix[1], q_ib=att[1])
             except InputError as err:
-                self._aid_drop(ATTITUDE_TOPIC, err.reason, str(err))
+                self._aid_drop(GNSS_TOPIC, err.reason, str(err))
+                self._fix = None
+                self._sun_fraction = math.nan
                 return None
             self._view, self._view_key, self._view_stamp_ns = view, key, stamp_ns
             self._view_ratio = view.albedo_ratio.tolist()
             self._view_usable = (~view.sees_sunlit_earth).tolist()
+            # the view carries the orbit-geometry eclipse of the same instant
+            self._sun_fraction = view.sun_visible_fraction
+            self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
         return self._view
 
     def _estimate(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float],
