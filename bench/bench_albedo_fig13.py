@@ -219,6 +219,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--random-n", type=int, default=20_000, help="random directions of the no-albedo check")
     ap.add_argument("--skip-orbits", action="store_true", help="only the no-albedo check and the speed figures")
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS, help="orbits to run")
+    ap.add_argument("--attitudes", nargs="+", default=["controlled", "tumble"], choices=["controlled", "tumble"],
+                    help="attitude cases: controlled (Earth-pointing) and/or tumble (random)")
     ap.add_argument("--albedo-dir", type=Path, default=_default_albedo_dir())
     args = ap.parse_args()
     if not (args.albedo_dir / "toms_reflectivity_std_1p25x1.dat").is_file():
@@ -233,8 +236,8 @@ def main() -> None:
         return
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
-    for attitude in ("controlled", "tumble"):
-        for name in SCENARIOS:
+    for attitude in args.attitudes:
+        for name in args.scenarios:
             r = run_case(name, attitude, orbits=args.orbits, step_s=args.step_s, seed=args.seed, albedo_dir=args.albedo_dir)
             cells = [f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl {100 * r[m]['eclipse_right']:.1f} %)"
                      for m in MODES]
