@@ -105,7 +105,7 @@ from ipss_ros.core.sun.estimator import (
     estimate_values,
     warm_up,
 )
-from ipss_ros.core.world.albedo import fallback_map, load_toms_map
+from ipss_ros.core.world.albedo import EARTH_RADIUS_M, fallback_map, load_toms_map
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -202,6 +202,8 @@ class IpssDriverLogic(NodeLogic):
             except ConfigError as err:  # the loader names the file; the parameter is albedo_map_file
                 raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
             self._predictor = AlbedoPredictor(cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
+            # load the ephemeris (skyfield, DE421) now rather than in the first aided frame
+            self._predictor.view(stamp_ns=time.time_ns(), r_i_m=(2.0 * EARTH_RADIUS_M, 0.0, 0.0), q_ib=(0.0, 0.0, 0.0, 1.0))
         self._attitude: tuple[int, tuple[float, float, float, float]] | None = None  # (stamp_ns, q_ib)
         self._fix: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp_ns, r_i_m, v_i_m_s)
         self._view: EarthView | None = None
@@ -288,7 +290,7 @@ class IpssDriverLogic(NodeLogic):
         if stamp_ns <= 0:
             self._aid_drop(GNSS_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
             return
-        if not all(math.isfinite(x) for x in r_m + v_m_s) or math.sqrt(sum(x * x for x in r_m)) <= 6.3e6:
+        if not all(math.isfinite(x) for x in r_m + v_m_s) or math.sqrt(sum(x * x for x in r_m)) <= EARTH_RADIUS_M:
             self._aid_drop(GNSS_TOPIC, 'bad_value', f'position {r_m} m / velocity {v_m_s} m/s is not an orbit')
             return
         try:
