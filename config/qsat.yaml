@@ -44,8 +44,9 @@
     # with min_current_a = 0), in any attitude. The mode in use is published on
     # ipss/albedo_mode and in /diagnostics.
     albedo_mode: model
-    # Mean reflectivity map for the prediction (TOMS 288 x 180, percent); empty = the built-in
-    # zonal model (latitude bands of the TOMS mean).
+    # Mean reflectivity map for the prediction: empty = the TOMS-EP mean map shipped with the
+    # package (ipss_ros/data/albedo, Fig. 9); "zonal" = the built-in zonal (latitude-band)
+    # fallback; else a TOMS mean map file (.dat, 288 x 180, percent).
     albedo_map_file: ""
     # cull mode threshold [-]: fraction of the normal-incidence solar irradiance (0.03 = 5 mA).
     albedo_cull_ratio: 0.03

@@ -113,7 +113,7 @@ from ipss_ros.core.sun.estimator import (
     estimate_values,
     warm_up,
 )
-from ipss_ros.core.world.albedo import EARTH_RADIUS_M, fallback_map, load_toms_map
+from ipss_ros.core.world.albedo import EARTH_RADIUS_M, ZONAL_MAP, reflectivity_map
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -213,7 +213,7 @@ class IpssDriverLogic(NodeLogic):
         self._predictor: AlbedoPredictor | None = None
         if self._aided:
             try:
-                refl = load_toms_map(cfg.albedo_map_file) if cfg.albedo_map_file else fallback_map()
+                refl = reflectivity_map(cfg.albedo_map_file)
             except ConfigError as err:  # the loader names the file; the parameter is albedo_map_file
                 raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
             self._predictor = AlbedoPredictor(cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
@@ -255,7 +255,7 @@ class IpssDriverLogic(NodeLogic):
             self.get_logger().info(
                 f'albedo_mode={cfg.albedo_mode} with {self.resolve_topic_name(ATTITUDE_TOPIC)} (<= {cfg.attitude_timeout_s:g} s) '
                 f'and {self.resolve_topic_name(GNSS_TOPIC)} (<= {cfg.position_timeout_s:g} s), map '
-                f'{cfg.albedo_map_file or "built-in zonal model"}; else the min_current_a threshold')
+                f'{ {"": "the shipped TOMS map", ZONAL_MAP: "the built-in zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)}; else the min_current_a threshold')
         self.get_logger().info(
             f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
             f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} hardware_id={cfg.hardware_id}; '

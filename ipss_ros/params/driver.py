@@ -14,6 +14,7 @@ from ipss_ros.core.sun.adc_frame import (
 )
 from ipss_ros.core.attitude.input_frames import InputFrames
 from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.world.albedo import ZONAL_MAP
 from ipss_ros.core.sun.layout import check_layout_covers, coverage
 from ipss_ros.core.sun.estimator import EstimatorConfig
 from ipss_ros.params.cells import CELL_PARAMETERS, N_CELLS, cells_from_values
@@ -47,7 +48,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
               'threshold (no aiding: attitude and gnss/odom not subscribed) [-]', read_only=_RO,
               constraints='one of: model, cull, threshold'),
     ParamSpec('albedo_map_file', '', 'TOMS-format mean reflectivity map (288 x 180, percent) the albedo '
-              'prediction integrates; empty = the built-in zonal model [-]', read_only=_RO),
+              'prediction integrates; empty = the TOMS-EP map shipped with the package, zonal = the built-in zonal model [-]', read_only=_RO),
     ParamSpec('albedo_cull_ratio', 0.03, 'albedo_mode cull: a cell whose predicted albedo irradiance exceeds '
               'this fraction of the normal-incidence solar irradiance sees the sunlit Earth [-]', (0.0, 1.0), _RO),
     ParamSpec('albedo_update_period_s', 1.0, 'the albedo prediction is recomputed when a newer attitude '
@@ -165,7 +166,7 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     if albedo_mode not in ALBEDO_MODES:
         raise ConfigError('albedo_mode', f'must be one of {ALBEDO_MODES}, got {albedo_mode!r}')
     albedo_map_file = str(values['albedo_map_file'] or '')
-    if albedo_map_file and not Path(albedo_map_file).is_file():
+    if albedo_map_file and albedo_map_file != ZONAL_MAP and not Path(albedo_map_file).is_file():
         raise ConfigError('albedo_map_file', f'{albedo_map_file!r} is not a file')
     try:
         frames = InputFrames(body_frame_id=frame_id, inertial_frame_id=str(values['inertial_frame_id']),

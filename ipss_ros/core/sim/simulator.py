@@ -41,7 +41,7 @@ import yaml
 from numpy.typing import NDArray
 
 from ipss_ros.core.world import ephemeris
-from ipss_ros.core.world.albedo import AlbedoModel, ReflectivityMap, fallback_map, load_packaged_toms_map, load_toms_map, with_cloud_variability
+from ipss_ros.core.world.albedo import ZONAL_MAP, AlbedoModel, ReflectivityMap, reflectivity_map, with_cloud_variability
 from ipss_ros.core.sun.cell_model import CellParams, relative_response
 from ipss_ros.core.sim.control import MagneticControlConfig, magnetic_control, qsat_controller_config
 from ipss_ros.core.world.dynamics import AttitudeState, SpacecraftInertia, environment_torque_fn, ideal_lvlh_attitude, propagate, qsat_inertia
@@ -57,8 +57,6 @@ from ipss_ros.core.world.orbit import QSAT_SEMI_MAJOR_AXIS_M, Orbit, OrbitElemen
 FloatArray = NDArray[np.float64]
 
 BLOCK_STEPS = 600
-#: ``albedo_map_file`` value selecting the built-in zonal reflectivity model (the fallback).
-ZONAL_MAP = "zonal"
 ATTITUDE_MODES = ("controlled", "lvlh", "inertial", "tumble")
 #: Solar illuminance at 1 AU [lx] (for the ``sensor_msgs/Illuminance`` truth topic).
 SOLAR_ILLUMINANCE_LX = 128_000.0
@@ -240,19 +238,6 @@ class SimStep:
     gnss_v_i_m_s: FloatArray
 
 
-def _reflectivity_map(cfg: SimConfig) -> ReflectivityMap:
-    """The albedo map of a configuration: shipped TOMS (default), the zonal fallback, or TOMS files."""
-    if cfg.albedo_map_file == ZONAL_MAP:
-        return fallback_map()
-    if not cfg.albedo_map_file:
-        shipped = load_packaged_toms_map()
-        if cfg.albedo_std_file:
-            return ReflectivityMap(lat_rad=shipped.lat_rad, lon_rad=shipped.lon_rad, reflectivity=shipped.reflectivity,
-                                   std=load_toms_map(cfg.albedo_std_file, None).reflectivity)
-        return shipped
-    return load_toms_map(cfg.albedo_map_file, cfg.albedo_std_file or None)
-
-
 def _phase_to_latitude(elements: OrbitElements, *, pass_ns: int, lat_rad: float) -> OrbitElements:
     """Shift the mean anomaly so that the satellite crosses ``lat_rad`` descending at ``pass_ns``."""
     orbit = Orbit(elements)
@@ -298,7 +283,7 @@ class Simulator:
         self.orbit = Orbit(elements)
         self.albedo_model: AlbedoModel | None = None
         if cfg.albedo:
-            refl: ReflectivityMap = _reflectivity_map(cfg)
+            refl: ReflectivityMap = reflectivity_map(cfg.albedo_map_file, cfg.albedo_std_file)
             if cfg.cloud_variability:
                 if refl.std is None:
                     raise ConfigError("cloud_variability", "needs albedo_std_file (the TOMS standard-deviation map)")

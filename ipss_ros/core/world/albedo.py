@@ -279,6 +279,33 @@ def load_packaged_toms_map(path: str | Path | None = None, *, with_std: bool = T
         raise ConfigError("albedo_map_file", f"{p}: the stored cell centres are not a global grid from the south pole and −180°")
     return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
 
+#: ``albedo_map_file`` value selecting the built-in zonal reflectivity model (the fallback).
+ZONAL_MAP = "zonal"
+
+
+def reflectivity_map(map_file: str = "", std_file: str = "") -> ReflectivityMap:
+    """The reflectivity map a ``albedo_map_file`` parameter names: empty = the TOMS-EP maps
+    shipped with the package (:func:`load_packaged_toms_map`), :data:`ZONAL_MAP` = the built-in
+    zonal fallback (:func:`fallback_map`), else TOMS-format files (:func:`load_toms_map`).
+
+    :param map_file: the mean map, as above.
+    :param std_file: a TOMS-format standard-deviation map replacing the shipped one (or the
+        one of ``map_file``); empty = none beyond what ``map_file`` brings.
+    :raises ConfigError: a file is missing or malformed, or ``std_file`` with the zonal model.
+    """
+    if map_file == ZONAL_MAP:
+        if std_file:
+            raise ConfigError("albedo_std_file", f"{ZONAL_MAP!r} is a value of albedo_map_file only")
+        return fallback_map()
+    if not map_file:
+        shipped = load_packaged_toms_map()
+        if std_file:
+            return ReflectivityMap(lat_rad=shipped.lat_rad, lon_rad=shipped.lon_rad, reflectivity=shipped.reflectivity,
+                                   std=load_toms_map(std_file, None).reflectivity)
+        return shipped
+    return load_toms_map(map_file, std_file or None)
+
+
 
 def fallback_map(n_lat: int = 180, n_lon: int = 288) -> ReflectivityMap:
     """Built-in zonal reflectivity model used when no map file is configured.
