@@ -1,0 +1,118 @@
+"""Independent tasks on Dask distributed (or in-process), results as they finish, with a progress bar.
+
+Shared by ``error_budget`` and ``campaign``:
+
+* ``workers=0`` and no scheduler: every task in this process, in order (the serial reference);
+* no scheduler: a :class:`distributed.LocalCluster` of ``workers`` worker *processes* (one thread
+  each, so numpy/numba in a task do not compete with each other), scheduler and workers bound
+  to 127.0.0.1, the dashboard off;
+* ``scheduler='tcp://HOST:PORT'``: the workers of an existing cluster (``dask scheduler`` and
+  ``dask worker tcp://HOST:PORT`` started by hand, see the README); they must be able to import
+  this package (same venv or installation).
+
+A task is a module-level function and its arguments (pickled to the workers); the result of a
+task must not depend on where it ran — every random draw in this package's tasks comes from a
+seed carried in the arguments.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+from ipss_ros.core.errors import ConfigError
+
+K = TypeVar("K")
+
+
+class TaskPool:
+    """Where tasks run (module docstring); made by :func:`task_pool`."""
+
+    def __init__(self, client: Any | None, description: str) -> None:
+        self._client = client
+        self.description = description
+
+    @property
+    def distributed(self) -> bool:
+        """True if tasks run on Dask workers."""
+        return self._client is not None
+
+    def n_workers(self) -> int:
+        """Workers connected now (1 for the in-process pool)."""
+        if self._client is None:
+            return 1
+        return len(self._client.scheduler_info(n_workers=-1)["workers"])
+
+    def run(self, fn: Callable[..., Any], tasks: Sequence[tuple[K, tuple[Any, ...]]], *, progress: bool = True,
+            label: str = "tasks", done_before: int = 0) -> Iterator[tuple[K, Any]]:
+        """``fn(*args)`` for every ``(key, args)`` of ``tasks``; yields ``(key, result)`` as each finishes.
+
+        :param progress: show a tqdm bar on stderr.
+        :param done_before: tasks finished in an earlier session (the bar starts there).
+        """
+        bar = tqdm(total=len(tasks) + done_before, initial=done_before, desc=label, unit="run", disable=not progress,
+                   file=sys.stderr, dynamic_ncols=True)
+        try:
+            if self._client is None:
+                for key, args in tasks:
+                    result = fn(*args)
+                    bar.update(1)
+                    yield key, result
+                return
+            from distributed import as_completed
+
+            futures = {self._client.submit(fn, *args, pure=False, key=f"{label}-{i}-{key}"): key for i, (key, args) in enumerate(tasks)}
+            try:
+                for future in as_completed(futures):
+                    result = future.result()  # a task's exception is raised here, in the caller
+                    bar.update(1)
+                    yield futures[future], result
+                    future.release()
+            finally:
+                self._client.cancel(list(futures))
+        finally:
+            bar.close()
+
+
+@contextmanager
+def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[TaskPool]:
+    """A :class:`TaskPool` (module docstring); a local cluster is shut down on exit.
+
+    :param scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler, or None.
+    :param workers: worker processes of the local cluster; 0 = in this process.
+    :raises ConfigError: ``workers`` < 0, or no scheduler answers at ``scheduler``.
+    """
+    if workers < 0:
+        raise ConfigError("workers", f"must be >= 0, got {workers}")
+    if scheduler is None and workers == 0:
+        yield TaskPool(None, "in-process (serial)")
+        return
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if not scheduler.startswith(("tcp://", "tls://", "inproc://")):
+            raise ConfigError("scheduler", f"expected tcp://HOST:PORT, got {scheduler!r}")
+        try:
+            client = Client(scheduler, timeout=30)
+        except OSError as err:
+            raise ConfigError("scheduler", f"no Dask scheduler at {scheduler}: {err}") from None
+        try:
+            yield TaskPool(client, f"Dask scheduler {scheduler} ({len(client.scheduler_info(n_workers=-1)['workers'])} workers)")
+        finally:
+            client.close()
+        return
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield TaskPool(client, f"Dask LocalCluster, {workers} worker processes on 127.0.0.1")
+        finally:
+            client.close()
+    finally:
+        cluster.close()
