@@ -259,7 +259,7 @@ def load_campaign(path: str | Path) -> CampaignConfig:
     here = p.resolve().parent
 
     def rel(value: str) -> str:
-        return str(here / value) if value and not Path(value).is_absolute() else str(value)
+        return str((here / value).resolve()) if value and not Path(value).is_absolute() else str(value)
 
     perts = doc.get("perturbations") or {}
     if not isinstance(perts, dict):
@@ -391,10 +391,11 @@ def run_campaign(cfg: CampaignConfig, *, out: Path, scheduler: str | None = None
             log(f"campaign: running on {pool.description}")
             for index, rec in pool.run(run_one, [(i, (cfg, i)) for i in todo], progress=progress, label="campaign",
                                        done_before=len(done)):
-                store.write(json.dumps(rec, sort_keys=True) + "\n")
+                line = json.dumps(rec, sort_keys=True)
+                store.write(line + "\n")
                 store.flush()
                 os.fsync(store.fileno())
-                done[index] = rec
+                done[index] = json.loads(line)  # what a resumed campaign reads back
     return {i: done[i] for i in sorted(done) if i < cfg.runs}
 
 

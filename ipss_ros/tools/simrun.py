@@ -172,7 +172,7 @@ def run_stack(sim_cfg: SimConfig, driver: DriverConfig, filter_cfg: PipelineConf
     axis_mean = tuple(float(a) for a in axis.mean(axis=0)) if kk.size else (math.nan,) * 3
     return RunMetrics(
         epochs=n,
-        sim_s=float((stamps[-1] - stamps[0]) * 1e-9),
+        sim_s=float(stamps[-1] - stamps[0]) / 1e9,
         sun_mean_deg=sun_s[0], sun_p95_deg=sun_s[1], sun_max_deg=sun_s[2],
         availability=float(np.count_nonzero(publish & lit) / max(int(np.count_nonzero(lit)), 1)),
         eclipse=float(np.mean(visible <= 0.0)),
