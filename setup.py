@@ -18,6 +18,8 @@ CONSOLE_SCRIPTS = [
     'bag_recorder = ipss_ros.nodes.bag_recorder:main',
     'bag_player = ipss_ros.nodes.bag_player:main',
     'bag_recover = ipss_ros.tools.bag_recover:main',
+    'error_budget = ipss_ros.tools.error_budget:main',
+    'campaign = ipss_ros.tools.campaign:main',
 ]
 
 

@@ -48,6 +48,19 @@ class TaskPool:
             return 1
         return len(self._client.scheduler_info(n_workers=-1)["workers"])
 
+    def wait_for_workers(self, n: int, *, timeout_s: float = 300.0) -> None:
+        """Block until ``n`` workers are connected (no-op in-process)."""
+        if self._client is not None:
+            self._client.wait_for_workers(n, timeout=timeout_s)
+
+    def on_every_worker(self, fn: Callable[..., Any], *args: Any) -> None:
+        """``fn(*args)`` once in every connected worker (in this process when in-process), e.g. to
+        warm imports and compiled kernels before timing."""
+        if self._client is None:
+            fn(*args)
+        else:
+            self._client.run(fn, *args)
+
     def run(self, fn: Callable[..., Any], tasks: Sequence[tuple[K, tuple[Any, ...]]], *, progress: bool = True,
             label: str = "tasks", done_before: int = 0) -> Iterator[tuple[K, Any]]:
         """``fn(*args)`` for every ``(key, args)`` of ``tasks``; yields ``(key, result)`` as each finishes.
@@ -106,8 +119,9 @@ def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[Tas
         finally:
             client.close()
         return
+    # dashboard off; the scheduler's HTTP routes (health, metrics) on a free loopback port
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:
