@@ -60,6 +60,7 @@ def _strip(records: dict[int, dict]) -> dict[int, str]:
     for i, r in records.items():
         r = json.loads(json.dumps(r))
         r.get("metrics", {}).pop("compute_s", None)
+        r.get("metrics", {}).pop("cpu_s", None)
         out[i] = json.dumps(r, sort_keys=True)
     return out
 
@@ -75,11 +76,14 @@ def main() -> int:
     print(f"# {a.runs} runs of {a.duration_s:g} simulated s ({Path(a.config).name}: its scenarios and perturbations); "
           f"load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     rows = {}
+    cpus: dict[str, float] = {}
     for label, workers in (("serial", None), ("1 worker", 1), ("2 workers", 2)):
         start, wall, records = _execute(cfg, workers)
         compute = sum(r["metrics"]["compute_s"] for r in records.values() if r["status"] == "ok")
+        cpu = sum(r["metrics"]["cpu_s"] for r in records.values() if r["status"] == "ok")
         rows[label] = (workers or 1, start, wall, compute, records)
-        print(f"{label:10s} start-up {start:6.1f} s  wall {wall:7.1f} s  sum of run compute {compute:7.1f} s  "
+        cpus[label] = cpu
+        print(f"{label:10s} start-up {start:6.1f} s  wall {wall:7.1f} s  sum of run compute {compute:7.1f} s  CPU {cpu:7.1f} s  "
               f"load {os.getloadavg()[0]:.2f}")
     ref = _strip(rows["serial"][4])
     same = all(_strip(r[4]) == ref for r in rows.values())
@@ -93,11 +97,11 @@ def main() -> int:
     for label, (w, _, wall, comp, _) in rows.items():
         if label != "serial":
             print(f"idle worker time, {label}: {100 * (1 - comp / (w * wall)):.1f} % (1 - sum compute / (workers x wall))")
-    per_sim_s = c_serial / (a.runs * a.duration_s)
-    print(f"per-run cost: {c_serial / a.runs:.1f} s for {a.duration_s:g} simulated s = {1e3 * per_sim_s:.2f} ms per simulated s "
-          f"(serial, this load)")
+    per_sim_s = cpus["serial"] / (a.runs * a.duration_s)
+    print(f"per-run cost: {c_serial / a.runs:.1f} s wall, {cpus['serial'] / a.runs:.1f} s CPU for {a.duration_s:g} simulated s = "
+          f"{1e3 * per_sim_s:.2f} CPU-ms per simulated s (serial)")
     day = per_sim_s * 86_400.0
-    print(f"projection: one 24 h run {day / 60:.1f} CPU-min; 1000 such runs {1000 * day / 3600:.0f} CPU-h = "
+    print(f"projection from the CPU time: one 24 h run {day / 60:.1f} CPU-min; 1000 such runs {1000 * day / 3600:.0f} CPU-h = "
           + ", ".join(f"{1000 * day / 3600 / (n * 2):.1f} h on {n} machine{'s' if n > 1 else ''} of 2 cores" for n in (1, 4, 16, 64)))
     print(f"# load average at end {os.getloadavg()[0]:.2f}")
     return 0 if same and not math.isnan(w2) else 1

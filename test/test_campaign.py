@@ -53,11 +53,12 @@ def _write(tmp: Path, text: str = TINY) -> Path:
 
 
 def _comparable(records: dict[int, dict]) -> dict[int, str]:
-    """Each record as its JSON text (NaN compares equal as text) without the measured wall time, the
-    only field that may differ between executions."""
+    """Each record as its JSON text (NaN compares equal as text) without the measured wall and CPU
+    times, the only fields that may differ between executions."""
     out = copy.deepcopy(records)
     for rec in out.values():
         rec.get("metrics", {}).pop("compute_s", None)
+        rec.get("metrics", {}).pop("cpu_s", None)
     return {i: json.dumps(rec, sort_keys=True) for i, rec in out.items()}
 
 

@@ -49,6 +49,9 @@ class RunMetrics:
         ``converged_deg`` for the rest of the run (NaN: never).
     :ivar nees_mean: mean attitude NEES (3 DOF: 3 for a consistent covariance).
     :ivar axis_mean_deg: mean absolute roll / pitch / yaw error w.r.t. the orbit frame.
+
+    ``compute_s`` and ``cpu_s`` are measurements of this execution; every other field is a
+    function of the configuration (seeds included) alone.
     """
 
     epochs: int
@@ -69,7 +72,8 @@ class RunMetrics:
     convergence_s: float
     initialisations: int
     rejected: dict[str, int]
-    compute_s: float
+    compute_s: float  #: wall time of the run in its process [s]
+    cpu_s: float  #: CPU time of its process during the run [s] (less sensitive to other load than compute_s)
 
     def as_dict(self) -> dict[str, object]:
         """Plain Python values (JSON-ready)."""
@@ -116,7 +120,7 @@ def run_stack(sim_cfg: SimConfig, driver: DriverConfig, filter_cfg: PipelineConf
     :param commands: give the filter the magnetorquer commands (``magnetorquer/dipole``).
     :param converged_deg: threshold of :attr:`RunMetrics.convergence_s` [deg].
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     sim = Simulator(sim_cfg)
     n = len(sim)
     n_cells = sim_cfg.cells.n_cells
@@ -184,4 +188,5 @@ def run_stack(sim_cfg: SimConfig, driver: DriverConfig, filter_cfg: PipelineConf
         initialisations=int(out.stats.initialisations),
         rejected={str(key): int(v) for key, v in sorted(out.stats.rejected.items())},
         compute_s=time.perf_counter() - t_start,
+        cpu_s=time.process_time() - cpu_start,
     )
