@@ -296,8 +296,10 @@ def explain(results: Results, s: Source) -> str:
         return (f"{span}; eq10 on the Kelly cells, which carries its own {results['table/kelly/none']['eq10']['mean_deg']:.2f} deg "
                 f"model error, gives {eq10:.2f} deg: the paper's Fig. 6 figure includes the cosine-law model error of eq. 10")
     if s.key == "temperature":
-        return (f"{span}; the paper's '< 0.64' is a bound: a 3 degC error moves I_max by K*3 = 1.6 mA, "
-                f"below the 2 mA I_max row ({results['table/kelly/i_max/gauss']['ml']['mean_deg']:.2f} deg ml gauss)")
+        t_row = results["table/kelly/temperature/gauss"]["eq8"]["mean_deg"]
+        i_row = results["table/kelly/i_max/gauss"]["eq8"]["mean_deg"]
+        return (f"{span}; the paper's '< 0.64' is a bound: a 3 degC thermistor error moves I_max(T) by K * 3 degC = 1.6 mA, "
+                f"less than the 2 mA I_max row's spread (eq8 gauss: {t_row:.2f} vs {i_row:.2f} deg), and we stay below the bound")
     if s.key == "installation":
         return (f"{span}; 0.16 deg needs tilts well below the 0.5 deg bound (uniform in [0, 0.5 deg] comes closest); "
                 f"a tilt of exactly 0.5 deg gives {results['table/kelly/installation/fixed']['ml']['mean_deg']:.2f} deg (ml)")
