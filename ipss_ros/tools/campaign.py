@@ -503,6 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = dataclasses.replace(cfg, runs=args.runs)
         out = Path(args.output) if args.output else Path(cfg.output)
         if args.report_only:
+            if not (out / "runs.jsonl").is_file():
+                raise ConfigError("output", f"no runs.jsonl in {out}: nothing to report")
             records = {i: r for i, r in read_runs(out / "runs.jsonl").items() if i < cfg.runs}
         else:
             records = run_campaign(cfg, out=out, scheduler=args.scheduler, workers=args.workers, progress=not args.no_progress)
