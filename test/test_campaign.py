@@ -234,3 +234,13 @@ def test_other_campaign_in_the_same_output_is_refused(tmp_path: Path, serial: tu
     with pytest.raises(ConfigError) as err:
         cp.run_campaign(other, out=Path(cfg.output), workers=0, progress=False, log=lambda *_: None)
     assert err.value.key == "campaign.output"
+
+
+def test_convergence_time_is_the_start_of_the_final_stretch_below_the_threshold() -> None:
+    from ipss_ros.tools.simrun import convergence_time_s
+
+    t = np.arange(8.0) * 10.0
+    assert convergence_time_s(t, np.array([5.0, 5.0, 0.5, 2.0, 0.5, 0.5, 0.2, 0.1]), 1.0) == 40.0  # after the last excursion
+    assert convergence_time_s(t, np.full(8, 0.5), 1.0) == 0.0  # below from the start
+    assert np.isnan(convergence_time_s(t, np.array([0.5] * 7 + [1.0]), 1.0))  # above at the end: never converged
+    assert convergence_time_s(t, np.array([0.5] * 3 + [np.nan] + [0.5] * 4), 1.0) == 40.0  # a NaN error is not below
