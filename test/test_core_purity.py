@@ -53,6 +53,8 @@ IMPORT_TO_ROSDEP = {
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'lz4': 'python3-lz4',
     'zstandard': 'python3-zstandard',
+    'dask': 'python3-dask-pip',
+    'distributed': 'python3-distributed-pip',
 }
 ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 
