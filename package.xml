@@ -36,7 +36,7 @@
   <!-- pip only: these Python libraries have no rosdep key (neither a system package nor a
        "-pip" key in rosdep/python.yaml), so they are not declared here; `pip install -r
        requirements.txt` installs them (exact pins there). README "rosdep" lists them:
-       lz4, zstandard, skyfield, skyfield-data, sgp4, ppigrf, pymsis, mcap. -->
+       lz4, zstandard, skyfield, skyfield-data, sgp4, ppigrf, pymsis, mcap, dask, distributed. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>

@@ -23,6 +23,8 @@ CONSOLE_SCRIPTS = [
     'bag_process = ipss_ros.tools.bag_process:main',
     'evaluate = ipss_ros.tools.evaluate:main',
     'csv_import = ipss_ros.tools.csv_import:main',
+    'error_budget = ipss_ros.tools.error_budget:main',
+    'campaign = ipss_ros.tools.campaign:main',
 ]
 
 

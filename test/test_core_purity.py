@@ -60,6 +60,8 @@ PIP_ONLY_IMPORTS = {
     'lz4': 'lz4',
     'zstandard': 'zstandard',
     'pymsis': 'pymsis',
+    'dask': 'dask',
+    'distributed': 'distributed',
 }
 ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 

@@ -30,7 +30,7 @@ from conftest import REPO_ROOT
 EXTRACT = REPO_ROOT / 'test' / 'data' / 'rosdep_extract.yaml'
 DEP_TAGS = ('depend', 'build_depend', 'build_export_depend', 'exec_depend', 'test_depend')
 #: The libraries package.xml leaves to pip (no rosdep key exists for them), by PyPI name.
-PIP_ONLY = ('lz4', 'zstandard', 'skyfield', 'skyfield-data', 'sgp4', 'ppigrf', 'pymsis', 'mcap')
+PIP_ONLY = ('lz4', 'zstandard', 'skyfield', 'skyfield-data', 'sgp4', 'ppigrf', 'pymsis', 'mcap', 'dask', 'distributed')
 
 
 def package_keys(path: Path = REPO_ROOT / 'package.xml') -> list[str]:
