@@ -103,6 +103,11 @@
     # Per-cell fault modes, 16 entries (nominal, dead, stuck_current, stuck_max, stuck_random,
     # random); [] = no faults.
     cell_faults: []
+    # The faults act from cell_fault_onset_s (simulated seconds after the start) until
+    # cell_fault_end_s (0 = for ever; a finite end makes an intermittent fault), so a
+    # replayed bag shows the onset, the driver's detection and its recovery [s].
+    cell_fault_onset_s: 0.0
+    cell_fault_end_s: 0.0
     # ADC: 1-sigma error of an averaged frame [V] (5 mV, Table 2), reference voltage [V],
     # resolution [bit] (two 12-bit converters) and conversions averaged per frame (5).
     adc_frame_noise_v: 0.005

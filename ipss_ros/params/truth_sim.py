@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+import math
 from typing import Any
 from rclpy.parameter import Parameter
 from ipss_ros.core.errors import ConfigError
@@ -31,6 +32,10 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec("hardware_errors", True, "apply Table 2 manufacturing/calibration errors to the true cells [-]", read_only=_RO),
     ParamSpec("cell_faults", Parameter.Type.STRING_ARRAY, "per-cell fault modes (16 entries); [] = none [-]", read_only=_RO,
               constraints="each one of: " + ", ".join(FAULT_MODES)),
+    ParamSpec("cell_fault_onset_s", 0.0, "cell_faults act from this simulated time on, counted from the start [s]",
+              (0.0, 366 * 86400.0), _RO),
+    ParamSpec("cell_fault_end_s", 0.0, "cell_faults end at this simulated time (intermittent fault); 0 = never [s]",
+              (0.0, 366 * 86400.0), _RO),
     ParamSpec("adc_frame_noise_v", 0.005, "1-sigma error of an averaged ADC frame (Table 2) [V]", (0.0, 1.0), _RO),
     ParamSpec("adc_reference_voltage_v", 2.5, "ADC full-scale reference [V]", (0.01, 100.0), _RO),
     ParamSpec("adc_bits", 12, "ADC resolution [bit]", (4, 24), _RO),
@@ -88,6 +93,8 @@ def build_sim_config(values: Mapping[str, Any]) -> SimConfig:
         albedo_std_file=values["albedo_std_file"],
         cloud_variability=bool(values["cloud_variability"]),
         cell_faults=faults,
+        cell_fault_onset_s=float(values["cell_fault_onset_s"]),
+        cell_fault_end_s=float(values["cell_fault_end_s"]) or math.inf,
         gnss_position_noise_m=values["gnss_position_noise_m"],
         gnss_velocity_noise_m_s=values["gnss_velocity_noise_m_s"],
     )

@@ -21,6 +21,7 @@ Stages, each from the paper unless said otherwise:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -190,23 +191,40 @@ class CellFaults:
     ``dead`` (Basilisk's OFF; renamed because YAML reads a bare ``off`` as false): no current; ``stuck_current``: frozen at the current when the fault is
     first applied; ``stuck_max``: the cell's I_max; ``stuck_random``: one random value
     in [0, I_max] kept from then on; ``random``: a new random value every sample.
+
+    The faults act from ``onset_s`` (simulated seconds since the start) until ``end_s``
+    (``math.inf``: for ever; a finite end makes an intermittent fault, the cells healthy
+    again afterwards). Before the onset the cells are nominal; the stuck values are drawn
+    (``stuck_random``) or frozen (``stuck_current``) at the first faulty sample.
     """
 
     modes: list[str]
+    onset_s: float = 0.0
+    end_s: float = math.inf
     _stuck_a: FloatArray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         for i, m in enumerate(self.modes):
             if m not in FAULT_MODES:
                 raise ConfigError("cell_faults", f"cell {i}: unknown fault mode {m!r}; expected one of {FAULT_MODES}")
+        if not (math.isfinite(self.onset_s) and self.onset_s >= 0.0):
+            raise ConfigError("cell_fault_onset_s", f"must be finite and >= 0, got {self.onset_s}")
+        if not self.end_s > self.onset_s:
+            raise ConfigError("cell_fault_end_s", f"must be after cell_fault_onset_s ({self.onset_s} s), got {self.end_s}")
+
+    def active(self, time_s: float) -> bool:
+        """The faults act at ``time_s`` (simulated seconds since the start)."""
+        return self.onset_s <= time_s < self.end_s
 
     @classmethod
     def nominal(cls, n_cells: int) -> "CellFaults":
         """No faults."""
         return cls(["nominal"] * n_cells)
 
-    def apply(self, current_a: FloatArray, i_max_now_a: FloatArray, rng: np.random.Generator) -> FloatArray:
-        """Faulty currents for one sample (``(n,)``)."""
+    def apply(self, current_a: FloatArray, i_max_now_a: FloatArray, rng: np.random.Generator, time_s: float = 0.0) -> FloatArray:
+        """Faulty currents for one sample (``(n,)``) at ``time_s`` [s since the start]."""
+        if not self.active(time_s):
+            return current_a
         modes = np.asarray(self.modes)
         if self._stuck_a is None:
             self._stuck_a = np.where(modes == "stuck_random", rng.uniform(0.0, 1.0, len(modes)) * i_max_now_a, current_a)
@@ -242,8 +260,10 @@ def sense(
     current_a: FloatArray,
     temp_c: FloatArray,
     rng: np.random.Generator,
+    time_s: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(ADC voltages [V], thermistor readings [°C], currents after faults [A]) for one frame."""
-    faulty = faults.apply(current_a, i_max_a(cells, temp_c), rng)
+    """(ADC voltages [V], thermistor readings [°C], currents after faults [A]) for one frame
+    at ``time_s`` [s since the start of the simulation; the faults' onset and end refer to it]."""
+    faulty = faults.apply(current_a, i_max_a(cells, temp_c), rng, time_s)
     voltage = adc.convert(faulty * cells.sense_resistance_ohm, rng)
     return voltage, adc.read_temperature(temp_c, rng), faulty

@@ -20,6 +20,7 @@ is fed the true attitude and field, so the truth attitude behaves like Fig. 19),
 from __future__ import annotations
 
 import datetime as dt
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -154,6 +155,8 @@ class SimConfig:
     albedo_std_file: str = ""
     cloud_variability: bool = False
     cell_faults: tuple[str, ...] = ()
+    cell_fault_onset_s: float = 0.0  # the faults act from this simulated time on [s since the start]
+    cell_fault_end_s: float = math.inf  # ... until this one (finite: an intermittent fault) [s]
     inertia: SpacecraftInertia = field(default_factory=qsat_inertia)
     controller: MagneticControlConfig = field(default_factory=qsat_controller_config)
     residual_dipole_am2: tuple[float, float, float] = (0.05, 0.05, 0.05)
@@ -165,6 +168,10 @@ class SimConfig:
             raise ConfigError("seed", f"must be a non-negative integer, got {self.seed}")
         if self.cell_faults and len(self.cell_faults) != self.cells.n_cells:
             raise ConfigError("cell_faults", f"expected {self.cells.n_cells} modes, got {len(self.cell_faults)}")
+        if not (math.isfinite(self.cell_fault_onset_s) and self.cell_fault_onset_s >= 0.0):
+            raise ConfigError("cell_fault_onset_s", f"must be finite and >= 0, got {self.cell_fault_onset_s}")
+        if not self.cell_fault_end_s > self.cell_fault_onset_s:
+            raise ConfigError("cell_fault_end_s", f"must be after cell_fault_onset_s, got {self.cell_fault_end_s}")
         for key in ("gnss_position_noise_m", "gnss_velocity_noise_m_s"):
             if not getattr(self, key) >= 0.0:
                 raise ConfigError(key, "must be >= 0")
@@ -240,7 +247,8 @@ class Simulator:
         sc = cfg.scenario
         self.rng = np.random.default_rng(cfg.seed)
         self.true_cells = realise_cells(cfg.cells, cfg.hardware_errors, self.rng)
-        self.faults = CellFaults(list(cfg.cell_faults)) if cfg.cell_faults else CellFaults.nominal(cfg.cells.n_cells)
+        self.faults = (CellFaults(list(cfg.cell_faults), onset_s=cfg.cell_fault_onset_s, end_s=cfg.cell_fault_end_s)
+                       if cfg.cell_faults else CellFaults.nominal(cfg.cells.n_cells))
         elements = sun_synchronous_elements(
             epoch_ns=sc.epoch_ns,
             ltdn_hours=sc.ltdn_hours,
@@ -370,7 +378,8 @@ class Simulator:
             temp = self.cfg.thermal.step(temp, absorbed, (self.stamps_ns[k] - self.stamps_ns[k - 1]) / 1e9)
         self._temp_c = temp
         current, albedo_current = cell_currents_a(cells, sun_b=sun_b, temp_c=temp, irradiance_ratio=direct, albedo_cell_ratio=albedo_ratio)
-        voltage, temp_meas, _ = sense(cells, self.cfg.adc, self.faults, current_a=current, temp_c=temp, rng=self.rng)
+        voltage, temp_meas, _ = sense(cells, self.cfg.adc, self.faults, current_a=current, temp_c=temp, rng=self.rng,
+                                      time_s=(self.stamps_ns[k] - self.stamps_ns[0]) / 1e9)
         return SimStep(
             stamp_ns=int(self.stamps_ns[k]),
             q_ib=state.q_ib,
