@@ -13,9 +13,10 @@ One frame (:meth:`CellHealth.step`):
 1. **Fit without the failed cells.** The estimator runs with ``usable ∧ ¬excluded``
    (the kernel's ``usable`` input: no second estimator). This fit is the published one.
 2. **Search, for evidence only.** When that fit is ``inconsistent`` or ``not_converged``
-   (more bad cells than the χ² test may exclude), the fit is repeated with one, then two
-   more lit cells left out (highest evidence first); the consistent fit that keeps the most
-   cells (then the smallest residual) is the *reference* fit of the frame. It is never
+   (more bad cells than the χ² test may exclude), the fit is repeated with every lit cell
+   left out in turn, and if none of these is consistent with every pair left out; the
+   consistent fit that keeps the most cells (then the smallest residual; then the cells
+   with the most evidence left out first) is the *reference* fit of the frame. It is never
    published: a subset chosen after the fact is not a vetted estimate.
 3. **Per-cell test against the reference fit.** Every enabled, usable cell — the failed
    ones included — is compared with the model of the fitted direction, the nominal cell
@@ -64,16 +65,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.sun.cell_model import i_max_a, photocurrent_a
-from ipss_ros.core.sun.estimator import (
-    INCONSISTENT,
-    NOT_CONVERGED,
-    OK,
-    EstimatorConfig,
-    SunEstimateBatch,
-    SunValues,
-    estimate_values,
-)
+from ipss_ros.core.sun.estimator import _INVALID_VALUES, EstimatorConfig, SunEstimateBatch, SunValues
+from ipss_ros.core.sun.kernel import INCONSISTENT, NOT_CONVERGED, OK, P_KELLY_TH, P_MIN_CURRENT, P_T0, _jit, estimate_one
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -130,6 +123,12 @@ class HealthConfig:
         if not self.impossible_current_ratio > 1.0:
             raise ConfigError("fdi_impossible_current_ratio", f"must be > 1, got {self.impossible_current_ratio}")
 
+    def vector(self) -> FloatArray:
+        """The parameter vector of the compiled update (positions ``H_*``)."""
+        return np.array([self.gate_sigma, self.fail_evidence, self.evidence_decay, self.max_evidence, self.recover_frames,
+                         math.cos(self.recover_sun_motion_rad), self.max_failed, self.search_depth,
+                         self.impossible_current_ratio], dtype=np.float64)
+
 
 class CellChange(NamedTuple):
     """One change of a cell's failed/healthy state (what the node logs)."""
@@ -148,12 +147,176 @@ class FrameHealth(NamedTuple):
     reference: bool  # a consistent reference fit was found (published or by the search)
 
 
+#: Positions in the health parameter vector (:meth:`HealthConfig.vector`).
+(H_GATE, H_FAIL, H_DECAY, H_MAX_EVIDENCE, H_RECOVER_FRAMES, H_COS_RECOVER_MOTION, H_MAX_FAILED, H_SEARCH_DEPTH,
+ H_IMPOSSIBLE) = range(9)
+
+
+@_jit
+def _model_current_a(rows: FloatArray, par: FloatArray, j: int, sx: float, sy: float, sz: float, temp_c: float) -> float:
+    """Eq. 6 for cell ``j`` of the kernel's cell table and the direction ``s`` (scale 1) [A].
+
+    The kernel's cell table and the kernel's model (:func:`ipss_ros.core.sun.kernel._fit`
+    evaluates the same expression); :func:`ipss_ros.core.sun.cell_model.photocurrent_a` is
+    the numpy form it is tested against.
+    """
+    c = rows[j, 0] * sx + rows[j, 1] * sy + rows[j, 2] * sz
+    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+    imax = rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])
+    th = par[P_KELLY_TH]
+    theta = math.acos(c)
+    current = imax * c - (rows[j, 6] * (theta - th) if theta > th else 0.0)
+    return current if current > 0.0 else 0.0
+
+
+@_jit
+def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatArray, par: FloatArray, hpar: FloatArray,
+                  sigma_a: FloatArray, excluded: BoolArray, evidence: FloatArray, agree_run: NDArray[np.int64],
+                  run_start: FloatArray, z: FloatArray, changes: FloatArray) -> tuple[int, int, float, float, float, float, float,
+                                                                                       float, float, bool, int]:
+    """One frame of :class:`CellHealth` (steps 1–5 of the module docstring), in place.
+
+    Updates ``excluded``, ``evidence``, ``agree_run``, ``run_start`` (per-cell Sun direction at
+    the start of a failed cell's agreement run) and ``z``; writes each state change as a row
+    ``(cell, failed 1/0, evidence, z)`` of ``changes``. Returns the published fit (as
+    :func:`~ipss_ros.core.sun.kernel.estimate_one`), whether a reference fit was found, and
+    the number of changes.
+    """
+    n = rows.shape[0]
+    min_current = par[P_MIN_CURRENT]
+    mask = np.empty(n, dtype=np.bool_)
+    for j in range(n):
+        mask[j] = usable[j] and not excluded[j]
+    out = estimate_one(v, t, mask, rows, par)
+    code = out[0]
+    found = code == OK
+    sx, sy, sz, k = out[2], out[3], out[4], out[8]
+    if not found and (code == INCONSISTENT or code == NOT_CONVERGED) and hpar[H_SEARCH_DEPTH] > 0:
+        # the reference fit: one, then two more lit cells left out, the most evidence first
+        lit = np.empty(n, dtype=np.int64)
+        n_lit = 0
+        for j in range(n):
+            if mask[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j]) and v[j] / rows[j, 3] >= min_current:
+                lit[n_lit] = j
+                n_lit += 1
+        order = lit[:n_lit][np.argsort(-evidence[lit[:n_lit]], kind="mergesort")]
+        best_used = -1
+        best_res = math.inf
+        depth_max = int(hpar[H_SEARCH_DEPTH])
+        for depth in range(1, depth_max + 1):
+            if n_lit < 4 or n_lit - depth < 3:
+                break
+            for a in range(n_lit):
+                # depth 1: one pass with no second cell (b = -1); depth 2: every b after a
+                b_lo, b_hi = (-1, 0) if depth == 1 else (a + 1, n_lit)
+                for b in range(b_lo, b_hi):
+                    mask[order[a]] = False
+                    if b >= 0:
+                        mask[order[b]] = False
+                    r = estimate_one(v, t, mask, rows, par)
+                    mask[order[a]] = True
+                    if b >= 0:
+                        mask[order[b]] = True
+                    if r[0] == OK and (r[1] > best_used or (r[1] == best_used and r[5] < best_res)):
+                        best_used, best_res = r[1], r[5]
+                        sx, sy, sz, k = r[2], r[3], r[4], r[8]
+            if best_used > 0:
+                found = True
+                break
+    gate = hpar[H_GATE]
+    decay = hpar[H_DECAY]
+    cap = hpar[H_MAX_EVIDENCE]
+    n_changes = 0
+    n_excluded = 0
+    for j in range(n):
+        z[j] = math.nan
+        if excluded[j]:
+            n_excluded += 1
+        ok = usable[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j])
+        if not ok:
+            continue
+        current = v[j] / rows[j, 3]
+        imax = rows[j, 4] - rows[j, 5] * (t[j] - par[P_T0])
+        informative = False
+        disagree = current > hpar[H_IMPOSSIBLE] * imax
+        if disagree:
+            informative = True
+        if found:
+            model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j])
+            z[j] = (current - model) / sigma_a[j]
+            if current >= min_current or model >= min_current:
+                informative = True
+                if abs(z[j]) > gate:
+                    disagree = True
+        if not informative:
+            continue
+        if disagree:
+            evidence[j] = evidence[j] + 1.0 if evidence[j] + 1.0 < cap else cap
+        else:
+            evidence[j] = evidence[j] - decay if evidence[j] - decay > 0.0 else 0.0
+        if not excluded[j]:
+            continue
+        # recovery of a failed cell: consecutive agreement over enough Sun motion
+        if disagree or not found:
+            if disagree:
+                agree_run[j] = 0
+            continue
+        if agree_run[j] == 0:
+            run_start[j, 0], run_start[j, 1], run_start[j, 2] = sx, sy, sz
+        agree_run[j] += 1
+        cos_moved = run_start[j, 0] * sx + run_start[j, 1] * sy + run_start[j, 2] * sz
+        if agree_run[j] >= hpar[H_RECOVER_FRAMES] and cos_moved <= hpar[H_COS_RECOVER_MOTION]:
+            changes[n_changes, 0], changes[n_changes, 1], changes[n_changes, 2], changes[n_changes, 3] = j, 0.0, evidence[j], z[j]
+            n_changes += 1
+            excluded[j] = False
+            evidence[j] = 0.0
+            agree_run[j] = 0
+            n_excluded -= 1
+    # new failures, the most evidence first, within max_failed
+    while n_excluded < hpar[H_MAX_FAILED]:
+        worst = -1
+        for j in range(n):
+            if not excluded[j] and evidence[j] >= hpar[H_FAIL] and (worst < 0 or evidence[j] > evidence[worst]):
+                worst = j
+        if worst < 0:
+            break
+        excluded[worst] = True
+        agree_run[worst] = 0
+        changes[n_changes, 0], changes[n_changes, 1], changes[n_changes, 2], changes[n_changes, 3] = (
+            worst, 1.0, evidence[worst], z[worst])
+        n_changes += 1
+        n_excluded += 1
+    return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], found, n_changes
+
+
+@_jit
+def _health_many(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatArray, par: FloatArray, hpar: FloatArray,
+                 sigma_a: FloatArray, excluded: BoolArray, evidence: FloatArray, agree_run: NDArray[np.int64],
+                 run_start: FloatArray, reason: NDArray[np.int8], sun_b: FloatArray, cells_used: NDArray[np.int64],
+                 residual_a: FloatArray, sigma_rad: FloatArray, sigma_post_rad: FloatArray, scale: FloatArray,
+                 excluded_out: BoolArray, evidence_out: FloatArray, z_out: FloatArray) -> None:
+    """:func:`_health_frame` over the rows of ``v`` in order (``usable`` ``(N, n)`` or ``(1, n)``)."""
+    n = rows.shape[0]
+    changes = np.empty((n, 4))
+    per_row = usable.shape[0] == v.shape[0]
+    for i in range(v.shape[0]):
+        for j in range(n):
+            excluded_out[i, j] = excluded[j]
+        out = _health_frame(v[i], t[i], usable[i] if per_row else usable[0], rows, par, hpar, sigma_a, excluded, evidence,
+                            agree_run, run_start, z_out[i], changes)
+        reason[i] = out[0]
+        cells_used[i] = out[1]
+        sun_b[i, 0], sun_b[i, 1], sun_b[i, 2] = out[2], out[3], out[4]
+        residual_a[i], sigma_rad[i], sigma_post_rad[i], scale[i] = out[5], out[6], out[7], out[8]
+        for j in range(n):
+            evidence_out[i, j] = evidence[j]
+
+
 class CellHealth:
     """Cross-frame health of the cells of one sensor (mutable state; see the module docstring).
 
     :param est: the estimator configuration the fits use (its ``enabled`` cells are judged).
     :param cfg: the thresholds.
-    :param n_cells: from ``est``.
     """
 
     def __init__(self, est: EstimatorConfig, cfg: HealthConfig | None = None) -> None:
@@ -161,17 +324,19 @@ class CellHealth:
         self.cfg = cfg if cfg is not None else HealthConfig()
         n = est.cells.n_cells
         self._n = n
-        self._sigma_a = np.sqrt(est.current_noise_a ** 2 + est.model_error_a ** 2)
-        self._enabled = np.asarray(est.enabled, dtype=bool)
+        self._sigma_a = np.ascontiguousarray(np.sqrt(est.current_noise_a ** 2 + est.model_error_a ** 2), dtype=np.float64)
+        self._hpar = self.cfg.vector()
+        self._rows = est._kernel_rows
+        self._par = est._kernel_params
+        self._all_usable = np.ones(n, dtype=bool)
+        self._changes = np.empty((n, 4))
         self.evidence = np.zeros(n)
         self.excluded = np.zeros(n, dtype=bool)
         self.agree_run = np.zeros(n, dtype=np.int64)
-        self._run_start_sun = np.full((n, 3), np.nan)
+        self._run_start = np.zeros((n, 3))
         self.last_z = np.full(n, np.nan)
         self.frames = 0
         self.changes_total = 0
-
-    # --- state ---------------------------------------------------------------------------
 
     @property
     def state(self) -> NDArray[np.int8]:
@@ -190,10 +355,7 @@ class CellHealth:
         self.evidence[:] = 0.0
         self.excluded[:] = False
         self.agree_run[:] = 0
-        self._run_start_sun[:] = np.nan
         self.last_z[:] = np.nan
-
-    # --- one frame -------------------------------------------------------------------------
 
     def step(self, *, voltage_v: Sequence[float] | ArrayLike, temp_c: Sequence[float] | ArrayLike,
              usable: Sequence[bool] | ArrayLike | None = None) -> FrameHealth:
@@ -205,102 +367,34 @@ class CellHealth:
         :raises ValueError: a sequence does not hold ``n_cells`` values.
         """
         n = self._n
-        v = np.asarray(voltage_v, dtype=np.float64).reshape(-1)
-        t = np.asarray(temp_c, dtype=np.float64).reshape(-1)
+        v = np.array(voltage_v, dtype=np.float64).reshape(-1)
+        t = np.array(temp_c, dtype=np.float64).reshape(-1)
         if v.shape != (n,) or t.shape != (n,):
             raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be ({n},)")
-        u = np.ones(n, dtype=bool) if usable is None else np.asarray(usable, dtype=bool).reshape(-1)
+        u = self._all_usable if usable is None else np.array(usable, dtype=bool).reshape(-1)
         if u.shape != (n,):
             raise ValueError(f"usable mask {u.shape} must be ({n},)")
         self.frames += 1
-        est = self.est
-        mask = u & ~self.excluded
-        result = estimate_values(est, voltage_v=v.tolist(), temp_c=t.tolist(), usable=mask.tolist())
-        ref: SunValues | None = result if result.reason == OK else None
-        current = v / est.cells.sense_resistance_ohm
-        usable_now = u & self._enabled & np.isfinite(current) & np.isfinite(t)
-        if ref is None and result.reason in (INCONSISTENT, NOT_CONVERGED) and self.cfg.search_depth > 0:
-            ref = self._search(v, t, mask, current)
-        t_model = np.where(np.isfinite(t), t, est.cells.t0_c)
-        imax = i_max_a(est.cells, t_model)
-        disagree = np.zeros(n, dtype=bool)
-        informative = np.zeros(n, dtype=bool)
-        z = np.full(n, np.nan)
-        if ref is not None:
-            s = np.asarray(ref.sun_b)
-            model = ref.irradiance_scale * photocurrent_a(est.cells, cos_incidence=est.cells.normals_b @ s, temp_c=t_model)
-            z = (current - model) / self._sigma_a
-            informative = usable_now & ((current >= est.min_current_a) | (model >= est.min_current_a))
-            disagree = informative & (np.abs(z) > self.cfg.gate_sigma)
-        impossible = usable_now & (current > self.cfg.impossible_current_ratio * imax)
-        disagree |= impossible
-        informative |= impossible
-        self.last_z = z
-        changes = self._update(disagree, informative, z, None if ref is None else ref.sun_b)
-        return FrameHealth(result, changes, ref is not None)
+        code, n_used, sx, sy, sz, residual, sigma, sigma_post, k, found, n_changes = _health_frame(
+            v, t, u, self._rows, self._par, self._hpar, self._sigma_a, self.excluded, self.evidence, self.agree_run,
+            self._run_start, self.last_z, self._changes)
+        result = (SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k) if code == OK
+                  else _INVALID_VALUES[code])
+        if not n_changes:
+            return FrameHealth(result, (), found)
+        self.changes_total += n_changes
+        ch = self._changes
+        changes = tuple(CellChange(int(ch[i, 0]), bool(ch[i, 1]), float(ch[i, 2]), float(ch[i, 3])) for i in range(n_changes))
+        return FrameHealth(result, changes, found)
 
-    def _search(self, v: FloatArray, t: FloatArray, mask: BoolArray, current: FloatArray) -> SunValues | None:
-        """A consistent fit with one, then two more lit cells left out (evidence first), or ``None``."""
-        est = self.est
-        lit = np.flatnonzero(mask & self._enabled & (current >= est.min_current_a))
-        if lit.size < 4:
-            return None
-        order = lit[np.argsort(-self.evidence[lit], kind="stable")]
-        vl, tl = v.tolist(), t.tolist()
-        best: SunValues | None = None
-        for depth in range(1, self.cfg.search_depth + 1):
-            if order.size - depth < 3:
-                break
-            combos = ([(int(a),) for a in order] if depth == 1 else
-                      [(int(order[i]), int(order[j])) for i in range(order.size) for j in range(i + 1, order.size)])
-            for leave in combos:
-                m = mask.copy()
-                m[list(leave)] = False
-                r = estimate_values(est, voltage_v=vl, temp_c=tl, usable=m.tolist())
-                if r.reason != OK:
-                    continue
-                if best is None or (r.cells_used, -r.residual_a) > (best.cells_used, -best.residual_a):
-                    best = r
-            if best is not None:
-                return best
-        return None
 
-    def _update(self, disagree: BoolArray, informative: BoolArray, z: FloatArray,
-                sun_b: tuple[float, float, float] | None) -> tuple[CellChange, ...]:
-        cfg = self.cfg
-        agree = informative & ~disagree
-        self.evidence[disagree] = np.minimum(self.evidence[disagree] + 1.0, cfg.max_evidence)
-        self.evidence[agree] = np.maximum(self.evidence[agree] - cfg.evidence_decay, 0.0)
-        changes: list[CellChange] = []
-        # recovery of failed cells: consecutive agreement over enough Sun motion
-        failed_idx = np.flatnonzero(self.excluded)
-        for j in failed_idx:
-            if disagree[j]:
-                self.agree_run[j] = 0
-                self._run_start_sun[j] = np.nan
-            elif agree[j] and sun_b is not None:
-                if self.agree_run[j] == 0:
-                    self._run_start_sun[j] = sun_b
-                self.agree_run[j] += 1
-                moved = math.acos(max(-1.0, min(1.0, float(np.dot(self._run_start_sun[j], sun_b)))))
-                if self.agree_run[j] >= cfg.recover_frames and moved >= cfg.recover_sun_motion_rad:
-                    changes.append(CellChange(int(j), False, float(self.evidence[j]), float(z[j])))
-                    self.excluded[j] = False
-                    self.evidence[j] = 0.0
-                    self.agree_run[j] = 0
-                    self._run_start_sun[j] = np.nan
-        # new failures, most evidence first, within max_failed
-        candidates = np.flatnonzero(~self.excluded & (self.evidence >= cfg.fail_evidence))
-        if candidates.size:
-            for j in candidates[np.argsort(-self.evidence[candidates], kind="stable")]:
-                if int(self.excluded.sum()) >= cfg.max_failed:
-                    break
-                self.excluded[j] = True
-                self.agree_run[j] = 0
-                self._run_start_sun[j] = np.nan
-                changes.append(CellChange(int(j), True, float(self.evidence[j]), float(z[j])))
-        self.changes_total += len(changes)
-        return tuple(changes)
+def warm_up(health: CellHealth) -> None:
+    """Load (the first time on a machine: compile) the per-frame health kernel on a dark frame."""
+    n = health.est.cells.n_cells
+    saved = (health.evidence.copy(), health.excluded.copy(), health.agree_run.copy(), health.frames)
+    health.step(voltage_v=np.zeros(n), temp_c=np.full(n, health.est.cells.t0_c))
+    health.evidence[:], health.excluded[:], health.agree_run[:] = saved[0], saved[1], saved[2]
+    health.frames = saved[3]
 
 
 @dataclass(frozen=True)
@@ -324,48 +418,47 @@ def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: Arr
                       cfg: HealthConfig | None = None, health: CellHealth | None = None) -> HealthSequence:
     """The batch path of the driver with cell health: :meth:`CellHealth.step` over N frames in order.
 
-    Frames depend on each other through the health state, so this is a sequential pass (the
-    node's per-frame path, frame after frame: the same numbers as a driver fed the same frames).
+    Frames depend on each other through the health state, so this is a sequential pass
+    (compiled: the node's per-frame kernel, frame after frame; the same numbers as a driver
+    fed the same frames).
 
     :param voltage_v: ``(N, n_cells)`` [V]; ``temp_c``: ``(N, n_cells)`` [°C].
     :param usable: optional ``(N, n_cells)`` screening mask.
-    :param health: continue from this state (default: a new one with ``cfg``).
+    :param health: continue from this state, which is updated (default: a new one with ``cfg``).
     :raises ValueError: the arrays do not have the shapes above.
     """
-    v = np.atleast_2d(np.asarray(voltage_v, dtype=np.float64))
-    t = np.atleast_2d(np.asarray(temp_c, dtype=np.float64))
+    v = np.ascontiguousarray(np.atleast_2d(np.asarray(voltage_v, dtype=np.float64)))
+    t = np.ascontiguousarray(np.atleast_2d(np.asarray(temp_c, dtype=np.float64)))
     n_cells = est.cells.n_cells
     if v.shape != t.shape or v.shape[1] != n_cells:
         raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})")
-    u = None if usable is None else np.atleast_2d(np.asarray(usable, dtype=bool))
-    if u is not None and u.shape != v.shape:
-        raise ValueError(f"usable mask {u.shape} must be {v.shape}")
+    if usable is None:
+        u = np.ones((1, n_cells), dtype=bool)
+    else:
+        u = np.array(np.atleast_2d(np.asarray(usable, dtype=bool)), order="C")
+        if u.shape != v.shape:
+            raise ValueError(f"usable mask {u.shape} must be {v.shape}")
     h = health if health is not None else CellHealth(est, cfg)
     n = v.shape[0]
     reason = np.empty(n, dtype=np.int8)
-    sun_b = np.full((n, 3), np.nan)
-    cells_used = np.zeros(n, dtype=np.int64)
-    residual_a = np.full(n, np.nan)
-    sigma = np.full(n, np.nan)
-    sigma_post = np.full(n, np.nan)
-    scale = np.full(n, np.nan)
+    sun_b = np.empty((n, 3))
+    cells_used = np.empty(n, dtype=np.int64)
+    residual_a, sigma, sigma_post, scale = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     excluded = np.empty((n, n_cells), dtype=bool)
     evidence = np.empty((n, n_cells))
+    z = np.empty((n, n_cells))
+    _health_many(v, t, u, h._rows, h._par, h._hpar, h._sigma_a, h.excluded, h.evidence, h.agree_run, h._run_start, reason,
+                 sun_b, cells_used, residual_a, sigma, sigma_post, scale, excluded, evidence, z)
+    h.frames += n
+    if n:
+        h.last_z = z[-1].copy()
+    # the state changes: where the exclusion set differs from the next frame's (or the final one)
+    after = np.vstack([excluded[1:], h.excluded[None, :]]) if n else excluded
     changes: list[tuple[int, CellChange]] = []
-    for i in range(n):
-        excluded[i] = h.excluded
-        fh = h.step(voltage_v=v[i], temp_c=t[i], usable=None if u is None else u[i])
-        r = fh.result
-        reason[i] = r.reason
-        if r.reason == OK:
-            sun_b[i] = r.sun_b
-            cells_used[i] = r.cells_used
-            residual_a[i] = r.residual_a
-            sigma[i] = r.sigma_rad
-            sigma_post[i] = r.sigma_post_rad
-            scale[i] = r.irradiance_scale
-        evidence[i] = h.evidence
-        changes.extend((i, c) for c in fh.changes)
+    for i, j in zip(*np.nonzero(after != excluded)):
+        changes.append((int(i), CellChange(int(j), bool(after[i, j]), float(evidence[i, j]) if after[i, j] else 0.0,
+                                           float(z[i, j]))))
+    h.changes_total += len(changes)
     batch = SunEstimateBatch(valid=reason == OK, reason=reason, sun_b=sun_b, used=np.zeros((n, n_cells), dtype=bool),
                              cells_used=cells_used, residual_a=residual_a, sigma_rad=sigma, sigma_post_rad=sigma_post,
                              irradiance_scale=scale)
