@@ -71,6 +71,28 @@
     hardware_id: ipss
     # Period of /diagnostics [s].
     diagnostics_period_s: 1.0
+    # Fault detection and isolation across frames (ipss_ros/core/sun/health.py; issue: up to 4
+    # failed cells in any mode). Each frame is fitted without the failed cells; every cell is
+    # compared with that fit (or, when the frame is inconsistent, with a consistent fit found by
+    # leaving fdi_search_depth = 1-2 more lit cells out, never published): residual / sqrt(sigma_I^2 +
+    # model_error_a^2) beyond fdi_gate_sigma (8: ~31 mA, above the albedo left on the kept
+    # cells and the Table-2 spread) is a disagreement, +1 evidence; an agreeing frame removes
+    # fdi_evidence_decay (evidence capped at fdi_max_evidence). At fdi_fail_evidence (10) the
+    # cell is failed and excluded (at most
+    # fdi_max_failed); it is used again after fdi_recover_frames consecutive agreeing frames over
+    # at least fdi_recover_sun_motion_deg of sun motion (a stuck reading never agrees that long).
+    # A current above fdi_impossible_current_ratio x I_max(T) disagrees in any frame.
+    # Thresholds measured with bench/bench_fdi.py (detection latency, false exclusions).
+    fdi: true
+    fdi_gate_sigma: 8.0
+    fdi_fail_evidence: 10.0
+    fdi_evidence_decay: 0.5
+    fdi_max_evidence: 30.0
+    fdi_recover_frames: 100
+    fdi_recover_sun_motion_deg: 20.0
+    fdi_max_failed: 6
+    fdi_search_depth: 2
+    fdi_impossible_current_ratio: 1.5
 
 /**/truth_sim:
   ros__parameters:

@@ -27,6 +27,16 @@ Topics
     qualified name without the leading ``/`` (``ipss_driver``, ``sat1/ipss_driver``), hardware_id
     = the ``hardware_id`` parameter (``ipss``).
 
+Cell health (``fdi``, :mod:`ipss_ros.core.sun.health`): every frame is fitted without the cells
+declared failed, and every cell's evidence is updated from its residual against the fit. The
+``/diagnostics`` status carries ``fdi`` (on/off), ``fdi.excluded_cells`` (the cells excluded now,
+0-based), ``fdi.cell_state`` (16 entries: ``healthy``, ``suspect`` = some evidence but still
+used, ``failed`` = excluded), ``fdi.evidence`` (16 numbers: net disagreeing frames, failed at
+``fdi_fail_evidence``) and ``fdi.changes`` (state changes so far); the level is WARN while a
+cell is excluded. ``ipss/sun_quality``'s ``x`` (cells used) counts the cells of the fit, the
+excluded ones not among them. Every change is logged (a warning when a cell is declared failed,
+an info line when it is used again).
+
 Per frame: stamp check (zero / duplicate / out of order) → array lengths → stamp accepted →
 per-cell screening (NaN/Inf, negative beyond noise, saturated, bad temperature: the cell is
 masked and counted) → optional moving average → estimate. A frame error drops the frame
@@ -72,6 +82,7 @@ from ipss_ros.core.sun.adc_frame import (
 )
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.sun.estimator import OK, REASONS, estimate_values, warm_up
+from ipss_ros.core.sun.health import STATES, CellChange, CellHealth, warm_up as warm_up_health
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -152,6 +163,9 @@ class IpssDriverLogic(NodeLogic):
 
         # load (or, first on a machine, compile) the ML kernel before the first frame arrives
         warm_up(cfg.estimator)
+        self._health = CellHealth(cfg.estimator, cfg.health) if cfg.health is not None else None
+        if self._health is not None:
+            warm_up_health(self._health)
         self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
         self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
@@ -221,7 +235,13 @@ class IpssDriverLogic(NodeLogic):
             v_avg, t_avg, u_avg = self._averager.push(np.array(voltage_v), np.array(temp_c),
                                                       np.array(usable if usable is not None else [True] * len(code)))
             voltage_v, temp_c, usable = v_avg.tolist(), t_avg.tolist(), u_avg.tolist()
-        result = estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
+        if self._health is not None:
+            frame = self._health.step(voltage_v=voltage_v, temp_c=temp_c, usable=usable)
+            result = frame.result
+            if frame.changes:
+                self._log_health_changes(frame.changes, stamp_ns)
+        else:
+            result = estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable)
         if result.reason != OK:
             reason = REASONS[result.reason]
             self._last_invalid_reason = reason
@@ -271,6 +291,20 @@ class IpssDriverLogic(NodeLogic):
         self._last_residual_a = result.residual_a
         self._last_sigma_rad = result.sigma_post_rad
 
+    def _log_health_changes(self, changes: tuple[CellChange, ...], stamp_ns: int) -> None:
+        """One log line per cell that was declared failed or healthy again (every change, unthrottled)."""
+        assert self._health is not None
+        excluded = list(self._health.excluded_cells)
+        for c in changes:
+            if c.failed:
+                self.get_logger().warning(
+                    f'cell {c.cell} declared failed and excluded: evidence {c.evidence:g} >= '
+                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); excluded cells {excluded}')
+            else:
+                self.get_logger().info(
+                    f'cell {c.cell} healthy again: agreed with the fit for fdi_recover_frames frames '
+                    f'(stamp {stamp_ns} ns); excluded cells {excluded}')
+
     def _count_masked(self, code: list[int], stamp_ns: int, now: float) -> None:
         """Count and (throttled) report the cells screening masked in one frame."""
         bad = [i for i, c in enumerate(code) if c != CELL_OK]
@@ -308,6 +342,9 @@ class IpssDriverLogic(NodeLogic):
         if self._cfg.disabled_cells:
             level = max(level, DiagnosticStatus.WARN)
             parts.append(f'disabled cells {list(self._cfg.disabled_cells)}')
+        if self._health is not None and self._health.excluded.any():
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append(f'failed cells {list(self._health.excluded_cells)} excluded')
         if not parts:
             parts.append('sun vector valid')
         return level, '; '.join(parts)
@@ -336,6 +373,17 @@ class IpssDriverLogic(NodeLogic):
             'method': self._cfg.estimator.method,
             'averaging_window': self._cfg.averaging_window,
             'frame_id': self._cfg.frame_id,
+            'fdi': self._health is not None,
+        })
+        if self._health is not None:
+            h = self._health
+            values.update({
+                'fdi.excluded_cells': list(h.excluded_cells),
+                'fdi.cell_state': [STATES[s] for s in h.state.tolist()],
+                'fdi.evidence': [round(e, 2) for e in h.evidence.tolist()],
+                'fdi.changes': h.changes_total,
+            })
+        values.update({
             'callback_mean_us': self._period_cb_ns / frames / 1e3 if frames else math.nan,
             'callback_max_us': self._period_cb_max_ns / 1e3 if frames else math.nan,
         })

@@ -14,6 +14,7 @@ from ipss_ros.core.sun.adc_frame import (
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.layout import check_layout_covers, coverage
 from ipss_ros.core.sun.estimator import EstimatorConfig
+from ipss_ros.core.sun.health import HealthConfig
 from ipss_ros.params.cells import CELL_PARAMETERS, N_CELLS, cells_from_values
 from ipss_ros.params.spec import ParamSpec
 
@@ -65,6 +66,23 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec('hardware_id', 'ipss', 'hardware_id of the /diagnostics status: the IPSS unit read [-]',
               read_only=_RO, constraints='non-empty'),
     ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
+    ParamSpec('fdi', True, 'fault detection and isolation across frames: failed cells are excluded until they '
+              'agree again (core/sun/health.py); false = the per-frame chi-square test alone [-]', read_only=_RO),
+    ParamSpec('fdi_gate_sigma', 8.0, 'a cell disagrees with the fit when its residual exceeds this many '
+              'sqrt(sigma_I^2 + model_error_a^2) [-]', (1.0, 1000.0), _RO),
+    ParamSpec('fdi_fail_evidence', 10.0, 'net disagreeing frames (+1 each, -fdi_evidence_decay per agreeing '
+              'frame) at which a cell is declared failed [frames]', (1.0, 100000.0), _RO),
+    ParamSpec('fdi_evidence_decay', 0.5, 'evidence removed by an agreeing frame [frames]', (0.0, 1000.0), _RO),
+    ParamSpec('fdi_max_evidence', 30.0, 'cap of the evidence, >= fdi_fail_evidence [frames]', (1.0, 100000.0), _RO),
+    ParamSpec('fdi_recover_frames', 100, 'consecutive agreeing frames before a failed cell is used again '
+              '[frames]', (1, 10000000), _RO),
+    ParamSpec('fdi_recover_sun_motion_deg', 20.0, 'the fitted sun must also move this far during those frames, '
+              'so a constant reading cannot recover [deg]', (0.0, 180.0), _RO),
+    ParamSpec('fdi_max_failed', 6, 'most cells excluded at once [cells]', (0, 13), _RO),
+    ParamSpec('fdi_search_depth', 2, 'cells left out on top of the failed ones to find a consistent reference fit '
+              'when a frame is inconsistent (0, 1 or 2; the fit found is never published) [cells]', (0, 2), _RO),
+    ParamSpec('fdi_impossible_current_ratio', 1.5, 'a current above this times I_max(T) disagrees in any frame '
+              '[-]', (1.0001, 1000.0), _RO),
 )
 
 
@@ -81,6 +99,7 @@ class DriverConfig:
     hardware_id: str
     diagnostics_period_s: float
     enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
+    health: HealthConfig | None  # cell health across frames; None = off (parameter fdi)
 
 
 def build_config(values: Mapping[str, Any]) -> DriverConfig:
@@ -149,6 +168,17 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     )
     # coverage of the cells that are not failed (culling removes only Earth-facing cells, which
     # the sun never reaches while the satellite is sunlit)
+    health = HealthConfig(
+        gate_sigma=float(values['fdi_gate_sigma']),
+        fail_evidence=float(values['fdi_fail_evidence']),
+        evidence_decay=float(values['fdi_evidence_decay']),
+        max_evidence=float(values['fdi_max_evidence']),
+        recover_frames=int(values['fdi_recover_frames']),
+        recover_sun_motion_rad=math.radians(float(values['fdi_recover_sun_motion_deg'])),
+        max_failed=int(values['fdi_max_failed']),
+        search_depth=int(values['fdi_search_depth']),
+        impossible_current_ratio=float(values['fdi_impossible_current_ratio']),
+    ) if values['fdi'] else None
     enabled_min_cells = coverage(cells.normals_b[enabled], max_incidence_deg, n_directions=20_000).min_cells
     return DriverConfig(
         estimator=estimator,
@@ -160,4 +190,5 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         diagnostics_period_s=float(values['diagnostics_period_s']),
         enabled_min_cells=enabled_min_cells,
         culled_cells=tuple(int(i) for i in np.flatnonzero(culled)),
+        health=health,
     )
