@@ -74,7 +74,7 @@ def _errors_deg(batch: SunEstimateBatch, sun_b: np.ndarray) -> np.ndarray:
 
 
 def _row_figures(seq: HealthSequence, hand: SunEstimateBatch, plain: SunEstimateBatch, sun_b: np.ndarray, seeable: np.ndarray,
-                 bad: np.ndarray, onset: int) -> dict:
+                 bad: np.ndarray, onset: int, observable: np.ndarray | None = None) -> dict:
     """Figures of one row over the frames from ``onset`` on where ≥ 3 healthy cells are lit (``seeable``)."""
     e = seq.estimates
     sel = seeable.copy()
@@ -96,25 +96,29 @@ def _row_figures(seq: HealthSequence, hand: SunEstimateBatch, plain: SunEstimate
     # detection: first frame (from the onset) after which every failed cell is excluded
     failed_cells = set(int(j) for j in bad)
     latency = []
-    for j in failed_cells:
+    watched = failed_cells if observable is None else failed_cells & set(int(j) for j in observable)
+    out["unobservable"] = len(failed_cells - watched)
+    for j in watched:
         first = next((i for i, c in seq.changes if c.cell == j and c.failed and i >= onset), None)
         latency.append(math.inf if first is None else first - onset + 1)
-    out["detect_frames"] = max(latency) if latency else 0
+    out["detect_frames"] = max(latency) if latency else -1
     out["false_cells"] = sorted({c.cell for i, c in seq.changes if c.failed and c.cell not in failed_cells})
     return out
 
 
 def _print_header() -> None:
-    print(f"{'mode':13s} {'k':>1s} | {'FDI answered':>12s} {'mean':>5s} {'p95':>5s} {'>3σ':>9s} | {'by hand':>7s} {'mean':>5s} | "
+    print(f"{'mode':13s} {'k':>1s} | {'FDI answered':>12s} {'mean':>5s} {'p95':>5s} {'>3σ':>9s} | {'by hand':>7s} {'mean':>5s} {'>3σ':>4s} | "
           f"{'ratio':>5s} | {'detect':>6s} {'false':>6s} | {'no FDI (issue table)':>22s}")
 
 
 def _print_row(mode: str, k: int, f: dict) -> None:
     ratio = f["fdi_mean"] / f["hand_mean"] if f["hand_mean"] else math.nan
-    detect = "-" if k == 0 else ("never" if math.isinf(f["detect_frames"]) else f"{f['detect_frames']:d}")
+    detect = "-" if f["detect_frames"] < 0 else ("never" if math.isinf(f["detect_frames"]) else f"{f['detect_frames']:d}")
+    if f.get("unobservable"):
+        detect += f"({f['unobservable']}u)"
     false = ",".join(map(str, f["false_cells"])) or "-"
     print(f"{mode:13s} {k:1d} | {100 * f['fdi_answered']:11.1f}% {f['fdi_mean']:5.2f} {f['fdi_p95']:5.2f} "
-          f"{f['fdi_over3']:4d}/{f['fdi_published']:<4d} | {100 * f['hand_answered']:6.1f}% {f['hand_mean']:5.2f} | {ratio:5.2f} | "
+          f"{f['fdi_over3']:4d}/{f['fdi_published']:<4d} | {100 * f['hand_answered']:6.1f}% {f['hand_mean']:5.2f} {f['hand_over3']:4d} | {ratio:5.2f} | "
           f"{detect:>6s} {false:>6s} | {100 * f['plain_answered']:5.1f}% {f['plain_mean']:5.2f}° p95 {f['plain_p95']:5.1f}°")
 
 
@@ -124,9 +128,10 @@ def _inject(true_cells, adc, modes: list[str], onset_s: float, current_a: np.nda
     faults = CellFaults(list(modes), onset_s=onset_s)
     v = np.empty_like(current_a)
     tm = np.empty_like(temp_c)
+    faulty = np.empty_like(current_a)
     for i in range(current_a.shape[0]):
-        v[i], tm[i], _ = sense(true_cells, adc, faults, current_a=current_a[i], temp_c=temp_c[i], rng=rng, time_s=float(i))
-    return v, tm
+        v[i], tm[i], faulty[i] = sense(true_cells, adc, faults, current_a=current_a[i], temp_c=temp_c[i], rng=rng, time_s=float(i))
+    return v, tm, faulty
 
 
 def random_directions(est: EstimatorConfig, health: HealthConfig, n: int, seed: int) -> list[tuple[str, int, dict]]:
@@ -187,7 +192,12 @@ def orbit_rows(cfg, simulator, rec: dict, health: HealthConfig, orbit_s: float, 
         modes = ["nominal"] * 16
         for j in bad:
             modes[j] = mode
-        v, tm = _inject(simulator.true_cells, simulator.cfg.adc, modes, onset_s, rec["current"][:n], rec["temp"][:n], rng)
+        v, tm, faulty = _inject(simulator.true_cells, simulator.cfg.adc, modes, onset_s, rec["current"][:n], rec["temp"][:n], rng)
+        # a fault is observable where it moves the current by more than the gate (the cell or its truth lit)
+        sigma_a = np.sqrt(est.current_noise_a ** 2 + est.model_error_a ** 2)
+        true = rec["current"][:n]
+        off = (np.abs(faulty - true) > health.gate_sigma * sigma_a) & ((true >= est.min_current_a) | (faulty >= est.min_current_a))
+        observable = np.flatnonzero(off[onset:].any(axis=0))
         seq = estimate_sequence(est, voltage_v=v, temp_c=tm, cfg=health)
         enabled = est.enabled.copy()
         enabled[bad] = False
@@ -196,7 +206,7 @@ def orbit_rows(cfg, simulator, rec: dict, health: HealthConfig, orbit_s: float, 
         # healthy used cells lit by the Sun (direct part of the true current)
         direct = rec["current"][:n] * (rec["visible"][:n, None] > 0.999)
         seeable = ((direct >= est.min_current_a) & enabled[None, :]).sum(axis=1) >= 3
-        _print_row(mode, k, _row_figures(seq, hand, plain, rec["sun_b"][:n], seeable, bad, onset))
+        _print_row(mode, k, _row_figures(seq, hand, plain, rec["sun_b"][:n], seeable, bad, onset, observable))
 
 
 def fault_free_day(cfg, rec: dict, health: HealthConfig) -> None:
@@ -253,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
               f"Table-2 errors, culled cells {list(cfg.culled_cells)}) in {time.perf_counter() - t0:.0f} s\n")
         if a.orbit_s > 0:
             print(f"2. Earth-pointing orbit, {int(a.orbit_s)} frames at 1 Hz, faults from {a.onset_s:g} s, k cells among the used ones; "
-                  f"detect = frames from the onset")
+                  f"detect = frames from the onset to the last observable failed cell's exclusion ((n u): n failed cells "
+                  f"whose fault never moved their current by more than the gate)")
             _print_header()
             orbit_rows(cfg, simulator, rec, health, a.orbit_s, a.onset_s, a.seed)
             print()

@@ -170,6 +170,28 @@ def _model_current_a(rows: FloatArray, par: FloatArray, j: int, sx: float, sy: f
 
 
 @_jit
+def _disagreements(v: FloatArray, t: FloatArray, usable: BoolArray, excluded: BoolArray, rows: FloatArray, par: FloatArray,
+                   hpar: FloatArray, sigma_a: FloatArray, sx: float, sy: float, sz: float, k: float) -> int:
+    """Cells (usable, enabled, not excluded, informative) whose reading is more than the gate off the fit ``(s, k)``.
+
+    The consensus measure of a fit: the dark cells vote as well as the lit ones, so a fit
+    that a majority of stuck lit cells would make consistent is outvoted by the healthy cells
+    it predicts lit while they read nothing (and by the healthy lit cells it contradicts).
+    """
+    n = rows.shape[0]
+    min_current = par[P_MIN_CURRENT]
+    count = 0
+    for j in range(n):
+        if excluded[j] or not (usable[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j])):
+            continue
+        current = v[j] / rows[j, 3]
+        model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j])
+        if (current >= min_current or model >= min_current) and abs(current - model) > hpar[H_GATE] * sigma_a[j]:
+            count += 1
+    return count
+
+
+@_jit
 def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatArray, par: FloatArray, hpar: FloatArray,
                   sigma_a: FloatArray, excluded: BoolArray, evidence: FloatArray, agree_run: NDArray[np.int64],
                   run_start: FloatArray, z: FloatArray, changes: FloatArray) -> tuple[int, int, float, float, float, float, float,
@@ -191,8 +213,11 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatAr
     code = out[0]
     found = code == OK
     sx, sy, sz, k = out[2], out[3], out[4], out[8]
-    if not found and (code == INCONSISTENT or code == NOT_CONVERGED) and hpar[H_SEARCH_DEPTH] > 0:
-        # the reference fit: one, then two more lit cells left out, the most evidence first
+    base_d = _disagreements(v, t, usable, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k) if found else n + 1
+    published = found
+    if (base_d > 0 and (found or code == INCONSISTENT or code == NOT_CONVERGED)) and hpar[H_SEARCH_DEPTH] > 0:
+        # the reference fit: the fit that the fewest cells disagree with, over the published
+        # one and those with one, then two more lit cells left out
         lit = np.empty(n, dtype=np.int64)
         n_lit = 0
         for j in range(n):
@@ -200,29 +225,36 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatAr
                 lit[n_lit] = j
                 n_lit += 1
         order = lit[:n_lit][np.argsort(-evidence[lit[:n_lit]], kind="mergesort")]
-        best_used = -1
-        best_res = math.inf
+        best_d = base_d
+        best_used = out[1] if found else -1
+        best_res = out[5] if found else math.inf
         depth_max = int(hpar[H_SEARCH_DEPTH])
         for depth in range(1, depth_max + 1):
-            if n_lit < 4 or n_lit - depth < 3:
+            if best_d == 0 or n_lit < 4 or n_lit - depth < 3:
                 break
-            for a in range(n_lit):
-                # depth 1: one pass with no second cell (b = -1); depth 2: every b after a
-                b_lo, b_hi = (-1, 0) if depth == 1 else (a + 1, n_lit)
-                for b in range(b_lo, b_hi):
-                    mask[order[a]] = False
-                    if b >= 0:
-                        mask[order[b]] = False
+            for i_a in range(n_lit):
+                # depth 1: one pass with no second cell (i_b = -1); depth 2: every i_b after i_a
+                b_lo, b_hi = (-1, 0) if depth == 1 else (i_a + 1, n_lit)
+                for i_b in range(b_lo, b_hi):
+                    mask[order[i_a]] = False
+                    if i_b >= 0:
+                        mask[order[i_b]] = False
                     r = estimate_one(v, t, mask, rows, par)
-                    mask[order[a]] = True
-                    if b >= 0:
-                        mask[order[b]] = True
-                    if r[0] == OK and (r[1] > best_used or (r[1] == best_used and r[5] < best_res)):
-                        best_used, best_res = r[1], r[5]
+                    mask[order[i_a]] = True
+                    if i_b >= 0:
+                        mask[order[i_b]] = True
+                    if r[0] != OK:
+                        continue
+                    d = _disagreements(v, t, usable, excluded, rows, par, hpar, sigma_a, r[2], r[3], r[4], r[8])
+                    if d < best_d or (d == best_d and (r[1] > best_used or (r[1] == best_used and r[5] < best_res))):
+                        if d < base_d:
+                            published = False  # another fit agrees with more cells: the frame's fit is not trusted
+                        best_d, best_used, best_res = d, r[1], r[5]
                         sx, sy, sz, k = r[2], r[3], r[4], r[8]
-            if best_used > 0:
-                found = True
-                break
+                        found = True
+    if found and not published and code == OK:
+        nan = math.nan
+        out = (INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan)
     gate = hpar[H_GATE]
     decay = hpar[H_DECAY]
     cap = hpar[H_MAX_EVIDENCE]
