@@ -11,13 +11,19 @@ test stays in place for transients.
 One frame (:meth:`CellHealth.step`):
 
 1. **Fit without the failed cells.** The estimator runs with ``usable ∧ ¬excluded``
-   (the kernel's ``usable`` input: no second estimator). This fit is the published one.
-2. **Search, for evidence only.** When that fit is ``inconsistent`` or ``not_converged``
-   (more bad cells than the χ² test may exclude), the fit is repeated with every lit cell
-   left out in turn, and if none of these is consistent with every pair left out; the
-   consistent fit that keeps the most cells (then the smallest residual; then the cells
-   with the most evidence left out first) is the *reference* fit of the frame. It is never
-   published: a subset chosen after the fact is not a vetted estimate.
+   (the kernel's ``usable`` input: no second estimator). This fit is the one published.
+2. **Reference fit by consensus.** A fit's *disagreements* are the cells (usable, enabled, not
+   excluded) that are lit or that the fit says should be, and whose reading is more than
+   ``gate_sigma`` off the fit — the dark cells vote as well as the lit ones. When the frame's
+   fit has any disagreement, or is ``inconsistent`` / ``not_converged`` (more bad cells than
+   the χ² test may exclude), the fit is repeated with every lit cell left out in turn, and,
+   while some cell still disagrees, with every pair left out (``search_depth``). The fit with
+   the fewest disagreements (then the most cells used, then the smallest residual; the
+   frame's own fit first, then the cells with the most evidence left out first) is the frame's
+   *reference*. If another fit has fewer disagreements than the frame's own, the frame's own
+   is not published (reason ``inconsistent``): a majority of lit cells stuck together can make
+   a consistent fit that the remaining cells, lit and dark, contradict. A fit found by the
+   search is never published either: a subset chosen after the fact is not a vetted estimate.
 3. **Per-cell test against the reference fit.** Every enabled, usable cell — the failed
    ones included — is compared with the model of the fitted direction, the nominal cell
    model of eq. 6 times the fitted irradiance scale:
@@ -46,7 +52,10 @@ and above the Table-2 calibration spread, so a healthy cell rarely disagrees; 10
 disagreements declare a cell failed, which a stuck cell collects within ~10–30 frames of
 random Sun directions, and which the rare spurious disagreements of a healthy cell (a frame
 whose reference fit is itself off) do not reach, since every agreeing frame removes 0.5 of
-it. The figures are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions
+it. Limits: a fault is seen only where it moves the cell's current by more than the gate (a
+dead cell in the shade, a cell stuck near its true current are not detected until they
+are); with fewer than three healthy cells lit no fit can tell the faulty ones from the
+healthy ones (``bench/bench_fdi.py`` shows such rows). The figures are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions
 in a fault-free day with albedo and Table-2 errors).
 
 The same object serves the driver node frame by frame and the batch path
