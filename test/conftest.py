@@ -63,7 +63,11 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # ipss_driver and bag_process process the tests start then loads them instead of compiling.
     import truth
     from ipss_ros.core.sun.estimator import warm_up
+    from ipss_ros.core.sun.health import CellHealth, warm_up as warm_up_health
     warm_up(truth.estimator_config(), batch=True)
+    from ipss_ros.core.sun.health import estimate_sequence
+    warm_up_health(CellHealth(truth.estimator_config()))  # the driver's cell health: per frame ...
+    estimate_sequence(truth.estimator_config(), voltage_v=[[0.0] * 16], temp_c=[[25.0] * 16])  # ... and bag_process's pass
 
 
 @pytest.fixture(name='spin_until')

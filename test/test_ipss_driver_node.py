@@ -497,6 +497,39 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
     assert_exit_2_naming_the_key(procs)
 
 
+def test_stuck_cell_is_excluded_reported_and_logged(rig: Rig) -> None:
+    """A cell stuck at I_max frame after frame: the driver's cell health excludes it (within the
+    issue's 60 frames), says so on /diagnostics (state, evidence, exclusion set, WARN) and in one
+    log line, and from then on publishes the fit without it."""
+    stuck = 9
+    truth = make_truth(CELLS, n=80, seed=1515, noise_v=NOISE_V)
+    rng = np.random.default_rng(1515)
+    imax_v = (CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (truth.temp_c - CELLS.t0_c)) * CELLS.sense_resistance_ohm
+    stamps = []
+    for i in range(80):
+        v = truth.voltage_v[i].copy()
+        v[stuck] = imax_v[i, stuck] + NOISE_V * rng.normal()
+        stamps.append(rig.next_stamp())
+        publish(rig, rig.main, v, truth.temp_c[i], stamps[-1])
+        rig.spin_until(lambda: rig.main.sun[stamps[-1]], 0.05)
+    d = rig.wait_diag(rig.main, lambda d: d.get('fdi.excluded_cells') == f'[{stuck}]', timeout=10.0)
+    states = d['fdi.cell_state'].strip('[]').split(', ')
+    assert len(states) == N_CELLS and states[stuck] == 'failed' and states.count('failed') == 1, d
+    evidence = [float(x) for x in d['fdi.evidence'].strip('[]').split(', ')]
+    assert evidence[stuck] >= float(PARAMS['fdi_fail_evidence'])
+    assert d['fdi'] == 'true' and int(d['fdi.changes']) == 1
+    assert d['_level'] == str(DiagnosticStatus.WARN[0]) and f'failed cells [{stuck}] excluded' in d['_message']
+    log = rig.proc.log_text()
+    assert log.count(f'cell {stuck} declared failed') == 1, log
+    # the last frames: published, and each the fit without the stuck cell (accurate, cell not counted)
+    enabled = np.ones(N_CELLS, dtype=bool)
+    enabled[stuck] = False
+    late = [(i, s) for i, s in enumerate(stamps[60:], start=60) if rig.main.sun[s]]
+    assert len(late) >= 18, f'{len(late)} of the last 20 frames answered'
+    for i, s in late:
+        check_output(rig.main, s, truth.sun_b[i], truth.temp_c[i], enabled=enabled)
+
+
 def test_sigint_exits_zero(rig: Rig) -> None:
     assert rig.proc.proc.poll() is None
     assert rig.proc.stop(signal.SIGINT, timeout=EXIT_TIMEOUT_S) == 0, rig.proc.log_text()

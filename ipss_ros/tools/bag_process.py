@@ -13,7 +13,9 @@ What it does
        per-cell screening (:func:`ipss_ros.core.sun.adc_frame.screen_cells`), the optional
        moving average, then one batch :func:`ipss_ros.core.sun.estimator.estimate_batch`
        (paper eqs. 3–10) with the ``ipss_driver`` configuration of the params file
-       (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …).
+       (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …);
+       with the driver's cell health on (``fdi``), the same frames in one sequential pass
+       of :func:`ipss_ros.core.sun.health.estimate_sequence`, the driver's per-frame code.
     3. With ``--attitude``: runs :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline`
        (the ``sun_mag_attitude`` configuration of the params file) over ``gnss/odom``,
        the new sun vectors (with their a-posteriori 1σ), ``magnetometer`` and, when the bag
@@ -69,6 +71,7 @@ from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_ce
 from ipss_ros.core.errors import ConfigError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
 from ipss_ros.core.sun.estimator import SunEstimateBatch, estimate_batch
+from ipss_ros.core.sun.health import estimate_sequence
 from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 
 #: Exit code for malformed input, an unusable output path or a bad params file.
@@ -155,7 +158,10 @@ def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, N
     usable = screen_cells(driver.limits, v, t) == CELL_OK
     if driver.averaging_window > 1:
         v, t, usable = moving_average_batch(v, t, usable, driver.averaging_window)
-    res = estimate_batch(driver.estimator, voltage_v=v, temp_c=t, usable=usable)
+    if driver.health is not None:  # cell health across frames: the driver's sequential pass (parameter fdi)
+        res = estimate_sequence(driver.estimator, voltage_v=v, temp_c=t, usable=usable, cfg=driver.health).estimates
+    else:
+        res = estimate_batch(driver.estimator, voltage_v=v, temp_c=t, usable=usable)
     with np.errstate(invalid='ignore'):
         norm = np.linalg.norm(res.sun_b, axis=1)
         publish = res.valid & np.isfinite(norm) & (np.abs(norm - 1.0) < UNIT_NORM_TOL)
