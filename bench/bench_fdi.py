@@ -159,7 +159,9 @@ def random_directions(est: EstimatorConfig, health: HealthConfig, n: int, seed: 
     return rows
 
 
-def simulate(hours: float, albedo_map: str, seed: int):
+def simulate(hours: float, albedo_map: str, seed: int, recording: str = ""):
+    """(driver config, simulator, recorded arrays) of ``hours`` of equinox_ltdn18; with ``recording``,
+    the arrays are read from that ``.npz`` when it holds this run (same hours, map, seed), else saved there."""
     from ipss_ros.params.driver import build_config
 
     drv = truth.driver_parameters()
@@ -167,6 +169,11 @@ def simulate(hours: float, albedo_map: str, seed: int):
     sc = sim.load_scenarios(sim.default_scenarios_path())["equinox_ltdn18"]
     sc = replace(sc, duration_s=hours * 3600.0)
     simulator = sim.Simulator(sim.SimConfig(scenario=sc, cells=cfg.estimator.cells, seed=seed, albedo_map_file=albedo_map))
+    key = f"{hours!r}|{albedo_map}|{seed}"
+    if recording and Path(recording).is_file():
+        with np.load(recording) as z:
+            if str(z["key"]) == key:
+                return cfg, simulator, {name: z[name] for name in ("current", "temp", "voltage", "temp_meas", "sun_b", "visible")}
     n = len(simulator)
     cur = np.empty((n, 16))
     temp = np.empty((n, 16))
@@ -178,7 +185,10 @@ def simulate(hours: float, albedo_map: str, seed: int):
         s = simulator.step(k)
         cur[k], temp[k], volt[k], temp_meas[k], sun_b[k], visible[k] = (s.current_true_a, s.temp_true_c, s.voltage_v, s.temp_meas_c,
                                                                         s.sun_b, s.sun_visible_fraction)
-    return cfg, simulator, dict(current=cur, temp=temp, voltage=volt, temp_meas=temp_meas, sun_b=sun_b, visible=visible)
+    rec = dict(current=cur, temp=temp, voltage=volt, temp_meas=temp_meas, sun_b=sun_b, visible=visible)
+    if recording:
+        np.savez(recording, key=np.array(key), **rec)
+    return cfg, simulator, rec
 
 
 def orbit_rows(cfg, simulator, rec: dict, health: HealthConfig, orbit_s: float, onset_s: float, seed: int) -> None:
@@ -243,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hours", type=float, default=24.0, help="fault-free day: simulated hours (0 = skip)")
     ap.add_argument("--albedo-map", default=str(TOMS) if TOMS.is_file() else "", help="TOMS mean map; empty = built-in zonal model")
     ap.add_argument("--seed", type=int, default=15)
+    ap.add_argument("--recording", default="", help="keep the simulated day in this .npz and reuse it (same hours, map, seed)")
     a = ap.parse_args(argv)
     print("command:", command_line())
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores shared with other work: timings are noisy)")
@@ -258,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     sim_s = max(a.orbit_s, a.hours * 3600.0)
     if sim_s > 0:
         t0 = time.perf_counter()
-        cfg, simulator, rec = simulate(sim_s / 3600.0, a.albedo_map, a.seed)
+        cfg, simulator, rec = simulate(sim_s / 3600.0, a.albedo_map, a.seed, a.recording)
         print(f"simulated {rec['current'].shape[0]} s of equinox_ltdn18 at 1 Hz (albedo: {a.albedo_map or 'built-in zonal model'}, "
               f"Table-2 errors, culled cells {list(cfg.culled_cells)}) in {time.perf_counter() - t0:.0f} s\n")
         if a.orbit_s > 0:

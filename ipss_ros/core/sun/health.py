@@ -34,13 +34,16 @@ One frame (:meth:`CellHealth.step`):
    shines, a current above what the fit allows (I_max included) — all give a large ``z``.
    A reading above ``impossible_current_ratio · I_max(T)`` (no season, albedo or calibration
    reaches it) counts as a disagreement even in a frame without any consistent fit.
-4. **Evidence.** An informative frame with ``|z| > gate_sigma`` adds 1 to the cell's evidence,
-   an agreeing one removes ``evidence_decay`` (floored at 0, capped at ``max_evidence``). A
+4. **Evidence.** An informative frame with ``|z| > gate_sigma`` adds 1 to the cell's evidence;
+   a *tested* agreement — ``|z| ≤ gate_sigma`` where the fit predicts at least
+   ``gate_sigma · σ_j`` — removes ``evidence_decay`` (floored at 0, capped at ``max_evidence``).
+   A cell in the shade that reads nothing agrees trivially and says nothing of its health (a
+   cell stuck at a low value would otherwise earn back in the shade what it lost in the Sun). A
    healthy cell whose evidence reaches ``fail_evidence`` is declared **failed** and excluded
    from the next frame on (at most ``max_failed`` cells; beyond that the cells with the most
    evidence keep the places).
-5. **Recovery.** A failed cell that agrees (``|z| ≤ gate_sigma``) in ``recover_frames``
-   consecutive informative frames *and* over a Sun motion of at least
+5. **Recovery.** A failed cell that agrees in ``recover_frames`` consecutive tested frames
+   (untested ones neither count nor break the run) *and* over a Sun motion of at least
    ``recover_sun_motion_rad`` since the run of agreement began is declared **healthy** again
    (evidence reset to 0). A disagreement restarts the run. The Sun-motion condition is the
    "constant reading while the Sun moves" check: a stuck reading may match the model while
@@ -93,7 +96,7 @@ class HealthConfig:
     :param fail_evidence: evidence at which a cell is declared failed.
     :param evidence_decay: evidence removed by an agreeing informative frame.
     :param max_evidence: cap of the evidence.
-    :param recover_frames: consecutive agreeing informative frames before a failed cell is
+    :param recover_frames: consecutive tested agreeing frames before a failed cell is
         declared healthy again.
     :param recover_sun_motion_rad: the fitted Sun must also have moved this far during that run.
     :param max_failed: most cells excluded at once.
@@ -278,30 +281,24 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, rows: FloatAr
             continue
         current = v[j] / rows[j, 3]
         imax = rows[j, 4] - rows[j, 5] * (t[j] - par[P_T0])
-        informative = False
         disagree = current > hpar[H_IMPOSSIBLE] * imax
-        if disagree:
-            informative = True
+        tested = False  # an agreement that says something: the fit predicts a current the gate tells from 0
         if found:
             model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j])
             z[j] = (current - model) / sigma_a[j]
-            if current >= min_current or model >= min_current:
-                informative = True
-                if abs(z[j]) > gate:
-                    disagree = True
-        if not informative:
-            continue
+            if (current >= min_current or model >= min_current) and abs(z[j]) > gate:
+                disagree = True
+            tested = not disagree and model >= gate * sigma_a[j]
         if disagree:
             evidence[j] = evidence[j] + 1.0 if evidence[j] + 1.0 < cap else cap
-        else:
-            evidence[j] = evidence[j] - decay if evidence[j] - decay > 0.0 else 0.0
+            agree_run[j] = 0
+            continue
+        if not tested:
+            continue
+        evidence[j] = evidence[j] - decay if evidence[j] - decay > 0.0 else 0.0
         if not excluded[j]:
             continue
-        # recovery of a failed cell: consecutive agreement over enough Sun motion
-        if disagree or not found:
-            if disagree:
-                agree_run[j] = 0
-            continue
+        # recovery of a failed cell: consecutive tested agreement over enough Sun motion
         if agree_run[j] == 0:
             run_start[j, 0], run_start[j, 1], run_start[j, 2] = sx, sy, sz
         agree_run[j] += 1
@@ -468,8 +465,9 @@ def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: Arr
     :param health: continue from this state, which is updated (default: a new one with ``cfg``).
     :raises ValueError: the arrays do not have the shapes above.
     """
-    v = np.ascontiguousarray(np.atleast_2d(np.asarray(voltage_v, dtype=np.float64)))
-    t = np.ascontiguousarray(np.atleast_2d(np.asarray(temp_c, dtype=np.float64)))
+    # writable C-contiguous copies: one type signature, so one compiled (and cached) version
+    v = np.array(np.atleast_2d(np.asarray(voltage_v, dtype=np.float64)), order="C")
+    t = np.array(np.atleast_2d(np.asarray(temp_c, dtype=np.float64)), order="C")
     n_cells = est.cells.n_cells
     if v.shape != t.shape or v.shape[1] != n_cells:
         raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})")
