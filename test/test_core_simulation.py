@@ -122,6 +122,23 @@ def test_stuck_max_fault_reads_i_max() -> None:
         assert s.voltage_v[5] == pytest.approx(i_max_a(CELLS, s.temp_true_c)[5] * 2.0, abs=AdcModel().lsb_v)
 
 
+def test_fault_onset_and_end_in_the_simulation() -> None:
+    """cell_fault_onset_s / cell_fault_end_s: the cell reads its true current before the onset and
+    after the end (noise-free ADC: to one LSB), I_max in between (a bag shows onset and recovery)."""
+    faults = ("nominal",) * 5 + ("stuck_max",) + ("nominal",) * 10
+    sc = SCENARIOS["changsha_pass_20210325"]
+    cfg = SimConfig(scenario=sc, cells=CELLS, cell_faults=faults, cell_fault_onset_s=2.0 * sc.step_s,
+                    cell_fault_end_s=4.0 * sc.step_s, hardware_errors=HardwareErrors.none(), adc=AdcModel(frame_noise_v=0.0))
+    steps = run(cfg, 6)
+    lsb = AdcModel().lsb_v
+    for k, s in enumerate(steps):
+        stuck = 2 <= k < 4
+        expected = i_max_a(CELLS, s.temp_true_c)[5] if stuck else s.current_true_a[5]
+        assert s.voltage_v[5] == pytest.approx(expected * 2.0, abs=lsb), k
+    with pytest.raises(ConfigError, match="cell_fault_end_s"):
+        SimConfig(scenario=sc, cells=CELLS, cell_faults=faults, cell_fault_onset_s=5.0, cell_fault_end_s=5.0)
+
+
 @pytest.mark.parametrize(
     ("change", "key"),
     [
