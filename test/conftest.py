@@ -63,12 +63,16 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # ipss_driver and bag_process process the tests start then loads them instead of compiling.
     import truth
     from ipss_ros.core.sun.estimator import warm_up
+    from ipss_ros.core.sun.health import CellHealth, warm_up as warm_up_health
     warm_up(truth.estimator_config(), batch=True)
     # the same for the attitude filter's compiled steps (sun_mag_attitude loads them at start-up)
     from ipss_ros.core.attitude.pipeline import warm_up as warm_up_attitude
     from ipss_ros.params.attitude import build_config
     from ipss_ros.params.files import DEFAULT_PARAMS, node_values
     warm_up_attitude(build_config(node_values(DEFAULT_PARAMS, 'sun_mag_attitude')))
+    from ipss_ros.core.sun.health import estimate_sequence
+    warm_up_health(CellHealth(truth.estimator_config()))  # the driver's cell health: per frame ...
+    estimate_sequence(truth.estimator_config(), voltage_v=[[0.0] * 16], temp_c=[[25.0] * 16])  # ... and bag_process's pass
 
 
 @pytest.fixture(name='spin_until')

@@ -162,3 +162,21 @@ def test_view_on_the_night_side_and_bad_inputs() -> None:
         predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i * 0.5, q_ib=q_ib)
     with pytest.raises(InputError):
         predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i, q_ib=2.0 * q_ib)
+
+
+def test_cell_health_judges_cells_against_the_model_with_albedo() -> None:
+    """Cell health (``fdi``) with the known albedo term: its residuals are taken against the same
+    model the fit uses (direct + albedo current), so on fault-free frames with a strong albedo
+    current (25 % of the normal-incidence irradiance from a random Earth direction) no cell is
+    ever declared failed, and every published fit is the estimator's own fit with that term
+    (bit for bit: the health runs the same kernel with the same mask)."""
+    from ipss_ros.core.sun.health import estimate_sequence
+
+    cfg = truth.estimator_config(P)
+    tr, ratio, v_alb = _albedo_truth(seed=77, noise_v=0.005)
+    seq = estimate_sequence(cfg, voltage_v=v_alb, temp_c=tr.temp_c, albedo_ratio=ratio)
+    assert seq.changes == () and not seq.excluded.any()
+    plain = estimate_batch(cfg, voltage_v=v_alb, temp_c=tr.temp_c, albedo_ratio=ratio)
+    np.testing.assert_array_equal(seq.estimates.reason, plain.reason)
+    ok = plain.valid
+    np.testing.assert_array_equal(seq.estimates.sun_b[ok], plain.sun_b[ok])

@@ -47,6 +47,16 @@ Topics
     qualified name without the leading ``/`` (``ipss_driver``, ``sat1/ipss_driver``), hardware_id
     = the ``hardware_id`` parameter (``ipss``).
 
+Cell health (``fdi``, :mod:`ipss_ros.core.sun.health`): every frame is fitted without the cells
+declared failed, and every cell's evidence is updated from its residual against the fit. The
+``/diagnostics`` status carries ``fdi`` (on/off), ``fdi.excluded_cells`` (the cells excluded now,
+0-based), ``fdi.cell_state`` (16 entries: ``healthy``, ``suspect`` = some evidence but still
+used, ``failed`` = excluded), ``fdi.evidence`` (16 numbers: net disagreeing frames, failed at
+``fdi_fail_evidence``) and ``fdi.changes`` (state changes so far); the level is WARN while a
+cell is excluded. ``ipss/sun_quality``'s ``x`` (cells used) counts the cells of the fit, the
+excluded ones not among them. Every change is logged (a warning when a cell is declared failed,
+an info line when it is used again).
+
 Per frame: stamp check (:class:`~ipss_ros.core.stamps.StampGate`: invalid, zero, negative,
 more than ``max_future_s`` ahead of the node clock, duplicate, out of order; a run of
 increasing older stamps re-anchors the gate, so one bad stamp cannot blind the driver) →
@@ -114,6 +124,7 @@ from ipss_ros.core.sun.estimator import (
     warm_up,
 )
 from ipss_ros.core.world.albedo import EARTH_RADIUS_M, ZONAL_MAP, reflectivity_map
+from ipss_ros.core.sun.health import STATES, CellChange, CellHealth, warm_up as warm_up_health
 from ipss_ros.nodes.common import (
     NS_PER_S,
     OUTPUT_QOS_DEPTH,
@@ -232,6 +243,11 @@ class IpssDriverLogic(NodeLogic):
         self._mode_counts = dict.fromkeys(ALBEDO_MODES_IN_USE, 0)
         self._mode = ''
         self._aid_drops: dict[str, int] = {}
+        self._health = CellHealth(cfg.estimator, cfg.health) if cfg.health is not None else None
+        self._fit_usable: list[bool] | None = None  # the mask and albedo term of the last fit
+        self._fit_albedo: list[float] | None = None
+        if self._health is not None:
+            warm_up_health(self._health)
         self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
         self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
@@ -370,20 +386,40 @@ class IpssDriverLogic(NodeLogic):
 
     def _estimate(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float],
                   usable: list[bool] | None) -> tuple[SunValues, str]:
-        """The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``)."""
+        """The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``); with ``fdi`` the fit runs
+        through the cell health (:class:`~ipss_ros.core.sun.health.CellHealth`), which also
+        updates every cell's evidence from this frame."""
         est = self._cfg.estimator
         view = self._aiding(stamp_ns)
         plain = 'threshold' if est.min_current_a > 0.0 else 'none'
         if view is not None and self._cfg.albedo_mode == 'model':
-            return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=usable,
-                                   albedo_ratio=self._view_ratio), 'modelled'
+            return self._fit(stamp_ns, voltage_v, temp_c, usable, self._view_ratio), 'modelled'
         if view is not None:  # cull
             keep = self._view_usable if usable is None else [a and b for a, b in zip(usable, self._view_usable)]
-            result = estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=keep)
+            result = self._fit(stamp_ns, voltage_v, temp_c, keep, None)
             # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
             if result.reason not in (ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY):
                 return result, 'culled'
-        return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=usable), plain
+            if self._health is not None:  # the health has seen this frame: the fallback fit leaves it alone
+                self._fit_usable = [u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)]
+                self._fit_albedo = None
+                return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=self._fit_usable), plain
+        return self._fit(stamp_ns, voltage_v, temp_c, usable, None), plain
+
+    def _fit(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float], usable: list[bool] | None,
+             albedo_ratio: list[float] | None) -> SunValues:
+        """One fit: through the cell health when ``fdi`` is on (its changes logged), else the estimator."""
+        # what the fit saw, for the χ² exclusion count (:meth:`_count_excluded`)
+        self._fit_albedo = albedo_ratio
+        if self._health is None:
+            self._fit_usable = usable
+            return estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable,
+                                   albedo_ratio=albedo_ratio)
+        self._fit_usable = [u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)]
+        frame = self._health.step(voltage_v=voltage_v, temp_c=temp_c, usable=usable, albedo_ratio=albedo_ratio)
+        if frame.changes:
+            self._log_health_changes(frame.changes, stamp_ns)
+        return frame.result
 
     def _set_mode(self, mode: str) -> None:
         self._mode_counts[mode] += 1
@@ -463,7 +499,7 @@ class IpssDriverLogic(NodeLogic):
             return
 
         if self._ml_enabled is not None:
-            self._count_excluded(voltage_v, temp_c, usable, result.cells_used, stamp_ns, now)
+            self._count_excluded(voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now)
         x, y, z = result.sun_b  # type: ignore[misc]  # valid ⇒ sun_b is set
         norm = math.sqrt(x * x + y * y + z * z)
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
@@ -500,6 +536,20 @@ class IpssDriverLogic(NodeLogic):
         self._last_residual_a = result.residual_a
         self._last_sigma_rad = result.sigma_post_rad
 
+    def _log_health_changes(self, changes: tuple[CellChange, ...], stamp_ns: int) -> None:
+        """One log line per cell that was declared failed or healthy again (every change, unthrottled)."""
+        assert self._health is not None
+        excluded = list(self._health.excluded_cells)
+        for c in changes:
+            if c.failed:
+                self.get_logger().warning(
+                    f'cell {c.cell} declared failed and excluded: evidence {c.evidence:g} >= '
+                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); excluded cells {excluded}')
+            else:
+                self.get_logger().info(
+                    f'cell {c.cell} healthy again: agreed with the fit for fdi_recover_frames frames '
+                    f'(stamp {stamp_ns} ns); excluded cells {excluded}')
+
     def _count_masked(self, code: list[int], stamp_ns: int, now: float) -> None:
         """Count and (throttled) report the cells screening masked in one frame."""
         bad = [i for i, c in enumerate(code) if c != CELL_OK]
@@ -526,7 +576,8 @@ class IpssDriverLogic(NodeLogic):
                       and isfinite(v) and isfinite(t) and v / r_p[i] >= i_min and v > 0.0]
         if cells_used >= len(candidates):
             return
-        used = estimate_batch(est, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable]).used[0]
+        used = estimate_batch(est, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable],
+                              albedo_ratio=None if self._fit_albedo is None else [self._fit_albedo]).used[0]
         excluded = [i for i in candidates if not used[i]]
         for i in excluded:
             self._excluded[i] += 1
@@ -570,6 +621,9 @@ class IpssDriverLogic(NodeLogic):
         if self._cfg.disabled_cells:
             level = max(level, DiagnosticStatus.WARN)
             parts.append(f'disabled cells {list(self._cfg.disabled_cells)}')
+        if self._health is not None and self._health.excluded.any():
+            level = max(level, DiagnosticStatus.WARN)
+            parts.append(f'failed cells {list(self._health.excluded_cells)} excluded')
         if not parts:
             parts.append('sun vector valid')
         return level, '; '.join(parts)
@@ -615,6 +669,17 @@ class IpssDriverLogic(NodeLogic):
             'method': self._cfg.estimator.method,
             'averaging_window': self._cfg.averaging_window,
             'frame_id': self._cfg.frame_id,
+            'fdi': self._health is not None,
+        })
+        if self._health is not None:
+            h = self._health
+            values.update({
+                'fdi.excluded_cells': list(h.excluded_cells),
+                'fdi.cell_state': [STATES[s] for s in h.state.tolist()],
+                'fdi.evidence': [round(e, 2) for e in h.evidence.tolist()],
+                'fdi.changes': h.changes_total,
+            })
+        values.update({
             'callback_mean_us': self._period_cb_ns / frames / 1e3 if frames else math.nan,
             'callback_max_us': self._period_cb_max_ns / 1e3 if frames else math.nan,
         })
