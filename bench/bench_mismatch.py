@@ -4,8 +4,8 @@ Issue 10 item 2. For each case and each of the four Table-4 orbits (equinox / so
 18:00 / 12:00) the simulator runs with the truth-only perturbations of the case
 (:mod:`ipss_ros.core.sim.perturbations`, magnitudes from the ``perturbations`` block of the
 ``*_realistic`` scenarios in ``config/scenarios.yaml``) and feeds the driver's estimator and
-the attitude pipeline in-process (:func:`ipss_ros.tools.inprocess.run_case`, the code
-``bench/bench_table4.py`` uses: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
+the attitude pipeline in-process (:func:`ipss_ros.tools.inprocess.run_case`, the runner
+``bench/bench_table4.py`` uses, here in its per-epoch mode, which records the NIS of every update: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
 magnetometer, filter inertia +10 %, the filter told the commanded dipole). Cases:
 
 * ``baseline``: no perturbation (Table 4's setting);
@@ -37,7 +37,6 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +47,7 @@ sys.path.insert(0, str(REPO))
 
 from ipss_ros.core.sim.simulator import default_scenarios_path  # noqa: E402
 from ipss_ros.params.truth_sim import PERTURBATION_GROUPS  # noqa: E402
-from ipss_ros.tools.inprocess import CaseResult, CaseSpec, Consistency, run_case  # noqa: E402
+from ipss_ros.tools.inprocess import CaseSpec, RunResult, run_case  # noqa: E402
 
 ORBITS = ("equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12")
 #: The scenario whose ``perturbations`` block holds the realistic magnitudes (the four share it).
@@ -82,12 +81,12 @@ def case_overrides(case: str, preset: dict[str, Any], *, external_control: bool)
     return out
 
 
-def _row(r: CaseResult) -> str:
+def _row(r: RunResult) -> str:
     ax = "/".join(f"{x:.2f}" for x in r.axis_mean_deg)
     nis = " ".join(f"{k} {v.mean:.2f} [{v.band[0]:.2f},{v.band[1]:.2f}]" for k, v in r.nis.items())
     return (f"{r.label:16s} {r.scenario:16s} {r.att_mean_deg:7.3f} {r.att_p95_deg:7.3f} {r.att_max_deg:7.2f} {ax:>16s} "
-            f"{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.time_stay_below_1deg_s:6.0f} {r.time_stay_below_05deg_s:6.0f} "
-            f"{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  ({r.wall_s:.0f} s)")
+            f"{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.convergence_s:6.0f} {r.time_stay_below_05deg_s:6.0f} "
+            f"{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  ({r.compute_s:.0f} s)")
 
 
 def _span(values: list[float], fmt: str, unit: str = "") -> str:
@@ -100,7 +99,7 @@ def _span(values: list[float], fmt: str, unit: str = "") -> str:
     return text if len(vals) == len(values) else f"{text} ({len(values) - len(vals)}× never)"
 
 
-def markdown(results: list[CaseResult], cases: list[str]) -> str:
+def markdown(results: list[RunResult], cases: list[str]) -> str:
     """One row per case: the range over the orbits of each figure."""
     lines = [
         "| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after "
@@ -116,22 +115,19 @@ def markdown(results: list[CaseResult], cases: list[str]) -> str:
         lines.append(
             f"| {case} | {len(rs)} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | {_span([r.att_p95_deg for r in rs], '.2f', '°')} "
             f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | {_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
-            f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | {_span([r.time_stay_below_1deg_s for r in rs], '.0f', ' s')} "
+            f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | {_span([r.convergence_s for r in rs], '.0f', ' s')} "
             f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | {_span([r.nees.mean for r in rs], '.1f')} "
             f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / {_span([r.nis['mag'].mean for r in rs], '.2f')} |")
     return "\n".join(lines)
 
 
-def load_results(path: Path) -> list[CaseResult]:
+def load_results(path: Path) -> list[RunResult]:
     """The results of a ``--out`` file (the last line of each case and orbit wins)."""
-    latest: dict[tuple[str, str], CaseResult] = {}
+    latest: dict[tuple[str, str], RunResult] = {}
     for line in path.read_text(encoding="utf-8").splitlines():
         d = json.loads(line)
         d.pop("hours"), d.pop("seed")
-        d["nees"] = Consistency(**{**d["nees"], "band": tuple(d["nees"]["band"])})
-        d["nis"] = {k: Consistency(**{**v, "band": tuple(v["band"])}) for k, v in d["nis"].items()}
-        d["axis_mean_deg"] = tuple(d["axis_mean_deg"])
-        r = CaseResult(**d)
+        r = RunResult.from_dict(d)
         latest[(r.label, r.scenario)] = r
     return list(latest.values())
 
@@ -162,14 +158,14 @@ def main() -> None:
           f"{'' if a.hours >= 24 else ' (the issue asks for 24 h: a shorter run)'}, statistics after {a.settle_s:g} s, seed {a.seed}")
     print(f"realistic magnitudes from {PRESET_SCENARIO} in {default_scenarios_path().name}; closed loop on "
           f"{'a modelled estimate' if a.modelled_control else 'the stack output'}\n")
-    specs = [CaseSpec(scenario=sc, hours=a.hours, label=case, settle_s=a.settle_s, seed=a.seed,
+    specs = [CaseSpec(scenario=sc, hours=a.hours, label=case, settle_s=a.settle_s, seed=a.seed, nis=True,
                       overrides=tuple(sorted(case_overrides(case, preset, external_control=not a.modelled_control).items())))
              for case in a.cases for sc in a.scenarios]
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     print(f"{'case':16s} {'orbit':16s} {'att':>7s} {'p95':>7s} {'max':>7s} {'r/p/y':>16s} {'rate':>8s} {'<1°':>6s} {'st<1°':>6s} "
           f"{'st<.5°':>6s} {'NEES [99 % band]':>20s}  NIS sun / mag [99 % band]")
-    results: list[CaseResult] = []
+    results: list[RunResult] = []
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=a.jobs) as pool, out.open("a", encoding="utf-8") as log:
         futures = {pool.submit(run_case, s): s for s in specs}
@@ -177,7 +173,7 @@ def main() -> None:
             r = fut.result()
             results.append(r)
             print(_row(r), flush=True)
-            log.write(json.dumps({"hours": a.hours, "seed": a.seed, **asdict(r)}) + "\n")
+            log.write(json.dumps({"hours": a.hours, "seed": a.seed, **r.as_dict()}) + "\n")
             log.flush()
     print(f"\n{len(results)} runs in {time.perf_counter() - t0:.0f} s wall; 'never' = the error ends above the threshold\n")
     print(markdown(results, a.cases))

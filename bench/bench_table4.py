@@ -4,8 +4,9 @@ For each scenario (spring equinox / summer solstice × LTDN 18:00 / 12:00) the s
 (``ipss_ros.core.sim.simulator`` with the ``truth_sim`` parameters of ``config/qsat.yaml``: the
 shipped TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT magnetometer, controlled
 Earth-pointing attitude, no truth-only perturbation) feeds the same core code the nodes run —
-``core.sun.estimator.estimate`` (the ``ipss_driver`` configuration of ``config/qsat.yaml``) and
-``core.attitude.pipeline.AttitudePipeline`` (the ``sun_mag_attitude`` MEKF, with the filter's
+the driver's batch estimator (``bag_process.estimate_frames``, the ``ipss_driver`` configuration of
+``config/qsat.yaml``) and the offline batch of the attitude pipeline (``core.attitude.batch``, the
+``sun_mag_attitude`` MEKF, with the filter's
 inertia 10 % off as in Section 4.2; told the magnetorquer dipole the simulated controller
 commands, as ``truth_sim`` publishes it on ``magnetorquer/dipole``, but not the satellite's
 residual dipole, which it estimates) — without DDS, through :func:`ipss_ros.tools.inprocess.run_case`
@@ -37,7 +38,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from ipss_ros.tools.inprocess import CaseResult, CaseSpec, run_case  # noqa: E402
+from ipss_ros.tools.inprocess import CaseSpec, RunResult, run_case  # noqa: E402
 
 PAPER = {  # Table 4: sun [deg], attitude [deg], rate [deg/s]
     "equinox_ltdn18": (1.62, 0.32, 0.0014),
@@ -47,7 +48,7 @@ PAPER = {  # Table 4: sun [deg], attitude [deg], rate [deg/s]
 }
 
 
-def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed: int, commands: bool = True) -> CaseResult:
+def run_scenario(name: str, hours: float, settle_s: float, albedo_map: str, seed: int, commands: bool = True) -> RunResult:
     """Simulate one scenario and return its figures."""
     return run_case(CaseSpec(scenario=name, hours=hours, settle_s=settle_s, seed=seed, commands=commands,
                              overrides=(("albedo_map_file", albedo_map),)))
@@ -81,7 +82,7 @@ def main() -> None:
         print(f"{r.scenario:17s} {r.sun_mean_deg:8.2f} {ps:6.2f} {100 * r.sun_availability:5.1f}% {100 * r.eclipse_share:6.1f}% {r.att_mean_deg:8.3f} {pa:6.2f} "
               f"{r.att_p95_deg:7.2f} {axes:>24s} {r.rate_mean_deg_s:10.4f} {pr:7.4f} {better:>7s}")
     print("\n'better' compares our mean attitude error (total rotation angle) / mean rate error with the paper's; the")
-    print("per-axis means are the gentler attitude measure. Wall time per scenario: " + ", ".join(f"{r.scenario} {r.wall_s:.0f} s" for r in results))
+    print("per-axis means are the gentler attitude measure. Wall time per scenario: " + ", ".join(f"{r.scenario} {r.compute_s:.0f} s" for r in results))
     print("QUEST initialisations: " + ", ".join(f"{r.scenario} {r.initialisations}" for r in results))
     print("mean attitude NEES (3 DOF): " + ", ".join(f"{r.scenario} {r.nees.mean:.2f}" for r in results))
 

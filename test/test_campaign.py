@@ -146,8 +146,8 @@ def test_serial_campaign_metrics_and_report(serial: tuple[cp.CampaignConfig, dic
         assert m["epochs"] == 61 and m["sim_s"] == 60.0
         # a sunlit minute of the dawn-dusk orbit: the filter initialises and reports every epoch after the settling time
         assert m["initialisations"] >= 1
-        for key in ("sun_mean_deg", "att_mean_deg", "rate_mean_deg_s", "nees_mean"):
-            assert np.isfinite(m[key]) and m[key] >= 0.0, key
+        for key in ("sun_mean_deg", "att_mean_deg", "rate_mean_deg_s", "nees.mean"):
+            assert np.isfinite(cp.metric(m, key)) and cp.metric(m, key) >= 0.0, key
         assert m["sun_mean_deg"] <= m["sun_p95_deg"] <= m["sun_max_deg"]
         assert m["att_mean_deg"] <= m["att_p95_deg"] <= m["att_max_deg"]
     report = cp.write_report(cfg, records, Path(cfg.output))
@@ -237,7 +237,7 @@ def test_other_campaign_in_the_same_output_is_refused(tmp_path: Path, serial: tu
 
 
 def test_convergence_time_is_the_start_of_the_final_stretch_below_the_threshold() -> None:
-    from ipss_ros.tools.simrun import convergence_time_s
+    from ipss_ros.tools.inprocess import time_stay_below as convergence_time_s
 
     t = np.arange(8.0) * 10.0
     assert convergence_time_s(t, np.array([5.0, 5.0, 0.5, 2.0, 0.5, 0.5, 0.2, 0.1]), 1.0) == 40.0  # after the last excursion

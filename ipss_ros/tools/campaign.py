@@ -64,7 +64,8 @@ import yaml
 
 from ipss_ros.core.errors import ConfigError, IpssError
 
-#: Metrics of :class:`ipss_ros.tools.simrun.RunMetrics` summarised over the runs (key, label, unit).
+#: Metrics of :class:`ipss_ros.tools.inprocess.RunResult` summarised over the runs (key, label, unit; ``a.b``: field ``b``
+#: of the nested record ``a``).
 SUMMARY_METRICS = (
     ("sun_mean_deg", "sun error, mean", "deg"),
     ("sun_p95_deg", "sun error, p95", "deg"),
@@ -74,12 +75,12 @@ SUMMARY_METRICS = (
     ("rate_mean_deg_s", "rate error, mean", "deg/s"),
     ("rate_p95_deg_s", "rate error, p95", "deg/s"),
     ("rate_max_deg_s", "rate error, max", "deg/s"),
-    ("nees_mean", "attitude NEES, mean (3 DOF)", "-"),
+    ("nees.mean", "attitude NEES, mean (3 DOF)", "-"),
     ("convergence_s", "convergence time", "s"),
-    ("availability", "sun availability", "-"),
+    ("sun_availability", "sun availability", "-"),
 )
 PERCENTILES = (5, 50, 90, 95, 99)
-HISTOGRAMS = ("sun_mean_deg", "att_mean_deg", "att_p95_deg", "rate_mean_deg_s", "nees_mean", "convergence_s")
+HISTOGRAMS = ("sun_mean_deg", "att_mean_deg", "att_p95_deg", "rate_mean_deg_s", "nees.mean", "convergence_s")
 DISTRIBUTIONS = ("fixed", "uniform", "normal", "choice")
 APPLY = ("set", "scale", "add")
 ROOTS = ("sim", "filter")
@@ -328,7 +329,7 @@ def run_configs(cfg: CampaignConfig, index: int) -> tuple[Any, Any, Any, dict[st
 def run_one(cfg: CampaignConfig, index: int) -> dict[str, Any]:
     """Run ``index`` of the campaign: its record (``status`` ok, or error with the message)."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from ipss_ros.tools.simrun import run_stack
+    from ipss_ros.tools.inprocess import run_stack
 
     try:
         driver, sim, filt, header = run_configs(cfg, index)
@@ -402,15 +403,30 @@ def run_campaign(cfg: CampaignConfig, *, out: Path, scheduler: str | None = None
 # --- the report ---------------------------------------------------------------------------------
 
 
+def metric(metrics: Mapping[str, Any], key: str) -> Any:
+    """The value of a :data:`SUMMARY_METRICS` key (``a.b``: field ``b`` of the nested record ``a``) in a run's metrics."""
+    value: Any = metrics
+    for part in key.split("."):
+        value = value[part]
+    return value
+
+
+def _flat_metrics(row: dict[str, Any], prefix: str, metrics: Mapping[str, Any]) -> None:
+    for k, v in metrics.items():
+        if isinstance(v, Mapping):
+            if k != "rejected":
+                _flat_metrics(row, f"{prefix}{k}.", v)
+        elif isinstance(v, (list, tuple)):
+            for j, x in enumerate(v):
+                row[f"{prefix}{k}_{j}"] = x
+        else:
+            row[f"{prefix}{k}"] = v
+
+
 def _flat(rec: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"run": rec["run"], "seed": f"{rec['seed'][0]}:{rec['seed'][1]}", "scenario": rec["scenario"],
                            "sim_seed": rec.get("sim_seed", ""), "status": rec["status"]}
-    for k, v in (rec.get("metrics") or {}).items():
-        if isinstance(v, (list, tuple)):
-            for j, x in enumerate(v):
-                row[f"{k}_{j}"] = x
-        elif not isinstance(v, dict):
-            row[k] = v
+    _flat_metrics(row, "", rec.get("metrics") or {})
     for k, v in rec.get("draws", {}).items():
         row[f"draw:{k}"] = json.dumps(v)
     if rec["status"] != "ok":
@@ -446,7 +462,7 @@ def write_report(cfg: CampaignConfig, records: dict[int, dict[str, Any]], out: P
              "## Percentiles over the runs", "",
              "| metric | unit | " + " | ".join(f"p{q}" for q in PERCENTILES) + " | max | runs |",
              "|---|---|" + "---|" * (len(PERCENTILES) + 2)]
-    values = {key: np.array([float(r["metrics"][key]) for r in ok], dtype=float) for key, _, _ in SUMMARY_METRICS}
+    values = {key: np.array([float(metric(r["metrics"], key)) for r in ok], dtype=float) for key, _, _ in SUMMARY_METRICS}
     for key, label, unit in SUMMARY_METRICS:
         x = values[key][np.isfinite(values[key])]
         cells = [f"{np.percentile(x, q):.4g}" for q in PERCENTILES] + [f"{x.max():.4g}"] if x.size else ["-"] * (len(PERCENTILES) + 1)
@@ -461,7 +477,7 @@ def write_report(cfg: CampaignConfig, records: dict[int, dict[str, Any]], out: P
         m = r["metrics"]
         draws = ", ".join(f"{k}={json.dumps(v)}" for k, v in r["draws"].items())
         lines.append(f"| {r['run']} | {r['seed']} | {r['sim_seed']} | {r['scenario']} | {m['att_p95_deg']:.4f} | {m['att_max_deg']:.4f} | "
-                     f"{m['sun_mean_deg']:.3f} | {m['rate_mean_deg_s']:.5f} | {m['nees_mean']:.2f} | {draws} |")
+                     f"{m['sun_mean_deg']:.3f} | {m['rate_mean_deg_s']:.5f} | {m['nees']['mean']:.2f} | {draws} |")
     if failed:
         lines += ["", "## Failed runs", ""] + [f"* run {r['run']} (seed {r['seed']}): {r.get('error', '')}" for r in failed]
     lines += ["", "Histograms: " + ", ".join(f"`hist_{k}.png`" for k in HISTOGRAMS) + "; every run: `runs.csv`.", ""]
