@@ -84,3 +84,14 @@ def test_batch_mode_gives_the_per_epoch_figures() -> None:
     # crossing times: an error within 0.0057 deg of a threshold could cross one epoch apart
     for name in ("time_below_1deg_s", "convergence_s", "time_stay_below_05deg_s"):
         assert getattr(batch, name) == pytest.approx(getattr(epoch, name), abs=1.0, nan_ok=True), name
+
+
+def test_external_control_runs_per_epoch_in_closed_loop() -> None:
+    # the controller steering with the stack's output needs the estimate during the run: the
+    # per-epoch mode (it alone records NIS) runs although nis was not asked for; the loop closes
+    # (the filter initialises from QUEST, and the attitude it steers with stays within a few
+    # degrees of the truth: the same loose bound as the open-loop short case)
+    spec = CaseSpec(scenario="equinox_ltdn18", hours=120.0 / 3600.0, settle_s=30.0, overrides=(("control_attitude_source", "external"),))
+    r = run_case(spec)
+    assert set(r.nis) == {"sun", "mag"} and r.nis["mag"].samples > 60
+    assert r.initialisations >= 1 and r.att_mean_deg < 3.0 and r.rate_mean_deg_s < 0.05
