@@ -66,7 +66,7 @@ demo: venv
 
 bench: venv
 	@set -e; found=0; for f in bench/*.py; do \
-	  [ -f "$$f" ] || continue; found=1; \
+	  [ -f "$$f" ] || continue; case "$${f##*/}" in _*) continue;; esac; found=1; \
 	  echo "== $$f"; $(VPY) "$$f"; \
 	done; \
 	if [ $$found = 0 ]; then echo "no bench/*.py to run"; fi

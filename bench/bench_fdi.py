@@ -33,7 +33,6 @@ from dataclasses import replace
 import math
 import os
 from pathlib import Path
-import shlex
 import sys
 import time
 
@@ -49,6 +48,7 @@ from ipss_ros.core.sim.ipss_sensor import CellFaults, sense  # noqa: E402
 from ipss_ros.core.sun.cell_model import i_max_a  # noqa: E402
 from ipss_ros.core.sun.estimator import EstimatorConfig, SunEstimateBatch, estimate_batch  # noqa: E402
 from ipss_ros.core.sun.health import HealthConfig, HealthSequence, estimate_sequence  # noqa: E402
+from _benchlib import command_line  # noqa: E402
 
 TOMS = REPO / ".." / "shared" / "data" / "albedo" / "toms_reflectivity_mean_1p25x1.dat"
 MODES = ("dead", "stuck_max", "stuck_random", "random")
@@ -57,16 +57,6 @@ TARGET_ANSWERED = 0.99
 TARGET_ERROR_RATIO = 1.2
 TARGET_SIGMA_MULTIPLE = 3.0
 TARGET_DETECTION_FRAMES = 60
-
-
-def command_line() -> str:
-    """This run's command line, the interpreter relative to the working directory when below it."""
-    exe = Path(sys.executable)
-    try:
-        exe = exe.relative_to(Path.cwd())
-    except ValueError:
-        pass
-    return shlex.join([str(exe), *sys.argv])
 
 
 def _errors_deg(batch: SunEstimateBatch, sun_b: np.ndarray) -> np.ndarray:

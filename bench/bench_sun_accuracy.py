@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-import shlex
 import sys
 import time
 
@@ -29,6 +28,7 @@ sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator and CRLB)
 from ipss_ros.core.sun.estimator import REASONS, estimate_batch  # noqa: E402
+from _benchlib import command_line  # noqa: E402
 
 #: Paper, Fig. 6 / Table 2: eq. 10 mean error at 5 mV voltage noise [deg].
 PAPER_EQ10_5MV_DEG = 1.04
@@ -42,16 +42,6 @@ METHODS = (
     ('eq8 binary', {'method': 'eq8', 'weighting': 'binary'}),
     ('ml', {'method': 'ml'}),
 )
-
-
-def command_line() -> str:
-    """This run's command line, the interpreter relative to the working directory when below it."""
-    exe = Path(sys.executable)
-    try:
-        exe = exe.relative_to(Path.cwd())
-    except ValueError:
-        pass
-    return shlex.join([str(exe), *sys.argv])
 
 
 def main(argv: list[str] | None = None) -> int:

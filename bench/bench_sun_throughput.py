@@ -22,7 +22,6 @@ import argparse
 from collections.abc import Callable, Sequence
 import os
 from pathlib import Path
-import shlex
 import sys
 import time
 
@@ -35,20 +34,11 @@ sys.path.insert(0, str(REPO))
 
 import truth  # noqa: E402  (test/truth.py: shared truth generator)
 from ipss_ros.core.sun.estimator import EstimatorConfig, estimate, estimate_batch, estimate_values, warm_up  # noqa: E402
+from _benchlib import command_line  # noqa: E402
 
 #: Issue 9 targets: batch [samples/s] (eq. 8 has none), per frame [µs].
 TARGETS = {'eq10': 4_000_000.0, 'ml': 1_000_000.0}
 PER_FRAME_TARGET_US = 10.0
-
-
-def command_line() -> str:
-    """This run's command line, the interpreter relative to the working directory when below it."""
-    exe = Path(sys.executable)
-    try:
-        exe = exe.relative_to(Path.cwd())
-    except ValueError:
-        pass
-    return shlex.join([str(exe), *sys.argv])
 
 
 def best_time_s(fn: Callable[[], object], repeats: int) -> float:
