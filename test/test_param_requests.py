@@ -44,7 +44,10 @@ def test_precedence_and_every_request_kept(tmp_path: Path) -> None:
             '-p', 'ipss_driver:averaging_window:=5', '-r', '__ns:=/x', '--', '-p', 'ignored:=1']
     got = requested_values(args, '/ipss_driver')
     winner, every = got['method']
-    assert winner.value == 'ml' and winner.node_pattern == 'ipss_driver'  # the node's block beats later wildcards
+    # rcl applies every matching block in order, the later winning: config/qsat.yaml's node block
+    # (/**/ipss_driver) comes before its /** block, which the plain -p joins, and the second file's
+    # /** comes last (checked against rclpy's own resolved overrides for these arguments)
+    assert winner.value == 'eq10' and winner.node_pattern == '/**'
     assert [r.value for r in every] == ['ml', 'eq8', 'eq10']
     assert got['averaging_window'][0].value == 5 and 'ignored' not in got
     assert got['min_current_a'][0].value == 0.0125  # /sat/ipss_driver is another node
@@ -67,16 +70,22 @@ def test_overrides_rcl_drops_stop_the_node(start_node: StartNode, tmp_path: Path
     assert_exit_2_naming_the_key(procs, timeout_s=120.0)
     for override, _, proc in procs:  # both values named
         text = proc.log_path.read_text(encoding='utf-8')
-        if 'min_current_a' in override:
-            assert "'abc'" in text and '0.0125' in text, text
+        if 'min_current_a' in override:  # the later value wins in rcl, and rclpy refuses its type
+            assert "'abc'" in text and ('0.0125' in text or "expecting type 'DOUBLE'" in text), text
         if 'seed' in override:
-            assert "'abc'" in text and 'would run with 1 ' in text, text
+            assert "'abc'" in text and ('would run with 1 ' in text or "expecting type 'INTEGER'" in text), text
 
 
-def test_shadowed_plain_override_warns_with_both_values(start_node: StartNode) -> None:
-    proc = start_node('ipss_ros.nodes.ipss_driver', params_file=CONFIG, extra_args=['--ros-args', '-p', 'method:=eq8'])
+def test_shadowed_plain_override_warns_with_both_values(start_node: StartNode, tmp_path: Path) -> None:
+    # a node key that first appears after /** (which the plain -p joins) shadows a later plain -p:
+    # here the key ipss_driver of a second file (config/qsat.yaml's own blocks put /** last, so
+    # a plain -p wins over the shipped file alone)
+    second = tmp_path / 'second.yaml'
+    second.write_text('ipss_driver:\n  ros__parameters:\n    method: ml\n', encoding='utf-8')
+    proc = start_node('ipss_ros.nodes.ipss_driver', params_file=CONFIG,
+                      extra_args=['--ros-args', '--params-file', str(second), '-p', 'method:=eq8'])
     deadline = time.monotonic() + 120.0
-    while 'waiting for ipss/raw' not in proc.log_text():
+    while 'waiting for /ipss/raw' not in proc.log_text():
         assert proc.proc.poll() is None and time.monotonic() < deadline, proc.log_text()
         time.sleep(0.1)
     text = proc.log_text()

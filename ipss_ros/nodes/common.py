@@ -112,12 +112,14 @@ def check_requests(node: Node, table: Sequence[ParamSpec], values: Mapping[str, 
     the value it runs with, or the node does not start.
 
     The requests are read from ``args`` (:mod:`ipss_ros.params.requests`, rcl's precedence:
-    the node's own name over wildcards, then the later) and compared with ``values``, the
+    node keys in the order they first appear, a later value under a key replacing an earlier
+    one, the last matching key winning) and compared with ``values``, the
     parameters as declared from rcl's overrides. rcl drops a later value whose type differs
     from an earlier one's (``-p ipss_driver:min_current_a:=abc`` after a file giving 0.0125,
     ``seed: abc`` in a second file): that is a :class:`ConfigError` naming the key and both
-    values. A later request that loses to a more specific one (a plain ``-p method:=eq8``
-    under the file's ``ipss_driver`` block) is a warning naming both values.
+    values. A later request that loses to one under a key placed after its own (a plain
+    ``-p method:=eq8``, which joins ``/**``, after a file whose ``ipss_driver`` block follows its
+    ``/**``) is a warning naming both values.
 
     :raises ConfigError: a requested value is not the one the node runs with.
     """

@@ -2,12 +2,11 @@
 of the ROS arguments, read without rclpy (:func:`requested_values`), so that a node can check
 that each one was applied.
 
-rcl merges the overrides silently: a later value of another type than an earlier one for the
-same key is dropped (``--params-file config/qsat.yaml -p ipss_driver:min_current_a:=abc``
-runs with the file's 0.0125), and a node's own block takes precedence over a wildcard
-(``/**``, a plain ``-p key:=value``) whatever their order. :func:`requested_values` applies
-the same precedence — entries for the node's own name over wildcard entries; within each,
-the later over the earlier — and keeps every entry, so a caller can name both values.
+rcl merges the overrides silently into one table of node keys: a key keeps the place where it
+first appeared (a plain ``-p key:=value`` joins ``/**``), a later value under the same key
+replaces an earlier one unless its type differs (then it is dropped), and a node applies every
+matching key in table order, the last winning. :func:`requested_values` applies the same
+precedence and keeps every entry, so a caller can name both values.
 
 Node keys follow rcl: ``node``, ``/node``, ``/ns/node``, ``/**`` (any namespaces),
 ``/**/node``, ``*`` (one name token); a YAML block may also be nested by namespace
@@ -87,7 +86,7 @@ def matches(pattern: str, fqn: str) -> bool:
 def _file_requests(path: Path, start: int) -> list[Request]:
     try:
         doc = yaml.load(path.read_text(encoding='utf-8'), Loader=yaml.BaseLoader)  # strings: typed as rcl does
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+    except (OSError, ValueError, yaml.YAMLError):  # ValueError: a NUL in the path, or a decode error
         return []  # rcl itself refuses such a file at init, with its own message
     out: list[Request] = []
 
@@ -146,10 +145,24 @@ def requests_from_args(args: Sequence[str]) -> list[Request]:
 
 
 def requested_values(args: Sequence[str], fqn: str) -> dict[str, tuple[Request, list[Request]]]:
-    """Per key: the request that should win for the node ``fqn`` (its own name over wildcards,
-    then the later), and every request for that key that matched, in argv order."""
+    """Per key: the request that should win for the node ``fqn``, and every request for that key
+    that matched, in argv order.
+
+    rcl merges every params file and ``-p`` (which joins ``/**``) into one table of node keys, a
+    key keeping the place where it first appeared and a later value replacing an earlier one
+    under the same key; a node then applies every matching key in that order, the last winning.
+    So the winner is the latest request of the matching node key that appeared last."""
+    every = requests_from_args(args)
+    first: dict[str, int] = {}
+    for r in every:
+        first.setdefault(_node_key(r.node_pattern), r.order)
     by_key: dict[str, list[Request]] = {}
-    for r in requests_from_args(args):
+    for r in every:
         if matches(r.node_pattern, fqn):
             by_key.setdefault(r.key, []).append(r)
-    return {k: (max(rs, key=lambda r: (not r.wildcard, r.order)), rs) for k, rs in by_key.items()}
+    return {k: (max(rs, key=lambda r: (first[_node_key(r.node_pattern)], r.order)), rs) for k, rs in by_key.items()}
+
+
+def _node_key(pattern: str) -> str:
+    """A node key as rcl's table holds it (``ipss_driver`` and ``/ipss_driver`` are one key)."""
+    return pattern if pattern.startswith('/') else '/' + pattern
