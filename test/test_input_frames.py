@@ -237,7 +237,9 @@ def test_node_tracks_with_ecef_gnss_and_a_rotated_magnetometer(truth: list[Any],
                                     feeder.att[st][0].pose.pose.orientation.z, feeder.att[st][0].pose.pose.orientation.w],
                                    by_stamp[st].q_ib)) for st in late]
     assert max(errors) < bound, (math.degrees(max(errors)), math.degrees(bound))
-    assert feeder.diags and feeder.diags[-1].get('drop.wrong_frame', '0') == '0'
+    n_diags = len(feeder.diags)  # a status from after the last epoch (the node reports at 1 Hz)
+    assert ros.spin_until(lambda: len(feeder.diags) > n_diags, 5.0), proc.log_text()[-3000:]
+    assert feeder.diags[-1].get('drop.wrong_frame', '0') == '0', feeder.diags[-1]
 
 
 def test_node_drops_inputs_in_other_frames_and_keeps_going(truth: list[Any], node_and_feeder: tuple[Any, Feeder],
