@@ -94,6 +94,8 @@ def main() -> int:
     print(f"records identical in the three executions (compute_s aside): {'yes' if same else 'NO'}")
     print(f"speed-up 1 -> 2 workers: {w1 / w2:.2f}x (target >= 1.8x)")
     print(f"scheduling overhead, 1 worker vs serial: {100 * (w1 - w_serial) / w_serial:+.1f} % of the work (target <= 5 %)")
+    print(f"CPU of the runs in a worker / in this process: 1 worker {cpus['1 worker'] / cpus['serial']:.2f}x, "
+          f"2 workers {cpus['2 workers'] / cpus['serial']:.2f}x (the cost of running on Dask, less sensitive to other load)")
     for label, (w, _, wall, comp, _) in rows.items():
         if label != "serial":
             print(f"idle worker time, {label}: {100 * (1 - comp / (w * wall)):.1f} % (1 - sum compute / (workers x wall))")

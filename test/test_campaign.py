@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import logging
 import os
 import signal
 import socket
@@ -23,6 +24,7 @@ import pytest
 
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.tools import campaign as cp
+from ipss_ros.tools.dask_pool import task_pool
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -163,7 +165,18 @@ def test_local_cluster_gives_the_serial_records(tmp_path: Path, serial: tuple[cp
     assert _comparable(records) == _comparable(reference)
 
 
-def test_scheduler_and_worker_processes_give_the_serial_records(tmp_path: Path, serial: tuple[cp.CampaignConfig, dict[int, dict]]) -> None:
+def test_local_cluster_workers_run_without_the_malloc_trim_setting() -> None:
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in every worker; it costs ~1.5x CPU on a run
+    # (dask_pool.WORKER_ENVIRON), so the local cluster's workers must not have it, and keep
+    # one BLAS thread each.
+    with task_pool(workers=1) as pool:
+        seen = dict(pool.run(os.environ.get, [(name, (name,)) for name in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")],
+                             progress=False))
+    assert seen == {"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1"}
+
+
+def test_scheduler_and_worker_processes_give_the_serial_records(tmp_path: Path, serial: tuple[cp.CampaignConfig, dict[int, dict]],
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
     cfg, reference = serial
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
@@ -180,8 +193,11 @@ def test_scheduler_and_worker_processes_give_the_serial_records(tmp_path: Path, 
 
         with Client(address, timeout=60) as client:
             client.wait_for_workers(1, timeout=60)
-        records = cp.run_campaign(cfg, out=tmp_path / "remote", scheduler=address, progress=False, log=lambda *_: None)
+        with caplog.at_level(logging.WARNING, logger="ipss_ros.tools.dask_pool"):
+            records = cp.run_campaign(cfg, out=tmp_path / "remote", scheduler=address, progress=False, log=lambda *_: None)
         assert _comparable(records) == _comparable(reference)
+        # a worker started with Dask's defaults is slow here: the tool says so and how to fix it
+        assert any("MALLOC_TRIM_THRESHOLD_" in r.getMessage() and "1 of the workers" in r.getMessage() for r in caplog.records)
     finally:
         for p in (worker, sched):
             if p is not None:

@@ -5,7 +5,7 @@ Shared by ``error_budget`` and ``campaign``:
 * ``workers=0`` and no scheduler: every task in this process, in order (the serial reference);
 * no scheduler: a :class:`distributed.LocalCluster` of ``workers`` worker *processes* (one thread
   each, so numpy/numba in a task do not compete with each other), scheduler and workers bound
-  to 127.0.0.1, the dashboard off;
+  to 127.0.0.1, the dashboard off, the worker environment :data:`WORKER_ENVIRON`;
 * ``scheduler='tcp://HOST:PORT'``: the workers of an existing cluster (``dask scheduler`` and
   ``dask worker tcp://HOST:PORT`` started by hand, see the README); they must be able to import
   this package (same venv or installation).
@@ -18,6 +18,7 @@ seed carried in the arguments.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -28,6 +29,22 @@ from tqdm import tqdm
 from ipss_ros.core.errors import ConfigError
 
 K = TypeVar("K")
+
+#: Environment of the LocalCluster's worker processes: Dask's nanny default (one BLAS/OpenMP
+#: thread per single-threaded worker) without its ``MALLOC_TRIM_THRESHOLD_=65536``. That
+#: setting also freezes glibc's adaptive mmap threshold, so every numpy temporary above
+#: 128 KiB is mapped and unmapped again; measured on a campaign run it costs 1.5x the CPU of
+#: the same run in a plain process (`bench/bench_campaign.py`). Workers started by hand
+#: get the same with ``DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON`` (README, "Dask").
+WORKER_ENVIRON: dict[str, int] = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
+#: A worker environment variable that makes the runs slower (see :data:`WORKER_ENVIRON`).
+SLOW_WORKER_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+
+
+def _worker_variable(name: str) -> str | None:
+    """The value of the environment variable ``name`` in the process this runs in."""
+    return os.environ.get(name)
 
 
 class TaskPool:
@@ -115,13 +132,23 @@ def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[Tas
         except OSError as err:
             raise ConfigError("scheduler", f"no Dask scheduler at {scheduler}: {err}") from None
         try:
+            slow = sorted(addr for addr, value in client.run(_worker_variable, SLOW_WORKER_VARIABLE).items() if value is not None)
+            if slow:
+                logging.getLogger(__name__).warning(
+                    "%d of the workers run with %s set (Dask's nanny default), which costs about 1.5x CPU per run here: "
+                    "start them with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON=\"%s\" (README, Dask)",
+                    len(slow), SLOW_WORKER_VARIABLE, WORKER_ENVIRON)
             yield TaskPool(client, f"Dask scheduler {scheduler} ({len(client.scheduler_info(n_workers=-1)['workers'])} workers)")
         finally:
             client.close()
         return
     # dashboard off; the scheduler's HTTP routes (health, metrics) on a free loopback port
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-                           dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR)
+    import dask
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+                               dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                               silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:
