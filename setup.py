@@ -3,8 +3,7 @@
 from glob import glob
 import os
 
-from setuptools import find_packages
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = 'ipss_ros'
 

@@ -1,4 +1,5 @@
-"""Benchmark of the Earth albedo integration (``ipss_ros.core.world.albedo``), a program, not a test.
+"""
+Benchmark of the Earth albedo integration (``ipss_ros.core.world.albedo``), a program, not a test.
 
 Prints, for one Q-SAT-like orbit (circular 500 km, i = 97.5°, equinox Sun, 16 cell normals) sampled
 every 10 s, the cost of one albedo step (one satellite position) at the full 1.25° × 1° TOMS grid
@@ -24,16 +25,15 @@ import os
 import platform
 import time
 
-import numpy as np
-
 from ipss_ros.core.world.albedo import (
-    EARTH_RADIUS_M,
     AlbedoModel,
-    ReflectivityMap,
     cell_areas_m2,
     coarsen,
+    EARTH_RADIUS_M,
     load_packaged_toms_map,
+    ReflectivityMap,
 )
+import numpy as np
 
 ALTITUDE_M = 500e3
 INCLINATION_RAD = math.radians(97.5)
@@ -44,7 +44,8 @@ REPEATS = 3
 
 
 def orbit_states(ltdn_h: float) -> tuple[np.ndarray, np.ndarray]:
-    """ECEF positions [m] and Sun directions over one circular orbit; Sun on +X of the inertial frame.
+    """
+    ECEF positions [m] and Sun directions over one circular orbit; Sun on +X of the inertial frame.
 
     The ascending node is placed at local time ``ltdn_h + 12`` h (descending node at ``ltdn_h``).
     """
@@ -64,7 +65,9 @@ def orbit_states(ltdn_h: float) -> tuple[np.ndarray, np.ndarray]:
     )
     g = EARTH_RATE_RAD_S * t
     cg, sg = np.cos(g), np.sin(g)
-    r_e = np.stack([cg * r_i[:, 0] + sg * r_i[:, 1], -sg * r_i[:, 0] + cg * r_i[:, 1], r_i[:, 2]], axis=-1)
+    r_e = np.stack(
+        [cg * r_i[:, 0] + sg * r_i[:, 1], -sg * r_i[:, 0] + cg * r_i[:, 1], r_i[:, 2]], axis=-1
+    )
     sun_e = np.stack([cg, -sg, np.zeros_like(g)], axis=-1)
     return r_e, sun_e
 
@@ -75,21 +78,32 @@ class BruteForce:
     def __init__(self, refl_map: ReflectivityMap) -> None:
         lat = refl_map.lat_rad[:, None]
         lon = refl_map.lon_rad[None, :]
-        c = np.stack(np.broadcast_arrays(np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)), -1)
+        c = np.stack(
+            np.broadcast_arrays(np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)),
+            -1,
+        )
         self.cells_t = np.ascontiguousarray(c.reshape(-1, 3).T)
         self.rho_area = (refl_map.reflectivity * cell_areas_m2(refl_map)[:, None]).reshape(-1)
 
-    def __call__(self, r_sat: np.ndarray, sun: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, float]:
+    def __call__(
+        self, r_sat: np.ndarray, sun: np.ndarray, normals: np.ndarray
+    ) -> tuple[np.ndarray, float]:
         to_cell = EARTH_RADIUS_M * self.cells_t - r_sat[:, None]
-        d = np.sqrt(np.einsum("ik,ik->k", to_cell, to_cell))
+        d = np.sqrt(np.einsum('ik,ik->k', to_cell, to_cell))
         cos_sza = sun @ self.cells_t
-        cos_view = -np.einsum("ik,ik->k", self.cells_t, to_cell) / d
-        e = np.where((cos_sza > 0) & (cos_view > 0), self.rho_area * cos_sza * cos_view / (math.pi * d * d), 0.0)
+        cos_view = -np.einsum('ik,ik->k', self.cells_t, to_cell) / d
+        e = np.where(
+            (cos_sza > 0) & (cos_view > 0),
+            self.rho_area * cos_sza * cos_view / (math.pi * d * d),
+            0.0,
+        )
         u = to_cell / d
         return np.maximum(normals @ u, 0.0) @ e, float(e.sum())
 
 
-def per_step_us(fn, r_e: np.ndarray, sun_e: np.ndarray, normals: np.ndarray) -> tuple[float, float]:
+def per_step_us(
+    fn, r_e: np.ndarray, sun_e: np.ndarray, normals: np.ndarray
+) -> tuple[float, float]:
     """Mean and 99th-percentile wall-clock cost [µs] of one call per position (best of REPEATS passes)."""
     best_mean, best_max = math.inf, math.inf
     for _ in range(REPEATS):
@@ -105,18 +119,22 @@ def per_step_us(fn, r_e: np.ndarray, sun_e: np.ndarray, normals: np.ndarray) -> 
 
 def main() -> None:
     refl_map = load_packaged_toms_map(with_std=False)
-    source = "TOMS-EP mean map (shipped with the package)"
+    source = 'TOMS-EP mean map (shipped with the package)'
     rng = np.random.default_rng(0)
     normals = rng.normal(size=(16, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
 
     orbits = {ltdn: orbit_states(ltdn) for ltdn in (12.0, 18.0)}
-    print(f"map: {source}; {refl_map.n_lat} × {refl_map.n_lon} cells")
-    print(f"orbit: circular {ALTITUDE_M / 1e3:.0f} km, i = 97.5°, equinox, "
-          f"{len(orbits[12.0][0])} steps of {STEP_S:.0f} s")
-    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; wall clock, "
-          f"best of {REPEATS} passes; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')} "
-          "(other load on the machine inflates the figures)")
+    print(f'map: {source}; {refl_map.n_lat} × {refl_map.n_lon} cells')
+    print(
+        f'orbit: circular {ALTITUDE_M / 1e3:.0f} km, i = 97.5°, equinox, '
+        f'{len(orbits[12.0][0])} steps of {STEP_S:.0f} s'
+    )
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; wall clock, "
+        f"best of {REPEATS} passes; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')} "
+        "(other load on the machine inflates the figures)"
+    )
     print()
 
     full_model = AlbedoModel(refl_map)
@@ -124,10 +142,12 @@ def main() -> None:
     full_total = full_model(r_sat_e_m=r12, sun_dir_e=s12, normals_e=normals).total_ratio
     lit = full_total > 0.0
 
-    header = (f"{'grid':<22}{'cells':>7}{'LTDN 12 µs/step':>17}{'LTDN 18 µs/step':>17}{'p99 µs':>10}"
-              f"{'×faster':>9}{'max |Δtot| %E':>15}{'rms Δtot %E':>13}{'N=1000 µs/pos':>15}")
+    header = (
+        f"{'grid':<22}{'cells':>7}{'LTDN 12 µs/step':>17}{'LTDN 18 µs/step':>17}{'p99 µs':>10}"
+        f"{'×faster':>9}{'max |Δtot| %E':>15}{'rms Δtot %E':>13}{'N=1000 µs/pos':>15}"
+    )
     print(header)
-    print("-" * len(header))
+    print('-' * len(header))
 
     brute = BruteForce(refl_map)
     b12, bmax12 = per_step_us(brute, *orbits[12.0], normals)
@@ -148,25 +168,48 @@ def main() -> None:
         t0 = time.perf_counter()
         model(r_sat_e_m=r12[idx], sun_dir_e=s12[idx], normals_e=normals)
         batch = (time.perf_counter() - t0) / 1000 * 1e6
-        label = "full 1.25° × 1°" if factor == 1 else f"coarsened × {factor}"
-        rows.append((label, m.n_lat * m.n_lon, t12, t18, max(max12, max18), b12 / t12,
-                     float(np.abs(diff).max()), float(np.sqrt(np.mean(diff**2))), batch))
+        label = 'full 1.25° × 1°' if factor == 1 else f'coarsened × {factor}'
+        rows.append(
+            (
+                label,
+                m.n_lat * m.n_lon,
+                t12,
+                t18,
+                max(max12, max18),
+                b12 / t12,
+                float(np.abs(diff).max()),
+                float(np.sqrt(np.mean(diff**2))),
+                batch,
+            )
+        )
     for label, cells, t12, t18, worst, speedup, dmax, drms, batch in rows:
-        print(f"{label:<22}{cells:>7}{t12:>17.0f}{t18:>17.0f}{worst:>10.0f}{speedup:>9.1f}{dmax:>15.3f}"
-              f"{drms:>13.3f}{batch:>15.0f}")
-    print(f"{'brute force, full grid':<22}{refl_map.n_lat * refl_map.n_lon:>7}{b12:>17.0f}{b18:>17.0f}"
-          f"{max(bmax12, bmax18):>10.0f}{1.0:>9.1f}{'—':>15}{'—':>13}{'—':>15}")
-    print("Δtot: total albedo ratio minus the full-grid value over the sunlit steps of the LTDN 12 orbit, "
-          "in % of E_sun; ×faster: brute-force LTDN 12 cost / this row's")
+        print(
+            f'{label:<22}{cells:>7}{t12:>17.0f}{t18:>17.0f}{worst:>10.0f}{speedup:>9.1f}{dmax:>15.3f}'
+            f'{drms:>13.3f}{batch:>15.0f}'
+        )
+    print(
+        f"{'brute force, full grid':<22}{refl_map.n_lat * refl_map.n_lon:>7}{b12:>17.0f}{b18:>17.0f}"
+        f"{max(bmax12, bmax18):>10.0f}{1.0:>9.1f}{'—':>15}{'—':>13}{'—':>15}"
+    )
+    print(
+        "Δtot: total albedo ratio minus the full-grid value over the sunlit steps of the LTDN 12 orbit, "
+        "in % of E_sun; ×faster: brute-force LTDN 12 cost / this row's"
+    )
     print()
     check = np.array([brute(r12[k], s12[k], normals)[1] for k in range(0, len(r12), 25)])
-    print(f"baseline agreement: max |total(brute) − total(model)| = "
-          f"{np.abs(check - full_total[::25]).max():.2e} (ratio of E_sun)")
-    print(f"peak total ratio on the LTDN 12 orbit: {full_total.max():.3f}; sunlit steps {lit.sum()} of {len(lit)}")
+    print(
+        f'baseline agreement: max |total(brute) − total(model)| = '
+        f'{np.abs(check - full_total[::25]).max():.2e} (ratio of E_sun)'
+    )
+    print(
+        f'peak total ratio on the LTDN 12 orbit: {full_total.max():.3f}; sunlit steps {lit.sum()} of {len(lit)}'
+    )
     full12 = rows[0][2]
-    print(f"full-grid albedo at 1 Hz: {full12:.0f} µs per simulated second → albedo alone allows "
-          f"{1e6 / full12:.0f}× real time (target for the whole simulator: ≥ 100×, i.e. ≤ 10 ms per step)")
+    print(
+        f'full-grid albedo at 1 Hz: {full12:.0f} µs per simulated second → albedo alone allows '
+        f'{1e6 / full12:.0f}× real time (target for the whole simulator: ≥ 100×, i.e. ≤ 10 ms per step)'
+    )
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -1,4 +1,5 @@
-"""Fig. 13 of the paper as a benchmark: the sun-vector error under Earth albedo, by albedo handling.
+"""
+Fig. 13 of the paper as a benchmark: the sun-vector error under Earth albedo, by albedo handling.
 
 For the four Table-4 orbits (spring equinox / summer solstice × LTDN 18:00 / 12:00) and two
 attitude cases — Earth-pointing (the controlled attitude of Table 4) and random attitudes (the
@@ -47,99 +48,136 @@ they are absent (the comparison needs the standard-deviation map).
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import math
 import os
+from pathlib import Path
 import sys
 import time
-from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from ipss_ros.core.frames import angle_between_rad, quat_multiply, rotvec_to_quat  # noqa: E402
 from ipss_ros.core.sim import simulator as sim  # noqa: E402
 from ipss_ros.core.sun.albedo_aid import AlbedoPredictor  # noqa: E402
-from ipss_ros.core.sun.estimator import DEGENERATE_GEOMETRY, ECLIPSE, OK, TOO_FEW_CELLS, estimate_batch  # noqa: E402
+from ipss_ros.core.sun.estimator import (
+    DEGENERATE_GEOMETRY,
+    ECLIPSE,
+    estimate_batch,
+    OK,
+    TOO_FEW_CELLS,
+)  # noqa: E402
 from ipss_ros.core.world.albedo import load_toms_map  # noqa: E402
 from ipss_ros.params.driver import build_config  # noqa: E402
 
-SCENARIOS = ("equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12")
-MODES = ("none", "threshold", "nadir", "culled", "modelled")
-PAPER = {"equinox": (4.84, 1.84), "solstice": (7.41, 2.16)}  # Fig. 13: mean error without / with culling [deg]
+SCENARIOS = ('equinox_ltdn18', 'equinox_ltdn12', 'solstice_ltdn18', 'solstice_ltdn12')
+MODES = ('none', 'threshold', 'nadir', 'culled', 'modelled')
+PAPER = {
+    'equinox': (4.84, 1.84),
+    'solstice': (7.41, 2.16),
+}  # Fig. 13: mean error without / with culling [deg]
 ATTITUDE_ERROR_RAD = math.radians(0.1)
 
 
 def _driver_values() -> dict:
-    doc = yaml.safe_load((REPO / "config" / "qsat.yaml").read_text(encoding="utf-8"))
-    values = {**doc["/**"]["ros__parameters"], **doc["/**/ipss_driver"]["ros__parameters"]}
-    values["disabled_cells"] = values.get("disabled_cells") or None
+    doc = yaml.safe_load((REPO / 'config' / 'qsat.yaml').read_text(encoding='utf-8'))
+    values = {**doc['/**']['ros__parameters'], **doc['/**/ipss_driver']['ros__parameters']}
+    values['disabled_cells'] = values.get('disabled_cells') or None
     return values
 
 
-def run_case(name: str, attitude_mode: str, *, orbits: float, step_s: float, seed: int, albedo_dir: Path) -> dict:
+def run_case(
+    name: str, attitude_mode: str, *, orbits: float, step_s: float, seed: int, albedo_dir: Path
+) -> dict:
     """Simulate one orbit case and estimate with every albedo handling."""
     values = _driver_values()
-    driver = build_config({**values, "albedo_cull_angle_deg": 0.0})
+    driver = build_config({**values, 'albedo_cull_angle_deg': 0.0})
     base = driver.estimator  # the driver's configuration: threshold min_current_a, robust ML fit
     cells = base.cells
     configs = {
-        "none": replace(base, min_current_a=0.0),
-        "threshold": base,
-        "nadir": build_config({**values, "albedo_cull_angle_deg": 70.0, "nadir_b": [0.0, 0.0, 1.0]}).estimator,
-        "culled": base,
-        "modelled": base,
+        'none': replace(base, min_current_a=0.0),
+        'threshold': base,
+        'nadir': build_config(
+            {**values, 'albedo_cull_angle_deg': 70.0, 'nadir_b': [0.0, 0.0, 1.0]}
+        ).estimator,
+        'culled': base,
+        'modelled': base,
     }
-    mean_file = albedo_dir / "toms_reflectivity_mean_1p25x1.dat"
-    std_file = albedo_dir / "toms_reflectivity_std_1p25x1.dat"
+    mean_file = albedo_dir / 'toms_reflectivity_mean_1p25x1.dat'
+    std_file = albedo_dir / 'toms_reflectivity_std_1p25x1.dat'
     sc = sim.load_scenarios(sim.default_scenarios_path())[name]
     period_s = 2.0 * math.pi * math.sqrt(sc.semi_major_axis_m**3 / 3.986004418e14)
     sc = replace(sc, duration_s=orbits * period_s, step_s=step_s, attitude_mode=attitude_mode)
-    simulator = sim.Simulator(sim.SimConfig(scenario=sc, cells=cells, seed=seed, albedo_map_file=str(mean_file),
-                                            albedo_std_file=str(std_file), cloud_variability=True))
+    simulator = sim.Simulator(
+        sim.SimConfig(
+            scenario=sc,
+            cells=cells,
+            seed=seed,
+            albedo_map_file=str(mean_file),
+            albedo_std_file=str(std_file),
+            cloud_variability=True,
+        )
+    )
     rng = np.random.default_rng(seed + 1000)
     steps = [simulator.step(k) for k in range(len(simulator))]
     v = np.array([s.voltage_v for s in steps])
     t = np.array([s.temp_meas_c for s in steps])
     sun_true = np.array([s.sun_b for s in steps])
     visible = np.array([s.sun_visible_fraction for s in steps])
-    q_est = np.array([quat_multiply(s.q_ib, rotvec_to_quat(_random_unit(rng) * ATTITUDE_ERROR_RAD)) for s in steps])
-    predictor = AlbedoPredictor(cells, load_toms_map(mean_file), cull_ratio=driver.albedo_cull_ratio)
+    q_est = np.array(
+        [
+            quat_multiply(s.q_ib, rotvec_to_quat(_random_unit(rng) * ATTITUDE_ERROR_RAD))
+            for s in steps
+        ]
+    )
+    predictor = AlbedoPredictor(
+        cells, load_toms_map(mean_file), cull_ratio=driver.albedo_cull_ratio
+    )
     t0 = time.perf_counter()
-    views = predictor.views(stamp_ns=[s.stamp_ns for s in steps], r_i_m=np.array([s.gnss_r_i_m for s in steps]),
-                            q_ib=q_est)
+    views = predictor.views(
+        stamp_ns=[s.stamp_ns for s in steps],
+        r_i_m=np.array([s.gnss_r_i_m for s in steps]),
+        q_ib=q_est,
+    )
     predict_us = (time.perf_counter() - t0) / len(steps) * 1e6
     ratio = np.array([w.albedo_ratio for w in views])
     culled = np.array([w.sees_sunlit_earth for w in views])
     lit = visible >= 0.999
     umbra = visible <= 0.0
-    out = {"name": name, "attitude": attitude_mode, "epochs": len(steps), "predict_us": predict_us}
+    out = {'name': name, 'attitude': attitude_mode, 'epochs': len(steps), 'predict_us': predict_us}
     for mode in MODES:
         kwargs: dict = {}
-        if mode == "culled":
-            kwargs["usable"] = ~culled
-        if mode == "modelled":
-            kwargs["albedo_ratio"] = ratio
+        if mode == 'culled':
+            kwargs['usable'] = ~culled
+        if mode == 'modelled':
+            kwargs['albedo_ratio'] = ratio
         b = estimate_batch(configs[mode], voltage_v=v, temp_c=t, **kwargs)
-        if mode == "culled":  # as the driver: where culling leaves too few cells, the threshold mode answers
+        if (
+            mode == 'culled'
+        ):  # as the driver: where culling leaves too few cells, the threshold mode answers
             fallback = np.isin(b.reason, (TOO_FEW_CELLS, DEGENERATE_GEOMETRY))
             thr = estimate_batch(base, voltage_v=v[fallback], temp_c=t[fallback])
             reason, sun_b = b.reason.copy(), b.sun_b.copy()
             reason[fallback], sun_b[fallback] = thr.reason, thr.sun_b
             b = replace(b, reason=reason, sun_b=sun_b, valid=reason == OK)
         ok = b.valid & lit
-        err = np.degrees(angle_between_rad(b.sun_b[ok], sun_true[ok])) if ok.any() else np.array([math.nan])
+        err = (
+            np.degrees(angle_between_rad(b.sun_b[ok], sun_true[ok]))
+            if ok.any()
+            else np.array([math.nan])
+        )
         flag_ecl = b.reason == ECLIPSE
         judged = lit | umbra
         out[mode] = {
-            "mean": float(np.mean(err)),
-            "rms": float(np.sqrt(np.mean(err**2))),
-            "avail": float(ok.sum() / max(lit.sum(), 1)),
-            "eclipse_right": float(np.mean(flag_ecl[judged] == umbra[judged])),
+            'mean': float(np.mean(err)),
+            'rms': float(np.sqrt(np.mean(err**2))),
+            'avail': float(ok.sum() / max(lit.sum(), 1)),
+            'eclipse_right': float(np.mean(flag_ecl[judged] == umbra[judged])),
         }
     return out
 
@@ -150,12 +188,13 @@ def _random_unit(rng: np.random.Generator) -> np.ndarray:
 
 
 def no_albedo_random(n: int, seed: int) -> None:
-    """Random sun directions, no albedo: availability and RMS / CRLB of the driver's configuration.
+    """
+    Random sun directions, no albedo: availability and RMS / CRLB of the driver's configuration.
 
     The threshold mode (no attitude input) must answer in any attitude; the CRLB is that of
     ``test/truth.py`` (cells with true current ≥ ``min_current_a``, irradiance scale a nuisance).
     """
-    sys.path.insert(0, str(REPO / "test"))
+    sys.path.insert(0, str(REPO / 'test'))
     import truth
 
     est = build_config(_driver_values()).estimator
@@ -164,91 +203,143 @@ def no_albedo_random(n: int, seed: int) -> None:
     lit = (tr.current_a >= est.min_current_a).any(axis=1)
     ok = b.valid & lit
     err = truth.angular_error_rad(b.sun_b[ok], tr.sun_b[ok])
-    cov = truth.crlb_direction_cov_rad2(est.cells, sun_b=tr.sun_b[ok], temp_c=tr.temp_c[ok], noise_v=est.voltage_noise_v,
-                                        min_current_a=est.min_current_a, estimate_irradiance=est.estimate_irradiance)
+    cov = truth.crlb_direction_cov_rad2(
+        est.cells,
+        sun_b=tr.sun_b[ok],
+        temp_c=tr.temp_c[ok],
+        noise_v=est.voltage_noise_v,
+        min_current_a=est.min_current_a,
+        estimate_irradiance=est.estimate_irradiance,
+    )
     crlb = math.sqrt(float(np.mean(np.trace(cov, axis1=1, axis2=2))))
     rms = math.sqrt(float(np.mean(err**2)))
-    print(f"no albedo, {n} random directions (threshold mode, the driver's configuration): answered "
-          f"{100 * ok.sum() / lit.sum():.2f} % of the lit frames, eclipse flagged on {int((b.reason[lit] == ECLIPSE).sum())}; "
-          f"RMS {math.degrees(rms):.3f}° = {rms / crlb:.3f} × CRLB ({math.degrees(crlb):.3f}°)")
+    print(
+        f"no albedo, {n} random directions (threshold mode, the driver's configuration): answered "
+        f"{100 * ok.sum() / lit.sum():.2f} % of the lit frames, eclipse flagged on {int((b.reason[lit] == ECLIPSE).sum())}; "
+        f"RMS {math.degrees(rms):.3f}° = {rms / crlb:.3f} × CRLB ({math.degrees(crlb):.3f}°)"
+    )
 
 
 def speed(seed: int) -> None:
     """Per-frame and batch cost with and without the albedo term, measured in this run."""
-    sys.path.insert(0, str(REPO / "test"))
-    import truth
-
+    sys.path.insert(0, str(REPO / 'test'))
     from ipss_ros.core.sun.estimator import estimate_values
+    import truth
 
     est = build_config(_driver_values()).estimator
     tr = truth.make_truth(est.cells, n=200_000, seed=seed, noise_v=est.voltage_noise_v)
-    ratio = 0.1 * np.clip(-tr.sun_b @ est.cells.normals_b.T, 0.0, None)  # an Earth opposite the Sun
-    v_list, t_list, r_list = tr.voltage_v[:2000].tolist(), tr.temp_c[:2000].tolist(), ratio[:2000].tolist()
+    ratio = 0.1 * np.clip(
+        -tr.sun_b @ est.cells.normals_b.T, 0.0, None
+    )  # an Earth opposite the Sun
+    v_list, t_list, r_list = (
+        tr.voltage_v[:2000].tolist(),
+        tr.temp_c[:2000].tolist(),
+        ratio[:2000].tolist(),
+    )
     estimate_values(est, voltage_v=v_list[0], temp_c=t_list[0], albedo_ratio=r_list[0])
     per_frame = {}
-    for label, use in (("without", False), ("with", True), ("without (again)", False)):
+    for label, use in (('without', False), ('with', True), ('without (again)', False)):
         t0 = time.perf_counter()
         for i in range(2000):
-            estimate_values(est, voltage_v=v_list[i], temp_c=t_list[i], albedo_ratio=r_list[i] if use else None)
+            estimate_values(
+                est, voltage_v=v_list[i], temp_c=t_list[i], albedo_ratio=r_list[i] if use else None
+            )
         per_frame[label] = (time.perf_counter() - t0) / 2000 * 1e6
-    estimate_batch(est, voltage_v=tr.voltage_v[:5000], temp_c=tr.temp_c[:5000], albedo_ratio=ratio[:5000])
+    estimate_batch(
+        est, voltage_v=tr.voltage_v[:5000], temp_c=tr.temp_c[:5000], albedo_ratio=ratio[:5000]
+    )
     rate = {}
-    for label, use in (("without", False), ("with", True)):
+    for label, use in (('without', False), ('with', True)):
         t0 = time.perf_counter()
-        estimate_batch(est, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=ratio if use else None)
+        estimate_batch(
+            est, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=ratio if use else None
+        )
         rate[label] = tr.voltage_v.shape[0] / (time.perf_counter() - t0)
-    base_us = 0.5 * (per_frame["without"] + per_frame["without (again)"])
-    print(f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, {base_us:.1f} µs without "
-          f"(ratio {per_frame['with'] / base_us:.2f}); batch of {tr.voltage_v.shape[0]}: "
-          f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s without "
-          f"(ratio {rate['with'] / rate['without']:.2f})")
+    base_us = 0.5 * (per_frame['without'] + per_frame['without (again)'])
+    print(
+        f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, {base_us:.1f} µs without "
+        f"(ratio {per_frame['with'] / base_us:.2f}); batch of {tr.voltage_v.shape[0]}: "
+        f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s without "
+        f"(ratio {rate['with'] / rate['without']:.2f})"
+    )
 
 
 def _default_albedo_dir() -> Path:
     """``shared/data/albedo`` beside the repository or one level further up (a worktree)."""
     for up in (REPO.parent, REPO.parent.parent):
-        if (up / "shared" / "data" / "albedo").is_dir():
-            return up / "shared" / "data" / "albedo"
-    return REPO.parent / "shared" / "data" / "albedo"
+        if (up / 'shared' / 'data' / 'albedo').is_dir():
+            return up / 'shared' / 'data' / 'albedo'
+    return REPO.parent / 'shared' / 'data' / 'albedo'
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--orbits", type=float, default=1.0, help="orbits simulated per case")
-    ap.add_argument("--step-s", type=float, default=20.0, help="epoch spacing [s]")
-    ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--random-n", type=int, default=20_000, help="random directions of the no-albedo check")
-    ap.add_argument("--skip-orbits", action="store_true", help="only the no-albedo check and the speed figures")
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS, help="orbits to run")
-    ap.add_argument("--attitudes", nargs="+", default=["controlled", "tumble"], choices=["controlled", "tumble"],
-                    help="attitude cases: controlled (Earth-pointing) and/or tumble (random)")
-    ap.add_argument("--albedo-dir", type=Path, default=_default_albedo_dir())
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--orbits', type=float, default=1.0, help='orbits simulated per case')
+    ap.add_argument('--step-s', type=float, default=20.0, help='epoch spacing [s]')
+    ap.add_argument('--seed', type=int, default=3)
+    ap.add_argument(
+        '--random-n', type=int, default=20_000, help='random directions of the no-albedo check'
+    )
+    ap.add_argument(
+        '--skip-orbits', action='store_true', help='only the no-albedo check and the speed figures'
+    )
+    ap.add_argument(
+        '--scenarios', nargs='+', default=list(SCENARIOS), choices=SCENARIOS, help='orbits to run'
+    )
+    ap.add_argument(
+        '--attitudes',
+        nargs='+',
+        default=['controlled', 'tumble'],
+        choices=['controlled', 'tumble'],
+        help='attitude cases: controlled (Earth-pointing) and/or tumble (random)',
+    )
+    ap.add_argument('--albedo-dir', type=Path, default=_default_albedo_dir())
     args = ap.parse_args()
-    if not (args.albedo_dir / "toms_reflectivity_std_1p25x1.dat").is_file():
-        sys.exit(f"TOMS maps not found in {args.albedo_dir} (needs the mean and the std map)")
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} orbit(s) per case, "
-          f"step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, "
-          f"estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg")
-    header = "| orbit | attitude | " + " | ".join(MODES) + " | paper (none → culled) |"
+    if not (args.albedo_dir / 'toms_reflectivity_std_1p25x1.dat').is_file():
+        sys.exit(f'TOMS maps not found in {args.albedo_dir} (needs the mean and the std map)')
+    print(
+        f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} orbit(s) per case, '
+        f'step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, '
+        f'estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg'
+    )
+    header = '| orbit | attitude | ' + ' | '.join(MODES) + ' | paper (none → culled) |'
     no_albedo_random(args.random_n, args.seed)
     speed(args.seed)
     if args.skip_orbits:
         return
     print(header)
-    print("|" + "---|" * (header.count("|") - 1))
+    print('|' + '---|' * (header.count('|') - 1))
     for attitude in args.attitudes:
         for name in args.scenarios:
-            r = run_case(name, attitude, orbits=args.orbits, step_s=args.step_s, seed=args.seed, albedo_dir=args.albedo_dir)
-            cells = [f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl {100 * r[m]['eclipse_right']:.1f} %)"
-                     for m in MODES]
-            paper = PAPER[name.split("_")[0]]
-            ref = f"{paper[0]}° → {paper[1]}°" if attitude == "controlled" else "—"
-            print(f"| {name} | {'Earth-pointing' if attitude == 'controlled' else 'random'} | " + " | ".join(cells)
-                  + f" | {ref} |", flush=True)
-            print(f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per epoch)", flush=True)
-    print("cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = valid / sunlit, "
-          "ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted)")
+            r = run_case(
+                name,
+                attitude,
+                orbits=args.orbits,
+                step_s=args.step_s,
+                seed=args.seed,
+                albedo_dir=args.albedo_dir,
+            )
+            cells = [
+                f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl {100 * r[m]['eclipse_right']:.1f} %)"
+                for m in MODES
+            ]
+            paper = PAPER[name.split('_')[0]]
+            ref = f'{paper[0]}° → {paper[1]}°' if attitude == 'controlled' else '—'
+            print(
+                f"| {name} | {'Earth-pointing' if attitude == 'controlled' else 'random'} | "
+                + ' | '.join(cells)
+                + f' | {ref} |',
+                flush=True,
+            )
+            print(
+                f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per epoch)",
+                flush=True,
+            )
+    print(
+        'cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = valid / sunlit, '
+        'ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted)'
+    )
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -1,4 +1,5 @@
-"""Benchmark: offline processing of a mission-length bag (issue 5: a 24 h bag at 1 Hz in ≤ 10 s).
+"""
+Benchmark: offline processing of a mission-length bag (issue 5: a 24 h bag at 1 Hz in ≤ 10 s).
 
 Input (synthesised once into a temporary directory, not timed): 86 400 ``/ipss/raw`` frames at
 1 Hz (``sensor_msgs/BatteryState``, the driver's input convention) plus one
@@ -55,11 +56,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-import truth  # noqa: E402  (test/truth.py: shared truth generator)
-from ipss_ros.bag import BagReader, BagWriter  # noqa: E402
-from ipss_ros.bag import MessageFactory  # noqa: E402
+from ipss_ros.bag import (  # noqa: E402
+    BagReader,
+    BagWriter,
+    MessageFactory,  # noqa: E402
+)
 from ipss_ros.params.files import DEFAULT_PARAMS, node_values  # noqa: E402
 from ipss_ros.tools.bag_process import process_bag  # noqa: E402
+import truth  # noqa: E402  (test/truth.py: shared truth generator)
 
 TARGET_S = 10.0
 EPOCH_NS = 1_616_641_485_000_000_000  # 2021-03-25T03:04:45Z
@@ -86,12 +90,37 @@ def synthesise(path: Path, n: int, seed: int) -> None:
         t32 = tr.temp_c.astype(np.float32)
         for k in range(n):
             t = EPOCH_NS + k * 1_000_000_000
-            w.write_message('/ipss/raw', t, BatteryState(
-                header=make.header(t, 'qsat_body'), voltage=nan, temperature=nan, current=nan, charge=nan, capacity=nan,
-                design_capacity=nan, percentage=nan, power_supply_status=0, power_supply_health=0, power_supply_technology=0,
-                present=True, cell_voltage=v32[k], cell_temperature=t32[k], location='', serial_number=''))
-            w.write_message('/magnetometer', t, MagneticField(header=make.header(t, 'qsat_body'), magnetic_field=make.vector3(mag[k]),
-                                                              magnetic_field_covariance=cov.copy()))
+            w.write_message(
+                '/ipss/raw',
+                t,
+                BatteryState(
+                    header=make.header(t, 'qsat_body'),
+                    voltage=nan,
+                    temperature=nan,
+                    current=nan,
+                    charge=nan,
+                    capacity=nan,
+                    design_capacity=nan,
+                    percentage=nan,
+                    power_supply_status=0,
+                    power_supply_health=0,
+                    power_supply_technology=0,
+                    present=True,
+                    cell_voltage=v32[k],
+                    cell_temperature=t32[k],
+                    location='',
+                    serial_number='',
+                ),
+            )
+            w.write_message(
+                '/magnetometer',
+                t,
+                MagneticField(
+                    header=make.header(t, 'qsat_body'),
+                    magnetic_field=make.vector3(mag[k]),
+                    magnetic_field_covariance=cov.copy(),
+                ),
+            )
 
 
 def plain_copy(src: Path, dst: Path) -> int:
@@ -108,23 +137,42 @@ def plain_copy(src: Path, dst: Path) -> int:
 
 def _time_tree(tree: Path, src: Path, out: Path, attitude: bool) -> float:
     """``process_bag`` of another checkout on ``src``, timed in a subprocess [s] (its import not timed)."""
-    code = ('import sys, time, shutil; from pathlib import Path; import ipss_ros; '
-            f'assert Path(ipss_ros.__file__).resolve().is_relative_to(Path({str(tree.resolve())!r})); '
-            'from ipss_ros.tools.bag_process import process_bag; t0 = time.perf_counter(); '
-            f'process_bag(Path({str(src)!r}), Path({str(out)!r}), attitude={attitude}, progress=False); '
-            f'print(time.perf_counter() - t0); shutil.rmtree({str(out)!r})')
+    code = (
+        'import sys, time, shutil; from pathlib import Path; import ipss_ros; '
+        f'assert Path(ipss_ros.__file__).resolve().is_relative_to(Path({str(tree.resolve())!r})); '
+        'from ipss_ros.tools.bag_process import process_bag; t0 = time.perf_counter(); '
+        f'process_bag(Path({str(src)!r}), Path({str(out)!r}), attitude={attitude}, progress=False); '
+        f'print(time.perf_counter() - t0); shutil.rmtree({str(out)!r})'
+    )
     env = {**os.environ, 'PYTHONPATH': str(tree.resolve())}
-    done = subprocess.run([sys.executable, '-c', code], check=True, env=env, cwd=tree, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, '-c', code], check=True, env=env, cwd=tree, capture_output=True, text=True
+    )
     return float(done.stdout.split()[-1])
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--hours', type=float, default=24.0, help='bag length at 1 Hz [h] (issue 5: 24)')
-    p.add_argument('--repeats', type=int, default=2, help='timed runs of each case (best is reported)')
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        '--hours', type=float, default=24.0, help='bag length at 1 Hz [h] (issue 5: 24)'
+    )
+    p.add_argument(
+        '--repeats', type=int, default=2, help='timed runs of each case (best is reported)'
+    )
     p.add_argument('--seed', type=int, default=1)
-    p.add_argument('--attitude', action='store_true', help='simulated telemetry bag, and the attitude filter too')
-    p.add_argument('--baseline', type=Path, default=None, help='another checkout of the package, timed on the same input')
+    p.add_argument(
+        '--attitude',
+        action='store_true',
+        help='simulated telemetry bag, and the attitude filter too',
+    )
+    p.add_argument(
+        '--baseline',
+        type=Path,
+        default=None,
+        help='another checkout of the package, timed on the same input',
+    )
     a = p.parse_args()
     n = int(round(a.hours * 3600))
     print('command:', shlex.join([Path(sys.executable).name, *sys.argv]))
@@ -135,19 +183,29 @@ def main() -> None:
         if a.attitude:
             from ipss_ros.tools.make_sample_bags import make_pass_bag
 
-            src = make_pass_bag(tmp, seed=a.seed, scenario='equinox_ltdn18', duration_s=a.hours * 3600.0).bag
+            src = make_pass_bag(
+                tmp, seed=a.seed, scenario='equinox_ltdn18', duration_s=a.hours * 3600.0
+            ).bag
             n = int(round(a.hours * 3600)) + 1
         else:
             synthesise(src, n, a.seed)
         size = sum(f.stat().st_size for f in src.iterdir())
-        what = 'simulated telemetry (raw, field, GNSS, commands, truth)' if a.attitude else f'{n} field readings'
-        print(f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, synthesised in '
-              f'{time.perf_counter() - t0:.1f} s (not timed)\n')
+        what = (
+            'simulated telemetry (raw, field, GNSS, commands, truth)'
+            if a.attitude
+            else f'{n} field readings'
+        )
+        print(
+            f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, synthesised in '
+            f'{time.perf_counter() - t0:.1f} s (not timed)\n'
+        )
         best_proc = best_copy = best_base = math.inf
         report = None
         for i in range(a.repeats):
             if a.baseline is not None:
-                best_base = min(best_base, _time_tree(a.baseline, src, Path(tmp) / f'base{i}', a.attitude))
+                best_base = min(
+                    best_base, _time_tree(a.baseline, src, Path(tmp) / f'base{i}', a.attitude)
+                )
             out = Path(tmp) / f'copy{i}'
             t0 = time.perf_counter()
             copied = plain_copy(src, out)
@@ -160,16 +218,24 @@ def main() -> None:
             shutil.rmtree(out)
         assert report is not None
         print(f"{'case':34s} {'best [s]':>9s} {'frames/s':>10s} {'ratio':>6s}")
-        print(f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}")
+        print(
+            f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}"
+        )
         label = 'bag_process (driver batch + MEKF)' if a.attitude else 'bag_process (driver batch)'
-        print(f"{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}")
+        print(f'{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}')
         if a.baseline is not None:
-            print(f"{'the same, by ' + a.baseline.name:34s} {best_base:9.2f} {n / best_base:10.0f} {best_base / best_copy:6.2f}")
+            print(
+                f"{'the same, by ' + a.baseline.name:34s} {best_base:9.2f} {n / best_base:10.0f} {best_base / best_copy:6.2f}"
+            )
             print(f'this tree / {a.baseline}: {best_proc / best_base:.3f}')
-        print(f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
-              f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})')
+        print(
+            f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
+            f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})'
+        )
         verdict = 'PASS' if best_proc <= TARGET_S * a.hours / 24.0 else 'FAIL'
-        print(f'target: {TARGET_S:g} s for 24 h (scaled to {TARGET_S * a.hours / 24.0:g} s for {a.hours:g} h): {verdict}')
+        print(
+            f'target: {TARGET_S:g} s for 24 h (scaled to {TARGET_S * a.hours / 24.0:g} s for {a.hours:g} h): {verdict}'
+        )
     print(f'load average at end: {os.getloadavg()[0]:.2f}')
 
 

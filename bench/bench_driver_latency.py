@@ -1,4 +1,5 @@
-"""Benchmark 3: round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against
+"""
+Benchmark 3: round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against
 the pass-through ``relay`` node, measured in the same run over DDS.
 
 Each node runs alone as a subprocess with ``config/qsat.yaml`` (they use the same topics),
@@ -50,6 +51,13 @@ if str(REPO_ROOT) not in sys.path:
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+from ipss_ros.core.sun.cell_model import (
+    i_max_a,
+    photocurrent_a,
+    voltage_from_current_v,
+)  # noqa: E402
+from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME  # noqa: E402
+from ipss_ros.params.driver import build_config  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
@@ -57,10 +65,6 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import BatteryState  # noqa: E402
 import yaml  # noqa: E402
-
-from ipss_ros.core.sun.cell_model import i_max_a, photocurrent_a, voltage_from_current_v  # noqa: E402
-from ipss_ros.nodes.ipss_driver import DIAGNOSTIC_NAME  # noqa: E402
-from ipss_ros.params.driver import build_config  # noqa: E402
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 
@@ -96,13 +100,24 @@ class Client:
         self.node = rclpy.create_node('bench_driver_latency_client')
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.pub = self.node.create_publisher(BatteryState, 'ipss/raw', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self.sub = self.node.create_subscription(Vector3Stamped, 'ipss/sun_vector', self._on_reply, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.diag_sub = self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.pub = self.node.create_publisher(
+            BatteryState, 'ipss/raw', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        self.sub = self.node.create_subscription(
+            Vector3Stamped,
+            'ipss/sun_vector',
+            self._on_reply,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self.diag_sub = self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', self._on_diag, 10
+        )
         self.sent_ns: dict[int, int] = {}
         self.latency_ns: dict[int, int] = {}
         self.callback_us: list[tuple[float, float]] = []
-        self.callback_us_100hz: list[tuple[float, float]] = []  # the periods of the last 100 Hz run
+        self.callback_us_100hz: list[tuple[float, float]] = (
+            []
+        )  # the periods of the last 100 Hz run
         self.modelled = 0  # frames the driver answered with the albedo model (last diagnostics)
         self.aided = aided
         self._last_aid_ns = 0
@@ -120,7 +135,9 @@ class Client:
             sun_b = np.broadcast_to(sun_b, (n_frames, 3))
         else:
             albedo = np.zeros(cells.n_cells)
-        current = photocurrent_a(cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c) + albedo * i_max_a(cells, temp_c)
+        current = photocurrent_a(
+            cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c
+        ) + albedo * i_max_a(cells, temp_c)
         voltage_v = voltage_from_current_v(cells, current)
         voltage_v += params['voltage_noise_v'] * rng.normal(size=voltage_v.shape)
         self.frames = []
@@ -156,7 +173,9 @@ class Client:
         stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
         g = Odometry()
         g.header.stamp, g.header.frame_id, g.child_frame_id = stamp, 'eci', 'qsat_gnss'
-        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (float(x) for x in self.r_i_m)
+        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (
+            float(x) for x in self.r_i_m
+        )
         self.gnss_pub.publish(g)
         a = Odometry()
         a.header.stamp, a.header.frame_id, a.child_frame_id = stamp, 'eci', 'qsat_body'
@@ -178,7 +197,9 @@ class Client:
                 d = {kv.key: kv.value for kv in status.values}
                 self.modelled = int(d.get('albedo_mode.modelled', self.modelled))
                 if d.get('callback_mean_us', 'nan') != 'nan':
-                    self.callback_us.append((float(d['callback_mean_us']), float(d['callback_max_us'])))
+                    self.callback_us.append(
+                        (float(d['callback_mean_us']), float(d['callback_max_us']))
+                    )
 
     def spin_until(self, cond: Callable[[], object], timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -192,7 +213,9 @@ class Client:
         t = time.perf_counter_ns()
         stamp_ns = self._wall0_ns + (t - self._mono0_ns)  # strictly increasing, close to UTC
         if self.aided and stamp_ns - self._last_aid_ns >= 1_000_000_000:
-            self.publish_aid(stamp_ns - 1)  # an attitude as the filter gives it: just before the frame
+            self.publish_aid(
+                stamp_ns - 1
+            )  # an attitude as the filter gives it: just before the frame
         msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
         self.sent_ns[stamp_ns] = time.perf_counter_ns()
         self.pub.publish(msg)
@@ -200,8 +223,13 @@ class Client:
 
     def prime(self, timeout: float = 20.0) -> None:
         """Wait for matching, then send frames every 50 ms until one is answered."""
-        if not self.spin_until(lambda: self.pub.get_subscription_count() > 0 and self.sub.get_publisher_count() > 0, timeout):
-            raise RuntimeError('the node under test did not come up (no matching within %.0f s)' % timeout)
+        if not self.spin_until(
+            lambda: self.pub.get_subscription_count() > 0 and self.sub.get_publisher_count() > 0,
+            timeout,
+        ):
+            raise RuntimeError(
+                'the node under test did not come up (no matching within %.0f s)' % timeout
+            )
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             stamp = self.publish_one()
@@ -233,7 +261,9 @@ class Client:
         rclpy.try_shutdown()
 
 
-def start(module: str, log_dir: Path, params: Sequence[str] = ()) -> tuple[subprocess.Popen[bytes], Path]:
+def start(
+    module: str, log_dir: Path, params: Sequence[str] = ()
+) -> tuple[subprocess.Popen[bytes], Path]:
     env = dict(os.environ, PYTHONUNBUFFERED='1')
     env['PYTHONPATH'] = os.pathsep.join([str(REPO_ROOT), *filter(None, [env.get('PYTHONPATH')])])
     log = log_dir / (module.rsplit('.', 1)[-1] + '.log')
@@ -241,8 +271,14 @@ def start(module: str, log_dir: Path, params: Sequence[str] = ()) -> tuple[subpr
     node = module.rsplit('.', 1)[-1]
     # node-qualified: a plain -p is a wildcard, which the node's own block in qsat.yaml overrides
     overrides = [a for p in params for a in ('-p', f'{node}:{p}')]
-    proc = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(CONFIG), *overrides],
-                            env=env, cwd=str(REPO_ROOT), stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [sys.executable, '-m', module, '--ros-args', '--params-file', str(CONFIG), *overrides],
+        env=env,
+        cwd=str(REPO_ROOT),
+        stdin=subprocess.DEVNULL,
+        stdout=f,
+        stderr=subprocess.STDOUT,
+    )
     f.close()
     return proc, log
 
@@ -258,8 +294,15 @@ def stop(proc: subprocess.Popen[bytes]) -> int:
     return proc.returncode
 
 
-def measure(client: Client, module: str, log_dir: Path, duration_s: float, rates: list[float], step_s: float,
-            params: Sequence[str] = ()) -> tuple[RunResult, list[RunResult], int]:
+def measure(
+    client: Client,
+    module: str,
+    log_dir: Path,
+    duration_s: float,
+    rates: list[float],
+    step_s: float,
+    params: Sequence[str] = (),
+) -> tuple[RunResult, list[RunResult], int]:
     proc, log = start(module, log_dir, params)
     try:
         client.prime()
@@ -271,7 +314,10 @@ def measure(client: Client, module: str, log_dir: Path, duration_s: float, rates
     finally:
         code = stop(proc)
     if code != 0:
-        print(f'{module} exited with {code}; log:\n{log.read_text(errors="replace")}', file=sys.stderr)
+        print(
+            f'{module} exited with {code}; log:\n{log.read_text(errors="replace")}',
+            file=sys.stderr,
+        )
     return base, steps, code
 
 
@@ -280,20 +326,44 @@ NODES = (('relay', 'ipss_ros.nodes.relay'), ('ipss_driver', 'ipss_ros.nodes.ipss
 
 def pooled(runs: Sequence[RunResult]) -> RunResult:
     """The runs at one rate as one sample."""
-    return RunResult(rate_hz=runs[0].rate_hz, sent=sum(r.sent for r in runs), received=sum(r.received for r in runs),
-                     latency_ms=[x for r in runs for x in r.latency_ms])
+    return RunResult(
+        rate_hz=runs[0].rate_hz,
+        sent=sum(r.sent for r in runs),
+        received=sum(r.received for r in runs),
+        latency_ms=[x for r in runs for x in r.latency_ms],
+    )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--duration-s', type=float, default=10.0, help='length of the 100 Hz run of each round [s]')
-    ap.add_argument('--rounds', type=int, default=4, help='alternating relay/driver rounds (order swapped each round)')
-    ap.add_argument('--rates', default='100,200,500,1000,2000', help='rate steps [Hz], comma separated (first round)')
+    ap.add_argument(
+        '--duration-s', type=float, default=10.0, help='length of the 100 Hz run of each round [s]'
+    )
+    ap.add_argument(
+        '--rounds',
+        type=int,
+        default=4,
+        help='alternating relay/driver rounds (order swapped each round)',
+    )
+    ap.add_argument(
+        '--rates',
+        default='100,200,500,1000,2000',
+        help='rate steps [Hz], comma separated (first round)',
+    )
     ap.add_argument('--step-s', type=float, default=3.0, help='length of each rate step [s]')
-    ap.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90, help='ROS_DOMAIN_ID (0-101)')
-    ap.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
-                    help='extra -p override for ipss_driver (repeatable), e.g. method:=eq10')
-    ap.add_argument('--aided', action='store_true', help='publish attitude and gnss/odom: the albedo model on')
+    ap.add_argument(
+        '--domain-id', type=int, default=10 + os.getpid() % 90, help='ROS_DOMAIN_ID (0-101)'
+    )
+    ap.add_argument(
+        '--driver-param',
+        action='append',
+        default=[],
+        metavar='NAME:=VALUE',
+        help='extra -p override for ipss_driver (repeatable), e.g. method:=eq10',
+    )
+    ap.add_argument(
+        '--aided', action='store_true', help='publish attitude and gnss/odom: the albedo model on'
+    )
     args = ap.parse_args()
     # the frames come from sun directions all over the sphere, also near nadir, where an
     # Earth-pointing satellite is never sunlit: albedo culling off, so every frame has an answer
@@ -313,7 +383,15 @@ def main() -> int:
                 for name, module in (NODES if rnd % 2 == 0 else NODES[::-1]):
                     n_cb = len(client.callback_us)
                     params = args.driver_param if name == 'ipss_driver' else []
-                    b, st, code = measure(client, module, Path(tmp), args.duration_s, rates if rnd == 0 else [], args.step_s, params)
+                    b, st, code = measure(
+                        client,
+                        module,
+                        Path(tmp),
+                        args.duration_s,
+                        rates if rnd == 0 else [],
+                        args.step_s,
+                        params,
+                    )
                     base[name].append(b)
                     codes[name].append(code)
                     if rnd == 0:
@@ -324,33 +402,52 @@ def main() -> int:
     finally:
         client.close()
 
-    print(f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; {args.rounds} rounds of 100 Hz for {args.duration_s:g} s '
-          f'per node; rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
-          + (f'; driver overrides {args.driver_param}' if args.driver_param else ''))
+    print(
+        f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; {args.rounds} rounds of 100 Hz for {args.duration_s:g} s '
+        f'per node; rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
+        + (f'; driver overrides {args.driver_param}' if args.driver_param else '')
+    )
     print()
-    print(f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}')
+    print(
+        f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}'
+    )
     for name, _ in NODES:
-        rows = [(f'round {i}', r) for i, r in enumerate(base[name])] + [('pooled', pooled(base[name]))]
+        rows = [(f'round {i}', r) for i, r in enumerate(base[name])] + [
+            ('pooled', pooled(base[name]))
+        ]
         rows += [('step', r) for r in steps[name]]
         for label, r in rows:
-            print(f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
-                  f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}')
+            print(
+                f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
+                f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}'
+            )
     relay, driver = pooled(base['relay']), pooled(base['ipss_driver'])
     print()
-    per_round = ', '.join(f'{d.pct(50) / r.pct(50):.2f}' for r, d in zip(base['relay'], base['ipss_driver']))
-    print(f'ratio driver/relay at 100 Hz, pooled over {args.rounds} rounds: median {driver.pct(50) / relay.pct(50):.2f} x '
-          f'(target <= 1.2), p99 {driver.pct(99) / relay.pct(99):.2f} x; median ratio per round: {per_round}')
+    per_round = ', '.join(
+        f'{d.pct(50) / r.pct(50):.2f}' for r, d in zip(base['relay'], base['ipss_driver'])
+    )
+    print(
+        f'ratio driver/relay at 100 Hz, pooled over {args.rounds} rounds: median {driver.pct(50) / relay.pct(50):.2f} x '
+        f'(target <= 1.2), p99 {driver.pct(99) / relay.pct(99):.2f} x; median ratio per round: {per_round}'
+    )
     for name, st in steps.items():
         ok = [r.rate_hz for r in st if r.delivered >= 0.99]
-        print(f'highest rate with >= 99 % delivered, {name}: ' + (f'{max(ok):.0f} Hz' if ok else f'none of {rates}'))
+        print(
+            f'highest rate with >= 99 % delivered, {name}: '
+            + (f'{max(ok):.0f} Hz' if ok else f'none of {rates}')
+        )
     for label, periods in (('100 Hz runs', cb_100hz), ('all runs', cb)):
         if periods:
             means = sorted(m for m, _ in periods)
-            print(f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
-                  f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
-                  f'max {max(x for _, x in periods):.0f} us')
+            print(
+                f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
+                f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
+                f'max {max(x for _, x in periods):.0f} us'
+            )
     if args.aided:
-        print(f'frames answered with the albedo model (last driver run, /diagnostics albedo_mode.modelled): {client.modelled}')
+        print(
+            f'frames answered with the albedo model (last driver run, /diagnostics albedo_mode.modelled): {client.modelled}'
+        )
     print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, c in codes.items()))
     return 0 if all(c == 0 for cs in codes.values() for c in cs) else 1
 

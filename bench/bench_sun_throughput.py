@@ -1,4 +1,5 @@
-"""Benchmark 2: throughput of the sun-vector estimator (eq. 10, eq. 8 and ML), batch and per frame.
+"""
+Benchmark 2: throughput of the sun-vector estimator (eq. 10, eq. 8 and ML), batch and per frame.
 
 For N = 1e4, 1e5, 1e6 samples (16 voltages + 16 temperatures each, 5 mV noise, the
 shipped ``config/qsat.yaml``) it times one ``estimate_batch`` call per method, best of
@@ -32,9 +33,15 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-import truth  # noqa: E402  (test/truth.py: shared truth generator)
-from ipss_ros.core.sun.estimator import EstimatorConfig, estimate, estimate_batch, estimate_values, warm_up  # noqa: E402
 from _benchlib import command_line  # noqa: E402
+from ipss_ros.core.sun.estimator import (
+    estimate,
+    estimate_batch,
+    estimate_values,
+    EstimatorConfig,
+    warm_up,
+)  # noqa: E402
+import truth  # noqa: E402  (test/truth.py: shared truth generator)
 
 #: Issue 9 targets: batch [samples/s] (eq. 8 has none), per frame [µs].
 TARGETS = {'eq10': 4_000_000.0, 'ml': 1_000_000.0}
@@ -47,9 +54,11 @@ def best_time_s(fn: Callable[[], object], repeats: int) -> float:
 
 
 def best_times_s(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    """Best wall time [s] of ``repeats`` calls of ``fn`` (perf_counter) and the CPU time of
+    """
+    Best wall time [s] of ``repeats`` calls of ``fn`` (perf_counter) and the CPU time of
     this process during that call [s] (process_time: all threads, whatever share of the
-    cores the other processes left)."""
+    cores the other processes left).
+    """
     best = (float('inf'), float('inf'))
     for _ in range(repeats):
         c0 = time.process_time()
@@ -62,13 +71,23 @@ def best_times_s(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--sizes', type=float, nargs='+', default=[1e4, 1e5, 1e6], help='batch sizes N')
+    ap.add_argument(
+        '--sizes', type=float, nargs='+', default=[1e4, 1e5, 1e6], help='batch sizes N'
+    )
     ap.add_argument('--repeats', type=int, default=3, help='runs per figure; the best is reported')
-    ap.add_argument('--per-sample', type=int, default=2000, help='samples for the per-frame path timing')
-    ap.add_argument('--chunk', type=int, default=100,
-                    help='per-frame timing: frames per timed chunk; the best chunk of all repeats is reported')
+    ap.add_argument(
+        '--per-sample', type=int, default=2000, help='samples for the per-frame path timing'
+    )
+    ap.add_argument(
+        '--chunk',
+        type=int,
+        default=100,
+        help='per-frame timing: frames per timed chunk; the best chunk of all repeats is reported',
+    )
     ap.add_argument('--seed', type=int, default=7)
-    ap.add_argument('--config', type=Path, default=truth.CONFIG_PATH, help='params file (ipss_driver block)')
+    ap.add_argument(
+        '--config', type=Path, default=truth.CONFIG_PATH, help='params file (ipss_driver block)'
+    )
     args = ap.parse_args(argv)
 
     params = truth.driver_parameters(args.config)
@@ -81,18 +100,29 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(s) for s in args.sizes]
     for config in configs.values():  # load (or compile) the kernels outside the timings
         warm_up(config, batch=True)
-    print('# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix product')
+    print(
+        '# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix product'
+    )
     print(f'# command: {command_line()}')
-    print(f'# numpy {np.__version__}, numba {numba.__version__} ({numba.get_num_threads()} threads), '
-          f'{os.cpu_count()} CPUs; load average before: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
-    print('# other processes run on this machine meanwhile: every figure is the best of '
-          f'{args.repeats} runs (wall clock, time.perf_counter); cpu ns/frame: CPU time of this process in that run '
-          '(all threads) per frame, which the other processes do not inflate as much')
-    print(f'# data: 5 mV noise, random directions, temperatures -25..60 degC, seed {args.seed}; '
-          f'ML: {configs["ml"].iterations} Gauss-Newton iterations, estimate_irradiance={configs["ml"].estimate_irradiance}')
+    print(
+        f'# numpy {np.__version__}, numba {numba.__version__} ({numba.get_num_threads()} threads), '
+        f'{os.cpu_count()} CPUs; load average before: '
+        + ' '.join(f'{x:.2f}' for x in os.getloadavg())
+    )
+    print(
+        '# other processes run on this machine meanwhile: every figure is the best of '
+        f'{args.repeats} runs (wall clock, time.perf_counter); cpu ns/frame: CPU time of this process in that run '
+        '(all threads) per frame, which the other processes do not inflate as much'
+    )
+    print(
+        f'# data: 5 mV noise, random directions, temperatures -25..60 degC, seed {args.seed}; '
+        f'ML: {configs["ml"].iterations} Gauss-Newton iterations, estimate_irradiance={configs["ml"].estimate_irradiance}'
+    )
     print()
-    header = (f'{"N":>9}  {"method":<8} {"best s":>9} {"samples/s":>12} {"cpu ns/frame":>13} {"baseline s":>11} '
-              f'{"baseline/s":>12} {"time ratio":>11}  target')
+    header = (
+        f'{"N":>9}  {"method":<8} {"best s":>9} {"samples/s":>12} {"cpu ns/frame":>13} {"baseline s":>11} '
+        f'{"baseline/s":>12} {"time ratio":>11}  target'
+    )
     print(header)
     print('-' * len(header))
     rng = np.random.default_rng(args.seed)
@@ -104,50 +134,76 @@ def main(argv: list[str] | None = None) -> int:
         v, t = tr.voltage_v, tr.temp_c
         base_s = best_time_s(lambda: v @ a_mat, args.repeats)
         for name, config in configs.items():
-            run_s, cpu_s = best_times_s(lambda: estimate_batch(config, voltage_v=v, temp_c=t), args.repeats)
+            run_s, cpu_s = best_times_s(
+                lambda: estimate_batch(config, voltage_v=v, temp_c=t), args.repeats
+            )
             rate = n / run_s
             if n == max(sizes):
                 batch_rate[name] = rate
             target = TARGETS.get(name)
             if target is not None and n == max(sizes):
                 verdict[name] = (rate, rate >= target)
-            judged = '-' if target is None else f'>= {target:.0f}/s: {"PASS" if rate >= target else "FAIL"}'
-            print(f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {1e9 * cpu_s / n:13.0f} {base_s:11.5f} {n / base_s:12.0f} '
-                  f'{run_s / base_s:11.1f}  {judged}')
+            judged = (
+                '-'
+                if target is None
+                else f'>= {target:.0f}/s: {"PASS" if rate >= target else "FAIL"}'
+            )
+            print(
+                f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {1e9 * cpu_s / n:13.0f} {base_s:11.5f} {n / base_s:12.0f} '
+                f'{run_s / base_s:11.1f}  {judged}'
+            )
         del tr, v, t
     print()
-    print('# per-frame paths, one (16,) frame at a time: estimate() on arrays, estimate_values() on Python floats (the driver);')
-    print(f'# best chunk of {args.chunk} frames over {args.repeats} passes through {args.per_sample} frames')
+    print(
+        '# per-frame paths, one (16,) frame at a time: estimate() on arrays, estimate_values() on Python floats (the driver);'
+    )
+    print(
+        f'# best chunk of {args.chunk} frames over {args.repeats} passes through {args.per_sample} frames'
+    )
     tr = truth.make_truth(cells, n=args.per_sample, seed=args.seed + 1, noise_v=0.005)
     v_rows = [tr.voltage_v[i] for i in range(args.per_sample)]
     t_rows = [tr.temp_c[i] for i in range(args.per_sample)]
     v_lists = [r.tolist() for r in v_rows]
     t_lists = [r.tolist() for r in t_rows]
-    print(f'{"method":<8} {"estimate us":>12} {"values us":>10} {"batch us (N=" + str(max(sizes)) + ")":>20}  target')
+    print(
+        f'{"method":<8} {"estimate us":>12} {"values us":>10} {"batch us (N=" + str(max(sizes)) + ")":>20}  target'
+    )
     per_frame_ok: dict[str, bool] = {}
     for name, config in configs.items():
-        def best_chunk_us(fn: Callable[..., object], vs: Sequence[object], ts: Sequence[object],
-                          config: EstimatorConfig = config) -> float:
+
+        def best_chunk_us(
+            fn: Callable[..., object],
+            vs: Sequence[object],
+            ts: Sequence[object],
+            config: EstimatorConfig = config,
+        ) -> float:
             best = float('inf')
             for _ in range(args.repeats):
                 for lo in range(0, args.per_sample, args.chunk):
                     t0 = time.perf_counter()
-                    for vi, ti in zip(vs[lo:lo + args.chunk], ts[lo:lo + args.chunk]):
+                    for vi, ti in zip(vs[lo : lo + args.chunk], ts[lo : lo + args.chunk]):
                         fn(config, voltage_v=vi, temp_c=ti)
-                    best = min(best, (time.perf_counter() - t0) / len(vs[lo:lo + args.chunk]))
+                    best = min(best, (time.perf_counter() - t0) / len(vs[lo : lo + args.chunk]))
             return 1e6 * best
+
         arrays_us = best_chunk_us(estimate, v_rows, t_rows)
         values_us = best_chunk_us(estimate_values, v_lists, t_lists)
         per_frame_ok[name] = max(arrays_us, values_us) <= PER_FRAME_TARGET_US
-        print(f'{name:<8} {arrays_us:12.2f} {values_us:10.2f} {1e6 / batch_rate[name]:20.3f}  '
-              f'<= {PER_FRAME_TARGET_US:.0f} us: {"PASS" if per_frame_ok[name] else "FAIL"}')
+        print(
+            f'{name:<8} {arrays_us:12.2f} {values_us:10.2f} {1e6 / batch_rate[name]:20.3f}  '
+            f'<= {PER_FRAME_TARGET_US:.0f} us: {"PASS" if per_frame_ok[name] else "FAIL"}'
+        )
     print()
     print('# time ratio = estimate_batch time / baseline (V @ A) time on the same batch')
     print('# load average after: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
     for name, (rate, passed) in verdict.items():
-        print(f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> {"PASS" if passed else "FAIL"}')
+        print(
+            f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> {"PASS" if passed else "FAIL"}'
+        )
     for name, passed in per_frame_ok.items():
-        print(f'{name} per frame: target <= {PER_FRAME_TARGET_US:.0f} us -> {"PASS" if passed else "FAIL"}')
+        print(
+            f'{name} per frame: target <= {PER_FRAME_TARGET_US:.0f} us -> {"PASS" if passed else "FAIL"}'
+        )
     return 0
 
 

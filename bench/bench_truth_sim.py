@@ -1,4 +1,5 @@
-"""Benchmark of the truth simulator (``ipss_ros.core.sim.simulator`` and the ``truth_sim`` node), a program, not a test.
+"""
+Benchmark of the truth simulator (``ipss_ros.core.sim.simulator`` and the ``truth_sim`` node), a program, not a test.
 
 Prints three tables:
 
@@ -35,19 +36,19 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 import math
 import os
+from pathlib import Path
 import platform
 import re
 import shlex
 import sys
 import tempfile
 import time
-from collections import defaultdict
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,18 +56,23 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 
-from ipss_ros.core.world import ephemeris  # noqa: E402
 from ipss_ros.core.sim import simulator as simulation  # noqa: E402
-from ipss_ros.core.world.albedo import AlbedoModel, coarsen, fallback_map, load_packaged_toms_map  # noqa: E402
-from ipss_ros.core.sun.cell_model import relative_response  # noqa: E402
 from ipss_ros.core.sim.ipss_sensor import ThermalModel  # noqa: E402
-from ipss_ros.core.world.magfield import MagnetometerModel  # noqa: E402
 from ipss_ros.core.sim.simulator import SimConfig, Simulator  # noqa: E402
+from ipss_ros.core.sun.cell_model import relative_response  # noqa: E402
+from ipss_ros.core.world import ephemeris  # noqa: E402
+from ipss_ros.core.world.albedo import (
+    AlbedoModel,
+    coarsen,
+    fallback_map,
+    load_packaged_toms_map,
+)  # noqa: E402
+from ipss_ros.core.world.magfield import MagnetometerModel  # noqa: E402
 
-CONFIG = REPO / "config" / "qsat.yaml"
+CONFIG = REPO / 'config' / 'qsat.yaml'
 TARGET_RTF = 100.0
 PAPER_PERIOD_S = 84.5 * 60.0
 
@@ -75,26 +81,38 @@ PAPER_PERIOD_S = 84.5 * 60.0
 
 
 def header() -> None:
-    print("command:", " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]))
+    print('command:', ' '.join(shlex.quote(a) for a in [sys.executable, *sys.argv]))
     load = os.getloadavg()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
-          "(1/5/15 min; other processes share these cores and inflate the figures)")
-    print(f"python {platform.python_version()}, numpy {np.__version__}; OPENBLAS_NUM_THREADS="
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}")
+    print(
+        f'machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} '
+        '(1/5/15 min; other processes share these cores and inflate the figures)'
+    )
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}; OPENBLAS_NUM_THREADS="
+        f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}"
+    )
     print()
 
 
 def node_values(**overrides: Any) -> dict[str, Any]:
     """The ``truth_sim`` parameter values of config/qsat.yaml (shared block + node block)."""
-    doc = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))
-    return {**doc["/**"]["ros__parameters"], **doc["/**/truth_sim"]["ros__parameters"], **overrides}
+    doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
+    return {
+        **doc['/**']['ros__parameters'],
+        **doc['/**/truth_sim']['ros__parameters'],
+        **overrides,
+    }
 
 
 def sim_config(scenario: str, *, duration_s: float, albedo: bool, map_file: str) -> SimConfig:
     """The node's own configuration (``truth_sim.build_sim_config``) for one scenario."""
     from ipss_ros.params.truth_sim import build_sim_config
 
-    return build_sim_config(node_values(scenario=scenario, duration_s=duration_s, albedo=albedo, albedo_map_file=map_file))
+    return build_sim_config(
+        node_values(
+            scenario=scenario, duration_s=duration_s, albedo=albedo, albedo_map_file=map_file
+        )
+    )
 
 
 # --- (a) core timing ------------------------------------------------------------------------
@@ -136,26 +154,40 @@ class TimedSimulator(Simulator):
         self.timers = timers
         t0 = time.perf_counter()
         super().__init__(cfg)
-        timers.s["set-up"] += time.perf_counter() - t0
-        self.orbit.propagate = timers.wrap("geometry: orbit (sgp4, Earth rotation)", self.orbit.propagate)  # type: ignore[method-assign]
+        timers.s['set-up'] += time.perf_counter() - t0
+        self.orbit.propagate = timers.wrap('geometry: orbit (sgp4, Earth rotation)', self.orbit.propagate)  # type: ignore[method-assign]
         self.albedo_calls: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         self._temp_before: np.ndarray | None = None
         if self.albedo_model is not None:
             inner = self.albedo_model.irradiance
 
             def irradiance(**kw: Any) -> Any:
-                temp = self._temp_before if self._temp_before is not None else self.cfg.thermal.initial_c(self.true_cells.n_cells)
-                self.albedo_calls.append((kw["r_sat_e_m"], kw["sun_dir_e"], kw["normals_e"], temp, kw["sun_distance_ratio_sq"]))
+                temp = (
+                    self._temp_before
+                    if self._temp_before is not None
+                    else self.cfg.thermal.initial_c(self.true_cells.n_cells)
+                )
+                self.albedo_calls.append(
+                    (
+                        kw['r_sat_e_m'],
+                        kw['sun_dir_e'],
+                        kw['normals_e'],
+                        temp,
+                        kw['sun_distance_ratio_sq'],
+                    )
+                )
                 return inner(**kw)
 
-            self.albedo_model.irradiance = timers.wrap("step: albedo", irradiance)  # type: ignore[method-assign]
+            self.albedo_model.irradiance = timers.wrap('step: albedo', irradiance)  # type: ignore[method-assign]
 
     def _geometry(self, k: int) -> dict[str, np.ndarray]:
         before = self._block_start
         t0 = time.perf_counter()
         g = super()._geometry(k)
         dt = time.perf_counter() - t0
-        self.timers.s["geometry block (total)" if self._block_start != before else "step: geometry lookup"] += dt
+        self.timers.s[
+            'geometry block (total)' if self._block_start != before else 'step: geometry lookup'
+        ] += dt
         return g
 
     def _advance_attitude(self, g: dict[str, np.ndarray], dt_s: float) -> np.ndarray:
@@ -163,7 +195,7 @@ class TimedSimulator(Simulator):
         try:
             return super()._advance_attitude(g, dt_s)
         finally:
-            self.timers.s["step: attitude dynamics + control"] += time.perf_counter() - t0
+            self.timers.s['step: attitude dynamics + control'] += time.perf_counter() - t0
 
     def step(self, k: int) -> simulation.SimStep:
         self._temp_before = None if self._temp_c is None else self._temp_c.copy()
@@ -171,23 +203,39 @@ class TimedSimulator(Simulator):
         try:
             return super().step(k)
         finally:
-            self.timers.s["step (total)"] += time.perf_counter() - t0
+            self.timers.s['step (total)'] += time.perf_counter() - t0
 
 
 @contextmanager
 def core_timers(timers: Timers) -> Iterator[None]:
     """Patch the geometry and sensor functions the simulation module calls (this process only)."""
-    sun = "geometry: Sun (skyfield ephemeris, eclipse, distance)"
+    sun = 'geometry: Sun (skyfield ephemeris, eclipse, distance)'
     with (
-        patched(ephemeris, "ephemeris_table", timers.wrap(sun, ephemeris.ephemeris_table)),
-        patched(ephemeris, "sun_direction_from_sat_i", timers.wrap(sun, ephemeris.sun_direction_from_sat_i)),
-        patched(ephemeris, "eclipse_fraction", timers.wrap(sun, ephemeris.eclipse_fraction)),
-        patched(ephemeris, "solar_irradiance_ratio", timers.wrap(sun, ephemeris.solar_irradiance_ratio)),
-        patched(simulation, "field_i_t", timers.wrap("geometry: IGRF (ppigrf)", simulation.field_i_t)),
-        patched(simulation, "cell_currents_a", timers.wrap("step: sensor model", simulation.cell_currents_a)),
-        patched(simulation, "sense", timers.wrap("step: sensor model", simulation.sense)),
-        patched(MagnetometerModel, "measure", timers.wrap("step: sensor model", MagnetometerModel.measure)),
-        patched(ThermalModel, "step", timers.wrap("step: thermal", ThermalModel.step)),
+        patched(ephemeris, 'ephemeris_table', timers.wrap(sun, ephemeris.ephemeris_table)),
+        patched(
+            ephemeris,
+            'sun_direction_from_sat_i',
+            timers.wrap(sun, ephemeris.sun_direction_from_sat_i),
+        ),
+        patched(ephemeris, 'eclipse_fraction', timers.wrap(sun, ephemeris.eclipse_fraction)),
+        patched(
+            ephemeris, 'solar_irradiance_ratio', timers.wrap(sun, ephemeris.solar_irradiance_ratio)
+        ),
+        patched(
+            simulation, 'field_i_t', timers.wrap('geometry: IGRF (ppigrf)', simulation.field_i_t)
+        ),
+        patched(
+            simulation,
+            'cell_currents_a',
+            timers.wrap('step: sensor model', simulation.cell_currents_a),
+        ),
+        patched(simulation, 'sense', timers.wrap('step: sensor model', simulation.sense)),
+        patched(
+            MagnetometerModel,
+            'measure',
+            timers.wrap('step: sensor model', MagnetometerModel.measure),
+        ),
+        patched(ThermalModel, 'step', timers.wrap('step: thermal', ThermalModel.step)),
     ):
         yield
 
@@ -219,47 +267,81 @@ def core_run(scenario: str, *, epochs: int, albedo: bool, map_file: str) -> Core
         for k in range(len(sim)):
             total[k] = sim.step(k).albedo_total_ratio
         wall = time.perf_counter() - t1
-        timers.s["set-up"] = t1 - t0
-    return CoreResult(scenario, albedo, len(sim), len(sim) * cfg.scenario.step_s, wall, timers, sim, total)
+        timers.s['set-up'] = t1 - t0
+    return CoreResult(
+        scenario, albedo, len(sim), len(sim) * cfg.scenario.step_s, wall, timers, sim, total
+    )
 
 
 def print_core(results: list[CoreResult], map_label: str) -> None:
     print(f"(a) core Simulator at 1 Hz, attitude 'controlled', albedo map: {map_label}")
     orbit_s = results[0].sim.orbit.period_s
-    print(f"    one orbit = {orbit_s:.1f} s = {orbit_s / 60:.2f} min (sgp4 mean motion of a = 6871 km; the paper's "
-          f"{PAPER_PERIOD_S / 60:.1f} min is a misprint) → {results[0].epochs} epochs")
-    print(f"    target RTF ≥ {TARGET_RTF:.0f}×: one orbit in ≤ {orbit_s / TARGET_RTF:.1f} s of wall time")
+    print(
+        f"    one orbit = {orbit_s:.1f} s = {orbit_s / 60:.2f} min (sgp4 mean motion of a = 6871 km; the paper's "
+        f"{PAPER_PERIOD_S / 60:.1f} min is a misprint) → {results[0].epochs} epochs"
+    )
+    print(
+        f'    target RTF ≥ {TARGET_RTF:.0f}×: one orbit in ≤ {orbit_s / TARGET_RTF:.1f} s of wall time'
+    )
     head = f"    {'scenario':<16}{'albedo':>7}{'epochs':>8}{'wall s':>9}{'epochs/s':>10}{'RTF':>9}{'orbit s':>9}{'vs no-albedo':>14}  target"
     print(head)
-    print("    " + "-" * (len(head) - 4))
+    print('    ' + '-' * (len(head) - 4))
     base = {r.scenario: r for r in results if not r.albedo}
     for r in results:
-        ratio = f"{r.wall_s / base[r.scenario].wall_s:.2f}× slower" if r.albedo and r.scenario in base else "baseline"
-        verdict = ("PASS" if r.rtf >= TARGET_RTF else "FAIL") if r.albedo else ""
-        print(f"    {r.scenario:<16}{'on' if r.albedo else 'off':>7}{r.epochs:>8}{r.wall_s:>9.2f}{r.epochs / r.wall_s:>10.0f}"
-              f"{r.rtf:>8.0f}×{r.wall_s * orbit_s / r.sim_s:>9.1f}{ratio:>14}  {verdict}")
+        ratio = (
+            f'{r.wall_s / base[r.scenario].wall_s:.2f}× slower'
+            if r.albedo and r.scenario in base
+            else 'baseline'
+        )
+        verdict = ('PASS' if r.rtf >= TARGET_RTF else 'FAIL') if r.albedo else ''
+        print(
+            f"    {r.scenario:<16}{'on' if r.albedo else 'off':>7}{r.epochs:>8}{r.wall_s:>9.2f}{r.epochs / r.wall_s:>10.0f}"
+            f"{r.rtf:>8.0f}×{r.wall_s * orbit_s / r.sim_s:>9.1f}{ratio:>14}  {verdict}"
+        )
     print()
-    print("    time split, µs per epoch (block parts: their total over the run / epochs)")
-    parts = sorted({p for r in results for p in r.timers.s if p != "set-up"}, key=_part_order)
+    print('    time split, µs per epoch (block parts: their total over the run / epochs)')
+    parts = sorted({p for r in results for p in r.timers.s if p != 'set-up'}, key=_part_order)
     cols = [f"{r.scenario[-6:]} {'alb' if r.albedo else 'off'}" for r in results]
-    print(f"    {'part':<56}" + "".join(f"{c:>14}" for c in cols))
+    print(f"    {'part':<56}" + ''.join(f'{c:>14}' for c in cols))
     for p in parts:
-        row = "".join(f"{r.timers.s.get(p, 0.0) / r.epochs * 1e6:>14.1f}" for r in results)
-        print(f"    {p:<56}{row}")
+        row = ''.join(f'{r.timers.s.get(p, 0.0) / r.epochs * 1e6:>14.1f}' for r in results)
+        print(f'    {p:<56}{row}')
     other = []
     for r in results:
-        known = sum(v for k, v in r.timers.s.items() if k.startswith("step: "))
-        other.append((r.timers.s["step (total)"] - r.timers.s["geometry block (total)"] - known) / r.epochs * 1e6)
-    print(f"    {'step: rest (rotations, frames, noise draws, SimStep)':<56}" + "".join(f"{o:>14.1f}" for o in other))
-    print(f"    {'set-up, once (cells, orbit phasing, map load) [ms]':<56}" + "".join(f"{r.timers.s['set-up'] * 1e3:>14.0f}" for r in results))
-    n_blocks = results[0].timers.n.get("geometry: IGRF (ppigrf)", 0)
-    print(f"    geometry blocks of {simulation.BLOCK_STEPS} epochs: {n_blocks} per run; 'step (total)' includes the blocks")
+        known = sum(v for k, v in r.timers.s.items() if k.startswith('step: '))
+        other.append(
+            (r.timers.s['step (total)'] - r.timers.s['geometry block (total)'] - known)
+            / r.epochs
+            * 1e6
+        )
+    print(
+        f"    {'step: rest (rotations, frames, noise draws, SimStep)':<56}"
+        + ''.join(f'{o:>14.1f}' for o in other)
+    )
+    print(
+        f"    {'set-up, once (cells, orbit phasing, map load) [ms]':<56}"
+        + ''.join(f"{r.timers.s['set-up'] * 1e3:>14.0f}" for r in results)
+    )
+    n_blocks = results[0].timers.n.get('geometry: IGRF (ppigrf)', 0)
+    print(
+        f"    geometry blocks of {simulation.BLOCK_STEPS} epochs: {n_blocks} per run; 'step (total)' includes the blocks"
+    )
     print()
 
 
 def _part_order(p: str) -> tuple[int, str]:
-    order = ("geometry block (total)", "geometry: orbit", "geometry: Sun", "geometry: IGRF", "step (total)", "step: albedo",
-             "step: attitude", "step: thermal", "step: sensor", "step: geometry lookup")
+    order = (
+        'geometry block (total)',
+        'geometry: orbit',
+        'geometry: Sun',
+        'geometry: IGRF',
+        'step (total)',
+        'step: albedo',
+        'step: attitude',
+        'step: thermal',
+        'step: sensor',
+        'step: geometry lookup',
+    )
     return next((i for i, o in enumerate(order) if p.startswith(o)), len(order)), p
 
 
@@ -267,11 +349,13 @@ def _part_order(p: str) -> tuple[int, str]:
 
 
 def print_resolution(results: list[CoreResult], refl_map: Any, stride: int) -> None:
-    print(f"(b) albedo integration per step vs grid resolution (the recorded calls of (a), every {stride}th step; "
-          "Δtot = total albedo ratio minus the full grid's, sunlit steps, in % of the solar constant)")
+    print(
+        f"(b) albedo integration per step vs grid resolution (the recorded calls of (a), every {stride}th step; "
+        "Δtot = total albedo ratio minus the full grid's, sunlit steps, in % of the solar constant)"
+    )
     head = f"    {'scenario':<16}{'grid':<18}{'cells':>7}{'µs/step':>9}{'p99 µs':>9}{'×faster':>9}{'max|Δtot| %':>13}{'rms Δtot %':>12}{'max|Δcell| %':>14}"
     print(head)
-    print("    " + "-" * (len(head) - 4))
+    print('    ' + '-' * (len(head) - 4))
     for r in (r for r in results if r.albedo):
         calls = r.sim.albedo_calls[::stride]
         cells = r.sim.true_cells
@@ -284,8 +368,13 @@ def print_resolution(results: list[CoreResult], refl_map: Any, stride: int) -> N
             times, totals, cellr = [], [], []
             for r_e, sun_e, normals_e, temp, irr in calls:
                 t0 = time.perf_counter()
-                res = model.irradiance(r_sat_e_m=r_e, sun_dir_e=sun_e, normals_e=normals_e,
-                                       response=lambda c, temp=temp: relative_response(cells, c.T, temp).T, sun_distance_ratio_sq=irr)
+                res = model.irradiance(
+                    r_sat_e_m=r_e,
+                    sun_dir_e=sun_e,
+                    normals_e=normals_e,
+                    response=lambda c, temp=temp: relative_response(cells, c.T, temp).T,
+                    sun_distance_ratio_sq=irr,
+                )
                 times.append(time.perf_counter() - t0)
                 totals.append(float(res.total_ratio[0]))
                 cellr.append(res.cell_ratio[0])
@@ -297,19 +386,26 @@ def print_resolution(results: list[CoreResult], refl_map: Any, stride: int) -> N
             lit = ref_total > 0.0
             d = (tot - ref_total)[lit] * 100.0
             dc = np.abs(cel - ref_cell)[lit] * 100.0
-            label = "full 1.25° × 1°" if factor == 1 else f"coarsened × {factor}"
-            diffs = (f"{np.abs(d).max():>13.3f}{math.sqrt(float(np.mean(d**2))):>12.3f}{dc.max():>14.3f}" if d.size
-                     else f"{'n/a':>13}{'n/a':>12}{'n/a':>14}")
-            print(f"    {r.scenario:<16}{label:<18}{m.n_lat * m.n_lon:>7}{us:>9.0f}{np.percentile(times, 99) * 1e6:>9.0f}"
-                  f"{base_us / us:>9.1f}{diffs}")
-        print(f"    {'':<16}sunlit steps {int(lit.sum())} of {len(calls)}; peak total albedo {ref_total.max() * 100:.1f} % of the solar constant")
+            label = 'full 1.25° × 1°' if factor == 1 else f'coarsened × {factor}'
+            diffs = (
+                f'{np.abs(d).max():>13.3f}{math.sqrt(float(np.mean(d**2))):>12.3f}{dc.max():>14.3f}'
+                if d.size
+                else f"{'n/a':>13}{'n/a':>12}{'n/a':>14}"
+            )
+            print(
+                f'    {r.scenario:<16}{label:<18}{m.n_lat * m.n_lon:>7}{us:>9.0f}{np.percentile(times, 99) * 1e6:>9.0f}'
+                f'{base_us / us:>9.1f}{diffs}'
+            )
+        print(
+            f"    {'':<16}sunlit steps {int(lit.sum())} of {len(calls)}; peak total albedo {ref_total.max() * 100:.1f} % of the solar constant"
+        )
     print()
 
 
 # --- (c) node level ------------------------------------------------------------------------
 
 
-LOG_LINE = re.compile(r"\[INFO\] \[(\d+\.\d+)\] \[truth_sim\]: (scenario .*)")
+LOG_LINE = re.compile(r'\[INFO\] \[(\d+\.\d+)\] \[truth_sim\]: (scenario .*)')
 
 
 def node_alone(scenario: str, duration_s: float, log_dir: Path, map_file: str) -> float:
@@ -318,51 +414,60 @@ def node_alone(scenario: str, duration_s: float, log_dir: Path, map_file: str) -
 
     stack = Stack(log_dir)
     try:
-        handle = stack.start("truth_sim", "real_time_factor:=0.0", f"scenario:={scenario}", f"duration_s:={duration_s:.1f}",
-                             f"albedo_map_file:={map_file}")
+        handle = stack.start(
+            'truth_sim',
+            'real_time_factor:=0.0',
+            f'scenario:={scenario}',
+            f'duration_s:={duration_s:.1f}',
+            f'albedo_map_file:={map_file}',
+        )
         code = handle.proc.wait(timeout=600.0)
     finally:
         stack.stop()
     t_log = [float(t) for t, _ in LOG_LINE.findall(handle.log_text())]
     if code != 0 or len(t_log) < 2:
-        raise RuntimeError(f"truth_sim failed (exit {code}):\n{handle.log_text()}")
+        raise RuntimeError(f'truth_sim failed (exit {code}):\n{handle.log_text()}')
     return t_log[-1] - t_log[0]
 
 
 def node_run(scenario: str, duration_s: float, log_dir: Path, map_file: str) -> dict[str, Any]:
-    """One ``truth_sim`` run as fast as possible, watched on every topic of its docstring.
+    """
+    One ``truth_sim`` run as fast as possible, watched on every topic of its docstring.
 
     The node publishes from its first tick, before discovery has matched any subscriber, so
     it is started with a real-time factor of 1e-6 (it publishes epoch 0 and then waits), and
     switched to 0 through its parameter service once every topic has matched.
     """
-    import rclpy
+    from ipss_ros.nodes import truth_sim
+    from ipss_ros.tools.stack import Stack
     from rcl_interfaces.msg import Parameter as ParameterMsg
     from rcl_interfaces.msg import ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
+    import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from ipss_ros.nodes import truth_sim
-    from ipss_ros.tools.stack import Stack
-
     topics = {}
-    for topic, pkg, name in re.findall(r"``(/?[a-z0-9_/]+)`` \(``([a-z0-9_]+)/([A-Za-z0-9]+)``\)", truth_sim.__doc__ or ""):
-        topics[topic] = getattr(__import__(f"{pkg}.msg", fromlist=[name]), name)
+    for topic, pkg, name in re.findall(
+        r'``(/?[a-z0-9_/]+)`` \(``([a-z0-9_]+)/([A-Za-z0-9]+)``\)', truth_sim.__doc__ or ''
+    ):
+        topics[topic] = getattr(__import__(f'{pkg}.msg', fromlist=[name]), name)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("bench_truth_sim_probe", context=context)
+    node = rclpy.create_node('bench_truth_sim_probe', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE
+    )
     seen: dict[int, int] = defaultdict(int)
     done_at: dict[int, float] = {}
     n_msgs = [0]
 
     def on_msg(msg: Any) -> None:
-        s = msg.clock if hasattr(msg, "clock") else msg.header.stamp
+        s = msg.clock if hasattr(msg, 'clock') else msg.header.stamp
         k = s.sec * 1_000_000_000 + s.nanosec
         seen[k] += 1
         n_msgs[0] += 1
@@ -370,17 +475,27 @@ def node_run(scenario: str, duration_s: float, log_dir: Path, map_file: str) -> 
             done_at[k] = time.monotonic()
 
     subs = [node.create_subscription(t, name, on_msg, qos) for name, t in topics.items()]
-    setter = node.create_client(SetParameters, "/truth_sim/set_parameters")
+    setter = node.create_client(SetParameters, '/truth_sim/set_parameters')
     stack = Stack(log_dir)
     try:
-        handle = stack.start("truth_sim", "real_time_factor:=0.000001", f"scenario:={scenario}", f"duration_s:={duration_s:.1f}",
-                             f"albedo_map_file:={map_file}")
+        handle = stack.start(
+            'truth_sim',
+            'real_time_factor:=0.000001',
+            f'scenario:={scenario}',
+            f'duration_s:={duration_s:.1f}',
+            f'albedo_map_file:={map_file}',
+        )
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and not (setter.service_is_ready() and all(s.get_publisher_count() for s in subs)):
+        while time.monotonic() < deadline and not (
+            setter.service_is_ready() and all(s.get_publisher_count() for s in subs)
+        ):
             executor.spin_once(timeout_sec=0.05)
         if not setter.service_is_ready():
-            raise RuntimeError(f"truth_sim did not come up:\n{handle.log_text()}")
-        go = ParameterMsg(name="real_time_factor", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0))
+            raise RuntimeError(f'truth_sim did not come up:\n{handle.log_text()}')
+        go = ParameterMsg(
+            name='real_time_factor',
+            value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0),
+        )
         t_go, t_go_mono = time.time(), time.monotonic()
         fut = setter.call_async(SetParameters.Request(parameters=[go]))
         while handle.proc.poll() is None and time.monotonic() < deadline + 600.0:
@@ -399,38 +514,56 @@ def node_run(scenario: str, duration_s: float, log_dir: Path, map_file: str) -> 
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     lines = LOG_LINE.findall(log)
-    t_end = [float(t) for t, m in lines if m.startswith("scenario complete")]
+    t_end = [float(t) for t, m in lines if m.startswith('scenario complete')]
     complete = sorted(done_at.values())
     return {
-        "scenario": scenario,
-        "epochs": int(round(duration_s)) + 1,
-        "exit": code if ok else f"{code}!",
-        "topics": len(topics),
-        "complete": len(complete),
-        "messages": n_msgs[0],
-        "rx_rate": (len(complete) - 1) / (complete[-1] - complete[0]) if len(complete) > 1 else math.nan,
-        "node_span_s": t_end[0] - t_go if t_end else math.nan,
-        "go_to_last_s": complete[-1] - t_go_mono if complete else math.nan,
-        "end_line": lines[-1][1] if lines else "",
-        "alone_s": node_alone(scenario, duration_s, log_dir / "alone", map_file),
+        'scenario': scenario,
+        'epochs': int(round(duration_s)) + 1,
+        'exit': code if ok else f'{code}!',
+        'topics': len(topics),
+        'complete': len(complete),
+        'messages': n_msgs[0],
+        'rx_rate': (
+            (len(complete) - 1) / (complete[-1] - complete[0]) if len(complete) > 1 else math.nan
+        ),
+        'node_span_s': t_end[0] - t_go if t_end else math.nan,
+        'go_to_last_s': complete[-1] - t_go_mono if complete else math.nan,
+        'end_line': lines[-1][1] if lines else '',
+        'alone_s': node_alone(scenario, duration_s, log_dir / 'alone', map_file),
     }
 
 
 def print_node(runs: list[dict[str, Any]], map_label: str) -> None:
-    print(f"(c) truth_sim node, real_time_factor 0, one subscriber on every topic (RELIABLE, depth 10000); albedo map: {map_label}")
-    head = (f"    {'scenario':<24}{'epochs':>7}{'topics':>7}{'complete rx':>12}{'msgs rx':>9}{'rx epochs/s':>12}{'rx RTF':>8}"
-            f"{'go→last s':>10}{'RTF':>7}{'node s':>8}{'exit':>5}")
+    print(
+        f'(c) truth_sim node, real_time_factor 0, one subscriber on every topic (RELIABLE, depth 10000); albedo map: {map_label}'
+    )
+    head = (
+        f"    {'scenario':<24}{'epochs':>7}{'topics':>7}{'complete rx':>12}{'msgs rx':>9}{'rx epochs/s':>12}{'rx RTF':>8}"
+        f"{'go→last s':>10}{'RTF':>7}{'node s':>8}{'exit':>5}"
+    )
     print(head)
-    print("    " + "-" * (len(head) - 4))
+    print('    ' + '-' * (len(head) - 4))
     for r in runs:
-        print(f"    {r['scenario']:<24}{r['epochs']:>7}{r['topics']:>7}{r['complete']:>12}{r['messages']:>9}{r['rx_rate']:>12.0f}"
-              f"{r['rx_rate']:>7.0f}×{r['go_to_last_s']:>10.2f}{r['epochs'] / r['go_to_last_s']:>6.0f}×{r['node_span_s']:>8.2f}{r['exit']:>5}")
-        print(f"    {'':<24}node: {r['end_line']}; baseline, the same run with no subscriber: {r['alone_s']:.2f} s, "
-              f"{r['epochs'] / r['alone_s']:.0f} epochs/s = {r['epochs'] / r['alone_s']:.0f}×")
-    print("    started at factor 1e-6 (epoch 0 goes out before discovery) and set to 0 once every topic matched;")
-    print("    complete rx: epochs that arrived on every topic; rx epochs/s over their arrival span (1 epoch = 1 s simulated);")
-    print("    go→last s: from the switch to factor 0 to the last complete epoch received, RTF = epochs / that;")
-    print("    node s: from the switch to the node's 'scenario complete' log line (includes its wait for the last acks)")
+        print(
+            f"    {r['scenario']:<24}{r['epochs']:>7}{r['topics']:>7}{r['complete']:>12}{r['messages']:>9}{r['rx_rate']:>12.0f}"
+            f"{r['rx_rate']:>7.0f}×{r['go_to_last_s']:>10.2f}{r['epochs'] / r['go_to_last_s']:>6.0f}×{r['node_span_s']:>8.2f}{r['exit']:>5}"
+        )
+        print(
+            f"    {'':<24}node: {r['end_line']}; baseline, the same run with no subscriber: {r['alone_s']:.2f} s, "
+            f"{r['epochs'] / r['alone_s']:.0f} epochs/s = {r['epochs'] / r['alone_s']:.0f}×"
+        )
+    print(
+        '    started at factor 1e-6 (epoch 0 goes out before discovery) and set to 0 once every topic matched;'
+    )
+    print(
+        '    complete rx: epochs that arrived on every topic; rx epochs/s over their arrival span (1 epoch = 1 s simulated);'
+    )
+    print(
+        '    go→last s: from the switch to factor 0 to the last complete epoch received, RTF = epochs / that;'
+    )
+    print(
+        "    node s: from the switch to the node's 'scenario complete' log line (includes its wait for the last acks)"
+    )
     print()
 
 
@@ -438,25 +571,40 @@ def print_node(runs: list[dict[str, Any]], map_label: str) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenarios", nargs="+", default=["equinox_ltdn12", "equinox_ltdn18"], help="scenarios of part (a)/(b)")
-    ap.add_argument("--epochs", type=int, default=0, help="epochs per core run; 0 = one orbit (default)")
-    ap.add_argument("--stride", type=int, default=5, help="replay every N-th albedo call in part (b)")
-    ap.add_argument("--skip-node", action="store_true", help="skip part (c)")
-    ap.add_argument("--builtin-map", action="store_true", help="use the built-in zonal map instead of the shipped TOMS map")
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument(
+        '--scenarios',
+        nargs='+',
+        default=['equinox_ltdn12', 'equinox_ltdn18'],
+        help='scenarios of part (a)/(b)',
+    )
+    ap.add_argument(
+        '--epochs', type=int, default=0, help='epochs per core run; 0 = one orbit (default)'
+    )
+    ap.add_argument(
+        '--stride', type=int, default=5, help='replay every N-th albedo call in part (b)'
+    )
+    ap.add_argument('--skip-node', action='store_true', help='skip part (c)')
+    ap.add_argument(
+        '--builtin-map',
+        action='store_true',
+        help='use the built-in zonal map instead of the shipped TOMS map',
+    )
     args = ap.parse_args()
     header()
     if not args.builtin_map:
-        map_file, map_label = "", "TOMS-EP mean map shipped with the package"
+        map_file, map_label = '', 'TOMS-EP mean map shipped with the package'
         refl_map = load_packaged_toms_map()
     else:
-        map_file, map_label = simulation.ZONAL_MAP, "built-in zonal fallback (--builtin-map)"
+        map_file, map_label = simulation.ZONAL_MAP, 'built-in zonal fallback (--builtin-map)'
         refl_map = fallback_map()
     epochs = args.epochs
     if epochs <= 0:
-        probe = Simulator(sim_config(args.scenarios[0], duration_s=1.0, albedo=False, map_file=""))
+        probe = Simulator(sim_config(args.scenarios[0], duration_s=1.0, albedo=False, map_file=''))
         epochs = int(round(probe.orbit.period_s))
-    core_run(args.scenarios[0], epochs=50, albedo=True, map_file=map_file)  # warm-up: library caches, first-call costs
+    core_run(
+        args.scenarios[0], epochs=50, albedo=True, map_file=map_file
+    )  # warm-up: library caches, first-call costs
     results = []
     for sc in args.scenarios:
         for albedo in (True, False):
@@ -465,13 +613,15 @@ def main() -> int:
     print_resolution(results, refl_map, args.stride)
     if not args.skip_node:
         with tempfile.TemporaryDirectory() as tmp:
-            runs = [node_run("changsha_pass_20210325", 517.0, Path(tmp) / "pass", map_file),
-                    node_run("equinox_ltdn12", float(epochs - 1), Path(tmp) / "orbit", map_file)]
+            runs = [
+                node_run('changsha_pass_20210325', 517.0, Path(tmp) / 'pass', map_file),
+                node_run('equinox_ltdn12', float(epochs - 1), Path(tmp) / 'orbit', map_file),
+            ]
         print_node(runs, map_label)
     load = os.getloadavg()
-    print(f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(f'load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}')
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

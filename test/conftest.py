@@ -1,4 +1,5 @@
-"""Shared pytest set-up: local-only DDS, the repo on ``sys.path``, and ROS fixtures.
+"""
+Shared pytest set-up: local-only DDS, the repo on ``sys.path``, and ROS fixtures.
 
 The DDS environment is fixed here, at import time, before any test module imports
 rclpy: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` keeps discovery on the loopback
@@ -29,7 +30,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import IO, Any
+from typing import Any, IO
 
 import pytest
 
@@ -45,7 +46,8 @@ STOP_TIMEOUT_S = 10.0
 
 
 def spin_until(executor: Any, cond: Callable[[], object], timeout: float) -> bool:
-    """Spin ``executor`` in 50 ms steps until ``cond()`` is truthy or ``timeout`` s pass.
+    """
+    Spin ``executor`` in 50 ms steps until ``cond()`` is truthy or ``timeout`` s pass.
 
     :param executor: an rclpy executor (e.g. the one of the ``ros`` fixture).
     :param cond: predicate evaluated between spins.
@@ -61,18 +63,24 @@ def spin_until(executor: Any, cond: Callable[[], object], timeout: float) -> boo
 def pytest_sessionstart(session: pytest.Session) -> None:
     # Compile the sun estimator's kernels once (numba caches them beside their module): every
     # ipss_driver and bag_process process the tests start then loads them instead of compiling.
-    import truth
     from ipss_ros.core.sun.estimator import warm_up
-    from ipss_ros.core.sun.health import CellHealth, warm_up as warm_up_health
+    from ipss_ros.core.sun.health import CellHealth
+    from ipss_ros.core.sun.health import warm_up as warm_up_health
+    import truth
+
     warm_up(truth.estimator_config(), batch=True)
     # the same for the attitude filter's compiled steps (sun_mag_attitude loads them at start-up)
     from ipss_ros.core.attitude.pipeline import warm_up as warm_up_attitude
     from ipss_ros.params.attitude import build_config
     from ipss_ros.params.files import DEFAULT_PARAMS, node_values
+
     warm_up_attitude(build_config(node_values(DEFAULT_PARAMS, 'sun_mag_attitude')))
     from ipss_ros.core.sun.health import estimate_sequence
+
     warm_up_health(CellHealth(truth.estimator_config()))  # the driver's cell health: per frame ...
-    estimate_sequence(truth.estimator_config(), voltage_v=[[0.0] * 16], temp_c=[[25.0] * 16])  # ... and bag_process's pass
+    estimate_sequence(
+        truth.estimator_config(), voltage_v=[[0.0] * 16], temp_c=[[25.0] * 16]
+    )  # ... and bag_process's pass
 
 
 @pytest.fixture(name='spin_until')
@@ -121,14 +129,20 @@ def ros() -> Iterator[RosHandle]:
 class NodeProcess:
     """A node running as a subprocess; output is written to ``log_path``."""
 
-    def __init__(self, argv: Sequence[str], *, env: Mapping[str, str], cwd: Path,
-                 log_path: Path) -> None:
+    def __init__(
+        self, argv: Sequence[str], *, env: Mapping[str, str], cwd: Path, log_path: Path
+    ) -> None:
         self.argv = list(argv)
         self.log_path = log_path
         self._log: IO[bytes] = open(log_path, 'wb')
         self.proc = subprocess.Popen(
-            self.argv, env=dict(env), cwd=str(cwd), stdin=subprocess.DEVNULL,
-            stdout=self._log, stderr=subprocess.STDOUT)
+            self.argv,
+            env=dict(env),
+            cwd=str(cwd),
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
 
     def log_text(self) -> str:
         """Everything the node printed so far (stdout and stderr)."""
@@ -157,10 +171,13 @@ class NodeProcess:
 StartNode = Callable[..., NodeProcess]
 
 
-def node_env(extra: Mapping[str, str] | None = None, *,
-             pythonpath: Sequence[Path] = (REPO_ROOT,)) -> dict[str, str]:
-    """Environment for a node subprocess: this process's env (DDS settings included),
-    ``pythonpath`` in front of ``PYTHONPATH``, unbuffered output, plus ``extra``."""
+def node_env(
+    extra: Mapping[str, str] | None = None, *, pythonpath: Sequence[Path] = (REPO_ROOT,)
+) -> dict[str, str]:
+    """
+    Environment for a node subprocess: this process's env (DDS settings included),
+    ``pythonpath`` in front of ``PYTHONPATH``, unbuffered output, plus ``extra``.
+    """
     env = dict(os.environ)
     parts = [str(p) for p in pythonpath]
     if env.get('PYTHONPATH'):
@@ -174,7 +191,8 @@ def node_env(extra: Mapping[str, str] | None = None, *,
 
 @pytest.fixture
 def start_node(tmp_path: Path) -> Iterator[StartNode]:
-    """Factory fixture: ``start_node(target, params_file=None, extra_args=(), env=None)``.
+    """
+    Factory fixture: ``start_node(target, params_file=None, extra_args=(), env=None)``.
 
     ``target`` is a module name (run as ``sys.executable -m target``) or a full argv
     sequence (an executable and its arguments). ``params_file`` adds
@@ -184,9 +202,14 @@ def start_node(tmp_path: Path) -> Iterator[StartNode]:
     """
     started: list[NodeProcess] = []
 
-    def _start(target: str | Sequence[str], *, params_file: Path | str | None = None,
-               extra_args: Sequence[str] = (), env: Mapping[str, str] | None = None,
-               cwd: Path = REPO_ROOT) -> NodeProcess:
+    def _start(
+        target: str | Sequence[str],
+        *,
+        params_file: Path | str | None = None,
+        extra_args: Sequence[str] = (),
+        env: Mapping[str, str] | None = None,
+        cwd: Path = REPO_ROOT,
+    ) -> NodeProcess:
         if isinstance(target, str):
             argv = [sys.executable, '-m', target]
             name = target.rsplit('.', 1)[-1]
@@ -213,9 +236,13 @@ def start_node(tmp_path: Path) -> Iterator[StartNode]:
             node.close()
 
 
-def assert_exit_2_naming_the_key(procs: Sequence[tuple[str, str, NodeProcess]], timeout_s: float = 60.0) -> None:
-    """Each ``(override, key, process)`` must stop with exit code 2 and one FATAL line naming ``key``
-    (a bad configuration), without a traceback; the processes are closed afterwards."""
+def assert_exit_2_naming_the_key(
+    procs: Sequence[tuple[str, str, NodeProcess]], timeout_s: float = 60.0
+) -> None:
+    """
+    Each ``(override, key, process)`` must stop with exit code 2 and one FATAL line naming ``key``
+    (a bad configuration), without a traceback; the processes are closed afterwards.
+    """
     try:
         deadline = time.monotonic() + timeout_s
         for override, key, proc in procs:

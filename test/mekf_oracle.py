@@ -1,4 +1,5 @@
-"""A small numpy MEKF, the test oracle of the compiled filter (ipss_ros.core.attitude.mekf_kernel).
+"""
+A small numpy MEKF, the test oracle of the compiled filter (ipss_ros.core.attitude.mekf_kernel).
 
 The same equations (module docstring of :mod:`ipss_ros.core.attitude.mekf`) written the plain
 way and computed by other code: ``F`` as dense numpy blocks, ``Φ`` and ``Q_d`` from scipy's
@@ -13,12 +14,11 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-from scipy.linalg import expm
-
 from ipss_ros.core.attitude.mekf import MekfConfig
 from ipss_ros.core.frames import quat_multiply, quat_normalize, rotvec_to_quat
 from ipss_ros.core.world import dynamics as dyn
+import numpy as np
+from scipy.linalg import expm
 
 Q, W, TAU, M, BETA = 0, 4, 7, 10, 13  # the kernel's layout of x
 
@@ -27,10 +27,16 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def jacobian(cfg: MekfConfig, x: np.ndarray, r_i: np.ndarray | None, dipole: np.ndarray | None, field_i: np.ndarray | None) -> np.ndarray:
+def jacobian(
+    cfg: MekfConfig,
+    x: np.ndarray,
+    r_i: np.ndarray | None,
+    dipole: np.ndarray | None,
+    field_i: np.ndarray | None,
+) -> np.ndarray:
     """``F`` of the error state; ``dipole`` is the total (command + estimated residual)."""
     n = cfg.n_error
-    q, w = x[Q:Q + 4], x[W:W + 3]
+    q, w = x[Q : Q + 4], x[W : W + 3]
     inertia, inv = cfg.inertia.inertia_b_kg_m2, cfg.inertia.inverse_b
     f = np.zeros((n, n))
     f[:6, :6] = dyn.attitude_error_jacobian(w, inertia=cfg.inertia)
@@ -60,25 +66,50 @@ def van_loan(f: np.ndarray, qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
     return phi, phi @ e[:n, n:]
 
 
-def predict(cfg: MekfConfig, x: np.ndarray, p: np.ndarray, qc: np.ndarray, dt: float, *, r_i: np.ndarray | None,
-            dipole_cmd: np.ndarray | None, field_i: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def predict(
+    cfg: MekfConfig,
+    x: np.ndarray,
+    p: np.ndarray,
+    qc: np.ndarray,
+    dt: float,
+    *,
+    r_i: np.ndarray | None,
+    dipole_cmd: np.ndarray | None,
+    field_i: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
     """One step of ``dt`` [s] (≤ ``max_step_s``): mid-step position ``r_i``, held command and field."""
     x = x.copy()
     dipole = None
     if field_i is not None:
-        dipole = (np.zeros(3) if dipole_cmd is None else dipole_cmd) + (x[M:M + 3] if cfg.estimate_residual_dipole else 0.0)
+        dipole = (np.zeros(3) if dipole_cmd is None else dipole_cmd) + (
+            x[M : M + 3] if cfg.estimate_residual_dipole else 0.0
+        )
     phi, qd = van_loan(jacobian(cfg, x, r_i, dipole, field_i), qc, dt)
-    extra = x[TAU:TAU + 3].copy()
+    extra = x[TAU : TAU + 3].copy()
     if r_i is not None:
-        torque = dyn.environment_torque_fn(inertia=cfg.inertia, r_i_m=r_i, mag_i_t=field_i, dipole_b_am2=dipole, extra_torque_b_nm=extra,
-                                           mu_m3_s2=cfg.mu_m3_s2)
+        torque = dyn.environment_torque_fn(
+            inertia=cfg.inertia,
+            r_i_m=r_i,
+            mag_i_t=field_i,
+            dipole_b_am2=dipole,
+            extra_torque_b_nm=extra,
+            mu_m3_s2=cfg.mu_m3_s2,
+        )
     elif dipole is not None:
-        torque = lambda t, q, w: extra + np.cross(dipole, dyn.rotate_to_body(q, field_i))  # noqa: E731
+        torque = lambda t, q, w: extra + np.cross(
+            dipole, dyn.rotate_to_body(q, field_i)
+        )  # noqa: E731
     else:
         torque = extra
-    st = dyn.propagate(dyn.AttitudeState(q_ib=x[Q:Q + 4], omega_b_rad_s=x[W:W + 3]), torque, dt_s=dt, inertia=cfg.inertia, substeps=1)
-    x[Q:Q + 4], x[W:W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
-    x[BETA:BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
+    st = dyn.propagate(
+        dyn.AttitudeState(q_ib=x[Q : Q + 4], omega_b_rad_s=x[W : W + 3]),
+        torque,
+        dt_s=dt,
+        inertia=cfg.inertia,
+        substeps=1,
+    )
+    x[Q : Q + 4], x[W : W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
+    x[BETA : BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
     p = phi @ p @ phi.T + qd
     return x, 0.5 * (p + p.T)
 
@@ -91,10 +122,11 @@ def _right_jacobian(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) - (1.0 - math.cos(th)) / th**2 * k + (th - math.sin(th)) / th**3 * (k @ k)
 
 
-def _linearise(cfg: MekfConfig, x: np.ndarray, b: np.ndarray, r: np.ndarray, dx: np.ndarray, biased: bool
-               ) -> tuple[np.ndarray, np.ndarray]:
+def _linearise(
+    cfg: MekfConfig, x: np.ndarray, b: np.ndarray, r: np.ndarray, dx: np.ndarray, biased: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """Tangent-plane residual and 2×n sensitivity at ``x ⊞ δx`` (the same basis rule as the kernel)."""
-    q = quat_multiply(x[Q:Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q:Q + 4]
+    q = quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q : Q + 4]
     h = dyn.rotate_to_body(q, r)
     h = h / np.linalg.norm(h)
     a = np.zeros(3)
@@ -107,12 +139,19 @@ def _linearise(cfg: MekfConfig, x: np.ndarray, b: np.ndarray, r: np.ndarray, dx:
     res = b - h
     if biased:
         hm[:, cfg.bias_slice] = e
-        res = res - x[BETA:BETA + 3] - dx[cfg.bias_slice]
+        res = res - x[BETA : BETA + 3] - dx[cfg.bias_slice]
     return e @ res, hm
 
 
-def update(cfg: MekfConfig, x: np.ndarray, p: np.ndarray, b: np.ndarray, r: np.ndarray, sigma: float, biased: bool
-           ) -> tuple[np.ndarray, np.ndarray, float, bool]:
+def update(
+    cfg: MekfConfig,
+    x: np.ndarray,
+    p: np.ndarray,
+    b: np.ndarray,
+    r: np.ndarray,
+    sigma: float,
+    biased: bool,
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """One vector update (gate, iterated EKF, Joseph form, reset): ``(x, P, NIS, accepted)``."""
     n = cfg.n_error
     rr = sigma**2 * np.eye(2)
@@ -120,7 +159,10 @@ def update(cfg: MekfConfig, x: np.ndarray, p: np.ndarray, b: np.ndarray, r: np.n
     z, hm = _linearise(cfg, x, b, r, dx, biased)
     s = hm @ p @ hm.T + rr
     nis = float(z @ np.linalg.solve(s, z))
-    if nis > cfg.gate_nis and math.sqrt(np.linalg.eigvalsh(p[:3, :3])[-1]) <= cfg.gate_max_sigma_rad:
+    if (
+        nis > cfg.gate_nis
+        and math.sqrt(np.linalg.eigvalsh(p[:3, :3])[-1]) <= cfg.gate_max_sigma_rad
+    ):
         return x, p, nis, False
     k = p @ hm.T @ np.linalg.inv(s)
     dx = k @ z
@@ -139,9 +181,9 @@ def update(cfg: MekfConfig, x: np.ndarray, p: np.ndarray, b: np.ndarray, r: np.n
     g[:3, :3] = np.eye(3) - 0.5 * skew(dx[:3])
     p = g @ p @ g.T
     x = x.copy()
-    x[Q:Q + 4] = quat_normalize(quat_multiply(x[Q:Q + 4], rotvec_to_quat(dx[:3])))
-    x[W:W + 3] += dx[3:6]
+    x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
+    x[W : W + 3] += dx[3:6]
     for block, at in ((cfg.disturbance_slice, TAU), (cfg.dipole_slice, M), (cfg.bias_slice, BETA)):
         if block.stop > block.start:
-            x[at:at + 3] += dx[block]
+            x[at : at + 3] += dx[block]
     return x, 0.5 * (p + p.T), nis, True

@@ -1,4 +1,5 @@
-"""Tests of :mod:`ipss_ros.bag` (and the CSV import and recovery commands built on it).
+"""
+Tests of :mod:`ipss_ros.bag` (and the CSV import and recovery commands built on it).
 
 Every bag written by the adapter is read back with an INDEPENDENT reader, the ``mcap``
 library plus the ``mcap_ros2`` decoder (CRC validation on), and the decoded field values are
@@ -25,11 +26,26 @@ import shutil
 import time
 from typing import Any
 
+from ipss_ros import bag as bag_layer
+from ipss_ros.bag import (
+    BagCorrupt,
+    BagError,
+    BagNotFound,
+    BagReader,
+    BagWriter,
+    definition_from_share,
+    EmptyBag,
+    OfferedQos,
+    recover,
+    TypeRegistry,
+    UnknownMessageType,
+)
+from ipss_ros.tools import bag_recover, csv_import
 from mcap.reader import make_reader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk as McapChunk
 from mcap.records import Schema as McapSchema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as McapRos2Writer
 import numpy as np
@@ -38,22 +54,6 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 import yaml
-
-from ipss_ros import bag as bag_layer
-from ipss_ros.bag import (
-    BagCorrupt,
-    BagError,
-    BagNotFound,
-    BagReader,
-    BagWriter,
-    EmptyBag,
-    OfferedQos,
-    TypeRegistry,
-    UnknownMessageType,
-    definition_from_share,
-    recover,
-)
-from ipss_ros.tools import bag_recover, csv_import
 
 T0_NS = 1_616_641_485_000_000_000  # 2021-03-25T03:04:45Z, start of the Fig. 18 pass
 BATTERY = 'sensor_msgs/msg/BatteryState'
@@ -71,40 +71,61 @@ def _cls(name: str) -> Any:
 
 def header(stamp_ns: int, frame_id: str) -> Any:
     sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-    return _cls('std_msgs/msg/Header')(stamp=_cls('builtin_interfaces/msg/Time')(sec=sec, nanosec=nanosec),
-                                       frame_id=frame_id)
+    return _cls('std_msgs/msg/Header')(
+        stamp=_cls('builtin_interfaces/msg/Time')(sec=sec, nanosec=nanosec), frame_id=frame_id
+    )
 
 
 def battery(rng: np.random.Generator, stamp_ns: int) -> Any:
     nan = math.nan
     return _cls(BATTERY)(
-        header=header(stamp_ns, 'qsat_body'), voltage=nan, temperature=nan, current=nan, charge=nan, capacity=nan,
-        design_capacity=nan, percentage=nan, power_supply_status=0, power_supply_health=0,
-        power_supply_technology=0, present=True,
+        header=header(stamp_ns, 'qsat_body'),
+        voltage=nan,
+        temperature=nan,
+        current=nan,
+        charge=nan,
+        capacity=nan,
+        design_capacity=nan,
+        percentage=nan,
+        power_supply_status=0,
+        power_supply_health=0,
+        power_supply_technology=0,
+        present=True,
         cell_voltage=rng.uniform(0.0, 0.45, 16).astype(np.float32),
-        cell_temperature=rng.uniform(-25.0, 60.0, 16).astype(np.float32), location='', serial_number='')
+        cell_temperature=rng.uniform(-25.0, 60.0, 16).astype(np.float32),
+        location='',
+        serial_number='',
+    )
 
 
 def vector(rng: np.random.Generator, stamp_ns: int, frame_id: str = 'qsat_body') -> Any:
     x, y, z = rng.normal(size=3)
-    return _cls(VECTOR)(header=header(stamp_ns, frame_id),
-                        vector=_cls('geometry_msgs/msg/Vector3')(x=float(x), y=float(y), z=float(z)))
+    return _cls(VECTOR)(
+        header=header(stamp_ns, frame_id),
+        vector=_cls('geometry_msgs/msg/Vector3')(x=float(x), y=float(y), z=float(z)),
+    )
 
 
 def magnetic(rng: np.random.Generator, stamp_ns: int) -> Any:
     b = rng.normal(scale=3e-5, size=3)
-    return _cls(MAGNETIC)(header=header(stamp_ns, 'qsat_body'),
-                          magnetic_field=_cls('geometry_msgs/msg/Vector3')(x=b[0], y=b[1], z=b[2]),
-                          magnetic_field_covariance=np.diag([6.25e-14] * 3).reshape(9))
+    return _cls(MAGNETIC)(
+        header=header(stamp_ns, 'qsat_body'),
+        magnetic_field=_cls('geometry_msgs/msg/Vector3')(x=b[0], y=b[1], z=b[2]),
+        magnetic_field_covariance=np.diag([6.25e-14] * 3).reshape(9),
+    )
 
 
 def assert_same(expected: Any, decoded: Any, where: str = 'msg') -> None:
-    """Field-by-field equality of a rosbags message and any decoded object with the same
+    """
+    Field-by-field equality of a rosbags message and any decoded object with the same
     attribute names (mcap_ros2, rosbags). Arrays and floats compare exactly, NaN == NaN:
-    both sides hold the same IEEE value (float32 fields widened to float64 exactly)."""
+    both sides hold the same IEEE value (float32 fields widened to float64 exactly).
+    """
     if dataclasses.is_dataclass(expected):
         for f in dataclasses.fields(expected):
-            if f.name.startswith('__') or f.name.isupper():  # type name, constants (ROS: upper case)
+            if (
+                f.name.startswith('__') or f.name.isupper()
+            ):  # type name, constants (ROS: upper case)
                 continue
             assert_same(getattr(expected, f.name), getattr(decoded, f.name), f'{where}.{f.name}')
     elif isinstance(expected, (np.ndarray, list, tuple)):
@@ -112,7 +133,9 @@ def assert_same(expected: Any, decoded: Any, where: str = 'msg') -> None:
         assert a.shape == b.shape, where
         assert np.array_equal(a, b, equal_nan=True), f'{where}: {a} != {b}'
     elif isinstance(expected, float):
-        assert (math.isnan(expected) and math.isnan(decoded)) or expected == decoded, f'{where}: {expected} != {decoded}'
+        assert (
+            math.isnan(expected) and math.isnan(decoded)
+        ) or expected == decoded, f'{where}: {expected} != {decoded}'
     else:
         assert expected == decoded, f'{where}: {expected!r} != {decoded!r}'
 
@@ -125,22 +148,40 @@ def independent_read(path: Path) -> list[tuple[str, str, int, Any]]:
     """(topic, schema name, log time, decoded) through mcap + mcap_ros2, CRCs validated."""
     with open(path, 'rb') as f:
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
-        return [(ch.topic, sc.name, m.log_time, dec) for sc, ch, m, dec in reader.iter_decoded_messages(log_time_order=True)]
+        return [
+            (ch.topic, sc.name, m.log_time, dec)
+            for sc, ch, m, dec in reader.iter_decoded_messages(log_time_order=True)
+        ]
 
 
-def write_sample_bag(path: Path, n: int = 60, *, compression: str = 'none', chunk_size_bytes: int = 4096,
-                     seed: int = 7) -> list[tuple[str, int, Any]]:
+def write_sample_bag(
+    path: Path,
+    n: int = 60,
+    *,
+    compression: str = 'none',
+    chunk_size_bytes: int = 4096,
+    seed: int = 7,
+) -> list[tuple[str, int, Any]]:
     """A bag with /ipss/raw, /magnetometer and /truth/sun_vector at 1 Hz; returns what was written."""
     rng = np.random.default_rng(seed)
     written = []
     with BagWriter(path, compression=compression, chunk_size_bytes=chunk_size_bytes) as w:
-        w.add_topic('/ipss/raw', BATTERY, offered_qos=[OfferedQos(history='unknown', depth=0, reliability='best_effort')])
-        w.add_topic('/magnetometer', MAGNETIC, offered_qos=[OfferedQos(durability='transient_local')])
+        w.add_topic(
+            '/ipss/raw',
+            BATTERY,
+            offered_qos=[OfferedQos(history='unknown', depth=0, reliability='best_effort')],
+        )
+        w.add_topic(
+            '/magnetometer', MAGNETIC, offered_qos=[OfferedQos(durability='transient_local')]
+        )
         w.add_topic('/truth/sun_vector', VECTOR)
         for i in range(n):
             t = T0_NS + i * 1_000_000_000
-            for topic, msg, dt in (('/ipss/raw', battery(rng, t), 1000), ('/magnetometer', magnetic(rng, t), 2000),
-                                   ('/truth/sun_vector', vector(rng, t), 3000)):
+            for topic, msg, dt in (
+                ('/ipss/raw', battery(rng, t), 1000),
+                ('/magnetometer', magnetic(rng, t), 2000),
+                ('/truth/sun_vector', vector(rng, t), 3000),
+            ):
                 w.write_message(topic, t + dt, msg)
                 written.append((topic, t + dt, msg))
     return written
@@ -156,7 +197,12 @@ def test_roundtrip_with_independent_reader(tmp_path: Path, compression: str) -> 
     got = independent_read(mcap_file(bag))
     assert [(t, lt) for t, _, lt, _ in got] == [(t, lt) for t, lt, _ in written]
     for (topic, _, msg), (_, schema, _, decoded) in zip(written, got, strict=True):
-        assert schema == {'/ipss/raw': BATTERY, '/magnetometer': MAGNETIC, '/truth/sun_vector': VECTOR}[topic]
+        assert (
+            schema
+            == {'/ipss/raw': BATTERY, '/magnetometer': MAGNETIC, '/truth/sun_vector': VECTOR}[
+                topic
+            ]
+        )
         assert_same(msg, decoded, topic)
 
     with open(mcap_file(bag), 'rb') as f:
@@ -165,11 +211,23 @@ def test_roundtrip_with_independent_reader(tmp_path: Path, compression: str) -> 
         summary = reader.get_summary()
         assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
         assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
-        assert {c.topic for c in summary.channels.values()} == {'/ipss/raw', '/magnetometer', '/truth/sun_vector'}
+        assert {c.topic for c in summary.channels.values()} == {
+            '/ipss/raw',
+            '/magnetometer',
+            '/truth/sun_vector',
+        }
         assert len(summary.chunk_indexes) > 3, 'small chunks expected (chunk_size_bytes=4096)'
-        assert {ci.compression for ci in summary.chunk_indexes} == {'' if compression == 'none' else compression}
-        qos = {c.topic: yaml.safe_load(c.metadata['offered_qos_profiles']) for c in summary.channels.values()}
-    assert qos['/ipss/raw'][0]['reliability'] == 'best_effort' and qos['/ipss/raw'][0]['history'] == 'unknown'
+        assert {ci.compression for ci in summary.chunk_indexes} == {
+            '' if compression == 'none' else compression
+        }
+        qos = {
+            c.topic: yaml.safe_load(c.metadata['offered_qos_profiles'])
+            for c in summary.channels.values()
+        }
+    assert (
+        qos['/ipss/raw'][0]['reliability'] == 'best_effort'
+        and qos['/ipss/raw'][0]['history'] == 'unknown'
+    )
     assert qos['/magnetometer'][0]['durability'] == 'transient_local'
     # infinite durations as rmw writes RMW_DURATION_INFINITE
     assert qos['/magnetometer'][0]['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
@@ -178,21 +236,28 @@ def test_roundtrip_with_independent_reader(tmp_path: Path, compression: str) -> 
     assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
     assert meta['relative_file_paths'] == ['bag.mcap']
     assert meta['message_count'] == len(written)
-    assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == {
-        '/ipss/raw': 60, '/magnetometer': 60, '/truth/sun_vector': 60}
-    assert all(t['topic_metadata']['type_description_hash'].startswith('RIHS01_')
-               for t in meta['topics_with_message_count'])
+    assert {
+        t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']
+    } == {'/ipss/raw': 60, '/magnetometer': 60, '/truth/sun_vector': 60}
+    assert all(
+        t['topic_metadata']['type_description_hash'].startswith('RIHS01_')
+        for t in meta['topics_with_message_count']
+    )
 
     with BagReader(bag) as r:
         assert r.message_count == len(written)
         assert r.start_ns == written[0][1] and r.end_ns == written[-1][1]
-        assert r.topics['/ipss/raw'].offered_qos == (OfferedQos(history='unknown', depth=0, reliability='best_effort'),)
+        assert r.topics['/ipss/raw'].offered_qos == (
+            OfferedQos(history='unknown', depth=0, reliability='best_effort'),
+        )
         msgs = list(r.messages())
         assert [(m.topic, m.log_time_ns) for m in msgs] == [(t, lt) for t, lt, _ in written]
         for (_, _, msg), m in zip(written, msgs, strict=True):
             assert_same(msg, r.deserialize(m))
         raw_only = list(r.messages(['/ipss/raw'], start_ns=written[30][1]))
-        assert [m.log_time_ns for m in raw_only] == [lt for t, lt, _ in written[30:] if t == '/ipss/raw']
+        assert [m.log_time_ns for m in raw_only] == [
+            lt for t, lt, _ in written[30:] if t == '/ipss/raw'
+        ]
         assert list(r.messages(['/not/there'])) == []
 
 
@@ -215,7 +280,10 @@ def test_rclpy_serialized_bytes_roundtrip(tmp_path: Path) -> None:
     assert len(got) == len(sent)
     for m, (_, _, _, d) in zip(sent, got, strict=True):
         assert (d.header.stamp.sec, d.header.stamp.nanosec, d.header.frame_id) == (
-            m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id)
+            m.header.stamp.sec,
+            m.header.stamp.nanosec,
+            m.header.frame_id,
+        )
         assert (d.vector.x, d.vector.y, d.vector.z) == (m.vector.x, m.vector.y, m.vector.z)
 
 
@@ -281,14 +349,22 @@ def test_bare_mcap_files(tmp_path: Path) -> None:
         w = McapRos2Writer(f)
         schema = w.register_msgdef(VECTOR, msgdef)
         for i in range(5):
-            w.write_message('/sun', schema, {'header': {'stamp': {'sec': 100 + i, 'nanosec': 7}, 'frame_id': 'b'},
-                                             'vector': {'x': 1.0 * i, 'y': 2.0, 'z': -3.0}}, log_time=T0_NS + i)
+            w.write_message(
+                '/sun',
+                schema,
+                {
+                    'header': {'stamp': {'sec': 100 + i, 'nanosec': 7}, 'frame_id': 'b'},
+                    'vector': {'x': 1.0 * i, 'y': 2.0, 'z': -3.0},
+                },
+                log_time=T0_NS + i,
+            )
         w.finish()
     with BagReader(other) as r:
         assert r.topics['/sun'].msgtype == VECTOR and r.topics['/sun'].msgdef_encoding == 'ros2msg'
         got = [r.deserialize(m) for m in r.messages()]
     assert [(g.header.stamp.sec, g.header.stamp.nanosec, g.vector.x) for g in got] == [
-        (100 + i, 7, 1.0 * i) for i in range(5)]
+        (100 + i, 7, 1.0 * i) for i in range(5)
+    ]
 
 
 def _records_by_id(path: Path) -> dict[tuple[str, int], list[Any]]:
@@ -296,7 +372,9 @@ def _records_by_id(path: Path) -> dict[tuple[str, int], list[Any]]:
     found: dict[tuple[str, int], list[Any]] = {}
     with open(path, 'rb') as f:
         for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
-            for r in (breakup_chunk(rec, validate_crc=True) if isinstance(rec, McapChunk) else [rec]):
+            for r in (
+                breakup_chunk(rec, validate_crc=True) if isinstance(rec, McapChunk) else [rec]
+            ):
                 if isinstance(r, (McapSchema, McapChannel)):
                     found.setdefault((type(r).__name__, r.id), []).append(r)
     return found
@@ -317,12 +395,21 @@ def test_pass_through_copies_the_chunks_unchanged(tmp_path: Path, source: str) -
             mw = McapRos2Writer(f, chunk_size=2048)
             schema = mw.register_msgdef(VECTOR, msgdef)
             for i in range(200):
-                mw.write_message('/sun', schema, {'header': {'stamp': {'sec': 100 + i, 'nanosec': 7}, 'frame_id': 'b'},
-                                                  'vector': {'x': 1.0 * i, 'y': 2.0, 'z': -3.0}}, log_time=T0_NS + i * 10**9)
+                mw.write_message(
+                    '/sun',
+                    schema,
+                    {
+                        'header': {'stamp': {'sec': 100 + i, 'nanosec': 7}, 'frame_id': 'b'},
+                        'vector': {'x': 1.0 * i, 'y': 2.0, 'z': -3.0},
+                    },
+                    log_time=T0_NS + i * 10**9,
+                )
             mw.finish()
     expected = independent_read(src_file)
     rng = np.random.default_rng(3)
-    extra = [(T0_NS + i * 10**9 + 500, vector(rng, T0_NS + i * 10**9)) for i in range(0, 40, 3)]  # interleaved in time
+    extra = [
+        (T0_NS + i * 10**9 + 500, vector(rng, T0_NS + i * 10**9)) for i in range(0, 40, 3)
+    ]  # interleaved in time
     out = tmp_path / 'out'
     with BagReader(src) as r, BagWriter(out, compression='lz4', chunk_size_bytes=1024) as w:
         assert w.add_topics_from(r, pass_through=True)
@@ -334,24 +421,42 @@ def test_pass_through_copies_the_chunks_unchanged(tmp_path: Path, source: str) -
 
     # the same messages, decoded by mcap + mcap_ros2 (CRCs checked), in log-time order
     got = independent_read(mcap_file(out))
-    want = sorted([(t, lt, d) for t, _, lt, d in expected] + [('/extra', lt, m) for lt, m in extra], key=lambda x: (x[1], x[0]))
+    want = sorted(
+        [(t, lt, d) for t, _, lt, d in expected] + [('/extra', lt, m) for lt, m in extra],
+        key=lambda x: (x[1], x[0]),
+    )
     assert sorted([(t, lt) for t, _, lt, _ in got]) == sorted([(t, lt) for t, lt, _ in want])
     assert [lt for _, _, lt, _ in got] == sorted(lt for _, lt, _ in want)
     by_key = {(t, lt): d for t, _, lt, d in got}
     for t, lt, d in want:
-        assert_same(d, by_key[(t, lt)], t) if t == '/extra' else assert_same_decoded(d, by_key[(t, lt)], t)
+        (
+            assert_same(d, by_key[(t, lt)], t)
+            if t == '/extra'
+            else assert_same_decoded(d, by_key[(t, lt)], t)
+        )
     # the input's chunks are in the output byte for byte (compressed, as they were)
     data_in, data_out = src_file.read_bytes(), mcap_file(out).read_bytes()
     with open(src_file, 'rb') as f:
         chunks = make_reader(f).get_summary().chunk_indexes
-    assert len(chunks) > 3 and all(data_in[c.chunk_start_offset:c.chunk_start_offset + c.chunk_length] in data_out for c in chunks)
+    assert len(chunks) > 3 and all(
+        data_in[c.chunk_start_offset : c.chunk_start_offset + c.chunk_length] in data_out
+        for c in chunks
+    )
     # MCAP: records that share an id are identical (the copied chunks carry the input's)
     records = _records_by_id(mcap_file(out))
     assert all(all(r == rs[0] for r in rs) for rs in records.values()), records
     meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
-    assert counts == {**{t: sum(1 for x in expected if x[0] == t) for t, *_ in expected}, '/extra': len(extra)}
-    assert meta['message_count'] == len(want) and meta['starting_time']['nanoseconds_since_epoch'] == want[0][1]
+    counts = {
+        t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']
+    }
+    assert counts == {
+        **{t: sum(1 for x in expected if x[0] == t) for t, *_ in expected},
+        '/extra': len(extra),
+    }
+    assert (
+        meta['message_count'] == len(want)
+        and meta['starting_time']['nanoseconds_since_epoch'] == want[0][1]
+    )
     with BagReader(out) as r:  # rosbags, through the index: every message, in log-time order
         assert [(m.topic, m.log_time_ns) for m in r.messages()] == [(t, lt) for t, _, lt, _ in got]
 
@@ -374,7 +479,9 @@ def test_pass_through_declines_when_it_cannot_copy_unchanged(tmp_path: Path) -> 
     # a topic left out: its messages are in every chunk, so no chunk is copied (the caller writes one by one)
     with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'a') as w:
         assert not w.add_topics_from(r, exclude=['/magnetometer'], pass_through=True)
-        assert w.message_count == 0 and w.has_topic('/ipss/raw') and not w.has_topic('/magnetometer')
+        assert (
+            w.message_count == 0 and w.has_topic('/ipss/raw') and not w.has_topic('/magnetometer')
+        )
     # this bag already holds a message
     with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'b') as w:
         w.add_topic('/first', VECTOR)
@@ -386,7 +493,11 @@ def test_pass_through_declines_when_it_cannot_copy_unchanged(tmp_path: Path) -> 
         w.add_topic('/v', VECTOR)
         w.write_message('/v', T0_NS, vector(np.random.default_rng(2), T0_NS))
     with BagReader(tmp_path / 'sq') as r, BagWriter(tmp_path / 'c') as w:
-        assert not w.add_topics_from(r, pass_through=True) and w.has_topic('/v') and w.message_count == 0
+        assert (
+            not w.add_topics_from(r, pass_through=True)
+            and w.has_topic('/v')
+            and w.message_count == 0
+        )
     with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'd', storage='sqlite3') as w:
         assert not w.add_topics_from(r, pass_through=True) and w.message_count == 0
 
@@ -399,19 +510,36 @@ def test_custom_type_from_definition_text(tmp_path: Path) -> None:
         assert str(tmp_path / 'c') in str(err.value)
         w.add_topic('/fix', 'my_pkg/msg/SunFix', msgdef=text)
         cls = w.registry.message_class('my_pkg/msg/SunFix')
-        w.write_message('/fix', T0_NS, cls(header=header(T0_NS, 'qsat_body'), sun_b=np.array([0.6, 0.0, 0.8]),
-                                           cells_used=5, note='ok'))
+        w.write_message(
+            '/fix',
+            T0_NS,
+            cls(
+                header=header(T0_NS, 'qsat_body'),
+                sun_b=np.array([0.6, 0.0, 0.8]),
+                cells_used=5,
+                note='ok',
+            ),
+        )
     # the independent decoder builds the type from the definition stored in the bag
-    (_, schema, _, d), = independent_read(mcap_file(tmp_path / 'c'))
+    ((_, schema, _, d),) = independent_read(mcap_file(tmp_path / 'c'))
     assert schema == 'my_pkg/msg/SunFix'
-    assert (list(d.sun_b), d.cells_used, d.note, d.header.frame_id) == ([0.6, 0.0, 0.8], 5, 'ok', 'qsat_body')
+    assert (list(d.sun_b), d.cells_used, d.note, d.header.frame_id) == (
+        [0.6, 0.0, 0.8],
+        5,
+        'ok',
+        'qsat_body',
+    )
     with BagReader(tmp_path / 'c') as r:  # a fresh registry learns the type from the bag too
         assert r.deserialize(next(r.messages())).cells_used == 5
 
 
 def test_type_registry_definitions(tmp_path: Path) -> None:
     reg = TypeRegistry()
-    for bad, why in (('', 'empty'), ('garbage ###', 'does not parse'), ('int32 x\nnope/Missing y', 'incomplete')):
+    for bad, why in (
+        ('', 'empty'),
+        ('garbage ###', 'does not parse'),
+        ('int32 x\nnope/Missing y', 'incomplete'),
+    ):
         with pytest.raises(ValueError, match=why):
             reg.add_definition('a/msg/B', bad)
         assert not reg.knows('a/msg/B')  # a failed definition leaves nothing behind
@@ -419,15 +547,21 @@ def test_type_registry_definitions(tmp_path: Path) -> None:
     reg.add_definition(BATTERY, 'float64 voltage\n')
     m = reg.message_class(BATTERY)(voltage=3.5)
     assert reg.deserialize(reg.serialize(m, BATTERY), BATTERY).voltage == 3.5
-    assert 'cell_voltage' in [f.name for f in dataclasses.fields(TypeRegistry().message_class(BATTERY))]
+    assert 'cell_voltage' in [
+        f.name for f in dataclasses.fields(TypeRegistry().message_class(BATTERY))
+    ]
 
     share = tmp_path / 'share'
     (share / 'my_pkg' / 'msg').mkdir(parents=True)
-    (share / 'my_pkg' / 'msg' / 'Outer.msg').write_text('# comment\nHeader header\nInner[] inner\nfloat64 K=1.5\n'
-                                                        'geometry_msgs/Vector3 v\nstring<=5 s\n')
+    (share / 'my_pkg' / 'msg' / 'Outer.msg').write_text(
+        '# comment\nHeader header\nInner[] inner\nfloat64 K=1.5\n'
+        'geometry_msgs/Vector3 v\nstring<=5 s\n'
+    )
     (share / 'my_pkg' / 'msg' / 'Inner.msg').write_text('int32 c  # counts\n')
     text = definition_from_share('my_pkg/msg/Outer', [share], reg)
-    assert text is not None and 'MSG: my_pkg/msg/Inner' in text and 'MSG: geometry_msgs' not in text
+    assert (
+        text is not None and 'MSG: my_pkg/msg/Inner' in text and 'MSG: geometry_msgs' not in text
+    )
     reg.add_definition('my_pkg/msg/Outer', text)
     assert reg.knows('my_pkg/msg/Inner')
     assert definition_from_share('my_pkg/msg/Absent', [share], reg) is None
@@ -436,12 +570,22 @@ def test_type_registry_definitions(tmp_path: Path) -> None:
 def test_offered_qos_conversion() -> None:
     from rosbags.interfaces import QosTime
 
-    q = OfferedQos(history='keep_all', depth=5, reliability='best_effort', durability='transient_local',
-                   deadline_ns=1_500_000_000, lifespan_ns=0, liveliness='manual_by_topic',
-                   liveliness_lease_duration_ns=bag_layer.INFINITE_NS, avoid_ros_namespace_conventions=True)
+    q = OfferedQos(
+        history='keep_all',
+        depth=5,
+        reliability='best_effort',
+        durability='transient_local',
+        deadline_ns=1_500_000_000,
+        lifespan_ns=0,
+        liveliness='manual_by_topic',
+        liveliness_lease_duration_ns=bag_layer.INFINITE_NS,
+        avoid_ros_namespace_conventions=True,
+    )
     assert OfferedQos.from_rosbags(q.to_rosbags()) == q
     assert q.to_rosbags().deadline == QosTime(1, 500_000_000)
-    legacy = q.to_rosbags()._replace(lifespan=QosTime(0x7FFFFFFF, 0xFFFFFFFF))  # pre-Galactic "infinite"
+    legacy = q.to_rosbags()._replace(
+        lifespan=QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+    )  # pre-Galactic "infinite"
     assert OfferedQos.from_rosbags(legacy).lifespan_ns == bag_layer.INFINITE_NS
     with pytest.raises(ValueError, match='reliability'):
         OfferedQos(reliability='sometimes')
@@ -515,18 +659,31 @@ def _chunk_ends_and_times(path: Path) -> list[tuple[int, int]]:
     """(end offset, last log time) of every chunk, from the intact file's chunk index."""
     with open(path, 'rb') as f:
         summary = make_reader(f).get_summary()
-    return sorted((ci.chunk_start_offset + ci.chunk_length, ci.message_end_time) for ci in summary.chunk_indexes)
+    return sorted(
+        (ci.chunk_start_offset + ci.chunk_length, ci.message_end_time)
+        for ci in summary.chunk_indexes
+    )
 
 
 @pytest.mark.parametrize('compression', ['none', 'zstd'])
 def test_truncated_mcap_recovers_every_complete_chunk(tmp_path: Path, compression: str) -> None:
-    written = write_sample_bag(tmp_path / 'bag', n=80, compression=compression, chunk_size_bytes=3000)
+    written = write_sample_bag(
+        tmp_path / 'bag', n=80, compression=compression, chunk_size_bytes=3000
+    )
     data = mcap_file(tmp_path / 'bag').read_bytes()
     chunks = _chunk_ends_and_times(mcap_file(tmp_path / 'bag'))
     assert len(chunks) >= 8
     rng = random.Random(11)
-    cuts = sorted({chunks[2][0], chunks[2][0] + 1, chunks[5][0] - 1, len(data) - 40, len(data) - 1,
-                   *rng.sample(range(chunks[0][0] + 1, len(data)), 6)})
+    cuts = sorted(
+        {
+            chunks[2][0],
+            chunks[2][0] + 1,
+            chunks[5][0] - 1,
+            len(data) - 40,
+            len(data) - 1,
+            *rng.sample(range(chunks[0][0] + 1, len(data)), 6),
+        }
+    )
     for cut in cuts:
         src = tmp_path / f'cut{cut}.mcap'
         src.write_bytes(data[:cut])
@@ -541,7 +698,9 @@ def test_truncated_mcap_recovers_every_complete_chunk(tmp_path: Path, compressio
         assert report.messages == len(expected), (cut, report.summary())
         assert report.chunks == sum(1 for end, _ in chunks if end <= cut)
         if cut == chunks[2][0]:  # a cut on a record boundary leaves no torn record
-            assert report.bytes_dropped == 0 and 'after the last complete record' in report.summary()
+            assert (
+                report.bytes_dropped == 0 and 'after the last complete record' in report.summary()
+            )
         elif cut in (chunks[2][0] + 1, len(data) - 1):
             assert report.bytes_dropped > 0 and 'truncated record' in report.summary()
         rec = tmp_path / f'rec{cut}'
@@ -551,7 +710,9 @@ def test_truncated_mcap_recovers_every_complete_chunk(tmp_path: Path, compressio
             assert_same(msg, d)
         with BagReader(rec) as r:
             assert r.message_count == len(expected)
-            assert r.topics['/ipss/raw'].offered_qos[0].reliability == 'best_effort'  # QoS carried over
+            assert (
+                r.topics['/ipss/raw'].offered_qos[0].reliability == 'best_effort'
+            )  # QoS carried over
             for (_, _, msg), m in zip(expected, r.messages(), strict=True):
                 assert_same(msg, r.deserialize(m))
 
@@ -563,8 +724,11 @@ def test_recover_bag_directory_and_cli(tmp_path: Path, capsys: pytest.CaptureFix
     f = mcap_file(tmp_path / 'killed')
     data = f.read_bytes()
     chunks = _chunk_ends_and_times(f)
-    f.write_bytes(data[:chunks[-2][0] + 100])  # mid-way through the last chunk
-    assert bag_recover.main([str(tmp_path / 'killed'), str(tmp_path / 'out'), '--compression', 'lz4']) == 0
+    f.write_bytes(data[: chunks[-2][0] + 100])  # mid-way through the last chunk
+    assert (
+        bag_recover.main([str(tmp_path / 'killed'), str(tmp_path / 'out'), '--compression', 'lz4'])
+        == 0
+    )
     out = capsys.readouterr().out
     expected = [w for w in written if w[1] <= chunks[-2][1]]
     assert f'recovered {len(expected)} messages on 3 topics' in out and 'truncated record' in out
@@ -594,7 +758,9 @@ def test_corrupted_chunk_is_detected(tmp_path: Path) -> None:
         for _ in r.messages():
             pass
     assert str(tmp_path / 'bag') in str(err.value)
-    report = recover(tmp_path / 'bag', tmp_path / 'rec')  # the damaged chunk is skipped, the rest kept
+    report = recover(
+        tmp_path / 'bag', tmp_path / 'rec'
+    )  # the damaged chunk is skipped, the rest kept
     assert report.chunks_skipped == 1 and 'CRC mismatch' in report.summary()
 
 
@@ -615,10 +781,10 @@ def test_corruption_sweep_gives_bag_errors_only(tmp_path: Path) -> None:
             for _ in range(rng.randint(1, 4)):
                 data[rng.randrange(len(data))] = rng.randrange(256)
         elif kind == 1:
-            data = data[:rng.randrange(len(data))]
+            data = data[: rng.randrange(len(data))]
         else:
             p = rng.randrange(len(data) - 8)
-            data[p:p + 8] = rng.randbytes(8) if kind == 2 else b'\xff' * 8
+            data[p : p + 8] = rng.randbytes(8) if kind == 2 else b'\xff' * 8
         src = tmp_path / f't{trial}.mcap'
         src.write_bytes(bytes(data))
         for action in ('read', 'recover'):
@@ -644,12 +810,24 @@ def test_corruption_sweep_gives_bag_errors_only(tmp_path: Path) -> None:
 
 
 def csv_header(mag: bool = True) -> str:
-    cols = ['utc'] + [f'v{i}' for i in range(16)] + [f't{i}' for i in range(16)] + (['bx', 'by', 'bz'] if mag else [])
+    cols = (
+        ['utc']
+        + [f'v{i}' for i in range(16)]
+        + [f't{i}' for i in range(16)]
+        + (['bx', 'by', 'bz'] if mag else [])
+    )
     return ','.join(cols)
 
 
-def csv_row(utc: str, v: Sequence[float], t: Sequence[float], b: Sequence[str] | None = None) -> str:
-    fields = [utc] + [repr(float(x)) for x in v] + [repr(float(x)) for x in t] + (list(b) if b is not None else [])
+def csv_row(
+    utc: str, v: Sequence[float], t: Sequence[float], b: Sequence[str] | None = None
+) -> str:
+    fields = (
+        [utc]
+        + [repr(float(x)) for x in v]
+        + [repr(float(x)) for x in t]
+        + (list(b) if b is not None else [])
+    )
     return ','.join(fields)
 
 
@@ -658,13 +836,22 @@ def test_csv_import_good_file(tmp_path: Path) -> None:
     v = rng.uniform(0, 0.45, (3, 16))
     t = rng.uniform(-20, 50, (3, 16))
     v[1, 5] = math.nan  # a missing reading stays NaN
-    text = '\n'.join([
-        '# Q-SAT ground station export', csv_header().upper().replace('UTC', 'utc'),
-        csv_row('2021-03-25T03:04:45.123456789Z', v[0], t[0], ['1e-5', '-2.5e-5', '3e-6']),
-        '', '# a comment between rows',
-        csv_row('2021-03-25 03:04:46', v[1], t[1], ['', '', '']),  # no magnetometer sample
-        csv_row('2021-03-25T04:04:47.5+01:00', v[2], t[2], ['0', '0', '4e-5']),  # = 03:04:47.5 UTC
-    ]) + '\n'
+    text = (
+        '\n'.join(
+            [
+                '# Q-SAT ground station export',
+                csv_header().upper().replace('UTC', 'utc'),
+                csv_row('2021-03-25T03:04:45.123456789Z', v[0], t[0], ['1e-5', '-2.5e-5', '3e-6']),
+                '',
+                '# a comment between rows',
+                csv_row('2021-03-25 03:04:46', v[1], t[1], ['', '', '']),  # no magnetometer sample
+                csv_row(
+                    '2021-03-25T04:04:47.5+01:00', v[2], t[2], ['0', '0', '4e-5']
+                ),  # = 03:04:47.5 UTC
+            ]
+        )
+        + '\n'
+    )
     src = tmp_path / 'tm.csv'
     src.write_text(text)
     assert csv_import.main([str(src), str(tmp_path / 'bag'), '--mag-sigma-t', '2.5e-7']) == 0
@@ -678,11 +865,21 @@ def test_csv_import_good_file(tmp_path: Path) -> None:
         assert d.header.frame_id == 'qsat_body' and d.present
         assert np.array_equal(np.asarray(d.cell_voltage), v[i].astype(np.float32), equal_nan=True)
         assert np.array_equal(np.asarray(d.cell_temperature), t[i].astype(np.float32))
-        assert all(math.isnan(getattr(d, f)) for f in ('voltage', 'temperature', 'current', 'percentage'))
+        assert all(
+            math.isnan(getattr(d, f)) for f in ('voltage', 'temperature', 'current', 'percentage')
+        )
     assert [lt for lt, _ in mag] == [stamps[0], stamps[2]]
-    assert (mag[0][1].magnetic_field.x, mag[0][1].magnetic_field.y, mag[0][1].magnetic_field.z) == (1e-5, -2.5e-5, 3e-6)
-    assert np.allclose(np.asarray(mag[0][1].magnetic_field_covariance).reshape(3, 3), np.eye(3) * 2.5e-7**2,
-                       rtol=1e-12, atol=0)
+    assert (
+        mag[0][1].magnetic_field.x,
+        mag[0][1].magnetic_field.y,
+        mag[0][1].magnetic_field.z,
+    ) == (1e-5, -2.5e-5, 3e-6)
+    assert np.allclose(
+        np.asarray(mag[0][1].magnetic_field_covariance).reshape(3, 3),
+        np.eye(3) * 2.5e-7**2,
+        rtol=1e-12,
+        atol=0,
+    )
 
 
 def test_csv_stamp_ns_and_no_magnetometer(tmp_path: Path) -> None:
@@ -697,18 +894,46 @@ def test_csv_stamp_ns_and_no_magnetometer(tmp_path: Path) -> None:
         assert [m.log_time_ns for m in r.messages()] == [T0_NS + i * 500_000_000 for i in range(4)]
 
 
-@pytest.mark.parametrize('line, column, problem', [
-    (csv_row('2021-03-25T03:04:46Z', [0.1] * 3 + [math.nan] * 13, [20.0] * 16, ['1e-5', '2e-5', '3e-5'])
-     .replace('nan', 'abc', 1), 'v3', "bad number 'abc'"),
-    (csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 16, ['1e-5', '', '3e-5']), 'by', 'empty field'),
-    (csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 16, ['1e-5', 'inf', '3e-5']), 'by', "bad number 'inf'"),
-    (csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 10), 't10', 'missing'),
-    (csv_row('2021-03-25T03:04:44Z', [0.1] * 16, [20.0] * 16, ['', '', '']), 'utc', 'non-monotonic'),
-    (csv_row('2021-03-25T03:04:45Z', [0.1] * 16, [20.0] * 16, ['', '', '']), 'utc', 'non-monotonic'),
-    (csv_row('25/03/2021 03:04:46', [0.1] * 16, [20.0] * 16, ['', '', '']), 'utc', 'bad time'),
-])
-def test_csv_bad_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, column: str,
-                      problem: str) -> None:
+@pytest.mark.parametrize(
+    'line, column, problem',
+    [
+        (
+            csv_row(
+                '2021-03-25T03:04:46Z',
+                [0.1] * 3 + [math.nan] * 13,
+                [20.0] * 16,
+                ['1e-5', '2e-5', '3e-5'],
+            ).replace('nan', 'abc', 1),
+            'v3',
+            "bad number 'abc'",
+        ),
+        (
+            csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 16, ['1e-5', '', '3e-5']),
+            'by',
+            'empty field',
+        ),
+        (
+            csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 16, ['1e-5', 'inf', '3e-5']),
+            'by',
+            "bad number 'inf'",
+        ),
+        (csv_row('2021-03-25T03:04:46Z', [0.1] * 16, [20.0] * 10), 't10', 'missing'),
+        (
+            csv_row('2021-03-25T03:04:44Z', [0.1] * 16, [20.0] * 16, ['', '', '']),
+            'utc',
+            'non-monotonic',
+        ),
+        (
+            csv_row('2021-03-25T03:04:45Z', [0.1] * 16, [20.0] * 16, ['', '', '']),
+            'utc',
+            'non-monotonic',
+        ),
+        (csv_row('25/03/2021 03:04:46', [0.1] * 16, [20.0] * 16, ['', '', '']), 'utc', 'bad time'),
+    ],
+)
+def test_csv_bad_rows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, column: str, problem: str
+) -> None:
     good = csv_row('2021-03-25T03:04:45Z', [0.1] * 16, [20.0] * 16, ['1e-5', '2e-5', '3e-5'])
     last = csv_row('2021-03-25T03:04:50Z', [0.2] * 16, [21.0] * 16, ['', '', ''])
     src = tmp_path / 'bad.csv'
@@ -728,12 +953,15 @@ def test_csv_bad_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str], line: 
         assert r.topics['/ipss/raw'].message_count == 2
 
 
-@pytest.mark.parametrize('header, problem', [
-    (csv_header().replace('utc,', ''), 'exactly one time column'),
-    (csv_header().replace('utc', 'utc,stamp_ns'), 'exactly one time column'),
-    (csv_header().replace(',v7,', ','), 'missing column'),
-    (csv_header().replace(',bz', ''), 'bx, by and bz come together'),
-])
+@pytest.mark.parametrize(
+    'header, problem',
+    [
+        (csv_header().replace('utc,', ''), 'exactly one time column'),
+        (csv_header().replace('utc', 'utc,stamp_ns'), 'exactly one time column'),
+        (csv_header().replace(',v7,', ','), 'missing column'),
+        (csv_header().replace(',bz', ''), 'bx, by and bz come together'),
+    ],
+)
 def test_csv_bad_header(tmp_path: Path, header: str, problem: str) -> None:
     src = tmp_path / 'h.csv'
     src.write_text(header + '\n')
@@ -752,4 +980,6 @@ def test_parse_utc_ns() -> None:
 
 def test_read_messages_helper(tmp_path: Path) -> None:
     write_sample_bag(tmp_path / 'b', n=3)
-    assert [m.topic for m in bag_layer.read_messages(tmp_path / 'b', ['/magnetometer'])] == ['/magnetometer'] * 3
+    assert [m.topic for m in bag_layer.read_messages(tmp_path / 'b', ['/magnetometer'])] == [
+        '/magnetometer'
+    ] * 3

@@ -1,4 +1,5 @@
-"""Bags as rosbag2 (Jazzy) writes them, and the player's topic names as ``ros2 bag play`` takes them.
+"""
+Bags as rosbag2 (Jazzy) writes them, and the player's topic names as ``ros2 bag play`` takes them.
 
 * ``metadata.yaml`` says ``ros_distro: jazzy`` (rosbags alone writes ``rosbags``), also in the
   copy of the metadata embedded in the MCAP file;
@@ -20,13 +21,17 @@ from pathlib import Path
 import sys
 from typing import Any
 
+from conftest import REPO_ROOT
+from ipss_ros.bag import BagWriter
+from ipss_ros.nodes.bag_player import (
+    build_config as player_config,
+)
+from ipss_ros.nodes.bag_player import (
+    PARAMETERS as PLAYER_PARAMETERS,
+)
 from mcap.reader import make_reader
 import pytest
 import yaml
-
-from conftest import REPO_ROOT
-from ipss_ros.bag import BagWriter
-from ipss_ros.nodes.bag_player import PARAMETERS as PLAYER_PARAMETERS, build_config as player_config
 
 SAMPLE = REPO_ROOT / 'bags' / 'changsha_pass_20210325'
 
@@ -34,7 +39,9 @@ SAMPLE = REPO_ROOT / 'bags' / 'changsha_pass_20210325'
 def installed_type_hash(msgtype: str) -> str:
     """The RIHS01 hash rosidl generated for ``pkg/msg/Type``, from the installed package's type description."""
     pkg, _, name = msgtype.split('/')
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [sys.prefix]
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
+        sys.prefix
+    ]
     for prefix in prefixes:
         path = Path(prefix) / 'share' / pkg / 'msg' / f'{name}.json'
         if path.is_file():
@@ -60,9 +67,14 @@ def channels_and_metadata(bag: Path) -> tuple[list[Any], dict[str, str]]:
 
 
 def check_rosbag2_jazzy(bag: Path) -> None:
-    meta = yaml.safe_load((bag / 'metadata.yaml').read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text(encoding='utf-8'))[
+        'rosbag2_bagfile_information'
+    ]
     assert meta['ros_distro'] == 'jazzy'
-    declared = {t['topic_metadata']['name']: t['topic_metadata']['type_description_hash'] for t in meta['topics_with_message_count']}
+    declared = {
+        t['topic_metadata']['name']: t['topic_metadata']['type_description_hash']
+        for t in meta['topics_with_message_count']
+    }
     channels, record = channels_and_metadata(bag)
     assert yaml.safe_load(record['serialized_metadata'])['ros_distro'] == 'jazzy'
     assert {ch.topic for ch in channels} == set(declared)
@@ -79,8 +91,12 @@ def test_shipped_sample_bag_is_a_jazzy_rosbag2_bag() -> None:
 
 def test_written_bag_is_a_jazzy_rosbag2_bag(tmp_path: Path) -> None:
     with BagWriter(tmp_path / 'bag', compression='zstd') as w:
-        for topic, msgtype in (('/ipss/raw', 'sensor_msgs/msg/BatteryState'), ('/gnss/odom', 'nav_msgs/msg/Odometry'),
-                               ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'), ('/clock', 'rosgraph_msgs/msg/Clock')):
+        for topic, msgtype in (
+            ('/ipss/raw', 'sensor_msgs/msg/BatteryState'),
+            ('/gnss/odom', 'nav_msgs/msg/Odometry'),
+            ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
+            ('/clock', 'rosgraph_msgs/msg/Clock'),
+        ):
             w.add_topic(topic, msgtype)
         Clock = w.registry.message_class('rosgraph_msgs/msg/Clock')
         Time = w.registry.message_class('builtin_interfaces/msg/Time')
@@ -89,14 +105,22 @@ def test_written_bag_is_a_jazzy_rosbag2_bag(tmp_path: Path) -> None:
 
 
 def player_values(**kw: Any) -> dict[str, Any]:
-    values = {spec.name: (None if not isinstance(spec.default, (str, int, float, bool, list)) else spec.default)
-              for spec in PLAYER_PARAMETERS}
+    values = {
+        spec.name: (
+            None if not isinstance(spec.default, (str, int, float, bool, list)) else spec.default
+        )
+        for spec in PLAYER_PARAMETERS
+    }
     values.update(bag='some_bag', **kw)
     return values
 
 
 def test_player_takes_relative_topic_names_as_recorded_names() -> None:
-    cfg = player_config(player_values(topics=['ipss/raw', '/magnetometer', 'gnss/odom'], remap=['ipss/raw:=sat1/ipss/raw']))
+    cfg = player_config(
+        player_values(
+            topics=['ipss/raw', '/magnetometer', 'gnss/odom'], remap=['ipss/raw:=sat1/ipss/raw']
+        )
+    )
     assert cfg.topics == ('/ipss/raw', '/magnetometer', '/gnss/odom')
     assert cfg.remap == {'/ipss/raw': '/sat1/ipss/raw'}
 

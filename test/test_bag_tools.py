@@ -1,4 +1,5 @@
-"""The offline bag tools: the shipped sample bag, ``bag_process``, ``evaluate``, ``make_sample_bags``.
+"""
+The offline bag tools: the shipped sample bag, ``bag_process``, ``evaluate``, ``make_sample_bags``.
 
 The sample bag ``bags/changsha_pass_20210325`` (SYNTHETIC, see ``bags/README.md``) is the
 regression input: the outputs of ``bag_process --attitude`` are checked against its truth
@@ -15,14 +16,13 @@ import subprocess
 import sys
 from typing import Any
 
-import numpy as np
-import pytest
-
-from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 from ipss_ros.bag import BagReader, BagWriter
 from ipss_ros.bag import messages as bag_messages
 from ipss_ros.core.sun.estimator import estimate
+from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 from ipss_ros.tools import bag_process, make_sample_bags
+import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
@@ -52,7 +52,9 @@ def _mcap_decode(path: Path) -> dict[str, list[Any]]:
     files = sorted(path.glob('*.mcap'))
     assert len(files) == 1
     with files[0].open('rb') as f:
-        for _schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        for _schema, channel, message, decoded in make_reader(
+            f, decoder_factories=[DecoderFactory()]
+        ).iter_decoded_messages():
             out.setdefault(channel.topic, []).append((message.log_time, decoded))
     return out
 
@@ -61,8 +63,13 @@ def _mcap_decode(path: Path) -> dict[str, list[Any]]:
 def processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``bag_process --attitude`` over the sample bag (run once: the command line itself)."""
     out = tmp_path_factory.mktemp('proc') / 'out'
-    res = subprocess.run([sys.executable, '-m', 'ipss_ros.tools.bag_process', str(SAMPLE), str(out), '--attitude'],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, '-m', 'ipss_ros.tools.bag_process', str(SAMPLE), str(out), '--attitude'],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     return out
 
@@ -90,22 +97,33 @@ def test_sample_bag_decodes_identically_with_an_independent_reader() -> None:
         assert _stamp(a) == b.header.stamp.sec * _NS + b.header.stamp.nanosec
         assert a.header.frame_id == b.header.frame_id == 'qsat_body'
         np.testing.assert_array_equal(a.cell_voltage, np.asarray(b.cell_voltage, dtype=np.float32))
-        np.testing.assert_array_equal(a.cell_temperature, np.asarray(b.cell_temperature, dtype=np.float32))
+        np.testing.assert_array_equal(
+            a.cell_temperature, np.asarray(b.cell_temperature, dtype=np.float32)
+        )
     for (_, a), (_, b) in zip(ours['/truth/attitude'], theirs['/truth/attitude']):
         qa, qb = a.pose.pose.orientation, b.pose.pose.orientation
         assert (qa.x, qa.y, qa.z, qa.w) == (qb.x, qb.y, qb.z, qb.w)
-        assert (a.header.frame_id, a.child_frame_id) == (b.header.frame_id, b.child_frame_id) == ('eci', 'qsat_body')
+        assert (
+            (a.header.frame_id, a.child_frame_id)
+            == (b.header.frame_id, b.child_frame_id)
+            == ('eci', 'qsat_body')
+        )
     for (lt, a), (_, b) in zip(ours['/gnss/odom'], theirs['/gnss/odom']):
         assert lt == _stamp(a)  # log time = header stamp = the epoch
         # the twist is expressed in the child frame: the fix frame with eci axes, not the body
-        assert (a.header.frame_id, a.child_frame_id) == (b.header.frame_id, b.child_frame_id) == ('eci', 'qsat_gnss')
+        assert (
+            (a.header.frame_id, a.child_frame_id)
+            == (b.header.frame_id, b.child_frame_id)
+            == ('eci', 'qsat_gnss')
+        )
         assert list(a.pose.covariance) == list(b.pose.covariance)
         assert a.pose.covariance[0] == pytest.approx(25.0)  # truth_sim: (5 m)^2, rotation 1e9
         assert a.pose.covariance[35] == 1e9
 
 
 def _assert_same_message(a: Any, b: Any, where: str) -> None:
-    """Field by field: strings, integers and stamps exactly, floats to 1e-9 relative.
+    """
+    Field by field: strings, integers and stamps exactly, floats to 1e-9 relative.
 
     The simulation's floating-point path (BLAS, libm) differs in the last bits between
     CPUs, so a regenerated float64 field may move by a few ulp; anything a seed or a
@@ -144,11 +162,16 @@ def test_regenerating_the_sample_bag_gives_the_same_messages(tmp_path: Path) -> 
 
 def test_bag_process_sun_vectors_against_truth(processed: Path) -> None:
     out = _decode_all(processed)
-    truth = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/truth/sun_vector']}
+    truth = {
+        _stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z])
+        for _, m in out['/truth/sun_vector']
+    }
     raw_stamps = {_stamp(m) for _, m in out['/ipss/raw']}
     sun = out['/ipss/sun_vector']
     quality = out['/ipss/sun_quality']
-    assert len(sun) == len(quality) >= 0.95 * N_EPOCHS  # sunlit pass: almost every frame gives a vector
+    assert (
+        len(sun) == len(quality) >= 0.95 * N_EPOCHS
+    )  # sunlit pass: almost every frame gives a vector
     errs = []
     for (lt, s), (_, q) in zip(sun, quality):
         st = _stamp(s)
@@ -157,13 +180,20 @@ def test_bag_process_sun_vectors_against_truth(processed: Path) -> None:
         v = np.array([s.vector.x, s.vector.y, s.vector.z])
         assert abs(np.linalg.norm(v) - 1.0) < 1e-9
         assert 3 <= q.vector.x <= 16 and q.vector.z > 0.0
-        errs.append(math.degrees(math.atan2(np.linalg.norm(np.cross(v, truth[st])), float(v @ truth[st]))))
+        errs.append(
+            math.degrees(math.atan2(np.linalg.norm(np.cross(v, truth[st])), float(v @ truth[st])))
+        )
     # the live stack gets ~1.3 deg mean on this pass (albedo culling, Table-2 errors); 2.5 deg
     # leaves room for another seed's noise but fails on a broken screening or configuration
     assert np.mean(errs) < 2.5
     assert max(errs) < 8.0  # no outlier beyond the driver's residual test
     # every input topic was copied unchanged
-    assert {t for t in out} == TOPICS | {'/ipss/sun_vector', '/ipss/sun_quality', '/attitude', '/attitude/euler_orbit'}
+    assert set(out) == TOPICS | {
+        '/ipss/sun_vector',
+        '/ipss/sun_quality',
+        '/attitude',
+        '/attitude/euler_orbit',
+    }
     assert all(len(out[t]) == N_EPOCHS for t in TOPICS)
 
 
@@ -200,24 +230,41 @@ def test_batch_sun_vectors_equal_the_per_sample_path(processed: Path) -> None:
     out = _decode_all(processed)
     by_stamp = {_stamp(m): m for _, m in out['/ipss/sun_vector']}
     from ipss_ros.core.sun.adc_frame import screen_cells
+
     raws = out['/ipss/raw'][::17]  # a subset of ~30 frames
     for _, raw in raws:
         v = np.asarray(raw.cell_voltage, dtype=float)
         t = np.asarray(raw.cell_temperature, dtype=float)
-        one = estimate(driver.estimator, voltage_v=v, temp_c=t, usable=screen_cells(driver.limits, v, t) == 0)
+        one = estimate(
+            driver.estimator, voltage_v=v, temp_c=t, usable=screen_cells(driver.limits, v, t) == 0
+        )
         got = by_stamp.get(_stamp(raw))
         assert one.valid == (got is not None)
         if one.valid:
             # the scalar path is a transcription of the batch algorithm: equal to rounding
-            np.testing.assert_allclose([got.vector.x, got.vector.y, got.vector.z], one.sun_b, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(
+                [got.vector.x, got.vector.y, got.vector.z], one.sun_b, rtol=0, atol=1e-12
+            )
 
 
 # --- evaluate ----------------------------------------------------------------------------------
 
 
 def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, '-m', 'ipss_ros.tools.evaluate', str(processed), '--out', str(tmp_path / 'ev')],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'ipss_ros.tools.evaluate',
+            str(processed),
+            '--out',
+            str(tmp_path / 'ev'),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     ev = tmp_path / 'ev'
     for name in ('errors.csv', 'summary.md', 'summary.csv', 'errors.png'):
@@ -225,14 +272,23 @@ def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Pa
     assert (ev / 'errors.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     # recompute from the decoded messages, independently of evaluate's code
     out = _decode_all(processed)
-    truth = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/truth/sun_vector']}
+    truth = {
+        _stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z])
+        for _, m in out['/truth/sun_vector']
+    }
     lux = {_stamp(m): m.illuminance for _, m in out['/truth/illuminance']}
-    est = {_stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z]) for _, m in out['/ipss/sun_vector']}
+    est = {
+        _stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z])
+        for _, m in out['/ipss/sun_vector']
+    }
     tatt = {_stamp(m): m for _, m in out['/truth/attitude']}
     eatt = {_stamp(m): m for _, m in out['/attitude']}
     t0 = min(truth)
-    sun_err = [math.degrees(math.acos(np.clip(est[s] @ truth[s] / np.linalg.norm(est[s]), -1, 1)))
-               for s in truth if s in est and lux[s] > 0]
+    sun_err = [
+        math.degrees(math.acos(np.clip(est[s] @ truth[s] / np.linalg.norm(est[s]), -1, 1)))
+        for s in truth
+        if s in est and lux[s] > 0
+    ]
     att_err, rate_err = [], []
     for s, e in eatt.items():
         if s - t0 < 60 * _NS:
@@ -246,7 +302,9 @@ def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Pa
         summary = {row['figure']: float(row['value']) for row in csv.DictReader(f)}
     # acos vs atan2 forms differ by ~1e-8 deg at these angles
     assert summary['sun_error_mean_deg'] == pytest.approx(np.mean(sun_err), abs=1e-6)
-    assert summary['sun_availability'] == pytest.approx(len(sun_err) / sum(1 for s in truth if lux[s] > 0))
+    assert summary['sun_availability'] == pytest.approx(
+        len(sun_err) / sum(1 for s in truth if lux[s] > 0)
+    )
     assert summary['attitude_error_mean_deg'] == pytest.approx(np.mean(att_err), abs=1e-5)
     assert summary['attitude_error_p95_deg'] == pytest.approx(np.percentile(att_err, 95), abs=1e-5)
     assert summary['rate_error_mean_deg_s'] == pytest.approx(np.mean(rate_err), rel=1e-9)
@@ -262,7 +320,9 @@ def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Pa
 
 
 def _run(module: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', module, *args], cwd=REPO, capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, '-m', module, *args], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
 
 
 def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
@@ -273,13 +333,19 @@ def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
     noraw = tmp_path / 'noraw'
     with BagWriter(noraw) as w:
         w.add_topic('/truth/sun_vector', 'geometry_msgs/msg/Vector3Stamped')
-        w.write_message('/truth/sun_vector', 1, bag_messages.MessageFactory(w.registry).vector3_stamped(1, 'b', (1, 0, 0)))
+        w.write_message(
+            '/truth/sun_vector',
+            1,
+            bag_messages.MessageFactory(w.registry).vector3_stamped(1, 'b', (1, 0, 0)),
+        )
     for bag in (missing, empty, noraw):
         res = _run('ipss_ros.tools.bag_process', str(bag), str(tmp_path / f'out_{bag.name}'))
         assert res.returncode == 2, res.stderr
         assert str(bag) in res.stderr and 'Traceback' not in res.stderr
         assert not (tmp_path / f'out_{bag.name}').exists()
-    assert 'no ipss/raw' in _run('ipss_ros.tools.bag_process', str(noraw), str(tmp_path / 'x')).stderr
+    assert (
+        'no ipss/raw' in _run('ipss_ros.tools.bag_process', str(noraw), str(tmp_path / 'x')).stderr
+    )
     for bag in (missing, empty):
         res = _run('ipss_ros.tools.evaluate', str(bag), '--out', str(tmp_path / 'ev'))
         assert res.returncode == 2 and str(bag) in res.stderr and 'Traceback' not in res.stderr
@@ -288,7 +354,7 @@ def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
 def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
     """bag_process reads frames and writes vectors with struct/numpy: same bytes / values as rosbags."""
     with BagReader(SAMPLE) as r:
-        raws = [m for m in r.messages(['/ipss/raw'])][:50]
+        raws = list(r.messages(['/ipss/raw']))[:50]
         for m in raws:
             msg = r.deserialize(m)
             fast = bag_messages.decode_raw_frame(m.data)
@@ -297,24 +363,35 @@ def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
             np.testing.assert_array_equal(fast[1], msg.cell_voltage)
             np.testing.assert_array_equal(fast[2], msg.cell_temperature)
         reg = r.registry
-    assert bag_messages.decode_raw_frame(b'\x00\x00\x00\x00' + bytes(40)) is None  # big-endian: full deserializer
+    assert (
+        bag_messages.decode_raw_frame(b'\x00\x00\x00\x00' + bytes(40)) is None
+    )  # big-endian: full deserializer
     make = bag_messages.MessageFactory(reg)
     rng = np.random.default_rng(5)
     for frame_id in ('', 'b', 'qsat_body', 'abcdefg', 'orbit_frame'):  # every padding length
         v = rng.normal(size=3).tolist()
-        stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))  # int32 seconds of Time
+        stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(
+            rng.integers(0, _NS)
+        )  # int32 seconds of Time
         assert bag_messages.encode_vector3_stamped(stamp, frame_id, v) == reg.serialize(
-            make.vector3_stamped(stamp, frame_id, v), 'geometry_msgs/msg/Vector3Stamped')
+            make.vector3_stamped(stamp, frame_id, v), 'geometry_msgs/msg/Vector3Stamped'
+        )
 
 
 def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
     """The attitude step reads fixes / fields / commands and writes Odometry with struct/numpy: as rosbags."""
     with BagReader(SAMPLE) as r:
         reg = r.registry
-        for topic, count, strings in (('/gnss/odom', 85, 1), ('/magnetometer', 3, 0), ('/magnetorquer/dipole', 3, 0)):
+        for topic, count, strings in (
+            ('/gnss/odom', 85, 1),
+            ('/magnetometer', 3, 0),
+            ('/magnetorquer/dipole', 3, 0),
+        ):
             for m in list(r.messages([topic]))[:20]:
                 msg = r.deserialize(m)
-                stamp, values = bag_messages.decode_stamped_doubles(m.data, count, strings_after_header=strings)
+                stamp, values = bag_messages.decode_stamped_doubles(
+                    m.data, count, strings_after_header=strings
+                )
                 assert stamp == _stamp(msg)
                 if topic == '/gnss/odom':
                     expected = bag_process._odometry_doubles(msg)
@@ -324,17 +401,36 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
                 else:
                     expected = [msg.vector.x, msg.vector.y, msg.vector.z]
                 np.testing.assert_array_equal(values, expected)
-    assert bag_messages.decode_stamped_doubles(b'\x00\x00\x00\x00' + bytes(40), 3) is None  # big-endian
-    assert bag_messages.decode_stamped_doubles(bag_messages._CDR_LE + bytes(20), 85) is None  # truncated
+    assert (
+        bag_messages.decode_stamped_doubles(b'\x00\x00\x00\x00' + bytes(40), 3) is None
+    )  # big-endian
+    assert (
+        bag_messages.decode_stamped_doubles(bag_messages._CDR_LE + bytes(20), 85) is None
+    )  # truncated
     make = bag_messages.MessageFactory(reg)
     rng = np.random.default_rng(8)
-    for frame_id, child in (('', 'b'), ('eci', 'qsat_body'), ('abcdefg', ''), ('orbit_frame', 'xy')):  # every padding
+    for frame_id, child in (
+        ('', 'b'),
+        ('eci', 'qsat_body'),
+        ('abcdefg', ''),
+        ('orbit_frame', 'xy'),
+    ):  # every padding
         stamp = int(rng.integers(1, 2**31 - 1)) * _NS + int(rng.integers(0, _NS))
         pose, twist = rng.normal(size=43), rng.normal(size=42)
-        msg = make.odometry(stamp, frame_id, child, position=pose[:3], q_xyzw=pose[3:7], pose_cov=pose[7:], linear=twist[:3],
-                            angular=twist[3:6], twist_cov=twist[6:])
-        assert bag_messages.encode_odometry(stamp, frame_id, child, pose.tolist(), twist.tolist()) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
-
+        msg = make.odometry(
+            stamp,
+            frame_id,
+            child,
+            position=pose[:3],
+            q_xyzw=pose[3:7],
+            pose_cov=pose[7:],
+            linear=twist[:3],
+            angular=twist[3:6],
+            twist_cov=twist[6:],
+        )
+        assert bag_messages.encode_odometry(
+            stamp, frame_id, child, pose.tolist(), twist.tolist()
+        ) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
 
 
 def _messages(path: Path) -> list[tuple[str, int, bytes]]:
@@ -342,21 +438,32 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
         return [(m.topic, m.log_time_ns, m.data) for m in r.messages()]
 
 
-def test_chunk_copy_and_message_copy_give_the_same_bag(processed: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_chunk_copy_and_message_copy_give_the_same_bag(
+    processed: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # the shipped path copies the input's chunks (BagWriter.add_topics_from); force the
     # message-by-message copy (the path of a sqlite3 input, or of a bag whose output topics are
     # replaced) and compare: the same messages, log times and bytes, in the same order
     with BagReader(SAMPLE) as r, BagWriter(tmp_path / 'probe') as w:
         assert w.add_topics_from(r, pass_through=True)  # the sample bag does allow the chunk copy
     original = BagWriter.add_topics_from
-    monkeypatch.setattr(BagWriter, 'add_topics_from', lambda self, reader, **kw: original(self, reader, **{**kw, 'pass_through': False}))
-    report = bag_process.process_bag(SAMPLE, tmp_path / 'one_by_one', attitude=True, progress=False)
+    monkeypatch.setattr(
+        BagWriter,
+        'add_topics_from',
+        lambda self, reader, **kw: original(self, reader, **{**kw, 'pass_through': False}),
+    )
+    report = bag_process.process_bag(
+        SAMPLE, tmp_path / 'one_by_one', attitude=True, progress=False
+    )
     assert report.copied_messages == 8 * N_EPOCHS
     assert _messages(tmp_path / 'one_by_one') == _messages(processed)
 
 
-def test_a_failure_in_the_attitude_thread_is_reported_and_leaves_no_bag(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failure_in_the_attitude_thread_is_reported_and_leaves_no_bag(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from ipss_ros.core.attitude import batch as attitude_batch
+
     real = attitude_batch.iter_batch
 
     def failing(*args: Any, **kwargs: Any) -> Any:

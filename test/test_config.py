@@ -1,4 +1,5 @@
-"""``config/qsat.yaml`` against the nodes' parameter tables (no node is started).
+"""
+``config/qsat.yaml`` against the nodes' parameter tables (no node is started).
 
 For each node (``ipss_driver``, ``truth_sim``, ``sun_mag_attitude``; the tables are
 ``ipss_ros.nodes.<node>.PARAMETERS``, the one table each node declares from):
@@ -26,17 +27,16 @@ import re
 from types import ModuleType
 from typing import Any
 
+from conftest import REPO_ROOT
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.params.cells import N_CELLS
+from ipss_ros.params.driver import build_config, PARAMETERS
+from ipss_ros.params.spec import ParamSpec
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-import yaml
-
-from conftest import REPO_ROOT
 from truth import node_parameters
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.params.spec import ParamSpec
-from ipss_ros.params.cells import N_CELLS
-from ipss_ros.params.driver import PARAMETERS, build_config
+import yaml
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 SPECS = {spec.name: spec for spec in PARAMETERS}
@@ -92,7 +92,7 @@ def test_yaml_keys_equal_declared_parameters() -> None:
 @pytest.mark.parametrize('node', NODES)
 def test_given_keys_equal_declared_parameters(node: str) -> None:
     specs = node_specs(node)
-    assert set(given(node)) == set(specs), (set(given(node)) ^ set(specs))
+    assert set(given(node)) == set(specs), set(given(node)) ^ set(specs)
     # a node's own block does not repeat (and silently shadow) a shared key
     assert not set(block(node)) & set(block('/**'))
 
@@ -114,13 +114,15 @@ def documented_keys(block_name: str) -> dict[str, tuple[str, int]]:
     lines = CONFIG.read_text(encoding='utf-8').splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(block_key(block_name) + ':'))
     key_re = re.compile(r'^(\s+)([a-z_][a-z0-9_]*):')
-    keys = [m for m in map(key_re.match, lines[start + 1:]) if m and m.group(2) != 'ros__parameters']
+    keys = [
+        m for m in map(key_re.match, lines[start + 1 :]) if m and m.group(2) != 'ros__parameters'
+    ]
     indent = len(keys[0].group(1))  # the parameters' indentation
     block: list[str] = []
     run: list[str] = []
     previous_was_comment = False
     documented: dict[str, tuple[str, int]] = {}
-    for line in lines[start + 1:]:
+    for line in lines[start + 1 :]:
         if line and not line[0].isspace():
             break  # next node's block
         m = key_re.match(line)
@@ -157,7 +159,9 @@ def test_every_key_of_every_node_has_a_comment(node: str) -> None:
     assert set(documented) == set(node_specs(node))
     for key, (comment, _) in documented.items():
         # a comment line of at least a few words, not a bare '#'
-        assert len(comment.lstrip('# ').split()) >= 3, f'{node}.{key} has no comment above it: {comment!r}'
+        assert (
+            len(comment.lstrip('# ').split()) >= 3
+        ), f'{node}.{key} has no comment above it: {comment!r}'
 
 
 def _all_specs() -> list[tuple[str, ParamSpec]]:
@@ -178,7 +182,8 @@ _KINDS = {
     Parameter.Type.INTEGER: lambda v: type(v) is int,
     Parameter.Type.BOOL: lambda v: type(v) is bool,
     Parameter.Type.STRING: lambda v: type(v) is str,
-    Parameter.Type.DOUBLE_ARRAY: lambda v: isinstance(v, list) and all(type(x) is float for x in v),
+    Parameter.Type.DOUBLE_ARRAY: lambda v: isinstance(v, list)
+    and all(type(x) is float for x in v),
     Parameter.Type.INTEGER_ARRAY: lambda v: isinstance(v, list) and all(type(x) is int for x in v),
     Parameter.Type.BOOL_ARRAY: lambda v: isinstance(v, list) and all(type(x) is bool for x in v),
     Parameter.Type.STRING_ARRAY: lambda v: isinstance(v, list) and all(type(x) is str for x in v),
@@ -206,7 +211,9 @@ def _check_value(node: str, spec: ParamSpec, value: Any) -> None:
         # or a value the file must supply (the cell normals)
         assert spec.type.name.endswith('_ARRAY'), name
     else:
-        assert spec.default == value, f'{name}: code default {spec.default!r} != qsat.yaml {value!r}'
+        assert (
+            spec.default == value
+        ), f'{name}: code default {spec.default!r} != qsat.yaml {value!r}'
 
 
 def test_build_config_accepts_qsat_yaml() -> None:
@@ -216,7 +223,9 @@ def test_build_config_accepts_qsat_yaml() -> None:
     assert cfg.disabled_cells == ()
     assert np.array_equal(np.flatnonzero(~cfg.estimator.enabled), cfg.culled_cells)
     p = yaml_params()
-    assert math.isclose(cfg.estimator.cells.kelly_threshold_rad, math.radians(p['kelly_threshold_deg']))
+    assert math.isclose(
+        cfg.estimator.cells.kelly_threshold_rad, math.radians(p['kelly_threshold_deg'])
+    )
     assert math.isclose(cfg.estimator.max_incidence_rad, math.radians(p['max_incidence_deg']))
     assert cfg.estimator.method == p['method'] and cfg.frame_id == p['frame_id']
     assert cfg.enabled_min_cells >= 3
@@ -227,7 +236,9 @@ def test_truth_sim_build_config_accepts_qsat_yaml() -> None:
 
     p = given('truth_sim')
     cfg = build_sim_config(as_declared(p))
-    assert cfg.scenario.name == p['scenario'] and cfg.seed == p['seed'] and cfg.albedo is p['albedo']
+    assert (
+        cfg.scenario.name == p['scenario'] and cfg.seed == p['seed'] and cfg.albedo is p['albedo']
+    )
     assert cfg.cells.n_cells == N_CELLS and cfg.cell_faults == ()
     assert cfg.magnetometer.noise_t == p['magnetometer_noise_t']
 
@@ -243,7 +254,9 @@ def test_sun_mag_attitude_build_config_accepts_qsat_yaml() -> None:
 
     p = given('sun_mag_attitude')
     cfg = attitude_config(_attitude_values())
-    assert cfg.estimator == p['estimator'] and cfg.magnetometer_noise_t == p['magnetometer_noise_t']
+    assert (
+        cfg.estimator == p['estimator'] and cfg.magnetometer_noise_t == p['magnetometer_noise_t']
+    )
     inertia = cfg.mekf.inertia
     assert np.array_equal(inertia.inertia_b_kg_m2, np.reshape(p['inertia_b_kg_m2'], (3, 3)))
     assert np.array_equal(inertia.wheel_axis_b, p['wheel_axis_b'])
@@ -252,13 +265,16 @@ def test_sun_mag_attitude_build_config_accepts_qsat_yaml() -> None:
     assert math.isclose(p['gate_nis'], -2.0 * math.log(1e-3), abs_tol=5e-3)
 
 
-@pytest.mark.parametrize(('override', 'key'), [
-    ({'estimator': 'foo'}, 'estimator'),
-    ({'inertia_b_kg_m2': [0.6349, 0.0, 0.0, 0.0, 0.7960, 0.0, 0.0, 0.0]}, 'inertia_b_kg_m2'),
-    ({'inertia_b_kg_m2': None}, 'inertia_b_kg_m2'),
-    ({'wheel_axis_b': [0.0, -2.0, 0.0]}, 'wheel_axis_b'),
-    ({'wheel_axis_b': [0.0, 1.0]}, 'wheel_axis_b'),
-])
+@pytest.mark.parametrize(
+    ('override', 'key'),
+    [
+        ({'estimator': 'foo'}, 'estimator'),
+        ({'inertia_b_kg_m2': [0.6349, 0.0, 0.0, 0.0, 0.7960, 0.0, 0.0, 0.0]}, 'inertia_b_kg_m2'),
+        ({'inertia_b_kg_m2': None}, 'inertia_b_kg_m2'),
+        ({'wheel_axis_b': [0.0, -2.0, 0.0]}, 'wheel_axis_b'),
+        ({'wheel_axis_b': [0.0, 1.0]}, 'wheel_axis_b'),
+    ],
+)
 def test_sun_mag_attitude_build_config_rejects(override: dict[str, Any], key: str) -> None:
     from ipss_ros.params.attitude import build_config as attitude_config
 
@@ -282,20 +298,23 @@ def _non_unit() -> list[float]:
     return n.ravel().tolist()
 
 
-@pytest.mark.parametrize(('override', 'key'), [
-    ({'cell_normals': None}, 'cell_normals'),
-    ({'cell_normals': _normals().ravel().tolist()[:45]}, 'cell_normals'),
-    ({'cell_normals': _non_unit()}, 'cell_normals'),
-    ({'cell_normals': _ring()}, 'cell_normals'),  # coplanar: the poles see no cell
-    ({'method': 'foo'}, 'method'),
-    ({'weighting': 'cosine'}, 'weighting'),
-    ({'disabled_cells': [16]}, 'disabled_cells'),
-    ({'disabled_cells': [-1]}, 'disabled_cells'),
-    ({'disabled_cells': [2, 2]}, 'disabled_cells'),
-    ({'averaging_window': 0}, 'averaging_window'),
-    ({'frame_id': ''}, 'frame_id'),
-    ({'max_voltage_v': -0.1}, 'max_voltage_v'),
-])
+@pytest.mark.parametrize(
+    ('override', 'key'),
+    [
+        ({'cell_normals': None}, 'cell_normals'),
+        ({'cell_normals': _normals().ravel().tolist()[:45]}, 'cell_normals'),
+        ({'cell_normals': _non_unit()}, 'cell_normals'),
+        ({'cell_normals': _ring()}, 'cell_normals'),  # coplanar: the poles see no cell
+        ({'method': 'foo'}, 'method'),
+        ({'weighting': 'cosine'}, 'weighting'),
+        ({'disabled_cells': [16]}, 'disabled_cells'),
+        ({'disabled_cells': [-1]}, 'disabled_cells'),
+        ({'disabled_cells': [2, 2]}, 'disabled_cells'),
+        ({'averaging_window': 0}, 'averaging_window'),
+        ({'frame_id': ''}, 'frame_id'),
+        ({'max_voltage_v': -0.1}, 'max_voltage_v'),
+    ],
+)
 def test_build_config_rejects(override: dict[str, Any], key: str) -> None:
     values = as_declared(yaml_params())
     values.update(override)
@@ -318,8 +337,13 @@ def test_disabled_cells_reduce_coverage_but_start() -> None:
     values['albedo_cull_angle_deg'] = 0.0  # count failed cells only
     values['disabled_cells'] = [0, 1, 6, 7, 13]  # the whole +Z cap
     cfg = build_config(values)
-    assert cfg.disabled_cells == (0, 1, 6, 7, 13) and int(np.sum(cfg.estimator.enabled)) == N_CELLS - 5
-    assert cfg.enabled_min_cells < 3  # the node logs a warning for this, it does not refuse to start
+    assert (
+        cfg.disabled_cells == (0, 1, 6, 7, 13)
+        and int(np.sum(cfg.estimator.enabled)) == N_CELLS - 5
+    )
+    assert (
+        cfg.enabled_min_cells < 3
+    )  # the node logs a warning for this, it does not refuse to start
 
 
 def test_albedo_culling_leaves_out_the_earth_facing_cells() -> None:
@@ -340,6 +364,7 @@ def test_albedo_culling_leaves_out_the_earth_facing_cells() -> None:
     # just above the horizon (measured 99.98 %; the Table-4 runs see ~93 % availability in the
     # noon orbits, where the sun crosses the horizon twice an orbit)
     from ipss_ros.core.sun.layout import fibonacci_sphere
+
     dirs = fibonacci_sphere(20000)
     dirs = dirs[np.degrees(np.arccos(dirs @ np.asarray(values['nadir_b']))) > 68.0]
     lit = (dirs @ normals[cfg.estimator.enabled].T) > math.cos(math.radians(85.0))

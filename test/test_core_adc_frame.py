@@ -1,32 +1,36 @@
-"""Screening of raw ADC frames (ipss_ros.core.sun.adc_frame): reasons, stamps, averaging.
+"""
+Screening of raw ADC frames (ipss_ros.core.sun.adc_frame): reasons, stamps, averaging.
 
 Limits come from the shipped ``config/qsat.yaml`` (min/max voltage and temperature).
 """
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
+from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.sun.adc_frame import (
+    average_frames,
     CELL_OK,
     CELL_REASONS,
+    check_lengths,
     FRAME_REASONS,
     FrameAverager,
     FrameLimits,
-    StampGate,
-    average_frames,
-    check_lengths,
     moving_average_batch,
     screen_cells,
+    StampGate,
 )
-from ipss_ros.core.errors import ConfigError, InputError
-
+import numpy as np
+import pytest
 import truth
 
 P = truth.driver_parameters()
-LIMITS = FrameLimits(n_cells=16, min_voltage_v=P['min_voltage_v'], max_voltage_v=P['max_voltage_v'],
-                     min_temp_c=P['min_temp_c'], max_temp_c=P['max_temp_c'])
+LIMITS = FrameLimits(
+    n_cells=16,
+    min_voltage_v=P['min_voltage_v'],
+    max_voltage_v=P['max_voltage_v'],
+    min_temp_c=P['min_temp_c'],
+    max_temp_c=P['max_temp_c'],
+)
 CODE = {name: i for i, name in enumerate(CELL_REASONS)}
 
 
@@ -43,27 +47,30 @@ def test_shipped_limits() -> None:
     assert CELL_REASONS[CELL_OK] == 'ok'
 
 
-@pytest.mark.parametrize(('voltage_v', 'temp_c', 'reason'), [
-    (0.2, 20.0, 'ok'),
-    (-0.02, 20.0, 'ok'),                # boundary: still noise around 0 V
-    (0.5, 20.0, 'ok'),                  # boundary: highest accepted reading
-    (0.0, -80.0, 'ok'),
-    (0.0, 125.0, 'ok'),
-    (np.nan, 20.0, 'nonfinite_voltage'),
-    (np.inf, 20.0, 'nonfinite_voltage'),
-    (-np.inf, 20.0, 'nonfinite_voltage'),
-    (-0.0201, 20.0, 'negative_voltage'),
-    (-1.0, 20.0, 'negative_voltage'),
-    (0.5001, 20.0, 'voltage_out_of_range'),  # saturated / corrupt ADC word
-    (3.3, 20.0, 'voltage_out_of_range'),
-    (0.2, np.nan, 'nonfinite_temperature'),
-    (0.2, np.inf, 'nonfinite_temperature'),
-    (0.2, -80.01, 'temperature_out_of_range'),
-    (0.2, 125.01, 'temperature_out_of_range'),
-    (0.2, -273.15, 'temperature_out_of_range'),
-    (np.nan, np.nan, 'nonfinite_voltage'),  # voltage reasons take precedence
-    (3.3, 200.0, 'voltage_out_of_range'),
-])
+@pytest.mark.parametrize(
+    ('voltage_v', 'temp_c', 'reason'),
+    [
+        (0.2, 20.0, 'ok'),
+        (-0.02, 20.0, 'ok'),  # boundary: still noise around 0 V
+        (0.5, 20.0, 'ok'),  # boundary: highest accepted reading
+        (0.0, -80.0, 'ok'),
+        (0.0, 125.0, 'ok'),
+        (np.nan, 20.0, 'nonfinite_voltage'),
+        (np.inf, 20.0, 'nonfinite_voltage'),
+        (-np.inf, 20.0, 'nonfinite_voltage'),
+        (-0.0201, 20.0, 'negative_voltage'),
+        (-1.0, 20.0, 'negative_voltage'),
+        (0.5001, 20.0, 'voltage_out_of_range'),  # saturated / corrupt ADC word
+        (3.3, 20.0, 'voltage_out_of_range'),
+        (0.2, np.nan, 'nonfinite_temperature'),
+        (0.2, np.inf, 'nonfinite_temperature'),
+        (0.2, -80.01, 'temperature_out_of_range'),
+        (0.2, 125.01, 'temperature_out_of_range'),
+        (0.2, -273.15, 'temperature_out_of_range'),
+        (np.nan, np.nan, 'nonfinite_voltage'),  # voltage reasons take precedence
+        (3.3, 200.0, 'voltage_out_of_range'),
+    ],
+)
 def test_every_cell_reason(voltage_v: float, temp_c: float, reason: str) -> None:
     v, t = good_frame()
     v[5], t[5] = voltage_v, temp_c
@@ -82,18 +89,23 @@ def test_all_cell_reasons_covered_and_batch_shape() -> None:
     code = screen_cells(LIMITS, v, t)
     assert code.shape == (6, 16)
     assert {CELL_REASONS[c] for c in np.unique(code)} == set(CELL_REASONS)
-    assert [CELL_REASONS[c] for c in (code[1, 0], code[2, 1], code[3, 2], code[4, 3], code[5, 4])] == list(CELL_REASONS[1:])
+    assert [
+        CELL_REASONS[c] for c in (code[1, 0], code[2, 1], code[3, 2], code[4, 3], code[5, 4])
+    ] == list(CELL_REASONS[1:])
     assert np.count_nonzero(code) == 5
 
 
-@pytest.mark.parametrize(('n_v', 'n_t', 'reason'), [
-    (15, 16, 'bad_voltage_length'),
-    (17, 16, 'bad_voltage_length'),
-    (0, 16, 'bad_voltage_length'),
-    (16, 15, 'bad_temperature_length'),
-    (16, 0, 'bad_temperature_length'),  # missing temperature array
-    (3, 0, 'bad_voltage_length'),       # the voltage check comes first
-])
+@pytest.mark.parametrize(
+    ('n_v', 'n_t', 'reason'),
+    [
+        (15, 16, 'bad_voltage_length'),
+        (17, 16, 'bad_voltage_length'),
+        (0, 16, 'bad_voltage_length'),
+        (16, 15, 'bad_temperature_length'),
+        (16, 0, 'bad_temperature_length'),  # missing temperature array
+        (3, 0, 'bad_voltage_length'),  # the voltage check comes first
+    ],
+)
 def test_length_errors(n_v: int, n_t: int, reason: str) -> None:
     with pytest.raises(InputError) as e:
         check_lengths(LIMITS, np.zeros(n_v), np.zeros(n_t))
@@ -171,13 +183,17 @@ def test_window_semantics() -> None:
         assert ou[3] == (not in_window)
         assert np.all(np.delete(ou, 3))
         # values are the plain mean of the frames in the (possibly still filling) window
-        np.testing.assert_allclose(np.delete(ov, 3), np.delete(v[lo:i + 1].mean(axis=0), 3), rtol=1e-15)
-        np.testing.assert_allclose(np.delete(ot, 3), np.delete(t[lo:i + 1].mean(axis=0), 3), rtol=1e-15)
+        np.testing.assert_allclose(
+            np.delete(ov, 3), np.delete(v[lo : i + 1].mean(axis=0), 3), rtol=1e-15
+        )
+        np.testing.assert_allclose(
+            np.delete(ot, 3), np.delete(t[lo : i + 1].mean(axis=0), 3), rtol=1e-15
+        )
         if in_window:
             assert np.isnan(ov[3]) and np.isnan(ot[3])
         else:
-            assert ov[3] == pytest.approx(v[lo:i + 1, 3].mean(), rel=1e-15)
-            assert ot[3] == pytest.approx(t[lo:i + 1, 3].mean(), rel=1e-15)
+            assert ov[3] == pytest.approx(v[lo : i + 1, 3].mean(), rel=1e-15)
+            assert ot[3] == pytest.approx(t[lo : i + 1, 3].mean(), rel=1e-15)
     # reset forgets the window: the next output is the next frame itself
     avg.reset()
     ov, _, _ = avg.push(v[0], t[0], u[0])

@@ -1,4 +1,5 @@
-"""Single-frame attitude (TRIAD, Davenport's q-method, QUEST) and the Shuster covariance.
+"""
+Single-frame attitude (TRIAD, Davenport's q-method, QUEST) and the Shuster covariance.
 
 Independent expectations: the truth attitudes and the noise come from
 ``scipy.spatial.transform.Rotation``; scipy's ``Rotation.align_vectors`` (an SVD
@@ -11,15 +12,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
-
 from ipss_ros.core.attitude import quest as att
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec
+import numpy as np
+from numpy.typing import NDArray
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 
 FloatArray = NDArray[np.float64]
 
@@ -78,21 +78,21 @@ def pair_at_angle(rng: np.random.Generator, angle_rad: float) -> FloatArray:
 # ----------------------------------------------------------------- noise-free
 
 
-@pytest.mark.parametrize("n_vec", [2, 5])
+@pytest.mark.parametrize('n_vec', [2, 5])
 def test_noise_free_exact(n_vec: int) -> None:
     rng = np.random.default_rng(10 + n_vec)
     truth = Rotation.random(300, rng=rng)
     q_true = truth.as_quat()
-    worst = {"triad": 0.0, "davenport": 0.0, "quest": 0.0}
+    worst = {'triad': 0.0, 'davenport': 0.0, 'quest': 0.0}
     for k in range(len(truth)):
         r_i = random_units(rng, n_vec)
         b_b = truth[k].inv().apply(r_i)  # b = dcm_bi r = R(q_ib)ᵀ r
         w = rng.uniform(0.5, 2.0, n_vec) / SIGMA_SUN_RAD**2
         q_t = att.triad(b1_b=b_b[0], b2_b=b_b[1], r1_i=r_i[0], r2_i=r_i[1])
-        worst["triad"] = max(worst["triad"], float(np.linalg.norm(error_b_rad(q_t, q_true[k]))))
-        for name, fn in (("davenport", att.davenport), ("quest", att.quest)):
+        worst['triad'] = max(worst['triad'], float(np.linalg.norm(error_b_rad(q_t, q_true[k]))))
+        for name, fn in (('davenport', att.davenport), ('quest', att.quest)):
             sol = fn(obs_b=b_b, ref_i=r_i, weights=w)
-            assert sol.ok and sol.reason == "ok"
+            assert sol.ok and sol.reason == 'ok'
             assert sol.q_ib is not None and sol.q_ib[3] >= 0.0
             assert abs(np.linalg.norm(sol.q_ib) - 1.0) < 1e-15 * 4
             worst[name] = max(worst[name], float(np.linalg.norm(error_b_rad(sol.q_ib, q_true[k]))))
@@ -122,12 +122,14 @@ def test_matches_scipy_align_vectors_noisy() -> None:
             assert sol.loss == pytest.approx(0.5 * rssd**2, rel=1e-9, abs=1e-14 * np.sum(w))
 
 
-@pytest.mark.parametrize("n_vec", [2, 5])
+@pytest.mark.parametrize('n_vec', [2, 5])
 def test_covariance_matches_scipy_sensitivity_noise_free(n_vec: int) -> None:
-    """scipy's sensitivity matrix (frame A = inertial, weights normalised to mean 1)
+    """
+    scipy's sensitivity matrix (frame A = inertial, weights normalised to mean 1)
     divided by mean(w) is the covariance; rotated to the body frame it equals ours.
     (With noise the two differ at O(σ): scipy uses the loss Hessian, Shuster the
-    information matrix; without noise they coincide, so rounding level is expected.)"""
+    information matrix; without noise they coincide, so rounding level is expected.).
+    """
     rng = np.random.default_rng(30 + n_vec)
     for truth in Rotation.random(20, rng=rng):
         r_i = random_units(rng, n_vec)
@@ -138,7 +140,9 @@ def test_covariance_matches_scipy_sensitivity_noise_free(n_vec: int) -> None:
         assert sol.q_ib is not None and sol.cov_rad2 is not None
         dcm_ib = quat_to_dcm(sol.q_ib)
         cov_i = dcm_ib @ sol.cov_rad2 @ dcm_ib.T
-        np.testing.assert_allclose(cov_i, sens / np.mean(w), rtol=0, atol=1e-10 * np.abs(cov_i).max())
+        np.testing.assert_allclose(
+            cov_i, sens / np.mean(w), rtol=0, atol=1e-10 * np.abs(cov_i).max()
+        )
         np.testing.assert_array_equal(sol.cov_rad2, sol.cov_rad2.T)
 
 
@@ -162,7 +166,8 @@ def test_quest_180_degree_rotations() -> None:
 
 
 def test_covariance_vs_monte_carlo() -> None:
-    """5000 noisy sun + field pairs at one geometry (60° apart), QUEST and Davenport.
+    """
+    5000 noisy sun + field pairs at one geometry (60° apart), QUEST and Davenport.
 
     Expectations: the whitened sample covariance ``P^-½ S P^-½`` has eigenvalues 1
     (each estimated with sd ≈ sqrt(2/5000) = 2 %: ±10 % is a 5σ bound, and the
@@ -182,7 +187,9 @@ def test_covariance_vs_monte_carlo() -> None:
     obs = np.stack([sun_b, mag_b], axis=1)
     refs = np.broadcast_to(ref_i, obs.shape)
     sigma_mag = att.mag_sigma_rad(noise_t=MAG_NOISE_T, field_norm_t=FIELD_T)
-    w = np.broadcast_to(att.weights_from_sigma(sigma_rad=np.array([SIGMA_SUN_RAD, sigma_mag])), obs.shape[:2])
+    w = np.broadcast_to(
+        att.weights_from_sigma(sigma_rad=np.array([SIGMA_SUN_RAD, sigma_mag])), obs.shape[:2]
+    )
     nees_lo, nees_hi = chi2.ppf([0.025, 0.975], 3 * n_trials) / n_trials
     loss_lo, loss_hi = chi2.ppf([0.025, 0.975], 1 * n_trials) / n_trials
     for batch_fn in (att.quest_batch, att.davenport_batch):
@@ -197,11 +204,11 @@ def test_covariance_vs_monte_carlo() -> None:
         assert np.all(np.abs(eig - 1.0) < 0.10), eig
         eig_ratio = np.linalg.eigvalsh(sample) / np.linalg.eigvalsh(p_mean)
         assert np.all(np.abs(eig_ratio - 1.0) < 0.10), eig_ratio
-        nees = np.einsum("ni,ni->n", d_b, np.linalg.solve(res.cov_rad2, d_b[..., None])[..., 0])
+        nees = np.einsum('ni,ni->n', d_b, np.linalg.solve(res.cov_rad2, d_b[..., None])[..., 0])
         assert nees_lo < np.mean(nees) < nees_hi, np.mean(nees)
         assert loss_lo < np.mean(2.0 * res.loss) < loss_hi, np.mean(2.0 * res.loss)
         d_i = error_i_rad(res.q_ib, q_true)
-        nees_i = np.einsum("ni,ni->n", d_i, np.linalg.solve(res.cov_rad2, d_i[..., None])[..., 0])
+        nees_i = np.einsum('ni,ni->n', d_i, np.linalg.solve(res.cov_rad2, d_i[..., None])[..., 0])
         # seeded attitude: the inertial-frame errors give a mean NEES of ≈ 7.7, far outside
         assert np.mean(nees_i) > 2.0 * nees_hi
 
@@ -210,9 +217,11 @@ def test_covariance_vs_monte_carlo() -> None:
 
 
 def two_vector_max_variance(w1: float, w2: float, angle_rad: float) -> float:
-    """Closed form: for two unit vectors at angle θ, Σ w (I − b bᵀ) has in-plane
+    """
+    Closed form: for two unit vectors at angle θ, Σ w (I − b bᵀ) has in-plane
     eigenvalues (W ± sqrt(W² − 4 w1 w2 sin²θ)) / 2, W = w1 + w2; the largest variance is
-    the inverse of the smaller one (rotation about the line the vectors nearly share)."""
+    the inverse of the smaller one (rotation about the line the vectors nearly share).
+    """
     big_w = w1 + w2
     return 2.0 / (big_w - math.sqrt(big_w**2 - 4.0 * w1 * w2 * math.sin(angle_rad) ** 2))
 
@@ -227,18 +236,18 @@ def test_parallel_and_near_parallel_geometry() -> None:
         obs_b = truth.inv().apply(ref_i)
         for fn in (att.quest, att.davenport):
             sol = fn(obs_b=obs_b, ref_i=ref_i, weights=w)
-            assert (sol.ok, sol.reason) == (False, "degenerate_geometry")
+            assert (sol.ok, sol.reason) == (False, 'degenerate_geometry')
             assert sol.q_ib is None and sol.cov_rad2 is None and sol.loss is None
         with pytest.raises(InputError) as exc:
             att.triad(b1_b=obs_b[0], b2_b=obs_b[1], r1_i=ref_i[0], r2_i=ref_i[1])
-        assert exc.value.reason == "degenerate_geometry"
+        assert exc.value.reason == 'degenerate_geometry'
     # one frame degenerate is enough (body parallel, references 60° apart)
     ref_i = pair_at_angle(rng, math.radians(60.0))
     obs_b = np.stack([ref_i[0], ref_i[0] * 2.0])
-    assert att.quest(obs_b=obs_b, ref_i=ref_i, weights=w).reason == "degenerate_geometry"
+    assert att.quest(obs_b=obs_b, ref_i=ref_i, weights=w).reason == 'degenerate_geometry'
     # a single vector never fixes the attitude
     one = att.quest(obs_b=obs_b[:1], ref_i=ref_i[:1], weights=w[:1])
-    assert (one.ok, one.reason) == (False, "degenerate_geometry")
+    assert (one.ok, one.reason) == (False, 'degenerate_geometry')
 
     # 90° .. 2°: still ok; the covariance grows as the angle shrinks, along the common line
     previous = 0.0
@@ -263,18 +272,27 @@ def test_parallel_and_near_parallel_geometry() -> None:
 
 
 def test_near_parallel_monte_carlo() -> None:
-    """At 5° the attitude is ok but poor about the common line (σ ≈ 13°): the spread
+    """
+    At 5° the attitude is ok but poor about the common line (σ ≈ 13°): the spread
     along that axis still follows P within 20 %. Budget: 2000 trials give a variance
     with sd ≈ sqrt(2/2000) ≈ 3 %; the first-order model under-predicts by a further
-    ≈ 6 % at σ ≈ 13° (second-order terms ~σ²/3; measured mean ratio 1.06 over 30 seeds)."""
+    ≈ 6 % at σ ≈ 13° (second-order terms ~σ²/3; measured mean ratio 1.06 over 30 seeds).
+    """
     rng = np.random.default_rng(70)
     n_trials = 2000
     truth = Rotation.random(rng=rng)
     ref_i = pair_at_angle(rng, math.radians(5.0))
     true_b = truth.inv().apply(ref_i)
-    obs = np.stack([tangent_noise(rng, np.repeat(true_b[:1], n_trials, axis=0), SIGMA_SUN_RAD),
-                    mag_noise(rng, np.repeat(true_b[1:], n_trials, axis=0))], axis=1)
-    w = np.broadcast_to(att.weights_from_sigma(sigma_rad=np.array([SIGMA_SUN_RAD, SIGMA_MAG_RAD])), (n_trials, 2))
+    obs = np.stack(
+        [
+            tangent_noise(rng, np.repeat(true_b[:1], n_trials, axis=0), SIGMA_SUN_RAD),
+            mag_noise(rng, np.repeat(true_b[1:], n_trials, axis=0)),
+        ],
+        axis=1,
+    )
+    w = np.broadcast_to(
+        att.weights_from_sigma(sigma_rad=np.array([SIGMA_SUN_RAD, SIGMA_MAG_RAD])), (n_trials, 2)
+    )
     res = att.quest_batch(obs_b=obs, ref_i=np.broadcast_to(ref_i, obs.shape), weights=w)
     # noise (≈1.1° combined per axis) can push a pair below the 1° limit: a 3.6σ event
     assert np.mean(res.ok) > 0.99
@@ -293,21 +311,24 @@ def test_near_parallel_monte_carlo() -> None:
 def test_invalid_vectors_and_weights_raise() -> None:
     r_i = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     w = np.ones(2)
-    for bad in (np.array([[np.nan, 0.0, 0.0], [0.0, 1.0, 0.0]]), np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-                np.array([[np.inf, 0.0, 0.0], [0.0, 1.0, 0.0]])):
+    for bad in (
+        np.array([[np.nan, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        np.array([[np.inf, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+    ):
         for fn in (att.quest, att.davenport):
             with pytest.raises(InputError) as exc:
                 fn(obs_b=bad, ref_i=r_i, weights=w)
-            assert exc.value.reason == "invalid_vector"
+            assert exc.value.reason == 'invalid_vector'
             with pytest.raises(InputError):
                 fn(obs_b=r_i, ref_i=bad, weights=w)
         with pytest.raises(InputError) as exc:
             att.triad(b1_b=bad[0], b2_b=bad[1], r1_i=r_i[0], r2_i=r_i[1])
-        assert exc.value.reason == "invalid_vector"
+        assert exc.value.reason == 'invalid_vector'
     for bad_w in (np.array([1.0, 0.0]), np.array([1.0, -1.0]), np.array([1.0, np.nan])):
         with pytest.raises(InputError) as exc:
             att.quest(obs_b=r_i, ref_i=r_i, weights=bad_w)
-        assert exc.value.reason == "invalid_weight"
+        assert exc.value.reason == 'invalid_weight'
     with pytest.raises(ConfigError):
         att.quest(obs_b=r_i, ref_i=r_i, weights=w, min_angle_rad=0.0)
     with pytest.raises(ValueError):
@@ -323,7 +344,9 @@ def test_weights_from_sensor_noise() -> None:
     sigma = att.mag_sigma_rad(noise_t=MAG_NOISE_T, field_norm_t=FIELD_T)
     assert float(sigma) == pytest.approx(250.0 / 30000.0, rel=1e-15)
     assert math.degrees(float(sigma)) == pytest.approx(0.4775, abs=1e-4)
-    np.testing.assert_allclose(att.weights_from_sigma(sigma_rad=[sigma, 0.1]), [14400.0, 100.0], rtol=1e-12)
+    np.testing.assert_allclose(
+        att.weights_from_sigma(sigma_rad=[sigma, 0.1]), [14400.0, 100.0], rtol=1e-12
+    )
 
 
 def test_batches_match_single_epoch_and_flag_bad_rows() -> None:
@@ -331,15 +354,19 @@ def test_batches_match_single_epoch_and_flag_bad_rows() -> None:
     n_ep = 50
     truth = Rotation.random(n_ep, rng=rng)
     ref = np.stack([random_units(rng, 2) for _ in range(n_ep)])
-    obs = np.stack([tangent_noise(rng, truth[k].inv().apply(ref[k]), SIGMA_SUN_RAD) for k in range(n_ep)])
+    obs = np.stack(
+        [tangent_noise(rng, truth[k].inv().apply(ref[k]), SIGMA_SUN_RAD) for k in range(n_ep)]
+    )
     w = np.full((n_ep, 2), 1.0 / SIGMA_SUN_RAD**2)
-    obs[3, 1] = obs[3, 0]          # parallel -> degenerate_geometry
-    obs[7, 0] = np.nan             # -> invalid_vector
-    w[9, 1] = 0.0                  # -> invalid_weight
+    obs[3, 1] = obs[3, 0]  # parallel -> degenerate_geometry
+    obs[7, 0] = np.nan  # -> invalid_vector
+    w[9, 1] = 0.0  # -> invalid_weight
     expected = {3: att.DEGENERATE_GEOMETRY, 7: att.INVALID_VECTOR, 9: att.INVALID_WEIGHT}
     tri = att.triad_batch(b1_b=obs[:, 0], b2_b=obs[:, 1], r1_i=ref[:, 0], r2_i=ref[:, 1])
-    batches = (att.quest_batch(obs_b=obs, ref_i=ref, weights=w),
-               att.davenport_batch(obs_b=obs, ref_i=ref, weights=w))
+    batches = (
+        att.quest_batch(obs_b=obs, ref_i=ref, weights=w),
+        att.davenport_batch(obs_b=obs, ref_i=ref, weights=w),
+    )
     for batch in batches:
         for k in range(n_ep):
             code = expected.get(k, att.OK)
@@ -362,8 +389,10 @@ def test_batches_match_single_epoch_and_flag_bad_rows() -> None:
 
 
 def test_triad_matches_first_vector_exactly() -> None:
-    """TRIAD maps the first reference onto the first observation exactly; the second only
-    fixes the rotation about it (checked on noisy data against the rotated vectors)."""
+    """
+    TRIAD maps the first reference onto the first observation exactly; the second only
+    fixes the rotation about it (checked on noisy data against the rotated vectors).
+    """
     rng = np.random.default_rng(90)
     for truth in Rotation.random(50, rng=rng):
         ref_i = random_units(rng, 2)

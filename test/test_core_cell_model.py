@@ -1,4 +1,5 @@
-"""Cell model (paper eqs. 3–6) at hand-computed points, with the shipped parameters.
+"""
+Cell model (paper eqs. 3–6) at hand-computed points, with the shipped parameters.
 
 The expected values are written out from the printed equations with the ``math``
 module (scalar, one cell at a time), independent of the vectorised core code.
@@ -10,10 +11,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-from scipy.optimize import brentq
-
+from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.cell_model import (
     current_from_voltage_a,
     i_max_a,
@@ -23,8 +21,9 @@ from ipss_ros.core.sun.cell_model import (
     relative_response,
     voltage_from_current_v,
 )
-from ipss_ros.core.errors import ConfigError
-
+import numpy as np
+import pytest
+from scipy.optimize import brentq
 import truth
 
 P = truth.driver_parameters()
@@ -66,12 +65,15 @@ def test_shipped_parameters_are_the_papers() -> None:
     assert (IMAX0, K, T0, P['kelly_threshold_deg'], RP) == (0.169, 0.00053, 25.0, 55.0, 2.0)
 
 
-@pytest.mark.parametrize(('temp_c', 'expected_a'), [
-    (25.0, 0.169),                 # T = T0: I_max,T0
-    (-25.0, 0.169 + 0.00053 * 50),  # 0.1955 A: current rises as T falls (eq. 5 sign)
-    (60.0, 0.169 - 0.00053 * 35),   # 0.15045 A
-    (0.0, 0.169 + 0.00053 * 25),    # 0.18225 A
-])
+@pytest.mark.parametrize(
+    ('temp_c', 'expected_a'),
+    [
+        (25.0, 0.169),  # T = T0: I_max,T0
+        (-25.0, 0.169 + 0.00053 * 50),  # 0.1955 A: current rises as T falls (eq. 5 sign)
+        (60.0, 0.169 - 0.00053 * 35),  # 0.15045 A
+        (0.0, 0.169 + 0.00053 * 25),  # 0.18225 A
+    ],
+)
 def test_eq5_temperature_correction(temp_c: float, expected_a: float) -> None:
     got = i_max_a(CELLS, np.full(N, temp_c))
     assert got.shape == (N,)
@@ -95,7 +97,9 @@ def test_eq4_literal_values_at_t0() -> None:
     assert current_at(0.0, T0) == pytest.approx(0.169, abs=1e-15)
     assert current_at(math.radians(55.0), T0) == pytest.approx(0.096934418, abs=1e-9)
     assert current_at(math.radians(80.0), T0) == pytest.approx(0.023237890, abs=1e-9)
-    assert float(kelly_deficit_a(CELLS, math.radians(80.0))[0]) == pytest.approx(0.006108652, abs=1e-9)
+    assert float(kelly_deficit_a(CELLS, math.radians(80.0))[0]) == pytest.approx(
+        0.006108652, abs=1e-9
+    )
 
 
 @pytest.mark.parametrize('theta_deg', [90.0, 95.0, 120.0, 180.0])
@@ -135,7 +139,9 @@ def test_continuity_at_kelly_threshold() -> None:
 def test_irradiance_ratio_scales_current() -> None:
     c = np.full((2, N), math.cos(math.radians(70.0)))
     base = photocurrent_a(CELLS, cos_incidence=c, temp_c=T0)
-    scaled = photocurrent_a(CELLS, cos_incidence=c, temp_c=T0, irradiance_ratio=np.array([[1.034], [0.5]]))
+    scaled = photocurrent_a(
+        CELLS, cos_incidence=c, temp_c=T0, irradiance_ratio=np.array([[1.034], [0.5]])
+    )
     np.testing.assert_allclose(scaled, base * np.array([[1.034], [0.5]]), rtol=1e-15)
 
 
@@ -144,7 +150,9 @@ def test_broadcasting_over_a_batch() -> None:
     c = rng.uniform(-1, 1, size=(50, N))
     t = rng.uniform(-25, 60, size=(50, N))
     got = photocurrent_a(CELLS, cos_incidence=c, temp_c=t)
-    want = np.array([[hand_current_a(math.acos(c[i, j]), t[i, j]) for j in range(N)] for i in range(50)])
+    want = np.array(
+        [[hand_current_a(math.acos(c[i, j]), t[i, j]) for j in range(N)] for i in range(50)]
+    )
     np.testing.assert_allclose(got, want, rtol=0, atol=ATOL_A)
 
 
@@ -154,7 +162,9 @@ def test_sense_resistor_conversion() -> None:
     v = voltage_from_current_v(CELLS, i)
     np.testing.assert_array_equal(v, i * 2.0)
     np.testing.assert_allclose(current_from_voltage_a(CELLS, v), i, rtol=1e-15, atol=0)
-    assert float(voltage_from_current_v(CELLS, np.full(N, 0.169))[0]) == pytest.approx(0.338, abs=1e-15)
+    assert float(voltage_from_current_v(CELLS, np.full(N, 0.169))[0]) == pytest.approx(
+        0.338, abs=1e-15
+    )
 
 
 @pytest.mark.parametrize('temp_c', [-25.0, 25.0, 60.0])
@@ -183,7 +193,9 @@ def test_incidence_inversion_edges() -> None:
 
 def test_relative_response() -> None:
     for temp_c in (None, -25.0, 25.0, 60.0):
-        np.testing.assert_allclose(relative_response(CELLS, np.ones(N), temp_c), 1.0, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(
+            relative_response(CELLS, np.ones(N), temp_c), 1.0, rtol=0, atol=1e-15
+        )
     # Kelly table the shipped `a` was fitted to (config comment): response / cosine at
     # 60/70/80/85° ≈ 0.98/0.94/0.80/0.50 at T0; 0.01 absolute covers the two-digit table.
     for deg, ratio in ((60.0, 0.98), (70.0, 0.94), (80.0, 0.80), (85.0, 0.50)):

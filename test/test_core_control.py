@@ -1,4 +1,5 @@
-"""Magnetic Earth-pointing controller: the projected PD law, saturation, and a closed loop.
+"""
+Magnetic Earth-pointing controller: the projected PD law, saturation, and a closed loop.
 
 The closed loop uses its own circular Keplerian orbit and a tilted centred dipole field (both
 written here), so it does not depend on the orbit or IGRF modules.
@@ -6,14 +7,20 @@ written here), so it does not depend on the orbit or IGRF modules.
 
 from __future__ import annotations
 
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import (
+    euler321_from_dcm,
+    normalize,
+    orbit_frame_dcm,
+    quat_multiply,
+    quat_to_dcm,
+    rotvec_to_quat,
+)
+from ipss_ros.core.sim import control as ctl
+from ipss_ros.core.world import dynamics as dyn
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from ipss_ros.core.sim import control as ctl
-from ipss_ros.core.world import dynamics as dyn
-from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.frames import euler321_from_dcm, normalize, orbit_frame_dcm, quat_multiply, quat_to_dcm, rotvec_to_quat
 
 MU = dyn.MU_EARTH_M3_S2
 R_EARTH_M = 6371.2e3  # IGRF reference radius
@@ -22,7 +29,7 @@ OMEGA_EARTH_RAD_S = 7.2921159e-5
 DIPOLE_E_T = np.array([-1450.9, 4652.5, -29404.8]) * 1e-9
 A_M = R_EARTH_M + 500e3
 N_RAD_S = np.sqrt(MU / A_M**3)
-ORBIT_ROT = Rotation.from_euler("ZX", [np.radians(30.0), np.radians(97.5)]).as_matrix()
+ORBIT_ROT = Rotation.from_euler('ZX', [np.radians(30.0), np.radians(97.5)]).as_matrix()
 CONFIG = ctl.qsat_controller_config()
 QSAT = dyn.qsat_inertia()
 
@@ -31,7 +38,9 @@ def _orbit(t_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Circular 500 km, 97.5° orbit (RAAN 30°): position [m] and velocity [m/s], inertial."""
     u = N_RAD_S * t_s
     c, s = np.cos(u), np.sin(u)
-    return A_M * (ORBIT_ROT @ np.array([c, s, 0.0])), A_M * N_RAD_S * (ORBIT_ROT @ np.array([-s, c, 0.0]))
+    return A_M * (ORBIT_ROT @ np.array([c, s, 0.0])), A_M * N_RAD_S * (
+        ORBIT_ROT @ np.array([-s, c, 0.0])
+    )
 
 
 def _field_i(r_i_m: np.ndarray, t_s: float) -> np.ndarray:
@@ -63,22 +72,31 @@ def _lvlh(t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 def test_zero_error_gives_zero_dipole() -> None:
     r, v, q, w = _lvlh(300.0)
     b_b = quat_to_dcm(q).T @ _field_i(r, 300.0)
-    cmd = ctl.magnetic_control(q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG)
+    cmd = ctl.magnetic_control(
+        q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG
+    )
     # residuals are round-off of the orbit frame (1e-16 rad) times the gains over |B|
     assert np.linalg.norm(cmd.dipole_b_am2) < 1e-9
-    assert np.linalg.norm(cmd.attitude_error_b_rad) < 1e-14 and np.linalg.norm(cmd.rate_error_b_rad_s) < 1e-17
+    assert (
+        np.linalg.norm(cmd.attitude_error_b_rad) < 1e-14
+        and np.linalg.norm(cmd.rate_error_b_rad_s) < 1e-17
+    )
     assert not cmd.saturated
 
 
 def test_errors_and_projected_torque() -> None:
     r, v, q_o, w_o = _lvlh(1000.0)
     phi = np.radians([2.0, -1.0, 3.0])
-    q = quat_multiply(q_o, rotvec_to_quat(phi))  # body rotated by φ (body axes) from the orbit frame
+    q = quat_multiply(
+        q_o, rotvec_to_quat(phi)
+    )  # body rotated by φ (body axes) from the orbit frame
     dw = np.array([1e-4, -2e-4, 5e-5])
     b_b = quat_to_dcm(q).T @ _field_i(r, 1000.0)
     # ω_ref in the rotated body axes is R(φ)ᵀ ω_o, so pass that plus dw
     w_b = quat_to_dcm(rotvec_to_quat(phi)).T @ w_o + dw
-    cmd = ctl.magnetic_control(q_ib=q, omega_b_rad_s=w_b, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG)
+    cmd = ctl.magnetic_control(
+        q_ib=q, omega_b_rad_s=w_b, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG
+    )
     angle = np.linalg.norm(phi)
     assert np.allclose(cmd.attitude_error_b_rad, 2 * np.sin(angle / 2) * phi / angle, rtol=1e-12)
     assert np.allclose(cmd.rate_error_b_rad_s, dw, rtol=0.0, atol=1e-15)
@@ -88,7 +106,9 @@ def test_errors_and_projected_torque() -> None:
     assert not cmd.saturated
     assert np.allclose(cmd.torque_b_nm, tau_d - (tau_d @ b_hat) * b_hat, rtol=1e-12, atol=1e-20)
     assert np.allclose(cmd.torque_b_nm, np.cross(cmd.dipole_b_am2, b_b), rtol=1e-12, atol=1e-20)
-    assert abs(cmd.dipole_b_am2 @ b_b) < 1e-12 * np.linalg.norm(cmd.dipole_b_am2) * np.linalg.norm(b_b)
+    assert abs(cmd.dipole_b_am2 @ b_b) < 1e-12 * np.linalg.norm(cmd.dipole_b_am2) * np.linalg.norm(
+        b_b
+    )
     assert cmd.torque_b_nm @ tau_d >= 0.0
 
 
@@ -100,26 +120,47 @@ def test_dipole_saturation_respected_and_direction_kept() -> None:
         q = quat_multiply(q_o, rotvec_to_quat(rng.normal(scale=1.0, size=3)))
         w = w_o + rng.normal(scale=0.01, size=3)
         b_b = normalize(rng.normal(size=3)) * rng.uniform(20e-6, 50e-6)
-        cmd = ctl.magnetic_control(q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG)
+        cmd = ctl.magnetic_control(
+            q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG
+        )
         assert np.max(np.abs(cmd.dipole_b_am2)) <= 3.4 * (1 + 1e-12)
-        loose = ctl.MagneticControlConfig(kp_nm_per_rad=CONFIG.kp_nm_per_rad, kd_nms_per_rad=CONFIG.kd_nms_per_rad, dipole_max_am2=1e9)
-        free = ctl.magnetic_control(q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=loose)
+        loose = ctl.MagneticControlConfig(
+            kp_nm_per_rad=CONFIG.kp_nm_per_rad,
+            kd_nms_per_rad=CONFIG.kd_nms_per_rad,
+            dipole_max_am2=1e9,
+        )
+        free = ctl.magnetic_control(
+            q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=loose
+        )
         assert cmd.saturated == (np.max(np.abs(free.dipole_b_am2)) > 3.4)
         if cmd.saturated:
             n_sat += 1
             assert np.max(np.abs(cmd.dipole_b_am2)) == pytest.approx(3.4, rel=1e-12)
-            assert np.allclose(normalize(cmd.dipole_b_am2), normalize(free.dipole_b_am2), atol=1e-12)
-    assert n_sat > 20  # 0.01 rad/s rate errors ask K_d·0.01/|B| ≈ 10–25 A·m²: saturation is exercised
+            assert np.allclose(
+                normalize(cmd.dipole_b_am2), normalize(free.dipole_b_am2), atol=1e-12
+            )
+    assert (
+        n_sat > 20
+    )  # 0.01 rad/s rate errors ask K_d·0.01/|B| ≈ 10–25 A·m²: saturation is exercised
 
 
 def test_bad_inputs_and_config() -> None:
     r, v, q, w = _lvlh(0.0)
     with pytest.raises(InputError) as info:
-        ctl.magnetic_control(q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=[1e-8, 0.0, 0.0], config=CONFIG)
-    assert info.value.reason == "weak_field"
+        ctl.magnetic_control(
+            q_ib=q, omega_b_rad_s=w, r_i_m=r, v_i_m_s=v, mag_b_t=[1e-8, 0.0, 0.0], config=CONFIG
+        )
+    assert info.value.reason == 'weak_field'
     with pytest.raises(InputError) as info:
-        ctl.magnetic_control(q_ib=q, omega_b_rad_s=[np.nan, 0.0, 0.0], r_i_m=r, v_i_m_s=v, mag_b_t=[3e-5, 0.0, 0.0], config=CONFIG)
-    assert info.value.reason == "non_finite"
+        ctl.magnetic_control(
+            q_ib=q,
+            omega_b_rad_s=[np.nan, 0.0, 0.0],
+            r_i_m=r,
+            v_i_m_s=v,
+            mag_b_t=[3e-5, 0.0, 0.0],
+            config=CONFIG,
+        )
+    assert info.value.reason == 'non_finite'
     with pytest.raises(ConfigError):
         ctl.MagneticControlConfig(kp_nm_per_rad=-1.0, kd_nms_per_rad=0.1)
     with pytest.raises(ConfigError):
@@ -133,7 +174,8 @@ def test_bad_inputs_and_config() -> None:
 
 
 def test_closed_loop_holds_earth_pointing() -> None:
-    """10° initial error, gravity gradient + wheel + rotating tilted dipole + a residual dipole.
+    """
+    10° initial error, gravity gradient + wheel + rotating tilted dipole + a residual dipole.
 
     The residual dipole (0.05 A·m² per axis, |m| = 0.087 A·m², a typical small-satellite value)
     is the dominant disturbance at 500 km (~2e-6 N·m; aerodynamic and solar-pressure torques on a
@@ -147,7 +189,9 @@ def test_closed_loop_holds_earth_pointing() -> None:
     settle = int(1.5 * period_s)
     r, v, q_o, w_o = _lvlh(0.0)
     axis = normalize(np.random.default_rng(1).normal(size=3))
-    state = dyn.AttitudeState(q_ib=quat_multiply(q_o, rotvec_to_quat(np.radians(10.0) * axis)), omega_b_rad_s=w_o)
+    state = dyn.AttitudeState(
+        q_ib=quat_multiply(q_o, rotvec_to_quat(np.radians(10.0) * axis)), omega_b_rad_s=w_o
+    )
     rpy_deg = np.empty((n_steps - settle, 3))
     omega_y = np.empty(n_steps - settle)
     torque_nm = np.empty(n_steps)
@@ -157,10 +201,19 @@ def test_closed_loop_holds_earth_pointing() -> None:
         r, v = _orbit(t)
         b_i = _field_i(r, t)
         b_b = quat_to_dcm(state.q_ib).T @ b_i
-        cmd = ctl.magnetic_control(q_ib=state.q_ib, omega_b_rad_s=state.omega_b_rad_s, r_i_m=r, v_i_m_s=v, mag_b_t=b_b, config=CONFIG)
+        cmd = ctl.magnetic_control(
+            q_ib=state.q_ib,
+            omega_b_rad_s=state.omega_b_rad_s,
+            r_i_m=r,
+            v_i_m_s=v,
+            mag_b_t=b_b,
+            config=CONFIG,
+        )
         dipole_peak = max(dipole_peak, float(np.max(np.abs(cmd.dipole_b_am2))))
         torque_nm[k] = np.linalg.norm(cmd.torque_b_nm)
-        torque_fn = dyn.environment_torque_fn(inertia=QSAT, r_i_m=r, mag_i_t=b_i, dipole_b_am2=cmd.dipole_b_am2 + residual_dipole_b)
+        torque_fn = dyn.environment_torque_fn(
+            inertia=QSAT, r_i_m=r, mag_i_t=b_i, dipole_b_am2=cmd.dipole_b_am2 + residual_dipole_b
+        )
         state = dyn.propagate(state, torque_fn, dt_s=CONFIG.control_period_s, inertia=QSAT)
         if k >= settle:
             r1, v1 = _orbit(t + CONFIG.control_period_s)

@@ -2,26 +2,37 @@
 
 from __future__ import annotations
 
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.frames import (
+    normalize,
+    orbit_frame_dcm,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_dcm,
+    quat_to_rotvec,
+    rotvec_to_quat,
+)
+from ipss_ros.core.world import dynamics as dyn
 import numpy as np
 import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
-
-from ipss_ros.core.world import dynamics as dyn
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.frames import normalize, orbit_frame_dcm, quat_conjugate, quat_multiply, quat_to_dcm, quat_to_rotvec, rotvec_to_quat
 
 MU = dyn.MU_EARTH_M3_S2
 QSAT = dyn.qsat_inertia()
 
 
 def _isotropic(i_kg_m2: float = 0.7, wheel_rad_s: float = 0.0) -> dyn.SpacecraftInertia:
-    return dyn.SpacecraftInertia(inertia_b_kg_m2=np.eye(3) * i_kg_m2, wheel_speed_rad_s=wheel_rad_s)
+    return dyn.SpacecraftInertia(
+        inertia_b_kg_m2=np.eye(3) * i_kg_m2, wheel_speed_rad_s=wheel_rad_s
+    )
 
 
 def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> float:
-    """Rotation angle between two attitudes, accurate down to round-off (atan2 form;
-    ``frames.quat_angle_rad`` uses arccos, which cannot resolve angles below ~3e-8 rad)."""
+    """
+    Rotation angle between two attitudes, accurate down to round-off (atan2 form;
+    ``frames.quat_angle_rad`` uses arccos, which cannot resolve angles below ~3e-8 rad).
+    """
     return float(np.linalg.norm(quat_to_rotvec(quat_multiply(quat_conjugate(q1), q2))))
 
 
@@ -52,15 +63,24 @@ def test_qsat_inertia_is_table3_with_wheel_on_minus_y() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs, key",
+    'kwargs, key',
     [
-        ({"inertia_b_kg_m2": [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "inertia_b_kg_m2"),  # not symmetric
-        ({"inertia_b_kg_m2": np.diag([1.0, -1.0, 1.0])}, "inertia_b_kg_m2"),  # not positive definite
-        ({"inertia_b_kg_m2": np.diag([1.0, 1.0, 3.0])}, "inertia_b_kg_m2"),  # violates I3 <= I1 + I2
-        ({"inertia_b_kg_m2": np.eye(2)}, "inertia_b_kg_m2"),
-        ({"inertia_b_kg_m2": np.eye(3), "wheel_axis_b": [0.0, 2.0, 0.0]}, "wheel_axis_b"),
-        ({"inertia_b_kg_m2": np.eye(3), "wheel_inertia_kg_m2": -1.0}, "wheel_inertia_kg_m2"),
-        ({"inertia_b_kg_m2": np.eye(3), "wheel_speed_rad_s": float("nan")}, "wheel_speed_rad_s"),
+        (
+            {'inertia_b_kg_m2': [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]},
+            'inertia_b_kg_m2',
+        ),  # not symmetric
+        (
+            {'inertia_b_kg_m2': np.diag([1.0, -1.0, 1.0])},
+            'inertia_b_kg_m2',
+        ),  # not positive definite
+        (
+            {'inertia_b_kg_m2': np.diag([1.0, 1.0, 3.0])},
+            'inertia_b_kg_m2',
+        ),  # violates I3 <= I1 + I2
+        ({'inertia_b_kg_m2': np.eye(2)}, 'inertia_b_kg_m2'),
+        ({'inertia_b_kg_m2': np.eye(3), 'wheel_axis_b': [0.0, 2.0, 0.0]}, 'wheel_axis_b'),
+        ({'inertia_b_kg_m2': np.eye(3), 'wheel_inertia_kg_m2': -1.0}, 'wheel_inertia_kg_m2'),
+        ({'inertia_b_kg_m2': np.eye(3), 'wheel_speed_rad_s': float('nan')}, 'wheel_speed_rad_s'),
     ],
 )
 def test_bad_mass_properties_raise_config_error(kwargs: dict, key: str) -> None:
@@ -73,15 +93,25 @@ def test_bad_mass_properties_raise_config_error(kwargs: dict, key: str) -> None:
 
 
 def _tumble_run(dt_s: float, duration_s: float) -> tuple[dyn.AttitudeState, float, float, float]:
-    """Torque-free Q-SAT tumble; returns the final state, max relative drift of H_i and of
-    ½ωᵀIω, and the peak-to-peak of the wheel work term ω·h_w."""
-    state = dyn.AttitudeState(q_ib=normalize([0.1, -0.2, 0.3, 0.9]), omega_b_rad_s=np.array([0.05, -0.03, 0.08]))
+    """
+    Torque-free Q-SAT tumble; returns the final state, max relative drift of H_i and of
+    ½ωᵀIω, and the peak-to-peak of the wheel work term ω·h_w.
+    """
+    state = dyn.AttitudeState(
+        q_ib=normalize([0.1, -0.2, 0.3, 0.9]), omega_b_rad_s=np.array([0.05, -0.03, 0.08])
+    )
     h0 = dyn.inertial_momentum_i(state, inertia=QSAT)
     e0 = _body_energy(state, QSAT)
     dh, de, work = 0.0, 0.0, []
     for _ in range(int(round(duration_s / dt_s))):
         state = dyn.propagate(state, np.zeros(3), dt_s=dt_s, inertia=QSAT)
-        dh = max(dh, float(np.linalg.norm(dyn.inertial_momentum_i(state, inertia=QSAT) - h0) / np.linalg.norm(h0)))
+        dh = max(
+            dh,
+            float(
+                np.linalg.norm(dyn.inertial_momentum_i(state, inertia=QSAT) - h0)
+                / np.linalg.norm(h0)
+            ),
+        )
         de = max(de, abs(_body_energy(state, QSAT) - e0) / e0)
         work.append(float(state.omega_b_rad_s @ QSAT.wheel_momentum_b_nms))
     return state, dh, de, float(np.ptp(work)) / e0
@@ -106,7 +136,9 @@ def test_rk4_is_fourth_order() -> None:
     errs = []
     for dt in (2.0, 1.0, 0.5):
         s, *_ = _tumble_run(dt, 200.0)
-        errs.append(np.linalg.norm(s.omega_b_rad_s - ref.omega_b_rad_s) + _angle_rad(s.q_ib, ref.q_ib))
+        errs.append(
+            np.linalg.norm(s.omega_b_rad_s - ref.omega_b_rad_s) + _angle_rad(s.q_ib, ref.q_ib)
+        )
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all((orders > 3.7) & (orders < 4.4)), orders
 
@@ -144,14 +176,18 @@ def test_constant_torque_spin_up_closed_form() -> None:
 
 def test_callable_torque_equals_constant_torque() -> None:
     tau = np.array([1e-5, 2e-5, -3e-5])
-    s0 = dyn.AttitudeState(q_ib=normalize([0.1, 0.2, 0.3, 0.9]), omega_b_rad_s=np.array([0.01, -0.001, 0.002]))
+    s0 = dyn.AttitudeState(
+        q_ib=normalize([0.1, 0.2, 0.3, 0.9]), omega_b_rad_s=np.array([0.01, -0.001, 0.002])
+    )
     a = dyn.propagate(s0, tau, dt_s=5.0, inertia=QSAT, substeps=5)
     b = dyn.propagate(s0, lambda t, q, w: tau, dt_s=5.0, inertia=QSAT, substeps=5)
     assert np.array_equal(a.q_ib, b.q_ib) and np.array_equal(a.omega_b_rad_s, b.omega_b_rad_s)
     assert np.linalg.norm(a.q_ib) == pytest.approx(1.0, abs=1e-15)
 
 
-@pytest.mark.parametrize("kwargs", [{"dt_s": 0.0}, {"dt_s": float("nan")}, {"dt_s": 1.0, "substeps": 0}])
+@pytest.mark.parametrize(
+    'kwargs', [{'dt_s': 0.0}, {'dt_s': float('nan')}, {'dt_s': 1.0, 'substeps': 0}]
+)
 def test_propagate_rejects_bad_step(kwargs: dict) -> None:
     s0 = dyn.AttitudeState(q_ib=[0.0, 0.0, 0.0, 1.0], omega_b_rad_s=np.zeros(3))
     with pytest.raises(ConfigError):
@@ -194,7 +230,9 @@ def test_error_state_jacobian_predicts_perturbed_propagation() -> None:
     w_hat = np.array([0.01, -0.02, 0.015])
     a = dyn.AttitudeState(q_ib=normalize([0.2, -0.1, 0.4, 0.9]), omega_b_rad_s=w_hat)
     x0 = np.array([2e-5, -1e-5, 3e-5, -1e-6, 2e-6, 1.5e-6])
-    b = dyn.AttitudeState(q_ib=quat_multiply(a.q_ib, rotvec_to_quat(x0[:3])), omega_b_rad_s=w_hat + x0[3:])
+    b = dyn.AttitudeState(
+        q_ib=quat_multiply(a.q_ib, rotvec_to_quat(x0[:3])), omega_b_rad_s=w_hat + x0[3:]
+    )
     phi = np.eye(6)
     h = 0.1
     for _ in range(100):
@@ -202,7 +240,12 @@ def test_error_state_jacobian_predicts_perturbed_propagation() -> None:
         w_mid = 0.5 * (a.omega_b_rad_s + a_next.omega_b_rad_s)
         phi = expm(dyn.attitude_error_jacobian(w_mid, inertia=QSAT) * h) @ phi
         a, b = a_next, dyn.propagate(b, np.zeros(3), dt_s=h, inertia=QSAT)
-    err = np.concatenate([quat_to_rotvec(quat_multiply(quat_conjugate(a.q_ib), b.q_ib)), b.omega_b_rad_s - a.omega_b_rad_s])
+    err = np.concatenate(
+        [
+            quat_to_rotvec(quat_multiply(quat_conjugate(a.q_ib), b.q_ib)),
+            b.omega_b_rad_s - a.omega_b_rad_s,
+        ]
+    )
     pred = phi @ x0
     # measured mismatch 1.2e-5 of |δ| (second-order terms ~|δ| = 3e-5 relative, midpoint
     # quadrature O(h²)); a wrong sign or block in F shows up at the 0.1–0.5 level (the error
@@ -219,14 +262,18 @@ def test_gravity_gradient_zero_along_principal_axes() -> None:
     r = 6871e3
     for axis in np.eye(3):
         for sign in (1.0, -1.0):
-            tau = dyn.gravity_gradient_torque_b(nadir_b=sign * axis, orbit_radius_m=r, inertia=diag)
+            tau = dyn.gravity_gradient_torque_b(
+                nadir_b=sign * axis, orbit_radius_m=r, inertia=diag
+            )
             assert np.array_equal(tau, np.zeros(3))
     # the full Q-SAT matrix: zero along its eigenvectors, non-zero along the body axes
     _, vecs = np.linalg.eigh(QSAT.inertia_b_kg_m2)
     for k in range(3):
         tau = dyn.gravity_gradient_torque_b(nadir_b=vecs[:, k], orbit_radius_m=r, inertia=QSAT)
         assert np.linalg.norm(tau) < 1e-20
-    tau_nominal = dyn.gravity_gradient_torque_b(nadir_b=[0.0, 0.0, 1.0], orbit_radius_m=r, inertia=QSAT)
+    tau_nominal = dyn.gravity_gradient_torque_b(
+        nadir_b=[0.0, 0.0, 1.0], orbit_radius_m=r, inertia=QSAT
+    )
     # with Z_b to nadir: τ = 3n² (−I_yz, I_xz, 0), ~4e-8 N·m from the products of inertia
     n2 = MU / r**3
     assert np.allclose(tau_nominal, 3 * n2 * np.array([-0.0019, -0.0086, 0.0]), rtol=1e-12)
@@ -262,21 +309,29 @@ def test_environment_torque_fn_matches_direct_computation() -> None:
     b_i = rng.normal(size=3) * 2e-5
     m_b = np.array([1.0, -2.0, 0.5])
     extra = np.array([1e-7, 0.0, -1e-7])
-    fn = dyn.environment_torque_fn(inertia=QSAT, r_i_m=r_i, mag_i_t=b_i, dipole_b_am2=m_b, extra_torque_b_nm=extra)
+    fn = dyn.environment_torque_fn(
+        inertia=QSAT, r_i_m=r_i, mag_i_t=b_i, dipole_b_am2=m_b, extra_torque_b_nm=extra
+    )
     for _ in range(3):
         q = normalize(rng.normal(size=4))
         dcm_bi = quat_to_dcm(q).T
         assert np.allclose(dyn.rotate_to_body(q, b_i), dcm_bi @ b_i, rtol=0.0, atol=1e-20)
-        direct = dyn.gravity_gradient_torque_b(r_b_m=dcm_bi @ r_i, inertia=QSAT) + np.cross(m_b, dcm_bi @ b_i) + extra
+        direct = (
+            dyn.gravity_gradient_torque_b(r_b_m=dcm_bi @ r_i, inertia=QSAT)
+            + np.cross(m_b, dcm_bi @ b_i)
+            + extra
+        )
         assert np.allclose(fn(0.0, q, np.zeros(3)), direct, rtol=1e-12, atol=1e-22)
 
 
 # --- prescribed profiles -------------------------------------------------------------------
 
 
-def _circular_orbit(t_s: float, *, a_m: float, inc_rad: float, raan_rad: float) -> tuple[np.ndarray, np.ndarray]:
+def _circular_orbit(
+    t_s: float, *, a_m: float, inc_rad: float, raan_rad: float
+) -> tuple[np.ndarray, np.ndarray]:
     n = np.sqrt(MU / a_m**3)
-    rot = Rotation.from_euler("ZX", [raan_rad, inc_rad]).as_matrix()
+    rot = Rotation.from_euler('ZX', [raan_rad, inc_rad]).as_matrix()
     u = n * t_s
     return a_m * rot @ [np.cos(u), np.sin(u), 0.0], a_m * n * rot @ [-np.sin(u), np.cos(u), 0.0]
 
@@ -310,14 +365,21 @@ def test_orbit_frame_rate_with_out_of_plane_acceleration() -> None:
     a, inc, n, raan_dot = 6871e3, np.radians(97.5), np.sqrt(MU / 6871e3**3), 2e-5
 
     def pos(t: float) -> np.ndarray:
-        return Rotation.from_euler("ZX", [raan_dot * t, inc]).as_matrix() @ (a * np.array([np.cos(n * t), np.sin(n * t), 0.0]))
+        return Rotation.from_euler('ZX', [raan_dot * t, inc]).as_matrix() @ (
+            a * np.array([np.cos(n * t), np.sin(n * t), 0.0])
+        )
 
     t, h = 500.0, 1.0
     r = pos(t)
-    v = (pos(t + h) - pos(t - h)) / (2 * h) - (pos(t + 2 * h) - 2 * pos(t + h) + 2 * pos(t - h) - pos(t - 2 * h)) / (12 * h)
+    v = (pos(t + h) - pos(t - h)) / (2 * h) - (
+        pos(t + 2 * h) - 2 * pos(t + h) + 2 * pos(t - h) - pos(t - 2 * h)
+    ) / (12 * h)
     acc = (pos(t + h) - 2 * r + pos(t - h)) / h**2
     w_o = dyn.orbit_frame_rate_o(r, v, a_i_m_s2=acc)
-    dcm = [orbit_frame_dcm(pos(t + k * h), (pos(t + k * h + 1e-3) - pos(t + k * h - 1e-3)) / 2e-3) for k in (-1, 1)]
+    dcm = [
+        orbit_frame_dcm(pos(t + k * h), (pos(t + k * h + 1e-3) - pos(t + k * h - 1e-3)) / 2e-3)
+        for k in (-1, 1)
+    ]
     dcm_dot = (dcm[1] - dcm[0]) / (2 * h)
     w_skew = -dcm_dot @ orbit_frame_dcm(r, v).T
     w_num = np.array([w_skew[2, 1], w_skew[0, 2], w_skew[1, 0]])
@@ -331,7 +393,9 @@ def test_orbit_frame_rate_with_out_of_plane_acceleration() -> None:
 
 def test_inertial_hold_and_tumble() -> None:
     q, w = dyn.inertial_hold([0.0, 0.0, 1.0, 1.0])
-    assert np.allclose(q, [0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]) and np.array_equal(w, np.zeros(3))
+    assert np.allclose(q, [0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]) and np.array_equal(
+        w, np.zeros(3)
+    )
     q0 = normalize([0.1, 0.2, -0.3, 0.9])
     w0 = np.array([0.02, 0.05, -0.01])
     times = np.array([0.0, 0.0, 3.7, 50.0, 120.0])
@@ -339,10 +403,19 @@ def test_inertial_hold_and_tumble() -> None:
     assert qs.shape == (5, 4) and ws.shape == (5, 3)
     assert np.allclose(qs[0], q0) and np.allclose(ws[1], w0)
     # the same as one direct propagation to 120 s with the same step
-    ref = dyn.propagate(dyn.AttitudeState(q_ib=q0, omega_b_rad_s=w0), np.zeros(3), dt_s=120.0, inertia=QSAT, substeps=1200)
+    ref = dyn.propagate(
+        dyn.AttitudeState(q_ib=q0, omega_b_rad_s=w0),
+        np.zeros(3),
+        dt_s=120.0,
+        inertia=QSAT,
+        substeps=1200,
+    )
     # the tumble splits the span at the sample times (steps ≤ 0.1 s either way): RK4 O(dt⁴) ~ 1e-10
     assert _angle_rad(qs[-1], ref.q_ib) < 1e-9
-    h = [dyn.inertial_momentum_i(dyn.AttitudeState(q_ib=qq, omega_b_rad_s=ww), inertia=QSAT) for qq, ww in zip(qs, ws)]
+    h = [
+        dyn.inertial_momentum_i(dyn.AttitudeState(q_ib=qq, omega_b_rad_s=ww), inertia=QSAT)
+        for qq, ww in zip(qs, ws)
+    ]
     assert np.allclose(h, h[0], rtol=0.0, atol=1e-12)
     with pytest.raises(ConfigError):
         dyn.tumble(q0, w0, t_s=[5.0, 1.0], inertia=QSAT)

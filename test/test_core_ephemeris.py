@@ -1,4 +1,5 @@
-"""Sun ephemeris, Earth orientation, geodesy and eclipse geometry (``ipss_ros.core.world.ephemeris``).
+"""
+Sun ephemeris, Earth orientation, geodesy and eclipse geometry (``ipss_ros.core.world.ephemeris``).
 
 Expectations come from outside skyfield: published equinox/solstice instants and
 perihelion/aphelion distances, the Astronomical Almanac's low-precision solar formula,
@@ -11,13 +12,12 @@ from __future__ import annotations
 import datetime as dt
 import math
 
+from ipss_ros.core.errors import InputError
+from ipss_ros.core.frames import angle_between_rad, dcm_to_quat, quat_to_rotvec
+from ipss_ros.core.world import ephemeris as eph
 import numpy as np
 from numpy.typing import NDArray
 import pytest
-
-from ipss_ros.core.world import ephemeris as eph
-from ipss_ros.core.errors import InputError
-from ipss_ros.core.frames import angle_between_rad, dcm_to_quat, quat_to_rotvec
 
 ARCSEC = math.radians(1.0 / 3600.0)
 
@@ -42,7 +42,8 @@ def _r2(a: float) -> NDArray[np.float64]:
 
 
 def precession_j2000_to_mean_of_date(stamp_ns: int) -> NDArray[np.float64]:
-    """IAU 1976 (Lieske) precession matrix ``P = R3(−z) R2(θ) R3(−ζ)``, J2000 → mean equator/equinox of date.
+    """
+    IAU 1976 (Lieske) precession matrix ``P = R3(−z) R2(θ) R3(−ζ)``, J2000 → mean equator/equinox of date.
 
     Differs from skyfield's IAU 2006 model by < 0.1″ in this century; the 23 mas GCRS frame
     bias is ignored.
@@ -78,7 +79,9 @@ def test_june_2021_solstice_declination_is_the_obliquity() -> None:
     assert abs(delta - 23.44) < 0.01
     t = julian_centuries(st)
     mean_obliquity_deg = 23.439291 - 0.0130042 * t  # IAU 1980 series, first two terms
-    assert abs(delta - mean_obliquity_deg) < 0.001  # 3.6″: the ecliptic latitude plus δ's 1″ of nutation-free frame slack
+    assert (
+        abs(delta - mean_obliquity_deg) < 0.001
+    )  # 3.6″: the ecliptic latitude plus δ's 1″ of nutation-free frame slack
 
 
 def test_sun_matches_the_almanac_low_precision_formula() -> None:
@@ -147,10 +150,14 @@ def test_parallax_and_aberration_from_the_satellite() -> None:
     v_sat = 7_600.0 * np.cross(perp, u)
     table = eph.ephemeris_table(st)
     v_total = table.earth_v_bcrs_m_s[0] + v_sat
-    assert 29.0e3 < np.linalg.norm(table.earth_v_bcrs_m_s[0]) < 30.8e3  # Earth's orbital speed range
+    assert (
+        29.0e3 < np.linalg.norm(table.earth_v_bcrs_m_s[0]) < 30.8e3
+    )  # Earth's orbital speed range
     apparent = eph.sun_direction_from_sat_i(st, r, v_i_m_s=v_sat)[0]
     expected = np.linalg.norm(np.cross(s, v_total)) / eph.SPEED_OF_LIGHT_M_S
-    assert float(angle_between_rad(s, apparent)) == pytest.approx(expected, rel=1e-3)  # second-order terms ~β
+    assert float(angle_between_rad(s, apparent)) == pytest.approx(
+        expected, rel=1e-3
+    )  # second-order terms ~β
 
 
 def test_table_agrees_with_single_calls_and_batches() -> None:
@@ -178,7 +185,9 @@ def test_earth_rotation_rate() -> None:
     rate = float(np.linalg.norm(rotvec))
     assert abs(rate - 2 * math.pi * 1.00273781191135448 / 86_400.0) < 3e-12
     assert abs(rate - 7.2921159e-5) < 1e-11
-    assert rotvec[2] < 0  # coordinates of a fixed inertial vector turn clockwise seen from the north
+    assert (
+        rotvec[2] < 0
+    )  # coordinates of a fixed inertial vector turn clockwise seen from the north
 
 
 def test_greenwich_meridian_against_gmst() -> None:
@@ -195,7 +204,12 @@ def test_greenwich_meridian_against_gmst() -> None:
         ra = math.atan2(g_mod[1], g_mod[0])
         dut1_s = float(eph.skyfield_time(st).dut1[0])
         t = julian_centuries(st) + dut1_s / 86_400.0 / 36525.0
-        gmst_s = 67310.54841 + (876600.0 * 3600.0 + 8640184.812866) * t + 0.093104 * t**2 - 6.2e-6 * t**3
+        gmst_s = (
+            67310.54841
+            + (876600.0 * 3600.0 + 8640184.812866) * t
+            + 0.093104 * t**2
+            - 6.2e-6 * t**3
+        )
         gmst = math.radians((gmst_s % 86_400.0) / 240.0)
         diff = (ra - gmst + math.pi) % (2 * math.pi) - math.pi
         assert abs(diff) < 0.05 * ARCSEC
@@ -204,7 +218,9 @@ def test_greenwich_meridian_against_gmst() -> None:
 def test_ecef_eci_positions_and_velocities() -> None:
     st = stamp(2021, 3, 25, 3, 4, 45)
     # a point fixed on the ground: v_e = 0 → v_i equals the finite difference of r_i
-    r_e = eph.ecef_from_geodetic(lat_rad=math.radians(30.0), lon_rad=math.radians(120.0), alt_m=0.0)[0]
+    r_e = eph.ecef_from_geodetic(
+        lat_rad=math.radians(30.0), lon_rad=math.radians(120.0), alt_m=0.0
+    )[0]
     r_i, v_i = eph.ecef_to_eci(st, r_e, np.zeros(3))
     half = 500_000_000
     r_plus = eph.ecef_to_eci(st + half, r_e)[0]
@@ -222,7 +238,9 @@ def test_ecef_eci_positions_and_velocities() -> None:
     # a precomputed dcm gives the same answer, broadcast over a batch of vectors
     d = eph.eci_to_ecef_dcm(st)
     many = np.tile(r_i, (4, 1))
-    np.testing.assert_allclose(eph.eci_to_ecef(st, many, dcm_ei=d), np.tile(r_e, (4, 1)), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        eph.eci_to_ecef(st, many, dcm_ei=d), np.tile(r_e, (4, 1)), rtol=0, atol=1e-6
+    )
 
 
 # ------------------------------------------------------------------ geodesy
@@ -240,7 +258,9 @@ def test_geodetic_inverse_of_skyfield_wgs84() -> None:
     lat2, lon2, alt2 = eph.geodetic_from_ecef(xyz)
     # tolerances: float64 round-off of a 7000 km vector (1e-9 m relative → ~1e-9 rad, 1e-6 m)
     np.testing.assert_allclose(lat2, lat, rtol=0, atol=1e-11)
-    np.testing.assert_allclose(np.cos(lat) * ((lon2 - lon + math.pi) % (2 * math.pi) - math.pi), 0.0, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(
+        np.cos(lat) * ((lon2 - lon + math.pi) % (2 * math.pi) - math.pi), 0.0, rtol=0, atol=1e-11
+    )
     np.testing.assert_allclose(alt2, alt, rtol=0, atol=1e-5)
     # closed-form points: equator and pole at 500 km
     b = eph.WGS84_A_M * (1 - eph.WGS84_F)
@@ -252,7 +272,9 @@ def test_geodetic_inverse_of_skyfield_wgs84() -> None:
 # ------------------------------------------------------------------ eclipse
 
 
-def _equatorial_basis(st: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _equatorial_basis(
+    st: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Unit sun direction projected on the equator (x̂), ŷ = p̂ × x̂, and the pole p̂ (inertial)."""
     u = eph.sun_direction_i(st)[0]
     p = eph.eci_to_ecef_dcm(st)[0][2]
@@ -265,8 +287,10 @@ def test_eclipse_full_sun_and_umbra() -> None:
     st = stamp(2021, 3, 20, 9, 37)
     u = eph.sun_direction_i(st)[0]
     r = 6_878.137e3
-    np.testing.assert_array_equal(eph.eclipse_fraction(st, -r * u), [0.0])  # anti-sun line at 500 km
-    np.testing.assert_array_equal(eph.eclipse_fraction(st, r * u), [1.0])   # sun side
+    np.testing.assert_array_equal(
+        eph.eclipse_fraction(st, -r * u), [0.0]
+    )  # anti-sun line at 500 km
+    np.testing.assert_array_equal(eph.eclipse_fraction(st, r * u), [1.0])  # sun side
     both = eph.in_eclipse(st, np.stack([-r * u, r * u]))
     assert both.dtype == np.bool_ and both.tolist() == [True, False]
 
@@ -319,15 +343,15 @@ def test_penumbra_transit_duration_and_shape() -> None:
 
 def test_bad_inputs_raise_input_error() -> None:
     st = stamp(2021, 3, 20)
-    with pytest.raises(InputError, match="integer nanoseconds"):
+    with pytest.raises(InputError, match='integer nanoseconds'):
         eph.sun_position_i_m(np.array([1.6e18]))
-    with pytest.raises(InputError, match="DE421"):
+    with pytest.raises(InputError, match='DE421'):
         eph.sun_position_i_m(stamp(2060, 1, 1))
-    with pytest.raises(InputError, match="empty"):
+    with pytest.raises(InputError, match='empty'):
         eph.sun_position_i_m(np.array([], dtype=np.int64))
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(InputError, match='NaN'):
         eph.eclipse_fraction(st, [np.nan, 0.0, 7e6])
-    with pytest.raises(InputError, match="do not match"):
+    with pytest.raises(InputError, match='do not match'):
         eph.eci_to_ecef(np.array([st, st + 1]), np.ones((3, 3)) * 7e6)
-    with pytest.raises(InputError, match="inside the Earth"):
+    with pytest.raises(InputError, match='inside the Earth'):
         eph.eclipse_fraction(st, [6_000e3, 0.0, 0.0])

@@ -1,4 +1,5 @@
-"""The shipped 16-cell layout (config/qsat.yaml) and its Fig.-14 coverage.
+"""
+The shipped 16-cell layout (config/qsat.yaml) and its Fig.-14 coverage.
 
 The paper says only "evenly distributed"; the project uses the Thomson (minimum
 Coulomb energy) configuration. These tests check that the shipped normals really are
@@ -7,20 +8,18 @@ that configuration, and pin the coverage figures the README states.
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-from scipy.optimize import minimize
-
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.layout import (
-    THOMSON_ENERGY_16,
     check_layout_covers,
     coulomb_energy,
     coverage,
     fibonacci_sphere,
+    THOMSON_ENERGY_16,
     thomson_normals,
 )
-
+import numpy as np
+import pytest
+from scipy.optimize import minimize
 import truth
 
 P = truth.driver_parameters()
@@ -41,10 +40,12 @@ def test_shipped_normals_are_a_thomson_minimum() -> None:
     # Known minimum 92.911655302 (Cambridge Cluster Database). The 9-decimal rounding
     # moves the energy by ≲ 1e-7 (first order only through the radial component).
     assert abs(coulomb_energy(NORMALS) - THOMSON_ENERGY_16) < 1e-6
+
     # independent local check: an optimiser started at the shipped points cannot lower it
     def energy(x: np.ndarray) -> float:
         p = x.reshape(-1, 3)
         return coulomb_energy(p / np.linalg.norm(p, axis=1, keepdims=True))
+
     res = minimize(energy, NORMALS.ravel(), method='L-BFGS-B')
     assert res.fun > coulomb_energy(NORMALS) - 1e-6
 

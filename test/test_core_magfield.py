@@ -1,4 +1,5 @@
-"""Geomagnetic field and magnetometer model (``ipss_ros.core.world.magfield``).
+"""
+Geomagnetic field and magnetometer model (``ipss_ros.core.world.magfield``).
 
 Frame rotations are checked against ppigrf's *other* entry point (geodetic east/north/up,
 rotated here independently) and against a tilted dipole built here from the degree-1
@@ -10,6 +11,9 @@ from __future__ import annotations
 import datetime as dt
 import math
 
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.world import ephemeris as eph
+from ipss_ros.core.world import magfield as mag
 import numpy as np
 from numpy.typing import NDArray
 import ppigrf
@@ -18,17 +22,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from ipss_ros.core.world import ephemeris as eph
-from ipss_ros.core.world import magfield as mag
-from ipss_ros.core.errors import ConfigError, InputError
-
 S = 1_000_000_000
 EQUINOX = int(dt.datetime(2021, 3, 20, 9, 37, tzinfo=dt.timezone.utc).timestamp()) * S
 #: IGRF reference radius [m].
 IGRF_RADIUS_M = 6371.2e3
 
 
-def grid_500km(step_deg: float = 5.0) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def grid_500km(
+    step_deg: float = 5.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     lat = np.radians(np.arange(-85.0, 85.1, step_deg))
     lon = np.radians(np.arange(-180.0, 180.0, 2 * step_deg))
     la, lo = (a.ravel() for a in np.meshgrid(lat, lon))
@@ -75,7 +77,9 @@ def test_geomagnetic_poles_field_points_down_in_the_north() -> None:
     assert abs(90.0 - math.degrees(colat) - 80.6) < 0.5 and abs(math.degrees(lon) + 72.7) < 0.5
     radius = IGRF_RADIUS_M + 500e3
     for sign in (+1.0, -1.0):  # north pole, then its antipode (the geomagnetic south pole)
-        r_hat = sign * np.array([math.sin(colat) * math.cos(lon), math.sin(colat) * math.sin(lon), math.cos(colat)])
+        r_hat = sign * np.array(
+            [math.sin(colat) * math.cos(lon), math.sin(colat) * math.sin(lon), math.cos(colat)]
+        )
         b = mag.field_ecef_t(radius * r_hat, EQUINOX)[0]
         up = float(b @ r_hat)
         assert sign * up < 0.0  # down in the north, up in the south
@@ -89,7 +93,9 @@ def test_rotation_matches_ppigrf_geodetic_entry_point() -> None:
     r_e, _, _ = grid_500km(10.0)
     b_ours = mag.field_ecef_t(r_e, EQUINOX)
     lat, lon, h = eph.geodetic_from_ecef(r_e)
-    be, bn, bu = (c[0] * 1e-9 for c in ppigrf.igrf(np.degrees(lon), np.degrees(lat), h / 1e3, NOON))
+    be, bn, bu = (
+        c[0] * 1e-9 for c in ppigrf.igrf(np.degrees(lon), np.degrees(lat), h / 1e3, NOON)
+    )
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     east = np.stack([-so, co, np.zeros_like(so)], 1)
     north = np.stack([-sl * co, -sl * so, cl], 1)
@@ -110,7 +116,9 @@ def test_against_a_tilted_dipole() -> None:
     deg1 = mag.field_ecef_t(r_e, EQUINOX, max_degree=1)
     assert (np.linalg.norm(deg1 - dip, axis=1) / np.linalg.norm(dip, axis=1)).max() < 1e-9
     full = mag.field_ecef_t(r_e, EQUINOX)
-    rms_rel = np.sqrt(np.mean(np.sum((full - dip) ** 2, axis=1)) / np.mean(np.sum(full**2, axis=1)))
+    rms_rel = np.sqrt(
+        np.mean(np.sum((full - dip) ** 2, axis=1)) / np.mean(np.sum(full**2, axis=1))
+    )
     assert 0.15 < rms_rel < 0.30
     mag_rel = np.abs(np.linalg.norm(full, axis=1) / np.linalg.norm(dip, axis=1) - 1.0)
     assert np.median(mag_rel) < 0.15
@@ -122,8 +130,10 @@ def test_inertial_field_is_the_rotated_earth_fixed_field() -> None:
     d = eph.eci_to_ecef_dcm(st)
     b_i = mag.field_i_t(r_i, st)
     np.testing.assert_allclose(b_i, mag.field_i_t(r_i, st, dcm_ei=d), rtol=0, atol=1e-15)
-    r_e = np.einsum("nij,nj->ni", d, r_i)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", d, b_i), mag.field_ecef_t(r_e, st), rtol=0, atol=1e-15)
+    r_e = np.einsum('nij,nj->ni', d, r_i)
+    np.testing.assert_allclose(
+        np.einsum('nij,nj->ni', d, b_i), mag.field_ecef_t(r_e, st), rtol=0, atol=1e-15
+    )
     # the Earth turns under a fixed inertial point: the inertial field changes
     assert np.linalg.norm(b_i[-1] - b_i[0]) > 1e-7
 
@@ -138,24 +148,35 @@ def test_daily_coefficients_error_is_negligible() -> None:
     assert np.abs(after - before).max() < 1e-9
     exact = dt.datetime(2021, 3, 20, 23, 59, 59)
     lat, lon, h = eph.geodetic_from_ecef(r_e)
-    be, bn, bu = (c[0] * 1e-9 for c in ppigrf.igrf(np.degrees(lon), np.degrees(lat), h / 1e3, exact))
-    b_up_ours = np.sum(before * np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], 1), axis=1)
+    be, bn, bu = (
+        c[0] * 1e-9 for c in ppigrf.igrf(np.degrees(lon), np.degrees(lat), h / 1e3, exact)
+    )
+    b_up_ours = np.sum(
+        before * np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], 1),
+        axis=1,
+    )
     assert np.abs(b_up_ours - bu).max() < 1e-9
     # mixed days in one batch: each point gets its own day's coefficients
-    both = mag.field_ecef_t(np.vstack([r_e, r_e]), np.concatenate([np.full(len(r_e), midnight - 1), np.full(len(r_e), midnight)]))
+    both = mag.field_ecef_t(
+        np.vstack([r_e, r_e]),
+        np.concatenate([np.full(len(r_e), midnight - 1), np.full(len(r_e), midnight)]),
+    )
     np.testing.assert_array_equal(both, np.vstack([before, after]))
 
 
 def test_bad_inputs() -> None:
-    with pytest.raises(InputError, match="below the surface"):
+    with pytest.raises(InputError, match='below the surface'):
         mag.field_ecef_t([6_000e3, 0.0, 0.0], EQUINOX)
-    with pytest.raises(InputError, match="IGRF"):
-        mag.field_ecef_t([7_000e3, 0.0, 0.0], int(dt.datetime(2031, 1, 1, tzinfo=dt.timezone.utc).timestamp()) * S)
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(InputError, match='IGRF'):
+        mag.field_ecef_t(
+            [7_000e3, 0.0, 0.0],
+            int(dt.datetime(2031, 1, 1, tzinfo=dt.timezone.utc).timestamp()) * S,
+        )
+    with pytest.raises(InputError, match='NaN'):
         mag.field_ecef_t([np.nan, 0.0, 7e6], EQUINOX)
     with pytest.raises(ConfigError) as exc:
         mag.field_ecef_t([7_000e3, 0.0, 0.0], EQUINOX, max_degree=14)
-    assert exc.value.key == "max_degree"
+    assert exc.value.key == 'max_degree'
 
 
 def test_pole_is_finite() -> None:
@@ -179,7 +200,9 @@ def test_magnetometer_noise_is_250nT_per_axis() -> None:
     lo, hi = chi2.ppf([0.0005, 0.9995], n - 1) / (n - 1)
     var_ratio = err.var(axis=0, ddof=1) / model.noise_t**2
     assert np.all((lo < var_ratio) & (var_ratio < hi))
-    assert np.all(np.abs(err.mean(axis=0)) < 4.0 * model.noise_t / math.sqrt(n))  # zero mean, 4σ of the mean
+    assert np.all(
+        np.abs(err.mean(axis=0)) < 4.0 * model.noise_t / math.sqrt(n)
+    )  # zero mean, 4σ of the mean
     assert abs(np.corrcoef(err.T)[0, 1]) < 4.0 / math.sqrt(n)  # independent axes
 
 
@@ -190,18 +213,32 @@ def test_magnetometer_bias_and_misalignment() -> None:
     b = np.array([[2.0e-5, -1.0e-5, 4.0e-5], [0.0, 3.0e-5, 0.0]])
     # sensor axes = body axes turned by δ: the reading is R(δ)ᵀ b (scipy) plus the bias
     expected = Rotation.from_rotvec(mis).inv().apply(b) + np.array(bias)
-    np.testing.assert_allclose(model.measure(b, np.random.default_rng(0)), expected, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(
+        model.measure(b, np.random.default_rng(0)), expected, rtol=0, atol=1e-18
+    )
     assert model.measure(b[0], np.random.default_rng(0)).shape == (3,)
     # seeded and reproducible
     noisy = mag.MagnetometerModel(bias_t=bias)
-    np.testing.assert_array_equal(noisy.measure(b, np.random.default_rng(3)), noisy.measure(b, np.random.default_rng(3)))
-    np.testing.assert_allclose(np.mean(noisy.measure(np.zeros((40_000, 3)), np.random.default_rng(4)), axis=0), bias, rtol=0, atol=4 * 250e-9 / 200)
+    np.testing.assert_array_equal(
+        noisy.measure(b, np.random.default_rng(3)), noisy.measure(b, np.random.default_rng(3))
+    )
+    np.testing.assert_allclose(
+        np.mean(noisy.measure(np.zeros((40_000, 3)), np.random.default_rng(4)), axis=0),
+        bias,
+        rtol=0,
+        atol=4 * 250e-9 / 200,
+    )
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "key"),
-    [({"noise_t": -1e-9}, "noise_t"), ({"noise_t": float("nan")}, "noise_t"), ({"bias_t": (0.0, 0.0)}, "bias_t"),
-     ({"misalignment_rad": (4.0, 0.0, 0.0)}, "misalignment_rad"), ({"bias_t": (np.inf, 0.0, 0.0)}, "bias_t")],
+    ('kwargs', 'key'),
+    [
+        ({'noise_t': -1e-9}, 'noise_t'),
+        ({'noise_t': float('nan')}, 'noise_t'),
+        ({'bias_t': (0.0, 0.0)}, 'bias_t'),
+        ({'misalignment_rad': (4.0, 0.0, 0.0)}, 'misalignment_rad'),
+        ({'bias_t': (np.inf, 0.0, 0.0)}, 'bias_t'),
+    ],
 )
 def test_magnetometer_bad_config(kwargs: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as exc:

@@ -1,4 +1,5 @@
-"""Q-SAT orbit (``ipss_ros.core.world.orbit``): Table 1 geometry, sun-synchronism and local time of the node.
+"""
+Q-SAT orbit (``ipss_ros.core.world.orbit``): Table 1 geometry, sun-synchronism and local time of the node.
 
 Periods, altitudes, node drift and local times are measured on propagated states (node
 crossings, radii), not read back from the elements, and compared with closed-form
@@ -11,13 +12,12 @@ from __future__ import annotations
 import datetime as dt
 import math
 
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.world import ephemeris as eph
+from ipss_ros.core.world import orbit as orb
 import numpy as np
 from numpy.typing import NDArray
 import pytest
-
-from ipss_ros.core.world import ephemeris as eph
-from ipss_ros.core.world import orbit as orb
-from ipss_ros.core.errors import ConfigError, InputError
 
 S = 1_000_000_000
 EQUINOX = int(dt.datetime(2021, 3, 20, 9, 37, tzinfo=dt.timezone.utc).timestamp()) * S
@@ -30,7 +30,9 @@ def qsat(epoch_ns: int = EQUINOX, ltdn_hours: float = 18.0, **kw: float) -> orb.
     return orb.Orbit(orb.sun_synchronous_elements(epoch_ns=epoch_ns, ltdn_hours=ltdn_hours, **kw))  # type: ignore[arg-type]
 
 
-def crossings(stamps: NDArray[np.int64], z: NDArray[np.float64], *, ascending: bool) -> NDArray[np.int64]:
+def crossings(
+    stamps: NDArray[np.int64], z: NDArray[np.float64], *, ascending: bool
+) -> NDArray[np.int64]:
     """Stamps where ``z`` crosses zero (linear interpolation; near a node z(t) is a sine at its zero, so the error is third order)."""
     if ascending:
         k = np.flatnonzero((z[:-1] < 0) & (z[1:] >= 0))
@@ -43,7 +45,14 @@ def crossings(stamps: NDArray[np.int64], z: NDArray[np.float64], *, ascending: b
 def test_table1_numbers_and_the_period_misprint() -> None:
     # Table 1's altitudes are above a 6371 km mean sphere: 6371 + (488.0 + 513.9)/2 = 6871.95 km
     # reproduces its a = 6871 km (within the 1 km of rounding).
-    assert abs(MEAN_EARTH_RADIUS_M + 0.5 * (orb.QSAT_PERIGEE_ALT_M + orb.QSAT_APOGEE_ALT_M) - orb.QSAT_SEMI_MAJOR_AXIS_M) < 1.0e3
+    assert (
+        abs(
+            MEAN_EARTH_RADIUS_M
+            + 0.5 * (orb.QSAT_PERIGEE_ALT_M + orb.QSAT_APOGEE_ALT_M)
+            - orb.QSAT_SEMI_MAJOR_AXIS_M
+        )
+        < 1.0e3
+    )
     # Kepler's third law for a = 6871 km gives 94.47 min, not Table 1's 84.5 min.
     kepler_min = 2 * math.pi * math.sqrt(orb.QSAT_SEMI_MAJOR_AXIS_M**3 / 3.986004418e14) / 60.0
     assert abs(kepler_min - 94.47) < 0.01
@@ -100,7 +109,9 @@ def _raan_rate_deg_day(o: orb.Orbit, days: int) -> float:
     st = EQUINOX + np.arange(0, days * 86_400, 30, dtype=np.int64) * S
     s = o.propagate(st)
     tc = crossings(st, s.r_e_m[:, 2], ascending=True)
-    node = o.propagate(tc)  # states exactly at the node: same orbital phase, short-period terms cancel
+    node = o.propagate(
+        tc
+    )  # states exactly at the node: same orbital phase, short-period terms cancel
     h = np.cross(node.r_i_m, node.v_i_m_s)
     raan = np.unwrap(np.arctan2(h[:, 0], -h[:, 1]))
     slope = np.polyfit((tc - tc[0]) / 86_400e9, np.degrees(raan), 1)[0]
@@ -120,8 +131,8 @@ def test_sun_synchronous_node_drift() -> None:
     assert fast - SUN_RATE_DEG_DAY > 0.01
 
 
-@pytest.mark.parametrize("epoch_ns", [EQUINOX, SOLSTICE])
-@pytest.mark.parametrize("ltdn_hours", [18.0, 12.0, 10.5])
+@pytest.mark.parametrize('epoch_ns', [EQUINOX, SOLSTICE])
+@pytest.mark.parametrize('ltdn_hours', [18.0, 12.0, 10.5])
 def test_local_time_of_descending_node(epoch_ns: int, ltdn_hours: float) -> None:
     # Local (true solar) time at the first descending node after the epoch, from the
     # longitudes of the satellite and the sub-solar point in the Earth-fixed frame.
@@ -148,7 +159,11 @@ def test_state_consistency() -> None:
     o = qsat()
     st = EQUINOX + np.array([0, 1_000, 2_000], dtype=np.int64) * S
     s = o.propagate(st)
-    assert s.r_i_m.shape == s.v_i_m_s.shape == s.r_e_m.shape == (3, 3) and s.dcm_ei.shape == (3, 3, 3)
+    assert s.r_i_m.shape == s.v_i_m_s.shape == s.r_e_m.shape == (3, 3) and s.dcm_ei.shape == (
+        3,
+        3,
+        3,
+    )
     # v_e is the time derivative of r_e. SGP4's own velocity is not exactly the derivative of
     # its position (its short-period velocity terms are truncated: up to ~3 cm/s here), so the
     # Earth-fixed mismatch must equal the TEME one carried through the same rotations. Tolerance
@@ -158,10 +173,12 @@ def test_state_consistency() -> None:
     _, _, v_teme = o.propagate_teme(st)
     fd_teme = o.propagate_teme(st + S // 2)[1] - o.propagate_teme(st - S // 2)[1]
     _, dcm_i_teme = eph.frame_dcms(st)
-    sgp4_mismatch_e = np.einsum("nij,njk,nk->ni", s.dcm_ei, dcm_i_teme, v_teme - fd_teme)
+    sgp4_mismatch_e = np.einsum('nij,njk,nk->ni', s.dcm_ei, dcm_i_teme, v_teme - fd_teme)
     np.testing.assert_allclose(s.v_e_m_s - fd_e, sgp4_mismatch_e, rtol=0, atol=1e-4)
     assert np.abs(s.v_e_m_s - fd_e).max() < 0.05
-    np.testing.assert_allclose(np.linalg.norm(s.r_e_m, axis=1), np.linalg.norm(s.r_i_m, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(
+        np.linalg.norm(s.r_e_m, axis=1), np.linalg.norm(s.r_i_m, axis=1), rtol=1e-14
+    )
     assert 7.5e3 < np.linalg.norm(s.v_i_m_s[0]) < 7.7e3  # circular speed √(μ/a) = 7.62 km/s
     single = o.propagate(int(st[1]))
     np.testing.assert_allclose(single.r_i_m[0], s.r_i_m[1], rtol=0, atol=1e-6)
@@ -171,20 +188,22 @@ def test_state_consistency() -> None:
 
 
 def _checksum(line: str) -> str:
-    return line + str(sum(int(c) if c.isdigit() else (1 if c == "-" else 0) for c in line) % 10)
+    return line + str(sum(int(c) if c.isdigit() else (1 if c == '-' else 0) for c in line) % 10)
 
 
 def make_tle(el: orb.OrbitElements, satnum: int = 46025) -> tuple[str, str]:
     """NORAD two-line element set of mean elements (written from the format definition)."""
-    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc) + dt.timedelta(microseconds=el.epoch_ns // 1000)
+    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc) + dt.timedelta(
+        microseconds=el.epoch_ns // 1000
+    )
     year_start = dt.datetime(epoch.year, 1, 1, tzinfo=dt.timezone.utc)
     doy = (epoch - year_start).total_seconds() / 86_400.0 + 1.0
     revs_per_day = el.mean_motion_rad_s * 86_400.0 / (2 * math.pi)
-    l1 = f"1 {satnum:05d}U 20054B   {epoch.year % 100:02d}{doy:012.8f}  .00000000  00000-0  00000-0 0  999"
+    l1 = f'1 {satnum:05d}U 20054B   {epoch.year % 100:02d}{doy:012.8f}  .00000000  00000-0  00000-0 0  999'
     l2 = (
-        f"2 {satnum:05d} {math.degrees(el.inclination_rad):8.4f} {math.degrees(el.raan_rad):8.4f} "
-        f"{round(el.eccentricity * 1e7):07d} {math.degrees(el.arg_perigee_rad):8.4f} "
-        f"{math.degrees(el.mean_anomaly_rad):8.4f} {revs_per_day:11.8f}    1"
+        f'2 {satnum:05d} {math.degrees(el.inclination_rad):8.4f} {math.degrees(el.raan_rad):8.4f} '
+        f'{round(el.eccentricity * 1e7):07d} {math.degrees(el.arg_perigee_rad):8.4f} '
+        f'{math.degrees(el.mean_anomaly_rad):8.4f} {revs_per_day:11.8f}    1'
     )
     assert len(l1) == len(l2) == 68
     return _checksum(l1), _checksum(l2)
@@ -220,34 +239,43 @@ def test_tle_gcrs_matches_skyfield_earth_satellite() -> None:
 def test_tle_errors() -> None:
     line1, line2 = make_tle(orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=18.0))
     bad = line2[:-1] + str((int(line2[-1]) + 1) % 10)
-    with pytest.raises(ConfigError, match="checksum") as exc:
+    with pytest.raises(ConfigError, match='checksum') as exc:
         orb.Orbit.from_tle(line1, bad)
-    assert exc.value.key == "tle"
-    with pytest.raises(ConfigError, match="69 characters"):
-        orb.Orbit.from_tle(line1, "2 garbage")
+    assert exc.value.key == 'tle'
+    with pytest.raises(ConfigError, match='69 characters'):
+        orb.Orbit.from_tle(line1, '2 garbage')
 
 
 # ------------------------------------------------------------------ validation
 
 
 @pytest.mark.parametrize(
-    ("changes", "key", "match"),
+    ('changes', 'key', 'match'),
     [
-        ({"semi_major_axis_m": 6378137.0 + 140e3}, "semi_major_axis_m", "below the atmosphere"),
-        ({"semi_major_axis_m": 6878e3, "eccentricity": 0.06}, "semi_major_axis_m", "below the atmosphere"),
-        ({"eccentricity": 1.0}, "eccentricity", r"\[0, 1\)"),
-        ({"eccentricity": -0.1}, "eccentricity", r"\[0, 1\)"),
-        ({"semi_major_axis_m": float("nan")}, "semi_major_axis_m", "finite"),
-        ({"inclination_rad": 3.5}, "inclination_rad", "π"),
-        ({"raan_rad": float("inf")}, "raan_rad", "finite"),
-        ({"epoch_ns": 1.6e18}, "epoch_ns", "integer"),
+        ({'semi_major_axis_m': 6378137.0 + 140e3}, 'semi_major_axis_m', 'below the atmosphere'),
+        (
+            {'semi_major_axis_m': 6878e3, 'eccentricity': 0.06},
+            'semi_major_axis_m',
+            'below the atmosphere',
+        ),
+        ({'eccentricity': 1.0}, 'eccentricity', r'\[0, 1\)'),
+        ({'eccentricity': -0.1}, 'eccentricity', r'\[0, 1\)'),
+        ({'semi_major_axis_m': float('nan')}, 'semi_major_axis_m', 'finite'),
+        ({'inclination_rad': 3.5}, 'inclination_rad', 'π'),
+        ({'raan_rad': float('inf')}, 'raan_rad', 'finite'),
+        ({'epoch_ns': 1.6e18}, 'epoch_ns', 'integer'),
     ],
 )
 def test_bad_elements_name_the_key(changes: dict[str, float], key: str, match: str) -> None:
-    values: dict[str, float] = dict(
-        epoch_ns=EQUINOX, semi_major_axis_m=6871e3, eccentricity=0.0019, inclination_rad=1.7,
-        raan_rad=0.0, arg_perigee_rad=0.0, mean_anomaly_rad=0.0,
-    )
+    values: dict[str, float] = {
+        'epoch_ns': EQUINOX,
+        'semi_major_axis_m': 6871e3,
+        'eccentricity': 0.0019,
+        'inclination_rad': 1.7,
+        'raan_rad': 0.0,
+        'arg_perigee_rad': 0.0,
+        'mean_anomaly_rad': 0.0,
+    }
     values.update(changes)
     with pytest.raises(ConfigError, match=match) as exc:
         orb.OrbitElements(**values)  # type: ignore[arg-type]
@@ -257,24 +285,34 @@ def test_bad_elements_name_the_key(changes: dict[str, float], key: str, match: s
 def test_bad_sun_synchronous_requests() -> None:
     with pytest.raises(ConfigError) as exc:
         orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=24.0)
-    assert exc.value.key == "ltdn_hours"
+    assert exc.value.key == 'ltdn_hours'
     with pytest.raises(ConfigError) as exc:
         orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=18.0, semi_major_axis_m=20_000e3)
-    assert exc.value.key == "semi_major_axis_m"
+    assert exc.value.key == 'semi_major_axis_m'
     with pytest.raises(ConfigError) as exc:
         orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=18.0, semi_major_axis_m=6_450e3)
-    assert exc.value.key == "semi_major_axis_m" and "below the atmosphere" in exc.value.why
+    assert exc.value.key == 'semi_major_axis_m' and 'below the atmosphere' in exc.value.why
     with pytest.raises(ConfigError) as exc:
-        orb.Orbit(orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=18.0), bstar_per_earth_radii=float("nan"))
-    assert exc.value.key == "bstar_per_earth_radii"
+        orb.Orbit(
+            orb.sun_synchronous_elements(epoch_ns=EQUINOX, ltdn_hours=18.0),
+            bstar_per_earth_radii=float('nan'),
+        )
+    assert exc.value.key == 'bstar_per_earth_radii'
 
 
 def test_decayed_orbit_is_an_input_error() -> None:
-    low = orb.OrbitElements(epoch_ns=EQUINOX, semi_major_axis_m=6378137.0 + 200e3, eccentricity=0.0,
-                            inclination_rad=1.7, raan_rad=0.0, arg_perigee_rad=0.0, mean_anomaly_rad=0.0)
+    low = orb.OrbitElements(
+        epoch_ns=EQUINOX,
+        semi_major_axis_m=6378137.0 + 200e3,
+        eccentricity=0.0,
+        inclination_rad=1.7,
+        raan_rad=0.0,
+        arg_perigee_rad=0.0,
+        mean_anomaly_rad=0.0,
+    )
     o = orb.Orbit(low, bstar_per_earth_radii=0.01)  # heavy drag
-    with pytest.raises(InputError, match="decayed") as exc:
+    with pytest.raises(InputError, match='decayed') as exc:
         o.propagate(EQUINOX + np.arange(0, 3 * 86_400, 600, dtype=np.int64) * S)
-    assert exc.value.reason == "sgp4"
-    with pytest.raises(InputError, match="integer nanoseconds"):
+    assert exc.value.reason == 'sgp4'
+    with pytest.raises(InputError, match='integer nanoseconds'):
         o.propagate(np.array([1.6e18]))

@@ -1,4 +1,5 @@
-"""The numpy core stays ROS-free, and package.xml declares what the package imports.
+"""
+The numpy core stays ROS-free, and package.xml declares what the package imports.
 
 Checks, all from the source tree (no node is started):
 
@@ -33,8 +34,9 @@ CORE_DIR = PKG_DIR / 'core'
 #: well-kept science libraries (``skyfield_data`` ships the ephemeris offline), plus
 #: PyYAML for reading plain scenario/config files and numba (the compiled sun estimator and
 #: MEKF kernels) and pymsis (NRLMSIS atmosphere density of the simulator's drag torque).
-CORE_ALLOWED = frozenset({'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf',
-                          'yaml', 'numba', 'pymsis'})
+CORE_ALLOWED = frozenset(
+    {'numpy', 'scipy', 'skyfield', 'skyfield_data', 'sgp4', 'ppigrf', 'yaml', 'numba', 'pymsis'}
+)
 
 #: Import name -> package.xml key for the non-ROS libraries with a rosdep key (test_rosdep checks
 #: that each resolves). ROS packages (``rclpy``, ``*_msgs``, ``*_interfaces``,
@@ -69,9 +71,11 @@ ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 def is_ros_module(name: str) -> bool:
     """True for rclpy, ROS message/interface packages and the ROS middleware layers."""
     top = name.split('.', 1)[0]
-    return (top in {'rclpy', 'rcl', 'rmw', 'rpyutils'}
-            or top.endswith(('_msgs', '_interfaces'))
-            or top.startswith(('rosidl_', 'rcl_', 'rmw_', 'ament_')))
+    return (
+        top in {'rclpy', 'rcl', 'rmw', 'rpyutils'}
+        or top.endswith(('_msgs', '_interfaces'))
+        or top.startswith(('rosidl_', 'rcl_', 'rmw_', 'ament_'))
+    )
 
 
 def module_name(path: Path) -> str:
@@ -83,7 +87,8 @@ def module_name(path: Path) -> str:
 
 
 def imports_of(path: Path, source: str | None = None) -> Iterator[tuple[str, int]]:
-    """Absolute names of the modules ``path`` imports, with their line numbers.
+    """
+    Absolute names of the modules ``path`` imports, with their line numbers.
 
     Relative imports are resolved against the file's package; a literal
     ``importlib.import_module('x')`` or ``__import__('x')`` counts as an import.
@@ -100,7 +105,7 @@ def imports_of(path: Path, source: str | None = None) -> Iterator[tuple[str, int
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split('.')
-                base = base[:len(base) - (node.level - 1)]
+                base = base[: len(base) - (node.level - 1)]
                 target = '.'.join(base + ([node.module] if node.module else []))
                 names = [target] if node.module else [f'{target}.{a.name}' for a in node.names]
                 for name in names:
@@ -109,11 +114,17 @@ def imports_of(path: Path, source: str | None = None) -> Iterator[tuple[str, int
                 yield node.module, node.lineno
         elif isinstance(node, ast.Call) and node.args:
             func = node.func
-            called = (func.id if isinstance(func, ast.Name)
-                      else func.attr if isinstance(func, ast.Attribute) else '')
+            called = (
+                func.id
+                if isinstance(func, ast.Name)
+                else func.attr if isinstance(func, ast.Attribute) else ''
+            )
             arg = node.args[0]
-            if (called in {'import_module', '__import__'} and isinstance(arg, ast.Constant)
-                    and isinstance(arg.value, str)):
+            if (
+                called in {'import_module', '__import__'}
+                and isinstance(arg, ast.Constant)
+                and isinstance(arg.value, str)
+            ):
                 yield arg.value, node.lineno
 
 
@@ -129,8 +140,12 @@ def test_core_has_modules() -> None:
 
 
 def test_core_imports_no_ros() -> None:
-    bad = [f'{p.relative_to(REPO_ROOT)}:{line}: {name}'
-           for p in python_files(CORE_DIR) for name, line in imports_of(p) if is_ros_module(name)]
+    bad = [
+        f'{p.relative_to(REPO_ROOT)}:{line}: {name}'
+        for p in python_files(CORE_DIR)
+        for name, line in imports_of(p)
+        if is_ros_module(name)
+    ]
     assert not bad, 'ipss_ros/core must not import ROS modules:\n' + '\n'.join(bad)
 
 
@@ -144,12 +159,14 @@ def test_core_imports_only_stdlib_science_and_core() -> None:
             if name == 'ipss_ros.core' or name.startswith('ipss_ros.core.'):
                 continue
             bad.append(f'{p.relative_to(REPO_ROOT)}:{line}: {name}')
-    assert not bad, ('ipss_ros/core may import only the stdlib, '
-                     f'{sorted(CORE_ALLOWED)} and ipss_ros.core:\n' + '\n'.join(bad))
+    assert not bad, (
+        'ipss_ros/core may import only the stdlib, '
+        f'{sorted(CORE_ALLOWED)} and ipss_ros.core:\n' + '\n'.join(bad)
+    )
 
 
 def test_importing_core_loads_no_ros_module() -> None:
-    code = textwrap.dedent(f'''
+    code = textwrap.dedent(f"""
         import importlib, json, pkgutil, sys
         sys.path.insert(0, {str(REPO_ROOT)!r})
         import ipss_ros.core as core
@@ -157,9 +174,10 @@ def test_importing_core_loads_no_ros_module() -> None:
         for name in names:
             importlib.import_module(name)
         print(json.dumps({{'imported': names, 'loaded': sorted(sys.modules)}}))
-    ''')
-    out = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True,
-                         text=True, timeout=120)
+    """)
+    out = subprocess.run(
+        [sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result['imported'], 'no ipss_ros.core module was found to import'
@@ -195,7 +213,9 @@ def test_package_xml_declares_every_import() -> None:
             where = f'{p.relative_to(REPO_ROOT)}:{line}: {name}'
             if top in PIP_ONLY_IMPORTS:
                 if PIP_ONLY_IMPORTS[top] not in pip_only:
-                    missing.append(f'{where}: {PIP_ONLY_IMPORTS[top]} is not named in package.xml\'s pip-only comment')
+                    missing.append(
+                        f"{where}: {PIP_ONLY_IMPORTS[top]} is not named in package.xml's pip-only comment"
+                    )
                 continue
             if top in IMPORT_TO_ROSDEP:
                 key = IMPORT_TO_ROSDEP[top]
@@ -208,8 +228,10 @@ def test_package_xml_declares_every_import() -> None:
                 missing.append(f'{where} needs <exec_depend>{key}</exec_depend>')
     problems = []
     if unknown:
-        problems.append('imports with no package.xml key in IMPORT_TO_ROSDEP '
-                        '(add the key there and to package.xml):\n' + '\n'.join(unknown))
+        problems.append(
+            'imports with no package.xml key in IMPORT_TO_ROSDEP '
+            '(add the key there and to package.xml):\n' + '\n'.join(unknown)
+        )
     if missing:
         problems.append('package.xml lacks exec_depends:\n' + '\n'.join(missing))
     assert not problems, '\n'.join(problems)
@@ -229,9 +251,17 @@ def test_package_xml_is_valid_format_3() -> None:
 
 def test_scanner_resolves_relative_and_dynamic_imports() -> None:
     # Self-test of imports_of() on synthetic source placed (virtually) in ipss_ros/core.
-    src = ("from . import frames\nfrom .. import nodes\nfrom ..nodes.x import y\n"
-           "import importlib\nimportlib.import_module('rclpy.node')\n__import__('std_msgs')\n")
+    src = (
+        "from . import frames\nfrom .. import nodes\nfrom ..nodes.x import y\n"
+        "import importlib\nimportlib.import_module('rclpy.node')\n__import__('std_msgs')\n"
+    )
     names = {n for n, _ in imports_of(CORE_DIR / 'probe.py', source=src)}
-    assert names == {'ipss_ros.core.frames', 'ipss_ros.nodes', 'ipss_ros.nodes.x',
-                     'importlib', 'rclpy.node', 'std_msgs'}
+    assert names == {
+        'ipss_ros.core.frames',
+        'ipss_ros.nodes',
+        'ipss_ros.nodes.x',
+        'importlib',
+        'rclpy.node',
+        'std_msgs',
+    }
     assert {n for n in names if is_ros_module(n)} == {'rclpy.node', 'std_msgs'}

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
+from ipss_ros.core.attitude.references import OrbitBuffer, reference_vectors_i, ReferenceCache
+from ipss_ros.core.errors import InputError
+from ipss_ros.core.frames import angle_between_rad
+from ipss_ros.core.sim.simulator import utc_to_ns
+from ipss_ros.core.world import ephemeris, magfield
+from ipss_ros.core.world.orbit import Orbit, sun_synchronous_elements
 import numpy as np
 import pytest
 
-from ipss_ros.core.world import ephemeris
-
-from ipss_ros.core.world import magfield
-from ipss_ros.core.errors import InputError
-from ipss_ros.core.frames import angle_between_rad
-from ipss_ros.core.world.orbit import Orbit, sun_synchronous_elements
-from ipss_ros.core.attitude.references import OrbitBuffer, ReferenceCache, reference_vectors_i
-from ipss_ros.core.sim.simulator import utc_to_ns
-
-EPOCH = utc_to_ns("2021-03-20T09:37:00Z")
+EPOCH = utc_to_ns('2021-03-20T09:37:00Z')
 ORBIT = Orbit(sun_synchronous_elements(epoch_ns=EPOCH, ltdn_hours=18.0))
 T = EPOCH + np.arange(0, 120) * 1_000_000_000
 STATES = ORBIT.propagate(T)
@@ -35,7 +32,9 @@ def test_interpolation_between_fixes_matches_the_propagator() -> None:
     for k in range(3, 100, 7):
         r, v = buf.state_at(int(T[k]))
         assert np.linalg.norm(r - STATES.r_i_m[k]) < 1.0
-        assert np.linalg.norm(v - STATES.v_i_m_s[k]) < 1e-3 * 50  # velocity from the cubic's slope: 5 cm/s
+        assert (
+            np.linalg.norm(v - STATES.v_i_m_s[k]) < 1e-3 * 50
+        )  # velocity from the cubic's slope: 5 cm/s
 
 
 def test_extrapolation_is_j2_and_bounded() -> None:
@@ -49,18 +48,18 @@ def test_extrapolation_is_j2_and_bounded() -> None:
     assert np.linalg.norm(r - truth.r_i_m[0]) < 2.0
     with pytest.raises(InputError) as err:
         buf.state_at(int(T[last] + 31_000_000_000))
-    assert err.value.reason == "missing_orbit"
-    with pytest.raises(InputError, match="missing_orbit"):
+    assert err.value.reason == 'missing_orbit'
+    with pytest.raises(InputError, match='missing_orbit'):
         OrbitBuffer().state_at(int(T[0]))
 
 
 def test_bad_fixes_are_rejected() -> None:
     buf = filled(step=1)
-    with pytest.raises(InputError, match="out_of_order_orbit"):
+    with pytest.raises(InputError, match='out_of_order_orbit'):
         buf.add(stamp_ns=int(T[5]), r_i_m=STATES.r_i_m[5], v_i_m_s=STATES.v_i_m_s[5])
-    with pytest.raises(InputError, match="nonfinite_orbit"):
+    with pytest.raises(InputError, match='nonfinite_orbit'):
         buf.add(stamp_ns=int(T[-1] + 10**9), r_i_m=[np.nan, 0, 0], v_i_m_s=[0, 0, 0])
-    with pytest.raises(InputError, match="implausible_orbit"):
+    with pytest.raises(InputError, match='implausible_orbit'):
         buf.add(stamp_ns=int(T[-1] + 10**9), r_i_m=[1.0, 0, 0], v_i_m_s=[0, 0, 0])
 
 

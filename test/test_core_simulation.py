@@ -5,16 +5,20 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import pytest
-
-from ipss_ros.core.sun.cell_model import i_max_a
-from ipss_ros.core.world.dynamics import ideal_lvlh_attitude
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import angle_between_rad, quat_angle_rad, quat_to_dcm
 from ipss_ros.core.sim.ipss_sensor import AdcModel, HardwareErrors
-from ipss_ros.core.sim.simulator import SimConfig, Simulator, default_scenarios_path, load_scenarios, utc_to_ns
-
+from ipss_ros.core.sim.simulator import (
+    default_scenarios_path,
+    load_scenarios,
+    SimConfig,
+    Simulator,
+    utc_to_ns,
+)
+from ipss_ros.core.sun.cell_model import i_max_a
+from ipss_ros.core.world.dynamics import ideal_lvlh_attitude
+import numpy as np
+import pytest
 from truth import cell_params
 
 SCENARIOS = load_scenarios(default_scenarios_path())
@@ -27,14 +31,27 @@ def run(cfg: SimConfig, n: int) -> list:
 
 
 def test_shipped_scenarios_cover_table4_and_the_changsha_pass() -> None:
-    assert {"equinox_ltdn18", "equinox_ltdn12", "solstice_ltdn18", "solstice_ltdn12", "changsha_pass_20210325"} <= set(SCENARIOS)
-    p = SCENARIOS["changsha_pass_20210325"]
-    assert utc_to_ns(p.epoch_utc) == 1616641485 * 10**9  # 2021-03-25T03:04:45Z, from `date -u -d ... +%s`
+    assert {
+        'equinox_ltdn18',
+        'equinox_ltdn12',
+        'solstice_ltdn18',
+        'solstice_ltdn12',
+        'changsha_pass_20210325',
+    } <= set(SCENARIOS)
+    p = SCENARIOS['changsha_pass_20210325']
+    assert (
+        utc_to_ns(p.epoch_utc) == 1616641485 * 10**9
+    )  # 2021-03-25T03:04:45Z, from `date -u -d ... +%s`
     assert p.n_steps == 518  # 03:04:45 to 03:13:22 inclusive at 1 Hz
 
 
 def test_changsha_pass_geometry_truth_and_measurements() -> None:
-    cfg = SimConfig(scenario=SCENARIOS["changsha_pass_20210325"], cells=CELLS, albedo=False, hardware_errors=HardwareErrors.none())
+    cfg = SimConfig(
+        scenario=SCENARIOS['changsha_pass_20210325'],
+        cells=CELLS,
+        albedo=False,
+        hardware_errors=HardwareErrors.none(),
+    )
     steps = run(cfg, 518)
     mid = steps[259]
     # phased to descend through 28.2 N at 03:09:03 UTC; Changsha is at 112.9 E and LTDN 10:30
@@ -52,23 +69,29 @@ def test_changsha_pass_geometry_truth_and_measurements() -> None:
     lit = v_true > 0.02  # away from the ADC's zero clip
     resid = (v - v_true)[lit]
     assert abs(resid.mean()) < 3 * 0.005 / np.sqrt(resid.size) + 1e-4
-    assert resid.std() == pytest.approx(0.005, rel=0.05)  # ≈ 8000 samples: 1/√(2N) ≈ 0.8 % standard error
+    assert resid.std() == pytest.approx(
+        0.005, rel=0.05
+    )  # ≈ 8000 samples: 1/√(2N) ≈ 0.8 % standard error
     # the day-side pass is sunlit all along; peak cell voltage ≈ 0.34 V (Fig. 18a) at these temperatures
     assert all(s.sun_visible_fraction == 1.0 for s in steps)
     assert 0.30 < v.max() < 0.40
 
 
 def test_same_seed_same_run_other_seed_other_noise() -> None:
-    cfg = SimConfig(scenario=SCENARIOS["changsha_pass_20210325"], cells=CELLS, seed=7)
+    cfg = SimConfig(scenario=SCENARIOS['changsha_pass_20210325'], cells=CELLS, seed=7)
     a, b = run(cfg, 30), run(cfg, 30)
-    np.testing.assert_array_equal(np.array([s.voltage_v for s in a]), np.array([s.voltage_v for s in b]))
+    np.testing.assert_array_equal(
+        np.array([s.voltage_v for s in a]), np.array([s.voltage_v for s in b])
+    )
     np.testing.assert_array_equal(np.array([s.q_ib for s in a]), np.array([s.q_ib for s in b]))
     c = run(replace(cfg, seed=8), 30)
-    assert not np.array_equal(np.array([s.voltage_v for s in a]), np.array([s.voltage_v for s in c]))
+    assert not np.array_equal(
+        np.array([s.voltage_v for s in a]), np.array([s.voltage_v for s in c])
+    )
 
 
 def test_lvlh_mode_is_ideal_earth_pointing() -> None:
-    sc = replace(SCENARIOS["equinox_ltdn18"], attitude_mode="lvlh", duration_s=200.0)
+    sc = replace(SCENARIOS['equinox_ltdn18'], attitude_mode='lvlh', duration_s=200.0)
     steps = run(SimConfig(scenario=sc, cells=CELLS, albedo=False), 201)
     for s in steps[1::40]:
         q, w = ideal_lvlh_attitude(s.r_i_m, s.v_i_m_s)
@@ -80,7 +103,9 @@ def test_lvlh_mode_is_ideal_earth_pointing() -> None:
 
 def test_controlled_mode_holds_earth_pointing_and_temperatures_span_fig18() -> None:
     # two orbits (2 x 95 min) at 10 s steps: the closed loop holds and the thermal cycle settles
-    sc = replace(SCENARIOS["equinox_ltdn12"], duration_s=11400.0, step_s=10.0, initial_error_deg=3.0)
+    sc = replace(
+        SCENARIOS['equinox_ltdn12'], duration_s=11400.0, step_s=10.0, initial_error_deg=3.0
+    )
     steps = run(SimConfig(scenario=sc, cells=CELLS, albedo=False), sc.n_steps)
     err = []
     for s in steps:
@@ -98,9 +123,13 @@ def test_controlled_mode_holds_earth_pointing_and_temperatures_span_fig18() -> N
 
 
 def test_albedo_reaches_the_cells_facing_earth() -> None:
-    sc = replace(SCENARIOS["equinox_ltdn12"], attitude_mode="lvlh", duration_s=5700.0, step_s=60.0)
-    steps = run(SimConfig(scenario=sc, cells=CELLS, hardware_errors=HardwareErrors.none()), sc.n_steps)
-    s = max(steps, key=lambda x: x.sun_i @ x.r_i_m / np.linalg.norm(x.r_i_m))  # nearest the subsolar point
+    sc = replace(SCENARIOS['equinox_ltdn12'], attitude_mode='lvlh', duration_s=5700.0, step_s=60.0)
+    steps = run(
+        SimConfig(scenario=sc, cells=CELLS, hardware_errors=HardwareErrors.none()), sc.n_steps
+    )
+    s = max(
+        steps, key=lambda x: x.sun_i @ x.r_i_m / np.linalg.norm(x.r_i_m)
+    )  # nearest the subsolar point
     # satellite near the subsolar meridian: a large albedo on nadir-facing cells, none on zenith-facing
     nadir_b = quat_to_dcm(s.q_ib).T @ (-s.r_i_m / np.linalg.norm(s.r_i_m))
     facing = CELLS.normals_b @ nadir_b
@@ -115,54 +144,79 @@ def test_albedo_reaches_the_cells_facing_earth() -> None:
 
 
 def test_stuck_max_fault_reads_i_max() -> None:
-    faults = ("nominal",) * 5 + ("stuck_max",) + ("nominal",) * 10
-    cfg = SimConfig(scenario=SCENARIOS["changsha_pass_20210325"], cells=CELLS, cell_faults=faults, hardware_errors=HardwareErrors.none(), adc=AdcModel(frame_noise_v=0.0))
+    faults = ('nominal',) * 5 + ('stuck_max',) + ('nominal',) * 10
+    cfg = SimConfig(
+        scenario=SCENARIOS['changsha_pass_20210325'],
+        cells=CELLS,
+        cell_faults=faults,
+        hardware_errors=HardwareErrors.none(),
+        adc=AdcModel(frame_noise_v=0.0),
+    )
     steps = run(cfg, 3)
     for s in steps:
-        assert s.voltage_v[5] == pytest.approx(i_max_a(CELLS, s.temp_true_c)[5] * 2.0, abs=AdcModel().lsb_v)
+        assert s.voltage_v[5] == pytest.approx(
+            i_max_a(CELLS, s.temp_true_c)[5] * 2.0, abs=AdcModel().lsb_v
+        )
 
 
 def test_fault_onset_and_end_in_the_simulation() -> None:
-    """cell_fault_onset_s / cell_fault_end_s: the cell reads its true current before the onset and
-    after the end (noise-free ADC: to one LSB), I_max in between (a bag shows onset and recovery)."""
-    faults = ("nominal",) * 5 + ("stuck_max",) + ("nominal",) * 10
-    sc = SCENARIOS["changsha_pass_20210325"]
-    cfg = SimConfig(scenario=sc, cells=CELLS, cell_faults=faults, cell_fault_onset_s=2.0 * sc.step_s,
-                    cell_fault_end_s=4.0 * sc.step_s, hardware_errors=HardwareErrors.none(), adc=AdcModel(frame_noise_v=0.0))
+    """
+    cell_fault_onset_s / cell_fault_end_s: the cell reads its true current before the onset and
+    after the end (noise-free ADC: to one LSB), I_max in between (a bag shows onset and recovery).
+    """
+    faults = ('nominal',) * 5 + ('stuck_max',) + ('nominal',) * 10
+    sc = SCENARIOS['changsha_pass_20210325']
+    cfg = SimConfig(
+        scenario=sc,
+        cells=CELLS,
+        cell_faults=faults,
+        cell_fault_onset_s=2.0 * sc.step_s,
+        cell_fault_end_s=4.0 * sc.step_s,
+        hardware_errors=HardwareErrors.none(),
+        adc=AdcModel(frame_noise_v=0.0),
+    )
     steps = run(cfg, 6)
     lsb = AdcModel().lsb_v
     for k, s in enumerate(steps):
         stuck = 2 <= k < 4
         expected = i_max_a(CELLS, s.temp_true_c)[5] if stuck else s.current_true_a[5]
         assert s.voltage_v[5] == pytest.approx(expected * 2.0, abs=lsb), k
-    with pytest.raises(ConfigError, match="cell_fault_end_s"):
-        SimConfig(scenario=sc, cells=CELLS, cell_faults=faults, cell_fault_onset_s=5.0, cell_fault_end_s=5.0)
+    with pytest.raises(ConfigError, match='cell_fault_end_s'):
+        SimConfig(
+            scenario=sc,
+            cells=CELLS,
+            cell_faults=faults,
+            cell_fault_onset_s=5.0,
+            cell_fault_end_s=5.0,
+        )
 
 
 @pytest.mark.parametrize(
-    ("change", "key"),
+    ('change', 'key'),
     [
-        (dict(attitude_mode="spinning"), "attitude_mode"),
-        (dict(semi_major_axis_m=6371e3 + 120e3), "semi_major_axis_m"),
-        (dict(epoch_utc="yesterday"), "epoch_utc"),
-        (dict(duration_s=-1.0), "duration_s"),
+        ({'attitude_mode': 'spinning'}, 'attitude_mode'),
+        ({'semi_major_axis_m': 6371e3 + 120e3}, 'semi_major_axis_m'),
+        ({'epoch_utc': 'yesterday'}, 'epoch_utc'),
+        ({'duration_s': -1.0}, 'duration_s'),
     ],
 )
 def test_bad_scenario_names_the_key(change: dict, key: str) -> None:
     with pytest.raises(ConfigError) as err:
-        Simulator(SimConfig(scenario=replace(SCENARIOS["changsha_pass_20210325"], **change), cells=CELLS))
+        Simulator(
+            SimConfig(scenario=replace(SCENARIOS['changsha_pass_20210325'], **change), cells=CELLS)
+        )
     assert err.value.key == key
 
 
 def test_bad_sim_config_names_the_key(tmp_path: Path) -> None:
-    sc = SCENARIOS["changsha_pass_20210325"]
-    with pytest.raises(ConfigError, match="albedo_map_file"):
-        SimConfig(scenario=sc, cells=CELLS, albedo_map_file=str(tmp_path / "missing.dat"))
-    with pytest.raises(ConfigError, match="seed"):
+    sc = SCENARIOS['changsha_pass_20210325']
+    with pytest.raises(ConfigError, match='albedo_map_file'):
+        SimConfig(scenario=sc, cells=CELLS, albedo_map_file=str(tmp_path / 'missing.dat'))
+    with pytest.raises(ConfigError, match='seed'):
         SimConfig(scenario=sc, cells=CELLS, seed=-3)
-    with pytest.raises(ConfigError, match="cell_faults"):
-        SimConfig(scenario=sc, cells=CELLS, cell_faults=("dead",) * 3)
-    bad = tmp_path / "scen.yaml"
-    bad.write_text("x: [1, 2]\n")
-    with pytest.raises(ConfigError, match="scenarios_file"):
+    with pytest.raises(ConfigError, match='cell_faults'):
+        SimConfig(scenario=sc, cells=CELLS, cell_faults=('dead',) * 3)
+    bad = tmp_path / 'scen.yaml'
+    bad.write_text('x: [1, 2]\n')
+    with pytest.raises(ConfigError, match='scenarios_file'):
         load_scenarios(bad)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 from ipss_ros.core.attitude.references import OrbitBuffer
 from ipss_ros.core.errors import InputError
-from ipss_ros.core.stamps import REANCHOR_AFTER, StampGate, check_stamp_value, checked_stamp_ns
+from ipss_ros.core.stamps import check_stamp_value, checked_stamp_ns, REANCHOR_AFTER, StampGate
+import numpy as np
+import pytest
 
 S = 1_000_000_000
 T0 = 1_616_641_485 * S  # 2021-03-25 03:04:45 UTC
@@ -43,7 +42,9 @@ def test_future_stamp_never_becomes_the_reference() -> None:
     # the case: one frame stamped sec = 2**31 - 1 among frames at the clock's time
     gate = StampGate(max_future_ns=5 * S)
     now = T0 + 25 * S  # the clock is a little after the last frame
-    stamps = [T0 + k * S for k in range(3)] + [(2**31 - 1) * S] + [T0 + k * S for k in range(3, 23)]
+    stamps = (
+        [T0 + k * S for k in range(3)] + [(2**31 - 1) * S] + [T0 + k * S for k in range(3, 23)]
+    )
     got = _feed(gate, stamps, now_ns=now)
     assert got[3] == 'future_stamp'
     assert got[:3] == ['ok'] * 3 and got[4:] == ['ok'] * 20  # 20 of 20 answered after it
@@ -60,8 +61,8 @@ def test_unknown_clock_recovers_after_a_run() -> None:
     stamps = [T0, T0 + S, (2**31 - 1) * S] + [T0 + k * S for k in range(2, 22)]
     got = _feed(gate, stamps, now_ns=0)
     assert got[:3] == ['ok'] * 3
-    assert got[3:3 + REANCHOR_AFTER - 1] == ['out_of_order_stamp'] * (REANCHOR_AFTER - 1)
-    assert got[3 + REANCHOR_AFTER - 1:] == ['ok'] * (20 - REANCHOR_AFTER + 1)
+    assert got[3 : 3 + REANCHOR_AFTER - 1] == ['out_of_order_stamp'] * (REANCHOR_AFTER - 1)
+    assert got[3 + REANCHOR_AFTER - 1 :] == ['ok'] * (20 - REANCHOR_AFTER + 1)
     assert gate.reanchors == 1
 
 
@@ -69,8 +70,17 @@ def test_single_old_stamp_is_still_dropped() -> None:
     # one stray old frame (or repeated copies of one) never moves the gate
     gate = StampGate()
     got = _feed(gate, [T0 + S, T0 + 2 * S, T0, T0, T0, T0, T0 + 3 * S, T0 + S // 2, T0 + 4 * S])
-    assert got == ['ok', 'ok', 'out_of_order_stamp', 'out_of_order_stamp', 'out_of_order_stamp',
-                   'out_of_order_stamp', 'ok', 'out_of_order_stamp', 'ok']
+    assert got == [
+        'ok',
+        'ok',
+        'out_of_order_stamp',
+        'out_of_order_stamp',
+        'out_of_order_stamp',
+        'out_of_order_stamp',
+        'ok',
+        'out_of_order_stamp',
+        'ok',
+    ]
     assert gate.reanchors == 0 and gate.last_ns == T0 + 4 * S
 
 

@@ -1,4 +1,5 @@
-"""Sun-vector estimator (paper §2.3, eqs. 7–10, and the ML estimator) from seeded truth data.
+"""
+Sun-vector estimator (paper §2.3, eqs. 7–10, and the ML estimator) from seeded truth data.
 
 Every sample comes from :mod:`truth`: uniform random sun directions, per-cell temperatures
 uniform in −25…60 °C, currents from the core cell model (eq. 6) with the shipped
@@ -20,20 +21,18 @@ from __future__ import annotations
 from itertools import combinations
 import math
 
-import numpy as np
-import pytest
-
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.estimator import (
     BLOCK_ROWS,
-    METHODS,
-    REASONS,
-    EstimatorConfig,
-    SunEstimateBatch,
     estimate,
     estimate_batch,
+    EstimatorConfig,
+    METHODS,
+    REASONS,
+    SunEstimateBatch,
 )
-
+import numpy as np
+import pytest
 import truth
 
 P = truth.driver_parameters()
@@ -41,7 +40,7 @@ CELLS = truth.cell_params(P)
 NORMALS = CELLS.normals_b
 N_CELLS = CELLS.n_cells
 SIGMA_V = 0.005  # Table 2: 5 mV voltage sampling error
-MC_N = 4000      # Monte Carlo directions for the statistical tests (≥ 2000)
+MC_N = 4000  # Monte Carlo directions for the statistical tests (≥ 2000)
 DEG = math.pi / 180.0
 CODE = {name: i for i, name in enumerate(REASONS)}
 
@@ -96,8 +95,15 @@ def noisy() -> truth.Truth:
 # --- ideal data ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(('method', 'weighting', 'scale'), [
-    ('ml', 'binary', True), ('ml', 'binary', False), ('eq8', 'binary', False), ('eq8', 'sin2', False)])
+@pytest.mark.parametrize(
+    ('method', 'weighting', 'scale'),
+    [
+        ('ml', 'binary', True),
+        ('ml', 'binary', False),
+        ('eq8', 'binary', False),
+        ('eq8', 'sin2', False),
+    ],
+)
 def test_ideal_data_is_exact(ideal: truth.Truth, method: str, weighting: str, scale: bool) -> None:
     # ML fits the exact eq.-6 model, eq. 8 inverts it exactly (Kelly branch included):
     # on noise-free data both must return the true vector to rounding (observed ~1e-13°).
@@ -119,12 +125,16 @@ def test_eq10_noise_free_bias_is_the_kelly_term(ideal: truth.Truth) -> None:
     # (1) The bias is entirely the Kelly term: with a = 0 eq. 10 is exact.
     no_kelly = truth.cell_params(P, kelly_a_a_per_rad=0.0)
     tr0 = truth.make_truth(no_kelly, n=2000, seed=103, noise_v=0.0)
-    res0 = estimate_batch(cfg(method='eq10', cells=no_kelly), voltage_v=tr0.voltage_v, temp_c=tr0.temp_c)
+    res0 = estimate_batch(
+        cfg(method='eq10', cells=no_kelly), voltage_v=tr0.voltage_v, temp_c=tr0.temp_c
+    )
     assert res0.valid.all() and (truth.angular_error_rad(res0.sun_b, tr0.sun_b) / DEG).max() < 1e-6
     # (2) Perturbation bound per sample: s_raw = s + A_u⁺ δ_u, so the angle is at most
     #     arcsin(‖δ_u‖ / σ_min(A_u)) (σ_min: smallest singular value of the used normals).
     cos_true = ideal.sun_b @ NORMALS.T
-    delta = cos_true - ideal.current_a / (CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (ideal.temp_c - CELLS.t0_c))
+    delta = cos_true - ideal.current_a / (
+        CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (ideal.temp_c - CELLS.t0_c)
+    )
     bound = np.empty(len(e))
     for i in range(len(e)):
         u = res.used[i]
@@ -141,14 +151,18 @@ def test_eq10_equals_an_independent_weighted_least_squares(ideal: truth.Truth) -
     # sin² weights == lstsq on rows scaled by √w. 1e-12: two solvers, well-conditioned 3x3.
     tr = truth.make_truth(CELLS, n=300, seed=104, noise_v=SIGMA_V)
     imax = CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (tr.temp_c - CELLS.t0_c)
-    x = np.maximum(tr.voltage_v / CELLS.sense_resistance_ohm / imax, 0.0)  # eq. 10 uses I / I_max as is
+    x = np.maximum(
+        tr.voltage_v / CELLS.sense_resistance_ohm / imax, 0.0
+    )  # eq. 10 uses I / I_max as is
     for weighting in ('binary', 'sin2'):
         res = run(cfg(method='eq10', weighting=weighting), tr)
         assert res.valid.all()
         for i in range(len(tr.sun_b)):
             u = res.used[i]
             # the used set itself: lit (≥ min_current_a) and x ≥ cos θ_d
-            lit = (tr.voltage_v[i] / CELLS.sense_resistance_ohm >= P['min_current_a']) & (x[i] >= math.cos(math.radians(75.0)))
+            lit = (tr.voltage_v[i] / CELLS.sense_resistance_ohm >= P['min_current_a']) & (
+                x[i] >= math.cos(math.radians(75.0))
+            )
             assert np.array_equal(u, lit)
             w = np.ones(u.sum()) if weighting == 'binary' else np.maximum(1.0 - x[i, u] ** 2, 0.0)
             sw = np.sqrt(w)
@@ -172,8 +186,14 @@ def test_crlb_of_truth_module_against_closed_form() -> None:
     sigma_i = SIGMA_V / CELLS.sense_resistance_ohm[0]
     imax = CELLS.i_max_t0_a[0]
     for scale in (False, True):
-        cov = truth.crlb_direction_cov_rad2(cells, sun_b=s, temp_c=t, noise_v=SIGMA_V, min_current_a=0.0125,
-                                            estimate_irradiance=scale)
+        cov = truth.crlb_direction_cov_rad2(
+            cells,
+            sun_b=s,
+            temp_c=t,
+            noise_v=SIGMA_V,
+            min_current_a=0.0125,
+            estimate_irradiance=scale,
+        )
         for i in range(len(s)):
             c = NORMALS @ s[i]
             lit = imax * c >= 0.0125
@@ -195,18 +215,34 @@ def test_ml_rms_within_10pct_of_crlb(scale: bool) -> None:
     assert res.valid.all()
     assert_clean(res)
     e = truth.angular_error_rad(res.sun_b, tr.sun_b)
-    cov = truth.crlb_direction_cov_rad2(CELLS, sun_b=tr.sun_b, temp_c=tr.temp_c, noise_v=SIGMA_V,
-                                        min_current_a=config.min_current_a, estimate_irradiance=scale)
+    cov = truth.crlb_direction_cov_rad2(
+        CELLS,
+        sun_b=tr.sun_b,
+        temp_c=tr.temp_c,
+        noise_v=SIGMA_V,
+        min_current_a=config.min_current_a,
+        estimate_irradiance=scale,
+    )
     crlb = math.sqrt(np.mean(np.trace(cov, axis1=1, axis2=2)))
     ratio = rms(e) / crlb
     # Module docstring: 10 % ≈ 9 standard errors of an RMS over 4000 samples.
     assert 3.0 * rms_rel_stderr(e) < 0.10
-    assert abs(ratio - 1.0) <= 0.10, f'ML RMS {rms(e) / DEG:.4f}° vs CRLB {crlb / DEG:.4f}° (ratio {ratio:.4f})'
+    assert (
+        abs(ratio - 1.0) <= 0.10
+    ), f'ML RMS {rms(e) / DEG:.4f}° vs CRLB {crlb / DEG:.4f}° (ratio {ratio:.4f})'
     # the irradiance nuisance parameter costs information: its bound is not below the 2-parameter one
     if scale:
-        cov2 = truth.crlb_direction_cov_rad2(CELLS, sun_b=tr.sun_b, temp_c=tr.temp_c, noise_v=SIGMA_V,
-                                             min_current_a=config.min_current_a, estimate_irradiance=False)
-        assert np.all(np.trace(cov, axis1=1, axis2=2) >= np.trace(cov2, axis1=1, axis2=2) * (1 - 1e-9))
+        cov2 = truth.crlb_direction_cov_rad2(
+            CELLS,
+            sun_b=tr.sun_b,
+            temp_c=tr.temp_c,
+            noise_v=SIGMA_V,
+            min_current_a=config.min_current_a,
+            estimate_irradiance=False,
+        )
+        assert np.all(
+            np.trace(cov, axis1=1, axis2=2) >= np.trace(cov2, axis1=1, axis2=2) * (1 - 1e-9)
+        )
 
 
 def test_eq10_binary_mean_error_matches_fig6(noisy: truth.Truth) -> None:
@@ -232,7 +268,9 @@ def test_reported_sigma_matches_actual_error(noisy: truth.Truth, method: str) ->
     e = truth.angular_error_rad(res.sun_b, noisy.sun_b)
     predicted = rms(res.sigma_rad)
     assert 3.0 * rms_rel_stderr(e) < 0.10
-    assert abs(rms(e) / predicted - 1.0) <= 0.10, f'{method}: RMS {rms(e) / DEG:.4f}° vs sigma {predicted / DEG:.4f}°'
+    assert (
+        abs(rms(e) / predicted - 1.0) <= 0.10
+    ), f'{method}: RMS {rms(e) / DEG:.4f}° vs sigma {predicted / DEG:.4f}°'
 
 
 @pytest.mark.parametrize('method', METHODS)
@@ -273,7 +311,12 @@ def test_linear_sigma_equals_a_finite_difference_propagation(method: str) -> Non
         tt = np.tile(t, (N_CELLS, 1))
         plus = estimate_batch(config, voltage_v=rows_p, temp_c=tt)
         minus = estimate_batch(config, voltage_v=rows_m, temp_c=tt)
-        if not (plus.valid.all() and minus.valid.all() and np.all(plus.used == base.used) and np.all(minus.used == base.used)):
+        if not (
+            plus.valid.all()
+            and minus.valid.all()
+            and np.all(plus.used == base.used)
+            and np.all(minus.used == base.used)
+        ):
             continue  # a cell at a threshold: the used set changes under the perturbation
         jac = (plus.sun_b - minus.sun_b) / (2.0 * h)  # (cell, xyz)
         sigma = SIGMA_V * math.sqrt(float(np.sum(jac * jac)))
@@ -305,7 +348,8 @@ def test_quality_fields_on_ideal_data(ideal: truth.Truth) -> None:
 
 
 def _triangle_directions() -> list[tuple[tuple[int, int, int], np.ndarray]]:
-    """Directions at the centroid of well-spread cell triples whose normals are all within 55° of it.
+    """
+    Directions at the centroid of well-spread cell triples whose normals are all within 55° of it.
 
     Well spread: λ_min/λ_max of the triple's scatter matrix ≥ 0.1, five times the
     estimator's ``min_conditioning`` (thin triangles such as cells 0, 3, 13 are
@@ -357,13 +401,18 @@ def _ring_layout(tilt_deg: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize('method', METHODS)
-@pytest.mark.parametrize(('tilt_deg', 'expected'), [
-    (0.0, 'degenerate_geometry'),  # exactly coplanar
-    (1.0, 'degenerate_geometry'),  # near-coplanar: λ_min/λ_max ≈ 6e-4
-    (3.0, 'degenerate_geometry'),  # λ_min/λ_max ≈ 5e-3
-    (20.0, 'ok'),                  # same five cells, well spread: λ_min/λ_max ≈ 0.26
-])
-def test_coplanar_cells_rejected_by_conditioning(method: str, tilt_deg: float, expected: str) -> None:
+@pytest.mark.parametrize(
+    ('tilt_deg', 'expected'),
+    [
+        (0.0, 'degenerate_geometry'),  # exactly coplanar
+        (1.0, 'degenerate_geometry'),  # near-coplanar: λ_min/λ_max ≈ 6e-4
+        (3.0, 'degenerate_geometry'),  # λ_min/λ_max ≈ 5e-3
+        (20.0, 'ok'),  # same five cells, well spread: λ_min/λ_max ≈ 0.26
+    ],
+)
+def test_coplanar_cells_rejected_by_conditioning(
+    method: str, tilt_deg: float, expected: str
+) -> None:
     # Five lit cells — more than the 3 the count test asks for — whose normals lie on
     # (or within a few degrees of) one great circle: the conditioning test must reject them.
     cells = truth.cell_params(P, normals_b=_ring_layout(tilt_deg))
@@ -464,9 +513,15 @@ def test_failed_cells_near_the_sun(n_failed: int) -> None:
         n_valid += int(res.valid.sum())
         n_total += len(dirs)
         errs.append(truth.angular_error_rad(res.sun_b, noisy.sun_b)[res.valid])
-        cov = truth.crlb_direction_cov_rad2(CELLS, sun_b=noisy.sun_b, temp_c=noisy.temp_c, noise_v=SIGMA_V,
-                                            min_current_a=config.min_current_a, estimate_irradiance=True,
-                                            enabled=enabled)
+        cov = truth.crlb_direction_cov_rad2(
+            CELLS,
+            sun_b=noisy.sun_b,
+            temp_c=noisy.temp_c,
+            noise_v=SIGMA_V,
+            min_current_a=config.min_current_a,
+            estimate_irradiance=True,
+            enabled=enabled,
+        )
         bounds.append(np.trace(cov, axis1=1, axis2=2)[res.valid])
     # the layout allows almost every case; noise can in addition drop a marginal (≈ 83°)
     # cell below min_current_a, giving a rare too_few/degenerate
@@ -536,7 +591,12 @@ def test_nothing_usable(method: str) -> None:
     for res in (off, masked):
         assert_clean(res)
         assert np.all(res.reason == CODE['no_usable_cells'])
-    r = estimate(cfg(method=method), voltage_v=tr.voltage_v[0], temp_c=tr.temp_c[0], usable=np.zeros(N_CELLS, dtype=bool))
+    r = estimate(
+        cfg(method=method),
+        voltage_v=tr.voltage_v[0],
+        temp_c=tr.temp_c[0],
+        usable=np.zeros(N_CELLS, dtype=bool),
+    )
     assert (r.valid, r.reason, r.sun_b) == (False, 'no_usable_cells', None)
 
 
@@ -551,8 +611,14 @@ def test_impossible_single_reading_never_gives_a_wrong_valid_vector() -> None:
     # The ML estimator's residual test with cell exclusion is what catches the corrupt
     # channel; eq. 8 / eq. 10 are the paper's reference inversions and have no fault detection.
     from ipss_ros.core.sun.adc_frame import FrameLimits, screen_cells
-    limits = FrameLimits(n_cells=N_CELLS, min_voltage_v=P['min_voltage_v'], max_voltage_v=P['max_voltage_v'],
-                         min_temp_c=P['min_temp_c'], max_temp_c=P['max_temp_c'])
+
+    limits = FrameLimits(
+        n_cells=N_CELLS,
+        min_voltage_v=P['min_voltage_v'],
+        max_voltage_v=P['max_voltage_v'],
+        min_temp_c=P['min_temp_c'],
+        max_temp_c=P['max_temp_c'],
+    )
     tr = truth.make_truth(CELLS, n=500, seed=71, noise_v=SIGMA_V)
     v = tr.voltage_v.copy()
     bad = np.random.default_rng(72).integers(0, N_CELLS, size=len(v))
@@ -570,7 +636,9 @@ def test_impossible_single_reading_never_gives_a_wrong_valid_vector() -> None:
         assert_clean(res)
         e = truth.angular_error_rad(res.sun_b, tr.sun_b)
         wrong = res.valid & (e > 5.0 * res.sigma_rad)
-        assert wrong.sum() <= allowed, f'{threshold}: {wrong.sum()} of {len(v)} frames valid but > 5 sigma off'
+        assert (
+            wrong.sum() <= allowed
+        ), f'{threshold}: {wrong.sum()} of {len(v)} frames valid but > 5 sigma off'
         assert res.valid.mean() > 0.9  # the corrupt cell is excluded and the frame still solved
         for i in range(0, len(v), 25):  # the per-sample path takes the same decisions
             one = estimate(config, voltage_v=v[i], temp_c=tr.temp_c[i], usable=usable[i])
@@ -634,15 +702,17 @@ def _mixed_batch() -> tuple[np.ndarray, np.ndarray]:
     tr = truth.make_truth(CELLS, n=300, seed=61, noise_v=SIGMA_V)
     v, t = tr.voltage_v.copy(), tr.temp_c.copy()
     v[::17] = 0.0005 * np.random.default_rng(62).normal(size=v[::17].shape)  # eclipse
-    v[5::23, :] = np.where(np.arange(N_CELLS) < 2, 0.2, 0.0)                 # two cells lit
+    v[5::23, :] = np.where(np.arange(N_CELLS) < 2, 0.2, 0.0)  # two cells lit
     v[7::29, 3] = np.nan
     t[11::31] = np.nan
     v[13::19, 9] = 0.45  # a channel above anything a cell produces: ML's residual test excludes it
     return v, t
 
 
-@pytest.mark.parametrize(('method', 'weighting'), [
-    ('ml', 'binary'), ('eq8', 'binary'), ('eq8', 'sin2'), ('eq10', 'binary'), ('eq10', 'sin2')])
+@pytest.mark.parametrize(
+    ('method', 'weighting'),
+    [('ml', 'binary'), ('eq8', 'binary'), ('eq8', 'sin2'), ('eq10', 'binary'), ('eq10', 'sin2')],
+)
 def test_batch_equals_per_sample(method: str, weighting: str) -> None:
     # Validity, reason and cell counts are identical. Both paths run the same compiled
     # per-frame code (core/sun/kernel.py), so the floating-point fields are bit-identical
@@ -662,8 +732,19 @@ def test_batch_equals_per_sample(method: str, weighting: str) -> None:
             assert r.sigma_rad == pytest.approx(b.sigma_rad, rel=1e-12)
             assert r.residual_a == pytest.approx(b.residual_a, rel=1e-9, abs=1e-15)
             assert r.irradiance_scale == pytest.approx(b.irradiance_scale, rel=1e-12)
-            assert (r.sun_b.tolist(), r.sigma_rad, r.sigma_post_rad, r.residual_a, r.irradiance_scale) == (
-                b.sun_b.tolist(), b.sigma_rad, b.sigma_post_rad, b.residual_a, b.irradiance_scale)
+            assert (
+                r.sun_b.tolist(),
+                r.sigma_rad,
+                r.sigma_post_rad,
+                r.residual_a,
+                r.irradiance_scale,
+            ) == (
+                b.sun_b.tolist(),
+                b.sigma_rad,
+                b.sigma_post_rad,
+                b.residual_a,
+                b.irradiance_scale,
+            )
         else:
             assert r.sun_b is None and b.sun_b is None
 
@@ -679,11 +760,29 @@ def test_large_batch_blocks_and_threads_change_nothing(method: str) -> None:
     tr = truth.make_truth(CELLS, n=n, seed=63, noise_v=SIGMA_V)
     res = run(config, tr)
     one = estimate_batch(config, voltage_v=tr.voltage_v, temp_c=tr.temp_c, workers=1)
-    for field in ('valid', 'reason', 'used', 'cells_used', 'sun_b', 'residual_a', 'sigma_rad', 'irradiance_scale'):
+    for field in (
+        'valid',
+        'reason',
+        'used',
+        'cells_used',
+        'sun_b',
+        'residual_a',
+        'sigma_rad',
+        'irradiance_scale',
+    ):
         np.testing.assert_array_equal(getattr(res, field), getattr(one, field))
     assert len(res) == n and res.valid.all()
     assert_clean(res)
-    rows = [0, 1, BLOCK_ROWS - 1, BLOCK_ROWS, BLOCK_ROWS + 1, 2 * BLOCK_ROWS - 1, 2 * BLOCK_ROWS, n - 1]
+    rows = [
+        0,
+        1,
+        BLOCK_ROWS - 1,
+        BLOCK_ROWS,
+        BLOCK_ROWS + 1,
+        2 * BLOCK_ROWS - 1,
+        2 * BLOCK_ROWS,
+        n - 1,
+    ]
     for i in rows:
         r = estimate(config, voltage_v=tr.voltage_v[i], temp_c=tr.temp_c[i])
         assert r.valid and r.sun_b is not None
@@ -701,11 +800,14 @@ def test_output_invariants_on_a_mixed_batch(method: str) -> None:
 
 
 def test_config_errors_name_the_key() -> None:
-    for kw, key in (({'method': 'eq9'}, 'method'), ({'weighting': 'cos'}, 'weighting'),
-                    ({'max_incidence_rad': 0.0}, 'max_incidence_deg'),
-                    ({'min_current_a': -1.0}, 'min_current_a'),
-                    ({'enabled': np.ones(15, dtype=bool)}, 'disabled_cells'),
-                    ({'voltage_noise_v': 0.0}, 'voltage_noise_v')):
+    for kw, key in (
+        ({'method': 'eq9'}, 'method'),
+        ({'weighting': 'cos'}, 'weighting'),
+        ({'max_incidence_rad': 0.0}, 'max_incidence_deg'),
+        ({'min_current_a': -1.0}, 'min_current_a'),
+        ({'enabled': np.ones(15, dtype=bool)}, 'disabled_cells'),
+        ({'voltage_noise_v': 0.0}, 'voltage_noise_v'),
+    ):
         with pytest.raises(ConfigError) as e:
             cfg(**kw)
         assert e.value.key == key

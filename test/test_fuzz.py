@@ -1,4 +1,5 @@
-"""Property-based fuzz tests (hypothesis) of every node input and every file reader (issue 14).
+"""
+Property-based fuzz tests (hypothesis) of every node input and every file reader (issue 14).
 
 Nodes (``ipss_driver``, ``sun_mag_attitude``, ``bag_recorder``) run in this process on rclpy's default context
 with ``config/qsat.yaml``; their subscription callbacks are called directly with generated
@@ -27,28 +28,35 @@ import tempfile
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+from ipss_ros.bag import BagError, BagReader
+from ipss_ros.params.requests import requests_from_args
+from ipss_ros.tools import csv_import
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 import rclpy
 from sensor_msgs.msg import MagneticField
 
-from ipss_ros.bag import BagError, BagReader
-from ipss_ros.params.requests import requests_from_args
-from ipss_ros.tools import csv_import
-
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'qsat.yaml'
 SAMPLE_MCAP = next((REPO / 'bags' / 'changsha_pass_20210325').glob('*.mcap'))
 NS = 1_000_000_000
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-                derandomize=True)
+FUZZ = settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    derandomize=True,
+)
 
 # any double, with the awkward ones often
-floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1e-300, 1e300, math.nan]),
-                   st.floats(min_value=-0.05, max_value=0.6))
-int32 = st.integers(min_value=-2**31, max_value=2**31 - 1)
+floats = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 1e-300, 1e300, math.nan]),
+    st.floats(min_value=-0.05, max_value=0.6),
+)
+int32 = st.integers(min_value=-(2**31), max_value=2**31 - 1)
 uint32 = st.integers(min_value=0, max_value=2**32 - 1)
 
 
@@ -68,8 +76,17 @@ RECORDER_BAG = RECORDER_DIR / 'bag'
 
 @pytest.fixture(scope='module')
 def default_context() -> Iterator[None]:
-    rclpy.init(args=['--ros-args', '--params-file', str(CONFIG), '-p', f'bag_recorder:output:={RECORDER_BAG}',
-                     '-p', 'bag_recorder:topics:=[fuzz/any]'])
+    rclpy.init(
+        args=[
+            '--ros-args',
+            '--params-file',
+            str(CONFIG),
+            '-p',
+            f'bag_recorder:output:={RECORDER_BAG}',
+            '-p',
+            'bag_recorder:topics:=[fuzz/any]',
+        ]
+    )
     try:
         yield
     finally:
@@ -83,6 +100,7 @@ def default_context() -> Iterator[None]:
 @pytest.fixture(scope='module')
 def driver(default_context: None) -> Iterator[Any]:
     from ipss_ros.nodes.ipss_driver import IpssDriver
+
     node = IpssDriver()
     node._sun_pub, node._quality_pub, node._diag_pub = _Recorder(), _Recorder(), _Recorder()
     try:
@@ -94,14 +112,21 @@ def driver(default_context: None) -> Iterator[Any]:
 frames = st.tuples(
     st.one_of(int32, st.integers(min_value=1_600_000_000, max_value=1_800_000_000)),  # sec
     st.one_of(uint32, st.integers(min_value=0, max_value=NS - 1)),  # nanosec
-    st.one_of(st.lists(floats, min_size=16, max_size=16), st.lists(floats, max_size=20)),  # voltages
-    st.one_of(st.lists(st.floats(min_value=-30.0, max_value=70.0), min_size=16, max_size=16), st.lists(floats, max_size=20)),
+    st.one_of(
+        st.lists(floats, min_size=16, max_size=16), st.lists(floats, max_size=20)
+    ),  # voltages
+    st.one_of(
+        st.lists(st.floats(min_value=-30.0, max_value=70.0), min_size=16, max_size=16),
+        st.lists(floats, max_size=20),
+    ),
 )
 
 
 @FUZZ
 @given(st.lists(frames, min_size=1, max_size=12))
-def test_driver_any_frame(driver: Any, batch: list[tuple[int, int, list[float], list[float]]]) -> None:
+def test_driver_any_frame(
+    driver: Any, batch: list[tuple[int, int, list[float], list[float]]]
+) -> None:
     sun, quality = driver._sun_pub, driver._quality_pub
     n_sun = len(sun.msgs)
     samples, published, drops = driver._samples_in, driver._published, sum(driver._drops.values())
@@ -116,16 +141,26 @@ def test_driver_any_frame(driver: Any, batch: list[tuple[int, int, list[float], 
     for s, q in zip(sun.msgs[n_sun:], quality.msgs[n_sun:]):
         vec = np.array([s.vector.x, s.vector.y, s.vector.z])
         assert np.all(np.isfinite(vec)) and abs(np.linalg.norm(vec) - 1.0) < 1e-9
-        assert (s.header.stamp.sec, s.header.stamp.nanosec) in stamps and q.header.stamp == s.header.stamp
+        assert (
+            s.header.stamp.sec,
+            s.header.stamp.nanosec,
+        ) in stamps and q.header.stamp == s.header.stamp
         assert 0 <= s.header.stamp.nanosec < NS
-        assert q.vector.x >= 3 and math.isfinite(q.vector.y) and math.isfinite(q.vector.z) and q.vector.z > 0
+        assert (
+            q.vector.x >= 3
+            and math.isfinite(q.vector.y)
+            and math.isfinite(q.vector.z)
+            and q.vector.z > 0
+        )
     driver._publish_diagnostics()  # the diagnostics of whatever came: no exception
 
 
 # --- sun_mag_attitude --------------------------------------------------------------------
 
 R_M, N_RAD_S = 6.871e6, 2 * math.pi / 5670.0
-T0 = 1_616_641_485 * NS  # the scenario's era: behind the wall clock, so stamps are judged by the gates
+T0 = (
+    1_616_641_485 * NS
+)  # the scenario's era: behind the wall clock, so stamps are judged by the gates
 
 
 def _stamp(msg: Any, stamp_ns: int) -> None:
@@ -135,6 +170,7 @@ def _stamp(msg: Any, stamp_ns: int) -> None:
 @pytest.fixture(scope='module')
 def attitude(default_context: None) -> Iterator[Any]:
     from ipss_ros.nodes.sun_mag_attitude import SunMagAttitude
+
     node = SunMagAttitude()
     node.att_pub, node.euler_pub, node.diag_pub = _Recorder(), _Recorder(), _Recorder()
     try:
@@ -143,11 +179,16 @@ def attitude(default_context: None) -> Iterator[Any]:
         node.destroy_node()
 
 
-vec3 = st.one_of(st.tuples(floats, floats, floats), st.tuples(*[st.floats(min_value=-1.0, max_value=1.0)] * 3))
+vec3 = st.one_of(
+    st.tuples(floats, floats, floats), st.tuples(*[st.floats(min_value=-1.0, max_value=1.0)] * 3)
+)
 events = st.tuples(
     st.sampled_from(['gnss', 'mag', 'sun', 'quality', 'dipole', 'good_epoch']),
-    st.one_of(st.integers(min_value=0, max_value=60 * NS), st.sampled_from([-T0, -T0 - NS, 2**62])),  # offset from T0
-    vec3, st.booleans(),
+    st.one_of(
+        st.integers(min_value=0, max_value=60 * NS), st.sampled_from([-T0, -T0 - NS, 2**62])
+    ),  # offset from T0
+    vec3,
+    st.booleans(),
 )
 
 
@@ -162,7 +203,9 @@ def _good_epoch(node: Any, t_ns: int, rng: np.random.Generator) -> None:
     node._on_gnss(odom)
     m = MagneticField()
     _stamp(m, t_ns)
-    m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z = (float(x) for x in 3e-5 * rng.normal(size=3) / math.sqrt(3))
+    m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z = (
+        float(x) for x in 3e-5 * rng.normal(size=3) / math.sqrt(3)
+    )
     node._on_mag(m)
     s = Vector3Stamped()
     _stamp(s, t_ns)
@@ -173,8 +216,9 @@ def _good_epoch(node: Any, t_ns: int, rng: np.random.Generator) -> None:
 
 @FUZZ
 @given(st.lists(events, min_size=1, max_size=10), st.integers(min_value=0, max_value=2**32 - 1))
-def test_sun_mag_attitude_any_input(attitude: Any, batch: list[tuple[str, int, tuple[float, float, float], bool]],
-                                    seed: int) -> None:
+def test_sun_mag_attitude_any_input(
+    attitude: Any, batch: list[tuple[str, int, tuple[float, float, float], bool]], seed: int
+) -> None:
     node = attitude
     rng = np.random.default_rng(seed)
     before = len(node.att_pub.msgs)
@@ -195,24 +239,44 @@ def test_sun_mag_attitude_any_input(attitude: Any, batch: list[tuple[str, int, t
             msg.pose.covariance[0] = x
         elif kind == 'mag':
             msg = MagneticField()
-            msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = x * 3e-5, y * 3e-5, z * 3e-5
+            msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (
+                x * 3e-5,
+                y * 3e-5,
+                z * 3e-5,
+            )
         else:
             msg = Vector3Stamped()
             msg.vector.x, msg.vector.y, msg.vector.z = x, y, z
         sec, nanosec = divmod(t_ns, NS)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = max(min(sec, 2**31 - 1), -2**31), nanosec
-        {'gnss': node._on_gnss, 'mag': node._on_mag, 'sun': node._on_sun, 'quality': node._on_quality,
-         'dipole': node._on_dipole}[kind](msg)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = (
+            max(min(sec, 2**31 - 1), -(2**31)),
+            nanosec,
+        )
+        {
+            'gnss': node._on_gnss,
+            'mag': node._on_mag,
+            'sun': node._on_sun,
+            'quality': node._on_quality,
+            'dipole': node._on_dipole,
+        }[kind](msg)
     node.max_wait_s = 0.0  # flush whatever waits, as the wall-time timer would
     node._flush_ready()
     node.max_wait_s = 0.2
     for msg in node.att_pub.msgs[before:]:
-        q = np.array([msg.pose.pose.orientation.x, msg.pose.pose.orientation.y, msg.pose.pose.orientation.z,
-                      msg.pose.pose.orientation.w])
+        q = np.array(
+            [
+                msg.pose.pose.orientation.x,
+                msg.pose.pose.orientation.y,
+                msg.pose.pose.orientation.z,
+                msg.pose.pose.orientation.w,
+            ]
+        )
         assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-9
         w = msg.twist.twist.angular
         assert all(math.isfinite(c) for c in (w.x, w.y, w.z))
-        assert all(math.isfinite(c) for c in msg.pose.covariance) and all(math.isfinite(c) for c in msg.twist.covariance)
+        assert all(math.isfinite(c) for c in msg.pose.covariance) and all(
+            math.isfinite(c) for c in msg.twist.covariance
+        )
         assert msg.header.frame_id and msg.child_frame_id
     node._publish_diagnostics()
 
@@ -225,8 +289,11 @@ RECORDED: list[bytes] = []
 @pytest.fixture(scope='module')
 def recorder(default_context: None) -> Iterator[Any]:
     from ipss_ros.nodes.bag_recorder import BagRecorder
+
     node = BagRecorder()
-    node._subscribe('/fuzz/any', ['std_msgs/msg/String'], [])  # as a graph poll would, without a publisher
+    node._subscribe(
+        '/fuzz/any', ['std_msgs/msg/String'], []
+    )  # as a graph poll would, without a publisher
     try:
         yield node
     finally:
@@ -234,14 +301,26 @@ def recorder(default_context: None) -> Iterator[Any]:
 
 
 @FUZZ
-@given(st.lists(st.tuples(st.binary(max_size=300), st.one_of(st.none(), st.integers(min_value=-5, max_value=2**64 - 1),
-                                                              st.text(max_size=3))), min_size=1, max_size=10))
+@given(
+    st.lists(
+        st.tuples(
+            st.binary(max_size=300),
+            st.one_of(
+                st.none(), st.integers(min_value=-5, max_value=2**64 - 1), st.text(max_size=3)
+            ),
+        ),
+        min_size=1,
+        max_size=10,
+    )
+)
 def test_bag_recorder_any_message(recorder: Any, batch: list[tuple[bytes, Any]]) -> None:
     """Any serialized bytes and any sequence-number info: recorded untouched, counted, never an exception."""
     rec = recorder._recorded['/fuzz/any']
     before = rec.messages
     for data, seq in batch:
-        recorder._on_message('/fuzz/any', data, {} if seq is None else {'publication_sequence_number': seq})
+        recorder._on_message(
+            '/fuzz/any', data, {} if seq is None else {'publication_sequence_number': seq}
+        )
         RECORDED.append(data)
     assert rec.messages - before == len(batch) and rec.drops >= 0
     recorder._publish_diagnostics()
@@ -264,14 +343,29 @@ SUMMARY_START = struct.unpack_from('<Q', SAMPLE, len(SAMPLE) - 8 - 29 + 9)[0]
 with BagReader(SAMPLE_MCAP) as _r:
     SAMPLE_COUNT = _r.message_count
 
-mutations = st.lists(st.tuples(st.integers(min_value=0, max_value=len(SAMPLE) - 1), st.integers(min_value=0, max_value=255)),
-                     min_size=1, max_size=6)
-summary_mutations = st.lists(st.tuples(st.integers(min_value=SUMMARY_START, max_value=len(SAMPLE) - 1),
-                                       st.integers(min_value=0, max_value=255)), min_size=1, max_size=4)
+mutations = st.lists(
+    st.tuples(
+        st.integers(min_value=0, max_value=len(SAMPLE) - 1),
+        st.integers(min_value=0, max_value=255),
+    ),
+    min_size=1,
+    max_size=6,
+)
+summary_mutations = st.lists(
+    st.tuples(
+        st.integers(min_value=SUMMARY_START, max_value=len(SAMPLE) - 1),
+        st.integers(min_value=0, max_value=255),
+    ),
+    min_size=1,
+    max_size=4,
+)
 
 
 @FUZZ
-@given(st.one_of(mutations, summary_mutations), st.one_of(st.none(), st.integers(min_value=0, max_value=len(SAMPLE))))
+@given(
+    st.one_of(mutations, summary_mutations),
+    st.one_of(st.none(), st.integers(min_value=0, max_value=len(SAMPLE))),
+)
 def test_bag_reader_any_bytes(edits: list[tuple[int, int]], cut: int | None) -> None:
     data = bytearray(SAMPLE)
     for pos, byte in edits:
@@ -291,15 +385,28 @@ def test_bag_reader_any_bytes(edits: list[tuple[int, int]], cut: int | None) -> 
 
 csv_lines = st.one_of(
     st.text(max_size=80),
-    st.lists(st.one_of(floats.map(repr), st.sampled_from(['nan', '', 'x', '2021-03-25T03:04:45Z', '1616641485000000000'])),
-             max_size=40).map(','.join),
+    st.lists(
+        st.one_of(
+            floats.map(repr),
+            st.sampled_from(['nan', '', 'x', '2021-03-25T03:04:45Z', '1616641485000000000']),
+        ),
+        max_size=40,
+    ).map(','.join),
 )
-HEADER = ','.join(['utc'] + [f'v{i}' for i in range(16)] + [f't{i}' for i in range(16)] + ['bx', 'by', 'bz'])
+HEADER = ','.join(
+    ['utc'] + [f'v{i}' for i in range(16)] + [f't{i}' for i in range(16)] + ['bx', 'by', 'bz']
+)
 
 
 @FUZZ
-@given(st.one_of(st.binary(max_size=400), st.lists(csv_lines, max_size=8).map(lambda ls: '\n'.join([HEADER, *ls]).encode('utf-8'))),
-       st.sampled_from(['utf-8', 'utf-16', 'cp1252']), st.booleans())
+@given(
+    st.one_of(
+        st.binary(max_size=400),
+        st.lists(csv_lines, max_size=8).map(lambda ls: '\n'.join([HEADER, *ls]).encode('utf-8')),
+    ),
+    st.sampled_from(['utf-8', 'utf-16', 'cp1252']),
+    st.booleans(),
+)
 def test_csv_reader_any_bytes(data: bytes, encoding: str, skip: bool) -> None:
     if encoding != 'utf-8':
         data = data.decode('utf-8', errors='replace').encode(encoding, errors='replace')
@@ -316,9 +423,30 @@ def test_csv_reader_any_bytes(data: bytes, encoding: str, skip: bool) -> None:
 
 
 @FUZZ
-@given(st.lists(st.one_of(st.sampled_from(['--ros-args', '--', '-p', '--param', '--params-file', '-r', 'a:=b', 'n:k:=1',
-                                           ':=', 'k:=[1, 2', str(CONFIG)]), st.text(max_size=20)), max_size=12),
-       st.text(max_size=200))
+@given(
+    st.lists(
+        st.one_of(
+            st.sampled_from(
+                [
+                    '--ros-args',
+                    '--',
+                    '-p',
+                    '--param',
+                    '--params-file',
+                    '-r',
+                    'a:=b',
+                    'n:k:=1',
+                    ':=',
+                    'k:=[1, 2',
+                    str(CONFIG),
+                ]
+            ),
+            st.text(max_size=20),
+        ),
+        max_size=12,
+    ),
+    st.text(max_size=200),
+)
 def test_ros_argument_reader_any_input(args: list[str], yaml_text: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         extra = Path(tmp) / 'p.yaml'

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
+import math
 
+from ipss_ros.tools.inprocess import (
+    CaseSpec,
+    consistency,
+    effective_samples,
+    run_case,
+    time_below,
+    time_stay_below,
+)
 import numpy as np
 import pytest
-
-from ipss_ros.tools.inprocess import CaseSpec, consistency, effective_samples, run_case, time_below, time_stay_below
 
 
 def test_effective_samples_of_white_and_ar1_noise() -> None:
@@ -32,7 +38,9 @@ def test_consistency_band_holds_a_consistent_chi2_mean() -> None:
     assert sum(not x for x in inside) < 12
     c = consistency(list(rng.chisquare(3, 2000)), 3)
     assert c.inside == pytest.approx(0.99, abs=0.01)  # per-sample 99 % interval
-    over = consistency(list(10.0 * rng.chisquare(3, 2000)), 3)  # an overconfident filter (covariance 10× too small)
+    over = consistency(
+        list(10.0 * rng.chisquare(3, 2000)), 3
+    )  # an overconfident filter (covariance 10× too small)
     assert not over.consistent and over.mean > over.band[1]
     assert math.isnan(consistency([], 2).mean)
 
@@ -51,39 +59,51 @@ def test_short_case_runs_the_stack() -> None:
     # 2 minutes of the dawn-dusk orbit (sunlit from the start): the driver answers, the filter
     # initialises from QUEST and tracks within a few degrees (the paper's 0.3-0.6° after a day;
     # a loose bound for a filter that has just started)
-    r = run_case(CaseSpec(scenario="equinox_ltdn18", hours=120.0 / 3600.0, settle_s=30.0, nis=True))
+    r = run_case(
+        CaseSpec(scenario='equinox_ltdn18', hours=120.0 / 3600.0, settle_s=30.0, nis=True)
+    )
     assert r.epochs == 121 and r.sun_availability > 0.95
     assert r.sun_mean_deg < 3.0
     assert r.initialisations >= 1 and r.att_mean_deg < 3.0 and r.rate_mean_deg_s < 0.05
-    assert r.nees.samples > 60 and r.nis["mag"].samples > 60
+    assert r.nees.samples > 60 and r.nis['mag'].samples > 60
 
 
 def test_batch_mode_gives_the_per_epoch_figures() -> None:
     # the same 3 minutes through both drive modes: the driver's batch estimator + the filter's
     # offline batch against the per-epoch loop (frame by frame + AttitudePipeline)
-    spec = CaseSpec(scenario="equinox_ltdn18", hours=180.0 / 3600.0, settle_s=30.0)
+    spec = CaseSpec(scenario='equinox_ltdn18', hours=180.0 / 3600.0, settle_s=30.0)
     batch = run_case(spec)
     epoch = run_case(replace(spec, nis=True))
-    assert batch.nis == {} and set(epoch.nis) == {"sun", "mag"}
-    assert batch.epochs == epoch.epochs == 181 and batch.initialisations == epoch.initialisations >= 1
+    assert batch.nis == {} and set(epoch.nis) == {'sun', 'mag'}
+    assert (
+        batch.epochs == epoch.epochs == 181 and batch.initialisations == epoch.initialisations >= 1
+    )
     assert batch.rejected == epoch.rejected and batch.nees.samples == epoch.nees.samples
     # the driver: one compiled kernel, a block of frames or one frame at a time -> the same numbers
-    for name in ("sun_mean_deg", "sun_p95_deg", "sun_max_deg", "sun_availability", "eclipse_share"):
+    for name in (
+        'sun_mean_deg',
+        'sun_p95_deg',
+        'sun_max_deg',
+        'sun_availability',
+        'eclipse_share',
+    ):
         assert getattr(batch, name) == getattr(epoch, name), name
     # the filter: the offline batch interpolates IGRF between every 10th epoch, where the pipeline
     # interpolates along its J2 path; core/attitude/batch.py bounds the effect on the attitude at
     # 1e-4 rad (0.0057 deg) and on the rate at 1e-6 rad/s (test_core_attitude_batch)
     att_tol_deg, rate_tol_deg_s = math.degrees(1e-4), math.degrees(1e-6)
-    for name in ("att_mean_deg", "att_p95_deg", "att_max_deg"):
+    for name in ('att_mean_deg', 'att_p95_deg', 'att_max_deg'):
         assert abs(getattr(batch, name) - getattr(epoch, name)) < att_tol_deg, name
     assert np.max(np.abs(np.subtract(batch.axis_mean_deg, epoch.axis_mean_deg))) < att_tol_deg
-    for name in ("rate_mean_deg_s", "rate_p95_deg_s", "rate_max_deg_s"):
+    for name in ('rate_mean_deg_s', 'rate_p95_deg_s', 'rate_max_deg_s'):
         assert abs(getattr(batch, name) - getattr(epoch, name)) < rate_tol_deg_s, name
     # NEES ~ (error / sigma)^2: an error of ~0.5 deg (9e-3 rad) moved by <= 1e-4 rad moves it by <= ~2.5 %
     assert batch.nees.mean == pytest.approx(epoch.nees.mean, rel=0.03)
     # crossing times: an error within 0.0057 deg of a threshold could cross one epoch apart
-    for name in ("time_below_1deg_s", "convergence_s", "time_stay_below_05deg_s"):
-        assert getattr(batch, name) == pytest.approx(getattr(epoch, name), abs=1.0, nan_ok=True), name
+    for name in ('time_below_1deg_s', 'convergence_s', 'time_stay_below_05deg_s'):
+        assert getattr(batch, name) == pytest.approx(
+            getattr(epoch, name), abs=1.0, nan_ok=True
+        ), name
 
 
 def test_external_control_runs_per_epoch_in_closed_loop() -> None:
@@ -91,7 +111,12 @@ def test_external_control_runs_per_epoch_in_closed_loop() -> None:
     # per-epoch mode (it alone records NIS) runs although nis was not asked for; the loop closes
     # (the filter initialises from QUEST, and the attitude it steers with stays within a few
     # degrees of the truth: the same loose bound as the open-loop short case)
-    spec = CaseSpec(scenario="equinox_ltdn18", hours=120.0 / 3600.0, settle_s=30.0, overrides=(("control_attitude_source", "external"),))
+    spec = CaseSpec(
+        scenario='equinox_ltdn18',
+        hours=120.0 / 3600.0,
+        settle_s=30.0,
+        overrides=(('control_attitude_source', 'external'),),
+    )
     r = run_case(spec)
-    assert set(r.nis) == {"sun", "mag"} and r.nis["mag"].samples > 60
+    assert set(r.nis) == {'sun', 'mag'} and r.nis['mag'].samples > 60
     assert r.initialisations >= 1 and r.att_mean_deg < 3.0 and r.rate_mean_deg_s < 0.05

@@ -1,4 +1,5 @@
-"""Integration tests of the ``ipss_driver`` node (the launch_testing pattern without launch_testing).
+"""
+Integration tests of the ``ipss_driver`` node (the launch_testing pattern without launch_testing).
 
 The driver runs as a subprocess with ``config/qsat.yaml`` (started once for the module); a
 test-side rclpy node on a private ``Context`` publishes ``ipss/raw`` frames from the seeded
@@ -21,10 +22,10 @@ cells near ``min_current_a`` may enter or leave the fit).
 
 from __future__ import annotations
 
+import array
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-import array
 import math
 from pathlib import Path
 import signal
@@ -32,25 +33,32 @@ import sys
 import time
 from typing import Any
 
+from conftest import assert_exit_2_naming_the_key, node_env, NodeProcess, REPO_ROOT, spin_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
+from ipss_ros.core.sun.cell_model import photocurrent_a
+from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import ListParameters, SetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from nav_msgs.msg import Odometry
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import String
+from truth import (
+    angular_error_rad,
+    cell_params,
+    crlb_direction_cov_rad2,
+    crlb_rms_rad,
+    driver_parameters,
+    make_truth,
+)
 import yaml
-
-from conftest import REPO_ROOT, NodeProcess, assert_exit_2_naming_the_key, node_env, spin_until
-from ipss_ros.core.sun.cell_model import photocurrent_a
-from truth import angular_error_rad, cell_params, crlb_direction_cov_rad2, crlb_rms_rad, driver_parameters, make_truth
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 PARAMS = driver_parameters(CONFIG)
@@ -79,19 +87,41 @@ class Endpoint:
 
     node: Any
     prefix: str = ''
-    diag_name: str = DIAG_NAME  # the driver names its status after itself: '<node name>: sun vector'
+    diag_name: str = (
+        DIAG_NAME  # the driver names its status after itself: '<node name>: sun vector'
+    )
     sun: dict[int, list[Vector3Stamped]] = field(default_factory=lambda: defaultdict(list))
     quality: dict[int, list[Vector3Stamped]] = field(default_factory=lambda: defaultdict(list))
     diags: list[dict[str, str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         p = self.prefix
-        self.raw_pub = self.node.create_publisher(BatteryState, p + 'ipss/raw', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self.raw_pub_be = self.node.create_publisher(BatteryState, p + 'ipss/raw', QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.raw_pub = self.node.create_publisher(
+            BatteryState,
+            p + 'ipss/raw',
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self.raw_pub_be = self.node.create_publisher(
+            BatteryState,
+            p + 'ipss/raw',
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT),
+        )
         self.subs = [
-            self.node.create_subscription(Vector3Stamped, p + 'ipss/sun_vector', lambda m: self.sun[_ns(m)].append(m), 100),
-            self.node.create_subscription(Vector3Stamped, p + 'ipss/sun_quality', lambda m: self.quality[_ns(m)].append(m), 100),
-            self.node.create_subscription(DiagnosticArray, '/' + p + 'diagnostics' if p else '/diagnostics', self._on_diag, 10),
+            self.node.create_subscription(
+                Vector3Stamped, p + 'ipss/sun_vector', lambda m: self.sun[_ns(m)].append(m), 100
+            ),
+            self.node.create_subscription(
+                Vector3Stamped,
+                p + 'ipss/sun_quality',
+                lambda m: self.quality[_ns(m)].append(m),
+                100,
+            ),
+            self.node.create_subscription(
+                DiagnosticArray,
+                '/' + p + 'diagnostics' if p else '/diagnostics',
+                self._on_diag,
+                10,
+            ),
         ]
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -104,8 +134,11 @@ class Endpoint:
                 self.diags.append(d)
 
     def matched(self) -> bool:
-        return (self.raw_pub.get_subscription_count() > 0 and self.raw_pub_be.get_subscription_count() > 0
-                and all(s.get_publisher_count() > 0 for s in self.subs))
+        return (
+            self.raw_pub.get_subscription_count() > 0
+            and self.raw_pub_be.get_subscription_count() > 0
+            and all(s.get_publisher_count() > 0 for s in self.subs)
+        )
 
 
 @dataclass
@@ -125,7 +158,9 @@ class Rig:
         self.last_stamp_ns += STAMP_STEP_NS
         return self.last_stamp_ns
 
-    def wait_diag(self, ep: Endpoint, pred: Callable[[dict[str, str]], bool], timeout: float = MSG_TIMEOUT_S) -> dict[str, str]:
+    def wait_diag(
+        self, ep: Endpoint, pred: Callable[[dict[str, str]], bool], timeout: float = MSG_TIMEOUT_S
+    ) -> dict[str, str]:
         """First diagnostics status (arriving from now on) that satisfies ``pred``."""
         start = len(ep.diags)
         found: list[dict[str, str]] = []
@@ -134,11 +169,14 @@ class Rig:
             found[:] = [d for d in ep.diags[start:] if pred(d)]
             return bool(found)
 
-        assert self.spin_until(cond, timeout), f'no matching diagnostics; last: {ep.diags[-1] if ep.diags else None}'
+        assert self.spin_until(
+            cond, timeout
+        ), f'no matching diagnostics; last: {ep.diags[-1] if ep.diags else None}'
         return found[0]
 
     def prime(self, ep: Endpoint) -> int:
-        """Send good frames every 0.1 s until one is answered; returns the number sent.
+        """
+        Send good frames every 0.1 s until one is answered; returns the number sent.
 
         Our writer may see the driver's reader before the reader sees our writer; a
         best-effort reader drops what it receives in that window.
@@ -164,7 +202,15 @@ def frame(voltage_v: Sequence[float], temp_c: Sequence[float], stamp_ns: int) ->
     return msg
 
 
-def publish(rig: Rig, ep: Endpoint, voltage_v: Sequence[float], temp_c: Sequence[float], stamp_ns: int, *, best_effort: bool = False) -> None:
+def publish(
+    rig: Rig,
+    ep: Endpoint,
+    voltage_v: Sequence[float],
+    temp_c: Sequence[float],
+    stamp_ns: int,
+    *,
+    best_effort: bool = False,
+) -> None:
     (ep.raw_pub_be if best_effort else ep.raw_pub).publish(frame(voltage_v, temp_c, stamp_ns))
     rig.executor.spin_once(timeout_sec=0.002)  # paces the sender and drains the replies
 
@@ -180,23 +226,40 @@ NO_CULL = 'albedo_cull_angle_deg:=0.0'
 
 
 def crlb_rad(sun_b: np.ndarray, temp_c: np.ndarray, enabled: np.ndarray | None = None) -> float:
-    cov = crlb_direction_cov_rad2(CELLS, sun_b=sun_b[None, :], temp_c=temp_c[None, :], noise_v=NOISE_V,
-                                  min_current_a=MIN_CURRENT_A, estimate_irradiance=PARAMS['estimate_irradiance'],
-                                  enabled=enabled)
+    cov = crlb_direction_cov_rad2(
+        CELLS,
+        sun_b=sun_b[None, :],
+        temp_c=temp_c[None, :],
+        noise_v=NOISE_V,
+        min_current_a=MIN_CURRENT_A,
+        estimate_irradiance=PARAMS['estimate_irradiance'],
+        enabled=enabled,
+    )
     return float(crlb_rms_rad(cov)[0])
 
 
-def check_output(ep: Endpoint, stamp_ns: int, sun_b: np.ndarray, temp_c: np.ndarray, *, enabled: np.ndarray | None = None) -> tuple[float, float, float]:
+def check_output(
+    ep: Endpoint,
+    stamp_ns: int,
+    sun_b: np.ndarray,
+    temp_c: np.ndarray,
+    *,
+    enabled: np.ndarray | None = None,
+) -> tuple[float, float, float]:
     """Asserts on the one sun vector + quality for ``stamp_ns``; returns (error, reported σ, CRLB) [rad]."""
     assert len(ep.sun[stamp_ns]) == 1 and len(ep.quality[stamp_ns]) == 1
     sun, quality = ep.sun[stamp_ns][0], ep.quality[stamp_ns][0]
     v = vec(sun)
     assert np.all(np.isfinite(v)) and abs(np.linalg.norm(v) - 1.0) < 1e-9
-    assert sun.header.frame_id == PARAMS['frame_id'] and quality.header.frame_id == PARAMS['frame_id']
+    assert (
+        sun.header.frame_id == PARAMS['frame_id'] and quality.header.frame_id == PARAMS['frame_id']
+    )
     assert quality.header.stamp == sun.header.stamp
     err = float(angular_error_rad(v, sun_b))
     bound = crlb_rad(sun_b, temp_c, enabled)
-    assert err <= 5.0 * bound, f'error {math.degrees(err):.3f} deg > 5 x CRLB {math.degrees(bound):.3f} deg'
+    assert (
+        err <= 5.0 * bound
+    ), f'error {math.degrees(err):.3f} deg > 5 x CRLB {math.degrees(bound):.3f} deg'
     cells_used, residual_a, sigma_rad = quality.vector.x, quality.vector.y, quality.vector.z
     assert cells_used == int(cells_used) and 3 <= cells_used <= N_CELLS
     # cells surely above / surely below the current threshold (4σ of the current noise away)
@@ -219,9 +282,21 @@ def check_output(ep: Endpoint, stamp_ns: int, sun_b: np.ndarray, temp_c: np.ndar
 @pytest.fixture(scope='module')
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     log = tmp_path_factory.mktemp('driver') / 'ipss_driver.log'
-    proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(CONFIG),
-                        '-p', 'ipss_driver:' + NO_CULL],
-                       env=node_env(), cwd=REPO_ROOT, log_path=log)
+    proc = NodeProcess(
+        [
+            sys.executable,
+            '-m',
+            'ipss_ros.nodes.ipss_driver',
+            '--ros-args',
+            '--params-file',
+            str(CONFIG),
+            '-p',
+            'ipss_driver:' + NO_CULL,
+        ],
+        env=node_env(),
+        cwd=REPO_ROOT,
+        log_path=log,
+    )
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('test_ipss_driver_probe', context=context)
@@ -229,7 +304,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     executor.add_node(node)
     try:
         rig = Rig(proc=proc, node=node, executor=executor, main=Endpoint(node))
-        assert rig.spin_until(rig.main.matched, MATCH_TIMEOUT_S), f'driver did not come up:\n{proc.log_text()}'
+        assert rig.spin_until(
+            rig.main.matched, MATCH_TIMEOUT_S
+        ), f'driver did not come up:\n{proc.log_text()}'
         yield rig
     finally:
         proc.close()
@@ -239,7 +316,11 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
 
 
 def counters(d: dict[str, str]) -> dict[str, int]:
-    return {k: int(v) for k, v in d.items() if k.startswith(('drop.', 'masked.')) or k in ('samples_in', 'published')}
+    return {
+        k: int(v)
+        for k, v in d.items()
+        if k.startswith(('drop.', 'masked.')) or k in ('samples_in', 'published')
+    }
 
 
 # --- tests (file order matters: the first runs before any frame, the last stops the driver) ---
@@ -249,18 +330,25 @@ def test_waiting_for_first_frame(rig: Rig) -> None:
     d = rig.wait_diag(rig.main, lambda d: True)
     assert d['samples_in'] == '0' and d['published'] == '0'
     assert 'waiting for ipss/raw' in d['_message'] and d['_level'] == str(DiagnosticStatus.WARN[0])
-    assert d['_hardware_id'] == 'ipss' and d['method'] == PARAMS['method'] and d['eclipse'] == 'false'
+    assert (
+        d['_hardware_id'] == 'ipss' and d['method'] == PARAMS['method'] and d['eclipse'] == 'false'
+    )
     assert d['disabled_cells'] == '[]' and d['averaging_window'] == str(PARAMS['averaging_window'])
 
 
 def test_declared_parameters_equal_yaml_and_are_read_only(rig: Rig) -> None:
     lister = rig.node.create_client(ListParameters, '/ipss_driver/list_parameters')
     setter = rig.node.create_client(SetParameters, '/ipss_driver/set_parameters')
-    assert rig.spin_until(lambda: lister.service_is_ready() and setter.service_is_ready(), MATCH_TIMEOUT_S)
+    assert rig.spin_until(
+        lambda: lister.service_is_ready() and setter.service_is_ready(), MATCH_TIMEOUT_S
+    )
     fut = lister.call_async(ListParameters.Request())
     assert rig.spin_until(fut.done)
     assert set(fut.result().result.names) - RCLPY_BUILTIN_PARAMS == set(PARAMS)
-    change = ParameterMsg(name='min_current_a', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.02))
+    change = ParameterMsg(
+        name='min_current_a',
+        value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.02),
+    )
     fut = setter.call_async(SetParameters.Request(parameters=[change]))
     assert rig.spin_until(fut.done)
     result = fut.result().results[0]
@@ -275,12 +363,15 @@ def test_truth_frames_accuracy_stamp_and_quality(rig: Rig) -> None:
         rig.last_stamp_ns = stamp
         stamps.append(stamp)
         publish(rig, rig.main, truth.voltage_v[i], truth.temp_c[i], stamp)
-    assert rig.spin_until(lambda: all(rig.main.sun[s] and rig.main.quality[s] for s in stamps)), \
-        f'{sum(bool(rig.main.sun[s]) for s in stamps)}/40 sun vectors'
+    assert rig.spin_until(
+        lambda: all(rig.main.sun[s] and rig.main.quality[s] for s in stamps)
+    ), f'{sum(bool(rig.main.sun[s]) for s in stamps)}/40 sun vectors'
     errs, sigmas = [], []
     for i, stamp in enumerate(stamps):
         msg = rig.main.sun[stamp][0]
-        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == divmod(stamp, 1_000_000_000)  # copied exactly
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == divmod(
+            stamp, 1_000_000_000
+        )  # copied exactly
         err, sigma, _ = check_output(rig.main, stamp, truth.sun_b[i], truth.temp_c[i])
         errs.append(err)
         sigmas.append(sigma)
@@ -302,8 +393,15 @@ def test_eclipse_frame(rig: Rig) -> None:
     stamp = rig.next_stamp()
     publish(rig, rig.main, [0.0] * N_CELLS, [0.0] * N_CELLS, stamp)  # the all-zero frame
     d = rig.wait_diag(rig.main, lambda d: int(d['samples_in']) == before['samples_in'] + 1)
-    assert d['eclipse'] == 'true' and 'eclipse' in d['_message'] and d['_level'] == str(DiagnosticStatus.WARN[0])
-    assert int(d['drop.eclipse']) == before['drop.eclipse'] + 1 and int(d['published']) == before['published']
+    assert (
+        d['eclipse'] == 'true'
+        and 'eclipse' in d['_message']
+        and d['_level'] == str(DiagnosticStatus.WARN[0])
+    )
+    assert (
+        int(d['drop.eclipse']) == before['drop.eclipse'] + 1
+        and int(d['published']) == before['published']
+    )
     assert not rig.main.sun[stamp]
     truth = make_truth(CELLS, n=1, seed=7, noise_v=NOISE_V)
     good = rig.next_stamp()
@@ -335,26 +433,118 @@ def test_bad_inputs_are_counted_and_never_published(rig: Rig) -> None:
     dont_care: set[str] = set()
     n_sent = 0
     # (name, make(voltage, temp) -> (voltage, temp, stamp or None = fresh), expected counter bumps, output?)
-    cases: list[tuple[str, Callable[[np.ndarray, np.ndarray], tuple[Any, Any, int | None]], dict[str, int], bool]] = [
+    cases: list[
+        tuple[
+            str,
+            Callable[[np.ndarray, np.ndarray], tuple[Any, Any, int | None]],
+            dict[str, int],
+            bool,
+        ]
+    ] = [
         ('15 voltages', lambda v, t: (v[:15], t, None), {'drop.bad_voltage_length': 1}, False),
-        ('17 voltages', lambda v, t: (np.append(v, 0.1), t, None), {'drop.bad_voltage_length': 1}, False),
-        ('15 temperatures', lambda v, t: (v, t[:15], None), {'drop.bad_temperature_length': 1}, False),
-        ('missing temperatures', lambda v, t: (v, [], None), {'drop.bad_temperature_length': 1}, False),
-        ('NaN voltage on the brightest cell', lambda v, t: (_set(v, lit_cell(v), math.nan), t, None), {'masked.nonfinite_voltage': 1}, True),
-        ('+Inf voltage', lambda v, t: (_set(v, lit_cell(v), math.inf), t, None), {'masked.nonfinite_voltage': 1}, True),
-        ('-Inf voltage', lambda v, t: (_set(v, dark_cell(v), -math.inf), t, None), {'masked.nonfinite_voltage': 1}, True),
-        ('negative voltage beyond noise', lambda v, t: (_set(v, lit_cell(v), -0.1), t, None), {'masked.negative_voltage': 1}, True),
-        ('saturated 3.3 V on a dark cell', lambda v, t: (_set(v, dark_cell(v), 3.3), t, None), {'masked.voltage_out_of_range': 1}, True),
-        ('NaN temperature', lambda v, t: (v, _set(t, lit_cell(v), math.nan), None), {'masked.nonfinite_temperature': 1}, True),
-        ('impossible temperature', lambda v, t: (v, _set(t, lit_cell(v), 1000.0), None), {'masked.temperature_out_of_range': 1}, True),
-        ('all temperatures NaN', lambda v, t: (v, np.full(N_CELLS, math.nan), None), {'masked.nonfinite_temperature': N_CELLS, 'drop.no_usable_cells': 1}, False),
-        ('all voltages NaN', lambda v, t: (np.full(N_CELLS, math.nan), t, None), {'masked.nonfinite_voltage': N_CELLS, 'drop.no_usable_cells': 1}, False),
-        ('all saturated (garbage words)', lambda v, t: (np.full(N_CELLS, 3.3), t, None), {'masked.voltage_out_of_range': N_CELLS, 'drop.no_usable_cells': 1}, False),
-        ('random garbage words', lambda v, t: (rng.uniform(-5.0, 5.0, N_CELLS), t, None), {}, False),
-        ('duplicate stamp', lambda v, t: (v, t, rig.last_stamp_ns), {'drop.duplicate_stamp': 1}, False),
-        ('out-of-order stamp', lambda v, t: (v, t, rig.last_stamp_ns - STAMP_STEP_NS // 2), {'drop.out_of_order_stamp': 1}, False),
+        (
+            '17 voltages',
+            lambda v, t: (np.append(v, 0.1), t, None),
+            {'drop.bad_voltage_length': 1},
+            False,
+        ),
+        (
+            '15 temperatures',
+            lambda v, t: (v, t[:15], None),
+            {'drop.bad_temperature_length': 1},
+            False,
+        ),
+        (
+            'missing temperatures',
+            lambda v, t: (v, [], None),
+            {'drop.bad_temperature_length': 1},
+            False,
+        ),
+        (
+            'NaN voltage on the brightest cell',
+            lambda v, t: (_set(v, lit_cell(v), math.nan), t, None),
+            {'masked.nonfinite_voltage': 1},
+            True,
+        ),
+        (
+            '+Inf voltage',
+            lambda v, t: (_set(v, lit_cell(v), math.inf), t, None),
+            {'masked.nonfinite_voltage': 1},
+            True,
+        ),
+        (
+            '-Inf voltage',
+            lambda v, t: (_set(v, dark_cell(v), -math.inf), t, None),
+            {'masked.nonfinite_voltage': 1},
+            True,
+        ),
+        (
+            'negative voltage beyond noise',
+            lambda v, t: (_set(v, lit_cell(v), -0.1), t, None),
+            {'masked.negative_voltage': 1},
+            True,
+        ),
+        (
+            'saturated 3.3 V on a dark cell',
+            lambda v, t: (_set(v, dark_cell(v), 3.3), t, None),
+            {'masked.voltage_out_of_range': 1},
+            True,
+        ),
+        (
+            'NaN temperature',
+            lambda v, t: (v, _set(t, lit_cell(v), math.nan), None),
+            {'masked.nonfinite_temperature': 1},
+            True,
+        ),
+        (
+            'impossible temperature',
+            lambda v, t: (v, _set(t, lit_cell(v), 1000.0), None),
+            {'masked.temperature_out_of_range': 1},
+            True,
+        ),
+        (
+            'all temperatures NaN',
+            lambda v, t: (v, np.full(N_CELLS, math.nan), None),
+            {'masked.nonfinite_temperature': N_CELLS, 'drop.no_usable_cells': 1},
+            False,
+        ),
+        (
+            'all voltages NaN',
+            lambda v, t: (np.full(N_CELLS, math.nan), t, None),
+            {'masked.nonfinite_voltage': N_CELLS, 'drop.no_usable_cells': 1},
+            False,
+        ),
+        (
+            'all saturated (garbage words)',
+            lambda v, t: (np.full(N_CELLS, 3.3), t, None),
+            {'masked.voltage_out_of_range': N_CELLS, 'drop.no_usable_cells': 1},
+            False,
+        ),
+        (
+            'random garbage words',
+            lambda v, t: (rng.uniform(-5.0, 5.0, N_CELLS), t, None),
+            {},
+            False,
+        ),
+        (
+            'duplicate stamp',
+            lambda v, t: (v, t, rig.last_stamp_ns),
+            {'drop.duplicate_stamp': 1},
+            False,
+        ),
+        (
+            'out-of-order stamp',
+            lambda v, t: (v, t, rig.last_stamp_ns - STAMP_STEP_NS // 2),
+            {'drop.out_of_order_stamp': 1},
+            False,
+        ),
         ('zero stamp', lambda v, t: (v, t, 0), {'drop.zero_stamp': 1}, False),
-        ('all-zero frame', lambda v, t: (np.zeros(N_CELLS), np.zeros(N_CELLS), None), {'drop.eclipse': 1}, False),
+        (
+            'all-zero frame',
+            lambda v, t: (np.zeros(N_CELLS), np.zeros(N_CELLS), None),
+            {'drop.eclipse': 1},
+            False,
+        ),
     ]
     checked = 0
     for name, make, bumps, has_output in cases:
@@ -369,19 +559,34 @@ def test_bad_inputs_are_counted_and_never_published(rig: Rig) -> None:
         for key, n in bumps.items():
             expected[key] += n
         if name == 'random garbage words':
-            dont_care |= {'masked.negative_voltage', 'masked.voltage_out_of_range', 'drop.eclipse', 'drop.too_few_cells',
-                          'drop.degenerate_geometry', 'drop.no_usable_cells', 'published'}
+            dont_care |= {
+                'masked.negative_voltage',
+                'masked.voltage_out_of_range',
+                'drop.eclipse',
+                'drop.too_few_cells',
+                'drop.degenerate_geometry',
+                'drop.no_usable_cells',
+                'published',
+            }
         # a good frame right after: still answered, and it proves the bad one was processed
         sv, st, ss = good()
         sentinel = rig.next_stamp()
         publish(rig, rig.main, sv, st, sentinel)
         n_sent += 1
-        assert rig.spin_until(lambda: rig.main.sun[sentinel] and rig.main.quality[sentinel]), f'{name}: no answer to the next good frame'
+        assert rig.spin_until(
+            lambda: rig.main.sun[sentinel] and rig.main.quality[sentinel]
+        ), f'{name}: no answer to the next good frame'
         check_output(rig.main, sentinel, ss, st)
         if has_output:
             expected['published'] += 1
-            enabled = np.isfinite(bad_v) & np.isfinite(bad_t) & (bad_v >= PARAMS['min_voltage_v']) & (bad_v <= PARAMS['max_voltage_v']) \
-                & (bad_t >= PARAMS['min_temp_c']) & (bad_t <= PARAMS['max_temp_c'])
+            enabled = (
+                np.isfinite(bad_v)
+                & np.isfinite(bad_t)
+                & (bad_v >= PARAMS['min_voltage_v'])
+                & (bad_v <= PARAMS['max_voltage_v'])
+                & (bad_t >= PARAMS['min_temp_c'])
+                & (bad_t <= PARAMS['max_temp_c'])
+            )
             check_output(rig.main, stamp, sun_b, t, enabled=enabled)
             checked += 1
         elif name == 'random garbage words':
@@ -396,7 +601,11 @@ def test_bad_inputs_are_counted_and_never_published(rig: Rig) -> None:
     for key in after:
         if key in dont_care or key == 'samples_in':
             continue
-        assert after[key] - before[key] == expected.get(key, 0), (key, after[key] - before[key], expected.get(key, 0))
+        assert after[key] - before[key] == expected.get(key, 0), (
+            key,
+            after[key] - before[key],
+            expected.get(key, 0),
+        )
     assert d['_level'] == str(DiagnosticStatus.WARN[0]) and 'in the last' in d['_message']
     for stamp, msgs in rig.main.sun.items():
         for msg in msgs:
@@ -432,19 +641,45 @@ def test_disabled_cell_override_error_level_and_sigterm(rig: Rig, tmp_path: Path
     assert brightest == 6
     params = tmp_path / 'params.yaml'
     doc = yaml.safe_load(CONFIG.read_text())
-    params.write_text(yaml.safe_dump({'/**': doc['/**'], 'ipss_driver_dis': doc['/**/ipss_driver']}))
-    proc = NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(params),
-                        '-r', '__node:=ipss_driver_dis', '-p', f'ipss_driver_dis:disabled_cells:=[{brightest}]', '-p', 'ipss_driver_dis:' + NO_CULL,
-                        '-r', 'ipss/raw:=dis/ipss/raw', '-r', 'ipss/sun_vector:=dis/ipss/sun_vector',
-                        '-r', 'ipss/sun_quality:=dis/ipss/sun_quality', '-r', '/diagnostics:=/dis/diagnostics'],
-                       env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / 'dis.log')
+    params.write_text(
+        yaml.safe_dump({'/**': doc['/**'], 'ipss_driver_dis': doc['/**/ipss_driver']})
+    )
+    proc = NodeProcess(
+        [
+            sys.executable,
+            '-m',
+            'ipss_ros.nodes.ipss_driver',
+            '--ros-args',
+            '--params-file',
+            str(params),
+            '-r',
+            '__node:=ipss_driver_dis',
+            '-p',
+            f'ipss_driver_dis:disabled_cells:=[{brightest}]',
+            '-p',
+            'ipss_driver_dis:' + NO_CULL,
+            '-r',
+            'ipss/raw:=dis/ipss/raw',
+            '-r',
+            'ipss/sun_vector:=dis/ipss/sun_vector',
+            '-r',
+            'ipss/sun_quality:=dis/ipss/sun_quality',
+            '-r',
+            '/diagnostics:=/dis/diagnostics',
+        ],
+        env=node_env(),
+        cwd=REPO_ROOT,
+        log_path=tmp_path / 'dis.log',
+    )
     try:
         ep = Endpoint(rig.node, 'dis/', 'ipss_driver_dis: sun vector')
         assert rig.spin_until(ep.matched, MATCH_TIMEOUT_S), proc.log_text()
         rig.prime(ep)
         truth = make_truth(CELLS, n=1, seed=5, noise_v=NOISE_V, sun_b=sun_b[None, :])
         v, t = truth.voltage_v[0].copy(), truth.temp_c[0]
-        v[brightest] = 0.0  # the failed cell reads nothing: a disabled cell must not pull the estimate
+        v[brightest] = (
+            0.0  # the failed cell reads nothing: a disabled cell must not pull the estimate
+        )
         stamp = rig.next_stamp()
         publish(rig, ep, v, t, stamp)
         assert rig.spin_until(lambda: ep.sun[stamp] and ep.quality[stamp]), proc.log_text()
@@ -452,20 +687,29 @@ def test_disabled_cell_override_error_level_and_sigterm(rig: Rig, tmp_path: Path
         enabled[brightest] = False
         check_output(ep, stamp, sun_b, t, enabled=enabled)
         d = rig.wait_diag(ep, lambda d: int(d['published']) >= 2)  # the priming frame(s) and ours
-        assert d['disabled_cells'] == f'[{brightest}]' and d['_level'] == str(DiagnosticStatus.WARN[0])
+        assert d['disabled_cells'] == f'[{brightest}]' and d['_level'] == str(
+            DiagnosticStatus.WARN[0]
+        )
         assert f'disabled cells [{brightest}]' in d['_message']
         # frames keep coming but none can be solved (2 lit cells) for > 5 s: diagnostics ERROR
         two_cells = np.zeros(N_CELLS)
         two_cells[[0, 1]] = 0.2
         start = len(ep.diags)
         deadline = time.monotonic() + 12.0
-        while time.monotonic() < deadline and not any(d['_level'] == str(DiagnosticStatus.ERROR[0]) for d in ep.diags[start:]):
+        while time.monotonic() < deadline and not any(
+            d['_level'] == str(DiagnosticStatus.ERROR[0]) for d in ep.diags[start:]
+        ):
             publish(rig, ep, two_cells, t, rig.next_stamp())
             rig.spin_until(lambda: False, 0.1)  # 10 Hz pacing
         errors = [d for d in ep.diags[start:] if d['_level'] == str(DiagnosticStatus.ERROR[0])]
         assert errors, ep.diags[-1]
-        assert 'no valid sun vector' in errors[0]['_message'] and 'too_few_cells' in errors[0]['_message']
-        assert int(errors[0]['drop.too_few_cells']) > 0 and int(errors[0]['published']) == int(d['published'])
+        assert (
+            'no valid sun vector' in errors[0]['_message']
+            and 'too_few_cells' in errors[0]['_message']
+        )
+        assert int(errors[0]['drop.too_few_cells']) > 0 and int(errors[0]['published']) == int(
+            d['published']
+        )
         assert proc.stop(signal.SIGTERM, timeout=EXIT_TIMEOUT_S) == 0, proc.log_text()
         assert 'Traceback' not in proc.log_text()
     finally:
@@ -473,37 +717,66 @@ def test_disabled_cell_override_error_level_and_sigterm(rig: Rig, tmp_path: Path
 
 
 def _normals_arg(normals: np.ndarray) -> str:
-    return 'cell_normals:=[' + ', '.join(f'{x:.9f}' for x in np.asarray(normals, dtype=float).ravel()) + ']'
+    return (
+        'cell_normals:=['
+        + ', '.join(f'{x:.9f}' for x in np.asarray(normals, dtype=float).ravel())
+        + ']'
+    )
 
 
 def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
     normals = np.asarray(PARAMS['cell_normals'], dtype=float).reshape(N_CELLS, 3)
     non_unit = normals.copy()
     non_unit[3] *= 1.1
-    ring = np.array([[math.cos(a), math.sin(a), 0.0] for a in np.linspace(0.0, 2 * math.pi, N_CELLS, endpoint=False)])
+    ring = np.array(
+        [
+            [math.cos(a), math.sin(a), 0.0]
+            for a in np.linspace(0.0, 2 * math.pi, N_CELLS, endpoint=False)
+        ]
+    )
     # node-qualified overrides (-p ipss_driver:key:=value): they match /ipss_driver and come after the
     # params file's blocks, so they win (as a plain -p would: it joins qsat.yaml's /** block, the last)
     cases = {  # override -> text the log must contain (the key)
-        _normals_arg(normals[:15]): 'cell_normals',              # 45 values
-        _normals_arg(non_unit): 'cell_normals',                  # cell 3 not unit length
-        _normals_arg(ring): 'cell_normals',                      # coplanar ring: the poles see no cell
+        _normals_arg(normals[:15]): 'cell_normals',  # 45 values
+        _normals_arg(non_unit): 'cell_normals',  # cell 3 not unit length
+        _normals_arg(ring): 'cell_normals',  # coplanar ring: the poles see no cell
         'method:=foo': 'method',
         'disabled_cells:=[16]': 'disabled_cells',
-        'sense_resistance_ohm:=-2.0': 'sense_resistance_ohm',    # rclpy's own range check
+        'sense_resistance_ohm:=-2.0': 'sense_resistance_ohm',  # rclpy's own range check
         'averaging_window:=0': 'averaging_window',
     }
-    procs = [(override, key, NodeProcess([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file', str(CONFIG),
-                                          '-p', 'ipss_driver:' + override],
-                                         env=node_env(), cwd=REPO_ROOT, log_path=tmp_path / f'bad{i}.log'))
-             for i, (override, key) in enumerate(cases.items())]
+    procs = [
+        (
+            override,
+            key,
+            NodeProcess(
+                [
+                    sys.executable,
+                    '-m',
+                    'ipss_ros.nodes.ipss_driver',
+                    '--ros-args',
+                    '--params-file',
+                    str(CONFIG),
+                    '-p',
+                    'ipss_driver:' + override,
+                ],
+                env=node_env(),
+                cwd=REPO_ROOT,
+                log_path=tmp_path / f'bad{i}.log',
+            ),
+        )
+        for i, (override, key) in enumerate(cases.items())
+    ]
     assert_exit_2_naming_the_key(procs)
 
 
 def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
-    """Issue 14.1: one otherwise valid frame stamped sec = 2**31 - 1 (2038), then frames with
+    """
+    Issue 14.1: one otherwise valid frame stamped sec = 2**31 - 1 (2038), then frames with
     normal increasing stamps: every one of them is answered; the future frame is dropped as
     future_stamp (judged against the node clock, wall time here) and never becomes the gate's
-    reference. A year-2100 stamp wrapped into the int32 seconds is a negative_stamp."""
+    reference. A year-2100 stamp wrapped into the int32 seconds is a negative_stamp.
+    """
     truth = make_truth(CELLS, n=22, seed=5150, noise_v=NOISE_V)
     before = counters(rig.wait_diag(rig.main, lambda d: True))
     future = (2**31 - 1) * 1_000_000_000
@@ -514,8 +787,9 @@ def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
     for i in range(2, 22):
         stamps.append(rig.next_stamp())
         publish(rig, rig.main, truth.voltage_v[i], truth.temp_c[i], stamps[-1])
-    assert rig.spin_until(lambda: all(rig.main.sun[s] for s in stamps)), \
-        f'{sum(1 for s in stamps if rig.main.sun[s])} of 20 frames after the future stamp answered'
+    assert rig.spin_until(
+        lambda: all(rig.main.sun[s] for s in stamps)
+    ), f'{sum(1 for s in stamps if rig.main.sun[s])} of 20 frames after the future stamp answered'
     assert not rig.main.sun[future] and not rig.main.sun[wrapped]
     d = rig.wait_diag(rig.main, lambda d: int(d['samples_in']) >= before['samples_in'] + 22)
     assert int(d['drop.future_stamp']) == before['drop.future_stamp'] + 1, d
@@ -524,14 +798,18 @@ def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
 
 
 def test_stuck_cell_exclusions_in_diagnostics(rig: Rig) -> None:
-    """Issue 14.6: a dark cell stuck at an in-range value (0.2 V, 0.45 V) is excluded by the
+    """
+    Issue 14.6: a dark cell stuck at an in-range value (0.2 V, 0.45 V) is excluded by the
     residual test; /diagnostics counts it per cell and names it as a suspect. Frames with at
     least 5 healthy lit cells are used (the test can then single out one bad cell); the
     expectation is the cell the test broke, and the published vector stays within the
-    accuracy bound of the healthy cells."""
+    accuracy bound of the healthy cells.
+    """
     truth = make_truth(CELLS, n=60, seed=616, noise_v=NOISE_V)
     threshold_v = MIN_CURRENT_A * PARAMS['sense_resistance_ohm']
-    culled = np.zeros(N_CELLS, dtype=bool)  # the rig's driver runs without albedo culling (NO_CULL)
+    culled = np.zeros(
+        N_CELLS, dtype=bool
+    )  # the rig's driver runs without albedo culling (NO_CULL)
     before = rig.wait_diag(rig.main, lambda d: True)
     excluded_before = [int(x) for x in before['excluded_by_cell'].strip('[]').split(',')]
     expected = list(excluded_before)
@@ -546,7 +824,9 @@ def test_stuck_cell_exclusions_in_diagnostics(rig: Rig) -> None:
         v[cell] = (0.2, 0.45)[sent % 2]
         stamp = rig.next_stamp()
         publish(rig, rig.main, v, t, stamp)
-        assert rig.spin_until(lambda: rig.main.sun[stamp] and rig.main.quality[stamp]), f'frame {i}: no answer'
+        assert rig.spin_until(
+            lambda: rig.main.sun[stamp] and rig.main.quality[stamp]
+        ), f'frame {i}: no answer'
         enabled = np.ones(N_CELLS, dtype=bool)
         enabled[cell] = False
         check_output(rig.main, stamp, truth.sun_b[i], t, enabled=enabled)
@@ -555,10 +835,15 @@ def test_stuck_cell_exclusions_in_diagnostics(rig: Rig) -> None:
         if sent == 6:
             break
     assert sent == 6
-    d = rig.wait_diag(rig.main, lambda d: [int(x) for x in d['excluded_by_cell'].strip('[]').split(',')] == expected)
+    d = rig.wait_diag(
+        rig.main,
+        lambda d: [int(x) for x in d['excluded_by_cell'].strip('[]').split(',')] == expected,
+    )
     assert int(d['excluded_total']) == sum(expected), d
     suspects = {int(x) for x in d['suspect_cells'].strip('[]').split(',') if x.strip()}
-    assert suspects and suspects <= {i for i in range(N_CELLS) if expected[i] > excluded_before[i]}, d
+    assert suspects and suspects <= {
+        i for i in range(N_CELLS) if expected[i] > excluded_before[i]
+    }, d
     assert 'suspect cells' in d['_message'] and d['_level'] == str(DiagnosticStatus.WARN[0]), d
 
 
@@ -585,11 +870,19 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
     att_pub = node.create_publisher(Odometry, 'attitude', 10)
     gnss_pub = node.create_publisher(Odometry, 'gnss/odom', 10)
     modes: list[str] = []
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    latched = QoSProfile(
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
     node.create_subscription(String, 'ipss/albedo_mode', lambda m: modes.append(m.data), latched)
-    assert rig.spin_until(lambda: att_pub.get_subscription_count() > 0 and gnss_pub.get_subscription_count() > 0,
-                          MATCH_TIMEOUT_S)
-    rig.prime(rig.main)  # a frame without aiding: the threshold mode (latched, also from earlier tests)
+    assert rig.spin_until(
+        lambda: att_pub.get_subscription_count() > 0 and gnss_pub.get_subscription_count() > 0,
+        MATCH_TIMEOUT_S,
+    )
+    rig.prime(
+        rig.main
+    )  # a frame without aiding: the threshold mode (latched, also from earlier tests)
     assert rig.spin_until(lambda: modes, MSG_TIMEOUT_S) and modes[-1] == 'threshold', modes
     q_ib = np.array([0.3, -0.2, 0.1, 0.9])
     q_ib /= np.linalg.norm(q_ib)
@@ -598,13 +891,17 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
     # over the terminator side: 60 deg from the subsolar point, so the disc is partly sunlit
     axis = np.cross(sun_i, [0.0, 0.0, 1.0])
     axis /= np.linalg.norm(axis)
-    r_hat = math.cos(math.radians(60.0)) * sun_i + math.sin(math.radians(60.0)) * np.cross(axis, sun_i)
+    r_hat = math.cos(math.radians(60.0)) * sun_i + math.sin(math.radians(60.0)) * np.cross(
+        axis, sun_i
+    )
     r_i = 6_871e3 * r_hat
     predictor = AlbedoPredictor(CELLS, fallback_map())
 
     def send_aid(stamp_ns: int, r_m: np.ndarray, att_frame: str = 'eci') -> None:
         g = _odometry(stamp_ns, 'eci', 'qsat_gnss')
-        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (float(x) for x in r_m)
+        g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z = (
+            float(x) for x in r_m
+        )
         gnss_pub.publish(g)
         a = _odometry(stamp_ns, att_frame, 'qsat_body')
         o = a.pose.pose.orientation
@@ -644,7 +941,11 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
     dark = rig.next_stamp()
     publish(rig, rig.main, current * CELLS.sense_resistance_ohm, temp_c, dark)
     d = rig.wait_diag(rig.main, lambda d: int(d['drop.eclipse']) > int(before['drop.eclipse']))
-    assert d['eclipse'] == 'true' and float(d['sun_visible_fraction']) == 0.0 and not rig.main.sun[dark]
+    assert (
+        d['eclipse'] == 'true'
+        and float(d['sun_visible_fraction']) == 0.0
+        and not rig.main.sun[dark]
+    )
 
     # an attitude in the wrong frame is dropped and counted
     send_aid(rig.next_stamp(), r_i, att_frame='qsat_body')
@@ -653,15 +954,19 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
 
 
 def test_stuck_cell_is_excluded_reported_and_logged(rig: Rig) -> None:
-    """A cell stuck at I_max frame after frame: the driver's cell health excludes it (within the
+    """
+    A cell stuck at I_max frame after frame: the driver's cell health excludes it (within the
     issue's 60 frames), says so on /diagnostics (state, evidence, exclusion set, WARN) and in one
-    log line, and from then on publishes the fit without it."""
+    log line, and from then on publishes the fit without it.
+    """
     stuck = 9
     # frames later than any attitude or position an earlier test sent (stale for the albedo aiding)
     rig.last_stamp_ns += int((PARAMS['position_timeout_s'] + 1.0) * 1e9)
     truth = make_truth(CELLS, n=80, seed=1515, noise_v=NOISE_V)
     rng = np.random.default_rng(1515)
-    imax_v = (CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (truth.temp_c - CELLS.t0_c)) * CELLS.sense_resistance_ohm
+    imax_v = (
+        CELLS.i_max_t0_a - CELLS.temp_coeff_a_per_c * (truth.temp_c - CELLS.t0_c)
+    ) * CELLS.sense_resistance_ohm
     stamps = []
     for i in range(80):
         v = truth.voltage_v[i].copy()
@@ -669,13 +974,18 @@ def test_stuck_cell_is_excluded_reported_and_logged(rig: Rig) -> None:
         stamps.append(rig.next_stamp())
         publish(rig, rig.main, v, truth.temp_c[i], stamps[-1])
         rig.spin_until(lambda: rig.main.sun[stamps[-1]], 0.05)
-    d = rig.wait_diag(rig.main, lambda d: d.get('fdi.excluded_cells') == f'[{stuck}]', timeout=10.0)
+    d = rig.wait_diag(
+        rig.main, lambda d: d.get('fdi.excluded_cells') == f'[{stuck}]', timeout=10.0
+    )
     states = d['fdi.cell_state'].strip('[]').split(', ')
     assert len(states) == N_CELLS and states[stuck] == 'failed' and states.count('failed') == 1, d
     evidence = [float(x) for x in d['fdi.evidence'].strip('[]').split(', ')]
     assert evidence[stuck] >= float(PARAMS['fdi_fail_evidence'])
     assert d['fdi'] == 'true' and int(d['fdi.changes']) == 1
-    assert d['_level'] == str(DiagnosticStatus.WARN[0]) and f'failed cells [{stuck}] excluded' in d['_message']
+    assert (
+        d['_level'] == str(DiagnosticStatus.WARN[0])
+        and f'failed cells [{stuck}] excluded' in d['_message']
+    )
     log = rig.proc.log_text()
     assert log.count(f'cell {stuck} declared failed') == 1, log
     # the last frames: published, and each the fit without the stuck cell (accurate, cell not counted)

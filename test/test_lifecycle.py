@@ -1,4 +1,5 @@
-"""``ipss_driver_managed`` and ``sun_mag_attitude_managed``: the managed (lifecycle) forms of the nodes,
+"""
+``ipss_driver_managed`` and ``sun_mag_attitude_managed``: the managed (lifecycle) forms of the nodes,
 driven by a test-side node through the ``lifecycle_msgs`` services, as an ADCS mode manager would.
 
 The driver (one process through the whole state machine): *unconfigured* (no publisher, no
@@ -21,6 +22,7 @@ from collections.abc import Iterator
 import sys
 from typing import Any
 
+from conftest import NodeProcess, REPO_ROOT, RosHandle, StartNode
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from lifecycle_msgs.msg import State, Transition
@@ -28,8 +30,6 @@ from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState
-
-from conftest import REPO_ROOT, NodeProcess, RosHandle, StartNode
 from truth import cell_params, make_truth
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
@@ -43,8 +43,11 @@ NS = '/lc'
 def managed(start_node: StartNode, entry: str, *args: str) -> NodeProcess:
     module, func = entry.split(':')
     code = f'import sys; from {module} import {func}; sys.exit({func}())'
-    return start_node([sys.executable, '-c', code], params_file=CONFIG,
-                      extra_args=['--ros-args', '-r', f'__ns:={NS}', *args])
+    return start_node(
+        [sys.executable, '-c', code],
+        params_file=CONFIG,
+        extra_args=['--ros-args', '-r', f'__ns:={NS}', *args],
+    )
 
 
 class Manager:
@@ -60,14 +63,18 @@ class Manager:
 
     def _call(self, client: Any, request: Any) -> Any:
         future = client.call_async(request)
-        assert self.ros.spin_until(future.done, CALL_TIMEOUT_S), f'{client.srv_name} did not answer'
+        assert self.ros.spin_until(
+            future.done, CALL_TIMEOUT_S
+        ), f'{client.srv_name} did not answer'
         return future.result()
 
     def state(self) -> int:
         return self._call(self.get, GetState.Request()).current_state.id
 
     def transition(self, transition_id: int) -> bool:
-        return self._call(self.change, ChangeState.Request(transition=Transition(id=transition_id))).success
+        return self._call(
+            self.change, ChangeState.Request(transition=Transition(id=transition_id))
+        ).success
 
 
 @pytest.fixture
@@ -79,12 +86,20 @@ def frames() -> Iterator[Any]:
 class DriverProbe:
     def __init__(self, ros: RosHandle) -> None:
         self.ros = ros
-        self.raw = ros.node.create_publisher(BatteryState, f'{NS}/ipss/raw', QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        self.raw = ros.node.create_publisher(
+            BatteryState,
+            f'{NS}/ipss/raw',
+            QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE),
+        )
         self.sun: list[Vector3Stamped] = []
         self.diags: list[str] = []
         ros.node.create_subscription(Vector3Stamped, f'{NS}/ipss/sun_vector', self.sun.append, 50)
-        ros.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                     lambda m: self.diags.extend(s.name for s in m.status if s.name.startswith('lc/')), 50)
+        ros.node.create_subscription(
+            DiagnosticArray,
+            '/diagnostics',
+            lambda m: self.diags.extend(s.name for s in m.status if s.name.startswith('lc/')),
+            50,
+        )
         self.k = 0
 
     def send(self, truth: Any) -> None:
@@ -113,19 +128,29 @@ class DriverProbe:
         return len(self.sun) == n_sun and len(self.diags) == n_diag
 
 
-def test_managed_driver_through_the_lifecycle(ros: RosHandle, start_node: StartNode, frames: Any) -> None:
-    proc = managed(start_node, 'ipss_ros.nodes.ipss_driver:main_managed', '-p', 'albedo_cull_angle_deg:=0.0')
+def test_managed_driver_through_the_lifecycle(
+    ros: RosHandle, start_node: StartNode, frames: Any
+) -> None:
+    proc = managed(
+        start_node, 'ipss_ros.nodes.ipss_driver:main_managed', '-p', 'albedo_cull_angle_deg:=0.0'
+    )
     mgr = Manager(ros, f'{NS}/ipss_driver')
     probe = DriverProbe(ros)
     node = ros.node
     assert ros.spin_until(mgr.ready, UP_TIMEOUT_S), proc.log_text()
     assert mgr.state() == State.PRIMARY_STATE_UNCONFIGURED
-    assert node.count_subscribers(f'{NS}/ipss/raw') == 0 and node.count_publishers(f'{NS}/ipss/sun_vector') == 0
+    assert (
+        node.count_subscribers(f'{NS}/ipss/raw') == 0
+        and node.count_publishers(f'{NS}/ipss/sun_vector') == 0
+    )
 
     assert mgr.transition(Transition.TRANSITION_CONFIGURE), proc.log_text()
     assert mgr.state() == State.PRIMARY_STATE_INACTIVE
-    assert ros.spin_until(lambda: probe.raw.get_subscription_count() > 0 and node.count_publishers(f'{NS}/ipss/sun_vector') > 0,
-                          UP_TIMEOUT_S)
+    assert ros.spin_until(
+        lambda: probe.raw.get_subscription_count() > 0
+        and node.count_publishers(f'{NS}/ipss/sun_vector') > 0,
+        UP_TIMEOUT_S,
+    )
     assert probe.silent(frames), 'an inactive driver published'
 
     assert mgr.transition(Transition.TRANSITION_ACTIVATE)
@@ -139,13 +164,18 @@ def test_managed_driver_through_the_lifecycle(ros: RosHandle, start_node: StartN
     assert mgr.transition(Transition.TRANSITION_ACTIVATE)
     assert probe.answers(frames)
 
-    assert not mgr.transition(Transition.TRANSITION_CLEANUP)  # not a transition of the active state
+    assert not mgr.transition(
+        Transition.TRANSITION_CLEANUP
+    )  # not a transition of the active state
     assert mgr.state() == State.PRIMARY_STATE_ACTIVE
     assert mgr.transition(Transition.TRANSITION_DEACTIVATE)
     assert mgr.transition(Transition.TRANSITION_CLEANUP)
     assert mgr.state() == State.PRIMARY_STATE_UNCONFIGURED
-    assert ros.spin_until(lambda: node.count_publishers(f'{NS}/ipss/sun_vector') == 0 and probe.raw.get_subscription_count() == 0,
-                          MSG_TIMEOUT_S), 'cleanup left the publishers or the subscription'
+    assert ros.spin_until(
+        lambda: node.count_publishers(f'{NS}/ipss/sun_vector') == 0
+        and probe.raw.get_subscription_count() == 0,
+        MSG_TIMEOUT_S,
+    ), 'cleanup left the publishers or the subscription'
 
     assert mgr.transition(Transition.TRANSITION_CONFIGURE)
     assert mgr.transition(Transition.TRANSITION_ACTIVATE)
@@ -156,8 +186,12 @@ def test_managed_driver_through_the_lifecycle(ros: RosHandle, start_node: StartN
     assert proc.stop() == 0, proc.log_text()
 
 
-def test_managed_driver_with_a_bad_parameter_fails_configure(ros: RosHandle, start_node: StartNode) -> None:
-    proc = managed(start_node, 'ipss_ros.nodes.ipss_driver:main_managed', '-p', 'disabled_cells:=[3, 3]')
+def test_managed_driver_with_a_bad_parameter_fails_configure(
+    ros: RosHandle, start_node: StartNode
+) -> None:
+    proc = managed(
+        start_node, 'ipss_ros.nodes.ipss_driver:main_managed', '-p', 'disabled_cells:=[3, 3]'
+    )
     mgr = Manager(ros, f'{NS}/ipss_driver')
     assert ros.spin_until(mgr.ready, UP_TIMEOUT_S), proc.log_text()
     assert not mgr.transition(Transition.TRANSITION_CONFIGURE)
@@ -168,7 +202,9 @@ def test_managed_driver_with_a_bad_parameter_fails_configure(ros: RosHandle, sta
     assert proc.stop() == 0
 
 
-def test_managed_attitude_node_through_the_lifecycle(ros: RosHandle, start_node: StartNode) -> None:
+def test_managed_attitude_node_through_the_lifecycle(
+    ros: RosHandle, start_node: StartNode
+) -> None:
     proc = managed(start_node, 'ipss_ros.nodes.sun_mag_attitude:main_managed')
     mgr = Manager(ros, f'{NS}/sun_mag_attitude')
     node = ros.node
@@ -176,12 +212,17 @@ def test_managed_attitude_node_through_the_lifecycle(ros: RosHandle, start_node:
     assert mgr.state() == State.PRIMARY_STATE_UNCONFIGURED
     assert node.count_publishers(f'{NS}/attitude') == 0
     assert mgr.transition(Transition.TRANSITION_CONFIGURE), proc.log_text()
-    assert ros.spin_until(lambda: node.count_publishers(f'{NS}/attitude') > 0 and node.count_subscribers(f'{NS}/magnetometer') > 0,
-                          MSG_TIMEOUT_S)
+    assert ros.spin_until(
+        lambda: node.count_publishers(f'{NS}/attitude') > 0
+        and node.count_subscribers(f'{NS}/magnetometer') > 0,
+        MSG_TIMEOUT_S,
+    )
     assert mgr.transition(Transition.TRANSITION_ACTIVATE)
     assert mgr.state() == State.PRIMARY_STATE_ACTIVE
     seen: list[str] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: seen.extend(s.name for s in m.status), 50)
+    node.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda m: seen.extend(s.name for s in m.status), 50
+    )
     assert ros.spin_until(lambda: 'lc/sun_mag_attitude: attitude' in seen, MSG_TIMEOUT_S)
     assert mgr.transition(Transition.TRANSITION_DEACTIVATE)
     assert mgr.transition(Transition.TRANSITION_CLEANUP)

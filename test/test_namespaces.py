@@ -1,4 +1,5 @@
-"""Namespaced and renamed nodes get their own parameters (issue: blocks that match in any namespace).
+"""
+Namespaced and renamed nodes get their own parameters (issue: blocks that match in any namespace).
 
 * :func:`ipss_ros.params.files.node_values` (the offline tools' reading of a params file) gives
   exactly the overrides rclpy resolves for a node of that fully qualified name, for every block form the
@@ -20,17 +21,16 @@ from pathlib import Path
 import sys
 from typing import Any
 
+from conftest import REPO_ROOT, RosHandle, StartNode
 from diagnostic_msgs.msg import DiagnosticArray
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.params.files import node_values
 import pytest
 from rcl_interfaces.srv import GetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 import yaml
-
-from conftest import REPO_ROOT, RosHandle, StartNode
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.params.files import node_values
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 #: Discovery and the driver's start (the ML kernel loads from numba's cache) take a few seconds.
@@ -40,17 +40,31 @@ SERVICE_TIMEOUT_S = 20.0
 RCLPY_BUILTIN_PARAMS = {'use_sim_time', 'start_type_description_service'}
 
 
-def rclpy_values(params_file: Path, node: str, namespace: str, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+def rclpy_values(
+    params_file: Path, node: str, namespace: str, extra: tuple[str, ...] = ()
+) -> dict[str, Any]:
     """The parameter overrides rclpy gives ``namespace/node`` from ``params_file`` (and ``extra`` ros-args)."""
     context = Context()
-    args = ['probe', '--ros-args', '--params-file', str(params_file), '-r', f'__ns:={namespace}', *extra]
+    args = [
+        'probe',
+        '--ros-args',
+        '--params-file',
+        str(params_file),
+        '-r',
+        f'__ns:={namespace}',
+        *extra,
+    ]
     rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
         n = rclpy.create_node(node, context=context)
         try:
             # the overrides rclpy resolved for this node (what declare_parameter then reads); a YAML
             # [] is a NOT_SET override (value None), as node_values gives it
-            return {name: p.value for name, p in n._parameter_overrides.items() if name not in RCLPY_BUILTIN_PARAMS}
+            return {
+                name: p.value
+                for name, p in n._parameter_overrides.items()
+                if name not in RCLPY_BUILTIN_PARAMS
+            }
         finally:
             n.destroy_node()
     finally:
@@ -58,8 +72,10 @@ def rclpy_values(params_file: Path, node: str, namespace: str, extra: tuple[str,
 
 
 def _listify(values: dict[str, Any]) -> dict[str, Any]:
-    return {k: (v.tolist() if hasattr(v, 'tolist') else list(v) if isinstance(v, (list, tuple)) else v)
-            for k, v in values.items()}
+    return {
+        k: (v.tolist() if hasattr(v, 'tolist') else list(v) if isinstance(v, (list, tuple)) else v)
+        for k, v in values.items()
+    }
 
 
 @pytest.fixture(scope='module')
@@ -70,14 +86,22 @@ def blocks_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
         '/**/ipss_driver:\n  ros__parameters:\n    x: any_namespace\n    y: any_namespace\n'
         '/sat1/ipss_driver:\n  ros__parameters:\n    y: sat1\n    z: [1.0, 2.0]\n'
         '/*/ipss_a:\n  ros__parameters:\n    x: one_level\n'
-        'ipss_driver:\n  ros__parameters:\n    z: [3.0]\n    w: root_only\n', encoding='utf-8')
+        'ipss_driver:\n  ros__parameters:\n    z: [3.0]\n    w: root_only\n',
+        encoding='utf-8',
+    )
     return path
 
 
-@pytest.mark.parametrize(('node', 'namespace'), [
-    ('ipss_driver', '/'), ('ipss_driver', '/sat1'), ('ipss_driver', '/sat2'), ('ipss_driver', '/a/b'),
-    ('ipss_a', '/sat3'),
-])
+@pytest.mark.parametrize(
+    ('node', 'namespace'),
+    [
+        ('ipss_driver', '/'),
+        ('ipss_driver', '/sat1'),
+        ('ipss_driver', '/sat2'),
+        ('ipss_driver', '/a/b'),
+        ('ipss_a', '/sat3'),
+    ],
+)
 def test_node_values_equal_what_rclpy_gives(blocks_file: Path, node: str, namespace: str) -> None:
     ours = node_values(blocks_file, node, namespace)
     assert _listify(rclpy_values(blocks_file, node, namespace)) == _listify(ours)
@@ -86,7 +110,11 @@ def test_node_values_equal_what_rclpy_gives(blocks_file: Path, node: str, namesp
 def test_qsat_yaml_reaches_namespaced_nodes_and_a_plain_p_wins() -> None:
     for node in ('ipss_driver', 'sun_mag_attitude', 'truth_sim'):
         given = rclpy_values(CONFIG, node, '/sat1')
-        assert _listify(given) == _listify(node_values(CONFIG, node, '/sat1')) == _listify(node_values(CONFIG, node))
+        assert (
+            _listify(given)
+            == _listify(node_values(CONFIG, node, '/sat1'))
+            == _listify(node_values(CONFIG, node))
+        )
         assert 'cell_normals' not in given or len(given['cell_normals']) == 48
     # the README's override form: a plain -p joins the /** block, which the file puts last
     assert rclpy_values(CONFIG, 'ipss_driver', '/sat1', ('-p', 'method:=eq10'))['method'] == 'eq10'
@@ -103,21 +131,29 @@ def test_node_values_refuses_a_node_without_a_block() -> None:
 SATS = {  # fully qualified name -> (its own settings, the command line)
     '/sat1/ipss_driver': ({'method': 'eq8', 'hardware_id': 'ipss_sat1'}, ['-r', '__ns:=/sat1']),
     '/sat2/ipss_driver': ({'method': 'eq10', 'hardware_id': 'ipss_sat2'}, ['-r', '__ns:=/sat2']),
-    '/sat3/ipss_a': ({'method': 'eq8', 'hardware_id': 'ipss_sat3'},
-                     ['-r', '__ns:=/sat3', '-r', '__node:=ipss_a', '-p', 'weighting:=sin2']),
+    '/sat3/ipss_a': (
+        {'method': 'eq8', 'hardware_id': 'ipss_sat3'},
+        ['-r', '__ns:=/sat3', '-r', '__node:=ipss_a', '-p', 'weighting:=sin2'],
+    ),
 }
 
 
 def two_satellite_params(path: Path) -> Path:
-    """qsat.yaml's node blocks, one block per satellite (a renamed node gets the whole driver block under its
-    name), then qsat.yaml's ``/**`` block."""
+    """
+    qsat.yaml's node blocks, one block per satellite (a renamed node gets the whole driver block under its
+    name), then qsat.yaml's ``/**`` block.
+    """
     doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
     driver = doc['/**/ipss_driver']['ros__parameters']
     shared = doc.pop('/**')
     doc['/sat1/ipss_driver'] = {'ros__parameters': SATS['/sat1/ipss_driver'][0]}
     doc['/sat2/ipss_driver'] = {'ros__parameters': SATS['/sat2/ipss_driver'][0]}
-    doc['/**/ipss_a'] = {'ros__parameters': {**copy.deepcopy(driver), **SATS['/sat3/ipss_a'][0]}}  # no YAML alias: rcl refuses them
-    doc['/**'] = shared  # last, as in qsat.yaml: a plain -p (which joins it) overrides the node blocks
+    doc['/**/ipss_a'] = {
+        'ros__parameters': {**copy.deepcopy(driver), **SATS['/sat3/ipss_a'][0]}
+    }  # no YAML alias: rcl refuses them
+    doc['/**'] = (
+        shared  # last, as in qsat.yaml: a plain -p (which joins it) overrides the node blocks
+    )
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
     return path
 
@@ -125,23 +161,38 @@ def two_satellite_params(path: Path) -> Path:
 def get_parameters(ros: RosHandle, fqn: str, names: list[str]) -> list[Any]:
     client = ros.node.create_client(GetParameters, f'{fqn}/get_parameters')
     try:
-        assert ros.spin_until(client.service_is_ready, SERVICE_TIMEOUT_S), f'{fqn}/get_parameters not available'
+        assert ros.spin_until(
+            client.service_is_ready, SERVICE_TIMEOUT_S
+        ), f'{fqn}/get_parameters not available'
         future = client.call_async(GetParameters.Request(names=names))
-        assert ros.spin_until(future.done, SERVICE_TIMEOUT_S), f'{fqn}/get_parameters did not answer'
+        assert ros.spin_until(
+            future.done, SERVICE_TIMEOUT_S
+        ), f'{fqn}/get_parameters did not answer'
         return [v.string_value for v in future.result().values]
     finally:
         ros.node.destroy_client(client)
 
 
-def test_two_satellites_from_one_params_file(tmp_path: Path, ros: RosHandle, start_node: StartNode) -> None:
+def test_two_satellites_from_one_params_file(
+    tmp_path: Path, ros: RosHandle, start_node: StartNode
+) -> None:
     params = two_satellite_params(tmp_path / 'fleet.yaml')
-    procs = {fqn: start_node([sys.executable, '-m', 'ipss_ros.nodes.ipss_driver'], params_file=params,
-                             extra_args=['--ros-args', *argv]) for fqn, (_, argv) in SATS.items()}
+    procs = {
+        fqn: start_node(
+            [sys.executable, '-m', 'ipss_ros.nodes.ipss_driver'],
+            params_file=params,
+            extra_args=['--ros-args', *argv],
+        )
+        for fqn, (_, argv) in SATS.items()
+    }
     statuses: dict[str, dict[str, str]] = {}
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
-            statuses[s.name] = {'hardware_id': s.hardware_id, **{kv.key: kv.value for kv in s.values}}
+            statuses[s.name] = {
+                'hardware_id': s.hardware_id,
+                **{kv.key: kv.value for kv in s.values},
+            }
 
     ros.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
     names = {f'{fqn.lstrip("/")}: sun vector' for fqn in SATS}
@@ -156,7 +207,9 @@ def test_two_satellites_from_one_params_file(tmp_path: Path, ros: RosHandle, sta
     for fqn, (own, _) in SATS.items():
         st = statuses[f'{fqn.lstrip("/")}: sun vector']
         assert st['method'] == own['method'] and st['hardware_id'] == own['hardware_id'], (fqn, st)
-        method, hardware_id, weighting = get_parameters(ros, fqn, ['method', 'hardware_id', 'weighting'])
+        method, hardware_id, weighting = get_parameters(
+            ros, fqn, ['method', 'hardware_id', 'weighting']
+        )
         assert (method, hardware_id) == (own['method'], own['hardware_id']), fqn
         assert weighting == ('sin2' if fqn == '/sat3/ipss_a' else 'binary'), fqn
     for fqn, proc in procs.items():

@@ -1,4 +1,5 @@
-"""Signals during a node's start-up (issue 14.4 and 14.7), sent at a known phase of it.
+"""
+Signals during a node's start-up (issue 14.4 and 14.7), sent at a known phase of it.
 
 * During the imports of a node module (numpy, numba, rclpy: a second or more), after the
   package ``ipss_ros.nodes`` is in, and before rclpy is up: SIGINT / SIGTERM end the process
@@ -20,21 +21,31 @@ import subprocess
 import sys
 import time
 
-import pytest
-
-from conftest import REPO_ROOT, node_env
+from conftest import node_env, REPO_ROOT
 from ipss_ros.bag import BagReader
+import pytest
 
 REPEATS = 3
 
 
 def _start(argv: list[str], log: Path) -> tuple[subprocess.Popen[bytes], object]:
     f = open(log, 'wb')
-    return subprocess.Popen(argv, env=node_env(), cwd=str(REPO_ROOT), stdin=subprocess.DEVNULL, stdout=f,
-                            stderr=subprocess.STDOUT), f
+    return (
+        subprocess.Popen(
+            argv,
+            env=node_env(),
+            cwd=str(REPO_ROOT),
+            stdin=subprocess.DEVNULL,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+        ),
+        f,
+    )
 
 
-def _signal_when(proc: subprocess.Popen[bytes], ready: Callable[[], bool], sig: int, timeout_s: float = 60.0) -> None:
+def _signal_when(
+    proc: subprocess.Popen[bytes], ready: Callable[[], bool], sig: int, timeout_s: float = 60.0
+) -> None:
     t_end = time.monotonic() + timeout_s
     while not ready():
         assert proc.poll() is None, 'exited before the phase was reached'
@@ -53,8 +64,14 @@ def _mapped(pid: int, name: str) -> bool:
 @pytest.mark.skipif(not Path('/proc/self/maps').exists(), reason='needs /proc')
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_during_the_imports_is_quiet(tmp_path: Path, sig: int) -> None:
-    argv = [sys.executable, '-m', 'ipss_ros.nodes.ipss_driver', '--ros-args', '--params-file',
-            str(REPO_ROOT / 'config' / 'qsat.yaml')]
+    argv = [
+        sys.executable,
+        '-m',
+        'ipss_ros.nodes.ipss_driver',
+        '--ros-args',
+        '--params-file',
+        str(REPO_ROOT / 'config' / 'qsat.yaml'),
+    ]
     for i in range(REPEATS):
         proc, f = _start(argv, tmp_path / f'd{i}.log')
         _signal_when(proc, lambda: _mapped(proc.pid, '_multiarray_umath'), sig)
@@ -66,17 +83,30 @@ def test_signal_during_the_imports_is_quiet(tmp_path: Path, sig: int) -> None:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_recorder_stopped_as_its_bag_appears_leaves_a_readable_bag(tmp_path: Path, sig: int) -> None:
+def test_recorder_stopped_as_its_bag_appears_leaves_a_readable_bag(
+    tmp_path: Path, sig: int
+) -> None:
     for i in range(REPEATS):
         out = tmp_path / f'bag{i}'
-        proc, f = _start([sys.executable, '-m', 'ipss_ros.nodes.bag_recorder', '--ros-args', '-p', f'output:={out}'],
-                         tmp_path / f'r{i}.log')
+        proc, f = _start(
+            [
+                sys.executable,
+                '-m',
+                'ipss_ros.nodes.bag_recorder',
+                '--ros-args',
+                '-p',
+                f'output:={out}',
+            ],
+            tmp_path / f'r{i}.log',
+        )
         _signal_when(proc, lambda: any(out.glob('*.mcap')), sig)
         rc = proc.wait(timeout=60)
         f.close()  # type: ignore[attr-defined]
         text = (tmp_path / f'r{i}.log').read_text(encoding='utf-8', errors='replace')
         assert rc == 0 and 'Traceback' not in text, (rc, text)
-        if not out.exists():  # stopped inside the bag's creation, before its storage file was complete
+        if (
+            not out.exists()
+        ):  # stopped inside the bag's creation, before its storage file was complete
             assert 'nothing recorded' in text, text
             continue
         assert (out / 'metadata.yaml').is_file(), (sorted(p.name for p in out.iterdir()), text)

@@ -1,4 +1,5 @@
-"""Packaging: the colcon (ament_python) layout, the installed executable, the venv scripts.
+"""
+Packaging: the colcon (ament_python) layout, the installed executable, the venv scripts.
 
 ``colcon build`` (colcon from PyPI, installed in the venv) runs on a copy of the package
 in a temporary workspace ``src/ipss_ros``; the install tree must have what
@@ -19,13 +20,21 @@ import signal
 import subprocess
 import sys
 
+from conftest import node_env, REPO_ROOT, RosHandle, StartNode
 import pytest
 
-from conftest import REPO_ROOT, RosHandle, StartNode, node_env
-
 #: What a source checkout of the package consists of (copied into the workspace).
-PACKAGE_ENTRIES = ('package.xml', 'setup.py', 'setup.cfg', 'README.md', 'LICENSE', 'resource',
-                   'ipss_ros', 'config', 'bags')
+PACKAGE_ENTRIES = (
+    'package.xml',
+    'setup.py',
+    'setup.cfg',
+    'README.md',
+    'LICENSE',
+    'resource',
+    'ipss_ros',
+    'config',
+    'bags',
+)
 #: Upper bound for ``colcon build`` of this one package (about 2 s on a quiet 2-core box).
 COLCON_TIMEOUT_S = 180.0
 #: Upper bound for the installed node to show up: rclpy start-up (~0.4 s) plus DDS
@@ -37,8 +46,9 @@ def console_scripts() -> dict[str, str]:
     """``CONSOLE_SCRIPTS`` of setup.py as ``{executable: 'module:function'}`` (AST, not exec)."""
     tree = ast.parse((REPO_ROOT / 'setup.py').read_text(encoding='utf-8'))
     for node in tree.body:
-        if (isinstance(node, ast.Assign)
-                and any(isinstance(t, ast.Name) and t.id == 'CONSOLE_SCRIPTS' for t in node.targets)):
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == 'CONSOLE_SCRIPTS' for t in node.targets
+        ):
             entries = ast.literal_eval(node.value)
             return {k.strip(): v.strip() for k, v in (e.split('=', 1) for e in entries)}
     raise AssertionError('setup.py has no CONSOLE_SCRIPTS list')
@@ -76,9 +86,15 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     env = dict(os.environ, COLCON_HOME=str(ws / '.colcon_home'))
     log = ws / 'colcon_build.log'
     with open(log, 'wb') as out:
-        rc = subprocess.run([str(colcon), 'build', '--base-paths', 'src'], cwd=ws, env=env,
-                            stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                            timeout=COLCON_TIMEOUT_S).returncode
+        rc = subprocess.run(
+            [str(colcon), 'build', '--base-paths', 'src'],
+            cwd=ws,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            timeout=COLCON_TIMEOUT_S,
+        ).returncode
     assert rc == 0, f'colcon build failed (exit {rc}):\n' + log.read_text(errors='replace')
     return ws / 'install'
 
@@ -91,10 +107,14 @@ def installed_site_packages(install: Path) -> Path:
 
 
 def installed_overrides(install: Path) -> dict[str, str]:
-    """What ``source install/setup.bash`` sets, plus the venv as an ament prefix (so the
-    message packages stay findable). PYTHONPATH holds the install tree only."""
-    return {'PYTHONPATH': str(installed_site_packages(install)),
-            'AMENT_PREFIX_PATH': os.pathsep.join([str(install / 'ipss_ros'), sys.prefix])}
+    """
+    What ``source install/setup.bash`` sets, plus the venv as an ament prefix (so the
+    message packages stay findable). PYTHONPATH holds the install tree only.
+    """
+    return {
+        'PYTHONPATH': str(installed_site_packages(install)),
+        'AMENT_PREFIX_PATH': os.pathsep.join([str(install / 'ipss_ros'), sys.prefix]),
+    }
 
 
 def test_colcon_layout(colcon_install: Path) -> None:
@@ -103,17 +123,24 @@ def test_colcon_layout(colcon_install: Path) -> None:
         path = prefix / 'lib' / 'ipss_ros' / exe
         assert path.is_file(), f'{path} missing (setup.cfg install_scripts?)'
         assert os.access(path, os.X_OK), f'{path} is not executable'
-    assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'ipss_ros').is_file()
+    assert (
+        prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'ipss_ros'
+    ).is_file()
     assert (prefix / 'share' / 'ipss_ros' / 'package.xml').is_file()
     assert (prefix / 'share' / 'ipss_ros' / 'LICENSE').is_file()
     assert (prefix / 'share' / 'ipss_ros' / 'config' / 'qsat.yaml').is_file()
     repo_configs = {p.name for p in (REPO_ROOT / 'config').glob('*.yaml')}
-    assert {p.name for p in (prefix / 'share' / 'ipss_ros' / 'config').glob('*.yaml')} == repo_configs
-    repo_bags = {p.relative_to(REPO_ROOT / 'bags')
-                 for p in (REPO_ROOT / 'bags').rglob('*') if p.is_file()}
+    assert {
+        p.name for p in (prefix / 'share' / 'ipss_ros' / 'config').glob('*.yaml')
+    } == repo_configs
+    repo_bags = {
+        p.relative_to(REPO_ROOT / 'bags') for p in (REPO_ROOT / 'bags').rglob('*') if p.is_file()
+    }
     share_bags = prefix / 'share' / 'ipss_ros' / 'bags'
     assert {p.relative_to(share_bags) for p in share_bags.rglob('*') if p.is_file()} == repo_bags
-    assert (installed_site_packages(colcon_install) / 'ipss_ros' / 'core' / '__init__.py').is_file()
+    assert (
+        installed_site_packages(colcon_install) / 'ipss_ros' / 'core' / '__init__.py'
+    ).is_file()
     # the shipped albedo maps sit beside the modules, where albedo.PACKAGED_TOMS_FILE looks
     data = installed_site_packages(colcon_install) / 'ipss_ros' / 'data' / 'albedo'
     assert (data / 'toms_reflectivity_1p25x1.npz').is_file() and (data / 'README.md').is_file()
@@ -122,36 +149,54 @@ def test_colcon_layout(colcon_install: Path) -> None:
 def test_installed_package_is_the_one_imported(colcon_install: Path) -> None:
     # The venv also holds an editable install of the repo; the install tree must win,
     # as it does after `source install/setup.bash`.
-    code = ('import ipss_ros, ament_index_python as a; '
-            "print(ipss_ros.__file__); print(a.get_package_share_directory('ipss_ros'))")
+    code = (
+        'import ipss_ros, ament_index_python as a; '
+        "print(ipss_ros.__file__); print(a.get_package_share_directory('ipss_ros'))"
+    )
     # cwd outside the repo: `python -c` puts the working directory first on sys.path.
-    out = subprocess.run([sys.executable, '-c', code], cwd=colcon_install.parent,
-                         env=node_env(installed_overrides(colcon_install)),
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, '-c', code],
+        cwd=colcon_install.parent,
+        env=node_env(installed_overrides(colcon_install)),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     module_file, share = out.stdout.split()
     assert Path(module_file).is_relative_to(colcon_install)
     assert Path(share) == colcon_install / 'ipss_ros' / 'share' / 'ipss_ros'
 
 
-def test_installed_driver_comes_up_and_exits_cleanly(colcon_install: Path, ros: RosHandle,
-                                                     start_node: StartNode) -> None:
+def test_installed_driver_comes_up_and_exits_cleanly(
+    colcon_install: Path, ros: RosHandle, start_node: StartNode
+) -> None:
     prefix = colcon_install / 'ipss_ros'
     exe = prefix / 'lib' / 'ipss_ros' / 'ipss_driver'
     params = prefix / 'share' / 'ipss_ros' / 'config' / 'qsat.yaml'
     # The overrides replace the PYTHONPATH start_node would give (the repo) by the install tree.
-    node = start_node([str(exe)], params_file=params, env=installed_overrides(colcon_install),
-                      cwd=colcon_install.parent)
+    node = start_node(
+        [str(exe)],
+        params_file=params,
+        env=installed_overrides(colcon_install),
+        cwd=colcon_install.parent,
+    )
 
     def up() -> bool:
         names = {name for name, _ in ros.node.get_node_names_and_namespaces()}
-        return ('ipss_driver' in names or ros.node.count_publishers('/diagnostics') > 0
-                or node.proc.poll() is not None)
+        return (
+            'ipss_driver' in names
+            or ros.node.count_publishers('/diagnostics') > 0
+            or node.proc.poll() is not None
+        )
 
     ros.spin_until(up, COME_UP_TIMEOUT_S)
-    assert node.proc.poll() is None, (
-        f'installed ipss_driver exited with {node.proc.returncode}:\n{node.log_text()}')
-    assert up(), f'ipss_driver not seen in the graph within {COME_UP_TIMEOUT_S} s:\n{node.log_text()}'
+    assert (
+        node.proc.poll() is None
+    ), f'installed ipss_driver exited with {node.proc.returncode}:\n{node.log_text()}'
+    assert (
+        up()
+    ), f'ipss_driver not seen in the graph within {COME_UP_TIMEOUT_S} s:\n{node.log_text()}'
     assert node.stop(signal.SIGINT) == 0, node.log_text()
 
 
@@ -172,8 +217,14 @@ def test_venv_has_console_scripts() -> None:
 
 #: The executables ``ros2 run ipss_ros <name>`` must find besides the nodes: the offline tools and
 #: the managed (lifecycle) forms of the driver and the attitude node.
-REQUIRED_EXECUTABLES = ('bag_process', 'evaluate', 'csv_import', 'bag_recover', 'ipss_driver_managed',
-                        'sun_mag_attitude_managed')
+REQUIRED_EXECUTABLES = (
+    'bag_process',
+    'evaluate',
+    'csv_import',
+    'bag_recover',
+    'ipss_driver_managed',
+    'sun_mag_attitude_managed',
+)
 
 
 def test_tools_and_managed_nodes_are_console_scripts() -> None:
@@ -183,5 +234,7 @@ def test_tools_and_managed_nodes_are_console_scripts() -> None:
     if Path(sys.prefix).resolve() != (REPO_ROOT / '.venv').resolve():
         pytest.skip('not running in the project venv (.venv)')
     for exe in ('bag_process', 'evaluate', 'csv_import', 'bag_recover'):
-        out = subprocess.run([str(bin_dir / exe), '--help'], capture_output=True, text=True, timeout=120)
+        out = subprocess.run(
+            [str(bin_dir / exe), '--help'], capture_output=True, text=True, timeout=120
+        )
         assert out.returncode == 0 and 'usage' in out.stdout, (exe, out.stderr[-2000:])

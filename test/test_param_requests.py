@@ -1,4 +1,5 @@
-"""Parameters the user asked for are applied or refused loudly (issue 14.5).
+"""
+Parameters the user asked for are applied or refused loudly (issue 14.5).
 
 Unit part: :mod:`ipss_ros.params.requests` against rcl's rules (node keys, precedence).
 Node part: real nodes with ``config/qsat.yaml`` plus an override rcl would drop silently
@@ -13,35 +14,69 @@ from pathlib import Path
 import signal
 import time
 
-import pytest
-
-from conftest import REPO_ROOT, StartNode, assert_exit_2_naming_the_key
+from conftest import assert_exit_2_naming_the_key, REPO_ROOT, StartNode
 from ipss_ros.params.requests import matches, requested_values, scalar
+import pytest
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 
 
-@pytest.mark.parametrize('pattern, fqn, expected', [
-    ('/**', '/ipss_driver', True), ('ipss_driver', '/ipss_driver', True), ('/ipss_driver', '/ipss_driver', True),
-    ('/**/ipss_driver', '/ipss_driver', True), ('/**/ipss_driver', '/sat/adcs/ipss_driver', True),
-    ('/sat/ipss_driver', '/ipss_driver', False), ('ipss_driver', '/sat/ipss_driver', False),
-    ('/*/ipss_driver', '/sat/ipss_driver', True), ('/*', '/sat/ipss_driver', False), ('truth_sim', '/ipss_driver', False),
-])
+@pytest.mark.parametrize(
+    'pattern, fqn, expected',
+    [
+        ('/**', '/ipss_driver', True),
+        ('ipss_driver', '/ipss_driver', True),
+        ('/ipss_driver', '/ipss_driver', True),
+        ('/**/ipss_driver', '/ipss_driver', True),
+        ('/**/ipss_driver', '/sat/adcs/ipss_driver', True),
+        ('/sat/ipss_driver', '/ipss_driver', False),
+        ('ipss_driver', '/sat/ipss_driver', False),
+        ('/*/ipss_driver', '/sat/ipss_driver', True),
+        ('/*', '/sat/ipss_driver', False),
+        ('truth_sim', '/ipss_driver', False),
+    ],
+)
 def test_node_key_matching(pattern: str, fqn: str, expected: bool) -> None:
     assert matches(pattern, fqn) is expected
 
 
 def test_scalars_typed_as_rcl() -> None:
-    assert [scalar(x) for x in ('true', 'off', '3', '-2', '1e-3', '0.0125', 'abc', '')] == \
-        [True, False, 3, -2, 1e-3, 0.0125, 'abc', '']
+    assert [scalar(x) for x in ('true', 'off', '3', '-2', '1e-3', '0.0125', 'abc', '')] == [
+        True,
+        False,
+        3,
+        -2,
+        1e-3,
+        0.0125,
+        'abc',
+        '',
+    ]
 
 
 def test_precedence_and_every_request_kept(tmp_path: Path) -> None:
     second = tmp_path / 'second.yaml'
-    second.write_text('/**:\n  ros__parameters:\n    method: eq10\n/sat:\n  ipss_driver:\n    ros__parameters:\n'
-                      '      min_current_a: 0.02\n', encoding='utf-8')
-    args = ['prog', '--ros-args', '--params-file', str(CONFIG), '-p', 'method:=eq8', '--params-file', str(second),
-            '-p', 'ipss_driver:averaging_window:=5', '-r', '__ns:=/x', '--', '-p', 'ignored:=1']
+    second.write_text(
+        '/**:\n  ros__parameters:\n    method: eq10\n/sat:\n  ipss_driver:\n    ros__parameters:\n'
+        '      min_current_a: 0.02\n',
+        encoding='utf-8',
+    )
+    args = [
+        'prog',
+        '--ros-args',
+        '--params-file',
+        str(CONFIG),
+        '-p',
+        'method:=eq8',
+        '--params-file',
+        str(second),
+        '-p',
+        'ipss_driver:averaging_window:=5',
+        '-r',
+        '__ns:=/x',
+        '--',
+        '-p',
+        'ignored:=1',
+    ]
     got = requested_values(args, '/ipss_driver')
     winner, every = got['method']
     # rcl applies every matching block in order, the later winning: config/qsat.yaml's node block
@@ -56,39 +91,80 @@ def test_precedence_and_every_request_kept(tmp_path: Path) -> None:
 
 def test_overrides_rcl_drops_stop_the_node(start_node: StartNode, tmp_path: Path) -> None:
     second = tmp_path / 'second.yaml'
-    second.write_text('ipss_driver:\n  ros__parameters:\n    min_current_a: abc\n'
-                      'truth_sim:\n  ros__parameters:\n    seed: abc\n', encoding='utf-8')
+    second.write_text(
+        'ipss_driver:\n  ros__parameters:\n    min_current_a: abc\n'
+        'truth_sim:\n  ros__parameters:\n    seed: abc\n',
+        encoding='utf-8',
+    )
     cases = [  # (override, key, node)
-        ('-p ipss_driver:min_current_a:=abc', 'min_current_a', 'ipss_ros.nodes.ipss_driver', ['-p', 'ipss_driver:min_current_a:=abc']),
-        ('second file min_current_a: abc', 'min_current_a', 'ipss_ros.nodes.ipss_driver', ['--params-file', str(second)]),
-        ('second file seed: abc', 'seed', 'ipss_ros.nodes.truth_sim', ['--params-file', str(second)]),
-        ('inertial_frame_id ""', 'inertial_frame_id', 'ipss_ros.nodes.sun_mag_attitude', ['-p', 'sun_mag_attitude:inertial_frame_id:=""']),
-        ('frame_id " "', 'frame_id', 'ipss_ros.nodes.ipss_driver', ['-p', 'ipss_driver:frame_id:=" "']),
+        (
+            '-p ipss_driver:min_current_a:=abc',
+            'min_current_a',
+            'ipss_ros.nodes.ipss_driver',
+            ['-p', 'ipss_driver:min_current_a:=abc'],
+        ),
+        (
+            'second file min_current_a: abc',
+            'min_current_a',
+            'ipss_ros.nodes.ipss_driver',
+            ['--params-file', str(second)],
+        ),
+        (
+            'second file seed: abc',
+            'seed',
+            'ipss_ros.nodes.truth_sim',
+            ['--params-file', str(second)],
+        ),
+        (
+            'inertial_frame_id ""',
+            'inertial_frame_id',
+            'ipss_ros.nodes.sun_mag_attitude',
+            ['-p', 'sun_mag_attitude:inertial_frame_id:=""'],
+        ),
+        (
+            'frame_id " "',
+            'frame_id',
+            'ipss_ros.nodes.ipss_driver',
+            ['-p', 'ipss_driver:frame_id:=" "'],
+        ),
     ]
-    procs = [(o, key, start_node(module, params_file=CONFIG, extra_args=['--ros-args', *extra]))
-             for o, key, module, extra in cases]
+    procs = [
+        (o, key, start_node(module, params_file=CONFIG, extra_args=['--ros-args', *extra]))
+        for o, key, module, extra in cases
+    ]
     assert_exit_2_naming_the_key(procs, timeout_s=120.0)
     for override, _, proc in procs:  # both values named
         text = proc.log_path.read_text(encoding='utf-8')
         if 'min_current_a' in override:  # the later value wins in rcl, and rclpy refuses its type
-            assert "'abc'" in text and ('0.0125' in text or "expecting type 'DOUBLE'" in text), text
+            assert "'abc'" in text and (
+                '0.0125' in text or "expecting type 'DOUBLE'" in text
+            ), text
         if 'seed' in override:
-            assert "'abc'" in text and ('would run with 1 ' in text or "expecting type 'INTEGER'" in text), text
+            assert "'abc'" in text and (
+                'would run with 1 ' in text or "expecting type 'INTEGER'" in text
+            ), text
 
 
-def test_shadowed_plain_override_warns_with_both_values(start_node: StartNode, tmp_path: Path) -> None:
+def test_shadowed_plain_override_warns_with_both_values(
+    start_node: StartNode, tmp_path: Path
+) -> None:
     # a node key that first appears after /** (which the plain -p joins) shadows a later plain -p:
     # here the key ipss_driver of a second file (config/qsat.yaml's own blocks put /** last, so
     # a plain -p wins over the shipped file alone)
     second = tmp_path / 'second.yaml'
     second.write_text('ipss_driver:\n  ros__parameters:\n    method: ml\n', encoding='utf-8')
-    proc = start_node('ipss_ros.nodes.ipss_driver', params_file=CONFIG,
-                      extra_args=['--ros-args', '--params-file', str(second), '-p', 'method:=eq8'])
+    proc = start_node(
+        'ipss_ros.nodes.ipss_driver',
+        params_file=CONFIG,
+        extra_args=['--ros-args', '--params-file', str(second), '-p', 'method:=eq8'],
+    )
     deadline = time.monotonic() + 120.0
     while 'waiting for /ipss/raw' not in proc.log_text():
         assert proc.proc.poll() is None and time.monotonic() < deadline, proc.log_text()
         time.sleep(0.1)
     text = proc.log_text()
-    assert "'eq8'" in text and "'ml'" in text and 'ipss_driver:method:=' in text and 'WARN' in text, text
+    assert (
+        "'eq8'" in text and "'ml'" in text and 'ipss_driver:method:=' in text and 'WARN' in text
+    ), text
     assert 'method=ml' in text
     assert proc.stop(signal.SIGINT) == 0

@@ -1,4 +1,5 @@
-"""Every dependency key of package.xml resolves with rosdep, or the dependency is pip only.
+"""
+Every dependency key of package.xml resolves with rosdep, or the dependency is pip only.
 
 ``rosdep install`` resolves a key that is either a ROS package released in the distribution or a
 top-level entry of a rosdistro rule file (``rosdep/python.yaml``, ``rosdep/base.yaml``). The
@@ -15,22 +16,31 @@ checks, without network:
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 import re
+import sys
 import xml.etree.ElementTree as ET
 
-import os
-import sys
-
+from conftest import REPO_ROOT
 import pytest
 import yaml
-
-from conftest import REPO_ROOT
 
 EXTRACT = REPO_ROOT / 'test' / 'data' / 'rosdep_extract.yaml'
 DEP_TAGS = ('depend', 'build_depend', 'build_export_depend', 'exec_depend', 'test_depend')
 #: The libraries package.xml leaves to pip (no rosdep key exists for them), by PyPI name.
-PIP_ONLY = ('lz4', 'zstandard', 'skyfield', 'skyfield-data', 'sgp4', 'ppigrf', 'pymsis', 'mcap', 'dask', 'distributed')
+PIP_ONLY = (
+    'lz4',
+    'zstandard',
+    'skyfield',
+    'skyfield-data',
+    'sgp4',
+    'ppigrf',
+    'pymsis',
+    'mcap',
+    'dask',
+    'distributed',
+)
 
 
 def package_keys(path: Path = REPO_ROOT / 'package.xml') -> list[str]:
@@ -45,10 +55,17 @@ def rules() -> dict[str, object]:
 
 
 def is_ros_package(key: str) -> bool:
-    """True if ``key`` is in the ament index of an ament prefix (``AMENT_PREFIX_PATH``, and the venv,
-    where the ROS wheels install their packages)."""
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [sys.prefix]
-    return any((Path(p) / 'share' / 'ament_index' / 'resource_index' / 'packages' / key).is_file() for p in prefixes)
+    """
+    True if ``key`` is in the ament index of an ament prefix (``AMENT_PREFIX_PATH``, and the venv,
+    where the ROS wheels install their packages).
+    """
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
+        sys.prefix
+    ]
+    return any(
+        (Path(p) / 'share' / 'ament_index' / 'resource_index' / 'packages' / key).is_file()
+        for p in prefixes
+    )
 
 
 def unresolvable(keys: list[str], extract: dict[str, object]) -> list[str]:
@@ -72,16 +89,27 @@ def test_every_package_xml_key_resolves() -> None:
 
 def test_the_check_fails_on_the_keys_rosdistro_does_not_have() -> None:
     # the keys package.xml used to declare, which rosdistro has not (the issue's list), and a typo
-    missing = ['python3-threadpoolctl', 'python3-lz4', 'python3-zstandard', 'python3-skyfield-pip',
-               'python3-skyfield-data-pip', 'python3-sgp4-pip', 'python3-ppigrf-pip', 'python3-mcap-pip',
-               'python3-mcap-ros2-support-pip', 'rclpyy']
+    missing = [
+        'python3-threadpoolctl',
+        'python3-lz4',
+        'python3-zstandard',
+        'python3-skyfield-pip',
+        'python3-skyfield-data-pip',
+        'python3-sgp4-pip',
+        'python3-ppigrf-pip',
+        'python3-mcap-pip',
+        'python3-mcap-ros2-support-pip',
+        'rclpyy',
+    ]
     assert unresolvable(missing + ['rclpy', 'python3-numpy'], rules()) == missing
 
 
 def test_no_unused_keys() -> None:
     # ament_index_python is only used by the tests; mcap_ros2 (mcap-ros2-support) too
     root = ET.parse(REPO_ROOT / 'package.xml').getroot()
-    exec_keys = {e.text.strip() for tag in ('depend', 'exec_depend') for e in root.iter(tag) if e.text}
+    exec_keys = {
+        e.text.strip() for tag in ('depend', 'exec_depend') for e in root.iter(tag) if e.text
+    }
     assert not exec_keys & {'ament_index_python', 'mcap-ros2-support'}
 
 
@@ -111,10 +139,15 @@ def test_extract_equals_the_rosdistro_rule_files() -> None:
 def test_pip_only_libraries_are_documented_and_pinned() -> None:
     xml_text = (REPO_ROOT / 'package.xml').read_text(encoding='utf-8')
     comment = next(c for c in re.findall(r'<!--(.*?)-->', xml_text, re.S) if 'pip only' in c)
-    pinned = {line.split('==')[0].strip().lower() for line in (REPO_ROOT / 'requirements.txt').read_text().splitlines()
-              if '==' in line and not line.startswith('#')}
+    pinned = {
+        line.split('==')[0].strip().lower()
+        for line in (REPO_ROOT / 'requirements.txt').read_text().splitlines()
+        if '==' in line and not line.startswith('#')
+    }
     readme = (REPO_ROOT / 'README.md').read_text(encoding='utf-8')
     for pypi in PIP_ONLY:
-        assert re.search(rf'\b{re.escape(pypi)}\b', comment), f'{pypi} not named in package.xml\'s pip-only comment'
+        assert re.search(
+            rf'\b{re.escape(pypi)}\b', comment
+        ), f"{pypi} not named in package.xml's pip-only comment"
         assert pypi in pinned, f'{pypi} not pinned in requirements.txt'
         assert f'`{pypi}`' in readme, f'{pypi} not listed in the README'

@@ -1,4 +1,5 @@
-"""End-to-end test of the stack: ``truth_sim`` + ``ipss_driver`` + ``sun_mag_attitude`` as processes.
+"""
+End-to-end test of the stack: ``truth_sim`` + ``ipss_driver`` + ``sun_mag_attitude`` as processes.
 
 The three nodes run through :class:`ipss_ros.tools.stack.Stack` with ``config/qsat.yaml``:
 ``truth_sim`` plays scenario ``equinox_ltdn18`` (albedo, Table 2 hardware errors, 250 nT
@@ -20,15 +21,20 @@ from __future__ import annotations
 from collections.abc import Iterator
 import math
 import os
-import signal
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
 from typing import Any
 
+from conftest import node_env, REPO_ROOT
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
+from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
+from ipss_ros.core.sim.simulator import default_scenarios_path, load_scenarios
+from ipss_ros.nodes.common import stamp_to_ns
+from ipss_ros.tools.stack import NodeHandle, Stack
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -37,12 +43,6 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-
-from conftest import REPO_ROOT, node_env
-from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
-from ipss_ros.core.sim.simulator import default_scenarios_path, load_scenarios
-from ipss_ros.nodes.common import stamp_to_ns
-from ipss_ros.tools.stack import NodeHandle, Stack
 
 NS = 1_000_000_000
 SCENARIO = 'equinox_ltdn18'
@@ -69,7 +69,9 @@ SUN_MEAN_DEG = 3.0
 #: Fraction of truth epochs after the estimator's first output that must have an estimate.
 MIN_COVERAGE = 0.9
 START_TIMEOUT_S = 30.0
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+RELIABLE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
+)
 
 
 class Monitor:
@@ -83,10 +85,16 @@ class Monitor:
         self.truth_sun: dict[int, np.ndarray] = {}
         self.sun: dict[int, np.ndarray] = {}
         self.diags: list[dict[str, str]] = []
-        node.create_subscription(Odometry, 'truth/attitude', lambda m: self._odom(self.truth_att, m), RELIABLE)
+        node.create_subscription(
+            Odometry, 'truth/attitude', lambda m: self._odom(self.truth_att, m), RELIABLE
+        )
         node.create_subscription(Odometry, 'attitude', self._on_att, RELIABLE)
-        node.create_subscription(Vector3Stamped, 'truth/sun_vector', lambda m: self._vec(self.truth_sun, m), RELIABLE)
-        node.create_subscription(Vector3Stamped, 'ipss/sun_vector', lambda m: self._vec(self.sun, m), RELIABLE)
+        node.create_subscription(
+            Vector3Stamped, 'truth/sun_vector', lambda m: self._vec(self.truth_sun, m), RELIABLE
+        )
+        node.create_subscription(
+            Vector3Stamped, 'ipss/sun_vector', lambda m: self._vec(self.sun, m), RELIABLE
+        )
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
 
     @staticmethod
@@ -142,15 +150,24 @@ def test_stack_attitude_vs_truth(monitor: tuple[Monitor, Any], tmp_path: Path) -
         # the estimator side listens, and is heard, before the simulation starts publishing
         deadline = time.monotonic() + START_TIMEOUT_S
         while time.monotonic() < deadline and not (
-                node.count_publishers('ipss/sun_vector') and node.count_publishers('attitude')
-                and node.count_subscribers('ipss/raw') and node.count_subscribers('magnetometer')
-                and node.count_subscribers('gnss/odom') and node.count_subscribers('ipss/sun_vector') >= 2):
+            node.count_publishers('ipss/sun_vector')
+            and node.count_publishers('attitude')
+            and node.count_subscribers('ipss/raw')
+            and node.count_subscribers('magnetometer')
+            and node.count_subscribers('gnss/odom')
+            and node.count_subscribers('ipss/sun_vector') >= 2
+        ):
             executor.spin_once(timeout_sec=0.1)
             assert not stack.failed(), [n.log_text() for n in stack.failed()]
         # wait_for_subscribers: truth_sim holds its first epoch until the estimator inputs are
         # subscribed (rcl ignores the override for a truth_sim that does not declare it)
-        sim = stack.start('truth_sim', f'scenario:={SCENARIO}', f'real_time_factor:={REAL_TIME_FACTOR}', f'duration_s:={DURATION_S}',
-                          'wait_for_subscribers:=1')
+        sim = stack.start(
+            'truth_sim',
+            f'scenario:={SCENARIO}',
+            f'real_time_factor:={REAL_TIME_FACTOR}',
+            f'duration_s:={DURATION_S}',
+            'wait_for_subscribers:=1',
+        )
         wall_limit = time.monotonic() + DURATION_S / REAL_TIME_FACTOR + START_TIMEOUT_S
         while sim.proc.poll() is None and time.monotonic() < wall_limit and not stack.failed():
             executor.spin_once(timeout_sec=0.05)
@@ -173,36 +190,78 @@ def test_stack_attitude_vs_truth(monitor: tuple[Monitor, Any], tmp_path: Path) -
     # fused. A sun vector that comes later than max_wait_s (wall time) after the field is still
     # used, as a second update at the same stamp; on a loaded machine that may happen rarely.
     repeated = [s for s, n in mon.att_count.items() if n > 1]
-    assert len(repeated) <= 0.01 * len(mon.att_count) and max(mon.att_count.values()) <= 2, repeated
+    assert (
+        len(repeated) <= 0.01 * len(mon.att_count) and max(mon.att_count.values()) <= 2
+    ), repeated
     epoch_ns = load_scenarios(default_scenarios_path())[SCENARIO].epoch_ns
-    assert all((s - epoch_ns) % NS == 0 and 0 <= s - epoch_ns <= DURATION_S * NS for s in mon.att), 'stamp not of a simulated epoch'
+    assert all(
+        (s - epoch_ns) % NS == 0 and 0 <= s - epoch_ns <= DURATION_S * NS for s in mon.att
+    ), 'stamp not of a simulated epoch'
     first = min(mon.att)
     after = [s for s in stamps if s >= first]
     coverage = sum(s in mon.att for s in after) / len(after)
     end = stamps[-1]
     window = [s for s in after if s >= end - SETTLE_WINDOW_S * NS and s in mon.att]
-    att_err = np.array([math.degrees(float(quat_angle_rad(mon.att[s][:4], mon.truth_att[s][:4]))) for s in window])
-    rate_err = np.array([math.degrees(float(np.linalg.norm(mon.att[s][4:] - mon.truth_att[s][4:]))) for s in window])
+    att_err = np.array(
+        [math.degrees(float(quat_angle_rad(mon.att[s][:4], mon.truth_att[s][:4]))) for s in window]
+    )
+    rate_err = np.array(
+        [
+            math.degrees(float(np.linalg.norm(mon.att[s][4:] - mon.truth_att[s][4:])))
+            for s in window
+        ]
+    )
     lit = [s for s in mon.truth_sun if s in mon.sun]
-    sun_err = np.array([math.degrees(float(angle_between_rad(mon.sun[s], mon.truth_sun[s]))) for s in lit])
-    print(f'\n{len(stamps)} truth epochs, first estimate {(first - stamps[0]) / NS:.0f} s after the first truth, coverage {100 * coverage:.1f} %; '
-          f'last {SETTLE_WINDOW_S:.0f} s ({len(window)} epochs): attitude error mean {att_err.mean():.3f} deg, max {att_err.max():.3f} deg, '
-          f'rate error mean {rate_err.mean():.4f} deg/s; sun-vector error mean {sun_err.mean():.3f} deg over {len(lit)} epochs')
+    sun_err = np.array(
+        [math.degrees(float(angle_between_rad(mon.sun[s], mon.truth_sun[s]))) for s in lit]
+    )
+    print(
+        f'\n{len(stamps)} truth epochs, first estimate {(first - stamps[0]) / NS:.0f} s after the first truth, coverage {100 * coverage:.1f} %; '
+        f'last {SETTLE_WINDOW_S:.0f} s ({len(window)} epochs): attitude error mean {att_err.mean():.3f} deg, max {att_err.max():.3f} deg, '
+        f'rate error mean {rate_err.mean():.4f} deg/s; sun-vector error mean {sun_err.mean():.3f} deg over {len(lit)} epochs'
+    )
     assert coverage >= MIN_COVERAGE, (coverage, mon.diags[-1:])
     assert len(window) >= MIN_COVERAGE * SETTLE_WINDOW_S
     assert att_err.mean() < ATT_MEAN_DEG and att_err.max() < ATT_MAX_DEG
     assert rate_err.mean() < RATE_MEAN_DEG_S
     assert len(lit) >= MIN_COVERAGE * len(after) and sun_err.mean() < SUN_MEAN_DEG
-    d = mon.diags[-1]  # diagnostics run on the sim clock: the last one may precede the last outputs
-    assert d['initialised'] == 'true' and d['divergences'] == '0' and int(d['published']) <= len(mon.att), d
+    d = mon.diags[
+        -1
+    ]  # diagnostics run on the sim clock: the last one may precede the last outputs
+    assert (
+        d['initialised'] == 'true'
+        and d['divergences'] == '0'
+        and int(d['published']) <= len(mon.att)
+    ), d
 
 
 def test_demo_short_run(tmp_path: Path) -> None:
     out = tmp_path / 'demo'
-    proc = subprocess.run([sys.executable, '-m', 'ipss_ros.tools.demo', '--duration-s', '60', '--rtf', '30', '--out', str(out)],
-                          env=node_env(), cwd=REPO_ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          text=True, timeout=120)
-    logs = {p.name: p.read_text(errors='replace')[-1500:] for p in (out / 'logs').glob('*.log')} if (out / 'logs').is_dir() else {}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'ipss_ros.tools.demo',
+            '--duration-s',
+            '60',
+            '--rtf',
+            '30',
+            '--out',
+            str(out),
+        ],
+        env=node_env(),
+        cwd=REPO_ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        timeout=120,
+    )
+    logs = (
+        {p.name: p.read_text(errors='replace')[-1500:] for p in (out / 'logs').glob('*.log')}
+        if (out / 'logs').is_dir()
+        else {}
+    )
     assert proc.returncode == 0, (proc.stdout[-3000:], logs)
     for name in ('errors.csv', 'errors.png', 'summary.md'):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
@@ -214,21 +273,27 @@ def test_demo_short_run(tmp_path: Path) -> None:
     assert os.environ.get('ROS_DOMAIN_ID')  # the demo's nodes stayed in this test's domain
 
 
-def test_stop_aborts_a_node_that_ignores_sigint_with_its_traceback_in_the_log(tmp_path: Path) -> None:
+def test_stop_aborts_a_node_that_ignores_sigint_with_its_traceback_in_the_log(
+    tmp_path: Path,
+) -> None:
     # A stand-in for a hung node: ignores SIGINT, sleeps in a named function. Stack.stop must
     # not wait for ever: SIGABRT after the timeout, and faulthandler's traceback (the function
     # where it hangs) in the log.
     stack = Stack(tmp_path / 'logs')
     stack.log_dir.mkdir(parents=True)
     log = stack.log_dir / 'stuck.log'
-    code = ('import signal, sys, time\n'
-            'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
-            'def stuck_in_shutdown():\n'
-            '    print("ready", flush=True)\n'
-            '    time.sleep(60)\n'
-            'stuck_in_shutdown()\n')
+    code = (
+        'import signal, sys, time\n'
+        'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+        'def stuck_in_shutdown():\n'
+        '    print("ready", flush=True)\n'
+        '    time.sleep(60)\n'
+        'stuck_in_shutdown()\n'
+    )
     with open(log, 'wb') as f:
-        proc = subprocess.Popen([sys.executable, '-c', code], env=stack.env, stdout=f, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [sys.executable, '-c', code], env=stack.env, stdout=f, stderr=subprocess.STDOUT
+        )
     stack.nodes.append(NodeHandle('stuck', proc, log))
     deadline = time.monotonic() + 30.0
     while 'ready' not in log.read_text() and time.monotonic() < deadline:
@@ -246,23 +311,33 @@ def test_run_exits_on_sigint_even_when_the_executor_is_not_woken(tmp_path: Path)
     # (common.spin_waking). Stand-in for that loss: a node that uninstalls rclpy's handler, so a
     # SIGINT only sets Python's pending KeyboardInterrupt and nothing wakes rcl_wait (an idle node
     # on a sim-time timer). rclpy.spin would wait for ever; run() must exit 0 within a few wake-ups.
-    code = ('import sys\n'
-            'import rclpy, rclpy.signals\n'
-            'from rclpy.node import Node\n'
-            'from ipss_ros.nodes.common import run\n'
-            'def make():\n'
-            '    rclpy.signals.uninstall_signal_handlers()\n'
-            '    node = Node("idle", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])\n'
-            '    node.create_timer(1.0, lambda: None)\n'
-            '    print("ready", flush=True)\n'
-            '    return node\n'
-            'sys.exit(run(make, name="idle"))\n')
+    code = (
+        'import sys\n'
+        'import rclpy, rclpy.signals\n'
+        'from rclpy.node import Node\n'
+        'from ipss_ros.nodes.common import run\n'
+        'def make():\n'
+        '    rclpy.signals.uninstall_signal_handlers()\n'
+        '    node = Node("idle", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])\n'
+        '    node.create_timer(1.0, lambda: None)\n'
+        '    print("ready", flush=True)\n'
+        '    return node\n'
+        'sys.exit(run(make, name="idle"))\n'
+    )
     log = tmp_path / 'idle.log'
     with open(log, 'wb') as f:
-        proc = subprocess.Popen([sys.executable, '-c', code], env=node_env(), cwd=REPO_ROOT, stdout=f, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [sys.executable, '-c', code],
+            env=node_env(),
+            cwd=REPO_ROOT,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+        )
     try:
         deadline = time.monotonic() + START_TIMEOUT_S
-        while 'ready' not in log.read_text() and time.monotonic() < deadline and proc.poll() is None:
+        while (
+            'ready' not in log.read_text() and time.monotonic() < deadline and proc.poll() is None
+        ):
             time.sleep(0.05)
         assert 'ready' in log.read_text(), log.read_text()
         time.sleep(0.5)

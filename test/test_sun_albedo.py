@@ -1,4 +1,5 @@
-"""The known Earth-albedo term of the sun estimator, and the cells' predicted view of the Earth.
+"""
+The known Earth-albedo term of the sun estimator, and the cells' predicted view of the Earth.
 
 Truth: currents from the core cell model (eq. 6, :mod:`truth`) plus an albedo current
 ``ratio · I_max(T)`` (how the simulator adds it), with a per-cell ratio from a simple
@@ -11,17 +12,15 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import quat_to_dcm
 from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, sun_visible_fraction
 from ipss_ros.core.sun.cell_model import i_max_a, relative_response
-from ipss_ros.core.sun.estimator import METHODS, OK, estimate, estimate_batch, estimate_values
+from ipss_ros.core.sun.estimator import estimate, estimate_batch, estimate_values, METHODS, OK
 from ipss_ros.core.world import ephemeris
 from ipss_ros.core.world.albedo import EARTH_RADIUS_M, fallback_map
-
+import numpy as np
+import pytest
 import truth
 
 P = truth.driver_parameters()
@@ -61,11 +60,18 @@ def test_zero_albedo_is_the_model_without_it_bit_for_bit(method: str) -> None:
     tr = truth.make_truth(CELLS, n=300, seed=5, noise_v=0.005)
     cfg = truth.estimator_config(P, cells=CELLS, method=method)
     plain = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c)
-    zero = estimate_batch(cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=np.zeros_like(tr.voltage_v))
+    zero = estimate_batch(
+        cfg, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=np.zeros_like(tr.voltage_v)
+    )
     assert np.array_equal(plain.reason, zero.reason)
     assert np.array_equal(plain.sun_b, zero.sun_b, equal_nan=True)
     assert np.array_equal(plain.sigma_post_rad, zero.sigma_post_rad, equal_nan=True)
-    one = estimate_values(cfg, voltage_v=tr.voltage_v[0].tolist(), temp_c=tr.temp_c[0].tolist(), albedo_ratio=[0.0] * 16)
+    one = estimate_values(
+        cfg,
+        voltage_v=tr.voltage_v[0].tolist(),
+        temp_c=tr.temp_c[0].tolist(),
+        albedo_ratio=[0.0] * 16,
+    )
     assert one.sun_b == tuple(plain.sun_b[0]) or plain.reason[0] != OK
 
 
@@ -106,7 +112,9 @@ def test_ml_with_the_known_albedo_is_as_good_as_without_albedo() -> None:
 def test_batch_and_per_frame_agree_with_albedo() -> None:
     tr, ratio, v_alb = _albedo_truth(seed=13, noise_v=0.005)
     cfg = truth.estimator_config(P, cells=CELLS, iterations=6)
-    batch = estimate_batch(cfg, voltage_v=v_alb[:200], temp_c=tr.temp_c[:200], albedo_ratio=ratio[:200])
+    batch = estimate_batch(
+        cfg, voltage_v=v_alb[:200], temp_c=tr.temp_c[:200], albedo_ratio=ratio[:200]
+    )
     for i in range(200):
         one = estimate(cfg, voltage_v=v_alb[i], temp_c=tr.temp_c[i], albedo_ratio=ratio[i])
         assert one.valid == bool(batch.valid[i])
@@ -136,7 +144,9 @@ def test_view_geometry_in_the_body_frame() -> None:
     dcm_bi = quat_to_dcm(q_ib).T
     # independent expectations: nadir is −r̂ rotated into the body; the disc half-angle asin(R/r)
     assert np.allclose(view.nadir_b, dcm_bi @ (-r_i / np.linalg.norm(r_i)), atol=1e-12)
-    assert math.isclose(view.disc_half_angle_rad, math.asin(EARTH_RADIUS_M / np.linalg.norm(r_i)), rel_tol=1e-12)
+    assert math.isclose(
+        view.disc_half_angle_rad, math.asin(EARTH_RADIUS_M / np.linalg.norm(r_i)), rel_tol=1e-12
+    )
     assert view.sun_visible_fraction == 1.0
     # the Sun is at the zenith: opposite nadir to within its parallax (r / 1 au ≈ 5e-5 rad)
     assert float(view.sun_b @ view.nadir_b) < -1.0 + 1e-6
@@ -156,7 +166,10 @@ def test_view_on_the_night_side_and_bad_inputs() -> None:
     predictor = AlbedoPredictor(CELLS, fallback_map())
     r_i, q_ib = _state(sunlit=False)
     view = predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i, q_ib=q_ib)
-    assert view.sun_visible_fraction == 0.0 and sun_visible_fraction(stamp_ns=STAMP_NS, r_i_m=r_i) == 0.0
+    assert (
+        view.sun_visible_fraction == 0.0
+        and sun_visible_fraction(stamp_ns=STAMP_NS, r_i_m=r_i) == 0.0
+    )
     assert np.all(view.albedo_ratio == 0.0) and not view.sees_sunlit_earth.any()
     with pytest.raises(InputError):
         predictor.view(stamp_ns=STAMP_NS, r_i_m=r_i * 0.5, q_ib=q_ib)
@@ -165,11 +178,13 @@ def test_view_on_the_night_side_and_bad_inputs() -> None:
 
 
 def test_cell_health_judges_cells_against_the_model_with_albedo() -> None:
-    """Cell health (``fdi``) with the known albedo term: its residuals are taken against the same
+    """
+    Cell health (``fdi``) with the known albedo term: its residuals are taken against the same
     model the fit uses (direct + albedo current), so on fault-free frames with a strong albedo
     current (25 % of the normal-incidence irradiance from a random Earth direction) no cell is
     ever declared failed, and every published fit is the estimator's own fit with that term
-    (bit for bit: the health runs the same kernel with the same mask)."""
+    (bit for bit: the health runs the same kernel with the same mask).
+    """
     from ipss_ros.core.sun.health import estimate_sequence
 
     cfg = truth.estimator_config(P)

@@ -1,4 +1,5 @@
-"""Integration tests of the ``truth_sim`` node (the launch_testing pattern without launch_testing).
+"""
+Integration tests of the ``truth_sim`` node (the launch_testing pattern without launch_testing).
 
 The node runs as a subprocess with ``config/qsat.yaml`` and node-qualified overrides
 (``-p truth_sim:key:=value``, which match the node ``/truth_sim`` only; the namespaced runs get
@@ -38,6 +39,9 @@ import sys
 import time
 from typing import Any
 
+from conftest import node_env, NodeProcess, REPO_ROOT, spin_until
+from ipss_ros.core.frames import angle_between_rad, quat_to_dcm
+from ipss_ros.nodes import truth_sim
 import numpy as np
 import pytest
 import rclpy
@@ -46,10 +50,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 import yaml
-
-from conftest import REPO_ROOT, NodeProcess, node_env, spin_until
-from ipss_ros.core.frames import angle_between_rad, quat_to_dcm
-from ipss_ros.nodes import truth_sim
 
 CONFIG = REPO_ROOT / 'config' / 'qsat.yaml'
 SCENARIOS = REPO_ROOT / 'config' / 'scenarios.yaml'
@@ -75,7 +75,9 @@ A_M = 6871e3  # Table 1
 SOLAR_LX = 128_000.0  # illuminance of the Sun at 1 au
 MATCH_TIMEOUT_S = 15.0
 EXIT_TIMEOUT_S = 20.0
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
+)
 #: ``topic`` (``package/Type``) entries of the node's module docstring.
 DOC_TOPIC = re.compile(r'``(/?[a-z0-9_]+(?:/[a-z0-9_]+)*)`` \(``([a-z0-9_]+)/([A-Za-z0-9]+)``\)')
 LOG_STAMP = re.compile(r'\[INFO\] \[(\d+\.\d+)\] \[[^]]*truth_sim\]: (scenario .*)')
@@ -101,19 +103,25 @@ def stamp_ns(msg: Any) -> int:
 
 
 def almanac_sun(t_ns: int) -> tuple[np.ndarray, float]:
-    """Unit Earth→Sun vector in J2000 (≈ GCRS) axes and the Sun's distance [au].
+    """
+    Unit Earth→Sun vector in J2000 (≈ GCRS) axes and the Sun's distance [au].
 
     The almanac's longitude is of the mean equinox of date; subtracting the general precession
     in longitude (5029.0966″ per Julian century) and using the J2000 obliquity refers it to
     J2000 to within ~0.005° over two decades (the ecliptic itself moves by 47″ per century).
     """
-    n = (t_ns / NS + 37.0 + 32.184) / 86400.0 + 2440587.5 - 2451545.0  # TT days from J2000 (TAI−UTC = 37 s)
+    n = (
+        (t_ns / NS + 37.0 + 32.184) / 86400.0 + 2440587.5 - 2451545.0
+    )  # TT days from J2000 (TAI−UTC = 37 s)
     g = math.radians((357.528 + 0.9856003 * n) % 360.0)
     lam_deg = (280.460 + 0.9856474 * n) % 360.0 + 1.915 * math.sin(g) + 0.020 * math.sin(2 * g)
     lam = math.radians(lam_deg - 5029.0966 / 3600.0 * n / 36525.0)
     eps = math.radians(23.4392911)
     r_au = 1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2 * g)
-    return np.array([math.cos(lam), math.cos(eps) * math.sin(lam), math.sin(eps) * math.sin(lam)]), r_au
+    return (
+        np.array([math.cos(lam), math.cos(eps) * math.sin(lam), math.sin(eps) * math.sin(lam)]),
+        r_au,
+    )
 
 
 # --- test-side plumbing ------------------------------------------------------------------
@@ -161,9 +169,18 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def start_sim(log_path: Path, *overrides: str, params_file: Path = CONFIG, ns: str = '') -> NodeProcess:
+def start_sim(
+    log_path: Path, *overrides: str, params_file: Path = CONFIG, ns: str = ''
+) -> NodeProcess:
     """``python -m ipss_ros.nodes.truth_sim`` with node-qualified ``-p`` overrides (``key:=value``)."""
-    argv = [sys.executable, '-m', 'ipss_ros.nodes.truth_sim', '--ros-args', '--params-file', str(params_file)]
+    argv = [
+        sys.executable,
+        '-m',
+        'ipss_ros.nodes.truth_sim',
+        '--ros-args',
+        '--params-file',
+        str(params_file),
+    ]
     for o in overrides:
         argv += ['-p', f'truth_sim:{o}']
     if ns:
@@ -173,10 +190,15 @@ def start_sim(log_path: Path, *overrides: str, params_file: Path = CONFIG, ns: s
 
 def namespaced_params(path: Path, ns: str, **overrides: Any) -> Path:
     """A params file for ``/<ns>/truth_sim``: qsat.yaml's shared block and its ``truth_sim`` block."""
-    path.write_text(yaml.safe_dump({
-        '/**': PARAMS['/**'],
-        f'/{ns}/truth_sim': {'ros__parameters': {**SIM_PARAMS, **overrides}},
-    }), encoding='utf-8')
+    path.write_text(
+        yaml.safe_dump(
+            {
+                '/**': PARAMS['/**'],
+                f'/{ns}/truth_sim': {'ros__parameters': {**SIM_PARAMS, **overrides}},
+            }
+        ),
+        encoding='utf-8',
+    )
     return path
 
 
@@ -223,8 +245,11 @@ def main_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MainRun]:
     for topic, msg_type in TOPICS.items():
         probe.watch(topic, msg_type)
     last_ns = EPOCH_NS + int(MAIN_DURATION_S) * NS
-    proc = start_sim(tmp_path_factory.mktemp('main') / 'truth_sim.log',
-                     f'real_time_factor:={MAIN_RTF}', f'duration_s:={MAIN_DURATION_S}')
+    proc = start_sim(
+        tmp_path_factory.mktemp('main') / 'truth_sim.log',
+        f'real_time_factor:={MAIN_RTF}',
+        f'duration_s:={MAIN_DURATION_S}',
+    )
     try:
         assert probe.spin_until(probe.matched, MATCH_TIMEOUT_S), f'no match:\n{proc.log_text()}'
         advertised: dict[str, list[str]] = {}
@@ -232,20 +257,26 @@ def main_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MainRun]:
         def graph() -> bool:
             names = probe.node.get_node_names_and_namespaces()
             if ('truth_sim', '/') in names:
-                advertised.update(probe.node.get_publisher_names_and_types_by_node('truth_sim', '/'))
+                advertised.update(
+                    probe.node.get_publisher_names_and_types_by_node('truth_sim', '/')
+                )
             return bool(advertised)
 
         assert probe.spin_until(graph, MATCH_TIMEOUT_S)
         budget = MAIN_DURATION_S / MAIN_RTF + EXIT_TIMEOUT_S
-        assert probe.spin_until(lambda: all(last_ns in m for m in probe.msgs.values()), budget), \
-            ({t: len(m) for t, m in probe.msgs.items()}, proc.log_text())
+        assert probe.spin_until(lambda: all(last_ns in m for m in probe.msgs.values()), budget), (
+            {t: len(m) for t, m in probe.msgs.items()},
+            proc.log_text(),
+        )
         # exit_when_done: the process goes away by itself once the last epoch is delivered
         deadline = time.monotonic() + EXIT_TIMEOUT_S
         while proc.proc.poll() is None and time.monotonic() < deadline:
             probe.executor.spin_once(timeout_sec=0.05)
         code = proc.proc.poll()
         assert code is not None, 'the node did not exit after its last epoch'
-        yield MainRun(probe=probe, proc=proc, exit_code=code, advertised=advertised, last_ns=last_ns)
+        yield MainRun(
+            probe=probe, proc=proc, exit_code=code, advertised=advertised, last_ns=last_ns
+        )
     finally:
         proc.close()
         probe.close()
@@ -253,8 +284,15 @@ def main_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MainRun]:
 
 def test_docstring_lists_every_advertised_topic(main_run: MainRun) -> None:
     assert len(TOPICS) >= 10 and '/clock' in TOPICS
-    own = {('/' + t if not t.startswith('/') else t): f'{c.__module__.split(".")[0]}/msg/{c.__name__}' for t, c in TOPICS.items()}
-    advertised = {t: types[0] for t, types in main_run.advertised.items() if t not in ('/rosout', '/parameter_events')}
+    own = {
+        ('/' + t if not t.startswith('/') else t): f'{c.__module__.split(".")[0]}/msg/{c.__name__}'
+        for t, c in TOPICS.items()
+    }
+    advertised = {
+        t: types[0]
+        for t, types in main_run.advertised.items()
+        if t not in ('/rosout', '/parameter_events')
+    }
     assert advertised == own
 
 
@@ -344,10 +382,14 @@ def test_magnetometer_tesla_body_frame_with_table3_noise(main_run: MainRun) -> N
     b = np.array([vec3(m.magnetic_field) for m in meas])
     b_true = np.array([vec3(m.magnetic_field) for m in true])
     # |B| at 500 km: ~18 µT (South Atlantic Anomaly) … ~55 µT (magnetic poles): tesla, not nT/G
-    assert np.all((18e-6 < np.linalg.norm(b_true, axis=1)) & (np.linalg.norm(b_true, axis=1) < 60e-6))
+    assert np.all(
+        (18e-6 < np.linalg.norm(b_true, axis=1)) & (np.linalg.norm(b_true, axis=1) < 60e-6)
+    )
     for m in meas:
         assert m.header.frame_id == SIM_PARAMS['body_frame_id']
-        np.testing.assert_allclose(np.reshape(m.magnetic_field_covariance, (3, 3)), np.eye(3) * MAG_NOISE_T**2, rtol=1e-12)
+        np.testing.assert_allclose(
+            np.reshape(m.magnetic_field_covariance, (3, 3)), np.eye(3) * MAG_NOISE_T**2, rtol=1e-12
+        )
     d = b - b_true
     assert np.abs(d).max() < 6.0 * MAG_NOISE_T  # P(|z| > 6) ≈ 2e-9 per sample
     # ≥ 180 samples (60 epochs × 3 axes): standard error of the std 1/√360 ≈ 5 %, ±25 % ≈ 4.7σ
@@ -357,8 +399,12 @@ def test_magnetometer_tesla_body_frame_with_table3_noise(main_run: MainRun) -> N
 def test_truth_attitude_sun_vector_and_gnss_are_consistent(main_run: MainRun) -> None:
     body, inertial = SIM_PARAMS['body_frame_id'], SIM_PARAMS['inertial_frame_id']
     n_rad_s = math.sqrt(MU_M3_S2 / A_M**3)
-    for k, att, sun, gnss in zip(main_run.common(), main_run.series('truth/attitude'), main_run.series('truth/sun_vector'),
-                                 main_run.series('gnss/odom')):
+    for k, att, sun, gnss in zip(
+        main_run.common(),
+        main_run.series('truth/attitude'),
+        main_run.series('truth/sun_vector'),
+        main_run.series('gnss/odom'),
+    ):
         assert (att.header.frame_id, att.child_frame_id) == (inertial, body)
         assert (gnss.header.frame_id, sun.header.frame_id) == (inertial, body)
         # Odometry: the twist is expressed in child_frame_id, so gnss/odom's child is the fix frame
@@ -430,18 +476,35 @@ def group_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GroupRun]:
     for ns in runs:
         probe.watch(f'/{ns}/ipss/raw', TOPICS['ipss/raw'])
         probe.watch(f'/{ns}/truth/albedo_voltage', TOPICS['truth/albedo_voltage'])
-    procs = {ns: start_sim(tmp / f'{ns}.log', ns=ns, params_file=namespaced_params(
-        tmp / f'{ns}.yaml', ns, real_time_factor=GROUP_RTF, duration_s=300.0, **extra)) for ns, extra in runs.items()}
-    fast = start_sim(tmp / 'fast.log', ns='fast', params_file=namespaced_params(
-        tmp / 'fast.yaml', 'fast', real_time_factor=0.0, duration_s=FAST_DURATION_S))
+    procs = {
+        ns: start_sim(
+            tmp / f'{ns}.log',
+            ns=ns,
+            params_file=namespaced_params(
+                tmp / f'{ns}.yaml', ns, real_time_factor=GROUP_RTF, duration_s=300.0, **extra
+            ),
+        )
+        for ns, extra in runs.items()
+    }
+    fast = start_sim(
+        tmp / 'fast.log',
+        ns='fast',
+        params_file=namespaced_params(
+            tmp / 'fast.yaml', 'fast', real_time_factor=0.0, duration_s=FAST_DURATION_S
+        ),
+    )
     try:
-        assert probe.spin_until(probe.matched, 2 * MATCH_TIMEOUT_S), {ns: p.log_text() for ns, p in procs.items()}
+        assert probe.spin_until(probe.matched, 2 * MATCH_TIMEOUT_S), {
+            ns: p.log_text() for ns, p in procs.items()
+        }
 
         def enough() -> bool:
             common = set.intersection(*(set(m) for m in probe.msgs.values()))
             return len(common) >= 25
 
-        assert probe.spin_until(enough, MATCH_TIMEOUT_S), {t: len(m) for t, m in probe.msgs.items()}
+        assert probe.spin_until(enough, MATCH_TIMEOUT_S), {
+            t: len(m) for t, m in probe.msgs.items()
+        }
         assert all(p.proc.poll() is None for p in procs.values()), 'a run ended before the SIGINT'
         codes = {ns: p.stop(signal.SIGINT, timeout=EXIT_TIMEOUT_S) for ns, p in procs.items()}
         fast_code = fast.proc.wait(timeout=60.0)
@@ -468,8 +531,13 @@ def test_same_seed_gives_identical_frames_other_seed_does_not(group_run: GroupRu
     common = sorted(set(a) & set(b) & set(c))[:20]
     assert len(common) == 20
     np.testing.assert_array_equal(_volts(a, common), _volts(b, common))
-    np.testing.assert_array_equal(np.array([a[k].cell_temperature for k in common]), np.array([b[k].cell_temperature for k in common]))
-    np.testing.assert_array_equal(_volts(group_run.albedo['det_a'], common), _volts(group_run.albedo['det_b'], common))
+    np.testing.assert_array_equal(
+        np.array([a[k].cell_temperature for k in common]),
+        np.array([b[k].cell_temperature for k in common]),
+    )
+    np.testing.assert_array_equal(
+        _volts(group_run.albedo['det_a'], common), _volts(group_run.albedo['det_b'], common)
+    )
     # another seed: other hardware errors and other noise in every frame
     assert all(not np.array_equal(_volts(a, [k]), _volts(c, [k])) for k in common)
 
@@ -494,7 +562,9 @@ def test_default_albedo_is_the_shipped_toms_map(group_run: GroupRun) -> None:
     assert group_run.sigint_codes['det_zonal'] == 0, group_run.logs['det_zonal']
     common = sorted(set(group_run.albedo['det_a']) & set(group_run.albedo['det_zonal']))
     assert len(common) >= 20
-    toms, zonal = _volts(group_run.albedo['det_a'], common), _volts(group_run.albedo['det_zonal'], common)
+    toms, zonal = _volts(group_run.albedo['det_a'], common), _volts(
+        group_run.albedo['det_zonal'], common
+    )
     # a measured map is not the zonal fallback: the albedo differs ...
     assert not np.allclose(zonal, toms, rtol=1e-3, atol=1e-6)
     # ... but the fallback is the zonal mean of that very map, so over a few hundred km of
@@ -508,7 +578,12 @@ def test_default_albedo_is_the_shipped_toms_map(group_run: GroupRun) -> None:
 def test_bad_configuration_stops_at_start_up(tmp_path: Path) -> None:
     scen = yaml.safe_load(SCENARIOS.read_text(encoding='utf-8'))
     low = tmp_path / 'low_orbit.yaml'
-    low.write_text(yaml.safe_dump({'low_orbit': {**scen['changsha_pass_20210325'], 'semi_major_axis_m': 6500000.0}}), encoding='utf-8')
+    low.write_text(
+        yaml.safe_dump(
+            {'low_orbit': {**scen['changsha_pass_20210325'], 'semi_major_axis_m': 6500000.0}}
+        ),
+        encoding='utf-8',
+    )
     faults = ['nominal'] * (N_CELLS - 1) + ['melted']
     cases = {  # overrides → the key the log must name
         ('scenario:=nowhere',): 'scenario',
@@ -518,10 +593,20 @@ def test_bad_configuration_stops_at_start_up(tmp_path: Path) -> None:
         ('cell_faults:=[stuck_max, stuck_max, stuck_max]',): 'cell_faults',  # 3 of 16
         ('cell_faults:=[' + ', '.join(faults) + ']',): 'cell_faults',  # unknown mode
         ('magnetometer_bias_t:=[1.0e-6, 0.0]',): 'magnetometer_bias_t',  # 2 values
-        ('magnetometer_misalignment_rad:=[4.0, 0.0, 0.0]',): 'magnetometer_misalignment_rad',  # |rotation| >= pi
+        (
+            'magnetometer_misalignment_rad:=[4.0, 0.0, 0.0]',
+        ): 'magnetometer_misalignment_rad',  # |rotation| >= pi
     }
-    procs = [(overrides, key, start_sim(tmp_path / f'bad{i}.log', *overrides, 'real_time_factor:=0.0', 'duration_s:=5.0'))
-             for i, (overrides, key) in enumerate(cases.items())]
+    procs = [
+        (
+            overrides,
+            key,
+            start_sim(
+                tmp_path / f'bad{i}.log', *overrides, 'real_time_factor:=0.0', 'duration_s:=5.0'
+            ),
+        )
+        for i, (overrides, key) in enumerate(cases.items())
+    ]
     try:
         deadline = time.monotonic() + 30.0
         for overrides, key, proc in procs:
@@ -543,8 +628,12 @@ def test_magnetometer_bias_and_misalignment_reach_the_model() -> None:
     from truth import node_parameters
 
     values = {k: (None if v == [] else v) for k, v in node_parameters('truth_sim', CONFIG).items()}
-    assert values['magnetometer_bias_t'] == [0.0, 0.0, 0.0] and values['magnetometer_misalignment_rad'] == [0.0, 0.0, 0.0]
-    values.update(magnetometer_bias_t=[1e-6, -2e-6, 3e-7], magnetometer_misalignment_rad=[0.01, 0.0, -0.02])
+    assert values['magnetometer_bias_t'] == [0.0, 0.0, 0.0] and values[
+        'magnetometer_misalignment_rad'
+    ] == [0.0, 0.0, 0.0]
+    values.update(
+        magnetometer_bias_t=[1e-6, -2e-6, 3e-7], magnetometer_misalignment_rad=[0.01, 0.0, -0.02]
+    )
     mag = truth_sim.build_sim_config(values).magnetometer
     assert mag.bias_t == (1e-6, -2e-6, 3e-7) and mag.misalignment_rad == (0.01, 0.0, -0.02)
     assert mag.noise_t == values['magnetometer_noise_t']

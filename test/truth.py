@@ -1,4 +1,5 @@
-"""Seeded truth generator and an independent Cramér–Rao bound for the IPSS sun estimator.
+"""
+Seeded truth generator and an independent Cramér–Rao bound for the IPSS sun estimator.
 
 Used by the unit tests (``test/test_core_*.py``) and the benchmarks (``bench/``), so that
 both exercise the shipped configuration: parameters are read from the ``ipss_driver``
@@ -27,13 +28,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ipss_ros.core.frames import angle_between_rad
+from ipss_ros.core.sun.cell_model import CellParams, photocurrent_a
+from ipss_ros.core.sun.estimator import EstimatorConfig
 import numpy as np
 from numpy.typing import NDArray
 import yaml
-
-from ipss_ros.core.sun.cell_model import CellParams, photocurrent_a
-from ipss_ros.core.frames import angle_between_rad
-from ipss_ros.core.sun.estimator import EstimatorConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -45,11 +45,16 @@ TEMP_RANGE_C = (-25.0, 60.0)
 
 
 def node_parameters(node: str, path: Path = CONFIG_PATH) -> dict[str, Any]:
-    """What a params file gives node ``node``: the ``/**`` block and its own ``/**/<node>`` block
-    (the two never share a key; test_config checks it)."""
+    """
+    What a params file gives node ``node``: the ``/**`` block and its own ``/**/<node>`` block
+    (the two never share a key; test_config checks it).
+    """
     with open(path, encoding='utf-8') as f:
         doc = yaml.safe_load(f)
-    return {**doc.get('/**', {}).get('ros__parameters', {}), **doc['/**/' + node]['ros__parameters']}
+    return {
+        **doc.get('/**', {}).get('ros__parameters', {}),
+        **doc['/**/' + node]['ros__parameters'],
+    }
 
 
 def driver_parameters(path: Path = CONFIG_PATH) -> dict[str, Any]:
@@ -60,37 +65,38 @@ def driver_parameters(path: Path = CONFIG_PATH) -> dict[str, Any]:
 def cell_params(params: dict[str, Any] | None = None, **overrides: Any) -> CellParams:
     """:class:`CellParams` from the driver parameters (``overrides`` replace ``create`` keywords)."""
     p = driver_parameters() if params is None else params
-    kw: dict[str, Any] = dict(
-        normals_b=np.asarray(p['cell_normals'], dtype=float).reshape(-1, 3),
-        i_max_t0_a=p['i_max_t0_a'],
-        temp_coeff_a_per_c=p['temp_coeff_a_per_c'],
-        t0_c=p['t0_c'],
-        kelly_a_a_per_rad=p['kelly_a_a_per_rad'],
-        kelly_threshold_rad=np.radians(p['kelly_threshold_deg']),
-        sense_resistance_ohm=p['sense_resistance_ohm'],
-    )
+    kw: dict[str, Any] = {
+        'normals_b': np.asarray(p['cell_normals'], dtype=float).reshape(-1, 3),
+        'i_max_t0_a': p['i_max_t0_a'],
+        'temp_coeff_a_per_c': p['temp_coeff_a_per_c'],
+        't0_c': p['t0_c'],
+        'kelly_a_a_per_rad': p['kelly_a_a_per_rad'],
+        'kelly_threshold_rad': np.radians(p['kelly_threshold_deg']),
+        'sense_resistance_ohm': p['sense_resistance_ohm'],
+    }
     kw.update(overrides)
     return CellParams.create(**kw)
 
 
-def estimator_config(params: dict[str, Any] | None = None, *, cells: CellParams | None = None,
-                     **overrides: Any) -> EstimatorConfig:
+def estimator_config(
+    params: dict[str, Any] | None = None, *, cells: CellParams | None = None, **overrides: Any
+) -> EstimatorConfig:
     """:class:`EstimatorConfig` from the driver parameters; ``overrides`` replace fields."""
     p = driver_parameters() if params is None else params
     c = cell_params(p) if cells is None else cells
     enabled = np.ones(c.n_cells, dtype=bool)
     enabled[np.asarray(p['disabled_cells'], dtype=int)] = False
-    kw: dict[str, Any] = dict(
-        cells=c,
-        method=p['method'],
-        weighting=p['weighting'],
-        max_incidence_rad=float(np.radians(p['max_incidence_deg'])),
-        min_current_a=float(p['min_current_a']),
-        enabled=enabled,
-        voltage_noise_v=float(p['voltage_noise_v']),
-        min_conditioning=float(p['min_conditioning']),
-        estimate_irradiance=bool(p['estimate_irradiance']),
-    )
+    kw: dict[str, Any] = {
+        'cells': c,
+        'method': p['method'],
+        'weighting': p['weighting'],
+        'max_incidence_rad': float(np.radians(p['max_incidence_deg'])),
+        'min_current_a': float(p['min_current_a']),
+        'enabled': enabled,
+        'voltage_noise_v': float(p['voltage_noise_v']),
+        'min_conditioning': float(p['min_conditioning']),
+        'estimate_irradiance': bool(p['estimate_irradiance']),
+    }
     kw.update(overrides)
     return EstimatorConfig(**kw)
 
@@ -103,7 +109,8 @@ def random_unit_vectors(rng: np.random.Generator, n: int) -> FloatArray:
 
 @dataclass(frozen=True)
 class Truth:
-    """A batch of synthetic IPSS samples.
+    """
+    A batch of synthetic IPSS samples.
 
     :ivar sun_b: ``(N, 3)`` true unit sun vectors, body frame.
     :ivar temp_c: ``(N, n)`` true (and reported) cell temperatures [°C].
@@ -121,19 +128,32 @@ class Truth:
     noise_v: float
 
 
-def forward_current_a(cells: CellParams, sun_b: FloatArray, temp_c: FloatArray,
-                      irradiance_ratio: FloatArray | float = 1.0) -> FloatArray:
+def forward_current_a(
+    cells: CellParams,
+    sun_b: FloatArray,
+    temp_c: FloatArray,
+    irradiance_ratio: FloatArray | float = 1.0,
+) -> FloatArray:
     """True cell currents [A] for ``(N, 3)`` sun vectors (eq. 6 through the core model)."""
     k = np.broadcast_to(np.asarray(irradiance_ratio, dtype=float), (sun_b.shape[0],))
-    return photocurrent_a(cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c,
-                          irradiance_ratio=k[:, None])
+    return photocurrent_a(
+        cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c, irradiance_ratio=k[:, None]
+    )
 
 
-def make_truth(cells: CellParams, *, n: int, seed: int, noise_v: float,
-               sun_b: FloatArray | None = None, temp_c: FloatArray | float | None = None,
-               temp_range_c: tuple[float, float] = TEMP_RANGE_C,
-               irradiance_ratio: float = 1.0) -> Truth:
-    """Seeded synthetic samples.
+def make_truth(
+    cells: CellParams,
+    *,
+    n: int,
+    seed: int,
+    noise_v: float,
+    sun_b: FloatArray | None = None,
+    temp_c: FloatArray | float | None = None,
+    temp_range_c: tuple[float, float] = TEMP_RANGE_C,
+    irradiance_ratio: float = 1.0,
+) -> Truth:
+    """
+    Seeded synthetic samples.
 
     :param n: number of samples (ignored shape-wise when ``sun_b`` is given).
     :param seed: seed of the numpy ``Generator`` (directions, temperatures, noise).
@@ -142,7 +162,11 @@ def make_truth(cells: CellParams, *, n: int, seed: int, noise_v: float,
     :param temp_c: fixed temperature (scalar or ``(N, n)``) instead of random ones.
     """
     rng = np.random.default_rng(seed)
-    s = random_unit_vectors(rng, n) if sun_b is None else np.atleast_2d(np.asarray(sun_b, dtype=float))
+    s = (
+        random_unit_vectors(rng, n)
+        if sun_b is None
+        else np.atleast_2d(np.asarray(sun_b, dtype=float))
+    )
     s = s / np.linalg.norm(s, axis=1, keepdims=True)
     shape = (s.shape[0], cells.n_cells)
     if temp_c is None:
@@ -152,8 +176,14 @@ def make_truth(cells: CellParams, *, n: int, seed: int, noise_v: float,
     k = np.full(s.shape[0], float(irradiance_ratio))
     current = forward_current_a(cells, s, t, k)
     voltage = current * cells.sense_resistance_ohm + noise_v * rng.normal(size=shape)
-    return Truth(sun_b=s, temp_c=t, current_a=current, voltage_v=voltage, irradiance_ratio=k,
-                 noise_v=float(noise_v))
+    return Truth(
+        sun_b=s,
+        temp_c=t,
+        current_a=current,
+        voltage_v=voltage,
+        irradiance_ratio=k,
+        noise_v=float(noise_v),
+    )
 
 
 def angular_error_rad(est_b: FloatArray, true_b: FloatArray) -> FloatArray:
@@ -172,13 +202,20 @@ def _tangent_frame(s: FloatArray) -> tuple[FloatArray, FloatArray]:
     return u, np.cross(s, u)
 
 
-def crlb_direction_cov_rad2(cells: CellParams, *, sun_b: FloatArray, temp_c: FloatArray,
-                            noise_v: float, min_current_a: float,
-                            estimate_irradiance: bool,
-                            enabled: NDArray[np.bool_] | None = None,
-                            irradiance_ratio: FloatArray | float = 1.0,
-                            step_rad: float = 1e-6) -> FloatArray:
-    """Per-sample ``(N, 2, 2)`` CRLB covariance of the two tangent-plane angles [rad²].
+def crlb_direction_cov_rad2(
+    cells: CellParams,
+    *,
+    sun_b: FloatArray,
+    temp_c: FloatArray,
+    noise_v: float,
+    min_current_a: float,
+    estimate_irradiance: bool,
+    enabled: NDArray[np.bool_] | None = None,
+    irradiance_ratio: FloatArray | float = 1.0,
+    step_rad: float = 1e-6,
+) -> FloatArray:
+    """
+    Per-sample ``(N, 2, 2)`` CRLB covariance of the two tangent-plane angles [rad²].
 
     The forward model is differentiated by central differences of step ``step_rad``
     (truncation O(h²) ≈ 1e-12 relative, round-off ≈ 1e-16 · I / h ≈ 1e-11 A/rad against
@@ -202,9 +239,21 @@ def crlb_direction_cov_rad2(cells: CellParams, *, sun_b: FloatArray, temp_c: Flo
         minus = s - h * d
         plus /= np.linalg.norm(plus, axis=1, keepdims=True)
         minus /= np.linalg.norm(minus, axis=1, keepdims=True)
-        cols.append((forward_current_a(cells, plus, temp_c, k) - forward_current_a(cells, minus, temp_c, k)) / (2 * h))
+        cols.append(
+            (
+                forward_current_a(cells, plus, temp_c, k)
+                - forward_current_a(cells, minus, temp_c, k)
+            )
+            / (2 * h)
+        )
     if estimate_irradiance:
-        cols.append((forward_current_a(cells, s, temp_c, k * np.exp(h)) - forward_current_a(cells, s, temp_c, k * np.exp(-h))) / (2 * h))
+        cols.append(
+            (
+                forward_current_a(cells, s, temp_c, k * np.exp(h))
+                - forward_current_a(cells, s, temp_c, k * np.exp(-h))
+            )
+            / (2 * h)
+        )
     jac = np.stack(cols, axis=2) * use[:, :, None]  # (N, n_cells, p)
     sigma_i = noise_v / cells.sense_resistance_ohm  # (n_cells,)
     jw = jac / sigma_i[None, :, None]

@@ -1,4 +1,5 @@
-"""The bag layer of ``ipss_ros``: the one package that reads and writes rosbag2 bags and MCAP files.
+"""
+The bag layer of ``ipss_ros``: the one package that reads and writes rosbag2 bags and MCAP files.
 
 Every node and tool goes through it for bags. It imports no rclpy, so the offline tools run
 without DDS: ``rosbags`` provides the rosbag2 reader and writer and the ROS 2 type store,
@@ -31,18 +32,60 @@ module                    what it holds
 ========================  ==========================================================================
 """
 
-from ipss_ros.bag.errors import LIBRARY_READ_ERRORS, BagCorrupt, BagError, BagNotFound, EmptyBag, UnknownMessageType
-from ipss_ros.bag.messages import ODOMETRY, VECTOR3_STAMPED, MessageFactory, split_ns, stamp_ns_of
-from ipss_ros.bag.reader import BagMessage, BagReader, TopicInfo, read_messages
-from ipss_ros.bag.recover import RecoveryReport, recover
-from ipss_ros.bag.types import INFINITE_NS, OfferedQos, TypeRegistry, definition_from_share, jazzy_typestore
-from ipss_ros.bag.writer import (COMPRESSIONS, DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, ROSBAG2_VERSION, STORAGES,
-                                 BagWriter)
+from ipss_ros.bag.errors import (
+    BagCorrupt,
+    BagError,
+    BagNotFound,
+    EmptyBag,
+    LIBRARY_READ_ERRORS,
+    UnknownMessageType,
+)
+from ipss_ros.bag.messages import MessageFactory, ODOMETRY, split_ns, stamp_ns_of, VECTOR3_STAMPED
+from ipss_ros.bag.reader import BagMessage, BagReader, read_messages, TopicInfo
+from ipss_ros.bag.recover import recover, RecoveryReport
+from ipss_ros.bag.types import (
+    definition_from_share,
+    INFINITE_NS,
+    jazzy_typestore,
+    OfferedQos,
+    TypeRegistry,
+)
+from ipss_ros.bag.writer import (
+    BagWriter,
+    COMPRESSIONS,
+    DEFAULT_CHUNK_SIZE_BYTES,
+    MAX_CHUNK_SIZE_BYTES,
+    ROSBAG2_VERSION,
+    STORAGES,
+)
 
 __all__ = [
-    'BagCorrupt', 'BagError', 'BagMessage', 'BagNotFound', 'BagReader', 'BagWriter', 'COMPRESSIONS',
-    'DEFAULT_CHUNK_SIZE_BYTES', 'EmptyBag', 'INFINITE_NS', 'LIBRARY_READ_ERRORS', 'MAX_CHUNK_SIZE_BYTES',
-    'MessageFactory', 'ODOMETRY', 'OfferedQos', 'ROSBAG2_VERSION', 'RecoveryReport', 'STORAGES', 'TopicInfo',
-    'TypeRegistry', 'UnknownMessageType', 'VECTOR3_STAMPED', 'definition_from_share', 'jazzy_typestore',
-    'read_messages', 'recover', 'split_ns', 'stamp_ns_of',
+    'BagCorrupt',
+    'BagError',
+    'BagMessage',
+    'BagNotFound',
+    'BagReader',
+    'BagWriter',
+    'COMPRESSIONS',
+    'DEFAULT_CHUNK_SIZE_BYTES',
+    'EmptyBag',
+    'INFINITE_NS',
+    'LIBRARY_READ_ERRORS',
+    'MAX_CHUNK_SIZE_BYTES',
+    'MessageFactory',
+    'ODOMETRY',
+    'OfferedQos',
+    'ROSBAG2_VERSION',
+    'RecoveryReport',
+    'STORAGES',
+    'TopicInfo',
+    'TypeRegistry',
+    'UnknownMessageType',
+    'VECTOR3_STAMPED',
+    'definition_from_share',
+    'jazzy_typestore',
+    'read_messages',
+    'recover',
+    'split_ns',
+    'stamp_ns_of',
 ]

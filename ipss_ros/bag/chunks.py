@@ -1,6 +1,8 @@
-"""MCAP chunk storage: rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs,
+"""
+MCAP chunk storage: rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs,
 every closed chunk handed to the operating system, channels with rosbag2's ``topic_type_hash``,
-``ros_distro: jazzy``, and the chunk-index records of a copied chunk."""
+``ros_distro: jazzy``, and the chunk-index records of a copied chunk.
+"""
 
 from __future__ import annotations
 
@@ -14,8 +16,15 @@ import zlib
 import lz4.frame
 from rosbags.interfaces import Connection, ConnectionExtRosbag2
 from rosbags.rosbag2.enums import CompressionMode
-from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string, write_uint16
-from rosbags.rosbag2.storage_mcap import write_uint32, write_uint64
+from rosbags.rosbag2.storage_mcap import (
+    Channel,
+    McapWriter,
+    write_channel,
+    write_string,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 import yaml
 import zstandard
 
@@ -24,10 +33,14 @@ ROS_DISTRO = 'jazzy'
 
 
 class McapChunkStorage(McapWriter):
-    """rosbags' MCAP storage with a chosen chunk size and compression, chunk CRCs, and every
-    closed chunk pushed to the operating system (and optionally to the disk)."""
+    """
+    rosbags' MCAP storage with a chosen chunk size and compression, chunk CRCs, and every
+    closed chunk pushed to the operating system (and optionally to the disk).
+    """
 
-    def __init__(self, path: Path, *, chunk_size_bytes: int, compression: str, fsync: bool) -> None:
+    def __init__(
+        self, path: Path, *, chunk_size_bytes: int, compression: str, fsync: bool
+    ) -> None:
         super().__init__(path, CompressionMode.NONE)
         if compression == 'zstd':
             self.compression = 'zstd'
@@ -40,8 +53,10 @@ class McapChunkStorage(McapWriter):
         self.chunks_written = 0
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
-        """The channel of a topic, with the metadata rosbag2 (Jazzy) writes: ``offered_qos_profiles``
-        and ``topic_type_hash`` (the type's RIHS01 hash, as in metadata.yaml's ``type_description_hash``)."""
+        """
+        The channel of a topic, with the metadata rosbag2 (Jazzy) writes: ``offered_qos_profiles``
+        and ``topic_type_hash`` (the type's RIHS01 hash, as in metadata.yaml's ``type_description_hash``).
+        """
         metadata = BytesIO()
         write_string(metadata, 'offered_qos_profiles')
         write_string(metadata, offered_qos_profiles)
@@ -49,8 +64,15 @@ class McapChunkStorage(McapWriter):
         write_string(metadata, connection.digest)
         ext = connection.ext
         assert isinstance(ext, ConnectionExtRosbag2)
-        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic, ext.serialization_format,
-                                     metadata.getvalue()))
+        self.channels.append(
+            Channel(
+                connection.id,
+                connection.msgtype,
+                connection.topic,
+                ext.serialization_format,
+                metadata.getvalue(),
+            )
+        )
         self.channel_stats[connection.id] = 0
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
@@ -58,7 +80,9 @@ class McapChunkStorage(McapWriter):
         """rosbags' close, with ``ros_distro`` of the embedded metadata set to :data:`ROS_DISTRO`."""
         doc = yaml.safe_load(metadata)
         doc['ros_distro'] = ROS_DISTRO
-        super().close(version, yaml.safe_dump(doc, default_flow_style=False, sort_keys=True).strip())
+        super().close(
+            version, yaml.safe_dump(doc, default_flow_style=False, sort_keys=True).strip()
+        )
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
         super().write(connection, timestamp, data)
@@ -94,8 +118,10 @@ class McapChunkStorage(McapWriter):
 
 
 def chunk_index(chunk: Any, shift: int) -> BytesIO:
-    """The body of the MCAP chunk index record (rosbags' in-memory form, as its ``close_chunk``
-    builds it) of an input chunk copied ``shift`` bytes further into the output file."""
+    """
+    The body of the MCAP chunk index record (rosbags' in-memory form, as its ``close_chunk``
+    builds it) of an input chunk copied ``shift`` bytes further into the output file.
+    """
     rec = BytesIO()
     write_uint64(rec, chunk.message_start_time)
     write_uint64(rec, chunk.message_end_time)

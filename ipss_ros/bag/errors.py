@@ -1,5 +1,7 @@
-"""Errors of the bag layer: :class:`BagError` and its subclasses, and the library exceptions
-that mean damaged input (:data:`LIBRARY_READ_ERRORS`)."""
+"""
+Errors of the bag layer: :class:`BagError` and its subclasses, and the library exceptions
+that mean damaged input (:data:`LIBRARY_READ_ERRORS`).
+"""
 
 from __future__ import annotations
 
@@ -7,17 +9,13 @@ from pathlib import Path
 import sqlite3
 import struct
 
+from ipss_ros.core.errors import IpssError
 from mcap.exceptions import McapError
 from mcap.stream_reader import CRCValidationError
 from rosbags.rosbag2 import ReaderError
 from rosbags.rosbag2.storage_mcap import zstd as _rosbags_zstd
 from rosbags.serde import SerdeError
 import zstandard
-
-from ipss_ros.core.errors import IpssError
-
-
-
 
 #: What rosbags, mcap and the decompressors raise on damaged input, found by writing bags and
 #: reading them back with flipped, overwritten and truncated bytes: rosbags' ReaderError (its
@@ -28,8 +26,20 @@ from ipss_ros.core.errors import IpssError
 #: lz4's RuntimeError (lz4.frame reports a damaged frame as RuntimeError), sqlite3.Error (a
 #: damaged .db3), and mcap's McapError / CRCValidationError / zstandard.ZstdError.
 LIBRARY_READ_ERRORS: tuple[type[BaseException], ...] = (
-    ReaderError, SerdeError, UnicodeDecodeError, OverflowError, MemoryError, ValueError, OSError, struct.error,
-    EOFError, _rosbags_zstd.ZstdError, RuntimeError, sqlite3.Error, McapError, CRCValidationError,
+    ReaderError,
+    SerdeError,
+    UnicodeDecodeError,
+    OverflowError,
+    MemoryError,
+    ValueError,
+    OSError,
+    struct.error,
+    EOFError,
+    _rosbags_zstd.ZstdError,
+    RuntimeError,
+    sqlite3.Error,
+    McapError,
+    CRCValidationError,
     zstandard.ZstdError,
 )
 
@@ -50,7 +60,8 @@ def why(err: BaseException) -> str:
 
 
 class BagError(IpssError):
-    """A bag cannot be read or written. ``str(err)`` is ``'<path>: <what is wrong>'``.
+    """
+    A bag cannot be read or written. ``str(err)`` is ``'<path>: <what is wrong>'``.
 
     :param path: the file or directory concerned.
     :param what: what is wrong with it, in words.

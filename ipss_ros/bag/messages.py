@@ -1,7 +1,9 @@
-"""Messages of the bag layer without rclpy: :class:`MessageFactory` builds rosbags message objects
+"""
+Messages of the bag layer without rclpy: :class:`MessageFactory` builds rosbags message objects
 of the types the tools write, and the fast CDR paths read and write the few types the offline
 estimators handle (``sensor_msgs/BatteryState`` frames in, ``Vector3Stamped`` / ``Odometry`` out)
-with numpy instead of the rosbags (de)serializer."""
+with numpy instead of the rosbags (de)serializer.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +11,9 @@ from collections.abc import Iterable, Sequence
 import struct
 from typing import Any
 
+from ipss_ros.bag.types import TypeRegistry
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.bag.types import TypeRegistry
 
 VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
 ODOMETRY = 'nav_msgs/msg/Odometry'
@@ -60,24 +61,47 @@ class MessageFactory:
         """``geometry_msgs/Vector3Stamped``."""
         return self._v3s(header=self.header(stamp_ns, frame_id), vector=self.vector3(v))
 
-    def odometry(self, stamp_ns: int, frame_id: str, child_frame_id: str, *, position: Iterable[float],
-                 q_xyzw: Iterable[float], pose_cov: Iterable[float], linear: Iterable[float],
-                 angular: Iterable[float], twist_cov: Iterable[float]) -> Any:
+    def odometry(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        child_frame_id: str,
+        *,
+        position: Iterable[float],
+        q_xyzw: Iterable[float],
+        pose_cov: Iterable[float],
+        linear: Iterable[float],
+        angular: Iterable[float],
+        twist_cov: Iterable[float],
+    ) -> Any:
         """``nav_msgs/Odometry`` (quaternion scalar-last, covariances row-major 6×6)."""
         px, py, pz = (float(c) for c in position)
         qx, qy, qz, qw = (float(c) for c in q_xyzw)
-        pose = self._pose_cov(pose=self._pose(position=self._point(x=px, y=py, z=pz), orientation=self._quat(x=qx, y=qy, z=qz, w=qw)),
-                              covariance=np.asarray(list(pose_cov), dtype=np.float64).reshape(36))
-        twist = self._twist_cov(twist=self._twist(linear=self.vector3(linear), angular=self.vector3(angular)),
-                                covariance=np.asarray(list(twist_cov), dtype=np.float64).reshape(36))
-        return self._odom(header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id, pose=pose, twist=twist)
+        pose = self._pose_cov(
+            pose=self._pose(
+                position=self._point(x=px, y=py, z=pz),
+                orientation=self._quat(x=qx, y=qy, z=qz, w=qw),
+            ),
+            covariance=np.asarray(list(pose_cov), dtype=np.float64).reshape(36),
+        )
+        twist = self._twist_cov(
+            twist=self._twist(linear=self.vector3(linear), angular=self.vector3(angular)),
+            covariance=np.asarray(list(twist_cov), dtype=np.float64).reshape(36),
+        )
+        return self._odom(
+            header=self.header(stamp_ns, frame_id),
+            child_frame_id=child_frame_id,
+            pose=pose,
+            twist=twist,
+        )
 
 
 _CDR_LE = b'\x00\x01\x00\x00'
 
 
 def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.float32]] | None:
-    """Fast path: ``(stamp_ns, cell_voltage, cell_temperature)`` of a little-endian CDR
+    """
+    Fast path: ``(stamp_ns, cell_voltage, cell_temperature)`` of a little-endian CDR
     ``sensor_msgs/msg/BatteryState``, read in place with numpy (the rosbags deserializer
     builds every field and costs ~30 µs a frame; at 86 400 frames that is most of the budget).
 
@@ -90,7 +114,9 @@ def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.
         sec, nanosec, n_id = struct.unpack_from('<iII', data, 4)
         off = 16 + n_id  # header.frame_id: uint32 length (with the NUL) + bytes
         off += -(off - 4) % 4  # align 4 (offsets count from the end of the encapsulation header)
-        off += 7 * 4 + 4  # voltage … percentage (float32), status, health, technology (uint8), present (bool)
+        off += (
+            7 * 4 + 4
+        )  # voltage … percentage (float32), status, health, technology (uint8), present (bool)
         (n_v,) = struct.unpack_from('<I', data, off)
         voltage = np.frombuffer(data, dtype='<f4', count=n_v, offset=off + 4)
         off += 4 + 4 * n_v
@@ -101,8 +127,11 @@ def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.
     return sec * _NS_PER_S + nanosec, voltage, temp
 
 
-def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int = 0) -> tuple[int, NDArray[np.float64]] | None:
-    """Fast path: ``(stamp_ns, the first count float64 after the header)`` of a little-endian CDR
+def decode_stamped_doubles(
+    data: bytes, count: int, *, strings_after_header: int = 0
+) -> tuple[int, NDArray[np.float64]] | None:
+    """
+    Fast path: ``(stamp_ns, the first count float64 after the header)`` of a little-endian CDR
     message that starts with a ``std_msgs/Header``, skipping ``strings_after_header`` strings
     first (``nav_msgs/Odometry``: its ``child_frame_id``). The readers of ``_run_attitude`` use it
     for ``magnetometer`` (vector: 3 doubles), ``magnetorquer/dipole`` (3) and ``gnss/odom``
@@ -120,7 +149,9 @@ def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int
             off += -(off - 4) % 4
             (n_s,) = struct.unpack_from('<I', data, off)
             off += 4 + n_s
-        off += -(off - 4) % 8  # float64 alignment (offsets count from the end of the encapsulation header)
+        off += (
+            -(off - 4) % 8
+        )  # float64 alignment (offsets count from the end of the encapsulation header)
         values = np.frombuffer(data, dtype='<f8', count=count, offset=off)
     except (struct.error, ValueError):
         return None
@@ -128,9 +159,11 @@ def decode_stamped_doubles(data: bytes, count: int, *, strings_after_header: int
 
 
 def _cdr_strings(*strings: str) -> bytes:
-    """The CDR bytes between a header's stamp and the first float64 of a message whose header
+    """
+    The CDR bytes between a header's stamp and the first float64 of a message whose header
     ``frame_id`` is followed by ``strings[1:]``: each string 4-aligned (length + text + NUL),
-    then padding to the float64 alignment (offsets count from the end of the encapsulation)."""
+    then padding to the float64 alignment (offsets count from the end of the encapsulation).
+    """
     out = b''
     for text in strings:
         out += b'\x00' * (-(12 + len(out) - 4) % 4)
@@ -139,12 +172,16 @@ def _cdr_strings(*strings: str) -> bytes:
     return out + b'\x00' * (-(12 + len(out) - 4) % 8)
 
 
-def encode_stamped_rows(stamp_ns: ArrayLike, strings: Sequence[str], values: ArrayLike) -> list[bytes]:
-    """Little-endian CDR of messages that are a ``std_msgs/Header``, further strings, then float64s
+def encode_stamped_rows(
+    stamp_ns: ArrayLike, strings: Sequence[str], values: ArrayLike
+) -> list[bytes]:
+    """
+    Little-endian CDR of messages that are a ``std_msgs/Header``, further strings, then float64s
     only, one per row of ``values`` (n × m) with the stamps ``stamp_ns`` [ns]: the rosbags
     serializer's bytes, built with numpy for a whole output topic at once
     (``geometry_msgs/Vector3Stamped``: ``strings`` = frame id, 3 values; ``nav_msgs/Odometry``:
-    frame id and child frame id, pose 43 and twist 42 values)."""
+    frame id and child frame id, pose 43 and twist 42 values).
+    """
     stamps = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
     vals = np.asarray(values, dtype='<f8').reshape(stamps.size, -1)
     const = np.frombuffer(_cdr_strings(*strings), dtype=np.uint8)
@@ -158,16 +195,26 @@ def encode_stamped_rows(stamp_ns: ArrayLike, strings: Sequence[str], values: Arr
     buf[:, 12:head] = const
     buf[:, head:] = np.ascontiguousarray(vals).view(np.uint8).reshape(n, size - head)
     raw = buf.tobytes()
-    return [raw[i:i + size] for i in range(0, n * size, size)]
+    return [raw[i : i + size] for i in range(0, n * size, size)]
 
 
-def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, pose: Sequence[float], twist: Sequence[float]) -> bytes:
-    """Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
-    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (:func:`encode_stamped_rows`)."""
+def encode_odometry(
+    stamp_ns: int,
+    frame_id: str,
+    child_frame_id: str,
+    pose: Sequence[float],
+    twist: Sequence[float],
+) -> bytes:
+    """
+    Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
+    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (:func:`encode_stamped_rows`).
+    """
     return encode_stamped_rows([stamp_ns], (frame_id, child_frame_id), [[*pose, *twist]])[0]
 
 
 def encode_vector3_stamped(stamp_ns: int, frame_id: str, v: Sequence[float]) -> bytes:
-    """Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (:func:`encode_stamped_rows`;
-    the output side's counterpart of :func:`decode_raw_frame`)."""
+    """
+    Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (:func:`encode_stamped_rows`;
+    the output side's counterpart of :func:`decode_raw_frame`).
+    """
     return encode_stamped_rows([stamp_ns], (frame_id,), [v])[0]

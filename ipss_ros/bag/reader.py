@@ -1,5 +1,7 @@
-"""Reading bags: :class:`BagReader` (rosbag2 directories with MCAP or sqlite3 storage, bare
-``.mcap`` and ``.db3`` files) and :func:`read_messages`."""
+"""
+Reading bags: :class:`BagReader` (rosbag2 directories with MCAP or sqlite3 storage, bare
+``.mcap`` and ``.db3`` files) and :func:`read_messages`.
+"""
 
 from __future__ import annotations
 
@@ -9,14 +11,21 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, NamedTuple
 
+from ipss_ros.bag.check import summary_problem
+from ipss_ros.bag.errors import (
+    BagCorrupt,
+    BagError,
+    BagNotFound,
+    EmptyBag,
+    LIBRARY_READ_ERRORS,
+    UnknownMessageType,
+    why,
+)
+from ipss_ros.bag.types import OfferedQos, TypeRegistry
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.serde import SerdeError
-
-from ipss_ros.bag.check import summary_problem
-from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, LIBRARY_READ_ERRORS, UnknownMessageType, why
-from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
 #: The command that :func:`recover` backs, quoted in error messages.
 RECOVER_COMMAND = 'python -m ipss_ros.tools.bag_recover'
@@ -34,7 +43,8 @@ class BagMessage(NamedTuple):
 
 @dataclass(frozen=True)
 class TopicInfo:
-    """What a bag says about one topic.
+    """
+    What a bag says about one topic.
 
     :param msgdef: the definition stored in the bag ('' if none; then the Jazzy type is used).
     :param msgdef_encoding: ``ros2msg``, ``ros2idl`` or '' (no definition).
@@ -48,8 +58,11 @@ class TopicInfo:
     msgdef_encoding: str = ''
 
 
-_MSGDEF_ENCODING = {MessageDefinitionFormat.MSG: 'ros2msg', MessageDefinitionFormat.IDL: 'ros2idl',
-                    MessageDefinitionFormat.NONE: ''}
+_MSGDEF_ENCODING = {
+    MessageDefinitionFormat.MSG: 'ros2msg',
+    MessageDefinitionFormat.IDL: 'ros2idl',
+    MessageDefinitionFormat.NONE: '',
+}
 
 
 def _recover_hint(path: Path) -> str:
@@ -68,8 +81,11 @@ def _check_mcap_file(path: Path) -> None:
     if head != _MCAP_MAGIC:
         raise BagCorrupt(path, 'not an MCAP file (the magic bytes at the start are wrong)')
     if tail != _MCAP_MAGIC:
-        raise BagCorrupt(path, 'truncated: the MCAP summary and footer are missing (the writer was killed or '
-                               f'ran out of disk before closing it); {_recover_hint(path)}')
+        raise BagCorrupt(
+            path,
+            'truncated: the MCAP summary and footer are missing (the writer was killed or '
+            f'ran out of disk before closing it); {_recover_hint(path)}',
+        )
 
 
 def _locate(path: Path) -> Path:
@@ -84,11 +100,16 @@ def _locate(path: Path) -> Path:
         if not (path / 'metadata.yaml').is_file():
             if mcaps:
                 names = ', '.join(p.name for p in mcaps)
-                raise BagCorrupt(path, f'metadata.yaml is missing (the recording was not closed: killed or out of '
-                                       f'disk?); {names}: {_recover_hint(path)}')
+                raise BagCorrupt(
+                    path,
+                    f'metadata.yaml is missing (the recording was not closed: killed or out of '
+                    f'disk?); {names}: {_recover_hint(path)}',
+                )
             if db3s:
                 raise BagCorrupt(path, 'metadata.yaml is missing')
-            raise BagNotFound(path, 'not a bag: the directory has no metadata.yaml and no .mcap or .db3 file')
+            raise BagNotFound(
+                path, 'not a bag: the directory has no metadata.yaml and no .mcap or .db3 file'
+            )
         for p in mcaps:
             _check_mcap_file(p)
         return path
@@ -103,7 +124,8 @@ def _locate(path: Path) -> Path:
 
 
 class BagReader:
-    """Reads a rosbag2 bag directory (mcap or sqlite3), a bare ``.mcap`` or a bare ``.db3``.
+    """
+    Reads a rosbag2 bag directory (mcap or sqlite3), a bare ``.mcap`` or a bare ``.db3``.
 
     Use as a context manager, or call :meth:`close`.
 
@@ -121,16 +143,22 @@ class BagReader:
         try:
             self._reader = Reader(target)
             self._reader.open()
-        except FileNotFoundError as err:  # rosbags: a storage file listed in metadata.yaml is missing
+        except (
+            FileNotFoundError
+        ) as err:  # rosbags: a storage file listed in metadata.yaml is missing
             raise BagCorrupt(self.path, str(err)) from None
         except PermissionError as err:
             raise BagError(self.path, f'cannot read: {err}') from None
         except (*LIBRARY_READ_ERRORS, KeyError, TypeError) as err:
             # KeyError / TypeError: rosbags indexing a damaged schema encoding or QoS YAML
-            raise BagCorrupt(self.path, f'cannot open (damaged file?): {why(err)}; {_recover_hint(self.path)}') from None
+            raise BagCorrupt(
+                self.path, f'cannot open (damaged file?): {why(err)}; {_recover_hint(self.path)}'
+            ) from None
         #: what was wrong but worked around (e.g. a summary read past by a linear scan), for the caller to report
         self.warnings: list[str] = []
-        self._scan_counts: dict[str, int] | None = None  # per topic, when the MCAP files are read by a linear scan
+        self._scan_counts: dict[str, int] | None = (
+            None  # per topic, when the MCAP files are read by a linear scan
+        )
         self._scan_times: tuple[int, int] = (0, 0)
         try:
             self._check_summaries()
@@ -142,29 +170,42 @@ class BagReader:
         self._unresolved: dict[str, str] = {}
         if self.message_count == 0 and not allow_empty:
             self._reader.close()
-            raise EmptyBag(self.path, f'the bag holds no message ({len(self.topics)} topic(s) declared)')
+            raise EmptyBag(
+                self.path, f'the bag holds no message ({len(self.topics)} topic(s) declared)'
+            )
 
     def _mcap_storages(self) -> list[McapReader]:
-        storage = self._reader.storage  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
+        storage = (
+            self._reader.storage
+        )  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
         return [st for st in getattr(storage, 'storages', [storage]) if isinstance(st, McapReader)]
 
     def _check_summaries(self) -> None:
-        """Compare every MCAP file's summary with its data (:func:`summary_problem`); if one
-        disagrees, read all of them by a linear scan (one pass now for the counts), with a warning."""
+        """
+        Compare every MCAP file's summary with its data (:func:`summary_problem`); if one
+        disagrees, read all of them by a linear scan (one pass now for the counts), with a warning.
+        """
         storages = self._mcap_storages()
-        if storages and len(storages) == len(getattr(self._reader.storage, 'storages', ())):  # a bag directory, all MCAP
+        if storages and len(storages) == len(
+            getattr(self._reader.storage, 'storages', ())
+        ):  # a bag directory, all MCAP
             have = {(c.topic, c.msgtype) for st in storages for c in st.connections}
             for conn in self._reader.connections:
                 if conn.msgcount and (conn.topic, conn.msgtype) not in have:
-                    raise BagCorrupt(self.path, f'metadata.yaml declares {conn.msgcount} messages on {conn.topic} '
-                                                f'({conn.msgtype}) but no channel of the MCAP files is that topic and type '
-                                                f'(a damaged channel or schema record?); {_recover_hint(self.path)}')
+                    raise BagCorrupt(
+                        self.path,
+                        f'metadata.yaml declares {conn.msgcount} messages on {conn.topic} '
+                        f'({conn.msgtype}) but no channel of the MCAP files is that topic and type '
+                        f'(a damaged channel or schema record?); {_recover_hint(self.path)}',
+                    )
         problems = [(st, why) for st in storages if (why := summary_problem(st)) is not None]
         if not problems:
             return
         for st, problem in problems:
-            self.warnings.append(f'{st.path}: the MCAP summary disagrees with the data ({problem}); '
-                                 'reading the file by a linear scan instead of its index')
+            self.warnings.append(
+                f'{st.path}: the MCAP summary disagrees with the data ({problem}); '
+                'reading the file by a linear scan instead of its index'
+            )
         counts: dict[str, int] = {}
         first, last = None, None
         for conn, stamp, _ in self._scan():
@@ -174,8 +215,9 @@ class BagReader:
         self._scan_counts = counts
         self._scan_times = (first or 0, last or 0)
 
-    def _scan(self, topics: set[str] | None = None, start: int | None = None,
-              stop: int | None = None) -> Iterator[tuple[Any, int, bytes]]:
+    def _scan(
+        self, topics: set[str] | None = None, start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[Any, int, bytes]]:
         """``(connection, log time, data)`` of every MCAP file by a linear scan (file order)."""
         for st in self._mcap_storages():
             conns = [c for c in st.connections if topics is None or c.topic in topics]
@@ -184,45 +226,83 @@ class BagReader:
             try:
                 yield from st.messages_scan(conns, start, stop)
             except LIBRARY_READ_ERRORS as err:
-                raise BagCorrupt(self.path, f'{st.path}: damaged data in the linear scan: {why(err)}; '
-                                            f'{_recover_hint(self.path)}') from None
+                raise BagCorrupt(
+                    self.path,
+                    f'{st.path}: damaged data in the linear scan: {why(err)}; '
+                    f'{_recover_hint(self.path)}',
+                ) from None
 
     def _topics(self) -> dict[str, TopicInfo]:
         topics: dict[str, TopicInfo] = {}
         for conn in self._reader.connections:
             encoding = getattr(conn.ext, 'serialization_format', 'cdr')
             if encoding != 'cdr':
-                raise UnknownMessageType(self.path, f'topic {conn.topic} is {encoding}-encoded; only cdr is supported')
+                raise UnknownMessageType(
+                    self.path, f'topic {conn.topic} is {encoding}-encoded; only cdr is supported'
+                )
             try:
-                qos = tuple(OfferedQos.from_rosbags(q) for q in getattr(conn.ext, 'offered_qos_profiles', ()))
+                qos = tuple(
+                    OfferedQos.from_rosbags(q)
+                    for q in getattr(conn.ext, 'offered_qos_profiles', ())
+                )
             except (TypeError, ValueError) as err:  # e.g. a damaged number in the QoS YAML
-                raise BagCorrupt(self.path, f'topic {conn.topic}: unreadable offered QoS profiles ({err})') from None
+                raise BagCorrupt(
+                    self.path, f'topic {conn.topic}: unreadable offered QoS profiles ({err})'
+                ) from None
             have = topics.get(conn.topic)
             count = conn.msgcount if self._scan_counts is None else 0
             if have is None:
-                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, count, qos, conn.msgdef.data,
-                                               _MSGDEF_ENCODING.get(conn.msgdef.format, ''))
+                topics[conn.topic] = TopicInfo(
+                    conn.topic,
+                    conn.msgtype,
+                    count,
+                    qos,
+                    conn.msgdef.data,
+                    _MSGDEF_ENCODING.get(conn.msgdef.format, ''),
+                )
             elif have.msgtype != conn.msgtype:
-                raise BagCorrupt(self.path, f'topic {conn.topic} is recorded with two types, {have.msgtype} and '
-                                            f'{conn.msgtype}; not supported')
+                raise BagCorrupt(
+                    self.path,
+                    f'topic {conn.topic} is recorded with two types, {have.msgtype} and '
+                    f'{conn.msgtype}; not supported',
+                )
             else:
-                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, have.message_count + count,
-                                               have.offered_qos + qos, have.msgdef or conn.msgdef.data,
-                                               have.msgdef_encoding or _MSGDEF_ENCODING.get(conn.msgdef.format, ''))
+                topics[conn.topic] = TopicInfo(
+                    conn.topic,
+                    conn.msgtype,
+                    have.message_count + count,
+                    have.offered_qos + qos,
+                    have.msgdef or conn.msgdef.data,
+                    have.msgdef_encoding or _MSGDEF_ENCODING.get(conn.msgdef.format, ''),
+                )
         if self._scan_counts is not None:
             unknown = set(self._scan_counts) - set(topics)
             if unknown:
-                raise BagCorrupt(self.path, f'the data holds messages of channels the bag does not declare '
-                                            f'({", ".join(sorted(unknown))})')
-            topics = {t: TopicInfo(i.topic, i.msgtype, self._scan_counts.get(t, 0), i.offered_qos, i.msgdef, i.msgdef_encoding)
-                      for t, i in topics.items()}
+                raise BagCorrupt(
+                    self.path,
+                    f'the data holds messages of channels the bag does not declare '
+                    f'({", ".join(sorted(unknown))})',
+                )
+            topics = {
+                t: TopicInfo(
+                    i.topic,
+                    i.msgtype,
+                    self._scan_counts.get(t, 0),
+                    i.offered_qos,
+                    i.msgdef,
+                    i.msgdef_encoding,
+                )
+                for t, i in topics.items()
+            }
         return topics
 
     def _single_mcap(self) -> McapReader | None:
         """rosbags' storage reader when the bag is one indexed MCAP file (for :meth:`BagWriter.add_topics_from`)."""
         if self._scan_counts is not None:  # the index is not to be trusted
             return None
-        storage = self._reader.storage  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
+        storage = (
+            self._reader.storage
+        )  # rosbags: a bag directory's DirectoryReader, or a bare file's storage reader
         storages = getattr(storage, 'storages', [storage])
         if len(storages) == 1 and isinstance(storages[0], McapReader) and storages[0].chunks:
             return storages[0]
@@ -258,9 +338,15 @@ class BagReader:
 
     # --- messages --------------------------------------------------------------------------
 
-    def messages(self, topics: Iterable[str] | None = None, *, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[BagMessage]:
-        """The messages in log-time order.
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[BagMessage]:
+        """
+        The messages in log-time order.
 
         :param topics: only these topics (names not in the bag select nothing); None = all.
         :param start_ns: only log times >= this [ns].
@@ -274,11 +360,16 @@ class BagReader:
         if not conns:  # rosbags reads every connection when given none
             return
         if self._scan_counts is not None:
-            it: Iterator[tuple[Any, int, Any]] = iter(sorted(self._scan(wanted, start_ns, end_ns), key=lambda m: m[1]))
+            it: Iterator[tuple[Any, int, Any]] = iter(
+                sorted(self._scan(wanted, start_ns, end_ns), key=lambda m: m[1])
+            )
         else:
             it = self._reader.messages(connections=conns, start=start_ns, stop=end_ns)
-        expected = (sum(self.topics[t].message_count for t in {c.topic for c in conns})
-                    if (start_ns is None or start_ns <= self.start_ns) and end_ns is None else None)
+        expected = (
+            sum(self.topics[t].message_count for t in {c.topic for c in conns})
+            if (start_ns is None or start_ns <= self.start_ns) and end_ns is None
+            else None
+        )
         n = 0
         while True:
             try:
@@ -286,13 +377,24 @@ class BagReader:
             except StopIteration:
                 break
             except LIBRARY_READ_ERRORS as err:
-                raise BagCorrupt(self.path, f'damaged data while reading messages (after {n} of them): {why(err)}; '
-                                            f'{_recover_hint(self.path)}') from None
+                raise BagCorrupt(
+                    self.path,
+                    f'damaged data while reading messages (after {n} of them): {why(err)}; '
+                    f'{_recover_hint(self.path)}',
+                ) from None
             n += 1
-            yield BagMessage(conn.topic, conn.msgtype, int(stamp), data if isinstance(data, bytes) else bytes(data))
+            yield BagMessage(
+                conn.topic,
+                conn.msgtype,
+                int(stamp),
+                data if isinstance(data, bytes) else bytes(data),
+            )
         if expected is not None and n != expected:
-            raise BagCorrupt(self.path, f'read {n} messages of the {expected} the bag announces: its index or '
-                                        f'metadata.yaml disagrees with the data; {_recover_hint(self.path)}')
+            raise BagCorrupt(
+                self.path,
+                f'read {n} messages of the {expected} the bag announces: its index or '
+                f'metadata.yaml disagrees with the data; {_recover_hint(self.path)}',
+            )
 
     # --- types -----------------------------------------------------------------------------
 
@@ -304,14 +406,19 @@ class BagReader:
             for info in self.topics.values():
                 if info.msgdef.strip():
                     try:
-                        registry.add_definition(info.msgtype, info.msgdef, info.msgdef_encoding or 'ros2msg')
+                        registry.add_definition(
+                            info.msgtype, info.msgdef, info.msgdef_encoding or 'ros2msg'
+                        )
                     except ValueError as err:
-                        self._unresolved[info.msgtype] = f'its definition in the bag is unusable: {err}'
+                        self._unresolved[info.msgtype] = (
+                            f'its definition in the bag is unusable: {err}'
+                        )
             self._registry = registry
         return self._registry
 
     def check_types(self, topics: Iterable[str] | None = None) -> None:
-        """Make sure every (selected) topic's type can be deserialized.
+        """
+        Make sure every (selected) topic's type can be deserialized.
 
         :raises UnknownMessageType: naming the bag, the topic and the type.
         """
@@ -320,12 +427,15 @@ class BagReader:
             info = self.topics.get(name)
             if info is None or registry.knows(info.msgtype):
                 continue
-            why = self._unresolved.get(info.msgtype, 'the bag holds no definition of it and it is not a ROS 2 '
-                                                     'Jazzy message type')
+            why = self._unresolved.get(
+                info.msgtype,
+                'the bag holds no definition of it and it is not a ROS 2 ' 'Jazzy message type',
+            )
             raise UnknownMessageType(self.path, f'topic {name}: type {info.msgtype}: {why}')
 
     def deserialize(self, message: BagMessage) -> Any:
-        """The rosbags message object of ``message``.
+        """
+        The rosbags message object of ``message``.
 
         :raises UnknownMessageType: the type cannot be resolved.
         :raises BagCorrupt: the bytes are not a valid message of that type.
@@ -333,12 +443,17 @@ class BagReader:
         registry = self.registry
         if not registry.knows(message.msgtype):
             self.check_types([message.topic])
-            raise UnknownMessageType(self.path, f'topic {message.topic}: type {message.msgtype} is unknown')
+            raise UnknownMessageType(
+                self.path, f'topic {message.topic}: type {message.msgtype} is unknown'
+            )
         try:
             return registry.deserialize(message.data, message.msgtype)
         except SerdeError as err:
-            raise BagCorrupt(self.path, f'a {message.topic} message at log time {message.log_time_ns} ns is not a '
-                                        f'valid {message.msgtype}: {err}') from None
+            raise BagCorrupt(
+                self.path,
+                f'a {message.topic} message at log time {message.log_time_ns} ns is not a '
+                f'valid {message.msgtype}: {err}',
+            ) from None
 
     def close(self) -> None:
         """Close the files. Idempotent."""
@@ -348,13 +463,18 @@ class BagReader:
     def __enter__(self) -> BagReader:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
 
 def read_messages(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-    """Every message of the bag at ``path`` (optionally only ``topics``), in log-time order.
+    """
+    Every message of the bag at ``path`` (optionally only ``topics``), in log-time order.
 
     Opens and closes the bag around the iteration; errors as for :class:`BagReader`.
     """

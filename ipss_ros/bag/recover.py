@@ -1,5 +1,7 @@
-"""Recovery of a recording cut short: :func:`recover` reads an unclosed ``.mcap`` front to back
-with mcap's stream reader and writes every complete, intact chunk's messages into a new bag."""
+"""
+Recovery of a recording cut short: :func:`recover` reads an unclosed ``.mcap`` front to back
+with mcap's stream reader and writes every complete, intact chunk's messages into a new bag.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +13,9 @@ import struct
 from typing import Any, BinaryIO
 import zlib
 
+from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, UnknownMessageType
+from ipss_ros.bag.types import OfferedQos
+from ipss_ros.bag.writer import BagWriter, DEFAULT_CHUNK_SIZE_BYTES
 import lz4.frame
 from mcap.exceptions import InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.records import Channel as McapChannel
@@ -18,14 +23,10 @@ from mcap.records import Chunk as McapChunk
 from mcap.records import Footer as McapFooter
 from mcap.records import Message as McapMessage
 from mcap.records import Schema as McapSchema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk, StreamReader
 from rosbags.rosbag2 import ReaderError
 from rosbags.rosbag2.metadata import parse_qos
 import zstandard
-
-from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, UnknownMessageType
-from ipss_ros.bag.types import OfferedQos
-from ipss_ros.bag.writer import BagWriter, DEFAULT_CHUNK_SIZE_BYTES
 
 #: :func:`recover` treats a chunk claiming more than this uncompressed as damaged [bytes].
 MAX_UNCOMPRESSED_CHUNK_BYTES = 2**30
@@ -41,7 +42,8 @@ class _Truncated(Exception):
 
 
 class _ExactReads:
-    """File wrapper for mcap's StreamReader: a short read raises :class:`_Truncated`.
+    """
+    File wrapper for mcap's StreamReader: a short read raises :class:`_Truncated`.
 
     (mcap's stream returns short reads as they are, which would turn the last partial
     record of a killed recording into a bogus record.)
@@ -75,7 +77,9 @@ def _chunk_records(chunk: McapChunk) -> list[Any]:
         data = chunk.data
     elif chunk.compression == 'zstd':
         try:
-            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            data = zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size
+            )
         except zstandard.ZstdError as err:
             raise _BadChunk(f'zstd: {err}') from None
     elif chunk.compression == 'lz4':
@@ -86,11 +90,19 @@ def _chunk_records(chunk: McapChunk) -> list[Any]:
     else:
         raise _BadChunk(f'unknown compression {chunk.compression!r}')
     if len(data) != chunk.uncompressed_size:
-        raise _BadChunk(f'{len(data)} bytes after decompression, the record says {chunk.uncompressed_size}')
+        raise _BadChunk(
+            f'{len(data)} bytes after decompression, the record says {chunk.uncompressed_size}'
+        )
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise _BadChunk('CRC mismatch')
-    plain = McapChunk(compression='', data=data, message_end_time=chunk.message_end_time,
-                      message_start_time=chunk.message_start_time, uncompressed_crc=0, uncompressed_size=len(data))
+    plain = McapChunk(
+        compression='',
+        data=data,
+        message_end_time=chunk.message_end_time,
+        message_start_time=chunk.message_start_time,
+        uncompressed_crc=0,
+        uncompressed_size=len(data),
+    )
     try:
         return breakup_chunk(plain)
     except (McapError, struct.error, UnicodeDecodeError) as err:
@@ -99,7 +111,8 @@ def _chunk_records(chunk: McapChunk) -> list[Any]:
 
 @dataclass(frozen=True)
 class RecoveryReport:
-    """What :func:`recover` found and wrote.
+    """
+    What :func:`recover` found and wrote.
 
     :param sources: the ``.mcap`` files read.
     :param output: the bag written.
@@ -125,8 +138,10 @@ class RecoveryReport:
 
     def summary(self) -> str:
         """A few lines for a terminal."""
-        lines = [f'recovered {self.messages} messages on {len(self.topics)} topics from {self.chunks} complete chunks '
-                 f'of {", ".join(str(s) for s in self.sources)}']
+        lines = [
+            f'recovered {self.messages} messages on {len(self.topics)} topics from {self.chunks} complete chunks '
+            f'of {", ".join(str(s) for s in self.sources)}'
+        ]
         lines += [f'  {topic}: {n}' for topic, n in sorted(self.topics.items())]
         if self.chunks_skipped:
             lines.append(f'  {self.chunks_skipped} damaged chunk(s) skipped')
@@ -143,11 +158,16 @@ def _recovery_sources(path: Path) -> list[Path]:
     if path.is_dir():
         mcaps = sorted(p for p in path.iterdir() if p.is_file() and p.suffix == '.mcap')
         if not mcaps:
-            raise BagNotFound(path, 'nothing to recover: no .mcap file in the directory (only MCAP storage is '
-                                    'recoverable)')
+            raise BagNotFound(
+                path,
+                'nothing to recover: no .mcap file in the directory (only MCAP storage is '
+                'recoverable)',
+            )
         return mcaps
     if path.suffix != '.mcap':
-        raise BagNotFound(path, 'nothing to recover: expected a .mcap file or a bag directory holding one')
+        raise BagNotFound(
+            path, 'nothing to recover: expected a .mcap file or a bag directory holding one'
+        )
     return [path]
 
 
@@ -161,12 +181,18 @@ class _Recovery:
         self.skipped_channels: dict[str, str] = {}
         self.messages_skipped = 0
 
-    def write(self, schemas: Mapping[int, McapSchema], channels: Mapping[int, McapChannel],
-              message: McapMessage) -> None:
+    def write(
+        self,
+        schemas: Mapping[int, McapSchema],
+        channels: Mapping[int, McapChannel],
+        message: McapMessage,
+    ) -> None:
         channel = channels.get(message.channel_id)
         if channel is None:
             self.messages_skipped += 1
-            self.skipped_channels.setdefault(f'channel {message.channel_id}', 'no channel record before its messages')
+            self.skipped_channels.setdefault(
+                f'channel {message.channel_id}', 'no channel record before its messages'
+            )
             return
         topic = channel.topic
         if topic in self.skipped_channels:
@@ -183,7 +209,9 @@ class _Recovery:
         self.writer.write(topic, message.log_time, message.data)
 
     @staticmethod
-    def _declare(writer: BagWriter, schemas: Mapping[int, McapSchema], channel: McapChannel) -> str:
+    def _declare(
+        writer: BagWriter, schemas: Mapping[int, McapSchema], channel: McapChannel
+    ) -> str:
         """Declare ``channel`` on ``writer``; returns why it cannot be, or ''."""
         if channel.message_encoding != 'cdr':
             return f'message encoding {channel.message_encoding!r} is not cdr'
@@ -191,24 +219,43 @@ class _Recovery:
         if schema is None:
             return f'no schema record {channel.schema_id} before the channel'
         try:
-            qos = tuple(OfferedQos.from_rosbags(q) for q in parse_qos(channel.metadata.get('offered_qos_profiles', '')))
-        except (ReaderError, ValueError, KeyError, TypeError):  # unreadable QoS YAML: keep the messages without it
+            qos = tuple(
+                OfferedQos.from_rosbags(q)
+                for q in parse_qos(channel.metadata.get('offered_qos_profiles', ''))
+            )
+        except (
+            ReaderError,
+            ValueError,
+            KeyError,
+            TypeError,
+        ):  # unreadable QoS YAML: keep the messages without it
             qos = ()
         try:
             text = schema.data.decode('utf-8')
         except UnicodeDecodeError:
             return 'the schema text is not UTF-8'
         try:
-            writer.add_topic(channel.topic, schema.name, msgdef=text if text.strip() else None,
-                             msgdef_encoding=schema.encoding, offered_qos=qos)
+            writer.add_topic(
+                channel.topic,
+                schema.name,
+                msgdef=text if text.strip() else None,
+                msgdef_encoding=schema.encoding,
+                offered_qos=qos,
+            )
         except UnknownMessageType as err:
             return err.what
         return ''
 
 
-def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'none',
-            chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES) -> RecoveryReport:
-    """Rebuild a valid bag from a truncated or unclosed MCAP recording.
+def recover(
+    path_in: Path | str,
+    path_out: Path | str,
+    *,
+    compression: str = 'none',
+    chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES,
+) -> RecoveryReport:
+    """
+    Rebuild a valid bag from a truncated or unclosed MCAP recording.
 
     Reads the ``.mcap`` file(s) of ``path_in`` front to back with mcap's stream reader (no
     index needed): every complete chunk whose content is intact (length, decompression,
@@ -230,7 +277,10 @@ def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'no
     sources = _recovery_sources(path_in)
     if path_out.exists():
         raise BagError(path_out, 'exists already; a bag is never overwritten')
-    state = _Recovery(path_out, lambda: BagWriter(path_out, compression=compression, chunk_size_bytes=chunk_size_bytes))
+    state = _Recovery(
+        path_out,
+        lambda: BagWriter(path_out, compression=compression, chunk_size_bytes=chunk_size_bytes),
+    )
     chunks = chunks_skipped = bytes_dropped = 0
     notes: list[str] = []
     try:
@@ -251,7 +301,9 @@ def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'no
                                 inner = _chunk_records(record)
                             except _BadChunk as err:
                                 chunks_skipped += 1
-                                notes.append(f'{source.name}: chunk ending at byte {good_end} skipped: {err}')
+                                notes.append(
+                                    f'{source.name}: chunk ending at byte {good_end} skipped: {err}'
+                                )
                                 continue
                             chunks += 1
                         for rec in inner:
@@ -265,8 +317,11 @@ def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'no
                             stop = 'complete file (footer found)'
                 except _Truncated as err:
                     clean_cut = err.got == 0 and err.offset == good_end
-                    stop = 'end of file after the last complete record' if clean_cut else (
-                        f'truncated record at byte {good_end}')
+                    stop = (
+                        'end of file after the last complete record'
+                        if clean_cut
+                        else (f'truncated record at byte {good_end}')
+                    )
                 except RecordLengthLimitExceeded:
                     stop = f'truncated record at byte {good_end} (its length field runs past the end of the file)'
                 except InvalidMagic as err:
@@ -277,7 +332,10 @@ def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'no
                     stop = f'damaged record after byte {good_end}: {err}'
                 dropped = size - good_end if not stop.startswith('complete') else 0
                 bytes_dropped += dropped
-                notes.append(f'{source.name}: {stop}' + (f'; {dropped} trailing bytes dropped' if dropped else ''))
+                notes.append(
+                    f'{source.name}: {stop}'
+                    + (f'; {dropped} trailing bytes dropped' if dropped else '')
+                )
     except BaseException:
         if state.writer is not None:
             state.writer.close()
@@ -288,8 +346,18 @@ def recover(path_in: Path | str, path_out: Path | str, *, compression: str = 'no
         if writer is not None:  # only skipped channels: remove the empty bag this run created
             writer.close()
             shutil.rmtree(path_out)
-        raise EmptyBag(path_in, 'nothing to recover: no complete message (' + '; '.join(notes) + ')')
+        raise EmptyBag(
+            path_in, 'nothing to recover: no complete message (' + '; '.join(notes) + ')'
+        )
     writer.close()
-    return RecoveryReport(sources=tuple(sources), output=path_out, messages=writer.message_count,
-                          topics=writer.topic_counts, chunks=chunks, chunks_skipped=chunks_skipped,
-                          messages_skipped=state.messages_skipped, bytes_dropped=bytes_dropped, notes=tuple(notes))
+    return RecoveryReport(
+        sources=tuple(sources),
+        output=path_out,
+        messages=writer.message_count,
+        topics=writer.topic_counts,
+        chunks=chunks,
+        chunks_skipped=chunks_skipped,
+        messages_skipped=state.messages_skipped,
+        bytes_dropped=bytes_dropped,
+        notes=tuple(notes),
+    )

@@ -1,5 +1,7 @@
-"""Message types and QoS of the bag layer: :class:`TypeRegistry` (the Jazzy standard types of the
-rosbags type store plus definitions found in bags) and :class:`OfferedQos`."""
+"""
+Message types and QoS of the bag layer: :class:`TypeRegistry` (the Jazzy standard types of the
+rosbags type store plus definitions found in bags) and :class:`OfferedQos`.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +10,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.typesys import (
+    get_types_from_idl,
+    get_types_from_msg,
+    get_typestore,
+    Stores,
+    TypesysError,
+)
 from rosbags.typesys.store import Typestore
-
 
 #: ``RMW_DURATION_INFINITE`` [ns].
 INFINITE_NS = 2**63 - 1
@@ -28,7 +42,8 @@ def _enum_names(enum: Any) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class OfferedQos:
-    """One offered QoS profile as rosbag2 records it (``offered_qos_profiles``).
+    """
+    One offered QoS profile as rosbag2 records it (``offered_qos_profiles``).
 
     Policy names are the lower-case rclpy / rosbag2-v9 names; durations are in ns with
     :data:`INFINITE_NS` for "infinite". Discovery does not carry the history of a remote
@@ -46,8 +61,12 @@ class OfferedQos:
     avoid_ros_namespace_conventions: bool = False
 
     def __post_init__(self) -> None:
-        for name, enum in (('history', QosHistory), ('reliability', QosReliability),
-                           ('durability', QosDurability), ('liveliness', QosLiveliness)):
+        for name, enum in (
+            ('history', QosHistory),
+            ('reliability', QosReliability),
+            ('durability', QosDurability),
+            ('liveliness', QosLiveliness),
+        ):
             value = getattr(self, name)
             if value not in _enum_names(enum):
                 raise ValueError(f'{name} must be one of {_enum_names(enum)}, got {value!r}')
@@ -58,20 +77,31 @@ class OfferedQos:
     def to_rosbags(self) -> Qos:
         """The rosbags ``Qos`` tuple of this profile."""
         return Qos(
-            QosHistory[self.history.upper()], int(self.depth), QosReliability[self.reliability.upper()],
-            QosDurability[self.durability.upper()], _qos_time(self.deadline_ns), _qos_time(self.lifespan_ns),
-            QosLiveliness[self.liveliness.upper()], _qos_time(self.liveliness_lease_duration_ns),
-            bool(self.avoid_ros_namespace_conventions))
+            QosHistory[self.history.upper()],
+            int(self.depth),
+            QosReliability[self.reliability.upper()],
+            QosDurability[self.durability.upper()],
+            _qos_time(self.deadline_ns),
+            _qos_time(self.lifespan_ns),
+            QosLiveliness[self.liveliness.upper()],
+            _qos_time(self.liveliness_lease_duration_ns),
+            bool(self.avoid_ros_namespace_conventions),
+        )
 
     @classmethod
     def from_rosbags(cls, qos: Qos) -> OfferedQos:
         """The profile of a rosbags ``Qos`` tuple."""
         return cls(
-            history=qos.history.name.lower(), depth=int(qos.depth), reliability=qos.reliability.name.lower(),
-            durability=qos.durability.name.lower(), deadline_ns=_qos_ns(qos.deadline),
-            lifespan_ns=_qos_ns(qos.lifespan), liveliness=qos.liveliness.name.lower(),
+            history=qos.history.name.lower(),
+            depth=int(qos.depth),
+            reliability=qos.reliability.name.lower(),
+            durability=qos.durability.name.lower(),
+            deadline_ns=_qos_ns(qos.deadline),
+            lifespan_ns=_qos_ns(qos.lifespan),
+            liveliness=qos.liveliness.name.lower(),
             liveliness_lease_duration_ns=_qos_ns(qos.liveliness_lease_duration),
-            avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+            avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
+        )
 
 
 def _qos_time(ns: int) -> QosTime:
@@ -96,7 +126,8 @@ def jazzy_typestore() -> Typestore:
 
 
 class TypeRegistry:
-    """Message types by name: the ROS 2 Jazzy standard types plus added definitions.
+    """
+    Message types by name: the ROS 2 Jazzy standard types plus added definitions.
 
     A definition that agrees with the Jazzy one (or defines a new type) joins the shared
     store; one that conflicts with it (a type changed between ROS distributions) gets a store
@@ -112,7 +143,8 @@ class TypeRegistry:
         return msgtype in self._own or msgtype in self._base.fielddefs
 
     def add_definition(self, msgtype: str, text: str, encoding: str = 'ros2msg') -> None:
-        """Make ``msgtype`` known from its definition text.
+        """
+        Make ``msgtype`` known from its definition text.
 
         :param msgtype: ``pkg/msg/Type``.
         :param text: ``.msg`` text, optionally followed by its dependencies in the rosbag2 /
@@ -132,11 +164,15 @@ class TypeRegistry:
                 for part in parts:
                     typs.update(get_types_from_idl(part.split('\n', 1)[1]))
             else:
-                raise ValueError(f'unsupported schema encoding {encoding!r} (expected ros2msg or ros2idl)')
+                raise ValueError(
+                    f'unsupported schema encoding {encoding!r} (expected ros2msg or ros2idl)'
+                )
         except TypesysError as err:
             raise ValueError(f'the definition does not parse: {err}') from None
         if msgtype not in typs:
-            raise ValueError(f'the definition does not define {msgtype} (it defines {sorted(typs)})')
+            raise ValueError(
+                f'the definition does not define {msgtype} (it defines {sorted(typs)})'
+            )
         added = set(typs) - set(self._base.fielddefs)
         try:
             self._base.register(typs)
@@ -149,11 +185,15 @@ class TypeRegistry:
             try:
                 store.register({**self._base.fielddefs, **typs})
             except TypesysError as err:  # e.g. a damaged copy of a dependency's definition
-                raise ValueError(f'the definition conflicts with itself or its dependencies: {err}') from None
+                raise ValueError(
+                    f'the definition conflicts with itself or its dependencies: {err}'
+                ) from None
             self._own[msgtype] = store
         try:
             store.generate_msgdef(msgtype, ros_version=2)
-        except TypesysError as err:  # e.g. a dependency that is nowhere defined: undo the registration
+        except (
+            TypesysError
+        ) as err:  # e.g. a dependency that is nowhere defined: undo the registration
             self._own.pop(msgtype, None)
             for name in added:
                 self._base.fielddefs.pop(name, None)
@@ -162,7 +202,8 @@ class TypeRegistry:
             raise ValueError(f'the definition is incomplete: {err}') from None
 
     def store(self, msgtype: str) -> Typestore:
-        """The type store that holds ``msgtype``.
+        """
+        The type store that holds ``msgtype``.
 
         :raises KeyError: unknown type.
         """
@@ -181,7 +222,8 @@ class TypeRegistry:
         return bytes(self.store(msgtype).serialize_cdr(msg, msgtype))
 
     def deserialize(self, data: bytes | memoryview, msgtype: str) -> Any:
-        """A rosbags message object from CDR bytes.
+        """
+        A rosbags message object from CDR bytes.
 
         :raises rosbags.serde.SerdeError: the bytes are not a ``msgtype``.
         """
@@ -189,8 +231,27 @@ class TypeRegistry:
 
 
 #: Field types of ``.msg`` files that are not message types.
-_MSG_PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
-                             'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring', 'time', 'duration'})
+_MSG_PRIMITIVES = frozenset(
+    {
+        'bool',
+        'byte',
+        'char',
+        'float32',
+        'float64',
+        'int8',
+        'uint8',
+        'int16',
+        'uint16',
+        'int32',
+        'uint32',
+        'int64',
+        'uint64',
+        'string',
+        'wstring',
+        'time',
+        'duration',
+    }
+)
 
 
 def _msg_dependencies(pkg: str, text: str) -> list[str]:
@@ -213,8 +274,11 @@ def _msg_dependencies(pkg: str, text: str) -> list[str]:
     return deps
 
 
-def definition_from_share(msgtype: str, share_dirs: Sequence[Path], registry: TypeRegistry) -> str | None:
-    """The rosbag2-style concatenated definition of ``msgtype`` from installed ``.msg`` files.
+def definition_from_share(
+    msgtype: str, share_dirs: Sequence[Path], registry: TypeRegistry
+) -> str | None:
+    """
+    The rosbag2-style concatenated definition of ``msgtype`` from installed ``.msg`` files.
 
     Looks for ``<share>/<pkg>/msg/<Type>.msg`` (and the same for every dependency that
     ``registry`` does not know) in ``share_dirs``, e.g. ``$AMENT_PREFIX_PATH/*/share``.
@@ -232,11 +296,19 @@ def definition_from_share(msgtype: str, share_dirs: Sequence[Path], registry: Ty
         if len(parts) != 3:
             return None
         pkg, _, base = parts
-        found = next((d / pkg / 'msg' / f'{base}.msg' for d in share_dirs
-                      if (d / pkg / 'msg' / f'{base}.msg').is_file()), None)
+        found = next(
+            (
+                d / pkg / 'msg' / f'{base}.msg'
+                for d in share_dirs
+                if (d / pkg / 'msg' / f'{base}.msg').is_file()
+            ),
+            None,
+        )
         if found is None:
             return None
         texts[name] = found.read_text(encoding='utf-8')
         todo.extend(_msg_dependencies(pkg, texts[name]))
     sep = '=' * 80
-    return texts[msgtype] + ''.join(f'\n{sep}\nMSG: {name}\n{text}' for name, text in texts.items() if name != msgtype)
+    return texts[msgtype] + ''.join(
+        f'\n{sep}\nMSG: {name}\n{text}' for name, text in texts.items() if name != msgtype
+    )

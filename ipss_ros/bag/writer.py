@@ -1,5 +1,7 @@
-"""Writing bags: :class:`BagWriter` (rosbag2 directory, MCAP or sqlite3), including the
-pass-through copy of another MCAP file's chunks (:meth:`BagWriter.add_topics_from`)."""
+"""
+Writing bags: :class:`BagWriter` (rosbag2 directory, MCAP or sqlite3), including the
+pass-through copy of another MCAP file's chunks (:meth:`BagWriter.add_topics_from`).
+"""
 
 from __future__ import annotations
 
@@ -10,17 +12,16 @@ from pathlib import Path
 import shutil
 from types import TracebackType
 
+from ipss_ros.bag.chunks import chunk_index, McapChunkStorage, ROS_DISTRO
+from ipss_ros.bag.errors import BagError, UnknownMessageType, why
+from ipss_ros.bag.reader import BagReader
+from ipss_ros.bag.types import OfferedQos, TypeRegistry
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.storage_mcap import McapReader, write_channel, write_schema
 from rosbags.typesys import TypesysError
 import yaml
-
-from ipss_ros.bag.chunks import ROS_DISTRO, McapChunkStorage, chunk_index
-from ipss_ros.bag.errors import BagError, UnknownMessageType, why
-from ipss_ros.bag.reader import BagReader
-from ipss_ros.bag.types import OfferedQos, TypeRegistry
 
 #: Storage plugins :class:`BagWriter` can write.
 STORAGES = ('mcap', 'sqlite3')
@@ -35,7 +36,8 @@ ROSBAG2_VERSION = 9
 
 
 class BagWriter:
-    """Writes one rosbag2 bag directory (see the module docstring).
+    """
+    Writes one rosbag2 bag directory (see the module docstring).
 
     Use as a context manager, or call :meth:`close`; leaving the ``with`` block by an
     exception still closes the bag, so whatever was written stays readable.
@@ -52,9 +54,17 @@ class BagWriter:
     :raises BagError: the path exists or cannot be created.
     """
 
-    def __init__(self, path: Path | str, *, storage: str = 'mcap', compression: str = 'none',
-                 chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES, fsync: bool = False,
-                 registry: TypeRegistry | None = None, custom_data: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        storage: str = 'mcap',
+        compression: str = 'none',
+        chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES,
+        fsync: bool = False,
+        registry: TypeRegistry | None = None,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
         if storage not in STORAGES:
             raise ValueError(f'storage must be one of {STORAGES}, got {storage!r}')
         if compression not in COMPRESSIONS:
@@ -62,7 +72,9 @@ class BagWriter:
         if storage == 'sqlite3' and compression != 'none':
             raise ValueError('sqlite3 storage is written uncompressed (compression must be none)')
         if not 1024 <= chunk_size_bytes <= MAX_CHUNK_SIZE_BYTES:
-            raise ValueError(f'chunk_size_bytes must be in 1024..{MAX_CHUNK_SIZE_BYTES}, got {chunk_size_bytes}')
+            raise ValueError(
+                f'chunk_size_bytes must be in 1024..{MAX_CHUNK_SIZE_BYTES}, got {chunk_size_bytes}'
+            )
         self.path = Path(path)
         self.storage = storage
         self.compression = compression
@@ -73,10 +85,13 @@ class BagWriter:
         self._writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=plugin)
         self._mcap: McapChunkStorage | None = None
         if storage == 'mcap':
+
             def make_storage(path: Path, _mode: CompressionMode) -> McapChunkStorage:
-                self._mcap = McapChunkStorage(path, chunk_size_bytes=chunk_size_bytes,
-                                               compression=compression, fsync=fsync)
+                self._mcap = McapChunkStorage(
+                    path, chunk_size_bytes=chunk_size_bytes, compression=compression, fsync=fsync
+                )
                 return self._mcap
+
             # rosbags looks the storage class up in this mapping when it opens the bag
             self._writer.STORAGE_PLUGINS = {StoragePlugin.MCAP: make_storage}  # type: ignore[misc,dict-item]
         for key, value in (custom_data or {}).items():
@@ -101,9 +116,17 @@ class BagWriter:
 
     # --- topics ----------------------------------------------------------------------------
 
-    def add_topic(self, topic: str, msgtype: str, *, msgdef: str | None = None, msgdef_encoding: str = 'ros2msg',
-                  offered_qos: Sequence[OfferedQos] = ()) -> None:
-        """Declare a topic (once; again with the same type is a no-op).
+    def add_topic(
+        self,
+        topic: str,
+        msgtype: str,
+        *,
+        msgdef: str | None = None,
+        msgdef_encoding: str = 'ros2msg',
+        offered_qos: Sequence[OfferedQos] = (),
+    ) -> None:
+        """
+        Declare a topic (once; again with the same type is a no-op).
 
         :param topic: topic name, e.g. ``/ipss/raw``.
         :param msgtype: ``pkg/msg/Type``.
@@ -124,20 +147,31 @@ class BagWriter:
             try:
                 self.registry.add_definition(msgtype, msgdef, msgdef_encoding)
             except ValueError as err:
-                raise UnknownMessageType(self.path, f'topic {topic}: type {msgtype}: {err}') from None
+                raise UnknownMessageType(
+                    self.path, f'topic {topic}: type {msgtype}: {err}'
+                ) from None
         elif not self.registry.knows(msgtype):
             raise UnknownMessageType(
-                self.path, f'topic {topic}: {msgtype} is not a ROS 2 Jazzy message type; pass its definition (msgdef)')
+                self.path,
+                f'topic {topic}: {msgtype} is not a ROS 2 Jazzy message type; pass its definition (msgdef)',
+            )
         try:
-            conn = self._writer.add_connection(topic, msgtype, typestore=self.registry.store(msgtype),
-                                               offered_qos_profiles=[q.to_rosbags() for q in offered_qos])
+            conn = self._writer.add_connection(
+                topic,
+                msgtype,
+                typestore=self.registry.store(msgtype),
+                offered_qos_profiles=[q.to_rosbags() for q in offered_qos],
+            )
         except (WriterError, TypesysError) as err:
             raise UnknownMessageType(self.path, f'topic {topic}: type {msgtype}: {err}') from None
         self._connections[topic] = conn
         self._counts[topic] = 0
 
-    def add_topics_from(self, reader: BagReader, *, exclude: Iterable[str] = (), pass_through: bool = False) -> bool:
-        """Declare every topic of ``reader`` except ``exclude``: its type, its recorded definition
+    def add_topics_from(
+        self, reader: BagReader, *, exclude: Iterable[str] = (), pass_through: bool = False
+    ) -> bool:
+        """
+        Declare every topic of ``reader`` except ``exclude``: its type, its recorded definition
         when it is not a Jazzy standard type, its offered QoS.
 
         With ``pass_through``, also copy all of ``reader``'s messages the fast way, if the input
@@ -156,7 +190,11 @@ class BagWriter:
         :raises BagError: as :meth:`add_topic`, or a failed read or write while copying.
         """
         excluded = set(exclude)
-        src = reader._single_mcap() if pass_through and self._mcap is not None and not self.message_count else None
+        src = (
+            reader._single_mcap()
+            if pass_through and self._mcap is not None and not self.message_count
+            else None
+        )
         order = list(reader.topics)
         if src is not None:
             by_topic: dict[str, list[int]] = {}
@@ -171,20 +209,31 @@ class BagWriter:
                 continue
             info = reader.topics[name]
             known = self.registry.knows(info.msgtype)
-            self.add_topic(name, info.msgtype, msgdef=None if known else info.msgdef,
-                           msgdef_encoding=info.msgdef_encoding or 'ros2msg', offered_qos=info.offered_qos)
+            self.add_topic(
+                name,
+                info.msgtype,
+                msgdef=None if known else info.msgdef,
+                msgdef_encoding=info.msgdef_encoding or 'ros2msg',
+                offered_qos=info.offered_qos,
+            )
         if src is None or not self._same_ids(src):
             return False
         self._copy_chunks(reader.path, src)
         return True
 
     def _same_ids(self, src: McapReader) -> bool:
-        """True if this bag's channels and schemas so far are the input's: the same ids, topics
-        and type names (so an excluded topic, even without messages, rules the copy out)."""
+        """
+        True if this bag's channels and schemas so far are the input's: the same ids, topics
+        and type names (so an excluded topic, even without messages, rules the copy out).
+        """
         assert self._mcap is not None
-        return (bool(src.chunks)
-                and {ch.id: (ch.topic, ch.schema) for ch in self._mcap.channels} == {i: (ch.topic, ch.schema) for i, ch in src.channels.items()}
-                and {sc.id: sc.name for sc in self._mcap.schemas} == {i: sc.name for i, sc in src.schemas.items()})
+        return (
+            bool(src.chunks)
+            and {ch.id: (ch.topic, ch.schema) for ch in self._mcap.channels}
+            == {i: (ch.topic, ch.schema) for i, ch in src.channels.items()}
+            and {sc.id: sc.name for sc in self._mcap.schemas}
+            == {i: sc.name for i, sc in src.schemas.items()}
+        )
 
     def _copy_chunks(self, path: Path, src: McapReader) -> None:
         """The pass-through of :meth:`add_topics_from` (its checks done)."""
@@ -208,7 +257,10 @@ class BagWriter:
                     size = chunk.chunk_length + chunk.message_index_length
                     data = f.read(size)
                     if len(data) != size:
-                        raise BagError(path, f'a chunk at byte {chunk.chunk_start_offset} ends beyond the end of the file')
+                        raise BagError(
+                            path,
+                            f'a chunk at byte {chunk.chunk_start_offset} ends beyond the end of the file',
+                        )
                     start = mc.bio.tell()
                     mc.bio.write(data)
                     mc.chunks.append(chunk_index(chunk, start - chunk.chunk_start_offset))
@@ -218,11 +270,20 @@ class BagWriter:
                         self._counts[topic_of[cid]] += n
                     mc.message_start_time = min(mc.message_start_time, chunk.message_start_time)
                     mc.message_end_time = max(mc.message_end_time, chunk.message_end_time)
-                    self._writer.min_timestamp = min(self._writer.min_timestamp, chunk.message_start_time)
-                    self._writer.max_timestamp = max(self._writer.max_timestamp, chunk.message_end_time)
+                    self._writer.min_timestamp = min(
+                        self._writer.min_timestamp, chunk.message_start_time
+                    )
+                    self._writer.max_timestamp = max(
+                        self._writer.max_timestamp, chunk.message_end_time
+                    )
                     self._data_bytes += chunk.uncompressed_size
             mc.bio.flush()
-        except (OSError, KeyError, OverflowError, MemoryError) as err:  # the summary was checked (bag.check); still
+        except (
+            OSError,
+            KeyError,
+            OverflowError,
+            MemoryError,
+        ) as err:  # the summary was checked (bag.check); still
             raise BagError(self.path, f'cannot copy the chunks of {path}: {why(err)}') from None
 
     def has_topic(self, topic: str) -> bool:
@@ -232,7 +293,8 @@ class BagWriter:
     # --- messages --------------------------------------------------------------------------
 
     def write(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
-        """Append one serialized (CDR) message.
+        """
+        Append one serialized (CDR) message.
 
         :param topic: a declared topic.
         :param log_time_ns: the message's log time (receive time) [ns since the epoch], >= 0.
@@ -244,7 +306,9 @@ class BagWriter:
         if conn is None:
             raise BagError(self.path, f'topic {topic} was not declared (add_topic)')
         if not 0 <= log_time_ns < 2**63:
-            raise BagError(self.path, f'log time {log_time_ns} ns of a {topic} message is not in 0..2**63-1')
+            raise BagError(
+                self.path, f'log time {log_time_ns} ns of a {topic} message is not in 0..2**63-1'
+            )
         try:
             self._writer.write(conn, int(log_time_ns), data)
         except (WriterError, OSError) as err:
@@ -260,7 +324,8 @@ class BagWriter:
         self.write(topic, log_time_ns, self.registry.serialize(msg, conn.msgtype))
 
     def flush(self) -> bool:
-        """Write the pending MCAP chunk now (if it holds a message); True if one was written.
+        """
+        Write the pending MCAP chunk now (if it holds a message); True if one was written.
 
         Called periodically by a recorder, so that a kill loses at most one period.
         """
@@ -273,7 +338,8 @@ class BagWriter:
             raise BagError(self.path, f'cannot write a chunk: {err}') from None
 
     def close(self) -> None:
-        """Write the last chunk, the MCAP summary and metadata.yaml. Idempotent.
+        """
+        Write the last chunk, the MCAP summary and metadata.yaml. Idempotent.
 
         :raises BagError: the final writes failed.
         """
@@ -300,8 +366,10 @@ class BagWriter:
 
     @property
     def data_bytes(self) -> int:
-        """Bytes of message data written so far (CDR payloads, before compression; a chunk
-        copied by :meth:`add_topics_from` counts with its uncompressed size)."""
+        """
+        Bytes of message data written so far (CDR payloads, before compression; a chunk
+        copied by :meth:`add_topics_from` counts with its uncompressed size).
+        """
         return self._data_bytes
 
     @property
@@ -316,8 +384,10 @@ class BagWriter:
 
     @property
     def unflushed_messages(self) -> int:
-        """Messages written but not yet in a chunk on disk (lost if the process dies now;
-        0 for sqlite3, whose rows rosbags commits itself)."""
+        """
+        Messages written but not yet in a chunk on disk (lost if the process dies now;
+        0 for sqlite3, whose rows rosbags commits itself).
+        """
         return 0 if self._mcap is None or self._closed else self._mcap.pending_messages
 
     def _check_open(self) -> None:
@@ -327,8 +397,12 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
 

@@ -1,4 +1,5 @@
-"""Error hierarchy of the numpy core.
+"""
+Error hierarchy of the numpy core.
 
 Core code never logs: it returns result objects or raises one of these, and the
 ROS nodes decide what to log and count.
@@ -13,7 +14,7 @@ class ConfigError(IpssError, ValueError):
     """A configuration value is wrong; the message names the key and why."""
 
     def __init__(self, key: str, why: str) -> None:
-        super().__init__(f"{key}: {why}")
+        super().__init__(f'{key}: {why}')
         self.key = key
         self.why = why
 
@@ -22,6 +23,6 @@ class InputError(IpssError, ValueError):
     """A measurement (one ADC frame, one bag record) cannot be used."""
 
     def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
+        super().__init__(f'{reason}: {detail}')
         self.reason = reason
         self.detail = detail

@@ -1,4 +1,5 @@
-"""Frames, quaternions and rotations shared by every module (numpy only).
+"""
+Frames, quaternions and rotations shared by every module (numpy only).
 
 Frames (documented once, here):
 
@@ -79,11 +80,13 @@ def quat_to_dcm(q: ArrayLike) -> FloatArray:
         # one quaternion (the filters' per-step path): the same formulas on Python floats,
         # without the stacking overhead of the broadcasting form below
         x, y, z, w = u.tolist()
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
     x, y, z, w = np.moveaxis(u, -1, 0)
     return np.stack(
         [
@@ -101,10 +104,42 @@ def dcm_to_quat(r: ArrayLike) -> FloatArray:
     tr = np.trace(m, axis1=-2, axis2=-1)
     cand = np.stack(
         [
-            np.stack([1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] - m[..., 1, 2]], -1),
-            np.stack([m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1], m[..., 0, 2] - m[..., 2, 0]], -1),
-            np.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr, m[..., 1, 0] - m[..., 0, 1]], -1),
-            np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + tr], -1),
+            np.stack(
+                [
+                    1 + 2 * m[..., 0, 0] - tr,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 2, 1] - m[..., 1, 2],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 + 2 * m[..., 1, 1] - tr,
+                    m[..., 1, 2] + m[..., 2, 1],
+                    m[..., 0, 2] - m[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 + 2 * m[..., 2, 2] - tr,
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 2, 1] - m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 1, 0] - m[..., 0, 1],
+                    1 + tr,
+                ],
+                -1,
+            ),
         ],
         axis=-2,
     )
@@ -116,7 +151,7 @@ def dcm_to_quat(r: ArrayLike) -> FloatArray:
 
 def quat_rotate(q_ab: ArrayLike, v_b: ArrayLike) -> FloatArray:
     """``v_a = R(q_ab) @ v_b``."""
-    return np.einsum("...ij,...j->...i", quat_to_dcm(q_ab), np.asarray(v_b, dtype=float))
+    return np.einsum('...ij,...j->...i', quat_to_dcm(q_ab), np.asarray(v_b, dtype=float))
 
 
 def rotvec_to_quat(phi: ArrayLike) -> FloatArray:
@@ -125,7 +160,9 @@ def rotvec_to_quat(phi: ArrayLike) -> FloatArray:
     angle = np.linalg.norm(p, axis=-1, keepdims=True)
     half = 0.5 * angle
     # sin(x/2)/x with its series near zero
-    k = np.where(angle > 1e-8, np.sin(half) / np.where(angle > 1e-8, angle, 1.0), 0.5 - angle**2 / 48.0)
+    k = np.where(
+        angle > 1e-8, np.sin(half) / np.where(angle > 1e-8, angle, 1.0), 0.5 - angle**2 / 48.0
+    )
     return np.concatenate([p * k, np.cos(half)], axis=-1)
 
 
@@ -193,14 +230,20 @@ def skew(v: ArrayLike) -> FloatArray:
         return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     x, y, z = np.moveaxis(a, -1, 0)
     o = np.zeros_like(x)
-    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
+    return np.stack(
+        [np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2
+    )
 
 
 def covariance_6x6(linear_var: float, angular: ArrayLike) -> list[float]:
-    """Row-major 6×6 covariance of a ROS pose/twist: ``linear_var``·I₃ for the linear block and
-    ``angular`` (a 3×3 matrix, or a scalar variance for ``angular``·I₃) for the angular block."""
+    """
+    Row-major 6×6 covariance of a ROS pose/twist: ``linear_var``·I₃ for the linear block and
+    ``angular`` (a 3×3 matrix, or a scalar variance for ``angular``·I₃) for the angular block.
+    """
     a = np.asarray(angular, dtype=float)
-    return covariance_6x6_rows([linear_var], (a if a.ndim == 2 else np.eye(3) * a)[None])[0].tolist()
+    return covariance_6x6_rows([linear_var], (a if a.ndim == 2 else np.eye(3) * a)[None])[
+        0
+    ].tolist()
 
 
 def covariance_6x6_rows(linear_var: ArrayLike, angular: ArrayLike) -> NDArray[np.float64]:

@@ -1,4 +1,5 @@
-"""Stamp gates of the input streams (pure Python, no numpy needed).
+"""
+Stamp gates of the input streams (pure Python, no numpy needed).
 
 Every node input carries a ``builtin_interfaces/Time`` stamp (``int32 sec``, ``uint32
 nanosec``). A gate judges each stamp on its own and against the stream's history:
@@ -31,21 +32,34 @@ NS_PER_S = 1_000_000_000
 REANCHOR_AFTER = 3
 
 #: Every reason a stamp gate rejects a stamp with, in diagnostics order.
-STAMP_REASONS = ("invalid_stamp", "zero_stamp", "negative_stamp", "future_stamp", "duplicate_stamp", "out_of_order_stamp")
+STAMP_REASONS = (
+    'invalid_stamp',
+    'zero_stamp',
+    'negative_stamp',
+    'future_stamp',
+    'duplicate_stamp',
+    'out_of_order_stamp',
+)
 
 
 def checked_stamp_ns(sec: int, nanosec: int) -> int:
-    """``sec`` and ``nanosec`` of a ``builtin_interfaces/Time`` → integer ns since the epoch.
+    """
+    ``sec`` and ``nanosec`` of a ``builtin_interfaces/Time`` → integer ns since the epoch.
 
     :raises InputError: ``invalid_stamp`` if ``nanosec`` is not in 0..999 999 999.
     """
     if not 0 <= nanosec < NS_PER_S:
-        raise InputError("invalid_stamp", f"header.stamp.nanosec = {nanosec} is not in 0..999999999")
+        raise InputError(
+            'invalid_stamp', f'header.stamp.nanosec = {nanosec} is not in 0..999999999'
+        )
     return sec * NS_PER_S + nanosec
 
 
-def check_stamp_value(stamp_ns: int, *, now_ns: int = 0, max_future_ns: int | None = None, what: str = "header.stamp") -> None:
-    """The checks of one stamp on its own: zero, negative, too far ahead of the clock.
+def check_stamp_value(
+    stamp_ns: int, *, now_ns: int = 0, max_future_ns: int | None = None, what: str = 'header.stamp'
+) -> None:
+    """
+    The checks of one stamp on its own: zero, negative, too far ahead of the clock.
 
     :param now_ns: the node clock [ns since the epoch]; 0 = unknown (no future check).
     :param max_future_ns: largest accepted lead over ``now_ns`` [ns]; None = no future check.
@@ -53,17 +67,24 @@ def check_stamp_value(stamp_ns: int, *, now_ns: int = 0, max_future_ns: int | No
     :raises InputError: ``zero_stamp``, ``negative_stamp`` or ``future_stamp``.
     """
     if stamp_ns == 0:
-        raise InputError("zero_stamp", f"{what} is zero (unset header?)")
+        raise InputError('zero_stamp', f'{what} is zero (unset header?)')
     if stamp_ns < 0:
-        raise InputError("negative_stamp", f"{what} is {stamp_ns / NS_PER_S:.0f} s, before 1970 (a time after 2038 "
-                                           "wrapped into the int32 seconds?)")
+        raise InputError(
+            'negative_stamp',
+            f'{what} is {stamp_ns / NS_PER_S:.0f} s, before 1970 (a time after 2038 '
+            'wrapped into the int32 seconds?)',
+        )
     if max_future_ns is not None and now_ns > 0 and stamp_ns > now_ns + max_future_ns:
-        raise InputError("future_stamp", f"{what} is {(stamp_ns - now_ns) / NS_PER_S:.3f} s ahead of the node clock "
-                                         f"(at most {max_future_ns / NS_PER_S:g} s accepted)")
+        raise InputError(
+            'future_stamp',
+            f'{what} is {(stamp_ns - now_ns) / NS_PER_S:.3f} s ahead of the node clock '
+            f'(at most {max_future_ns / NS_PER_S:g} s accepted)',
+        )
 
 
 class StampGate:
-    """Accepts strictly increasing, positive stamps [ns] that are not too far ahead of the clock
+    """
+    Accepts strictly increasing, positive stamps [ns] that are not too far ahead of the clock
     (module docstring); :meth:`check` raises :class:`InputError` otherwise.
 
     :param max_future_ns: largest accepted lead over the node clock [ns]; None = not checked.
@@ -73,13 +94,22 @@ class StampGate:
     :param what: names the stream in the messages.
     """
 
-    def __init__(self, *, max_future_ns: int | None = None, reanchor_after: int = REANCHOR_AFTER,
-                 out_of_order_reason: str = "out_of_order_stamp", duplicate_reason: str = "duplicate_stamp",
-                 what: str = "header.stamp") -> None:
+    def __init__(
+        self,
+        *,
+        max_future_ns: int | None = None,
+        reanchor_after: int = REANCHOR_AFTER,
+        out_of_order_reason: str = 'out_of_order_stamp',
+        duplicate_reason: str = 'duplicate_stamp',
+        what: str = 'header.stamp',
+    ) -> None:
         if reanchor_after < 2:
-            raise ConfigError("reanchor_after", f"must be >= 2 (one message may not move the gate), got {reanchor_after}")
+            raise ConfigError(
+                'reanchor_after',
+                f'must be >= 2 (one message may not move the gate), got {reanchor_after}',
+            )
         if max_future_ns is not None and max_future_ns < 0:
-            raise ConfigError("max_future_s", f"must be >= 0, got {max_future_ns / NS_PER_S:g}")
+            raise ConfigError('max_future_s', f'must be >= 0, got {max_future_ns / NS_PER_S:g}')
         self.max_future_ns = max_future_ns
         self.reanchor_after = reanchor_after
         self.out_of_order_reason = out_of_order_reason
@@ -92,18 +122,23 @@ class StampGate:
         self._reanchor_pending = False
 
     def check(self, stamp_ns: int, now_ns: int = 0) -> None:
-        """Raise if ``stamp_ns`` may not follow the last accepted stamp (does not accept it).
+        """
+        Raise if ``stamp_ns`` may not follow the last accepted stamp (does not accept it).
 
         :param now_ns: the node clock [ns]; 0 = unknown.
         :raises InputError: a reason of :data:`STAMP_REASONS` (or the gate's own names).
         """
         self._reanchor_pending = False
-        check_stamp_value(stamp_ns, now_ns=now_ns, max_future_ns=self.max_future_ns, what=self.what)
+        check_stamp_value(
+            stamp_ns, now_ns=now_ns, max_future_ns=self.max_future_ns, what=self.what
+        )
         last = self.last_ns
         if last is None:
             return
         if stamp_ns == last:
-            raise InputError(self.duplicate_reason, f"{self.what} {stamp_ns} ns repeats the previous one")
+            raise InputError(
+                self.duplicate_reason, f'{self.what} {stamp_ns} ns repeats the previous one'
+            )
         if stamp_ns < last:
             run = self._run
             if run and stamp_ns <= run[-1]:
@@ -112,8 +147,11 @@ class StampGate:
                 self._reanchor_pending = True  # accept() moves the reference back
                 return
             run.append(stamp_ns)
-            raise InputError(self.out_of_order_reason, f"{self.what} {stamp_ns} ns is {(last - stamp_ns) / NS_PER_S:.6f} s "
-                                                       "older than the previous one")
+            raise InputError(
+                self.out_of_order_reason,
+                f'{self.what} {stamp_ns} ns is {(last - stamp_ns) / NS_PER_S:.6f} s '
+                'older than the previous one',
+            )
 
     @property
     def reanchoring(self) -> bool:

@@ -1,4 +1,5 @@
-"""The rclpy nodes of ``ipss_ros``, one per module (``common`` holds what they share).
+"""
+The rclpy nodes of ``ipss_ros``, one per module (``common`` holds what they share).
 
 Importing this package from a node's console script (or ``python -m ipss_ros.nodes.<node>``)
 makes SIGINT and SIGTERM end the process quietly, with the signal's own exit status, until
@@ -15,7 +16,9 @@ import threading
 from types import FrameType
 
 #: The console scripts whose start-up is covered (setup.py's nodes).
-NODE_SCRIPTS = frozenset({'ipss_driver', 'relay', 'truth_sim', 'sun_mag_attitude', 'bag_recorder', 'bag_player'})
+NODE_SCRIPTS = frozenset(
+    {'ipss_driver', 'relay', 'truth_sim', 'sun_mag_attitude', 'bag_recorder', 'bag_player'}
+)
 
 
 def die_by_signal(signum: int, frame: FrameType | None = None) -> None:

@@ -1,4 +1,5 @@
-"""``bag_player``: replays a bag with its recorded timing and publishes ``/clock`` (no rosbag2 needed).
+"""
+``bag_player``: replays a bag with its recorded timing and publishes ``/clock`` (no rosbag2 needed).
 
 Reads a rosbag2 bag directory (MCAP or sqlite3 storage) or a bare ``.mcap`` / ``.db3``
 through :class:`ipss_ros.bag.BagReader` and publishes every selected topic's messages
@@ -39,17 +40,16 @@ import sys
 import time
 from typing import Any
 
+from ipss_ros.bag import BagError, BagReader, UnknownMessageType
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.nodes.bag_recorder import matching_qos, message_class
+from ipss_ros.nodes.common import declare_parameter_table, ns_to_stamp, ParamSpec, run
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-
-from ipss_ros.bag import BagError, BagReader, UnknownMessageType
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.nodes.bag_recorder import matching_qos, message_class
-from ipss_ros.nodes.common import ParamSpec, declare_parameter_table, ns_to_stamp, run
 
 NODE_NAME = 'bag_player'
 #: At the end, wait this long per reliable topic for subscribers to acknowledge [s].
@@ -61,23 +61,65 @@ _RO = True
 
 #: The node's parameters (all read-only: the bag is opened once at start-up).
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec('bag', '', 'bag to play: rosbag2 directory (mcap or sqlite3 storage) or a .mcap / .db3 file [-]',
-              read_only=_RO, constraints='non-empty'),
-    ParamSpec('rate', 1.0, 'playback speed: bag seconds per wall-clock second [-]', (0.001, 1e9), _RO),
-    ParamSpec('start_offset_s', 0.0, 'skip this much of the bag, counted from its first message [s]', (0.0, 1e10), _RO),
-    ParamSpec('loop', False, 'play again from the start after the last message [-]', read_only=_RO),
-    ParamSpec('topics', Parameter.Type.STRING_ARRAY, 'recorded topics to play; [] = all [-]', read_only=_RO),
-    ParamSpec('remap', Parameter.Type.STRING_ARRAY, 'topic renames, each "from:=to" (recorded name := published '
-              'name) [-]', read_only=_RO),
-    ParamSpec('publish_clock', True, 'publish the recorded log time on clock_topic (for use_sim_time) [-]',
-              read_only=_RO),
+    ParamSpec(
+        'bag',
+        '',
+        'bag to play: rosbag2 directory (mcap or sqlite3 storage) or a .mcap / .db3 file [-]',
+        read_only=_RO,
+        constraints='non-empty',
+    ),
+    ParamSpec(
+        'rate', 1.0, 'playback speed: bag seconds per wall-clock second [-]', (0.001, 1e9), _RO
+    ),
+    ParamSpec(
+        'start_offset_s',
+        0.0,
+        'skip this much of the bag, counted from its first message [s]',
+        (0.0, 1e10),
+        _RO,
+    ),
+    ParamSpec(
+        'loop', False, 'play again from the start after the last message [-]', read_only=_RO
+    ),
+    ParamSpec(
+        'topics',
+        Parameter.Type.STRING_ARRAY,
+        'recorded topics to play; [] = all [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'remap',
+        Parameter.Type.STRING_ARRAY,
+        'topic renames, each "from:=to" (recorded name := published ' 'name) [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'publish_clock',
+        True,
+        'publish the recorded log time on clock_topic (for use_sim_time) [-]',
+        read_only=_RO,
+    ),
     ParamSpec('clock_topic', '/clock', 'topic of the published clock [-]', read_only=_RO),
-    ParamSpec('clock_rate_hz', 20.0, 'between messages the clock is also published this often; 0 = only with '
-              'messages [Hz]', (0.0, 10000.0), _RO),
-    ParamSpec('qos_depth', 100, 'KEEP_LAST depth of the publishers [messages]', (1, 1_000_000), _RO),
-    ParamSpec('wait_for_subscribers_s', 3.0, 'before playing, wait up to this long for a subscriber on every '
-              'topic [s]', (0.0, 3600.0), _RO),
-    ParamSpec('delay_s', 0.5, 'then wait this much more before the first message [s]', (0.0, 3600.0), _RO),
+    ParamSpec(
+        'clock_rate_hz',
+        20.0,
+        'between messages the clock is also published this often; 0 = only with ' 'messages [Hz]',
+        (0.0, 10000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'qos_depth', 100, 'KEEP_LAST depth of the publishers [messages]', (1, 1_000_000), _RO
+    ),
+    ParamSpec(
+        'wait_for_subscribers_s',
+        3.0,
+        'before playing, wait up to this long for a subscriber on every ' 'topic [s]',
+        (0.0, 3600.0),
+        _RO,
+    ),
+    ParamSpec(
+        'delay_s', 0.5, 'then wait this much more before the first message [s]', (0.0, 3600.0), _RO
+    ),
 )
 
 
@@ -100,7 +142,8 @@ class PlayerConfig:
 
 
 def parse_remap(entries: Sequence[str]) -> dict[str, str]:
-    """``["from:=to", ...]`` → ``{from: to}``; names without a leading ``/`` get one.
+    """
+    ``["from:=to", ...]`` → ``{from: to}``; names without a leading ``/`` get one.
 
     :raises ConfigError: an entry without ``:=`` or with an empty side, or a repeated source.
     """
@@ -118,7 +161,8 @@ def parse_remap(entries: Sequence[str]) -> dict[str, str]:
 
 
 def build_config(values: dict[str, Any]) -> PlayerConfig:
-    """:class:`PlayerConfig` from parameter values.
+    """
+    :class:`PlayerConfig` from parameter values.
 
     :raises ConfigError: naming the key.
     """
@@ -130,11 +174,19 @@ def build_config(values: dict[str, Any]) -> PlayerConfig:
         raise ConfigError('clock_topic', 'must not be empty')
     topics = tuple(t if t.startswith('/') else '/' + t for t in (values['topics'] or ()) if t)
     return PlayerConfig(
-        bag=bag, rate=float(values['rate']), start_offset_ns=round(float(values['start_offset_s']) * 1e9),
-        loop=bool(values['loop']), topics=topics, remap=parse_remap(values['remap'] or ()),
-        publish_clock=bool(values['publish_clock']), clock_topic=clock_topic,
-        clock_rate_hz=float(values['clock_rate_hz']), qos_depth=int(values['qos_depth']),
-        wait_for_subscribers_s=float(values['wait_for_subscribers_s']), delay_s=float(values['delay_s']))
+        bag=bag,
+        rate=float(values['rate']),
+        start_offset_ns=round(float(values['start_offset_s']) * 1e9),
+        loop=bool(values['loop']),
+        topics=topics,
+        remap=parse_remap(values['remap'] or ()),
+        publish_clock=bool(values['publish_clock']),
+        clock_topic=clock_topic,
+        clock_rate_hz=float(values['clock_rate_hz']),
+        qos_depth=int(values['qos_depth']),
+        wait_for_subscribers_s=float(values['wait_for_subscribers_s']),
+        delay_s=float(values['delay_s']),
+    )
 
 
 class BagPlayer(Node):
@@ -154,20 +206,32 @@ class BagPlayer(Node):
         selected = [t for t in (cfg.topics or tuple(reader.topics)) if t in reader.topics]
         if cfg.publish_clock and cfg.clock_topic in selected:
             selected.remove(cfg.clock_topic)
-            self.get_logger().info(f'the recorded {cfg.clock_topic} is not replayed: the player publishes the clock')
+            self.get_logger().info(
+                f'the recorded {cfg.clock_topic} is not replayed: the player publishes the clock'
+            )
         if not selected:
-            raise ConfigError('topics', f'nothing to play: none of {list(cfg.topics) or "its topics"} is in {cfg.bag}')
+            raise ConfigError(
+                'topics',
+                f'nothing to play: none of {list(cfg.topics) or "its topics"} is in {cfg.bag}',
+            )
         self._topic_pubs: dict[str, Any] = {}
         for topic in selected:
             info = reader.topics[topic]
             try:
                 cls = message_class(info.msgtype)
             except (ValueError, ImportError, AttributeError):
-                raise UnknownMessageType(reader.path, f'topic {topic}: type {info.msgtype} has no installed Python '
-                                                      'message package') from None
+                raise UnknownMessageType(
+                    reader.path,
+                    f'topic {topic}: type {info.msgtype} has no installed Python '
+                    'message package',
+                ) from None
             out = cfg.remap.get(topic, topic)
-            self._topic_pubs[topic] = self.create_publisher(cls, out, matching_qos(info.offered_qos, cfg.qos_depth))
-        self._clock_pub = self.create_publisher(Clock, cfg.clock_topic, 10) if cfg.publish_clock else None
+            self._topic_pubs[topic] = self.create_publisher(
+                cls, out, matching_qos(info.offered_qos, cfg.qos_depth)
+            )
+        self._clock_pub = (
+            self.create_publisher(Clock, cfg.clock_topic, 10) if cfg.publish_clock else None
+        )
         self._selected = tuple(selected)
         self._played = 0
         self._last_clock_ns = -1
@@ -177,7 +241,8 @@ class BagPlayer(Node):
         self.get_logger().info(
             f'{cfg.bag}: {count} messages on {len(selected)} topic(s), {reader.duration_ns / 1e9:.3f} s from '
             f'{reader.start_ns} ns; rate {cfg.rate:g}, start offset {cfg.start_offset_ns / 1e9:g} s'
-            f'{", loop" if cfg.loop else ""}{", clock on " + cfg.clock_topic if cfg.publish_clock else ""}')
+            f'{", loop" if cfg.loop else ""}{", clock on " + cfg.clock_topic if cfg.publish_clock else ""}'
+        )
 
     # --- pacing ----------------------------------------------------------------------------
 
@@ -196,23 +261,31 @@ class BagPlayer(Node):
             self._last_clock_ns = stamp_ns
             self._last_clock_wall = time.monotonic()
 
-    def _wait_until(self, wall_target: float, *, origin_ns: int, wall0: float, next_ns: int) -> None:
+    def _wait_until(
+        self, wall_target: float, *, origin_ns: int, wall0: float, next_ns: int
+    ) -> None:
         """Spin until ``wall_target``, publishing the interpolated clock at ``clock_rate_hz``."""
         assert self._executor is not None
         cfg = self._cfg
-        period = 1.0 / cfg.clock_rate_hz if cfg.publish_clock and cfg.clock_rate_hz > 0 else math.inf
+        period = (
+            1.0 / cfg.clock_rate_hz if cfg.publish_clock and cfg.clock_rate_hz > 0 else math.inf
+        )
         while (left := wall_target - time.monotonic()) > 0:
             self._executor.spin_once(timeout_sec=min(left, period, 0.1))
             if not self.context.ok():
                 raise ExternalShutdownException()
             now = time.monotonic()
             if now - self._last_clock_wall >= period:
-                self._publish_clock(min(next_ns - 1, origin_ns + round((now - wall0) * cfg.rate * 1e9)))
+                self._publish_clock(
+                    min(next_ns - 1, origin_ns + round((now - wall0) * cfg.rate * 1e9))
+                )
 
     def _wait_for_subscribers(self) -> None:
         cfg = self._cfg
         end = time.monotonic() + cfg.wait_for_subscribers_s
-        while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in self._topic_pubs.values()):
+        while time.monotonic() < end and not all(
+            p.get_subscription_count() > 0 for p in self._topic_pubs.values()
+        ):
             self._spin_for(0.05)
         lonely = [t for t, p in self._topic_pubs.items() if p.get_subscription_count() == 0]
         if lonely:
@@ -236,10 +309,16 @@ class BagPlayer(Node):
                 self._last_clock_ns = -1
             first = False
             self._play_once()
-        reliable = [p for p in self._topic_pubs.values() if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE]
+        reliable = [
+            p
+            for p in self._topic_pubs.values()
+            if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        ]
         acked = all(p.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S)) for p in reliable)
-        self.get_logger().info(f'played {self._played} messages in {time.monotonic() - t_start:.3f} s'
-                               f'{"" if acked else " (not all acknowledged by reliable subscribers)"}')
+        self.get_logger().info(
+            f'played {self._played} messages in {time.monotonic() - t_start:.3f} s'
+            f'{"" if acked else " (not all acknowledged by reliable subscribers)"}'
+        )
 
     def _play_once(self) -> None:
         assert self._reader is not None
@@ -260,7 +339,9 @@ class BagPlayer(Node):
             if time.monotonic() >= next_progress:
                 next_progress += PROGRESS_PERIOD_S
                 done = (msg.log_time_ns - origin_ns) / max(self._reader.end_ns - origin_ns, 1)
-                self.get_logger().info(f'{self._played} messages played ({100 * done:.0f} % of the bag time)')
+                self.get_logger().info(
+                    f'{self._played} messages played ({100 * done:.0f} % of the bag time)'
+                )
 
     def destroy_node(self) -> None:
         """Close the bag, then destroy the node."""
@@ -278,8 +359,10 @@ def _play(node: Node) -> None:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script ``bag_player``: play the bag; exit 0 at the end or on SIGINT/SIGTERM,
-    2 with one FATAL line for a bad bag or configuration."""
+    """
+    Console script ``bag_player``: play the bag; exit 0 at the end or on SIGINT/SIGTERM,
+    2 with one FATAL line for a bad bag or configuration.
+    """
     return run(BagPlayer, name=NODE_NAME, args=args, spin=_play, fatal_errors=(BagError,))
 
 

@@ -1,4 +1,5 @@
-"""``bag_recorder``: records topics into a rosbag2 bag as serialized CDR (no rosbag2 needed).
+"""
+``bag_recorder``: records topics into a rosbag2 bag as serialized CDR (no rosbag2 needed).
 
 A thin node over :class:`ipss_ros.bag.BagWriter`: every recorded topic gets a
 ``raw=True`` subscription, and each message's bytes go to the bag untouched (header
@@ -58,6 +59,23 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ipss_ros.bag import (
+    BagError,
+    BagWriter,
+    COMPRESSIONS,
+    definition_from_share,
+    OfferedQos,
+    STORAGES,
+    UnknownMessageType,
+)
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.nodes.common import (
+    declare_parameter_table,
+    diagnostic_status,
+    OUTPUT_QOS_DEPTH,
+    ParamSpec,
+    run,
+)
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
@@ -65,18 +83,6 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from ipss_ros.bag import (
-    COMPRESSIONS,
-    STORAGES,
-    BagError,
-    BagWriter,
-    OfferedQos,
-    UnknownMessageType,
-    definition_from_share,
-)
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, diagnostic_status, run
 
 NODE_NAME = 'bag_recorder'
 #: The /diagnostics status is named ``<fully qualified node name without the leading />: recording``
@@ -94,25 +100,80 @@ _RO = True
 
 #: The node's parameters (all read-only: the bag is opened once at start-up).
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec('output', '', 'bag directory to create (must not exist); empty = bags/recording_<UTC time> under '
-              'the working directory [-]', read_only=_RO),
-    ParamSpec('topics', Parameter.Type.STRING_ARRAY, 'topics to record; [] = every topic [-]', read_only=_RO),
-    ParamSpec('exclude', ['/rosout', '/parameter_events'], 'topics never recorded [-]', read_only=_RO),
-    ParamSpec('storage', 'mcap', 'storage plugin; only mcap is recoverable after a kill [-]', read_only=_RO,
-              constraints='one of: ' + ', '.join(STORAGES)),
-    ParamSpec('compression', 'none', 'MCAP chunk compression [-]', read_only=_RO,
-              constraints='one of: ' + ', '.join(COMPRESSIONS)),
-    ParamSpec('chunk_size_bytes', 65536, 'a chunk is written once its content reaches this size [bytes]',
-              (1024, 1048576), _RO),
-    ParamSpec('flush_period_s', 1.0, 'the pending chunk is written at least this often: a kill loses at most '
-              'this much [s]', (0.01, 3600.0), _RO),
-    ParamSpec('fsync', True, 'fsync the bag file after each chunk (survives a power loss, not only a kill) [-]',
-              read_only=_RO),
-    ParamSpec('poll_period_s', 1.0, 'period of the graph poll that finds new topics [s]', (0.05, 60.0), _RO),
-    ParamSpec('max_duration_s', 0.0, 'stop and close the bag after this much wall-clock time; 0 = unlimited [s]',
-              (0.0, 1e9), _RO),
-    ParamSpec('qos_depth', 1000, 'KEEP_LAST depth of the recording subscriptions [messages]', (1, 1_000_000), _RO),
-    ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
+    ParamSpec(
+        'output',
+        '',
+        'bag directory to create (must not exist); empty = bags/recording_<UTC time> under '
+        'the working directory [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'topics',
+        Parameter.Type.STRING_ARRAY,
+        'topics to record; [] = every topic [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'exclude', ['/rosout', '/parameter_events'], 'topics never recorded [-]', read_only=_RO
+    ),
+    ParamSpec(
+        'storage',
+        'mcap',
+        'storage plugin; only mcap is recoverable after a kill [-]',
+        read_only=_RO,
+        constraints='one of: ' + ', '.join(STORAGES),
+    ),
+    ParamSpec(
+        'compression',
+        'none',
+        'MCAP chunk compression [-]',
+        read_only=_RO,
+        constraints='one of: ' + ', '.join(COMPRESSIONS),
+    ),
+    ParamSpec(
+        'chunk_size_bytes',
+        65536,
+        'a chunk is written once its content reaches this size [bytes]',
+        (1024, 1048576),
+        _RO,
+    ),
+    ParamSpec(
+        'flush_period_s',
+        1.0,
+        'the pending chunk is written at least this often: a kill loses at most ' 'this much [s]',
+        (0.01, 3600.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fsync',
+        True,
+        'fsync the bag file after each chunk (survives a power loss, not only a kill) [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'poll_period_s',
+        1.0,
+        'period of the graph poll that finds new topics [s]',
+        (0.05, 60.0),
+        _RO,
+    ),
+    ParamSpec(
+        'max_duration_s',
+        0.0,
+        'stop and close the bag after this much wall-clock time; 0 = unlimited [s]',
+        (0.0, 1e9),
+        _RO,
+    ),
+    ParamSpec(
+        'qos_depth',
+        1000,
+        'KEEP_LAST depth of the recording subscriptions [messages]',
+        (1, 1_000_000),
+        _RO,
+    ),
+    ParamSpec(
+        'diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO
+    ),
 )
 
 
@@ -120,7 +181,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 
 
 def message_class(msgtype: str) -> Any:
-    """The rclpy message class of ``pkg/msg/Type`` (or ``pkg/Type``), through importlib.
+    """
+    The rclpy message class of ``pkg/msg/Type`` (or ``pkg/Type``), through importlib.
 
     :raises ValueError: not a message type name.
     :raises ImportError: no Python package for it is installed.
@@ -137,16 +199,21 @@ def message_class(msgtype: str) -> Any:
 def offered_qos(profile: QoSProfile) -> OfferedQos:
     """The rosbag2 record of an rclpy QoS profile (e.g. of a discovered publisher)."""
     return OfferedQos(
-        history=profile.history.name.lower(), depth=int(profile.depth),
-        reliability=profile.reliability.name.lower(), durability=profile.durability.name.lower(),
-        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        history=profile.history.name.lower(),
+        depth=int(profile.depth),
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        deadline_ns=profile.deadline.nanoseconds,
+        lifespan_ns=profile.lifespan.nanoseconds,
         liveliness=profile.liveliness.name.lower(),
         liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
-        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
 
 
 def matching_qos(offered: Sequence[OfferedQos], depth: int) -> QoSProfile:
-    """A QoS that matches every offered profile: RELIABLE only if all are (else BEST_EFFORT),
+    """
+    A QoS that matches every offered profile: RELIABLE only if all are (else BEST_EFFORT),
     TRANSIENT_LOCAL only if all are (else VOLATILE), KEEP_LAST ``depth``.
 
     Used for the recorder's subscriptions and, from the recorded profiles, the player's
@@ -155,9 +222,11 @@ def matching_qos(offered: Sequence[OfferedQos], depth: int) -> QoSProfile:
     reliable = all(q.reliability == 'reliable' for q in offered)
     transient = bool(offered) and all(q.durability == 'transient_local' for q in offered)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+    )
 
 
 def share_dirs() -> list[Path]:
@@ -189,7 +258,8 @@ class RecorderConfig:
 
 
 def build_config(values: dict[str, Any], resolve: Any) -> RecorderConfig:
-    """:class:`RecorderConfig` from parameter values; topic names resolved with ``resolve``.
+    """
+    :class:`RecorderConfig` from parameter values; topic names resolved with ``resolve``.
 
     :raises ConfigError: naming the key (bad storage/compression, an existing output).
     """
@@ -198,7 +268,9 @@ def build_config(values: dict[str, Any], resolve: Any) -> RecorderConfig:
         raise ConfigError('storage', f'must be one of {", ".join(STORAGES)}, got {storage!r}')
     compression = str(values['compression'])
     if compression not in COMPRESSIONS:
-        raise ConfigError('compression', f'must be one of {", ".join(COMPRESSIONS)}, got {compression!r}')
+        raise ConfigError(
+            'compression', f'must be one of {", ".join(COMPRESSIONS)}, got {compression!r}'
+        )
     if storage == 'sqlite3' and compression != 'none':
         raise ConfigError('compression', 'sqlite3 storage is written uncompressed: use none')
     output = str(values['output'])
@@ -215,11 +287,19 @@ def build_config(values: dict[str, Any], resolve: Any) -> RecorderConfig:
         except ValueError as err:  # rclpy: invalid topic name
             raise ConfigError(key, str(err)) from None
     return RecorderConfig(
-        output=path, topics=names[0], exclude=names[1], storage=storage, compression=compression,
-        chunk_size_bytes=int(values['chunk_size_bytes']), flush_period_s=float(values['flush_period_s']),
-        fsync=bool(values['fsync']), poll_period_s=float(values['poll_period_s']),
-        max_duration_s=float(values['max_duration_s']), qos_depth=int(values['qos_depth']),
-        diagnostics_period_s=float(values['diagnostics_period_s']))
+        output=path,
+        topics=names[0],
+        exclude=names[1],
+        storage=storage,
+        compression=compression,
+        chunk_size_bytes=int(values['chunk_size_bytes']),
+        flush_period_s=float(values['flush_period_s']),
+        fsync=bool(values['fsync']),
+        poll_period_s=float(values['poll_period_s']),
+        max_duration_s=float(values['max_duration_s']),
+        qos_depth=int(values['qos_depth']),
+        diagnostics_period_s=float(values['diagnostics_period_s']),
+    )
 
 
 @dataclass
@@ -233,7 +313,9 @@ class _Recorded:
     data_bytes: int = 0
     drops: int = 0
     last_seq: int | None = None
-    seq_trusted: bool = True  # False after a sequence reset, until the next poll sees one publisher
+    seq_trusted: bool = (
+        True  # False after a sequence reset, until the next poll sees one publisher
+    )
 
 
 class BagRecorder(Node):
@@ -243,11 +325,18 @@ class BagRecorder(Node):
         super().__init__(NODE_NAME)
         self._writer: BagWriter | None = None
         try:
-            self._cfg = build_config(declare_parameter_table(self, PARAMETERS), self.resolve_topic_name)
+            self._cfg = build_config(
+                declare_parameter_table(self, PARAMETERS), self.resolve_topic_name
+            )
             cfg = self._cfg
             try:
-                self._writer = BagWriter(cfg.output, storage=cfg.storage, compression=cfg.compression,
-                                         chunk_size_bytes=cfg.chunk_size_bytes, fsync=cfg.fsync)
+                self._writer = BagWriter(
+                    cfg.output,
+                    storage=cfg.storage,
+                    compression=cfg.compression,
+                    chunk_size_bytes=cfg.chunk_size_bytes,
+                    fsync=cfg.fsync,
+                )
             except BagError as err:
                 raise ConfigError('output', str(err)) from None
             self._start(cfg)
@@ -263,7 +352,9 @@ class BagRecorder(Node):
                     log.warning('stopped during start-up; closing the bag')
                     self._close(writer)
                 elif not isinstance(err, (ConfigError, ParameterException)):
-                    log.warning('stopped during start-up, before the bag was opened: nothing recorded')
+                    log.warning(
+                        'stopped during start-up, before the bag was opened: nothing recorded'
+                    )
             raise
 
     def _start(self, cfg: RecorderConfig) -> None:
@@ -289,7 +380,8 @@ class BagRecorder(Node):
         self.get_logger().info(
             f'recording to {cfg.output} (storage {cfg.storage}, compression {cfg.compression}, chunks of '
             f'{cfg.chunk_size_bytes} B flushed every {cfg.flush_period_s:g} s); topics: '
-            f'{", ".join(cfg.topics) if cfg.topics else "all"}; excluded: {", ".join(cfg.exclude) or "none"}')
+            f'{", ".join(cfg.topics) if cfg.topics else "all"}; excluded: {", ".join(cfg.exclude) or "none"}'
+        )
         self._poll()
 
     # --- topics ----------------------------------------------------------------------------
@@ -323,7 +415,9 @@ class BagRecorder(Node):
         assert self._writer is not None
         msgtype = types[0]
         if len(types) > 1:
-            self.get_logger().warning(f'{topic} has several types {list(types)}; recording {msgtype}')
+            self.get_logger().warning(
+                f'{topic} has several types {list(types)}; recording {msgtype}'
+            )
         try:
             cls = message_class(msgtype)
         except (ValueError, ImportError, AttributeError) as err:
@@ -333,7 +427,9 @@ class BagRecorder(Node):
         if not self._writer.registry.knows(msgtype):
             msgdef = definition_from_share(msgtype, self._share_dirs, self._writer.registry)
             if msgdef is None:
-                self._skip(topic, f'{msgtype} is not a ROS 2 Jazzy type and no .msg file for it was found')
+                self._skip(
+                    topic, f'{msgtype} is not a ROS 2 Jazzy type and no .msg file for it was found'
+                )
                 return
         offered = [offered_qos(i.qos_profile) for i in infos]
         try:
@@ -343,11 +439,20 @@ class BagRecorder(Node):
             return
         qos = matching_qos(offered, self._cfg.qos_depth)
         sub = self.create_subscription(
-            cls, topic, functools.partial(self._on_message, topic), qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, topic)))
+            cls,
+            topic,
+            functools.partial(self._on_message, topic),
+            qos,
+            raw=True,
+            event_callbacks=SubscriptionEventCallbacks(
+                message_lost=functools.partial(self._on_lost, topic)
+            ),
+        )
         self._recorded[topic] = _Recorded(msgtype=msgtype, subscription=sub, publishers=len(infos))
-        self.get_logger().info(f'recording {topic} ({msgtype}, {qos.reliability.name.lower()}, '
-                               f'{qos.durability.name.lower()}, {len(infos)} publisher(s))')
+        self.get_logger().info(
+            f'recording {topic} ({msgtype}, {qos.reliability.name.lower()}, '
+            f'{qos.durability.name.lower()}, {len(infos)} publisher(s))'
+        )
 
     # --- messages --------------------------------------------------------------------------
 
@@ -391,8 +496,10 @@ class BagRecorder(Node):
     def _count_drop(self, rec: _Recorded, n: int) -> None:
         rec.drops += n
         self._last_drop_s = time.monotonic()
-        self.get_logger().warning(f'{n} message(s) of a recorded topic lost before they reached the recorder',
-                                  throttle_duration_sec=WARN_THROTTLE_S)
+        self.get_logger().warning(
+            f'{n} message(s) of a recorded topic lost before they reached the recorder',
+            throttle_duration_sec=WARN_THROTTLE_S,
+        )
 
     def _flush(self) -> None:
         if self._writer is None:
@@ -401,11 +508,15 @@ class BagRecorder(Node):
             self._writer.flush()
         except BagError as err:
             self._write_errors += 1
-            self.get_logger().error(f'cannot write a chunk: {err}', throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().error(
+                f'cannot write a chunk: {err}', throttle_duration_sec=WARN_THROTTLE_S
+            )
 
     def _check_duration(self) -> None:
         if time.monotonic() - self._t0 >= self._cfg.max_duration_s:
-            self.get_logger().info(f'max_duration_s={self._cfg.max_duration_s:g} reached; stopping')
+            self.get_logger().info(
+                f'max_duration_s={self._cfg.max_duration_s:g} reached; stopping'
+            )
             self.context.try_shutdown()
 
     # --- diagnostics -----------------------------------------------------------------------
@@ -450,9 +561,15 @@ class BagRecorder(Node):
             values[f'drops.{topic}'] = rec.drops
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(name=f'{self.get_fully_qualified_name().lstrip("/")}: {DIAGNOSTIC_TASK}',
-                                          hardware_id=NODE_NAME, level=level,
-                                          message='; '.join(parts), values=values)]
+        array.status = [
+            diagnostic_status(
+                name=f'{self.get_fully_qualified_name().lstrip("/")}: {DIAGNOSTIC_TASK}',
+                hardware_id=NODE_NAME,
+                level=level,
+                message='; '.join(parts),
+                values=values,
+            )
+        ]
         self._diag_pub.publish(array)
 
     # --- shutdown --------------------------------------------------------------------------
@@ -471,15 +588,19 @@ class BagRecorder(Node):
         # logger would still try its /rosout publisher
         log = rclpy.logging.get_logger(NODE_NAME)
         if self._pending or self._dropped_before_clock:
-            log.warning(f'{len(self._pending) + self._dropped_before_clock} message(s) received before the first '
-                        '/clock were not recorded (no log time)')
+            log.warning(
+                f'{len(self._pending) + self._dropped_before_clock} message(s) received before the first '
+                '/clock were not recorded (no log time)'
+            )
         try:
             writer.close()
         except BagError as err:
             log.error(f'cannot close the bag: {err}')
             return
-        log.info(f'closed {writer.path}: {writer.message_count} messages on {len(writer.topic_counts)} topic(s), '
-                 f'{writer.data_bytes} bytes')
+        log.info(
+            f'closed {writer.path}: {writer.message_count} messages on {len(writer.topic_counts)} topic(s), '
+            f'{writer.data_bytes} bytes'
+        )
 
 
 def main(args: Sequence[str] | None = None) -> int:

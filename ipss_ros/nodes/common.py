@@ -1,4 +1,5 @@
-"""rclpy utilities shared by every ``ipss_ros`` node.
+"""
+rclpy utilities shared by every ``ipss_ros`` node.
 
 * stamps: :func:`stamp_to_ns` / :func:`ns_to_stamp` (``builtin_interfaces/Time`` ↔ integer ns);
 * parameters: :class:`ParamSpec` rows and :func:`declare_parameter_table`, so each node keeps
@@ -23,6 +24,10 @@ from typing import Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.nodes import die_by_signal, restore_default_signals
+from ipss_ros.params.requests import requested_values
+from ipss_ros.params.spec import ParamSpec
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -30,11 +35,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.nodes import die_by_signal, restore_default_signals
-from ipss_ros.params.requests import requested_values
-from ipss_ros.params.spec import ParamSpec
 
 NS_PER_S = 1_000_000_000
 
@@ -54,8 +54,10 @@ def stamp_to_ns(stamp: Time) -> int:
 
 
 def ns_to_stamp(stamp_ns: int) -> Time:
-    """Integer nanoseconds since the epoch → ``builtin_interfaces/Time`` (floor division, so
-    negative stamps keep ``0 <= nanosec < 1e9``)."""
+    """
+    Integer nanoseconds since the epoch → ``builtin_interfaces/Time`` (floor division, so
+    negative stamps keep ``0 <= nanosec < 1e9``).
+    """
     sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
     return Time(sec=sec, nanosec=nanosec)
 
@@ -68,7 +70,8 @@ _init_args: list[str] | None = None
 
 
 def declare_parameter_table(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
-    """Declare every row of ``table`` on ``node`` and return ``{name: value}``.
+    """
+    Declare every row of ``table`` on ``node`` and return ``{name: value}``.
 
     Values come from the parameter overrides (``--params-file``, ``-p``) or the row's
     default. A parameter declared by type and left unset has the value ``None``.
@@ -107,8 +110,11 @@ def _same(a: Any, b: Any) -> bool:
     return type(a) is type(b) and a == b
 
 
-def check_requests(node: Node, table: Sequence[ParamSpec], values: Mapping[str, Any], args: Sequence[str]) -> None:
-    """Every ``-p`` / ``--params-file`` value the user gave ``node`` for a row of ``table`` is
+def check_requests(
+    node: Node, table: Sequence[ParamSpec], values: Mapping[str, Any], args: Sequence[str]
+) -> None:
+    """
+    Every ``-p`` / ``--params-file`` value the user gave ``node`` for a row of ``table`` is
     the value it runs with, or the node does not start.
 
     The requests are read from ``args`` (:mod:`ipss_ros.params.requests`, rcl's precedence:
@@ -130,21 +136,31 @@ def check_requests(node: Node, table: Sequence[ParamSpec], values: Mapping[str, 
         winner, all_requests = requests[spec.name]
         actual = values.get(spec.name)
         if not _same(winner.value, actual):
-            raise ConfigError(spec.name, f'{winner.source} asks for {winner.value!r}, but the node would run with '
-                                         f'{actual!r} (rcl keeps an earlier value when a later one has another type; '
-                                         f'expected {spec.type.name.lower()})')
+            raise ConfigError(
+                spec.name,
+                f'{winner.source} asks for {winner.value!r}, but the node would run with '
+                f'{actual!r} (rcl keeps an earlier value when a later one has another type; '
+                f'expected {spec.type.name.lower()})',
+            )
         for r in all_requests:
             if r.order > winner.order and not _same(r.value, actual):
-                hint = f'; to override it, qualify the name: -p {node.get_name()}:{spec.name}:=...' if r.wildcard else ''
-                node.get_logger().warning(f'parameter {spec.name!r}: {r.source} asks for {r.value!r}, but '
-                                          f'{winner.source} takes precedence: running with {actual!r}{hint}')
+                hint = (
+                    f'; to override it, qualify the name: -p {node.get_name()}:{spec.name}:=...'
+                    if r.wildcard
+                    else ''
+                )
+                node.get_logger().warning(
+                    f'parameter {spec.name!r}: {r.source} asks for {r.value!r}, but '
+                    f'{winner.source} takes precedence: running with {actual!r}{hint}'
+                )
 
 
 # --- QoS -------------------------------------------------------------------------------------
 
 
 def sensor_input_qos(depth: int = 50) -> QoSProfile:
-    """Subscription QoS for sensor input: BEST_EFFORT, KEEP_LAST ``depth``, VOLATILE.
+    """
+    Subscription QoS for sensor input: BEST_EFFORT, KEEP_LAST ``depth``, VOLATILE.
 
     A best-effort reader matches both reliable and best-effort writers (a reliable
     reader would not match a best-effort writer). The queue absorbs scheduler stalls.
@@ -174,7 +190,8 @@ def _format_value(value: object) -> str:
 def diagnostic_status(
     *, name: str, hardware_id: str, level: bytes, message: str, values: Mapping[str, object]
 ) -> DiagnosticStatus:
-    """A ``DiagnosticStatus`` with ``values`` as KeyValue pairs, in the mapping's order.
+    """
+    A ``DiagnosticStatus`` with ``values`` as KeyValue pairs, in the mapping's order.
 
     :param level: ``DiagnosticStatus.OK``, ``WARN``, ``ERROR`` or ``STALE``.
     """
@@ -194,7 +211,8 @@ SPIN_WAKE_S = 0.5
 
 
 def spin_waking(node: Node) -> None:
-    """``rclpy.spin(node)``, with a no-op steady-clock timer that wakes the wait at least every
+    """
+    ``rclpy.spin(node)``, with a no-op steady-clock timer that wakes the wait at least every
     :data:`SPIN_WAKE_S`.
 
     On SIGINT rclpy's handler triggers a guard condition to wake the executor's ``rcl_wait``,
@@ -205,14 +223,22 @@ def spin_waking(node: Node) -> None:
     ten in the stack test). The timer bounds that to :data:`SPIN_WAKE_S`. (A timeout on each
     ``spin_once`` would do the same but builds a timer per callback: +0.25 ms latency.)
     """
-    node.create_timer(SPIN_WAKE_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))  # destroyed with the node
+    node.create_timer(
+        SPIN_WAKE_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME)
+    )  # destroyed with the node
     rclpy.spin(node)
 
 
-def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | None = None,
-        spin: Callable[[Node], None] | None = None,
-        fatal_errors: tuple[type[Exception], ...] = ()) -> int:
-    """Initialise rclpy, build the node, spin until shut down; return the exit code.
+def run(
+    node_factory: Callable[[], Node],
+    *,
+    name: str,
+    args: Sequence[str] | None = None,
+    spin: Callable[[Node], None] | None = None,
+    fatal_errors: tuple[type[Exception], ...] = (),
+) -> int:
+    """
+    Initialise rclpy, build the node, spin until shut down; return the exit code.
 
     The Jazzy pattern: ``KeyboardInterrupt`` (SIGINT before rclpy's handler is active) and
     ``ExternalShutdownException`` (rclpy's SIGINT/SIGTERM handler shut the context down)
@@ -241,7 +267,9 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     _init_args = None if args is None else list(args)
     try:
         rclpy.init(args=None if args is None else list(args))
-    except KeyboardInterrupt:  # a SIGINT before rclpy's handler is in place: quiet, with the signal's status
+    except (
+        KeyboardInterrupt
+    ):  # a SIGINT before rclpy's handler is in place: quiet, with the signal's status
         die_by_signal(signal.SIGINT)
         return 128 + signal.SIGINT  # not reached
     except _rclpy.RCLError as err:  # e.g. a params file rcl cannot parse
@@ -254,7 +282,9 @@ def run(node_factory: Callable[[], Node], *, name: str, args: Sequence[str] | No
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as err:
-        rclpy.logging.get_logger(name).fatal(f'invalid configuration: parameter {err.key!r}: {err.why}')
+        rclpy.logging.get_logger(name).fatal(
+            f'invalid configuration: parameter {err.key!r}: {err.why}'
+        )
         return EXIT_CONFIG_ERROR
     except ParameterException as err:
         rclpy.logging.get_logger(name).fatal(f'invalid configuration: {err}')

@@ -1,4 +1,5 @@
-"""``ipss_driver``: the IPSS sun-vector estimator as a ROS 2 node (paper §2.3, eqs. 3–10).
+"""
+``ipss_driver``: the IPSS sun-vector estimator as a ROS 2 node (paper §2.3, eqs. 3–10).
 
 A thin node: each ADC frame goes message → Python floats → the core's per-sample path
 (:func:`ipss_ros.core.sun.adc_frame.check_lengths_one`, :func:`~ipss_ros.core.sun.adc_frame.screen_cells_one`,
@@ -93,48 +94,48 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.stamps import checked_stamp_ns
+from ipss_ros.core.sun.adc_frame import (
+    CELL_OK,
+    CELL_REASONS,
+    check_lengths_one,
+    FRAME_REASONS,
+    FrameAverager,
+    screen_cells_one,
+    StampGate,
+)
+from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, EarthView, sun_visible_fraction
+from ipss_ros.core.sun.estimator import (
+    DEGENERATE_GEOMETRY,
+    ECLIPSE,
+    estimate_batch,
+    estimate_values,
+    OK,
+    REASONS,
+    SunValues,
+    TOO_FEW_CELLS,
+    warm_up,
+)
+from ipss_ros.core.sun.health import CellChange, CellHealth, STATES
+from ipss_ros.core.sun.health import warm_up as warm_up_health
+from ipss_ros.core.world.albedo import EARTH_RADIUS_M, reflectivity_map, ZONAL_MAP
+from ipss_ros.nodes.common import (
+    declare_parameter_table,
+    diagnostic_status,
+    NS_PER_S,
+    OUTPUT_QOS_DEPTH,
+    run,
+    sensor_input_qos,
+)
+from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
+from ipss_ros.params.driver import build_config, PARAMETERS
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import String
-
-from ipss_ros.core.sun.adc_frame import (
-    CELL_OK,
-    CELL_REASONS,
-    FRAME_REASONS,
-    FrameAverager,
-    StampGate,
-    check_lengths_one,
-    screen_cells_one,
-)
-from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.stamps import checked_stamp_ns
-from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, EarthView, sun_visible_fraction
-from ipss_ros.core.sun.estimator import (
-    DEGENERATE_GEOMETRY,
-    ECLIPSE,
-    OK,
-    REASONS,
-    TOO_FEW_CELLS,
-    SunValues,
-    estimate_batch,
-    estimate_values,
-    warm_up,
-)
-from ipss_ros.core.world.albedo import EARTH_RADIUS_M, ZONAL_MAP, reflectivity_map
-from ipss_ros.core.sun.health import STATES, CellChange, CellHealth, warm_up as warm_up_health
-from ipss_ros.nodes.common import (
-    NS_PER_S,
-    OUTPUT_QOS_DEPTH,
-    declare_parameter_table,
-    diagnostic_status,
-    run,
-    sensor_input_qos,
-)
-from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
-from ipss_ros.params.driver import PARAMETERS, build_config
 
 NODE_NAME = 'ipss_driver'
 #: The /diagnostics status is named ``<fully qualified node name without the leading />: sun vector``
@@ -172,8 +173,10 @@ MASK_REASONS = tuple(r for r in CELL_REASONS if r != 'ok')
 
 
 class IpssDriverLogic(NodeLogic):
-    """ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring);
-    the logic of both node forms, :class:`IpssDriver` and :class:`IpssDriverManaged`."""
+    """
+    ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring);
+    the logic of both node forms, :class:`IpssDriver` and :class:`IpssDriverManaged`.
+    """
 
     def _declare(self) -> None:
         self._values = declare_parameter_table(self, PARAMETERS)  # type: ignore[arg-type]
@@ -188,16 +191,24 @@ class IpssDriverLogic(NodeLogic):
         # the ML fit's candidate cells: enabled (not disabled, not culled), screened usable and
         # above min_current_a (the estimator's `lit`); the residual test excludes from these
         self._ml_enabled = [bool(e) for e in est.enabled] if est.method == 'ml' else None
-        self._r_p_ohm = np.broadcast_to(est.cells.sense_resistance_ohm, (cfg.limits.n_cells,)).tolist()
+        self._r_p_ohm = np.broadcast_to(
+            est.cells.sense_resistance_ohm, (cfg.limits.n_cells,)
+        ).tolist()
         self._excluded = [0] * cfg.limits.n_cells  # χ² exclusions per cell, over all frames
-        self._last_excluded_s = [-math.inf] * cfg.limits.n_cells  # monotonic time of each cell's last exclusion
+        self._last_excluded_s = [
+            -math.inf
+        ] * cfg.limits.n_cells  # monotonic time of each cell's last exclusion
         self._averager = FrameAverager(cfg.averaging_window) if cfg.averaging_window > 1 else None
 
         self._samples_in = 0
         self._published = 0
         self._drops = dict.fromkeys(DROP_REASONS, 0)
-        self._masked = [0] * len(CELL_REASONS)  # masked cells summed over all frames, by reason code
-        self._last_problem_s: dict[str, float] = {}  # reason -> monotonic time of the last occurrence
+        self._masked = [0] * len(
+            CELL_REASONS
+        )  # masked cells summed over all frames, by reason code
+        self._last_problem_s: dict[str, float] = (
+            {}
+        )  # reason -> monotonic time of the last occurrence
         self._eclipse = False
         self._last_cells_used = 0
         self._last_residual_a = math.nan
@@ -225,12 +236,22 @@ class IpssDriverLogic(NodeLogic):
         if self._aided:
             try:
                 refl = reflectivity_map(cfg.albedo_map_file)
-            except ConfigError as err:  # the loader names the file; the parameter is albedo_map_file
+            except (
+                ConfigError
+            ) as err:  # the loader names the file; the parameter is albedo_map_file
                 raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
-            self._predictor = AlbedoPredictor(cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio)
+            self._predictor = AlbedoPredictor(
+                cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio
+            )
             # load the ephemeris (skyfield, DE421) now rather than in the first aided frame
-            self._predictor.view(stamp_ns=time.time_ns(), r_i_m=(2.0 * EARTH_RADIUS_M, 0.0, 0.0), q_ib=(0.0, 0.0, 0.0, 1.0))
-        self._attitude: tuple[int, tuple[float, float, float, float]] | None = None  # (stamp_ns, q_ib)
+            self._predictor.view(
+                stamp_ns=time.time_ns(),
+                r_i_m=(2.0 * EARTH_RADIUS_M, 0.0, 0.0),
+                q_ib=(0.0, 0.0, 0.0, 1.0),
+            )
+        self._attitude: tuple[int, tuple[float, float, float, float]] | None = (
+            None  # (stamp_ns, q_ib)
+        )
         self._fix: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp_ns, r_i_m, v_i_m_s)
         self._view: EarthView | None = None
         self._view_key: tuple[int, int] = (-1, -1)  # (attitude stamp, fix stamp) of the view
@@ -251,31 +272,40 @@ class IpssDriverLogic(NodeLogic):
         self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
         self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
         self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         self._mode_pub = self._publisher(String, ALBEDO_MODE_TOPIC, latched)
         self._mode_msg = String()
 
         est = cfg.estimator
         if cfg.culled_cells:
-            self.get_logger().info(f'albedo culling: cells {list(cfg.culled_cells)} face within '
-                                   f'{self._values["albedo_cull_angle_deg"]:g} deg of nadir_b and are not used')
+            self.get_logger().info(
+                f'albedo culling: cells {list(cfg.culled_cells)} face within '
+                f'{self._values["albedo_cull_angle_deg"]:g} deg of nadir_b and are not used'
+            )
         if cfg.disabled_cells:
             msg = f'cells {list(cfg.disabled_cells)} disabled'
             if cfg.enabled_min_cells < 3:
                 self.get_logger().warning(
                     f'{msg}: some directions now see only {cfg.enabled_min_cells} enabled cell(s) within '
-                    f'max_incidence_deg={math.degrees(est.max_incidence_rad):g}; no estimate there')
+                    f'max_incidence_deg={math.degrees(est.max_incidence_rad):g}; no estimate there'
+                )
             else:
                 self.get_logger().info(msg)
         if self._aided:
             self.get_logger().info(
                 f'albedo_mode={cfg.albedo_mode} with {self.resolve_topic_name(ATTITUDE_TOPIC)} (<= {cfg.attitude_timeout_s:g} s) '
                 f'and {self.resolve_topic_name(GNSS_TOPIC)} (<= {cfg.position_timeout_s:g} s), map '
-                f'{ {"": "the shipped TOMS map", ZONAL_MAP: "the built-in zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)}; else the min_current_a threshold')
+                f'{ {"": "the shipped TOMS map", ZONAL_MAP: "the built-in zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)}; else the min_current_a threshold'
+            )
         self.get_logger().info(
             f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
             f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} hardware_id={cfg.hardware_id}; '
-            f'waiting for {self.resolve_topic_name(RAW_TOPIC)}')
+            f'waiting for {self.resolve_topic_name(RAW_TOPIC)}'
+        )
 
     def _start(self) -> None:
         self._subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
@@ -290,21 +320,32 @@ class IpssDriverLogic(NodeLogic):
         key = f'{topic}.{reason}'
         self._aid_drops[key] = self._aid_drops.get(key, 0) + 1
         self._last_problem_s[f'aid_drop.{key}'] = time.monotonic()
-        self.get_logger().warning(f'{topic} dropped: {detail}', throttle_duration_sec=WARN_THROTTLE_S)
+        self.get_logger().warning(
+            f'{topic} dropped: {detail}', throttle_duration_sec=WARN_THROTTLE_S
+        )
 
     def _on_attitude(self, msg: Odometry) -> None:
         if not self.active:
             return
         frames = self._cfg.frames
-        if msg.header.frame_id != frames.inertial_frame_id or msg.child_frame_id != frames.body_frame_id:
-            self._aid_drop(ATTITUDE_TOPIC, 'wrong_frame', f'frame_id {msg.header.frame_id!r} / child_frame_id '
-                           f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / {frames.body_frame_id!r}')
+        if (
+            msg.header.frame_id != frames.inertial_frame_id
+            or msg.child_frame_id != frames.body_frame_id
+        ):
+            self._aid_drop(
+                ATTITUDE_TOPIC,
+                'wrong_frame',
+                f'frame_id {msg.header.frame_id!r} / child_frame_id '
+                f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / {frames.body_frame_id!r}',
+            )
             return
         o = msg.pose.pose.orientation
         q = (o.x, o.y, o.z, o.w)
         norm = math.sqrt(sum(c * c for c in q))
         if not (math.isfinite(norm) and abs(norm - 1.0) < QUAT_NORM_TOL):
-            self._aid_drop(ATTITUDE_TOPIC, 'bad_value', f'orientation {list(q)} is not a unit quaternion')
+            self._aid_drop(
+                ATTITUDE_TOPIC, 'bad_value', f'orientation {list(q)} is not a unit quaternion'
+            )
             return
         stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
         if stamp_ns <= 0:
@@ -321,12 +362,22 @@ class IpssDriverLogic(NodeLogic):
         if stamp_ns <= 0:
             self._aid_drop(GNSS_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
             return
-        if not all(math.isfinite(x) for x in r_m + v_m_s) or math.sqrt(sum(x * x for x in r_m)) <= EARTH_RADIUS_M:
-            self._aid_drop(GNSS_TOPIC, 'bad_value', f'position {r_m} m / velocity {v_m_s} m/s is not an orbit')
+        if (
+            not all(math.isfinite(x) for x in r_m + v_m_s)
+            or math.sqrt(sum(x * x for x in r_m)) <= EARTH_RADIUS_M
+        ):
+            self._aid_drop(
+                GNSS_TOPIC, 'bad_value', f'position {r_m} m / velocity {v_m_s} m/s is not an orbit'
+            )
             return
         try:
-            r_i, v_i = self._cfg.frames.orbit_fix_to_inertial(stamp_ns=stamp_ns, frame_id=msg.header.frame_id,
-                                                             child_frame_id=msg.child_frame_id, r_m=r_m, v_m_s=v_m_s)
+            r_i, v_i = self._cfg.frames.orbit_fix_to_inertial(
+                stamp_ns=stamp_ns,
+                frame_id=msg.header.frame_id,
+                child_frame_id=msg.child_frame_id,
+                r_m=r_m,
+                v_m_s=v_m_s,
+            )
         except InputError as err:
             self._aid_drop(GNSS_TOPIC, err.reason, str(err))
             return
@@ -340,7 +391,8 @@ class IpssDriverLogic(NodeLogic):
         return fix[0], fix[1] + fix[2] * ((stamp_ns - fix[0]) / NS_PER_S)
 
     def _aiding(self, stamp_ns: int) -> EarthView | None:
-        """The cells' view of the Earth for this frame, or ``None`` (attitude or position stale).
+        """
+        The cells' view of the Earth for this frame, or ``None`` (attitude or position stale).
 
         Also refreshes the orbit-geometry eclipse (:attr:`_sun_fraction`) from a fresh position.
         """
@@ -355,7 +407,10 @@ class IpssDriverLogic(NodeLogic):
         att = self._attitude
         if att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
             # position only: the orbit-geometry eclipse, refreshed with each fix and once per period
-            if fix[0] != self._geometry_fix_ns or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns:
+            if (
+                fix[0] != self._geometry_fix_ns
+                or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns
+            ):
                 try:
                     self._sun_fraction = sun_visible_fraction(stamp_ns=stamp_ns, r_i_m=fix[1])
                 except InputError as err:
@@ -366,8 +421,11 @@ class IpssDriverLogic(NodeLogic):
                 self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
             return None
         key = (att[0], fix[0])
-        if self._view is None or (key != self._view_key and abs(stamp_ns - self._view_stamp_ns) >= period_ns) \
-                or abs(stamp_ns - self._view_stamp_ns) > cfg.attitude_timeout_s * NS_PER_S:
+        if (
+            self._view is None
+            or (key != self._view_key and abs(stamp_ns - self._view_stamp_ns) >= period_ns)
+            or abs(stamp_ns - self._view_stamp_ns) > cfg.attitude_timeout_s * NS_PER_S
+        ):
             assert self._predictor is not None
             try:
                 view = self._predictor.view(stamp_ns=stamp_ns, r_i_m=fix[1], q_ib=att[1])
@@ -384,39 +442,75 @@ class IpssDriverLogic(NodeLogic):
             self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
         return self._view
 
-    def _estimate(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float],
-                  usable: list[bool] | None) -> tuple[SunValues, str]:
-        """The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``); with ``fdi`` the fit runs
+    def _estimate(
+        self,
+        stamp_ns: int,
+        voltage_v: Sequence[float],
+        temp_c: Sequence[float],
+        usable: list[bool] | None,
+    ) -> tuple[SunValues, str]:
+        """
+        The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``); with ``fdi`` the fit runs
         through the cell health (:class:`~ipss_ros.core.sun.health.CellHealth`), which also
-        updates every cell's evidence from this frame."""
+        updates every cell's evidence from this frame.
+        """
         est = self._cfg.estimator
         view = self._aiding(stamp_ns)
         plain = 'threshold' if est.min_current_a > 0.0 else 'none'
         if view is not None and self._cfg.albedo_mode == 'model':
             return self._fit(stamp_ns, voltage_v, temp_c, usable, self._view_ratio), 'modelled'
         if view is not None:  # cull
-            keep = self._view_usable if usable is None else [a and b for a, b in zip(usable, self._view_usable)]
+            keep = (
+                self._view_usable
+                if usable is None
+                else [a and b for a, b in zip(usable, self._view_usable)]
+            )
             result = self._fit(stamp_ns, voltage_v, temp_c, keep, None)
             # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
             if result.reason not in (ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY):
                 return result, 'culled'
-            if self._health is not None:  # the health has seen this frame: the fallback fit leaves it alone
-                self._fit_usable = [u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)]
+            if (
+                self._health is not None
+            ):  # the health has seen this frame: the fallback fit leaves it alone
+                self._fit_usable = [
+                    u and not x
+                    for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)
+                ]
                 self._fit_albedo = None
-                return estimate_values(est, voltage_v=voltage_v, temp_c=temp_c, usable=self._fit_usable), plain
+                return (
+                    estimate_values(
+                        est, voltage_v=voltage_v, temp_c=temp_c, usable=self._fit_usable
+                    ),
+                    plain,
+                )
         return self._fit(stamp_ns, voltage_v, temp_c, usable, None), plain
 
-    def _fit(self, stamp_ns: int, voltage_v: Sequence[float], temp_c: Sequence[float], usable: list[bool] | None,
-             albedo_ratio: list[float] | None) -> SunValues:
+    def _fit(
+        self,
+        stamp_ns: int,
+        voltage_v: Sequence[float],
+        temp_c: Sequence[float],
+        usable: list[bool] | None,
+        albedo_ratio: list[float] | None,
+    ) -> SunValues:
         """One fit: through the cell health when ``fdi`` is on (its changes logged), else the estimator."""
         # what the fit saw, for the χ² exclusion count (:meth:`_count_excluded`)
         self._fit_albedo = albedo_ratio
         if self._health is None:
             self._fit_usable = usable
-            return estimate_values(self._cfg.estimator, voltage_v=voltage_v, temp_c=temp_c, usable=usable,
-                                   albedo_ratio=albedo_ratio)
-        self._fit_usable = [u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)]
-        frame = self._health.step(voltage_v=voltage_v, temp_c=temp_c, usable=usable, albedo_ratio=albedo_ratio)
+            return estimate_values(
+                self._cfg.estimator,
+                voltage_v=voltage_v,
+                temp_c=temp_c,
+                usable=usable,
+                albedo_ratio=albedo_ratio,
+            )
+        self._fit_usable = [
+            u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)
+        ]
+        frame = self._health.step(
+            voltage_v=voltage_v, temp_c=temp_c, usable=usable, albedo_ratio=albedo_ratio
+        )
         if frame.changes:
             self._log_health_changes(frame.changes, stamp_ns)
         return frame.result
@@ -442,7 +536,13 @@ class IpssDriverLogic(NodeLogic):
         if dt > self._period_cb_max_ns:
             self._period_cb_max_ns = dt
 
-    def _process(self, sec: int, nanosec: int, cell_voltage: Sequence[float], cell_temperature: Sequence[float]) -> None:
+    def _process(
+        self,
+        sec: int,
+        nanosec: int,
+        cell_voltage: Sequence[float],
+        cell_temperature: Sequence[float],
+    ) -> None:
         # The per-sample path works on plain Python floats (numpy's per-call overhead is far
         # larger than the work on 16 values) and publishes the sun vector before the quality
         # message and the bookkeeping of the diagnostics.
@@ -461,12 +561,16 @@ class IpssDriverLogic(NodeLogic):
             voltage_v, temp_c = check_lengths_one(limits, cell_voltage, cell_temperature)
         except InputError as err:
             self._drop(err.reason, now)
-            self.get_logger().warning(f'frame at stamp {stamp_ns} ns dropped: {err}', throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'frame at stamp {stamp_ns} ns dropped: {err}',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
             return
         if gate.reanchoring:
             self.get_logger().warning(
                 f'frame stamps went back: {gate.reanchor_after} increasing frames before the last accepted stamp '
-                f'{gate.last_ns} ns; that stamp is taken as the outlier and the gate follows the new stamps')
+                f'{gate.last_ns} ns; that stamp is taken as the outlier and the gate follows the new stamps'
+            )
             if self._averager is not None:
                 self._averager.reset()
         gate.accept(stamp_ns)
@@ -477,11 +581,16 @@ class IpssDriverLogic(NodeLogic):
             usable = [c == CELL_OK for c in code]
             self._count_masked(code, stamp_ns, now)
         if self._averager is not None:
-            v_avg, t_avg, u_avg = self._averager.push(np.array(voltage_v), np.array(temp_c),
-                                                      np.array(usable if usable is not None else [True] * len(code)))
+            v_avg, t_avg, u_avg = self._averager.push(
+                np.array(voltage_v),
+                np.array(temp_c),
+                np.array(usable if usable is not None else [True] * len(code)),
+            )
             voltage_v, temp_c, usable = v_avg.tolist(), t_avg.tolist(), u_avg.tolist()
         result, mode = self._estimate(stamp_ns, voltage_v, temp_c, usable)
-        if self._sun_fraction == 0.0:  # fresh position: the orbit geometry puts the satellite in the umbra
+        if (
+            self._sun_fraction == 0.0
+        ):  # fresh position: the orbit geometry puts the satellite in the umbra
             result = _ECLIPSE_VALUES
         if result.reason != OK:
             reason = REASONS[result.reason]
@@ -489,23 +598,33 @@ class IpssDriverLogic(NodeLogic):
             if reason == 'eclipse':
                 self._drops['eclipse'] += 1
                 if not self._eclipse:
-                    self.get_logger().info('eclipse: umbra by the orbit geometry' if self._sun_fraction == 0.0
-                                           else 'eclipse: no cell above min_current_a')
+                    self.get_logger().info(
+                        'eclipse: umbra by the orbit geometry'
+                        if self._sun_fraction == 0.0
+                        else 'eclipse: no cell above min_current_a'
+                    )
                 self._eclipse = True
                 self._last_ok_s = now
             else:
                 self._drop(reason, now)
-                self.get_logger().warning(f'no sun vector for stamp {stamp_ns} ns: {reason}', throttle_duration_sec=WARN_THROTTLE_S)
+                self.get_logger().warning(
+                    f'no sun vector for stamp {stamp_ns} ns: {reason}',
+                    throttle_duration_sec=WARN_THROTTLE_S,
+                )
             return
 
         if self._ml_enabled is not None:
-            self._count_excluded(voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now)
+            self._count_excluded(
+                voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now
+            )
         x, y, z = result.sun_b  # type: ignore[misc]  # valid ⇒ sun_b is set
         norm = math.sqrt(x * x + y * y + z * z)
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
             self._drop('nonfinite_output', now)
-            self.get_logger().error(f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
-                                    throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().error(
+                f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
             return
         sun = self._sun_msg
         stamp = sun.header.stamp
@@ -544,11 +663,13 @@ class IpssDriverLogic(NodeLogic):
             if c.failed:
                 self.get_logger().warning(
                     f'cell {c.cell} declared failed and excluded: evidence {c.evidence:g} >= '
-                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); excluded cells {excluded}')
+                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); excluded cells {excluded}'
+                )
             else:
                 self.get_logger().info(
                     f'cell {c.cell} healthy again: agreed with the fit for fdi_recover_frames frames '
-                    f'(stamp {stamp_ns} ns); excluded cells {excluded}')
+                    f'(stamp {stamp_ns} ns); excluded cells {excluded}'
+                )
 
     def _count_masked(self, code: list[int], stamp_ns: int, now: float) -> None:
         """Count and (throttled) report the cells screening masked in one frame."""
@@ -557,12 +678,23 @@ class IpssDriverLogic(NodeLogic):
             self._masked[code[i]] += 1
             self._last_problem_s[CELL_REASONS[code[i]]] = now
         self.get_logger().warning(
-            'masked cells ' + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
-            + f' (frame at stamp {stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
+            'masked cells '
+            + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
+            + f' (frame at stamp {stamp_ns} ns)',
+            throttle_duration_sec=WARN_THROTTLE_S,
+        )
 
-    def _count_excluded(self, voltage_v: list[float], temp_c: list[float], usable: list[bool] | None,
-                        cells_used: int, stamp_ns: int, now: float) -> None:
-        """Count the cells the ML residual (χ²) test excluded from a valid fit.
+    def _count_excluded(
+        self,
+        voltage_v: list[float],
+        temp_c: list[float],
+        usable: list[bool] | None,
+        cells_used: int,
+        stamp_ns: int,
+        now: float,
+    ) -> None:
+        """
+        Count the cells the ML residual (χ²) test excluded from a valid fit.
 
         The fit starts from every candidate cell (enabled, usable, finite, current ≥
         ``min_current_a``); fewer used means the test excluded some. Only then (a fault, rare)
@@ -572,26 +704,44 @@ class IpssDriverLogic(NodeLogic):
         assert enabled is not None
         est = self._cfg.estimator
         r_p, i_min, isfinite = self._r_p_ohm, est.min_current_a, math.isfinite
-        candidates = [i for i, (v, t) in enumerate(zip(voltage_v, temp_c)) if enabled[i] and (usable is None or usable[i])
-                      and isfinite(v) and isfinite(t) and v / r_p[i] >= i_min and v > 0.0]
+        candidates = [
+            i
+            for i, (v, t) in enumerate(zip(voltage_v, temp_c))
+            if enabled[i]
+            and (usable is None or usable[i])
+            and isfinite(v)
+            and isfinite(t)
+            and v / r_p[i] >= i_min
+            and v > 0.0
+        ]
         if cells_used >= len(candidates):
             return
-        used = estimate_batch(est, voltage_v=[voltage_v], temp_c=[temp_c], usable=None if usable is None else [usable],
-                              albedo_ratio=None if self._fit_albedo is None else [self._fit_albedo]).used[0]
+        used = estimate_batch(
+            est,
+            voltage_v=[voltage_v],
+            temp_c=[temp_c],
+            usable=None if usable is None else [usable],
+            albedo_ratio=None if self._fit_albedo is None else [self._fit_albedo],
+        ).used[0]
         excluded = [i for i in candidates if not used[i]]
         for i in excluded:
             self._excluded[i] += 1
             self._last_excluded_s[i] = now
         if excluded:
-            self.get_logger().warning(f'cells {excluded} excluded by the residual test (inconsistent with the others) '
-                                      f'at stamp {stamp_ns} ns', throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'cells {excluded} excluded by the residual test (inconsistent with the others) '
+                f'at stamp {stamp_ns} ns',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
 
     def _suspect_cells(self, now: float) -> list[int]:
         """Cells the residual test excluded in the last :data:`RECENT_PROBLEM_S`."""
         return [i for i, t in enumerate(self._last_excluded_s) if now - t <= RECENT_PROBLEM_S]
 
     def _drop(self, reason: str, now: float) -> None:
-        self._drops[reason] = self._drops.get(reason, 0) + 1  # a reason the core adds later shows up too
+        self._drops[reason] = (
+            self._drops.get(reason, 0) + 1
+        )  # a reason the core adds later shows up too
         self._last_problem_s[reason] = now
 
     # --- diagnostics -----------------------------------------------------------------------
@@ -606,11 +756,17 @@ class IpssDriverLogic(NodeLogic):
             parts.append(f'no frame on {RAW_TOPIC} for {now - self._last_frame_s:.1f} s')
         elif now - self._last_ok_s > NO_OUTPUT_ERROR_S:
             level = DiagnosticStatus.ERROR
-            parts.append(f'no valid sun vector for {now - self._last_ok_s:.1f} s (last reason: {self._last_invalid_reason})')
+            parts.append(
+                f'no valid sun vector for {now - self._last_ok_s:.1f} s (last reason: {self._last_invalid_reason})'
+            )
         if self._eclipse:
             level = max(level, DiagnosticStatus.WARN)
             parts.append('eclipse')
-        recent = [r for r, t in self._last_problem_s.items() if now - t <= RECENT_PROBLEM_S and r != 'eclipse']
+        recent = [
+            r
+            for r, t in self._last_problem_s.items()
+            if now - t <= RECENT_PROBLEM_S and r != 'eclipse'
+        ]
         suspects = self._suspect_cells(now)
         if suspects:
             level = max(level, DiagnosticStatus.WARN)
@@ -649,48 +805,61 @@ class IpssDriverLogic(NodeLogic):
         }
         values.update({f'drop.{r}': n for r, n in self._drops.items()})
         values.update({f'masked.{r}': self._masked[CELL_REASONS.index(r)] for r in MASK_REASONS})
-        values.update({
-            'cells_used': self._last_cells_used,
-            'residual_a': self._last_residual_a,
-            'sigma_deg': math.degrees(self._last_sigma_rad),
-            'eclipse': self._eclipse,
-            'disabled_cells': list(self._cfg.disabled_cells),
-            'excluded_total': sum(self._excluded),
-            'excluded_by_cell': list(self._excluded),
-            'suspect_cells': self._suspect_cells(now),
-            'albedo_culled_cells': list(self._cfg.culled_cells),
-            'albedo_mode': self._mode,
-            'albedo_mode_setting': self._cfg.albedo_mode,
-            **{f'albedo_mode.{m}': n for m, n in self._mode_counts.items()},
-            'attitude_age_s': self._age_s(self._attitude),
-            'position_age_s': self._age_s(self._fix),
-            'sun_visible_fraction': self._sun_fraction,
-            **{f'aid_drop.{k}': n for k, n in sorted(self._aid_drops.items())},
-            'method': self._cfg.estimator.method,
-            'averaging_window': self._cfg.averaging_window,
-            'frame_id': self._cfg.frame_id,
-            'fdi': self._health is not None,
-        })
+        values.update(
+            {
+                'cells_used': self._last_cells_used,
+                'residual_a': self._last_residual_a,
+                'sigma_deg': math.degrees(self._last_sigma_rad),
+                'eclipse': self._eclipse,
+                'disabled_cells': list(self._cfg.disabled_cells),
+                'excluded_total': sum(self._excluded),
+                'excluded_by_cell': list(self._excluded),
+                'suspect_cells': self._suspect_cells(now),
+                'albedo_culled_cells': list(self._cfg.culled_cells),
+                'albedo_mode': self._mode,
+                'albedo_mode_setting': self._cfg.albedo_mode,
+                **{f'albedo_mode.{m}': n for m, n in self._mode_counts.items()},
+                'attitude_age_s': self._age_s(self._attitude),
+                'position_age_s': self._age_s(self._fix),
+                'sun_visible_fraction': self._sun_fraction,
+                **{f'aid_drop.{k}': n for k, n in sorted(self._aid_drops.items())},
+                'method': self._cfg.estimator.method,
+                'averaging_window': self._cfg.averaging_window,
+                'frame_id': self._cfg.frame_id,
+                'fdi': self._health is not None,
+            }
+        )
         if self._health is not None:
             h = self._health
-            values.update({
-                'fdi.excluded_cells': list(h.excluded_cells),
-                'fdi.cell_state': [STATES[s] for s in h.state.tolist()],
-                'fdi.evidence': [round(e, 2) for e in h.evidence.tolist()],
-                'fdi.changes': h.changes_total,
-            })
-        values.update({
-            'callback_mean_us': self._period_cb_ns / frames / 1e3 if frames else math.nan,
-            'callback_max_us': self._period_cb_max_ns / 1e3 if frames else math.nan,
-        })
+            values.update(
+                {
+                    'fdi.excluded_cells': list(h.excluded_cells),
+                    'fdi.cell_state': [STATES[s] for s in h.state.tolist()],
+                    'fdi.evidence': [round(e, 2) for e in h.evidence.tolist()],
+                    'fdi.changes': h.changes_total,
+                }
+            )
+        values.update(
+            {
+                'callback_mean_us': self._period_cb_ns / frames / 1e3 if frames else math.nan,
+                'callback_max_us': self._period_cb_max_ns / 1e3 if frames else math.nan,
+            }
+        )
         self._period_frames = 0
         self._period_cb_ns = 0
         self._period_cb_max_ns = 0
         self._last_diag_s = now
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(name=self._diag_name, hardware_id=self._cfg.hardware_id, level=level,
-                                          message=message, values=values)]
+        array.status = [
+            diagnostic_status(
+                name=self._diag_name,
+                hardware_id=self._cfg.hardware_id,
+                level=level,
+                message=message,
+                values=values,
+            )
+        ]
         self._diag_pub.publish(array)
 
 

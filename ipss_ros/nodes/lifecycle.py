@@ -1,4 +1,5 @@
-"""One node logic, two node forms: a plain ``rclpy`` node and a managed (lifecycle) node.
+"""
+One node logic, two node forms: a plain ``rclpy`` node and a managed (lifecycle) node.
 
 A node's logic is a :class:`NodeLogic` subclass: it declares its parameter table
 (:meth:`NodeLogic._declare`), validates the values and builds its state and publishers
@@ -34,16 +35,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from ipss_ros.core.errors import ConfigError
 from lifecycle_msgs.srv import ChangeState
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
-from ipss_ros.core.errors import ConfigError
-
 
 class NodeLogic:
-    """A node's logic, independent of its form (see the module docstring).
+    """
+    A node's logic, independent of its form (see the module docstring).
 
     Subclasses implement :meth:`_declare`, :meth:`_configure` and :meth:`_start`; their
     callbacks return at once unless :attr:`active`. Used only mixed into a ``Node``.
@@ -59,7 +60,8 @@ class NodeLogic:
         raise NotImplementedError
 
     def _configure(self) -> None:
-        """Validate the parameters, build the configuration, the state and the publishers.
+        """
+        Validate the parameters, build the configuration, the state and the publishers.
 
         :raises ConfigError: naming the offending key.
         """
@@ -132,11 +134,15 @@ class ManagedNode(LifecycleNode):
         change_state = self._service_change_state
         handle = change_state.callback
 
-        def guarded(request: ChangeState.Request, response: ChangeState.Response) -> ChangeState.Response:
+        def guarded(
+            request: ChangeState.Request, response: ChangeState.Response
+        ) -> ChangeState.Response:
             available = {t[0] for t in self._state_machine.available_transitions}
             if not request.transition.label and request.transition.id not in available:
-                self.get_logger().warning(f'transition {request.transition.id} refused: the state '
-                                          f'{self._state_machine.current_state[1]!r} has only {sorted(available)}')
+                self.get_logger().warning(
+                    f'transition {request.transition.id} refused: the state '
+                    f'{self._state_machine.current_state[1]!r} has only {sorted(available)}'
+                )
                 response.success = False
                 return response
             return handle(request, response)  # type: ignore[no-any-return]
@@ -146,7 +152,8 @@ class ManagedNode(LifecycleNode):
         logic._declare()
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
-        """Publishers of the logic are lifecycle publishers (enabled only while active).
+        """
+        Publishers of the logic are lifecycle publishers (enabled only while active).
 
         rclpy's own publishers (parameter events, ``/rosout``) are made in ``Node.__init__``,
         before this node's lifecycle state machine exists: those stay plain publishers.
@@ -166,7 +173,9 @@ class ManagedNode(LifecycleNode):
             logic._start()
         except ConfigError as err:
             logic._release()
-            self.get_logger().error(f'configure failed: invalid configuration: parameter {err.key!r}: {err.why}')
+            self.get_logger().error(
+                f'configure failed: invalid configuration: parameter {err.key!r}: {err.why}'
+            )
             return TransitionCallbackReturn.FAILURE
         except ParameterException as err:
             logic._release()

@@ -1,4 +1,5 @@
-"""``relay``: pass-through baseline for the driver latency benchmark (bench/bench_driver_latency.py).
+"""
+``relay``: pass-through baseline for the driver latency benchmark (bench/bench_driver_latency.py).
 
 Same topics, message types and QoS as ``ipss_driver``, and no processing: each
 ``ipss/raw`` (``sensor_msgs/msg/BatteryState``) frame is answered on ``ipss/sun_vector``
@@ -13,10 +14,15 @@ from collections.abc import Sequence
 import sys
 
 from geometry_msgs.msg import Vector3Stamped
+from ipss_ros.nodes.common import (
+    declare_parameter_table,
+    OUTPUT_QOS_DEPTH,
+    ParamSpec,
+    run,
+    sensor_input_qos,
+)
 from rclpy.node import Node
 from sensor_msgs.msg import BatteryState
-
-from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, ParamSpec, declare_parameter_table, run, sensor_input_qos
 
 NODE_NAME = 'relay'
 

@@ -1,4 +1,5 @@
-"""``sun_mag_attitude``: three-axis attitude from the IPSS sun vector and a magnetometer.
+"""
+``sun_mag_attitude``: three-axis attitude from the IPSS sun vector and a magnetometer.
 
 A thin node around :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline` (gyro-free
 MEKF initialised from QUEST; its module docstring states the synchronisation policy).
@@ -65,29 +66,35 @@ import math
 import sys
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from sensor_msgs.msg import MagneticField
-
 from ipss_ros.core.attitude.mekf import Mekf
 from ipss_ros.core.attitude.pipeline import AttitudeOutput, AttitudePipeline, warm_up
 from ipss_ros.core.attitude.references import check_field_b_t
 from ipss_ros.core.errors import InputError
-from ipss_ros.core.stamps import REANCHOR_AFTER, check_stamp_value, checked_stamp_ns
 from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.nodes.common import OUTPUT_QOS_DEPTH, declare_parameter_table, diagnostic_status, ns_to_stamp, run, sensor_input_qos
+from ipss_ros.core.stamps import check_stamp_value, checked_stamp_ns, REANCHOR_AFTER
+from ipss_ros.nodes.common import (
+    declare_parameter_table,
+    diagnostic_status,
+    ns_to_stamp,
+    OUTPUT_QOS_DEPTH,
+    run,
+    sensor_input_qos,
+)
 from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
-from ipss_ros.params.attitude import PARAMETERS, build_config, build_input_frames
+from ipss_ros.params.attitude import build_config, build_input_frames, PARAMETERS
+from nav_msgs.msg import Odometry
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import MagneticField
 
-NODE_NAME = "sun_mag_attitude"
+NODE_NAME = 'sun_mag_attitude'
 #: The /diagnostics status is named ``<fully qualified node name without the leading />: attitude``
 #: (:data:`DIAGNOSTIC_NAME` for the node ``/sun_mag_attitude``).
-DIAGNOSTIC_TASK = "attitude"
-DIAGNOSTIC_NAME = f"{NODE_NAME}: {DIAGNOSTIC_TASK}"
+DIAGNOSTIC_TASK = 'attitude'
+DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 #: No sun vector for this long while the field flows → reported as eclipse [s of stamp time].
 ECLIPSE_AFTER_S = 5.0
 #: Sun-quality messages kept for matching by stamp.
@@ -98,8 +105,10 @@ NO_OUTPUT_ERROR_S = 5.0
 
 
 class SunMagAttitudeLogic(NodeLogic):
-    """See the module docstring; the logic of both node forms, :class:`SunMagAttitude` and
-    :class:`SunMagAttitudeManaged`."""
+    """
+    See the module docstring; the logic of both node forms, :class:`SunMagAttitude` and
+    :class:`SunMagAttitudeManaged`.
+    """
 
     def _declare(self) -> None:
         self.values = declare_parameter_table(self, PARAMETERS)  # type: ignore[arg-type]
@@ -110,42 +119,48 @@ class SunMagAttitudeLogic(NodeLogic):
         self.pipe = AttitudePipeline(self.cfg)
         # load (or, first on a machine, compile) the filter's compiled steps before the first message
         warm_up(self.cfg)
-        self.max_future_ns = int(self.values["max_future_s"] * 1e9)
-        self.max_wait_s = self.values["max_wait_s"]
+        self.max_future_ns = int(self.values['max_future_s'] * 1e9)
+        self.max_wait_s = self.values['max_wait_s']
         # the status name carries the node's real name: two instances (namespaces, renamed) do not collide
         self._diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: {DIAGNOSTIC_TASK}"
         self._quality: dict[int, float] = {}
         self._first_seen: dict[int, float] = {}  # stamp -> wall time of its first message
         self._kinds: dict[int, set[str]] = {}  # stamp -> the kinds queued for it
-        self._parked_sun: dict[int, np.ndarray] = {}  # sun vectors waiting for their ipss/sun_quality
+        self._parked_sun: dict[int, np.ndarray] = (
+            {}
+        )  # sun vectors waiting for their ipss/sun_quality
         self._quality_seen = False
         self._published = 0
         self._last_output: AttitudeOutput | None = None
         self._gnss_var_m2 = 25.0
         self._last_input_s: float | None = None  # wall (monotonic) time of the last input message
         self._first_input_s: float | None = None
-        self._stale_run: list[int] = []  # distinct, increasing stamps of consecutive stale_measurement drops
+        self._stale_run: list[int] = (
+            []
+        )  # distinct, increasing stamps of consecutive stale_measurement drops
         self._filter_restarts = 0
         self._last_publish_s: float | None = None  # ... of the last published attitude
-        self._drops_at_publish: dict[str, int] = {}  # drop counters when the last attitude was published
-        self.att_pub = self._publisher(Odometry, "attitude", OUTPUT_QOS_DEPTH)
-        self.euler_pub = self._publisher(Vector3Stamped, "attitude/euler_orbit", OUTPUT_QOS_DEPTH)
-        self.diag_pub = self._publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS_DEPTH)
+        self._drops_at_publish: dict[str, int] = (
+            {}
+        )  # drop counters when the last attitude was published
+        self.att_pub = self._publisher(Odometry, 'attitude', OUTPUT_QOS_DEPTH)
+        self.euler_pub = self._publisher(Vector3Stamped, 'attitude/euler_orbit', OUTPUT_QOS_DEPTH)
+        self.diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
 
     def _start(self) -> None:
         qos = sensor_input_qos()
         # creation order = the executor's order for messages that are ready together: the
         # command, the orbit fix and the sun quality of a stamp are in before its measurements
         # complete it
-        self._subscription(Vector3Stamped, "magnetorquer/dipole", self._on_dipole, qos)
-        self._subscription(Odometry, "gnss/odom", self._on_gnss, qos)
-        self._subscription(Vector3Stamped, "ipss/sun_quality", self._on_quality, qos)
-        self._subscription(Vector3Stamped, "ipss/sun_vector", self._on_sun, qos)
-        self._subscription(MagneticField, "magnetometer", self._on_mag, qos)
+        self._subscription(Vector3Stamped, 'magnetorquer/dipole', self._on_dipole, qos)
+        self._subscription(Odometry, 'gnss/odom', self._on_gnss, qos)
+        self._subscription(Vector3Stamped, 'ipss/sun_quality', self._on_quality, qos)
+        self._subscription(Vector3Stamped, 'ipss/sun_vector', self._on_sun, qos)
+        self._subscription(MagneticField, 'magnetometer', self._on_mag, qos)
         # max_wait_s is wall time: with use_sim_time a ROS-time timer would stall while /clock
         # pauses (e.g. after the last epoch of a simulation) and hold the newest stamp back
         self._timer(0.05, self._flush_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._timer(self.values["diagnostics_period_s"], self._publish_diagnostics)
+        self._timer(self.values['diagnostics_period_s'], self._publish_diagnostics)
 
     # --- input ------------------------------------------------------------------------------
 
@@ -155,14 +170,19 @@ class SunMagAttitudeLogic(NodeLogic):
         if self._first_input_s is None:
             self._first_input_s = self._last_input_s
         stamp = checked_stamp_ns(msg_stamp.sec, msg_stamp.nanosec)  # type: ignore[attr-defined]
-        check_stamp_value(stamp, now_ns=self.get_clock().now().nanoseconds, max_future_ns=self.max_future_ns, what=what)
+        check_stamp_value(
+            stamp,
+            now_ns=self.get_clock().now().nanoseconds,
+            max_future_ns=self.max_future_ns,
+            what=what,
+        )
         return stamp
 
     def _on_quality(self, msg: Vector3Stamped) -> None:
         if not self.active:
             return
         try:
-            self.frames.check_body("ipss/sun_quality", msg.header.frame_id)
+            self.frames.check_body('ipss/sun_quality', msg.header.frame_id)
         except InputError as err:
             self._drop(err)
             return
@@ -175,15 +195,15 @@ class SunMagAttitudeLogic(NodeLogic):
             self._quality.pop(next(iter(self._quality)))
         parked = self._parked_sun.pop(stamp, None)
         if parked is not None:
-            self._measure("sun", stamp, parked, self._quality[stamp])
+            self._measure('sun', stamp, parked, self._quality[stamp])
 
     def _on_dipole(self, msg: Vector3Stamped) -> None:
         if not self.active:
             return
         d = msg.vector
         try:
-            self.frames.check_body("magnetorquer/dipole", msg.header.frame_id)
-            stamp = self._stamp(msg.header.stamp, "magnetorquer/dipole stamp")
+            self.frames.check_body('magnetorquer/dipole', msg.header.frame_id)
+            stamp = self._stamp(msg.header.stamp, 'magnetorquer/dipole stamp')
             self.pipe.submit_dipole(stamp_ns=stamp, dipole_b_am2=np.array([d.x, d.y, d.z]))
         except InputError as err:
             self._drop(err)
@@ -193,9 +213,14 @@ class SunMagAttitudeLogic(NodeLogic):
             return
         p, v = msg.pose.pose.position, msg.twist.twist.linear
         try:
-            stamp = self._stamp(msg.header.stamp, "gnss/odom stamp")
-            r_i, v_i = self.frames.orbit_fix_to_inertial(stamp_ns=stamp, frame_id=msg.header.frame_id, child_frame_id=msg.child_frame_id,
-                                                         r_m=[p.x, p.y, p.z], v_m_s=[v.x, v.y, v.z])
+            stamp = self._stamp(msg.header.stamp, 'gnss/odom stamp')
+            r_i, v_i = self.frames.orbit_fix_to_inertial(
+                stamp_ns=stamp,
+                frame_id=msg.header.frame_id,
+                child_frame_id=msg.child_frame_id,
+                r_m=[p.x, p.y, p.z],
+                v_m_s=[v.x, v.y, v.z],
+            )
             self.pipe.add_orbit_fix(stamp_ns=stamp, r_i_m=r_i, v_i_m_s=v_i)
         except InputError as err:
             self._drop(err)
@@ -208,8 +233,8 @@ class SunMagAttitudeLogic(NodeLogic):
         if not self.active:
             return
         try:
-            self.frames.check_body("ipss/sun_vector", msg.header.frame_id)
-            stamp = self._stamp(msg.header.stamp, "ipss/sun_vector stamp")
+            self.frames.check_body('ipss/sun_vector', msg.header.frame_id)
+            stamp = self._stamp(msg.header.stamp, 'ipss/sun_vector stamp')
         except InputError as err:
             self._drop(err)
             return
@@ -220,20 +245,20 @@ class SunMagAttitudeLogic(NodeLogic):
             self._parked_sun[stamp] = vector
             self._first_seen.setdefault(stamp, time.monotonic())
             return
-        self._measure("sun", stamp, vector, self._quality.get(stamp))
+        self._measure('sun', stamp, vector, self._quality.get(stamp))
 
     def _on_mag(self, msg: MagneticField) -> None:
         if not self.active:
             return
         f = msg.magnetic_field
         try:
-            stamp = self._stamp(msg.header.stamp, "magnetometer stamp")
+            stamp = self._stamp(msg.header.stamp, 'magnetometer stamp')
             field_b_t = self.frames.field_to_body(msg.header.frame_id, [f.x, f.y, f.z])
             check_field_b_t(field_b_t)
         except InputError as err:
             self._drop(err)
             return
-        self._measure("mag", stamp, field_b_t, None)
+        self._measure('mag', stamp, field_b_t, None)
 
     def _measure(self, kind: str, stamp: int, vector: np.ndarray, sigma: float | None) -> None:
         if self._submit(kind, stamp, vector, sigma):
@@ -245,7 +270,7 @@ class SunMagAttitudeLogic(NodeLogic):
             self.pipe.submit(kind, stamp_ns=stamp, vector_b=vector, sigma_rad=sigma)
         except InputError as err:
             self._drop(err)
-            if err.reason == "stale_measurement":
+            if err.reason == 'stale_measurement':
                 self._note_stale(stamp)
             return False
         self._stale_run.clear()
@@ -254,10 +279,12 @@ class SunMagAttitudeLogic(NodeLogic):
         return True
 
     def _note_stale(self, stamp: int) -> None:
-        """REANCHOR_AFTER consecutive stale stamps, increasing among themselves, mean the filter
+        """
+        REANCHOR_AFTER consecutive stale stamps, increasing among themselves, mean the filter
         time was set by an outlier (a stamp ahead that no clock could judge, e.g. replayed data
         on the wall clock) or the source's time went back: the filter restarts and
-        re-initialises from QUEST at the next stamp, instead of refusing everything after."""
+        re-initialises from QUEST at the next stamp, instead of refusing everything after.
+        """
         run = self._stale_run
         if run and stamp < run[-1]:
             run.clear()
@@ -269,23 +296,31 @@ class SunMagAttitudeLogic(NodeLogic):
         self.get_logger().warning(
             f"{len(run)} consecutive measurements older than the filter time {t_ns} ns (the newest "
             f"{(t_ns - run[-1]) / 1e9 if t_ns is not None else math.nan:.3f} s before it): the filter time came from an "
-            "outlier stamp or the input's time went back; the filter restarts from QUEST")
+            "outlier stamp or the input's time went back; the filter restarts from QUEST"
+        )
         self.pipe.filter = Mekf(self.cfg.mekf)  # as the pipeline does after a divergence
         self._filter_restarts += 1
         run.clear()
 
     def _flush_ready(self) -> None:
-        """Process the oldest waiting stamps, in order, while each is complete (sun and field) or
+        """
+        Process the oldest waiting stamps, in order, while each is complete (sun and field) or
         has waited max_wait_s. A newer stamp does not close an older one: the sun vector comes
-        through the driver and may arrive after the next epoch's field."""
+        through the driver and may arrive after the next epoch's field.
+        """
         if not self.active:
             return
         now = time.monotonic()
-        for s in [s for s in self._parked_sun if now - self._first_seen.get(s, 0.0) >= self.max_wait_s]:
-            self._submit("sun", s, self._parked_sun.pop(s), None)  # its quality did not come
+        for s in [
+            s for s in self._parked_sun if now - self._first_seen.get(s, 0.0) >= self.max_wait_s
+        ]:
+            self._submit('sun', s, self._parked_sun.pop(s), None)  # its quality did not come
         ready = None
         for s in self.pipe.pending_stamps():
-            if not (self._kinds.get(s, set()) >= {"sun", "mag"} or now - self._first_seen.get(s, 0.0) >= self.max_wait_s):
+            if not (
+                self._kinds.get(s, set()) >= {'sun', 'mag'}
+                or now - self._first_seen.get(s, 0.0) >= self.max_wait_s
+            ):
                 break
             ready = s
         if ready is not None:
@@ -293,14 +328,18 @@ class SunMagAttitudeLogic(NodeLogic):
 
     def _drop(self, err: InputError) -> None:
         self.pipe.stats.drops[err.reason] += 1
-        self.get_logger().warning(f"dropped: {err}", throttle_duration_sec=WARN_THROTTLE_S)
+        self.get_logger().warning(f'dropped: {err}', throttle_duration_sec=WARN_THROTTLE_S)
 
     # --- output -----------------------------------------------------------------------------
 
     def _emit(self, outputs: list[AttitudeOutput]) -> None:
         for o in outputs:
-            if not (np.all(np.isfinite(o.q_ib)) and abs(float(np.linalg.norm(o.q_ib)) - 1.0) < 1e-9 and np.all(np.isfinite(o.omega_b_rad_s))):
-                self.pipe.stats.drops["nonfinite_output"] += 1
+            if not (
+                np.all(np.isfinite(o.q_ib))
+                and abs(float(np.linalg.norm(o.q_ib)) - 1.0) < 1e-9
+                and np.all(np.isfinite(o.omega_b_rad_s))
+            ):
+                self.pipe.stats.drops['nonfinite_output'] += 1
                 continue
             self._publish(o)
         pending = set(self.pipe.pending_stamps()) | set(self._parked_sun)
@@ -310,20 +349,24 @@ class SunMagAttitudeLogic(NodeLogic):
     def _publish(self, o: AttitudeOutput) -> None:
         msg = Odometry()
         msg.header.stamp = ns_to_stamp(o.stamp_ns)
-        msg.header.frame_id = self.values["inertial_frame_id"]
-        msg.child_frame_id = self.values["body_frame_id"]
+        msg.header.frame_id = self.values['inertial_frame_id']
+        msg.child_frame_id = self.values['body_frame_id']
         pp = msg.pose.pose
         pp.position.x, pp.position.y, pp.position.z = (float(x) for x in o.r_i_m)
-        pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w = (float(x) for x in o.q_ib)
+        pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w = (
+            float(x) for x in o.q_ib
+        )
         msg.pose.covariance = covariance_6x6(self._gnss_var_m2, o.cov_att_i_rad2)
         tw = msg.twist.twist
         tw.angular.x, tw.angular.y, tw.angular.z = (float(x) for x in o.omega_b_rad_s)
-        tw.linear.x, tw.linear.y, tw.linear.z = (float(x) for x in quat_to_dcm(o.q_ib).T @ o.v_i_m_s)
+        tw.linear.x, tw.linear.y, tw.linear.z = (
+            float(x) for x in quat_to_dcm(o.q_ib).T @ o.v_i_m_s
+        )
         msg.twist.covariance = covariance_6x6(1.0, o.cov_rate_rad2_s2)
         self.att_pub.publish(msg)
         e = Vector3Stamped()
         e.header.stamp = msg.header.stamp
-        e.header.frame_id = self.values["orbit_frame_id"]
+        e.header.frame_id = self.values['orbit_frame_id']
         e.vector.x, e.vector.y, e.vector.z = (float(x) for x in o.euler_orbit_rad)
         self.euler_pub.publish(e)
         self._published += 1
@@ -344,58 +387,85 @@ class SunMagAttitudeLogic(NodeLogic):
         f = self.pipe.filter
         last = st.last_stamp_ns
         now = max(last.values(), default=0)
-        since = {k: (now - last[k]) / 1e9 if k in last else math.inf for k in ("sun", "mag")}
-        eclipse = "mag" in last and since["sun"] > ECLIPSE_AFTER_S
-        initialised = f.initialised or self.cfg.estimator == "quest"
+        since = {k: (now - last[k]) / 1e9 if k in last else math.inf for k in ('sun', 'mag')}
+        eclipse = 'mag' in last and since['sun'] > ECLIPSE_AFTER_S
+        initialised = f.initialised or self.cfg.estimator == 'quest'
         values: dict[str, object] = {
-            "estimator": self.cfg.estimator,
-            "initialised": initialised,
-            "published": self._published,
-            "initialisations": st.initialisations,
-            "divergences": st.divergences,
-            "eclipse": eclipse,
-            "time_since_sun_s": since["sun"],
-            "time_since_mag_s": since["mag"],
-            "dipole_commands": st.dipole_commands,
-            "filter_restarts": self._filter_restarts,
-            "orbit_reanchors": self.pipe.orbit.reanchors,
+            'estimator': self.cfg.estimator,
+            'initialised': initialised,
+            'published': self._published,
+            'initialisations': st.initialisations,
+            'divergences': st.divergences,
+            'eclipse': eclipse,
+            'time_since_sun_s': since['sun'],
+            'time_since_mag_s': since['mag'],
+            'dipole_commands': st.dipole_commands,
+            'filter_restarts': self._filter_restarts,
+            'orbit_reanchors': self.pipe.orbit.reanchors,
         }
-        for label in ("sun", "mag"):
-            values[f"accepted.{label}"] = st.accepted[label]
-            values[f"rejected.{label}"] = st.rejected[label]
-            values[f"last_nis.{label}"] = st.last_nis.get(label, math.nan)
+        for label in ('sun', 'mag'):
+            values[f'accepted.{label}'] = st.accepted[label]
+            values[f'rejected.{label}'] = st.rejected[label]
+            values[f'last_nis.{label}'] = st.last_nis.get(label, math.nan)
         for reason, n in sorted(st.drops.items()):
-            values[f"drop.{reason}"] = n
+            values[f'drop.{reason}'] = n
         if f.initialised:
             cov = f.state.attitude_cov_rad2()
-            values["attitude_sigma_deg"] = math.degrees(math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0)))
+            values['attitude_sigma_deg'] = math.degrees(
+                math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
+            )
             m_r = f.state.residual_dipole_b_am2
             if m_r is not None:
-                values["residual_dipole_am2"] = f"{m_r[0]:.4f} {m_r[1]:.4f} {m_r[2]:.4f}"
+                values['residual_dipole_am2'] = f'{m_r[0]:.4f} {m_r[1]:.4f} {m_r[2]:.4f}'
         wall = time.monotonic()
-        values["time_since_output_s"] = math.inf if self._last_publish_s is None else wall - self._last_publish_s
+        values['time_since_output_s'] = (
+            math.inf if self._last_publish_s is None else wall - self._last_publish_s
+        )
         # what the node outputs, first: inputs flow (the last NO_OUTPUT_ERROR_S) but no attitude is published
-        silent = (self._last_input_s is not None and wall - self._last_input_s <= NO_OUTPUT_ERROR_S
-                  and (self._last_publish_s is None or wall - self._last_publish_s > NO_OUTPUT_ERROR_S)
-                  and (self._last_publish_s is not None or self._first_input_age(wall) > NO_OUTPUT_ERROR_S))
+        silent = (
+            self._last_input_s is not None
+            and wall - self._last_input_s <= NO_OUTPUT_ERROR_S
+            and (self._last_publish_s is None or wall - self._last_publish_s > NO_OUTPUT_ERROR_S)
+            and (
+                self._last_publish_s is not None or self._first_input_age(wall) > NO_OUTPUT_ERROR_S
+            )
+        )
         if silent:
             recent = {r: n - self._drops_at_publish.get(r, 0) for r, n in st.drops.items()}
             recent = {r: n for r, n in recent.items() if n > 0}
-            why = f" (dropped since: {', '.join(f'{r} {n}' for r, n in sorted(recent.items(), key=lambda x: -x[1]))})" if recent else ""
-            level, message = DiagnosticStatus.ERROR, f"inputs arrive but no attitude published for {values['time_since_output_s']:.1f} s{why}"
+            why = (
+                f" (dropped since: {', '.join(f'{r} {n}' for r, n in sorted(recent.items(), key=lambda x: -x[1]))})"
+                if recent
+                else ''
+            )
+            level, message = (
+                DiagnosticStatus.ERROR,
+                f"inputs arrive but no attitude published for {values['time_since_output_s']:.1f} s{why}",
+            )
         elif not last:
-            level, message = DiagnosticStatus.WARN, "waiting for ipss/sun_vector and magnetometer"
+            level, message = DiagnosticStatus.WARN, 'waiting for ipss/sun_vector and magnetometer'
         elif not initialised:
-            level, message = DiagnosticStatus.WARN, "waiting for a sun vector and a field reading to initialise"
-        elif since["mag"] > ECLIPSE_AFTER_S:
+            level, message = (
+                DiagnosticStatus.WARN,
+                'waiting for a sun vector and a field reading to initialise',
+            )
+        elif since['mag'] > ECLIPSE_AFTER_S:
             level, message = DiagnosticStatus.ERROR, f"no magnetometer for {since['mag']:.1f} s"
         elif eclipse:
-            level, message = DiagnosticStatus.WARN, "eclipse: magnetometer-only updates"
+            level, message = DiagnosticStatus.WARN, 'eclipse: magnetometer-only updates'
         else:
-            level, message = DiagnosticStatus.OK, "tracking"
+            level, message = DiagnosticStatus.OK, 'tracking'
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [diagnostic_status(name=self._diag_name, hardware_id=self.values["hardware_id"], level=level, message=message, values=values)]
+        arr.status = [
+            diagnostic_status(
+                name=self._diag_name,
+                hardware_id=self.values['hardware_id'],
+                level=level,
+                message=message,
+                values=values,
+            )
+        ]
         self.diag_pub.publish(arr)
 
 
@@ -424,5 +494,5 @@ def main_managed(args: list[str] | None = None) -> None:
     sys.exit(run(SunMagAttitudeManaged, name=NODE_NAME, args=args))
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -1,4 +1,5 @@
-"""``truth_sim``: a simulated Q-SAT in orbit, publishing sensor telemetry, truth and ``/clock``.
+"""
+``truth_sim``: a simulated Q-SAT in orbit, publishing sensor telemetry, truth and ``/clock``.
 
 A thin node around :class:`ipss_ros.core.sim.simulator.Simulator`: each simulated epoch is
 turned into messages. The simulator's stamps are UTC epoch times of the scenario, and
@@ -44,33 +45,42 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import Vector3Stamped
+from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
+from ipss_ros.core.sim.simulator import (
+    SimConfig,
+    SimStep,
+    Simulator,
+    SOLAR_ILLUMINANCE_LX,
+    ZONAL_MAP,
+)
+from ipss_ros.nodes.common import declare_parameter_table, ns_to_stamp, run
+from ipss_ros.params.truth_sim import build_sim_config, PARAMETERS
 from nav_msgs.msg import Odometry
+import numpy as np
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, Illuminance, MagneticField
 
-from ipss_ros.core.frames import covariance_6x6, quat_to_dcm
-from ipss_ros.core.sim.simulator import SOLAR_ILLUMINANCE_LX, ZONAL_MAP, SimConfig, Simulator, SimStep
-from ipss_ros.nodes.common import declare_parameter_table, ns_to_stamp, run
-from ipss_ros.params.truth_sim import PARAMETERS, build_sim_config
-
-NODE_NAME = "truth_sim"
+NODE_NAME = 'truth_sim'
 #: Output queue depth: deep enough that a fast simulation does not overwrite unread samples.
 QOS_DEPTH = 200
 #: At the end, wait this long per topic for subscribers to acknowledge the last samples [s].
 FINAL_ACK_TIMEOUT_S = 5.0
 
 
-def _battery_state(stamp: Any, frame_id: str, voltage_v: np.ndarray, temp_c: np.ndarray) -> BatteryState:
+def _battery_state(
+    stamp: Any, frame_id: str, voltage_v: np.ndarray, temp_c: np.ndarray
+) -> BatteryState:
     msg = BatteryState()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     nan = math.nan
-    msg.voltage = msg.temperature = msg.current = msg.charge = msg.capacity = msg.design_capacity = msg.percentage = nan
+    msg.voltage = msg.temperature = msg.current = msg.charge = msg.capacity = (
+        msg.design_capacity
+    ) = msg.percentage = nan
     msg.present = True
     msg.cell_voltage = [float(v) for v in voltage_v]
     msg.cell_temperature = [float(t) for t in temp_c]
@@ -102,23 +112,27 @@ class TruthSim(Node):
         self.values = declare_parameter_table(self, PARAMETERS)
         self.cfg = build_sim_config(self.values)
         self.sim = Simulator(self.cfg)
-        self.body = self.values["body_frame_id"]
-        self.inertial = self.values["inertial_frame_id"]
-        self.gnss_frame = self.values["gnss_frame_id"]
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.body = self.values['body_frame_id']
+        self.inertial = self.values['inertial_frame_id']
+        self.gnss_frame = self.values['gnss_frame_id']
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=QOS_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE,
+        )
         self.pub = {
-            "raw": self.create_publisher(BatteryState, "ipss/raw", qos),
-            "mag": self.create_publisher(MagneticField, "magnetometer", qos),
-            "gnss": self.create_publisher(Odometry, "gnss/odom", qos),
-            "dipole": self.create_publisher(Vector3Stamped, "magnetorquer/dipole", qos),
-            "sun": self.create_publisher(Vector3Stamped, "truth/sun_vector", qos),
-            "att": self.create_publisher(Odometry, "truth/attitude", qos),
-            "field": self.create_publisher(MagneticField, "truth/magnetic_field", qos),
-            "lux": self.create_publisher(Illuminance, "truth/illuminance", qos),
-            "cellv": self.create_publisher(BatteryState, "truth/cell_voltage", qos),
-            "albv": self.create_publisher(BatteryState, "truth/albedo_voltage", qos),
+            'raw': self.create_publisher(BatteryState, 'ipss/raw', qos),
+            'mag': self.create_publisher(MagneticField, 'magnetometer', qos),
+            'gnss': self.create_publisher(Odometry, 'gnss/odom', qos),
+            'dipole': self.create_publisher(Vector3Stamped, 'magnetorquer/dipole', qos),
+            'sun': self.create_publisher(Vector3Stamped, 'truth/sun_vector', qos),
+            'att': self.create_publisher(Odometry, 'truth/attitude', qos),
+            'field': self.create_publisher(MagneticField, 'truth/magnetic_field', qos),
+            'lux': self.create_publisher(Illuminance, 'truth/illuminance', qos),
+            'cellv': self.create_publisher(BatteryState, 'truth/cell_voltage', qos),
+            'albv': self.create_publisher(BatteryState, 'truth/albedo_voltage', qos),
         }
-        self.clock_pub = self.create_publisher(Clock, "/clock", qos)
+        self.clock_pub = self.create_publisher(Clock, '/clock', qos)
         self.k = 0
         self.wall0 = time.monotonic()
         sc = self.cfg.scenario
@@ -131,20 +145,24 @@ class TruthSim(Node):
 
     def _waiting(self) -> bool:
         """True while ``wait_for_subscribers`` holds the start (logged every few seconds)."""
-        need = self.values["wait_for_subscribers"]
+        need = self.values['wait_for_subscribers']
         if self.k > 0 or need == 0:
             return False
-        missing = [t for t in ("raw", "mag", "gnss") if self.pub[t].get_subscription_count() < need]
+        missing = [
+            t for t in ('raw', 'mag', 'gnss') if self.pub[t].get_subscription_count() < need
+        ]
         if missing:
-            self.get_logger().info(f"waiting for subscribers on {', '.join(self.pub[t].topic_name for t in missing)}",
-                                   throttle_duration_sec=5.0)
+            self.get_logger().info(
+                f"waiting for subscribers on {', '.join(self.pub[t].topic_name for t in missing)}",
+                throttle_duration_sec=5.0,
+            )
             self.wall0 = time.monotonic()
             return True
         return False
 
     def _due(self) -> int:
         """Epochs that should have been published by now (all of them when as fast as possible)."""
-        rtf = self.get_parameter("real_time_factor").value
+        rtf = self.get_parameter('real_time_factor').value
         if rtf <= 0.0:
             return min(len(self.sim), self.k + 20)
         sim_s = (time.monotonic() - self.wall0) * rtf
@@ -157,18 +175,25 @@ class TruthSim(Node):
         while self.k < due:
             self._publish(self.sim.step(self.k))
             self.k += 1
-        if self.k >= len(self.sim) and self.values["exit_when_done"]:
+        if self.k >= len(self.sim) and self.values['exit_when_done']:
             self.timer.cancel()
             # reliable delivery of the last samples before the process goes away
-            acked = all(p.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S)) for p in (*self.pub.values(), self.clock_pub))
-            self.get_logger().info(f"scenario complete: {self.k} epochs published{'' if acked else ' (not all acknowledged)'}")
+            acked = all(
+                p.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S))
+                for p in (*self.pub.values(), self.clock_pub)
+            )
+            self.get_logger().info(
+                f"scenario complete: {self.k} epochs published{'' if acked else ' (not all acknowledged)'}"
+            )
             self.context.try_shutdown()
 
     def _publish(self, s: SimStep) -> None:
         stamp = ns_to_stamp(s.stamp_ns)
         self.clock_pub.publish(Clock(clock=stamp))
-        self.pub["raw"].publish(_battery_state(stamp, self.body, s.voltage_v, s.temp_meas_c))
-        self.pub["mag"].publish(_magnetic(stamp, self.body, s.mag_meas_b_t, self.cfg.magnetometer.noise_t))
+        self.pub['raw'].publish(_battery_state(stamp, self.body, s.voltage_v, s.temp_meas_c))
+        self.pub['mag'].publish(
+            _magnetic(stamp, self.body, s.mag_meas_b_t, self.cfg.magnetometer.noise_t)
+        )
         gnss = Odometry()
         gnss.header.stamp = stamp
         gnss.header.frame_id = self.inertial
@@ -180,9 +205,9 @@ class TruthSim(Node):
         v = gnss.twist.twist.linear
         v.x, v.y, v.z = (float(x) for x in s.gnss_v_i_m_s)
         gnss.twist.covariance = covariance_6x6(self.cfg.gnss_velocity_noise_m_s**2, 1e9)
-        self.pub["gnss"].publish(gnss)
-        self.pub["dipole"].publish(_vector(stamp, self.body, s.dipole_b_am2))
-        self.pub["sun"].publish(_vector(stamp, self.body, s.sun_b))
+        self.pub['gnss'].publish(gnss)
+        self.pub['dipole'].publish(_vector(stamp, self.body, s.dipole_b_am2))
+        self.pub['sun'].publish(_vector(stamp, self.body, s.sun_b))
         att = Odometry()
         att.header.stamp = stamp
         att.header.frame_id = self.inertial
@@ -195,23 +220,29 @@ class TruthSim(Node):
         w.x, w.y, w.z = (float(x) for x in s.omega_b_rad_s)
         vb = att.twist.twist.linear
         vb.x, vb.y, vb.z = (float(x) for x in _to_body(s.q_ib, s.v_i_m_s))
-        self.pub["att"].publish(att)
-        self.pub["field"].publish(_magnetic(stamp, self.body, s.mag_b_t, 0.0))
+        self.pub['att'].publish(att)
+        self.pub['field'].publish(_magnetic(stamp, self.body, s.mag_b_t, 0.0))
         lux = Illuminance()
         lux.header.stamp = stamp
         lux.header.frame_id = self.body
         lux.illuminance = SOLAR_ILLUMINANCE_LX * s.irradiance_ratio
-        self.pub["lux"].publish(lux)
+        self.pub['lux'].publish(lux)
         r_p = self.sim.true_cells.sense_resistance_ohm
-        self.pub["cellv"].publish(_battery_state(stamp, self.body, s.current_true_a * r_p, s.temp_true_c))
-        self.pub["albv"].publish(_battery_state(stamp, self.body, s.albedo_current_a * r_p, s.temp_true_c))
+        self.pub['cellv'].publish(
+            _battery_state(stamp, self.body, s.current_true_a * r_p, s.temp_true_c)
+        )
+        self.pub['albv'].publish(
+            _battery_state(stamp, self.body, s.albedo_current_a * r_p, s.temp_true_c)
+        )
 
 
 def _albedo_source(cfg: SimConfig) -> str:
     if not cfg.albedo:
-        return "off"
-    source = {"": "TOMS map (shipped)", ZONAL_MAP: "zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)
-    return source + (" + cloud field" if cfg.cloud_variability else "")
+        return 'off'
+    source = {'': 'TOMS map (shipped)', ZONAL_MAP: 'zonal model'}.get(
+        cfg.albedo_map_file, cfg.albedo_map_file
+    )
+    return source + (' + cloud field' if cfg.cloud_variability else '')
 
 
 def _to_body(q_ib: np.ndarray, v_i: np.ndarray) -> np.ndarray:
@@ -223,5 +254,5 @@ def main(args: list[str] | None = None) -> None:
     sys.exit(run(TruthSim, name=NODE_NAME, args=args))
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -7,20 +7,20 @@ from dataclasses import dataclass
 import math
 from pathlib import Path
 from typing import Any
-import numpy as np
-from rclpy.parameter import Parameter
+
+from ipss_ros.core.attitude.input_frames import InputFrames
+from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.adc_frame import (
     FrameLimits,
 )
-from ipss_ros.core.attitude.input_frames import InputFrames
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.world.albedo import ZONAL_MAP
-from ipss_ros.core.sun.layout import check_layout_covers, coverage
 from ipss_ros.core.sun.estimator import EstimatorConfig
 from ipss_ros.core.sun.health import HealthConfig
-from ipss_ros.params.cells import CELL_PARAMETERS, N_CELLS, cells_from_values
+from ipss_ros.core.sun.layout import check_layout_covers, coverage
+from ipss_ros.core.world.albedo import ZONAL_MAP
+from ipss_ros.params.cells import CELL_PARAMETERS, cells_from_values, N_CELLS
 from ipss_ros.params.spec import ParamSpec
-
+import numpy as np
+from rclpy.parameter import Parameter
 
 #: Values of ``albedo_mode``.
 ALBEDO_MODES = ('model', 'cull', 'threshold')
@@ -31,87 +31,296 @@ _RO = True  # every parameter is read-only after start-up (see the module docstr
 #: The node's parameters: name, default (or type for "no default"), description with unit,
 #: inclusive range, read_only. ``config/qsat.yaml`` has one commented entry per row.
 PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
-    ParamSpec('method', 'ml', 'estimator: ml (constrained maximum likelihood, eq. 6 model), '
-              'eq8 (Kelly-inverted WLS) or eq10 (normalised-current WLS) [-]', read_only=_RO,
-              constraints='one of: ml, eq8, eq10'),
-    ParamSpec('weighting', 'binary', 'weights of eq8/eq10: binary (eq. 9) or sin2 [-]', read_only=_RO,
-              constraints='one of: binary, sin2'),
-    ParamSpec('max_incidence_deg', 75.0, 'theta_d of eq. 9 (eq8/eq10 cut-off) and the layout-coverage '
-              'angle checked at start-up [deg]', (1.0, 90.0), _RO),
-    ParamSpec('min_current_a', 0.0125, 'smallest current of a used cell; no cell above it = eclipse '
-              '(the paper\'s albedo threshold) [A]', (0.0, 1.0), _RO),
-    ParamSpec('nadir_b', [0.0, 0.0, 1.0], 'fixed nadir direction in the body frame for the opt-in fixed '
-              'culling albedo_cull_angle_deg (right only while Earth-pointing) (unit) [-]', read_only=_RO),
-    ParamSpec('albedo_cull_angle_deg', 0.0, 'opt-in fixed culling: cells whose normal is within this angle of '
-              'nadir_b are never used, whatever the attitude; 0 = off [deg]', (0.0, 180.0), _RO),
-    ParamSpec('albedo_mode', 'model', 'albedo handling while attitude and position are fresh: model (predicted '
-              'albedo current per cell fitted in the ML model), cull (cells seeing the sunlit Earth not used) or '
-              'threshold (no aiding: attitude and gnss/odom not subscribed) [-]', read_only=_RO,
-              constraints='one of: model, cull, threshold'),
-    ParamSpec('albedo_map_file', '', 'TOMS-format mean reflectivity map (288 x 180, percent) the albedo '
-              'prediction integrates; empty = the TOMS-EP map shipped with the package, zonal = the built-in zonal model [-]', read_only=_RO),
-    ParamSpec('albedo_cull_ratio', 0.03, 'albedo_mode cull: a cell whose predicted albedo irradiance exceeds '
-              'this fraction of the normal-incidence solar irradiance sees the sunlit Earth [-]', (0.0, 1.0), _RO),
-    ParamSpec('albedo_update_period_s', 1.0, 'the albedo prediction is recomputed when a newer attitude '
-              'arrives, at most once per this period of frame stamps [s]', (0.0, 60.0), _RO),
-    ParamSpec('attitude_timeout_s', 2.0, 'attitude older than this (frame stamp minus attitude stamp) is stale: '
-              'threshold mode [s]', (0.0, 3600.0), _RO),
-    ParamSpec('position_timeout_s', 30.0, 'gnss/odom fix older than this is stale (a fresher one is '
-              'extrapolated linearly to the frame stamp) [s]', (0.0, 3600.0), _RO),
-    ParamSpec('inertial_frame_id', 'eci', 'header.frame_id of attitude, and an accepted frame of gnss/odom '
-              '(inertial, GCRS axes) [-]', read_only=_RO, constraints='non-empty'),
-    ParamSpec('ecef_frame_id', 'ecef', 'the other accepted frame of gnss/odom (ITRS), converted; empty = '
-              'not accepted [-]', read_only=_RO),
-    ParamSpec('gnss_frame_id', 'qsat_gnss', 'child_frame_id of gnss/odom [-]', read_only=_RO,
-              constraints='non-empty'),
-    ParamSpec('disabled_cells', Parameter.Type.INTEGER_ARRAY,
-              'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
-              read_only=_RO, constraints='each in 0..15, no repeats'),
-    ParamSpec('averaging_window', 1, 'moving average over this many consecutive frames, 1 = off [frames]',
-              (1, 1000), _RO),
-    ParamSpec('voltage_noise_v', 0.005, '1-sigma voltage error of one frame (Table 2), ML noise model '
-              'and reported uncertainty [V]', (1e-6, 1.0), _RO),
-    ParamSpec('estimate_irradiance', True, 'ML: estimate a common irradiance scale jointly [-]',
-              read_only=_RO),
-    ParamSpec('model_error_a', 0.003, 'ML residual test: 1-sigma per-cell model error besides noise '
-              '(Table 2 calibration errors) [A]', (0.0, 1.0), _RO),
+    ParamSpec(
+        'method',
+        'ml',
+        'estimator: ml (constrained maximum likelihood, eq. 6 model), '
+        'eq8 (Kelly-inverted WLS) or eq10 (normalised-current WLS) [-]',
+        read_only=_RO,
+        constraints='one of: ml, eq8, eq10',
+    ),
+    ParamSpec(
+        'weighting',
+        'binary',
+        'weights of eq8/eq10: binary (eq. 9) or sin2 [-]',
+        read_only=_RO,
+        constraints='one of: binary, sin2',
+    ),
+    ParamSpec(
+        'max_incidence_deg',
+        75.0,
+        'theta_d of eq. 9 (eq8/eq10 cut-off) and the layout-coverage '
+        'angle checked at start-up [deg]',
+        (1.0, 90.0),
+        _RO,
+    ),
+    ParamSpec(
+        'min_current_a',
+        0.0125,
+        'smallest current of a used cell; no cell above it = eclipse '
+        "(the paper's albedo threshold) [A]",
+        (0.0, 1.0),
+        _RO,
+    ),
+    ParamSpec(
+        'nadir_b',
+        [0.0, 0.0, 1.0],
+        'fixed nadir direction in the body frame for the opt-in fixed '
+        'culling albedo_cull_angle_deg (right only while Earth-pointing) (unit) [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'albedo_cull_angle_deg',
+        0.0,
+        'opt-in fixed culling: cells whose normal is within this angle of '
+        'nadir_b are never used, whatever the attitude; 0 = off [deg]',
+        (0.0, 180.0),
+        _RO,
+    ),
+    ParamSpec(
+        'albedo_mode',
+        'model',
+        'albedo handling while attitude and position are fresh: model (predicted '
+        'albedo current per cell fitted in the ML model), cull (cells seeing the sunlit Earth not used) or '
+        'threshold (no aiding: attitude and gnss/odom not subscribed) [-]',
+        read_only=_RO,
+        constraints='one of: model, cull, threshold',
+    ),
+    ParamSpec(
+        'albedo_map_file',
+        '',
+        'TOMS-format mean reflectivity map (288 x 180, percent) the albedo '
+        'prediction integrates; empty = the TOMS-EP map shipped with the package, zonal = the built-in zonal model [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'albedo_cull_ratio',
+        0.03,
+        'albedo_mode cull: a cell whose predicted albedo irradiance exceeds '
+        'this fraction of the normal-incidence solar irradiance sees the sunlit Earth [-]',
+        (0.0, 1.0),
+        _RO,
+    ),
+    ParamSpec(
+        'albedo_update_period_s',
+        1.0,
+        'the albedo prediction is recomputed when a newer attitude '
+        'arrives, at most once per this period of frame stamps [s]',
+        (0.0, 60.0),
+        _RO,
+    ),
+    ParamSpec(
+        'attitude_timeout_s',
+        2.0,
+        'attitude older than this (frame stamp minus attitude stamp) is stale: '
+        'threshold mode [s]',
+        (0.0, 3600.0),
+        _RO,
+    ),
+    ParamSpec(
+        'position_timeout_s',
+        30.0,
+        'gnss/odom fix older than this is stale (a fresher one is '
+        'extrapolated linearly to the frame stamp) [s]',
+        (0.0, 3600.0),
+        _RO,
+    ),
+    ParamSpec(
+        'inertial_frame_id',
+        'eci',
+        'header.frame_id of attitude, and an accepted frame of gnss/odom '
+        '(inertial, GCRS axes) [-]',
+        read_only=_RO,
+        constraints='non-empty',
+    ),
+    ParamSpec(
+        'ecef_frame_id',
+        'ecef',
+        'the other accepted frame of gnss/odom (ITRS), converted; empty = ' 'not accepted [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'gnss_frame_id',
+        'qsat_gnss',
+        'child_frame_id of gnss/odom [-]',
+        read_only=_RO,
+        constraints='non-empty',
+    ),
+    ParamSpec(
+        'disabled_cells',
+        Parameter.Type.INTEGER_ARRAY,
+        'cells excluded from every estimate, 0-based channel numbers; [] = none [-]',
+        read_only=_RO,
+        constraints='each in 0..15, no repeats',
+    ),
+    ParamSpec(
+        'averaging_window',
+        1,
+        'moving average over this many consecutive frames, 1 = off [frames]',
+        (1, 1000),
+        _RO,
+    ),
+    ParamSpec(
+        'voltage_noise_v',
+        0.005,
+        '1-sigma voltage error of one frame (Table 2), ML noise model '
+        'and reported uncertainty [V]',
+        (1e-6, 1.0),
+        _RO,
+    ),
+    ParamSpec(
+        'estimate_irradiance',
+        True,
+        'ML: estimate a common irradiance scale jointly [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'model_error_a',
+        0.003,
+        'ML residual test: 1-sigma per-cell model error besides noise '
+        '(Table 2 calibration errors) [A]',
+        (0.0, 1.0),
+        _RO,
+    ),
     ParamSpec('ml_iterations', 6, 'ML: Gauss-Newton iterations [-]', (1, 50), _RO),
-    ParamSpec('max_excluded_cells', 6, 'ML: cells the residual test may exclude before the frame is '
-              'reported inconsistent [cells]', (0, 13), _RO),
-    ParamSpec('min_conditioning', 0.02, 'smallest lambda_min/lambda_max of the used normals\' scatter '
-              'matrix; rejects coplanar or clustered cell sets [-]', (0.0, 0.99), _RO),
-    ParamSpec('min_voltage_v', -0.02, 'readings below this are not noise around 0 V: cell masked [V]',
-              (-10.0, 0.0), _RO),
-    ParamSpec('max_voltage_v', 0.5, 'readings above this are saturated or corrupt ADC words: cell '
-              'masked (constant-current region ends at 0.45 V, Fig. 4) [V]', (1e-3, 100.0), _RO),
-    ParamSpec('min_temp_c', -80.0, 'thermistor readings below this are impossible: cell masked [degC]',
-              (-273.15, 500.0), _RO),
-    ParamSpec('max_temp_c', 125.0, 'thermistor readings above this are impossible: cell masked [degC]',
-              (-273.15, 500.0), _RO),
-    ParamSpec('max_future_s', 5.0, 'frames stamped further ahead of the node clock (wall time, or /clock with '
-              'use_sim_time) are dropped as future_stamp [s]', (0.0, 1e6), _RO),
-    ParamSpec('frame_id', 'qsat_body', 'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
-              read_only=_RO, constraints='non-empty'),
-    ParamSpec('hardware_id', 'ipss', 'hardware_id of the /diagnostics status: the IPSS unit read [-]',
-              read_only=_RO, constraints='non-empty'),
-    ParamSpec('diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO),
-    ParamSpec('fdi', True, 'fault detection and isolation across frames: failed cells are excluded until they '
-              'agree again (core/sun/health.py); false = the per-frame chi-square test alone [-]', read_only=_RO),
-    ParamSpec('fdi_gate_sigma', 8.0, 'a cell disagrees with the fit when its residual exceeds this many '
-              'sqrt(sigma_I^2 + model_error_a^2) [-]', (1.0, 1000.0), _RO),
-    ParamSpec('fdi_fail_evidence', 10.0, 'net disagreeing frames (+1 each, -fdi_evidence_decay per agreeing '
-              'frame) at which a cell is declared failed [frames]', (1.0, 100000.0), _RO),
-    ParamSpec('fdi_evidence_decay', 0.5, 'evidence removed by an agreeing frame [frames]', (0.0, 1000.0), _RO),
-    ParamSpec('fdi_max_evidence', 30.0, 'cap of the evidence, >= fdi_fail_evidence [frames]', (1.0, 100000.0), _RO),
-    ParamSpec('fdi_recover_frames', 100, 'consecutive agreeing frames before a failed cell is used again '
-              '[frames]', (1, 10000000), _RO),
-    ParamSpec('fdi_recover_sun_motion_deg', 20.0, 'the fitted sun must also move this far during those frames, '
-              'so a constant reading cannot recover [deg]', (0.0, 180.0), _RO),
+    ParamSpec(
+        'max_excluded_cells',
+        6,
+        'ML: cells the residual test may exclude before the frame is '
+        'reported inconsistent [cells]',
+        (0, 13),
+        _RO,
+    ),
+    ParamSpec(
+        'min_conditioning',
+        0.02,
+        "smallest lambda_min/lambda_max of the used normals' scatter "
+        'matrix; rejects coplanar or clustered cell sets [-]',
+        (0.0, 0.99),
+        _RO,
+    ),
+    ParamSpec(
+        'min_voltage_v',
+        -0.02,
+        'readings below this are not noise around 0 V: cell masked [V]',
+        (-10.0, 0.0),
+        _RO,
+    ),
+    ParamSpec(
+        'max_voltage_v',
+        0.5,
+        'readings above this are saturated or corrupt ADC words: cell '
+        'masked (constant-current region ends at 0.45 V, Fig. 4) [V]',
+        (1e-3, 100.0),
+        _RO,
+    ),
+    ParamSpec(
+        'min_temp_c',
+        -80.0,
+        'thermistor readings below this are impossible: cell masked [degC]',
+        (-273.15, 500.0),
+        _RO,
+    ),
+    ParamSpec(
+        'max_temp_c',
+        125.0,
+        'thermistor readings above this are impossible: cell masked [degC]',
+        (-273.15, 500.0),
+        _RO,
+    ),
+    ParamSpec(
+        'max_future_s',
+        5.0,
+        'frames stamped further ahead of the node clock (wall time, or /clock with '
+        'use_sim_time) are dropped as future_stamp [s]',
+        (0.0, 1e6),
+        _RO,
+    ),
+    ParamSpec(
+        'frame_id',
+        'qsat_body',
+        'header.frame_id of ipss/sun_vector and ipss/sun_quality [-]',
+        read_only=_RO,
+        constraints='non-empty',
+    ),
+    ParamSpec(
+        'hardware_id',
+        'ipss',
+        'hardware_id of the /diagnostics status: the IPSS unit read [-]',
+        read_only=_RO,
+        constraints='non-empty',
+    ),
+    ParamSpec(
+        'diagnostics_period_s', 1.0, 'period of the /diagnostics status [s]', (0.05, 60.0), _RO
+    ),
+    ParamSpec(
+        'fdi',
+        True,
+        'fault detection and isolation across frames: failed cells are excluded until they '
+        'agree again (core/sun/health.py); false = the per-frame chi-square test alone [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'fdi_gate_sigma',
+        8.0,
+        'a cell disagrees with the fit when its residual exceeds this many '
+        'sqrt(sigma_I^2 + model_error_a^2) [-]',
+        (1.0, 1000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_fail_evidence',
+        10.0,
+        'net disagreeing frames (+1 each, -fdi_evidence_decay per agreeing '
+        'frame) at which a cell is declared failed [frames]',
+        (1.0, 100000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_evidence_decay',
+        0.5,
+        'evidence removed by an agreeing frame [frames]',
+        (0.0, 1000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_max_evidence',
+        30.0,
+        'cap of the evidence, >= fdi_fail_evidence [frames]',
+        (1.0, 100000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_recover_frames',
+        100,
+        'consecutive agreeing frames before a failed cell is used again ' '[frames]',
+        (1, 10000000),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_recover_sun_motion_deg',
+        20.0,
+        'the fitted sun must also move this far during those frames, '
+        'so a constant reading cannot recover [deg]',
+        (0.0, 180.0),
+        _RO,
+    ),
     ParamSpec('fdi_max_failed', 6, 'most cells excluded at once [cells]', (0, 13), _RO),
-    ParamSpec('fdi_search_depth', 2, 'cells left out on top of the failed ones to find a consistent reference fit '
-              'when a frame is inconsistent (0, 1 or 2; the fit found is never published) [cells]', (0, 2), _RO),
-    ParamSpec('fdi_impossible_current_ratio', 1.5, 'a current above this times I_max(T) disagrees in any frame '
-              '[-]', (1.0001, 1000.0), _RO),
+    ParamSpec(
+        'fdi_search_depth',
+        2,
+        'cells left out on top of the failed ones to find a consistent reference fit '
+        'when a frame is inconsistent (0, 1 or 2; the fit found is never published) [cells]',
+        (0, 2),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_impossible_current_ratio',
+        1.5,
+        'a current above this times I_max(T) disagrees in any frame ' '[-]',
+        (1.0001, 1000.0),
+        _RO,
+    ),
 )
 
 
@@ -128,7 +337,9 @@ class DriverConfig:
     frame_id: str
     hardware_id: str
     diagnostics_period_s: float
-    enabled_min_cells: int  # min cells within max_incidence_deg over all directions, enabled cells only
+    enabled_min_cells: (
+        int  # min cells within max_incidence_deg over all directions, enabled cells only
+    )
     albedo_mode: str  # 'model', 'cull' or 'threshold' (with fresh attitude and position)
     albedo_map_file: str
     albedo_cull_ratio: float
@@ -140,7 +351,8 @@ class DriverConfig:
 
 
 def build_config(values: Mapping[str, Any]) -> DriverConfig:
-    """Build the cell model, estimator settings and frame limits from parameter values.
+    """
+    Build the cell model, estimator settings and frame limits from parameter values.
 
     Cross-field checks: 48 normals (16 cells x 3), unit normals (:class:`CellParams`), every
     direction within ``max_incidence_deg`` of at least 3 cells (Fig. 14 coverage),
@@ -168,9 +380,16 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     if nadir.shape != (3,) or not math.isclose(float(np.linalg.norm(nadir)), 1.0, abs_tol=1e-6):
         raise ConfigError('nadir_b', f'expected a unit 3-vector, got {nadir.tolist()}')
     cull_deg = float(values['albedo_cull_angle_deg'])
-    culled = cells.normals_b @ nadir > math.cos(math.radians(cull_deg)) if cull_deg > 0.0 else np.zeros(N_CELLS, dtype=bool)
+    culled = (
+        cells.normals_b @ nadir > math.cos(math.radians(cull_deg))
+        if cull_deg > 0.0
+        else np.zeros(N_CELLS, dtype=bool)
+    )
     if N_CELLS - int(np.sum(culled | ~enabled)) < 3:
-        raise ConfigError('albedo_cull_angle_deg', f'{cull_deg:g} deg around nadir_b leaves fewer than 3 usable cells')
+        raise ConfigError(
+            'albedo_cull_angle_deg',
+            f'{cull_deg:g} deg around nadir_b leaves fewer than 3 usable cells',
+        )
 
     window = int(values['averaging_window'])
     if window < 1:
@@ -188,10 +407,16 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     if albedo_map_file and albedo_map_file != ZONAL_MAP and not Path(albedo_map_file).is_file():
         raise ConfigError('albedo_map_file', f'{albedo_map_file!r} is not a file')
     try:
-        frames = InputFrames(body_frame_id=frame_id, inertial_frame_id=str(values['inertial_frame_id']),
-                             ecef_frame_id=str(values['ecef_frame_id'] or ''), gnss_frame_id=str(values['gnss_frame_id']),
-                             magnetometer_frame_id='')
-    except ConfigError as err:  # InputFrames names the body frame body_frame_id; here it is frame_id
+        frames = InputFrames(
+            body_frame_id=frame_id,
+            inertial_frame_id=str(values['inertial_frame_id']),
+            ecef_frame_id=str(values['ecef_frame_id'] or ''),
+            gnss_frame_id=str(values['gnss_frame_id']),
+            magnetometer_frame_id='',
+        )
+    except (
+        ConfigError
+    ) as err:  # InputFrames names the body frame body_frame_id; here it is frame_id
         raise ConfigError('frame_id' if err.key == 'body_frame_id' else err.key, err.why) from None
 
     estimator = EstimatorConfig(
@@ -218,18 +443,24 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
     )
     # coverage of the cells that are not failed (culling removes only Earth-facing cells, which
     # the sun never reaches while the satellite is sunlit)
-    health = HealthConfig(
-        gate_sigma=float(values['fdi_gate_sigma']),
-        fail_evidence=float(values['fdi_fail_evidence']),
-        evidence_decay=float(values['fdi_evidence_decay']),
-        max_evidence=float(values['fdi_max_evidence']),
-        recover_frames=int(values['fdi_recover_frames']),
-        recover_sun_motion_rad=math.radians(float(values['fdi_recover_sun_motion_deg'])),
-        max_failed=int(values['fdi_max_failed']),
-        search_depth=int(values['fdi_search_depth']),
-        impossible_current_ratio=float(values['fdi_impossible_current_ratio']),
-    ) if values['fdi'] else None
-    enabled_min_cells = coverage(cells.normals_b[enabled], max_incidence_deg, n_directions=20_000).min_cells
+    health = (
+        HealthConfig(
+            gate_sigma=float(values['fdi_gate_sigma']),
+            fail_evidence=float(values['fdi_fail_evidence']),
+            evidence_decay=float(values['fdi_evidence_decay']),
+            max_evidence=float(values['fdi_max_evidence']),
+            recover_frames=int(values['fdi_recover_frames']),
+            recover_sun_motion_rad=math.radians(float(values['fdi_recover_sun_motion_deg'])),
+            max_failed=int(values['fdi_max_failed']),
+            search_depth=int(values['fdi_search_depth']),
+            impossible_current_ratio=float(values['fdi_impossible_current_ratio']),
+        )
+        if values['fdi']
+        else None
+    )
+    enabled_min_cells = coverage(
+        cells.normals_b[enabled], max_incidence_deg, n_directions=20_000
+    ).min_cells
     return DriverConfig(
         estimator=estimator,
         limits=limits,

@@ -1,4 +1,5 @@
-"""Params files read without rclpy: :func:`node_values` gives what a ROS params file gives one node
+"""
+Params files read without rclpy: :func:`node_values` gives what a ROS params file gives one node
 (the blocks whose node-name key matches the node's fully qualified name, in rcl's order and with
 its wildcards); :data:`DEFAULT_PARAMS` is the shipped ``config/qsat.yaml``.
 
@@ -18,9 +19,8 @@ from pathlib import Path
 import re
 from typing import Any
 
-import yaml
-
 from ipss_ros.core.errors import ConfigError
+import yaml
 
 #: The params file shipped with the package (repo-relative).
 DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / 'config' / 'qsat.yaml'
@@ -29,7 +29,8 @@ _TOKEN = r'[A-Za-z0-9_]+'
 
 
 def key_pattern(key: str) -> re.Pattern[str]:
-    """The fully qualified node names a params-file block key matches (rcl's wildcards).
+    """
+    The fully qualified node names a params-file block key matches (rcl's wildcards).
 
     :param key: e.g. ``/**``, ``/**/ipss_driver``, ``/sat1/ipss_driver``, ``/*/ipss_driver``, ``ipss_driver``.
     """
@@ -46,7 +47,7 @@ def key_pattern(key: str) -> re.Pattern[str]:
     if key == '/**':
         out = f'(/{_TOKEN})+'
     elif key.endswith('/**'):
-        out = out[:-len(f'(/{_TOKEN})*')] + f'(/{_TOKEN})+'
+        out = out[: -len(f'(/{_TOKEN})*')] + f'(/{_TOKEN})+'
     return re.compile(out)
 
 
@@ -59,7 +60,8 @@ def fully_qualified_name(node: str, namespace: str = '/') -> str:
 
 
 def node_values(params_file: Path | str, node: str, namespace: str = '/') -> dict[str, Any]:
-    """What a ROS params file gives the node ``namespace``/``node``: every block whose key matches
+    """
+    What a ROS params file gives the node ``namespace``/``node``: every block whose key matches
     its fully qualified name, in file order, each overriding the ones before; ``[]`` → None (an
     array parameter given as ``[]`` stays unset in rclpy).
 
@@ -71,7 +73,9 @@ def node_values(params_file: Path | str, node: str, namespace: str = '/') -> dic
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError('params_file', f'{path}: cannot read: {err}') from None
     if not isinstance(doc, dict):
-        raise ConfigError('params_file', f'{path}: not a mapping of node names to ros__parameters blocks')
+        raise ConfigError(
+            'params_file', f'{path}: not a mapping of node names to ros__parameters blocks'
+        )
     fqn = fully_qualified_name(node, namespace)
     values: dict[str, Any] = {}
     own = False
@@ -80,9 +84,13 @@ def node_values(params_file: Path | str, node: str, namespace: str = '/') -> dic
             continue
         params = block.get('ros__parameters') if isinstance(block, dict) else None
         if not isinstance(params, dict):
-            raise ConfigError('params_file', f'{path}: block {key!r} has no ros__parameters mapping')
+            raise ConfigError(
+                'params_file', f'{path}: block {key!r} has no ros__parameters mapping'
+            )
         own = own or key != '/**'
         values.update(params)
     if not own:
-        raise ConfigError('params_file', f'{path}: no block for {fqn} (e.g. /**/{node}: ros__parameters)')
+        raise ConfigError(
+            'params_file', f'{path}: no block for {fqn} (e.g. /**/{node}: ros__parameters)'
+        )
     return {k: (None if v == [] else v) for k, v in values.items()}

@@ -1,4 +1,5 @@
-"""What the user asked a node for on its command line: every ``-p`` and ``--params-file`` entry
+"""
+What the user asked a node for on its command line: every ``-p`` and ``--params-file`` entry
 of the ROS arguments, read without rclpy (:func:`requested_values`), so that a node can check
 that each one was applied.
 
@@ -24,16 +25,42 @@ from typing import Any
 
 import yaml
 
-_BOOL = {'true': True, 'True': True, 'TRUE': True, 'yes': True, 'Yes': True, 'YES': True, 'on': True, 'On': True,
-         'ON': True, 'false': False, 'False': False, 'FALSE': False, 'no': False, 'No': False, 'NO': False,
-         'off': False, 'Off': False, 'OFF': False}
+_BOOL = {
+    'true': True,
+    'True': True,
+    'TRUE': True,
+    'yes': True,
+    'Yes': True,
+    'YES': True,
+    'on': True,
+    'On': True,
+    'ON': True,
+    'false': False,
+    'False': False,
+    'FALSE': False,
+    'no': False,
+    'No': False,
+    'NO': False,
+    'off': False,
+    'Off': False,
+    'OFF': False,
+}
 #: ROS options that take one argument (skipped), besides -p and --params-file.
-_WITH_ARGUMENT = {'-r', '--remap', '-e', '--enclave', '--log-level', '--log-config-file', '--log-file-name'}
+_WITH_ARGUMENT = {
+    '-r',
+    '--remap',
+    '-e',
+    '--enclave',
+    '--log-level',
+    '--log-config-file',
+    '--log-file-name',
+}
 
 
 @dataclass(frozen=True)
 class Request:
-    """One requested value.
+    """
+    One requested value.
 
     :param key: the parameter name.
     :param value: the value as rcl types it.
@@ -79,14 +106,23 @@ def _typed(node: Any) -> Any:
 def matches(pattern: str, fqn: str) -> bool:
     """True if the node key ``pattern`` selects the node whose fully qualified name is ``fqn``."""
     p = pattern if pattern.startswith('/') else '/' + pattern
-    regex = ''.join('(/[^/]+)*' if t == '**' else '/' + re.escape(t).replace(r'\*', '[^/]+') for t in p.strip('/').split('/'))
+    regex = ''.join(
+        '(/[^/]+)*' if t == '**' else '/' + re.escape(t).replace(r'\*', '[^/]+')
+        for t in p.strip('/').split('/')
+    )
     return re.fullmatch(regex or '/', fqn) is not None
 
 
 def _file_requests(path: Path, start: int) -> list[Request]:
     try:
-        doc = yaml.load(path.read_text(encoding='utf-8'), Loader=yaml.BaseLoader)  # strings: typed as rcl does
-    except (OSError, ValueError, yaml.YAMLError):  # ValueError: a NUL in the path, or a decode error
+        doc = yaml.load(
+            path.read_text(encoding='utf-8'), Loader=yaml.BaseLoader
+        )  # strings: typed as rcl does
+    except (
+        OSError,
+        ValueError,
+        yaml.YAMLError,
+    ):  # ValueError: a NUL in the path, or a decode error
         return []  # rcl itself refuses such a file at init, with its own message
     out: list[Request] = []
 
@@ -134,7 +170,9 @@ def requests_from_args(args: Sequence[str]) -> list[Request]:
                     value = _typed(yaml.load(text, Loader=yaml.BaseLoader)) if text.strip() else ''
                 except yaml.YAMLError:
                     value = text
-                out.append(Request(key, value, node if colon else '/**', f'-p {args[i]}', len(out)))
+                out.append(
+                    Request(key, value, node if colon else '/**', f'-p {args[i]}', len(out))
+                )
         elif in_ros and a == '--params-file' and i + 1 < len(args):
             i += 1
             out.extend(_file_requests(Path(args[i]), len(out)))
@@ -145,13 +183,15 @@ def requests_from_args(args: Sequence[str]) -> list[Request]:
 
 
 def requested_values(args: Sequence[str], fqn: str) -> dict[str, tuple[Request, list[Request]]]:
-    """Per key: the request that should win for the node ``fqn``, and every request for that key
+    """
+    Per key: the request that should win for the node ``fqn``, and every request for that key
     that matched, in argv order.
 
     rcl merges every params file and ``-p`` (which joins ``/**``) into one table of node keys, a
     key keeping the place where it first appeared and a later value replacing an earlier one
     under the same key; a node then applies every matching key in that order, the last winning.
-    So the winner is the latest request of the matching node key that appeared last."""
+    So the winner is the latest request of the matching node key that appeared last.
+    """
     every = requests_from_args(args)
     first: dict[str, int] = {}
     for r in every:
@@ -160,7 +200,10 @@ def requested_values(args: Sequence[str], fqn: str) -> dict[str, tuple[Request, 
     for r in every:
         if matches(r.node_pattern, fqn):
             by_key.setdefault(r.key, []).append(r)
-    return {k: (max(rs, key=lambda r: (first[_node_key(r.node_pattern)], r.order)), rs) for k, rs in by_key.items()}
+    return {
+        k: (max(rs, key=lambda r: (first[_node_key(r.node_pattern)], r.order)), rs)
+        for k, rs in by_key.items()
+    }
 
 
 def _node_key(pattern: str) -> str:

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
+
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One row of a node's parameter table.
+    """
+    One row of a node's parameter table.
 
     :param name: parameter name.
     :param default: default value, or a :class:`rclpy.parameter.Parameter.Type` for a
@@ -49,9 +51,13 @@ class ParamSpec:
         if self.value_range is not None:
             lo, hi = self.value_range
             if self.type is Parameter.Type.DOUBLE:
-                desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+                desc.floating_point_range = [
+                    FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+                ]
             elif self.type is Parameter.Type.INTEGER:
                 desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
             else:
-                raise TypeError(f'{self.name}: a range needs a DOUBLE or INTEGER parameter, not {self.type.name}')
+                raise TypeError(
+                    f'{self.name}: a range needs a DOUBLE or INTEGER parameter, not {self.type.name}'
+                )
         return desc

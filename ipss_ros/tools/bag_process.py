@@ -1,4 +1,5 @@
-"""Offline processing of a bag without DDS: the driver's batch estimator (and the attitude filter).
+"""
+Offline processing of a bag without DDS: the driver's batch estimator (and the attitude filter).
 
 Usage::
 
@@ -61,19 +62,26 @@ import sys
 import threading
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-from tqdm import tqdm
-
-from ipss_ros.bag import COMPRESSIONS, ODOMETRY, VECTOR3_STAMPED, BagError, BagReader, BagWriter, stamp_ns_of
+from ipss_ros.bag import (
+    BagError,
+    BagReader,
+    BagWriter,
+    COMPRESSIONS,
+    ODOMETRY,
+    stamp_ns_of,
+    VECTOR3_STAMPED,
+)
 from ipss_ros.bag.messages import decode_raw_frame, decode_stamped_doubles, encode_stamped_rows
-from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_cells
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
 from ipss_ros.core.stamps import StampGate
-from ipss_ros.core.sun.estimator import SunEstimateBatch, estimate_batch
+from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_cells
+from ipss_ros.core.sun.estimator import estimate_batch, SunEstimateBatch
 from ipss_ros.core.sun.health import estimate_sequence
 from ipss_ros.params.files import DEFAULT_PARAMS, node_values
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
 
 #: Exit code for malformed input, an unusable output path or a bad params file.
 EXIT_INPUT_ERROR = 2
@@ -104,7 +112,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RawFrames:
-    """The ``ipss/raw`` frames accepted by the stamp gate and the length check, in log order.
+    """
+    The ``ipss/raw`` frames accepted by the stamp gate and the length check, in log order.
 
     :ivar stamp_ns: ``(N,)`` header stamps [ns]; ``log_ns``: their log times [ns].
     :ivar voltage_v, temp_c: ``(N, 16)`` readings [V], [°C].
@@ -118,13 +127,23 @@ class RawFrames:
     drops: dict[str, int]
 
 
-def gate_frames(stamps_ns: Sequence[int], log_ns: Sequence[int], voltages: Sequence[Sequence[float]],
-                temps: Sequence[Sequence[float]], *, n_cells: int) -> RawFrames:
-    """The driver's frame checks over all frames: its stamp gate (:class:`~ipss_ros.core.stamps.StampGate`:
-    zero, negative, duplicate, out of order) and array lengths, in the given (log-time) order."""
+def gate_frames(
+    stamps_ns: Sequence[int],
+    log_ns: Sequence[int],
+    voltages: Sequence[Sequence[float]],
+    temps: Sequence[Sequence[float]],
+    *,
+    n_cells: int,
+) -> RawFrames:
+    """
+    The driver's frame checks over all frames: its stamp gate (:class:`~ipss_ros.core.stamps.StampGate`:
+    zero, negative, duplicate, out of order) and array lengths, in the given (log-time) order.
+    """
     drops: dict[str, int] = {}
     keep: list[int] = []
-    gate = StampGate()  # offline there is no node clock: no future check, the re-anchoring rule applies
+    gate = (
+        StampGate()
+    )  # offline there is no node clock: no future check, the re-anchoring rule applies
     for i, s in enumerate(stamps_ns):
         try:
             gate.check(int(s))
@@ -139,12 +158,18 @@ def gate_frames(stamps_ns: Sequence[int], log_ns: Sequence[int], voltages: Seque
         keep.append(i)
     v = np.array([voltages[i] for i in keep], dtype=np.float64).reshape(len(keep), n_cells)
     t = np.array([temps[i] for i in keep], dtype=np.float64).reshape(len(keep), n_cells)
-    return RawFrames(np.asarray([stamps_ns[i] for i in keep], dtype=np.int64), np.asarray([log_ns[i] for i in keep], dtype=np.int64),
-                     v, t, drops)
+    return RawFrames(
+        np.asarray([stamps_ns[i] for i in keep], dtype=np.int64),
+        np.asarray([log_ns[i] for i in keep], dtype=np.int64),
+        v,
+        t,
+        drops,
+    )
 
 
 def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, NDArray[np.bool_]]:
-    """Screening + moving average + :func:`estimate_batch` over all frames (``driver``: a
+    """
+    Screening + moving average + :func:`estimate_batch` over all frames (``driver``: a
     :class:`~ipss_ros.nodes.ipss_driver.DriverConfig`).
 
     :return: the batch result and the mask of rows that ``ipss_driver`` would publish
@@ -154,8 +179,12 @@ def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, N
     usable = screen_cells(driver.limits, v, t) == CELL_OK
     if driver.averaging_window > 1:
         v, t, usable = moving_average_batch(v, t, usable, driver.averaging_window)
-    if driver.health is not None:  # cell health across frames: the driver's sequential pass (parameter fdi)
-        res = estimate_sequence(driver.estimator, voltage_v=v, temp_c=t, usable=usable, cfg=driver.health).estimates
+    if (
+        driver.health is not None
+    ):  # cell health across frames: the driver's sequential pass (parameter fdi)
+        res = estimate_sequence(
+            driver.estimator, voltage_v=v, temp_c=t, usable=usable, cfg=driver.health
+        ).estimates
     else:
         res = estimate_batch(driver.estimator, voltage_v=v, temp_c=t, usable=usable)
     with np.errstate(invalid='ignore'):
@@ -185,9 +214,17 @@ def _resolve(topics: Iterable[str], name: str) -> str | None:
     return None
 
 
-def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = False, params_file: Path | str = DEFAULT_PARAMS,
-                compression: str = 'zstd', progress: bool | None = None) -> ProcessReport:
-    """Run the driver's batch estimator (and with ``attitude`` the attitude pipeline) over
+def process_bag(
+    bag_in: Path | str,
+    bag_out: Path | str,
+    *,
+    attitude: bool = False,
+    params_file: Path | str = DEFAULT_PARAMS,
+    compression: str = 'zstd',
+    progress: bool | None = None,
+) -> ProcessReport:
+    """
+    Run the driver's batch estimator (and with ``attitude`` the attitude pipeline) over
     ``bag_in`` and write ``bag_out`` (module docstring).
 
     :param progress: progress bars on stderr; None = only for inputs of
@@ -204,9 +241,14 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
     frames_att: tuple[str, str, str] = ('eci', 'qsat_body', 'orbit')
     if attitude:
         from ipss_ros.params.attitude import build_config as attitude_config
+
         att_values = node_values(params_file, 'sun_mag_attitude')
         pipe_cfg = attitude_config(att_values)
-        frames_att = (str(att_values['inertial_frame_id']), str(att_values['body_frame_id']), str(att_values['orbit_frame_id']))
+        frames_att = (
+            str(att_values['inertial_frame_id']),
+            str(att_values['body_frame_id']),
+            str(att_values['orbit_frame_id']),
+        )
     bag_in = Path(bag_in)
     bag_out = Path(bag_out)
     if bag_out.exists():
@@ -217,11 +259,19 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
         show = (reader.message_count >= PROGRESS_MIN_MESSAGES) if progress is None else progress
         raw_topic = _resolve(reader.topics, RAW_TOPIC)
         if raw_topic is None:
-            raise BagError(bag_in, f'no {RAW_TOPIC} topic (topics: {", ".join(sorted(reader.topics)) or "none"})')
+            raise BagError(
+                bag_in,
+                f'no {RAW_TOPIC} topic (topics: {", ".join(sorted(reader.topics)) or "none"})',
+            )
         if reader.topics[raw_topic].msgtype != 'sensor_msgs/msg/BatteryState':
-            raise BagError(bag_in, f'{raw_topic} is {reader.topics[raw_topic].msgtype}, expected sensor_msgs/msg/BatteryState')
+            raise BagError(
+                bag_in,
+                f'{raw_topic} is {reader.topics[raw_topic].msgtype}, expected sensor_msgs/msg/BatteryState',
+            )
         prefix = '/' if raw_topic.startswith('/') else ''
-        out_names = [SUN_TOPIC, QUALITY_TOPIC] + ([ATTITUDE_TOPIC, EULER_TOPIC] if attitude else [])
+        out_names = [SUN_TOPIC, QUALITY_TOPIC] + (
+            [ATTITUDE_TOPIC, EULER_TOPIC] if attitude else []
+        )
         out_topics = {name: prefix + name for name in out_names}
         replaced = {t for t in reader.topics if t.lstrip('/') in out_names}
         reader.check_types([raw_topic])
@@ -230,18 +280,39 @@ def process_bag(bag_in: Path | str, bag_out: Path | str, *, attitude: bool = Fal
             with BagWriter(bag_out, compression=compression) as writer:
                 # the input's messages: their chunks copied unchanged when the input allows it, else one by one below
                 passed = writer.add_topics_from(reader, exclude=replaced, pass_through=True)
-                report = _process(reader, writer, driver, pipe_cfg, frames_att, raw_topic, out_topics,
-                                  keep=None if passed else set(reader.topics) - replaced, show=show)
+                report = _process(
+                    reader,
+                    writer,
+                    driver,
+                    pipe_cfg,
+                    frames_att,
+                    raw_topic,
+                    out_topics,
+                    keep=None if passed else set(reader.topics) - replaced,
+                    show=show,
+                )
         except BaseException:
             shutil.rmtree(bag_out, ignore_errors=True)  # a failed run leaves no partial bag
             raise
     return report
 
 
-def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, frames_att: tuple[str, str, str], raw_topic: str,
-             out_topics: dict[str, str], *, keep: set[str] | None, show: bool) -> ProcessReport:
-    """The body of :func:`process_bag`: one pass over the input, the estimators, the output topics.
-    ``keep``: the input topics to copy message by message (None: their chunks were copied)."""
+def _process(
+    reader: BagReader,
+    writer: BagWriter,
+    driver: Any,
+    pipe_cfg: Any,
+    frames_att: tuple[str, str, str],
+    raw_topic: str,
+    out_topics: dict[str, str],
+    *,
+    keep: set[str] | None,
+    show: bool,
+) -> ProcessReport:
+    """
+    The body of :func:`process_bag`: one pass over the input, the estimators, the output topics.
+    ``keep``: the input topics to copy message by message (None: their chunks were copied).
+    """
     # one pass over the input: the messages to copy kept (bytes), the frames decoded
     in_log: list[int] = []
     in_topic: list[str] = []
@@ -253,10 +324,18 @@ def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, f
     # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the whole bag)
     attitude_topics: dict[str, list[Any]] = {}
     if pipe_cfg is not None:
-        attitude_topics = {t: [] for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC)) if t}
+        attitude_topics = {
+            t: []
+            for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC))
+            if t
+        }
     read = None if keep is not None else {raw_topic, *attitude_topics}
-    total = reader.message_count if read is None else sum(reader.topics[t].message_count for t in read)
-    for m in tqdm(reader.messages(read), total=total, desc='read', unit='msg', disable=not show, leave=False):
+    total = (
+        reader.message_count if read is None else sum(reader.topics[t].message_count for t in read)
+    )
+    for m in tqdm(
+        reader.messages(read), total=total, desc='read', unit='msg', disable=not show, leave=False
+    ):
         if m.topic in attitude_topics:
             attitude_topics[m.topic].append(m)
         if m.topic == raw_topic:
@@ -287,44 +366,99 @@ def _process(reader: BagReader, writer: BagWriter, driver: Any, pipe_cfg: Any, f
     _write_in_order(writer, np.asarray(in_log, dtype=np.int64), in_topic, in_data, show)
     del in_topic, in_data
     rows = np.flatnonzero(publish)
-    attitude = _Ahead(_run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att)) if pipe_cfg is not None else None
+    attitude = (
+        _Ahead(_run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att))
+        if pipe_cfg is not None
+        else None
+    )
     n_att = 0
     try:
         sun_stamps = frames.stamp_ns[rows]
-        quality = np.stack([res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1)
-        _write_pairs(writer, frames.log_ns[rows], (out_topics[SUN_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), res.sun_b[rows])),
-                     (out_topics[QUALITY_TOPIC], encode_stamped_rows(sun_stamps, (driver.frame_id,), quality[rows])), show)
+        quality = np.stack(
+            [res.cells_used.astype(np.float64), res.residual_a, res.sigma_post_rad], axis=1
+        )
+        _write_pairs(
+            writer,
+            frames.log_ns[rows],
+            (
+                out_topics[SUN_TOPIC],
+                encode_stamped_rows(sun_stamps, (driver.frame_id,), res.sun_b[rows]),
+            ),
+            (
+                out_topics[QUALITY_TOPIC],
+                encode_stamped_rows(sun_stamps, (driver.frame_id,), quality[rows]),
+            ),
+            show,
+        )
         for att_logs, odom, euler in attitude or ():
-            _write_pairs(writer, att_logs, (out_topics[ATTITUDE_TOPIC], odom), (out_topics[EULER_TOPIC], euler), show)
+            _write_pairs(
+                writer,
+                att_logs,
+                (out_topics[ATTITUDE_TOPIC], odom),
+                (out_topics[EULER_TOPIC], euler),
+                show,
+            )
             n_att += len(odom)
     finally:
         if attitude is not None:
             attitude.close()
     reasons: dict[str, int] = {}
     from ipss_ros.core.sun.estimator import REASONS
+
     for code, n in zip(*np.unique(res.reason, return_counts=True)):
         reasons[REASONS[int(code)]] = int(n)
-    return ProcessReport(out=writer.path, frames=len(frames.stamp_ns), drops=frames.drops, sun_vectors=int(publish.sum()), reasons=reasons,
-                         attitude_outputs=n_att, copied_messages=copied, topic_counts=writer.topic_counts)
+    return ProcessReport(
+        out=writer.path,
+        frames=len(frames.stamp_ns),
+        drops=frames.drops,
+        sun_vectors=int(publish.sum()),
+        reasons=reasons,
+        attitude_outputs=n_att,
+        copied_messages=copied,
+        topic_counts=writer.topic_counts,
+    )
 
 
-def _write_in_order(writer: BagWriter, log_ns: NDArray[np.int64], topics: Sequence[str], data: Sequence[bytes], show: bool) -> None:
+def _write_in_order(
+    writer: BagWriter,
+    log_ns: NDArray[np.int64],
+    topics: Sequence[str],
+    data: Sequence[bytes],
+    show: bool,
+) -> None:
     """Write messages in log-time order (ties: in the given order)."""
-    for i in tqdm(np.argsort(log_ns, kind='stable').tolist(), desc='write', unit='msg', disable=not show or not len(topics), leave=False):
+    for i in tqdm(
+        np.argsort(log_ns, kind='stable').tolist(),
+        desc='write',
+        unit='msg',
+        disable=not show or not len(topics),
+        leave=False,
+    ):
         writer.write(topics[i], int(log_ns[i]), data[i])
 
 
-def _write_pairs(writer: BagWriter, log_ns: NDArray[np.int64], first: tuple[str, list[bytes]], second: tuple[str, list[bytes]],
-                 show: bool) -> None:
+def _write_pairs(
+    writer: BagWriter,
+    log_ns: NDArray[np.int64],
+    first: tuple[str, list[bytes]],
+    second: tuple[str, list[bytes]],
+    show: bool,
+) -> None:
     """Two output topics with the same log times, in log-time order, the first's message before the second's."""
     data: list[bytes] = [b''] * (2 * len(first[1]))
     data[0::2], data[1::2] = first[1], second[1]
-    _write_in_order(writer, np.repeat(log_ns, 2), [first[0], second[0]] * len(first[1]), data, show)
+    _write_in_order(
+        writer, np.repeat(log_ns, 2), [first[0], second[0]] * len(first[1]), data, show
+    )
 
 
-def _read_stamped(reader: BagReader, records: list[Any], count: int, strings: int, fields: Any) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
-    """``(stamps, log times, values)`` of a topic's messages: :func:`decode_stamped_doubles`, or the
-    full deserializer (``fields(msg)`` → the same doubles) for bytes that are not plain little-endian CDR."""
+def _read_stamped(
+    reader: BagReader, records: list[Any], count: int, strings: int, fields: Any
+) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+    """
+    ``(stamps, log times, values)`` of a topic's messages: :func:`decode_stamped_doubles`, or the
+    full deserializer (``fields(msg)`` → the same doubles) for bytes that are not plain little-endian CDR.
+    """
     stamps: list[int] = []
     logs: list[int] = []
     values: list[Any] = []
@@ -336,22 +470,49 @@ def _read_stamped(reader: BagReader, records: list[Any], count: int, strings: in
         stamps.append(fast[0])
         logs.append(m.log_time_ns)
         values.append(fast[1])
-    return (np.asarray(stamps, dtype=np.int64), np.asarray(logs, dtype=np.int64),
-            np.asarray(values, dtype=np.float64).reshape(len(values), count))
+    return (
+        np.asarray(stamps, dtype=np.int64),
+        np.asarray(logs, dtype=np.int64),
+        np.asarray(values, dtype=np.float64).reshape(len(values), count),
+    )
 
 
 def _odometry_doubles(m: Any) -> list[float]:
     p, q, t = m.pose.pose, m.pose.covariance, m.twist.twist
-    return [p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w,
-            *q, t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z, *m.twist.covariance]
+    return [
+        p.position.x,
+        p.position.y,
+        p.position.z,
+        p.orientation.x,
+        p.orientation.y,
+        p.orientation.z,
+        p.orientation.w,
+        *q,
+        t.linear.x,
+        t.linear.y,
+        t.linear.z,
+        t.angular.x,
+        t.angular.y,
+        t.angular.z,
+        *m.twist.covariance,
+    ]
 
 
-def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: Any, frames: RawFrames, res: SunEstimateBatch,
-                  rows: NDArray[np.int64], frame_ids: tuple[str, str, str]) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
-    """The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
+def _run_attitude(
+    reader: BagReader,
+    records: dict[str, list[Any]],
+    pipe_cfg: Any,
+    frames: RawFrames,
+    res: SunEstimateBatch,
+    rows: NDArray[np.int64],
+    frame_ids: tuple[str, str, str],
+) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
+    """
+    The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
     stamp order (:func:`ipss_ros.core.attitude.batch.iter_batch`), in blocks of
     :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their
-    ``attitude`` and ``attitude/euler_orbit`` CDR."""
+    ``attitude`` and ``attitude/euler_orbit`` CDR.
+    """
     from ipss_ros.core.attitude.batch import BatchInputs, fix_checks, iter_batch
     from ipss_ros.core.frames import quat_to_dcm
 
@@ -360,18 +521,36 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
     mag_topic = _resolve(reader.topics, MAG_TOPIC)
     dipole_topic = _resolve(reader.topics, DIPOLE_TOPIC)
     reader.check_types([t for t in (gnss_topic, mag_topic, dipole_topic) if t is not None])
-    ct, cl, cmd = _read_stamped(reader, records.get(dipole_topic, []), 3, 0, lambda m: [m.vector.x, m.vector.y, m.vector.z])
+    ct, cl, cmd = _read_stamped(
+        reader, records.get(dipole_topic, []), 3, 0, lambda m: [m.vector.x, m.vector.y, m.vector.z]
+    )
     gt, gl, odo = _read_stamped(reader, records.get(gnss_topic, []), 85, 1, _odometry_doubles)
-    mt, ml, mag = _read_stamped(reader, records.get(mag_topic, []), 3, 0,
-                                lambda m: [m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z])
+    mt, ml, mag = _read_stamped(
+        reader,
+        records.get(mag_topic, []),
+        3,
+        0,
+        lambda m: [m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z],
+    )
     st, sl = frames.stamp_ns[rows], frames.log_ns[rows]
+
     # the events of a stamp go in together (as bag_process always did): sort each kind by stamp, ties by log time
     def by_stamp(t: NDArray[np.int64], lt: NDArray[np.int64]) -> NDArray[np.int64]:
         return np.lexsort((lt, t))
+
     oc, og, om, os_ = by_stamp(ct, cl), by_stamp(gt, gl), by_stamp(mt, ml), by_stamp(st, sl)
-    inputs = BatchInputs(fix_stamp_ns=gt[og], fix_r_i_m=odo[og, 0:3], fix_v_i_m_s=odo[og, 43:46], cmd_stamp_ns=ct[oc], cmd_dipole_b_am2=cmd[oc],
-                         sun_stamp_ns=st[os_], sun_b=res.sun_b[rows][os_], sun_sigma_rad=res.sigma_post_rad[rows][os_],
-                         mag_stamp_ns=mt[om], mag_b_t=mag[om])
+    inputs = BatchInputs(
+        fix_stamp_ns=gt[og],
+        fix_r_i_m=odo[og, 0:3],
+        fix_v_i_m_s=odo[og, 43:46],
+        cmd_stamp_ns=ct[oc],
+        cmd_dipole_b_am2=cmd[oc],
+        sun_stamp_ns=st[os_],
+        sun_b=res.sun_b[rows][os_],
+        sun_sigma_rad=res.sigma_post_rad[rows][os_],
+        mag_stamp_ns=mt[om],
+        mag_b_t=mag[om],
+    )
     # the log time of an output: the latest input of its stamp; the GNSS variance: the latest usable one
     all_t = np.concatenate([ct, gt, mt, st])
     all_l = np.concatenate([cl, gl, ml, sl])
@@ -379,35 +558,64 @@ def _run_attitude(reader: BagReader, records: dict[str, list[Any]], pipe_cfg: An
     all_t, all_l = all_t[order], all_l[order]
     gnss_var = odo[og, 7]
     accepted = fix_checks(gt[og], odo[og, 0:3], odo[og, 43:46])[2]
-    usable_var = np.flatnonzero(np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted)  # the variance of an accepted fix
+    usable_var = np.flatnonzero(
+        np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted
+    )  # the variance of an accepted fix
     var_t, var_m2 = gt[og][usable_var], gnss_var[usable_var]
     for batch in iter_batch(pipe_cfg, inputs, block_epochs=ATTITUDE_BLOCK_EPOCHS):
         last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
         k_var = np.searchsorted(var_t, batch.stamp_ns, side='right') - 1
         var = np.where(k_var >= 0, var_m2[np.maximum(k_var, 0)] if var_m2.size else 25.0, 25.0)
-        good = (np.all(np.isfinite(batch.q_ib), axis=1) & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
-                & np.all(np.isfinite(batch.omega_b_rad_s), axis=1))
+        good = (
+            np.all(np.isfinite(batch.q_ib), axis=1)
+            & (np.abs(np.linalg.norm(batch.q_ib, axis=1) - 1.0) < 1e-9)
+            & np.all(np.isfinite(batch.omega_b_rad_s), axis=1)
+        )
         batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
-        linear = np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s) if len(good) else np.zeros((0, 3))
+        linear = (
+            np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s)
+            if len(good)
+            else np.zeros((0, 3))
+        )
         ok = np.flatnonzero(good)
-        pose = np.concatenate([batch.r_i_m[ok], batch.q_ib[ok], covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok])], axis=1)
-        twist = np.concatenate([linear[ok], batch.omega_b_rad_s[ok], covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok])],
-                               axis=1)
+        pose = np.concatenate(
+            [
+                batch.r_i_m[ok],
+                batch.q_ib[ok],
+                covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok]),
+            ],
+            axis=1,
+        )
+        twist = np.concatenate(
+            [
+                linear[ok],
+                batch.omega_b_rad_s[ok],
+                covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok]),
+            ],
+            axis=1,
+        )
         stamps = batch.stamp_ns[ok]
-        yield (all_l[last_of_stamp[ok]], encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
-               encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]))
+        yield (
+            all_l[last_of_stamp[ok]],
+            encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
+            encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]),
+        )
 
 
 class _Ahead:
-    """An iterator run in a thread from construction on, up to two items ahead of the caller:
+    """
+    An iterator run in a thread from construction on, up to two items ahead of the caller:
     the caller handles an item while the next ones are computed. Iterate it once; an exception
     of the iterator is re-raised to the caller; :meth:`close` (also at the end of the iteration)
-    lets the thread end without its items being taken."""
+    lets the thread end without its items being taken.
+    """
 
     def __init__(self, items: Iterator[Any]) -> None:
         self._queue: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=2)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._work, args=(items,), name='bag_process attitude', daemon=True)
+        self._thread = threading.Thread(
+            target=self._work, args=(items,), name='bag_process attitude', daemon=True
+        )
         self._thread.start()
 
     def _put(self, entry: tuple[bool, Any]) -> bool:
@@ -447,18 +655,42 @@ class _Ahead:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (0, or 2 for bad input / output / params)."""
-    parser = argparse.ArgumentParser(prog='python -m ipss_ros.tools.bag_process', description=(__doc__ or '').split('\n\n')[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('bag_in', help='input bag (rosbag2 directory, .mcap or .db3) with ipss/raw')
+    parser = argparse.ArgumentParser(
+        prog='python -m ipss_ros.tools.bag_process',
+        description=(__doc__ or '').split('\n\n')[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        'bag_in', help='input bag (rosbag2 directory, .mcap or .db3) with ipss/raw'
+    )
     parser.add_argument('bag_out', help='output bag directory to create (must not exist)')
-    parser.add_argument('--attitude', action='store_true', help='also run the sun + magnetometer attitude filter '
-                        '(needs magnetometer and gnss/odom in the input)')
-    parser.add_argument('--params-file', default=str(DEFAULT_PARAMS), help='ROS params YAML (default: the package\'s config/qsat.yaml)')
-    parser.add_argument('--compression', choices=COMPRESSIONS, default='zstd', help='MCAP chunk compression of the output (default zstd)')
+    parser.add_argument(
+        '--attitude',
+        action='store_true',
+        help='also run the sun + magnetometer attitude filter '
+        '(needs magnetometer and gnss/odom in the input)',
+    )
+    parser.add_argument(
+        '--params-file',
+        default=str(DEFAULT_PARAMS),
+        help="ROS params YAML (default: the package's config/qsat.yaml)",
+    )
+    parser.add_argument(
+        '--compression',
+        choices=COMPRESSIONS,
+        default='zstd',
+        help='MCAP chunk compression of the output (default zstd)',
+    )
     args = parser.parse_args(argv)
     try:
-        rep = process_bag(args.bag_in, args.bag_out, attitude=args.attitude, params_file=args.params_file,
-                          compression=args.compression, progress=None)
+        rep = process_bag(
+            args.bag_in,
+            args.bag_out,
+            attitude=args.attitude,
+            params_file=args.params_file,
+            compression=args.compression,
+            progress=None,
+        )
     except BagError as err:
         print(f'bag_process: error: {err}', file=sys.stderr)
         return EXIT_INPUT_ERROR
@@ -470,8 +702,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INPUT_ERROR
     drops = ', '.join(f'{k} {v}' for k, v in sorted(rep.drops.items())) or 'none'
     reasons = ', '.join(f'{k} {v}' for k, v in sorted(rep.reasons.items()))
-    print(f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames dropped: {drops})'
-          + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '') + f', {rep.copied_messages} input messages copied')
+    print(
+        f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames dropped: {drops})'
+        + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '')
+        + f', {rep.copied_messages} input messages copied'
+    )
     return 0
 
 

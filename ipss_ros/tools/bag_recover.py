@@ -1,4 +1,5 @@
-"""Recover a recording that was not closed (SIGKILL, power loss, full disk) into a valid bag.
+"""
+Recover a recording that was not closed (SIGKILL, power loss, full disk) into a valid bag.
 
 Usage::
 
@@ -19,7 +20,7 @@ import argparse
 from collections.abc import Sequence
 import sys
 
-from ipss_ros.bag import COMPRESSIONS, BagError, recover
+from ipss_ros.bag import BagError, COMPRESSIONS, recover
 
 #: Exit code when nothing could be recovered or the arguments are unusable.
 EXIT_ERROR = 2
@@ -30,10 +31,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog='python -m ipss_ros.tools.bag_recover',
         description='Rebuild a valid rosbag2 bag (MCAP) from a recording whose writer was killed: every complete '
-                    'chunk up to the first truncated record is kept.')
+        'chunk up to the first truncated record is kept.',
+    )
     parser.add_argument('input', help='the unclosed bag directory, or its .mcap file')
     parser.add_argument('output', help='the bag directory to create (must not exist)')
-    parser.add_argument('--compression', choices=COMPRESSIONS, default='none', help='chunk compression of OUT')
+    parser.add_argument(
+        '--compression', choices=COMPRESSIONS, default='none', help='chunk compression of OUT'
+    )
     args = parser.parse_args(argv)
     try:
         report = recover(args.input, args.output, compression=args.compression)

@@ -1,4 +1,5 @@
-"""Import ground-station telemetry from CSV into a bag (``ipss/raw`` and ``magnetometer``).
+"""
+Import ground-station telemetry from CSV into a bag (``ipss/raw`` and ``magnetometer``).
 
 Usage::
 
@@ -61,11 +62,10 @@ from pathlib import Path
 import re
 import sys
 
+from ipss_ros.bag import BagError, BagWriter, COMPRESSIONS
+from ipss_ros.core.errors import IpssError
 import numpy as np
 from tqdm import tqdm
-
-from ipss_ros.bag import COMPRESSIONS, BagError, BagWriter
-from ipss_ros.core.errors import IpssError
 
 N_CELLS = 16
 VOLTAGE_COLUMNS = tuple(f'v{i}' for i in range(N_CELLS))
@@ -81,7 +81,8 @@ _FRACTION = re.compile(r'[.,](\d+)')
 
 
 class CsvError(IpssError, ValueError):
-    """A malformed CSV line: ``str(err)`` is ``'<file>:<line>: <column>: <problem>'``.
+    """
+    A malformed CSV line: ``str(err)`` is ``'<file>:<line>: <column>: <problem>'``.
 
     :param line: 1-based line number (0 = the file as a whole).
     :param column: the column concerned ('' if none).
@@ -98,7 +99,8 @@ class CsvError(IpssError, ValueError):
 
 @dataclass(frozen=True)
 class TelemetryRow:
-    """One telemetry sample.
+    """
+    One telemetry sample.
 
     :param stamp_ns: UTC sample time [ns since the epoch].
     :param voltage_v: the 16 cell voltages [V].
@@ -114,7 +116,8 @@ class TelemetryRow:
 
 
 def parse_utc_ns(text: str) -> int:
-    """ISO-8601 date-time → integer ns since the epoch (UTC; no offset = UTC).
+    """
+    ISO-8601 date-time → integer ns since the epoch (UTC; no offset = UTC).
 
     Keeps up to 9 fractional digits exactly (``datetime`` alone stops at microseconds).
 
@@ -128,7 +131,7 @@ def parse_utc_ns(text: str) -> int:
         if len(digits) > 9:
             raise ValueError(f'more than 9 fractional digits in {text!r}')
         frac_ns = int(digits.ljust(9, '0'))
-        text = text[:m.start()] + text[m.end():]
+        text = text[: m.start()] + text[m.end() :]
     if text.endswith(('Z', 'z')):
         text = text[:-1] + '+00:00'
     dt = datetime.fromisoformat(text)
@@ -162,15 +165,24 @@ def _header(path: Path, line: int, names: Sequence[str]) -> _Header:
         index[name] = i
     times = [c for c in ('utc', 'stamp_ns') if c in index]
     if len(times) != 1:
-        raise CsvError(path, line, 'utc/stamp_ns', 'the header needs exactly one time column, utc or stamp_ns '
-                                                   f'(found {times or "none"})')
+        raise CsvError(
+            path,
+            line,
+            'utc/stamp_ns',
+            'the header needs exactly one time column, utc or stamp_ns '
+            f'(found {times or "none"})',
+        )
     missing = [c for c in VOLTAGE_COLUMNS + TEMPERATURE_COLUMNS if c not in index]
     if missing:
         raise CsvError(path, line, ','.join(missing), 'missing column(s) in the header')
     mag = [c for c in MAG_COLUMNS if c in index]
     if mag and len(mag) != len(MAG_COLUMNS):
-        raise CsvError(path, line, ','.join(c for c in MAG_COLUMNS if c not in index),
-                       'bx, by and bz come together: missing in the header')
+        raise CsvError(
+            path,
+            line,
+            ','.join(c for c in MAG_COLUMNS if c not in index),
+            'bx, by and bz come together: missing in the header',
+        )
     return _Header(index, times[0], bool(mag))
 
 
@@ -210,12 +222,18 @@ def _row(path: Path, line: int, header: _Header, fields: Sequence[str]) -> Telem
 
 
 #: Byte-order marks and the encoding they announce (UTF-32 first: its LE mark starts like UTF-16's).
-_BOMS = ((codecs.BOM_UTF32_LE, 'utf-32'), (codecs.BOM_UTF32_BE, 'utf-32'), (codecs.BOM_UTF8, 'utf-8-sig'),
-         (codecs.BOM_UTF16_LE, 'utf-16'), (codecs.BOM_UTF16_BE, 'utf-16'))
+_BOMS = (
+    (codecs.BOM_UTF32_LE, 'utf-32'),
+    (codecs.BOM_UTF32_BE, 'utf-32'),
+    (codecs.BOM_UTF8, 'utf-8-sig'),
+    (codecs.BOM_UTF16_LE, 'utf-16'),
+    (codecs.BOM_UTF16_BE, 'utf-16'),
+)
 
 
 def decode_text(path: Path, data: bytes) -> str:
-    """The text of a CSV file: UTF-8, or the UTF-8/16/32 its byte-order mark announces.
+    """
+    The text of a CSV file: UTF-8, or the UTF-8/16/32 its byte-order mark announces.
 
     :raises CsvError: ``file:line: not UTF-8 …`` naming the line and the byte (e.g. a cp1252
         ``°`` in a comment), or a file its byte-order mark does not describe.
@@ -225,20 +243,33 @@ def decode_text(path: Path, data: bytes) -> str:
             try:
                 return data.decode(encoding)
             except UnicodeDecodeError as err:
-                line = data[:err.start].decode(encoding, errors='replace').count('\n') + 1
-                raise CsvError(path, line, '', f'not valid {encoding.upper()} although the file starts with its '
-                                               f'byte-order mark ({err.reason} at byte {err.start})') from None
+                line = data[: err.start].decode(encoding, errors='replace').count('\n') + 1
+                raise CsvError(
+                    path,
+                    line,
+                    '',
+                    f'not valid {encoding.upper()} although the file starts with its '
+                    f'byte-order mark ({err.reason} at byte {err.start})',
+                ) from None
     try:
         return data.decode('utf-8')
     except UnicodeDecodeError as err:
         line = data.count(b'\n', 0, err.start) + 1
         column = err.start - (data.rfind(b'\n', 0, err.start) + 1) + 1
-        raise CsvError(path, line, '', f'not UTF-8 (byte 0x{data[err.start]:02x} at column {column}; a cp1252 or '
-                                       'Latin-1 file? save it as UTF-8, e.g. iconv -f cp1252 -t utf-8)') from None
+        raise CsvError(
+            path,
+            line,
+            '',
+            f'not UTF-8 (byte 0x{data[err.start]:02x} at column {column}; a cp1252 or '
+            'Latin-1 file? save it as UTF-8, e.g. iconv -f cp1252 -t utf-8)',
+        ) from None
 
 
-def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tuple[list[TelemetryRow], list[CsvError]]:
-    """Parse a telemetry CSV (format in the module docstring).
+def read_telemetry_csv(
+    path: Path | str, *, skip_bad_rows: bool = False
+) -> tuple[list[TelemetryRow], list[CsvError]]:
+    """
+    Parse a telemetry CSV (format in the module docstring).
 
     :param skip_bad_rows: skip malformed rows instead of raising on the first one.
     :return: the good rows in file order and the errors of the skipped rows.
@@ -254,7 +285,11 @@ def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tupl
     try:
         for fields in reader:
             line = reader.line_num
-            if not fields or not any(x.strip() for x in fields) or fields[0].lstrip().startswith('#'):
+            if (
+                not fields
+                or not any(x.strip() for x in fields)
+                or fields[0].lstrip().startswith('#')
+            ):
                 continue
             if header is None:
                 header = _header(path, line, fields)
@@ -262,8 +297,12 @@ def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tupl
             try:
                 row = _row(path, line, header, fields)
                 if last_ns is not None and row.stamp_ns <= last_ns:
-                    raise CsvError(path, line, header.time_column,
-                                   f'time does not increase ({row.stamp_ns} ns after {last_ns} ns): non-monotonic time')
+                    raise CsvError(
+                        path,
+                        line,
+                        header.time_column,
+                        f'time does not increase ({row.stamp_ns} ns after {last_ns} ns): non-monotonic time',
+                    )
             except CsvError as err:
                 if not skip_bad_rows:
                     raise
@@ -272,11 +311,18 @@ def read_telemetry_csv(path: Path | str, *, skip_bad_rows: bool = False) -> tupl
             rows.append(row)
             last_ns = row.stamp_ns
     except csv.Error as err:  # e.g. a NUL byte: UTF-16 without a byte-order mark
-        raise CsvError(path, reader.line_num + 1, '', f'not a text CSV ({err}); save it as UTF-8') from None
+        raise CsvError(
+            path, reader.line_num + 1, '', f'not a text CSV ({err}); save it as UTF-8'
+        ) from None
     if header is None:
         raise CsvError(path, 0, '', 'no header line (and no data)')
     if not rows:
-        raise CsvError(path, 0, '', 'no usable data row' + (f' ({len(errors)} bad rows skipped)' if errors else ''))
+        raise CsvError(
+            path,
+            0,
+            '',
+            'no usable data row' + (f' ({len(errors)} bad rows skipped)' if errors else ''),
+        )
     return rows, errors
 
 
@@ -292,10 +338,20 @@ class ImportReport:
     end_ns: int
 
 
-def import_csv(csv_path: Path | str, bag_path: Path | str, *, skip_bad_rows: bool = False,
-               frame_id: str = 'qsat_body', raw_topic: str = '/ipss/raw', mag_topic: str = '/magnetometer',
-               mag_sigma_t: float = 0.0, compression: str = 'none', progress: bool = False) -> ImportReport:
-    """Write the telemetry of ``csv_path`` into a new bag ``bag_path`` (see the module docstring).
+def import_csv(
+    csv_path: Path | str,
+    bag_path: Path | str,
+    *,
+    skip_bad_rows: bool = False,
+    frame_id: str = 'qsat_body',
+    raw_topic: str = '/ipss/raw',
+    mag_topic: str = '/magnetometer',
+    mag_sigma_t: float = 0.0,
+    compression: str = 'none',
+    progress: bool = False,
+) -> ImportReport:
+    """
+    Write the telemetry of ``csv_path`` into a new bag ``bag_path`` (see the module docstring).
 
     :param mag_sigma_t: 1σ magnetometer noise per axis [T] for the covariance; 0 = unknown.
     :param progress: show a progress bar on stderr (if it is a terminal).
@@ -323,58 +379,111 @@ def import_csv(csv_path: Path | str, bag_path: Path | str, *, skip_bad_rows: boo
             sec, nanosec = divmod(row.stamp_ns, _NS_PER_S)
             header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
             raw = BatteryState(
-                header=header, voltage=nan, temperature=nan, current=nan, charge=nan, capacity=nan,
-                design_capacity=nan, percentage=nan, power_supply_status=0, power_supply_health=0,
-                power_supply_technology=0, present=True,
+                header=header,
+                voltage=nan,
+                temperature=nan,
+                current=nan,
+                charge=nan,
+                capacity=nan,
+                design_capacity=nan,
+                percentage=nan,
+                power_supply_status=0,
+                power_supply_health=0,
+                power_supply_technology=0,
+                present=True,
                 cell_voltage=np.asarray(row.voltage_v, dtype=np.float32),
-                cell_temperature=np.asarray(row.temp_c, dtype=np.float32), location='', serial_number='')
+                cell_temperature=np.asarray(row.temp_c, dtype=np.float32),
+                location='',
+                serial_number='',
+            )
             writer.write_message(raw_topic, row.stamp_ns, raw)
             if row.mag_b_t is not None:
                 x, y, z = row.mag_b_t
-                mag = MagneticField(header=header, magnetic_field=Vector3(x=x, y=y, z=z),
-                                    magnetic_field_covariance=covariance.copy())
+                mag = MagneticField(
+                    header=header,
+                    magnetic_field=Vector3(x=x, y=y, z=z),
+                    magnetic_field_covariance=covariance.copy(),
+                )
                 writer.write_message(mag_topic, row.stamp_ns, mag)
                 n_mag += 1
-    return ImportReport(bag=Path(bag_path), raw_messages=len(rows), mag_messages=n_mag, bad_rows=tuple(errors),
-                        start_ns=rows[0].stamp_ns, end_ns=rows[-1].stamp_ns)
+    return ImportReport(
+        bag=Path(bag_path),
+        raw_messages=len(rows),
+        mag_messages=n_mag,
+        bad_rows=tuple(errors),
+        start_ns=rows[0].stamp_ns,
+        end_ns=rows[-1].stamp_ns,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code (0, or 2 for malformed input / unusable output)."""
     doc = __doc__ or ''
     parser = argparse.ArgumentParser(
-        prog='python -m ipss_ros.tools.csv_import', formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog='python -m ipss_ros.tools.csv_import',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description='Import ground-station telemetry (CSV) into a bag with ipss/raw and magnetometer.',
-        epilog=doc[doc.index('CSV format'):doc.index('Errors')].rstrip())
+        epilog=doc[doc.index('CSV format') : doc.index('Errors')].rstrip(),
+    )
     parser.add_argument('csv', help='the telemetry CSV file')
     parser.add_argument('bag', help='the bag directory to create (must not exist)')
-    parser.add_argument('--skip-bad-rows', action='store_true', help='skip malformed rows (reported and counted) '
-                        'instead of stopping at the first one')
-    parser.add_argument('--frame-id', default='qsat_body', help='header.frame_id of the messages (default qsat_body)')
-    parser.add_argument('--raw-topic', default='/ipss/raw', help='topic of the ADC frames (default /ipss/raw)')
-    parser.add_argument('--mag-topic', default='/magnetometer', help='topic of the field (default /magnetometer)')
-    parser.add_argument('--mag-sigma-t', type=float, default=0.0,
-                        help='1-sigma magnetometer noise per axis [T] for the covariance; 0 = unknown (default)')
-    parser.add_argument('--compression', choices=COMPRESSIONS, default='none', help='MCAP chunk compression')
+    parser.add_argument(
+        '--skip-bad-rows',
+        action='store_true',
+        help='skip malformed rows (reported and counted) ' 'instead of stopping at the first one',
+    )
+    parser.add_argument(
+        '--frame-id',
+        default='qsat_body',
+        help='header.frame_id of the messages (default qsat_body)',
+    )
+    parser.add_argument(
+        '--raw-topic', default='/ipss/raw', help='topic of the ADC frames (default /ipss/raw)'
+    )
+    parser.add_argument(
+        '--mag-topic', default='/magnetometer', help='topic of the field (default /magnetometer)'
+    )
+    parser.add_argument(
+        '--mag-sigma-t',
+        type=float,
+        default=0.0,
+        help='1-sigma magnetometer noise per axis [T] for the covariance; 0 = unknown (default)',
+    )
+    parser.add_argument(
+        '--compression', choices=COMPRESSIONS, default='none', help='MCAP chunk compression'
+    )
     args = parser.parse_args(argv)
     if not args.mag_sigma_t >= 0.0:
         parser.error('--mag-sigma-t must be >= 0')
     try:
-        report = import_csv(args.csv, args.bag, skip_bad_rows=args.skip_bad_rows, frame_id=args.frame_id,
-                            raw_topic=args.raw_topic, mag_topic=args.mag_topic, mag_sigma_t=args.mag_sigma_t,
-                            compression=args.compression, progress=True)
+        report = import_csv(
+            args.csv,
+            args.bag,
+            skip_bad_rows=args.skip_bad_rows,
+            frame_id=args.frame_id,
+            raw_topic=args.raw_topic,
+            mag_topic=args.mag_topic,
+            mag_sigma_t=args.mag_sigma_t,
+            compression=args.compression,
+            progress=True,
+        )
     except CsvError as err:
         print(f'csv_import: error: {err}', file=sys.stderr)
-        print('csv_import: nothing written (use --skip-bad-rows to import the good rows)', file=sys.stderr)
+        print(
+            'csv_import: nothing written (use --skip-bad-rows to import the good rows)',
+            file=sys.stderr,
+        )
         return EXIT_INPUT_ERROR
     except (BagError, OSError) as err:
         print(f'csv_import: error: {err}', file=sys.stderr)
         return EXIT_INPUT_ERROR
     for err in report.bad_rows:
         print(f'csv_import: skipped: {err}', file=sys.stderr)
-    print(f'wrote {report.bag}: {report.raw_messages} frames on {args.raw_topic}, {report.mag_messages} fields on '
-          f'{args.mag_topic}, {(report.end_ns - report.start_ns) / 1e9:g} s from {report.start_ns} ns'
-          + (f'; {len(report.bad_rows)} bad row(s) skipped' if report.bad_rows else ''))
+    print(
+        f'wrote {report.bag}: {report.raw_messages} frames on {args.raw_topic}, {report.mag_messages} fields on '
+        f'{args.mag_topic}, {(report.end_ns - report.start_ns) / 1e9:g} s from {report.start_ns} ns'
+        + (f'; {len(report.bad_rows)} bad row(s) skipped' if report.bad_rows else '')
+    )
     return 0
 
 

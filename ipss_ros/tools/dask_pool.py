@@ -1,4 +1,5 @@
-"""Independent tasks on Dask distributed (or in-process), results as they finish, with a progress bar.
+"""
+Independent tasks on Dask distributed (or in-process), results as they finish, with a progress bar.
 
 Shared by ``error_budget`` and ``campaign``:
 
@@ -17,18 +18,17 @@ seed carried in the arguments.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 import logging
 import os
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
 from typing import Any, TypeVar
 
+from ipss_ros.core.errors import ConfigError
 from tqdm import tqdm
 
-from ipss_ros.core.errors import ConfigError
-
-K = TypeVar("K")
+K = TypeVar('K')
 
 #: Environment of the LocalCluster's worker processes: Dask's nanny default (one BLAS/OpenMP
 #: thread per single-threaded worker) without its ``MALLOC_TRIM_THRESHOLD_=65536``. That
@@ -36,10 +36,14 @@ K = TypeVar("K")
 #: 128 KiB is mapped and unmapped again; measured on a campaign run it costs 1.5x the CPU of
 #: the same run in a plain process (`bench/bench_campaign.py`). Workers started by hand
 #: get the same with ``DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON`` (README, "Dask").
-WORKER_ENVIRON: dict[str, int] = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+WORKER_ENVIRON: dict[str, int] = {
+    'OMP_NUM_THREADS': 1,
+    'MKL_NUM_THREADS': 1,
+    'OPENBLAS_NUM_THREADS': 1,
+}
 
 #: A worker environment variable that makes the runs slower (see :data:`WORKER_ENVIRON`).
-SLOW_WORKER_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+SLOW_WORKER_VARIABLE = 'MALLOC_TRIM_THRESHOLD_'
 
 
 def _worker_variable(name: str) -> str | None:
@@ -63,7 +67,7 @@ class TaskPool:
         """Workers connected now (1 for the in-process pool)."""
         if self._client is None:
             return 1
-        return len(self._client.scheduler_info(n_workers=-1)["workers"])
+        return len(self._client.scheduler_info(n_workers=-1)['workers'])
 
     def wait_for_workers(self, n: int, *, timeout_s: float = 300.0) -> None:
         """Block until ``n`` workers are connected (no-op in-process)."""
@@ -71,22 +75,39 @@ class TaskPool:
             self._client.wait_for_workers(n, timeout=timeout_s)
 
     def on_every_worker(self, fn: Callable[..., Any], *args: Any) -> None:
-        """``fn(*args)`` once in every connected worker (in this process when in-process), e.g. to
-        warm imports and compiled kernels before timing."""
+        """
+        ``fn(*args)`` once in every connected worker (in this process when in-process), e.g. to
+        warm imports and compiled kernels before timing.
+        """
         if self._client is None:
             fn(*args)
         else:
             self._client.run(fn, *args)
 
-    def run(self, fn: Callable[..., Any], tasks: Sequence[tuple[K, tuple[Any, ...]]], *, progress: bool = True,
-            label: str = "tasks", done_before: int = 0) -> Iterator[tuple[K, Any]]:
-        """``fn(*args)`` for every ``(key, args)`` of ``tasks``; yields ``(key, result)`` as each finishes.
+    def run(
+        self,
+        fn: Callable[..., Any],
+        tasks: Sequence[tuple[K, tuple[Any, ...]]],
+        *,
+        progress: bool = True,
+        label: str = 'tasks',
+        done_before: int = 0,
+    ) -> Iterator[tuple[K, Any]]:
+        """
+        ``fn(*args)`` for every ``(key, args)`` of ``tasks``; yields ``(key, result)`` as each finishes.
 
         :param progress: show a tqdm bar on stderr.
         :param done_before: tasks finished in an earlier session (the bar starts there).
         """
-        bar = tqdm(total=len(tasks) + done_before, initial=done_before, desc=label, unit="run", disable=not progress,
-                   file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(
+            total=len(tasks) + done_before,
+            initial=done_before,
+            desc=label,
+            unit='run',
+            disable=not progress,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         try:
             if self._client is None:
                 for key, args in tasks:
@@ -96,7 +117,10 @@ class TaskPool:
                 return
             from distributed import as_completed
 
-            futures = {self._client.submit(fn, *args, pure=False, key=f"{label}-{i}-{key}"): key for i, (key, args) in enumerate(tasks)}
+            futures = {
+                self._client.submit(fn, *args, pure=False, key=f'{label}-{i}-{key}'): key
+                for i, (key, args) in enumerate(tasks)
+            }
             try:
                 for future in as_completed(futures):
                     result = future.result()  # a task's exception is raised here, in the caller
@@ -111,48 +135,66 @@ class TaskPool:
 
 @contextmanager
 def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[TaskPool]:
-    """A :class:`TaskPool` (module docstring); a local cluster is shut down on exit.
+    """
+    A :class:`TaskPool` (module docstring); a local cluster is shut down on exit.
 
     :param scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler, or None.
     :param workers: worker processes of the local cluster; 0 = in this process.
     :raises ConfigError: ``workers`` < 0, or no scheduler answers at ``scheduler``.
     """
     if workers < 0:
-        raise ConfigError("workers", f"must be >= 0, got {workers}")
+        raise ConfigError('workers', f'must be >= 0, got {workers}')
     if scheduler is None and workers == 0:
-        yield TaskPool(None, "in-process (serial)")
+        yield TaskPool(None, 'in-process (serial)')
         return
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if not scheduler.startswith(("tcp://", "tls://", "inproc://")):
-            raise ConfigError("scheduler", f"expected tcp://HOST:PORT, got {scheduler!r}")
+        if not scheduler.startswith(('tcp://', 'tls://', 'inproc://')):
+            raise ConfigError('scheduler', f'expected tcp://HOST:PORT, got {scheduler!r}')
         try:
             client = Client(scheduler, timeout=30)
         except OSError as err:
-            raise ConfigError("scheduler", f"no Dask scheduler at {scheduler}: {err}") from None
+            raise ConfigError('scheduler', f'no Dask scheduler at {scheduler}: {err}') from None
         try:
-            slow = sorted(addr for addr, value in client.run(_worker_variable, SLOW_WORKER_VARIABLE).items() if value is not None)
+            slow = sorted(
+                addr
+                for addr, value in client.run(_worker_variable, SLOW_WORKER_VARIABLE).items()
+                if value is not None
+            )
             if slow:
                 logging.getLogger(__name__).warning(
                     "%d of the workers run with %s set (Dask's nanny default), which costs about 1.5x CPU per run here: "
                     "start them with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON=\"%s\" (README, Dask)",
-                    len(slow), SLOW_WORKER_VARIABLE, WORKER_ENVIRON)
-            yield TaskPool(client, f"Dask scheduler {scheduler} ({len(client.scheduler_info(n_workers=-1)['workers'])} workers)")
+                    len(slow),
+                    SLOW_WORKER_VARIABLE,
+                    WORKER_ENVIRON,
+                )
+            yield TaskPool(
+                client,
+                f"Dask scheduler {scheduler} ({len(client.scheduler_info(n_workers=-1)['workers'])} workers)",
+            )
         finally:
             client.close()
         return
     # dashboard off; the scheduler's HTTP routes (health, metrics) on a free loopback port
     import dask
 
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-                               dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                               silence_logs=logging.ERROR)
+    with dask.config.set({'distributed.nanny.pre-spawn-environ': WORKER_ENVIRON}):
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host='127.0.0.1',
+            scheduler_port=0,
+            dashboard_address=None,
+            scheduler_kwargs={'dashboard_address': '127.0.0.1:0'},
+            silence_logs=logging.ERROR,
+        )
     try:
         client = Client(cluster)
         try:
-            yield TaskPool(client, f"Dask LocalCluster, {workers} worker processes on 127.0.0.1")
+            yield TaskPool(client, f'Dask LocalCluster, {workers} worker processes on 127.0.0.1')
         finally:
             client.close()
     finally:

@@ -1,4 +1,5 @@
-"""Evaluate the estimates in a bag against its truth: per-stamp errors, a Table-4-style summary, Fig.-17-style plots.
+"""
+Evaluate the estimates in a bag against its truth: per-stamp errors, a Table-4-style summary, Fig.-17-style plots.
 
 Usage::
 
@@ -33,22 +34,20 @@ the file, exit 2.
 from __future__ import annotations
 
 import argparse
-import csv
 from collections.abc import Sequence
+import csv
 from dataclasses import dataclass
 import math
 from pathlib import Path
 import sys
 from typing import Any
 
+from ipss_ros.bag import BagError, BagReader, stamp_ns_of
+from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
+from ipss_ros.tools.bag_process import _resolve, PROGRESS_MIN_MESSAGES
 import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
-
-from ipss_ros.bag import BagError, BagReader
-from ipss_ros.core.frames import angle_between_rad, quat_angle_rad
-from ipss_ros.bag import stamp_ns_of
-from ipss_ros.tools.bag_process import PROGRESS_MIN_MESSAGES, _resolve
 
 EXIT_INPUT_ERROR = 2
 #: Default: attitude statistics start this long after the first truth stamp [s] (as the demo).
@@ -59,8 +58,21 @@ TRUTH_ILLUMINANCE = 'truth/illuminance'
 EST_SUN = 'ipss/sun_vector'
 EST_QUALITY = 'ipss/sun_quality'
 EST_ATTITUDE = 'attitude'
-CSV_COLUMNS = ('stamp_ns', 't_s', 'illuminance_lx', 'truth_x', 'truth_y', 'truth_z', 'est_x', 'est_y', 'est_z',
-               'sun_error_deg', 'sun_sigma_deg', 'attitude_error_deg', 'rate_error_deg_s')
+CSV_COLUMNS = (
+    'stamp_ns',
+    't_s',
+    'illuminance_lx',
+    'truth_x',
+    'truth_y',
+    'truth_z',
+    'est_x',
+    'est_y',
+    'est_z',
+    'sun_error_deg',
+    'sun_sigma_deg',
+    'attitude_error_deg',
+    'rate_error_deg_s',
+)
 FloatArray = NDArray[np.float64]
 
 
@@ -83,25 +95,42 @@ def _att(m: Any) -> FloatArray:
 
 
 def read_topics(bag: Path | str, *, progress: bool | None = None) -> dict[str, dict[int, Any]]:
-    """``{name: {stamp_ns: value}}`` of the evaluated topics (last message wins per stamp).
+    """
+    ``{name: {stamp_ns: value}}`` of the evaluated topics (last message wins per stamp).
 
     Values: 3-vectors for the sun topics, ``vector.z`` (1σ [rad]) for the quality,
     ``[qx, qy, qz, qw, wx, wy, wz]`` for the attitudes, lux for the illuminance.
 
     :raises BagError: unreadable bag, or no ``truth/sun_vector``.
     """
-    conv = {TRUTH_SUN: _vec, EST_SUN: _vec, EST_QUALITY: lambda m: float(m.vector.z), TRUTH_ATTITUDE: _att, EST_ATTITUDE: _att,
-            TRUTH_ILLUMINANCE: lambda m: float(m.illuminance)}
+    conv = {
+        TRUTH_SUN: _vec,
+        EST_SUN: _vec,
+        EST_QUALITY: lambda m: float(m.vector.z),
+        TRUTH_ATTITUDE: _att,
+        EST_ATTITUDE: _att,
+        TRUTH_ILLUMINANCE: lambda m: float(m.illuminance),
+    }
     out: dict[str, dict[int, Any]] = {name: {} for name in conv}
     with BagReader(bag) as reader:
         names = {name: _resolve(reader.topics, name) for name in conv}
         if names[TRUTH_SUN] is None:
-            raise BagError(bag, f'no {TRUTH_SUN} topic: nothing to evaluate against (topics: {", ".join(sorted(reader.topics))})')
+            raise BagError(
+                bag,
+                f'no {TRUTH_SUN} topic: nothing to evaluate against (topics: {", ".join(sorted(reader.topics))})',
+            )
         wanted = {t: n for n, t in names.items() if t is not None}
         reader.check_types(list(wanted))
         total = sum(reader.topics[t].message_count for t in wanted)
         show = total >= PROGRESS_MIN_MESSAGES if progress is None else progress
-        for m in tqdm(reader.messages(list(wanted)), total=total, desc='evaluate: read', unit='msg', disable=not show, leave=False):
+        for m in tqdm(
+            reader.messages(list(wanted)),
+            total=total,
+            desc='evaluate: read',
+            unit='msg',
+            disable=not show,
+            leave=False,
+        ):
             msg = reader.deserialize(m)
             name = wanted[m.topic]
             out[name][stamp_ns_of(msg)] = conv[name](msg)
@@ -125,10 +154,26 @@ def evaluate(data: dict[str, dict[int, Any]], *, settle_s: float = SETTLE_S) -> 
         else:
             att_err = rate_err = nan
         e = est if est is not None else (nan, nan, nan)
-        rows.append(((s - t0) / 1e9, data[TRUTH_ILLUMINANCE].get(s, nan), *truth[s], *e, err,
-                     math.degrees(data[EST_QUALITY].get(s, nan)), att_err, rate_err))
+        rows.append(
+            (
+                (s - t0) / 1e9,
+                data[TRUTH_ILLUMINANCE].get(s, nan),
+                *truth[s],
+                *e,
+                err,
+                math.degrees(data[EST_QUALITY].get(s, nan)),
+                att_err,
+                rate_err,
+            )
+        )
     table = np.array(rows, dtype=float)
-    t_s, lux, sun_err, att_err, rate_err = table[:, 0], table[:, 1], table[:, 8], table[:, 10], table[:, 11]
+    t_s, lux, sun_err, att_err, rate_err = (
+        table[:, 0],
+        table[:, 1],
+        table[:, 8],
+        table[:, 10],
+        table[:, 11],
+    )
     have = np.isfinite(sun_err)
     sunlit = lux > 0.0  # NaN (no illuminance truth) counts as not sunlit
     lit = sun_err[sunlit & have]
@@ -180,8 +225,12 @@ _LABELS = {
 def write_outputs(ev: Evaluation, out: Path, *, title: str) -> dict[str, Path]:
     """Write errors.csv, summary.md, summary.csv and errors.png into ``out``; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
-    paths = {'errors_csv': out / 'errors.csv', 'summary_md': out / 'summary.md', 'summary_csv': out / 'summary.csv',
-             'plot': out / 'errors.png'}
+    paths = {
+        'errors_csv': out / 'errors.csv',
+        'summary_md': out / 'summary.md',
+        'summary_csv': out / 'summary.csv',
+        'plot': out / 'errors.png',
+    }
     with paths['errors_csv'].open('w', newline='', encoding='utf-8') as f:
         w = csv.writer(f)
         w.writerow(CSV_COLUMNS)
@@ -193,7 +242,10 @@ def write_outputs(ev: Evaluation, out: Path, *, title: str) -> dict[str, Path]:
         for k, v in ev.summary.items():
             w.writerow([k, repr(v)])
     lines = [f'# {title}', '', '| figure | value |', '|---|---|']
-    lines += [f'| {_LABELS[k][0]} | {_LABELS[k][1].format(v) if math.isfinite(v) else "n/a"} |' for k, v in ev.summary.items()]
+    lines += [
+        f'| {_LABELS[k][0]} | {_LABELS[k][1].format(v) if math.isfinite(v) else "n/a"} |'
+        for k, v in ev.summary.items()
+    ]
     paths['summary_md'].write_text('\n'.join(lines) + '\n', encoding='utf-8')
     _plot(ev.table, paths['plot'], title)
     return paths
@@ -226,10 +278,22 @@ def _plot(table: FloatArray, path: Path, title: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; exit 0, or 2 for bad input."""
-    p = argparse.ArgumentParser(prog='python -m ipss_ros.tools.evaluate', description=(__doc__ or '').split('\n\n')[0])
+    p = argparse.ArgumentParser(
+        prog='python -m ipss_ros.tools.evaluate', description=(__doc__ or '').split('\n\n')[0]
+    )
     p.add_argument('bag', help='bag with truth/* topics and the estimates')
-    p.add_argument('--out', type=Path, default=None, help='output directory (default: <bag>_eval beside the bag)')
-    p.add_argument('--settle-s', type=float, default=SETTLE_S, help=f'attitude statistics start after this [s] (default {SETTLE_S:g})')
+    p.add_argument(
+        '--out',
+        type=Path,
+        default=None,
+        help='output directory (default: <bag>_eval beside the bag)',
+    )
+    p.add_argument(
+        '--settle-s',
+        type=float,
+        default=SETTLE_S,
+        help=f'attitude statistics start after this [s] (default {SETTLE_S:g})',
+    )
     a = p.parse_args(argv)
     bag = Path(a.bag)
     out = a.out if a.out is not None else bag.parent / f'{bag.name}_eval'

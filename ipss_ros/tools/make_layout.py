@@ -1,28 +1,28 @@
-"""Print the 16-cell Thomson layout and its Fig.-14 coverage (the source of ``cell_normals`` in config/qsat.yaml).
+"""
+Print the 16-cell Thomson layout and its Fig.-14 coverage (the source of ``cell_normals`` in config/qsat.yaml).
 
 Usage: ``python -m ipss_ros.tools.make_layout``
 """
 
 from __future__ import annotations
 
+from ipss_ros.core.sun.layout import coulomb_energy, coverage, THOMSON_ENERGY_16, thomson_normals
 import numpy as np
-
-from ipss_ros.core.sun.layout import THOMSON_ENERGY_16, coulomb_energy, coverage, thomson_normals
 
 
 def main() -> None:
     normals = thomson_normals(16)
-    print(f"# Thomson energy {coulomb_energy(normals):.9f} (known minimum {THOMSON_ENERGY_16})")
-    print("cell_normals: [")
+    print(f'# Thomson energy {coulomb_energy(normals):.9f} (known minimum {THOMSON_ENERGY_16})')
+    print('cell_normals: [')
     for i, n in enumerate(normals):
-        print(f"  {n[0]: .9f}, {n[1]: .9f}, {n[2]: .9f},   # cell {i:2d}")
-    print("]")
+        print(f'  {n[0]: .9f}, {n[1]: .9f}, {n[2]: .9f},   # cell {i:2d}')
+    print(']')
     for th in (65.0, 75.0, 85.0):
         c = coverage(normals, th)
-        hist = ", ".join(f"{k}: {100 * v:.1f} %" for k, v in sorted(c.histogram.items()))
-        print(f"# within {th:.0f} deg: min {c.min_cells}, max {c.max_cells} cells ({hist})")
+        hist = ', '.join(f'{k}: {100 * v:.1f} %' for k, v in sorted(c.histogram.items()))
+        print(f'# within {th:.0f} deg: min {c.min_cells}, max {c.max_cells} cells ({hist})')
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     np.set_printoptions(suppress=True)
     main()

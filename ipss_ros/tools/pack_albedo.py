@@ -1,4 +1,5 @@
-"""Pack the TOMS-EP reflectivity maps into the package data file (``ipss_ros/data/albedo/``).
+"""
+Pack the TOMS-EP reflectivity maps into the package data file (``ipss_ros/data/albedo/``).
 
 Usage: ``python -m ipss_ros.tools.pack_albedo MEAN.dat STD.dat [OUT.npz]``
 
@@ -13,31 +14,39 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
 from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.world.albedo import PACKAGED_TOMS_FILE, load_packaged_toms_map, load_toms_map, pack_toms_map
+from ipss_ros.core.world.albedo import (
+    load_packaged_toms_map,
+    load_toms_map,
+    pack_toms_map,
+    PACKAGED_TOMS_FILE,
+)
+import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit code (2 on a bad input file)."""
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("mean", help="TOMS mean reflectivity map (.dat, percent)")
-    ap.add_argument("std", help="TOMS standard-deviation map (.dat, percent)")
-    ap.add_argument("out", nargs="?", default=str(PACKAGED_TOMS_FILE), help="packed output (.npz)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument('mean', help='TOMS mean reflectivity map (.dat, percent)')
+    ap.add_argument('std', help='TOMS standard-deviation map (.dat, percent)')
+    ap.add_argument('out', nargs='?', default=str(PACKAGED_TOMS_FILE), help='packed output (.npz)')
     a = ap.parse_args(argv)
     try:
         src = load_toms_map(a.mean, a.std)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f'error: {err}', file=sys.stderr)
         return 2
     pack_toms_map(src, a.out)
     back = load_packaged_toms_map(a.out)
     assert src.std is not None and back.std is not None
-    print(f"wrote {a.out}: max rounding error mean {np.max(np.abs(back.reflectivity - src.reflectivity)):.2e}, "
-          f"std {np.max(np.abs(back.std - src.std)):.2e} (fraction)")
+    print(
+        f'wrote {a.out}: max rounding error mean {np.max(np.abs(back.reflectivity - src.reflectivity)):.2e}, '
+        f'std {np.max(np.abs(back.std - src.std)):.2e} (fraction)'
+    )
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

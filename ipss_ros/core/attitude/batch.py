@@ -1,4 +1,5 @@
-"""Offline attitude over a whole recording: :class:`AttitudePipeline` run over many epochs at once.
+"""
+Offline attitude over a whole recording: :class:`AttitudePipeline` run over many epochs at once.
 
 ``bag_process --attitude`` feeds a day of 1 Hz telemetry through the same synchronisation
 and filter as the ``sun_mag_attitude`` node, and through the same code: the pipeline's step
@@ -39,18 +40,27 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
-from ipss_ros.core.world import ephemeris
-from ipss_ros.core.world import magfield
 from ipss_ros.core.attitude import mekf_kernel as kern
 from ipss_ros.core.attitude.mekf import EpochOutputs
-from ipss_ros.core.attitude.pipeline import (MAX_DIPOLE_AM2, MIN_FIELD_NORM_T, MIN_SUN_NORM, SUN_NORM_TOLERANCE, AttitudeOutput,
-                                             AttitudePipeline, PipelineConfig, PipelineStats, epoch_table, mag_observation,
-                                             prediction_pieces, sun_sigma_rad)
+from ipss_ros.core.attitude.pipeline import (
+    AttitudeOutput,
+    AttitudePipeline,
+    epoch_table,
+    mag_observation,
+    MAX_DIPOLE_AM2,
+    MIN_FIELD_NORM_T,
+    MIN_SUN_NORM,
+    PipelineConfig,
+    PipelineStats,
+    prediction_pieces,
+    SUN_NORM_TOLERANCE,
+    sun_sigma_rad,
+)
+from ipss_ros.core.attitude.references import hermite, OrbitFix, plausible_orbit_states
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
-from ipss_ros.core.attitude.references import OrbitFix, hermite, plausible_orbit_states
+from ipss_ros.core.world import ephemeris, magfield
+import numpy as np
+from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -63,7 +73,8 @@ FIELD_MAX_SPAN_NS = 20_000_000_000
 
 @dataclass(frozen=True)
 class BatchInputs:
-    """Stamped inputs, each kind in stamp order (as a bag gives them).
+    """
+    Stamped inputs, each kind in stamp order (as a bag gives them).
 
     :ivar fix_stamp_ns, fix_r_i_m, fix_v_i_m_s: GNSS fixes [ns, m, m/s] (inertial frame).
     :ivar cmd_stamp_ns, cmd_dipole_b_am2: magnetorquer commands [ns, A·m²] (body frame).
@@ -101,7 +112,14 @@ class BatchResult:
 
 
 #: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a handed-over epoch.
-_OUTPUT_FIELDS = ("q_ib", "cov_att_i_rad2", "omega_b_rad_s", "cov_rate_rad2_s2", "r_i_m", "v_i_m_s")
+_OUTPUT_FIELDS = (
+    'q_ib',
+    'cov_att_i_rad2',
+    'omega_b_rad_s',
+    'cov_rate_rad2_s2',
+    'r_i_m',
+    'v_i_m_s',
+)
 
 
 def _count(stats: PipelineStats, reason: str, mask: NDArray[np.bool_]) -> None:
@@ -117,10 +135,14 @@ def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
     return uniq, stamps.size - 1 - first_in_rev
 
 
-def fix_checks(t: IntArray, r: FloatArray, v: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+def fix_checks(
+    t: IntArray, r: FloatArray, v: FloatArray
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """``OrbitBuffer.add`` over stamp-ordered fixes: (finite, plausible radius and speed, accepted), each per fix."""
     finite = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(v), axis=1)
-    plausible = finite & plausible_orbit_states(np.where(finite[:, None], r, 0.0), np.where(finite[:, None], v, 0.0))
+    plausible = finite & plausible_orbit_states(
+        np.where(finite[:, None], r, 0.0), np.where(finite[:, None], v, 0.0)
+    )
     accepted = plausible.copy()
     rows = np.flatnonzero(plausible)
     accepted[rows[1:]] = np.diff(t[rows]) > 0  # a repeated stamp is not after the last fix
@@ -130,10 +152,14 @@ def fix_checks(t: IntArray, r: FloatArray, v: FloatArray) -> tuple[NDArray[np.bo
 class _Orbit:
     """The accepted fixes and the ``OrbitBuffer.state_at`` rules, vectorised."""
 
-    def __init__(self, t: IntArray, r: FloatArray, v: FloatArray, max_gap_ns: int, max_fixes: int) -> None:
+    def __init__(
+        self, t: IntArray, r: FloatArray, v: FloatArray, max_gap_ns: int, max_fixes: int
+    ) -> None:
         self.t, self.r, self.v, self.max_gap_ns, self.max_fixes = t, r, v, max_gap_ns, max_fixes
 
-    def at(self, query_ns: IntArray, processing_ns: IntArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    def at(
+        self, query_ns: IntArray, processing_ns: IntArray
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
         """Position, velocity and whether the buffer of ``processing_ns`` gives them without extrapolation."""
         t = self.t
         n = query_ns.size
@@ -141,9 +167,9 @@ class _Orbit:
         v_out = np.zeros((n, 3))
         if t.size == 0:
             return r_out, v_out, np.zeros(n, dtype=bool)
-        j = np.searchsorted(t, processing_ns, side="right") - 1  # newest fix received
+        j = np.searchsorted(t, processing_ns, side='right') - 1  # newest fix received
         lo = np.maximum(j - (self.max_fixes - 1), 0)
-        k = np.clip(np.searchsorted(t, query_ns, side="left"), lo, j + 1)
+        k = np.clip(np.searchsorted(t, query_ns, side='left'), lo, j + 1)
         kc = np.minimum(k, t.size - 1)
         exact = (j >= 0) & (k <= j) & (t[kc] == query_ns)
         km = np.maximum(kc - 1, 0)
@@ -151,13 +177,18 @@ class _Orbit:
         r_out[exact], v_out[exact] = self.r[kc[exact]], self.v[kc[exact]]
         if np.any(herm):
             a, b = km[herm], kc[herm]
-            r_out[herm], v_out[herm] = hermite(t[a], self.r[a], self.v[a], t[b], self.r[b], self.v[b], query_ns[herm])
+            r_out[herm], v_out[herm] = hermite(
+                t[a], self.r[a], self.v[a], t[b], self.r[b], self.v[b], query_ns[herm]
+            )
         return r_out, v_out, exact | herm
 
     def buffer(self, processing_ns: int) -> list[OrbitFix]:
         """The fixes the pipeline's buffer holds while ``processing_ns`` is processed."""
-        j = int(np.searchsorted(self.t, processing_ns, side="right"))
-        return [OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy()) for i in range(max(0, j - self.max_fixes), j)]
+        j = int(np.searchsorted(self.t, processing_ns, side='right'))
+        return [
+            OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy())
+            for i in range(max(0, j - self.max_fixes), j)
+        ]
 
 
 def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: int) -> FloatArray:
@@ -167,7 +198,7 @@ def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: i
     if idx.size == 0:
         return out
     samples = np.union1d(idx[::stride], idx[-1:])
-    pos = np.searchsorted(samples, idx, side="right") - 1
+    pos = np.searchsorted(samples, idx, side='right') - 1
     nxt = np.minimum(pos + 1, samples.size - 1)
     a, b = samples[pos], samples[nxt]
     span = stamps[b] - stamps[a]
@@ -181,60 +212,88 @@ def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: i
     return out
 
 
-def run_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE) -> BatchResult:
-    """The outputs of :class:`AttitudePipeline` fed ``inputs`` in stamp order, one flush per stamp
+def run_batch(
+    cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE
+) -> BatchResult:
+    """
+    The outputs of :class:`AttitudePipeline` fed ``inputs`` in stamp order, one flush per stamp
     (orbit fix and command first, then sun and field, as ``bag_process`` does); module docstring.
 
     :param field_stride: IGRF at every this-many-th epoch, interpolated between (1: at every one).
     """
     blocks = list(iter_batch(cfg, inputs, field_stride=field_stride))
-    arrays = {f: np.concatenate([getattr(b, f) for b in blocks]) for f in (*_OUTPUT_FIELDS, "stamp_ns", "euler_orbit_rad")}
-    return BatchResult(updated=[u for b in blocks for u in b.updated], stats=blocks[-1].stats, handed_over=blocks[-1].handed_over, **arrays)
+    arrays = {
+        f: np.concatenate([getattr(b, f) for b in blocks])
+        for f in (*_OUTPUT_FIELDS, 'stamp_ns', 'euler_orbit_rad')
+    }
+    return BatchResult(
+        updated=[u for b in blocks for u in b.updated],
+        stats=blocks[-1].stats,
+        handed_over=blocks[-1].handed_over,
+        **arrays,
+    )
 
 
-def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE,
-               block_epochs: int | None = None) -> Iterator[BatchResult]:
-    """:func:`run_batch` in blocks of ``block_epochs`` epochs (None: one block), each yielded as
+def iter_batch(
+    cfg: PipelineConfig,
+    inputs: BatchInputs,
+    *,
+    field_stride: int = FIELD_STRIDE,
+    block_epochs: int | None = None,
+) -> Iterator[BatchResult]:
+    """
+    :func:`run_batch` in blocks of ``block_epochs`` epochs (None: one block), each yielded as
     soon as it is filtered, so a caller can write one block while the next is computed (the
     compiled loop releases the GIL). At least one block is yielded; ``stats`` and ``handed_over``
-    of a block count everything up to its end (the last block's are the totals)."""
+    of a block count everything up to its end (the last block's are the totals).
+    """
     pipe = AttitudePipeline(cfg)
     stats = pipe.stats
 
     # --- the input checks of add_orbit_fix / submit_dipole / submit ---------------------------------
     ft, fr, fv = inputs.fix_stamp_ns, inputs.fix_r_i_m, inputs.fix_v_i_m_s
     finite, plausible, accepted = fix_checks(ft, fr, fv)
-    _count(stats, "nonfinite_orbit", ~finite)
-    _count(stats, "implausible_orbit", finite & ~plausible)
-    _count(stats, "out_of_order_orbit", plausible & ~accepted)
-    orbit = _Orbit(ft[accepted], fr[accepted], fv[accepted], pipe.orbit.max_gap_ns, pipe.orbit.max_fixes)
+    _count(stats, 'nonfinite_orbit', ~finite)
+    _count(stats, 'implausible_orbit', finite & ~plausible)
+    _count(stats, 'out_of_order_orbit', plausible & ~accepted)
+    orbit = _Orbit(
+        ft[accepted], fr[accepted], fv[accepted], pipe.orbit.max_gap_ns, pipe.orbit.max_fixes
+    )
 
     ct, cm = inputs.cmd_stamp_ns, inputs.cmd_dipole_b_am2
     positive = ct > 0
-    _count(stats, "zero_stamp", ~positive)
-    valid = positive & np.all(np.isfinite(cm), axis=1) & (np.max(np.abs(np.nan_to_num(cm, nan=np.inf)), axis=1) <= MAX_DIPOLE_AM2)
-    _count(stats, "invalid_dipole", positive & ~valid)
+    _count(stats, 'zero_stamp', ~positive)
+    valid = (
+        positive
+        & np.all(np.isfinite(cm), axis=1)
+        & (np.max(np.abs(np.nan_to_num(cm, nan=np.inf)), axis=1) <= MAX_DIPOLE_AM2)
+    )
+    _count(stats, 'invalid_dipole', positive & ~valid)
     ct, cm = ct[valid], cm[valid]
     fresh = np.r_[True, np.diff(ct) > 0] if ct.size else np.zeros(0, dtype=bool)
-    _count(stats, "out_of_order_dipole", ~fresh)
+    _count(stats, 'out_of_order_dipole', ~fresh)
     ct, cm = ct[fresh], cm[fresh]
     stats.dipole_commands += int(ct.size)
 
     def measurements(kind: str, t: IntArray, v: FloatArray) -> tuple[IntArray, IntArray]:
-        with np.errstate(invalid="ignore", over="ignore"):
+        with np.errstate(invalid='ignore', over='ignore'):
             norm = np.linalg.norm(v, axis=1)
         positive = t > 0
-        _count(stats, "zero_stamp", ~positive)
-        usable = positive & np.isfinite(norm) & (norm > (MIN_FIELD_NORM_T if kind == "mag" else MIN_SUN_NORM))
-        if kind == "sun":
+        _count(stats, 'zero_stamp', ~positive)
+        usable = (
+            positive
+            & np.isfinite(norm)
+            & (norm > (MIN_FIELD_NORM_T if kind == 'mag' else MIN_SUN_NORM))
+        )
+        if kind == 'sun':
             usable &= np.abs(norm - 1.0) <= SUN_NORM_TOLERANCE
-        _count(stats, "invalid_vector", positive & ~usable)
+        _count(stats, 'invalid_vector', positive & ~usable)
         rows = np.flatnonzero(usable)
         stamps, last = _last_per_stamp(t[rows])
         return stamps, rows[last]
 
-    sun_t, sun_rows = measurements("sun", inputs.sun_stamp_ns, inputs.sun_b)
-    mag_t, mag_rows = measurements("mag", inputs.mag_stamp_ns, inputs.mag_b_t)
+    sun_t, sun_rows = measurements('sun', inputs.sun_stamp_ns, inputs.sun_b)
+    mag_t, mag_rows = measurements('mag', inputs.mag_stamp_ns, inputs.mag_b_t)
     stamps = np.union1d(sun_t, mag_t)
     n_ep = stamps.size
     has_sun = np.isin(stamps, sun_t)
@@ -257,7 +316,13 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
         sun_ref[ok_ep] = ephemeris.sun_direction_from_sat_i(stamps[ok_ep], r_ep[ok_ep])
 
     # --- the pipeline's prediction pieces (filter time = the previous epoch), their fields and positions
-    pieces = prediction_pieces(cfg, t_start_ns=int(stamps[0]) if n_ep else 0, stamp_ns=stamps, cmd_stamp_ns=ct, cmd_dipole_b_am2=cm)
+    pieces = prediction_pieces(
+        cfg,
+        t_start_ns=int(stamps[0]) if n_ep else 0,
+        stamp_ns=stamps,
+        cmd_stamp_ns=ct,
+        cmd_dipole_b_am2=cm,
+    )
     p_end, p_epoch, need_field = pieces.end_ns, pieces.epoch, pieces.need_field
     r_end, _, ok_end = orbit.at(p_end, stamps[p_epoch])
     ok_end |= ~need_field
@@ -265,7 +330,7 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     at_t = np.concatenate([stamps, p_end])
     at_r = np.concatenate([r_ep, r_end])
     at_ok = np.concatenate([ok_ep, ok_end & need_field])
-    order = np.argsort(at_t, kind="stable")
+    order = np.argsort(at_t, kind='stable')
     field_sorted = _field_i_t(at_t[order], at_r[order], at_ok[order], field_stride)
     field_all = np.empty_like(field_sorted)
     field_all[order] = field_sorted
@@ -278,13 +343,26 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
     # an epoch the table cannot give as the pipeline would see it (an orbit that needs the J2
     # extrapolation, or none) is handed to the pipeline itself
     regular = ok_ep & (np.bincount(p_epoch, weights=~ok_piece, minlength=n_ep) == 0)
-    table = epoch_table(pieces, stamp_ns=stamps, regular=regular, has_mag=has_mag, mag_b=mag_b, mag_ref_i=mag_ref,
-                        mag_sigma_rad=mag_sigma, has_sun=has_sun, sun_b=sun_b, sun_ref_i=sun_ref, sun_sigma_rad=sun_sigma,
-                        field_i_t=field_all[n_ep:], sub_r_i_m=sub_r, sub_has_r=ok_sub)
+    table = epoch_table(
+        pieces,
+        stamp_ns=stamps,
+        regular=regular,
+        has_mag=has_mag,
+        mag_b=mag_b,
+        mag_ref_i=mag_ref,
+        mag_sigma_rad=mag_sigma,
+        has_sun=has_sun,
+        sun_b=sun_b,
+        sun_ref_i=sun_ref,
+        sun_sigma_rad=sun_sigma,
+        field_i_t=field_all[n_ep:],
+        sub_r_i_m=sub_r,
+        sub_has_r=ok_sub,
+    )
 
     # --- the pipeline, epoch by epoch: its compiled step over the table's runs of regular epochs,
     # its flush for the others ------------------------------------------------------------------------
-    mekf_batch = cfg.estimator == "mekf"
+    mekf_batch = cfg.estimator == 'mekf'
     out = EpochOutputs.empty(n_ep)
     handed: dict[int, AttitudeOutput] = {}
     hand_overs = 0
@@ -294,14 +372,21 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
         hand_overs += 1
         stamp = int(stamps[k])
         t0 = pipe.filter.t_ns
-        i0 = max(0, int(np.searchsorted(ct, stamp if t0 is None else t0, side="right")) - 1)
-        i1 = int(np.searchsorted(ct, stamp, side="right"))
-        pipe.load_inputs(fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)])
+        i0 = max(0, int(np.searchsorted(ct, stamp if t0 is None else t0, side='right')) - 1)
+        i1 = int(np.searchsorted(ct, stamp, side='right'))
+        pipe.load_inputs(
+            fixes=orbit.buffer(stamp), commands=[(int(ct[i]), cm[i].copy()) for i in range(i0, i1)]
+        )
         if has_sun[k]:
             row = sun_rows[np.searchsorted(sun_t, stamp)]
-            pipe.submit("sun", stamp_ns=stamp, vector_b=inputs.sun_b[row], sigma_rad=float(inputs.sun_sigma_rad[row]))
+            pipe.submit(
+                'sun',
+                stamp_ns=stamp,
+                vector_b=inputs.sun_b[row],
+                sigma_rad=float(inputs.sun_sigma_rad[row]),
+            )
         if has_mag[k]:
-            pipe.submit("mag", stamp_ns=stamp, vector_b=mag_raw[k])
+            pipe.submit('mag', stamp_ns=stamp, vector_b=mag_raw[k])
         for o in pipe.flush(stamp):
             handed[k] = o
             out.q_ib[k] = o.q_ib  # the rest of its row is taken from it below
@@ -323,8 +408,15 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
         rows = k0 + np.flatnonzero(out.emitted[k0:k1])
         rot = quat_to_dcm(out.q_ib[rows]) if rows.size else np.zeros((0, 3, 3))
         cov_i = rot @ out.cov_att_b_rad2[rows] @ np.swapaxes(rot, 1, 2)
-        res = dict(stamp_ns=stamps[rows].astype(np.int64), q_ib=out.q_ib[rows], cov_att_i_rad2=cov_i, omega_b_rad_s=out.omega_b_rad_s[rows],
-                   cov_rate_rad2_s2=out.cov_rate_rad2_s2[rows], r_i_m=r_ep[rows], v_i_m_s=v_ep[rows])
+        res = {
+            'stamp_ns': stamps[rows].astype(np.int64),
+            'q_ib': out.q_ib[rows],
+            'cov_att_i_rad2': cov_i,
+            'omega_b_rad_s': out.omega_b_rad_s[rows],
+            'cov_rate_rad2_s2': out.cov_rate_rad2_s2[rows],
+            'r_i_m': r_ep[rows],
+            'v_i_m_s': v_ep[rows],
+        }
         labels: list[tuple[str, ...]] = []
         for pos, kr in enumerate(rows.tolist()):
             o = handed.pop(kr, None)
@@ -333,10 +425,20 @@ def iter_batch(cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = 
                     res[key][pos] = getattr(o, key)
                 labels.append(o.updated)
             else:
-                labels.append(tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if out.updated[kr] & bit))
+                labels.append(
+                    tuple(
+                        label
+                        for label, bit in (('mag', kern.UPDATED_MAG), ('sun', kern.UPDATED_SUN))
+                        if out.updated[kr] & bit
+                    )
+                )
         if rows.size:
-            dcm_bo = np.swapaxes(quat_to_dcm(res["q_ib"]), 1, 2) @ np.swapaxes(orbit_frame_dcm(res["r_i_m"], res["v_i_m_s"]), 1, 2)
+            dcm_bo = np.swapaxes(quat_to_dcm(res['q_ib']), 1, 2) @ np.swapaxes(
+                orbit_frame_dcm(res['r_i_m'], res['v_i_m_s']), 1, 2
+            )
             euler = euler321_from_dcm(dcm_bo)
         else:
             euler = np.zeros((0, 3))
-        yield BatchResult(euler_orbit_rad=euler, updated=labels, stats=stats, handed_over=hand_overs, **res)
+        yield BatchResult(
+            euler_orbit_rad=euler, updated=labels, stats=stats, handed_over=hand_overs, **res
+        )

@@ -1,4 +1,5 @@
-"""Gyro-free multiplicative extended Kalman filter (MEKF) for Q-SAT's attitude.
+"""
+Gyro-free multiplicative extended Kalman filter (MEKF) for Q-SAT's attitude.
 
 The paper (Section 4.2, Tables 3–4, ref. [19]) determines Q-SAT's attitude from the IPSS sun
 vector and a 250 nT magnetometer with "a gyro-free MEKF" run with a 10 % inertia error, and
@@ -135,13 +136,12 @@ import math
 from types import MappingProxyType
 from typing import Union
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
 from ipss_ros.core.attitude import mekf_kernel as kern
-from ipss_ros.core.world.dynamics import MU_EARTH_M3_S2, SpacecraftInertia, cross3
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import quat_normalize, quat_to_dcm
+from ipss_ros.core.world.dynamics import cross3, MU_EARTH_M3_S2, SpacecraftInertia
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -154,25 +154,27 @@ PositionInput = Union[ArrayLike, Callable[[int], Union[ArrayLike, None]]]
 DEFAULT_GATE_NIS = -2.0 * math.log(1.0 - 0.999)
 
 #: Reason names of :class:`UpdateResult`.
-ACCEPTED = "accepted"
-GATED = "gated"
+ACCEPTED = 'accepted'
+GATED = 'gated'
 
 
 class FilterDiverged(IpssError):
-    """A filter step produced a non-finite, non-unit or non-positive-definite state.
+    """
+    A filter step produced a non-finite, non-unit or non-positive-definite state.
 
     The filter state is left as it was before the step; re-initialise (e.g. from QUEST).
     """
 
     def __init__(self, where: str, detail: str) -> None:
-        super().__init__(f"{where}: {detail}")
+        super().__init__(f'{where}: {detail}')
         self.where = where
         self.detail = detail
 
 
 @dataclass(frozen=True, eq=False)
 class MekfConfig:
-    """Tuning of :class:`Mekf`.
+    """
+    Tuning of :class:`Mekf`.
 
     :param inertia: the filter's mass properties (Section 4.2 runs the filter with a 10 %
         inertia error: ``qsat_inertia().scaled(1.1)``).
@@ -222,7 +224,7 @@ class MekfConfig:
     gate_max_sigma_rad: float = math.radians(5.0)
     relinearise_above_rad: float = math.radians(1.0)
     max_consecutive_rejections: int = 30
-    observation_bias_label: str = "sun"
+    observation_bias_label: str = 'sun'
     observation_bias_sigma_rad: float = 0.0
     observation_bias_time_constant_s: float = 600.0
     max_step_s: float = 1.0
@@ -232,40 +234,55 @@ class MekfConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.inertia, SpacecraftInertia):
-            raise ConfigError("inertia", f"expected a SpacecraftInertia, got {type(self.inertia).__name__}")
+            raise ConfigError(
+                'inertia', f'expected a SpacecraftInertia, got {type(self.inertia).__name__}'
+            )
         positive = {
-            "torque_noise_nm_rt_hz": self.torque_noise_nm_rt_hz,
-            "gate_nis": self.gate_nis,
-            "gate_max_sigma_rad": self.gate_max_sigma_rad,
-            "relinearise_above_rad": self.relinearise_above_rad,
-            "max_step_s": self.max_step_s,
-            "max_outage_s": self.max_outage_s,
-            "max_attitude_sigma_rad": self.max_attitude_sigma_rad,
-            "mu_m3_s2": self.mu_m3_s2,
+            'torque_noise_nm_rt_hz': self.torque_noise_nm_rt_hz,
+            'gate_nis': self.gate_nis,
+            'gate_max_sigma_rad': self.gate_max_sigma_rad,
+            'relinearise_above_rad': self.relinearise_above_rad,
+            'max_step_s': self.max_step_s,
+            'max_outage_s': self.max_outage_s,
+            'max_attitude_sigma_rad': self.max_attitude_sigma_rad,
+            'mu_m3_s2': self.mu_m3_s2,
         }
         if self.estimate_disturbance_torque:
-            positive["disturbance_noise_nm_rt_s"] = self.disturbance_noise_nm_rt_s
-            positive["initial_disturbance_sigma_nm"] = self.initial_disturbance_sigma_nm
-        object.__setattr__(self, "estimate_residual_dipole", bool(self.estimate_residual_dipole))
+            positive['disturbance_noise_nm_rt_s'] = self.disturbance_noise_nm_rt_s
+            positive['initial_disturbance_sigma_nm'] = self.initial_disturbance_sigma_nm
+        object.__setattr__(self, 'estimate_residual_dipole', bool(self.estimate_residual_dipole))
         if self.estimate_residual_dipole:
-            positive["residual_dipole_noise_am2_rt_s"] = self.residual_dipole_noise_am2_rt_s
-            positive["initial_residual_dipole_sigma_am2"] = self.initial_residual_dipole_sigma_am2
+            positive['residual_dipole_noise_am2_rt_s'] = self.residual_dipole_noise_am2_rt_s
+            positive['initial_residual_dipole_sigma_am2'] = self.initial_residual_dipole_sigma_am2
         bias_sigma = float(self.observation_bias_sigma_rad)
         if not (math.isfinite(bias_sigma) and 0.0 <= bias_sigma < 0.5):
-            raise ConfigError("observation_bias_sigma_rad", f"must be finite, >= 0 and < 0.5 rad, got {self.observation_bias_sigma_rad!r}")
-        object.__setattr__(self, "observation_bias_sigma_rad", bias_sigma)
+            raise ConfigError(
+                'observation_bias_sigma_rad',
+                f'must be finite, >= 0 and < 0.5 rad, got {self.observation_bias_sigma_rad!r}',
+            )
+        object.__setattr__(self, 'observation_bias_sigma_rad', bias_sigma)
         if bias_sigma > 0.0:
-            positive["observation_bias_time_constant_s"] = self.observation_bias_time_constant_s
+            positive['observation_bias_time_constant_s'] = self.observation_bias_time_constant_s
         for key, value in positive.items():
             v = float(value)
             if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(key, f"must be finite and > 0, got {value!r}")
+                raise ConfigError(key, f'must be finite and > 0, got {value!r}')
             object.__setattr__(self, key, v)
-        object.__setattr__(self, "estimate_disturbance_torque", bool(self.estimate_disturbance_torque))
-        if isinstance(self.max_consecutive_rejections, bool) or not isinstance(self.max_consecutive_rejections, (int, np.integer)) \
-                or self.max_consecutive_rejections < 1:
-            raise ConfigError("max_consecutive_rejections", f"must be an integer >= 1, got {self.max_consecutive_rejections!r}")
-        object.__setattr__(self, "max_consecutive_rejections", int(self.max_consecutive_rejections))
+        object.__setattr__(
+            self, 'estimate_disturbance_torque', bool(self.estimate_disturbance_torque)
+        )
+        if (
+            isinstance(self.max_consecutive_rejections, bool)
+            or not isinstance(self.max_consecutive_rejections, (int, np.integer))
+            or self.max_consecutive_rejections < 1
+        ):
+            raise ConfigError(
+                'max_consecutive_rejections',
+                f'must be an integer >= 1, got {self.max_consecutive_rejections!r}',
+            )
+        object.__setattr__(
+            self, 'max_consecutive_rejections', int(self.max_consecutive_rejections)
+        )
 
     @property
     def estimate_observation_bias(self) -> bool:
@@ -274,16 +291,28 @@ class MekfConfig:
 
     @property
     def n_error(self) -> int:
-        """Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
-        residual dipole and the observation bias that are estimated."""
-        return 6 + 3 * (self.estimate_disturbance_torque + self.estimate_residual_dipole + self.estimate_observation_bias)
+        """
+        Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
+        residual dipole and the observation bias that are estimated.
+        """
+        return 6 + 3 * (
+            self.estimate_disturbance_torque
+            + self.estimate_residual_dipole
+            + self.estimate_observation_bias
+        )
 
     @property
     def state_columns(self) -> NDArray[np.int64]:
-        """First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated): the
+        """
+        First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated): the
         layout argument of the compiled steps (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`,
-        where the layout is defined)."""
-        return kern.error_columns(self.estimate_disturbance_torque, self.estimate_residual_dipole, self.estimate_observation_bias)
+        where the layout is defined).
+        """
+        return kern.error_columns(
+            self.estimate_disturbance_torque,
+            self.estimate_residual_dipole,
+            self.estimate_observation_bias,
+        )
 
     def _block(self, i: int) -> slice:
         start = int(self.state_columns[i])
@@ -297,17 +326,26 @@ class MekfConfig:
     @property
     def dipole_slice(self) -> slice:
         """Position of ``δm_r`` in the error state (empty when not estimated)."""
-        return self._block(1) if self.estimate_residual_dipole else slice(self.disturbance_slice.stop, self.disturbance_slice.stop)
+        return (
+            self._block(1)
+            if self.estimate_residual_dipole
+            else slice(self.disturbance_slice.stop, self.disturbance_slice.stop)
+        )
 
     @property
     def bias_slice(self) -> slice:
         """Position of the observation bias ``δβ`` in the error state (empty when not estimated)."""
-        return self._block(2) if self.estimate_observation_bias else slice(self.dipole_slice.stop, self.dipole_slice.stop)
+        return (
+            self._block(2)
+            if self.estimate_observation_bias
+            else slice(self.dipole_slice.stop, self.dipole_slice.stop)
+        )
 
 
 @dataclass(frozen=True, eq=False)
 class FilterState:
-    """Filter output at one stamp (arrays read-only).
+    """
+    Filter output at one stamp (arrays read-only).
 
     :param t_ns: stamp [ns].
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``.
@@ -333,7 +371,8 @@ class FilterState:
         return self.cov[:3, :3].copy()
 
     def attitude_cov_i_rad2(self) -> FloatArray:
-        """The attitude covariance about inertial axes, ``R(q_ib) P_θθ R(q_ib)ᵀ`` [rad²].
+        """
+        The attitude covariance about inertial axes, ``R(q_ib) P_θθ R(q_ib)ᵀ`` [rad²].
 
         ``δθ_i = R(q_ib) δθ_b`` is the same error as a left perturbation
         ``q_true = δq(δθ_i) ⊗ q̂``: rotations about the axes of ``frame_id = eci``, how ROS
@@ -349,7 +388,8 @@ class FilterState:
 
 @dataclass(frozen=True, eq=False)
 class UpdateResult:
-    """Outcome of one vector update.
+    """
+    Outcome of one vector update.
 
     :param accepted: whether the observation changed the state.
     :param reason: ``"accepted"`` or ``"gated"`` (NIS above the gate).
@@ -378,7 +418,8 @@ class UpdateResult:
 
 @dataclass(frozen=True)
 class FilterStats:
-    """Counters since the last :meth:`Mekf.initialise`.
+    """
+    Counters since the last :meth:`Mekf.initialise`.
 
     :param accepted: accepted updates per label.
     :param rejected: gated updates per label.
@@ -397,35 +438,43 @@ class FilterStats:
 def _unit3(name: str, v: ArrayLike) -> FloatArray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
-        raise InputError("invalid_vector", f"{name}: expected shape (3,), got {a.shape}")
+        raise InputError('invalid_vector', f'{name}: expected shape (3,), got {a.shape}')
     norm = float(np.sqrt(a @ a)) if np.all(np.isfinite(a)) else math.nan
     if not (math.isfinite(norm) and norm > 1e-12):
-        raise InputError("invalid_vector", f"{name}: expected a finite non-zero 3-vector, got {a.tolist()}")
+        raise InputError(
+            'invalid_vector', f'{name}: expected a finite non-zero 3-vector, got {a.tolist()}'
+        )
     return a / norm
 
 
 def _finite3(name: str, reason: str, v: ArrayLike) -> FloatArray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError(reason, f"{name}: expected a finite 3-vector, got {np.asarray(v).tolist()}")
+        raise InputError(
+            reason, f'{name}: expected a finite 3-vector, got {np.asarray(v).tolist()}'
+        )
     return a
 
 
 def _spd(name: str, m: ArrayLike, size: int) -> FloatArray:
     a = np.asarray(m, dtype=float)
     if a.shape != (size, size) or not np.all(np.isfinite(a)):
-        raise InputError("invalid_covariance", f"{name}: expected a finite {size}x{size} matrix, got shape {a.shape}")
+        raise InputError(
+            'invalid_covariance',
+            f'{name}: expected a finite {size}x{size} matrix, got shape {a.shape}',
+        )
     if not np.allclose(a, a.T, rtol=1e-9, atol=1e-15 * max(1.0, float(np.max(np.abs(a))))):
-        raise InputError("invalid_covariance", f"{name}: not symmetric")
+        raise InputError('invalid_covariance', f'{name}: not symmetric')
     a = 0.5 * (a + a.T)
     if np.linalg.eigvalsh(a)[0] <= 0.0:
-        raise InputError("invalid_covariance", f"{name}: not positive definite")
+        raise InputError('invalid_covariance', f'{name}: not positive definite')
     return a
 
 
 @dataclass(frozen=True, eq=False)
 class EpochTable:
-    """The inputs of :meth:`Mekf.run_epochs` for a run of epochs, as the compiled loop takes them
+    """
+    The inputs of :meth:`Mekf.run_epochs` for a run of epochs, as the compiled loop takes them
     (contiguous arrays; built by :func:`ipss_ros.core.attitude.pipeline.epoch_table`).
 
     Per epoch (``n``): ``stamp_ns``; ``start_ns``, the filter time it follows on (the start of its
@@ -467,7 +516,8 @@ class EpochTable:
 
 @dataclass(frozen=True, eq=False)
 class EpochOutputs:
-    """The output rows :meth:`Mekf.run_epochs` fills (one per table epoch; ``emitted``: filled).
+    """
+    The output rows :meth:`Mekf.run_epochs` fills (one per table epoch; ``emitted``: filled).
 
     ``q_ib`` (n, 4), ``omega_b_rad_s`` (n, 3), ``cov_att_b_rad2`` (n, 3, 3: ``P_θθ``, body axes),
     ``cov_rate_rad2_s2`` (n, 3, 3), ``updated`` (n: bits ``mekf_kernel.UPDATED_MAG | UPDATED_SUN``).
@@ -483,15 +533,25 @@ class EpochOutputs:
     @classmethod
     def empty(cls, n: int) -> EpochOutputs:
         """Rows for ``n`` epochs, none emitted."""
-        return cls(np.zeros((n, 4)), np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros(n, dtype=np.int64),
-                   np.zeros(n, dtype=bool))
+        return cls(
+            np.zeros((n, 4)),
+            np.zeros((n, 3)),
+            np.zeros((n, 3, 3)),
+            np.zeros((n, 3, 3)),
+            np.zeros(n, dtype=np.int64),
+            np.zeros(n, dtype=bool),
+        )
 
 
 def _layout_args(cfg: MekfConfig) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
     """The inertia, its inverse, the wheel momentum and the error-state columns, as the kernel takes them."""
     inertia = cfg.inertia
-    return (np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float), np.ascontiguousarray(inertia.inverse_b, dtype=float),
-            np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float), cfg.state_columns)
+    return (
+        np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float),
+        np.ascontiguousarray(inertia.inverse_b, dtype=float),
+        np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float),
+        cfg.state_columns,
+    )
 
 
 def error_state_jacobian(
@@ -507,7 +567,8 @@ def error_state_jacobian(
     estimate_residual_dipole: bool = False,
     observation_bias_time_constant_s: float | None = None,
 ) -> FloatArray:
-    """Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module
+    """
+    Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module
     docstring), as the prediction uses it (:func:`~ipss_ros.core.attitude.mekf_kernel.jacobian`).
 
     The ``[δθ, δω]`` block is the linearised Euler and kinematic equations
@@ -531,10 +592,12 @@ def error_state_jacobian(
     :raises InputError: ``invalid_field`` for the residual dipole without ``mag_i_t``.
     """
     if estimate_residual_dipole and mag_i_t is None:
-        raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
+        raise InputError('invalid_field', 'the residual dipole torque needs mag_i_t')
     biased = observation_bias_time_constant_s is not None
     n = 6 + 3 * (bool(estimate_disturbance_torque) + bool(estimate_residual_dipole) + biased)
-    cols = kern.error_columns(bool(estimate_disturbance_torque), bool(estimate_residual_dipole), biased)
+    cols = kern.error_columns(
+        bool(estimate_disturbance_torque), bool(estimate_residual_dipole), biased
+    )
     q = np.ascontiguousarray(q_ib, dtype=float)
     w = np.ascontiguousarray(omega_b_rad_s, dtype=float)
     rh = np.zeros(3)
@@ -547,15 +610,31 @@ def error_state_jacobian(
     field = np.zeros(3) if mag_i_t is None else np.ascontiguousarray(mag_i_t, dtype=float)
     dip = np.zeros(3) if dipole_b_am2 is None else np.ascontiguousarray(dipole_b_am2, dtype=float)
     f = np.empty((n, n))
-    kern.jacobian(q, w, np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float), np.ascontiguousarray(inertia.inverse_b, dtype=float),
-                  np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float), gg, rh, r_i_m is not None, dip, field,
-                  mag_i_t is not None, dipole_b_am2 is not None and mag_i_t is not None, cols,
-                  1.0 / float(observation_bias_time_constant_s) if biased else 0.0, f)
+    kern.jacobian(
+        q,
+        w,
+        np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float),
+        np.ascontiguousarray(inertia.inverse_b, dtype=float),
+        np.ascontiguousarray(inertia.wheel_momentum_b_nms, dtype=float),
+        gg,
+        rh,
+        r_i_m is not None,
+        dip,
+        field,
+        mag_i_t is not None,
+        dipole_b_am2 is not None and mag_i_t is not None,
+        cols,
+        1.0 / float(observation_bias_time_constant_s) if biased else 0.0,
+        f,
+    )
     return f
 
 
-def discretise(f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1) -> tuple[FloatArray, FloatArray]:
-    """Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``, as the
+def discretise(
+    f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1
+) -> tuple[FloatArray, FloatArray]:
+    """
+    Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``, as the
     prediction forms them (:func:`~ipss_ros.core.attitude.mekf_kernel.discretise`).
 
     ``Φ = exp(F dt)`` and ``Q_d = ∫₀^dt Φ(s) Q_c Φ(s)ᵀ ds`` exactly for a frozen ``F`` (the blocks of
@@ -574,17 +653,26 @@ def discretise(f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1) 
     dense = n if bias_col < 0 else int(bias_col)
     rest = fm[6:].copy()
     if bias_col >= 0:
-        rest[dense - 6:, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
+        rest[dense - 6 :, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
     if np.any(rest != 0.0):
-        raise ValueError("F has entries outside the structure of the filter's error-state Jacobian")
+        raise ValueError(
+            "F has entries outside the structure of the filter's error-state Jacobian"
+        )
     phi, qd = np.empty((n, n)), np.empty((n, n))
-    if not kern.discretise(fm, np.ascontiguousarray(qc, dtype=float), float(dt_s), dense, int(bias_col), phi, qd):
-        raise FilterDiverged("predict", "the transition series does not settle (non-finite or unphysical F dt)")
+    if not kern.discretise(
+        fm, np.ascontiguousarray(qc, dtype=float), float(dt_s), dense, int(bias_col), phi, qd
+    ):
+        raise FilterDiverged(
+            'predict', 'the transition series does not settle (non-finite or unphysical F dt)'
+        )
     return phi, qd
 
 
-def vector_measurement_jacobian(q_ib: ArrayLike, r_ref_i: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Predicted observation ``h = dcm_bi(q̂) r`` and its attitude sensitivity ``∂h/∂δθ = [h×]``
+def vector_measurement_jacobian(
+    q_ib: ArrayLike, r_ref_i: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """
+    Predicted observation ``h = dcm_bi(q̂) r`` and its attitude sensitivity ``∂h/∂δθ = [h×]``
     (:func:`~ipss_ros.core.attitude.mekf_kernel.measurement_prediction`).
 
     :param q_ib: attitude estimate.
@@ -592,12 +680,18 @@ def vector_measurement_jacobian(q_ib: ArrayLike, r_ref_i: ArrayLike) -> tuple[Fl
     :returns: ``(h_b (3,), H_θ (3×3))``.
     """
     h, h_theta = np.empty(3), np.empty((3, 3))
-    kern.measurement_prediction(np.ascontiguousarray(q_ib, dtype=float), np.ascontiguousarray(r_ref_i, dtype=float), h, h_theta)
+    kern.measurement_prediction(
+        np.ascontiguousarray(q_ib, dtype=float),
+        np.ascontiguousarray(r_ref_i, dtype=float),
+        h,
+        h_theta,
+    )
     return h, h_theta
 
 
 def reset_jacobian(dtheta_rad: ArrayLike) -> FloatArray:
-    """``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003;
+    """
+    ``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003;
     :func:`~ipss_ros.core.attitude.mekf_kernel.reset_jacobian`).
 
     After the reset the error is ``δq(δθ⁺) = δq(δθ̂)⁻¹ ⊗ δq(δθ)``; by the Baker–Campbell–Hausdorff
@@ -608,9 +702,11 @@ def reset_jacobian(dtheta_rad: ArrayLike) -> FloatArray:
     return g
 
 
-def substep_bounds(t0_ns: int | NDArray[np.int64], t1_ns: int | NDArray[np.int64], max_step_s: float
-                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """The substeps of predictions ``t0 → t1`` (one or many): at most ``max_step_s`` each, the span
+def substep_bounds(
+    t0_ns: int | NDArray[np.int64], t1_ns: int | NDArray[np.int64], max_step_s: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """
+    The substeps of predictions ``t0 → t1`` (one or many): at most ``max_step_s`` each, the span
     split in integer nanoseconds (``t0 + span·k // n``).
 
     :returns: ``(n_sub per prediction, index of each substep's prediction, substep start, substep end)`` [ns].
@@ -628,7 +724,8 @@ def substep_bounds(t0_ns: int | NDArray[np.int64], t1_ns: int | NDArray[np.int64
 
 
 class Mekf:
-    """Gyro-free MEKF: attitude and body rate (and the optional states) from vector observations.
+    """
+    Gyro-free MEKF: attitude and body rate (and the optional states) from vector observations.
 
     Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest.quest`), then for each
     measurement stamp :meth:`predict` to the stamp and one :meth:`update_vector` per vector
@@ -644,7 +741,7 @@ class Mekf:
 
     def __init__(self, config: MekfConfig) -> None:
         if not isinstance(config, MekfConfig):
-            raise ConfigError("config", f"expected a MekfConfig, got {type(config).__name__}")
+            raise ConfigError('config', f'expected a MekfConfig, got {type(config).__name__}')
         self._cfg = config
         self._n = config.n_error
         self._x = np.zeros(kern.STATE_SIZE)
@@ -661,12 +758,20 @@ class Mekf:
         qc = np.zeros((self._n, self._n))
         qc[3:6, 3:6] = config.torque_noise_nm_rt_hz**2 * (i_inv @ i_inv.T)
         if config.estimate_disturbance_torque:
-            qc[config.disturbance_slice, config.disturbance_slice] = config.disturbance_noise_nm_rt_s**2 * np.eye(3)
+            qc[config.disturbance_slice, config.disturbance_slice] = (
+                config.disturbance_noise_nm_rt_s**2 * np.eye(3)
+            )
         if config.estimate_residual_dipole:
-            qc[config.dipole_slice, config.dipole_slice] = config.residual_dipole_noise_am2_rt_s**2 * np.eye(3)
+            qc[config.dipole_slice, config.dipole_slice] = (
+                config.residual_dipole_noise_am2_rt_s**2 * np.eye(3)
+            )
         if config.estimate_observation_bias:
-            qc[config.bias_slice, config.bias_slice] = (2.0 * config.observation_bias_sigma_rad**2 / config.observation_bias_time_constant_s
-                                                        * np.eye(3))
+            qc[config.bias_slice, config.bias_slice] = (
+                2.0
+                * config.observation_bias_sigma_rad**2
+                / config.observation_bias_time_constant_s
+                * np.eye(3)
+            )
         self._qc = qc
         self._qc_override: dict[float, FloatArray] = {}
 
@@ -693,17 +798,24 @@ class Mekf:
         t = self._require_init()
         x = self._x
         cfg = self._cfg
-        q = quat_normalize(x[kern.Q:kern.Q + 4])
-        w = x[kern.W:kern.W + 3].copy()
+        q = quat_normalize(x[kern.Q : kern.Q + 4])
+        w = x[kern.W : kern.W + 3].copy()
         p = self._p.copy()
-        tau = x[kern.TAU:kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
-        beta = x[kern.BETA:kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
-        m_r = x[kern.M:kern.M + 3].copy() if cfg.estimate_residual_dipole else None
+        tau = x[kern.TAU : kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
+        beta = x[kern.BETA : kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
+        m_r = x[kern.M : kern.M + 3].copy() if cfg.estimate_residual_dipole else None
         for a in (q, w, p, tau, beta, m_r):
             if a is not None:
                 a.setflags(write=False)
-        return FilterState(t_ns=t, q_ib=q, omega_b_rad_s=w, cov=p, disturbance_b_nm=tau, observation_bias_b=beta,
-                           residual_dipole_b_am2=m_r)
+        return FilterState(
+            t_ns=t,
+            q_ib=q,
+            omega_b_rad_s=w,
+            cov=p,
+            disturbance_b_nm=tau,
+            observation_bias_b=beta,
+            residual_dipole_b_am2=m_r,
+        )
 
     @property
     def stats(self) -> FilterStats:
@@ -718,7 +830,7 @@ class Mekf:
 
     @property
     def process_noise_density(self) -> FloatArray:
-        """``Q_c`` (n×n): ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block, …"""
+        """``Q_c`` (n×n): ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block, …."""
         return self._qc.copy()
 
     def _process_noise(self, disturbance_noise_nm_rt_s: float | None) -> FloatArray:
@@ -729,7 +841,10 @@ class Mekf:
         qc = self._qc_override.get(dn)
         if qc is None:
             if not (math.isfinite(dn) and dn > 0.0):
-                raise InputError("invalid_noise", f"disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}")
+                raise InputError(
+                    'invalid_noise',
+                    f'disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}',
+                )
             qc = self._qc.copy()
             s = self._cfg.disturbance_slice
             qc[s, s] = dn**2 * np.eye(3)
@@ -742,14 +857,16 @@ class Mekf:
         return self._p[:3, :3].copy(), self._p[3:6, 3:6].copy()
 
     def to_arrays(self) -> tuple[FloatArray, FloatArray]:
-        """Copies of the state as the kernel holds it: ``x`` (:data:`~ipss_ros.core.attitude.mekf_kernel.STATE_SIZE`:
-        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and ``P``."""
+        """
+        Copies of the state as the kernel holds it: ``x`` (:data:`~ipss_ros.core.attitude.mekf_kernel.STATE_SIZE`:
+        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and ``P``.
+        """
         self._require_init()
         return self._x.copy(), self._p.copy()
 
     def _require_init(self) -> int:
         if not self._ist[kern.LIVE]:
-            raise InputError("not_initialised", "call Mekf.initialise first")
+            raise InputError('not_initialised', 'call Mekf.initialise first')
         return int(self._ist[kern.T0])
 
     # ------------------------------------------------------------------ initialisation
@@ -765,7 +882,8 @@ class Mekf:
         disturbance_b_nm: ArrayLike | None = None,
         p_disturbance_nm2: ArrayLike | None = None,
     ) -> FilterState:
-        """(Re-)start the filter, e.g. from a QUEST solution and its Shuster covariance.
+        """
+        (Re-)start the filter, e.g. from a QUEST solution and its Shuster covariance.
 
         :param t_ns: stamp of the initial state [ns].
         :param q_ib: initial attitude (normalised here).
@@ -788,29 +906,34 @@ class Mekf:
         t = self._check_stamp(t_ns)
         q = np.asarray(q_ib, dtype=float)
         if q.shape != (4,) or not np.all(np.isfinite(q)) or not float(np.sqrt(q @ q)) > 1e-9:
-            raise InputError("invalid_quaternion", f"q_ib: expected a finite non-zero 4-vector, got {np.asarray(q_ib).tolist()}")
-        w = _finite3("omega_b_rad_s", "invalid_rate", omega_b_rad_s)
+            raise InputError(
+                'invalid_quaternion',
+                f'q_ib: expected a finite non-zero 4-vector, got {np.asarray(q_ib).tolist()}',
+            )
+        w = _finite3('omega_b_rad_s', 'invalid_rate', omega_b_rad_s)
         cfg = self._cfg
         p = np.zeros((self._n, self._n))
-        p[:3, :3] = _spd("p_theta_rad2", p_theta_rad2, 3)
-        p[3:6, 3:6] = _spd("p_omega_rad2_s2", p_omega_rad2_s2, 3)
+        p[:3, :3] = _spd('p_theta_rad2', p_theta_rad2, 3)
+        p[3:6, 3:6] = _spd('p_omega_rad2_s2', p_omega_rad2_s2, 3)
         tau = np.zeros(3)
         if cfg.estimate_disturbance_torque:
             d = cfg.disturbance_slice
             if disturbance_b_nm is not None:
-                tau = _finite3("disturbance_b_nm", "invalid_torque", disturbance_b_nm)
+                tau = _finite3('disturbance_b_nm', 'invalid_torque', disturbance_b_nm)
             if p_disturbance_nm2 is None:
                 p[d, d] = cfg.initial_disturbance_sigma_nm**2 * np.eye(3)
             else:
-                p[d, d] = _spd("p_disturbance_nm2", p_disturbance_nm2, 3)
+                p[d, d] = _spd('p_disturbance_nm2', p_disturbance_nm2, 3)
         if cfg.estimate_residual_dipole:
-            p[cfg.dipole_slice, cfg.dipole_slice] = cfg.initial_residual_dipole_sigma_am2**2 * np.eye(3)
+            p[cfg.dipole_slice, cfg.dipole_slice] = (
+                cfg.initial_residual_dipole_sigma_am2**2 * np.eye(3)
+            )
         if cfg.estimate_observation_bias:
             p[cfg.bias_slice, cfg.bias_slice] = cfg.observation_bias_sigma_rad**2 * np.eye(3)
         x = np.zeros(kern.STATE_SIZE)
-        x[kern.Q:kern.Q + 4] = quat_normalize(q)
-        x[kern.W:kern.W + 3] = w
-        x[kern.TAU:kern.TAU + 3] = tau
+        x[kern.Q : kern.Q + 4] = quat_normalize(q)
+        x[kern.W : kern.W + 3] = w
+        x[kern.TAU : kern.TAU + 3] = tau
         self._x = x
         self._p = p
         self._ist[:] = (t, t, 1, -1, -1)
@@ -820,7 +943,8 @@ class Mekf:
         return self.state
 
     def needs_reinit(self, t_ns: int) -> bool:
-        """Re-initialisation policy (:func:`~ipss_ros.core.attitude.mekf_kernel.reinit_due`): true
+        """
+        Re-initialisation policy (:func:`~ipss_ros.core.attitude.mekf_kernel.reinit_due`): true
         before :meth:`initialise`, after more than ``max_outage_s`` without an accepted update,
         after ``max_consecutive_rejections`` gated updates in a row, or when the largest attitude
         1σ exceeds ``max_attitude_sigma_rad``.
@@ -828,13 +952,24 @@ class Mekf:
         :param t_ns: the current time [ns] (e.g. the stamp of a new measurement).
         """
         cfg = self._cfg
-        return bool(kern.reinit_due(int(t_ns), self._ist, self._cnt, self._p, cfg.max_outage_s, cfg.max_consecutive_rejections,
-                                    cfg.max_attitude_sigma_rad))
+        return bool(
+            kern.reinit_due(
+                int(t_ns),
+                self._ist,
+                self._cnt,
+                self._p,
+                cfg.max_outage_s,
+                cfg.max_consecutive_rejections,
+                cfg.max_attitude_sigma_rad,
+            )
+        )
 
     @staticmethod
     def _check_stamp(t_ns: int) -> int:
         if isinstance(t_ns, bool) or not isinstance(t_ns, (int, np.integer)):
-            raise InputError("invalid_stamp", f"t_ns must be an integer number of nanoseconds, got {t_ns!r}")
+            raise InputError(
+                'invalid_stamp', f't_ns must be an integer number of nanoseconds, got {t_ns!r}'
+            )
         return int(t_ns)
 
     # ------------------------------------------------------------------ propagation
@@ -849,7 +984,8 @@ class Mekf:
         mag_i_t: ArrayLike | None = None,
         disturbance_noise_nm_rt_s: float | None = None,
     ) -> FilterState:
-        """Propagate the state and covariance forward to ``t_ns`` (module docstring).
+        """
+        Propagate the state and covariance forward to ``t_ns`` (module docstring).
 
         :param t_ns: target stamp [ns], not before the filter time (equal: no change).
         :param r_i_m: satellite position in the inertial frame [m] for the gravity-gradient
@@ -876,14 +1012,25 @@ class Mekf:
         t0 = self._require_init()
         t1 = self._check_stamp(t_ns)
         if t1 < t0:
-            raise InputError("stale_measurement", f"stamp {t1} ns is {(t0 - t1) * 1e-9:.3f} s before the filter time {t0} ns")
-        tau_c = np.zeros(3) if control_torque_b_nm is None else _finite3("control_torque_b_nm", "invalid_torque", control_torque_b_nm)
+            raise InputError(
+                'stale_measurement',
+                f'stamp {t1} ns is {(t0 - t1) * 1e-9:.3f} s before the filter time {t0} ns',
+            )
+        tau_c = (
+            np.zeros(3)
+            if control_torque_b_nm is None
+            else _finite3('control_torque_b_nm', 'invalid_torque', control_torque_b_nm)
+        )
         if dipole_b_am2 is not None and mag_i_t is None:
-            raise InputError("invalid_torque", "dipole_b_am2 needs mag_i_t")
+            raise InputError('invalid_torque', 'dipole_b_am2 needs mag_i_t')
         if self._cfg.estimate_residual_dipole and mag_i_t is None:
-            raise InputError("invalid_field", "the residual dipole torque needs mag_i_t")
-        field_i = np.zeros(3) if mag_i_t is None else _finite3("mag_i_t", "invalid_field", mag_i_t)
-        dipole = np.zeros(3) if dipole_b_am2 is None else _finite3("dipole_b_am2", "invalid_torque", dipole_b_am2)
+            raise InputError('invalid_field', 'the residual dipole torque needs mag_i_t')
+        field_i = np.zeros(3) if mag_i_t is None else _finite3('mag_i_t', 'invalid_field', mag_i_t)
+        dipole = (
+            np.zeros(3)
+            if dipole_b_am2 is None
+            else _finite3('dipole_b_am2', 'invalid_torque', dipole_b_am2)
+        )
         position = None if r_i_m is None else _position_fn(r_i_m)
         qc = self._process_noise(disturbance_noise_nm_rt_s)
         if t1 == t0:
@@ -896,11 +1043,29 @@ class Mekf:
                 r = position(int(t_prev[k] + (t_next[k] - t_prev[k]) // 2))
                 if r is not None:
                     sub_r[k], sub_has_r[k] = r, True
-        status = kern.predict_piece(self._x, self._p, (t1 - t0) * 1e-9, (t_next - t_prev) * 1e-9, sub_r, sub_has_r, tau_c, dipole,
-                                    mag_i_t is not None, field_i, qc, self._inertia, self._inv, self._hw, self._cfg.mu_m3_s2,
-                                    self._cols, self._cfg.observation_bias_time_constant_s)
+        status = kern.predict_piece(
+            self._x,
+            self._p,
+            (t1 - t0) * 1e-9,
+            (t_next - t_prev) * 1e-9,
+            sub_r,
+            sub_has_r,
+            tau_c,
+            dipole,
+            mag_i_t is not None,
+            field_i,
+            qc,
+            self._inertia,
+            self._inv,
+            self._hw,
+            self._cfg.mu_m3_s2,
+            self._cols,
+            self._cfg.observation_bias_time_constant_s,
+        )
         if status != kern.ST_OK:
-            raise FilterDiverged("predict", "the propagated state is not finite, unit and positive definite")
+            raise FilterDiverged(
+                'predict', 'the propagated state is not finite, unit and positive definite'
+            )
         self._ist[kern.T0] = t1
         self._cnt[kern.PREDICTIONS] += 1
         return self.state
@@ -913,9 +1078,10 @@ class Mekf:
         b_meas_b: ArrayLike,
         r_ref_i: ArrayLike,
         sigma_rad: float,
-        label: str = "vector",
+        label: str = 'vector',
     ) -> UpdateResult:
-        """Update with one unit-vector observation at the filter time (module docstring).
+        """
+        Update with one unit-vector observation at the filter time (module docstring).
 
         Call :meth:`predict` to the observation's stamp first.
 
@@ -931,18 +1097,33 @@ class Mekf:
         :raises FilterDiverged: the updated state is not finite / positive definite; unchanged.
         """
         t = self._require_init()
-        b = _unit3("b_meas_b", b_meas_b)
-        r = _unit3("r_ref_i", r_ref_i)
+        b = _unit3('b_meas_b', b_meas_b)
+        r = _unit3('r_ref_i', r_ref_i)
         sigma = float(sigma_rad)
         if not (math.isfinite(sigma) and sigma > 0.0):
-            raise InputError("invalid_weight", f"sigma_rad must be finite and > 0, got {sigma_rad!r}")
+            raise InputError(
+                'invalid_weight', f'sigma_rad must be finite and > 0, got {sigma_rad!r}'
+            )
         cfg = self._cfg
         biased = cfg.estimate_observation_bias and label == cfg.observation_bias_label
         out = np.zeros(6)
-        status = kern.update_vector(self._x, self._p, b, r, sigma, biased, self._cols, cfg.gate_nis, cfg.gate_max_sigma_rad,
-                                    cfg.relinearise_above_rad, out)
+        status = kern.update_vector(
+            self._x,
+            self._p,
+            b,
+            r,
+            sigma,
+            biased,
+            self._cols,
+            cfg.gate_nis,
+            cfg.gate_max_sigma_rad,
+            cfg.relinearise_above_rad,
+            out,
+        )
         if status == kern.ST_DIVERGED:
-            raise FilterDiverged("update_vector", f"non-finite NIS or updated state (NIS {out[0]})")
+            raise FilterDiverged(
+                'update_vector', f'non-finite NIS or updated state (NIS {out[0]})'
+            )
         h = out[3:6]
         innovation = b - h
         innovation.setflags(write=False)
@@ -951,19 +1132,47 @@ class Mekf:
         if status == kern.ST_GATED:
             self._rejected[label] = self._rejected.get(label, 0) + 1
             self._cnt[kern.CONSECUTIVE] += 1
-            return UpdateResult(accepted=False, reason=GATED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
-                                nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=0.0, iterations=0)
+            return UpdateResult(
+                accepted=False,
+                reason=GATED,
+                label=label,
+                innovation_b=innovation,
+                innovation_angle_rad=angle,
+                nis=nis,
+                dof=2,
+                gate_nis=cfg.gate_nis,
+                correction_rad=0.0,
+                iterations=0,
+            )
         self._accepted[label] = self._accepted.get(label, 0) + 1
         self._cnt[kern.CONSECUTIVE] = 0
         self._ist[kern.LAST_UPDATE] = t
-        return UpdateResult(accepted=True, reason=ACCEPTED, label=label, innovation_b=innovation, innovation_angle_rad=angle,
-                            nis=nis, dof=2, gate_nis=cfg.gate_nis, correction_rad=float(out[1]), iterations=int(out[2]))
+        return UpdateResult(
+            accepted=True,
+            reason=ACCEPTED,
+            label=label,
+            innovation_b=innovation,
+            innovation_angle_rad=angle,
+            nis=nis,
+            dof=2,
+            gate_nis=cfg.gate_nis,
+            correction_rad=float(out[1]),
+            iterations=int(out[2]),
+        )
 
     # ------------------------------------------------------------------ the pipeline's step
 
-    def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs, *, uncommanded_noise_nm_rt_s: float
-                   ) -> tuple[int, NDArray[np.int64], FloatArray, NDArray[np.int64]]:
-        """The compiled filter step (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over
+    def run_epochs(
+        self,
+        table: EpochTable,
+        k: int,
+        k_stop: int,
+        out: EpochOutputs,
+        *,
+        uncommanded_noise_nm_rt_s: float,
+    ) -> tuple[int, NDArray[np.int64], FloatArray, NDArray[np.int64]]:
+        """
+        The compiled filter step (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over
         the epochs ``k`` … ``k_stop − 1`` of ``table``: per epoch the prediction pieces, the field
         and the sun vector updates and the output row in ``out``; it stops at the first epoch the
         caller must handle itself (not regular, filter time not at the epoch's start,
@@ -980,18 +1189,67 @@ class Mekf:
         last_nis = np.full(2, np.nan)
         self._ist[[kern.LAST_MAG, kern.LAST_SUN]] = -1
         k_next = kern.run_epochs(
-            k, k_stop, self._x, self._p, self._ist, self._cnt, last_nis, table.stamp_ns, table.start_ns, table.regular,
-            table.has_mag, table.mag_b, table.mag_ref_i, table.mag_sigma_rad, table.has_sun, table.sun_b, table.sun_ref_i,
-            table.sun_sigma_rad, table.first_piece, table.stop_piece, table.stale, table.known, table.span_ns, table.sub_first,
-            table.n_sub, table.sub_dt_s, table.sub_r_i_m, table.sub_has_r, table.dipole_b_am2, table.need_field, table.field_i_t,
-            self._qc, self._process_noise(uncommanded_noise_nm_rt_s), self._inertia, self._inv, self._hw, cfg.mu_m3_s2, self._cols,
-            cfg.observation_bias_time_constant_s, cfg.estimate_observation_bias and cfg.observation_bias_label == "mag",
-            cfg.estimate_observation_bias and cfg.observation_bias_label == "sun", cfg.gate_nis, cfg.gate_max_sigma_rad,
-            cfg.relinearise_above_rad, cfg.max_outage_s, cfg.max_consecutive_rejections, cfg.max_attitude_sigma_rad,
-            out.q_ib, out.omega_b_rad_s, out.cov_att_b_rad2, out.cov_rate_rad2_s2, out.updated, out.emitted)
+            k,
+            k_stop,
+            self._x,
+            self._p,
+            self._ist,
+            self._cnt,
+            last_nis,
+            table.stamp_ns,
+            table.start_ns,
+            table.regular,
+            table.has_mag,
+            table.mag_b,
+            table.mag_ref_i,
+            table.mag_sigma_rad,
+            table.has_sun,
+            table.sun_b,
+            table.sun_ref_i,
+            table.sun_sigma_rad,
+            table.first_piece,
+            table.stop_piece,
+            table.stale,
+            table.known,
+            table.span_ns,
+            table.sub_first,
+            table.n_sub,
+            table.sub_dt_s,
+            table.sub_r_i_m,
+            table.sub_has_r,
+            table.dipole_b_am2,
+            table.need_field,
+            table.field_i_t,
+            self._qc,
+            self._process_noise(uncommanded_noise_nm_rt_s),
+            self._inertia,
+            self._inv,
+            self._hw,
+            cfg.mu_m3_s2,
+            self._cols,
+            cfg.observation_bias_time_constant_s,
+            cfg.estimate_observation_bias and cfg.observation_bias_label == 'mag',
+            cfg.estimate_observation_bias and cfg.observation_bias_label == 'sun',
+            cfg.gate_nis,
+            cfg.gate_max_sigma_rad,
+            cfg.relinearise_above_rad,
+            cfg.max_outage_s,
+            cfg.max_consecutive_rejections,
+            cfg.max_attitude_sigma_rad,
+            out.q_ib,
+            out.omega_b_rad_s,
+            out.cov_att_b_rad2,
+            out.cov_rate_rad2_s2,
+            out.updated,
+            out.emitted,
+        )
         delta = self._cnt - before
-        for counter, label, i in ((self._accepted, "mag", kern.ACC_MAG), (self._accepted, "sun", kern.ACC_SUN),
-                                  (self._rejected, "mag", kern.REJ_MAG), (self._rejected, "sun", kern.REJ_SUN)):
+        for counter, label, i in (
+            (self._accepted, 'mag', kern.ACC_MAG),
+            (self._accepted, 'sun', kern.ACC_SUN),
+            (self._rejected, 'mag', kern.REJ_MAG),
+            (self._rejected, 'sun', kern.REJ_SUN),
+        ):
             if delta[i]:
                 counter[label] = counter.get(label, 0) + int(delta[i])
         return int(k_next), delta, last_nis, self._ist[[kern.LAST_MAG, kern.LAST_SUN]].copy()
@@ -1008,11 +1266,16 @@ def _position_fn(r_i_m: PositionInput) -> Callable[[int], FloatArray | None]:
                 return None
             r = np.asarray(value, dtype=float)
             if r.shape != (3,) or not np.all(np.isfinite(r)) or not float(r @ r) > 0.0:
-                raise InputError("invalid_orbit", f"r_i_m({t}) must be a finite non-zero 3-vector, got {r.tolist()}")
+                raise InputError(
+                    'invalid_orbit',
+                    f'r_i_m({t}) must be a finite non-zero 3-vector, got {r.tolist()}',
+                )
             return r
 
         return checked
     r0 = np.asarray(r_i_m, dtype=float)
     if r0.shape != (3,) or not np.all(np.isfinite(r0)) or not float(r0 @ r0) > 0.0:
-        raise InputError("invalid_orbit", f"r_i_m must be a finite non-zero 3-vector, got {r0.tolist()}")
+        raise InputError(
+            'invalid_orbit', f'r_i_m must be a finite non-zero 3-vector, got {r0.tolist()}'
+        )
     return lambda t: r0

@@ -1,4 +1,5 @@
-"""The MEKF's steps, compiled (numba): the one implementation the live node and the offline batch run.
+"""
+The MEKF's steps, compiled (numba): the one implementation the live node and the offline batch run.
 
 The equations are in :mod:`ipss_ros.core.attitude.mekf`, whose :class:`~ipss_ros.core.attitude.mekf.Mekf`
 checks the inputs, holds the state in the arrays below and turns the status codes into
@@ -52,7 +53,7 @@ Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
 STATE_SIZE = 16
 #: The optional state blocks in their order (and their index in ``x``): the disturbance torque
 #: ``τ_d``, the residual dipole ``m_r``, the observation bias ``β``.
-OPTIONAL_BLOCKS = (("disturbance_torque", TAU), ("residual_dipole", M), ("observation_bias", BETA))
+OPTIONAL_BLOCKS = (('disturbance_torque', TAU), ('residual_dipole', M), ('observation_bias', BETA))
 #: Indices into the integer state ``ist`` of :func:`run_epochs`.
 T0, LAST_UPDATE, LIVE, LAST_MAG, LAST_SUN = range(5)
 INT_STATE = 5
@@ -68,17 +69,18 @@ _QUAT_NORM_TOL = 1e-6
 _MAX_ITERATIONS = 10
 _ITERATION_TOL_RAD = 1e-9
 
-_jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+_jit = numba.njit(cache=True, error_model='numpy', nogil=True)
 
 
 def error_columns(*estimated: bool) -> NDArray[np.int64]:
-    """First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated):
+    """
+    First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated):
     the ``cols`` argument of the steps below.
 
     :param estimated: whether each optional block is in the state, in :data:`OPTIONAL_BLOCKS` order.
     """
     if len(estimated) != len(OPTIONAL_BLOCKS):
-        raise ValueError(f"expected {len(OPTIONAL_BLOCKS)} flags, got {len(estimated)}")
+        raise ValueError(f'expected {len(OPTIONAL_BLOCKS)} flags, got {len(estimated)}')
     cols = np.full(len(OPTIONAL_BLOCKS), -1, dtype=np.int64)
     col = 6
     for i, on in enumerate(estimated):
@@ -89,12 +91,16 @@ def error_columns(*estimated: bool) -> NDArray[np.int64]:
 
 
 @_jit
-def _cross(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> tuple[float, float, float]:
+def _cross(
+    ax: float, ay: float, az: float, bx: float, by: float, bz: float
+) -> tuple[float, float, float]:
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
 @_jit
-def _to_body(q: NDArray[np.float64], vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+def _to_body(
+    q: NDArray[np.float64], vx: float, vy: float, vz: float
+) -> tuple[float, float, float]:
     """``R(q)ᵀ v`` (``dynamics.rotate_to_body``: normalises ``q`` first)."""
     nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     ux, uy, uz, s = q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq
@@ -135,16 +141,30 @@ def _matmul_t(a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.fl
 
 
 @_jit
-def _sandwich(a: NDArray[np.float64], p: NDArray[np.float64], tmp: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _sandwich(
+    a: NDArray[np.float64],
+    p: NDArray[np.float64],
+    tmp: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     """``out = A P Aᵀ`` (``out`` may be ``p``: ``A P`` is formed in ``tmp`` first)."""
     _matmul(a, p, tmp)
     _matmul_t(tmp, a, out)
 
 
 @_jit
-def _torque(q: NDArray[np.float64], inertia: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool,
-            dip: NDArray[np.float64], field_i: NDArray[np.float64], has_dip: bool, extra: NDArray[np.float64],
-            out: NDArray[np.float64]) -> None:
+def _torque(
+    q: NDArray[np.float64],
+    inertia: NDArray[np.float64],
+    gg_gain: float,
+    rh: NDArray[np.float64],
+    has_r: bool,
+    dip: NDArray[np.float64],
+    field_i: NDArray[np.float64],
+    has_dip: bool,
+    extra: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     """Gravity gradient + held dipole × field + constant (``dynamics.environment_torque_fn``)."""
     out[0], out[1], out[2] = extra[0], extra[1], extra[2]
     if has_r:
@@ -153,7 +173,11 @@ def _torque(q: NDArray[np.float64], inertia: NDArray[np.float64], gg_gain: float
         iy = inertia[1, 0] * ux + inertia[1, 1] * uy + inertia[1, 2] * uz
         iz = inertia[2, 0] * ux + inertia[2, 1] * uy + inertia[2, 2] * uz
         cx, cy, cz = _cross(ux, uy, uz, ix, iy, iz)
-        out[0], out[1], out[2] = gg_gain * cx + extra[0], gg_gain * cy + extra[1], gg_gain * cz + extra[2]
+        out[0], out[1], out[2] = (
+            gg_gain * cx + extra[0],
+            gg_gain * cy + extra[1],
+            gg_gain * cz + extra[2],
+        )
     if has_dip:
         bx, by, bz = _to_body(q, field_i[0], field_i[1], field_i[2])
         cx, cy, cz = _cross(dip[0], dip[1], dip[2], bx, by, bz)
@@ -163,8 +187,16 @@ def _torque(q: NDArray[np.float64], inertia: NDArray[np.float64], gg_gain: float
 
 
 @_jit
-def _derivative(q: NDArray[np.float64], w: NDArray[np.float64], tau: NDArray[np.float64], inertia: NDArray[np.float64],
-                inv: NDArray[np.float64], hw: NDArray[np.float64], dq: NDArray[np.float64], dw: NDArray[np.float64]) -> None:
+def _derivative(
+    q: NDArray[np.float64],
+    w: NDArray[np.float64],
+    tau: NDArray[np.float64],
+    inertia: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    hw: NDArray[np.float64],
+    dq: NDArray[np.float64],
+    dw: NDArray[np.float64],
+) -> None:
     """Kinematics (2) and Euler's equations (1) (``dynamics._derivative``)."""
     x, y, z, s = q[0], q[1], q[2], q[3]
     p, r, t = w[0], w[1], w[2]
@@ -182,9 +214,21 @@ def _derivative(q: NDArray[np.float64], w: NDArray[np.float64], tau: NDArray[np.
 
 
 @_jit
-def _rk4(q: NDArray[np.float64], w: NDArray[np.float64], h: float, inertia: NDArray[np.float64], inv: NDArray[np.float64],
-         hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
-         field_i: NDArray[np.float64], has_dip: bool, extra: NDArray[np.float64]) -> None:
+def _rk4(
+    q: NDArray[np.float64],
+    w: NDArray[np.float64],
+    h: float,
+    inertia: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    hw: NDArray[np.float64],
+    gg_gain: float,
+    rh: NDArray[np.float64],
+    has_r: bool,
+    dip: NDArray[np.float64],
+    field_i: NDArray[np.float64],
+    has_dip: bool,
+    extra: NDArray[np.float64],
+) -> None:
     """One classical RK4 step of (1)–(2) in place, quaternion renormalised (``dynamics.propagate``)."""
     dq = np.empty((4, 4))
     dw = np.empty((4, 3))
@@ -214,10 +258,23 @@ def _rk4(q: NDArray[np.float64], w: NDArray[np.float64], h: float, inertia: NDAr
 
 
 @_jit
-def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np.float64], inv: NDArray[np.float64],
-             hw: NDArray[np.float64], gg_gain: float, rh: NDArray[np.float64], has_r: bool, dip: NDArray[np.float64],
-             field_i: NDArray[np.float64], has_field: bool, has_dip: bool, cols: NDArray[np.int64], inv_tau_beta: float,
-             f: NDArray[np.float64]) -> None:
+def jacobian(
+    q: NDArray[np.float64],
+    w: NDArray[np.float64],
+    inertia: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    hw: NDArray[np.float64],
+    gg_gain: float,
+    rh: NDArray[np.float64],
+    has_r: bool,
+    dip: NDArray[np.float64],
+    field_i: NDArray[np.float64],
+    has_field: bool,
+    has_dip: bool,
+    cols: NDArray[np.int64],
+    inv_tau_beta: float,
+    f: NDArray[np.float64],
+) -> None:
     """The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n)."""
     f[:, :] = 0.0
     s = np.empty((3, 3))
@@ -244,9 +301,12 @@ def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np
         ux, uy, uz = _to_body(q, rh[0], rh[1], rh[2])
         su = np.empty((3, 3))
         _skew(su, ux, uy, uz)
-        _skew(t, inertia[0, 0] * ux + inertia[0, 1] * uy + inertia[0, 2] * uz,
-              inertia[1, 0] * ux + inertia[1, 1] * uy + inertia[1, 2] * uz,
-              inertia[2, 0] * ux + inertia[2, 1] * uy + inertia[2, 2] * uz)
+        _skew(
+            t,
+            inertia[0, 0] * ux + inertia[0, 1] * uy + inertia[0, 2] * uz,
+            inertia[1, 0] * ux + inertia[1, 1] * uy + inertia[1, 2] * uz,
+            inertia[2, 0] * ux + inertia[2, 1] * uy + inertia[2, 2] * uz,
+        )
         _matmul(su, inertia, a)
         for i in range(3):
             for j in range(3):
@@ -285,9 +345,17 @@ def jacobian(q: NDArray[np.float64], w: NDArray[np.float64], inertia: NDArray[np
 
 
 @_jit
-def _f_times(f: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64], dense_cols: int, bias_col: int) -> None:
-    """``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
-    ``dense_cols`` columns, the torque and dipole rows are zero, the bias rows diagonal."""
+def _f_times(
+    f: NDArray[np.float64],
+    x: NDArray[np.float64],
+    out: NDArray[np.float64],
+    dense_cols: int,
+    bias_col: int,
+) -> None:
+    """
+    ``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
+    ``dense_cols`` columns, the torque and dipole rows are zero, the bias rows diagonal.
+    """
     n = x.shape[0]
     m = x.shape[1]
     for i in range(n):
@@ -307,10 +375,19 @@ def _f_times(f: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.flo
 
 
 @_jit
-def discretise(f: NDArray[np.float64], qc: NDArray[np.float64], dt: float, dense_cols: int, bias_col: int,
-               phi: NDArray[np.float64], qd: NDArray[np.float64]) -> bool:
-    """``Φ = exp(F dt)`` and ``Q_d = ∫ Φ Q_c Φᵀ`` by their Taylor series (module docstring);
-    False when a series does not settle (a non-finite or unphysical ``F``)."""
+def discretise(
+    f: NDArray[np.float64],
+    qc: NDArray[np.float64],
+    dt: float,
+    dense_cols: int,
+    bias_col: int,
+    phi: NDArray[np.float64],
+    qd: NDArray[np.float64],
+) -> bool:
+    """
+    ``Φ = exp(F dt)`` and ``Q_d = ∫ Φ Q_c Φᵀ`` by their Taylor series (module docstring);
+    False when a series does not settle (a non-finite or unphysical ``F``).
+    """
     n = f.shape[0]
     term = np.eye(n)
     tmp = np.empty((n, n))
@@ -382,12 +459,19 @@ def _is_spd(p: NDArray[np.float64]) -> bool:
 
 
 @_jit
-def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[np.float64], p: NDArray[np.float64]) -> bool:
+def _commit(
+    x_new: NDArray[np.float64],
+    p_new: NDArray[np.float64],
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+) -> bool:
     """Accept a finite, unit-quaternion, SPD candidate (canonical sign ``w ≥ 0``) into ``x``, ``p``."""
     for i in range(STATE_SIZE):
         if not math.isfinite(x_new[i]):
             return False
-    nq = math.sqrt(x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3])
+    nq = math.sqrt(
+        x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3]
+    )
     if abs(nq - 1.0) > _QUAT_NORM_TOL:
         return False
     if not _is_spd(p_new):
@@ -395,7 +479,9 @@ def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[n
     for i in range(4):
         x_new[i] /= nq
     # quat_normalize: normalise once more, then w >= 0
-    nq = math.sqrt(x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3])
+    nq = math.sqrt(
+        x_new[0] * x_new[0] + x_new[1] * x_new[1] + x_new[2] * x_new[2] + x_new[3] * x_new[3]
+    )
     sign = -1.0 if x_new[3] / nq < 0.0 else 1.0
     for i in range(4):
         x_new[i] = sign * x_new[i] / nq
@@ -405,16 +491,32 @@ def _commit(x_new: NDArray[np.float64], p_new: NDArray[np.float64], x: NDArray[n
 
 
 @_jit
-def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float, sub_dt: NDArray[np.float64],
-                  sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], tau_c: NDArray[np.float64], dipole: NDArray[np.float64],
-                  has_field: bool, field_i: NDArray[np.float64], qc: NDArray[np.float64], inertia: NDArray[np.float64],
-                  inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64],
-                  tau_beta: float) -> int:
-    """The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
+def predict_piece(
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    span_s: float,
+    sub_dt: NDArray[np.float64],
+    sub_r: NDArray[np.float64],
+    sub_has_r: NDArray[np.bool_],
+    tau_c: NDArray[np.float64],
+    dipole: NDArray[np.float64],
+    has_field: bool,
+    field_i: NDArray[np.float64],
+    qc: NDArray[np.float64],
+    inertia: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    hw: NDArray[np.float64],
+    mu: float,
+    cols: NDArray[np.int64],
+    tau_beta: float,
+) -> int:
+    """
+    The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
     ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
     False has no gravity-gradient torque: the position is not known there), then the bias decay
     over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``; the residual
-    dipole is added when estimated). The state is changed only on :data:`ST_OK`."""
+    dipole is added when estimated). The state is changed only on :data:`ST_OK`.
+    """
     n = p.shape[0]
     xt = x.copy()
     pt = p.copy()
@@ -445,10 +547,40 @@ def predict_piece(x: NDArray[np.float64], p: NDArray[np.float64], span_s: float,
             for i in range(3):
                 rh[i] = sub_r[k, i] / radius
             gg = 3.0 * mu / radius**3
-        jacobian(xt[Q:Q + 4], xt[W:W + 3], inertia, inv, hw, gg, rh, has_r, dip, field_i, has_field, has_field, cols, inv_tau, f)
+        jacobian(
+            xt[Q : Q + 4],
+            xt[W : W + 3],
+            inertia,
+            inv,
+            hw,
+            gg,
+            rh,
+            has_r,
+            dip,
+            field_i,
+            has_field,
+            has_field,
+            cols,
+            inv_tau,
+            f,
+        )
         if not discretise(f, qc, sub_dt[k], dense, cols[2], phi, qd):
             return ST_DIVERGED
-        _rk4(xt[Q:Q + 4], xt[W:W + 3], sub_dt[k], inertia, inv, hw, gg, rh, has_r, dip, field_i, has_field, extra)
+        _rk4(
+            xt[Q : Q + 4],
+            xt[W : W + 3],
+            sub_dt[k],
+            inertia,
+            inv,
+            hw,
+            gg,
+            rh,
+            has_r,
+            dip,
+            field_i,
+            has_field,
+            extra,
+        )
         # P ← Φ P Φᵀ + Q_d, symmetrised
         _sandwich(phi, pt, tmp, pt)
         for i in range(n):
@@ -472,9 +604,16 @@ def attitude_sigma_max(p: NDArray[np.float64]) -> float:
 
 
 @_jit
-def measurement_prediction(q: NDArray[np.float64], r: NDArray[np.float64], h: NDArray[np.float64], h_theta: NDArray[np.float64]) -> None:
-    """Predicted observation ``h = dcm_bi(q̂) r`` (normalised) and its attitude sensitivity
-    ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``, ``h_true = h − δθ × h``; :mod:`.mekf`)."""
+def measurement_prediction(
+    q: NDArray[np.float64],
+    r: NDArray[np.float64],
+    h: NDArray[np.float64],
+    h_theta: NDArray[np.float64],
+) -> None:
+    """
+    Predicted observation ``h = dcm_bi(q̂) r`` (normalised) and its attitude sensitivity
+    ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``, ``h_true = h − δθ × h``; :mod:`.mekf`).
+    """
     hx, hy, hz = _to_body(q, r[0], r[1], r[2])
     nh = math.sqrt(hx * hx + hy * hy + hz * hz)
     h[0], h[1], h[2] = hx / nh, hy / nh, hz / nh
@@ -491,17 +630,28 @@ def reset_jacobian(dx: NDArray[np.float64], g: NDArray[np.float64]) -> None:
 
 
 @_jit
-def _linearise(x: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64], dx: NDArray[np.float64],
-               biased: bool, bias_col: int, z: NDArray[np.float64], hm: NDArray[np.float64], h: NDArray[np.float64]) -> None:
-    """Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``
-    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased observation)."""
+def _linearise(
+    x: NDArray[np.float64],
+    b: NDArray[np.float64],
+    r: NDArray[np.float64],
+    dx: NDArray[np.float64],
+    biased: bool,
+    bias_col: int,
+    z: NDArray[np.float64],
+    hm: NDArray[np.float64],
+    h: NDArray[np.float64],
+) -> None:
+    """
+    Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``
+    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased observation).
+    """
     nd = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
     moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
-    q = x[Q:Q + 4].copy()
+    q = x[Q : Q + 4].copy()
     if moved:
         dq = np.empty(4)
         _rotvec_quat(dx[0], dx[1], dx[2], dq)
-        q = _qmul(x[Q:Q + 4], dq)
+        q = _qmul(x[Q : Q + 4], dq)
     sh = np.empty((3, 3))
     measurement_prediction(q, r, h, sh)
     # tangent basis: e1 = h × a (a: the axis of the smallest |h_i|, first on ties), e2 = h × e1
@@ -554,8 +704,14 @@ def _qmul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]
     """``frames.quat_multiply`` (Hamilton, scalar last)."""
     x1, y1, z1, w1 = a[0], a[1], a[2], a[3]
     x2, y2, z2, w2 = b[0], b[1], b[2], b[3]
-    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+    return np.array(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ]
+    )
 
 
 @_jit
@@ -575,7 +731,13 @@ def _right_jacobian(px: float, py: float, pz: float, th: float, out: NDArray[np.
 
 
 @_jit
-def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArray[np.float64], gain: NDArray[np.float64]) -> tuple[float, float, float, float]:
+def _gain(
+    p: NDArray[np.float64],
+    hm: NDArray[np.float64],
+    var: float,
+    ph: NDArray[np.float64],
+    gain: NDArray[np.float64],
+) -> tuple[float, float, float, float]:
     """``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``); returns S (s00, s01, s10, s11)."""
     n = p.shape[0]
     _matmul_t(p, hm, ph)
@@ -596,10 +758,21 @@ def _gain(p: NDArray[np.float64], hm: NDArray[np.float64], var: float, ph: NDArr
 
 
 @_jit
-def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.float64], r: NDArray[np.float64],
-                  sigma: float, biased: bool, cols: NDArray[np.int64], gate_nis: float, gate_max_sigma: float,
-                  relinearise_above: float, out: NDArray[np.float64]) -> int:
-    """One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r`` (inertial) at the filter time.
+def update_vector(
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    b: NDArray[np.float64],
+    r: NDArray[np.float64],
+    sigma: float,
+    biased: bool,
+    cols: NDArray[np.int64],
+    gate_nis: float,
+    gate_max_sigma: float,
+    relinearise_above: float,
+    out: NDArray[np.float64],
+) -> int:
+    """
+    One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r`` (inertial) at the filter time.
 
     ``out`` (6) gets (NIS, correction [rad], iterations, the predicted direction ``h`` (3) before
     the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or :data:`ST_DIVERGED`
@@ -659,8 +832,11 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
     pn = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            pn[i, j] = (t[i, j] - (th[i, 0] * gain[j, 0] + th[i, 1] * gain[j, 1])
-                        + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1]))
+            pn[i, j] = (
+                t[i, j]
+                - (th[i, 0] * gain[j, 0] + th[i, 1] * gain[j, 1])
+                + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1])
+            )
     # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner (rows and
     # columns 0–2 change, the rest of P is unchanged)
     g = np.empty((3, 3))
@@ -684,7 +860,7 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
     xn = x.copy()
     dq = np.empty(4)
     _rotvec_quat(dx[0], dx[1], dx[2], dq)
-    xn[Q:Q + 4] = _qmul(x[Q:Q + 4], dq)
+    xn[Q : Q + 4] = _qmul(x[Q : Q + 4], dq)
     for i in range(3):
         xn[W + i] += dx[3 + i]
         if cols[0] >= 0:
@@ -701,32 +877,87 @@ def update_vector(x: NDArray[np.float64], p: NDArray[np.float64], b: NDArray[np.
 
 
 @_jit
-def reinit_due(stamp: int, ist: NDArray[np.int64], cnt: NDArray[np.int64], p: NDArray[np.float64], max_outage_s: float,
-               max_rejections: int, max_sigma: float) -> bool:
-    """The re-initialisation policy (``Mekf.needs_reinit``): not initialised, more than
+def reinit_due(
+    stamp: int,
+    ist: NDArray[np.int64],
+    cnt: NDArray[np.int64],
+    p: NDArray[np.float64],
+    max_outage_s: float,
+    max_rejections: int,
+    max_sigma: float,
+) -> bool:
+    """
+    The re-initialisation policy (``Mekf.needs_reinit``): not initialised, more than
     ``max_outage_s`` since the last accepted update, ``max_rejections`` gated updates in a row,
-    or the largest attitude 1σ above ``max_sigma`` [rad]."""
+    or the largest attitude 1σ above ``max_sigma`` [rad].
+    """
     if ist[LIVE] == 0:
         return True
-    return ((stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s or cnt[CONSECUTIVE] >= max_rejections
-            or attitude_sigma_max(p) > max_sigma)
+    return (
+        (stamp - ist[LAST_UPDATE]) * 1e-9 > max_outage_s
+        or cnt[CONSECUTIVE] >= max_rejections
+        or attitude_sigma_max(p) > max_sigma
+    )
 
 
 @_jit
-def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float64], ist: NDArray[np.int64], cnt: NDArray[np.int64],
-               last_nis: NDArray[np.float64], stamps: NDArray[np.int64], ep_start: NDArray[np.int64], regular: NDArray[np.bool_],
-               has_mag: NDArray[np.bool_], mag_b: NDArray[np.float64], mag_ref: NDArray[np.float64], mag_sigma: NDArray[np.float64],
-               has_sun: NDArray[np.bool_], sun_b: NDArray[np.float64], sun_ref: NDArray[np.float64], sun_sigma: NDArray[np.float64],
-               first_piece: NDArray[np.int64], stop_piece: NDArray[np.int64], stale: NDArray[np.bool_], known: NDArray[np.bool_],
-               span_ns: NDArray[np.int64], sub_first: NDArray[np.int64], n_sub: NDArray[np.int64], sub_dt: NDArray[np.float64],
-               sub_r: NDArray[np.float64], sub_has_r: NDArray[np.bool_], p_dipole: NDArray[np.float64], need_field: NDArray[np.bool_],
-               p_field: NDArray[np.float64], qc_known: NDArray[np.float64], qc_unknown: NDArray[np.float64], inertia: NDArray[np.float64],
-               inv: NDArray[np.float64], hw: NDArray[np.float64], mu: float, cols: NDArray[np.int64], tau_beta: float,
-               biased_mag: bool, biased_sun: bool, gate_nis: float, gate_max_sigma: float, relinearise_above: float,
-               max_outage_s: float, max_rejections: int, max_sigma: float,
-               q_out: NDArray[np.float64], w_out: NDArray[np.float64], patt_out: NDArray[np.float64],
-               prate_out: NDArray[np.float64], updated: NDArray[np.int64], emitted: NDArray[np.bool_]) -> int:
-    """The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
+def run_epochs(
+    k: int,
+    k_stop: int,
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    cnt: NDArray[np.int64],
+    last_nis: NDArray[np.float64],
+    stamps: NDArray[np.int64],
+    ep_start: NDArray[np.int64],
+    regular: NDArray[np.bool_],
+    has_mag: NDArray[np.bool_],
+    mag_b: NDArray[np.float64],
+    mag_ref: NDArray[np.float64],
+    mag_sigma: NDArray[np.float64],
+    has_sun: NDArray[np.bool_],
+    sun_b: NDArray[np.float64],
+    sun_ref: NDArray[np.float64],
+    sun_sigma: NDArray[np.float64],
+    first_piece: NDArray[np.int64],
+    stop_piece: NDArray[np.int64],
+    stale: NDArray[np.bool_],
+    known: NDArray[np.bool_],
+    span_ns: NDArray[np.int64],
+    sub_first: NDArray[np.int64],
+    n_sub: NDArray[np.int64],
+    sub_dt: NDArray[np.float64],
+    sub_r: NDArray[np.float64],
+    sub_has_r: NDArray[np.bool_],
+    p_dipole: NDArray[np.float64],
+    need_field: NDArray[np.bool_],
+    p_field: NDArray[np.float64],
+    qc_known: NDArray[np.float64],
+    qc_unknown: NDArray[np.float64],
+    inertia: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    hw: NDArray[np.float64],
+    mu: float,
+    cols: NDArray[np.int64],
+    tau_beta: float,
+    biased_mag: bool,
+    biased_sun: bool,
+    gate_nis: float,
+    gate_max_sigma: float,
+    relinearise_above: float,
+    max_outage_s: float,
+    max_rejections: int,
+    max_sigma: float,
+    q_out: NDArray[np.float64],
+    w_out: NDArray[np.float64],
+    patt_out: NDArray[np.float64],
+    prate_out: NDArray[np.float64],
+    updated: NDArray[np.int64],
+    emitted: NDArray[np.bool_],
+) -> int:
+    """
+    The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
     ``k`` … ``k_stop − 1`` of an epoch table (``pipeline.EpochTable``; the pipeline runs it for one
     epoch, the offline batch for a day of them). An epoch is run when the filter is live, its time
     is the epoch's ``ep_start`` (the start of its first prediction piece), the epoch is
@@ -756,9 +987,25 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
                 cnt[STALE] += 1
             s0 = sub_first[j]
             s1 = s0 + n_sub[j]
-            status = predict_piece(x, p, span_ns[j] * 1e-9, sub_dt[s0:s1], sub_r[s0:s1], sub_has_r[s0:s1], zero3,
-                                   p_dipole[j], need_field[j], p_field[j], qc_known if known[j] else qc_unknown,
-                                   inertia, inv, hw, mu, cols, tau_beta)
+            status = predict_piece(
+                x,
+                p,
+                span_ns[j] * 1e-9,
+                sub_dt[s0:s1],
+                sub_r[s0:s1],
+                sub_has_r[s0:s1],
+                zero3,
+                p_dipole[j],
+                need_field[j],
+                p_field[j],
+                qc_known if known[j] else qc_unknown,
+                inertia,
+                inv,
+                hw,
+                mu,
+                cols,
+                tau_beta,
+            )
             if status != ST_OK:
                 break
             cnt[PREDICTIONS] += 1
@@ -769,16 +1016,42 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
                 if m == 0:
                     if not has_mag[k]:
                         continue
-                    status = update_vector(x, p, mag_b[k], mag_ref[k], mag_sigma[k], biased_mag, cols, gate_nis,
-                                           gate_max_sigma, relinearise_above, upd)
+                    status = update_vector(
+                        x,
+                        p,
+                        mag_b[k],
+                        mag_ref[k],
+                        mag_sigma[k],
+                        biased_mag,
+                        cols,
+                        gate_nis,
+                        gate_max_sigma,
+                        relinearise_above,
+                        upd,
+                    )
                 else:
                     if not has_sun[k]:
                         continue
-                    norm = math.sqrt(sun_b[k, 0] * sun_b[k, 0] + sun_b[k, 1] * sun_b[k, 1] + sun_b[k, 2] * sun_b[k, 2])
+                    norm = math.sqrt(
+                        sun_b[k, 0] * sun_b[k, 0]
+                        + sun_b[k, 1] * sun_b[k, 1]
+                        + sun_b[k, 2] * sun_b[k, 2]
+                    )
                     for i in range(3):
                         bn[i] = sun_b[k, i] / norm
-                    status = update_vector(x, p, bn, sun_ref[k], sun_sigma[k], biased_sun, cols, gate_nis,
-                                           gate_max_sigma, relinearise_above, upd)
+                    status = update_vector(
+                        x,
+                        p,
+                        bn,
+                        sun_ref[k],
+                        sun_sigma[k],
+                        biased_sun,
+                        cols,
+                        gate_nis,
+                        gate_max_sigma,
+                        relinearise_above,
+                        upd,
+                    )
                 if status == ST_DIVERGED:
                     break
                 last_nis[m] = upd[0]
@@ -794,8 +1067,8 @@ def run_epochs(k: int, k_stop: int, x: NDArray[np.float64], p: NDArray[np.float6
             cnt[DIVERGENCES] += 1
             ist[LIVE] = 0
             return k + 1
-        q_out[k] = x[Q:Q + 4]
-        w_out[k] = x[W:W + 3]
+        q_out[k] = x[Q : Q + 4]
+        w_out[k] = x[W : W + 3]
         patt_out[k] = p[:3, :3]
         prate_out[k] = p[3:6, 3:6]
         updated[k] = used

@@ -1,4 +1,5 @@
-"""Sun + magnetometer attitude determination as one ROS-free pipeline.
+"""
+Sun + magnetometer attitude determination as one ROS-free pipeline.
 
 Shared by the ``sun_mag_attitude`` node, the offline batch (:mod:`.batch`, ``bag_process
 --attitude``) and the benchmarks, so all run the same code. Its step per epoch is an
@@ -54,22 +55,21 @@ Sensor noise
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from dataclasses import dataclass, field
+import math
 
+from ipss_ros.core.attitude import mekf_kernel as kern
+from ipss_ros.core.attitude.mekf import EpochOutputs, EpochTable, Mekf, MekfConfig, substep_bounds
+from ipss_ros.core.attitude.quest import AttitudeSolution, mag_sigma_rad, quest
+from ipss_ros.core.attitude.references import OrbitBuffer, OrbitFix, ReferenceCache
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
 import numpy as np
 from numpy.typing import NDArray
 
-from ipss_ros.core.attitude import mekf_kernel as kern
-from ipss_ros.core.attitude.quest import AttitudeSolution, mag_sigma_rad, quest
-from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
-from ipss_ros.core.attitude.mekf import EpochOutputs, EpochTable, Mekf, MekfConfig, substep_bounds
-from ipss_ros.core.attitude.references import OrbitBuffer, OrbitFix, ReferenceCache
-
 FloatArray = NDArray[np.float64]
-ESTIMATORS = ("mekf", "quest")
+ESTIMATORS = ('mekf', 'quest')
 #: The input checks of :meth:`AttitudePipeline.submit` / ``submit_dipole``: a sun vector's norm
 #: must be within SUN_NORM_TOLERANCE of 1 (and above MIN_SUN_NORM), a field reading above
 #: MIN_FIELD_NORM_T [T], a commanded dipole at most MAX_DIPOLE_AM2 [A·m²] per axis.
@@ -81,7 +81,8 @@ MAX_DIPOLE_AM2 = 100.0
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Settings of :class:`AttitudePipeline` (validated on construction).
+    """
+    Settings of :class:`AttitudePipeline` (validated on construction).
 
     :param mekf: the filter's tuning (its inertia may be deliberately wrong, Section 4.2).
     :param estimator: ``mekf`` (filter, default) or ``quest`` (single-frame, no rates).
@@ -99,7 +100,7 @@ class PipelineConfig:
     """
 
     mekf: MekfConfig
-    estimator: str = "mekf"
+    estimator: str = 'mekf'
     magnetometer_noise_t: float = 250e-9
     sun_sigma_rad: float = math.radians(3.0)
     sun_model_error_rad: float = math.radians(3.0)
@@ -112,18 +113,25 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
-            raise ConfigError("estimator", f"must be one of {ESTIMATORS}, got {self.estimator!r}")
-        for key in ("magnetometer_noise_t", "sun_sigma_rad", "pair_window_s", "initial_rate_sigma_rad_s", "dipole_command_timeout_s",
-                    "uncommanded_disturbance_noise_nm_rt_s"):
+            raise ConfigError('estimator', f'must be one of {ESTIMATORS}, got {self.estimator!r}')
+        for key in (
+            'magnetometer_noise_t',
+            'sun_sigma_rad',
+            'pair_window_s',
+            'initial_rate_sigma_rad_s',
+            'dipole_command_timeout_s',
+            'uncommanded_disturbance_noise_nm_rt_s',
+        ):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0.0):
-                raise ConfigError(key, "must be finite and > 0")
+                raise ConfigError(key, 'must be finite and > 0')
         if not (math.isfinite(self.sun_model_error_rad) and self.sun_model_error_rad >= 0.0):
-            raise ConfigError("sun_model_error_rad", "must be finite and >= 0")
+            raise ConfigError('sun_model_error_rad', 'must be finite and >= 0')
 
 
 @dataclass(frozen=True)
 class AttitudeOutput:
-    """The attitude at one stamp.
+    """
+    The attitude at one stamp.
 
     :ivar q_ib: body w.r.t. inertial ``[x, y, z, w]``.
     :ivar cov_att_i_rad2: attitude covariance about the inertial axes (ROS pose convention) [rad²].
@@ -168,31 +176,41 @@ class PipelineStats:
     dipole_commands: int = 0
 
 
-def sun_sigma_rad(cfg: PipelineConfig, driver_sigma_rad: NDArray[np.float64] | float) -> FloatArray:
-    """1σ of sun updates [rad]: the driver's a-posteriori 1σ (``sun_sigma_rad`` where it is not
-    known: not finite or not > 0) and ``sun_model_error_rad`` in quadrature (module docstring)."""
+def sun_sigma_rad(
+    cfg: PipelineConfig, driver_sigma_rad: NDArray[np.float64] | float
+) -> FloatArray:
+    """
+    1σ of sun updates [rad]: the driver's a-posteriori 1σ (``sun_sigma_rad`` where it is not
+    known: not finite or not > 0) and ``sun_model_error_rad`` in quadrature (module docstring).
+    """
     raw = np.asarray(driver_sigma_rad, dtype=float)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         base = np.where(np.isfinite(raw) & (raw > 0.0), raw, cfg.sun_sigma_rad)
     return np.hypot(base, cfg.sun_model_error_rad)
 
 
-def mag_observation(cfg: PipelineConfig, mag_b_t: NDArray[np.float64]) -> tuple[FloatArray, FloatArray]:
+def mag_observation(
+    cfg: PipelineConfig, mag_b_t: NDArray[np.float64]
+) -> tuple[FloatArray, FloatArray]:
     """Unit field directions (body) and their 1σ ``σ_B / |B|`` [rad] of magnetometer readings (n, 3) [T]."""
     m = np.asarray(mag_b_t, dtype=float).reshape(-1, 3)
     norm = np.linalg.norm(m, axis=1)
-    return m / norm[:, None], np.asarray(mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=norm), dtype=float).reshape(-1)
+    return m / norm[:, None], np.asarray(
+        mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=norm), dtype=float
+    ).reshape(-1)
 
 
 @dataclass(frozen=True, eq=False)
 class PredictionPieces:
-    """The predictions between epochs, split at the magnetorquer command stamps (module docstring):
+    """
+    The predictions between epochs, split at the magnetorquer command stamps (module docstring):
     per piece ``start_ns``, ``end_ns``, the ``epoch`` it leads to, ``stale`` (the command in force
     at its start is older than ``dipole_command_timeout_s``), ``known`` and ``dipole_b_am2`` (the
     command, zero-order hold), ``need_field``; per epoch ``first_piece``, ``stop_piece`` and
     ``start_ns`` (the filter time its first piece starts from); per RK4 substep (at most
     ``MekfConfig.max_step_s``) ``sub_piece``, ``sub_mid_ns``, ``sub_dt_s``; per piece
-    ``sub_first``, ``n_sub``."""
+    ``sub_first``, ``n_sub``.
+    """
 
     start_ns: NDArray[np.int64]
     end_ns: NDArray[np.int64]
@@ -211,9 +229,16 @@ class PredictionPieces:
     sub_dt_s: FloatArray
 
 
-def prediction_pieces(cfg: PipelineConfig, *, t_start_ns: int, stamp_ns: NDArray[np.int64], cmd_stamp_ns: NDArray[np.int64],
-                      cmd_dipole_b_am2: FloatArray) -> PredictionPieces:
-    """The predictions from ``t_start_ns`` through the epochs ``stamp_ns`` (sorted, unique, not
+def prediction_pieces(
+    cfg: PipelineConfig,
+    *,
+    t_start_ns: int,
+    stamp_ns: NDArray[np.int64],
+    cmd_stamp_ns: NDArray[np.int64],
+    cmd_dipole_b_am2: FloatArray,
+) -> PredictionPieces:
+    """
+    The predictions from ``t_start_ns`` through the epochs ``stamp_ns`` (sorted, unique, not
     before ``t_start_ns``), each interval split at the command stamps inside it.
 
     :param cmd_stamp_ns: the accepted commands' stamps (increasing), with ``cmd_dipole_b_am2`` (n, 3) [A·m²].
@@ -225,44 +250,98 @@ def prediction_pieces(cfg: PipelineConfig, *, t_start_ns: int, stamp_ns: NDArray
     last = stamps[-1] if n_ep else t_start_ns
     nodes = np.union1d(np.r_[np.int64(t_start_ns), stamps], ct[(ct > t_start_ns) & (ct < last)])
     p_start, p_end = nodes[:-1], nodes[1:]
-    p_epoch = np.searchsorted(stamps, p_end, side="left").astype(np.int64)
-    ci = np.searchsorted(ct, p_start, side="right") - 1
+    p_epoch = np.searchsorted(stamps, p_end, side='left').astype(np.int64)
+    ci = np.searchsorted(ct, p_start, side='right') - 1
     has_cmd = ci >= 0
-    stale = has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s) if ct.size else has_cmd
+    stale = (
+        has_cmd & ((p_start - ct[np.maximum(ci, 0)]) * 1e-9 > cfg.dipole_command_timeout_s)
+        if ct.size
+        else has_cmd
+    )
     known = has_cmd & ~stale
-    dipole = np.where(known[:, None], cm[np.maximum(ci, 0)], 0.0) if ct.size else np.zeros((p_start.size, 3))
+    dipole = (
+        np.where(known[:, None], cm[np.maximum(ci, 0)], 0.0)
+        if ct.size
+        else np.zeros((p_start.size, 3))
+    )
     need_field = known | cfg.mekf.estimate_residual_dipole
-    first = np.searchsorted(p_epoch, np.arange(n_ep), side="left").astype(np.int64)
-    stop = np.searchsorted(p_epoch, np.arange(n_ep), side="right").astype(np.int64)
-    ep_start = np.where(stop > first, p_start[np.minimum(first, max(p_start.size - 1, 0))] if p_start.size else stamps, stamps)
+    first = np.searchsorted(p_epoch, np.arange(n_ep), side='left').astype(np.int64)
+    stop = np.searchsorted(p_epoch, np.arange(n_ep), side='right').astype(np.int64)
+    ep_start = np.where(
+        stop > first,
+        p_start[np.minimum(first, max(p_start.size - 1, 0))] if p_start.size else stamps,
+        stamps,
+    )
     n_sub, sub_piece, t_prev, t_next = substep_bounds(p_start, p_end, cfg.mekf.max_step_s)
     if p_start.size == 0:
         n_sub, sub_piece, t_prev, t_next = (np.zeros(0, dtype=np.int64),) * 4
     return PredictionPieces(
-        start_ns=p_start, end_ns=p_end, epoch=p_epoch, stale=np.ascontiguousarray(stale, dtype=bool),
-        known=np.ascontiguousarray(known, dtype=bool), dipole_b_am2=np.ascontiguousarray(dipole, dtype=float).reshape(-1, 3),
-        need_field=np.ascontiguousarray(need_field, dtype=bool), first_piece=first, stop_piece=stop,
-        ep_start_ns=np.ascontiguousarray(ep_start, dtype=np.int64), n_sub=n_sub.astype(np.int64),
-        sub_first=(np.cumsum(n_sub) - n_sub).astype(np.int64), sub_piece=sub_piece.astype(np.int64),
-        sub_mid_ns=(t_prev + (t_next - t_prev) // 2).astype(np.int64), sub_dt_s=((t_next - t_prev) * 1e-9).astype(float))
+        start_ns=p_start,
+        end_ns=p_end,
+        epoch=p_epoch,
+        stale=np.ascontiguousarray(stale, dtype=bool),
+        known=np.ascontiguousarray(known, dtype=bool),
+        dipole_b_am2=np.ascontiguousarray(dipole, dtype=float).reshape(-1, 3),
+        need_field=np.ascontiguousarray(need_field, dtype=bool),
+        first_piece=first,
+        stop_piece=stop,
+        ep_start_ns=np.ascontiguousarray(ep_start, dtype=np.int64),
+        n_sub=n_sub.astype(np.int64),
+        sub_first=(np.cumsum(n_sub) - n_sub).astype(np.int64),
+        sub_piece=sub_piece.astype(np.int64),
+        sub_mid_ns=(t_prev + (t_next - t_prev) // 2).astype(np.int64),
+        sub_dt_s=((t_next - t_prev) * 1e-9).astype(float),
+    )
 
 
-def epoch_table(pieces: PredictionPieces, *, stamp_ns: NDArray[np.int64], regular: NDArray[np.bool_], has_mag: NDArray[np.bool_],
-                mag_b: FloatArray, mag_ref_i: FloatArray, mag_sigma_rad: FloatArray, has_sun: NDArray[np.bool_], sun_b: FloatArray,
-                sun_ref_i: FloatArray, sun_sigma_rad: FloatArray, field_i_t: FloatArray, sub_r_i_m: FloatArray,
-                sub_has_r: NDArray[np.bool_]) -> EpochTable:
-    """The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
-    (per piece the field ``field_i_t`` [T] where needed, per substep the position or not)."""
+def epoch_table(
+    pieces: PredictionPieces,
+    *,
+    stamp_ns: NDArray[np.int64],
+    regular: NDArray[np.bool_],
+    has_mag: NDArray[np.bool_],
+    mag_b: FloatArray,
+    mag_ref_i: FloatArray,
+    mag_sigma_rad: FloatArray,
+    has_sun: NDArray[np.bool_],
+    sun_b: FloatArray,
+    sun_ref_i: FloatArray,
+    sun_sigma_rad: FloatArray,
+    field_i_t: FloatArray,
+    sub_r_i_m: FloatArray,
+    sub_has_r: NDArray[np.bool_],
+) -> EpochTable:
+    """
+    The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
+    (per piece the field ``field_i_t`` [T] where needed, per substep the position or not).
+    """
     c = np.ascontiguousarray
     return EpochTable(
-        stamp_ns=c(stamp_ns, dtype=np.int64), start_ns=pieces.ep_start_ns, regular=c(regular, dtype=bool), has_mag=c(has_mag, dtype=bool),
-        mag_b=c(mag_b, dtype=float), mag_ref_i=c(mag_ref_i, dtype=float), mag_sigma_rad=c(mag_sigma_rad, dtype=float),
-        has_sun=c(has_sun, dtype=bool), sun_b=c(sun_b, dtype=float), sun_ref_i=c(sun_ref_i, dtype=float),
-        sun_sigma_rad=c(sun_sigma_rad, dtype=float), first_piece=pieces.first_piece, stop_piece=pieces.stop_piece,
-        span_ns=c(pieces.end_ns - pieces.start_ns, dtype=np.int64), stale=pieces.stale, known=pieces.known,
-        dipole_b_am2=pieces.dipole_b_am2, need_field=pieces.need_field, field_i_t=c(field_i_t, dtype=float).reshape(-1, 3),
-        sub_first=pieces.sub_first, n_sub=pieces.n_sub, sub_dt_s=pieces.sub_dt_s, sub_r_i_m=c(sub_r_i_m, dtype=float).reshape(-1, 3),
-        sub_has_r=c(sub_has_r, dtype=bool))
+        stamp_ns=c(stamp_ns, dtype=np.int64),
+        start_ns=pieces.ep_start_ns,
+        regular=c(regular, dtype=bool),
+        has_mag=c(has_mag, dtype=bool),
+        mag_b=c(mag_b, dtype=float),
+        mag_ref_i=c(mag_ref_i, dtype=float),
+        mag_sigma_rad=c(mag_sigma_rad, dtype=float),
+        has_sun=c(has_sun, dtype=bool),
+        sun_b=c(sun_b, dtype=float),
+        sun_ref_i=c(sun_ref_i, dtype=float),
+        sun_sigma_rad=c(sun_sigma_rad, dtype=float),
+        first_piece=pieces.first_piece,
+        stop_piece=pieces.stop_piece,
+        span_ns=c(pieces.end_ns - pieces.start_ns, dtype=np.int64),
+        stale=pieces.stale,
+        known=pieces.known,
+        dipole_b_am2=pieces.dipole_b_am2,
+        need_field=pieces.need_field,
+        field_i_t=c(field_i_t, dtype=float).reshape(-1, 3),
+        sub_first=pieces.sub_first,
+        n_sub=pieces.n_sub,
+        sub_dt_s=pieces.sub_dt_s,
+        sub_r_i_m=c(sub_r_i_m, dtype=float).reshape(-1, 3),
+        sub_has_r=c(sub_has_r, dtype=bool),
+    )
 
 
 class AttitudePipeline:
@@ -270,12 +349,16 @@ class AttitudePipeline:
 
     def __init__(self, cfg: PipelineConfig) -> None:
         self.cfg = cfg
-        self.orbit = OrbitBuffer(max_gap_s=cfg.orbit_max_gap_s, max_extrapolation_s=cfg.orbit_max_extrapolation_s)
+        self.orbit = OrbitBuffer(
+            max_gap_s=cfg.orbit_max_gap_s, max_extrapolation_s=cfg.orbit_max_extrapolation_s
+        )
         self.filter = Mekf(cfg.mekf)
         self.references = ReferenceCache()
         self.stats = PipelineStats()
         self._pending: dict[int, list[_Measurement]] = {}
-        self._last: dict[str, tuple[int, FloatArray, FloatArray, float]] = {}  # kind -> (stamp, b, ref, sigma)
+        self._last: dict[str, tuple[int, FloatArray, FloatArray, float]] = (
+            {}
+        )  # kind -> (stamp, b, ref, sigma)
         self._commands: list[tuple[int, FloatArray]] = []  # (stamp, dipole [A·m²]) in stamp order
 
     # --- input ------------------------------------------------------------------------------
@@ -284,44 +367,61 @@ class AttitudePipeline:
         """A GNSS fix; bad fixes raise :class:`InputError` (counted by the caller)."""
         self.orbit.add(stamp_ns=stamp_ns, r_i_m=r_i_m, v_i_m_s=v_i_m_s)
 
-    def submit(self, kind: str, *, stamp_ns: int, vector_b: FloatArray, sigma_rad: float | None = None) -> None:
-        """Queue a ``sun`` (unit vector, optional driver 1σ) or ``mag`` (field [T]) measurement.
+    def submit(
+        self, kind: str, *, stamp_ns: int, vector_b: FloatArray, sigma_rad: float | None = None
+    ) -> None:
+        """
+        Queue a ``sun`` (unit vector, optional driver 1σ) or ``mag`` (field [T]) measurement.
 
         :raises InputError: ``zero_stamp``, ``invalid_vector``, ``stale_measurement``.
         """
         if stamp_ns <= 0:
-            raise InputError("zero_stamp", f"{kind}: header.stamp is zero")
+            raise InputError('zero_stamp', f'{kind}: header.stamp is zero')
         v = np.asarray(vector_b, dtype=float).reshape(3)
         norm = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else math.nan
-        if not (math.isfinite(norm) and norm > (MIN_FIELD_NORM_T if kind == "mag" else MIN_SUN_NORM)):
-            raise InputError("invalid_vector", f"{kind}: {v.tolist()} is not a usable direction")
-        if kind == "sun" and abs(norm - 1.0) > SUN_NORM_TOLERANCE:
-            raise InputError("invalid_vector", f"sun: norm {norm:.6f} is not 1")
+        if not (
+            math.isfinite(norm) and norm > (MIN_FIELD_NORM_T if kind == 'mag' else MIN_SUN_NORM)
+        ):
+            raise InputError('invalid_vector', f'{kind}: {v.tolist()} is not a usable direction')
+        if kind == 'sun' and abs(norm - 1.0) > SUN_NORM_TOLERANCE:
+            raise InputError('invalid_vector', f'sun: norm {norm:.6f} is not 1')
         if sigma_rad is not None and not (math.isfinite(sigma_rad) and sigma_rad > 0.0):
             sigma_rad = None
         t = self.filter.t_ns
         if t is not None and stamp_ns < t:
-            raise InputError("stale_measurement", f"{kind}: stamp {(t - stamp_ns) / 1e9:.3f} s before the filter time")
+            raise InputError(
+                'stale_measurement',
+                f'{kind}: stamp {(t - stamp_ns) / 1e9:.3f} s before the filter time',
+            )
         self._pending.setdefault(stamp_ns, []).append(_Measurement(kind, v, sigma_rad))
 
     def submit_dipole(self, *, stamp_ns: int, dipole_b_am2: FloatArray) -> None:
-        """The magnetorquer dipole [A·m², body] commanded from ``stamp_ns`` until the next command.
+        """
+        The magnetorquer dipole [A·m², body] commanded from ``stamp_ns`` until the next command.
 
         :raises InputError: ``zero_stamp``, ``invalid_dipole`` (not finite, or beyond 100 A·m²),
             ``out_of_order_dipole`` (not after the previous command).
         """
         if stamp_ns <= 0:
-            raise InputError("zero_stamp", "dipole command: header.stamp is zero")
+            raise InputError('zero_stamp', 'dipole command: header.stamp is zero')
         m = np.asarray(dipole_b_am2, dtype=float).reshape(3)
         if not (np.all(np.isfinite(m)) and float(np.max(np.abs(m))) <= MAX_DIPOLE_AM2):
-            raise InputError("invalid_dipole", f"dipole command {m.tolist()} A*m^2 is not finite or beyond 100 A*m^2")
+            raise InputError(
+                'invalid_dipole',
+                f'dipole command {m.tolist()} A*m^2 is not finite or beyond 100 A*m^2',
+            )
         if self._commands and stamp_ns <= self._commands[-1][0]:
-            raise InputError("out_of_order_dipole", f"dipole command stamp {stamp_ns} ns is not after the previous one")
+            raise InputError(
+                'out_of_order_dipole',
+                f'dipole command stamp {stamp_ns} ns is not after the previous one',
+            )
         self._commands.append((stamp_ns, m))
         t = self.filter.t_ns
         # keep the command in force at the filter time and everything after it
         keep = 0
-        while t is not None and keep + 1 < len(self._commands) and self._commands[keep + 1][0] <= t:
+        while (
+            t is not None and keep + 1 < len(self._commands) and self._commands[keep + 1][0] <= t
+        ):
             keep += 1
         del self._commands[:keep]
         self.stats.dipole_commands += 1
@@ -333,21 +433,29 @@ class AttitudePipeline:
             return None
 
     def _position_or_none(self, t_ns: int) -> FloatArray | None:
-        """The position for the gravity-gradient torque; None inside a GNSS gap (that substep is
+        """
+        The position for the gravity-gradient torque; None inside a GNSS gap (that substep is
         propagated without it: ~1e-7 N·m, against the filter's torque noise) so that a gap
-        does not stop the filter until its outage re-initialisation."""
+        does not stop the filter until its outage re-initialisation.
+        """
         state = self._orbit_or_none(t_ns)
         return None if state is None else state[0]
 
-    def _epoch_table(self, stamp: int, obs: dict[str, tuple[FloatArray, FloatArray, float]]) -> EpochTable:
-        """The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
-        command stamps, with this pipeline's orbit and references, and the observations."""
+    def _epoch_table(
+        self, stamp: int, obs: dict[str, tuple[FloatArray, FloatArray, float]]
+    ) -> EpochTable:
+        """
+        The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
+        command stamps, with this pipeline's orbit and references, and the observations.
+        """
         t0 = self.filter.t_ns
         assert t0 is not None
         ct = np.array([c for c, _ in self._commands], dtype=np.int64)
         cm = np.array([m for _, m in self._commands], dtype=float).reshape(-1, 3)
         stamps = np.array([stamp], dtype=np.int64)
-        pieces = prediction_pieces(self.cfg, t_start_ns=t0, stamp_ns=stamps, cmd_stamp_ns=ct, cmd_dipole_b_am2=cm)
+        pieces = prediction_pieces(
+            self.cfg, t_start_ns=t0, stamp_ns=stamps, cmd_stamp_ns=ct, cmd_dipole_b_am2=cm
+        )
         field = np.zeros((pieces.end_ns.size, 3))
         for j in np.flatnonzero(pieces.need_field).tolist():
             end = int(pieces.end_ns[j])
@@ -361,17 +469,28 @@ class AttitudePipeline:
             if r_mid is not None:
                 sub_r[i], sub_has_r[i] = r_mid, True
         zero = np.zeros((1, 3))
-        mag = obs.get("mag")
-        sun = obs.get("sun")
+        mag = obs.get('mag')
+        sun = obs.get('sun')
         return epoch_table(
-            pieces, stamp_ns=stamps, regular=np.ones(1, dtype=bool), has_mag=np.array([mag is not None]),
-            mag_b=zero if mag is None else mag[0][None, :], mag_ref_i=zero if mag is None else mag[1][None, :],
-            mag_sigma_rad=np.array([0.0 if mag is None else mag[2]]), has_sun=np.array([sun is not None]),
-            sun_b=zero if sun is None else sun[0][None, :], sun_ref_i=zero if sun is None else sun[1][None, :],
-            sun_sigma_rad=np.array([0.0 if sun is None else sun[2]]), field_i_t=field, sub_r_i_m=sub_r, sub_has_r=sub_has_r)
+            pieces,
+            stamp_ns=stamps,
+            regular=np.ones(1, dtype=bool),
+            has_mag=np.array([mag is not None]),
+            mag_b=zero if mag is None else mag[0][None, :],
+            mag_ref_i=zero if mag is None else mag[1][None, :],
+            mag_sigma_rad=np.array([0.0 if mag is None else mag[2]]),
+            has_sun=np.array([sun is not None]),
+            sun_b=zero if sun is None else sun[0][None, :],
+            sun_ref_i=zero if sun is None else sun[1][None, :],
+            sun_sigma_rad=np.array([0.0 if sun is None else sun[2]]),
+            field_i_t=field,
+            sub_r_i_m=sub_r,
+            sub_has_r=sub_has_r,
+        )
 
     def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs) -> int:
-        """The filter step over the epochs ``k`` … ``k_stop − 1`` of ``table`` (:meth:`Mekf.run_epochs`,
+        """
+        The filter step over the epochs ``k`` … ``k_stop − 1`` of ``table`` (:meth:`Mekf.run_epochs`,
         compiled), its outcome counted in :attr:`stats` as :meth:`flush` counts it: accepted and
         gated updates, stale commands, divergences (the filter is then re-initialised at the next
         epoch), the latest NIS, and the latest measurement of each kind (QUEST's pair).
@@ -379,33 +498,54 @@ class AttitudePipeline:
         :returns: the first epoch not run (:meth:`Mekf.run_epochs`).
         """
         k_next, delta, last_nis, latest = self.filter.run_epochs(
-            table, k, k_stop, out, uncommanded_noise_nm_rt_s=self.cfg.uncommanded_disturbance_noise_nm_rt_s)
+            table,
+            k,
+            k_stop,
+            out,
+            uncommanded_noise_nm_rt_s=self.cfg.uncommanded_disturbance_noise_nm_rt_s,
+        )
         st = self.stats
-        for counter, key, i in ((st.accepted, "mag", kern.ACC_MAG), (st.accepted, "sun", kern.ACC_SUN),
-                                (st.rejected, "mag", kern.REJ_MAG), (st.rejected, "sun", kern.REJ_SUN),
-                                (st.drops, "stale_dipole_command", kern.STALE)):
+        for counter, key, i in (
+            (st.accepted, 'mag', kern.ACC_MAG),
+            (st.accepted, 'sun', kern.ACC_SUN),
+            (st.rejected, 'mag', kern.REJ_MAG),
+            (st.rejected, 'sun', kern.REJ_SUN),
+            (st.drops, 'stale_dipole_command', kern.STALE),
+        ):
             if delta[i]:  # a counter lists only what happened
                 counter[key] += int(delta[i])
         st.divergences += int(delta[kern.DIVERGENCES])
-        for m, kind in enumerate(("mag", "sun")):
+        for m, kind in enumerate(('mag', 'sun')):
             if math.isfinite(last_nis[m]):
                 st.last_nis[kind] = float(last_nis[m])
             i = int(latest[m])
             if i >= 0:
                 stamp = int(table.stamp_ns[i])
                 st.last_stamp_ns[kind] = stamp
-                self._last[kind] = ((stamp, table.mag_b[i], table.mag_ref_i[i], float(table.mag_sigma_rad[i])) if kind == "mag"
-                                    else (stamp, table.sun_b[i], table.sun_ref_i[i], float(table.sun_sigma_rad[i])))
-        if not self.filter.initialised:  # diverged: a fresh filter, initialised from QUEST at the next epoch
+                self._last[kind] = (
+                    (stamp, table.mag_b[i], table.mag_ref_i[i], float(table.mag_sigma_rad[i]))
+                    if kind == 'mag'
+                    else (stamp, table.sun_b[i], table.sun_ref_i[i], float(table.sun_sigma_rad[i]))
+                )
+        if (
+            not self.filter.initialised
+        ):  # diverged: a fresh filter, initialised from QUEST at the next epoch
             self.filter = Mekf(self.cfg.mekf)
         return k_next
 
-    def load_inputs(self, *, fixes: list[OrbitFix], commands: list[tuple[int, FloatArray]],
-                    last: dict[str, tuple[int, FloatArray, FloatArray, float]] | None = None) -> None:
-        """Take the inputs received elsewhere up to now (the offline batch, :mod:`.batch`, before it
+    def load_inputs(
+        self,
+        *,
+        fixes: list[OrbitFix],
+        commands: list[tuple[int, FloatArray]],
+        last: dict[str, tuple[int, FloatArray, FloatArray, float]] | None = None,
+    ) -> None:
+        """
+        Take the inputs received elsewhere up to now (the offline batch, :mod:`.batch`, before it
         hands an epoch to :meth:`flush`): the orbit fixes, the commands in force from the filter
         time on and (optionally) the latest measurement of each kind ``(stamp, b, ref, σ)``; the
-        queue is emptied. The filter is kept."""
+        queue is emptied. The filter is kept.
+        """
         self.orbit.replace(fixes)
         self._commands = list(commands)
         if last is not None:
@@ -442,32 +582,55 @@ class AttitudePipeline:
         sun_i, mag_i = self.references.vectors_i(stamp, r, v)
         obs: dict[str, tuple[FloatArray, FloatArray, float]] = {}
         for m in group:
-            if m.kind == "mag":
+            if m.kind == 'mag':
                 unit, sigma = mag_observation(self.cfg, m.vector_b)
-                obs["mag"] = (unit[0], mag_i / float(np.linalg.norm(mag_i)), float(sigma[0]))
+                obs['mag'] = (unit[0], mag_i / float(np.linalg.norm(mag_i)), float(sigma[0]))
             else:
-                obs["sun"] = (m.vector_b, sun_i, float(sun_sigma_rad(self.cfg, math.nan if m.sigma_rad is None else m.sigma_rad)))
+                obs['sun'] = (
+                    m.vector_b,
+                    sun_i,
+                    float(
+                        sun_sigma_rad(self.cfg, math.nan if m.sigma_rad is None else m.sigma_rad)
+                    ),
+                )
             self._last[m.kind] = (stamp, *obs[m.kind])
             self.stats.last_stamp_ns[m.kind] = stamp
-        if self.cfg.estimator == "quest":
+        if self.cfg.estimator == 'quest':
             return self._quest_output(stamp, r, v)
         if self.filter.needs_reinit(stamp):
             # the measurements of this stamp went into QUEST; the filter starts here
-            return self._filter_output(stamp, r, v, ("init",)) if self._initialise(stamp, r, v) else None
+            return (
+                self._filter_output(stamp, r, v, ('init',))
+                if self._initialise(stamp, r, v)
+                else None
+            )
         out = EpochOutputs.empty(1)
         self.run_epochs(self._epoch_table(stamp, obs), 0, 1, out)
         if not out.emitted[0]:  # diverged (counted)
             return None
         rot = quat_to_dcm(out.q_ib[0])
-        updated = tuple(label for label, bit in (("mag", kern.UPDATED_MAG), ("sun", kern.UPDATED_SUN)) if out.updated[0] & bit)
-        return self._output(stamp, out.q_ib[0], rot @ out.cov_att_b_rad2[0] @ rot.T, out.omega_b_rad_s[0], out.cov_rate_rad2_s2[0],
-                            True, r, v, updated)
+        updated = tuple(
+            label
+            for label, bit in (('mag', kern.UPDATED_MAG), ('sun', kern.UPDATED_SUN))
+            if out.updated[0] & bit
+        )
+        return self._output(
+            stamp,
+            out.q_ib[0],
+            rot @ out.cov_att_b_rad2[0] @ rot.T,
+            out.omega_b_rad_s[0],
+            out.cov_rate_rad2_s2[0],
+            True,
+            r,
+            v,
+            updated,
+        )
 
     def _pair(self, stamp: int) -> tuple[FloatArray, FloatArray, FloatArray] | None:
         """(obs_b, ref_i, weights) of the latest sun and field no further apart than the window."""
-        if "sun" not in self._last or "mag" not in self._last:
+        if 'sun' not in self._last or 'mag' not in self._last:
             return None
-        (ts, bs, rs, ss), (tm, bm, rm, sm) = self._last["sun"], self._last["mag"]
+        (ts, bs, rs, ss), (tm, bm, rm, sm) = self._last['sun'], self._last['mag']
         window = int(self.cfg.pair_window_s * 1e9)
         if abs(ts - tm) > window or stamp - max(ts, tm) > window:
             return None
@@ -477,7 +640,7 @@ class AttitudePipeline:
         """QUEST on the latest sun/field pair, or None (the reason counted as a drop)."""
         pair = self._pair(stamp)
         if pair is None:
-            self.stats.drops["waiting_for_sun_and_field"] += 1
+            self.stats.drops['waiting_for_sun_and_field'] += 1
             return None
         sol = quest(obs_b=pair[0], ref_i=pair[1], weights=pair[2])
         if not sol.ok:
@@ -507,14 +670,46 @@ class AttitudePipeline:
             return None
         assert sol.q_ib is not None and sol.cov_rad2 is not None
         rot = quat_to_dcm(sol.q_ib)
-        return self._output(stamp, sol.q_ib, rot @ sol.cov_rad2 @ rot.T, np.zeros(3), np.eye(3) * 1e9, False, r, v, ("quest",))
+        return self._output(
+            stamp,
+            sol.q_ib,
+            rot @ sol.cov_rad2 @ rot.T,
+            np.zeros(3),
+            np.eye(3) * 1e9,
+            False,
+            r,
+            v,
+            ('quest',),
+        )
 
-    def _filter_output(self, stamp: int, r: FloatArray, v: FloatArray, updated: tuple[str, ...]) -> AttitudeOutput:
+    def _filter_output(
+        self, stamp: int, r: FloatArray, v: FloatArray, updated: tuple[str, ...]
+    ) -> AttitudeOutput:
         st = self.filter.state
-        return self._output(stamp, st.q_ib, st.attitude_cov_i_rad2(), st.omega_b_rad_s, st.rate_cov_rad2_s2(), True, r, v, updated)
+        return self._output(
+            stamp,
+            st.q_ib,
+            st.attitude_cov_i_rad2(),
+            st.omega_b_rad_s,
+            st.rate_cov_rad2_s2(),
+            True,
+            r,
+            v,
+            updated,
+        )
 
     @staticmethod
-    def _output(stamp: int, q: FloatArray, cov_i: FloatArray, w: FloatArray, cov_w: FloatArray, known: bool, r: FloatArray, v: FloatArray, updated: tuple[str, ...]) -> AttitudeOutput:
+    def _output(
+        stamp: int,
+        q: FloatArray,
+        cov_i: FloatArray,
+        w: FloatArray,
+        cov_w: FloatArray,
+        known: bool,
+        r: FloatArray,
+        v: FloatArray,
+        updated: tuple[str, ...],
+    ) -> AttitudeOutput:
         dcm_bo = quat_to_dcm(q).T @ orbit_frame_dcm(r, v).T
         return AttitudeOutput(
             stamp_ns=stamp,
@@ -531,20 +726,49 @@ class AttitudePipeline:
 
 
 def warm_up(cfg: PipelineConfig) -> None:
-    """Run the filter's step once on a synthetic epoch, so that its compiled code is loaded (or,
+    """
+    Run the filter's step once on a synthetic epoch, so that its compiled code is loaded (or,
     the first time on a machine, compiled: it is cached beside :mod:`.mekf_kernel`) before real
-    measurements arrive."""
+    measurements arrive.
+    """
     f = Mekf(cfg.mekf)
-    f.initialise(t_ns=1, q_ib=[0.0, 0.0, 0.0, 1.0], p_theta_rad2=np.eye(3) * 1e-4, omega_b_rad_s=[0.0, -1e-3, 0.0],
-                 p_omega_rad2_s2=np.eye(3) * 1e-8)
+    f.initialise(
+        t_ns=1,
+        q_ib=[0.0, 0.0, 0.0, 1.0],
+        p_theta_rad2=np.eye(3) * 1e-4,
+        omega_b_rad_s=[0.0, -1e-3, 0.0],
+        p_omega_rad2_s2=np.eye(3) * 1e-8,
+    )
     stamps = np.array([1_000_000_001], dtype=np.int64)
-    pieces = prediction_pieces(cfg, t_start_ns=1, stamp_ns=stamps, cmd_stamp_ns=np.array([1], dtype=np.int64),
-                               cmd_dipole_b_am2=np.zeros((1, 3)))
+    pieces = prediction_pieces(
+        cfg,
+        t_start_ns=1,
+        stamp_ns=stamps,
+        cmd_stamp_ns=np.array([1], dtype=np.int64),
+        cmd_dipole_b_am2=np.zeros((1, 3)),
+    )
     one = np.ones(1, dtype=bool)
-    table = epoch_table(pieces, stamp_ns=stamps, regular=one, has_mag=one, mag_b=np.array([[0.0, 0.0, 1.0]]),
-                        mag_ref_i=np.array([[0.0, 0.0, 1.0]]), mag_sigma_rad=np.array([0.01]), has_sun=one,
-                        sun_b=np.array([[1.0, 0.0, 0.0]]), sun_ref_i=np.array([[1.0, 0.0, 0.0]]), sun_sigma_rad=np.array([0.02]),
-                        field_i_t=np.tile([0.0, 0.0, 3e-5], (pieces.end_ns.size, 1)),
-                        sub_r_i_m=np.tile([7e6, 0.0, 0.0], (pieces.sub_mid_ns.size, 1)), sub_has_r=np.ones(pieces.sub_mid_ns.size, dtype=bool))
-    f.run_epochs(table, 0, 1, EpochOutputs.empty(1), uncommanded_noise_nm_rt_s=cfg.uncommanded_disturbance_noise_nm_rt_s)
+    table = epoch_table(
+        pieces,
+        stamp_ns=stamps,
+        regular=one,
+        has_mag=one,
+        mag_b=np.array([[0.0, 0.0, 1.0]]),
+        mag_ref_i=np.array([[0.0, 0.0, 1.0]]),
+        mag_sigma_rad=np.array([0.01]),
+        has_sun=one,
+        sun_b=np.array([[1.0, 0.0, 0.0]]),
+        sun_ref_i=np.array([[1.0, 0.0, 0.0]]),
+        sun_sigma_rad=np.array([0.02]),
+        field_i_t=np.tile([0.0, 0.0, 3e-5], (pieces.end_ns.size, 1)),
+        sub_r_i_m=np.tile([7e6, 0.0, 0.0], (pieces.sub_mid_ns.size, 1)),
+        sub_has_r=np.ones(pieces.sub_mid_ns.size, dtype=bool),
+    )
+    f.run_epochs(
+        table,
+        0,
+        1,
+        EpochOutputs.empty(1),
+        uncommanded_noise_nm_rt_s=cfg.uncommanded_disturbance_noise_nm_rt_s,
+    )
     f.needs_reinit(int(stamps[0]))

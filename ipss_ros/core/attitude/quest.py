@@ -1,4 +1,5 @@
-"""Single-frame attitude from vector observations: TRIAD, Davenport's q-method, QUEST.
+"""
+Single-frame attitude from vector observations: TRIAD, Davenport's q-method, QUEST.
 
 The paper (§4, Table 3 and ref. [19]) determines Q-SAT's attitude from the IPSS sun
 vector and a COTS magnetometer (250 nT); it names TRIAD and a gyro-free MEKF but
@@ -71,14 +72,13 @@ the results of the invalid epochs with NaN.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import math
 
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import dcm_to_quat, quat_multiply, quat_normalize, quat_to_dcm
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -86,7 +86,7 @@ IntArray = NDArray[np.int64]
 
 OK, DEGENERATE_GEOMETRY, INVALID_VECTOR, INVALID_WEIGHT, NOT_CONVERGED = range(5)
 #: Reason names by code; ``reason == OK`` means a valid attitude.
-REASONS = ("ok", "degenerate_geometry", "invalid_vector", "invalid_weight", "not_converged")
+REASONS = ('ok', 'degenerate_geometry', 'invalid_vector', 'invalid_weight', 'not_converged')
 
 #: Default smallest angle between two observation lines (and two reference lines) [rad].
 DEFAULT_MIN_ANGLE_RAD = math.radians(1.0)
@@ -98,12 +98,15 @@ QUEST_MIN_SCALAR = 0.5
 
 # 180° rotations about x, y, z as sign vectors (T_k = diag(signs)), and their quaternions.
 _FLIP_SIGNS = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
-_FLIP_QUATS = np.array([[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+_FLIP_QUATS = np.array(
+    [[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]
+)
 
 
 @dataclass(frozen=True)
 class AttitudeSolution:
-    """One single-frame attitude estimate.
+    """
+    One single-frame attitude estimate.
 
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``; ``None`` when not ok.
     :param cov_rad2: ``P_θθ`` (3×3) [rad²] of the body-frame error ``δθ_b`` with
@@ -122,7 +125,8 @@ class AttitudeSolution:
 
 @dataclass(frozen=True)
 class AttitudeBatch:
-    """Single-frame estimates for N epochs (rows of invalid epochs are NaN).
+    """
+    Single-frame estimates for N epochs (rows of invalid epochs are NaN).
 
     :param q_ib: ``(N, 4)`` body w.r.t. inertial, scalar last, ``w ≥ 0``.
     :param cov_rad2: ``(N, 3, 3)`` body-frame ``P_θθ`` [rad²] (convention of :class:`AttitudeSolution`).
@@ -140,7 +144,8 @@ class AttitudeBatch:
 
 @dataclass(frozen=True)
 class TriadBatch:
-    """TRIAD for N epochs (rows of invalid epochs are NaN).
+    """
+    TRIAD for N epochs (rows of invalid epochs are NaN).
 
     :param q_ib: ``(N, 4)`` body w.r.t. inertial, scalar last, ``w ≥ 0``.
     :param ok: ``(N,)`` validity.
@@ -153,7 +158,8 @@ class TriadBatch:
 
 
 def weights_from_sigma(*, sigma_rad: ArrayLike) -> FloatArray:
-    """Wahba/QUEST weights ``w = 1/σ²`` [rad⁻²] from 1σ angular errors per axis.
+    """
+    Wahba/QUEST weights ``w = 1/σ²`` [rad⁻²] from 1σ angular errors per axis.
 
     With these weights the QUEST covariance ``[Σ w (I − b bᵀ)]⁻¹`` is in rad²
     (Shuster & Oh 1981; module docstring).
@@ -164,12 +170,13 @@ def weights_from_sigma(*, sigma_rad: ArrayLike) -> FloatArray:
     """
     s = np.asarray(sigma_rad, dtype=float)
     if not np.all(np.isfinite(s) & (s > 0.0)):
-        raise InputError("invalid_weight", f"sigma_rad must be finite and > 0, got {s}")
+        raise InputError('invalid_weight', f'sigma_rad must be finite and > 0, got {s}')
     return 1.0 / s**2
 
 
 def mag_sigma_rad(*, noise_t: ArrayLike, field_norm_t: ArrayLike) -> FloatArray:
-    """Angular 1σ [rad] of a magnetometer direction: ``σ_B / |B|``.
+    """
+    Angular 1σ [rad] of a magnetometer direction: ``σ_B / |B|``.
 
     Per-axis noise ``σ_B`` on the field ``B`` moves its direction by ``σ_B/|B|`` per
     tangent axis (to first order; the component along ``B`` only changes ``|B|``).
@@ -184,23 +191,27 @@ def mag_sigma_rad(*, noise_t: ArrayLike, field_norm_t: ArrayLike) -> FloatArray:
     n = np.asarray(noise_t, dtype=float)
     b = np.asarray(field_norm_t, dtype=float)
     if not np.all(np.isfinite(b) & (b > 0.0)):
-        raise InputError("invalid_vector", f"field magnitude must be finite and > 0, got {b}")
+        raise InputError('invalid_vector', f'field magnitude must be finite and > 0, got {b}')
     if not np.all(np.isfinite(n) & (n >= 0.0)):
-        raise InputError("invalid_weight", f"magnetometer noise must be finite and >= 0, got {n}")
+        raise InputError('invalid_weight', f'magnetometer noise must be finite and >= 0, got {n}')
     return n / b
 
 
 def _check_min_angle(min_angle_rad: float) -> float:
     a = float(min_angle_rad)
     if not 0.0 < a < math.pi / 2:
-        raise ConfigError("min_angle_rad", f"must be in (0, π/2), got {min_angle_rad!r}")
+        raise ConfigError('min_angle_rad', f'must be in (0, π/2), got {min_angle_rad!r}')
     return a
 
 
 def _unit_rows(v: FloatArray) -> tuple[FloatArray, BoolArray]:
     """Normalise along the last axis; also return which vectors were usable (finite, non-zero)."""
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    good = np.all(np.isfinite(v), axis=-1) & np.isfinite(norm[..., 0]) & (norm[..., 0] > np.finfo(float).tiny)
+    good = (
+        np.all(np.isfinite(v), axis=-1)
+        & np.isfinite(norm[..., 0])
+        & (norm[..., 0] > np.finfo(float).tiny)
+    )
     safe = np.where(good[..., None], v / np.where(good[..., None], norm, 1.0), 0.0)
     return safe, good
 
@@ -214,7 +225,9 @@ def _max_pair_sine(u: FloatArray) -> FloatArray:
 def _as_stack(name: str, v: ArrayLike, ndim: int) -> FloatArray:
     a = np.asarray(v, dtype=float)
     if a.ndim != ndim or a.shape[-1] != 3:
-        raise ValueError(f"{name}: expected shape {'(N, n, 3)' if ndim == 3 else '(N, 3)'}, got {a.shape}")
+        raise ValueError(
+            f"{name}: expected shape {'(N, n, 3)' if ndim == 3 else '(N, 3)'}, got {a.shape}"
+        )
     return a
 
 
@@ -222,10 +235,15 @@ def _as_stack(name: str, v: ArrayLike, ndim: int) -> FloatArray:
 
 
 def triad_batch(
-    *, b1_b: ArrayLike, b2_b: ArrayLike, r1_i: ArrayLike, r2_i: ArrayLike,
+    *,
+    b1_b: ArrayLike,
+    b2_b: ArrayLike,
+    r1_i: ArrayLike,
+    r2_i: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> TriadBatch:
-    """TRIAD for N epochs (Black 1964; Shuster & Oh 1981), vectorised.
+    """
+    TRIAD for N epochs (Black 1964; Shuster & Oh 1981), vectorised.
 
     ``dcm_bi = [t₁ t₂ t₃]_b [t₁ t₂ t₃]_iᵀ`` with ``t₁ = v₁``, ``t₂ = unit(v₁ × v₂)``,
     ``t₃ = t₁ × t₂`` in each frame: the first vector is matched exactly, the second
@@ -241,9 +259,12 @@ def triad_batch(
     :raises ValueError: for arrays that are not ``(N, 3)`` of one N.
     """
     min_angle = _check_min_angle(min_angle_rad)
-    vs = [_as_stack(n, v, 2) for n, v in (("b1_b", b1_b), ("b2_b", b2_b), ("r1_i", r1_i), ("r2_i", r2_i))]
+    vs = [
+        _as_stack(n, v, 2)
+        for n, v in (('b1_b', b1_b), ('b2_b', b2_b), ('r1_i', r1_i), ('r2_i', r2_i))
+    ]
     if len({v.shape for v in vs}) != 1:
-        raise ValueError(f"TRIAD inputs must share one shape, got {[v.shape for v in vs]}")
+        raise ValueError(f'TRIAD inputs must share one shape, got {[v.shape for v in vs]}')
     (b1, g1), (b2, g2), (r1, g3), (r2, g4) = (_unit_rows(v) for v in vs)
     valid = g1 & g2 & g3 & g4
     cb = np.cross(b1, b2)
@@ -253,7 +274,9 @@ def triad_batch(
     smin = math.sin(min_angle)
     geometric = (sb >= smin) & (sr >= smin)
     ok = valid & geometric
-    reason = np.where(~valid, INVALID_VECTOR, np.where(~geometric, DEGENERATE_GEOMETRY, OK)).astype(np.int64)
+    reason = np.where(
+        ~valid, INVALID_VECTOR, np.where(~geometric, DEGENERATE_GEOMETRY, OK)
+    ).astype(np.int64)
 
     def frame(v1: FloatArray, c: FloatArray, s: FloatArray) -> FloatArray:
         t2 = c / np.where(ok, s, 1.0)[:, None]
@@ -269,10 +292,15 @@ def triad_batch(
 
 
 def triad(
-    *, b1_b: ArrayLike, b2_b: ArrayLike, r1_i: ArrayLike, r2_i: ArrayLike,
+    *,
+    b1_b: ArrayLike,
+    b2_b: ArrayLike,
+    r1_i: ArrayLike,
+    r2_i: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> FloatArray:
-    """TRIAD attitude ``q_ib`` from two vector pairs (Black 1964; Shuster & Oh 1981).
+    """
+    TRIAD attitude ``q_ib`` from two vector pairs (Black 1964; Shuster & Oh 1981).
 
     The first pair is matched exactly (pass the more accurate vector first, e.g. the
     IPSS sun vector before the magnetic field); see :func:`triad_batch`.
@@ -287,18 +315,25 @@ def triad(
         ``degenerate_geometry`` (the two lines closer than ``min_angle_rad`` in either frame).
     """
     args = [np.asarray(v, dtype=float) for v in (b1_b, b2_b, r1_i, r2_i)]
-    for name, a in zip(("b1_b", "b2_b", "r1_i", "r2_i"), args):
+    for name, a in zip(('b1_b', 'b2_b', 'r1_i', 'r2_i'), args):
         if a.shape != (3,):
-            raise ValueError(f"{name}: expected shape (3,), got {a.shape}")
-    res = triad_batch(b1_b=args[0][None], b2_b=args[1][None], r1_i=args[2][None], r2_i=args[3][None],
-                      min_angle_rad=min_angle_rad)
+            raise ValueError(f'{name}: expected shape (3,), got {a.shape}')
+    res = triad_batch(
+        b1_b=args[0][None],
+        b2_b=args[1][None],
+        r1_i=args[2][None],
+        r2_i=args[3][None],
+        min_angle_rad=min_angle_rad,
+    )
     code = int(res.reason[0])
     if code == INVALID_VECTOR:
-        raise InputError("invalid_vector", "TRIAD vectors must be finite and non-zero")
+        raise InputError('invalid_vector', 'TRIAD vectors must be finite and non-zero')
     if code == DEGENERATE_GEOMETRY:
-        raise InputError("degenerate_geometry",
-                         f"the two vectors are within {math.degrees(min_angle_rad):.3g}° of parallel "
-                         "in the body or the inertial frame")
+        raise InputError(
+            'degenerate_geometry',
+            f'the two vectors are within {math.degrees(min_angle_rad):.3g}° of parallel '
+            'in the body or the inertial frame',
+        )
     return res.q_ib[0]
 
 
@@ -307,34 +342,40 @@ def triad(
 
 @dataclass(frozen=True)
 class _Prepared:
-    b: FloatArray        # (N, n, 3) unit observations
-    r: FloatArray        # (N, n, 3) unit references
-    w: FloatArray        # (N, n) weights as given
-    reason: IntArray     # (N,) OK / INVALID_* / DEGENERATE_GEOMETRY
-    mat_b: FloatArray    # (N, 3, 3) B with weights normalised to Σ w = 1
+    b: FloatArray  # (N, n, 3) unit observations
+    r: FloatArray  # (N, n, 3) unit references
+    w: FloatArray  # (N, n) weights as given
+    reason: IntArray  # (N,) OK / INVALID_* / DEGENERATE_GEOMETRY
+    mat_b: FloatArray  # (N, 3, 3) B with weights normalised to Σ w = 1
 
 
-def _prepare(obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike, min_angle_rad: float) -> _Prepared:
+def _prepare(
+    obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike, min_angle_rad: float
+) -> _Prepared:
     min_angle = _check_min_angle(min_angle_rad)
-    b_raw = _as_stack("obs_b", obs_b, 3)
-    r_raw = _as_stack("ref_i", ref_i, 3)
+    b_raw = _as_stack('obs_b', obs_b, 3)
+    r_raw = _as_stack('ref_i', ref_i, 3)
     w = np.asarray(weights, dtype=float)
     if b_raw.shape != r_raw.shape or w.shape != b_raw.shape[:2] or b_raw.shape[1] < 1:
-        raise ValueError(f"obs_b {b_raw.shape}, ref_i {r_raw.shape} and weights {w.shape} must be "
-                         "(N, n, 3), (N, n, 3) and (N, n) with n >= 1")
+        raise ValueError(
+            f'obs_b {b_raw.shape}, ref_i {r_raw.shape} and weights {w.shape} must be '
+            '(N, n, 3), (N, n, 3) and (N, n) with n >= 1'
+        )
     b, gb = _unit_rows(b_raw)
     r, gr = _unit_rows(r_raw)
     vec_ok = np.all(gb & gr, axis=-1)
     w_ok = np.all(np.isfinite(w) & (w > 0.0), axis=-1)
     smin = math.sin(min_angle)
     geometric = (_max_pair_sine(b) >= smin) & (_max_pair_sine(r) >= smin)
-    reason = np.where(~vec_ok, INVALID_VECTOR,
-                      np.where(~w_ok, INVALID_WEIGHT,
-                               np.where(~geometric, DEGENERATE_GEOMETRY, OK))).astype(np.int64)
+    reason = np.where(
+        ~vec_ok,
+        INVALID_VECTOR,
+        np.where(~w_ok, INVALID_WEIGHT, np.where(~geometric, DEGENERATE_GEOMETRY, OK)),
+    ).astype(np.int64)
     good = reason == OK
     w_safe = np.where(good[:, None], w, 1.0)
     a = w_safe / np.sum(w_safe, axis=-1, keepdims=True)
-    mat_b = np.einsum("nk,nki,nkj->nij", a, b, r)
+    mat_b = np.einsum('nk,nki,nkj->nij', a, b, r)
     return _Prepared(b=b, r=r, w=w, reason=reason, mat_b=mat_b)
 
 
@@ -342,9 +383,14 @@ def _davenport_k(mat_b: FloatArray) -> FloatArray:
     """Davenport's K (N, 4, 4), scalar-last layout, from B (N, 3, 3)."""
     s = mat_b + np.swapaxes(mat_b, -1, -2)
     sigma = np.trace(mat_b, axis1=-2, axis2=-1)
-    z = np.stack([mat_b[:, 1, 2] - mat_b[:, 2, 1],
-                  mat_b[:, 2, 0] - mat_b[:, 0, 2],
-                  mat_b[:, 0, 1] - mat_b[:, 1, 0]], axis=-1)  # Σ a b × r
+    z = np.stack(
+        [
+            mat_b[:, 1, 2] - mat_b[:, 2, 1],
+            mat_b[:, 2, 0] - mat_b[:, 0, 2],
+            mat_b[:, 0, 1] - mat_b[:, 1, 0],
+        ],
+        axis=-1,
+    )  # Σ a b × r
     k = np.zeros(mat_b.shape[:-2] + (4, 4))
     k[:, :3, :3] = s - sigma[:, None, None] * np.eye(3)
     k[:, :3, 3] = z
@@ -358,11 +404,13 @@ def _finish(p: _Prepared, q: FloatArray, reason: IntArray) -> AttitudeBatch:
     ok = reason == OK
     q = quat_normalize(np.where(ok[:, None], q, np.array([0.0, 0.0, 0.0, 1.0])))
     dcm_bi = np.swapaxes(quat_to_dcm(q), -1, -2)
-    pred_b = np.einsum("nij,nkj->nki", dcm_bi, p.r)
+    pred_b = np.einsum('nij,nkj->nki', dcm_bi, p.r)
     w = np.where(ok[:, None], p.w, 1.0)
     loss = 0.5 * np.sum(w * np.sum((p.b - pred_b) ** 2, axis=-1), axis=-1)
     # Fisher information at the estimate: b_k evaluated as dcm_bi r_k (the references are noise-free)
-    info = np.sum(w, axis=-1)[:, None, None] * np.eye(3) - np.einsum("nk,nki,nkj->nij", w, pred_b, pred_b)
+    info = np.sum(w, axis=-1)[:, None, None] * np.eye(3) - np.einsum(
+        'nk,nki,nkj->nij', w, pred_b, pred_b
+    )
     info = np.where(ok[:, None, None], info, np.eye(3))
     cov = np.linalg.inv(info)
     cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
@@ -373,10 +421,14 @@ def _finish(p: _Prepared, q: FloatArray, reason: IntArray) -> AttitudeBatch:
 
 
 def davenport_batch(
-    *, obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike,
+    *,
+    obs_b: ArrayLike,
+    ref_i: ArrayLike,
+    weights: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> AttitudeBatch:
-    """Davenport's q-method for N epochs: ``q_ib`` = eigenvector of ``λ_max`` of K (``numpy.linalg.eigh``).
+    """
+    Davenport's q-method for N epochs: ``q_ib`` = eigenvector of ``λ_max`` of K (``numpy.linalg.eigh``).
 
     Exact solution of Wahba's problem (module docstring; Markley & Mortari 2000), with
     Shuster's body-frame covariance ``[Σ w (I − b bᵀ)]⁻¹``.
@@ -395,10 +447,14 @@ def davenport_batch(
 
 
 def quest_batch(
-    *, obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike,
+    *,
+    obs_b: ArrayLike,
+    ref_i: ArrayLike,
+    weights: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> AttitudeBatch:
-    """Shuster's QUEST for N epochs, with the method of sequential rotations.
+    """
+    Shuster's QUEST for N epochs, with the method of sequential rotations.
 
     Newton–Raphson on the characteristic equation of K from ``λ₀ = Σ w``, then the
     quaternion from ``[x, γ]`` (module docstring; Shuster & Oh 1981), in the reference
@@ -420,18 +476,23 @@ def quest_batch(
     mats = p.mat_b[:, None, :, :] * _FLIP_SIGNS[None, :, None, :]
     s = mats + np.swapaxes(mats, -1, -2)
     sigma = np.trace(mats, axis1=-2, axis2=-1)
-    z = np.stack([mats[..., 1, 2] - mats[..., 2, 1],
-                  mats[..., 2, 0] - mats[..., 0, 2],
-                  mats[..., 0, 1] - mats[..., 1, 0]], axis=-1)
+    z = np.stack(
+        [
+            mats[..., 1, 2] - mats[..., 2, 1],
+            mats[..., 2, 0] - mats[..., 0, 2],
+            mats[..., 0, 1] - mats[..., 1, 0],
+        ],
+        axis=-1,
+    )
     kappa = 0.5 * (np.trace(s, axis1=-2, axis2=-1) ** 2 - np.trace(s @ s, axis1=-2, axis2=-1))
     delta = np.linalg.det(s)
-    s_z = np.einsum("nfij,nfj->nfi", s, z)
-    s2_z = np.einsum("nfij,nfj->nfi", s, s_z)
+    s_z = np.einsum('nfij,nfj->nfi', s, z)
+    s2_z = np.einsum('nfij,nfj->nfi', s, s_z)
     # characteristic polynomial of the unrotated K (the rotated ones are similar matrices)
     sg, kp, dl = sigma[:, 0], kappa[:, 0], delta[:, 0]
-    zz = np.einsum("ni,ni->n", z[:, 0], z[:, 0])
-    zsz = np.einsum("ni,ni->n", z[:, 0], s_z[:, 0])
-    zs2z = np.einsum("ni,ni->n", s_z[:, 0], s_z[:, 0])
+    zz = np.einsum('ni,ni->n', z[:, 0], z[:, 0])
+    zsz = np.einsum('ni,ni->n', z[:, 0], s_z[:, 0])
+    zs2z = np.einsum('ni,ni->n', s_z[:, 0], s_z[:, 0])
     ca = sg**2 - kp
     cb = sg**2 + zz
     cc = dl + zsz
@@ -465,8 +526,8 @@ def quest_batch(
     beta = lm - sigma
     gamma = (lm + sigma) * alpha - delta
     x = alpha[..., None] * z + beta[..., None] * s_z + s2_z
-    cand = np.concatenate([x, gamma[..., None]], axis=-1)          # (N, 4 frames, 4)
-    scale = np.linalg.norm(cand, axis=-1)                           # = |f'(λ)| |q'_w|
+    cand = np.concatenate([x, gamma[..., None]], axis=-1)  # (N, 4 frames, 4)
+    scale = np.linalg.norm(cand, axis=-1)  # = |f'(λ)| |q'_w|
     qw_direct = scale[:, 0] / np.where(np.abs(dfl) > 0.0, np.abs(dfl), 1.0)
     best_rot = 1 + np.argmax(scale[:, 1:], axis=-1)
     pick = np.where(qw_direct >= QUEST_MIN_SCALAR, 0, best_rot)
@@ -482,32 +543,44 @@ def quest_batch(
 def _single(batch: AttitudeBatch) -> AttitudeSolution:
     code = int(batch.reason[0])
     if code == INVALID_VECTOR:
-        raise InputError("invalid_vector", "observations and references must be finite and non-zero")
+        raise InputError(
+            'invalid_vector', 'observations and references must be finite and non-zero'
+        )
     if code == INVALID_WEIGHT:
-        raise InputError("invalid_weight", "weights must be finite and > 0")
+        raise InputError('invalid_weight', 'weights must be finite and > 0')
     if code != OK:
-        return AttitudeSolution(q_ib=None, cov_rad2=None, loss=None, ok=False, reason=REASONS[code])
+        return AttitudeSolution(
+            q_ib=None, cov_rad2=None, loss=None, ok=False, reason=REASONS[code]
+        )
     q = batch.q_ib[0].copy()
     cov = batch.cov_rad2[0].copy()
     q.setflags(write=False)
     cov.setflags(write=False)
-    return AttitudeSolution(q_ib=q, cov_rad2=cov, loss=float(batch.loss[0]), ok=True, reason="ok")
+    return AttitudeSolution(q_ib=q, cov_rad2=cov, loss=float(batch.loss[0]), ok=True, reason='ok')
 
 
-def _single_args(obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _single_args(
+    obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     b = np.asarray(obs_b, dtype=float)
     r = np.asarray(ref_i, dtype=float)
     w = np.asarray(weights, dtype=float)
     if b.ndim != 2 or b.shape[-1] != 3 or r.shape != b.shape or w.shape != b.shape[:1]:
-        raise ValueError(f"obs_b {b.shape}, ref_i {r.shape}, weights {w.shape}: expected (n, 3), (n, 3), (n,)")
+        raise ValueError(
+            f'obs_b {b.shape}, ref_i {r.shape}, weights {w.shape}: expected (n, 3), (n, 3), (n,)'
+        )
     return b[None], r[None], w[None]
 
 
 def davenport(
-    *, obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike,
+    *,
+    obs_b: ArrayLike,
+    ref_i: ArrayLike,
+    weights: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> AttitudeSolution:
-    """Davenport's q-method for one epoch (exact Wahba solution, ``eigh`` of K).
+    """
+    Davenport's q-method for one epoch (exact Wahba solution, ``eigh`` of K).
 
     :param obs_b: ``(n, 3)`` observations, body frame (e.g. IPSS sun vector, magnetometer).
     :param ref_i: ``(n, 3)`` the same directions in the inertial frame (ephemeris, IGRF).
@@ -521,10 +594,14 @@ def davenport(
 
 
 def quest(
-    *, obs_b: ArrayLike, ref_i: ArrayLike, weights: ArrayLike,
+    *,
+    obs_b: ArrayLike,
+    ref_i: ArrayLike,
+    weights: ArrayLike,
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> AttitudeSolution:
-    """Shuster's QUEST for one epoch (Newton on the characteristic equation, sequential rotations).
+    """
+    Shuster's QUEST for one epoch (Newton on the characteristic equation, sequential rotations).
 
     :param obs_b: ``(n, 3)`` observations, body frame.
     :param ref_i: ``(n, 3)`` the same directions in the inertial frame.

@@ -1,4 +1,5 @@
-"""Reference vectors for attitude determination: the orbit at any stamp, and the Sun and field there.
+"""
+Reference vectors for attitude determination: the orbit at any stamp, and the Sun and field there.
 
 The attitude estimator receives GNSS fixes (position and velocity in the inertial frame)
 at their own rate and stamps; the sun and magnetometer measurements come at other stamps.
@@ -33,13 +34,11 @@ from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.world import ephemeris
-from ipss_ros.core.world import magfield
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.stamps import StampGate
+from ipss_ros.core.world import ephemeris, magfield
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 MU_EARTH_M3_S2 = 3.986004418e14
@@ -59,21 +58,25 @@ MAX_FIELD_NORM_T = 1e-4
 
 
 def check_orbit_state(r_i_m: FloatArray, v_i_m_s: FloatArray) -> None:
-    """Raise unless ``(r, v)`` [m, m/s] can be a satellite's state in a bound Earth orbit.
+    """
+    Raise unless ``(r, v)`` [m, m/s] can be a satellite's state in a bound Earth orbit.
 
     :raises InputError: ``nonfinite_orbit`` (NaN/Inf) or ``implausible_orbit`` (radius outside
         ``MIN_ORBIT_RADIUS_M``..``MAX_ORBIT_RADIUS_M``, or faster than the escape speed there).
     """
     if not (np.all(np.isfinite(r_i_m)) and np.all(np.isfinite(v_i_m_s))):
-        raise InputError("nonfinite_orbit", "GNSS position or velocity is NaN/Inf")
+        raise InputError('nonfinite_orbit', 'GNSS position or velocity is NaN/Inf')
     radius = float(np.linalg.norm(r_i_m))
     if not MIN_ORBIT_RADIUS_M < radius < MAX_ORBIT_RADIUS_M:
-        raise InputError("implausible_orbit", f"|r| = {radius / 1e3:.1f} km is not an Earth orbit")
+        raise InputError('implausible_orbit', f'|r| = {radius / 1e3:.1f} km is not an Earth orbit')
     speed = float(np.linalg.norm(v_i_m_s))
     v_escape = float(np.sqrt(2.0 * MU_EARTH_M3_S2 / radius))
     if speed > MAX_SPEED_OVER_ESCAPE * v_escape:
-        raise InputError("implausible_orbit", f"|v| = {speed:.6g} m/s exceeds the escape speed {v_escape:.0f} m/s "
-                                              f"at |r| = {radius / 1e3:.1f} km")
+        raise InputError(
+            'implausible_orbit',
+            f'|v| = {speed:.6g} m/s exceeds the escape speed {v_escape:.0f} m/s '
+            f'at |r| = {radius / 1e3:.1f} km',
+        )
 
 
 def plausible_orbit_states(r_i_m: FloatArray, v_i_m_s: FloatArray) -> NDArray[np.bool_]:
@@ -81,19 +84,25 @@ def plausible_orbit_states(r_i_m: FloatArray, v_i_m_s: FloatArray) -> NDArray[np
     radius = np.linalg.norm(r_i_m, axis=1)
     speed = np.linalg.norm(v_i_m_s, axis=1)
     ok = (radius > MIN_ORBIT_RADIUS_M) & (radius < MAX_ORBIT_RADIUS_M)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ok &= speed <= MAX_SPEED_OVER_ESCAPE * np.sqrt(2.0 * MU_EARTH_M3_S2 / np.where(ok, radius, 1.0))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ok &= speed <= MAX_SPEED_OVER_ESCAPE * np.sqrt(
+            2.0 * MU_EARTH_M3_S2 / np.where(ok, radius, 1.0)
+        )
     return ok
 
 
 def check_field_b_t(mag_b_t: FloatArray) -> None:
-    """Raise if a finite magnetometer reading [T] is stronger than any geomagnetic field.
+    """
+    Raise if a finite magnetometer reading [T] is stronger than any geomagnetic field.
 
     :raises InputError: ``implausible_field`` (norm above :data:`MAX_FIELD_NORM_T`).
     """
     norm = float(np.linalg.norm(mag_b_t))
     if np.isfinite(norm) and norm > MAX_FIELD_NORM_T:  # NaN/Inf: the pipeline's invalid_vector
-        raise InputError("implausible_field", f"|B| = {norm:.3g} T is above {MAX_FIELD_NORM_T:g} T: not the Earth's field")
+        raise InputError(
+            'implausible_field',
+            f"|B| = {norm:.3g} T is above {MAX_FIELD_NORM_T:g} T: not the Earth's field",
+        )
 
 
 @dataclass(frozen=True)
@@ -106,7 +115,8 @@ class OrbitFix:
 
 
 def _propagate_j2(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """RK4 propagation (central field + J2) over ``dt_s`` (either sign) in steps of at most 1 s.
+    """
+    RK4 propagation (central field + J2) over ``dt_s`` (either sign) in steps of at most 1 s.
 
     J2 moves a 500 km orbit by ~1 km from the two-body path in 300 s; with it the SGP4 orbit
     (J2–J4, drag) is followed to metres over the reference cache's 300 s segments.
@@ -120,7 +130,9 @@ def _propagate_j2(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray
         rn = np.sqrt(r2)
         z2 = x[2] * x[2] / r2
         f = k_j2 / (r2 * r2 * rn)
-        return -MU_EARTH_M3_S2 * x / (r2 * rn) - f * x * np.array([1.0 - 5.0 * z2, 1.0 - 5.0 * z2, 3.0 - 5.0 * z2])
+        return -MU_EARTH_M3_S2 * x / (r2 * rn) - f * x * np.array(
+            [1.0 - 5.0 * z2, 1.0 - 5.0 * z2, 3.0 - 5.0 * z2]
+        )
 
     for _ in range(n):
         k1r, k1v = v, acc(r)
@@ -133,24 +145,31 @@ def _propagate_j2(r: FloatArray, v: FloatArray, dt_s: float) -> tuple[FloatArray
 
 
 class OrbitBuffer:
-    """Recent GNSS fixes and the orbit state at any stamp between or shortly after them.
+    """
+    Recent GNSS fixes and the orbit state at any stamp between or shortly after them.
 
     :param max_fixes: fixes kept (oldest dropped).
     :param max_gap_s: two fixes further apart than this are not interpolated between.
     :param max_extrapolation_s: how far beyond the fixes the J2 propagation is trusted.
     """
 
-    def __init__(self, *, max_fixes: int = 120, max_gap_s: float = 30.0, max_extrapolation_s: float = 30.0) -> None:
+    def __init__(
+        self, *, max_fixes: int = 120, max_gap_s: float = 30.0, max_extrapolation_s: float = 30.0
+    ) -> None:
         if max_fixes < 2:
-            raise ConfigError("orbit_buffer_size", "must be >= 2")
+            raise ConfigError('orbit_buffer_size', 'must be >= 2')
         if not max_gap_s > 0.0:
-            raise ConfigError("orbit_max_gap_s", "must be > 0")
+            raise ConfigError('orbit_max_gap_s', 'must be > 0')
         if not max_extrapolation_s >= 0.0:
-            raise ConfigError("orbit_max_extrapolation_s", "must be >= 0")
+            raise ConfigError('orbit_max_extrapolation_s', 'must be >= 0')
         self.max_gap_ns = int(max_gap_s * 1e9)
         self.max_extrapolation_ns = int(max_extrapolation_s * 1e9)
         self._fixes: deque[OrbitFix] = deque(maxlen=max_fixes)
-        self._gate = StampGate(out_of_order_reason="out_of_order_orbit", duplicate_reason="out_of_order_orbit", what="GNSS stamp")
+        self._gate = StampGate(
+            out_of_order_reason='out_of_order_orbit',
+            duplicate_reason='out_of_order_orbit',
+            what='GNSS stamp',
+        )
 
     @property
     def reanchors(self) -> int:
@@ -161,9 +180,11 @@ class OrbitBuffer:
         return len(self._fixes)
 
     def add(self, *, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> None:
-        """Add a fix; raises :class:`InputError` for a non-physical or out-of-order one
+        """
+        Add a fix; raises :class:`InputError` for a non-physical or out-of-order one
         (:func:`check_orbit_state`, then the stamp gate: ``zero_stamp``, ``negative_stamp``,
-        ``out_of_order_orbit``). A fix that re-anchors the gate drops the fixes stamped after it."""
+        ``out_of_order_orbit``). A fix that re-anchors the gate drops the fixes stamped after it.
+        """
         r = np.asarray(r_i_m, dtype=float).reshape(3)
         v = np.asarray(v_i_m_s, dtype=float).reshape(3)
         check_orbit_state(r, v)
@@ -183,7 +204,11 @@ class OrbitBuffer:
         """Hold exactly ``fixes`` (already checked, in stamp order; the last ``max_fixes`` are kept)."""
         self._fixes.clear()
         self._fixes.extend(fixes)
-        self._gate = StampGate(out_of_order_reason="out_of_order_orbit", duplicate_reason="out_of_order_orbit", what="GNSS stamp")
+        self._gate = StampGate(
+            out_of_order_reason='out_of_order_orbit',
+            duplicate_reason='out_of_order_orbit',
+            what='GNSS stamp',
+        )
         if self._fixes:
             self._gate.accept(self._fixes[-1].stamp_ns)
 
@@ -191,7 +216,7 @@ class OrbitBuffer:
         """``(r_i_m, v_i_m_s)`` at ``stamp_ns``; :class:`InputError` ``missing_orbit`` if unknown."""
         fixes = self._fixes
         if not fixes:
-            raise InputError("missing_orbit", "no GNSS fix received yet")
+            raise InputError('missing_orbit', 'no GNSS fix received yet')
         stamps = [f.stamp_ns for f in fixes]
         k = bisect_left(stamps, stamp_ns)
         if k < len(stamps) and stamps[k] == stamp_ns:
@@ -199,31 +224,64 @@ class OrbitBuffer:
             return f.r_i_m.copy(), f.v_i_m_s.copy()
         if 0 < k < len(stamps) and stamps[k] - stamps[k - 1] <= self.max_gap_ns:
             a, b = fixes[k - 1], fixes[k]
-            return hermite(a.stamp_ns, a.r_i_m, a.v_i_m_s, b.stamp_ns, b.r_i_m, b.v_i_m_s, stamp_ns)
-        nearest = fixes[-1] if k >= len(stamps) else fixes[0] if k == 0 else min((fixes[k - 1], fixes[k]), key=lambda f: abs(f.stamp_ns - stamp_ns))
+            return hermite(
+                a.stamp_ns, a.r_i_m, a.v_i_m_s, b.stamp_ns, b.r_i_m, b.v_i_m_s, stamp_ns
+            )
+        nearest = (
+            fixes[-1]
+            if k >= len(stamps)
+            else (
+                fixes[0]
+                if k == 0
+                else min((fixes[k - 1], fixes[k]), key=lambda f: abs(f.stamp_ns - stamp_ns))
+            )
+        )
         dt_ns = stamp_ns - nearest.stamp_ns
         if abs(dt_ns) > self.max_extrapolation_ns:
-            raise InputError("missing_orbit", f"no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest {dt_ns / 1e9:+.1f} s)")
+            raise InputError(
+                'missing_orbit',
+                f'no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest {dt_ns / 1e9:+.1f} s)',
+            )
         return _propagate_j2(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
 
 
-def hermite(t_a_ns: ArrayLike, r_a: ArrayLike, v_a: ArrayLike, t_b_ns: ArrayLike, r_b: ArrayLike, v_b: ArrayLike,
-            t_ns: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Cubic Hermite position [m] and its derivative [m/s] at ``t_ns`` between the states at
-    ``t_a_ns`` and ``t_b_ns`` (stamps scalar or ``(N,)``, vectors ``(3,)`` or ``(N, 3)``)."""
+def hermite(
+    t_a_ns: ArrayLike,
+    r_a: ArrayLike,
+    v_a: ArrayLike,
+    t_b_ns: ArrayLike,
+    r_b: ArrayLike,
+    v_b: ArrayLike,
+    t_ns: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """
+    Cubic Hermite position [m] and its derivative [m/s] at ``t_ns`` between the states at
+    ``t_a_ns`` and ``t_b_ns`` (stamps scalar or ``(N,)``, vectors ``(3,)`` or ``(N, 3)``).
+    """
     t_a = np.asarray(t_a_ns)
     span = np.asarray(t_b_ns) - t_a
     h = (span / 1e9)[..., None]
     u = ((np.asarray(t_ns) - t_a) / span)[..., None]
-    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    h00, h10, h01, h11 = (
+        2 * u**3 - 3 * u**2 + 1,
+        u**3 - 2 * u**2 + u,
+        -2 * u**3 + 3 * u**2,
+        u**3 - u**2,
+    )
     r = h00 * r_a + h10 * h * v_a + h01 * r_b + h11 * h * v_b
-    d00, d10, d01, d11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
+    d00, d10, d01, d11 = (
+        6 * u**2 - 6 * u,
+        3 * u**2 - 4 * u + 1,
+        -6 * u**2 + 6 * u,
+        3 * u**2 - 2 * u,
+    )
     v = (d00 * r_a + d01 * r_b) / h + d10 * v_a + d11 * v_b
     return r, v
 
 
 class ReferenceCache:
-    """Sun direction and IGRF field along the orbit, with the field evaluated in batches.
+    """
+    Sun direction and IGRF field along the orbit, with the field evaluated in batches.
 
     :param horizon_s: length of each predicted segment [s].
     :param step_s: spacing of the field samples in a segment [s] (linear interpolation
@@ -233,7 +291,13 @@ class ReferenceCache:
         the segment's prediction starts a new segment (the field gradient is ~0.02 nT/m).
     """
 
-    def __init__(self, *, horizon_s: float = 300.0, step_s: float = 10.0, max_position_error_m: float = 100.0) -> None:
+    def __init__(
+        self,
+        *,
+        horizon_s: float = 300.0,
+        step_s: float = 10.0,
+        max_position_error_m: float = 100.0,
+    ) -> None:
         self.horizon_ns = int(horizon_s * 1e9)
         self.step_s = step_s
         self.max_position_error_m = max_position_error_m
@@ -244,13 +308,15 @@ class ReferenceCache:
         self._sun_m: FloatArray | None = None
         self.evaluations = 0
 
-    def vectors_i(self, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def vectors_i(
+        self, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike
+    ) -> tuple[FloatArray, FloatArray]:
         """(unit satellite→Sun direction, IGRF field [T]), inertial frame, at ``stamp_ns``."""
         r = np.asarray(r_i_m, dtype=float).reshape(3)
         if not self._covers(stamp_ns, r):
             self._predict(stamp_ns, r, np.asarray(v_i_m_s, dtype=float).reshape(3))
         assert self._t is not None and self._b is not None and self._sun_m is not None
-        k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
+        k = min(int(np.searchsorted(self._t, stamp_ns, side='right')) - 1, len(self._t) - 2)
         u = (stamp_ns - self._t[k]) / (self._t[k + 1] - self._t[k])
         sun = (1.0 - u) * self._sun_m[k] + u * self._sun_m[k + 1] - r
         return sun / np.sqrt(sun @ sun), (1.0 - u) * self._b[k] + u * self._b[k + 1]
@@ -259,8 +325,16 @@ class ReferenceCache:
         if self._t is None or self._r is None or not self._t[0] <= stamp_ns <= self._t[-1]:
             return False
         assert self._v is not None
-        k = min(int(np.searchsorted(self._t, stamp_ns, side="right")) - 1, len(self._t) - 2)
-        predicted, _ = hermite(self._t[k], self._r[k], self._v[k], self._t[k + 1], self._r[k + 1], self._v[k + 1], stamp_ns)  # a chord would sag |r| (n Δt)² / 8 ≈ 100 m at 10 s
+        k = min(int(np.searchsorted(self._t, stamp_ns, side='right')) - 1, len(self._t) - 2)
+        predicted, _ = hermite(
+            self._t[k],
+            self._r[k],
+            self._v[k],
+            self._t[k + 1],
+            self._r[k + 1],
+            self._v[k + 1],
+            stamp_ns,
+        )  # a chord would sag |r| (n Δt)² / 8 ≈ 100 m at 10 s
         return float(np.linalg.norm(predicted - r)) < self.max_position_error_m
 
     def _predict(self, stamp_ns: int, r: FloatArray, v: FloatArray) -> None:

@@ -1,4 +1,5 @@
-"""Magnetic attitude controller of the Earth-pointing bias-momentum Q-SAT (numpy only).
+"""
+Magnetic attitude controller of the Earth-pointing bias-momentum Q-SAT (numpy only).
 
 Q-SAT holds Z_b to nadir and X_b forward with three orthogonal magnetorquers (3.4 A·m²,
 Table 3) and a constant-speed bias wheel on body Y (Section 2), at a 1 Hz control rate
@@ -51,12 +52,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.world.dynamics import cross3, orbit_frame_rate_o, rotate_to_body
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import dcm_to_quat, orbit_frame_dcm, quat_multiply
+from ipss_ros.core.world.dynamics import cross3, orbit_frame_rate_o, rotate_to_body
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -69,17 +69,18 @@ QSAT_CONTROL_PERIOD_S = 1.0
 def _gain3(name: str, value: ArrayLike) -> FloatArray:
     raw = np.asarray(value, dtype=float)
     if raw.shape not in ((), (3,)):
-        raise ConfigError(name, f"expected a scalar or 3 values, got shape {raw.shape}")
+        raise ConfigError(name, f'expected a scalar or 3 values, got shape {raw.shape}')
     g = np.broadcast_to(raw, (3,)).copy()
     if not np.all(np.isfinite(g)) or np.any(g < 0.0):
-        raise ConfigError(name, f"must be three finite values >= 0, got {g.tolist()}")
+        raise ConfigError(name, f'must be three finite values >= 0, got {g.tolist()}')
     g.setflags(write=False)
     return g
 
 
 @dataclass(frozen=True, eq=False)
 class MagneticControlConfig:
-    """Gains and limits of the magnetic controller.
+    """
+    Gains and limits of the magnetic controller.
 
     :param kp_nm_per_rad: proportional gains on the body (x, y, z) attitude error [N·m/rad]
         (scalar or 3 values, ≥ 0).
@@ -98,12 +99,12 @@ class MagneticControlConfig:
     min_field_t: float = 1e-6
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kp_nm_per_rad", _gain3("kp_nm_per_rad", self.kp_nm_per_rad))
-        object.__setattr__(self, "kd_nms_per_rad", _gain3("kd_nms_per_rad", self.kd_nms_per_rad))
-        for name in ("dipole_max_am2", "control_period_s", "min_field_t"):
+        object.__setattr__(self, 'kp_nm_per_rad', _gain3('kp_nm_per_rad', self.kp_nm_per_rad))
+        object.__setattr__(self, 'kd_nms_per_rad', _gain3('kd_nms_per_rad', self.kd_nms_per_rad))
+        for name in ('dipole_max_am2', 'control_period_s', 'min_field_t'):
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value > 0.0):
-                raise ConfigError(name, f"must be finite and > 0, got {value}")
+                raise ConfigError(name, f'must be finite and > 0, got {value}')
             object.__setattr__(self, name, value)
 
 
@@ -117,7 +118,8 @@ def qsat_controller_config() -> MagneticControlConfig:
 
 @dataclass(frozen=True, eq=False)
 class MagneticCommand:
-    """Output of :func:`magnetic_control`.
+    """
+    Output of :func:`magnetic_control`.
 
     :param dipole_b_am2: commanded magnetorquer dipole, body axes [A·m²].
     :param torque_b_nm: torque ``m × B_b`` it produces in the measured field [N·m].
@@ -136,7 +138,8 @@ class MagneticCommand:
 def earth_pointing_errors(
     *, q_ib: ArrayLike, omega_b_rad_s: ArrayLike, r_i_m: ArrayLike, v_i_m_s: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
-    """Attitude error ``e = 2 sgn(w) q_ob,xyz`` [rad] and rate error w.r.t. the orbit frame [rad/s].
+    """
+    Attitude error ``e = 2 sgn(w) q_ob,xyz`` [rad] and rate error w.r.t. the orbit frame [rad/s].
 
     ``q_ob = q_io* ⊗ q_ib`` with the orbit frame of :func:`ipss_ros.core.frames.orbit_frame_dcm`;
     ``e`` equals the rotation vector of the body w.r.t. the orbit frame to first order.
@@ -158,7 +161,8 @@ def magnetic_control(
     mag_b_t: ArrayLike,
     config: MagneticControlConfig,
 ) -> MagneticCommand:
-    """Dipole command of the projected PD law (module docstring) for Earth pointing.
+    """
+    Dipole command of the projected PD law (module docstring) for Earth pointing.
 
     :param q_ib: attitude estimate, body w.r.t. inertial (x, y, z, w).
     :param omega_b_rad_s: body rate estimate w.r.t. inertial, body axes [rad/s].
@@ -169,13 +173,23 @@ def magnetic_control(
     :raises InputError: non-finite inputs, or ``|B| < config.min_field_t``.
     """
     b = np.asarray(mag_b_t, dtype=float)
-    for name, value in (("q_ib", q_ib), ("omega_b_rad_s", omega_b_rad_s), ("r_i_m", r_i_m), ("v_i_m_s", v_i_m_s), ("mag_b_t", b)):
+    for name, value in (
+        ('q_ib', q_ib),
+        ('omega_b_rad_s', omega_b_rad_s),
+        ('r_i_m', r_i_m),
+        ('v_i_m_s', v_i_m_s),
+        ('mag_b_t', b),
+    ):
         if not np.all(np.isfinite(np.asarray(value, dtype=float))):
-            raise InputError("non_finite", f"{name} contains NaN or Inf")
+            raise InputError('non_finite', f'{name} contains NaN or Inf')
     b2 = float(b @ b)
     if b2 < config.min_field_t**2:
-        raise InputError("weak_field", f"|B| = {np.sqrt(b2):.3e} T below {config.min_field_t:.1e} T")
-    e, w_err = earth_pointing_errors(q_ib=q_ib, omega_b_rad_s=omega_b_rad_s, r_i_m=r_i_m, v_i_m_s=v_i_m_s)
+        raise InputError(
+            'weak_field', f'|B| = {np.sqrt(b2):.3e} T below {config.min_field_t:.1e} T'
+        )
+    e, w_err = earth_pointing_errors(
+        q_ib=q_ib, omega_b_rad_s=omega_b_rad_s, r_i_m=r_i_m, v_i_m_s=v_i_m_s
+    )
     tau_d = -config.kp_nm_per_rad * e - config.kd_nms_per_rad * w_err
     m = cross3(b, tau_d) / b2
     peak = float(np.max(np.abs(m)))

@@ -1,4 +1,5 @@
-"""Truth-only perturbations: where the simulated satellite disagrees with the estimator's models (numpy only).
+"""
+Truth-only perturbations: where the simulated satellite disagrees with the estimator's models (numpy only).
 
 The attitude filter models the field with IGRF (:mod:`ipss_ros.core.world.magfield`), the
 dynamics with :func:`ipss_ros.core.world.dynamics.propagate` and its gravity-gradient and
@@ -51,48 +52,55 @@ cloud field (``cloud_variability`` of the simulator)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+import math
 from typing import Any
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.frames import quat_to_dcm, rotvec_to_quat
 from ipss_ros.core.world.disturbances import SurfaceForceConfig
 from ipss_ros.core.world.dynamics import SpacecraftInertia
 from ipss_ros.core.world.field_error import FieldErrorConfig
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-CONTROL_SOURCES = ("truth", "modelled", "external")
+CONTROL_SOURCES = ('truth', 'modelled', 'external')
 
 #: Random stream index of each perturbation (``default_rng([seed, index])``): enabling one
 #: never changes the draws of another, nor those of the unperturbed simulation.
-STREAMS = {"field_error": 1, "thermistor": 2, "residual_dipole": 3, "inertia": 4, "wheel": 5, "control": 6}
+STREAMS = {
+    'field_error': 1,
+    'thermistor': 2,
+    'residual_dipole': 3,
+    'inertia': 4,
+    'wheel': 5,
+    'control': 6,
+}
 
 
 def _vec3(key: str, value: ArrayLike, *, bound: float) -> tuple[float, float, float]:
     a = np.asarray(value, dtype=float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ConfigError(key, f"expected 3 finite values, got {np.asarray(value).tolist()}")
+        raise ConfigError(key, f'expected 3 finite values, got {np.asarray(value).tolist()}')
     if np.max(np.abs(a)) > bound:
-        raise ConfigError(key, f"each value must be within ±{bound}, got {a.tolist()}")
+        raise ConfigError(key, f'each value must be within ±{bound}, got {a.tolist()}')
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def _check(key: str, value: float, lo: float, hi: float) -> float:
     v = float(value)
     if not (math.isfinite(v) and lo <= v <= hi):
-        raise ConfigError(key, f"must be in [{lo}, {hi}], got {value!r}")
+        raise ConfigError(key, f'must be in [{lo}, {hi}], got {value!r}')
     return v
 
 
 @dataclass(frozen=True)
 class TruthPerturbations:
-    """Every truth-only perturbation (module docstring); the defaults perturb nothing.
+    """
+    Every truth-only perturbation (module docstring); the defaults perturb nothing.
 
     Field names are the ``truth_sim`` parameter names (and the keys of a scenario's
     ``perturbations`` mapping); units are in the names.
@@ -110,27 +118,41 @@ class TruthPerturbations:
     inertia_error_products_kg_m2: float = 0.0
     wheel_speed_jitter: float = 0.0
     wheel_speed_jitter_time_constant_s: float = 30.0
-    control_attitude_source: str = "truth"
+    control_attitude_source: str = 'truth'
     control_estimate_error_rad: float = 0.0
     control_rate_error_rad_s: float = 0.0
     control_estimate_time_constant_s: float = 600.0
 
     def __post_init__(self) -> None:
-        for key, bound in (("magnetorquer_scale_error", 0.5), ("magnetorquer_misalignment_rad", 0.2)):
+        for key, bound in (
+            ('magnetorquer_scale_error', 0.5),
+            ('magnetorquer_misalignment_rad', 0.2),
+        ):
             object.__setattr__(self, key, _vec3(key, getattr(self, key), bound=bound))
-        for key, lo, hi in (("thermistor_bias_max_c", 0.0, 20.0), ("residual_dipole_orbit_variation", 0.0, 1.0),
-                            ("residual_dipole_illumination_variation", 0.0, 1.0), ("residual_dipole_thermal_time_constant_s", 1.0, 1e6),
-                            ("inertia_error_diagonal", 0.0, 0.3), ("inertia_error_products_kg_m2", 0.0, 0.05),
-                            ("wheel_speed_jitter", 0.0, 0.1), ("wheel_speed_jitter_time_constant_s", 0.1, 1e5),
-                            ("control_estimate_error_rad", 0.0, 0.5), ("control_rate_error_rad_s", 0.0, 0.01),
-                            ("control_estimate_time_constant_s", 1.0, 1e6)):
+        for key, lo, hi in (
+            ('thermistor_bias_max_c', 0.0, 20.0),
+            ('residual_dipole_orbit_variation', 0.0, 1.0),
+            ('residual_dipole_illumination_variation', 0.0, 1.0),
+            ('residual_dipole_thermal_time_constant_s', 1.0, 1e6),
+            ('inertia_error_diagonal', 0.0, 0.3),
+            ('inertia_error_products_kg_m2', 0.0, 0.05),
+            ('wheel_speed_jitter', 0.0, 0.1),
+            ('wheel_speed_jitter_time_constant_s', 0.1, 1e5),
+            ('control_estimate_error_rad', 0.0, 0.5),
+            ('control_rate_error_rad_s', 0.0, 0.01),
+            ('control_estimate_time_constant_s', 1.0, 1e6),
+        ):
             object.__setattr__(self, key, _check(key, getattr(self, key), lo, hi))
         if self.control_attitude_source not in CONTROL_SOURCES:
-            raise ConfigError("control_attitude_source", f"must be one of {CONTROL_SOURCES}, got {self.control_attitude_source!r}")
+            raise ConfigError(
+                'control_attitude_source',
+                f'must be one of {CONTROL_SOURCES}, got {self.control_attitude_source!r}',
+            )
 
     @classmethod
     def from_flat(cls, values: Mapping[str, Any]) -> TruthPerturbations:
-        """From flat keys (``truth_sim`` parameter names / a scenario's ``perturbations`` mapping).
+        """
+        From flat keys (``truth_sim`` parameter names / a scenario's ``perturbations`` mapping).
 
         ``field_error_*`` keys go to :class:`FieldErrorConfig` (``field_error_rms_t`` → ``rms_t``),
         the surface-force keys (``aerodynamic_torque``, ``solar_pressure_torque``,
@@ -149,7 +171,9 @@ class TruthPerturbations:
             elif key in _TOP_FIELDS:
                 top[key] = value
             else:
-                raise ConfigError(key, "not a truth perturbation (see ipss_ros.core.sim.perturbations)")
+                raise ConfigError(
+                    key, 'not a truth perturbation (see ipss_ros.core.sim.perturbations)'
+                )
         try:
             field_error = FieldErrorConfig(**fe)
         except ConfigError as err:
@@ -172,32 +196,42 @@ class TruthPerturbations:
         out.update({flat: getattr(self.surface_forces, k) for flat, k in FLAT_SURFACE.items()})
         return out
 
+
 FLAT_FIELD_ERROR = {
-    "field_error_rms_t": "rms_t",
-    "field_error_static_fraction": "static_fraction",
-    "field_error_correlation_length_m": "correlation_length_m",
-    "field_error_time_constant_s": "time_constant_s",
-    "field_error_high_latitude_gain": "high_latitude_gain",
+    'field_error_rms_t': 'rms_t',
+    'field_error_static_fraction': 'static_fraction',
+    'field_error_correlation_length_m': 'correlation_length_m',
+    'field_error_time_constant_s': 'time_constant_s',
+    'field_error_high_latitude_gain': 'high_latitude_gain',
 }
 FLAT_SURFACE = {
-    "aerodynamic_torque": "aerodynamic",
-    "solar_pressure_torque": "solar_pressure",
-    "centre_of_pressure_offset_b_m": "cp_offset_b_m",
-    "cross_section_area_m2": "area_m2",
-    "drag_coefficient": "drag_coefficient",
-    "radiation_pressure_coefficient": "radiation_coefficient",
-    "atmosphere_f107_sfu": "f107_sfu",
-    "atmosphere_ap": "ap",
+    'aerodynamic_torque': 'aerodynamic',
+    'solar_pressure_torque': 'solar_pressure',
+    'centre_of_pressure_offset_b_m': 'cp_offset_b_m',
+    'cross_section_area_m2': 'area_m2',
+    'drag_coefficient': 'drag_coefficient',
+    'radiation_pressure_coefficient': 'radiation_coefficient',
+    'atmosphere_f107_sfu': 'f107_sfu',
+    'atmosphere_ap': 'ap',
 }
-_TOP_FIELDS = tuple(f.name for f in fields(TruthPerturbations) if f.name not in ("field_error", "surface_forces"))
+_TOP_FIELDS = tuple(
+    f.name for f in fields(TruthPerturbations) if f.name not in ('field_error', 'surface_forces')
+)
+
 
 def _flat_name(table: Mapping[str, str], inner: str) -> str:
     return next((flat for flat, k in table.items() if k == inner), inner)
 
 
-def perturbed_inertia(nominal: SpacecraftInertia, *, diagonal_sigma: float, products_sigma_kg_m2: float,
-                      rng: np.random.Generator) -> SpacecraftInertia:
-    """The truth inertia: each moment × (1 + N(0, σ_d)), each product + N(0, σ_p) (module docstring).
+def perturbed_inertia(
+    nominal: SpacecraftInertia,
+    *,
+    diagonal_sigma: float,
+    products_sigma_kg_m2: float,
+    rng: np.random.Generator,
+) -> SpacecraftInertia:
+    """
+    The truth inertia: each moment × (1 + N(0, σ_d)), each product + N(0, σ_p) (module docstring).
 
     Draws again (at most 100 times) while the result is not a physical inertia (positive
     definite, triangle inequality), which only happens for σ far beyond the ranges allowed.
@@ -211,15 +245,20 @@ def perturbed_inertia(nominal: SpacecraftInertia, *, diagonal_sigma: float, prod
         for (i, j), dp in zip(((0, 1), (1, 2), (0, 2)), p):
             m[i, j] = m[j, i] = m0[i, j] + dp
         try:
-            return SpacecraftInertia(inertia_b_kg_m2=m, wheel_inertia_kg_m2=nominal.wheel_inertia_kg_m2,
-                                     wheel_speed_rad_s=nominal.wheel_speed_rad_s, wheel_axis_b=nominal.wheel_axis_b)
+            return SpacecraftInertia(
+                inertia_b_kg_m2=m,
+                wheel_inertia_kg_m2=nominal.wheel_inertia_kg_m2,
+                wheel_speed_rad_s=nominal.wheel_speed_rad_s,
+                wheel_axis_b=nominal.wheel_axis_b,
+            )
         except ConfigError:
             continue
-    raise ConfigError("inertia_error_diagonal", "no physical inertia drawn in 100 tries")
+    raise ConfigError('inertia_error_diagonal', 'no physical inertia drawn in 100 tries')
 
 
 class GaussMarkov:
-    """A vector first-order Gauss–Markov process of stationary 1σ ``sigma`` and correlation time ``tau_s``.
+    """
+    A vector first-order Gauss–Markov process of stationary 1σ ``sigma`` and correlation time ``tau_s``.
 
     Exact discretisation ``x_{k+1} = φ x_k + σ √(1 − φ²) w_k``, ``φ = exp(−Δt/τ)``; starts from
     a stationary draw.
@@ -232,13 +271,26 @@ class GaussMarkov:
     def step(self, dt_s: float) -> FloatArray:
         """Advance by ``dt_s`` [s] and return the new value."""
         phi = math.exp(-dt_s / self.tau_s)
-        self.x = phi * self.x + self.sigma * math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(self.x.size)
+        self.x = phi * self.x + self.sigma * math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(
+            self.x.size
+        )
         return self.x
 
 
 def magnetorquer_dcm(p: TruthPerturbations) -> FloatArray:
     """``R(δ) (I + diag s)``: commanded → realised dipole (module docstring)."""
-    return quat_to_dcm(rotvec_to_quat(np.asarray(p.magnetorquer_misalignment_rad))) @ np.diag(1.0 + np.asarray(p.magnetorquer_scale_error))
+    return quat_to_dcm(rotvec_to_quat(np.asarray(p.magnetorquer_misalignment_rad))) @ np.diag(
+        1.0 + np.asarray(p.magnetorquer_scale_error)
+    )
 
 
-__all__ = ["CONTROL_SOURCES", "FLAT_FIELD_ERROR", "FLAT_SURFACE", "STREAMS", "GaussMarkov", "TruthPerturbations", "magnetorquer_dcm", "perturbed_inertia"]
+__all__ = [
+    'CONTROL_SOURCES',
+    'FLAT_FIELD_ERROR',
+    'FLAT_SURFACE',
+    'STREAMS',
+    'GaussMarkov',
+    'TruthPerturbations',
+    'magnetorquer_dcm',
+    'perturbed_inertia',
+]

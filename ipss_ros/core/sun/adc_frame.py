@@ -1,4 +1,5 @@
-"""Screening of raw IPSS ADC frames before estimation (numpy only).
+"""
+Screening of raw IPSS ADC frames before estimation (numpy only).
 
 A frame is one sample of the 16 sense voltages [V] and 16 thermistor temperatures
 [°C]. Problems are split in two kinds:
@@ -21,29 +22,32 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 import math
 
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.stamps import (
+    STAMP_REASONS,
+    StampGate,
+)  # noqa: F401  (StampGate: the frames' gate, re-exported)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.stamps import STAMP_REASONS, StampGate  # noqa: F401  (StampGate: the frames' gate, re-exported)
-
 FloatArray = NDArray[np.float64]
 
-FRAME_REASONS = ("bad_voltage_length", "bad_temperature_length") + STAMP_REASONS
+FRAME_REASONS = ('bad_voltage_length', 'bad_temperature_length') + STAMP_REASONS
 CELL_OK = 0
 CELL_REASONS = (
-    "ok",
-    "nonfinite_voltage",
-    "negative_voltage",
-    "voltage_out_of_range",
-    "nonfinite_temperature",
-    "temperature_out_of_range",
+    'ok',
+    'nonfinite_voltage',
+    'negative_voltage',
+    'voltage_out_of_range',
+    'nonfinite_temperature',
+    'temperature_out_of_range',
 )
 
 
 @dataclass(frozen=True)
 class FrameLimits:
-    """Physical limits of a raw reading.
+    """
+    Physical limits of a raw reading.
 
     :param n_cells: number of channels.
     :param min_voltage_v: most negative voltage still taken as noise around 0 V.
@@ -61,21 +65,29 @@ class FrameLimits:
 
     def __post_init__(self) -> None:
         if self.n_cells < 3:
-            raise ConfigError("n_cells", "must be >= 3")
+            raise ConfigError('n_cells', 'must be >= 3')
         if not self.min_voltage_v <= 0.0 < self.max_voltage_v:
-            raise ConfigError("max_voltage_v", f"need min_voltage_v <= 0 < max_voltage_v, got {self.min_voltage_v}, {self.max_voltage_v}")
+            raise ConfigError(
+                'max_voltage_v',
+                f'need min_voltage_v <= 0 < max_voltage_v, got {self.min_voltage_v}, {self.max_voltage_v}',
+            )
         if not self.min_temp_c < self.max_temp_c:
-            raise ConfigError("max_temp_c", "must be above min_temp_c")
+            raise ConfigError('max_temp_c', 'must be above min_temp_c')
 
 
-def check_lengths(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def check_lengths(
+    limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
     """Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths (see :func:`check_lengths_one`)."""
     v, t = check_lengths_one(limits, voltage_v, temp_c)
     return np.array(v, dtype=float), np.array(t, dtype=float)
 
 
-def check_lengths_one(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> tuple[list[float], list[float]]:
-    """Arrays of one frame as lists of Python floats, or :class:`InputError` for wrong lengths.
+def check_lengths_one(
+    limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike
+) -> tuple[list[float], list[float]]:
+    """
+    Arrays of one frame as lists of Python floats, or :class:`InputError` for wrong lengths.
 
     The per-sample path of the driver node (numpy's per-call overhead is far larger than
     the work on 16 values). The values are the doubles ``np.asarray(x, dtype=float)`` gives;
@@ -89,20 +101,25 @@ def check_lengths_one(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLi
     v = _float_list(voltage_v)
     t = _float_list(temp_c)
     if len(v) != limits.n_cells:
-        raise InputError("bad_voltage_length", f"expected {limits.n_cells} cell voltages, got {len(v)}")
+        raise InputError(
+            'bad_voltage_length', f'expected {limits.n_cells} cell voltages, got {len(v)}'
+        )
     if len(t) != limits.n_cells:
-        raise InputError("bad_temperature_length", f"expected {limits.n_cells} cell temperatures, got {len(t)}")
+        raise InputError(
+            'bad_temperature_length', f'expected {limits.n_cells} cell temperatures, got {len(t)}'
+        )
     return v, t
 
 
 def _float_list(x: ArrayLike) -> list[float]:
-    if isinstance(x, array.array) and x.typecode in "fd":
+    if isinstance(x, array.array) and x.typecode in 'fd':
         return x.tolist()
     return np.asarray(x, dtype=float).reshape(-1).tolist()
 
 
 def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -> NDArray[np.int8]:
-    """Per-channel codes into :data:`CELL_REASONS` (0 = usable), for one frame or ``(N, n)`` frames.
+    """
+    Per-channel codes into :data:`CELL_REASONS` (0 = usable), for one frame or ``(N, n)`` frames.
 
     Precedence when a channel has several problems: non-finite voltage, negative voltage,
     voltage out of range, non-finite temperature, temperature out of range. One frame is
@@ -113,7 +130,7 @@ def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -
     if v.ndim == 1 and t.shape == v.shape:
         return np.array(screen_cells_one(limits, v.tolist(), t.tolist()), dtype=np.int8)
     code = np.zeros(v.shape, dtype=np.int8)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         code[~((t >= limits.min_temp_c) & (t <= limits.max_temp_c))] = 5
         code[~np.isfinite(t)] = 4
         code[v > limits.max_voltage_v] = 3
@@ -122,8 +139,11 @@ def screen_cells(limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike) -
     return code
 
 
-def screen_cells_one(limits: FrameLimits, voltage_v: Sequence[float], temp_c: Sequence[float]) -> list[int]:
-    """:func:`screen_cells` for one frame of Python floats (the driver node's per-sample path).
+def screen_cells_one(
+    limits: FrameLimits, voltage_v: Sequence[float], temp_c: Sequence[float]
+) -> list[int]:
+    """
+    :func:`screen_cells` for one frame of Python floats (the driver node's per-sample path).
 
     :param voltage_v: the sense voltages [V] (e.g. from :func:`check_lengths_one`).
     :param temp_c: the thermistor temperatures [°C], as many as ``voltage_v``.
@@ -150,7 +170,8 @@ def screen_cells_one(limits: FrameLimits, voltage_v: Sequence[float], temp_c: Se
 
 
 class FrameAverager:
-    """Moving average of the last ``window`` accepted frames (the paper averages 5 samples).
+    """
+    Moving average of the last ``window`` accepted frames (the paper averages 5 samples).
 
     A channel is usable in the average only if it was usable in every frame of the
     window (unusable entries are excluded from the mean, not zero-filled). The result
@@ -159,13 +180,23 @@ class FrameAverager:
 
     def __init__(self, window: int) -> None:
         if window < 1:
-            raise ConfigError("averaging_window", f"must be >= 1, got {window}")
+            raise ConfigError('averaging_window', f'must be >= 1, got {window}')
         self.window = window
-        self._frames: deque[tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = deque(maxlen=window)
+        self._frames: deque[tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = deque(
+            maxlen=window
+        )
 
-    def push(self, voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    def push(
+        self, voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
         """Add a frame (copied); return the averaged (voltage, temperature, usable)."""
-        self._frames.append((np.array(voltage_v, dtype=float), np.array(temp_c, dtype=float), np.array(usable, dtype=bool)))
+        self._frames.append(
+            (
+                np.array(voltage_v, dtype=float),
+                np.array(temp_c, dtype=float),
+                np.array(usable, dtype=bool),
+            )
+        )
         if self.window == 1:
             return voltage_v, temp_c, usable
         v = np.stack([f[0] for f in self._frames])
@@ -178,7 +209,9 @@ class FrameAverager:
         self._frames.clear()
 
 
-def average_frames(voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+def average_frames(
+    voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Mean over axis 0 of a window of frames; a channel is usable only if usable in all of them."""
     ok = np.all(usable, axis=0)
     v = np.where(usable, voltage_v, 0.0).sum(axis=0) / voltage_v.shape[0]
@@ -186,7 +219,9 @@ def average_frames(voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np
     return np.where(ok, v, np.nan), np.where(ok, t, np.nan), ok
 
 
-def moving_average_batch(voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_], window: int) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+def moving_average_batch(
+    voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_], window: int
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Trailing moving average over ``(N, n)`` frames, identical to feeding :class:`FrameAverager` one by one."""
     if window == 1:
         return voltage_v, temp_c, usable
@@ -195,5 +230,7 @@ def moving_average_batch(voltage_v: FloatArray, temp_c: FloatArray, usable: NDAr
     out_u = np.empty_like(usable)
     for i in range(voltage_v.shape[0]):
         lo = max(0, i - window + 1)
-        out_v[i], out_t[i], out_u[i] = average_frames(voltage_v[lo : i + 1], temp_c[lo : i + 1], usable[lo : i + 1])
+        out_v[i], out_t[i], out_u[i] = average_frames(
+            voltage_v[lo : i + 1], temp_c[lo : i + 1], usable[lo : i + 1]
+        )
     return out_v, out_t, out_u

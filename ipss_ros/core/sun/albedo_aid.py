@@ -1,4 +1,5 @@
-"""What the IPSS cells see of the Earth, from a known attitude and position (paper §3.1.4, Figs. 9–13).
+"""
+What the IPSS cells see of the Earth, from a known attitude and position (paper §3.1.4, Figs. 9–13).
 
 With the attitude ``q_ib`` and the position ``r_i_m`` known (the ``sun_mag_attitude`` output and
 the GNSS fix), the Earth disc and its sunlit part are known in the body frame: the disc is the
@@ -18,17 +19,16 @@ simulator does; the estimator turns it into a current with the frame's own ``I_m
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import math
 
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import quat_to_dcm
 from ipss_ros.core.sun.cell_model import CellParams, relative_response
 from ipss_ros.core.world import ephemeris
-from ipss_ros.core.world.albedo import EARTH_RADIUS_M, AlbedoModel, ReflectivityMap
+from ipss_ros.core.world.albedo import AlbedoModel, EARTH_RADIUS_M, ReflectivityMap
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -41,7 +41,8 @@ DEFAULT_CULL_RATIO = 0.01
 
 @dataclass(frozen=True)
 class EarthView:
-    """The Earth as the cells see it at one epoch (body frame ``b``).
+    """
+    The Earth as the cells see it at one epoch (body frame ``b``).
 
     :ivar albedo_ratio: ``(n_cells,)`` predicted albedo irradiance per cell, a fraction of the
         normal-incidence solar irradiance, through the cell's angular response.
@@ -61,16 +62,23 @@ class EarthView:
 
 
 class AlbedoPredictor:
-    """Per-cell albedo prediction for one cell layout and one reflectivity map.
+    """
+    Per-cell albedo prediction for one cell layout and one reflectivity map.
 
     :param cells: the cell model (nominal normals, Kelly response).
     :param refl_map: the estimator's reflectivity map (e.g. the TOMS mean map).
     :param cull_ratio: threshold of :attr:`EarthView.sees_sunlit_earth` (fraction, ≥ 0).
     """
 
-    def __init__(self, cells: CellParams, refl_map: ReflectivityMap, *, cull_ratio: float = DEFAULT_CULL_RATIO) -> None:
+    def __init__(
+        self,
+        cells: CellParams,
+        refl_map: ReflectivityMap,
+        *,
+        cull_ratio: float = DEFAULT_CULL_RATIO,
+    ) -> None:
         if not (math.isfinite(cull_ratio) and cull_ratio >= 0.0):
-            raise ConfigError("albedo_cull_ratio", f"must be finite and >= 0, got {cull_ratio}")
+            raise ConfigError('albedo_cull_ratio', f'must be finite and >= 0, got {cull_ratio}')
         self.cells = cells
         self.cull_ratio = float(cull_ratio)
         self.model = AlbedoModel(refl_map)
@@ -78,7 +86,8 @@ class AlbedoPredictor:
         self._response = lambda c: relative_response(cells, c.T, t0).T
 
     def views(self, *, stamp_ns: ArrayLike, r_i_m: ArrayLike, q_ib: ArrayLike) -> list[EarthView]:
-        """:class:`EarthView` for N epochs (one ephemeris evaluation for all).
+        """
+        :class:`EarthView` for N epochs (one ephemeris evaluation for all).
 
         :param stamp_ns: ``(N,)`` stamps [ns, UTC].
         :param r_i_m: ``(N, 3)`` satellite positions, inertial [m].
@@ -90,13 +99,15 @@ class AlbedoPredictor:
         r = np.asarray(r_i_m, dtype=float).reshape(-1, 3)
         q = np.asarray(q_ib, dtype=float).reshape(-1, 4)
         if not (r.shape[0] == q.shape[0] == st.shape[0]):
-            raise ValueError(f"stamp_ns {st.shape}, r_i_m {r.shape} and q_ib {q.shape} must have one row per epoch")
+            raise ValueError(
+                f'stamp_ns {st.shape}, r_i_m {r.shape} and q_ib {q.shape} must have one row per epoch'
+            )
         qn = np.linalg.norm(q, axis=1)
         if not np.all(np.isfinite(qn) & (np.abs(qn - 1.0) < 1e-3)):
-            raise InputError("attitude", "q_ib must be a finite unit quaternion")
+            raise InputError('attitude', 'q_ib must be a finite unit quaternion')
         rn = np.linalg.norm(r, axis=1)
         if not np.all(np.isfinite(rn) & (rn > EARTH_RADIUS_M)):
-            raise InputError("position", "r_i_m must be finite and above the Earth's surface")
+            raise InputError('position', "r_i_m must be finite and above the Earth's surface")
         table = ephemeris.ephemeris_table(st)
         dcm_ei = table.dcm_ei
         visible = ephemeris.eclipse_fraction(st, r, sun_i_m=table.sun_i_m, dcm_ei=dcm_ei)
@@ -109,27 +120,46 @@ class AlbedoPredictor:
         for k in range(st.shape[0]):
             dcm_bi = quat_to_dcm(q[k] / qn[k]).T
             dcm_eb = dcm_ei[k] @ dcm_bi.T
-            alb = self.model.irradiance(r_sat_e_m=dcm_ei[k] @ r[k], sun_dir_e=dcm_ei[k] @ earth_sun_i[k],
-                                        normals_e=normals_b @ dcm_eb.T, response=self._response,
-                                        sun_distance_ratio_sq=float(irr[k]))
+            alb = self.model.irradiance(
+                r_sat_e_m=dcm_ei[k] @ r[k],
+                sun_dir_e=dcm_ei[k] @ earth_sun_i[k],
+                normals_e=normals_b @ dcm_eb.T,
+                response=self._response,
+                sun_distance_ratio_sq=float(irr[k]),
+            )
             ratio = alb.cell_ratio[0]
             ratio.setflags(write=False)
-            out.append(EarthView(albedo_ratio=ratio, sees_sunlit_earth=ratio > self.cull_ratio,
-                                 nadir_b=dcm_bi @ (-r[k] / rn[k]), disc_half_angle_rad=math.asin(EARTH_RADIUS_M / rn[k]),
-                                 sun_b=dcm_bi @ sun_sat_i[k], sun_visible_fraction=float(visible[k])))
+            out.append(
+                EarthView(
+                    albedo_ratio=ratio,
+                    sees_sunlit_earth=ratio > self.cull_ratio,
+                    nadir_b=dcm_bi @ (-r[k] / rn[k]),
+                    disc_half_angle_rad=math.asin(EARTH_RADIUS_M / rn[k]),
+                    sun_b=dcm_bi @ sun_sat_i[k],
+                    sun_visible_fraction=float(visible[k]),
+                )
+            )
         return out
 
     def view(self, *, stamp_ns: int, r_i_m: ArrayLike, q_ib: ArrayLike) -> EarthView:
         """:meth:`views` for one epoch."""
-        return self.views(stamp_ns=np.array([stamp_ns], dtype=np.int64), r_i_m=np.reshape(r_i_m, (1, 3)),
-                          q_ib=np.reshape(q_ib, (1, 4)))[0]
+        return self.views(
+            stamp_ns=np.array([stamp_ns], dtype=np.int64),
+            r_i_m=np.reshape(r_i_m, (1, 3)),
+            q_ib=np.reshape(q_ib, (1, 4)),
+        )[0]
 
 
 def sun_visible_fraction(*, stamp_ns: int, r_i_m: ArrayLike) -> float:
-    """Visible fraction of the solar disc from the orbit geometry alone (0 umbra, 1 full sun).
+    """
+    Visible fraction of the solar disc from the orbit geometry alone (0 umbra, 1 full sun).
 
     :param stamp_ns: stamp [ns, UTC].
     :param r_i_m: ``(3,)`` satellite position, inertial [m].
     :raises InputError: a position inside the Earth.
     """
-    return float(ephemeris.eclipse_fraction(np.array([stamp_ns], dtype=np.int64), np.reshape(r_i_m, (1, 3)))[0])
+    return float(
+        ephemeris.eclipse_fraction(
+            np.array([stamp_ns], dtype=np.int64), np.reshape(r_i_m, (1, 3))
+        )[0]
+    )

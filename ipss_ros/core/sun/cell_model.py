@@ -1,4 +1,5 @@
-"""IPSS photocell model: eqs. (3)–(6) of the paper, shared by the simulator and the estimator.
+"""
+IPSS photocell model: eqs. (3)–(6) of the paper, shared by the simulator and the estimator.
 
 A cell is a constant-current source (eq. 3) read through a sense resistor ``R_p``
 (``V = I · R_p``). Its photocurrent at the reference solar irradiance is
@@ -18,17 +19,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ipss_ros.core.errors import ConfigError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class CellParams:
-    """Electrical and geometric parameters of the IPSS cells (one entry per cell).
+    """
+    Electrical and geometric parameters of the IPSS cells (one entry per cell).
 
     :param normals_b: ``(n, 3)`` unit normals in the body frame, cell order.
     :param i_max_t0_a: photocurrent at normal incidence and ``t0_c`` [A] (scalar or per cell).
@@ -51,35 +52,43 @@ class CellParams:
     def __post_init__(self) -> None:
         normals = np.asarray(self.normals_b, dtype=float)
         if normals.ndim != 2 or normals.shape[1] != 3 or normals.shape[0] < 3:
-            raise ConfigError("cell_normals", f"expected (n >= 3) x 3 normals, got shape {normals.shape}")
+            raise ConfigError(
+                'cell_normals', f'expected (n >= 3) x 3 normals, got shape {normals.shape}'
+            )
         if not np.all(np.isfinite(normals)):
-            raise ConfigError("cell_normals", "contains NaN or Inf")
+            raise ConfigError('cell_normals', 'contains NaN or Inf')
         norms = np.linalg.norm(normals, axis=1)
         bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-3)
         if bad.size:
-            raise ConfigError("cell_normals", f"normals of cells {bad.tolist()} are not unit length (norms {norms[bad].round(4).tolist()})")
+            raise ConfigError(
+                'cell_normals',
+                f'normals of cells {bad.tolist()} are not unit length (norms {norms[bad].round(4).tolist()})',
+            )
         n = normals.shape[0]
-        object.__setattr__(self, "n_cells", n)
-        object.__setattr__(self, "normals_b", normals / norms[:, None])
+        object.__setattr__(self, 'n_cells', n)
+        object.__setattr__(self, 'normals_b', normals / norms[:, None])
         for key, name, positive in (
-            ("i_max_t0_a", "i_max_t0_a", True),
-            ("temp_coeff_a_per_c", "temp_coeff_a_per_c", False),
-            ("kelly_a_a_per_rad", "kelly_a_a_per_rad", False),
-            ("sense_resistance_ohm", "sense_resistance_ohm", True),
+            ('i_max_t0_a', 'i_max_t0_a', True),
+            ('temp_coeff_a_per_c', 'temp_coeff_a_per_c', False),
+            ('kelly_a_a_per_rad', 'kelly_a_a_per_rad', False),
+            ('sense_resistance_ohm', 'sense_resistance_ohm', True),
         ):
             value = np.broadcast_to(np.asarray(getattr(self, key), dtype=float), (n,)).copy()
             if not np.all(np.isfinite(value)):
-                raise ConfigError(name, "must be finite")
+                raise ConfigError(name, 'must be finite')
             if positive and np.any(value <= 0.0):
-                raise ConfigError(name, f"must be > 0, got {value.min()}")
+                raise ConfigError(name, f'must be > 0, got {value.min()}')
             if not positive and np.any(value < 0.0):
-                raise ConfigError(name, f"must be >= 0, got {value.min()}")
+                raise ConfigError(name, f'must be >= 0, got {value.min()}')
             value.setflags(write=False)
             object.__setattr__(self, key, value)
         if not 0.0 < self.kelly_threshold_rad < np.pi / 2:
-            raise ConfigError("kelly_threshold_deg", f"must be in (0, 90) deg, got {np.degrees(self.kelly_threshold_rad)}")
+            raise ConfigError(
+                'kelly_threshold_deg',
+                f'must be in (0, 90) deg, got {np.degrees(self.kelly_threshold_rad)}',
+            )
         if not np.isfinite(self.t0_c):
-            raise ConfigError("t0_c", "must be finite")
+            raise ConfigError('t0_c', 'must be finite')
         self.normals_b.setflags(write=False)
 
     @classmethod
@@ -108,12 +117,16 @@ class CellParams:
 
 def i_max_a(params: CellParams, temp_c: ArrayLike) -> FloatArray:
     """Normal-incidence photocurrent at temperature T [A], eq. (5): ``I_max,T0 − K (T − T0)``."""
-    return params.i_max_t0_a - params.temp_coeff_a_per_c * (np.asarray(temp_c, dtype=float) - params.t0_c)
+    return params.i_max_t0_a - params.temp_coeff_a_per_c * (
+        np.asarray(temp_c, dtype=float) - params.t0_c
+    )
 
 
 def kelly_deficit_a(params: CellParams, incidence_rad: ArrayLike) -> FloatArray:
     """Kelly term of eq. (4) [A]: ``a · u(θ − θ_th) · (θ − θ_th)``."""
-    return params.kelly_a_a_per_rad * np.maximum(np.asarray(incidence_rad, dtype=float) - params.kelly_threshold_rad, 0.0)
+    return params.kelly_a_a_per_rad * np.maximum(
+        np.asarray(incidence_rad, dtype=float) - params.kelly_threshold_rad, 0.0
+    )
 
 
 def photocurrent_a(
@@ -123,7 +136,8 @@ def photocurrent_a(
     temp_c: ArrayLike,
     irradiance_ratio: ArrayLike = 1.0,
 ) -> FloatArray:
-    """Cell photocurrent [A], eq. (6), for the direct sun.
+    """
+    Cell photocurrent [A], eq. (6), for the direct sun.
 
     :param cos_incidence: ``n_i · s`` per cell (``(..., n)``); values ≤ 0 give no current.
     :param temp_c: cell temperatures [°C] (``(..., n)``).
@@ -137,8 +151,11 @@ def photocurrent_a(
     return np.asarray(irradiance_ratio, dtype=float) * np.maximum(current, 0.0)
 
 
-def relative_response(params: CellParams, cos_incidence: ArrayLike, temp_c: ArrayLike | float | None = None) -> FloatArray:
-    """Angular response normalised to 1 at normal incidence (eq. 4 divided by ``I_max``).
+def relative_response(
+    params: CellParams, cos_incidence: ArrayLike, temp_c: ArrayLike | float | None = None
+) -> FloatArray:
+    """
+    Angular response normalised to 1 at normal incidence (eq. 4 divided by ``I_max``).
 
     Used to project diffuse (albedo) irradiance arriving from many directions on each cell.
     ``temp_c`` defaults to T0.
@@ -159,8 +176,11 @@ def current_from_voltage_a(params: CellParams, voltage_v: ArrayLike) -> FloatArr
     return np.asarray(voltage_v, dtype=float) / params.sense_resistance_ohm
 
 
-def incidence_from_current_rad(params: CellParams, *, current_a: ArrayLike, temp_c: ArrayLike, iterations: int = 6) -> FloatArray:
-    """Kelly-inverted incidence angle θ [rad] from a measured current (the inversion used by eq. 8).
+def incidence_from_current_rad(
+    params: CellParams, *, current_a: ArrayLike, temp_c: ArrayLike, iterations: int = 6
+) -> FloatArray:
+    """
+    Kelly-inverted incidence angle θ [rad] from a measured current (the inversion used by eq. 8).
 
     Solves ``I_max(T) cos θ − a (θ − θ_th)_+ = I`` for θ. Above ``I_max(T) cos θ_th`` the
     plain arccos is exact; below it Newton's method on the monotone Kelly branch
@@ -171,8 +191,14 @@ def incidence_from_current_rad(params: CellParams, *, current_a: ArrayLike, temp
     # here, not at the top, so that the simulator's users of this module do not load numba
     from ipss_ros.core.sun.kernel import incidence_many
 
-    i, imax, a = np.broadcast_arrays(np.asarray(current_a, dtype=float), i_max_a(params, temp_c), params.kelly_a_a_per_rad)
+    i, imax, a = np.broadcast_arrays(
+        np.asarray(current_a, dtype=float), i_max_a(params, temp_c), params.kelly_a_a_per_rad
+    )
     out = np.empty(i.shape)
-    incidence_many(*(np.array(x, dtype=np.float64, order="C").reshape(-1) for x in (i, imax, a)),
-                   float(params.kelly_threshold_rad), int(iterations), out.reshape(-1))
+    incidence_many(
+        *(np.array(x, dtype=np.float64, order='C').reshape(-1) for x in (i, imax, a)),
+        float(params.kelly_threshold_rad),
+        int(iterations),
+        out.reshape(-1),
+    )
     return out

@@ -1,4 +1,5 @@
-"""Sun-vector estimation from the 16 IPSS cell currents (paper §2.3, eqs. 7–10).
+"""
+Sun-vector estimation from the 16 IPSS cell currents (paper §2.3, eqs. 7–10).
 
 Three methods, each for one frame or a batch of N frames (``(N, n_cells)`` arrays):
 
@@ -52,16 +53,11 @@ the benches), so both paths give the same numbers bit for bit.
 
 from __future__ import annotations
 
-import math
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+import math
+import threading
 from typing import NamedTuple
-
-import numba
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
 
 from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.cell_model import CellParams
@@ -69,39 +65,69 @@ from ipss_ros.core.sun.kernel import (
     BLOCK_ROWS,
     DEGENERATE_GEOMETRY,
     ECLIPSE,
+    estimate_many,
+    estimate_one,
+    estimate_serial,
     INCONSISTENT,
+    kernel_params,
+    kernel_rows,
     NO_USABLE_CELLS,
     NOT_CONVERGED,
     OK,
     TOO_FEW_CELLS,
-    estimate_many,
-    estimate_one,
-    estimate_serial,
-    kernel_params,
-    kernel_rows,
 )
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 __all__ = [
-    "BLOCK_ROWS", "DEGENERATE_GEOMETRY", "ECLIPSE", "INCONSISTENT", "METHODS", "NOT_CONVERGED", "NO_USABLE_CELLS", "OK",
-    "REASONS", "RESIDUAL_TEST_P", "TOO_FEW_CELLS", "WEIGHTINGS", "EstimatorConfig", "SunEstimate", "SunEstimateBatch",
-    "SunValues", "estimate", "estimate_batch", "estimate_values", "warm_up",
+    'BLOCK_ROWS',
+    'DEGENERATE_GEOMETRY',
+    'ECLIPSE',
+    'INCONSISTENT',
+    'METHODS',
+    'NOT_CONVERGED',
+    'NO_USABLE_CELLS',
+    'OK',
+    'REASONS',
+    'RESIDUAL_TEST_P',
+    'TOO_FEW_CELLS',
+    'WEIGHTINGS',
+    'EstimatorConfig',
+    'SunEstimate',
+    'SunEstimateBatch',
+    'SunValues',
+    'estimate',
+    'estimate_batch',
+    'estimate_values',
+    'warm_up',
 ]
 
-METHODS = ("ml", "eq8", "eq10")
-WEIGHTINGS = ("binary", "sin2")
+METHODS = ('ml', 'eq8', 'eq10')
+WEIGHTINGS = ('binary', 'sin2')
 
 #: Reason names by code; ``reason == OK`` means a valid estimate.
-REASONS = ("ok", "eclipse", "too_few_cells", "degenerate_geometry", "not_converged", "no_usable_cells", "inconsistent")
+REASONS = (
+    'ok',
+    'eclipse',
+    'too_few_cells',
+    'degenerate_geometry',
+    'not_converged',
+    'no_usable_cells',
+    'inconsistent',
+)
 #: False-alarm probability of the ML residual (chi-square) test on a clean frame.
 RESIDUAL_TEST_P = 1e-6
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Estimator settings (one per driver; validated on construction).
+    """
+    Estimator settings (one per driver; validated on construction).
 
     :param cells: the cell model.
     :param method: ``ml``, ``eq8`` or ``eq10``.
@@ -127,8 +153,8 @@ class EstimatorConfig:
     """
 
     cells: CellParams
-    method: str = "ml"
-    weighting: str = "binary"
+    method: str = 'ml'
+    weighting: str = 'binary'
     max_incidence_rad: float = float(np.radians(75.0))
     min_current_a: float = 0.0
     enabled: BoolArray | None = None
@@ -150,58 +176,98 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         n = self.cells.n_cells
         if self.method not in METHODS:
-            raise ConfigError("method", f"must be one of {METHODS}, got {self.method!r}")
+            raise ConfigError('method', f'must be one of {METHODS}, got {self.method!r}')
         if self.weighting not in WEIGHTINGS:
-            raise ConfigError("weighting", f"must be one of {WEIGHTINGS}, got {self.weighting!r}")
+            raise ConfigError('weighting', f'must be one of {WEIGHTINGS}, got {self.weighting!r}')
         if not 0.0 < self.max_incidence_rad <= np.pi / 2:
-            raise ConfigError("max_incidence_deg", "must be in (0, 90]")
+            raise ConfigError('max_incidence_deg', 'must be in (0, 90]')
         if not (np.isfinite(self.min_current_a) and self.min_current_a >= 0.0):
-            raise ConfigError("min_current_a", "must be finite and >= 0")
+            raise ConfigError('min_current_a', 'must be finite and >= 0')
         if not (np.isfinite(self.voltage_noise_v) and self.voltage_noise_v > 0.0):
-            raise ConfigError("voltage_noise_v", "must be > 0")
+            raise ConfigError('voltage_noise_v', 'must be > 0')
         if not 0.0 <= self.min_conditioning < 1.0:
-            raise ConfigError("min_conditioning", "must be in [0, 1)")
+            raise ConfigError('min_conditioning', 'must be in [0, 1)')
         if self.iterations < 1:
-            raise ConfigError("iterations", "must be >= 1")
+            raise ConfigError('iterations', 'must be >= 1')
         if not 0.0 < self.convergence_sigma:
-            raise ConfigError("convergence_sigma", "must be > 0")
+            raise ConfigError('convergence_sigma', 'must be > 0')
         if not (math.isfinite(self.model_error_a) and self.model_error_a >= 0.0):
-            raise ConfigError("model_error_a", "must be finite and >= 0")
+            raise ConfigError('model_error_a', 'must be finite and >= 0')
         lo, hi = self.irradiance_scale_range
         if not 0.0 < lo < 1.0 < hi:
-            raise ConfigError("irradiance_scale_range", f"need 0 < low < 1 < high, got {self.irradiance_scale_range}")
+            raise ConfigError(
+                'irradiance_scale_range',
+                f'need 0 < low < 1 < high, got {self.irradiance_scale_range}',
+            )
         if not 0 <= self.max_excluded_cells <= n - 3:
-            raise ConfigError("max_excluded_cells", f"must be in 0..{n - 3}")
-        enabled = np.ones(n, dtype=bool) if self.enabled is None else np.asarray(self.enabled, dtype=bool)
+            raise ConfigError('max_excluded_cells', f'must be in 0..{n - 3}')
+        enabled = (
+            np.ones(n, dtype=bool)
+            if self.enabled is None
+            else np.asarray(self.enabled, dtype=bool)
+        )
         if enabled.shape != (n,):
-            raise ConfigError("disabled_cells", f"expected {n} enabled flags, got shape {enabled.shape}")
+            raise ConfigError(
+                'disabled_cells', f'expected {n} enabled flags, got shape {enabled.shape}'
+            )
         enabled = enabled.copy()
         enabled.setflags(write=False)
-        object.__setattr__(self, "enabled", enabled)
+        object.__setattr__(self, 'enabled', enabled)
         a = self.cells.normals_b
         # products n_j n_k for the 6 unique entries of a symmetric 3x3 (xx, xy, xz, yy, yz, zz)
-        prod = np.stack([a[:, 0] * a[:, 0], a[:, 0] * a[:, 1], a[:, 0] * a[:, 2], a[:, 1] * a[:, 1], a[:, 1] * a[:, 2], a[:, 2] * a[:, 2]], axis=1)
+        prod = np.stack(
+            [
+                a[:, 0] * a[:, 0],
+                a[:, 0] * a[:, 1],
+                a[:, 0] * a[:, 2],
+                a[:, 1] * a[:, 1],
+                a[:, 1] * a[:, 2],
+                a[:, 2] * a[:, 2],
+            ],
+            axis=1,
+        )
         c = self.cells
         # the kernel's cell table and parameter vector (writable: see kernel.kernel_rows)
-        krows = kernel_rows(c.normals_b, c.sense_resistance_ohm, c.i_max_t0_a, c.temp_coeff_a_per_c, c.kelly_a_a_per_rad, enabled, prod,
-                            self.current_noise_a)
-        object.__setattr__(self, "_kernel_rows", krows)
+        krows = kernel_rows(
+            c.normals_b,
+            c.sense_resistance_ohm,
+            c.i_max_t0_a,
+            c.temp_coeff_a_per_c,
+            c.kelly_a_a_per_rad,
+            enabled,
+            prod,
+            self.current_noise_a,
+        )
+        object.__setattr__(self, '_kernel_rows', krows)
         noise2 = float(self.current_noise_a.mean()) ** 2
         # χ² limits by degrees of freedom (none: no test)
-        limits = np.array([math.inf] + [float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1)])
+        limits = np.array(
+            [math.inf] + [float(chi2.isf(RESIDUAL_TEST_P, dof)) for dof in range(1, n + 1)]
+        )
         lo, hi = self.irradiance_scale_range
-        par = kernel_params(method=METHODS.index(self.method), sin2=self.weighting == "sin2", t0_c=c.t0_c,
-                            min_current_a=self.min_current_a, kelly_threshold_rad=c.kelly_threshold_rad,
-                            cos_max_incidence=float(np.cos(self.max_incidence_rad)), estimate_irradiance=self.estimate_irradiance,
-                            iterations=self.iterations, max_excluded=self.max_excluded_cells,
-                            min_conditioning=self.min_conditioning, scale_lo=lo, scale_hi=hi,
-                            noise_eff2=noise2 + self.model_error_a**2, noise2=noise2,
-                            convergence_sigma=self.convergence_sigma, chi2_limit=limits)
-        object.__setattr__(self, "_kernel_params", par)
-        object.__setattr__(self, "_all_usable", np.ones(n, dtype=bool))
-        object.__setattr__(self, "_all_usable_row", np.ones((1, n), dtype=bool))
-        object.__setattr__(self, "_no_albedo", np.zeros(n))
-        object.__setattr__(self, "_no_albedo_row", np.zeros((1, n)))
+        par = kernel_params(
+            method=METHODS.index(self.method),
+            sin2=self.weighting == 'sin2',
+            t0_c=c.t0_c,
+            min_current_a=self.min_current_a,
+            kelly_threshold_rad=c.kelly_threshold_rad,
+            cos_max_incidence=float(np.cos(self.max_incidence_rad)),
+            estimate_irradiance=self.estimate_irradiance,
+            iterations=self.iterations,
+            max_excluded=self.max_excluded_cells,
+            min_conditioning=self.min_conditioning,
+            scale_lo=lo,
+            scale_hi=hi,
+            noise_eff2=noise2 + self.model_error_a**2,
+            noise2=noise2,
+            convergence_sigma=self.convergence_sigma,
+            chi2_limit=limits,
+        )
+        object.__setattr__(self, '_kernel_params', par)
+        object.__setattr__(self, '_all_usable', np.ones(n, dtype=bool))
+        object.__setattr__(self, '_all_usable_row', np.ones((1, n), dtype=bool))
+        object.__setattr__(self, '_no_albedo', np.zeros(n))
+        object.__setattr__(self, '_no_albedo_row', np.zeros((1, n)))
 
     @property
     def current_noise_a(self) -> FloatArray:
@@ -224,9 +290,11 @@ class SunEstimate:
 
 
 class SunValues(NamedTuple):
-    """One sample's result as plain Python values: what :class:`SunEstimate` holds, built
+    """
+    One sample's result as plain Python values: what :class:`SunEstimate` holds, built
     without a numpy array and a dataclass per sample (the driver node's per-frame path,
-    :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the floats are NaN."""
+    :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the floats are NaN.
+    """
 
     reason: int  # code into REASONS; OK (0) = valid
     sun_b: tuple[float, float, float] | None  # unit sun vector, body frame
@@ -239,7 +307,8 @@ class SunValues(NamedTuple):
 
 @dataclass(frozen=True)
 class SunEstimateBatch:
-    """Results for N samples. Invalid rows have NaN in ``sun_b``, ``residual_a``, ``sigma_rad``.
+    """
+    Results for N samples. Invalid rows have NaN in ``sun_b``, ``residual_a``, ``sigma_rad``.
 
     :ivar valid: ``(N,)`` True where a sun vector was found.
     :ivar reason: ``(N,)`` codes into :data:`REASONS`.
@@ -300,7 +369,8 @@ def estimate_batch(
     albedo_ratio: ArrayLike | None = None,
     workers: int | None = None,
 ) -> SunEstimateBatch:
-    """Estimate N sun vectors from ``(N, n_cells)`` sense voltages [V] and temperatures [°C].
+    """
+    Estimate N sun vectors from ``(N, n_cells)`` sense voltages [V] and temperatures [°C].
 
     Rows are independent: the compiled per-frame estimator (:mod:`.kernel`, the same code
     as :func:`estimate_values`) runs over blocks of :data:`BLOCK_ROWS` rows on numba's
@@ -317,13 +387,15 @@ def estimate_batch(
     t = _float_rows(temp_c)
     n_cells = cfg.cells.n_cells
     if v.shape != t.shape or v.shape[1] != n_cells:
-        raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})")
+        raise ValueError(
+            f'voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})'
+        )
     if usable is None:
         u = cfg._all_usable_row
     else:
         u = np.ascontiguousarray(np.atleast_2d(np.asarray(usable, dtype=bool)))
         if u.shape != v.shape:
-            raise ValueError(f"usable mask {u.shape} must be {v.shape}")
+            raise ValueError(f'usable mask {u.shape} must be {v.shape}')
         if not u.flags.writeable:
             u = u.copy()
     if albedo_ratio is None:
@@ -331,9 +403,9 @@ def estimate_batch(
     else:
         alb = _float_rows(albedo_ratio)
         if alb.shape not in (v.shape, (1, n_cells)):
-            raise ValueError(f"albedo_ratio {alb.shape} must be {v.shape} or (1, {n_cells})")
+            raise ValueError(f'albedo_ratio {alb.shape} must be {v.shape} or (1, {n_cells})')
     if workers is not None and workers < 0:
-        raise ValueError(f"workers must be >= 0, got {workers}")
+        raise ValueError(f'workers must be >= 0, got {workers}')
     n = v.shape[0]
     reason = np.empty(n, dtype=np.int8)
     sun_b = np.empty((n, 3))
@@ -344,9 +416,25 @@ def estimate_batch(
     sigma_post_rad = np.empty(n)
     scale = np.empty(n)
     if n <= BLOCK_ROWS or workers == 1:
-        estimate_serial(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params, reason, sun_b, used, cells_used, residual_a,
-                        sigma_rad, sigma_post_rad, scale)
-        return _batch_result(reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale)
+        estimate_serial(
+            v,
+            t,
+            u,
+            alb,
+            cfg._kernel_rows,
+            cfg._kernel_params,
+            reason,
+            sun_b,
+            used,
+            cells_used,
+            residual_a,
+            sigma_rad,
+            sigma_post_rad,
+            scale,
+        )
+        return _batch_result(
+            reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale
+        )
     # one batch at a time: numba's fallback thread pool (workqueue, where neither TBB nor
     # OpenMP is installed) must not be entered from two threads at once
     with _BATCH_LOCK:
@@ -354,17 +442,51 @@ def estimate_batch(
         if workers:
             numba.set_num_threads(min(workers, numba.config.NUMBA_NUM_THREADS))
         try:
-            estimate_many(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params, BLOCK_ROWS, reason, sun_b, used, cells_used,
-                          residual_a, sigma_rad, sigma_post_rad, scale)
+            estimate_many(
+                v,
+                t,
+                u,
+                alb,
+                cfg._kernel_rows,
+                cfg._kernel_params,
+                BLOCK_ROWS,
+                reason,
+                sun_b,
+                used,
+                cells_used,
+                residual_a,
+                sigma_rad,
+                sigma_post_rad,
+                scale,
+            )
         finally:
             numba.set_num_threads(threads)
-    return _batch_result(reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale)
+    return _batch_result(
+        reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale
+    )
 
 
-def _batch_result(reason: NDArray[np.int8], sun_b: FloatArray, used: BoolArray, cells_used: NDArray[np.int64],
-                  residual_a: FloatArray, sigma_rad: FloatArray, sigma_post_rad: FloatArray, scale: FloatArray) -> SunEstimateBatch:
-    return SunEstimateBatch(valid=reason == OK, reason=reason, sun_b=sun_b, used=used, cells_used=cells_used, residual_a=residual_a,
-                            sigma_rad=sigma_rad, sigma_post_rad=sigma_post_rad, irradiance_scale=scale)
+def _batch_result(
+    reason: NDArray[np.int8],
+    sun_b: FloatArray,
+    used: BoolArray,
+    cells_used: NDArray[np.int64],
+    residual_a: FloatArray,
+    sigma_rad: FloatArray,
+    sigma_post_rad: FloatArray,
+    scale: FloatArray,
+) -> SunEstimateBatch:
+    return SunEstimateBatch(
+        valid=reason == OK,
+        reason=reason,
+        sun_b=sun_b,
+        used=used,
+        cells_used=cells_used,
+        residual_a=residual_a,
+        sigma_rad=sigma_rad,
+        sigma_post_rad=sigma_post_rad,
+        irradiance_scale=scale,
+    )
 
 
 def estimate(
@@ -375,7 +497,8 @@ def estimate(
     usable: ArrayLike | None = None,
     albedo_ratio: ArrayLike | None = None,
 ) -> SunEstimate:
-    """Estimate one sun vector from ``(n_cells,)`` voltages [V] and temperatures [°C].
+    """
+    Estimate one sun vector from ``(n_cells,)`` voltages [V] and temperatures [°C].
 
     The per-frame path (the kernel :func:`estimate_values` runs) on arrays, with a
     :class:`SunEstimate`; the same numbers as the row of :func:`estimate_batch`.
@@ -388,24 +511,34 @@ def estimate(
     t = np.array(temp_c, dtype=np.float64).reshape(-1)
     n = cfg.cells.n_cells
     if v.shape != (n,) or t.shape != (n,):
-        raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be ({n},)")
+        raise ValueError(f'voltage {v.shape} and temperature {t.shape} must both be ({n},)')
     if usable is None:
         u = cfg._all_usable
     else:
         u = np.array(usable, dtype=bool).reshape(-1)
         if u.shape != (n,):
-            raise ValueError(f"usable mask {u.shape} must be ({n},)")
+            raise ValueError(f'usable mask {u.shape} must be ({n},)')
     if albedo_ratio is None:
         alb = cfg._no_albedo
     else:
         alb = np.array(albedo_ratio, dtype=np.float64).reshape(-1)
         if alb.shape != (n,):
-            raise ValueError(f"albedo_ratio {alb.shape} must be ({n},)")
-    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(v, t, u, alb, cfg._kernel_rows, cfg._kernel_params)
+            raise ValueError(f'albedo_ratio {alb.shape} must be ({n},)')
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
+        v, t, u, alb, cfg._kernel_rows, cfg._kernel_params
+    )
     if code != OK:
         return _INVALID_ESTIMATE[code]
-    return SunEstimate(valid=True, reason=REASONS[OK], sun_b=np.array((sx, sy, sz)), cells_used=n_used, residual_a=residual,
-                       sigma_rad=sigma, sigma_post_rad=sigma_post, irradiance_scale=k)
+    return SunEstimate(
+        valid=True,
+        reason=REASONS[OK],
+        sun_b=np.array((sx, sy, sz)),
+        cells_used=n_used,
+        residual_a=residual,
+        sigma_rad=sigma,
+        sigma_post_rad=sigma_post,
+        irradiance_scale=k,
+    )
 
 
 def estimate_values(
@@ -416,7 +549,8 @@ def estimate_values(
     usable: Sequence[bool] | None = None,
     albedo_ratio: Sequence[float] | None = None,
 ) -> SunValues:
-    """Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
+    """
+    Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
 
     The per-frame path of the driver node (paper eqs. 6–10): the compiled per-frame
     estimator of :mod:`.kernel` (on 16 values numpy's per-call overhead would be far
@@ -432,30 +566,54 @@ def estimate_values(
     :raises ValueError: a sequence does not hold ``n_cells`` values.
     """
     n = cfg.cells.n_cells
-    if (len(voltage_v) != n or len(temp_c) != n or (usable is not None and len(usable) != n)
-            or (albedo_ratio is not None and len(albedo_ratio) != n)):
-        raise ValueError(f"voltage ({len(voltage_v)}), temperature ({len(temp_c)}), usable and albedo_ratio must all "
-                         f"hold {n} values")
+    if (
+        len(voltage_v) != n
+        or len(temp_c) != n
+        or (usable is not None and len(usable) != n)
+        or (albedo_ratio is not None and len(albedo_ratio) != n)
+    ):
+        raise ValueError(
+            f'voltage ({len(voltage_v)}), temperature ({len(temp_c)}), usable and albedo_ratio must all '
+            f'hold {n} values'
+        )
     u = cfg._all_usable if usable is None else np.array(usable, dtype=bool)
     alb = cfg._no_albedo if albedo_ratio is None else np.array(albedo_ratio, dtype=np.float64)
     code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
-        np.array(voltage_v, dtype=np.float64), np.array(temp_c, dtype=np.float64), u, alb, cfg._kernel_rows,
-        cfg._kernel_params)
+        np.array(voltage_v, dtype=np.float64),
+        np.array(temp_c, dtype=np.float64),
+        u,
+        alb,
+        cfg._kernel_rows,
+        cfg._kernel_params,
+    )
     if code != OK:
         return _INVALID_VALUES[code]
     return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)
 
 
 #: The invalid results by reason code (immutable, shared).
-_INVALID_VALUES = tuple(SunValues(code, None, 0, math.nan, math.nan, math.nan, math.nan) for code in range(len(REASONS)))
+_INVALID_VALUES = tuple(
+    SunValues(code, None, 0, math.nan, math.nan, math.nan, math.nan)
+    for code in range(len(REASONS))
+)
 _INVALID_ESTIMATE = tuple(
-    SunEstimate(valid=False, reason=REASONS[code], sun_b=None, cells_used=0, residual_a=math.nan, sigma_rad=math.nan,
-                sigma_post_rad=math.nan, irradiance_scale=math.nan)
-    for code in range(len(REASONS)))
+    SunEstimate(
+        valid=False,
+        reason=REASONS[code],
+        sun_b=None,
+        cells_used=0,
+        residual_a=math.nan,
+        sigma_rad=math.nan,
+        sigma_post_rad=math.nan,
+        irradiance_scale=math.nan,
+    )
+    for code in range(len(REASONS))
+)
 
 
 def warm_up(cfg: EstimatorConfig, *, batch: bool = False) -> None:
-    """Run the per-frame kernel once on a dark frame, so that it is loaded (or, the first
+    """
+    Run the per-frame kernel once on a dark frame, so that it is loaded (or, the first
     time on a machine, compiled: a few seconds) before real frames arrive.
 
     :param batch: also the batch kernels of :func:`estimate_batch`, serial and parallel (not
@@ -465,4 +623,6 @@ def warm_up(cfg: EstimatorConfig, *, batch: bool = False) -> None:
     estimate_values(cfg, voltage_v=[0.0] * n, temp_c=[cfg.cells.t0_c] * n)
     if batch:
         for rows in (1, BLOCK_ROWS + 1):
-            estimate_batch(cfg, voltage_v=np.zeros((rows, n)), temp_c=np.full((rows, n), cfg.cells.t0_c))
+            estimate_batch(
+                cfg, voltage_v=np.zeros((rows, n)), temp_c=np.full((rows, n), cfg.cells.t0_c)
+            )

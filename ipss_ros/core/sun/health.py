@@ -1,4 +1,5 @@
-"""Cell health across frames: fault detection, isolation and recovery (FDI) for the IPSS cells.
+"""
+Cell health across frames: fault detection, isolation and recovery (FDI) for the IPSS cells.
 
 The estimator's χ² test (:mod:`ipss_ros.core.sun.estimator`) judges one frame alone: it
 excludes at most ``max_excluded_cells`` cells and forgets them at the next frame. A failed
@@ -73,24 +74,38 @@ from dataclasses import dataclass
 import math
 from typing import NamedTuple
 
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.sun.estimator import (
+    _INVALID_VALUES,
+    EstimatorConfig,
+    SunEstimateBatch,
+    SunValues,
+)
+from ipss_ros.core.sun.kernel import (
+    _jit,
+    estimate_one,
+    INCONSISTENT,
+    NOT_CONVERGED,
+    OK,
+    P_KELLY_TH,
+    P_MIN_CURRENT,
+    P_T0,
+)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.sun.estimator import _INVALID_VALUES, EstimatorConfig, SunEstimateBatch, SunValues
-from ipss_ros.core.sun.kernel import INCONSISTENT, NOT_CONVERGED, OK, P_KELLY_TH, P_MIN_CURRENT, P_T0, _jit, estimate_one
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 #: Cell states (:attr:`CellHealth.state`): no evidence, some evidence (still used), failed (excluded).
 HEALTHY, SUSPECT, FAILED = 0, 1, 2
-STATES = ("healthy", "suspect", "failed")
+STATES = ('healthy', 'suspect', 'failed')
 
 
 @dataclass(frozen=True)
 class HealthConfig:
-    """Thresholds of the cross-frame cell health (see the module docstring for their rationale).
+    """
+    Thresholds of the cross-frame cell health (see the module docstring for their rationale).
 
     :param gate_sigma: a cell disagrees with the reference fit when ``|z| > gate_sigma``.
     :param fail_evidence: evidence at which a cell is declared failed.
@@ -117,29 +132,45 @@ class HealthConfig:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0.0):
-            raise ConfigError("fdi_gate_sigma", f"must be > 0, got {self.gate_sigma}")
+            raise ConfigError('fdi_gate_sigma', f'must be > 0, got {self.gate_sigma}')
         if not (math.isfinite(self.fail_evidence) and self.fail_evidence >= 1.0):
-            raise ConfigError("fdi_fail_evidence", f"must be >= 1, got {self.fail_evidence}")
+            raise ConfigError('fdi_fail_evidence', f'must be >= 1, got {self.fail_evidence}')
         if not (math.isfinite(self.evidence_decay) and self.evidence_decay >= 0.0):
-            raise ConfigError("fdi_evidence_decay", f"must be >= 0, got {self.evidence_decay}")
+            raise ConfigError('fdi_evidence_decay', f'must be >= 0, got {self.evidence_decay}')
         if not self.max_evidence >= self.fail_evidence:
-            raise ConfigError("fdi_max_evidence", f"must be >= fdi_fail_evidence ({self.fail_evidence}), got {self.max_evidence}")
+            raise ConfigError(
+                'fdi_max_evidence',
+                f'must be >= fdi_fail_evidence ({self.fail_evidence}), got {self.max_evidence}',
+            )
         if self.recover_frames < 1:
-            raise ConfigError("fdi_recover_frames", f"must be >= 1, got {self.recover_frames}")
+            raise ConfigError('fdi_recover_frames', f'must be >= 1, got {self.recover_frames}')
         if not 0.0 <= self.recover_sun_motion_rad <= math.pi:
-            raise ConfigError("fdi_recover_sun_motion_deg", "must be in [0, 180] deg")
+            raise ConfigError('fdi_recover_sun_motion_deg', 'must be in [0, 180] deg')
         if self.max_failed < 0:
-            raise ConfigError("fdi_max_failed", f"must be >= 0, got {self.max_failed}")
+            raise ConfigError('fdi_max_failed', f'must be >= 0, got {self.max_failed}')
         if self.search_depth not in (0, 1, 2):
-            raise ConfigError("fdi_search_depth", f"must be 0, 1 or 2, got {self.search_depth}")
+            raise ConfigError('fdi_search_depth', f'must be 0, 1 or 2, got {self.search_depth}')
         if not self.impossible_current_ratio > 1.0:
-            raise ConfigError("fdi_impossible_current_ratio", f"must be > 1, got {self.impossible_current_ratio}")
+            raise ConfigError(
+                'fdi_impossible_current_ratio', f'must be > 1, got {self.impossible_current_ratio}'
+            )
 
     def vector(self) -> FloatArray:
         """The parameter vector of the compiled update (positions ``H_*``)."""
-        return np.array([self.gate_sigma, self.fail_evidence, self.evidence_decay, self.max_evidence, self.recover_frames,
-                         math.cos(self.recover_sun_motion_rad), self.max_failed, self.search_depth,
-                         self.impossible_current_ratio], dtype=np.float64)
+        return np.array(
+            [
+                self.gate_sigma,
+                self.fail_evidence,
+                self.evidence_decay,
+                self.max_evidence,
+                self.recover_frames,
+                math.cos(self.recover_sun_motion_rad),
+                self.max_failed,
+                self.search_depth,
+                self.impossible_current_ratio,
+            ],
+            dtype=np.float64,
+        )
 
 
 class CellChange(NamedTuple):
@@ -160,13 +191,25 @@ class FrameHealth(NamedTuple):
 
 
 #: Positions in the health parameter vector (:meth:`HealthConfig.vector`).
-(H_GATE, H_FAIL, H_DECAY, H_MAX_EVIDENCE, H_RECOVER_FRAMES, H_COS_RECOVER_MOTION, H_MAX_FAILED, H_SEARCH_DEPTH,
- H_IMPOSSIBLE) = range(9)
+(
+    H_GATE,
+    H_FAIL,
+    H_DECAY,
+    H_MAX_EVIDENCE,
+    H_RECOVER_FRAMES,
+    H_COS_RECOVER_MOTION,
+    H_MAX_FAILED,
+    H_SEARCH_DEPTH,
+    H_IMPOSSIBLE,
+) = range(9)
 
 
 @_jit
-def _model_current_a(rows: FloatArray, par: FloatArray, j: int, sx: float, sy: float, sz: float, temp_c: float) -> float:
-    """Eq. 6 for cell ``j`` of the kernel's cell table and the direction ``s`` (scale 1) [A].
+def _model_current_a(
+    rows: FloatArray, par: FloatArray, j: int, sx: float, sy: float, sz: float, temp_c: float
+) -> float:
+    """
+    Eq. 6 for cell ``j`` of the kernel's cell table and the direction ``s`` (scale 1) [A].
 
     The kernel's cell table and the kernel's model (:func:`ipss_ros.core.sun.kernel._fit`
     evaluates the same expression); :func:`ipss_ros.core.sun.cell_model.photocurrent_a` is
@@ -182,16 +225,34 @@ def _model_current_a(rows: FloatArray, par: FloatArray, j: int, sx: float, sy: f
 
 
 @_jit
-def _albedo_current_a(rows: FloatArray, par: FloatArray, j: int, ratio: float, temp_c: float) -> float:
-    """The known albedo current of cell ``j`` [A]: the predicted albedo irradiance ratio × I_max(T),
-    as the kernel's ``_screen`` adds it to the model (0 without albedo aiding)."""
+def _albedo_current_a(
+    rows: FloatArray, par: FloatArray, j: int, ratio: float, temp_c: float
+) -> float:
+    """
+    The known albedo current of cell ``j`` [A]: the predicted albedo irradiance ratio × I_max(T),
+    as the kernel's ``_screen`` adds it to the model (0 without albedo aiding).
+    """
     return ratio * (rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])) if ratio != 0.0 else 0.0
 
 
 @_jit
-def _disagreements(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: FloatArray, excluded: BoolArray, rows: FloatArray,
-                   par: FloatArray, hpar: FloatArray, sigma_a: FloatArray, sx: float, sy: float, sz: float, k: float) -> int:
-    """Cells (usable, enabled, not excluded, informative) whose reading is more than the gate off the fit ``(s, k)``.
+def _disagreements(
+    v: FloatArray,
+    t: FloatArray,
+    usable: BoolArray,
+    albedo: FloatArray,
+    excluded: BoolArray,
+    rows: FloatArray,
+    par: FloatArray,
+    hpar: FloatArray,
+    sigma_a: FloatArray,
+    sx: float,
+    sy: float,
+    sz: float,
+    k: float,
+) -> int:
+    """
+    Cells (usable, enabled, not excluded, informative) whose reading is more than the gate off the fit ``(s, k)``.
 
     The consensus measure of a fit: the dark cells vote as well as the lit ones, so a fit
     that a majority of stuck lit cells would make consistent is outvoted by the healthy cells
@@ -201,21 +262,40 @@ def _disagreements(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Floa
     min_current = par[P_MIN_CURRENT]
     count = 0
     for j in range(n):
-        if excluded[j] or not (usable[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j])):
+        if excluded[j] or not (
+            usable[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j])
+        ):
             continue
         current = v[j] / rows[j, 3]
-        model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(rows, par, j, albedo[j], t[j])
-        if (current >= min_current or model >= min_current) and abs(current - model) > hpar[H_GATE] * sigma_a[j]:
+        model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(
+            rows, par, j, albedo[j], t[j]
+        )
+        if (current >= min_current or model >= min_current) and abs(current - model) > hpar[
+            H_GATE
+        ] * sigma_a[j]:
             count += 1
     return count
 
 
 @_jit
-def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: FloatArray, rows: FloatArray, par: FloatArray, hpar: FloatArray,
-                  sigma_a: FloatArray, excluded: BoolArray, evidence: FloatArray, agree_run: NDArray[np.int64],
-                  run_start: FloatArray, z: FloatArray, changes: FloatArray) -> tuple[int, int, float, float, float, float, float,
-                                                                                       float, float, bool, int]:
-    """One frame of :class:`CellHealth` (steps 1–5 of the module docstring), in place.
+def _health_frame(
+    v: FloatArray,
+    t: FloatArray,
+    usable: BoolArray,
+    albedo: FloatArray,
+    rows: FloatArray,
+    par: FloatArray,
+    hpar: FloatArray,
+    sigma_a: FloatArray,
+    excluded: BoolArray,
+    evidence: FloatArray,
+    agree_run: NDArray[np.int64],
+    run_start: FloatArray,
+    z: FloatArray,
+    changes: FloatArray,
+) -> tuple[int, int, float, float, float, float, float, float, float, bool, int]:
+    """
+    One frame of :class:`CellHealth` (steps 1–5 of the module docstring), in place.
 
     Updates ``excluded``, ``evidence``, ``agree_run``, ``run_start`` (per-cell Sun direction at
     the start of a failed cell's agreement run) and ``z``; writes each state change as a row
@@ -232,18 +312,30 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Float
     code = out[0]
     found = code == OK
     sx, sy, sz, k = out[2], out[3], out[4], out[8]
-    base_d = _disagreements(v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k) if found else n + 1
+    base_d = (
+        _disagreements(v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k)
+        if found
+        else n + 1
+    )
     published = found
-    if (base_d > 0 and (found or code == INCONSISTENT or code == NOT_CONVERGED)) and hpar[H_SEARCH_DEPTH] > 0:
+    if (base_d > 0 and (found or code == INCONSISTENT or code == NOT_CONVERGED)) and hpar[
+        H_SEARCH_DEPTH
+    ] > 0:
         # the reference fit: the fit that the fewest cells disagree with, over the published
         # one and those with one, then two more lit cells left out
         lit = np.empty(n, dtype=np.int64)
         n_lit = 0
         for j in range(n):
-            if mask[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j]) and v[j] / rows[j, 3] >= min_current:
+            if (
+                mask[j]
+                and rows[j, 7] != 0.0
+                and math.isfinite(v[j])
+                and math.isfinite(t[j])
+                and v[j] / rows[j, 3] >= min_current
+            ):
                 lit[n_lit] = j
                 n_lit += 1
-        order = lit[:n_lit][np.argsort(-evidence[lit[:n_lit]], kind="mergesort")]
+        order = lit[:n_lit][np.argsort(-evidence[lit[:n_lit]], kind='mergesort')]
         best_d = base_d
         best_used = out[1] if found else -1
         best_res = out[5] if found else math.inf
@@ -264,8 +356,25 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Float
                         mask[order[i_b]] = True
                     if r[0] != OK:
                         continue
-                    d = _disagreements(v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, r[2], r[3], r[4], r[8])
-                    if d < best_d or (d == best_d and (r[1] > best_used or (r[1] == best_used and r[5] < best_res))):
+                    d = _disagreements(
+                        v,
+                        t,
+                        usable,
+                        albedo,
+                        excluded,
+                        rows,
+                        par,
+                        hpar,
+                        sigma_a,
+                        r[2],
+                        r[3],
+                        r[4],
+                        r[8],
+                    )
+                    if d < best_d or (
+                        d == best_d
+                        and (r[1] > best_used or (r[1] == best_used and r[5] < best_res))
+                    ):
                         if d < base_d:
                             published = False  # another fit agrees with more cells: the frame's fit is not trusted
                         best_d, best_used, best_res = d, r[1], r[5]
@@ -291,7 +400,9 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Float
         disagree = current > hpar[H_IMPOSSIBLE] * imax
         tested = False  # an agreement that says something: the fit predicts a current the gate tells from 0
         if found:
-            model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(rows, par, j, albedo[j], t[j])
+            model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(
+                rows, par, j, albedo[j], t[j]
+            )
             z[j] = (current - model) / sigma_a[j]
             if (current >= min_current or model >= min_current) and abs(z[j]) > gate:
                 disagree = True
@@ -311,7 +422,12 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Float
         agree_run[j] += 1
         cos_moved = run_start[j, 0] * sx + run_start[j, 1] * sy + run_start[j, 2] * sz
         if agree_run[j] >= hpar[H_RECOVER_FRAMES] and cos_moved <= hpar[H_COS_RECOVER_MOTION]:
-            changes[n_changes, 0], changes[n_changes, 1], changes[n_changes, 2], changes[n_changes, 3] = j, 0.0, evidence[j], z[j]
+            (
+                changes[n_changes, 0],
+                changes[n_changes, 1],
+                changes[n_changes, 2],
+                changes[n_changes, 3],
+            ) = (j, 0.0, evidence[j], z[j])
             n_changes += 1
             excluded[j] = False
             evidence[j] = 0.0
@@ -321,25 +437,52 @@ def _health_frame(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: Float
     while n_excluded < hpar[H_MAX_FAILED]:
         worst = -1
         for j in range(n):
-            if not excluded[j] and evidence[j] >= hpar[H_FAIL] and (worst < 0 or evidence[j] > evidence[worst]):
+            if (
+                not excluded[j]
+                and evidence[j] >= hpar[H_FAIL]
+                and (worst < 0 or evidence[j] > evidence[worst])
+            ):
                 worst = j
         if worst < 0:
             break
         excluded[worst] = True
         agree_run[worst] = 0
-        changes[n_changes, 0], changes[n_changes, 1], changes[n_changes, 2], changes[n_changes, 3] = (
-            worst, 1.0, evidence[worst], z[worst])
+        (
+            changes[n_changes, 0],
+            changes[n_changes, 1],
+            changes[n_changes, 2],
+            changes[n_changes, 3],
+        ) = (worst, 1.0, evidence[worst], z[worst])
         n_changes += 1
         n_excluded += 1
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], found, n_changes
 
 
 @_jit
-def _health_many(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: FloatArray, rows: FloatArray, par: FloatArray, hpar: FloatArray,
-                 sigma_a: FloatArray, excluded: BoolArray, evidence: FloatArray, agree_run: NDArray[np.int64],
-                 run_start: FloatArray, reason: NDArray[np.int8], sun_b: FloatArray, cells_used: NDArray[np.int64],
-                 residual_a: FloatArray, sigma_rad: FloatArray, sigma_post_rad: FloatArray, scale: FloatArray,
-                 excluded_out: BoolArray, evidence_out: FloatArray, z_out: FloatArray) -> None:
+def _health_many(
+    v: FloatArray,
+    t: FloatArray,
+    usable: BoolArray,
+    albedo: FloatArray,
+    rows: FloatArray,
+    par: FloatArray,
+    hpar: FloatArray,
+    sigma_a: FloatArray,
+    excluded: BoolArray,
+    evidence: FloatArray,
+    agree_run: NDArray[np.int64],
+    run_start: FloatArray,
+    reason: NDArray[np.int8],
+    sun_b: FloatArray,
+    cells_used: NDArray[np.int64],
+    residual_a: FloatArray,
+    sigma_rad: FloatArray,
+    sigma_post_rad: FloatArray,
+    scale: FloatArray,
+    excluded_out: BoolArray,
+    evidence_out: FloatArray,
+    z_out: FloatArray,
+) -> None:
     """:func:`_health_frame` over the rows of ``v`` in order (``usable``, ``albedo`` ``(N, n)`` or ``(1, n)``)."""
     n = rows.shape[0]
     changes = np.empty((n, 4))
@@ -348,8 +491,22 @@ def _health_many(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: FloatA
     for i in range(v.shape[0]):
         for j in range(n):
             excluded_out[i, j] = excluded[j]
-        out = _health_frame(v[i], t[i], usable[i] if per_row else usable[0], albedo[i] if albedo_per_row else albedo[0], rows, par, hpar, sigma_a, excluded, evidence,
-                            agree_run, run_start, z_out[i], changes)
+        out = _health_frame(
+            v[i],
+            t[i],
+            usable[i] if per_row else usable[0],
+            albedo[i] if albedo_per_row else albedo[0],
+            rows,
+            par,
+            hpar,
+            sigma_a,
+            excluded,
+            evidence,
+            agree_run,
+            run_start,
+            z_out[i],
+            changes,
+        )
         reason[i] = out[0]
         cells_used[i] = out[1]
         sun_b[i, 0], sun_b[i, 1], sun_b[i, 2] = out[2], out[3], out[4]
@@ -359,7 +516,8 @@ def _health_many(v: FloatArray, t: FloatArray, usable: BoolArray, albedo: FloatA
 
 
 class CellHealth:
-    """Cross-frame health of the cells of one sensor (mutable state; see the module docstring).
+    """
+    Cross-frame health of the cells of one sensor (mutable state; see the module docstring).
 
     :param est: the estimator configuration the fits use (its ``enabled`` cells are judged).
     :param cfg: the thresholds.
@@ -370,7 +528,9 @@ class CellHealth:
         self.cfg = cfg if cfg is not None else HealthConfig()
         n = est.cells.n_cells
         self._n = n
-        self._sigma_a = np.ascontiguousarray(np.sqrt(est.current_noise_a ** 2 + est.model_error_a ** 2), dtype=np.float64)
+        self._sigma_a = np.ascontiguousarray(
+            np.sqrt(est.current_noise_a**2 + est.model_error_a**2), dtype=np.float64
+        )
         self._hpar = self.cfg.vector()
         self._rows = est._kernel_rows
         self._par = est._kernel_params
@@ -404,10 +564,16 @@ class CellHealth:
         self.agree_run[:] = 0
         self.last_z[:] = np.nan
 
-    def step(self, *, voltage_v: Sequence[float] | ArrayLike, temp_c: Sequence[float] | ArrayLike,
-             usable: Sequence[bool] | ArrayLike | None = None,
-             albedo_ratio: Sequence[float] | ArrayLike | None = None) -> FrameHealth:
-        """Estimate one frame without the failed cells and update every cell's health.
+    def step(
+        self,
+        *,
+        voltage_v: Sequence[float] | ArrayLike,
+        temp_c: Sequence[float] | ArrayLike,
+        usable: Sequence[bool] | ArrayLike | None = None,
+        albedo_ratio: Sequence[float] | ArrayLike | None = None,
+    ) -> FrameHealth:
+        """
+        Estimate one frame without the failed cells and update every cell's health.
 
         :param voltage_v: ``n_cells`` sense voltages [V], cell order.
         :param temp_c: ``n_cells`` temperatures [°C].
@@ -420,31 +586,59 @@ class CellHealth:
         v = np.array(voltage_v, dtype=np.float64).reshape(-1)
         t = np.array(temp_c, dtype=np.float64).reshape(-1)
         if v.shape != (n,) or t.shape != (n,):
-            raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be ({n},)")
+            raise ValueError(f'voltage {v.shape} and temperature {t.shape} must both be ({n},)')
         u = self._all_usable if usable is None else np.array(usable, dtype=bool).reshape(-1)
         if u.shape != (n,):
-            raise ValueError(f"usable mask {u.shape} must be ({n},)")
-        a = self._no_albedo if albedo_ratio is None else np.array(albedo_ratio, dtype=np.float64).reshape(-1)
+            raise ValueError(f'usable mask {u.shape} must be ({n},)')
+        a = (
+            self._no_albedo
+            if albedo_ratio is None
+            else np.array(albedo_ratio, dtype=np.float64).reshape(-1)
+        )
         if a.shape != (n,):
-            raise ValueError(f"albedo ratio {a.shape} must be ({n},)")
+            raise ValueError(f'albedo ratio {a.shape} must be ({n},)')
         self.frames += 1
         code, n_used, sx, sy, sz, residual, sigma, sigma_post, k, found, n_changes = _health_frame(
-            v, t, u, a, self._rows, self._par, self._hpar, self._sigma_a, self.excluded, self.evidence, self.agree_run,
-            self._run_start, self.last_z, self._changes)
-        result = (SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k) if code == OK
-                  else _INVALID_VALUES[code])
+            v,
+            t,
+            u,
+            a,
+            self._rows,
+            self._par,
+            self._hpar,
+            self._sigma_a,
+            self.excluded,
+            self.evidence,
+            self.agree_run,
+            self._run_start,
+            self.last_z,
+            self._changes,
+        )
+        result = (
+            SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)
+            if code == OK
+            else _INVALID_VALUES[code]
+        )
         if not n_changes:
             return FrameHealth(result, (), found)
         self.changes_total += n_changes
         ch = self._changes
-        changes = tuple(CellChange(int(ch[i, 0]), bool(ch[i, 1]), float(ch[i, 2]), float(ch[i, 3])) for i in range(n_changes))
+        changes = tuple(
+            CellChange(int(ch[i, 0]), bool(ch[i, 1]), float(ch[i, 2]), float(ch[i, 3]))
+            for i in range(n_changes)
+        )
         return FrameHealth(result, changes, found)
 
 
 def warm_up(health: CellHealth) -> None:
     """Load (the first time on a machine: compile) the per-frame health kernel on a dark frame."""
     n = health.est.cells.n_cells
-    saved = (health.evidence.copy(), health.excluded.copy(), health.agree_run.copy(), health.frames)
+    saved = (
+        health.evidence.copy(),
+        health.excluded.copy(),
+        health.agree_run.copy(),
+        health.frames,
+    )
     health.step(voltage_v=np.zeros(n), temp_c=np.full(n, health.est.cells.t0_c))
     health.evidence[:], health.excluded[:], health.agree_run[:] = saved[0], saved[1], saved[2]
     health.frames = saved[3]
@@ -452,7 +646,8 @@ def warm_up(health: CellHealth) -> None:
 
 @dataclass(frozen=True)
 class HealthSequence:
-    """:func:`estimate_sequence`'s result: the estimates of N frames and the health after each.
+    """
+    :func:`estimate_sequence`'s result: the estimates of N frames and the health after each.
 
     :ivar estimates: the published fits (as :func:`~ipss_ros.core.sun.estimator.estimate_batch`
         returns them; ``used`` is not filled: all False).
@@ -467,10 +662,18 @@ class HealthSequence:
     changes: tuple[tuple[int, CellChange], ...]
 
 
-def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: ArrayLike, usable: ArrayLike | None = None,
-                      albedo_ratio: ArrayLike | None = None, cfg: HealthConfig | None = None,
-                      health: CellHealth | None = None) -> HealthSequence:
-    """The batch path of the driver with cell health: :meth:`CellHealth.step` over N frames in order.
+def estimate_sequence(
+    est: EstimatorConfig,
+    *,
+    voltage_v: ArrayLike,
+    temp_c: ArrayLike,
+    usable: ArrayLike | None = None,
+    albedo_ratio: ArrayLike | None = None,
+    cfg: HealthConfig | None = None,
+    health: CellHealth | None = None,
+) -> HealthSequence:
+    """
+    The batch path of the driver with cell health: :meth:`CellHealth.step` over N frames in order.
 
     Frames depend on each other through the health state, so this is a sequential pass
     (compiled: the node's per-frame kernel, frame after frame; the same numbers as a driver
@@ -483,23 +686,25 @@ def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: Arr
     :raises ValueError: the arrays do not have the shapes above.
     """
     # writable C-contiguous copies: one type signature, so one compiled (and cached) version
-    v = np.array(np.atleast_2d(np.asarray(voltage_v, dtype=np.float64)), order="C")
-    t = np.array(np.atleast_2d(np.asarray(temp_c, dtype=np.float64)), order="C")
+    v = np.array(np.atleast_2d(np.asarray(voltage_v, dtype=np.float64)), order='C')
+    t = np.array(np.atleast_2d(np.asarray(temp_c, dtype=np.float64)), order='C')
     n_cells = est.cells.n_cells
     if v.shape != t.shape or v.shape[1] != n_cells:
-        raise ValueError(f"voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})")
+        raise ValueError(
+            f'voltage {v.shape} and temperature {t.shape} must both be (N, {n_cells})'
+        )
     if usable is None:
         u = np.ones((1, n_cells), dtype=bool)
     else:
-        u = np.array(np.atleast_2d(np.asarray(usable, dtype=bool)), order="C")
+        u = np.array(np.atleast_2d(np.asarray(usable, dtype=bool)), order='C')
         if u.shape != v.shape:
-            raise ValueError(f"usable mask {u.shape} must be {v.shape}")
+            raise ValueError(f'usable mask {u.shape} must be {v.shape}')
     if albedo_ratio is None:
         a = np.zeros((1, n_cells))
     else:
-        a = np.array(np.atleast_2d(np.asarray(albedo_ratio, dtype=np.float64)), order="C")
+        a = np.array(np.atleast_2d(np.asarray(albedo_ratio, dtype=np.float64)), order='C')
         if a.shape != v.shape:
-            raise ValueError(f"albedo ratio {a.shape} must be {v.shape}")
+            raise ValueError(f'albedo ratio {a.shape} must be {v.shape}')
     h = health if health is not None else CellHealth(est, cfg)
     n = v.shape[0]
     reason = np.empty(n, dtype=np.int8)
@@ -509,8 +714,30 @@ def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: Arr
     excluded = np.empty((n, n_cells), dtype=bool)
     evidence = np.empty((n, n_cells))
     z = np.empty((n, n_cells))
-    _health_many(v, t, u, a, h._rows, h._par, h._hpar, h._sigma_a, h.excluded, h.evidence, h.agree_run, h._run_start, reason,
-                 sun_b, cells_used, residual_a, sigma, sigma_post, scale, excluded, evidence, z)
+    _health_many(
+        v,
+        t,
+        u,
+        a,
+        h._rows,
+        h._par,
+        h._hpar,
+        h._sigma_a,
+        h.excluded,
+        h.evidence,
+        h.agree_run,
+        h._run_start,
+        reason,
+        sun_b,
+        cells_used,
+        residual_a,
+        sigma,
+        sigma_post,
+        scale,
+        excluded,
+        evidence,
+        z,
+    )
     h.frames += n
     if n:
         h.last_z = z[-1].copy()
@@ -518,10 +745,29 @@ def estimate_sequence(est: EstimatorConfig, *, voltage_v: ArrayLike, temp_c: Arr
     after = np.vstack([excluded[1:], h.excluded[None, :]]) if n else excluded
     changes: list[tuple[int, CellChange]] = []
     for i, j in zip(*np.nonzero(after != excluded)):
-        changes.append((int(i), CellChange(int(j), bool(after[i, j]), float(evidence[i, j]) if after[i, j] else 0.0,
-                                           float(z[i, j]))))
+        changes.append(
+            (
+                int(i),
+                CellChange(
+                    int(j),
+                    bool(after[i, j]),
+                    float(evidence[i, j]) if after[i, j] else 0.0,
+                    float(z[i, j]),
+                ),
+            )
+        )
     h.changes_total += len(changes)
-    batch = SunEstimateBatch(valid=reason == OK, reason=reason, sun_b=sun_b, used=np.zeros((n, n_cells), dtype=bool),
-                             cells_used=cells_used, residual_a=residual_a, sigma_rad=sigma, sigma_post_rad=sigma_post,
-                             irradiance_scale=scale)
-    return HealthSequence(estimates=batch, excluded=excluded, evidence=evidence, changes=tuple(changes))
+    batch = SunEstimateBatch(
+        valid=reason == OK,
+        reason=reason,
+        sun_b=sun_b,
+        used=np.zeros((n, n_cells), dtype=bool),
+        cells_used=cells_used,
+        residual_a=residual_a,
+        sigma_rad=sigma,
+        sigma_post_rad=sigma_post,
+        irradiance_scale=scale,
+    )
+    return HealthSequence(
+        estimates=batch, excluded=excluded, evidence=evidence, changes=tuple(changes)
+    )

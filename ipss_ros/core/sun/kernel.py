@@ -1,4 +1,5 @@
-"""The sun-vector estimators, compiled (numba): one frame at a time, and a parallel batch loop.
+"""
+The sun-vector estimators, compiled (numba): one frame at a time, and a parallel batch loop.
 
 Every method (``ml``, ``eq8``, ``eq10``; see :mod:`ipss_ros.core.sun.estimator` for the
 mathematics) exists once, as :func:`_frame`: screening of one frame's 16 readings, the
@@ -49,7 +50,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 # Reason codes, as in estimator (which imports them from here).
-OK, ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY, NOT_CONVERGED, NO_USABLE_CELLS, INCONSISTENT = range(7)
+OK, ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY, NOT_CONVERGED, NO_USABLE_CELLS, INCONSISTENT = (
+    range(7)
+)
 #: Method codes (``par[P_METHOD]``), in the order of ``estimator.METHODS``.
 ML, EQ8, EQ10 = range(3)
 
@@ -59,14 +62,41 @@ ROW_COLUMNS = 15
 
 #: Positions in the parameter vector (:func:`kernel_params`); the χ² limits by degrees
 #: of freedom (0..n_cells) follow from :data:`P_CHI2`.
-(P_METHOD, P_SIN2, P_T0, P_MIN_CURRENT, P_KELLY_TH, P_COS_TD, P_EST_K, P_ITERATIONS, P_MAX_EXCLUDED,
- P_MIN_CONDITIONING, P_SCALE_LO, P_SCALE_HI, P_NOISE_EFF2, P_NOISE2, P_CONVERGENCE, P_CHI2) = range(16)
+(
+    P_METHOD,
+    P_SIN2,
+    P_T0,
+    P_MIN_CURRENT,
+    P_KELLY_TH,
+    P_COS_TD,
+    P_EST_K,
+    P_ITERATIONS,
+    P_MAX_EXCLUDED,
+    P_MIN_CONDITIONING,
+    P_SCALE_LO,
+    P_SCALE_HI,
+    P_NOISE_EFF2,
+    P_NOISE2,
+    P_CONVERGENCE,
+    P_CHI2,
+) = range(16)
 
 #: Columns of the per-frame work table (one row per lit cell, in cell order): normal (3),
 #: I_max(T) [A], Kelly a [A/rad], current [A], cos θ estimate (eqs. 8/10), σ_I [A],
 #: n nᵀ packed (6), cell index, known albedo current [A].
-(W_NX, W_NY, W_NZ, W_IMAX, W_KELLY, W_CURRENT, W_COS, W_SIGMA, W_PROD, W_INDEX, W_ALBEDO) = (
-    0, 1, 2, 3, 4, 5, 6, 7, 8, 14, 15)
+W_NX, W_NY, W_NZ, W_IMAX, W_KELLY, W_CURRENT, W_COS, W_SIGMA, W_PROD, W_INDEX, W_ALBEDO = (
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+    8,
+    14,
+    15,
+)
 WORK_COLUMNS = 16
 
 #: Rows per block of :func:`estimate_many` (one set of scratch arrays per block; blocks
@@ -76,30 +106,82 @@ BLOCK_ROWS = 1024
 #: Newton steps of the Kelly inversion (eq. 8).
 INVERSION_ITERATIONS = 6
 
-_jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+_jit = numba.njit(cache=True, error_model='numpy', nogil=True)
 
 
-def kernel_rows(normals_b: NDArray[np.float64], sense_resistance_ohm: NDArray[np.float64], i_max_t0_a: NDArray[np.float64],
-                temp_coeff_a_per_c: NDArray[np.float64], kelly_a_a_per_rad: NDArray[np.float64], enabled: NDArray[np.bool_],
-                products: NDArray[np.float64], current_noise_a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The ``(n_cells, ROW_COLUMNS)`` cell table the kernels read.
+def kernel_rows(
+    normals_b: NDArray[np.float64],
+    sense_resistance_ohm: NDArray[np.float64],
+    i_max_t0_a: NDArray[np.float64],
+    temp_coeff_a_per_c: NDArray[np.float64],
+    kelly_a_a_per_rad: NDArray[np.float64],
+    enabled: NDArray[np.bool_],
+    products: NDArray[np.float64],
+    current_noise_a: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """
+    The ``(n_cells, ROW_COLUMNS)`` cell table the kernels read.
 
     Left writable on purpose: numba types a read-only array apart from a writable one, and
     every array argument must have one type for one compiled version.
     """
-    return np.ascontiguousarray(np.column_stack([normals_b, sense_resistance_ohm, i_max_t0_a, temp_coeff_a_per_c,
-                                                 kelly_a_a_per_rad, enabled.astype(float), products, current_noise_a]),
-                                dtype=np.float64)
+    return np.ascontiguousarray(
+        np.column_stack(
+            [
+                normals_b,
+                sense_resistance_ohm,
+                i_max_t0_a,
+                temp_coeff_a_per_c,
+                kelly_a_a_per_rad,
+                enabled.astype(float),
+                products,
+                current_noise_a,
+            ]
+        ),
+        dtype=np.float64,
+    )
 
 
-def kernel_params(*, method: int, sin2: bool, t0_c: float, min_current_a: float, kelly_threshold_rad: float,
-                  cos_max_incidence: float, estimate_irradiance: bool, iterations: int, max_excluded: int,
-                  min_conditioning: float, scale_lo: float, scale_hi: float, noise_eff2: float, noise2: float,
-                  convergence_sigma: float, chi2_limit: NDArray[np.float64]) -> NDArray[np.float64]:
+def kernel_params(
+    *,
+    method: int,
+    sin2: bool,
+    t0_c: float,
+    min_current_a: float,
+    kelly_threshold_rad: float,
+    cos_max_incidence: float,
+    estimate_irradiance: bool,
+    iterations: int,
+    max_excluded: int,
+    min_conditioning: float,
+    scale_lo: float,
+    scale_hi: float,
+    noise_eff2: float,
+    noise2: float,
+    convergence_sigma: float,
+    chi2_limit: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """The parameter vector the kernels read (positions ``P_*``; writable, see :func:`kernel_rows`)."""
-    head = [method, float(sin2), t0_c, min_current_a, kelly_threshold_rad, cos_max_incidence, float(estimate_irradiance),
-            iterations, max_excluded, min_conditioning, scale_lo, scale_hi, noise_eff2, noise2, convergence_sigma]
-    return np.concatenate([np.array(head, dtype=np.float64), np.asarray(chi2_limit, dtype=np.float64)])
+    head = [
+        method,
+        float(sin2),
+        t0_c,
+        min_current_a,
+        kelly_threshold_rad,
+        cos_max_incidence,
+        float(estimate_irradiance),
+        iterations,
+        max_excluded,
+        min_conditioning,
+        scale_lo,
+        scale_hi,
+        noise_eff2,
+        noise2,
+        convergence_sigma,
+    ]
+    return np.concatenate(
+        [np.array(head, dtype=np.float64), np.asarray(chi2_limit, dtype=np.float64)]
+    )
 
 
 @_jit
@@ -145,7 +227,8 @@ def eigen_ratio(a: float, b: float, c: float, d: float, e: float, f: float) -> f
 
 @_jit
 def ill_conditioned(m: NDArray[np.float64], min_conditioning: float) -> bool:
-    """``eigen_ratio(m) < min_conditioning`` for the packed ``Σ n nᵀ`` in ``m``.
+    """
+    ``eigen_ratio(m) < min_conditioning`` for the packed ``Σ n nᵀ`` in ``m``.
 
     Most frames pass on a cheap sufficient bound: ``λ_min ≥ 4 det / tr²`` and
     ``λ_max ≤ tr`` give ``λ_min/λ_max ≥ 4 det / tr³``. The bound is used only with a
@@ -161,8 +244,9 @@ def ill_conditioned(m: NDArray[np.float64], min_conditioning: float) -> bool:
 
 
 @_jit
-def sym_solve(a: float, bb: float, c: float, d: float, e: float, f: float,
-              b0: float, b1: float, b2: float) -> tuple[float, float, float, float]:
+def sym_solve(
+    a: float, bb: float, c: float, d: float, e: float, f: float, b0: float, b1: float, b2: float
+) -> tuple[float, float, float, float]:
     """``M⁻¹ b`` by cofactors for a packed symmetric 3x3 ``M``; returns (x0, x1, x2, det)."""
     c00 = d * f - e * e
     c01 = c * e - bb * f
@@ -172,13 +256,20 @@ def sym_solve(a: float, bb: float, c: float, d: float, e: float, f: float,
     c22 = a * d - bb * bb
     det = a * c00 + bb * c01 + c * c02
     safe = det if det != 0.0 else 1.0
-    return ((c00 * b0 + c01 * b1 + c02 * b2) / safe, (c01 * b0 + c11 * b1 + c12 * b2) / safe,
-            (c02 * b0 + c12 * b1 + c22 * b2) / safe, det)
+    return (
+        (c00 * b0 + c01 * b1 + c02 * b2) / safe,
+        (c01 * b0 + c11 * b1 + c12 * b2) / safe,
+        (c02 * b0 + c12 * b1 + c22 * b2) / safe,
+        det,
+    )
 
 
 @_jit
-def incidence_rad(current_a: float, imax_a: float, kelly_a: float, th: float, iterations: int) -> float:
-    """Kelly-inverted incidence angle θ [rad] of one cell (eq. 4 solved for θ; used by eq. 8).
+def incidence_rad(
+    current_a: float, imax_a: float, kelly_a: float, th: float, iterations: int
+) -> float:
+    """
+    Kelly-inverted incidence angle θ [rad] of one cell (eq. 4 solved for θ; used by eq. 8).
 
     Above ``I_max cos θ_th`` the plain arccos is exact; below it Newton's method on the
     monotone Kelly branch (concave, decreasing), clipped to ``[θ_th, π/2]``. Currents above
@@ -201,17 +292,31 @@ def incidence_rad(current_a: float, imax_a: float, kelly_a: float, th: float, it
 
 
 @_jit
-def incidence_many(current_a: NDArray[np.float64], imax_a: NDArray[np.float64], kelly_a: NDArray[np.float64], th: float,
-                   iterations: int, out: NDArray[np.float64]) -> None:
+def incidence_many(
+    current_a: NDArray[np.float64],
+    imax_a: NDArray[np.float64],
+    kelly_a: NDArray[np.float64],
+    th: float,
+    iterations: int,
+    out: NDArray[np.float64],
+) -> None:
     """:func:`incidence_rad` element by element over equally shaped flat arrays."""
     for i in range(current_a.shape[0]):
         out[i] = incidence_rad(current_a[i], imax_a[i], kelly_a[i], th, iterations)
 
 
 @_jit
-def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
-            rows: NDArray[np.float64], par: NDArray[np.float64], work: NDArray[np.float64]) -> tuple[int, int, int]:
-    """Fill ``work`` with the frame's used cells; returns (usable readings, lit cells, used cells).
+def _screen(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+    work: NDArray[np.float64],
+) -> tuple[int, int, int]:
+    """
+    Fill ``work`` with the frame's used cells; returns (usable readings, lit cells, used cells).
 
     A reading is usable when its cell is enabled, ``usable`` and both values are finite; a
     usable cell is lit at ``I ≥ min_current_a`` and ``I > 0``. ML uses every lit cell;
@@ -244,7 +349,9 @@ def _screen(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.b
             cos_est = 0.0
         else:
             if method == EQ8:
-                cos_est = math.cos(incidence_rad(current - alb, imax, rows[j, 6], th, INVERSION_ITERATIONS))
+                cos_est = math.cos(
+                    incidence_rad(current - alb, imax, rows[j, 6], th, INVERSION_ITERATIONS)
+                )
             else:
                 x = (current - alb) / imax
                 cos_est = 0.0 if x < 0.0 else x
@@ -278,9 +385,19 @@ def _scatter(work: NDArray[np.float64], n_used: int, m: NDArray[np.float64]) -> 
 
 
 @_jit
-def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: float, th: float, est_k: bool,
-         iterations: int, res: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
-    """ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model plus
+def _fit(
+    work: NDArray[np.float64],
+    n_lit: int,
+    m: NDArray[np.float64],
+    cos_th: float,
+    th: float,
+    est_k: bool,
+    iterations: int,
+    res: NDArray[np.float64],
+    h: NDArray[np.float64],
+) -> tuple[float, float, float, float, float]:
+    """
+    ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model plus
     the known albedo current, ``k·I_direct + I_albedo``).
 
     Starts from eq. 10 with every used cell (``(I − I_albedo) / I_max`` clipped to a cosine, ``m`` their
@@ -296,7 +413,7 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
         b1 += x * work[j, W_NY]
         b2 += x * work[j, W_NZ]
     s0x, s0y, s0z, _ = sym_solve(m[0], m[1], m[2], m[3], m[4], m[5], b0, b1, b2)
-    norm0 = math.sqrt(s0x ** 2 + s0y ** 2 + s0z ** 2)
+    norm0 = math.sqrt(s0x**2 + s0y**2 + s0z**2)
     if norm0 > 0.0:
         sx, sy, sz = s0x / norm0, s0y / norm0, s0z / norm0
     else:
@@ -311,7 +428,12 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
         h33 = g_k = 0.0
         for j in range(n_lit):
             nx, ny, nz = work[j, W_NX], work[j, W_NY], work[j, W_NZ]
-            im, ka, cj, alb = work[j, W_IMAX], work[j, W_KELLY], work[j, W_CURRENT], work[j, W_ALBEDO]
+            im, ka, cj, alb = (
+                work[j, W_IMAX],
+                work[j, W_KELLY],
+                work[j, W_CURRENT],
+                work[j, W_ALBEDO],
+            )
             c = sx * nx + sy * ny + sz * nz
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
             if c < cos_th:  # Kelly branch (eq. 4)
@@ -361,8 +483,16 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
         ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
         e1x, e1y, e1z = e1x / ne, e1y / ne, e1z / ne
         e2x, e2y, e2z = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-        a0, a1, a2 = h0 * e1x + h1 * e1y + h2 * e1z, h1 * e1x + h4 * e1y + h5 * e1z, h2 * e1x + h5 * e1y + h6 * e1z
-        d0, d1, d2 = h0 * e2x + h1 * e2y + h2 * e2z, h1 * e2x + h4 * e2y + h5 * e2z, h2 * e2x + h5 * e2y + h6 * e2z
+        a0, a1, a2 = (
+            h0 * e1x + h1 * e1y + h2 * e1z,
+            h1 * e1x + h4 * e1y + h5 * e1z,
+            h2 * e1x + h5 * e1y + h6 * e1z,
+        )
+        d0, d1, d2 = (
+            h0 * e2x + h1 * e2y + h2 * e2z,
+            h1 * e2x + h4 * e2y + h5 * e2z,
+            h2 * e2x + h5 * e2y + h6 * e2z,
+        )
         if est_k:
             h13 = c0 * e1x + c1 * e1y + c2 * e1z
             h23 = c0 * e2x + c1 * e2y + c2 * e2z
@@ -377,23 +507,43 @@ def _fit(work: NDArray[np.float64], n_lit: int, m: NDArray[np.float64], cos_th: 
         h[5] = h33
         if it == iterations:
             break
-        dl0, dl1, dl2, _ = sym_solve(h[0], h[1], h[2], h[3], h[4], h[5],
-                                     g0 * e1x + g1 * e1y + g2 * e1z, g0 * e2x + g1 * e2y + g2 * e2z, g_k)
-        dn = math.sqrt(dl0 ** 2 + dl1 ** 2)
+        dl0, dl1, dl2, _ = sym_solve(
+            h[0],
+            h[1],
+            h[2],
+            h[3],
+            h[4],
+            h[5],
+            g0 * e1x + g1 * e1y + g2 * e1z,
+            g0 * e2x + g1 * e2y + g2 * e2z,
+            g_k,
+        )
+        dn = math.sqrt(dl0**2 + dl1**2)
         limit = _pmin(1.0, 0.3 / _pmax(dn, 1e-300))  # trust region: ≤ 0.3 rad per step
         dt1, dt2 = dl0 * limit, dl1 * limit
         step = dn * limit
-        sx, sy, sz = sx + dt1 * e1x + dt2 * e2x, sy + dt1 * e1y + dt2 * e2y, sz + dt1 * e1z + dt2 * e2z
-        ns = math.sqrt(sx ** 2 + sy ** 2 + sz ** 2)
+        sx, sy, sz = (
+            sx + dt1 * e1x + dt2 * e2x,
+            sy + dt1 * e1y + dt2 * e2y,
+            sz + dt1 * e1z + dt2 * e2z,
+        )
+        ns = math.sqrt(sx**2 + sy**2 + sz**2)
         sx, sy, sz = sx / ns, sy / ns, sz / ns
         log_k += _pmin(_pmax(dl2, -0.5), 0.5)
     return sx, sy, sz, log_k, step
 
 
 @_jit
-def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
-        m: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
-    """ML with fault detection and exclusion (the residual χ² test, then the worst cell out,
+def _ml(
+    work: NDArray[np.float64],
+    n_lit: int,
+    par: NDArray[np.float64],
+    res: NDArray[np.float64],
+    h: NDArray[np.float64],
+    m: NDArray[np.float64],
+) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """
+    ML with fault detection and exclusion (the residual χ² test, then the worst cell out,
     at most ``max_excluded`` times) and the validity rules.
 
     Returns (reason, cells used, sx, sy, sz, residual [A], σ, σ_post [rad], scale); the used
@@ -421,7 +571,10 @@ def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: ND
             rr += res[j] * res[j]
         dof = n_lit - n_par
         k = math.exp(log_k)
-        bad = dof > 0 and (rr > par[P_CHI2 + dof] * par[P_NOISE_EFF2] or not (par[P_SCALE_LO] <= k <= par[P_SCALE_HI]))
+        bad = dof > 0 and (
+            rr > par[P_CHI2 + dof] * par[P_NOISE_EFF2]
+            or not (par[P_SCALE_LO] <= k <= par[P_SCALE_HI])
+        )
         if not bad or excluded == max_excluded:
             break
         worst = 0  # first of equal maxima
@@ -439,7 +592,9 @@ def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: ND
     sigma = math.sqrt(_pmax(var, 0.0)) if math.isfinite(var) else nan
     dof1 = n_lit - n_par
     dof1 = 1 if 1 > dof1 else dof1
-    sigma_post = sigma * math.sqrt(_pmax(1.0, rr / (dof1 * noise2))) if math.isfinite(sigma) else nan
+    sigma_post = (
+        sigma * math.sqrt(_pmax(1.0, rr / (dof1 * noise2))) if math.isfinite(sigma) else nan
+    )
     # converged: the last step is small against the a-posteriori uncertainty (σ scaled by
     # the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
     # converges only linearly)
@@ -447,15 +602,19 @@ def _ml(work: NDArray[np.float64], n_lit: int, par: NDArray[np.float64], res: ND
         return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
     if bad:
         return INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan
-    if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)):
+    if not (
+        math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)
+    ):
         return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
     return OK, n_lit, sx, sy, sz, residual, sigma, sigma_post, math.exp(log_k)
 
 
 @_jit
-def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
-            m: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
-    """Eqs. 8/10: weighted least squares ``s = (AᵀWA)⁻¹ AᵀW c`` on the used cells' ``cos θ``
+def _linear(
+    work: NDArray[np.float64], n_used: int, par: NDArray[np.float64], m: NDArray[np.float64]
+) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """
+    Eqs. 8/10: weighted least squares ``s = (AᵀWA)⁻¹ AᵀW c`` on the used cells' ``cos θ``
     estimates, normalised, with its linearly propagated covariance.
 
     Weights: binary (eq. 9) or ``sin²θ``. σ: ``cov(s_raw) = M⁻¹ (Aᵀ W Σ W A) M⁻¹`` with
@@ -516,7 +675,9 @@ def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
     sx, sy, sz = rx / safe, ry / safe, rz / safe
     rr = 0.0
     for j in range(n_used):
-        d = (work[j, W_COS] - (rx * work[j, W_NX] + ry * work[j, W_NY] + rz * work[j, W_NZ])) * work[j, W_IMAX]
+        d = (
+            work[j, W_COS] - (rx * work[j, W_NX] + ry * work[j, W_NY] + rz * work[j, W_NZ])
+        ) * work[j, W_IMAX]
         rr += d * d
     residual = math.sqrt(rr / n_used)
     # M⁻¹ by cofactors (singular: inf/NaN, rejected below)
@@ -545,25 +706,44 @@ def _linear(work: NDArray[np.float64], n_used: int, par: NDArray[np.float64],
     c20 = t20 * i0 + t21 * i1 + t22 * i2
     c21 = t20 * i1 + t21 * i3 + t22 * i4
     c22 = t20 * i2 + t21 * i4 + t22 * i5
-    s_cov_s = (sx * (c00 * sx + c01 * sy + c02 * sz) + sy * (c10 * sx + c11 * sy + c12 * sz)
-               + sz * (c20 * sx + c21 * sy + c22 * sz))
+    s_cov_s = (
+        sx * (c00 * sx + c01 * sy + c02 * sz)
+        + sy * (c10 * sx + c11 * sy + c12 * sz)
+        + sz * (c20 * sx + c21 * sy + c22 * sz)
+    )
     tangent_var = c00 + c11 + c22 - s_cov_s
     sigma = math.sqrt(_nmax(tangent_var, 0.0)) / norm
     if not (det > 0.0 and norm > 0.0):
         return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
     chi2_red = n_used * residual * residual / (_pmax(n_used - 3, 1) * par[P_NOISE2])
     sigma_post = sigma * math.sqrt(_nmax(1.0, chi2_red))
-    if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)
-            and math.isfinite(sigma_post)):
+    if not (
+        math.isfinite(sx)
+        and math.isfinite(sy)
+        and math.isfinite(sz)
+        and math.isfinite(sigma)
+        and math.isfinite(sigma_post)
+    ):
         return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
     return OK, n_used, sx, sy, sz, residual, sigma, sigma_post, 1.0
 
 
 @_jit
-def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
-           rows: NDArray[np.float64], par: NDArray[np.float64], work: NDArray[np.float64], res: NDArray[np.float64], h: NDArray[np.float64],
-           m: NDArray[np.float64], used: NDArray[np.bool_]) -> tuple[int, int, float, float, float, float, float, float, float]:
-    """One frame, any method: (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
+def _frame(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+    work: NDArray[np.float64],
+    res: NDArray[np.float64],
+    h: NDArray[np.float64],
+    m: NDArray[np.float64],
+    used: NDArray[np.bool_],
+) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """
+    One frame, any method: (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
 
     ``v`` [V], ``t`` [°C], ``usable``, ``albedo`` (known albedo irradiance ratio, 0 = none)
     per cell in cell order; ``work``, ``res``, ``h``, ``m``
@@ -591,21 +771,52 @@ def _frame(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bo
 
 
 @_jit
-def estimate_one(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
-                 rows: NDArray[np.float64],
-                 par: NDArray[np.float64]) -> tuple[int, int, float, float, float, float, float, float, float]:
+def estimate_one(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+) -> tuple[int, int, float, float, float, float, float, float, float]:
     """:func:`_frame` on one frame with its own scratch arrays (the per-frame path)."""
     n = rows.shape[0]
-    return _frame(v, t, usable, albedo, rows, par, np.empty((n, WORK_COLUMNS)), np.empty(n), np.empty(6), np.empty(6),
-                  np.empty(n, dtype=np.bool_))
+    return _frame(
+        v,
+        t,
+        usable,
+        albedo,
+        rows,
+        par,
+        np.empty((n, WORK_COLUMNS)),
+        np.empty(n),
+        np.empty(6),
+        np.empty(6),
+        np.empty(n, dtype=np.bool_),
+    )
 
 
 @_jit
-def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_],
-          albedo: NDArray[np.float64], rows: NDArray[np.float64], par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64],
-          used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
-          sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
-    """:func:`_frame` on rows ``lo..hi-1`` into the output arrays, with one set of scratch arrays.
+def _rows(
+    lo: int,
+    hi: int,
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+    reason: NDArray[np.int8],
+    sun_b: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    cells_used: NDArray[np.int64],
+    residual_a: NDArray[np.float64],
+    sigma_rad: NDArray[np.float64],
+    sigma_post_rad: NDArray[np.float64],
+    irradiance_scale: NDArray[np.float64],
+) -> None:
+    """
+    :func:`_frame` on rows ``lo..hi-1`` into the output arrays, with one set of scratch arrays.
 
     ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row).
     """
@@ -619,7 +830,9 @@ def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usab
     for i in range(lo, hi):
         u = usable[i] if per_row_mask else usable[0]
         a = albedo[i] if per_row_albedo else albedo[0]
-        code, k, sx, sy, sz, r, s, sp, scale = _frame(v[i], t[i], u, a, rows, par, work, res, h, m, used[i])
+        code, k, sx, sy, sz, r, s, sp, scale = _frame(
+            v[i], t[i], u, a, rows, par, work, res, h, m, used[i]
+        )
         reason[i] = code
         cells_used[i] = k
         sun_b[i, 0] = sx
@@ -632,24 +845,63 @@ def _rows(lo: int, hi: int, v: NDArray[np.float64], t: NDArray[np.float64], usab
 
 
 @_jit
-def estimate_serial(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
-                    rows: NDArray[np.float64],
-                    par: NDArray[np.float64], reason: NDArray[np.int8], sun_b: NDArray[np.float64], used: NDArray[np.bool_],
-                    cells_used: NDArray[np.int64], residual_a: NDArray[np.float64], sigma_rad: NDArray[np.float64],
-                    sigma_post_rad: NDArray[np.float64], irradiance_scale: NDArray[np.float64]) -> None:
+def estimate_serial(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+    reason: NDArray[np.int8],
+    sun_b: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    cells_used: NDArray[np.int64],
+    residual_a: NDArray[np.float64],
+    sigma_rad: NDArray[np.float64],
+    sigma_post_rad: NDArray[np.float64],
+    irradiance_scale: NDArray[np.float64],
+) -> None:
     """:func:`estimate_many` on the calling thread alone (small batches: no thread pool wake-up)."""
-    _rows(0, v.shape[0], v, t, usable, albedo, rows, par, reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad,
-          irradiance_scale)
+    _rows(
+        0,
+        v.shape[0],
+        v,
+        t,
+        usable,
+        albedo,
+        rows,
+        par,
+        reason,
+        sun_b,
+        used,
+        cells_used,
+        residual_a,
+        sigma_rad,
+        sigma_post_rad,
+        irradiance_scale,
+    )
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True, parallel=True)
-def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArray[np.bool_], albedo: NDArray[np.float64],
-                  rows: NDArray[np.float64],
-                  par: NDArray[np.float64], block_rows: int, reason: NDArray[np.int8], sun_b: NDArray[np.float64],
-                  used: NDArray[np.bool_], cells_used: NDArray[np.int64], residual_a: NDArray[np.float64],
-                  sigma_rad: NDArray[np.float64], sigma_post_rad: NDArray[np.float64],
-                  irradiance_scale: NDArray[np.float64]) -> None:
-    """:func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
+@numba.njit(cache=True, error_model='numpy', nogil=True, parallel=True)
+def estimate_many(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+    block_rows: int,
+    reason: NDArray[np.int8],
+    sun_b: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    cells_used: NDArray[np.int64],
+    residual_a: NDArray[np.float64],
+    sigma_rad: NDArray[np.float64],
+    sigma_post_rad: NDArray[np.float64],
+    irradiance_scale: NDArray[np.float64],
+) -> None:
+    """
+    :func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
 
     ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row). Rows are
     processed in blocks of ``block_rows`` spread over numba's threads
@@ -658,5 +910,21 @@ def estimate_many(v: NDArray[np.float64], t: NDArray[np.float64], usable: NDArra
     n = v.shape[0]
     n_blocks = (n + block_rows - 1) // block_rows
     for b in numba.prange(n_blocks):
-        _rows(b * block_rows, min(n, (b + 1) * block_rows), v, t, usable, albedo, rows, par, reason, sun_b, used, cells_used,
-              residual_a, sigma_rad, sigma_post_rad, irradiance_scale)
+        _rows(
+            b * block_rows,
+            min(n, (b + 1) * block_rows),
+            v,
+            t,
+            usable,
+            albedo,
+            rows,
+            par,
+            reason,
+            sun_b,
+            used,
+            cells_used,
+            residual_a,
+            sigma_rad,
+            sigma_post_rad,
+            irradiance_scale,
+        )

@@ -1,4 +1,5 @@
-"""Cell layout on the sphere: the evenly distributed 16-cell design and its coverage (Fig. 14).
+"""
+Cell layout on the sphere: the evenly distributed 16-cell design and its coverage (Fig. 14).
 
 The paper only says the 16 cells are "evenly distributed". We take the standard
 meaning: the minimum-energy (Thomson) configuration of 16 unit charges on the sphere,
@@ -13,11 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ipss_ros.core.errors import ConfigError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
-
-from ipss_ros.core.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -43,7 +43,8 @@ def coulomb_energy(normals: ArrayLike) -> float:
 
 
 def thomson_normals(n: int = 16, *, seed: int = 0, restarts: int = 12) -> FloatArray:
-    """Minimum-energy ``n``-point configuration in canonical orientation.
+    """
+    Minimum-energy ``n``-point configuration in canonical orientation.
 
     BFGS from ``restarts`` seeded random starts; the best is kept and rotated so
     that point 0 is +Z and point 1 lies in the X–Z plane with x > 0.
@@ -56,7 +57,7 @@ def thomson_normals(n: int = 16, *, seed: int = 0, restarts: int = 12) -> FloatA
 
     best = None
     for _ in range(restarts):
-        res = minimize(energy, rng.normal(size=3 * n), method="BFGS", options={"gtol": 1e-10})
+        res = minimize(energy, rng.normal(size=3 * n), method='BFGS', options={'gtol': 1e-10})
         if best is None or res.fun < best.fun:
             best = res
     assert best is not None
@@ -79,10 +80,14 @@ class Coverage:
     histogram: dict[int, float]  # cell count -> fraction of directions
 
 
-def coverage(normals_b: ArrayLike, threshold_deg: float, *, n_directions: int = 100_000) -> Coverage:
+def coverage(
+    normals_b: ArrayLike, threshold_deg: float, *, n_directions: int = 100_000
+) -> Coverage:
     """Min/max/histogram of the number of cells whose incidence is below ``threshold_deg``."""
     dirs = fibonacci_sphere(n_directions)
-    counts = np.sum(dirs @ np.asarray(normals_b, dtype=float).T > np.cos(np.radians(threshold_deg)), axis=1)
+    counts = np.sum(
+        dirs @ np.asarray(normals_b, dtype=float).T > np.cos(np.radians(threshold_deg)), axis=1
+    )
     values, freq = np.unique(counts, return_counts=True)
     return Coverage(
         threshold_deg=float(threshold_deg),
@@ -92,12 +97,14 @@ def coverage(normals_b: ArrayLike, threshold_deg: float, *, n_directions: int = 
     )
 
 
-def check_layout_covers(normals_b: ArrayLike, *, max_incidence_deg: float, min_cells: int = 3) -> None:
+def check_layout_covers(
+    normals_b: ArrayLike, *, max_incidence_deg: float, min_cells: int = 3
+) -> None:
     """Raise :class:`ConfigError` unless every direction sees ``min_cells`` cells within ``max_incidence_deg``."""
     cov = coverage(normals_b, max_incidence_deg, n_directions=20_000)
     if cov.min_cells < min_cells:
         raise ConfigError(
-            "cell_normals",
-            f"layout leaves directions with only {cov.min_cells} cell(s) within max_incidence_deg={max_incidence_deg:g}; "
-            f"at least {min_cells} are needed to solve for the sun vector everywhere",
+            'cell_normals',
+            f'layout leaves directions with only {cov.min_cells} cell(s) within max_incidence_deg={max_incidence_deg:g}; '
+            f'at least {min_cells} are needed to solve for the sun vector everywhere',
         )

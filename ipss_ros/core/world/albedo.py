@@ -1,4 +1,5 @@
-"""Earth albedo irradiance on each sun-sensor cell (numpy only).
+"""
+Earth albedo irradiance on each sun-sensor cell (numpy only).
 
 The paper (Section 3.1, part 4, Figs. 9–13) treats Earth albedo as the dominant disturbance of
 the IPSS cells: up to ≈ 25 % of the solar constant at 500 km near the spring equinox and ≈ 40 %
@@ -33,16 +34,15 @@ the Earth-fixed frame ``e`` (see :mod:`ipss_ros.core.frames`), lengths in metres
 
 from __future__ import annotations
 
-import math
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+import math
 from pathlib import Path
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import weakref
 
 from ipss_ros.core.errors import ConfigError, InputError
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -63,15 +63,49 @@ Response = Callable[[FloatArray], FloatArray]
 _ZONAL_LAT_DEG = np.arange(-87.5, 90.0, 5.0)
 _ZONAL_REFLECTIVITY = np.array(
     [
-        0.91, 0.90, 0.88, 0.84, 0.69, 0.50, 0.42, 0.39, 0.37, 0.34, 0.30, 0.25,
-        0.22, 0.20, 0.20, 0.21, 0.22, 0.22, 0.24, 0.26, 0.19, 0.18, 0.19, 0.21,
-        0.25, 0.28, 0.32, 0.37, 0.40, 0.42, 0.46, 0.53, 0.61, 0.70, 0.79, 0.85,
+        0.91,
+        0.90,
+        0.88,
+        0.84,
+        0.69,
+        0.50,
+        0.42,
+        0.39,
+        0.37,
+        0.34,
+        0.30,
+        0.25,
+        0.22,
+        0.20,
+        0.20,
+        0.21,
+        0.22,
+        0.22,
+        0.24,
+        0.26,
+        0.19,
+        0.18,
+        0.19,
+        0.21,
+        0.25,
+        0.28,
+        0.32,
+        0.37,
+        0.40,
+        0.42,
+        0.46,
+        0.53,
+        0.61,
+        0.70,
+        0.79,
+        0.85,
     ]
 )
 
 
 def cosine_response(cos_inc: FloatArray) -> FloatArray:
-    """Ideal flat-plate response: the cosine of incidence clipped at 0 (no light from behind).
+    """
+    Ideal flat-plate response: the cosine of incidence clipped at 0 (no light from behind).
 
     :param cos_inc: cosine of the angle between the incoming direction and the cell normal.
     :return: relative response, 1 at normal incidence (the plain cosine law: Eq. (4) with a = 0).
@@ -87,7 +121,8 @@ def _readonly(a: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True, eq=False)
 class ReflectivityMap:
-    """Earth reflectivity on a regular latitude/longitude grid of cell centres.
+    """
+    Earth reflectivity on a regular latitude/longitude grid of cell centres.
 
     ``lat_rad`` must be the cell centres ``−π/2 + (i + ½) π / n_lat`` (ascending, cells
     covering the whole sphere); ``lon_rad`` any ``n_lon`` centres spaced ``2π / n_lon`` apart
@@ -106,34 +141,38 @@ class ReflectivityMap:
         lon = _readonly(self.lon_rad)
         refl = _readonly(self.reflectivity)
         if lat.ndim != 1 or lat.size < 1:
-            raise ConfigError("lat_rad", f"expected a non-empty 1-D array, got shape {lat.shape}")
+            raise ConfigError('lat_rad', f'expected a non-empty 1-D array, got shape {lat.shape}')
         if lon.ndim != 1 or lon.size < 1:
-            raise ConfigError("lon_rad", f"expected a non-empty 1-D array, got shape {lon.shape}")
+            raise ConfigError('lon_rad', f'expected a non-empty 1-D array, got shape {lon.shape}')
         n_lat, n_lon = lat.size, lon.size
         expected_lat = -0.5 * np.pi + (np.arange(n_lat) + 0.5) * (np.pi / n_lat)
         if not np.allclose(lat, expected_lat, rtol=0.0, atol=1e-9):
             raise ConfigError(
-                "lat_rad",
-                f"expected the {n_lat} ascending cell centres −π/2 + (i + ½)·π/{n_lat} of a global grid",
+                'lat_rad',
+                f'expected the {n_lat} ascending cell centres −π/2 + (i + ½)·π/{n_lat} of a global grid',
             )
         if not np.all(np.isfinite(lon)) or (
             n_lon > 1 and not np.allclose(np.diff(lon), 2.0 * np.pi / n_lon, rtol=0.0, atol=1e-9)
         ):
-            raise ConfigError("lon_rad", f"expected {n_lon} ascending centres spaced 2π/{n_lon} apart")
+            raise ConfigError(
+                'lon_rad', f'expected {n_lon} ascending centres spaced 2π/{n_lon} apart'
+            )
         if refl.shape != (n_lat, n_lon):
-            raise ConfigError("reflectivity", f"expected shape ({n_lat}, {n_lon}), got {refl.shape}")
+            raise ConfigError(
+                'reflectivity', f'expected shape ({n_lat}, {n_lon}), got {refl.shape}'
+            )
         if not np.all(np.isfinite(refl)) or refl.min() < 0.0 or refl.max() > 1.0:
-            raise ConfigError("reflectivity", "values must be finite fractions in [0, 1]")
-        object.__setattr__(self, "lat_rad", lat)
-        object.__setattr__(self, "lon_rad", lon)
-        object.__setattr__(self, "reflectivity", refl)
+            raise ConfigError('reflectivity', 'values must be finite fractions in [0, 1]')
+        object.__setattr__(self, 'lat_rad', lat)
+        object.__setattr__(self, 'lon_rad', lon)
+        object.__setattr__(self, 'reflectivity', refl)
         if self.std is not None:
             std = _readonly(self.std)
             if std.shape != (n_lat, n_lon):
-                raise ConfigError("std", f"expected shape ({n_lat}, {n_lon}), got {std.shape}")
+                raise ConfigError('std', f'expected shape ({n_lat}, {n_lon}), got {std.shape}')
             if not np.all(np.isfinite(std)) or std.min() < 0.0 or std.max() > 1.0:
-                raise ConfigError("std", "values must be finite fractions in [0, 1]")
-            object.__setattr__(self, "std", std)
+                raise ConfigError('std', 'values must be finite fractions in [0, 1]')
+            object.__setattr__(self, 'std', std)
 
     @property
     def n_lat(self) -> int:
@@ -157,7 +196,8 @@ class ReflectivityMap:
 
 
 def cell_areas_m2(refl_map: ReflectivityMap, *, radius_m: float = EARTH_RADIUS_M) -> FloatArray:
-    """Area [m²] of one grid cell in each latitude row, ``R² Δλ (sin φ+ − sin φ−)`` (sums to 4πR²).
+    """
+    Area [m²] of one grid cell in each latitude row, ``R² Δλ (sin φ+ − sin φ−)`` (sums to 4πR²).
 
     :param refl_map: the grid.
     :param radius_m: sphere radius [m].
@@ -172,41 +212,46 @@ def _cell_unit_vectors_e(refl_map: ReflectivityMap) -> FloatArray:
     lat = refl_map.lat_rad[:, None]
     lon = refl_map.lon_rad[None, :]
     return np.stack(
-        np.broadcast_arrays(np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)), axis=-1
+        np.broadcast_arrays(np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)),
+        axis=-1,
     )
 
 
 def _read_toms_table(path: Path, *, mean_map: bool) -> FloatArray:
     if not path.is_file():
-        raise ConfigError(str(path), "reflectivity map file not found")
+        raise ConfigError(str(path), 'reflectivity map file not found')
     try:
         table = np.loadtxt(path, dtype=float, ndmin=2)
     except ValueError as exc:
-        raise ConfigError(str(path), f"not a whitespace-separated numeric table ({exc})") from exc
+        raise ConfigError(str(path), f'not a whitespace-separated numeric table ({exc})') from exc
     except OSError as exc:
-        raise ConfigError(str(path), f"cannot be read ({exc})") from exc
+        raise ConfigError(str(path), f'cannot be read ({exc})') from exc
     if table.shape != (TOMS_N_LON, TOMS_N_LAT):
-        hint = " (transposed?)" if table.shape == (TOMS_N_LAT, TOMS_N_LON) else ""
+        hint = ' (transposed?)' if table.shape == (TOMS_N_LAT, TOMS_N_LON) else ''
         raise ConfigError(
             str(path),
-            f"expected {TOMS_N_LON} rows (longitude) × {TOMS_N_LAT} columns (latitude), "
-            f"got {table.shape[0]} × {table.shape[1]}{hint}",
+            f'expected {TOMS_N_LON} rows (longitude) × {TOMS_N_LAT} columns (latitude), '
+            f'got {table.shape[0]} × {table.shape[1]}{hint}',
         )
     if not np.all(np.isfinite(table)):
-        raise ConfigError(str(path), "contains non-finite values")
+        raise ConfigError(str(path), 'contains non-finite values')
     if table.min() < 0.0 or table.max() > 100.0:
         raise ConfigError(
-            str(path), f"values must be percent in [0, 100], found {table.min():.4g} … {table.max():.4g}"
+            str(path),
+            f'values must be percent in [0, 100], found {table.min():.4g} … {table.max():.4g}',
         )
     if mean_map and table.max() <= 1.0:
-        raise ConfigError(str(path), f"values look like fractions (max {table.max():.4g}); expected percent")
+        raise ConfigError(
+            str(path), f'values look like fractions (max {table.max():.4g}); expected percent'
+        )
     # rows: longitude −179.375° … +179.375° (east positive); columns: latitude +89.5° … −89.5°
     # (north to south) — established from the data, see test_core_albedo.py::test_toms_orientation.
     return table.T[::-1, :] / 100.0
 
 
 def load_toms_map(mean_path: str | Path, std_path: str | Path | None = None) -> ReflectivityMap:
-    """Read the TOMS-EP mean (and optionally standard-deviation) reflectivity maps (Fig. 9).
+    """
+    Read the TOMS-EP mean (and optionally standard-deviation) reflectivity maps (Fig. 9).
 
     The files (Earth Albedo Toolbox / Basilisk ``earthReflectivity{Mean,Std}_1p25x1.dat``) are
     288 rows × 180 whitespace-separated columns in percent. Orientation found in the data: a row
@@ -227,14 +272,17 @@ def load_toms_map(mean_path: str | Path, std_path: str | Path | None = None) -> 
 
 
 #: The TOMS-EP maps shipped as package data (``ipss_ros/data/albedo/``; its README gives source, grid, orientation).
-PACKAGED_TOMS_FILE = Path(__file__).resolve().parents[2] / "data" / "albedo" / "toms_reflectivity_1p25x1.npz"
+PACKAGED_TOMS_FILE = (
+    Path(__file__).resolve().parents[2] / 'data' / 'albedo' / 'toms_reflectivity_1p25x1.npz'
+)
 #: Quantisation of the shipped maps: reflectivity fraction = code / 65535 (uint16), so the
 #: rounding error is at most 0.5 / 65535 = 7.6e-6 (0.00076 percentage points of reflectivity).
 TOMS_QUANTUM = 1.0 / 65535.0
 
 
 def pack_toms_map(refl_map: ReflectivityMap, path: str | Path) -> None:
-    """Write a map (with its ``std`` layer) in the shipped compact form (:func:`load_packaged_toms_map`).
+    """
+    Write a map (with its ``std`` layer) in the shipped compact form (:func:`load_packaged_toms_map`).
 
     ``mean_u16`` / ``std_u16``: ``(n_lat, n_lon)`` uint16 codes, fraction = code · :data:`TOMS_QUANTUM`,
     ascending latitude (row 0 = −89.5°), longitude from −179.375° (east positive), the layout of
@@ -243,7 +291,9 @@ def pack_toms_map(refl_map: ReflectivityMap, path: str | Path) -> None:
     :raises ConfigError: the map has no ``std`` layer.
     """
     if refl_map.std is None:
-        raise ConfigError("std", "the packed file holds both layers: load the map with its std map")
+        raise ConfigError(
+            'std', 'the packed file holds both layers: load the map with its std map'
+        )
     np.savez_compressed(
         Path(path),
         mean_u16=np.round(refl_map.reflectivity / TOMS_QUANTUM).astype(np.uint16),
@@ -253,8 +303,11 @@ def pack_toms_map(refl_map: ReflectivityMap, path: str | Path) -> None:
     )
 
 
-def load_packaged_toms_map(path: str | Path | None = None, *, with_std: bool = True) -> ReflectivityMap:
-    """The TOMS-EP mean (and standard-deviation) reflectivity map shipped with the package (Fig. 9).
+def load_packaged_toms_map(
+    path: str | Path | None = None, *, with_std: bool = True
+) -> ReflectivityMap:
+    """
+    The TOMS-EP mean (and standard-deviation) reflectivity map shipped with the package (Fig. 9).
 
     The same data as :func:`load_toms_map` of the Earth Albedo Toolbox files, stored as uint16
     codes (:func:`pack_toms_map`; ≤ 7.6e-6 rounding, tested against the original files).
@@ -266,25 +319,35 @@ def load_packaged_toms_map(path: str | Path | None = None, *, with_std: bool = T
     p = PACKAGED_TOMS_FILE if path is None else Path(path)
     try:
         with np.load(p) as data:
-            mean = data["mean_u16"].astype(float) * TOMS_QUANTUM
-            std = data["std_u16"].astype(float) * TOMS_QUANTUM if with_std else None
-            lat_deg, lon_deg = data["lat_deg"], data["lon_deg"]
+            mean = data['mean_u16'].astype(float) * TOMS_QUANTUM
+            std = data['std_u16'].astype(float) * TOMS_QUANTUM if with_std else None
+            lat_deg, lon_deg = data['lat_deg'], data['lon_deg']
     except (OSError, KeyError, ValueError) as exc:
-        raise ConfigError("albedo_map_file", f"cannot read the packed TOMS map {p}: {exc}") from None
+        raise ConfigError(
+            'albedo_map_file', f'cannot read the packed TOMS map {p}: {exc}'
+        ) from None
     # the centres exactly as load_toms_map computes them, checked against the stored ones
     n_lat, n_lon = lat_deg.size, lon_deg.size
     lat = -0.5 * np.pi + (np.arange(n_lat) + 0.5) * (np.pi / n_lat)
     lon = -np.pi + (np.arange(n_lon) + 0.5) * (2.0 * np.pi / n_lon)
-    if not (np.allclose(np.rad2deg(lat), lat_deg, rtol=0.0, atol=1e-9) and np.allclose(np.rad2deg(lon), lon_deg, rtol=0.0, atol=1e-9)):
-        raise ConfigError("albedo_map_file", f"{p}: the stored cell centres are not a global grid from the south pole and −180°")
+    if not (
+        np.allclose(np.rad2deg(lat), lat_deg, rtol=0.0, atol=1e-9)
+        and np.allclose(np.rad2deg(lon), lon_deg, rtol=0.0, atol=1e-9)
+    ):
+        raise ConfigError(
+            'albedo_map_file',
+            f'{p}: the stored cell centres are not a global grid from the south pole and −180°',
+        )
     return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
 
+
 #: ``albedo_map_file`` value selecting the built-in zonal reflectivity model (the fallback).
-ZONAL_MAP = "zonal"
+ZONAL_MAP = 'zonal'
 
 
-def reflectivity_map(map_file: str = "", std_file: str = "") -> ReflectivityMap:
-    """The reflectivity map a ``albedo_map_file`` parameter names: empty = the TOMS-EP maps
+def reflectivity_map(map_file: str = '', std_file: str = '') -> ReflectivityMap:
+    """
+    The reflectivity map a ``albedo_map_file`` parameter names: empty = the TOMS-EP maps
     shipped with the package (:func:`load_packaged_toms_map`), :data:`ZONAL_MAP` = the built-in
     zonal fallback (:func:`fallback_map`), else TOMS-format files (:func:`load_toms_map`).
 
@@ -295,20 +358,26 @@ def reflectivity_map(map_file: str = "", std_file: str = "") -> ReflectivityMap:
     """
     if map_file == ZONAL_MAP:
         if std_file:
-            raise ConfigError("albedo_std_file", f"{ZONAL_MAP!r} is a value of albedo_map_file only")
+            raise ConfigError(
+                'albedo_std_file', f'{ZONAL_MAP!r} is a value of albedo_map_file only'
+            )
         return fallback_map()
     if not map_file:
         shipped = load_packaged_toms_map()
         if std_file:
-            return ReflectivityMap(lat_rad=shipped.lat_rad, lon_rad=shipped.lon_rad, reflectivity=shipped.reflectivity,
-                                   std=load_toms_map(std_file, None).reflectivity)
+            return ReflectivityMap(
+                lat_rad=shipped.lat_rad,
+                lon_rad=shipped.lon_rad,
+                reflectivity=shipped.reflectivity,
+                std=load_toms_map(std_file, None).reflectivity,
+            )
         return shipped
     return load_toms_map(map_file, std_file or None)
 
 
-
 def fallback_map(n_lat: int = 180, n_lon: int = 288) -> ReflectivityMap:
-    """Built-in zonal reflectivity model used when no map file is configured.
+    """
+    Built-in zonal reflectivity model used when no map file is configured.
 
     A latitude profile without longitude dependence (the paper notes the reflectivity "has a large
     dependency on latitude, and only a small dependency on longitude", Fig. 9): the area-weighted
@@ -321,13 +390,15 @@ def fallback_map(n_lat: int = 180, n_lon: int = 288) -> ReflectivityMap:
     :return: the zonal map.
     """
     if int(n_lat) != n_lat or n_lat < 1:
-        raise ConfigError("n_lat", f"must be a positive integer, got {n_lat}")
+        raise ConfigError('n_lat', f'must be a positive integer, got {n_lat}')
     if int(n_lon) != n_lon or n_lon < 1:
-        raise ConfigError("n_lon", f"must be a positive integer, got {n_lon}")
+        raise ConfigError('n_lon', f'must be a positive integer, got {n_lon}')
     lat = -0.5 * np.pi + (np.arange(n_lat) + 0.5) * (np.pi / n_lat)
     lon = -np.pi + (np.arange(n_lon) + 0.5) * (2.0 * np.pi / n_lon)
     profile = np.interp(np.rad2deg(lat), _ZONAL_LAT_DEG, _ZONAL_REFLECTIVITY)
-    return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=np.repeat(profile[:, None], n_lon, axis=1))
+    return ReflectivityMap(
+        lat_rad=lat, lon_rad=lon, reflectivity=np.repeat(profile[:, None], n_lon, axis=1)
+    )
 
 
 def _overlap_matrix(new_edges: FloatArray, old_edges: FloatArray) -> FloatArray:
@@ -337,7 +408,8 @@ def _overlap_matrix(new_edges: FloatArray, old_edges: FloatArray) -> FloatArray:
 
 
 def regrid(refl_map: ReflectivityMap, *, n_lat: int, n_lon: int) -> ReflectivityMap:
-    """Conservative (area-weighted) remapping of a map onto an ``n_lat × n_lon`` global grid.
+    """
+    Conservative (area-weighted) remapping of a map onto an ``n_lat × n_lon`` global grid.
 
     Cell areas are separable (``Δλ · Δsin φ``), so the overlap weights are a product of a latitude
     weight (overlap in ``sin φ``) and a longitude weight (overlap in ``λ``); the global
@@ -351,9 +423,9 @@ def regrid(refl_map: ReflectivityMap, *, n_lat: int, n_lon: int) -> Reflectivity
     :return: the remapped map.
     """
     if int(n_lat) != n_lat or n_lat < 1:
-        raise ConfigError("n_lat", f"must be a positive integer, got {n_lat}")
+        raise ConfigError('n_lat', f'must be a positive integer, got {n_lat}')
     if int(n_lon) != n_lon or n_lon < 1:
-        raise ConfigError("n_lon", f"must be a positive integer, got {n_lon}")
+        raise ConfigError('n_lon', f'must be a positive integer, got {n_lon}')
     n_lat, n_lon = int(n_lat), int(n_lon)
     old_lat_edges = np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, refl_map.n_lat + 1))
     new_lat_edges = np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_lat + 1))
@@ -371,11 +443,14 @@ def regrid(refl_map: ReflectivityMap, *, n_lat: int, n_lon: int) -> Reflectivity
     lat = -0.5 * np.pi + (np.arange(n_lat) + 0.5) * (np.pi / n_lat)
     lon = lon_start + (np.arange(n_lon) + 0.5) * (2.0 * np.pi / n_lon)
     std = None if refl_map.std is None else remap(refl_map.std)
-    return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=remap(refl_map.reflectivity), std=std)
+    return ReflectivityMap(
+        lat_rad=lat, lon_rad=lon, reflectivity=remap(refl_map.reflectivity), std=std
+    )
 
 
 def coarsen(refl_map: ReflectivityMap, factor: int) -> ReflectivityMap:
-    """A map with cells ``factor`` times larger in each direction (for speed studies).
+    """
+    A map with cells ``factor`` times larger in each direction (for speed studies).
 
     The new grid has ``n_lat // factor`` rows and ``n_lon // factor`` columns (so factor 8 of the
     180 × 288 TOMS grid gives 22 × 36 cells of 8.18° × 10°), filled by :func:`regrid`.
@@ -385,12 +460,14 @@ def coarsen(refl_map: ReflectivityMap, factor: int) -> ReflectivityMap:
     :return: the coarser map.
     """
     if int(factor) != factor or factor < 1:
-        raise ConfigError("factor", f"must be a positive integer, got {factor}")
+        raise ConfigError('factor', f'must be a positive integer, got {factor}')
     if factor == 1:
         return refl_map
     n_lat, n_lon = refl_map.n_lat // int(factor), refl_map.n_lon // int(factor)
     if n_lat < 1 or n_lon < 1:
-        raise ConfigError("factor", f"{factor} leaves no cell of the {refl_map.n_lat} × {refl_map.n_lon} grid")
+        raise ConfigError(
+            'factor', f'{factor} leaves no cell of the {refl_map.n_lat} × {refl_map.n_lon} grid'
+        )
     return regrid(refl_map, n_lat=n_lat, n_lon=n_lon)
 
 
@@ -401,7 +478,8 @@ def correlated_unit_field(
     correlation_length_m: float,
     radius_m: float = EARTH_RADIUS_M,
 ) -> FloatArray:
-    """A zero-mean, unit-variance Gaussian random field on the map's grid (smoothed white noise).
+    """
+    A zero-mean, unit-variance Gaussian random field on the map's grid (smoothed white noise).
 
     White Gaussian noise is smoothed along each latitude row by a circular Gaussian filter
     (in the Fourier domain) of standard deviation ``L / √2`` measured along the row
@@ -420,7 +498,7 @@ def correlated_unit_field(
     :return: ``(n_lat, n_lon)`` field.
     """
     if not (math.isfinite(correlation_length_m) and correlation_length_m > 0.0):
-        raise ConfigError("correlation_length_m", f"must be > 0, got {correlation_length_m}")
+        raise ConfigError('correlation_length_m', f'must be > 0, got {correlation_length_m}')
     n_lat, n_lon = refl_map.n_lat, refl_map.n_lon
     kernel_std_m = correlation_length_m / math.sqrt(2.0)
     white = rng.standard_normal((n_lat, n_lon))
@@ -457,7 +535,8 @@ def with_cloud_variability(
     std_scale: float = 1.0,
     radius_m: float = EARTH_RADIUS_M,
 ) -> ReflectivityMap:
-    """One day's reflectivity: the mean map plus a spatially correlated anomaly scaled by ``std``.
+    """
+    One day's reflectivity: the mean map plus a spatially correlated anomaly scaled by ``std``.
 
     ``ρ'_k = clip(ρ_k + std_scale · σ_k · z_k, 0, 1)`` with ``σ`` the TOMS day-to-day standard
     deviation map and ``z`` the unit Gaussian field of :func:`correlated_unit_field` (correlation
@@ -473,10 +552,12 @@ def with_cloud_variability(
     :return: a new map (same grid and ``std``) with the perturbed reflectivity.
     """
     if refl_map.std is None:
-        raise ConfigError("std", "the map has no standard-deviation layer (load it with std_path)")
+        raise ConfigError('std', 'the map has no standard-deviation layer (load it with std_path)')
     if not (math.isfinite(std_scale) and std_scale >= 0.0):
-        raise ConfigError("std_scale", f"must be ≥ 0, got {std_scale}")
-    z = correlated_unit_field(refl_map, rng, correlation_length_m=correlation_length_m, radius_m=radius_m)
+        raise ConfigError('std_scale', f'must be ≥ 0, got {std_scale}')
+    z = correlated_unit_field(
+        refl_map, rng, correlation_length_m=correlation_length_m, radius_m=radius_m
+    )
     return ReflectivityMap(
         lat_rad=refl_map.lat_rad,
         lon_rad=refl_map.lon_rad,
@@ -487,7 +568,8 @@ def with_cloud_variability(
 
 @dataclass(frozen=True, eq=False)
 class AlbedoResult:
-    """Albedo irradiance for ``N`` satellite states and ``M`` sensor cells (ratios to ``E_sun``).
+    """
+    Albedo irradiance for ``N`` satellite states and ``M`` sensor cells (ratios to ``E_sun``).
 
     :ivar cell_ratio: ``(N, M)`` irradiance each cell responds to, ``Σ_k E_k response(u_k·n_j)``.
     :ivar total_ratio: ``(N,)`` unprojected total ``Σ_k E_k``: each grid cell's irradiance on a
@@ -502,7 +584,8 @@ class AlbedoResult:
 
 
 class AlbedoModel:
-    """Cell-wise Earth albedo integrator for one reflectivity map (constants precomputed once).
+    """
+    Cell-wise Earth albedo integrator for one reflectivity map (constants precomputed once).
 
     :param refl_map: the reflectivity grid.
     :param radius_m: radius [m] of the spherical Earth.
@@ -510,13 +593,15 @@ class AlbedoModel:
 
     def __init__(self, refl_map: ReflectivityMap, *, radius_m: float = EARTH_RADIUS_M) -> None:
         if not (math.isfinite(radius_m) and radius_m > 0.0):
-            raise ConfigError("radius_m", f"must be > 0, got {radius_m}")
+            raise ConfigError('radius_m', f'must be > 0, got {radius_m}')
         self.refl_map = refl_map
         self.radius_m = float(radius_m)
         # (3, n_lat·n_lon): gathers and products along the long axis stay contiguous
         self._cell_t = np.ascontiguousarray(_cell_unit_vectors_e(refl_map).reshape(-1, 3).T)
         self._rho_area_flat = np.ascontiguousarray(
-            (refl_map.reflectivity * cell_areas_m2(refl_map, radius_m=radius_m)[:, None]).reshape(-1)
+            (refl_map.reflectivity * cell_areas_m2(refl_map, radius_m=radius_m)[:, None]).reshape(
+                -1
+            )
         )
         self._sin_lat = np.sin(refl_map.lat_rad)
         self._cos_lat = np.cos(refl_map.lat_rad)
@@ -527,7 +612,8 @@ class AlbedoModel:
         self._lon0 = float(refl_map.lon_rad[0])
 
     def visible_cells(self, r_sat_e_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Candidate cells for one satellite position: the latitude band, each row's longitude window.
+        """
+        Candidate cells for one satellite position: the latitude band, each row's longitude window.
 
         :param r_sat_e_m: satellite position ``(3,)`` [m], frame ``e``.
         :return: ``(cell unit vectors (K, 3), ρ·dA [m²] (K,))`` of a superset of the cells whose
@@ -575,7 +661,10 @@ class AlbedoModel:
     ) -> tuple[FloatArray, float, FloatArray]:
         r = math.sqrt(float(r_vec @ r_vec))
         if not math.isfinite(r) or r <= self.radius_m:
-            raise InputError("satellite position", f"|r| = {r:.6g} m is not above the Earth radius {self.radius_m} m")
+            raise InputError(
+                'satellite position',
+                f'|r| = {r:.6g} m is not above the Earth radius {self.radius_m} m',
+            )
         h_e = r_vec / r
         cos_cap = self.radius_m / r
         # every cell centre inside the cap is in night when the Sun is more than 90° + cap from nadir
@@ -614,7 +703,8 @@ class AlbedoModel:
         response: Response = cosine_response,
         sun_distance_ratio_sq: float = 1.0,
     ) -> AlbedoResult:
-        """Albedo irradiance on each cell, as a fraction of the solar irradiance (Sect. 3.1 part 4).
+        """
+        Albedo irradiance on each cell, as a fraction of the solar irradiance (Sect. 3.1 part 4).
 
         :param r_sat_e_m: satellite position [m], frame ``e``: ``(3,)`` or ``(N, 3)``.
         :param sun_dir_e: unit Earth → Sun direction, frame ``e``: ``(3,)`` or ``(N, 3)``
@@ -628,31 +718,38 @@ class AlbedoModel:
         :raises InputError: satellite not above the sphere, or a zero/non-finite Sun vector.
         """
         if not (math.isfinite(sun_distance_ratio_sq) and sun_distance_ratio_sq > 0.0):
-            raise InputError("sun_distance_ratio_sq", f"must be finite and > 0, got {sun_distance_ratio_sq}")
+            raise InputError(
+                'sun_distance_ratio_sq', f'must be finite and > 0, got {sun_distance_ratio_sq}'
+            )
         r_all = np.asarray(r_sat_e_m, dtype=float)
         r_all = r_all.reshape(1, 3) if r_all.shape == (3,) else r_all
         if r_all.ndim != 2 or r_all.shape[1] != 3:
-            raise ValueError(f"r_sat_e_m: expected (3,) or (N, 3), got {np.shape(r_sat_e_m)}")
+            raise ValueError(f'r_sat_e_m: expected (3,) or (N, 3), got {np.shape(r_sat_e_m)}')
         n = r_all.shape[0]
         sun = np.asarray(sun_dir_e, dtype=float)
         sun = sun.reshape(1, 3) if sun.shape == (3,) else sun
         if sun.shape not in ((1, 3), (n, 3)):
-            raise ValueError(f"sun_dir_e: expected (3,) or ({n}, 3), got {np.shape(sun_dir_e)}")
-        sun_norm = np.sqrt(np.einsum("ij,ij->i", sun, sun))
+            raise ValueError(f'sun_dir_e: expected (3,) or ({n}, 3), got {np.shape(sun_dir_e)}')
+        sun_norm = np.sqrt(np.einsum('ij,ij->i', sun, sun))
         if not np.all(np.isfinite(sun_norm) & (sun_norm > 0.0)):
-            raise InputError("sun direction", "must be finite and non-zero")
+            raise InputError('sun direction', 'must be finite and non-zero')
         sun = sun / sun_norm[:, None]
         normals = np.asarray(normals_e, dtype=float)
         normals = normals[None] if normals.ndim == 2 else normals
         if normals.ndim != 3 or normals.shape[0] not in (1, n) or normals.shape[2] != 3:
-            raise ValueError(f"normals_e: expected (M, 3) or ({n}, M, 3), got {np.shape(normals_e)}")
+            raise ValueError(
+                f'normals_e: expected (M, 3) or ({n}, M, 3), got {np.shape(normals_e)}'
+            )
         cell_ratio = np.empty((n, normals.shape[1]))
         total_ratio = np.empty(n)
         mean_dir = np.empty((n, 3))
         shared_sun, shared_normals = sun.shape[0] == 1, normals.shape[0] == 1
         for i in range(n):
             cell_ratio[i], total_ratio[i], mean_dir[i] = self._one(
-                r_all[i], sun[0 if shared_sun else i], normals[0 if shared_normals else i], response
+                r_all[i],
+                sun[0 if shared_sun else i],
+                normals[0 if shared_normals else i],
+                response,
             )
         if sun_distance_ratio_sq != 1.0:
             cell_ratio *= sun_distance_ratio_sq
@@ -674,7 +771,8 @@ def albedo_irradiance(
     response: Response = cosine_response,
     sun_distance_ratio_sq: float = 1.0,
 ) -> AlbedoResult:
-    """Functional form of :meth:`AlbedoModel.irradiance` (the model of each map is built once and cached).
+    """
+    Functional form of :meth:`AlbedoModel.irradiance` (the model of each map is built once and cached).
 
     :param r_sat_e_m: satellite position [m], frame ``e``: ``(3,)`` or ``(N, 3)``.
     :param sun_dir_e: unit Earth → Sun direction, frame ``e``: ``(3,)`` or ``(N, 3)``.

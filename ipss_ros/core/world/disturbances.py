@@ -1,4 +1,5 @@
-"""Surface-force torques on the Q-SAT sphere: aerodynamic drag and solar radiation pressure (truth only).
+"""
+Surface-force torques on the Q-SAT sphere: aerodynamic drag and solar radiation pressure (truth only).
 
 The attitude filter models gravity gradient and magnetic torques (:mod:`ipss_ros.core.world.dynamics`);
 these two it does not, so the simulator adds them to the truth only.
@@ -33,13 +34,12 @@ with a 5 mm offset.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import math
 
 from ipss_ros.core.errors import ConfigError
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -50,19 +50,20 @@ EARTH_RATE_RAD_S = 7.292115e-5
 #: Cross-section of the 510 mm Q-SAT sphere [m²] (Table 1).
 QSAT_CROSS_SECTION_M2 = math.pi * 0.255**2
 
-_UNIX_EPOCH = np.datetime64("1970-01-01T00:00:00", "ns")
+_UNIX_EPOCH = np.datetime64('1970-01-01T00:00:00', 'ns')
 
 
 def _vec3(key: str, value: ArrayLike) -> tuple[float, float, float]:
     a = np.asarray(value, dtype=float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ConfigError(key, f"expected 3 finite values, got {np.asarray(value).tolist()}")
+        raise ConfigError(key, f'expected 3 finite values, got {np.asarray(value).tolist()}')
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
 @dataclass(frozen=True)
 class SurfaceForceConfig:
-    """Which surface-force torques act on the truth, and the sphere's properties.
+    """
+    Which surface-force torques act on the truth, and the sphere's properties.
 
     :param aerodynamic: add the drag torque.
     :param solar_pressure: add the radiation-pressure torque.
@@ -85,14 +86,21 @@ class SurfaceForceConfig:
     ap: float = 10.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "cp_offset_b_m", _vec3("cp_offset_b_m", self.cp_offset_b_m))
+        object.__setattr__(self, 'cp_offset_b_m', _vec3('cp_offset_b_m', self.cp_offset_b_m))
         if math.hypot(*self.cp_offset_b_m) > 0.255:
-            raise ConfigError("cp_offset_b_m", "the centre of pressure must lie inside the 0.255 m sphere")
-        for key, lo, hi in (("area_m2", 0.0, 100.0), ("drag_coefficient", 0.0, 10.0), ("radiation_coefficient", 0.0, 2.0),
-                            ("f107_sfu", 60.0, 400.0), ("ap", 0.0, 400.0)):
+            raise ConfigError(
+                'cp_offset_b_m', 'the centre of pressure must lie inside the 0.255 m sphere'
+            )
+        for key, lo, hi in (
+            ('area_m2', 0.0, 100.0),
+            ('drag_coefficient', 0.0, 10.0),
+            ('radiation_coefficient', 0.0, 2.0),
+            ('f107_sfu', 60.0, 400.0),
+            ('ap', 0.0, 400.0),
+        ):
             value = float(getattr(self, key))
             if not (math.isfinite(value) and lo <= value <= hi):
-                raise ConfigError(key, f"must be in [{lo}, {hi}], got {value}")
+                raise ConfigError(key, f'must be in [{lo}, {hi}], got {value}')
             object.__setattr__(self, key, value)
 
     @property
@@ -101,9 +109,17 @@ class SurfaceForceConfig:
         return (self.aerodynamic or self.solar_pressure) and any(self.cp_offset_b_m)
 
 
-def atmosphere_density_kg_m3(stamps_ns: ArrayLike, *, lat_rad: ArrayLike, lon_rad: ArrayLike, alt_m: ArrayLike,
-                             f107_sfu: float, ap: float) -> FloatArray:
-    """``(N,)`` total mass density [kg/m³] of NRLMSIS 2.1 (``pymsis``) along a track.
+def atmosphere_density_kg_m3(
+    stamps_ns: ArrayLike,
+    *,
+    lat_rad: ArrayLike,
+    lon_rad: ArrayLike,
+    alt_m: ArrayLike,
+    f107_sfu: float,
+    ap: float,
+) -> FloatArray:
+    """
+    ``(N,)`` total mass density [kg/m³] of NRLMSIS 2.1 (``pymsis``) along a track.
 
     :param lat_rad: geodetic latitude, :param lon_rad: longitude, :param alt_m: height above
         the WGS-84 ellipsoid, each ``(N,)``; F10.7 (daily = 81-day mean) and Ap fixed.
@@ -111,17 +127,31 @@ def atmosphere_density_kg_m3(stamps_ns: ArrayLike, *, lat_rad: ArrayLike, lon_ra
     import pymsis  # only when a drag torque is configured
 
     st = np.atleast_1d(np.asarray(stamps_ns, dtype=np.int64))
-    dates = _UNIX_EPOCH + st.astype("timedelta64[ns]")
+    dates = _UNIX_EPOCH + st.astype('timedelta64[ns]')
     n = st.size
-    out = pymsis.calculate(dates, np.degrees(np.asarray(lon_rad, dtype=float)), np.degrees(np.asarray(lat_rad, dtype=float)),
-                           np.asarray(alt_m, dtype=float) / 1e3, np.full(n, f107_sfu), np.full(n, f107_sfu), np.full((n, 7), ap))
+    out = pymsis.calculate(
+        dates,
+        np.degrees(np.asarray(lon_rad, dtype=float)),
+        np.degrees(np.asarray(lat_rad, dtype=float)),
+        np.asarray(alt_m, dtype=float) / 1e3,
+        np.full(n, f107_sfu),
+        np.full(n, f107_sfu),
+        np.full((n, 7), ap),
+    )
     rho = np.asarray(out, dtype=float).reshape(n, -1)[:, 0]
     if not np.all(np.isfinite(rho) & (rho >= 0.0)):
-        raise ConfigError("atmosphere", "NRLMSIS returned a non-finite density")
+        raise ConfigError('atmosphere', 'NRLMSIS returned a non-finite density')
     return rho
 
 
-def drag_force_i_n(*, density_kg_m3: float, r_i_m: ArrayLike, v_i_m_s: ArrayLike, area_m2: float, drag_coefficient: float) -> FloatArray:
+def drag_force_i_n(
+    *,
+    density_kg_m3: float,
+    r_i_m: ArrayLike,
+    v_i_m_s: ArrayLike,
+    area_m2: float,
+    drag_coefficient: float,
+) -> FloatArray:
     """Drag force [N], inertial axes, on a sphere in the co-rotating atmosphere (module docstring)."""
     r = np.asarray(r_i_m, dtype=float)
     v = np.asarray(v_i_m_s, dtype=float)
@@ -129,16 +159,30 @@ def drag_force_i_n(*, density_kg_m3: float, r_i_m: ArrayLike, v_i_m_s: ArrayLike
     return -0.5 * density_kg_m3 * drag_coefficient * area_m2 * float(np.linalg.norm(v_rel)) * v_rel
 
 
-def solar_pressure_force_i_n(*, sun_i: ArrayLike, irradiance_ratio: float, area_m2: float, radiation_coefficient: float) -> FloatArray:
-    """Radiation-pressure force [N], inertial axes, on a sphere.
+def solar_pressure_force_i_n(
+    *, sun_i: ArrayLike, irradiance_ratio: float, area_m2: float, radiation_coefficient: float
+) -> FloatArray:
+    """
+    Radiation-pressure force [N], inertial axes, on a sphere.
 
     :param sun_i: unit satellite → Sun direction.
     :param irradiance_ratio: ``(1 au / d)²`` × visible fraction of the disc (0 in umbra).
     """
-    return -SOLAR_PRESSURE_1AU_N_M2 * irradiance_ratio * radiation_coefficient * area_m2 * np.asarray(sun_i, dtype=float)
+    return (
+        -SOLAR_PRESSURE_1AU_N_M2
+        * irradiance_ratio
+        * radiation_coefficient
+        * area_m2
+        * np.asarray(sun_i, dtype=float)
+    )
 
 
 __all__ = [
-    "EARTH_RATE_RAD_S", "QSAT_CROSS_SECTION_M2", "SOLAR_PRESSURE_1AU_N_M2", "SurfaceForceConfig",
-    "atmosphere_density_kg_m3", "drag_force_i_n", "solar_pressure_force_i_n",
+    'EARTH_RATE_RAD_S',
+    'QSAT_CROSS_SECTION_M2',
+    'SOLAR_PRESSURE_1AU_N_M2',
+    'SurfaceForceConfig',
+    'atmosphere_density_kg_m3',
+    'drag_force_i_n',
+    'solar_pressure_force_i_n',
 ]

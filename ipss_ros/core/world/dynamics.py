@@ -1,4 +1,5 @@
-"""Rigid-body attitude dynamics of Q-SAT with its bias momentum wheel (numpy only).
+"""
+Rigid-body attitude dynamics of Q-SAT with its bias momentum wheel (numpy only).
 
 Shared by the simulator (truth propagation) and the gyro-free attitude filter (prediction
 step and its Jacobian), so both integrate the same equations.
@@ -53,11 +54,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Union
 
+from ipss_ros.core.errors import ConfigError
+from ipss_ros.core.frames import (
+    dcm_to_quat,
+    normalize,
+    orbit_frame_dcm,
+    quat_multiply,
+    quat_normalize,
+    quat_to_dcm,
+    skew,
+)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.errors import ConfigError
-from ipss_ros.core.frames import dcm_to_quat, normalize, orbit_frame_dcm, quat_multiply, quat_normalize, quat_to_dcm, skew
 
 FloatArray = NDArray[np.float64]
 
@@ -90,7 +98,8 @@ def cross3(a: ArrayLike, b: ArrayLike) -> FloatArray:
 
 
 def rotate_to_body(q_ib: ArrayLike, v_i: ArrayLike) -> FloatArray:
-    """``v_b = R(q_ib)ᵀ v_i`` for one quaternion and one vector, without forming the DCM.
+    """
+    ``v_b = R(q_ib)ᵀ v_i`` for one quaternion and one vector, without forming the DCM.
 
     Same result as ``frames.quat_to_dcm(q_ib).T @ v_i`` (the test checks it) at a quarter of
     the cost, for the torque model evaluated at every RK4 stage:
@@ -115,7 +124,8 @@ def inertia_matrix_from_moments(
     izx_kg_m2: float = 0.0,
     products_are_tensor_entries: bool = True,
 ) -> FloatArray:
-    """Symmetric 3×3 inertia matrix from moments and products of inertia (Table 3).
+    """
+    Symmetric 3×3 inertia matrix from moments and products of inertia (Table 3).
 
     :param products_are_tensor_entries: ``True`` puts ``I_xy`` etc. in the matrix as printed
         (``I[0, 1] = I_xy``); ``False`` treats them as products of inertia ``∫xy dm`` and puts
@@ -136,7 +146,8 @@ def inertia_matrix_from_moments(
 
 @dataclass(frozen=True, eq=False)
 class SpacecraftInertia:
-    """Mass properties used by Euler's equations (1).
+    """
+    Mass properties used by Euler's equations (1).
 
     :param inertia_b_kg_m2: 3×3 symmetric positive-definite inertia of the whole spacecraft
         (wheel included) in the body frame [kg·m²].
@@ -159,31 +170,46 @@ class SpacecraftInertia:
     def __post_init__(self) -> None:
         m = np.array(self.inertia_b_kg_m2, dtype=float)
         if m.shape != (3, 3) or not np.all(np.isfinite(m)):
-            raise ConfigError("inertia_b_kg_m2", f"expected a finite 3x3 matrix, got shape {m.shape}")
+            raise ConfigError(
+                'inertia_b_kg_m2', f'expected a finite 3x3 matrix, got shape {m.shape}'
+            )
         scale = float(np.max(np.abs(np.diag(m)))) if np.any(m) else 1.0
         if not np.allclose(m, m.T, rtol=0.0, atol=1e-12 * scale):
-            raise ConfigError("inertia_b_kg_m2", f"must be symmetric, max |I - I^T| = {np.max(np.abs(m - m.T)):.3e}")
+            raise ConfigError(
+                'inertia_b_kg_m2',
+                f'must be symmetric, max |I - I^T| = {np.max(np.abs(m - m.T)):.3e}',
+            )
         m = 0.5 * (m + m.T)
         eig = np.linalg.eigvalsh(m)
         if eig[0] <= 0.0:
-            raise ConfigError("inertia_b_kg_m2", f"must be positive definite, eigenvalues {eig.tolist()}")
+            raise ConfigError(
+                'inertia_b_kg_m2', f'must be positive definite, eigenvalues {eig.tolist()}'
+            )
         # Physical rigid bodies satisfy the triangle inequality on principal moments.
         if eig[2] > eig[0] + eig[1] + 1e-9 * eig[2]:
-            raise ConfigError("inertia_b_kg_m2", f"principal moments {eig.tolist()} violate I3 <= I1 + I2")
+            raise ConfigError(
+                'inertia_b_kg_m2', f'principal moments {eig.tolist()} violate I3 <= I1 + I2'
+            )
         if not (np.isfinite(self.wheel_inertia_kg_m2) and self.wheel_inertia_kg_m2 >= 0.0):
-            raise ConfigError("wheel_inertia_kg_m2", f"must be finite and >= 0, got {self.wheel_inertia_kg_m2}")
+            raise ConfigError(
+                'wheel_inertia_kg_m2', f'must be finite and >= 0, got {self.wheel_inertia_kg_m2}'
+            )
         if not np.isfinite(self.wheel_speed_rad_s):
-            raise ConfigError("wheel_speed_rad_s", "must be finite")
+            raise ConfigError('wheel_speed_rad_s', 'must be finite')
         axis = np.array(self.wheel_axis_b, dtype=float)
-        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or abs(np.linalg.norm(axis) - 1.0) > 1e-6:
-            raise ConfigError("wheel_axis_b", f"must be a unit 3-vector, got {axis.tolist()}")
+        if (
+            axis.shape != (3,)
+            or not np.all(np.isfinite(axis))
+            or abs(np.linalg.norm(axis) - 1.0) > 1e-6
+        ):
+            raise ConfigError('wheel_axis_b', f'must be a unit 3-vector, got {axis.tolist()}')
         axis = axis / np.linalg.norm(axis)
         inv = np.linalg.inv(m)
-        for name, value in (("inertia_b_kg_m2", m), ("wheel_axis_b", axis), ("inverse_b", inv)):
+        for name, value in (('inertia_b_kg_m2', m), ('wheel_axis_b', axis), ('inverse_b', inv)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "wheel_inertia_kg_m2", float(self.wheel_inertia_kg_m2))
-        object.__setattr__(self, "wheel_speed_rad_s", float(self.wheel_speed_rad_s))
+        object.__setattr__(self, 'wheel_inertia_kg_m2', float(self.wheel_inertia_kg_m2))
+        object.__setattr__(self, 'wheel_speed_rad_s', float(self.wheel_speed_rad_s))
 
     @property
     def wheel_momentum_b_nms(self) -> FloatArray:
@@ -191,7 +217,8 @@ class SpacecraftInertia:
         return self.wheel_inertia_kg_m2 * self.wheel_speed_rad_s * self.wheel_axis_b
 
     def scaled(self, factor: float) -> SpacecraftInertia:
-        """The same spacecraft with the inertia matrix multiplied by ``factor``.
+        """
+        The same spacecraft with the inertia matrix multiplied by ``factor``.
 
         The filter of Section 4.2 runs with a 10 % inertia error (Table 3): ``scaled(1.1)``.
         The wheel is unchanged.
@@ -205,7 +232,8 @@ class SpacecraftInertia:
 
 
 def qsat_inertia(*, products_are_tensor_entries: bool = True) -> SpacecraftInertia:
-    """Q-SAT mass properties of Table 3 with the bias wheel spinning about ``−Y_b``.
+    """
+    Q-SAT mass properties of Table 3 with the bias wheel spinning about ``−Y_b``.
 
     Moments 0.6349 / 0.7960 / 0.6238 kg·m², products 0.0023 / 0.0019 / −0.0086 kg·m²
     (see the module docstring for the sign reading), wheel 1.067e-4 kg·m² at 2000 rpm with its
@@ -231,7 +259,8 @@ def qsat_inertia(*, products_are_tensor_entries: bool = True) -> SpacecraftInert
 
 @dataclass(frozen=True, eq=False)
 class AttitudeState:
-    """Attitude and body rate.
+    """
+    Attitude and body rate.
 
     :param q_ib: unit quaternion (x, y, z, w) of the body w.r.t. the inertial frame.
     :param omega_b_rad_s: body rate w.r.t. the inertial frame, body axes [rad/s].
@@ -244,20 +273,21 @@ class AttitudeState:
         q = np.array(self.q_ib, dtype=float)
         w = np.array(self.omega_b_rad_s, dtype=float)
         if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
-            raise ConfigError("q_ib", f"expected a finite non-zero 4-vector, got {q.tolist()}")
+            raise ConfigError('q_ib', f'expected a finite non-zero 4-vector, got {q.tolist()}')
         if w.shape != (3,) or not np.all(np.isfinite(w)):
-            raise ConfigError("omega_b_rad_s", f"expected a finite 3-vector, got {w.tolist()}")
+            raise ConfigError('omega_b_rad_s', f'expected a finite 3-vector, got {w.tolist()}')
         q = quat_normalize(q)
         q.setflags(write=False)
         w.setflags(write=False)
-        object.__setattr__(self, "q_ib", q)
-        object.__setattr__(self, "omega_b_rad_s", w)
+        object.__setattr__(self, 'q_ib', q)
+        object.__setattr__(self, 'omega_b_rad_s', w)
 
 
 def angular_acceleration_b(
     omega_b_rad_s: ArrayLike, *, torque_b_nm: ArrayLike, inertia: SpacecraftInertia
 ) -> FloatArray:
-    """Euler's equations (1): ``ω̇ = I⁻¹ (τ − ω × (I ω + h_w))`` [rad/s²].
+    """
+    Euler's equations (1): ``ω̇ = I⁻¹ (τ − ω × (I ω + h_w))`` [rad/s²].
 
     Broadcasts over leading axes of ``omega_b_rad_s`` / ``torque_b_nm``.
     """
@@ -274,13 +304,21 @@ def quaternion_derivative(q_ib: ArrayLike, omega_b_rad_s: ArrayLike) -> FloatArr
         # q ⊗ [ω, 0] written out for one state (the integrator's hot path; same as below)
         x, y, z, s = q.tolist()
         p, r, t = w.tolist()
-        return 0.5 * np.array([s * p + y * t - z * r, s * r - x * t + z * p, s * t + x * r - y * p, -x * p - y * r - z * t])
+        return 0.5 * np.array(
+            [
+                s * p + y * t - z * r,
+                s * r - x * t + z * p,
+                s * t + x * r - y * p,
+                -x * p - y * r - z * t,
+            ]
+        )
     w_quat = np.concatenate([w, np.zeros(w.shape[:-1] + (1,))], axis=-1)
     return 0.5 * quat_multiply(q, w_quat)
 
 
 def euler_jacobian(omega_b_rad_s: ArrayLike, *, inertia: SpacecraftInertia) -> FloatArray:
-    """``∂ω̇/∂ω`` of (1): ``I⁻¹ ([I ω + h_w]× − [ω]× I)`` (3×3, constant wheel speed).
+    """
+    ``∂ω̇/∂ω`` of (1): ``I⁻¹ ([I ω + h_w]× − [ω]× I)`` (3×3, constant wheel speed).
 
     The torque is taken as independent of ω. This is the rate block of the MEKF's
     linearised dynamics (see :func:`attitude_error_jacobian`).
@@ -291,7 +329,8 @@ def euler_jacobian(omega_b_rad_s: ArrayLike, *, inertia: SpacecraftInertia) -> F
 
 
 def attitude_error_jacobian(omega_b_rad_s: ArrayLike, *, inertia: SpacecraftInertia) -> FloatArray:
-    """6×6 continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω_b]``.
+    """
+    6×6 continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω_b]``.
 
     Multiplicative error in the body frame, ``q_true = q̂ ⊗ δq(δθ)`` (Markley & Crassidis,
     *Fundamentals of Spacecraft Attitude Determination and Control*, §6.2)::
@@ -315,7 +354,8 @@ def gravity_gradient_torque_b(
     orbit_radius_m: float | None = None,
     mu_m3_s2: float = MU_EARTH_M3_S2,
 ) -> FloatArray:
-    """Gravity-gradient torque ``τ = 3μ/r³ · r̂_b × (I r̂_b)`` [N·m] (Wie §6.3, Hughes §8.1).
+    """
+    Gravity-gradient torque ``τ = 3μ/r³ · r̂_b × (I r̂_b)`` [N·m] (Wie §6.3, Hughes §8.1).
 
     Give either the position of the spacecraft expressed in the body frame ``r_b_m`` [m]
     (``dcm_bi @ r_i_m``), or the nadir unit vector in the body frame with the orbit radius
@@ -324,15 +364,23 @@ def gravity_gradient_torque_b(
     """
     if r_b_m is not None:
         if nadir_b is not None or orbit_radius_m is not None:
-            raise ConfigError("gravity_gradient_torque_b", "give r_b_m or (nadir_b, orbit_radius_m), not both")
+            raise ConfigError(
+                'gravity_gradient_torque_b', 'give r_b_m or (nadir_b, orbit_radius_m), not both'
+            )
         r = np.asarray(r_b_m, dtype=float)
         radius = np.linalg.norm(r, axis=-1, keepdims=True)
         u = r / radius
     else:
         if nadir_b is None or orbit_radius_m is None:
-            raise ConfigError("gravity_gradient_torque_b", "needs r_b_m, or nadir_b and orbit_radius_m")
+            raise ConfigError(
+                'gravity_gradient_torque_b', 'needs r_b_m, or nadir_b and orbit_radius_m'
+            )
         u = normalize(nadir_b)
-        radius = np.asarray(orbit_radius_m, dtype=float)[..., None] if np.ndim(orbit_radius_m) else float(orbit_radius_m)
+        radius = (
+            np.asarray(orbit_radius_m, dtype=float)[..., None]
+            if np.ndim(orbit_radius_m)
+            else float(orbit_radius_m)
+        )
     return 3.0 * mu_m3_s2 / radius**3 * cross3(u, u @ inertia.inertia_b_kg_m2.T)
 
 
@@ -345,7 +393,8 @@ def environment_torque_fn(
     extra_torque_b_nm: ArrayLike | None = None,
     mu_m3_s2: float = MU_EARTH_M3_S2,
 ) -> TorqueFn:
-    """Torque model for one :func:`propagate` step: gravity gradient + held dipole + a constant.
+    """
+    Torque model for one :func:`propagate` step: gravity gradient + held dipole + a constant.
 
     ``τ_b(q) = 3μ/r³ r̂_b × I r̂_b + m_b × (R(q)ᵀ B_i) + τ_extra`` with the position ``r_i_m`` [m]
     and the field ``mag_i_t`` [T] (inertial frame) held over the step, and the dipole
@@ -356,16 +405,18 @@ def environment_torque_fn(
     """
     r = np.array(r_i_m, dtype=float)
     if r.shape != (3,) or not np.all(np.isfinite(r)) or r @ r <= 0.0:
-        raise ConfigError("r_i_m", f"expected a finite non-zero 3-vector, got {r.tolist()}")
+        raise ConfigError('r_i_m', f'expected a finite non-zero 3-vector, got {r.tolist()}')
     gg_gain = 3.0 * mu_m3_s2 / float(np.sqrt(r @ r)) ** 3
     r_hat_i = r / np.sqrt(r @ r)
     i_mat = inertia.inertia_b_kg_m2
     has_dipole = mag_i_t is not None and dipole_b_am2 is not None
     if (mag_i_t is None) != (dipole_b_am2 is None):
-        raise ConfigError("environment_torque_fn", "mag_i_t and dipole_b_am2 go together")
+        raise ConfigError('environment_torque_fn', 'mag_i_t and dipole_b_am2 go together')
     b_i = np.asarray(mag_i_t, dtype=float) if has_dipole else np.zeros(3)
     m_b = np.asarray(dipole_b_am2, dtype=float) if has_dipole else np.zeros(3)
-    extra = np.zeros(3) if extra_torque_b_nm is None else np.asarray(extra_torque_b_nm, dtype=float)
+    extra = (
+        np.zeros(3) if extra_torque_b_nm is None else np.asarray(extra_torque_b_nm, dtype=float)
+    )
 
     def torque_fn(t_s: float, q_ib: FloatArray, omega_b: FloatArray) -> FloatArray:
         u_b = rotate_to_body(q_ib, r_hat_i)
@@ -377,7 +428,9 @@ def environment_torque_fn(
     return torque_fn
 
 
-def _derivative(q: FloatArray, w: FloatArray, tau: FloatArray, inertia: SpacecraftInertia) -> tuple[FloatArray, FloatArray]:
+def _derivative(
+    q: FloatArray, w: FloatArray, tau: FloatArray, inertia: SpacecraftInertia
+) -> tuple[FloatArray, FloatArray]:
     return quaternion_derivative(q, w), angular_acceleration_b(w, torque_b_nm=tau, inertia=inertia)
 
 
@@ -389,7 +442,8 @@ def propagate(
     inertia: SpacecraftInertia,
     substeps: int = 1,
 ) -> AttitudeState:
-    """Integrate (1)–(2) over ``dt_s`` with classical RK4 and quaternion renormalisation.
+    """
+    Integrate (1)–(2) over ``dt_s`` with classical RK4 and quaternion renormalisation.
 
     :param state: attitude and rate at the start of the step.
     :param torque: constant body torque [N·m] (3-vector), or a callable
@@ -403,9 +457,9 @@ def propagate(
     :returns: the state at ``dt_s``.
     """
     if not (np.isfinite(dt_s) and dt_s > 0.0):
-        raise ConfigError("dt_s", f"must be finite and > 0, got {dt_s}")
+        raise ConfigError('dt_s', f'must be finite and > 0, got {dt_s}')
     if int(substeps) < 1:
-        raise ConfigError("substeps", f"must be >= 1, got {substeps}")
+        raise ConfigError('substeps', f'must be >= 1, got {substeps}')
     n = int(substeps)
     h = float(dt_s) / n
     if callable(torque):
@@ -413,7 +467,9 @@ def propagate(
     else:
         tau_const = np.asarray(torque, dtype=float)
         if tau_const.shape != (3,) or not np.all(np.isfinite(tau_const)):
-            raise ConfigError("torque_b_nm", f"expected a finite 3-vector, got {tau_const.tolist()}")
+            raise ConfigError(
+                'torque_b_nm', f'expected a finite 3-vector, got {tau_const.tolist()}'
+            )
 
         def torque_fn(t_s: float, q_ib: FloatArray, omega_b: FloatArray) -> FloatArray:
             return tau_const
@@ -425,9 +481,13 @@ def propagate(
         tau1 = np.asarray(torque_fn(t, q, w), dtype=float)
         dq1, dw1 = _derivative(q, w, tau1, inertia)
         q2, w2 = q + 0.5 * h * dq1, w + 0.5 * h * dw1
-        dq2, dw2 = _derivative(q2, w2, np.asarray(torque_fn(t + 0.5 * h, q2, w2), dtype=float), inertia)
+        dq2, dw2 = _derivative(
+            q2, w2, np.asarray(torque_fn(t + 0.5 * h, q2, w2), dtype=float), inertia
+        )
         q3, w3 = q + 0.5 * h * dq2, w + 0.5 * h * dw2
-        dq3, dw3 = _derivative(q3, w3, np.asarray(torque_fn(t + 0.5 * h, q3, w3), dtype=float), inertia)
+        dq3, dw3 = _derivative(
+            q3, w3, np.asarray(torque_fn(t + 0.5 * h, q3, w3), dtype=float), inertia
+        )
         q4, w4 = q + h * dq3, w + h * dw3
         dq4, dw4 = _derivative(q4, w4, np.asarray(torque_fn(t + h, q4, w4), dtype=float), inertia)
         q = q + (h / 6.0) * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4)
@@ -443,7 +503,8 @@ def propagate(
 def orbit_frame_rate_o(
     r_i_m: ArrayLike, v_i_m_s: ArrayLike, *, a_i_m_s2: ArrayLike | None = None
 ) -> FloatArray:
-    """Angular velocity of the orbit frame w.r.t. the inertial frame, in orbit axes [rad/s].
+    """
+    Angular velocity of the orbit frame w.r.t. the inertial frame, in orbit axes [rad/s].
 
     For the frame of :func:`ipss_ros.core.frames.orbit_frame_dcm` (Z_o = −r̂, Y_o = −ĥ)::
 
@@ -471,7 +532,8 @@ def orbit_frame_rate_o(
 def ideal_lvlh_attitude(
     r_i_m: ArrayLike, v_i_m_s: ArrayLike, *, a_i_m_s2: ArrayLike | None = None
 ) -> tuple[FloatArray, FloatArray]:
-    """Ideal Earth-pointing attitude: body = orbit frame (Z_b nadir, X_b forward).
+    """
+    Ideal Earth-pointing attitude: body = orbit frame (Z_b nadir, X_b forward).
 
     :returns: ``(q_ib, omega_b_rad_s)``; the rate is :func:`orbit_frame_rate_o` (on a circular
         orbit ``(0, −n, 0)`` with ``n = 2π / period``). Broadcasts over leading axes.
@@ -495,7 +557,8 @@ def tumble(
     inertia: SpacecraftInertia,
     max_step_s: float = 0.1,
 ) -> tuple[FloatArray, FloatArray]:
-    """Torque-free tumble (with the wheel) from ``(q0, ω0)`` at ``t = 0``, sampled at ``t_s``.
+    """
+    Torque-free tumble (with the wheel) from ``(q0, ω0)`` at ``t = 0``, sampled at ``t_s``.
 
     :param t_s: non-decreasing sample times ≥ 0 [s].
     :param max_step_s: largest RK4 step [s]; 0.1 s keeps the momentum drift of a 0.1 rad/s
@@ -503,11 +566,18 @@ def tumble(
     :returns: ``(q_ib (N, 4), omega_b_rad_s (N, 3))``.
     """
     times = np.atleast_1d(np.asarray(t_s, dtype=float))
-    if times.ndim != 1 or np.any(~np.isfinite(times)) or np.any(times < 0.0) or np.any(np.diff(times) < 0.0):
-        raise ConfigError("t_s", "must be finite, >= 0 and non-decreasing")
+    if (
+        times.ndim != 1
+        or np.any(~np.isfinite(times))
+        or np.any(times < 0.0)
+        or np.any(np.diff(times) < 0.0)
+    ):
+        raise ConfigError('t_s', 'must be finite, >= 0 and non-decreasing')
     if not (np.isfinite(max_step_s) and max_step_s > 0.0):
-        raise ConfigError("max_step_s", f"must be > 0, got {max_step_s}")
-    state = AttitudeState(q_ib=np.asarray(q0_ib, dtype=float), omega_b_rad_s=np.asarray(omega0_b_rad_s, dtype=float))
+        raise ConfigError('max_step_s', f'must be > 0, got {max_step_s}')
+    state = AttitudeState(
+        q_ib=np.asarray(q0_ib, dtype=float), omega_b_rad_s=np.asarray(omega0_b_rad_s, dtype=float)
+    )
     zero = np.zeros(3)
     q_out = np.empty((times.size, 4))
     w_out = np.empty((times.size, 3))
@@ -515,7 +585,9 @@ def tumble(
     for k, t_next in enumerate(times):
         span = t_next - t_now
         if span > 0.0:
-            state = propagate(state, zero, dt_s=span, inertia=inertia, substeps=int(np.ceil(span / max_step_s)))
+            state = propagate(
+                state, zero, dt_s=span, inertia=inertia, substeps=int(np.ceil(span / max_step_s))
+            )
             t_now = t_next
         q_out[k] = state.q_ib
         w_out[k] = state.omega_b_rad_s

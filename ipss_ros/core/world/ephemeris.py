@@ -1,4 +1,5 @@
-"""Sun ephemeris, Earth orientation and eclipse geometry (skyfield + JPL DE421, offline).
+"""
+Sun ephemeris, Earth orientation and eclipse geometry (skyfield + JPL DE421, offline).
 
 The one module the simulator (``truth_sim``) and the attitude estimator
 (``sun_mag_attitude``) take their sun reference vector and their inertial ↔ Earth-fixed
@@ -46,10 +47,9 @@ import threading
 from typing import Any, overload
 import warnings
 
+from ipss_ros.core.errors import InputError
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ipss_ros.core.errors import InputError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -113,13 +113,15 @@ def _skyfield() -> _Skyfield:
             # skyfield_data warns that its finals2000A.all is past its "expiry" date. The file
             # is used only for polar motion (≤ 0.5″), held at its last value beyond its end;
             # time scales come from skyfield's built-in tables, not from this file.
-            warnings.filterwarnings("ignore", message=r"The file .* has expired", category=RuntimeWarning)
+            warnings.filterwarnings(
+                'ignore', message=r'The file .* has expired', category=RuntimeWarning
+            )
             path = get_skyfield_data_path()
         load = Loader(path, expire=False, verbose=False)
         ts = load.timescale(builtin=True)
-        with load.open("finals2000A.all") as f:
+        with load.open('finals2000A.all') as f:
             iers.install_polar_motion_table(ts, iers.parse_x_y_dut1_from_finals_all(f))
-        planets = load("de421.bsp")
+        planets = load('de421.bsp')
         start_jd = max(seg.spk_segment.start_jd for seg in planets.segments)
         end_jd = min(seg.spk_segment.end_jd for seg in planets.segments)
         # one day of margin on each side for TDB − UTC and the light time
@@ -127,8 +129,8 @@ def _skyfield() -> _Skyfield:
         stamp_max_ns = int(np.floor((end_jd - 1.0 - UNIX_EPOCH_JD) * _DAY_S)) * 1_000_000_000
         data = _Skyfield(
             ts=ts,
-            earth=planets["earth"],
-            sun=planets["sun"],
+            earth=planets['earth'],
+            sun=planets['sun'],
             itrs=itrs,
             teme=TEME,
             wgs84=wgs84,
@@ -145,29 +147,38 @@ def _skyfield() -> _Skyfield:
 
 
 def as_stamps_ns(stamp_ns: ArrayLike) -> IntArray:
-    """Validated ``(N,)`` int64 stamps [ns since the UNIX epoch, UTC] from an int or 1-D integer array.
+    """
+    Validated ``(N,)`` int64 stamps [ns since the UNIX epoch, UTC] from an int or 1-D integer array.
 
     :raises InputError: non-integer dtype, more than one dimension, empty, or outside the
         DE421 span (1899-07-30 … 2053-10-08).
     """
     a = np.asarray(stamp_ns)
-    if a.dtype.kind not in "iu":
-        raise InputError("stamp_ns", f"expected integer nanoseconds since the UNIX epoch, got dtype {a.dtype}")
+    if a.dtype.kind not in 'iu':
+        raise InputError(
+            'stamp_ns', f'expected integer nanoseconds since the UNIX epoch, got dtype {a.dtype}'
+        )
     if a.ndim > 1:
-        raise InputError("stamp_ns", f"expected a scalar or a 1-D array, got shape {a.shape}")
+        raise InputError('stamp_ns', f'expected a scalar or a 1-D array, got shape {a.shape}')
     a = np.atleast_1d(a).astype(np.int64, copy=False)
     if a.size == 0:
-        raise InputError("stamp_ns", "empty stamp array")
+        raise InputError('stamp_ns', 'empty stamp array')
     sky = _skyfield()
     lo, hi = int(a.min()), int(a.max())
     if lo < sky.stamp_min_ns or hi > sky.stamp_max_ns:
         bad = lo if lo < sky.stamp_min_ns else hi
-        raise InputError("stamp_ns", f"{bad} ns is outside the DE421 ephemeris span [{sky.stamp_min_ns}, {sky.stamp_max_ns}] ns")
+        raise InputError(
+            'stamp_ns',
+            f'{bad} ns is outside the DE421 ephemeris span [{sky.stamp_min_ns}, {sky.stamp_max_ns}] ns',
+        )
     return a
 
 
-def broadcast_stamps(stamp_ns: ArrayLike, v: ArrayLike, *, name: str = "vector") -> tuple[IntArray, FloatArray]:
-    """Stamps ``(N,)`` and vectors ``(N, 3)`` broadcast against each other (one stamp or one vector may be shared).
+def broadcast_stamps(
+    stamp_ns: ArrayLike, v: ArrayLike, *, name: str = 'vector'
+) -> tuple[IntArray, FloatArray]:
+    """
+    Stamps ``(N,)`` and vectors ``(N, 3)`` broadcast against each other (one stamp or one vector may be shared).
 
     :raises InputError: wrong vector shape, non-finite vector, or N mismatch.
     """
@@ -176,17 +187,18 @@ def broadcast_stamps(stamp_ns: ArrayLike, v: ArrayLike, *, name: str = "vector")
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InputError(name, f"expected shape (3,) or (N, 3), got {np.shape(v)}")
+        raise InputError(name, f'expected shape (3,) or (N, 3), got {np.shape(v)}')
     if not np.all(np.isfinite(arr)):
-        raise InputError(name, "contains NaN or Inf")
+        raise InputError(name, 'contains NaN or Inf')
     n = max(st.size, arr.shape[0])
     if st.size not in (1, n) or arr.shape[0] not in (1, n):
-        raise InputError(name, f"{arr.shape[0]} vectors do not match {st.size} stamps")
+        raise InputError(name, f'{arr.shape[0]} vectors do not match {st.size} stamps')
     return np.broadcast_to(st, (n,)), np.broadcast_to(arr, (n, 3))
 
 
 def skyfield_time(stamp_ns: ArrayLike) -> Any:
-    """Skyfield ``Time`` array for UTC stamps [ns since the UNIX epoch].
+    """
+    Skyfield ``Time`` array for UTC stamps [ns since the UNIX epoch].
 
     The UTC day number and the time of day are passed separately so no precision is lost
     (skyfield keeps a two-part Julian date internally).
@@ -199,7 +211,7 @@ def skyfield_time(stamp_ns: ArrayLike) -> Any:
 
 def _fast_nutation(t: Any) -> Any:
     """Install the IAU 2000B nutation on ``t`` before any rotation matrix is built."""
-    if "_nutation_angles_radians" not in t.__dict__:
+    if '_nutation_angles_radians' not in t.__dict__:
         t._nutation_angles_radians = _skyfield().iau2000b_radians(t)
     return t
 
@@ -215,7 +227,8 @@ def _readonly(a: NDArray[Any]) -> NDArray[Any]:
 
 @dataclass(frozen=True)
 class EphemerisTable:
-    """Everything time-dependent for a batch of stamps, from one skyfield evaluation.
+    """
+    Everything time-dependent for a batch of stamps, from one skyfield evaluation.
 
     :param stamp_ns: ``(N,)`` stamps [ns, UTC].
     :param sun_i_m: ``(N, 3)`` astrometric (light-time corrected) Sun position relative to
@@ -232,7 +245,8 @@ class EphemerisTable:
 
 
 def ephemeris_table(stamp_ns: ArrayLike) -> EphemerisTable:
-    """Sun position, Earth velocity and Earth orientation for a batch of stamps (one skyfield call).
+    """
+    Sun position, Earth velocity and Earth orientation for a batch of stamps (one skyfield call).
 
     Precompute a whole pass with this and pass ``sun_i_m=`` / ``dcm_ei=`` to the other
     functions. Source of the reference vectors of Sect. 2.1 ("sun ephemeris [11]").
@@ -244,11 +258,17 @@ def ephemeris_table(stamp_ns: ArrayLike) -> EphemerisTable:
     sun_i_m = earth_at.observe(sky.sun).position.m.T
     v_e = earth_at.velocity.m_per_s.T
     dcm = np.moveaxis(sky.itrs.rotation_at(t), -1, 0)
-    return EphemerisTable(stamp_ns=_readonly(st.copy()), sun_i_m=_readonly(sun_i_m), earth_v_bcrs_m_s=_readonly(v_e), dcm_ei=_readonly(dcm))
+    return EphemerisTable(
+        stamp_ns=_readonly(st.copy()),
+        sun_i_m=_readonly(sun_i_m),
+        earth_v_bcrs_m_s=_readonly(v_e),
+        dcm_ei=_readonly(dcm),
+    )
 
 
 def sun_position_i_m(stamp_ns: ArrayLike) -> FloatArray:
-    """``(N, 3)`` Sun position relative to the Earth's centre, inertial (GCRS) axes [m].
+    """
+    ``(N, 3)`` Sun position relative to the Earth's centre, inertial (GCRS) axes [m].
 
     Astrometric (light-time corrected) DE421 position; the reference sun vector of
     Sect. 2.1 before the parallax correction of :func:`sun_direction_from_sat_i`.
@@ -269,8 +289,11 @@ def sun_distance_au(stamp_ns: ArrayLike) -> FloatArray:
     return np.linalg.norm(sun_position_i_m(stamp_ns), axis=1) / AU_M
 
 
-def solar_irradiance_ratio(stamp_ns: ArrayLike, *, r_i_m: ArrayLike | None = None, sun_i_m: ArrayLike | None = None) -> FloatArray:
-    """``(N,)`` solar irradiance relative to its value at 1 au, ``(1 au / d)²``.
+def solar_irradiance_ratio(
+    stamp_ns: ArrayLike, *, r_i_m: ArrayLike | None = None, sun_i_m: ArrayLike | None = None
+) -> FloatArray:
+    """
+    ``(N,)`` solar irradiance relative to its value at 1 au, ``(1 au / d)²``.
 
     The "seasonal variation of about 3.4 % due to the Earth's elliptic orbit" of Sect. 2.2
     (±3.4 %, 6.7 % peak to peak). ``d`` is the Earth-centre distance, or the satellite's
@@ -281,9 +304,9 @@ def solar_irradiance_ratio(stamp_ns: ArrayLike, *, r_i_m: ArrayLike | None = Non
     if sun_i_m is None:
         sun = sun_position_i_m(stamp_ns)
     else:
-        _, sun = broadcast_stamps(stamp_ns, sun_i_m, name="sun_i_m")
+        _, sun = broadcast_stamps(stamp_ns, sun_i_m, name='sun_i_m')
     if r_i_m is not None:
-        _, r = broadcast_stamps(stamp_ns, r_i_m, name="r_i_m")
+        _, r = broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
         sun = np.broadcast_to(sun, r.shape) - r
     d = np.linalg.norm(sun, axis=1)
     return (AU_M / d) ** 2
@@ -297,7 +320,8 @@ def sun_direction_from_sat_i(
     sun_i_m: ArrayLike | None = None,
     earth_v_bcrs_m_s: ArrayLike | None = None,
 ) -> FloatArray:
-    """``(N, 3)`` unit vector satellite → Sun in inertial axes (parallax-corrected).
+    """
+    ``(N, 3)`` unit vector satellite → Sun in inertial axes (parallax-corrected).
 
     ``sun_i − r_i`` with the astrometric geocentric Sun position: the satellite's offset
     from the Earth's centre turns the direction by up to |r|/d ≈ 4.6e-5 rad at 500 km.
@@ -313,17 +337,21 @@ def sun_direction_from_sat_i(
     :param sun_i_m: precomputed :attr:`EphemerisTable.sun_i_m` for the same stamps.
     :param earth_v_bcrs_m_s: precomputed :attr:`EphemerisTable.earth_v_bcrs_m_s` (used with ``v_i_m_s``).
     """
-    st, r = broadcast_stamps(stamp_ns, r_i_m, name="r_i_m")
+    st, r = broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
     want_velocity = v_i_m_s is not None and earth_v_bcrs_m_s is None
     if sun_i_m is None or want_velocity:
         sun_table, v_earth_table = _sun_only_table(st)
     else:
         sun_table = v_earth_table = np.empty((0, 3))
-    sun = sun_table if sun_i_m is None else broadcast_stamps(st, sun_i_m, name="sun_i_m")[1]
+    sun = sun_table if sun_i_m is None else broadcast_stamps(st, sun_i_m, name='sun_i_m')[1]
     rel = sun - r
     if v_i_m_s is not None:
-        _, v = broadcast_stamps(st, v_i_m_s, name="v_i_m_s")
-        v_earth = v_earth_table if earth_v_bcrs_m_s is None else broadcast_stamps(st, earth_v_bcrs_m_s, name="earth_v_bcrs_m_s")[1]
+        _, v = broadcast_stamps(st, v_i_m_s, name='v_i_m_s')
+        v_earth = (
+            v_earth_table
+            if earth_v_bcrs_m_s is None
+            else broadcast_stamps(st, earth_v_bcrs_m_s, name='earth_v_bcrs_m_s')[1]
+        )
         pos_au = np.ascontiguousarray((rel / AU_M).T)
         vel_au_d = np.ascontiguousarray(((v_earth + v) * _DAY_S / AU_M).T)
         light_time_d = np.linalg.norm(rel, axis=1) / SPEED_OF_LIGHT_M_S / _DAY_S
@@ -343,7 +371,8 @@ def _sun_only_table(st: IntArray) -> tuple[FloatArray, FloatArray]:
 
 
 def eci_to_ecef_dcm(stamp_ns: ArrayLike) -> FloatArray:
-    """``(N, 3, 3)`` ``dcm_ei``: GCRS → ITRS rotation (``v_e = dcm_ei @ v_i``).
+    """
+    ``(N, 3, 3)`` ``dcm_ei``: GCRS → ITRS rotation (``v_e = dcm_ei @ v_i``).
 
     Skyfield's ITRS frame: precession–nutation (IAU 2006/2000B), Earth rotation from UT1
     and polar motion (IERS finals2000A.all).
@@ -354,7 +383,8 @@ def eci_to_ecef_dcm(stamp_ns: ArrayLike) -> FloatArray:
 
 
 def frame_dcms(stamp_ns: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """``(dcm_ei, dcm_i_teme)``, both ``(N, 3, 3)``, from one skyfield ``Time``.
+    """
+    ``(dcm_ei, dcm_i_teme)``, both ``(N, 3, 3)``, from one skyfield ``Time``.
 
     ``dcm_i_teme`` maps SGP4's True-Equator-Mean-Equinox coordinates into the inertial
     frame (``v_i = dcm_i_teme @ v_teme``; skyfield's ``TEME`` frame, AIAA 2006-6753
@@ -375,12 +405,13 @@ def _dcm_for(st: IntArray, dcm_ei: ArrayLike | None) -> FloatArray:
     if d.ndim == 2:
         d = d[None]
     if d.shape[1:] != (3, 3) or d.shape[0] not in (1, st.size):
-        raise InputError("dcm_ei", f"expected (3, 3) or ({st.size}, 3, 3), got {d.shape}")
+        raise InputError('dcm_ei', f'expected (3, 3) or ({st.size}, 3, 3), got {d.shape}')
     return np.broadcast_to(d, (st.size, 3, 3))
 
 
 def earth_angular_velocity_e(stamp_ns: ArrayLike) -> FloatArray:
-    """``(N, 3)`` angular velocity of the ITRS w.r.t. the inertial frame, ITRS axes [rad/s].
+    """
+    ``(N, 3)`` angular velocity of the ITRS w.r.t. the inertial frame, ITRS axes [rad/s].
 
     :data:`EARTH_ROTATION_RATE_RAD_S` about the Celestial Intermediate Pole, which polar
     motion tilts from the ITRS z axis by ``(x_p, −y_p)`` (≤ 0.5″, i.e. ≤ 1e-3 m/s in ω × r).
@@ -393,47 +424,65 @@ def earth_angular_velocity_e(stamp_ns: ArrayLike) -> FloatArray:
 
 
 @overload
-def eci_to_ecef(stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: None = None, *, dcm_ei: ArrayLike | None = None) -> FloatArray: ...
-@overload
-def eci_to_ecef(stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]: ...
 def eci_to_ecef(
-    stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: ArrayLike | None = None, *, dcm_ei: ArrayLike | None = None
+    stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: None = None, *, dcm_ei: ArrayLike | None = None
+) -> FloatArray: ...
+@overload
+def eci_to_ecef(
+    stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray]: ...
+def eci_to_ecef(
+    stamp_ns: ArrayLike,
+    r_i_m: ArrayLike,
+    v_i_m_s: ArrayLike | None = None,
+    *,
+    dcm_ei: ArrayLike | None = None,
 ) -> FloatArray | tuple[FloatArray, FloatArray]:
-    """Inertial → Earth-fixed position ``r_e = dcm_ei r_i`` and, with ``v_i_m_s``, velocity
+    """
+    Inertial → Earth-fixed position ``r_e = dcm_ei r_i`` and, with ``v_i_m_s``, velocity
     ``v_e = dcm_ei v_i − ω⊕ × r_e`` (ω⊕ from :func:`earth_angular_velocity_e`).
 
     :param dcm_ei: precomputed ``(N, 3, 3)`` rotation for the same stamps.
     :return: ``r_e_m`` ``(N, 3)``, or ``(r_e_m, v_e_m_s)`` when a velocity is given.
     """
-    st, r = broadcast_stamps(stamp_ns, r_i_m, name="r_i_m")
+    st, r = broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
     d = _dcm_for(st, dcm_ei)
-    r_e = np.einsum("nij,nj->ni", d, r)
+    r_e = np.einsum('nij,nj->ni', d, r)
     if v_i_m_s is None:
         return r_e
-    _, v = broadcast_stamps(st, v_i_m_s, name="v_i_m_s")
-    v_e = np.einsum("nij,nj->ni", d, v) - np.cross(earth_angular_velocity_e(st), r_e)
+    _, v = broadcast_stamps(st, v_i_m_s, name='v_i_m_s')
+    v_e = np.einsum('nij,nj->ni', d, v) - np.cross(earth_angular_velocity_e(st), r_e)
     return r_e, v_e
 
 
 @overload
-def ecef_to_eci(stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: None = None, *, dcm_ei: ArrayLike | None = None) -> FloatArray: ...
-@overload
-def ecef_to_eci(stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]: ...
 def ecef_to_eci(
-    stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: ArrayLike | None = None, *, dcm_ei: ArrayLike | None = None
+    stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: None = None, *, dcm_ei: ArrayLike | None = None
+) -> FloatArray: ...
+@overload
+def ecef_to_eci(
+    stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray]: ...
+def ecef_to_eci(
+    stamp_ns: ArrayLike,
+    r_e_m: ArrayLike,
+    v_e_m_s: ArrayLike | None = None,
+    *,
+    dcm_ei: ArrayLike | None = None,
 ) -> FloatArray | tuple[FloatArray, FloatArray]:
-    """Earth-fixed → inertial position ``r_i = dcm_eiᵀ r_e`` and, with ``v_e_m_s``, velocity
+    """
+    Earth-fixed → inertial position ``r_i = dcm_eiᵀ r_e`` and, with ``v_e_m_s``, velocity
     ``v_i = dcm_eiᵀ (v_e + ω⊕ × r_e)``.
 
     :return: ``r_i_m`` ``(N, 3)``, or ``(r_i_m, v_i_m_s)`` when a velocity is given.
     """
-    st, r = broadcast_stamps(stamp_ns, r_e_m, name="r_e_m")
+    st, r = broadcast_stamps(stamp_ns, r_e_m, name='r_e_m')
     d = _dcm_for(st, dcm_ei)
-    r_i = np.einsum("nji,nj->ni", d, r)
+    r_i = np.einsum('nji,nj->ni', d, r)
     if v_e_m_s is None:
         return r_i
-    _, v = broadcast_stamps(st, v_e_m_s, name="v_e_m_s")
-    v_i = np.einsum("nji,nj->ni", d, v + np.cross(earth_angular_velocity_e(st), r))
+    _, v = broadcast_stamps(st, v_e_m_s, name='v_e_m_s')
+    v_i = np.einsum('nji,nj->ni', d, v + np.cross(earth_angular_velocity_e(st), r))
     return r_i, v_i
 
 
@@ -441,7 +490,8 @@ def ecef_to_eci(
 
 
 def geodetic_from_ecef(r_e_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """WGS-84 geodetic ``(lat_rad, lon_rad, alt_m)``, each ``(N,)``, of Earth-fixed positions [m].
+    """
+    WGS-84 geodetic ``(lat_rad, lon_rad, alt_m)``, each ``(N,)``, of Earth-fixed positions [m].
 
     The fixed-point latitude iteration skyfield's ``Geoid`` uses (Heiskanen–Moritz), run
     to convergence (each step shrinks the error by ~e² ≈ 0.0067, so 6 steps reach
@@ -453,9 +503,9 @@ def geodetic_from_ecef(r_e_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatA
     if r.ndim == 1:
         r = r[None, :]
     if r.ndim != 2 or r.shape[1] != 3:
-        raise InputError("r_e_m", f"expected shape (3,) or (N, 3), got {np.shape(r_e_m)}")
+        raise InputError('r_e_m', f'expected shape (3,) or (N, 3), got {np.shape(r_e_m)}')
     if not np.all(np.isfinite(r)):
-        raise InputError("r_e_m", "contains NaN or Inf")
+        raise InputError('r_e_m', 'contains NaN or Inf')
     x, y, z = r[:, 0], r[:, 1], r[:, 2]
     a = WGS84_A_M
     e2 = WGS84_F * (2.0 - WGS84_F)
@@ -473,7 +523,9 @@ def geodetic_from_ecef(r_e_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatA
 
 def ecef_from_geodetic(*, lat_rad: ArrayLike, lon_rad: ArrayLike, alt_m: ArrayLike) -> FloatArray:
     """``(N, 3)`` Earth-fixed position [m] of WGS-84 geodetic coordinates (skyfield's ``wgs84.latlon``)."""
-    lat, lon, alt = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in (lat_rad, lon_rad, alt_m)))
+    lat, lon, alt = np.broadcast_arrays(
+        *(np.atleast_1d(np.asarray(v, dtype=float)) for v in (lat_rad, lon_rad, alt_m))
+    )
     pos = _skyfield().wgs84.latlon(np.degrees(lat), np.degrees(lon), elevation_m=alt)
     return np.ascontiguousarray(np.asarray(pos.itrs_xyz.m).reshape(3, -1).T)
 
@@ -482,12 +534,14 @@ def ecef_from_geodetic(*, lat_rad: ArrayLike, lon_rad: ArrayLike, alt_m: ArrayLi
 
 
 def _hidden_disc_fraction(theta_s: FloatArray, theta_e: FloatArray, sep: FloatArray) -> FloatArray:
-    """Fraction of a disc of angular radius ``theta_s`` covered by one of radius ``theta_e``
+    """
+    Fraction of a disc of angular radius ``theta_s`` covered by one of radius ``theta_e``
     whose centre is ``sep`` away (the overlapping-circles area; flat-sky approximation,
-    fine for the 0.27° solar disc)."""
+    fine for the 0.27° solar disc).
+    """
     out = np.zeros_like(sep)
-    full = sep <= theta_e - theta_s            # sun disc entirely behind the Earth: umbra
-    annular = sep <= theta_s - theta_e         # Earth disc entirely inside the sun disc
+    full = sep <= theta_e - theta_s  # sun disc entirely behind the Earth: umbra
+    annular = sep <= theta_s - theta_e  # Earth disc entirely inside the sun disc
     part = (sep < theta_s + theta_e) & ~full & ~annular
     out[full] = 1.0
     out[annular] = (theta_e[annular] / theta_s[annular]) ** 2
@@ -507,7 +561,8 @@ def eclipse_fraction(
     sun_i_m: ArrayLike | None = None,
     dcm_ei: ArrayLike | None = None,
 ) -> FloatArray:
-    """``(N,)`` fraction of the solar disc visible from the satellite: 1 full sun, 0 umbra,
+    """
+    ``(N,)`` fraction of the solar disc visible from the satellite: 1 full sun, 0 umbra,
     in between penumbra.
 
     Conical shadow (Montenbruck & Gill, *Satellite Orbits*, Sect. 3.4.2): the angular
@@ -523,12 +578,16 @@ def eclipse_fraction(
     :param dcm_ei: precomputed :attr:`EphemerisTable.dcm_ei` for the same stamps.
     :raises InputError: a position inside the Earth.
     """
-    st, r = broadcast_stamps(stamp_ns, r_i_m, name="r_i_m")
+    st, r = broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
     if sun_i_m is None and dcm_ei is None:
         table = ephemeris_table(st)
         sun, d = table.sun_i_m, table.dcm_ei
     else:
-        sun = sun_position_i_m(st) if sun_i_m is None else broadcast_stamps(st, sun_i_m, name="sun_i_m")[1]
+        sun = (
+            sun_position_i_m(st)
+            if sun_i_m is None
+            else broadcast_stamps(st, sun_i_m, name='sun_i_m')[1]
+        )
         d = _dcm_for(st, dcm_ei)
     pole_i = d[:, 2, :]
     stretch = 1.0 / (1.0 - WGS84_F) - 1.0
@@ -536,13 +595,17 @@ def eclipse_fraction(
     sun_s = sun + stretch * np.sum(sun * pole_i, axis=1, keepdims=True) * pole_i
     r_norm = np.linalg.norm(r_s, axis=1)
     if np.any(r_norm < WGS84_A_M):
-        raise InputError("r_i_m", f"position inside the Earth (|r| = {np.linalg.norm(r, axis=1).min():.0f} m)")
+        raise InputError(
+            'r_i_m', f'position inside the Earth (|r| = {np.linalg.norm(r, axis=1).min():.0f} m)'
+        )
     to_sun = sun_s - r_s
     d_sun = np.linalg.norm(to_sun, axis=1)
     theta_e = np.arcsin(np.clip(WGS84_A_M / r_norm, 0.0, 1.0))
     theta_s = np.arcsin(SUN_RADIUS_M / d_sun)
     to_earth = -r_s
-    sep = np.arctan2(np.linalg.norm(np.cross(to_earth, to_sun), axis=1), np.sum(to_earth * to_sun, axis=1))
+    sep = np.arctan2(
+        np.linalg.norm(np.cross(to_earth, to_sun), axis=1), np.sum(to_earth * to_sun, axis=1)
+    )
     return 1.0 - _hidden_disc_fraction(theta_s, theta_e, sep)
 
 
@@ -554,7 +617,8 @@ def in_eclipse(
     sun_i_m: ArrayLike | None = None,
     dcm_ei: ArrayLike | None = None,
 ) -> NDArray[np.bool_]:
-    """``(N,)`` True where the visible solar fraction is below ``threshold``.
+    """
+    ``(N,)`` True where the visible solar fraction is below ``threshold``.
 
     The default 1.0 flags penumbra and umbra (any part of the disc hidden); 1e-9 flags
     the umbra only.
@@ -563,30 +627,30 @@ def in_eclipse(
 
 
 __all__ = [
-    "AU_M",
-    "EARTH_ROTATION_RATE_RAD_S",
-    "EphemerisTable",
-    "NS_PER_DAY",
-    "SUN_RADIUS_M",
-    "UNIX_EPOCH_JD",
-    "WGS84_A_M",
-    "WGS84_F",
-    "as_stamps_ns",
-    "broadcast_stamps",
-    "earth_angular_velocity_e",
-    "eci_to_ecef",
-    "eci_to_ecef_dcm",
-    "ecef_from_geodetic",
-    "ecef_to_eci",
-    "eclipse_fraction",
-    "ephemeris_table",
-    "frame_dcms",
-    "geodetic_from_ecef",
-    "in_eclipse",
-    "skyfield_time",
-    "solar_irradiance_ratio",
-    "sun_direction_from_sat_i",
-    "sun_direction_i",
-    "sun_distance_au",
-    "sun_position_i_m",
+    'AU_M',
+    'EARTH_ROTATION_RATE_RAD_S',
+    'EphemerisTable',
+    'NS_PER_DAY',
+    'SUN_RADIUS_M',
+    'UNIX_EPOCH_JD',
+    'WGS84_A_M',
+    'WGS84_F',
+    'as_stamps_ns',
+    'broadcast_stamps',
+    'earth_angular_velocity_e',
+    'eci_to_ecef',
+    'eci_to_ecef_dcm',
+    'ecef_from_geodetic',
+    'ecef_to_eci',
+    'eclipse_fraction',
+    'ephemeris_table',
+    'frame_dcms',
+    'geodetic_from_ecef',
+    'in_eclipse',
+    'skyfield_time',
+    'solar_irradiance_ratio',
+    'sun_direction_from_sat_i',
+    'sun_direction_i',
+    'sun_distance_au',
+    'sun_position_i_m',
 ]

@@ -1,4 +1,5 @@
-"""Geomagnetic model error: the part of the real field that IGRF does not have (truth only, numpy only).
+"""
+Geomagnetic model error: the part of the real field that IGRF does not have (truth only, numpy only).
 
 The estimator's reference field is IGRF to degree 13 (:mod:`ipss_ros.core.world.magfield`).
 At 500 km the real field differs from it by
@@ -38,13 +39,12 @@ enough for a weighting.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import math
 
 from ipss_ros.core.errors import ConfigError
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -61,7 +61,8 @@ def _dipole_axis_e() -> FloatArray:
 
 @dataclass(frozen=True)
 class FieldErrorConfig:
-    """Magnitude and correlation of the geomagnetic model error (module docstring).
+    """
+    Magnitude and correlation of the geomagnetic model error (module docstring).
 
     :param rms_t: RMS of the error magnitude [T] (issue target: 100-300 nT); 0 disables it.
     :param static_fraction: share of the variance in the static (Earth-fixed) part, 0…1.
@@ -78,16 +79,16 @@ class FieldErrorConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "rms_t": 0.0 <= self.rms_t < 1e-4,
-            "static_fraction": 0.0 <= self.static_fraction <= 1.0,
-            "correlation_length_m": self.correlation_length_m > 0.0,
-            "time_constant_s": self.time_constant_s > 0.0,
-            "high_latitude_gain": self.high_latitude_gain >= 1.0,
+            'rms_t': 0.0 <= self.rms_t < 1e-4,
+            'static_fraction': 0.0 <= self.static_fraction <= 1.0,
+            'correlation_length_m': self.correlation_length_m > 0.0,
+            'time_constant_s': self.time_constant_s > 0.0,
+            'high_latitude_gain': self.high_latitude_gain >= 1.0,
         }
         for key, ok in checks.items():
             value = float(getattr(self, key))
             if not (math.isfinite(value) and ok):
-                raise ConfigError(key, f"out of range: {value}")
+                raise ConfigError(key, f'out of range: {value}')
             object.__setattr__(self, key, value)
 
     @property
@@ -97,7 +98,8 @@ class FieldErrorConfig:
 
 
 class FieldModelError:
-    """One seeded realisation of the model error; :meth:`sample_e` must be called in time order.
+    """
+    One seeded realisation of the model error; :meth:`sample_e` must be called in time order.
 
     :param cfg: magnitudes.
     :param rng: the generator of this realisation (its own stream: the main simulation's
@@ -122,7 +124,9 @@ class FieldModelError:
         """``(N, 3)`` static part [T], ITRS axes, at Earth-fixed positions ``r_e_m`` [m]."""
         r = np.atleast_2d(np.asarray(r_e_m, dtype=float))
         arg = r @ self._w.T + self._phase  # (N, K)
-        grad = np.cos(arg) @ self._w * (math.sqrt(2.0 / N_FEATURES) * self.cfg.correlation_length_m)
+        grad = (
+            np.cos(arg) @ self._w * (math.sqrt(2.0 / N_FEATURES) * self.cfg.correlation_length_m)
+        )
         return self._sigma_static * grad
 
     def latitude_gain(self, r_e_m: ArrayLike) -> FloatArray:
@@ -132,7 +136,8 @@ class FieldModelError:
         return self._w_norm * (1.0 + (self.cfg.high_latitude_gain - 1.0) * s**4)
 
     def sample_e(self, stamps_ns: ArrayLike, r_e_m: ArrayLike) -> FloatArray:
-        """``(N, 3)`` total error [T], ITRS axes, for consecutive stamps (after those of the previous call).
+        """
+        ``(N, 3)`` total error [T], ITRS axes, for consecutive stamps (after those of the previous call).
 
         :raises ConfigError: stamps not increasing across calls.
         """
@@ -144,13 +149,15 @@ class FieldModelError:
             if self._last_ns is not None:
                 dt = (t - self._last_ns) / 1e9
                 if dt < 0.0:
-                    raise ConfigError("stamp_ns", "field error sampled out of time order")
+                    raise ConfigError('stamp_ns', 'field error sampled out of time order')
                 phi = math.exp(-dt / tau)
-                self._xi = phi * self._xi + math.sqrt(1.0 - phi * phi) * self._rng.standard_normal(3)
+                self._xi = phi * self._xi + math.sqrt(1.0 - phi * phi) * self._rng.standard_normal(
+                    3
+                )
             self._last_ns = t
             xi[k] = self._xi
         dynamic = (self._sigma_dynamic * self.latitude_gain(r))[:, None] * xi
         return self.static_e(r) + dynamic
 
 
-__all__ = ["GEOMAGNETIC_NORTH_POLE_DEG", "FieldErrorConfig", "FieldModelError"]
+__all__ = ['GEOMAGNETIC_NORTH_POLE_DEG', 'FieldErrorConfig', 'FieldModelError']

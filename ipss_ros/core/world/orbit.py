@@ -1,4 +1,5 @@
-"""Q-SAT orbit: sun-synchronous mean elements and SGP4 propagation into the inertial frame.
+"""
+Q-SAT orbit: sun-synchronous mean elements and SGP4 propagation into the inertial frame.
 
 Table 1 of the paper gives perigee 488.0 km, apogee 513.9 km, inclination 97.5°,
 semi-major axis 6871 km and an orbit period of 84.5 min. Two remarks on those numbers:
@@ -41,13 +42,12 @@ from dataclasses import dataclass
 import math
 from typing import Any
 
+from ipss_ros.core.errors import ConfigError, InputError
+from ipss_ros.core.world import ephemeris
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from sgp4.api import SGP4_ERRORS, WGS72, Satrec
+from sgp4.api import Satrec, SGP4_ERRORS, WGS72
 from sgp4.earth_gravity import wgs72
-
-from ipss_ros.core.world import ephemeris
-from ipss_ros.core.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -75,7 +75,8 @@ _MINUTES_PER_DAY = 1440.0
 
 @dataclass(frozen=True)
 class OrbitElements:
-    """SGP4 mean orbital elements at an epoch (TEME of the epoch).
+    """
+    SGP4 mean orbital elements at an epoch (TEME of the epoch).
 
     :param epoch_ns: epoch [ns since the UNIX epoch, UTC].
     :param semi_major_axis_m: Keplerian semi-major axis of the Kozai mean motion [m].
@@ -98,29 +99,45 @@ class OrbitElements:
 
     def __post_init__(self) -> None:
         if isinstance(self.epoch_ns, bool) or not isinstance(self.epoch_ns, (int, np.integer)):
-            raise ConfigError("epoch_ns", f"expected integer nanoseconds since the UNIX epoch, got {self.epoch_ns!r}")
+            raise ConfigError(
+                'epoch_ns',
+                f'expected integer nanoseconds since the UNIX epoch, got {self.epoch_ns!r}',
+            )
         try:
             ephemeris.as_stamps_ns(self.epoch_ns)
         except InputError as exc:
-            raise ConfigError("epoch_ns", exc.detail) from None
-        object.__setattr__(self, "epoch_ns", int(self.epoch_ns))
-        for key in ("semi_major_axis_m", "eccentricity", "inclination_rad", "raan_rad", "arg_perigee_rad", "mean_anomaly_rad"):
+            raise ConfigError('epoch_ns', exc.detail) from None
+        object.__setattr__(self, 'epoch_ns', int(self.epoch_ns))
+        for key in (
+            'semi_major_axis_m',
+            'eccentricity',
+            'inclination_rad',
+            'raan_rad',
+            'arg_perigee_rad',
+            'mean_anomaly_rad',
+        ):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value):
-                raise ConfigError(key, f"must be a finite number, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.integer, np.floating))
+                or not math.isfinite(value)
+            ):
+                raise ConfigError(key, f'must be a finite number, got {value!r}')
             object.__setattr__(self, key, float(value))
         if self.semi_major_axis_m <= 0.0:
-            raise ConfigError("semi_major_axis_m", f"must be > 0, got {self.semi_major_axis_m} m")
+            raise ConfigError('semi_major_axis_m', f'must be > 0, got {self.semi_major_axis_m} m')
         if not 0.0 <= self.eccentricity < 1.0:
-            raise ConfigError("eccentricity", f"must be in [0, 1) for a closed orbit, got {self.eccentricity}")
+            raise ConfigError(
+                'eccentricity', f'must be in [0, 1) for a closed orbit, got {self.eccentricity}'
+            )
         if not 0.0 <= self.inclination_rad <= math.pi:
-            raise ConfigError("inclination_rad", f"must be in [0, π], got {self.inclination_rad}")
+            raise ConfigError('inclination_rad', f'must be in [0, π], got {self.inclination_rad}')
         hp = self.perigee_altitude_m
         if hp < MIN_PERIGEE_ALT_M:
             raise ConfigError(
-                "semi_major_axis_m",
-                f"perigee altitude a(1−e) − R_E = {hp / 1e3:.1f} km is below {MIN_PERIGEE_ALT_M / 1e3:.0f} km: orbit below the atmosphere "
-                f"(a = {self.semi_major_axis_m / 1e3:.1f} km, e = {self.eccentricity})",
+                'semi_major_axis_m',
+                f'perigee altitude a(1−e) − R_E = {hp / 1e3:.1f} km is below {MIN_PERIGEE_ALT_M / 1e3:.0f} km: orbit below the atmosphere '
+                f'(a = {self.semi_major_axis_m / 1e3:.1f} km, e = {self.eccentricity})',
             )
 
     @property
@@ -140,7 +157,8 @@ class OrbitElements:
 
 
 def sun_synchronous_inclination_rad(*, semi_major_axis_m: float, eccentricity: float) -> float:
-    """Inclination [rad] of a sun-synchronous orbit from the J2 nodal-rate condition.
+    """
+    Inclination [rad] of a sun-synchronous orbit from the J2 nodal-rate condition.
 
     ``cos i = −Ω̇☉ · 2 a^{7/2} (1 − e²)² / (3 J2 R² √μ)``, with Ω̇☉ the mean Sun's motion
     (one tropical year) and SGP4's WGS-72 μ, J2, R.
@@ -151,7 +169,10 @@ def sun_synchronous_inclination_rad(*, semi_major_axis_m: float, eccentricity: f
     n = math.sqrt(MU_M3_S2 / semi_major_axis_m**3)
     cos_i = -SUN_MEAN_MOTION_RAD_S / (1.5 * n * J2 * (EARTH_RADIUS_SGP4_M / p) ** 2)
     if not -1.0 <= cos_i <= 1.0:
-        raise ConfigError("semi_major_axis_m", f"no sun-synchronous inclination exists for a = {semi_major_axis_m / 1e3:.0f} km")
+        raise ConfigError(
+            'semi_major_axis_m',
+            f'no sun-synchronous inclination exists for a = {semi_major_axis_m / 1e3:.0f} km',
+        )
     return math.acos(cos_i)
 
 
@@ -165,7 +186,8 @@ def sun_synchronous_elements(
     arg_perigee_rad: float = 0.0,
     mean_anomaly_rad: float = 0.0,
 ) -> OrbitElements:
-    """Mean elements of a sun-synchronous orbit whose descending node is at local time ``ltdn_hours`` at the epoch.
+    """
+    Mean elements of a sun-synchronous orbit whose descending node is at local time ``ltdn_hours`` at the epoch.
 
     Defaults are Table 1's a and e. Local (true solar) time at a point of right ascension
     α is ``12 h + (α − α☉)/15°``; the descending node lies at Ω + 180°, so
@@ -180,23 +202,35 @@ def sun_synchronous_elements(
         97.5° is :data:`QSAT_INCLINATION_RAD`.
     :raises ConfigError: a bad value (named by its key).
     """
-    if isinstance(ltdn_hours, bool) or not isinstance(ltdn_hours, (int, float, np.integer, np.floating)) or not math.isfinite(ltdn_hours):
-        raise ConfigError("ltdn_hours", f"must be a finite number of hours, got {ltdn_hours!r}")
+    if (
+        isinstance(ltdn_hours, bool)
+        or not isinstance(ltdn_hours, (int, float, np.integer, np.floating))
+        or not math.isfinite(ltdn_hours)
+    ):
+        raise ConfigError('ltdn_hours', f'must be a finite number of hours, got {ltdn_hours!r}')
     if not 0.0 <= ltdn_hours < 24.0:
-        raise ConfigError("ltdn_hours", f"must be in [0, 24) h, got {ltdn_hours}")
-    for key, value in (("semi_major_axis_m", semi_major_axis_m), ("eccentricity", eccentricity)):
+        raise ConfigError('ltdn_hours', f'must be in [0, 24) h, got {ltdn_hours}')
+    for key, value in (('semi_major_axis_m', semi_major_axis_m), ('eccentricity', eccentricity)):
         if not math.isfinite(value):
-            raise ConfigError(key, f"must be finite, got {value!r}")
+            raise ConfigError(key, f'must be finite, got {value!r}')
     if not 0.0 <= eccentricity < 1.0:
-        raise ConfigError("eccentricity", f"must be in [0, 1) for a closed orbit, got {eccentricity}")
+        raise ConfigError(
+            'eccentricity', f'must be in [0, 1) for a closed orbit, got {eccentricity}'
+        )
     if semi_major_axis_m <= 0.0:
-        raise ConfigError("semi_major_axis_m", f"must be > 0, got {semi_major_axis_m} m")
-    incl = sun_synchronous_inclination_rad(semi_major_axis_m=semi_major_axis_m, eccentricity=eccentricity) if inclination_rad is None else inclination_rad
+        raise ConfigError('semi_major_axis_m', f'must be > 0, got {semi_major_axis_m} m')
+    incl = (
+        sun_synchronous_inclination_rad(
+            semi_major_axis_m=semi_major_axis_m, eccentricity=eccentricity
+        )
+        if inclination_rad is None
+        else inclination_rad
+    )
     try:
         _, dcm_i_teme = ephemeris.frame_dcms(epoch_ns)
         sun_teme = dcm_i_teme[0].T @ ephemeris.sun_position_i_m(epoch_ns)[0]
     except InputError as exc:
-        raise ConfigError("epoch_ns", exc.detail) from None
+        raise ConfigError('epoch_ns', exc.detail) from None
     ra_sun = math.atan2(sun_teme[1], sun_teme[0])
     raan = (ra_sun + ltdn_hours * math.pi / 12.0) % (2.0 * math.pi)
     return OrbitElements(
@@ -212,7 +246,8 @@ def sun_synchronous_elements(
 
 @dataclass(frozen=True)
 class OrbitState:
-    """Propagated states for a batch of stamps.
+    """
+    Propagated states for a batch of stamps.
 
     :param stamp_ns: ``(N,)`` [ns, UTC].
     :param r_i_m: ``(N, 3)`` position, inertial (GCRS) [m].
@@ -237,12 +272,13 @@ class OrbitState:
 
 
 def _tle_checksum_ok(line: str) -> bool:
-    total = sum(int(c) if c.isdigit() else (1 if c == "-" else 0) for c in line[:68])
+    total = sum(int(c) if c.isdigit() else (1 if c == '-' else 0) for c in line[:68])
     return line[68].isdigit() and total % 10 == int(line[68])
 
 
 class Orbit:
-    """An SGP4 orbit built from :class:`OrbitElements` or from a two-line element set.
+    """
+    An SGP4 orbit built from :class:`OrbitElements` or from a two-line element set.
 
     :param elements: mean elements (see :func:`sun_synchronous_elements`).
     :param bstar_per_earth_radii: SGP4 drag term B* [1/earth radii]; 0 = no drag.
@@ -251,13 +287,18 @@ class Orbit:
 
     def __init__(self, elements: OrbitElements, *, bstar_per_earth_radii: float = 0.0) -> None:
         if not math.isfinite(bstar_per_earth_radii) or abs(bstar_per_earth_radii) >= 1.0:
-            raise ConfigError("bstar_per_earth_radii", f"must be finite with |B*| < 1, got {bstar_per_earth_radii!r}")
-        days_since_1949 = (elements.epoch_ns // ephemeris.NS_PER_DAY) + (ephemeris.UNIX_EPOCH_JD - _EPOCH_1949_JD)
+            raise ConfigError(
+                'bstar_per_earth_radii',
+                f'must be finite with |B*| < 1, got {bstar_per_earth_radii!r}',
+            )
+        days_since_1949 = (elements.epoch_ns // ephemeris.NS_PER_DAY) + (
+            ephemeris.UNIX_EPOCH_JD - _EPOCH_1949_JD
+        )
         frac_day = (elements.epoch_ns % ephemeris.NS_PER_DAY) / ephemeris.NS_PER_DAY
         sat = Satrec()
         sat.sgp4init(
             WGS72,
-            "i",
+            'i',
             0,
             float(days_since_1949) + frac_day,
             float(bstar_per_earth_radii),
@@ -271,32 +312,42 @@ class Orbit:
             elements.raan_rad,
         )
         if sat.error:
-            raise ConfigError("orbit_elements", f"SGP4 rejects the elements: {SGP4_ERRORS.get(sat.error, sat.error)}")
+            raise ConfigError(
+                'orbit_elements',
+                f'SGP4 rejects the elements: {SGP4_ERRORS.get(sat.error, sat.error)}',
+            )
         self._sat: Any = sat
         self._elements = elements
         self._bstar = float(bstar_per_earth_radii)
 
     @classmethod
-    def from_elements(cls, elements: OrbitElements, *, bstar_per_earth_radii: float = 0.0) -> Orbit:
+    def from_elements(
+        cls, elements: OrbitElements, *, bstar_per_earth_radii: float = 0.0
+    ) -> Orbit:
         """Same as the constructor."""
         return cls(elements, bstar_per_earth_radii=bstar_per_earth_radii)
 
     @classmethod
     def from_tle(cls, line1: str, line2: str) -> Orbit:
-        """An orbit from a NORAD two-line element set (checksums verified, WGS-72, SGP4 "improved" mode).
+        """
+        An orbit from a NORAD two-line element set (checksums verified, WGS-72, SGP4 "improved" mode).
 
         :raises ConfigError: malformed line, bad checksum, SGP4 parse error, or an orbit
             below the atmosphere (key ``tle``).
         """
         l1, l2 = line1.rstrip(), line2.rstrip()
         for k, line in ((1, l1), (2, l2)):
-            if len(line) != 69 or not line.startswith(f"{k} "):
-                raise ConfigError("tle", f"line {k} must be 69 characters starting with '{k} ', got {line!r}")
+            if len(line) != 69 or not line.startswith(f'{k} '):
+                raise ConfigError(
+                    'tle', f"line {k} must be 69 characters starting with '{k} ', got {line!r}"
+                )
             if not _tle_checksum_ok(line):
-                raise ConfigError("tle", f"line {k} checksum mismatch: {line!r}")
+                raise ConfigError('tle', f'line {k} checksum mismatch: {line!r}')
         sat = Satrec.twoline2rv(l1, l2, WGS72)
         if sat.error:
-            raise ConfigError("tle", f"SGP4 rejects the element set: {SGP4_ERRORS.get(sat.error, sat.error)}")
+            raise ConfigError(
+                'tle', f'SGP4 rejects the element set: {SGP4_ERRORS.get(sat.error, sat.error)}'
+            )
         whole_days = math.floor(sat.jdsatepoch - ephemeris.UNIX_EPOCH_JD)
         frac_days = (sat.jdsatepoch - ephemeris.UNIX_EPOCH_JD - whole_days) + sat.jdsatepochF
         epoch_ns = whole_days * ephemeris.NS_PER_DAY + round(frac_days * ephemeris.NS_PER_DAY)
@@ -312,7 +363,7 @@ class Orbit:
                 mean_anomaly_rad=sat.mo,
             )
         except ConfigError as exc:
-            raise ConfigError("tle", f"{exc.key}: {exc.why}") from None
+            raise ConfigError('tle', f'{exc.key}: {exc.why}') from None
         orbit = cls.__new__(cls)
         orbit._sat = sat
         orbit._elements = elements
@@ -331,7 +382,8 @@ class Orbit:
 
     @property
     def orbit_rate_rad_s(self) -> float:
-        """Mean rate of the argument of latitude, ``Ṁ + ω̇`` from SGP4's secular theory [rad/s].
+        """
+        Mean rate of the argument of latitude, ``Ṁ + ω̇`` from SGP4's secular theory [rad/s].
 
         The mean angular rate of the satellite about its node line, i.e. of the orbit
         (LVLH) frame about the orbit normal.
@@ -349,7 +401,8 @@ class Orbit:
         return float(self._sat.nodedot) / 60.0
 
     def propagate_teme(self, stamp_ns: ArrayLike) -> tuple[IntArray, FloatArray, FloatArray]:
-        """Raw SGP4 output: stamps ``(N,)``, position [m] and velocity [m/s] ``(N, 3)`` in TEME.
+        """
+        Raw SGP4 output: stamps ``(N,)``, position [m] and velocity [m/s] ``(N, 3)`` in TEME.
 
         :raises InputError: SGP4 fails at a stamp (e.g. "the satellite has decayed").
         """
@@ -362,14 +415,15 @@ class Orbit:
         if bad.size:
             k = int(bad[0])
             raise InputError(
-                "sgp4",
-                f"propagation fails at stamp {int(st[k])} ns ({(int(st[k]) - self._elements.epoch_ns) / 86_400e9:+.3f} days from the epoch; "
-                f"{bad.size} of {st.size} stamps fail): {SGP4_ERRORS.get(int(err[k]), int(err[k]))}",
+                'sgp4',
+                f'propagation fails at stamp {int(st[k])} ns ({(int(st[k]) - self._elements.epoch_ns) / 86_400e9:+.3f} days from the epoch; '
+                f'{bad.size} of {st.size} stamps fail): {SGP4_ERRORS.get(int(err[k]), int(err[k]))}',
             )
         return st, np.asarray(r_km) * 1e3, np.asarray(v_km_s) * 1e3
 
     def propagate(self, stamp_ns: ArrayLike) -> OrbitState:
-        """Inertial and Earth-fixed states for a batch of stamps (one SGP4 and one skyfield call).
+        """
+        Inertial and Earth-fixed states for a batch of stamps (one SGP4 and one skyfield call).
 
         ``r_i = dcm_i_teme r_teme`` (same for v), then ``r_e = dcm_ei r_i``,
         ``v_e = dcm_ei v_i − ω⊕ × r_e`` and WGS-84 geodetic coordinates.
@@ -379,27 +433,37 @@ class Orbit:
         """
         st, r_teme, v_teme = self.propagate_teme(stamp_ns)
         dcm_ei, dcm_i_teme = ephemeris.frame_dcms(st)
-        r_i = np.einsum("nij,nj->ni", dcm_i_teme, r_teme)
-        v_i = np.einsum("nij,nj->ni", dcm_i_teme, v_teme)
+        r_i = np.einsum('nij,nj->ni', dcm_i_teme, r_teme)
+        v_i = np.einsum('nij,nj->ni', dcm_i_teme, v_teme)
         r_e, v_e = ephemeris.eci_to_ecef(st, r_i, v_i, dcm_ei=dcm_ei)
         lat, lon, alt = ephemeris.geodetic_from_ecef(r_e)
-        return OrbitState(stamp_ns=st, r_i_m=r_i, v_i_m_s=v_i, r_e_m=r_e, v_e_m_s=v_e, lat_rad=lat, lon_rad=lon, alt_m=alt, dcm_ei=dcm_ei)
+        return OrbitState(
+            stamp_ns=st,
+            r_i_m=r_i,
+            v_i_m_s=v_i,
+            r_e_m=r_e,
+            v_e_m_s=v_e,
+            lat_rad=lat,
+            lon_rad=lon,
+            alt_m=alt,
+            dcm_ei=dcm_ei,
+        )
 
 
 __all__ = [
-    "EARTH_RADIUS_SGP4_M",
-    "J2",
-    "MIN_PERIGEE_ALT_M",
-    "MU_M3_S2",
-    "Orbit",
-    "OrbitElements",
-    "OrbitState",
-    "QSAT_APOGEE_ALT_M",
-    "QSAT_ECCENTRICITY",
-    "QSAT_INCLINATION_RAD",
-    "QSAT_PERIGEE_ALT_M",
-    "QSAT_SEMI_MAJOR_AXIS_M",
-    "SUN_MEAN_MOTION_RAD_S",
-    "sun_synchronous_elements",
-    "sun_synchronous_inclination_rad",
+    'EARTH_RADIUS_SGP4_M',
+    'J2',
+    'MIN_PERIGEE_ALT_M',
+    'MU_M3_S2',
+    'Orbit',
+    'OrbitElements',
+    'OrbitState',
+    'QSAT_APOGEE_ALT_M',
+    'QSAT_ECCENTRICITY',
+    'QSAT_INCLINATION_RAD',
+    'QSAT_PERIGEE_ALT_M',
+    'QSAT_SEMI_MAJOR_AXIS_M',
+    'SUN_MEAN_MOTION_RAD_S',
+    'sun_synchronous_elements',
+    'sun_synchronous_inclination_rad',
 ]
