@@ -43,6 +43,10 @@
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>ament_index_python</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- the ament_python template's linter tests (test_flake8.py, test_pep257.py); the copyright
+       check is test_copyright.py's own (ament_copyright is not on the registries used here) -->
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,4 +1,22 @@
-"""Helpers shared by the benchmark programs (not a benchmark itself: ``make bench`` skips ``_*.py``)."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Helpers shared by the benchmark programs.
+
+(not a benchmark itself: ``make bench`` skips ``_*.py``).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +26,11 @@ import sys
 
 
 def command_line() -> str:
-    """This run's command line, the interpreter relative to the working directory when below it."""
+    """
+    Return this run's command line.
+
+    The interpreter is given relative to the working directory when below it.
+    """
     exe = Path(sys.executable)
     try:
         exe = exe.relative_to(Path.cwd())

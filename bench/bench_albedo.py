@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark of the Earth albedo integration (``ipss_ros.core.world.albedo``), a program, not a test.
 
@@ -104,7 +118,11 @@ class BruteForce:
 def per_step_us(
     fn, r_e: np.ndarray, sun_e: np.ndarray, normals: np.ndarray
 ) -> tuple[float, float]:
-    """Mean and 99th-percentile wall-clock cost [µs] of one call per position (best of REPEATS passes)."""
+    """
+    Mean and 99th-percentile wall-clock cost [µs] of one call per position.
+
+    (best of REPEATS passes).
+    """
     best_mean, best_max = math.inf, math.inf
     for _ in range(REPEATS):
         times = np.empty(len(r_e))
@@ -131,9 +149,11 @@ def main() -> None:
         f'{len(orbits[12.0][0])} steps of {STEP_S:.0f} s'
     )
     print(
-        f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; wall clock, "
-        f"best of {REPEATS} passes; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')} "
-        "(other load on the machine inflates the figures)"
+        f'python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}; wall '
+        'clock, '
+        f'best of {REPEATS} passes; '
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')} "
+        '(other load on the machine inflates the figures)'
     )
     print()
 
@@ -184,15 +204,18 @@ def main() -> None:
         )
     for label, cells, t12, t18, worst, speedup, dmax, drms, batch in rows:
         print(
-            f'{label:<22}{cells:>7}{t12:>17.0f}{t18:>17.0f}{worst:>10.0f}{speedup:>9.1f}{dmax:>15.3f}'
+            f'{label:<22}{cells:>7}{t12:>17.0f}{t18:>17.0f}{worst:>10.0f}{speedup:>9.1f}'
+            f'{dmax:>15.3f}'
             f'{drms:>13.3f}{batch:>15.0f}'
         )
     print(
-        f"{'brute force, full grid':<22}{refl_map.n_lat * refl_map.n_lon:>7}{b12:>17.0f}{b18:>17.0f}"
+        f"{'brute force, full grid':<22}{refl_map.n_lat * refl_map.n_lon:>7}"
+        f'{b12:>17.0f}{b18:>17.0f}'
         f"{max(bmax12, bmax18):>10.0f}{1.0:>9.1f}{'—':>15}{'—':>13}{'—':>15}"
     )
     print(
-        "Δtot: total albedo ratio minus the full-grid value over the sunlit steps of the LTDN 12 orbit, "
+        'Δtot: total albedo ratio minus the full-grid value over the sunlit steps of the LTDN 12 '
+        'orbit, '
         "in % of E_sun; ×faster: brute-force LTDN 12 cost / this row's"
     )
     print()
@@ -202,12 +225,14 @@ def main() -> None:
         f'{np.abs(check - full_total[::25]).max():.2e} (ratio of E_sun)'
     )
     print(
-        f'peak total ratio on the LTDN 12 orbit: {full_total.max():.3f}; sunlit steps {lit.sum()} of {len(lit)}'
+        f'peak total ratio on the LTDN 12 orbit: {full_total.max():.3f}; sunlit steps '
+        f'{lit.sum()} of {len(lit)}'
     )
     full12 = rows[0][2]
     print(
         f'full-grid albedo at 1 Hz: {full12:.0f} µs per simulated second → albedo alone allows '
-        f'{1e6 / full12:.0f}× real time (target for the whole simulator: ≥ 100×, i.e. ≤ 10 ms per step)'
+        f'{1e6 / full12:.0f}× real time (target for the whole simulator: ≥ 100×, i.e. ≤ 10 ms '
+        'per step)'
     )
 
 

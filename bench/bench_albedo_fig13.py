@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Fig. 13 of the paper as a benchmark: the sun-vector error under Earth albedo, by albedo handling.
 
@@ -35,7 +49,8 @@ without and with culling).
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 20] [--seed 3] [--skip-orbits]
+    .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 20] [--seed 3]
+    [--skip-orbits]
 
 Before the orbit table: random sun directions without albedo (the threshold mode the driver
 falls back to without attitude: availability and RMS / Cramér–Rao bound), and the per-frame
@@ -62,10 +77,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from ipss_ros.core.frames import angle_between_rad, quat_multiply, rotvec_to_quat  # noqa: E402
+from ipss_ros.core.frames import (  # noqa: E402, I100
+    angle_between_rad, quat_multiply, rotvec_to_quat,
+)
 from ipss_ros.core.sim import simulator as sim  # noqa: E402
 from ipss_ros.core.sun.albedo_aid import AlbedoPredictor  # noqa: E402
-from ipss_ros.core.sun.estimator import (
+from ipss_ros.core.sun.estimator import (  # noqa: E402
     DEGENERATE_GEOMETRY,
     ECLIPSE,
     estimate_batch,
@@ -215,8 +232,9 @@ def no_albedo_random(n: int, seed: int) -> None:
     rms = math.sqrt(float(np.mean(err**2)))
     print(
         f"no albedo, {n} random directions (threshold mode, the driver's configuration): answered "
-        f"{100 * ok.sum() / lit.sum():.2f} % of the lit frames, eclipse flagged on {int((b.reason[lit] == ECLIPSE).sum())}; "
-        f"RMS {math.degrees(rms):.3f}° = {rms / crlb:.3f} × CRLB ({math.degrees(crlb):.3f}°)"
+        f'{100 * ok.sum() / lit.sum():.2f} % of the lit frames, eclipse flagged on '
+        f'{int((b.reason[lit] == ECLIPSE).sum())}; '
+        f'RMS {math.degrees(rms):.3f}° = {rms / crlb:.3f} × CRLB ({math.degrees(crlb):.3f}°)'
     )
 
 
@@ -257,9 +275,11 @@ def speed(seed: int) -> None:
         rate[label] = tr.voltage_v.shape[0] / (time.perf_counter() - t0)
     base_us = 0.5 * (per_frame['without'] + per_frame['without (again)'])
     print(
-        f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, {base_us:.1f} µs without "
+        f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, "
+        f'{base_us:.1f} µs without '
         f"(ratio {per_frame['with'] / base_us:.2f}); batch of {tr.voltage_v.shape[0]}: "
-        f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s without "
+        f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s "
+        'without '
         f"(ratio {rate['with'] / rate['without']:.2f})"
     )
 
@@ -298,7 +318,8 @@ def main() -> None:
     if not (args.albedo_dir / 'toms_reflectivity_std_1p25x1.dat').is_file():
         sys.exit(f'TOMS maps not found in {args.albedo_dir} (needs the mean and the std map)')
     print(
-        f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} orbit(s) per case, '
+        f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} '
+        'orbit(s) per case, '
         f'step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, '
         f'estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg'
     )
@@ -320,7 +341,8 @@ def main() -> None:
                 albedo_dir=args.albedo_dir,
             )
             cells = [
-                f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl {100 * r[m]['eclipse_right']:.1f} %)"
+                f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl "
+                f"{100 * r[m]['eclipse_right']:.1f} %)"
                 for m in MODES
             ]
             paper = PAPER[name.split('_')[0]]
@@ -332,11 +354,13 @@ def main() -> None:
                 flush=True,
             )
             print(
-                f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per epoch)",
+                f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per "
+                'epoch)',
                 flush=True,
             )
     print(
-        'cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = valid / sunlit, '
+        'cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = '
+        'valid / sunlit, '
         'ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted)'
     )
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark: the live attitude pipeline's cost per epoch (``sun_mag_attitude``'s work per stamp).
 
@@ -15,7 +29,8 @@ runs in its own process; with ``--baseline TREE`` (e.g. a ``git worktree add`` o
 commit) the baseline runs in the same invocation, rounds alternating, and the ratios of the
 medians are printed, with the largest difference between the two trees' attitude outputs.
 
-Run: ``.venv/bin/python bench/bench_attitude_epoch.py [--seconds 900] [--rounds 2] [--baseline TREE]``
+Run: ``.venv/bin/python bench/bench_attitude_epoch.py [--seconds 900] [--rounds 2] [--baseline
+TREE]``
 """
 
 from __future__ import annotations
@@ -35,7 +50,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def simulate(path: Path, seconds: float, seed: int) -> None:
-    """The scenario's inputs to the pipeline, into ``path`` (npz)."""
+    """Return the scenario's inputs to the pipeline, into ``path`` (npz)."""
     sys.path.insert(0, str(REPO))
     from dataclasses import replace
 
@@ -73,7 +88,11 @@ def simulate(path: Path, seconds: float, seed: int) -> None:
 
 
 def worker(tree: Path, inputs: Path, skip: int, result: Path) -> None:
-    """Time the pipeline of ``tree`` on ``inputs``; per-epoch times [ns] and the outputs into ``result``."""
+    """
+    Time the pipeline of ``tree`` on ``inputs``.
+
+    Per-epoch times [ns] and the outputs into ``result``.
+    """
     sys.path.insert(0, str(tree))
     import ipss_ros
     from ipss_ros.core.attitude.pipeline import AttitudePipeline
@@ -164,7 +183,8 @@ def main() -> None:
         return
     print('command:', ' '.join(sys.argv))
     print(
-        f'load average at start: {os.getloadavg()[0]:.2f} (other processes share the cores: compare ratios, not absolutes)'
+        f'load average at start: {os.getloadavg()[0]:.2f} (other processes share the cores: '
+        'compare ratios, not absolutes)'
     )
     trees = [('this', REPO)] + ([('baseline', a.baseline.resolve())] if a.baseline else [])
     with tempfile.TemporaryDirectory() as tmp_s:
@@ -174,7 +194,8 @@ def main() -> None:
         pooled: dict[str, list[np.ndarray]] = {name: [] for name, _ in trees}
         last: dict[str, dict] = {}
         print(
-            f'{"round":>5s} {"tree":>9s} {"median us":>10s} {"mean us":>9s} {"p99 us":>8s} {"epochs":>7s}'
+            f'{"round":>5s} {"tree":>9s} {"median us":>10s} {"mean us":>9s} {"p99 us":>8s} '
+            f'{"epochs":>7s}'
         )
         for rnd in range(a.rounds):
             for name, tree in reversed(trees):  # the baseline first in every round
@@ -183,7 +204,8 @@ def main() -> None:
                 pooled[name].append(t)
                 last[name] = r
                 print(
-                    f'{rnd:5d} {name:>9s} {np.median(t):10.1f} {t.mean():9.1f} {np.percentile(t, 99):8.1f} {t.size:7d}'
+                    f'{rnd:5d} {name:>9s} {np.median(t):10.1f} {t.mean():9.1f} '
+                    f'{np.percentile(t, 99):8.1f} {t.size:7d}'
                 )
         summary = {name: float(np.median(np.concatenate(ts))) for name, ts in pooled.items()}
         print(
@@ -196,7 +218,8 @@ def main() -> None:
                 for x, b in zip(pooled['this'], pooled['baseline'])
             ]
             print(
-                f'this / baseline (median per epoch): pooled {summary["this"] / summary["baseline"]:.3f}, per round '
+                'this / baseline (median per epoch): pooled '
+                f'{summary["this"] / summary["baseline"]:.3f}, per round '
                 + ', '.join(f'{x:.3f}' for x in ratios)
             )
             x, b = last['this'], last['baseline']
@@ -206,7 +229,8 @@ def main() -> None:
                     np.linalg.norm(x['q'] + b['q'], axis=1),
                 )
                 print(
-                    f'outputs: the same {x["stamps"].size} stamps; largest attitude difference {d.max():.2e} rad; '
+                    f'outputs: the same {x["stamps"].size} stamps; largest attitude difference '
+                    f'{d.max():.2e} rad; '
                     f'QUEST initialisations {x["inits"]} / {b["inits"]}'
                 )
             else:

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark: offline processing of a mission-length bag (issue 5: a 24 h bag at 1 Hz in ≤ 10 s).
 
@@ -24,8 +38,9 @@ With ``--attitude`` the input is instead a simulated telemetry bag
 (:func:`ipss_ros.tools.make_sample_bags.make_pass_bag`: scenario ``equinox_ltdn18``, the
 ``truth_sim`` configuration with the built-in zonal albedo; ``ipss/raw``, ``magnetometer``,
 ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
-``attitude=True`` (the attitude pipeline over every epoch as well: :mod:`ipss_ros.core.attitude.batch`, compiled MEKF
-steps, in a thread while the outputs are written).
+``attitude=True`` (the attitude pipeline over every epoch as well:
+:mod:`ipss_ros.core.attitude.batch`, compiled MEKF steps, in a thread while the outputs are
+written).
 
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.
@@ -34,7 +49,8 @@ With ``--baseline TREE`` (another checkout of the package, e.g. a ``git worktree
 earlier commit) the same input is also processed by that tree's ``process_bag`` in a
 subprocess, alternating with this tree's runs, and the ratio of the best times is printed.
 
-Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude] [--baseline TREE]``
+Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude]
+[--baseline TREE]``
 """
 
 from __future__ import annotations
@@ -56,7 +72,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-from ipss_ros.bag import (  # noqa: E402
+from ipss_ros.bag import (  # noqa: E402, I100
     BagReader,
     BagWriter,
     MessageFactory,  # noqa: E402
@@ -136,12 +152,17 @@ def plain_copy(src: Path, dst: Path) -> int:
 
 
 def _time_tree(tree: Path, src: Path, out: Path, attitude: bool) -> float:
-    """``process_bag`` of another checkout on ``src``, timed in a subprocess [s] (its import not timed)."""
+    """
+    ``process_bag`` of another checkout on ``src``, timed in a subprocess [s].
+
+    (its import not timed).
+    """
     code = (
         'import sys, time, shutil; from pathlib import Path; import ipss_ros; '
         f'assert Path(ipss_ros.__file__).resolve().is_relative_to(Path({str(tree.resolve())!r})); '
         'from ipss_ros.tools.bag_process import process_bag; t0 = time.perf_counter(); '
-        f'process_bag(Path({str(src)!r}), Path({str(out)!r}), attitude={attitude}, progress=False); '
+        f'process_bag(Path({str(src)!r}), Path({str(out)!r}), attitude={attitude}, '
+        'progress=False); '
         f'print(time.perf_counter() - t0); shutil.rmtree({str(out)!r})'
     )
     env = {**os.environ, 'PYTHONPATH': str(tree.resolve())}
@@ -196,7 +217,8 @@ def main() -> None:
             else f'{n} field readings'
         )
         print(
-            f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, synthesised in '
+            f'input: {n} frames ({a.hours:g} h at 1 Hz) + {what}, {size / 1e6:.1f} MB, '
+            'synthesised in '
             f'{time.perf_counter() - t0:.1f} s (not timed)\n'
         )
         best_proc = best_copy = best_base = math.inf
@@ -219,22 +241,26 @@ def main() -> None:
         assert report is not None
         print(f"{'case':34s} {'best [s]':>9s} {'frames/s':>10s} {'ratio':>6s}")
         print(
-            f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} {1.0:6.2f}"
+            f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} "
+            f'{1.0:6.2f}'
         )
         label = 'bag_process (driver batch + MEKF)' if a.attitude else 'bag_process (driver batch)'
         print(f'{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}')
         if a.baseline is not None:
             print(
-                f"{'the same, by ' + a.baseline.name:34s} {best_base:9.2f} {n / best_base:10.0f} {best_base / best_copy:6.2f}"
+                f"{'the same, by ' + a.baseline.name:34s} {best_base:9.2f} {n / best_base:10.0f} "
+                f'{best_base / best_copy:6.2f}'
             )
             print(f'this tree / {a.baseline}: {best_proc / best_base:.3f}')
         print(
-            f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors from {report.frames} frames '
+            f'\nbaseline copied {copied} messages; bag_process: {report.sun_vectors} sun vectors '
+            f'from {report.frames} frames '
             f'({", ".join(f"{k} {v}" for k, v in sorted(report.reasons.items()))})'
         )
         verdict = 'PASS' if best_proc <= TARGET_S * a.hours / 24.0 else 'FAIL'
         print(
-            f'target: {TARGET_S:g} s for 24 h (scaled to {TARGET_S * a.hours / 24.0:g} s for {a.hours:g} h): {verdict}'
+            f'target: {TARGET_S:g} s for 24 h (scaled to {TARGET_S * a.hours / 24.0:g} s for '
+            f'{a.hours:g} h): {verdict}'
         )
     print(f'load average at end: {os.getloadavg()[0]:.2f}')
 

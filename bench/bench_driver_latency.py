@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Benchmark 3: round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against
-the pass-through ``relay`` node, measured in the same run over DDS.
+Benchmark 3.
+
+Round-trip latency ``ipss/raw`` → ``ipss/sun_vector`` of ``ipss_driver`` against the pass-through
+``relay`` node, measured in the same run over DDS.
 
 Each node runs alone as a subprocess with ``config/qsat.yaml`` (they use the same topics),
 in ``--rounds`` alternating rounds (relay, driver; then driver, relay; ...): a single pair of
@@ -28,7 +44,8 @@ count of modelled frames from ``/diagnostics`` is printed). The relay is unaffec
 DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its
 own (``--domain-id``, default derived from the PID). Usage::
 
-    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rounds 4] [--rates 100,200,500,1000,2000] [--aided]
+    .venv/bin/python bench/bench_driver_latency.py [--duration-s 10] [--rounds 4] [--rates
+    100,200,500,1000,2000] [--aided]
 """
 
 from __future__ import annotations
@@ -51,7 +68,7 @@ if str(REPO_ROOT) not in sys.path:
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
-from ipss_ros.core.sun.cell_model import (
+from ipss_ros.core.sun.cell_model import (  # noqa: E402
     i_max_a,
     photocurrent_a,
     voltage_from_current_v,
@@ -151,7 +168,7 @@ class Client:
         self._mono0_ns = time.perf_counter_ns()
 
     def _aid_geometry(self, cells: object) -> tuple[np.ndarray, np.ndarray]:
-        """Publishers of the aiding inputs, and the sun vector and albedo ratios they imply."""
+        """Publish of the aiding inputs, and the sun vector and albedo ratios they imply."""
         from ipss_ros.core.sun.albedo_aid import AlbedoPredictor
         from ipss_ros.core.world import ephemeris
         from ipss_ros.core.world.albedo import fallback_map
@@ -165,7 +182,9 @@ class Client:
         tilt = np.radians(60.0)
         self.r_i_m = 6_871e3 * (np.cos(tilt) * sun_i + np.sin(tilt) * np.cross(axis, sun_i))
         self.q_ib = np.array([0.0, 0.0, 0.0, 1.0])
-        view = AlbedoPredictor(cells, fallback_map()).view(stamp_ns=now_ns, r_i_m=self.r_i_m, q_ib=self.q_ib)  # type: ignore[arg-type]
+        view = AlbedoPredictor(cells, fallback_map()).view(  # type: ignore[arg-type]
+            stamp_ns=now_ns, r_i_m=self.r_i_m, q_ib=self.q_ib
+        )
         return view.sun_b, view.albedo_ratio
 
     def publish_aid(self, stamp_ns: int) -> None:
@@ -238,7 +257,7 @@ class Client:
         raise RuntimeError('the node under test never answered')
 
     def run(self, rate_hz: float, duration_s: float, drain_s: float = 1.0) -> RunResult:
-        """Publish at ``rate_hz`` on an absolute schedule for ``duration_s``, then collect late replies."""
+        """Publish at ``rate_hz`` on a fixed schedule for ``duration_s``; collect late replies."""
         period_ns = int(1e9 / rate_hz)
         n = max(1, int(round(rate_hz * duration_s)))
         stamps = []
@@ -325,7 +344,7 @@ NODES = (('relay', 'ipss_ros.nodes.relay'), ('ipss_driver', 'ipss_ros.nodes.ipss
 
 
 def pooled(runs: Sequence[RunResult]) -> RunResult:
-    """The runs at one rate as one sample."""
+    """Return the runs at one rate as one sample."""
     return RunResult(
         rate_hz=runs[0].rate_hz,
         sent=sum(r.sent for r in runs),
@@ -403,13 +422,16 @@ def main() -> int:
         client.close()
 
     print(
-        f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; {args.rounds} rounds of 100 Hz for {args.duration_s:g} s '
-        f'per node; rate steps of {args.step_s:g} s; latency = publish -> reply received, same process'
+        f'ROS_DOMAIN_ID={args.domain_id}, {os.cpu_count()} CPUs; {args.rounds} rounds of 100 Hz '
+        f'for {args.duration_s:g} s '
+        f'per node; rate steps of {args.step_s:g} s; latency = publish -> reply received, same '
+        'process'
         + (f'; driver overrides {args.driver_param}' if args.driver_param else '')
     )
     print()
     print(
-        f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}'
+        f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} '
+        f'{"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}'
     )
     for name, _ in NODES:
         rows = [(f'round {i}', r) for i, r in enumerate(base[name])] + [
@@ -418,8 +440,10 @@ def main() -> int:
         rows += [('step', r) for r in steps[name]]
         for label, r in rows:
             print(
-                f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
-                f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}'
+                f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} '
+                f'{100 * r.delivered:>8.1f} '
+                f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} '
+                f'{max(r.latency_ms, default=float("nan")):>8.3f}'
             )
     relay, driver = pooled(base['relay']), pooled(base['ipss_driver'])
     print()
@@ -427,8 +451,10 @@ def main() -> int:
         f'{d.pct(50) / r.pct(50):.2f}' for r, d in zip(base['relay'], base['ipss_driver'])
     )
     print(
-        f'ratio driver/relay at 100 Hz, pooled over {args.rounds} rounds: median {driver.pct(50) / relay.pct(50):.2f} x '
-        f'(target <= 1.2), p99 {driver.pct(99) / relay.pct(99):.2f} x; median ratio per round: {per_round}'
+        f'ratio driver/relay at 100 Hz, pooled over {args.rounds} rounds: median '
+        f'{driver.pct(50) / relay.pct(50):.2f} x '
+        f'(target <= 1.2), p99 {driver.pct(99) / relay.pct(99):.2f} x; median ratio per round: '
+        f'{per_round}'
     )
     for name, st in steps.items():
         ok = [r.rate_hz for r in st if r.delivered >= 0.99]
@@ -441,12 +467,14 @@ def main() -> int:
             means = sorted(m for m, _ in periods)
             print(
                 f'ipss_driver callback, {label} (from /diagnostics, {len(periods)} periods): '
-                f'mean {sum(means) / len(means):.0f} us, median of the period means {means[len(means) // 2]:.0f} us, '
+                f'mean {sum(means) / len(means):.0f} us, median of the period means '
+                f'{means[len(means) // 2]:.0f} us, '
                 f'max {max(x for _, x in periods):.0f} us'
             )
     if args.aided:
         print(
-            f'frames answered with the albedo model (last driver run, /diagnostics albedo_mode.modelled): {client.modelled}'
+            'frames answered with the albedo model (last driver run, /diagnostics '
+            f'albedo_mode.modelled): {client.modelled}'
         )
     print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, c in codes.items()))
     return 0 if all(c == 0 for cs in codes.values() for c in cs) else 1

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark: failed cells — detection, isolation and life without up to 4 of the 16 (issue 15).
 
@@ -23,8 +37,8 @@ Three parts, each printing its figures with the baseline measured in the same ru
 3. **Fault-free day**: the same simulation, ``--hours`` long, without faults: cells ever
    excluded (target: none in 24 h), answered share and mean error with and without cell health.
 
-Run: ``.venv/bin/python bench/bench_fdi.py [--n 4000] [--orbit-s 4000] [--hours 24] [--albedo-map FILE]``
-(``--hours 0`` skips part 3, ``--orbit-s 0`` part 2).
+Run: ``.venv/bin/python bench/bench_fdi.py [--n 4000] [--orbit-s 4000] [--hours 24] [--albedo-map
+FILE]`` (``--hours 0`` skips part 3, ``--orbit-s 0`` part 2).
 """
 
 from __future__ import annotations
@@ -43,11 +57,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-from _benchlib import command_line  # noqa: E402
+from _benchlib import command_line  # noqa: E402, I100
 from ipss_ros.core.sim import simulator as sim  # noqa: E402
 from ipss_ros.core.sim.ipss_sensor import CellFaults, sense  # noqa: E402
 from ipss_ros.core.sun.cell_model import i_max_a  # noqa: E402
-from ipss_ros.core.sun.estimator import (
+from ipss_ros.core.sun.estimator import (  # noqa: E402
     estimate_batch,
     EstimatorConfig,
     SunEstimateBatch,
@@ -78,7 +92,11 @@ def _row_figures(
     onset: int,
     observable: np.ndarray | None = None,
 ) -> dict:
-    """Figures of one row over the frames from ``onset`` on where ≥ 3 healthy cells are lit (``seeable``)."""
+    """
+    Figures of one row over the frames from ``onset`` on where ≥ 3 healthy cells are lit.
+
+    (``seeable``).
+    """
     e = seq.estimates
     sel = seeable.copy()
     sel[:onset] = False
@@ -113,7 +131,8 @@ def _row_figures(
 
 def _print_header() -> None:
     print(
-        f"{'mode':13s} {'k':>1s} | {'FDI answered':>12s} {'mean':>5s} {'p95':>5s} {'>3σ':>9s} | {'by hand':>7s} {'mean':>5s} {'>3σ':>4s} | "
+        f"{'mode':13s} {'k':>1s} | {'FDI answered':>12s} {'mean':>5s} {'p95':>5s} {'>3σ':>9s} | "
+        f"{'by hand':>7s} {'mean':>5s} {'>3σ':>4s} | "
         f"{'ratio':>5s} | {'detect':>6s} {'false':>6s} | {'no FDI (issue table)':>22s}"
     )
 
@@ -129,9 +148,12 @@ def _print_row(mode: str, k: int, f: dict) -> None:
         detect += f"({f['unobservable']}u)"
     false = ','.join(map(str, f['false_cells'])) or '-'
     print(
-        f"{mode:13s} {k:1d} | {100 * f['fdi_answered']:11.1f}% {f['fdi_mean']:5.2f} {f['fdi_p95']:5.2f} "
-        f"{f['fdi_over3']:4d}/{f['fdi_published']:<4d} | {100 * f['hand_answered']:6.1f}% {f['hand_mean']:5.2f} {f['hand_over3']:4d} | {ratio:5.2f} | "
-        f"{detect:>6s} {false:>6s} | {100 * f['plain_answered']:5.1f}% {f['plain_mean']:5.2f}° p95 {f['plain_p95']:5.1f}°"
+        f"{mode:13s} {k:1d} | {100 * f['fdi_answered']:11.1f}% {f['fdi_mean']:5.2f} "
+        f"{f['fdi_p95']:5.2f} "
+        f"{f['fdi_over3']:4d}/{f['fdi_published']:<4d} | {100 * f['hand_answered']:6.1f}% "
+        f"{f['hand_mean']:5.2f} {f['hand_over3']:4d} | {ratio:5.2f} | "
+        f"{detect:>6s} {false:>6s} | {100 * f['plain_answered']:5.1f}% {f['plain_mean']:5.2f}° "
+        f"p95 {f['plain_p95']:5.1f}°"
     )
 
 
@@ -144,7 +166,11 @@ def _inject(
     temp_c: np.ndarray,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ADC voltages and thermistor readings of recorded true currents through the simulator's sensing stage."""
+    """
+    Return the ADC voltages and thermistor readings of recorded true currents.
+
+    They go through the simulator's sensing stage.
+    """
     faults = CellFaults(list(modes), onset_s=onset_s)
     v = np.empty_like(current_a)
     tm = np.empty_like(temp_c)
@@ -193,8 +219,10 @@ def random_directions(
 
 def simulate(hours: float, albedo_map: str, seed: int, recording: str = ''):
     """
-    (driver config, simulator, recorded arrays) of ``hours`` of equinox_ltdn18; with ``recording``,
-    the arrays are read from that ``.npz`` when it holds this run (same hours, map, seed), else saved there.
+    (driver config, simulator, recorded arrays) of ``hours`` of equinox_ltdn18.
+
+    With ``recording``, the arrays are read from that ``.npz`` when it holds this run (same hours,
+    map, seed), else saved there.
     """
     from ipss_ros.params.driver import build_config
 
@@ -273,7 +301,8 @@ def orbit_rows(
             rec['temp'][:n],
             rng,
         )
-        # a fault is observable where it moves the current by more than the gate (the cell or its truth lit)
+        # a fault is observable where it moves the current by more than the gate (the cell or its
+        # truth lit)
         sigma_a = np.sqrt(est.current_noise_a**2 + est.model_error_a**2)
         true = rec['current'][:n]
         off = (np.abs(faulty - true) > health.gate_sigma * sigma_a) & (
@@ -313,16 +342,21 @@ def fault_free_day(cfg, rec: dict, health: HealthConfig) -> None:
         with np.errstate(invalid='ignore', divide='ignore'):
             multiple = err / np.degrees(b.sigma_post_rad)
         print(
-            f'  {key:17s}: answered {100 * ok.sum() / max(lit.sum(), 1):5.1f}% of {lit.sum()} sunlit frames, mean {np.mean(err[ok]):.3f}°, '
-            f'p95 {np.percentile(err[ok], 95):.2f}°, > 3σ: {int(np.sum(multiple[b.valid] > 3))} of {int(b.valid.sum())}'
+            f'  {key:17s}: answered {100 * ok.sum() / max(lit.sum(), 1):5.1f}% of {lit.sum()} '
+            f'sunlit frames, mean {np.mean(err[ok]):.3f}°, '
+            f'p95 {np.percentile(err[ok], 95):.2f}°, > 3σ: {int(np.sum(multiple[b.valid] > 3))} '
+            f'of {int(b.valid.sum())}'
         )
     print(
-        f"  frames: {n} ({n / 3600:.2f} h at 1 Hz); cells ever declared failed: {ever or 'none'} ({len(failed)} declarations); "
-        f"frames with a cell excluded: {int(seq.excluded.any(axis=1).sum())}; max evidence of any cell: {seq.evidence.max():.1f} "
-        f"(failed at {health.fail_evidence:g})"
+        f"  frames: {n} ({n / 3600:.2f} h at 1 Hz); cells ever declared failed: {ever or 'none'} "
+        f'({len(failed)} declarations); '
+        f'frames with a cell excluded: {int(seq.excluded.any(axis=1).sum())}; max evidence of '
+        f'any cell: {seq.evidence.max():.1f} '
+        f'(failed at {health.fail_evidence:g})'
     )
     print(
-        f'  sequential pass with cell health {wall:.2f} s ({wall / n * 1e6:.1f} µs/frame); estimator alone, one thread, '
+        f'  sequential pass with cell health {wall:.2f} s ({wall / n * 1e6:.1f} µs/frame); '
+        'estimator alone, one thread, '
         f'{wall_plain:.2f} s: ratio {wall / max(wall_plain, 1e-9):.2f}'
     )
 
@@ -356,14 +390,17 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     print('command:', command_line())
     print(
-        f'load average at start: {os.getloadavg()[0]:.2f} (2 cores shared with other work: timings are noisy)'
+        f'load average at start: {os.getloadavg()[0]:.2f} (2 cores shared with other work: '
+        'timings are noisy)'
     )
     health = HealthConfig()
     print(f'cell health: {health}\n')
     est = truth.estimator_config()  # the driver parameters, albedo culling off, 5 mV
     print(
-        f"1. random directions, {a.n} frames per row, faults from frame 0, 5 mV, culling off; answered = share of the "
-        f"frames with >= 3 lit healthy cells; '>3σ' = published vectors more than 3 x their a-posteriori σ off / published"
+        f'1. random directions, {a.n} frames per row, faults from frame 0, 5 mV, culling off; '
+        'answered = share of the '
+        "frames with >= 3 lit healthy cells; '>3σ' = published vectors more than 3 x their "
+        'a-posteriori σ off / published'
     )
     _print_header()
     t0 = time.perf_counter()
@@ -374,14 +411,18 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         cfg, simulator, rec = simulate(sim_s / 3600.0, a.albedo_map, a.seed, a.recording)
         print(
-            f"simulated {rec['current'].shape[0]} s of equinox_ltdn18 at 1 Hz (albedo: {a.albedo_map or 'built-in zonal model'}, "
-            f"Table-2 errors, culled cells {list(cfg.culled_cells)}) in {time.perf_counter() - t0:.0f} s\n"
+            f"simulated {rec['current'].shape[0]} s of equinox_ltdn18 at 1 Hz (albedo: "
+            f"{a.albedo_map or 'built-in zonal model'}, "
+            f'Table-2 errors, culled cells {list(cfg.culled_cells)}) in '
+            f'{time.perf_counter() - t0:.0f} s\n'
         )
         if a.orbit_s > 0:
             print(
-                f"2. Earth-pointing orbit, {int(a.orbit_s)} frames at 1 Hz, faults from {a.onset_s:g} s, k cells among the used ones; "
-                f"detect = frames from the onset to the last observable failed cell's exclusion ((n u): n failed cells "
-                f"whose fault never moved their current by more than the gate)"
+                f'2. Earth-pointing orbit, {int(a.orbit_s)} frames at 1 Hz, faults from '
+                f'{a.onset_s:g} s, k cells among the used ones; '
+                "detect = frames from the onset to the last observable failed cell's exclusion "
+                '((n u): n failed cells '
+                f'whose fault never moved their current by more than the gate)'
             )
             _print_header()
             orbit_rows(cfg, simulator, rec, health, a.orbit_s, a.onset_s, a.seed)
@@ -390,8 +431,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f'3. fault-free, {a.hours:g} h at 1 Hz, albedo and Table-2 hardware errors')
             fault_free_day(cfg, rec, health)
     print(
-        f'\ntargets: answered >= {100 * TARGET_ANSWERED:.0f} %, mean <= {TARGET_ERROR_RATIO} x by hand, none > '
-        f'{TARGET_SIGMA_MULTIPLE:g} σ, detection <= {TARGET_DETECTION_FRAMES} frames (stuck modes), no false exclusion in 24 h'
+        f'\ntargets: answered >= {100 * TARGET_ANSWERED:.0f} %, mean <= {TARGET_ERROR_RATIO} x '
+        'by hand, none > '
+        f'{TARGET_SIGMA_MULTIPLE:g} σ, detection <= {TARGET_DETECTION_FRAMES} frames (stuck '
+        'modes), no false exclusion in 24 h'
     )
     return 0
 

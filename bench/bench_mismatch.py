@@ -1,13 +1,30 @@
-"""
-The mismatch matrix: the stack on truth that disagrees with the filter, one perturbation at a time and all together.
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-Issue 10 item 2. For each case and each of the four Table-4 orbits (equinox / solstice × LTDN
-18:00 / 12:00) the simulator runs with the truth-only perturbations of the case
+"""
+The mismatch matrix.
+
+The stack on truth that disagrees with the filter, one perturbation at a time and all together.
+
+Issue 10 item 2. For each case and each of the four Table-4 orbits (equinox / solstice × LTDN 18:00
+/ 12:00) the simulator runs with the truth-only perturbations of the case
 (:mod:`ipss_ros.core.sim.perturbations`, magnitudes from the ``perturbations`` block of the
-``*_realistic`` scenarios in ``config/scenarios.yaml``) and feeds the driver's estimator and
-the attitude pipeline in-process (:func:`ipss_ros.tools.inprocess.run_case`, the runner
-``bench/bench_table4.py`` uses, here in its per-epoch mode, which records the NIS of every update: TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT
-magnetometer, filter inertia +10 %, the filter told the commanded dipole). Cases:
+``*_realistic`` scenarios in ``config/scenarios.yaml``) and feeds the driver's estimator and the
+attitude pipeline in-process (:func:`ipss_ros.tools.inprocess.run_case`, the runner
+``bench/bench_table4.py`` uses, here in its per-epoch mode, which records the NIS of every update:
+TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT magnetometer, filter inertia +10 %, the
+filter told the commanded dipole). Cases:
 
 * ``baseline``: no perturbation (Table 4's setting);
 * one row per perturbation group of :data:`ipss_ros.params.truth_sim.PERTURBATION_GROUPS`
@@ -46,7 +63,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from ipss_ros.core.sim.simulator import default_scenarios_path  # noqa: E402
+from ipss_ros.core.sim.simulator import default_scenarios_path  # noqa: E402, I100
 from ipss_ros.params.truth_sim import PERTURBATION_GROUPS  # noqa: E402
 from ipss_ros.tools.inprocess import CaseSpec, run_case, RunResult  # noqa: E402
 
@@ -57,7 +74,7 @@ ALL_CASES = ('all', 'all_no_field', 'all_field300', 'baseline') + tuple(PERTURBA
 
 
 def realistic_preset() -> dict[str, Any]:
-    """The realistic perturbation values (``perturbations`` of :data:`PRESET_SCENARIO`)."""
+    """Return the realistic perturbation values (``perturbations`` of :data:`PRESET_SCENARIO`)."""
     doc = yaml.safe_load(default_scenarios_path().read_text(encoding='utf-8'))
     return dict(doc[PRESET_SCENARIO]['perturbations'])
 
@@ -86,14 +103,21 @@ def _row(r: RunResult) -> str:
     ax = '/'.join(f'{x:.2f}' for x in r.axis_mean_deg)
     nis = ' '.join(f'{k} {v.mean:.2f} [{v.band[0]:.2f},{v.band[1]:.2f}]' for k, v in r.nis.items())
     return (
-        f'{r.label:16s} {r.scenario:16s} {r.att_mean_deg:7.3f} {r.att_p95_deg:7.3f} {r.att_max_deg:7.2f} {ax:>16s} '
-        f'{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.convergence_s:6.0f} {r.time_stay_below_05deg_s:6.0f} '
-        f'{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  ({r.compute_s:.0f} s)'
+        f'{r.label:16s} {r.scenario:16s} {r.att_mean_deg:7.3f} {r.att_p95_deg:7.3f} '
+        f'{r.att_max_deg:7.2f} {ax:>16s} '
+        f'{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.convergence_s:6.0f} '
+        f'{r.time_stay_below_05deg_s:6.0f} '
+        f'{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  '
+        f'({r.compute_s:.0f} s)'
     )
 
 
 def _span(values: list[float], fmt: str, unit: str = '') -> str:
-    """``lo–hi`` over the orbits (NaN = the error never gets / ends below the threshold: "never")."""
+    """
+    ``lo–hi`` over the orbits.
+
+    (NaN = the error never gets / ends below the threshold: "never").
+    """
     vals = [v for v in values if not math.isnan(v)]
     if not vals:
         return 'never'
@@ -105,7 +129,8 @@ def _span(values: list[float], fmt: str, unit: str = '') -> str:
 def markdown(results: list[RunResult], cases: list[str]) -> str:
     """One row per case: the range over the orbits of each figure."""
     lines = [
-        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after '
+        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° '
+        'after | stays < 1° after | stays < 0.5° after '
         '| NEES (3) | NEES in its 99 % band | NIS sun / field (2) |',
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
@@ -116,17 +141,22 @@ def markdown(results: list[RunResult], cases: list[str]) -> str:
         axes = ' / '.join(_span([r.axis_mean_deg[i] for r in rs], '.2f') for i in range(3))
         inside = sum(r.nees.consistent for r in rs)
         lines.append(
-            f"| {case} | {len(rs)} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | {_span([r.att_p95_deg for r in rs], '.2f', '°')} "
-            f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | {_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
-            f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | {_span([r.convergence_s for r in rs], '.0f', ' s')} "
-            f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | {_span([r.nees.mean for r in rs], '.1f')} "
-            f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / {_span([r.nis['mag'].mean for r in rs], '.2f')} |"
+            f"| {case} | {len(rs)} | {_span([r.att_mean_deg for r in rs], '.3f', '°')} | "
+            f"{_span([r.att_p95_deg for r in rs], '.2f', '°')} "
+            f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | "
+            f"{_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
+            f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | "
+            f"{_span([r.convergence_s for r in rs], '.0f', ' s')} "
+            f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | "
+            f"{_span([r.nees.mean for r in rs], '.1f')} "
+            f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / "
+            f"{_span([r.nis['mag'].mean for r in rs], '.2f')} |"
         )
     return '\n'.join(lines)
 
 
 def load_results(path: Path) -> list[RunResult]:
-    """The results of a ``--out`` file (the last line of each case and orbit wins)."""
+    """Return the results of a ``--out`` file (the last line of each case and orbit wins)."""
     latest: dict[tuple[str, str], RunResult] = {}
     for line in path.read_text(encoding='utf-8').splitlines():
         d = json.loads(line)
@@ -161,7 +191,7 @@ def main() -> None:
     p.add_argument(
         '--modelled-control',
         action='store_true',
-        help="closed_loop: steer with the preset's modelled estimate instead of the stack's own output",
+        help="closed_loop: steer with the preset's modelled estimate, not the stack's own output",
     )
     p.add_argument(
         '--out',
@@ -187,11 +217,14 @@ def main() -> None:
     preset = realistic_preset()
     print('command:', ' '.join(sys.argv))
     print(
-        f"load average at start: {os.getloadavg()[0]:.2f} (2 cores); {a.hours:g} h per case and orbit at 1 Hz"
-        f"{'' if a.hours >= 24 else ' (the issue asks for 24 h: a shorter run)'}, statistics after {a.settle_s:g} s, seed {a.seed}"
+        f'load average at start: {os.getloadavg()[0]:.2f} (2 cores); {a.hours:g} h per case and '
+        'orbit at 1 Hz'
+        f"{'' if a.hours >= 24 else ' (the issue asks for 24 h: a shorter run)'}, statistics "
+        f'after {a.settle_s:g} s, seed {a.seed}'
     )
     print(
-        f"realistic magnitudes from {PRESET_SCENARIO} in {default_scenarios_path().name}; closed loop on "
+        f'realistic magnitudes from {PRESET_SCENARIO} in {default_scenarios_path().name}; closed '
+        'loop on '
         f"{'a modelled estimate' if a.modelled_control else 'the stack output'}\n"
     )
     specs = [
@@ -214,7 +247,8 @@ def main() -> None:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     print(
-        f"{'case':16s} {'orbit':16s} {'att':>7s} {'p95':>7s} {'max':>7s} {'r/p/y':>16s} {'rate':>8s} {'<1°':>6s} {'st<1°':>6s} "
+        f"{'case':16s} {'orbit':16s} {'att':>7s} {'p95':>7s} {'max':>7s} {'r/p/y':>16s} "
+        f"{'rate':>8s} {'<1°':>6s} {'st<1°':>6s} "
         f"{'st<.5°':>6s} {'NEES [99 % band]':>20s}  NIS sun / mag [99 % band]"
     )
     results: list[RunResult] = []
@@ -228,7 +262,8 @@ def main() -> None:
             log.write(json.dumps({'hours': a.hours, 'seed': a.seed, **r.as_dict()}) + '\n')
             log.flush()
     print(
-        f"\n{len(results)} runs in {time.perf_counter() - t0:.0f} s wall; 'never' = the error ends above the threshold\n"
+        f"\n{len(results)} runs in {time.perf_counter() - t0:.0f} s wall; 'never' = the error "
+        'ends above the threshold\n'
     )
     print(markdown(results, a.cases))
 

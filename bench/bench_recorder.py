@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Recorder throughput: the highest publish rate that ``bag_recorder`` records with no drops.
 
@@ -8,7 +22,8 @@ a monotonic clock, RELIABLE, after the recorder has matched). The recorder is th
 with SIGINT and the bag is counted. Baseline in the same run: the stack's own message rate
 (``truth_sim`` at 50x real time publishes 11 topics x 50 Hz = 550 msg/s plus the estimates).
 
-Usage: ``python bench/bench_recorder.py [--rates 500,1000,2000,3000] [--seconds 3] [--compression none,zstd]``
+Usage: ``python bench/bench_recorder.py [--rates 500,1000,2000,3000] [--seconds 3] [--compression
+none,zstd]``
 """
 
 from __future__ import annotations
@@ -101,7 +116,8 @@ def main() -> None:
     a = p.parse_args()
     print('command:', ' '.join(sys.argv))
     print(
-        f"load average at start: {os.getloadavg()[0]:.2f}; ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}"
+        f'load average at start: {os.getloadavg()[0]:.2f}; '
+        f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}"
     )
     print(f'baseline: the stack at 50x real time publishes about {STACK_RATE_MSG_S} msg/s\n')
     print(f"{'compression':12s} {'rate msg/s':>10s} {'sent':>7s} {'recorded':>9s} {'lost':>6s}")
@@ -115,7 +131,8 @@ def main() -> None:
                     best = rate
             ratio = best / STACK_RATE_MSG_S
             print(
-                f"{comp}: highest rate with no drops {best:.0f} msg/s = {ratio:.1f}x the stack's rate"
+                f"{comp}: highest rate with no drops {best:.0f} msg/s = {ratio:.1f}x the stack's "
+                'rate'
                 f" -> {'PASS' if best >= STACK_RATE_MSG_S else 'FAIL'}\n"
             )
 

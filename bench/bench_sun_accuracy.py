@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark 1: sun-vector accuracy of eq. 10, eq. 8 and ML against the Cramér–Rao bound.
 
@@ -27,7 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-from _benchlib import command_line  # noqa: E402
+from _benchlib import command_line  # noqa: E402, I100
 from ipss_ros.core.sun.estimator import estimate_batch, REASONS  # noqa: E402
 import truth  # noqa: E402  (test/truth.py: shared truth generator and CRLB)
 
@@ -83,13 +97,16 @@ def main(argv: list[str] | None = None) -> int:
         f'per-cell temperatures uniform in [{args.temp_min_c:g}, {args.temp_max_c:g}] degC'
     )
     print(
-        f'# model: R_p {cells.sense_resistance_ohm[0]:g} ohm, I_max,T0 {1e3 * cells.i_max_t0_a[0]:g} mA, '
-        f'K {1e3 * cells.temp_coeff_a_per_c[0]:g} mA/degC, a {cells.kelly_a_a_per_rad[0]:g} A/rad, '
+        f'# model: R_p {cells.sense_resistance_ohm[0]:g} ohm, I_max,T0 '
+        f'{1e3 * cells.i_max_t0_a[0]:g} mA, '
+        f'K {1e3 * cells.temp_coeff_a_per_c[0]:g} mA/degC, a {cells.kelly_a_a_per_rad[0]:g} '
+        'A/rad, '
         f'theta_th {math.degrees(cells.kelly_threshold_rad):g} deg'
     )
     print(
         f'# estimator: theta_d {math.degrees(base.max_incidence_rad):g} deg (eq8/eq10), '
-        f'min_current {1e3 * base.min_current_a:g} mA, min_conditioning {base.min_conditioning:g}, '
+        f'min_current {1e3 * base.min_current_a:g} mA, min_conditioning '
+        f'{base.min_conditioning:g}, '
         f'ML estimate_irradiance={base.estimate_irradiance}, iterations {base.iterations}'
     )
     print('# noise model of the estimator (voltage_noise_v) is set to the simulated noise level')
@@ -100,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print()
     header = (
-        f'{"noise mV":>8}  {"method":<12} {"valid %":>8} {"RMS deg":>8} {"mean deg":>9} {"p95 deg":>8} '
+        f'{"noise mV":>8}  {"method":<12} {"valid %":>8} {"RMS deg":>8} {"mean deg":>9} '
+        f'{"p95 deg":>8} '
         f'{"CRLB deg":>9} {"RMS/CRLB":>9}  {"sigma deg":>9}  note'
     )
     print(header)
@@ -160,10 +178,12 @@ def main(argv: list[str] | None = None) -> int:
             )
         print()
     print(
-        f'# statistical 1-sigma of an RMS over N samples ~ 1/sqrt(2N) relative = {100 / math.sqrt(2 * args.n):.2f} %'
+        '# statistical 1-sigma of an RMS over N samples ~ 1/sqrt(2N) relative = '
+        f'{100 / math.sqrt(2 * args.n):.2f} %'
     )
     print(
-        '# sigma deg: sqrt(mean(sigma_rad^2)) reported by the estimator (its own information matrix)'
+        '# sigma deg: sqrt(mean(sigma_rad^2)) reported by the estimator (its own information '
+        'matrix)'
     )
     print(f'# wall time {time.perf_counter() - t_start:.1f} s')
     if not verdict:

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Benchmark 2: throughput of the sun-vector estimator (eq. 10, eq. 8 and ML), batch and per frame.
 
@@ -33,8 +47,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
-from _benchlib import command_line  # noqa: E402
-from ipss_ros.core.sun.estimator import (
+from _benchlib import command_line  # noqa: E402, I100
+from ipss_ros.core.sun.estimator import (  # noqa: E402
     estimate,
     estimate_batch,
     estimate_values,
@@ -55,9 +69,10 @@ def best_time_s(fn: Callable[[], object], repeats: int) -> float:
 
 def best_times_s(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     """
-    Best wall time [s] of ``repeats`` calls of ``fn`` (perf_counter) and the CPU time of
-    this process during that call [s] (process_time: all threads, whatever share of the
-    cores the other processes left).
+    Best wall time [s] of ``repeats`` calls of ``fn``.
+
+    (perf_counter) and the CPU time of this process during that call [s] (process_time: all
+    threads, whatever share of the cores the other processes left).
     """
     best = (float('inf'), float('inf'))
     for _ in range(repeats):
@@ -101,26 +116,31 @@ def main(argv: list[str] | None = None) -> int:
     for config in configs.values():  # load (or compile) the kernels outside the timings
         warm_up(config, batch=True)
     print(
-        '# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix product'
+        '# bench_sun_throughput: estimate_batch throughput vs a plain N x 16 @ 16 x 3 matrix '
+        'product'
     )
     print(f'# command: {command_line()}')
     print(
-        f'# numpy {np.__version__}, numba {numba.__version__} ({numba.get_num_threads()} threads), '
+        f'# numpy {np.__version__}, numba {numba.__version__} ({numba.get_num_threads()} '
+        'threads), '
         f'{os.cpu_count()} CPUs; load average before: '
         + ' '.join(f'{x:.2f}' for x in os.getloadavg())
     )
     print(
         '# other processes run on this machine meanwhile: every figure is the best of '
-        f'{args.repeats} runs (wall clock, time.perf_counter); cpu ns/frame: CPU time of this process in that run '
+        f'{args.repeats} runs (wall clock, time.perf_counter); cpu ns/frame: CPU time of this '
+        'process in that run '
         '(all threads) per frame, which the other processes do not inflate as much'
     )
     print(
         f'# data: 5 mV noise, random directions, temperatures -25..60 degC, seed {args.seed}; '
-        f'ML: {configs["ml"].iterations} Gauss-Newton iterations, estimate_irradiance={configs["ml"].estimate_irradiance}'
+        f'ML: {configs["ml"].iterations} Gauss-Newton iterations, '
+        f'estimate_irradiance={configs["ml"].estimate_irradiance}'
     )
     print()
     header = (
-        f'{"N":>9}  {"method":<8} {"best s":>9} {"samples/s":>12} {"cpu ns/frame":>13} {"baseline s":>11} '
+        f'{"N":>9}  {"method":<8} {"best s":>9} {"samples/s":>12} {"cpu ns/frame":>13} '
+        f'{"baseline s":>11} '
         f'{"baseline/s":>12} {"time ratio":>11}  target'
     )
     print(header)
@@ -132,10 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     for n in sizes:
         tr = truth.make_truth(cells, n=n, seed=args.seed, noise_v=0.005)
         v, t = tr.voltage_v, tr.temp_c
-        base_s = best_time_s(lambda: v @ a_mat, args.repeats)
+        base_s = best_time_s(lambda v=v: v @ a_mat, args.repeats)
         for name, config in configs.items():
             run_s, cpu_s = best_times_s(
-                lambda: estimate_batch(config, voltage_v=v, temp_c=t), args.repeats
+                lambda config=config, v=v, t=t: estimate_batch(config, voltage_v=v, temp_c=t),
+                args.repeats,
             )
             rate = n / run_s
             if n == max(sizes):
@@ -149,16 +170,19 @@ def main(argv: list[str] | None = None) -> int:
                 else f'>= {target:.0f}/s: {"PASS" if rate >= target else "FAIL"}'
             )
             print(
-                f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {1e9 * cpu_s / n:13.0f} {base_s:11.5f} {n / base_s:12.0f} '
+                f'{n:9d}  {name:<8} {run_s:9.4f} {rate:12.0f} {1e9 * cpu_s / n:13.0f} '
+                f'{base_s:11.5f} {n / base_s:12.0f} '
                 f'{run_s / base_s:11.1f}  {judged}'
             )
         del tr, v, t
     print()
     print(
-        '# per-frame paths, one (16,) frame at a time: estimate() on arrays, estimate_values() on Python floats (the driver);'
+        '# per-frame paths, one (16,) frame at a time: estimate() on arrays, estimate_values() '
+        'on Python floats (the driver);'
     )
     print(
-        f'# best chunk of {args.chunk} frames over {args.repeats} passes through {args.per_sample} frames'
+        f'# best chunk of {args.chunk} frames over {args.repeats} passes through '
+        f'{args.per_sample} frames'
     )
     tr = truth.make_truth(cells, n=args.per_sample, seed=args.seed + 1, noise_v=0.005)
     v_rows = [tr.voltage_v[i] for i in range(args.per_sample)]
@@ -166,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     v_lists = [r.tolist() for r in v_rows]
     t_lists = [r.tolist() for r in t_rows]
     print(
-        f'{"method":<8} {"estimate us":>12} {"values us":>10} {"batch us (N=" + str(max(sizes)) + ")":>20}  target'
+        f'{"method":<8} {"estimate us":>12} {"values us":>10} '
+        f'{"batch us (N=" + str(max(sizes)) + ")":>20}  target'
     )
     per_frame_ok: dict[str, bool] = {}
     for name, config in configs.items():
@@ -181,9 +206,9 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(args.repeats):
                 for lo in range(0, args.per_sample, args.chunk):
                     t0 = time.perf_counter()
-                    for vi, ti in zip(vs[lo : lo + args.chunk], ts[lo : lo + args.chunk]):
+                    for vi, ti in zip(vs[lo: lo + args.chunk], ts[lo: lo + args.chunk]):
                         fn(config, voltage_v=vi, temp_c=ti)
-                    best = min(best, (time.perf_counter() - t0) / len(vs[lo : lo + args.chunk]))
+                    best = min(best, (time.perf_counter() - t0) / len(vs[lo: lo + args.chunk]))
             return 1e6 * best
 
         arrays_us = best_chunk_us(estimate, v_rows, t_rows)
@@ -198,11 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     print('# load average after: ' + ' '.join(f'{x:.2f}' for x in os.getloadavg()))
     for name, (rate, passed) in verdict.items():
         print(
-            f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> {"PASS" if passed else "FAIL"}'
+            f'{name} at N={max(sizes)}: {rate:.0f} samples/s (target >= {TARGETS[name]:.0f}) -> '
+            f'{"PASS" if passed else "FAIL"}'
         )
     for name, passed in per_frame_ok.items():
         print(
-            f'{name} per frame: target <= {PER_FRAME_TARGET_US:.0f} us -> {"PASS" if passed else "FAIL"}'
+            f'{name} per frame: target <= {PER_FRAME_TARGET_US:.0f} us -> '
+            f'{"PASS" if passed else "FAIL"}'
         )
     return 0
 

@@ -1,19 +1,32 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Table 4 of the paper, reproduced: sun-vector, attitude and rate errors in four orbits.
 
 For each scenario (spring equinox / summer solstice × LTDN 18:00 / 12:00) the simulator
 (``ipss_ros.core.sim.simulator`` with the ``truth_sim`` parameters of ``config/qsat.yaml``: the
 shipped TOMS albedo, Table-2 hardware errors, 5 mV ADC, 250 nT magnetometer, controlled
-Earth-pointing attitude, no truth-only perturbation) feeds the same core code the nodes run —
-the driver's batch estimator (``bag_process.estimate_frames``, the ``ipss_driver`` configuration of
+Earth-pointing attitude, no truth-only perturbation) feeds the same core code the nodes run — the
+driver's batch estimator (``bag_process.estimate_frames``, the ``ipss_driver`` configuration of
 ``config/qsat.yaml``) and the offline batch of the attitude pipeline (``core.attitude.batch``, the
-``sun_mag_attitude`` MEKF, with the filter's
-inertia 10 % off as in Section 4.2; told the magnetorquer dipole the simulated controller
-commands, as ``truth_sim`` publishes it on ``magnetorquer/dipole``, but not the satellite's
-residual dipole, which it estimates) — without DDS, through :func:`ipss_ros.tools.inprocess.run_case`
-(shared with ``bench/bench_mismatch.py``). ``--no-commands`` runs the filter
-without the commands (the control torque is then followed as a disturbance). Printed per
-scenario, beside the paper:
+``sun_mag_attitude`` MEKF, with the filter's inertia 10 % off as in Section 4.2; told the
+magnetorquer dipole the simulated controller commands, as ``truth_sim`` publishes it on
+``magnetorquer/dipole``, but not the satellite's residual dipole, which it estimates) — without
+DDS, through :func:`ipss_ros.tools.inprocess.run_case` (shared with ``bench/bench_mismatch.py``).
+``--no-commands`` runs the filter without the commands (the control torque is then followed as a
+disturbance). Printed per scenario, beside the paper:
 
 * mean sun-vector error over sunlit epochs with a published vector [deg];
 * mean attitude error (angle of the rotation between estimate and truth) [deg], after the
@@ -80,7 +93,7 @@ def main() -> None:
     p.add_argument(
         '--albedo-map',
         default='',
-        help="TOMS mean map file; empty = the map shipped with the package, 'zonal' = the zonal model",
+        help="TOMS mean map file; empty = the map shipped with the package, 'zonal' = zonal model",
     )
     p.add_argument('--scenarios', nargs='*', default=list(PAPER))
     p.add_argument(
@@ -91,10 +104,12 @@ def main() -> None:
     a = p.parse_args()
     print('command:', ' '.join(sys.argv))
     print(
-        f"load average at start: {os.getloadavg()[0]:.2f}; albedo map: {a.albedo_map or 'TOMS (shipped)'}"
+        f'load average at start: {os.getloadavg()[0]:.2f}; albedo map: '
+        f"{a.albedo_map or 'TOMS (shipped)'}"
     )
     print(
-        f"{a.hours:g} h per scenario, 1 Hz, attitude statistics after {a.settle_s:g} s, filter inertia +10 %, seed {a.seed}, "
+        f'{a.hours:g} h per scenario, 1 Hz, attitude statistics after {a.settle_s:g} s, filter '
+        f'inertia +10 %, seed {a.seed}, '
         f"magnetorquer commands {'NOT given' if a.no_commands else 'given'} to the filter\n"
     )
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
@@ -110,7 +125,8 @@ def main() -> None:
             )
         )
     head = (
-        f"{'scenario':17s} {'sun deg':>8s} {'paper':>6s} {'avail':>6s} {'eclipse':>7s} {'att deg':>8s} {'paper':>6s} {'att p95':>7s} "
+        f"{'scenario':17s} {'sun deg':>8s} {'paper':>6s} {'avail':>6s} {'eclipse':>7s} "
+        f"{'att deg':>8s} {'paper':>6s} {'att p95':>7s} "
         f"{'roll/pitch/yaw mean deg':>24s} {'rate deg/s':>10s} {'paper':>7s} {'better':>7s}"
     )
     print(head)
@@ -123,11 +139,13 @@ def main() -> None:
         )
         axes = '/'.join(f'{x:.2f}' for x in r.axis_mean_deg)
         print(
-            f'{r.scenario:17s} {r.sun_mean_deg:8.2f} {ps:6.2f} {100 * r.sun_availability:5.1f}% {100 * r.eclipse_share:6.1f}% {r.att_mean_deg:8.3f} {pa:6.2f} '
+            f'{r.scenario:17s} {r.sun_mean_deg:8.2f} {ps:6.2f} {100 * r.sun_availability:5.1f}% '
+            f'{100 * r.eclipse_share:6.1f}% {r.att_mean_deg:8.3f} {pa:6.2f} '
             f'{r.att_p95_deg:7.2f} {axes:>24s} {r.rate_mean_deg_s:10.4f} {pr:7.4f} {better:>7s}'
         )
     print(
-        "\n'better' compares our mean attitude error (total rotation angle) / mean rate error with the paper's; the"
+        "\n'better' compares our mean attitude error (total rotation angle) / mean rate error "
+        "with the paper's; the"
     )
     print(
         'per-axis means are the gentler attitude measure. Wall time per scenario: '

@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Benchmark of the truth simulator (``ipss_ros.core.sim.simulator`` and the ``truth_sim`` node), a program, not a test.
+Benchmark of the truth simulator.
+
+(``ipss_ros.core.sim.simulator`` and the ``truth_sim`` node), a program, not a test.
 
 Prints three tables:
 
@@ -59,12 +75,12 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 
-from ipss_ros.core.sim import simulator as simulation  # noqa: E402
+from ipss_ros.core.sim import simulator as simulation  # noqa: E402, I100
 from ipss_ros.core.sim.ipss_sensor import ThermalModel  # noqa: E402
 from ipss_ros.core.sim.simulator import SimConfig, Simulator  # noqa: E402
 from ipss_ros.core.sun.cell_model import relative_response  # noqa: E402
 from ipss_ros.core.world import ephemeris  # noqa: E402
-from ipss_ros.core.world.albedo import (
+from ipss_ros.core.world.albedo import (  # noqa: E402
     AlbedoModel,
     coarsen,
     fallback_map,
@@ -84,18 +100,24 @@ def header() -> None:
     print('command:', ' '.join(shlex.quote(a) for a in [sys.executable, *sys.argv]))
     load = os.getloadavg()
     print(
-        f'machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} '
+        f'machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load[0]:.2f} '
+        f'{load[1]:.2f} {load[2]:.2f} '
         '(1/5/15 min; other processes share these cores and inflate the figures)'
     )
     print(
-        f"python {platform.python_version()}, numpy {np.__version__}; OPENBLAS_NUM_THREADS="
-        f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}"
+        f'python {platform.python_version()}, numpy {np.__version__}; OPENBLAS_NUM_THREADS='
+        f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; "
+        f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}"
     )
     print()
 
 
 def node_values(**overrides: Any) -> dict[str, Any]:
-    """The ``truth_sim`` parameter values of config/qsat.yaml (shared block + node block)."""
+    """
+    Return the ``truth_sim`` parameter values of config/qsat.yaml.
+
+    (shared block + node block).
+    """
     doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
     return {
         **doc['/**']['ros__parameters'],
@@ -105,7 +127,7 @@ def node_values(**overrides: Any) -> dict[str, Any]:
 
 
 def sim_config(scenario: str, *, duration_s: float, albedo: bool, map_file: str) -> SimConfig:
-    """The node's own configuration (``truth_sim.build_sim_config``) for one scenario."""
+    """Return the node's own configuration (``truth_sim.build_sim_config``) for one scenario."""
     from ipss_ros.params.truth_sim import build_sim_config
 
     return build_sim_config(
@@ -155,7 +177,9 @@ class TimedSimulator(Simulator):
         t0 = time.perf_counter()
         super().__init__(cfg)
         timers.s['set-up'] += time.perf_counter() - t0
-        self.orbit.propagate = timers.wrap('geometry: orbit (sgp4, Earth rotation)', self.orbit.propagate)  # type: ignore[method-assign]
+        self.orbit.propagate = timers.wrap(  # type: ignore[method-assign]
+            'geometry: orbit (sgp4, Earth rotation)', self.orbit.propagate
+        )
         self.albedo_calls: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         self._temp_before: np.ndarray | None = None
         if self.albedo_model is not None:
@@ -178,7 +202,9 @@ class TimedSimulator(Simulator):
                 )
                 return inner(**kw)
 
-            self.albedo_model.irradiance = timers.wrap('step: albedo', irradiance)  # type: ignore[method-assign]
+            self.albedo_model.irradiance = timers.wrap(  # type: ignore[method-assign]
+                'step: albedo', irradiance
+            )
 
     def _geometry(self, k: int) -> dict[str, np.ndarray]:
         before = self._block_start
@@ -277,13 +303,18 @@ def print_core(results: list[CoreResult], map_label: str) -> None:
     print(f"(a) core Simulator at 1 Hz, attitude 'controlled', albedo map: {map_label}")
     orbit_s = results[0].sim.orbit.period_s
     print(
-        f"    one orbit = {orbit_s:.1f} s = {orbit_s / 60:.2f} min (sgp4 mean motion of a = 6871 km; the paper's "
-        f"{PAPER_PERIOD_S / 60:.1f} min is a misprint) → {results[0].epochs} epochs"
+        f'    one orbit = {orbit_s:.1f} s = {orbit_s / 60:.2f} min (sgp4 mean motion of a = 6871 '
+        "km; the paper's "
+        f'{PAPER_PERIOD_S / 60:.1f} min is a misprint) → {results[0].epochs} epochs'
     )
     print(
-        f'    target RTF ≥ {TARGET_RTF:.0f}×: one orbit in ≤ {orbit_s / TARGET_RTF:.1f} s of wall time'
+        f'    target RTF ≥ {TARGET_RTF:.0f}×: one orbit in ≤ {orbit_s / TARGET_RTF:.1f} s of '
+        'wall time'
     )
-    head = f"    {'scenario':<16}{'albedo':>7}{'epochs':>8}{'wall s':>9}{'epochs/s':>10}{'RTF':>9}{'orbit s':>9}{'vs no-albedo':>14}  target"
+    head = (
+        f"    {'scenario':<16}{'albedo':>7}{'epochs':>8}{'wall s':>9}{'epochs/s':>10}"
+        f"{'RTF':>9}{'orbit s':>9}{'vs no-albedo':>14}  target"
+    )
     print(head)
     print('    ' + '-' * (len(head) - 4))
     base = {r.scenario: r for r in results if not r.albedo}
@@ -295,8 +326,9 @@ def print_core(results: list[CoreResult], map_label: str) -> None:
         )
         verdict = ('PASS' if r.rtf >= TARGET_RTF else 'FAIL') if r.albedo else ''
         print(
-            f"    {r.scenario:<16}{'on' if r.albedo else 'off':>7}{r.epochs:>8}{r.wall_s:>9.2f}{r.epochs / r.wall_s:>10.0f}"
-            f"{r.rtf:>8.0f}×{r.wall_s * orbit_s / r.sim_s:>9.1f}{ratio:>14}  {verdict}"
+            f"    {r.scenario:<16}{'on' if r.albedo else 'off':>7}{r.epochs:>8}{r.wall_s:>9.2f}"
+            f'{r.epochs / r.wall_s:>10.0f}'
+            f'{r.rtf:>8.0f}×{r.wall_s * orbit_s / r.sim_s:>9.1f}{ratio:>14}  {verdict}'
         )
     print()
     print('    time split, µs per epoch (block parts: their total over the run / epochs)')
@@ -324,7 +356,8 @@ def print_core(results: list[CoreResult], map_label: str) -> None:
     )
     n_blocks = results[0].timers.n.get('geometry: IGRF (ppigrf)', 0)
     print(
-        f"    geometry blocks of {simulation.BLOCK_STEPS} epochs: {n_blocks} per run; 'step (total)' includes the blocks"
+        f"    geometry blocks of {simulation.BLOCK_STEPS} epochs: {n_blocks} per run; 'step "
+        "(total)' includes the blocks"
     )
     print()
 
@@ -350,10 +383,15 @@ def _part_order(p: str) -> tuple[int, str]:
 
 def print_resolution(results: list[CoreResult], refl_map: Any, stride: int) -> None:
     print(
-        f"(b) albedo integration per step vs grid resolution (the recorded calls of (a), every {stride}th step; "
-        "Δtot = total albedo ratio minus the full grid's, sunlit steps, in % of the solar constant)"
+        '(b) albedo integration per step vs grid resolution (the recorded calls of (a), every '
+        f'{stride}th step; '
+        "Δtot = total albedo ratio minus the full grid's, sunlit steps, in % of the solar "
+        'constant)'
     )
-    head = f"    {'scenario':<16}{'grid':<18}{'cells':>7}{'µs/step':>9}{'p99 µs':>9}{'×faster':>9}{'max|Δtot| %':>13}{'rms Δtot %':>12}{'max|Δcell| %':>14}"
+    head = (
+        f"    {'scenario':<16}{'grid':<18}{'cells':>7}{'µs/step':>9}{'p99 µs':>9}"
+        f"{'×faster':>9}{'max|Δtot| %':>13}{'rms Δtot %':>12}{'max|Δcell| %':>14}"
+    )
     print(head)
     print('    ' + '-' * (len(head) - 4))
     for r in (r for r in results if r.albedo):
@@ -388,16 +426,19 @@ def print_resolution(results: list[CoreResult], refl_map: Any, stride: int) -> N
             dc = np.abs(cel - ref_cell)[lit] * 100.0
             label = 'full 1.25° × 1°' if factor == 1 else f'coarsened × {factor}'
             diffs = (
-                f'{np.abs(d).max():>13.3f}{math.sqrt(float(np.mean(d**2))):>12.3f}{dc.max():>14.3f}'
+                f'{np.abs(d).max():>13.3f}{math.sqrt(float(np.mean(d**2))):>12.3f}'
+                f'{dc.max():>14.3f}'
                 if d.size
                 else f"{'n/a':>13}{'n/a':>12}{'n/a':>14}"
             )
             print(
-                f'    {r.scenario:<16}{label:<18}{m.n_lat * m.n_lon:>7}{us:>9.0f}{np.percentile(times, 99) * 1e6:>9.0f}'
+                f'    {r.scenario:<16}{label:<18}{m.n_lat * m.n_lon:>7}'
+                f'{us:>9.0f}{np.percentile(times, 99) * 1e6:>9.0f}'
                 f'{base_us / us:>9.1f}{diffs}'
             )
         print(
-            f"    {'':<16}sunlit steps {int(lit.sum())} of {len(calls)}; peak total albedo {ref_total.max() * 100:.1f} % of the solar constant"
+            f"    {'':<16}sunlit steps {int(lit.sum())} of {len(calls)}; peak total albedo "
+            f'{ref_total.max() * 100:.1f} % of the solar constant'
         )
     print()
 
@@ -535,34 +576,43 @@ def node_run(scenario: str, duration_s: float, log_dir: Path, map_file: str) -> 
 
 def print_node(runs: list[dict[str, Any]], map_label: str) -> None:
     print(
-        f'(c) truth_sim node, real_time_factor 0, one subscriber on every topic (RELIABLE, depth 10000); albedo map: {map_label}'
+        '(c) truth_sim node, real_time_factor 0, one subscriber on every topic (RELIABLE, depth '
+        f'10000); albedo map: {map_label}'
     )
     head = (
-        f"    {'scenario':<24}{'epochs':>7}{'topics':>7}{'complete rx':>12}{'msgs rx':>9}{'rx epochs/s':>12}{'rx RTF':>8}"
+        f"    {'scenario':<24}{'epochs':>7}{'topics':>7}{'complete rx':>12}"
+        f"{'msgs rx':>9}{'rx epochs/s':>12}{'rx RTF':>8}"
         f"{'go→last s':>10}{'RTF':>7}{'node s':>8}{'exit':>5}"
     )
     print(head)
     print('    ' + '-' * (len(head) - 4))
     for r in runs:
         print(
-            f"    {r['scenario']:<24}{r['epochs']:>7}{r['topics']:>7}{r['complete']:>12}{r['messages']:>9}{r['rx_rate']:>12.0f}"
-            f"{r['rx_rate']:>7.0f}×{r['go_to_last_s']:>10.2f}{r['epochs'] / r['go_to_last_s']:>6.0f}×{r['node_span_s']:>8.2f}{r['exit']:>5}"
+            f"    {r['scenario']:<24}{r['epochs']:>7}{r['topics']:>7}{r['complete']:>12}"
+            f"{r['messages']:>9}{r['rx_rate']:>12.0f}"
+            f"{r['rx_rate']:>7.0f}×{r['go_to_last_s']:>10.2f}"
+            f"{r['epochs'] / r['go_to_last_s']:>6.0f}×{r['node_span_s']:>8.2f}{r['exit']:>5}"
         )
         print(
-            f"    {'':<24}node: {r['end_line']}; baseline, the same run with no subscriber: {r['alone_s']:.2f} s, "
+            f"    {'':<24}node: {r['end_line']}; baseline, the same run with no subscriber: "
+            f"{r['alone_s']:.2f} s, "
             f"{r['epochs'] / r['alone_s']:.0f} epochs/s = {r['epochs'] / r['alone_s']:.0f}×"
         )
     print(
-        '    started at factor 1e-6 (epoch 0 goes out before discovery) and set to 0 once every topic matched;'
+        '    started at factor 1e-6 (epoch 0 goes out before discovery) and set to 0 once every '
+        'topic matched;'
     )
     print(
-        '    complete rx: epochs that arrived on every topic; rx epochs/s over their arrival span (1 epoch = 1 s simulated);'
+        '    complete rx: epochs that arrived on every topic; rx epochs/s over their arrival '
+        'span (1 epoch = 1 s simulated);'
     )
     print(
-        '    go→last s: from the switch to factor 0 to the last complete epoch received, RTF = epochs / that;'
+        '    go→last s: from the switch to factor 0 to the last complete epoch received, RTF = '
+        'epochs / that;'
     )
     print(
-        "    node s: from the switch to the node's 'scenario complete' log line (includes its wait for the last acks)"
+        "    node s: from the switch to the node's 'scenario complete' log line (includes its "
+        'wait for the last acks)'
     )
     print()
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Shared pytest set-up: local-only DDS, the repo on ``sys.path``, and ROS fixtures.
 
@@ -107,7 +121,7 @@ class RosHandle:
 
 @pytest.fixture
 def ros() -> Iterator[RosHandle]:
-    """A test-side rclpy node on a private context (fresh per test, no signal handlers)."""
+    """Return a test-side rclpy node on a private context (fresh per test, no signal handlers)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -175,8 +189,10 @@ def node_env(
     extra: Mapping[str, str] | None = None, *, pythonpath: Sequence[Path] = (REPO_ROOT,)
 ) -> dict[str, str]:
     """
-    Environment for a node subprocess: this process's env (DDS settings included),
-    ``pythonpath`` in front of ``PYTHONPATH``, unbuffered output, plus ``extra``.
+    Environment for a node subprocess.
+
+    This process's env (DDS settings included), ``pythonpath`` in front of ``PYTHONPATH``,
+    unbuffered output, plus ``extra``.
     """
     env = dict(os.environ)
     parts = [str(p) for p in pythonpath]
@@ -192,7 +208,9 @@ def node_env(
 @pytest.fixture
 def start_node(tmp_path: Path) -> Iterator[StartNode]:
     """
-    Factory fixture: ``start_node(target, params_file=None, extra_args=(), env=None)``.
+    Return a factory that starts nodes as subprocesses.
+
+    Called as ``start_node(target, params_file=None, extra_args=(), env=None)``.
 
     ``target`` is a module name (run as ``sys.executable -m target``) or a full argv
     sequence (an executable and its arguments). ``params_file`` adds
@@ -240,7 +258,8 @@ def assert_exit_2_naming_the_key(
     procs: Sequence[tuple[str, str, NodeProcess]], timeout_s: float = 60.0
 ) -> None:
     """
-    Each ``(override, key, process)`` must stop with exit code 2 and one FATAL line naming ``key``
+    Each ``(override, key, process)`` must stop with exit code 2 and one FATAL line naming ``key``.
+
     (a bad configuration), without a traceback; the processes are closed afterwards.
     """
     try:

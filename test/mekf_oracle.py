@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 A small numpy MEKF, the test oracle of the compiled filter (ipss_ros.core.attitude.mekf_kernel).
 
@@ -36,7 +50,7 @@ def jacobian(
 ) -> np.ndarray:
     """``F`` of the error state; ``dipole`` is the total (command + estimated residual)."""
     n = cfg.n_error
-    q, w = x[Q : Q + 4], x[W : W + 3]
+    q, w = x[Q: Q + 4], x[W: W + 3]
     inertia, inv = cfg.inertia.inertia_b_kg_m2, cfg.inertia.inverse_b
     f = np.zeros((n, n))
     f[:6, :6] = dyn.attitude_error_jacobian(w, inertia=cfg.inertia)
@@ -77,15 +91,19 @@ def predict(
     dipole_cmd: np.ndarray | None,
     field_i: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One step of ``dt`` [s] (≤ ``max_step_s``): mid-step position ``r_i``, held command and field."""
+    """
+    One step of ``dt`` [s] (≤ ``max_step_s``).
+
+    Mid-step position ``r_i``, held command and field.
+    """
     x = x.copy()
     dipole = None
     if field_i is not None:
         dipole = (np.zeros(3) if dipole_cmd is None else dipole_cmd) + (
-            x[M : M + 3] if cfg.estimate_residual_dipole else 0.0
+            x[M: M + 3] if cfg.estimate_residual_dipole else 0.0
         )
     phi, qd = van_loan(jacobian(cfg, x, r_i, dipole, field_i), qc, dt)
-    extra = x[TAU : TAU + 3].copy()
+    extra = x[TAU: TAU + 3].copy()
     if r_i is not None:
         torque = dyn.environment_torque_fn(
             inertia=cfg.inertia,
@@ -96,20 +114,21 @@ def predict(
             mu_m3_s2=cfg.mu_m3_s2,
         )
     elif dipole is not None:
-        torque = lambda t, q, w: extra + np.cross(
-            dipole, dyn.rotate_to_body(q, field_i)
-        )  # noqa: E731
+
+        def torque(t: float, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+            return extra + np.cross(dipole, dyn.rotate_to_body(q, field_i))
+
     else:
         torque = extra
     st = dyn.propagate(
-        dyn.AttitudeState(q_ib=x[Q : Q + 4], omega_b_rad_s=x[W : W + 3]),
+        dyn.AttitudeState(q_ib=x[Q: Q + 4], omega_b_rad_s=x[W: W + 3]),
         torque,
         dt_s=dt,
         inertia=cfg.inertia,
         substeps=1,
     )
-    x[Q : Q + 4], x[W : W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
-    x[BETA : BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
+    x[Q: Q + 4], x[W: W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
+    x[BETA: BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
     p = phi @ p @ phi.T + qd
     return x, 0.5 * (p + p.T)
 
@@ -125,8 +144,12 @@ def _right_jacobian(phi: np.ndarray) -> np.ndarray:
 def _linearise(
     cfg: MekfConfig, x: np.ndarray, b: np.ndarray, r: np.ndarray, dx: np.ndarray, biased: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Tangent-plane residual and 2×n sensitivity at ``x ⊞ δx`` (the same basis rule as the kernel)."""
-    q = quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q : Q + 4]
+    """
+    Tangent-plane residual and 2×n sensitivity at ``x ⊞ δx``.
+
+    (the same basis rule as the kernel).
+    """
+    q = quat_multiply(x[Q: Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q: Q + 4]
     h = dyn.rotate_to_body(q, r)
     h = h / np.linalg.norm(h)
     a = np.zeros(3)
@@ -139,7 +162,7 @@ def _linearise(
     res = b - h
     if biased:
         hm[:, cfg.bias_slice] = e
-        res = res - x[BETA : BETA + 3] - dx[cfg.bias_slice]
+        res = res - x[BETA: BETA + 3] - dx[cfg.bias_slice]
     return e @ res, hm
 
 
@@ -152,7 +175,11 @@ def update(
     sigma: float,
     biased: bool,
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """One vector update (gate, iterated EKF, Joseph form, reset): ``(x, P, NIS, accepted)``."""
+    """
+    Apply one vector measurement (gate, iterated EKF, Joseph form, reset).
+
+    Returns ``(x, P, NIS, accepted)``.
+    """
     n = cfg.n_error
     rr = sigma**2 * np.eye(2)
     dx = np.zeros(n)
@@ -181,9 +208,9 @@ def update(
     g[:3, :3] = np.eye(3) - 0.5 * skew(dx[:3])
     p = g @ p @ g.T
     x = x.copy()
-    x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
-    x[W : W + 3] += dx[3:6]
+    x[Q: Q + 4] = quat_normalize(quat_multiply(x[Q: Q + 4], rotvec_to_quat(dx[:3])))
+    x[W: W + 3] += dx[3:6]
     for block, at in ((cfg.disturbance_slice, TAU), (cfg.dipole_slice, M), (cfg.bias_slice, BETA)):
         if block.stop > block.start:
-            x[at : at + 3] += dx[block]
+            x[at: at + 3] += dx[block]
     return x, 0.5 * (p + p.T), nis, True

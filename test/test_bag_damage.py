@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Damaged summaries of the sample bag (issue 14.2): flipped bits and corrupt sizes/offsets in
-the MCAP summary section of ``bags/changsha_pass_20210325``, built under ``tmp_path``.
+Damaged summaries of the sample bag (issue 14.2).
+
+Flipped bits and corrupt sizes/offsets in the MCAP summary section of
+``bags/changsha_pass_20210325``, built under ``tmp_path``.
 
 Expectation, from an independent reader: the ``mcap`` library's linear stream reader (CRC
 checks on) reads the data section of the damaged file, which the summary does not touch, so
@@ -32,7 +48,8 @@ REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
 MCAP = next(SAMPLE.glob('*.mcap'))
 DATA = MCAP.read_bytes()
-#: the footer record before the closing magic: opcode, length, summary_start, summary_offset_start, crc
+#: the footer record before the closing magic: opcode, length, summary_start, summary_offset_start,
+#: crc
 SUMMARY_START, SUMMARY_OFFSET_START = struct.unpack_from('<QQ', DATA, len(DATA) - 8 - 29 + 9)
 
 
@@ -85,7 +102,11 @@ def test_sample_summary_is_consistent() -> None:
 
 
 def test_flipped_bits_in_the_summary(tmp_path: Path) -> None:
-    """48 seeded single-bit flips anywhere in the summary section: all messages or a clear error."""
+    """
+    48 seeded single-bit flips anywhere in the summary section.
+
+    All messages or a clear error.
+    """
     rng = random.Random(14)
     outcomes = []
     for case in range(48):
@@ -121,8 +142,10 @@ def _chunk_index_offsets() -> list[int]:
 )
 def test_corrupt_chunk_index_field(tmp_path: Path, field: str, value: int) -> None:
     """
-    One field of the second chunk index overwritten: detected, read by a linear scan, and
-    bag_process copes without the chunk copy (exit 0, all frames processed).
+    One field of the second chunk index overwritten.
+
+    Detected, read by a linear scan, and bag_process copes without the chunk copy (exit 0, all
+    frames processed).
     """
     layout = {
         'message_start_time': 9,
@@ -156,9 +179,10 @@ def test_corrupt_chunk_index_field(tmp_path: Path, field: str, value: int) -> No
 
 def test_partial_read_is_never_a_success(tmp_path: Path) -> None:
     """
-    metadata.yaml announcing more messages than the data holds (a file cut at a chunk
-    boundary and re-closed by hand): the reader raises after the last message, naming the
-    counts, and bag_process exits 2 with that line.
+    metadata.yaml announcing more messages than the data holds.
+
+    (a file cut at a chunk boundary and re-closed by hand): the reader raises after the last
+    message, naming the counts, and bag_process exits 2 with that line.
     """
     meta = yaml.safe_load((SAMPLE / 'metadata.yaml').read_text(encoding='utf-8'))
     bag = _damaged(tmp_path, 'bag', DATA)

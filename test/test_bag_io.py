@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Tests of :mod:`ipss_ros.bag` (and the CSV import and recovery commands built on it).
 
@@ -117,9 +131,11 @@ def magnetic(rng: np.random.Generator, stamp_ns: int) -> Any:
 
 def assert_same(expected: Any, decoded: Any, where: str = 'msg') -> None:
     """
-    Field-by-field equality of a rosbags message and any decoded object with the same
-    attribute names (mcap_ros2, rosbags). Arrays and floats compare exactly, NaN == NaN:
-    both sides hold the same IEEE value (float32 fields widened to float64 exactly).
+    Assert field-by-field equality of a rosbags message and a decoded object.
+
+    The object has the same attribute names (mcap_ros2, rosbags). Arrays and floats compare
+    exactly, NaN == NaN: both sides hold the same IEEE value (float32 fields widened to float64
+    exactly).
     """
     if dataclasses.is_dataclass(expected):
         for f in dataclasses.fields(expected):
@@ -162,7 +178,11 @@ def write_sample_bag(
     chunk_size_bytes: int = 4096,
     seed: int = 7,
 ) -> list[tuple[str, int, Any]]:
-    """A bag with /ipss/raw, /magnetometer and /truth/sun_vector at 1 Hz; returns what was written."""
+    """
+    Return a bag with /ipss/raw, /magnetometer and /truth/sun_vector at 1 Hz.
+
+    Returns what was written.
+    """
     rng = np.random.default_rng(seed)
     written = []
     with BagWriter(path, compression=compression, chunk_size_bytes=chunk_size_bytes) as w:
@@ -439,7 +459,7 @@ def test_pass_through_copies_the_chunks_unchanged(tmp_path: Path, source: str) -
     with open(src_file, 'rb') as f:
         chunks = make_reader(f).get_summary().chunk_indexes
     assert len(chunks) > 3 and all(
-        data_in[c.chunk_start_offset : c.chunk_start_offset + c.chunk_length] in data_out
+        data_in[c.chunk_start_offset: c.chunk_start_offset + c.chunk_length] in data_out
         for c in chunks
     )
     # MCAP: records that share an id are identical (the copied chunks carry the input's)
@@ -476,7 +496,8 @@ def assert_same_decoded(expected: Any, decoded: Any, where: str) -> None:
 
 def test_pass_through_declines_when_it_cannot_copy_unchanged(tmp_path: Path) -> None:
     write_sample_bag(tmp_path / 'in', n=10, compression='zstd')
-    # a topic left out: its messages are in every chunk, so no chunk is copied (the caller writes one by one)
+    # a topic left out: its messages are in every chunk, so no chunk is copied (the caller writes
+    # one by one)
     with BagReader(tmp_path / 'in') as r, BagWriter(tmp_path / 'a') as w:
         assert not w.add_topics_from(r, exclude=['/magnetometer'], pass_through=True)
         assert (
@@ -784,7 +805,7 @@ def test_corruption_sweep_gives_bag_errors_only(tmp_path: Path) -> None:
             data = data[: rng.randrange(len(data))]
         else:
             p = rng.randrange(len(data) - 8)
-            data[p : p + 8] = rng.randbytes(8) if kind == 2 else b'\xff' * 8
+            data[p: p + 8] = rng.randbytes(8) if kind == 2 else b'\xff' * 8
         src = tmp_path / f't{trial}.mcap'
         src.write_bytes(bytes(data))
         for action in ('read', 'recover'):

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Integration tests of ``bag_recorder``, ``bag_player`` and ``bag_recover`` (launch_testing style).
 
@@ -60,7 +74,7 @@ BEST_EFFORT = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 @dataclass
 class RecorderDiag:
-    """Latest ``bag_recorder`` diagnostics values, from the test node's /diagnostics subscription."""
+    """Return the latest ``bag_recorder`` diagnostics values (the test node's /diagnostics)."""
 
     values: dict[str, str] = field(default_factory=dict)
 
@@ -289,7 +303,7 @@ def play_bag(
     path: Path, *, kind: str, n_vec: int = 30, n_raw: int = 15
 ) -> tuple[list[int], list[Any], list[int]]:
     """
-    A bag with /t3/vec at 20 Hz and /t3/raw at 10 Hz, serialized by rosbags (not rclpy).
+    Return a bag with /t3/vec at 20 Hz and /t3/raw at 10 Hz, serialized by rosbags (not rclpy).
 
     Header stamps differ from the log times, so a player that rewrote them would be caught.
     :return: log times and messages of /t3/vec, log times of /t3/raw.
@@ -512,8 +526,8 @@ def test_player_loop_until_sigint(ros: RosHandle, start_node: StartNode, tmp_pat
         ],
     )
     assert ros.spin_until(lambda: len(got) > 200, MSG_TIMEOUT_S), player.log_text()
-    # at 1000x the test-side subscriber drops some messages, so count wrap-arounds (a stamp going back), not copies
-    # of one message: 200 received out of a 30-message bag cannot be one pass
+    # at 1000x the test-side subscriber drops some messages, so count wrap-arounds (a stamp going
+    # back), not copies of one message: 200 received out of a 30-message bag cannot be one pass
     wraps = sum(b < a for a, b in zip(got, got[1:]))
     assert wraps >= 2, got
     assert player.stop(signal.SIGINT) == 0, player.log_text()

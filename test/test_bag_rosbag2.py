@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Bags as rosbag2 (Jazzy) writes them, and the player's topic names as ``ros2 bag play`` takes them.
 
@@ -37,7 +51,11 @@ SAMPLE = REPO_ROOT / 'bags' / 'changsha_pass_20210325'
 
 
 def installed_type_hash(msgtype: str) -> str:
-    """The RIHS01 hash rosidl generated for ``pkg/msg/Type``, from the installed package's type description."""
+    """
+    Return the RIHS01 hash rosidl generated for ``pkg/msg/Type``.
+
+    Read from the installed package's type description.
+    """
     pkg, _, name = msgtype.split('/')
     prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
         sys.prefix

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The offline bag tools: the shipped sample bag, ``bag_process``, ``evaluate``, ``make_sample_bags``.
 
@@ -352,7 +366,11 @@ def test_malformed_inputs_exit_2_naming_the_file(tmp_path: Path) -> None:
 
 
 def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
-    """bag_process reads frames and writes vectors with struct/numpy: same bytes / values as rosbags."""
+    """
+    bag_process reads frames and writes vectors with struct/numpy.
+
+    Same bytes / values as rosbags.
+    """
     with BagReader(SAMPLE) as r:
         raws = list(r.messages(['/ipss/raw']))[:50]
         for m in raws:
@@ -379,7 +397,11 @@ def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
 
 
 def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
-    """The attitude step reads fixes / fields / commands and writes Odometry with struct/numpy: as rosbags."""
+    """
+    Check that the attitude step reads and writes with struct/numpy as rosbags does.
+
+    It reads fixes / fields / commands and writes Odometry.
+    """
     with BagReader(SAMPLE) as r:
         reg = r.registry
         for topic, count, strings in (

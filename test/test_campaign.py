@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-``ipss_ros.tools.campaign``: the YAML → SimConfig / PipelineConfig mapping, and campaigns run serially,
-on a Dask LocalCluster and on a scheduler + worker started as separate processes, with resume.
+``ipss_ros.tools.campaign``.
+
+The YAML → SimConfig / PipelineConfig mapping, and campaigns run serially, on a Dask LocalCluster
+and on a scheduler + worker started as separate processes, with resume.
 
 The simulated runs are tiny (one minute of the dawn-dusk orbit, always sunlit) so that each test
 takes seconds; the identity tests compare every stored field except the measured ``compute_s``.
@@ -56,8 +72,10 @@ def _write(tmp: Path, text: str = TINY) -> Path:
 
 def _comparable(records: dict[int, dict]) -> dict[int, str]:
     """
-    Each record as its JSON text (NaN compares equal as text) without the measured wall and CPU
-    times, the only fields that may differ between executions.
+    Each record as its JSON text.
+
+    (NaN compares equal as text) without the measured wall and CPU times, the only fields that may
+    differ between executions.
     """
     out = copy.deepcopy(records)
     for rec in out.values():
@@ -74,7 +92,11 @@ def _free_port() -> int:
 
 @pytest.fixture(scope='module')
 def serial(tmp_path_factory: pytest.TempPathFactory) -> tuple[cp.CampaignConfig, dict[int, dict]]:
-    """The tiny campaign run serially in this process: the reference of the identity tests."""
+    """
+    Return the tiny campaign run serially in this process.
+
+    The reference of the identity tests.
+    """
     cfg = cp.load_campaign(_write(tmp_path_factory.mktemp('serial')))
     records = cp.run_campaign(
         cfg, out=Path(cfg.output), workers=0, progress=False, log=lambda *_: None
@@ -136,7 +158,8 @@ def test_distributions_follow_their_parameters() -> None:
         ).draw(rng)
     )
     assert u.min() >= -2.0 and u.max() <= 1.0
-    # 20 000 draws: the standard error of a mean is sigma/141, of a std about sigma/200; 5 sigma margins
+    # 20 000 draws: the standard error of a mean is sigma/141, of a std about sigma/200; 5 sigma
+    # margins
     assert abs(u.mean() + 0.5) < 5 * (3 / np.sqrt(12)) / np.sqrt(n)
     assert abs(g.mean() - 5.0) < 5 * 0.5 / np.sqrt(n) and abs(g.std() / 0.5 - 1.0) < 5 / np.sqrt(
         2 * n
@@ -176,7 +199,8 @@ def test_bad_perturbations_name_their_key(
 def test_impossible_draw_is_a_failed_run_not_a_crash(tmp_path: Path) -> None:
     text = (
         TINY.split('perturbations:')[0]
-        + 'perturbations:\n  sim.inertia.inertia_b_kg_m2: {dist: fixed, value: -1.0, apply: scale}\n'
+        + 'perturbations:\n'
+        + '  sim.inertia.inertia_b_kg_m2: {dist: fixed, value: -1.0, apply: scale}\n'
     )
     cfg = cp.load_campaign(_write(tmp_path, text))
     rec = cp.run_one(cfg, 0)
@@ -199,7 +223,8 @@ def test_serial_campaign_metrics_and_report(
         assert rec['status'] == 'ok', rec.get('error')
         m = rec['metrics']
         assert m['epochs'] == 61 and m['sim_s'] == 60.0
-        # a sunlit minute of the dawn-dusk orbit: the filter initialises and reports every epoch after the settling time
+        # a sunlit minute of the dawn-dusk orbit: the filter initialises and reports every epoch
+        # after the settling time
         assert m['initialisations'] >= 1
         for key in ('sun_mean_deg', 'att_mean_deg', 'rate_mean_deg_s', 'nees.mean'):
             assert np.isfinite(cp.metric(m, key)) and cp.metric(m, key) >= 0.0, key

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``config/qsat.yaml`` against the nodes' parameter tables (no node is started).
 
@@ -61,7 +75,11 @@ def yaml_doc() -> dict[str, Any]:
 
 
 def block_key(name: str) -> str:
-    """The file's key of a node's block (``/**/<node>``: any namespace), or ``/**`` itself."""
+    """
+    Return the file's key of a node's block.
+
+    (``/**/<node>``: any namespace), or ``/**`` itself.
+    """
     return name if name == '/**' else '/**/' + name
 
 
@@ -70,7 +88,11 @@ def block(name: str) -> dict[str, Any]:
 
 
 def given(node: str) -> dict[str, Any]:
-    """What the file gives ``node`` that the node reads: its own block, over ``/**`` if it declares those keys."""
+    """
+    Return what the file gives ``node`` that the node reads.
+
+    Its own block, over ``/**`` if it declares those keys.
+    """
     own = block(node)
     return {**block('/**'), **own} if node in SHARED_BLOCK_NODES else dict(own)
 
@@ -80,7 +102,11 @@ def yaml_params() -> dict[str, Any]:
 
 
 def as_declared(values: dict[str, Any]) -> dict[str, Any]:
-    """What the node reads: rclpy leaves an array parameter given as YAML ``[]`` NOT_SET (None)."""
+    """
+    Return what the node reads.
+
+    Rclpy leaves an array parameter given as YAML ``[]`` NOT_SET (None).
+    """
     return {k: (None if v == [] else v) for k, v in values.items()}
 
 
@@ -110,19 +136,23 @@ def test_shared_block_is_declared_by_exactly_the_cell_model_nodes() -> None:
 
 
 def documented_keys(block_name: str) -> dict[str, tuple[str, int]]:
-    """Keys of one top-level block of qsat.yaml → (the comment block above, position in its run)."""
+    """
+    Keys of one top-level block of qsat.yaml →.
+
+    (the comment block above, position in its run).
+    """
     lines = CONFIG.read_text(encoding='utf-8').splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(block_key(block_name) + ':'))
     key_re = re.compile(r'^(\s+)([a-z_][a-z0-9_]*):')
     keys = [
-        m for m in map(key_re.match, lines[start + 1 :]) if m and m.group(2) != 'ros__parameters'
+        m for m in map(key_re.match, lines[start + 1:]) if m and m.group(2) != 'ros__parameters'
     ]
     indent = len(keys[0].group(1))  # the parameters' indentation
     block: list[str] = []
     run: list[str] = []
     previous_was_comment = False
     documented: dict[str, tuple[str, int]] = {}
-    for line in lines[start + 1 :]:
+    for line in lines[start + 1:]:
         if line and not line[0].isspace():
             break  # next node's block
         m = key_re.match(line)

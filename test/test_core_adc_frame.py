@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Screening of raw ADC frames (ipss_ros.core.sun.adc_frame): reasons, stamps, averaging.
 
@@ -184,16 +198,16 @@ def test_window_semantics() -> None:
         assert np.all(np.delete(ou, 3))
         # values are the plain mean of the frames in the (possibly still filling) window
         np.testing.assert_allclose(
-            np.delete(ov, 3), np.delete(v[lo : i + 1].mean(axis=0), 3), rtol=1e-15
+            np.delete(ov, 3), np.delete(v[lo: i + 1].mean(axis=0), 3), rtol=1e-15
         )
         np.testing.assert_allclose(
-            np.delete(ot, 3), np.delete(t[lo : i + 1].mean(axis=0), 3), rtol=1e-15
+            np.delete(ot, 3), np.delete(t[lo: i + 1].mean(axis=0), 3), rtol=1e-15
         )
         if in_window:
             assert np.isnan(ov[3]) and np.isnan(ot[3])
         else:
-            assert ov[3] == pytest.approx(v[lo : i + 1, 3].mean(), rel=1e-15)
-            assert ot[3] == pytest.approx(t[lo : i + 1, 3].mean(), rel=1e-15)
+            assert ov[3] == pytest.approx(v[lo: i + 1, 3].mean(), rel=1e-15)
+            assert ot[3] == pytest.approx(t[lo: i + 1, 3].mean(), rel=1e-15)
     # reset forgets the window: the next output is the next frame itself
     avg.reset()
     ov, _, _ = avg.push(v[0], t[0], u[0])

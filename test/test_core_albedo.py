@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Tests of ``ipss_ros.core.world.albedo``: Earth albedo per cell (paper Sect. 3.1 part 4, Figs. 9–11).
+Tests of ``ipss_ros.core.world.albedo``.
+
+Earth albedo per cell (paper Sect. 3.1 part 4, Figs. 9–11).
 
 Independent expectations: a closed-form view-factor integral (checked itself against scipy
 quadrature), a brute-force full-grid sum written here, physical features of the TOMS map, and the
@@ -83,7 +99,11 @@ def brute_force(
     normals: np.ndarray,
     response=lambda c: np.maximum(c, 0.0),
 ) -> tuple[np.ndarray, float, np.ndarray]:
-    """Every grid cell, no pre-selection: Lambertian reflection E = ρ cos(in) cos(out) dA / (π d²)."""
+    """
+    Every grid cell, no pre-selection.
+
+    Lambertian reflection E = ρ cos(in) cos(out) dA / (π d²).
+    """
     lat = refl_map.lat_rad[:, None]
     lon = refl_map.lon_rad[None, :]
     dlat, dlon = math.pi / lat.size, 2.0 * math.pi / lon.size
@@ -128,7 +148,11 @@ def nadir_plate_closed_form(rho: float, h_m: float) -> float:
 
 
 def nadir_plate_quadrature(rho: float, h_m: float, projected: bool = True) -> float:
-    """The same integral over θ with scipy (projected=False drops cos β: the unprojected total)."""
+    """
+    Return the same integral over θ with scipy.
+
+    (projected=False drops cos β: the unprojected total).
+    """
     r = R_M + h_m
 
     def integrand(theta: float) -> float:
@@ -156,7 +180,7 @@ def nadir_plate_quadrature(rho: float, h_m: float, projected: bool = True) -> fl
 
 @pytest.fixture(scope='module')
 def toms() -> ReflectivityMap:
-    """The TOMS-EP mean and std maps shipped with the package."""
+    """Return the TOMS-EP mean and std maps shipped with the package."""
     return load_packaged_toms_map()
 
 
@@ -183,9 +207,10 @@ def test_uniform_sphere_nadir_plate(h_m: float, lat_deg: float, lon_deg: float) 
     model = AlbedoModel(uniform_map(rho))
     normals = np.stack([-nadir, nadir])  # plate facing nadir, plate facing zenith
     res = model(r_sat_e_m=(R_M + h_m) * nadir, sun_dir_e=nadir, normals_e=normals)
-    # Midpoint rule on 1.25° × 1° cells (≤ 139 km) against an integrand varying on the scale h:
-    # the error bound (Δ/h)²/24 is 0.9 % at 300 km, but the integrand is smooth and symmetric, so the
-    # first-order errors cancel (observed < 5e-5); 1e-3 is 20× the observed error and well below the bound.
+    # Midpoint rule on 1.25° × 1° cells (≤ 139 km) against an integrand varying on the scale h: the
+    # error bound (Δ/h)²/24 is 0.9 % at 300 km, but the integrand is smooth and symmetric, so the
+    # first-order errors cancel (observed < 5e-5); 1e-3 is 20× the observed error and well below
+    # the bound.
     assert res.cell_ratio[0, 0] == pytest.approx(nadir_plate_closed_form(rho, h_m), rel=1e-3)
     assert res.total_ratio[0] == pytest.approx(
         nadir_plate_quadrature(rho, h_m, projected=False), rel=1e-3
@@ -196,8 +221,9 @@ def test_uniform_sphere_nadir_plate(h_m: float, lat_deg: float, lon_deg: float) 
 
 
 def test_uniform_sphere_over_the_pole_within_grid_error() -> None:
-    # Near a pole the cells are slivers whose area sits closer to the pole than their nominal centre
-    # (the standard cell-centre quadrature of the method); at 300 km over lat 89.5° this costs ≈ 1.2 %.
+    # Near a pole the cells are slivers whose area sits closer to the pole than their nominal
+    # centre (the standard cell-centre quadrature of the method); at 300 km over lat 89.5° this
+    # costs ≈ 1.2 %.
     rho, h_m = 0.3, 300e3
     nadir = unit(89.5, 0.0)
     res = albedo_irradiance(
@@ -214,7 +240,7 @@ def test_flat_ground_limit() -> None:
     assert nadir_plate_closed_form(0.3, 1.0) == pytest.approx(0.3, rel=1e-6)
 
 
-# --------------------------------------------------------------------------- brute force, wrap, poles
+# ------------------------------------------------------------------- brute force, wrap, poles
 
 
 POSITIONS = [  # (lat°, lon°, altitude m): dateline, both poles, near-pole, ordinary, GEO
@@ -429,8 +455,9 @@ def _orientation_checks(
 @needs_original_files
 def test_shipped_maps_are_the_original_files_to_the_quantum() -> None:
     """
-    The package data equals the Earth Albedo Toolbox files, orientation included, to the uint16
-    rounding (half a quantum, 7.6e-6 in reflectivity).
+    Check that the package data equals the Earth Albedo Toolbox files.
+
+    Orientation included, to the uint16 rounding (half a quantum, 7.6e-6 in reflectivity).
     """
     raw = np.loadtxt(MEAN_FILE)
     assert raw.shape == (288, 180)
@@ -476,12 +503,13 @@ def test_shipped_file_is_small() -> None:
 
 def test_toms_orientation(toms: ReflectivityMap) -> None:
     """
-    Finding: file row = longitude −179.375° + 1.25°·row (east positive); file column = latitude
-    +89.5° − 1°·column (north first). The data README's guess (columns from −89.5°) has the latitude
-    reversed: read that way, Greenland's ice sheet lands in the Weddell Sea and the Sahara in the
-    South Atlantic. Every alternative reading fails at least one of the physical checks below
-    (checked on the shipped maps; ``test_shipped_maps_are_the_original_files_to_the_quantum``
-    ties them to the original files).
+    Finding: file row = longitude −179.375° + 1.25°·row (east positive).
+
+    File column = latitude +89.5° − 1°·column (north first). The data README's guess (columns from
+    −89.5°) has the latitude reversed: read that way, Greenland's ice sheet lands in the Weddell
+    Sea and the Sahara in the South Atlantic. Every alternative reading fails at least one of the
+    physical checks below (checked on the shipped maps;
+    ``test_shipped_maps_are_the_original_files_to_the_quantum`` ties them to the original files).
     """
     np.testing.assert_allclose(np.rad2deg(toms.lat_rad), -89.5 + np.arange(180), atol=1e-12)
     np.testing.assert_allclose(
@@ -513,8 +541,8 @@ def test_fallback_profile_follows_the_toms_zonal_mean(toms: ReflectivityMap) -> 
     zonal_fb = fb.reflectivity[:, 0]
     w = np.cos(toms.lat_rad)
     diff = zonal_fb - zonal_toms
-    # 5° band means, linearly interpolated: the steepest gradient (Antarctic coast, ≈ 0.045 per degree)
-    # gives the largest miss; rounding to 0.01 bounds the global mean error by 0.005.
+    # 5° band means, linearly interpolated: the steepest gradient (Antarctic coast, ≈ 0.045 per
+    # degree) gives the largest miss; rounding to 0.01 bounds the global mean error by 0.005.
     assert np.max(np.abs(diff)) < 0.05
     assert math.sqrt(float((diff**2 * w).sum() / w.sum())) < 0.015
     assert float((zonal_fb * w).sum() / w.sum()) == pytest.approx(
@@ -536,8 +564,10 @@ def _peak_nadir_ratio(
     model: AlbedoModel, dec_deg: float, subsolar_lon_deg: float, h_m: float
 ) -> float:
     """
-    Largest nadir-plate albedo ratio over sub-satellite points on a 4° × 8° grid within 70° of the
-    subsolar point (the peaks of Fig. 10 lie within 55° of it).
+    Return the largest nadir-plate albedo ratio near the subsolar point.
+
+    Over sub-satellite points on a 4° × 8° grid within 70° of the subsolar point (the peaks of Fig.
+    10 lie within 55° of it).
     """
     lat, lon = np.meshgrid(
         np.arange(-88.0, 90.0, 4.0), np.arange(-180.0, 180.0, 8.0), indexing='ij'
@@ -635,7 +665,8 @@ def test_coarsen_is_area_conservative() -> None:
     assert coarsen(fine, 1) is fine
     two = coarsen(fine, 2)
     assert (two.n_lat, two.n_lon) == (90, 144)
-    # factor 2 cells are exactly 2 × 2 blocks: the area-weighted block mean (cell area ∝ Δ sin φ), written out here
+    # factor 2 cells are exactly 2 × 2 blocks: the area-weighted block mean (cell area ∝ Δ sin φ),
+    # written out here
     w = np.sin(fine.lat_rad + math.pi / 360) - np.sin(fine.lat_rad - math.pi / 360)
     blocks = (fine.reflectivity * w[:, None]).reshape(90, 2, 144, 2).sum(axis=(1, 3))
     expected = blocks / (w.reshape(90, 2).sum(axis=1)[:, None] * 2)
@@ -677,7 +708,8 @@ def test_unit_field_statistics_and_correlation() -> None:
     )
     w = np.cos(lat)[None, :, None] * np.ones_like(z)
     # ≈ 4πR² / (2πL²) ≈ 325 independent patches per field × 10 fields: standard error of the
-    # area-weighted mean ≈ 0.018 and of the standard deviation ≈ 0.02; bounds at ≈ 4 standard errors.
+    # area-weighted mean ≈ 0.018 and of the standard deviation ≈ 0.02; bounds at ≈ 4 standard
+    # errors.
     assert abs(float((z * w).sum() / w.sum())) < 0.08
     assert math.sqrt(float((z**2 * w).sum() / w.sum())) == pytest.approx(1.0, abs=0.08)
     # correlation exp(−d²/(2L²)) along latitude (d = 1°, 4°, 30° of arc) and along the equator
@@ -710,11 +742,12 @@ def test_cloud_variability_reproducible_bounded_and_censored_normal(toms: Reflec
             ]
         )
         assert days.min() >= 0.0 and days.max() <= 1.0
-        # Each cell is clip(ρ + sσZ, 0, 1) with Z ~ N(0, 1): a censored normal. Its mean and variance
-        # (scipy.stats) are the expectation; compared as area-weighted global averages over 12 days,
-        # whose sampling error (≈ 325 independent patches per day) is ≈ 0.002 for the mean and ≈ 3 %
-        # for the variance (spread seen over other seeds: 0.0025 and 2.6 %). The bounds, ≈ 4 standard
-        # errors, still tell the censored variance from the unclipped s²σ² (12 % larger at s = 1).
+        # Each cell is clip(ρ + sσZ, 0, 1) with Z ~ N(0, 1): a censored normal. Its mean and
+        # variance (scipy.stats) are the expectation; compared as area-weighted global averages
+        # over 12 days, whose sampling error (≈ 325 independent patches per day) is ≈ 0.002 for the
+        # mean and ≈ 3 % for the variance (spread seen over other seeds: 0.0025 and 2.6 %). The
+        # bounds, ≈ 4 standard errors, still tell the censored variance from the unclipped s²σ² (12
+        # % larger at s = 1).
         mu, sd = toms.reflectivity, scale * toms.std
         lo, hi = (0.0 - mu) / sd, (1.0 - mu) / sd
         mean_c = (

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Single-frame attitude (TRIAD, Davenport's q-method, QUEST) and the Shuster covariance.
 
@@ -45,7 +59,7 @@ def error_b_rad(q_est: FloatArray, q_true: FloatArray) -> FloatArray:
 
 
 def error_i_rad(q_est: FloatArray, q_true: FloatArray) -> FloatArray:
-    """The other side: inertial-frame δθ_i with q_true = δq(δθ_i) ⊗ q_est."""
+    """Return the other side: inertial-frame δθ_i with q_true = δq(δθ_i) ⊗ q_est."""
     return quat_to_rotvec(quat_multiply(q_true, quat_conjugate(q_est)))
 
 
@@ -55,7 +69,11 @@ def random_units(rng: np.random.Generator, n: int) -> FloatArray:
 
 
 def tangent_noise(rng: np.random.Generator, u_b: FloatArray, sigma_rad: float) -> FloatArray:
-    """Rotate each unit vector by a rotation vector ⊥ to it with σ per tangent axis (QUEST model)."""
+    """
+    Rotate each unit vector by a rotation vector ⊥ to it with σ per tangent axis.
+
+    (QUEST model).
+    """
     g = rng.normal(size=u_b.shape) * sigma_rad
     g -= np.sum(g * u_b, axis=-1, keepdims=True) * u_b
     return Rotation.from_rotvec(g).apply(u_b)
@@ -102,7 +120,7 @@ def test_noise_free_exact(n_vec: int) -> None:
 
 
 def test_matches_scipy_align_vectors_noisy() -> None:
-    """Same Wahba optimum, loss and (noise-free) covariance as scipy's SVD solver."""
+    """Check that same Wahba optimum, loss and (noise-free) covariance as scipy's SVD solver."""
     rng = np.random.default_rng(21)
     truth = Rotation.random(100, rng=rng)
     for k in range(len(truth)):
@@ -125,10 +143,12 @@ def test_matches_scipy_align_vectors_noisy() -> None:
 @pytest.mark.parametrize('n_vec', [2, 5])
 def test_covariance_matches_scipy_sensitivity_noise_free(n_vec: int) -> None:
     """
-    scipy's sensitivity matrix (frame A = inertial, weights normalised to mean 1)
-    divided by mean(w) is the covariance; rotated to the body frame it equals ours.
-    (With noise the two differ at O(σ): scipy uses the loss Hessian, Shuster the
-    information matrix; without noise they coincide, so rounding level is expected.).
+    Check the covariance against scipy's sensitivity matrix.
+
+    (frame A = inertial, weights normalised to mean 1) divided by mean(w) is the covariance;
+    rotated to the body frame it equals ours. (With noise the two differ at O(σ): scipy uses the
+    loss Hessian, Shuster the information matrix; without noise they coincide, so rounding level is
+    expected.).
     """
     rng = np.random.default_rng(30 + n_vec)
     for truth in Rotation.random(20, rng=rng):
@@ -218,9 +238,10 @@ def test_covariance_vs_monte_carlo() -> None:
 
 def two_vector_max_variance(w1: float, w2: float, angle_rad: float) -> float:
     """
-    Closed form: for two unit vectors at angle θ, Σ w (I − b bᵀ) has in-plane
-    eigenvalues (W ± sqrt(W² − 4 w1 w2 sin²θ)) / 2, W = w1 + w2; the largest variance is
-    the inverse of the smaller one (rotation about the line the vectors nearly share).
+    Close form: for two unit vectors at angle θ, Σ w (I − b bᵀ) has in-plane eigenvalues.
+
+    (W ± sqrt(W² − 4 w1 w2 sin²θ)) / 2, W = w1 + w2; the largest variance is the inverse of the
+    smaller one (rotation about the line the vectors nearly share).
     """
     big_w = w1 + w2
     return 2.0 / (big_w - math.sqrt(big_w**2 - 4.0 * w1 * w2 * math.sin(angle_rad) ** 2))
@@ -273,10 +294,11 @@ def test_parallel_and_near_parallel_geometry() -> None:
 
 def test_near_parallel_monte_carlo() -> None:
     """
-    At 5° the attitude is ok but poor about the common line (σ ≈ 13°): the spread
-    along that axis still follows P within 20 %. Budget: 2000 trials give a variance
-    with sd ≈ sqrt(2/2000) ≈ 3 %; the first-order model under-predicts by a further
-    ≈ 6 % at σ ≈ 13° (second-order terms ~σ²/3; measured mean ratio 1.06 over 30 seeds).
+    At 5° the attitude is ok but poor about the common line (σ ≈ 13°).
+
+    The spread along that axis still follows P within 20 %. Budget: 2000 trials give a variance
+    with sd ≈ sqrt(2/2000) ≈ 3 %; the first-order model under-predicts by a further ≈ 6 % at σ ≈
+    13° (second-order terms ~σ²/3; measured mean ratio 1.06 over 30 seeds).
     """
     rng = np.random.default_rng(70)
     n_trials = 2000
@@ -390,8 +412,10 @@ def test_batches_match_single_epoch_and_flag_bad_rows() -> None:
 
 def test_triad_matches_first_vector_exactly() -> None:
     """
-    TRIAD maps the first reference onto the first observation exactly; the second only
-    fixes the rotation about it (checked on noisy data against the rotated vectors).
+    TRIAD maps the first reference onto the first observation exactly.
+
+    The second only fixes the rotation about it (checked on noisy data against the rotated
+    vectors).
     """
     rng = np.random.default_rng(90)
     for truth in Rotation.random(50, rng=rng):

@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-The offline attitude batch (ipss_ros.core.attitude.batch) and the filter's compiled steps (mekf_kernel).
+The offline attitude batch (ipss_ros.core.attitude.batch) and the filter's compiled steps.
+
+(mekf_kernel).
 
 Expectations are independent of the code under test:
 * the filter's steps (:class:`Mekf`, compiled) against a small numpy oracle
@@ -36,7 +52,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mekf_oracle as oracle  # noqa: E402  (the numpy oracle of the compiled filter)
+import mekf_oracle as oracle  # noqa: E402, I100 (the numpy oracle of the compiled filter)
 import test_core_mekf as tm  # noqa: E402  (the MEKF tests' truth scenario)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,10 +74,12 @@ CONFIGS = {
 @pytest.mark.parametrize('variant', sorted(CONFIGS))
 def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
     """
-    The filter (Mekf, i.e. the compiled steps) against the small numpy oracle of
-    ``test/mekf_oracle.py`` (scipy's Van Loan exponential, the simulator's RK4, numpy solves),
-    step by step on the MEKF tests' truth scenario, with every optional state, gated outliers and
-    the iterated update after a 20° initialisation.
+    Check that the filter.
+
+    (Mekf, i.e. the compiled steps) against the small numpy oracle of ``test/mekf_oracle.py``
+    (scipy's Van Loan exponential, the simulator's RK4, numpy solves), step by step on the MEKF
+    tests' truth scenario, with every optional state, gated outliers and the iterated update after
+    a 20° initialisation.
     """
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS[variant])
     truth = tm.simulate(240, seed=11)
@@ -107,8 +125,8 @@ def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
             gated += not res.accepted
         xr, pr = f.to_arrays()
         # rounding only: the two compute the same expressions by different code (Taylor series vs
-        # Padé exponential, agreeing to ~1e-15; a different operation order elsewhere); 1e-9 covers the
-        # growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12
+        # Padé exponential, agreeing to ~1e-15; a different operation order elsewhere); 1e-9 covers
+        # the growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12
         np.testing.assert_allclose(xr, x, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(pr, p, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(p))))
     assert iterated >= 1 and gated >= 3
@@ -116,8 +134,10 @@ def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
 
 def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
     """
-    ``F`` against the oracle's dense numpy blocks, and the Taylor series of Φ and Q_d against
-    Van Loan's exponential by scipy (Padé), over random states with every optional state.
+    Check ``F``, Φ and Q_d against the oracle and Van Loan's method.
+
+    ``F`` against the oracle's dense numpy blocks, and the Taylor series of Φ and Q_d against Van
+    Loan's exponential by scipy (Padé), over random states with every optional state.
     """
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS['all_states'])
     qc = mekf.Mekf(cfg).process_noise_density
@@ -131,7 +151,7 @@ def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
         field = rng.normal(size=3) * 3e-5
         dip = rng.normal(size=3)
         x = np.zeros(kern.STATE_SIZE)
-        x[kern.Q : kern.Q + 4], x[kern.W : kern.W + 3] = q, w
+        x[kern.Q: kern.Q + 4], x[kern.W: kern.W + 3] = q, w
         f_np = oracle.jacobian(cfg, x, r, dip, field)
         f_k = mekf.error_state_jacobian(
             q,
@@ -161,7 +181,7 @@ def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
         mekf.discretise(f_k, qc, dt_s=1.0, bias_col=bias_col)
 
 
-# --- run_batch against the pipeline ---------------------------------------------------------------
+# --- run_batch against the pipeline --------------------------------------------------------------
 
 
 @pytest.fixture(scope='module')
@@ -169,7 +189,8 @@ def sample_inputs(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> tuple[attitude_batch.BatchInputs, Any]:
     """
-    The sample bag's fixes, commands and fields (decoded by rosbags) and its sun vectors
+    Return the sample bag's fixes, commands and fields (decoded by rosbags) and its sun vectors.
+
     (bag_process without the attitude step), as BatchInputs.
     """
     out = tmp_path_factory.mktemp('sun') / 'out'
@@ -218,7 +239,11 @@ def sample_inputs(
 
 
 def feed_pipeline(cfg: Any, inp: attitude_batch.BatchInputs) -> tuple[list[Any], Any]:
-    """The pipeline fed one stamp at a time: per stamp the commands, the fixes, the sun, the field, then a flush."""
+    """
+    Return the pipeline fed one stamp at a time.
+
+    Per stamp the commands, the fixes, the sun, the field, then a flush.
+    """
     events = (
         [(int(t), -1, i) for i, t in enumerate(inp.cmd_stamp_ns)]
         + [(int(t), 0, i) for i, t in enumerate(inp.fix_stamp_ns)]
@@ -262,8 +287,9 @@ def _direct_references(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def _angle_rad(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """
-    Rotation angle between unit quaternions, ``2 |qa ∓ qb|`` to first order (``arccos`` of the dot
-    product cannot resolve below ~4e-8 rad).
+    Rotation angle between unit quaternions, ``2 |qa ∓ qb|`` to first order.
+
+    (``arccos`` of the dot product cannot resolve below ~4e-8 rad).
     """
     return 2.0 * np.minimum(np.linalg.norm(qa - qb, axis=-1), np.linalg.norm(qa + qb, axis=-1))
 
@@ -307,7 +333,11 @@ def test_batch_equals_the_pipeline_on_the_sample_bag(
 
 
 def _irregular(inp: attitude_batch.BatchInputs) -> attitude_batch.BatchInputs:
-    """The sample inputs with the irregular cases the batch hands over to the pipeline, and bad readings."""
+    """
+    Return the sample inputs with the irregular cases and bad readings.
+
+    The irregular cases are those the batch hands over to the pipeline.
+    """
     t0 = int(inp.sun_stamp_ns[0])
     sec = lambda t: (np.asarray(t) - t0) // _NS  # noqa: E731
     fix = ~((sec(inp.fix_stamp_ns) >= 200) & (sec(inp.fix_stamp_ns) <= 260))  # 61 s without GNSS
@@ -391,10 +421,12 @@ def test_batch_equals_the_pipeline_without_commands(
 
 def test_interpolated_field_and_its_effect_are_bounded(sample_inputs: Any) -> None:
     """
-    The shipped path interpolates IGRF linearly between every 10th epoch: the field to 5 nT (2 %
-    of the 250 nT magnetometer noise; the chord of 10 s of orbit, measured 3.8 nT here, the same
-    scheme as the node's ReferenceCache) and the attitude to 1e-4 rad (0.006°, a tenth of the
-    filter's error against truth; the pass's weak axis amplifies reference differences).
+    Check that the shipped path interpolates IGRF linearly between every 10th epoch.
+
+    The field to 5 nT (2 % of the 250 nT magnetometer noise; the chord of 10 s of orbit, measured
+    3.8 nT here, the same scheme as the node's ReferenceCache) and the attitude to 1e-4 rad
+    (0.006°, a tenth of the filter's error against truth; the pass's weak axis amplifies reference
+    differences).
     """
     inputs, cfg = sample_inputs
     t, r = inputs.fix_stamp_ns, inputs.fix_r_i_m

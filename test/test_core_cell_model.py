@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Cell model (paper eqs. 3–6) at hand-computed points, with the shipped parameters.
 
@@ -42,7 +56,11 @@ ATOL_A = 1e-15
 
 
 def hand_current_a(theta_rad: float, temp_c: float) -> float:
-    """Eq. 6 written out for one cell: max((I_max,T0 − K(T − T0)) cos θ − a u(θ − θ_th)(θ − θ_th), 0)."""
+    """
+    Eq. 6 written out for one cell.
+
+    Max((I_max,T0 − K(T − T0)) cos θ − a u(θ − θ_th)(θ − θ_th), 0).
+    """
     imax = IMAX0 - K * (temp_c - T0)
     kelly = A * (theta_rad - TH) if theta_rad > TH else 0.0
     return max(imax * math.cos(theta_rad) - kelly, 0.0)

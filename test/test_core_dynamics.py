@@ -1,4 +1,22 @@
-"""Attitude dynamics: Euler's equations with the bias wheel, kinematics, gravity gradient, profiles."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Attitude dynamics.
+
+Euler's equations with the bias wheel, kinematics, gravity gradient, profiles.
+"""
 
 from __future__ import annotations
 
@@ -30,8 +48,10 @@ def _isotropic(i_kg_m2: float = 0.7, wheel_rad_s: float = 0.0) -> dyn.Spacecraft
 
 def _angle_rad(q1: np.ndarray, q2: np.ndarray) -> float:
     """
-    Rotation angle between two attitudes, accurate down to round-off (atan2 form;
-    ``frames.quat_angle_rad`` uses arccos, which cannot resolve angles below ~3e-8 rad).
+    Rotation angle between two attitudes, accurate down to round-off.
+
+    (atan2 form; ``frames.quat_angle_rad`` uses arccos, which cannot resolve angles below ~3e-8
+    rad).
     """
     return float(np.linalg.norm(quat_to_rotvec(quat_multiply(quat_conjugate(q1), q2))))
 
@@ -94,8 +114,10 @@ def test_bad_mass_properties_raise_config_error(kwargs: dict, key: str) -> None:
 
 def _tumble_run(dt_s: float, duration_s: float) -> tuple[dyn.AttitudeState, float, float, float]:
     """
-    Torque-free Q-SAT tumble; returns the final state, max relative drift of H_i and of
-    ½ωᵀIω, and the peak-to-peak of the wheel work term ω·h_w.
+    Torque-free Q-SAT tumble.
+
+    Returns the final state, max relative drift of H_i and of ½ωᵀIω, and the peak-to-peak of the
+    wheel work term ω·h_w.
     """
     state = dyn.AttitudeState(
         q_ib=normalize([0.1, -0.2, 0.3, 0.9]), omega_b_rad_s=np.array([0.05, -0.03, 0.08])
@@ -383,8 +405,8 @@ def test_orbit_frame_rate_with_out_of_plane_acceleration() -> None:
     dcm_dot = (dcm[1] - dcm[0]) / (2 * h)
     w_skew = -dcm_dot @ orbit_frame_dcm(r, v).T
     w_num = np.array([w_skew[2, 1], w_skew[0, 2], w_skew[1, 0]])
-    # the out-of-plane term (ω_z ≈ Ω̇ sin i cos u ~ 1e-5 rad/s) is captured; finite differences with
-    # h = 1 s leave errors ~ (n h)² n ≈ 1e-9 rad/s
+    # the out-of-plane term (ω_z ≈ Ω̇ sin i cos u ~ 1e-5 rad/s) is captured; finite differences
+    # with h = 1 s leave errors ~ (n h)² n ≈ 1e-9 rad/s
     assert abs(w_o[2]) > 1e-6
     assert np.allclose(w_o, w_num, rtol=0.0, atol=1e-8)
     # without the acceleration the rate of the orbit plane is missing

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Sun ephemeris, Earth orientation, geodesy and eclipse geometry (``ipss_ros.core.world.ephemeris``).
 
@@ -43,7 +57,9 @@ def _r2(a: float) -> NDArray[np.float64]:
 
 def precession_j2000_to_mean_of_date(stamp_ns: int) -> NDArray[np.float64]:
     """
-    IAU 1976 (Lieske) precession matrix ``P = R3(−z) R2(θ) R3(−ζ)``, J2000 → mean equator/equinox of date.
+    Return the IAU 1976 (Lieske) precession matrix ``P = R3(−z) R2(θ) R3(−ζ)``.
+
+    J2000 → mean equator/equinox of date.
 
     Differs from skyfield's IAU 2006 model by < 0.1″ in this century; the 23 mas GCRS frame
     bias is ignored.
@@ -146,7 +162,8 @@ def test_parallax_and_aberration_from_the_satellite() -> None:
     s = eph.sun_direction_from_sat_i(st, r)[0]
     # parallax: a 7000 km offset perpendicular to the Sun line turns it by atan(7000 km / d)
     assert float(angle_between_rad(u, s)) == pytest.approx(math.atan(7_000e3 / d_m), rel=1e-6)
-    # aberration: first order |v⊥| / c for the satellite's barycentric velocity (Earth's ~30 km/s plus its own)
+    # aberration: first order |v⊥| / c for the satellite's barycentric velocity (Earth's ~30 km/s
+    # plus its own)
     v_sat = 7_600.0 * np.cross(perp, u)
     table = eph.ephemeris_table(st)
     v_total = table.earth_v_bcrs_m_s[0] + v_sat
@@ -275,7 +292,11 @@ def test_geodetic_inverse_of_skyfield_wgs84() -> None:
 def _equatorial_basis(
     st: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Unit sun direction projected on the equator (x̂), ŷ = p̂ × x̂, and the pole p̂ (inertial)."""
+    """
+    Return the unit sun direction projected on the equator.
+
+    (x̂), ŷ = p̂ × x̂, and the pole p̂ (inertial).
+    """
     u = eph.sun_direction_i(st)[0]
     p = eph.eci_to_ecef_dcm(st)[0][2]
     x = u - (u @ p) * p

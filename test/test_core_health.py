@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Cell health across frames (ipss_ros.core.sun.health): detection, isolation, recovery.
 
@@ -35,7 +49,11 @@ NOISE_V = 0.005
 def faulty_frames(
     modes: list[str], *, n: int, seed: int, onset_s: float = 0.0, end_s: float = np.inf
 ):
-    """(truth, voltages) of ``n`` random-direction frames, frame i at t = i s, with ``modes`` applied."""
+    """
+    Return (truth, voltages) of ``n`` random-direction frames with ``modes`` applied.
+
+    Frame i is at t = i s.
+    """
     rng = np.random.default_rng(seed)
     tr = truth.make_truth(CELLS, n=n, seed=seed, noise_v=0.0)
     faults = CellFaults(list(modes), onset_s=onset_s, end_s=end_s)
@@ -56,7 +74,11 @@ def modes_with(mode: str, cells: list[int]) -> list[str]:
 
 
 def test_compiled_model_is_eq6() -> None:
-    """The compiled per-cell model equals the numpy cell model (the oracle) to rounding."""
+    """
+    Check that the compiled per-cell model equals the numpy cell model.
+
+    (the oracle) to rounding.
+    """
     rng = np.random.default_rng(1)
     s = truth.random_unit_vectors(rng, 50)
     t = rng.uniform(-25.0, 60.0, size=(50, CELLS.n_cells))
@@ -74,9 +96,11 @@ def test_compiled_model_is_eq6() -> None:
 @pytest.mark.parametrize('mode', ['dead', 'stuck_max', 'stuck_random', 'random'])
 def test_three_failed_cells_detected_and_lived_without(mode: str) -> None:
     """
-    Three failed cells in any mode: all excluded within 60 frames (the issue's target for the
-    stuck modes; random directions give every cell many informative frames), no healthy cell
-    excluded, and afterwards the same accuracy as the same frames with those cells disabled by hand.
+    Three failed cells in any mode.
+
+    All excluded within 60 frames (the issue's target for the stuck modes; random directions give
+    every cell many informative frames), no healthy cell excluded, and afterwards the same accuracy
+    as the same frames with those cells disabled by hand.
     """
     bad = [2, 9, 12]
     tr, v = faulty_frames(modes_with(mode, bad), n=600, seed=7)
@@ -92,7 +116,8 @@ def test_three_failed_cells_detected_and_lived_without(mode: str) -> None:
     enabled[bad] = False
     hand = estimate_batch(replace(EST, enabled=enabled), voltage_v=v, temp_c=tr.temp_c)
     e = seq.estimates
-    # once the cells are excluded, the published fit IS the fit without them: same frames, same numbers
+    # once the cells are excluded, the published fit IS the fit without them: same frames, same
+    # numbers
     np.testing.assert_array_equal(e.valid[after], hand.valid[after])
     ok = e.valid[after]
     np.testing.assert_allclose(e.sun_b[after][ok], hand.sun_b[after][ok], rtol=0.0, atol=1e-12)
@@ -101,8 +126,10 @@ def test_three_failed_cells_detected_and_lived_without(mode: str) -> None:
 
 def test_no_false_exclusion_fault_free() -> None:
     """
-    3000 fault-free frames: no cell is ever excluded (spurious disagreements need 10 net
-    frames beyond 8σ; a healthy cell's residual is within the χ² test's 1e-6 limit).
+    3000 fault-free frames.
+
+    No cell is ever excluded (spurious disagreements need 10 net frames beyond 8σ; a healthy cell's
+    residual is within the χ² test's 1e-6 limit).
     """
     tr, v = faulty_frames(['nominal'] * CELLS.n_cells, n=3000, seed=11)
     seq = estimate_sequence(EST, voltage_v=v, temp_c=tr.temp_c)
@@ -116,8 +143,10 @@ def test_no_false_exclusion_fault_free() -> None:
 
 def test_intermittent_fault_recovers() -> None:
     """
-    A cell stuck at I_max from frame 100 to 300 is excluded, then used again once it has
-    agreed for ``recover_frames`` frames over enough sun motion (random directions: at once).
+    Check that a cell stuck at I_max from frame 100 to 300 is excluded, then used again.
+
+    It is used again once it has agreed for ``recover_frames`` frames over enough sun motion
+    (random directions: at once).
     """
     cfg = HealthConfig(recover_frames=50)
     tr, v = faulty_frames(modes_with('stuck_max', [5]), n=700, seed=3, onset_s=100.0, end_s=300.0)
@@ -126,13 +155,14 @@ def test_intermittent_fault_recovers() -> None:
     assert [e[1:] for e in events] == [(5, True), (5, False)], events
     failed_at, recovered_at = events[0][0], events[1][0]
     assert 100 <= failed_at < 160
-    # informative frames of cell 5 (lit or predicted lit) are about half of all: 50 of them in < 200 frames
+    # informative frames of cell 5 (lit or predicted lit) are about half of all: 50 of them in <
+    # 200 frames
     assert 300 + cfg.recover_frames <= recovered_at < 300 + 4 * cfg.recover_frames
-    assert not seq.excluded[recovered_at + 1 :].any()
+    assert not seq.excluded[recovered_at + 1:].any()
 
 
 def test_per_frame_equals_batch() -> None:
-    """The node's per-frame path and the batch pass give the same results and states."""
+    """Check that the node's per-frame path and the batch pass give the same results and states."""
     tr, v = faulty_frames(modes_with('random', [0, 4, 8, 15]), n=300, seed=5)
     seq = estimate_sequence(EST, voltage_v=v, temp_c=tr.temp_c)
     health = CellHealth(EST)
@@ -153,7 +183,11 @@ def test_per_frame_equals_batch() -> None:
 
 
 def test_masked_reading_is_not_judged() -> None:
-    """A reading the screening masked (``usable`` False) gives no evidence, whatever it reads."""
+    """
+    Check that a reading the screening masked.
+
+    (``usable`` False) gives no evidence, whatever it reads.
+    """
     tr, v = faulty_frames(modes_with('stuck_max', [3]), n=200, seed=9)
     usable = np.ones_like(v, dtype=bool)
     usable[:, 3] = False
@@ -179,7 +213,7 @@ def test_bad_health_config_names_the_parameter(field: str, value: float, key: st
 
 
 def test_fault_onset_and_end() -> None:
-    """CellFaults act only in [onset, end): nominal before, faulty inside, nominal after."""
+    """Check that faults act only in [onset, end): nominal before, faulty inside, nominal after."""
     faults = CellFaults(modes_with('dead', [1]), onset_s=10.0, end_s=20.0)
     cur = np.full(CELLS.n_cells, 0.1)
     imax = np.full(CELLS.n_cells, 0.169)

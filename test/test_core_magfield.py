@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Geomagnetic field and magnetometer model (``ipss_ros.core.world.magfield``).
 
@@ -38,7 +52,11 @@ def grid_500km(
 
 
 def dipole_coefficients_nt(when: dt.datetime) -> tuple[float, float, float]:
-    """g10, g11, h11 [nT] of ppigrf's IGRF file, linearly interpolated in time (as IGRF prescribes)."""
+    """
+    g10, g11, h11 [nT] of ppigrf's IGRF file, linearly interpolated in time.
+
+    (as IGRF prescribes).
+    """
     g, h = ppigrf_module.read_shc()
     k = int(np.searchsorted(g.index, when)) - 1
     w = (when - g.index[k]).total_seconds() / (g.index[k + 1] - g.index[k]).total_seconds()
@@ -47,7 +65,11 @@ def dipole_coefficients_nt(when: dt.datetime) -> tuple[float, float, float]:
 
 
 def tilted_dipole_t(r_e_m: NDArray[np.float64], when: dt.datetime) -> NDArray[np.float64]:
-    """Centred tilted dipole: V = a (a/r)² (ĝ·r̂) with g = (g11, h11, g10) → B = (a/r)³ [3 (g·r̂) r̂ − g]."""
+    """
+    Centred tilted dipole.
+
+    V = a (a/r)² (ĝ·r̂) with g = (g11, h11, g10) → B = (a/r)³ [3 (g·r̂) r̂ − g].
+    """
     g10, g11, h11 = dipole_coefficients_nt(when)
     gvec = np.array([g11, h11, g10]) * 1e-9
     r = np.linalg.norm(r_e_m, axis=1, keepdims=True)
@@ -106,11 +128,11 @@ def test_rotation_matches_ppigrf_geodetic_entry_point() -> None:
 
 
 def test_against_a_tilted_dipole() -> None:
-    # Degree 1 only must equal the dipole written here (same coefficients, independent
-    # geometry): 1e-9 relative. The full model differs from it by its non-dipole part: the
-    # Lowes spectrum puts ~8 % of the power (~25 % of the rms amplitude) in degrees ≥ 2 at the
-    # surface and slightly less at 500 km, so the rms vector difference lies in 15–30 %. (The
-    # "~15 %" one might expect holds for the magnitude in mid-latitudes, not for the vector everywhere.)
+    # Degree 1 only must equal the dipole written here (same coefficients, independent geometry):
+    # 1e-9 relative. The full model differs from it by its non-dipole part: the Lowes spectrum puts
+    # ~8 % of the power (~25 % of the rms amplitude) in degrees ≥ 2 at the surface and slightly
+    # less at 500 km, so the rms vector difference lies in 15–30 %. (The "~15 %" one might expect
+    # holds for the magnitude in mid-latitudes, not for the vector everywhere.)
     r_e, _, _ = grid_500km()
     dip = tilted_dipole_t(r_e, NOON)
     deg1 = mag.field_ecef_t(r_e, EQUINOX, max_degree=1)

@@ -1,4 +1,22 @@
-"""Gyro-free MEKF (ipss_ros.core.attitude.mekf): Jacobians, convergence, eclipse, consistency, geometry, gating."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Gyro-free MEKF (ipss_ros.core.attitude.mekf).
+
+Jacobians, convergence, eclipse, consistency, geometry, gating.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +24,7 @@ from dataclasses import dataclass
 import math
 
 from ipss_ros.core.attitude import mekf
-from ipss_ros.core.attitude.quest import mag_sigma_rad, quest, weights_from_sigma
+from ipss_ros.core.attitude.quest import quest, weights_from_sigma
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import (
     normalize,
@@ -28,13 +46,14 @@ FILTER_INERTIA = TRUE_INERTIA.scaled(1.1)
 SUN_SIGMA_RAD = math.radians(1.0)
 MAG_NOISE_T = 250e-9  # Table 3, per axis
 
-# --- truth scenario: circular sun-synchronous-like orbit, inertial sun, tilted dipole field ---------
+# --- truth scenario: circular sun-synchronous-like orbit, inertial sun, tilted dipole field ------
 
 ORBIT_RADIUS_M = 6871e3
 INCLINATION_RAD = math.radians(97.4)
 MEAN_MOTION_RAD_S = math.sqrt(dyn.MU_EARTH_M3_S2 / ORBIT_RADIUS_M**3)
 EARTH_RATE_RAD_S = 7.2921159e-5
-#: Earth's dipole moment [A·m²] (IGRF-13 g10, g11, h11 at 2020: 29 404 nT at the surface → 7.7e22 A·m²)
+#: Earth's dipole moment [A·m²] (IGRF-13 g10, g11, h11 at 2020: 29 404 nT at the surface → 7.7e22
+#: A·m²)
 DIPOLE_AM2 = 7.7e22
 DIPOLE_TILT_RAD = math.radians(9.6)
 MU0_4PI = 1e-7
@@ -93,7 +112,7 @@ class Truth:
 
 
 def _tangent_noise(rng: np.random.Generator, v: np.ndarray, sigma: float) -> np.ndarray:
-    """Unit vector v perturbed by isotropic tangent-plane noise of σ per axis [rad]."""
+    """Return the unit vector v perturbed by isotropic tangent-plane noise of σ per axis [rad]."""
     e = np.cross(v, rng.normal(size=3))
     e1 = e / np.linalg.norm(e)
     e2 = np.cross(v, e1)
@@ -112,9 +131,10 @@ def simulate(
     mag_ref_fn=None,
 ) -> Truth:
     """
-    1 Hz truth: Earth-pointing start (3° off, small nutation), gravity gradient (true inertia),
-    optional residual dipole, constant body torque, white torque noise (ZOH per 1 s step, std
-    q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer.
+    1 Hz truth: Earth-pointing start (3° off, small nutation), gravity gradient.
+
+    (true inertia), optional residual dipole, constant body torque, white torque noise (ZOH per 1 s
+    step, std q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer.
     """
     rng = np.random.default_rng(seed)
     n = int(duration_s) + 1
@@ -194,8 +214,10 @@ def run_filter(
     with_field: bool = False,
 ) -> RunLog:
     """
-    Filter at 1 Hz: predict to each stamp (gravity gradient with the known orbit; with
-    ``with_field`` also the dipole field for a magnetic torque model), sun then mag.
+    Filter at 1 Hz.
+
+    Predict to each stamp (gravity gradient with the known orbit; with ``with_field`` also the
+    dipole field for a magnetic torque model), sun then mag.
     """
     f = mekf.Mekf(cfg)
     f.initialise(t_ns=0, q_ib=q0, p_theta_rad2=p_theta, omega_b_rad_s=w0, p_omega_rad2_s2=p_omega)
@@ -246,7 +268,7 @@ def nees(log: RunLog, dims: slice = slice(0, 6)) -> np.ndarray:
 def initial_error(
     truth: Truth, *, seed: int, angle_rad: float, rate_rad_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Initial estimate ``angle_rad`` and ``rate_rad_s`` off the truth along random axes."""
+    """Initialize estimate ``angle_rad`` and ``rate_rad_s`` off the truth along random axes."""
     rng = np.random.default_rng(seed)
     q0 = quat_multiply(truth.q_ib[0], rotvec_to_quat(normalize(rng.normal(size=3)) * angle_rad))
     w0 = truth.omega_b[0] + normalize(rng.normal(size=3)) * rate_rad_s
@@ -291,7 +313,8 @@ def test_reset_jacobian_matches_finite_differences() -> None:
         plus = quat_to_rotvec(quat_multiply(q_reset_inv, rotvec_to_quat(a + d)))
         minus = quat_to_rotvec(quat_multiply(q_reset_inv, rotvec_to_quat(a - d)))
         fd[:, j] = (plus - minus) / (2 * eps)
-    # exact: exp(a + ε) = exp(a) exp(J_r(a) ε), J_r = I − (1 − cos θ)/θ² [a×] + (θ − sin θ)/θ³ [a×]²
+    # exact: exp(a + ε) = exp(a) exp(J_r(a) ε), J_r = I − (1 − cos θ)/θ² [a×] + (θ − sin θ)/θ³
+    # [a×]²
     th = float(np.linalg.norm(a))
     ax = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
     j_r = np.eye(3) - (1 - math.cos(th)) / th**2 * ax + (th - math.sin(th)) / th**3 * ax @ ax
@@ -355,8 +378,10 @@ def _fd_transition(
 )
 def test_error_state_jacobian_matches_finite_differences(omega_b: np.ndarray) -> None:
     """
-    F (gravity gradient, dipole torque, disturbance column included) against the nonlinear
-    dynamics: over 1 ms, Φ ≈ I + F dt up to ½F²dt² (≤ 1e-3 relative for |F| ≤ 1).
+    Check F against the nonlinear dynamics.
+
+    Gravity gradient, dipole torque and disturbance column included: over 1 ms, Φ ≈ I + F dt up
+    to ½F²dt² (≤ 1e-3 relative for |F| ≤ 1).
     """
     q = normalize([0.2, -0.4, 0.1, 0.85])
     r_i, _ = orbit_rv(700.0)
@@ -438,9 +463,10 @@ RATE_CONVERGE_S = 60
 @pytest.mark.parametrize('estimate_disturbance', [True, False])
 def test_converges_from_30_degrees(estimate_disturbance: bool) -> None:
     """
-    30° and 0.01 rad/s initial error, sun (1°) + magnetometer (250 nT) at 1 Hz, Earth-pointing
-    start with the wheel, gravity gradient and a 0.04 A·m² residual dipole in the truth, filter with
-    the 10 % inertia error.
+    30° and 0.01 rad/s initial error, sun (1°) + magnetometer.
+
+    (250 nT) at 1 Hz, Earth-pointing start with the wheel, gravity gradient and a 0.04 A·m²
+    residual dipole in the truth, filter with the 10 % inertia error.
 
     N = 30 s for attitude < 1°: two non-parallel vectors fix the attitude at every epoch (QUEST
     alone is good to ~1.2° here), so the attitude error collapses within a few updates; the margin
@@ -489,7 +515,11 @@ def test_converges_from_30_degrees(estimate_disturbance: bool) -> None:
 
 
 def test_disturbance_torque_is_estimated() -> None:
-    """A constant body torque (2.7 µN·m) in the truth: τ̂ within 3σ after 600 s, σ < 30 % of |τ|."""
+    """
+    Check that a constant body torque (2.7 µN·m) in the truth.
+
+    Τ̂ within 3σ after 600 s, σ < 30 % of |τ|.
+    """
     tau = np.array([2e-6, -1.5e-6, 1e-6])
     truth = simulate(600, seed=31, constant_torque_b_nm=tuple(tau))
     cfg = mekf.MekfConfig(inertia=TRUE_INERTIA)
@@ -530,10 +560,10 @@ def test_eclipse_magnetometer_only_stays_consistent_and_recovers() -> None:
     35 min without sun updates (10 % inertia error, residual dipole in the truth).
 
     With the field alone the rotation about B is unobserved at each instant; it becomes observable
-    again only as B turns in the inertial frame (twice per orbit) through the dynamics, so the error
-    grows — but within the covariance: each axis within 3σ at ≥ 99 % of the eclipse epochs, and no
-    epoch beyond χ²₃(99.99 %) = 21.1. After the sun returns, < 0.5° within 60 s and σ back to
-    within 1.5× of its pre-eclipse value.
+    again only as B turns in the inertial frame (twice per orbit) through the dynamics, so the
+    error grows — but within the covariance: each axis within 3σ at ≥ 99 % of the eclipse epochs,
+    and no epoch beyond χ²₃(99.99 %) = 21.1. After the sun returns, < 0.5° within 60 s and σ back
+    to within 1.5× of its pre-eclipse value.
     """
     duration = ECLIPSE_START_S + ECLIPSE_S + AFTER_S
     truth = simulate(duration, seed=41, residual_dipole_am2=(0.02, 0.03, -0.02))
@@ -558,7 +588,7 @@ def test_eclipse_magnetometer_only_stays_consistent_and_recovers() -> None:
     assert n3[ecl].max() < chi2.ppf(0.9999, 3), n3[ecl].max()
     end = ECLIPSE_START_S + ECLIPSE_S
     err_deg = np.degrees(np.linalg.norm(log.err_theta, axis=1))
-    assert np.all(err_deg[end + 60 :] < 0.5), err_deg[end + 60 :].max()
+    assert np.all(err_deg[end + 60:] < 0.5), err_deg[end + 60:].max()
     assert sig_max[-1] < 1.5 * sig_max[ECLIPSE_START_S - 1]
     assert sum(not r.accepted for r in log.results) <= 0.005 * len(log.results)
 
@@ -566,11 +596,12 @@ def test_eclipse_magnetometer_only_stays_consistent_and_recovers() -> None:
 @pytest.mark.parametrize('variant', ['plain', 'residual_dipole', 'sun_bias'])
 def test_consistency_nees_and_nis_over_3000_s(variant: str) -> None:
     """
-    Matched model (filter inertia = truth, truth driven by the filter's own torque noise and
-    disturbance random walk; ``residual_dipole``: also a 0.087 A·m² residual dipole that the
-    filter estimates, told the field; ``sun_bias``: the sun vector also carries a first-order
-    Gauss–Markov bias, 1°/600 s, drawn exactly as the filter models it): the definitional check
-    of the covariance.
+    Match model.
+
+    (filter inertia = truth, truth driven by the filter's own torque noise and disturbance random
+    walk; ``residual_dipole``: also a 0.087 A·m² residual dipole that the filter estimates, told
+    the field; ``sun_bias``: the sun vector also carries a first-order Gauss–Markov bias, 1°/600 s,
+    drawn exactly as the filter models it): the definitional check of the covariance.
 
     NEES of [δθ, δω] (6 DOF) sampled every 100 s after a 200 s burn-in — the whitened errors'
     autocorrelation is ≈ 0.1 at 60 s and ≈ 0 at 100 s, so the 29 samples are independent — has
@@ -635,7 +666,7 @@ _NEAR_AXIS_I = normalize(np.cross(SUN_I, [0.0, 0.0, 1.0]))
 
 
 def _near_parallel_field(t_s: float) -> np.ndarray:
-    """Field direction 60° from the sun, closing to 3° over [250, 850] s with 120 s cosine ramps."""
+    """Return a field direction 60° from the sun, closing to 3° over [250, 850] s (120 s ramps)."""
     lo, hi = math.radians(3.0), math.radians(60.0)
     if t_s < NEAR_START_S - RAMP_S or t_s > NEAR_END_S + RAMP_S:
         a = hi
@@ -658,8 +689,10 @@ def _step_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
 
 def test_near_parallel_sun_and_field_no_jump() -> None:
     """
-    Sun and field 3° apart for 600 s: the filter coasts on its dynamics with the covariance
-    opening along the common line, and no epoch-to-epoch jump.
+    Sun and field 3° apart for 600 s.
+
+    The filter coasts on its dynamics with the covariance opening along the common line, and no
+    epoch-to-epoch jump.
 
     Bounds: a step of the estimate beyond the true motion ≤ 1° (one sun-measurement σ) at every
     epoch after the first 10 s, while QUEST on the same vectors is off by tens of degrees
@@ -711,7 +744,7 @@ def test_near_parallel_sun_and_field_no_jump() -> None:
     quest_steps = _step_deg(np.array(quest_q), truth.q_ib[quest_k])
     assert np.median(quest_steps) > 10.0 * step[seg].max()
     err_deg = np.degrees(np.linalg.norm(log.err_theta, axis=1))
-    assert err_deg[int(NEAR_START_S) : int(NEAR_END_S)].max() < 4.0  # vs QUEST's tens of degrees
+    assert err_deg[int(NEAR_START_S): int(NEAR_END_S)].max() < 4.0  # vs QUEST's tens of degrees
 
 
 def _steady_filter(seconds: int, seed: int) -> tuple[mekf.Mekf, Truth]:
@@ -873,8 +906,10 @@ def test_bad_predict_input_raises_and_leaves_state() -> None:
 
 def test_mixed_bad_inputs_never_produce_nan_or_non_unit_quaternion() -> None:
     """
-    A 300 s run where a third of the vectors are NaN, zero or infinite: every bad call is
-    rejected with InputError, the state stays finite and unit, and the run still tracks.
+    Check that a 300 s run where a third of the vectors are NaN, zero or infinite.
+
+    Every bad call is rejected with InputError, the state stays finite and unit, and the run still
+    tracks.
     """
     f, truth = _steady_filter(300, seed=83)
     rng = np.random.default_rng(84)
@@ -996,8 +1031,10 @@ def test_initialise_from_quest_outputs_and_reinit_policy() -> None:
 
 def test_prediction_substeps_and_split_intervals_agree() -> None:
     """
-    Predicting 0 → 2.5 s in one call (three ≤ 1 s substeps) or as 0 → 1.2 → 2.5 s gives the
-    same state to the RK4 error (|ω|⁵ dt⁵ ≈ 1e-15) and the same covariance to 1e-6 in correlation.
+    Predicting 0 → 2.5 s in one call.
+
+    (three ≤ 1 s substeps) or as 0 → 1.2 → 2.5 s gives the same state to the RK4 error (|ω|⁵ dt⁵ ≈
+    1e-15) and the same covariance to 1e-6 in correlation.
     """
     truth = simulate(3, seed=92)
     kw = {
@@ -1039,13 +1076,14 @@ def test_config_validation() -> None:
 
 def test_sun_bias_state_estimates_a_constant_sensor_bias() -> None:
     """
-    A sun sensor whose vector is off by a constant 1.5° body-frame bias β (besides its 1°
-    white noise): with the Gauss–Markov bias state (σ_β 2°, τ_β 10⁵ s ≈ a constant) the
-    filter separates β from the attitude — the magnetometer (white, unbiased) and the dynamics
-    fix the attitude over the orbit while β stays put — and the attitude error after 2000 s
-    is less than half of the white-noise filter's, which follows the bias. The estimated β
-    matches the true one normal to the current sun direction to 0.3° (its 1σ there is
-    ~0.1° by then; the component along the sun is not observable and not compared).
+    Check that a sun sensor whose vector is off by a constant 1.5° body-frame bias β.
+
+    (besides its 1° white noise): with the Gauss–Markov bias state (σ_β 2°, τ_β 10⁵ s ≈ a constant)
+    the filter separates β from the attitude — the magnetometer (white, unbiased) and the dynamics
+    fix the attitude over the orbit while β stays put — and the attitude error after 2000 s is less
+    than half of the white-noise filter's, which follows the bias. The estimated β matches the true
+    one normal to the current sun direction to 0.3° (its 1σ there is ~0.1° by then; the component
+    along the sun is not observable and not compared).
     """
     truth = simulate(3000, seed=61)
     beta_true = np.radians([1.0, -0.8, 0.7])  # |β| = 1.5°
@@ -1115,12 +1153,14 @@ def test_observation_bias_config_validation() -> None:
 
 def test_residual_dipole_is_estimated() -> None:
     """
-    A residual dipole of 0.087 A·m² (0.05 per axis; a torque m × B of ~2e-6 N·m, 20× the
-    gravity gradient) acting on the truth. The filter told the field (``mag_i_t``) and
-    estimating ``m_r`` recovers it — the component along B is unobservable at any instant but
-    the field turns over the orbit — to within 0.01 A·m² per axis (its own 3σ is below
-    that by 2500 s) and tracks the rate to within half the error of the same filter
-    without the dipole state (tiny disturbance random walk, so the torque is mismodelled).
+    Check that a residual dipole of 0.087 A·m².
+
+    (0.05 per axis; a torque m × B of ~2e-6 N·m, 20× the gravity gradient) acting on the truth. The
+    filter told the field (``mag_i_t``) and estimating ``m_r`` recovers it — the component along B
+    is unobservable at any instant but the field turns over the orbit — to within 0.01 A·m² per
+    axis (its own 3σ is below that by 2500 s) and tracks the rate to within half the error of the
+    same filter without the dipole state (tiny disturbance random walk, so the torque is
+    mismodelled).
     """
     m_true = np.array([0.05, 0.05, 0.05])
     truth = simulate(3000, seed=71, residual_dipole_am2=tuple(m_true))
@@ -1181,8 +1221,9 @@ def test_residual_dipole_is_estimated() -> None:
 
 def test_disturbance_noise_override_widens_the_rate_covariance() -> None:
     """
-    ``predict(..., disturbance_noise_nm_rt_s=q)`` uses q for that interval only: the
-    disturbance-torque variance grows by q² t (random walk) instead of the configured
+    ``predict(..., disturbance_noise_nm_rt_s=q)`` uses q for that interval only.
+
+    The disturbance-torque variance grows by q² t (random walk) instead of the configured
     density's, and the filter's configured process noise is not changed by it.
     """
     cfg = mekf.MekfConfig(inertia=TRUE_INERTIA, disturbance_noise_nm_rt_s=1e-9)

@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Q-SAT orbit (``ipss_ros.core.world.orbit``): Table 1 geometry, sun-synchronism and local time of the node.
+Q-SAT orbit (``ipss_ros.core.world.orbit``).
+
+Table 1 geometry, sun-synchronism and local time of the node.
 
 Periods, altitudes, node drift and local times are measured on propagated states (node
 crossings, radii), not read back from the elements, and compared with closed-form
@@ -27,13 +43,18 @@ SUN_RATE_DEG_DAY = 360.0 / 365.2422
 
 
 def qsat(epoch_ns: int = EQUINOX, ltdn_hours: float = 18.0, **kw: float) -> orb.Orbit:
-    return orb.Orbit(orb.sun_synchronous_elements(epoch_ns=epoch_ns, ltdn_hours=ltdn_hours, **kw))  # type: ignore[arg-type]
+    elements = orb.sun_synchronous_elements(epoch_ns=epoch_ns, ltdn_hours=ltdn_hours, **kw)
+    return orb.Orbit(elements)  # type: ignore[arg-type]
 
 
 def crossings(
     stamps: NDArray[np.int64], z: NDArray[np.float64], *, ascending: bool
 ) -> NDArray[np.int64]:
-    """Stamps where ``z`` crosses zero (linear interpolation; near a node z(t) is a sine at its zero, so the error is third order)."""
+    """
+    Stamps where ``z`` crosses zero.
+
+    (linear interpolation; near a node z(t) is a sine at its zero, so the error is third order).
+    """
     if ascending:
         k = np.flatnonzero((z[:-1] < 0) & (z[1:] >= 0))
     else:
@@ -199,7 +220,10 @@ def make_tle(el: orb.OrbitElements, satnum: int = 46025) -> tuple[str, str]:
     year_start = dt.datetime(epoch.year, 1, 1, tzinfo=dt.timezone.utc)
     doy = (epoch - year_start).total_seconds() / 86_400.0 + 1.0
     revs_per_day = el.mean_motion_rad_s * 86_400.0 / (2 * math.pi)
-    l1 = f'1 {satnum:05d}U 20054B   {epoch.year % 100:02d}{doy:012.8f}  .00000000  00000-0  00000-0 0  999'
+    l1 = (
+        f'1 {satnum:05d}U 20054B   {epoch.year % 100:02d}{doy:012.8f}  .00000000  00000-0  '
+        '00000-0 0  999'
+    )
     l2 = (
         f'2 {satnum:05d} {math.degrees(el.inclination_rad):8.4f} {math.degrees(el.raan_rad):8.4f} '
         f'{round(el.eccentricity * 1e7):07d} {math.degrees(el.arg_perigee_rad):8.4f} '

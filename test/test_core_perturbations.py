@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Truth-only perturbations of the simulator (ipss_ros.core.sim.perturbations, core.world.field_error, core.world.disturbances).
+Truth-only perturbations of the simulator.
+
+(ipss_ros.core.sim.perturbations, core.world.field_error, core.world.disturbances).
 
 Each check compares against an expectation computed independently of the simulator's code
 path: the unperturbed run (the perturbation must change only what it perturbs), IGRF itself
@@ -159,7 +175,8 @@ def test_magnetometer_scale_error() -> None:
 
 
 def test_surface_forces_closed_form() -> None:
-    # NRLMSIS 2.1 at 500 km, moderate activity: 1e-13…2e-12 kg/m³ (CIRA/MSIS tables; day/night spread)
+    # NRLMSIS 2.1 at 500 km, moderate activity: 1e-13…2e-12 kg/m³ (CIRA/MSIS tables; day/night
+    # spread)
     rho = atmosphere_density_kg_m3(
         [1616212620 * 10**9] * 2,
         lat_rad=[0.0, 1.0],
@@ -198,8 +215,9 @@ def test_surface_torques_change_the_truth_by_their_size() -> None:
     )
     pert = run(sim_cfg(perturbations=TruthPerturbations(surface_forces=sf)), 60)
     dw = max(np.linalg.norm(p.omega_b_rad_s - b.omega_b_rad_s) for b, p in zip(base, pert))
-    # drag ~1e-9…1e-8 N·m plus SRP ~6e-9 N·m on 0.63 kg·m² for 60 s: ≲ 1e-6 rad/s; the
-    # closed-loop controller reacts, so only bound it: present, and far below the control torque's 1e-4 rad/s scale
+    # drag ~1e-9…1e-8 N·m plus SRP ~6e-9 N·m on 0.63 kg·m² for 60 s: ≲ 1e-6 rad/s; the closed-loop
+    # controller reacts, so only bound it: present, and far below the control torque's 1e-4 rad/s
+    # scale
     assert 1e-12 < dw < 1e-5, dw
 
 
@@ -214,7 +232,8 @@ def test_inertia_errors_per_element() -> None:
     ]
     rel = np.array([np.diag(m) / np.diag(nominal.inertia_b_kg_m2) - 1.0 for m in draws])
     prod = np.array([[m[0, 1], m[1, 2], m[0, 2]] for m in draws]) - [0.0023, 0.0019, -0.0086]
-    # 400 draws: the sample σ is within ±15 % of the true one with overwhelming probability (±3.5 standard errors)
+    # 400 draws: the sample σ is within ±15 % of the true one with overwhelming probability (±3.5
+    # standard errors)
     np.testing.assert_allclose(rel.std(axis=0), 0.05, rtol=0.15)
     np.testing.assert_allclose(prod.std(axis=0), 0.005, rtol=0.15)
     assert np.all(np.abs(rel.mean(axis=0)) < 0.01)

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The numpy core stays ROS-free, and package.xml declares what the package imports.
 
@@ -69,7 +83,7 @@ ROS_SELF_NAMED = frozenset({'rclpy', 'ament_index_python'})
 
 
 def is_ros_module(name: str) -> bool:
-    """True for rclpy, ROS message/interface packages and the ROS middleware layers."""
+    """Return True for rclpy, ROS message/interface packages and the ROS middleware layers."""
     top = name.split('.', 1)[0]
     return (
         top in {'rclpy', 'rcl', 'rmw', 'rpyutils'}
@@ -187,7 +201,7 @@ def test_importing_core_loads_no_ros_module() -> None:
 
 
 def exec_depends() -> set[str]:
-    """The ``<exec_depend>`` keys of package.xml."""
+    """Return the ``<exec_depend>`` keys of package.xml."""
     root = ET.parse(REPO_ROOT / 'package.xml').getroot()
     keys = {e.text.strip() for e in root.iter('exec_depend') if e.text}
     keys |= {e.text.strip() for e in root.iter('depend') if e.text}
@@ -195,7 +209,7 @@ def exec_depends() -> set[str]:
 
 
 def pip_only_comment() -> set[str]:
-    """The words of package.xml's pip-only comment (the libraries rosdep has no key for)."""
+    """Return the words of package.xml's pip-only comment (the libraries rosdep has no key for)."""
     text = (REPO_ROOT / 'package.xml').read_text(encoding='utf-8')
     comments = [c for c in re.findall(r'<!--(.*?)-->', text, re.S) if 'pip only' in c]
     return set(re.findall(r'[A-Za-z0-9_-]+', ' '.join(comments)))
@@ -214,7 +228,8 @@ def test_package_xml_declares_every_import() -> None:
             if top in PIP_ONLY_IMPORTS:
                 if PIP_ONLY_IMPORTS[top] not in pip_only:
                     missing.append(
-                        f"{where}: {PIP_ONLY_IMPORTS[top]} is not named in package.xml's pip-only comment"
+                        f"{where}: {PIP_ONLY_IMPORTS[top]} is not named in package.xml's "
+                        'pip-only comment'
                     )
                 continue
             if top in IMPORT_TO_ROSDEP:
@@ -252,7 +267,7 @@ def test_package_xml_is_valid_format_3() -> None:
 def test_scanner_resolves_relative_and_dynamic_imports() -> None:
     # Self-test of imports_of() on synthetic source placed (virtually) in ipss_ros/core.
     src = (
-        "from . import frames\nfrom .. import nodes\nfrom ..nodes.x import y\n"
+        'from . import frames\nfrom .. import nodes\nfrom ..nodes.x import y\n'
         "import importlib\nimportlib.import_module('rclpy.node')\n__import__('std_msgs')\n"
     )
     names = {n for n, _ in imports_of(CORE_DIR / 'probe.py', source=src)}

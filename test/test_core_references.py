@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Orbit buffer (interpolation / extrapolation of GNSS fixes) and reference vectors."""
 
 from __future__ import annotations
@@ -74,13 +88,13 @@ def test_reference_vectors_are_the_shared_ephemeris_and_igrf() -> None:
 
 
 def test_reference_cache_matches_direct_evaluation() -> None:
-    # positions along the SGP4 orbit (J2-J4 and drag; the cache predicts with J2 only): the
-    # cached field equals a direct IGRF evaluation to 5 nT — the prediction may drift up to
-    # the 100 m tolerance before a new segment starts, times the field gradient at 500 km
-    # (~0.03 nT/m) = 3 nT, plus ~0.05 nT of interpolation; 5 nT is 2 % of the 250 nT
-    # magnetometer noise. And few ppigrf calls are needed: with J2 the prediction stays
-    # within the tolerance over the whole 300 s horizon, one call per 300 s. The Sun is interpolated from the same
-    # table: the chord error is ~7e-13 rad (references.py docstring), inside 1e-12.
+    # positions along the SGP4 orbit (J2-J4 and drag; the cache predicts with J2 only): the cached
+    # field equals a direct IGRF evaluation to 5 nT — the prediction may drift up to the 100 m
+    # tolerance before a new segment starts, times the field gradient at 500 km (~0.03 nT/m) = 3
+    # nT, plus ~0.05 nT of interpolation; 5 nT is 2 % of the 250 nT magnetometer noise. And few
+    # ppigrf calls are needed: with J2 the prediction stays within the tolerance over the whole 300
+    # s horizon, one call per 300 s. The Sun is interpolated from the same table: the chord error
+    # is ~7e-13 rad (references.py docstring), inside 1e-12.
     cache = ReferenceCache()
     t = EPOCH + np.arange(0, 900) * 1_000_000_000
     st = ORBIT.propagate(t)

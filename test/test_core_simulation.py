@@ -1,4 +1,22 @@
-"""The simulated Q-SAT (ipss_ros.core.sim.simulator): truth vs measurements, modes, seeds, bad configuration."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The simulated Q-SAT (ipss_ros.core.sim.simulator).
+
+Truth vs measurements, modes, seeds, bad configuration.
+"""
 
 from __future__ import annotations
 
@@ -54,8 +72,8 @@ def test_changsha_pass_geometry_truth_and_measurements() -> None:
     )
     steps = run(cfg, 518)
     mid = steps[259]
-    # phased to descend through 28.2 N at 03:09:03 UTC; Changsha is at 112.9 E and LTDN 10:30
-    # puts the track about 3 deg east of it (the paper gives no elements: a few degrees is the claim)
+    # phased to descend through 28.2 N at 03:09:03 UTC; Changsha is at 112.9 E and LTDN 10:30 puts
+    # the track about 3 deg east of it (the paper gives no elements: a few degrees is the claim)
     assert np.degrees(mid.lat_rad) == pytest.approx(28.2, abs=0.2)
     assert 105.0 < np.degrees(mid.lon_rad) < 120.0
     assert all(450e3 < s.alt_m < 550e3 for s in steps)
@@ -72,7 +90,8 @@ def test_changsha_pass_geometry_truth_and_measurements() -> None:
     assert resid.std() == pytest.approx(
         0.005, rel=0.05
     )  # ≈ 8000 samples: 1/√(2N) ≈ 0.8 % standard error
-    # the day-side pass is sunlit all along; peak cell voltage ≈ 0.34 V (Fig. 18a) at these temperatures
+    # the day-side pass is sunlit all along; peak cell voltage ≈ 0.34 V (Fig. 18a) at these
+    # temperatures
     assert all(s.sun_visible_fraction == 1.0 for s in steps)
     assert 0.30 < v.max() < 0.40
 
@@ -130,7 +149,8 @@ def test_albedo_reaches_the_cells_facing_earth() -> None:
     s = max(
         steps, key=lambda x: x.sun_i @ x.r_i_m / np.linalg.norm(x.r_i_m)
     )  # nearest the subsolar point
-    # satellite near the subsolar meridian: a large albedo on nadir-facing cells, none on zenith-facing
+    # satellite near the subsolar meridian: a large albedo on nadir-facing cells, none on
+    # zenith-facing
     nadir_b = quat_to_dcm(s.q_ib).T @ (-s.r_i_m / np.linalg.norm(s.r_i_m))
     facing = CELLS.normals_b @ nadir_b
     alb = s.albedo_current_a
@@ -161,8 +181,10 @@ def test_stuck_max_fault_reads_i_max() -> None:
 
 def test_fault_onset_and_end_in_the_simulation() -> None:
     """
-    cell_fault_onset_s / cell_fault_end_s: the cell reads its true current before the onset and
-    after the end (noise-free ADC: to one LSB), I_max in between (a bag shows onset and recovery).
+    cell_fault_onset_s / cell_fault_end_s.
+
+    The cell reads its true current before the onset and after the end (noise-free ADC: to one
+    LSB), I_max in between (a bag shows onset and recovery).
     """
     faults = ('nominal',) * 5 + ('stuck_max',) + ('nominal',) * 10
     sc = SCENARIOS['changsha_pass_20210325']

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The stamp gates of :mod:`ipss_ros.core.stamps` and the orbit buffer's use of them."""
 
 from __future__ import annotations
@@ -61,8 +75,8 @@ def test_unknown_clock_recovers_after_a_run() -> None:
     stamps = [T0, T0 + S, (2**31 - 1) * S] + [T0 + k * S for k in range(2, 22)]
     got = _feed(gate, stamps, now_ns=0)
     assert got[:3] == ['ok'] * 3
-    assert got[3 : 3 + REANCHOR_AFTER - 1] == ['out_of_order_stamp'] * (REANCHOR_AFTER - 1)
-    assert got[3 + REANCHOR_AFTER - 1 :] == ['ok'] * (20 - REANCHOR_AFTER + 1)
+    assert got[3: 3 + REANCHOR_AFTER - 1] == ['out_of_order_stamp'] * (REANCHOR_AFTER - 1)
+    assert got[3 + REANCHOR_AFTER - 1:] == ['ok'] * (20 - REANCHOR_AFTER + 1)
     assert gate.reanchors == 1
 
 

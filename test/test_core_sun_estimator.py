@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Sun-vector estimator (paper §2.3, eqs. 7–10, and the ML estimator) from seeded truth data.
 
@@ -46,7 +60,11 @@ CODE = {name: i for i, name in enumerate(REASONS)}
 
 
 def cfg(*, cells: object = None, **overrides: object) -> EstimatorConfig:
-    """The shipped estimator configuration with ``overrides`` (``cells`` defaults to the shipped ones)."""
+    """
+    Return the shipped estimator configuration with ``overrides``.
+
+    (``cells`` defaults to the shipped ones).
+    """
     return truth.estimator_config(P, cells=CELLS if cells is None else cells, **overrides)
 
 
@@ -230,7 +248,8 @@ def test_ml_rms_within_10pct_of_crlb(scale: bool) -> None:
     assert (
         abs(ratio - 1.0) <= 0.10
     ), f'ML RMS {rms(e) / DEG:.4f}° vs CRLB {crlb / DEG:.4f}° (ratio {ratio:.4f})'
-    # the irradiance nuisance parameter costs information: its bound is not below the 2-parameter one
+    # the irradiance nuisance parameter costs information: its bound is not below the 2-parameter
+    # one
     if scale:
         cov2 = truth.crlb_direction_cov_rad2(
             CELLS,

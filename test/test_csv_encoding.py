@@ -1,6 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Encodings of telemetry CSVs (issue 14.3): a BOM-marked UTF-8/16/32 file is read like the
-UTF-8 one; a file in another encoding stops with ``file:line: not UTF-8 …`` (exit 2), never a
+Encodings of telemetry CSVs (issue 14.3): a BOM-marked UTF-8/16/32 file is read like the UTF-8 one.
+
+A file in another encoding stops with ``file:line: not UTF-8 …`` (exit 2), never a
 UnicodeDecodeError traceback. Expectation: the rows of the plain UTF-8 file.
 """
 

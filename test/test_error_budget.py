@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-``ipss_ros.tools.error_budget``: its error draws, its truth, each row against an independent
-expectation, and the whole budget serial vs on a Dask LocalCluster (identical).
+``ipss_ros.tools.error_budget``.
+
+Its error draws, its truth, each row against an independent expectation, and the whole budget
+serial vs on a Dask LocalCluster (identical).
 """
 
 from __future__ import annotations
@@ -22,7 +38,8 @@ def test_signed_error_draws() -> None:
     u = eb.draw_error(rng, 'uniform', 2.0, (N,))
     g = eb.draw_error(rng, 'gauss', 2.0, (N,))
     assert np.all(np.abs(u) <= 2.0)
-    # the std of N draws is within 5 standard errors (≈ σ/√(2N) for a Gaussian, smaller for a uniform)
+    # the std of N draws is within 5 standard errors (≈ σ/√(2N) for a Gaussian, smaller for a
+    # uniform)
     assert abs(u.std() - 2.0 / math.sqrt(3.0)) < 5 * 2.0 / math.sqrt(2 * N)
     assert abs(g.std() - 2.0) < 5 * 2.0 / math.sqrt(2 * N)
     with pytest.raises(ConfigError):
@@ -38,7 +55,8 @@ def test_tilts_turn_each_normal_by_its_angle() -> None:
         ang = eb.tilt_angles_rad(rng, assumption, bound, (normals.shape[0],))
         tilted = eb.tilted_normals(normals, ang, rng)
         np.testing.assert_allclose(np.linalg.norm(tilted, axis=1), 1.0, atol=1e-14)
-        # the angle between old and new normal (arctan2 form, exact for small angles) is the drawn tilt
+        # the angle between old and new normal (arctan2 form, exact for small angles) is the drawn
+        # tilt
         got = np.arctan2(
             np.linalg.norm(np.cross(normals, tilted), axis=1), np.sum(normals * tilted, axis=1)
         )
@@ -65,10 +83,12 @@ def _task(
 def test_floors_without_errors() -> None:
     kelly = eb.run_task(_task())
     cosine = eb.run_task(_task(model='cosine'))
-    # exact data through the estimators' own model: eq8 inverts eq. 4 exactly and the ML converges to
-    # the truth (its Gauss-Newton stops within 0.1 sigma of a 5 mV noise model, far below 1e-3 deg)
+    # exact data through the estimators' own model: eq8 inverts eq. 4 exactly and the ML converges
+    # to the truth (its Gauss-Newton stops within 0.1 sigma of a 5 mV noise model, far below 1e-3
+    # deg)
     assert kelly['eq8']['mean_deg'] < 1e-6 and kelly['ml']['mean_deg'] < 1e-3
-    # eq10 takes I/I_max as the cosine: beyond the 55 deg Kelly threshold that is a model error of degrees
+    # eq10 takes I/I_max as the cosine: beyond the 55 deg Kelly threshold that is a model error of
+    # degrees
     assert kelly['eq10']['mean_deg'] > 0.3
     # under a plain cosine law eq10 is exact too
     assert cosine['eq10']['mean_deg'] < 1e-6
@@ -101,8 +121,9 @@ def test_voltage_row_ml_meets_the_cramer_rao_bound() -> None:
     )
     crlb_rms_deg = math.degrees(math.sqrt(np.mean(np.trace(cov, axis1=1, axis2=2))))
     ml = eb.run_task(task)['ml']
-    # bench_sun_accuracy finds ML RMS / CRLB = 0.99 at 5 mV; 3000 samples give the RMS to ~1.3 % (1σ);
-    # ±10 % holds the estimator to the bound and the budget's truth to the test's independent one
+    # bench_sun_accuracy finds ML RMS / CRLB = 0.99 at 5 mV; 3000 samples give the RMS to ~1.3 %
+    # (1σ); ±10 % holds the estimator to the bound and the budget's truth to the test's independent
+    # one
     assert abs(ml['rms_deg'] / crlb_rms_deg - 1.0) < 0.10
 
 

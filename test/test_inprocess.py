@@ -1,4 +1,22 @@
-"""The in-process stack runner (ipss_ros.tools.inprocess): its statistics, one short case, and its two drive modes agreeing."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The in-process stack runner (ipss_ros.tools.inprocess).
+
+Its statistics, one short case, and its two drive modes agreeing.
+"""
 
 from __future__ import annotations
 
@@ -97,7 +115,8 @@ def test_batch_mode_gives_the_per_epoch_figures() -> None:
     assert np.max(np.abs(np.subtract(batch.axis_mean_deg, epoch.axis_mean_deg))) < att_tol_deg
     for name in ('rate_mean_deg_s', 'rate_p95_deg_s', 'rate_max_deg_s'):
         assert abs(getattr(batch, name) - getattr(epoch, name)) < rate_tol_deg_s, name
-    # NEES ~ (error / sigma)^2: an error of ~0.5 deg (9e-3 rad) moved by <= 1e-4 rad moves it by <= ~2.5 %
+    # NEES ~ (error / sigma)^2: an error of ~0.5 deg (9e-3 rad) moved by <= 1e-4 rad moves it by <=
+    # ~2.5 %
     assert batch.nees.mean == pytest.approx(epoch.nees.mean, rel=0.03)
     # crossing times: an error within 0.0057 deg of a threshold could cross one epoch apart
     for name in ('time_below_1deg_s', 'convergence_s', 'time_stay_below_05deg_s'):

@@ -1,17 +1,34 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Input frames of ``sun_mag_attitude`` (:mod:`ipss_ros.core.attitude.input_frames`) and the node's checks.
+Input frames of ``sun_mag_attitude``.
+
+(:mod:`ipss_ros.core.attitude.input_frames`) and the node's checks.
 
 Core, against independent expectations:
 
 * an ECEF (ITRS) GNSS fix is converted to the inertial frame with the simulator's Earth-rotation
   model. The oracle is skyfield's own frame machinery: the inertial state is turned into ITRS
   position and velocity with ``ICRF.frame_xyz_and_velocity(itrs)`` (skyfield's rotation and its
-  time derivative, an implementation independent of our ``ω⊕ × r``), and the conversion must
-  give the inertial state back. Tolerances: position 5 cm — our rotation uses the truncated IAU
-  2000B nutation (ephemeris: ~1 mas from the full IAU 2000A that the oracle's time object uses;
-  1 mas at 7000 km is 3.4 cm); velocity 1 mm/s — skyfield's dR/dt also holds the precession–nutation rate and the
-  polar-motion tilt of the pole, both neglected in ``ω⊕ × r`` (≲ 1e-4 m/s at 7000 km), while the
-  ``ω⊕ × r`` term itself is ~500 m/s, so a conversion without it fails by five orders of magnitude;
+  time derivative, an implementation independent of our ``ω⊕ × r``), and the conversion must give
+  the inertial state back. Tolerances: position 5 cm — our rotation uses the truncated IAU 2000B
+  nutation (ephemeris: ~1 mas from the full IAU 2000A that the oracle's time object uses; 1 mas at
+  7000 km is 3.4 cm); velocity 1 mm/s — skyfield's dR/dt also holds the precession–nutation rate
+  and the polar-motion tilt of the pole, both neglected in ``ω⊕ × r`` (≲ 1e-4 m/s at 7000 km),
+  while the ``ω⊕ × r`` term itself is ~500 m/s, so a conversion without it fails by five orders of
+  magnitude;
 * a magnetometer reading in the sensor frame is rotated by the mounting quaternion (checked
   against scipy's ``Rotation``, an independent quaternion implementation);
 * every other frame raises ``wrong_frame``; a bad mounting quaternion or colliding frame ids are
@@ -28,7 +45,6 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Iterator
 import math
-from pathlib import Path
 import sys
 from typing import Any
 
@@ -73,7 +89,11 @@ def frames(**kw: Any) -> InputFrames:
 def skyfield_ecef(
     stamp_ns: int, r_i_m: np.ndarray, v_i_m_s: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ITRS position [m] and velocity w.r.t. ITRS [m/s] of an inertial (GCRS-axes) state, by skyfield."""
+    """
+    ITRS position [m] and velocity w.r.t. ITRS [m/s] of an inertial.
+
+    (GCRS-axes) state, by skyfield.
+    """
     from skyfield.framelib import itrs
     from skyfield.positionlib import ICRF
 
@@ -313,8 +333,8 @@ def test_node_tracks_with_ecef_gnss_and_a_rotated_magnetometer(
             ]
     last = rest[-1].stamp_ns
     assert ros.spin_until(lambda: feeder.att[last], MSG_TIMEOUT_S)
-    # after convergence every epoch within 3 x the single-frame 1-sigma (as test_sun_mag_attitude_node):
-    # the larger of the sun's 0.2 deg and the field's 250 nT / |B|
+    # after convergence every epoch within 3 x the single-frame 1-sigma (as
+    # test_sun_mag_attitude_node): the larger of the sun's 0.2 deg and the field's 250 nT / |B|
     by_stamp = {s.stamp_ns: s for s in truth}
     mag_sigma = 250e-9 / min(float(np.linalg.norm(s.mag_b_t)) for s in truth)
     bound = 3.0 * max(mag_sigma, SUN_NOISE_RAD)

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Integration tests of the ``ipss_driver`` node (the launch_testing pattern without launch_testing).
 
@@ -246,7 +260,11 @@ def check_output(
     *,
     enabled: np.ndarray | None = None,
 ) -> tuple[float, float, float]:
-    """Asserts on the one sun vector + quality for ``stamp_ns``; returns (error, reported σ, CRLB) [rad]."""
+    """
+    Assert on the one sun vector + quality for ``stamp_ns``.
+
+    Returns (error, reported σ, CRLB) [rad].
+    """
     assert len(ep.sun[stamp_ns]) == 1 and len(ep.quality[stamp_ns]) == 1
     sun, quality = ep.sun[stamp_ns][0], ep.quality[stamp_ns][0]
     v = vec(sun)
@@ -432,7 +450,8 @@ def test_bad_inputs_are_counted_and_never_published(rig: Rig) -> None:
     expected: dict[str, int] = defaultdict(int)
     dont_care: set[str] = set()
     n_sent = 0
-    # (name, make(voltage, temp) -> (voltage, temp, stamp or None = fresh), expected counter bumps, output?)
+    # (name, make(voltage, temp) -> (voltage, temp, stamp or None = fresh), expected counter bumps,
+    # output?)
     cases: list[
         tuple[
             str,
@@ -734,8 +753,9 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
             for a in np.linspace(0.0, 2 * math.pi, N_CELLS, endpoint=False)
         ]
     )
-    # node-qualified overrides (-p ipss_driver:key:=value): they match /ipss_driver and come after the
-    # params file's blocks, so they win (as a plain -p would: it joins qsat.yaml's /** block, the last)
+    # node-qualified overrides (-p ipss_driver:key:=value): they match /ipss_driver and come after
+    # the params file's blocks, so they win (as a plain -p would: it joins qsat.yaml's /** block,
+    # the last)
     cases = {  # override -> text the log must contain (the key)
         _normals_arg(normals[:15]): 'cell_normals',  # 45 values
         _normals_arg(non_unit): 'cell_normals',  # cell 3 not unit length
@@ -772,10 +792,12 @@ def test_bad_configuration_stops_the_node(tmp_path: Path) -> None:
 
 def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
     """
-    Issue 14.1: one otherwise valid frame stamped sec = 2**31 - 1 (2038), then frames with
-    normal increasing stamps: every one of them is answered; the future frame is dropped as
-    future_stamp (judged against the node clock, wall time here) and never becomes the gate's
-    reference. A year-2100 stamp wrapped into the int32 seconds is a negative_stamp.
+    Issue 14.1: one otherwise valid frame stamped sec = 2**31 - 1.
+
+    (2038), then frames with normal increasing stamps: every one of them is answered; the future
+    frame is dropped as future_stamp (judged against the node clock, wall time here) and never
+    becomes the gate's reference. A year-2100 stamp wrapped into the int32 seconds is a
+    negative_stamp.
     """
     truth = make_truth(CELLS, n=22, seed=5150, noise_v=NOISE_V)
     before = counters(rig.wait_diag(rig.main, lambda d: True))
@@ -799,11 +821,12 @@ def test_future_stamp_does_not_blind_the_driver(rig: Rig) -> None:
 
 def test_stuck_cell_exclusions_in_diagnostics(rig: Rig) -> None:
     """
-    Issue 14.6: a dark cell stuck at an in-range value (0.2 V, 0.45 V) is excluded by the
-    residual test; /diagnostics counts it per cell and names it as a suspect. Frames with at
-    least 5 healthy lit cells are used (the test can then single out one bad cell); the
-    expectation is the cell the test broke, and the published vector stays within the
-    accuracy bound of the healthy cells.
+    Issue 14.6: a dark cell stuck at an in-range value.
+
+    (0.2 V, 0.45 V) is excluded by the residual test; /diagnostics counts it per cell and names it
+    as a suspect. Frames with at least 5 healthy lit cells are used (the test can then single out
+    one bad cell); the expectation is the cell the test broke, and the published vector stays
+    within the accuracy bound of the healthy cells.
     """
     truth = make_truth(CELLS, n=60, seed=616, noise_v=NOISE_V)
     threshold_v = MIN_CURRENT_A * PARAMS['sense_resistance_ohm']
@@ -955,9 +978,11 @@ def test_attitude_aided_albedo_model_and_geometric_eclipse(rig: Rig) -> None:
 
 def test_stuck_cell_is_excluded_reported_and_logged(rig: Rig) -> None:
     """
-    A cell stuck at I_max frame after frame: the driver's cell health excludes it (within the
-    issue's 60 frames), says so on /diagnostics (state, evidence, exclusion set, WARN) and in one
-    log line, and from then on publishes the fit without it.
+    Check that a cell stuck at I_max frame after frame.
+
+    The driver's cell health excludes it (within the issue's 60 frames), says so on /diagnostics
+    (state, evidence, exclusion set, WARN) and in one log line, and from then on publishes the fit
+    without it.
     """
     stuck = 9
     # frames later than any attitude or position an earlier test sent (stale for the albedo aiding)
@@ -988,7 +1013,8 @@ def test_stuck_cell_is_excluded_reported_and_logged(rig: Rig) -> None:
     )
     log = rig.proc.log_text()
     assert log.count(f'cell {stuck} declared failed') == 1, log
-    # the last frames: published, and each the fit without the stuck cell (accurate, cell not counted)
+    # the last frames: published, and each the fit without the stuck cell (accurate, cell not
+    # counted)
     enabled = np.ones(N_CELLS, dtype=bool)
     enabled[stuck] = False
     late = [(i, s) for i, s in enumerate(stamps[60:], start=60) if rig.main.sun[s]]

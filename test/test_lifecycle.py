@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-``ipss_driver_managed`` and ``sun_mag_attitude_managed``: the managed (lifecycle) forms of the nodes,
-driven by a test-side node through the ``lifecycle_msgs`` services, as an ADCS mode manager would.
+``ipss_driver_managed`` and ``sun_mag_attitude_managed``.
+
+The managed (lifecycle) forms of the nodes, driven by a test-side node through the
+``lifecycle_msgs`` services, as an ADCS mode manager would.
 
 The driver (one process through the whole state machine): *unconfigured* (no publisher, no
 subscription on its topics) → configure → *inactive* (the topics exist; a valid frame gives no sun
@@ -84,6 +100,7 @@ def frames() -> Iterator[Any]:
 
 
 class DriverProbe:
+
     def __init__(self, ros: RosHandle) -> None:
         self.ros = ros
         self.raw = ros.node.create_publisher(

@@ -1,11 +1,25 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Namespaced and renamed nodes get their own parameters (issue: blocks that match in any namespace).
 
 * :func:`ipss_ros.params.files.node_values` (the offline tools' reading of a params file) gives
-  exactly the overrides rclpy resolves for a node of that fully qualified name, for every block form the
-  shipped file and the README use (``/**``, ``/**/<node>``, ``/<ns>/<node>``, a bare ``<node>``),
-  with rclpy's precedence (file order; a plain ``-p`` joins the ``/**`` block). rclpy itself is
-  the oracle: the overrides of an in-process node.
+  exactly the overrides rclpy resolves for a node of that fully qualified name, for every block
+  form the shipped file and the README use (``/**``, ``/**/<node>``, ``/<ns>/<node>``, a bare
+  ``<node>``), with rclpy's precedence (file order; a plain ``-p`` joins the ``/**`` block). rclpy
+  itself is the oracle: the overrides of an in-process node.
 * Two drivers in ``/sat1`` and ``/sat2`` and a renamed one (``-r __node:=ipss_a``) in ``/sat3``
   run from ONE params file (``config/qsat.yaml`` plus one block per satellite) with different
   settings; each is proven to use its own, through its ``get_parameters`` service and its
@@ -43,7 +57,11 @@ RCLPY_BUILTIN_PARAMS = {'use_sim_time', 'start_type_description_service'}
 def rclpy_values(
     params_file: Path, node: str, namespace: str, extra: tuple[str, ...] = ()
 ) -> dict[str, Any]:
-    """The parameter overrides rclpy gives ``namespace/node`` from ``params_file`` (and ``extra`` ros-args)."""
+    """
+    Return the parameter overrides rclpy gives ``namespace/node`` from ``params_file``.
+
+    (and ``extra`` ros-args).
+    """
     context = Context()
     args = [
         'probe',
@@ -58,8 +76,8 @@ def rclpy_values(
     try:
         n = rclpy.create_node(node, context=context)
         try:
-            # the overrides rclpy resolved for this node (what declare_parameter then reads); a YAML
-            # [] is a NOT_SET override (value None), as node_values gives it
+            # the overrides rclpy resolved for this node (what declare_parameter then reads); a
+            # YAML [] is a NOT_SET override (value None), as node_values gives it
             return {
                 name: p.value
                 for name, p in n._parameter_overrides.items()
@@ -140,8 +158,9 @@ SATS = {  # fully qualified name -> (its own settings, the command line)
 
 def two_satellite_params(path: Path) -> Path:
     """
-    qsat.yaml's node blocks, one block per satellite (a renamed node gets the whole driver block under its
-    name), then qsat.yaml's ``/**`` block.
+    qsat.yaml's node blocks, one block per satellite.
+
+    (a renamed node gets the whole driver block under its name), then qsat.yaml's ``/**`` block.
     """
     doc = yaml.safe_load(CONFIG.read_text(encoding='utf-8'))
     driver = doc['/**/ipss_driver']['ros__parameters']

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Packaging: the colcon (ament_python) layout, the installed executable, the venv scripts.
 
@@ -55,7 +69,7 @@ def console_scripts() -> dict[str, str]:
 
 
 def find_colcon() -> Path | None:
-    """colcon next to this interpreter (the venv's), else the one on PATH."""
+    """Return the colcon next to this interpreter (the venv's), else the one on PATH."""
     beside = Path(sys.executable).parent / 'colcon'
     if beside.is_file():
         return beside
@@ -108,8 +122,9 @@ def installed_site_packages(install: Path) -> Path:
 
 def installed_overrides(install: Path) -> dict[str, str]:
     """
-    What ``source install/setup.bash`` sets, plus the venv as an ament prefix (so the
-    message packages stay findable). PYTHONPATH holds the install tree only.
+    Return what ``source install/setup.bash`` sets, plus the venv as an ament prefix.
+
+    (so the message packages stay findable). PYTHONPATH holds the install tree only.
     """
     return {
         'PYTHONPATH': str(installed_site_packages(install)),

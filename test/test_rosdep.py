@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Every dependency key of package.xml resolves with rosdep, or the dependency is pip only.
 
@@ -56,8 +70,9 @@ def rules() -> dict[str, object]:
 
 def is_ros_package(key: str) -> bool:
     """
-    True if ``key`` is in the ament index of an ament prefix (``AMENT_PREFIX_PATH``, and the venv,
-    where the ROS wheels install their packages).
+    Return True if ``key`` is in the ament index of an ament prefix.
+
+    (``AMENT_PREFIX_PATH``, and the venv, where the ROS wheels install their packages).
     """
     prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
         sys.prefix
@@ -69,7 +84,11 @@ def is_ros_package(key: str) -> bool:
 
 
 def unresolvable(keys: list[str], extract: dict[str, object]) -> list[str]:
-    """The keys rosdep could not resolve: neither a ROS package nor a rule with an Ubuntu entry."""
+    """
+    Return the keys rosdep could not resolve.
+
+    Neither a ROS package nor a rule with an Ubuntu entry.
+    """
     bad = []
     for key in keys:
         rule = extract.get(key)

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 End-to-end test of the stack: ``truth_sim`` + ``ipss_driver`` + ``sun_mag_attitude`` as processes.
 
@@ -59,10 +73,10 @@ SETTLE_WINDOW_S = 150.0
 #: allows a few-degree albedo excursion.
 ATT_MEAN_DEG = 1.5
 ATT_MAX_DEG = 4.0
-#: Body-rate error bound (mean over the window): the gyro-free filter reports a rate 1σ of
-#: ~0.01 °/s after two minutes (0.005 °/s measured); the bound is twice that, loose enough for the sun
-#: vector's albedo bias, tight enough to catch a filter that does not track the rate
-#: (the orbit rate itself is 0.064 °/s).
+#: Body-rate error bound (mean over the window): the gyro-free filter reports a rate 1σ of ~0.01
+#: °/s after two minutes (0.005 °/s measured); the bound is twice that, loose enough for the sun
+#: vector's albedo bias, tight enough to catch a filter that does not track the rate (the orbit
+#: rate itself is 0.064 °/s).
 RATE_MEAN_DEG_S = 0.02
 #: Mean sun-vector error bound of the driver (issue 4 and the paper's Table 4: ~1–2° with albedo).
 SUN_MEAN_DEG = 3.0
@@ -216,9 +230,12 @@ def test_stack_attitude_vs_truth(monitor: tuple[Monitor, Any], tmp_path: Path) -
         [math.degrees(float(angle_between_rad(mon.sun[s], mon.truth_sun[s]))) for s in lit]
     )
     print(
-        f'\n{len(stamps)} truth epochs, first estimate {(first - stamps[0]) / NS:.0f} s after the first truth, coverage {100 * coverage:.1f} %; '
-        f'last {SETTLE_WINDOW_S:.0f} s ({len(window)} epochs): attitude error mean {att_err.mean():.3f} deg, max {att_err.max():.3f} deg, '
-        f'rate error mean {rate_err.mean():.4f} deg/s; sun-vector error mean {sun_err.mean():.3f} deg over {len(lit)} epochs'
+        f'\n{len(stamps)} truth epochs, first estimate {(first - stamps[0]) / NS:.0f} s after '
+        f'the first truth, coverage {100 * coverage:.1f} %; '
+        f'last {SETTLE_WINDOW_S:.0f} s ({len(window)} epochs): attitude error mean '
+        f'{att_err.mean():.3f} deg, max {att_err.max():.3f} deg, '
+        f'rate error mean {rate_err.mean():.4f} deg/s; sun-vector error mean '
+        f'{sun_err.mean():.3f} deg over {len(lit)} epochs'
     )
     assert coverage >= MIN_COVERAGE, (coverage, mon.diags[-1:])
     assert len(window) >= MIN_COVERAGE * SETTLE_WINDOW_S
@@ -310,7 +327,8 @@ def test_run_exits_on_sigint_even_when_the_executor_is_not_woken(tmp_path: Path)
     # rmw_fastrtps 8.4.3 can lose the guard-condition trigger that rclpy's SIGINT handler sends
     # (common.spin_waking). Stand-in for that loss: a node that uninstalls rclpy's handler, so a
     # SIGINT only sets Python's pending KeyboardInterrupt and nothing wakes rcl_wait (an idle node
-    # on a sim-time timer). rclpy.spin would wait for ever; run() must exit 0 within a few wake-ups.
+    # on a sim-time timer). rclpy.spin would wait for ever; run() must exit 0 within a few
+    # wake-ups.
     code = (
         'import sys\n'
         'import rclpy, rclpy.signals\n'
@@ -318,7 +336,8 @@ def test_run_exits_on_sigint_even_when_the_executor_is_not_woken(tmp_path: Path)
         'from ipss_ros.nodes.common import run\n'
         'def make():\n'
         '    rclpy.signals.uninstall_signal_handlers()\n'
-        '    node = Node("idle", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])\n'
+        '    node = Node("idle", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", '
+        'value=True)])\n'
         '    node.create_timer(1.0, lambda: None)\n'
         '    print("ready", flush=True)\n'
         '    return node\n'

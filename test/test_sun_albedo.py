@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The known Earth-albedo term of the sun estimator, and the cells' predicted view of the Earth.
 
@@ -130,7 +144,7 @@ STAMP_NS = 1_616_641_485_000_000_000  # 2021-03-25 03:04:45 UTC
 
 
 def _state(sunlit: bool) -> tuple[np.ndarray, np.ndarray]:
-    """A 500 km position under the Sun (or opposite it) and a fixed attitude."""
+    """Return a 500 km position under the Sun (or opposite it) and a fixed attitude."""
     sun_i = ephemeris.sun_direction_i(np.array([STAMP_NS]))[0]
     r_i = (EARTH_RADIUS_M + 500e3) * (sun_i if sunlit else -sun_i)
     q_ib = np.array([0.2, -0.1, 0.3, 0.9])
@@ -179,11 +193,13 @@ def test_view_on_the_night_side_and_bad_inputs() -> None:
 
 def test_cell_health_judges_cells_against_the_model_with_albedo() -> None:
     """
-    Cell health (``fdi``) with the known albedo term: its residuals are taken against the same
-    model the fit uses (direct + albedo current), so on fault-free frames with a strong albedo
-    current (25 % of the normal-incidence irradiance from a random Earth direction) no cell is
-    ever declared failed, and every published fit is the estimator's own fit with that term
-    (bit for bit: the health runs the same kernel with the same mask).
+    Cell health (``fdi``) with the known albedo term.
+
+    Its residuals are taken against the same model the fit uses (direct + albedo current), so on
+    fault-free frames with a strong albedo current (25 % of the normal-incidence irradiance from a
+    random Earth direction) no cell is ever declared failed, and every published fit is the
+    estimator's own fit with that term (bit for bit: the health runs the same kernel with the same
+    mask).
     """
     from ipss_ros.core.sun.health import estimate_sequence
 

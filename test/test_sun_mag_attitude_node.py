@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Integration tests of the ``sun_mag_attitude`` node (the launch_testing pattern without launch_testing).
+Integration tests of the ``sun_mag_attitude`` node.
+
+(the launch_testing pattern without launch_testing).
 
 The node runs as a subprocess with ``config/qsat.yaml`` (started once for the module, on the
 wall clock: no ``use_sim_time``). A test-side rclpy node on a private ``Context`` publishes
@@ -214,7 +230,10 @@ class Rig:
 
         assert self.spin_until(
             cond, timeout
-        ), f'no matching diagnostics; last: {self.diags[-1] if self.diags else None}\n{self.proc.log_text()[-2000:]}'
+        ), (
+            f'no matching diagnostics; last: {self.diags[-1] if self.diags else None}\n'
+            f'{self.proc.log_text()[-2000:]}'
+        )
         return found[0]
 
     # -- sending ---------------------------------------------------------------------------
@@ -274,8 +293,9 @@ class Rig:
 
     def feed(self, n: int, *, expect_output: bool = True, **kw: Any) -> list[int]:
         """
-        Send the next ``n`` epochs (``kw`` as for :meth:`send`) keeping ≤ WINDOW in flight;
-        with ``expect_output`` wait for the answer to each; returns the stamps.
+        Send the next ``n`` epochs (``kw`` as for :meth:`send`) keeping ≤ WINDOW in flight.
+
+        With ``expect_output`` wait for the answer to each; returns the stamps.
         """
         stamps: list[int] = []
         for _ in range(n):
@@ -289,10 +309,14 @@ class Rig:
             elif not expect_output:
                 self.spin_until(lambda: False, 0.01)
         if expect_output:
-            # a complete epoch is processed at once, an incomplete one max_wait_s after its first message
+            # a complete epoch is processed at once, an incomplete one max_wait_s after its first
+            # message
             assert self.spin_until(
                 lambda: all(self.att[s] and self.euler[s] for s in stamps)
-            ), f'{sum(bool(self.att[s]) for s in stamps)}/{n} outputs; last diagnostics {self.diags[-1:]}\n{self.proc.log_text()[-2000:]}'
+            ), (
+                f'{sum(bool(self.att[s]) for s in stamps)}/{n} outputs; '
+                f'last diagnostics {self.diags[-1:]}\n{self.proc.log_text()[-2000:]}'
+            )
             self.last_good = stamps[-1]
         return stamps
 
@@ -371,7 +395,7 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 def check_sane(msg: Odometry) -> None:
-    """What must hold for every output, good input or bad."""
+    """Return what must hold for every output, good input or bad."""
     q = quat(msg)
     assert np.all(np.isfinite(q)) and abs(float(np.linalg.norm(q)) - 1.0) < 1e-9, q
     cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
@@ -447,7 +471,8 @@ def test_converges_and_tracks_the_truth(rig: Rig) -> None:
     # (priming may lose any message to discovery: e.g. sun and field before the first GNSS fix)
     primed = rig.counters()
     stamps = rig.feed(SETTLE_S + 180)
-    # every stamp sent after the node first answered has exactly one output of each kind, at that stamp
+    # every stamp sent after the node first answered has exactly one output of each kind, at that
+    # stamp
     for s in stamps:
         assert len(rig.att[s]) == 1 and len(rig.euler[s]) == 1, (
             s,
@@ -498,10 +523,14 @@ def test_converges_and_tracks_the_truth(rig: Rig) -> None:
         )
     errors_a, rate_a, late_a = np.array(errors), np.array(rate_errors), np.array(late)
     print(
-        f'\nattitude error after {SETTLE_S} s: mean {np.degrees(errors_a.mean()):.3f} deg, max {np.degrees(errors_a.max()):.3f} deg '
-        f'(bounds {math.degrees(ATT_MEAN_RAD):.3f} / {math.degrees(ATT_MAX_RAD):.3f}), reported sqrt(trace) mean '
-        f'{np.degrees(np.mean(sigmas)):.3f} deg; rate error after {LATE_S} s mean {np.degrees(rate_a[late_a].mean()):.5f} deg/s '
-        f'(bound {RATE_MEAN_DEG_S}), reported sqrt(trace) {np.degrees(np.mean(np.array(rate_sigmas)[late_a])):.5f} deg/s'
+        f'\nattitude error after {SETTLE_S} s: mean {np.degrees(errors_a.mean()):.3f} deg, max '
+        f'{np.degrees(errors_a.max()):.3f} deg '
+        f'(bounds {math.degrees(ATT_MEAN_RAD):.3f} / {math.degrees(ATT_MAX_RAD):.3f}), reported '
+        'sqrt(trace) mean '
+        f'{np.degrees(np.mean(sigmas)):.3f} deg; rate error after {LATE_S} s mean '
+        f'{np.degrees(rate_a[late_a].mean()):.5f} deg/s '
+        f'(bound {RATE_MEAN_DEG_S}), reported sqrt(trace) '
+        f'{np.degrees(np.mean(np.array(rate_sigmas)[late_a])):.5f} deg/s'
     )
     assert errors_a.max() < ATT_MAX_RAD and errors_a.mean() < ATT_MEAN_RAD
     # the covariances are honest: even if all of it lay on one axis, |error| > 4 sqrt(trace P)
@@ -768,14 +797,15 @@ def test_missing_orbit(rig: Rig) -> None:
 
 def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
     """
-    Issue 14.1: one ``gnss/odom`` stamped +3600 s while good data flows, later one whole
-    epoch (fix, field, sun) stamped +2 h. The node's wall clock (2026) cannot judge stamps of
-    2021 data, so the outliers are taken; the next REANCHOR_AFTER epochs show they were the
-    outliers (their fixes re-anchor the orbit buffer's gate, their stale measurements restart
-    the filter) and every epoch after them is answered again — also beyond
-    orbit_max_extrapolation_s of the last good fix, where a blocked orbit buffer dropped
-    everything as missing_orbit. (+2 h for the whole epoch: beyond max_outage_s the filter
-    re-initialises there instead of predicting through the gap, which costs seconds.).
+    Issue 14.1: one ``gnss/odom`` stamped +3600 s while good data flows, later one whole epoch.
+
+    (fix, field, sun) stamped +2 h. The node's wall clock (2026) cannot judge stamps of 2021 data,
+    so the outliers are taken; the next REANCHOR_AFTER epochs show they were the outliers (their
+    fixes re-anchor the orbit buffer's gate, their stale measurements restart the filter) and every
+    epoch after them is answered again — also beyond orbit_max_extrapolation_s of the last good
+    fix, where a blocked orbit buffer dropped everything as missing_orbit. (+2 h for the whole
+    epoch: beyond max_outage_s the filter re-initialises there instead of predicting through the
+    gap, which costs seconds.).
     """
     n_after = int(PARAMS['orbit_max_extrapolation_s']) + 10
     before = rig.counters()
@@ -817,9 +847,11 @@ def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
 
 def test_diagnostics_say_error_while_nothing_is_published(rig: Rig) -> None:
     """
-    Issue 14.1: inputs flow but every stamp is dropped (no orbit: GNSS stops and the stamps
-    jump beyond the extrapolation limit) for longer than NO_OUTPUT_ERROR_S of wall time: the
-    diagnostics say ERROR naming the drop, not "tracking"; once GNSS is back, attitude resumes.
+    Issue 14.1: inputs flow but every stamp is dropped.
+
+    (no orbit: GNSS stops and the stamps jump beyond the extrapolation limit) for longer than
+    NO_OUTPUT_ERROR_S of wall time: the diagnostics say ERROR naming the drop, not "tracking"; once
+    GNSS is back, attitude resumes.
     """
     before = rig.counters()
     published = int(before['published'])
@@ -842,7 +874,8 @@ def test_diagnostics_say_error_while_nothing_is_published(rig: Rig) -> None:
 def test_bad_configuration_exits_2(tmp_path: Path) -> None:
     cases = {  # override -> the key the log must name
         'estimator:=foo': 'estimator',
-        'inertia_b_kg_m2:=[0.6349, 0.0, 0.0, 0.0, 0.796, 0.0, 0.0, 0.0]': 'inertia_b_kg_m2',  # 8 values
+        # 8 values
+        'inertia_b_kg_m2:=[0.6349, 0.0, 0.0, 0.0, 0.796, 0.0, 0.0, 0.0]': 'inertia_b_kg_m2',
         'wheel_axis_b:=[0.0, -2.0, 0.0]': 'wheel_axis_b',  # not unit
         'gate_nis:=0.0': 'gate_nis',  # rclpy's own range check
     }
@@ -901,7 +934,8 @@ def test_use_sim_time_future_check_follows_clock_and_sigterm(
         clock(now + 2 * NS)  # more than a diagnostics period later
         d = rig.wait_diag(lambda d: float(d.get('drop.future_stamp', 0)) == 2)
         assert not rig.att.get(ahead) and int(d['published']) == rig.n_outputs(), d
-        # within max_future_s of the clock: accepted; then the same epoch once the clock has caught up
+        # within max_future_s of the clock: accepted; then the same epoch once the clock has caught
+        # up
         near = rig.send(rig.k + 4)
         assert rig.spin_until(lambda: rig.att[near]), proc.log_text()
         clock(ahead)

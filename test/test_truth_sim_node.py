@@ -1,13 +1,27 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Integration tests of the ``truth_sim`` node (the launch_testing pattern without launch_testing).
 
-The node runs as a subprocess with ``config/qsat.yaml`` and node-qualified overrides
-(``-p truth_sim:key:=value``, which match the node ``/truth_sim`` only; the namespaced runs get
-their overrides in their own params file). A test-side rclpy node on a private ``Context`` subscribes to every topic the
-node's module docstring lists (the list is parsed from the docstring, and must equal what
-the running node advertises) *before* the node starts, waits for matching, and asserts on
-what arrives after it: the node publishes from its first timer tick, so the first epochs may
-go out before discovery completes (up to about 3 s on this platform).
+The node runs as a subprocess with ``config/qsat.yaml`` and node-qualified overrides (``-p
+truth_sim:key:=value``, which match the node ``/truth_sim`` only; the namespaced runs get their
+overrides in their own params file). A test-side rclpy node on a private ``Context`` subscribes to
+every topic the node's module docstring lists (the list is parsed from the docstring, and must
+equal what the running node advertises) *before* the node starts, waits for matching, and asserts
+on what arrives after it: the node publishes from its first timer tick, so the first epochs may go
+out before discovery completes (up to about 3 s on this platform).
 
 Runs (each finishes inside its fixture, so no two groups share the graph):
 
@@ -104,7 +118,7 @@ def stamp_ns(msg: Any) -> int:
 
 def almanac_sun(t_ns: int) -> tuple[np.ndarray, float]:
     """
-    Unit Earth→Sun vector in J2000 (≈ GCRS) axes and the Sun's distance [au].
+    Return the unit Earth→Sun vector in J2000 (≈ GCRS) axes and the Sun's distance [au].
 
     The almanac's longitude is of the mean equinox of date; subtracting the general precession
     in longitude (5029.0966″ per Julian century) and using the J2000 obliquity refers it to
@@ -172,7 +186,11 @@ class Probe:
 def start_sim(
     log_path: Path, *overrides: str, params_file: Path = CONFIG, ns: str = ''
 ) -> NodeProcess:
-    """``python -m ipss_ros.nodes.truth_sim`` with node-qualified ``-p`` overrides (``key:=value``)."""
+    """
+    ``python -m ipss_ros.nodes.truth_sim`` with node-qualified ``-p`` overrides.
+
+    (``key:=value``).
+    """
     argv = [
         sys.executable,
         '-m',
@@ -189,7 +207,11 @@ def start_sim(
 
 
 def namespaced_params(path: Path, ns: str, **overrides: Any) -> Path:
-    """A params file for ``/<ns>/truth_sim``: qsat.yaml's shared block and its ``truth_sim`` block."""
+    """
+    Return a params file for ``/<ns>/truth_sim``.
+
+    Qsat.yaml's shared block and its ``truth_sim`` block.
+    """
     path.write_text(
         yaml.safe_dump(
             {
@@ -203,7 +225,7 @@ def namespaced_params(path: Path, ns: str, **overrides: Any) -> Path:
 
 
 def log_span_s(text: str) -> tuple[float, str]:
-    """Seconds between the node's start-up line and its 'scenario complete' line, and the latter."""
+    """Return the seconds from the start-up line to the 'scenario complete' line, and that line."""
     lines = LOG_STAMP.findall(text)
     start = [float(t) for t, m in lines if not m.startswith('scenario complete')]
     end = [(float(t), m) for t, m in lines if m.startswith('scenario complete')]

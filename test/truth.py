@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Seeded truth generator and an independent Cramér–Rao bound for the IPSS sun estimator.
 
@@ -46,8 +60,10 @@ TEMP_RANGE_C = (-25.0, 60.0)
 
 def node_parameters(node: str, path: Path = CONFIG_PATH) -> dict[str, Any]:
     """
-    What a params file gives node ``node``: the ``/**`` block and its own ``/**/<node>`` block
-    (the two never share a key; test_config checks it).
+    Return what a params file gives node ``node``.
+
+    The ``/**`` block and its own ``/**/<node>`` block (the two never share a key; test_config
+    checks it).
     """
     with open(path, encoding='utf-8') as f:
         doc = yaml.safe_load(f)
@@ -58,12 +74,16 @@ def node_parameters(node: str, path: Path = CONFIG_PATH) -> dict[str, Any]:
 
 
 def driver_parameters(path: Path = CONFIG_PATH) -> dict[str, Any]:
-    """The parameters ``config/qsat.yaml`` gives ``ipss_driver``, as a dict."""
+    """Return the parameters ``config/qsat.yaml`` gives ``ipss_driver``, as a dict."""
     return node_parameters('ipss_driver', path)
 
 
 def cell_params(params: dict[str, Any] | None = None, **overrides: Any) -> CellParams:
-    """:class:`CellParams` from the driver parameters (``overrides`` replace ``create`` keywords)."""
+    """
+    :class:`CellParams` from the driver parameters.
+
+    (``overrides`` replace ``create`` keywords).
+    """
     p = driver_parameters() if params is None else params
     kw: dict[str, Any] = {
         'normals_b': np.asarray(p['cell_normals'], dtype=float).reshape(-1, 3),
@@ -134,7 +154,7 @@ def forward_current_a(
     temp_c: FloatArray,
     irradiance_ratio: FloatArray | float = 1.0,
 ) -> FloatArray:
-    """True cell currents [A] for ``(N, 3)`` sun vectors (eq. 6 through the core model)."""
+    """Return True cell currents [A] for ``(N, 3)`` sun vectors (eq. 6 through the core model)."""
     k = np.broadcast_to(np.asarray(irradiance_ratio, dtype=float), (sun_b.shape[0],))
     return photocurrent_a(
         cells, cos_incidence=sun_b @ cells.normals_b.T, temp_c=temp_c, irradiance_ratio=k[:, None]
@@ -195,7 +215,11 @@ def angular_error_rad(est_b: FloatArray, true_b: FloatArray) -> FloatArray:
 
 
 def _tangent_frame(s: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Orthonormal tangent vectors of each unit ``s``: Gram–Schmidt of the least-aligned body axis."""
+    """
+    Orthonormal tangent vectors of each unit ``s``.
+
+    Gram–Schmidt of the least-aligned body axis.
+    """
     axis = np.eye(3)[np.argmin(np.abs(s), axis=1)]
     u = axis - np.sum(axis * s, axis=1, keepdims=True) * s
     u /= np.linalg.norm(u, axis=1, keepdims=True)

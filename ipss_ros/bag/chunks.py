@@ -1,7 +1,23 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-MCAP chunk storage: rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs,
-every closed chunk handed to the operating system, channels with rosbag2's ``topic_type_hash``,
-``ros_distro: jazzy``, and the chunk-index records of a copied chunk.
+MCAP chunk storage.
+
+Rosbags' MCAP writer with a chosen chunk size and compression, chunk CRCs, every closed chunk
+handed to the operating system, channels with rosbag2's ``topic_type_hash``, ``ros_distro: jazzy``,
+and the chunk-index records of a copied chunk.
 """
 
 from __future__ import annotations
@@ -34,8 +50,9 @@ ROS_DISTRO = 'jazzy'
 
 class McapChunkStorage(McapWriter):
     """
-    rosbags' MCAP storage with a chosen chunk size and compression, chunk CRCs, and every
-    closed chunk pushed to the operating system (and optionally to the disk).
+    rosbags' MCAP storage with chunk size, compression and CRCs of our choice.
+
+    Every closed chunk is pushed to the operating system (and optionally to the disk).
     """
 
     def __init__(
@@ -54,8 +71,10 @@ class McapChunkStorage(McapWriter):
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
         """
-        The channel of a topic, with the metadata rosbag2 (Jazzy) writes: ``offered_qos_profiles``
-        and ``topic_type_hash`` (the type's RIHS01 hash, as in metadata.yaml's ``type_description_hash``).
+        Return the channel of a topic, with the metadata rosbag2 (Jazzy) writes.
+
+        ``offered_qos_profiles`` and ``topic_type_hash`` (the type's RIHS01 hash, as in
+        metadata.yaml's ``type_description_hash``).
         """
         metadata = BytesIO()
         write_string(metadata, 'offered_qos_profiles')
@@ -77,7 +96,7 @@ class McapChunkStorage(McapWriter):
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
     def close(self, version: int, metadata: str) -> None:
-        """rosbags' close, with ``ros_distro`` of the embedded metadata set to :data:`ROS_DISTRO`."""
+        """Close as rosbags does, with the metadata's ``ros_distro`` set to :data:`ROS_DISTRO`."""
         doc = yaml.safe_load(metadata)
         doc['ros_distro'] = ROS_DISTRO
         super().close(
@@ -119,8 +138,10 @@ class McapChunkStorage(McapWriter):
 
 def chunk_index(chunk: Any, shift: int) -> BytesIO:
     """
-    The body of the MCAP chunk index record (rosbags' in-memory form, as its ``close_chunk``
-    builds it) of an input chunk copied ``shift`` bytes further into the output file.
+    Return the body of the MCAP chunk index record.
+
+    (rosbags' in-memory form, as its ``close_chunk`` builds it) of an input chunk copied ``shift``
+    bytes further into the output file.
     """
     rec = BytesIO()
     write_uint64(rec, chunk.message_start_time)

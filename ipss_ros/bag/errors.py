@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Errors of the bag layer: :class:`BagError` and its subclasses, and the library exceptions
-that mean damaged input (:data:`LIBRARY_READ_ERRORS`).
+Errors of the bag layer.
+
+:class:`BagError` and its subclasses, and the library exceptions that mean damaged input
+(:data:`LIBRARY_READ_ERRORS`).
 """
 
 from __future__ import annotations
@@ -48,7 +64,10 @@ def why(err: BaseException) -> str:
     """``str(err)``, or what a library exception without a message means (never empty)."""
     text = str(err)
     if isinstance(err, MemoryError):
-        return f'a damaged length asks for an impossible read (MemoryError{": " + text if text else ""})'
+        return (
+            'a damaged length asks for an impossible read '
+            f'(MemoryError{": " + text if text else ""})'
+        )
     if isinstance(err, OverflowError):
         return f'a damaged size or offset is out of range (OverflowError: {text})'
     if isinstance(err, KeyError):

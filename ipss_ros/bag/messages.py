@@ -1,8 +1,23 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Messages of the bag layer without rclpy: :class:`MessageFactory` builds rosbags message objects
-of the types the tools write, and the fast CDR paths read and write the few types the offline
-estimators handle (``sensor_msgs/BatteryState`` frames in, ``Vector3Stamped`` / ``Odometry`` out)
-with numpy instead of the rosbags (de)serializer.
+Messages of the bag layer without rclpy.
+
+:class:`MessageFactory` builds rosbags message objects of the types the tools write, and the fast
+CDR paths read and write the few types the offline estimators handle (``sensor_msgs/BatteryState``
+frames in, ``Vector3Stamped`` / ``Odometry`` out) with numpy instead of the rosbags (de)serializer.
 """
 
 from __future__ import annotations
@@ -11,7 +26,7 @@ from collections.abc import Iterable, Sequence
 import struct
 from typing import Any
 
-from ipss_ros.bag.types import TypeRegistry
+from ipss_ros.bag.msgtypes import TypeRegistry
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -21,7 +36,11 @@ _NS_PER_S = 1_000_000_000
 
 
 def split_ns(stamp_ns: int) -> tuple[int, int]:
-    """Integer ns since the epoch → (sec, nanosec) of ``builtin_interfaces/Time`` (floor division)."""
+    """
+    Integer ns since the epoch → (sec, nanosec) of ``builtin_interfaces/Time``.
+
+    (floor division).
+    """
     return divmod(int(stamp_ns), _NS_PER_S)
 
 
@@ -101,9 +120,11 @@ _CDR_LE = b'\x00\x01\x00\x00'
 
 def decode_raw_frame(data: bytes) -> tuple[int, NDArray[np.float32], NDArray[np.float32]] | None:
     """
-    Fast path: ``(stamp_ns, cell_voltage, cell_temperature)`` of a little-endian CDR
-    ``sensor_msgs/msg/BatteryState``, read in place with numpy (the rosbags deserializer
-    builds every field and costs ~30 µs a frame; at 86 400 frames that is most of the budget).
+    Decode ``(stamp_ns, cell_voltage, cell_temperature)`` of a CDR BatteryState in place.
+
+    Fast path for a little-endian CDR ``sensor_msgs/msg/BatteryState``, read with numpy (the
+    rosbags deserializer builds every field and costs ~30 µs a frame; at 86 400 frames that is most
+    of the budget).
 
     :return: None if the bytes are not plain little-endian CDR (the caller falls back to the
         full deserializer, which also reports corrupt data).
@@ -131,11 +152,12 @@ def decode_stamped_doubles(
     data: bytes, count: int, *, strings_after_header: int = 0
 ) -> tuple[int, NDArray[np.float64]] | None:
     """
-    Fast path: ``(stamp_ns, the first count float64 after the header)`` of a little-endian CDR
-    message that starts with a ``std_msgs/Header``, skipping ``strings_after_header`` strings
-    first (``nav_msgs/Odometry``: its ``child_frame_id``). The readers of ``_run_attitude`` use it
-    for ``magnetometer`` (vector: 3 doubles), ``magnetorquer/dipole`` (3) and ``gnss/odom``
-    (pose 7 + covariance 36 + twist 6).
+    Decode ``(stamp_ns, the first count float64 after the header)`` of a stamped CDR message.
+
+    Fast path for a little-endian CDR message that starts with a ``std_msgs/Header``, skipping
+    ``strings_after_header`` strings first (``nav_msgs/Odometry``: its ``child_frame_id``). The
+    readers of ``_run_attitude`` use it for ``magnetometer`` (vector: 3 doubles),
+    ``magnetorquer/dipole`` (3) and ``gnss/odom`` (pose 7 + covariance 36 + twist 6).
 
     :return: None if the bytes are not plain little-endian CDR of that shape (the caller falls
         back to the full deserializer, which also reports corrupt data).
@@ -160,9 +182,11 @@ def decode_stamped_doubles(
 
 def _cdr_strings(*strings: str) -> bytes:
     """
-    The CDR bytes between a header's stamp and the first float64 of a message whose header
-    ``frame_id`` is followed by ``strings[1:]``: each string 4-aligned (length + text + NUL),
-    then padding to the float64 alignment (offsets count from the end of the encapsulation).
+    Return the CDR bytes between a header's stamp and the first float64 of a message.
+
+    The header's ``frame_id`` is followed by ``strings[1:]``: each string 4-aligned (length + text
+    + NUL), then padding to the float64 alignment (offsets count from the end of the
+    encapsulation).
     """
     out = b''
     for text in strings:
@@ -176,11 +200,13 @@ def encode_stamped_rows(
     stamp_ns: ArrayLike, strings: Sequence[str], values: ArrayLike
 ) -> list[bytes]:
     """
-    Little-endian CDR of messages that are a ``std_msgs/Header``, further strings, then float64s
-    only, one per row of ``values`` (n × m) with the stamps ``stamp_ns`` [ns]: the rosbags
-    serializer's bytes, built with numpy for a whole output topic at once
-    (``geometry_msgs/Vector3Stamped``: ``strings`` = frame id, 3 values; ``nav_msgs/Odometry``:
-    frame id and child frame id, pose 43 and twist 42 values).
+    Encode stamped float64 rows as little-endian CDR messages, one per row.
+
+    The messages are a ``std_msgs/Header``, further strings, then float64s only, one per row of
+    ``values`` (n × m) with the stamps ``stamp_ns`` [ns]: the rosbags serializer's bytes, built
+    with numpy for a whole output topic at once (``geometry_msgs/Vector3Stamped``: ``strings`` =
+    frame id, 3 values; ``nav_msgs/Odometry``: frame id and child frame id, pose 43 and twist 42
+    values).
     """
     stamps = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
     vals = np.asarray(values, dtype='<f8').reshape(stamps.size, -1)
@@ -195,7 +221,7 @@ def encode_stamped_rows(
     buf[:, 12:head] = const
     buf[:, head:] = np.ascontiguousarray(vals).view(np.uint8).reshape(n, size - head)
     raw = buf.tobytes()
-    return [raw[i : i + size] for i in range(0, n * size, size)]
+    return [raw[i: i + size] for i in range(0, n * size, size)]
 
 
 def encode_odometry(
@@ -206,15 +232,18 @@ def encode_odometry(
     twist: Sequence[float],
 ) -> bytes:
     """
-    Little-endian CDR of a ``nav_msgs/msg/Odometry``: ``pose`` = position 3, orientation 4,
-    covariance 36; ``twist`` = linear 3, angular 3, covariance 36 (:func:`encode_stamped_rows`).
+    Little-endian CDR of a ``nav_msgs/msg/Odometry``.
+
+    ``pose`` = position 3, orientation 4, covariance 36; ``twist`` = linear 3, angular 3,
+    covariance 36 (:func:`encode_stamped_rows`).
     """
     return encode_stamped_rows([stamp_ns], (frame_id, child_frame_id), [[*pose, *twist]])[0]
 
 
 def encode_vector3_stamped(stamp_ns: int, frame_id: str, v: Sequence[float]) -> bytes:
     """
-    Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped`` (:func:`encode_stamped_rows`;
-    the output side's counterpart of :func:`decode_raw_frame`).
+    Little-endian CDR of a ``geometry_msgs/msg/Vector3Stamped``.
+
+    (:func:`encode_stamped_rows`; the output side's counterpart of :func:`decode_raw_frame`).
     """
     return encode_stamped_rows([stamp_ns], (frame_id,), [v])[0]

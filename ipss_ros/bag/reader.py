@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Reading bags: :class:`BagReader` (rosbag2 directories with MCAP or sqlite3 storage, bare
-``.mcap`` and ``.db3`` files) and :func:`read_messages`.
+Reading bags.
+
+:class:`BagReader` (rosbag2 directories with MCAP or sqlite3 storage, bare ``.mcap`` and ``.db3``
+files) and :func:`read_messages`.
 """
 
 from __future__ import annotations
@@ -21,7 +37,7 @@ from ipss_ros.bag.errors import (
     UnknownMessageType,
     why,
 )
-from ipss_ros.bag.types import OfferedQos, TypeRegistry
+from ipss_ros.bag.msgtypes import OfferedQos, TypeRegistry
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.storage_mcap import McapReader
@@ -89,7 +105,11 @@ def _check_mcap_file(path: Path) -> None:
 
 
 def _locate(path: Path) -> Path:
-    """The path to hand to rosbags, after checks that give a clear error for the usual faults."""
+    """
+    Return the path to hand to rosbags.
+
+    Checks first, so that the usual faults give a clear error.
+    """
     if not path.exists():
         raise BagNotFound(path, 'no such file or directory')
     if path.is_file() and path.name == 'metadata.yaml':
@@ -154,7 +174,8 @@ class BagReader:
             raise BagCorrupt(
                 self.path, f'cannot open (damaged file?): {why(err)}; {_recover_hint(self.path)}'
             ) from None
-        #: what was wrong but worked around (e.g. a summary read past by a linear scan), for the caller to report
+        #: what was wrong but worked around (e.g. a summary read past by a linear scan), for the
+        #: caller to report
         self.warnings: list[str] = []
         self._scan_counts: dict[str, int] | None = (
             None  # per topic, when the MCAP files are read by a linear scan
@@ -182,8 +203,10 @@ class BagReader:
 
     def _check_summaries(self) -> None:
         """
-        Compare every MCAP file's summary with its data (:func:`summary_problem`); if one
-        disagrees, read all of them by a linear scan (one pass now for the counts), with a warning.
+        Compare every MCAP file's summary with its data (:func:`summary_problem`).
+
+        If one disagrees, read all of them by a linear scan (one pass now for the counts), with a
+        warning.
         """
         storages = self._mcap_storages()
         if storages and len(storages) == len(
@@ -195,7 +218,8 @@ class BagReader:
                     raise BagCorrupt(
                         self.path,
                         f'metadata.yaml declares {conn.msgcount} messages on {conn.topic} '
-                        f'({conn.msgtype}) but no channel of the MCAP files is that topic and type '
+                        f'({conn.msgtype}) but no channel of the MCAP files is that topic and '
+                        'type '
                         f'(a damaged channel or schema record?); {_recover_hint(self.path)}',
                     )
         problems = [(st, why) for st in storages if (why := summary_problem(st)) is not None]
@@ -218,7 +242,11 @@ class BagReader:
     def _scan(
         self, topics: set[str] | None = None, start: int | None = None, stop: int | None = None
     ) -> Iterator[tuple[Any, int, bytes]]:
-        """``(connection, log time, data)`` of every MCAP file by a linear scan (file order)."""
+        """
+        Yield ``(connection, log time, data)`` of every MCAP file by a linear scan.
+
+        (file order).
+        """
         for st in self._mcap_storages():
             conns = [c for c in st.connections if topics is None or c.topic in topics]
             if not conns:
@@ -297,7 +325,11 @@ class BagReader:
         return topics
 
     def _single_mcap(self) -> McapReader | None:
-        """rosbags' storage reader when the bag is one indexed MCAP file (for :meth:`BagWriter.add_topics_from`)."""
+        """
+        Return rosbags' storage reader when the bag is one indexed MCAP file.
+
+        (for :meth:`BagWriter.add_topics_from`).
+        """
         if self._scan_counts is not None:  # the index is not to be trusted
             return None
         storage = (
@@ -312,7 +344,7 @@ class BagReader:
 
     @property
     def message_count(self) -> int:
-        """Number of messages in the bag."""
+        """Return the number of messages in the bag."""
         if self._scan_counts is not None:
             return sum(self._scan_counts.values())
         return int(self._reader.message_count)
@@ -346,7 +378,7 @@ class BagReader:
         end_ns: int | None = None,
     ) -> Iterator[BagMessage]:
         """
-        The messages in log-time order.
+        Return the messages in log-time order.
 
         :param topics: only these topics (names not in the bag select nothing); None = all.
         :param start_ns: only log times >= this [ns].
@@ -400,7 +432,11 @@ class BagReader:
 
     @property
     def registry(self) -> TypeRegistry:
-        """Jazzy types plus the definitions stored in the bag (those win: they are what was recorded)."""
+        """
+        Jazzy types plus the definitions stored in the bag.
+
+        (those win: they are what was recorded).
+        """
         if self._registry is None:
             registry = TypeRegistry()
             for info in self.topics.values():
@@ -435,7 +471,7 @@ class BagReader:
 
     def deserialize(self, message: BagMessage) -> Any:
         """
-        The rosbags message object of ``message``.
+        Return the rosbags message object of ``message``.
 
         :raises UnknownMessageType: the type cannot be resolved.
         :raises BagCorrupt: the bytes are not a valid message of that type.

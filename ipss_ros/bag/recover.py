@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Recovery of a recording cut short: :func:`recover` reads an unclosed ``.mcap`` front to back
-with mcap's stream reader and writes every complete, intact chunk's messages into a new bag.
+Recovery of a recording cut short.
+
+:func:`recover` reads an unclosed ``.mcap`` front to back with mcap's stream reader and writes
+every complete, intact chunk's messages into a new bag.
 """
 
 from __future__ import annotations
@@ -14,7 +30,7 @@ from typing import Any, BinaryIO
 import zlib
 
 from ipss_ros.bag.errors import BagCorrupt, BagError, BagNotFound, EmptyBag, UnknownMessageType
-from ipss_ros.bag.types import OfferedQos
+from ipss_ros.bag.msgtypes import OfferedQos
 from ipss_ros.bag.writer import BagWriter, DEFAULT_CHUNK_SIZE_BYTES
 import lz4.frame
 from mcap.exceptions import InvalidMagic, McapError, RecordLengthLimitExceeded
@@ -69,7 +85,7 @@ class _BadChunk(Exception):
 
 
 def _chunk_records(chunk: McapChunk) -> list[Any]:
-    """Schema, Channel and Message records of one chunk, after decompression and CRC check."""
+    """Return the Schema, Channel and Message records of one chunk (decompressed, CRC checked)."""
     data: bytes
     if not 0 <= chunk.uncompressed_size <= MAX_UNCOMPRESSED_CHUNK_BYTES:
         raise _BadChunk(f'implausible uncompressed size {chunk.uncompressed_size}')
@@ -137,9 +153,10 @@ class RecoveryReport:
     notes: tuple[str, ...] = field(default=())
 
     def summary(self) -> str:
-        """A few lines for a terminal."""
+        """Return a few lines for a terminal."""
         lines = [
-            f'recovered {self.messages} messages on {len(self.topics)} topics from {self.chunks} complete chunks '
+            f'recovered {self.messages} messages on {len(self.topics)} topics from {self.chunks} '
+            'complete chunks '
             f'of {", ".join(str(s) for s in self.sources)}'
         ]
         lines += [f'  {topic}: {n}' for topic, n in sorted(self.topics.items())]
@@ -293,7 +310,10 @@ def recover(
                 good_end = 0
                 stop = 'end of file'
                 try:
-                    for record in StreamReader(guard, emit_chunks=True, record_size_limit=size).records:  # type: ignore[arg-type]
+                    records = StreamReader(  # type: ignore[arg-type]
+                        guard, emit_chunks=True, record_size_limit=size
+                    ).records
+                    for record in records:
                         good_end = guard.offset
                         inner: Sequence[Any] = [record]
                         if isinstance(record, McapChunk):
@@ -302,7 +322,8 @@ def recover(
                             except _BadChunk as err:
                                 chunks_skipped += 1
                                 notes.append(
-                                    f'{source.name}: chunk ending at byte {good_end} skipped: {err}'
+                                    f'{source.name}: chunk ending at byte {good_end} skipped: '
+                                    f'{err}'
                                 )
                                 continue
                             chunks += 1
@@ -323,7 +344,10 @@ def recover(
                         else (f'truncated record at byte {good_end}')
                     )
                 except RecordLengthLimitExceeded:
-                    stop = f'truncated record at byte {good_end} (its length field runs past the end of the file)'
+                    stop = (
+                        f'truncated record at byte {good_end} (its length field runs past the '
+                        'end of the file)'
+                    )
                 except InvalidMagic as err:
                     if good_end == 0:
                         raise BagCorrupt(source, f'not an MCAP file: {err}') from None

@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Writing bags: :class:`BagWriter` (rosbag2 directory, MCAP or sqlite3), including the
-pass-through copy of another MCAP file's chunks (:meth:`BagWriter.add_topics_from`).
+Writing bags.
+
+:class:`BagWriter` (rosbag2 directory, MCAP or sqlite3), including the pass-through copy of another
+MCAP file's chunks (:meth:`BagWriter.add_topics_from`).
 """
 
 from __future__ import annotations
@@ -14,8 +30,8 @@ from types import TracebackType
 
 from ipss_ros.bag.chunks import chunk_index, McapChunkStorage, ROS_DISTRO
 from ipss_ros.bag.errors import BagError, UnknownMessageType, why
+from ipss_ros.bag.msgtypes import OfferedQos, TypeRegistry
 from ipss_ros.bag.reader import BagReader
-from ipss_ros.bag.types import OfferedQos, TypeRegistry
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
@@ -93,7 +109,9 @@ class BagWriter:
                 return self._mcap
 
             # rosbags looks the storage class up in this mapping when it opens the bag
-            self._writer.STORAGE_PLUGINS = {StoragePlugin.MCAP: make_storage}  # type: ignore[misc,dict-item]
+            self._writer.STORAGE_PLUGINS = {  # type: ignore[misc,dict-item]
+                StoragePlugin.MCAP: make_storage
+            }
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, value)
         try:
@@ -153,7 +171,8 @@ class BagWriter:
         elif not self.registry.knows(msgtype):
             raise UnknownMessageType(
                 self.path,
-                f'topic {topic}: {msgtype} is not a ROS 2 Jazzy message type; pass its definition (msgdef)',
+                f'topic {topic}: {msgtype} is not a ROS 2 Jazzy message type; pass its '
+                'definition (msgdef)',
             )
         try:
             conn = self._writer.add_connection(
@@ -171,19 +190,20 @@ class BagWriter:
         self, reader: BagReader, *, exclude: Iterable[str] = (), pass_through: bool = False
     ) -> bool:
         """
-        Declare every topic of ``reader`` except ``exclude``: its type, its recorded definition
-        when it is not a Jazzy standard type, its offered QoS.
+        Declare every topic of ``reader`` except ``exclude``.
+
+        Its type, its recorded definition when it is not a Jazzy standard type, its offered QoS.
 
         With ``pass_through``, also copy all of ``reader``'s messages the fast way, if the input
-        allows it: every MCAP chunk of the input is written into this bag unchanged (its
-        compressed bytes and message index records) and indexed in this bag's summary; no
-        message is decoded or re-encoded. That needs an indexed single-file MCAP input with one
-        channel per topic and none excluded, and this bag (MCAP) still without messages. The
-        topics are then declared in the input's channel order, so channel and schema ids
-        coincide, and this bag's schema and channel records are the input's own (MCAP: records
-        that share an id must be identical, and the copied chunks may carry them). Chunks may
-        then overlap in time with the ones written later; readers order messages by the index
-        (rosbags, mcap, rosbag2 all do). A failed copy leaves a partial bag (close it, or remove it).
+        allows it: every MCAP chunk of the input is written into this bag unchanged (its compressed
+        bytes and message index records) and indexed in this bag's summary; no message is decoded
+        or re-encoded. That needs an indexed single-file MCAP input with one channel per topic and
+        none excluded, and this bag (MCAP) still without messages. The topics are then declared in
+        the input's channel order, so channel and schema ids coincide, and this bag's schema and
+        channel records are the input's own (MCAP: records that share an id must be identical, and
+        the copied chunks may carry them). Chunks may then overlap in time with the ones written
+        later; readers order messages by the index (rosbags, mcap, rosbag2 all do). A failed copy
+        leaves a partial bag (close it, or remove it).
 
         :return: True if the messages were copied (write none of them again); False if not
             asked for or not possible, and then nothing but the topics was written.
@@ -223,8 +243,10 @@ class BagWriter:
 
     def _same_ids(self, src: McapReader) -> bool:
         """
-        True if this bag's channels and schemas so far are the input's: the same ids, topics
-        and type names (so an excluded topic, even without messages, rules the copy out).
+        Return True if this bag's channels and schemas so far are the input's.
+
+        The same ids, topics and type names (so an excluded topic, even without messages, rules the
+        copy out).
         """
         assert self._mcap is not None
         return (
@@ -236,10 +258,11 @@ class BagWriter:
         )
 
     def _copy_chunks(self, path: Path, src: McapReader) -> None:
-        """The pass-through of :meth:`add_topics_from` (its checks done)."""
+        """Return the pass-through of :meth:`add_topics_from` (its checks done)."""
         mc = self._mcap
         assert mc is not None
-        # this bag's schema and channel records become the input's own, written before the copied chunks
+        # this bag's schema and channel records become the input's own, written before the copied
+        # chunks
         mc.schemas = [src.schemas[sc.id] for sc in mc.schemas]
         mc.channels = [src.channels[ch.id] for ch in mc.channels]
         records = BytesIO()
@@ -259,7 +282,8 @@ class BagWriter:
                     if len(data) != size:
                         raise BagError(
                             path,
-                            f'a chunk at byte {chunk.chunk_start_offset} ends beyond the end of the file',
+                            f'a chunk at byte {chunk.chunk_start_offset} ends beyond the end of '
+                            'the file',
                         )
                     start = mc.bio.tell()
                     mc.bio.write(data)
@@ -287,7 +311,7 @@ class BagWriter:
             raise BagError(self.path, f'cannot copy the chunks of {path}: {why(err)}') from None
 
     def has_topic(self, topic: str) -> bool:
-        """True once :meth:`add_topic` declared ``topic``."""
+        """Return True once :meth:`add_topic` declared ``topic``."""
         return topic in self._connections
 
     # --- messages --------------------------------------------------------------------------
@@ -356,7 +380,7 @@ class BagWriter:
 
     @property
     def closed(self) -> bool:
-        """True after :meth:`close`."""
+        """Return True after :meth:`close`."""
         return self._closed
 
     @property
@@ -367,8 +391,10 @@ class BagWriter:
     @property
     def data_bytes(self) -> int:
         """
-        Bytes of message data written so far (CDR payloads, before compression; a chunk
-        copied by :meth:`add_topics_from` counts with its uncompressed size).
+        Bytes of message data written so far.
+
+        (CDR payloads, before compression; a chunk copied by :meth:`add_topics_from` counts with
+        its uncompressed size).
         """
         return self._data_bytes
 
@@ -385,8 +411,9 @@ class BagWriter:
     @property
     def unflushed_messages(self) -> int:
         """
-        Messages written but not yet in a chunk on disk (lost if the process dies now;
-        0 for sqlite3, whose rows rosbags commits itself).
+        Messages written but not yet in a chunk on disk.
+
+        (lost if the process dies now; 0 for sqlite3, whose rows rosbags commits itself).
         """
         return 0 if self._mcap is None or self._closed else self._mcap.pending_messages
 
@@ -407,7 +434,11 @@ class BagWriter:
 
 
 def _set_ros_distro(metadata_path: Path) -> None:
-    """``ros_distro:`` :data:`ROS_DISTRO` in a metadata.yaml rosbags wrote (it writes ``rosbags``), as rosbag2 does."""
+    """
+    ``ros_distro:`` :data:`ROS_DISTRO` in a metadata.yaml rosbags wrote.
+
+    (it writes ``rosbags``), as rosbag2 does.
+    """
     doc = yaml.safe_load(metadata_path.read_text(encoding='utf-8'))
     doc['rosbag2_bagfile_information']['ros_distro'] = ROS_DISTRO
     tmp = metadata_path.with_suffix('.yaml.tmp')

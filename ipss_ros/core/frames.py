@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Frames, quaternions and rotations shared by every module (numpy only).
 
@@ -38,13 +52,13 @@ FloatArray = NDArray[np.float64]
 
 
 def normalize(v: ArrayLike) -> FloatArray:
-    """Unit vectors along the last axis (input must be non-zero)."""
+    """Return the unit vectors along the last axis (input must be non-zero)."""
     a = np.asarray(v, dtype=float)
     return a / np.linalg.norm(a, axis=-1, keepdims=True)
 
 
 def quat_normalize(q: ArrayLike) -> FloatArray:
-    """Unit quaternion with non-negative scalar part (a canonical sign)."""
+    """Return the unit quaternion with non-negative scalar part (a canonical sign)."""
     a = normalize(q)
     return np.where(a[..., 3:4] < 0.0, -a, a)
 
@@ -189,7 +203,7 @@ def angle_between_rad(u: ArrayLike, v: ArrayLike) -> FloatArray:
 
 
 def orbit_frame_dcm(r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> FloatArray:
-    """``dcm_oi`` (inertial → orbit frame) from position [m] and velocity [m/s] in the inertial frame."""
+    """Return ``dcm_oi`` (inertial → orbit) from inertial position [m] and velocity [m/s]."""
     r = np.asarray(r_i_m, dtype=float)
     v = np.asarray(v_i_m_s, dtype=float)
     z = -normalize(r)
@@ -223,7 +237,7 @@ def dcm_from_euler321(rpy: ArrayLike) -> FloatArray:
 
 
 def skew(v: ArrayLike) -> FloatArray:
-    """Cross-product matrix: ``skew(a) @ b == cross(a, b)``."""
+    """Return the cross-product matrix ``[a]×``, with ``[a]× @ b == cross(a, b)``."""
     a = np.asarray(v, dtype=float)
     if a.ndim == 1:
         x, y, z = a.tolist()
@@ -237,8 +251,10 @@ def skew(v: ArrayLike) -> FloatArray:
 
 def covariance_6x6(linear_var: float, angular: ArrayLike) -> list[float]:
     """
-    Row-major 6×6 covariance of a ROS pose/twist: ``linear_var``·I₃ for the linear block and
-    ``angular`` (a 3×3 matrix, or a scalar variance for ``angular``·I₃) for the angular block.
+    Row-major 6×6 covariance of a ROS pose/twist.
+
+    ``linear_var``·I₃ for the linear block and ``angular`` (a 3×3 matrix, or a scalar variance for
+    ``angular``·I₃) for the angular block.
     """
     a = np.asarray(angular, dtype=float)
     return covariance_6x6_rows([linear_var], (a if a.ndim == 2 else np.eye(3) * a)[None])[

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Stamp gates of the input streams (pure Python, no numpy needed).
 
@@ -59,7 +73,7 @@ def check_stamp_value(
     stamp_ns: int, *, now_ns: int = 0, max_future_ns: int | None = None, what: str = 'header.stamp'
 ) -> None:
     """
-    The checks of one stamp on its own: zero, negative, too far ahead of the clock.
+    Return the checks of one stamp on its own: zero, negative, too far ahead of the clock.
 
     :param now_ns: the node clock [ns since the epoch]; 0 = unknown (no future check).
     :param max_future_ns: largest accepted lead over ``now_ns`` [ns]; None = no future check.
@@ -84,7 +98,8 @@ def check_stamp_value(
 
 class StampGate:
     """
-    Accepts strictly increasing, positive stamps [ns] that are not too far ahead of the clock
+    Accepts strictly increasing, positive stamps [ns] that are not too far ahead of the clock.
+
     (module docstring); :meth:`check` raises :class:`InputError` otherwise.
 
     :param max_future_ns: largest accepted lead over the node clock [ns]; None = not checked.
@@ -155,7 +170,7 @@ class StampGate:
 
     @property
     def reanchoring(self) -> bool:
-        """True if the stamp the last :meth:`check` passed moves the reference back."""
+        """Return True if the stamp the last :meth:`check` passed moves the reference back."""
         return self._reanchor_pending
 
     def accept(self, stamp_ns: int) -> None:

@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-``bag_player``: replays a bag with its recorded timing and publishes ``/clock`` (no rosbag2 needed).
+``bag_player``.
+
+Replays a bag with its recorded timing and publishes ``/clock`` (no rosbag2 needed).
 
 Reads a rosbag2 bag directory (MCAP or sqlite3 storage) or a bare ``.mcap`` / ``.db3``
 through :class:`ipss_ros.bag.BagReader` and publishes every selected topic's messages
@@ -239,9 +255,12 @@ class BagPlayer(Node):
         self._executor: SingleThreadedExecutor | None = None
         count = sum(reader.topics[t].message_count for t in selected)
         self.get_logger().info(
-            f'{cfg.bag}: {count} messages on {len(selected)} topic(s), {reader.duration_ns / 1e9:.3f} s from '
-            f'{reader.start_ns} ns; rate {cfg.rate:g}, start offset {cfg.start_offset_ns / 1e9:g} s'
-            f'{", loop" if cfg.loop else ""}{", clock on " + cfg.clock_topic if cfg.publish_clock else ""}'
+            f'{cfg.bag}: {count} messages on {len(selected)} topic(s), '
+            f'{reader.duration_ns / 1e9:.3f} s from '
+            f'{reader.start_ns} ns; rate {cfg.rate:g}, start offset '
+            f'{cfg.start_offset_ns / 1e9:g} s'
+            f'{", loop" if cfg.loop else ""}'
+            f'{", clock on " + cfg.clock_topic if cfg.publish_clock else ""}'
         )
 
     # --- pacing ----------------------------------------------------------------------------
@@ -360,8 +379,9 @@ def _play(node: Node) -> None:
 
 def main(args: Sequence[str] | None = None) -> int:
     """
-    Console script ``bag_player``: play the bag; exit 0 at the end or on SIGINT/SIGTERM,
-    2 with one FATAL line for a bad bag or configuration.
+    Console script ``bag_player``: play the bag.
+
+    Exit 0 at the end or on SIGINT/SIGTERM, 2 with one FATAL line for a bad bag or configuration.
     """
     return run(BagPlayer, name=NODE_NAME, args=args, spin=_play, fatal_errors=(BagError,))
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``bag_recorder``: records topics into a rosbag2 bag as serialized CDR (no rosbag2 needed).
 
@@ -32,15 +46,14 @@ Crash safety
     metadata.yaml) in ``destroy_node``, which :func:`ipss_ros.nodes.common.run` calls in its
     ``finally``; the process exits 0.
 
-``/diagnostics`` (every ``diagnostics_period_s``)
-    One status ``<node>: recording`` (``<node>`` = the fully qualified node name without the leading ``/``, e.g. ``bag_recorder``; hardware_id ``bag_recorder``): bag, totals
-    (``messages``, ``data_bytes``, ``chunks_written``, ``unflushed_messages`` — not yet on
-    disk —, ``write_rate_hz``), per topic
-    ``msgs.<topic>`` and ``drops.<topic>``. Drops are counted where they can be detected:
-    gaps in the publisher's sequence numbers (only while a topic has one publisher) and
-    the middleware's "message lost" events. Level WARN while nothing is recorded, after a
-    drop in the last :data:`RECENT_PROBLEM_S` or with skipped topics; ERROR after a failed
-    write; OK otherwise.
+``/diagnostics`` (every ``diagnostics_period_s``) One status ``<node>: recording`` (``<node>`` =
+the fully qualified node name without the leading ``/``, e.g. ``bag_recorder``; hardware_id
+``bag_recorder``): bag, totals (``messages``, ``data_bytes``, ``chunks_written``,
+``unflushed_messages`` — not yet on disk —, ``write_rate_hz``), per topic ``msgs.<topic>`` and
+``drops.<topic>``. Drops are counted where they can be detected: gaps in the publisher's sequence
+numbers (only while a topic has one publisher) and the middleware's "message lost" events. Level
+WARN while nothing is recorded, after a drop in the last :data:`RECENT_PROBLEM_S` or with skipped
+topics; ERROR after a failed write; OK otherwise.
 
 Parameters: the table :data:`PARAMETERS`; all read-only.
 """
@@ -85,8 +98,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 NODE_NAME = 'bag_recorder'
-#: The /diagnostics status is named ``<fully qualified node name without the leading />: recording``
-#: (:data:`DIAGNOSTIC_NAME` for the node ``/bag_recorder``): two recorders do not collide.
+#: The /diagnostics status is named ``<fully qualified node name without the leading />:
+#: recording`` (:data:`DIAGNOSTIC_NAME` for the node ``/bag_recorder``): two recorders do not
+#: collide.
 DIAGNOSTIC_TASK = 'recording'
 DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 #: A drop in the last this many seconds keeps the diagnostics at WARN [s].
@@ -182,7 +196,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 
 def message_class(msgtype: str) -> Any:
     """
-    The rclpy message class of ``pkg/msg/Type`` (or ``pkg/Type``), through importlib.
+    Return the rclpy message class of ``pkg/msg/Type`` (or ``pkg/Type``), through importlib.
 
     :raises ValueError: not a message type name.
     :raises ImportError: no Python package for it is installed.
@@ -197,7 +211,7 @@ def message_class(msgtype: str) -> Any:
 
 
 def offered_qos(profile: QoSProfile) -> OfferedQos:
-    """The rosbag2 record of an rclpy QoS profile (e.g. of a discovered publisher)."""
+    """Return the rosbag2 record of an rclpy QoS profile (e.g. of a discovered publisher)."""
     return OfferedQos(
         history=profile.history.name.lower(),
         depth=int(profile.depth),
@@ -213,8 +227,10 @@ def offered_qos(profile: QoSProfile) -> OfferedQos:
 
 def matching_qos(offered: Sequence[OfferedQos], depth: int) -> QoSProfile:
     """
-    A QoS that matches every offered profile: RELIABLE only if all are (else BEST_EFFORT),
-    TRANSIENT_LOCAL only if all are (else VOLATILE), KEEP_LAST ``depth``.
+    Return a QoS that matches every offered profile.
+
+    RELIABLE only if all are (else BEST_EFFORT), TRANSIENT_LOCAL only if all are (else VOLATILE),
+    KEEP_LAST ``depth``.
 
     Used for the recorder's subscriptions and, from the recorded profiles, the player's
     publishers (no profile recorded: RELIABLE, VOLATILE).
@@ -342,7 +358,8 @@ class BagRecorder(Node):
             self._start(cfg)
         except BaseException as err:
             # stopped (SIGINT/SIGTERM) or failed while starting: run() gets no node to destroy, so
-            # the bag is closed here (readable, possibly empty) or the log says that none was opened
+            # the bag is closed here (readable, possibly empty) or the log says that none was
+            # opened
             writer, self._writer = self._writer, None
             try:
                 Node.destroy_node(self)  # its rosout publisher first, as in destroy_node
@@ -378,9 +395,11 @@ class BagRecorder(Node):
         if cfg.max_duration_s > 0:
             self.create_timer(min(cfg.max_duration_s, 0.1), self._check_duration, clock=steady)
         self.get_logger().info(
-            f'recording to {cfg.output} (storage {cfg.storage}, compression {cfg.compression}, chunks of '
+            f'recording to {cfg.output} (storage {cfg.storage}, compression {cfg.compression}, '
+            'chunks of '
             f'{cfg.chunk_size_bytes} B flushed every {cfg.flush_period_s:g} s); topics: '
-            f'{", ".join(cfg.topics) if cfg.topics else "all"}; excluded: {", ".join(cfg.exclude) or "none"}'
+            f'{", ".join(cfg.topics) if cfg.topics else "all"}; excluded: '
+            f'{", ".join(cfg.exclude) or "none"}'
         )
         self._poll()
 
@@ -472,7 +491,8 @@ class BagRecorder(Node):
         seq = info.get('publication_sequence_number')
         if isinstance(seq, int) and rec.seq_trusted:
             if rec.last_seq is not None and seq <= rec.last_seq:
-                rec.seq_trusted = False  # another or a restarted publisher: gaps are ambiguous until the next poll
+                # another or a restarted publisher: gaps are ambiguous until the next poll
+                rec.seq_trusted = False
             elif rec.last_seq is not None and seq > rec.last_seq + 1 and rec.publishers == 1:
                 self._count_drop(rec, seq - rec.last_seq - 1)
             rec.last_seq = seq
@@ -589,7 +609,8 @@ class BagRecorder(Node):
         log = rclpy.logging.get_logger(NODE_NAME)
         if self._pending or self._dropped_before_clock:
             log.warning(
-                f'{len(self._pending) + self._dropped_before_clock} message(s) received before the first '
+                f'{len(self._pending) + self._dropped_before_clock} message(s) received before '
+                'the first '
                 '/clock were not recorded (no log time)'
             )
         try:
@@ -598,13 +619,18 @@ class BagRecorder(Node):
             log.error(f'cannot close the bag: {err}')
             return
         log.info(
-            f'closed {writer.path}: {writer.message_count} messages on {len(writer.topic_counts)} topic(s), '
+            f'closed {writer.path}: {writer.message_count} messages on '
+            f'{len(writer.topic_counts)} topic(s), '
             f'{writer.data_bytes} bytes'
         )
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script ``bag_recorder``: record until SIGINT/SIGTERM or ``max_duration_s`` (exit 0)."""
+    """
+    Console script ``bag_recorder``.
+
+    Record until SIGINT/SIGTERM or ``max_duration_s`` (exit 0).
+    """
     return run(BagRecorder, name=NODE_NAME, args=args)
 
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 rclpy utilities shared by every ``ipss_ros`` node.
 
@@ -55,8 +69,9 @@ def stamp_to_ns(stamp: Time) -> int:
 
 def ns_to_stamp(stamp_ns: int) -> Time:
     """
-    Integer nanoseconds since the epoch → ``builtin_interfaces/Time`` (floor division, so
-    negative stamps keep ``0 <= nanosec < 1e9``).
+    Integer nanoseconds since the epoch → ``builtin_interfaces/Time``.
+
+    (floor division, so negative stamps keep ``0 <= nanosec < 1e9``).
     """
     sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
     return Time(sec=sec, nanosec=nanosec)
@@ -114,8 +129,9 @@ def check_requests(
     node: Node, table: Sequence[ParamSpec], values: Mapping[str, Any], args: Sequence[str]
 ) -> None:
     """
-    Every ``-p`` / ``--params-file`` value the user gave ``node`` for a row of ``table`` is
-    the value it runs with, or the node does not start.
+    Refuse to start unless every value the user gave ``node`` is the value it runs with.
+
+    The values are every ``-p`` / ``--params-file`` value for a row of ``table``.
 
     The requests are read from ``args`` (:mod:`ipss_ros.params.requests`, rcl's precedence:
     node keys in the order they first appear, a later value under a key replacing an earlier
@@ -177,7 +193,11 @@ def sensor_input_qos(depth: int = 50) -> QoSProfile:
 
 
 def _format_value(value: object) -> str:
-    """KeyValue text: ``true``/``false`` for bools, ``%.6g`` for floats (``nan`` if unknown)."""
+    """
+    Format a KeyValue.
+
+    ``true``/``false`` for bools, ``%.6g`` for floats (``nan`` if unknown).
+    """
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, float):
@@ -191,7 +211,7 @@ def diagnostic_status(
     *, name: str, hardware_id: str, level: bytes, message: str, values: Mapping[str, object]
 ) -> DiagnosticStatus:
     """
-    A ``DiagnosticStatus`` with ``values`` as KeyValue pairs, in the mapping's order.
+    Return a ``DiagnosticStatus`` with ``values`` as KeyValue pairs, in the mapping's order.
 
     :param level: ``DiagnosticStatus.OK``, ``WARN``, ``ERROR`` or ``STALE``.
     """
@@ -212,8 +232,9 @@ SPIN_WAKE_S = 0.5
 
 def spin_waking(node: Node) -> None:
     """
-    ``rclpy.spin(node)``, with a no-op steady-clock timer that wakes the wait at least every
-    :data:`SPIN_WAKE_S`.
+    Spin ``node`` as ``rclpy.spin`` does, waking at least every :data:`SPIN_WAKE_S`.
+
+    A no-op steady-clock timer wakes the wait.
 
     On SIGINT rclpy's handler triggers a guard condition to wake the executor's ``rcl_wait``,
     and the ``KeyboardInterrupt`` is raised once Python runs again. rmw_fastrtps 8.4.3 (the

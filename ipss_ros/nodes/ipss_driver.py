@@ -1,11 +1,26 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``ipss_driver``: the IPSS sun-vector estimator as a ROS 2 node (paper §2.3, eqs. 3–10).
 
 A thin node: each ADC frame goes message → Python floats → the core's per-sample path
-(:func:`ipss_ros.core.sun.adc_frame.check_lengths_one`, :func:`~ipss_ros.core.sun.adc_frame.screen_cells_one`,
-:func:`ipss_ros.core.sun.estimator.estimate_values`) → message. All physics and screening live
-in :mod:`ipss_ros.core`. The sun vector is published before the quality message and the
-diagnostics bookkeeping, which the timer turns into ``/diagnostics``.
+(:func:`ipss_ros.core.sun.adc_frame.check_lengths_one`,
+:func:`~ipss_ros.core.sun.adc_frame.screen_cells_one`,
+:func:`ipss_ros.core.sun.estimator.estimate_values`) → message. All physics and screening live in
+:mod:`ipss_ros.core`. The sun vector is published before the quality message and the diagnostics
+bookkeeping, which the timer turns into ``/diagnostics``.
 
 Topics
     ``ipss/raw`` (subscribed, ``sensor_msgs/msg/BatteryState``): one ADC frame.
@@ -138,8 +153,8 @@ from sensor_msgs.msg import BatteryState
 from std_msgs.msg import String
 
 NODE_NAME = 'ipss_driver'
-#: The /diagnostics status is named ``<fully qualified node name without the leading />: sun vector``
-#: (:data:`DIAGNOSTIC_NAME` for the node ``/ipss_driver``).
+#: The /diagnostics status is named ``<fully qualified node name without the leading />: sun
+#: vector`` (:data:`DIAGNOSTIC_NAME` for the node ``/ipss_driver``).
 DIAGNOSTIC_TASK = 'sun vector'
 DIAGNOSTIC_NAME = f'{NODE_NAME}: {DIAGNOSTIC_TASK}'
 RAW_TOPIC = 'ipss/raw'
@@ -171,11 +186,15 @@ DROP_REASONS = FRAME_REASONS + ESTIMATE_REASONS + ('nonfinite_output',)
 #: Cell screening reasons (every entry of CELL_REASONS except 'ok').
 MASK_REASONS = tuple(r for r in CELL_REASONS if r != 'ok')
 
+#: How the start-up log names the albedo map of ``albedo_map_file``.
+MAP_LABELS = {'': 'the shipped TOMS map', ZONAL_MAP: 'the built-in zonal model'}
+
 
 class IpssDriverLogic(NodeLogic):
     """
-    ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring);
-    the logic of both node forms, :class:`IpssDriver` and :class:`IpssDriverManaged`.
+    ADC frames on ``ipss/raw`` → sun vector, quality and diagnostics (see the module docstring).
+
+    The logic of both node forms, :class:`IpssDriver` and :class:`IpssDriverManaged`.
     """
 
     def _declare(self) -> None:
@@ -184,7 +203,8 @@ class IpssDriverLogic(NodeLogic):
     def _configure(self) -> None:
         self._cfg = build_config(self._values)
         cfg = self._cfg
-        # the status name carries the node's real name: two drivers (namespaces, renamed) do not collide
+        # the status name carries the node's real name: two drivers (namespaces, renamed) do not
+        # collide
         self._diag_name = f'{self.get_fully_qualified_name().lstrip("/")}: {DIAGNOSTIC_TASK}'
         self._gate = StampGate(max_future_ns=cfg.max_future_ns, what='frame stamp')
         est = cfg.estimator
@@ -290,20 +310,26 @@ class IpssDriverLogic(NodeLogic):
             msg = f'cells {list(cfg.disabled_cells)} disabled'
             if cfg.enabled_min_cells < 3:
                 self.get_logger().warning(
-                    f'{msg}: some directions now see only {cfg.enabled_min_cells} enabled cell(s) within '
+                    f'{msg}: some directions now see only {cfg.enabled_min_cells} enabled '
+                    'cell(s) within '
                     f'max_incidence_deg={math.degrees(est.max_incidence_rad):g}; no estimate there'
                 )
             else:
                 self.get_logger().info(msg)
         if self._aided:
             self.get_logger().info(
-                f'albedo_mode={cfg.albedo_mode} with {self.resolve_topic_name(ATTITUDE_TOPIC)} (<= {cfg.attitude_timeout_s:g} s) '
-                f'and {self.resolve_topic_name(GNSS_TOPIC)} (<= {cfg.position_timeout_s:g} s), map '
-                f'{ {"": "the shipped TOMS map", ZONAL_MAP: "the built-in zonal model"}.get(cfg.albedo_map_file, cfg.albedo_map_file)}; else the min_current_a threshold'
+                f'albedo_mode={cfg.albedo_mode} with {self.resolve_topic_name(ATTITUDE_TOPIC)} '
+                f'(<= {cfg.attitude_timeout_s:g} s) '
+                f'and {self.resolve_topic_name(GNSS_TOPIC)} (<= {cfg.position_timeout_s:g} s), '
+                'map '
+                f'{MAP_LABELS.get(cfg.albedo_map_file, cfg.albedo_map_file)}; '
+                'else the min_current_a threshold'
             )
         self.get_logger().info(
-            f'method={est.method} weighting={est.weighting} averaging_window={cfg.averaging_window} '
-            f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} hardware_id={cfg.hardware_id}; '
+            f'method={est.method} weighting={est.weighting} '
+            f'averaging_window={cfg.averaging_window} '
+            f'min_current_a={est.min_current_a:g} frame_id={cfg.frame_id} '
+            f'hardware_id={cfg.hardware_id}; '
             f'waiting for {self.resolve_topic_name(RAW_TOPIC)}'
         )
 
@@ -336,7 +362,8 @@ class IpssDriverLogic(NodeLogic):
                 ATTITUDE_TOPIC,
                 'wrong_frame',
                 f'frame_id {msg.header.frame_id!r} / child_frame_id '
-                f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / {frames.body_frame_id!r}',
+                f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / '
+                f'{frames.body_frame_id!r}',
             )
             return
         o = msg.pose.pose.orientation
@@ -384,7 +411,11 @@ class IpssDriverLogic(NodeLogic):
         self._fix = (stamp_ns, r_i, v_i)
 
     def _fresh_fix(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
-        """The fix extrapolated to ``stamp_ns`` (``(fix stamp, r_i_m)``), or ``None`` when stale."""
+        """
+        Return the fix extrapolated to ``stamp_ns``.
+
+        (``(fix stamp, r_i_m)``), or ``None`` when stale.
+        """
         fix = self._fix
         if fix is None or abs(stamp_ns - fix[0]) > self._cfg.position_timeout_s * NS_PER_S:
             return None
@@ -392,7 +423,9 @@ class IpssDriverLogic(NodeLogic):
 
     def _aiding(self, stamp_ns: int) -> EarthView | None:
         """
-        The cells' view of the Earth for this frame, or ``None`` (attitude or position stale).
+        Return the cells' view of the Earth for this frame, or ``None``.
+
+        (attitude or position stale).
 
         Also refreshes the orbit-geometry eclipse (:attr:`_sun_fraction`) from a fresh position.
         """
@@ -406,7 +439,8 @@ class IpssDriverLogic(NodeLogic):
         period_ns = cfg.albedo_update_period_s * NS_PER_S
         att = self._attitude
         if att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
-            # position only: the orbit-geometry eclipse, refreshed with each fix and once per period
+            # position only: the orbit-geometry eclipse, refreshed with each fix and once per
+            # period
             if (
                 fix[0] != self._geometry_fix_ns
                 or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns
@@ -450,9 +484,11 @@ class IpssDriverLogic(NodeLogic):
         usable: list[bool] | None,
     ) -> tuple[SunValues, str]:
         """
-        The estimate and its albedo mode (``ALBEDO_MODES_IN_USE``); with ``fdi`` the fit runs
-        through the cell health (:class:`~ipss_ros.core.sun.health.CellHealth`), which also
-        updates every cell's evidence from this frame.
+        Return the estimate and its albedo mode (``ALBEDO_MODES_IN_USE``).
+
+        With ``fdi`` the fit runs through the cell health
+        (:class:`~ipss_ros.core.sun.health.CellHealth`), which also updates every cell's evidence
+        from this frame.
         """
         est = self._cfg.estimator
         view = self._aiding(stamp_ns)
@@ -466,7 +502,8 @@ class IpssDriverLogic(NodeLogic):
                 else [a and b for a, b in zip(usable, self._view_usable)]
             )
             result = self._fit(stamp_ns, voltage_v, temp_c, keep, None)
-            # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
+            # culling that leaves too few cells, or only dark ones, must not decide: the threshold
+            # mode does
             if result.reason not in (ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY):
                 return result, 'culled'
             if (
@@ -493,7 +530,11 @@ class IpssDriverLogic(NodeLogic):
         usable: list[bool] | None,
         albedo_ratio: list[float] | None,
     ) -> SunValues:
-        """One fit: through the cell health when ``fdi`` is on (its changes logged), else the estimator."""
+        """
+        One fit: through the cell health when ``fdi`` is on.
+
+        (its changes logged), else the estimator.
+        """
         # what the fit saw, for the χ² exclusion count (:meth:`_count_excluded`)
         self._fit_albedo = albedo_ratio
         if self._health is None:
@@ -568,8 +609,10 @@ class IpssDriverLogic(NodeLogic):
             return
         if gate.reanchoring:
             self.get_logger().warning(
-                f'frame stamps went back: {gate.reanchor_after} increasing frames before the last accepted stamp '
-                f'{gate.last_ns} ns; that stamp is taken as the outlier and the gate follows the new stamps'
+                f'frame stamps went back: {gate.reanchor_after} increasing frames before the '
+                'last accepted stamp '
+                f'{gate.last_ns} ns; that stamp is taken as the outlier and the gate follows the '
+                'new stamps'
             )
             if self._averager is not None:
                 self._averager.reset()
@@ -622,7 +665,8 @@ class IpssDriverLogic(NodeLogic):
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
             self._drop('nonfinite_output', now)
             self.get_logger().error(
-                f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
+                f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; '
+                'dropped',
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
             return
@@ -656,18 +700,24 @@ class IpssDriverLogic(NodeLogic):
         self._last_sigma_rad = result.sigma_post_rad
 
     def _log_health_changes(self, changes: tuple[CellChange, ...], stamp_ns: int) -> None:
-        """One log line per cell that was declared failed or healthy again (every change, unthrottled)."""
+        """
+        One log line per cell that was declared failed or healthy again.
+
+        (every change, unthrottled).
+        """
         assert self._health is not None
         excluded = list(self._health.excluded_cells)
         for c in changes:
             if c.failed:
                 self.get_logger().warning(
                     f'cell {c.cell} declared failed and excluded: evidence {c.evidence:g} >= '
-                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); excluded cells {excluded}'
+                    f'fdi_fail_evidence (residual {c.z:.1f} sigma at stamp {stamp_ns} ns); '
+                    f'excluded cells {excluded}'
                 )
             else:
                 self.get_logger().info(
-                    f'cell {c.cell} healthy again: agreed with the fit for fdi_recover_frames frames '
+                    f'cell {c.cell} healthy again: agreed with the fit for fdi_recover_frames '
+                    'frames '
                     f'(stamp {stamp_ns} ns); excluded cells {excluded}'
                 )
 
@@ -757,7 +807,8 @@ class IpssDriverLogic(NodeLogic):
         elif now - self._last_ok_s > NO_OUTPUT_ERROR_S:
             level = DiagnosticStatus.ERROR
             parts.append(
-                f'no valid sun vector for {now - self._last_ok_s:.1f} s (last reason: {self._last_invalid_reason})'
+                f'no valid sun vector for {now - self._last_ok_s:.1f} s (last reason: '
+                f'{self._last_invalid_reason})'
             )
         if self._eclipse:
             level = max(level, DiagnosticStatus.WARN)

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 One node logic, two node forms: a plain ``rclpy`` node and a managed (lifecycle) node.
 
@@ -74,7 +88,11 @@ class NodeLogic:
     # --- entities --------------------------------------------------------------------------
 
     def _publisher(self, *args: Any, **kwargs: Any) -> Any:
-        """``create_publisher`` (a lifecycle publisher in a managed node), released by :meth:`_release`."""
+        """
+        ``create_publisher``.
+
+        (a lifecycle publisher in a managed node), released by :meth:`_release`.
+        """
         node: Any = self
         pub = node.create_publisher(*args, **kwargs)
         self._entities().append(('publisher', pub))
@@ -95,7 +113,7 @@ class NodeLogic:
         return timer
 
     def _entities(self) -> list[tuple[str, Any]]:
-        """The entities made through this class so far (created on first use, per node)."""
+        """Return the entities made through this class so far (created on first use, per node)."""
         entities: list[tuple[str, Any]] | None = getattr(self, '_logic_entities', None)
         if entities is None:
             entities = []
@@ -103,7 +121,7 @@ class NodeLogic:
         return entities
 
     def _release(self) -> None:
-        """Stop processing and destroy every publisher, subscription and timer made through this class."""
+        """Stop processing; destroy every publisher, subscription and timer made by this class."""
         self.active = False
         node: Any = self
         entities = self._entities()
@@ -117,7 +135,7 @@ class NodeLogic:
                 node.destroy_publisher(entity)
 
     def _bring_up(self) -> None:
-        """The plain node's start: declare, configure, start, active."""
+        """Return the plain node's start: declare, configure, start, active."""
         self._declare()
         self._configure()
         self._start()
@@ -125,7 +143,11 @@ class NodeLogic:
 
 
 class ManagedNode(LifecycleNode):
-    """The lifecycle form of a :class:`NodeLogic` (mix the logic in front: ``class X(Logic, ManagedNode)``)."""
+    """
+    The lifecycle form of a :class:`NodeLogic`.
+
+    (mix the logic in front: ``class X(Logic, ManagedNode)``).
+    """
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -153,7 +175,7 @@ class ManagedNode(LifecycleNode):
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
         """
-        Publishers of the logic are lifecycle publishers (enabled only while active).
+        Publish of the logic are lifecycle publishers (enabled only while active).
 
         rclpy's own publishers (parameter events, ``/rosout``) are made in ``Node.__init__``,
         before this node's lifecycle state machine exists: those stay plain publishers.

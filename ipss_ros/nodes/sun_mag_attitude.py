@@ -1,21 +1,34 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``sun_mag_attitude``: three-axis attitude from the IPSS sun vector and a magnetometer.
 
 A thin node around :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline` (gyro-free
 MEKF initialised from QUEST; its module docstring states the synchronisation policy).
 
-Topics
-    ``ipss/sun_vector`` (``geometry_msgs/Vector3Stamped``, unit, body frame) and, when present,
-    ``ipss/sun_quality`` (``Vector3Stamped``: ``vector.z`` = the driver's 1σ [rad]) — matched by
-    stamp; ``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame or the
-    magnetometer's frame ``magnetometer_frame_id``, rotated by ``magnetometer_q_bm``);
-    ``gnss/odom`` (``nav_msgs/Odometry``: position and velocity of the satellite in the
-    inertial frame or in ECEF ``ecef_frame_id``, converted; ``child_frame_id`` =
-    ``gnss_frame_id``, axes parallel to ``frame_id``); ``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``, A·m², body
-    frame: the dipole the controller commands from the stamp until the next), which lets the
-    filter model the control torque (the pipeline's "Magnetorquer commands"; without it the
-    control torque is followed as a disturbance, with a larger random walk). All
-    subscriptions are best effort, so reliable and best-effort publishers both match.
+Topics ``ipss/sun_vector`` (``geometry_msgs/Vector3Stamped``, unit, body frame) and, when present,
+``ipss/sun_quality`` (``Vector3Stamped``: ``vector.z`` = the driver's 1σ [rad]) — matched by stamp;
+``magnetometer`` (``sensor_msgs/MagneticField``, tesla, body frame or the magnetometer's frame
+``magnetometer_frame_id``, rotated by ``magnetometer_q_bm``); ``gnss/odom`` (``nav_msgs/Odometry``:
+position and velocity of the satellite in the inertial frame or in ECEF ``ecef_frame_id``,
+converted; ``child_frame_id`` = ``gnss_frame_id``, axes parallel to ``frame_id``);
+``magnetorquer/dipole`` (``geometry_msgs/Vector3Stamped``, A·m², body frame: the dipole the
+controller commands from the stamp until the next), which lets the filter model the control torque
+(the pipeline's "Magnetorquer commands"; without it the control torque is followed as a
+disturbance, with a larger random walk). All subscriptions are best effort, so reliable and
+best-effort publishers both match.
 
     ``attitude`` (``nav_msgs/Odometry``): ``frame_id`` = inertial frame, ``child_frame_id`` =
     body frame; ``pose.pose.orientation`` = q_ib (body w.r.t. inertial), its covariance in the
@@ -106,8 +119,9 @@ NO_OUTPUT_ERROR_S = 5.0
 
 class SunMagAttitudeLogic(NodeLogic):
     """
-    See the module docstring; the logic of both node forms, :class:`SunMagAttitude` and
-    :class:`SunMagAttitudeManaged`.
+    See the module docstring.
+
+    The logic of both node forms, :class:`SunMagAttitude` and :class:`SunMagAttitudeManaged`.
     """
 
     def _declare(self) -> None:
@@ -117,11 +131,13 @@ class SunMagAttitudeLogic(NodeLogic):
         self.cfg = build_config(self.values)
         self.frames = build_input_frames(self.values)
         self.pipe = AttitudePipeline(self.cfg)
-        # load (or, first on a machine, compile) the filter's compiled steps before the first message
+        # load (or, first on a machine, compile) the filter's compiled steps before the first
+        # message
         warm_up(self.cfg)
         self.max_future_ns = int(self.values['max_future_s'] * 1e9)
         self.max_wait_s = self.values['max_wait_s']
-        # the status name carries the node's real name: two instances (namespaces, renamed) do not collide
+        # the status name carries the node's real name: two instances (namespaces, renamed) do not
+        # collide
         self._diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: {DIAGNOSTIC_TASK}"
         self._quality: dict[int, float] = {}
         self._first_seen: dict[int, float] = {}  # stamp -> wall time of its first message
@@ -165,7 +181,11 @@ class SunMagAttitudeLogic(NodeLogic):
     # --- input ------------------------------------------------------------------------------
 
     def _stamp(self, msg_stamp: object, what: str) -> int:
-        """The checked stamp [ns] of an input (:mod:`ipss_ros.core.stamps`), or :class:`InputError`."""
+        """
+        Return the checked stamp [ns] of an input.
+
+        (:mod:`ipss_ros.core.stamps`), or :class:`InputError`.
+        """
         self._last_input_s = time.monotonic()
         if self._first_input_s is None:
             self._first_input_s = self._last_input_s
@@ -280,10 +300,12 @@ class SunMagAttitudeLogic(NodeLogic):
 
     def _note_stale(self, stamp: int) -> None:
         """
-        REANCHOR_AFTER consecutive stale stamps, increasing among themselves, mean the filter
-        time was set by an outlier (a stamp ahead that no clock could judge, e.g. replayed data
-        on the wall clock) or the source's time went back: the filter restarts and
-        re-initialises from QUEST at the next stamp, instead of refusing everything after.
+        Count a stale stamp; restart the filter after REANCHOR_AFTER of them.
+
+        REANCHOR_AFTER consecutive stale stamps, increasing among themselves, mean the filter time
+        was set by an outlier (a stamp ahead that no clock could judge, e.g. replayed data on the
+        wall clock) or the source's time went back: the filter restarts and re-initialises from
+        QUEST at the next stamp, instead of refusing everything after.
         """
         run = self._stale_run
         if run and stamp < run[-1]:
@@ -294,8 +316,10 @@ class SunMagAttitudeLogic(NodeLogic):
             return
         t_ns = self.pipe.filter.t_ns
         self.get_logger().warning(
-            f"{len(run)} consecutive measurements older than the filter time {t_ns} ns (the newest "
-            f"{(t_ns - run[-1]) / 1e9 if t_ns is not None else math.nan:.3f} s before it): the filter time came from an "
+            f'{len(run)} consecutive measurements older than the filter time {t_ns} ns (the '
+            'newest '
+            f'{(t_ns - run[-1]) / 1e9 if t_ns is not None else math.nan:.3f} s before it): the '
+            'filter time came from an '
             "outlier stamp or the input's time went back; the filter restarts from QUEST"
         )
         self.pipe.filter = Mekf(self.cfg.mekf)  # as the pipeline does after a divergence
@@ -304,9 +328,10 @@ class SunMagAttitudeLogic(NodeLogic):
 
     def _flush_ready(self) -> None:
         """
-        Process the oldest waiting stamps, in order, while each is complete (sun and field) or
-        has waited max_wait_s. A newer stamp does not close an older one: the sun vector comes
-        through the driver and may arrive after the next epoch's field.
+        Process the oldest waiting stamps, in order, while each is complete.
+
+        (sun and field) or has waited max_wait_s. A newer stamp does not close an older one: the
+        sun vector comes through the driver and may arrive after the next epoch's field.
         """
         if not self.active:
             return
@@ -421,7 +446,8 @@ class SunMagAttitudeLogic(NodeLogic):
         values['time_since_output_s'] = (
             math.inf if self._last_publish_s is None else wall - self._last_publish_s
         )
-        # what the node outputs, first: inputs flow (the last NO_OUTPUT_ERROR_S) but no attitude is published
+        # what the node outputs, first: inputs flow (the last NO_OUTPUT_ERROR_S) but no attitude is
+        # published
         silent = (
             self._last_input_s is not None
             and wall - self._last_input_s <= NO_OUTPUT_ERROR_S
@@ -434,13 +460,15 @@ class SunMagAttitudeLogic(NodeLogic):
             recent = {r: n - self._drops_at_publish.get(r, 0) for r, n in st.drops.items()}
             recent = {r: n for r, n in recent.items() if n > 0}
             why = (
-                f" (dropped since: {', '.join(f'{r} {n}' for r, n in sorted(recent.items(), key=lambda x: -x[1]))})"
+                ' (dropped since: '
+                f"{', '.join(f'{r} {n}' for r, n in sorted(recent.items(), key=lambda x: -x[1]))})"
                 if recent
                 else ''
             )
             level, message = (
                 DiagnosticStatus.ERROR,
-                f"inputs arrive but no attitude published for {values['time_since_output_s']:.1f} s{why}",
+                'inputs arrive but no attitude published for '
+                f"{values['time_since_output_s']:.1f} s{why}",
             )
         elif not last:
             level, message = DiagnosticStatus.WARN, 'waiting for ipss/sun_vector and magnetometer'
@@ -490,7 +518,11 @@ def main(args: list[str] | None = None) -> None:
 
 
 def main_managed(args: list[str] | None = None) -> None:
-    """Console-script entry point (``ros2 run ipss_ros sun_mag_attitude_managed``): the lifecycle node."""
+    """
+    Console-script entry point (``ros2 run ipss_ros sun_mag_attitude_managed``).
+
+    The lifecycle node.
+    """
     sys.exit(run(SunMagAttitudeManaged, name=NODE_NAME, args=args))
 
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 ``truth_sim``: a simulated Q-SAT in orbit, publishing sensor telemetry, truth and ``/clock``.
 
@@ -20,7 +34,8 @@ Measurements (what a real Q-SAT would send)
     the ADCS computer knows of its own actuation (the satellite's residual dipole, which
     also acts, is not in it).
 Truth
-    ``truth/sun_vector`` (``geometry_msgs/Vector3Stamped``): unit satellite→Sun direction, body frame.
+    ``truth/sun_vector`` (``geometry_msgs/Vector3Stamped``): unit satellite→Sun direction, body
+    frame.
     ``truth/attitude`` (``nav_msgs/Odometry``): ``frame_id`` inertial, ``child_frame_id`` body;
     orientation q_ib (body w.r.t. inertial), ``twist.angular`` the body rate w.r.t. inertial in
     body axes [rad/s], position in the inertial frame, ``twist.linear`` velocity in body axes.
@@ -29,7 +44,8 @@ Truth
     satellite [lx] (128 klx × (1 AU/r)² × visible fraction of the disc; 0 in umbra).
     ``truth/cell_voltage`` (``sensor_msgs/BatteryState``): noise-free sense voltages from the
     true currents [V] and the true cell temperatures [°C].
-    ``truth/albedo_voltage`` (``sensor_msgs/BatteryState``): the Earth-albedo part of those voltages [V].
+    ``truth/albedo_voltage`` (``sensor_msgs/BatteryState``): the Earth-albedo part of those
+    voltages [V].
 ``/clock`` (``rosgraph_msgs/Clock``) for every epoch.
 
 Pacing: ``real_time_factor`` = 1 follows the wall clock, N > 1 runs N times faster, 0 as
@@ -137,14 +153,20 @@ class TruthSim(Node):
         self.wall0 = time.monotonic()
         sc = self.cfg.scenario
         self.get_logger().info(
-            f"scenario {sc.name!r}: {sc.epoch_utc} + {sc.duration_s:g} s, {len(self.sim)} epochs at {1 / sc.step_s:g} Hz, "
-            f"LTDN {sc.ltdn_hours:g} h, attitude {sc.attitude_mode}, albedo {_albedo_source(self.cfg)}, seed {self.cfg.seed}; "
+            f'scenario {sc.name!r}: {sc.epoch_utc} + {sc.duration_s:g} s, {len(self.sim)} epochs '
+            f'at {1 / sc.step_s:g} Hz, '
+            f'LTDN {sc.ltdn_hours:g} h, attitude {sc.attitude_mode}, albedo '
+            f'{_albedo_source(self.cfg)}, seed {self.cfg.seed}; '
             f"truth-only perturbations: {', '.join(self.cfg.perturbations.changed()) or 'none'}"
         )
         self.timer = self.create_timer(0.001, self._tick)
 
     def _waiting(self) -> bool:
-        """True while ``wait_for_subscribers`` holds the start (logged every few seconds)."""
+        """
+        Return True while ``wait_for_subscribers`` holds the start.
+
+        (logged every few seconds).
+        """
         need = self.values['wait_for_subscribers']
         if self.k > 0 or need == 0:
             return False
@@ -183,7 +205,8 @@ class TruthSim(Node):
                 for p in (*self.pub.values(), self.clock_pub)
             )
             self.get_logger().info(
-                f"scenario complete: {self.k} epochs published{'' if acked else ' (not all acknowledged)'}"
+                f'scenario complete: {self.k} epochs '
+                f"published{'' if acked else ' (not all acknowledged)'}"
             )
             self.context.try_shutdown()
 

@@ -1,4 +1,24 @@
-"""Parameters of ``sun_mag_attitude``: the table :data:`PARAMETERS`, :func:`build_config` (the attitude pipeline's configuration, used by the node and by the offline tools) and :func:`build_input_frames` (the frames its inputs may be in)."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Parameters of ``sun_mag_attitude``.
+
+The table :data:`PARAMETERS`, :func:`build_config` (the attitude pipeline's configuration, used by
+the node and by the offline tools) and :func:`build_input_frames` (the frames its inputs may be
+in).
+"""
 
 from __future__ import annotations
 
@@ -220,7 +240,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'magnetometer_frame_id',
         'qsat_magnetometer',
         "the magnetometer's own frame, accepted besides the body "
-        "frame and rotated by magnetometer_q_bm; empty = body frame only [-]",
+        'frame and rotated by magnetometer_q_bm; empty = body frame only [-]',
         read_only=_RO,
     ),
     ParamSpec(
@@ -243,7 +263,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 
 
 def build_input_frames(values: Mapping[str, Any]) -> InputFrames:
-    """:class:`InputFrames` (the accepted input frames) from the parameter values; :class:`ConfigError` names the key."""
+    """
+    :class:`InputFrames` (the accepted input frames) from the parameter values.
+
+    :class:`ConfigError` names the key.
+    """
     q = values['magnetometer_q_bm']
     if q is None or len(q) != 4:
         raise ConfigError(

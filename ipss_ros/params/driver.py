@@ -1,4 +1,23 @@
-"""Parameters of ``ipss_driver``: the table :data:`PARAMETERS` and :func:`build_config`, which validates the values and builds the driver's configuration (used by the node and by the offline tools)."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Parameters of ``ipss_driver``.
+
+The table :data:`PARAMETERS` and :func:`build_config`, which validates the values and builds the
+driver's configuration (used by the node and by the offline tools).
+"""
 
 from __future__ import annotations
 
@@ -81,7 +100,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'albedo_mode',
         'model',
         'albedo handling while attitude and position are fresh: model (predicted '
-        'albedo current per cell fitted in the ML model), cull (cells seeing the sunlit Earth not used) or '
+        'albedo current per cell fitted in the ML model), cull (cells seeing the sunlit Earth '
+        'not used) or '
         'threshold (no aiding: attitude and gnss/odom not subscribed) [-]',
         read_only=_RO,
         constraints='one of: model, cull, threshold',
@@ -90,7 +110,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'albedo_map_file',
         '',
         'TOMS-format mean reflectivity map (288 x 180, percent) the albedo '
-        'prediction integrates; empty = the TOMS-EP map shipped with the package, zonal = the built-in zonal model [-]',
+        'prediction integrates; empty = the TOMS-EP map shipped with the package, zonal = the '
+        'built-in zonal model [-]',
         read_only=_RO,
     ),
     ParamSpec(

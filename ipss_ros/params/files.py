@@ -1,7 +1,23 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Params files read without rclpy: :func:`node_values` gives what a ROS params file gives one node
-(the blocks whose node-name key matches the node's fully qualified name, in rcl's order and with
-its wildcards); :data:`DEFAULT_PARAMS` is the shipped ``config/qsat.yaml``.
+Params files read without rclpy.
+
+:func:`node_values` gives what a ROS params file gives one node (the blocks whose node-name key
+matches the node's fully qualified name, in rcl's order and with its wildcards);
+:data:`DEFAULT_PARAMS` is the shipped ``config/qsat.yaml``.
 
 rcl (Jazzy, ``rcl_yaml_param_parser`` + rclpy) matches a block's key against the node's fully
 qualified name: ``/**`` matches every node, ``/**/ipss_driver`` a node named ``ipss_driver`` in
@@ -30,9 +46,10 @@ _TOKEN = r'[A-Za-z0-9_]+'
 
 def key_pattern(key: str) -> re.Pattern[str]:
     """
-    The fully qualified node names a params-file block key matches (rcl's wildcards).
+    Return the fully qualified node names a params-file block key matches (rcl's wildcards).
 
-    :param key: e.g. ``/**``, ``/**/ipss_driver``, ``/sat1/ipss_driver``, ``/*/ipss_driver``, ``ipss_driver``.
+    :param key: e.g. ``/**``, ``/**/ipss_driver``, ``/sat1/ipss_driver``, ``/*/ipss_driver``,
+        ``ipss_driver``.
     """
     if not key.startswith('/'):
         key = '/' + key
@@ -61,9 +78,10 @@ def fully_qualified_name(node: str, namespace: str = '/') -> str:
 
 def node_values(params_file: Path | str, node: str, namespace: str = '/') -> dict[str, Any]:
     """
-    What a ROS params file gives the node ``namespace``/``node``: every block whose key matches
-    its fully qualified name, in file order, each overriding the ones before; ``[]`` → None (an
-    array parameter given as ``[]`` stays unset in rclpy).
+    Return what a ROS params file gives the node ``namespace``/``node``.
+
+    Every block whose key matches its fully qualified name, in file order, each overriding the ones
+    before; ``[]`` → None (an array parameter given as ``[]`` stays unset in rclpy).
 
     :raises ConfigError: the file cannot be read, or no block but ``/**`` matches the node.
     """

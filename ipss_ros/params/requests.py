@@ -1,7 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-What the user asked a node for on its command line: every ``-p`` and ``--params-file`` entry
-of the ROS arguments, read without rclpy (:func:`requested_values`), so that a node can check
-that each one was applied.
+What the user asked a node for on its command line.
+
+Every ``-p`` and ``--params-file`` entry of the ROS arguments, read without rclpy
+(:func:`requested_values`), so that a node can check that each one was applied.
 
 rcl merges the overrides silently into one table of node keys: a key keeps the place where it
 first appeared (a plain ``-p key:=value`` joins ``/**``), a later value under the same key
@@ -77,12 +92,12 @@ class Request:
 
     @property
     def wildcard(self) -> bool:
-        """True for a key with ``*`` (lower precedence than the node's own name)."""
+        """Return True for a key with ``*`` (lower precedence than the node's own name)."""
         return '*' in self.node_pattern
 
 
 def scalar(text: str) -> Any:
-    """A scalar as rcl's parameter parser types it: bool, int, float or str."""
+    """Return a scalar as rcl's parameter parser types it: bool, int, float or str."""
     if text in _BOOL:
         return _BOOL[text]
     try:
@@ -104,7 +119,7 @@ def _typed(node: Any) -> Any:
 
 
 def matches(pattern: str, fqn: str) -> bool:
-    """True if the node key ``pattern`` selects the node whose fully qualified name is ``fqn``."""
+    """Return True if the node key ``pattern`` selects the node of fully qualified name ``fqn``."""
     p = pattern if pattern.startswith('/') else '/' + pattern
     regex = ''.join(
         '(/[^/]+)*' if t == '**' else '/' + re.escape(t).replace(r'\*', '[^/]+')
@@ -184,8 +199,9 @@ def requests_from_args(args: Sequence[str]) -> list[Request]:
 
 def requested_values(args: Sequence[str], fqn: str) -> dict[str, tuple[Request, list[Request]]]:
     """
-    Per key: the request that should win for the node ``fqn``, and every request for that key
-    that matched, in argv order.
+    Return, per key, the request that should win for the node ``fqn``.
+
+    And every request for that key that matched, in argv order.
 
     rcl merges every params file and ``-p`` (which joins ``/**``) into one table of node keys, a
     key keeping the place where it first appeared and a later value replacing an earlier one
@@ -207,5 +223,9 @@ def requested_values(args: Sequence[str], fqn: str) -> dict[str, tuple[Request, 
 
 
 def _node_key(pattern: str) -> str:
-    """A node key as rcl's table holds it (``ipss_driver`` and ``/ipss_driver`` are one key)."""
+    """
+    Return a node key as rcl's table holds it.
+
+    (``ipss_driver`` and ``/ipss_driver`` are one key).
+    """
     return pattern if pattern.startswith('/') else '/' + pattern

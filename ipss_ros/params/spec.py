@@ -1,4 +1,22 @@
-"""One row of a node's parameter table (:class:`ParamSpec`): name, default or type, description with unit, range, read_only; rclpy enforces the range itself."""
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+One row of a node's parameter table (:class:`ParamSpec`).
+
+Name, default or type, description with unit, range, read_only; rclpy enforces the range itself.
+"""
 
 from __future__ import annotations
 
@@ -33,14 +51,14 @@ class ParamSpec:
     constraints: str = ''
 
     @property
-    def type(self) -> Parameter.Type:
-        """The parameter's static type (from ``default``)."""
+    def type(self) -> Parameter.Type:  # noqa: A003 (the name of rclpy's descriptor field)
+        """Return the static ROS parameter type, from ``default``."""
         if isinstance(self.default, Parameter.Type):
             return self.default
         return Parameter.Type.from_parameter_value(self.default)
 
     def descriptor(self) -> ParameterDescriptor:
-        """The ``ParameterDescriptor`` rclpy enforces (range for DOUBLE / INTEGER only)."""
+        """Return the ``ParameterDescriptor`` rclpy enforces (range for DOUBLE / INTEGER only)."""
         desc = ParameterDescriptor(
             name=self.name,
             type=self.type.value,
@@ -58,6 +76,7 @@ class ParamSpec:
                 desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
             else:
                 raise TypeError(
-                    f'{self.name}: a range needs a DOUBLE or INTEGER parameter, not {self.type.name}'
+                    f'{self.name}: a range needs a DOUBLE or INTEGER parameter, not '
+                    f'{self.type.name}'
                 )
         return desc

@@ -1,5 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Parameters of ``truth_sim``: the table :data:`PARAMETERS` and :func:`build_sim_config` (the simulator's configuration, used by the node and by the offline tools).
+Parameters of ``truth_sim``.
+
+The table :data:`PARAMETERS` and :func:`build_sim_config` (the simulator's configuration, used by
+the node and by the offline tools).
 
 Truth-only perturbations (:mod:`ipss_ros.core.sim.perturbations`) are parameters like any
 other, all neutral by default, and a scenario may carry a ``perturbations`` mapping of the
@@ -71,7 +88,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec(
         'albedo_map_file',
         '',
-        f"TOMS mean reflectivity map (.dat, percent); empty = the TOMS maps shipped with the "
+        f'TOMS mean reflectivity map (.dat, percent); empty = the TOMS maps shipped with the '
         f"package, '{ZONAL_MAP}' = the built-in zonal model [-]",
         read_only=_RO,
     ),
@@ -167,7 +184,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec(
         'field_error_rms_t',
         0.0,
-        'geomagnetic model error (crustal + external fields IGRF lacks): RMS magnitude; 0 = off [T]',
+        'geomagnetic model error (crustal + external fields IGRF lacks): RMS magnitude; 0 = off '
+        '[T]',
         (0.0, 1e-5),
         _RO,
     ),
@@ -215,7 +233,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'residual_dipole_am2',
         [0.05, 0.05, 0.05],
         "constant part of the satellite's residual magnetic dipole, body axes "
-        "(3 doubles) [A*m^2]",
+        '(3 doubles) [A*m^2]',
         read_only=_RO,
     ),
     ParamSpec(
@@ -257,7 +275,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'centre_of_pressure_offset_b_m',
         [0.0, 0.0, 0.0],
         "centre of pressure (the sphere's centre) w.r.t. the centre of "
-        "mass, body axes (3 doubles) [m]",
+        'mass, body axes (3 doubles) [m]',
         read_only=_RO,
     ),
     ParamSpec(
@@ -377,14 +395,16 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'wait_for_subscribers',
         0,
         'start publishing only once ipss/raw, magnetometer and gnss/odom each have this '
-        'many subscribers (0 = start at once), so a fast simulation loses no epoch to discovery [-]',
+        'many subscribers (0 = start at once), so a fast simulation loses no epoch to discovery '
+        '[-]',
         (0, 100),
         _RO,
     ),
 )
 
 
-#: The perturbation parameters by group (the rows of the mismatch matrix, ``bench/bench_mismatch.py``).
+#: The perturbation parameters by group (the rows of the mismatch matrix,
+#: ``bench/bench_mismatch.py``).
 PERTURBATION_GROUPS: dict[str, tuple[str, ...]] = {
     'field_error': tuple(FLAT_FIELD_ERROR),
     'magnetometer': (
@@ -423,7 +443,8 @@ PERTURBATION_GROUPS: dict[str, tuple[str, ...]] = {
     ),
     'cloud_albedo': ('cloud_variability',),
 }
-#: The keys a scenario's ``perturbations`` mapping may set: every group's, and the constant residual dipole.
+#: The keys a scenario's ``perturbations`` mapping may set: every group's, and the constant
+#: residual dipole.
 PERTURBATION_KEYS: frozenset[str] = frozenset(
     k for keys in PERTURBATION_GROUPS.values() for k in keys
 ) | {'residual_dipole_am2'}
@@ -444,7 +465,9 @@ def _same(a: Any, b: Any) -> bool:
 
 def scenario_values(values: Mapping[str, Any], scenario: Scenario) -> dict[str, Any]:
     """
-    The parameter values with the scenario's ``perturbations`` applied where a parameter is at its default.
+    Return the parameter values with the scenario's ``perturbations`` applied.
+
+    A perturbation applies where its parameter is at its default.
 
     :raises ConfigError: the scenario sets a key that is not a perturbation parameter.
     """
@@ -453,7 +476,8 @@ def scenario_values(values: Mapping[str, Any], scenario: Scenario) -> dict[str, 
         if key not in PERTURBATION_KEYS:
             raise ConfigError(
                 key,
-                f"scenario {scenario.name!r}: not a perturbation parameter (allowed: {', '.join(sorted(PERTURBATION_KEYS))})",
+                f'scenario {scenario.name!r}: not a perturbation parameter (allowed: '
+                f"{', '.join(sorted(PERTURBATION_KEYS))})",
             )
         if _same(values.get(key, _DEFAULTS[key]), _DEFAULTS[key]):
             out[key] = value
@@ -488,7 +512,7 @@ def build_sim_config(
         raise ConfigError(
             'control_attitude_source',
             "'external' needs an in-process caller that supplies the estimate; "
-            "truth_sim offers truth or modelled",
+            'truth_sim offers truth or modelled',
         )
     perturbation_keys = (
         set(PERTURBATION_KEYS)

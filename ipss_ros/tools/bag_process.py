@@ -1,10 +1,24 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Offline processing of a bag without DDS: the driver's batch estimator (and the attitude filter).
 
 Usage::
 
-    python -m ipss_ros.tools.bag_process IN_BAG OUT_BAG [--attitude] [--params-file config/qsat.yaml]
-        [--compression none|zstd|lz4]
+    python -m ipss_ros.tools.bag_process IN_BAG OUT_BAG [--attitude] [--params-file
+    config/qsat.yaml] [--compression none|zstd|lz4]
 
 What it does
     1. Reads every ``ipss/raw`` frame (``sensor_msgs/msg/BatteryState``, the ``ipss_driver``
@@ -97,7 +111,8 @@ EULER_TOPIC = 'attitude/euler_orbit'
 UNIT_NORM_TOL = 1e-9
 #: Show progress bars from this many messages on.
 PROGRESS_MIN_MESSAGES = 20_000
-#: The attitude filter hands its outputs over in blocks of this many epochs (written while it computes the next).
+#: The attitude filter hands its outputs over in blocks of this many epochs (written while it
+#: computes the next).
 ATTITUDE_BLOCK_EPOCHS = 10_000
 
 _NS_PER_S = 1_000_000_000
@@ -136,8 +151,10 @@ def gate_frames(
     n_cells: int,
 ) -> RawFrames:
     """
-    The driver's frame checks over all frames: its stamp gate (:class:`~ipss_ros.core.stamps.StampGate`:
-    zero, negative, duplicate, out of order) and array lengths, in the given (log-time) order.
+    Return the driver's frame checks over all frames.
+
+    Its stamp gate (:class:`~ipss_ros.core.stamps.StampGate`: zero, negative, duplicate, out of
+    order) and array lengths, in the given (log-time) order.
     """
     drops: dict[str, int] = {}
     keep: list[int] = []
@@ -169,8 +186,9 @@ def gate_frames(
 
 def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, NDArray[np.bool_]]:
     """
-    Screening + moving average + :func:`estimate_batch` over all frames (``driver``: a
-    :class:`~ipss_ros.nodes.ipss_driver.DriverConfig`).
+    Screening + moving average + :func:`estimate_batch` over all frames.
+
+    (``driver``: a :class:`~ipss_ros.nodes.ipss_driver.DriverConfig`).
 
     :return: the batch result and the mask of rows that ``ipss_driver`` would publish
         (valid, finite, unit norm within :data:`UNIT_NORM_TOL`).
@@ -224,8 +242,10 @@ def process_bag(
     progress: bool | None = None,
 ) -> ProcessReport:
     """
-    Run the driver's batch estimator (and with ``attitude`` the attitude pipeline) over
-    ``bag_in`` and write ``bag_out`` (module docstring).
+    Run the driver's batch estimator.
+
+    (and with ``attitude`` the attitude pipeline) over ``bag_in`` and write ``bag_out`` (module
+    docstring).
 
     :param progress: progress bars on stderr; None = only for inputs of
         :data:`PROGRESS_MIN_MESSAGES` messages or more.
@@ -266,7 +286,8 @@ def process_bag(
         if reader.topics[raw_topic].msgtype != 'sensor_msgs/msg/BatteryState':
             raise BagError(
                 bag_in,
-                f'{raw_topic} is {reader.topics[raw_topic].msgtype}, expected sensor_msgs/msg/BatteryState',
+                f'{raw_topic} is {reader.topics[raw_topic].msgtype}, expected '
+                'sensor_msgs/msg/BatteryState',
             )
         prefix = '/' if raw_topic.startswith('/') else ''
         out_names = [SUN_TOPIC, QUALITY_TOPIC] + (
@@ -278,7 +299,8 @@ def process_bag(
 
         try:
             with BagWriter(bag_out, compression=compression) as writer:
-                # the input's messages: their chunks copied unchanged when the input allows it, else one by one below
+                # the input's messages: their chunks copied unchanged when the input allows it,
+                # else one by one below
                 passed = writer.add_topics_from(reader, exclude=replaced, pass_through=True)
                 report = _process(
                     reader,
@@ -310,8 +332,10 @@ def _process(
     show: bool,
 ) -> ProcessReport:
     """
-    The body of :func:`process_bag`: one pass over the input, the estimators, the output topics.
-    ``keep``: the input topics to copy message by message (None: their chunks were copied).
+    Return the body of :func:`process_bag`.
+
+    One pass over the input, the estimators, the output topics. ``keep``: the input topics to copy
+    message by message (None: their chunks were copied).
     """
     # one pass over the input: the messages to copy kept (bytes), the frames decoded
     in_log: list[int] = []
@@ -321,7 +345,8 @@ def _process(
     logs: list[int] = []
     volts: list[Any] = []
     temps: list[Any] = []
-    # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the whole bag)
+    # the attitude step's inputs, kept from this one pass (re-reading a topic decompresses the
+    # whole bag)
     attitude_topics: dict[str, list[Any]] = {}
     if pipe_cfg is not None:
         attitude_topics = {
@@ -444,7 +469,7 @@ def _write_pairs(
     second: tuple[str, list[bytes]],
     show: bool,
 ) -> None:
-    """Two output topics with the same log times, in log-time order, the first's message before the second's."""
+    """Interleave two output topics of the same log times, the first's message first."""
     data: list[bytes] = [b''] * (2 * len(first[1]))
     data[0::2], data[1::2] = first[1], second[1]
     _write_in_order(
@@ -456,8 +481,10 @@ def _read_stamped(
     reader: BagReader, records: list[Any], count: int, strings: int, fields: Any
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
     """
-    ``(stamps, log times, values)`` of a topic's messages: :func:`decode_stamped_doubles`, or the
-    full deserializer (``fields(msg)`` → the same doubles) for bytes that are not plain little-endian CDR.
+    ``(stamps, log times, values)`` of a topic's messages.
+
+    :func:`decode_stamped_doubles`, or the full deserializer (``fields(msg)`` → the same doubles)
+    for bytes that are not plain little-endian CDR.
     """
     stamps: list[int] = []
     logs: list[int] = []
@@ -508,10 +535,11 @@ def _run_attitude(
     frame_ids: tuple[str, str, str],
 ) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
     """
-    The attitude pipeline over the bag's fixes, fields, commands and the new sun vectors, in
-    stamp order (:func:`ipss_ros.core.attitude.batch.iter_batch`), in blocks of
-    :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their
-    ``attitude`` and ``attitude/euler_orbit`` CDR.
+    Run the attitude pipeline over the bag's fixes, fields, commands and new sun vectors.
+
+    In stamp order (:func:`ipss_ros.core.attitude.batch.iter_batch`), in blocks of
+    :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their ``attitude``
+    and ``attitude/euler_orbit`` CDR.
     """
     from ipss_ros.core.attitude.batch import BatchInputs, fix_checks, iter_batch
     from ipss_ros.core.frames import quat_to_dcm
@@ -534,7 +562,8 @@ def _run_attitude(
     )
     st, sl = frames.stamp_ns[rows], frames.log_ns[rows]
 
-    # the events of a stamp go in together (as bag_process always did): sort each kind by stamp, ties by log time
+    # the events of a stamp go in together (as bag_process always did): sort each kind by stamp,
+    # ties by log time
     def by_stamp(t: NDArray[np.int64], lt: NDArray[np.int64]) -> NDArray[np.int64]:
         return np.lexsort((lt, t))
 
@@ -551,7 +580,8 @@ def _run_attitude(
         mag_stamp_ns=mt[om],
         mag_b_t=mag[om],
     )
-    # the log time of an output: the latest input of its stamp; the GNSS variance: the latest usable one
+    # the log time of an output: the latest input of its stamp; the GNSS variance: the latest
+    # usable one
     all_t = np.concatenate([ct, gt, mt, st])
     all_l = np.concatenate([cl, gl, ml, sl])
     order = np.lexsort((all_l, all_t))
@@ -604,10 +634,11 @@ def _run_attitude(
 
 class _Ahead:
     """
-    An iterator run in a thread from construction on, up to two items ahead of the caller:
-    the caller handles an item while the next ones are computed. Iterate it once; an exception
-    of the iterator is re-raised to the caller; :meth:`close` (also at the end of the iteration)
-    lets the thread end without its items being taken.
+    An iterator run in a thread from construction on, up to two items ahead of the caller.
+
+    The caller handles an item while the next ones are computed. Iterate it once; an exception of
+    the iterator is re-raised to the caller; :meth:`close` (also at the end of the iteration) lets
+    the thread end without its items being taken.
     """
 
     def __init__(self, items: Iterator[Any]) -> None:
@@ -703,7 +734,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     drops = ', '.join(f'{k} {v}' for k, v in sorted(rep.drops.items())) or 'none'
     reasons = ', '.join(f'{k} {v}' for k, v in sorted(rep.reasons.items()))
     print(
-        f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames dropped: {drops})'
+        f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames '
+        f'dropped: {drops})'
         + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '')
         + f', {rep.copied_messages} input messages copied'
     )

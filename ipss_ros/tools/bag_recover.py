@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Recover a recording that was not closed (SIGKILL, power loss, full disk) into a valid bag.
 
@@ -30,8 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command; returns the exit code."""
     parser = argparse.ArgumentParser(
         prog='python -m ipss_ros.tools.bag_recover',
-        description='Rebuild a valid rosbag2 bag (MCAP) from a recording whose writer was killed: every complete '
-        'chunk up to the first truncated record is kept.',
+        description='Rebuild a valid rosbag2 bag (MCAP) from a recording whose writer was killed: '
+        'every complete chunk up to the first truncated record is kept.',
     )
     parser.add_argument('input', help='the unclosed bag directory, or its .mcap file')
     parser.add_argument('output', help='the bag directory to create (must not exist)')

@@ -1,9 +1,24 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Monte-Carlo campaigns of the simulated stack (truth + driver + filter, in-process, no DDS).
 
 Usage::
 
-    python -m ipss_ros.tools.campaign CONFIG.yaml [--workers N | --scheduler tcp://HOST:PORT] [--output DIR]
+    python -m ipss_ros.tools.campaign CONFIG.yaml [--workers N | --scheduler tcp://HOST:PORT]
+    [--output DIR]
 
 ``CONFIG.yaml`` (example: ``config/campaign_example.yaml``) has two blocks:
 
@@ -64,8 +79,8 @@ from ipss_ros.core.errors import ConfigError, IpssError
 import numpy as np
 import yaml
 
-#: Metrics of :class:`ipss_ros.tools.inprocess.RunResult` summarised over the runs (key, label, unit; ``a.b``: field ``b``
-#: of the nested record ``a``).
+#: Metrics of :class:`ipss_ros.tools.inprocess.RunResult` summarised over the runs (key, label,
+#: unit; ``a.b``: field ``b`` of the nested record ``a``).
 SUMMARY_METRICS = (
     ('sun_mean_deg', 'sun error, mean', 'deg'),
     ('sun_p95_deg', 'sun error, p95', 'deg'),
@@ -104,7 +119,7 @@ class Perturbation:
     apply: str = 'set'
 
     @classmethod
-    def parse(cls, target: str, spec: Any) -> "Perturbation":
+    def parse(cls, target: str, spec: Any) -> 'Perturbation':
         """Check one YAML entry; :class:`ConfigError` names ``perturbations.TARGET``."""
         key = f'perturbations.{target}'
         root = target.split('.', 1)[0]
@@ -147,7 +162,9 @@ class Perturbation:
         p = dict(self.params)
         shape = None if self.size is None else (self.size,)
         if self.dist == 'fixed':
-            out: Any = p['value'] if shape is None else [p['value']] * self.size  # type: ignore[operator]
+            out: Any = (  # type: ignore[operator]
+                p['value'] if shape is None else [p['value']] * self.size
+            )
         elif self.dist == 'uniform':
             out = rng.uniform(float(p['low']), float(p['high']), size=shape)
         elif self.dist == 'normal':
@@ -204,7 +221,9 @@ def _combine(nominal: Any, drawn: Any, apply: str, key: str) -> Any:
 
 def apply_path(obj: Any, path: Sequence[str], fn: Any, key: str) -> Any:
     """
-    A copy of the dataclass ``obj`` with the field at ``path`` replaced by ``fn(current value)``.
+    Return a copy of the dataclass ``obj`` with the field at ``path`` replaced.
+
+    The new value is ``fn(current value)``.
 
     Nested frozen dataclasses are rebuilt with :func:`dataclasses.replace`, so their own
     validation runs on the new value.
@@ -244,7 +263,11 @@ class CampaignConfig:
 
     @property
     def digest(self) -> str:
-        """SHA-256 of the YAML text with ``runs`` and ``output`` left out (more runs resume a campaign)."""
+        """
+        SHA-256 of the YAML text with ``runs`` and ``output`` left out.
+
+        (more runs resume a campaign).
+        """
         doc = yaml.safe_load(self.text)
         doc.get('campaign', {}).pop('runs', None)
         doc.get('campaign', {}).pop('output', None)
@@ -337,7 +360,11 @@ def load_campaign(path: str | Path) -> CampaignConfig:
 
 @functools.lru_cache(maxsize=4)
 def _nominal(params_file: str, scenarios_file: str, albedo_map_file: str) -> tuple[Any, Any, Any]:
-    """(driver config, nominal SimConfig without scenario override, filter config) from the params file."""
+    """
+    Return (driver config, nominal SimConfig, filter config) from the params file.
+
+    The SimConfig has no scenario override.
+    """
     from ipss_ros.params.attitude import build_config as attitude_config
     from ipss_ros.params.driver import build_config as driver_config
     from ipss_ros.params.files import DEFAULT_PARAMS, node_values
@@ -352,7 +379,11 @@ def _nominal(params_file: str, scenarios_file: str, albedo_map_file: str) -> tup
 
 
 def draw_run(cfg: CampaignConfig, index: int) -> tuple[str, dict[str, Any], int]:
-    """(scenario, draws by target, simulator seed) of run ``index`` (module docstring: the draw order)."""
+    """
+    (scenario, draws by target, simulator seed) of run ``index``.
+
+    (module docstring: the draw order).
+    """
     rng = np.random.default_rng([cfg.seed, index])
     scenario = cfg.scenarios[int(rng.integers(len(cfg.scenarios)))]
     draws = {p.target: p.draw(rng) for p in cfg.perturbations}
@@ -438,7 +469,11 @@ def run_one(cfg: CampaignConfig, index: int) -> dict[str, Any]:
 
 
 def read_runs(path: Path) -> dict[int, dict[str, Any]]:
-    """The finished runs of ``runs.jsonl`` by index (a line cut short by a kill is ignored)."""
+    """
+    Return the finished runs of ``runs.jsonl`` by index.
+
+    (a line cut short by a kill is ignored).
+    """
     out: dict[int, dict[str, Any]] = {}
     if not path.is_file():
         return out
@@ -491,7 +526,8 @@ def run_campaign(
     done = _open_store(cfg, out)
     todo = [i for i in range(cfg.runs) if i not in done]
     log(
-        f"campaign: {cfg.runs} runs, {len(done)} already in {out / 'runs.jsonl'}, {len(todo)} to run"
+        f"campaign: {cfg.runs} runs, {len(done)} already in {out / 'runs.jsonl'}, {len(todo)} to "
+        'run'
     )
     if todo:
         with (
@@ -518,7 +554,11 @@ def run_campaign(
 
 
 def metric(metrics: Mapping[str, Any], key: str) -> Any:
-    """The value of a :data:`SUMMARY_METRICS` key (``a.b``: field ``b`` of the nested record ``a``) in a run's metrics."""
+    """
+    Return the value of a :data:`SUMMARY_METRICS` key.
+
+    (``a.b``: field ``b`` of the nested record ``a``) in a run's metrics.
+    """
     value: Any = metrics
     for part in key.split('.'):
         value = value[part]
@@ -556,7 +596,11 @@ def _flat(rec: dict[str, Any]) -> dict[str, Any]:
 def write_report(
     cfg: CampaignConfig, records: dict[int, dict[str, Any]], out: Path, *, worst: int = 5
 ) -> Path:
-    """``runs.csv``, ``report.md`` and ``hist_*.png`` from the records; returns the report's path."""
+    """
+    ``runs.csv``, ``report.md`` and ``hist_*.png`` from the records.
+
+    Returns the report's path.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
@@ -573,13 +617,16 @@ def write_report(
     ok = [r for r in records.values() if r['status'] == 'ok']
     failed = [r for r in records.values() if r['status'] != 'ok']
     lines = [
-        f'# Campaign report ({len(records)} of {cfg.runs} runs: {len(ok)} ok, {len(failed)} failed)',
+        f'# Campaign report ({len(records)} of {cfg.runs} runs: {len(ok)} ok, {len(failed)} '
+        'failed)',
         '',
         f"Campaign seed {cfg.seed}; scenarios {', '.join(cfg.scenarios)}; "
-        f"{'the scenario duration' if cfg.duration_s == 0 else f'{cfg.duration_s:g} s'} per run, statistics after {cfg.settle_s:g} s; "
-        f"convergence: attitude error below {cfg.converged_deg:g} deg to the end of the run; "
+        f"{'the scenario duration' if cfg.duration_s == 0 else f'{cfg.duration_s:g} s'} per run, "
+        f'statistics after {cfg.settle_s:g} s; '
+        f'convergence: attitude error below {cfg.converged_deg:g} deg to the end of the run; '
         f"filter {'given' if cfg.commands else 'NOT given'} the magnetorquer commands; "
-        f"albedo: {Path(cfg.albedo_map_file).name if cfg.albedo_map_file else 'built-in zonal model'}.",
+        'albedo: '
+        f"{Path(cfg.albedo_map_file).name if cfg.albedo_map_file else 'built-in zonal model'}.",
         '',
         'Perturbations: '
         + (
@@ -612,11 +659,13 @@ def write_report(
     never = int(np.sum(~np.isfinite(values['convergence_s']))) if ok else 0
     lines += [
         '',
-        f'Runs that never converged (attitude error not below {cfg.converged_deg:g} deg at the end): {never}.',
+        f'Runs that never converged (attitude error not below {cfg.converged_deg:g} deg at the '
+        f'end): {never}.',
         '',
         f'## The {min(worst, len(ok))} worst runs (by attitude error p95)',
         '',
-        '| run | seed [campaign, run] | sim seed | scenario | att p95 deg | att max deg | sun mean deg | rate mean deg/s | NEES | draws |',
+        '| run | seed [campaign, run] | sim seed | scenario | att p95 deg | att max deg | sun '
+        'mean deg | rate mean deg/s | NEES | draws |',
         '|---|---|---|---|---|---|---|---|---|---|',
     ]
     order = sorted(ok, key=lambda r: -np.nan_to_num(r['metrics']['att_p95_deg'], nan=np.inf))
@@ -624,8 +673,10 @@ def write_report(
         m = r['metrics']
         draws = ', '.join(f'{k}={json.dumps(v)}' for k, v in r['draws'].items())
         lines.append(
-            f"| {r['run']} | {r['seed']} | {r['sim_seed']} | {r['scenario']} | {m['att_p95_deg']:.4f} | {m['att_max_deg']:.4f} | "
-            f"{m['sun_mean_deg']:.3f} | {m['rate_mean_deg_s']:.5f} | {m['nees']['mean']:.2f} | {draws} |"
+            f"| {r['run']} | {r['seed']} | {r['sim_seed']} | {r['scenario']} | "
+            f"{m['att_p95_deg']:.4f} | {m['att_max_deg']:.4f} | "
+            f"{m['sun_mean_deg']:.3f} | {m['rate_mean_deg_s']:.5f} | {m['nees']['mean']:.2f} | "
+            f'{draws} |'
         )
     if failed:
         lines += ['', '## Failed runs', ''] + [
@@ -705,7 +756,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f'campaign: {len(records)} runs stored ({ok} ok); report {report}'
         + (
-            f'; attitude error mean over runs {np.nanmean(att):.4f} deg, worst run mean {np.nanmax(att):.4f} deg'
+            f'; attitude error mean over runs {np.nanmean(att):.4f} deg, worst run mean '
+            f'{np.nanmax(att):.4f} deg'
             if att
             else ''
         )

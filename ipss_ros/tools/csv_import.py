@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Import ground-station telemetry from CSV into a bag (``ipss/raw`` and ``magnetometer``).
 
@@ -131,7 +145,7 @@ def parse_utc_ns(text: str) -> int:
         if len(digits) > 9:
             raise ValueError(f'more than 9 fractional digits in {text!r}')
         frac_ns = int(digits.ljust(9, '0'))
-        text = text[: m.start()] + text[m.end() :]
+        text = text[: m.start()] + text[m.end():]
     if text.endswith(('Z', 'z')):
         text = text[:-1] + '+00:00'
     dt = datetime.fromisoformat(text)
@@ -142,7 +156,7 @@ def parse_utc_ns(text: str) -> int:
 
 
 def _number(text: str) -> float:
-    """A finite decimal number or ``nan`` (missing reading)."""
+    """Return a finite decimal number or ``nan`` (missing reading)."""
     value = float(text)  # ValueError for text and ''
     if math.isinf(value):
         raise ValueError('infinite')
@@ -221,7 +235,8 @@ def _row(path: Path, line: int, header: _Header, fields: Sequence[str]) -> Telem
     return TelemetryRow(line, stamp_ns, voltage, temp, mag)
 
 
-#: Byte-order marks and the encoding they announce (UTF-32 first: its LE mark starts like UTF-16's).
+#: Byte-order marks and the encoding they announce (UTF-32 first: its LE mark starts like
+#: UTF-16's).
 _BOMS = (
     (codecs.BOM_UTF32_LE, 'utf-32'),
     (codecs.BOM_UTF32_BE, 'utf-32'),
@@ -233,7 +248,7 @@ _BOMS = (
 
 def decode_text(path: Path, data: bytes) -> str:
     """
-    The text of a CSV file: UTF-8, or the UTF-8/16/32 its byte-order mark announces.
+    Return the text of a CSV file: UTF-8, or the UTF-8/16/32 its byte-order mark announces.
 
     :raises CsvError: ``file:line: not UTF-8 …`` naming the line and the byte (e.g. a cp1252
         ``°`` in a comment), or a file its byte-order mark does not describe.
@@ -301,7 +316,8 @@ def read_telemetry_csv(
                         path,
                         line,
                         header.time_column,
-                        f'time does not increase ({row.stamp_ns} ns after {last_ns} ns): non-monotonic time',
+                        f'time does not increase ({row.stamp_ns} ns after {last_ns} ns): '
+                        'non-monotonic time',
                     )
             except CsvError as err:
                 if not skip_bad_rows:
@@ -422,8 +438,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog='python -m ipss_ros.tools.csv_import',
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description='Import ground-station telemetry (CSV) into a bag with ipss/raw and magnetometer.',
-        epilog=doc[doc.index('CSV format') : doc.index('Errors')].rstrip(),
+        description='Import ground-station telemetry (CSV) into a bag (ipss/raw, magnetometer).',
+        epilog=doc[doc.index('CSV format'): doc.index('Errors')].rstrip(),
     )
     parser.add_argument('csv', help='the telemetry CSV file')
     parser.add_argument('bag', help='the bag directory to create (must not exist)')
@@ -480,8 +496,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for err in report.bad_rows:
         print(f'csv_import: skipped: {err}', file=sys.stderr)
     print(
-        f'wrote {report.bag}: {report.raw_messages} frames on {args.raw_topic}, {report.mag_messages} fields on '
-        f'{args.mag_topic}, {(report.end_ns - report.start_ns) / 1e9:g} s from {report.start_ns} ns'
+        f'wrote {report.bag}: {report.raw_messages} frames on {args.raw_topic}, '
+        f'{report.mag_messages} fields on '
+        f'{args.mag_topic}, {(report.end_ns - report.start_ns) / 1e9:g} s from {report.start_ns} '
+        'ns'
         + (f'; {len(report.bad_rows)} bad row(s) skipped' if report.bad_rows else '')
     )
     return 0

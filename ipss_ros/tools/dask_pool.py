@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Independent tasks on Dask distributed (or in-process), results as they finish, with a progress bar.
 
@@ -47,7 +61,7 @@ SLOW_WORKER_VARIABLE = 'MALLOC_TRIM_THRESHOLD_'
 
 
 def _worker_variable(name: str) -> str | None:
-    """The value of the environment variable ``name`` in the process this runs in."""
+    """Return the value of the environment variable ``name`` in the process this runs in."""
     return os.environ.get(name)
 
 
@@ -60,7 +74,7 @@ class TaskPool:
 
     @property
     def distributed(self) -> bool:
-        """True if tasks run on Dask workers."""
+        """Return True if tasks run on Dask workers."""
         return self._client is not None
 
     def n_workers(self) -> int:
@@ -76,8 +90,9 @@ class TaskPool:
 
     def on_every_worker(self, fn: Callable[..., Any], *args: Any) -> None:
         """
-        ``fn(*args)`` once in every connected worker (in this process when in-process), e.g. to
-        warm imports and compiled kernels before timing.
+        ``fn(*args)`` once in every connected worker.
+
+        (in this process when in-process), e.g. to warm imports and compiled kernels before timing.
         """
         if self._client is None:
             fn(*args)
@@ -94,7 +109,9 @@ class TaskPool:
         done_before: int = 0,
     ) -> Iterator[tuple[K, Any]]:
         """
-        ``fn(*args)`` for every ``(key, args)`` of ``tasks``; yields ``(key, result)`` as each finishes.
+        ``fn(*args)`` for every ``(key, args)`` of ``tasks``.
+
+        Yields ``(key, result)`` as each finishes.
 
         :param progress: show a tqdm bar on stderr.
         :param done_before: tasks finished in an earlier session (the bar starts there).
@@ -136,7 +153,7 @@ class TaskPool:
 @contextmanager
 def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[TaskPool]:
     """
-    A :class:`TaskPool` (module docstring); a local cluster is shut down on exit.
+    Return a :class:`TaskPool` (module docstring); a local cluster is shut down on exit.
 
     :param scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler, or None.
     :param workers: worker processes of the local cluster; 0 = in this process.
@@ -164,15 +181,18 @@ def task_pool(*, scheduler: str | None = None, workers: int = 2) -> Iterator[Tas
             )
             if slow:
                 logging.getLogger(__name__).warning(
-                    "%d of the workers run with %s set (Dask's nanny default), which costs about 1.5x CPU per run here: "
-                    "start them with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON=\"%s\" (README, Dask)",
+                    "%d of the workers run with %s set (Dask's nanny default), which costs about "
+                    '1.5x CPU per run here: '
+                    'start them with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON="%s" '
+                    '(README, Dask)',
                     len(slow),
                     SLOW_WORKER_VARIABLE,
                     WORKER_ENVIRON,
                 )
             yield TaskPool(
                 client,
-                f"Dask scheduler {scheduler} ({len(client.scheduler_info(n_workers=-1)['workers'])} workers)",
+                f'Dask scheduler {scheduler} '
+                f"({len(client.scheduler_info(n_workers=-1)['workers'])} workers)",
             )
         finally:
             client.close()

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The main job: the simulated Q-SAT stack end to end, recorded to MCAP and evaluated.
 
@@ -120,7 +134,8 @@ def run_demo(scenario: str, rtf: float, duration_s: float, out: Path) -> int:
         return 1
     print(paths['summary_md'].read_text(encoding='utf-8'))
     print(
-        f"bag: {bag}\nsummary: {paths['summary_md']} and {paths['summary_csv']}\nplots: {paths['plot']}\n"
+        f"bag: {bag}\nsummary: {paths['summary_md']} and {paths['summary_csv']}\nplots: "
+        f"{paths['plot']}\n"
         f"per-epoch errors: {paths['errors_csv']}\nnode logs: {out / 'logs'}"
     )
     return 0

@@ -1,18 +1,33 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The paper's error budget (Table 2) row by row, and its Figs. 6–8 as sweeps, for eq10, eq8 and ml.
 
 Usage::
 
-    python -m ipss_ros.tools.error_budget [--out DIR] [--units 100] [--directions 200] [--workers N | --scheduler tcp://HOST:PORT]
+    python -m ipss_ros.tools.error_budget [--out DIR] [--units 100] [--directions 200] [--workers N
+    | --scheduler tcp://HOST:PORT]
 
 What is simulated (Section 3.1 of the paper, one error source at a time, then all together):
 
-* **Truth**: ``--units`` simulated IPSS units, each seen from ``--directions`` sun directions uniform
-  on the sphere (no albedo, the calibration irradiance unless the seasonal row says otherwise);
-  per-cell temperatures uniform in −25…60 °C, independently per cell and sample (the on-orbit
-  range of Fig. 18 widened to the ground test's, as ``bench_sun_accuracy``); currents from the
-  shared cell model (eq. 6, :mod:`ipss_ros.core.sun.cell_model`) of the unit's *true* cells, read
-  through its true R_p.
+* **Truth**: ``--units`` simulated IPSS units, each seen from ``--directions`` sun directions
+  uniform on the sphere (no albedo, the calibration irradiance unless the seasonal row says
+  otherwise); per-cell temperatures uniform in −25…60 °C, independently per cell and sample (the
+  on-orbit range of Fig. 18 widened to the ground test's, as ``bench_sun_accuracy``); currents from
+  the shared cell model (eq. 6, :mod:`ipss_ros.core.sun.cell_model`) of the unit's *true* cells,
+  read through its true R_p.
 * **Error sources** (Table 2 magnitudes = the ``bound``): a hardware error (installation,
   R_p, K, I_max,T0) is drawn once per unit and cell, a sampling error (voltage, temperature)
   per sample and cell, the seasonal irradiance per sample. Each under the distribution
@@ -20,8 +35,8 @@ What is simulated (Section 3.1 of the paper, one error source at a time, then al
 
   - ``uniform``: uniform within ±bound (installation: tilt angle uniform in [0, bound]);
   - ``gauss``: Gaussian with σ = bound (installation: a 2-D Gaussian tilt, σ = bound per axis);
-  - ``fixed`` (installation only): every normal tilted by exactly the bound about a random
-    axis perpendicular to it (what ``truth_sim``'s :func:`~ipss_ros.core.sim.ipss_sensor.realise_cells`
+  - ``fixed`` (installation only): every normal tilted by exactly the bound about a random axis
+    perpendicular to it (what ``truth_sim``'s :func:`~ipss_ros.core.sim.ipss_sensor.realise_cells`
     does).
 
 * **Estimators**: ``ipss_driver``'s configuration from ``config/qsat.yaml`` (nominal cells, θ_d =
@@ -65,10 +80,17 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 METHODS = ('eq10', 'eq8', 'ml')
-#: Cell models of truth and estimator: ours (eq. 4 with the fitted Kelly slope) and a plain cosine law.
+#: Cell models of truth and estimator: ours (eq. 4 with the fitted Kelly slope) and a plain cosine
+#: law.
 MODELS = {
-    'kelly': 'eq. 4 with the Kelly slope a of config/qsat.yaml (0.014 A/rad beyond 55 deg), truth and estimators',
-    'cosine': 'a plain cosine law (a = 0) in the truth and the estimators (eq10 = eq8 then, and eq10 has no model error)',
+    'kelly': (
+        'eq. 4 with the Kelly slope a of config/qsat.yaml (0.014 A/rad beyond 55 deg), '
+        'truth and estimators'
+    ),
+    'cosine': (
+        'a plain cosine law (a = 0) in the truth and the estimators '
+        '(eq10 = eq8 then, and eq10 has no model error)'
+    ),
 }
 #: A method/model whose floor (no error at all) is above this is not a candidate for "reproduced":
 #: its figure would be its own model error, not the source's [deg].
@@ -172,7 +194,8 @@ SOURCES = (
     ),
 )
 SOURCE_BY_KEY = {s.key: s for s in SOURCES}
-#: The rows "all together" combines (the quantified Table-2 rows; albedo is the campaign's business).
+#: The rows "all together" combines (the quantified Table-2 rows; albedo is the campaign's
+#: business).
 TOGETHER = ('voltage', 'temperature', 'installation', 'sense_resistance', 'temp_coeff', 'i_max')
 
 #: Sweeps: figure, source, magnitudes (SI), the paper's points (magnitude SI, deg).
@@ -186,14 +209,16 @@ SWEEPS = {
     'fig8_current': ('i_max', tuple(np.arange(0, 9) * 0.5e-3), ((0.002, 0.52), (0.004, 1.07))),
 }
 
-# --- truth and one task ------------------------------------------------------------------------------
+# --- truth and one task --------------------------------------------------------------------------
 
 
 @functools.lru_cache(maxsize=4)
 def _estimator(params_file: str, model: str) -> Any:
     """
-    ``ipss_driver``'s estimator configuration with albedo culling off (module docstring); for
-    ``model='cosine'`` the Kelly slope is 0 (in the truth and in the estimator: a plain cosine law).
+    ``ipss_driver``'s estimator configuration with albedo culling off (module docstring).
+
+    For ``model='cosine'`` the Kelly slope is 0 (in the truth and in the estimator: a plain cosine
+    law).
     """
     from ipss_ros.params.driver import build_config
     from ipss_ros.params.files import DEFAULT_PARAMS, node_values
@@ -212,7 +237,11 @@ def _estimator(params_file: str, model: str) -> Any:
 def draw_error(
     rng: np.random.Generator, assumption: str, bound: float, shape: tuple[int, ...]
 ) -> FloatArray:
-    """Signed errors of magnitude ``bound`` under ``assumption`` (``uniform`` ±bound or ``gauss`` σ = bound)."""
+    """
+    Signed errors of magnitude ``bound`` under ``assumption``.
+
+    (``uniform`` ±bound or ``gauss`` σ = bound).
+    """
     if assumption == 'uniform':
         return rng.uniform(-bound, bound, size=shape)
     if assumption == 'gauss':
@@ -226,8 +255,9 @@ def tilt_angles_rad(
     rng: np.random.Generator, assumption: str, bound_rad: float, shape: tuple[int, ...]
 ) -> FloatArray:
     """
-    Installation tilt angles [rad]: ``fixed`` = bound, ``uniform`` in [0, bound], ``gauss``: the
-    magnitude of a 2-D Gaussian with σ = bound per tangent axis (Rayleigh).
+    Installation tilt angles [rad]: ``fixed`` = bound, ``uniform`` in [0, bound], ``gauss``.
+
+    The magnitude of a 2-D Gaussian with σ = bound per tangent axis (Rayleigh).
     """
     if assumption == 'fixed':
         return np.full(shape, bound_rad)
@@ -263,7 +293,11 @@ class Task:
 
 
 def simulate(task: Task) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-    """(true sun vectors, measured voltages, measured temperatures, ML voltage noise model) of ``task``."""
+    """
+    Simulate the measurements of ``task``.
+
+    Returns (true sun vectors, measured voltages, measured temperatures, ML voltage noise model).
+    """
     from ipss_ros.core.sun.cell_model import CellParams, photocurrent_a
 
     est = _estimator(task.params_file, task.model)
@@ -331,7 +365,11 @@ def simulate(task: Task) -> tuple[FloatArray, FloatArray, FloatArray, float]:
 
 
 def run_task(task: Task) -> dict[str, dict[str, float]]:
-    """Per method: ``mean_deg``, ``rms_deg``, ``p95_deg``, ``valid`` (share) over the task's samples."""
+    """
+    Per method: ``mean_deg``, ``rms_deg``, ``p95_deg``, ``valid``.
+
+    (share) over the task's samples.
+    """
     os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
     from ipss_ros.core.frames import angle_between_rad
     from ipss_ros.core.sun.estimator import estimate_batch
@@ -352,11 +390,15 @@ def run_task(task: Task) -> dict[str, dict[str, float]]:
     return out
 
 
-# --- the budget -----------------------------------------------------------------------------------------
+# --- the budget ----------------------------------------------------------------------------------
 
 
 def budget_tasks(*, units: int, directions: int, seed: int, params_file: str = '') -> list[Task]:
-    """The Table-2 rows (each source alone under each assumption, all together, the floor) and the sweeps."""
+    """
+    Return the Table-2 rows.
+
+    (each source alone under each assumption, all together, the floor) and the sweeps.
+    """
     tasks = []
     for model in MODELS:
         kw = {
@@ -389,7 +431,7 @@ Results = dict[str, dict[str, dict[str, float]]]
 
 
 def candidates(results: Results, key: str) -> list[tuple[str, str, str, float]]:
-    """(model, method, assumption, mean) of a Table-2 row whose method has no floor of its own in that model."""
+    """Return (model, method, assumption, mean) of a row whose method has no floor there."""
     out = []
     for model in MODELS:
         floor = results[f'table/{model}/none']
@@ -402,7 +444,7 @@ def candidates(results: Results, key: str) -> list[tuple[str, str, str, float]]:
 
 
 def closest(results: Results, key: str, paper: float) -> tuple[str, str, str, float]:
-    """The candidate (:func:`candidates`) closest to the paper's figure in ratio."""
+    """Return the candidate (:func:`candidates`) closest to the paper's figure in ratio."""
     return min(
         candidates(results, key),
         key=lambda c: abs(math.log(c[3] / paper)) if c[3] > 0 else math.inf,
@@ -417,30 +459,42 @@ def explain(results: Results, s: Source) -> str:
     if s.key == 'voltage':
         eq10 = results['table/kelly/voltage/gauss']['eq10']['mean_deg']
         return (
-            f"{span}; eq10 on the Kelly cells, which carries its own {results['table/kelly/none']['eq10']['mean_deg']:.2f} deg "
-            f"model error, gives {eq10:.2f} deg: the paper's Fig. 6 figure includes the cosine-law model error of eq. 10"
+            f'{span}; eq10 on the Kelly cells, which carries its own '
+            f"{results['table/kelly/none']['eq10']['mean_deg']:.2f} deg "
+            f"model error, gives {eq10:.2f} deg: the paper's Fig. 6 figure includes the "
+            'cosine-law model error of eq. 10'
         )
     if s.key == 'temperature':
         t_row = results['table/kelly/temperature/gauss']['eq8']['mean_deg']
         i_row = results['table/kelly/i_max/gauss']['eq8']['mean_deg']
         return (
-            f"{span}; the paper's '< 0.64' is a bound: a 3 degC thermistor error moves I_max(T) by K * 3 degC = 1.6 mA, "
-            f"less than the 2 mA I_max row's spread (eq8 gauss: {t_row:.2f} vs {i_row:.2f} deg), and we stay below the bound"
+            f"{span}; the paper's '< 0.64' is a bound: a 3 degC thermistor error moves I_max(T) "
+            'by K * 3 degC = 1.6 mA, '
+            f"less than the 2 mA I_max row's spread (eq8 gauss: {t_row:.2f} vs {i_row:.2f} deg), "
+            'and we stay below the bound'
         )
     if s.key == 'installation':
         return (
-            f"{span}; 0.16 deg needs tilts well below the 0.5 deg bound (uniform in [0, 0.5 deg] comes closest); "
-            f"a tilt of exactly 0.5 deg gives {results['table/kelly/installation/fixed']['ml']['mean_deg']:.2f} deg (ml)"
+            f'{span}; 0.16 deg needs tilts well below the 0.5 deg bound (uniform in [0, 0.5 deg] '
+            'comes closest); '
+            'a tilt of exactly 0.5 deg gives '
+            f"{results['table/kelly/installation/fixed']['ml']['mean_deg']:.2f} deg (ml)"
         )
     if s.key == 'temp_coeff':
         return (
             f"{span}; the paper's '< 0.50' is a bound and the K error acts only through |T - T0| "
-            f"(mean 21 degC for cells uniform in -25...60 degC): it stays below the bound"
+            f'(mean 21 degC for cells uniform in -25...60 degC): it stays below the bound'
         )
     if s.key == 'sense_resistance':
-        return f"{span}; 'up to 0.14' reads as a maximum, the figures here are means (p95 in budget.csv)"
+        return (
+            f"{span}; 'up to 0.14' reads as a maximum, the figures here are means (p95 in "
+            'budget.csv)'
+        )
     if s.key == 'i_max':
-        return f"{span}; a per-cell I_max,T0 spread is a per-cell gain error; the paper's figure needs a Gaussian sigma of about the bound"
+        return (
+            f"{span}; a per-cell I_max,T0 spread is a per-cell gain error; the paper's figure "
+            'needs a Gaussian sigma of about the bound'
+        )
     return span
 
 
@@ -509,27 +563,35 @@ def write_outputs(results: Results, out: Path, *, units: int, directions: int, s
     lines = [
         '# Table 2 of the paper, row by row',
         '',
-        f'Mean angular error [deg] over the valid estimates of {units} simulated units x {directions} sun directions '
-        f'(uniform on the sphere, no albedo), per-cell temperatures uniform in {TEMP_RANGE_C[0]:g}...{TEMP_RANGE_C[1]:g} degC; '
-        f'seed {seed}. Each error source alone at its Table-2 bound, then the six quantified sources together. Assumptions:',
+        f'Mean angular error [deg] over the valid estimates of {units} simulated units x '
+        f'{directions} sun directions '
+        '(uniform on the sphere, no albedo), per-cell temperatures uniform in '
+        f'{TEMP_RANGE_C[0]:g}...{TEMP_RANGE_C[1]:g} degC; '
+        f'seed {seed}. Each error source alone at its Table-2 bound, then the six quantified '
+        'sources together. Assumptions:',
         '',
-        f"* distribution **uniform**: {ASSUMPTIONS['uniform']}; **gauss**: {ASSUMPTIONS['gauss']}; installation also "
+        f"* distribution **uniform**: {ASSUMPTIONS['uniform']}; **gauss**: "
+        f"{ASSUMPTIONS['gauss']}; installation also "
         f"**fixed**: {ASSUMPTIONS['fixed']};",
         '* cell model, each cell of the table as **kelly / cosine**: '
         + '; '.join(f'**{k}**: {v}' for k, v in MODELS.items())
         + ';',
-        "* hardware errors (installation, R_p, K, I_max) drawn once per unit and cell, sampling errors (voltage, temperature) "
-        "per sample and cell; estimators in ipss_driver's configuration (theta_d 75 deg, binary weights, min_current 12.5 mA), "
-        "albedo culling off.",
+        '* hardware errors (installation, R_p, K, I_max) drawn once per unit and cell, sampling '
+        'errors (voltage, temperature) '
+        "per sample and cell; estimators in ipss_driver's configuration (theta_d 75 deg, binary "
+        'weights, min_current 12.5 mA), '
+        'albedo culling off.',
         '',
         'Floors without any error (kelly / cosine): '
         + ', '.join(
             f"{m} {floors['kelly'][m]['mean_deg']:.3f} / {floors['cosine'][m]['mean_deg']:.3f} deg"
             for m in METHODS
         )
-        + f". A method whose floor exceeds {FLOOR_LIMIT_DEG} deg (eq10 on the Kelly cells: its cosine law is a model error) is "
-        f"not a candidate for 'closest': its figure is mostly its own model error. 'reproduced' = the closest candidate within "
-        f"+-{100 * TOLERANCE:.0f} % of the paper.",
+        + f'. A method whose floor exceeds {FLOOR_LIMIT_DEG} deg (eq10 on the Kelly cells: '
+        'its cosine law is a model error) is '
+        "not a candidate for 'closest': its figure is mostly its own model error. 'reproduced' "
+        '= the closest candidate within '
+        f'+-{100 * TOLERANCE:.0f} % of the paper.',
         '',
         head,
         '|---|---|---|' + '---|' * (2 * len(METHODS)) + '---|---|',
@@ -593,7 +655,8 @@ def write_outputs(results: Results, out: Path, *, units: int, directions: int, s
         + (
             '100 % in every row.'
             if worst is None
-            else f'{len(invalid)} task/method pairs below 100 %, lowest {100 * worst[2]:.2f} % ({worst[0]}, {worst[1]}); '
+            else f'{len(invalid)} task/method pairs below 100 %, lowest {100 * worst[2]:.2f} % '
+            f'({worst[0]}, {worst[1]}); '
             'see budget.csv / the sweep CSVs (column valid).'
         ),
         '',
@@ -601,7 +664,7 @@ def write_outputs(results: Results, out: Path, *, units: int, directions: int, s
     lines += [
         '## Figs. 6-8 as sweeps',
         '',
-        "Each PNG: mean error vs magnitude, per method (colour), assumption (line style) and "
+        'Each PNG: mean error vs magnitude, per method (colour), assumption (line style) and '
         "cell model (kelly: circles, cosine: crosses); the paper's points as stars.",
         '',
     ]
@@ -679,7 +742,8 @@ def write_outputs(results: Results, out: Path, *, units: int, directions: int, s
                 for m in METHODS
             )
             lines.append(
-                f'* `{fig}`: paper {mag * s.display_scale:g} {s.display_unit} -> {deg} deg; ours (kelly / cosine) {ours}.'
+                f'* `{fig}`: paper {mag * s.display_scale:g} {s.display_unit} -> {deg} deg; ours '
+                f'(kelly / cosine) {ours}.'
             )
     md = out / 'budget.md'
     md.write_text('\n'.join(lines) + '\n', encoding='utf-8')
@@ -697,14 +761,19 @@ def run_budget(
     progress: bool = True,
     params_file: str = '',
 ) -> tuple[dict[str, dict[str, dict[str, float]]], Path]:
-    """Every task of :func:`budget_tasks` on the pool; (results by task name, the Markdown path)."""
+    """
+    Every task of :func:`budget_tasks` on the pool.
+
+    (results by task name, the Markdown path).
+    """
     from ipss_ros.tools.dask_pool import task_pool
 
     tasks = budget_tasks(units=units, directions=directions, seed=seed, params_file=params_file)
     results: dict[str, dict[str, dict[str, float]]] = {}
     with task_pool(scheduler=scheduler, workers=workers) as pool:
         print(
-            f'error_budget: {len(tasks)} tasks of {units} x {directions} samples on {pool.description}'
+            f'error_budget: {len(tasks)} tasks of {units} x {directions} samples on '
+            f'{pool.description}'
         )
         for name, r in pool.run(
             run_task, [(t.name, (t,)) for t in tasks], progress=progress, label='error_budget'

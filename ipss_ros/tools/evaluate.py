@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Evaluate the estimates in a bag against its truth: per-stamp errors, a Table-4-style summary, Fig.-17-style plots.
+Evaluate the estimates in a bag against its truth.
+
+Per-stamp errors, a Table-4-style summary, Fig.-17-style plots.
 
 Usage::
 
@@ -117,7 +133,8 @@ def read_topics(bag: Path | str, *, progress: bool | None = None) -> dict[str, d
         if names[TRUTH_SUN] is None:
             raise BagError(
                 bag,
-                f'no {TRUTH_SUN} topic: nothing to evaluate against (topics: {", ".join(sorted(reader.topics))})',
+                f'no {TRUTH_SUN} topic: nothing to evaluate against (topics: '
+                f'{", ".join(sorted(reader.topics))})',
             )
         wanted = {t: n for n, t in names.items() if t is not None}
         reader.check_types(list(wanted))
@@ -223,7 +240,11 @@ _LABELS = {
 
 
 def write_outputs(ev: Evaluation, out: Path, *, title: str) -> dict[str, Path]:
-    """Write errors.csv, summary.md, summary.csv and errors.png into ``out``; return their paths."""
+    """
+    Write errors.csv, summary.md, summary.csv and errors.png into ``out``.
+
+    Return their paths.
+    """
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         'errors_csv': out / 'errors.csv',

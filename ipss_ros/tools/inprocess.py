@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-The stack without DDS: one simulated run through the driver's estimator and the attitude filter, graded against the truth.
+The stack without DDS.
+
+One simulated run through the driver's estimator and the attitude filter, graded against the truth.
 
 The one runner of the benchmarks (``bench/bench_table4.py``, ``bench/bench_mismatch.py``) and
 of the Monte-Carlo campaigns (:mod:`ipss_ros.tools.campaign`). The same pieces the nodes and
@@ -79,7 +95,8 @@ IntArray = NDArray[np.int64]
 
 #: Two-sided 99 % interval of a single χ² sample.
 BAND_PROBABILITY = 0.99
-#: Default attitude error below which a run counts as converged [deg] (:attr:`RunResult.convergence_s`).
+#: Default attitude error below which a run counts as converged [deg]
+#: (:attr:`RunResult.convergence_s`).
 CONVERGED_DEG = 1.0
 #: A sun vector counts as sunlit truth when at least this fraction of the solar disc is visible.
 SUNLIT_FRACTION = 0.999
@@ -117,7 +134,11 @@ class CaseSpec:
 
 @dataclass(frozen=True)
 class Consistency:
-    """A normalised error squared over a run: mean, the 99 % band of the mean, share inside the per-sample band."""
+    """
+    A normalised error squared over a run.
+
+    Mean, the 99 % band of the mean, share inside the per-sample band.
+    """
 
     dof: int
     mean: float
@@ -128,7 +149,7 @@ class Consistency:
 
     @property
     def consistent(self) -> bool:
-        """The mean lies inside its band."""
+        """Return the mean lies inside its band."""
         return self.band[0] <= self.mean <= self.band[1]
 
     @classmethod
@@ -205,7 +226,11 @@ class RunResult:
 
 @dataclass(frozen=True)
 class Truth:
-    """The truth of every epoch (arrays over the epochs; frames and units as the simulator's step)."""
+    """
+    The truth of every epoch.
+
+    (arrays over the epochs; frames and units as the simulator's step).
+    """
 
     stamp_ns: IntArray
     sun_b: FloatArray
@@ -218,7 +243,11 @@ class Truth:
 
 @dataclass(frozen=True)
 class AttitudeTrack:
-    """The filter's outputs (what ``attitude`` carries): stamps [ns], ``q_ib``, body rate [rad/s], attitude covariance (inertial axes) [rad²]."""
+    """
+    The filter's outputs (what ``attitude`` carries).
+
+    Stamps [ns], ``q_ib``, body rate [rad/s], attitude covariance (inertial axes) [rad²].
+    """
 
     stamp_ns: IntArray
     q_ib: FloatArray
@@ -227,7 +256,11 @@ class AttitudeTrack:
 
 
 def effective_samples(x: FloatArray) -> float:
-    """``N / (1 + 2 Σ_k ρ_k)`` with the sample autocorrelation ρ summed while it exceeds 0.05 (≥ 1)."""
+    """
+    ``N / (1 + 2 Σ_k ρ_k)`` with the sample autocorrelation ρ summed while it exceeds 0.05.
+
+    (≥ 1).
+    """
     n = x.size
     if n < 3:
         return float(n)
@@ -270,7 +303,9 @@ def time_below(t_s: FloatArray, err: FloatArray, threshold: float) -> float:
 
 def time_stay_below(t_s: FloatArray, err: FloatArray, threshold: float) -> float:
     """
-    First time from which the error stays below ``threshold`` to the end (NaN if it ends above it; a NaN error is not below).
+    First time from which the error stays below ``threshold`` to the end.
+
+    (NaN if it ends above it; a NaN error is not below).
 
     :param t_s: sample times [s] (increasing); ``err``: errors at those times.
     """
@@ -307,7 +342,7 @@ def grade(
     cpu_s: float = math.nan,
 ) -> RunResult:
     """
-    The figures of one run (module docstring) from the truth and the estimators' outputs.
+    Return the figures of one run (module docstring) from the truth and the estimators' outputs.
 
     :param sun_b: ``(N, 3)`` the driver's sun vector at every epoch (read where ``published``).
     :param published: ``(N,)`` epochs with a vector ``ipss_driver`` would publish.
@@ -415,7 +450,11 @@ def _truth(stamps: IntArray, rows: dict[str, list[Any]]) -> Truth:
 
 
 def _simulate(sim: Simulator) -> tuple[Truth, dict[str, FloatArray]]:
-    """Every epoch of ``sim``: the truth, and the readings by step field name (:data:`_READING_KEYS`)."""
+    """
+    Every epoch of ``sim``.
+
+    The truth, and the readings by step field name (:data:`_READING_KEYS`).
+    """
     rows: dict[str, list[Any]] = {key: [] for key in (*_TRUTH_KEYS, *_READING_KEYS)}
     for k in range(len(sim)):
         _collect(rows, sim.step(k))
@@ -427,7 +466,11 @@ def _simulate(sim: Simulator) -> tuple[Truth, dict[str, FloatArray]]:
 def _run_batch(
     sim: Simulator, driver: DriverConfig, filter_cfg: PipelineConfig, *, commands: bool
 ) -> tuple[Truth, Any, Any, AttitudeTrack, Any]:
-    """The batch mode (module docstring): (truth, sun estimates, publish mask, attitude track, pipeline stats)."""
+    """
+    Return the batch mode (module docstring).
+
+    (truth, sun estimates, publish mask, attitude track, pipeline stats).
+    """
     from ipss_ros.tools.bag_process import (
         estimate_frames,
         RawFrames,
@@ -466,7 +509,11 @@ def _run_per_epoch(
     external: bool,
     settle_s: float,
 ) -> tuple[Truth, FloatArray, NDArray[np.bool_], AttitudeTrack, Any, dict[str, list[float]]]:
-    """The per-epoch mode (module docstring): as :func:`_run_batch`, plus the NIS samples after ``settle_s``."""
+    """
+    Return the per-epoch mode (module docstring).
+
+    As :func:`_run_batch`, plus the NIS samples after ``settle_s``.
+    """
     from ipss_ros.tools.bag_process import estimate_frames, RawFrames
 
     n = len(sim)
@@ -480,7 +527,7 @@ def _run_per_epoch(
     published = np.zeros(n, dtype=bool)
     out: list[Any] = []
     nis: dict[str, list[float]] = {'sun': [], 'mag': []}
-    seen = {label: 0 for label in nis}
+    seen = dict.fromkeys(nis, 0)
     for k in range(n):
         s = sim.step(k)
         _collect(rows, s)
@@ -542,15 +589,19 @@ def run_stack(
     label: str = '',
 ) -> RunResult:
     """
-    Simulate ``sim_cfg``, run the driver and the attitude filter over it and grade them (module docstring).
+    Simulate ``sim_cfg``, run the driver and the attitude filter over it and grade them.
+
+    (module docstring).
 
     The per-epoch mode runs when the simulator's controller steers with the stack's output
     (``sim_cfg.perturbations.control_attitude_source == "external"``) or ``nis`` is asked for;
     the batch mode otherwise.
 
-    :param driver: the ``ipss_driver`` configuration (nominal cells; the simulator's are perturbed).
+    :param driver: the ``ipss_driver`` configuration (nominal cells; the simulator's are
+        perturbed).
     :param filter_cfg: the ``sun_mag_attitude`` configuration.
-    :param settle_s: attitude, rate, NEES and NIS statistics start this long after the first epoch [s].
+    :param settle_s: attitude, rate, NEES and NIS statistics start this long after the first epoch
+        [s].
     :param commands: give the filter the magnetorquer commands (``magnetorquer/dipole``).
     :param converged_deg: threshold of :attr:`RunResult.convergence_s` [deg].
     :param nis: record the NIS of every vector update.
@@ -585,7 +636,11 @@ def run_stack(
 
 
 def case_configs(spec: CaseSpec) -> tuple[SimConfig, DriverConfig, PipelineConfig]:
-    """The configurations of a :class:`CaseSpec`, built from its params file as the nodes build theirs."""
+    """
+    Return the configurations of a :class:`CaseSpec`.
+
+    Built from its params file as the nodes build theirs.
+    """
     from ipss_ros.params.attitude import build_config as attitude_config
     from ipss_ros.params.driver import build_config as driver_config
     from ipss_ros.params.truth_sim import build_sim_config

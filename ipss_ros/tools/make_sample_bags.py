@@ -1,9 +1,24 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Generate the sample bags of ``bags/`` from the simulator, without DDS (all SYNTHETIC).
 
 Usage::
 
-    python -m ipss_ros.tools.make_sample_bags [--out-dir bags] [--seed 1] [--params-file config/qsat.yaml]
+    python -m ipss_ros.tools.make_sample_bags [--out-dir bags] [--seed 1] [--params-file
+    config/qsat.yaml]
 
 Writes ``<out-dir>/changsha_pass_20210325/``: the 25 March 2021 03:04:45–03:13:22 UTC pass
 (Figs. 18–19) of scenario ``changsha_pass_20210325`` of ``config/scenarios.yaml``, 518 epochs at
@@ -12,11 +27,11 @@ configuration of the params file (:func:`ipss_ros.nodes.truth_sim.build_sim_conf
 hardware errors, 5 mV ADC, 250 nT magnetometer, the built-in zonal albedo model, so nothing
 outside the package is needed) and the given seed.
 
-Per epoch, at log time = header stamp = the epoch's UTC time, messages built with the
-rosbags type store exactly as ``truth_sim`` publishes them (fields, frame ids, covariances):
-``/clock``, ``/ipss/raw``, ``/magnetometer``, ``/gnss/odom``, ``/magnetorquer/dipole``, ``/truth/sun_vector``,
-``/truth/attitude``, ``/truth/illuminance``. MCAP storage, zstd chunk compression, written
-through :class:`ipss_ros.bag.BagWriter`. An existing bag directory is replaced.
+Per epoch, at log time = header stamp = the epoch's UTC time, messages built with the rosbags type
+store exactly as ``truth_sim`` publishes them (fields, frame ids, covariances): ``/clock``,
+``/ipss/raw``, ``/magnetometer``, ``/gnss/odom``, ``/magnetorquer/dipole``, ``/truth/sun_vector``,
+``/truth/attitude``, ``/truth/illuminance``. MCAP storage, zstd chunk compression, written through
+:class:`ipss_ros.bag.BagWriter`. An existing bag directory is replaced.
 
 The output is deterministic: the same seed gives the same decoded messages.
 """
@@ -234,7 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_ERROR
     counts = ', '.join(f'{t} {n}' for t, n in rep.topic_counts.items())
     print(
-        f'wrote {rep.bag} (SYNTHETIC, seed {a.seed}): {rep.epochs} epochs, {rep.size_bytes / 1e6:.2f} MB; {counts}'
+        f'wrote {rep.bag} (SYNTHETIC, seed {a.seed}): {rep.epochs} epochs, '
+        f'{rep.size_bytes / 1e6:.2f} MB; {counts}'
     )
     return 0
 

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Pack the TOMS-EP reflectivity maps into the package data file (``ipss_ros/data/albedo/``).
 
@@ -42,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     back = load_packaged_toms_map(a.out)
     assert src.std is not None and back.std is not None
     print(
-        f'wrote {a.out}: max rounding error mean {np.max(np.abs(back.reflectivity - src.reflectivity)):.2e}, '
+        f'wrote {a.out}: max rounding error mean '
+        f'{np.max(np.abs(back.reflectivity - src.reflectivity)):.2e}, '
         f'std {np.max(np.abs(back.std - src.std)):.2e} (fraction)'
     )
     return 0

@@ -1,12 +1,26 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Start and stop the package's nodes as subprocesses (the part of ``ros2 launch`` we need).
 
-There is no ``launch`` package on these machines, so the demo, the integration tests and
-the benchmarks start nodes through :class:`Stack`: each node is ``python -m
-ipss_ros.nodes.<name> --ros-args --params-file <qsat.yaml> ...`` with its output in a log
-file, and :meth:`Stack.stop` sends SIGINT to every node. A node still running after the
-timeout gets SIGABRT: the nodes run with ``PYTHONFAULTHANDLER=1``, so the Python traceback of
-each of its threads (where it hangs) lands in its log; SIGKILL follows if even that does not end it.
+There is no ``launch`` package on these machines, so the demo, the integration tests and the
+benchmarks start nodes through :class:`Stack`: each node is ``python -m ipss_ros.nodes.<name>
+--ros-args --params-file <qsat.yaml> ...`` with its output in a log file, and :meth:`Stack.stop`
+sends SIGINT to every node. A node still running after the timeout gets SIGABRT: the nodes run with
+``PYTHONFAULTHANDLER=1``, so the Python traceback of each of its threads (where it hangs) lands in
+its log; SIGKILL follows if even that does not end it.
 """
 
 from __future__ import annotations
@@ -77,8 +91,8 @@ class Stack:
             '--params-file',
             str(self.params_file),
         ]
-        # node-qualified (the stack runs in the root namespace); a plain -p would do as well: it joins
-        # the /** block, which config/qsat.yaml puts after the node blocks
+        # node-qualified (the stack runs in the root namespace); a plain -p would do as well: it
+        # joins the /** block, which config/qsat.yaml puts after the node blocks
         for o in (*overrides, f"use_sim_time:={'true' if use_sim_time else 'false'}"):
             args += ['-p', f'{node}:{o}']
         with open(log_path, 'wb') as log:
@@ -95,8 +109,9 @@ class Stack:
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
         """
-        SIGINT every running node, wait; SIGABRT (traceback to the log), then SIGKILL, for
-        stragglers; returns exit codes by node.
+        SIGINT every running node, wait.
+
+        SIGABRT (traceback to the log), then SIGKILL, for stragglers; returns exit codes by node.
         """
         for n in self.nodes:
             if n.proc.poll() is None:
@@ -114,7 +129,7 @@ class Stack:
                     codes[n.name] = n.proc.wait()
         return codes
 
-    def __enter__(self) -> "Stack":
+    def __enter__(self) -> 'Stack':
         return self
 
     def __exit__(

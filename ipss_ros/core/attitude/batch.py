@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Offline attitude over a whole recording: :class:`AttitudePipeline` run over many epochs at once.
 
@@ -65,7 +79,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: IGRF is evaluated at every this-many-th epoch and interpolated in time between (module docstring).
+#: IGRF is evaluated at every this-many-th epoch and interpolated in time between (module
+#: docstring).
 FIELD_STRIDE = 10
 #: ... unless the two samples are further apart than this [ns] (a gap): then at the epoch itself.
 FIELD_MAX_SPAN_NS = 20_000_000_000
@@ -78,7 +93,8 @@ class BatchInputs:
 
     :ivar fix_stamp_ns, fix_r_i_m, fix_v_i_m_s: GNSS fixes [ns, m, m/s] (inertial frame).
     :ivar cmd_stamp_ns, cmd_dipole_b_am2: magnetorquer commands [ns, A·m²] (body frame).
-    :ivar sun_stamp_ns, sun_b, sun_sigma_rad: IPSS sun vectors (unit, body) and the driver's 1σ (NaN: unknown).
+    :ivar sun_stamp_ns, sun_b, sun_sigma_rad: IPSS sun vectors (unit, body) and the driver's 1σ
+        (NaN: unknown).
     :ivar mag_stamp_ns, mag_b_t: magnetometer readings [T] (body frame).
     """
 
@@ -96,7 +112,11 @@ class BatchInputs:
 
 @dataclass(frozen=True)
 class BatchResult:
-    """One row per output (the pipeline's :class:`AttitudeOutput` fields as arrays) and the counters."""
+    """
+    One row per output.
+
+    (the pipeline's :class:`AttitudeOutput` fields as arrays) and the counters.
+    """
 
     stamp_ns: IntArray
     q_ib: FloatArray
@@ -111,7 +131,8 @@ class BatchResult:
     handed_over: int  #: epochs processed by the pipeline itself (module docstring)
 
 
-#: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a handed-over epoch.
+#: The :class:`BatchResult` arrays taken from the pipeline's :class:`AttitudeOutput` for a
+#: handed-over epoch.
 _OUTPUT_FIELDS = (
     'q_ib',
     'cov_att_i_rad2',
@@ -129,7 +150,11 @@ def _count(stats: PipelineStats, reason: str, mask: NDArray[np.bool_]) -> None:
 
 
 def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
-    """Unique stamps and the index of the last row of each (a later reading of a stamp replaces an earlier one)."""
+    """
+    Return the unique stamps and the index of the last row of each.
+
+    (a later reading of a stamp replaces an earlier one).
+    """
     rev = stamps[::-1]
     uniq, first_in_rev = np.unique(rev, return_index=True)
     return uniq, stamps.size - 1 - first_in_rev
@@ -138,7 +163,11 @@ def _last_per_stamp(stamps: IntArray) -> tuple[IntArray, IntArray]:
 def fix_checks(
     t: IntArray, r: FloatArray, v: FloatArray
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
-    """``OrbitBuffer.add`` over stamp-ordered fixes: (finite, plausible radius and speed, accepted), each per fix."""
+    """
+    ``OrbitBuffer.add`` over stamp-ordered fixes.
+
+    (finite, plausible radius and speed, accepted), each per fix.
+    """
     finite = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(v), axis=1)
     plausible = finite & plausible_orbit_states(
         np.where(finite[:, None], r, 0.0), np.where(finite[:, None], v, 0.0)
@@ -160,7 +189,7 @@ class _Orbit:
     def at(
         self, query_ns: IntArray, processing_ns: IntArray
     ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-        """Position, velocity and whether the buffer of ``processing_ns`` gives them without extrapolation."""
+        """Return position, velocity, and whether the buffer gives them without extrapolation."""
         t = self.t
         n = query_ns.size
         r_out = np.zeros((n, 3))
@@ -183,7 +212,7 @@ class _Orbit:
         return r_out, v_out, exact | herm
 
     def buffer(self, processing_ns: int) -> list[OrbitFix]:
-        """The fixes the pipeline's buffer holds while ``processing_ns`` is processed."""
+        """Return the fixes the pipeline's buffer holds while ``processing_ns`` is processed."""
         j = int(np.searchsorted(self.t, processing_ns, side='right'))
         return [
             OrbitFix(int(self.t[i]), self.r[i].copy(), self.v[i].copy())
@@ -192,7 +221,11 @@ class _Orbit:
 
 
 def _field_i_t(stamps: IntArray, r: FloatArray, ok: NDArray[np.bool_], stride: int) -> FloatArray:
-    """IGRF [T] at the ``ok`` rows (time-sorted): every ``stride``-th evaluated, the rest interpolated."""
+    """
+    IGRF [T] at the ``ok`` rows (time-sorted).
+
+    Every ``stride``-th evaluated, the rest interpolated.
+    """
     out = np.zeros((stamps.size, 3))
     idx = np.flatnonzero(ok)
     if idx.size == 0:
@@ -216,8 +249,10 @@ def run_batch(
     cfg: PipelineConfig, inputs: BatchInputs, *, field_stride: int = FIELD_STRIDE
 ) -> BatchResult:
     """
-    The outputs of :class:`AttitudePipeline` fed ``inputs`` in stamp order, one flush per stamp
-    (orbit fix and command first, then sun and field, as ``bag_process`` does); module docstring.
+    Return the outputs of :class:`AttitudePipeline` fed ``inputs`` in stamp order.
+
+    One flush per stamp (orbit fix and command first, then sun and field, as ``bag_process`` does);
+    module docstring.
 
     :param field_stride: IGRF at every this-many-th epoch, interpolated between (1: at every one).
     """
@@ -242,15 +277,17 @@ def iter_batch(
     block_epochs: int | None = None,
 ) -> Iterator[BatchResult]:
     """
-    :func:`run_batch` in blocks of ``block_epochs`` epochs (None: one block), each yielded as
-    soon as it is filtered, so a caller can write one block while the next is computed (the
-    compiled loop releases the GIL). At least one block is yielded; ``stats`` and ``handed_over``
-    of a block count everything up to its end (the last block's are the totals).
+    :func:`run_batch` in blocks of ``block_epochs`` epochs.
+
+    (None: one block), each yielded as soon as it is filtered, so a caller can write one block
+    while the next is computed (the compiled loop releases the GIL). At least one block is yielded;
+    ``stats`` and ``handed_over`` of a block count everything up to its end (the last block's are
+    the totals).
     """
     pipe = AttitudePipeline(cfg)
     stats = pipe.stats
 
-    # --- the input checks of add_orbit_fix / submit_dipole / submit ---------------------------------
+    # --- the input checks of add_orbit_fix / submit_dipole / submit ------------------------------
     ft, fr, fv = inputs.fix_stamp_ns, inputs.fix_r_i_m, inputs.fix_v_i_m_s
     finite, plausible, accepted = fix_checks(ft, fr, fv)
     _count(stats, 'nonfinite_orbit', ~finite)
@@ -309,13 +346,14 @@ def iter_batch(
     if np.any(has_mag):
         mag_b[has_mag], mag_sigma[has_mag] = mag_observation(cfg, mag_raw[has_mag])
 
-    # --- orbit and references at the epochs --------------------------------------------------------
+    # --- orbit and references at the epochs ------------------------------------------------------
     r_ep, v_ep, ok_ep = orbit.at(stamps, stamps)
     sun_ref = np.zeros((n_ep, 3))
     if np.any(ok_ep):
         sun_ref[ok_ep] = ephemeris.sun_direction_from_sat_i(stamps[ok_ep], r_ep[ok_ep])
 
-    # --- the pipeline's prediction pieces (filter time = the previous epoch), their fields and positions
+    # --- the pipeline's prediction pieces (filter time = the previous epoch), their fields and
+    # positions
     pieces = prediction_pieces(
         cfg,
         t_start_ns=int(stamps[0]) if n_ep else 0,
@@ -361,7 +399,7 @@ def iter_batch(
     )
 
     # --- the pipeline, epoch by epoch: its compiled step over the table's runs of regular epochs,
-    # its flush for the others ------------------------------------------------------------------------
+    # its flush for the others --------------------------------------------------------------------
     mekf_batch = cfg.estimator == 'mekf'
     out = EpochOutputs.empty(n_ep)
     handed: dict[int, AttitudeOutput] = {}
@@ -404,7 +442,7 @@ def iter_batch(
             hand_over(k)
             k += 1
 
-        # --- outputs: the pipeline's output rows for the table's epochs, its own for the handed-over ones ----
+        # --- outputs: the pipeline's rows for the table's epochs, its own for the handed-over ones
         rows = k0 + np.flatnonzero(out.emitted[k0:k1])
         rot = quat_to_dcm(out.q_ib[rows]) if rows.size else np.zeros((0, 3, 3))
         cov_i = rot @ out.cov_att_b_rad2[rows] @ np.swapaxes(rot, 1, 2)

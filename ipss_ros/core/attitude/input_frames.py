@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-The frames of the attitude inputs: which ``header.frame_id`` each input may carry, and the
-conversion of the accepted ones into the frames the attitude pipeline works in.
+The frames of the attitude inputs.
+
+Which ``header.frame_id`` each input may carry, and the conversion of the accepted ones into the
+frames the attitude pipeline works in.
 
 * ``ipss/sun_vector``, ``ipss/sun_quality``, ``magnetorquer/dipole``: the body frame only.
 * ``magnetometer``: the body frame, or the magnetometer's own frame
@@ -15,7 +31,8 @@ conversion of the accepted ones into the frames the attitude pipeline works in.
   the simulator's own Earth-rotation model (:func:`ipss_ros.core.world.ephemeris.ecef_to_eci`:
   skyfield's ITRS rotation, ``v_i = dcm_eiᵀ (v_e + ω⊕ × r_e)``).
 
-Anything else raises :class:`InputError` with reason ``wrong_frame`` (the node counts and drops it).
+Anything else raises :class:`InputError` with reason ``wrong_frame`` (the node counts and drops
+it).
 """
 
 from __future__ import annotations
@@ -44,7 +61,8 @@ class InputFrames:
     :param ecef_frame_id: the Earth-fixed frame, ITRS (``ecef``); ``''`` = not accepted.
     :param gnss_frame_id: the ``child_frame_id`` of ``gnss/odom`` (``qsat_gnss``).
     :param magnetometer_frame_id: the magnetometer's frame; ``''`` = body frame only.
-    :param magnetometer_q_bm: the magnetometer frame's orientation in the body frame, ``[x, y, z, w]`` (unit).
+    :param magnetometer_q_bm: the magnetometer frame's orientation in the body frame, ``[x, y, z,
+        w]`` (unit).
     """
 
     body_frame_id: str
@@ -88,7 +106,7 @@ class InputFrames:
 
     def check_body(self, topic: str, frame_id: str) -> None:
         """
-        A body-frame input (sun vector, sun quality, dipole command).
+        Return a body-frame input (sun vector, sun quality, dipole command).
 
         :raises InputError: ``wrong_frame`` if ``frame_id`` is not the body frame.
         """
@@ -99,9 +117,10 @@ class InputFrames:
 
     def field_to_body(self, frame_id: str, b_t: ArrayLike) -> FloatArray:
         """
-        A magnetometer reading [T] in the body frame.
+        Return a magnetometer reading [T] in the body frame.
 
-        :raises InputError: ``wrong_frame`` if ``frame_id`` is neither the body nor the magnetometer frame.
+        :raises InputError: ``wrong_frame`` if ``frame_id`` is neither the body nor the
+            magnetometer frame.
         """
         b = np.asarray(b_t, dtype=float)
         if frame_id == self.body_frame_id:
@@ -123,7 +142,9 @@ class InputFrames:
         v_m_s: ArrayLike,
     ) -> tuple[FloatArray, FloatArray]:
         """
-        A GNSS fix (position [m], velocity [m/s] in ``frame_id``) as ``(r_i_m, v_i_m_s)``, inertial.
+        Return a GNSS fix.
+
+        (position [m], velocity [m/s] in ``frame_id``) as ``(r_i_m, v_i_m_s)``, inertial.
 
         :raises InputError: ``wrong_frame`` for another frame or child frame.
         """

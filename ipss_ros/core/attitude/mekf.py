@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Gyro-free multiplicative extended Kalman filter (MEKF) for Q-SAT's attitude.
 
@@ -30,8 +44,8 @@ so a QUEST covariance initialises ``P_θθ`` directly.
 
 Propagation (:meth:`Mekf.predict`)
 ----------------------------------
-Euler's equations of :mod:`ipss_ros.core.world.dynamics` with the *filter's* inertia (Table 3: it may
-be 10 % off), the bias wheel's momentum, the gravity-gradient torque at the satellite's
+Euler's equations of :mod:`ipss_ros.core.world.dynamics` with the *filter's* inertia (Table 3: it
+may be 10 % off), the bias wheel's momentum, the gravity-gradient torque at the satellite's
 position, an optional known control torque (constant in body axes, or the magnetorquer dipole
 ``m_b`` acting on the inertial field ``B_i``) and ``τ̂_d``, integrated by RK4 with substeps of
 at most ``max_step_s``. The covariance follows the linearised error dynamics::
@@ -198,8 +212,8 @@ class MekfConfig:
         EKF): the first updates after a coarse initialisation.
     :param max_consecutive_rejections: :meth:`Mekf.needs_reinit` after this many gated updates
         in a row (a filter that rejects everything has lost the attitude).
-    :param observation_bias_label: the vector sensor (update label) whose slowly varying error
-        is estimated as a state, default the IPSS sun vector (module docstring, "Observation bias").
+    :param observation_bias_label: the vector sensor (update label) whose slowly varying error is
+        estimated as a state, default the IPSS sun vector (module docstring, "Observation bias").
     :param observation_bias_sigma_rad: steady-state 1σ of that bias per axis [rad]; 0 (default)
         leaves it out of the state.
     :param observation_bias_time_constant_s: correlation time of the bias (first-order
@@ -292,8 +306,10 @@ class MekfConfig:
     @property
     def n_error(self) -> int:
         """
-        Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
-        residual dipole and the observation bias that are estimated.
+        Dimension of the error state.
+
+        6, plus 3 for each of the disturbance torque, the residual dipole and the observation bias
+        that are estimated.
         """
         return 6 + 3 * (
             self.estimate_disturbance_torque
@@ -304,9 +320,10 @@ class MekfConfig:
     @property
     def state_columns(self) -> NDArray[np.int64]:
         """
-        First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated): the
-        layout argument of the compiled steps (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`,
-        where the layout is defined).
+        First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated).
+
+        The layout argument of the compiled steps
+        (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`, where the layout is defined).
         """
         return kern.error_columns(
             self.estimate_disturbance_torque,
@@ -334,7 +351,11 @@ class MekfConfig:
 
     @property
     def bias_slice(self) -> slice:
-        """Position of the observation bias ``δβ`` in the error state (empty when not estimated)."""
+        """
+        Position of the observation bias ``δβ`` in the error state.
+
+        (empty when not estimated).
+        """
         return (
             self._block(2)
             if self.estimate_observation_bias
@@ -350,7 +371,8 @@ class FilterState:
     :param t_ns: stamp [ns].
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``.
     :param omega_b_rad_s: body rate w.r.t. the inertial frame, body axes [rad/s].
-    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ [rad])]``.
+    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ
+        [rad])]``.
     :param disturbance_b_nm: estimated body disturbance torque [N·m]; ``None`` when not estimated.
     :param observation_bias_b: estimated bias of the biased vector sensor (body frame, the
         additive error of its unit vector [rad]); ``None`` when not estimated.
@@ -367,12 +389,16 @@ class FilterState:
     residual_dipole_b_am2: FloatArray | None = None
 
     def attitude_cov_rad2(self) -> FloatArray:
-        """3×3 covariance of the body-frame attitude error ``δθ_b`` [rad²] (the QUEST convention)."""
+        """
+        3×3 covariance of the body-frame attitude error ``δθ_b`` [rad²].
+
+        (the QUEST convention).
+        """
         return self.cov[:3, :3].copy()
 
     def attitude_cov_i_rad2(self) -> FloatArray:
         """
-        The attitude covariance about inertial axes, ``R(q_ib) P_θθ R(q_ib)ᵀ`` [rad²].
+        Return the attitude covariance about inertial axes, ``R(q_ib) P_θθ R(q_ib)ᵀ`` [rad²].
 
         ``δθ_i = R(q_ib) δθ_b`` is the same error as a left perturbation
         ``q_true = δq(δθ_i) ⊗ q̂``: rotations about the axes of ``frame_id = eci``, how ROS
@@ -424,7 +450,8 @@ class FilterStats:
     :param accepted: accepted updates per label.
     :param rejected: gated updates per label.
     :param predictions: calls of :meth:`Mekf.predict` that advanced the time.
-    :param last_update_ns: stamp of the last accepted update (the initialisation counts), or ``None``.
+    :param last_update_ns: stamp of the last accepted update (the initialisation counts), or
+        ``None``.
     :param consecutive_rejections: gated updates (any label) since the last accepted one.
     """
 
@@ -474,7 +501,8 @@ def _spd(name: str, m: ArrayLike, size: int) -> FloatArray:
 @dataclass(frozen=True, eq=False)
 class EpochTable:
     """
-    The inputs of :meth:`Mekf.run_epochs` for a run of epochs, as the compiled loop takes them
+    The inputs of :meth:`Mekf.run_epochs` for a run of epochs, as the compiled loop takes them.
+
     (contiguous arrays; built by :func:`ipss_ros.core.attitude.pipeline.epoch_table`).
 
     Per epoch (``n``): ``stamp_ns``; ``start_ns``, the filter time it follows on (the start of its
@@ -520,7 +548,8 @@ class EpochOutputs:
     The output rows :meth:`Mekf.run_epochs` fills (one per table epoch; ``emitted``: filled).
 
     ``q_ib`` (n, 4), ``omega_b_rad_s`` (n, 3), ``cov_att_b_rad2`` (n, 3, 3: ``P_θθ``, body axes),
-    ``cov_rate_rad2_s2`` (n, 3, 3), ``updated`` (n: bits ``mekf_kernel.UPDATED_MAG | UPDATED_SUN``).
+    ``cov_rate_rad2_s2`` (n, 3, 3), ``updated`` (n: bits ``mekf_kernel.UPDATED_MAG |
+    UPDATED_SUN``).
     """
 
     q_ib: FloatArray
@@ -544,7 +573,7 @@ class EpochOutputs:
 
 
 def _layout_args(cfg: MekfConfig) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
-    """The inertia, its inverse, the wheel momentum and the error-state columns, as the kernel takes them."""
+    """Return the kernel's inertia, inverse inertia, wheel momentum and error-state columns."""
     inertia = cfg.inertia
     return (
         np.ascontiguousarray(inertia.inertia_b_kg_m2, dtype=float),
@@ -568,8 +597,10 @@ def error_state_jacobian(
     observation_bias_time_constant_s: float | None = None,
 ) -> FloatArray:
     """
-    Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module
-    docstring), as the prediction uses it (:func:`~ipss_ros.core.attitude.mekf_kernel.jacobian`).
+    Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]``.
+
+    (module docstring), as the prediction uses it
+    (:func:`~ipss_ros.core.attitude.mekf_kernel.jacobian`).
 
     The ``[δθ, δω]`` block is the linearised Euler and kinematic equations
     (:func:`~ipss_ros.core.world.dynamics.attitude_error_jacobian`); ``I⁻¹ ∂τ/∂δθ`` adds the
@@ -634,14 +665,17 @@ def discretise(
     f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1
 ) -> tuple[FloatArray, FloatArray]:
     """
-    Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``, as the
-    prediction forms them (:func:`~ipss_ros.core.attitude.mekf_kernel.discretise`).
+    Return the transition matrix and discrete process noise of ``ẋ = F x + w``.
 
-    ``Φ = exp(F dt)`` and ``Q_d = ∫₀^dt Φ(s) Q_c Φ(s)ᵀ ds`` exactly for a frozen ``F`` (the blocks of
-    Van Loan's exponential, *IEEE TAC* 23(3):395–404, 1978), summed as Taylor series.
+    With ``E[w wᵀ] = Q_c δ(t)``, as the prediction forms them
+    (:func:`~ipss_ros.core.attitude.mekf_kernel.discretise`).
 
-    :param f: ``n × n`` error-state Jacobian of this filter's structure (:func:`error_state_jacobian`:
-        rows 6… zero but for the observation-bias diagonal, which starts at ``bias_col``).
+    ``Φ = exp(F dt)`` and ``Q_d = ∫₀^dt Φ(s) Q_c Φ(s)ᵀ ds`` exactly for a frozen ``F`` (the blocks
+    of Van Loan's exponential, *IEEE TAC* 23(3):395–404, 1978), summed as Taylor series.
+
+    :param f: ``n × n`` error-state Jacobian of this filter's structure
+        (:func:`error_state_jacobian`: rows 6… zero but for the observation-bias diagonal, which
+        starts at ``bias_col``).
     :param qc: ``n × n`` continuous process-noise density.
     :param dt_s: interval [s] (> 0).
     :param bias_col: first column of the observation bias, −1 without it.
@@ -653,7 +687,7 @@ def discretise(
     dense = n if bias_col < 0 else int(bias_col)
     rest = fm[6:].copy()
     if bias_col >= 0:
-        rest[dense - 6 :, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
+        rest[dense - 6:, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
     if np.any(rest != 0.0):
         raise ValueError(
             "F has entries outside the structure of the filter's error-state Jacobian"
@@ -672,7 +706,8 @@ def vector_measurement_jacobian(
     q_ib: ArrayLike, r_ref_i: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
     """
-    Predicted observation ``h = dcm_bi(q̂) r`` and its attitude sensitivity ``∂h/∂δθ = [h×]``
+    Predicted observation ``h = dcm_bi(q̂) r`` and its attitude sensitivity ``∂h/∂δθ = [h×]``.
+
     (:func:`~ipss_ros.core.attitude.mekf_kernel.measurement_prediction`).
 
     :param q_ib: attitude estimate.
@@ -691,8 +726,9 @@ def vector_measurement_jacobian(
 
 def reset_jacobian(dtheta_rad: ArrayLike) -> FloatArray:
     """
-    ``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003;
-    :func:`~ipss_ros.core.attitude.mekf_kernel.reset_jacobian`).
+    ``∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)``.
+
+    (Markley 2003; :func:`~ipss_ros.core.attitude.mekf_kernel.reset_jacobian`).
 
     After the reset the error is ``δq(δθ⁺) = δq(δθ̂)⁻¹ ⊗ δq(δθ)``; by the Baker–Campbell–Hausdorff
     formula ``δθ⁺ ≈ δθ − δθ̂ − ½ δθ̂ × δθ``, whose derivative at ``δθ = δθ̂`` is this matrix.
@@ -706,10 +742,12 @@ def substep_bounds(
     t0_ns: int | NDArray[np.int64], t1_ns: int | NDArray[np.int64], max_step_s: float
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """
-    The substeps of predictions ``t0 → t1`` (one or many): at most ``max_step_s`` each, the span
-    split in integer nanoseconds (``t0 + span·k // n``).
+    Return the substeps of predictions ``t0 → t1`` (one or many).
 
-    :returns: ``(n_sub per prediction, index of each substep's prediction, substep start, substep end)`` [ns].
+    At most ``max_step_s`` each, the span split in integer nanoseconds (``t0 + span·k // n``).
+
+    :returns: ``(n_sub per prediction, index of each substep's prediction, substep start, substep
+        end)`` [ns].
     """
     a = np.atleast_1d(np.asarray(t0_ns, dtype=np.int64))
     b = np.atleast_1d(np.asarray(t1_ns, dtype=np.int64))
@@ -727,14 +765,14 @@ class Mekf:
     """
     Gyro-free MEKF: attitude and body rate (and the optional states) from vector observations.
 
-    Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest.quest`), then for each
-    measurement stamp :meth:`predict` to the stamp and one :meth:`update_vector` per vector
-    (the IPSS sun vector with the driver's 1σ, the magnetometer direction with
-    ``σ_B / |B|`` from :func:`~ipss_ros.core.attitude.quest.mag_sigma_rad`); or :meth:`run_epochs`
-    over a table of epochs (the pipeline's step). :attr:`state` is the output. The steps are
-    compiled (:mod:`~ipss_ros.core.attitude.mekf_kernel`); this class checks the inputs, holds the
-    state in the kernel's arrays and turns the kernel's status codes into exceptions. See the
-    module docstring for the equations.
+    Usage: :meth:`initialise` (e.g. from :func:`~ipss_ros.core.attitude.quest.quest`), then for
+    each measurement stamp :meth:`predict` to the stamp and one :meth:`update_vector` per vector
+    (the IPSS sun vector with the driver's 1σ, the magnetometer direction with ``σ_B / |B|`` from
+    :func:`~ipss_ros.core.attitude.quest.mag_sigma_rad`); or :meth:`run_epochs` over a table of
+    epochs (the pipeline's step). :attr:`state` is the output. The steps are compiled
+    (:mod:`~ipss_ros.core.attitude.mekf_kernel`); this class checks the inputs, holds the state in
+    the kernel's arrays and turns the kernel's status codes into exceptions. See the module
+    docstring for the equations.
 
     :param config: the filter's tuning and inertia.
     """
@@ -779,7 +817,7 @@ class Mekf:
 
     @property
     def config(self) -> MekfConfig:
-        """The filter's configuration."""
+        """Return the filter's configuration."""
         return self._cfg
 
     @property
@@ -789,21 +827,25 @@ class Mekf:
 
     @property
     def t_ns(self) -> int | None:
-        """Current filter time [ns] (``None`` before initialisation)."""
+        """Return the current filter time [ns] (``None`` before initialisation)."""
         return int(self._ist[kern.T0]) if self._ist[kern.LIVE] else None
 
     @property
     def state(self) -> FilterState:
-        """The current estimate (copies; raises ``InputError('not_initialised')`` before :meth:`initialise`)."""
+        """
+        Return the current estimate.
+
+        (copies; raises ``InputError('not_initialised')`` before :meth:`initialise`).
+        """
         t = self._require_init()
         x = self._x
         cfg = self._cfg
-        q = quat_normalize(x[kern.Q : kern.Q + 4])
-        w = x[kern.W : kern.W + 3].copy()
+        q = quat_normalize(x[kern.Q: kern.Q + 4])
+        w = x[kern.W: kern.W + 3].copy()
         p = self._p.copy()
-        tau = x[kern.TAU : kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
-        beta = x[kern.BETA : kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
-        m_r = x[kern.M : kern.M + 3].copy() if cfg.estimate_residual_dipole else None
+        tau = x[kern.TAU: kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
+        beta = x[kern.BETA: kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
+        m_r = x[kern.M: kern.M + 3].copy() if cfg.estimate_residual_dipole else None
         for a in (q, w, p, tau, beta, m_r):
             if a is not None:
                 a.setflags(write=False)
@@ -830,11 +872,15 @@ class Mekf:
 
     @property
     def process_noise_density(self) -> FloatArray:
-        """``Q_c`` (n×n): ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block, …."""
+        """
+        ``Q_c`` (n×n).
+
+        ``q_τ² I⁻¹ I⁻ᵀ`` on the rate block, ``q_d² I`` on the disturbance block, ….
+        """
         return self._qc.copy()
 
     def _process_noise(self, disturbance_noise_nm_rt_s: float | None) -> FloatArray:
-        """``Q_c`` with the disturbance random walk ``disturbance_noise_nm_rt_s`` instead of the configured one."""
+        """Return ``Q_c`` with the disturbance random walk ``disturbance_noise_nm_rt_s`` in it."""
         if disturbance_noise_nm_rt_s is None or not self._cfg.estimate_disturbance_torque:
             return self._qc
         dn = float(disturbance_noise_nm_rt_s)
@@ -843,7 +889,8 @@ class Mekf:
             if not (math.isfinite(dn) and dn > 0.0):
                 raise InputError(
                     'invalid_noise',
-                    f'disturbance_noise_nm_rt_s must be finite and > 0, got {disturbance_noise_nm_rt_s!r}',
+                    'disturbance_noise_nm_rt_s must be finite and > 0, got '
+                    f'{disturbance_noise_nm_rt_s!r}',
                 )
             qc = self._qc.copy()
             s = self._cfg.disturbance_slice
@@ -852,14 +899,16 @@ class Mekf:
         return qc
 
     def covariances(self) -> tuple[FloatArray, FloatArray]:
-        """``(P_θθ [rad²] body frame, P_ωω [rad²/s²] body axes)``, the 3×3 blocks of the covariance."""
+        """Return ``(P_θθ [rad²] body frame, P_ωω [rad²/s²] body axes)``, the covariance blocks."""
         self._require_init()
         return self._p[:3, :3].copy(), self._p[3:6, 3:6].copy()
 
     def to_arrays(self) -> tuple[FloatArray, FloatArray]:
         """
-        Copies of the state as the kernel holds it: ``x`` (:data:`~ipss_ros.core.attitude.mekf_kernel.STATE_SIZE`:
-        ``q_ib``, ``ω``, ``τ_d``, ``m_r``, ``β``; zeros where not estimated) and ``P``.
+        Copy of the state as the kernel holds it.
+
+        ``x`` (:data:`~ipss_ros.core.attitude.mekf_kernel.STATE_SIZE`: ``q_ib``, ``ω``, ``τ_d``,
+        ``m_r``, ``β``; zeros where not estimated) and ``P``.
         """
         self._require_init()
         return self._x.copy(), self._p.copy()
@@ -892,7 +941,8 @@ class Mekf:
         :param omega_b_rad_s: initial body rate [rad/s] (e.g. the orbit rate ``(0, −n, 0)`` of the
             Earth-pointing attitude, or zero).
         :param p_omega_rad2_s2: 3×3 covariance of the rate [rad²/s²].
-        :param disturbance_b_nm: initial disturbance torque [N·m] (default zero; ignored when not estimated).
+        :param disturbance_b_nm: initial disturbance torque [N·m] (default zero; ignored when not
+            estimated).
         :param p_disturbance_nm2: its 3×3 covariance [N²·m²] (default
             ``initial_disturbance_sigma_nm² I``).
 
@@ -931,9 +981,9 @@ class Mekf:
         if cfg.estimate_observation_bias:
             p[cfg.bias_slice, cfg.bias_slice] = cfg.observation_bias_sigma_rad**2 * np.eye(3)
         x = np.zeros(kern.STATE_SIZE)
-        x[kern.Q : kern.Q + 4] = quat_normalize(q)
-        x[kern.W : kern.W + 3] = w
-        x[kern.TAU : kern.TAU + 3] = tau
+        x[kern.Q: kern.Q + 4] = quat_normalize(q)
+        x[kern.W: kern.W + 3] = w
+        x[kern.TAU: kern.TAU + 3] = tau
         self._x = x
         self._p = p
         self._ist[:] = (t, t, 1, -1, -1)
@@ -944,10 +994,11 @@ class Mekf:
 
     def needs_reinit(self, t_ns: int) -> bool:
         """
-        Re-initialisation policy (:func:`~ipss_ros.core.attitude.mekf_kernel.reinit_due`): true
-        before :meth:`initialise`, after more than ``max_outage_s`` without an accepted update,
-        after ``max_consecutive_rejections`` gated updates in a row, or when the largest attitude
-        1σ exceeds ``max_attitude_sigma_rad``.
+        Re-initialisation policy (:func:`~ipss_ros.core.attitude.mekf_kernel.reinit_due`).
+
+        True before :meth:`initialise`, after more than ``max_outage_s`` without an accepted
+        update, after ``max_consecutive_rejections`` gated updates in a row, or when the largest
+        attitude 1σ exceeds ``max_attitude_sigma_rad``.
 
         :param t_ns: the current time [ns] (e.g. the stamp of a new measurement).
         """
@@ -993,7 +1044,8 @@ class Mekf:
             at the middle of each substep; it may return ``None`` where the position is not
             known (that substep then has no gravity-gradient torque). ``None``: no
             gravity-gradient torque.
-        :param control_torque_b_nm: known control torque [N·m], constant in body axes over the interval.
+        :param control_torque_b_nm: known control torque [N·m], constant in body axes over the
+            interval.
         :param dipole_b_am2: commanded magnetorquer dipole [A·m²] held in body axes over the
             interval (zero-order hold of the 1 Hz command, Table 3); needs ``mag_i_t``. The
             estimated residual dipole (when in the state) is added to it.
@@ -1172,11 +1224,12 @@ class Mekf:
         uncommanded_noise_nm_rt_s: float,
     ) -> tuple[int, NDArray[np.int64], FloatArray, NDArray[np.int64]]:
         """
-        The compiled filter step (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over
-        the epochs ``k`` … ``k_stop − 1`` of ``table``: per epoch the prediction pieces, the field
-        and the sun vector updates and the output row in ``out``; it stops at the first epoch the
-        caller must handle itself (not regular, filter time not at the epoch's start,
-        re-initialisation due).
+        Return the compiled filter step.
+
+        (:func:`~ipss_ros.core.attitude.mekf_kernel.run_epochs`) over the epochs ``k`` … ``k_stop −
+        1`` of ``table``: per epoch the prediction pieces, the field and the sun vector updates and
+        the output row in ``out``; it stops at the first epoch the caller must handle itself (not
+        regular, filter time not at the epoch's start, re-initialisation due).
 
         :param uncommanded_noise_nm_rt_s: the disturbance random walk of the pieces without a known
             magnetorquer command [N·m/√s].
@@ -1256,7 +1309,11 @@ class Mekf:
 
 
 def _position_fn(r_i_m: PositionInput) -> Callable[[int], FloatArray | None]:
-    """The position at a stamp, checked: a held vector, or a callable that may return ``None``."""
+    """
+    Return the position at a stamp, checked.
+
+    A held vector, or a callable that may return ``None``.
+    """
     if callable(r_i_m):
         fn = r_i_m
 

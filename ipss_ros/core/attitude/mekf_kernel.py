@@ -1,18 +1,32 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The MEKF's steps, compiled (numba): the one implementation the live node and the offline batch run.
 
-The equations are in :mod:`ipss_ros.core.attitude.mekf`, whose :class:`~ipss_ros.core.attitude.mekf.Mekf`
-checks the inputs, holds the state in the arrays below and turns the status codes into
-exceptions. Here, on plain float64 arrays: :func:`predict_piece` (the Jacobian :func:`jacobian`,
-:func:`discretise`, one RK4 step per substep, the covariance step, the commit checks) and
-:func:`update_vector` (tangent-plane linearisation, gating, iterated update, Joseph form, reset),
-and :func:`run_epochs`, the pipeline's step over a table of epochs
-(:class:`~ipss_ros.core.attitude.mekf.EpochTable`): :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`
-runs it for each epoch of the ``sun_mag_attitude`` node, the offline batch
-(:mod:`ipss_ros.core.attitude.batch`) for a day of epochs at once (a few tens of µs per epoch;
-interpreted numpy took ~2.4 ms). numba caches the machine code beside this module; the node
-loads it at start-up (``pipeline.warm_up``). ``test/mekf_oracle.py`` is a small numpy
-implementation the tests hold these steps to.
+The equations are in :mod:`ipss_ros.core.attitude.mekf`, whose
+:class:`~ipss_ros.core.attitude.mekf.Mekf` checks the inputs, holds the state in the arrays below
+and turns the status codes into exceptions. Here, on plain float64 arrays: :func:`predict_piece`
+(the Jacobian :func:`jacobian`, :func:`discretise`, one RK4 step per substep, the covariance step,
+the commit checks) and :func:`update_vector` (tangent-plane linearisation, gating, iterated update,
+Joseph form, reset), and :func:`run_epochs`, the pipeline's step over a table of epochs
+(:class:`~ipss_ros.core.attitude.mekf.EpochTable`):
+:class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` runs it for each epoch of the
+``sun_mag_attitude`` node, the offline batch (:mod:`ipss_ros.core.attitude.batch`) for a day of
+epochs at once (a few tens of µs per epoch; interpreted numpy took ~2.4 ms). numba caches the
+machine code beside this module; the node loads it at start-up (``pipeline.warm_up``).
+``test/mekf_oracle.py`` is a small numpy implementation the tests hold these steps to.
 
 ``Φ`` and ``Q_d`` of a substep come from their Taylor series ``Φ = Σ (F dt)ᵏ/k!`` and
 ``Q_d = Σ dtᵏ⁺¹/(k+1)! Lᵏ(Q_c)`` with ``L(X) = F X + X Fᵀ`` (the blocks of Van Loan's
@@ -74,10 +88,12 @@ _jit = numba.njit(cache=True, error_model='numpy', nogil=True)
 
 def error_columns(*estimated: bool) -> NDArray[np.int64]:
     """
-    First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated):
-    the ``cols`` argument of the steps below.
+    First error-state column of each block of :data:`OPTIONAL_BLOCKS` (−1 where not estimated).
 
-    :param estimated: whether each optional block is in the state, in :data:`OPTIONAL_BLOCKS` order.
+    The ``cols`` argument of the steps below.
+
+    :param estimated: whether each optional block is in the state, in :data:`OPTIONAL_BLOCKS`
+        order.
     """
     if len(estimated) != len(OPTIONAL_BLOCKS):
         raise ValueError(f'expected {len(OPTIONAL_BLOCKS)} flags, got {len(estimated)}')
@@ -229,7 +245,11 @@ def _rk4(
     has_dip: bool,
     extra: NDArray[np.float64],
 ) -> None:
-    """One classical RK4 step of (1)–(2) in place, quaternion renormalised (``dynamics.propagate``)."""
+    """
+    One classical RK4 step of (1)–(2) in place, quaternion renormalised.
+
+    (``dynamics.propagate``).
+    """
     dq = np.empty((4, 4))
     dw = np.empty((4, 3))
     qs = np.empty(4)
@@ -275,7 +295,11 @@ def jacobian(
     inv_tau_beta: float,
     f: NDArray[np.float64],
 ) -> None:
-    """The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n)."""
+    """
+    Return the error-state Jacobian ``F``.
+
+    (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n).
+    """
     f[:, :] = 0.0
     s = np.empty((3, 3))
     t = np.empty((3, 3))
@@ -353,8 +377,10 @@ def _f_times(
     bias_col: int,
 ) -> None:
     """
-    ``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
-    ``dense_cols`` columns, the torque and dipole rows are zero, the bias rows diagonal.
+    ``out = F x`` using the zero pattern of ``F``.
+
+    Rows 0–5 have entries in the first ``dense_cols`` columns, the torque and dipole rows are zero,
+    the bias rows diagonal.
     """
     n = x.shape[0]
     m = x.shape[1]
@@ -385,7 +411,8 @@ def discretise(
     qd: NDArray[np.float64],
 ) -> bool:
     """
-    ``Φ = exp(F dt)`` and ``Q_d = ∫ Φ Q_c Φᵀ`` by their Taylor series (module docstring);
+    ``Φ = exp(F dt)`` and ``Q_d = ∫ Φ Q_c Φᵀ`` by their Taylor series (module docstring).
+
     False when a series does not settle (a non-finite or unphysical ``F``).
     """
     n = f.shape[0]
@@ -465,7 +492,11 @@ def _commit(
     x: NDArray[np.float64],
     p: NDArray[np.float64],
 ) -> bool:
-    """Accept a finite, unit-quaternion, SPD candidate (canonical sign ``w ≥ 0``) into ``x``, ``p``."""
+    """
+    Accept a finite, unit-quaternion, SPD candidate.
+
+    (canonical sign ``w ≥ 0``) into ``x``, ``p``.
+    """
     for i in range(STATE_SIZE):
         if not math.isfinite(x_new[i]):
             return False
@@ -511,11 +542,12 @@ def predict_piece(
     tau_beta: float,
 ) -> int:
     """
-    The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
-    ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
-    False has no gravity-gradient torque: the position is not known there), then the bias decay
-    over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``; the residual
-    dipole is added when estimated). The state is changed only on :data:`ST_OK`.
+    Return the prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`).
+
+    The substeps ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose
+    ``sub_has_r`` is False has no gravity-gradient torque: the position is not known there), then
+    the bias decay over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``;
+    the residual dipole is added when estimated). The state is changed only on :data:`ST_OK`.
     """
     n = p.shape[0]
     xt = x.copy()
@@ -548,8 +580,8 @@ def predict_piece(
                 rh[i] = sub_r[k, i] / radius
             gg = 3.0 * mu / radius**3
         jacobian(
-            xt[Q : Q + 4],
-            xt[W : W + 3],
+            xt[Q: Q + 4],
+            xt[W: W + 3],
             inertia,
             inv,
             hw,
@@ -567,8 +599,8 @@ def predict_piece(
         if not discretise(f, qc, sub_dt[k], dense, cols[2], phi, qd):
             return ST_DIVERGED
         _rk4(
-            xt[Q : Q + 4],
-            xt[W : W + 3],
+            xt[Q: Q + 4],
+            xt[W: W + 3],
             sub_dt[k],
             inertia,
             inv,
@@ -611,8 +643,10 @@ def measurement_prediction(
     h_theta: NDArray[np.float64],
 ) -> None:
     """
-    Predicted observation ``h = dcm_bi(q̂) r`` (normalised) and its attitude sensitivity
-    ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``, ``h_true = h − δθ × h``; :mod:`.mekf`).
+    Predicted observation ``h = dcm_bi(q̂) r``.
+
+    (normalised) and its attitude sensitivity ``∂h/∂δθ = [h×]`` (with ``q_true = q̂ ⊗ δq(δθ)``,
+    ``h_true = h − δθ × h``; :mod:`.mekf`).
     """
     hx, hy, hz = _to_body(q, r[0], r[1], r[2])
     nh = math.sqrt(hx * hx + hy * hy + hz * hz)
@@ -622,7 +656,11 @@ def measurement_prediction(
 
 @_jit
 def reset_jacobian(dx: NDArray[np.float64], g: NDArray[np.float64]) -> None:
-    """``G = ∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)`` (Markley 2003; :mod:`.mekf`)."""
+    """
+    ``G = ∂δθ⁺/∂δθ = I − ½[δθ̂×]`` of the reset ``q̂ ← q̂ ⊗ δq(δθ̂)``.
+
+    (Markley 2003; :mod:`.mekf`).
+    """
     _skew(g, dx[0], dx[1], dx[2])
     for i in range(3):
         for j in range(3):
@@ -642,16 +680,18 @@ def _linearise(
     h: NDArray[np.float64],
 ) -> None:
     """
-    Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``
-    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased observation).
+    Tangent-plane residual ``z``, 2×n sensitivity ``hm`` and prediction ``h`` at ``x ⊞ δx``.
+
+    (w.r.t. the error about ``x``: ``Eᵀ [h×] J_r(δθ)``, plus ``Eᵀ`` on the bias of a biased
+    observation).
     """
     nd = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
     moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
-    q = x[Q : Q + 4].copy()
+    q = x[Q: Q + 4].copy()
     if moved:
         dq = np.empty(4)
         _rotvec_quat(dx[0], dx[1], dx[2], dq)
-        q = _qmul(x[Q : Q + 4], dq)
+        q = _qmul(x[Q: Q + 4], dq)
     sh = np.empty((3, 3))
     measurement_prediction(q, r, h, sh)
     # tangent basis: e1 = h × a (a: the axis of the smallest |h_i|, first on ties), e2 = h × e1
@@ -738,7 +778,11 @@ def _gain(
     ph: NDArray[np.float64],
     gain: NDArray[np.float64],
 ) -> tuple[float, float, float, float]:
-    """``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``); returns S (s00, s01, s10, s11)."""
+    """
+    ``ph = P Hᵀ``, ``S = H P Hᵀ + σ² I`` and ``K = ph S⁻ᵀ`` (``solve(S, phᵀ)ᵀ``).
+
+    Returns S (s00, s01, s10, s11).
+    """
     n = p.shape[0]
     _matmul_t(p, hm, ph)
     s00 = var
@@ -772,7 +816,9 @@ def update_vector(
     out: NDArray[np.float64],
 ) -> int:
     """
-    One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r`` (inertial) at the filter time.
+    One vector update (``Mekf.update_vector``) with unit ``b`` (body) and ``r``.
+
+    (inertial) at the filter time.
 
     ``out`` (6) gets (NIS, correction [rad], iterations, the predicted direction ``h`` (3) before
     the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or :data:`ST_DIVERGED`
@@ -860,7 +906,7 @@ def update_vector(
     xn = x.copy()
     dq = np.empty(4)
     _rotvec_quat(dx[0], dx[1], dx[2], dq)
-    xn[Q : Q + 4] = _qmul(x[Q : Q + 4], dq)
+    xn[Q: Q + 4] = _qmul(x[Q: Q + 4], dq)
     for i in range(3):
         xn[W + i] += dx[3 + i]
         if cols[0] >= 0:
@@ -887,9 +933,10 @@ def reinit_due(
     max_sigma: float,
 ) -> bool:
     """
-    The re-initialisation policy (``Mekf.needs_reinit``): not initialised, more than
-    ``max_outage_s`` since the last accepted update, ``max_rejections`` gated updates in a row,
-    or the largest attitude 1σ above ``max_sigma`` [rad].
+    Return the re-initialisation policy (``Mekf.needs_reinit``).
+
+    Not initialised, more than ``max_outage_s`` since the last accepted update, ``max_rejections``
+    gated updates in a row, or the largest attitude 1σ above ``max_sigma`` [rad].
     """
     if ist[LIVE] == 0:
         return True
@@ -957,16 +1004,18 @@ def run_epochs(
     emitted: NDArray[np.bool_],
 ) -> int:
     """
-    The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
-    ``k`` … ``k_stop − 1`` of an epoch table (``pipeline.EpochTable``; the pipeline runs it for one
-    epoch, the offline batch for a day of them). An epoch is run when the filter is live, its time
-    is the epoch's ``ep_start`` (the start of its first prediction piece), the epoch is
-    ``regular`` (the caller knows everything it needs) and no re-initialisation is due
-    (:func:`reinit_due`). Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``;
-    ``known``: with the magnetorquer command, else with the uncommanded ``qc_unknown``; ``stale``
-    counted), then the field and the sun vector updates, then the output row. Returns the first
-    epoch not run (``k_stop`` at the end); after a divergence the next one, with ``ist[LIVE]`` 0.
-    ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
+    Run the pipeline's filter step over the epochs ``k`` … ``k_stop − 1`` of an epoch table.
+
+    The step is that of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`; the table is a
+    ``pipeline.EpochTable`` (the pipeline runs it for one epoch, the offline batch for a day of
+    them). An epoch is run when the filter is live, its time is the epoch's ``ep_start`` (the start
+    of its first prediction piece), the epoch is ``regular`` (the caller knows everything it needs)
+    and no re-initialisation is due (:func:`reinit_due`). Per epoch: the prediction pieces
+    (``first_piece`` … ``stop_piece``; ``known``: with the magnetorquer command, else with the
+    uncommanded ``qc_unknown``; ``stale`` counted), then the field and the sun vector updates, then
+    the output row. Returns the first Returns the first epoch not run (``k_stop`` at the end);
+    after a divergence the next one, with ``ist[LIVE]`` 0. ``last_nis`` gets the NIS of the latest
+    mag / sun update (left as it is when there was none).
     """
     zero3 = np.zeros(3)
     upd = np.zeros(6)
@@ -1067,8 +1116,8 @@ def run_epochs(
             cnt[DIVERGENCES] += 1
             ist[LIVE] = 0
             return k + 1
-        q_out[k] = x[Q : Q + 4]
-        w_out[k] = x[W : W + 3]
+        q_out[k] = x[Q: Q + 4]
+        w_out[k] = x[W: W + 3]
         patt_out[k] = p[:3, :3]
         prate_out[k] = p[3:6, 3:6]
         updated[k] = used

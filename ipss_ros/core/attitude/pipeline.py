@@ -1,14 +1,29 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Sun + magnetometer attitude determination as one ROS-free pipeline.
 
 Shared by the ``sun_mag_attitude`` node, the offline batch (:mod:`.batch`, ``bag_process
 --attitude``) and the benchmarks, so all run the same code. Its step per epoch is an
-:class:`~ipss_ros.core.attitude.mekf.EpochTable` of one epoch — the observations with their
-σ (:func:`observation_sigmas`), the prediction pieces split at the magnetorquer commands
+:class:`~ipss_ros.core.attitude.mekf.EpochTable` of one epoch — the observations with their σ
+(:func:`observation_sigmas`), the prediction pieces split at the magnetorquer commands
 (:func:`prediction_pieces`) with their fields and substep positions — run through the filter's
-compiled loop (:meth:`Mekf.run_epochs`); the batch builds the same table for a whole recording
-and runs the same loop, handing the epochs it cannot tabulate back to :meth:`AttitudePipeline.flush`. Inputs are stamped: GNSS fixes (orbit), IPSS sun vectors (with the driver's 1σ) and
-magnetometer readings. Outputs are :class:`AttitudeOutput` records.
+compiled loop (:meth:`Mekf.run_epochs`); the batch builds the same table for a whole recording and
+runs the same loop, handing the epochs it cannot tabulate back to :meth:`AttitudePipeline.flush`.
+Inputs are stamped: GNSS fixes (orbit), IPSS sun vectors (with the driver's 1σ) and magnetometer
+readings. Outputs are :class:`AttitudeOutput` records.
 
 Synchronisation policy
     Measurements are queued by stamp and processed in stamp order by :meth:`flush`: all
@@ -180,8 +195,10 @@ def sun_sigma_rad(
     cfg: PipelineConfig, driver_sigma_rad: NDArray[np.float64] | float
 ) -> FloatArray:
     """
-    1σ of sun updates [rad]: the driver's a-posteriori 1σ (``sun_sigma_rad`` where it is not
-    known: not finite or not > 0) and ``sun_model_error_rad`` in quadrature (module docstring).
+    1σ of sun updates [rad].
+
+    The driver's a-posteriori 1σ (``sun_sigma_rad`` where it is not known: not finite or not > 0)
+    and ``sun_model_error_rad`` in quadrature (module docstring).
     """
     raw = np.asarray(driver_sigma_rad, dtype=float)
     with np.errstate(invalid='ignore'):
@@ -192,7 +209,11 @@ def sun_sigma_rad(
 def mag_observation(
     cfg: PipelineConfig, mag_b_t: NDArray[np.float64]
 ) -> tuple[FloatArray, FloatArray]:
-    """Unit field directions (body) and their 1σ ``σ_B / |B|`` [rad] of magnetometer readings (n, 3) [T]."""
+    """
+    Return the unit field directions.
+
+    (body) and their 1σ ``σ_B / |B|`` [rad] of magnetometer readings (n, 3) [T].
+    """
     m = np.asarray(mag_b_t, dtype=float).reshape(-1, 3)
     norm = np.linalg.norm(m, axis=1)
     return m / norm[:, None], np.asarray(
@@ -203,8 +224,9 @@ def mag_observation(
 @dataclass(frozen=True, eq=False)
 class PredictionPieces:
     """
-    The predictions between epochs, split at the magnetorquer command stamps (module docstring):
-    per piece ``start_ns``, ``end_ns``, the ``epoch`` it leads to, ``stale`` (the command in force
+    The predictions between epochs, split at the magnetorquer command stamps (module docstring).
+
+    Per piece ``start_ns``, ``end_ns``, the ``epoch`` it leads to, ``stale`` (the command in force
     at its start is older than ``dipole_command_timeout_s``), ``known`` and ``dipole_b_am2`` (the
     command, zero-order hold), ``need_field``; per epoch ``first_piece``, ``stop_piece`` and
     ``start_ns`` (the filter time its first piece starts from); per RK4 substep (at most
@@ -238,10 +260,13 @@ def prediction_pieces(
     cmd_dipole_b_am2: FloatArray,
 ) -> PredictionPieces:
     """
-    The predictions from ``t_start_ns`` through the epochs ``stamp_ns`` (sorted, unique, not
-    before ``t_start_ns``), each interval split at the command stamps inside it.
+    Return the predictions from ``t_start_ns`` through the epochs ``stamp_ns``.
 
-    :param cmd_stamp_ns: the accepted commands' stamps (increasing), with ``cmd_dipole_b_am2`` (n, 3) [A·m²].
+    (sorted, unique, not before ``t_start_ns``), each interval split at the command stamps inside
+    it.
+
+    :param cmd_stamp_ns: the accepted commands' stamps (increasing), with ``cmd_dipole_b_am2`` (n,
+        3) [A·m²].
     """
     stamps = np.asarray(stamp_ns, dtype=np.int64)
     ct = np.asarray(cmd_stamp_ns, dtype=np.int64)
@@ -312,7 +337,8 @@ def epoch_table(
     sub_has_r: NDArray[np.bool_],
 ) -> EpochTable:
     """
-    The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
+    Return the :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``.
+
     (per piece the field ``field_i_t`` [T] where needed, per substep the position or not).
     """
     c = np.ascontiguousarray
@@ -364,7 +390,7 @@ class AttitudePipeline:
     # --- input ------------------------------------------------------------------------------
 
     def add_orbit_fix(self, *, stamp_ns: int, r_i_m: FloatArray, v_i_m_s: FloatArray) -> None:
-        """A GNSS fix; bad fixes raise :class:`InputError` (counted by the caller)."""
+        """Return a GNSS fix; bad fixes raise :class:`InputError` (counted by the caller)."""
         self.orbit.add(stamp_ns=stamp_ns, r_i_m=r_i_m, v_i_m_s=v_i_m_s)
 
     def submit(
@@ -397,7 +423,9 @@ class AttitudePipeline:
 
     def submit_dipole(self, *, stamp_ns: int, dipole_b_am2: FloatArray) -> None:
         """
-        The magnetorquer dipole [A·m², body] commanded from ``stamp_ns`` until the next command.
+        Take the magnetorquer dipole [A·m², body] commanded from ``stamp_ns`` on.
+
+        It holds until the next command.
 
         :raises InputError: ``zero_stamp``, ``invalid_dipole`` (not finite, or beyond 100 A·m²),
             ``out_of_order_dipole`` (not after the previous command).
@@ -434,9 +462,11 @@ class AttitudePipeline:
 
     def _position_or_none(self, t_ns: int) -> FloatArray | None:
         """
-        The position for the gravity-gradient torque; None inside a GNSS gap (that substep is
-        propagated without it: ~1e-7 N·m, against the filter's torque noise) so that a gap
-        does not stop the filter until its outage re-initialisation.
+        Return the position for the gravity-gradient torque.
+
+        None inside a GNSS gap (that substep is propagated without it: ~1e-7 N·m, against the
+        filter's torque noise) so that a gap does not stop the filter until its outage
+        re-initialisation.
         """
         state = self._orbit_or_none(t_ns)
         return None if state is None else state[0]
@@ -445,8 +475,10 @@ class AttitudePipeline:
         self, stamp: int, obs: dict[str, tuple[FloatArray, FloatArray, float]]
     ) -> EpochTable:
         """
-        The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
-        command stamps, with this pipeline's orbit and references, and the observations.
+        Return the one-epoch table of ``stamp``.
+
+        The filter's prediction from its time, split at the command stamps, with this pipeline's
+        orbit and references, and the observations.
         """
         t0 = self.filter.t_ns
         assert t0 is not None
@@ -490,10 +522,12 @@ class AttitudePipeline:
 
     def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs) -> int:
         """
-        The filter step over the epochs ``k`` … ``k_stop − 1`` of ``table`` (:meth:`Mekf.run_epochs`,
-        compiled), its outcome counted in :attr:`stats` as :meth:`flush` counts it: accepted and
-        gated updates, stale commands, divergences (the filter is then re-initialised at the next
-        epoch), the latest NIS, and the latest measurement of each kind (QUEST's pair).
+        Return the filter step over the epochs ``k`` … ``k_stop − 1`` of ``table``.
+
+        (:meth:`Mekf.run_epochs`, compiled), its outcome counted in :attr:`stats` as :meth:`flush`
+        counts it: accepted and gated updates, stale commands, divergences (the filter is then
+        re-initialised at the next epoch), the latest NIS, and the latest measurement of each kind
+        (QUEST's pair).
 
         :returns: the first epoch not run (:meth:`Mekf.run_epochs`).
         """
@@ -541,10 +575,11 @@ class AttitudePipeline:
         last: dict[str, tuple[int, FloatArray, FloatArray, float]] | None = None,
     ) -> None:
         """
-        Take the inputs received elsewhere up to now (the offline batch, :mod:`.batch`, before it
-        hands an epoch to :meth:`flush`): the orbit fixes, the commands in force from the filter
-        time on and (optionally) the latest measurement of each kind ``(stamp, b, ref, σ)``; the
-        queue is emptied. The filter is kept.
+        Take the inputs received elsewhere up to now.
+
+        (the offline batch, :mod:`.batch`, before it hands an epoch to :meth:`flush`): the orbit
+        fixes, the commands in force from the filter time on and (optionally) the latest
+        measurement of each kind ``(stamp, b, ref, σ)``; the queue is emptied. The filter is kept.
         """
         self.orbit.replace(fixes)
         self._commands = list(commands)
@@ -554,7 +589,11 @@ class AttitudePipeline:
 
     @property
     def last_measurements(self) -> dict[str, tuple[int, FloatArray, FloatArray, float]]:
-        """The latest processed measurement of each kind: ``(stamp, b, ref, σ)`` (QUEST's pair)."""
+        """
+        Return the latest processed measurement of each kind.
+
+        ``(stamp, b, ref, σ)`` (QUEST's pair).
+        """
         return dict(self._last)
 
     def pending_stamps(self) -> list[int]:
@@ -727,9 +766,10 @@ class AttitudePipeline:
 
 def warm_up(cfg: PipelineConfig) -> None:
     """
-    Run the filter's step once on a synthetic epoch, so that its compiled code is loaded (or,
-    the first time on a machine, compiled: it is cached beside :mod:`.mekf_kernel`) before real
-    measurements arrive.
+    Run the filter's step once on a synthetic epoch, so that its compiled code is loaded.
+
+    (or, the first time on a machine, compiled: it is cached beside :mod:`.mekf_kernel`) before
+    real measurements arrive.
     """
     f = Mekf(cfg.mekf)
     f.initialise(

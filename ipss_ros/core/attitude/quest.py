@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Single-frame attitude from vector observations: TRIAD, Davenport's q-method, QUEST.
 
@@ -129,7 +143,8 @@ class AttitudeBatch:
     Single-frame estimates for N epochs (rows of invalid epochs are NaN).
 
     :param q_ib: ``(N, 4)`` body w.r.t. inertial, scalar last, ``w ≥ 0``.
-    :param cov_rad2: ``(N, 3, 3)`` body-frame ``P_θθ`` [rad²] (convention of :class:`AttitudeSolution`).
+    :param cov_rad2: ``(N, 3, 3)`` body-frame ``P_θθ`` [rad²] (convention of
+        :class:`AttitudeSolution`).
     :param loss: ``(N,)`` Wahba loss.
     :param ok: ``(N,)`` validity.
     :param reason: ``(N,)`` codes into :data:`REASONS`.
@@ -407,7 +422,8 @@ def _finish(p: _Prepared, q: FloatArray, reason: IntArray) -> AttitudeBatch:
     pred_b = np.einsum('nij,nkj->nki', dcm_bi, p.r)
     w = np.where(ok[:, None], p.w, 1.0)
     loss = 0.5 * np.sum(w * np.sum((p.b - pred_b) ** 2, axis=-1), axis=-1)
-    # Fisher information at the estimate: b_k evaluated as dcm_bi r_k (the references are noise-free)
+    # Fisher information at the estimate: b_k evaluated as dcm_bi r_k (the references are
+    # noise-free)
     info = np.sum(w, axis=-1)[:, None, None] * np.eye(3) - np.einsum(
         'nk,nki,nkj->nij', w, pred_b, pred_b
     )
@@ -428,7 +444,9 @@ def davenport_batch(
     min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
 ) -> AttitudeBatch:
     """
-    Davenport's q-method for N epochs: ``q_ib`` = eigenvector of ``λ_max`` of K (``numpy.linalg.eigh``).
+    Davenport's q-method for N epochs.
+
+    ``q_ib`` = eigenvector of ``λ_max`` of K (``numpy.linalg.eigh``).
 
     Exact solution of Wahba's problem (module docstring; Markley & Mortari 2000), with
     Shuster's body-frame covariance ``[Σ w (I − b bᵀ)]⁻¹``.
@@ -607,7 +625,8 @@ def quest(
     :param ref_i: ``(n, 3)`` the same directions in the inertial frame.
     :param weights: ``(n,)`` ``1/σ²`` [rad⁻²].
     :param min_angle_rad: degenerate when all lines lie within this angle of one line.
-    :return: :class:`AttitudeSolution`; ``ok=False`` for ``degenerate_geometry`` or ``not_converged``.
+    :return: :class:`AttitudeSolution`; ``ok=False`` for ``degenerate_geometry`` or
+        ``not_converged``.
     :raises InputError: ``invalid_vector`` / ``invalid_weight``.
     """
     b, r, w = _single_args(obs_b, ref_i, weights)

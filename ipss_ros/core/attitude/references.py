@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Reference vectors for attitude determination: the orbit at any stamp, and the Sun and field there.
 
@@ -173,7 +187,11 @@ class OrbitBuffer:
 
     @property
     def reanchors(self) -> int:
-        """How often a run of older fixes replaced fixes stamped ahead of them (the stamp gate's count)."""
+        """
+        How often a run of older fixes replaced fixes stamped ahead of them.
+
+        (the stamp gate's count).
+        """
         return self._gate.reanchors
 
     def __len__(self) -> int:
@@ -181,7 +199,8 @@ class OrbitBuffer:
 
     def add(self, *, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike) -> None:
         """
-        Add a fix; raises :class:`InputError` for a non-physical or out-of-order one
+        Add a fix; raises :class:`InputError` for a non-physical or out-of-order one.
+
         (:func:`check_orbit_state`, then the stamp gate: ``zero_stamp``, ``negative_stamp``,
         ``out_of_order_orbit``). A fix that re-anchors the gate drops the fixes stamped after it.
         """
@@ -201,7 +220,11 @@ class OrbitBuffer:
         return int(self._fixes.maxlen or 0)
 
     def replace(self, fixes: list[OrbitFix]) -> None:
-        """Hold exactly ``fixes`` (already checked, in stamp order; the last ``max_fixes`` are kept)."""
+        """
+        Hold exactly ``fixes``.
+
+        (already checked, in stamp order; the last ``max_fixes`` are kept).
+        """
         self._fixes.clear()
         self._fixes.extend(fixes)
         self._gate = StampGate(
@@ -213,7 +236,11 @@ class OrbitBuffer:
             self._gate.accept(self._fixes[-1].stamp_ns)
 
     def state_at(self, stamp_ns: int) -> tuple[FloatArray, FloatArray]:
-        """``(r_i_m, v_i_m_s)`` at ``stamp_ns``; :class:`InputError` ``missing_orbit`` if unknown."""
+        """
+        ``(r_i_m, v_i_m_s)`` at ``stamp_ns``.
+
+        :class:`InputError` ``missing_orbit`` if unknown.
+        """
         fixes = self._fixes
         if not fixes:
             raise InputError('missing_orbit', 'no GNSS fix received yet')
@@ -240,7 +267,8 @@ class OrbitBuffer:
         if abs(dt_ns) > self.max_extrapolation_ns:
             raise InputError(
                 'missing_orbit',
-                f'no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest {dt_ns / 1e9:+.1f} s)',
+                f'no GNSS fix within {self.max_extrapolation_ns / 1e9:g} s of the stamp (nearest '
+                f'{dt_ns / 1e9:+.1f} s)',
             )
         return _propagate_j2(nearest.r_i_m, nearest.v_i_m_s, dt_ns / 1e9)
 
@@ -255,8 +283,10 @@ def hermite(
     t_ns: ArrayLike,
 ) -> tuple[FloatArray, FloatArray]:
     """
-    Cubic Hermite position [m] and its derivative [m/s] at ``t_ns`` between the states at
-    ``t_a_ns`` and ``t_b_ns`` (stamps scalar or ``(N,)``, vectors ``(3,)`` or ``(N, 3)``).
+    Interpolate position [m] and velocity [m/s] at ``t_ns`` by a cubic Hermite.
+
+    Between the states at ``t_a_ns`` and ``t_b_ns`` (stamps scalar or ``(N,)``, vectors ``(3,)``
+    or ``(N, 3)``).
     """
     t_a = np.asarray(t_a_ns)
     span = np.asarray(t_b_ns) - t_a
@@ -311,7 +341,7 @@ class ReferenceCache:
     def vectors_i(
         self, stamp_ns: int, r_i_m: ArrayLike, v_i_m_s: ArrayLike
     ) -> tuple[FloatArray, FloatArray]:
-        """(unit satellite→Sun direction, IGRF field [T]), inertial frame, at ``stamp_ns``."""
+        """Return (unit satellite→Sun direction, IGRF field [T]) in the inertial frame."""
         r = np.asarray(r_i_m, dtype=float).reshape(3)
         if not self._covers(stamp_ns, r):
             self._predict(stamp_ns, r, np.asarray(v_i_m_s, dtype=float).reshape(3))
@@ -351,7 +381,7 @@ class ReferenceCache:
 
 
 def reference_vectors_i(stamp_ns: int, r_i_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """(unit satellite→Sun direction, IGRF field [T]) in the inertial frame at ``stamp_ns``."""
+    """Return (unit satellite→Sun direction, IGRF field [T]) in the inertial frame."""
     r = np.asarray(r_i_m, dtype=float).reshape(1, 3)
     st = np.array([stamp_ns], dtype=np.int64)
     sun = ephemeris.sun_direction_from_sat_i(st, r)[0]

@@ -1,11 +1,25 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Magnetic attitude controller of the Earth-pointing bias-momentum Q-SAT (numpy only).
 
-Q-SAT holds Z_b to nadir and X_b forward with three orthogonal magnetorquers (3.4 A·m²,
-Table 3) and a constant-speed bias wheel on body Y (Section 2), at a 1 Hz control rate
-(Table 3). The wheel gives the roll/yaw axes their gyroscopic stiffness ``n h`` (see
-:mod:`ipss_ros.core.world.dynamics`); the magnetorquers add attitude stiffness, mainly in pitch, and
-damp the nutation and precession.
+Q-SAT holds Z_b to nadir and X_b forward with three orthogonal magnetorquers (3.4 A·m², Table 3)
+and a constant-speed bias wheel on body Y (Section 2), at a 1 Hz control rate (Table 3). The wheel
+gives the roll/yaw axes their gyroscopic stiffness ``n h`` (see
+:mod:`ipss_ros.core.world.dynamics`); the magnetorquers add attitude stiffness, mainly in pitch,
+and damp the nutation and precession.
 
 Control law (the projected PD "cross-product" law of magnetic attitude control: Wiśniewski,
 *Satellite Attitude Control Using Only Electromagnetic Actuation*, PhD thesis, Aalborg 1996,
@@ -109,7 +123,7 @@ class MagneticControlConfig:
 
 
 def qsat_controller_config() -> MagneticControlConfig:
-    """Default Q-SAT gains (justified in the module docstring), 3.4 A·m², 1 Hz."""
+    """Return the default Q-SAT gains (justified in the module docstring), 3.4 A·m², 1 Hz."""
     return MagneticControlConfig(
         kp_nm_per_rad=np.array([1e-4, 4e-4, 1e-4]),
         kd_nms_per_rad=np.array([0.05, 0.05, 0.05]),

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Truth → sensed model of the IPSS hardware for the simulator (numpy only).
 
@@ -60,8 +74,8 @@ class HardwareErrors:
                 raise ConfigError(key, 'must be >= 0')
 
     @classmethod
-    def none(cls) -> "HardwareErrors":
-        """A perfect unit (true cells equal to the nominal ones except I_max)."""
+    def none(cls) -> 'HardwareErrors':
+        """Return a perfect unit (true cells equal to the nominal ones except I_max)."""
         return cls(
             i_max_range_a=(0.169, 0.169),
             installation_error_rad=0.0,
@@ -73,7 +87,7 @@ class HardwareErrors:
 def realise_cells(
     nominal: CellParams, errors: HardwareErrors, rng: np.random.Generator
 ) -> CellParams:
-    """The true cells of one simulated unit: ``nominal`` perturbed by ``errors``."""
+    """Return the true cells of one simulated unit: ``nominal`` perturbed by ``errors``."""
     n = nominal.n_cells
     normals = nominal.normals_b
     if errors.installation_error_rad > 0.0:
@@ -130,8 +144,10 @@ class ThermalModel:
 
     def initial_c(self, n_cells: int) -> FloatArray:
         """
-        Start temperatures [°C]: the equilibrium for the orbit-mean illumination of a cell
-        (a randomly oriented plate sees on average 1/4 of the normal-incidence flux).
+        Start temperatures [°C].
+
+        The equilibrium for the orbit-mean illumination of a cell (a randomly oriented plate sees
+        on average 1/4 of the normal-incidence flux).
         """
         return self.equilibrium_c(np.full(n_cells, 0.25))
 
@@ -187,7 +203,11 @@ class AdcModel:
         return self.n_converters * self.channels_per_converter
 
     def convert(self, voltage_v: ArrayLike, rng: np.random.Generator) -> FloatArray:
-        """One averaged frame: ``samples_per_frame`` noisy, quantised, clipped conversions, averaged."""
+        """
+        One averaged frame.
+
+        ``samples_per_frame`` noisy, quantised, clipped conversions, averaged.
+        """
         v = np.asarray(voltage_v, dtype=float)
         sigma = self.frame_noise_v * np.sqrt(self.samples_per_frame)
         raw = (
@@ -213,9 +233,10 @@ class CellFaults:
     """
     Per-cell fault injection with Basilisk's coarse-sun-sensor modes.
 
-    ``dead`` (Basilisk's OFF; renamed because YAML reads a bare ``off`` as false): no current; ``stuck_current``: frozen at the current when the fault is
-    first applied; ``stuck_max``: the cell's I_max; ``stuck_random``: one random value
-    in [0, I_max] kept from then on; ``random``: a new random value every sample.
+    ``dead`` (Basilisk's OFF; renamed because YAML reads a bare ``off`` as false): no current;
+    ``stuck_current``: frozen at the current when the fault is first applied; ``stuck_max``: the
+    cell's I_max; ``stuck_random``: one random value in [0, I_max] kept from then on; ``random``: a
+    new random value every sample.
 
     The faults act from ``onset_s`` (simulated seconds since the start) until ``end_s``
     (``math.inf``: for ever; a finite end makes an intermittent fault, the cells healthy
@@ -244,11 +265,11 @@ class CellFaults:
             )
 
     def active(self, time_s: float) -> bool:
-        """The faults act at ``time_s`` (simulated seconds since the start)."""
+        """Return the faults act at ``time_s`` (simulated seconds since the start)."""
         return self.onset_s <= time_s < self.end_s
 
     @classmethod
-    def nominal(cls, n_cells: int) -> "CellFaults":
+    def nominal(cls, n_cells: int) -> 'CellFaults':
         """No faults."""
         return cls(['nominal'] * n_cells)
 
@@ -307,8 +328,10 @@ def sense(
     time_s: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
-    (ADC voltages [V], thermistor readings [°C], currents after faults [A]) for one frame
-    at ``time_s`` [s since the start of the simulation; the faults' onset and end refer to it].
+    Return (ADC voltages [V], thermistor readings [°C], currents after faults [A]) of a frame.
+
+    The frame is at ``time_s`` [s since the start of the simulation; the faults' onset and end
+    refer to it].
     """
     faulty = faults.apply(current_a, i_max_a(cells, temp_c), rng, time_s)
     voltage = adc.convert(faulty * cells.sense_resistance_ohm, rng)

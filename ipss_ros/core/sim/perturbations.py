@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Truth-only perturbations: where the simulated satellite disagrees with the estimator's models (numpy only).
+Truth-only perturbations.
+
+Where the simulated satellite disagrees with the estimator's models (numpy only).
 
 The attitude filter models the field with IGRF (:mod:`ipss_ros.core.world.magfield`), the
 dynamics with :func:`ipss_ros.core.world.dynamics.propagate` and its gravity-gradient and
@@ -10,44 +26,37 @@ does differently; every magnitude is zero / off by default, so a default simulat
 unperturbed one bit for bit (each perturbation draws from its own random stream, never from
 the simulator's). Sources and the "realistic" magnitudes of ``config/scenarios.yaml``:
 
-geomagnetic model error (``field_error``)
-    crustal + external fields IGRF does not have, :mod:`ipss_ros.core.world.field_error`:
-    100–300 nT RMS, larger at high magnetic latitudes (Swarm/CHAMP residuals to main-field models).
-magnetometer (``bias_t``, ``scale_error``, ``misalignment_rad`` of :class:`ipss_ros.core.world.magfield.MagnetometerModel`)
-    bias of hundreds of nT (spacecraft soft/hard iron after an imperfect on-ground
-    calibration), scale 1–2 %, misalignment 0.5–1° (typical of a COTS fluxgate/AMR
-    magnetometer mounted on a small satellite; Springmann & Cutler, "Attitude-independent
-    magnetometer calibration with time-varying bias", JGCD 35, 2012).
-thermistors (``thermistor_bias_max_c``)
-    a constant per-cell offset drawn uniformly in ±the bound (Table 2 bounds the temperature
-    error by 3 °C), on top of the white thermistor noise.
-magnetorquer (``magnetorquer_scale_error``, ``magnetorquer_misalignment_rad``)
-    the realised dipole ``R(δ) (I + diag s) m_cmd``: coil-constant and current-driver errors of
-    5–10 %, mounting misalignment of ~1° (the filter is told ``m_cmd``).
-residual dipole variation (``residual_dipole_*_variation``)
-    per axis ``m_r,k(t) = m0_k [1 + a_o sin(n t + φ_k) + a_i (2 x(t) − 1)]``: an orbit-periodic
-    part (currents of the power system following the orbit, phases φ_k random) and an
-    illumination part, ``x`` the sunlit fraction low-passed with the thermal time constant
-    (solar-array currents, temperature-dependent magnetisation); ±20–50 % of the constant part.
-aerodynamic and solar-pressure torques (:mod:`ipss_ros.core.world.disturbances`)
-    through a centre-of-pressure offset of a few mm, NRLMSIS 2.1 density.
-inertia errors per element (``inertia_error_*``)
-    the truth inertia is Table 3 with each moment scaled by ``1 + ε_i`` (ε ~ N(0, σ_d)) and each
-    product shifted by N(0, σ_p): mass-property measurement of a small satellite is good to a
-    few percent on the moments and ~0.005 kg·m² on the products.
-wheel speed jitter (``wheel_speed_jitter*``)
-    the bias wheel's speed relative to the body follows its set point with a first-order
-    Gauss–Markov relative error (speed-loop jitter, tachometer quantisation); the change of its
-    momentum reacts on the body (``−ḣ_w``).
-closed loop (``control_attitude_source``)
-    ``truth``: the controller steers with the true attitude and field (a simplification);
-    ``modelled``: with the truth plus an estimation-error process (Gauss–Markov attitude and
-    rate errors of the given 1σ) and the *measured* field; ``external``: with an estimate
-    supplied by the caller (:meth:`ipss_ros.core.sim.simulator.Simulator.supply_estimate`, e.g.
-    the stack's own output) and the measured field; no command before the first estimate.
-cloud field (``cloud_variability`` of the simulator)
-    the day's reflectivity is the TOMS mean plus a correlated anomaly scaled by the TOMS
-    standard-deviation map (:func:`ipss_ros.core.world.albedo.with_cloud_variability`).
+geomagnetic model error (``field_error``) crustal + external fields IGRF does not have,
+:mod:`ipss_ros.core.world.field_error`: 100–300 nT RMS, larger at high magnetic latitudes
+(Swarm/CHAMP residuals to main-field models). magnetometer (``bias_t``, ``scale_error``,
+``misalignment_rad`` of :class:`ipss_ros.core.world.magfield.MagnetometerModel`) bias of hundreds
+of nT (spacecraft soft/hard iron after an imperfect on-ground calibration), scale 1–2 %,
+misalignment 0.5–1° (typical of a COTS fluxgate/AMR magnetometer mounted on a small satellite;
+Springmann & Cutler, "Attitude-independent magnetometer calibration with time-varying bias", JGCD
+35, 2012). thermistors (``thermistor_bias_max_c``) a constant per-cell offset drawn uniformly in
+±the bound (Table 2 bounds the temperature error by 3 °C), on top of the white thermistor noise.
+magnetorquer (``magnetorquer_scale_error``, ``magnetorquer_misalignment_rad``) the realised dipole
+``R(δ) (I + diag s) m_cmd``: coil-constant and current-driver errors of 5–10 %, mounting
+misalignment of ~1° (the filter is told ``m_cmd``). residual dipole variation
+(``residual_dipole_*_variation``) per axis ``m_r,k(t) = m0_k [1 + a_o sin(n t + φ_k) + a_i (2 x(t)
+− 1)]``: an orbit-periodic part (currents of the power system following the orbit, phases φ_k
+random) and an illumination part, ``x`` the sunlit fraction low-passed with the thermal time
+constant (solar-array currents, temperature-dependent magnetisation); ±20–50 % of the constant
+part. aerodynamic and solar-pressure torques (:mod:`ipss_ros.core.world.disturbances`) through a
+centre-of-pressure offset of a few mm, NRLMSIS 2.1 density. inertia errors per element
+(``inertia_error_*``) the truth inertia is Table 3 with each moment scaled by ``1 + ε_i`` (ε ~ N(0,
+σ_d)) and each product shifted by N(0, σ_p): mass-property measurement of a small satellite is good
+to a few percent on the moments and ~0.005 kg·m² on the products. wheel speed jitter
+(``wheel_speed_jitter*``) the bias wheel's speed relative to the body follows its set point with a
+first-order Gauss–Markov relative error (speed-loop jitter, tachometer quantisation); the change of
+its momentum reacts on the body (``−ḣ_w``). closed loop (``control_attitude_source``) ``truth``:
+the controller steers with the true attitude and field (a simplification); ``modelled``: with the
+truth plus an estimation-error process (Gauss–Markov attitude and rate errors of the given 1σ) and
+the *measured* field; ``external``: with an estimate supplied by the caller
+(:meth:`ipss_ros.core.sim.simulator.Simulator.supply_estimate`, e.g. the stack's own output) and
+the measured field; no command before the first estimate. cloud field (``cloud_variability`` of the
+simulator) the day's reflectivity is the TOMS mean plus a correlated anomaly scaled by the TOMS
+standard-deviation map (:func:`ipss_ros.core.world.albedo.with_cloud_variability`).
 """
 
 from __future__ import annotations
@@ -185,12 +194,12 @@ class TruthPerturbations:
         return cls(field_error=field_error, surface_forces=surface, **top)
 
     def changed(self) -> list[str]:
-        """The flat keys that differ from the neutral defaults (for a start-up log line)."""
+        """Return the flat keys that differ from the neutral defaults (for a start-up log line)."""
         neutral = TruthPerturbations().to_flat()
         return [k for k, v in self.to_flat().items() if v != neutral[k]]
 
     def to_flat(self) -> dict[str, Any]:
-        """The inverse of :meth:`from_flat`."""
+        """Return the inverse of :meth:`from_flat`."""
         out: dict[str, Any] = {k: getattr(self, k) for k in _TOP_FIELDS}
         out.update({flat: getattr(self.field_error, k) for flat, k in FLAT_FIELD_ERROR.items()})
         out.update({flat: getattr(self.surface_forces, k) for flat, k in FLAT_SURFACE.items()})
@@ -231,7 +240,9 @@ def perturbed_inertia(
     rng: np.random.Generator,
 ) -> SpacecraftInertia:
     """
-    The truth inertia: each moment × (1 + N(0, σ_d)), each product + N(0, σ_p) (module docstring).
+    Return the truth inertia.
+
+    Each moment × (1 + N(0, σ_d)), each product + N(0, σ_p) (module docstring).
 
     Draws again (at most 100 times) while the result is not a physical inertia (positive
     definite, triangle inequality), which only happens for σ far beyond the ranges allowed.
@@ -258,7 +269,9 @@ def perturbed_inertia(
 
 class GaussMarkov:
     """
-    A vector first-order Gauss–Markov process of stationary 1σ ``sigma`` and correlation time ``tau_s``.
+    A vector first-order Gauss–Markov process.
+
+    Its stationary 1σ is ``sigma``, its correlation time ``tau_s``.
 
     Exact discretisation ``x_{k+1} = φ x_k + σ √(1 − φ²) w_k``, ``φ = exp(−Δt/τ)``; starts from
     a stationary draw.

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The simulated Q-SAT: orbit, sun, albedo, field, attitude, thermal and ADC in one loop (numpy only).
 
@@ -151,7 +165,8 @@ class Scenario:
         if self.attitude_mode not in ATTITUDE_MODES:
             raise ConfigError(
                 'attitude_mode',
-                f'scenario {self.name!r}: must be one of {ATTITUDE_MODES}, got {self.attitude_mode!r}',
+                f'scenario {self.name!r}: must be one of {ATTITUDE_MODES}, got '
+                f'{self.attitude_mode!r}',
             )
         if not self.duration_s > 0.0:
             raise ConfigError('duration_s', f'scenario {self.name!r}: must be > 0')
@@ -171,7 +186,7 @@ class Scenario:
 
     @property
     def n_steps(self) -> int:
-        """Number of epochs (both ends included)."""
+        """Return the number of epochs (both ends included)."""
         return int(round(self.duration_s / self.step_s)) + 1
 
 
@@ -279,7 +294,8 @@ class SimConfig:
         ):
             raise ConfigError(
                 'cloud_variability',
-                'needs albedo_std_file (the TOMS standard-deviation map) with a map file or the zonal model',
+                'needs albedo_std_file (the TOMS standard-deviation map) with a map file or the '
+                'zonal model',
             )
 
 
@@ -317,7 +333,7 @@ class SimStep:
 
 
 def _phase_to_latitude(elements: OrbitElements, *, pass_ns: int, lat_rad: float) -> OrbitElements:
-    """Shift the mean anomaly so that the satellite crosses ``lat_rad`` descending at ``pass_ns``."""
+    """Shift the mean anomaly: the satellite crosses ``lat_rad`` descending at ``pass_ns``."""
     orbit = Orbit(elements)
     period = orbit.period_s
     t = pass_ns + np.arange(-period, period, 5.0) * 1e9
@@ -397,7 +413,7 @@ class Simulator:
         self._init_perturbations()
 
     def _init_perturbations(self) -> None:
-        """Set up the truth-only perturbations, each from its own stream ``default_rng([seed, i])``."""
+        """Set up the truth-only perturbations, each from its stream ``default_rng([seed, i])``."""
         p = self.cfg.perturbations
         seed = self.cfg.seed
 
@@ -468,7 +484,9 @@ class Simulator:
         self, *, stamp_ns: int, q_ib: FloatArray, omega_b_rad_s: FloatArray
     ) -> None:
         """
-        The attitude estimate the controller steers with (``control_attitude_source = external``).
+        Return the attitude estimate the controller steers with.
+
+        (``control_attitude_source = external``).
 
         The next commands use it, propagated to their epoch with its own rate (a stale estimate
         is used as it is: the caller decides how often to supply one).
@@ -493,7 +511,7 @@ class Simulator:
     def _geometry(self, k: int) -> dict[str, FloatArray]:
         start = (k // BLOCK_STEPS) * BLOCK_STEPS
         if start != self._block_start:
-            st = self.stamps_ns[start : start + BLOCK_STEPS]
+            st = self.stamps_ns[start: start + BLOCK_STEPS]
             orb = self.orbit.propagate(st)
             table = ephemeris.ephemeris_table(st)
             sun_i = ephemeris.sun_direction_from_sat_i(st, orb.r_i_m, sun_i_m=table.sun_i_m)
@@ -596,7 +614,11 @@ class Simulator:
         )
 
     def _residual_dipole_at(self, g: dict[str, FloatArray], dt_s: float) -> FloatArray:
-        """The residual dipole over the step ending at this epoch (constant unless it varies)."""
+        """
+        Return the residual dipole over the step ending at this epoch.
+
+        (constant unless it varies).
+        """
         if not self._dipole_varies:
             return self._residual_dipole
         p = self.cfg.perturbations

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Screening of raw IPSS ADC frames before estimation (numpy only).
 
@@ -23,10 +37,10 @@ from dataclasses import dataclass
 import math
 
 from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.stamps import (
+from ipss_ros.core.stamps import (  # noqa: F401  (StampGate: the frames' gate, re-exported)
     STAMP_REASONS,
     StampGate,
-)  # noqa: F401  (StampGate: the frames' gate, re-exported)
+)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -69,7 +83,8 @@ class FrameLimits:
         if not self.min_voltage_v <= 0.0 < self.max_voltage_v:
             raise ConfigError(
                 'max_voltage_v',
-                f'need min_voltage_v <= 0 < max_voltage_v, got {self.min_voltage_v}, {self.max_voltage_v}',
+                f'need min_voltage_v <= 0 < max_voltage_v, got {self.min_voltage_v}, '
+                f'{self.max_voltage_v}',
             )
         if not self.min_temp_c < self.max_temp_c:
             raise ConfigError('max_temp_c', 'must be above min_temp_c')
@@ -78,7 +93,11 @@ class FrameLimits:
 def check_lengths(
     limits: FrameLimits, voltage_v: ArrayLike, temp_c: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
-    """Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths (see :func:`check_lengths_one`)."""
+    """
+    Arrays of one frame as float vectors, or :class:`InputError` for wrong lengths.
+
+    (see :func:`check_lengths_one`).
+    """
     v, t = check_lengths_one(limits, voltage_v, temp_c)
     return np.array(v, dtype=float), np.array(t, dtype=float)
 
@@ -212,7 +231,11 @@ class FrameAverager:
 def average_frames(
     voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_]
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Mean over axis 0 of a window of frames; a channel is usable only if usable in all of them."""
+    """
+    Mean over axis 0 of a window of frames.
+
+    A channel is usable only if usable in all of them.
+    """
     ok = np.all(usable, axis=0)
     v = np.where(usable, voltage_v, 0.0).sum(axis=0) / voltage_v.shape[0]
     t = np.where(usable, temp_c, 0.0).sum(axis=0) / temp_c.shape[0]
@@ -222,7 +245,7 @@ def average_frames(
 def moving_average_batch(
     voltage_v: FloatArray, temp_c: FloatArray, usable: NDArray[np.bool_], window: int
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Trailing moving average over ``(N, n)`` frames, identical to feeding :class:`FrameAverager` one by one."""
+    """Return the trailing moving average of ``(N, n)`` frames, as :class:`FrameAverager` does."""
     if window == 1:
         return voltage_v, temp_c, usable
     out_v = np.empty_like(voltage_v)
@@ -231,6 +254,6 @@ def moving_average_batch(
     for i in range(voltage_v.shape[0]):
         lo = max(0, i - window + 1)
         out_v[i], out_t[i], out_u[i] = average_frames(
-            voltage_v[lo : i + 1], temp_c[lo : i + 1], usable[lo : i + 1]
+            voltage_v[lo: i + 1], temp_c[lo: i + 1], usable[lo: i + 1]
         )
     return out_v, out_t, out_u

@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-What the IPSS cells see of the Earth, from a known attitude and position (paper §3.1.4, Figs. 9–13).
+What the IPSS cells see of the Earth, from a known attitude and position.
+
+(paper §3.1.4, Figs. 9–13).
 
 With the attitude ``q_ib`` and the position ``r_i_m`` known (the ``sun_mag_attitude`` output and
 the GNSS fix), the Earth disc and its sunlit part are known in the body frame: the disc is the
@@ -100,7 +116,8 @@ class AlbedoPredictor:
         q = np.asarray(q_ib, dtype=float).reshape(-1, 4)
         if not (r.shape[0] == q.shape[0] == st.shape[0]):
             raise ValueError(
-                f'stamp_ns {st.shape}, r_i_m {r.shape} and q_ib {q.shape} must have one row per epoch'
+                f'stamp_ns {st.shape}, r_i_m {r.shape} and q_ib {q.shape} must have one row per '
+                'epoch'
             )
         qn = np.linalg.norm(q, axis=1)
         if not np.all(np.isfinite(qn) & (np.abs(qn - 1.0) < 1e-3)):

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 IPSS photocell model: eqs. (3)–(6) of the paper, shared by the simulator and the estimator.
 
@@ -62,7 +76,8 @@ class CellParams:
         if bad.size:
             raise ConfigError(
                 'cell_normals',
-                f'normals of cells {bad.tolist()} are not unit length (norms {norms[bad].round(4).tolist()})',
+                f'normals of cells {bad.tolist()} are not unit length (norms '
+                f'{norms[bad].round(4).tolist()})',
             )
         n = normals.shape[0]
         object.__setattr__(self, 'n_cells', n)
@@ -102,7 +117,7 @@ class CellParams:
         kelly_a_a_per_rad: ArrayLike,
         kelly_threshold_rad: float,
         sense_resistance_ohm: ArrayLike,
-    ) -> "CellParams":
+    ) -> 'CellParams':
         """Keyword-only constructor (units in the names)."""
         return cls(
             normals_b=np.asarray(normals_b, dtype=float),

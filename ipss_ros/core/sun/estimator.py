@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Sun-vector estimation from the 16 IPSS cell currents (paper §2.3, eqs. 7–10).
 
@@ -291,9 +305,11 @@ class SunEstimate:
 
 class SunValues(NamedTuple):
     """
-    One sample's result as plain Python values: what :class:`SunEstimate` holds, built
-    without a numpy array and a dataclass per sample (the driver node's per-frame path,
-    :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the floats are NaN.
+    One sample's result as plain Python values.
+
+    What :class:`SunEstimate` holds, built without a numpy array and a dataclass per sample (the
+    driver node's per-frame path, :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the
+    floats are NaN.
     """
 
     reason: int  # code into REASONS; OK (0) = valid
@@ -550,7 +566,7 @@ def estimate_values(
     albedo_ratio: Sequence[float] | None = None,
 ) -> SunValues:
     """
-    Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] given as Python floats.
+    Estimate one sun vector from ``n_cells`` voltages [V] and temperatures [°C] (Python floats).
 
     The per-frame path of the driver node (paper eqs. 6–10): the compiled per-frame
     estimator of :mod:`.kernel` (on 16 values numpy's per-call overhead would be far
@@ -573,7 +589,8 @@ def estimate_values(
         or (albedo_ratio is not None and len(albedo_ratio) != n)
     ):
         raise ValueError(
-            f'voltage ({len(voltage_v)}), temperature ({len(temp_c)}), usable and albedo_ratio must all '
+            f'voltage ({len(voltage_v)}), temperature ({len(temp_c)}), usable and albedo_ratio '
+            'must all '
             f'hold {n} values'
         )
     u = cfg._all_usable if usable is None else np.array(usable, dtype=bool)
@@ -613,8 +630,9 @@ _INVALID_ESTIMATE = tuple(
 
 def warm_up(cfg: EstimatorConfig, *, batch: bool = False) -> None:
     """
-    Run the per-frame kernel once on a dark frame, so that it is loaded (or, the first
-    time on a machine, compiled: a few seconds) before real frames arrive.
+    Run the per-frame kernel once on a dark frame, so that it is loaded.
+
+    (or, the first time on a machine, compiled: a few seconds) before real frames arrive.
 
     :param batch: also the batch kernels of :func:`estimate_batch`, serial and parallel (not
         needed by the driver node; loading the parallel one starts numba's thread pool).

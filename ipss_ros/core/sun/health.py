@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Cell health across frames: fault detection, isolation and recovery (FDI) for the IPSS cells.
 
@@ -50,17 +64,17 @@ One frame (:meth:`CellHealth.step`):
    "constant reading while the Sun moves" check: a stuck reading may match the model while
    the true current crosses its value, never over a 20° motion of the Sun.
 
-Thresholds (defaults, :class:`HealthConfig`): the gate of 8 σ (≈ 31 mA at 5 mV / 2 Ω with the
-3 mA model error, 18 % of I_max) is above what Earth albedo puts on the cells the driver keeps
-and above the Table-2 calibration spread, so a healthy cell rarely disagrees; 10 net
-disagreements declare a cell failed, which a stuck cell collects within ~10–30 frames of
-random Sun directions, and which the rare spurious disagreements of a healthy cell (a frame
-whose reference fit is itself off) do not reach, since every agreeing frame removes 0.5 of
-it. Limits: a fault is seen only where it moves the cell's current by more than the gate (a
-dead cell in the shade, a cell stuck near its true current are not detected until they
-are); with fewer than three healthy cells lit no fit can tell the faulty ones from the
-healthy ones (``bench/bench_fdi.py`` shows such rows). The figures are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions
-in a fault-free day with albedo and Table-2 errors).
+Thresholds (defaults, :class:`HealthConfig`): the gate of 8 σ (≈ 31 mA at 5 mV / 2 Ω with the 3 mA
+model error, 18 % of I_max) is above what Earth albedo puts on the cells the driver keeps and above
+the Table-2 calibration spread, so a healthy cell rarely disagrees; 10 net disagreements declare a
+cell failed, which a stuck cell collects within ~10–30 frames of random Sun directions, and which
+the rare spurious disagreements of a healthy cell (a frame whose reference fit is itself off) do
+not reach, since every agreeing frame removes 0.5 of it. Limits: a fault is seen only where it
+moves the cell's current by more than the gate (a dead cell in the shade, a cell stuck near its
+true current are not detected until they are); with fewer than three healthy cells lit no fit can
+tell the faulty ones from the healthy ones (``bench/bench_fdi.py`` shows such rows). The figures
+are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions in a fault-free day
+with albedo and Table-2 errors).
 
 The same object serves the driver node frame by frame and the batch path
 (:func:`estimate_sequence`, a sequential pass over a recorded sequence), so both give the
@@ -97,7 +111,8 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Cell states (:attr:`CellHealth.state`): no evidence, some evidence (still used), failed (excluded).
+#: Cell states (:attr:`CellHealth.state`): no evidence, some evidence (still used), failed
+#: (excluded).
 HEALTHY, SUSPECT, FAILED = 0, 1, 2
 STATES = ('healthy', 'suspect', 'failed')
 
@@ -117,7 +132,8 @@ class HealthConfig:
     :param max_failed: most cells excluded at once.
     :param search_depth: cells (0, 1 or 2) left out on top of the failed ones when the frame's
         fit is inconsistent, to find a reference fit.
-    :param impossible_current_ratio: a reading above this times ``I_max(T)`` disagrees in any frame.
+    :param impossible_current_ratio: a reading above this times ``I_max(T)`` disagrees in any
+        frame.
     """
 
     gate_sigma: float = 8.0
@@ -156,7 +172,7 @@ class HealthConfig:
             )
 
     def vector(self) -> FloatArray:
-        """The parameter vector of the compiled update (positions ``H_*``)."""
+        """Return the parameter vector of the compiled update (positions ``H_*``)."""
         return np.array(
             [
                 self.gate_sigma,
@@ -229,8 +245,10 @@ def _albedo_current_a(
     rows: FloatArray, par: FloatArray, j: int, ratio: float, temp_c: float
 ) -> float:
     """
-    The known albedo current of cell ``j`` [A]: the predicted albedo irradiance ratio × I_max(T),
-    as the kernel's ``_screen`` adds it to the model (0 without albedo aiding).
+    Return the known albedo current of cell ``j`` [A].
+
+    The predicted albedo irradiance ratio × I_max(T), as the kernel's ``_screen`` adds it to the
+    model (0 without albedo aiding).
     """
     return ratio * (rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])) if ratio != 0.0 else 0.0
 
@@ -252,7 +270,9 @@ def _disagreements(
     k: float,
 ) -> int:
     """
-    Cells (usable, enabled, not excluded, informative) whose reading is more than the gate off the fit ``(s, k)``.
+    Count the cells whose reading is more than the gate off the fit ``(s, k)``.
+
+    Counted: the usable, enabled, not excluded, informative cells.
 
     The consensus measure of a fit: the dark cells vote as well as the lit ones, so a fit
     that a majority of stuck lit cells would make consistent is outvoted by the healthy cells
@@ -376,7 +396,8 @@ def _health_frame(
                         and (r[1] > best_used or (r[1] == best_used and r[5] < best_res))
                     ):
                         if d < base_d:
-                            published = False  # another fit agrees with more cells: the frame's fit is not trusted
+                            # another fit agrees with more cells: the frame's fit is not trusted
+                            published = False
                         best_d, best_used, best_res = d, r[1], r[5]
                         sx, sy, sz, k = r[2], r[3], r[4], r[8]
                         found = True
@@ -398,7 +419,8 @@ def _health_frame(
         current = v[j] / rows[j, 3]
         imax = rows[j, 4] - rows[j, 5] * (t[j] - par[P_T0])
         disagree = current > hpar[H_IMPOSSIBLE] * imax
-        tested = False  # an agreement that says something: the fit predicts a current the gate tells from 0
+        # an agreement that says something: the fit predicts a current the gate tells from 0
+        tested = False
         if found:
             model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(
                 rows, par, j, albedo[j], t[j]
@@ -483,7 +505,11 @@ def _health_many(
     evidence_out: FloatArray,
     z_out: FloatArray,
 ) -> None:
-    """:func:`_health_frame` over the rows of ``v`` in order (``usable``, ``albedo`` ``(N, n)`` or ``(1, n)``)."""
+    """
+    :func:`_health_frame` over the rows of ``v`` in order.
+
+    (``usable``, ``albedo`` ``(N, n)`` or ``(1, n)``).
+    """
     n = rows.shape[0]
     changes = np.empty((n, 4))
     per_row = usable.shape[0] == v.shape[0]
@@ -554,7 +580,7 @@ class CellHealth:
 
     @property
     def excluded_cells(self) -> tuple[int, ...]:
-        """The cells excluded now (0-based)."""
+        """Return the cells excluded now (0-based)."""
         return tuple(int(i) for i in np.flatnonzero(self.excluded))
 
     def reset(self) -> None:
@@ -579,7 +605,8 @@ class CellHealth:
         :param temp_c: ``n_cells`` temperatures [°C].
         :param usable: per-cell screening result (``None``: every reading passed).
         :param albedo_ratio: per-cell predicted albedo irradiance ratio, as
-            :func:`~ipss_ros.core.sun.estimator.estimate_values` takes it (``None``: no albedo term).
+            :func:`~ipss_ros.core.sun.estimator.estimate_values` takes it (``None``: no albedo
+            term).
         :raises ValueError: a sequence does not hold ``n_cells`` values.
         """
         n = self._n
@@ -673,7 +700,9 @@ def estimate_sequence(
     health: CellHealth | None = None,
 ) -> HealthSequence:
     """
-    The batch path of the driver with cell health: :meth:`CellHealth.step` over N frames in order.
+    Return the batch path of the driver with cell health.
+
+    :meth:`CellHealth.step` over N frames in order.
 
     Frames depend on each other through the health state, so this is a sequential pass
     (compiled: the node's per-frame kernel, frame after frame; the same numbers as a driver

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The sun-vector estimators, compiled (numba): one frame at a time, and a parallel batch loop.
 
@@ -120,7 +134,7 @@ def kernel_rows(
     current_noise_a: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """
-    The ``(n_cells, ROW_COLUMNS)`` cell table the kernels read.
+    Return the ``(n_cells, ROW_COLUMNS)`` cell table the kernels read.
 
     Left writable on purpose: numba types a read-only array apart from a writable one, and
     every array argument must have one type for one compiled version.
@@ -161,7 +175,11 @@ def kernel_params(
     convergence_sigma: float,
     chi2_limit: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """The parameter vector the kernels read (positions ``P_*``; writable, see :func:`kernel_rows`)."""
+    """
+    Return the parameter vector the kernels read.
+
+    (positions ``P_*``; writable, see :func:`kernel_rows`).
+    """
     head = [
         method,
         float(sin2),
@@ -397,14 +415,15 @@ def _fit(
     h: NDArray[np.float64],
 ) -> tuple[float, float, float, float, float]:
     """
-    ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows (eq. 6 model plus
-    the known albedo current, ``k·I_direct + I_albedo``).
+    ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows.
 
-    Starts from eq. 10 with every used cell (``(I − I_albedo) / I_max`` clipped to a cosine, ``m`` their
-    ``Σ n nᵀ``); the step is limited to 0.3 rad (trust region); with ``est_k`` the log of
-    a common irradiance scale ``k`` is fitted too (step limited to ±0.5). Fills ``res``
-    (residuals [A]) and ``h`` (the packed tangent-plane information at the last iterate);
-    returns (sx, sy, sz, log k, last step [rad]).
+    (eq. 6 model plus the known albedo current, ``k·I_direct + I_albedo``).
+
+    Starts from eq. 10 with every used cell (``(I − I_albedo) / I_max`` clipped to a cosine, ``m``
+    their ``Σ n nᵀ``); the step is limited to 0.3 rad (trust region); with ``est_k`` the log of a
+    common irradiance scale ``k`` is fitted too (step limited to ±0.5). Fills ``res`` (residuals
+    [A]) and ``h`` (the packed tangent-plane information at the last iterate); returns (sx, sy, sz,
+    log k, last step [rad]).
     """
     b0 = b1 = b2 = 0.0
     for j in range(n_lit):
@@ -543,8 +562,10 @@ def _ml(
     m: NDArray[np.float64],
 ) -> tuple[int, int, float, float, float, float, float, float, float]:
     """
-    ML with fault detection and exclusion (the residual χ² test, then the worst cell out,
-    at most ``max_excluded`` times) and the validity rules.
+    ML with fault detection and exclusion.
+
+    (the residual χ² test, then the worst cell out, at most ``max_excluded`` times) and the
+    validity rules.
 
     Returns (reason, cells used, sx, sy, sz, residual [A], σ, σ_post [rad], scale); the used
     cells are the first ``cells used`` work rows afterwards.
@@ -614,8 +635,10 @@ def _linear(
     work: NDArray[np.float64], n_used: int, par: NDArray[np.float64], m: NDArray[np.float64]
 ) -> tuple[int, int, float, float, float, float, float, float, float]:
     """
-    Eqs. 8/10: weighted least squares ``s = (AᵀWA)⁻¹ AᵀW c`` on the used cells' ``cos θ``
-    estimates, normalised, with its linearly propagated covariance.
+    Eqs. 8/10: weighted least squares ``s =.
+
+    (AᵀWA)⁻¹ AᵀW c`` on the used cells' ``cos θ`` estimates, normalised, with its linearly
+    propagated covariance.
 
     Weights: binary (eq. 9) or ``sin²θ``. σ: ``cov(s_raw) = M⁻¹ (Aᵀ W Σ W A) M⁻¹`` with
     ``Σ = var(cos θ_est)`` from the current noise (eq. 10: ``σ_I / I_max``; eq. 8: through
@@ -743,7 +766,9 @@ def _frame(
     used: NDArray[np.bool_],
 ) -> tuple[int, int, float, float, float, float, float, float, float]:
     """
-    One frame, any method: (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
+    One frame, any method.
+
+    (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
 
     ``v`` [V], ``t`` [°C], ``usable``, ``albedo`` (known albedo irradiance ratio, 0 = none)
     per cell in cell order; ``work``, ``res``, ``h``, ``m``
@@ -861,7 +886,11 @@ def estimate_serial(
     sigma_post_rad: NDArray[np.float64],
     irradiance_scale: NDArray[np.float64],
 ) -> None:
-    """:func:`estimate_many` on the calling thread alone (small batches: no thread pool wake-up)."""
+    """
+    :func:`estimate_many` on the calling thread alone.
+
+    (small batches: no thread pool wake-up).
+    """
     _rows(
         0,
         v.shape[0],
@@ -903,8 +932,8 @@ def estimate_many(
     """
     :func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
 
-    ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row). Rows are
-    processed in blocks of ``block_rows`` spread over numba's threads
+    ``usable`` and ``albedo`` are ``(N, n_cells)`` or ``(1, n_cells)`` (one for every row). Rows
+    are processed in blocks of ``block_rows`` spread over numba's threads
     (``numba.set_num_threads``); a block allocates its scratch arrays once.
     """
     n = v.shape[0]

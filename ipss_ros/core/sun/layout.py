@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Cell layout on the sphere: the evenly distributed 16-cell design and its coverage (Fig. 14).
 
@@ -100,11 +114,12 @@ def coverage(
 def check_layout_covers(
     normals_b: ArrayLike, *, max_incidence_deg: float, min_cells: int = 3
 ) -> None:
-    """Raise :class:`ConfigError` unless every direction sees ``min_cells`` cells within ``max_incidence_deg``."""
+    """Raise ConfigError unless every direction sees ``min_cells`` cells within the incidence."""
     cov = coverage(normals_b, max_incidence_deg, n_directions=20_000)
     if cov.min_cells < min_cells:
         raise ConfigError(
             'cell_normals',
-            f'layout leaves directions with only {cov.min_cells} cell(s) within max_incidence_deg={max_incidence_deg:g}; '
+            f'layout leaves directions with only {cov.min_cells} cell(s) within '
+            f'max_incidence_deg={max_incidence_deg:g}; '
             f'at least {min_cells} are needed to solve for the sun vector everywhere',
         )

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Earth albedo irradiance on each sun-sensor cell (numpy only).
 
@@ -53,7 +67,8 @@ EARTH_RADIUS_M = 6371.01e3
 TOMS_N_LON = 288
 TOMS_N_LAT = 180
 
-#: A cell response: cosine of incidence (any shape) → relative response (same shape, 1 at normal incidence).
+#: A cell response: cosine of incidence (any shape) → relative response (same shape, 1 at normal
+#: incidence).
 Response = Callable[[FloatArray], FloatArray]
 
 # Zonal (latitude-band) model of the Earth's reflectivity used when no map file is given.
@@ -149,7 +164,8 @@ class ReflectivityMap:
         if not np.allclose(lat, expected_lat, rtol=0.0, atol=1e-9):
             raise ConfigError(
                 'lat_rad',
-                f'expected the {n_lat} ascending cell centres −π/2 + (i + ½)·π/{n_lat} of a global grid',
+                f'expected the {n_lat} ascending cell centres −π/2 + (i + ½)·π/{n_lat} of a '
+                'global grid',
             )
         if not np.all(np.isfinite(lon)) or (
             n_lon > 1 and not np.allclose(np.diff(lon), 2.0 * np.pi / n_lon, rtol=0.0, atol=1e-9)
@@ -176,12 +192,12 @@ class ReflectivityMap:
 
     @property
     def n_lat(self) -> int:
-        """Number of latitude rows."""
+        """Return the number of latitude rows."""
         return int(self.lat_rad.size)
 
     @property
     def n_lon(self) -> int:
-        """Number of longitude columns."""
+        """Return the number of longitude columns."""
         return int(self.lon_rad.size)
 
     @property
@@ -271,7 +287,8 @@ def load_toms_map(mean_path: str | Path, std_path: str | Path | None = None) -> 
     return ReflectivityMap(lat_rad=lat, lon_rad=lon, reflectivity=mean, std=std)
 
 
-#: The TOMS-EP maps shipped as package data (``ipss_ros/data/albedo/``; its README gives source, grid, orientation).
+#: The TOMS-EP maps shipped as package data (``ipss_ros/data/albedo/``; its README gives source,
+#: grid, orientation).
 PACKAGED_TOMS_FILE = (
     Path(__file__).resolve().parents[2] / 'data' / 'albedo' / 'toms_reflectivity_1p25x1.npz'
 )
@@ -282,11 +299,14 @@ TOMS_QUANTUM = 1.0 / 65535.0
 
 def pack_toms_map(refl_map: ReflectivityMap, path: str | Path) -> None:
     """
-    Write a map (with its ``std`` layer) in the shipped compact form (:func:`load_packaged_toms_map`).
+    Write a map (with its ``std`` layer) in the shipped compact form.
 
-    ``mean_u16`` / ``std_u16``: ``(n_lat, n_lon)`` uint16 codes, fraction = code · :data:`TOMS_QUANTUM`,
-    ascending latitude (row 0 = −89.5°), longitude from −179.375° (east positive), the layout of
-    :class:`ReflectivityMap`; ``lat_deg`` / ``lon_deg``: the cell centres; zlib-compressed npz.
+    (:func:`load_packaged_toms_map`).
+
+    ``mean_u16`` / ``std_u16``: ``(n_lat, n_lon)`` uint16 codes, fraction = code ·
+    :data:`TOMS_QUANTUM`, ascending latitude (row 0 = −89.5°), longitude from −179.375° (east
+    positive), the layout of :class:`ReflectivityMap`; ``lat_deg`` / ``lon_deg``: the cell centres;
+    zlib-compressed npz.
 
     :raises ConfigError: the map has no ``std`` layer.
     """
@@ -307,7 +327,9 @@ def load_packaged_toms_map(
     path: str | Path | None = None, *, with_std: bool = True
 ) -> ReflectivityMap:
     """
-    The TOMS-EP mean (and standard-deviation) reflectivity map shipped with the package (Fig. 9).
+    Return the TOMS-EP mean (and standard-deviation) reflectivity map shipped with the package.
+
+    (Fig. 9).
 
     The same data as :func:`load_toms_map` of the Earth Albedo Toolbox files, stored as uint16
     codes (:func:`pack_toms_map`; ≤ 7.6e-6 rounding, tested against the original files).
@@ -347,9 +369,11 @@ ZONAL_MAP = 'zonal'
 
 def reflectivity_map(map_file: str = '', std_file: str = '') -> ReflectivityMap:
     """
-    The reflectivity map a ``albedo_map_file`` parameter names: empty = the TOMS-EP maps
-    shipped with the package (:func:`load_packaged_toms_map`), :data:`ZONAL_MAP` = the built-in
-    zonal fallback (:func:`fallback_map`), else TOMS-format files (:func:`load_toms_map`).
+    Return the reflectivity map a ``albedo_map_file`` parameter names.
+
+    Empty = the TOMS-EP maps shipped with the package (:func:`load_packaged_toms_map`),
+    :data:`ZONAL_MAP` = the built-in zonal fallback (:func:`fallback_map`), else TOMS-format files
+    (:func:`load_toms_map`).
 
     :param map_file: the mean map, as above.
     :param std_file: a TOMS-format standard-deviation map replacing the shipped one (or the
@@ -381,8 +405,8 @@ def fallback_map(n_lat: int = 180, n_lon: int = 288) -> ReflectivityMap:
 
     A latitude profile without longitude dependence (the paper notes the reflectivity "has a large
     dependency on latitude, and only a small dependency on longitude", Fig. 9): the area-weighted
-    zonal means of the TOMS-EP mean reflectivity map (Earth Albedo Toolbox, Bhanderi & Bak 2005) over
-    5° latitude bands, rounded to 0.01, linearly interpolated between band centres and held
+    zonal means of the TOMS-EP mean reflectivity map (Earth Albedo Toolbox, Bhanderi & Bak 2005)
+    over 5° latitude bands, rounded to 0.01, linearly interpolated between band centres and held
     constant poleward of ±87.5°. Global area-weighted mean ≈ 0.31. No standard-deviation layer.
 
     :param n_lat: latitude rows (cells of 180°/n_lat).
@@ -413,9 +437,10 @@ def regrid(refl_map: ReflectivityMap, *, n_lat: int, n_lon: int) -> Reflectivity
 
     Cell areas are separable (``Δλ · Δsin φ``), so the overlap weights are a product of a latitude
     weight (overlap in ``sin φ``) and a longitude weight (overlap in ``λ``); the global
-    area-weighted mean reflectivity is preserved exactly. The new longitude edges start at the
-    old first edge. The standard deviation is remapped the same way (the area mean of ``std``: the
-    day-to-day spread of a larger cell if anomalies are fully correlated inside it, an upper bound).
+    area-weighted mean reflectivity is preserved exactly. The new longitude edges start at the old
+    first edge. The standard deviation is remapped the same way (the area mean of ``std``: the
+    day-to-day spread of a larger cell if anomalies are fully correlated inside it, an upper
+    bound).
 
     :param refl_map: source map.
     :param n_lat: new number of latitude rows (≥ 1).
@@ -450,7 +475,7 @@ def regrid(refl_map: ReflectivityMap, *, n_lat: int, n_lon: int) -> Reflectivity
 
 def coarsen(refl_map: ReflectivityMap, factor: int) -> ReflectivityMap:
     """
-    A map with cells ``factor`` times larger in each direction (for speed studies).
+    Return a map with cells ``factor`` times larger in each direction (for speed studies).
 
     The new grid has ``n_lat // factor`` rows and ``n_lon // factor`` columns (so factor 8 of the
     180 × 288 TOMS grid gives 22 × 36 cells of 8.18° × 10°), filled by :func:`regrid`.
@@ -479,17 +504,19 @@ def correlated_unit_field(
     radius_m: float = EARTH_RADIUS_M,
 ) -> FloatArray:
     """
-    A zero-mean, unit-variance Gaussian random field on the map's grid (smoothed white noise).
+    Return a zero-mean, unit-variance Gaussian random field on the map's grid.
 
-    White Gaussian noise is smoothed along each latitude row by a circular Gaussian filter
-    (in the Fourier domain) of standard deviation ``L / √2`` measured along the row
-    (``L / (√2 R cos φ Δλ)`` cells, so the polar rows, whose ring is short, become nearly uniform)
-    and then along latitude by a Gaussian of ``L / (√2 R Δφ)`` cells truncated at 4σ. Smoothing white
-    noise by a Gaussian of standard deviation ``L/√2`` gives the correlation ``exp(−d²/(2L²))`` at a
-    distance ``d`` along either direction. Each stage is divided by its exact output standard
-    deviation (Parseval for the circular filter, the truncated kernel's norm near the poles), so
-    every cell has variance 1. Rows are filtered independently across the poles (no smoothing
-    over the pole itself).
+    (smoothed white noise).
+
+    White Gaussian noise is smoothed along each latitude row by a circular Gaussian filter (in the
+    Fourier domain) of standard deviation ``L / √2`` measured along the row (``L / (√2 R cos φ
+    Δλ)`` cells, so the polar rows, whose ring is short, become nearly uniform) and then along
+    latitude by a Gaussian of ``L / (√2 R Δφ)`` cells truncated at 4σ. Smoothing white noise by a
+    Gaussian of standard deviation ``L/√2`` gives the correlation ``exp(−d²/(2L²))`` at a distance
+    ``d`` along either direction. Each stage is divided by its exact output standard deviation
+    (Parseval for the circular filter, the truncated kernel's norm near the poles), so every cell
+    has variance 1. Rows are filtered independently across the poles (no smoothing over the pole
+    itself).
 
     :param refl_map: the grid.
     :param rng: seeded generator.
@@ -522,7 +549,7 @@ def correlated_unit_field(
     for off, k in zip(offsets.tolist(), kernel.tolist()):
         lo, hi = max(0, -off), min(n_lat, n_lat - off)
         if lo < hi:
-            field[lo:hi] += k * rows[lo + off : hi + off]
+            field[lo:hi] += k * rows[lo + off: hi + off]
             norm2[lo:hi] += k * k
     return field / np.sqrt(norm2)[:, None]
 
@@ -631,15 +658,16 @@ class AlbedoModel:
         sin_s = max(-1.0, min(1.0, z / r))
         lat_s = math.asin(sin_s)
         cos_s = math.cos(lat_s)
-        # rows whose centre latitude lies in [lat_s − cap, lat_s + cap] (plus up to one row each side)
+        # rows whose centre latitude lies in [lat_s − cap, lat_s + cap] (plus up to one row each
+        # side)
         i_lo = max(0, math.floor((lat_s - cap + 0.5 * math.pi) / self._dlat - 0.5))
         i_hi = min(self._n_lat - 1, math.ceil((lat_s + cap + 0.5 * math.pi) / self._dlat - 0.5))
         # In each row the cap spans |Δλ| ≤ arccos((cos cap − sin φs sin φ) / (cos φs cos φ)): an
         # argument above 1 means no centre of the row is inside the cap, below −1 the whole row is
         # (so is every row of the band when the satellite is over a pole). One cell of margin.
-        num = cos_cap - sin_s * self._sin_lat[i_lo : i_hi + 1]
+        num = cos_cap - sin_s * self._sin_lat[i_lo: i_hi + 1]
         if cos_s > 1e-12:
-            cos_dlon = num / (cos_s * self._cos_lat[i_lo : i_hi + 1])
+            cos_dlon = num / (cos_s * self._cos_lat[i_lo: i_hi + 1])
         else:
             cos_dlon = np.where(num <= 0.0, -2.0, 2.0)
         half = np.arccos(np.clip(cos_dlon, -1.0, 1.0)) * (1.0 / self._dlon)
@@ -667,7 +695,8 @@ class AlbedoModel:
             )
         h_e = r_vec / r
         cos_cap = self.radius_m / r
-        # every cell centre inside the cap is in night when the Sun is more than 90° + cap from nadir
+        # every cell centre inside the cap is in night when the Sun is more than 90° + cap from
+        # nadir
         if float(h_e @ sun_e) < -math.sqrt(1.0 - cos_cap * cos_cap):
             return np.zeros(normals_e.shape[0]), 0.0, np.full(3, np.nan)
         flat = self._window(r_vec, r)
@@ -704,7 +733,7 @@ class AlbedoModel:
         sun_distance_ratio_sq: float = 1.0,
     ) -> AlbedoResult:
         """
-        Albedo irradiance on each cell, as a fraction of the solar irradiance (Sect. 3.1 part 4).
+        Compute each cell's albedo irradiance, as a ratio to the solar one (Sect. 3.1 part 4).
 
         :param r_sat_e_m: satellite position [m], frame ``e``: ``(3,)`` or ``(N, 3)``.
         :param sun_dir_e: unit Earth → Sun direction, frame ``e``: ``(3,)`` or ``(N, 3)``
@@ -772,7 +801,9 @@ def albedo_irradiance(
     sun_distance_ratio_sq: float = 1.0,
 ) -> AlbedoResult:
     """
-    Functional form of :meth:`AlbedoModel.irradiance` (the model of each map is built once and cached).
+    Functional form of :meth:`AlbedoModel.irradiance`.
+
+    (the model of each map is built once and cached).
 
     :param r_sat_e_m: satellite position [m], frame ``e``: ``(3,)`` or ``(N, 3)``.
     :param sun_dir_e: unit Earth → Sun direction, frame ``e``: ``(3,)`` or ``(N, 3)``.

@@ -1,8 +1,25 @@
-"""
-Surface-force torques on the Q-SAT sphere: aerodynamic drag and solar radiation pressure (truth only).
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-The attitude filter models gravity gradient and magnetic torques (:mod:`ipss_ros.core.world.dynamics`);
-these two it does not, so the simulator adds them to the truth only.
+"""
+Surface-force torques on the Q-SAT sphere.
+
+Aerodynamic drag and solar radiation pressure (truth only).
+
+The attitude filter models gravity gradient and magnetic torques
+(:mod:`ipss_ros.core.world.dynamics`); these two it does not, so the simulator adds them to the
+truth only.
 
 Q-SAT is a sphere of 510 mm diameter and 23 kg (Table 1): both forces act through the
 geometric centre whatever the attitude (drag along the flow, radiation pressure away from the
@@ -105,7 +122,7 @@ class SurfaceForceConfig:
 
     @property
     def enabled(self) -> bool:
-        """True when any torque acts (a zero offset gives none)."""
+        """Return True when any torque acts (a zero offset gives none)."""
         return (self.aerodynamic or self.solar_pressure) and any(self.cp_offset_b_m)
 
 
@@ -152,7 +169,11 @@ def drag_force_i_n(
     area_m2: float,
     drag_coefficient: float,
 ) -> FloatArray:
-    """Drag force [N], inertial axes, on a sphere in the co-rotating atmosphere (module docstring)."""
+    """
+    Drag force [N], inertial axes, on a sphere in the co-rotating atmosphere.
+
+    (module docstring).
+    """
     r = np.asarray(r_i_m, dtype=float)
     v = np.asarray(v_i_m_s, dtype=float)
     v_rel = v - np.cross([0.0, 0.0, EARTH_RATE_RAD_S], r)

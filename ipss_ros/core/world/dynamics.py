@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Rigid-body attitude dynamics of Q-SAT with its bias momentum wheel (numpy only).
 
@@ -84,7 +98,11 @@ TorqueInput = Union[TorqueFn, ArrayLike]
 
 
 def cross3(a: ArrayLike, b: ArrayLike) -> FloatArray:
-    """``a × b`` over the last axis (broadcasts); ``numpy.cross`` costs ~10× more on 3-vectors."""
+    """
+    Return ``a × b`` over the last axis (broadcasts).
+
+    ``numpy.cross`` costs ~10× more on 3-vectors.
+    """
     u = np.asarray(a, dtype=float)
     v = np.asarray(b, dtype=float)
     if u.ndim == 1 and v.ndim == 1:
@@ -218,7 +236,7 @@ class SpacecraftInertia:
 
     def scaled(self, factor: float) -> SpacecraftInertia:
         """
-        The same spacecraft with the inertia matrix multiplied by ``factor``.
+        Return the same spacecraft with the inertia matrix multiplied by ``factor``.
 
         The filter of Section 4.2 runs with a 10 % inertia error (Table 3): ``scaled(1.1)``.
         The wheel is unchanged.
@@ -558,7 +576,7 @@ def tumble(
     max_step_s: float = 0.1,
 ) -> tuple[FloatArray, FloatArray]:
     """
-    Torque-free tumble (with the wheel) from ``(q0, ω0)`` at ``t = 0``, sampled at ``t_s``.
+    Propagate a torque-free motion (with the wheel) from ``(q0, ω0)`` at ``t = 0`` to ``t_s``.
 
     :param t_s: non-decreasing sample times ≥ 0 [s].
     :param max_step_s: largest RK4 step [s]; 0.1 s keeps the momentum drift of a 0.1 rad/s

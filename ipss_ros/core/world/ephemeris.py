@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Sun ephemeris, Earth orientation and eclipse geometry (skyfield + JPL DE421, offline).
 
@@ -65,7 +79,8 @@ SUN_RADIUS_M = 695_700e3
 #: Speed of light [m/s].
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: Rotation rate of the Earth w.r.t. inertial space [rad/s]: the IAU 2000 Earth-rotation-angle rate
-#: 2π · 1.00273781191135448 / 86 400 s (per UT1 second; the length-of-day excess changes it by ≤ 3e-8).
+#: 2π · 1.00273781191135448 / 86 400 s (per UT1 second; the length-of-day excess changes it by ≤
+#: 3e-8).
 EARTH_ROTATION_RATE_RAD_S = 2.0 * np.pi * 1.00273781191135448 / 86_400.0
 #: WGS-84 equatorial radius [m] and flattening.
 WGS84_A_M = 6_378_137.0
@@ -148,7 +163,7 @@ def _skyfield() -> _Skyfield:
 
 def as_stamps_ns(stamp_ns: ArrayLike) -> IntArray:
     """
-    Validated ``(N,)`` int64 stamps [ns since the UNIX epoch, UTC] from an int or 1-D integer array.
+    Validate ``(N,)`` int64 stamps [ns since the UNIX epoch, UTC] from an int or 1-D integer array.
 
     :raises InputError: non-integer dtype, more than one dimension, empty, or outside the
         DE421 span (1899-07-30 … 2053-10-08).
@@ -169,7 +184,8 @@ def as_stamps_ns(stamp_ns: ArrayLike) -> IntArray:
         bad = lo if lo < sky.stamp_min_ns else hi
         raise InputError(
             'stamp_ns',
-            f'{bad} ns is outside the DE421 ephemeris span [{sky.stamp_min_ns}, {sky.stamp_max_ns}] ns',
+            f'{bad} ns is outside the DE421 ephemeris span [{sky.stamp_min_ns}, '
+            f'{sky.stamp_max_ns}] ns',
         )
     return a
 
@@ -178,7 +194,9 @@ def broadcast_stamps(
     stamp_ns: ArrayLike, v: ArrayLike, *, name: str = 'vector'
 ) -> tuple[IntArray, FloatArray]:
     """
-    Stamps ``(N,)`` and vectors ``(N, 3)`` broadcast against each other (one stamp or one vector may be shared).
+    Stamps ``(N,)`` and vectors ``(N, 3)`` broadcast against each other.
+
+    (one stamp or one vector may be shared).
 
     :raises InputError: wrong vector shape, non-finite vector, or N mismatch.
     """
@@ -335,7 +353,8 @@ def sun_direction_from_sat_i(
 
     :param r_i_m: ``(3,)`` or ``(N, 3)`` satellite position, inertial [m].
     :param sun_i_m: precomputed :attr:`EphemerisTable.sun_i_m` for the same stamps.
-    :param earth_v_bcrs_m_s: precomputed :attr:`EphemerisTable.earth_v_bcrs_m_s` (used with ``v_i_m_s``).
+    :param earth_v_bcrs_m_s: precomputed :attr:`EphemerisTable.earth_v_bcrs_m_s` (used with
+        ``v_i_m_s``).
     """
     st, r = broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
     want_velocity = v_i_m_s is not None and earth_v_bcrs_m_s is None
@@ -427,10 +446,14 @@ def earth_angular_velocity_e(stamp_ns: ArrayLike) -> FloatArray:
 def eci_to_ecef(
     stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: None = None, *, dcm_ei: ArrayLike | None = None
 ) -> FloatArray: ...
+
+
 @overload
 def eci_to_ecef(
     stamp_ns: ArrayLike, r_i_m: ArrayLike, v_i_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None
 ) -> tuple[FloatArray, FloatArray]: ...
+
+
 def eci_to_ecef(
     stamp_ns: ArrayLike,
     r_i_m: ArrayLike,
@@ -439,8 +462,9 @@ def eci_to_ecef(
     dcm_ei: ArrayLike | None = None,
 ) -> FloatArray | tuple[FloatArray, FloatArray]:
     """
-    Inertial → Earth-fixed position ``r_e = dcm_ei r_i`` and, with ``v_i_m_s``, velocity
-    ``v_e = dcm_ei v_i − ω⊕ × r_e`` (ω⊕ from :func:`earth_angular_velocity_e`).
+    Rotate inertial → Earth-fixed: position ``r_e = dcm_ei r_i``, and velocity if given.
+
+    With ``v_i_m_s``, ``v_e = dcm_ei v_i − ω⊕ × r_e`` (ω⊕ from :func:`earth_angular_velocity_e`).
 
     :param dcm_ei: precomputed ``(N, 3, 3)`` rotation for the same stamps.
     :return: ``r_e_m`` ``(N, 3)``, or ``(r_e_m, v_e_m_s)`` when a velocity is given.
@@ -459,10 +483,14 @@ def eci_to_ecef(
 def ecef_to_eci(
     stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: None = None, *, dcm_ei: ArrayLike | None = None
 ) -> FloatArray: ...
+
+
 @overload
 def ecef_to_eci(
     stamp_ns: ArrayLike, r_e_m: ArrayLike, v_e_m_s: ArrayLike, *, dcm_ei: ArrayLike | None = None
 ) -> tuple[FloatArray, FloatArray]: ...
+
+
 def ecef_to_eci(
     stamp_ns: ArrayLike,
     r_e_m: ArrayLike,
@@ -471,8 +499,9 @@ def ecef_to_eci(
     dcm_ei: ArrayLike | None = None,
 ) -> FloatArray | tuple[FloatArray, FloatArray]:
     """
-    Earth-fixed → inertial position ``r_i = dcm_eiᵀ r_e`` and, with ``v_e_m_s``, velocity
-    ``v_i = dcm_eiᵀ (v_e + ω⊕ × r_e)``.
+    Rotate Earth-fixed → inertial: position ``r_i = dcm_eiᵀ r_e``, and velocity if given.
+
+    With ``v_e_m_s``, ``v_i = dcm_eiᵀ (v_e + ω⊕ × r_e)``.
 
     :return: ``r_i_m`` ``(N, 3)``, or ``(r_i_m, v_i_m_s)`` when a velocity is given.
     """
@@ -522,7 +551,11 @@ def geodetic_from_ecef(r_e_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatA
 
 
 def ecef_from_geodetic(*, lat_rad: ArrayLike, lon_rad: ArrayLike, alt_m: ArrayLike) -> FloatArray:
-    """``(N, 3)`` Earth-fixed position [m] of WGS-84 geodetic coordinates (skyfield's ``wgs84.latlon``)."""
+    """
+    ``(N, 3)`` Earth-fixed position [m] of WGS-84 geodetic coordinates.
+
+    (skyfield's ``wgs84.latlon``).
+    """
     lat, lon, alt = np.broadcast_arrays(
         *(np.atleast_1d(np.asarray(v, dtype=float)) for v in (lat_rad, lon_rad, alt_m))
     )
@@ -535,9 +568,10 @@ def ecef_from_geodetic(*, lat_rad: ArrayLike, lon_rad: ArrayLike, alt_m: ArrayLi
 
 def _hidden_disc_fraction(theta_s: FloatArray, theta_e: FloatArray, sep: FloatArray) -> FloatArray:
     """
-    Fraction of a disc of angular radius ``theta_s`` covered by one of radius ``theta_e``
-    whose centre is ``sep`` away (the overlapping-circles area; flat-sky approximation,
-    fine for the 0.27° solar disc).
+    Return the fraction of a disc of angular radius ``theta_s`` that a second disc hides.
+
+    The second disc has radius ``theta_e`` and its centre is ``sep`` away (the overlapping-circles
+    area; flat-sky approximation, fine for the 0.27° solar disc).
     """
     out = np.zeros_like(sep)
     full = sep <= theta_e - theta_s  # sun disc entirely behind the Earth: umbra
@@ -562,8 +596,9 @@ def eclipse_fraction(
     dcm_ei: ArrayLike | None = None,
 ) -> FloatArray:
     """
-    ``(N,)`` fraction of the solar disc visible from the satellite: 1 full sun, 0 umbra,
-    in between penumbra.
+    ``(N,)`` fraction of the solar disc visible from the satellite.
+
+    1 full sun, 0 umbra, in between penumbra.
 
     Conical shadow (Montenbruck & Gill, *Satellite Orbits*, Sect. 3.4.2): the angular
     radii of the Sun, ``asin(R_sun / |s|)``, and of the Earth, ``asin(R_E / |r|)``, their

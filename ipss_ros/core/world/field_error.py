@@ -1,5 +1,21 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Geomagnetic model error: the part of the real field that IGRF does not have (truth only, numpy only).
+Geomagnetic model error.
+
+The part of the real field that IGRF does not have (truth only, numpy only).
 
 The estimator's reference field is IGRF to degree 13 (:mod:`ipss_ros.core.world.magfield`).
 At 500 km the real field differs from it by
@@ -50,7 +66,8 @@ FloatArray = NDArray[np.float64]
 
 #: North geomagnetic (centred-dipole) pole of IGRF-13 at 2020.0: latitude, longitude [deg].
 GEOMAGNETIC_NORTH_POLE_DEG = (80.65, -72.68)
-#: Random Fourier features of the static part (the sample RMS is within ~5 % of the target at K = 256).
+#: Random Fourier features of the static part (the sample RMS is within ~5 % of the target at K =
+#: 256).
 N_FEATURES = 256
 
 
@@ -68,7 +85,8 @@ class FieldErrorConfig:
     :param static_fraction: share of the variance in the static (Earth-fixed) part, 0…1.
     :param correlation_length_m: ``L`` of the static part [m] (> 0).
     :param time_constant_s: ``τ`` of the dynamic part [s] (> 0).
-    :param high_latitude_gain: ``g``, dynamic amplitude at the magnetic pole over the equator (≥ 1).
+    :param high_latitude_gain: ``g``, dynamic amplitude at the magnetic pole over the equator (≥
+        1).
     """
 
     rms_t: float = 0.0
@@ -93,7 +111,7 @@ class FieldErrorConfig:
 
     @property
     def enabled(self) -> bool:
-        """True when the error is non-zero."""
+        """Return True when the error is non-zero."""
         return self.rms_t > 0.0
 
 
@@ -130,14 +148,20 @@ class FieldModelError:
         return self._sigma_static * grad
 
     def latitude_gain(self, r_e_m: ArrayLike) -> FloatArray:
-        """``(N,)`` dynamic-part gain ``w(λ_m)`` (normalised to mean square 1 over a polar orbit)."""
+        """
+        ``(N,)`` dynamic-part gain ``w(λ_m)``.
+
+        (normalised to mean square 1 over a polar orbit).
+        """
         r = np.atleast_2d(np.asarray(r_e_m, dtype=float))
         s = (r @ self._axis_e) / np.linalg.norm(r, axis=1)
         return self._w_norm * (1.0 + (self.cfg.high_latitude_gain - 1.0) * s**4)
 
     def sample_e(self, stamps_ns: ArrayLike, r_e_m: ArrayLike) -> FloatArray:
         """
-        ``(N, 3)`` total error [T], ITRS axes, for consecutive stamps (after those of the previous call).
+        ``(N, 3)`` total error [T], ITRS axes, for consecutive stamps.
+
+        (after those of the previous call).
 
         :raises ConfigError: stamps not increasing across calls.
         """

@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Geomagnetic field (IGRF through ``ppigrf``) and the magnetometer model.
 
@@ -44,7 +58,8 @@ FloatArray = NDArray[np.float64]
 
 #: Points per ppigrf call (bounds its temporary (points × 208) matrices to ~17 MB).
 _CHUNK = 10_000
-#: Positions closer to the Earth's centre than this are rejected [m] (IGRF is an internal-field model above the surface).
+#: Positions closer to the Earth's centre than this are rejected [m] (IGRF is an internal-field
+#: model above the surface).
 MIN_RADIUS_M = 6_300e3
 #: Smallest colatitude handed to ppigrf [deg]: its B_φ divides by sin θ; 1e-7° is 1 cm at 500 km.
 _POLE_GUARD_DEG = 1e-7
@@ -74,7 +89,8 @@ def field_ecef_t(r_e_m: ArrayLike, stamp_ns: ArrayLike, *, max_degree: int = 13)
     of each stamp's day (see the module docstring).
 
     :param r_e_m: ``(3,)`` or ``(N, 3)`` Earth-fixed position [m].
-    :param stamp_ns: int or ``(N,)`` [ns since the UNIX epoch, UTC]; one stamp may serve many points.
+    :param stamp_ns: int or ``(N,)`` [ns since the UNIX epoch, UTC]; one stamp may serve many
+        points.
     :param max_degree: highest spherical-harmonic degree, 1 (tilted dipole) … 13 (full IGRF).
     :raises ConfigError: ``max_degree`` outside 1…13.
     :raises InputError: position inside the Earth or non-finite, stamp outside the IGRF coverage.
@@ -113,7 +129,7 @@ def field_ecef_t(r_e_m: ArrayLike, stamp_ns: ArrayLike, *, max_degree: int = 13)
         idx = np.flatnonzero(day == d)
         date = _igrf_day_date(int(d))
         for k in range(0, idx.size, _CHUNK):
-            sel = idx[k : k + _CHUNK]
+            sel = idx[k: k + _CHUNK]
             br, bt, bp = ppigrf.igrf_gc(
                 r_km[sel], colat_deg[sel], lon_deg[sel], date, max_degree=int(max_degree)
             )
@@ -133,9 +149,11 @@ def field_i_t(
     """
     ``(N, 3)`` IGRF field [T] in the inertial frame at inertial positions ``r_i_m`` [m].
 
-    ``B_i = dcm_eiᵀ B_e(dcm_ei r_i)`` with the Earth orientation of :mod:`ipss_ros.core.world.ephemeris`.
+    ``B_i = dcm_eiᵀ B_e(dcm_ei r_i)`` with the Earth orientation of
+    :mod:`ipss_ros.core.world.ephemeris`.
 
-    :param dcm_ei: precomputed ``(N, 3, 3)`` rotation for the same stamps (e.g. ``OrbitState.dcm_ei``).
+    :param dcm_ei: precomputed ``(N, 3, 3)`` rotation for the same stamps (e.g.
+        ``OrbitState.dcm_ei``).
     :param max_degree: as for :func:`field_ecef_t`.
     """
     st, r = ephemeris.broadcast_stamps(stamp_ns, r_i_m, name='r_i_m')
@@ -163,7 +181,8 @@ class MagnetometerModel:
     a scale-factor error ``s`` (``scale_error``, fraction), and the reading is reported on the
     nominal (body) axes.
 
-    :param noise_t: σ per axis [T] (the paper's "magnetometer measurement error", read as 1σ per axis).
+    :param noise_t: σ per axis [T] (the paper's "magnetometer measurement error", read as 1σ per
+        axis).
     :param bias_t: constant bias, sensor axes [T].
     :param misalignment_rad: rotation vector of the sensor axes w.r.t. the body axes [rad].
     :param scale_error: scale-factor error per sensor axis [-] (0.01 = +1 %).
@@ -208,7 +227,9 @@ class MagnetometerModel:
 
     def measure(self, mag_b_t: ArrayLike, rng: np.random.Generator) -> FloatArray:
         """
-        A reading [T] of the true body-frame field ``mag_b_t`` (``(3,)`` or ``(N, 3)``; same shape out).
+        Return a reading [T] of the true body-frame field ``mag_b_t``.
+
+        (``(3,)`` or ``(N, 3)``; same shape out).
 
         :param rng: the caller's seeded generator (one normal draw per axis and sample).
         :raises InputError: wrong shape or non-finite field.

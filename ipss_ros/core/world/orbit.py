@@ -1,3 +1,17 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Q-SAT orbit: sun-synchronous mean elements and SGP4 propagation into the inertial frame.
 
@@ -136,13 +150,18 @@ class OrbitElements:
         if hp < MIN_PERIGEE_ALT_M:
             raise ConfigError(
                 'semi_major_axis_m',
-                f'perigee altitude a(1−e) − R_E = {hp / 1e3:.1f} km is below {MIN_PERIGEE_ALT_M / 1e3:.0f} km: orbit below the atmosphere '
+                f'perigee altitude a(1−e) − R_E = {hp / 1e3:.1f} km is below '
+                f'{MIN_PERIGEE_ALT_M / 1e3:.0f} km: orbit below the atmosphere '
                 f'(a = {self.semi_major_axis_m / 1e3:.1f} km, e = {self.eccentricity})',
             )
 
     @property
     def perigee_altitude_m(self) -> float:
-        """``a(1 − e) − R_E`` [m] above the equatorial radius (a lower bound of the geodetic perigee height)."""
+        """
+        ``a(1 − e) − R_E`` [m] above the equatorial radius.
+
+        (a lower bound of the geodetic perigee height).
+        """
         return self.semi_major_axis_m * (1.0 - self.eccentricity) - ephemeris.WGS84_A_M
 
     @property
@@ -187,7 +206,9 @@ def sun_synchronous_elements(
     mean_anomaly_rad: float = 0.0,
 ) -> OrbitElements:
     """
-    Mean elements of a sun-synchronous orbit whose descending node is at local time ``ltdn_hours`` at the epoch.
+    Return the mean elements of a sun-synchronous orbit.
+
+    Its descending node is at local time ``ltdn_hours`` at the epoch.
 
     Defaults are Table 1's a and e. Local (true solar) time at a point of right ascension
     α is ``12 h + (α − α☉)/15°``; the descending node lies at Ω + 180°, so
@@ -196,7 +217,8 @@ def sun_synchronous_elements(
     differences equal to longitude differences). With the default ``arg_perigee_rad =
     mean_anomaly_rad = 0`` the satellite is at perigee on the ascending node at the epoch.
 
-    :param ltdn_hours: local time of the descending node [h], 0 ≤ LTDN < 24 (18 = dawn–dusk, 12 = noon).
+    :param ltdn_hours: local time of the descending node [h], 0 ≤ LTDN < 24 (18 = dawn–dusk, 12 =
+        noon).
     :param inclination_rad: None → the J2 sun-synchronous value
         (:func:`sun_synchronous_inclination_rad`, 97.375° for Table 1's a, e); Table 1's
         97.5° is :data:`QSAT_INCLINATION_RAD`.
@@ -324,13 +346,15 @@ class Orbit:
     def from_elements(
         cls, elements: OrbitElements, *, bstar_per_earth_radii: float = 0.0
     ) -> Orbit:
-        """Same as the constructor."""
+        """Return the same as the constructor."""
         return cls(elements, bstar_per_earth_radii=bstar_per_earth_radii)
 
     @classmethod
     def from_tle(cls, line1: str, line2: str) -> Orbit:
         """
-        An orbit from a NORAD two-line element set (checksums verified, WGS-72, SGP4 "improved" mode).
+        Return an orbit from a NORAD two-line element set.
+
+        (checksums verified, WGS-72, SGP4 "improved" mode).
 
         :raises ConfigError: malformed line, bad checksum, SGP4 parse error, or an orbit
             below the atmosphere (key ``tle``).
@@ -372,7 +396,7 @@ class Orbit:
 
     @property
     def elements(self) -> OrbitElements:
-        """The mean elements at the epoch."""
+        """Return the mean elements at the epoch."""
         return self._elements
 
     @property
@@ -392,12 +416,20 @@ class Orbit:
 
     @property
     def period_s(self) -> float:
-        """Nodal (draconic) period ``2π / (Ṁ + ω̇)`` [s]: the time between ascending-node crossings."""
+        """
+        Nodal (draconic) period ``2π / (Ṁ + ω̇)`` [s].
+
+        The time between ascending-node crossings.
+        """
         return 2.0 * math.pi / self.orbit_rate_rad_s
 
     @property
     def raan_rate_rad_s(self) -> float:
-        """Secular drift of the node Ω̇ from SGP4 [rad/s] (≈ 1.991e-7 for a sun-synchronous orbit)."""
+        """
+        Secular drift of the node Ω̇ from SGP4 [rad/s].
+
+        (≈ 1.991e-7 for a sun-synchronous orbit).
+        """
         return float(self._sat.nodedot) / 60.0
 
     def propagate_teme(self, stamp_ns: ArrayLike) -> tuple[IntArray, FloatArray, FloatArray]:
@@ -416,8 +448,11 @@ class Orbit:
             k = int(bad[0])
             raise InputError(
                 'sgp4',
-                f'propagation fails at stamp {int(st[k])} ns ({(int(st[k]) - self._elements.epoch_ns) / 86_400e9:+.3f} days from the epoch; '
-                f'{bad.size} of {st.size} stamps fail): {SGP4_ERRORS.get(int(err[k]), int(err[k]))}',
+                f'propagation fails at stamp {int(st[k])} ns '
+                f'({(int(st[k]) - self._elements.epoch_ns) / 86_400e9:+.3f} days from the epoch; '
+                ''
+                f'{bad.size} of {st.size} stamps fail): '
+                f'{SGP4_ERRORS.get(int(err[k]), int(err[k]))}',
             )
         return st, np.asarray(r_km) * 1e3, np.asarray(v_km_s) * 1e3
 

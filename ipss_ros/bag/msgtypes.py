@@ -1,6 +1,22 @@
+# Copyright 2026 The ipss_ros Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
-Message types and QoS of the bag layer: :class:`TypeRegistry` (the Jazzy standard types of the
-rosbags type store plus definitions found in bags) and :class:`OfferedQos`.
+Message types and QoS of the bag layer.
+
+:class:`TypeRegistry` (the Jazzy standard types of the rosbags type store plus definitions found in
+bags) and :class:`OfferedQos`.
 """
 
 from __future__ import annotations
@@ -30,8 +46,8 @@ from rosbags.typesys.store import Typestore
 #: ``RMW_DURATION_INFINITE`` [ns].
 INFINITE_NS = 2**63 - 1
 _NS_PER_S = 1_000_000_000
-#: rosbag2 writes an infinite duration as the rmw_time_t {9223372036 s, 854775807 ns};
-#: older writers used {2147483647 s, 4294967295 ns}. Any seconds value from INT32_MAX up is infinite.
+#: rosbag2 writes an infinite duration as the rmw_time_t {9223372036 s, 854775807 ns}; older
+#: writers used {2147483647 s, 4294967295 ns}. Any seconds value from INT32_MAX up is infinite.
 _INFINITE_QOS_TIME = QosTime(INFINITE_NS // _NS_PER_S, INFINITE_NS % _NS_PER_S)
 _LEGACY_INFINITE_SEC = 0x7FFFFFFF
 
@@ -75,7 +91,7 @@ class OfferedQos:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
 
     def to_rosbags(self) -> Qos:
-        """The rosbags ``Qos`` tuple of this profile."""
+        """Return the rosbags ``Qos`` tuple of this profile."""
         return Qos(
             QosHistory[self.history.upper()],
             int(self.depth),
@@ -90,7 +106,7 @@ class OfferedQos:
 
     @classmethod
     def from_rosbags(cls, qos: Qos) -> OfferedQos:
-        """The profile of a rosbags ``Qos`` tuple."""
+        """Return the profile of a rosbags ``Qos`` tuple."""
         return cls(
             history=qos.history.name.lower(),
             depth=int(qos.depth),
@@ -121,7 +137,7 @@ def _qos_ns(t: QosTime) -> int:
 
 
 def jazzy_typestore() -> Typestore:
-    """A fresh rosbags type store holding every ROS 2 Jazzy standard message type."""
+    """Return a fresh rosbags type store holding every ROS 2 Jazzy standard message type."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -139,7 +155,7 @@ class TypeRegistry:
         self._own: dict[str, Typestore] = {}
 
     def knows(self, msgtype: str) -> bool:
-        """True if ``msgtype`` (``pkg/msg/Type``) can be (de)serialized."""
+        """Return True if ``msgtype`` (``pkg/msg/Type``) can be (de)serialized."""
         return msgtype in self._own or msgtype in self._base.fielddefs
 
     def add_definition(self, msgtype: str, text: str, encoding: str = 'ros2msg') -> None:
@@ -203,7 +219,7 @@ class TypeRegistry:
 
     def store(self, msgtype: str) -> Typestore:
         """
-        The type store that holds ``msgtype``.
+        Return the type store that holds ``msgtype``.
 
         :raises KeyError: unknown type.
         """
@@ -214,7 +230,7 @@ class TypeRegistry:
         raise KeyError(msgtype)
 
     def message_class(self, msgtype: str) -> Any:
-        """The rosbags dataclass of ``msgtype``, to build messages without rclpy."""
+        """Return the rosbags dataclass of ``msgtype``, to build messages without rclpy."""
         return self.store(msgtype).types[msgtype]
 
     def serialize(self, msg: object, msgtype: str) -> bytes:
@@ -223,7 +239,7 @@ class TypeRegistry:
 
     def deserialize(self, data: bytes | memoryview, msgtype: str) -> Any:
         """
-        A rosbags message object from CDR bytes.
+        Return a rosbags message object from CDR bytes.
 
         :raises rosbags.serde.SerdeError: the bytes are not a ``msgtype``.
         """
@@ -278,7 +294,7 @@ def definition_from_share(
     msgtype: str, share_dirs: Sequence[Path], registry: TypeRegistry
 ) -> str | None:
     """
-    The rosbag2-style concatenated definition of ``msgtype`` from installed ``.msg`` files.
+    Return the rosbag2-style concatenated definition of ``msgtype`` from installed ``.msg`` files.
 
     Looks for ``<share>/<pkg>/msg/<Type>.msg`` (and the same for every dependency that
     ``registry`` does not know) in ``share_dirs``, e.g. ``$AMENT_PREFIX_PATH/*/share``.
