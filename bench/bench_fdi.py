@@ -24,7 +24,10 @@ Three parts, each printing its figures with the baseline measured in the same ru
    excluded (target: none in 24 h), answered share and mean error with and without cell health.
 
 Run: ``.venv/bin/python bench/bench_fdi.py [--n 4000] [--orbit-s 4000] [--hours 24] [--albedo-map FILE]``
-(``--hours 0`` skips part 3, ``--orbit-s 0`` part 2).
+(``--hours 0`` skips part 3, ``--orbit-s 0`` part 2, ``--n 0`` part 1; ``--cull-deg 70``: parts
+2 and 3 with the driver's opt-in fixed albedo culling, where only 5 of the 10 cells used are
+ever lit); ``--scenario NAME``: parts 2 and 3 in another orbit of ``config/scenarios.yaml``.
+Frames carry their stamps (1 Hz), so the cell health runs its Sun track.
 """
 
 from __future__ import annotations
@@ -179,7 +182,9 @@ def random_directions(
             [faults.apply(tr.current_a[i], i_max_a(cells, tr.temp_c[i]), rng) for i in range(n)]
         )
         v = cur * cells.sense_resistance_ohm + 0.005 * rng.normal(size=cur.shape)
-        seq = estimate_sequence(est, voltage_v=v, temp_c=tr.temp_c, cfg=health)
+        seq = estimate_sequence(
+            est, voltage_v=v, temp_c=tr.temp_c, stamp_s=np.arange(n, dtype=float), cfg=health
+        )
         enabled = est.enabled.copy()
         enabled[bad] = False
         hand = estimate_batch(replace(est, enabled=enabled), voltage_v=v, temp_c=tr.temp_c)
@@ -191,18 +196,30 @@ def random_directions(
     return rows
 
 
-def simulate(hours: float, albedo_map: str, seed: int, recording: str = ''):
+def simulate(
+    hours: float,
+    albedo_map: str,
+    seed: int,
+    recording: str = '',
+    cull_deg: float = 0.0,
+    scenario: str = 'equinox_ltdn18',
+):
     """
-    (driver config, simulator, recorded arrays) of ``hours`` of equinox_ltdn18; with ``recording``,
-    the arrays are read from that ``.npz`` when it holds this run (same hours, map, seed), else saved there.
+    (driver config, simulator, recorded arrays) of ``hours`` of ``scenario``.
+
+    With ``recording``, the arrays are read from that ``.npz`` when it holds this run (same
+    hours, map, seed, scenario), else saved there. ``cull_deg`` > 0: the driver's opt-in fixed
+    albedo culling (``albedo_cull_angle_deg``; the recorded currents do not depend on it).
     """
     from ipss_ros.params.driver import build_config
 
     drv = truth.driver_parameters()
+    if cull_deg > 0.0:
+        drv['albedo_cull_angle_deg'] = cull_deg
     cfg = build_config(
         drv
     )  # the node's own parameter → configuration mapping (albedo culling included)
-    sc = sim.load_scenarios(sim.default_scenarios_path())['equinox_ltdn18']
+    sc = sim.load_scenarios(sim.default_scenarios_path())[scenario]
     sc = replace(sc, duration_s=hours * 3600.0)
     simulator = sim.Simulator(
         sim.SimConfig(
@@ -210,6 +227,7 @@ def simulate(hours: float, albedo_map: str, seed: int, recording: str = ''):
         )
     )
     key = f'{hours!r}|{albedo_map}|{seed}'
+    key += '' if scenario == 'equinox_ltdn18' else f'|{scenario}'  # the recordings made before
     if recording and Path(recording).is_file():
         with np.load(recording) as z:
             if str(z['key']) == key:
@@ -280,7 +298,9 @@ def orbit_rows(
             (true >= est.min_current_a) | (faulty >= est.min_current_a)
         )
         observable = np.flatnonzero(off[onset:].any(axis=0))
-        seq = estimate_sequence(est, voltage_v=v, temp_c=tm, cfg=health)
+        seq = estimate_sequence(
+            est, voltage_v=v, temp_c=tm, stamp_s=np.arange(n, dtype=float), cfg=health
+        )
         enabled = est.enabled.copy()
         enabled[bad] = False
         hand = estimate_batch(replace(est, enabled=enabled), voltage_v=v, temp_c=tm)
@@ -298,7 +318,13 @@ def orbit_rows(
 def fault_free_day(cfg, rec: dict, health: HealthConfig) -> None:
     est = cfg.estimator
     t0 = time.perf_counter()
-    seq = estimate_sequence(est, voltage_v=rec['voltage'], temp_c=rec['temp_meas'], cfg=health)
+    seq = estimate_sequence(
+        est,
+        voltage_v=rec['voltage'],
+        temp_c=rec['temp_meas'],
+        stamp_s=np.arange(rec['voltage'].shape[0], dtype=float),
+        cfg=health,
+    )
     wall = time.perf_counter() - t0
     t0 = time.perf_counter()
     plain = estimate_batch(est, voltage_v=rec['voltage'], temp_c=rec['temp_meas'], workers=1)
@@ -353,6 +379,19 @@ def main(argv: list[str] | None = None) -> int:
         default='',
         help='keep the simulated day in this .npz and reuse it (same hours, map, seed)',
     )
+    ap.add_argument(
+        '--scenario',
+        default='equinox_ltdn18',
+        help='orbit and day: the scenario of config/scenarios.yaml (default: the '
+        'Earth-pointing dawn-dusk orbit)',
+    )
+    ap.add_argument(
+        '--cull-deg',
+        type=float,
+        default=0.0,
+        help='orbit and day: the driver with fixed albedo culling of this angle '
+        'around nadir (albedo_cull_angle_deg; 0 = the shipped configuration)',
+    )
     a = ap.parse_args(argv)
     print('command:', command_line())
     print(
@@ -361,20 +400,25 @@ def main(argv: list[str] | None = None) -> int:
     health = HealthConfig()
     print(f'cell health: {health}\n')
     est = truth.estimator_config()  # the driver parameters, albedo culling off, 5 mV
-    print(
-        f"1. random directions, {a.n} frames per row, faults from frame 0, 5 mV, culling off; answered = share of the "
-        f"frames with >= 3 lit healthy cells; '>3σ' = published vectors more than 3 x their a-posteriori σ off / published"
-    )
-    _print_header()
-    t0 = time.perf_counter()
-    random_directions(est, health, a.n, a.seed)
-    print(f'(part 1: {time.perf_counter() - t0:.0f} s)\n')
+    if a.n > 0:
+        print(
+            f'1. random directions, {a.n} frames per row, faults from frame 0, 5 mV, culling '
+            f'off; answered = share of the frames with >= 3 lit healthy cells; '
+            f"'>3σ' = published vectors more than 3 x their a-posteriori σ off / published"
+        )
+        _print_header()
+        t0 = time.perf_counter()
+        random_directions(est, health, a.n, a.seed)
+        print(f'(part 1: {time.perf_counter() - t0:.0f} s)\n')
     sim_s = max(a.orbit_s, a.hours * 3600.0)
     if sim_s > 0:
         t0 = time.perf_counter()
-        cfg, simulator, rec = simulate(sim_s / 3600.0, a.albedo_map, a.seed, a.recording)
+        cfg, simulator, rec = simulate(
+            sim_s / 3600.0, a.albedo_map, a.seed, a.recording, a.cull_deg, a.scenario
+        )
         print(
-            f"simulated {rec['current'].shape[0]} s of equinox_ltdn18 at 1 Hz (albedo: {a.albedo_map or 'built-in zonal model'}, "
+            f"simulated {rec['current'].shape[0]} s of {a.scenario} at 1 Hz "
+            f"(albedo: {a.albedo_map or 'built-in zonal model'}, "
             f"Table-2 errors, culled cells {list(cfg.culled_cells)}) in {time.perf_counter() - t0:.0f} s\n"
         )
         if a.orbit_s > 0:

@@ -125,6 +125,22 @@
     fdi_max_failed: 6
     fdi_search_depth: 2
     fdi_impossible_current_ratio: 1.5
+    # Sun track (same file): the published sun vectors feed a constant-velocity Kalman filter on
+    # the sphere (rate 1-sigma fdi_track_rate_deg_s before it is measured, angular acceleration
+    # fdi_track_accel_deg_s2 as process noise). After fdi_track_confirm_frames fits on it
+    # (0 = no track), a fit more than fdi_track_gate_sigma from the prediction is not
+    # published, and a cell whose residual to the predicted direction steps beyond
+    # fdi_gate_sigma x sigma_I (plus the prediction's 3-sigma motion) disagrees, unless most
+    # cells stepped (the Sun moved: after fdi_track_reacquire_frames such frames the track
+    # restarts there) - except a step no body rate up to fdi_max_rate_deg_s explains. Dropped
+    # after fdi_track_max_gap_s without a fit on it.
+    fdi_track_confirm_frames: 10
+    fdi_track_rate_deg_s: 0.1
+    fdi_track_accel_deg_s2: 0.001
+    fdi_track_gate_sigma: 3.0
+    fdi_track_reacquire_frames: 10
+    fdi_track_max_gap_s: 60.0
+    fdi_max_rate_deg_s: 10.0
 
 /**/truth_sim:
   ros__parameters:

@@ -509,7 +509,11 @@ class IpssDriverLogic(NodeLogic):
             u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)
         ]
         frame = self._health.step(
-            voltage_v=voltage_v, temp_c=temp_c, usable=usable, albedo_ratio=albedo_ratio
+            voltage_v=voltage_v,
+            temp_c=temp_c,
+            usable=usable,
+            albedo_ratio=albedo_ratio,
+            stamp_s=stamp_ns * 1e-9,
         )
         if frame.changes:
             self._log_health_changes(frame.changes, stamp_ns)

@@ -321,6 +321,61 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         (1.0001, 1000.0),
         _RO,
     ),
+    ParamSpec(
+        'fdi_track_confirm_frames',
+        10,
+        'sun track: consecutive published fits on the track before it tests the frames '
+        '(0 = no track) [frames]',
+        (0, 1000000),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_rate_deg_s',
+        0.1,
+        'sun track: 1-sigma of the body-frame sun rate before the track has measured it '
+        '(Earth pointing: at most the orbit rate, 0.065) [deg/s]',
+        (1e-6, 180.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_accel_deg_s2',
+        0.001,
+        'sun track: white angular acceleration of the body-frame sun direction the track '
+        'allows, 1-sigma density [deg/s^2/sqrt(Hz)]',
+        (1e-9, 100.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_gate_sigma',
+        3.0,
+        'sun track: a fit farther from the predicted direction than this many '
+        'sqrt(track variance + fit sigma^2) is not published [-]',
+        (0.5, 1000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_reacquire_frames',
+        10,
+        'sun track: off-track frames, every cell agreeing with the fit while most cells '
+        'departed from the track, before the track restarts there [frames]',
+        (1, 10000000),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_max_gap_s',
+        60.0,
+        'sun track: dropped after this long without a fit on it (or a stamp going back) ' '[s]',
+        (0.001, 1e6),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_max_rate_deg_s',
+        10.0,
+        'a cell whose reading steps by more than a body rate this fast explains is blamed '
+        'even when most cells departed from the track [deg/s]',
+        (1e-3, 1e4),
+        _RO,
+    ),
 )
 
 
@@ -454,6 +509,13 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
             max_failed=int(values['fdi_max_failed']),
             search_depth=int(values['fdi_search_depth']),
             impossible_current_ratio=float(values['fdi_impossible_current_ratio']),
+            track_confirm_frames=int(values['fdi_track_confirm_frames']),
+            track_rate_rad_s=math.radians(float(values['fdi_track_rate_deg_s'])),
+            track_accel_rad_s2=math.radians(float(values['fdi_track_accel_deg_s2'])),
+            track_gate_sigma=float(values['fdi_track_gate_sigma']),
+            track_reacquire_frames=int(values['fdi_track_reacquire_frames']),
+            track_max_gap_s=float(values['fdi_track_max_gap_s']),
+            max_rate_rad_s=math.radians(float(values['fdi_max_rate_deg_s'])),
         )
         if values['fdi']
         else None

@@ -183,7 +183,12 @@ def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, N
         driver.health is not None
     ):  # cell health across frames: the driver's sequential pass (parameter fdi)
         res = estimate_sequence(
-            driver.estimator, voltage_v=v, temp_c=t, usable=usable, cfg=driver.health
+            driver.estimator,
+            voltage_v=v,
+            temp_c=t,
+            usable=usable,
+            cfg=driver.health,
+            stamp_s=frames.stamp_ns * 1e-9,
         ).estimates
     else:
         res = estimate_batch(driver.estimator, voltage_v=v, temp_c=t, usable=usable)

@@ -319,8 +319,11 @@ class SunEstimateBatch:
     :ivar sigma_rad: ``(N,)`` 1σ angular uncertainty (√ of the trace of the tangent-plane
         covariance) from the estimator's information matrix [rad]: the noise-only bound.
     :ivar sigma_post_rad: ``(N,)`` the a-posteriori 1σ: ``sigma_rad`` scaled by
-        ``√max(1, χ²/dof)`` of the post-fit residuals, so that a fit whose residuals exceed the
-        noise (Earth albedo, calibration errors) reports a proportionally larger uncertainty.
+        ``√max((σ_I² + model_error_a²) / σ_I², χ²/dof)`` of the post-fit residuals (χ² against
+        σ_I²), so that a fit whose residuals exceed the noise (Earth albedo, calibration
+        errors) reports a proportionally larger uncertainty, and no fit less than the residual
+        test's per-cell variance (noise plus model error) allows: with few degrees of freedom
+        the fit absorbs a systematic error without a residual.
     :ivar irradiance_scale: ``(N,)`` estimated irradiance scale (1 unless estimated).
     """
 

@@ -49,6 +49,38 @@ One frame (:meth:`CellHealth.step`):
    (evidence reset to 0). A disagreement restarts the run. The Sun-motion condition is the
    "constant reading while the Sun moves" check: a stuck reading may match the model while
    the true current crosses its value, never over a 20° motion of the Sun.
+6. **The Sun track** (frames with a stamp). In Earth pointing the Sun moves slowly in the body
+   frame (at most the orbit rate, 0.065°/s; 0.008°/s in the dawn-dusk orbit), so a cell's
+   reading must follow the direction of the previous frames. The published fits feed a
+   constant-velocity Kalman filter on the sphere (isotropic tangent-plane covariance of
+   angle and rate; rate prior ``track_rate_rad_s``, white angular acceleration
+   ``track_accel_rad_s2``); after ``track_confirm_frames`` fits on it the track is
+   *confirmed* (random directions never confirm it: every fit leaves the 3σ gate and seeds it
+   again). A confirmed track
+
+   * refuses a fit farther than ``track_gate_sigma`` × √(track variance + fit σ²) from the
+     predicted direction (neither published nor a reference), and publishes a fit it
+     contradicts by more than twice the fit's σ with half that distance as its σ (the track
+     is an independent estimate: the error of such a fit is about that distance);
+   * tests every cell's residual to the model of the predicted direction against that
+     residual's mean over the last ``track_confirm_frames`` fits (calibration and albedo
+     biases are in the mean): beyond ``gate_sigma`` · σ_I plus the current the prediction's
+     3σ motion makes, the cell *departed*. A cell that departed in one frame from within half
+     that limit (a step; a latch kept while it stays beyond half) is blamed — +1 evidence,
+     the frame's fit is not published when the cell is lit — if the fit of the other cells is
+     on the track (then it is the frame's reference and updates the track), or if they are
+     the majority and the frame's own fit is inconsistent; a cell whose reading stepped by
+     more than any body rate up to ``max_rate_rad_s`` explains is blamed in any case. This is
+     what outvotes a majority of stuck lit cells: before the onset the track knew the
+     direction, and a reading cannot jump while the Sun does not. A cell that drifts away
+     gradually is the Sun moving as far as the track can tell; when most cells departed and
+     none is blamed, ``track_reacquire_frames`` frames whose fit every cell agrees with
+     restart the track there (a slew faster than the track follows: its vectors are lost
+     meanwhile, no cell is blamed). No fit on the track for ``track_max_gap_s`` (eclipse, a
+     stamp going back) drops it.
+
+   A fit that the per-frame χ² test had to shrink to no redundant cell (as many cells as
+   parameters) is not published: nothing shows whether the cells it kept are the right ones.
 
 Thresholds (defaults, :class:`HealthConfig`): the gate of 8 σ (≈ 31 mA at 5 mV / 2 Ω with the
 3 mA model error, 18 % of I_max) is above what Earth albedo puts on the cells the driver keeps
@@ -60,7 +92,9 @@ it. Limits: a fault is seen only where it moves the cell's current by more than 
 dead cell in the shade, a cell stuck near its true current are not detected until they
 are); with fewer than three healthy cells lit no fit can tell the faulty ones from the
 healthy ones (``bench/bench_fdi.py`` shows such rows). The figures are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions
-in a fault-free day with albedo and Table-2 errors).
+in a fault-free day with albedo and Table-2 errors). The track's step test needs a step: a
+fault that drifts in (or a slew faster than ``max_rate_rad_s`` right after a confirmed track)
+is beyond it.
 
 The same object serves the driver node frame by frame and the batch path
 (:func:`estimate_sequence`, a sequential pass over a recorded sequence), so both give the
@@ -83,13 +117,15 @@ from ipss_ros.core.sun.estimator import (
 )
 from ipss_ros.core.sun.kernel import (
     _jit,
+    cell_direct_a,
+    cell_imax_a,
     estimate_one,
     INCONSISTENT,
     NOT_CONVERGED,
     OK,
+    P_EST_K,
     P_KELLY_TH,
     P_MIN_CURRENT,
-    P_T0,
 )
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,6 +154,19 @@ class HealthConfig:
     :param search_depth: cells (0, 1 or 2) left out on top of the failed ones when the frame's
         fit is inconsistent, to find a reference fit.
     :param impossible_current_ratio: a reading above this times ``I_max(T)`` disagrees in any frame.
+    :param track_confirm_frames: published fits on the Sun track before it tests frames
+        (0: no track).
+    :param track_rate_rad_s: 1σ of the body-frame Sun rate before the track has measured it
+        (total).
+    :param track_accel_rad_s2: white angular acceleration of the body-frame Sun direction, the
+        track's process noise (1σ density, total over the two axes).
+    :param track_gate_sigma: a fit farther from the prediction than this many
+        √(track variance + fit σ²) is refused.
+    :param track_reacquire_frames: frames off the track, every cell agreeing with the fit while
+        most cells departed and none is blamed, before the track restarts there.
+    :param track_max_gap_s: the track is dropped after this long without a fit on it.
+    :param max_rate_rad_s: a step of a reading beyond what this body rate makes is a fault even
+        when most cells departed.
     """
 
     gate_sigma: float = 8.0
@@ -129,6 +178,13 @@ class HealthConfig:
     max_failed: int = 6
     search_depth: int = 2
     impossible_current_ratio: float = 1.5
+    track_confirm_frames: int = 10
+    track_rate_rad_s: float = float(np.radians(0.1))
+    track_accel_rad_s2: float = float(np.radians(1e-3))
+    max_rate_rad_s: float = float(np.radians(10.0))
+    track_gate_sigma: float = 3.0
+    track_reacquire_frames: int = 10
+    track_max_gap_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0.0):
@@ -154,6 +210,33 @@ class HealthConfig:
             raise ConfigError(
                 'fdi_impossible_current_ratio', f'must be > 1, got {self.impossible_current_ratio}'
             )
+        if self.track_confirm_frames < 0:
+            raise ConfigError(
+                'fdi_track_confirm_frames',
+                f'must be >= 0 (0 = no track), got {self.track_confirm_frames}',
+            )
+        if not (math.isfinite(self.track_rate_rad_s) and self.track_rate_rad_s > 0.0):
+            raise ConfigError(
+                'fdi_track_rate_deg_s',
+                f'must be > 0, got {math.degrees(self.track_rate_rad_s)} deg/s',
+            )
+        if not (math.isfinite(self.track_accel_rad_s2) and self.track_accel_rad_s2 > 0.0):
+            raise ConfigError(
+                'fdi_track_accel_deg_s2',
+                f'must be > 0, got {math.degrees(self.track_accel_rad_s2)} deg/s^2',
+            )
+        if not (math.isfinite(self.max_rate_rad_s) and self.max_rate_rad_s > 0.0):
+            raise ConfigError(
+                'fdi_max_rate_deg_s', f'must be > 0, got {math.degrees(self.max_rate_rad_s)} deg/s'
+            )
+        if not (math.isfinite(self.track_gate_sigma) and self.track_gate_sigma > 0.0):
+            raise ConfigError('fdi_track_gate_sigma', f'must be > 0, got {self.track_gate_sigma}')
+        if self.track_reacquire_frames < 1:
+            raise ConfigError(
+                'fdi_track_reacquire_frames', f'must be >= 1, got {self.track_reacquire_frames}'
+            )
+        if not (math.isfinite(self.track_max_gap_s) and self.track_max_gap_s > 0.0):
+            raise ConfigError('fdi_track_max_gap_s', f'must be > 0, got {self.track_max_gap_s}')
 
     def vector(self) -> FloatArray:
         """The parameter vector of the compiled update (positions ``H_*``)."""
@@ -168,6 +251,13 @@ class HealthConfig:
                 self.max_failed,
                 self.search_depth,
                 self.impossible_current_ratio,
+                self.track_confirm_frames,
+                self.track_rate_rad_s,
+                self.track_gate_sigma,
+                self.track_reacquire_frames,
+                self.track_max_gap_s,
+                self.track_accel_rad_s2,
+                self.max_rate_rad_s,
             ],
             dtype=np.float64,
         )
@@ -201,38 +291,63 @@ class FrameHealth(NamedTuple):
     H_MAX_FAILED,
     H_SEARCH_DEPTH,
     H_IMPOSSIBLE,
-) = range(9)
+    H_TRACK_CONFIRM,
+    H_TRACK_RATE,
+    H_TRACK_GATE,
+    H_TRACK_REACQUIRE,
+    H_TRACK_MAX_GAP,
+    H_TRACK_ACCEL,
+    H_MAX_RATE,
+) = range(16)
+#: Positions in the track state (:attr:`CellHealth.track`): the tracked direction (3) and its
+#: velocity (3, tangent) [rad/s] at the last update, the per-axis covariance of (angle,
+#: angular rate) then (P00 [rad^2], P01 [rad^2/s], P11 [rad^2/s^2]), the irradiance scale of
+#: the last update, the stamp of the last update [s], updates since the track was seeded,
+#: consecutive off-track frames, the stamp of the previous frame [s].
+(
+    T_SX,
+    T_SY,
+    T_SZ,
+    T_WX,
+    T_WY,
+    T_WZ,
+    T_P00,
+    T_P01,
+    T_P11,
+    T_K,
+    T_STAMP,
+    T_UPDATES,
+    T_OFF,
+    T_PREV_STAMP,
+) = range(14)
+TRACK_SIZE = 14
 
 
 @_jit
 def _model_current_a(
-    rows: FloatArray, par: FloatArray, j: int, sx: float, sy: float, sz: float, temp_c: float
+    rows: FloatArray,
+    par: FloatArray,
+    j: int,
+    sx: float,
+    sy: float,
+    sz: float,
+    k: float,
+    ratio: float,
+    temp_c: float,
 ) -> float:
     """
-    Eq. 6 for cell ``j`` of the kernel's cell table and the direction ``s`` (scale 1) [A].
+    Return the fit's model current of cell ``j`` [A]: ``k`` times eq. 6 plus the albedo current.
 
-    The kernel's cell table and the kernel's model (:func:`ipss_ros.core.sun.kernel._fit`
-    evaluates the same expression); :func:`ipss_ros.core.sun.cell_model.photocurrent_a` is
-    the numpy form it is tested against.
+    Eq. 5 and eq. 6 are the kernel's own compiled expressions
+    (:func:`~ipss_ros.core.sun.kernel.cell_imax_a`,
+    :func:`~ipss_ros.core.sun.kernel.cell_direct_a`, the ML fit's model); the albedo current is
+    ``ratio * I_max(T)``, as the kernel's ``_screen`` adds it (0 without albedo aiding).
     """
-    c = rows[j, 0] * sx + rows[j, 1] * sy + rows[j, 2] * sz
-    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-    imax = rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])
+    imax = cell_imax_a(rows, par, j, temp_c)
     th = par[P_KELLY_TH]
-    theta = math.acos(c)
-    current = imax * c - (rows[j, 6] * (theta - th) if theta > th else 0.0)
-    return current if current > 0.0 else 0.0
-
-
-@_jit
-def _albedo_current_a(
-    rows: FloatArray, par: FloatArray, j: int, ratio: float, temp_c: float
-) -> float:
-    """
-    The known albedo current of cell ``j`` [A]: the predicted albedo irradiance ratio × I_max(T),
-    as the kernel's ``_screen`` adds it to the model (0 without albedo aiding).
-    """
-    return ratio * (rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])) if ratio != 0.0 else 0.0
+    cos_inc = rows[j, 0] * sx + rows[j, 1] * sy + rows[j, 2] * sz
+    direct = cell_direct_a(imax, rows[j, 6], cos_inc, math.cos(th), th)[0]
+    return k * direct + (ratio * imax if ratio != 0.0 else 0.0)
 
 
 @_jit
@@ -267,9 +382,7 @@ def _disagreements(
         ):
             continue
         current = v[j] / rows[j, 3]
-        model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(
-            rows, par, j, albedo[j], t[j]
-        )
+        model = _model_current_a(rows, par, j, sx, sy, sz, k, albedo[j], t[j])
         if (current >= min_current or model >= min_current) and abs(current - model) > hpar[
             H_GATE
         ] * sigma_a[j]:
@@ -278,11 +391,98 @@ def _disagreements(
 
 
 @_jit
+def _track_predict(track: FloatArray, age: float, accel2: float, pred: FloatArray) -> None:
+    """
+    Predict the track ``age`` seconds after its last update into ``pred``.
+
+    ``pred`` = (direction (3), per-axis P00, P01, P11): constant angular velocity on the sphere,
+    white angular acceleration of total density ``accel2`` [rad^2/s^3] as process noise.
+    """
+    px = track[T_SX] + track[T_WX] * age
+    py = track[T_SY] + track[T_WY] * age
+    pz = track[T_SZ] + track[T_WZ] * age
+    norm = math.sqrt(px * px + py * py + pz * pz)
+    pred[0], pred[1], pred[2] = px / norm, py / norm, pz / norm
+    q = 0.5 * accel2
+    p00, p01, p11 = track[T_P00], track[T_P01], track[T_P11]
+    pred[3] = p00 + 2.0 * age * p01 + age * age * p11 + q * age**3 / 3.0
+    pred[4] = p01 + age * p11 + q * age * age / 2.0
+    pred[5] = p11 + q * age
+
+
+@_jit
+def _track_distance(pred: FloatArray, sx: float, sy: float, sz: float, sigma: float) -> float:
+    """
+    Return the angle of ``s`` from the predicted direction over its 1-sigma.
+
+    The 1-sigma is ``sqrt(2 P00 + sigma^2)`` (total over the two tangent axes; ``sigma``
+    the fit's a-posteriori 1-sigma); NaN gives inf.
+    """
+    c = pred[0] * sx + pred[1] * sy + pred[2] * sz
+    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+    r = math.acos(c) / math.sqrt(2.0 * pred[3] + sigma * sigma)
+    return r if r == r else math.inf
+
+
+@_jit
+def _track_update(
+    track: FloatArray,
+    pred: FloatArray,
+    stamp: float,
+    sx: float,
+    sy: float,
+    sz: float,
+    sigma: float,
+    k: float,
+    rate_sigma: float,
+) -> None:
+    """
+    Update the track with a fit (a constant-velocity Kalman step on the sphere), or seed it.
+
+    The tangent-plane filter has the same per-axis covariance on both axes (the fit's
+    uncertainty is isotropic, ``sigma^2 / 2`` per axis). Seeding: the fit's direction, zero
+    velocity with the 1-sigma ``rate_sigma`` (total).
+    """
+    if track[T_UPDATES] == 0.0:
+        track[T_SX], track[T_SY], track[T_SZ] = sx, sy, sz
+        track[T_WX], track[T_WY], track[T_WZ] = 0.0, 0.0, 0.0
+        track[T_P00], track[T_P01] = 0.5 * sigma * sigma, 0.0
+        track[T_P11] = 0.5 * rate_sigma * rate_sigma
+        track[T_UPDATES] = 1.0
+    else:
+        ux, uy, uz = pred[0], pred[1], pred[2]
+        c = sx * ux + sy * uy + sz * uz
+        # the innovation, tangent at the prediction
+        ex, ey, ez = sx - c * ux, sy - c * uy, sz - c * uz
+        wx, wy, wz = track[T_WX], track[T_WY], track[T_WZ]
+        cw = wx * ux + wy * uy + wz * uz
+        # the velocity carried to the prediction
+        wx, wy, wz = wx - cw * ux, wy - cw * uy, wz - cw * uz
+        p00, p01, p11 = pred[3], pred[4], pred[5]
+        innov = p00 + 0.5 * sigma * sigma
+        kp, kv = p00 / innov, p01 / innov
+        px, py, pz = ux + kp * ex, uy + kp * ey, uz + kp * ez
+        norm = math.sqrt(px * px + py * py + pz * pz)
+        px, py, pz = px / norm, py / norm, pz / norm
+        wx, wy, wz = wx + kv * ex, wy + kv * ey, wz + kv * ez
+        cw = wx * px + wy * py + wz * pz
+        track[T_SX], track[T_SY], track[T_SZ] = px, py, pz
+        track[T_WX], track[T_WY], track[T_WZ] = wx - cw * px, wy - cw * py, wz - cw * pz
+        track[T_P00], track[T_P01] = (1.0 - kp) * p00, (1.0 - kp) * p01
+        track[T_P11] = p11 - kv * p01
+        track[T_UPDATES] += 1.0
+    track[T_K] = k
+    track[T_STAMP] = stamp
+    track[T_OFF] = 0.0
+
+
+@_jit
 def _health_frame(
     v: FloatArray,
     t: FloatArray,
     usable: BoolArray,
     albedo: FloatArray,
+    stamp: float,
     rows: FloatArray,
     par: FloatArray,
     hpar: FloatArray,
@@ -291,36 +491,175 @@ def _health_frame(
     evidence: FloatArray,
     agree_run: NDArray[np.int64],
     run_start: FloatArray,
+    track: FloatArray,
+    cell_track: FloatArray,
     z: FloatArray,
     changes: FloatArray,
 ) -> tuple[int, int, float, float, float, float, float, float, float, bool, int]:
     """
-    One frame of :class:`CellHealth` (steps 1–5 of the module docstring), in place.
+    Run one frame of :class:`CellHealth` (steps 1-6 of the module docstring), in place.
 
     Updates ``excluded``, ``evidence``, ``agree_run``, ``run_start`` (per-cell Sun direction at
-    the start of a failed cell's agreement run) and ``z``; writes each state change as a row
+    the start of a failed cell's agreement run), ``track`` (positions ``T_*``; ``stamp`` [s],
+    NaN = none: no track) and ``z``; writes each state change as a row
     ``(cell, failed 1/0, evidence, z)`` of ``changes``. Returns the published fit (as
     :func:`~ipss_ros.core.sun.kernel.estimate_one`), whether a reference fit was found, and
     the number of changes.
     """
     n = rows.shape[0]
     min_current = par[P_MIN_CURRENT]
+    gate = hpar[H_GATE]
+    # the track: predicted to this stamp, dropped after a gap or without a stamp
+    age = stamp - track[T_STAMP]
+    if track[T_UPDATES] > 0.0 and not (math.isfinite(age) and 0.0 <= age <= hpar[H_TRACK_MAX_GAP]):
+        track[T_UPDATES] = 0.0
+        track[T_OFF] = 0.0
+    if not math.isfinite(stamp) or hpar[H_TRACK_CONFIRM] == 0.0:
+        track[T_UPDATES] = 0.0
+    pred = np.zeros(6)
+    if track[T_UPDATES] > 0.0:
+        _track_predict(track, age, hpar[H_TRACK_ACCEL] ** 2, pred)
+    var_pred = 2.0 * pred[3] if track[T_UPDATES] > 0.0 else math.inf  # total [rad^2]
+    frame_dt = stamp - track[T_PREV_STAMP]  # since the previous frame (NaN: none)
+    frame_dt = frame_dt if frame_dt >= 0.0 else math.inf
+    active = track[T_UPDATES] >= hpar[H_TRACK_CONFIRM] and hpar[H_TRACK_CONFIRM] > 0.0
     mask = np.empty(n, dtype=np.bool_)
     for j in range(n):
         mask[j] = usable[j] and not excluded[j]
+    # the track test (step 6): each cell's residual to the model of the tracked direction
+    # against that residual's recent mean (a healthy cell's reading follows the track; a
+    # fault is a step)
+    track_bad = np.zeros(n, dtype=np.bool_)
+    track_res = np.full(n, math.nan)
+    n_track_bad = 0
+    track_lit_bad = False
+    if track[T_UPDATES] > 0.0:
+        th = par[P_KELLY_TH]
+        cos_th = math.cos(th)
+        # the direction's 3-sigma motion since the last update [rad]
+        moved = 3.0 * math.sqrt(var_pred)
+        moved = moved if moved < 1.0 else 1.0
+        n_informative = 0
+        for j in range(n):
+            if not (mask[j] and rows[j, 7] != 0.0 and math.isfinite(v[j]) and math.isfinite(t[j])):
+                continue
+            current = v[j] / rows[j, 3]
+            imax = cell_imax_a(rows, par, j, t[j])
+            cos_inc = rows[j, 0] * pred[0] + rows[j, 1] * pred[1] + rows[j, 2] * pred[2]
+            direct, slope = cell_direct_a(imax, rows[j, 6], cos_inc, cos_th, th)
+            model = track[T_K] * direct + (albedo[j] * imax if albedo[j] != 0.0 else 0.0)
+            track_res[j] = current - model
+            if not (active and cell_track[j, 1] > 0.0):
+                continue
+            gain = track[T_K] * (slope if slope > imax else imax)
+            limit = gate * rows[j, 14] + gain * moved
+            dev = abs(track_res[j] - cell_track[j, 0])
+            prev_dev = cell_track[j, 4]
+            cell_track[j, 4] = dev / limit  # for the next frame's step test
+            if not (current >= min_current or model >= min_current):
+                cell_track[j, 2] = 0.0
+                continue
+            n_informative += 1
+            # a latched cell is departed until it is back within half the limit
+            if dev > (0.5 * limit if cell_track[j, 2] > 0.0 else limit):
+                track_bad[j] = True
+                n_track_bad += 1
+                # how the cell departed, latched while it stays beyond half the limit: in one
+                # frame from within half the limit (1: a step; the Sun's motion on the track is
+                # in the model), by a step of its reading that no body rate up to H_MAX_RATE
+                # makes (2); a drift is no fault the track can tell from the Sun's motion (0)
+                step_limit = math.sqrt(2.0) * gate * rows[j, 14]
+                rate_step = gain * min(hpar[H_MAX_RATE] * frame_dt, 1.0)
+                if abs(current - cell_track[j, 3]) > step_limit + rate_step:
+                    cell_track[j, 2] = 2.0
+                elif prev_dev < 0.5 and cell_track[j, 2] < 1.0:
+                    cell_track[j, 2] = 1.0
+            else:
+                cell_track[j, 2] = 0.0
+    minority = 2 * n_track_bad < n_informative if track[T_UPDATES] > 0.0 else False
+    # every cell's reading, for the next frame's step test
+    for j in range(n):
+        cell_track[j, 3] = v[j] / rows[j, 3] if math.isfinite(v[j]) else math.nan
+        if track_res[j] != track_res[j]:
+            cell_track[j, 4] = math.nan
+    track[T_PREV_STAMP] = stamp
     out = estimate_one(v, t, mask, albedo, rows, par)
     code = out[0]
     found = code == OK
     sx, sy, sz, k = out[2], out[3], out[4], out[8]
+    ref_sigma = out[7]
+    ref_is_own = found
     base_d = (
         _disagreements(v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k)
         if found
         else n + 1
     )
     published = found
-    if (base_d > 0 and (found or code == INCONSISTENT or code == NOT_CONVERGED)) and hpar[
-        H_SEARCH_DEPTH
-    ] > 0:
+    if found:
+        # a fit that the per-frame chi-square test had to shrink must keep a redundant cell:
+        # with none left, nothing shows whether the cells it kept are the right ones
+        n_lit_mask = 0
+        for j in range(n):
+            if (
+                mask[j]
+                and rows[j, 7] != 0.0
+                and math.isfinite(v[j])
+                and math.isfinite(t[j])
+                and v[j] / rows[j, 3] >= min_current
+            ):
+                n_lit_mask += 1
+        n_par = 3 if par[P_EST_K] != 0.0 else 2
+        if out[1] < n_lit_mask and out[1] <= n_par:
+            published = False
+    off_track = False
+    if found and active and _track_distance(pred, sx, sy, sz, out[7]) > hpar[H_TRACK_GATE]:
+        off_track = True
+        published = False
+        found = False  # a fit off the track is not a reference either
+        own_d = base_d
+        base_d = n + 1
+    else:
+        own_d = base_d
+    # the track's fit: without the cells that stepped away from the track; on the track, it is
+    # the frame's reference (and keeps the track), else the consensus search decides
+    tf = out
+    track_fit = False
+    n_stepped = 0
+    for j in range(n):
+        if track_bad[j] and cell_track[j, 2] > 0.0:
+            mask[j] = False
+            n_stepped += 1
+    if n_stepped > 0:
+        tf = estimate_one(v, t, mask, albedo, rows, par)
+        if tf[0] == OK and _track_distance(pred, tf[2], tf[3], tf[4], tf[7]) <= hpar[H_TRACK_GATE]:
+            track_fit = True
+            found = True
+            sx, sy, sz, k, ref_sigma, ref_is_own = tf[2], tf[3], tf[4], tf[8], tf[7], False
+    for j in range(n):
+        mask[j] = usable[j] and not excluded[j]
+    # the cells blamed: a step beyond any body rate; or a step while the other cells still fit
+    # the track, or while they are the majority and the frame's own fit is inconsistent
+    own_inconsistent = code == INCONSISTENT or code == NOT_CONVERGED or (code == OK and own_d > 0)
+    n_departed = n_track_bad
+    n_track_bad = 0
+    track_lit_bad = False
+    for j in range(n):
+        latch = cell_track[j, 2]
+        others_agree = track_fit or (minority and own_inconsistent)
+        track_bad[j] = track_bad[j] and (latch == 2.0 or (latch == 1.0 and others_agree))
+        if track_bad[j]:
+            n_track_bad += 1
+            track_lit_bad = track_lit_bad or v[j] / rows[j, 3] >= min_current
+    # most cells departed, none blamed: the Sun moved
+    moved_on = n_departed > 0 and not minority and n_track_bad == 0
+    if n_track_bad > 0 and track_lit_bad:
+        published = False  # the fit used a cell that departed from the track alone
+    search = (
+        (base_d > 0 and (found or code == INCONSISTENT or code == NOT_CONVERGED))
+        or off_track
+        or n_track_bad > 0
+    )
+    if search and hpar[H_SEARCH_DEPTH] > 0 and not track_fit:
         # the reference fit: the fit that the fewest cells disagree with, over the published
         # one and those with one, then two more lit cells left out
         lit = np.empty(n, dtype=np.int64)
@@ -354,7 +693,10 @@ def _health_frame(
                     mask[order[i_a]] = True
                     if i_b >= 0:
                         mask[order[i_b]] = True
-                    if r[0] != OK:
+                    if r[0] != OK or (
+                        active
+                        and _track_distance(pred, r[2], r[3], r[4], r[7]) > hpar[H_TRACK_GATE]
+                    ):
                         continue
                     d = _disagreements(
                         v,
@@ -378,16 +720,24 @@ def _health_frame(
                         if d < base_d:
                             published = False  # another fit agrees with more cells: the frame's fit is not trusted
                         best_d, best_used, best_res = d, r[1], r[5]
-                        sx, sy, sz, k = r[2], r[3], r[4], r[8]
+                        sx, sy, sz, k, ref_sigma, ref_is_own = r[2], r[3], r[4], r[8], r[7], False
                         found = True
-    if found and not published and code == OK:
+    if published and active:
+        # the track is an independent estimate: a published fit it contradicts by more than
+        # twice the fit's sigma is published with half that distance as its sigma
+        c = pred[0] * out[2] + pred[1] * out[3] + pred[2] * out[4]
+        half = 0.5 * math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
+        if half > out[7]:
+            out = (out[0], out[1], out[2], out[3], out[4], out[5], out[6], half, out[8])
+    own = out
+    if not published and code == OK:
         nan = math.nan
         out = (INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan)
-    gate = hpar[H_GATE]
     decay = hpar[H_DECAY]
     cap = hpar[H_MAX_EVIDENCE]
     n_changes = 0
     n_excluded = 0
+    dis = np.zeros(n, dtype=np.bool_)
     for j in range(n):
         z[j] = math.nan
         if excluded[j]:
@@ -396,18 +746,17 @@ def _health_frame(
         if not ok:
             continue
         current = v[j] / rows[j, 3]
-        imax = rows[j, 4] - rows[j, 5] * (t[j] - par[P_T0])
-        disagree = current > hpar[H_IMPOSSIBLE] * imax
+        imax = cell_imax_a(rows, par, j, t[j])
+        disagree = current > hpar[H_IMPOSSIBLE] * imax or track_bad[j]
         tested = False  # an agreement that says something: the fit predicts a current the gate tells from 0
         if found:
-            model = k * _model_current_a(rows, par, j, sx, sy, sz, t[j]) + _albedo_current_a(
-                rows, par, j, albedo[j], t[j]
-            )
+            model = _model_current_a(rows, par, j, sx, sy, sz, k, albedo[j], t[j])
             z[j] = (current - model) / sigma_a[j]
             if (current >= min_current or model >= min_current) and abs(z[j]) > gate:
                 disagree = True
             tested = not disagree and model >= gate * sigma_a[j]
         if disagree:
+            dis[j] = True
             evidence[j] = evidence[j] + 1.0 if evidence[j] + 1.0 < cap else cap
             agree_run[j] = 0
             continue
@@ -433,6 +782,46 @@ def _health_frame(
             evidence[j] = 0.0
             agree_run[j] = 0
             n_excluded -= 1
+    # the track follows the published fits, or, while it is confirmed, the frame's reference on
+    # it; a fit off the track re-acquires it after H_TRACK_REACQUIRE frames in which every cell
+    # agrees with it while most cells departed from the track (a slew faster than it allows)
+    if math.isfinite(stamp) and hpar[H_TRACK_CONFIRM] > 0.0:
+        update = False
+        ux, uy, uz, u_sigma, u_k = sx, sy, sz, ref_sigma, k
+        if code == OK and published:
+            ux, uy, uz, u_sigma, u_k = own[2], own[3], own[4], own[7], own[8]
+            if (
+                track[T_UPDATES] > 0.0
+                and not active
+                and _track_distance(pred, ux, uy, uz, u_sigma) > hpar[H_TRACK_GATE]
+            ):
+                track[T_UPDATES] = 0.0  # not yet confirmed and left behind: seed again
+            update = True
+        elif active and found and not (ref_is_own and track_lit_bad):
+            update = True
+        if update:
+            if track[T_UPDATES] == 0.0:
+                for j in range(n):
+                    cell_track[j, 1] = 0.0
+                    cell_track[j, 2] = 0.0
+            else:
+                # each agreeing cell's mean residual to the track, over the last
+                # H_TRACK_CONFIRM frames
+                for j in range(n):
+                    if track_res[j] == track_res[j] and not dis[j]:
+                        cell_track[j, 1] = min(cell_track[j, 1] + 1.0, hpar[H_TRACK_CONFIRM])
+                        cell_track[j, 0] += (track_res[j] - cell_track[j, 0]) / cell_track[j, 1]
+            _track_update(track, pred, stamp, ux, uy, uz, u_sigma, u_k, hpar[H_TRACK_RATE])
+        elif code == OK and off_track and moved_on:
+            track[T_OFF] = track[T_OFF] + 1.0 if own_d == 0 else 0.0
+            if track[T_OFF] >= hpar[H_TRACK_REACQUIRE]:
+                track[T_UPDATES] = 0.0
+                for j in range(n):
+                    cell_track[j, 1] = 0.0
+                    cell_track[j, 2] = 0.0
+                _track_update(
+                    track, pred, stamp, own[2], own[3], own[4], own[7], own[8], hpar[H_TRACK_RATE]
+                )
     # new failures, the most evidence first, within max_failed
     while n_excluded < hpar[H_MAX_FAILED]:
         worst = -1
@@ -464,6 +853,7 @@ def _health_many(
     t: FloatArray,
     usable: BoolArray,
     albedo: FloatArray,
+    stamp: FloatArray,
     rows: FloatArray,
     par: FloatArray,
     hpar: FloatArray,
@@ -472,6 +862,8 @@ def _health_many(
     evidence: FloatArray,
     agree_run: NDArray[np.int64],
     run_start: FloatArray,
+    track: FloatArray,
+    cell_track: FloatArray,
     reason: NDArray[np.int8],
     sun_b: FloatArray,
     cells_used: NDArray[np.int64],
@@ -483,11 +875,17 @@ def _health_many(
     evidence_out: FloatArray,
     z_out: FloatArray,
 ) -> None:
-    """:func:`_health_frame` over the rows of ``v`` in order (``usable``, ``albedo`` ``(N, n)`` or ``(1, n)``)."""
+    """
+    Run :func:`_health_frame` over the rows of ``v`` in order.
+
+    ``usable``, ``albedo`` are ``(N, n)`` or ``(1, n)``; ``stamp`` ``(N,)`` [s] or ``(1,)`` NaN
+    (no track).
+    """
     n = rows.shape[0]
     changes = np.empty((n, 4))
     per_row = usable.shape[0] == v.shape[0]
     albedo_per_row = albedo.shape[0] == v.shape[0]
+    stamp_per_row = stamp.shape[0] == v.shape[0]
     for i in range(v.shape[0]):
         for j in range(n):
             excluded_out[i, j] = excluded[j]
@@ -496,6 +894,7 @@ def _health_many(
             t[i],
             usable[i] if per_row else usable[0],
             albedo[i] if albedo_per_row else albedo[0],
+            stamp[i] if stamp_per_row else stamp[0],
             rows,
             par,
             hpar,
@@ -504,6 +903,8 @@ def _health_many(
             evidence,
             agree_run,
             run_start,
+            track,
+            cell_track,
             z_out[i],
             changes,
         )
@@ -541,6 +942,11 @@ class CellHealth:
         self.excluded = np.zeros(n, dtype=bool)
         self.agree_run = np.zeros(n, dtype=np.int64)
         self._run_start = np.zeros((n, 3))
+        self.track = np.zeros(TRACK_SIZE)
+        # per cell: mean residual to the track [A], frames in that mean, departure latch (0, 1,
+        # 2), the previous frame's current [A] and departure from that mean (over its limit)
+        self._cell_track = np.zeros((n, 5))
+        self._cell_track[:, 3:] = np.nan
         self.last_z = np.full(n, np.nan)
         self.frames = 0
         self.changes_total = 0
@@ -562,7 +968,16 @@ class CellHealth:
         self.evidence[:] = 0.0
         self.excluded[:] = False
         self.agree_run[:] = 0
+        self.track[:] = 0.0
+        self._cell_track[:, :3] = 0.0
+        self._cell_track[:, 3:] = np.nan
         self.last_z[:] = np.nan
+
+    @property
+    def track_active(self) -> bool:
+        """Return whether the Sun track is confirmed (its direction tests the next frame)."""
+        confirm = self.cfg.track_confirm_frames
+        return confirm > 0 and self.track[T_UPDATES] >= confirm
 
     def step(
         self,
@@ -571,6 +986,7 @@ class CellHealth:
         temp_c: Sequence[float] | ArrayLike,
         usable: Sequence[bool] | ArrayLike | None = None,
         albedo_ratio: Sequence[float] | ArrayLike | None = None,
+        stamp_s: float | None = None,
     ) -> FrameHealth:
         """
         Estimate one frame without the failed cells and update every cell's health.
@@ -580,6 +996,9 @@ class CellHealth:
         :param usable: per-cell screening result (``None``: every reading passed).
         :param albedo_ratio: per-cell predicted albedo irradiance ratio, as
             :func:`~ipss_ros.core.sun.estimator.estimate_values` takes it (``None``: no albedo term).
+        :param stamp_s: the frame's time [s] (any origin, increasing): the Sun track needs it
+            (``None``: no track; a stamp that goes back or a gap beyond ``track_max_gap_s``
+            drops the track).
         :raises ValueError: a sequence does not hold ``n_cells`` values.
         """
         n = self._n
@@ -603,6 +1022,7 @@ class CellHealth:
             t,
             u,
             a,
+            math.nan if stamp_s is None else float(stamp_s),
             self._rows,
             self._par,
             self._hpar,
@@ -611,6 +1031,8 @@ class CellHealth:
             self.evidence,
             self.agree_run,
             self._run_start,
+            self.track,
+            self._cell_track,
             self.last_z,
             self._changes,
         )
@@ -638,10 +1060,14 @@ def warm_up(health: CellHealth) -> None:
         health.excluded.copy(),
         health.agree_run.copy(),
         health.frames,
+        health.track.copy(),
+        health._cell_track.copy(),
     )
-    health.step(voltage_v=np.zeros(n), temp_c=np.full(n, health.est.cells.t0_c))
+    health.step(voltage_v=np.zeros(n), temp_c=np.full(n, health.est.cells.t0_c), stamp_s=0.0)
     health.evidence[:], health.excluded[:], health.agree_run[:] = saved[0], saved[1], saved[2]
     health.frames = saved[3]
+    health.track[:] = saved[4]
+    health._cell_track[:] = saved[5]
 
 
 @dataclass(frozen=True)
@@ -669,6 +1095,7 @@ def estimate_sequence(
     temp_c: ArrayLike,
     usable: ArrayLike | None = None,
     albedo_ratio: ArrayLike | None = None,
+    stamp_s: ArrayLike | None = None,
     cfg: HealthConfig | None = None,
     health: CellHealth | None = None,
 ) -> HealthSequence:
@@ -682,6 +1109,7 @@ def estimate_sequence(
     :param voltage_v: ``(N, n_cells)`` [V]; ``temp_c``: ``(N, n_cells)`` [°C].
     :param usable: optional ``(N, n_cells)`` screening mask.
     :param albedo_ratio: optional ``(N, n_cells)`` predicted albedo irradiance ratios.
+    :param stamp_s: optional ``(N,)`` frame times [s] (the Sun track; ``None``: no track).
     :param health: continue from this state, which is updated (default: a new one with ``cfg``).
     :raises ValueError: the arrays do not have the shapes above.
     """
@@ -705,6 +1133,12 @@ def estimate_sequence(
         a = np.array(np.atleast_2d(np.asarray(albedo_ratio, dtype=np.float64)), order='C')
         if a.shape != v.shape:
             raise ValueError(f'albedo ratio {a.shape} must be {v.shape}')
+    if stamp_s is None:
+        st = np.full(1, np.nan)
+    else:
+        st = np.array(np.asarray(stamp_s, dtype=np.float64).reshape(-1), order='C')
+        if st.shape != (v.shape[0],):
+            raise ValueError(f'stamps {st.shape} must be ({v.shape[0]},)')
     h = health if health is not None else CellHealth(est, cfg)
     n = v.shape[0]
     reason = np.empty(n, dtype=np.int8)
@@ -719,6 +1153,7 @@ def estimate_sequence(
         t,
         u,
         a,
+        st,
         h._rows,
         h._par,
         h._hpar,
@@ -727,6 +1162,8 @@ def estimate_sequence(
         h.evidence,
         h.agree_run,
         h._run_start,
+        h.track,
+        h._cell_track,
         reason,
         sun_b,
         cells_used,

@@ -265,6 +265,46 @@ def sym_solve(
 
 
 @_jit
+def cell_imax_a(
+    rows: NDArray[np.float64], par: NDArray[np.float64], j: int, temp_c: float
+) -> float:
+    """
+    Return eq. 5, I_max(T) = I_max,T0 - K (T - T0), of cell ``j`` of the cell table [A].
+
+    The one compiled form of eq. 5 (the kernels and :mod:`ipss_ros.core.sun.health`);
+    :func:`ipss_ros.core.sun.cell_model.i_max_a` is the numpy form it is tested against.
+    """
+    return rows[j, 4] - rows[j, 5] * (temp_c - par[P_T0])
+
+
+@_jit
+def cell_direct_a(
+    imax_a: float, kelly_a: float, cos_inc: float, cos_th: float, th: float
+) -> tuple[float, float]:
+    """
+    Return eq. 6 at unit irradiance scale and its slope: (I [A], dI/d(n.s) [A]).
+
+    ``cos_inc`` is ``n.s`` (clipped to [-1, 1] here); on the Kelly branch (eq. 4,
+    ``n.s < cos th``) the slope is ``I_max + a / sin(theta)``. Where the model current is
+    not positive both are 0. The one compiled form of the cell model: the ML fit
+    (:func:`_fit`) and the per-cell test of :mod:`ipss_ros.core.sun.health` call it;
+    :func:`ipss_ros.core.sun.cell_model.photocurrent_a` is the numpy form it is tested
+    against.
+    """
+    c = 1.0 if cos_inc > 1.0 else (-1.0 if cos_inc < -1.0 else cos_inc)
+    if c < cos_th:  # Kelly branch (eq. 4)
+        base = imax_a * c - kelly_a * (math.acos(c) - th)
+        if not base > 0.0:
+            return 0.0, 0.0
+        q = 1.0 - c * c
+        return base, imax_a + kelly_a / math.sqrt(1e-18 if 1e-18 > q else q)
+    base = imax_a * c
+    if not base > 0.0:
+        return 0.0, 0.0
+    return base, imax_a
+
+
+@_jit
 def incidence_rad(
     current_a: float, imax_a: float, kelly_a: float, th: float, iterations: int
 ) -> float:
@@ -327,7 +367,6 @@ def _screen(
     the measured current: the cells see light, direct or reflected.
     """
     method = int(par[P_METHOD])
-    t0 = par[P_T0]
     min_current = par[P_MIN_CURRENT]
     th = par[P_KELLY_TH]
     cos_td = par[P_COS_TD]
@@ -343,7 +382,7 @@ def _screen(
         if not (current >= min_current and current > 0.0):
             continue
         n_lit += 1
-        imax = rows[j, 4] - rows[j, 5] * (ti - t0)  # eq. 5
+        imax = cell_imax_a(rows, par, j, ti)
         alb = albedo[j] * imax
         if method == ML:
             cos_est = 0.0
@@ -434,22 +473,11 @@ def _fit(
                 work[j, W_CURRENT],
                 work[j, W_ALBEDO],
             )
-            c = sx * nx + sy * ny + sz * nz
-            c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-            if c < cos_th:  # Kelly branch (eq. 4)
-                base = im * c - ka * (math.acos(c) - th)
-                if not base > 0.0:
-                    res[j] = cj - alb  # direct model and slope are 0
-                    continue
-                q = 1.0 - c * c
-                # ∂I/∂(n·s) = I_max + a / sin θ on the Kelly branch
-                slope = (im + ka / math.sqrt(1e-18 if 1e-18 > q else q)) * k
-            else:
-                base = im * c
-                if not base > 0.0:
-                    res[j] = cj - alb
-                    continue
-                slope = im * k
+            base, dbase = cell_direct_a(im, ka, sx * nx + sy * ny + sz * nz, cos_th, th)
+            if not base > 0.0:
+                res[j] = cj - alb  # direct model and slope are 0
+                continue
+            slope = dbase * k
             direct = base * k
             r = cj - (direct + alb)
             res[j] = r
@@ -592,13 +620,20 @@ def _ml(
     sigma = math.sqrt(_pmax(var, 0.0)) if math.isfinite(var) else nan
     dof1 = n_lit - n_par
     dof1 = 1 if 1 > dof1 else dof1
+    chi2_red = rr / (dof1 * noise2)
+    sigma_fit = sigma * math.sqrt(_pmax(1.0, chi2_red)) if math.isfinite(sigma) else nan
+    # the published a-posteriori σ: at least the σ of the residual test's per-cell variance
+    # (noise plus model error: albedo and calibration errors move the fit without showing in
+    # a residual of few degrees of freedom), more when the residual says so
     sigma_post = (
-        sigma * math.sqrt(_pmax(1.0, rr / (dof1 * noise2))) if math.isfinite(sigma) else nan
+        sigma * math.sqrt(_pmax(par[P_NOISE_EFF2] / noise2, chi2_red))
+        if math.isfinite(sigma)
+        else nan
     )
     # converged: the last step is small against the a-posteriori uncertainty (σ scaled by
     # the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
     # converges only linearly)
-    if not step <= par[P_CONVERGENCE] * sigma_post:
+    if not step <= par[P_CONVERGENCE] * sigma_fit:
         return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
     if bad:
         return INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan
@@ -716,7 +751,8 @@ def _linear(
     if not (det > 0.0 and norm > 0.0):
         return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
     chi2_red = n_used * residual * residual / (_pmax(n_used - 3, 1) * par[P_NOISE2])
-    sigma_post = sigma * math.sqrt(_nmax(1.0, chi2_red))
+    # as _ml: the model error is a floor
+    sigma_post = sigma * math.sqrt(_nmax(par[P_NOISE_EFF2] / par[P_NOISE2], chi2_red))
     if not (
         math.isfinite(sx)
         and math.isfinite(sy)
