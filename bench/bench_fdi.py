@@ -37,11 +37,11 @@ Three parts, each printing its figures with the baseline measured in the same ru
 3. **Fault-free day**: the same simulation, ``--hours`` long, without faults: cells ever
    excluded (target: none in 24 h), answered share and mean error with and without cell health.
 
-Run: ``.venv/bin/python bench/bench_fdi.py [--n 4000] [--orbit-s 4000] [--hours 24] [--albedo-map FILE]``
-(``--hours 0`` skips part 3, ``--orbit-s 0`` part 2, ``--n 0`` part 1; ``--cull-deg 70``: parts
-2 and 3 with the driver's opt-in fixed albedo culling, where only 5 of the 10 cells used are
-ever lit); ``--scenario NAME``: parts 2 and 3 in another orbit of ``config/scenarios.yaml``.
-Frames carry their stamps (1 Hz), so the cell health runs its Sun track.
+Run: ``.venv/bin/python bench/bench_fdi.py [--n 4000] [--orbit-s 4000] [--hours 24] [--albedo-map
+FILE]`` (``--hours 0`` skips part 3, ``--orbit-s 0`` part 2, ``--n 0`` part 1; ``--cull-deg 70``:
+parts 2 and 3 with the driver's opt-in fixed albedo culling, where only 5 of the 10 cells used are
+ever lit); ``--scenario NAME``: parts 2 and 3 in another orbit of ``config/scenarios.yaml``. Frames
+carry their stamps (1 Hz), so the cell health runs its Sun track.
 """
 
 from __future__ import annotations
@@ -452,7 +452,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"simulated {rec['current'].shape[0]} s of {a.scenario} at 1 Hz "
             f"(albedo: {a.albedo_map or 'built-in zonal model'}, "
-            f"Table-2 errors, culled cells {list(cfg.culled_cells)}) in {time.perf_counter() - t0:.0f} s\n"
+            f'Table-2 errors, culled cells {list(cfg.culled_cells)}) in '
+            f'{time.perf_counter() - t0:.0f} s\n'
         )
         if a.orbit_s > 0:
             print(

@@ -96,19 +96,18 @@ One frame (:meth:`CellHealth.step`):
    A fit that the per-frame χ² test had to shrink to no redundant cell (as many cells as
    parameters) is not published: nothing shows whether the cells it kept are the right ones.
 
-Thresholds (defaults, :class:`HealthConfig`): the gate of 8 σ (≈ 31 mA at 5 mV / 2 Ω with the
-3 mA model error, 18 % of I_max) is above what Earth albedo puts on the cells the driver keeps
-and above the Table-2 calibration spread, so a healthy cell rarely disagrees; 10 net
-disagreements declare a cell failed, which a stuck cell collects within ~10–30 frames of
-random Sun directions, and which the rare spurious disagreements of a healthy cell (a frame
-whose reference fit is itself off) do not reach, since every agreeing frame removes 0.5 of
-it. Limits: a fault is seen only where it moves the cell's current by more than the gate (a
-dead cell in the shade, a cell stuck near its true current are not detected until they
-are); with fewer than three healthy cells lit no fit can tell the faulty ones from the
-healthy ones (``bench/bench_fdi.py`` shows such rows). The figures are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions
-in a fault-free day with albedo and Table-2 errors). The track's step test needs a step: a
-fault that drifts in (or a slew faster than ``max_rate_rad_s`` right after a confirmed track)
-is beyond it.
+Thresholds (defaults, :class:`HealthConfig`): the gate of 8 σ (≈ 31 mA at 5 mV / 2 Ω with the 3 mA
+model error, 18 % of I_max) is above what Earth albedo puts on the cells the driver keeps and above
+the Table-2 calibration spread, so a healthy cell rarely disagrees; 10 net disagreements declare a
+cell failed, which a stuck cell collects within ~10–30 frames of random Sun directions, and which
+the rare spurious disagreements of a healthy cell (a frame whose reference fit is itself off) do
+not reach, since every agreeing frame removes 0.5 of it. Limits: a fault is seen only where it
+moves the cell's current by more than the gate (a dead cell in the shade, a cell stuck near its
+true current are not detected until they are); with fewer than three healthy cells lit no fit can
+tell the faulty ones from the healthy ones (``bench/bench_fdi.py`` shows such rows). The figures
+are measured by ``bench/bench_fdi.py`` (detection latency, false exclusions in a fault-free day
+with albedo and Table-2 errors). The track's step test needs a step: a fault that drifts in (or a
+slew faster than ``max_rate_rad_s`` right after a confirmed track) is beyond it.
 
 The same object serves the driver node frame by frame and the batch path
 (:func:`estimate_sequence`, a sequential pass over a recorded sequence), so both give the
@@ -168,7 +167,8 @@ class HealthConfig:
     :param max_failed: most cells excluded at once.
     :param search_depth: cells (0, 1 or 2) left out on top of the failed ones when the frame's
         fit is inconsistent, to find a reference fit.
-    :param impossible_current_ratio: a reading above this times ``I_max(T)`` disagrees in any frame.
+    :param impossible_current_ratio: a reading above this times ``I_max(T)`` disagrees in any
+        frame.
     :param track_confirm_frames: published fits on the Sun track before it tests frames
         (0: no track).
     :param track_rate_rad_s: 1σ of the body-frame Sun rate before the track has measured it
@@ -766,7 +766,8 @@ def _health_frame(
         current = v[j] / rows[j, 3]
         imax = cell_imax_a(rows, par, j, t[j])
         disagree = current > hpar[H_IMPOSSIBLE] * imax or track_bad[j]
-        tested = False  # an agreement that says something: the fit predicts a current the gate tells from 0
+        # an agreement that says something: the fit predicts a current the gate tells from 0
+        tested = False
         if found:
             model = _model_current_a(rows, par, j, sx, sy, sz, k, albedo[j], t[j])
             z[j] = (current - model) / sigma_a[j]
@@ -1013,7 +1014,8 @@ class CellHealth:
         :param temp_c: ``n_cells`` temperatures [°C].
         :param usable: per-cell screening result (``None``: every reading passed).
         :param albedo_ratio: per-cell predicted albedo irradiance ratio, as
-            :func:`~ipss_ros.core.sun.estimator.estimate_values` takes it (``None``: no albedo term).
+            :func:`~ipss_ros.core.sun.estimator.estimate_values` takes it (``None``: no albedo
+            term).
         :param stamp_s: the frame's time [s] (any origin, increasing): the Sun track needs it
             (``None``: no track; a stamp that goes back or a gap beyond ``track_max_gap_s``
             drops the track).
