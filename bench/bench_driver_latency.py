@@ -17,7 +17,10 @@ each reply as receive time − publish time on one monotonic clock, matched by s
    ≥ 99 % of the frames answered.
 The driver's own callback cost (mean/max over each diagnostics period, from /diagnostics:
 screening, estimate and both publishes) is reported too, for the 100 Hz
-run and over all runs (100 Hz and the rate steps).
+run and over all runs (100 Hz and the rate steps). Column ``cpu_us``: the CPU time (user +
+system, from ``/proc/<pid>/stat``) of the node under test during the run over the replies it
+sent: on a shared machine, where the latency depends on who else runs, the cost per frame
+that decides which rate a node can keep up with.
 
 ``--aided``: the client also publishes ``attitude`` and ``gnss/odom`` at 1 Hz (a fixed attitude,
 a 500 km position 60° from the subsolar point, so the sunlit Earth is in view), and the frames
@@ -48,6 +51,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
+from _benchlib import command_line  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
@@ -83,10 +87,15 @@ class RunResult:
     sent: int
     received: int
     latency_ms: list[float]
+    cpu_s: float = float('nan')  # CPU time of the node under test during the run (user + system)
 
     @property
     def delivered(self) -> float:
         return self.received / self.sent if self.sent else 0.0
+
+    @property
+    def cpu_us_per_reply(self) -> float:
+        return 1e6 * self.cpu_s / self.received if self.received else float('nan')
 
     def pct(self, q: float) -> float:
         return float(np.percentile(self.latency_ms, q)) if self.latency_ms else float('nan')
@@ -294,6 +303,26 @@ def stop(proc: subprocess.Popen[bytes]) -> int:
     return proc.returncode
 
 
+def cpu_time_s(pid: int) -> float:
+    """
+    Return the CPU time (user + system) of process ``pid`` so far [s].
+
+    NaN where ``/proc`` is missing.
+    """
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def timed_run(client: Client, pid: int, rate_hz: float, duration_s: float) -> RunResult:
+    """One :meth:`Client.run` with the node's CPU time over it."""
+    cpu0 = cpu_time_s(pid)
+    r = client.run(rate_hz, duration_s)
+    return RunResult(r.rate_hz, r.sent, r.received, r.latency_ms, cpu_time_s(pid) - cpu0)
+
+
 def measure(
     client: Client,
     module: str,
@@ -308,9 +337,9 @@ def measure(
         client.prime()
         client.run(100.0, 1.0)  # warm-up, not reported
         n_cb = len(client.callback_us)
-        base = client.run(100.0, duration_s)
+        base = timed_run(client, proc.pid, 100.0, duration_s)
         client.callback_us_100hz = client.callback_us[n_cb:]
-        steps = [client.run(rate, step_s) for rate in rates]
+        steps = [timed_run(client, proc.pid, rate, step_s) for rate in rates]
     finally:
         code = stop(proc)
     if code != 0:
@@ -331,6 +360,7 @@ def pooled(runs: Sequence[RunResult]) -> RunResult:
         sent=sum(r.sent for r in runs),
         received=sum(r.received for r in runs),
         latency_ms=[x for r in runs for x in r.latency_ms],
+        cpu_s=sum(r.cpu_s for r in runs),
     )
 
 
@@ -371,6 +401,7 @@ def main() -> int:
     rates = [float(r) for r in args.rates.split(',')]
     _set_dds_env(args.domain_id)
 
+    load0 = os.getloadavg()[0]
     client = Client(aided=args.aided)
     cb: list[tuple[float, float]] = []
     cb_100hz: list[tuple[float, float]] = []
@@ -409,7 +440,8 @@ def main() -> int:
     )
     print()
     print(
-        f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} {"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8}'
+        f'{"node":<12} {"run":>8} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"deliv_%":>8} '
+        f'{"p50_ms":>8} {"p90_ms":>8} {"p99_ms":>8} {"max_ms":>8} {"cpu_us":>7}'
     )
     for name, _ in NODES:
         rows = [(f'round {i}', r) for i, r in enumerate(base[name])] + [
@@ -419,7 +451,8 @@ def main() -> int:
         for label, r in rows:
             print(
                 f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
-                f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} {max(r.latency_ms, default=float("nan")):>8.3f}'
+                f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} '
+                f'{max(r.latency_ms, default=float("nan")):>8.3f} {r.cpu_us_per_reply:>7.0f}'
             )
     relay, driver = pooled(base['relay']), pooled(base['ipss_driver'])
     print()
@@ -448,6 +481,10 @@ def main() -> int:
         print(
             f'frames answered with the albedo model (last driver run, /diagnostics albedo_mode.modelled): {client.modelled}'
         )
+    print(
+        f'command: {command_line()}; load average (1 min) {load0:.2f} at the start, '
+        f'{os.getloadavg()[0]:.2f} at the end'
+    )
     print('exit codes after SIGINT: ' + ', '.join(f'{n} {c}' for n, c in codes.items()))
     return 0 if all(c == 0 for cs in codes.values() for c in cs) else 1
 

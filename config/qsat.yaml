@@ -50,7 +50,9 @@
     albedo_map_file: ""
     # cull mode threshold [-]: fraction of the normal-incidence solar irradiance (0.03 = 5 mA).
     albedo_cull_ratio: 0.03
-    # The prediction is recomputed when a newer attitude arrives, at most once per period [s].
+    # The prediction is made when an attitude or a gnss/odom fix arrives (not in the frame
+    # callback), at most once per this period of stamps [s]; frames read the cached prediction
+    # while it is within attitude_timeout_s of their stamp.
     albedo_update_period_s: 1.0
     # Staleness limits [s], frame stamp minus input stamp: attitude_timeout_s for attitude,
     # position_timeout_s for gnss/odom (a fix is extrapolated linearly, r + v dt, to the frame stamp).

@@ -23,6 +23,7 @@ from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 from ipss_ros.tools import bag_process, make_sample_bags
 import numpy as np
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / 'bags' / 'changsha_pass_20210325'
@@ -474,3 +475,181 @@ def test_a_failure_in_the_attitude_thread_is_reported_and_leaves_no_bag(
     with pytest.raises(RuntimeError, match='block 2'):
         bag_process.process_bag(SAMPLE, tmp_path / 'out', attitude=True, progress=False)
     assert not (tmp_path / 'out').exists()
+
+
+def _with_attitude(path: Path, *, umbra_after_s: float | None = None) -> None:
+    """
+    Write the sample bag plus an ``/attitude`` topic.
+
+    The truth attitude, as ``sun_mag_attitude`` publishes it.
+    """
+    from ipss_ros.bag.messages import encode_stamped_rows
+
+    with BagReader(SAMPLE) as r, BagWriter(path) as w:
+        w.add_topics_from(r)
+        w.add_topic('/attitude', 'nav_msgs/msg/Odometry')
+        rows = []
+        for m in r.messages(None):
+            w.write(m.topic, m.log_time_ns, m.data)
+            if m.topic == '/truth/attitude':
+                msg = r.deserialize(m)
+                p = msg.pose.pose
+                pose = [
+                    p.position.x,
+                    p.position.y,
+                    p.position.z,
+                    p.orientation.x,
+                    p.orientation.y,
+                    p.orientation.z,
+                    p.orientation.w,
+                ]
+                rows.append((m.log_time_ns, _stamp(msg), pose + [0.0] * 78))
+        stamps = np.array([s for _, s, _ in rows], dtype=np.int64)
+        data = encode_stamped_rows(stamps, ('eci', 'qsat_body'), np.array([v for _, _, v in rows]))
+        for (log_ns, _, _), d in zip(rows, data):
+            w.write('/attitude', log_ns, d)
+
+
+def _sun_errors_deg(path: Path) -> np.ndarray:
+    out = _decode_all(path)
+    truth = {
+        _stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z])
+        for _, m in out['/truth/sun_vector']
+    }
+    errs = []
+    for _, s in out['/ipss/sun_vector']:
+        v = np.array([s.vector.x, s.vector.y, s.vector.z])
+        t = truth[_stamp(s)]
+        errs.append(math.degrees(math.atan2(np.linalg.norm(np.cross(v, t)), float(v @ t))))
+    return np.array(errs)
+
+
+def test_bag_process_uses_the_recorded_attitude_and_fixes_for_the_albedo(
+    processed: Path, tmp_path: Path
+) -> None:
+    # a recording with the attitude (here the truth's) and gnss/odom: bag_process fits each frame
+    # with the albedo predicted from the shipped TOMS map, as the live driver does; the truth's
+    # albedo is the zonal model, so the map is not graded against itself
+    aided_in = tmp_path / 'with_attitude'
+    _with_attitude(aided_in)
+    rep = bag_process.process_bag(aided_in, tmp_path / 'aided', progress=False)
+    assert rep.albedo_aided >= 0.98 * N_EPOCHS and rep.aid_drops == {}
+    aided, plain = _sun_errors_deg(tmp_path / 'aided'), _sun_errors_deg(processed)
+    assert len(aided) >= 0.95 * N_EPOCHS
+    # measured: 0.95 deg mean against 1.65 deg with the threshold alone
+    assert np.mean(aided) < 0.75 * np.mean(plain), (np.mean(aided), np.mean(plain))
+    assert np.mean(aided) < 1.2
+    # the same recording with albedo_mode threshold: no aiding, the threshold result
+    params = tmp_path / 'threshold.yaml'
+    doc = yaml.safe_load((REPO / 'config' / 'qsat.yaml').read_text(encoding='utf-8'))
+    doc['/**/ipss_driver']['ros__parameters']['albedo_mode'] = 'threshold'
+    params.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    rep = bag_process.process_bag(
+        aided_in, tmp_path / 'threshold', params_file=params, progress=False
+    )
+    assert rep.albedo_aided == 0
+    np.testing.assert_array_equal(_sun_errors_deg(tmp_path / 'threshold'), plain)
+
+
+def test_batch_albedo_modes_cull_and_umbra(tmp_path: Path) -> None:
+    # the driver's batch path with a given aiding: cull mode masks the cells that see the sunlit
+    # Earth (the threshold fit where that leaves too few cells), and a frame in the umbra by the
+    # orbit geometry is an eclipse whatever its currents
+    from ipss_ros.core.sun.albedo_aid import AidSequence
+    from ipss_ros.core.sun.estimator import REASONS
+    from ipss_ros.params.driver import build_config
+
+    values = node_values(DEFAULT_PARAMS, 'ipss_driver')
+    tr = make_truth_frames(40)
+    n = tr.voltage_v.shape[0]
+    stamps = np.arange(1, n + 1, dtype=np.int64)
+    frames = bag_process.RawFrames(stamps, stamps, tr.voltage_v, tr.temp_c, {})
+    usable = np.ones((n, 16), dtype=bool)
+    usable[:20, :14] = False  # 2 cells left in the first 20 frames: the threshold fit answers
+    usable[20:, 0] = False
+    fraction = np.ones(n)
+    fraction[5] = fraction[25] = 0.0
+    aid = AidSequence(np.ones(n, dtype=bool), np.zeros((n, 16)), usable, fraction, {})
+    plain, plain_pub = bag_process.estimate_frames(build_config(values), frames)
+    cull = build_config({**values, 'albedo_mode': 'cull'})
+    res, pub = bag_process.estimate_frames(cull, frames, aid)
+    assert REASONS[res.reason[5]] == REASONS[res.reason[25]] == 'eclipse'
+    assert not pub[5] and not pub[25]
+    assert np.isnan(res.sun_b[[5, 25]]).all()
+    keep = np.setdiff1d(np.arange(n), [5, 25])
+    assert pub[keep].all() and plain_pub.all()
+    for i in keep[keep < 20]:  # the threshold fallback: the plain fit, bit for bit
+        np.testing.assert_array_equal(res.sun_b[i], plain.sun_b[i])
+    assert all(res.cells_used[i] <= plain.cells_used[i] for i in keep[keep >= 20])
+    assert any(not np.array_equal(res.sun_b[i], plain.sun_b[i]) for i in keep[keep >= 20])
+
+
+def make_truth_frames(n: int) -> Any:
+    """``n`` noisy frames of random sun directions (the test truth of the driver tests)."""
+    import truth
+
+    p = truth.driver_parameters()
+    return truth.make_truth(truth.cell_params(p), n=n, seed=123, noise_v=0.005)
+
+
+def test_bag_process_albedo_aiding_is_the_live_drivers(tmp_path: Path) -> None:
+    # the recorded attitude, fixes and frames through the live node's callbacks (no DDS), in
+    # log-time order, against bag_process: the same frames aided, the same vectors (to the
+    # ephemeris evaluated once for all predictions in the batch, 1e-6 measured)
+    from nav_msgs.msg import Odometry
+    import rclpy
+
+    src = tmp_path / 'with_attitude'
+    _with_attitude(src)
+    rep = bag_process.process_bag(src, tmp_path / 'out', progress=False)
+    batch = {
+        _stamp(m): np.array([m.vector.x, m.vector.y, m.vector.z])
+        for _, m in _decode_all(tmp_path / 'out')['/ipss/sun_vector']
+    }
+    rclpy.init(args=['--ros-args', '--params-file', str(DEFAULT_PARAMS)])
+    try:
+        from ipss_ros.nodes.ipss_driver import IpssDriver
+
+        node = IpssDriver()
+        live: dict[int, np.ndarray] = {}
+        node._sun_pub.publish = lambda m: live.__setitem__(
+            _stamp(m), np.array([m.vector.x, m.vector.y, m.vector.z])
+        )
+        node._quality_pub.publish = lambda m: None
+        with BagReader(src) as r:
+            # a message and a frame logged together: the message first (as bag_process)
+            msgs = sorted(
+                (
+                    (m.log_time_ns, m.topic == '/ipss/raw', i, m.topic, r.deserialize(m))
+                    for i, m in enumerate(r.messages({'/ipss/raw', '/gnss/odom', '/attitude'}))
+                ),
+                key=lambda x: x[:3],
+            )
+        for _, _, _, topic, msg in msgs:
+            if topic == '/ipss/raw':
+                node._process(
+                    msg.header.stamp.sec,
+                    msg.header.stamp.nanosec,
+                    [float(x) for x in msg.cell_voltage],
+                    [float(x) for x in msg.cell_temperature],
+                )
+                continue
+            o = Odometry()
+            o.header.stamp.sec, o.header.stamp.nanosec = (
+                msg.header.stamp.sec,
+                msg.header.stamp.nanosec,
+            )
+            o.header.frame_id, o.child_frame_id = msg.header.frame_id, msg.child_frame_id
+            p, q, v = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear
+            o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z = p.x, p.y, p.z
+            o.pose.pose.orientation.x, o.pose.pose.orientation.y = q.x, q.y
+            o.pose.pose.orientation.z, o.pose.pose.orientation.w = q.z, q.w
+            o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = v.x, v.y, v.z
+            (node._on_gnss if topic == '/gnss/odom' else node._on_attitude)(o)
+        modelled = node._mode_counts['modelled']
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert set(live) == set(batch) and len(live) == rep.sun_vectors
+    assert modelled == len(live) and rep.albedo_aided == N_EPOCHS
+    assert max(float(np.max(np.abs(live[s] - batch[s]))) for s in live) < 1e-5

@@ -17,6 +17,7 @@ from ipss_ros.core.sun.adc_frame import (
     FrameLimits,
     moving_average_batch,
     screen_cells,
+    screen_cells_one,
     StampGate,
 )
 import numpy as np
@@ -93,6 +94,35 @@ def test_all_cell_reasons_covered_and_batch_shape() -> None:
         CELL_REASONS[c] for c in (code[1, 0], code[2, 1], code[3, 2], code[4, 3], code[5, 4])
     ] == list(CELL_REASONS[1:])
     assert np.count_nonzero(code) == 5
+
+
+def test_frame_screening_equals_the_batch_screening() -> None:
+    """
+    Check the per-frame screening (the driver's) against the array path.
+
+    The per-frame path has a shortcut for frames without any bad reading.
+
+    Frames with no problem, one or several bad readings, values at the limits and huge finite
+    values whose sum overflows to infinity.
+    """
+    rng = np.random.default_rng(11)
+    v = rng.uniform(0.0, 0.35, size=(400, 16))
+    t = rng.uniform(-25.0, 60.0, size=(400, 16))
+    specials_v = [np.nan, np.inf, -np.inf, -0.0201, 0.5001, -0.02, 0.5, 1e308, -1e308]
+    specials_t = [np.nan, np.inf, -np.inf, -80.01, 125.01, -80.0, 125.0, 1e308, -1e308]
+    for i in range(1, 400):
+        for _ in range(int(rng.integers(0, 4))):
+            j = int(rng.integers(16))
+            if rng.random() < 0.5:
+                v[i, j] = specials_v[int(rng.integers(len(specials_v)))]
+            else:
+                t[i, j] = specials_t[int(rng.integers(len(specials_t)))]
+    v[1, :2] = 1e308  # finite readings whose sum is infinite
+    t[2, :2] = 1e308
+    batch = screen_cells(LIMITS, v, t)
+    assert np.count_nonzero(batch[0]) == 0 and np.count_nonzero(batch) > 300
+    for i in range(400):
+        assert screen_cells_one(LIMITS, v[i].tolist(), t[i].tolist()) == batch[i].tolist(), i
 
 
 @pytest.mark.parametrize(

@@ -412,6 +412,26 @@ def test_eclipse_frame(rig: Rig) -> None:
     assert d['eclipse'] == 'false'
 
 
+def test_queued_frames_are_all_answered_in_order(rig: Rig) -> None:
+    # 45 frames at once (below the input queue depth of 50, above the 20 one callback takes):
+    # the driver works off the queue and answers every frame once, in stamp order
+    before = counters(rig.wait_diag(rig.main, lambda d: True))
+    truth = make_truth(CELLS, n=45, seed=515, noise_v=NOISE_V)
+    stamps = [rig.next_stamp() for _ in range(45)]
+    for i, stamp in enumerate(stamps):
+        rig.main.raw_pub.publish(frame(truth.voltage_v[i], truth.temp_c[i], stamp))
+    assert rig.spin_until(
+        lambda: all(rig.main.sun[s] and rig.main.quality[s] for s in stamps)
+    ), f'{sum(bool(rig.main.sun[s]) for s in stamps)}/45 sun vectors'
+    wanted = set(stamps)
+    assert [s for s in rig.main.sun if s in wanted] == stamps
+    assert all(len(rig.main.sun[s]) == 1 and len(rig.main.quality[s]) == 1 for s in stamps)
+    for i, stamp in enumerate(stamps):
+        check_output(rig.main, stamp, truth.sun_b[i], truth.temp_c[i])
+    d = rig.wait_diag(rig.main, lambda d: int(d['samples_in']) == before['samples_in'] + 45)
+    assert int(d['published']) == before['published'] + 45
+
+
 def test_bad_inputs_are_counted_and_never_published(rig: Rig) -> None:
     rng = np.random.default_rng(99)
     truth = make_truth(CELLS, n=40, seed=4242, noise_v=NOISE_V)

@@ -14,7 +14,13 @@ import math
 
 from ipss_ros.core.errors import InputError
 from ipss_ros.core.frames import quat_to_dcm
-from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, sun_visible_fraction
+from ipss_ros.core.sun.albedo_aid import (
+    AlbedoAid,
+    AlbedoPredictor,
+    check_attitude,
+    check_fix,
+    sun_visible_fraction,
+)
 from ipss_ros.core.sun.cell_model import i_max_a, relative_response
 from ipss_ros.core.sun.estimator import estimate, estimate_batch, estimate_values, METHODS, OK
 from ipss_ros.core.world import ephemeris
@@ -195,3 +201,139 @@ def test_cell_health_judges_cells_against_the_model_with_albedo() -> None:
     np.testing.assert_array_equal(seq.estimates.reason, plain.reason)
     ok = plain.valid
     np.testing.assert_array_equal(seq.estimates.sun_b[ok], plain.sun_b[ok])
+
+
+def _aid(predictor: AlbedoPredictor) -> AlbedoAid:
+    return AlbedoAid(
+        predictor, attitude_timeout_s=2.0, position_timeout_s=30.0, update_period_s=1.0
+    )
+
+
+def test_aid_predicts_when_inputs_arrive_and_frames_read_the_cache() -> None:
+    predictor = AlbedoPredictor(CELLS, fallback_map())
+    aid = _aid(predictor)
+    r_i, q_ib = _state(sunlit=True)
+    v_i = np.array([0.0, 7600.0, 0.0])
+    nothing = aid.lookup(STAMP_NS)
+    assert nothing.albedo_ratio is None and nothing.usable is None
+    assert math.isnan(nothing.sun_visible_fraction)
+    aid.set_fix(STAMP_NS, r_i, v_i)
+    assert aid.refresh()  # position only: the orbit-geometry eclipse
+    only_fix = aid.lookup(STAMP_NS + 10_000_000)
+    assert only_fix.albedo_ratio is None and only_fix.sun_visible_fraction == 1.0
+    assert aid.predictions == 0
+    t_att = STAMP_NS + 500_000_000
+    aid.set_attitude(t_att, check_attitude(q_ib))
+    assert aid.refresh() and aid.predictions == 1
+    # the prediction is made at the attitude's stamp with the fix extrapolated to it
+    expected = predictor.view(stamp_ns=t_att, r_i_m=r_i + v_i * 0.5, q_ib=q_ib)
+    got = aid.lookup(t_att + 10_000_000)
+    assert got.albedo_ratio == expected.albedo_ratio.tolist()
+    assert got.usable == (~expected.sees_sunlit_earth).tolist() and got.sun_visible_fraction == 1.0
+    calls = aid.predictions
+    for k in range(20):  # frames read the cache: no prediction
+        assert aid.lookup(t_att + k * 10_000_000) is got
+    assert aid.predictions == calls
+    # a newer attitude within albedo_update_period_s: no new prediction; after it: a new one
+    aid.set_attitude(t_att + 400_000_000, check_attitude(q_ib))
+    assert not aid.refresh() and aid.predictions == 1
+    aid.set_attitude(t_att + 1_000_000_000, check_attitude(q_ib))
+    assert aid.refresh() and aid.predictions == 2
+    # the attitude and the cached prediction go stale after attitude_timeout_s (2 s)
+    late = t_att + 3_100_000_000
+    assert aid.lookup(t_att + 2_900_000_000).albedo_ratio is not None
+    assert aid.lookup(late).albedo_ratio is None
+    assert math.isnan(aid.lookup(late).sun_visible_fraction)
+    # the fix goes stale after position_timeout_s (30 s)
+    assert aid.lookup(STAMP_NS + 31_000_000_000).albedo_ratio is None
+    assert math.isnan(aid.lookup(STAMP_NS + 31_000_000_000).sun_visible_fraction)
+
+
+def test_aid_umbra_and_a_fix_below_the_surface() -> None:
+    aid = _aid(AlbedoPredictor(CELLS, fallback_map()))
+    r_i, q_ib = _state(sunlit=False)
+    aid.set_fix(STAMP_NS, r_i, np.zeros(3))
+    aid.set_attitude(STAMP_NS, check_attitude(q_ib))
+    assert aid.refresh()
+    night = aid.lookup(STAMP_NS + 1)
+    assert night.sun_visible_fraction == 0.0 and not any(night.albedo_ratio)
+    # a fix whose extrapolation to the attitude's stamp is inside the Earth: refused, forgotten
+    aid.set_fix(STAMP_NS + 2_000_000_000, r_i, -r_i / np.linalg.norm(r_i) * 1e6)
+    aid.set_attitude(STAMP_NS + 3_000_000_000, check_attitude(q_ib))
+    with pytest.raises(InputError):
+        aid.refresh()
+    assert aid.fix is None and aid.lookup(STAMP_NS + 3_000_000_001).albedo_ratio is None
+
+
+@pytest.mark.parametrize(
+    'q',
+    [
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0, 1.01),
+        (math.nan, 0.0, 0.0, 1.0),
+        (math.inf, 0.0, 0.0, 1.0),
+    ],
+)
+def test_bad_attitude_values(q: tuple[float, ...]) -> None:
+    with pytest.raises(InputError) as err:
+        check_attitude(q)
+    assert err.value.reason == 'bad_value'
+
+
+@pytest.mark.parametrize(
+    ('r', 'v'),
+    [
+        ([EARTH_RADIUS_M, 0.0, 0.0], [0.0, 0.0, 0.0]),
+        ([7e6, math.nan, 0.0], [0.0] * 3),
+        ([7e6, 0.0, 0.0], [math.inf, 0.0, 0.0]),
+    ],
+)
+def test_bad_fix_values(r: list[float], v: list[float]) -> None:
+    with pytest.raises(InputError) as err:
+        check_fix(r, v)
+    assert err.value.reason == 'bad_value'
+
+
+def test_aid_a_new_fix_alone_does_not_replace_a_fresh_prediction() -> None:
+    aid = _aid(AlbedoPredictor(CELLS, fallback_map()))
+    r_i, q_ib = _state(sunlit=True)
+    aid.set_fix(STAMP_NS, r_i, np.zeros(3))
+    aid.set_attitude(STAMP_NS, check_attitude(q_ib))
+    assert aid.refresh(attitude_arrived=True) and aid.predictions == 1
+    # a fix 1.5 s later: the prediction is still fresh, the next attitude brings the fix in
+    aid.set_fix(STAMP_NS + 1_500_000_000, r_i, np.zeros(3))
+    assert not aid.refresh(attitude_arrived=False) and aid.predictions == 1
+    aid.set_attitude(STAMP_NS + 1_600_000_000, check_attitude(q_ib))
+    assert aid.refresh(attitude_arrived=True) and aid.predictions == 2
+    # the attitude stops: a fix past attitude_timeout_s of the prediction gives the geometry alone
+    aid.set_fix(STAMP_NS + 4_000_000_000, r_i, np.zeros(3))
+    assert aid.refresh(attitude_arrived=False) and aid.predictions == 2
+    later = aid.lookup(STAMP_NS + 4_000_000_001)
+    assert later.albedo_ratio is None and later.sun_visible_fraction == 1.0
+
+
+@pytest.mark.parametrize('attitude_first', [True, False])
+def test_aid_an_attitude_and_a_fix_of_one_stamp_in_either_order(attitude_first: bool) -> None:
+    # the satellite has moved into the umbra: the prediction of that stamp uses the new fix,
+    # whichever of the two inputs arrives first
+    aid = _aid(AlbedoPredictor(CELLS, fallback_map()))
+    day, q_ib = _state(sunlit=True)
+    night, _ = _state(sunlit=False)
+    aid.set_fix(STAMP_NS, day, np.zeros(3))
+    aid.set_attitude(STAMP_NS, check_attitude(q_ib))
+    assert aid.refresh(attitude_arrived=True) and aid.lookup(STAMP_NS).sun_visible_fraction == 1.0
+    t = STAMP_NS + 1_100_000_000
+    if attitude_first:
+        aid.set_attitude(t, check_attitude(q_ib))
+        aid.refresh(attitude_arrived=True)
+        aid.set_fix(t, night, np.zeros(3))
+        assert aid.refresh(attitude_arrived=False)
+    else:
+        aid.set_fix(t, night, np.zeros(3))
+        assert not aid.refresh(attitude_arrived=False)
+        aid.set_attitude(t, check_attitude(q_ib))
+        assert aid.refresh(attitude_arrived=True)
+    assert aid.lookup(t + 1).sun_visible_fraction == 0.0
+    predictions = aid.predictions
+    aid.set_attitude(t, check_attitude(q_ib))  # the same pair again: nothing new
+    assert not aid.refresh(attitude_arrived=True) and aid.predictions == predictions

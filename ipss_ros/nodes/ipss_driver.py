@@ -11,11 +11,13 @@ Topics
     ``ipss/raw`` (subscribed, ``sensor_msgs/msg/BatteryState``): one ADC frame.
     ``header.stamp`` = sample time (UTC epoch), ``cell_voltage`` = the 16 sense-resistor
     voltages [V] in cell order, ``cell_temperature`` = the 16 thermistor readings [°C].
-    Best-effort, KEEP_LAST 50: matches reliable and best-effort publishers.
+    Best-effort, KEEP_LAST 50: matches reliable and best-effort publishers. A callback also
+    takes the frames queued behind its own (at most :data:`DRAIN_MAX`), so a backlog costs the
+    processing alone, not an executor round per frame.
 
     ``ipss/sun_vector`` (``geometry_msgs/msg/Vector3Stamped``): unit sun vector in the body
     frame, ``header.stamp`` copied from the frame, ``header.frame_id`` = ``frame_id``.
-    Published only for a valid estimate.
+    Published only for a valid estimate. Reliable, KEEP_LAST 50 (as ``ipss/sun_quality``).
 
     ``ipss/sun_quality`` (``geometry_msgs/msg/Vector3Stamped``, same stamp and frame_id,
     published with every sun vector): ``vector.x`` = number of cells used, ``vector.y`` =
@@ -37,6 +39,8 @@ Topics
     ``gnss_frame_id`` (the frame rules of :mod:`ipss_ros.core.attitude.input_frames`). Neither is
     subscribed with ``albedo_mode: threshold``. Either older than its timeout
     (``attitude_timeout_s``, ``position_timeout_s``, against the frame stamp): threshold mode.
+    The albedo prediction is made in these inputs' callbacks and cached
+    (:class:`~ipss_ros.core.sun.albedo_aid.AlbedoAid`); a frame only reads the cache.
     A wrong frame or an impossible value (non-unit quaternion, position inside the Earth) is
     dropped and counted (``aid_drop.<input>.<reason>``).
 
@@ -105,16 +109,14 @@ from ipss_ros.core.sun.adc_frame import (
     screen_cells_one,
     StampGate,
 )
-from ipss_ros.core.sun.albedo_aid import AlbedoPredictor, EarthView, sun_visible_fraction
+from ipss_ros.core.sun.albedo_aid import AlbedoAid, AlbedoPredictor, CULL_FALLBACK_REASONS
 from ipss_ros.core.sun.estimator import (
-    DEGENERATE_GEOMETRY,
     ECLIPSE,
     estimate_batch,
     estimate_values,
     OK,
     REASONS,
     SunValues,
-    TOO_FEW_CELLS,
     warm_up,
 )
 from ipss_ros.core.sun.health import CellChange, CellHealth, STATES
@@ -132,6 +134,7 @@ from ipss_ros.nodes.lifecycle import ManagedNode, NodeLogic
 from ipss_ros.params.driver import build_config, PARAMETERS
 from nav_msgs.msg import Odometry
 import numpy as np
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import BatteryState
@@ -150,8 +153,6 @@ ATTITUDE_TOPIC = 'attitude'
 GNSS_TOPIC = 'gnss/odom'
 #: Albedo handling of an estimate (``ipss/albedo_mode``, diagnostics ``albedo_mode``).
 ALBEDO_MODES_IN_USE = ('modelled', 'culled', 'threshold', 'none')
-#: Largest accepted deviation of an attitude quaternion's norm from 1.
-QUAT_NORM_TOL = 1e-3
 
 #: Frames arriving but no valid vector and no eclipse for this long [s] → diagnostics ERROR.
 NO_OUTPUT_ERROR_S = 5.0
@@ -163,6 +164,10 @@ NO_INPUT_WARN_S = 5.0
 UNIT_NORM_TOL = 1e-9
 #: Warnings about bad frames are throttled to one per this many seconds per call site.
 WARN_THROTTLE_S = 5.0
+#: Queue depth of ``ipss/raw`` (KEEP_LAST) and of the sun vector and quality writers.
+RAW_QUEUE_DEPTH = 50
+#: Frames one ``ipss/raw`` callback processes at most: its own and those queued behind it.
+DRAIN_MAX = 20
 
 #: Estimate reasons that publish nothing (every entry of REASONS except 'ok').
 ESTIMATE_REASONS = tuple(r for r in REASONS if r != 'ok')
@@ -191,6 +196,7 @@ class IpssDriverLogic(NodeLogic):
         # the ML fit's candidate cells: enabled (not disabled, not culled), screened usable and
         # above min_current_a (the estimator's `lit`); the residual test excludes from these
         self._ml_enabled = [bool(e) for e in est.enabled] if est.method == 'ml' else None
+        self._ml_enabled_idx = [i for i, e in enumerate(est.enabled) if e]
         self._r_p_ohm = np.broadcast_to(
             est.cells.sense_resistance_ohm, (cfg.limits.n_cells,)
         ).tolist()
@@ -209,6 +215,7 @@ class IpssDriverLogic(NodeLogic):
         self._last_problem_s: dict[str, float] = (
             {}
         )  # reason -> monotonic time of the last occurrence
+        self._warned_s: dict[str, float] = {}  # warning site -> monotonic time of its last line
         self._eclipse = False
         self._last_cells_used = 0
         self._last_residual_a = math.nan
@@ -232,7 +239,7 @@ class IpssDriverLogic(NodeLogic):
         warm_up(cfg.estimator)
         # attitude-aware albedo handling: the map is read and the integration built once here
         self._aided = cfg.albedo_mode != 'threshold'
-        self._predictor: AlbedoPredictor | None = None
+        self._aid: AlbedoAid | None = None
         if self._aided:
             try:
                 refl = reflectivity_map(cfg.albedo_map_file)
@@ -240,26 +247,22 @@ class IpssDriverLogic(NodeLogic):
                 ConfigError
             ) as err:  # the loader names the file; the parameter is albedo_map_file
                 raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
-            self._predictor = AlbedoPredictor(
+            predictor = AlbedoPredictor(
                 cfg.estimator.cells, refl, cull_ratio=cfg.albedo_cull_ratio
             )
-            # load the ephemeris (skyfield, DE421) now rather than in the first aided frame
-            self._predictor.view(
+            # load the ephemeris (skyfield, DE421) now rather than with the first aiding input
+            predictor.view(
                 stamp_ns=time.time_ns(),
                 r_i_m=(2.0 * EARTH_RADIUS_M, 0.0, 0.0),
                 q_ib=(0.0, 0.0, 0.0, 1.0),
             )
-        self._attitude: tuple[int, tuple[float, float, float, float]] | None = (
-            None  # (stamp_ns, q_ib)
-        )
-        self._fix: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp_ns, r_i_m, v_i_m_s)
-        self._view: EarthView | None = None
-        self._view_key: tuple[int, int] = (-1, -1)  # (attitude stamp, fix stamp) of the view
-        self._view_stamp_ns = 0
-        self._view_ratio: list[float] = []
-        self._view_usable: list[bool] = []
-        self._geometry_stamp_ns = -1
-        self._geometry_fix_ns = -1
+            self._aid = AlbedoAid(
+                predictor,
+                attitude_timeout_s=cfg.attitude_timeout_s,
+                position_timeout_s=cfg.position_timeout_s,
+                update_period_s=cfg.albedo_update_period_s,
+            )
+        # the orbit-geometry eclipse of the last frame (NaN: unknown)
         self._sun_fraction = math.nan
         self._mode_counts = dict.fromkeys(ALBEDO_MODES_IN_USE, 0)
         self._mode = ''
@@ -269,8 +272,10 @@ class IpssDriverLogic(NodeLogic):
         self._fit_albedo: list[float] | None = None
         if self._health is not None:
             warm_up_health(self._health)
-        self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, OUTPUT_QOS_DEPTH)
-        self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, OUTPUT_QOS_DEPTH)
+        # a drained backlog (DRAIN_MAX frames per callback) goes out as a burst: the writers
+        # keep as many samples as the input queue, so reliable readers lose none of it
+        self._sun_pub = self._publisher(Vector3Stamped, SUN_TOPIC, RAW_QUEUE_DEPTH)
+        self._quality_pub = self._publisher(Vector3Stamped, QUALITY_TOPIC, RAW_QUEUE_DEPTH)
         self._diag_pub = self._publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS_DEPTH)
         latched = QoSProfile(
             depth=1,
@@ -308,7 +313,9 @@ class IpssDriverLogic(NodeLogic):
         )
 
     def _start(self) -> None:
-        self._subscription(BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos())
+        self._raw_sub = self._subscription(
+            BatteryState, RAW_TOPIC, self._on_raw, sensor_input_qos(RAW_QUEUE_DEPTH)
+        )
         if self._aided:
             self._subscription(Odometry, ATTITUDE_TOPIC, self._on_attitude, sensor_input_qos(10))
             self._subscription(Odometry, GNSS_TOPIC, self._on_gnss, sensor_input_qos(10))
@@ -320,127 +327,60 @@ class IpssDriverLogic(NodeLogic):
         key = f'{topic}.{reason}'
         self._aid_drops[key] = self._aid_drops.get(key, 0) + 1
         self._last_problem_s[f'aid_drop.{key}'] = time.monotonic()
-        self.get_logger().warning(
-            f'{topic} dropped: {detail}', throttle_duration_sec=WARN_THROTTLE_S
-        )
+        if self._may_warn('aid_drop'):
+            self.get_logger().warning(f'{topic} dropped: {detail}')
 
     def _on_attitude(self, msg: Odometry) -> None:
         if not self.active:
             return
-        frames = self._cfg.frames
-        if (
-            msg.header.frame_id != frames.inertial_frame_id
-            or msg.child_frame_id != frames.body_frame_id
-        ):
-            self._aid_drop(
-                ATTITUDE_TOPIC,
-                'wrong_frame',
-                f'frame_id {msg.header.frame_id!r} / child_frame_id '
-                f'{msg.child_frame_id!r}, expected {frames.inertial_frame_id!r} / {frames.body_frame_id!r}',
-            )
-            return
         o = msg.pose.pose.orientation
-        q = (o.x, o.y, o.z, o.w)
-        norm = math.sqrt(sum(c * c for c in q))
-        if not (math.isfinite(norm) and abs(norm - 1.0) < QUAT_NORM_TOL):
-            self._aid_drop(
-                ATTITUDE_TOPIC, 'bad_value', f'orientation {list(q)} is not a unit quaternion'
-            )
-            return
         stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
-        if stamp_ns <= 0:
-            self._aid_drop(ATTITUDE_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
+        assert self._aid is not None
+        try:
+            self._aid.take_attitude(
+                self._cfg.frames,
+                stamp_ns=stamp_ns,
+                frame_id=msg.header.frame_id,
+                child_frame_id=msg.child_frame_id,
+                q_ib=(o.x, o.y, o.z, o.w),
+            )
+        except InputError as err:
+            self._aid_drop(ATTITUDE_TOPIC, err.reason, str(err))
             return
-        self._attitude = (stamp_ns, (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
+        self._refresh_aid(attitude_arrived=True)
 
     def _on_gnss(self, msg: Odometry) -> None:
         if not self.active:
             return
-        stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
         p, v = msg.pose.pose.position, msg.twist.twist.linear
-        r_m, v_m_s = [p.x, p.y, p.z], [v.x, v.y, v.z]
-        if stamp_ns <= 0:
-            self._aid_drop(GNSS_TOPIC, 'bad_stamp', f'stamp {stamp_ns} ns')
-            return
-        if (
-            not all(math.isfinite(x) for x in r_m + v_m_s)
-            or math.sqrt(sum(x * x for x in r_m)) <= EARTH_RADIUS_M
-        ):
-            self._aid_drop(
-                GNSS_TOPIC, 'bad_value', f'position {r_m} m / velocity {v_m_s} m/s is not an orbit'
-            )
-            return
+        stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+        assert self._aid is not None
         try:
-            r_i, v_i = self._cfg.frames.orbit_fix_to_inertial(
+            self._aid.take_fix(
+                self._cfg.frames,
                 stamp_ns=stamp_ns,
                 frame_id=msg.header.frame_id,
                 child_frame_id=msg.child_frame_id,
-                r_m=r_m,
-                v_m_s=v_m_s,
+                r_m=(p.x, p.y, p.z),
+                v_m_s=(v.x, v.y, v.z),
             )
         except InputError as err:
             self._aid_drop(GNSS_TOPIC, err.reason, str(err))
             return
-        self._fix = (stamp_ns, r_i, v_i)
+        self._refresh_aid(attitude_arrived=False)
 
-    def _fresh_fix(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
-        """The fix extrapolated to ``stamp_ns`` (``(fix stamp, r_i_m)``), or ``None`` when stale."""
-        fix = self._fix
-        if fix is None or abs(stamp_ns - fix[0]) > self._cfg.position_timeout_s * NS_PER_S:
-            return None
-        return fix[0], fix[1] + fix[2] * ((stamp_ns - fix[0]) / NS_PER_S)
-
-    def _aiding(self, stamp_ns: int) -> EarthView | None:
+    def _refresh_aid(self, *, attitude_arrived: bool) -> None:
         """
-        The cells' view of the Earth for this frame, or ``None`` (attitude or position stale).
+        Recompute the albedo prediction after an aiding input, when it is due.
 
-        Also refreshes the orbit-geometry eclipse (:attr:`_sun_fraction`) from a fresh position.
+        Here, not in the frame callback: a frame only reads the cached prediction
+        (:meth:`~ipss_ros.core.sun.albedo_aid.AlbedoAid.lookup`).
         """
-        if not self._aided:
-            return None
-        cfg = self._cfg
-        fix = self._fresh_fix(stamp_ns)
-        if fix is None:
-            self._sun_fraction = math.nan
-            return None
-        period_ns = cfg.albedo_update_period_s * NS_PER_S
-        att = self._attitude
-        if att is None or abs(stamp_ns - att[0]) > cfg.attitude_timeout_s * NS_PER_S:
-            # position only: the orbit-geometry eclipse, refreshed with each fix and once per period
-            if (
-                fix[0] != self._geometry_fix_ns
-                or abs(stamp_ns - self._geometry_stamp_ns) >= period_ns
-            ):
-                try:
-                    self._sun_fraction = sun_visible_fraction(stamp_ns=stamp_ns, r_i_m=fix[1])
-                except InputError as err:
-                    self._aid_drop(GNSS_TOPIC, err.reason, str(err))
-                    self._fix = None
-                    self._sun_fraction = math.nan
-                    return None
-                self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
-            return None
-        key = (att[0], fix[0])
-        if (
-            self._view is None
-            or (key != self._view_key and abs(stamp_ns - self._view_stamp_ns) >= period_ns)
-            or abs(stamp_ns - self._view_stamp_ns) > cfg.attitude_timeout_s * NS_PER_S
-        ):
-            assert self._predictor is not None
-            try:
-                view = self._predictor.view(stamp_ns=stamp_ns, r_i_m=fix[1], q_ib=att[1])
-            except InputError as err:
-                self._aid_drop(GNSS_TOPIC, err.reason, str(err))
-                self._fix = None
-                self._sun_fraction = math.nan
-                return None
-            self._view, self._view_key, self._view_stamp_ns = view, key, stamp_ns
-            self._view_ratio = view.albedo_ratio.tolist()
-            self._view_usable = (~view.sees_sunlit_earth).tolist()
-            # the view carries the orbit-geometry eclipse of the same instant
-            self._sun_fraction = view.sun_visible_fraction
-            self._geometry_stamp_ns, self._geometry_fix_ns = stamp_ns, fix[0]
-        return self._view
+        assert self._aid is not None
+        try:
+            self._aid.refresh(attitude_arrived=attitude_arrived)
+        except InputError as err:  # the fix extrapolated below the surface: forgotten
+            self._aid_drop(GNSS_TOPIC, err.reason, str(err))
 
     def _estimate(
         self,
@@ -455,19 +395,19 @@ class IpssDriverLogic(NodeLogic):
         updates every cell's evidence from this frame.
         """
         est = self._cfg.estimator
-        view = self._aiding(stamp_ns)
         plain = 'threshold' if est.min_current_a > 0.0 else 'none'
-        if view is not None and self._cfg.albedo_mode == 'model':
-            return self._fit(stamp_ns, voltage_v, temp_c, usable, self._view_ratio), 'modelled'
-        if view is not None:  # cull
-            keep = (
-                self._view_usable
-                if usable is None
-                else [a and b for a, b in zip(usable, self._view_usable)]
-            )
+        if self._aid is None:
+            self._sun_fraction = math.nan
+            return self._fit(stamp_ns, voltage_v, temp_c, usable, None), plain
+        aid = self._aid.lookup(stamp_ns)
+        self._sun_fraction = aid.sun_visible_fraction
+        if aid.albedo_ratio is not None and self._cfg.albedo_mode == 'model':
+            return self._fit(stamp_ns, voltage_v, temp_c, usable, aid.albedo_ratio), 'modelled'
+        if aid.usable is not None:  # cull
+            keep = aid.usable if usable is None else [a and b for a, b in zip(usable, aid.usable)]
             result = self._fit(stamp_ns, voltage_v, temp_c, keep, None)
             # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
-            if result.reason not in (ECLIPSE, TOO_FEW_CELLS, DEGENERATE_GEOMETRY):
+            if result.reason not in CULL_FALLBACK_REASONS:
                 return result, 'culled'
             if (
                 self._health is not None
@@ -505,9 +445,12 @@ class IpssDriverLogic(NodeLogic):
                 usable=usable,
                 albedo_ratio=albedo_ratio,
             )
-        self._fit_usable = [
-            u and not x for u, x in zip(usable or [True] * len(voltage_v), self._health.excluded)
-        ]
+        excluded = self._health.excluded
+        if excluded.any():
+            flags = usable or [True] * len(voltage_v)
+            self._fit_usable = [u and not x for u, x in zip(flags, excluded.tolist())]
+        else:
+            self._fit_usable = usable
         frame = self._health.step(
             voltage_v=voltage_v, temp_c=temp_c, usable=usable, albedo_ratio=albedo_ratio
         )
@@ -525,16 +468,36 @@ class IpssDriverLogic(NodeLogic):
     # --- per frame -------------------------------------------------------------------------
 
     def _on_raw(self, msg: BatteryState) -> None:
-        if not self.active:
-            return
-        t0 = time.perf_counter_ns()
-        stamp = msg.header.stamp
-        self._process(stamp.sec, stamp.nanosec, msg.cell_voltage, msg.cell_temperature)
-        dt = time.perf_counter_ns() - t0
-        self._period_frames += 1
-        self._period_cb_ns += dt
-        if dt > self._period_cb_max_ns:
-            self._period_cb_max_ns = dt
+        """
+        Process a frame, then the frames already queued behind it (at most :data:`DRAIN_MAX`).
+
+        Taking the queued frames here spares each one the executor's wait-set round (the
+        larger part of a frame's cost in rclpy), so a backlog is worked off at the cost of
+        the processing alone; frames are processed in arrival order either way, and the
+        bound returns control to the executor for the timers and the other inputs.
+        """
+        sub = self._raw_sub
+        for k in range(DRAIN_MAX):
+            if not self.active:
+                return
+            t0 = time.perf_counter_ns()
+            stamp = msg.header.stamp
+            self._process(stamp.sec, stamp.nanosec, msg.cell_voltage, msg.cell_temperature)
+            dt = time.perf_counter_ns() - t0
+            self._period_frames += 1
+            self._period_cb_ns += dt
+            if dt > self._period_cb_max_ns:
+                self._period_cb_max_ns = dt
+            if k == DRAIN_MAX - 1:  # the rest stays queued for the executor's next round
+                return
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:  # the subscription was destroyed (cleanup) meanwhile
+                return
+            if taken is None:
+                return
+            msg = taken[0]
 
     def _process(
         self,
@@ -561,10 +524,8 @@ class IpssDriverLogic(NodeLogic):
             voltage_v, temp_c = check_lengths_one(limits, cell_voltage, cell_temperature)
         except InputError as err:
             self._drop(err.reason, now)
-            self.get_logger().warning(
-                f'frame at stamp {stamp_ns} ns dropped: {err}',
-                throttle_duration_sec=WARN_THROTTLE_S,
-            )
+            if self._may_warn('frame_drop'):
+                self.get_logger().warning(f'frame at stamp {stamp_ns} ns dropped: {err}')
             return
         if gate.reanchoring:
             self.get_logger().warning(
@@ -607,24 +568,23 @@ class IpssDriverLogic(NodeLogic):
                 self._last_ok_s = now
             else:
                 self._drop(reason, now)
-                self.get_logger().warning(
-                    f'no sun vector for stamp {stamp_ns} ns: {reason}',
-                    throttle_duration_sec=WARN_THROTTLE_S,
-                )
+                if self._may_warn('no_sun_vector'):
+                    self.get_logger().warning(f'no sun vector for stamp {stamp_ns} ns: {reason}')
             return
 
-        if self._ml_enabled is not None:
-            self._count_excluded(
-                voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now
-            )
         x, y, z = result.sun_b  # type: ignore[misc]  # valid ⇒ sun_b is set
         norm = math.sqrt(x * x + y * y + z * z)
         if not (math.isfinite(norm) and abs(norm - 1.0) < UNIT_NORM_TOL):
+            if self._ml_enabled is not None:
+                self._count_excluded(
+                    voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now
+                )
             self._drop('nonfinite_output', now)
-            self.get_logger().error(
-                f'estimator returned a non-unit vector {[x, y, z]} for stamp {stamp_ns} ns; dropped',
-                throttle_duration_sec=WARN_THROTTLE_S,
-            )
+            if self._may_warn('nonfinite_output'):
+                self.get_logger().error(
+                    f'estimator returned a non-unit vector {[x, y, z]} '
+                    f'for stamp {stamp_ns} ns; dropped'
+                )
             return
         sun = self._sun_msg
         stamp = sun.header.stamp
@@ -645,6 +605,11 @@ class IpssDriverLogic(NodeLogic):
         vec.y = result.residual_a
         vec.z = result.sigma_post_rad
         self._quality_pub.publish(quality)
+        # bookkeeping after the outputs are out
+        if self._ml_enabled is not None:
+            self._count_excluded(
+                voltage_v, temp_c, self._fit_usable, result.cells_used, stamp_ns, now
+            )
         self._set_mode(mode)
         if self._eclipse:
             self.get_logger().info('out of eclipse')
@@ -677,12 +642,12 @@ class IpssDriverLogic(NodeLogic):
         for i in bad:
             self._masked[code[i]] += 1
             self._last_problem_s[CELL_REASONS[code[i]]] = now
-        self.get_logger().warning(
-            'masked cells '
-            + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
-            + f' (frame at stamp {stamp_ns} ns)',
-            throttle_duration_sec=WARN_THROTTLE_S,
-        )
+        if self._may_warn('masked'):
+            self.get_logger().warning(
+                'masked cells '
+                + ', '.join(f'{i}: {CELL_REASONS[code[i]]}' for i in bad)
+                + f' (frame at stamp {stamp_ns} ns)'
+            )
 
     def _count_excluded(
         self,
@@ -704,15 +669,15 @@ class IpssDriverLogic(NodeLogic):
         assert enabled is not None
         est = self._cfg.estimator
         r_p, i_min, isfinite = self._r_p_ohm, est.min_current_a, math.isfinite
+        # the dark cells (half of them) fail the first test; the set is the same in any order
         candidates = [
             i
-            for i, (v, t) in enumerate(zip(voltage_v, temp_c))
-            if enabled[i]
+            for i in self._ml_enabled_idx
+            if voltage_v[i] > 0.0
+            and voltage_v[i] / r_p[i] >= i_min
+            and isfinite(voltage_v[i])
+            and isfinite(temp_c[i])
             and (usable is None or usable[i])
-            and isfinite(v)
-            and isfinite(t)
-            and v / r_p[i] >= i_min
-            and v > 0.0
         ]
         if cells_used >= len(candidates):
             return
@@ -727,12 +692,26 @@ class IpssDriverLogic(NodeLogic):
         for i in excluded:
             self._excluded[i] += 1
             self._last_excluded_s[i] = now
-        if excluded:
+        if excluded and self._may_warn('excluded'):
             self.get_logger().warning(
-                f'cells {excluded} excluded by the residual test (inconsistent with the others) '
-                f'at stamp {stamp_ns} ns',
-                throttle_duration_sec=WARN_THROTTLE_S,
+                f'cells {excluded} excluded by the residual test '
+                f'(inconsistent with the others) at stamp {stamp_ns} ns'
             )
+
+    def _may_warn(self, site: str) -> bool:
+        """
+        Return whether a throttled warning of ``site`` is due (one per :data:`WARN_THROTTLE_S`).
+
+        The node's own gate, before the logger is called: rclpy's ``throttle_duration_sec``
+        inspects the caller's frame and source file on every call (0.4 ms and more per call
+        here), even when the line is then suppressed.
+        """
+        now = time.monotonic()
+        last = self._warned_s.get(site)
+        if last is not None and now - last < WARN_THROTTLE_S:
+            return False
+        self._warned_s[site] = now
+        return True
 
     def _suspect_cells(self, now: float) -> list[int]:
         """Cells the residual test excluded in the last :data:`RECENT_PROBLEM_S`."""
@@ -819,8 +798,8 @@ class IpssDriverLogic(NodeLogic):
                 'albedo_mode': self._mode,
                 'albedo_mode_setting': self._cfg.albedo_mode,
                 **{f'albedo_mode.{m}': n for m, n in self._mode_counts.items()},
-                'attitude_age_s': self._age_s(self._attitude),
-                'position_age_s': self._age_s(self._fix),
+                'attitude_age_s': self._age_s(None if self._aid is None else self._aid.attitude),
+                'position_age_s': self._age_s(None if self._aid is None else self._aid.fix),
                 'sun_visible_fraction': self._sun_fraction,
                 **{f'aid_drop.{k}': n for k, n in sorted(self._aid_drops.items())},
                 'method': self._cfg.estimator.method,

@@ -104,8 +104,8 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec(
         'albedo_update_period_s',
         1.0,
-        'the albedo prediction is recomputed when a newer attitude '
-        'arrives, at most once per this period of frame stamps [s]',
+        'the albedo prediction is made when an attitude or a fix arrives, at most once per '
+        'this period of stamps, and cached for the frames [s]',
         (0.0, 60.0),
         _RO,
     ),

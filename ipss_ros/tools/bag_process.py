@@ -17,6 +17,13 @@ What it does
        (:func:`ipss_ros.nodes.ipss_driver.build_config`: albedo culling, disabled cells …);
        with the driver's cell health on (``fdi``), the same frames in one sequential pass
        of :func:`ipss_ros.core.sun.health.estimate_sequence`, the driver's per-frame code.
+       With ``albedo_mode`` model or cull and a ``gnss/odom`` topic in the bag, the driver's
+       albedo aiding as the node does it live (:class:`~ipss_ros.core.sun.albedo_aid.AlbedoAid`,
+       :func:`~ipss_ros.core.sun.albedo_aid.lookup_sequence`):
+       the recorded ``attitude`` (the ``sun_mag_attitude`` output) and fixes in log-time order
+       with the frames, the same checks, rate limit and staleness limits; the frames with a
+       fresh prediction fitted with it, those in the umbra by the orbit geometry reported as
+       eclipse (the fixes alone give that).
     3. With ``--attitude``: runs :class:`ipss_ros.core.attitude.pipeline.AttitudePipeline`
        (the ``sun_mag_attitude`` configuration of the params file) over ``gnss/odom``,
        the new sun vectors (with their a-posteriori 1σ), ``magnetometer`` and, when the bag
@@ -76,7 +83,8 @@ from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
 from ipss_ros.core.stamps import StampGate
 from ipss_ros.core.sun.adc_frame import CELL_OK, moving_average_batch, screen_cells
-from ipss_ros.core.sun.estimator import estimate_batch, SunEstimateBatch
+from ipss_ros.core.sun.albedo_aid import AidEvent, AidSequence, CULL_FALLBACK_REASONS
+from ipss_ros.core.sun.estimator import ECLIPSE, estimate_batch, SunEstimateBatch
 from ipss_ros.core.sun.health import estimate_sequence
 from ipss_ros.params.files import DEFAULT_PARAMS, node_values
 import numpy as np
@@ -167,10 +175,19 @@ def gate_frames(
     )
 
 
-def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, NDArray[np.bool_]]:
+def estimate_frames(
+    driver: Any, frames: RawFrames, aid: AidSequence | None = None
+) -> tuple[SunEstimateBatch, NDArray[np.bool_]]:
     """
-    Screening + moving average + :func:`estimate_batch` over all frames (``driver``: a
-    :class:`~ipss_ros.nodes.ipss_driver.DriverConfig`).
+    Screen, average and estimate all frames, as the driver does frame by frame.
+
+    Screening + moving average + :func:`estimate_batch` (``driver``: a
+    :class:`~ipss_ros.params.driver.DriverConfig`); with ``aid`` (the recording's attitude and
+    fixes through :func:`~ipss_ros.core.sun.albedo_aid.lookup_sequence`) the driver's albedo
+    handling: the aided frames fitted with the predicted albedo term (``albedo_mode`` model)
+    or without the cells that see the sunlit Earth (cull; the threshold fit where culling
+    leaves too few or only dark cells), and the frames the orbit geometry puts in the umbra
+    reported as eclipse.
 
     :return: the batch result and the mask of rows that ``ipss_driver`` would publish
         (valid, finite, unit norm within :data:`UNIT_NORM_TOL`).
@@ -179,18 +196,119 @@ def estimate_frames(driver: Any, frames: RawFrames) -> tuple[SunEstimateBatch, N
     usable = screen_cells(driver.limits, v, t) == CELL_OK
     if driver.averaging_window > 1:
         v, t, usable = moving_average_batch(v, t, usable, driver.averaging_window)
+    albedo = None
+    fit_usable = usable
+    cull = None
+    if aid is not None and aid.aided.any():
+        if driver.albedo_mode == 'model':
+            albedo = aid.albedo_ratio
+        else:  # cull
+            cull = aid.aided
+            fit_usable = usable & aid.usable
+    est = driver.estimator
+    excluded = None
     if (
         driver.health is not None
     ):  # cell health across frames: the driver's sequential pass (parameter fdi)
-        res = estimate_sequence(
-            driver.estimator, voltage_v=v, temp_c=t, usable=usable, cfg=driver.health
-        ).estimates
+        seq = estimate_sequence(
+            est, voltage_v=v, temp_c=t, usable=fit_usable, albedo_ratio=albedo, cfg=driver.health
+        )
+        res, excluded = seq.estimates, seq.excluded
     else:
-        res = estimate_batch(driver.estimator, voltage_v=v, temp_c=t, usable=usable)
+        res = estimate_batch(est, voltage_v=v, temp_c=t, usable=fit_usable, albedo_ratio=albedo)
+    if cull is not None:
+        # culling must not decide where it leaves too few or only dark cells: the threshold fit
+        # (the frame's health already updated: the cells it excluded stay out)
+        redo = np.flatnonzero(cull & np.isin(res.reason, CULL_FALLBACK_REASONS))
+        if redo.size:
+            u = usable[redo] if excluded is None else usable[redo] & ~excluded[redo]
+            again = estimate_batch(est, voltage_v=v[redo], temp_c=t[redo], usable=u)
+            _replace_rows(res, redo, again)
+    if aid is not None:
+        # the orbit geometry puts the satellite in the umbra: eclipse, whatever the currents
+        umbra = np.flatnonzero(aid.sun_visible_fraction == 0.0)
+        res.reason[umbra] = ECLIPSE
+        res.valid[umbra] = False
+        res.cells_used[umbra] = 0
+        for name in ('sun_b', 'residual_a', 'sigma_rad', 'sigma_post_rad', 'irradiance_scale'):
+            getattr(res, name)[umbra] = np.nan
     with np.errstate(invalid='ignore'):
         norm = np.linalg.norm(res.sun_b, axis=1)
         publish = res.valid & np.isfinite(norm) & (np.abs(norm - 1.0) < UNIT_NORM_TOL)
     return res, publish
+
+
+def _replace_rows(res: SunEstimateBatch, rows: NDArray[np.int64], new: SunEstimateBatch) -> None:
+    """Overwrite ``rows`` of ``res`` with the rows of ``new`` (in place)."""
+    for name in (
+        'valid',
+        'reason',
+        'sun_b',
+        'used',
+        'cells_used',
+        'residual_a',
+        'sigma_rad',
+        'sigma_post_rad',
+        'irradiance_scale',
+    ):
+        getattr(res, name)[rows] = getattr(new, name)
+
+
+def aid_events(reader: BagReader, records: Sequence[Any], kind: str) -> list[AidEvent]:
+    """
+    Return recorded ``attitude`` (``kind`` 'attitude') or ``gnss/odom`` ('fix') messages as events.
+    """
+    out = []
+    for m in records:
+        msg = reader.deserialize(m)
+        p, lin = msg.pose.pose, msg.twist.twist.linear
+        if kind == 'attitude':
+            values = (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+        else:
+            values = (p.position.x, p.position.y, p.position.z, lin.x, lin.y, lin.z)
+        out.append(
+            AidEvent(
+                m.log_time_ns,
+                kind,
+                stamp_ns_of(msg),
+                msg.header.frame_id,
+                msg.child_frame_id,
+                tuple(float(c) for c in values),
+            )
+        )
+    return out
+
+
+def albedo_aiding(
+    driver: Any,
+    reader: BagReader,
+    attitude_records: Sequence[Any],
+    fix_records: Sequence[Any],
+    frames: RawFrames,
+) -> AidSequence:
+    """
+    Run the driver's albedo aiding over a recording.
+
+    The recorded attitude and fixes with the frames, through
+    :func:`~ipss_ros.core.sun.albedo_aid.lookup_sequence`.
+    """
+    from ipss_ros.core.sun.albedo_aid import AlbedoAid, AlbedoPredictor, lookup_sequence
+    from ipss_ros.core.world.albedo import reflectivity_map
+
+    try:
+        refl = reflectivity_map(driver.albedo_map_file)
+    except ConfigError as err:  # the loader names the file; the parameter is albedo_map_file
+        raise ConfigError('albedo_map_file', f'{err.key}: {err.why}') from None
+    predictor = AlbedoPredictor(driver.estimator.cells, refl, cull_ratio=driver.albedo_cull_ratio)
+    aid = AlbedoAid(
+        predictor,
+        attitude_timeout_s=driver.attitude_timeout_s,
+        position_timeout_s=driver.position_timeout_s,
+        update_period_s=driver.albedo_update_period_s,
+    )
+    events = aid_events(reader, attitude_records, 'attitude')
+    events += aid_events(reader, fix_records, 'fix')
+    return lookup_sequence(aid, driver.frames, events, frames.stamp_ns, frames.log_ns)
 
 
 @dataclass(frozen=True)
@@ -202,6 +320,8 @@ class ProcessReport:
     drops: dict[str, int]
     sun_vectors: int
     reasons: dict[str, int]
+    albedo_aided: int  # frames fitted with the albedo aiding (the recorded attitude and fixes)
+    aid_drops: dict[str, int]
     attitude_outputs: int
     copied_messages: int
     topic_counts: dict[str, int]
@@ -329,7 +449,13 @@ def _process(
             for t in (_resolve(reader.topics, n) for n in (GNSS_TOPIC, MAG_TOPIC, DIPOLE_TOPIC))
             if t
         }
-    read = None if keep is not None else {raw_topic, *attitude_topics}
+    # the driver's albedo aiding: the recorded attitude and fixes
+    aid_topics: dict[str, list[Any]] = {}
+    att_in, gnss_in = _resolve(reader.topics, ATTITUDE_TOPIC), _resolve(reader.topics, GNSS_TOPIC)
+    if driver.albedo_mode != 'threshold' and gnss_in is not None:
+        reader.check_types([t for t in (att_in, gnss_in) if t is not None])
+        aid_topics = {t: [] for t in (att_in, gnss_in) if t is not None}
+    read = None if keep is not None else {raw_topic, *attitude_topics, *aid_topics}
     total = (
         reader.message_count if read is None else sum(reader.topics[t].message_count for t in read)
     )
@@ -338,6 +464,8 @@ def _process(
     ):
         if m.topic in attitude_topics:
             attitude_topics[m.topic].append(m)
+        if m.topic in aid_topics:
+            aid_topics[m.topic].append(m)
         if m.topic == raw_topic:
             fast = decode_raw_frame(m.data)
             if fast is None:
@@ -353,7 +481,11 @@ def _process(
             in_data.append(m.data)
     frames = gate_frames(stamps, logs, volts, temps, n_cells=driver.estimator.cells.n_cells)
     del volts, temps
-    res, publish = estimate_frames(driver, frames)
+    aid = None
+    if aid_topics:
+        attitude_records = aid_topics[att_in] if att_in else []
+        aid = albedo_aiding(driver, reader, attitude_records, aid_topics[gnss_in], frames)
+    res, publish = estimate_frames(driver, frames, aid)
 
     # written one group after the other, each in log-time order (MCAP chunks may overlap in time;
     # readers order by the index): the inputs copied one by one, the sun vectors and their quality,
@@ -413,6 +545,8 @@ def _process(
         drops=frames.drops,
         sun_vectors=int(publish.sum()),
         reasons=reasons,
+        albedo_aided=0 if aid is None else int(aid.aided.sum()),
+        aid_drops={} if aid is None else aid.drops,
         attitude_outputs=n_att,
         copied_messages=copied,
         topic_counts=writer.topic_counts,
@@ -704,6 +838,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     reasons = ', '.join(f'{k} {v}' for k, v in sorted(rep.reasons.items()))
     print(
         f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames dropped: {drops})'
+        + (f', {rep.albedo_aided} frames with the albedo aiding' if rep.albedo_aided else '')
+        + (f' (aiding inputs dropped: {rep.aid_drops})' if rep.aid_drops else '')
         + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '')
         + f', {rep.copied_messages} input messages copied'
     )

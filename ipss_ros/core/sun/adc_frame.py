@@ -152,6 +152,18 @@ def screen_cells_one(
     isfinite = math.isfinite
     min_v, max_v = limits.min_voltage_v, limits.max_voltage_v
     min_t, max_t = limits.min_temp_c, limits.max_temp_c
+    if (
+        voltage_v
+        and len(voltage_v) == len(temp_c)
+        and isfinite(sum(voltage_v))
+        and isfinite(sum(temp_c))
+        and min_v <= min(voltage_v)
+        and max(voltage_v) <= max_v
+        and min_t <= min(temp_c)
+        and max(temp_c) <= max_t
+    ):
+        # every reading finite (a NaN or an infinity makes the sum non-finite) and in range
+        return [CELL_OK] * len(voltage_v)
     code = []
     for v, t in zip(voltage_v, temp_c, strict=True):
         if not isfinite(v):
