@@ -287,14 +287,44 @@
     estimate_disturbance_torque: true
     disturbance_noise_nm_rt_s: 3.0e-10
     uncommanded_disturbance_noise_nm_rt_s: 3.0e-8
-    # Residual magnetic dipole of the spacecraft [A*m^2], body frame, estimated as a slow
-    # random walk (density [A*m^2/sqrt(s)], initial 1-sigma); its torque (m_cmd + m_r) x B
-    # is modelled with the IGRF field. A magnetorquer command is held for at most
+    # Residual magnetic dipole of the spacecraft [A*m^2], body frame, estimated as a random
+    # walk (density [A*m^2/sqrt(s)], initial 1-sigma); its torque (m_cmd + m_r) x B is
+    # modelled with the IGRF field. 3e-4 follows a dipole that varies by +-30 % of 0.05 A*m^2
+    # around the orbit and with the illumination (the mismatch matrix, README); 1e-5 fitted
+    # only a constant one. A magnetorquer command is held for at most
     # dipole_command_timeout_s [s] (the controller commands at 1 Hz, Table 3).
     estimate_residual_dipole: true
-    residual_dipole_noise_am2_rt_s: 1.0e-5
+    residual_dipole_noise_am2_rt_s: 3.0e-4
     initial_residual_dipole_sigma_am2: 0.1
+    # residual_dipole_time_constant_s > 0 makes it a first-order Gauss-Markov process instead
+    # (correlation time [s], steady-state 1-sigma noise * sqrt(tau / 2)); 0 = random walk.
+    residual_dipole_time_constant_s: 0.0
     dipole_command_timeout_s: 5.0
+    # Magnetometer calibration states (README "Magnetometer calibration and the field model's
+    # error"): a bias b_m [T] (200-400 nT on a COTS magnetometer) and a 3x3 matrix D of scale,
+    # non-orthogonality and misalignment (1-2 %, 0.5-1 deg): the reading is
+    # (I + D) B_b + e_f + b_m. With either estimated the magnetometer updates with its reading in
+    # tesla (3-DOF NIS), its 1-sigma per axis magnetometer_noise_t and field_model_error_t (the
+    # white part of the reference field's own error: crustal and external fields IGRF lacks,
+    # 100-300 nT RMS in low orbit) in quadrature; e_f, the correlated part, is a state below.
+    estimate_magnetometer_bias: true
+    initial_magnetometer_bias_sigma_t: 5.0e-7
+    magnetometer_bias_noise_t_rt_s: 1.0e-11
+    estimate_magnetometer_scale: true
+    # Priors: bias 1-sigma per axis [T]; the symmetric part of D (scale, non-orthogonality)
+    # and its antisymmetric part (the misalignment, 1-sigma per axis [rad]): the misalignment is
+    # observable only against the sun vector and the dynamics (not about a sun line fixed in the
+    # body, as on a dawn-dusk orbit), so its prior is what bounds it there.
+    initial_magnetometer_scale_sigma: 0.02
+    initial_magnetometer_misalignment_sigma_rad: 0.0087
+    magnetometer_scale_noise_rt_s: 1.0e-8
+    field_model_error_t: 5.0e-8
+    # The correlated part of the reference field's error as a first-order Gauss-Markov state
+    # (body axes): steady-state 1-sigma [T] (0 = not estimated) and correlation time [s]; the
+    # crustal field decorrelates over ~1000 km (~130 s along the track), the external over
+    # ~30 min.
+    field_error_sigma_t: 1.0e-7
+    field_error_time_constant_s: 600.0
     # Innovation gate on the normalised innovation squared of a 2-DOF vector update
     # (chi-square 99.9 % = 13.82); rejected updates are counted in /diagnostics.
     gate_nis: 13.82

@@ -6,8 +6,9 @@ way and computed by other code: ``F`` as dense numpy blocks, ``Φ`` and ``Q_d`` 
 matrix exponential of Van Loan's block matrix, the reference state by the simulator's RK4
 (:func:`ipss_ros.core.world.dynamics.propagate` with its torque models), the update with numpy
 solves and an explicit Joseph form. One RK4 / covariance step per call (``dt`` ≤ the filter's
-``max_step_s``). The state is the kernel's layout ``x`` (16) and ``P`` (n × n), so the two can be
-compared step by step.
+``max_step_s``). The state is the kernel's layout ``x`` (31) and ``P`` (n × n), so the two can be
+compared step by step. The magnetometer's field update (:func:`update_field`) is the 3-D model
+``m = (I + D) dcm_bi B_i + b_m + v`` with numpy's solves.
 """
 
 from __future__ import annotations
@@ -20,7 +21,16 @@ from ipss_ros.core.world import dynamics as dyn
 import numpy as np
 from scipy.linalg import expm
 
-Q, W, TAU, M, BETA = 0, 4, 7, 10, 13  # the kernel's layout of x
+Q, W, TAU, M, BETA, MAG_BIAS, MAG_SCALE, FIELD_ERR = (
+    0,
+    4,
+    7,
+    10,
+    13,
+    16,
+    19,
+    28,
+)  # the kernel's layout of x
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -53,8 +63,16 @@ def jacobian(
         f[3:6, cfg.disturbance_slice] = inv
     if cfg.estimate_residual_dipole:
         f[3:6, cfg.dipole_slice] = -inv @ skew(field_b)
+        if cfg.residual_dipole_time_constant_s > 0.0:
+            f[cfg.dipole_slice, cfg.dipole_slice] = (
+                -np.eye(3) / cfg.residual_dipole_time_constant_s
+            )
     if cfg.estimate_observation_bias:
         f[cfg.bias_slice, cfg.bias_slice] = -np.eye(3) / cfg.observation_bias_time_constant_s
+    if cfg.estimate_field_error:
+        f[cfg.field_error_slice, cfg.field_error_slice] = (
+            -np.eye(3) / cfg.field_error_time_constant_s
+        )
     return f
 
 
@@ -110,6 +128,9 @@ def predict(
     )
     x[Q : Q + 4], x[W : W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
     x[BETA : BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
+    if cfg.residual_dipole_time_constant_s > 0.0:
+        x[M : M + 3] *= math.exp(-dt / cfg.residual_dipole_time_constant_s)
+    x[FIELD_ERR : FIELD_ERR + 3] *= math.exp(-dt / cfg.field_error_time_constant_s)
     p = phi @ p @ phi.T + qd
     return x, 0.5 * (p + p.T)
 
@@ -183,7 +204,100 @@ def update(
     x = x.copy()
     x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
     x[W : W + 3] += dx[3:6]
-    for block, at in ((cfg.disturbance_slice, TAU), (cfg.dipole_slice, M), (cfg.bias_slice, BETA)):
+    for block, at in (
+        (cfg.disturbance_slice, TAU),
+        (cfg.dipole_slice, M),
+        (cfg.bias_slice, BETA),
+        (cfg.magnetometer_bias_slice, MAG_BIAS),
+        (cfg.magnetometer_scale_slice, MAG_SCALE),
+        (cfg.field_error_slice, FIELD_ERR),
+    ):
         if block.stop > block.start:
-            x[at : at + 3] += dx[block]
+            x[at : at + block.stop - block.start] += dx[block]
+    return x, 0.5 * (p + p.T), nis, True
+
+
+def _linearise_field(
+    cfg: MekfConfig, x: np.ndarray, m: np.ndarray, ref: np.ndarray, dx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residual ``m − h`` and 3×n sensitivity of the field model at ``x ⊞ δx``."""
+    q = quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q : Q + 4]
+    b_b = dyn.rotate_to_body(q, ref)
+    a = np.eye(3)
+    bias = np.zeros(3)
+    hm = np.zeros((3, cfg.n_error))
+    if cfg.estimate_magnetometer_scale:
+        s = cfg.magnetometer_scale_slice
+        a = a + (x[MAG_SCALE : MAG_SCALE + 9] + dx[s]).reshape(3, 3)
+        hm[:, s] = np.kron(np.eye(3), b_b[None, :])  # ∂(D B)_i / ∂D_ij = B_j
+    if cfg.estimate_magnetometer_bias:
+        s = cfg.magnetometer_bias_slice
+        bias = x[MAG_BIAS : MAG_BIAS + 3] + dx[s]
+        hm[:, s] = np.eye(3)
+    if cfg.estimate_field_error:
+        s = cfg.field_error_slice
+        bias = bias + x[FIELD_ERR : FIELD_ERR + 3] + dx[s]
+        hm[:, s] = np.eye(3)
+    hm[:, :3] = a @ skew(b_b) @ _right_jacobian(dx[:3])
+    return m - (a @ b_b + bias), hm
+
+
+def update_field(
+    cfg: MekfConfig, x: np.ndarray, p: np.ndarray, m: np.ndarray, ref: np.ndarray, sigma_t: float
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """One magnetometer update on the reading [T] (3-DOF gate, iterated EKF, Joseph form, reset)."""
+    n = cfg.n_error
+    rr = sigma_t**2 * np.eye(3)
+    dx = np.zeros(n)
+    z, hm = _linearise_field(cfg, x, m, ref, dx)
+    s = hm @ p @ hm.T + rr
+    nis = float(z @ np.linalg.solve(s, z))
+    if (
+        nis > cfg.gate_nis_field
+        and math.sqrt(np.linalg.eigvalsh(p[:3, :3])[-1]) <= cfg.gate_max_sigma_rad
+    ):
+        return x, p, nis, False
+    k = p @ hm.T @ np.linalg.inv(s)
+    dx = k @ z
+    if np.linalg.norm(dx[:3]) > cfg.relinearise_above_rad:
+        for _ in range(9):
+            z_j, hm = _linearise_field(cfg, x, m, ref, dx)
+            k = p @ hm.T @ np.linalg.inv(hm @ p @ hm.T + rr)
+            dx_new = k @ (z_j + hm @ dx)
+            step = float(np.max(np.abs(dx_new[:3] - dx[:3])))
+            dx = dx_new
+            if step < 1e-9:
+                break
+    return _finish(cfg, x, p, dx, k, hm, rr, nis)
+
+
+def _finish(
+    cfg: MekfConfig,
+    x: np.ndarray,
+    p: np.ndarray,
+    dx: np.ndarray,
+    k: np.ndarray,
+    hm: np.ndarray,
+    rr: np.ndarray,
+    nis: float,
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    n = cfg.n_error
+    a = np.eye(n) - k @ hm
+    p = a @ p @ a.T + k @ rr @ k.T
+    g = np.eye(n)
+    g[:3, :3] = np.eye(3) - 0.5 * skew(dx[:3])
+    p = g @ p @ g.T
+    x = x.copy()
+    x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
+    x[W : W + 3] += dx[3:6]
+    for block, at in (
+        (cfg.disturbance_slice, TAU),
+        (cfg.dipole_slice, M),
+        (cfg.bias_slice, BETA),
+        (cfg.magnetometer_bias_slice, MAG_BIAS),
+        (cfg.magnetometer_scale_slice, MAG_SCALE),
+        (cfg.field_error_slice, FIELD_ERR),
+    ):
+        if block.stop > block.start:
+            x[at : at + block.stop - block.start] += dx[block]
     return x, 0.5 * (p + p.T), nis, True

@@ -52,7 +52,22 @@ CONFIGS = {
         'observation_bias_sigma_rad': 0.0175,
         'observation_bias_time_constant_s': 1800.0,
     },
+    'calibrated': {
+        'estimate_residual_dipole': True,
+        'residual_dipole_time_constant_s': 3000.0,
+        'observation_bias_sigma_rad': 0.0175,
+        'observation_bias_time_constant_s': 1800.0,
+        'estimate_magnetometer_bias': True,
+        'magnetometer_bias_noise_t_rt_s': 1e-10,
+        'estimate_magnetometer_scale': True,
+        'field_error_sigma_t': 2e-7,
+        'field_error_time_constant_s': 300.0,
+    },
 }
+#: The magnetometer errors of the 'calibrated' variant's truth [T, -]: the realistic scenarios'
+#: magnitudes (bias 200–400 nT, scale 1–2 %, ~0.7° misalignment as the antisymmetric part).
+MAG_BIAS_T = (3.0e-7, -2.0e-7, 4.0e-7)
+MAG_SCALE = np.array([[0.015, 0.006, -0.01], [-0.006, -0.01, 0.008], [0.01, -0.008, 0.02]])
 
 
 @pytest.mark.parametrize('variant', sorted(CONFIGS))
@@ -61,10 +76,17 @@ def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
     The filter (Mekf, i.e. the compiled steps) against the small numpy oracle of
     ``test/mekf_oracle.py`` (scipy's Van Loan exponential, the simulator's RK4, numpy solves),
     step by step on the MEKF tests' truth scenario, with every optional state, gated outliers and
-    the iterated update after a 20° initialisation.
+    the iterated update after a 20° initialisation (the 'calibrated' variant: the magnetometer's
+    field update on a biased, scaled reading).
     """
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS[variant])
-    truth = tm.simulate(240, seed=11)
+    calibrated = cfg.field_update
+    truth = tm.simulate(
+        240,
+        seed=11,
+        mag_bias_t=MAG_BIAS_T if calibrated else (0.0, 0.0, 0.0),
+        mag_scale=MAG_SCALE if calibrated else None,
+    )
     f = mekf.Mekf(cfg)
     # 20° off: the first updates run the iterated (relinearised) update
     q0 = tm.quat_multiply(truth.q_ib[0], rotvec_to_quat(np.radians([12.0, -10.0, 11.0])))
@@ -87,20 +109,31 @@ def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
         sun = truth.sun_b[k]
         if k % 50 == 0:  # a 30° outlier: gated by both
             sun = quat_to_dcm(rotvec_to_quat(np.radians([0.0, 30.0, 0.0]))) @ sun
+        if calibrated and k % 50 == 25:  # a 3 µT outlier on the reading: gated by both
+            truth.mag_t[k] += 3e-6
         for label, b, ref, sigma in (
             ('mag', truth.mag_b[k], truth.mag_ref_i[k], truth.mag_sigma[k]),
             ('sun', sun, tm.SUN_I, tm.SUN_SIGMA_RAD),
         ):
-            res = f.update_vector(b_meas_b=b, r_ref_i=ref, sigma_rad=sigma, label=label)
-            x, p, nis, accepted = oracle.update(
-                cfg,
-                x,
-                p,
-                np.asarray(b) / np.linalg.norm(b),
-                np.asarray(ref) / np.linalg.norm(ref),
-                float(sigma),
-                cfg.estimate_observation_bias and label == 'sun',
-            )
+            if calibrated and label == 'mag':
+                res = f.update_field(
+                    mag_b_t=truth.mag_t[k], ref_i_t=truth.mag_ref_t[k], sigma_t=tm.MAG_NOISE_T
+                )
+                x, p, nis, accepted = oracle.update_field(
+                    cfg, x, p, truth.mag_t[k], truth.mag_ref_t[k], tm.MAG_NOISE_T
+                )
+                assert res.dof == 3
+            else:
+                res = f.update_vector(b_meas_b=b, r_ref_i=ref, sigma_rad=sigma, label=label)
+                x, p, nis, accepted = oracle.update(
+                    cfg,
+                    x,
+                    p,
+                    np.asarray(b) / np.linalg.norm(b),
+                    np.asarray(ref) / np.linalg.norm(ref),
+                    float(sigma),
+                    cfg.estimate_observation_bias and label == 'sun',
+                )
             assert accepted == res.accepted
             assert nis == pytest.approx(res.nis, rel=1e-8)
             iterated += res.iterations > 1
@@ -111,7 +144,7 @@ def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
         # growth of 1e-16 differences over 240 steps through a covariance of condition ~1e12
         np.testing.assert_allclose(xr, x, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(pr, p, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(p))))
-    assert iterated >= 1 and gated >= 3
+    assert iterated >= 1 and gated >= (7 if calibrated else 3)
 
 
 def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
@@ -119,10 +152,11 @@ def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
     ``F`` against the oracle's dense numpy blocks, and the Taylor series of Φ and Q_d against
     Van Loan's exponential by scipy (Padé), over random states with every optional state.
     """
-    cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS['all_states'])
+    cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS['calibrated'])
     qc = mekf.Mekf(cfg).process_noise_density
     rng = np.random.default_rng(3)
     n = cfg.n_error
+    assert n == 30
     bias_col = int(cfg.state_columns[2])
     for _ in range(20):
         q = rotvec_to_quat(rng.normal(size=3))
@@ -143,11 +177,15 @@ def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
             mag_i_t=field,
             estimate_residual_dipole=True,
             observation_bias_time_constant_s=1800.0,
+            residual_dipole_time_constant_s=3000.0,
+            estimate_magnetometer_bias=True,
+            estimate_magnetometer_scale=True,
+            field_error_time_constant_s=300.0,
         )
         np.testing.assert_allclose(f_k, f_np, rtol=1e-12, atol=1e-15)
         dt = float(rng.uniform(0.1, 1.0))
         phi_np, qd_np = oracle.van_loan(f_np, qc, dt)
-        phi, qd = mekf.discretise(f_k, qc, dt_s=dt, bias_col=bias_col)
+        phi, qd = mekf.discretise(f_k, qc, dt_s=dt, dense_cols=bias_col)
         # a Taylor series and a Padé approximant of the same exponential: round-off apart
         np.testing.assert_allclose(phi, phi_np, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(
@@ -156,9 +194,9 @@ def test_jacobian_and_discretisation_equal_the_oracle_and_van_loan() -> None:
     # a non-finite Jacobian is a failed step, not NaN in the covariance
     f_k[3, 0] = np.nan
     phi, qd = np.empty((n, n)), np.empty((n, n))
-    assert not kern.discretise(f_k, qc, 1.0, bias_col, bias_col, phi, qd)
+    assert not kern.discretise(f_k, qc, 1.0, bias_col, phi, qd)
     with pytest.raises(mekf.FilterDiverged):
-        mekf.discretise(f_k, qc, dt_s=1.0, bias_col=bias_col)
+        mekf.discretise(f_k, qc, dt_s=1.0, dense_cols=bias_col)
 
 
 # --- run_batch against the pipeline ---------------------------------------------------------------

@@ -90,6 +90,8 @@ class Truth:
     mag_sigma: np.ndarray  # (N,)
     mag_ref_i: np.ndarray  # (N, 3) unit
     r_i: np.ndarray  # (N, 3)
+    mag_t: np.ndarray  # (N, 3) the reading [T]: (I + D) B_b + b_m + noise
+    mag_ref_t: np.ndarray  # (N, 3) the reference field [T], inertial
 
 
 def _tangent_noise(rng: np.random.Generator, v: np.ndarray, sigma: float) -> np.ndarray:
@@ -110,11 +112,14 @@ def simulate(
     constant_torque_b_nm: tuple[float, float, float] = (0.0, 0.0, 0.0),
     inertia: dyn.SpacecraftInertia = TRUE_INERTIA,
     mag_ref_fn=None,
+    mag_bias_t: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    mag_scale: np.ndarray | None = None,
 ) -> Truth:
     """
     1 Hz truth: Earth-pointing start (3° off, small nutation), gravity gradient (true inertia),
     optional residual dipole, constant body torque, white torque noise (ZOH per 1 s step, std
-    q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer.
+    q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer (with an
+    optional bias ``mag_bias_t`` [T] and scale matrix ``mag_scale`` D: ``(I + D) B_b + b_m``).
     """
     rng = np.random.default_rng(seed)
     n = int(duration_s) + 1
@@ -123,8 +128,15 @@ def simulate(
     q = quat_multiply(q0, rotvec_to_quat(np.radians([2.0, 1.0, -2.0])))
     state = dyn.AttitudeState(q_ib=q, omega_b_rad_s=w0 + np.array([2e-4, 0.0, -1.5e-4]))
     out = Truth(
-        *(np.empty(s) for s in [(n,), (n, 4), (n, 3), (n, 3), (n, 3), (n,), (n, 3), (n, 3)])
+        *(
+            np.empty(s)
+            for s in [(n,), (n, 4), (n, 3), (n, 3), (n, 3), (n,), (n, 3), (n, 3), (n, 3), (n, 3)]
+        )
     )
+    calib = np.eye(3) + (
+        np.zeros((3, 3)) if mag_scale is None else np.asarray(mag_scale, dtype=float)
+    )
+    mag_bias = np.asarray(mag_bias_t, dtype=float)
     tau_rw = np.array(constant_torque_b_nm, dtype=float)
     m_res = np.asarray(residual_dipole_am2, dtype=float)
     for k in range(n):
@@ -137,8 +149,10 @@ def simulate(
         out.r_i[k] = r
         dcm_bi = quat_to_dcm(state.q_ib).T
         out.sun_b[k] = _tangent_noise(rng, dcm_bi @ SUN_I, SUN_SIGMA_RAD)
+        out.mag_ref_t[k] = b_i
         if mag_ref_fn is None:
-            b_b = dcm_bi @ b_i + rng.normal(scale=MAG_NOISE_T, size=3)
+            b_b = calib @ (dcm_bi @ b_i) + mag_bias + rng.normal(scale=MAG_NOISE_T, size=3)
+            out.mag_t[k] = b_b
             out.mag_b[k] = normalize(b_b)
             out.mag_ref_i[k] = normalize(b_i)
             out.mag_sigma[k] = MAG_NOISE_T / np.linalg.norm(b_i)
@@ -146,6 +160,8 @@ def simulate(
             ref = normalize(mag_ref_fn(t))
             sig = MAG_NOISE_T / np.linalg.norm(b_i)
             out.mag_b[k] = _tangent_noise(rng, dcm_bi @ ref, sig)
+            out.mag_t[k] = out.mag_b[k] * np.linalg.norm(b_i)
+            out.mag_ref_t[k] = ref * np.linalg.norm(b_i)
             out.mag_ref_i[k] = ref
             out.mag_sigma[k] = sig
         if k == n - 1:

@@ -125,8 +125,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         'residual_dipole_noise_am2_rt_s',
-        1e-5,
-        'random-walk density of the residual dipole [A*m^2/sqrt(s)]',
+        3e-4,
+        'driving-noise density of the residual dipole (random walk, or '
+        'Gauss-Markov with residual_dipole_time_constant_s) [A*m^2/sqrt(s)]',
         (1e-15, 1.0),
         _RO,
     ),
@@ -135,6 +136,88 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         0.1,
         '1-sigma of the residual dipole at initialisation [A*m^2]',
         (1e-9, 100.0),
+        _RO,
+    ),
+    ParamSpec(
+        'residual_dipole_time_constant_s',
+        0.0,
+        'correlation time of the residual dipole (first-order Gauss-Markov); '
+        '0 = random walk [s]',
+        (0.0, 1e7),
+        _RO,
+    ),
+    ParamSpec(
+        'estimate_magnetometer_bias',
+        True,
+        'estimate the magnetometer bias (body axes); the magnetometer then '
+        'updates with its reading in tesla (3-DOF) [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'initial_magnetometer_bias_sigma_t',
+        5e-7,
+        '1-sigma of the magnetometer bias per axis at initialisation [T]',
+        (1e-12, 1e-4),
+        _RO,
+    ),
+    ParamSpec(
+        'magnetometer_bias_noise_t_rt_s',
+        1e-11,
+        'random-walk density of the magnetometer bias [T/sqrt(s)]',
+        (1e-18, 1e-6),
+        _RO,
+    ),
+    ParamSpec(
+        'estimate_magnetometer_scale',
+        True,
+        'estimate the magnetometer scale / non-orthogonality / misalignment '
+        'matrix D (9 states, reading (I + D) B_b + bias) [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'initial_magnetometer_scale_sigma',
+        0.02,
+        '1-sigma of the symmetric part of D (scale factors, '
+        'non-orthogonality) at initialisation [-]',
+        (1e-9, 0.5),
+        _RO,
+    ),
+    ParamSpec(
+        'initial_magnetometer_misalignment_sigma_rad',
+        0.0087,
+        '1-sigma per axis of the magnetometer misalignment '
+        '(antisymmetric part of D) at initialisation [rad]',
+        (1e-9, 0.5),
+        _RO,
+    ),
+    ParamSpec(
+        'magnetometer_scale_noise_rt_s',
+        1e-8,
+        'random-walk density of each element of D [1/sqrt(s)]',
+        (1e-15, 1e-2),
+        _RO,
+    ),
+    ParamSpec(
+        'field_model_error_t',
+        5e-8,
+        "1-sigma per axis of the reference field's own error (crustal and external "
+        "fields IGRF lacks), added in quadrature to magnetometer_noise_t in the field update [T]",
+        (0.0, 1e-4),
+        _RO,
+    ),
+    ParamSpec(
+        'field_error_sigma_t',
+        1e-7,
+        "steady-state 1-sigma per axis of the reference field's error estimated as a "
+        "first-order Gauss-Markov state (needs a magnetometer calibration state); 0 = not estimated [T]",
+        (0.0, 1e-5),
+        _RO,
+    ),
+    ParamSpec(
+        'field_error_time_constant_s',
+        600.0,
+        'correlation time of that field-error state [s]',
+        (1.0, 1e6),
         _RO,
     ),
     ParamSpec(
@@ -286,6 +369,18 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         estimate_residual_dipole=bool(values['estimate_residual_dipole']),
         residual_dipole_noise_am2_rt_s=values['residual_dipole_noise_am2_rt_s'],
         initial_residual_dipole_sigma_am2=values['initial_residual_dipole_sigma_am2'],
+        residual_dipole_time_constant_s=values['residual_dipole_time_constant_s'],
+        estimate_magnetometer_bias=bool(values['estimate_magnetometer_bias']),
+        initial_magnetometer_bias_sigma_t=values['initial_magnetometer_bias_sigma_t'],
+        magnetometer_bias_noise_t_rt_s=values['magnetometer_bias_noise_t_rt_s'],
+        estimate_magnetometer_scale=bool(values['estimate_magnetometer_scale']),
+        initial_magnetometer_scale_sigma=values['initial_magnetometer_scale_sigma'],
+        initial_magnetometer_misalignment_sigma_rad=values[
+            'initial_magnetometer_misalignment_sigma_rad'
+        ],
+        magnetometer_scale_noise_rt_s=values['magnetometer_scale_noise_rt_s'],
+        field_error_sigma_t=values['field_error_sigma_t'],
+        field_error_time_constant_s=values['field_error_time_constant_s'],
         gate_nis=values['gate_nis'],
         max_outage_s=values['max_outage_s'],
         observation_bias_label='sun',
@@ -303,4 +398,5 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         orbit_max_extrapolation_s=values['orbit_max_extrapolation_s'],
         dipole_command_timeout_s=values['dipole_command_timeout_s'],
         uncommanded_disturbance_noise_nm_rt_s=values['uncommanded_disturbance_noise_nm_rt_s'],
+        field_model_error_t=values['field_model_error_t'],
     )

@@ -305,6 +305,7 @@ def grade(
     scenario: str = '',
     compute_s: float = math.nan,
     cpu_s: float = math.nan,
+    nis_dof: dict[str, int] | None = None,
 ) -> RunResult:
     """
     The figures of one run (module docstring) from the truth and the estimators' outputs.
@@ -314,8 +315,10 @@ def grade(
     :param attitude: the filter's outputs; each stamp must be one of ``truth.stamp_ns``.
     :param settle_s: attitude, rate and NEES statistics start this long after the first epoch [s].
     :param converged_deg: threshold of :attr:`RunResult.convergence_s` [deg].
-    :param nis: NIS samples (2 DOF) by update label, already restricted to after ``settle_s``;
+    :param nis: NIS samples by update label, already restricted to after ``settle_s``;
         None: not recorded.
+    :param nis_dof: degrees of freedom of each label's NIS (default 2; the filter's field update
+        has 3: ``PipelineConfig.nis_dof``).
     """
     stamps = truth.stamp_ns
     n = stamps.size
@@ -373,7 +376,10 @@ def grade(
         convergence_s=time_stay_below(t_s, att_all, converged_deg),
         time_stay_below_05deg_s=time_stay_below(t_s, att_all, 0.5),
         nees=consistency(nees, 3),
-        nis={label_: consistency(v, 2) for label_, v in (nis or {}).items()},
+        nis={
+            label_: consistency(v, (nis_dof or {}).get(label_, 2))
+            for label_, v in (nis or {}).items()
+        },
         initialisations=int(initialisations),
         rejected={str(key): int(v) for key, v in sorted((rejected or {}).items())},
         compute_s=compute_s,
@@ -581,6 +587,7 @@ def run_stack(
         scenario=sim_cfg.scenario.name,
         compute_s=time.perf_counter() - t_start,
         cpu_s=time.process_time() - cpu_start,
+        nis_dof=filter_cfg.nis_dof,
     )
 
 

@@ -358,6 +358,9 @@ def iter_batch(
         field_i_t=field_all[n_ep:],
         sub_r_i_m=sub_r,
         sub_has_r=ok_sub,
+        mag_t=mag_raw,
+        mag_ref_t=np.where(ok_ep[:, None], mag_i, 0.0),
+        mag_sigma_t=np.full(n_ep, cfg.field_sigma_t),
     )
 
     # --- the pipeline, epoch by epoch: its compiled step over the table's runs of regular epochs,

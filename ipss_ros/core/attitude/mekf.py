@@ -20,8 +20,8 @@ State and error state
 Reference state: ``q_ib`` (body w.r.t. inertial, scalar last, ``v_i = R(q_ib) v_b``, see
 :mod:`ipss_ros.core.frames`), the body rate ``ω_b`` [rad/s] w.r.t. the inertial frame in body
 axes and, with ``estimate_disturbance_torque``, a constant-plus-random-walk body disturbance
-torque ``τ_d`` [N·m]. Error state ``δx = [δθ_b, δω, (δτ), (δm_r), (δβ)]`` (6 to 15; the
-optional parts below) with the body-frame multiplicative attitude error of
+torque ``τ_d`` [N·m]. Error state ``δx = [δθ_b, δω, (δτ), (δm_r), (δβ), (δe_f), (δb_m), (δD)]``
+(6 to 30; the optional parts below) with the body-frame multiplicative attitude error of
 :mod:`ipss_ros.core.attitude.quest`::
 
     q_ib,true = q̂_ib ⊗ δq(δθ_b),   dcm_bi,true ≈ (I − [δθ×]) dcm_bi,est
@@ -80,7 +80,43 @@ slow random walk) and ``m_cmd`` and ``B_i`` given to :meth:`Mekf.predict`, the t
 ``(m_cmd + m̂_r) × B_b`` is modelled; its error columns are ``I⁻¹ ∂(m × B_b)/∂m = −I⁻¹ [B_b×]``
 (Psiaki, Martel & Pal, *J. Guid. Control Dyn.* 13(3), 1990, for magnetometer-based
 estimation with dynamics). The component of ``m_r`` along ``B`` is unobservable at an instant;
-the field turns twice per orbit, so the whole of ``m_r`` is observed over one.
+the field turns twice per orbit, so the whole of ``m_r`` is observed over one. With
+``residual_dipole_time_constant_s = τ_m > 0`` the dipole is a first-order Gauss–Markov process
+``ṁ_r = −m_r/τ_m + w`` (block ``−I/τ_m`` of ``F``, the estimate decaying by ``exp(−Δt/τ_m)``
+over a prediction) instead of a random walk: a dipole that varies around the orbit and with
+the illumination (the thermal state of the harness and the batteries) around a mean that the
+updates keep re-estimating.
+
+Magnetometer calibration (optional, ``estimate_magnetometer_bias`` / ``estimate_magnetometer_scale``)
+----------------------------------------------------------------------------------------------------
+A COTS magnetometer on a small satellite reads ``m = (I + D) B_b + b_m + v`` with a bias ``b_m``
+of hundreds of nT, and in ``D`` scale-factor errors of 1–2 % (300–1000 nT of a 20–50 µT field),
+non-orthogonality and a mounting misalignment of 0.5–1° (the antisymmetric part of ``D``):
+errors of the size of the field's angular information itself (250 nT noise). Both are states
+(random walks of small density: they change with temperature and ageing, not epoch to epoch),
+so the magnetometer updates with the reading in tesla instead of its direction::
+
+    h = (I + D̂) dcm_bi(q̂) B_i + ê_f + b̂_m,   z = m − h,   R = (σ_B² + σ_f²) I₃
+    H = [(I + D̂)[B_b×], 0, (0), (0), (0), (I), I, B_bᵀ ⊗ rows]   (∂h_i/∂D_ij = B_b,j)
+
+with a 3-DOF NIS (gate: the χ²(3) quantile at the probability of ``gate_nis``) and the same
+iterated update, Joseph form and reset as the vector update. The magnitude of the reading makes
+``b_m`` and the symmetric part of ``D`` observable without the attitude (what TWOSTEP-type
+attitude-independent calibrations use, Alonso & Shuster, *J. Astronaut. Sci.* 50(4), 2002);
+the direction, with the sun vector and the dynamics, the misalignment, which no
+attitude-independent method can see. Estimating them in the filter keeps one estimator (no
+separate calibration pass whose errors the filter would not know) and lets their covariance
+enter the attitude's. The reference field's own error — the crustal and external fields IGRF
+lacks, 100–300 nT — cannot be separated from ``b_m`` at one epoch, and it is correlated along
+the track (~130 s for the crustal part, ~30 min for the external one): taken as white noise
+the calibration states follow it. Its correlated part is therefore a first-order Gauss–Markov
+state ``e_f`` (``field_error_sigma_t``, ``field_error_time_constant_s``; body axes, the reading
+``(I + D) B_b + e_f + b_m``, ``∂h/∂δe_f = I``), separated from the constant ``b_m`` by its
+time scale, and ``σ_f`` (``PipelineConfig.field_model_error_t``) covers the white rest. The
+calibration blocks neither
+enter nor have dynamics: their ``Φ`` block is the identity and the covariance prediction
+updates only their cross-covariance with the dynamic states (``mekf_kernel._sandwich_static``).
+A re-initialisation (:meth:`Mekf.initialise` with ``calibration``) keeps what was learnt.
 
 Observation bias (optional, ``observation_bias_sigma_rad > 0``)
 ---------------------------------------------------------------
@@ -113,14 +149,16 @@ jump (the test shows it), unlike the single-frame solutions.
 Adding a state
 --------------
 The layout is defined once, in :mod:`~ipss_ros.core.attitude.mekf_kernel` (``x`` indices,
-``OPTIONAL_BLOCKS``, ``error_columns``). A new 3-vector state (a magnetometer bias, a
+``OPTIONAL_BLOCKS``, ``BLOCK_SIZES``, ``error_columns``; a static block — no dynamics, not in
+the dynamics — goes after ``FIRST_STATIC_BLOCK``). A new 3-vector state (a magnetometer bias, a
 Gauss–Markov residual dipole, a field-model error): its ``x`` index and an entry in
 ``OPTIONAL_BLOCKS`` (``STATE_SIZE`` grows), a ``MekfConfig`` switch and tuning passed to
 ``error_columns`` (``state_columns``, the slices and ``n_error`` follow), its ``F`` block in
 ``mekf_kernel.jacobian`` (and, if not a pure random walk, the row pattern ``_f_times``
-skips), its ``Q_c`` block in :class:`Mekf` and its prior in :meth:`Mekf.initialise`, its
-measurement columns in ``mekf_kernel._linearise`` and its correction in
-``mekf_kernel.update_vector``; the oracle (``test/mekf_oracle.py``) gets the same lines.
+skips; a Gauss–Markov block sets its rate in ``MekfConfig.decay_rates``), its ``Q_c`` block in
+:class:`Mekf` and its prior in :meth:`Mekf.initialise`, its measurement columns in
+``mekf_kernel._linearise`` / ``_linearise_field`` (the correction of every block is applied in
+``mekf_kernel._finish_update``); the oracle (``test/mekf_oracle.py``) gets the same lines.
 
 Robustness: every step computes into temporaries and commits only a finite, unit-quaternion,
 symmetric positive-definite result; otherwise :class:`FilterDiverged` is raised and the state
@@ -142,6 +180,7 @@ from ipss_ros.core.frames import quat_normalize, quat_to_dcm
 from ipss_ros.core.world.dynamics import cross3, MU_EARTH_M3_S2, SpacecraftInertia
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import gammaincinv
 
 FloatArray = NDArray[np.float64]
 
@@ -152,6 +191,18 @@ PositionInput = Union[ArrayLike, Callable[[int], Union[ArrayLike, None]]]
 #: 99.9 % quantile of χ²(2), ``−2 ln(1 − 0.999)`` (closed form for 2 DOF): the default gate
 #: of the normalised innovation of a vector update.
 DEFAULT_GATE_NIS = -2.0 * math.log(1.0 - 0.999)
+
+
+def gate_for_dof(gate_nis_2dof: float, dof: int) -> float:
+    """
+    The χ²(``dof``) quantile at the probability that ``gate_nis_2dof`` has for χ²(2).
+
+    :param gate_nis_2dof: a 2-DOF gate (> 0).
+    :param dof: degrees of freedom of the other test.
+    """
+    probability = -math.expm1(-0.5 * float(gate_nis_2dof))
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
+
 
 #: Reason names of :class:`UpdateResult`.
 ACCEPTED = 'accepted'
@@ -187,8 +238,32 @@ class MekfConfig:
     :param estimate_residual_dipole: add the spacecraft's residual magnetic dipole ``m_r``
         (body frame) to the state: the torque ``(m_cmd + m_r) × B_b`` with the commanded
         magnetorquer dipole ``m_cmd`` given to :meth:`Mekf.predict` (module docstring).
-    :param residual_dipole_noise_am2_rt_s: random-walk density of ``m_r`` [A·m²/√s].
+    :param residual_dipole_noise_am2_rt_s: driving-noise density of ``m_r`` [A·m²/√s] (a
+        random walk, or with ``residual_dipole_time_constant_s`` a Gauss–Markov process of
+        steady-state 1σ ``q √(τ/2)``).
     :param initial_residual_dipole_sigma_am2: 1σ of ``m_r`` at initialisation [A·m²].
+    :param residual_dipole_time_constant_s: correlation time of ``m_r`` [s] (first-order
+        Gauss–Markov, ``ṁ_r = −m_r/τ + w``); 0 (default): a random walk.
+    :param estimate_magnetometer_bias: add the magnetometer bias ``b_m`` [T] (body axes) to the
+        state; the magnetometer then updates the filter with its reading in tesla, not its
+        direction (module docstring, "Magnetometer calibration").
+    :param initial_magnetometer_bias_sigma_t: 1σ of ``b_m`` per axis at initialisation [T].
+    :param magnetometer_bias_noise_t_rt_s: random-walk density of ``b_m`` [T/√s].
+    :param estimate_magnetometer_scale: add the magnetometer's scale, non-orthogonality and
+        misalignment matrix ``D`` (9) to the state (reading ``(I + D) B_b + b_m``).
+    :param initial_magnetometer_scale_sigma: 1σ of the symmetric part of ``D`` (scale factors on
+        the diagonal; non-orthogonality off it, ``(D_ij + D_ji)/2`` having ``σ/√2``) at
+        initialisation [-].
+    :param initial_magnetometer_misalignment_sigma_rad: 1σ per axis of the antisymmetric part of
+        ``D``, the mounting misalignment ``δ`` (``D_anti = −[δ×]``), at initialisation [rad]. It
+        is observable only against the sun vector and the dynamics, not at all about a sun line
+        that stays fixed in the body (a dawn–dusk orbit), so its prior is what bounds it there.
+    :param magnetometer_scale_noise_rt_s: random-walk density of ``D`` [1/√s], shaped like its
+        prior (the misalignment part scaled by the ratio of the two priors).
+    :param field_error_sigma_t: steady-state 1σ per axis of the reference field's error ``e_f``
+        estimated as a first-order Gauss–Markov state (body axes) in the field update [T]; 0
+        (default) leaves it out (needs a magnetometer calibration state).
+    :param field_error_time_constant_s: its correlation time [s].
     :param gate_nis: largest accepted normalised innovation squared of a 2-DOF vector
         update (default χ²₂ 99.9 %).
     :param gate_max_sigma_rad: the gate applies only while the largest prior attitude 1σ is at
@@ -220,6 +295,16 @@ class MekfConfig:
     estimate_residual_dipole: bool = False
     residual_dipole_noise_am2_rt_s: float = 1.0e-5
     initial_residual_dipole_sigma_am2: float = 0.1
+    residual_dipole_time_constant_s: float = 0.0
+    estimate_magnetometer_bias: bool = False
+    initial_magnetometer_bias_sigma_t: float = 5.0e-7
+    magnetometer_bias_noise_t_rt_s: float = 1.0e-11
+    estimate_magnetometer_scale: bool = False
+    initial_magnetometer_scale_sigma: float = 0.02
+    initial_magnetometer_misalignment_sigma_rad: float = 0.0087
+    magnetometer_scale_noise_rt_s: float = 1.0e-8
+    field_error_sigma_t: float = 0.0
+    field_error_time_constant_s: float = 600.0
     gate_nis: float = DEFAULT_GATE_NIS
     gate_max_sigma_rad: float = math.radians(5.0)
     relinearise_above_rad: float = math.radians(1.0)
@@ -254,6 +339,40 @@ class MekfConfig:
         if self.estimate_residual_dipole:
             positive['residual_dipole_noise_am2_rt_s'] = self.residual_dipole_noise_am2_rt_s
             positive['initial_residual_dipole_sigma_am2'] = self.initial_residual_dipole_sigma_am2
+        tau_m = float(self.residual_dipole_time_constant_s)
+        if not (math.isfinite(tau_m) and tau_m >= 0.0):
+            raise ConfigError(
+                'residual_dipole_time_constant_s',
+                f'must be finite and >= 0 (0: a random walk), got '
+                f'{self.residual_dipole_time_constant_s!r}',
+            )
+        object.__setattr__(self, 'residual_dipole_time_constant_s', tau_m)
+        for key in ('estimate_magnetometer_bias', 'estimate_magnetometer_scale'):
+            object.__setattr__(self, key, bool(getattr(self, key)))
+        if self.estimate_magnetometer_bias:
+            positive['initial_magnetometer_bias_sigma_t'] = self.initial_magnetometer_bias_sigma_t
+            positive['magnetometer_bias_noise_t_rt_s'] = self.magnetometer_bias_noise_t_rt_s
+        if self.estimate_magnetometer_scale:
+            positive['initial_magnetometer_scale_sigma'] = self.initial_magnetometer_scale_sigma
+            positive['initial_magnetometer_misalignment_sigma_rad'] = (
+                self.initial_magnetometer_misalignment_sigma_rad
+            )
+            positive['magnetometer_scale_noise_rt_s'] = self.magnetometer_scale_noise_rt_s
+        fe = float(self.field_error_sigma_t)
+        if not (math.isfinite(fe) and 0.0 <= fe < 1e-4):
+            raise ConfigError(
+                'field_error_sigma_t',
+                f'must be finite, >= 0 and < 1e-4 T, got {self.field_error_sigma_t!r}',
+            )
+        if fe > 0.0 and not (self.estimate_magnetometer_bias or self.estimate_magnetometer_scale):
+            raise ConfigError(
+                'field_error_sigma_t',
+                'the field error state needs estimate_magnetometer_bias or '
+                'estimate_magnetometer_scale (the field update)',
+            )
+        object.__setattr__(self, 'field_error_sigma_t', fe)
+        if fe > 0.0:
+            positive['field_error_time_constant_s'] = self.field_error_time_constant_s
         bias_sigma = float(self.observation_bias_sigma_rad)
         if not (math.isfinite(bias_sigma) and 0.0 <= bias_sigma < 0.5):
             raise ConfigError(
@@ -290,33 +409,116 @@ class MekfConfig:
         return self.observation_bias_sigma_rad > 0.0
 
     @property
+    def field_update(self) -> bool:
+        """Whether the magnetometer updates with its reading in tesla (a calibration state is estimated)."""
+        return self.estimate_magnetometer_bias or self.estimate_magnetometer_scale
+
+    @property
+    def gate_nis_field(self) -> float:
+        """
+        The gate of the 3-DOF field update: the χ²(3) quantile at the probability ``gate_nis``
+        has for χ²(2) (``1 − exp(−gate/2)``).
+        """
+        return gate_for_dof(self.gate_nis, 3)
+
+    @property
+    def decay_rates(self) -> FloatArray:
+        """
+        ``1/τ`` per optional block (:data:`~ipss_ros.core.attitude.mekf_kernel.OPTIONAL_BLOCKS`
+        order; 0 for a random walk or a block not estimated): the kernel's ``inv_tau``.
+        """
+        rates = np.zeros(len(kern.OPTIONAL_BLOCKS))
+        if self.estimate_residual_dipole and self.residual_dipole_time_constant_s > 0.0:
+            rates[1] = 1.0 / self.residual_dipole_time_constant_s
+        if self.estimate_observation_bias:
+            rates[2] = 1.0 / self.observation_bias_time_constant_s
+        if self.estimate_field_error:
+            rates[3] = 1.0 / self.field_error_time_constant_s
+        return rates
+
+    @property
+    def estimate_field_error(self) -> bool:
+        """Whether the reference field's error is a (Gauss–Markov) state."""
+        return self.field_error_sigma_t > 0.0
+
+    @property
     def n_error(self) -> int:
         """
         Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
-        residual dipole and the observation bias that are estimated.
+        residual dipole, the observation bias, the field error and the magnetometer bias, and 9
+        for the magnetometer scale matrix, where estimated.
         """
-        return 6 + 3 * (
-            self.estimate_disturbance_torque
-            + self.estimate_residual_dipole
-            + self.estimate_observation_bias
+        return (
+            6
+            + 3
+            * (
+                self.estimate_disturbance_torque
+                + self.estimate_residual_dipole
+                + self.estimate_observation_bias
+                + self.estimate_field_error
+                + self.estimate_magnetometer_bias
+            )
+            + 9 * self.estimate_magnetometer_scale
         )
 
     @property
     def state_columns(self) -> NDArray[np.int64]:
         """
-        First error-state column of ``δτ_d``, ``δm_r`` and ``δβ`` (−1 where not estimated): the
-        layout argument of the compiled steps (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`,
-        where the layout is defined).
+        First error-state column of ``δτ_d``, ``δm_r``, ``δβ``, ``δe_f``, ``δb_m`` and ``δD`` (−1 where not
+        estimated): the layout argument of the compiled steps
+        (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`, where the layout is defined).
         """
         return kern.error_columns(
             self.estimate_disturbance_torque,
             self.estimate_residual_dipole,
             self.estimate_observation_bias,
+            self.estimate_field_error,
+            self.estimate_magnetometer_bias,
+            self.estimate_magnetometer_scale,
         )
 
     def _block(self, i: int) -> slice:
         start = int(self.state_columns[i])
-        return slice(start, start + 3) if start >= 0 else slice(0, 0)
+        return slice(start, start + kern.BLOCK_SIZES[i]) if start >= 0 else slice(0, 0)
+
+    def magnetometer_scale_shape(self) -> FloatArray:
+        """
+        The 9×9 covariance shape of ``vec(D)``: ``σ_s² Π_sym + 2 σ_δ² Π_anti`` (the projectors on
+        symmetric and antisymmetric matrices; ``δ_z = (D_10 − D_01)/2`` then has variance ``σ_δ²``).
+        """
+        swap = np.zeros((9, 9))
+        for i in range(3):
+            for j in range(3):
+                swap[3 * i + j, 3 * j + i] = 1.0
+        sym, anti = 0.5 * (np.eye(9) + swap), 0.5 * (np.eye(9) - swap)
+        return (
+            self.initial_magnetometer_scale_sigma**2 * sym
+            + 2.0 * self.initial_magnetometer_misalignment_sigma_rad**2 * anti
+        )
+
+    @property
+    def magnetometer_bias_slice(self) -> slice:
+        """Position of ``δb_m`` in the error state (empty when not estimated)."""
+        return self._block(4)
+
+    @property
+    def magnetometer_scale_slice(self) -> slice:
+        """Position of ``δD`` (row-major) in the error state (empty when not estimated)."""
+        return self._block(5)
+
+    @property
+    def field_error_slice(self) -> slice:
+        """Position of ``δe_f`` in the error state (empty when not estimated)."""
+        return self._block(3)
+
+    @property
+    def calibration_slice(self) -> slice:
+        """The magnetometer calibration blocks together (``δb_m`` then ``δD``; empty when neither is estimated)."""
+        b, d = self.magnetometer_bias_slice, self.magnetometer_scale_slice
+        parts = [x for x in (b, d) if x.stop > x.start]
+        return (
+            slice(parts[0].start, parts[-1].stop) if parts else slice(self.n_error, self.n_error)
+        )
 
     @property
     def disturbance_slice(self) -> slice:
@@ -350,11 +552,15 @@ class FilterState:
     :param t_ns: stamp [ns].
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``.
     :param omega_b_rad_s: body rate w.r.t. the inertial frame, body axes [rad/s].
-    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ [rad])]``.
+    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ [rad]),
+        (δe_f [T]), (δb_m [T]), (δD [-], 9)]``.
     :param disturbance_b_nm: estimated body disturbance torque [N·m]; ``None`` when not estimated.
     :param observation_bias_b: estimated bias of the biased vector sensor (body frame, the
         additive error of its unit vector [rad]); ``None`` when not estimated.
     :param residual_dipole_b_am2: estimated residual magnetic dipole [A·m²] (body frame);
+        ``None`` when not estimated.
+    :param magnetometer_bias_t: estimated magnetometer bias [T] (body axes); ``None`` when not estimated.
+    :param magnetometer_scale: estimated magnetometer matrix ``D`` (3×3, reading ``(I + D) B_b + b_m``);
         ``None`` when not estimated.
     """
 
@@ -365,6 +571,8 @@ class FilterState:
     disturbance_b_nm: FloatArray | None
     observation_bias_b: FloatArray | None = None
     residual_dipole_b_am2: FloatArray | None = None
+    magnetometer_bias_t: FloatArray | None = None
+    magnetometer_scale: FloatArray | None = None
 
     def attitude_cov_rad2(self) -> FloatArray:
         """3×3 covariance of the body-frame attitude error ``δθ_b`` [rad²] (the QUEST convention)."""
@@ -479,7 +687,9 @@ class EpochTable:
 
     Per epoch (``n``): ``stamp_ns``; ``start_ns``, the filter time it follows on (the start of its
     first prediction piece); ``regular`` (False: the caller handles the epoch itself);
-    ``has_mag``, ``mag_b`` (unit, body), ``mag_ref_i`` (unit, IGRF), ``mag_sigma_rad``;
+    ``has_mag``, ``mag_b`` (unit, body), ``mag_ref_i`` (unit, IGRF), ``mag_sigma_rad``; for the
+    field update (``MekfConfig.field_update``) ``mag_t`` (the reading [T], body), ``mag_ref_t``
+    (IGRF [T], inertial) and ``mag_sigma_t`` (1σ per axis [T]);
     ``has_sun``, ``sun_b`` (unit, body), ``sun_ref_i``, ``sun_sigma_rad``; ``first_piece``,
     ``stop_piece``: its prediction pieces.
     Per piece: ``span_ns``, ``stale`` (the command had timed out), ``known`` (a command is known:
@@ -495,6 +705,9 @@ class EpochTable:
     mag_b: FloatArray
     mag_ref_i: FloatArray
     mag_sigma_rad: FloatArray
+    mag_t: FloatArray
+    mag_ref_t: FloatArray
+    mag_sigma_t: FloatArray
     has_sun: NDArray[np.bool_]
     sun_b: FloatArray
     sun_ref_i: FloatArray
@@ -566,6 +779,10 @@ def error_state_jacobian(
     mu_m3_s2: float = MU_EARTH_M3_S2,
     estimate_residual_dipole: bool = False,
     observation_bias_time_constant_s: float | None = None,
+    residual_dipole_time_constant_s: float = 0.0,
+    estimate_magnetometer_bias: bool = False,
+    estimate_magnetometer_scale: bool = False,
+    field_error_time_constant_s: float | None = None,
 ) -> FloatArray:
     """
     Continuous-time Jacobian ``F`` of the error state ``[δθ_b, δω, (δτ), (δm_r), (δβ)]`` (module
@@ -588,16 +805,46 @@ def error_state_jacobian(
         total dipole, command plus the estimated residual).
     :param observation_bias_time_constant_s: with the observation bias in the state, its
         Gauss–Markov time constant [s] (block ``−I/τ_β``); ``None`` without it.
-    :returns: ``F`` (n × n, n = 6 … 15).
+    :param residual_dipole_time_constant_s: Gauss–Markov time constant of the residual dipole
+        (block ``−I/τ_m``) [s]; 0: a random walk.
+    :param estimate_magnetometer_bias: with the magnetometer bias (3 zero columns and rows).
+    :param estimate_magnetometer_scale: with the magnetometer scale matrix (9 zero columns and rows).
+    :param field_error_time_constant_s: with the field-error state, its time constant [s] (block
+        ``−I/τ_f``); ``None`` without it.
+    :returns: ``F`` (n × n, n = 6 … 27).
     :raises InputError: ``invalid_field`` for the residual dipole without ``mag_i_t``.
     """
     if estimate_residual_dipole and mag_i_t is None:
         raise InputError('invalid_field', 'the residual dipole torque needs mag_i_t')
     biased = observation_bias_time_constant_s is not None
-    n = 6 + 3 * (bool(estimate_disturbance_torque) + bool(estimate_residual_dipole) + biased)
-    cols = kern.error_columns(
-        bool(estimate_disturbance_torque), bool(estimate_residual_dipole), biased
+    fe = field_error_time_constant_s is not None
+    n = (
+        6
+        + 3
+        * (
+            bool(estimate_disturbance_torque)
+            + bool(estimate_residual_dipole)
+            + biased
+            + fe
+            + bool(estimate_magnetometer_bias)
+        )
+        + 9 * bool(estimate_magnetometer_scale)
     )
+    cols = kern.error_columns(
+        bool(estimate_disturbance_torque),
+        bool(estimate_residual_dipole),
+        biased,
+        fe,
+        bool(estimate_magnetometer_bias),
+        bool(estimate_magnetometer_scale),
+    )
+    inv_tau = np.zeros(len(kern.OPTIONAL_BLOCKS))
+    if fe:
+        inv_tau[3] = 1.0 / float(field_error_time_constant_s)
+    if biased:
+        inv_tau[2] = 1.0 / float(observation_bias_time_constant_s)
+    if estimate_residual_dipole and residual_dipole_time_constant_s > 0.0:
+        inv_tau[1] = 1.0 / float(residual_dipole_time_constant_s)
     q = np.ascontiguousarray(q_ib, dtype=float)
     w = np.ascontiguousarray(omega_b_rad_s, dtype=float)
     rh = np.zeros(3)
@@ -624,14 +871,14 @@ def error_state_jacobian(
         mag_i_t is not None,
         dipole_b_am2 is not None and mag_i_t is not None,
         cols,
-        1.0 / float(observation_bias_time_constant_s) if biased else 0.0,
+        inv_tau,
         f,
     )
     return f
 
 
 def discretise(
-    f: ArrayLike, qc: ArrayLike, *, dt_s: float, bias_col: int = -1
+    f: ArrayLike, qc: ArrayLike, *, dt_s: float, dense_cols: int | None = None
 ) -> tuple[FloatArray, FloatArray]:
     """
     Transition matrix and discrete process noise of ``ẋ = F x + w``, ``E[w wᵀ] = Q_c δ(t)``, as the
@@ -641,27 +888,25 @@ def discretise(
     Van Loan's exponential, *IEEE TAC* 23(3):395–404, 1978), summed as Taylor series.
 
     :param f: ``n × n`` error-state Jacobian of this filter's structure (:func:`error_state_jacobian`:
-        rows 6… zero but for the observation-bias diagonal, which starts at ``bias_col``).
+        rows 0–5 with entries in the first ``dense_cols`` columns only, the rows from 6 on zero
+        but for their diagonal).
     :param qc: ``n × n`` continuous process-noise density.
     :param dt_s: interval [s] (> 0).
-    :param bias_col: first column of the observation bias, −1 without it.
+    :param dense_cols: columns rows 0–5 may couple to (default all).
     :returns: ``(Φ, Q_d)``.
     :raises FilterDiverged: when a series does not settle (a non-finite or unphysical ``F dt``).
     """
     fm = np.ascontiguousarray(f, dtype=float)
     n = fm.shape[0]
-    dense = n if bias_col < 0 else int(bias_col)
+    dense = n if dense_cols is None else int(dense_cols)
     rest = fm[6:].copy()
-    if bias_col >= 0:
-        rest[dense - 6 :, dense:] -= np.diag(np.diag(fm[dense:, dense:]))
-    if np.any(rest != 0.0):
+    rest[:, 6:] -= np.diag(np.diag(fm[6:, 6:]))
+    if np.any(rest != 0.0) or np.any(fm[:6, dense:] != 0.0):
         raise ValueError(
             "F has entries outside the structure of the filter's error-state Jacobian"
         )
     phi, qd = np.empty((n, n)), np.empty((n, n))
-    if not kern.discretise(
-        fm, np.ascontiguousarray(qc, dtype=float), float(dt_s), dense, int(bias_col), phi, qd
-    ):
+    if not kern.discretise(fm, np.ascontiguousarray(qc, dtype=float), float(dt_s), dense, phi, qd):
         raise FilterDiverged(
             'predict', 'the transition series does not settle (non-finite or unphysical F dt)'
         )
@@ -772,7 +1017,28 @@ class Mekf:
                 / config.observation_bias_time_constant_s
                 * np.eye(3)
             )
+        if config.estimate_field_error:
+            s = config.field_error_slice
+            qc[s, s] = (
+                2.0
+                * config.field_error_sigma_t**2
+                / config.field_error_time_constant_s
+                * np.eye(3)
+            )
+        if config.estimate_magnetometer_bias:
+            s = config.magnetometer_bias_slice
+            qc[s, s] = config.magnetometer_bias_noise_t_rt_s**2 * np.eye(3)
+        if config.estimate_magnetometer_scale:
+            s = config.magnetometer_scale_slice
+            qc[s, s] = (
+                config.magnetometer_scale_noise_rt_s**2
+                / config.initial_magnetometer_scale_sigma**2
+                * config.magnetometer_scale_shape()
+            )
         self._qc = qc
+        self._inv_tau = config.decay_rates
+        self._gate_field = config.gate_nis_field
+        self._calibrated = False  # initialise has run: the calibration blocks hold an estimate
         self._qc_override: dict[float, FloatArray] = {}
 
     # ------------------------------------------------------------------ state access
@@ -804,7 +1070,15 @@ class Mekf:
         tau = x[kern.TAU : kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
         beta = x[kern.BETA : kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
         m_r = x[kern.M : kern.M + 3].copy() if cfg.estimate_residual_dipole else None
-        for a in (q, w, p, tau, beta, m_r):
+        b_m = (
+            x[kern.MAG_BIAS : kern.MAG_BIAS + 3].copy() if cfg.estimate_magnetometer_bias else None
+        )
+        d_m = (
+            x[kern.MAG_SCALE : kern.MAG_SCALE + 9].reshape(3, 3).copy()
+            if cfg.estimate_magnetometer_scale
+            else None
+        )
+        for a in (q, w, p, tau, beta, m_r, b_m, d_m):
             if a is not None:
                 a.setflags(write=False)
         return FilterState(
@@ -815,7 +1089,26 @@ class Mekf:
             disturbance_b_nm=tau,
             observation_bias_b=beta,
             residual_dipole_b_am2=m_r,
+            magnetometer_bias_t=b_m,
+            magnetometer_scale=d_m,
         )
+
+    def calibration(self) -> tuple[FloatArray, FloatArray] | None:
+        """
+        The magnetometer calibration (``b_m`` [T] then ``D`` row-major, as estimated) and its
+        covariance, for :meth:`initialise` of a re-initialised filter; ``None`` when not estimated
+        or never initialised (after a divergence: the last committed estimate).
+        """
+        cfg = self._cfg
+        if not (cfg.field_update and self._calibrated):
+            return None
+        values = []
+        if cfg.estimate_magnetometer_bias:
+            values.append(self._x[kern.MAG_BIAS : kern.MAG_BIAS + 3])
+        if cfg.estimate_magnetometer_scale:
+            values.append(self._x[kern.MAG_SCALE : kern.MAG_SCALE + 9])
+        s = cfg.calibration_slice
+        return np.concatenate(values), self._p[s, s].copy()
 
     @property
     def stats(self) -> FilterStats:
@@ -881,6 +1174,7 @@ class Mekf:
         p_omega_rad2_s2: ArrayLike,
         disturbance_b_nm: ArrayLike | None = None,
         p_disturbance_nm2: ArrayLike | None = None,
+        calibration: tuple[ArrayLike, ArrayLike] | None = None,
     ) -> FilterState:
         """
         (Re-)start the filter, e.g. from a QUEST solution and its Shuster covariance.
@@ -895,13 +1189,16 @@ class Mekf:
         :param disturbance_b_nm: initial disturbance torque [N·m] (default zero; ignored when not estimated).
         :param p_disturbance_nm2: its 3×3 covariance [N²·m²] (default
             ``initial_disturbance_sigma_nm² I``).
+        :param calibration: the magnetometer calibration and its covariance as :meth:`calibration`
+            gives them (a re-initialisation keeps what the filter had learnt); default zero with
+            ``initial_magnetometer_bias_sigma_t² I`` and ``initial_magnetometer_scale_sigma² I``.
 
         The observation bias (when estimated) starts at zero with its steady-state covariance
         ``observation_bias_sigma_rad² I``, the residual dipole at zero with
         ``initial_residual_dipole_sigma_am2² I``.
         :returns: the initial :class:`FilterState`.
         :raises InputError: ``invalid_stamp``, ``invalid_quaternion``, ``invalid_rate``,
-            ``invalid_torque`` or ``invalid_covariance``; the previous state is kept.
+            ``invalid_torque``, ``invalid_calibration`` or ``invalid_covariance``; the previous state is kept.
         """
         t = self._check_stamp(t_ns)
         q = np.asarray(q_ib, dtype=float)
@@ -930,13 +1227,43 @@ class Mekf:
             )
         if cfg.estimate_observation_bias:
             p[cfg.bias_slice, cfg.bias_slice] = cfg.observation_bias_sigma_rad**2 * np.eye(3)
+        if cfg.estimate_field_error:
+            p[cfg.field_error_slice, cfg.field_error_slice] = (
+                cfg.field_error_sigma_t**2 * np.eye(3)
+            )
         x = np.zeros(kern.STATE_SIZE)
+        cs = cfg.calibration_slice
+        if calibration is None:
+            if cfg.estimate_magnetometer_bias:
+                p[cfg.magnetometer_bias_slice, cfg.magnetometer_bias_slice] = (
+                    cfg.initial_magnetometer_bias_sigma_t**2 * np.eye(3)
+                )
+            if cfg.estimate_magnetometer_scale:
+                p[cfg.magnetometer_scale_slice, cfg.magnetometer_scale_slice] = (
+                    cfg.magnetometer_scale_shape()
+                )
+        elif cs.stop > cs.start:
+            size = cs.stop - cs.start
+            values = np.asarray(calibration[0], dtype=float)
+            if values.shape != (size,) or not np.all(np.isfinite(values)):
+                raise InputError(
+                    'invalid_calibration',
+                    f'calibration: expected {size} finite values, got shape {values.shape}',
+                )
+            p[cs, cs] = _spd('calibration covariance', calibration[1], size)
+            at = 0
+            if cfg.estimate_magnetometer_bias:
+                x[kern.MAG_BIAS : kern.MAG_BIAS + 3] = values[:3]
+                at = 3
+            if cfg.estimate_magnetometer_scale:
+                x[kern.MAG_SCALE : kern.MAG_SCALE + 9] = values[at : at + 9]
         x[kern.Q : kern.Q + 4] = quat_normalize(q)
         x[kern.W : kern.W + 3] = w
         x[kern.TAU : kern.TAU + 3] = tau
         self._x = x
         self._p = p
         self._ist[:] = (t, t, 1, -1, -1)
+        self._calibrated = True
         self._cnt[:] = 0
         self._accepted = {}
         self._rejected = {}
@@ -1060,7 +1387,7 @@ class Mekf:
             self._hw,
             self._cfg.mu_m3_s2,
             self._cols,
-            self._cfg.observation_bias_time_constant_s,
+            self._inv_tau,
         )
         if status != kern.ST_OK:
             raise FilterDiverged(
@@ -1160,6 +1487,91 @@ class Mekf:
             iterations=int(out[2]),
         )
 
+    def update_field(
+        self, *, mag_b_t: ArrayLike, ref_i_t: ArrayLike, sigma_t: float, label: str = 'mag'
+    ) -> UpdateResult:
+        """
+        Update with one magnetometer reading in tesla at the filter time (needs a magnetometer
+        calibration state, ``MekfConfig.field_update``; module docstring, "Magnetometer calibration").
+
+        :param mag_b_t: the reading [T], body axes.
+        :param ref_i_t: the reference field there [T], inertial frame (IGRF).
+        :param sigma_t: 1σ per axis [T]: the magnetometer noise and the field model's error in quadrature.
+        :param label: counter key for :attr:`stats`.
+        :returns: :class:`UpdateResult` with a 3-DOF NIS (``innovation_b``: the reading's direction
+            minus the predicted one).
+        :raises InputError: ``not_initialised``, ``invalid_vector``, ``invalid_field`` (a reference
+            not finite or below 1 nT), ``invalid_weight``, ``no_calibration_state``; the state is unchanged.
+        :raises FilterDiverged: the updated state is not finite / positive definite; unchanged.
+        """
+        t = self._require_init()
+        cfg = self._cfg
+        if not cfg.field_update:
+            raise InputError(
+                'no_calibration_state',
+                'update_field needs estimate_magnetometer_bias or estimate_magnetometer_scale',
+            )
+        m = _finite3('mag_b_t', 'invalid_vector', mag_b_t)
+        ref = _finite3('ref_i_t', 'invalid_field', ref_i_t)
+        if not float(ref @ ref) > 1e-18:
+            raise InputError('invalid_field', f'ref_i_t: {ref.tolist()} is below 1 nT')
+        sigma = float(sigma_t)
+        if not (math.isfinite(sigma) and sigma > 0.0):
+            raise InputError('invalid_weight', f'sigma_t must be finite and > 0, got {sigma_t!r}')
+        out = np.zeros(6)
+        gate = self._gate_field
+        status = kern.update_field(
+            self._x,
+            self._p,
+            m,
+            ref,
+            sigma,
+            self._cols,
+            gate,
+            cfg.gate_max_sigma_rad,
+            cfg.relinearise_above_rad,
+            out,
+        )
+        if status == kern.ST_DIVERGED:
+            raise FilterDiverged('update_field', f'non-finite NIS or updated state (NIS {out[0]})')
+        h = out[3:6]
+        norm = float(np.sqrt(m @ m))
+        b = m / norm if norm > 0.0 else m
+        innovation = b - h
+        innovation.setflags(write=False)
+        angle = float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h))
+        nis = float(out[0])
+        if status == kern.ST_GATED:
+            self._rejected[label] = self._rejected.get(label, 0) + 1
+            self._cnt[kern.CONSECUTIVE] += 1
+            return UpdateResult(
+                accepted=False,
+                reason=GATED,
+                label=label,
+                innovation_b=innovation,
+                innovation_angle_rad=angle,
+                nis=nis,
+                dof=3,
+                gate_nis=gate,
+                correction_rad=0.0,
+                iterations=0,
+            )
+        self._accepted[label] = self._accepted.get(label, 0) + 1
+        self._cnt[kern.CONSECUTIVE] = 0
+        self._ist[kern.LAST_UPDATE] = t
+        return UpdateResult(
+            accepted=True,
+            reason=ACCEPTED,
+            label=label,
+            innovation_b=innovation,
+            innovation_angle_rad=angle,
+            nis=nis,
+            dof=3,
+            gate_nis=gate,
+            correction_rad=float(out[1]),
+            iterations=int(out[2]),
+        )
+
     # ------------------------------------------------------------------ the pipeline's step
 
     def run_epochs(
@@ -1227,12 +1639,17 @@ class Mekf:
             self._hw,
             cfg.mu_m3_s2,
             self._cols,
-            cfg.observation_bias_time_constant_s,
+            self._inv_tau,
             cfg.estimate_observation_bias and cfg.observation_bias_label == 'mag',
             cfg.estimate_observation_bias and cfg.observation_bias_label == 'sun',
             cfg.gate_nis,
             cfg.gate_max_sigma_rad,
             cfg.relinearise_above_rad,
+            cfg.field_update,
+            table.mag_t,
+            table.mag_ref_t,
+            table.mag_sigma_t,
+            self._gate_field,
             cfg.max_outage_s,
             cfg.max_consecutive_rejections,
             cfg.max_attitude_sigma_rad,

@@ -23,7 +23,8 @@ Padé exponential at 1e-12.
 
 State layout: defined once, below (:data:`Q` … :data:`OPTIONAL_BLOCKS`, :func:`error_columns`);
 ``MekfConfig`` derives its slices from it. Error-state columns: ``δθ`` 0–2, ``δω`` 3–5, then
-``δτ``, ``δm_r``, ``δβ`` where estimated (``cols`` gives their first column or −1).
+``δτ``, ``δm_r``, ``δβ``, ``δb_m``, ``δD`` where estimated (``cols`` gives their first column or
+−1). The magnetometer blocks are static (identity transition, :func:`_sandwich_static`).
 
 :func:`run_epochs`' bookkeeping lives in two int64 vectors: ``ist`` (:data:`T0`,
 :data:`LAST_UPDATE`, :data:`LIVE`, :data:`LAST_MAG`, :data:`LAST_SUN`: the filter time and the
@@ -49,11 +50,28 @@ ST_OK, ST_GATED, ST_DIVERGED = 0, 1, 2
 #: last), ``ω_b`` at ``W`` (3), then the optional blocks of :data:`OPTIONAL_BLOCKS` (3 each, zero
 #: while not estimated). The error state: ``δθ`` (columns 0–2), ``δω`` (3–5), then the optional
 #: blocks that are estimated, in the same order (:func:`error_columns`).
-Q, W, TAU, M, BETA = 0, 4, 7, 10, 13
-STATE_SIZE = 16
+Q, W, TAU, M, BETA, MAG_BIAS, MAG_SCALE, FIELD_ERR = 0, 4, 7, 10, 13, 16, 19, 28
+STATE_SIZE = 31
 #: The optional state blocks in their order (and their index in ``x``): the disturbance torque
-#: ``τ_d``, the residual dipole ``m_r``, the observation bias ``β``.
-OPTIONAL_BLOCKS = (('disturbance_torque', TAU), ('residual_dipole', M), ('observation_bias', BETA))
+#: ``τ_d``, the residual dipole ``m_r``, the observation bias ``β``, the reference field's
+#: error ``e_f`` [T] (body axes, Gauss–Markov), the magnetometer bias ``b_m`` [T] and the
+#: magnetometer scale / non-orthogonality / misalignment matrix ``D`` (9, row-major; the reading
+#: is ``(I + D) B_b + e_f + b_m``).
+OPTIONAL_BLOCKS = (
+    ('disturbance_torque', TAU),
+    ('residual_dipole', M),
+    ('observation_bias', BETA),
+    ('field_error', FIELD_ERR),
+    ('magnetometer_bias', MAG_BIAS),
+    ('magnetometer_scale', MAG_SCALE),
+)
+#: Length of each optional block, in :data:`OPTIONAL_BLOCKS` order.
+BLOCK_SIZES = (3, 3, 3, 3, 3, 9)
+#: Blocks from this index of :data:`OPTIONAL_BLOCKS` on are static: they do not enter the
+#: dynamics and have no dynamics of their own (random walks), so their transition is the
+#: identity and the covariance prediction skips them (:func:`_sandwich_static`).
+FIRST_STATIC_BLOCK = 4
+_BLOCK_AT = (TAU, M, BETA, FIELD_ERR, MAG_BIAS, MAG_SCALE)
 #: Indices into the integer state ``ist`` of :func:`run_epochs`.
 T0, LAST_UPDATE, LIVE, LAST_MAG, LAST_SUN = range(5)
 INT_STATE = 5
@@ -86,8 +104,29 @@ def error_columns(*estimated: bool) -> NDArray[np.int64]:
     for i, on in enumerate(estimated):
         if on:
             cols[i] = col
-            col += 3
+            col += BLOCK_SIZES[i]
     return cols
+
+
+@_jit
+def static_column(cols: NDArray[np.int64], n: int) -> int:
+    """First error-state column of the static blocks (``n`` when none is estimated)."""
+    for i in range(FIRST_STATIC_BLOCK, cols.shape[0]):
+        if cols[i] >= 0:
+            return cols[i]
+    return n
+
+
+@_jit
+def dense_columns(cols: NDArray[np.int64], n: int) -> int:
+    """
+    Columns ``0 … dense − 1`` are the only ones rows 0–5 of ``F`` can couple to: up to the
+    observation bias, the field error or the static blocks, whichever comes first.
+    """
+    for i in range(2, FIRST_STATIC_BLOCK):
+        if cols[i] >= 0:
+            return cols[i]
+    return static_column(cols, n)
 
 
 @_jit
@@ -272,10 +311,13 @@ def jacobian(
     has_field: bool,
     has_dip: bool,
     cols: NDArray[np.int64],
-    inv_tau_beta: float,
+    inv_tau: NDArray[np.float64],
     f: NDArray[np.float64],
 ) -> None:
-    """The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n)."""
+    """
+    The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f``
+    (n × n, or its dynamic corner: the static blocks have no entries).
+    """
     f[:, :] = 0.0
     s = np.empty((3, 3))
     t = np.empty((3, 3))
@@ -339,22 +381,21 @@ def jacobian(
         for i in range(3):
             for j in range(3):
                 f[3 + i, cols[1] + j] = -a[i, j]
-    if cols[2] >= 0:
-        for i in range(3):
-            f[cols[2] + i, cols[2] + i] = -inv_tau_beta
+    # the first-order Gauss–Markov blocks (the observation bias; the residual dipole with a time
+    # constant): −I/τ on their diagonal; ``inv_tau`` is 0 for a random walk
+    for b in range(FIRST_STATIC_BLOCK):
+        if cols[b] >= 0 and inv_tau[b] != 0.0:
+            for i in range(3):
+                f[cols[b] + i, cols[b] + i] = -inv_tau[b]
 
 
 @_jit
 def _f_times(
-    f: NDArray[np.float64],
-    x: NDArray[np.float64],
-    out: NDArray[np.float64],
-    dense_cols: int,
-    bias_col: int,
+    f: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64], dense_cols: int
 ) -> None:
     """
     ``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
-    ``dense_cols`` columns, the torque and dipole rows are zero, the bias rows diagonal.
+    ``dense_cols`` columns, the rows from 6 on at most their diagonal (Gauss–Markov blocks).
     """
     n = x.shape[0]
     m = x.shape[1]
@@ -367,9 +408,9 @@ def _f_times(
             if fic != 0.0:
                 for j in range(m):
                     out[i, j] += fic * x[c, j]
-    if bias_col >= 0:
-        for i in range(bias_col, bias_col + 3):
-            fii = f[i, i]
+    for i in range(6, n):
+        fii = f[i, i]
+        if fii != 0.0:
             for j in range(m):
                 out[i, j] = fii * x[i, j]
 
@@ -380,7 +421,6 @@ def discretise(
     qc: NDArray[np.float64],
     dt: float,
     dense_cols: int,
-    bias_col: int,
     phi: NDArray[np.float64],
     qd: NDArray[np.float64],
 ) -> bool:
@@ -401,7 +441,7 @@ def discretise(
     qd_done = False
     for k in range(1, _MAX_TERMS):
         if not phi_done:
-            _f_times(f, term, tmp, dense_cols, bias_col)
+            _f_times(f, term, tmp, dense_cols)
             big_t = 0.0
             big_s = 0.0
             for i in range(n):
@@ -412,7 +452,7 @@ def discretise(
                     big_s = max(big_s, abs(phi[i, j]))
             phi_done = big_t <= _TERM_TOL * big_s
         if not qd_done:
-            _f_times(f, sk, tmp, dense_cols, bias_col)
+            _f_times(f, sk, tmp, dense_cols)
             big_t = 0.0
             big_s = 0.0
             c = dt / (k + 1)
@@ -491,6 +531,33 @@ def _commit(
 
 
 @_jit
+def _sandwich_static(
+    phi: NDArray[np.float64], p: NDArray[np.float64], tmp: NDArray[np.float64], nd: int
+) -> None:
+    """
+    ``P ← Φ P Φᵀ`` in place for a ``Φ`` that is the identity from row and column ``nd`` on
+    (the static blocks; ``phi`` holds the dynamic corner ``Φ_d``, ``tmp`` is ``nd × n``): the
+    corner ``Φ_d P_dd Φ_dᵀ`` and the cross block ``Φ_d P_ds``; ``P_ss`` is unchanged.
+    """
+    n = p.shape[0]
+    for i in range(nd):
+        for j in range(n):
+            acc = 0.0
+            for c in range(nd):
+                acc += phi[i, c] * p[c, j]
+            tmp[i, j] = acc
+    for i in range(nd):
+        for j in range(nd):
+            acc = 0.0
+            for c in range(nd):
+                acc += tmp[i, c] * phi[j, c]
+            p[i, j] = acc
+        for j in range(nd, n):
+            p[i, j] = tmp[i, j]
+            p[j, i] = tmp[i, j]
+
+
+@_jit
 def predict_piece(
     x: NDArray[np.float64],
     p: NDArray[np.float64],
@@ -508,28 +575,31 @@ def predict_piece(
     hw: NDArray[np.float64],
     mu: float,
     cols: NDArray[np.int64],
-    tau_beta: float,
+    inv_tau: NDArray[np.float64],
 ) -> int:
     """
     The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
     ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
-    False has no gravity-gradient torque: the position is not known there), then the bias decay
-    over ``span_s``; ``dipole`` is the commanded dipole (used with ``has_field``; the residual
-    dipole is added when estimated). The state is changed only on :data:`ST_OK`.
+    False has no gravity-gradient torque: the position is not known there), then the decay of the
+    Gauss–Markov blocks over ``span_s`` (``inv_tau``: 1/τ per optional block, 0 for a random
+    walk); ``dipole`` is the commanded dipole (used with ``has_field``; the residual dipole is
+    added when estimated). The state is changed only on :data:`ST_OK`.
     """
     n = p.shape[0]
     xt = x.copy()
     pt = p.copy()
-    f = np.empty((n, n))
-    phi = np.empty((n, n))
-    qd = np.empty((n, n))
-    tmp = np.empty((n, n))
+    # the static blocks (from column nd on) have no F entries and a block-diagonal Q_c: their Φ is
+    # the identity and their Q_d is dt Q_c, so F, Φ and the Q_d series cover the dynamic corner only
+    nd = static_column(cols, n)
+    dense = dense_columns(cols, n)
+    f = np.empty((nd, nd))
+    phi = np.empty((nd, nd))
+    qd = np.empty((nd, nd))
+    qcd = np.ascontiguousarray(qc[:nd, :nd])
+    tmp = np.empty((nd, n))
     dip = np.empty(3)
     extra = np.empty(3)
     rh = np.zeros(3)
-    est_bias = cols[2] >= 0
-    dense = cols[2] if est_bias else n
-    inv_tau = 1.0 / tau_beta if est_bias else 0.0
     for k in range(sub_dt.shape[0]):
         for i in range(3):
             extra[i] = tau_c[i] + xt[TAU + i]
@@ -564,7 +634,7 @@ def predict_piece(
             inv_tau,
             f,
         )
-        if not discretise(f, qc, sub_dt[k], dense, cols[2], phi, qd):
+        if not discretise(f, qcd, sub_dt[k], dense, phi, qd):
             return ST_DIVERGED
         _rk4(
             xt[Q : Q + 4],
@@ -582,15 +652,26 @@ def predict_piece(
             extra,
         )
         # P ← Φ P Φᵀ + Q_d, symmetrised
-        _sandwich(phi, pt, tmp, pt)
-        for i in range(n):
+        _sandwich_static(phi, pt, tmp, nd)
+        for i in range(nd):
             for j in range(i + 1):
                 v = 0.5 * ((pt[i, j] + qd[i, j]) + (pt[j, i] + qd[j, i]))
                 pt[i, j] = v
                 pt[j, i] = v
-    decay = math.exp(-span_s / tau_beta)
-    for i in range(3):
-        xt[BETA + i] *= decay
+        for i in range(nd, n):
+            for j in range(nd):
+                v = 0.5 * (pt[i, j] + pt[j, i])
+                pt[i, j] = v
+                pt[j, i] = v
+            for j in range(nd, i + 1):
+                v = 0.5 * ((pt[i, j] + sub_dt[k] * qc[i, j]) + (pt[j, i] + sub_dt[k] * qc[j, i]))
+                pt[i, j] = v
+                pt[j, i] = v
+    for b, at in ((1, M), (2, BETA), (3, FIELD_ERR)):
+        if cols[b] >= 0 and inv_tau[b] != 0.0:
+            decay = math.exp(-span_s * inv_tau[b])
+            for i in range(3):
+                xt[at + i] *= decay
     if not _commit(xt, pt, x, p):
         return ST_DIVERGED
     return ST_OK
@@ -821,22 +902,49 @@ def update_vector(
             iterations += 1
             if step < _ITERATION_TOL_RAD:
                 break
-    # Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, with I − K H applied as a rank-2 correction:
+    out[1] = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    out[2] = iterations
+    return _finish_update(x, p, dx, gain, ph, hm, var, cols)
+
+
+@_jit
+def _finish_update(
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    dx: NDArray[np.float64],
+    gain: NDArray[np.float64],
+    ph: NDArray[np.float64],
+    hm: NDArray[np.float64],
+    var: float,
+    cols: NDArray[np.int64],
+) -> int:
+    """
+    The covariance update (Joseph form with ``R = var I``), the reset and the commit of a
+    correction ``dx`` with gain ``gain`` (n × m), ``ph = P Hᵀ`` and ``hm = H`` (m × n); the
+    state is changed only on :data:`ST_OK`.
+    """
+    n = p.shape[0]
+    m = hm.shape[0]
+    # Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, with I − K H applied as a rank-m correction:
     # T = P − K (H P) (H P = phᵀ, P symmetric), then T (I − K H)ᵀ = T − (T Hᵀ) Kᵀ
     t = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            t[i, j] = p[i, j] - (gain[i, 0] * ph[j, 0] + gain[i, 1] * ph[j, 1])
-    th = np.empty((n, 2))
+            acc = p[i, j]
+            for c in range(m):
+                acc -= gain[i, c] * ph[j, c]
+            t[i, j] = acc
+    th = np.empty((n, m))
     _matmul_t(t, hm, th)
     pn = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            pn[i, j] = (
-                t[i, j]
-                - (th[i, 0] * gain[j, 0] + th[i, 1] * gain[j, 1])
-                + var * (gain[i, 0] * gain[j, 0] + gain[i, 1] * gain[j, 1])
-            )
+            acc = t[i, j]
+            kk = 0.0
+            for c in range(m):
+                acc -= th[i, c] * gain[j, c]
+                kk += gain[i, c] * gain[j, c]
+            pn[i, j] = acc + var * kk
     # reset Jacobian on the attitude block: G P Gᵀ with G = I − ½[δθ̂×] in the corner (rows and
     # columns 0–2 change, the rest of P is unchanged)
     g = np.empty((3, 3))
@@ -863,17 +971,200 @@ def update_vector(
     xn[Q : Q + 4] = _qmul(x[Q : Q + 4], dq)
     for i in range(3):
         xn[W + i] += dx[3 + i]
-        if cols[0] >= 0:
-            xn[TAU + i] += dx[cols[0] + i]
-        if cols[1] >= 0:
-            xn[M + i] += dx[cols[1] + i]
-        if cols[2] >= 0:
-            xn[BETA + i] += dx[cols[2] + i]
-    out[1] = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
-    out[2] = iterations
+    for b in range(len(_BLOCK_AT)):
+        if cols[b] >= 0:
+            at = _BLOCK_AT[b]
+            for i in range(BLOCK_SIZES[b]):
+                xn[at + i] += dx[cols[b] + i]
     if not _commit(xn, pn, x, p):
         return ST_DIVERGED
     return ST_OK
+
+
+@_jit
+def _linearise_field(
+    x: NDArray[np.float64],
+    m_t: NDArray[np.float64],
+    ref_t: NDArray[np.float64],
+    dx: NDArray[np.float64],
+    cols: NDArray[np.int64],
+    z: NDArray[np.float64],
+    hm: NDArray[np.float64],
+    h: NDArray[np.float64],
+) -> None:
+    """
+    Residual ``z = m − h`` (3), sensitivity ``hm`` (3 × n) and prediction ``h = (I + D) B_b + b_m``
+    [T] of a magnetometer reading ``m_t`` at ``x ⊞ δx`` (``B_b = dcm_bi ref_t``; :mod:`.mekf`,
+    "Magnetometer calibration"): ``∂h/∂δθ = (I + D) [B_b×] J_r(δθ)``, ``∂h/∂δb_m = I``,
+    ``∂h_i/∂δD_ij = B_b,j``.
+    """
+    q = x[Q : Q + 4].copy()
+    moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
+    if moved:
+        dq = np.empty(4)
+        _rotvec_quat(dx[0], dx[1], dx[2], dq)
+        q = _qmul(x[Q : Q + 4], dq)
+    bx, by, bz = _to_body(q, ref_t[0], ref_t[1], ref_t[2])
+    bb = np.array([bx, by, bz])
+    cf, cb, cs = cols[3], cols[4], cols[5]
+    a = np.eye(3)  # I + D
+    if cs >= 0:
+        for i in range(3):
+            for j in range(3):
+                a[i, j] += x[MAG_SCALE + 3 * i + j] + dx[cs + 3 * i + j]
+    for i in range(3):
+        acc = a[i, 0] * bb[0] + a[i, 1] * bb[1] + a[i, 2] * bb[2]
+        if cb >= 0:
+            acc += x[MAG_BIAS + i] + dx[cb + i]
+        if cf >= 0:
+            acc += x[FIELD_ERR + i] + dx[cf + i]
+        h[i] = acc
+        z[i] = m_t[i] - acc
+    sb = np.empty((3, 3))
+    _skew(sb, bx, by, bz)
+    ht = np.empty((3, 3))
+    _matmul(a, sb, ht)
+    if moved:
+        jr = np.empty((3, 3))
+        _right_jacobian(
+            dx[0], dx[1], dx[2], math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]), jr
+        )
+        t = np.empty((3, 3))
+        _matmul(ht, jr, t)
+        ht = t
+    hm[:, :] = 0.0
+    hm[:, :3] = ht
+    if cb >= 0:
+        for i in range(3):
+            hm[i, cb + i] = 1.0
+    if cf >= 0:
+        for i in range(3):
+            hm[i, cf + i] = 1.0
+    if cs >= 0:
+        for i in range(3):
+            for j in range(3):
+                hm[i, cs + 3 * i + j] = bb[j]
+
+
+@_jit
+def _gain3(
+    p: NDArray[np.float64],
+    hm: NDArray[np.float64],
+    var: float,
+    ph: NDArray[np.float64],
+    gain: NDArray[np.float64],
+    s_inv: NDArray[np.float64],
+) -> bool:
+    """
+    ``ph = P Hᵀ``, ``S = H P Hᵀ + var I₃``, ``S⁻¹`` (cofactors) into ``s_inv`` and ``K = ph S⁻¹``;
+    False for a singular or non-finite ``S``.
+    """
+    n = p.shape[0]
+    _matmul_t(p, hm, ph)
+    s = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = var if i == j else 0.0
+            for c in range(n):
+                acc += hm[i, c] * ph[c, j]
+            s[i, j] = acc
+    for i in range(3):
+        for j in range(i):
+            v = 0.5 * (s[i, j] + s[j, i])
+            s[i, j] = v
+            s[j, i] = v
+    c00 = s[1, 1] * s[2, 2] - s[1, 2] * s[2, 1]
+    c01 = s[1, 2] * s[2, 0] - s[1, 0] * s[2, 2]
+    c02 = s[1, 0] * s[2, 1] - s[1, 1] * s[2, 0]
+    det = s[0, 0] * c00 + s[0, 1] * c01 + s[0, 2] * c02
+    if not (math.isfinite(det) and det > 0.0):
+        return False
+    s_inv[0, 0] = c00 / det
+    s_inv[1, 0] = c01 / det
+    s_inv[2, 0] = c02 / det
+    s_inv[0, 1] = (s[0, 2] * s[2, 1] - s[0, 1] * s[2, 2]) / det
+    s_inv[1, 1] = (s[0, 0] * s[2, 2] - s[0, 2] * s[2, 0]) / det
+    s_inv[2, 1] = (s[0, 1] * s[2, 0] - s[0, 0] * s[2, 1]) / det
+    s_inv[0, 2] = (s[0, 1] * s[1, 2] - s[0, 2] * s[1, 1]) / det
+    s_inv[1, 2] = (s[0, 2] * s[1, 0] - s[0, 0] * s[1, 2]) / det
+    s_inv[2, 2] = (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]) / det
+    _matmul(ph, s_inv, gain)
+    return True
+
+
+@_jit
+def update_field(
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    m_t: NDArray[np.float64],
+    ref_t: NDArray[np.float64],
+    sigma_t: float,
+    cols: NDArray[np.int64],
+    gate_nis: float,
+    gate_max_sigma: float,
+    relinearise_above: float,
+    out: NDArray[np.float64],
+) -> int:
+    """
+    One magnetometer update on the reading itself (``Mekf.update_field``): ``m_t`` [T, body],
+    the reference field ``ref_t`` [T, inertial], 1σ ``sigma_t`` [T] per axis; 3-DOF NIS.
+
+    ``out`` (6) gets (NIS, correction [rad], iterations, the predicted reading's direction (3)
+    before the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or
+    :data:`ST_DIVERGED` (state unchanged).
+    """
+    n = p.shape[0]
+    z = np.empty(3)
+    hm = np.empty((3, n))
+    h = np.empty(3)
+    dx = np.zeros(n)
+    var = sigma_t * sigma_t
+    _linearise_field(x, m_t, ref_t, dx, cols, z, hm, h)
+    nh = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
+    out[1] = 0.0
+    out[2] = 0.0
+    out[3], out[4], out[5] = h[0] / nh, h[1] / nh, h[2] / nh
+    ph = np.empty((n, 3))
+    gain = np.empty((n, 3))
+    s_inv = np.empty((3, 3))
+    if not _gain3(p, hm, var, ph, gain, s_inv):
+        out[0] = math.nan
+        return ST_DIVERGED
+    nis = 0.0
+    for i in range(3):
+        for j in range(3):
+            nis += z[i] * s_inv[i, j] * z[j]
+    out[0] = nis
+    if not math.isfinite(nis):
+        return ST_DIVERGED
+    if nis > gate_nis and attitude_sigma_max(p) <= gate_max_sigma:
+        return ST_GATED
+    for i in range(n):
+        dx[i] = gain[i, 0] * z[0] + gain[i, 1] * z[1] + gain[i, 2] * z[2]
+    iterations = 1
+    if math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]) > relinearise_above:
+        zj = np.empty(3)
+        for _ in range(_MAX_ITERATIONS - 1):
+            _linearise_field(x, m_t, ref_t, dx, cols, zj, hm, h)
+            if not _gain3(p, hm, var, ph, gain, s_inv):
+                return ST_DIVERGED
+            for rr in range(3):
+                acc = zj[rr]
+                for c in range(n):
+                    acc += hm[rr, c] * dx[c]
+                zj[rr] = acc
+            step = 0.0
+            for i in range(n):
+                v = gain[i, 0] * zj[0] + gain[i, 1] * zj[1] + gain[i, 2] * zj[2]
+                if i < 3:
+                    step = max(step, abs(v - dx[i]))
+                dx[i] = v
+            iterations += 1
+            if step < _ITERATION_TOL_RAD:
+                break
+    out[1] = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    out[2] = iterations
+    return _finish_update(x, p, dx, gain, ph, hm, var, cols)
 
 
 @_jit
@@ -940,12 +1231,17 @@ def run_epochs(
     hw: NDArray[np.float64],
     mu: float,
     cols: NDArray[np.int64],
-    tau_beta: float,
+    inv_tau: NDArray[np.float64],
     biased_mag: bool,
     biased_sun: bool,
     gate_nis: float,
     gate_max_sigma: float,
     relinearise_above: float,
+    field_update: bool,
+    mag_t: NDArray[np.float64],
+    mag_ref_t: NDArray[np.float64],
+    mag_sigma_t: NDArray[np.float64],
+    gate_nis_field: float,
     max_outage_s: float,
     max_rejections: int,
     max_sigma: float,
@@ -964,7 +1260,9 @@ def run_epochs(
     ``regular`` (the caller knows everything it needs) and no re-initialisation is due
     (:func:`reinit_due`). Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``;
     ``known``: with the magnetorquer command, else with the uncommanded ``qc_unknown``; ``stale``
-    counted), then the field and the sun vector updates, then the output row. Returns the first
+    counted), then the field (``field_update``: the reading ``mag_t`` [T] with the calibration
+    states, :func:`update_field`; else its direction) and the sun vector updates, then the output
+    row. Returns the first
     epoch not run (``k_stop`` at the end); after a divergence the next one, with ``ist[LIVE]`` 0.
     ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
     """
@@ -1004,7 +1302,7 @@ def run_epochs(
                 hw,
                 mu,
                 cols,
-                tau_beta,
+                inv_tau,
             )
             if status != ST_OK:
                 break
@@ -1016,19 +1314,33 @@ def run_epochs(
                 if m == 0:
                     if not has_mag[k]:
                         continue
-                    status = update_vector(
-                        x,
-                        p,
-                        mag_b[k],
-                        mag_ref[k],
-                        mag_sigma[k],
-                        biased_mag,
-                        cols,
-                        gate_nis,
-                        gate_max_sigma,
-                        relinearise_above,
-                        upd,
-                    )
+                    if field_update:
+                        status = update_field(
+                            x,
+                            p,
+                            mag_t[k],
+                            mag_ref_t[k],
+                            mag_sigma_t[k],
+                            cols,
+                            gate_nis_field,
+                            gate_max_sigma,
+                            relinearise_above,
+                            upd,
+                        )
+                    else:
+                        status = update_vector(
+                            x,
+                            p,
+                            mag_b[k],
+                            mag_ref[k],
+                            mag_sigma[k],
+                            biased_mag,
+                            cols,
+                            gate_nis,
+                            gate_max_sigma,
+                            relinearise_above,
+                            upd,
+                        )
                 else:
                     if not has_sun[k]:
                         continue

@@ -51,6 +51,12 @@ Sensor noise
     used cells, the uncalibrated cell spread) is not white and is not inflated into σ: with
     ``MekfConfig.observation_bias_sigma_rad > 0`` the filter estimates it as a Gauss–Markov
     bias of the ``sun`` observations (:mod:`ipss_ros.core.attitude.mekf`, "Observation bias").
+    With a magnetometer calibration state (``MekfConfig.field_update``) the reading itself [T]
+    updates the filter, with ``σ² = σ_B² + σ_field²`` per axis: ``field_model_error_t`` is the
+    white part of the reference field's own error (crustal and external fields IGRF lacks);
+    its correlated part is the filter's Gauss–Markov state ``e_f`` when
+    ``MekfConfig.field_error_sigma_t > 0``. A re-initialisation keeps the calibration the
+    filter had (the QUEST of the re-initialisation uses the raw field direction).
 """
 
 from __future__ import annotations
@@ -97,6 +103,9 @@ class PipelineConfig:
     :param uncommanded_disturbance_noise_nm_rt_s: random-walk density of the disturbance
         torque while no fresh magnetorquer command is known [N·m/√s]: the control torque
         (~2e-6 N·m, changing by ~2e-9 N·m/s) is then part of the disturbance.
+    :param field_model_error_t: 1σ per axis of the reference field's own error [T] (crustal and
+        external fields IGRF lacks), added in quadrature to ``magnetometer_noise_t`` in the
+        field update (``MekfConfig.field_update``; module docstring, "Sensor noise").
     """
 
     mekf: MekfConfig
@@ -110,6 +119,7 @@ class PipelineConfig:
     orbit_max_extrapolation_s: float = 30.0
     dipole_command_timeout_s: float = 5.0
     uncommanded_disturbance_noise_nm_rt_s: float = 3e-8
+    field_model_error_t: float = 0.0
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
@@ -124,8 +134,19 @@ class PipelineConfig:
         ):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0.0):
                 raise ConfigError(key, 'must be finite and > 0')
-        if not (math.isfinite(self.sun_model_error_rad) and self.sun_model_error_rad >= 0.0):
-            raise ConfigError('sun_model_error_rad', 'must be finite and >= 0')
+        for key in ('sun_model_error_rad', 'field_model_error_t'):
+            if not (math.isfinite(getattr(self, key)) and getattr(self, key) >= 0.0):
+                raise ConfigError(key, 'must be finite and >= 0')
+
+    @property
+    def field_sigma_t(self) -> float:
+        """1σ per axis of the field update [T]: the magnetometer noise and the field model's error in quadrature."""
+        return math.hypot(self.magnetometer_noise_t, self.field_model_error_t)
+
+    @property
+    def nis_dof(self) -> dict[str, int]:
+        """Degrees of freedom of the NIS of each update label (the field update has 3)."""
+        return {'sun': 2, 'mag': 3 if self.mekf.field_update else 2}
 
 
 @dataclass(frozen=True)
@@ -310,12 +331,18 @@ def epoch_table(
     field_i_t: FloatArray,
     sub_r_i_m: FloatArray,
     sub_has_r: NDArray[np.bool_],
+    mag_t: FloatArray | None = None,
+    mag_ref_t: FloatArray | None = None,
+    mag_sigma_t: FloatArray | None = None,
 ) -> EpochTable:
     """
     The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
-    (per piece the field ``field_i_t`` [T] where needed, per substep the position or not).
+    (per piece the field ``field_i_t`` [T] where needed, per substep the position or not; the
+    readings in tesla ``mag_t``, the reference ``mag_ref_t`` [T] and ``mag_sigma_t`` [T] for the
+    field update, zero when not given).
     """
     c = np.ascontiguousarray
+    n = np.asarray(stamp_ns).size
     return EpochTable(
         stamp_ns=c(stamp_ns, dtype=np.int64),
         start_ns=pieces.ep_start_ns,
@@ -324,6 +351,13 @@ def epoch_table(
         mag_b=c(mag_b, dtype=float),
         mag_ref_i=c(mag_ref_i, dtype=float),
         mag_sigma_rad=c(mag_sigma_rad, dtype=float),
+        mag_t=c(np.zeros((n, 3)) if mag_t is None else mag_t, dtype=float).reshape(-1, 3),
+        mag_ref_t=c(np.zeros((n, 3)) if mag_ref_t is None else mag_ref_t, dtype=float).reshape(
+            -1, 3
+        ),
+        mag_sigma_t=c(np.zeros(n) if mag_sigma_t is None else mag_sigma_t, dtype=float).reshape(
+            -1
+        ),
         has_sun=c(has_sun, dtype=bool),
         sun_b=c(sun_b, dtype=float),
         sun_ref_i=c(sun_ref_i, dtype=float),
@@ -360,6 +394,9 @@ class AttitudePipeline:
             {}
         )  # kind -> (stamp, b, ref, sigma)
         self._commands: list[tuple[int, FloatArray]] = []  # (stamp, dipole [A·m²]) in stamp order
+        self._calibration: tuple[FloatArray, FloatArray] | None = (
+            None  # kept across re-initialisations
+        )
 
     # --- input ------------------------------------------------------------------------------
 
@@ -442,11 +479,15 @@ class AttitudePipeline:
         return None if state is None else state[0]
 
     def _epoch_table(
-        self, stamp: int, obs: dict[str, tuple[FloatArray, FloatArray, float]]
+        self,
+        stamp: int,
+        obs: dict[str, tuple[FloatArray, FloatArray, float]],
+        raw: tuple[FloatArray, FloatArray] | None = None,
     ) -> EpochTable:
         """
         The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
-        command stamps, with this pipeline's orbit and references, and the observations.
+        command stamps, with this pipeline's orbit and references, and the observations
+        (``raw``: the magnetometer reading and the reference field [T]).
         """
         t0 = self.filter.t_ns
         assert t0 is not None
@@ -486,6 +527,9 @@ class AttitudePipeline:
             field_i_t=field,
             sub_r_i_m=sub_r,
             sub_has_r=sub_has_r,
+            mag_t=zero if raw is None else raw[0][None, :],
+            mag_ref_t=zero if raw is None else raw[1][None, :],
+            mag_sigma_t=np.array([self.cfg.field_sigma_t]),
         )
 
     def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs) -> int:
@@ -530,6 +574,7 @@ class AttitudePipeline:
         if (
             not self.filter.initialised
         ):  # diverged: a fresh filter, initialised from QUEST at the next epoch
+            self._calibration = self.filter.calibration()
             self.filter = Mekf(self.cfg.mekf)
         return k_next
 
@@ -581,10 +626,12 @@ class AttitudePipeline:
             return None
         sun_i, mag_i = self.references.vectors_i(stamp, r, v)
         obs: dict[str, tuple[FloatArray, FloatArray, float]] = {}
+        raw = None
         for m in group:
             if m.kind == 'mag':
                 unit, sigma = mag_observation(self.cfg, m.vector_b)
                 obs['mag'] = (unit[0], mag_i / float(np.linalg.norm(mag_i)), float(sigma[0]))
+                raw = (m.vector_b, mag_i)
             else:
                 obs['sun'] = (
                     m.vector_b,
@@ -605,7 +652,7 @@ class AttitudePipeline:
                 else None
             )
         out = EpochOutputs.empty(1)
-        self.run_epochs(self._epoch_table(stamp, obs), 0, 1, out)
+        self.run_epochs(self._epoch_table(stamp, obs, raw), 0, 1, out)
         if not out.emitted[0]:  # diverged (counted)
             return None
         rot = quat_to_dcm(out.q_ib[0])
@@ -653,8 +700,10 @@ class AttitudePipeline:
         if sol is None:
             return False
         assert sol.q_ib is not None and sol.cov_rad2 is not None
+        calibration = self.filter.calibration() or self._calibration
         self.filter = Mekf(self.cfg.mekf)
         self.filter.initialise(
+            calibration=calibration,
             t_ns=stamp,
             q_ib=sol.q_ib,
             p_theta_rad2=sol.cov_rad2,
