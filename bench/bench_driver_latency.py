@@ -471,7 +471,8 @@ def main() -> int:
         rows += [('step', r) for r in steps[name]]
         for label, r in rows:
             print(
-                f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} {100 * r.delivered:>8.1f} '
+                f'{name:<12} {label:>8} {r.rate_hz:>8.0f} {r.sent:>6} {r.received:>6} '
+                f'{100 * r.delivered:>8.1f} '
                 f'{r.pct(50):>8.3f} {r.pct(90):>8.3f} {r.pct(99):>8.3f} '
                 f'{max(r.latency_ms, default=float("nan")):>8.3f} {r.cpu_us_per_reply:>7.0f}'
             )

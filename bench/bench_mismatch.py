@@ -32,11 +32,11 @@ filter told the commanded dipole). Cases:
 * ``all_no_field``: every group except the geomagnetic model error; ``all``: every group
   (150 nT RMS field error); ``all_field300``: every group with a 300 nT RMS field error.
 
-Printed per case and orbit: attitude error mean / p95 / max after ``--settle-s`` and per-axis
-roll / pitch / yaw means [deg], rate error [deg/s], time to < 1° and until it stays < 1° and
-< 0.5° [s], the mean NEES (3 DOF) and NIS (sun 2 DOF, field 3 with the calibrated field update) with the 99 % band of each
-mean (the effective number of independent samples accounts for their correlation) — then a
-Markdown summary over the orbits (range) for the README. Results are appended as JSON lines
+Printed per case and orbit: attitude error mean / p95 / max after ``--settle-s`` and per-axis roll
+/ pitch / yaw means [deg], rate error [deg/s], time to < 1° and until it stays < 1° and < 0.5° [s],
+the mean NEES (3 DOF) and NIS (sun 2 DOF, field 3 with the calibrated field update) with the 99 %
+band of each mean (the effective number of independent samples accounts for their correlation) —
+then a Markdown summary over the orbits (range) for the README. Results are appended as JSON lines
 to ``--out`` as they finish, so a long run can be stopped and its finished cases kept.
 
 Usage: ``python bench/bench_mismatch.py [--hours 24] [--jobs 2] [--cases all baseline ...]
@@ -129,7 +129,8 @@ def _span(values: list[float], fmt: str, unit: str = '') -> str:
 def markdown(results: list[RunResult], cases: list[str]) -> str:
     """One row per case: the range over the orbits of each figure."""
     lines = [
-        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° after | stays < 1° after | stays < 0.5° after '
+        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° '
+        'after | stays < 1° after | stays < 0.5° after '
         '| NEES (3) | NEES in its 99 % band | NIS sun (2) / field (3) |',
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]

@@ -145,11 +145,11 @@ def predict(
         inertia=cfg.inertia,
         substeps=1,
     )
-    x[Q : Q + 4], x[W : W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
-    x[BETA : BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
+    x[Q: Q + 4], x[W: W + 3] = quat_normalize(st.q_ib), st.omega_b_rad_s
+    x[BETA: BETA + 3] *= math.exp(-dt / cfg.observation_bias_time_constant_s)
     if cfg.residual_dipole_time_constant_s > 0.0:
-        x[M : M + 3] *= math.exp(-dt / cfg.residual_dipole_time_constant_s)
-    x[FIELD_ERR : FIELD_ERR + 3] *= math.exp(-dt / cfg.field_error_time_constant_s)
+        x[M: M + 3] *= math.exp(-dt / cfg.residual_dipole_time_constant_s)
+    x[FIELD_ERR: FIELD_ERR + 3] *= math.exp(-dt / cfg.field_error_time_constant_s)
     p = phi @ p @ phi.T + qd
     return x, 0.5 * (p + p.T)
 
@@ -229,8 +229,8 @@ def update(
     g[:3, :3] = np.eye(3) - 0.5 * skew(dx[:3])
     p = g @ p @ g.T
     x = x.copy()
-    x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
-    x[W : W + 3] += dx[3:6]
+    x[Q: Q + 4] = quat_normalize(quat_multiply(x[Q: Q + 4], rotvec_to_quat(dx[:3])))
+    x[W: W + 3] += dx[3:6]
     for block, at in (
         (cfg.disturbance_slice, TAU),
         (cfg.dipole_slice, M),
@@ -240,7 +240,7 @@ def update(
         (cfg.field_error_slice, FIELD_ERR),
     ):
         if block.stop > block.start:
-            x[at : at + block.stop - block.start] += dx[block]
+            x[at: at + block.stop - block.start] += dx[block]
     return x, 0.5 * (p + p.T), nis, True
 
 
@@ -248,22 +248,22 @@ def _linearise_field(
     cfg: MekfConfig, x: np.ndarray, m: np.ndarray, ref: np.ndarray, dx: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residual ``m − h`` and 3×n sensitivity of the field model at ``x ⊞ δx``."""
-    q = quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q : Q + 4]
+    q = quat_multiply(x[Q: Q + 4], rotvec_to_quat(dx[:3])) if np.any(dx[:3]) else x[Q: Q + 4]
     b_b = dyn.rotate_to_body(q, ref)
     a = np.eye(3)
     bias = np.zeros(3)
     hm = np.zeros((3, cfg.n_error))
     if cfg.estimate_magnetometer_scale:
         s = cfg.magnetometer_scale_slice
-        a = a + (x[MAG_SCALE : MAG_SCALE + 9] + dx[s]).reshape(3, 3)
+        a = a + (x[MAG_SCALE: MAG_SCALE + 9] + dx[s]).reshape(3, 3)
         hm[:, s] = np.kron(np.eye(3), b_b[None, :])  # ∂(D B)_i / ∂D_ij = B_j
     if cfg.estimate_magnetometer_bias:
         s = cfg.magnetometer_bias_slice
-        bias = x[MAG_BIAS : MAG_BIAS + 3] + dx[s]
+        bias = x[MAG_BIAS: MAG_BIAS + 3] + dx[s]
         hm[:, s] = np.eye(3)
     if cfg.estimate_field_error:
         s = cfg.field_error_slice
-        bias = bias + x[FIELD_ERR : FIELD_ERR + 3] + dx[s]
+        bias = bias + x[FIELD_ERR: FIELD_ERR + 3] + dx[s]
         hm[:, s] = np.eye(3)
     hm[:, :3] = a @ skew(b_b) @ _right_jacobian(dx[:3])
     return m - (a @ b_b + bias), hm
@@ -272,7 +272,11 @@ def _linearise_field(
 def update_field(
     cfg: MekfConfig, x: np.ndarray, p: np.ndarray, m: np.ndarray, ref: np.ndarray, sigma_t: float
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """One magnetometer update on the reading [T] (3-DOF gate, iterated EKF, Joseph form, reset)."""
+    """
+    One magnetometer update on the reading [T].
+
+    (3-DOF gate, iterated EKF, Joseph form, reset).
+    """
     n = cfg.n_error
     rr = sigma_t**2 * np.eye(3)
     dx = np.zeros(n)
@@ -315,8 +319,8 @@ def _finish(
     g[:3, :3] = np.eye(3) - 0.5 * skew(dx[:3])
     p = g @ p @ g.T
     x = x.copy()
-    x[Q : Q + 4] = quat_normalize(quat_multiply(x[Q : Q + 4], rotvec_to_quat(dx[:3])))
-    x[W : W + 3] += dx[3:6]
+    x[Q: Q + 4] = quat_normalize(quat_multiply(x[Q: Q + 4], rotvec_to_quat(dx[:3])))
+    x[W: W + 3] += dx[3:6]
     for block, at in (
         (cfg.disturbance_slice, TAU),
         (cfg.dipole_slice, M),
@@ -326,5 +330,5 @@ def _finish(
         (cfg.field_error_slice, FIELD_ERR),
     ):
         if block.stop > block.start:
-            x[at : at + block.stop - block.start] += dx[block]
+            x[at: at + block.stop - block.start] += dx[block]
     return x, 0.5 * (p + p.T), nis, True

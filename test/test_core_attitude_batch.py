@@ -89,11 +89,13 @@ MAG_SCALE = np.array([[0.015, 0.006, -0.01], [-0.006, -0.01, 0.008], [0.01, -0.0
 @pytest.mark.parametrize('variant', sorted(CONFIGS))
 def test_filter_steps_follow_the_numpy_oracle(variant: str) -> None:
     """
-    The filter (Mekf, i.e. the compiled steps) against the small numpy oracle of
-    ``test/mekf_oracle.py`` (scipy's Van Loan exponential, the simulator's RK4, numpy solves),
-    step by step on the MEKF tests' truth scenario, with every optional state, gated outliers and
-    the iterated update after a 20° initialisation (the 'calibrated' variant: the magnetometer's
-    field update on a biased, scaled reading).
+    Check that the filter.
+
+    (Mekf, i.e. the compiled steps) against the small numpy oracle of ``test/mekf_oracle.py``
+    (scipy's Van Loan exponential, the simulator's RK4, numpy solves), step by step on the MEKF
+    tests' truth scenario, with every optional state, gated outliers and the iterated update after
+    a 20° initialisation (the 'calibrated' variant: the magnetometer's field update on a biased,
+    scaled reading).
     """
     cfg = mekf.MekfConfig(inertia=tm.FILTER_INERTIA, **CONFIGS[variant])
     calibrated = cfg.field_update

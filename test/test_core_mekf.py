@@ -135,10 +135,12 @@ def simulate(
     mag_scale: np.ndarray | None = None,
 ) -> Truth:
     """
-    1 Hz truth: Earth-pointing start (3° off, small nutation), gravity gradient (true inertia),
-    optional residual dipole, constant body torque, white torque noise (ZOH per 1 s step, std
-    q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer (with an
-    optional bias ``mag_bias_t`` [T] and scale matrix ``mag_scale`` D: ``(I + D) B_b + b_m``).
+    1 Hz truth: Earth-pointing start (3° off, small nutation), gravity gradient.
+
+    (true inertia), optional residual dipole, constant body torque, white torque noise (ZOH per 1 s
+    step, std q_τ/√1 s) and random-walk disturbance (std q_d √1 s per step); sun and magnetometer
+    (with an optional bias ``mag_bias_t`` [T] and scale matrix ``mag_scale`` D: ``(I + D) B_b +
+    b_m``).
     """
     rng = np.random.default_rng(seed)
     n = int(duration_s) + 1

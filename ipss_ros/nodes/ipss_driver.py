@@ -434,7 +434,8 @@ class IpssDriverLogic(NodeLogic):
         if aid.usable is not None:  # cull
             keep = aid.usable if usable is None else [a and b for a, b in zip(usable, aid.usable)]
             result = self._fit(stamp_ns, voltage_v, temp_c, keep, None)
-            # culling that leaves too few cells, or only dark ones, must not decide: the threshold mode does
+            # culling that leaves too few cells, or only dark ones, must not decide: the threshold
+            # mode does
             if result.reason not in CULL_FALLBACK_REASONS:
                 return result, 'culled'
             if (

@@ -221,7 +221,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'field_model_error_t',
         5e-8,
         "1-sigma per axis of the reference field's own error (crustal and external "
-        "fields IGRF lacks), added in quadrature to magnetometer_noise_t in the field update [T]",
+        'fields IGRF lacks), added in quadrature to magnetometer_noise_t in the field update [T]',
         (0.0, 1e-4),
         _RO,
     ),
@@ -229,7 +229,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'field_error_sigma_t',
         1e-7,
         "steady-state 1-sigma per axis of the reference field's error estimated as a "
-        "first-order Gauss-Markov state (needs a magnetometer calibration state); 0 = not estimated [T]",
+        'first-order Gauss-Markov state (needs a magnetometer calibration state); 0 = not '
+        'estimated [T]',
         (0.0, 1e-5),
         _RO,
     ),

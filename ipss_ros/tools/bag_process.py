@@ -272,9 +272,7 @@ def _replace_rows(res: SunEstimateBatch, rows: NDArray[np.int64], new: SunEstima
 
 
 def aid_events(reader: BagReader, records: Sequence[Any], kind: str) -> list[AidEvent]:
-    """
-    Return recorded ``attitude`` (``kind`` 'attitude') or ``gnss/odom`` ('fix') messages as events.
-    """
+    """Return recorded ``attitude`` (``kind`` 'attitude') or ``gnss/odom`` ('fix') as events."""
     out = []
     for m in records:
         msg = reader.deserialize(m)
@@ -867,7 +865,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     drops = ', '.join(f'{k} {v}' for k, v in sorted(rep.drops.items())) or 'none'
     reasons = ', '.join(f'{k} {v}' for k, v in sorted(rep.reasons.items()))
     print(
-        f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames dropped: {drops})'
+        f'wrote {rep.out}: {rep.frames} frames, {rep.sun_vectors} sun vectors ({reasons}; frames '
+        f'dropped: {drops})'
         + (f', {rep.albedo_aided} frames with the albedo aiding' if rep.albedo_aided else '')
         + (f' (aiding inputs dropped: {rep.aid_drops})' if rep.aid_drops else '')
         + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '')

@@ -101,8 +101,9 @@ over a prediction) instead of a random walk: a dipole that varies around the orb
 the illumination (the thermal state of the harness and the batteries) around a mean that the
 updates keep re-estimating.
 
-Magnetometer calibration (optional, ``estimate_magnetometer_bias`` / ``estimate_magnetometer_scale``)
+Magnetometer calibration (optional)
 ----------------------------------------------------------------------------------------------------
+Enabled by ``estimate_magnetometer_bias`` and ``estimate_magnetometer_scale``.
 A COTS magnetometer on a small satellite reads ``m = (I + D) B_b + b_m + v`` with a bias ``b_m``
 of hundreds of nT, and in ``D`` scale-factor errors of 1–2 % (300–1000 nT of a 20–50 µT field),
 non-orthogonality and a mounting misalignment of 0.5–1° (the antisymmetric part of ``D``):
@@ -209,7 +210,7 @@ DEFAULT_GATE_NIS = -2.0 * math.log(1.0 - 0.999)
 
 def gate_for_dof(gate_nis_2dof: float, dof: int) -> float:
     """
-    The χ²(``dof``) quantile at the probability that ``gate_nis_2dof`` has for χ²(2).
+    Return the χ²(``dof``) quantile at the probability that ``gate_nis_2dof`` has for χ²(2).
 
     :param gate_nis_2dof: a 2-DOF gate (> 0).
     :param dof: degrees of freedom of the other test.
@@ -424,22 +425,29 @@ class MekfConfig:
 
     @property
     def field_update(self) -> bool:
-        """Whether the magnetometer updates with its reading in tesla (a calibration state is estimated)."""
+        """
+        Whether the magnetometer updates with its reading in tesla.
+
+        (a calibration state is estimated).
+        """
         return self.estimate_magnetometer_bias or self.estimate_magnetometer_scale
 
     @property
     def gate_nis_field(self) -> float:
         """
-        The gate of the 3-DOF field update: the χ²(3) quantile at the probability ``gate_nis``
-        has for χ²(2) (``1 − exp(−gate/2)``).
+        Return the gate of the 3-DOF field update.
+
+        The χ²(3) quantile at the probability ``gate_nis`` has for χ²(2) (``1 − exp(−gate/2)``).
         """
         return gate_for_dof(self.gate_nis, 3)
 
     @property
     def decay_rates(self) -> FloatArray:
         """
-        ``1/τ`` per optional block (:data:`~ipss_ros.core.attitude.mekf_kernel.OPTIONAL_BLOCKS`
-        order; 0 for a random walk or a block not estimated): the kernel's ``inv_tau``.
+        ``1/τ`` per optional block.
+
+        (:data:`~ipss_ros.core.attitude.mekf_kernel.OPTIONAL_BLOCKS` order; 0 for a random walk or
+        a block not estimated): the kernel's ``inv_tau``.
         """
         rates = np.zeros(len(kern.OPTIONAL_BLOCKS))
         if self.estimate_residual_dipole and self.residual_dipole_time_constant_s > 0.0:
@@ -458,9 +466,11 @@ class MekfConfig:
     @property
     def n_error(self) -> int:
         """
-        Dimension of the error state: 6, plus 3 for each of the disturbance torque, the
-        residual dipole, the observation bias, the field error and the magnetometer bias, and 9
-        for the magnetometer scale matrix, where estimated.
+        Dimension of the error state.
+
+        6, plus 3 for each of the disturbance torque, the residual dipole, the observation bias,
+        the field error and the magnetometer bias, and 9 for the magnetometer scale matrix, where
+        estimated.
         """
         return (
             6
@@ -478,8 +488,9 @@ class MekfConfig:
     @property
     def state_columns(self) -> NDArray[np.int64]:
         """
-        First error-state column of ``δτ_d``, ``δm_r``, ``δβ``, ``δe_f``, ``δb_m`` and ``δD`` (−1 where not
-        estimated): the layout argument of the compiled steps
+        First error-state column of ``δτ_d``, ``δm_r``, ``δβ``, ``δe_f``, ``δb_m`` and ``δD``.
+
+        (−1 where not estimated): the layout argument of the compiled steps
         (:func:`~ipss_ros.core.attitude.mekf_kernel.error_columns`, where the layout is defined).
         """
         return kern.error_columns(
@@ -497,8 +508,10 @@ class MekfConfig:
 
     def magnetometer_scale_shape(self) -> FloatArray:
         """
-        The 9×9 covariance shape of ``vec(D)``: ``σ_s² Π_sym + 2 σ_δ² Π_anti`` (the projectors on
-        symmetric and antisymmetric matrices; ``δ_z = (D_10 − D_01)/2`` then has variance ``σ_δ²``).
+        Return the 9×9 covariance shape of ``vec(D)``.
+
+        ``σ_s² Π_sym + 2 σ_δ² Π_anti`` (the projectors on symmetric and antisymmetric matrices;
+        ``δ_z = (D_10 − D_01)/2`` then has variance ``σ_δ²``).
         """
         swap = np.zeros((9, 9))
         for i in range(3):
@@ -527,7 +540,11 @@ class MekfConfig:
 
     @property
     def calibration_slice(self) -> slice:
-        """The magnetometer calibration blocks together (``δb_m`` then ``δD``; empty when neither is estimated)."""
+        """
+        Return the magnetometer calibration blocks together.
+
+        (``δb_m`` then ``δD``; empty when neither is estimated).
+        """
         b, d = self.magnetometer_bias_slice, self.magnetometer_scale_slice
         parts = [x for x in (b, d) if x.stop > x.start]
         return (
@@ -570,16 +587,17 @@ class FilterState:
     :param t_ns: stamp [ns].
     :param q_ib: body w.r.t. inertial, ``[x, y, z, w]``, unit, ``w ≥ 0``.
     :param omega_b_rad_s: body rate w.r.t. the inertial frame, body axes [rad/s].
-    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ [rad]),
-        (δe_f [T]), (δb_m [T]), (δD [-], 9)]``.
+    :param cov: ``n × n`` covariance of ``[δθ_b [rad], δω [rad/s], (δτ [N·m]), (δm_r [A·m²]), (δβ
+        [rad]), (δe_f [T]), (δb_m [T]), (δD [-], 9)]``.
     :param disturbance_b_nm: estimated body disturbance torque [N·m]; ``None`` when not estimated.
     :param observation_bias_b: estimated bias of the biased vector sensor (body frame, the
         additive error of its unit vector [rad]); ``None`` when not estimated.
     :param residual_dipole_b_am2: estimated residual magnetic dipole [A·m²] (body frame);
         ``None`` when not estimated.
-    :param magnetometer_bias_t: estimated magnetometer bias [T] (body axes); ``None`` when not estimated.
-    :param magnetometer_scale: estimated magnetometer matrix ``D`` (3×3, reading ``(I + D) B_b + b_m``);
-        ``None`` when not estimated.
+    :param magnetometer_bias_t: estimated magnetometer bias [T] (body axes); ``None`` when not
+        estimated.
+    :param magnetometer_scale: estimated magnetometer matrix ``D`` (3×3, reading ``(I + D) B_b +
+        b_m``); ``None`` when not estimated.
     """
 
     t_ns: int
@@ -835,7 +853,8 @@ def error_state_jacobian(
     :param residual_dipole_time_constant_s: Gauss–Markov time constant of the residual dipole
         (block ``−I/τ_m``) [s]; 0: a random walk.
     :param estimate_magnetometer_bias: with the magnetometer bias (3 zero columns and rows).
-    :param estimate_magnetometer_scale: with the magnetometer scale matrix (9 zero columns and rows).
+    :param estimate_magnetometer_scale: with the magnetometer scale matrix (9 zero columns and
+        rows).
     :param field_error_time_constant_s: with the field-error state, its time constant [s] (block
         ``−I/τ_f``); ``None`` without it.
     :returns: ``F`` (n × n, n = 6 … 27).
@@ -913,9 +932,9 @@ def discretise(
     With ``E[w wᵀ] = Q_c δ(t)``, as the prediction forms them
     (:func:`~ipss_ros.core.attitude.mekf_kernel.discretise`).
 
-    :param f: ``n × n`` error-state Jacobian of this filter's structure (:func:`error_state_jacobian`:
-        rows 0–5 with entries in the first ``dense_cols`` columns only, the rows from 6 on zero
-        but for their diagonal).
+    :param f: ``n × n`` error-state Jacobian of this filter's structure
+        (:func:`error_state_jacobian`: rows 0–5 with entries in the first ``dense_cols`` columns
+        only, the rows from 6 on zero but for their diagonal).
     :param qc: ``n × n`` continuous process-noise density.
     :param dt_s: interval [s] (> 0).
     :param dense_cols: columns rows 0–5 may couple to (default all).
@@ -1101,14 +1120,14 @@ class Mekf:
         q = quat_normalize(x[kern.Q: kern.Q + 4])
         w = x[kern.W: kern.W + 3].copy()
         p = self._p.copy()
-        tau = x[kern.TAU : kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
-        beta = x[kern.BETA : kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
-        m_r = x[kern.M : kern.M + 3].copy() if cfg.estimate_residual_dipole else None
+        tau = x[kern.TAU: kern.TAU + 3].copy() if cfg.estimate_disturbance_torque else None
+        beta = x[kern.BETA: kern.BETA + 3].copy() if cfg.estimate_observation_bias else None
+        m_r = x[kern.M: kern.M + 3].copy() if cfg.estimate_residual_dipole else None
         b_m = (
-            x[kern.MAG_BIAS : kern.MAG_BIAS + 3].copy() if cfg.estimate_magnetometer_bias else None
+            x[kern.MAG_BIAS: kern.MAG_BIAS + 3].copy() if cfg.estimate_magnetometer_bias else None
         )
         d_m = (
-            x[kern.MAG_SCALE : kern.MAG_SCALE + 9].reshape(3, 3).copy()
+            x[kern.MAG_SCALE: kern.MAG_SCALE + 9].reshape(3, 3).copy()
             if cfg.estimate_magnetometer_scale
             else None
         )
@@ -1129,18 +1148,20 @@ class Mekf:
 
     def calibration(self) -> tuple[FloatArray, FloatArray] | None:
         """
-        The magnetometer calibration (``b_m`` [T] then ``D`` row-major, as estimated) and its
-        covariance, for :meth:`initialise` of a re-initialised filter; ``None`` when not estimated
-        or never initialised (after a divergence: the last committed estimate).
+        Return the magnetometer calibration.
+
+        (``b_m`` [T] then ``D`` row-major, as estimated) and its covariance, for :meth:`initialise`
+        of a re-initialised filter; ``None`` when not estimated or never initialised (after a
+        divergence: the last committed estimate).
         """
         cfg = self._cfg
         if not (cfg.field_update and self._calibrated):
             return None
         values = []
         if cfg.estimate_magnetometer_bias:
-            values.append(self._x[kern.MAG_BIAS : kern.MAG_BIAS + 3])
+            values.append(self._x[kern.MAG_BIAS: kern.MAG_BIAS + 3])
         if cfg.estimate_magnetometer_scale:
-            values.append(self._x[kern.MAG_SCALE : kern.MAG_SCALE + 9])
+            values.append(self._x[kern.MAG_SCALE: kern.MAG_SCALE + 9])
         s = cfg.calibration_slice
         return np.concatenate(values), self._p[s, s].copy()
 
@@ -1240,7 +1261,8 @@ class Mekf:
         ``initial_residual_dipole_sigma_am2² I``.
         :returns: the initial :class:`FilterState`.
         :raises InputError: ``invalid_stamp``, ``invalid_quaternion``, ``invalid_rate``,
-            ``invalid_torque``, ``invalid_calibration`` or ``invalid_covariance``; the previous state is kept.
+            ``invalid_torque``, ``invalid_calibration`` or ``invalid_covariance``; the previous
+            state is kept.
         """
         t = self._check_stamp(t_ns)
         q = np.asarray(q_ib, dtype=float)
@@ -1295,13 +1317,13 @@ class Mekf:
             p[cs, cs] = _spd('calibration covariance', calibration[1], size)
             at = 0
             if cfg.estimate_magnetometer_bias:
-                x[kern.MAG_BIAS : kern.MAG_BIAS + 3] = values[:3]
+                x[kern.MAG_BIAS: kern.MAG_BIAS + 3] = values[:3]
                 at = 3
             if cfg.estimate_magnetometer_scale:
-                x[kern.MAG_SCALE : kern.MAG_SCALE + 9] = values[at : at + 9]
-        x[kern.Q : kern.Q + 4] = quat_normalize(q)
-        x[kern.W : kern.W + 3] = w
-        x[kern.TAU : kern.TAU + 3] = tau
+                x[kern.MAG_SCALE: kern.MAG_SCALE + 9] = values[at: at + 9]
+        x[kern.Q: kern.Q + 4] = quat_normalize(q)
+        x[kern.W: kern.W + 3] = w
+        x[kern.TAU: kern.TAU + 3] = tau
         self._x = x
         self._p = p
         self._ist[:] = (t, t, 1, -1, -1)
@@ -1535,17 +1557,21 @@ class Mekf:
         self, *, mag_b_t: ArrayLike, ref_i_t: ArrayLike, sigma_t: float, label: str = 'mag'
     ) -> UpdateResult:
         """
-        Update with one magnetometer reading in tesla at the filter time (needs a magnetometer
-        calibration state, ``MekfConfig.field_update``; module docstring, "Magnetometer calibration").
+        Update with one magnetometer reading in tesla at the filter time.
+
+        (needs a magnetometer calibration state, ``MekfConfig.field_update``; module docstring,
+        "Magnetometer calibration").
 
         :param mag_b_t: the reading [T], body axes.
         :param ref_i_t: the reference field there [T], inertial frame (IGRF).
-        :param sigma_t: 1σ per axis [T]: the magnetometer noise and the field model's error in quadrature.
+        :param sigma_t: 1σ per axis [T]: the magnetometer noise and the field model's error in
+            quadrature.
         :param label: counter key for :attr:`stats`.
         :returns: :class:`UpdateResult` with a 3-DOF NIS (``innovation_b``: the reading's direction
             minus the predicted one).
         :raises InputError: ``not_initialised``, ``invalid_vector``, ``invalid_field`` (a reference
-            not finite or below 1 nT), ``invalid_weight``, ``no_calibration_state``; the state is unchanged.
+            not finite or below 1 nT), ``invalid_weight``, ``no_calibration_state``; the state is
+            unchanged.
         :raises FilterDiverged: the updated state is not finite / positive definite; unchanged.
         """
         t = self._require_init()

@@ -136,8 +136,9 @@ def static_column(cols: NDArray[np.int64], n: int) -> int:
 @_jit
 def dense_columns(cols: NDArray[np.int64], n: int) -> int:
     """
-    Columns ``0 … dense − 1`` are the only ones rows 0–5 of ``F`` can couple to: up to the
-    observation bias, the field error or the static blocks, whichever comes first.
+    Columns ``0 … dense − 1`` are the only ones rows 0–5 of ``F`` can couple to.
+
+    Up to the observation bias, the field error or the static blocks, whichever comes first.
     """
     for i in range(2, FIRST_STATIC_BLOCK):
         if cols[i] >= 0:
@@ -335,8 +336,10 @@ def jacobian(
     f: NDArray[np.float64],
 ) -> None:
     """
-    The error-state Jacobian ``F`` (module docstring of :mod:`.mekf`, "Propagation") into ``f``
-    (n × n, or its dynamic corner: the static blocks have no entries).
+    Return the error-state Jacobian ``F``.
+
+    (module docstring of :mod:`.mekf`, "Propagation") into ``f`` (n × n, or its dynamic corner: the
+    static blocks have no entries).
     """
     f[:, :] = 0.0
     s = np.empty((3, 3))
@@ -414,8 +417,10 @@ def _f_times(
     f: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64], dense_cols: int
 ) -> None:
     """
-    ``out = F x`` using the zero pattern of ``F``: rows 0–5 have entries in the first
-    ``dense_cols`` columns, the rows from 6 on at most their diagonal (Gauss–Markov blocks).
+    ``out = F x`` using the zero pattern of ``F``.
+
+    Rows 0–5 have entries in the first ``dense_cols`` columns, the rows from 6 on at most their
+    diagonal (Gauss–Markov blocks).
     """
     n = x.shape[0]
     m = x.shape[1]
@@ -560,7 +565,8 @@ def _sandwich_static(
     phi: NDArray[np.float64], p: NDArray[np.float64], tmp: NDArray[np.float64], nd: int
 ) -> None:
     """
-    ``P ← Φ P Φᵀ`` in place for a ``Φ`` that is the identity from row and column ``nd`` on
+    ``P ← Φ P Φᵀ`` in place for a ``Φ`` that is the identity from row and column ``nd`` on.
+
     (the static blocks; ``phi`` holds the dynamic corner ``Φ_d``, ``tmp`` is ``nd × n``): the
     corner ``Φ_d P_dd Φ_dᵀ`` and the cross block ``Φ_d P_ds``; ``P_ss`` is unchanged.
     """
@@ -603,18 +609,20 @@ def predict_piece(
     inv_tau: NDArray[np.float64],
 ) -> int:
     """
-    The prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`): the substeps
-    ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose ``sub_has_r`` is
-    False has no gravity-gradient torque: the position is not known there), then the decay of the
-    Gauss–Markov blocks over ``span_s`` (``inv_tau``: 1/τ per optional block, 0 for a random
-    walk); ``dipole`` is the commanded dipole (used with ``has_field``; the residual dipole is
-    added when estimated). The state is changed only on :data:`ST_OK`.
+    Return the prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`).
+
+    The substeps ``sub_dt`` [s] with the mid-substep positions ``sub_r`` [m] (a substep whose
+    ``sub_has_r`` is False has no gravity-gradient torque: the position is not known there), then
+    the decay of the Gauss–Markov blocks over ``span_s`` (``inv_tau``: 1/τ per optional block, 0
+    for a random walk); ``dipole`` is the commanded dipole (used with ``has_field``; the residual
+    dipole is added when estimated). The state is changed only on :data:`ST_OK`.
     """
     n = p.shape[0]
     xt = x.copy()
     pt = p.copy()
     # the static blocks (from column nd on) have no F entries and a block-diagonal Q_c: their Φ is
-    # the identity and their Q_d is dt Q_c, so F, Φ and the Q_d series cover the dynamic corner only
+    # the identity and their Q_d is dt Q_c, so F, Φ and the Q_d series cover the dynamic corner
+    # only
     nd = static_column(cols, n)
     dense = dense_columns(cols, n)
     f = np.empty((nd, nd))
@@ -958,9 +966,11 @@ def _finish_update(
     cols: NDArray[np.int64],
 ) -> int:
     """
-    The covariance update (Joseph form with ``R = var I``), the reset and the commit of a
-    correction ``dx`` with gain ``gain`` (n × m), ``ph = P Hᵀ`` and ``hm = H`` (m × n); the
-    state is changed only on :data:`ST_OK`.
+    Return the covariance update.
+
+    (Joseph form with ``R = var I``), the reset and the commit of a correction ``dx`` with gain
+    ``gain`` (n × m), ``ph = P Hᵀ`` and ``hm = H`` (m × n); the state is changed only on
+    :data:`ST_OK`.
     """
     n = p.shape[0]
     m = hm.shape[0]
@@ -1032,17 +1042,18 @@ def _linearise_field(
     h: NDArray[np.float64],
 ) -> None:
     """
-    Residual ``z = m − h`` (3), sensitivity ``hm`` (3 × n) and prediction ``h = (I + D) B_b + b_m``
-    [T] of a magnetometer reading ``m_t`` at ``x ⊞ δx`` (``B_b = dcm_bi ref_t``; :mod:`.mekf`,
-    "Magnetometer calibration"): ``∂h/∂δθ = (I + D) [B_b×] J_r(δθ)``, ``∂h/∂δb_m = I``,
-    ``∂h_i/∂δD_ij = B_b,j``.
+    Residual ``z = m − h`` (3), sensitivity ``hm`` (3 × n) and prediction ``h =.
+
+    (I + D) B_b + b_m`` [T] of a magnetometer reading ``m_t`` at ``x ⊞ δx`` (``B_b = dcm_bi
+    ref_t``; :mod:`.mekf`, "Magnetometer calibration"): ``∂h/∂δθ = (I + D) [B_b×] J_r(δθ)``,
+    ``∂h/∂δb_m = I``, ``∂h_i/∂δD_ij = B_b,j``.
     """
-    q = x[Q : Q + 4].copy()
+    q = x[Q: Q + 4].copy()
     moved = dx[0] != 0.0 or dx[1] != 0.0 or dx[2] != 0.0
     if moved:
         dq = np.empty(4)
         _rotvec_quat(dx[0], dx[1], dx[2], dq)
-        q = _qmul(x[Q : Q + 4], dq)
+        q = _qmul(x[Q: Q + 4], dq)
     bx, by, bz = _to_body(q, ref_t[0], ref_t[1], ref_t[2])
     bb = np.array([bx, by, bz])
     cf, cb, cs = cols[3], cols[4], cols[5]
@@ -1095,7 +1106,8 @@ def _gain3(
     s_inv: NDArray[np.float64],
 ) -> bool:
     """
-    ``ph = P Hᵀ``, ``S = H P Hᵀ + var I₃``, ``S⁻¹`` (cofactors) into ``s_inv`` and ``K = ph S⁻¹``;
+    ``ph = P Hᵀ``, ``S = H P Hᵀ + var I₃``, ``S⁻¹`` (cofactors) into ``s_inv`` and ``K = ph S⁻¹``.
+
     False for a singular or non-finite ``S``.
     """
     n = p.shape[0]
@@ -1145,8 +1157,10 @@ def update_field(
     out: NDArray[np.float64],
 ) -> int:
     """
-    One magnetometer update on the reading itself (``Mekf.update_field``): ``m_t`` [T, body],
-    the reference field ``ref_t`` [T, inertial], 1σ ``sigma_t`` [T] per axis; 3-DOF NIS.
+    One magnetometer update on the reading itself (``Mekf.update_field``).
+
+    ``m_t`` [T, body], the reference field ``ref_t`` [T, inertial], 1σ ``sigma_t`` [T] per axis;
+    3-DOF NIS.
 
     ``out`` (6) gets (NIS, correction [rad], iterations, the predicted reading's direction (3)
     before the update). Returns :data:`ST_OK`, :data:`ST_GATED` (state unchanged) or
@@ -1293,18 +1307,19 @@ def run_epochs(
     emitted: NDArray[np.bool_],
 ) -> int:
     """
-    The filter step of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline` over the epochs
-    ``k`` … ``k_stop − 1`` of an epoch table (``pipeline.EpochTable``; the pipeline runs it for one
-    epoch, the offline batch for a day of them). An epoch is run when the filter is live, its time
-    is the epoch's ``ep_start`` (the start of its first prediction piece), the epoch is
-    ``regular`` (the caller knows everything it needs) and no re-initialisation is due
-    (:func:`reinit_due`). Per epoch: the prediction pieces (``first_piece`` … ``stop_piece``;
-    ``known``: with the magnetorquer command, else with the uncommanded ``qc_unknown``; ``stale``
-    counted), then the field (``field_update``: the reading ``mag_t`` [T] with the calibration
-    states, :func:`update_field`; else its direction) and the sun vector updates, then the output
-    row. Returns the first
-    epoch not run (``k_stop`` at the end); after a divergence the next one, with ``ist[LIVE]`` 0.
-    ``last_nis`` gets the NIS of the latest mag / sun update (left as it is when there was none).
+    Run the pipeline's filter step over the epochs ``k`` … ``k_stop − 1`` of an epoch table.
+
+    The step is that of :class:`~ipss_ros.core.attitude.pipeline.AttitudePipeline`; the table is a
+    ``pipeline.EpochTable`` (the pipeline runs it for one epoch, the offline batch for a day of
+    them). An epoch is run when the filter is live, its time is the epoch's ``ep_start`` (the start
+    of its first prediction piece), the epoch is ``regular`` (the caller knows everything it needs)
+    and no re-initialisation is due (:func:`reinit_due`). Per epoch: the prediction pieces
+    (``first_piece`` … ``stop_piece``; ``known``: with the magnetorquer command, else with the
+    uncommanded ``qc_unknown``; ``stale`` counted), then the field (``field_update``: the reading
+    ``mag_t`` [T] with the calibration states, :func:`update_field`; else its direction) and the
+    sun vector updates, then the output row. Returns the first epoch not run (``k_stop`` at the
+    end); after a divergence the next one, with ``ist[LIVE]`` 0. ``last_nis`` gets the NIS of the
+    latest mag / sun update (left as it is when there was none).
     """
     zero3 = np.zeros(3)
     upd = np.zeros(6)

@@ -155,7 +155,11 @@ class PipelineConfig:
 
     @property
     def field_sigma_t(self) -> float:
-        """1σ per axis of the field update [T]: the magnetometer noise and the field model's error in quadrature."""
+        """
+        1σ per axis of the field update [T].
+
+        The magnetometer noise and the field model's error in quadrature.
+        """
         return math.hypot(self.magnetometer_noise_t, self.field_model_error_t)
 
     @property
@@ -361,7 +365,8 @@ def epoch_table(
     mag_sigma_t: FloatArray | None = None,
 ) -> EpochTable:
     """
-    The :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``
+    Return the :class:`~ipss_ros.core.attitude.mekf.EpochTable` of the epochs and their ``pieces``.
+
     (per piece the field ``field_i_t`` [T] where needed, per substep the position or not; the
     readings in tesla ``mag_t``, the reference ``mag_ref_t`` [T] and ``mag_sigma_t`` [T] for the
     field update, zero when not given).
@@ -514,9 +519,11 @@ class AttitudePipeline:
         raw: tuple[FloatArray, FloatArray] | None = None,
     ) -> EpochTable:
         """
-        The one-epoch table of ``stamp``: the filter's prediction from its time, split at the
-        command stamps, with this pipeline's orbit and references, and the observations
-        (``raw``: the magnetometer reading and the reference field [T]).
+        Return the one-epoch table of ``stamp``.
+
+        The filter's prediction from its time, split at the command stamps, with this pipeline's
+        orbit and references, and the observations (``raw``: the magnetometer reading and the
+        reference field [T]).
         """
         t0 = self.filter.t_ns
         assert t0 is not None

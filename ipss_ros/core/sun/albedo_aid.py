@@ -439,7 +439,11 @@ class AlbedoAid:
         return payload if kind == 'view' else AidLookup(None, None, payload)
 
     def _find(self, stamp_ns: int) -> tuple[str, Any] | None:
-        """The cache entry that applies to a frame at ``stamp_ns``: ``('view' | 'geometry', payload)``."""
+        """
+        Return the cache entry that applies to a frame at ``stamp_ns``.
+
+        ``('view' | 'geometry', payload)``.
+        """
         fix = self.fix
         if fix is None or abs(stamp_ns - fix[0]) > self._pos_timeout_ns:
             return None
@@ -465,7 +469,7 @@ def _check_above_surface(r_i_m: FloatArray) -> None:
 
 
 def _check_outside_earth(r_i_m: FloatArray) -> None:
-    """Raise as :func:`ipss_ros.core.world.ephemeris.eclipse_fraction` does for a position inside the Earth."""
+    """Raise as :func:`~ipss_ros.core.world.ephemeris.eclipse_fraction` does inside the Earth."""
     rn = float(np.linalg.norm(r_i_m))
     if rn < ephemeris.WGS84_A_M:
         raise InputError('r_i_m', f'position inside the Earth (|r| = {rn:.0f} m)')
