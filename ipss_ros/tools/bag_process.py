@@ -228,7 +228,13 @@ def estimate_frames(
         driver.health is not None
     ):  # cell health across frames: the driver's sequential pass (parameter fdi)
         seq = estimate_sequence(
-            est, voltage_v=v, temp_c=t, usable=fit_usable, albedo_ratio=albedo, cfg=driver.health
+            est,
+            voltage_v=v,
+            temp_c=t,
+            usable=fit_usable,
+            albedo_ratio=albedo,
+            cfg=driver.health,
+            stamp_s=frames.stamp_ns * 1e-9,
         )
         res, excluded = seq.estimates, seq.excluded
     else:
