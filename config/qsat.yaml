@@ -136,7 +136,9 @@
     # cells stepped (the Sun moved: after fdi_track_reacquire_frames such frames the track
     # restarts there) - except a step no body rate up to fdi_max_rate_deg_s explains. Dropped
     # after fdi_track_max_gap_s without a fit on it.
-    fdi_track_confirm_frames: 10
+    # Off here (0): the track is tuned for a slowly moving Sun (Earth pointing); on the tumbling
+    # sample pass (0.6 deg/s) it refuses 5 % of good fits. 10 for an Earth-pointing satellite.
+    fdi_track_confirm_frames: 0
     fdi_track_rate_deg_s: 0.1
     fdi_track_accel_deg_s2: 0.001
     fdi_track_gate_sigma: 3.0

@@ -344,9 +344,9 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ),
     ParamSpec(
         'fdi_track_confirm_frames',
-        10,
+        0,
         'sun track: consecutive published fits on the track before it tests the frames '
-        '(0 = no track) [frames]',
+        '(0 = no track, the default: it is tuned for Earth pointing; 10 there) [frames]',
         (0, 1000000),
         _RO,
     ),
