@@ -1513,44 +1513,8 @@ class Mekf:
             cfg.relinearise_above_rad,
             out,
         )
-        if status == kern.ST_DIVERGED:
-            raise FilterDiverged(
-                'update_vector', f'non-finite NIS or updated state (NIS {out[0]})'
-            )
-        h = out[3:6]
-        innovation = b - h
-        innovation.setflags(write=False)
-        angle = float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h))
-        nis = float(out[0])
-        if status == kern.ST_GATED:
-            self._rejected[label] = self._rejected.get(label, 0) + 1
-            self._cnt[kern.CONSECUTIVE] += 1
-            return UpdateResult(
-                accepted=False,
-                reason=GATED,
-                label=label,
-                innovation_b=innovation,
-                innovation_angle_rad=angle,
-                nis=nis,
-                dof=2,
-                gate_nis=cfg.gate_nis,
-                correction_rad=0.0,
-                iterations=0,
-            )
-        self._accepted[label] = self._accepted.get(label, 0) + 1
-        self._cnt[kern.CONSECUTIVE] = 0
-        self._ist[kern.LAST_UPDATE] = t
-        return UpdateResult(
-            accepted=True,
-            reason=ACCEPTED,
-            label=label,
-            innovation_b=innovation,
-            innovation_angle_rad=angle,
-            nis=nis,
-            dof=2,
-            gate_nis=cfg.gate_nis,
-            correction_rad=float(out[1]),
-            iterations=int(out[2]),
+        return self._update_result(
+            'update_vector', status, out, b, label=label, t=t, dof=2, gate_nis=cfg.gate_nis
         )
 
     def update_field(
@@ -1602,44 +1566,55 @@ class Mekf:
             cfg.relinearise_above_rad,
             out,
         )
-        if status == kern.ST_DIVERGED:
-            raise FilterDiverged('update_field', f'non-finite NIS or updated state (NIS {out[0]})')
-        h = out[3:6]
         norm = float(np.sqrt(m @ m))
         b = m / norm if norm > 0.0 else m
+        return self._update_result(
+            'update_field', status, out, b, label=label, t=t, dof=3, gate_nis=gate
+        )
+
+    def _update_result(
+        self,
+        name: str,
+        status: int,
+        out: FloatArray,
+        b: FloatArray,
+        *,
+        label: str,
+        t: int,
+        dof: int,
+        gate_nis: float,
+    ) -> UpdateResult:
+        """
+        Count a kernel update and describe it (``out``: NIS, correction, iterations, prediction).
+
+        ``b`` is the observed direction, the innovation is ``b`` minus the predicted one.
+
+        :raises FilterDiverged: ``status`` says the kernel found the updated state not finite.
+        """
+        if status == kern.ST_DIVERGED:
+            raise FilterDiverged(name, f'non-finite NIS or updated state (NIS {out[0]})')
+        h = out[3:6]
         innovation = b - h
         innovation.setflags(write=False)
-        angle = float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h))
-        nis = float(out[0])
-        if status == kern.ST_GATED:
+        accepted = status != kern.ST_GATED
+        if accepted:
+            self._accepted[label] = self._accepted.get(label, 0) + 1
+            self._cnt[kern.CONSECUTIVE] = 0
+            self._ist[kern.LAST_UPDATE] = t
+        else:
             self._rejected[label] = self._rejected.get(label, 0) + 1
             self._cnt[kern.CONSECUTIVE] += 1
-            return UpdateResult(
-                accepted=False,
-                reason=GATED,
-                label=label,
-                innovation_b=innovation,
-                innovation_angle_rad=angle,
-                nis=nis,
-                dof=3,
-                gate_nis=gate,
-                correction_rad=0.0,
-                iterations=0,
-            )
-        self._accepted[label] = self._accepted.get(label, 0) + 1
-        self._cnt[kern.CONSECUTIVE] = 0
-        self._ist[kern.LAST_UPDATE] = t
         return UpdateResult(
-            accepted=True,
-            reason=ACCEPTED,
+            accepted=accepted,
+            reason=ACCEPTED if accepted else GATED,
             label=label,
             innovation_b=innovation,
-            innovation_angle_rad=angle,
-            nis=nis,
-            dof=3,
-            gate_nis=gate,
-            correction_rad=float(out[1]),
-            iterations=int(out[2]),
+            innovation_angle_rad=float(np.arctan2(np.linalg.norm(cross3(b, h)), b @ h)),
+            nis=float(out[0]),
+            dof=dof,
+            gate_nis=gate_nis,
+            correction_rad=float(out[1]) if accepted else 0.0,
+            iterations=int(out[2]) if accepted else 0,
         )
 
     # ------------------------------------------------------------------ the pipeline's step
