@@ -416,6 +416,10 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
                     m.data, count, strings_after_header=strings
                 )
                 assert stamp == _stamp(msg)
+                names = (msg.header.frame_id,) + ((msg.child_frame_id,) if strings else ())
+                assert bag_messages.decode_stamped(
+                    m.data, count, strings_after_header=strings
+                )[1] == names
                 if topic == '/gnss/odom':
                     expected = bag_process._odometry_doubles(msg)
                 elif topic == '/magnetometer':
@@ -451,9 +455,15 @@ def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
             angular=twist[3:6],
             twist_cov=twist[6:],
         )
+        data = reg.serialize(msg, 'nav_msgs/msg/Odometry')
         assert bag_messages.encode_odometry(
             stamp, frame_id, child, pose.tolist(), twist.tolist()
-        ) == reg.serialize(msg, 'nav_msgs/msg/Odometry')
+        ) == data
+        got_stamp, got_ids, got_values = bag_messages.decode_stamped(
+            data, 85, strings_after_header=1
+        )  # and read back, at every padding of the two strings
+        assert (got_stamp, got_ids) == (stamp, (frame_id, child))
+        np.testing.assert_array_equal(got_values, np.concatenate([pose, twist]))
 
 
 def _messages(path: Path) -> list[tuple[str, int, bytes]]:

@@ -154,10 +154,23 @@ def decode_stamped_doubles(
     """
     Decode ``(stamp_ns, the first count float64 after the header)`` of a stamped CDR message.
 
-    Fast path for a little-endian CDR message that starts with a ``std_msgs/Header``, skipping
-    ``strings_after_header`` strings first (``nav_msgs/Odometry``: its ``child_frame_id``). The
-    readers of ``_run_attitude`` use it for ``magnetometer`` (vector: 3 doubles),
-    ``magnetorquer/dipole`` (3) and ``gnss/odom`` (pose 7 + covariance 36 + twist 6).
+    :func:`decode_stamped` without the strings.
+    """
+    got = decode_stamped(data, count, strings_after_header=strings_after_header)
+    return None if got is None else (got[0], got[2])
+
+
+def decode_stamped(
+    data: bytes, count: int, *, strings_after_header: int = 0
+) -> tuple[int, tuple[str, ...], NDArray[np.float64]] | None:
+    """
+    Decode ``(stamp_ns, strings, the first count float64 after them)`` of a stamped message.
+
+    Fast path for a little-endian CDR message that starts with a ``std_msgs/Header``;
+    ``strings`` are the header's ``frame_id`` and the ``strings_after_header`` strings that
+    follow it (``nav_msgs/Odometry``: its ``child_frame_id``). ``bag_process`` reads
+    ``magnetometer`` (vector: 3 doubles), ``magnetorquer/dipole`` (3), ``gnss/odom`` and
+    ``attitude`` (pose 7 + covariance 36 + twist 6) with it.
 
     :return: None if the bytes are not plain little-endian CDR of that shape (the caller falls
         back to the full deserializer, which also reports corrupt data).
@@ -166,18 +179,20 @@ def decode_stamped_doubles(
         return None
     try:
         sec, nanosec, n_id = struct.unpack_from('<iII', data, 4)
+        strings = [data[16: 16 + n_id - 1]]
         off = 16 + n_id
         for _ in range(strings_after_header):
             off += -(off - 4) % 4
             (n_s,) = struct.unpack_from('<I', data, off)
+            strings.append(data[off + 4: off + 3 + n_s])
             off += 4 + n_s
-        off += (
-            -(off - 4) % 8
-        )  # float64 alignment (offsets count from the end of the encapsulation header)
+        # float64 alignment (offsets count from the end of the encapsulation header)
+        off += -(off - 4) % 8
         values = np.frombuffer(data, dtype='<f8', count=count, offset=off)
-    except (struct.error, ValueError):
+        text = tuple(b.decode() for b in strings)
+    except (struct.error, ValueError, UnicodeDecodeError):
         return None
-    return sec * _NS_PER_S + nanosec, values
+    return sec * _NS_PER_S + nanosec, text, values
 
 
 def _cdr_strings(*strings: str) -> bytes:

@@ -81,7 +81,7 @@ import queue
 import shutil
 import sys
 import threading
-from typing import Any
+from typing import Any, NamedTuple
 
 from ipss_ros.bag import (
     BagError,
@@ -92,7 +92,7 @@ from ipss_ros.bag import (
     stamp_ns_of,
     VECTOR3_STAMPED,
 )
-from ipss_ros.bag.messages import decode_raw_frame, decode_stamped_doubles, encode_stamped_rows
+from ipss_ros.bag.messages import decode_raw_frame, decode_stamped, encode_stamped_rows
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
 from ipss_ros.core.frames import covariance_6x6_rows
 from ipss_ros.core.stamps import StampGate
@@ -124,6 +124,12 @@ PROGRESS_MIN_MESSAGES = 20_000
 ATTITUDE_BLOCK_EPOCHS = 10_000
 
 _NS_PER_S = 1_000_000_000
+#: Columns of a ``nav_msgs/Odometry``'s doubles (:func:`_odometry_doubles`): position,
+#: orientation (x, y, z, w), twist linear.
+ODOM_POSITION = [0, 1, 2]
+ODOM_ORIENTATION = [3, 4, 5, 6]
+ODOM_LINEAR = [43, 44, 45]
+ODOM_DOUBLES = 85
 FloatArray = NDArray[np.float64]
 
 
@@ -277,34 +283,22 @@ def _replace_rows(res: SunEstimateBatch, rows: NDArray[np.int64], new: SunEstima
         getattr(res, name)[rows] = getattr(new, name)
 
 
-def aid_events(reader: BagReader, records: Sequence[Any], kind: str) -> list[AidEvent]:
-    """Return recorded ``attitude`` (``kind`` 'attitude') or ``gnss/odom`` ('fix') as events."""
-    out = []
-    for m in records:
-        msg = reader.deserialize(m)
-        p, lin = msg.pose.pose, msg.twist.twist.linear
-        if kind == 'attitude':
-            values = (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
-        else:
-            values = (p.position.x, p.position.y, p.position.z, lin.x, lin.y, lin.z)
-        out.append(
-            AidEvent(
-                m.log_time_ns,
-                kind,
-                stamp_ns_of(msg),
-                msg.header.frame_id,
-                msg.child_frame_id,
-                tuple(float(c) for c in values),
-            )
+def aid_events(records: StampedRecords, kind: str) -> list[AidEvent]:
+    """Return decoded ``attitude`` (``kind`` 'attitude') or ``gnss/odom`` ('fix') as events."""
+    cols = ODOM_ORIENTATION if kind == 'attitude' else ODOM_POSITION + ODOM_LINEAR
+    values = records.values[:, cols].tolist()
+    return [
+        AidEvent(log, kind, stamp, ids[0], ids[1], tuple(v))
+        for log, stamp, ids, v in zip(
+            records.log_ns.tolist(), records.stamp_ns.tolist(), records.frame_ids, values
         )
-    return out
+    ]
 
 
 def albedo_aiding(
     driver: Any,
-    reader: BagReader,
-    attitude_records: Sequence[Any],
-    fix_records: Sequence[Any],
+    attitude_records: StampedRecords | None,
+    fix_records: StampedRecords,
     frames: RawFrames,
 ) -> AidSequence:
     """
@@ -327,8 +321,8 @@ def albedo_aiding(
         position_timeout_s=driver.position_timeout_s,
         update_period_s=driver.albedo_update_period_s,
     )
-    events = aid_events(reader, attitude_records, 'attitude')
-    events += aid_events(reader, fix_records, 'fix')
+    events = aid_events(attitude_records, 'attitude') if attitude_records is not None else []
+    events += aid_events(fix_records, 'fix')
     return lookup_sequence(aid, driver.frames, events, frames.stamp_ns, frames.log_ns)
 
 
@@ -509,10 +503,17 @@ def _process(
             in_data.append(m.data)
     frames = gate_frames(stamps, logs, volts, temps, n_cells=driver.estimator.cells.n_cells)
     del volts, temps
+    # the fixes are decoded once, for the aiding and the attitude step
+    fixes = (
+        read_odometry(reader, aid_topics.get(gnss_in) or attitude_topics.get(gnss_in, []))
+        if gnss_in is not None and (gnss_in in aid_topics or gnss_in in attitude_topics)
+        else None
+    )
     aid = None
     if aid_topics:
-        attitude_records = aid_topics[att_in] if att_in else []
-        aid = albedo_aiding(driver, reader, attitude_records, aid_topics[gnss_in], frames)
+        assert fixes is not None
+        recorded = read_odometry(reader, aid_topics[att_in]) if att_in else None
+        aid = albedo_aiding(driver, recorded, fixes, frames)
     res, publish = estimate_frames(driver, frames, aid)
 
     # written one group after the other, each in log-time order (MCAP chunks may overlap in time;
@@ -527,7 +528,9 @@ def _process(
     del in_topic, in_data
     rows = np.flatnonzero(publish)
     attitude = (
-        _Ahead(_run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att))
+        _Ahead(
+            _run_attitude(reader, attitude_topics, fixes, pipe_cfg, frames, res, rows, frames_att)
+        )
         if pipe_cfg is not None
         else None
     )
@@ -614,31 +617,50 @@ def _write_pairs(
     )
 
 
-def _read_stamped(
-    reader: BagReader, records: list[Any], count: int, strings: int, fields: Any
-) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
-    """
-    ``(stamps, log times, values)`` of a topic's messages.
+class StampedRecords(NamedTuple):
+    """A topic's messages decoded (:func:`read_stamped`)."""
 
-    :func:`decode_stamped_doubles`, or the full deserializer (``fields(msg)`` → the same doubles)
-    for bytes that are not plain little-endian CDR.
+    stamp_ns: NDArray[np.int64]
+    log_ns: NDArray[np.int64]
+    values: FloatArray  # (n, count) the doubles after the strings
+    frame_ids: list[tuple[str, ...]]  # per message: the header's frame_id, the strings after it
+
+
+def read_stamped(
+    reader: BagReader, records: Sequence[Any], count: int, strings: int, fields: Any
+) -> StampedRecords:
+    """
+    Decode a topic's messages (the records of one pass over the bag).
+
+    :func:`~ipss_ros.bag.messages.decode_stamped`, or the full deserializer (``fields(msg)`` →
+    the same doubles; ``strings`` 1: the message's ``child_frame_id`` follows the header) for
+    bytes that are not plain little-endian CDR.
     """
     stamps: list[int] = []
     logs: list[int] = []
     values: list[Any] = []
+    ids: list[tuple[str, ...]] = []
     for m in records:
-        fast = decode_stamped_doubles(m.data, count, strings_after_header=strings)
+        fast = decode_stamped(m.data, count, strings_after_header=strings)
         if fast is None:
             msg = reader.deserialize(m)
-            fast = (stamp_ns_of(msg), np.asarray(fields(msg), dtype=np.float64))
+            names = (msg.header.frame_id,) + ((msg.child_frame_id,) if strings else ())
+            fast = (stamp_ns_of(msg), names, np.asarray(fields(msg), dtype=np.float64))
         stamps.append(fast[0])
+        ids.append(fast[1])
         logs.append(m.log_time_ns)
-        values.append(fast[1])
-    return (
+        values.append(fast[2])
+    return StampedRecords(
         np.asarray(stamps, dtype=np.int64),
         np.asarray(logs, dtype=np.int64),
         np.asarray(values, dtype=np.float64).reshape(len(values), count),
+        ids,
     )
+
+
+def read_odometry(reader: BagReader, records: Sequence[Any]) -> StampedRecords:
+    """Decode ``nav_msgs/Odometry`` messages (``gnss/odom``, ``attitude``)."""
+    return read_stamped(reader, records, ODOM_DOUBLES, 1, _odometry_doubles)
 
 
 def _odometry_doubles(m: Any) -> list[float]:
@@ -665,6 +687,7 @@ def _odometry_doubles(m: Any) -> list[float]:
 def _run_attitude(
     reader: BagReader,
     records: dict[str, list[Any]],
+    fixes: StampedRecords | None,
     pipe_cfg: Any,
     frames: RawFrames,
     res: SunEstimateBatch,
@@ -686,11 +709,11 @@ def _run_attitude(
     mag_topic = _resolve(reader.topics, MAG_TOPIC)
     dipole_topic = _resolve(reader.topics, DIPOLE_TOPIC)
     reader.check_types([t for t in (gnss_topic, mag_topic, dipole_topic) if t is not None])
-    ct, cl, cmd = _read_stamped(
+    ct, cl, cmd, _ = read_stamped(
         reader, records.get(dipole_topic, []), 3, 0, lambda m: [m.vector.x, m.vector.y, m.vector.z]
     )
-    gt, gl, odo = _read_stamped(reader, records.get(gnss_topic, []), 85, 1, _odometry_doubles)
-    mt, ml, mag = _read_stamped(
+    gt, gl, odo, _ = fixes if fixes is not None else read_odometry(reader, [])
+    mt, ml, mag, _ = read_stamped(
         reader,
         records.get(mag_topic, []),
         3,

@@ -209,12 +209,14 @@ def check_fix(r_m: Sequence[float], v_m_s: Sequence[float]) -> None:
 
     :raises InputError: ``bad_value``.
     """
-    r, v = [float(c) for c in r_m], [float(c) for c in v_m_s]
-    if (
-        not all(math.isfinite(c) for c in r + v)
-        or math.sqrt(sum(c * c for c in r)) <= EARTH_RADIUS_M
-    ):
-        raise InputError('bad_value', f'position {r} m / velocity {v} m/s is not an orbit')
+    rx, ry, rz = (float(c) for c in r_m)
+    vx, vy, vz = (float(c) for c in v_m_s)
+    # a sum of finite components is finite (components of ~1e308 are no orbit either)
+    if not math.isfinite(rx + ry + rz + vx + vy + vz) or math.hypot(rx, ry, rz) <= EARTH_RADIUS_M:
+        raise InputError(
+            'bad_value',
+            f'position {[rx, ry, rz]} m / velocity {[vx, vy, vz]} m/s is not an orbit',
+        )
 
 
 class AidLookup(NamedTuple):
@@ -463,14 +465,14 @@ class AlbedoAid:
 
 def _check_above_surface(r_i_m: FloatArray) -> None:
     """Raise as :meth:`AlbedoPredictor.views` does for a position not above the Earth's surface."""
-    rn = float(np.linalg.norm(r_i_m))
+    rn = math.hypot(*r_i_m)
     if not (math.isfinite(rn) and rn > EARTH_RADIUS_M):
         raise InputError('position', "r_i_m must be finite and above the Earth's surface")
 
 
 def _check_outside_earth(r_i_m: FloatArray) -> None:
     """Raise as :func:`~ipss_ros.core.world.ephemeris.eclipse_fraction` does inside the Earth."""
-    rn = float(np.linalg.norm(r_i_m))
+    rn = math.hypot(*r_i_m)
     if rn < ephemeris.WGS84_A_M:
         raise InputError('r_i_m', f'position inside the Earth (|r| = {rn:.0f} m)')
 
