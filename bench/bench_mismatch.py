@@ -42,8 +42,9 @@ to ``--out`` as they finish, so a long run can be stopped and its finished cases
 Usage: ``python bench/bench_mismatch.py [--hours 24] [--jobs 2] [--cases all baseline ...]
 [--scenarios equinox_ltdn18 ...] [--modelled-control] [--out out/bench_mismatch.jsonl]``;
 ``--from-out`` prints the tables of the results already in ``--out`` without running anything.
-The issue asks for 24 h per case; on a 2-core machine the pipeline (the numpy MEKF, ~10 ms per
-epoch) makes that about an hour of CPU per case and orbit, so shorter runs say so in the output.
+The issue asks for 24 h per case: about 4–5 min of CPU per case and orbit (simulator, driver and
+the compiled filter; ~11 s per simulated hour), so the whole matrix at 24 h is hours of a 2-core
+machine; shorter runs say so in the output.
 """
 
 from __future__ import annotations
