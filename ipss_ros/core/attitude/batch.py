@@ -71,6 +71,7 @@ from ipss_ros.core.attitude.pipeline import (
     sun_sigma_rad,
 )
 from ipss_ros.core.attitude.references import hermite, OrbitFix, plausible_orbit_states
+from ipss_ros.core.attitude.smoother import SmootherRecord
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
 from ipss_ros.core.world import ephemeris, magfield
 import numpy as np
@@ -275,6 +276,7 @@ def iter_batch(
     *,
     field_stride: int = FIELD_STRIDE,
     block_epochs: int | None = None,
+    record: SmootherRecord | None = None,
 ) -> Iterator[BatchResult]:
     """
     :func:`run_batch` in blocks of ``block_epochs`` epochs.
@@ -283,6 +285,11 @@ def iter_batch(
     while the next is computed (the compiled loop releases the GIL). At least one block is yielded;
     ``stats`` and ``handed_over`` of a block count everything up to its end (the last block's are
     the totals).
+
+    :param record: an empty :class:`~ipss_ros.core.attitude.smoother.SmootherRecord` to size and
+        fill for the offline smoother (the epochs the compiled step runs; the handed-over ones
+        break its segments); complete once the iteration ends, then
+        :func:`~ipss_ros.core.attitude.smoother.smooth`. None: nothing kept.
     """
     pipe = AttitudePipeline(cfg)
     stats = pipe.stats
@@ -404,6 +411,8 @@ def iter_batch(
     # --- the pipeline, epoch by epoch: its compiled step over the table's runs of regular epochs,
     # its flush for the others --------------------------------------------------------------------
     mekf_batch = cfg.estimator == 'mekf'
+    if record is not None:
+        record.allocate(stamps, cfg.mekf.n_error, cfg.mekf.state_columns)
     out = EpochOutputs.empty(n_ep)
     handed: dict[int, AttitudeOutput] = {}
     hand_overs = 0
@@ -439,7 +448,7 @@ def iter_batch(
         k1 = min(n_ep, k0 + block)
         while k < k1:
             if mekf_batch and pipe.filter.initialised:
-                k = pipe.run_epochs(table, k, k1, out)
+                k = pipe.run_epochs(table, k, k1, out, record)
                 if k >= k1:
                     break
             hand_over(k)

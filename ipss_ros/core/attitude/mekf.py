@@ -187,7 +187,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 import math
 from types import MappingProxyType
-from typing import Union
+from typing import TYPE_CHECKING, Union
 
 from ipss_ros.core.attitude import mekf_kernel as kern
 from ipss_ros.core.errors import ConfigError, InputError, IpssError
@@ -197,7 +197,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import gammaincinv
 
+if TYPE_CHECKING:
+    from ipss_ros.core.attitude.smoother import SmootherRecord
+
 FloatArray = NDArray[np.float64]
+#: The kernel's empty arguments for "no smoother record" (:meth:`Mekf.run_epochs`).
+_NO_PHI = np.empty((0, 0))
+_NO_RECORD = (
+    np.empty(0, dtype=np.int8),
+    np.empty((0, 2, kern.STATE_SIZE)),
+    np.empty((0, 2, 0)),
+    np.empty((0, 0, 0)),
+)
 
 #: Satellite position [m] in the inertial frame: one vector held over a prediction, or a
 #: callable ``r_i_m(t_ns) -> (3,)`` evaluated at the middle of each RK4 substep.
@@ -1454,6 +1465,7 @@ class Mekf:
             self._cfg.mu_m3_s2,
             self._cols,
             self._inv_tau,
+            _NO_PHI,
         )
         if status != kern.ST_OK:
             raise FilterDiverged(
@@ -1627,6 +1639,7 @@ class Mekf:
         out: EpochOutputs,
         *,
         uncommanded_noise_nm_rt_s: float,
+        record: SmootherRecord | None = None,
     ) -> tuple[int, NDArray[np.int64], FloatArray, NDArray[np.int64]]:
         """
         Return the compiled filter step.
@@ -1638,6 +1651,9 @@ class Mekf:
 
         :param uncommanded_noise_nm_rt_s: the disturbance random walk of the pieces without a known
             magnetorquer command [N·m/√s].
+        :param record: what the offline smoother's backward pass needs, kept per epoch run
+            (:class:`~ipss_ros.core.attitude.smoother.SmootherRecord`, sized for ``table``);
+            None: nothing kept (the node).
         :returns: ``(first epoch not run, the counter increments (kernel ``cnt`` layout), the NIS
             of the latest mag / sun update (NaN: none), the latest epoch run with a field / a sun
             vector (−1: none))``. A diverged step leaves the filter not initialised.
@@ -1705,6 +1721,7 @@ class Mekf:
             out.cov_rate_rad2_s2,
             out.updated,
             out.emitted,
+            *(_NO_RECORD if record is None else record.kernel_arrays()),
         )
         delta = self._cnt - before
         for counter, label, i in (

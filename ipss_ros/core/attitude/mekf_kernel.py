@@ -94,6 +94,9 @@ ACC_MAG, ACC_SUN, REJ_MAG, REJ_SUN, CONSECUTIVE, PREDICTIONS, STALE, DIVERGENCES
 COUNTERS = 8
 #: Bits of :func:`run_epochs`' ``updated`` output: the measurements an epoch's output used.
 UPDATED_MAG, UPDATED_SUN = 1, 2
+#: Bits of the smoother's record flags (:func:`run_epochs`): the epoch was run and recorded;
+#: it was predicted from the recorded filtered state of the epoch before (a continuous segment).
+REC_OK, REC_LINKED = 1, 2
 #: Taylor terms are summed until they fall below this fraction of the sum.
 _TERM_TOL = 1e-17
 _MAX_TERMS = 60
@@ -194,6 +197,27 @@ def _matmul_t(a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.fl
             for c in range(a.shape[1]):
                 acc += a[i, c] * b[j, c]
             out[i, j] = acc
+
+
+@_jit
+def pack_lower(p: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """Write the packed row-major lower triangle of a symmetric ``p`` to ``out``."""
+    c = 0
+    for i in range(p.shape[0]):
+        for j in range(i + 1):
+            out[c] = p[i, j]
+            c += 1
+
+
+@_jit
+def unpack_lower(v: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """Write the symmetric matrix whose :func:`pack_lower` is ``v`` into ``out``."""
+    c = 0
+    for i in range(out.shape[0]):
+        for j in range(i + 1):
+            out[i, j] = v[c]
+            out[j, i] = v[c]
+            c += 1
 
 
 @_jit
@@ -607,6 +631,7 @@ def predict_piece(
     mu: float,
     cols: NDArray[np.int64],
     inv_tau: NDArray[np.float64],
+    phi_acc: NDArray[np.float64],
 ) -> int:
     """
     Return the prediction over one piece (``Mekf.predict``; equations in :mod:`.mekf`).
@@ -616,6 +641,10 @@ def predict_piece(
     the decay of the Gauss–Markov blocks over ``span_s`` (``inv_tau``: 1/τ per optional block, 0
     for a random walk); ``dipole`` is the commanded dipole (used with ``has_field``; the residual
     dipole is added when estimated). The state is changed only on :data:`ST_OK`.
+
+    ``phi_acc``: an empty array, or the dynamic corner ``Φ_d`` (``nd × nd``, ``nd`` =
+    :func:`static_column`) of a transition that is left-multiplied by each substep's (the
+    smoother's record, :func:`run_epochs`; the static blocks' transition is the identity).
     """
     n = p.shape[0]
     xt = x.copy()
@@ -633,6 +662,8 @@ def predict_piece(
     dip = np.empty(3)
     extra = np.empty(3)
     rh = np.zeros(3)
+    accumulate = phi_acc.shape[0] == nd
+    acc = np.empty((nd, nd)) if accumulate else np.empty((0, 0))
     for k in range(sub_dt.shape[0]):
         for i in range(3):
             extra[i] = tau_c[i] + xt[TAU + i]
@@ -684,6 +715,9 @@ def predict_piece(
             has_field,
             extra,
         )
+        if accumulate:
+            _matmul(phi, phi_acc, acc)
+            phi_acc[:, :] = acc
         # P ← Φ P Φᵀ + Q_d, symmetrised
         _sandwich_static(phi, pt, tmp, nd)
         for i in range(nd):
@@ -1305,6 +1339,10 @@ def run_epochs(
     prate_out: NDArray[np.float64],
     updated: NDArray[np.int64],
     emitted: NDArray[np.bool_],
+    rec_flag: NDArray[np.int8],
+    rec_x: NDArray[np.float64],
+    rec_p: NDArray[np.float64],
+    rec_phi: NDArray[np.float64],
 ) -> int:
     """
     Run the pipeline's filter step over the epochs ``k`` … ``k_stop − 1`` of an epoch table.
@@ -1320,16 +1358,34 @@ def run_epochs(
     sun vector updates, then the output row. Returns the first epoch not run (``k_stop`` at the
     end); after a divergence the next one, with ``ist[LIVE]`` 0. ``last_nis`` gets the NIS of the
     latest mag / sun update (left as it is when there was none).
+
+    The smoother's record (offline only; empty arrays: none, the node's case): with ``rec_flag``
+    (table length) each epoch run keeps ``rec_x[k]`` (2 × :data:`STATE_SIZE`: the predicted and
+    the filtered reference state), ``rec_p[k]`` (2 × :func:`pack_lower` of the predicted and the
+    filtered ``P``), ``rec_phi[k]`` (the dynamic corner of the transition from the epoch before,
+    ``nd × nd``) and its flag (:data:`REC_OK`, and :data:`REC_LINKED` when it was predicted from
+    the recorded epoch ``k − 1``: the filter ran on from there, no hand-over or
+    re-initialisation between). :mod:`~ipss_ros.core.attitude.smoother` runs the backward pass.
     """
     zero3 = np.zeros(3)
     upd = np.zeros(6)
     bn = np.empty(3)
+    record = rec_flag.shape[0] > 0
+    nd = static_column(cols, p.shape[0])
+    phi_acc = np.empty((nd, nd)) if record else np.empty((0, 0))
     while k < k_stop:
         stamp = stamps[k]
         if not (ist[LIVE] != 0 and regular[k] and ist[T0] == ep_start[k]):
             return k
         if reinit_due(stamp, ist, cnt, p, max_outage_s, max_rejections, max_sigma):
             return k
+        linked = False
+        if record:
+            linked = k > 0 and (rec_flag[k - 1] & REC_OK) != 0
+            rec_flag[k] = 0
+            for i in range(nd):
+                for j in range(nd):
+                    phi_acc[i, j] = 1.0 if i == j else 0.0
         if has_sun[k]:
             ist[LAST_SUN] = k
         if has_mag[k]:
@@ -1358,6 +1414,7 @@ def run_epochs(
                 mu,
                 cols,
                 inv_tau,
+                phi_acc,
             )
             if status != ST_OK:
                 break
@@ -1365,6 +1422,10 @@ def run_epochs(
         used = 0
         if status == ST_OK:
             ist[T0] = stamp
+            if record:
+                rec_x[k, 0] = x
+                pack_lower(p, rec_p[k, 0])
+                rec_phi[k] = phi_acc
             for m in range(2):  # the field first, then the sun vector
                 if m == 0:
                     if not has_mag[k]:
@@ -1440,5 +1501,9 @@ def run_epochs(
         prate_out[k] = p[3:6, 3:6]
         updated[k] = used
         emitted[k] = True
+        if record:
+            rec_x[k, 1] = x
+            pack_lower(p, rec_p[k, 1])
+            rec_flag[k] = REC_OK | (REC_LINKED if linked else 0)
         k += 1
     return k

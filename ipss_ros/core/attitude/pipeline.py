@@ -79,6 +79,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 import math
+from typing import TYPE_CHECKING
 
 from ipss_ros.core.attitude import mekf_kernel as kern
 from ipss_ros.core.attitude.mekf import EpochOutputs, EpochTable, Mekf, MekfConfig, substep_bounds
@@ -88,6 +89,9 @@ from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from ipss_ros.core.attitude.smoother import SmootherRecord
 
 FloatArray = NDArray[np.float64]
 ESTIMATORS = ('mekf', 'quest')
@@ -568,7 +572,14 @@ class AttitudePipeline:
             mag_sigma_t=np.array([self.cfg.field_sigma_t]),
         )
 
-    def run_epochs(self, table: EpochTable, k: int, k_stop: int, out: EpochOutputs) -> int:
+    def run_epochs(
+        self,
+        table: EpochTable,
+        k: int,
+        k_stop: int,
+        out: EpochOutputs,
+        record: SmootherRecord | None = None,
+    ) -> int:
         """
         Return the filter step over the epochs ``k`` … ``k_stop − 1`` of ``table``.
 
@@ -577,6 +588,7 @@ class AttitudePipeline:
         re-initialised at the next epoch), the latest NIS, and the latest measurement of each kind
         (QUEST's pair).
 
+        :param record: the offline smoother's record (:meth:`Mekf.run_epochs`; None: the node).
         :returns: the first epoch not run (:meth:`Mekf.run_epochs`).
         """
         k_next, delta, last_nis, latest = self.filter.run_epochs(
@@ -585,6 +597,7 @@ class AttitudePipeline:
             k_stop,
             out,
             uncommanded_noise_nm_rt_s=self.cfg.uncommanded_disturbance_noise_nm_rt_s,
+            record=record,
         )
         st = self.stats
         for counter, key, i in (
