@@ -115,6 +115,7 @@ SUN_TOPIC = 'ipss/sun_vector'
 QUALITY_TOPIC = 'ipss/sun_quality'
 ATTITUDE_TOPIC = 'attitude'
 EULER_TOPIC = 'attitude/euler_orbit'
+SMOOTHED_TOPIC = 'attitude/smoothed'
 #: Largest accepted deviation of an output vector's norm from 1 (as ``ipss_driver``).
 UNIT_NORM_TOL = 1e-9
 #: Show progress bars from this many messages on.
@@ -344,6 +345,7 @@ class ProcessReport:
     albedo_aided: int  # frames fitted with the albedo aiding (the recorded attitude and fixes)
     aid_drops: dict[str, int]
     attitude_outputs: int
+    smoothed_outputs: int  # attitude/smoothed messages (the offline smoother)
     copied_messages: int
     topic_counts: dict[str, int]
 
@@ -360,6 +362,7 @@ def process_bag(
     bag_out: Path | str,
     *,
     attitude: bool = False,
+    smooth: bool = True,
     params_file: Path | str = DEFAULT_PARAMS,
     compression: str = 'zstd',
     progress: bool | None = None,
@@ -370,6 +373,8 @@ def process_bag(
     (and with ``attitude`` the attitude pipeline) over ``bag_in`` and write ``bag_out`` (module
     docstring).
 
+    :param smooth: with ``attitude`` and the ``mekf`` estimator, also the offline smoother's
+        ``attitude/smoothed`` (:mod:`ipss_ros.core.attitude.smoother`).
     :param progress: progress bars on stderr; None = only for inputs of
         :data:`PROGRESS_MIN_MESSAGES` messages or more.
     :raises BagError: unreadable / empty / corrupt input, no ``ipss/raw``, unusable output.
@@ -387,6 +392,7 @@ def process_bag(
 
         att_values = node_values(params_file, 'sun_mag_attitude')
         pipe_cfg = attitude_config(att_values)
+        smooth = smooth and pipe_cfg.estimator == 'mekf'
         frames_att = (
             str(att_values['inertial_frame_id']),
             str(att_values['body_frame_id']),
@@ -413,8 +419,10 @@ def process_bag(
                 'sensor_msgs/msg/BatteryState',
             )
         prefix = '/' if raw_topic.startswith('/') else ''
-        out_names = [SUN_TOPIC, QUALITY_TOPIC] + (
-            [ATTITUDE_TOPIC, EULER_TOPIC] if attitude else []
+        out_names = (
+            [SUN_TOPIC, QUALITY_TOPIC]
+            + ([ATTITUDE_TOPIC, EULER_TOPIC] if attitude else [])
+            + ([SMOOTHED_TOPIC] if attitude and smooth else [])
         )
         out_topics = {name: prefix + name for name in out_names}
         replaced = {t for t in reader.topics if t.lstrip('/') in out_names}
@@ -521,17 +529,31 @@ def _process(
     # block: its compiled loop (mekf_kernel.run_epochs) releases the GIL while the sun vectors and
     # the previous attitude block are written.
     for name, topic in out_topics.items():
-        writer.add_topic(topic, ODOMETRY if name == ATTITUDE_TOPIC else VECTOR3_STAMPED)
+        writer.add_topic(
+            topic, ODOMETRY if name in (ATTITUDE_TOPIC, SMOOTHED_TOPIC) else VECTOR3_STAMPED
+        )
     copied = len(in_log) if keep is not None else sum(writer.topic_counts.values())
     _write_in_order(writer, np.asarray(in_log, dtype=np.int64), in_topic, in_data, show)
     del in_topic, in_data
     rows = np.flatnonzero(publish)
     attitude = (
-        _Ahead(_run_attitude(reader, attitude_topics, pipe_cfg, frames, res, rows, frames_att))
+        _Ahead(
+            _run_attitude(
+                reader,
+                attitude_topics,
+                pipe_cfg,
+                frames,
+                res,
+                rows,
+                frames_att,
+                smooth=SMOOTHED_TOPIC in out_topics,
+            )
+        )
         if pipe_cfg is not None
         else None
     )
     n_att = 0
+    n_smoothed = 0
     try:
         sun_stamps = frames.stamp_ns[rows]
         quality = np.stack(
@@ -551,6 +573,11 @@ def _process(
             show,
         )
         for att_logs, odom, euler in attitude or ():
+            if euler is None:  # the smoother's output, after the filter's
+                topic = out_topics[SMOOTHED_TOPIC]
+                _write_in_order(writer, att_logs, [topic] * len(odom), odom, show)
+                n_smoothed += len(odom)
+                continue
             _write_pairs(
                 writer,
                 att_logs,
@@ -576,6 +603,7 @@ def _process(
         albedo_aided=0 if aid is None else int(aid.aided.sum()),
         aid_drops={} if aid is None else aid.drops,
         attitude_outputs=n_att,
+        smoothed_outputs=n_smoothed,
         copied_messages=copied,
         topic_counts=writer.topic_counts,
     )
@@ -670,15 +698,22 @@ def _run_attitude(
     res: SunEstimateBatch,
     rows: NDArray[np.int64],
     frame_ids: tuple[str, str, str],
-) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes]]]:
+    *,
+    smooth: bool = False,
+) -> Iterator[tuple[NDArray[np.int64], list[bytes], list[bytes] | None]]:
     """
     Run the attitude pipeline over the bag's fixes, fields, commands and new sun vectors.
 
     In stamp order (:func:`ipss_ros.core.attitude.batch.iter_batch`), in blocks of
     :data:`ATTITUDE_BLOCK_EPOCHS` epochs: per block the outputs' log times, and their ``attitude``
-    and ``attitude/euler_orbit`` CDR.
+    and ``attitude/euler_orbit`` CDR. With ``smooth``, then one last item: the log times and the
+    ``attitude/smoothed`` CDR of the same outputs (``None`` in the Euler place): the
+    Rauch–Tung–Striebel smoother's estimate (:mod:`ipss_ros.core.attitude.smoother`) where the
+    forward filter recorded the epoch, the filter's own output where it did not (the QUEST
+    (re-)initialisations and the epochs handed to the pipeline, which end a smoothing segment).
     """
     from ipss_ros.core.attitude.batch import BatchInputs, fix_checks, iter_batch
+    from ipss_ros.core.attitude.smoother import smooth as run_smoother, SmootherRecord
     from ipss_ros.core.frames import quat_to_dcm
 
     inertial, body, orbit = frame_ids
@@ -729,7 +764,33 @@ def _run_attitude(
         np.isfinite(gnss_var) & (gnss_var > 0.0) & accepted
     )  # the variance of an accepted fix
     var_t, var_m2 = gt[og][usable_var], gnss_var[usable_var]
-    for batch in iter_batch(pipe_cfg, inputs, block_epochs=ATTITUDE_BLOCK_EPOCHS):
+
+    def odometry_rows(
+        q_ib: FloatArray,
+        r_i_m: FloatArray,
+        v_i_m_s: FloatArray,
+        var_m2: FloatArray,
+        cov_att_i_rad2: FloatArray,
+        omega_b_rad_s: FloatArray,
+        cov_rate_rad2_s2: FloatArray,
+    ) -> FloatArray:
+        linear = (
+            np.einsum('nji,nj->ni', quat_to_dcm(q_ib), v_i_m_s) if len(q_ib) else np.zeros((0, 3))
+        )
+        pose = np.concatenate(
+            [r_i_m, q_ib, covariance_6x6_rows(var_m2, cov_att_i_rad2)], axis=1
+        )
+        twist = np.concatenate(
+            [linear, omega_b_rad_s, covariance_6x6_rows(np.ones(len(q_ib)), cov_rate_rad2_s2)],
+            axis=1,
+        )
+        return np.concatenate([pose, twist], axis=1)
+
+    record = SmootherRecord() if smooth else None
+    kept: list[dict[str, Any]] = []  # the forward outputs, for the smoothed topic
+    for batch in iter_batch(
+        pipe_cfg, inputs, block_epochs=ATTITUDE_BLOCK_EPOCHS, record=record
+    ):
         last_of_stamp = np.searchsorted(all_t, batch.stamp_ns, side='right') - 1
         k_var = np.searchsorted(var_t, batch.stamp_ns, side='right') - 1
         var = np.where(k_var >= 0, var_m2[np.maximum(k_var, 0)] if var_m2.size else 25.0, 25.0)
@@ -739,34 +800,82 @@ def _run_attitude(
             & np.all(np.isfinite(batch.omega_b_rad_s), axis=1)
         )
         batch.stats.drops['nonfinite_output'] += int(np.count_nonzero(~good))
-        linear = (
-            np.einsum('nji,nj->ni', quat_to_dcm(batch.q_ib), batch.v_i_m_s)
-            if len(good)
-            else np.zeros((0, 3))
-        )
         ok = np.flatnonzero(good)
-        pose = np.concatenate(
-            [
-                batch.r_i_m[ok],
-                batch.q_ib[ok],
-                covariance_6x6_rows(var[ok], batch.cov_att_i_rad2[ok]),
-            ],
-            axis=1,
-        )
-        twist = np.concatenate(
-            [
-                linear[ok],
-                batch.omega_b_rad_s[ok],
-                covariance_6x6_rows(np.ones(ok.size), batch.cov_rate_rad2_s2[ok]),
-            ],
-            axis=1,
-        )
-        stamps = batch.stamp_ns[ok]
+        row = {
+            'stamp_ns': batch.stamp_ns[ok],
+            'log_ns': all_l[last_of_stamp[ok]],
+            'q_ib': batch.q_ib[ok],
+            'r_i_m': batch.r_i_m[ok],
+            'v_i_m_s': batch.v_i_m_s[ok],
+            'var_m2': var[ok],
+            'cov_att_i_rad2': batch.cov_att_i_rad2[ok],
+            'omega_b_rad_s': batch.omega_b_rad_s[ok],
+            'cov_rate_rad2_s2': batch.cov_rate_rad2_s2[ok],
+        }
+        if record is not None:
+            kept.append(row)
         yield (
-            all_l[last_of_stamp[ok]],
-            encode_stamped_rows(stamps, (inertial, body), np.concatenate([pose, twist], axis=1)),
-            encode_stamped_rows(stamps, (orbit,), batch.euler_orbit_rad[ok]),
+            row['log_ns'],
+            encode_stamped_rows(
+                row['stamp_ns'],
+                (inertial, body),
+                odometry_rows(*(row[key] for key in _ODOMETRY_KEYS)),
+            ),
+            encode_stamped_rows(row['stamp_ns'], (orbit,), batch.euler_orbit_rad[ok]),
         )
+    if record is None:
+        return
+    # the smoothed estimate at the forward outputs' epochs (the filter's where none)
+    fwd = {key: np.concatenate([r[key] for r in kept]) for key in kept[0]} if kept else {}
+    del kept
+    if not fwd:
+        return
+    sm = run_smoother(record)
+    del record
+    at = np.searchsorted(sm.stamp_ns, fwd['stamp_ns'])
+    at_c = np.minimum(at, max(sm.stamp_ns.size - 1, 0))
+    has = (
+        (at < sm.stamp_ns.size) & (sm.stamp_ns[at_c] == fwd['stamp_ns'])
+        if sm.stamp_ns.size
+        else np.zeros(fwd['stamp_ns'].size, dtype=bool)
+    )
+    rows_s = at_c[has]
+    good_s = np.zeros(has.size, dtype=bool)
+    good_s[has] = np.all(np.isfinite(sm.q_ib[rows_s]), axis=1) & np.all(
+        np.isfinite(sm.omega_b_rad_s[rows_s]), axis=1
+    )
+    use = np.flatnonzero(good_s)
+    src = at_c[use]
+    q_s = fwd['q_ib'].copy()
+    q_s[use] = sm.q_ib[src]
+    w_s = fwd['omega_b_rad_s'].copy()
+    w_s[use] = sm.omega_b_rad_s[src]
+    cov_i = fwd['cov_att_i_rad2'].copy()
+    rot = quat_to_dcm(sm.q_ib[src]) if use.size else np.zeros((0, 3, 3))
+    cov_i[use] = rot @ sm.cov_att_b_rad2[src] @ np.swapaxes(rot, 1, 2)
+    cov_w = fwd['cov_rate_rad2_s2'].copy()
+    cov_w[use] = sm.cov_rate_rad2_s2[src]
+    yield (
+        fwd['log_ns'],
+        encode_stamped_rows(
+            fwd['stamp_ns'],
+            (inertial, body),
+            odometry_rows(q_s, fwd['r_i_m'], fwd['v_i_m_s'], fwd['var_m2'], cov_i, w_s, cov_w),
+        ),
+        None,
+    )
+
+
+#: The :func:`_run_attitude` row fields of an ``Odometry``, in its ``odometry_rows`` order.
+_ODOMETRY_KEYS = (
+    'q_ib',
+    'r_i_m',
+    'v_i_m_s',
+    'var_m2',
+    'cov_att_i_rad2',
+    'omega_b_rad_s',
+    'cov_rate_rad2_s2',
+)
 
 
 class _Ahead:
@@ -839,6 +948,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         '(needs magnetometer and gnss/odom in the input)',
     )
     parser.add_argument(
+        '--no-smooth',
+        dest='smooth',
+        action='store_false',
+        help='with --attitude, skip the offline smoother (no attitude/smoothed topic)',
+    )
+    parser.add_argument(
         '--params-file',
         default=str(DEFAULT_PARAMS),
         help="ROS params YAML (default: the package's config/qsat.yaml)",
@@ -855,6 +970,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.bag_in,
             args.bag_out,
             attitude=args.attitude,
+            smooth=args.smooth,
             params_file=args.params_file,
             compression=args.compression,
             progress=None,
@@ -876,6 +992,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         + (f', {rep.albedo_aided} frames with the albedo aiding' if rep.albedo_aided else '')
         + (f' (aiding inputs dropped: {rep.aid_drops})' if rep.aid_drops else '')
         + (f', {rep.attitude_outputs} attitude outputs' if args.attitude else '')
+        + (f' ({rep.smoothed_outputs} smoothed)' if rep.smoothed_outputs else '')
         + f', {rep.copied_messages} input messages copied'
     )
     return 0
