@@ -208,6 +208,7 @@ def test_bag_process_sun_vectors_against_truth(processed: Path) -> None:
         '/ipss/sun_quality',
         '/attitude',
         '/attitude/euler_orbit',
+        '/attitude/smoothed',
     }
     assert all(len(out[t]) == N_EPOCHS for t in TOPICS)
 
@@ -236,6 +237,53 @@ def test_bag_process_attitude_against_truth(processed: Path) -> None:
     # magnetorquer commands): 0.6 deg mean offline with the shipped config; 1.5 deg bounds it
     # (the filter is 60 s out of QUEST, still converging, so the mean moves with the seed)
     assert np.mean(errs) < 1.5
+
+
+def test_bag_process_smoothed_attitude_against_truth(processed: Path) -> None:
+    # the offline smoother (on by default with --attitude) against the bag's truth, over the
+    # same epochs as the forward filter
+    out = _decode_all(processed)
+    truth = {_stamp(m): m for _, m in out['/truth/attitude']}
+    fwd = {_stamp(m): m for _, m in out['/attitude']}
+    sm = out['/attitude/smoothed']
+    assert [_stamp(m) for _, m in sm] == list(fwd)  # one smoothed output per forward output
+    t0 = min(truth)
+    errs: dict[str, list[float]] = {'fwd': [], 'sm': [], 'fwd_rate': [], 'sm_rate': []}
+    for lt, m in sm:
+        st = _stamp(m)
+        f = fwd[st]
+        assert (m.header.frame_id, m.child_frame_id) == ('eci', 'qsat_body')
+        # the smoothed covariance is below the filter's (trace: independent of the frame's
+        # rotation by the small attitude difference; 1e-12 deg² of rounding)
+        c_s = np.array(m.pose.covariance).reshape(6, 6)
+        c_f = np.array(f.pose.covariance).reshape(6, 6)
+        assert np.trace(c_s[3:, 3:]) <= np.trace(c_f[3:, 3:]) * (1 + 1e-9)
+        np.testing.assert_array_equal(c_s[:3, :3], c_f[:3, :3])  # the GNSS position part
+        if st - t0 < 60 * _NS:
+            continue
+        qt = truth[st].pose.pose.orientation
+        wt = truth[st].twist.twist.angular
+        for key, msg in (('fwd', f), ('sm', m)):
+            q = msg.pose.pose.orientation
+            d = abs(q.x * qt.x + q.y * qt.y + q.z * qt.z + q.w * qt.w)
+            errs[key].append(math.degrees(2.0 * math.acos(min(d, 1.0))))
+            w = msg.twist.twist.angular
+            errs[key + '_rate'].append(math.degrees(math.dist((w.x, w.y, w.z), (wt.x, wt.y, wt.z))))
+    # on this pass: forward 0.85 deg mean / 2.0 deg p95, smoothed 0.78 / 0.96; the rate error
+    # 0.006 vs 0.0025 deg/s. The smoother uses the later measurements too, so it must beat the
+    # filter on the same epochs; the p95 (the filter's convergence tail) by a wide margin
+    assert np.mean(errs['sm']) < np.mean(errs['fwd'])
+    assert np.percentile(errs['sm'], 95) < 0.7 * np.percentile(errs['fwd'], 95)
+    assert np.mean(errs['sm_rate']) < 0.7 * np.mean(errs['fwd_rate'])
+
+
+def test_bag_process_no_smooth_leaves_the_topic_out(tmp_path: Path) -> None:
+    rep = bag_process.process_bag(
+        SAMPLE, tmp_path / 'out', attitude=True, smooth=False, progress=False
+    )
+    assert rep.smoothed_outputs == 0 and rep.attitude_outputs > 0
+    with BagReader(tmp_path / 'out') as r:
+        assert '/attitude/smoothed' not in r.topics and '/attitude' in r.topics
 
 
 def test_batch_sun_vectors_equal_the_per_sample_path(processed: Path) -> None:
@@ -323,6 +371,18 @@ def test_evaluate_report_matches_recomputed_errors(processed: Path, tmp_path: Pa
     assert summary['attitude_error_mean_deg'] == pytest.approx(np.mean(att_err), abs=1e-5)
     assert summary['attitude_error_p95_deg'] == pytest.approx(np.percentile(att_err, 95), abs=1e-5)
     assert summary['rate_error_mean_deg_s'] == pytest.approx(np.mean(rate_err), rel=1e-9)
+    satt = {_stamp(m): m for _, m in out['/attitude/smoothed']}
+    sm_err = []
+    for s, e in satt.items():
+        if s - t0 < 60 * _NS:
+            continue
+        qa, qb = e.pose.pose.orientation, tatt[s].pose.pose.orientation
+        d = abs(qa.x * qb.x + qa.y * qb.y + qa.z * qb.z + qa.w * qb.w)
+        sm_err.append(math.degrees(2 * math.acos(min(d, 1.0))))
+    assert summary['smoothed_attitude_error_mean_deg'] == pytest.approx(np.mean(sm_err), abs=1e-5)
+    assert summary['smoothed_to_forward_mean_ratio'] == pytest.approx(
+        np.mean(sm_err) / np.mean(att_err), rel=1e-4
+    )
     md = (ev / 'summary.md').read_text(encoding='utf-8')
     assert f"{summary['sun_error_mean_deg']:.4f}" in md
     with (ev / 'errors.csv').open(encoding='utf-8') as f:

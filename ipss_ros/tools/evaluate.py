@@ -24,21 +24,26 @@ Usage::
 Input topics (matched with or without the leading ``/``): ``truth/sun_vector``,
 ``truth/attitude``, ``truth/illuminance`` (as ``truth_sim`` publishes them) and the estimates
 ``ipss/sun_vector`` (and ``ipss/sun_quality`` if present) and ``attitude`` (as ``ipss_driver``
-and ``sun_mag_attitude`` publish them, or as ``bag_process`` writes them). Estimates and truth
-are matched by ``header.stamp``.
+and ``sun_mag_attitude`` publish them, or as ``bag_process`` writes them), and
+``attitude/smoothed`` if present (``bag_process --attitude``'s offline smoother). Estimates and
+truth are matched by ``header.stamp``.
 
 Per truth stamp (``<out>/errors.csv``)
     ``sun_error_deg``: angle between the estimated and the true sun vector; ``sun_sigma_deg``:
     the driver's a-posteriori 1σ; ``attitude_error_deg``: angle of the rotation between the
     estimated and the true q_ib; ``rate_error_deg_s``: norm of the body-rate difference
-    (both w.r.t. inertial, body axes). NaN where there is no estimate.
+    (both w.r.t. inertial, body axes); ``smoothed_attitude_error_deg`` and
+    ``smoothed_rate_error_deg_s``: the same for ``attitude/smoothed``. NaN where there is no
+    estimate.
 
 Summary (``<out>/summary.md`` and ``<out>/summary.csv``, Table 4 of the paper)
     mean / RMS / p95 / max sun-vector error over sunlit epochs (illuminance > 0) with an
     estimate; sun-vector availability (sunlit epochs with an estimate / sunlit epochs);
     attitude availability (epochs with an attitude output / epochs); mean and p95 attitude
     error and mean rate error over the outputs after ``--settle-s`` seconds from the first
-    truth stamp (the filter's convergence).
+    truth stamp (the filter's convergence). With ``attitude/smoothed``: the same figures for the
+    smoothed attitude, and the forward and the smoothed mean over the same epochs (settled, both
+    present) with their ratio.
 
 Plots (``<out>/errors.png``, matplotlib Agg): sun error (with the 1σ), attitude error and
 rate error vs time since the first truth stamp.
@@ -74,6 +79,7 @@ TRUTH_ILLUMINANCE = 'truth/illuminance'
 EST_SUN = 'ipss/sun_vector'
 EST_QUALITY = 'ipss/sun_quality'
 EST_ATTITUDE = 'attitude'
+EST_SMOOTHED = 'attitude/smoothed'
 CSV_COLUMNS = (
     'stamp_ns',
     't_s',
@@ -88,6 +94,8 @@ CSV_COLUMNS = (
     'sun_sigma_deg',
     'attitude_error_deg',
     'rate_error_deg_s',
+    'smoothed_attitude_error_deg',
+    'smoothed_rate_error_deg_s',
 )
 FloatArray = NDArray[np.float64]
 
@@ -125,6 +133,7 @@ def read_topics(bag: Path | str, *, progress: bool | None = None) -> dict[str, d
         EST_QUALITY: lambda m: float(m.vector.z),
         TRUTH_ATTITUDE: _att,
         EST_ATTITUDE: _att,
+        EST_SMOOTHED: _att,
         TRUTH_ILLUMINANCE: lambda m: float(m.illuminance),
     }
     out: dict[str, dict[int, Any]] = {name: {} for name in conv}
@@ -161,15 +170,22 @@ def evaluate(data: dict[str, dict[int, Any]], *, settle_s: float = SETTLE_S) -> 
     t0 = stamps[0]
     nan = math.nan
     rows = []
+    smoothed = data.get(EST_SMOOTHED, {})
+
+    def att_errors(att_t: FloatArray | None, att_e: FloatArray | None) -> tuple[float, float]:
+        if att_t is None or att_e is None:
+            return nan, nan
+        return (
+            float(np.degrees(quat_angle_rad(att_e[:4], att_t[:4]))),
+            float(np.degrees(np.linalg.norm(att_e[4:] - att_t[4:]))),
+        )
+
     for s in stamps:
         est = data[EST_SUN].get(s)
         err = float(np.degrees(angle_between_rad(est, truth[s]))) if est is not None else nan
-        att_t, att_e = data[TRUTH_ATTITUDE].get(s), data[EST_ATTITUDE].get(s)
-        if att_t is not None and att_e is not None:
-            att_err = float(np.degrees(quat_angle_rad(att_e[:4], att_t[:4])))
-            rate_err = float(np.degrees(np.linalg.norm(att_e[4:] - att_t[4:])))
-        else:
-            att_err = rate_err = nan
+        att_t = data[TRUTH_ATTITUDE].get(s)
+        att_err, rate_err = att_errors(att_t, data[EST_ATTITUDE].get(s))
+        sm_att_err, sm_rate_err = att_errors(att_t, smoothed.get(s))
         e = est if est is not None else (nan, nan, nan)
         rows.append(
             (
@@ -181,6 +197,8 @@ def evaluate(data: dict[str, dict[int, Any]], *, settle_s: float = SETTLE_S) -> 
                 math.degrees(data[EST_QUALITY].get(s, nan)),
                 att_err,
                 rate_err,
+                sm_att_err,
+                sm_rate_err,
             )
         )
     table = np.array(rows, dtype=float)
@@ -217,6 +235,26 @@ def evaluate(data: dict[str, dict[int, Any]], *, settle_s: float = SETTLE_S) -> 
         'attitude_error_p95_deg': stat(lambda x: np.percentile(x, 95), att_err[settled]),
         'rate_error_mean_deg_s': stat(np.mean, rate_err[settled]),
     }
+    if smoothed:
+        sm_att, sm_rate = table[:, 12], table[:, 13]
+        sm_settled = np.isfinite(sm_att) & (t_s >= settle_s)
+        both = sm_settled & settled
+        fwd_mean, sm_mean = stat(np.mean, att_err[both]), stat(np.mean, sm_att[both])
+        summary.update(
+            {
+                'smoothed_outputs': float(np.isfinite(sm_att).sum()),
+                'smoothed_attitude_error_mean_deg': stat(np.mean, sm_att[sm_settled]),
+                'smoothed_attitude_error_p95_deg': stat(
+                    lambda x: np.percentile(x, 95), sm_att[sm_settled]
+                ),
+                'smoothed_rate_error_mean_deg_s': stat(np.mean, sm_rate[sm_settled]),
+                'forward_attitude_error_mean_common_deg': fwd_mean,
+                'smoothed_attitude_error_mean_common_deg': sm_mean,
+                'smoothed_to_forward_mean_ratio': (
+                    sm_mean / fwd_mean if math.isfinite(fwd_mean) and fwd_mean > 0.0 else nan
+                ),
+            }
+        )
     return Evaluation(table=table, stamps_ns=np.asarray(stamps, dtype=np.int64), summary=summary)
 
 
@@ -236,6 +274,28 @@ _LABELS = {
     'attitude_error_mean_deg': ('attitude error after settle, mean [deg]', '{:.4f}'),
     'attitude_error_p95_deg': ('attitude error after settle, p95 [deg]', '{:.4f}'),
     'rate_error_mean_deg_s': ('body-rate error after settle, mean [deg/s]', '{:.6f}'),
+    'smoothed_outputs': ('smoothed attitude outputs', '{:.0f}'),
+    'smoothed_attitude_error_mean_deg': (
+        'smoothed attitude error after settle, mean [deg]',
+        '{:.4f}',
+    ),
+    'smoothed_attitude_error_p95_deg': (
+        'smoothed attitude error after settle, p95 [deg]',
+        '{:.4f}',
+    ),
+    'smoothed_rate_error_mean_deg_s': (
+        'smoothed body-rate error after settle, mean [deg/s]',
+        '{:.6f}',
+    ),
+    'forward_attitude_error_mean_common_deg': (
+        'forward attitude error, mean over the epochs both have [deg]',
+        '{:.4f}',
+    ),
+    'smoothed_attitude_error_mean_common_deg': (
+        'smoothed attitude error, mean over the epochs both have [deg]',
+        '{:.4f}',
+    ),
+    'smoothed_to_forward_mean_ratio': ('smoothed / forward mean attitude error', '{:.3f}'),
 }
 
 
@@ -287,6 +347,9 @@ def _plot(table: FloatArray, path: Path, title: str) -> None:
     axes[1].plot(t, table[:, 10], '-', lw=0.8, label='attitude error')
     axes[1].set_ylabel('[deg]')
     axes[2].plot(t, table[:, 11], '-', lw=0.8, label='body-rate error')
+    if np.isfinite(table[:, 12]).any():
+        axes[1].plot(t, table[:, 12], '-', lw=0.8, label='smoothed attitude error')
+        axes[2].plot(t, table[:, 13], '-', lw=0.8, label='smoothed body-rate error')
     axes[2].set_ylabel('[deg/s]')
     axes[2].set_xlabel('time since the first truth stamp [s]')
     for ax in axes:
