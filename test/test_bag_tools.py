@@ -268,7 +268,8 @@ def test_bag_process_smoothed_attitude_against_truth(processed: Path) -> None:
             d = abs(q.x * qt.x + q.y * qt.y + q.z * qt.z + q.w * qt.w)
             errs[key].append(math.degrees(2.0 * math.acos(min(d, 1.0))))
             w = msg.twist.twist.angular
-            errs[key + '_rate'].append(math.degrees(math.dist((w.x, w.y, w.z), (wt.x, wt.y, wt.z))))
+            rate_err = math.dist((w.x, w.y, w.z), (wt.x, wt.y, wt.z))
+            errs[key + '_rate'].append(math.degrees(rate_err))
     # on this pass: forward 0.85 deg mean / 2.0 deg p95, smoothed 0.78 / 0.96; the rate error
     # 0.006 vs 0.0025 deg/s. The smoother uses the later measurements too, so it must beat the
     # filter on the same epochs; the p95 (the filter's convergence tail) by a wide margin
