@@ -530,7 +530,17 @@ def discretise(
 def _is_spd(p: NDArray[np.float64]) -> bool:
     """Cholesky succeeds on a finite matrix."""
     n = p.shape[0]
-    lo = np.zeros((n, n))
+    return cholesky_lower(p, np.zeros((n, n)))
+
+
+@_jit
+def cholesky_lower(p: NDArray[np.float64], lo: NDArray[np.float64]) -> bool:
+    """
+    Return whether the Cholesky factor ``L`` (``p = L Lᵀ``) of a finite ``p`` exists.
+
+    ``L`` goes into the lower triangle of ``lo`` (its upper triangle is left as it is).
+    """
+    n = p.shape[0]
     for j in range(n):
         d = p[j, j]
         for c in range(j):

@@ -224,36 +224,58 @@ def rts_step(
 
     ``pp`` = ``P⁺_k``, ``pm_next`` = ``P⁻_{k+1}``, ``phi_next``: the dynamic corner (``nd × nd``)
     of ``Φ_{k+1}`` (the identity beyond it), ``delta_next`` = ``x^s_{k+1} ⊟ x⁻_{k+1}``,
-    ``ps_next`` = ``P^s_{k+1}``. ``C_k = P⁺ Φᵀ (P⁻)⁻¹`` as ``Cᵀ = solve(P⁻, Φ P⁺)`` with ``P⁻``
-    scaled to a unit diagonal first (its entries span rad² to T²). False when the result is not
-    finite (the caller keeps the filtered estimate).
+    ``ps_next`` = ``P^s_{k+1}``. ``C_k = P⁺ Φᵀ (P⁻)⁻¹`` as ``Cᵀ = solve(P⁻, Φ P⁺)`` by the
+    Cholesky factor of ``P⁻`` scaled to a unit diagonal (its entries span rad² to T²). False when
+    ``P⁻`` is not positive definite or the result not finite (the caller keeps the filtered
+    estimate).
     """
     n = pp.shape[0]
     nd = phi_next.shape[0]
-    # A = Φ P⁺ (rows beyond nd: Φ is the identity there); scaled: D A with D = diag(P⁻)^-½
-    a = np.empty((n, n))
     d = np.empty(n)
     for i in range(n):
         v = pm_next[i, i]
         if not (v > 0.0):
             return False
         d[i] = 1.0 / math.sqrt(v)
+    # the loops below run along rows (contiguous, vectorised)
+    # A = D Φ P⁺ (rows beyond nd: Φ is the identity there), D = diag(P⁻)^-½
+    ct = np.zeros((n, n))
     for i in range(nd):
+        for c in range(nd):
+            f = phi_next[i, c]
+            if f != 0.0:
+                for j in range(n):
+                    ct[i, j] += f * pp[c, j]
         for j in range(n):
-            acc = 0.0
-            for c in range(nd):
-                acc += phi_next[i, c] * pp[c, j]
-            a[i, j] = d[i] * acc
+            ct[i, j] *= d[i]
     for i in range(nd, n):
         for j in range(n):
-            a[i, j] = d[i] * pp[i, j]
+            ct[i, j] = d[i] * pp[i, j]
+    # (D P⁻ D) (D⁻¹ Cᵀ) = D A by the Cholesky factor L of D P⁻ D: L Y = D A, then Lᵀ Z = Y
     sm = np.empty((n, n))
     for i in range(n):
         for j in range(n):
             sm[i, j] = d[i] * pm_next[i, j] * d[j]
-    # (D P⁻ D) (D⁻¹ Cᵀ) = D A
-    ct = np.linalg.solve(sm, a)
+    lo = np.empty((n, n))
+    if not kern.cholesky_lower(sm, lo):
+        return False
     for i in range(n):
+        for c in range(i):
+            f = lo[i, c]
+            for j in range(n):
+                ct[i, j] -= f * ct[c, j]
+        f = 1.0 / lo[i, i]
+        for j in range(n):
+            ct[i, j] *= f
+    for i in range(n - 1, -1, -1):
+        for c in range(i + 1, n):
+            f = lo[c, i]
+            for j in range(n):
+                ct[i, j] -= f * ct[c, j]
+        f = 1.0 / lo[i, i]
+        for j in range(n):
+            ct[i, j] *= f
+    for i in range(n):  # Cᵀ = D Z
         for j in range(n):
             ct[i, j] *= d[i]
     # δx^s = C δ = (Cᵀ)ᵀ δ
