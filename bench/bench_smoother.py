@@ -20,7 +20,10 @@ Input (simulated once per scenario into a temporary directory, not timed): a tel
 ``magnetometer``, ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz, the shipped
 ``truth_sim`` configuration with the built-in zonal albedo), for each ``--scenarios`` entry of
 ``config/scenarios.yaml`` (default: ``equinox_ltdn18`` and ``equinox_ltdn18_realistic``, the
-latter with the truth-only perturbations the filter does not model).
+latter with the truth-only perturbations the filter does not model). The bag maker has no TOMS
+standard-deviation map with the zonal albedo, so a scenario with ``cloud_variability`` runs
+without the day's cloud field (every other perturbation kept), as ``<name>_noclouds`` of a
+temporary copy of the scenarios file; the output says so.
 
 Per scenario, in the same run:
 
@@ -56,6 +59,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from ipss_ros.core.attitude import smoother  # noqa: E402
+from ipss_ros.core.sim.simulator import default_scenarios_path, load_scenarios  # noqa: E402
+from ipss_ros.params.files import DEFAULT_PARAMS  # noqa: E402
 from ipss_ros.tools.bag_process import process_bag  # noqa: E402
 from ipss_ros.tools.evaluate import evaluate, read_topics  # noqa: E402
 from ipss_ros.tools.make_sample_bags import make_pass_bag  # noqa: E402
@@ -87,6 +92,35 @@ class _TimedSmooth:
         smoother.smooth = self._real
 
 
+def _bag_scenario(tmp: str, scenario: str) -> tuple[str, Path]:
+    """
+    Return the scenario name and params file for :func:`make_pass_bag` (module docstring).
+
+    A scenario with ``cloud_variability`` becomes ``<name>_noclouds`` in a copy of the scenarios
+    file that a copy of the params file names.
+    """
+    import yaml
+
+    scenarios = load_scenarios(default_scenarios_path())
+    pert = dict(scenarios[scenario].perturbations) if scenario in scenarios else {}
+    if not pert.get('cloud_variability'):
+        return scenario, Path(DEFAULT_PARAMS)
+    with open(default_scenarios_path(), encoding='utf-8') as f:
+        raw = yaml.safe_load(f)
+    name = f'{scenario}_noclouds'
+    raw[name] = {**raw[scenario], 'perturbations': {**pert, 'cloud_variability': False}}
+    raw[name]['description'] = f'{scenario} without the cloud field'
+    scen_path = Path(tmp) / 'scenarios.yaml'
+    scen_path.write_text(yaml.safe_dump(raw), encoding='utf-8')
+    with open(DEFAULT_PARAMS, encoding='utf-8') as f:
+        params = yaml.safe_load(f)
+    key = next(k for k in params if k.endswith('truth_sim'))
+    params[key]['ros__parameters']['scenarios_file'] = str(scen_path)
+    params_path = Path(tmp) / 'params.yaml'
+    params_path.write_text(yaml.safe_dump(params), encoding='utf-8')
+    return name, params_path
+
+
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -116,8 +150,13 @@ def main() -> None:
     for scenario in a.scenarios:
         with tempfile.TemporaryDirectory(prefix='bench_smoother_') as tmp:
             t0 = time.perf_counter()
+            scenario, params = _bag_scenario(tmp, scenario)
             src = make_pass_bag(
-                tmp, seed=a.seed, scenario=scenario, duration_s=a.hours * 3600.0
+                tmp,
+                seed=a.seed,
+                scenario=scenario,
+                duration_s=a.hours * 3600.0,
+                params_file=params,
             ).bag
             print(
                 f'{scenario}: {a.hours:g} h simulated in {time.perf_counter() - t0:.0f} s '
@@ -131,7 +170,9 @@ def main() -> None:
                 t0 = time.perf_counter()
                 rep = process_bag(src, Path(tmp) / 'out', attitude=True, progress=False)
                 t_sm = time.perf_counter() - t0
-            ev = evaluate(read_topics(Path(tmp) / 'out'), settle_s=a.settle_s).summary
+            ev = evaluate(
+                read_topics(Path(tmp) / 'out', progress=False), settle_s=a.settle_s
+            ).summary
             rows.append((scenario, ev, t_fwd, t_sm, timed, rep))
     print()
     print(

@@ -231,3 +231,38 @@ def test_smoothed_covariance_is_below_the_filtered_and_segments_end_on_the_filte
     # the smoothed attitude is a unit quaternion with w ≥ 0 (the package convention)
     np.testing.assert_allclose(np.linalg.norm(sm.q_ib, axis=1), 1.0, rtol=0, atol=1e-12)
     assert (sm.q_ib[:, 3] >= 0.0).all()
+
+
+def test_the_record_is_the_filters_prediction(
+    sample_inputs: Any, smoothed_sample: Any  # noqa: F811
+) -> None:
+    # what the backward pass relies on: P⁻_k = Φ_k P⁺_{k−1} Φ_kᵀ + Q_d with Φ_k the identity on the
+    # static calibration blocks. So the dynamic–static block of the difference is zero, the
+    # static–static block is span · Q_c (the random walks' density, from the configuration), and
+    # the dynamic one is a process noise: positive semi-definite
+    from ipss_ros.core.attitude.mekf import Mekf
+
+    _, cfg = sample_inputs
+    _, _, record, _ = smoothed_sample
+    qc = Mekf(cfg.mekf).process_noise_density
+    n = record.n_error
+    nd = record.phi.shape[1]
+    phi = np.eye(n)
+    pp, pm = np.zeros((n, n)), np.zeros((n, n))
+    linked = np.flatnonzero(record.flag & kern.REC_LINKED)
+    assert linked.size > 100
+    for k in linked[::7]:
+        kern.unpack_lower(record.p[k - 1, 1], pp)
+        kern.unpack_lower(record.p[k, 0], pm)
+        phi[:nd, :nd] = record.phi[k]
+        qd = pm - phi @ pp @ phi.T
+        span_s = (record.stamp_ns[k] - record.stamp_ns[k - 1]) * 1e-9
+        scale = np.sqrt(np.outer(np.diag(pm), np.diag(pm)))
+        # rounding of the products and the per-substep symmetrisation: ~1e-15 of the entries'
+        # scale; 1e-10 fails for a transition that is off by one substep (~1e-3 relative)
+        np.testing.assert_allclose(qd[:nd, nd:] / scale[:nd, nd:], 0.0, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(
+            qd[nd:, nd:] / scale[nd:, nd:], span_s * qc[nd:, nd:] / scale[nd:, nd:], atol=1e-10
+        )
+        d = 1.0 / np.sqrt(np.diag(pm)[:nd])
+        assert np.linalg.eigvalsh(d[:, None] * qd[:nd, :nd] * d[None, :]).min() > -1e-10

@@ -17,8 +17,8 @@ Offline processing of a bag without DDS: the driver's batch estimator (and the a
 
 Usage::
 
-    python -m ipss_ros.tools.bag_process IN_BAG OUT_BAG [--attitude] [--params-file
-    config/qsat.yaml] [--compression none|zstd|lz4]
+    python -m ipss_ros.tools.bag_process IN_BAG OUT_BAG [--attitude [--no-smooth]]
+    [--params-file config/qsat.yaml] [--compression none|zstd|lz4]
 
 What it does
     1. Reads every ``ipss/raw`` frame (``sensor_msgs/msg/BatteryState``, the ``ipss_driver``
@@ -44,6 +44,9 @@ What it does
        has it, ``magnetorquer/dipole`` (the commanded dipole), in stamp order; per stamp the
        orbit fix and the command go in first, then the sun vector and the field, then the
        stamp is flushed (the node's synchronisation with every measurement on time).
+       Then (unless ``--no-smooth``; the ``mekf`` estimator only) the offline
+       Rauch–Tung–Striebel smoother (:mod:`ipss_ros.core.attitude.smoother`) backwards over
+       the filter's record of the run: the best attitude the whole recording allows.
     4. Writes ``OUT_BAG`` (:class:`ipss_ros.bag.BagWriter`, MCAP): every input topic
        copied byte for byte (QoS and definitions kept; from an indexed MCAP input the
        compressed chunks themselves, :meth:`~ipss_ros.bag.BagWriter.add_topics_from`, and
@@ -54,7 +57,11 @@ What it does
          ``header.frame_id`` = the driver's ``frame_id``, quality ``x`` = cells used,
          ``y`` = RMS residual [A], ``z`` = a-posteriori 1σ [rad]; only valid, unit vectors;
        * with ``--attitude``: ``attitude`` (``nav_msgs/msg/Odometry``) and
-         ``attitude/euler_orbit`` (``Vector3Stamped``) as ``sun_mag_attitude`` publishes them.
+         ``attitude/euler_orbit`` (``Vector3Stamped``) as ``sun_mag_attitude`` publishes them,
+         and ``attitude/smoothed`` (``nav_msgs/msg/Odometry`` as ``attitude``, the same stamps
+         and log times): the smoothed attitude and rate with their covariance, the filter's
+         own output at the epochs the smoother has no record of (the QUEST
+         (re-)initialisations and the epochs handed to the pipeline, which end a segment).
 
        An output message gets the log time of the input that produced it (the frame; for the
        attitude, the latest input of its stamp). Input topics with the name of an output
