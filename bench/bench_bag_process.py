@@ -40,7 +40,8 @@ With ``--attitude`` the input is instead a simulated telemetry bag
 ``gnss/odom``, ``magnetorquer/dipole`` and truth at 1 Hz) and ``bag_process`` runs with
 ``attitude=True`` (the attitude pipeline over every epoch as well:
 :mod:`ipss_ros.core.attitude.batch`, compiled MEKF steps, in a thread while the outputs are
-written).
+written), followed by the offline smoother's ``attitude/smoothed`` unless ``--no-smooth``
+(:mod:`ipss_ros.core.attitude.smoother`; ``bench/bench_smoother.py`` measures it).
 
 Target: ``bag_process`` ≤ 10 s → PASS / FAIL. Other processes may share the 2 cores; the load
 average is printed.
@@ -49,8 +50,8 @@ With ``--baseline TREE`` (another checkout of the package, e.g. a ``git worktree
 earlier commit) the same input is also processed by that tree's ``process_bag`` in a
 subprocess, alternating with this tree's runs, and the ratio of the best times is printed.
 
-Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude]
-[--baseline TREE]``
+Run: ``.venv/bin/python bench/bench_bag_process.py [--hours 24] [--repeats 2] [--attitude
+[--no-smooth]] [--baseline TREE]``
 """
 
 from __future__ import annotations
@@ -189,6 +190,12 @@ def main() -> None:
         help='simulated telemetry bag, and the attitude filter too',
     )
     p.add_argument(
+        '--no-smooth',
+        dest='smooth',
+        action='store_false',
+        help="with --attitude, this tree's run without the offline smoother",
+    )
+    p.add_argument(
         '--baseline',
         type=Path,
         default=None,
@@ -235,7 +242,9 @@ def main() -> None:
             shutil.rmtree(out)
             out = Path(tmp) / f'proc{i}'
             t0 = time.perf_counter()
-            report = process_bag(src, out, attitude=a.attitude, progress=False)
+            report = process_bag(
+                src, out, attitude=a.attitude, smooth=a.smooth, progress=False
+            )
             best_proc = min(best_proc, time.perf_counter() - t0)
             shutil.rmtree(out)
         assert report is not None
@@ -244,7 +253,11 @@ def main() -> None:
             f"{'plain read+write copy (baseline)':34s} {best_copy:9.2f} {n / best_copy:10.0f} "
             f'{1.0:6.2f}'
         )
-        label = 'bag_process (driver batch + MEKF)' if a.attitude else 'bag_process (driver batch)'
+        label = (
+            ('bag_process (batch + MEKF + RTS)' if a.smooth else 'bag_process (batch + MEKF)')
+            if a.attitude
+            else 'bag_process (driver batch)'
+        )
         print(f'{label:34s} {best_proc:9.2f} {n / best_proc:10.0f} {best_proc / best_copy:6.2f}')
         if a.baseline is not None:
             print(

@@ -144,7 +144,8 @@ def main() -> None:
     print(f'load average at start: {os.getloadavg()[0]:.2f}; {os.cpu_count()} CPUs')
     # compile (and cache) the kernels outside the timings
     with tempfile.TemporaryDirectory(prefix='bench_smoother_') as tmp:
-        warm = make_pass_bag(tmp, seed=a.seed, scenario=a.scenarios[0], duration_s=120.0).bag
+        # (a scenario that starts in sunlight: a bag without one sun vector is another matter)
+        warm = make_pass_bag(tmp, seed=a.seed, scenario='equinox_ltdn18', duration_s=120.0).bag
         process_bag(warm, Path(tmp) / 'warm', attitude=True, progress=False)
     rows = []
     for scenario in a.scenarios:

@@ -835,7 +835,7 @@ def _run_attitude(
     # the smoothed estimate at the forward outputs' epochs (the filter's where none)
     fwd = {key: np.concatenate([r[key] for r in kept]) for key in kept[0]} if kept else {}
     del kept
-    if not fwd:
+    if not fwd or not fwd['stamp_ns'].size:
         return
     sm = run_smoother(record)
     del record
