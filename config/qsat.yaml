@@ -50,6 +50,13 @@
     albedo_map_file: ""
     # cull mode threshold [-]: fraction of the normal-incidence solar irradiance (0.03 = 5 mA).
     albedo_cull_ratio: 0.03
+    # model mode: the ML fit also estimates a scale a on the predicted albedo currents
+    # (k I_direct + a I_albedo), under the prior a ~ N(1, albedo_scale_sigma^2): the map is a
+    # climatological mean, the day's clouds differ. Fitted in the frames whose predicted albedo
+    # carries at least the prior's information on a, else a = 1. 0.55 = the TOMS std / mean
+    # ratio (area-weighted); false = the prediction as it is.
+    albedo_fit_scale: true
+    albedo_scale_sigma: 0.55
     # The prediction is made when an attitude or a gnss/odom fix arrives (not in the frame
     # callback), at most once per this period of stamps [s]; frames read the cached prediction
     # while it is within attitude_timeout_s of their stamp.

@@ -36,7 +36,14 @@ from ipss_ros.core.sun.albedo_aid import (
     sun_visible_fraction,
 )
 from ipss_ros.core.sun.cell_model import i_max_a, relative_response
-from ipss_ros.core.sun.estimator import estimate, estimate_batch, estimate_values, METHODS, OK
+from ipss_ros.core.sun.estimator import (
+    ALBEDO_SCALE_SIGMA,
+    estimate,
+    estimate_batch,
+    estimate_values,
+    METHODS,
+    OK,
+)
 from ipss_ros.core.world import ephemeris
 from ipss_ros.core.world.albedo import EARTH_RADIUS_M, fallback_map
 import numpy as np
@@ -353,3 +360,164 @@ def test_aid_an_attitude_and_a_fix_of_one_stamp_in_either_order(attitude_first: 
     predictions = aid.predictions
     aid.set_attitude(t, check_attitude(q_ib))  # the same pair again: nothing new
     assert not aid.refresh(attitude_arrived=True) and aid.predictions == predictions
+
+
+# --- the fitted albedo scale -----------------------------------------------------------------
+
+
+def _scaled_albedo_truth(
+    seed: int, factor: float
+) -> tuple[truth.Truth, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return (truth, predicted ratios, voltages with ``factor`` × the predicted albedo, I_albedo).
+
+    The truth's albedo is the prediction times a known factor: what a day brighter or darker
+    than the map's climatological mean does to every cell that sees the Earth.
+    """
+    tr, ratio, _ = _albedo_truth(seed=seed, noise_v=0.005)
+    i_alb = ratio * i_max_a(CELLS, tr.temp_c)
+    return tr, ratio, tr.voltage_v + factor * i_alb * CELLS.sense_resistance_ohm, i_alb
+
+
+def _rms_deg(b: object, tr: truth.Truth, m: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(_err_deg(b.sun_b[m], tr.sun_b[m]) ** 2)))
+
+
+@pytest.mark.parametrize('factor', (0.6, 1.5))
+def test_fitted_albedo_scale_recovers_the_truths_factor(factor: float) -> None:
+    tr, ratio, v, i_alb = _scaled_albedo_truth(seed=21, factor=factor)
+    kw = {'iterations': 6, 'max_excluded_cells': 6}
+    fit = truth.estimator_config(P, cells=CELLS, albedo_scale_sigma=ALBEDO_SCALE_SIGMA, **kw)
+    fixed = truth.estimator_config(P, cells=CELLS, **kw)
+    got = estimate_batch(fit, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=ratio)
+    # the right albedo known (the truth's ratios), with and without the scale
+    right_fit = estimate_batch(fit, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=factor * ratio)
+    right = estimate_batch(fixed, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=factor * ratio)
+    blind = estimate_batch(fixed, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=ratio)
+    assert got.valid.mean() >= 0.99 * right.valid.mean()
+    # Independent bound: the CRLB of the scale (test/truth.py, numerical Jacobian of the
+    # forward model, the prior's 1/σ_a² in the information). Under the prior the ML estimate
+    # is shrunk towards 1 by var_a / σ_a² (the Bayesian posterior mean), so the expected mean
+    # of â is the factor plus (1 − factor) times the mean shrink.
+    cov = truth.crlb_direction_cov_rad2(
+        CELLS,
+        sun_b=tr.sun_b,
+        temp_c=tr.temp_c,
+        noise_v=0.005,
+        min_current_a=fit.min_current_a,
+        estimate_irradiance=True,
+        albedo_current_a=i_alb,
+        albedo_scale=factor,
+        albedo_scale_sigma=ALBEDO_SCALE_SIGMA,
+        full=True,
+    )
+    ok = got.valid & np.isfinite(cov[:, 3, 3])
+    sd_a = np.sqrt(cov[ok, 3, 3])
+    a_hat = got.albedo_scale[ok]
+    expect = factor + (1.0 - factor) * np.mean(sd_a**2) / ALBEDO_SCALE_SIGMA**2
+    # the mean: within a quarter of one frame's 1σ of the expectation. Not the mean's own
+    # standard error (RMS(sd_a)/√N ≈ 0.001): a cell is used when its noisy current passes
+    # min_current_a, which favours positive noise on the faint Earth-lit cells (seen: +0.006 at
+    # 0.6, none on noise-free data, where the mean is the expectation to 0.0003)
+    assert abs(np.mean(a_hat) - expect) < 0.25 * np.sqrt(np.mean(sd_a**2))
+    # every frame: within 5σ of the factor but for the Gaussian tail and the χ²-trimmed frames
+    assert np.mean(np.abs(a_hat - factor) < 5.0 * sd_a) > 0.995
+    # the spread: the RMS of the normalised errors near 1 (sampling spread 1/√(2N) ≈ 1.6 %;
+    # ±20 % allows the linearisation and the cells the χ² test drops). Unfitted, a 0.4–0.5
+    # error against sd_a ≈ 0.04 would give ≈ 10.
+    z = (a_hat - factor) / sd_a
+    assert 0.8 < np.sqrt(np.mean(z**2)) < 1.2, np.sqrt(np.mean(z**2))
+    # the sun error: as with the right albedo known and the same model, and within the CRLB's
+    # cost of the extra parameter of the right albedo known without it (same noise draws: the
+    # RMS are strongly correlated; 5 % is well outside their paired spread)
+    both = got.valid & right.valid & right_fit.valid
+    rms_got = _rms_deg(got, tr, both)
+    assert rms_got <= 1.05 * _rms_deg(right_fit, tr, both)
+    cov_known = truth.crlb_direction_cov_rad2(
+        CELLS,
+        sun_b=tr.sun_b[both],
+        temp_c=tr.temp_c[both],
+        noise_v=0.005,
+        min_current_a=fit.min_current_a,
+        estimate_irradiance=True,
+        albedo_current_a=factor * i_alb[both],
+    )
+    cost = math.sqrt(np.mean(np.trace(cov[both, :2, :2], axis1=1, axis2=2))) / math.sqrt(
+        np.mean(np.trace(cov_known, axis1=1, axis2=2))
+    )
+    assert rms_got <= 1.05 * cost * _rms_deg(right, tr, both), (rms_got, cost)
+    # without the scale the factor's error biases the fit by degrees
+    assert _rms_deg(blind, tr, blind.valid) > 2.0 * _rms_deg(right, tr, right.valid)
+
+
+def test_sigma_accounts_for_the_albedo_scale() -> None:
+    # Independent expectation: the CRLB with the scale as a parameter (test/truth.py). The
+    # kernel's σ is the same bound at the estimate instead of the truth, from the cells the χ²
+    # test kept: the median ratio within 3 % of 1 (the per-frame ratio scatters by the
+    # estimate's ~1° offset; the median of 2000 frames does not).
+    tr, ratio, v, i_alb = _scaled_albedo_truth(seed=22, factor=1.3)
+    kw = {'iterations': 6, 'max_excluded_cells': 6}
+    fit = truth.estimator_config(P, cells=CELLS, albedo_scale_sigma=ALBEDO_SCALE_SIGMA, **kw)
+    fixed = truth.estimator_config(P, cells=CELLS, **kw)
+    got = estimate_batch(fit, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=ratio)
+    known = estimate_batch(fixed, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=1.3 * ratio)
+    args = {
+        'sun_b': tr.sun_b,
+        'temp_c': tr.temp_c,
+        'noise_v': 0.005,
+        'min_current_a': fit.min_current_a,
+        'estimate_irradiance': True,
+        'albedo_current_a': i_alb,
+        'albedo_scale': 1.3,
+    }
+    bound = truth.crlb_rms_rad(
+        truth.crlb_direction_cov_rad2(CELLS, albedo_scale_sigma=ALBEDO_SCALE_SIGMA, **args)
+    )
+    bound_known = truth.crlb_rms_rad(truth.crlb_direction_cov_rad2(CELLS, **args))
+    ok = got.valid & known.valid & np.isfinite(bound)
+    assert 0.97 < np.median(got.sigma_rad[ok] / bound[ok]) < 1.03
+    # and the error itself attains it (sampling spread of an RMS over 2000 frames ≈ 1.6 %)
+    err = truth.angular_error_rad(got.sun_b[ok], tr.sun_b[ok])
+    assert np.sqrt(np.mean(err**2)) < 1.05 * np.sqrt(np.mean(bound[ok] ** 2))
+    # one parameter more: never less uncertain than with the albedo known (the bound says the
+    # same), by the bound's ratio
+    gain = np.median(got.sigma_rad[ok] / known.sigma_rad[ok])
+    assert 1.0 <= gain < 1.03 * np.median(bound[ok] / bound_known[ok]), gain
+
+
+def test_no_or_faint_albedo_leaves_the_fit_as_without_the_scale() -> None:
+    # The scale is fitted only where the predicted albedo carries at least the prior's
+    # information on it: with none, or with one far below the noise, the results are those of
+    # the model without the scale bit for bit, and the reported scale is 1.
+    tr = truth.make_truth(CELLS, n=400, seed=23, noise_v=0.005)
+    fit = truth.estimator_config(P, cells=CELLS, albedo_scale_sigma=ALBEDO_SCALE_SIGMA)
+    fixed = truth.estimator_config(P, cells=CELLS)
+    faint = np.full_like(tr.voltage_v, 1e-4)  # 17 µA per cell against 2.5 mA noise
+    for alb in (None, faint):
+        a = estimate_batch(fit, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=alb)
+        b = estimate_batch(fixed, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=alb)
+        for name in ('reason', 'sun_b', 'sigma_rad', 'sigma_post_rad', 'irradiance_scale'):
+            assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+        assert np.all(a.albedo_scale[a.valid] == 1.0)
+    one = estimate(fit, voltage_v=tr.voltage_v[0], temp_c=tr.temp_c[0])
+    assert one.albedo_scale == 1.0 or not one.valid
+
+
+def test_fitted_scale_batch_and_per_frame_agree() -> None:
+    tr, ratio, v, _ = _scaled_albedo_truth(seed=24, factor=0.7)
+    fit = truth.estimator_config(P, cells=CELLS, albedo_scale_sigma=ALBEDO_SCALE_SIGMA)
+    batch = estimate_batch(
+        fit, voltage_v=v[:200], temp_c=tr.temp_c[:200], albedo_ratio=ratio[:200]
+    )
+    for i in range(200):
+        one = estimate_values(
+            fit,
+            voltage_v=v[i].tolist(),
+            temp_c=tr.temp_c[i].tolist(),
+            albedo_ratio=ratio[i].tolist(),
+        )
+        assert (one.reason == OK) == bool(batch.valid[i])
+        if one.reason == OK:
+            assert one.sun_b == tuple(batch.sun_b[i])
+            assert one.albedo_scale == batch.albedo_scale[i]
+            assert one.sigma_rad == batch.sigma_rad[i]

@@ -237,9 +237,20 @@ def crlb_direction_cov_rad2(
     enabled: NDArray[np.bool_] | None = None,
     irradiance_ratio: FloatArray | float = 1.0,
     step_rad: float = 1e-6,
+    albedo_current_a: FloatArray | None = None,
+    albedo_scale: float = 1.0,
+    albedo_scale_sigma: float = 0.0,
+    full: bool = False,
 ) -> FloatArray:
     """
     Per-sample ``(N, 2, 2)`` CRLB covariance of the two tangent-plane angles [rad²].
+
+    With ``albedo_current_a`` (``(N, n)`` the predicted albedo currents [A], scale 1; the truth
+    adds ``albedo_scale`` times them to the direct ones) and ``albedo_scale_sigma`` > 0 the albedo
+    scale ``a`` is a parameter too: its column ``∂I/∂a = I_albedo``, its prior
+    ``N(1, albedo_scale_sigma²)`` adds ``1 / σ_a²`` to its information; the used cells are those
+    whose total current reaches ``min_current_a``.
+    ``full``: return the ``(N, p, p)`` covariance of every parameter (angles, ``log k``, ``a``).
 
     The forward model is differentiated by central differences of step ``step_rad``
     (truncation O(h²) ≈ 1e-12 relative, round-off ≈ 1e-16 · I / h ≈ 1e-11 A/rad against
@@ -252,7 +263,9 @@ def crlb_direction_cov_rad2(
     s = np.atleast_2d(np.asarray(sun_b, dtype=float))
     n = s.shape[0]
     k = np.broadcast_to(np.asarray(irradiance_ratio, dtype=float), (n,)).astype(float)
-    use = forward_current_a(cells, s, temp_c, k) >= min_current_a
+    alb = None if albedo_current_a is None else np.asarray(albedo_current_a, dtype=float)
+    total = forward_current_a(cells, s, temp_c, k) + (0.0 if alb is None else albedo_scale * alb)
+    use = total >= min_current_a
     if enabled is not None:
         use &= np.asarray(enabled, dtype=bool)
     u, v = _tangent_frame(s)
@@ -278,14 +291,20 @@ def crlb_direction_cov_rad2(
             )
             / (2 * h)
         )
+    fit_a = alb is not None and albedo_scale_sigma > 0.0
+    if fit_a:
+        cols.append(alb)
     jac = np.stack(cols, axis=2) * use[:, :, None]  # (N, n_cells, p)
     sigma_i = noise_v / cells.sense_resistance_ohm  # (n_cells,)
     jw = jac / sigma_i[None, :, None]
     fisher = np.einsum('nip,niq->npq', jw, jw)
-    out = np.full((n, 2, 2), np.inf)
+    if fit_a:
+        fisher[:, -1, -1] += 1.0 / albedo_scale_sigma**2
+    p = fisher.shape[1] if full else 2
+    out = np.full((n, p, p), np.inf)
     eig = np.linalg.eigvalsh(fisher)
     ok = eig[:, 0] > 1e-12 * eig[:, -1]
-    out[ok] = np.linalg.inv(fisher[ok])[:, :2, :2]
+    out[ok] = np.linalg.inv(fisher[ok])[:, :p, :p]
     return out
 
 

@@ -32,7 +32,7 @@ from ipss_ros.core.errors import ConfigError
 from ipss_ros.core.sun.adc_frame import (
     FrameLimits,
 )
-from ipss_ros.core.sun.estimator import EstimatorConfig
+from ipss_ros.core.sun.estimator import ALBEDO_SCALE_SIGMA, EstimatorConfig
 from ipss_ros.core.sun.health import HealthConfig
 from ipss_ros.core.sun.layout import check_layout_covers, coverage
 from ipss_ros.core.world.albedo import ZONAL_MAP
@@ -120,6 +120,22 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'albedo_mode cull: a cell whose predicted albedo irradiance exceeds '
         'this fraction of the normal-incidence solar irradiance sees the sunlit Earth [-]',
         (0.0, 1.0),
+        _RO,
+    ),
+    ParamSpec(
+        'albedo_fit_scale',
+        True,
+        'albedo_mode model: the ML fit also estimates a scale on the predicted albedo '
+        'currents (prior around 1 of 1-sigma albedo_scale_sigma; the map is a climatological '
+        'mean, the day differs); false = the prediction taken as it is [-]',
+        read_only=_RO,
+    ),
+    ParamSpec(
+        'albedo_scale_sigma',
+        ALBEDO_SCALE_SIGMA,
+        'prior 1-sigma of the fitted albedo scale (default: the TOMS std/mean ratio, '
+        'area-weighted) [-]',
+        (0.01, 10.0),
         _RO,
     ),
     ParamSpec(
@@ -509,6 +525,9 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
         model_error_a=float(values['model_error_a']),
         max_excluded_cells=int(values['max_excluded_cells']),
         iterations=int(values['ml_iterations']),
+        albedo_scale_sigma=(
+            float(values['albedo_scale_sigma']) if values['albedo_fit_scale'] else 0.0
+        ),
     )
     limits = FrameLimits(
         n_cells=N_CELLS,

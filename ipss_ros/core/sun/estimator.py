@@ -54,9 +54,14 @@ the predicted albedo irradiance on each cell as a fraction of the solar irradian
 incidence, projected with the cell's angular response (what
 :class:`ipss_ros.core.world.albedo.AlbedoModel` gives; see
 :mod:`ipss_ros.core.sun.albedo_aid`). It is a known current ``ratio · I_max(T)``: eqs. 8/10
-invert the direct part ``I − I_albedo``; ML fits ``k·I_direct + I_albedo``, so a cell that sees
-both the Sun and the sunlit Earth still contributes. ``None`` (or zeros) is the model without
-albedo, bit for bit.
+invert the direct part ``I − I_albedo``; ML fits ``k·I_direct + a·I_albedo``, so a cell that sees
+both the Sun and the sunlit Earth still contributes. With ``albedo_scale_sigma`` > 0 the albedo
+scale ``a`` is fitted too, under the prior ``a ~ N(1, albedo_scale_sigma²)`` (the predicted map is
+a climatological mean; the day's clouds make the Earth brighter or darker), in the frames whose
+predicted albedo currents carry at least the prior's information on it (``Σ I_alb² / σ_I² ≥
+1 / σ_a²``); elsewhere, and with ``albedo_scale_sigma`` = 0, ``a`` = 1. The reported σ accounts
+for the extra parameter; ``albedo_scale`` is in the results. ``None`` (or zeros) is the model
+without albedo, bit for bit.
 
 Implementation: every method is compiled once, per frame, in :mod:`ipss_ros.core.sun.kernel`;
 this module holds the configuration, the result types and the entry points.
@@ -80,7 +85,7 @@ from ipss_ros.core.sun.kernel import (
     DEGENERATE_GEOMETRY,
     ECLIPSE,
     estimate_many,
-    estimate_one,
+    estimate_one_full,
     estimate_serial,
     INCONSISTENT,
     kernel_params,
@@ -99,6 +104,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 __all__ = [
+    'ALBEDO_SCALE_SIGMA',
     'BLOCK_ROWS',
     'DEGENERATE_GEOMETRY',
     'ECLIPSE',
@@ -136,6 +142,12 @@ REASONS = (
 )
 #: False-alarm probability of the ML residual (chi-square) test on a clean frame.
 RESIDUAL_TEST_P = 1e-6
+#: Prior 1σ of the fitted albedo scale: the area-weighted day-to-day standard deviation of the
+#: TOMS-EP reflectivity over its area-weighted mean (17.2 / 31.5 percent points of the shipped
+#: maps, ``ipss_ros/data/albedo``). Per map cell, so wide for the average over a visible cap
+#: thousands of km across: the prior only keeps the scale well-posed where few cells see the
+#: Earth, the cells decide elsewhere.
+ALBEDO_SCALE_SIGMA = 0.55
 
 
 @dataclass(frozen=True)
@@ -159,6 +171,8 @@ class EstimatorConfig:
         fails the consistency test like a large residual (season ±3.4 %, calibration and
         albedo stay well inside it; a corrupt channel absorbed by the scale does not).
     :param iterations: ML Gauss–Newton iterations.
+    :param albedo_scale_sigma: ML: prior 1σ of the fitted scale on the predicted albedo
+        currents (:data:`ALBEDO_SCALE_SIGMA`); 0 = no scale (the prediction is taken as it is).
     :param convergence_sigma: ML: the last Gauss–Newton step must be below this fraction
         of the estimate's own 1σ uncertainty (a converged iterate is far closer to the
         optimum than the statistical error). The Kelly threshold is a kink of the model (the
@@ -180,6 +194,7 @@ class EstimatorConfig:
     irradiance_scale_range: tuple[float, float] = (0.7, 1.4)
     iterations: int = 3
     convergence_sigma: float = 0.1
+    albedo_scale_sigma: float = 0.0
     _kernel_rows: FloatArray = field(init=False, repr=False)
     _kernel_params: FloatArray = field(init=False, repr=False)
     _all_usable: BoolArray = field(init=False, repr=False)
@@ -207,6 +222,8 @@ class EstimatorConfig:
             raise ConfigError('convergence_sigma', 'must be > 0')
         if not (math.isfinite(self.model_error_a) and self.model_error_a >= 0.0):
             raise ConfigError('model_error_a', 'must be finite and >= 0')
+        if not (math.isfinite(self.albedo_scale_sigma) and self.albedo_scale_sigma >= 0.0):
+            raise ConfigError('albedo_scale_sigma', 'must be finite and >= 0')
         lo, hi = self.irradiance_scale_range
         if not 0.0 < lo < 1.0 < hi:
             raise ConfigError(
@@ -276,6 +293,7 @@ class EstimatorConfig:
             noise2=noise2,
             convergence_sigma=self.convergence_sigma,
             chi2_limit=limits,
+            albedo_scale_sigma=self.albedo_scale_sigma,
         )
         object.__setattr__(self, '_kernel_params', par)
         object.__setattr__(self, '_all_usable', np.ones(n, dtype=bool))
@@ -301,6 +319,7 @@ class SunEstimate:
     sigma_rad: float
     sigma_post_rad: float
     irradiance_scale: float
+    albedo_scale: float = math.nan  # the fitted albedo scale (1 where not fitted)
 
 
 class SunValues(NamedTuple):
@@ -309,7 +328,8 @@ class SunValues(NamedTuple):
 
     What :class:`SunEstimate` holds, built without a numpy array and a dataclass per sample (the
     driver node's per-frame path, :func:`estimate_values`). Invalid: ``sun_b`` is ``None`` and the
-    floats are NaN.
+    floats are NaN. ``albedo_scale`` is NaN also where the producer does not report it (the
+    cell health's fits).
     """
 
     reason: int  # code into REASONS; OK (0) = valid
@@ -319,6 +339,7 @@ class SunValues(NamedTuple):
     sigma_rad: float
     sigma_post_rad: float
     irradiance_scale: float
+    albedo_scale: float = math.nan  # the fitted albedo scale (1 where not fitted)
 
 
 @dataclass(frozen=True)
@@ -341,6 +362,8 @@ class SunEstimateBatch:
         test's per-cell variance (noise plus model error) allows: with few degrees of freedom
         the fit absorbs a systematic error without a residual.
     :ivar irradiance_scale: ``(N,)`` estimated irradiance scale (1 unless estimated).
+    :ivar albedo_scale: ``(N,)`` fitted scale of the predicted albedo currents (1 where not
+        fitted, NaN where invalid); ``None`` where the producer does not report it.
     """
 
     valid: BoolArray
@@ -352,6 +375,7 @@ class SunEstimateBatch:
     sigma_rad: FloatArray
     sigma_post_rad: FloatArray
     irradiance_scale: FloatArray
+    albedo_scale: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.valid.shape[0])
@@ -367,6 +391,7 @@ class SunEstimateBatch:
             sigma_rad=float(self.sigma_rad[i]),
             sigma_post_rad=float(self.sigma_post_rad[i]),
             irradiance_scale=float(self.irradiance_scale[i]),
+            albedo_scale=math.nan if self.albedo_scale is None else float(self.albedo_scale[i]),
         )
 
 
@@ -434,6 +459,7 @@ def estimate_batch(
     sigma_rad = np.empty(n)
     sigma_post_rad = np.empty(n)
     scale = np.empty(n)
+    alb_scale = np.empty(n)
     if n <= BLOCK_ROWS or workers == 1:
         estimate_serial(
             v,
@@ -450,9 +476,18 @@ def estimate_batch(
             sigma_rad,
             sigma_post_rad,
             scale,
+            alb_scale,
         )
         return _batch_result(
-            reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale
+            reason,
+            sun_b,
+            used,
+            cells_used,
+            residual_a,
+            sigma_rad,
+            sigma_post_rad,
+            scale,
+            alb_scale,
         )
     # one batch at a time: numba's fallback thread pool (workqueue, where neither TBB nor
     # OpenMP is installed) must not be entered from two threads at once
@@ -477,11 +512,12 @@ def estimate_batch(
                 sigma_rad,
                 sigma_post_rad,
                 scale,
+                alb_scale,
             )
         finally:
             numba.set_num_threads(threads)
     return _batch_result(
-        reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale
+        reason, sun_b, used, cells_used, residual_a, sigma_rad, sigma_post_rad, scale, alb_scale
     )
 
 
@@ -494,6 +530,7 @@ def _batch_result(
     sigma_rad: FloatArray,
     sigma_post_rad: FloatArray,
     scale: FloatArray,
+    alb_scale: FloatArray,
 ) -> SunEstimateBatch:
     return SunEstimateBatch(
         valid=reason == OK,
@@ -505,6 +542,7 @@ def _batch_result(
         sigma_rad=sigma_rad,
         sigma_post_rad=sigma_post_rad,
         irradiance_scale=scale,
+        albedo_scale=alb_scale,
     )
 
 
@@ -543,7 +581,7 @@ def estimate(
         alb = np.array(albedo_ratio, dtype=np.float64).reshape(-1)
         if alb.shape != (n,):
             raise ValueError(f'albedo_ratio {alb.shape} must be ({n},)')
-    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k, a = estimate_one_full(
         v, t, u, alb, cfg._kernel_rows, cfg._kernel_params
     )
     if code != OK:
@@ -557,6 +595,7 @@ def estimate(
         sigma_rad=sigma,
         sigma_post_rad=sigma_post,
         irradiance_scale=k,
+        albedo_scale=a,
     )
 
 
@@ -598,7 +637,7 @@ def estimate_values(
         )
     u = cfg._all_usable if usable is None else np.array(usable, dtype=bool)
     alb = cfg._no_albedo if albedo_ratio is None else np.array(albedo_ratio, dtype=np.float64)
-    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k = estimate_one(
+    code, n_used, sx, sy, sz, residual, sigma, sigma_post, k, a = estimate_one_full(
         np.array(voltage_v, dtype=np.float64),
         np.array(temp_c, dtype=np.float64),
         u,
@@ -608,7 +647,7 @@ def estimate_values(
     )
     if code != OK:
         return _INVALID_VALUES[code]
-    return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k)
+    return SunValues(OK, (sx, sy, sz), n_used, residual, sigma, sigma_post, k, a)
 
 
 #: The invalid results by reason code (immutable, shared).

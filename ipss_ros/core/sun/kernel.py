@@ -19,8 +19,9 @@ Every method (``ml``, ``eq8``, ``eq10``; see :mod:`ipss_ros.core.sun.estimator` 
 mathematics) exists once, as :func:`_frame`: screening of one frame's 16 readings, the
 fit, the validity rules, the reported σ. Two entry points call it:
 
-* :func:`estimate_one` — one frame (the driver node's per-frame path, ``estimate`` and
-  ``estimate_values``);
+* :func:`estimate_one_full` — one frame (the driver node's per-frame path, ``estimate`` and
+  ``estimate_values``); :func:`estimate_one` is the same without the albedo scale (the cell
+  health's fits);
 * :func:`estimate_many` — N frames, ``prange`` over blocks of :data:`BLOCK_ROWS` rows on
   numba's threads (``bag_process``, ``estimate_batch``, the benches). A block reuses its
   scratch arrays for all its rows, so the per-frame cost is the arithmetic alone;
@@ -44,8 +45,10 @@ normal incidence, already projected with the cell's angular response, as
 :mod:`ipss_ros.core.world.albedo` computes it); :func:`_screen` turns it into a current,
 ``I_albedo = ratio · I_max(T)`` (how the simulator adds it), in the work-table column
 ``W_ALBEDO``; eqs. 8/10 invert ``I − I_albedo`` there; ML's model in :func:`_fit` is
-``k·I_direct + I_albedo``, with ``k·I_direct`` in the ∂/∂log k terms. All-zero ``albedo``
-gives the numbers of the model without it bit for bit. A per-cell exclusion mask (fault
+``k·I_direct + a·I_albedo``, with ``k·I_direct`` in the ∂/∂log k terms and the albedo scale
+``a`` fitted under a prior around 1 where the prediction is substantial (:func:`_ml`; the
+predicted map is a climatological mean, the day's clouds differ), else ``a`` = 1. All-zero
+``albedo`` gives the numbers of the model without it bit for bit. A per-cell exclusion mask (fault
 detection across frames) is one more condition where :func:`_screen` reads ``usable``.
 
 NaN semantics follow the numpy formulation the estimators were first written in:
@@ -92,8 +95,9 @@ ROW_COLUMNS = 15
     P_NOISE_EFF2,
     P_NOISE2,
     P_CONVERGENCE,
+    P_ALBEDO_SIGMA,
     P_CHI2,
-) = range(16)
+) = range(17)
 
 #: Columns of the per-frame work table (one row per lit cell, in cell order): normal (3),
 #: I_max(T) [A], Kelly a [A/rad], current [A], cos θ estimate (eqs. 8/10), σ_I [A],
@@ -174,11 +178,13 @@ def kernel_params(
     noise2: float,
     convergence_sigma: float,
     chi2_limit: NDArray[np.float64],
+    albedo_scale_sigma: float = 0.0,
 ) -> NDArray[np.float64]:
     """
     Return the parameter vector the kernels read.
 
-    (positions ``P_*``; writable, see :func:`kernel_rows`).
+    (positions ``P_*``; writable, see :func:`kernel_rows`). ``albedo_scale_sigma``: the prior 1σ
+    of the ML fit's albedo scale (:func:`_fit`); 0 = the scale is not fitted.
     """
     head = [
         method,
@@ -196,6 +202,7 @@ def kernel_params(
         noise_eff2,
         noise2,
         convergence_sigma,
+        albedo_scale_sigma,
     ]
     return np.concatenate(
         [np.array(head, dtype=np.float64), np.asarray(chi2_limit, dtype=np.float64)]
@@ -452,17 +459,28 @@ def _fit(
     iterations: int,
     res: NDArray[np.float64],
     h: NDArray[np.float64],
-) -> tuple[float, float, float, float, float]:
+    prior_w: float,
+) -> tuple[float, float, float, float, float, float]:
     """
     ML: Gauss–Newton on the sphere over the first ``n_lit`` work rows.
 
-    (eq. 6 model plus the known albedo current, ``k·I_direct + I_albedo``).
+    (eq. 6 model plus the predicted albedo current, ``k·I_direct + a·I_albedo``).
 
     Starts from eq. 10 with every used cell (``(I − I_albedo) / I_max`` clipped to a cosine, ``m``
     their ``Σ n nᵀ``); the step is limited to 0.3 rad (trust region); with ``est_k`` the log of a
-    common irradiance scale ``k`` is fitted too (step limited to ±0.5). Fills ``res`` (residuals
-    [A]) and ``h`` (the packed tangent-plane information at the last iterate); returns (sx, sy, sz,
-    log k, last step [rad]).
+    common irradiance scale ``k`` is fitted too (step limited to ±0.5).
+
+    ``prior_w > 0`` fits the albedo scale ``a`` too (else ``a`` = 1: the known term as it is),
+    with the prior ``a ~ N(1, σ_a²)`` as one more measurement, ``√prior_w · (1 − a)`` against
+    ``0`` in the cells' units (``prior_w = σ_I² / σ_a²``), so the cost is the χ² of the cells
+    and of the prior together. ``a`` is linear in the model; its row of the normal equations is
+    eliminated (Schur complement), the reduced 3x3 system is solved as without it, and ``h``
+    holds the reduced matrix: its tangent block inverted is that of the full inverse, so the σ
+    of :func:`_ml` accounts for the extra parameter. ``a`` is kept ≥ 0 (its step under the same
+    trust-region factor). A cell the direct model leaves dark still informs ``a``.
+
+    Fills ``res`` (the cells' residuals [A]) and ``h`` (the packed tangent-plane information at
+    the last iterate); returns (sx, sy, sz, log k, a, last step [rad]).
     """
     b0 = b1 = b2 = 0.0
     for j in range(n_lit):
@@ -477,6 +495,8 @@ def _fit(
     else:
         sx, sy, sz = 1.0, 0.0, 0.0
     log_k = 0.0
+    a_alb = 1.0
+    fit_a = prior_w > 0.0
     step = math.inf
     for it in range(iterations + 1):
         k = math.exp(log_k)
@@ -484,22 +504,37 @@ def _fit(
         g0 = g1 = g2 = 0.0
         c0 = c1 = c2 = 0.0
         h33 = g_k = 0.0
+        # the albedo scale's column: Σ I_alb², Σ slope I_alb n, Σ I_direct I_alb, Σ I_alb r
+        haa = hak = ga = 0.0
+        ha0 = ha1 = ha2 = 0.0
         for j in range(n_lit):
             nx, ny, nz = work[j, W_NX], work[j, W_NY], work[j, W_NZ]
-            im, ka, cj, alb = (
+            im, ka, cj, alb0 = (
                 work[j, W_IMAX],
                 work[j, W_KELLY],
                 work[j, W_CURRENT],
                 work[j, W_ALBEDO],
             )
+            alb = a_alb * alb0  # exact for a = 1: the known-term model bit for bit
             base, dbase = cell_direct_a(im, ka, sx * nx + sy * ny + sz * nz, cos_th, th)
             if not base > 0.0:
                 res[j] = cj - alb  # direct model and slope are 0
+                if fit_a:
+                    haa += alb0 * alb0
+                    ga += alb0 * res[j]
                 continue
             slope = dbase * k
             direct = base * k
             r = cj - (direct + alb)
             res[j] = r
+            if fit_a:
+                haa += alb0 * alb0
+                ga += alb0 * r
+                hak += direct * alb0
+                p = slope * alb0
+                ha0 += p * nx
+                ha1 += p * ny
+                ha2 += p * nz
             s2 = slope * slope
             p = s2 * nx
             h0 += p * nx
@@ -544,7 +579,7 @@ def _fit(
             h13 = c0 * e1x + c1 * e1y + c2 * e1z
             h23 = c0 * e2x + c1 * e2y + c2 * e2z
         else:
-            h13 = h23 = g_k = 0.0
+            h13 = h23 = g_k = hak = 0.0
             h33 = 1.0
         h[0] = a0 * e1x + a1 * e1y + a2 * e1z
         h[1] = a0 * e2x + a1 * e2y + a2 * e2z
@@ -552,21 +587,32 @@ def _fit(
         h[3] = d0 * e2x + d1 * e2y + d2 * e2z
         h[4] = h23
         h[5] = h33
+        gt1 = g0 * e1x + g1 * e1y + g2 * e1z
+        gt2 = g0 * e2x + g1 * e2y + g2 * e2z
+        q1 = q2 = 0.0
+        if fit_a:
+            # the prior as a measurement; then the Schur complement of the a row
+            haa += prior_w
+            ga += prior_w * (1.0 - a_alb)
+            q1 = ha0 * e1x + ha1 * e1y + ha2 * e1z
+            q2 = ha0 * e2x + ha1 * e2y + ha2 * e2z
+            h[0] -= q1 * q1 / haa
+            h[1] -= q1 * q2 / haa
+            h[2] -= q1 * hak / haa
+            h[3] -= q2 * q2 / haa
+            h[4] -= q2 * hak / haa
+            h[5] -= hak * hak / haa
+            gt1 -= q1 * ga / haa
+            gt2 -= q2 * ga / haa
+            g_k -= hak * ga / haa
         if it == iterations:
             break
-        dl0, dl1, dl2, _ = sym_solve(
-            h[0],
-            h[1],
-            h[2],
-            h[3],
-            h[4],
-            h[5],
-            g0 * e1x + g1 * e1y + g2 * e1z,
-            g0 * e2x + g1 * e2y + g2 * e2z,
-            g_k,
-        )
+        dl0, dl1, dl2, _ = sym_solve(h[0], h[1], h[2], h[3], h[4], h[5], gt1, gt2, g_k)
         dn = math.sqrt(dl0**2 + dl1**2)
         limit = _pmin(1.0, 0.3 / _pmax(dn, 1e-300))  # trust region: ≤ 0.3 rad per step
+        if fit_a:
+            da = (ga - q1 * dl0 - q2 * dl1 - hak * dl2) / haa
+            a_alb = _pmax(a_alb + da * limit, 0.0)
         dt1, dt2 = dl0 * limit, dl1 * limit
         step = dn * limit
         sx, sy, sz = (
@@ -577,7 +623,7 @@ def _fit(
         ns = math.sqrt(sx**2 + sy**2 + sz**2)
         sx, sy, sz = sx / ns, sy / ns, sz / ns
         log_k += _pmin(_pmax(dl2, -0.5), 0.5)
-    return sx, sy, sz, log_k, step
+    return sx, sy, sz, log_k, a_alb, step
 
 
 @_jit
@@ -588,15 +634,22 @@ def _ml(
     res: NDArray[np.float64],
     h: NDArray[np.float64],
     m: NDArray[np.float64],
-) -> tuple[int, int, float, float, float, float, float, float, float]:
+) -> tuple[int, int, float, float, float, float, float, float, float, float]:
     """
     ML with fault detection and exclusion.
 
     (the residual χ² test, then the worst cell out, at most ``max_excluded`` times) and the
     validity rules.
 
-    Returns (reason, cells used, sx, sy, sz, residual [A], σ, σ_post [rad], scale); the used
-    cells are the first ``cells used`` work rows afterwards.
+    Returns (reason, cells used, sx, sy, sz, residual [A], σ, σ_post [rad], scale, albedo
+    scale); the used cells are the first ``cells used`` work rows afterwards.
+
+    The albedo scale (``par[P_ALBEDO_SIGMA]`` = its prior 1σ ``σ_a``, 0 = off) is fitted in a
+    pass whose cells' information on it, ``Σ I_alb² / σ_I²``, is at least the prior's,
+    ``1 / σ_a²`` (a 1σ scale error moves the model currents by at least the noise, root sum
+    square); otherwise the known term is taken as it is (the scale is 1), the model without the
+    scale exactly. The prior is one measurement more for one parameter more: the χ² test keeps
+    its degrees of freedom and counts the prior's residual ``σ_I² (a − 1)² / σ_a²``.
     """
     nan = math.nan
     est_k = par[P_EST_K] != 0.0
@@ -606,18 +659,32 @@ def _ml(
     n_par = 3 if est_k else 2
     th = par[P_KELLY_TH]
     cos_th = math.cos(th)
+    sigma_a = par[P_ALBEDO_SIGMA]
     sx = sy = sz = log_k = step = rr = 0.0
+    a_alb = 1.0
     bad = False
     for excluded in range(max_excluded + 1):
         if n_lit < 3:
-            return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+            return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan, nan
         _scatter(work, n_lit, m)
         if ill_conditioned(m, par[P_MIN_CONDITIONING]):
-            return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
-        sx, sy, sz, log_k, step = _fit(work, n_lit, m, cos_th, th, est_k, iterations, res, h)
+            return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan, nan
+        prior_w = 0.0
+        if sigma_a > 0.0:
+            s_alb2 = 0.0
+            for j in range(n_lit):
+                s_alb2 += work[j, W_ALBEDO] * work[j, W_ALBEDO]
+            if sigma_a * sigma_a * s_alb2 >= noise2:
+                prior_w = noise2 / (sigma_a * sigma_a)
+        sx, sy, sz, log_k, a_alb, step = _fit(
+            work, n_lit, m, cos_th, th, est_k, iterations, res, h, prior_w
+        )
         rr = 0.0
         for j in range(n_lit):
             rr += res[j] * res[j]
+        rr_cells = rr
+        if prior_w > 0.0:
+            rr += prior_w * (a_alb - 1.0) * (a_alb - 1.0)
         dof = n_lit - n_par
         k = math.exp(log_k)
         bad = dof > 0 and (
@@ -633,7 +700,7 @@ def _ml(
         for j in range(worst, n_lit - 1):
             work[j] = work[j + 1]
         n_lit -= 1
-    residual = math.sqrt(rr / n_lit)
+    residual = math.sqrt(rr_cells / n_lit)
     a_, b_, c_, d_, e_, f_ = h[0], h[1], h[2], h[3], h[4], h[5]
     det = a_ * (d_ * f_ - e_ * e_) + b_ * (c_ * e_ - b_ * f_) + c_ * (b_ * e_ - c_ * d_)
     # σ² = trace of the tangent-plane block of H⁻¹ times σ_I² (same R_p-scaled noise on every cell)
@@ -655,20 +722,20 @@ def _ml(
     # the residual when the model misfits, e.g. under Earth albedo, where Gauss–Newton
     # converges only linearly)
     if not step <= par[P_CONVERGENCE] * sigma_fit:
-        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan, nan
     if bad:
-        return INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan
+        return INCONSISTENT, 0, nan, nan, nan, nan, nan, nan, nan, nan
     if not (
         math.isfinite(sx) and math.isfinite(sy) and math.isfinite(sz) and math.isfinite(sigma)
     ):
-        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
-    return OK, n_lit, sx, sy, sz, residual, sigma, sigma_post, math.exp(log_k)
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan, nan
+    return OK, n_lit, sx, sy, sz, residual, sigma, sigma_post, math.exp(log_k), a_alb
 
 
 @_jit
 def _linear(
     work: NDArray[np.float64], n_used: int, par: NDArray[np.float64], m: NDArray[np.float64]
-) -> tuple[int, int, float, float, float, float, float, float, float]:
+) -> tuple[int, int, float, float, float, float, float, float, float, float]:
     """
     Eqs. 8/10: weighted least squares ``s =.
 
@@ -685,10 +752,10 @@ def _linear(
     sin2 = par[P_SIN2] != 0.0
     th = par[P_KELLY_TH]
     if n_used < 3:
-        return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+        return TOO_FEW_CELLS, 0, nan, nan, nan, nan, nan, nan, nan, nan
     _scatter(work, n_used, m)
     if ill_conditioned(m, par[P_MIN_CONDITIONING]):
-        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
+        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan, nan
     # M = Aᵀ W A, b = Aᵀ W c, and the inner matrix Aᵀ W Σ W A (packed)
     m0 = m1 = m2 = m3 = m4 = m5 = 0.0
     q0 = q1 = q2 = q3 = q4 = q5 = 0.0
@@ -772,7 +839,7 @@ def _linear(
     tangent_var = c00 + c11 + c22 - s_cov_s
     sigma = math.sqrt(_nmax(tangent_var, 0.0)) / norm
     if not (det > 0.0 and norm > 0.0):
-        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan
+        return DEGENERATE_GEOMETRY, 0, nan, nan, nan, nan, nan, nan, nan, nan
     chi2_red = n_used * residual * residual / (_pmax(n_used - 3, 1) * par[P_NOISE2])
     # as _ml: the model error is a floor
     sigma_post = sigma * math.sqrt(_nmax(par[P_NOISE_EFF2] / par[P_NOISE2], chi2_red))
@@ -783,8 +850,8 @@ def _linear(
         and math.isfinite(sigma)
         and math.isfinite(sigma_post)
     ):
-        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan
-    return OK, n_used, sx, sy, sz, residual, sigma, sigma_post, 1.0
+        return NOT_CONVERGED, 0, nan, nan, nan, nan, nan, nan, nan, nan
+    return OK, n_used, sx, sy, sz, residual, sigma, sigma_post, 1.0, 1.0
 
 
 @_jit
@@ -800,11 +867,12 @@ def _frame(
     h: NDArray[np.float64],
     m: NDArray[np.float64],
     used: NDArray[np.bool_],
-) -> tuple[int, int, float, float, float, float, float, float, float]:
+) -> tuple[int, int, float, float, float, float, float, float, float, float]:
     """
     One frame, any method.
 
-    (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale).
+    (reason, cells used, sx, sy, sz, residual [A], σ [rad], σ_post [rad], irradiance scale,
+    albedo scale: fitted by ML as :func:`_ml` says, else 1).
 
     ``v`` [V], ``t`` [°C], ``usable``, ``albedo`` (known albedo irradiance ratio, 0 = none)
     per cell in cell order; ``work``, ``res``, ``h``, ``m``
@@ -819,9 +887,9 @@ def _frame(
     n_ok, n_lit, n_used = _screen(v, t, usable, albedo, rows, par, work)
     nan = math.nan
     if n_ok == 0:
-        return NO_USABLE_CELLS, 0, nan, nan, nan, nan, nan, nan, nan
+        return NO_USABLE_CELLS, 0, nan, nan, nan, nan, nan, nan, nan, nan
     if n_lit == 0:
-        return ECLIPSE, 0, nan, nan, nan, nan, nan, nan, nan
+        return ECLIPSE, 0, nan, nan, nan, nan, nan, nan, nan, nan
     if int(par[P_METHOD]) == ML:
         out = _ml(work, n_used, par, res, h, m)
     else:
@@ -832,14 +900,14 @@ def _frame(
 
 
 @_jit
-def estimate_one(
+def estimate_one_full(
     v: NDArray[np.float64],
     t: NDArray[np.float64],
     usable: NDArray[np.bool_],
     albedo: NDArray[np.float64],
     rows: NDArray[np.float64],
     par: NDArray[np.float64],
-) -> tuple[int, int, float, float, float, float, float, float, float]:
+) -> tuple[int, int, float, float, float, float, float, float, float, float]:
     """:func:`_frame` on one frame with its own scratch arrays (the per-frame path)."""
     n = rows.shape[0]
     return _frame(
@@ -855,6 +923,24 @@ def estimate_one(
         np.empty(6),
         np.empty(n, dtype=np.bool_),
     )
+
+
+@_jit
+def estimate_one(
+    v: NDArray[np.float64],
+    t: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    albedo: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    par: NDArray[np.float64],
+) -> tuple[int, int, float, float, float, float, float, float, float]:
+    """
+    Return :func:`estimate_one_full` without the albedo scale (the first nine values).
+
+    (:mod:`ipss_ros.core.sun.health` takes its fits this way.)
+    """
+    out = estimate_one_full(v, t, usable, albedo, rows, par)
+    return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]
 
 
 @_jit
@@ -875,6 +961,7 @@ def _rows(
     sigma_rad: NDArray[np.float64],
     sigma_post_rad: NDArray[np.float64],
     irradiance_scale: NDArray[np.float64],
+    albedo_scale: NDArray[np.float64],
 ) -> None:
     """
     :func:`_frame` on rows ``lo..hi-1`` into the output arrays, with one set of scratch arrays.
@@ -891,7 +978,7 @@ def _rows(
     for i in range(lo, hi):
         u = usable[i] if per_row_mask else usable[0]
         a = albedo[i] if per_row_albedo else albedo[0]
-        code, k, sx, sy, sz, r, s, sp, scale = _frame(
+        code, k, sx, sy, sz, r, s, sp, scale, alb_scale = _frame(
             v[i], t[i], u, a, rows, par, work, res, h, m, used[i]
         )
         reason[i] = code
@@ -903,6 +990,7 @@ def _rows(
         sigma_rad[i] = s
         sigma_post_rad[i] = sp
         irradiance_scale[i] = scale
+        albedo_scale[i] = alb_scale
 
 
 @_jit
@@ -921,6 +1009,7 @@ def estimate_serial(
     sigma_rad: NDArray[np.float64],
     sigma_post_rad: NDArray[np.float64],
     irradiance_scale: NDArray[np.float64],
+    albedo_scale: NDArray[np.float64],
 ) -> None:
     """
     :func:`estimate_many` on the calling thread alone.
@@ -944,6 +1033,7 @@ def estimate_serial(
         sigma_rad,
         sigma_post_rad,
         irradiance_scale,
+        albedo_scale,
     )
 
 
@@ -964,6 +1054,7 @@ def estimate_many(
     sigma_rad: NDArray[np.float64],
     sigma_post_rad: NDArray[np.float64],
     irradiance_scale: NDArray[np.float64],
+    albedo_scale: NDArray[np.float64],
 ) -> None:
     """
     :func:`_frame` on every row of ``(N, n_cells)`` ``v``, ``t`` into the output arrays.
@@ -992,4 +1083,5 @@ def estimate_many(
             sigma_rad,
             sigma_post_rad,
             irradiance_scale,
+            albedo_scale,
         )
