@@ -33,12 +33,18 @@ hardware errors, 5 mV ADC) makes the cell readings, and the ``ipss_driver`` esti
     attitude-aided culling: threshold plus the cells the predicted albedo says see the sunlit
     Earth (:class:`ipss_ros.core.sun.albedo_aid.AlbedoPredictor`, ``albedo_cull_ratio``); where
     that leaves too few or degenerate cells, the threshold mode answers (as the driver does);
+``modelled_a1``
+    the predicted albedo current of every cell a known term of the ML model, as predicted
+    (threshold kept; ``albedo_fit_scale`` false: the albedo scale fixed at 1);
 ``modelled``
-    the predicted albedo current of every cell fitted inside the ML model (threshold kept).
+    the same with the albedo scale fitted (``k·I_direct + a·I_albedo``, prior ``a ~ N(1,
+    albedo_scale_sigma²)``; the driver's default), measured in the same run as ``modelled_a1``.
 
 Truth and estimator do not share the albedo: the truth reflectivity is the day-specific field
-of :func:`ipss_ros.core.world.albedo.with_cloud_variability` (TOMS mean + the TOMS standard
-deviation times a 500 km-correlated Gaussian field, one draw per scenario), the estimator
+of :func:`ipss_ros.core.world.albedo.with_cloud_variability` (TOMS mean + ``s`` × the TOMS
+standard deviation times a 500 km-correlated Gaussian field, one draw per scenario; ``s`` =
+``--truth-std``, by default 1 and 2: the TOMS day-to-day spread, and a truth twice as far from
+the map, brighter on the whole where the clipping at 0 censors the dark oceans), the estimator
 predicts with the TOMS mean map. The attitude given to the prediction is the true one turned
 by 0.1° about a random axis per epoch (twice the MEKF's Table-4 error) and the position is the
 simulated GNSS fix (5 m). Printed per case: mean and RMS sun error over the sunlit epochs
@@ -50,7 +56,7 @@ without and with culling).
 Usage (from the repository root)::
 
     .venv/bin/python bench/bench_albedo_fig13.py [--orbits 1] [--step-s 20] [--seed 3]
-    [--skip-orbits]
+    [--truth-std 1 2] [--skip-orbits]
 
 Before the orbit table: random sun directions without albedo (the threshold mode the driver
 falls back to without attitude: availability and RMS / Cramér–Rao bound), and the per-frame
@@ -93,7 +99,7 @@ from ipss_ros.core.world.albedo import load_toms_map  # noqa: E402
 from ipss_ros.params.driver import build_config  # noqa: E402
 
 SCENARIOS = ('equinox_ltdn18', 'equinox_ltdn12', 'solstice_ltdn18', 'solstice_ltdn12')
-MODES = ('none', 'threshold', 'nadir', 'culled', 'modelled')
+MODES = ('none', 'threshold', 'nadir', 'culled', 'modelled_a1', 'modelled')
 PAPER = {
     'equinox': (4.84, 1.84),
     'solstice': (7.41, 2.16),
@@ -109,7 +115,14 @@ def _driver_values() -> dict:
 
 
 def run_case(
-    name: str, attitude_mode: str, *, orbits: float, step_s: float, seed: int, albedo_dir: Path
+    name: str,
+    attitude_mode: str,
+    *,
+    orbits: float,
+    step_s: float,
+    seed: int,
+    albedo_dir: Path,
+    truth_std: float = 1.0,
 ) -> dict:
     """Simulate one orbit case and estimate with every albedo handling."""
     values = _driver_values()
@@ -123,6 +136,9 @@ def run_case(
             {**values, 'albedo_cull_angle_deg': 70.0, 'nadir_b': [0.0, 0.0, 1.0]}
         ).estimator,
         'culled': base,
+        'modelled_a1': build_config(
+            {**values, 'albedo_cull_angle_deg': 0.0, 'albedo_fit_scale': False}
+        ).estimator,
         'modelled': base,
     }
     mean_file = albedo_dir / 'toms_reflectivity_mean_1p25x1.dat'
@@ -138,6 +154,7 @@ def run_case(
             albedo_map_file=str(mean_file),
             albedo_std_file=str(std_file),
             cloud_variability=True,
+            cloud_std_scale=truth_std,
         )
     )
     rng = np.random.default_rng(seed + 1000)
@@ -171,7 +188,7 @@ def run_case(
         kwargs: dict = {}
         if mode == 'culled':
             kwargs['usable'] = ~culled
-        if mode == 'modelled':
+        if mode in ('modelled', 'modelled_a1'):
             kwargs['albedo_ratio'] = ratio
         b = estimate_batch(configs[mode], voltage_v=v, temp_c=t, **kwargs)
         if (
@@ -196,6 +213,15 @@ def run_case(
             'avail': float(ok.sum() / max(lit.sum(), 1)),
             'eclipse_right': float(np.mean(flag_ecl[judged] == umbra[judged])),
         }
+        if mode == 'modelled':
+            a = b.albedo_scale[ok]
+            fitted = a[a != 1.0]
+            out['albedo_scale'] = (
+                (float(np.median(fitted)), *np.percentile(fitted, [10, 90]).tolist(), a.size)
+                if fitted.size
+                else (math.nan, math.nan, math.nan, a.size)
+            )
+            out['fitted'] = fitted.size
     return out
 
 
@@ -239,48 +265,87 @@ def no_albedo_random(n: int, seed: int) -> None:
 
 
 def speed(seed: int) -> None:
-    """Per-frame and batch cost with and without the albedo term, measured in this run."""
+    """
+    Per-frame and batch cost with and without the albedo term, measured in this run.
+
+    With the albedo term twice: the scale fitted (the driver's default) and fixed at 1
+    (``albedo_fit_scale`` false), alternated with the runs without, so that a load change on a
+    shared machine shows as a difference between the two runs of one kind. The frames with the
+    term see an Earth 100° from the Sun (albedo ratio 0.1 × the cosine, the truth's 1.2 × that),
+    so the lit cells see both and the scale is fitted; the frames without are the same
+    directions without albedo.
+    """
     sys.path.insert(0, str(REPO / 'test'))
+    from ipss_ros.core.sun.cell_model import i_max_a
     from ipss_ros.core.sun.estimator import estimate_values
     import truth
 
     est = build_config(_driver_values()).estimator
+    est_a1 = replace(est, albedo_scale_sigma=0.0)
     tr = truth.make_truth(est.cells, n=200_000, seed=seed, noise_v=est.voltage_noise_v)
-    ratio = 0.1 * np.clip(
-        -tr.sun_b @ est.cells.normals_b.T, 0.0, None
-    )  # an Earth opposite the Sun
-    v_list, t_list, r_list = (
+    rng = np.random.default_rng(seed + 7)
+    axis = np.cross(tr.sun_b, truth.random_unit_vectors(rng, tr.sun_b.shape[0]))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = math.radians(100.0)  # the Earth: the Sun turned by 100° about a perpendicular axis
+    earth_b = tr.sun_b * math.cos(angle) + np.cross(axis, tr.sun_b) * math.sin(angle)
+    ratio = 0.1 * np.clip(earth_b @ est.cells.normals_b.T, 0.0, None)
+    v_alb = tr.voltage_v + 1.2 * ratio * i_max_a(est.cells, tr.temp_c) * (
+        est.cells.sense_resistance_ohm
+    )
+    v_list, t_list, r_list, va_list = (
         tr.voltage_v[:2000].tolist(),
         tr.temp_c[:2000].tolist(),
         ratio[:2000].tolist(),
+        v_alb[:2000].tolist(),
     )
-    estimate_values(est, voltage_v=v_list[0], temp_c=t_list[0], albedo_ratio=r_list[0])
+    cases = (
+        ('without', est, False),
+        ('with, a fitted', est, True),
+        ('with, a = 1', est_a1, True),
+        ('without (again)', est, False),
+        ('with, a fitted (again)', est, True),
+        ('with, a = 1 (again)', est_a1, True),
+    )
+    for cfg in (est, est_a1):
+        estimate_values(cfg, voltage_v=va_list[0], temp_c=t_list[0], albedo_ratio=r_list[0])
     per_frame = {}
-    for label, use in (('without', False), ('with', True), ('without (again)', False)):
+    for label, cfg, use in cases:
+        vs, rs = (va_list, r_list) if use else (v_list, [None] * 2000)
         t0 = time.perf_counter()
         for i in range(2000):
-            estimate_values(
-                est, voltage_v=v_list[i], temp_c=t_list[i], albedo_ratio=r_list[i] if use else None
-            )
+            estimate_values(cfg, voltage_v=vs[i], temp_c=t_list[i], albedo_ratio=rs[i])
         per_frame[label] = (time.perf_counter() - t0) / 2000 * 1e6
     estimate_batch(
-        est, voltage_v=tr.voltage_v[:5000], temp_c=tr.temp_c[:5000], albedo_ratio=ratio[:5000]
+        est, voltage_v=v_alb[:5000], temp_c=tr.temp_c[:5000], albedo_ratio=ratio[:5000]
     )
     rate = {}
-    for label, use in (('without', False), ('with', True)):
+    for label, cfg, use in cases:
         t0 = time.perf_counter()
-        estimate_batch(
-            est, voltage_v=tr.voltage_v, temp_c=tr.temp_c, albedo_ratio=ratio if use else None
+        b = estimate_batch(
+            cfg,
+            voltage_v=v_alb if use else tr.voltage_v,
+            temp_c=tr.temp_c,
+            albedo_ratio=ratio if use else None,
         )
         rate[label] = tr.voltage_v.shape[0] / (time.perf_counter() - t0)
-    base_us = 0.5 * (per_frame['without'] + per_frame['without (again)'])
+        if label == 'with, a fitted':
+            fitted = float(np.mean(b.albedo_scale[b.valid] != 1.0))
+
+    def pair(d: dict, key: str) -> str:
+        return f'{d[key]:.1f} / {d[key + " (again)"]:.1f}'
+
     print(
-        f"per frame (estimate_values, ML): {per_frame['with']:.1f} µs with the albedo term, "
-        f'{base_us:.1f} µs without '
-        f"(ratio {per_frame['with'] / base_us:.2f}); batch of {tr.voltage_v.shape[0]}: "
-        f"{rate['with'] / 1e3:.0f} k frames/s with, {rate['without'] / 1e3:.0f} k frames/s "
-        'without '
-        f"(ratio {rate['with'] / rate['without']:.2f})"
+        'per frame (estimate_values, ML) [µs], two runs each: without the albedo term '
+        f"{pair(per_frame, 'without')}, with (a fitted) {pair(per_frame, 'with, a fitted')}, "
+        f"with (a = 1) {pair(per_frame, 'with, a = 1')}"
+    )
+    print(
+        f'batch of {tr.voltage_v.shape[0]} [k frames/s], two runs each: without '
+        f"{rate['without'] / 1e3:.0f} / {rate['without (again)'] / 1e3:.0f}, with (a fitted) "
+        f"{rate['with, a fitted'] / 1e3:.0f} / {rate['with, a fitted (again)'] / 1e3:.0f}, "
+        f"with (a = 1) {rate['with, a = 1'] / 1e3:.0f} / "
+        f"{rate['with, a = 1 (again)'] / 1e3:.0f}; the scale fitted in {100 * fitted:.0f} % of "
+        'the valid frames'
     )
 
 
@@ -313,6 +378,13 @@ def main() -> None:
         choices=['controlled', 'tumble'],
         help='attitude cases: controlled (Earth-pointing) and/or tumble (random)',
     )
+    ap.add_argument(
+        '--truth-std',
+        nargs='+',
+        type=float,
+        default=[1.0, 2.0],
+        help="multiples of the TOMS std map in the truth's cloud field (one table each)",
+    )
     ap.add_argument('--albedo-dir', type=Path, default=_default_albedo_dir())
     args = ap.parse_args()
     if not (args.albedo_dir / 'toms_reflectivity_std_1p25x1.dat').is_file():
@@ -320,7 +392,8 @@ def main() -> None:
     print(
         f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; {args.orbits:g} '
         'orbit(s) per case, '
-        f'step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field, '
+        f'step {args.step_s:g} s, seed {args.seed}; truth = TOMS mean + day-specific cloud field '
+        f'(× {args.truth_std} of the std map), '
         f'estimator map = TOMS mean; attitude error {math.degrees(ATTITUDE_ERROR_RAD):g} deg'
     )
     header = '| orbit | attitude | ' + ' | '.join(MODES) + ' | paper (none → culled) |'
@@ -328,6 +401,18 @@ def main() -> None:
     speed(args.seed)
     if args.skip_orbits:
         return
+    for truth_std in args.truth_std:
+        print(f'truth = TOMS mean + {truth_std:g} × std-map cloud field')
+        _table(args, header, truth_std)
+    print(
+        'cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = '
+        'valid / sunlit, '
+        'ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted); a: the fitted '
+        'albedo scale, median (10-90 %) over the frames where it was fitted'
+    )
+
+
+def _table(args: argparse.Namespace, header: str, truth_std: float) -> None:
     print(header)
     print('|' + '---|' * (header.count('|') - 1))
     for attitude in args.attitudes:
@@ -339,6 +424,7 @@ def main() -> None:
                 step_s=args.step_s,
                 seed=args.seed,
                 albedo_dir=args.albedo_dir,
+                truth_std=truth_std,
             )
             cells = [
                 f"{r[m]['mean']:.2f}° / {r[m]['rms']:.2f}° ({100 * r[m]['avail']:.1f} %, ecl "
@@ -353,16 +439,13 @@ def main() -> None:
                 + f' | {ref} |',
                 flush=True,
             )
+            a_med, a_lo, a_hi, n_ok = r['albedo_scale']
             print(
                 f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per "
-                'epoch)',
+                f"epoch; a = {a_med:.2f} ({a_lo:.2f}-{a_hi:.2f}) in {r['fitted']} of {n_ok} "
+                'valid sunlit frames)',
                 flush=True,
             )
-    print(
-        'cells: mean / RMS sun error over sunlit epochs with a valid estimate (availability = '
-        'valid / sunlit, '
-        'ecl = eclipse flag agreeing with the umbra geometry, penumbra excepted)'
-    )
 
 
 if __name__ == '__main__':

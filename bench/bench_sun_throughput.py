@@ -25,6 +25,12 @@ It also times the per-frame paths, ``estimate`` (arrays in, a ``SunEstimate`` ou
 call. Targets (issue 9, on this 2-core machine): batch eq. 10 ≥ 4 M samples/s, ML ≥ 1 M
 samples/s, judged at the largest N; per frame ≤ 10 µs for every method.
 
+``ml+alb`` and ``ml+alb1`` are ML with the known albedo term (issue 11): the frames see an Earth
+100° from the Sun (predicted albedo ratio 0.1 × the cosine of each cell's normal to it, the
+truth's 1.2 × that), so the lit cells see both; ``ml+alb`` fits the albedo scale (the driver's
+default), ``ml+alb1`` takes the prediction as it is (``albedo_fit_scale`` false). Target: batch
+≥ 250 k samples/s.
+
 Other processes may run on the machine at the same time: every figure is the best of
 the repeats, and the load average before and after is printed.
 
@@ -48,6 +54,7 @@ sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO))
 
 from _benchlib import command_line  # noqa: E402, I100
+from ipss_ros.core.sun.cell_model import i_max_a  # noqa: E402
 from ipss_ros.core.sun.estimator import (  # noqa: E402
     estimate,
     estimate_batch,
@@ -58,7 +65,7 @@ from ipss_ros.core.sun.estimator import (  # noqa: E402
 import truth  # noqa: E402  (test/truth.py: shared truth generator)
 
 #: Issue 9 targets: batch [samples/s] (eq. 8 has none), per frame [µs].
-TARGETS = {'eq10': 4_000_000.0, 'ml': 1_000_000.0}
+TARGETS = {'eq10': 4_000_000.0, 'ml': 1_000_000.0, 'ml+alb': 250_000.0, 'ml+alb1': 250_000.0}
 PER_FRAME_TARGET_US = 10.0
 
 
@@ -82,6 +89,25 @@ def best_times_s(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
         wall = time.perf_counter() - t0
         best = min(best, (wall, time.process_time() - c0))
     return best
+
+
+def albedo_frames(
+    cells: truth.CellParams, tr: truth.Truth, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (voltages with albedo, predicted albedo ratios) for the truth's sun directions.
+
+    The Earth is the Sun turned by 100° about a random perpendicular axis; the prediction is
+    0.1 × the cosine of each cell's normal to it, the truth's albedo 1.2 × the prediction.
+    """
+    rng = np.random.default_rng(seed)
+    axis = np.cross(tr.sun_b, truth.random_unit_vectors(rng, tr.sun_b.shape[0]))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.radians(100.0)
+    earth_b = tr.sun_b * np.cos(angle) + np.cross(axis, tr.sun_b) * np.sin(angle)
+    ratio = 0.1 * np.clip(earth_b @ cells.normals_b.T, 0.0, None)
+    i_alb = ratio * i_max_a(cells, tr.temp_c)
+    return tr.voltage_v + 1.2 * i_alb * cells.sense_resistance_ohm, ratio
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +137,15 @@ def main(argv: list[str] | None = None) -> int:
         'eq10': truth.estimator_config(params, cells=cells, method='eq10', weighting='binary'),
         'eq8': truth.estimator_config(params, cells=cells, method='eq8', weighting='binary'),
         'ml': truth.estimator_config(params, cells=cells, method='ml'),
+        'ml+alb': truth.estimator_config(
+            params,
+            cells=cells,
+            method='ml',
+            albedo_scale_sigma=float(params['albedo_scale_sigma']),
+        ),
+        'ml+alb1': truth.estimator_config(params, cells=cells, method='ml'),
     }
+    with_albedo = ('ml+alb', 'ml+alb1')
     sizes = [int(s) for s in args.sizes]
     for config in configs.values():  # load (or compile) the kernels outside the timings
         warm_up(config, batch=True)
@@ -152,10 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     for n in sizes:
         tr = truth.make_truth(cells, n=n, seed=args.seed, noise_v=0.005)
         v, t = tr.voltage_v, tr.temp_c
+        v_alb, ratio = albedo_frames(cells, tr, args.seed + 3)
         base_s = best_time_s(lambda v=v: v @ a_mat, args.repeats)
         for name, config in configs.items():
+            vv, alb = (v_alb, ratio) if name in with_albedo else (v, None)
             run_s, cpu_s = best_times_s(
-                lambda config=config, v=v, t=t: estimate_batch(config, voltage_v=v, temp_c=t),
+                lambda config=config, v=vv, t=t, a=alb: estimate_batch(
+                    config, voltage_v=v, temp_c=t, albedo_ratio=a
+                ),
                 args.repeats,
             )
             rate = n / run_s
@@ -189,6 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     t_rows = [tr.temp_c[i] for i in range(args.per_sample)]
     v_lists = [r.tolist() for r in v_rows]
     t_lists = [r.tolist() for r in t_rows]
+    va, ra = albedo_frames(cells, tr, args.seed + 4)
+    va_rows = [va[i] for i in range(args.per_sample)]
+    ra_rows = [ra[i] for i in range(args.per_sample)]
+    va_lists = [r.tolist() for r in va_rows]
+    ra_lists = [r.tolist() for r in ra_rows]
     print(
         f'{"method":<8} {"estimate us":>12} {"values us":>10} '
         f'{"batch us (N=" + str(max(sizes)) + ")":>20}  target'
@@ -200,19 +243,26 @@ def main(argv: list[str] | None = None) -> int:
             fn: Callable[..., object],
             vs: Sequence[object],
             ts: Sequence[object],
+            rs: Sequence[object] | None,
             config: EstimatorConfig = config,
         ) -> float:
             best = float('inf')
+            rs = [None] * len(vs) if rs is None else rs
             for _ in range(args.repeats):
                 for lo in range(0, args.per_sample, args.chunk):
+                    hi = lo + args.chunk
                     t0 = time.perf_counter()
-                    for vi, ti in zip(vs[lo: lo + args.chunk], ts[lo: lo + args.chunk]):
-                        fn(config, voltage_v=vi, temp_c=ti)
-                    best = min(best, (time.perf_counter() - t0) / len(vs[lo: lo + args.chunk]))
+                    for vi, ti, ri in zip(vs[lo:hi], ts[lo:hi], rs[lo:hi]):
+                        fn(config, voltage_v=vi, temp_c=ti, albedo_ratio=ri)
+                    best = min(best, (time.perf_counter() - t0) / len(vs[lo:hi]))
             return 1e6 * best
 
-        arrays_us = best_chunk_us(estimate, v_rows, t_rows)
-        values_us = best_chunk_us(estimate_values, v_lists, t_lists)
+        if name in with_albedo:
+            arrays_us = best_chunk_us(estimate, va_rows, t_rows, ra_rows)
+            values_us = best_chunk_us(estimate_values, va_lists, t_lists, ra_lists)
+        else:
+            arrays_us = best_chunk_us(estimate, v_rows, t_rows, None)
+            values_us = best_chunk_us(estimate_values, v_lists, t_lists, None)
         per_frame_ok[name] = max(arrays_us, values_us) <= PER_FRAME_TARGET_US
         print(
             f'{name:<8} {arrays_us:12.2f} {values_us:10.2f} {1e6 / batch_rate[name]:20.3f}  '

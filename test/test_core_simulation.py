@@ -238,7 +238,34 @@ def test_bad_sim_config_names_the_key(tmp_path: Path) -> None:
         SimConfig(scenario=sc, cells=CELLS, seed=-3)
     with pytest.raises(ConfigError, match='cell_faults'):
         SimConfig(scenario=sc, cells=CELLS, cell_faults=('dead',) * 3)
+    with pytest.raises(ConfigError, match='cloud_std_scale'):
+        SimConfig(scenario=sc, cells=CELLS, cloud_std_scale=-1.0)
     bad = tmp_path / 'scen.yaml'
     bad.write_text('x: [1, 2]\n')
     with pytest.raises(ConfigError, match='scenarios_file'):
         load_scenarios(bad)
+
+
+def test_cloud_std_scale_scales_the_days_anomaly() -> None:
+    # Independent expectation: with_cloud_variability's formula, ρ' = clip(ρ + s·σ·z): one seed
+    # gives one z, so where neither run is clipped the anomaly at s = 2 is twice that at s = 1
+    # (to rounding); at s = 0 the truth is the mean map.
+    sc = SCENARIOS['changsha_pass_20210325']
+    maps = {
+        scale: Simulator(
+            SimConfig(
+                scenario=sc,
+                cells=CELLS,
+                seed=5,
+                cloud_variability=True,
+                cloud_std_scale=scale,
+            )
+        ).albedo_model.refl_map
+        for scale in (0.0, 1.0, 2.0)
+    }
+    mean = maps[0.0].reflectivity
+    one, two = maps[1.0].reflectivity - mean, maps[2.0].reflectivity - mean
+    inside = (maps[2.0].reflectivity > 0.0) & (maps[2.0].reflectivity < 1.0)
+    inside &= (maps[1.0].reflectivity > 0.0) & (maps[1.0].reflectivity < 1.0)
+    assert inside.mean() > 0.5 and np.abs(one[inside]).max() > 0.05
+    np.testing.assert_allclose(two[inside], 2.0 * one[inside], atol=1e-12)

@@ -240,6 +240,7 @@ class IpssDriverLogic(NodeLogic):
         self._last_cells_used = 0
         self._last_residual_a = math.nan
         self._last_sigma_rad = math.nan
+        self._last_albedo_scale = math.nan
         self._first_frame_s: float | None = None
         self._last_frame_s = 0.0
         self._last_ok_s = 0.0  # last valid vector or eclipse
@@ -658,6 +659,7 @@ class IpssDriverLogic(NodeLogic):
         self._last_cells_used = result.cells_used
         self._last_residual_a = result.residual_a
         self._last_sigma_rad = result.sigma_post_rad
+        self._last_albedo_scale = result.albedo_scale
 
     def _log_health_changes(self, changes: tuple[CellChange, ...], stamp_ns: int) -> None:
         """
@@ -835,6 +837,7 @@ class IpssDriverLogic(NodeLogic):
                 'cells_used': self._last_cells_used,
                 'residual_a': self._last_residual_a,
                 'sigma_deg': math.degrees(self._last_sigma_rad),
+                'albedo_scale': self._last_albedo_scale,
                 'eclipse': self._eclipse,
                 'disabled_cells': list(self._cfg.disabled_cells),
                 'excluded_total': sum(self._excluded),

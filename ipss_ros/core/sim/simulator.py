@@ -232,7 +232,9 @@ class SimConfig:
     Everything that defines a simulation run (scenario + models + seed).
 
     ``albedo_map_file``: empty = the shipped TOMS maps, :data:`ZONAL_MAP` = the zonal fallback,
-    else a TOMS ``.dat`` file (``albedo_std_file`` its std map). ``perturbations``: the
+    else a TOMS ``.dat`` file (``albedo_std_file`` its std map). ``cloud_std_scale``: the
+    multiple of the std map in the ``cloud_variability`` field (1: the TOMS day-to-day spread; 2: a
+    truth that departs twice as far from the mean map). ``perturbations``: the
     truth-only perturbations (:mod:`ipss_ros.core.sim.perturbations`; none by default).
     """
 
@@ -247,6 +249,7 @@ class SimConfig:
     albedo_map_file: str = ''
     albedo_std_file: str = ''
     cloud_variability: bool = False
+    cloud_std_scale: float = 1.0
     cell_faults: tuple[str, ...] = ()
     cell_fault_onset_s: float = (
         0.0  # the faults act from this simulated time on [s since the start]
@@ -274,6 +277,10 @@ class SimConfig:
             raise ConfigError(
                 'cell_fault_end_s',
                 f'must be after cell_fault_onset_s, got {self.cell_fault_end_s}',
+            )
+        if not (math.isfinite(self.cloud_std_scale) and self.cloud_std_scale >= 0.0):
+            raise ConfigError(
+                'cloud_std_scale', f'must be finite and >= 0, got {self.cloud_std_scale}'
             )
         for key in ('gnss_position_noise_m', 'gnss_velocity_noise_m_s'):
             if not getattr(self, key) >= 0.0:
@@ -398,7 +405,7 @@ class Simulator:
                         'cloud_variability',
                         'needs albedo_std_file (the TOMS standard-deviation map)',
                     )
-                refl = with_cloud_variability(refl, self.rng)
+                refl = with_cloud_variability(refl, self.rng, std_scale=cfg.cloud_std_scale)
             self.albedo_model = AlbedoModel(refl)
         self.stamps_ns = sc.epoch_ns + np.round(np.arange(sc.n_steps) * sc.step_s * 1e9).astype(
             np.int64
