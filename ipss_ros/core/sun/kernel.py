@@ -124,6 +124,10 @@ BLOCK_ROWS = 1024
 #: Newton steps of the Kelly inversion (eq. 8).
 INVERSION_ITERATIONS = 6
 
+#: ML with the albedo scale: step halvings a frame may take besides its iterations
+#: (:func:`_fit`).
+MAX_HALVINGS = 8
+
 _jit = numba.njit(cache=True, error_model='numpy', nogil=True)
 
 
@@ -498,7 +502,13 @@ def _fit(
     a_alb = 1.0
     fit_a = prior_w > 0.0
     step = math.inf
-    for it in range(iterations + 1):
+    # with the albedo scale: the last accepted iterate and its cost, for the step halving
+    psx = psy = psz = plog_k = pa = 0.0
+    p_cost = math.inf
+    halvings = 0
+    damp = 1.0  # the trust region's share left after the halvings
+    it = 0
+    while True:
         k = math.exp(log_k)
         h0 = h1 = h2 = h4 = h5 = h6 = 0.0
         g0 = g1 = g2 = 0.0
@@ -554,6 +564,26 @@ def _fit(
             c2 += p * nz
             h33 += direct * direct
             g_k += direct * r
+        if fit_a:
+            # a cell whose direct current reaches 0 is a kink of the cost, about which the
+            # albedo scale lets Gauss–Newton oscillate: an iterate that raised the cost is
+            # replaced by the midpoint towards the last accepted one, and the later steps are
+            # halved too (at most MAX_HALVINGS times a frame; a halving is no iteration)
+            cost = prior_w * (a_alb - 1.0) * (a_alb - 1.0)
+            for j in range(n_lit):
+                cost += res[j] * res[j]
+            if cost > p_cost * (1.0 + 1e-12) and halvings < MAX_HALVINGS:
+                halvings += 1
+                damp *= 0.5
+                dx, dy, dz = sx - psx, sy - psy, sz - psz
+                step = 0.5 * math.sqrt(dx * dx + dy * dy + dz * dz)
+                sx, sy, sz = psx + sx, psy + sy, psz + sz
+                ns = math.sqrt(sx**2 + sy**2 + sz**2)
+                sx, sy, sz = sx / ns, sy / ns, sz / ns
+                log_k = 0.5 * (plog_k + log_k)
+                a_alb = 0.5 * (pa + a_alb)
+                continue
+            psx, psy, psz, plog_k, pa, p_cost = sx, sy, sz, log_k, a_alb, cost
         # tangent basis: e1 = s × (the first axis of smallest |component|), e2 = s × e1
         ax, ay, az = abs(sx), abs(sy), abs(sz)
         if ax <= ay and ax <= az:
@@ -607,11 +637,14 @@ def _fit(
             g_k -= hak * ga / haa
         if it == iterations:
             break
+        it += 1
         dl0, dl1, dl2, _ = sym_solve(h[0], h[1], h[2], h[3], h[4], h[5], gt1, gt2, g_k)
         dn = math.sqrt(dl0**2 + dl1**2)
         limit = _pmin(1.0, 0.3 / _pmax(dn, 1e-300))  # trust region: ≤ 0.3 rad per step
         if fit_a:
             da = (ga - q1 * dl0 - q2 * dl1 - hak * dl2) / haa
+            limit *= damp
+            dl2 *= damp
             a_alb = _pmax(a_alb + da * limit, 0.0)
         dt1, dt2 = dl0 * limit, dl1 * limit
         step = dn * limit
