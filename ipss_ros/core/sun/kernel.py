@@ -517,6 +517,7 @@ def _fit(
         # the albedo scale's column: Σ I_alb², Σ slope I_alb n, Σ I_direct I_alb, Σ I_alb r
         haa = hak = ga = 0.0
         ha0 = ha1 = ha2 = 0.0
+        cost = 0.0  # Σ r² (with the albedo scale)
         for j in range(n_lit):
             nx, ny, nz = work[j, W_NX], work[j, W_NY], work[j, W_NZ]
             im, ka, cj, alb0 = (
@@ -528,10 +529,12 @@ def _fit(
             alb = a_alb * alb0  # exact for a = 1: the known-term model bit for bit
             base, dbase = cell_direct_a(im, ka, sx * nx + sy * ny + sz * nz, cos_th, th)
             if not base > 0.0:
-                res[j] = cj - alb  # direct model and slope are 0
+                r = cj - alb  # direct model and slope are 0
+                res[j] = r
                 if fit_a:
                     haa += alb0 * alb0
-                    ga += alb0 * res[j]
+                    ga += alb0 * r
+                    cost += r * r
                 continue
             slope = dbase * k
             direct = base * k
@@ -540,6 +543,7 @@ def _fit(
             if fit_a:
                 haa += alb0 * alb0
                 ga += alb0 * r
+                cost += r * r
                 hak += direct * alb0
                 p = slope * alb0
                 ha0 += p * nx
@@ -569,9 +573,7 @@ def _fit(
             # albedo scale lets Gauss–Newton oscillate: an iterate that raised the cost is
             # replaced by the midpoint towards the last accepted one, and the later steps are
             # halved too (at most MAX_HALVINGS times a frame; a halving is no iteration)
-            cost = prior_w * (a_alb - 1.0) * (a_alb - 1.0)
-            for j in range(n_lit):
-                cost += res[j] * res[j]
+            cost += prior_w * (a_alb - 1.0) * (a_alb - 1.0)
             if cost > p_cost * (1.0 + 1e-12) and halvings < MAX_HALVINGS:
                 halvings += 1
                 damp *= 0.5
