@@ -213,6 +213,14 @@ def run_case(
             'avail': float(ok.sum() / max(lit.sum(), 1)),
             'eclipse_right': float(np.mean(flag_ecl[judged] == umbra[judged])),
         }
+        if mode in ('modelled', 'modelled_a1'):
+            # frames whose fit the residual test had to shrink (cells used < lit candidates;
+            # the driver then runs the batch estimator once more to name them)
+            cfg = configs[mode]
+            candidates = np.sum(
+                (v / cfg.cells.sense_resistance_ohm >= cfg.min_current_a) & cfg.enabled, axis=1
+            )
+            out[mode]['excluded'] = float(np.mean(b.cells_used[ok] < candidates[ok]))
         if mode == 'modelled':
             a = b.albedo_scale[ok]
             fitted = a[a != 1.0]
@@ -443,7 +451,9 @@ def _table(args: argparse.Namespace, header: str, truth_std: float) -> None:
             print(
                 f"    ({r['epochs']} epochs; albedo prediction {r['predict_us']:.0f} µs per "
                 f"epoch; a = {a_med:.2f} ({a_lo:.2f}-{a_hi:.2f}) in {r['fitted']} of {n_ok} "
-                'valid sunlit frames)',
+                'valid sunlit frames; a cell excluded by the residual test in '
+                f"{100 * r['modelled']['excluded']:.1f} % of them, "
+                f"{100 * r['modelled_a1']['excluded']:.1f} % with a = 1)",
                 flush=True,
             )
 
