@@ -259,6 +259,10 @@ def test_build_config_accepts_qsat_yaml() -> None:
     assert math.isclose(cfg.estimator.max_incidence_rad, math.radians(p['max_incidence_deg']))
     assert cfg.estimator.method == p['method'] and cfg.frame_id == p['frame_id']
     assert cfg.enabled_min_cells >= 3
+    # the albedo scale: fitted with its prior σ, or not at all (σ 0: the kernel's switch)
+    assert p['albedo_fit_scale'] and cfg.estimator.albedo_scale_sigma == p['albedo_scale_sigma']
+    off = build_config(as_declared({**p, 'albedo_fit_scale': False}))
+    assert off.estimator.albedo_scale_sigma == 0.0
 
 
 def test_truth_sim_build_config_accepts_qsat_yaml() -> None:
