@@ -36,7 +36,8 @@
     # "attitude", the sun_mag_attitude output: pose.orientation = q_ib) and position (gnss/odom),
     # the driver knows the Earth disc and its sunlit part in the body frame and predicts each
     # cell's albedo current by integrating the reflectivity map (the simulator's integration):
-    #   model     - the predicted albedo current is a known term of the ML model (default);
+    #   model     - the predicted albedo current is a term of the ML model, with a fitted
+    #               scale (albedo_fit_scale below) (default);
     #   cull      - the cells whose predicted albedo exceeds albedo_cull_ratio of the solar
     #               irradiance are not used (the paper's yellow region from the real geometry);
     #   threshold - no aiding: attitude and gnss/odom are not subscribed.
