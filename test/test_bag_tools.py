@@ -458,6 +458,12 @@ def test_fast_cdr_paths_equal_the_rosbags_serializer() -> None:
         )
 
 
+def test_encode_stamped_rows_of_no_rows_is_no_message() -> None:
+    """Check that a topic without rows encodes to no message (a bag with no sun vector)."""
+    assert bag_messages.encode_stamped_rows([], ('qsat_body',), np.zeros((0, 3))) == []
+    assert bag_messages.encode_stamped_rows(np.zeros(0, np.int64), ('a', 'b'), []) == []
+
+
 def test_fast_attitude_cdr_paths_equal_the_rosbags_serializer() -> None:
     """
     Check that the attitude step reads and writes with struct/numpy as rosbags does.

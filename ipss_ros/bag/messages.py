@@ -224,6 +224,8 @@ def encode_stamped_rows(
     values).
     """
     stamps = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+    if stamps.size == 0:  # no rows (a bag without one published sun vector, say)
+        return []
     vals = np.asarray(values, dtype='<f8').reshape(stamps.size, -1)
     const = np.frombuffer(_cdr_strings(*strings), dtype=np.uint8)
     n, head = stamps.size, 12 + const.size
