@@ -54,8 +54,8 @@ Forms: :class:`SunMagAttitude` (``sun_mag_attitude``, active from the start) and
 A stamp is processed as soon as both its sun vector and its field reading are in, or
 ``max_wait_s`` (wall time, also with use_sim_time) after its first message — e.g. in eclipse
 — and stamps are processed in order. Once ``ipss/sun_quality`` has been seen, a sun vector
-waits (at most ``max_wait_s``) for the quality of its stamp, which the driver publishes
-right after it.
+waits (at most ``max_wait_s`` from its own arrival) for the quality of its stamp, which the
+driver publishes right after it, and its stamp waits for it.
 
 Every input's stamp goes through the gate of :mod:`ipss_ros.core.stamps` before it is
 used: ``invalid_stamp`` (nanosec ≥ 1e9), ``zero_stamp``, ``negative_stamp`` (a time after
@@ -142,9 +142,8 @@ class SunMagAttitudeLogic(NodeLogic):
         self._quality: dict[int, float] = {}
         self._first_seen: dict[int, float] = {}  # stamp -> wall time of its first message
         self._kinds: dict[int, set[str]] = {}  # stamp -> the kinds queued for it
-        self._parked_sun: dict[int, np.ndarray] = (
-            {}
-        )  # sun vectors waiting for their ipss/sun_quality
+        # sun vectors waiting for their ipss/sun_quality: stamp -> (vector, wall time parked)
+        self._parked_sun: dict[int, tuple[np.ndarray, float]] = {}
         self._quality_seen = False
         self._published = 0
         self._last_output: AttitudeOutput | None = None
@@ -215,7 +214,7 @@ class SunMagAttitudeLogic(NodeLogic):
             self._quality.pop(next(iter(self._quality)))
         parked = self._parked_sun.pop(stamp, None)
         if parked is not None:
-            self._measure('sun', stamp, parked, self._quality[stamp])
+            self._measure('sun', stamp, parked[0], self._quality[stamp])
 
     def _on_dipole(self, msg: Vector3Stamped) -> None:
         if not self.active:
@@ -261,8 +260,8 @@ class SunMagAttitudeLogic(NodeLogic):
         vector = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         if self._quality_seen and stamp not in self._quality:
             # the driver publishes the quality right after the vector: hold the vector for it
-            # (at most max_wait_s, then it goes in with sun_sigma_rad)
-            self._parked_sun[stamp] = vector
+            # (at most max_wait_s from its own arrival, then it goes in with sun_sigma_rad)
+            self._parked_sun[stamp] = (vector, time.monotonic())
             self._first_seen.setdefault(stamp, time.monotonic())
             return
         self._measure('sun', stamp, vector, self._quality.get(stamp))
@@ -336,17 +335,15 @@ class SunMagAttitudeLogic(NodeLogic):
         if not self.active:
             return
         now = time.monotonic()
-        for s in [
-            s for s in self._parked_sun if now - self._first_seen.get(s, 0.0) >= self.max_wait_s
-        ]:
-            self._submit('sun', s, self._parked_sun.pop(s), None)  # its quality did not come
+        for s in [s for s, (_, t) in self._parked_sun.items() if now - t >= self.max_wait_s]:
+            self._submit('sun', s, self._parked_sun.pop(s)[0], None)  # its quality did not come
         ready = None
         for s in self.pipe.pending_stamps():
-            if not (
+            if s in self._parked_sun or not (
                 self._kinds.get(s, set()) >= {'sun', 'mag'}
                 or now - self._first_seen.get(s, 0.0) >= self.max_wait_s
             ):
-                break
+                break  # (a parked sun vector goes in within max_wait_s of its arrival)
             ready = s
         if ready is not None:
             self._emit(self.pipe.flush(ready))
