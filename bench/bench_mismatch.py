@@ -33,7 +33,8 @@ filter told the commanded dipole). Cases:
   (150 nT RMS field error); ``all_field300``: every group with a 300 nT RMS field error.
 
 Printed per case and orbit: attitude error mean / p95 / max after ``--settle-s`` and per-axis roll
-/ pitch / yaw means [deg], rate error [deg/s], time to < 1° and until it stays < 1° and < 0.5° [s],
+/ pitch / yaw means [deg], rate error [deg/s], the filter's start (first output), time to < 1°
+and until it stays < 1° (also counted from the start) and < 0.5° [s],
 the mean NEES (3 DOF) and NIS (sun 2 DOF, field 3 with the calibrated field update) with the 99 %
 band of each mean (the effective number of independent samples accounts for their correlation) —
 then a Markdown summary over the orbits (range) for the README. Results are appended as JSON lines
@@ -105,7 +106,8 @@ def _row(r: RunResult) -> str:
     return (
         f'{r.label:16s} {r.scenario:16s} {r.att_mean_deg:7.3f} {r.att_p95_deg:7.3f} '
         f'{r.att_max_deg:7.2f} {ax:>16s} '
-        f'{r.rate_mean_deg_s:8.5f} {r.time_below_1deg_s:6.0f} {r.convergence_s:6.0f} '
+        f'{r.rate_mean_deg_s:8.5f} {r.first_output_s:6.0f} {r.time_below_1deg_s:6.0f} '
+        f'{r.convergence_s:6.0f} {r.convergence_s - r.first_output_s:6.0f} '
         f'{r.time_stay_below_05deg_s:6.0f} '
         f'{r.nees.mean:6.2f} [{r.nees.band[0]:.2f},{r.nees.band[1]:.2f}]  {nis}  '
         f'({r.compute_s:.0f} s)'
@@ -129,10 +131,10 @@ def _span(values: list[float], fmt: str, unit: str = '') -> str:
 def markdown(results: list[RunResult], cases: list[str]) -> str:
     """One row per case: the range over the orbits of each figure."""
     lines = [
-        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | < 1° '
-        'after | stays < 1° after | stays < 0.5° after '
+        '| case | orbits | attitude mean | p95 | max | roll / pitch / yaw mean | rate | filter '
+        'starts after | < 1° after | stays < 1° after | (after the start) | stays < 0.5° after '
         '| NEES (3) | NEES in its 99 % band | NIS sun (2) / field (3) |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for case in cases:
         rs = [r for r in results if r.label == case]
@@ -145,8 +147,10 @@ def markdown(results: list[RunResult], cases: list[str]) -> str:
             f"{_span([r.att_p95_deg for r in rs], '.2f', '°')} "
             f"| {_span([r.att_max_deg for r in rs], '.2f', '°')} | {axes} ° | "
             f"{_span([r.rate_mean_deg_s for r in rs], '.4f', ' °/s')} "
+            f"| {_span([r.first_output_s for r in rs], '.0f', ' s')} "
             f"| {_span([r.time_below_1deg_s for r in rs], '.0f', ' s')} | "
-            f"{_span([r.convergence_s for r in rs], '.0f', ' s')} "
+            f"{_span([r.convergence_s for r in rs], '.0f', ' s')} | "
+            f"{_span([r.convergence_s - r.first_output_s for r in rs], '.0f', ' s')} "
             f"| {_span([r.time_stay_below_05deg_s for r in rs], '.0f', ' s')} | "
             f"{_span([r.nees.mean for r in rs], '.1f')} "
             f"| {inside} of {len(rs)} | {_span([r.nis['sun'].mean for r in rs], '.2f')} / "
@@ -248,7 +252,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     print(
         f"{'case':16s} {'orbit':16s} {'att':>7s} {'p95':>7s} {'max':>7s} {'r/p/y':>16s} "
-        f"{'rate':>8s} {'<1°':>6s} {'st<1°':>6s} "
+        f"{'rate':>8s} {'start':>6s} {'<1°':>6s} {'st<1°':>6s} {'-start':>6s} "
         f"{'st<.5°':>6s} {'NEES [99 % band]':>20s}  NIS sun / mag [99 % band]"
     )
     results: list[RunResult] = []

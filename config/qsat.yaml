@@ -350,9 +350,14 @@
     gate_nis: 13.82
     # Re-initialise from QUEST after this long without an accepted update [s].
     max_outage_s: 3600.0
-    # QUEST initialisation: largest stamp difference of the sun/field pair [s], and the
-    # 1-sigma of the body-rate prior (the orbit-frame rate) [rad/s].
+    # QUEST initialisation: largest stamp difference of the sun/field pair [s]. The filter
+    # starts from the fit of an attitude and a constant body rate to init_epochs QUEST
+    # solutions within init_window_s [s] (weighted least squares; the rate from their sequence,
+    # not from an assumed pointing); init_epochs 1 starts it from one QUEST with the orbit-frame
+    # rate as the rate prior, of 1-sigma initial_rate_sigma_rad_s [rad/s].
     pair_window_s: 0.5
+    init_epochs: 30
+    init_window_s: 60.0
     initial_rate_sigma_rad_s: 0.002
     # J2 extrapolation of the orbit beyond the last GNSS fix is trusted this long [s].
     orbit_max_extrapolation_s: 30.0

@@ -303,6 +303,9 @@ def test_sun_mag_attitude_build_config_accepts_qsat_yaml() -> None:
         ({'inertia_b_kg_m2': None}, 'inertia_b_kg_m2'),
         ({'wheel_axis_b': [0.0, -2.0, 0.0]}, 'wheel_axis_b'),
         ({'wheel_axis_b': [0.0, 1.0]}, 'wheel_axis_b'),
+        ({'init_epochs': 0}, 'init_epochs'),
+        ({'init_epochs': 2.5}, 'init_epochs'),
+        ({'init_window_s': 0.0}, 'init_window_s'),
     ],
 )
 def test_sun_mag_attitude_build_config_rejects(override: dict[str, Any], key: str) -> None:

@@ -364,7 +364,15 @@ def test_batch_equals_the_pipeline_on_the_sample_bag(
     _direct_references(monkeypatch)
     batch = attitude_batch.run_batch(cfg, inputs, field_stride=1)
     outs, stats = feed_pipeline(cfg, inputs)
-    assert len(outs) == 518 and batch.handed_over == 1  # the QUEST initialisation only
+    # the filter starts at the stamp of the init_epochs-th sun/field pair (30 QUEST solutions,
+    # every stamp of the bag has a field reading); each stamp until then goes through the
+    # pipeline's flush, and one output per stamp from it on
+    n_init = cfg.init_epochs
+    start = int(inputs.sun_stamp_ns[n_init - 1])
+    first = int(np.searchsorted(inputs.mag_stamp_ns, start))
+    assert len(outs) == len(inputs.mag_stamp_ns) - first
+    assert batch.handed_over == first + 1
+    assert outs[0].stamp_ns == start and outs[0].updated == ('init',)
     # same references, same steps: rounding, amplified along the weakly observed axis of this
     # pass (sun and field ~15° from anti-parallel) -- 1e-9 rad is 2e-7 deg
     _compare(batch, outs, stats, atol_rad=1e-9)
@@ -453,7 +461,11 @@ def test_batch_equals_the_pipeline_without_commands(
     )
     batch = attitude_batch.run_batch(cfg, bare, field_stride=1)
     outs, stats = feed_pipeline(cfg, bare)
-    assert len(outs) == 518 and batch.handed_over == 1 and stats.dipole_commands == 0
+    # the start as in test_batch_equals_the_pipeline_on_the_sample_bag
+    start = int(inputs.sun_stamp_ns[cfg.init_epochs - 1])
+    first = int(np.searchsorted(inputs.mag_stamp_ns, start))
+    assert len(outs) == len(inputs.mag_stamp_ns) - first and batch.handed_over == first + 1
+    assert stats.dipole_commands == 0
     _compare(batch, outs, stats, atol_rad=1e-9)
 
 

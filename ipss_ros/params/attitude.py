@@ -272,8 +272,24 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         'initial_rate_sigma_rad_s',
         0.002,
-        '1-sigma of the rate prior (orbit-frame rate) at initialisation [rad/s]',
+        '1-sigma of the rate prior (orbit-frame rate) at initialisation with init_epochs 1 '
+        '[rad/s]',
         (1e-9, 1.0),
+        _RO,
+    ),
+    ParamSpec(
+        'init_epochs',
+        30,
+        'QUEST solutions the (re-)initialisation fits an attitude and a constant body rate to; '
+        '1 = start from one QUEST with the orbit-frame rate [-]',
+        (1, 3600),
+        _RO,
+    ),
+    ParamSpec(
+        'init_window_s',
+        60.0,
+        'those solutions lie within this span ending at the initialisation [s]',
+        (1e-3, 3600.0),
         _RO,
     ),
     ParamSpec(
@@ -420,6 +436,8 @@ def build_config(values: Mapping[str, Any]) -> PipelineConfig:
         sun_model_error_rad=values['sun_model_error_rad'],
         pair_window_s=max(values['pair_window_s'], 1e-9),
         initial_rate_sigma_rad_s=values['initial_rate_sigma_rad_s'],
+        init_epochs=values['init_epochs'],
+        init_window_s=values['init_window_s'],
         orbit_max_extrapolation_s=values['orbit_max_extrapolation_s'],
         dipole_command_timeout_s=values['dipole_command_timeout_s'],
         uncommanded_disturbance_noise_nm_rt_s=values['uncommanded_disturbance_noise_nm_rt_s'],

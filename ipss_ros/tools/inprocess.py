@@ -170,6 +170,8 @@ class RunResult:
         ``converged_deg`` to the end of the run (NaN: never).
     :ivar time_below_1deg_s: first time the attitude error is below 1° (NaN: never).
     :ivar time_stay_below_05deg_s: as ``convergence_s`` for 0.5°.
+    :ivar first_output_s: time from the first epoch to the filter's first output (its start:
+        the first sun/field pair, plus the epochs its initialisation fits; NaN: none).
     :ivar axis_mean_deg: mean absolute roll / pitch / yaw error w.r.t. the orbit frame.
     :ivar nees: attitude NEES (3 DOF: mean 3 for a consistent covariance).
     :ivar nis: NIS of the sun and field updates (2 DOF), by label; empty unless the run
@@ -206,6 +208,7 @@ class RunResult:
     cpu_s: float = (
         math.nan
     )  #: CPU time of its process during the run [s] (less sensitive to other load than compute_s)
+    first_output_s: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         """Plain Python values (JSON-ready)."""
@@ -410,6 +413,7 @@ def grade(
         time_below_1deg_s=time_below(t_s, att_all, 1.0),
         convergence_s=time_stay_below(t_s, att_all, converged_deg),
         time_stay_below_05deg_s=time_stay_below(t_s, att_all, 0.5),
+        first_output_s=float(t_s[0]) if t_s.size else math.nan,
         nees=consistency(nees, 3),
         nis={
             label_: consistency(v, (nis_dof or {}).get(label_, 2))

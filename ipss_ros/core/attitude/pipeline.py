@@ -52,12 +52,27 @@ Magnetorquer commands
     the control torque is then part of the disturbance the filter follows.
 
 Initialisation and re-initialisation
-    The MEKF starts from QUEST (sun + field, Shuster covariance) as soon as a sun vector
-    and a magnetometer reading no further apart than ``pair_window_s`` are available, with
-    the body rate of the orbit frame as the rate prior (the attitude is nominally Earth
-    pointing). It is re-initialised the same way when :meth:`Mekf.needs_reinit` says so
-    (long outage, persistent rejections, covariance blown up) or after a numerical failure.
-    During eclipse only the magnetometer updates the filter; no QUEST is possible then.
+    The MEKF starts from QUEST (sun + field, Shuster covariance), computed at every stamp with
+    a sun vector and a magnetometer reading no further apart than ``pair_window_s``. With
+    ``init_epochs`` 1 it starts from the first such solution, with the body rate of the orbit
+    frame as the rate prior (the attitude nominally Earth pointing). With ``init_epochs`` > 1 it
+    waits for that many solutions within ``init_window_s`` and starts from their weighted
+    least-squares fit of an attitude and a constant body rate (:func:`fit_quest_sequence`): the
+    rate then comes from the measurements, not from an assumed pointing (a tumbling or
+    off-pointed satellite starts with its own rate). Where the fitted rate agrees with the
+    orbit-frame rate (NIS of the difference within ``RATE_PRIOR_GATE``, χ²(3) 99.9 %), that rate
+    joins the fit as a prior of 1σ ``initial_rate_sigma_rad_s``: a rate about an axis the
+    sequence observes poorly (sun and field nearly parallel) then keeps the nominal pointing's
+    value instead of the noise of a short fit. The white part of the single-frame errors
+    is averaged out of the attitude, and the covariances are the fit's (the rate's) and the
+    last solution's (the attitude's: the errors the solutions share, such as an uncalibrated
+    magnetometer, do not average out), both scaled up by the fit's χ² per degree of freedom
+    when it exceeds 1. The stamps of the sequence produce no output (counted as the drop
+    ``initialising``). It is re-initialised the same way when :meth:`Mekf.needs_reinit` says
+    so (long outage, persistent rejections, covariance blown up) or after a numerical failure.
+    During eclipse only the magnetometer updates the filter; no QUEST is possible then. The
+    offline batch (:mod:`.batch`) hands every epoch before the start to :meth:`flush`, so it
+    follows the same rule.
 
 Sensor noise
     Magnetometer: ``σ = σ_B / |B|`` per tangent axis (Table 3: 250 nT). Sun: the driver's
@@ -85,9 +100,19 @@ from ipss_ros.core.attitude.mekf import EpochOutputs, EpochTable, Mekf, MekfConf
 from ipss_ros.core.attitude.quest import AttitudeSolution, mag_sigma_rad, quest
 from ipss_ros.core.attitude.references import OrbitBuffer, OrbitFix, ReferenceCache
 from ipss_ros.core.errors import ConfigError, InputError
-from ipss_ros.core.frames import euler321_from_dcm, orbit_frame_dcm, quat_to_dcm
+from ipss_ros.core.frames import (
+    euler321_from_dcm,
+    orbit_frame_dcm,
+    quat_conjugate,
+    quat_multiply,
+    quat_normalize,
+    quat_to_dcm,
+    quat_to_rotvec,
+    rotvec_to_quat,
+)
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import gammaincinv
 
 FloatArray = NDArray[np.float64]
 ESTIMATORS = ('mekf', 'quest')
@@ -111,7 +136,14 @@ class PipelineConfig:
     :param sun_sigma_rad: sun 1σ when the driver's quality is unknown [rad].
     :param sun_model_error_rad: added in quadrature to the driver's noise-only 1σ [rad].
     :param pair_window_s: largest stamp difference of the sun/field pair used by QUEST [s].
-    :param initial_rate_sigma_rad_s: 1σ of the rate prior at (re-)initialisation [rad/s].
+    :param initial_rate_sigma_rad_s: 1σ of the rate prior at (re-)initialisation [rad/s] with
+        ``init_epochs`` 1 (the orbit-frame rate).
+    :param init_epochs: QUEST solutions the (re-)initialisation fits (module docstring,
+        "Initialisation"): 1 starts the filter from one QUEST with the orbit-frame rate as the
+        rate prior; more fit the attitude and a constant body rate to their sequence
+        (:func:`fit_quest_sequence`) [-].
+    :param init_window_s: those solutions must lie within this span ending at the stamp of the
+        initialisation [s]; older ones are dropped.
     :param orbit_max_gap_s: GNSS fixes further apart are not interpolated between [s].
     :param orbit_max_extrapolation_s: J2 extrapolation limit beyond the fixes [s].
     :param dipole_command_timeout_s: a magnetorquer command is held at most this long [s].
@@ -130,6 +162,8 @@ class PipelineConfig:
     sun_model_error_rad: float = math.radians(3.0)
     pair_window_s: float = 0.5
     initial_rate_sigma_rad_s: float = 0.002
+    init_epochs: int = 1
+    init_window_s: float = 60.0
     orbit_max_gap_s: float = 30.0
     orbit_max_extrapolation_s: float = 30.0
     dipole_command_timeout_s: float = 5.0
@@ -144,11 +178,18 @@ class PipelineConfig:
             'sun_sigma_rad',
             'pair_window_s',
             'initial_rate_sigma_rad_s',
+            'init_window_s',
             'dipole_command_timeout_s',
             'uncommanded_disturbance_noise_nm_rt_s',
         ):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0.0):
                 raise ConfigError(key, 'must be finite and > 0')
+        if (
+            isinstance(self.init_epochs, bool)
+            or not isinstance(self.init_epochs, (int, np.integer))
+            or self.init_epochs < 1
+        ):
+            raise ConfigError('init_epochs', f'must be an integer >= 1, got {self.init_epochs!r}')
         for key in ('sun_model_error_rad', 'field_model_error_t'):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) >= 0.0):
                 raise ConfigError(key, 'must be finite and >= 0')
@@ -244,6 +285,96 @@ def mag_observation(
     return m / norm[:, None], np.asarray(
         mag_sigma_rad(noise_t=cfg.magnetometer_noise_t, field_norm_t=norm), dtype=float
     ).reshape(-1)
+
+
+#: χ²(3) 99.9 % quantile: the initialisation's fitted rate and the orbit-frame rate prior agree
+#: when the NIS of their difference is at most this (then the prior joins the fit).
+RATE_PRIOR_GATE = float(2.0 * gammaincinv(1.5, 0.999))
+#: Gauss–Newton iterations of :func:`fit_quest_sequence` (from the sequence's mean rate, exact
+#: for a constant rate about a fixed axis, the residuals are small after the first).
+SEQUENCE_FIT_ITERATIONS = 4
+
+
+@dataclass(frozen=True)
+class SequenceFit:
+    """
+    The attitude and body rate fitted to a sequence of single-frame solutions.
+
+    :ivar q_ib: attitude at the last solution's time, body w.r.t. inertial ``[x, y, z, w]``.
+    :ivar p_theta_rad2: covariance of its body-frame error [rad²]: the last solution's own
+        (the fit averages the white part of the errors, not the part the solutions share, such
+        as a magnetometer calibration error), times ``scale``.
+    :ivar omega_b_rad_s: constant body rate w.r.t. inertial, body axes [rad/s].
+    :ivar p_omega_rad2_s2: its covariance from the fit [rad²/s²], times ``scale``.
+    :ivar scale: ``max(1, χ² / (3 n − 6))`` of the fit's residuals (1 when the solutions agree
+        with a constant rate to within their covariances).
+    """
+
+    q_ib: FloatArray
+    p_theta_rad2: FloatArray
+    omega_b_rad_s: FloatArray
+    p_omega_rad2_s2: FloatArray
+    scale: float
+
+
+def fit_quest_sequence(
+    t_s: NDArray[np.float64],
+    q_ib: FloatArray,
+    cov_rad2: FloatArray,
+) -> SequenceFit:
+    """
+    Fit an attitude and a constant body rate to single-frame solutions (weighted least squares).
+
+    The model of solution ``k`` at ``τ_k = t_k − t_n`` (the last at ``τ = 0``) is
+    ``q_k = q ⊗ exp(ω τ_k) ⊗ δq(v_k)`` with the body-frame error ``v_k`` of covariance
+    ``cov_rad2[k]`` (QUEST's); Gauss–Newton on ``Σ v_kᵀ cov_k⁻¹ v_k`` over the correction ``δθ``
+    of ``q`` and ``δω``, with ``∂v_k / ∂δθ = −R(exp(ω τ_k))ᵀ`` and ``∂v_k / ∂δω ≈ −τ_k I``,
+    starting from the last solution and the mean rate of the sequence (the turns between
+    consecutive solutions summed over its span: each must be under 180°).
+
+    :param t_s: solution times [s], increasing, at least two distinct.
+    :param q_ib: ``(n, 4)`` the solutions; ``cov_rad2``: ``(n, 3, 3)`` their covariances [rad²].
+    """
+    t = np.asarray(t_s, dtype=float)
+    q = np.asarray(q_ib, dtype=float).reshape(-1, 4)
+    n = t.size
+    if n < 2 or not t[-1] > t[0]:
+        raise InputError('degenerate_sequence', 'the fit needs two solutions at distinct times')
+    tau = t - t[-1]
+    weights = np.linalg.inv(np.asarray(cov_rad2, dtype=float).reshape(n, 3, 3))
+    q_end = q[-1].copy()
+    # the turns between consecutive solutions (each under 180°) summed: the mean rate
+    steps = quat_to_rotvec(quat_multiply(quat_conjugate(q[:-1]), q[1:]))
+    omega = steps.sum(axis=0) / (t[-1] - t[0])
+    normal = np.eye(6)
+    for _ in range(SEQUENCE_FIT_ITERATIONS):
+        model = quat_multiply(q_end, rotvec_to_quat(omega[None, :] * tau[:, None]))
+        resid = quat_to_rotvec(quat_multiply(quat_conjugate(model), q))
+        rot_t = np.swapaxes(quat_to_dcm(rotvec_to_quat(omega[None, :] * tau[:, None])), 1, 2)
+        jac = np.concatenate([rot_t, tau[:, None, None] * np.eye(3)[None]], axis=2)
+        jtw = np.swapaxes(jac, 1, 2) @ weights
+        normal = np.einsum('kij,kjl->il', jtw, jac)
+        step = np.linalg.solve(normal, np.einsum('kij,kj->i', jtw, resid))
+        q_end = quat_normalize(quat_multiply(q_end, rotvec_to_quat(step[:3])))
+        omega = omega + step[3:]
+    model = quat_multiply(q_end, rotvec_to_quat(omega[None, :] * tau[:, None]))
+    resid = quat_to_rotvec(quat_multiply(quat_conjugate(model), q))
+    chi2 = float(np.einsum('ki,kij,kj->', resid, weights, resid))
+    scale = max(1.0, chi2 / (3 * n - 6)) if n > 2 else 1.0
+    cov = np.linalg.inv(normal)
+    p_omega = 0.5 * (cov[3:, 3:] + cov[3:, 3:].T) * scale
+    # errors the solutions share over the window (the sun sensor's albedo, the field's
+    # calibration) do not average like white ones: the slope is known no better than the two
+    # end solutions give it, (P_1 + P_n) / T², added to the white-noise covariance
+    cov_in = np.asarray(cov_rad2, dtype=float).reshape(n, 3, 3)
+    p_omega = p_omega + (cov_in[0] + cov_in[-1]) / (t[-1] - t[0]) ** 2
+    return SequenceFit(
+        q_ib=q_end,
+        p_theta_rad2=np.asarray(cov_rad2, dtype=float).reshape(n, 3, 3)[-1] * scale,
+        omega_b_rad_s=omega,
+        p_omega_rad2_s2=p_omega,
+        scale=scale,
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,6 +558,8 @@ class AttitudePipeline:
         self._calibration: tuple[FloatArray, FloatArray] | None = (
             None  # kept across re-initialisations
         )
+        # (stamp, q_ib, cov) of the QUEST solutions an initialisation with init_epochs > 1 fits
+        self._init_sequence: list[tuple[int, FloatArray, FloatArray]] = []
 
     # --- input ------------------------------------------------------------------------------
 
@@ -739,19 +872,59 @@ class AttitudePipeline:
         return sol
 
     def _initialise(self, stamp: int, r: FloatArray, v: FloatArray) -> bool:
+        """
+        Start the filter at ``stamp`` when the initialisation rule allows (module docstring).
+
+        With ``init_epochs`` 1 from this stamp's QUEST and the orbit-frame rate; otherwise this
+        stamp's QUEST joins the sequence, and once ``init_epochs`` solutions lie within
+        ``init_window_s`` the filter starts from their fit (:func:`fit_quest_sequence`).
+        """
         sol = self._quest(stamp)
         if sol is None:
             return False
         assert sol.q_ib is not None and sol.cov_rad2 is not None
+        cfg = self.cfg
+        if cfg.init_epochs > 1:
+            oldest = stamp - int(cfg.init_window_s * 1e9)
+            seq = [s for s in self._init_sequence if oldest <= s[0] < stamp]
+            seq.append((stamp, sol.q_ib, sol.cov_rad2))
+            self._init_sequence = seq
+            if len(seq) < cfg.init_epochs:
+                self.stats.drops['initialising'] += 1
+                return False
+            args = (
+                np.array([(s[0] - stamp) * 1e-9 for s in seq]),
+                np.array([s[1] for s in seq]),
+                np.array([s[2] for s in seq]),
+            )
+            fit = fit_quest_sequence(*args)
+            q_ib, p_theta = fit.q_ib, fit.p_theta_rad2
+            omega, p_omega = fit.omega_b_rad_s, fit.p_omega_rad2_s2
+            # the orbit-frame rate joins as a prior where the fit agrees with it
+            omega_o = quat_to_dcm(q_ib).T @ (np.cross(r, v) / float(r @ r))
+            info_o = np.eye(3) / cfg.initial_rate_sigma_rad_s**2
+            diff = omega - omega_o
+            if float(diff @ np.linalg.solve(p_omega + np.linalg.inv(info_o), diff)) <= (
+                RATE_PRIOR_GATE
+            ):
+                info = np.linalg.inv(p_omega)
+                p_omega = np.linalg.inv(info + info_o)
+                p_omega = 0.5 * (p_omega + p_omega.T)
+                omega = p_omega @ (info @ omega + info_o @ omega_o)
+            self._init_sequence = []
+        else:
+            q_ib, p_theta = sol.q_ib, sol.cov_rad2
+            omega = quat_to_dcm(sol.q_ib).T @ (np.cross(r, v) / float(r @ r))
+            p_omega = cfg.initial_rate_sigma_rad_s**2 * np.eye(3)
         calibration = self.filter.calibration() or self._calibration
-        self.filter = Mekf(self.cfg.mekf)
+        self.filter = Mekf(cfg.mekf)
         self.filter.initialise(
             calibration=calibration,
             t_ns=stamp,
-            q_ib=sol.q_ib,
-            p_theta_rad2=sol.cov_rad2,
-            omega_b_rad_s=quat_to_dcm(sol.q_ib).T @ (np.cross(r, v) / float(r @ r)),
-            p_omega_rad2_s2=self.cfg.initial_rate_sigma_rad_s**2 * np.eye(3),
+            q_ib=q_ib,
+            p_theta_rad2=p_theta,
+            omega_b_rad_s=omega,
+            p_omega_rad2_s2=p_omega,
         )
         self.stats.initialisations += 1
         return True
