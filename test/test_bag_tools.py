@@ -233,8 +233,10 @@ def test_bag_process_attitude_against_truth(processed: Path) -> None:
             errs.append(math.degrees(2.0 * math.acos(min(d, 1.0))))
     # the sun and the field are within ~15 deg of anti-parallel in this pass, so the rotation
     # about their common line is observed mainly through the dynamics (the bag carries the
-    # magnetorquer commands): 0.6 deg mean offline with the shipped config; 1.5 deg bounds it
-    # (the filter is 60 s out of QUEST, still converging, so the mean moves with the seed)
+    # magnetorquer commands): 1.3 deg mean offline with the shipped config (0.85 deg with the
+    # single-QUEST start, init_epochs 1: the 30-s fit of the start sees the rate about that line
+    # least well); 1.5 deg bounds it (the filter is 30 s out of its start, still converging, so
+    # the mean moves with the seed)
     assert np.mean(errs) < 1.5
 
 
