@@ -353,8 +353,9 @@
     # QUEST initialisation: largest stamp difference of the sun/field pair [s]. The filter
     # starts from the fit of an attitude and a constant body rate to init_epochs QUEST
     # solutions within init_window_s [s] (weighted least squares; the rate from their sequence,
-    # not from an assumed pointing); init_epochs 1 starts it from one QUEST with the orbit-frame
-    # rate as the rate prior, of 1-sigma initial_rate_sigma_rad_s [rad/s].
+    # not from an assumed pointing; where the fitted rate agrees with the orbit-frame rate, chi-
+    # square(3) 99.9 %, that rate joins as a prior of 1-sigma initial_rate_sigma_rad_s [rad/s]);
+    # init_epochs 1 starts it from one QUEST with the orbit-frame rate as the rate prior.
     pair_window_s: 0.5
     init_epochs: 30
     init_window_s: 60.0

@@ -28,8 +28,10 @@ import math
 from ipss_ros.core.attitude.mekf import MekfConfig
 from ipss_ros.core.attitude.pipeline import (
     AttitudePipeline,
+    combine_rate_prior,
     fit_quest_sequence,
     PipelineConfig,
+    RATE_PRIOR_GATE,
 )
 from ipss_ros.core.errors import ConfigError, InputError
 from ipss_ros.core.frames import (
@@ -128,6 +130,23 @@ def test_fit_rejects_a_degenerate_sequence() -> None:
     q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
     with pytest.raises(InputError, match='degenerate_sequence'):
         fit_quest_sequence(np.array([0.0, 0.0]), q, np.tile(np.eye(3), (2, 1, 1)))
+
+
+def test_rate_prior_joins_only_where_it_agrees() -> None:
+    # per axis with diagonal covariances the combination is the scalar information-weighted
+    # mean (w/σ² + w0/σ0²) / (1/σ² + 1/σ0²) of variance 1 / (1/σ² + 1/σ0²); the gate is the
+    # χ²(3) 99.9 % quantile of the difference's NIS (scipy's, independently of gammaincinv)
+    assert math.isclose(RATE_PRIOR_GATE, chi2.ppf(0.999, 3), rel_tol=1e-9)
+    s2, s02 = np.array([1e-8, 4e-8, 1e-6]), np.full(3, 4e-6)
+    w, w0 = np.array([1e-4, -1.1e-3, 2e-3]), np.array([0.0, -1.1e-3, 0.0])
+    out, cov, joined = combine_rate_prior(w, np.diag(s2), w0, np.diag(s02))
+    assert joined
+    np.testing.assert_allclose(out, (w / s2 + w0 / s02) / (1 / s2 + 1 / s02), rtol=1e-12)
+    np.testing.assert_allclose(np.diag(cov), 1.0 / (1 / s2 + 1 / s02), rtol=1e-12)
+    # the same fit 5σ (NIS 25 > 16.3) from the prior: kept as it is
+    far = w0 + np.array([5.0 * math.sqrt(s2[0] + s02[0]), 0.0, 0.0])
+    out, cov, joined = combine_rate_prior(far, np.diag(s2), w0, np.diag(s02))
+    assert not joined and np.array_equal(out, far) and np.array_equal(cov, np.diag(s2))
 
 
 @pytest.mark.parametrize(

@@ -804,8 +804,8 @@ def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
     fixes re-anchor the orbit buffer's gate, their stale measurements restart the filter) and every
     epoch after them is answered again — also beyond orbit_max_extrapolation_s of the last good
     fix, where a blocked orbit buffer dropped everything as missing_orbit. (+2 h for the whole
-    epoch: beyond max_outage_s the filter re-initialises there instead of predicting through the
-    gap, which costs seconds.).
+    epoch: beyond max_outage_s; one QUEST solution does not restart a filter that fits
+    init_epochs of them, so the epochs after the outlier are answered.).
     """
     n_after = int(PARAMS['orbit_max_extrapolation_s']) + 10
     before = rig.counters()
@@ -828,9 +828,11 @@ def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
     before = after
     rig.send(rig.k, stamp=rig.last_good + 7200 * NS)
     rig.k += 1
-    lost = rig.feed(REANCHOR_AFTER, expect_output=False)
+    # the +2 h epoch is beyond max_outage_s, but its QUEST is only one of the init_epochs
+    # solutions a restart fits: the filter is not restarted there, so the epochs after it are
+    # not stale and are answered (the orbit extrapolated over the refused fixes)
+    rig.feed(REANCHOR_AFTER)
     answered = rig.feed(n_after)
-    assert not any(rig.att.get(s) for s in lost[:-1])
     check_sane(rig.att[answered[-1]][0])
     assert att_error_rad(rig.att[answered[-1]][0]) < ATT_MAX_RAD
     d = rig.wait_diag(lambda d: int(d['published']) == rig.n_outputs())
@@ -839,9 +841,10 @@ def test_future_stamped_fix_or_epoch_does_not_blind_the_node(rig: Rig) -> None:
         after['drop.out_of_order_orbit'] - before['drop.out_of_order_orbit'] == REANCHOR_AFTER - 1
     ), d
     assert after.get('drop.missing_orbit', 0) == before.get('drop.missing_orbit', 0), d
+    # the orbit buffer re-anchors on the outlier's fix as before; the filter is not restarted
     assert (
         after['orbit_reanchors'] - before['orbit_reanchors'] == 1
-        and after['filter_restarts'] - before['filter_restarts'] == 1
+        and after['filter_restarts'] - before['filter_restarts'] == 0
     ), d
 
 

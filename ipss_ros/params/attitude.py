@@ -272,8 +272,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         'initial_rate_sigma_rad_s',
         0.002,
-        '1-sigma of the rate prior (orbit-frame rate) at initialisation with init_epochs 1 '
-        '[rad/s]',
+        '1-sigma of the orbit-frame rate prior at initialisation (init_epochs > 1: combined '
+        'with the fitted rate where they agree) [rad/s]',
         (1e-9, 1.0),
         _RO,
     ),

@@ -136,8 +136,9 @@ class PipelineConfig:
     :param sun_sigma_rad: sun 1σ when the driver's quality is unknown [rad].
     :param sun_model_error_rad: added in quadrature to the driver's noise-only 1σ [rad].
     :param pair_window_s: largest stamp difference of the sun/field pair used by QUEST [s].
-    :param initial_rate_sigma_rad_s: 1σ of the rate prior at (re-)initialisation [rad/s] with
-        ``init_epochs`` 1 (the orbit-frame rate).
+    :param initial_rate_sigma_rad_s: 1σ of the orbit-frame rate prior at (re-)initialisation
+        [rad/s] (with ``init_epochs`` > 1 combined with the fitted rate where they agree,
+        :func:`combine_rate_prior`).
     :param init_epochs: QUEST solutions the (re-)initialisation fits (module docstring,
         "Initialisation"): 1 starts the filter from one QUEST with the orbit-frame rate as the
         rate prior; more fit the attitude and a constant body rate to their sequence
@@ -305,7 +306,9 @@ class SequenceFit:
         (the fit averages the white part of the errors, not the part the solutions share, such
         as a magnetometer calibration error), times ``scale``.
     :ivar omega_b_rad_s: constant body rate w.r.t. inertial, body axes [rad/s].
-    :ivar p_omega_rad2_s2: its covariance from the fit [rad²/s²], times ``scale``.
+    :ivar p_omega_rad2_s2: its covariance [rad²/s²]: the fit's for white errors times ``scale``,
+        plus ``(P_1 + P_n) / T²`` for the errors the solutions share (the two end solutions'
+        covariances over the span squared).
     :ivar scale: ``max(1, χ² / (3 n − 6))`` of the fit's residuals (1 when the solutions agree
         with a constant rate to within their covariances).
     """
@@ -375,6 +378,34 @@ def fit_quest_sequence(
         p_omega_rad2_s2=p_omega,
         scale=scale,
     )
+
+
+def combine_rate_prior(
+    omega_b_rad_s: FloatArray,
+    p_omega_rad2_s2: FloatArray,
+    prior_b_rad_s: FloatArray,
+    p_prior_rad2_s2: FloatArray,
+) -> tuple[FloatArray, FloatArray, bool]:
+    """
+    Combine a fitted body rate with a prior where the two agree.
+
+    Agreement: the NIS of their difference, ``dᵀ (P + P₀)⁻¹ d``, at most
+    :data:`RATE_PRIOR_GATE`; then the information-weighted mean
+    ``(P⁻¹ + P₀⁻¹)⁻¹ (P⁻¹ ω + P₀⁻¹ ω₀)`` and its covariance, else the fit unchanged.
+
+    :returns: ``(ω [rad/s], its covariance [rad²/s²], whether the prior joined)``.
+    """
+    w = np.asarray(omega_b_rad_s, dtype=float)
+    p = np.asarray(p_omega_rad2_s2, dtype=float)
+    w0 = np.asarray(prior_b_rad_s, dtype=float)
+    p0 = np.asarray(p_prior_rad2_s2, dtype=float)
+    d = w - w0
+    if float(d @ np.linalg.solve(p + p0, d)) > RATE_PRIOR_GATE:
+        return w, p, False
+    info, info0 = np.linalg.inv(p), np.linalg.inv(p0)
+    cov = np.linalg.inv(info + info0)
+    cov = 0.5 * (cov + cov.T)
+    return cov @ (info @ w + info0 @ w0), cov, True
 
 
 @dataclass(frozen=True, eq=False)
@@ -899,18 +930,13 @@ class AttitudePipeline:
             )
             fit = fit_quest_sequence(*args)
             q_ib, p_theta = fit.q_ib, fit.p_theta_rad2
-            omega, p_omega = fit.omega_b_rad_s, fit.p_omega_rad2_s2
             # the orbit-frame rate joins as a prior where the fit agrees with it
-            omega_o = quat_to_dcm(q_ib).T @ (np.cross(r, v) / float(r @ r))
-            info_o = np.eye(3) / cfg.initial_rate_sigma_rad_s**2
-            diff = omega - omega_o
-            if float(diff @ np.linalg.solve(p_omega + np.linalg.inv(info_o), diff)) <= (
-                RATE_PRIOR_GATE
-            ):
-                info = np.linalg.inv(p_omega)
-                p_omega = np.linalg.inv(info + info_o)
-                p_omega = 0.5 * (p_omega + p_omega.T)
-                omega = p_omega @ (info @ omega + info_o @ omega_o)
+            omega, p_omega, _ = combine_rate_prior(
+                fit.omega_b_rad_s,
+                fit.p_omega_rad2_s2,
+                quat_to_dcm(q_ib).T @ (np.cross(r, v) / float(r @ r)),
+                cfg.initial_rate_sigma_rad_s**2 * np.eye(3),
+            )
             self._init_sequence = []
         else:
             q_ib, p_theta = sol.q_ib, sol.cov_rad2
