@@ -81,11 +81,6 @@ TARGET_SIGMA_MULTIPLE = 3.0
 TARGET_DETECTION_FRAMES = 60
 
 
-#: ``fdi_track_confirm_frames`` of the orbit parts (the core's HealthConfig default; the driver
-#: parameter's default is 0, the track off, see README "Failed cells").
-TRACK_CONFIRM_FRAMES = 10
-
-
 def _errors_deg(batch: SunEstimateBatch, sun_b: np.ndarray) -> np.ndarray:
     return np.degrees(truth.angular_error_rad(batch.sun_b, sun_b))
 
@@ -247,8 +242,6 @@ def simulate(
     drv = truth.driver_parameters()
     if cull_deg > 0.0:
         drv['albedo_cull_angle_deg'] = cull_deg
-    # the sun track as for an Earth-pointing satellite (the driver ships with it off)
-    drv['fdi_track_confirm_frames'] = TRACK_CONFIRM_FRAMES
     # the node's own parameter → configuration mapping (albedo culling included)
     cfg = build_config(drv)
     sc = sim.load_scenarios(sim.default_scenarios_path())[scenario]

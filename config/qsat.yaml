@@ -127,6 +127,10 @@
     fdi_max_failed: 6
     fdi_search_depth: 2
     fdi_impossible_current_ratio: 1.5
+    # Without albedo prediction (the threshold fallback) a reading may exceed the fit by
+    # fdi_albedo_tolerance_ratio x I_max(T) beyond the gate (the sunlit Earth only adds current;
+    # the Earth-facing cells of the noon orbit read up to ~0.2 I_max of it).
+    fdi_albedo_tolerance_ratio: 0.1
     # Sun track (same file): the published sun vectors feed a constant-velocity Kalman filter on
     # the sphere (rate 1-sigma fdi_track_rate_deg_s before it is measured, angular acceleration
     # fdi_track_accel_deg_s2 as process noise). After fdi_track_confirm_frames fits on it
@@ -136,11 +140,14 @@
     # cells stepped (the Sun moved: after fdi_track_reacquire_frames such frames the track
     # restarts there) - except a step no body rate up to fdi_max_rate_deg_s explains. Dropped
     # after fdi_track_max_gap_s without a fit on it.
-    # Off here (0): the track is tuned for a slowly moving Sun (Earth pointing); on the tumbling
-    # sample pass (0.6 deg/s) it refuses 5 % of good fits. 10 for an Earth-pointing satellite.
-    fdi_track_confirm_frames: 0
+    # The process noise adapts to the body rates: a fading mean (weight fdi_track_adapt_gain)
+    # of the innovations of the frames that show no fault (every cell agrees with the fit, none
+    # stepped), between fdi_track_accel_deg_s2 and fdi_track_accel_max_deg_s2.
+    fdi_track_confirm_frames: 10
     fdi_track_rate_deg_s: 0.1
     fdi_track_accel_deg_s2: 0.001
+    fdi_track_adapt_gain: 0.1
+    fdi_track_accel_max_deg_s2: 1.0
     fdi_track_gate_sigma: 3.0
     fdi_track_reacquire_frames: 10
     fdi_track_max_gap_s: 60.0

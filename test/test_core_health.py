@@ -273,7 +273,6 @@ def orbit():
 
     drv = truth.driver_parameters()
     drv['albedo_cull_angle_deg'] = 70.0
-    drv['fdi_track_confirm_frames'] = 10  # the sun track, as for an Earth-pointing satellite
     cfg = build_config(drv)
     scenarios = sim.load_scenarios(sim.default_scenarios_path())
     scenario = replace(scenarios['equinox_ltdn18'], duration_s=900.0)

@@ -344,9 +344,9 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ),
     ParamSpec(
         'fdi_track_confirm_frames',
-        0,
+        10,
         'sun track: consecutive published fits on the track before it tests the frames '
-        '(0 = no track, the default: it is tuned for Earth pointing; 10 there) [frames]',
+        '(0 = no track) [frames]',
         (0, 1000000),
         _RO,
     ),
@@ -362,8 +362,32 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'fdi_track_accel_deg_s2',
         0.001,
         'sun track: white angular acceleration of the body-frame sun direction the track '
-        'allows, 1-sigma density [deg/s^2/sqrt(Hz)]',
+        'allows at least, 1-sigma density [deg/s^2/sqrt(Hz)]',
         (1e-9, 100.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_adapt_gain',
+        0.1,
+        'sun track: weight of the innovation of a frame without fault in the fading mean that '
+        'the process noise to the body rates (0 = fixed fdi_track_accel_deg_s2) [-]',
+        (0.0, 0.999),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_track_accel_max_deg_s2',
+        1.0,
+        'sun track: the largest angular acceleration density the adaptation reaches '
+        '[deg/s^2/sqrt(Hz)]',
+        (1e-9, 1000.0),
+        _RO,
+    ),
+    ParamSpec(
+        'fdi_albedo_tolerance_ratio',
+        0.1,
+        'a frame without albedo prediction: a reading may exceed the fit by this x I_max(T) '
+        'beyond the gate before it disagrees (albedo only adds current) [-]',
+        (0.0, 1.5),
         _RO,
     ),
     ParamSpec(
@@ -537,6 +561,9 @@ def build_config(values: Mapping[str, Any]) -> DriverConfig:
             track_reacquire_frames=int(values['fdi_track_reacquire_frames']),
             track_max_gap_s=float(values['fdi_track_max_gap_s']),
             max_rate_rad_s=math.radians(float(values['fdi_max_rate_deg_s'])),
+            track_adapt_gain=float(values['fdi_track_adapt_gain']),
+            track_accel_max_rad_s2=math.radians(float(values['fdi_track_accel_max_deg_s2'])),
+            albedo_tolerance_ratio=float(values['fdi_albedo_tolerance_ratio']),
         )
         if values['fdi']
         else None

@@ -48,7 +48,12 @@ One frame (:meth:`CellHealth.step`):
    in one number: a cell lit while the fit says it faces away, a dead cell where the Sun
    shines, a current above what the fit allows (I_max included) — all give a large ``z``.
    A reading above ``impossible_current_ratio · I_max(T)`` (no season, albedo or calibration
-   reaches it) counts as a disagreement even in a frame without any consistent fit.
+   reaches it) counts as a disagreement even in a frame without any consistent fit. In a frame
+   without albedo prediction (every ratio 0: the threshold fallback) a reading *above* the
+   model disagrees only beyond the gate plus ``albedo_tolerance_ratio · I_max(T)``: the sunlit
+   Earth only adds current (up to ~0.2 I_max on the Earth-facing cells of the noon orbit, which
+   hovered just at the gate there and were declared failed), and such an excess within the
+   tolerance is no tested agreement either. The same test counts the consensus disagreements.
 4. **Evidence.** An informative frame with ``|z| > gate_sigma`` adds 1 to the cell's evidence;
    a *tested* agreement — ``|z| ≤ gate_sigma`` where the fit predicts at least
    ``gate_sigma · σ_j`` — removes ``evidence_decay`` (floored at 0, capped at ``max_evidence``).
@@ -70,16 +75,26 @@ One frame (:meth:`CellHealth.step`):
    angle and rate; rate prior ``track_rate_rad_s``, white angular acceleration
    ``track_accel_rad_s2``); after ``track_confirm_frames`` fits on it the track is
    *confirmed* (random directions never confirm it: every fit leaves the 3σ gate and seeds it
-   again). A confirmed track
+   again). The process noise adapts to the body rates: in each frame that shows no fault (the
+   fit OK and publishable, every cell agreeing with it, none stepped away from the track), the
+   innovation's excess over its predicted variance, ``d² − (2 P00 + σ²)``, is the variance a
+   white acceleration of density ``q`` adds in the frame's age, ``2 q age³ / 3``; a fading mean
+   of it (weight ``track_adapt_gain``, signed, so a consistent track averages 0) is ``q``,
+   between ``track_accel_rad_s2²`` and ``track_accel_max_rad_s2²``, and this frame's
+   prediction already uses it. A tumble or a slew thus widens the track within a few frames
+   instead of being refused; with the weight below ``1 / track_gate_sigma²`` a single frame's
+   jump, however large, still leaves the gate. A confirmed track
 
    * refuses a fit farther than ``track_gate_sigma`` × √(track variance + fit σ²) from the
      predicted direction (neither published nor a reference), and publishes a fit it
      contradicts by more than twice the fit's σ with half that distance as its σ (the track
      is an independent estimate: the error of such a fit is about that distance);
-   * tests every cell's residual to the model of the predicted direction against that
-     residual's mean over the last ``track_confirm_frames`` fits (calibration and albedo
-     biases are in the mean): beyond ``gate_sigma`` · σ_I plus the current the prediction's
-     3σ motion makes, the cell *departed*. A cell that departed in one frame from within half
+   * tests every cell's residual to the direct current (eq. 6 times the scale, no albedo term:
+     the albedo prediction comes and goes with the attitude aiding, the albedo on the cell
+     does not) of the predicted direction against that residual's mean over the last
+     ``track_confirm_frames`` fits (calibration and albedo biases are in the mean): beyond
+     ``gate_sigma`` · σ_I plus the current the prediction's 3σ motion makes, the cell
+     *departed*. A cell that departed in one frame from within half
      that limit (a step; a latch kept while it stays beyond half) is blamed — +1 evidence,
      the frame's fit is not published when the cell is lit — if the fit of the other cells is
      on the track (then it is the frame's reference and updates the track), or if they are
@@ -182,6 +197,14 @@ class HealthConfig:
     :param track_max_gap_s: the track is dropped after this long without a fit on it.
     :param max_rate_rad_s: a step of a reading beyond what this body rate makes is a fault even
         when most cells departed.
+    :param track_adapt_gain: weight of a frame's innovation in the fading mean that adapts the
+        track's process noise (0: the fixed ``track_accel_rad_s2``; below 1 / track_gate_sigma²
+        a single frame's jump is never admitted).
+    :param track_accel_max_rad_s2: the largest process noise the adaptation reaches (1σ
+        density).
+    :param albedo_tolerance_ratio: in a frame without albedo prediction, a reading may exceed
+        the model by this times ``I_max(T)`` beyond the gate before it disagrees (albedo only
+        adds current).
     """
 
     gate_sigma: float = 8.0
@@ -200,6 +223,9 @@ class HealthConfig:
     track_gate_sigma: float = 3.0
     track_reacquire_frames: int = 10
     track_max_gap_s: float = 60.0
+    track_adapt_gain: float = 0.1
+    track_accel_max_rad_s2: float = float(np.radians(1.0))
+    albedo_tolerance_ratio: float = 0.1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0.0):
@@ -252,6 +278,23 @@ class HealthConfig:
             )
         if not (math.isfinite(self.track_max_gap_s) and self.track_max_gap_s > 0.0):
             raise ConfigError('fdi_track_max_gap_s', f'must be > 0, got {self.track_max_gap_s}')
+        if not 0.0 <= self.track_adapt_gain < 1.0:
+            raise ConfigError(
+                'fdi_track_adapt_gain', f'must be in [0, 1), got {self.track_adapt_gain}'
+            )
+        if not (
+            math.isfinite(self.track_accel_max_rad_s2)
+            and self.track_accel_max_rad_s2 >= self.track_accel_rad_s2
+        ):
+            raise ConfigError(
+                'fdi_track_accel_max_deg_s2',
+                f'must be finite and >= fdi_track_accel_deg_s2, got '
+                f'{math.degrees(self.track_accel_max_rad_s2)} deg/s^2',
+            )
+        if not (math.isfinite(self.albedo_tolerance_ratio) and self.albedo_tolerance_ratio >= 0.0):
+            raise ConfigError(
+                'fdi_albedo_tolerance_ratio', f'must be >= 0, got {self.albedo_tolerance_ratio}'
+            )
 
     def vector(self) -> FloatArray:
         """Return the parameter vector of the compiled update (positions ``H_*``)."""
@@ -273,6 +316,9 @@ class HealthConfig:
                 self.track_max_gap_s,
                 self.track_accel_rad_s2,
                 self.max_rate_rad_s,
+                self.track_adapt_gain,
+                self.track_accel_max_rad_s2,
+                self.albedo_tolerance_ratio,
             ],
             dtype=np.float64,
         )
@@ -313,7 +359,10 @@ class FrameHealth(NamedTuple):
     H_TRACK_MAX_GAP,
     H_TRACK_ACCEL,
     H_MAX_RATE,
-) = range(16)
+    H_TRACK_ADAPT,
+    H_TRACK_ACCEL_MAX,
+    H_ALBEDO_TOLERANCE,
+) = range(19)
 #: Positions in the track state (:attr:`CellHealth.track`): the tracked direction (3) and its
 #: velocity (3, tangent) [rad/s] at the last update, the per-axis covariance of (angle,
 #: angular rate) then (P00 [rad^2], P01 [rad^2/s], P11 [rad^2/s^2]), the irradiance scale of
@@ -334,8 +383,9 @@ class FrameHealth(NamedTuple):
     T_UPDATES,
     T_OFF,
     T_PREV_STAMP,
-) = range(14)
-TRACK_SIZE = 14
+    T_Q,
+) = range(15)
+TRACK_SIZE = 15
 
 
 @_jit
@@ -366,6 +416,32 @@ def _model_current_a(
 
 
 @_jit
+def _albedo_tolerance(albedo: FloatArray, hpar: FloatArray) -> float:
+    """
+    Return the one-sided albedo tolerance of a frame, a ratio of ``I_max(T)``.
+
+    ``H_ALBEDO_TOLERANCE`` where the frame carries no albedo prediction (every ratio 0: the
+    threshold fallback, the sunlit Earth unknown), else 0 (the model holds the predicted
+    albedo current). Applied under a confirmed track only (the caller).
+    """
+    for j in range(albedo.shape[0]):
+        if albedo[j] != 0.0:
+            return 0.0
+    return hpar[H_ALBEDO_TOLERANCE]
+
+
+@_jit
+def _off_gate(residual_a: float, gate_a: float, tolerance_a: float) -> bool:
+    """
+    Return whether a cell's residual (reading minus model) [A] is a disagreement.
+
+    Beyond ``gate_a`` below the model; beyond ``gate_a + tolerance_a`` above it: albedo only
+    adds current, so a healthy cell may read up to the albedo it sees above the model.
+    """
+    return residual_a > gate_a + tolerance_a or residual_a < -gate_a
+
+
+@_jit
 def _disagreements(
     v: FloatArray,
     t: FloatArray,
@@ -380,9 +456,12 @@ def _disagreements(
     sy: float,
     sz: float,
     k: float,
+    tolerance: float,
 ) -> int:
     """
     Count the cells whose reading is more than the gate off the fit ``(s, k)``.
+
+    ``tolerance``: the one-sided albedo tolerance, a ratio of ``I_max(T)`` (:func:`_off_gate`).
 
     Counted: the usable, enabled, not excluded, informative cells.
 
@@ -400,9 +479,11 @@ def _disagreements(
             continue
         current = v[j] / rows[j, 3]
         model = _model_current_a(rows, par, j, sx, sy, sz, k, albedo[j], t[j])
-        if (current >= min_current or model >= min_current) and abs(current - model) > hpar[
-            H_GATE
-        ] * sigma_a[j]:
+        if (current >= min_current or model >= min_current) and _off_gate(
+            current - model,
+            hpar[H_GATE] * sigma_a[j],
+            tolerance * cell_imax_a(rows, par, j, t[j]),
+        ):
             count += 1
     return count
 
@@ -466,6 +547,7 @@ def _track_update(
         track[T_P00], track[T_P01] = 0.5 * sigma * sigma, 0.0
         track[T_P11] = 0.5 * rate_sigma * rate_sigma
         track[T_UPDATES] = 1.0
+        track[T_Q] = 0.0
     else:
         ux, uy, uz = pred[0], pred[1], pred[2]
         c = sx * ux + sy * uy + sz * uz
@@ -534,12 +616,19 @@ def _health_frame(
     if not math.isfinite(stamp) or hpar[H_TRACK_CONFIRM] == 0.0:
         track[T_UPDATES] = 0.0
     pred = np.zeros(6)
+    # the process noise: the configured floor, or what the innovations of the frames that show
+    # no fault required since (T_Q, adapted below)
+    accel2 = hpar[H_TRACK_ACCEL] ** 2
+    accel2 = accel2 if track[T_Q] < accel2 else track[T_Q]
     if track[T_UPDATES] > 0.0:
-        _track_predict(track, age, hpar[H_TRACK_ACCEL] ** 2, pred)
+        _track_predict(track, age, accel2, pred)
     var_pred = 2.0 * pred[3] if track[T_UPDATES] > 0.0 else math.inf  # total [rad^2]
     frame_dt = stamp - track[T_PREV_STAMP]  # since the previous frame (NaN: none)
     frame_dt = frame_dt if frame_dt >= 0.0 else math.inf
     active = track[T_UPDATES] >= hpar[H_TRACK_CONFIRM] and hpar[H_TRACK_CONFIRM] > 0.0
+    # the one-sided albedo tolerance: under a confirmed track (a fault is a step there, which
+    # the track tests; the albedo on a cell changes slowly), without albedo prediction
+    tolerance = _albedo_tolerance(albedo, hpar) if active else 0.0
     mask = np.empty(n, dtype=np.bool_)
     for j in range(n):
         mask[j] = usable[j] and not excluded[j]
@@ -564,8 +653,11 @@ def _health_frame(
             imax = cell_imax_a(rows, par, j, t[j])
             cos_inc = rows[j, 0] * pred[0] + rows[j, 1] * pred[1] + rows[j, 2] * pred[2]
             direct, slope = cell_direct_a(imax, rows[j, 6], cos_inc, cos_th, th)
+            # the residual to the direct current alone: the albedo a cell sees changes slowly,
+            # its prediction comes and goes with the attitude aiding (a step of the model, not
+            # of the reading), so the recent mean below holds the albedo either way
+            track_res[j] = current - track[T_K] * direct
             model = track[T_K] * direct + (albedo[j] * imax if albedo[j] != 0.0 else 0.0)
-            track_res[j] = current - model
             if not (active and cell_track[j, 1] > 0.0):
                 continue
             gain = track[T_K] * (slope if slope > imax else imax)
@@ -607,7 +699,9 @@ def _health_frame(
     ref_sigma = out[7]
     ref_is_own = found
     base_d = (
-        _disagreements(v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k)
+        _disagreements(
+            v, t, usable, albedo, excluded, rows, par, hpar, sigma_a, sx, sy, sz, k, tolerance
+        )
         if found
         else n + 1
     )
@@ -628,6 +722,28 @@ def _health_frame(
         n_par = 3 if par[P_EST_K] != 0.0 else 2
         if out[1] < n_lit_mask and out[1] <= n_par:
             published = False
+    if found and published and active and base_d == 0 and age > 0.0:
+        # the process noise adapts from the innovations of the frames that show no fault: every
+        # cell agrees with the fit and none stepped away from the track. The excess of the
+        # innovation over its predicted variance is the angular acceleration the constant-rate
+        # model missed (a tumble, a slew): white acceleration of density q adds 2 q age^3 / 3
+        # to the total variance. A fading mean with weight H_TRACK_ADAPT < 1 / gate^2 never
+        # admits a single frame's jump, however large
+        stepped_any = False
+        for j in range(n):
+            stepped_any = stepped_any or (track_bad[j] and cell_track[j, 2] > 0.0)
+        if not stepped_any:
+            c = pred[0] * sx + pred[1] * sy + pred[2] * sz
+            d = math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
+            # signed: the mean of a consistent track's excess is 0
+            excess = d * d - (2.0 * pred[3] + out[7] * out[7])
+            beta = hpar[H_TRACK_ADAPT]
+            q_new = (1.0 - beta) * track[T_Q] + beta * 1.5 * excess / age**3
+            q_max = hpar[H_TRACK_ACCEL_MAX] ** 2
+            track[T_Q] = 0.0 if q_new < 0.0 else (q_new if q_new < q_max else q_max)
+            if track[T_Q] > accel2:
+                accel2 = track[T_Q]
+                _track_predict(track, age, accel2, pred)
     off_track = False
     if found and active and _track_distance(pred, sx, sy, sz, out[7]) > hpar[H_TRACK_GATE]:
         off_track = True
@@ -729,6 +845,7 @@ def _health_frame(
                         r[3],
                         r[4],
                         r[8],
+                        tolerance,
                     )
                     if d < best_d or (
                         d == best_d
@@ -771,9 +888,12 @@ def _health_frame(
         if found:
             model = _model_current_a(rows, par, j, sx, sy, sz, k, albedo[j], t[j])
             z[j] = (current - model) / sigma_a[j]
-            if (current >= min_current or model >= min_current) and abs(z[j]) > gate:
+            if (current >= min_current or model >= min_current) and _off_gate(
+                current - model, gate * sigma_a[j], tolerance * imax
+            ):
                 disagree = True
-            tested = not disagree and model >= gate * sigma_a[j]
+            # an excess within the albedo tolerance tells nothing either way
+            tested = not disagree and z[j] <= gate and model >= gate * sigma_a[j]
         if disagree:
             dis[j] = True
             evidence[j] = evidence[j] + 1.0 if evidence[j] + 1.0 < cap else cap
