@@ -384,10 +384,11 @@ def test_slew_is_not_a_fault(slew_deg_s: float) -> None:
     Slew at 1 or 8 deg/s after a confirmed track (its rate prior 0.1 deg/s, max rate 10 deg/s).
 
     No cell gains any evidence (every cell moves gradually: no step), no published vector is
-    more than 3 sigma off, and fewer than 80 frames are lost while the track re-acquires (each
-    time the fit leaves the track: until most cells have departed, fdi_track_reacquire_frames
-    10, then the new track's confirmation; a slew at 10-80 x the track's rate prior re-acquires
-    more than once: measured 48 and 11 frames of the 600 and 630).
+    more than 3 sigma off, and fewer than 25 frames are lost: at 1 deg/s the process noise
+    adapted from the innovations follows the slew (measured 0 frames lost; 48 with the fixed
+    process noise); the 8 deg/s onset moves the readings by a step, the track restarts after
+    fdi_track_reacquire_frames 10 (measured 11). 25 = the 10 frames of a restart at the
+    slew's start and at its end, plus margin.
     """
     slew_s = int(60 / slew_deg_s * 5) if slew_deg_s < 5 else 30
     rates = np.r_[np.full(300, 0.05), np.full(slew_s, slew_deg_s), np.full(300, 0.05)]
@@ -401,7 +402,118 @@ def test_slew_is_not_a_fault(slew_deg_s: float) -> None:
     with np.errstate(invalid='ignore'):
         assert not np.any(e.valid & (err > 3.0 * e.sigma_post_rad))
     lit3 = (tr.current_a >= EST.min_current_a).sum(axis=1) >= 3
-    assert np.sum(lit3 & ~e.valid) < 80
+    assert np.sum(lit3 & ~e.valid) < 25
+
+
+@pytest.mark.parametrize(('gain', 'lost_max'), [(0.1, 0), (0.0, None)])
+def test_tumble_loses_no_fit(gain: float, lost_max: int | None) -> None:
+    """
+    A body-frame Sun rate varying between 0 and 0.6 deg/s (the tumble of the sample pass' regime).
+
+    Truth: the Sun turning about a fixed axis at 0.3 + 0.3 sin(2 pi t / 120 s) deg/s. With the
+    process noise adapted from the innovations (fdi_track_adapt_gain 0.1, the default) the
+    track stays confirmed (> 90 % of the frames) and refuses no fit the same frames give
+    without a track (no stamps), and no cell gains evidence. With the fixed process noise
+    (gain 0) the same frames lose more than 100 fits (measured 306 of 600): the test of what
+    the adaptation fixes.
+    """
+    t = np.arange(600.0)
+    s = slow_path(0.3 + 0.3 * np.sin(2.0 * np.pi * t / 120.0))
+    tr = truth.make_truth(CELLS, n=len(s), seed=5, noise_v=NOISE_V, sun_b=s, temp_c=20.0)
+    cfg = replace(HealthConfig(), track_adapt_gain=gain)
+    health = CellHealth(EST, cfg)
+    plain = estimate_sequence(EST, voltage_v=tr.voltage_v, temp_c=tr.temp_c, cfg=cfg).estimates
+    active = 0
+    valid = np.zeros(len(s), dtype=bool)
+    for i in range(len(s)):
+        r = health.step(voltage_v=tr.voltage_v[i], temp_c=tr.temp_c[i], stamp_s=float(i))
+        valid[i] = r.result.reason == OK
+        active += health.track_active
+    lost = int(np.sum(plain.valid & ~valid))
+    if lost_max is None:
+        assert lost > 100, lost
+        return
+    assert lost <= lost_max and active > 0.9 * len(s), (lost, active)
+    assert health.evidence.max() == 0.0 and not health.excluded.any()
+
+
+def test_albedo_prediction_coming_and_going_is_no_step() -> None:
+    """
+    Check that the albedo prediction dropping out in some frames costs no fit.
+
+    The driver's albedo aiding predicts the albedo only while the attitude is fresh: frames
+    with and without the prediction alternate (the live replay of the sample pass). Truth: a
+    slow path (0.05 deg/s) with an albedo current of 0.12 I_max(T) x cos(angle to a fixed
+    nadir) on the cells facing it; 20 % of the frames (at random) lack the prediction. The
+    track's per-cell residuals are to the direct current alone, so the prediction coming and
+    going is no step: every fit the same frames give without a track (no stamps) is
+    published, and no cell gains evidence.
+    """
+    s = slow_path(np.full(600, 0.05), seed=9)
+    tr = truth.make_truth(CELLS, n=len(s), seed=9, noise_v=0.0, sun_b=s, temp_c=20.0)
+    nadir = np.cross(s[0], [0.0, 0.0, 1.0])
+    nadir /= np.linalg.norm(nadir)
+    ratio = 0.12 * np.clip(CELLS.normals_b @ nadir, 0.0, None)[None, :].repeat(len(s), axis=0)
+    cur = tr.current_a + ratio * i_max_a(CELLS, tr.temp_c)
+    rng = np.random.default_rng(10)
+    v = cur * CELLS.sense_resistance_ohm + NOISE_V * rng.normal(size=cur.shape)
+    aided = ratio.copy()
+    aided[rng.random(len(s)) < 0.2] = 0.0
+    stamps = np.arange(len(s), dtype=float)
+    seq = estimate_sequence(EST, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=aided, stamp_s=stamps)
+    plain = estimate_sequence(EST, voltage_v=v, temp_c=tr.temp_c, albedo_ratio=aided).estimates
+    assert plain.valid.sum() > 550  # the frames are answerable
+    assert np.sum(plain.valid & ~seq.estimates.valid) == 0
+    assert seq.changes == () and seq.evidence.max() == 0.0
+
+
+@pytest.fixture(scope='module')
+def noon_orbit():
+    """
+    Simulate 2400 s of the equinox noon orbit (LTDN 12:00) at 1 Hz, fault-free.
+
+    Shipped TOMS albedo, Table-2 hardware errors; the shipped driver configuration, without
+    attitude aiding (no albedo prediction: the threshold fallback).
+    """
+    from ipss_ros.core.sim import simulator as sim
+    from ipss_ros.params.driver import build_config
+
+    cfg = build_config(truth.driver_parameters())
+    scenarios = sim.load_scenarios(sim.default_scenarios_path())
+    scenario = replace(scenarios['equinox_ltdn12'], duration_s=2400.0)
+    simulator = sim.Simulator(sim.SimConfig(scenario=scenario, cells=cfg.estimator.cells, seed=15))
+    steps = [simulator.step(k) for k in range(len(simulator))]
+    return {
+        'cfg': cfg,
+        'voltage': np.array([s.voltage_v for s in steps]),
+        'temp': np.array([s.temp_meas_c for s in steps]),
+        'albedo_ratio': np.array([s.albedo_cell_ratio for s in steps]),
+    }
+
+
+@pytest.mark.parametrize('tolerance', [0.1, 0.0])
+def test_noon_albedo_is_no_failure(noon_orbit: dict, tolerance: float) -> None:
+    """
+    Check that the sunlit Earth on the Earth-facing cells of the noon orbit fails no cell.
+
+    Truth: every cell is healthy; the simulator puts up to ~0.2 I_max of albedo on the
+    Earth-facing cells. With the one-sided albedo tolerance (fdi_albedo_tolerance_ratio 0.1,
+    the default) no cell gains more than a few evidence and none is declared failed; without
+    it (0) some Earth-facing cell is declared failed (before the tolerance the fault-free day
+    had 65 such declarations): the test of what the tolerance fixes.
+    """
+    est = noon_orbit['cfg'].estimator
+    cfg = replace(noon_orbit['cfg'].health, albedo_tolerance_ratio=tolerance)
+    v = noon_orbit['voltage']
+    stamps = np.arange(v.shape[0], dtype=float)
+    seq = estimate_sequence(est, voltage_v=v, temp_c=noon_orbit['temp'], stamp_s=stamps, cfg=cfg)
+    failed = {c.cell for _, c in seq.changes if c.failed}
+    if tolerance == 0.0:
+        assert failed, 'the albedo excess fails no cell even without the tolerance'
+        # the cells declared failed see the sunlit Earth
+        assert all(noon_orbit['albedo_ratio'][:, j].max() > 0.03 for j in failed), failed
+        return
+    assert not failed and seq.evidence.max() < cfg.fail_evidence / 2, seq.evidence.max()
 
 
 def test_track_stays_out_of_random_directions() -> None:

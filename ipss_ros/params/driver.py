@@ -370,7 +370,7 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
         'fdi_track_adapt_gain',
         0.1,
         'sun track: weight of the innovation of a frame without fault in the fading mean that '
-        'the process noise to the body rates (0 = fixed fdi_track_accel_deg_s2) [-]',
+        'adapts the process noise to the body rates (0 = fixed fdi_track_accel_deg_s2) [-]',
         (0.0, 0.999),
         _RO,
     ),
