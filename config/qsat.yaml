@@ -130,7 +130,7 @@
     # Without albedo prediction (the threshold fallback) a reading may exceed the fit by
     # fdi_albedo_tolerance_ratio x I_max(T) beyond the gate (the sunlit Earth only adds current;
     # the Earth-facing cells of the noon orbit read up to ~0.2 I_max of it).
-    fdi_albedo_tolerance_ratio: 0.1
+    fdi_albedo_tolerance_ratio: 0.2
     # Sun track (same file): the published sun vectors feed a constant-velocity Kalman filter on
     # the sphere (rate 1-sigma fdi_track_rate_deg_s before it is measured, angular acceleration
     # fdi_track_accel_deg_s2 as process noise). After fdi_track_confirm_frames fits on it

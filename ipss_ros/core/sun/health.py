@@ -76,14 +76,17 @@ One frame (:meth:`CellHealth.step`):
    ``track_accel_rad_s2``); after ``track_confirm_frames`` fits on it the track is
    *confirmed* (random directions never confirm it: every fit leaves the 3σ gate and seeds it
    again). The process noise adapts to the body rates: in each frame that shows no fault (the
-   fit OK and publishable, every cell agreeing with it, none stepped away from the track), the
-   innovation's excess over its predicted variance, ``d² − (2 P00 + σ²)``, is the variance a
-   white acceleration of density ``q`` adds in the frame's age, ``2 q age³ / 3``; a fading mean
-   of it (weight ``track_adapt_gain``, signed, so a consistent track averages 0) is ``q``,
-   between ``track_accel_rad_s2²`` and ``track_accel_max_rad_s2²``, and this frame's
-   prediction already uses it. A tumble or a slew thus widens the track within a few frames
-   instead of being refused; with the weight below ``1 / track_gate_sigma²`` a single frame's
-   jump, however large, still leaves the gate. A confirmed track
+   fit OK, publishable and within the gate, every cell agreeing with it, none stepped away
+   from the track, two lit cells beyond the fit's parameters) the normalised innovation
+   ``d² / (2 P00 + σ²)`` enters a fading mean (weight ``track_adapt_gain``; 1 for a consistent
+   track). While that mean is 3 of its own σ above 1 (a run of innovations the constant-rate
+   model does not explain, not the fits' noise), the innovation's excess ``d² − (2 P00 + σ²)``
+   (the variance a white acceleration of density ``q`` adds in the frame's age,
+   ``2 q age³ / 3``) enters a fading mean that is ``q`` (between ``track_accel_rad_s2²`` and
+   ``track_accel_max_rad_s2²``; otherwise ``q`` fades back), and this frame's prediction
+   already uses it. A tumble thus widens the track instead of being refused; a fit off the
+   gate never widens it (a consistent-looking jump stays refused, as a cell stuck within the
+   gate of its true current makes it). A confirmed track
 
    * refuses a fit farther than ``track_gate_sigma`` × √(track variance + fit σ²) from the
      predicted direction (neither published nor a reference), and publishes a fit it
@@ -225,7 +228,7 @@ class HealthConfig:
     track_max_gap_s: float = 60.0
     track_adapt_gain: float = 0.1
     track_accel_max_rad_s2: float = float(np.radians(1.0))
-    albedo_tolerance_ratio: float = 0.1
+    albedo_tolerance_ratio: float = 0.2
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0.0):
@@ -384,8 +387,9 @@ class FrameHealth(NamedTuple):
     T_OFF,
     T_PREV_STAMP,
     T_Q,
-) = range(15)
-TRACK_SIZE = 15
+    T_NIS,
+) = range(16)
+TRACK_SIZE = 16
 
 
 @_jit
@@ -548,6 +552,7 @@ def _track_update(
         track[T_P11] = 0.5 * rate_sigma * rate_sigma
         track[T_UPDATES] = 1.0
         track[T_Q] = 0.0
+        track[T_NIS] = 1.0
     else:
         ux, uy, uz = pred[0], pred[1], pred[2]
         c = sx * ux + sy * uy + sz * uz
@@ -706,10 +711,11 @@ def _health_frame(
         else n + 1
     )
     published = found
+    n_lit_mask = 0
+    n_par = 3 if par[P_EST_K] != 0.0 else 2
     if found:
         # a fit that the per-frame chi-square test had to shrink must keep a redundant cell:
         # with none left, nothing shows whether the cells it kept are the right ones
-        n_lit_mask = 0
         for j in range(n):
             if (
                 mask[j]
@@ -719,12 +725,13 @@ def _health_frame(
                 and v[j] / rows[j, 3] >= min_current
             ):
                 n_lit_mask += 1
-        n_par = 3 if par[P_EST_K] != 0.0 else 2
         if out[1] < n_lit_mask and out[1] <= n_par:
             published = False
-    if found and published and active and base_d == 0 and age > 0.0:
+    if found and published and active and base_d == 0 and age > 0.0 and n_lit_mask >= n_par + 2:
         # the process noise adapts from the innovations of the frames that show no fault: every
-        # cell agrees with the fit and none stepped away from the track. The excess of the
+        # cell agrees with the fit, none stepped away from the track, and two lit cells are
+        # redundant (with one, a cell biased within the gate, a fault the gate does not see,
+        # bends the fit without a residual, and the track would follow it). The excess of the
         # innovation over its predicted variance is the angular acceleration the constant-rate
         # model missed (a tumble, a slew): white acceleration of density q adds 2 q age^3 / 3
         # to the total variance. A fading mean with weight H_TRACK_ADAPT < 1 / gate^2 never
@@ -732,15 +739,22 @@ def _health_frame(
         stepped_any = False
         for j in range(n):
             stepped_any = stepped_any or (track_bad[j] and cell_track[j, 2] > 0.0)
-        if not stepped_any:
+        if not stepped_any and _track_distance(pred, sx, sy, sz, out[7]) <= hpar[H_TRACK_GATE]:
             c = pred[0] * sx + pred[1] * sy + pred[2] * sz
             d = math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
-            # signed: the mean of a consistent track's excess is 0
-            excess = d * d - (2.0 * pred[3] + out[7] * out[7])
+            s_pred = 2.0 * pred[3] + out[7] * out[7]
+            excess = d * d - s_pred
             beta = hpar[H_TRACK_ADAPT]
-            q_new = (1.0 - beta) * track[T_Q] + beta * 1.5 * excess / age**3
+            # the fading mean of the normalised innovation (1 for a consistent track, its
+            # standard deviation sqrt(beta / (2 - beta)) for chi-square 2 / 2): the process
+            # noise grows only while that mean is 3 of its sigma above 1 (the fits' own noise
+            # does not widen the track), else it fades back to the floor
+            track[T_NIS] = (1.0 - beta) * track[T_NIS] + beta * d * d / s_pred
+            significant = track[T_NIS] > 1.0 + 3.0 * math.sqrt(beta / (2.0 - beta))
+            q_add = 1.5 * excess / age**3 if (significant and excess > 0.0) else 0.0
+            q_new = (1.0 - beta) * track[T_Q] + beta * q_add
             q_max = hpar[H_TRACK_ACCEL_MAX] ** 2
-            track[T_Q] = 0.0 if q_new < 0.0 else (q_new if q_new < q_max else q_max)
+            track[T_Q] = q_new if q_new < q_max else q_max
             if track[T_Q] > accel2:
                 accel2 = track[T_Q]
                 _track_predict(track, age, accel2, pred)
