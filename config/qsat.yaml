@@ -127,9 +127,10 @@
     fdi_max_failed: 6
     fdi_search_depth: 2
     fdi_impossible_current_ratio: 1.5
-    # Without albedo prediction (the threshold fallback) a reading may exceed the fit by
-    # fdi_albedo_tolerance_ratio x I_max(T) beyond the gate (the sunlit Earth only adds current;
-    # the Earth-facing cells of the noon orbit read up to ~0.2 I_max of it).
+    # Under a confirmed sun track and without albedo prediction (the threshold fallback) a
+    # reading may exceed the fit by fdi_albedo_tolerance_ratio x I_max(T) beyond the gate (the
+    # sunlit Earth only adds current; the Earth-facing cells of the noon orbit read up to
+    # ~0.2 I_max of it).
     fdi_albedo_tolerance_ratio: 0.2
     # Sun track (same file): the published sun vectors feed a constant-velocity Kalman filter on
     # the sphere (rate 1-sigma fdi_track_rate_deg_s before it is measured, angular acceleration

@@ -385,8 +385,9 @@ PARAMETERS: tuple[ParamSpec, ...] = CELL_PARAMETERS + (
     ParamSpec(
         'fdi_albedo_tolerance_ratio',
         0.2,
-        'a frame without albedo prediction: a reading may exceed the fit by this x I_max(T) '
-        'beyond the gate before it disagrees (albedo only adds current) [-]',
+        'under a confirmed sun track, a frame without albedo prediction: a reading may exceed '
+        'the fit by this x I_max(T) beyond the gate before it disagrees (albedo only adds '
+        'current) [-]',
         (0.0, 1.5),
         _RO,
     ),

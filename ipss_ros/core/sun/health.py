@@ -205,9 +205,9 @@ class HealthConfig:
         a single frame's jump is never admitted).
     :param track_accel_max_rad_s2: the largest process noise the adaptation reaches (1σ
         density).
-    :param albedo_tolerance_ratio: in a frame without albedo prediction, a reading may exceed
-        the model by this times ``I_max(T)`` beyond the gate before it disagrees (albedo only
-        adds current).
+    :param albedo_tolerance_ratio: in a frame without albedo prediction and under a confirmed
+        track, a reading may exceed the model by this times ``I_max(T)`` beyond the gate before
+        it disagrees (albedo only adds current).
     """
 
     gate_sigma: float = 8.0
