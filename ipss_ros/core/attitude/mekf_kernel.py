@@ -605,18 +605,9 @@ def _sandwich_static(
     corner ``Φ_d P_dd Φ_dᵀ`` and the cross block ``Φ_d P_ds``; ``P_ss`` is unchanged.
     """
     n = p.shape[0]
+    _matmul(phi, p[:nd, :], tmp)  # Φ_d [P_dd P_ds]
+    _matmul_t(tmp[:, :nd], phi, p[:nd, :nd])  # (Φ_d P_dd) Φ_dᵀ
     for i in range(nd):
-        for j in range(n):
-            acc = 0.0
-            for c in range(nd):
-                acc += phi[i, c] * p[c, j]
-            tmp[i, j] = acc
-    for i in range(nd):
-        for j in range(nd):
-            acc = 0.0
-            for c in range(nd):
-                acc += tmp[i, c] * phi[j, c]
-            p[i, j] = acc
         for j in range(nd, n):
             p[i, j] = tmp[i, j]
             p[j, i] = tmp[i, j]
